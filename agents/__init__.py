@@ -1,0 +1,1 @@
+"""Per-UAV agents (planner agent, MAVSDK vehicle agent). Started as processes, never imported by ``fleet``."""

@@ -1,0 +1,1 @@
+"""The ``fleet`` command line: one entry point, subcommands registered by module."""
