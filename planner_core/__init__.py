@@ -1,0 +1,36 @@
+"""planner_core: exact mission planning around no-fly zones (pure: numpy, shapely, scipy).
+
+The public surface::
+
+    Zone.rect / Zone.polygon / Zone.disc     no-fly zones (exact polygons, optional band)
+    Problem, plan(problem) -> Plan           order the targets, route every leg exactly
+    ZoneChange, repair(plan, change, position=None) -> Plan   keep valid legs, fix the rest
+    route(field, a, b) -> Route | None       one leg on a lazily grown visibility graph
+    ObstacleField                            the union of zones and its exact clearance tests
+"""
+
+from planner_core.errors import InvalidProblemError, InvalidZoneError, PlannerError
+from planner_core.field import Bounds, ObstacleField
+from planner_core.planner import Leg, Plan, PlanStatus, Problem, RepairReport, plan
+from planner_core.repair import ZoneChange, repair
+from planner_core.router import Route, route
+from planner_core.zones import Zone
+
+__all__ = [
+    "Bounds",
+    "InvalidProblemError",
+    "InvalidZoneError",
+    "Leg",
+    "ObstacleField",
+    "Plan",
+    "PlanStatus",
+    "PlannerError",
+    "Problem",
+    "RepairReport",
+    "Route",
+    "Zone",
+    "ZoneChange",
+    "plan",
+    "repair",
+    "route",
+]

@@ -1,0 +1,313 @@
+"""The obstacle field: what a UAV at one altitude may not enter, and exact clearance tests.
+
+The obstacle is the **union** of the zones that apply at the flight altitude, each grown by the
+safety margin. Working on the union is what makes overlapping and touching zones right:
+
+- a zone corner inside another zone is not a vertex of the union, so it is never used;
+- two zones sharing an edge become one polygon, and the shared edge is interior: forbidden;
+- two zones touching at a single point (a *pinch*) leave no gap either: a segment may not pass
+  through a pinch point, and pinch points are never used as corners.
+
+Tolerance (the contract): a segment is **clear** iff its relative interior meets neither the
+interior of the union nor a pinch point, and it lies inside the operating bounds (boundary
+allowed). The test is exact against the union as shapely/GEOS computes it in double precision:
+a decisive floating-point orientation test (its magnitude above a rigorous error bound) settles
+most cases in numpy; every near-degenerate case (a segment through a vertex, along an edge) is
+settled by GEOS's robust predicates. Vertices that the union creates where zone edges cross
+are rounded to double precision, so against a single original zone a path can sit within
+about 1e-9 m of its boundary; touching a boundary exactly is allowed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+from shapely.geometry import MultiPoint, Polygon
+from shapely.geometry.base import BaseGeometry
+
+from planner_core.zones import XY, Zone
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.intp]
+BoolArray = NDArray[np.bool_]
+
+#: An orientation (2-D cross product of coordinate differences, all coordinates <= M in
+#: magnitude) is trusted only if its magnitude exceeds ``ORIENT_ABS_TOL * M**2``. Its rounding
+#: error is below ``20 * 2**-52 * M**2`` (about 4.4e-15 M^2), thousands of times smaller.
+ORIENT_ABS_TOL = 1.6e-11
+
+CLEAR, BLOCKED, AMBIGUOUS = 0, 1, 2
+
+
+def _cross(ux: FloatArray, uy: FloatArray, vx: FloatArray, vy: FloatArray) -> FloatArray:
+    return ux * vy - uy * vx
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """An axis-aligned operating area ``[xmin, ymin, xmax, ymax]``; its boundary is allowed."""
+
+    xmin: float
+    ymin: float
+    xmax: float
+    ymax: float
+
+    def covers(self, xy: XY) -> bool:
+        x, y = xy
+        return self.xmin <= x <= self.xmax and self.ymin <= y <= self.ymax
+
+
+class ObstacleField:
+    """The union of applicable zones, its usable corners, and exact clearance tests.
+
+    Invariants: ``components`` are the interior-disjoint polygons of the union, oriented with
+    the obstacle on the left of every directed edge; ``corners`` are the convex vertices of
+    those polygons (interior angle < 180 deg), minus pinch points and points outside the
+    bounds: a Euclidean shortest path bends only at such corners.
+    """
+
+    def __init__(self, zones: Sequence[Zone], margin_m: float = 0.0,
+                 altitude_m: float | None = None, bounds: Bounds | None = None) -> None:
+        self.zones = tuple(z for z in zones if z.applies_at(altitude_m))
+        self.margin_m = margin_m
+        self.altitude_m = altitude_m
+        self.bounds = bounds
+        self.zone_shapes = [z.inflated(margin_m) for z in self.zones]
+        union = shapely.union_all(self.zone_shapes) if self.zone_shapes else Polygon()
+        parts = [g for g in getattr(union, "geoms", [union]) if not g.is_empty]
+        self.components: list[Polygon] = [shapely.orient_polygons(p) for p in parts]
+        self.component_array = np.array(self.components, dtype=object)
+        self.tree = shapely.STRtree(self.components)
+        self._regions: list[BaseGeometry] | None = None
+        self._region_tree: shapely.STRtree | None = None
+        self._build_rings()
+
+    # -- construction -----------------------------------------------------------------------
+    def _build_rings(self) -> None:
+        starts_a: list[FloatArray] = []
+        starts_b: list[FloatArray] = []
+        comp_of_edge: list[IntArray] = []
+        corner_xy: list[FloatArray] = []
+        corner_prev: list[FloatArray] = []
+        corner_next: list[FloatArray] = []
+        corner_comp: list[int] = []
+        corner_edges: list[tuple[int, int]] = []
+        vertex_count: dict[XY, int] = {}
+        edge_offset = [0]
+        for poly in self.components:
+            for ring in (poly.exterior, *poly.interiors):
+                pts = np.asarray(ring.coords)[:-1]
+                for p in map(tuple, pts):
+                    vertex_count[p] = vertex_count.get(p, 0) + 1
+        scale = 1.0
+        for ci, poly in enumerate(self.components):
+            for ring in (poly.exterior, *poly.interiors):
+                pts = np.asarray(ring.coords, dtype=np.float64)[:-1]
+                n = len(pts)
+                base = sum(len(a) for a in starts_a)
+                starts_a.append(pts)
+                starts_b.append(np.roll(pts, -1, axis=0))
+                comp_of_edge.append(np.full(n, ci, dtype=np.intp))
+                prev = np.roll(pts, 1, axis=0)
+                nxt = np.roll(pts, -1, axis=0)
+                turn = _cross(pts[:, 0] - prev[:, 0], pts[:, 1] - prev[:, 1],
+                              nxt[:, 0] - pts[:, 0], nxt[:, 1] - pts[:, 1])
+                for k in range(n):
+                    xy = (float(pts[k, 0]), float(pts[k, 1]))
+                    if turn[k] <= 0 or vertex_count[xy] > 1:
+                        continue  # reflex/straight vertex, or a pinch point
+                    if self.bounds is not None and not self.bounds.covers(xy):
+                        continue
+                    corner_xy.append(pts[k])
+                    corner_prev.append(prev[k])
+                    corner_next.append(nxt[k])
+                    corner_comp.append(ci)
+                    corner_edges.append((base + (k - 1) % n, base + k))
+                if n:
+                    scale = max(scale, float(np.abs(pts).max()))
+            edge_offset.append(sum(len(a) for a in starts_a))
+        empty2 = np.zeros((0, 2))
+        self.edge_a: FloatArray = np.concatenate(starts_a) if starts_a else empty2
+        self.edge_b: FloatArray = np.concatenate(starts_b) if starts_b else empty2
+        self.edge_comp: IntArray = (np.concatenate(comp_of_edge) if comp_of_edge
+                                    else np.zeros(0, dtype=np.intp))
+        self.comp_edge_start: IntArray = np.asarray(edge_offset[:-1], dtype=np.intp)
+        self.comp_edge_count: IntArray = np.diff(np.asarray(edge_offset, dtype=np.intp)).astype(
+            np.intp)
+        self.corner_xy: FloatArray = np.asarray(corner_xy).reshape(-1, 2)
+        self.corner_prev: FloatArray = np.asarray(corner_prev).reshape(-1, 2)
+        self.corner_next: FloatArray = np.asarray(corner_next).reshape(-1, 2)
+        self.corner_comp: IntArray = np.asarray(corner_comp, dtype=np.intp)
+        self.corner_edges: IntArray = np.asarray(corner_edges, dtype=np.intp).reshape(-1, 2)
+        comp_corners: list[list[int]] = [[] for _ in self.components]
+        for k, c in enumerate(corner_comp):
+            comp_corners[c].append(k)
+        self.comp_corners = [np.asarray(v, dtype=np.intp) for v in comp_corners]
+        pinches = [p for p, c in vertex_count.items() if c > 1]
+        self.pinches: BaseGeometry | None = MultiPoint(pinches) if pinches else None
+        self.scale = scale
+        self.comp_bounds: FloatArray = (np.array([p.bounds for p in self.components])
+                                        if self.components else np.zeros((0, 4)))
+
+    # -- point queries ----------------------------------------------------------------------
+    def containing(self, xy: XY) -> int | None:
+        """Index of the component whose interior contains ``xy``, or None if it is free."""
+        pt = shapely.Point(xy)
+        for ci in self.tree.query(pt, predicate="intersects"):
+            if shapely.contains_properly(self.components[ci], pt):
+                return int(ci)
+        return None
+
+    def region_of(self, xy: XY) -> int | None:
+        """Which connected piece of free space holds ``xy`` (None: inside a zone or outside).
+
+        Two free points can be joined by a clear path iff they are in the same piece.
+        """
+        if self._regions is None:
+            if self.bounds is not None:
+                b = self.bounds
+                box = shapely.box(b.xmin, b.ymin, b.xmax, b.ymax)
+            else:
+                box = shapely.box(-1e12, -1e12, 1e12, 1e12)
+            union = shapely.union_all(self.components) if self.components else Polygon()
+            free = box.difference(union)
+            self._regions = [g for g in getattr(free, "geoms", [free]) if not g.is_empty]
+            self._region_tree = shapely.STRtree(self._regions)
+        assert self._region_tree is not None
+        pt = shapely.Point(xy)
+        hits = sorted(int(i) for i in self._region_tree.query(pt, predicate="intersects"))
+        return hits[0] if hits else None
+
+    def in_bounds(self, xy: XY) -> bool:
+        return self.bounds is None or self.bounds.covers(xy)
+
+    # -- segment queries --------------------------------------------------------------------
+    def blocking(self, p: FloatArray, q: FloatArray, p_corner: IntArray, q_corner: IntArray,
+                 comps: IntArray | None = None) -> tuple[IntArray, IntArray]:
+        """Which segments are blocked by which components.
+
+        ``p``/``q`` are (n, 2) endpoints; ``p_corner``/``q_corner`` give the corner index of an
+        endpoint that is a corner (else -1). With ``comps`` given, only those components are
+        tested. Returns ``(segment_index, component_index)`` arrays of the blocked pairs.
+        """
+        n = len(p)
+        if n == 0 or not self.components:
+            return np.zeros(0, np.intp), np.zeros(0, np.intp)
+        seg_i, comp_i = self._candidate_pairs(p, q, comps)
+        if len(seg_i) == 0:
+            return seg_i, comp_i
+        status = self._pair_status(p, q, p_corner, q_corner, seg_i, comp_i)
+        amb = np.flatnonzero(status == AMBIGUOUS)
+        if len(amb):
+            status[amb] = self._exact_status(p, q, seg_i[amb], comp_i[amb])
+        keep = status == BLOCKED
+        return seg_i[keep], comp_i[keep]
+
+    def clear(self, p: FloatArray, q: FloatArray, p_corner: IntArray | None = None,
+              q_corner: IntArray | None = None) -> BoolArray:
+        """Per segment: True iff it is clear of every component and pinch point."""
+        none = np.full(len(p), -1, dtype=np.intp)
+        seg_i, _ = self.blocking(p, q, none if p_corner is None else p_corner,
+                                 none if q_corner is None else q_corner)
+        ok = np.ones(len(p), dtype=bool)
+        ok[seg_i] = False
+        return ok
+
+    def _candidate_pairs(self, p: FloatArray, q: FloatArray,
+                         comps: IntArray | None) -> tuple[IntArray, IntArray]:
+        """(segment, component) pairs whose bounding boxes overlap."""
+        if comps is None:
+            lines = shapely.linestrings(np.stack([p, q], axis=1))
+            pairs = self.tree.query(lines)
+            return pairs[0].astype(np.intp), pairs[1].astype(np.intp)
+        if len(comps) == 0:
+            return np.zeros(0, np.intp), np.zeros(0, np.intp)
+        lo = np.minimum(p, q)
+        hi = np.maximum(p, q)
+        cb = self.comp_bounds[comps]
+        overlap = ((lo[:, None, 0] <= cb[None, :, 2]) & (hi[:, None, 0] >= cb[None, :, 0])
+                   & (lo[:, None, 1] <= cb[None, :, 3]) & (hi[:, None, 1] >= cb[None, :, 1]))
+        si, cj = np.nonzero(overlap)
+        return si.astype(np.intp), comps[cj].astype(np.intp)
+
+    def _pair_status(self, p: FloatArray, q: FloatArray, p_corner: IntArray,
+                     q_corner: IntArray, seg_i: IntArray, comp_i: IntArray) -> IntArray:
+        """CLEAR / BLOCKED / AMBIGUOUS for each (segment, component) pair, in numpy."""
+        counts = self.comp_edge_count[comp_i]
+        pair_of_edge = np.repeat(np.arange(len(seg_i)), counts)
+        first = np.repeat(self.comp_edge_start[comp_i] - np.cumsum(counts) + counts, counts)
+        edge = first + np.arange(len(pair_of_edge))
+        s = seg_i[pair_of_edge]
+        pc, qc = p_corner[s], q_corner[s]
+        ce = self.corner_edges
+        own = np.zeros(len(edge), dtype=bool)
+        for corner in (pc, qc):
+            has = corner >= 0
+            idx = np.where(has, corner, 0)
+            own |= has & ((ce[idx, 0] == edge) | (ce[idx, 1] == edge))
+        px, py = p[s, 0], p[s, 1]
+        dx, dy = q[s, 0] - px, q[s, 1] - py
+        ax, ay = self.edge_a[edge, 0], self.edge_a[edge, 1]
+        bx, by = self.edge_b[edge, 0], self.edge_b[edge, 1]
+        fx, fy = bx - ax, by - ay
+        qx, qy = q[s, 0], q[s, 1]
+        big = np.maximum.reduce([np.abs(v) for v in (px, py, qx, qy, ax, ay, bx, by)]) + 1.0
+        thr = ORIENT_ABS_TOL * big * big
+        o1 = _cross(dx, dy, ax - px, ay - py)
+        o2 = _cross(dx, dy, bx - px, by - py)
+        o3 = _cross(fx, fy, px - ax, py - ay)
+        o4 = _cross(fx, fy, qx - ax, qy - ay)
+        thr2 = thr
+        apart = ((o1 > thr) & (o2 > thr)) | ((o1 < -thr) & (o2 < -thr)) | \
+                ((o3 > thr2) & (o4 > thr2)) | ((o3 < -thr2) & (o4 < -thr2))
+        cross_ = (((o1 > thr) & (o2 < -thr)) | ((o1 < -thr) & (o2 > thr))) & \
+                 (((o3 > thr2) & (o4 < -thr2)) | ((o3 < -thr2) & (o4 > thr2)))
+        n = len(seg_i)
+        blocked = np.bincount(pair_of_edge[cross_ & ~own], minlength=n) > 0
+        unsure = np.bincount(pair_of_edge[~apart & ~cross_ & ~own], minlength=n) > 0
+        for corner, here, there in ((p_corner[seg_i], p[seg_i], q[seg_i]),
+                                    (q_corner[seg_i], q[seg_i], p[seg_i])):
+            mine = (corner >= 0) & (self.corner_comp[np.where(corner >= 0, corner, 0)] == comp_i)
+            if not mine.any():
+                continue
+            k = corner[mine]
+            into, amb = self._cone(k, here[mine], there[mine])
+            blocked[np.flatnonzero(mine)[into]] = True
+            unsure[np.flatnonzero(mine)[amb]] = True
+        status: IntArray = np.where(blocked, BLOCKED, np.where(unsure, AMBIGUOUS, CLEAR)).astype(
+            np.intp)
+        return status
+
+    def _cone(self, k: IntArray, w: FloatArray, other: FloatArray) -> tuple[BoolArray, BoolArray]:
+        """Does the segment leaving corner ``k`` (at ``w``) towards ``other`` enter the zone?
+
+        The interior at a convex corner is the open wedge between the directions to the next
+        and the previous vertex. Returns (surely into the interior, undecided).
+        """
+        nx_, ny_ = self.corner_next[k, 0] - w[:, 0], self.corner_next[k, 1] - w[:, 1]
+        vx, vy = self.corner_prev[k, 0] - w[:, 0], self.corner_prev[k, 1] - w[:, 1]
+        dx, dy = other[:, 0] - w[:, 0], other[:, 1] - w[:, 1]
+        big = np.maximum.reduce([np.abs(v) for v in (
+            w[:, 0], w[:, 1], other[:, 0], other[:, 1], self.corner_next[k, 0],
+            self.corner_next[k, 1], self.corner_prev[k, 0], self.corner_prev[k, 1])]) + 1.0
+        c1 = _cross(nx_, ny_, dx, dy)
+        c2 = _cross(dx, dy, vx, vy)
+        t1 = t2 = ORIENT_ABS_TOL * big * big
+        into = (c1 > t1) & (c2 > t2)
+        out = (c1 < -t1) | (c2 < -t2)
+        along_edge = np.all(other == self.corner_next[k], axis=1) | np.all(
+            other == self.corner_prev[k], axis=1)
+        return into, ~into & ~out & ~along_edge
+
+    def _exact_status(self, p: FloatArray, q: FloatArray, seg_i: IntArray,
+                      comp_i: IntArray) -> IntArray:
+        """GEOS's robust predicates for the undecided pairs."""
+        lines = shapely.linestrings(np.stack([p[seg_i], q[seg_i]], axis=1))
+        hit = shapely.relate_pattern(lines, self.component_array[comp_i], "T********")
+        if self.pinches is not None:
+            hit |= shapely.relate_pattern(lines, self.pinches, "T********")
+        return np.where(hit, BLOCKED, CLEAR).astype(np.intp)

@@ -1,0 +1,244 @@
+"""Planning a mission: order the targets, then route every leg exactly.
+
+``plan(problem) -> Plan``. A plan visits, from the start, every reachable target once and ends
+at the final point; every leg is the exact Euclidean shortest clear path between its ends.
+Infeasibility is reported, never raised: a target inside a zone, outside the bounds or sealed
+off is listed in ``unreachable``; a start inside a zone gets the shortest way out (``escape``)
+and the plan continues from the exit point; an unreachable final point leaves the plan ending
+at the last target, with status ``FINAL_UNREACHABLE``.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+from shapely.ops import nearest_points
+
+from planner_core.errors import InvalidProblemError
+from planner_core.field import Bounds, ObstacleField
+from planner_core.ordering import LazyCosts, best_order, nearest_neighbour, paper_cost
+from planner_core.router import Route, route
+from planner_core.zones import XY, Zone
+
+ORDERINGS = ("best", "paper", "fixed")
+
+
+class PlanStatus(enum.Enum):
+    """The outcome of planning."""
+
+    EXACT = "exact"  #: every target reached, every leg an exact shortest path
+    PARTIAL = "partial"  #: some targets unreachable; the others are planned exactly
+    FINAL_UNREACHABLE = "final_unreachable"  #: the final point cannot be reached
+
+
+def _point(xy: Sequence[float], what: str) -> XY:
+    if len(xy) != 2:
+        raise InvalidProblemError(f"{what}: expected [x, y], got {list(xy)!r}")
+    x, y = float(xy[0]), float(xy[1])
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise InvalidProblemError(f"{what}: coordinates must be finite, got {[x, y]!r}")
+    return (x, y)
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One UAV's mission in the local metric frame (x east, y north, metres).
+
+    ``ordering``: ``best`` (default), ``paper`` (the paper's greedy estimate) or ``fixed``
+    (targets visited in the given order). Only zones that apply at ``altitude_m`` are obstacles
+    (None: all). ``kicks`` and ``seed`` set the effort and randomness of ``best``.
+    """
+
+    start: XY
+    final: XY
+    targets: tuple[XY, ...] = ()
+    zones: tuple[Zone, ...] = ()
+    bounds: Bounds | None = None
+    margin_m: float = 0.0
+    altitude_m: float | None = None
+    ordering: str = "best"
+    seed: int = 0
+    kicks: int = 30
+    skip: tuple[int, ...] = ()  #: targets already visited (a repaired plan's done targets)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "start", _point(self.start, "start"))
+        object.__setattr__(self, "final", _point(self.final, "final"))
+        object.__setattr__(self, "targets", tuple(
+            _point(t, f"targets[{i}]") for i, t in enumerate(self.targets)))
+        object.__setattr__(self, "zones", tuple(self.zones))
+        if self.ordering not in ORDERINGS:
+            raise InvalidProblemError(
+                f"ordering: expected one of {', '.join(ORDERINGS)}, got {self.ordering!r}")
+        if not (math.isfinite(self.margin_m) and self.margin_m >= 0):
+            raise InvalidProblemError(f"margin: must be finite and >= 0, got {self.margin_m!r}")
+        if any(not 0 <= t < len(self.targets) for t in self.skip):
+            raise InvalidProblemError(f"skip: target index out of range in {list(self.skip)}")
+        ids = [z.id for z in self.zones]
+        if len(set(ids)) != len(ids):
+            dup = sorted({i for i in ids if ids.count(i) > 1})
+            raise InvalidProblemError(f"zones: duplicate ids {dup}")
+        b = self.bounds
+        if b is not None:
+            vals = (b.xmin, b.ymin, b.xmax, b.ymax)
+            if not all(math.isfinite(v) for v in vals) or not (b.xmin < b.xmax and
+                                                                 b.ymin < b.ymax):
+                raise InvalidProblemError(f"bounds: need finite xmin < xmax, ymin < ymax: {vals}")
+            for name, xy in (("start", self.start), ("final", self.final)):
+                if not b.covers(xy):
+                    raise InvalidProblemError(f"{name} {list(xy)} is outside the bounds {vals}")
+
+    def field(self) -> ObstacleField:
+        return ObstacleField(self.zones, self.margin_m, self.altitude_m, self.bounds)
+
+
+@dataclass(frozen=True)
+class Leg:
+    """One leg: from stop ``frm`` to stop ``to`` (target indices; None = start / final)."""
+
+    frm: int | None
+    to: int | None
+    waypoints: tuple[XY, ...]
+    length: float
+
+    @property
+    def straight(self) -> bool:
+        return len(self.waypoints) == 2
+
+
+@dataclass(frozen=True)
+class RepairReport:
+    """Which legs of the repaired plan were kept from the old plan and which were recomputed."""
+
+    kept: tuple[int, ...]
+    recomputed: tuple[int, ...]
+    reoptimised: tuple[int, ...] = ()  #: recomputed because a removed zone may shorten them
+    done_targets: tuple[int, ...] = ()  #: targets already behind the UAV's position
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A planned mission. ``legs`` join start, ``order`` (target indices) and final in turn."""
+
+    problem: Problem
+    order: tuple[int, ...]
+    legs: tuple[Leg, ...]
+    unreachable: tuple[int, ...]
+    status: PlanStatus
+    escape: tuple[XY, ...] | None = None
+    report: RepairReport | None = None
+    field_cache: ObstacleField | None = field(default=None, compare=False, repr=False)
+
+    @property
+    def length(self) -> float:
+        esc = math.dist(*self.escape) if self.escape else 0.0
+        return esc + sum(leg.length for leg in self.legs)
+
+    @property
+    def start_in_zone(self) -> bool:
+        return self.escape is not None
+
+    def obstacle_field(self) -> ObstacleField:
+        return self.field_cache if self.field_cache is not None else self.problem.field()
+
+
+def escape_point(fld: ObstacleField, xy: XY) -> XY | None:
+    """The nearest free point if ``xy`` is inside a component, else None."""
+    ci = fld.containing(xy)
+    if ci is None:
+        return None
+    comp = fld.components[ci]
+    near, _ = nearest_points(comp.boundary, shapely.Point(xy))
+    return (float(near.x), float(near.y))
+
+
+class _Stops:
+    """Start, targets and final as node ids ``0..n-1`` (targets), ``n`` (start), ``n+1``."""
+
+    def __init__(self, fld: ObstacleField, start: XY, targets: tuple[XY, ...], final: XY):
+        self.fld = fld
+        self.n = len(targets)
+        self.xy: list[XY] = [*targets, start, final]
+        self.routes: dict[tuple[int, int], Route | None] = {}
+
+    def route(self, i: int, j: int) -> Route | None:
+        key = (i, j) if i < j else (j, i)
+        if key not in self.routes:
+            self.routes[key] = route(self.fld, self.xy[key[0]], self.xy[key[1]])
+        r = self.routes[key]
+        if r is None or key == (i, j):
+            return r
+        return Route(r.waypoints[::-1], r.length, r.components_used, r.rounds)
+
+    def cost(self, i: int, j: int) -> float:
+        r = self.route(i, j)
+        return math.inf if r is None else r.length
+
+
+def usable_target(fld: ObstacleField, xy: XY) -> bool:
+    return fld.in_bounds(xy) and fld.containing(xy) is None
+
+
+def plan(problem: Problem) -> Plan:
+    """Plan ``problem``: order its targets, route each leg exactly; see the module docstring."""
+    fld = problem.field()
+    return plan_on(problem, fld)
+
+
+def plan_on(problem: Problem, fld: ObstacleField) -> Plan:
+    """:func:`plan` on an already built obstacle field of the same problem."""
+    start = problem.start
+    exit_xy = escape_point(fld, start)
+    escape = (start, exit_xy) if exit_xy is not None else None
+    begin = exit_xy if exit_xy is not None else start
+    stops = _Stops(fld, begin, problem.targets, problem.final)
+    n = stops.n
+    s_id, f_id = n, n + 1
+    skip = set(problem.skip)
+    unreachable = [i for i, t in enumerate(problem.targets)
+                   if i not in skip and not usable_target(fld, t)]
+    final_ok = usable_target(fld, problem.final)
+    candidates = [i for i in range(n) if i not in unreachable and i not in skip]
+    # Reachable iff in the same connected piece of free space as the start.
+    home = fld.region_of(begin)
+    for t in list(candidates):
+        if fld.region_of(problem.targets[t]) != home:
+            candidates.remove(t)
+            unreachable.append(t)
+    final_ok = final_ok and fld.region_of(problem.final) == home
+    order = _order(problem, fld, stops, candidates, s_id, f_id)
+    seq = [s_id, *order] + ([f_id] if final_ok else [])
+    legs = tuple(_leg(stops, seq[k], seq[k + 1]) for k in range(len(seq) - 1))
+    status = (PlanStatus.FINAL_UNREACHABLE if not final_ok else
+              PlanStatus.PARTIAL if unreachable else PlanStatus.EXACT)
+    return Plan(problem, tuple(order), legs, tuple(sorted(unreachable)), status, escape,
+                field_cache=fld)
+
+
+def _leg(stops: _Stops, i: int, j: int) -> Leg:
+    r = stops.route(i, j)
+    assert r is not None, "legs join mutually reachable stops"
+    n = stops.n
+    return Leg(i if i < n else None, j if j < n else None, r.waypoints, r.length)
+
+
+def _order(problem: Problem, fld: ObstacleField, stops: _Stops, cand: list[int], s_id: int,
+           f_id: int) -> list[int]:
+    if problem.ordering == "fixed" or len(cand) <= 1:
+        return cand
+    if problem.ordering == "paper":
+        xy = stops.xy
+        local = nearest_neighbour(len(cand), lambda u, v: paper_cost(
+            fld, xy[cand[u]] if u < len(cand) else xy[s_id], xy[cand[v]]), len(cand))
+        return [cand[i] for i in local]
+    ids = [*cand, s_id, f_id]
+    xy_arr = np.array([stops.xy[i] for i in ids], dtype=np.float64)
+    costs = LazyCosts(xy_arr, lambda u, v: stops.cost(ids[u], ids[v]))
+    k = len(cand)
+    local = best_order(costs, k, k, k + 1, problem.kicks, problem.seed)
+    return [cand[i] for i in local]

@@ -1,0 +1,218 @@
+"""Repair (the paper's Algorithm 3): keep every still-valid leg, recompute only the others.
+
+``repair(plan, change, position=None)`` applies a zone change (zones added, replaced or removed)
+and returns a new plan with a :class:`RepairReport`. The rules, each an invariant:
+
+- A leg that is still clear is kept, byte for byte, when no zone was removed near it: adding
+  obstacles can only lengthen paths, so a clear shortest path stays a shortest path.
+- A leg that now enters a zone is recomputed with the lazy router (exact).
+- A kept-clear leg that a removed (or replaced) zone may have bent is re-optimised: a shorter
+  path must pass through the removed zone, and all points of such a path lie in the ellipse
+  with foci at the leg's ends and major axis the leg's length; a removed zone that meets
+  (a polygon containing) that ellipse triggers the re-route. Straight legs are never touched.
+- With ``position`` the remaining plan starts there: targets of legs already flown are done,
+  the current leg's remaining part is the rest of its polyline from the nearest point.
+- The visiting order is kept (``reorder=False``); targets that become unreachable are dropped
+  and their neighbours joined by one recomputed leg; targets that become reachable again are
+  inserted where they add the least length.
+
+Repairing with an empty change returns the same legs (all kept): repair is idempotent.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+import shapely
+from shapely.geometry import Polygon
+
+from planner_core.errors import InvalidProblemError
+from planner_core.field import ObstacleField
+from planner_core.planner import (
+    Leg,
+    Plan,
+    PlanStatus,
+    Problem,
+    RepairReport,
+    _Stops,
+    escape_point,
+    plan_on,
+    usable_target,
+)
+from planner_core.router import polyline_length
+from planner_core.zones import XY, Zone
+
+ELLIPSE_SIDES = 32
+
+
+@dataclass(frozen=True)
+class ZoneChange:
+    """Zones added or replaced (matched by id) and zone ids removed. Unknown ids are ignored."""
+
+    added: tuple[Zone, ...] = ()
+    removed: tuple[str, ...] = ()
+
+    def apply(self, zones: tuple[Zone, ...]) -> tuple[tuple[Zone, ...], list[Zone]]:
+        """The new zone tuple, and the old zones that were removed or changed."""
+        by_id = {z.id: z for z in zones}
+        gone: list[Zone] = []
+        for zid in self.removed:
+            if zid in by_id:
+                gone.append(by_id.pop(zid))
+        for z in self.added:
+            old = by_id.get(z.id)
+            if old is not None and old != z:
+                gone.append(old)
+            by_id[z.id] = z
+        return tuple(by_id.values()), gone
+
+
+def ellipse_hull(a: XY, b: XY, length: float) -> Polygon:
+    """A polygon containing every point x with |a - x| + |x - b| <= length."""
+    c = math.dist(a, b) / 2
+    major = max(length / 2, c) * (1 + 1e-9) + 1e-9
+    minor = math.sqrt(max(major * major - c * c, 0.0)) + 1e-9
+    grow = 1 / math.cos(math.pi / ELLIPSE_SIDES)  # circumscribed polygon
+    ang = math.atan2(b[1] - a[1], b[0] - a[0])
+    cx, cy = (a[0] + b[0]) / 2, (a[1] + b[1]) / 2
+    ts = np.linspace(0, 2 * math.pi, ELLIPSE_SIDES, endpoint=False)
+    ex, ey = major * grow * np.cos(ts), minor * grow * np.sin(ts)
+    xs = cx + ex * math.cos(ang) - ey * math.sin(ang)
+    ys = cy + ex * math.sin(ang) + ey * math.cos(ang)
+    return Polygon(np.column_stack([xs, ys]))
+
+
+def _leg_clear(fld: ObstacleField, leg: Leg) -> bool:
+    pts = np.asarray(leg.waypoints, dtype=np.float64)
+    if len(pts) < 2:
+        return True
+    return bool(fld.clear(pts[:-1], pts[1:]).all())
+
+
+def _remaining_leg(leg: Leg, position: XY) -> Leg:
+    """``leg`` from ``position`` on: the position, then the waypoints past its nearest point."""
+    line = shapely.LineString(leg.waypoints) if len(set(leg.waypoints)) > 1 else None
+    along = line.project(shapely.Point(position)) if line is not None else 0.0
+    acc = 0.0
+    rest: list[XY] = [position]
+    for i in range(len(leg.waypoints) - 1):
+        acc += math.dist(leg.waypoints[i], leg.waypoints[i + 1])
+        if acc > along + 1e-12:
+            rest.extend(leg.waypoints[i + 1:])
+            break
+    else:
+        rest.append(leg.waypoints[-1])
+    if len(rest) > 2 and rest[0] == rest[1]:
+        rest.pop(0)
+    wps = tuple(rest)
+    return Leg(None, leg.to, wps, polyline_length(wps))
+
+
+def _nearest_leg(plan: Plan, position: XY) -> int:
+    pt = shapely.Point(position)
+    dists = [shapely.LineString(leg.waypoints).distance(pt) if len(set(leg.waypoints)) > 1
+             else pt.distance(shapely.Point(leg.waypoints[0])) for leg in plan.legs]
+    return int(np.argmin(dists))
+
+
+def repair(plan: Plan, change: ZoneChange, position: XY | None = None, leg: int | None = None,
+           reorder: bool = False) -> Plan:
+    """Repair ``plan`` after ``change``; see the module docstring for the invariants.
+
+    ``position`` is the UAV's current position, on leg ``leg`` (default: the nearest leg).
+    The report's indices refer to the legs of the returned plan.
+    """
+    old = plan.problem
+    if position is not None:
+        position = (float(position[0]), float(position[1]))
+        if not all(math.isfinite(c) for c in position):
+            raise InvalidProblemError(f"position: coordinates must be finite, got {position!r}")
+    zones, gone = change.apply(old.zones)
+    old_legs = list(plan.legs)
+    done: list[int] = list(old.skip)
+    start = old.start
+    if position is not None:
+        k = _nearest_leg(plan, position) if leg is None else leg
+        for prior in old_legs[:k]:
+            if prior.to is not None:
+                done.append(prior.to)
+        old_legs = [_remaining_leg(old_legs[k], position), *old_legs[k + 1:]]
+        start = position
+    problem = replace(old, start=start, zones=zones, skip=tuple(sorted(set(done))))
+    fld = problem.field()
+    if reorder:
+        fresh = plan_on(problem, fld)
+        return _with_report(fresh, old_legs)
+    return _repair_in_order(problem, fld, old_legs, gone, plan)
+
+
+def _repair_in_order(problem: Problem, fld: ObstacleField, old_legs: list[Leg],
+                     gone: list[Zone], plan: Plan) -> Plan:
+    exit_xy = escape_point(fld, problem.start)
+    begin = exit_xy if exit_xy is not None else problem.start
+    escape = (problem.start, exit_xy) if exit_xy is not None else None
+    stops = _Stops(fld, begin, problem.targets, problem.final)
+    n = stops.n
+    s_id, f_id = n, n + 1
+    home = fld.region_of(begin)
+    skip = set(problem.skip)
+
+    def ok(t: int) -> bool:
+        return usable_target(fld, problem.targets[t]) and fld.region_of(problem.targets[t]) == home
+
+    order = [t for t in plan.order if t not in skip and ok(t)]
+    final_ok = usable_target(fld, problem.final) and fld.region_of(problem.final) == home
+    back = [t for t in plan.unreachable if t not in skip and ok(t)]
+    for t in back:  # cheapest insertion on true costs
+        seq = [s_id, *order] + ([f_id] if final_ok else [])
+        if len(seq) == 1:
+            order.append(t)
+            continue
+        best = min(range(len(seq) - 1), key=lambda i: stops.cost(seq[i], t) + stops.cost(
+            t, seq[i + 1]) - stops.cost(seq[i], seq[i + 1]))
+        order.insert(best, t)
+    unreachable = sorted(t for t in range(n) if t not in skip and t not in order)
+    seq = [s_id, *order] + ([f_id] if final_ok else [])
+    # Seed the stop router with the old legs that are still valid.
+    start_moved = not old_legs or old_legs[0].waypoints[0] != begin
+    kept: list[int] = []
+    legs: list[Leg] = []
+    recomputed: list[int] = []
+    reopt: list[int] = []
+    old_by_pair = {(lg.frm, lg.to): lg for lg in old_legs}
+    removed_shapes = [z.inflated(problem.margin_m) for z in gone
+                      if z.applies_at(problem.altitude_m)]
+    for k in range(len(seq) - 1):
+        frm = seq[k] if seq[k] < n else None
+        to = seq[k + 1] if seq[k + 1] < n else None
+        prev = old_by_pair.get((frm, to))
+        if k == 0 and start_moved:
+            prev = None
+        if prev is not None and _leg_clear(fld, prev):
+            if prev.straight or not any(
+                    shapely.intersects(ellipse_hull(prev.waypoints[0], prev.waypoints[-1],
+                                                    prev.length), s) for s in removed_shapes):
+                kept.append(k)
+                legs.append(prev)
+                continue
+            reopt.append(k)
+        r = stops.route(seq[k], seq[k + 1])
+        assert r is not None, "stops in one free region are joined by a route"
+        legs.append(Leg(frm, to, r.waypoints, r.length))
+        recomputed.append(k)
+    status = (PlanStatus.FINAL_UNREACHABLE if not final_ok else
+              PlanStatus.PARTIAL if unreachable else PlanStatus.EXACT)
+    report = RepairReport(tuple(kept), tuple(recomputed), tuple(reopt), tuple(sorted(skip)))
+    return Plan(problem, tuple(order), tuple(legs), tuple(unreachable), status, escape,
+                report, field_cache=fld)
+
+
+def _with_report(fresh: Plan, old_legs: list[Leg]) -> Plan:
+    """A re-ordered plan, reporting as kept the legs identical to an old one."""
+    olds = {(lg.frm, lg.to, lg.waypoints) for lg in old_legs}
+    kept = tuple(k for k, lg in enumerate(fresh.legs) if (lg.frm, lg.to, lg.waypoints) in olds)
+    rec = tuple(k for k in range(len(fresh.legs)) if k not in kept)
+    report = RepairReport(kept, rec, (), fresh.problem.skip)
+    return replace(fresh, report=report)
