@@ -1,0 +1,131 @@
+"""Opening a Zenoh session from the shared command-line flags.
+
+Every ``fleet`` command that talks to the bus takes the same flags (see
+:func:`add_bus_arguments`): ``--connect``, ``--listen``, ``--mode``, ``--zenoh-config`` and
+``--fleet``. Multicast scouting is off unless a config file turns it on, so processes find each
+other only through explicit endpoints (a router, usually ``fleet router``).
+
+Sessions and declarations are context managers: ``with open_session(settings) as session: ...``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import zenoh
+
+from fleet.contract import keys
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_FLEET = "default"
+Mode = Literal["client", "peer", "router"]
+
+
+class BusError(RuntimeError):
+    """The bus could not be opened (bad config, unreachable router)."""
+
+
+@dataclass(frozen=True)
+class BusSettings:
+    """How to join the bus. ``connect`` defaults to the local router for clients and peers."""
+
+    mode: Mode = "client"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    config_path: Path | None = None
+    fleet: str = DEFAULT_FLEET
+    multicast_scouting: bool = False
+    extra_json5: dict[str, str] = field(default_factory=dict)
+
+
+def add_bus_arguments(parser: argparse.ArgumentParser, *, default_mode: Mode = "client") -> None:
+    group = parser.add_argument_group("bus", "how to reach the Zenoh bus")
+    group.add_argument(
+        "--connect", action="append", default=[], metavar="ENDPOINT",
+        help=f"endpoint to connect to (repeatable), e.g. {DEFAULT_ENDPOINT} (the default for "
+        "a client with no config file)",
+    )
+    group.add_argument(
+        "--listen", action="append", default=[], metavar="ENDPOINT",
+        help="endpoint to listen on (repeatable), e.g. tcp/127.0.0.1:0",
+    )
+    group.add_argument(
+        "--mode", choices=["client", "peer", "router"], default=default_mode,
+        help=f"Zenoh session mode (default: {default_mode})",
+    )
+    group.add_argument(
+        "--zenoh-config", type=Path, default=None, metavar="FILE",
+        help="Zenoh JSON5 config file; the flags above override its values",
+    )
+    group.add_argument(
+        "--fleet", default=os.environ.get("FLEET_NAME", DEFAULT_FLEET),
+        help="fleet name: every key lives under fleet/<name>/ (default: $FLEET_NAME or "
+        f"'{DEFAULT_FLEET}')",
+    )
+
+
+def settings_from_args(args: argparse.Namespace) -> BusSettings:
+    keys.check_chunk(args.fleet)
+    return BusSettings(
+        mode=args.mode,
+        connect=tuple(args.connect),
+        listen=tuple(args.listen),
+        config_path=args.zenoh_config,
+        fleet=args.fleet,
+    )
+
+
+def zenoh_config(settings: BusSettings) -> zenoh.Config:
+    """Build the Zenoh config: file (if any), then mode, endpoints, scouting off."""
+    try:
+        config = (
+            zenoh.Config.from_file(str(settings.config_path))
+            if settings.config_path is not None
+            else zenoh.Config()
+        )
+        config.insert_json5("mode", json.dumps(settings.mode))
+        connect = list(settings.connect)
+        if not connect and settings.config_path is None and settings.mode != "router":
+            connect = [DEFAULT_ENDPOINT]
+        if connect:
+            config.insert_json5("connect/endpoints", json.dumps(connect))
+        if settings.listen:
+            config.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
+        if settings.config_path is None:
+            multicast = json.dumps(settings.multicast_scouting)
+            config.insert_json5("scouting/multicast/enabled", multicast)
+        for key, value in settings.extra_json5.items():
+            config.insert_json5(key, value)
+    except (zenoh.ZError, OSError, ValueError) as error:
+        raise BusError(f"bad Zenoh configuration: {error}") from error
+    return config
+
+
+def open_session(settings: BusSettings) -> zenoh.Session:
+    """Open a session (use it with ``with``); raises :class:`BusError` if it cannot."""
+    config = zenoh_config(settings)
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as error:
+        where = ", ".join(settings.connect) or DEFAULT_ENDPOINT
+        message = f"cannot open a Zenoh session ({settings.mode}, {where}): {error}"
+        raise BusError(message) from error
+
+
+def stop_on_signals() -> threading.Event:
+    """An event set by SIGINT or SIGTERM (call from the main thread of a service process)."""
+    stop = threading.Event()
+
+    def handler(_signum: int, _frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    return stop

@@ -1,0 +1,74 @@
+"""Every Zenoh key expression of the fleet, built here and nowhere else.
+
+All keys live under ``fleet/<fleet name>/...`` so that two fleets can share one router without
+seeing each other. Names (fleet, UAV ids) are single key chunks: letters, digits, ``_ . : -``.
+
+=====================================  ==========================================================
+``fleet/<f>/map/edit``                 queryable: :class:`EditRequest` → :class:`EditReply`
+``fleet/<f>/map/snapshot``             queryable: → :class:`MapSnapshot`
+``fleet/<f>/map/status``               queryable: → :class:`MapStatus`
+``fleet/<f>/map/changes``              advanced publisher of :class:`MapChange` (cache, misses)
+``fleet/<f>/alive/<role>/<id>``        liveliness tokens (``map-service``, ``planner``, ...)
+``fleet/<f>/uav/<uav>/<topic>``        per-UAV topics (mission, path, telemetry)
+=====================================  ==========================================================
+"""
+
+from __future__ import annotations
+
+import re
+
+ROOT = "fleet"
+_CHUNK = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.:-]{0,127}$")
+MAP_SERVICE_ROLE = "map-service"
+
+
+class KeyNameError(ValueError):
+    """A fleet name, UAV id or role that cannot be a single key-expression chunk."""
+
+
+def check_chunk(name: str) -> str:
+    """Return ``name`` if it is a safe single key chunk (no ``/``, ``*``, ``$``, ``?``, ``#``)."""
+    if not _CHUNK.fullmatch(name):
+        raise KeyNameError(
+            f"{name!r} is not a valid name: use 1-128 letters, digits, '_', '.', ':' or '-', "
+            "starting with a letter or digit"
+        )
+    return name
+
+
+def fleet_prefix(fleet: str) -> str:
+    return f"{ROOT}/{check_chunk(fleet)}"
+
+
+def map_edit(fleet: str) -> str:
+    return f"{fleet_prefix(fleet)}/map/edit"
+
+
+def map_snapshot(fleet: str) -> str:
+    return f"{fleet_prefix(fleet)}/map/snapshot"
+
+
+def map_status(fleet: str) -> str:
+    return f"{fleet_prefix(fleet)}/map/status"
+
+
+def map_changes(fleet: str) -> str:
+    return f"{fleet_prefix(fleet)}/map/changes"
+
+
+def alive(fleet: str, role: str, instance: str = "0") -> str:
+    return f"{fleet_prefix(fleet)}/alive/{check_chunk(role)}/{check_chunk(instance)}"
+
+
+def alive_all(fleet: str, role: str = "*") -> str:
+    """Liveliness selector for every instance of ``role`` (or of every role)."""
+    role_chunk = role if role == "*" else check_chunk(role)
+    return f"{fleet_prefix(fleet)}/alive/{role_chunk}/*"
+
+
+def map_service_alive(fleet: str) -> str:
+    return alive(fleet, MAP_SERVICE_ROLE)
+
+
+def uav(fleet: str, uav_id: str, topic: str) -> str:
+    return f"{fleet_prefix(fleet)}/uav/{check_chunk(uav_id)}/{check_chunk(topic)}"

@@ -1,0 +1,281 @@
+"""Every message on the fleet bus: pydantic v2 models, ``extra="forbid"``, a ``kind`` field.
+
+Invariants every model keeps:
+
+- unknown fields are rejected (``extra="forbid"``), NaN and infinities are rejected
+  (``allow_inf_nan=False``), so a parsed message is always finite and exactly what was sent;
+- every top-level message carries ``kind`` (the discriminator) and ``schema_version``;
+- positions are WGS84 in GeoJSON order ``(lon, lat)``; altitudes carry their reference and unit;
+- times are timezone-aware UTC datetimes (ISO 8601 with ``Z`` or an offset on the wire).
+
+Parse any message with :func:`parse_message`; serialise with :func:`to_json_bytes`.
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from enum import StrEnum
+from typing import Annotated, Literal
+
+from pydantic import (
+    AwareDatetime,
+    BaseModel,
+    ConfigDict,
+    Field,
+    TypeAdapter,
+)
+
+SCHEMA_VERSION = 1
+FEET_TO_M = 0.3048
+
+#: A zone, fleet or UAV identifier: safe inside a Zenoh key expression and a file name.
+ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.:-]{0,127}$"
+ZoneId = Annotated[str, Field(pattern=ID_PATTERN)]
+
+LonLat = tuple[float, float]
+
+
+class WireModel(BaseModel):
+    """Base of every wire model: strict about unknown fields and non-finite numbers."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+
+# --- zones -------------------------------------------------------------------------------
+
+
+class Restriction(StrEnum):
+    """ED-269 restriction of a zone (what a UAV may do inside)."""
+
+    PROHIBITED = "PROHIBITED"
+    REQ_AUTHORISATION = "REQ_AUTHORISATION"
+    CONDITIONAL = "CONDITIONAL"
+    NO_RESTRICTION = "NO_RESTRICTION"
+
+
+class AltitudeReference(StrEnum):
+    AGL = "AGL"  # above ground level
+    AMSL = "AMSL"  # above mean sea level
+
+
+class AltitudeUnit(StrEnum):
+    M = "m"
+    FT = "ft"
+
+
+class AltitudeLimit(WireModel):
+    """One vertical limit of a zone: a value with its reference and unit."""
+
+    value: float
+    reference: AltitudeReference = AltitudeReference.AGL
+    unit: AltitudeUnit = AltitudeUnit.M
+
+    @property
+    def value_m(self) -> float:
+        return self.value * FEET_TO_M if self.unit is AltitudeUnit.FT else self.value
+
+
+class PolygonGeometry(WireModel):
+    """A GeoJSON Polygon: an exterior ring then optional holes, each ring of (lon, lat)."""
+
+    type: Literal["Polygon"] = "Polygon"
+    coordinates: list[list[LonLat]] = Field(min_length=1)
+
+
+class CircleGeometry(WireModel):
+    """A circle (ED-269 style): a centre (lon, lat) and a radius in metres."""
+
+    type: Literal["Circle"] = "Circle"
+    center: LonLat
+    radius_m: float
+
+
+ZoneGeometry = Annotated[PolygonGeometry | CircleGeometry, Field(discriminator="type")]
+
+
+class ValidityWindow(WireModel):
+    """When a zone applies: from ``start`` (inclusive) to ``end`` (exclusive), either open."""
+
+    start: AwareDatetime | None = None
+    end: AwareDatetime | None = None
+
+    def is_active(self, now: datetime) -> bool:
+        after_start = self.start is None or self.start <= now
+        before_end = self.end is None or now < self.end
+        return after_start and before_end
+
+
+class Zone(WireModel):
+    """A no-fly (or restricted) zone as it travels on the bus.
+
+    ``revision`` is assigned by the map service: the map revision of the last accepted edit of
+    this zone. Whatever value an editor sends is ignored and overwritten.
+    """
+
+    id: ZoneId
+    name: str = Field(default="", max_length=256)
+    restriction: Restriction = Restriction.PROHIBITED
+    geometry: ZoneGeometry
+    lower: AltitudeLimit = AltitudeLimit(value=0.0)
+    upper: AltitudeLimit = AltitudeLimit(value=10_000.0)
+    validity: ValidityWindow | None = None
+    revision: int = Field(default=0, ge=0)
+
+    def is_active(self, now: datetime) -> bool:
+        return self.validity is None or self.validity.is_active(now)
+
+
+# --- edits (request / reply on the map service's edit queryable) ---------------------------
+
+
+class AddOp(WireModel):
+    op: Literal["add"] = "add"
+    zone: Zone
+
+
+class ReplaceOp(WireModel):
+    op: Literal["replace"] = "replace"
+    zone: Zone
+
+
+class RemoveOp(WireModel):
+    op: Literal["remove"] = "remove"
+    zone_id: ZoneId
+
+
+EditOp = Annotated[AddOp | ReplaceOp | RemoveOp, Field(discriminator="op")]
+
+#: Most operations one edit request may carry (a batch is applied atomically, one revision).
+MAX_OPS_PER_REQUEST = 1000
+
+
+class EditRequest(WireModel):
+    """One or more edits applied atomically: all accepted under one new revision, or none."""
+
+    kind: Literal["edit_request"] = "edit_request"
+    schema_version: int = SCHEMA_VERSION
+    request_id: str = Field(default="", max_length=128)
+    ops: list[EditOp] = Field(min_length=1, max_length=MAX_OPS_PER_REQUEST)
+
+
+class RejectionCode(StrEnum):
+    MALFORMED = "malformed"  # not JSON, not a known message, schema violation
+    WRONG_KIND = "wrong_kind"  # a valid message of another kind
+    UNSUPPORTED_SCHEMA = "unsupported_schema"
+    TOO_LARGE = "too_large"  # payload over the documented size limit
+    NON_FINITE = "non_finite"  # NaN or infinite number
+    INVALID_GEOMETRY = "invalid_geometry"  # ring too short, unclosed, out of range lon/lat
+    SELF_INTERSECTING = "self_intersecting"
+    BAD_RADIUS = "bad_radius"  # radius_m <= 0
+    FLOOR_ABOVE_CEILING = "floor_above_ceiling"
+    BAD_VALIDITY = "bad_validity"  # end not after start
+    UNKNOWN_ID = "unknown_id"  # remove/replace of a zone that does not exist
+    DUPLICATE_ID = "duplicate_id"  # add of an existing id, or an id twice in one batch
+    OUTSIDE_AREA = "outside_area"  # does not meet the fleet's operating area
+    INTERNAL = "internal"  # the service failed to commit; nothing changed
+
+
+class Rejection(WireModel):
+    code: RejectionCode
+    message: str
+    op_index: int | None = None
+    zone_id: str | None = None
+
+
+class EditReply(WireModel):
+    """``accepted`` with the new map revision, or a precise rejection (and nothing changed)."""
+
+    kind: Literal["edit_reply"] = "edit_reply"
+    schema_version: int = SCHEMA_VERSION
+    request_id: str = ""
+    accepted: bool
+    revision: int = Field(ge=0, description="new revision if accepted, else the current one")
+    rejection: Rejection | None = None
+
+
+# --- map changes, snapshot, status ------------------------------------------------------
+
+
+class ChangeCause(StrEnum):
+    EDIT = "edit"
+    VALIDITY = "validity"  # a zone's validity window opened or closed
+
+
+class MapChange(WireModel):
+    """One committed change of the zone set, published in revision order.
+
+    Apply in order: ``upserted`` (replace by id), then ``removed``, then ``deactivated`` and
+    ``activated``. ``revision == previous_revision + 1`` always; a subscriber that sees any other
+    ``previous_revision`` than its own revision has missed a change and must re-read the snapshot.
+    """
+
+    kind: Literal["map_change"] = "map_change"
+    schema_version: int = SCHEMA_VERSION
+    fleet: str
+    revision: int = Field(ge=1)
+    previous_revision: int = Field(ge=0)
+    committed_at: AwareDatetime
+    cause: ChangeCause
+    upserted: list[Zone] = Field(default_factory=list)
+    removed: list[ZoneId] = Field(default_factory=list)
+    activated: list[ZoneId] = Field(default_factory=list)
+    deactivated: list[ZoneId] = Field(default_factory=list)
+
+
+class MapSnapshot(WireModel):
+    """The full zone set at one revision, and which zones are active (validity) at it."""
+
+    kind: Literal["map_snapshot"] = "map_snapshot"
+    schema_version: int = SCHEMA_VERSION
+    fleet: str
+    revision: int = Field(ge=0)
+    zones: list[Zone]
+    active_zone_ids: list[ZoneId]
+
+
+class OperatingArea(WireModel):
+    """The fleet's origin (local frame centre) and the disc zones must meet."""
+
+    origin: LonLat
+    radius_m: float = Field(gt=0)
+
+
+class MapStatus(WireModel):
+    kind: Literal["map_status"] = "map_status"
+    schema_version: int = SCHEMA_VERSION
+    fleet: str
+    revision: int = Field(ge=0)
+    zone_count: int = Field(ge=0)
+    active_zone_count: int = Field(ge=0)
+    uptime_s: float = Field(ge=0)
+    started_at: AwareDatetime
+    area: OperatingArea
+    max_request_bytes: int
+
+
+Message = Annotated[
+    EditRequest | EditReply | MapChange | MapSnapshot | MapStatus,
+    Field(discriminator="kind"),
+]
+MESSAGE_TYPES: tuple[type[WireModel], ...] = (
+    EditRequest,
+    EditReply,
+    MapChange,
+    MapSnapshot,
+    MapStatus,
+)
+_MESSAGE_ADAPTER: TypeAdapter[Message] = TypeAdapter(Message)
+
+
+def parse_message(payload: bytes | str) -> Message:
+    """Parse and validate any bus message; raises ``pydantic.ValidationError`` on bad input."""
+    return _MESSAGE_ADAPTER.validate_json(payload)
+
+
+def to_json_bytes(message: BaseModel) -> bytes:
+    return message.model_dump_json().encode()
+
+
+def utc_now() -> datetime:
+    return datetime.now(UTC)
+

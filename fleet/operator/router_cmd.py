@@ -1,0 +1,65 @@
+"""``fleet router``: an embedded Zenoh router, so a fresh machine needs no other binary.
+
+It is zenoh-python's session in ``router`` mode: it routes, answers nothing itself, and runs
+until SIGINT/SIGTERM. ``zenohd`` with ``deploy/router.json5`` is the drop-in for production.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from fleet.cli.main import EXIT_OK, EXIT_UNREACHABLE_SERVICE
+from fleet.contract.bus import BusError, BusSettings, open_session, stop_on_signals
+
+DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = subparsers.add_parser(
+        "router",
+        help="run an embedded Zenoh router (the hub every fleet process connects to)",
+        description="Run a Zenoh router in this process until interrupted. Prints one JSON "
+        "line {\"event\": \"ready\", ...} on stdout once listening.",
+    )
+    parser.add_argument(
+        "--listen", action="append", default=[], metavar="ENDPOINT",
+        help=f"endpoint to listen on (repeatable; default {DEFAULT_LISTEN} unless the config "
+        "file sets one)",
+    )
+    parser.add_argument(
+        "--connect", action="append", default=[], metavar="ENDPOINT",
+        help="another router to mesh with (repeatable)",
+    )
+    parser.add_argument("--zenoh-config", default=None, metavar="FILE",
+                        help="Zenoh JSON5 config, e.g. deploy/router.json5")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    listen = tuple(args.listen) or (() if args.zenoh_config else (DEFAULT_LISTEN,))
+    settings = BusSettings(
+        mode="router", connect=tuple(args.connect), listen=listen,
+        config_path=Path(args.zenoh_config) if args.zenoh_config else None,
+    )
+    stop = stop_on_signals()
+    try:
+        session = open_session(settings)
+    except BusError as error:
+        print(f"fleet router: {error}", file=sys.stderr)
+        return EXIT_UNREACHABLE_SERVICE
+    with session:
+        ready = {"event": "ready", "zid": str(session.zid()), "listen": list(listen)}
+        print(json.dumps(ready), flush=True)
+        while not stop.wait(0.5):
+            pass
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    from fleet.operator.command import run_single
+
+    sys.exit(run_single(register))

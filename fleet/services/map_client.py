@@ -1,0 +1,306 @@
+"""Talking to the map service: :class:`MapClient` (requests) and :class:`MapSubscriber` (changes).
+
+Both take an open Zenoh session and a fleet name; neither owns the session.
+
+:class:`MapSubscriber` guarantees, for any number of lost, late or duplicated samples:
+
+1. its :attr:`~MapSubscriber.state` is always the service's zone set at *some* committed
+   revision, never a mix of two revisions;
+2. the revision never goes backwards (unless the service itself was reset, see below);
+3. changes are applied strictly in order (``previous_revision == state.revision``); on a gap,
+   a Zenoh sample-miss notice, or a (re)appearing map service, it re-reads the snapshot and
+   then applies the buffered changes that follow it;
+4. ``on_update(state, change)`` is called from one thread, once per applied change
+   (``change`` set) or per snapshot re-read (``change is None``), in revision order.
+
+If the service answers a snapshot with a *lower* revision than the subscriber holds (its
+database was replaced), the subscriber adopts it: the service is the only source of truth.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from types import TracebackType
+
+import zenoh
+from pydantic import ValidationError
+from zenoh import ext
+
+from fleet.contract import keys
+from fleet.contract.messages import (
+    AddOp,
+    EditOp,
+    EditReply,
+    EditRequest,
+    MapChange,
+    MapSnapshot,
+    MapStatus,
+    RemoveOp,
+    ReplaceOp,
+    Zone,
+    to_json_bytes,
+)
+from fleet.services.zone_store import apply_change
+
+log = logging.getLogger("fleet.map_client")
+DEFAULT_TIMEOUT_S = 5.0
+
+
+class MapServiceUnreachable(RuntimeError):
+    """No map service answered in time (is it running, on this fleet and router?)."""
+
+
+class MapServiceError(RuntimeError):
+    """The map service answered with an error instead of a reply message."""
+
+
+class MapClient:
+    """Requests to a fleet's map service. Edits are not retried: on
+    :class:`MapServiceUnreachable` the outcome of an edit is unknown (check the snapshot)."""
+
+    def __init__(self, session: zenoh.Session, fleet: str,
+                 timeout_s: float = DEFAULT_TIMEOUT_S) -> None:
+        self._session = session
+        self.fleet = keys.check_chunk(fleet)
+        self.timeout_s = timeout_s
+
+    def _query(self, key: str, payload: bytes | None = None) -> bytes:
+        replies = self._session.get(key, payload=payload, timeout=self.timeout_s)
+        for reply in replies:
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+            if reply.err is not None:
+                raise MapServiceError(reply.err.payload.to_string())
+        raise MapServiceUnreachable(
+            f"no map service answered on {key} within {self.timeout_s:g} s"
+        )
+
+    def send_raw(self, payload: bytes) -> EditReply:
+        """Send raw bytes as an edit request (tools and tests of bad input)."""
+        return EditReply.model_validate_json(self._query(keys.map_edit(self.fleet), payload))
+
+    def edit(self, ops: Sequence[EditOp], request_id: str = "") -> EditReply:
+        request = EditRequest(request_id=request_id, ops=list(ops))
+        return self.send_raw(to_json_bytes(request))
+
+    def add(self, zone: Zone) -> EditReply:
+        return self.edit([AddOp(zone=zone)])
+
+    def replace(self, zone: Zone) -> EditReply:
+        return self.edit([ReplaceOp(zone=zone)])
+
+    def remove(self, zone_id: str) -> EditReply:
+        return self.edit([RemoveOp(zone_id=zone_id)])
+
+    def batch(self, ops: Sequence[EditOp]) -> EditReply:
+        """All ``ops`` atomically under one new revision, or none of them."""
+        return self.edit(ops)
+
+    def snapshot(self) -> MapSnapshot:
+        return MapSnapshot.model_validate_json(self._query(keys.map_snapshot(self.fleet)))
+
+    def status(self) -> MapStatus:
+        return MapStatus.model_validate_json(self._query(keys.map_status(self.fleet)))
+
+    def is_alive(self) -> bool:
+        """Whether the map service's liveliness token is on the bus."""
+        replies = self._session.liveliness().get(
+            keys.map_service_alive(self.fleet), timeout=self.timeout_s
+        )
+        return any(reply.ok is not None for reply in replies)
+
+
+@dataclass(frozen=True)
+class MapState:
+    """The zone set at one map revision. ``revision == -1``: not yet known."""
+
+    revision: int = -1
+    zones: Mapping[str, Zone] = field(default_factory=dict)
+    active_zone_ids: frozenset[str] = frozenset()
+
+    def active_zones(self) -> list[Zone]:
+        return [self.zones[zone_id] for zone_id in sorted(self.active_zone_ids)]
+
+    @classmethod
+    def from_snapshot(cls, snapshot: MapSnapshot) -> MapState:
+        return cls(snapshot.revision, {z.id: z for z in snapshot.zones},
+                   frozenset(snapshot.active_zone_ids))
+
+
+UpdateCallback = Callable[[MapState, MapChange | None], None]
+_RESYNC_RETRY_S = 0.5
+
+
+class MapSubscriber:
+    """Follows a fleet's zone set, in revision order, from any moment (see module docstring).
+
+    Use as a context manager. ``fault_drop`` is a test switch: changes for which it returns
+    True are discarded on arrival, as if the network had lost them.
+    """
+
+    def __init__(self, session: zenoh.Session, fleet: str, *,
+                 on_update: UpdateCallback | None = None,
+                 timeout_s: float = DEFAULT_TIMEOUT_S,
+                 fault_drop: Callable[[MapChange], bool] | None = None) -> None:
+        self._session = session
+        self.fleet = keys.check_chunk(fleet)
+        self._client = MapClient(session, fleet, timeout_s)
+        self._on_update = on_update
+        self._fault_drop = fault_drop
+        self._events: queue.Queue[tuple[str, bytes]] = queue.Queue()
+        self._state = MapState()
+        self._cond = threading.Condition()
+        self._buffer: dict[int, MapChange] = {}
+        self._needs_resync = True
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="map-subscriber", daemon=True)
+        self._declared: list[object] = []
+        self.resync_count = 0
+        self.applied_count = 0
+        self.miss_count = 0
+
+    # --- lifecycle ----------------------------------------------------------------------
+
+    def start(self) -> MapSubscriber:
+        session = self._session
+        subscriber = ext.declare_advanced_subscriber(
+            session, keys.map_changes(self.fleet),
+            lambda sample: self._events.put(("change", sample.payload.to_bytes())),
+            history=ext.HistoryConfig(detect_late_publishers=True),
+            recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None),
+            subscriber_detection=True,
+        )
+        miss_listener = subscriber.sample_miss_listener(
+            lambda miss: self._events.put(("miss", str(miss.nb).encode()))
+        )
+        alive = session.liveliness().declare_subscriber(
+            keys.map_service_alive(self.fleet),
+            self._on_alive,
+        )
+        self._declared = [miss_listener, alive, subscriber]
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        self._events.put(("stop", b""))
+        if self._thread.is_alive():
+            self._thread.join(timeout=5.0)
+        for declared in self._declared:
+            undeclare = getattr(declared, "undeclare", None)
+            if undeclare is not None:
+                undeclare()
+        self._declared = []
+
+    def __enter__(self) -> MapSubscriber:
+        return self.start()
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:  # a map service (re)appeared
+            self._events.put(("alive", b""))
+
+    # --- reading ------------------------------------------------------------------------
+
+    @property
+    def state(self) -> MapState:
+        with self._cond:
+            return self._state
+
+    def wait_for_revision(self, revision: int, timeout_s: float) -> bool:
+        """Block until the state reaches ``revision`` (or later); False on timeout."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while self._state.revision < revision:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return False
+                self._cond.wait(remaining)
+            return True
+
+    # --- the worker ---------------------------------------------------------------------
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            if self._needs_resync:
+                self._resync()
+            try:
+                what, payload = self._events.get(
+                    timeout=_RESYNC_RETRY_S if self._needs_resync else None
+                )
+            except queue.Empty:
+                continue
+            if what == "change":
+                self._on_change_bytes(payload)
+            elif what == "miss":
+                self.miss_count += 1
+                self._needs_resync = True
+            elif what == "alive":
+                self._needs_resync = True
+
+    def _on_change_bytes(self, payload: bytes) -> None:
+        try:
+            change = MapChange.model_validate_json(payload)
+        except ValidationError:
+            log.warning("ignoring a malformed map change (%d bytes)", len(payload))
+            return
+        if change.fleet != self.fleet or (self._fault_drop and self._fault_drop(change)):
+            return
+        if change.revision <= self._state.revision:
+            return  # already applied (history replay or duplicate)
+        self._buffer[change.revision] = change
+        if not self._needs_resync:
+            self._drain_buffer()
+            if self._buffer:  # what remains does not follow our revision: a gap
+                self._needs_resync = True
+
+    def _drain_buffer(self) -> None:
+        while self._buffer:
+            revision = min(self._buffer)
+            change = self._buffer[revision]
+            if revision <= self._state.revision:
+                del self._buffer[revision]
+            elif change.previous_revision == self._state.revision:
+                del self._buffer[revision]
+                self._apply(change)
+            else:
+                return
+
+    def _apply(self, change: MapChange) -> None:
+        zones = dict(self._state.zones)
+        active = set(self._state.active_zone_ids)
+        apply_change(zones, active, change)
+        self._publish_state(MapState(change.revision, zones, frozenset(active)), change)
+        self.applied_count += 1
+
+    def _publish_state(self, state: MapState, change: MapChange | None) -> None:
+        with self._cond:
+            self._state = state
+            self._cond.notify_all()
+        if self._on_update is not None:
+            try:
+                self._on_update(state, change)
+            except Exception:
+                log.exception("on_update callback failed")
+
+    def _resync(self) -> None:
+        try:
+            snapshot = self._client.snapshot()
+        except (MapServiceUnreachable, MapServiceError, ValidationError) as error:
+            log.info("snapshot not available yet: %s", error)
+            return
+        self._needs_resync = False
+        self.resync_count += 1
+        self._publish_state(MapState.from_snapshot(snapshot), None)
+        self._drain_buffer()
+        # Whatever is left arrived before the snapshot was taken yet does not follow it: only
+        # possible if the service's database was replaced. The snapshot wins.
+        self._buffer.clear()

@@ -1,0 +1,253 @@
+"""The map service: sole owner of a fleet's zone set.
+
+One worker thread does everything that reads or changes the zone set, in arrival order:
+Zenoh callbacks only enqueue queries. For an edit it decodes, validates, commits to SQLite
+(fsynced), publishes the :class:`MapChange` on the advanced publisher, then replies. Between
+requests it opens and closes validity windows at their times, each as a change of its own.
+
+Bus surface (keys in :mod:`fleet.contract.keys`): edit, snapshot and status queryables, the
+``map/changes`` advanced publisher (cache of the last ``cache_max_samples`` changes, sample-miss
+detection with heartbeats, publisher detection for late joiners), a liveliness token.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+
+import zenoh
+from zenoh import ext
+
+from fleet.contract import keys
+from fleet.contract.messages import (
+    ChangeCause,
+    EditReply,
+    EditRequest,
+    MapChange,
+    MapSnapshot,
+    MapStatus,
+    OperatingArea,
+    Rejection,
+    RejectionCode,
+    Zone,
+    to_json_bytes,
+    utc_now,
+)
+from fleet.services.zone_store import ZoneStore, apply_change
+from fleet.services.zone_validation import (
+    DEFAULT_MAX_REQUEST_BYTES,
+    apply_request,
+    decode_edit_request,
+)
+
+log = logging.getLogger("fleet.map_service")
+Clock = Callable[[], datetime]
+_MAX_IDLE_WAIT_S = 0.25
+
+
+@dataclass(frozen=True)
+class MapServiceConfig:
+    fleet: str
+    area: OperatingArea
+    db_path: Path
+    max_request_bytes: int = DEFAULT_MAX_REQUEST_BYTES
+    cache_max_samples: int = 1000
+    heartbeat_s: float = 0.5
+
+
+class MapService:
+    """The zone set in memory, mirrored by the store; mutated only by :meth:`_handle_edit`."""
+
+    def __init__(self, config: MapServiceConfig, clock: Clock = utc_now) -> None:
+        self.config = config
+        self._clock = clock
+        self._store = ZoneStore(config.db_path, config.fleet)
+        state = self._store.load()
+        self._zones: dict[str, Zone] = state.zones
+        self._active: set[str] = set(state.active_ids)
+        self._started_at = clock()
+        self._started_monotonic = time.monotonic()
+        self._queries: queue.Queue[tuple[str, zenoh.Query]] = queue.Queue()
+        self._publisher: ext.AdvancedPublisher | None = None
+        self._snapshot_cache: tuple[int, bytes] | None = None
+        self._next_transition_at = self._next_transition()
+
+    @property
+    def revision(self) -> int:
+        return self._store.revision
+
+    # --- the loop ---------------------------------------------------------------------
+
+    def serve(self, session: zenoh.Session, stop: threading.Event,
+              ready: Callable[[], None] | None = None) -> None:
+        """Declare the bus surface and serve until ``stop`` is set."""
+        fleet = self.config.fleet
+        publisher = ext.declare_advanced_publisher(
+            session,
+            keys.map_changes(fleet),
+            cache=ext.CacheConfig(max_samples=self.config.cache_max_samples),
+            sample_miss_detection=ext.MissDetectionConfig(
+                heartbeat=self.config.heartbeat_s, sporadic_heartbeat=None
+            ),
+            publisher_detection=True,
+        )
+        with (
+            publisher,
+            session.declare_queryable(keys.map_edit(fleet), self._enqueue("edit")),
+            session.declare_queryable(keys.map_snapshot(fleet), self._enqueue("snapshot")),
+            session.declare_queryable(keys.map_status(fleet), self._enqueue("status")),
+            session.liveliness().declare_token(keys.map_service_alive(fleet)),
+        ):
+            self._publisher = publisher
+            self._apply_validity()  # windows that opened or closed while we were down
+            if ready is not None:
+                ready()
+            while not stop.is_set():
+                self._serve_one(self._wait_s())
+            self._publisher = None
+        self._store.close()
+
+    def _enqueue(self, what: str) -> Callable[[zenoh.Query], None]:
+        def callback(query: zenoh.Query) -> None:
+            self._queries.put((what, query))
+
+        return callback
+
+    def _wait_s(self) -> float:
+        if self._next_transition_at is None:
+            return _MAX_IDLE_WAIT_S
+        wait_s = (self._next_transition_at - self._clock()).total_seconds()
+        return min(max(wait_s, 0.0), _MAX_IDLE_WAIT_S)
+
+    def _serve_one(self, wait_s: float) -> None:
+        try:
+            what, query = self._queries.get(timeout=wait_s) if wait_s > 0 else (
+                self._queries.get_nowait()
+            )
+        except queue.Empty:
+            self._apply_due_validity()
+            return
+        self._apply_due_validity()
+        with query:
+            try:
+                self._answer(what, query)
+            except Exception as error:  # a bug: report it, keep serving
+                log.exception("failed to answer a %s query", what)
+                query.reply_err(f"internal error: {error}")
+
+    def _answer(self, what: str, query: zenoh.Query) -> None:
+        key = str(query.key_expr)
+        if what == "edit":
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            query.reply(key, to_json_bytes(self.handle_edit_bytes(payload)))
+        elif what == "snapshot":
+            query.reply(key, self.snapshot_bytes())
+        else:
+            query.reply(key, to_json_bytes(self.status()))
+
+    # --- edits ------------------------------------------------------------------------
+
+    def handle_edit_bytes(self, payload: bytes) -> EditReply:
+        decoded = decode_edit_request(payload, self.config.max_request_bytes)
+        if isinstance(decoded, Rejection):
+            return EditReply(accepted=False, revision=self.revision, rejection=decoded)
+        return self.handle_edit(decoded)
+
+    def handle_edit(self, request: EditRequest) -> EditReply:
+        outcome = apply_request(self._zones, request, self.config.area)
+        if isinstance(outcome, Rejection):
+            return EditReply(request_id=request.request_id, accepted=False,
+                             revision=self.revision, rejection=outcome)
+        change = self._edit_change(outcome)
+        try:
+            self._commit_and_publish(change)
+        except Exception as error:
+            log.exception("commit failed")
+            rejection = Rejection(code=RejectionCode.INTERNAL, message=f"commit failed: {error}")
+            return EditReply(request_id=request.request_id, accepted=False,
+                             revision=self.revision, rejection=rejection)
+        return EditReply(request_id=request.request_id, accepted=True, revision=change.revision)
+
+    def _edit_change(self, after: dict[str, Zone]) -> MapChange:
+        revision = self.revision + 1
+        now = self._clock()
+        upserted = [
+            zone.model_copy(update={"revision": revision})
+            for zone_id, zone in after.items()
+            if self._zones.get(zone_id) is not zone
+        ]
+        removed = sorted(set(self._zones) - set(after))
+        active_after = {zone_id for zone_id, zone in after.items() if zone.is_active(now)}
+        return MapChange(
+            fleet=self.config.fleet, revision=revision, previous_revision=self.revision,
+            committed_at=now, cause=ChangeCause.EDIT, upserted=upserted, removed=removed,
+            activated=sorted(active_after - self._active),
+            deactivated=sorted((self._active - active_after) & set(after)),
+        )
+
+    def _commit_and_publish(self, change: MapChange) -> None:
+        self._store.commit(change)  # durable (fsynced) before anyone hears of it
+        apply_change(self._zones, self._active, change)
+        self._snapshot_cache = None
+        self._next_transition_at = self._next_transition()
+        if self._publisher is not None:
+            self._publisher.put(to_json_bytes(change))
+
+    # --- validity windows ---------------------------------------------------------------
+
+    def _next_transition(self) -> datetime | None:
+        now = self._clock()
+        times = [
+            moment
+            for zone in self._zones.values()
+            if zone.validity is not None
+            for moment in (zone.validity.start, zone.validity.end)
+            if moment is not None and moment > now
+        ]
+        return min(times, default=None)
+
+    def _apply_due_validity(self) -> None:
+        due = self._next_transition_at
+        if due is not None and due <= self._clock():
+            self._apply_validity()
+
+    def _apply_validity(self) -> None:
+        now = self._clock()
+        should = {zone_id for zone_id, zone in self._zones.items() if zone.is_active(now)}
+        if should == self._active:
+            self._next_transition_at = self._next_transition()
+            return
+        change = MapChange(
+            fleet=self.config.fleet, revision=self.revision + 1,
+            previous_revision=self.revision, committed_at=now, cause=ChangeCause.VALIDITY,
+            activated=sorted(should - self._active), deactivated=sorted(self._active - should),
+        )
+        self._commit_and_publish(change)
+
+    # --- reads --------------------------------------------------------------------------
+
+    def snapshot(self) -> MapSnapshot:
+        return MapSnapshot(
+            fleet=self.config.fleet, revision=self.revision,
+            zones=sorted(self._zones.values(), key=lambda zone: zone.id),
+            active_zone_ids=sorted(self._active),
+        )
+
+    def snapshot_bytes(self) -> bytes:
+        if self._snapshot_cache is None or self._snapshot_cache[0] != self.revision:
+            self._snapshot_cache = (self.revision, to_json_bytes(self.snapshot()))
+        return self._snapshot_cache[1]
+
+    def status(self) -> MapStatus:
+        return MapStatus(
+            fleet=self.config.fleet, revision=self.revision, zone_count=len(self._zones),
+            active_zone_count=len(self._active),
+            uptime_s=time.monotonic() - self._started_monotonic, started_at=self._started_at,
+            area=self.config.area, max_request_bytes=self.config.max_request_bytes,
+        )

@@ -1,0 +1,170 @@
+"""The map service's durable state: one SQLite file (stdlib ``sqlite3``, WAL, ``synchronous=FULL``).
+
+Tables:
+
+- ``meta``: the fleet name the file belongs to (a file is never reused for another fleet);
+- ``journal``: one row per revision, the :class:`MapChange` exactly as published;
+- ``zones``: the current zone set (JSON of each :class:`Zone`) and whether each is active.
+
+Invariants:
+
+- :meth:`ZoneStore.commit` writes the journal row and the zone rows in one transaction and
+  returns only once SQLite has fsynced it (WAL + ``synchronous=FULL``): after it returns, a
+  ``kill -9`` or a power cut loses nothing;
+- journal revisions are exactly ``1..revision`` (primary key, checked on every commit);
+- the ``zones`` table equals the journal replayed from revision 1 (:func:`replay` checks it).
+"""
+
+from __future__ import annotations
+
+import sqlite3
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from fleet.contract.messages import MapChange, Zone
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS journal (
+    revision INTEGER PRIMARY KEY,
+    previous_revision INTEGER NOT NULL,
+    change_json TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS zones (
+    id TEXT PRIMARY KEY,
+    revision INTEGER NOT NULL,
+    active INTEGER NOT NULL,
+    zone_json TEXT NOT NULL
+);
+"""
+
+
+class StoreError(RuntimeError):
+    """The database belongs to another fleet, or its journal is inconsistent."""
+
+
+@dataclass(frozen=True)
+class StoredState:
+    revision: int
+    zones: dict[str, Zone]
+    active_ids: frozenset[str]
+
+
+class ZoneStore:
+    """Open (or create) the store at ``path`` for ``fleet``. Use from one thread at a time."""
+
+    def __init__(self, path: Path, fleet: str) -> None:
+        self.path = path
+        self._conn = sqlite3.connect(str(path), isolation_level=None, check_same_thread=False)
+        self._conn.execute("PRAGMA journal_mode=WAL")
+        self._conn.execute("PRAGMA synchronous=FULL")
+        self._conn.executescript(_SCHEMA)
+        self._claim(fleet)
+        self._revision = self._max_revision()
+
+    def _claim(self, fleet: str) -> None:
+        row = self._conn.execute("SELECT value FROM meta WHERE key='fleet'").fetchone()
+        if row is None:
+            self._conn.execute("INSERT INTO meta VALUES ('fleet', ?)", (fleet,))
+        elif row[0] != fleet:
+            raise StoreError(f"{self.path} holds the zones of fleet {row[0]!r}, not {fleet!r}")
+
+    def _max_revision(self) -> int:
+        row = self._conn.execute("SELECT MAX(revision), COUNT(*) FROM journal").fetchone()
+        revision = int(row[0] or 0)
+        if revision != int(row[1]):
+            raise StoreError(f"{self.path}: journal has holes ({row[1]} rows, max {revision})")
+        return revision
+
+    @property
+    def revision(self) -> int:
+        return self._revision
+
+    def load(self) -> StoredState:
+        zones: dict[str, Zone] = {}
+        active: set[str] = set()
+        for zone_id, is_active, zone_json in self._conn.execute(
+            "SELECT id, active, zone_json FROM zones"
+        ):
+            zones[zone_id] = Zone.model_validate_json(zone_json)
+            if is_active:
+                active.add(zone_id)
+        return StoredState(self._revision, zones, frozenset(active))
+
+    def commit(self, change: MapChange) -> None:
+        """Durably apply ``change`` (whose revision must be the next one) in one transaction."""
+        if change.previous_revision != self._revision or change.revision != self._revision + 1:
+            raise StoreError(
+                f"change {change.previous_revision}->{change.revision} does not follow "
+                f"revision {self._revision}"
+            )
+        conn = self._conn
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            conn.execute(
+                "INSERT INTO journal VALUES (?, ?, ?)",
+                (change.revision, change.previous_revision, change.model_dump_json()),
+            )
+            for zone in change.upserted:
+                conn.execute(
+                    "INSERT INTO zones VALUES (?, ?, 0, ?) ON CONFLICT(id) DO UPDATE SET "
+                    "revision=excluded.revision, zone_json=excluded.zone_json",
+                    (zone.id, zone.revision, zone.model_dump_json()),
+                )
+            conn.executemany("DELETE FROM zones WHERE id=?", [(i,) for i in change.removed])
+            self._set_active(change.deactivated, False)
+            self._set_active(change.activated, True)
+            conn.execute("COMMIT")
+        except BaseException:
+            conn.execute("ROLLBACK")
+            raise
+        self._revision = change.revision
+
+    def _set_active(self, zone_ids: Iterable[str], active: bool) -> None:
+        self._conn.executemany(
+            "UPDATE zones SET active=? WHERE id=?", [(int(active), i) for i in zone_ids]
+        )
+
+    def journal(self, from_revision: int = 1) -> Iterator[MapChange]:
+        rows = self._conn.execute(
+            "SELECT change_json FROM journal WHERE revision >= ? ORDER BY revision",
+            (from_revision,),
+        )
+        for (change_json,) in rows:
+            yield MapChange.model_validate_json(change_json)
+
+    def close(self) -> None:
+        self._conn.close()
+
+    def __enter__(self) -> ZoneStore:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+
+def apply_change(
+    zones: dict[str, Zone], active_ids: set[str], change: MapChange
+) -> None:
+    """Apply one change in place, in the documented order (upserts, removals, activity)."""
+    for zone in change.upserted:
+        zones[zone.id] = zone
+    for zone_id in change.removed:
+        zones.pop(zone_id, None)
+        active_ids.discard(zone_id)
+    active_ids.difference_update(change.deactivated)
+    active_ids.update(change.activated)
+
+
+def replay(changes: Iterable[MapChange]) -> StoredState:
+    """The state obtained by applying ``changes`` from an empty map; checks their sequence."""
+    zones: dict[str, Zone] = {}
+    active: set[str] = set()
+    revision = 0
+    for change in changes:
+        if change.previous_revision != revision:
+            raise StoreError(f"journal jumps from {revision} to {change.previous_revision}")
+        apply_change(zones, active, change)
+        revision = change.revision
+    return StoredState(revision, zones, frozenset(active))

@@ -1,0 +1,196 @@
+"""Is this edit request acceptable? Decoding and checking, with a precise reason when not.
+
+Pure functions: bytes or models in, a model or a :class:`Rejection` out. Nothing here touches
+the store or the bus, so every rejection reason is a unit test.
+
+Limits (documented in docs/mapservice.md):
+
+- a request payload is at most ``max_request_bytes`` (default 256 KiB);
+- a batch holds at most ``MAX_OPS_PER_REQUEST`` (1000) operations;
+- a polygon has at most ``MAX_VERTICES`` (10,000) positions over all its rings;
+- a circle's radius is in ``(0, MAX_RADIUS_M]``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import shapely
+from pydantic import ValidationError
+from shapely.geometry import Point, Polygon
+
+from fleet.contract.geodesy import GeodesyError, LocalFrame
+from fleet.contract.messages import (
+    SCHEMA_VERSION,
+    CircleGeometry,
+    EditRequest,
+    OperatingArea,
+    PolygonGeometry,
+    Rejection,
+    RejectionCode,
+    Zone,
+    parse_message,
+)
+
+DEFAULT_MAX_REQUEST_BYTES = 256 * 1024
+MAX_VERTICES = 10_000
+MAX_RADIUS_M = 500_000.0
+_KNOWN_KINDS = ("edit_reply", "map_change", "map_snapshot", "map_status")
+
+
+def _reject(
+    code: RejectionCode, message: str, op_index: int | None = None, zone_id: str | None = None
+) -> Rejection:
+    return Rejection(code=code, message=message, op_index=op_index, zone_id=zone_id)
+
+
+def _from_validation_error(error: ValidationError) -> Rejection:
+    details = error.errors(include_url=False)
+    first = details[0]
+    where = ".".join(str(part) for part in first["loc"]) or "message"
+    if any(item["type"] == "finite_number" for item in details):
+        bad = next(item for item in details if item["type"] == "finite_number")
+        path = ".".join(str(part) for part in bad["loc"])
+        return _reject(RejectionCode.NON_FINITE, f"NaN or infinite number at {path}")
+    if first["type"] == "json_invalid":
+        return _reject(RejectionCode.MALFORMED, f"not valid JSON: {first['msg']}")
+    if first["type"] == "union_tag_invalid" and not first["loc"]:
+        tag = first.get("ctx", {}).get("tag")
+        return _reject(RejectionCode.WRONG_KIND, f"kind {tag!r} is not 'edit_request'")
+    summary = "; ".join(
+        f"{'.'.join(str(p) for p in item['loc']) or 'message'}: {item['msg']}"
+        for item in details[:3]
+    )
+    more = f" (+{len(details) - 3} more)" if len(details) > 3 else ""
+    return _reject(RejectionCode.MALFORMED, f"invalid edit request at {where}: {summary}{more}")
+
+
+def decode_edit_request(
+    payload: bytes, max_request_bytes: int = DEFAULT_MAX_REQUEST_BYTES
+) -> EditRequest | Rejection:
+    """Bytes from the wire → an :class:`EditRequest`, or why not."""
+    if len(payload) > max_request_bytes:
+        return _reject(
+            RejectionCode.TOO_LARGE,
+            f"request is {len(payload)} bytes, over the limit of {max_request_bytes} bytes",
+        )
+    try:
+        message = parse_message(payload)
+    except ValidationError as error:
+        return _from_validation_error(error)
+    if not isinstance(message, EditRequest):
+        return _reject(RejectionCode.WRONG_KIND, f"kind {message.kind!r} is not 'edit_request'")
+    if message.schema_version != SCHEMA_VERSION:
+        return _reject(
+            RejectionCode.UNSUPPORTED_SCHEMA,
+            f"schema_version {message.schema_version} is not supported (expected "
+            f"{SCHEMA_VERSION})",
+        )
+    return message
+
+
+def _check_polygon(geometry: PolygonGeometry, frame: LocalFrame) -> tuple[str, str] | Polygon:
+    rings = geometry.coordinates
+    if sum(len(ring) for ring in rings) > MAX_VERTICES:
+        return RejectionCode.TOO_LARGE, f"polygon has more than {MAX_VERTICES} positions"
+    for index, ring in enumerate(rings):
+        name = "exterior ring" if index == 0 else f"hole {index}"
+        if len(ring) < 4:
+            return RejectionCode.INVALID_GEOMETRY, f"{name} has {len(ring)} positions, needs 4+"
+        if ring[0] != ring[-1]:
+            return RejectionCode.INVALID_GEOMETRY, f"{name} is not closed (first != last)"
+        for lon, lat in ring:
+            if not (-180.0 <= lon <= 180.0 and -90.0 <= lat <= 90.0):
+                return (
+                    RejectionCode.INVALID_GEOMETRY,
+                    f"({lon}, {lat}) in {name} is not a (lon, lat) in degrees",
+                )
+    try:
+        local = [frame.ring_to_local(list(ring)) for ring in rings]
+    except GeodesyError as error:
+        return RejectionCode.OUTSIDE_AREA, str(error)
+    polygon = Polygon(local[0], local[1:])
+    if not polygon.is_valid:
+        reason = shapely.is_valid_reason(polygon)
+        if "Self-intersection" in reason or "Ring Self-intersection" in reason:
+            return RejectionCode.SELF_INTERSECTING, f"polygon is self-intersecting: {reason}"
+        return RejectionCode.INVALID_GEOMETRY, f"invalid polygon: {reason}"
+    if polygon.area <= 0.0:
+        return RejectionCode.INVALID_GEOMETRY, "polygon has zero area"
+    return polygon
+
+
+def _check_circle(geometry: CircleGeometry, frame: LocalFrame) -> tuple[str, str] | Polygon:
+    lon, lat = geometry.center
+    if not (-180.0 <= lon <= 180.0 and -90.0 <= lat <= 90.0):
+        return RejectionCode.INVALID_GEOMETRY, f"centre ({lon}, {lat}) is not a (lon, lat)"
+    if not 0.0 < geometry.radius_m <= MAX_RADIUS_M:
+        return (
+            RejectionCode.BAD_RADIUS,
+            f"radius_m {geometry.radius_m} must be > 0 and <= {MAX_RADIUS_M:.0f}",
+        )
+    try:
+        east_m, north_m = frame.to_local(lon, lat)
+    except GeodesyError as error:
+        return RejectionCode.OUTSIDE_AREA, str(error)
+    disc: Polygon = Point(east_m, north_m).buffer(geometry.radius_m, 32)
+    return disc
+
+
+def check_zone(zone: Zone, area: OperatingArea) -> Rejection | None:
+    """Why ``zone`` cannot enter the zone set of a fleet operating in ``area``, or ``None``."""
+    frame = LocalFrame.at(area.origin)
+    if isinstance(zone.geometry, PolygonGeometry):
+        checked = _check_polygon(zone.geometry, frame)
+    else:
+        checked = _check_circle(zone.geometry, frame)
+    if isinstance(checked, tuple):
+        return _reject(RejectionCode(checked[0]), checked[1], zone_id=zone.id)
+    if zone.lower.reference == zone.upper.reference and zone.lower.value_m >= zone.upper.value_m:
+        return _reject(
+            RejectionCode.FLOOR_ABOVE_CEILING,
+            f"floor {zone.lower.value} {zone.lower.unit} is not below ceiling "
+            f"{zone.upper.value} {zone.upper.unit} ({zone.lower.reference})",
+            zone_id=zone.id,
+        )
+    window = zone.validity
+    if window and window.start and window.end and window.end <= window.start:
+        return _reject(RejectionCode.BAD_VALIDITY, "validity end is not after its start",
+                       zone_id=zone.id)
+    if checked.distance(Point(0.0, 0.0)) > area.radius_m:
+        return _reject(
+            RejectionCode.OUTSIDE_AREA,
+            f"zone does not meet the fleet's operating area ({area.radius_m:.0f} m around "
+            f"{area.origin[0]}, {area.origin[1]})",
+            zone_id=zone.id,
+        )
+    return None
+
+
+def apply_request(
+    zones: Mapping[str, Zone], request: EditRequest, area: OperatingArea
+) -> dict[str, Zone] | Rejection:
+    """The zone set after ``request``'s operations in order, or the first op's rejection.
+
+    The input mapping is never modified; a rejection means the request changes nothing.
+    """
+    result = dict(zones)
+    for index, op in enumerate(request.ops):
+        if op.op == "remove":
+            if op.zone_id not in result:
+                return _reject(RejectionCode.UNKNOWN_ID, f"no zone {op.zone_id!r} to remove",
+                               index, op.zone_id)
+            del result[op.zone_id]
+            continue
+        zone = op.zone
+        if op.op == "add" and zone.id in result:
+            return _reject(RejectionCode.DUPLICATE_ID, f"zone {zone.id!r} already exists",
+                           index, zone.id)
+        if op.op == "replace" and zone.id not in result:
+            return _reject(RejectionCode.UNKNOWN_ID, f"no zone {zone.id!r} to replace",
+                           index, zone.id)
+        rejection = check_zone(zone, area)
+        if rejection is not None:
+            return rejection.model_copy(update={"op_index": index})
+        result[zone.id] = zone
+    return result
