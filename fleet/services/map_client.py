@@ -65,12 +65,12 @@ class MapClient:
 
     def __init__(self, session: zenoh.Session, fleet: str,
                  timeout_s: float = DEFAULT_TIMEOUT_S) -> None:
-        self._session = session
+        self.session = session
         self.fleet = keys.check_chunk(fleet)
         self.timeout_s = timeout_s
 
     def _query(self, key: str, payload: bytes | None = None) -> bytes:
-        replies = self._session.get(key, payload=payload, timeout=self.timeout_s)
+        replies = self.session.get(key, payload=payload, timeout=self.timeout_s)
         for reply in replies:
             if reply.ok is not None:
                 return reply.ok.payload.to_bytes()
@@ -109,7 +109,7 @@ class MapClient:
 
     def is_alive(self) -> bool:
         """Whether the map service's liveliness token is on the bus."""
-        replies = self._session.liveliness().get(
+        replies = self.session.liveliness().get(
             keys.map_service_alive(self.fleet), timeout=self.timeout_s
         )
         return any(reply.ok is not None for reply in replies)

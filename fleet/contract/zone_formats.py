@@ -1,0 +1,192 @@
+"""Zone files a user brings: GeoJSON FeatureCollections and ED-269 JSON, read into :class:`Zone`.
+
+GeoJSON (RFC 7946): each Feature is one zone. ``Polygon`` geometries become polygon zones,
+``MultiPolygon`` one zone per part (ids ``<id>-1``, ``<id>-2``, ...), a ``Point`` with a
+``radius_m`` property a circle. The id is ``feature.id`` or ``properties.id``. Other properties
+(all optional): ``name``, ``restriction`` (ED-269 values), ``lower`` / ``upper``
+(``{"value", "reference", "unit"}``, or a number in metres AGL), ``validity``
+(``{"start", "end"}``, ISO 8601 UTC).
+
+ED-269 (EUROCAE UAS geographical zones, JSON encoding): ``{"features": [UASZone, ...]}``. A zone's
+``identifier``, ``name``, ``restriction``, ``geometry`` (a list of UASZone volumes: each with
+``horizontalProjection`` a GeoJSON ``Polygon`` or a ``Circle`` ``{"center", "radius"}``,
+``lowerLimit`` / ``upperLimit``, ``lowerVerticalReference`` / ``upperVerticalReference``
+(``AGL``, ``AMSL``; ``SFC`` means 0 AGL) and ``uomDimensions`` (``M`` or ``FT``)) and
+``applicability`` (``startDateTime`` / ``endDateTime``). A zone with several volumes becomes one
+zone per volume (``<id>-1``, ...). Weekly ``schedule`` entries are not supported: they are
+reported as warnings and the window's start/end alone is kept.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+from pydantic import ValidationError
+
+from fleet.contract.messages import Zone
+
+
+class ZoneFormatError(ValueError):
+    """The file is not a zone file we can read; the message says where and why."""
+
+
+@dataclass
+class ImportResult:
+    zones: list[Zone] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    format: str = ""
+
+
+def _zone(data: dict[str, Any], where: str) -> Zone:
+    try:
+        return Zone.model_validate(data)
+    except ValidationError as error:
+        first = error.errors(include_url=False)[0]
+        path = ".".join(str(part) for part in first["loc"])
+        raise ZoneFormatError(f"{where}: {path}: {first['msg']}") from None
+
+
+def _limit(value: Any) -> Any:
+    return {"value": value} if isinstance(value, int | float) else value
+
+
+def _split_ids(base: str, count: int) -> list[str]:
+    return [base] if count == 1 else [f"{base}-{index}" for index in range(1, count + 1)]
+
+
+def _geojson_geometries(geometry: dict[str, Any], props: dict[str, Any],
+                        where: str) -> list[dict[str, Any]]:
+    kind = geometry.get("type")
+    if kind == "Polygon":
+        return [{"type": "Polygon", "coordinates": geometry.get("coordinates")}]
+    if kind == "MultiPolygon":
+        return [{"type": "Polygon", "coordinates": part} for part in geometry["coordinates"]]
+    if kind == "Point":
+        if "radius_m" not in props:
+            raise ZoneFormatError(f"{where}: a Point zone needs a radius_m property")
+        return [{"type": "Circle", "center": geometry.get("coordinates"),
+                 "radius_m": props["radius_m"]}]
+    raise ZoneFormatError(f"{where}: geometry type {kind!r} is not Polygon, MultiPolygon, Point")
+
+
+def read_geojson(document: dict[str, Any]) -> ImportResult:
+    result = ImportResult(format="geojson")
+    features = document.get("features")
+    if not isinstance(features, list):
+        raise ZoneFormatError("a GeoJSON FeatureCollection needs a 'features' list")
+    for index, feature in enumerate(features):
+        where = f"features[{index}]"
+        if not isinstance(feature, dict) or not isinstance(feature.get("geometry"), dict):
+            raise ZoneFormatError(f"{where}: not a Feature with a geometry")
+        props = dict(feature.get("properties") or {})
+        base_id = str(feature.get("id") or props.pop("id", "") or "")
+        if not base_id:
+            raise ZoneFormatError(f"{where}: no id (feature.id or properties.id)")
+        geometries = _geojson_geometries(feature["geometry"], props, where)
+        common: dict[str, Any] = {"name": props.get("name", base_id)}
+        for key in ("restriction", "validity"):
+            if key in props:
+                common[key] = props[key]
+        for key in ("lower", "upper"):
+            if key in props:
+                common[key] = _limit(props[key])
+        for zone_id, geometry in zip(_split_ids(base_id, len(geometries)), geometries,
+                                     strict=True):
+            result.zones.append(_zone({"id": zone_id, "geometry": geometry, **common}, where))
+    return result
+
+
+_ED269_REFERENCE = {"AGL": "AGL", "SFC": "AGL", "AMSL": "AMSL", "MSL": "AMSL"}
+_ED269_UNIT = {"M": "m", "FT": "ft"}
+
+
+def _ed269_limit(volume: dict[str, Any], which: str, default: float, where: str) -> Any:
+    value = volume.get(f"{which}Limit", default)
+    reference = str(volume.get(f"{which}VerticalReference", "AGL")).upper()
+    unit = str(volume.get("uomDimensions", "M")).upper()
+    if reference not in _ED269_REFERENCE:
+        raise ZoneFormatError(f"{where}: vertical reference {reference!r} is not AGL or AMSL")
+    if unit not in _ED269_UNIT:
+        raise ZoneFormatError(f"{where}: uomDimensions {unit!r} is not M or FT")
+    if reference == "SFC":
+        value = 0.0
+    return {"value": value, "reference": _ED269_REFERENCE[reference], "unit": _ED269_UNIT[unit]}
+
+
+def _ed269_projection(projection: dict[str, Any], where: str) -> dict[str, Any]:
+    kind = projection.get("type")
+    if kind == "Polygon":
+        return {"type": "Polygon", "coordinates": projection.get("coordinates")}
+    if kind == "Circle":
+        return {"type": "Circle", "center": projection.get("center"),
+                "radius_m": projection.get("radius")}
+    raise ZoneFormatError(f"{where}: horizontalProjection type {kind!r} is not Polygon/Circle")
+
+
+def _ed269_validity(zone: dict[str, Any], where: str, warnings: list[str]) -> Any:
+    windows = zone.get("applicability") or []
+    if not windows:
+        return None
+    if len(windows) > 1:
+        warnings.append(f"{where}: only the first of {len(windows)} applicability windows kept")
+    window = windows[0]
+    if window.get("schedule"):
+        warnings.append(f"{where}: weekly schedule not supported, start/end kept")
+    if str(window.get("permanent", "NO")).upper() == "YES":
+        return None
+    return {"start": window.get("startDateTime"), "end": window.get("endDateTime")}
+
+
+def read_ed269(document: dict[str, Any]) -> ImportResult:
+    result = ImportResult(format="ed269")
+    for index, feature in enumerate(document.get("features") or []):
+        where = f"features[{index}]"
+        if not isinstance(feature, dict) or not feature.get("identifier"):
+            raise ZoneFormatError(f"{where}: an ED-269 zone needs an identifier")
+        volumes = feature.get("geometry") or []
+        if not isinstance(volumes, list) or not volumes:
+            raise ZoneFormatError(f"{where}: an ED-269 zone needs a list of geometry volumes")
+        common = {
+            "name": feature.get("name", feature["identifier"]),
+            "restriction": feature.get("restriction", "PROHIBITED"),
+            "validity": _ed269_validity(feature, where, result.warnings),
+        }
+        ids = _split_ids(str(feature["identifier"]), len(volumes))
+        for zone_id, volume in zip(ids, volumes, strict=True):
+            data = {
+                "id": zone_id, **common,
+                "geometry": _ed269_projection(volume.get("horizontalProjection") or {}, where),
+                "lower": _ed269_limit(volume, "lower", 0.0, where),
+                "upper": _ed269_limit(volume, "upper", 10_000.0, where),
+            }
+            result.zones.append(_zone(data, where))
+    return result
+
+
+def detect_format(document: Any) -> str:
+    if not isinstance(document, dict):
+        raise ZoneFormatError("a zone file is a JSON object")
+    if document.get("type") == "FeatureCollection":
+        return "geojson"
+    features = document.get("features")
+    if isinstance(features, list) and all(
+        isinstance(f, dict) and "identifier" in f for f in features
+    ):
+        return "ed269"
+    raise ZoneFormatError("neither a GeoJSON FeatureCollection nor an ED-269 zone document")
+
+
+def read_zone_file(text: str, fmt: str = "auto") -> ImportResult:
+    """Parse a zone file (``fmt``: ``auto``, ``geojson`` or ``ed269``)."""
+    try:
+        document = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise ZoneFormatError(f"not JSON: {error}") from None
+    chosen = detect_format(document) if fmt == "auto" else fmt
+    if chosen == "geojson":
+        return read_geojson(document)
+    if chosen == "ed269":
+        return read_ed269(document)
+    raise ZoneFormatError(f"unknown format {fmt!r}")

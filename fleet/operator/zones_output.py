@@ -1,0 +1,92 @@
+"""How ``fleet zones`` prints: one line per fact for people, one JSON document for scripts."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from pydantic import ValidationError
+
+from fleet.contract.messages import (
+    CircleGeometry,
+    EditReply,
+    MapChange,
+    MapSnapshot,
+    MapStatus,
+    Zone,
+)
+from fleet.services.map_client import MapState
+
+
+def validation_summary(error: ValidationError) -> str:
+    items = error.errors(include_url=False)
+    return "; ".join(
+        f"{'.'.join(str(part) for part in item['loc']) or 'zone'}: {item['msg']}"
+        for item in items[:3]
+    )
+
+
+def print_reply(reply: EditReply, as_json: bool) -> None:
+    if as_json:
+        print(reply.model_dump_json())
+    elif reply.accepted:
+        print(f"accepted, revision {reply.revision}")
+    else:
+        rejection = reply.rejection
+        assert rejection is not None
+        where = f" (op {rejection.op_index})" if rejection.op_index is not None else ""
+        zone = f" zone {rejection.zone_id!r}" if rejection.zone_id else ""
+        print(f"rejected{where}{zone}: {rejection.code}: {rejection.message}", file=sys.stderr)
+        print(f"nothing changed; map revision is still {reply.revision}", file=sys.stderr)
+
+
+def _shape(zone: Zone) -> str:
+    geometry = zone.geometry
+    if isinstance(geometry, CircleGeometry):
+        lon, lat = geometry.center
+        return f"circle {lon:.6f},{lat:.6f} r={geometry.radius_m:g} m"
+    return f"polygon {len(geometry.coordinates[0]) - 1} vertices"
+
+
+def _limits(zone: Zone) -> str:
+    low, up = zone.lower, zone.upper
+    return f"{low.value:g} {low.unit} {low.reference} - {up.value:g} {up.unit} {up.reference}"
+
+
+def print_snapshot(snapshot: MapSnapshot, as_json: bool) -> None:
+    if as_json:
+        print(snapshot.model_dump_json())
+        return
+    active = set(snapshot.active_zone_ids)
+    print(f"map revision {snapshot.revision}, {len(snapshot.zones)} zones "
+          f"({len(active)} active)")
+    for zone in snapshot.zones:
+        state = "active" if zone.id in active else "inactive"
+        print(f"  {zone.id:<24} rev {zone.revision:<6} {state:<8} {zone.restriction:<17} "
+              f"{_shape(zone)}; {_limits(zone)}  {zone.name}")
+
+
+def print_status(status: MapStatus, as_json: bool) -> None:
+    if as_json:
+        print(status.model_dump_json())
+        return
+    print(f"map service of fleet {status.fleet!r}: revision {status.revision}, "
+          f"{status.zone_count} zones ({status.active_zone_count} active), "
+          f"up {status.uptime_s:.1f} s")
+
+
+def print_update(state: MapState, change: MapChange | None, as_json: bool) -> None:
+    if change is None:
+        if as_json:
+            print(json.dumps({"kind": "resync", "revision": state.revision,
+                              "zone_count": len(state.zones)}), flush=True)
+        else:
+            print(f"snapshot: revision {state.revision}, {len(state.zones)} zones", flush=True)
+        return
+    if as_json:
+        print(change.model_dump_json(), flush=True)
+        return
+    parts = [f"+{z.id}" for z in change.upserted] + [f"-{i}" for i in change.removed]
+    parts += [f"on:{i}" for i in change.activated] + [f"off:{i}" for i in change.deactivated]
+    print(f"revision {change.revision} (after {change.previous_revision}) {change.cause}: "
+          f"{' '.join(parts) or '(no net change)'}", flush=True)

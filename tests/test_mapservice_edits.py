@@ -1,0 +1,104 @@
+"""The map service over the real bus: edits, replies, snapshot, status, liveliness, changes."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime, timedelta
+
+import zenoh
+
+from fleet.contract.messages import AddOp, MapChange, RejectionCode, RemoveOp, ReplaceOp
+from fleet.services.map_client import MapClient, MapState, MapSubscriber
+from tests.conftest import MapServiceRunner, circle_zone, square_zone, wait_until
+
+
+def test_add_replace_remove_batch_snapshot_status(
+    map_service: MapServiceRunner, map_client: MapClient
+) -> None:
+    reply = map_client.add(circle_zone("a"))
+    assert reply.accepted and reply.revision == 1
+    reply = map_client.replace(circle_zone("a", radius_m=250.0))
+    assert reply.accepted and reply.revision == 2
+    reply = map_client.batch([AddOp(zone=square_zone("b", 1000)), AddOp(zone=circle_zone("c")),
+                              RemoveOp(zone_id="a")])
+    assert reply.accepted and reply.revision == 3
+    snapshot = map_client.snapshot()
+    assert snapshot.revision == 3
+    assert [z.id for z in snapshot.zones] == ["b", "c"]
+    assert all(z.revision == 3 for z in snapshot.zones)
+    assert snapshot.active_zone_ids == ["b", "c"]
+    status = map_client.status()
+    assert (status.revision, status.zone_count, status.active_zone_count) == (3, 2, 2)
+    assert status.uptime_s > 0
+    assert map_client.is_alive()
+
+
+def test_rejected_batch_changes_nothing(map_service: MapServiceRunner,
+                                        map_client: MapClient) -> None:
+    assert map_client.add(circle_zone("keep")).accepted
+    reply = map_client.batch([AddOp(zone=circle_zone("new")), RemoveOp(zone_id="ghost")])
+    assert not reply.accepted and reply.revision == 1
+    assert reply.rejection is not None
+    assert reply.rejection.code is RejectionCode.UNKNOWN_ID and reply.rejection.op_index == 1
+    assert [z.id for z in map_client.snapshot().zones] == ["keep"]
+    reply = map_client.replace(circle_zone("ghost"))
+    assert reply.rejection is not None and reply.rejection.code is RejectionCode.UNKNOWN_ID
+    reply = map_client.add(circle_zone("keep"))
+    assert reply.rejection is not None and reply.rejection.code is RejectionCode.DUPLICATE_ID
+
+
+def test_subscriber_follows_changes_in_order(
+    map_service: MapServiceRunner, map_client: MapClient, session: zenoh.Session
+) -> None:
+    seen: list[int] = []
+
+    def on_update(state: MapState, change: MapChange | None) -> None:
+        if change is not None:
+            seen.append(change.revision)
+
+    with MapSubscriber(session, map_client.fleet, on_update=on_update) as subscriber:
+        assert subscriber.wait_for_revision(0, 10)
+        for index in range(20):
+            assert map_client.add(circle_zone(f"z{index}", 100.0 * index)).accepted
+        assert map_client.batch([ReplaceOp(zone=circle_zone("z0", radius_m=50.0)),
+                                 RemoveOp(zone_id="z1")]).accepted
+        assert subscriber.wait_for_revision(21, 10)
+        state = subscriber.state
+    assert seen == list(range(1, 22))
+    snapshot = map_client.snapshot()
+    assert state.revision == snapshot.revision == 21
+    assert dict(state.zones) == {z.id: z for z in snapshot.zones}
+    assert state.active_zone_ids == frozenset(snapshot.active_zone_ids)
+
+
+def test_validity_window_opens_and_closes_on_time(
+    map_service: MapServiceRunner, map_client: MapClient, session: zenoh.Session
+) -> None:
+    now = datetime.now(UTC)
+    start, end = now + timedelta(seconds=1.0), now + timedelta(seconds=2.0)
+    zone = circle_zone("later", validity={"start": start.isoformat(), "end": end.isoformat()})
+    changes: list[MapChange] = []
+    with MapSubscriber(session, map_client.fleet,
+                       on_update=lambda _s, c: changes.append(c) if c else None) as subscriber:
+        assert subscriber.wait_for_revision(0, 10)
+        assert map_client.add(zone).accepted
+        assert subscriber.wait_for_revision(3, 10)
+    added, opened, closed = changes
+    assert added.upserted[0].id == "later" and added.activated == []
+    assert opened.activated == ["later"] and opened.cause == "validity"
+    assert closed.deactivated == ["later"]
+    assert start <= opened.committed_at < start + timedelta(seconds=0.5)
+    assert end <= closed.committed_at < end + timedelta(seconds=0.5)
+    assert map_client.snapshot().active_zone_ids == []
+
+
+def test_restart_recovers_state_and_continues_revisions(
+    map_service: MapServiceRunner, map_client: MapClient
+) -> None:
+    for index in range(5):
+        assert map_client.add(circle_zone(f"r{index}", 200.0 * index)).accepted
+    before = map_client.snapshot()
+    map_service.kill9()
+    wait_until(lambda: not map_client.is_alive(), 10, "the liveliness token to go")
+    map_service.start(map_client)
+    assert map_client.snapshot() == before
+    assert map_client.remove("r0").revision == 6
