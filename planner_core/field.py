@@ -77,6 +77,7 @@ class ObstacleField:
         self.altitude_m = altitude_m
         self.bounds = bounds
         self.zone_shapes = [z.inflated(margin_m) for z in self.zones]
+        self.zone_tree = shapely.STRtree(self.zone_shapes)
         union = shapely.union_all(self.zone_shapes) if self.zone_shapes else Polygon()
         parts = [g for g in getattr(union, "geoms", [union]) if not g.is_empty]
         self.components: list[Polygon] = [shapely.orient_polygons(p) for p in parts]
@@ -133,6 +134,8 @@ class ObstacleField:
         empty2 = np.zeros((0, 2))
         self.edge_a: FloatArray = np.concatenate(starts_a) if starts_a else empty2
         self.edge_b: FloatArray = np.concatenate(starts_b) if starts_b else empty2
+        self.edge_lo: FloatArray = np.minimum(self.edge_a, self.edge_b)
+        self.edge_hi: FloatArray = np.maximum(self.edge_a, self.edge_b)
         self.edge_comp: IntArray = (np.concatenate(comp_of_edge) if comp_of_edge
                                     else np.zeros(0, dtype=np.intp))
         self.comp_edge_start: IntArray = np.asarray(edge_offset[:-1], dtype=np.intp)
@@ -242,6 +245,11 @@ class ObstacleField:
         first = np.repeat(self.comp_edge_start[comp_i] - np.cumsum(counts) + counts, counts)
         edge = first + np.arange(len(pair_of_edge))
         s = seg_i[pair_of_edge]
+        # Edge-level bounding-box filter: most edges of a big component are far away.
+        lo, hi = np.minimum(p, q), np.maximum(p, q)
+        near = ((lo[s, 0] <= self.edge_hi[edge, 0]) & (hi[s, 0] >= self.edge_lo[edge, 0])
+                & (lo[s, 1] <= self.edge_hi[edge, 1]) & (hi[s, 1] >= self.edge_lo[edge, 1]))
+        pair_of_edge, edge, s = pair_of_edge[near], edge[near], s[near]
         pc, qc = p_corner[s], q_corner[s]
         ce = self.corner_edges
         own = np.zeros(len(edge), dtype=bool)
@@ -250,12 +258,13 @@ class ObstacleField:
             idx = np.where(has, corner, 0)
             own |= has & ((ce[idx, 0] == edge) | (ce[idx, 1] == edge))
         px, py = p[s, 0], p[s, 1]
-        dx, dy = q[s, 0] - px, q[s, 1] - py
+        qx, qy = q[s, 0], q[s, 1]
+        dx, dy = qx - px, qy - py
         ax, ay = self.edge_a[edge, 0], self.edge_a[edge, 1]
         bx, by = self.edge_b[edge, 0], self.edge_b[edge, 1]
         fx, fy = bx - ax, by - ay
-        qx, qy = q[s, 0], q[s, 1]
-        big = np.maximum.reduce([np.abs(v) for v in (px, py, qx, qy, ax, ay, bx, by)]) + 1.0
+        big = np.maximum(np.maximum(np.abs(p).max(axis=1), np.abs(q).max(axis=1)),
+                         self.scale)[s] + 1.0
         thr = ORIENT_ABS_TOL * big * big
         o1 = _cross(dx, dy, ax - px, ay - py)
         o2 = _cross(dx, dy, bx - px, by - py)
@@ -291,9 +300,8 @@ class ObstacleField:
         nx_, ny_ = self.corner_next[k, 0] - w[:, 0], self.corner_next[k, 1] - w[:, 1]
         vx, vy = self.corner_prev[k, 0] - w[:, 0], self.corner_prev[k, 1] - w[:, 1]
         dx, dy = other[:, 0] - w[:, 0], other[:, 1] - w[:, 1]
-        big = np.maximum.reduce([np.abs(v) for v in (
-            w[:, 0], w[:, 1], other[:, 0], other[:, 1], self.corner_next[k, 0],
-            self.corner_next[k, 1], self.corner_prev[k, 0], self.corner_prev[k, 1])]) + 1.0
+        big = np.maximum(np.maximum(np.abs(w).max(axis=1), np.abs(other).max(axis=1)),
+                         self.scale) + 1.0
         c1 = _cross(nx_, ny_, dx, dy)
         c2 = _cross(dx, dy, vx, vy)
         t1 = t2 = ORIENT_ABS_TOL * big * big

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import random
+from collections import deque
 from collections.abc import Callable
 
 import numpy as np
@@ -26,11 +27,12 @@ EPS = 1e-9
 
 def paper_cost(field: ObstacleField, a: tuple[float, float], b: tuple[float, float]) -> float:
     """Straight length + (width + height) of each zone's bounding box the segment enters."""
-    line = shapely.LineString([a, b]) if a != b else None
     cost = math.dist(a, b)
-    if line is None or not field.zone_shapes:
+    if a == b or not field.zone_shapes:
         return cost
-    for shape in field.zone_shapes:
+    line = shapely.LineString([a, b])
+    for zi in field.zone_tree.query(line, predicate="intersects"):
+        shape = field.zone_shapes[int(zi)]
         if shapely.relate_pattern(line, shape, "T********"):
             xmin, ymin, xmax, ymax = shape.bounds
             cost += (xmax - xmin) + (ymax - ymin)
@@ -59,19 +61,20 @@ class LazyCosts:
     def __init__(self, xy: FloatArray, true_cost: Callable[[int, int], float]) -> None:
         diff = xy[:, None, :] - xy[None, :, :]
         self.lb_matrix: FloatArray = np.hypot(diff[..., 0], diff[..., 1])
-        self._known: dict[tuple[int, int], float] = {}
+        self.lb_rows: list[list[float]] = self.lb_matrix.tolist()
+        m = len(xy)
+        self._known: list[list[float]] = [[-1.0] * m for _ in range(m)]
         self._true = true_cost
         self.evaluations = 0
 
     def lb(self, i: int, j: int) -> float:
-        return float(self.lb_matrix[i, j])
+        return self.lb_rows[i][j]
 
     def true(self, i: int, j: int) -> float:
-        key = (i, j) if i < j else (j, i)
-        got = self._known.get(key)
-        if got is None:
-            got = self._true(*key)
-            self._known[key] = got
+        got = self._known[i][j]
+        if got < 0:
+            got = self._true(i, j) if i < j else self._true(j, i)
+            self._known[i][j] = self._known[j][i] = got
             self.evaluations += 1
         return got
 
@@ -92,98 +95,110 @@ def path_cost(seq: list[int], costs: LazyCosts) -> float:
     return sum(costs.true(seq[i], seq[i + 1]) for i in range(len(seq) - 1))
 
 
-def _local_search(seq: list[int], costs: LazyCosts, neigh: list[list[int]]) -> None:
-    """2-opt and Or-opt (segments of 1..3) to a local optimum; ends ``seq[0]``/``seq[-1]`` fixed."""
-    improved = True
-    while improved:
-        improved = _two_opt(seq, costs, neigh) | _or_opt(seq, costs, neigh)
+class _Tour:
+    """An open path ``seq`` with fixed ends and the position of every node in it."""
+
+    def __init__(self, seq: list[int]) -> None:
+        self.seq = seq
+        self.pos = {v: k for k, v in enumerate(seq)}
+
+    def reverse(self, i: int, j: int) -> None:
+        """Reverse ``seq[i..j]`` (inclusive)."""
+        s = self.seq
+        s[i:j + 1] = s[i:j + 1][::-1]
+        for k in range(i, j + 1):
+            self.pos[s[k]] = k
+
+    def move(self, i: int, k: int, after: int, flip: bool) -> None:
+        """Move ``seq[i:i+k]`` (optionally reversed) to just after position ``after``."""
+        s = self.seq
+        seg = s[i:i + k]
+        if flip:
+            seg.reverse()
+        rest = s[:i] + s[i + k:]
+        at = after + 1 if after < i else after + 1 - k
+        s[:] = rest[:at] + seg + rest[at:]
+        lo, hi = min(i, at), max(i + k, at + k)
+        for t in range(lo, hi):
+            self.pos[s[t]] = t
 
 
-def _gain_possible(old: float, new_lb: float) -> bool:
-    return new_lb < old - EPS
+def _improve_at(t: _Tour, a: int, costs: LazyCosts, neigh: list[list[int]]) -> list[int]:
+    """Apply the first improving 2-opt or Or-opt move involving node ``a``.
 
-
-def _two_opt(seq: list[int], costs: LazyCosts, neigh: list[list[int]]) -> bool:
+    Returns the nodes whose incident edges changed (empty: no improving move).
+    """
     c, lb = costs.true, costs.lb
-    last = len(seq) - 1
-    any_move = False
-    changed = True
-    while changed:
-        changed = False
-        pos = {v: k for k, v in enumerate(seq)}
-        for i in range(last + 1):
-            a = seq[i]
+    s, pos = t.seq, t.pos
+    last = len(s) - 1
+    i = pos[a]
+    for nb in neigh[a]:
+        j = pos.get(nb)
+        if j is None:
+            continue
+        # 2-opt: edges (p, p+1) and (q, q+1) become (p, q) and (p+1, q+1).
+        for p, q in ((i, j) if i < j else (j, i), (i - 1, j - 1) if i < j else (j - 1, i - 1)):
+            if p < 0 or q > last - 1 or q - p < 2:
+                continue
+            sp, sp1, sq, sq1 = s[p], s[p + 1], s[q], s[q + 1]
+            old = c(sp, sp1) + c(sq, sq1)
+            if lb(sp, sq) + lb(sp1, sq1) >= old - EPS:
+                continue
+            if c(sp, sq) + c(sp1, sq1) < old - EPS:
+                t.reverse(p + 1, q)
+                return [sp, sp1, sq, sq1]
+    # Or-opt: move a segment of 1..3 nodes that starts or ends at ``a`` next to a neighbour.
+    for k in (1, 2, 3):
+        for i0 in (i, i - k + 1):
+            if i0 < 1 or i0 + k > last:
+                continue
+            seg0, seg1 = s[i0], s[i0 + k - 1]
+            before, after = s[i0 - 1], s[i0 + k]
+            removal = c(before, seg0) + c(seg1, after)
+            joined_lb = lb(before, after)
             for nb in neigh[a]:
-                j = pos.get(nb)
-                if j is None:
+                j0 = pos.get(nb)
+                if j0 is None:
                     continue
-                for p, q in (sorted((i, j)), sorted((i - 1, j - 1))):
-                    if p < 0 or q > last - 1 or q - p < 2:
+                for j in (j0 - 1, j0):
+                    if j < 0 or j >= last or i0 - 1 <= j <= i0 + k - 1:
                         continue
-                    old = c(seq[p], seq[p + 1]) + c(seq[q], seq[q + 1])
-                    if not _gain_possible(old, lb(seq[p], seq[q]) + lb(seq[p + 1], seq[q + 1])):
-                        continue
-                    new = c(seq[p], seq[q]) + c(seq[p + 1], seq[q + 1])
-                    if new < old - EPS:
-                        seq[p + 1:q + 1] = seq[p + 1:q + 1][::-1]
-                        changed = any_move = True
-                        break
-                if changed:
-                    break
-            if changed:
-                break
-    return any_move
-
-
-def _or_opt(seq: list[int], costs: LazyCosts, neigh: list[list[int]]) -> bool:
-    c, lb = costs.true, costs.lb
-    any_move = False
-    changed = True
-    while changed:
-        changed = False
-        last = len(seq) - 1
-        for k in (1, 2, 3):
-            for i in range(1, last - k + 1):
-                seg = seq[i:i + k]
-                before, after = seq[i - 1], seq[i + k]
-                removal = c(before, seg[0]) + c(seg[-1], after)
-                if not math.isfinite(removal):
-                    continue
-                pos = {v: t for t, v in enumerate(seq)}
-                for nb in set(neigh[seg[0]] + neigh[seg[-1]]):
-                    j0 = pos.get(nb)
-                    if j0 is None:
-                        continue
-                    for j in (j0 - 1, j0):
-                        if j < 0 or j >= last or i - 1 <= j <= i + k - 1:
+                    u, v = s[j], s[j + 1]
+                    old = removal + c(u, v)
+                    for first, end, flip in ((seg0, seg1, False), (seg1, seg0, True)):
+                        if joined_lb + lb(u, first) + lb(end, v) >= old - EPS:
                             continue
-                        u, v = seq[j], seq[j + 1]
-                        for first, endseg in ((seg[0], seg[-1]), (seg[-1], seg[0])):
-                            old = removal + c(u, v)
-                            new_lb = lb(before, after) + lb(u, first) + lb(endseg, v)
-                            if not _gain_possible(old, new_lb):
-                                continue
-                            new = c(before, after) + c(u, first) + c(endseg, v)
-                            if new < old - EPS:
-                                moved = seg if first == seg[0] else seg[::-1]
-                                rest = seq[:i] + seq[i + k:]
-                                at = j + 1 if j < i else j + 1 - k
-                                seq[:] = rest[:at] + moved + rest[at:]
-                                changed = any_move = True
-                                break
-                        if changed:
-                            break
-                    if changed:
-                        break
-                if changed:
-                    break
-            if changed:
-                break
-    return any_move
+                        if c(before, after) + c(u, first) + c(end, v) < old - EPS:
+                            t.move(i0, k, j, flip)
+                            return [before, after, u, v, seg0, seg1]
+    return []
+
+
+def _local_search(seq: list[int], costs: LazyCosts, neigh: list[list[int]],
+                  focus: list[int] | None = None) -> None:
+    """2-opt + Or-opt to a local optimum, driven by a queue of nodes to look at.
+
+    ``seq[0]`` and ``seq[-1]`` stay fixed. ``focus``: the nodes to look at first (default:
+    all); a node goes back on the queue whenever one of its edges changes.
+    """
+    t = _Tour(seq)
+    queue = deque(seq if focus is None else focus)
+    queued = set(queue)
+    while queue:
+        a = queue.popleft()
+        queued.discard(a)
+        touched = _improve_at(t, a, costs, neigh)
+        for v in touched:
+            if v not in queued:
+                queued.add(v)
+                queue.append(v)
+        if touched and a not in queued:
+            queued.add(a)
+            queue.append(a)
 
 
 def best_order(costs: LazyCosts, n: int, start: int, final: int, kicks: int,
-               seed: int, neighbours: int = 12) -> list[int]:
+               seed: int, neighbours: int = 10) -> list[int]:
     """Visiting order of nodes ``0..n-1`` from ``start`` to ``final`` on true costs."""
     if n <= 1:
         return list(range(n))
@@ -194,18 +209,17 @@ def best_order(costs: LazyCosts, n: int, start: int, final: int, kicks: int,
         seq.append(nxt)
         left.remove(nxt)
     seq.append(final)
-    m = costs.lb_matrix.shape[0]
-    neigh = [[int(v) for v in np.argsort(costs.lb_matrix[u])[1:neighbours + 1] if v < m]
-             for u in range(m)]
+    order = np.argsort(costs.lb_matrix, axis=1, kind="stable")
+    neigh = [[int(v) for v in order[u] if v != u][:neighbours] for u in range(len(order))]
     _local_search(seq, costs, neigh)
     best, best_len = seq[:], path_cost(seq, costs)
     rng = random.Random(seed)
-    inner = n  # positions 1..n
-    for _ in range(kicks if inner >= 8 else 0):
+    for _ in range(kicks if n >= 8 else 0):
         cand = best[:]
-        a, b, d = sorted(rng.sample(range(2, inner + 1), 3))
-        cand[1:inner + 1] = cand[1:a] + cand[b:d] + cand[a:b] + cand[d:inner + 1]
-        _local_search(cand, costs, neigh)
+        a, b, d = sorted(rng.sample(range(2, n + 1), 3))
+        cand[1:n + 1] = cand[1:a] + cand[b:d] + cand[a:b] + cand[d:n + 1]
+        touched = [cand[x] for x in {a - 1, a, b - 1, b, d - 1, d} if 0 <= x <= n + 1]
+        _local_search(cand, costs, neigh, touched)
         length = path_cost(cand, costs)
         if length < best_len - EPS:
             best, best_len = cand, length

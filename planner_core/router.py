@@ -118,3 +118,4 @@ def _shortest_on(field: ObstacleField, a: XY, b: XY,
     path.reverse()
     idx = np.asarray(path, dtype=np.intp)
     return nodes[idx], node_corner[idx]
+
