@@ -29,13 +29,11 @@ from fleet.contract.messages import (
     Rejection,
     RejectionCode,
     Zone,
-    parse_message,
 )
 
 DEFAULT_MAX_REQUEST_BYTES = 256 * 1024
 MAX_VERTICES = 10_000
 MAX_RADIUS_M = 500_000.0
-_KNOWN_KINDS = ("edit_reply", "map_change", "map_snapshot", "map_status")
 
 
 def _reject(
@@ -47,22 +45,22 @@ def _reject(
 def _from_validation_error(error: ValidationError) -> Rejection:
     details = error.errors(include_url=False)
     first = details[0]
-    where = ".".join(str(part) for part in first["loc"]) or "message"
-    if any(item["type"] == "finite_number" for item in details):
-        bad = next(item for item in details if item["type"] == "finite_number")
-        path = ".".join(str(part) for part in bad["loc"])
-        return _reject(RejectionCode.NON_FINITE, f"NaN or infinite number at {path}")
     if first["type"] == "json_invalid":
         return _reject(RejectionCode.MALFORMED, f"not valid JSON: {first['msg']}")
-    if first["type"] == "union_tag_invalid" and not first["loc"]:
-        tag = first.get("ctx", {}).get("tag")
-        return _reject(RejectionCode.WRONG_KIND, f"kind {tag!r} is not 'edit_request'")
+    for item in details:
+        if item["loc"] == ("kind",) and item["type"] == "literal_error":
+            return _reject(RejectionCode.WRONG_KIND,
+                           f"kind {item['input']!r} is not 'edit_request'")
+    for item in details:
+        if item["type"] == "finite_number":
+            path = ".".join(str(part) for part in item["loc"])
+            return _reject(RejectionCode.NON_FINITE, f"NaN or infinite number at {path}")
     summary = "; ".join(
         f"{'.'.join(str(p) for p in item['loc']) or 'message'}: {item['msg']}"
         for item in details[:3]
     )
     more = f" (+{len(details) - 3} more)" if len(details) > 3 else ""
-    return _reject(RejectionCode.MALFORMED, f"invalid edit request at {where}: {summary}{more}")
+    return _reject(RejectionCode.MALFORMED, f"invalid edit request: {summary}{more}")
 
 
 def decode_edit_request(
@@ -75,11 +73,9 @@ def decode_edit_request(
             f"request is {len(payload)} bytes, over the limit of {max_request_bytes} bytes",
         )
     try:
-        message = parse_message(payload)
+        message = EditRequest.model_validate_json(payload)
     except ValidationError as error:
         return _from_validation_error(error)
-    if not isinstance(message, EditRequest):
-        return _reject(RejectionCode.WRONG_KIND, f"kind {message.kind!r} is not 'edit_request'")
     if message.schema_version != SCHEMA_VERSION:
         return _reject(
             RejectionCode.UNSUPPORTED_SCHEMA,
