@@ -10,6 +10,9 @@ Both take an open Zenoh session and a fleet name; neither owns the session.
 3. changes are applied strictly in order (``previous_revision == state.revision``); on a gap,
    a Zenoh sample-miss notice, or a (re)appearing map service, it re-reads the snapshot and
    then applies the buffered changes that follow it;
+3b. when no change arrived for ``audit_period_s``, it asks the service's status and re-reads
+   the snapshot if the revisions differ, so even a lost *last* change is caught within that
+   period (Zenoh's own recovery, heartbeats + the publisher cache, usually gets there first);
 4. ``on_update(state, change)`` is called from one thread, once per applied change
    (``change`` set) or per snapshot re-read (``change is None``), in revision order.
 
@@ -134,6 +137,7 @@ class MapState:
 
 UpdateCallback = Callable[[MapState, MapChange | None], None]
 _RESYNC_RETRY_S = 0.5
+DEFAULT_AUDIT_PERIOD_S = 5.0
 
 
 class MapSubscriber:
@@ -146,12 +150,14 @@ class MapSubscriber:
     def __init__(self, session: zenoh.Session, fleet: str, *,
                  on_update: UpdateCallback | None = None,
                  timeout_s: float = DEFAULT_TIMEOUT_S,
+                 audit_period_s: float = DEFAULT_AUDIT_PERIOD_S,
                  fault_drop: Callable[[MapChange], bool] | None = None) -> None:
         self._session = session
         self.fleet = keys.check_chunk(fleet)
         self._client = MapClient(session, fleet, timeout_s)
         self._on_update = on_update
         self._fault_drop = fault_drop
+        self._audit_period_s = audit_period_s
         self._events: queue.Queue[tuple[str, bytes]] = queue.Queue()
         self._state = MapState()
         self._cond = threading.Condition()
@@ -234,9 +240,10 @@ class MapSubscriber:
                 self._resync()
             try:
                 what, payload = self._events.get(
-                    timeout=_RESYNC_RETRY_S if self._needs_resync else None
+                    timeout=_RESYNC_RETRY_S if self._needs_resync else self._audit_period_s
                 )
             except queue.Empty:
+                self._audit()
                 continue
             if what == "change":
                 self._on_change_bytes(payload)
@@ -245,6 +252,17 @@ class MapSubscriber:
                 self._needs_resync = True
             elif what == "alive":
                 self._needs_resync = True
+
+    def _audit(self) -> None:
+        """When quiet, ask the service its revision: catches a lost *last* change."""
+        if self._needs_resync:
+            return
+        try:
+            revision = self._client.status().revision
+        except (MapServiceUnreachable, MapServiceError, ValidationError):
+            return
+        if revision != self._state.revision:
+            self._needs_resync = True
 
     def _on_change_bytes(self, payload: bytes) -> None:
         try:
