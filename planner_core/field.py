@@ -105,11 +105,13 @@ class ObstacleField:
                 for p in map(tuple, pts):
                     vertex_count[p] = vertex_count.get(p, 0) + 1
         scale = 1.0
+        total = 0
         for ci, poly in enumerate(self.components):
             for ring in (poly.exterior, *poly.interiors):
                 pts = np.asarray(ring.coords, dtype=np.float64)[:-1]
                 n = len(pts)
-                base = sum(len(a) for a in starts_a)
+                base = total
+                total += n
                 starts_a.append(pts)
                 starts_b.append(np.roll(pts, -1, axis=0))
                 comp_of_edge.append(np.full(n, ci, dtype=np.intp))
@@ -130,7 +132,7 @@ class ObstacleField:
                     corner_edges.append((base + (k - 1) % n, base + k))
                 if n:
                     scale = max(scale, float(np.abs(pts).max()))
-            edge_offset.append(sum(len(a) for a in starts_a))
+            edge_offset.append(total)
         empty2 = np.zeros((0, 2))
         self.edge_a: FloatArray = np.concatenate(starts_a) if starts_a else empty2
         self.edge_b: FloatArray = np.concatenate(starts_b) if starts_b else empty2

@@ -216,7 +216,11 @@ def best_order(costs: LazyCosts, n: int, start: int, final: int, kicks: int,
     rng = random.Random(seed)
     for _ in range(kicks if n >= 8 else 0):
         cand = best[:]
-        a, b, d = sorted(rng.sample(range(2, n + 1), 3))
+        # A local double bridge: three cuts within a short window, so the new edges join
+        # near nodes (their true costs are cheap and often known already).
+        span = min(n - 1, 3 * 10)
+        a = rng.randrange(2, n + 1 - min(span, n - 2) + 1) if n > 3 else 2
+        b, d = sorted(rng.sample(range(a + 1, min(a + span, n + 1) + 1), 2))
         cand[1:n + 1] = cand[1:a] + cand[b:d] + cand[a:b] + cand[d:n + 1]
         touched = [cand[x] for x in {a - 1, a, b - 1, b, d - 1, d} if 0 <= x <= n + 1]
         _local_search(cand, costs, neigh, touched)

@@ -51,7 +51,8 @@ class Problem:
 
     ``ordering``: ``best`` (default), ``paper`` (the paper's greedy estimate) or ``fixed``
     (targets visited in the given order). Only zones that apply at ``altitude_m`` are obstacles
-    (None: all). ``kicks`` and ``seed`` set the effort and randomness of ``best``.
+    (None: all). ``kicks`` and ``seed`` set the effort and randomness of ``best``: the result
+    is a deterministic function of the problem (no clock, no global random state).
     """
 
     start: XY
@@ -63,7 +64,7 @@ class Problem:
     altitude_m: float | None = None
     ordering: str = "best"
     seed: int = 0
-    kicks: int = 30
+    kicks: int | None = None  #: ILS kicks for ``best``; None: 2 per target, at least 30
     skip: tuple[int, ...] = ()  #: targets already visited (a repaired plan's done targets)
 
     def __post_init__(self) -> None:
@@ -240,5 +241,6 @@ def _order(problem: Problem, fld: ObstacleField, stops: _Stops, cand: list[int],
     xy_arr = np.array([stops.xy[i] for i in ids], dtype=np.float64)
     costs = LazyCosts(xy_arr, lambda u, v: stops.cost(ids[u], ids[v]))
     k = len(cand)
-    local = best_order(costs, k, k, k + 1, problem.kicks, problem.seed)
+    kicks = problem.kicks if problem.kicks is not None else max(30, 2 * k)
+    local = best_order(costs, k, k, k + 1, kicks, problem.seed)
     return [cand[i] for i in local]

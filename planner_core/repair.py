@@ -84,11 +84,26 @@ def ellipse_hull(a: XY, b: XY, length: float) -> Polygon:
     return Polygon(np.column_stack([xs, ys]))
 
 
-def _leg_clear(fld: ObstacleField, leg: Leg) -> bool:
-    pts = np.asarray(leg.waypoints, dtype=np.float64)
-    if len(pts) < 2:
-        return True
-    return bool(fld.clear(pts[:-1], pts[1:]).all())
+def _still_clear(fld: ObstacleField, legs: list[Leg | None], problem: Problem,
+                 added: list[Polygon]) -> list[bool]:
+    """Which old legs are clear in the new field, in one vectorised test.
+
+    The old legs were clear before the change; removals only free space, so only the new
+    components that meet an added zone can block them.
+    """
+    comps = sorted({int(c) for shape in added for c in fld.tree.query(shape)})
+    segs = [(k, a, b) for k, leg in enumerate(legs) if leg is not None
+            for a, b in zip(leg.waypoints[:-1], leg.waypoints[1:], strict=True)]
+    ok = [leg is not None for leg in legs]
+    if not segs or not comps:
+        return ok
+    p = np.array([s[1] for s in segs], dtype=np.float64)
+    q = np.array([s[2] for s in segs], dtype=np.float64)
+    none = np.full(len(segs), -1, dtype=np.intp)
+    blocked, _ = fld.blocking(p, q, none, none, np.asarray(comps, dtype=np.intp))
+    for i in blocked:
+        ok[segs[int(i)][0]] = False
+    return ok
 
 
 def _remaining_leg(leg: Leg, position: XY) -> Leg:
@@ -145,11 +160,12 @@ def repair(plan: Plan, change: ZoneChange, position: XY | None = None, leg: int 
     if reorder:
         fresh = plan_on(problem, fld)
         return _with_report(fresh, old_legs)
-    return _repair_in_order(problem, fld, old_legs, gone, plan)
+    added = [z for z in change.added if z.applies_at(problem.altitude_m)]
+    return _repair_in_order(problem, fld, old_legs, gone, added, plan)
 
 
 def _repair_in_order(problem: Problem, fld: ObstacleField, old_legs: list[Leg],
-                     gone: list[Zone], plan: Plan) -> Plan:
+                     gone: list[Zone], added: list[Zone], plan: Plan) -> Plan:
     exit_xy = escape_point(fld, problem.start)
     begin = exit_xy if exit_xy is not None else problem.start
     escape = (problem.start, exit_xy) if exit_xy is not None else None
@@ -184,13 +200,19 @@ def _repair_in_order(problem: Problem, fld: ObstacleField, old_legs: list[Leg],
     old_by_pair = {(lg.frm, lg.to): lg for lg in old_legs}
     removed_shapes = [z.inflated(problem.margin_m) for z in gone
                       if z.applies_at(problem.altitude_m)]
-    for k in range(len(seq) - 1):
-        frm = seq[k] if seq[k] < n else None
-        to = seq[k + 1] if seq[k + 1] < n else None
-        prev = old_by_pair.get((frm, to))
-        if k == 0 and start_moved:
-            prev = None
-        if prev is not None and _leg_clear(fld, prev):
+    change_shapes = [z.inflated(problem.margin_m) for z in added]
+    pairs = [(seq[k] if seq[k] < n else None, seq[k + 1] if seq[k + 1] < n else None)
+             for k in range(len(seq) - 1)]
+    candidates = [old_by_pair.get(pair) for pair in pairs]
+    if start_moved and candidates:
+        candidates[0] = None
+    still_clear = _still_clear(fld, candidates, problem, change_shapes)
+    if candidates and candidates[0] is not None:  # may start off the old path: test it all
+        first = np.asarray(candidates[0].waypoints, dtype=np.float64)
+        still_clear[0] = bool(fld.clear(first[:-1], first[1:]).all())
+    for k, (frm, to) in enumerate(pairs):
+        prev = candidates[k]
+        if prev is not None and still_clear[k]:
             if prev.straight or not any(
                     shapely.intersects(ellipse_hull(prev.waypoints[0], prev.waypoints[-1],
                                                     prev.length), s) for s in removed_shapes):

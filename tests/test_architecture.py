@@ -1,0 +1,61 @@
+"""The dependency rules of DESIGN.md, checked on the source (AST), not by convention.
+
+- ``planner_core`` imports only the standard library, numpy, shapely and scipy (and itself);
+  no I/O or clock modules either (it is pure: time and randomness are arguments).
+- ``fleet`` never imports ``agents`` or ``sim_agents`` (it starts them as processes).
+"""
+
+from __future__ import annotations
+
+import ast
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PURE_ALLOWED = {"numpy", "shapely", "scipy", "planner_core"}
+#: Standard-library modules that would make the core impure (I/O, clocks, processes, network).
+PURE_FORBIDDEN_STDLIB = {"time", "datetime", "asyncio", "sqlite3", "socket", "subprocess",
+                         "threading", "multiprocessing", "os", "io", "pathlib", "logging"}
+
+
+def imported_roots(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text(), filename=str(path))
+    roots: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            roots.update(alias.name.split(".")[0] for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            roots.add(node.module.split(".")[0])
+        elif isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "import_module":
+            if node.args and isinstance(node.args[0], ast.Constant):
+                roots.add(str(node.args[0].value).split(".")[0])
+    return roots
+
+
+def sources(package: str) -> list[Path]:
+    files = sorted((ROOT / package).rglob("*.py"))
+    assert files, f"no sources found for {package}"
+    return files
+
+
+@pytest.mark.parametrize("path", sources("planner_core"), ids=lambda p: p.name)
+def test_planner_core_is_pure(path: Path) -> None:
+    roots = imported_roots(path) - {"__future__"}
+    stdlib = set(sys.stdlib_module_names)
+    bad = {r for r in roots if r not in PURE_ALLOWED and (r not in stdlib
+                                                           or r in PURE_FORBIDDEN_STDLIB)}
+    assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"
+
+
+@pytest.mark.parametrize("path", sources("fleet"), ids=lambda p: str(p.relative_to(ROOT)))
+def test_fleet_never_imports_agents(path: Path) -> None:
+    bad = imported_roots(path) & {"agents", "sim_agents"}
+    assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"
+
+
+def test_checker_catches_a_violation(tmp_path: Path) -> None:
+    bad = tmp_path / "x.py"
+    bad.write_text("import zenoh\nfrom agents.planner import main\nimport time\n")
+    assert {"zenoh", "agents", "time"} <= imported_roots(bad)
