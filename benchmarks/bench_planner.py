@@ -17,10 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.families import maze, random_field
 from planner_core import Plan, Problem, Zone, ZoneChange, plan, repair
 from planner_core.ordering import LazyCosts, best_order, path_cost
-
-from benchmarks.families import maze, random_field
 
 
 def _ms(fn, *args, **kw):  # type: ignore[no-untyped-def]
