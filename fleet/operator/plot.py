@@ -1,0 +1,179 @@
+"""Figures of plans, like the paper's Fig. 7 (matplotlib, Agg canvas: no display needed).
+
+Grey zones, new zones in yellow, cyan targets (labelled), red start, blue final, green corner
+waypoints, black path, repaired (recomputed) legs in blue, the escape from a start inside a zone
+in orange dashes, unreachable targets crossed in red; for a replan the original path is drawn
+thin, dashed and grey underneath.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from matplotlib.artist import Artist
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch, Rectangle
+from matplotlib.patches import Polygon as PolygonPatch
+
+from fleet.operator.scenario import Scenario
+from planner_core import Plan, Zone
+
+ZONE_FACE, ZONE_EDGE = "#9e9e9e", "#616161"
+NEW_FACE, NEW_EDGE = "#ffd600", "#c79a00"
+TARGET = "#00bcd4"
+START, FINAL = "#e53935", "#1e63d6"
+CORNER = "#2e9d3a"
+PATH, REPAIRED = "#111111", "#1e63d6"
+ESCAPE = "#fb8c00"
+ORIGINAL = "#8a8a8a"
+INACTIVE = "#b0b0b0"
+#: Zone ids are printed inside zones only when there are few enough to stay readable.
+MAX_ZONE_LABELS = 16
+
+
+def _draw_zones(ax: Axes, zones: Sequence[Zone], face: str, edge: str, alpha: float,
+                label_ids: bool, altitude_m: float | None, margin_m: float) -> bool:
+    """Draw zones; those not applying at the altitude are hatched outlines. True if any."""
+    inactive = False
+    for z in zones:
+        xy = list(z.shape.exterior.coords)
+        if z.applies_at(altitude_m):
+            ax.add_patch(PolygonPatch(xy, closed=True, facecolor=face, edgecolor=edge,
+                                      linewidth=0.8, alpha=alpha, zorder=1))
+            if margin_m > 0:
+                grown = z.inflated(margin_m)
+                ax.add_patch(PolygonPatch(list(grown.exterior.coords), closed=True, fill=False,
+                                          edgecolor=edge, linewidth=0.6, linestyle=":",
+                                          zorder=1))
+        else:
+            inactive = True
+            ax.add_patch(PolygonPatch(xy, closed=True, facecolor="none", edgecolor=INACTIVE,
+                                      hatch="////", linewidth=0.6, zorder=1))
+        if label_ids:
+            c = z.shape.representative_point()
+            ax.annotate(z.id, (c.x, c.y), ha="center", va="center", fontsize=7,
+                        color="#333333", zorder=2)
+    return inactive
+
+
+def plot_plan(path: str | Path, scenario: Scenario, plan: Plan, *,
+              original: Plan | None = None, title: str | None = None) -> None:
+    """Draw ``plan`` of ``scenario`` to ``path`` (PNG). ``original``: the plan before a repair.
+
+    In a repaired plan (``plan.report`` set) the scenario's ``new_zones`` are drawn in yellow
+    and the recomputed legs in blue; otherwise only the first plan's zones are drawn.
+    """
+    repaired = plan.report is not None
+    fig = Figure(figsize=(8.0, 8.0), dpi=120)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    n_zones = len(scenario.zones) + (len(scenario.new_zones) if repaired else 0)
+    labels = n_zones <= MAX_ZONE_LABELS
+    alt, margin = scenario.altitude_m, scenario.margin
+    inactive = _draw_zones(ax, scenario.zones, ZONE_FACE, ZONE_EDGE, 0.85, labels, alt, margin)
+    if repaired:
+        inactive |= _draw_zones(ax, scenario.new_zones, NEW_FACE, NEW_EDGE, 0.8, labels, alt,
+                                margin)
+    b = scenario.bounds
+    if b is not None:
+        ax.add_patch(Rectangle((b.xmin, b.ymin), b.xmax - b.xmin, b.ymax - b.ymin, fill=False,
+                               edgecolor="#bdbdbd", linewidth=1.0, zorder=0))
+
+    handles: list[Artist] = [Patch(facecolor=ZONE_FACE, edgecolor=ZONE_EDGE, label="no-fly zone")]
+    if repaired and scenario.new_zones:
+        handles.append(Patch(facecolor=NEW_FACE, edgecolor=NEW_EDGE, label="new zone"))
+    if inactive:
+        handles.append(Patch(facecolor="none", edgecolor=INACTIVE, hatch="////",
+                             label=f"zone not at flight altitude ({alt:g} m)"))
+    if margin > 0:
+        handles.append(Line2D([], [], color=ZONE_EDGE, linewidth=0.6, linestyle=":",
+                              label=f"safety margin ({margin:g} m)"))
+
+    if original is not None:
+        for leg in original.legs:
+            xs, ys = zip(*leg.waypoints, strict=True)
+            ax.plot(xs, ys, color=ORIGINAL, linewidth=1.0, linestyle=(0, (4, 3)), zorder=3)
+        handles.append(Line2D([], [], color=ORIGINAL, linewidth=1.0, linestyle=(0, (4, 3)),
+                              label=f"original path ({original.length:.1f} m)"))
+
+    recomputed = set(plan.report.recomputed) if plan.report is not None else set()
+    for k, leg in enumerate(plan.legs):
+        xs, ys = zip(*leg.waypoints, strict=True)
+        color = REPAIRED if k in recomputed else PATH
+        ax.plot(xs, ys, color=color, linewidth=2.0 if k in recomputed else 1.6,
+                solid_capstyle="round", zorder=4)
+    handles.append(Line2D([], [], color=PATH, linewidth=1.6,
+                          label="kept leg" if repaired else "path"))
+    if recomputed:
+        handles.append(Line2D([], [], color=REPAIRED, linewidth=2.0, label="repaired leg"))
+    if plan.escape is not None:
+        (sx, sy), (ex, ey) = plan.escape
+        ax.plot([sx, ex], [sy, ey], color=ESCAPE, linewidth=2.0, linestyle="--", zorder=4)
+        handles.append(Line2D([], [], color=ESCAPE, linewidth=2.0, linestyle="--",
+                              label="escape from zone"))
+
+    corners = [w for leg in plan.legs for w in leg.waypoints[1:-1]]
+    if corners:
+        cx, cy = zip(*corners, strict=True)
+        ax.scatter(cx, cy, s=22, color=CORNER, edgecolors="white", linewidths=0.5, zorder=5)
+        handles.append(Line2D([], [], color=CORNER, marker="o", linestyle="", markersize=5,
+                              label="corner waypoint"))
+
+    if scenario.targets:
+        tx, ty = zip(*scenario.targets, strict=True)
+        ax.scatter(tx, ty, s=90, color=TARGET, edgecolors="#00838f", linewidths=1.0, zorder=6)
+        handles.append(Line2D([], [], color=TARGET, marker="o", linestyle="", markersize=8,
+                              markeredgecolor="#00838f", label="target"))
+        visit = {t: k + 1 for k, t in enumerate(plan.order)}
+        for i, (x, y) in enumerate(scenario.targets):
+            text = scenario.target_label(i)
+            if i in visit:
+                text += f" (#{visit[i]})"
+            ax.annotate(text, (x, y), xytext=(6, 6), textcoords="offset points", fontsize=8,
+                        color="#004d57", zorder=8,
+                        bbox={"boxstyle": "round,pad=0.15", "facecolor": "white",
+                              "edgecolor": "none", "alpha": 0.75})
+    if plan.unreachable:
+        ux, uy = zip(*(scenario.targets[i] for i in plan.unreachable), strict=True)
+        ax.scatter(ux, uy, s=140, marker="x", color="#d50000", linewidths=2.5, zorder=7)
+        handles.append(Line2D([], [], color="#d50000", marker="x", linestyle="", markersize=9,
+                              markeredgewidth=2.5, label="unreachable target"))
+
+    ax.scatter([scenario.start[0]], [scenario.start[1]], s=120, marker="s", color=START,
+               edgecolors="black", linewidths=0.8, zorder=7)
+    ax.scatter([scenario.final[0]], [scenario.final[1]], s=140, marker="*", color=FINAL,
+               edgecolors="black", linewidths=0.6, zorder=7)
+    handles.append(Line2D([], [], color=START, marker="s", linestyle="", markersize=8,
+                          markeredgecolor="black", label="start"))
+    handles.append(Line2D([], [], color=FINAL, marker="*", linestyle="", markersize=11,
+                          markeredgecolor="black", label="final"))
+
+    ax.set_aspect("equal", adjustable="box")
+    if b is not None:
+        pad = 0.03 * max(b.xmax - b.xmin, b.ymax - b.ymin)
+        ax.set_xlim(b.xmin - pad, b.xmax + pad)
+        ax.set_ylim(b.ymin - pad, b.ymax + pad)
+    else:
+        ax.autoscale_view()
+        ax.margins(0.05)
+    ax.set_xlabel("x east (m)")
+    ax.set_ylabel("y north (m)")
+    ax.grid(True, color="#eeeeee", linewidth=0.6, zorder=0)
+    ax.set_axisbelow(True)
+    if title is None:
+        title = f"{scenario.name}: length {plan.length:.1f} m"
+        if plan.report is not None:
+            rep = plan.report
+            title = (f"{scenario.name} (replanned): length {plan.length:.1f} m\n"
+                     f"{len(rep.kept)} legs kept, {len(rep.recomputed)} recomputed")
+    ax.set_title(title, fontsize=11)
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8,
+              frameon=False, borderaxespad=0.0)
+    fig.tight_layout()
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(p, format="png", bbox_inches="tight")
