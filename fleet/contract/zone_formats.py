@@ -11,7 +11,8 @@ ED-269 (EUROCAE UAS geographical zones, JSON encoding): ``{"features": [UASZone,
 ``identifier``, ``name``, ``restriction``, ``geometry`` (a list of UASZone volumes: each with
 ``horizontalProjection`` a GeoJSON ``Polygon`` or a ``Circle`` ``{"center", "radius"}``,
 ``lowerLimit`` / ``upperLimit``, ``lowerVerticalReference`` / ``upperVerticalReference``
-(``AGL``, ``AMSL``; ``SFC`` means 0 AGL) and ``uomDimensions`` (``M`` or ``FT``)) and
+(``AGL``, ``AMSL``; ``SFC`` means 0 AGL) and ``uomDimensions`` (``M`` or ``FT``, for the
+limits and the circle radius)) and
 ``applicability`` (``startDateTime`` / ``endDateTime``). A zone with several volumes becomes one
 zone per volume (``<id>-1``, ...). Weekly ``schedule`` entries are not supported: they are
 reported as warnings and the window's start/end alone is kept.
@@ -25,7 +26,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from fleet.contract.messages import Zone
+from fleet.contract.messages import FEET_TO_M, Zone
 
 
 class ZoneFormatError(ValueError):
@@ -115,13 +116,16 @@ def _ed269_limit(volume: dict[str, Any], which: str, default: float, where: str)
     return {"value": value, "reference": _ED269_REFERENCE[reference], "unit": _ED269_UNIT[unit]}
 
 
-def _ed269_projection(projection: dict[str, Any], where: str) -> dict[str, Any]:
+def _ed269_projection(volume: dict[str, Any], where: str) -> dict[str, Any]:
+    projection = volume.get("horizontalProjection") or {}
     kind = projection.get("type")
     if kind == "Polygon":
         return {"type": "Polygon", "coordinates": projection.get("coordinates")}
     if kind == "Circle":
-        return {"type": "Circle", "center": projection.get("center"),
-                "radius_m": projection.get("radius")}
+        radius = projection.get("radius")
+        if isinstance(radius, int | float) and str(volume.get("uomDimensions")).upper() == "FT":
+            radius *= FEET_TO_M  # uomDimensions applies to the radius too
+        return {"type": "Circle", "center": projection.get("center"), "radius_m": radius}
     raise ZoneFormatError(f"{where}: horizontalProjection type {kind!r} is not Polygon/Circle")
 
 
@@ -157,7 +161,7 @@ def read_ed269(document: dict[str, Any]) -> ImportResult:
         for zone_id, volume in zip(ids, volumes, strict=True):
             data = {
                 "id": zone_id, **common,
-                "geometry": _ed269_projection(volume.get("horizontalProjection") or {}, where),
+                "geometry": _ed269_projection(volume, where),
                 "lower": _ed269_limit(volume, "lower", 0.0, where),
                 "upper": _ed269_limit(volume, "upper", 10_000.0, where),
             }
