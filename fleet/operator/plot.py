@@ -168,7 +168,8 @@ def plot_plan(path: str | Path, scenario: Scenario, plan: Plan, *,
         title = f"{scenario.name}: length {plan.length:.1f} m"
         if plan.report is not None:
             rep = plan.report
-            title = (f"{scenario.name} (replanned): length {plan.length:.1f} m\n"
+            was = f" (was {original.length:.1f} m)" if original is not None else ""
+            title = (f"{scenario.name} (replanned): length {plan.length:.1f} m{was}\n"
                      f"{len(rep.kept)} legs kept, {len(rep.recomputed)} recomputed")
     ax.set_title(title, fontsize=11)
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8,

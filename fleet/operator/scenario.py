@@ -44,11 +44,75 @@ Rules:
   plan files) and must be unique.
 - ``start`` and ``final`` must lie within ``bounds``. A target inside a zone, outside the
   bounds or sealed off is not an error: the plan lists it as unreachable.
+- Touching a zone's boundary is allowed, and so is the bounds' edge: a zone that ends exactly
+  on the bounds' edge leaves a zero-width gap a path may slide through. To seal a passage,
+  let the zone extend past the bounds (as the walls of ``maze.json`` do).
 
 Errors name the offending field, e.g. ``scenario.zones[2].rect: xmin must be < xmax``.
 
 Bundled scenarios (``fleet/scenarios/*.json``: fig7a, fig7b, fig7c, maze, city) are loaded with
 :func:`load_bundled`; they work from any current directory.
+
+Commands
+--------
+
+::
+
+    fleet plan SCENARIO --out PLAN.json [--ordering paper|best|fixed] [--plot FIG.png]
+    fleet replan SCENARIO --out PLAN.json [--ordering paper|best|fixed] [--plot FIG.png]
+    fleet demo --out-dir DIR [--json]
+
+- ``SCENARIO`` is a scenario file, or the name of a bundled scenario (``fig7a``) when no such
+  file exists. ``--out -`` writes the plan JSON to stdout (the summary then goes to stderr).
+  ``--ordering`` overrides the scenario's ``ordering``.
+- ``plan`` plans with ``zones``. ``replan`` plans with ``zones``, then applies ``new_zones`` as
+  one ``ZoneChange(added=...)`` and repairs the plan: still-clear legs are kept, the others
+  recomputed; the file holds the repaired plan.
+- ``demo`` plans and replans the bundled ``fig7a``, writes ``DIR/plan.json``,
+  ``DIR/replan.json`` and ``DIR/fig7a.png`` and prints a short summary (``--json``: as JSON).
+  ``make demo`` runs ``fleet demo --out-dir out/demo``.
+- Exit codes: 0 planned (unreachable targets are reported on stderr, not failures); 1 an
+  output file could not be written; 2 bad usage, a bad scenario file (missing, not JSON, a bad
+  field) or a problem the planner rejects, with one line on stderr, ``error: <field>: <why>``,
+  never a traceback.
+
+Plan files
+----------
+
+Indices are 0-based into ``targets``; coordinates as in the scenario, at full precision::
+
+    {
+      "scenario": "fig7a", "status": "exact" | "partial" | "final_unreachable",
+      "ordering": "paper",
+      "order": [1, 4, 0, 2, 3],                    targets in visiting order
+      "legs": [{"from": null, "to": 1, "waypoints": [[x, y], ...], "length": L}, ...],
+      "length": total, "unreachable": [target indices], "escape": null | [[x, y], [x, y]],
+      "plan_ms": t,
+      "target_ids": ["T1", ...],                   only if the scenario gave target ids
+      "repair": {"kept": [leg indices], "recomputed": [leg indices],
+                 "reoptimised": [leg indices], "repair_ms": t}        only after replan
+    }
+
+- One leg per consecutive pair of start, the ordered targets and final; each leg's waypoints
+  include both ends; ``from``/``to`` are target indices, ``null`` for the start / the final.
+- ``length`` is the sum of the legs' lengths plus the escape's.
+- ``status``: ``exact`` (every target reached), ``partial`` (some ``unreachable``: inside a
+  zone, outside the bounds, or sealed off), ``final_unreachable`` (the plan ends at the last
+  reachable target).
+- ``escape``: when the start is inside a zone, ``[start, exit]``, the shortest way out; the
+  first leg then begins at ``exit``.
+- ``plan_ms``/``repair_ms``: wall time (``time.perf_counter``) of ``plan()``/``repair()`` only.
+- ``repair`` leg indices refer to the repaired plan's legs; ``kept`` + ``recomputed`` are all of
+  them; ``reoptimised`` (a subset of ``recomputed``) are legs a removed zone may have shortened.
+
+Figures
+-------
+
+``--plot FIG.png`` draws a figure like the paper's Fig. 7: grey zones (hatched outlines for
+zones not at the flight altitude, dotted safety margins), new zones in yellow, cyan targets
+labelled ``id (#visit)``, a red start, a blue final, green corner waypoints, the black path,
+repaired (recomputed) legs in blue, an escape in orange dashes, unreachable targets crossed in
+red, and, for a replan, the original path thin, dashed and grey.
 """
 
 from __future__ import annotations
