@@ -3,12 +3,20 @@
 from __future__ import annotations
 
 from datetime import UTC, datetime, timedelta
+from pathlib import Path
 
 import zenoh
 
 from fleet.contract.messages import AddOp, MapChange, RejectionCode, RemoveOp, ReplaceOp
 from fleet.services.map_client import MapClient, MapState, MapSubscriber
-from tests.conftest import MapServiceRunner, circle_zone, square_zone, wait_until
+from tests.conftest import (
+    MapServiceRunner,
+    Processes,
+    Router,
+    circle_zone,
+    square_zone,
+    wait_until,
+)
 
 
 def test_add_replace_remove_batch_snapshot_status(
@@ -102,3 +110,27 @@ def test_restart_recovers_state_and_continues_revisions(
     map_service.start(map_client)
     assert map_client.snapshot() == before
     assert map_client.remove("r0").revision == 6
+
+
+def test_two_fleets_share_a_router(router: Router, map_service: MapServiceRunner,
+                                   map_client: MapClient, session: zenoh.Session,
+                                   processes: Processes, tmp_path: Path) -> None:
+    other = MapClient(session, f"{map_client.fleet}-other")
+    MapServiceRunner(router, other.fleet, tmp_path / "other.db", processes, tmp_path).start(other)
+    with MapSubscriber(session, other.fleet) as other_view:
+        assert map_client.add(circle_zone("mine")).accepted
+        assert other.add(circle_zone("theirs")).accepted
+        assert other_view.wait_for_revision(1, 10)
+        assert [z.id for z in map_client.snapshot().zones] == ["mine"]
+        assert list(other_view.state.zones) == ["theirs"]
+        assert other.status().revision == 1
+
+
+def test_refuses_a_database_of_another_fleet(router: Router, map_service: MapServiceRunner,
+                                             processes: Processes, tmp_path: Path) -> None:
+    import subprocess
+
+    argv = MapServiceRunner(router, "intruder", map_service.db_path, processes,
+                            tmp_path).argv()
+    result = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and "holds the zones of fleet" in result.stderr
