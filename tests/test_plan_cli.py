@@ -21,7 +21,8 @@ from shapely.geometry import LineString
 from fleet.cli.main import main
 from fleet.operator.plan_cmd import run_plan, run_replan
 from fleet.operator.plan_json import plan_to_dict
-from fleet.operator.scenario import Scenario, bundled_names, load_bundled
+from fleet.operator.plot import plot_plan
+from fleet.operator.scenario import Scenario, bundled_names, load_bundled, load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = REPO / "fleet" / "scenarios"
@@ -250,3 +251,29 @@ def test_unwritable_output_exits_1(tmp_path: Path, capsys: pytest.CaptureFixture
     blocker.write_text("")
     assert main(["plan", "fig7a", "--out", str(blocker / "plan.json")]) == 1
     assert capsys.readouterr().err.startswith("error: cannot write plan")
+
+
+def test_replan_with_the_start_inside_a_new_zone_escapes(tmp_path: Path) -> None:
+    f = tmp_path / "esc.json"
+    f.write_text(json.dumps({
+        "name": "escape", "bounds": [0, 0, 50, 50], "start": [6, 6], "final": [45, 45],
+        "targets": [[20, 40], [40, 10], {"id": "boxed", "xy": [30, 30]}],
+        "zones": [{"rect": [25, 15, 35, 25]}, {"circle": {"center": [30, 30], "radius": 3}}],
+        "new_zones": [{"rect": [2, 2, 10, 9]}]}))
+    out, fig = tmp_path / "p.json", tmp_path / "p.png"
+    assert main(["replan", str(f), "--out", str(out), "--plot", str(fig)]) == 0
+    obj = json.loads(out.read_text())
+    assert obj["escape"] == [[6.0, 6.0], [6.0, 9.0]]
+    assert obj["unreachable"] == [2] and obj["target_ids"] == ["T0", "T1", "boxed"]
+    assert 0 in obj["repair"]["recomputed"]
+    check_plan(obj, load_scenario(f), repaired=True)
+    check_png(fig)
+
+
+def test_city_figure_with_altitude_bands_and_margin(tmp_path: Path) -> None:
+    sc = load_bundled("city")
+    done = run_replan(sc)
+    plot_plan(tmp_path / "city.png", sc, done.final, original=done.first)
+    plot_plan(tmp_path / "city_plan.png", sc, done.first)
+    check_png(tmp_path / "city.png")
+    check_png(tmp_path / "city_plan.png")

@@ -112,9 +112,11 @@ def plot_plan(path: str | Path, scenario: Scenario, plan: Plan, *,
         handles.append(Line2D([], [], color=REPAIRED, linewidth=2.0, label="repaired leg"))
     if plan.escape is not None:
         (sx, sy), (ex, ey) = plan.escape
-        ax.plot([sx, ex], [sy, ey], color=ESCAPE, linewidth=2.0, linestyle="--", zorder=4)
-        handles.append(Line2D([], [], color=ESCAPE, linewidth=2.0, linestyle="--",
-                              label="escape from zone"))
+        ax.plot([sx, ex], [sy, ey], color=ESCAPE, linewidth=2.2, linestyle=(0, (3, 2)),
+                zorder=9)
+        ax.scatter([ex], [ey], s=28, color=ESCAPE, edgecolors="black", linewidths=0.5, zorder=9)
+        handles.append(Line2D([], [], color=ESCAPE, linewidth=2.2, linestyle=(0, (3, 2)),
+                              marker="o", markevery=[1], markersize=4, label="escape from zone"))
 
     corners = [w for leg in plan.legs for w in leg.waypoints[1:-1]]
     if corners:
