@@ -20,6 +20,7 @@ import numpy as np
 from benchmarks.families import maze, random_field
 from planner_core import Plan, Problem, Zone, ZoneChange, plan, repair
 from planner_core.ordering import LazyCosts, best_order, path_cost
+from planner_core.planner import default_kicks
 
 
 def _ms(fn, *args, **kw):  # type: ignore[no-untyped-def]
@@ -62,7 +63,8 @@ def tour_gap(n: int, seed: int, kicks_best_known: int) -> tuple[float, float]:
     rng = np.random.default_rng(seed)
     xy = np.vstack([rng.uniform(0, 1000, (n, 2)), [[0, 0], [1000, 1000]]])
     costs = LazyCosts(xy, lambda i, j: float(np.hypot(*(xy[i] - xy[j]))))
-    default = path_cost([n, *best_order(costs, n, n, n + 1, max(30, 2 * n), seed), n + 1], costs)
+    default = path_cost([n, *best_order(costs, n, n, n + 1, default_kicks(n), seed), n + 1],
+                        costs)
     known = min(path_cost([n, *best_order(costs, n, n, n + 1, kicks_best_known, s), n + 1],
                           costs) for s in range(4))
     return default, known
@@ -86,7 +88,7 @@ def main() -> None:
         print("maze", seed, {k: round(v, 1) for k, v in results["maze"][-1].items()}, flush=True)
     gaps = []
     for n in (10, 20, 50, 100):
-        for seed in seeds:
+        for seed in range(1, 6):
             d, k = tour_gap(n, seed, 1000)
             gaps.append({"targets": n, "seed": seed, "default": d, "best_known": k,
                          "gap_pct": 100 * (d / k - 1)})

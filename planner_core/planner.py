@@ -36,6 +36,11 @@ class PlanStatus(enum.Enum):
     FINAL_UNREACHABLE = "final_unreachable"  #: the final point cannot be reached
 
 
+def default_kicks(n_targets: int) -> int:
+    """ILS effort by size: measured (benchmarks/) to stay within ~2 % of the best known tour."""
+    return max(10, 2 * n_targets - 30)
+
+
 def _point(xy: Sequence[float], what: str) -> XY:
     if len(xy) != 2:
         raise InvalidProblemError(f"{what}: expected [x, y], got {list(xy)!r}")
@@ -64,7 +69,7 @@ class Problem:
     altitude_m: float | None = None
     ordering: str = "best"
     seed: int = 0
-    kicks: int | None = None  #: ILS kicks for ``best``; None: 2 per target, at least 30
+    kicks: int | None = None  #: ILS kicks for ``best``; None: ``default_kicks(targets)``
     skip: tuple[int, ...] = ()  #: targets already visited (a repaired plan's done targets)
 
     def __post_init__(self) -> None:
@@ -241,6 +246,6 @@ def _order(problem: Problem, fld: ObstacleField, stops: _Stops, cand: list[int],
     xy_arr = np.array([stops.xy[i] for i in ids], dtype=np.float64)
     costs = LazyCosts(xy_arr, lambda u, v: stops.cost(ids[u], ids[v]))
     k = len(cand)
-    kicks = problem.kicks if problem.kicks is not None else max(30, 2 * k)
+    kicks = problem.kicks if problem.kicks is not None else default_kicks(k)
     local = best_order(costs, k, k, k + 1, kicks, problem.seed)
     return [cand[i] for i in local]

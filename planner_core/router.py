@@ -12,12 +12,11 @@ is infeasible (no path avoids even a subset), so the destination is unreachable.
 
 from __future__ import annotations
 
+import heapq
 import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
 
 from planner_core.field import FloatArray, IntArray, ObstacleField, _cross
 from planner_core.zones import XY
@@ -107,15 +106,38 @@ def _shortest_on(field: ObstacleField, a: XY, b: XY,
     visible[seg_blocked] = False
     iu, ju = iu[visible], ju[visible]
     w = np.hypot(*(nodes[iu] - nodes[ju]).T)
-    graph = csr_matrix((np.concatenate([w, w]), (np.concatenate([iu, ju]),
-                                                 np.concatenate([ju, iu]))), shape=(n, n))
-    dist, pred = dijkstra(graph, directed=True, indices=0, return_predecessors=True)
-    if not math.isfinite(dist[1]):
+    path = _dijkstra(n, iu.tolist(), ju.tolist(), w.tolist(), 0, 1)
+    if path is None:
         return None
-    path = [1]
-    while path[-1] != 0:
-        path.append(int(pred[path[-1]]))
-    path.reverse()
     idx = np.asarray(path, dtype=np.intp)
     return nodes[idx], node_corner[idx]
 
+
+def _dijkstra(n: int, us: list[int], vs: list[int], ws: list[float], src: int,
+              dst: int) -> list[int] | None:
+    """Shortest path on a small undirected graph (heapq; stops when ``dst`` is settled)."""
+    adj: list[list[tuple[int, float]]] = [[] for _ in range(n)]
+    for u, v, w in zip(us, vs, ws, strict=True):
+        adj[u].append((v, w))
+        adj[v].append((u, w))
+    dist = [math.inf] * n
+    pred = [-1] * n
+    dist[src] = 0.0
+    heap = [(0.0, src)]
+    while heap:
+        d, u = heapq.heappop(heap)
+        if d > dist[u]:
+            continue
+        if u == dst:
+            path = [dst]
+            while path[-1] != src:
+                path.append(pred[path[-1]])
+            path.reverse()
+            return path
+        for v, w in adj[u]:
+            nd = d + w
+            if nd < dist[v]:
+                dist[v] = nd
+                pred[v] = u
+                heapq.heappush(heap, (nd, v))
+    return None
