@@ -135,6 +135,8 @@ BAD: list[tuple[str, str]] = [
     ('{"start": [1, 1], "final": [9, 9], "targets": [], "start": [2, 2]}',
      "scenario.start: key given more than once"),
     (json.dumps(minimal(margin=-1)), "scenario.margin: must be >= 0"),
+    (json.dumps(minimal(final=[1e300, 0])), "scenario.final[0]: must be within +-1e+09 m"),
+    (json.dumps(minimal(zones=[{"rect": [0, 0, 1, 1e10]}])), "scenario.zones[0].rect[3]: must"),
     (json.dumps(minimal(margin="1")), "scenario.margin: expected a number, got a string"),
     (json.dumps(minimal(ordering="greedy")), "scenario.ordering: expected one of"),
     (json.dumps(minimal(altitude_m="high")), "scenario.altitude_m: expected a number"),

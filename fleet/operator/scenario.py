@@ -28,7 +28,8 @@ A scenario is one JSON object in the local metric frame (x east, y north, metres
 Rules:
 
 - Unknown keys are errors, at every level (a typo must not pass silently).
-- Every number must be a finite JSON number (no NaN, no Infinity, no booleans).
+- Every number must be a finite JSON number (no NaN, no Infinity, no booleans); coordinates
+  within 1e9 m of the origin.
 - ``rect`` is ``[xmin, ymin, xmax, ymax]`` with ``xmin < xmax`` and ``ymin < ymax``.
 - ``polygon`` is a simple ring of at least 3 distinct vertices, open or closed, convex or not;
   a self-intersecting ring is an error.
@@ -141,6 +142,9 @@ ZONE_KEYS = ("id", "rect", "polygon", "circle", "floor_m", "ceiling_m")
 SHAPE_KEYS = ("rect", "polygon", "circle")
 CIRCLE_KEYS = ("center", "radius")
 TARGET_KEYS = ("id", "xy")
+#: Coordinates are local metres; beyond this they are surely a mistake (and the planner's
+#: unbounded free space ends at 1e12 m).
+MAX_COORD_M = 1e9
 #: Larger circles would become polygons of many thousands of sides (chord error 0.25 m).
 MAX_RADIUS_M = 500_000.0
 
@@ -277,8 +281,9 @@ def parse_scenario(data: Any, default_name: str = "scenario") -> Scenario:
     margin = 0.0
     if "margin" in obj:
         margin = _number(obj["margin"], f"{ROOT}.margin")
-        if margin < 0:
-            raise ScenarioError(f"{ROOT}.margin", f"must be >= 0, got {margin:g}")
+        if not 0 <= margin <= MAX_RADIUS_M:
+            raise ScenarioError(f"{ROOT}.margin", f"must be >= 0 and <= {MAX_RADIUS_M:g} m, "
+                                f"got {margin:g}")
     ordering = "best"
     if "ordering" in obj:
         ordering = _string(obj["ordering"], f"{ROOT}.ordering")
@@ -359,18 +364,25 @@ def _number(value: Any, path: str) -> float:
     return x
 
 
+def _coord(value: Any, path: str) -> float:
+    x = _number(value, path)
+    if abs(x) > MAX_COORD_M:
+        raise ScenarioError(path, f"must be within +-{MAX_COORD_M:g} m of the origin, got {x:g}")
+    return x
+
+
 def _point(value: Any, path: str) -> XY:
     items = _list(value, path)
     if len(items) != 2:
         raise ScenarioError(path, f"expected [x, y], got a list of {len(items)}")
-    return (_number(items[0], f"{path}[0]"), _number(items[1], f"{path}[1]"))
+    return (_coord(items[0], f"{path}[0]"), _coord(items[1], f"{path}[1]"))
 
 
 def _box(value: Any, path: str) -> tuple[float, float, float, float]:
     items = _list(value, path)
     if len(items) != 4:
         raise ScenarioError(path, f"expected [xmin, ymin, xmax, ymax], got a list of {len(items)}")
-    xmin, ymin, xmax, ymax = (_number(v, f"{path}[{i}]") for i, v in enumerate(items))
+    xmin, ymin, xmax, ymax = (_coord(v, f"{path}[{i}]") for i, v in enumerate(items))
     if not xmin < xmax:
         raise ScenarioError(path, f"xmin must be < xmax (got {xmin:g} and {xmax:g})")
     if not ymin < ymax:
