@@ -16,7 +16,7 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -47,6 +47,14 @@ from fleet.services.zone_validation import (
 )
 
 log = logging.getLogger("fleet.map_service")
+
+
+def _earliest(first: datetime | None, second: datetime | None) -> datetime | None:
+    if first is None or second is None:
+        return first or second
+    return min(first, second)
+
+
 Clock = Callable[[], datetime]
 _MAX_IDLE_WAIT_S = 0.25
 
@@ -174,38 +182,42 @@ class MapService:
                              revision=self.revision, rejection=rejection)
         return EditReply(request_id=request.request_id, accepted=True, revision=change.revision)
 
-    def _edit_change(self, after: dict[str, Zone]) -> MapChange:
+    def _edit_change(self, touched: dict[str, Zone | None]) -> MapChange:
         revision = self.revision + 1
         now = self._clock()
-        upserted = [
-            zone.model_copy(update={"revision": revision})
-            for zone_id, zone in after.items()
-            if self._zones.get(zone_id) is not zone
-        ]
-        removed = sorted(set(self._zones) - set(after))
-        active_after = {zone_id for zone_id, zone in after.items() if zone.is_active(now)}
+        upserted = [zone.model_copy(update={"revision": revision})
+                    for zone in touched.values() if zone is not None]
+        removed = sorted(i for i, zone in touched.items() if zone is None and i in self._zones)
+        active_now = {zone.id for zone in upserted if zone.is_active(now)}
+        was_active = {zone.id for zone in upserted if zone.id in self._active}
         return MapChange(
             fleet=self.config.fleet, revision=revision, previous_revision=self.revision,
             committed_at=now, cause=ChangeCause.EDIT, upserted=upserted, removed=removed,
-            activated=sorted(active_after - self._active),
-            deactivated=sorted((self._active - active_after) & set(after)),
+            activated=sorted(active_now - was_active),
+            deactivated=sorted(was_active - active_now),
         )
 
     def _commit_and_publish(self, change: MapChange) -> None:
         self._store.commit(change)  # durable (fsynced) before anyone hears of it
         apply_change(self._zones, self._active, change)
         self._snapshot_cache = None
-        self._next_transition_at = self._next_transition()
+        if change.cause is ChangeCause.VALIDITY:
+            self._next_transition_at = self._next_transition()
+        else:
+            self._next_transition_at = _earliest(
+                self._next_transition_at, self._next_transition(change.upserted)
+            )
         if self._publisher is not None:
             self._publisher.put(to_json_bytes(change))
 
     # --- validity windows ---------------------------------------------------------------
 
-    def _next_transition(self) -> datetime | None:
+    def _next_transition(self, zones: Iterable[Zone] | None = None) -> datetime | None:
+        """The next validity start or end after now, over ``zones`` (default: all)."""
         now = self._clock()
         times = [
             moment
-            for zone in self._zones.values()
+            for zone in (self._zones.values() if zones is None else zones)
             if zone.validity is not None
             for moment in (zone.validity.start, zone.validity.end)
             if moment is not None and moment > now

@@ -165,28 +165,34 @@ def check_zone(zone: Zone, area: OperatingArea) -> Rejection | None:
 
 def apply_request(
     zones: Mapping[str, Zone], request: EditRequest, area: OperatingArea
-) -> dict[str, Zone] | Rejection:
-    """The zone set after ``request``'s operations in order, or the first op's rejection.
+) -> dict[str, Zone | None] | Rejection:
+    """The net effect of ``request``'s operations applied in order to ``zones``: each touched
+    id → its new zone, or ``None`` if removed; or the first failing op's rejection.
 
-    The input mapping is never modified; a rejection means the request changes nothing.
+    ``zones`` is never modified; a rejection means the request changes nothing. Cost is
+    proportional to the request, not to the zone set.
     """
-    result = dict(zones)
+    touched: dict[str, Zone | None] = {}
+
+    def exists(zone_id: str) -> bool:
+        return touched[zone_id] is not None if zone_id in touched else zone_id in zones
+
     for index, op in enumerate(request.ops):
         if op.op == "remove":
-            if op.zone_id not in result:
+            if not exists(op.zone_id):
                 return _reject(RejectionCode.UNKNOWN_ID, f"no zone {op.zone_id!r} to remove",
                                index, op.zone_id)
-            del result[op.zone_id]
+            touched[op.zone_id] = None
             continue
         zone = op.zone
-        if op.op == "add" and zone.id in result:
+        if op.op == "add" and exists(zone.id):
             return _reject(RejectionCode.DUPLICATE_ID, f"zone {zone.id!r} already exists",
                            index, zone.id)
-        if op.op == "replace" and zone.id not in result:
+        if op.op == "replace" and not exists(zone.id):
             return _reject(RejectionCode.UNKNOWN_ID, f"no zone {zone.id!r} to replace",
                            index, zone.id)
         rejection = check_zone(zone, area)
         if rejection is not None:
             return rejection.model_copy(update={"op_index": index})
-        result[zone.id] = zone
-    return result
+        touched[zone.id] = zone
+    return touched
