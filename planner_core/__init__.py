@@ -1,4 +1,6 @@
-"""planner_core: exact mission planning around no-fly zones (pure: numpy, shapely, scipy).
+"""planner_core: exact mission planning around no-fly zones (pure: numpy and shapely).
+
+scipy is allowed by the design but not needed: the lazy graphs are small enough for heapq.
 
 The public surface::
 
@@ -11,12 +13,13 @@ The public surface::
 
 from planner_core.errors import InvalidProblemError, InvalidZoneError, PlannerError
 from planner_core.field import Bounds, ObstacleField
-from planner_core.planner import Leg, Plan, PlanStatus, Problem, RepairReport, plan
+from planner_core.planner import ORDERINGS, Leg, Plan, PlanStatus, Problem, RepairReport, plan
 from planner_core.repair import ZoneChange, repair
 from planner_core.router import Route, route
 from planner_core.zones import Zone
 
 __all__ = [
+    "ORDERINGS",
     "Bounds",
     "InvalidProblemError",
     "InvalidZoneError",

@@ -6,11 +6,14 @@ safety margin. Working on the union is what makes overlapping and touching zones
 - a zone corner inside another zone is not a vertex of the union, so it is never used;
 - two zones sharing an edge become one polygon, and the shared edge is interior: forbidden;
 - two zones touching at a single point (a *pinch*) leave no gap either: a segment may not pass
-  through a pinch point, and pinch points are never used as corners.
+  through a pinch point, and pinch points are never used as corners;
+- outside the operating bounds is one more obstacle (a frame around them), so a zone that
+  touches the bounds' edge leaves no zero-width gap along that edge either.
 
 Tolerance (the contract): a segment is **clear** iff its relative interior meets neither the
 interior of the union nor a pinch point, and it lies inside the operating bounds (boundary
-allowed). The test is exact against the union as shapely/GEOS computes it in double precision:
+allowed, and so is the bounds' edge). The test is exact against the union as shapely/GEOS
+computes it in double precision:
 a decisive floating-point orientation test (its magnitude above a rigorous error bound) settles
 most cases in numpy; every near-degenerate case (a segment through a vertex, along an edge) is
 settled by GEOS's robust predicates. Vertices that the union creates where zone edges cross
@@ -78,13 +81,24 @@ class ObstacleField:
         self.bounds = bounds
         self.zone_shapes = [z.inflated(margin_m) for z in self.zones]
         self.zone_tree = shapely.STRtree(self.zone_shapes)
-        union = shapely.union_all(self.zone_shapes) if self.zone_shapes else Polygon()
+        shapes = list(self.zone_shapes)
+        if bounds is not None:
+            # Outside the bounds is an obstacle too, so a zone touching the bounds' edge
+            # leaves no zero-width gap along it (the frame and the zone merge in the union).
+            pad = (bounds.xmax - bounds.xmin) + (bounds.ymax - bounds.ymin)
+            inner = shapely.box(bounds.xmin, bounds.ymin, bounds.xmax, bounds.ymax)
+            outer = shapely.box(bounds.xmin - pad, bounds.ymin - pad, bounds.xmax + pad,
+                                bounds.ymax + pad)
+            shapes.append(outer.difference(inner))
+        union = shapely.union_all(shapes) if shapes else Polygon()
         parts = [g for g in getattr(union, "geoms", [union]) if not g.is_empty]
         self.components: list[Polygon] = [shapely.orient_polygons(p) for p in parts]
         self.component_array = np.array(self.components, dtype=object)
         self.tree = shapely.STRtree(self.components)
         self._regions: list[BaseGeometry] | None = None
         self._region_tree: shapely.STRtree | None = None
+        self._region_box: tuple[float, float, float, float] | None = None
+        self._outer_region: int | None = None
         self._build_rings()
 
     # -- construction -----------------------------------------------------------------------
@@ -173,19 +187,35 @@ class ObstacleField:
         Two free points can be joined by a clear path iff they are in the same piece.
         """
         if self._regions is None:
-            if self.bounds is not None:
-                b = self.bounds
-                box = shapely.box(b.xmin, b.ymin, b.xmax, b.ymax)
-            else:
-                box = shapely.box(-1e12, -1e12, 1e12, 1e12)
-            union = shapely.union_all(self.components) if self.components else Polygon()
-            free = box.difference(union)
-            self._regions = [g for g in getattr(free, "geoms", [free]) if not g.is_empty]
-            self._region_tree = shapely.STRtree(self._regions)
-        assert self._region_tree is not None
-        pt = shapely.Point(xy)
-        hits = sorted(int(i) for i in self._region_tree.query(pt, predicate="intersects"))
+            self._build_regions()
+        assert self._region_tree is not None and self._region_box is not None
+        x, y = xy
+        xmin, ymin, xmax, ymax = self._region_box
+        if self.bounds is None and not (xmin < x < xmax and ymin < y < ymax):
+            return self._outer_region  # beyond every zone: the unbounded outside
+        hits = sorted(int(i) for i in self._region_tree.query(shapely.Point(xy),
+                                                              predicate="intersects"))
         return hits[0] if hits else None
+
+    def _build_regions(self) -> None:
+        if self.bounds is not None:
+            b = self.bounds
+            box = (b.xmin, b.ymin, b.xmax, b.ymax)
+        elif self.components:
+            xmin, ymin = self.comp_bounds[:, 0].min(), self.comp_bounds[:, 1].min()
+            xmax, ymax = self.comp_bounds[:, 2].max(), self.comp_bounds[:, 3].max()
+            pad = (xmax - xmin) + (ymax - ymin) + 1.0
+            box = (xmin - pad, ymin - pad, xmax + pad, ymax + pad)
+        else:
+            box = (-1.0, -1.0, 1.0, 1.0)
+        union = shapely.union_all(self.components) if self.components else Polygon()
+        free = shapely.box(*box).difference(union)
+        self._regions = [g for g in getattr(free, "geoms", [free]) if not g.is_empty]
+        self._region_tree = shapely.STRtree(self._regions)
+        self._region_box = box
+        corner = shapely.Point(box[0], box[1])
+        outer = [i for i, g in enumerate(self._regions) if g.intersects(corner)]
+        self._outer_region = outer[0] if outer else None
 
     def in_bounds(self, xy: XY) -> bool:
         return self.bounds is None or self.bounds.covers(xy)
@@ -255,7 +285,7 @@ class ObstacleField:
         pc, qc = p_corner[s], q_corner[s]
         ce = self.corner_edges
         own = np.zeros(len(edge), dtype=bool)
-        for corner in (pc, qc):
+        for corner in (pc, qc) if len(ce) else ():
             has = corner >= 0
             idx = np.where(has, corner, 0)
             own |= has & ((ce[idx, 0] == edge) | (ce[idx, 1] == edge))
@@ -280,8 +310,8 @@ class ObstacleField:
         n = len(seg_i)
         blocked = np.bincount(pair_of_edge[cross_ & ~own], minlength=n) > 0
         unsure = np.bincount(pair_of_edge[~apart & ~cross_ & ~own], minlength=n) > 0
-        for corner, here, there in ((p_corner[seg_i], p[seg_i], q[seg_i]),
-                                    (q_corner[seg_i], q[seg_i], p[seg_i])):
+        ends = ((p_corner[seg_i], p[seg_i], q[seg_i]), (q_corner[seg_i], q[seg_i], p[seg_i]))
+        for corner, here, there in ends if len(self.corner_comp) else ():
             mine = (corner >= 0) & (self.corner_comp[np.where(corner >= 0, corner, 0)] == comp_i)
             if not mine.any():
                 continue

@@ -43,6 +43,8 @@ def polyline_length(points: tuple[XY, ...]) -> float:
 def _tangent_ok(field: ObstacleField, corner: IntArray, here: FloatArray,
                 other: FloatArray) -> IntArray:
     """Keep edges whose line is tangent at the corner end (both neighbours on one side)."""
+    if len(field.corner_xy) == 0:
+        return np.ones(len(corner), dtype=bool)
     tx, ty = here[:, 0] - other[:, 0], here[:, 1] - other[:, 1]
     safe = np.where(corner >= 0, corner, 0)
     p, n = field.corner_prev[safe], field.corner_next[safe]
