@@ -1,0 +1,95 @@
+"""route(): exact Euclidean shortest paths on the lazily grown visibility graph."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from planner_core import ObstacleField, Zone, route
+from tests.planner_reference import ReferenceField
+
+
+def _check(zones: list[Zone], a, b, want: float | None = None) -> None:
+    fld = ObstacleField(zones)
+    ref = ReferenceField(zones)
+    r = route(fld, a, b)
+    best = ref.shortest(a, b)
+    if want is not None:
+        assert best == pytest.approx(want, abs=1e-9)
+    if math.isinf(best):
+        assert r is None
+        return
+    assert r is not None
+    assert r.waypoints[0] == a and r.waypoints[-1] == b
+    assert ref.leg_clear(r.waypoints), r.waypoints
+    assert r.length == pytest.approx(best, abs=1e-9), (r.waypoints, best)
+
+
+def test_clear_straight_leg_stays_straight() -> None:
+    r = route(ObstacleField([Zone.rect("a", 2, 2, 4, 4)]), (0, 0), (10, 1))
+    assert r is not None and r.straight and r.waypoints == ((0, 0), (10, 1))
+
+
+def test_zero_length_leg() -> None:
+    r = route(ObstacleField([Zone.rect("a", 2, 2, 4, 4)]), (1, 1), (1, 1))
+    assert r is not None and r.length == 0
+
+
+def test_around_one_rectangle_analytic() -> None:
+    zones = [Zone.rect("a", 4, -2, 6, 2)]
+    r = route(ObstacleField(zones), (0, 0), (10, 0))
+    assert r is not None
+    assert r.length == pytest.approx(2 * math.hypot(4, 2) + 2, abs=1e-12)
+    assert r.waypoints in (((0, 0), (4, -2), (6, -2), (10, 0)),
+                           ((0, 0), (4, 2), (6, 2), (10, 0)))
+    _check(zones, (0, 0), (10, 0))
+
+
+def test_along_an_edge_is_allowed() -> None:
+    _check([Zone.rect("a", 2, 0, 4, 2)], (0, 0), (6, 0), want=6.0)
+
+
+def test_shared_edge_is_not_a_corridor() -> None:
+    # two touching rectangles: the straight line along the shared edge is blocked
+    zones = [Zone.rect("a", 0, 0, 2, 4), Zone.rect("b", 2, 0, 4, 4)]
+    _check(zones, (2, -1), (2, 5), want=2 * math.hypot(2, 1) + 4)
+
+
+def test_overlapping_zones_use_only_union_corners() -> None:
+    zones = [Zone.rect("a", 0, 0, 4, 4), Zone.rect("b", 2, 2, 6, 6)]
+    _check(zones, (-1, 5), (5, -1))
+    _check(zones, (-1, 2), (7, 4))
+
+
+def test_circle_and_u_shape() -> None:
+    _check([Zone.disc("c", (5, 0), 2.0)], (0, 0), (10, 0))
+    u = Zone.polygon("u", [(0, 0), (6, 0), (6, 6), (4, 6), (4, 2), (2, 2), (2, 6), (0, 6)])
+    _check([u], (3, 4), (3, -2))  # from inside the U out around it
+    _check([u], (3, 4), (-1, 7))
+
+
+def test_sealed_off_goal_has_no_route() -> None:
+    ring = [Zone.rect("s", 0, 0, 6, 1), Zone.rect("n", 0, 5, 6, 6), Zone.rect("w", 0, 1, 1, 5),
+            Zone.rect("e", 5, 1, 6, 5)]
+    assert route(ObstacleField(ring), (3, 3), (10, 3)) is None
+    _check(ring, (3, 3), (10, 3))
+
+
+def test_maze() -> None:
+    walls = [Zone.rect("w0", 0, 0, 10, 1), Zone.rect("w1", 0, 9, 10, 10),
+             Zone.rect("w2", 2, 1, 3, 7), Zone.rect("w3", 5, 3, 6, 9), Zone.rect("w4", 7, 1, 8, 7)]
+    _check(walls, (1, 2), (9, 8))
+    _check(walls, (1, 8), (9, 2))
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "BUG: the lazy router excludes pinch points (a vertex shared by two components) from the "
+    "corners, but activates only the components the current path enters. Here A=[0,10]^2 and "
+    "a tiny B=[10,10.1]^2 touch at (10,10); the leg (9.5,10.3)->(10.3,9.5) only enters A, the "
+    "A-only graph cannot bend at the pinch, so it returns the detour around A's far side "
+    "(39.0) which is clear of B, instead of the exact path around B (1.26). Components touching "
+    "an active one at a pinch must be activated too"))
+def test_pinch_neighbour_must_be_considered() -> None:
+    zones = [Zone.rect("A", 0, 0, 10, 10), Zone.rect("B", 10, 10, 10.1, 10.1)]
+    _check(zones, (9.5, 10.3), (10.3, 9.5), want=2 * math.hypot(0.5, 0.2) + 0.2)
