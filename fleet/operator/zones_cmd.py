@@ -1,8 +1,8 @@
-"""``fleet zones add|replace|remove|list|import|watch|status`` against a running map service.
+"""fleet zones add|replace|remove|list|import|watch|status, against a running map service.
 
 Exit codes: 0 done, 1 the service rejected the edit (nothing changed), 2 bad usage or bad
-input file, 3 no router or no map service answered. ``--json`` prints the service's reply
-message (one JSON document; ``watch`` prints one JSON line per change).
+input file, 3 no router or no map service answered. --json prints the service's reply
+message (one JSON document; watch prints one JSON line per change).
 """
 
 from __future__ import annotations
