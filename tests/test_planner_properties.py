@@ -110,14 +110,14 @@ def problems(draw: st.DrawFn, ordering: str = "fixed", max_targets: int = 4,
                                ceiling_m=draw(st.sampled_from([30.0, 100.0])),
                                circle=z.circle, chord_error_m=z.chord_error_m) for z in zones)
         if draw(st.integers(0, 3)) == 0:
-            # Off the grid: a zone edge flush with the bounds edge is a known bug (see
-            # test_planner_field.py::test_zone_flush_with_bounds_edge_leaves_corridor).
+            # Off the grid: whether the zero-width gap between a zone edge flush with the
+            # bounds edge is usable is not settled (the reference allows it).
             lo = draw(st.sampled_from([-0.25, 2.25]))
             hi = draw(st.sampled_from([11.25, 14.75]))
             bounds = Bounds(lo, lo, hi, hi)
             assume(bounds.covers(start) and bounds.covers(final))
-            # A start inside a zone may escape out of the bounds: a known bug (see
-            # test_planner_plan.py::test_escape_point_stays_inside_bounds).
+            # A start inside a zone escapes to the nearest boundary point *in the bounds*,
+            # which the reference does not model (see test_planner_plan.py).
             assume(not ReferenceField(zones, margin, altitude).union.contains(Point(start)))
     return Problem(start, final, targets, zones, bounds=bounds, margin_m=margin,
                    altitude_m=altitude, ordering=ordering)
