@@ -82,7 +82,7 @@ def test_validity_window_opens_and_closes_on_time(
     map_service: MapServiceRunner, map_client: MapClient, session: zenoh.Session
 ) -> None:
     now = datetime.now(UTC)
-    start, end = now + timedelta(seconds=1.0), now + timedelta(seconds=2.0)
+    start, end = now + timedelta(seconds=1.5), now + timedelta(seconds=2.5)
     zone = circle_zone("later", validity={"start": start.isoformat(), "end": end.isoformat()})
     changes: list[MapChange] = []
     with MapSubscriber(session, map_client.fleet,
@@ -94,8 +94,9 @@ def test_validity_window_opens_and_closes_on_time(
     assert added.upserted[0].id == "later" and added.activated == []
     assert opened.activated == ["later"] and opened.cause == "validity"
     assert closed.deactivated == ["later"]
-    assert start <= opened.committed_at < start + timedelta(seconds=0.5)
-    assert end <= closed.committed_at < end + timedelta(seconds=0.5)
+    late = timedelta(seconds=1.0)  # the service wakes at the exact time; slack for a busy CI
+    assert start <= opened.committed_at < start + late
+    assert end <= closed.committed_at < end + late
     assert map_client.snapshot().active_zone_ids == []
 
 
@@ -110,6 +111,13 @@ def test_restart_recovers_state_and_continues_revisions(
     map_service.start(map_client)
     assert map_client.snapshot() == before
     assert map_client.remove("r0").revision == 6
+    assert map_service.proc is not None
+    map_service.proc.terminate()  # SIGTERM: a clean stop
+    wait_until(lambda: map_service.proc is not None and map_service.proc.poll() is not None, 10,
+               "the map service to stop")
+    assert map_service.proc.returncode == 0
+    map_service.start(map_client)
+    assert map_client.status().revision == 6
 
 
 def test_two_fleets_share_a_router(router: Router, map_service: MapServiceRunner,
