@@ -114,3 +114,36 @@ def test_raw_bytes_entry_point_rejects_and_changes_nothing(tmp_path: Path) -> No
     assert not reply.accepted and service.revision == 0
     good = to_json_bytes(EditRequest(ops=[AddOp(zone=circle_zone("a"))]))
     assert service.handle_edit_bytes(good).accepted
+
+
+def test_group_commit_gives_each_edit_its_revision(tmp_path: Path) -> None:
+    service = _service(tmp_path / "z.db")
+    replies = service.handle_edit_group([
+        EditRequest(ops=[AddOp(zone=circle_zone("a"))]),
+        EditRequest(ops=[RemoveOp(zone_id="ghost")]),  # rejected, the others still go in
+        EditRequest(ops=[AddOp(zone=circle_zone("b", 300))]),
+        EditRequest(ops=[AddOp(zone=circle_zone("a"))]),  # duplicate of the first one
+    ])
+    assert [(r.accepted, r.revision) for r in replies] == [(True, 1), (False, 1), (True, 2),
+                                                           (False, 2)]
+    assert [c.revision for c in service._store.journal()] == [1, 2]
+
+
+def test_failed_commit_rejects_the_group_and_changes_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    service = _service(tmp_path / "z.db")
+    assert service.handle_edit(EditRequest(ops=[AddOp(zone=circle_zone("a"))])).accepted
+    before = service.snapshot()
+
+    def disk_full(_changes: object) -> None:
+        raise sqlite3.OperationalError("database or disk is full")
+
+    monkeypatch.setattr(service._store, "commit_many", disk_full)
+    replies = service.handle_edit_group([EditRequest(ops=[AddOp(zone=circle_zone("b"))]),
+                                         EditRequest(ops=[RemoveOp(zone_id="a")])])
+    assert all(not r.accepted and r.revision == 1 for r in replies)
+    assert all(r.rejection is not None and r.rejection.code == "internal" for r in replies)
+    assert service.snapshot() == before
+    monkeypatch.undo()
+    assert service.handle_edit(EditRequest(ops=[RemoveOp(zone_id="a")])).revision == 2

@@ -2,8 +2,10 @@
 
 One worker thread does everything that reads or changes the zone set, in arrival order:
 Zenoh callbacks only enqueue queries. For an edit it decodes, validates, commits to SQLite
-(fsynced), publishes the :class:`MapChange` on the advanced publisher, then replies. Between
-requests it opens and closes validity windows at their times, each as a change of its own.
+(fsynced), publishes the :class:`MapChange` on the advanced publisher, then replies. Edits that
+queued up meanwhile are committed together (group commit: one transaction, one fsync, each
+edit still its own revision), then published and replied to in order. Between requests it
+opens and closes validity windows at their times, each as a change of its own.
 
 Bus surface (keys in :mod:`fleet.contract.keys`): edit, snapshot and status queryables, the
 ``map/changes`` advanced publisher (cache of the last ``cache_max_samples`` changes, sample-miss
@@ -17,8 +19,9 @@ import queue
 import threading
 import time
 from collections.abc import Callable, Iterable
+from contextlib import ExitStack
 from dataclasses import dataclass
-from datetime import datetime
+from datetime import datetime, timedelta
 from pathlib import Path
 
 import zenoh
@@ -57,6 +60,9 @@ def _earliest(first: datetime | None, second: datetime | None) -> datetime | Non
 
 Clock = Callable[[], datetime]
 _MAX_IDLE_WAIT_S = 0.25
+_RETRY_AFTER_FAILURE = timedelta(seconds=1)
+#: Most edit requests committed in one SQLite transaction (one fsync) when they queue up.
+_GROUP_COMMIT_MAX = 64
 
 
 @dataclass(frozen=True)
@@ -70,7 +76,8 @@ class MapServiceConfig:
 
 
 class MapService:
-    """The zone set in memory, mirrored by the store; mutated only by :meth:`_handle_edit`."""
+    """The zone set in memory, mirrored by the store; changed only through :meth:`_stage`
+    then :meth:`_commit_staged`, from the worker thread."""
 
     def __init__(self, config: MapServiceConfig, clock: Clock = utc_now) -> None:
         self.config = config
@@ -79,6 +86,7 @@ class MapService:
         state = self._store.load()
         self._zones: dict[str, Zone] = state.zones
         self._active: set[str] = set(state.active_ids)
+        self._revision = state.revision  # == the store's, except while a group is staged
         self._started_at = clock()
         self._started_monotonic = time.monotonic()
         self._queries: queue.Queue[tuple[str, zenoh.Query]] = queue.Queue()
@@ -88,7 +96,7 @@ class MapService:
 
     @property
     def revision(self) -> int:
-        return self._store.revision
+        return self._revision
 
     # --- the loop ---------------------------------------------------------------------
 
@@ -135,26 +143,49 @@ class MapService:
 
     def _serve_one(self, wait_s: float) -> None:
         try:
-            what, query = self._queries.get(timeout=wait_s) if wait_s > 0 else (
+            first = self._queries.get(timeout=wait_s) if wait_s > 0 else (
                 self._queries.get_nowait()
             )
         except queue.Empty:
             self._apply_due_validity()
             return
         self._apply_due_validity()
-        with query:
+        batch = [first]
+        while batch[-1][0] == "edit" and len(batch) < _GROUP_COMMIT_MAX:
             try:
-                self._answer(what, query)
-            except Exception as error:  # a bug: report it, keep serving
-                log.exception("failed to answer a %s query", what)
-                query.reply_err(f"internal error: {error}")
+                batch.append(self._queries.get_nowait())
+            except queue.Empty:
+                break
+        edits = [query for what, query in batch if what == "edit"]
+        if edits:
+            self._guarded("edit", edits, self._answer_edits)
+        if batch[-1][0] != "edit":
+            self._guarded(batch[-1][0], [batch[-1][1]], self._answer_read)
 
-    def _answer(self, what: str, query: zenoh.Query) -> None:
+    def _guarded(self, what: str, queries: list[zenoh.Query],
+                 answer: Callable[[list[zenoh.Query]], None]) -> None:
+        with ExitStack() as finalize:  # a query is finalised (its reply sent) on exit
+            for query in queries:
+                finalize.enter_context(query)
+            try:
+                answer(queries)
+            except Exception as error:  # a bug: report it, keep serving
+                log.exception("failed to answer %d %s queries", len(queries), what)
+                for query in queries:
+                    query.reply_err(f"internal error: {error}")
+
+    def _answer_edits(self, queries: list[zenoh.Query]) -> None:
+        payloads = [q.payload.to_bytes() if q.payload is not None else b"" for q in queries]
+        replies = self.handle_edit_group(
+            [decode_edit_request(payload, self.config.max_request_bytes) for payload in payloads]
+        )
+        for query, reply in zip(queries, replies, strict=True):
+            query.reply(str(query.key_expr), to_json_bytes(reply))
+
+    def _answer_read(self, queries: list[zenoh.Query]) -> None:
+        (query,) = queries
         key = str(query.key_expr)
-        if what == "edit":
-            payload = query.payload.to_bytes() if query.payload is not None else b""
-            query.reply(key, to_json_bytes(self.handle_edit_bytes(payload)))
-        elif what == "snapshot":
+        if key.endswith("/snapshot"):
             query.reply(key, self.snapshot_bytes())
         else:
             query.reply(key, to_json_bytes(self.status()))
@@ -163,27 +194,41 @@ class MapService:
 
     def handle_edit_bytes(self, payload: bytes) -> EditReply:
         decoded = decode_edit_request(payload, self.config.max_request_bytes)
-        if isinstance(decoded, Rejection):
-            return EditReply(accepted=False, revision=self.revision, rejection=decoded)
-        return self.handle_edit(decoded)
+        return self.handle_edit_group([decoded])[0]
 
     def handle_edit(self, request: EditRequest) -> EditReply:
-        outcome = apply_request(self._zones, request, self.config.area)
-        if isinstance(outcome, Rejection):
-            return EditReply(request_id=request.request_id, accepted=False,
-                             revision=self.revision, rejection=outcome)
-        change = self._edit_change(outcome)
-        try:
-            self._commit_and_publish(change)
-        except Exception as error:
-            log.exception("commit failed")
-            rejection = Rejection(code=RejectionCode.INTERNAL, message=f"commit failed: {error}")
-            return EditReply(request_id=request.request_id, accepted=False,
-                             revision=self.revision, rejection=rejection)
-        return EditReply(request_id=request.request_id, accepted=True, revision=change.revision)
+        return self.handle_edit_group([request])[0]
+
+    def handle_edit_group(self, requests: list[EditRequest | Rejection]) -> list[EditReply]:
+        """Apply edit requests in order, each under its own revision, then commit them in one
+        transaction (one fsync: group commit). Replies are valid only once this returns."""
+        staged: list[MapChange] = []
+        replies: list[EditReply] = []
+        for request in requests:
+            request_id = request.request_id if isinstance(request, EditRequest) else ""
+            outcome = (request if isinstance(request, Rejection)
+                       else apply_request(self._zones, request, self.config.area))
+            if isinstance(outcome, Rejection):
+                replies.append(EditReply(request_id=request_id, accepted=False,
+                                         revision=self._revision, rejection=outcome))
+                continue
+            change = self._edit_change(outcome)
+            self._stage(change)
+            staged.append(change)
+            replies.append(EditReply(request_id=request_id, accepted=True,
+                                     revision=change.revision))
+        if staged and not self._commit_staged(staged):
+            rejection = Rejection(code=RejectionCode.INTERNAL,
+                                  message="the commit failed; nothing changed")
+            replies = [
+                reply.model_copy(update={"accepted": False, "revision": self._revision,
+                                         "rejection": reply.rejection or rejection})
+                for reply in replies
+            ]
+        return replies
 
     def _edit_change(self, touched: dict[str, Zone | None]) -> MapChange:
-        revision = self.revision + 1
+        revision = self._revision + 1
         now = self._clock()
         upserted = [zone.model_copy(update={"revision": revision})
                     for zone in touched.values() if zone is not None]
@@ -191,24 +236,43 @@ class MapService:
         active_now = {zone.id for zone in upserted if zone.is_active(now)}
         was_active = {zone.id for zone in upserted if zone.id in self._active}
         return MapChange(
-            fleet=self.config.fleet, revision=revision, previous_revision=self.revision,
+            fleet=self.config.fleet, revision=revision, previous_revision=self._revision,
             committed_at=now, cause=ChangeCause.EDIT, upserted=upserted, removed=removed,
             activated=sorted(active_now - was_active),
             deactivated=sorted(was_active - active_now),
         )
 
-    def _commit_and_publish(self, change: MapChange) -> None:
-        self._store.commit(change)  # durable (fsynced) before anyone hears of it
+    def _stage(self, change: MapChange) -> None:
+        """Apply in memory only; :meth:`_commit_staged` makes it durable (or undoes it)."""
         apply_change(self._zones, self._active, change)
+        self._revision = change.revision
+
+    def _commit_staged(self, changes: list[MapChange]) -> bool:
+        try:
+            self._store.commit_many(changes)  # durable (fsynced) before anyone hears of it
+        except Exception:
+            log.exception("commit of revisions %d..%d failed; reloading the store",
+                          changes[0].revision, changes[-1].revision)
+            self._reload()
+            return False
         self._snapshot_cache = None
-        if change.cause is ChangeCause.VALIDITY:
+        if any(change.cause is ChangeCause.VALIDITY for change in changes):
             self._next_transition_at = self._next_transition()
         else:
-            self._next_transition_at = _earliest(
-                self._next_transition_at, self._next_transition(change.upserted)
-            )
+            upserted = [zone for change in changes for zone in change.upserted]
+            self._next_transition_at = _earliest(self._next_transition_at,
+                                                 self._next_transition(upserted))
         if self._publisher is not None:
-            self._publisher.put(to_json_bytes(change))
+            for change in changes:
+                self._publisher.put(to_json_bytes(change))
+        return True
+
+    def _reload(self) -> None:
+        state = self._store.load()
+        self._zones, self._active = state.zones, set(state.active_ids)
+        self._revision = state.revision
+        self._snapshot_cache = None
+        self._next_transition_at = self._next_transition()
 
     # --- validity windows ---------------------------------------------------------------
 
@@ -240,7 +304,9 @@ class MapService:
             previous_revision=self.revision, committed_at=now, cause=ChangeCause.VALIDITY,
             activated=sorted(should - self._active), deactivated=sorted(self._active - should),
         )
-        self._commit_and_publish(change)
+        self._stage(change)
+        if not self._commit_staged([change]):
+            self._next_transition_at = now + _RETRY_AFTER_FAILURE  # do not spin on a bad disk
 
     # --- reads --------------------------------------------------------------------------
 

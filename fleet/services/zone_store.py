@@ -8,9 +8,9 @@ Tables:
 
 Invariants:
 
-- :meth:`ZoneStore.commit` writes the journal row and the zone rows in one transaction and
-  returns only once SQLite has fsynced it (WAL + ``synchronous=FULL``): after it returns, a
-  ``kill -9`` or a power cut loses nothing;
+- :meth:`ZoneStore.commit_many` writes the journal rows and the zone rows of one or more
+  consecutive changes in one transaction and returns only once SQLite has fsynced it (WAL +
+  ``synchronous=FULL``): after it returns, a ``kill -9`` or a power cut loses nothing;
 - journal revisions are exactly ``1..revision`` (primary key, checked on every commit);
 - the ``zones`` table equals the journal replayed from revision 1 (:func:`replay` checks it).
 """
@@ -94,32 +94,44 @@ class ZoneStore:
 
     def commit(self, change: MapChange) -> None:
         """Durably apply ``change`` (whose revision must be the next one) in one transaction."""
-        if change.previous_revision != self._revision or change.revision != self._revision + 1:
-            raise StoreError(
-                f"change {change.previous_revision}->{change.revision} does not follow "
-                f"revision {self._revision}"
-            )
+        self.commit_many([change])
+
+    def commit_many(self, changes: list[MapChange]) -> None:
+        """Durably apply consecutive ``changes`` in one transaction (one fsync), or none."""
+        expected = self._revision
+        for change in changes:
+            if change.previous_revision != expected or change.revision != expected + 1:
+                raise StoreError(
+                    f"change {change.previous_revision}->{change.revision} does not follow "
+                    f"revision {expected}"
+                )
+            expected = change.revision
         conn = self._conn
         conn.execute("BEGIN IMMEDIATE")
         try:
-            conn.execute(
-                "INSERT INTO journal VALUES (?, ?, ?)",
-                (change.revision, change.previous_revision, change.model_dump_json()),
-            )
-            for zone in change.upserted:
-                conn.execute(
-                    "INSERT INTO zones VALUES (?, ?, 0, ?) ON CONFLICT(id) DO UPDATE SET "
-                    "revision=excluded.revision, zone_json=excluded.zone_json",
-                    (zone.id, zone.revision, zone.model_dump_json()),
-                )
-            conn.executemany("DELETE FROM zones WHERE id=?", [(i,) for i in change.removed])
-            self._set_active(change.deactivated, False)
-            self._set_active(change.activated, True)
+            for change in changes:
+                self._write(change)
             conn.execute("COMMIT")
         except BaseException:
             conn.execute("ROLLBACK")
             raise
-        self._revision = change.revision
+        self._revision = expected
+
+    def _write(self, change: MapChange) -> None:
+        conn = self._conn
+        conn.execute(
+            "INSERT INTO journal VALUES (?, ?, ?)",
+            (change.revision, change.previous_revision, change.model_dump_json()),
+        )
+        for zone in change.upserted:
+            conn.execute(
+                "INSERT INTO zones VALUES (?, ?, 0, ?) ON CONFLICT(id) DO UPDATE SET "
+                "revision=excluded.revision, zone_json=excluded.zone_json",
+                (zone.id, zone.revision, zone.model_dump_json()),
+            )
+        conn.executemany("DELETE FROM zones WHERE id=?", [(i,) for i in change.removed])
+        self._set_active(change.deactivated, False)
+        self._set_active(change.activated, True)
 
     def _set_active(self, zone_ids: Iterable[str], active: bool) -> None:
         self._conn.executemany(
