@@ -91,3 +91,17 @@ def test_local_distances_are_metric_within_31_ppm(
 def test_bad_coordinates_raise(point: tuple[float, float]) -> None:
     with pytest.raises(GeodesyError):
         LocalFrame.at((11.0, 48.0)).to_local(*point)
+
+
+def test_zone_shapes_in_the_local_frame() -> None:
+    from fleet.contract.zone_geometry import LocalCircle, LocalPolygon, local_shape
+    from tests.conftest import FRAME, circle_zone, square_zone
+
+    circle = local_shape(circle_zone("c", 120.0, -80.0, 50.0), FRAME)
+    assert isinstance(circle, LocalCircle) and circle.radius_m == 50.0
+    assert math.dist(circle.center, (120.0, -80.0)) < 1e-6
+    square = local_shape(square_zone("s", 0.0, 0.0, 200.0), FRAME)
+    assert isinstance(square, LocalPolygon) and square.holes == []
+    assert square.exterior[0] == square.exterior[-1]
+    assert all(abs(abs(e) - 100.0) < 1e-6 and abs(abs(n) - 100.0) < 1e-6
+               for e, n in square.exterior)

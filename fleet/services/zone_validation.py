@@ -30,6 +30,7 @@ from fleet.contract.messages import (
     RejectionCode,
     Zone,
 )
+from fleet.contract.zone_geometry import LocalPolygon, local_geometry
 
 DEFAULT_MAX_REQUEST_BYTES = 256 * 1024
 MAX_VERTICES = 10_000
@@ -102,10 +103,11 @@ def _check_polygon(geometry: PolygonGeometry, frame: LocalFrame) -> tuple[str, s
                     f"({lon}, {lat}) in {name} is not a (lon, lat) in degrees",
                 )
     try:
-        local = [frame.ring_to_local(list(ring)) for ring in rings]
+        local = local_geometry(geometry, frame)
     except GeodesyError as error:
         return RejectionCode.OUTSIDE_AREA, str(error)
-    polygon = Polygon(local[0], local[1:])
+    assert isinstance(local, LocalPolygon)
+    polygon = Polygon(local.exterior, local.holes)
     if not polygon.is_valid:
         reason = shapely.is_valid_reason(polygon)
         if "Self-intersection" in reason or "Ring Self-intersection" in reason:
