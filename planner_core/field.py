@@ -6,7 +6,8 @@ safety margin. Working on the union is what makes overlapping and touching zones
 - a zone corner inside another zone is not a vertex of the union, so it is never used;
 - two zones sharing an edge become one polygon, and the shared edge is interior: forbidden;
 - two zones touching at a single point (a *pinch*) leave no gap either: a segment may not pass
-  through a pinch point, and pinch points are never used as corners;
+  through a pinch point, pinch points are never used as corners, and components that touch at
+  a pinch are always considered together;
 - outside the operating bounds is one more obstacle (a frame around them), so a zone that
   touches the bounds' edge leaves no zero-width gap along that edge either.
 
@@ -168,6 +169,21 @@ class ObstacleField:
         self.comp_corners = [np.asarray(v, dtype=np.intp) for v in comp_corners]
         pinches = [p for p, c in vertex_count.items() if c > 1]
         self.pinches: BaseGeometry | None = MultiPoint(pinches) if pinches else None
+        # Which components touch at each pinch: the lazy router activates them together.
+        owners: dict[XY, set[int]] = {p: set() for p in pinches}
+        for ci, poly in enumerate(self.components):
+            for ring in (poly.exterior, *poly.interiors):
+                for p in map(tuple, np.asarray(ring.coords)[:-1]):
+                    if p in owners:
+                        owners[p].add(ci)
+        self.pinch_neighbours: list[set[int]] = [set() for _ in self.components]
+        comp_pinches: list[list[XY]] = [[] for _ in self.components]
+        for p, cs in owners.items():
+            for c in cs:
+                self.pinch_neighbours[c] |= cs - {c}
+                comp_pinches[c].append(p)
+        self.comp_pinches = np.array([MultiPoint(v) if v else None for v in comp_pinches],
+                                     dtype=object)
         self.scale = scale
         self.comp_bounds: FloatArray = (np.array([p.bounds for p in self.components])
                                         if self.components else np.zeros((0, 4)))
@@ -319,6 +335,25 @@ class ObstacleField:
             into, amb = self._cone(k, here[mine], there[mine])
             blocked[np.flatnonzero(mine)[into]] = True
             unsure[np.flatnonzero(mine)[amb]] = True
+        # A segment that meets no edge lies in one face of the component: if no endpoint is
+        # one of its corners (the cone test decided those), test one point of it.
+        free = ~blocked & ~unsure
+        if free.any():
+            sp, sq = p_corner[seg_i], q_corner[seg_i]
+            cc = self.corner_comp
+            if len(cc):
+                free &= ~((sp >= 0) & (cc[np.where(sp >= 0, sp, 0)] == comp_i))
+                free &= ~((sq >= 0) & (cc[np.where(sq >= 0, sq, 0)] == comp_i))
+            cb = self.comp_bounds[comp_i]
+            lo_s, hi_s = lo[seg_i], hi[seg_i]
+            free &= ((lo_s[:, 0] >= cb[:, 0]) & (hi_s[:, 0] <= cb[:, 2])
+                     & (lo_s[:, 1] >= cb[:, 1]) & (hi_s[:, 1] <= cb[:, 3]))
+            idx = np.flatnonzero(free)
+            if len(idx):
+                mid = (p[seg_i[idx]] + q[seg_i[idx]]) / 2
+                inside = shapely.contains_xy(self.component_array[comp_i[idx]],
+                                             mid[:, 0], mid[:, 1])
+                blocked[idx[inside]] = True
         status: IntArray = np.where(blocked, BLOCKED, np.where(unsure, AMBIGUOUS, CLEAR)).astype(
             np.intp)
         return status
@@ -349,5 +384,19 @@ class ObstacleField:
         lines = shapely.linestrings(np.stack([p[seg_i], q[seg_i]], axis=1))
         hit = shapely.relate_pattern(lines, self.component_array[comp_i], "T********")
         if self.pinches is not None:
-            hit |= shapely.relate_pattern(lines, self.pinches, "T********")
+            pinch = self.comp_pinches[comp_i]
+            has = np.array([g is not None for g in pinch], dtype=bool)
+            if has.any():
+                hit[has] |= shapely.relate_pattern(lines[has], pinch[has], "T********")
         return np.where(hit, BLOCKED, CLEAR).astype(np.intp)
+
+    def pinch_closure(self, comps: set[int]) -> set[int]:
+        """``comps`` plus every component joined to them through pinch points."""
+        out = set(comps)
+        todo = list(comps)
+        while todo:
+            for nb in self.pinch_neighbours[todo.pop()]:
+                if nb not in out:
+                    out.add(nb)
+                    todo.append(nb)
+        return out

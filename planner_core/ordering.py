@@ -4,8 +4,9 @@ Both orderings build an open path: a fixed start, every target once, a fixed fin
 
 - ``paper``: the paper's greedy nearest neighbour with its cost estimate: the straight length,
   plus ``width + height`` of the bounding box of every zone the straight segment enters.
-- ``best``: nearest neighbour, 2-opt and Or-opt on the **true** leg costs (exact shortest
-  path lengths), then seeded iterated local search (double-bridge kicks). True costs are
+- ``best``: exact (Held-Karp) up to 9 targets; beyond, nearest neighbour, 2-opt and Or-opt on
+  the **true** leg costs (exact shortest path lengths), then seeded iterated local search
+  (local double-bridge kicks). True costs are
   computed lazily: the straight distance is a lower bound, so a move whose lower-bound gain
   is not positive is rejected without routing anything.
 """
@@ -197,11 +198,49 @@ def _local_search(seq: list[int], costs: LazyCosts, neigh: list[list[int]],
             queue.append(a)
 
 
+#: Up to this many targets ``best`` is exact (Held-Karp dynamic programme on true costs).
+EXACT_MAX_TARGETS = 9
+
+
+def exact_order(costs: LazyCosts, n: int, start: int, final: int) -> list[int]:
+    """The optimal open path start -> all of ``0..n-1`` -> final (Held-Karp, O(2^n n^2))."""
+    c = costs.true
+    full = (1 << n) - 1
+    dp: dict[tuple[int, int], tuple[float, int]] = {
+        (1 << j, j): (c(start, j), -1) for j in range(n)}
+    for mask in range(1, full + 1):
+        for j in range(n):
+            cur = dp.get((mask, j))
+            if cur is None:
+                continue
+            for k in range(n):
+                if mask & (1 << k):
+                    continue
+                key = (mask | (1 << k), k)
+                cand = cur[0] + c(j, k)
+                if key not in dp or cand < dp[key][0] - EPS:
+                    dp[key] = (cand, j)
+    last = min(range(n), key=lambda j: (dp[(full, j)][0] + c(j, final), j))
+    seq = [last]
+    mask = full
+    while dp[(mask, seq[-1])][1] >= 0:
+        prev = dp[(mask, seq[-1])][1]
+        mask &= ~(1 << seq[-1])
+        seq.append(prev)
+    return seq[::-1]
+
+
 def best_order(costs: LazyCosts, n: int, start: int, final: int, kicks: int,
                seed: int, neighbours: int = 10) -> list[int]:
-    """Visiting order of nodes ``0..n-1`` from ``start`` to ``final`` on true costs."""
+    """Visiting order of nodes ``0..n-1`` from ``start`` to ``final`` on true costs.
+
+    Exact for ``n <= EXACT_MAX_TARGETS``; otherwise nearest neighbour, local search and
+    ``kicks`` seeded iterated-local-search kicks.
+    """
     if n <= 1:
         return list(range(n))
+    if n <= EXACT_MAX_TARGETS:
+        return exact_order(costs, n, start, final)
     left = list(range(n))
     seq = [start]
     while left:

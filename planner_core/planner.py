@@ -81,6 +81,8 @@ class Problem:
         if self.ordering not in ORDERINGS:
             raise InvalidProblemError(
                 f"ordering: expected one of {', '.join(ORDERINGS)}, got {self.ordering!r}")
+        if self.altitude_m is not None and not math.isfinite(self.altitude_m):
+            raise InvalidProblemError(f"altitude_m: must be finite, got {self.altitude_m!r}")
         if not (math.isfinite(self.margin_m) and self.margin_m >= 0):
             raise InvalidProblemError(f"margin: must be finite and >= 0, got {self.margin_m!r}")
         if any(not 0 <= t < len(self.targets) for t in self.skip):

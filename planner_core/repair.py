@@ -10,8 +10,9 @@ and returns a new plan with a :class:`RepairReport`. The rules, each an invarian
   path must pass through the removed zone, and all points of such a path lie in the ellipse
   with foci at the leg's ends and major axis the leg's length; a removed zone that meets
   (a polygon containing) that ellipse triggers the re-route. Straight legs are never touched.
-- With ``position`` the remaining plan starts there: targets of legs already flown are done,
-  the current leg's remaining part is the rest of its polyline from the nearest point.
+- With ``position`` the remaining plan starts there: targets of legs already flown are done;
+  if the position is on the current leg (within ``ON_LEG_M``), the rest of that leg's polyline
+  is kept (a sub-path of a shortest path is a shortest path), otherwise that leg is recomputed.
 - The visiting order is kept (``reorder=False``); targets that become unreachable are dropped
   and their neighbours joined by one recomputed leg; targets that become reachable again are
   inserted where they add the least length.
@@ -45,6 +46,8 @@ from planner_core.router import polyline_length
 from planner_core.zones import XY, Zone
 
 ELLIPSE_SIDES = 32
+#: A position within this distance of its leg counts as on it (the rest of the leg is kept).
+ON_LEG_M = 1e-6
 
 
 @dataclass(frozen=True)
@@ -153,7 +156,13 @@ def repair(plan: Plan, change: ZoneChange, position: XY | None = None, leg: int 
         for prior in old_legs[:k]:
             if prior.to is not None:
                 done.append(prior.to)
-        old_legs = [_remaining_leg(old_legs[k], position), *old_legs[k + 1:]]
+        current = old_legs[k]
+        on_leg = len(set(current.waypoints)) > 1 and shapely.LineString(
+            current.waypoints).distance(shapely.Point(position)) <= ON_LEG_M
+        # Off the leg, the rest of the old polyline is not a shortest path from here: the
+        # current leg is then recomputed (an empty leg forces that).
+        rest = _remaining_leg(current, position) if on_leg else Leg(None, current.to, (), 0.0)
+        old_legs = [rest, *old_legs[k + 1:]]
         start = position
     problem = replace(old, start=start, zones=zones, skip=tuple(sorted(set(done))))
     fld = problem.field()
@@ -192,7 +201,7 @@ def _repair_in_order(problem: Problem, fld: ObstacleField, old_legs: list[Leg],
     unreachable = sorted(t for t in range(n) if t not in skip and t not in order)
     seq = [s_id, *order] + ([f_id] if final_ok else [])
     # Seed the stop router with the old legs that are still valid.
-    start_moved = not old_legs or old_legs[0].waypoints[0] != begin
+    start_moved = not old_legs or not old_legs[0].waypoints or old_legs[0].waypoints[0] != begin
     kept: list[int] = []
     legs: list[Leg] = []
     recomputed: list[int] = []

@@ -72,7 +72,7 @@ def route(field: ObstacleField, a: XY, b: XY, max_rounds: int = 10_000) -> Route
     _, comps = field.blocking(pa, pb, minus, minus)
     if len(comps) == 0:
         return Route((a, b), math.dist(a, b))
-    active = set(int(c) for c in comps)
+    active = field.pinch_closure({int(c) for c in comps})
     for rounds in range(1, max_rounds + 1):
         found = _shortest_on(field, a, b, sorted(active))
         if found is None:
@@ -80,7 +80,7 @@ def route(field: ObstacleField, a: XY, b: XY, max_rounds: int = 10_000) -> Route
         pts, corners = found
         p, q = pts[:-1], pts[1:]
         _, hit = field.blocking(p, q, corners[:-1], corners[1:])
-        new = set(int(c) for c in hit) - active
+        new = field.pinch_closure({int(c) for c in hit}) - active
         if not new:
             wps = tuple((float(x), float(y)) for x, y in pts)
             return Route(wps, polyline_length(wps), len(active), rounds)

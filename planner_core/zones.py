@@ -85,10 +85,13 @@ class Zone:
             raise InvalidZoneError(f"zone {self.id}: geometry must be a polygon")
         coords = list(shape.exterior.coords)
         _finite((c for xy in coords for c in xy), f"zone {self.id}")
+        why = "" if shape.is_valid else explain_validity(shape)
+        if "Self-intersection" in why:
+            raise InvalidZoneError(f"zone {self.id}: self-intersecting polygon ({why})")
         if shape.is_empty or shape.area <= 0:
             raise InvalidZoneError(f"zone {self.id}: polygon has no area")
-        if not shape.is_valid:
-            raise InvalidZoneError(f"zone {self.id}: invalid polygon ({explain_validity(shape)})")
+        if why:
+            raise InvalidZoneError(f"zone {self.id}: invalid polygon ({why})")
         if math.isnan(self.floor_m) or math.isnan(self.ceiling_m):
             raise InvalidZoneError(f"zone {self.id}: altitude limit is NaN")
         if self.floor_m > self.ceiling_m:
