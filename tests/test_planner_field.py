@@ -100,16 +100,15 @@ def test_bounds_are_inclusive_for_routes() -> None:
     assert p.legs[0].waypoints == ((0, 0), (4, 3), (10, 5))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: ObstacleField.clear() does not implement its documented contract for segments "
-    "lying wholly inside the union: (2,2)-(4,2) inside the two touching zones [1,3]x[1,3] and "
-    "[3,5]x[1,3], or (3,1.5)-(3,2.5) on their shared edge, cross no edge and are reported "
-    "clear. Routing is unaffected (its endpoints are free) but the public predicate is wrong"))
 @pytest.mark.parametrize(("bounds", "seg"), [
     (None, ((2, 2), (4, 2))),
     (None, ((3, 1.5), (3, 2.5))),
+    (None, ((1.5, 1.5), (4.5, 2.5))),
+    (Bounds(0, 0, 10, 10), ((5, 5), (11, 5))),  # leaves the bounds
 ])
 def test_clear_contract_for_any_segment(bounds, seg) -> None:
+    """Regression (fixed in 92139a5): a segment wholly inside the union crossed no edge and
+    was reported clear."""
     zones = FIELDS["shared_edge"]
     a, b = seg
     assert not ReferenceField(zones, bounds=bounds).segment_clear(a, b)

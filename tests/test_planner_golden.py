@@ -102,16 +102,8 @@ def test_golden_repair(name: str) -> None:
         p = r
 
 
-BEST_WORSE_THAN_PAPER = pytest.mark.xfail(strict=True, reason=(
-    "BUG: ordering='best' returns a 2-opt/Or-opt local optimum that is worse than the paper's "
-    "greedy tour: fig7c, best order (1,4,0,3,2) = 336.884 m, paper order (0,4,1,2,3) = "
-    "336.826 m, which is also the brute-force optimum. With < 8 targets best does no kicks "
-    "and never considers the paper's order; seeding it with that order (or brute force for "
-    "small n) would guarantee best <= paper"))
-
-
-@pytest.mark.parametrize("name", ["fig7a", "fig7b",
-                                  pytest.param("fig7c", marks=BEST_WORSE_THAN_PAPER), "maze"])
+# fig7c: before 92139a5 best returned (1,4,0,3,2) = 336.884 m > paper (0,4,1,2,3) = 336.826 m
+@pytest.mark.parametrize("name", ["fig7a", "fig7b", "fig7c", "maze"])
 def test_golden_best_not_worse_than_paper(name: str) -> None:
     s = load(name)
     best, paper = plan(problem_of(s, "best")), plan(problem_of(s, "paper"))

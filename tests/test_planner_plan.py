@@ -220,10 +220,7 @@ def test_bad_zones_are_zone_errors_not_problem_errors() -> None:
         Problem((0, 0), (1, 1), zones=(Zone.polygon("x", [(0, 0), (3, 3), (3, 0), (0, 1)]),))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: Problem does not validate altitude_m: altitude_m=NaN is accepted and, because "
-    "floor <= NaN <= ceiling is False, every zone is silently ignored (the leg from (0,0) to "
-    "(5,5) goes straight through zone [1,4]^2)"))
 def test_nan_altitude_is_rejected() -> None:
+    """Regression (fixed in 92139a5): NaN altitude silently disabled every zone."""
     with pytest.raises(InvalidProblemError, match="altitude"):
         Problem((0, 0), (5, 5), zones=(Zone.rect("z", 1, 1, 4, 4),), altitude_m=NAN)

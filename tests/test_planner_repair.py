@@ -148,19 +148,15 @@ def test_position_defaults_to_the_nearest_leg() -> None:
     assert r.legs[0].to == 1
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: repair(position=...) keeps the rest of the current leg from the position's nearest "
-    "point, prefixed by the position, whenever that polyline is clear. If the UAV is off the "
-    "leg (drift), the kept first leg is not a shortest path: leg (0,0)->(4,-2)->(6,-2)->(10,0) "
-    "around zone [4,6]x[-2,2], position (3,3): kept (3,3),(4,-2),(6,-2),(10,0) = 11.57 m, "
-    "the exact leg (3,3),(4,2),(6,2),(10,0) is 7.63 m; repair != plan from scratch"))
 def test_repair_from_an_off_leg_position_is_exact() -> None:
+    """Regression (fixed in 92139a5): the rest of the old polyline, prefixed by the position,
+    was kept (11.57 m instead of 7.63 m)."""
     z = Zone.rect("z", 4, -2, 6, 2)
     p = plan(Problem((0, 0), (10, 0), zones=(z,)))
     assert p.legs[0].waypoints == ((0, 0), (4, -2), (6, -2), (10, 0))
     r = repair(p, ZoneChange(), position=(3.0, 3.0), leg=0)
     best = ReferenceField((z,)).shortest((3.0, 3.0), (10, 0))
-    assert best == pytest.approx(math.hypot(1, 1) + 2 + math.hypot(4, 2))
+    assert best == pytest.approx(math.hypot(3, 1) + math.hypot(4, 2))
     assert r.legs[0].length == pytest.approx(best, abs=1e-9)
 
 

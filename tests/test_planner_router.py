@@ -83,13 +83,8 @@ def test_maze() -> None:
     _check(walls, (1, 8), (9, 2))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: the lazy router excludes pinch points (a vertex shared by two components) from the "
-    "corners, but activates only the components the current path enters. Here A=[0,10]^2 and "
-    "a tiny B=[10,10.1]^2 touch at (10,10); the leg (9.5,10.3)->(10.3,9.5) only enters A, the "
-    "A-only graph cannot bend at the pinch, so it returns the detour around A's far side "
-    "(39.0) which is clear of B, instead of the exact path around B (1.26). Components touching "
-    "an active one at a pinch must be activated too"))
 def test_pinch_neighbour_must_be_considered() -> None:
+    """Regression (fixed in 92139a5): only the components the path entered were activated; the
+    A-only graph could not bend at the pinch and returned the 39 m detour round A."""
     zones = [Zone.rect("A", 0, 0, 10, 10), Zone.rect("B", 10, 10, 10.1, 10.1)]
-    _check(zones, (9.5, 10.3), (10.3, 9.5), want=2 * math.hypot(0.5, 0.2) + 0.2)
+    _check(zones, (9.5, 10.3), (10.3, 9.5), want=2 * math.hypot(0.6, 0.2))

@@ -102,7 +102,7 @@ def test_equality_is_by_id_geometry_and_band() -> None:
     (lambda: Zone.polygon("z", [(0, 0), (3, 3), (3, 0), (0, 1)]), "Self-intersection"),
     (lambda: Zone.polygon("z", [(0, 0), (4, 0), (4, 4), (2, -1)]), "Self-intersection"),
     (lambda: Zone.polygon("z", [(0, 0), (1, 1), (0, 0)]), "3 distinct vertices"),
-    (lambda: Zone.polygon("z", [(0, 0), (1, 1), (2, 2)]), "no area"),
+    (lambda: Zone.polygon("z", [(0, 0), (1, 1), (2, 2)]), "no area|self-intersect"),
     (lambda: Zone.polygon("z", [(0, 0, 1), (1, 0, 1), (1, 1, 1)]), "two coordinates"),
     (lambda: Zone.disc("z", (0, 0), 0.0), "radius must be > 0"),
     (lambda: Zone.disc("z", (0, 0), -1.0), "radius must be > 0"),
@@ -121,11 +121,7 @@ def test_bad_zones_raise_invalid_zone_error_naming_the_problem(make, words: str)
         info.value)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: a symmetric bow-tie (0,0),(2,2),(2,0),(0,2) has zero *signed* area, so Zone."
-    "__post_init__ reports 'polygon has no area' (shape.area is the absolute area of the "
-    "lobes, but GEOS gives 0 for the invalid ring) before the validity check that would name "
-    "the self-intersection; the message does not name the problem"))
 def test_symmetric_bow_tie_is_reported_as_self_intersecting() -> None:
+    """Regression (fixed in 92139a5): zero signed area was reported as 'no area'."""
     with pytest.raises(InvalidZoneError, match="Self-intersection"):
         Zone.polygon("z", [(0, 0), (2, 2), (2, 0), (0, 2)])
