@@ -8,7 +8,7 @@ import threading
 from dataclasses import dataclass, field
 
 from fleet.contract.bus import open_session
-from fleet.contract.messages import EditReply, MapChange
+from fleet.contract.messages import AddOp, EditReply, MapChange
 from fleet.services.map_client import MapClient, MapServiceError, MapServiceUnreachable
 from fleet.services.zone_store import ZoneStore, replay
 from tests.conftest import MapServiceRunner, Router, circle_zone, wait_until
@@ -20,7 +20,7 @@ KILL_AFTER_ACKS = 300
 
 @dataclass
 class Outcome:
-    op: str  # "add" | "remove" | "bad"
+    op: str  # "add" | "remove" | "bad" | "pair" (a batch adding <id>a and <id>b)
     zone_id: str
     status: str = "unknown"  # "acked" | "rejected" | "unknown" (in flight at the kill)
     revision: int | None = None
@@ -37,6 +37,11 @@ class ClientLog:
 def _send(client: MapClient, outcome: Outcome, east_m: float, north_m: float) -> EditReply:
     if outcome.op == "remove":
         return client.remove(outcome.zone_id)
+    if outcome.op == "pair":
+        return client.batch([
+            AddOp(zone=circle_zone(f"{outcome.zone_id}a", east_m, north_m, 10.0)),
+            AddOp(zone=circle_zone(f"{outcome.zone_id}b", east_m, north_m + 20.0, 10.0)),
+        ])
     radius_m = 0.0 if outcome.op == "bad" else 10.0  # radius 0: rejected on purpose
     return client.add(circle_zone(outcome.zone_id, east_m, north_m, radius_m))
 
@@ -49,6 +54,8 @@ def _client_burst(router: Router, fleet: str, index: int, log: ClientLog,
         for step in range(EDITS_PER_CLIENT):
             if step % 7 == 3:
                 outcome = Outcome("bad", f"c{index}-bad-{step}")
+            elif step % 11 == 6:
+                outcome = Outcome("pair", f"c{index}-pair-{step}")
             elif step % 5 == 4 and added:
                 outcome = Outcome("remove", added.pop(0))
             else:
@@ -119,6 +126,8 @@ def _check_journal_holds_acked_edits(journal: list[MapChange], outcomes: list[Ou
         change = journal[outcome.revision - 1]
         if outcome.op == "add":
             assert [z.id for z in change.upserted] == [outcome.zone_id]
+        elif outcome.op == "pair":
+            assert [z.id for z in change.upserted] == [f"{outcome.zone_id}{s}" for s in "ab"]
         else:
             assert change.removed == [outcome.zone_id]
     bad_ids = {o.zone_id for o in outcomes if o.op == "bad"}
@@ -130,6 +139,15 @@ def _check_final_zone_set(present: set[str], logs: list[ClientLog]) -> None:
         expected: set[str] = set()
         uncertain: set[str] = set()
         for outcome in log.outcomes:
+            if outcome.op == "pair":  # atomic: both zones or neither, whatever the outcome
+                pair = {f"{outcome.zone_id}a", f"{outcome.zone_id}b"}
+                assert len(pair & present) in (0, 2)
+                if outcome.status == "acked":
+                    assert pair <= present
+                    expected |= pair
+                elif outcome.status == "unknown":
+                    uncertain |= pair
+                continue
             if outcome.status == "unknown":
                 uncertain.add(outcome.zone_id)
             elif outcome.status == "acked" and outcome.op == "add":
