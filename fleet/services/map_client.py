@@ -28,7 +28,7 @@ import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from types import TracebackType
+from types import MappingProxyType, TracebackType
 
 import zenoh
 from pydantic import ValidationError
@@ -120,7 +120,7 @@ class MapClient:
 
 @dataclass(frozen=True)
 class MapState:
-    """The zone set at one map revision. ``revision == -1``: not yet known."""
+    """The zone set at one map revision (read-only). ``revision == -1``: not yet known."""
 
     revision: int = -1
     zones: Mapping[str, Zone] = field(default_factory=dict)
@@ -131,7 +131,7 @@ class MapState:
 
     @classmethod
     def from_snapshot(cls, snapshot: MapSnapshot) -> MapState:
-        return cls(snapshot.revision, {z.id: z for z in snapshot.zones},
+        return cls(snapshot.revision, MappingProxyType({z.id: z for z in snapshot.zones}),
                    frozenset(snapshot.active_zone_ids))
 
 
@@ -296,7 +296,8 @@ class MapSubscriber:
         zones = dict(self._state.zones)
         active = set(self._state.active_zone_ids)
         apply_change(zones, active, change)
-        self._publish_state(MapState(change.revision, zones, frozenset(active)), change)
+        state = MapState(change.revision, MappingProxyType(zones), frozenset(active))
+        self._publish_state(state, change)
         self.applied_count += 1
 
     def _publish_state(self, state: MapState, change: MapChange | None) -> None:

@@ -159,8 +159,11 @@ class MapService:
         edits = [query for what, query in batch if what == "edit"]
         if edits:
             self._guarded("edit", edits, self._answer_edits)
-        if batch[-1][0] != "edit":
-            self._guarded(batch[-1][0], [batch[-1][1]], self._answer_read)
+        what, last = batch[-1]
+        if what == "snapshot":
+            self._guarded(what, [last], self._answer_snapshot)
+        elif what == "status":
+            self._guarded(what, [last], self._answer_status)
 
     def _guarded(self, what: str, queries: list[zenoh.Query],
                  answer: Callable[[list[zenoh.Query]], None]) -> None:
@@ -179,16 +182,15 @@ class MapService:
         replies = self.handle_edit_group(
             [decode_edit_request(payload, self.config.max_request_bytes) for payload in payloads]
         )
+        key = keys.map_edit(self.config.fleet)  # the queryable's own key (a query's may glob)
         for query, reply in zip(queries, replies, strict=True):
-            query.reply(str(query.key_expr), to_json_bytes(reply))
+            query.reply(key, to_json_bytes(reply))
 
-    def _answer_read(self, queries: list[zenoh.Query]) -> None:
-        (query,) = queries
-        key = str(query.key_expr)
-        if key.endswith("/snapshot"):
-            query.reply(key, self.snapshot_bytes())
-        else:
-            query.reply(key, to_json_bytes(self.status()))
+    def _answer_snapshot(self, queries: list[zenoh.Query]) -> None:
+        queries[0].reply(keys.map_snapshot(self.config.fleet), self.snapshot_bytes())
+
+    def _answer_status(self, queries: list[zenoh.Query]) -> None:
+        queries[0].reply(keys.map_status(self.config.fleet), to_json_bytes(self.status()))
 
     # --- edits ------------------------------------------------------------------------
 
