@@ -8,7 +8,7 @@ import threading
 from dataclasses import dataclass, field
 
 from fleet.contract.bus import open_session
-from fleet.contract.messages import AddOp, EditReply, MapChange
+from fleet.contract.messages import AddOp, EditOp, MapChange, RemoveOp
 from fleet.services.map_client import MapClient, MapServiceError, MapServiceUnreachable
 from fleet.services.zone_store import ZoneStore, replay
 from tests.conftest import MapServiceRunner, Router, circle_zone, wait_until
@@ -24,6 +24,11 @@ class Outcome:
     zone_id: str
     status: str = "unknown"  # "acked" | "rejected" | "unknown" (in flight at the kill)
     revision: int | None = None
+    ops: list[EditOp] = field(default_factory=list)
+
+    @property
+    def request_id(self) -> str:
+        return f"{self.op}-{self.zone_id}"
 
 
 @dataclass
@@ -34,16 +39,14 @@ class ClientLog:
         return [o for o in self.outcomes if o.status == "acked"]
 
 
-def _send(client: MapClient, outcome: Outcome, east_m: float, north_m: float) -> EditReply:
+def _ops(outcome: Outcome, east_m: float, north_m: float) -> list[EditOp]:
     if outcome.op == "remove":
-        return client.remove(outcome.zone_id)
+        return [RemoveOp(zone_id=outcome.zone_id)]
     if outcome.op == "pair":
-        return client.batch([
-            AddOp(zone=circle_zone(f"{outcome.zone_id}a", east_m, north_m, 10.0)),
-            AddOp(zone=circle_zone(f"{outcome.zone_id}b", east_m, north_m + 20.0, 10.0)),
-        ])
+        return [AddOp(zone=circle_zone(f"{outcome.zone_id}a", east_m, north_m, 10.0)),
+                AddOp(zone=circle_zone(f"{outcome.zone_id}b", east_m, north_m + 20.0, 10.0))]
     radius_m = 0.0 if outcome.op == "bad" else 10.0  # radius 0: rejected on purpose
-    return client.add(circle_zone(outcome.zone_id, east_m, north_m, radius_m))
+    return [AddOp(zone=circle_zone(outcome.zone_id, east_m, north_m, radius_m))]
 
 
 def _client_burst(router: Router, fleet: str, index: int, log: ClientLog,
@@ -60,9 +63,10 @@ def _client_burst(router: Router, fleet: str, index: int, log: ClientLog,
                 outcome = Outcome("remove", added.pop(0))
             else:
                 outcome = Outcome("add", f"c{index}-{step}")
+            outcome.ops = _ops(outcome, 40.0 * step, 500.0 * index)
             log.outcomes.append(outcome)
             try:
-                reply = _send(client, outcome, 40.0 * step, 500.0 * index)
+                reply = client.edit(outcome.ops, outcome.request_id)
             except (MapServiceUnreachable, MapServiceError):
                 return  # killed: this edit's fate is unknown, and it is the last one
             outcome.status = "acked" if reply.accepted else "rejected"
@@ -116,6 +120,21 @@ def test_kill9_mid_burst_loses_no_acknowledged_edit(
     assert {z.id: z for z in snapshot.zones} == replayed.zones
     _check_final_zone_set(set(replayed.zones), logs)
     assert map_client.add(circle_zone("after-restart")).revision == last_revision + 1
+
+    # Retrying the edits whose fate was unknown, with their request ids, is safe: each is
+    # applied exactly once (an edit that had committed gets its original revision back).
+    unknown = [o for o in all_outcomes if o.status == "unknown"]
+    for outcome in unknown:
+        reply = map_client.edit(outcome.ops, outcome.request_id)
+        assert reply.accepted == (outcome.op != "bad"), reply
+        in_journal = [c.revision for c in journal if c.request_id == outcome.request_id]
+        assert in_journal in ([], [reply.revision])  # committed before the kill: same revision
+    for outcome in all_outcomes:  # and a retry of an acknowledged edit changes nothing
+        if outcome.status == "acked":
+            assert map_client.edit(outcome.ops, outcome.request_id).revision == outcome.revision
+    assert map_client.status().revision == last_revision + 1 + sum(
+        1 for o in unknown if o.op != "bad" and not any(
+            c.request_id == o.request_id for c in journal))
 
 
 def _check_journal_holds_acked_edits(journal: list[MapChange], outcomes: list[Outcome]) -> None:

@@ -147,3 +147,22 @@ def test_failed_commit_rejects_the_group_and_changes_nothing(
     assert service.snapshot() == before
     monkeypatch.undo()
     assert service.handle_edit(EditRequest(ops=[RemoveOp(zone_id="a")])).revision == 2
+
+
+def test_a_retried_request_is_applied_once_even_after_a_restart(tmp_path: Path) -> None:
+    db = tmp_path / "z.db"
+    service = _service(db)
+    request = EditRequest(request_id="req-1", ops=[AddOp(zone=circle_zone("a"))])
+    assert service.handle_edit(request).revision == 1
+    again = service.handle_edit(request)  # without the id this would be duplicate_id
+    assert again.accepted and again.revision == 1 and service.revision == 1
+    replies = service.handle_edit_group([request, EditRequest(
+        request_id="req-2", ops=[RemoveOp(zone_id="a")]), request])
+    assert [r.revision for r in replies] == [1, 2, 1]
+    service._store.close()
+    restarted = _service(db)
+    assert restarted.handle_edit(request).revision == 1
+    assert restarted.handle_edit(EditRequest(request_id="req-2", ops=[RemoveOp(
+        zone_id="a")])).revision == 2
+    assert restarted.revision == 2
+    assert [c.request_id for c in restarted._store.journal()] == ["req-1", "req-2"]

@@ -121,3 +121,17 @@ def test_watch_prints_changes_with_revisions(router: Router, map_service: MapSer
     assert changes[1].removed == ["before"]
     wait_until(lambda: watch.poll() is not None, 10, "watch to exit")
     assert watch.returncode == 0
+
+
+def test_retry_rides_over_a_map_service_restart(router: Router, map_service: MapServiceRunner,
+                                                map_client: MapClient,
+                                                processes: Processes) -> None:
+    map_service.kill9()
+    adding = processes.start(fleet_argv(
+        "zones", "add", *router.bus_flags(map_client.fleet), "--json", "--retry-s", "60",
+        "--timeout", "1", "--id", "patient", "--circle", _circle_flag(0, 0, 50)))
+    map_service.start(map_client)
+    wait_until(lambda: adding.poll() is not None, 30, "the add to go through")
+    assert adding.returncode == 0 and adding.stdout is not None
+    assert EditReply.model_validate_json(adding.stdout.read()).revision == 1
+    assert [z.id for z in map_client.snapshot().zones] == ["patient"]

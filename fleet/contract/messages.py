@@ -150,7 +150,11 @@ MAX_OPS_PER_REQUEST = 1000
 
 
 class EditRequest(WireModel):
-    """One or more edits applied atomically: all accepted under one new revision, or none."""
+    """One or more edits applied atomically: all accepted under one new revision, or none.
+
+    ``request_id`` makes retries safe: the service answers a request whose id it already
+    accepted with the original reply (same revision) instead of applying it again.
+    """
 
     kind: Literal["edit_request"] = "edit_request"
     schema_version: int = SCHEMA_VERSION
@@ -216,6 +220,7 @@ class MapChange(WireModel):
     previous_revision: int = Field(ge=0)
     committed_at: AwareDatetime
     cause: ChangeCause
+    request_id: str = ""  # the edit request behind it (cause == "edit"), if it had one
     upserted: list[Zone] = Field(default_factory=list)
     removed: list[ZoneId] = Field(default_factory=list)
     activated: list[ZoneId] = Field(default_factory=list)
@@ -253,8 +258,175 @@ class MapStatus(WireModel):
     max_request_bytes: int
 
 
+# --- missions, paths, telemetry (planner and vehicle agents) ------------------------------
+
+UavId = Annotated[str, Field(pattern=ID_PATTERN)]
+MAX_TARGETS_PER_MISSION = 1000
+MAX_WAYPOINTS_PER_LEG = 10_000
+
+
+class Task(WireModel):
+    """What a UAV does at a target: ``hover`` for ``duration_s``, or ``pass`` (fly through)."""
+
+    type: Literal["hover", "pass"] = "hover"
+    duration_s: float = Field(default=0.0, ge=0, le=3600)
+
+
+class MissionTarget(WireModel):
+    id: ZoneId
+    position: LonLat
+    task: Task = Task()
+
+
+class Mission(WireModel):
+    """One UAV's mission: visit every target from ``start`` and end at ``final``.
+
+    A mission with a higher ``revision`` (same ``uav_id``) replaces the current one, also in
+    flight. ``ordered``: visit the targets in the given order (else the planner orders them with
+    ``ordering``). ``altitude_m`` is the flight altitude above ground (AGL).
+    """
+
+    kind: Literal["mission"] = "mission"
+    schema_version: int = SCHEMA_VERSION
+    fleet: str
+    uav_id: UavId
+    mission_id: str = Field(min_length=1, max_length=128)
+    revision: int = Field(default=0, ge=0)
+    start: LonLat
+    final: LonLat
+    targets: list[MissionTarget] = Field(default_factory=list,
+                                         max_length=MAX_TARGETS_PER_MISSION)
+    ordered: bool = False
+    ordering: Literal["best", "paper", "fixed"] = "best"
+    altitude_m: float = Field(default=50.0, gt=0, le=10_000)
+    speed_m_s: float = Field(default=10.0, gt=0, le=150)
+    margin_m: float = Field(default=0.0, ge=0, le=10_000)
+    issued_at: AwareDatetime
+
+
+class PathLeg(WireModel):
+    """One leg of a path, waypoints (lon, lat) at the path's altitude, both ends included."""
+
+    from_target: str | None
+    to_target: str | None
+    waypoints: list[LonLat] = Field(min_length=2, max_length=MAX_WAYPOINTS_PER_LEG)
+    length_m: float = Field(ge=0)
+
+
+class RepairInfo(WireModel):
+    """How a path came to be: a full plan, or a repair that kept some legs."""
+
+    full_plan: bool
+    kept: list[int] = Field(default_factory=list)
+    recomputed: list[int] = Field(default_factory=list)
+    reoptimised: list[int] = Field(default_factory=list)
+    compute_ms: float = Field(ge=0)
+    cause: Literal["mission", "map", "escape", "resync"] = "map"
+
+
+class Path(WireModel):
+    """The path a UAV should fly, valid for map revision ``map_revision``.
+
+    ``path_revision`` strictly increases per UAV, across planner restarts (it is the planning
+    time in milliseconds since the Unix epoch, bumped to stay increasing). A vehicle flies the
+    highest ``path_revision`` it has for its current mission. ``legs[0]`` starts where the UAV
+    was when the path was made (a repair) or at the mission's start (a first plan);
+    ``escape`` (if any) comes first: the straight way out of a zone the UAV is inside.
+    """
+
+    kind: Literal["path"] = "path"
+    schema_version: int = SCHEMA_VERSION
+    fleet: str
+    uav_id: UavId
+    mission_id: str
+    mission_revision: int = Field(ge=0)
+    path_revision: int = Field(ge=1)
+    map_revision: int = Field(ge=0)
+    altitude_m: float = Field(gt=0)
+    speed_m_s: float = Field(gt=0)
+    legs: list[PathLeg]
+    targets: list[MissionTarget]  # the targets still to visit, in visiting order
+    done_targets: list[str] = Field(default_factory=list)
+    unreachable: list[str] = Field(default_factory=list)
+    escape: list[LonLat] | None = None
+    final_reachable: bool = True
+    length_m: float = Field(ge=0)
+    repair: RepairInfo
+    planned_at: AwareDatetime
+
+
+class VehicleState(StrEnum):
+    IDLE = "idle"
+    CLIMBING = "climbing"
+    EN_ROUTE = "en-route"
+    AT_TARGET = "at-target"
+    HOLDING = "holding"
+    LANDING = "landing"
+    LANDED = "landed"
+
+
+class Telemetry(WireModel):
+    """A vehicle's state, published at a fixed rate. ``velocity_m_s``: (east, north, up)."""
+
+    kind: Literal["telemetry"] = "telemetry"
+    schema_version: int = SCHEMA_VERSION
+    fleet: str
+    uav_id: UavId
+    seq: int = Field(ge=0)
+    time: AwareDatetime
+    position: LonLat
+    alt_m: float
+    velocity_m_s: tuple[float, float, float]
+    state: VehicleState
+    mission_id: str | None = None
+    path_revision: int = Field(default=0, ge=0)
+    leg_index: int | None = None
+    next_target: str | None = None
+    targets_done: list[str] = Field(default_factory=list)
+
+
+class Progress(WireModel):
+    """A vehicle's mission events, one message each."""
+
+    kind: Literal["progress"] = "progress"
+    schema_version: int = SCHEMA_VERSION
+    fleet: str
+    uav_id: UavId
+    time: AwareDatetime
+    mission_id: str | None
+    event: Literal["target_reached", "mission_complete", "holding", "resumed", "escaping"]
+    target_id: str | None = None
+    path_revision: int = Field(default=0, ge=0)
+    detail: str = Field(default="", max_length=512)
+
+
+class PlannerStatus(WireModel):
+    """A planner agent's answer to a status query."""
+
+    kind: Literal["planner_status"] = "planner_status"
+    schema_version: int = SCHEMA_VERSION
+    fleet: str
+    uav_id: UavId
+    state: Literal["waiting_map", "waiting_mission", "planned", "no_path"]
+    mission_id: str | None = None
+    mission_revision: int | None = None
+    map_revision: int = Field(ge=-1)  # the latest revision the current path is valid for
+    path_revision: int = Field(default=0, ge=0)
+    path_map_revision: int = Field(default=-1, ge=-1)  # the revision the path was made at
+    targets_left: int = Field(default=0, ge=0)
+    done_targets: list[str] = Field(default_factory=list)
+    unreachable: list[str] = Field(default_factory=list)
+    in_zone: bool = False
+    final_reachable: bool = True
+    repairs: int = Field(default=0, ge=0)
+    full_plans: int = Field(default=0, ge=0)
+    last_repair: RepairInfo | None = None
+    uptime_s: float = Field(ge=0)
+
+
 Message = Annotated[
-    EditRequest | EditReply | MapChange | MapSnapshot | MapStatus,
+    EditRequest | EditReply | MapChange | MapSnapshot | MapStatus | Mission | Path | Telemetry
+    | Progress | PlannerStatus,
     Field(discriminator="kind"),
 ]
 MESSAGE_TYPES: tuple[type[WireModel], ...] = (
@@ -263,6 +435,11 @@ MESSAGE_TYPES: tuple[type[WireModel], ...] = (
     MapChange,
     MapSnapshot,
     MapStatus,
+    Mission,
+    Path,
+    Telemetry,
+    Progress,
+    PlannerStatus,
 )
 _MESSAGE_ADAPTER: TypeAdapter[Message] = TypeAdapter(Message)
 

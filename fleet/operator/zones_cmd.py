@@ -192,7 +192,8 @@ def _run(action: Action) -> Callable[[argparse.Namespace], int]:
         try:
             settings = settings_from_args(args)
             with open_session(settings) as session:
-                return action(args, MapClient(session, settings.fleet, args.timeout))
+                client = MapClient(session, settings.fleet, args.timeout, args.retry_s)
+                return action(args, client)
         except (UsageError, KeyNameError) as error:
             print(f"fleet zones: {error}", file=sys.stderr)
             return EXIT_USAGE
@@ -217,6 +218,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         parser.add_argument("--json", action="store_true", help="print JSON for scripts")
         parser.add_argument("--timeout", type=float, default=5.0,
                             help="seconds to wait for the map service (default 5)")
+        parser.add_argument("--retry-s", type=float, default=0.0,
+                            help="keep retrying an unanswered edit this long (same request "
+                            "id: applied at most once; default 0)")
         add_bus_arguments(parser)
         parser.set_defaults(func=_run(func))
         return parser

@@ -26,6 +26,7 @@ import logging
 import queue
 import threading
 import time
+import uuid
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType, TracebackType
@@ -52,6 +53,7 @@ from fleet.services.zone_store import apply_change
 
 log = logging.getLogger("fleet.map_client")
 DEFAULT_TIMEOUT_S = 5.0
+_RETRY_PAUSE_S = 0.1
 
 
 class MapServiceUnreachable(RuntimeError):
@@ -63,14 +65,21 @@ class MapServiceError(RuntimeError):
 
 
 class MapClient:
-    """Requests to a fleet's map service. Edits are not retried: on
-    :class:`MapServiceUnreachable` the outcome of an edit is unknown (check the snapshot)."""
+    """Requests to a fleet's map service.
+
+    Every edit carries a request id (random unless given). With ``retry_s > 0`` an edit that
+    got no answer is sent again, same id, until ``retry_s`` has passed: the service applies it
+    at most once and answers a retry of an accepted edit with the original revision. With
+    ``retry_s == 0`` (the default) :class:`MapServiceUnreachable` means the outcome is unknown;
+    sending the same request id again later resolves it.
+    """
 
     def __init__(self, session: zenoh.Session, fleet: str,
-                 timeout_s: float = DEFAULT_TIMEOUT_S) -> None:
+                 timeout_s: float = DEFAULT_TIMEOUT_S, retry_s: float = 0.0) -> None:
         self.session = session
         self.fleet = keys.check_chunk(fleet)
         self.timeout_s = timeout_s
+        self.retry_s = retry_s
 
     def _query(self, key: str, payload: bytes | None = None) -> bytes:
         replies = self.session.get(key, payload=payload, timeout=self.timeout_s)
@@ -87,9 +96,17 @@ class MapClient:
         """Send raw bytes as an edit request (tools and tests of bad input)."""
         return EditReply.model_validate_json(self._query(keys.map_edit(self.fleet), payload))
 
-    def edit(self, ops: Sequence[EditOp], request_id: str = "") -> EditReply:
-        request = EditRequest(request_id=request_id, ops=list(ops))
-        return self.send_raw(to_json_bytes(request))
+    def edit(self, ops: Sequence[EditOp], request_id: str | None = None) -> EditReply:
+        request = EditRequest(request_id=request_id or uuid.uuid4().hex, ops=list(ops))
+        payload = to_json_bytes(request)
+        deadline = time.monotonic() + self.retry_s
+        while True:
+            try:
+                return self.send_raw(payload)
+            except MapServiceUnreachable:
+                if time.monotonic() >= deadline:
+                    raise
+                time.sleep(min(_RETRY_PAUSE_S, max(0.0, deadline - time.monotonic())))
 
     def add(self, zone: Zone) -> EditReply:
         return self.edit([AddOp(zone=zone)])

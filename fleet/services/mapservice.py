@@ -61,6 +61,8 @@ def _earliest(first: datetime | None, second: datetime | None) -> datetime | Non
 Clock = Callable[[], datetime]
 _MAX_IDLE_WAIT_S = 0.25
 _RETRY_AFTER_FAILURE = timedelta(seconds=1)
+#: How many accepted request ids the service remembers to recognise retries (ordered dict).
+_RETRY_WINDOW = 100_000
 #: Most edit requests committed in one SQLite transaction (one fsync) when they queue up.
 _GROUP_COMMIT_MAX = 64
 
@@ -87,6 +89,8 @@ class MapService:
         self._zones: dict[str, Zone] = state.zones
         self._active: set[str] = set(state.active_ids)
         self._revision = state.revision  # == the store's, except while a group is staged
+        #: request id → revision of the last _RETRY_WINDOW accepted requests (safe retries)
+        self._accepted_requests = self._store.request_revisions(_RETRY_WINDOW)
         self._started_at = clock()
         self._started_monotonic = time.monotonic()
         self._queries: queue.Queue[tuple[str, zenoh.Query]] = queue.Queue()
@@ -203,33 +207,42 @@ class MapService:
 
     def handle_edit_group(self, requests: list[EditRequest | Rejection]) -> list[EditReply]:
         """Apply edit requests in order, each under its own revision, then commit them in one
-        transaction (one fsync: group commit). Replies are valid only once this returns."""
+        transaction (one fsync: group commit). Replies are valid only once this returns.
+
+        A request whose ``request_id`` was already accepted gets its original reply again.
+        """
+        durable_revision = self._revision
         staged: list[MapChange] = []
         replies: list[EditReply] = []
         for request in requests:
             request_id = request.request_id if isinstance(request, EditRequest) else ""
+            if request_id in self._accepted_requests:  # a retry: answer, do not re-apply
+                replies.append(EditReply(request_id=request_id, accepted=True,
+                                         revision=self._accepted_requests[request_id]))
+                continue
             outcome = (request if isinstance(request, Rejection)
                        else apply_request(self._zones, request, self.config.area))
             if isinstance(outcome, Rejection):
                 replies.append(EditReply(request_id=request_id, accepted=False,
                                          revision=self._revision, rejection=outcome))
                 continue
-            change = self._edit_change(outcome)
+            change = self._edit_change(outcome, request_id)
             self._stage(change)
             staged.append(change)
             replies.append(EditReply(request_id=request_id, accepted=True,
                                      revision=change.revision))
         if staged and not self._commit_staged(staged):
-            rejection = Rejection(code=RejectionCode.INTERNAL,
-                                  message="the commit failed; nothing changed")
+            failed = Rejection(code=RejectionCode.INTERNAL,
+                               message="the commit failed; nothing changed")
             replies = [
+                reply if reply.accepted and reply.revision <= durable_revision else
                 reply.model_copy(update={"accepted": False, "revision": self._revision,
-                                         "rejection": reply.rejection or rejection})
+                                         "rejection": reply.rejection or failed})
                 for reply in replies
             ]
         return replies
 
-    def _edit_change(self, touched: dict[str, Zone | None]) -> MapChange:
+    def _edit_change(self, touched: dict[str, Zone | None], request_id: str) -> MapChange:
         revision = self._revision + 1
         now = self._clock()
         upserted = [zone.model_copy(update={"revision": revision})
@@ -239,8 +252,8 @@ class MapService:
         was_active = {zone.id for zone in upserted if zone.id in self._active}
         return MapChange(
             fleet=self.config.fleet, revision=revision, previous_revision=self._revision,
-            committed_at=now, cause=ChangeCause.EDIT, upserted=upserted, removed=removed,
-            activated=sorted(active_now - was_active),
+            committed_at=now, cause=ChangeCause.EDIT, request_id=request_id,
+            upserted=upserted, removed=removed, activated=sorted(active_now - was_active),
             deactivated=sorted(was_active - active_now),
         )
 
@@ -248,6 +261,11 @@ class MapService:
         """Apply in memory only; :meth:`_commit_staged` makes it durable (or undoes it)."""
         apply_change(self._zones, self._active, change)
         self._revision = change.revision
+        if change.request_id:
+            self._accepted_requests[change.request_id] = change.revision
+            if len(self._accepted_requests) > _RETRY_WINDOW + _RETRY_WINDOW // 10:
+                for request_id in list(self._accepted_requests)[: _RETRY_WINDOW // 10]:
+                    del self._accepted_requests[request_id]
 
     def _commit_staged(self, changes: list[MapChange]) -> bool:
         try:
@@ -273,6 +291,7 @@ class MapService:
         state = self._store.load()
         self._zones, self._active = state.zones, set(state.active_ids)
         self._revision = state.revision
+        self._accepted_requests = self._store.request_revisions(_RETRY_WINDOW)
         self._snapshot_cache = None
         self._next_transition_at = self._next_transition()
 

@@ -3,7 +3,8 @@
 Tables:
 
 - ``meta``: the fleet name the file belongs to (a file is never reused for another fleet);
-- ``journal``: one row per revision, the :class:`MapChange` exactly as published;
+- ``journal``: one row per revision, the :class:`MapChange` exactly as published, and the
+  edit request id behind it (retries of an accepted request are recognised by it);
 - ``zones``: the current zone set (JSON of each :class:`Zone`) and whether each is active.
 
 Invariants:
@@ -29,6 +30,7 @@ CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS journal (
     revision INTEGER PRIMARY KEY,
     previous_revision INTEGER NOT NULL,
+    request_id TEXT NOT NULL,
     change_json TEXT NOT NULL
 );
 CREATE TABLE IF NOT EXISTS zones (
@@ -120,8 +122,9 @@ class ZoneStore:
     def _write(self, change: MapChange) -> None:
         conn = self._conn
         conn.execute(
-            "INSERT INTO journal VALUES (?, ?, ?)",
-            (change.revision, change.previous_revision, change.model_dump_json()),
+            "INSERT INTO journal VALUES (?, ?, ?, ?)",
+            (change.revision, change.previous_revision, change.request_id,
+             change.model_dump_json()),
         )
         for zone in change.upserted:
             conn.execute(
@@ -137,6 +140,15 @@ class ZoneStore:
         self._conn.executemany(
             "UPDATE zones SET active=? WHERE id=?", [(int(active), i) for i in zone_ids]
         )
+
+    def request_revisions(self, limit: int) -> dict[str, int]:
+        """Revision of each of the last ``limit`` accepted edits that had a request id."""
+        rows = self._conn.execute(
+            "SELECT request_id, revision FROM journal WHERE request_id != '' "
+            "ORDER BY revision DESC LIMIT ?", (limit,),
+        )
+        newest_first = rows.fetchall()
+        return {request_id: revision for request_id, revision in reversed(newest_first)}
 
     def journal(self, from_revision: int = 1) -> Iterator[MapChange]:
         rows = self._conn.execute(
