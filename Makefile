@@ -17,7 +17,7 @@ demo: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/mypy planner_core fleet
+	$(BIN)/mypy planner_core fleet agents sim_agents
 
 test: lint
 	$(BIN)/python -m pytest -q

@@ -1,1 +1,4 @@
-"""Per-UAV agents (planner agent, MAVSDK vehicle agent). Started as processes, never imported by ``fleet``."""
+"""Per-UAV agents (planner agent, MAVSDK vehicle agent).
+
+Started as processes (``python -m agents.planner``), never imported by ``fleet``.
+"""

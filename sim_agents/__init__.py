@@ -1,1 +1,4 @@
-"""Simulated vehicle agents and the emulated autopilot. Started as processes, never imported by ``fleet``."""
+"""Simulated vehicle agents and the emulated autopilot.
+
+Started as processes (``python -m sim_agents.vehicle``), never imported by ``fleet``.
+"""

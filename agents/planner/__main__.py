@@ -1,0 +1,77 @@
+"""``python -m agents.planner --uav ID [bus flags]``: run one UAV's planner agent.
+
+Prints one JSON line ``{"event": "ready", ...}`` on stdout once it serves; stops on SIGINT or
+SIGTERM. Exit codes: 0 stopped, 2 bad usage, 3 the bus could not be opened.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Sequence
+
+from agents.planner.node import PlannerNode
+from fleet.contract.bus import (
+    BusError,
+    add_bus_arguments,
+    open_session,
+    settings_from_args,
+    stop_on_signals,
+)
+from fleet.contract.keys import KeyNameError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m agents.planner",
+        description="One UAV's planner agent: plans its mission around the fleet's active "
+        "zones and repairs only the affected legs when they change.",
+    )
+    parser.add_argument("--uav", required=True, help="the UAV id (keys uav/<ID>/...)")
+    parser.add_argument("--full-replan", action="store_true",
+                        help="re-plan the whole mission on every change (benchmark baseline)")
+    parser.add_argument("--ground-amsl-m", type=float, default=0.0,
+                        help="ground elevation for zones with AMSL limits (default 0)")
+    parser.add_argument("--settle-s", type=float, default=1.0,
+                        help="after start, wait this long for the UAV's telemetry before the "
+                        "first plan, so a UAV already flying is planned from where it is")
+    parser.add_argument("--log-level", default="WARNING")
+    add_bus_arguments(parser)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        settings = settings_from_args(args)
+    except KeyNameError as error:
+        print(f"agents.planner: {error}", file=sys.stderr)
+        return 2
+    stop = stop_on_signals()
+    try:
+        session = open_session(settings)
+    except BusError as error:
+        print(f"agents.planner: {error}", file=sys.stderr)
+        return 3
+    with session:
+        try:
+            node = PlannerNode(session, settings.fleet, args.uav, full_replan=args.full_replan,
+                               ground_amsl_m=args.ground_amsl_m, settle_s=args.settle_s)
+        except KeyNameError as error:
+            print(f"agents.planner: {error}", file=sys.stderr)
+            return 2
+
+        def ready() -> None:
+            print(json.dumps({"event": "ready", "fleet": settings.fleet, "uav": args.uav}),
+                  flush=True)
+
+        node.serve(stop, ready)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
