@@ -135,3 +135,13 @@ def test_retry_rides_over_a_map_service_restart(router: Router, map_service: Map
     assert adding.returncode == 0 and adding.stdout is not None
     assert EditReply.model_validate_json(adding.stdout.read()).revision == 1
     assert [z.id for z in map_client.snapshot().zones] == ["patient"]
+
+
+def test_the_fleet_entry_point_lists_the_bus_commands() -> None:
+    import sys
+
+    result = subprocess.run([sys.executable, "-m", "fleet.cli.main", "--help"],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    for command in ("router", "map-service", "zones"):
+        assert command in result.stdout
