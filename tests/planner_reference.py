@@ -114,10 +114,18 @@ def segments_allowed(p: Sequence[XY], q: Sequence[XY], union: BaseGeometry,
 
 def leg_clear(waypoints: Sequence[XY], union: BaseGeometry, pinches: BaseGeometry | None,
               bounds: object | None) -> bool:
-    """Exact check of a polyline: every segment allowed."""
+    """Exact check of a polyline: every segment allowed, and no bend at a pinch point.
+
+    A polyline that turns at a pinch passes between the two touching zones (a shortest path
+    never turns there to come back into the same gap), so inner waypoints may not be pinches.
+    """
     wps = [tuple(map(float, w)) for w in waypoints]
     if len(wps) < 2:
         return True
+    if pinches is not None and len(wps) > 2:
+        inner = shapely.points(np.asarray(wps[1:-1], dtype=float))
+        if shapely.intersects(pinches, inner).any():
+            return False
     return bool(segments_allowed(wps[:-1], wps[1:], union, pinches, bounds_box(bounds)).all())
 
 

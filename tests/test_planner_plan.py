@@ -152,13 +152,14 @@ def _random_instance(seed: int, n_targets: int, n_zones: int = 8) -> Problem:
     return Problem((0.0, 0.0), (100.0, 100.0), tuple(targets), tuple(zones))
 
 
-@pytest.mark.parametrize("seed", range(8))
-def test_best_is_not_worse_than_paper(seed: int) -> None:
-    pb = _random_instance(seed, 9)
+@pytest.mark.parametrize("n", [5, 9, 12, 16])
+@pytest.mark.parametrize("seed", range(6))
+def test_best_is_not_worse_than_paper(seed: int, n: int) -> None:
+    pb = _random_instance(seed, n)
     best = plan(pb)
     paper = plan(Problem(pb.start, pb.final, pb.targets, pb.zones, ordering="paper"))
     assert best.length <= paper.length + 1e-9
-    assert sorted(best.order) == sorted(paper.order) == list(range(9))
+    assert sorted(best.order) == sorted(paper.order) == list(range(n))
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -224,3 +225,34 @@ def test_nan_altitude_is_rejected() -> None:
     """Regression (fixed in 92139a5): NaN altitude silently disabled every zone."""
     with pytest.raises(InvalidProblemError, match="altitude"):
         Problem((0, 0), (5, 5), zones=(Zone.rect("z", 1, 1, 4, 4),), altitude_m=NAN)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "BUG: a target exactly at a pinch point touches two free regions; ObstacleField."
+    "region_of returns the lowest-numbered one, so from the other region the target is "
+    "called unreachable. Ring s,e,n,w around (1..9)^2 closed by c=[1,2]x[8,9], which touches "
+    "w=[0,1]x[1,8] only at (1,8): target (1,8) from start (5,5) is 5 m away in a straight "
+    "clear line, but plan() lists it as unreachable"))
+def test_target_at_a_pinch_is_reachable_from_both_sides() -> None:
+    ring = (Zone.rect("s", 0, 0, 10, 1), Zone.rect("e", 9, 1, 10, 10),
+            Zone.rect("n", 0, 9, 9, 10), Zone.rect("w", 0, 1, 1, 8), Zone.rect("c", 1, 8, 2, 9))
+    for start in ((-5, 5), (5, 5)):
+        p = plan(Problem(start, start, ((1, 8),), ring))
+        assert p.unreachable == (), start
+        check_plan(p)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "BUG: with an unreachable final point, ordering='best' still optimises the path *to the "
+    "final point*, whose true cost is inf from every target, so every order ties at inf and "
+    "an arbitrary one is returned: targets (10,0),(90,0),(20,0),(80,0) from (0,0) with the "
+    "final point sealed in a ring: best visits (2,3,1,0) = 170 m, paper (0,2,3,1) = 90 m "
+    "(the optimum). The open path start -> targets should be optimised instead"))
+def test_best_ordering_when_the_final_point_is_unreachable() -> None:
+    targets = ((10, 0), (90, 0), (20, 0), (80, 0))
+    pb = Problem((0, 0), (50, 50), targets, RING)
+    best = plan(pb)
+    paper = plan(Problem(pb.start, pb.final, targets, RING, ordering="paper"))
+    assert best.status is PlanStatus.FINAL_UNREACHABLE
+    assert paper.length == pytest.approx(90.0)
+    assert best.length <= paper.length + 1e-9

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import Point
@@ -27,6 +28,7 @@ from planner_core import (
 )
 from tests.planner_reference import (
     ReferenceField,
+    brute_force_order,
     check_plan,
     greedy_order,
     paper_cost,
@@ -264,3 +266,36 @@ def test_repair_from_a_position_along_a_leg(pb: Problem, new: Zone,
     assert r.problem.start == pos
     check_plan(r, ref_of(r.problem))
     assert_same_as_fixed_replan(r)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "BUG: repair keeps a leg bending at a corner the added zone touches (a new pinch); see "
+    "test_planner_repair.py::test_added_zone_making_a_used_corner_a_pinch_invalidates_the_leg"))
+@settings(SETTINGS, max_examples=150)
+@given(problems(max_targets=3, extras=False), st.data())
+def test_repair_with_a_zone_touching_a_used_corner(pb: Problem, data: st.DataObject) -> None:
+    p = plan(pb)
+    bent = [lg for lg in p.legs if not lg.straight]
+    assume(bent)
+    leg = data.draw(st.sampled_from(bent))
+    cx, cy = data.draw(st.sampled_from(leg.waypoints[1:-1]))
+    sx, sy = data.draw(st.sampled_from([-1, 1])), data.draw(st.sampled_from([-1, 1]))
+    w, h = data.draw(size), data.draw(size)
+    xs, ys = sorted((cx, cx + sx * w)), sorted((cy, cy + sy * h))
+    new = Zone.rect("touch", xs[0], ys[0], xs[1], ys[1])
+    r = repair(p, ZoneChange(added=(new,)))
+    check_plan(r, ref_of(r.problem))
+    assert_same_as_fixed_replan(r)
+
+
+@settings(SETTINGS, max_examples=60)
+@given(problems(max_targets=5, extras=False))
+def test_best_is_the_brute_force_optimum_for_few_targets(pb: Problem) -> None:
+    """``best`` is documented exact (Held-Karp) up to 9 targets: compare with enumeration."""
+    ref = ref_of(pb)
+    p = plan(Problem(pb.start, pb.final, pb.targets, pb.zones, ordering="best"))
+    assume(p.status.name != "FINAL_UNREACHABLE")  # a known bug, see test_planner_plan.py
+    begin = p.escape[1] if p.escape else pb.start
+    opt, _ = brute_force_order(ref, begin, pb.targets, p.order, pb.final)
+    got = sum(lg.length for lg in p.legs)
+    assert got <= opt + 1e-6 * max(1.0, opt), (p.order, got, opt)

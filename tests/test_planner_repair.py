@@ -168,3 +168,22 @@ def test_reorder_true_replans_and_reports_identical_legs_as_kept() -> None:
     for k in r.report.kept:
         assert any(r.legs[k].waypoints == lg.waypoints for lg in p.legs)
     check_plan(r)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "BUG: repair keeps an old leg that bends at a corner which the added zone turns into a "
+    "pinch: leg (0,0),(4,-2),(6,-2),(10,0) round A=[4,6]x[-2,3]; N=[6,8]x[-4,-2] touches A "
+    "at (6,-2). Each segment is checked separately and neither contains the pinch in its "
+    "interior, so the leg is 'kept' (10.94 m) although it passes between A and N through the "
+    "pinch; the exact leg goes over A (12 m). Waypoints of a kept leg must not be pinches"))
+def test_added_zone_making_a_used_corner_a_pinch_invalidates_the_leg() -> None:
+    a = Zone.rect("A", 4, -2, 6, 3)
+    p = plan(Problem((0, 0), (10, 0), zones=(a,)))
+    assert p.legs[0].waypoints == ((0, 0), (4, -2), (6, -2), (10, 0))
+    n = Zone.rect("N", 6, -4, 8, -2)
+    r = repair(p, ZoneChange(added=(n,)))
+    ref = ReferenceField((a, n))
+    assert not ref.leg_clear(p.legs[0].waypoints)
+    assert r.report is not None and r.report.recomputed == (0,)
+    assert r.legs[0].length == pytest.approx(12.0)
+    check_plan(r, ref)
