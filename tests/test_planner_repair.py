@@ -8,7 +8,7 @@ import math
 
 import pytest
 
-from planner_core import Plan, Problem, Zone, ZoneChange, plan, repair
+from planner_core import InvalidProblemError, Plan, Problem, Zone, ZoneChange, plan, repair
 from tests.planner_reference import ReferenceField, check_plan
 
 ZONES = (Zone.rect("a", 20, -10, 30, 10), Zone.rect("b", 50, 32, 60, 50))
@@ -187,3 +187,30 @@ def test_added_zone_making_a_used_corner_a_pinch_invalidates_the_leg() -> None:
     assert r.report is not None and r.report.recomputed == (0,)
     assert r.legs[0].length == pytest.approx(12.0)
     check_plan(r, ref)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "BUG: repair() does not validate leg=: leg=99 on a 2-leg plan raises a bare IndexError "
+    "(not a PlannerError), and leg=-1 is taken as a Python negative index: the targets of "
+    "all legs but the last are marked done (target 0 of start->(5,5)->final, never visited, "
+    "is reported in done_targets)"))
+@pytest.mark.parametrize("leg", [99, 2, -1])
+def test_repair_rejects_a_leg_index_out_of_range(leg: int) -> None:
+    p = plan(Problem((0, 0), (10, 0), ((5, 5),), zones=(Zone.rect("A", 4, -2, 6, 3),)))
+    assert len(p.legs) == 2
+    with pytest.raises(InvalidProblemError, match="leg"):
+        repair(p, ZoneChange(), position=(1.0, 0.0), leg=leg)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "BUG: repair(position=...) on a plan without legs (start sealed in a ring: target and "
+    "final unreachable) crashes in _nearest_leg with numpy's 'ValueError: attempt to get "
+    "argmin of an empty sequence' instead of repairing from the position"))
+def test_repair_from_a_position_on_a_plan_without_legs() -> None:
+    ring = (Zone.rect("s", 40, 40, 60, 42), Zone.rect("n", 40, 58, 60, 60),
+            Zone.rect("w", 40, 42, 42, 58), Zone.rect("e", 58, 42, 60, 58))
+    p = plan(Problem((50, 50), (0, 0), ((10, 10),), ring))
+    assert p.legs == () and p.status.name == "FINAL_UNREACHABLE"
+    r = repair(p, ZoneChange(removed=("s",)), position=(51.0, 50.0))
+    assert r.problem.start == (51.0, 50.0)
+    check_plan(r)
