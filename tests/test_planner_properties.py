@@ -299,3 +299,32 @@ def test_best_is_the_brute_force_optimum_for_few_targets(pb: Problem) -> None:
     opt, _ = brute_force_order(ref, begin, pb.targets, p.order, pb.final)
     got = sum(lg.length for lg in p.legs)
     assert got <= opt + 1e-6 * max(1.0, opt), (p.order, got, opt)
+
+
+@settings(SETTINGS, max_examples=100)
+@given(problems(max_targets=4), st.data())
+def test_repair_after_replacing_a_zone_by_id(pb: Problem, data: st.DataObject) -> None:
+    p = plan(pb)
+    zid = data.draw(st.sampled_from([z.id for z in pb.zones]))
+    new = data.draw(zone(zid))
+    r = repair(p, ZoneChange(added=(new,)))
+    assert [z for z in r.problem.zones if z.id == zid] == [new]
+    check_plan(r, ref_of(r.problem))
+    assert_report_partition(r)
+    assert_same_as_fixed_replan(r)
+
+
+@settings(SETTINGS, max_examples=80)
+@given(problems(max_targets=4, extras=False), st.data())
+def test_repair_from_a_position_after_removing_a_zone(pb: Problem, data: st.DataObject) -> None:
+    p = plan(pb)
+    assume(p.legs and p.escape is None)
+    k = data.draw(st.integers(0, len(p.legs) - 1))
+    wps = p.legs[k].waypoints
+    pos = data.draw(st.sampled_from(wps[:-1]))
+    gone = data.draw(st.sampled_from([z.id for z in pb.zones]))
+    r = repair(p, ZoneChange(removed=(gone,)), position=pos, leg=k)
+    assert r.report is not None
+    assert list(r.report.done_targets) == sorted(lg.to for lg in p.legs[:k] if lg.to is not None)
+    check_plan(r, ref_of(r.problem))
+    assert_same_as_fixed_replan(r)
