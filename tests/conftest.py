@@ -120,7 +120,7 @@ class Router:
         return ["--connect", self.endpoint, "--fleet", fleet]
 
 
-def _port_open(port: int) -> bool:
+def port_open(port: int) -> bool:
     try:
         with socket.create_connection(("127.0.0.1", port), timeout=0.2):
             return True
@@ -135,7 +135,7 @@ def router() -> Iterator[Router]:
         port = free_port()
         endpoint = f"tcp/127.0.0.1:{port}"
         proc = procs.start(fleet_argv("router", "--listen", endpoint))
-        wait_until(lambda: _port_open(port) or proc.poll() is not None, 20, "the router")
+        wait_until(lambda: port_open(port) or proc.poll() is not None, 20, "the router")
         assert proc.poll() is None, "fleet router exited"
         yield Router(endpoint, proc)
     finally:

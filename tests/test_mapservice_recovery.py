@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import threading
+from pathlib import Path
 
 import zenoh
 from zenoh import ext
@@ -106,11 +107,8 @@ def test_subscriber_outlives_a_map_service_restart(
 
 def test_subscriber_started_before_the_service(
     router: Router, map_client: MapClient, session: zenoh.Session, processes: Processes,
-    tmp_path: object
+    tmp_path: Path
 ) -> None:
-    from pathlib import Path
-
-    assert isinstance(tmp_path, Path)
     with MapSubscriber(session, map_client.fleet) as subscriber:
         assert subscriber.state.revision == -1
         runner = MapServiceRunner(router, map_client.fleet, tmp_path / "z.db", processes,
@@ -119,3 +117,35 @@ def test_subscriber_started_before_the_service(
         _edits(map_client, 3)
         wait_until(lambda: subscriber.state.revision == 3, 10, "the subscriber to catch up")
         _assert_same_as_service(subscriber.state, map_client)
+
+
+def test_service_and_subscriber_survive_a_router_restart(
+    processes: Processes, tmp_path: Path, fleet_name: str
+) -> None:
+    from fleet.contract.bus import open_session
+    from fleet.services.map_client import MapServiceUnreachable
+    from tests.conftest import fleet_argv, free_port, port_open
+
+    port = free_port()
+    own_router = Router(f"tcp/127.0.0.1:{port}", processes.start(
+        fleet_argv("router", "--listen", f"tcp/127.0.0.1:{port}")))
+    wait_until(lambda: port_open(port), 20, "the router")
+    with open_session(own_router.settings(fleet_name)) as session:
+        client = MapClient(session, fleet_name, timeout_s=1.0)
+        MapServiceRunner(own_router, fleet_name, tmp_path / "z.db", processes,
+                         tmp_path).start(client)
+        with MapSubscriber(session, fleet_name, audit_period_s=0.5) as subscriber:
+            assert client.add(circle_zone("before")).revision == 1
+            own_router.proc.kill()
+            own_router.proc.wait(timeout=10)
+            processes.start(fleet_argv("router", "--listen", own_router.endpoint))
+
+            def edit_goes_through() -> bool:
+                try:
+                    return client.add(circle_zone("after", 300.0)).accepted
+                except MapServiceUnreachable:
+                    return False
+
+            wait_until(edit_goes_through, 30, "the bus to reconnect", poll_s=0.2)
+            assert subscriber.wait_for_revision(2, 15)
+            _assert_same_as_service(subscriber.state, client)
