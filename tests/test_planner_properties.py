@@ -266,6 +266,10 @@ def test_repair_from_a_position_along_a_leg(pb: Problem, new: Zone,
     assert r.problem.start == pos
     check_plan(r, ref_of(r.problem))
     assert_same_as_fixed_replan(r)
+    again = repair(r, ZoneChange())
+    assert again.report is not None and again.report.kept == tuple(range(len(r.legs)))
+    assert [lg.waypoints for lg in again.legs] == [lg.waypoints for lg in r.legs]
+    assert again.report.done_targets == r.report.done_targets
 
 
 @pytest.mark.xfail(strict=True, reason=(
@@ -328,3 +332,19 @@ def test_repair_from_a_position_after_removing_a_zone(pb: Problem, data: st.Data
     assert list(r.report.done_targets) == sorted(lg.to for lg in p.legs[:k] if lg.to is not None)
     check_plan(r, ref_of(r.problem))
     assert_same_as_fixed_replan(r)
+
+
+@settings(SETTINGS, max_examples=60)
+@given(problems(max_targets=4, extras=False), zone("new"))
+def test_repair_with_reorder(pb: Problem, new: Zone) -> None:
+    p = plan(Problem(pb.start, pb.final, pb.targets, pb.zones, ordering="best"))
+    r = repair(p, ZoneChange(added=(new,)), reorder=True)
+    check_plan(r, ref_of(r.problem))
+    assert_report_partition(r)
+    olds = {(lg.frm, lg.to, lg.waypoints) for lg in p.legs}
+    assert r.report is not None
+    for k in r.report.kept:
+        assert (r.legs[k].frm, r.legs[k].to, r.legs[k].waypoints) in olds
+    fresh = plan(Problem(r.problem.start, pb.final, pb.targets, r.problem.zones,
+                         ordering="best"))
+    assert abs(r.length - fresh.length) <= 1e-6 * max(1.0, fresh.length)
