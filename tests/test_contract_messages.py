@@ -14,6 +14,7 @@ from fleet.contract.messages import (
     MESSAGE_TYPES,
     SCHEMA_VERSION,
     AltitudeLimit,
+    AltitudeUnit,
     Zone,
     parse_message,
     to_json_bytes,
@@ -67,7 +68,7 @@ def test_zone_defaults_and_units() -> None:
         {"id": "z", "geometry": {"type": "Circle", "center": [11, 48], "radius_m": 5}}
     )
     assert zone.restriction == "PROHIBITED" and zone.revision == 0 and zone.validity is None
-    assert AltitudeLimit(value=100, unit="ft").value_m == pytest.approx(30.48)
+    assert AltitudeLimit(value=100, unit=AltitudeUnit.FT).value_m == pytest.approx(30.48)
     assert zone.lower.reference == "AGL" and zone.lower.value_m == 0.0
 
 
