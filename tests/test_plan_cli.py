@@ -150,7 +150,7 @@ def test_every_bundled_scenario_plans_and_replans_clear(name: str) -> None:
 
 
 def test_demo_json_from_another_directory(tmp_path: Path) -> None:
-    res = fleet("demo", "--out-dir", "demo-out", "--json", cwd=tmp_path)
+    res = fleet("demo", "--offline", "--out-dir", "demo-out", "--json", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     summary = json.loads(res.stdout)
     out = tmp_path / "demo-out"
@@ -166,7 +166,7 @@ def test_demo_json_from_another_directory(tmp_path: Path) -> None:
 
 
 def test_demo_human_summary(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["demo", "--out-dir", str(tmp_path)]) == 0
+    assert main(["demo", "--offline", "--out-dir", str(tmp_path)]) == 0
     text = capsys.readouterr().out
     assert "fig7a" in text and "kept" in text and "recomputed" in text and " ms" in text
     assert (tmp_path / "fig7a.png").is_file()

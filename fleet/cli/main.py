@@ -23,6 +23,7 @@ EXIT_UNREACHABLE_SERVICE = 3
 SUBCOMMAND_MODULES: tuple[str, ...] = (
     "fleet.operator.plan_cmd",
     "fleet.operator.demo_cmd",
+    "fleet.operator.up_cmd",
     "fleet.operator.router_cmd",
     "fleet.operator.mapservice_cmd",
     "fleet.operator.zones_cmd",

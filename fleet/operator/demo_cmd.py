@@ -84,11 +84,41 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
-        "demo", help="offline demo: plan and replan the bundled fig7a scenario",
-        description="Plan the bundled Fig. 7a-like scenario, add its new zones, repair, and "
-                    "write plan.json, replan.json and a figure to --out-dir.")
-    p.add_argument("--out-dir", required=True, metavar="DIR", help="directory for the outputs")
+        "demo", help="the live fleet demo (5 UAVs, zones change in flight); --offline: "
+        "plan and replan one scenario",
+        description="Live: launch 5 simulated UAVs over the bundled city scenario at time "
+        "scale 10 (fleet up), add zones across their legs in flight and remove one, then "
+        "print the summary (missions, targets, repairs and their latency, zone incursions) "
+        "and draw the flown tracks. --offline: plan the bundled Fig. 7a-like scenario, add "
+        "its new zones, repair, and write plan.json, replan.json and a figure.")
+    p.add_argument("--out-dir", default="out/demo", metavar="DIR",
+                   help="directory for the outputs (default out/demo)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.add_argument("--scenario", default=DEFAULT_SCENARIO, metavar="NAME",
-                   help=f"bundled scenario to run (default: {DEFAULT_SCENARIO})")
-    p.set_defaults(func=cmd_demo)
+    p.add_argument("--scenario", default=None, metavar="NAME",
+                   help=f"bundled scenario (default: city live, {DEFAULT_SCENARIO} offline)")
+    p.add_argument("--offline", action="store_true",
+                   help="no fleet: plan and replan one scenario (the planner alone)")
+    p.add_argument("--uavs", type=int, default=5, help="live: number of UAVs (default 5)")
+    p.add_argument("--time-scale", type=float, default=10.0,
+                   help="live: simulated seconds per wall second (default 10)")
+    p.add_argument("--timeout-s", type=float, default=300.0)
+    p.add_argument("--no-live", action="store_true", help="live: no live table")
+    p.set_defaults(func=cmd_demo_any)
+
+
+def cmd_demo_any(args: argparse.Namespace) -> int:
+    if args.offline:
+        args.scenario = args.scenario or DEFAULT_SCENARIO
+        return cmd_demo(args)
+    from fleet.operator.up_cmd import print_summary, run_fleet
+
+    out = Path(args.out_dir)
+    args.scenario = args.scenario or "city"
+    args.run_dir = out / "run"
+    args.plot = out / "fleet.png"
+    args.fleet = "demo"
+    args.vehicle = "sim"
+    code, summary = run_fleet(args)
+    if summary is not None:
+        print_summary(summary, args.json)
+    return code

@@ -1,0 +1,54 @@
+"""The figure of a fleet run: zones (initial grey, added yellow, removed dashed), flown tracks,
+targets and starts, in the local metric frame."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+
+if TYPE_CHECKING:
+    from fleet.operator.fleet_run import FleetRun
+
+
+def plot_run(run: FleetRun, out: Path) -> None:
+    fig, ax = plt.subplots(figsize=(9, 8), dpi=110)
+    added = {e.add.id for e in run.sc.events if e.add is not None}
+    removed = {e.remove for e in run.sc.events if e.remove is not None}
+    zones = {z.id: z for z in run.sc.zones}
+    for e in run.sc.events:
+        if e.add is not None:
+            zones[e.add.id] = e.add
+    for zid, z in zones.items():
+        xs, ys = z.shape.exterior.xy
+        new = zid in added
+        low = z.ceiling_m < run.sc.altitude_m
+        ax.fill(xs, ys, color="#ffd21f" if new else "#9e9e9e", alpha=0.15 if low else 0.8,
+                ec="#a07c00" if new else "#555555", lw=1, ls="--" if zid in removed else "-")
+        cx, cy = z.shape.centroid.x, z.shape.centroid.y
+        ax.annotate(zid, (cx, cy), ha="center", va="center", fontsize=6, color="#333333")
+    colours = plt.get_cmap("tab10")
+    for k, (uid, track) in enumerate(sorted(run.tracks.items())):
+        if len(track) > 1:
+            ax.plot([p.x for p in track], [p.y for p in track], color=colours(k % 10), lw=1.6,
+                    label=f"{uid} track")
+    for t in run.sc.targets:
+        ax.scatter(*t.xy, s=40, color="#17becf", ec="#0b5f68", zorder=5)
+        ax.annotate(t.id, t.xy, xytext=(3, 3), textcoords="offset points", fontsize=6)
+    for u in run.uavs:
+        ax.scatter(*u.start, marker="s", s=50, color="#e53935", ec="black", zorder=6)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x east (m)")
+    ax.set_ylabel("y north (m)")
+    inc = len(run.incursions())
+    ax.set_title(f"{run.sc.name}: {len(run.uavs)} UAVs, x{run.time_scale:g}, "
+                 f"zone incursions {inc}\nyellow: zones added in flight, dashed: removed")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1), fontsize=7)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)

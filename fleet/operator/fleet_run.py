@@ -1,0 +1,398 @@
+"""``fleet up``'s engine: router, map service, N planner agents and N vehicles, supervised.
+
+:class:`FleetRun` starts every part as its own process (see ``supervisor``), feeds the map
+service the scenario's zones, gives each UAV its mission (targets split by the documented rule
+of ``fleet_scenario``), plays the timed zone events, records what the fleet publishes
+(telemetry, progress, paths) into the run directory, and stops everything at the end. The
+launcher process itself is a bus client like any other: it holds the mission publishers, so a
+restarted planner agent gets its mission back from their cache.
+
+Run directory layout: ``logs/<process>.log``, ``map.db`` (a fresh zone journal per run),
+``vehicles/<uav>.state`` (sim vehicles' restart state), ``telemetry.jsonl``, ``paths.jsonl``,
+``progress.jsonl``, ``events.jsonl`` (zone edits with their revisions), ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import socket
+import statistics
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import IO, Any
+
+import zenoh
+from zenoh import ext
+
+from fleet.contract import keys
+from fleet.contract import messages as wire
+from fleet.contract.bus import BusSettings, open_session
+from fleet.contract.to_planner import planner_zone
+from fleet.operator.fleet_scenario import FleetScenario, UavSpec, split_targets, wire_zone
+from fleet.operator.incursions import Incursion, TrackPoint, ZoneInterval, find_incursions
+from fleet.operator.supervisor import Supervisor
+from fleet.services.map_client import MapClient, MapServiceError, MapServiceUnreachable
+
+log = logging.getLogger("fleet.up")
+#: Time for a vehicle to learn of a new zone and brake, in simulated seconds.
+LEARN_AND_BRAKE_SIM_S = 4.0
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        port: int = sock.getsockname()[1]
+        return port
+
+
+@dataclass
+class UavView:
+    """What the launcher knows of one UAV (for the live table and the summary)."""
+
+    id: str
+    assigned: list[str]
+    state: str = "starting"
+    targets_done: set[str] = field(default_factory=set)
+    path_revision: int = 0
+    paths: int = 0
+    repairs: int = 0
+    complete: bool = False
+    unreachable: list[str] = field(default_factory=list)
+    last_seen: float = 0.0
+
+
+@dataclass
+class ZoneEventRecord:
+    at_s: float
+    what: str  # "add" or "remove"
+    zone_id: str
+    accepted_at: float = math.nan  # monotonic wall time
+    revision: int = -1
+    error: str = ""
+
+
+class FleetRun:
+    """One run of a fleet; call :meth:`run` once."""
+
+    def __init__(self, scenario: FleetScenario, run_dir: Path, *, n_uavs: int | None = None,
+                 time_scale: float = 1.0, fleet: str = "demo", vehicle: str = "sim",
+                 vehicle_args: tuple[str, ...] = (), planner_args: tuple[str, ...] = ()) -> None:
+        self.sc = scenario
+        self.run_dir = run_dir
+        self.time_scale = time_scale
+        self.fleet = keys.check_chunk(fleet)
+        self.vehicle = vehicle
+        self.vehicle_args = vehicle_args
+        self.planner_args = planner_args
+        self.frame = scenario.frame
+        self.uavs = _uav_list(scenario, n_uavs)
+        self.assignment = split_targets(_with_uavs(scenario, self.uavs))
+        self.views = {u.id: UavView(u.id, [t.id for t in self.assignment[u.id]])
+                      for u in self.uavs}
+        self.events = [ZoneEventRecord(e.at_s, "add" if e.add else "remove",
+                                       e.add.id if e.add else str(e.remove))
+                       for e in scenario.events]
+        self.sup = Supervisor(run_dir)
+        self.tracks: dict[str, list[TrackPoint]] = {u.id: [] for u in self.uavs}
+        self.paths: list[tuple[float, wire.Path]] = []
+        self._lock = threading.Lock()
+        self._files: dict[str, IO[str]] = {}
+        self.t0 = math.nan
+        self.endpoint = ""
+
+    # --- recording ------------------------------------------------------------------------
+    def _record(self, name: str, payload: bytes) -> None:
+        now = time.monotonic()
+        try:
+            msg = wire.parse_message(payload)
+        except ValueError:
+            return
+        with self._lock:
+            self._files[name].write(json.dumps({"t": now, "msg": json.loads(payload)}) + "\n")
+            if isinstance(msg, wire.Telemetry) and msg.uav_id in self.views:
+                v = self.views[msg.uav_id]
+                v.state, v.path_revision, v.last_seen = msg.state.value, msg.path_revision, now
+                v.targets_done |= set(msg.targets_done)
+                self.tracks[msg.uav_id].append(TrackPoint(now, *self.frame.to_local(
+                    *msg.position)))
+            elif isinstance(msg, wire.Progress) and msg.uav_id in self.views:
+                v = self.views[msg.uav_id]
+                if msg.event == "target_reached" and msg.target_id:
+                    v.targets_done.add(msg.target_id)
+                if msg.event == "mission_complete":
+                    v.complete = True
+            elif isinstance(msg, wire.Path) and msg.uav_id in self.views:
+                v = self.views[msg.uav_id]
+                v.paths += 1
+                v.repairs += 0 if msg.repair.full_plan else 1
+                v.unreachable = list(msg.unreachable)
+                self.paths.append((now, msg))
+
+    def _recorder(self, name: str) -> Callable[[zenoh.Sample], None]:
+        def on_sample(sample: zenoh.Sample) -> None:
+            self._record(name, sample.payload.to_bytes())
+
+        return on_sample
+
+    # --- the run --------------------------------------------------------------------------
+    def run(self, stop: threading.Event, timeout_s: float,
+            on_tick: Callable[[FleetRun], None] | None = None) -> dict[str, Any]:
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        for stale in ("map.db", "map.db-wal", "map.db-shm"):
+            (self.run_dir / stale).unlink(missing_ok=True)
+        for name in ("telemetry", "progress", "paths", "events"):
+            self._files[name] = open(self.run_dir / f"{name}.jsonl", "w")  # noqa: SIM115
+        started = time.monotonic()
+        try:
+            self._start_router()
+            with open_session(BusSettings(connect=(self.endpoint,), fleet=self.fleet)) as s:
+                self._serve(s, stop, timeout_s, on_tick)
+        finally:
+            self.sup.stop_all()
+            for f in self._files.values():
+                f.close()
+        summary = self.summary(time.monotonic() - started)
+        (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        return summary
+
+    def _start_router(self) -> None:
+        port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{port}"
+        self.sup.start("router", self.sup.python_module(
+            "fleet.cli.main", "router", "--listen", self.endpoint))
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            try:
+                with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                    return
+            except OSError:
+                time.sleep(0.05)
+        raise RuntimeError(f"the router did not open {self.endpoint}")
+
+    def _bus(self, *extra: str) -> list[str]:
+        return ["--connect", self.endpoint, "--fleet", self.fleet, *extra]
+
+    def _serve(self, session: zenoh.Session, stop: threading.Event, timeout_s: float,
+               on_tick: Callable[[FleetRun], None] | None) -> None:
+        lon, lat = self.sc.origin
+        self.sup.start("map-service", self.sup.python_module(
+            "fleet.cli.main", "map-service", "--db", str(self.run_dir / "map.db"),
+            "--origin", f"{lon},{lat}", "--area-radius-m", str(self.sc.area_radius_m),
+            *self._bus()))
+        client = MapClient(session, self.fleet)
+        _wait(lambda: _answers(client), 30, "the map service")
+        if self.sc.zones:
+            reply = client.batch([wire.AddOp(zone=wire_zone(z, self.frame)) for z in
+                                  self.sc.zones])
+            if not reply.accepted:
+                raise RuntimeError(f"the scenario's zones were rejected: {reply.rejection}")
+        subs: list[Any] = [
+            session.declare_subscriber(f"{keys.fleet_prefix(self.fleet)}/uav/*/{topic}",
+                                       self._recorder(name))
+            for topic, name in (("telemetry", "telemetry"), ("progress", "progress"),
+                                ("path", "paths"))]
+        publishers = self._publish_missions(session)
+        for u in self.uavs:
+            self._start_agents(u)
+        self.t0 = time.monotonic()
+        pending = list(zip(self.sc.events, self.events, strict=True))
+        deadline = self.t0 + timeout_s
+        try:
+            while not stop.is_set() and time.monotonic() < deadline:
+                now = time.monotonic()
+                while pending and now >= self.t0 + pending[0][0].at_s / self.time_scale:
+                    event, rec = pending.pop(0)
+                    self._apply_event(client, event, rec)
+                for name in self.sup.poll():
+                    log.warning("restarted %s", name)
+                if on_tick is not None:
+                    on_tick(self)
+                if all(v.complete for v in self.views.values()) and not pending:
+                    break
+                stop.wait(0.1)
+        finally:
+            for d in (*subs, *publishers):
+                d.undeclare()
+
+    def _publish_missions(self, session: zenoh.Session) -> list[ext.AdvancedPublisher]:
+        pubs = []
+        to_ll = self.frame.to_wgs84
+        for u in self.uavs:
+            pub = ext.declare_advanced_publisher(
+                session, keys.uav(self.fleet, u.id, "mission"),
+                cache=ext.CacheConfig(max_samples=1),
+                sample_miss_detection=ext.MissDetectionConfig(heartbeat=1.0,
+                                                              sporadic_heartbeat=None),
+                publisher_detection=True)
+            mission = wire.Mission(
+                fleet=self.fleet, uav_id=u.id, mission_id=f"{self.sc.name}-{u.id}", revision=1,
+                start=to_ll(*u.start), final=to_ll(*u.final),
+                targets=[wire.MissionTarget(id=t.id, position=to_ll(*t.xy),
+                                            task=wire.Task(type="hover", duration_s=t.hover_s))
+                         for t in self.assignment[u.id]],
+                altitude_m=self.sc.altitude_m, speed_m_s=self.sc.speed_m_s,
+                margin_m=self.sc.margin_m, issued_at=datetime.now(UTC))
+            pub.put(wire.to_json_bytes(mission))
+            pubs.append(pub)
+        return pubs
+
+    def _start_agents(self, u: UavSpec) -> None:
+        lon, lat = self.frame.to_wgs84(*u.start)
+        self.sup.start(f"planner-{u.id}", self.sup.python_module(
+            "agents.planner", "--uav", u.id, *self._bus(), "--log-level", "INFO",
+            *self.planner_args))
+        state_dir = self.run_dir / "vehicles"
+        state_dir.mkdir(exist_ok=True)
+        (state_dir / f"{u.id}.state").unlink(missing_ok=True)
+        if self.vehicle == "sim":
+            self.sup.start(f"vehicle-{u.id}", self.sup.python_module(
+                "sim_agents.vehicle", "--uav", u.id, "--start", f"{lon},{lat}",
+                "--time-scale", str(self.time_scale), "--state-file",
+                str(state_dir / f"{u.id}.state"), *self._bus(), "--log-level", "INFO",
+                *self.vehicle_args))
+        else:
+            self.sup.start(f"vehicle-{u.id}", self.sup.python_module(
+                "agents.mavsdk_vehicle", "--uav", u.id, *self._bus(), *self.vehicle_args))
+
+    def _apply_event(self, client: MapClient, event: Any, rec: ZoneEventRecord) -> None:
+        try:
+            reply = (client.add(wire_zone(event.add, self.frame)) if event.add is not None
+                     else client.remove(event.remove))
+        except (MapServiceUnreachable, MapServiceError) as exc:
+            rec.error = str(exc)
+            return
+        rec.accepted_at = time.monotonic()
+        rec.revision = reply.revision
+        if not reply.accepted:
+            rec.error = reply.rejection.message if reply.rejection else "rejected"
+        with self._lock:
+            self._files["events"].write(json.dumps({
+                "t": rec.accepted_at, "at_s": rec.at_s, "what": rec.what, "zone": rec.zone_id,
+                "revision": rec.revision, "error": rec.error}) + "\n")
+        log.info("event %s %s at %.1f s: revision %d %s", rec.what, rec.zone_id, rec.at_s,
+                 rec.revision, rec.error)
+
+    # --- the summary ----------------------------------------------------------------------
+    def zone_timeline(self) -> list[ZoneInterval]:
+        alt = self.sc.altitude_m
+        shapes = {z.id: z for z in self.sc.zones}
+        for e in self.sc.events:
+            if e.add is not None:
+                shapes[e.add.id] = e.add
+        frame = self.frame
+
+        def shape(zone_id: str) -> Any:
+            z = planner_zone(wire_zone(shapes[zone_id], frame), frame)
+            return z.shape if z.applies_at(alt) else None
+
+        on: dict[str, float] = {z.id: -math.inf for z in self.sc.zones}
+        out: list[ZoneInterval] = []
+        for rec in self.events:
+            if rec.error or math.isnan(rec.accepted_at):
+                continue
+            if rec.what == "add":
+                on[rec.zone_id] = rec.accepted_at
+            elif rec.zone_id in on:
+                poly = shape(rec.zone_id)
+                if poly is not None:
+                    out.append(ZoneInterval(rec.zone_id, poly, on.pop(rec.zone_id),
+                                            rec.accepted_at))
+        for zid, t_on in on.items():
+            poly = shape(zid)
+            if poly is not None:
+                out.append(ZoneInterval(zid, poly, t_on))
+        return out
+
+    def incursions(self) -> list[Incursion]:
+        with self._lock:
+            tracks = {k: list(v) for k, v in self.tracks.items()}
+        return find_incursions(tracks, self.zone_timeline(),
+                               grace_s=LEARN_AND_BRAKE_SIM_S / self.time_scale)
+
+    def repair_latencies_ms(self) -> list[float]:
+        """Edit accepted → first repaired path (per affected UAV) valid for that revision."""
+        out: list[float] = []
+        with self._lock:
+            paths = list(self.paths)
+        for rec in self.events:
+            if rec.error or rec.revision < 0:
+                continue
+            for u in self.uavs:
+                first = next((t for t, p in paths if p.uav_id == u.id and not p.repair.full_plan
+                              and p.map_revision >= rec.revision and t >= rec.accepted_at), None)
+                if first is not None and first - rec.accepted_at < 5.0:
+                    out.append((first - rec.accepted_at) * 1e3)
+        return out
+
+    def summary(self, wall_s: float) -> dict[str, Any]:
+        views = list(self.views.values())
+        lat = self.repair_latencies_ms()
+        inc = self.incursions()
+        assigned = sum(len(v.assigned) for v in views)
+        visited = sum(len(v.targets_done & set(v.assigned)) for v in views)
+        return {
+            "scenario": self.sc.name, "uavs": len(views), "time_scale": self.time_scale,
+            "wall_s": round(wall_s, 2),
+            "missions_completed": sum(v.complete for v in views),
+            "targets_assigned": assigned, "targets_visited": visited,
+            "unreachable": sorted({t for v in views for t in v.unreachable}),
+            "repairs": sum(v.repairs for v in views),
+            "repair_latency_ms": {
+                "n": len(lat),
+                "p50": round(statistics.median(lat), 1) if lat else None,
+                "max": round(max(lat), 1) if lat else None},
+            "zone_events": [{"at_s": r.at_s, "what": r.what, "zone": r.zone_id,
+                             "revision": r.revision, "error": r.error} for r in self.events],
+            "incursions": len(inc),
+            "incursion_details": [{"uav": i.uav_id, "zone": i.zone_id, "at": list(i.at)}
+                                  for i in inc[:20]],
+            "restarts": {c.name: c.restarts for c in self.sup.children.values() if c.restarts},
+            "per_uav": {v.id: {"complete": v.complete, "assigned": v.assigned,
+                               "done": sorted(v.targets_done), "repairs": v.repairs,
+                               "state": v.state} for v in views},
+            "run_dir": str(self.run_dir),
+        }
+
+
+def _answers(client: MapClient) -> bool:
+    try:
+        client.status()
+    except (MapServiceUnreachable, MapServiceError):
+        return False
+    return True
+
+
+def _wait(predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.05)
+    raise RuntimeError(f"timed out waiting for {what}")
+
+
+def _uav_list(sc: FleetScenario, n: int | None) -> list[UavSpec]:
+    """The scenario's UAVs, the first ``n`` of them, or more spread beside the first one."""
+    uavs = list(sc.uavs)
+    if n is None:
+        return uavs
+    if n <= len(uavs):
+        return uavs[:n]
+    base = uavs[0]
+    for k in range(len(uavs), n):
+        dx = 15.0 * (k - len(uavs) + 1)
+        start = (base.start[0] + dx, base.start[1])
+        uavs.append(UavSpec(f"uav{k + 1}", start, start))
+    return uavs
+
+
+def _with_uavs(sc: FleetScenario, uavs: list[UavSpec]) -> FleetScenario:
+    from dataclasses import replace
+
+    return replace(sc, uavs=tuple(uavs))

@@ -1,0 +1,119 @@
+"""Start, watch and stop the fleet's processes; restart the ones that crash.
+
+Every child is its own OS process, started by module name (``python -m agents.planner``), so
+``fleet`` never imports the agents. Each child writes its stderr to ``<run_dir>/logs/<name>.log``
+(appended across restarts). Children are started in their own process group, so that the
+launcher decides when they stop: on shutdown each gets SIGTERM, then SIGKILL after a grace
+period, by PID — no orphans.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+log = logging.getLogger("fleet.supervisor")
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    restart: bool = True
+    proc: subprocess.Popen[bytes] | None = None
+    restarts: int = 0
+    exits: list[int] = field(default_factory=list)
+
+
+class Supervisor:
+    """Owns the children; :meth:`poll` restarts any that exited while not stopping."""
+
+    def __init__(self, run_dir: Path, env: dict[str, str] | None = None) -> None:
+        self.run_dir = run_dir
+        self.log_dir = run_dir / "logs"
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.children: dict[str, Child] = {}
+        self.stopping = False
+        self._env = {**os.environ, "RUST_LOG": "error", **(env or {})}
+
+    @staticmethod
+    def python_module(module: str, *args: str) -> list[str]:
+        return [sys.executable, "-m", module, *args]
+
+    def start(self, name: str, argv: list[str], restart: bool = True) -> Child:
+        child = self.children.get(name) or Child(name, argv, restart)
+        self.children[name] = child
+        self._spawn(child)
+        return child
+
+    def _spawn(self, child: Child) -> None:
+        with open(self.log_dir / f"{child.name}.log", "ab") as err:
+            child.proc = subprocess.Popen(child.argv, stdin=subprocess.DEVNULL,
+                                          stdout=subprocess.PIPE, stderr=err, env=self._env,
+                                          start_new_session=True)
+
+    def wait_ready_line(self, name: str, timeout_s: float) -> bool:
+        """Wait for the child's first stdout line (our services print a JSON ready line)."""
+        child = self.children[name]
+        assert child.proc is not None and child.proc.stdout is not None
+        os.set_blocking(child.proc.stdout.fileno(), False)
+        deadline = time.monotonic() + timeout_s
+        buf = b""
+        while time.monotonic() < deadline:
+            if child.proc.poll() is not None:
+                return False
+            chunk = child.proc.stdout.read()
+            if chunk:
+                buf += chunk
+                if b"\n" in buf:
+                    return True
+            time.sleep(0.02)
+        return False
+
+    def poll(self) -> list[str]:
+        """Restart children that died (unless stopping). Returns the names restarted."""
+        restarted = []
+        for child in self.children.values():
+            proc = child.proc
+            if proc is None or proc.poll() is None or self.stopping:
+                continue
+            code = proc.returncode
+            child.exits.append(code)
+            if proc.stdout:
+                proc.stdout.close()
+            if child.restart:
+                child.restarts += 1
+                log.warning("%s exited with %s; restarting (restart %d)", child.name, code,
+                            child.restarts)
+                self._spawn(child)
+                restarted.append(child.name)
+        return restarted
+
+    def pids(self) -> dict[str, int]:
+        return {c.name: c.proc.pid for c in self.children.values() if c.proc is not None}
+
+    def stop_all(self, grace_s: float = 5.0) -> None:
+        """SIGTERM every child (newest first), then SIGKILL what is left; reap them all."""
+        self.stopping = True
+        live = [c.proc for c in reversed(list(self.children.values()))
+                if c.proc is not None and c.proc.poll() is None]
+        for proc in live:
+            with contextlib.suppress(ProcessLookupError):
+                proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        for proc in live:
+            try:
+                proc.wait(timeout=max(deadline - time.monotonic(), 0.01))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=5)
+        for c in self.children.values():
+            if c.proc is not None and c.proc.stdout:
+                c.proc.stdout.close()
