@@ -20,9 +20,10 @@ several UAV starts and timed zone events. Local metres (x east, y north) about `
 Unknown keys are errors; errors name the field, like planner scenarios.
 
 Targets are shared among the UAVs by a simple rule until the coordinator exists: sort the
-targets by bearing around the UAVs' mean start, cut the sorted list into as many contiguous
-runs as there are UAVs (sizes differing by at most one), and give each run to the UAV whose
-start is nearest to the run's mean point (UAVs taken in id order, each used once).
+targets by bearing around the UAVs' mean start, starting after the widest empty sector, cut
+the sorted list into as many contiguous runs as there are UAVs (sizes differing by at most
+one), and give each run (largest first) to the free UAV whose start is nearest to the run's
+mean point.
 """
 
 from __future__ import annotations
@@ -202,10 +203,10 @@ def parse_fleet_text(text: str, default_name: str) -> FleetScenario:
 
 
 def resolve_fleet_scenario(arg: str) -> FleetScenario:
-    """A file path, or the name of a bundled fleet scenario (``fleet/scenarios/fleet_*.json``)."""
+    """A file path, or the name of a bundled fleet scenario (``fleet/scenarios/fleets/*.json``)."""
     if Path(arg).exists():
         return load_fleet_scenario(arg)
-    res = resources.files("fleet").joinpath("scenarios", f"fleet_{arg}.json")
+    res = resources.files("fleet").joinpath("scenarios", "fleets", f"{arg}.json")
     if not res.is_file():
         raise ScenarioError(arg, "no such file, and no bundled fleet scenario of that name")
     return parse_fleet_text(res.read_text(), arg)
@@ -220,6 +221,11 @@ def split_targets(sc: FleetScenario) -> dict[str, list[TargetSpec]]:
     cx = sum(u.start[0] for u in sc.uavs) / n
     cy = sum(u.start[1] for u in sc.uavs) / n
     ordered = sorted(sc.targets, key=lambda t: (math.atan2(t.xy[1] - cy, t.xy[0] - cx), t.id))
+    if len(ordered) > 1:  # start the circle after its widest empty sector
+        ang = [math.atan2(t.xy[1] - cy, t.xy[0] - cx) for t in ordered]
+        gaps = [(ang[(i + 1) % len(ang)] - ang[i]) % (2 * math.pi) for i in range(len(ang))]
+        cut = max(range(len(gaps)), key=lambda i: (gaps[i], -i)) + 1
+        ordered = ordered[cut:] + ordered[:cut]
     runs: list[list[TargetSpec]] = []
     k = 0
     for i in range(n):
