@@ -288,6 +288,16 @@ def check_plan(plan: object, ref: ReferenceField | None = None, tol: float = 1e-
     begin = plan.escape[1] if plan.escape else pb.start  # type: ignore[attr-defined]
     if plan.escape:  # type: ignore[attr-defined]
         assert plan.escape[0] == pb.start  # type: ignore[attr-defined]
+        assert not ref.free_point(pb.start), "escape from a free start"
+        box = ref.box if ref.box is not None else shapely.box(-1e9, -1e9, 1e9, 1e9)
+        free = box.difference(ref.union)
+        # the exit is a computed point on an edge: rounding may put it 1e-16 m inside
+        assert shapely.distance(Point(begin), free) <= 1e-9, f"exit point {begin} not free"
+        nearest = shapely.distance(Point(pb.start), free)
+        assert abs(math.dist(pb.start, begin) - nearest) <= 1e-9 * max(1.0, nearest), (
+            f"exit {begin} is {math.dist(pb.start, begin)} away, nearest free point {nearest}")
+    else:
+        assert ref.free_point(pb.start), "start inside a zone without an escape"
     legs = plan.legs  # type: ignore[attr-defined]
     order = list(plan.order)  # type: ignore[attr-defined]
     unreachable = set(plan.unreachable)  # type: ignore[attr-defined]

@@ -14,7 +14,6 @@ import math
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
-from shapely.geometry import Point
 
 from planner_core import (
     Bounds,
@@ -118,9 +117,6 @@ def problems(draw: st.DrawFn, ordering: str = "fixed", max_targets: int = 4,
             hi = draw(st.sampled_from([11.25, 14.75]))
             bounds = Bounds(lo, lo, hi, hi)
             assume(bounds.covers(start) and bounds.covers(final))
-            # A start inside a zone escapes to the nearest boundary point *in the bounds*,
-            # which the reference does not model (see test_planner_plan.py).
-            assume(not ReferenceField(zones, margin, altitude).union.contains(Point(start)))
     return Problem(start, final, targets, zones, bounds=bounds, margin_m=margin,
                    altitude_m=altitude, ordering=ordering)
 
