@@ -6,6 +6,7 @@ degeneracy (along edges, through vertices, through pinches, along shared edges).
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 import pytest
@@ -114,3 +115,18 @@ def test_clear_contract_for_any_segment(bounds, seg) -> None:
     assert not ReferenceField(zones, bounds=bounds).segment_clear(a, b)
     fld = ObstacleField(zones, bounds=bounds)
     assert not fld.clear(np.array([a], float), np.array([b], float))[0]
+
+
+def test_zone_flush_with_the_bounds_edge_leaves_no_gap() -> None:
+    """Documented in field.py: outside the bounds is an obstacle frame, so the zero-width gap
+    between a zone and the bounds edge it is flush with is not a corridor (like two touching
+    zones). (The brief's reference only asks segments to be covered by the bounds box and
+    would allow the 7 m leg along y=0; the property tests keep bounds off the zone grid.)"""
+    zones = (Zone.rect("z", 3, 0, 5, 4),)
+    bounds = Bounds(0, 0, 10, 10)
+    fld = ObstacleField(zones, bounds=bounds)
+    assert not fld.clear(np.array([[1, 0]], float), np.array([[8, 0]], float))[0]
+    assert fld.clear(np.array([[0, 0]], float), np.array([[0, 10]], float))[0]  # plain edge
+    p = plan(Problem((1, 0), (8, 0), zones=zones, bounds=bounds))
+    assert p.legs[0].waypoints == ((1, 0), (3, 4), (5, 4), (8, 0))
+    assert p.legs[0].length == pytest.approx(math.hypot(2, 4) + 2 + 5)
