@@ -1,0 +1,151 @@
+"""``python -m sim_agents.vehicle --uav ID [flags]``: run one simulated UAV.
+
+Prints one JSON line ``{"event": "ready", ...}`` on stdout once it serves (it has the fleet's
+origin from the map service and its subscriptions are declared); stops on SIGINT or SIGTERM.
+Exit codes: 0 stopped, 2 bad usage, 3 the bus could not be opened, 70 an injected crash
+(``--fault-crash-after-s``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from fleet.contract.bus import (
+    BusError,
+    add_bus_arguments,
+    open_session,
+    settings_from_args,
+    stop_on_signals,
+)
+from fleet.contract.keys import KeyNameError, check_chunk
+from sim_agents.vehicle.kinematics import Limits
+from sim_agents.vehicle.node import Options, VehicleNode
+
+
+def _lon_lat(text: str) -> tuple[float, float]:
+    try:
+        lon_s, lat_s = text.split(",")
+        lon, lat = float(lon_s), float(lat_s)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f"expected LON,LAT in degrees, got {text!r}") from error
+    if not (math.isfinite(lon) and math.isfinite(lat) and -180 <= lon <= 180
+            and -90 <= lat <= 90):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a valid LON,LAT")
+    return lon, lat
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from error
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def _non_negative(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from error
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return value
+
+
+def _fraction(text: str) -> float:
+    value = _non_negative(text)
+    if value > 1:
+        raise argparse.ArgumentTypeError(f"expected a fraction in [0, 1], got {text!r}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m sim_agents.vehicle",
+        description="A simulated UAV (kinematic point mass): flies the latest valid path from "
+        "its planner, hovers at targets, lands at the final point, publishes telemetry and "
+        "progress; independently holds before any active zone it knows of.",
+    )
+    p.add_argument("--uav", required=True, help="the UAV id (keys uav/<ID>/...)")
+    p.add_argument("--start", type=_lon_lat, default=None, metavar="LON,LAT",
+                   help="where it stands on the ground at start (default: the first path's "
+                   "first point)")
+    p.add_argument("--rate-hz", type=_positive, default=5.0,
+                   help="telemetry rate, wall-clock Hz (default 5)")
+    p.add_argument("--time-scale", type=_positive, default=1.0,
+                   help="simulated seconds per wall second (default 1)")
+    p.add_argument("--max-speed-m-s", type=_positive, default=15.0,
+                   help="maximum speed; it flies min(path speed, this) (default 15)")
+    p.add_argument("--max-accel-m-s2", type=_positive, default=4.0,
+                   help="maximum acceleration and braking (default 4)")
+    p.add_argument("--climb-rate-m-s", type=_positive, default=3.0,
+                   help="vertical speed climbing and landing (default 3)")
+    p.add_argument("--state-file", type=Path, default=None, metavar="PATH",
+                   help="write the vehicle's state here (atomically, every telemetry tick) and "
+                   "resume from it at start if it exists")
+    p.add_argument("--track-file", type=Path, default=None, metavar="PATH",
+                   help="append every simulated position (and every path vertex passed) as "
+                   "JSON lines, local metres: the exact flown track, for tests and plots")
+    p.add_argument("--loop-hz", type=_positive, default=50.0,
+                   help="simulation loop rate, wall-clock Hz (default 50)")
+    faults = p.add_argument_group("fault injection (tests)")
+    faults.add_argument("--fault-seed", type=int, default=0, help="seed of the fault draws")
+    faults.add_argument("--fault-drop-telemetry", type=_fraction, default=0.0,
+                        metavar="FRACTION", help="drop this fraction of telemetry samples")
+    faults.add_argument("--fault-delay-s", type=_non_negative, default=0.0, metavar="S",
+                        help="publish telemetry S wall seconds late")
+    faults.add_argument("--fault-crash-after-s", type=_non_negative, default=None, metavar="S",
+                        help="exit at once with code 70 after S wall seconds in the air")
+    p.add_argument("--log-level", default="WARNING")
+    add_bus_arguments(p)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    level = getattr(logging, str(args.log_level).upper(), None)
+    if not isinstance(level, int):
+        print(f"sim_agents.vehicle: unknown log level {args.log_level!r}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=level, stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        settings = settings_from_args(args)
+        check_chunk(args.uav)
+    except KeyNameError as error:
+        print(f"sim_agents.vehicle: {error}", file=sys.stderr)
+        return 2
+    options = Options(
+        start=args.start, rate_hz=args.rate_hz, time_scale=args.time_scale,
+        limits=Limits(args.max_speed_m_s, args.max_accel_m_s2, args.climb_rate_m_s),
+        state_file=args.state_file, track_file=args.track_file, loop_hz=args.loop_hz,
+        fault_seed=args.fault_seed, fault_drop_telemetry=args.fault_drop_telemetry,
+        fault_delay_s=args.fault_delay_s, fault_crash_after_s=args.fault_crash_after_s)
+    stop = stop_on_signals()
+    try:
+        session = open_session(settings)
+    except BusError as error:
+        print(f"sim_agents.vehicle: {error}", file=sys.stderr)
+        return 3
+    with session:
+        node = VehicleNode(session, settings.fleet, args.uav, options)
+
+        def ready() -> None:
+            print(json.dumps({"event": "ready", "fleet": settings.fleet, "uav": args.uav,
+                              "time_scale": args.time_scale, "rate_hz": args.rate_hz}),
+                  flush=True)
+
+        node.serve(stop, ready)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,438 @@
+"""The simulated vehicle on the bus: wires a :class:`Flight` and the safety rule to Zenoh.
+
+Subscribes (under ``fleet/<name>/``): ``uav/<id>/path`` (advanced subscriber with history, so a
+vehicle started after its planner gets the current path from the planner's cache) and the map
+(``MapSubscriber``: the zone set in revision order). Publishes ``uav/<id>/telemetry`` at the
+telemetry rate and ``uav/<id>/progress`` events; answers ``uav/<id>/vehicle_status`` with the
+latest telemetry; holds the liveliness token ``alive/vehicle/<id>``.
+
+One loop (the caller's thread) does everything at a fixed wall rate: drain the inputs that the
+Zenoh callbacks queued, apply the safety rule (``safety.decide``), step the flight by
+``wall dt × time scale`` simulated seconds (dt from the monotonic clock, so the loop never
+drifts; a wall dt is capped at ``MAX_WALL_DT_S`` so a paused process does not teleport),
+publish. Which paths are flown:
+
+- only paths for this fleet and UAV, with a ``path_revision`` above the one flown;
+- another ``mission_id`` replaces the mission (its progress is forgotten); once a mission is
+  complete (landed), further paths of the same mission are ignored;
+- the vehicle joins a new path from where it is (``route.join``), keeping its visited targets
+  and a hover in progress; if no straight join is clear of the known zones it holds and retries.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import queue
+import random
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path as FilePath
+from typing import IO, Any
+
+import zenoh
+from pydantic import ValidationError
+from zenoh import ext
+
+from fleet.contract import keys
+from fleet.contract import messages as wire
+from fleet.contract.geodesy import LocalFrame
+from fleet.contract.to_planner import planner_zones
+from fleet.services.map_client import (
+    MapClient,
+    MapServiceError,
+    MapServiceUnreachable,
+    MapState,
+    MapSubscriber,
+)
+from sim_agents.vehicle.flight import Event, Flight
+from sim_agents.vehicle.kinematics import XY, Limits
+from sim_agents.vehicle.route import Route, join, path_points
+from sim_agents.vehicle.safety import (
+    Decision,
+    Interval,
+    SafeZone,
+    at_altitude,
+    decide,
+    zone_intervals,
+)
+
+log = logging.getLogger("sim_agents.vehicle")
+VEHICLE_ROLE = "vehicle"
+CRASH_EXIT_CODE = 70
+MAX_WALL_DT_S = 0.25
+#: A path valid for the current map that still enters a zone: logged loudly after this long.
+REFUSAL_GRACE_S = 2.0
+STATE_FILE_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Options:
+    start: tuple[float, float] | None = None  # (lon, lat)
+    rate_hz: float = 5.0
+    time_scale: float = 1.0
+    limits: Limits = field(default_factory=Limits)
+    state_file: FilePath | None = None
+    track_file: FilePath | None = None
+    loop_hz: float = 50.0
+    fault_seed: int = 0
+    fault_drop_telemetry: float = 0.0
+    fault_delay_s: float = 0.0
+    fault_crash_after_s: float | None = None
+
+
+class VehicleNode:
+    """One simulated vehicle on an open session (which it does not own)."""
+
+    def __init__(self, session: zenoh.Session, fleet: str, uav_id: str, options: Options,
+                 exit_now: Callable[[int], None] = os._exit) -> None:
+        self.session = session
+        self.fleet = keys.check_chunk(fleet)
+        self.uav_id = keys.check_chunk(uav_id)
+        self.opt = options
+        self._exit_now = exit_now
+        self._inbox: queue.Queue[tuple[str, Any]] = queue.Queue()
+        self._rng = random.Random(options.fault_seed)
+        self.frame: LocalFrame | None = None
+        self.flight: Flight | None = None
+        self._position_known = False
+        self._zones: tuple[SafeZone, ...] = ()
+        self._zones_version = 0
+        self._map_revision = -1
+        self._pending: wire.Path | None = None  # a path it could not join yet
+        self._intervals_key: tuple[int, int] | None = None
+        self._intervals: list[Interval] = []
+        self._route_id = 0
+        self._prev_hold: tuple[int, float | None] = (0, None)
+        self._escaping_announced: int | None = None
+        self._refusing_since: float | None = None
+        self._refusal_logged = False
+        self._completed_mission: str | None = None
+        self._airborne_since: float | None = None
+        self._seq = 0
+        self._latest: bytes | None = None
+        self._delayed: deque[tuple[float, bytes]] = deque()
+        self._track: IO[str] | None = None
+        self.telemetry_sent = 0
+
+    # --- setup ----------------------------------------------------------------------------
+    def _key(self, topic: str) -> str:
+        return keys.uav(self.fleet, self.uav_id, topic)
+
+    def _wait_for_map_service(self, stop: threading.Event) -> LocalFrame | None:
+        client = MapClient(self.session, self.fleet, timeout_s=2.0)
+        while not stop.is_set():
+            try:
+                return LocalFrame.at(client.status().area.origin)
+            except (MapServiceUnreachable, MapServiceError, ValidationError) as error:
+                log.info("waiting for the map service: %s", error)
+                stop.wait(0.2)
+        return None
+
+    def _initial_flight(self, frame: LocalFrame) -> Flight:
+        path = self.opt.state_file
+        if path is not None and path.exists():
+            try:
+                stored = json.loads(path.read_text())
+                if stored.get("version") != STATE_FILE_VERSION:
+                    raise ValueError(f"state file version {stored.get('version')!r}")
+                if stored.get("fleet") != self.fleet or stored.get("uav_id") != self.uav_id:
+                    raise ValueError("state file of another vehicle")
+                flight = Flight.from_dict(self.opt.limits, stored["flight"])
+                self._position_known = True
+                if stored.get("completed_mission"):
+                    self._completed_mission = str(stored["completed_mission"])
+                log.warning("resumed from %s: %s at %s, mission %s, done %s", path,
+                            flight.state.value, flight.position, flight.mission_id,
+                            flight.targets_done)
+                return flight
+            except (OSError, ValueError, KeyError, TypeError) as error:
+                log.error("ignoring unusable state file %s: %s", path, error)
+        if self.opt.start is not None:
+            self._position_known = True
+            return Flight(self.opt.limits, frame.to_local(*self.opt.start))
+        return Flight(self.opt.limits, (0.0, 0.0))
+
+    def serve(self, stop: threading.Event, ready: Callable[[], None] | None = None) -> None:
+        frame = self._wait_for_map_service(stop)
+        if frame is None:
+            return
+        self.frame = frame
+        self.flight = self._initial_flight(frame)
+        put = self._inbox.put
+        session = self.session
+        path_sub = ext.declare_advanced_subscriber(
+            session, self._key("path"), lambda s: put(("path", s.payload.to_bytes())),
+            history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+            recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None),
+        )
+        telemetry_pub = session.declare_publisher(self._key("telemetry"))
+        progress_pub = session.declare_publisher(self._key("progress"))
+        status_q = session.declare_queryable(self._key("vehicle_status"), self._on_status)
+        token = session.liveliness().declare_token(
+            keys.alive(self.fleet, VEHICLE_ROLE, self.uav_id))
+        if self.opt.track_file is not None:
+            self._track = open(self.opt.track_file, "a", encoding="utf-8")  # noqa: SIM115
+        try:
+            with MapSubscriber(session, self.fleet, on_update=lambda st, _c: put(("map", st))):
+                if ready is not None:
+                    ready()
+                self._loop(stop, telemetry_pub, progress_pub)
+        finally:
+            for declared in (token, status_q, progress_pub, telemetry_pub, path_sub):
+                declared.undeclare()  # type: ignore[no-untyped-call]
+            if self._track is not None:
+                self._track.close()
+
+    def _on_status(self, query: zenoh.Query) -> None:
+        latest = self._latest
+        if latest is not None:
+            query.reply(query.key_expr, latest)
+        else:
+            query.reply_err(b"no telemetry yet")
+
+    # --- the loop -------------------------------------------------------------------------
+    def _loop(self, stop: threading.Event, telemetry_pub: zenoh.Publisher,
+              progress_pub: zenoh.Publisher) -> None:
+        period = 1.0 / max(self.opt.loop_hz, self.opt.rate_hz)
+        tel_period = 1.0 / self.opt.rate_hz
+        last = time.monotonic()
+        next_tick = last
+        next_tel = last
+        while not stop.is_set():
+            now = time.monotonic()
+            wall_dt = min(now - last, MAX_WALL_DT_S)
+            last = now
+            self._drain()
+            events = self._step(wall_dt * self.opt.time_scale, now)
+            for event in events:
+                self._publish_progress(progress_pub, event)
+            self._check_crash(now)
+            if now >= next_tel:
+                next_tel = max(next_tel + tel_period, now)
+                self._telemetry_tick(telemetry_pub, now)
+            while self._delayed and self._delayed[0][0] <= now:
+                telemetry_pub.put(self._delayed.popleft()[1])
+                self.telemetry_sent += 1
+            next_tick += period
+            pause = next_tick - time.monotonic()
+            if pause < -period:  # far behind (paused or overloaded): do not try to catch up
+                next_tick = time.monotonic()
+            elif pause > 0:
+                stop.wait(pause)
+
+    def _drain(self) -> None:
+        latest_map: MapState | None = None
+        paths: list[bytes] = []
+        while True:
+            try:
+                what, payload = self._inbox.get_nowait()
+            except queue.Empty:
+                break
+            if what == "map":
+                latest_map = payload
+            elif what == "path":
+                paths.append(payload)
+        if latest_map is not None:
+            self._on_map(latest_map)
+        for raw in paths:
+            self._on_path_bytes(raw)
+        if self._pending is not None and self._inbox.empty():
+            self._try_join(self._pending)
+
+    def _on_map(self, state: MapState) -> None:
+        assert self.frame is not None
+        zones = planner_zones(state.active_zones(), state.active_zone_ids, self.frame)
+        self._zones = tuple(SafeZone(z.id, z.shape, z.floor_m, z.ceiling_m) for z in zones)
+        self._zones_version += 1
+        if state.revision != self._map_revision:
+            log.info("map revision %d: %d active zones", state.revision, len(self._zones))
+        self._map_revision = state.revision
+
+    def _on_path_bytes(self, raw: bytes) -> None:
+        try:
+            path = wire.Path.model_validate_json(raw)
+        except ValidationError as error:
+            log.warning("ignoring a malformed path: %s", error.errors()[:1])
+            return
+        if path.fleet != self.fleet or path.uav_id != self.uav_id:
+            log.warning("ignoring a path for %s/%s", path.fleet, path.uav_id)
+            return
+        flight = self.flight
+        assert flight is not None
+        newest = max(flight.path_revision,
+                     self._pending.path_revision if self._pending is not None else 0)
+        if path.path_revision <= newest:
+            return
+        if path.mission_id == self._completed_mission:
+            log.info("ignoring path %d: mission %s is complete", path.path_revision,
+                     path.mission_id)
+            return
+        self._try_join(path)
+
+    def _try_join(self, path: wire.Path) -> None:
+        flight, frame = self.flight, self.frame
+        assert flight is not None and frame is not None
+        flat = path_points(path, frame.to_local)
+        if not self._position_known:
+            if not flat.points:
+                log.warning("path %d has no points and the start is unknown", path.path_revision)
+                return
+            flight.position = flat.points[0]
+            self._position_known = True
+        if path.mission_id != flight.mission_id:
+            log.info("new mission %s (was %s)", path.mission_id, flight.mission_id)
+            flight.new_mission(path.mission_id)
+        done = set(flight.targets_done)
+        if flight.hover_target is not None:
+            done.add(flight.hover_target)
+        route = join(flight.position, path, flat, self._zones, done)
+        if route is None:
+            if self._pending is None or self._pending.path_revision != path.path_revision:
+                log.warning("path %d: no clear straight join from %s; holding",
+                            path.path_revision, flight.position)
+            self._pending = path
+            flight.hold_without_route(f"no clear join onto path {path.path_revision}")
+            return
+        self._pending = None
+        flight.set_route(route)
+        self._route_id += 1
+        self._refusing_since = None
+        self._refusal_logged = False
+        log.info("flying path %d (map %d) from %s, joined at point %s, %d stops",
+                 path.path_revision, path.map_revision, flight.position, route.joined_at,
+                 len(route.stops))
+
+    # --- safety and the step --------------------------------------------------------------
+    def _decision(self, route: Route) -> Decision:
+        flight = self.flight
+        assert flight is not None
+        key = (self._route_id, self._zones_version)
+        zones = at_altitude(self._zones, route.altitude_m)
+        if key != self._intervals_key:
+            self._intervals = zone_intervals(route.line, zones)
+            self._intervals_key = key
+        path_valid = route.map_revision >= self._map_revision
+        prev = self._prev_hold[1] if self._prev_hold[0] == self._route_id else None
+        d = decide(self._intervals, zones, flight.position, flight.s, flight.speed_m_s,
+                   self.opt.limits.max_accel_m_s2, path_valid, prev)
+        self._prev_hold = (self._route_id, d.hold_s)
+        return d
+
+    def _step(self, dt_s: float, now: float) -> list[Event]:
+        flight = self.flight
+        assert flight is not None
+        route = flight.route
+        extra: list[Event] = []
+        hold_s: float | None = None
+        reason = ""
+        if route is not None and flight.state in (wire.VehicleState.EN_ROUTE,
+                                                  wire.VehicleState.HOLDING):
+            d = self._decision(route)
+            hold_s, reason = d.hold_s, d.reason
+            if d.inside and d.hold_s is None and route.escape \
+                    and self._escaping_announced != self._route_id:
+                self._escaping_announced = self._route_id
+                extra.append(Event("escaping", detail=f"leaving {', '.join(sorted(d.inside))}"))
+            if d.refused_valid_path:
+                if self._refusing_since is None:
+                    self._refusing_since = now
+                elif not self._refusal_logged and now - self._refusing_since >= REFUSAL_GRACE_S:
+                    self._refusal_logged = True
+                    log.error("refusing path %d: it is valid for map %d yet enters zone %s; "
+                              "holding before it", route.path_revision, route.map_revision,
+                              d.entry_zone)
+            else:
+                self._refusing_since = None
+        s0 = flight.s
+        events = flight.step(dt_s, hold_s, reason)
+        if self._track is not None and flight.route is route and route is not None:
+            for j, c in enumerate(route.line.cum):
+                if s0 < c < flight.s:
+                    self._track_point(route.line.points[j], flight.alt_m, now)
+        if self._track is not None and self._position_known:
+            self._track_point(flight.position, flight.alt_m, now)
+        for event in events:
+            if event.event == "mission_complete":
+                self._completed_mission = flight.mission_id
+        return extra + events
+
+    def _track_point(self, xy: XY, alt_m: float, now: float) -> None:
+        assert self._track is not None
+        self._track.write(json.dumps({"t": round(now, 4), "xy": list(xy), "alt_m": alt_m,
+                                      "state": self.flight.state.value if self.flight else ""})
+                          + "\n")
+
+    def _check_crash(self, now: float) -> None:
+        flight = self.flight
+        assert flight is not None
+        if not flight.airborne:
+            return
+        if self._airborne_since is None:
+            self._airborne_since = now
+        limit = self.opt.fault_crash_after_s
+        if limit is not None and now - self._airborne_since >= limit:
+            log.error("fault injection: crashing after %.1f s in the air", limit)
+            if self._track is not None:
+                self._track.flush()
+            self._exit_now(CRASH_EXIT_CODE)
+
+    # --- outputs --------------------------------------------------------------------------
+    def _publish_progress(self, pub: zenoh.Publisher, event: Event) -> None:
+        flight = self.flight
+        assert flight is not None
+        message = wire.Progress(
+            fleet=self.fleet, uav_id=self.uav_id, time=wire.utc_now(),
+            mission_id=flight.mission_id, event=event.event,  # type: ignore[arg-type]
+            target_id=event.target_id, path_revision=flight.path_revision,
+            detail=event.detail[:512])
+        pub.put(wire.to_json_bytes(message))
+        log.info("progress: %s %s %s", event.event, event.target_id or "", event.detail)
+
+    def telemetry(self) -> wire.Telemetry | None:
+        flight, frame = self.flight, self.frame
+        if flight is None or frame is None or not self._position_known:
+            return None
+        self._seq += 1
+        return wire.Telemetry(
+            fleet=self.fleet, uav_id=self.uav_id, seq=self._seq, time=wire.utc_now(),
+            position=frame.to_wgs84(*flight.position), alt_m=flight.alt_m,
+            velocity_m_s=flight.velocity(), state=flight.state, mission_id=flight.mission_id,
+            path_revision=flight.path_revision, leg_index=flight.leg_index,
+            next_target=flight.next_target, targets_done=list(flight.targets_done))
+
+    def _telemetry_tick(self, pub: zenoh.Publisher, now: float) -> None:
+        telemetry = self.telemetry()
+        if telemetry is None:
+            return
+        payload = wire.to_json_bytes(telemetry)
+        self._latest = payload
+        self._write_state()
+        if self._track is not None:
+            self._track.flush()
+        if self.opt.fault_drop_telemetry > 0 and \
+                self._rng.random() < self.opt.fault_drop_telemetry:
+            return
+        if self.opt.fault_delay_s > 0:
+            self._delayed.append((now + self.opt.fault_delay_s, payload))
+            return
+        pub.put(payload)
+        self.telemetry_sent += 1
+
+    def _write_state(self) -> None:
+        path = self.opt.state_file
+        flight = self.flight
+        if path is None or flight is None:
+            return
+        data = {"version": STATE_FILE_VERSION, "fleet": self.fleet, "uav_id": self.uav_id,
+                "completed_mission": self._completed_mission, "flight": flight.to_dict()}
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        try:
+            tmp.write_text(json.dumps(data))
+            os.replace(tmp, path)
+        except OSError as error:
+            log.error("cannot write the state file %s: %s", path, error)

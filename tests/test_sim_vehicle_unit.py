@@ -1,0 +1,249 @@
+"""The simulated vehicle's pure parts: kinematics, safety, route joining, the flight machine."""
+
+from __future__ import annotations
+
+import itertools
+import math
+from datetime import UTC, datetime
+
+import pytest
+import shapely
+from shapely.geometry import LineString, Point, box
+
+from fleet.contract import messages as wire
+from fleet.contract.messages import VehicleState
+from sim_agents.vehicle.flight import Flight
+from sim_agents.vehicle.kinematics import Limits, Polyline, advance, braking_distance
+from sim_agents.vehicle.route import Route, join, path_points
+from sim_agents.vehicle.safety import (
+    HOLD_BUFFER_M,
+    SafeZone,
+    choose_join,
+    decide,
+    first_entry,
+    hold_distance,
+    segment_clear,
+    zone_intervals,
+)
+
+LIMITS = Limits(max_speed_m_s=15.0, max_accel_m_s2=4.0, climb_rate_m_s=3.0)
+
+
+def ident(lon: float, lat: float) -> tuple[float, float]:
+    """A 'frame' for pure tests: (lon, lat) are taken as local metres."""
+    return (lon, lat)
+
+
+def make_path(legs: list[tuple[str | None, list[tuple[float, float]]]],
+              tasks: dict[str, wire.Task] | None = None, revision: int = 1,
+              map_revision: int = 0, mission_id: str = "m", escape: list | None = None,
+              speed: float = 15.0, altitude: float = 30.0) -> wire.Path:
+    tasks = tasks or {}
+    targets = [wire.MissionTarget(id=t, position=pts[-1], task=tasks.get(t, wire.Task()))
+               for t, pts in legs if t is not None]
+    return wire.Path(
+        fleet="f", uav_id="u", mission_id=mission_id, mission_revision=0,
+        path_revision=revision, map_revision=map_revision, altitude_m=altitude,
+        speed_m_s=speed, legs=[wire.PathLeg(from_target=None, to_target=t, waypoints=pts,
+                                            length_m=LineString(pts).length)
+                               for t, pts in legs],
+        targets=targets, escape=escape, length_m=1.0,
+        repair=wire.RepairInfo(full_plan=True, compute_ms=0.0),
+        planned_at=datetime.now(UTC))
+
+
+def fly(flight: Flight, seconds: float, dt: float = 0.1, hold=None) -> list[str]:
+    events: list[str] = []
+    t = 0.0
+    while t < seconds:
+        hs = hold(flight) if hold else None
+        events += [e.event + (f":{e.target_id}" if e.target_id else "")
+                   for e in flight.step(dt, hs, "test hold" if hs is not None else "")]
+        t += dt
+    return events
+
+
+# --- kinematics ------------------------------------------------------------------------------
+
+def test_accelerates_to_max_speed_and_never_exceeds_it() -> None:
+    v, moved = advance(0.0, math.inf, 2.0, 15.0, 4.0)
+    assert v == pytest.approx(8.0) and moved == pytest.approx(8.0)  # 1/2 a t^2
+    v, _ = advance(v, math.inf, 10.0, 15.0, 4.0)
+    assert v == pytest.approx(15.0)
+
+
+def test_brakes_to_stop_exactly_at_the_stop_point() -> None:
+    v, s, stop = 15.0, 0.0, 100.0
+    speeds = []
+    while not (v == 0.0 and s == stop):
+        v, ds = advance(v, stop - s, 0.05, 15.0, 4.0)
+        s = stop if ds >= stop - s else s + ds
+        speeds.append(v)
+        assert s <= stop
+    # it braked at about a = 4: the speed drops by at most a*dt (+ the final snap) per step
+    drops = [a - b for a, b in itertools.pairwise(speeds)]
+    assert max(drops[:-1]) <= 4.0 * 0.05 + 1e-9
+    assert braking_distance(15.0, 4.0) == pytest.approx(28.125)
+
+
+def test_polyline_is_exact_at_vertices() -> None:
+    line = Polyline([(0, 0), (0, 0), (3, 4), (3, 10)])
+    assert line.points == [(0.0, 0.0), (3.0, 4.0), (3.0, 10.0)]
+    assert line.length == pytest.approx(11.0)
+    assert line.at(5.0) == (3.0, 4.0) and line.at(8.0) == pytest.approx((3.0, 7.0))
+    assert line.direction(5.0) == pytest.approx((0.0, 1.0))
+
+
+# --- flight ---------------------------------------------------------------------------------
+
+def route_for(path: wire.Path, start: tuple[float, float]) -> Route:
+    r = join(start, path, path_points(path, ident), (), set())
+    assert r is not None
+    return r
+
+
+def test_climb_follow_hover_pass_land() -> None:
+    path = make_path([("A", [(0, 0), (300, 0)]), ("B", [(300, 0), (300, 200)]),
+                      (None, [(300, 200), (0, 200)])],
+                     tasks={"A": wire.Task(type="hover", duration_s=5.0),
+                            "B": wire.Task(type="pass")})
+    f = Flight(LIMITS, (0.0, 0.0))
+    f.set_route(route_for(path, (0.0, 0.0)))
+    assert f.state is VehicleState.CLIMBING
+    states = []
+    events: list[str] = []
+    for _ in range(3000):
+        events += [e.event + (f":{e.target_id}" if e.target_id else "")
+                   for e in f.step(0.1)]
+        states.append(f.state)
+        assert f.speed_m_s <= 15.0 + 1e-9
+        if f.state is VehicleState.CLIMBING:
+            assert f.position == (0.0, 0.0)
+        if f.state is VehicleState.LANDED:
+            break
+    assert f.state is VehicleState.LANDED and f.alt_m == 0.0
+    assert f.position == (0.0, 200.0)
+    assert events == ["target_reached:A", "target_reached:B", "mission_complete"]
+    assert f.targets_done == ["A", "B"]
+    hover_steps = sum(1 for s in states if s is VehicleState.AT_TARGET)
+    assert 49 <= hover_steps <= 51  # 5 s at 0.1 s
+    order = [s for k, s in enumerate(states) if k == 0 or states[k - 1] is not s]
+    assert order == [VehicleState.CLIMBING, VehicleState.EN_ROUTE, VehicleState.AT_TARGET,
+                     VehicleState.EN_ROUTE, VehicleState.LANDING, VehicleState.LANDED]
+
+
+def test_stops_at_a_hold_point_and_resumes() -> None:
+    path = make_path([(None, [(0, 0), (1000, 0)])])
+    f = Flight(LIMITS, (0.0, 0.0), alt_m=30.0, state=VehicleState.EN_ROUTE)
+    f.set_route(route_for(path, (0.0, 0.0)))
+    events = fly(f, 60.0, hold=lambda fl: 400.0)
+    assert f.state is VehicleState.HOLDING and f.position == (400.0, 0.0)
+    assert events == ["holding"]
+    events = fly(f, 120.0)
+    assert events[0] == "resumed" and events[-1] == "mission_complete"
+
+
+def test_state_round_trips() -> None:
+    path = make_path([("A", [(0, 0), (300, 0)]), (None, [(300, 0), (300, 300)])])
+    f = Flight(LIMITS, (0.0, 0.0))
+    f.set_route(route_for(path, (0.0, 0.0)))
+    fly(f, 30.0)
+    g = Flight.from_dict(LIMITS, f.to_dict())
+    assert g.to_dict() == f.to_dict()
+    fly(f, 50.0)
+    fly(g, 50.0)
+    assert g.to_dict() == f.to_dict()
+
+
+# --- safety ---------------------------------------------------------------------------------
+
+ZONE = SafeZone("z", box(400, -50, 500, 50))
+
+
+def test_entry_point_and_stop_point() -> None:
+    line = Polyline([(0, 0), (1000, 0)])
+    ivs = zone_intervals(line, [ZONE])
+    assert len(ivs) == 1 and ivs[0].s_in == pytest.approx(400.0) \
+        and ivs[0].s_out == pytest.approx(500.0)
+    assert first_entry(ivs, 100.0) == ivs[0]
+    assert first_entry(ivs, 600.0) is None
+    d = decide(ivs, [ZONE], (100.0, 0.0), 100.0, 15.0, 4.0, path_valid=False)
+    assert d.hold_s == pytest.approx(400.0 - HOLD_BUFFER_M) and d.entry_zone == "z"
+    # learned too late to stop before: stop at the braking distance
+    assert hold_distance(400.0, 390.0, 15.0, 4.0) == pytest.approx(390.0 + 28.125)
+
+
+def test_boundary_is_allowed_interior_is_not() -> None:
+    along = Polyline([(0, 50), (1000, 50)])  # along the top edge
+    assert zone_intervals(along, [ZONE]) == []
+    corner = Polyline([(0, 0), (400, 50), (1000, 100)])  # touches a corner only
+    assert zone_intervals(corner, [ZONE]) == []
+    assert segment_clear((0, 0), (400, 50), [ZONE])
+    assert not segment_clear((0, 0), (450, 0), [ZONE])
+    # from inside, the way out is allowed (it crosses the zone it is in)
+    assert segment_clear((450, 0), (450, 50), [ZONE])
+
+
+def test_inside_a_zone_waits_for_a_valid_path_then_leaves() -> None:
+    line = Polyline([(450, 0), (450, 50), (450, 200)])
+    ivs = zone_intervals(line, [ZONE])
+    waiting = decide(ivs, [ZONE], (450.0, 0.0), 0.0, 0.0, 4.0, path_valid=False)
+    assert waiting.hold_s == 0.0 and waiting.inside == {"z"}
+    leaving = decide(ivs, [ZONE], (450.0, 0.0), 0.0, 0.0, 4.0, path_valid=True)
+    assert leaving.hold_s is None
+
+
+def test_flight_with_safety_never_enters_a_zone_learned_midway() -> None:
+    path = make_path([(None, [(0, 0), (1000, 0)])])
+    f = Flight(LIMITS, (0.0, 0.0), alt_m=30.0, state=VehicleState.EN_ROUTE)
+    f.set_route(route_for(path, (0.0, 0.0)))
+    fly(f, 10.0)  # learns of the zone at ~x = 110 m, at full speed
+    assert f.route is not None
+    ivs = zone_intervals(f.route.line, [ZONE])
+    track = [f.position]
+
+    prev: float | None = None
+    for _ in range(600):
+        prev = decide(ivs, [ZONE], f.position, f.s, f.speed_m_s, 4.0, False, prev).hold_s
+        f.step(0.1, prev, "zone")
+        track.append(f.position)
+    assert f.state is VehicleState.HOLDING
+    assert f.position[0] == pytest.approx(400.0 - HOLD_BUFFER_M)
+    assert max(x for x, _ in track) == f.position[0]  # never beyond the hold point
+    assert not shapely.relate_pattern(LineString(track), ZONE.shape, "T********")
+
+
+def test_join_prefers_the_second_point_and_avoids_zones() -> None:
+    pts = [(90.0, 0.0), (300.0, 100.0), (600.0, 100.0)]
+    assert choose_join((100.0, 0.0), pts, [ZONE]) == 1
+    blocker = SafeZone("b", box(150, 20, 250, 80))
+    assert choose_join((100.0, 0.0), pts, [blocker]) == 0
+    assert choose_join((100.0, 0.0), pts, [blocker, SafeZone("c", box(92, -5, 98, 5))]) is None
+
+
+def test_join_keeps_visited_targets_and_never_restarts() -> None:
+    path = make_path([("A", [(0, 0), (100, 0)]), ("B", [(100, 0), (200, 0)]),
+                      (None, [(200, 0), (300, 0)])], revision=2)
+    flat = path_points(path, ident)
+    r = join((150.0, 1.0), path, flat, (), {"A"})
+    assert r is not None and r.line.points[0] == (150.0, 1.0)
+    assert [s.target_id for s in r.stops] == ["B"]
+    assert r.joined_at == 1
+    assert Point(r.line.points[1]).equals(Point(100.0, 0.0)) or r.line.points[1] == (100.0, 0.0)
+
+
+def test_learned_within_braking_distance_stops_at_the_braking_distance() -> None:
+    path = make_path([(None, [(0, 0), (1000, 0)])])
+    f = Flight(LIMITS, (0.0, 0.0), alt_m=30.0, state=VehicleState.EN_ROUTE)
+    f.set_route(route_for(path, (0.0, 0.0)))
+    prev: float | None = None
+    while f.position[0] < 390.0:
+        f.step(0.1)
+    assert f.route is not None and f.speed_m_s == pytest.approx(15.0)
+    x0 = f.position[0]
+    ivs = zone_intervals(f.route.line, [ZONE])
+    for _ in range(200):
+        prev = decide(ivs, [ZONE], f.position, f.s, f.speed_m_s, 4.0, False, prev).hold_s
+        f.step(0.1, prev, "zone")
+    assert f.state is VehicleState.HOLDING
+    assert f.position[0] == pytest.approx(x0 + braking_distance(15.0, 4.0), abs=0.01)
