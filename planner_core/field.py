@@ -167,7 +167,8 @@ class ObstacleField:
         for k, c in enumerate(corner_comp):
             comp_corners[c].append(k)
         self.comp_corners = [np.asarray(v, dtype=np.intp) for v in comp_corners]
-        pinches = [p for p, c in vertex_count.items() if c > 1]
+        pinches = [(float(p[0]), float(p[1])) for p, c in vertex_count.items() if c > 1]
+        self.pinch_set: frozenset[XY] = frozenset(pinches)
         self.pinches: BaseGeometry | None = MultiPoint(pinches) if pinches else None
         # Which components touch at each pinch: the lazy router activates them together.
         owners: dict[XY, set[int]] = {p: set() for p in pinches}
@@ -197,10 +198,11 @@ class ObstacleField:
                 return int(ci)
         return None
 
-    def region_of(self, xy: XY) -> int | None:
-        """Which connected piece of free space holds ``xy`` (None: inside a zone or outside).
+    def regions_of(self, xy: XY) -> frozenset[int]:
+        """The connected pieces of free space that hold ``xy`` (closed: boundary included).
 
-        Two free points can be joined by a clear path iff they are in the same piece.
+        Usually one; two or more at a pinch point; none inside a zone or outside the bounds.
+        Two free points are joined by a clear path iff they share a piece.
         """
         if self._regions is None:
             self._build_regions()
@@ -208,10 +210,15 @@ class ObstacleField:
         x, y = xy
         xmin, ymin, xmax, ymax = self._region_box
         if self.bounds is None and not (xmin < x < xmax and ymin < y < ymax):
-            return self._outer_region  # beyond every zone: the unbounded outside
-        hits = sorted(int(i) for i in self._region_tree.query(shapely.Point(xy),
-                                                              predicate="intersects"))
-        return hits[0] if hits else None
+            # beyond every zone: the unbounded outside
+            return frozenset() if self._outer_region is None else frozenset({self._outer_region})
+        return frozenset(int(i) for i in self._region_tree.query(shapely.Point(xy),
+                                                                 predicate="intersects"))
+
+    def home_region(self, xy: XY) -> int | None:
+        """The piece a mission starting at ``xy`` flies in (the lowest, if at a pinch)."""
+        got = self.regions_of(xy)
+        return min(got) if got else None
 
     def _build_regions(self) -> None:
         if self.bounds is not None:

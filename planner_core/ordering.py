@@ -59,9 +59,13 @@ class LazyCosts:
     ``true(i, j)`` may be ``inf`` (no path); ``lb(i, j)`` never exceeds ``true(i, j)``.
     """
 
-    def __init__(self, xy: FloatArray, true_cost: Callable[[int, int], float]) -> None:
+    def __init__(self, xy: FloatArray, true_cost: Callable[[int, int], float],
+                 free_node: int | None = None) -> None:
         diff = xy[:, None, :] - xy[None, :, :]
         self.lb_matrix: FloatArray = np.hypot(diff[..., 0], diff[..., 1])
+        if free_node is not None:  # a node joined to every other at no cost
+            self.lb_matrix[free_node, :] = 0.0
+            self.lb_matrix[:, free_node] = 0.0
         self.lb_rows: list[list[float]] = self.lb_matrix.tolist()
         m = len(xy)
         self._known: list[list[float]] = [[-1.0] * m for _ in range(m)]

@@ -213,13 +213,13 @@ def plan_on(problem: Problem, fld: ObstacleField) -> Plan:
     final_ok = usable_target(fld, problem.final)
     candidates = [i for i in range(n) if i not in unreachable and i not in skip]
     # Reachable iff in the same connected piece of free space as the start.
-    home = fld.region_of(begin)
+    home = fld.home_region(begin)
     for t in list(candidates):
-        if fld.region_of(problem.targets[t]) != home:
+        if home not in fld.regions_of(problem.targets[t]):
             candidates.remove(t)
             unreachable.append(t)
-    final_ok = final_ok and fld.region_of(problem.final) == home
-    order = _order(problem, fld, stops, candidates, s_id, f_id)
+    final_ok = final_ok and home in fld.regions_of(problem.final)
+    order = _order(problem, fld, stops, candidates, s_id, f_id, final_ok)
     seq = [s_id, *order] + ([f_id] if final_ok else [])
     legs = tuple(_leg(stops, seq[k], seq[k + 1]) for k in range(len(seq) - 1))
     status = (PlanStatus.FINAL_UNREACHABLE if not final_ok else
@@ -236,7 +236,7 @@ def _leg(stops: _Stops, i: int, j: int) -> Leg:
 
 
 def _order(problem: Problem, fld: ObstacleField, stops: _Stops, cand: list[int], s_id: int,
-           f_id: int) -> list[int]:
+           f_id: int, final_ok: bool) -> list[int]:
     if problem.ordering == "fixed" or len(cand) <= 1:
         return cand
     if problem.ordering == "paper":
@@ -246,8 +246,12 @@ def _order(problem: Problem, fld: ObstacleField, stops: _Stops, cand: list[int],
         return [cand[i] for i in local]
     ids = [*cand, s_id, f_id]
     xy_arr = np.array([stops.xy[i] for i in ids], dtype=np.float64)
-    costs = LazyCosts(xy_arr, lambda u, v: stops.cost(ids[u], ids[v]))
     k = len(cand)
+    if final_ok:
+        costs = LazyCosts(xy_arr, lambda u, v: stops.cost(ids[u], ids[v]))
+    else:  # the path ends at the last target: the final point costs nothing
+        costs = LazyCosts(xy_arr, lambda u, v: 0.0 if k + 1 in (u, v) else stops.cost(
+            ids[u], ids[v]), free_node=k + 1)
     kicks = problem.kicks if problem.kicks is not None else default_kicks(k)
     local = best_order(costs, k, k, k + 1, kicks, problem.seed)
     return [cand[i] for i in local]

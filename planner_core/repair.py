@@ -97,7 +97,9 @@ def _still_clear(fld: ObstacleField, legs: list[Leg | None], problem: Problem,
     comps = sorted({int(c) for shape in added for c in fld.tree.query(shape)})
     segs = [(k, a, b) for k, leg in enumerate(legs) if leg is not None
             for a, b in zip(leg.waypoints[:-1], leg.waypoints[1:], strict=True)]
-    ok = [leg is not None for leg in legs]
+    # A bend at a point where two zones now touch would pass between them.
+    ok = [leg is not None and not any(w in fld.pinch_set for w in leg.waypoints[1:-1])
+          for leg in legs]
     if not segs or not comps:
         return ok
     p = np.array([s[1] for s in segs], dtype=np.float64)
@@ -151,7 +153,12 @@ def repair(plan: Plan, change: ZoneChange, position: XY | None = None, leg: int 
     old_legs = list(plan.legs)
     done: list[int] = list(old.skip)
     start = old.start
-    if position is not None:
+    if leg is not None and not 0 <= leg < len(plan.legs):
+        raise InvalidProblemError(f"leg: {leg} is not a leg of this plan (it has "
+                                  f"{len(plan.legs)})")
+    if position is not None and not plan.legs:
+        start = position  # nothing was flown yet: the plan starts again from here
+    elif position is not None:
         k = _nearest_leg(plan, position) if leg is None else leg
         for prior in old_legs[:k]:
             if prior.to is not None:
@@ -181,14 +188,15 @@ def _repair_in_order(problem: Problem, fld: ObstacleField, old_legs: list[Leg],
     stops = _Stops(fld, begin, problem.targets, problem.final)
     n = stops.n
     s_id, f_id = n, n + 1
-    home = fld.region_of(begin)
+    home = fld.home_region(begin)
     skip = set(problem.skip)
 
     def ok(t: int) -> bool:
-        return usable_target(fld, problem.targets[t]) and fld.region_of(problem.targets[t]) == home
+        return usable_target(fld, problem.targets[t]) and home in fld.regions_of(
+            problem.targets[t])
 
     order = [t for t in plan.order if t not in skip and ok(t)]
-    final_ok = usable_target(fld, problem.final) and fld.region_of(problem.final) == home
+    final_ok = usable_target(fld, problem.final) and home in fld.regions_of(problem.final)
     back = [t for t in plan.unreachable if t not in skip and ok(t)]
     for t in back:  # cheapest insertion on true costs
         seq = [s_id, *order] + ([f_id] if final_ok else [])
@@ -218,7 +226,7 @@ def _repair_in_order(problem: Problem, fld: ObstacleField, old_legs: list[Leg],
     still_clear = _still_clear(fld, candidates, problem, change_shapes)
     if candidates and candidates[0] is not None:  # may start off the old path: test it all
         first = np.asarray(candidates[0].waypoints, dtype=np.float64)
-        still_clear[0] = bool(fld.clear(first[:-1], first[1:]).all())
+        still_clear[0] = still_clear[0] and bool(fld.clear(first[:-1], first[1:]).all())
     for k, (frm, to) in enumerate(pairs):
         prev = candidates[k]
         if prev is not None and still_clear[k]:
