@@ -1,0 +1,168 @@
+"""Helpers for end-to-end tests with real planner and vehicle processes (see conftest.py).
+
+:class:`UavBus` is the test's side of one UAV's topics: it publishes the mission (an advanced
+publisher with a cache, as a coordinator does) and records every path, telemetry sample and
+progress event with its arrival time (monotonic).
+"""
+
+from __future__ import annotations
+
+import json
+import select
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import shapely
+import zenoh
+from shapely.geometry import LineString, Point, Polygon
+from zenoh import ext
+
+from fleet.contract import keys
+from fleet.contract import messages as wire
+from tests.conftest import FRAME, Processes, Router
+
+
+@dataclass(frozen=True)
+class Stamped:
+    at: float  # time.monotonic() on arrival
+    message: wire.WireModel
+    wall: float = 0.0  # time.time() on arrival
+
+
+class UavBus:
+    def __init__(self, session: zenoh.Session, fleet: str, uav: str) -> None:
+        self.session, self.fleet, self.uav = session, fleet, uav
+        self._lock = threading.Lock()
+        self.paths: list[Stamped] = []
+        self.telemetry: list[Stamped] = []
+        self.progress: list[Stamped] = []
+        self.mission_pub = ext.declare_advanced_publisher(
+            session, keys.uav(fleet, uav, "mission"), cache=ext.CacheConfig(max_samples=1),
+            sample_miss_detection=ext.MissDetectionConfig(heartbeat=0.5, sporadic_heartbeat=None),
+            publisher_detection=True)
+        self._subs = [
+            session.declare_subscriber(keys.uav(fleet, uav, topic), self._recorder(store, cls))
+            for topic, store, cls in (("path", self.paths, wire.Path),
+                                      ("telemetry", self.telemetry, wire.Telemetry),
+                                      ("progress", self.progress, wire.Progress))]
+
+    def _recorder(self, store: list[Stamped], cls: type[wire.WireModel]):  # type: ignore[no-untyped-def]
+        def record(sample: zenoh.Sample) -> None:
+            message = cls.model_validate_json(sample.payload.to_bytes())
+            with self._lock:
+                store.append(Stamped(time.monotonic(), message, time.time()))
+        return record
+
+    def send_mission(self, mission: wire.Mission) -> None:
+        self.mission_pub.put(wire.to_json_bytes(mission))
+
+    def snapshot(self, what: str) -> list[Stamped]:
+        with self._lock:
+            return list(getattr(self, what))
+
+    def last_telemetry(self) -> wire.Telemetry | None:
+        with self._lock:
+            if not self.telemetry:
+                return None
+            t = self.telemetry[-1].message
+        assert isinstance(t, wire.Telemetry)
+        return t
+
+    def events(self, name: str | None = None) -> list[wire.Progress]:
+        out = [s.message for s in self.snapshot("progress")]
+        return [p for p in out if isinstance(p, wire.Progress)
+                and (name is None or p.event == name)]
+
+    def status(self) -> wire.Telemetry | None:
+        for reply in self.session.get(keys.uav(self.fleet, self.uav, "vehicle_status"),
+                                      timeout=2.0):
+            if reply.ok is not None:
+                return wire.Telemetry.model_validate_json(reply.ok.payload.to_bytes())
+        return None
+
+    def close(self) -> None:
+        for declared in (*self._subs, self.mission_pub):
+            declared.undeclare()  # type: ignore[no-untyped-call]
+
+
+def mission(fleet: str, uav: str, stops: list[tuple[float, float]], *,
+            hover_s: float = 3.0, mission_id: str = "m1", speed_m_s: float = 15.0,
+            altitude_m: float = 40.0) -> wire.Mission:
+    """A mission through ``stops`` (local metres: start, targets..., final), in order."""
+    ll = [FRAME.to_wgs84(*p) for p in stops]
+    return wire.Mission(
+        fleet=fleet, uav_id=uav, mission_id=mission_id, start=ll[0], final=ll[-1],
+        ordered=True, ordering="fixed", altitude_m=altitude_m, speed_m_s=speed_m_s,
+        targets=[wire.MissionTarget(id=f"T{i}", position=p,
+                                    task=wire.Task(type="hover", duration_s=hover_s))
+                 for i, p in enumerate(ll[1:-1], 1)],
+        issued_at=wire.utc_now())
+
+
+def start_planner(processes: Processes, router: Router, fleet: str, uav: str,
+                  log: Path) -> subprocess.Popen[bytes]:
+    return processes.start([sys.executable, "-m", "agents.planner", "--uav", uav,
+                            *router.bus_flags(fleet), "--log-level", "INFO"], log)
+
+
+def vehicle_argv(router: Router, fleet: str, uav: str, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "sim_agents.vehicle", "--uav", uav, *router.bus_flags(fleet),
+            "--log-level", "INFO", *extra]
+
+
+def wait_ready_line(proc: subprocess.Popen[bytes], timeout_s: float) -> dict[str, object]:
+    """The process's first stdout line, parsed (it must be the ready event)."""
+    assert proc.stdout is not None
+    deadline = time.monotonic() + timeout_s
+    buf = b""
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([proc.stdout], [], [], 0.1)
+        if ready:
+            chunk = proc.stdout.read1(4096)  # type: ignore[attr-defined]
+            if not chunk:
+                break
+            buf += chunk
+            if b"\n" in buf:
+                line = json.loads(buf.split(b"\n", 1)[0])
+                assert line["event"] == "ready"
+                return dict(line)
+        elif proc.poll() is not None:
+            break
+    raise AssertionError(f"no ready line within {timeout_s} s (exit {proc.poll()})")
+
+
+def local(lon_lat: tuple[float, float]) -> tuple[float, float]:
+    return FRAME.to_local(*lon_lat)
+
+
+def zone_polygon(zone: wire.Zone) -> Polygon:
+    assert isinstance(zone.geometry, wire.PolygonGeometry)
+    return Polygon(FRAME.ring_to_local([(p[0], p[1]) for p in zone.geometry.coordinates[0]]))
+
+
+def enters(geometry: LineString, poly: Polygon) -> bool:
+    return bool(shapely.relate_pattern(geometry, poly, "T********"))
+
+
+#: Paths the planner routes *along* a zone edge come back from the WGS84 round trip within
+#: ~1e-9 m of it, and points interpolated on them sit ~1e-15 m on either side: "never enters"
+#: is checked exactly against the zone shrunk by this (the vehicle's own ``CORE_TOL_M``).
+NUMERIC_TOL_M = 1e-6
+
+
+def never_enters(track: list[tuple[float, float]], poly: Polygon) -> None:
+    """Assert exactly that the polyline ``track`` meets no interior point of ``poly`` deeper
+    than ``NUMERIC_TOL_M`` (and that no vertex of it is deeper)."""
+    core = poly.buffer(-NUMERIC_TOL_M, join_style="mitre")
+    assert not enters(LineString(track), core), "the track enters the zone"
+    depth = max((poly.exterior.distance(Point(p)) for p in track if poly.contains(Point(p))),
+                default=0.0)
+    assert depth < NUMERIC_TOL_M, f"a track point is {depth} m inside the zone"
+
+
+def read_track(path: Path) -> list[dict[str, object]]:
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
