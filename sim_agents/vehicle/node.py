@@ -211,6 +211,8 @@ class VehicleNode:
             events = self._step(wall_dt * self.opt.time_scale, now)
             for event in events:
                 self._publish_progress(progress_pub, event)
+            if events:
+                self._write_state()  # a restart must not repeat an event already published
             self._check_crash(now)
             if now >= next_tel:
                 next_tel = max(next_tel + tel_period, now)
