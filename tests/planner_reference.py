@@ -8,6 +8,8 @@ only the zones' own geometry (``Zone.inflated`` and ``Zone.applies_at``) is read
 - A *pinch* is a point where two boundary rings of ``U`` meet (two polygons of the union
   touching, or a hole touching its shell). Computed from ring/ring intersections, not from
   vertex bookkeeping.
+- With bounds, the outside of the bounds box is one more obstacle (a frame merged into
+  ``U``), so a zone flush with the bounds edge leaves no zero-width corridor along it.
 - A segment is allowed iff its interior does not meet the interior of ``U``
   (``relate_pattern(seg, U, 'T********')`` is False), its interior does not contain a pinch,
   and it is covered by the bounds box (boundary allowed).
@@ -139,6 +141,15 @@ class ReferenceField:
     def __init__(self, zones: Sequence[object], margin_m: float = 0.0,
                  altitude_m: float | None = None, bounds: object | None = None) -> None:
         self.union = union_of(zones, margin_m, altitude_m)
+        if bounds is not None:
+            # Outside the bounds is an obstacle too (field.py's contract): a zone flush with
+            # the bounds edge leaves no zero-width corridor along it, as two touching zones.
+            b = bounds
+            w = (b.xmax - b.xmin) + (b.ymax - b.ymin)  # type: ignore[attr-defined]
+            inner = shapely.box(b.xmin, b.ymin, b.xmax, b.ymax)  # type: ignore[attr-defined]
+            outer = shapely.box(b.xmin - w, b.ymin - w, b.xmax + w,  # type: ignore[attr-defined]
+                                b.ymax + w)  # type: ignore[attr-defined]
+            self.union = shapely.union_all([self.union, outer.difference(inner)])
         self.pinches = pinch_points(self.union)
         self.bounds = bounds
         self.box = bounds_box(bounds)

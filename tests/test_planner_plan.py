@@ -227,13 +227,8 @@ def test_nan_altitude_is_rejected() -> None:
         Problem((0, 0), (5, 5), zones=(Zone.rect("z", 1, 1, 4, 4),), altitude_m=NAN)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: a target exactly at a pinch point touches two free regions; ObstacleField."
-    "region_of returns the lowest-numbered one, so from the other region the target is "
-    "called unreachable. Ring s,e,n,w around (1..9)^2 closed by c=[1,2]x[8,9], which touches "
-    "w=[0,1]x[1,8] only at (1,8): target (1,8) from start (5,5) is 5 m away in a straight "
-    "clear line, but plan() lists it as unreachable"))
 def test_target_at_a_pinch_is_reachable_from_both_sides() -> None:
+    """Regression (fixed in 84578a0): region_of returned one of the two regions at a pinch."""
     ring = (Zone.rect("s", 0, 0, 10, 1), Zone.rect("e", 9, 1, 10, 10),
             Zone.rect("n", 0, 9, 9, 10), Zone.rect("w", 0, 1, 1, 8), Zone.rect("c", 1, 8, 2, 9))
     for start in ((-5, 5), (5, 5)):
@@ -242,13 +237,9 @@ def test_target_at_a_pinch_is_reachable_from_both_sides() -> None:
         check_plan(p)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: with an unreachable final point, ordering='best' still optimises the path *to the "
-    "final point*, whose true cost is inf from every target, so every order ties at inf and "
-    "an arbitrary one is returned: targets (10,0),(90,0),(20,0),(80,0) from (0,0) with the "
-    "final point sealed in a ring: best visits (2,3,1,0) = 170 m, paper (0,2,3,1) = 90 m "
-    "(the optimum). The open path start -> targets should be optimised instead"))
 def test_best_ordering_when_the_final_point_is_unreachable() -> None:
+    """Regression (fixed in 84578a0): every order tied at inf; best
+    returned (2,3,1,0) = 170 m against the optimum 90 m."""
     targets = ((10, 0), (90, 0), (20, 0), (80, 0))
     pb = Problem((0, 0), (50, 50), targets, RING)
     best = plan(pb)
@@ -256,3 +247,20 @@ def test_best_ordering_when_the_final_point_is_unreachable() -> None:
     assert best.status is PlanStatus.FINAL_UNREACHABLE
     assert paper.length == pytest.approx(90.0)
     assert best.length <= paper.length + 1e-9
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "BUG: escape_point() returns shapely's nearest point on the zone boundary, rounded to "
+    "double precision, and uses it unchecked: for a start at the centre of a circle it lands "
+    "1e-17 m *inside* the octagon, so it belongs to no free region and every target and the "
+    "final point are reported unreachable. plan(Problem((0,0),(3,3), zones=(Zone.disc('c', "
+    "(0,0), 0.5),))) gives FINAL_UNREACHABLE with exit (0.4619..., 0.1913...). The exit "
+    "should be snapped to a point that is provably free (e.g. an edge endpoint or a point "
+    "tested with contains_properly and nudged outward)"))
+@pytest.mark.parametrize("bounds", [None, Bounds(-0.25, -0.25, 9.75, 9.75)])
+def test_escape_from_a_circle_centre_reaches_the_final_point(bounds) -> None:
+    pb = Problem((0, 0), (3, 3), zones=(Zone.disc("c", (0, 0), 0.5),), bounds=bounds)
+    p = plan(pb)
+    assert p.escape is not None
+    assert p.status is PlanStatus.EXACT
+    check_plan(p)

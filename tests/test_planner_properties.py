@@ -9,9 +9,9 @@ scratch in the same order, keep untouched legs byte-identical, and be idempotent
 
 from __future__ import annotations
 
+import itertools
 import math
 
-import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
@@ -31,6 +31,7 @@ from tests.planner_reference import (
     check_plan,
     greedy_order,
     paper_cost,
+    tour_length,
 )
 
 SETTINGS = settings(max_examples=200, deadline=None, derandomize=True, database=None,
@@ -268,12 +269,10 @@ def test_repair_from_a_position_along_a_leg(pb: Problem, new: Zone,
     assert again.report.done_targets == r.report.done_targets
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: repair keeps a leg bending at a corner the added zone touches (a new pinch); see "
-    "test_planner_repair.py::test_added_zone_making_a_used_corner_a_pinch_invalidates_the_leg"))
 @settings(SETTINGS, max_examples=150)
 @given(problems(max_targets=3, extras=False), st.data())
 def test_repair_with_a_zone_touching_a_used_corner(pb: Problem, data: st.DataObject) -> None:
+    """Regression (fixed in 84578a0): legs bending at a new pinch were kept."""
     p = plan(pb)
     bent = [lg for lg in p.legs if not lg.straight]
     assume(bent)
@@ -294,9 +293,12 @@ def test_best_is_the_brute_force_optimum_for_few_targets(pb: Problem) -> None:
     """``best`` is documented exact (Held-Karp) up to 9 targets: compare with enumeration."""
     ref = ref_of(pb)
     p = plan(Problem(pb.start, pb.final, pb.targets, pb.zones, ordering="best"))
-    assume(p.status.name != "FINAL_UNREACHABLE")  # a known bug, see test_planner_plan.py
     begin = p.escape[1] if p.escape else pb.start
-    opt, _ = brute_force_order(ref, begin, pb.targets, p.order, pb.final)
+    if p.status.name == "FINAL_UNREACHABLE":  # the open path start -> targets
+        opt = min(tour_length(ref, begin, pb.targets, perm, None)
+                  for perm in itertools.permutations(p.order))
+    else:
+        opt, _ = brute_force_order(ref, begin, pb.targets, p.order, pb.final)
     got = sum(lg.length for lg in p.legs)
     assert got <= opt + 1e-6 * max(1.0, opt), (p.order, got, opt)
 

@@ -170,13 +170,9 @@ def test_reorder_true_replans_and_reports_identical_legs_as_kept() -> None:
     check_plan(r)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: repair keeps an old leg that bends at a corner which the added zone turns into a "
-    "pinch: leg (0,0),(4,-2),(6,-2),(10,0) round A=[4,6]x[-2,3]; N=[6,8]x[-4,-2] touches A "
-    "at (6,-2). Each segment is checked separately and neither contains the pinch in its "
-    "interior, so the leg is 'kept' (10.94 m) although it passes between A and N through the "
-    "pinch; the exact leg goes over A (12 m). Waypoints of a kept leg must not be pinches"))
 def test_added_zone_making_a_used_corner_a_pinch_invalidates_the_leg() -> None:
+    """Regression (fixed in 84578a0): the leg bending at the new pinch
+    (6,-2) was kept."""
     a = Zone.rect("A", 4, -2, 6, 3)
     p = plan(Problem((0, 0), (10, 0), zones=(a,)))
     assert p.legs[0].waypoints == ((0, 0), (4, -2), (6, -2), (10, 0))
@@ -189,24 +185,18 @@ def test_added_zone_making_a_used_corner_a_pinch_invalidates_the_leg() -> None:
     check_plan(r, ref)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: repair() does not validate leg=: leg=99 on a 2-leg plan raises a bare IndexError "
-    "(not a PlannerError), and leg=-1 is taken as a Python negative index: the targets of "
-    "all legs but the last are marked done (target 0 of start->(5,5)->final, never visited, "
-    "is reported in done_targets)"))
 @pytest.mark.parametrize("leg", [99, 2, -1])
 def test_repair_rejects_a_leg_index_out_of_range(leg: int) -> None:
+    """Regression (fixed in 84578a0): IndexError for leg=99, and leg=-1
+    silently marked unvisited targets done."""
     p = plan(Problem((0, 0), (10, 0), ((5, 5),), zones=(Zone.rect("A", 4, -2, 6, 3),)))
     assert len(p.legs) == 2
     with pytest.raises(InvalidProblemError, match="leg"):
         repair(p, ZoneChange(), position=(1.0, 0.0), leg=leg)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: repair(position=...) on a plan without legs (start sealed in a ring: target and "
-    "final unreachable) crashes in _nearest_leg with numpy's 'ValueError: attempt to get "
-    "argmin of an empty sequence' instead of repairing from the position"))
 def test_repair_from_a_position_on_a_plan_without_legs() -> None:
+    """Regression (fixed in 84578a0): ValueError from numpy argmin."""
     ring = (Zone.rect("s", 40, 40, 60, 42), Zone.rect("n", 40, 58, 60, 60),
             Zone.rect("w", 40, 42, 42, 58), Zone.rect("e", 58, 42, 60, 58))
     p = plan(Problem((50, 50), (0, 0), ((10, 10),), ring))
