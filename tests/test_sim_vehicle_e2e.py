@@ -223,6 +223,28 @@ def test_telemetry_drop_and_delay_faults(
     assert 0.45 < lags[len(lags) // 2] < 0.8  # published half a second late
     status = uav_bus.status()  # the status query is not delayed: the latest sample
     assert status is not None and status.seq >= seqs[-1]
+    vehicle = processes.started[-1]
+    vehicle.terminate()  # SIGTERM, by PID: a clean stop
+    assert vehicle.wait(timeout=10) == 0
+
+
+def test_vehicle_started_after_its_planner_gets_the_current_path(
+        uav_bus: UavBus, map_service: MapServiceRunner, processes: Processes, router: Router,
+        tmp_path: Path) -> None:
+    start_planner(processes, router, uav_bus.fleet, UAV, tmp_path / "planner.log")
+    uav_bus.send_mission(mission(uav_bus.fleet, UAV, STOPS[:3], hover_s=1.0))
+    wait_until(lambda: uav_bus.snapshot("paths"), 20, "the first path")
+    first = uav_bus.snapshot("paths")[-1].message
+    assert isinstance(first, wire.Path)
+    # no --start: it stands at the path's first point (the planner's cache delivers the path)
+    proc = processes.start(vehicle_argv(router, uav_bus.fleet, UAV, "--time-scale", SCALE),
+                           tmp_path / "vehicle.log")
+    wait_ready_line(proc, 20)
+    wait_until(lambda: uav_bus.last_telemetry() is not None, 10, "telemetry")
+    t = uav_bus.last_telemetry()
+    assert t is not None and t.mission_id == "m1" and t.path_revision >= first.path_revision
+    assert Point(local(t.position)).distance(Point(STOPS[0])) < 1e-3
+    wait_until(lambda: uav_bus.events("mission_complete"), 30, "mission_complete")
 
 
 def test_zone_appearing_around_the_vehicle_is_left_by_the_planners_way_out(

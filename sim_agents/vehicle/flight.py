@@ -74,8 +74,9 @@ class Flight:
         self.path_revision = route.path_revision
         if self.state in (VehicleState.IDLE, VehicleState.LANDED):
             self.state = VehicleState.CLIMBING
-        elif self.state is VehicleState.LANDING:
-            self.state = VehicleState.CLIMBING  # a new route while landing: climb back
+        elif self.state is VehicleState.LANDING and (route.line.length > 0 or self.pending()
+                                                     or not route.lands):
+            self.state = VehicleState.CLIMBING  # somewhere else to go: climb back
         self.position = route.line.points[0]
 
     def hold_without_route(self, reason: str) -> None:
@@ -226,6 +227,7 @@ class Flight:
         return {
             "position": list(self.position), "alt_m": self.alt_m, "state": self.state.value,
             "route": self.route.to_dict() if self.route is not None else None, "s": self.s,
+            "segment": self.route.line.segment(self.s) if self.route is not None else None,
             "speed_m_s": self.speed_m_s, "mission_id": self.mission_id,
             "path_revision": self.path_revision, "targets_done": list(self.targets_done),
             "hover_target": self.hover_target, "hover_left_s": self.hover_left_s,

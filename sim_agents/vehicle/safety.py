@@ -1,25 +1,36 @@
 """The vehicle's own safety rule, independent of the planner (pure: shapely, no clock, no bus).
 
-What is guaranteed (the vehicle agent applies :func:`decide` before every simulation step):
+What is guaranteed (the vehicle agent applies :func:`decide` before every simulation step, on
+the zones of the latest map state its loop has applied, at the path's flight altitude):
 
-1. **No entry after learning of a zone.** Once the vehicle knows a zone is active (its own map
-   subscription delivered it), its position never enters that zone's interior, except within
-   the braking distance ``v^2 / (2 a)`` from the speed it had when it learned of the zone: a
-   stop point is put ``HOLD_BUFFER_M`` before the first entry along the remaining polyline, or
-   at the braking distance if that is farther, and the kinematics never passes a stop point.
-   This holds whatever the planner sends: a path that is valid for the current map revision but
-   enters a zone anyway is refused the same way (and logged after a grace period).
+1. **No entry after learning of a zone.** From the loop step at which the vehicle has applied a
+   map state in which a zone is active ("learned of it": at most one loop period, 20 ms wall by
+   default, after its own map subscription delivered that state), its position never enters
+   that zone's interior, except within the braking distance ``v^2 / (2 a)`` from the speed it
+   had at that step. A stop point is put ``HOLD_BUFFER_M`` before the first entry along the
+   remaining polyline, or at the braking distance if that is farther, it never moves forward
+   while the hold lasts, and the kinematics never passes a stop point. This holds whatever the
+   planner sends: a path that is valid for the current map revision but enters a zone anyway
+   is refused the same way (the node logs it after a grace period).
 2. **Joins are checked.** Switching to a new path, the straight joining segment is flown only if
-   it is clear of every known active zone (exact shapely ``relate_pattern`` on the interiors).
-3. **Inside a zone** (it appeared around the vehicle, or the vehicle could not brake in time),
-   the vehicle brakes to a stop and waits; it moves only on a path valid for the current map
-   revision (the planner's way out, ``escape``, comes first), and not into a *second* zone.
+   it is clear of every known active zone (``relate_pattern(segment, zone, "T********")`` is
+   False); otherwise the vehicle holds where it is.
+3. **Inside a zone** (it appeared around the vehicle, or the vehicle could not brake in time):
+   the vehicle brakes at ``a`` and stops; it moves again only along a path valid for the current
+   map revision (the planner's way out, ``escape``, comes first), and never into another zone
+   nor back into this one once out (rule 1). It trusts that path to lead out: it does not check
+   that the way out is the shortest one.
+4. When the path is not valid for the map it knows (``path.map_revision`` older) but does not
+   enter any known zone, it goes on flying it: a change that does not touch the path does not
+   stop the vehicle.
 
-What is *not* guaranteed: zones the vehicle has not learned of yet (map messages in flight, a
-map service down); the altitude band during the vertical climb and landing (zones are checked
-at the path's flight altitude only); and a numerical tolerance of ``CORE_TOL_M`` (1 µm): a zone's
-interior is taken as the polygon shrunk by that much, so that paths the planner routes *along*
-a zone's boundary (allowed) still pass after the WGS84 round trip (sub-micrometre error).
+What is *not* guaranteed: zones the vehicle has not learned of (map messages in flight, the map
+service down, a zone active outside the vehicle's knowledge); the altitude band during the
+vertical climb and landing (zones are checked at the path's flight altitude only); exactness
+below ``CORE_TOL_M`` (1 µm): a zone's interior is taken as the polygon shrunk by that much,
+because paths the planner routes *along* a zone's boundary (allowed) come back from the WGS84
+round trip within ~1e-9 m of it, on either side; and when the loop is overloaded the simulated
+time runs slower than ``--time-scale`` (wall dt per step is capped), never faster.
 """
 
 from __future__ import annotations
