@@ -32,7 +32,7 @@ def plot_run(run: FleetRun, out: Path) -> None:
         cx, cy = z.shape.centroid.x, z.shape.centroid.y
         ax.annotate(zid, (cx, cy), ha="center", va="center", fontsize=6, color="#333333")
     colours = plt.get_cmap("tab10")
-    for k, (uid, track) in enumerate(sorted(run.tracks.items())):
+    for k, (uid, track) in enumerate(sorted(run.flown_tracks().items())):
         if len(track) > 1:
             ax.plot([p.x for p in track], [p.y for p in track], color=colours(k % 10), lw=1.6,
                     label=f"{uid} track")

@@ -250,11 +250,13 @@ class FleetRun:
         state_dir = self.run_dir / "vehicles"
         state_dir.mkdir(exist_ok=True)
         (state_dir / f"{u.id}.state").unlink(missing_ok=True)
+        (state_dir / f"{u.id}.track.jsonl").unlink(missing_ok=True)
         if self.vehicle == "sim":
             self.sup.start(f"vehicle-{u.id}", self.sup.python_module(
                 "sim_agents.vehicle", "--uav", u.id, "--start", f"{lon},{lat}",
                 "--time-scale", str(self.time_scale), "--state-file",
-                str(state_dir / f"{u.id}.state"), *self._bus(), "--log-level", "INFO",
+                str(state_dir / f"{u.id}.state"), "--track-file",
+                str(state_dir / f"{u.id}.track.jsonl"), *self._bus(), "--log-level", "INFO",
                 *self.vehicle_args))
         else:
             self.sup.start(f"vehicle-{u.id}", self.sup.python_module(
@@ -309,9 +311,22 @@ class FleetRun:
                 out.append(ZoneInterval(zid, poly, t_on))
         return out
 
+    def flown_tracks(self) -> dict[str, list[TrackPoint]]:
+        """The exact flown tracks: sim vehicles log every position and every vertex passed
+        (monotonic clock, shared by the processes of this machine); otherwise telemetry."""
+        out: dict[str, list[TrackPoint]] = {}
+        for u in self.uavs:
+            path = self.run_dir / "vehicles" / f"{u.id}.track.jsonl"
+            if self.vehicle == "sim" and path.exists():
+                pts = [json.loads(line) for line in path.read_text().splitlines() if line]
+                out[u.id] = [TrackPoint(p["t"], p["xy"][0], p["xy"][1]) for p in pts]
+            else:
+                with self._lock:
+                    out[u.id] = list(self.tracks[u.id])
+        return out
+
     def incursions(self) -> list[Incursion]:
-        with self._lock:
-            tracks = {k: list(v) for k, v in self.tracks.items()}
+        tracks = self.flown_tracks()
         return find_incursions(tracks, self.zone_timeline(),
                                grace_s=LEARN_AND_BRAKE_SIM_S / self.time_scale)
 
@@ -325,7 +340,7 @@ class FleetRun:
                 continue
             for u in self.uavs:
                 first = next((t for t, p in paths if p.uav_id == u.id and not p.repair.full_plan
-                              and p.map_revision >= rec.revision and t >= rec.accepted_at), None)
+                              and p.map_revision == rec.revision and t >= rec.accepted_at), None)
                 if first is not None and first - rec.accepted_at < 5.0:
                     out.append((first - rec.accepted_at) * 1e3)
         return out

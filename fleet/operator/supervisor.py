@@ -1,7 +1,7 @@
 """Start, watch and stop the fleet's processes; restart the ones that crash.
 
 Every child is its own OS process, started by module name (``python -m agents.planner``), so
-``fleet`` never imports the agents. Each child writes its stderr to ``<run_dir>/logs/<name>.log``
+``fleet`` never imports the agents; ``<run_dir>/pids.json`` lists their current PIDs. Each child writes its stderr to ``<run_dir>/logs/<name>.log``
 (appended across restarts). Children are started in their own process group, so that the
 launcher decides when they stop: on shutdown each gets SIGTERM, then SIGKILL after a grace
 period, by PID — no orphans.
@@ -10,6 +10,7 @@ period, by PID — no orphans.
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import os
 import signal
@@ -58,6 +59,13 @@ class Supervisor:
             child.proc = subprocess.Popen(child.argv, stdin=subprocess.DEVNULL,
                                           stdout=subprocess.PIPE, stderr=err, env=self._env,
                                           start_new_session=True)
+        self._write_pids()
+
+    def _write_pids(self) -> None:
+        """``<run_dir>/pids.json``: every child's current PID (for operators and tests)."""
+        tmp = self.run_dir / "pids.json.tmp"
+        tmp.write_text(json.dumps(self.pids(), indent=1))
+        os.replace(tmp, self.run_dir / "pids.json")
 
     def wait_ready_line(self, name: str, timeout_s: float) -> bool:
         """Wait for the child's first stdout line (our services print a JSON ready line)."""
