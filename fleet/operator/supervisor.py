@@ -1,8 +1,8 @@
 """Start, watch and stop the fleet's processes; restart the ones that crash.
 
 Every child is its own OS process, started by module name (``python -m agents.planner``), so
-``fleet`` never imports the agents; ``<run_dir>/pids.json`` lists their current PIDs. Each child writes its stderr to ``<run_dir>/logs/<name>.log``
-(appended across restarts). Children are started in their own process group, so that the
+``fleet`` never imports the agents; ``<run_dir>/pids.json`` lists their current PIDs. Each
+child writes its stderr to ``<run_dir>/logs/<name>.log`` (appended across restarts). Children are started in their own process group, so that the
 launcher decides when they stop: on shutdown each gets SIGTERM, then SIGKILL after a grace
 period, by PID — no orphans.
 """
