@@ -2,9 +2,9 @@
 
 Every child is its own OS process, started by module name (``python -m agents.planner``), so
 ``fleet`` never imports the agents; ``<run_dir>/pids.json`` lists their current PIDs. Each
-child writes its stderr to ``<run_dir>/logs/<name>.log`` (appended across restarts). Children are started in their own process group, so that the
-launcher decides when they stop: on shutdown each gets SIGTERM, then SIGKILL after a grace
-period, by PID — no orphans.
+child writes its stderr to ``<run_dir>/logs/<name>.log`` (appended across restarts). Children
+are started in their own process group, so that the launcher decides when they stop: on
+shutdown each gets SIGTERM, then SIGKILL after a grace period, by PID — no orphans.
 """
 
 from __future__ import annotations
