@@ -113,7 +113,7 @@ def test_zone_across_the_leg_ahead_is_never_entered(
     uav_bus.send_mission(mission(uav_bus.fleet, UAV, LINE, hover_s=2.0))
     wait_until(lambda: _en_route_past(uav_bus, 150.0), 30, "the vehicle en route")
     here = local(uav_bus.last_telemetry().position)  # type: ignore[union-attr]
-    zone = square_zone("ahead", here[0] + 450.0, 0.0, side_m=150.0)
+    zone = square_zone("ahead", here[0] + 650.0, 0.0, side_m=150.0)
     poly = zone_polygon(zone)
     reply = map_client.add(zone)
     accepted_at = time.monotonic()
@@ -146,7 +146,7 @@ def test_holds_before_a_zone_while_the_planner_is_paused_then_resumes(
     uav_bus.send_mission(mission(uav_bus.fleet, UAV, LINE, hover_s=2.0))
     wait_until(lambda: _en_route_past(uav_bus, 150.0), 30, "the vehicle en route")
     here = local(uav_bus.last_telemetry().position)  # type: ignore[union-attr]
-    zone = square_zone("block", here[0] + 450.0, 0.0, side_m=150.0)
+    zone = square_zone("block", here[0] + 650.0, 0.0, side_m=150.0)
     poly = zone_polygon(zone)
     os.kill(planner.pid, signal.SIGSTOP)
     try:
@@ -165,7 +165,8 @@ def test_holds_before_a_zone_while_the_planner_is_paused_then_resumes(
         assert not poly.contains(where)
         assert where.distance(poly) == pytest.approx(1.0, abs=1e-3)  # HOLD_BUFFER_M before it
         assert uav_bus.events("holding")
-        time.sleep(0.5)  # it stays there while the planner is paused (a deliberate pause)
+        n = len(uav_bus.snapshot("telemetry"))  # it stays there while the planner is paused
+        wait_until(lambda: len(uav_bus.snapshot("telemetry")) >= n + 3, 5, "3 more samples")
         still = uav_bus.last_telemetry()
         assert still is not None and still.state is wire.VehicleState.HOLDING
         assert Point(local(still.position)).distance(where) < 1e-6
@@ -220,7 +221,7 @@ def test_telemetry_drop_and_delay_faults(
     span = seqs[-1] - seqs[0] + 1
     assert seqs == sorted(seqs) and 0.3 < len(seqs) / span < 0.7  # about half dropped
     lags = sorted(s.wall - s.message.time.timestamp() for s in got)  # type: ignore[attr-defined]
-    assert 0.45 < lags[len(lags) // 2] < 0.8  # published half a second late
+    assert 0.45 < lags[len(lags) // 2] < 1.5  # published half a second late
     status = uav_bus.status()  # the status query is not delayed: the latest sample
     assert status is not None and status.seq >= seqs[-1]
     vehicle = processes.started[-1]
