@@ -105,6 +105,7 @@ class FleetRun:
         self._files: dict[str, IO[str]] = {}
         self.t0 = math.nan
         self.endpoint = ""
+        self.session: zenoh.Session | None = None
 
     # --- recording ------------------------------------------------------------------------
     def _record(self, name: str, payload: bytes) -> None:
@@ -180,6 +181,7 @@ class FleetRun:
 
     def _serve(self, session: zenoh.Session, stop: threading.Event, timeout_s: float,
                on_tick: Callable[[FleetRun], None] | None) -> None:
+        self.session = session
         lon, lat = self.sc.origin
         self.sup.start("map-service", self.sup.python_module(
             "fleet.cli.main", "map-service", "--db", str(self.run_dir / "map.db"),

@@ -1,0 +1,199 @@
+"""Fleet benchmark: N simulated UAVs on this machine, in real time (time scale 1).
+
+For N UAVs (default 20 and 50) it runs ``FleetRun`` (router, map service, N planner agents, N
+sim vehicles, each its own process) over a generated city, adds a zone across a leg of every
+fifth UAV every few seconds, and measures: CPU (% of one core) and RSS of every process (from
+/proc), the telemetry rate received (expected 5 Hz per UAV: a lower rate means the vehicles'
+loops fall behind real time), and zone change → every affected UAV *flying* the repaired path
+(its telemetry reports the new path revision), p50/p99.
+
+Run: ``python -m benchmarks.bench_fleet [--uavs 20 50] [--duration-s 60]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import statistics
+import threading
+import time
+from pathlib import Path
+from tempfile import TemporaryDirectory
+from typing import Any
+
+from shapely.geometry import LineString
+
+from fleet.contract import messages as wire
+from fleet.operator.fleet_run import FleetRun
+from fleet.operator.fleet_scenario import parse_fleet_scenario, wire_zone
+from fleet.operator.scenario import _pairs
+from planner_core import Zone
+
+CLK = os.sysconf("SC_CLK_TCK")
+
+
+def scenario(n: int, seed: int = 1) -> dict[str, Any]:
+    rnd = random.Random(seed)
+    side = 400.0 * max(n, 4) ** 0.5 * 2
+    zones = []
+    for i in range(int(n * 2)):
+        x, y = rnd.uniform(0, side), rnd.uniform(200, side)
+        w, h = rnd.uniform(30, 80), rnd.uniform(30, 80)
+        zones.append({"id": f"B{i}", "rect": [x, y, x + w, y + h]})
+    targets = [{"id": f"T{i}", "xy": [rnd.uniform(0, side), rnd.uniform(250, side)], "hover_s": 2}
+               for i in range(n * 3)]
+    uavs = [{"id": f"u{i}", "start": [side / 2 + 12 * (i - n / 2), 20]} for i in range(n)]
+    return {"name": f"bench{n}", "origin": [11.5755, 48.1374], "area_radius_m": 50_000,
+            "altitude_m": 60, "speed_m_s": 12, "uavs": uavs, "targets": targets, "zones": zones}
+
+
+def proc_sample(pid: int) -> tuple[float, dict[str, float]]:
+    """(cpu seconds, memory MB) of a process: RSS (counts shared libraries in full), PSS
+    (shared pages split among the processes sharing them) and USS (private pages only)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    cpu = (int(fields[11]) + int(fields[12])) / CLK
+    kb: dict[str, int] = {}
+    with open(f"/proc/{pid}/smaps_rollup") as f:
+        for line in f:
+            parts = line.split()
+            if parts and parts[0].rstrip(":") in ("Rss", "Pss", "Private_Clean",
+                                                  "Private_Dirty"):
+                kb[parts[0].rstrip(":")] = int(parts[1])
+    return cpu, {"rss_mb": kb["Rss"] / 1024, "pss_mb": kb["Pss"] / 1024,
+                 "uss_mb": (kb["Private_Clean"] + kb["Private_Dirty"]) / 1024}
+
+
+def run(n: int, duration_s: float, out_dir: Path) -> dict[str, Any]:
+    data = json.loads(json.dumps(scenario(n)), object_pairs_hook=_pairs)
+    sc = parse_fleet_scenario(data)
+    fleet = FleetRun(sc, out_dir / f"run{n}", time_scale=1.0, fleet=f"bench{n}")
+    stop = threading.Event()
+    result: dict[str, Any] = {}
+    edits: list[tuple[float, int, set[str]]] = []  # (accepted at, revision, affected uavs)
+    state = {"t_start": 0.0, "cpu0": {}, "next_edit": 0.0, "k": 0, "sampled": False}
+
+    def tick(r: FleetRun) -> None:
+        now = time.monotonic()
+        if not state["t_start"]:
+            if not all(v.paths for v in r.views.values()):
+                return
+            state["t_start"] = now
+            state["next_edit"] = now + 5
+            state["cpu0"] = {name: proc_sample(pid)[0] for name, pid in r.sup.pids().items()}
+            state["tel0"] = _count(r)
+            return
+        if now >= state["next_edit"] and now < state["t_start"] + duration_s - 5:
+            state["next_edit"] = now + 4
+            _edit(r, state, edits)
+        if now >= state["t_start"] + duration_s and not state["sampled"]:
+            state["sampled"] = True
+            el = now - state["t_start"]
+            per = {}
+            for name, pid in r.sup.pids().items():
+                try:
+                    cpu, mem = proc_sample(pid)
+                except OSError:
+                    continue
+                per[name] = {"cpu_pct": 100 * (cpu - state["cpu0"].get(name, 0.0)) / el, **mem}
+            result["per_process"] = per
+            result["telemetry_hz_per_uav"] = (_count(r) - state["tel0"]) / el / n
+            stop.set()
+
+    fleet.run(stop, duration_s + 120, tick)
+    lat = _fly_latencies(fleet, edits)
+    per = result.get("per_process", {})
+
+    def group(prefix: str) -> dict[str, float]:
+        rows = [v for k, v in per.items() if k.startswith(prefix)]
+        if not rows:
+            return {}
+        out = {"n": len(rows), "cpu_pct_mean": statistics.mean(r["cpu_pct"] for r in rows)}
+        for key in ("rss_mb", "pss_mb", "uss_mb"):
+            out[f"{key}_mean"] = statistics.mean(r[key] for r in rows)
+            out[f"{key}_max"] = max(r[key] for r in rows)
+        return out
+
+    return {"uavs": n, "duration_s": duration_s,
+            "telemetry_hz_per_uav": result.get("telemetry_hz_per_uav"),
+            "planner": group("planner-"), "vehicle": group("vehicle-"),
+            "map_service": group("map-service"), "router": group("router"),
+            "total_cpu_pct": sum(v["cpu_pct"] for v in per.values()),
+            "edits": len(edits), "fly_repaired_ms": lat}
+
+
+def _count(r: FleetRun) -> int:
+    return sum(len(t) for t in r.tracks.values())
+
+
+def _edit(r: FleetRun, state: dict[str, Any], edits: list[tuple[float, int, set[str]]]) -> None:
+    """A 30 m square across the current leg ahead of every fifth UAV."""
+    from fleet.services.map_client import MapClient  # the run's own session is internal
+
+    k = state["k"]
+    state["k"] += 1
+    with r._lock:
+        latest = {}
+        for _, p in r.paths:
+            latest[p.uav_id] = p
+    ops, affected = [], set()
+    for i, (uid, path) in enumerate(sorted(latest.items())):
+        if (i + k) % 5 or not path.legs:
+            continue
+        leg = path.legs[min(1, len(path.legs) - 1)]
+        line = LineString([r.frame.to_local(*p) for p in leg.waypoints])
+        c = line.interpolate(0.5, normalized=True)
+        zone = Zone.rect(f"X{k}-{uid}", c.x - 15, c.y - 15, c.x + 15, c.y + 15)
+        ops.append(wire.AddOp(zone=wire_zone(zone, r.frame)))
+        affected.add(uid)
+    if not ops:
+        return
+    assert r.session is not None
+    client = MapClient(r.session, r.fleet)
+    reply = client.batch(ops)
+    if reply.accepted:
+        edits.append((time.monotonic(), reply.revision, affected))
+
+
+def _fly_latencies(r: FleetRun, edits: list[tuple[float, int, set[str]]]) -> dict[str, Any]:
+    """Edit accepted → the affected UAV's telemetry shows it flying a path of that revision."""
+    tele = [json.loads(x) for x in (r.run_dir / "telemetry.jsonl").read_text().splitlines()]
+    path_rev_map = {}
+    for _, p in r.paths:
+        path_rev_map[(p.uav_id, p.path_revision)] = p.map_revision
+    out: list[float] = []
+    for t_acc, rev, uavs in edits:
+        for uid in uavs:
+            first = next((row["t"] for row in tele if row["t"] >= t_acc
+                          and row["msg"]["uav_id"] == uid
+                          and path_rev_map.get((uid, row["msg"]["path_revision"]), -1) >= rev),
+                         None)
+            if first is not None:
+                out.append((first - t_acc) * 1e3)
+    out.sort()
+    if not out:
+        return {"n": 0}
+    return {"n": len(out), "p50": statistics.median(out),
+            "p99": out[min(len(out) - 1, int(0.99 * len(out)))]}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--uavs", type=int, nargs="+", default=[20, 50])
+    ap.add_argument("--duration-s", type=float, default=60.0)
+    ap.add_argument("--out", default="out/bench/fleet.json")
+    args = ap.parse_args()
+    results = []
+    with TemporaryDirectory() as tmp:
+        for n in args.uavs:
+            res = run(n, args.duration_s, Path(tmp))
+            results.append(res)
+            print(json.dumps(res), flush=True)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(results, indent=1))
+
+
+if __name__ == "__main__":
+    main()
