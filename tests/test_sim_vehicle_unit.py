@@ -247,3 +247,41 @@ def test_learned_within_braking_distance_stops_at_the_braking_distance() -> None
         f.step(0.1, prev, "zone")
     assert f.state is VehicleState.HOLDING
     assert f.position[0] == pytest.approx(x0 + braking_distance(15.0, 4.0), abs=0.01)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_random_routes_never_enter_a_zone_learned_beyond_braking_distance(seed: int) -> None:
+    import random
+
+    rng = random.Random(seed)
+    pts = [(0.0, 0.0)]
+    for _ in range(6):
+        pts.append((pts[-1][0] + rng.uniform(50, 400), pts[-1][1] + rng.uniform(-300, 300)))
+    path = make_path([(None, pts)])
+    f = Flight(LIMITS, (0.0, 0.0), alt_m=30.0, state=VehicleState.EN_ROUTE)
+    f.set_route(route_for(path, (0.0, 0.0)))
+    dt = rng.choice([0.05, 0.4, 1.0])
+    fly(f, rng.uniform(0, 30), dt=dt)
+    assert f.route is not None
+    line = LineString(f.route.line.points)
+    zones = []
+    for k in range(3):  # zones across the route ahead, some possibly within braking distance
+        c = line.interpolate(f.s + rng.uniform(5, 1200))
+        zones.append(SafeZone(f"z{k}", box(c.x - 40, c.y - 40, c.x + 40, c.y + 40)))
+    ivs = zone_intervals(f.route.line, zones)
+    s_learn, v_learn = f.s, f.speed_m_s
+    track = [f.position]
+    prev: float | None = None
+    for _ in range(int(300 / dt)):
+        prev = decide(ivs, zones, f.position, f.s, f.speed_m_s, 4.0, False, prev).hold_s
+        f.step(dt, prev, "zone")
+        track.append(f.position)
+    allowance = braking_distance(v_learn, 4.0) + 1e-6
+    first = first_entry(ivs, s_learn)
+    if first is not None and first.s_in - s_learn > allowance:
+        stopped_at = f.s
+        assert stopped_at <= first.s_in - HOLD_BUFFER_M + 1e-6
+        for z in zones:
+            assert not shapely.relate_pattern(LineString(track), z.core, "T********")
+    else:
+        assert f.s <= s_learn + allowance + 1e-6  # it stopped within its braking distance
