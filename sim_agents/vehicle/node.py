@@ -38,6 +38,7 @@ import zenoh
 from pydantic import ValidationError
 from zenoh import ext
 
+import planner_core
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.geodesy import LocalFrame
@@ -49,6 +50,7 @@ from fleet.services.map_client import (
     MapState,
     MapSubscriber,
 )
+from planner_core import InvalidZoneError
 from sim_agents.vehicle.flight import Event, Flight
 from sim_agents.vehicle.kinematics import XY, Limits
 from sim_agents.vehicle.route import Route, join, path_points
@@ -248,12 +250,26 @@ class VehicleNode:
 
     def _on_map(self, state: MapState) -> None:
         assert self.frame is not None
-        zones = planner_zones(state.active_zones(), state.active_zone_ids, self.frame)
+        try:
+            zones = planner_zones(state.active_zones(), state.active_zone_ids, self.frame)
+        except InvalidZoneError:  # the map service validates zones: should not happen
+            zones = self._usable_zones(state)
         self._zones = tuple(SafeZone(z.id, z.shape, z.floor_m, z.ceiling_m) for z in zones)
         self._zones_version += 1
         if state.revision != self._map_revision:
             log.info("map revision %d: %d active zones", state.revision, len(self._zones))
         self._map_revision = state.revision
+
+    def _usable_zones(self, state: MapState) -> tuple[planner_core.Zone, ...]:
+        assert self.frame is not None
+        out: list[planner_core.Zone] = []
+        for zone in state.active_zones():
+            try:
+                out.extend(planner_zones([zone], state.active_zone_ids, self.frame))
+            except InvalidZoneError as error:
+                log.error("zone %s cannot be used (ignored by this vehicle!): %s", zone.id,
+                          error)
+        return tuple(out)
 
     def _on_path_bytes(self, raw: bytes) -> None:
         try:
