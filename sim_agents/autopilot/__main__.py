@@ -1,0 +1,127 @@
+"""``python -m sim_agents.autopilot --uav ID --connect udpout://127.0.0.1:PORT [flags]``.
+
+One emulated autopilot (one vehicle) speaking MAVLink through MAVSDK's server plugins. Prints
+one JSON line ``{"event": "ready", ...}`` on stdout once its plugins are up; stops on SIGINT or
+SIGTERM; ``SIGUSR1`` drops the link for ``--link-outage-s`` seconds. Exit codes: 0 stopped,
+2 bad usage, 4 the connection could not be opened.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import math
+import signal
+import sys
+from collections.abc import Sequence
+
+from fleet.contract.keys import KeyNameError, check_chunk
+
+
+def _lon_lat(text: str) -> tuple[float, float]:
+    try:
+        lon_s, lat_s = text.split(",")
+        lon, lat = float(lon_s), float(lat_s)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f"expected LON,LAT in degrees, got {text!r}") from error
+    if not (math.isfinite(lon) and math.isfinite(lat) and -180 <= lon <= 180
+            and -90 <= lat <= 90):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a valid LON,LAT")
+    return lon, lat
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from error
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def _sysid(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from error
+    if not 1 <= value <= 254:
+        raise argparse.ArgumentTypeError(f"a MAVLink system id is 1..254, got {value}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m sim_agents.autopilot",
+        description="An emulated PX4-like multicopter autopilot (MAVSDK server plugins): "
+        "arm, takeoff, missions with set-current, hold (reposition), land, geofence upload, "
+        "position moving kinematically along the mission.",
+    )
+    p.add_argument("--uav", required=True, help="the UAV id (for logs)")
+    p.add_argument("--connect", required=True, metavar="URL",
+                   help="MAVSDK connection URL, e.g. udpout://127.0.0.1:14540 (the agent's "
+                   "udpin port)")
+    p.add_argument("--sysid", type=_sysid, default=1, help="MAVLink system id (default 1)")
+    p.add_argument("--home", type=_lon_lat, default=(8.545594, 47.397742), metavar="LON,LAT",
+                   help="where it stands at start (default: PX4 SITL's home, Zurich)")
+    p.add_argument("--home-amsl-m", type=float, default=488.0,
+                   help="home altitude above mean sea level (default 488)")
+    p.add_argument("--time-scale", type=_positive, default=1.0,
+                   help="simulated seconds per wall second (default 1)")
+    p.add_argument("--speed-m-s", type=_positive, default=10.0,
+                   help="cruise speed until a mission item changes it (default 10)")
+    p.add_argument("--climb-rate-m-s", type=_positive, default=3.0,
+                   help="vertical speed (default 3)")
+    p.add_argument("--link-outage-s", type=_positive, default=5.0,
+                   help="how long SIGUSR1 drops the link, wall seconds (default 5)")
+    p.add_argument("--log-level", default="WARNING")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    level = getattr(logging, str(args.log_level).upper(), None)
+    if not isinstance(level, int):
+        print(f"sim_agents.autopilot: unknown log level {args.log_level!r}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=level, stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        check_chunk(args.uav)
+    except KeyNameError as error:
+        print(f"sim_agents.autopilot: {error}", file=sys.stderr)
+        return 2
+    from sim_agents.autopilot.node import Autopilot, Options  # loads the native library
+
+    options = Options(uav_id=args.uav, connect=args.connect, sysid=args.sysid, home=args.home,
+                      home_amsl_m=args.home_amsl_m, time_scale=args.time_scale,
+                      speed_m_s=args.speed_m_s, climb_rate_m_s=args.climb_rate_m_s,
+                      link_outage_s=args.link_outage_s)
+
+    async def run() -> int:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+
+        def ready() -> None:
+            print(json.dumps({"event": "ready", "uav": args.uav, "sysid": args.sysid,
+                              "connect": args.connect}), flush=True)
+
+        try:
+            await Autopilot(options).run(stop, ready)
+        except Exception as error:
+            if "onnection" in type(error).__name__:
+                print(f"sim_agents.autopilot: cannot open {args.connect}: {error}",
+                      file=sys.stderr)
+                return 4
+            raise
+        return 0
+
+    return asyncio.run(run())
+
+
+if __name__ == "__main__":
+    sys.exit(main())
