@@ -156,13 +156,29 @@ class Plan:
 
 
 def escape_point(fld: ObstacleField, xy: XY) -> XY | None:
-    """The nearest free point if ``xy`` is inside a component, else None."""
+    """The nearest free point if ``xy`` is inside a component, else None.
+
+    The nearest boundary point is rounded to double precision, so it may land a hair inside
+    the zone; it is then pushed outward (away from ``xy``) by the smallest step that makes it
+    free — at most about 1e-6 m more than the true distance.
+    """
     ci = fld.containing(xy)
     if ci is None:
         return None
     comp = fld.components[ci]
     near, _ = nearest_points(comp.boundary, shapely.Point(xy))
-    return (float(near.x), float(near.y))
+    ex, ey = float(near.x), float(near.y)
+    dx, dy = ex - xy[0], ey - xy[1]
+    norm = math.hypot(dx, dy)
+    if norm > 0:
+        dx, dy = dx / norm, dy / norm
+    step = 1e-12 * (1.0 + abs(ex) + abs(ey))
+    for _ in range(64):
+        if fld.containing((ex, ey)) is None and fld.regions_of((ex, ey)):
+            break
+        ex, ey = ex + dx * step, ey + dy * step
+        step *= 2
+    return (ex, ey)
 
 
 class _Stops:

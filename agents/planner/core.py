@@ -37,6 +37,7 @@ class Progress:
 
     position: tuple[float, float] | None = None  # local metres
     flying: bool = False
+    landed: bool = False
     mission_id: str | None = None
     targets_done: frozenset[str] = frozenset()
     path_revision: int = 0
@@ -87,6 +88,7 @@ class PlannerCore:
         self.progress = Progress(
             position=self.frame.to_local(*t.position),
             flying=t.state not in (wire.VehicleState.IDLE, wire.VehicleState.LANDED),
+            landed=t.state is wire.VehicleState.LANDED,
             mission_id=t.mission_id,
             targets_done=frozenset(t.targets_done),
             path_revision=t.path_revision,
@@ -114,11 +116,20 @@ class PlannerCore:
             return self._full_plan(cause)
         return None
 
+    def mission_complete(self) -> bool:
+        """The UAV landed with every target of the current mission visited."""
+        m, prog = self.mission, self.progress
+        return (m is not None and prog.mission_id == m.mission_id and not prog.flying
+                and prog.landed and {t.id for t in m.targets} <= prog.targets_done)
+
     def on_map(self, state: MapState) -> wire.Path | None:
         self.map = state
         self.zones = planner_zones(state.active_zones(), state.active_zone_ids, self.frame,
                                    self._ground_amsl_m)
         if self.mission is None:
+            return None
+        if self.mission_complete():
+            self._valid_for_now()  # nothing left to fly: no new path
             return None
         if self.plan is None or self.full_replan or self._deferred is not None:
             return self._full_plan("map" if self.plan is not None else "mission")
@@ -145,7 +156,7 @@ class PlannerCore:
             self._deferred = cause
             return None
         t0 = self._perf()
-        self._blind = not (self.progress.flying and self.progress.position is not None)
+        self._blind = self.progress.position is None  # no telemetry yet: flying or not?
         self.plan = pc.plan(self._problem())
         ms = (self._perf() - t0) * 1e3
         self.full_plans += 1
