@@ -84,6 +84,8 @@ def run(n: int, duration_s: float, out_dir: Path) -> dict[str, Any]:
             state["next_edit"] = now + 5
             state["cpu0"] = {name: proc_sample(pid)[0] for name, pid in r.sup.pids().items()}
             state["tel0"] = _count(r)
+            me = os.times()
+            state["me0"] = me.user + me.system
             return
         if now >= state["next_edit"] and now < state["t_start"] + duration_s - 5:
             state["next_edit"] = now + 4
@@ -99,7 +101,10 @@ def run(n: int, duration_s: float, out_dir: Path) -> dict[str, Any]:
                     continue
                 per[name] = {"cpu_pct": 100 * (cpu - state["cpu0"].get(name, 0.0)) / el, **mem}
             result["per_process"] = per
-            result["telemetry_hz_per_uav"] = (_count(r) - state["tel0"]) / el / n
+            result["telemetry_received_hz_per_uav"] = (_count(r) - state["tel0"]) / el / n
+            result["window"] = (state["t_start"], now)
+            me = os.times()
+            result["launcher_cpu_pct"] = 100 * (me.user + me.system - state["me0"]) / el
             stop.set()
 
     fleet.run(stop, duration_s + 120, tick)
@@ -117,11 +122,32 @@ def run(n: int, duration_s: float, out_dir: Path) -> dict[str, Any]:
         return out
 
     return {"uavs": n, "duration_s": duration_s,
-            "telemetry_hz_per_uav": result.get("telemetry_hz_per_uav"),
+            "telemetry_published_hz_per_uav": _published_rate(fleet, result.get("window")),
+            "telemetry_received_hz_per_uav": result.get("telemetry_received_hz_per_uav"),
+            "launcher_cpu_pct": result.get("launcher_cpu_pct"),
             "planner": group("planner-"), "vehicle": group("vehicle-"),
             "map_service": group("map-service"), "router": group("router"),
             "total_cpu_pct": sum(v["cpu_pct"] for v in per.values()),
             "edits": len(edits), "fly_repaired_ms": lat}
+
+
+def _published_rate(r: FleetRun, window: tuple[float, float] | None) -> float | None:
+    """Telemetry the vehicles *published* per second (from their sequence numbers): below the
+    configured 5 Hz means their loops fall behind real time."""
+    if window is None:
+        return None
+    first: dict[str, tuple[float, int]] = {}
+    last: dict[str, tuple[float, int]] = {}
+    for line in (r.run_dir / "telemetry.jsonl").read_text().splitlines():
+        row = json.loads(line)
+        if not window[0] <= row["t"] <= window[1]:
+            continue
+        uid, seq = row["msg"]["uav_id"], row["msg"]["seq"]
+        first.setdefault(uid, (row["t"], seq))
+        last[uid] = (row["t"], seq)
+    rates = [(last[u][1] - first[u][1]) / (last[u][0] - first[u][0]) for u in first
+             if last[u][0] > first[u][0]]
+    return statistics.mean(rates) if rates else None
 
 
 def _count(r: FleetRun) -> int:
