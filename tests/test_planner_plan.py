@@ -249,17 +249,10 @@ def test_best_ordering_when_the_final_point_is_unreachable() -> None:
     assert best.length <= paper.length + 1e-9
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: escape_point() returns shapely's nearest point on the zone boundary, rounded to "
-    "double precision, and uses it unchecked: for a start at the centre of a circle it lands "
-    "1e-17 m *inside* the octagon, so it belongs to no free region and every target and the "
-    "final point are reported unreachable. plan(Problem((0,0),(3,3), zones=(Zone.disc('c', "
-    "(0,0), 0.5),))) gives FINAL_UNREACHABLE with exit (0.4619..., 0.1913...). Elsewhere the "
-    "plan goes on and its first segment starts 1e-16 m inside the (inflated) zone. The exit "
-    "should be snapped to a point that is provably free (e.g. an edge endpoint or a point "
-    "tested with contains_properly and nudged outward)"))
 @pytest.mark.parametrize("bounds", [None, Bounds(-0.25, -0.25, 9.75, 9.75)])
 def test_escape_from_a_circle_centre_reaches_the_final_point(bounds) -> None:
+    """Regression (fixed in 4c6e864): the exit point, rounded to double precision, landed
+    1e-17 m inside the octagon, so the final point was reported unreachable."""
     pb = Problem((0, 0), (3, 3), zones=(Zone.disc("c", (0, 0), 0.5),), bounds=bounds)
     p = plan(pb)
     assert p.escape is not None

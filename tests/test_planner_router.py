@@ -88,3 +88,18 @@ def test_pinch_neighbour_must_be_considered() -> None:
     A-only graph could not bend at the pinch and returned the 39 m detour round A."""
     zones = [Zone.rect("A", 0, 0, 10, 10), Zone.rect("B", 10, 10, 10.1, 10.1)]
     _check(zones, (9.5, 10.3), (10.3, 9.5), want=2 * math.hypot(0.6, 0.2))
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "BUG: the lazy router's subset graph is not a lower bound next to a pinch. sq=[1.5,2.5]x"
+    "[9.5,10.5] and tri=(3.5,9.5),(2.5,10.5),(3,9) touch at (2.5,10.5); the leg (0,8)->"
+    "(3,10.5) activates only sq and tri, whose graph cannot pass over the pinch (forbidden, "
+    "and no corner above it), so it returns the detour below tri, 4.987 m, which is clear of "
+    "every zone and accepted. The exact path bends at the corner (1.5,11) of the inactive "
+    "zone top=[0,1.5]x[11,12]: 4.935 m. Components near a pinch the relaxed path wants to "
+    "cross must be activated too (or the pinch used as a relaxed corner)"))
+def test_path_over_a_pinch_uses_an_inactive_zones_corner() -> None:
+    zones = [Zone.rect("top", 0, 11, 1.5, 12), Zone.polygon("tri", [(3.5, 9.5), (2.5, 10.5),
+                                                                     (3, 9)]),
+             Zone.rect("sq", 1.5, 9.5, 2.5, 10.5)]
+    _check(zones, (0, 8), (3, 10.5), want=math.hypot(1.5, 3) + math.hypot(1.5, 0.5))
