@@ -116,7 +116,9 @@ def run_phase(session: zenoh.Session, sup: Supervisor, endpoint: str, fleet: str
         sup.start(f"planner-{uid}", sup.python_module(
             "agents.planner", "--uav", uid, "--connect", endpoint, "--fleet", fleet,
             "--settle-s", "0", *(["--full-replan"] if full else [])))
-    assert wait(lambda: len(paths.latest) == n, 120), "not every agent planned"
+    if not wait(lambda: len(paths.latest) == n, 120):
+        raise RuntimeError(f"only {sorted(paths.latest)} of {n} agents planned; see the logs "
+                           f"in {sup.log_dir}")
     client = MapClient(session, fleet)
     rnd = random.Random(seed + 7)
     lat_ms: list[float] = []
@@ -186,7 +188,7 @@ def main() -> None:
     args = ap.parse_args()
     results = []
     with TemporaryDirectory() as tmp:
-        sup = Supervisor(Path(tmp))
+        sup = Supervisor(Path(args.out).parent / "planner_agent_run")
         port = free_port()
         endpoint = f"tcp/127.0.0.1:{port}"
         sup.start("router", sup.python_module("fleet.cli.main", "router", "--listen", endpoint))

@@ -21,6 +21,10 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime
+from typing import Any
+
+from shapely import STRtree
+from shapely.geometry import LineString, Point
 
 import planner_core as pc
 from fleet.contract import messages as wire
@@ -80,6 +84,8 @@ class PlannerCore:
         # first plan, so that a UAV already flying is planned for from where it is.
         self._settle_deadline = self._started + settle_s
         self._deferred: str | None = None
+        self._zone_cache: dict[tuple[str, int], tuple[pc.Zone, ...]] = {}
+        self._leg_lines: tuple[tuple[pc.Leg, ...], STRtree, list[Any]] | None = None
 
     # --- inputs ---------------------------------------------------------------------------
     def on_telemetry(self, t: wire.Telemetry) -> wire.Path | None:
@@ -124,8 +130,7 @@ class PlannerCore:
 
     def on_map(self, state: MapState) -> wire.Path | None:
         self.map = state
-        self.zones = planner_zones(state.active_zones(), state.active_zone_ids, self.frame,
-                                   self._ground_amsl_m)
+        self.zones = self._convert(state)
         if self.mission is None:
             return None
         if self.mission_complete():
@@ -134,6 +139,42 @@ class PlannerCore:
         if self.plan is None or self.full_replan or self._deferred is not None:
             return self._full_plan("map" if self.plan is not None else "mission")
         return self._repair()
+
+    def _convert(self, state: MapState) -> tuple[pc.Zone, ...]:
+        """Planner zones of the active zones; each wire zone converted once per revision."""
+        out = []
+        cache: dict[tuple[str, int], pc.Zone] = {}
+        for zone in state.active_zones():
+            key = (zone.id, zone.revision)
+            got = self._zone_cache.get(key)
+            if got is None:
+                got = planner_zones([zone], [zone.id], self.frame, self._ground_amsl_m)
+            if got:
+                cache[key] = got[0]
+                out.append(got[0])
+        self._zone_cache = {k: (v,) for k, v in cache.items()}
+        return tuple(sorted(out, key=lambda z: z.id))
+
+    def _touches_no_leg(self, change: pc.ZoneChange) -> bool:
+        """Only added zones, none of which meets a leg: the plan stays exactly as it is (an
+        added zone can only invalidate a leg it intersects, boundary included)."""
+        plan = self.plan
+        assert plan is not None
+        if change.removed or not plan.legs:
+            return False
+        if self._leg_lines is None or self._leg_lines[0] is not plan.legs:
+            lines = [LineString(leg.waypoints) if len(set(leg.waypoints)) > 1 else
+                     Point(leg.waypoints[0]) for leg in plan.legs]
+            self._leg_lines = (plan.legs, STRtree(lines), lines)
+        _, tree, lines = self._leg_lines
+        p = plan.problem
+        for zone in change.added:
+            if not zone.applies_at(p.altitude_m):
+                continue
+            shape = zone.inflated(p.margin_m)
+            if len(tree.query(shape, predicate="intersects")):
+                return False
+        return True
 
     # --- planning -------------------------------------------------------------------------
     def _problem(self) -> pc.Problem:
@@ -176,7 +217,9 @@ class PlannerCore:
     def _repair(self) -> wire.Path | None:
         assert self.plan is not None and self.mission is not None
         change = _zone_change(self.plan.problem.zones, self.zones)
-        if not change.added and not change.removed:
+        if (not change.added and not change.removed) or self._touches_no_leg(change):
+            self.plan = replace(self.plan, problem=replace(self.plan.problem, zones=self.zones),
+                                field_cache=None)
             self._valid_for_now()
             return None
         pos = self.progress.position if self.progress.flying else None
