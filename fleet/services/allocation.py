@@ -1,0 +1,405 @@
+"""Sharing targets among UAVs: obstacle-aware costs and an OR-Tools vehicle-routing model.
+
+Pure (no bus, no clock but the solver's own time limit). Two steps:
+
+1. :func:`obstacle_costs` — the exact obstacle-aware length (metres) between every pair of
+   points (targets, UAV starts, UAV finals), ``inf`` if no clear path exists. It is the
+   shortest path on the full visibility graph of the points and the zone corners, the same
+   length ``planner_core.route`` finds leg by leg: a clear straight pair keeps its Euclidean
+   length; the others go through the corners (all-pairs shortest paths between corners by
+   Floyd–Warshall in numpy, then two min-plus products to the points). Points inside a zone
+   or outside the bounds are unreachable (``inf``). With very many corners (> ``MAX_CORNERS``,
+   e.g. many finely discretised circles) it falls back to ``planner_core.route`` for each
+   blocked pair: still exact, only slower.
+2. :func:`allocate` — OR-Tools routing: one vehicle per UAV with its own start and end node
+   (open routes: the final point need not be the start), a distance dimension capped by each
+   UAV's range, a time dimension (flight at the UAV's speed plus the targets' service times)
+   capped by its endurance, and an objective: ``makespan`` (the longest mission time, a
+   global span cost, plus the total distance as a tie-break) or ``distance`` (the total).
+   Each target is a disjunction with a large penalty (higher for a higher priority): the
+   solver may leave a target out only when the ranges cannot cover every target.
+
+Every target ends in exactly one place: one UAV's ordered list, or ``unassigned`` with a
+reason — ``unreachable`` (no UAV has a clear path to it and on to its final point),
+``out_of_range`` (reachable, but no UAV's range or endurance covers even start → target →
+final), ``no_capacity`` (each could be served alone, not all together: the solver dropped
+the lowest-priority ones).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+
+from planner_core import ObstacleField, route
+
+XY = tuple[float, float]
+FloatArray = NDArray[np.float64]
+Objective = Literal["makespan", "distance"]
+OBJECTIVES: tuple[str, ...] = ("makespan", "distance")
+
+#: Above this many zone corners the cost matrix routes blocked pairs one by one instead.
+MAX_CORNERS = 1500
+#: Integer scale of the solver: decimetres and deciseconds.
+SCALE = 10
+#: Penalty (solver units) of leaving out a target of priority 0; each priority level adds one.
+DROP_PENALTY = 10**11
+_BIG = 10**12  # a transit that no allowed vehicle takes (points in different free pieces)
+
+
+@dataclass(frozen=True)
+class UavInput:
+    """One UAV as the allocator sees it (local metres; ``None``: unlimited)."""
+
+    id: str
+    start: XY
+    final: XY
+    speed_m_s: float = 10.0
+    range_m: float | None = None
+    endurance_s: float | None = None
+
+
+@dataclass(frozen=True)
+class TargetInput:
+    id: str
+    xy: XY
+    service_s: float = 0.0
+    priority: int = 0  #: >= 0; higher is dropped last when the ranges cannot cover all
+
+
+@dataclass(frozen=True)
+class SearchLimits:
+    """How long the solver searches. ``solution_limit`` alone makes the result deterministic
+    (tests); ``time_limit_s`` bounds the wall time (services, benchmarks)."""
+
+    time_limit_s: float | None = 2.0
+    solution_limit: int | None = None
+    metaheuristic: Literal["guided_local_search", "greedy_descent"] = "guided_local_search"
+
+
+@dataclass(frozen=True)
+class UavRoute:
+    uav_id: str
+    targets: tuple[str, ...]
+    length_m: float
+    time_s: float
+
+
+@dataclass(frozen=True)
+class Allocation:
+    routes: dict[str, UavRoute]
+    unassigned: dict[str, str]  #: target id -> reason (see the module docstring)
+    objective: str
+    solve_s: float
+    status: str = "ok"
+    notes: tuple[str, ...] = field(default=())
+
+    @property
+    def makespan_s(self) -> float:
+        return max((r.time_s for r in self.routes.values()), default=0.0)
+
+    @property
+    def total_m(self) -> float:
+        return sum(r.length_m for r in self.routes.values())
+
+    def assigned(self) -> dict[str, str]:
+        """target id -> UAV id."""
+        return {t: u for u, r in self.routes.items() for t in r.targets}
+
+
+# --- costs ---------------------------------------------------------------------------------
+
+
+def _pair_clear(fld: ObstacleField, a: FloatArray, b: FloatArray, ac: NDArray[np.intp],
+                bc: NDArray[np.intp], chunk: int = 200_000) -> NDArray[np.bool_]:
+    out = np.ones(len(a), dtype=bool)
+    for k in range(0, len(a), chunk):
+        out[k:k + chunk] = fld.clear(a[k:k + chunk], b[k:k + chunk], ac[k:k + chunk],
+                                     bc[k:k + chunk])
+    return out
+
+
+def _min_plus(a: FloatArray, b: FloatArray, rows: int = 32) -> FloatArray:
+    """``out[i, j] = min_k a[i, k] + b[k, j]`` in row chunks (bounded memory)."""
+    out = np.full((a.shape[0], b.shape[1]), math.inf)
+    for k in range(0, a.shape[0], rows):
+        out[k:k + rows] = np.min(a[k:k + rows, :, None] + b[None, :, :], axis=1)
+    return out
+
+
+def obstacle_costs(fld: ObstacleField, points: Sequence[XY]) -> FloatArray:
+    """The exact obstacle-aware length between every pair of ``points`` (``inf``: no path)."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    n = len(pts)
+    usable = np.array([fld.in_bounds((float(x), float(y))) and
+                       fld.containing((float(x), float(y))) is None for x, y in pts],
+                      dtype=bool)
+    dist = np.hypot(pts[:, None, 0] - pts[None, :, 0], pts[:, None, 1] - pts[None, :, 1])
+    out = np.full((n, n), math.inf)
+    iu, ju = np.triu_indices(n, k=1)
+    ok = usable[iu] & usable[ju]
+    iu, ju = iu[ok], ju[ok]
+    none = np.full(len(iu), -1, dtype=np.intp)
+    clear = _pair_clear(fld, pts[iu], pts[ju], none, none)
+    out[iu[clear], ju[clear]] = dist[iu[clear], ju[clear]]
+    bi, bj = iu[~clear], ju[~clear]
+    corners = np.asarray(fld.corner_xy, dtype=np.float64).reshape(-1, 2)
+    nc = len(corners)
+    if len(bi) and nc > MAX_CORNERS:
+        for i, j in zip(bi.tolist(), bj.tolist(), strict=True):
+            r = route(fld, (float(pts[i, 0]), float(pts[i, 1])),
+                      (float(pts[j, 0]), float(pts[j, 1])))
+            out[i, j] = math.inf if r is None else r.length
+    elif len(bi):
+        # Corner graph: every clear corner-corner segment, then Floyd–Warshall.
+        ci, cj = np.triu_indices(nc, k=1)
+        cc_clear = _pair_clear(fld, corners[ci], corners[cj], ci.astype(np.intp),
+                               cj.astype(np.intp))
+        g = np.full((nc, nc), math.inf)
+        np.fill_diagonal(g, 0.0)
+        d = np.hypot(*(corners[ci] - corners[cj]).T)
+        g[ci[cc_clear], cj[cc_clear]] = d[cc_clear]
+        g[cj[cc_clear], ci[cc_clear]] = d[cc_clear]
+        for k in range(nc):
+            np.minimum(g, g[:, k, None] + g[None, k, :], out=g)
+        # Point -> corner visibility, only for the points of a blocked pair.
+        need = np.unique(np.concatenate([bi, bj]))
+        pi = np.repeat(need, nc)
+        pc = np.tile(np.arange(nc, dtype=np.intp), len(need))
+        pv = _pair_clear(fld, pts[pi], corners[pc], np.full(len(pi), -1, dtype=np.intp), pc)
+        vis = np.full((len(need), nc), math.inf)
+        dv = np.hypot(*(pts[pi] - corners[pc]).T)
+        vis[np.repeat(np.arange(len(need)), nc)[pv], pc[pv]] = dv[pv]
+        through = _min_plus(_min_plus(vis, g), vis.T)  # need x need
+        where = {int(p): k for k, p in enumerate(need.tolist())}
+        for i, j in zip(bi.tolist(), bj.tolist(), strict=True):
+            out[i, j] = through[where[i], where[j]]
+    sym: FloatArray = np.minimum(out, out.T)
+    out = sym
+    np.fill_diagonal(out, np.where(usable, 0.0, math.inf))
+    return out
+
+
+def points_of(uavs: Sequence[UavInput], targets: Sequence[TargetInput]) -> list[XY]:
+    """The cost matrix's points: targets, then every UAV's start, then every UAV's final."""
+    return [*(t.xy for t in targets), *(u.start for u in uavs), *(u.final for u in uavs)]
+
+
+# --- the allocation ------------------------------------------------------------------------
+
+
+def _capacity(limit: float | None, scale: float) -> int:
+    return _BIG if limit is None else max(0, math.floor(limit * scale + 0.5))
+
+
+def allocate(uavs: Sequence[UavInput], targets: Sequence[TargetInput], costs: FloatArray,
+             objective: str = "makespan", limits: SearchLimits | None = None,
+             forbidden: frozenset[tuple[str, str]] = frozenset(),
+             clock: Callable[[], float] = time.perf_counter) -> Allocation:
+    """Share ``targets`` among ``uavs``; ``costs`` is over :func:`points_of` (metres, inf)."""
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective: expected one of {', '.join(OBJECTIVES)}, got {objective!r}")
+    limits = limits or SearchLimits()
+    t0 = clock()
+    n, m = len(targets), len(uavs)
+    if costs.shape != (n + 2 * m, n + 2 * m):
+        raise ValueError(f"costs: expected shape {(n + 2 * m,) * 2}, got {costs.shape}")
+    ids = [t.id for t in targets]
+    if len(set(ids)) != n:
+        raise ValueError("targets: duplicate ids")
+    if len({u.id for u in uavs}) != m:
+        raise ValueError("uavs: duplicate ids")
+    s_of = [n + k for k in range(m)]
+    f_of = [n + m + k for k in range(m)]
+    notes: list[str] = []
+    usable_uav = []
+    for k, u in enumerate(uavs):
+        home = costs[s_of[k], f_of[k]]
+        if not math.isfinite(home):
+            notes.append(f"{u.id}: its final point cannot be reached from its start")
+        elif u.range_m is not None and home > u.range_m:
+            notes.append(f"{u.id}: start to final ({home:.0f} m) exceeds its range")
+        else:
+            usable_uav.append(k)
+    allowed: dict[int, list[int]] = {}
+    unassigned: dict[str, str] = {}
+    for i, t in enumerate(targets):
+        reach, fits = [], []
+        for k in usable_uav:
+            u = uavs[k]
+            there, back = costs[s_of[k], i], costs[i, f_of[k]]
+            if not (math.isfinite(there) and math.isfinite(back)) or (u.id, t.id) in forbidden:
+                continue
+            reach.append(k)
+            trip = there + back
+            trip_s = trip / u.speed_m_s + t.service_s
+            if (u.range_m is None or trip <= u.range_m) and (
+                    u.endurance_s is None or trip_s <= u.endurance_s):
+                fits.append(k)
+        if not reach:
+            unassigned[t.id] = "unreachable"
+        elif not fits:
+            unassigned[t.id] = "out_of_range"
+        else:
+            allowed[i] = fits
+    routes = {u.id: UavRoute(u.id, (), _len(costs, [s_of[k], f_of[k]]),
+                             _len(costs, [s_of[k], f_of[k]]) / u.speed_m_s)
+              if k in usable_uav else UavRoute(u.id, (), 0.0, 0.0)
+              for k, u in enumerate(uavs)}
+    if not allowed:
+        return Allocation(routes, unassigned, objective, clock() - t0, "ok", tuple(notes))
+    model_costs = costs.copy()
+    for k in range(m):
+        if k not in usable_uav:  # an unusable UAV stays home: its empty route costs nothing
+            model_costs[s_of[k], f_of[k]] = 0.0
+    solved = _solve(uavs, targets, model_costs, objective, limits, allowed)
+    if solved is None:
+        for i in allowed:
+            unassigned[targets[i].id] = "no_solution"
+        return Allocation(routes, unassigned, objective, clock() - t0, "no_solution",
+                          tuple(notes))
+    for k, order in solved.items():
+        u = uavs[k]
+        seq = [s_of[k], *order, f_of[k]]
+        length = _len(costs, seq)
+        service = sum(targets[i].service_s for i in order)
+        routes[u.id] = UavRoute(u.id, tuple(targets[i].id for i in order), length,
+                                length / u.speed_m_s + service)
+    served = {i for order in solved.values() for i in order}
+    for i in allowed:
+        if i not in served:
+            unassigned[targets[i].id] = "no_capacity"
+    return Allocation(routes, unassigned, objective, clock() - t0, "ok", tuple(notes))
+
+
+def _len(costs: FloatArray, seq: Sequence[int]) -> float:
+    return float(sum(costs[seq[k], seq[k + 1]] for k in range(len(seq) - 1)))
+
+
+def _solve(uavs: Sequence[UavInput], targets: Sequence[TargetInput], costs: FloatArray,
+           objective: str, limits: SearchLimits,
+           allowed: dict[int, list[int]]) -> dict[int, list[int]] | None:
+    n, m = len(targets), len(uavs)
+    nodes = n + 2 * m
+    manager = pywrapcp.RoutingIndexManager(nodes, m, [n + k for k in range(m)],
+                                           [n + m + k for k in range(m)])
+    model = pywrapcp.RoutingModel(manager)
+    finite = np.isfinite(costs)
+    dist = np.where(finite, np.rint(np.where(finite, costs, 0.0) * SCALE), _BIG)
+    dist_i = dist.astype(np.int64)
+    dist_cb = model.RegisterTransitMatrix(dist_i.tolist())
+    model.SetArcCostEvaluatorOfAllVehicles(dist_cb)
+    model.AddDimensionWithVehicleCapacity(
+        dist_cb, 0, [_capacity(u.range_m, SCALE) for u in uavs], True, "distance")
+    service = np.zeros(nodes)
+    service[:n] = [t.service_s for t in targets]
+    time_cbs: dict[float, int] = {}
+    per_vehicle = []
+    for u in uavs:
+        if u.speed_m_s not in time_cbs:
+            secs = np.where(finite, np.where(finite, costs, 0.0) / u.speed_m_s, 0.0)
+            tm = np.rint((secs + service[:, None]) * SCALE)
+            tm = np.where(finite, tm, _BIG).astype(np.int64)
+            time_cbs[u.speed_m_s] = model.RegisterTransitMatrix(tm.tolist())
+        per_vehicle.append(time_cbs[u.speed_m_s])
+    model.AddDimensionWithVehicleTransitAndCapacity(
+        per_vehicle, 0, [_capacity(u.endurance_s, SCALE) for u in uavs], True, "time")
+    if objective == "makespan":
+        model.GetDimensionOrDie("time").SetGlobalSpanCostCoefficient(100)
+    for i in range(n):
+        index = manager.NodeToIndex(i)
+        if i not in allowed:
+            model.AddDisjunction([index], 0)
+            model.VehicleVar(index).SetValues([-1])
+            continue
+        if len(allowed[i]) < m:  # -1: the target may be left out (its disjunction)
+            model.VehicleVar(index).SetValues([-1, *allowed[i]])
+        model.AddDisjunction([index], DROP_PENALTY * (1 + max(0, targets[i].priority)))
+    params = pywrapcp.DefaultRoutingSearchParameters()
+    params.first_solution_strategy = (
+        routing_enums_pb2.FirstSolutionStrategy.PARALLEL_CHEAPEST_INSERTION)
+    params.local_search_metaheuristic = (
+        routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
+        if limits.metaheuristic == "guided_local_search"
+        else routing_enums_pb2.LocalSearchMetaheuristic.GREEDY_DESCENT)
+    if limits.time_limit_s is not None:
+        params.time_limit.FromMilliseconds(max(1, int(limits.time_limit_s * 1000)))
+    if limits.solution_limit is not None:
+        params.solution_limit = limits.solution_limit
+    if objective == "makespan":
+        # Insertion and local moves alone leave UAVs idle (moving one target to an idle UAV
+        # never shortens the longest route): start from a balanced greedy insertion.
+        seed = _balanced_seed(uavs, targets, costs, allowed)
+        initial = model.ReadAssignmentFromRoutes(seed, True)
+        solution = (model.SolveFromAssignmentWithParameters(initial, params)
+                    if initial is not None else model.SolveWithParameters(params))
+    else:
+        solution = model.SolveWithParameters(params)
+    if solution is None:
+        return None
+    out: dict[int, list[int]] = {}
+    for k in range(m):
+        order: list[int] = []
+        index = model.Start(k)
+        while not model.IsEnd(index):
+            node = manager.IndexToNode(index)
+            if node < n:
+                order.append(node)
+            index = solution.Value(model.NextVar(index))
+        out[k] = order
+    return out
+
+
+def _balanced_seed(uavs: Sequence[UavInput], targets: Sequence[TargetInput],
+                   costs: FloatArray, allowed: dict[int, list[int]]) -> list[list[int]]:
+    """Cheapest insertion that minimises the longest mission first, then the added time.
+
+    Targets far from every start go first (they decide the makespan); a target goes to the
+    UAV and position whose mission time after insertion is smallest, within range and
+    endurance. A target that fits nowhere is left to the solver.
+    """
+    n, m = len(targets), len(uavs)
+    seqs = [[n + k, n + m + k] for k in range(m)]
+    length = [float(costs[n + k, n + m + k]) for k in range(m)]
+    busy = [length[k] / u.speed_m_s for k, u in enumerate(uavs)]
+    near = {i: min(costs[n + k, i] for k in ks) for i, ks in allowed.items()}
+    for i in sorted(allowed, key=lambda i: (-near[i], i)):
+        best: tuple[float, float, int, int] | None = None
+        for k in allowed[i]:
+            u, seq = uavs[k], np.asarray(seqs[k])
+            delta = costs[seq[:-1], i] + costs[i, seq[1:]] - costs[seq[:-1], seq[1:]]
+            pos = int(np.argmin(delta))
+            d = float(delta[pos])
+            if not math.isfinite(d):
+                continue
+            new_len = length[k] + d
+            new_t = busy[k] + d / u.speed_m_s + targets[i].service_s
+            if (u.range_m is not None and new_len > u.range_m) or (
+                    u.endurance_s is not None and new_t > u.endurance_s):
+                continue
+            key = (new_t, d / u.speed_m_s, k, pos)
+            if best is None or key < best:
+                best = key
+        if best is not None:
+            new_t, _, k, pos = best
+            seqs[k].insert(pos + 1, i)
+            length[k] += float(costs[seqs[k][pos], i] + costs[i, seqs[k][pos + 2]]
+                               - costs[seqs[k][pos], seqs[k][pos + 2]])
+            busy[k] = new_t
+    return [seq[1:-1] for seq in seqs]
+
+
+def allocate_in_field(uavs: Sequence[UavInput], targets: Sequence[TargetInput],
+                      fld: ObstacleField, objective: str = "makespan",
+                      limits: SearchLimits | None = None,
+                      forbidden: frozenset[tuple[str, str]] = frozenset()) -> Allocation:
+    """:func:`allocate` with the exact obstacle-aware costs of ``fld``."""
+    costs = obstacle_costs(fld, points_of(uavs, targets))
+    return allocate(uavs, targets, costs, objective, limits, forbidden)
