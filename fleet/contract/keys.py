@@ -10,6 +10,9 @@ seeing each other. Names (fleet, UAV ids) are single key chunks: letters, digits
 ``fleet/<f>/map/changes``              advanced publisher of :class:`MapChange` (cache, misses)
 ``fleet/<f>/alive/<role>/<id>``        liveliness tokens (``map-service``, ``planner``, ...)
 ``fleet/<f>/uav/<uav>/<topic>``        per-UAV topics (mission, path, telemetry)
+``fleet/<f>/coordinator/submit``       queryable: :class:`FleetMission` → :class:`FleetMissionReply`
+``fleet/<f>/coordinator/status``       queryable: → :class:`CoordinatorStatus`
+``fleet/<f>/coordinator/allocation``   advanced publisher of :class:`CoordinatorStatus` (cache 1)
 =====================================  ==========================================================
 """
 
@@ -20,6 +23,7 @@ import re
 ROOT = "fleet"
 _CHUNK = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.:-]{0,127}$")
 MAP_SERVICE_ROLE = "map-service"
+COORDINATOR_ROLE = "coordinator"
 
 
 class KeyNameError(ValueError):
@@ -72,3 +76,15 @@ def map_service_alive(fleet: str) -> str:
 
 def uav(fleet: str, uav_id: str, topic: str) -> str:
     return f"{fleet_prefix(fleet)}/uav/{check_chunk(uav_id)}/{check_chunk(topic)}"
+
+
+def coordinator_submit(fleet: str) -> str:
+    return f"{fleet_prefix(fleet)}/coordinator/submit"
+
+
+def coordinator_status(fleet: str) -> str:
+    return f"{fleet_prefix(fleet)}/coordinator/status"
+
+
+def coordinator_allocation(fleet: str) -> str:
+    return f"{fleet_prefix(fleet)}/coordinator/allocation"

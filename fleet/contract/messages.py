@@ -424,9 +424,106 @@ class PlannerStatus(WireModel):
     uptime_s: float = Field(ge=0)
 
 
+# --- the coordinator (fleet missions, allocation status) ----------------------------------
+
+MAX_UAVS_PER_FLEET_MISSION = 200
+MAX_TARGETS_PER_FLEET_MISSION = 5000
+
+
+class FleetUav(WireModel):
+    """A UAV available to a fleet mission. ``final`` defaults to ``start`` (home).
+    ``range_m`` (distance) and ``endurance_s`` (flight plus task time) are optional limits."""
+
+    id: UavId
+    start: LonLat
+    final: LonLat | None = None
+    speed_m_s: float = Field(default=10.0, gt=0, le=150)
+    range_m: float | None = Field(default=None, gt=0)
+    endurance_s: float | None = Field(default=None, gt=0)
+
+
+class FleetTarget(WireModel):
+    """A target of a fleet mission; ``priority`` (0-100): higher is dropped last when the
+    UAVs' ranges cannot cover every target."""
+
+    id: ZoneId
+    position: LonLat
+    task: Task = Task()
+    priority: int = Field(default=0, ge=0, le=100)
+
+
+class FleetMission(WireModel):
+    """Targets to share among UAVs (the coordinator's input).
+
+    ``objective``: ``makespan`` (minimise the longest mission, the default) or ``distance``
+    (the total). Submitting again with the same ``mission_id`` updates it: new targets are
+    shared among the UAVs still flying, visited targets stay visited.
+    """
+
+    kind: Literal["fleet_mission"] = "fleet_mission"
+    schema_version: int = SCHEMA_VERSION
+    fleet: str
+    mission_id: str = Field(min_length=1, max_length=100, pattern=ID_PATTERN)
+    uavs: list[FleetUav] = Field(min_length=1, max_length=MAX_UAVS_PER_FLEET_MISSION)
+    targets: list[FleetTarget] = Field(default_factory=list,
+                                       max_length=MAX_TARGETS_PER_FLEET_MISSION)
+    objective: Literal["makespan", "distance"] = "makespan"
+    altitude_m: float = Field(default=50.0, gt=0, le=10_000)
+    margin_m: float = Field(default=0.0, ge=0, le=10_000)
+    ordering: Literal["best", "paper", "fixed"] = "best"
+    issued_at: AwareDatetime
+
+
+class FleetMissionReply(WireModel):
+    """The coordinator's answer to a submitted fleet mission (``revision``: its allocation)."""
+
+    kind: Literal["fleet_mission_reply"] = "fleet_mission_reply"
+    schema_version: int = SCHEMA_VERSION
+    mission_id: str = ""
+    accepted: bool
+    revision: int = Field(default=0, ge=0)
+    message: str = Field(default="", max_length=4096)
+
+
+class UavAllocation(WireModel):
+    """One UAV in the coordinator's current allocation."""
+
+    uav_id: UavId
+    state: Literal["available", "flying", "landed", "lost"]
+    mission_revision: int = Field(default=0, ge=0)
+    targets: list[str] = Field(default_factory=list)  # assigned and not yet visited, in order
+    done: list[str] = Field(default_factory=list)
+    planned_length_m: float = Field(default=0.0, ge=0)
+    planned_time_s: float = Field(default=0.0, ge=0)
+
+
+class UnassignedTarget(WireModel):
+    id: str
+    reason: Literal["unreachable", "out_of_range", "no_capacity", "no_uav", "no_solution"]
+
+
+class CoordinatorStatus(WireModel):
+    """The coordinator's allocation: published on every (re)allocation, answered on query."""
+
+    kind: Literal["coordinator_status"] = "coordinator_status"
+    schema_version: int = SCHEMA_VERSION
+    fleet: str
+    mission_id: str | None = None
+    revision: int = Field(default=0, ge=0)  # +1 on every allocation
+    cause: str = Field(default="", max_length=512)
+    objective: Literal["makespan", "distance"] = "makespan"
+    map_revision: int = Field(default=-1, ge=-1)
+    uavs: list[UavAllocation] = Field(default_factory=list)
+    unassigned: list[UnassignedTarget] = Field(default_factory=list)
+    targets_total: int = Field(default=0, ge=0)
+    targets_done: int = Field(default=0, ge=0)
+    solve_ms: float = Field(default=0.0, ge=0)
+    updated_at: AwareDatetime
+
+
 Message = Annotated[
     EditRequest | EditReply | MapChange | MapSnapshot | MapStatus | Mission | Path | Telemetry
-    | Progress | PlannerStatus,
+    | Progress | PlannerStatus | FleetMission | FleetMissionReply | CoordinatorStatus,
     Field(discriminator="kind"),
 ]
 MESSAGE_TYPES: tuple[type[WireModel], ...] = (
@@ -440,6 +537,9 @@ MESSAGE_TYPES: tuple[type[WireModel], ...] = (
     Telemetry,
     Progress,
     PlannerStatus,
+    FleetMission,
+    FleetMissionReply,
+    CoordinatorStatus,
 )
 _MESSAGE_ADAPTER: TypeAdapter[Message] = TypeAdapter(Message)
 
