@@ -4,8 +4,9 @@ plugins, so that a real MAVSDK client (``agents.mavsdk_vehicle``) can fly it as 
 Built from one MAVSDK server component (an ``AUTOPILOT`` configuration with the given system
 id, component 1) and its plugins:
 
-- ``MissionRawServer``: mission and geofence uploads (told apart by ``mission_type``), set current
-  item (``MISSION_SET_CURRENT``), item completion (``MISSION_ITEM_REACHED``);
+- ``MissionRawServer``: mission and geofence uploads and downloads (told apart by
+  ``mission_type``), set current item (``MISSION_SET_CURRENT``, also watched as a raw message:
+  the server's callback skips a seq equal to the one it believes current);
 - ``TelemetryServer``: ``GLOBAL_POSITION_INT`` (position, velocity) and ``EXTENDED_SYS_STATE``
   (landed state);
 - ``ActionServer``: arm / disarm, takeoff, and ``DO_SET_MODE`` to MISSION (what
@@ -29,7 +30,10 @@ id, component 1) and its plugins:
   * armed state / mode refreshed only by the 1 Hz heartbeat: on every change we also send a
     ``HEARTBEAT`` at once (same fields as MAVSDK's own: ``base_mode`` armed + custom mode,
     ``custom_mode`` in PX4's encoding), so the client sees it within milliseconds;
-  * ``MISSION_CURRENT`` is sent by us at 2 Hz and on change (seq, total, mission_state).
+  * ``MISSION_CURRENT`` (2 Hz and on change: seq, total, mission_state) and
+    ``MISSION_ITEM_REACHED`` are sent by us: ``MissionRawServer.set_current_item_complete``
+    reports as ``total`` the item count of the last upload of *any* type, so after a geofence
+    upload the client's mission progress would say e.g. 1/4 for a 6-item mission.
 
 ``SIGUSR1`` drops the link for ``link_outage_s`` wall seconds (the connection is removed, then
 added again): the vehicle keeps flying, as a real one does when the radio link drops.
@@ -140,6 +144,7 @@ class Autopilot:
             await self.action.set_flight_mode_internal(FlightMode.READY)
             for coro in (self._on_incoming(), self._on_current(), self._on_arm(),
                          self._on_takeoff(), self._on_mode(), self._on_command_long(),
+                         self._on_set_current_message(),
                          self._on_command(CMD_NAV_LAND), self._on_command(CMD_DO_REPOSITION),
                          self._on_command(CMD_DO_CHANGE_SPEED), self._on_params()):
                 self._tasks.append(asyncio.create_task(coro))
@@ -201,6 +206,15 @@ class Autopilot:
             if v.current != item.seq:
                 self.vehicle.set_current(int(item.seq))
                 log.info("current item set to %d", item.seq)
+
+    async def _on_set_current_message(self) -> None:
+        """MISSION_SET_CURRENT as received: the server's own callback skips a seq equal to
+        what it believes current (it does not follow our progress)."""
+        async for msg in self.direct.subscribe_message("MISSION_SET_CURRENT"):
+            seq = int(json.loads(msg.fields_json).get("seq", -1))
+            if self.vehicle.current != seq and self.vehicle.set_current(seq):
+                log.info("current item set to %d (MISSION_SET_CURRENT)", seq)
+                await self._mission_current()
 
     async def _on_arm(self) -> None:
         async for _result, arm in self.action.subscribe_arm_disarm():
@@ -338,7 +352,9 @@ class Autopilot:
             landed = LandedState.ON_GROUND
         elif v.mode == "takeoff":
             landed = LandedState.TAKING_OFF
-        elif v.mode == "land":
+        elif v.mode == "land" or (v.mode == "mission" and v.current < len(v.items)
+                                  and v.items[v.current].command == CMD_NAV_LAND
+                                  and v.velocity[2] < 0):
             landed = LandedState.LANDING
         else:
             landed = LandedState.IN_AIR
@@ -363,8 +379,10 @@ class Autopilot:
             last = now
             was_finished = self.vehicle.mission_finished
             done = self.vehicle.step(dt)
-            for _seq in done:
-                await self.mission.set_current_item_complete()
+            for seq in done:
+                # not MissionRawServer.set_current_item_complete(): its MISSION_CURRENT counts
+                # the items of the last upload of any type (a geofence upload breaks "total")
+                await self._send("MISSION_ITEM_REACHED", {"seq": seq})
             if done:
                 log.info("items done %s, current %d", done, self.vehicle.current)
             if self.vehicle.mission_finished and not was_finished:

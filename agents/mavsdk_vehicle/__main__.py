@@ -1,0 +1,140 @@
+"""``python -m agents.mavsdk_vehicle --uav ID --connect udpin://127.0.0.1:14540 [--sysid N]``.
+
+One agent per vehicle. Prints JSON lines on stdout (``{"event": "ready", ...}`` once it serves,
+then ``connected``, ``upload``, ``started``, ``repair``, ``hold``, ``fence``, ...); stops on
+SIGINT or SIGTERM. Exit codes: 0 stopped, 2 bad usage, 3 the bus could not be opened, 5 no
+autopilot found in time (or its connection could not be opened).
+
+``--connect`` takes both sides, told apart by their form: a MAVSDK connection URL
+(``scheme://...``: ``udpin://``, ``udpout://``, ``tcpout://``, ``serial://``) is the autopilot
+(exactly one; default ``udpin://0.0.0.0:14540``), a Zenoh endpoint (``tcp/host:port``) is the
+bus, as for every other fleet command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import math
+import signal
+import sys
+from collections.abc import Sequence
+
+from fleet.contract.bus import BusError, add_bus_arguments, open_session, settings_from_args
+from fleet.contract.keys import KeyNameError, check_chunk
+
+DEFAULT_MAVLINK = "udpin://0.0.0.0:14540"
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from error
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def _count(low: int, high: int):  # type: ignore[no-untyped-def]
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError as error:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from error
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"expected {low}..{high}, got {value}")
+        return value
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m agents.mavsdk_vehicle",
+        description="Fly one UAV's planned paths on a PX4 autopilot through MAVSDK: missions, "
+        "in-flight repair, hold before known zones, geofence as a second layer.",
+    )
+    p.add_argument("--uav", required=True, help="the UAV id (keys uav/<ID>/...)")
+    p.add_argument("--sysid", type=_count(1, 254), default=None,
+                   help="fly the autopilot with this MAVLink system id (several on one port)")
+    p.add_argument("--autopilot-timeout-s", type=_positive, default=30.0,
+                   help="give up (exit 5) if no autopilot appears within this (default 30)")
+    p.add_argument("--rate-hz", type=_positive, default=5.0,
+                   help="telemetry rate on the bus (default 5)")
+    p.add_argument("--acceptance-m", type=_positive, default=2.0,
+                   help="waypoint acceptance radius (default 2)")
+    p.add_argument("--no-geofence", action="store_true",
+                   help="do not upload the active zones as a PX4 geofence")
+    p.add_argument("--max-fence-items", type=_count(0, 64), default=64,
+                   help="fence item budget (PX4: 64 in total)")
+    p.add_argument("--max-mission-items", type=_count(1, 100_000), default=None,
+                   help="waypoints per upload (default: all; an autopilot rejecting a long "
+                   "mission also gets it in windows)")
+    p.add_argument("--ground-amsl-m", type=float, default=0.0,
+                   help="ground elevation for zones with AMSL limits (default 0)")
+    p.add_argument("--log-level", default="WARNING")
+    add_bus_arguments(p)
+    for action in p._actions:
+        if action.dest == "connect":
+            action.help = ("a MAVSDK URL of the autopilot (scheme://..., e.g. "
+                           "udpin://127.0.0.1:14540; PX4 SITL instance i: 14540+i) or a Zenoh "
+                           "endpoint of the bus (tcp/host:port); repeatable")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    level = getattr(logging, str(args.log_level).upper(), None)
+    if not isinstance(level, int):
+        print(f"agents.mavsdk_vehicle: unknown log level {args.log_level!r}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=level, stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    mavlink = [c for c in args.connect if "://" in c]
+    args.connect = [c for c in args.connect if "://" not in c]
+    if len(mavlink) > 1:
+        print("agents.mavsdk_vehicle: one autopilot per agent: got --connect "
+              + ", ".join(mavlink), file=sys.stderr)
+        return 2
+    args.mavlink = mavlink[0] if mavlink else DEFAULT_MAVLINK
+    try:
+        settings = settings_from_args(args)
+        check_chunk(args.uav)
+    except KeyNameError as error:
+        print(f"agents.mavsdk_vehicle: {error}", file=sys.stderr)
+        return 2
+    from agents.mavsdk_vehicle.node import MavsdkVehicleNode, Options  # loads libmavsdk
+
+    options = Options(connect=args.mavlink, sysid=args.sysid, rate_hz=args.rate_hz,
+                      autopilot_timeout_s=args.autopilot_timeout_s,
+                      acceptance_m=args.acceptance_m, geofence=not args.no_geofence,
+                      max_fence_items=args.max_fence_items,
+                      max_mission_items=args.max_mission_items,
+                      ground_amsl_m=args.ground_amsl_m)
+    try:
+        session = open_session(settings)
+    except BusError as error:
+        print(f"agents.mavsdk_vehicle: {error}", file=sys.stderr)
+        return 3
+
+    async def run() -> int:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        node = MavsdkVehicleNode(session, settings.fleet, args.uav, options)
+
+        def ready() -> None:
+            print(json.dumps({"event": "ready", "fleet": settings.fleet, "uav": args.uav,
+                              "connect": args.mavlink, "sysid": args.sysid}), flush=True)
+
+        return await node.serve(stop, ready)
+
+    with session:
+        return asyncio.run(run())
+
+
+if __name__ == "__main__":
+    sys.exit(main())

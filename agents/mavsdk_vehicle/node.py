@@ -1,0 +1,609 @@
+"""The MAVSDK vehicle agent on the bus: flies its planner's paths on a PX4 autopilot.
+
+Same bus behaviour as the simulated vehicle (``sim_agents.vehicle``): subscribes
+``uav/<id>/path`` (advanced subscriber with history: a late start gets the planner's cached
+path) and the map (``MapSubscriber``); publishes ``uav/<id>/telemetry`` (5 Hz) and
+``uav/<id>/progress``; answers ``uav/<id>/vehicle_status``; holds ``alive/vehicle/<id>``.
+
+What it does with the autopilot (``link.Link``):
+
+- **first path** (vehicle on the ground): upload the mission (``plan.build_mission``), read it
+  back and compare, set the takeoff altitude, arm, take off, wait for the altitude, set the
+  current item to 0 explicitly, start the mission;
+- **a newer path in flight** (a repair): join it from where the vehicle is (``choose_join``),
+  upload the remaining part, read it back, set the current item explicitly (never trusting
+  the index PX4 carries over from the old mission), and start the mission again if the vehicle
+  was holding. No landing, no return;
+- **hold rule** (``plan.decide_hold``): before a known active zone the route enters, reposition
+  to the hold point (``DO_REPOSITION``: PX4 holds there); resume when a new path arrives or the
+  zone is gone;
+- **progress**: mission item → target (``MissionPlan.targets``); a target is reached when the
+  autopilot's current item has moved past its item *and* the vehicle was near the target point
+  (so a stale progress sample from the previous mission never ticks one off);
+- **geofence**: the nearest active zones at the flight altitude, uploaded as PX4 exclusion fences
+  (``plan.select_fence``) whenever the selection changes;
+- **link loss**: the agent keeps its state, MAVSDK keeps listening; when the autopilot is back it
+  downloads the mission, and re-uploads the remaining part if it is not what it uploaded.
+
+Every step that a test or an operator may want to time is printed on stdout as one JSON line
+(``event``: ready, connected, upload, started, repair, hold, resumed, fence, resync, link,
+complete, error).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+from pydantic import ValidationError
+from shapely.geometry import LineString, Point
+from zenoh import ext
+
+from agents.mavsdk_vehicle import plan as pl
+from agents.mavsdk_vehicle.link import Link, LinkError, UploadRejected
+from fleet.contract import keys
+from fleet.contract import messages as wire
+from fleet.contract.geodesy import LocalFrame
+from fleet.services.map_client import (
+    MapClient,
+    MapServiceError,
+    MapServiceUnreachable,
+    MapState,
+    MapSubscriber,
+)
+
+log = logging.getLogger("agents.mavsdk_vehicle")
+VEHICLE_ROLE = "vehicle"
+#: the target point counts as visited within this distance of the flown track (m)
+NEAR_TARGET_M = 6.0
+FENCE_PERIOD_S = 2.0
+
+
+def emit(event: str, **fields: Any) -> None:
+    print(json.dumps({"event": event, **fields}), flush=True)
+
+
+@dataclass(frozen=True)
+class Options:
+    connect: str = "udpin://0.0.0.0:14540"
+    sysid: int | None = None
+    rate_hz: float = 5.0
+    autopilot_timeout_s: float = 30.0
+    acceptance_m: float = pl.DEFAULT_ACCEPTANCE_M
+    geofence: bool = True
+    max_fence_items: int = pl.MAX_FENCE_ITEMS
+    max_mission_items: int | None = None  # window size (None: the whole path at once)
+    ground_amsl_m: float = 0.0
+
+
+class MavsdkVehicleNode:
+    def __init__(self, session: zenoh.Session, fleet: str, uav_id: str, options: Options,
+                 link: Link | None = None) -> None:
+        self.session = session
+        self.fleet = keys.check_chunk(fleet)
+        self.uav_id = keys.check_chunk(uav_id)
+        self.opt = options
+        self.link = link or Link(options.connect, options.sysid)
+        self.frame: LocalFrame | None = None
+        self._inbox: asyncio.Queue[tuple[str, Any]] = asyncio.Queue()
+        self._map_revision = -1
+        self._zones: list[pl.KnownZone] = []
+        self._zones_version = 0
+        # what is flown
+        self.path: wire.Path | None = None
+        self.flat: pl.Flat | None = None
+        self.mission: pl.MissionPlan | None = None
+        self._pending: wire.Path | None = None
+        self._pending_since: float | None = None
+        self.mission_id: str | None = None
+        self.targets_done: list[str] = []
+        self._completed_mission: str | None = None
+        self.state = wire.VehicleState.IDLE
+        self._holding = False
+        self._hold_reason = ""
+        self._escaping_announced: int | None = None
+        self._airborne = False
+        self._window = options.max_mission_items
+        self._near: set[int] = set()  # items whose target point the vehicle passed near
+        self._last_xy: tuple[float, float] | None = None
+        self._resync_needed = False
+        self._next_window: int | None = None
+        self._known_current: int | None = None
+        self._climbing = False
+        self._was_connected = False
+        self._fence_key: tuple[str, ...] | None = None
+        self._fence_at = 0.0
+        self._seq = 0
+        self._latest: bytes | None = None
+        self._stop: asyncio.Event | None = None
+
+    def _key(self, topic: str) -> str:
+        return keys.uav(self.fleet, self.uav_id, topic)
+
+    # --- setup ----------------------------------------------------------------------------
+    async def _wait_for_map_service(self, stop: asyncio.Event) -> LocalFrame | None:
+        client = MapClient(self.session, self.fleet, timeout_s=2.0)
+        loop = asyncio.get_running_loop()
+        while not stop.is_set():
+            try:
+                status = await loop.run_in_executor(None, client.status)
+                return LocalFrame.at(status.area.origin)
+            except (MapServiceUnreachable, MapServiceError, ValidationError) as error:
+                log.info("waiting for the map service: %s", error)
+                await asyncio.sleep(0.2)
+        return None
+
+    async def serve(self, stop: asyncio.Event, ready: Callable[[], None] | None = None) -> int:
+        """Run until ``stop``; returns an exit code (0, or 5: no autopilot in time)."""
+        self._stop = stop
+        frame = await self._wait_for_map_service(stop)
+        if frame is None:
+            return 0
+        self.frame = frame
+        try:
+            took = await self.link.open(self.opt.autopilot_timeout_s)
+        except LinkError as error:
+            emit("error", reason=str(error))
+            log.error("%s", error)
+            return 5
+        except RuntimeError as error:  # NoAutopilot
+            emit("error", reason=str(error))
+            log.error("%s", error)
+            return 5
+        emit("connected", url=self.opt.connect, sysid=self.opt.sysid,
+             ms=round(took * 1e3, 1))
+        self._was_connected = True
+        loop = asyncio.get_running_loop()
+
+        def put(what: str, payload: Any) -> None:
+            loop.call_soon_threadsafe(self._inbox.put_nowait, (what, payload))
+
+        session = self.session
+        path_sub = ext.declare_advanced_subscriber(
+            session, self._key("path"), lambda s: put("path", s.payload.to_bytes()),
+            history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+            recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None),
+        )
+        telemetry_pub = session.declare_publisher(self._key("telemetry"))
+        progress_pub = session.declare_publisher(self._key("progress"))
+        status_q = session.declare_queryable(self._key("vehicle_status"), self._on_status)
+        token = session.liveliness().declare_token(
+            keys.alive(self.fleet, VEHICLE_ROLE, self.uav_id))
+        self._progress_pub = progress_pub
+        try:
+            with MapSubscriber(session, self.fleet, on_update=lambda st, _c: put("map", st)):
+                if ready is not None:
+                    ready()
+                publisher = asyncio.create_task(self._telemetry_loop(stop, telemetry_pub))
+                try:
+                    await self._control_loop(stop)
+                finally:
+                    publisher.cancel()
+                    await asyncio.gather(publisher, return_exceptions=True)
+        finally:
+            for declared in (token, status_q, progress_pub, telemetry_pub, path_sub):
+                declared.undeclare()  # type: ignore[no-untyped-call]
+            await self.link.close()
+        return 0
+
+    def _on_status(self, query: zenoh.Query) -> None:
+        latest = self._latest
+        if latest is not None:
+            query.reply(query.key_expr, latest)
+        else:
+            query.reply_err(b"no telemetry yet")
+
+    # --- inputs ---------------------------------------------------------------------------
+    def _drain(self) -> None:
+        while True:
+            try:
+                what, payload = self._inbox.get_nowait()
+            except asyncio.QueueEmpty:
+                return
+            if what == "map":
+                self._on_map(payload)
+            elif what == "path":
+                self._on_path_bytes(payload)
+
+    def _on_map(self, state: MapState) -> None:
+        assert self.frame is not None
+        self._zones = pl.known_zones(state.active_zones(), self.frame, self.opt.ground_amsl_m)
+        self._zones_version += 1
+        self._map_revision = state.revision
+
+    def _on_path_bytes(self, raw: bytes) -> None:
+        try:
+            path = wire.Path.model_validate_json(raw)
+        except ValidationError as error:
+            log.warning("ignoring a malformed path: %s", error.errors()[:1])
+            return
+        if path.fleet != self.fleet or path.uav_id != self.uav_id:
+            return
+        newest = max(self.path.path_revision if self.path is not None else 0,
+                     self._pending.path_revision if self._pending is not None else 0)
+        if path.path_revision <= newest:
+            return
+        if path.mission_id == self._completed_mission:
+            log.info("ignoring path %d: mission %s is complete", path.path_revision,
+                     path.mission_id)
+            return
+        self._pending = path
+        self._pending_since = time.monotonic()
+
+    # --- geometry helpers -----------------------------------------------------------------
+    def position_xy(self) -> tuple[float, float] | None:
+        s = self.link.state
+        if not s.position_seen or self.frame is None:
+            return None
+        return self.frame.to_local(s.lon_deg, s.lat_deg)
+
+    def _zones_at(self, alt_m: float) -> list[pl.KnownZone]:
+        return pl.at_altitude(self._zones, alt_m)
+
+    def _speed(self) -> float:
+        n, e, _d = self.link.state.velocity_ned
+        return math.hypot(n, e)
+
+    # --- the control loop -----------------------------------------------------------------
+    async def _control_loop(self, stop: asyncio.Event) -> None:
+        while not stop.is_set():
+            self._drain()
+            try:
+                await self._control_step()
+            except LinkError as error:
+                log.warning("autopilot call failed (will retry): %s", error)
+                await asyncio.sleep(0.5)
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), 0.1)
+
+    async def _control_step(self) -> None:
+        connected = self.link.state.connected
+        if connected != self._was_connected:
+            self._was_connected = connected
+            emit("link", connected=connected)
+            if connected:
+                self._resync_needed = self.mission is not None
+                self._fence_key = None
+        if not connected:
+            return
+        if self._resync_needed:
+            await self._resync()
+        if self._pending is not None:
+            await self._apply_path(self._pending)
+        self._track_progress()
+        if self._next_window is not None and self._pending is None:
+            await self._continue_window(self._next_window)
+        await self._supervise()
+        if self.opt.geofence:
+            await self._update_fence()
+
+    # --- paths ----------------------------------------------------------------------------
+    def _done(self) -> set[str]:
+        return set(self.targets_done)
+
+    async def _apply_path(self, path: wire.Path) -> None:
+        assert self.frame is not None
+        flat = pl.flatten(path, self.frame)
+        pos = self.position_xy()
+        received = self._pending_since or time.monotonic()
+        if path.mission_id != self.mission_id:
+            self.mission_id = path.mission_id
+            self.targets_done = []
+        if not flat.points:
+            log.warning("path %d has no points", path.path_revision)
+            self._pending = None
+            return
+        s = self.link.state
+        on_ground = not s.in_air and not s.armed
+        if on_ground and not self._airborne:
+            await self._first_flight(path, flat, received)
+            return
+        if pos is None:
+            return
+        zones = self._zones_at(path.altitude_m)
+        k = pl.choose_join(pos, flat, zones, self._done())
+        if k is None:
+            if not self._holding:
+                await self._hold(pos, f"no clear join onto path {path.path_revision}")
+            return  # retried on the next step (zones may change, a new path may come)
+        mission = await self._upload(flat, k, path)
+        t_up = time.monotonic()
+        await self.link.set_current(0, len(mission.specs))
+        was_holding = self._holding
+        if was_holding or s.flight_mode != "MISSION":
+            await self.link.start_mission()
+        t_cont = time.monotonic()
+        self._adopt(path, flat, mission)
+        emit("repair", path_revision=path.path_revision, map_revision=path.map_revision,
+             items=len(mission.specs), join_vertex=k,
+             upload_ms=round((t_up - received) * 1e3, 1),
+             continue_ms=round((t_cont - received) * 1e3, 1), was_holding=was_holding)
+        if was_holding:
+            self._resumed(f"new path {path.path_revision}")
+
+    async def _continue_window(self, vertex: int) -> None:
+        path, flat = self.path, self.flat
+        self._next_window = None
+        if path is None or flat is None:
+            return
+        t0 = time.monotonic()
+        mission = await self._upload(flat, vertex, path)
+        await self.link.set_current(0, len(mission.specs))
+        if self.link.state.flight_mode != "MISSION":
+            await self.link.start_mission()
+        self._adopt(path, flat, mission)
+        emit("window", first_vertex=vertex, last_vertex=mission.last_vertex,
+             ms=round((time.monotonic() - t0) * 1e3, 1))
+
+    async def _first_flight(self, path: wire.Path, flat: pl.Flat, received: float) -> None:
+        mission = await self._upload(flat, 0, path)
+        self._adopt(path, flat, mission)
+        self._climbing = True
+        await self.link.arm()
+        await self.link.takeoff(path.altitude_m)
+        self._airborne = True
+        deadline = time.monotonic() + 600.0
+        while self.link.state.rel_alt_m < path.altitude_m - 1.0:
+            if time.monotonic() > deadline or (self._stop is not None and self._stop.is_set()):
+                raise LinkError("takeoff did not reach the mission altitude")
+            await asyncio.sleep(0.05)
+            self._drain()
+            if self._pending is not None and self._pending is not path:
+                break  # a newer path: fly that one (the loop comes back to it)
+        if self._pending is not None and self._pending is not path:
+            return
+        await self.link.set_current(0, len(mission.specs))
+        await self.link.start_mission()
+        self._climbing = False
+        emit("started", path_revision=path.path_revision, items=len(mission.specs),
+             ms=round((time.monotonic() - received) * 1e3, 1))
+
+    async def _upload(self, flat: pl.Flat, first_vertex: int,
+                      path: wire.Path) -> pl.MissionPlan:
+        while True:
+            mission = pl.build_mission(flat, first_vertex, path.altitude_m, path.speed_m_s,
+                                       self._done(), self._window, self.opt.acceptance_m)
+            try:
+                up_s, verify_s = await self.link.upload_mission(mission.specs)
+            except UploadRejected as error:
+                if error.too_many and len(mission.specs) > 3:
+                    self._window = max(1, (len(mission.specs) - 2) // 2)
+                    log.warning("%s: uploading in windows of %d waypoints", error,
+                                self._window)
+                    continue
+                raise
+            emit("upload", path_revision=path.path_revision, items=len(mission.specs),
+                 first_vertex=first_vertex, last_vertex=mission.last_vertex,
+                 upload_ms=round(up_s * 1e3, 1), verify_ms=round(verify_s * 1e3, 1))
+            return mission
+
+    def _adopt(self, path: wire.Path, flat: pl.Flat, mission: pl.MissionPlan) -> None:
+        if self._pending is path:
+            self._pending = None
+            self._pending_since = None
+        self.path, self.flat, self.mission = path, flat, mission
+        self._near = set()
+        self._known_current = 0
+        self._last_xy = self.position_xy()
+        self._holding = False
+
+    # --- progress -------------------------------------------------------------------------
+    def _current_item(self) -> int | None:
+        """The autopilot's current item of *our* mission, or None if not known yet."""
+        m, s = self.mission, self.link.state
+        if m is None:
+            return None
+        if s.mission_total != len(m.specs):
+            return self._known_current  # a stray sample (another upload's count): the last one
+        self._known_current = s.mission_current
+        return s.mission_current
+
+    def _track_progress(self) -> None:
+        m, flat = self.mission, self.flat
+        pos = self.position_xy()
+        if m is None or flat is None or pos is None:
+            return
+        last = self._last_xy or pos
+        seg = LineString([last, pos]) if last != pos else Point(pos)
+        for i, v in enumerate(m.vertices):
+            if v is not None and i not in self._near and \
+                    seg.distance(Point(flat.points[v])) <= NEAR_TARGET_M:
+                self._near.add(i)
+        self._last_xy = pos
+        current = self._current_item()
+        if current is None:
+            return
+        finished = current >= len(m.specs) - 1 and self.link.state.flight_mode == "HOLD" \
+            and not self._holding
+        for i, target in enumerate(m.targets):
+            if target is None or target in self.targets_done:
+                continue
+            passed = i < current or (finished and i == current)
+            if passed and i in self._near:
+                self.targets_done.append(target)
+                self._progress("target_reached", target_id=target)
+        # a window ends: the next one is uploaded from its last vertex
+        if not m.complete and current >= len(m.specs) - 1 and self._pending is None:
+            self._next_window = m.last_vertex
+
+    def _state_now(self) -> wire.VehicleState:
+        s = self.link.state
+        m = self.mission
+        if self._completed_mission is not None and not s.armed and not s.in_air:
+            return wire.VehicleState.LANDED
+        if not self._airborne:
+            return wire.VehicleState.IDLE
+        if s.landed_state == "LANDING" or s.flight_mode == "LAND":
+            return wire.VehicleState.LANDING
+        if self._holding:
+            return wire.VehicleState.HOLDING
+        if s.flight_mode == "TAKEOFF" or self._climbing:
+            return wire.VehicleState.CLIMBING
+        current = self._current_item()
+        if m is not None and current is not None and 0 <= current < len(m.targets):
+            target = m.targets[current]
+            if target is not None and target not in self.targets_done and current in self._near:
+                v = m.vertices[current]
+                pos = self.position_xy()
+                if v is not None and pos is not None and self.flat is not None and \
+                        math.dist(pos, self.flat.points[v]) <= self.opt.acceptance_m:
+                    return wire.VehicleState.AT_TARGET
+        if s.flight_mode == "HOLD" and m is not None and current is not None and \
+                current >= len(m.specs) - 1:
+            return wire.VehicleState.HOLDING
+        return wire.VehicleState.EN_ROUTE
+
+    # --- the hold rule --------------------------------------------------------------------
+    def _ahead(self) -> list[tuple[float, float]]:
+        m, flat = self.mission, self.flat
+        if m is None or flat is None:
+            return []
+        current = self._current_item()
+        start = m.first_vertex
+        if current is not None:
+            vs = [v for v in m.vertices[max(current, 0):] if v is not None]
+            start = vs[0] if vs else len(flat.points) - 1
+        return flat.points[start:]
+
+    async def _supervise(self) -> None:
+        path, m = self.path, self.mission
+        s = self.link.state
+        if not self._airborne or path is None or m is None:
+            return
+        # completion
+        if m.lands and self._airborne and not s.armed and not s.in_air and \
+                s.landed_state in ("ON_GROUND", "UNKNOWN") and self._current_item() != 0:
+            if self._completed_mission != path.mission_id:
+                self._completed_mission = path.mission_id
+                self._progress("mission_complete")
+                emit("complete", mission_id=path.mission_id, targets_done=self.targets_done)
+            return
+        if self._climbing or s.flight_mode in ("LAND", "TAKEOFF"):
+            return
+        pos = self.position_xy()
+        if pos is None:
+            return
+        zones = self._zones_at(path.altitude_m)
+        valid = path.map_revision >= self._map_revision
+        d = pl.decide_hold(pos, self._ahead(), zones, valid, self._speed())
+        if d.inside and d.hold_at is None and path.escape and \
+                self._escaping_announced != path.path_revision:
+            self._escaping_announced = path.path_revision
+            self._progress("escaping", detail=f"leaving {', '.join(d.inside)}")
+        if d.hold_at is not None and not self._holding:
+            log.info("hold: at %s, current item %s of %d, ahead %s", pos, self._current_item(),
+                     len(m.specs), [tuple(round(c, 1) for c in p) for p in self._ahead()[:4]])
+            await self._hold(d.hold_at, d.reason)
+        elif d.hold_at is None and self._holding and self._pending is None:
+            current = self._current_item()
+            await self.link.set_current(max(current or 0, 0))
+            await self.link.start_mission()
+            self._resumed("the route is clear again")
+
+    async def _hold(self, xy: tuple[float, float], reason: str) -> None:
+        assert self.frame is not None
+        lon, lat = self.frame.to_wgs84(*xy)
+        await self.link.goto(lat, lon, self.link.state.abs_alt_m)
+        self._holding = True
+        self._hold_reason = reason
+        self._progress("holding", detail=reason[:512])
+        emit("hold", reason=reason, at=[lon, lat], map_revision=self._map_revision,
+             path_revision=self.path.path_revision if self.path else 0)
+
+    def _resumed(self, why: str) -> None:
+        self._holding = False
+        self._progress("resumed", detail=(self._hold_reason or why)[:512])
+        emit("resumed", why=why)
+        self._hold_reason = ""
+
+    # --- resync after a link loss ---------------------------------------------------------
+    async def _resync(self) -> None:
+        m = self.mission
+        self._resync_needed = False
+        if m is None:
+            return
+        same = await self.link.mission_matches(m.specs)
+        emit("resync", mission_intact=same, current=self.link.state.mission_current,
+             pending=self._pending is not None)
+        if not same and self.path is not None and self._pending is None:
+            await self._apply_path(self.path)  # the same path again, from where it is
+
+    # --- geofence -------------------------------------------------------------------------
+    async def _update_fence(self) -> None:
+        now = time.monotonic()
+        path = self.path
+        pos = self.position_xy()
+        if pos is None or self.frame is None or now - self._fence_at < FENCE_PERIOD_S:
+            return
+        self._fence_at = now
+        alt = path.altitude_m if path is not None else max(self.link.state.rel_alt_m, 1.0)
+        fence = pl.select_fence(self._zones, pos, alt, self.frame.to_wgs84,
+                                self.opt.max_fence_items)
+        key = tuple(fence.zone_ids) + tuple(f"~{z}" for z in fence.simplified)
+        if key == self._fence_key or (self._fence_key is None and not key):
+            return
+        t0 = time.monotonic()
+        try:
+            n = await self.link.upload_fence(fence.specs)
+        except LinkError as error:
+            log.warning("geofence not uploaded (retried in %g s): %s", FENCE_PERIOD_S, error)
+            return
+        self._fence_key = key
+        emit("fence", items=n, zones=fence.zone_ids, simplified=fence.simplified,
+             left_out=fence.left_out, map_revision=self._map_revision,
+             ms=round((time.monotonic() - t0) * 1e3, 1))
+
+    # --- outputs --------------------------------------------------------------------------
+    def _progress(self, event: str, target_id: str | None = None, detail: str = "") -> None:
+        message = wire.Progress(
+            fleet=self.fleet, uav_id=self.uav_id, time=wire.utc_now(),
+            mission_id=self.mission_id, event=event,  # type: ignore[arg-type]
+            target_id=target_id, path_revision=self.path.path_revision if self.path else 0,
+            detail=detail)
+        self._progress_pub.put(wire.to_json_bytes(message))
+        log.info("progress: %s %s %s", event, target_id or "", detail)
+
+    def telemetry(self) -> wire.Telemetry | None:
+        s = self.link.state
+        if not s.position_seen:
+            return None
+        self._seq += 1
+        n, e, d = s.velocity_ned
+        m, flat = self.mission, self.flat
+        leg: int | None = None
+        next_target: str | None = None
+        current = self._current_item()
+        if m is not None and flat is not None and current is not None:
+            for i in range(max(current, 0), len(m.specs)):
+                v = m.vertices[i]
+                if v is not None and leg is None and flat.seg_legs:
+                    leg = flat.seg_legs[max(min(v - 1, len(flat.seg_legs) - 1), 0)]
+                t = m.targets[i]
+                if t is not None and t not in self.targets_done:
+                    next_target = t
+                    break
+        self.state = self._state_now()
+        return wire.Telemetry(
+            fleet=self.fleet, uav_id=self.uav_id, seq=self._seq, time=wire.utc_now(),
+            position=(s.lon_deg, s.lat_deg), alt_m=s.rel_alt_m, velocity_m_s=(e, n, -d),
+            state=self.state, mission_id=self.mission_id,
+            path_revision=self.path.path_revision if self.path else 0, leg_index=leg,
+            next_target=next_target, targets_done=list(self.targets_done))
+
+    async def _telemetry_loop(self, stop: asyncio.Event, pub: zenoh.Publisher) -> None:
+        period = 1.0 / self.opt.rate_hz
+        while not stop.is_set():
+            telemetry = self.telemetry()
+            if telemetry is not None:
+                payload = wire.to_json_bytes(telemetry)
+                self._latest = payload
+                pub.put(payload)
+            await asyncio.sleep(period)

@@ -1,0 +1,355 @@
+"""Paths → PX4 missions, the hold rule and the geofence (pure: no MAVSDK, no bus, no clock).
+
+**Mission.** A path is flattened into one polyline (escape, then every leg's waypoints, local
+metres, consecutive duplicates dropped); a leg's last vertex carries its ``to_target``. The
+mission flown from polyline vertex ``v`` is::
+
+    0      DO_CHANGE_SPEED  param1=1 (ground speed) param2=path speed  (current=1)
+    1..n   NAV_WAYPOINT     vertices v.., GLOBAL_RELATIVE_ALT_INT at the path altitude;
+                            param1 = hover time (s) at a hover target not visited yet, else 0;
+                            param2 = acceptance radius; param3 = 0 (fly through); yaw NaN
+    n+1    NAV_LAND         at the last vertex, if the path ends at the mission's final point
+
+A ``pass`` target is a fly-through waypoint; a ``hover`` target a waypoint with a hold time
+(PX4: ``NAV_WAYPOINT`` param1). ``window`` caps the waypoints of one upload (an autopilot that
+rejects a long mission gets it in windows; the next window is uploaded on the way).
+
+**Hold rule** (the simulated vehicle's, ``sim_agents.vehicle.safety``): the vehicle never flies
+into the interior of a known active zone at its altitude. Ahead of it on the route flown (its
+position, then the mission's remaining vertices), the first entry into such a zone makes it hold
+``HOLD_BUFFER_M`` before the entry point (or where it is, if that point is behind it). Inside a
+zone, a path valid for the current map (the planner's way out) is flown; an invalid one holds.
+
+**Geofence.** Active zones at the flight altitude, nearest first, as PX4 exclusion fences within
+``MAX_FENCE_ITEMS`` items in total: a circle is one item, a polygon one item per vertex. A
+polygon too big for the budget is simplified conservatively (the result contains the zone): its
+convex hull, then its minimum rotated rectangle. Zones containing the vehicle are left out (PX4
+drops a fence the vehicle is inside; the planner's way out gets it out).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Collection, Iterable, Sequence
+from dataclasses import dataclass
+
+import shapely
+from shapely.geometry import LineString, Point, Polygon
+
+from fleet.contract import messages as wire
+from fleet.contract.geodesy import LocalFrame
+from fleet.contract.to_planner import planner_zone
+from fleet.contract.zone_geometry import LocalCircle, local_geometry
+
+XY = tuple[float, float]
+CMD_NAV_WAYPOINT = 16
+CMD_NAV_LAND = 21
+CMD_DO_CHANGE_SPEED = 178
+CMD_FENCE_POLYGON_EXCLUSION = 5002
+CMD_FENCE_CIRCLE_EXCLUSION = 5004
+FRAME_GLOBAL_INT = 5
+FRAME_GLOBAL_RELATIVE_ALT_INT = 6
+FRAME_MISSION = 2
+MISSION_TYPE_MISSION = 0
+MISSION_TYPE_FENCE = 1
+MAX_FENCE_ITEMS = 64
+DEFAULT_ACCEPTANCE_M = 2.0
+HOLD_BUFFER_M = 2.0
+CORE_TOL_M = 1e-6
+ON_POINT_M = 1e-6
+
+
+@dataclass(frozen=True)
+class Spec:
+    """One MAVLink mission item (``MISSION_ITEM_INT`` fields; x, y in degE7)."""
+
+    command: int
+    frame: int
+    x: int = 0
+    y: int = 0
+    z: float = 0.0
+    param1: float = 0.0
+    param2: float = 0.0
+    param3: float = 0.0
+    param4: float = 0.0
+    mission_type: int = MISSION_TYPE_MISSION
+
+    def key(self) -> tuple[int, int, int, int, float, float, float, float]:
+        """What a download must give back (floats as 32-bit values round them)."""
+        def f32(v: float) -> float:
+            return 0.0 if math.isnan(v) else round(v, 3)
+        return (self.command, self.frame, self.x, self.y, f32(self.z), f32(self.param1),
+                f32(self.param2), f32(self.param3))
+
+
+@dataclass(frozen=True)
+class Stop:
+    vertex: int
+    target_id: str
+    hover_s: float | None  # None: pass
+
+
+@dataclass(frozen=True)
+class Flat:
+    points: list[XY]
+    lonlat: list[tuple[float, float]]
+    seg_legs: list[int | None]  # seg_legs[j]: leg of the segment points[j] -> points[j+1]
+    stops: list[Stop]
+    lands: bool
+
+
+def flatten(path: wire.Path, frame: LocalFrame) -> Flat:
+    tasks = {t.id: t.task for t in path.targets}
+    pts: list[XY] = []
+    lls: list[tuple[float, float]] = []
+    seg_legs: list[int | None] = []
+    stops: list[Stop] = []
+
+    def add(ll: tuple[float, float], leg: int | None) -> None:
+        p = frame.to_local(*ll)
+        if pts and math.dist(pts[-1], p) <= ON_POINT_M:
+            return
+        if pts:
+            seg_legs.append(leg)
+        pts.append(p)
+        lls.append((float(ll[0]), float(ll[1])))
+
+    for ll in path.escape or []:
+        add(ll, None)
+    for k, leg in enumerate(path.legs):
+        for ll in leg.waypoints:
+            add(ll, k)
+        if leg.to_target is not None:
+            task = tasks.get(leg.to_target, wire.Task(type="pass"))
+            stops.append(Stop(len(pts) - 1, leg.to_target,
+                              task.duration_s if task.type == "hover" else None))
+    lands = bool(path.final_reachable and path.legs and path.legs[-1].to_target is None)
+    return Flat(pts, lls, seg_legs, stops, lands)
+
+
+@dataclass(frozen=True)
+class MissionPlan:
+    """The items uploaded and, per item, the polyline vertex it flies to (None: no position)."""
+
+    specs: list[Spec]
+    vertices: list[int | None]
+    targets: list[str | None]  # the target an item completes (None: none)
+    first_vertex: int
+    last_vertex: int  # the last vertex in this upload
+    complete: bool  # the upload reaches the end of the path
+    lands: bool
+
+
+def build_mission(flat: Flat, first_vertex: int, altitude_m: float, speed_m_s: float,
+                  done: Collection[str], window: int | None = None,
+                  acceptance_m: float = DEFAULT_ACCEPTANCE_M) -> MissionPlan:
+    n = len(flat.points)
+    last = n - 1 if window is None else min(n - 1, first_vertex + max(window, 1) - 1)
+    specs = [Spec(CMD_DO_CHANGE_SPEED, FRAME_MISSION, param1=1.0, param2=speed_m_s,
+                  param3=-1.0)]
+    vertices: list[int | None] = [None]
+    targets: list[str | None] = [None]
+    stop_at = {st.vertex: st for st in flat.stops if st.target_id not in done}
+    for v in range(first_vertex, last + 1):
+        lon, lat = flat.lonlat[v]
+        st = stop_at.get(v)
+        hover = st.hover_s if st is not None and st.hover_s is not None else 0.0
+        specs.append(Spec(CMD_NAV_WAYPOINT, FRAME_GLOBAL_RELATIVE_ALT_INT, round(lat * 1e7),
+                          round(lon * 1e7), altitude_m, param1=hover, param2=acceptance_m,
+                          param3=0.0, param4=math.nan))
+        vertices.append(v)
+        targets.append(st.target_id if st is not None else None)
+    complete = last == n - 1
+    lands = complete and flat.lands
+    if lands:
+        lon, lat = flat.lonlat[last]
+        specs.append(Spec(CMD_NAV_LAND, FRAME_GLOBAL_RELATIVE_ALT_INT, round(lat * 1e7),
+                          round(lon * 1e7), 0.0, param4=math.nan))
+        vertices.append(last)
+        targets.append(None)
+    return MissionPlan(specs, vertices, targets, first_vertex, last, complete, lands)
+
+
+# --- zones the vehicle knows -----------------------------------------------------------------
+
+@dataclass(frozen=True)
+class KnownZone:
+    id: str
+    shape: Polygon  # exact polygon (a circle: the planner's containing polygon)
+    core: Polygon  # interior (shrunk by CORE_TOL_M)
+    floor_m: float
+    ceiling_m: float
+    circle: LocalCircle | None
+
+
+def known_zones(zones: Iterable[wire.Zone], frame: LocalFrame,
+                ground_amsl_m: float = 0.0) -> list[KnownZone]:
+    out: list[KnownZone] = []
+    for z in zones:
+        if z.restriction is wire.Restriction.NO_RESTRICTION:
+            continue
+        pz = planner_zone(z, frame, ground_amsl_m)
+        geom = local_geometry(z.geometry, frame)
+        shrunk = pz.shape.buffer(-CORE_TOL_M, join_style="mitre")
+        core = pz.shape if shrunk.is_empty else shrunk
+        shapely.prepare(core)
+        out.append(KnownZone(z.id, pz.shape, core, pz.floor_m, pz.ceiling_m,
+                             geom if isinstance(geom, LocalCircle) else None))
+    return sorted(out, key=lambda k: k.id)
+
+
+def at_altitude(zones: Iterable[KnownZone], alt_m: float) -> list[KnownZone]:
+    return [z for z in zones if z.floor_m <= alt_m <= z.ceiling_m]
+
+
+def inside(zones: Iterable[KnownZone], xy: XY) -> list[str]:
+    p = Point(xy)
+    return [z.id for z in zones if z.core.contains(p)]
+
+
+def segment_clear(a: XY, b: XY, zones: Iterable[KnownZone]) -> bool:
+    """No zone's interior on a → b, except zones that contain ``a``."""
+    pa = Point(a)
+    line = LineString([a, b]) if a != b else None
+    for z in zones:
+        if z.core.contains(pa):
+            continue
+        if line is not None and shapely.relate_pattern(line, z.core, "T********"):
+            return False
+    return True
+
+
+def choose_join(position: XY, flat: Flat, zones: Sequence[KnownZone],
+                done: Collection[str]) -> int | None:
+    """The vertex to fly to first from ``position`` (1, else 0), or None: no clear join."""
+    pts = flat.points
+    if not pts:
+        return None
+    if len(pts) == 1 or math.dist(position, pts[0]) <= 0.5:
+        return 0 if len(pts) == 1 or not segment_clear(position, pts[1], zones) else 1
+    prefer_first = any(st.vertex == 0 and st.target_id not in done for st in flat.stops)
+    for k in ([0, 1] if prefer_first else [1, 0]):
+        if segment_clear(position, pts[k], zones):
+            return k
+    return None
+
+
+@dataclass(frozen=True)
+class HoldDecision:
+    hold_at: XY | None  # None: fly on
+    reason: str = ""
+    inside: tuple[str, ...] = ()
+
+
+def decide_hold(position: XY, ahead: Sequence[XY], zones: Sequence[KnownZone],
+                path_valid: bool, speed_m_s: float = 0.0,
+                accel_m_s2: float = 4.0) -> HoldDecision:
+    """The hold rule (module docstring) for the route ``position → ahead...``."""
+    here = tuple(inside(zones, position))
+    if here and not path_valid:
+        return HoldDecision(position, f"inside zone {', '.join(here)}: waiting for a way out",
+                            here)
+    pts = [position, *[p for p in ahead]]
+    pts = [p for i, p in enumerate(pts) if i == 0 or math.dist(p, pts[i - 1]) > ON_POINT_M]
+    if len(pts) < 2:
+        return HoldDecision(None, "", here)
+    line = LineString(pts)
+    best: tuple[float, str] | None = None
+    for z in zones:
+        if z.id in here:
+            continue
+        if not shapely.relate_pattern(line, z.core, "T********"):
+            continue
+        inter = line.intersection(z.core)
+        for part in getattr(inter, "geoms", [inter]):
+            if part.is_empty:
+                continue
+            s = min(line.project(Point(c)) for c in part.coords) if hasattr(part, "coords") \
+                else line.project(Point(part.centroid))
+            if best is None or s < best[0]:
+                best = (s, z.id)
+    if best is None:
+        return HoldDecision(None, "", here)
+    entry_s, zone_id = best
+    braking = speed_m_s * speed_m_s / (2 * accel_m_s2)
+    s_hold = entry_s - HOLD_BUFFER_M
+    why = f"path enters zone {zone_id}" + ("" if not path_valid else
+                                          " although it is valid for the current map")
+    if s_hold <= braking:
+        return HoldDecision(position, why, here)
+    p = line.interpolate(s_hold)
+    return HoldDecision((p.x, p.y), why, here)
+
+
+# --- geofence ----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Fence:
+    specs: list[Spec]
+    zone_ids: list[str]
+    simplified: list[str]  # zones uploaded as a containing shape (hull or rectangle)
+    left_out: list[str]  # zones at altitude not uploaded (budget, or the vehicle is inside)
+
+
+def _ring(poly: Polygon) -> list[XY]:
+    coords = list(poly.exterior.coords)[:-1]
+    return [(float(x), float(y)) for x, y in coords]
+
+
+def _hull(poly: Polygon) -> object:
+    return poly.convex_hull
+
+
+def _rectangle(poly: Polygon) -> object:
+    return poly.minimum_rotated_rectangle
+
+
+def select_fence(zones: Sequence[KnownZone], position: XY, alt_m: float,
+                 to_wgs84: Callable[[float, float], tuple[float, float]],
+                 max_items: int = MAX_FENCE_ITEMS) -> Fence:
+    here = Point(position)
+    candidates = sorted(at_altitude(zones, alt_m), key=lambda z: z.shape.distance(here))
+    specs: list[Spec] = []
+    ids: list[str] = []
+    simplified: list[str] = []
+    left: list[str] = []
+    budget = max_items
+    for z in candidates:
+        if z.shape.contains(here) or z.shape.boundary.distance(here) < HOLD_BUFFER_M:
+            left.append(z.id)
+            continue
+        if z.circle is not None:
+            if budget < 1:
+                left.append(z.id)
+                continue
+            lon, lat = to_wgs84(*z.circle.center)
+            radius = z.circle.radius_m * 1.0001 + 0.01
+            specs.append(Spec(CMD_FENCE_CIRCLE_EXCLUSION, FRAME_GLOBAL_INT, round(lat * 1e7),
+                              round(lon * 1e7), 0.0, param1=radius,
+                              mission_type=MISSION_TYPE_FENCE))
+            ids.append(z.id)
+            budget -= 1
+            continue
+        shape: Polygon = Polygon(z.shape.exterior)
+        ring = _ring(shape)
+        simpler = False
+        for make in (_hull, _rectangle):
+            if len(ring) <= min(budget, MAX_FENCE_ITEMS):
+                break
+            grown = make(shape)
+            if not isinstance(grown, Polygon) or grown.contains(here):
+                break
+            shape, ring, simpler = grown, _ring(grown), True
+        if len(ring) > budget or len(ring) < 3:
+            left.append(z.id)
+            continue
+        for x, y in ring:
+            lon, lat = to_wgs84(x, y)
+            specs.append(Spec(CMD_FENCE_POLYGON_EXCLUSION, FRAME_GLOBAL_INT, round(lat * 1e7),
+                              round(lon * 1e7), 0.0, param1=float(len(ring)),
+                              mission_type=MISSION_TYPE_FENCE))
+        ids.append(z.id)
+        if simpler:
+            simplified.append(z.id)
+        budget -= len(ring)
+    return Fence(specs, ids, simplified, left)
