@@ -32,6 +32,7 @@ from shapely.geometry.base import BaseGeometry
 
 XY = tuple[float, float]
 INTERIOR = "T********"
+PINCH_TOL = 1e-9
 
 
 def _polygons(geom: BaseGeometry) -> list[Polygon]:
@@ -102,6 +103,14 @@ def segments_allowed(p: Sequence[XY], q: Sequence[XY], union: BaseGeometry,
             bad |= shapely.relate_pattern(lines, union, INTERIOR)
         if pinches is not None:
             bad |= shapely.relate_pattern(lines, pinches, INTERIOR)
+            # Vertices the union creates where edges cross are rounded: a segment through
+            # such a vertex may miss a pinch on its line by 1e-16 m. Within PINCH_TOL of a
+            # pinch (other than at its own ends) counts as through it.
+            for pt in _points_of(pinches):
+                near = shapely.dwithin(lines, Point(pt), PINCH_TOL)
+                at_end = (np.hypot(*(pa[idx] - pt).T) <= PINCH_TOL) | (
+                    np.hypot(*(qa[idx] - pt).T) <= PINCH_TOL)
+                bad |= near & ~at_end
         if box is not None:
             bad |= ~shapely.covers(box, lines)
         ok[idx] = ~bad

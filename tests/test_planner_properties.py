@@ -9,11 +9,12 @@ scratch in the same order, keep untouched legs byte-identical, and be idempotent
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, Phase, assume, given, settings
 from hypothesis import strategies as st
 
 from planner_core import (
@@ -274,7 +275,7 @@ def test_repair_from_a_position_along_a_leg(pb: Problem, new: Zone,
     "BUG: the lazy router misses paths that pass near a new pinch via an inactive zone's "
     "corner; see test_planner_router.py::test_path_over_a_pinch_uses_an_inactive_zones_corner"
     " (this property's derandomised run finds exactly that case)"))
-@settings(SETTINGS, max_examples=150)
+@settings(SETTINGS, max_examples=150, phases=[Phase.explicit, Phase.generate])  # no shrinking
 @given(problems(max_targets=3, extras=False), st.data())
 def test_repair_with_a_zone_touching_a_used_corner(pb: Problem, data: st.DataObject) -> None:
     """Regression (fixed in 84578a0): legs bending at a new pinch were kept."""
@@ -351,3 +352,30 @@ def test_repair_with_reorder(pb: Problem, new: Zone) -> None:
     fresh = plan(Problem(r.problem.start, pb.final, pb.targets, r.problem.zones,
                          ordering="best"))
     assert abs(r.length - fresh.length) <= 1e-6 * max(1.0, fresh.length)
+
+
+@st.composite
+def touching_rects_and_triangles(draw: st.DrawFn) -> tuple[Zone, ...]:
+    """Integer-grid rectangles and triangles: many pinches between edges and vertices."""
+    zones: list[Zone] = []
+    for i in range(draw(st.integers(2, 8))):
+        x, y = draw(st.integers(0, 8)), draw(st.integers(0, 8))
+        if draw(st.booleans()):
+            zones.append(Zone.rect(f"r{i}", x, y, x + draw(st.integers(1, 3)),
+                                   y + draw(st.integers(1, 3))))
+            continue
+        pts = [(x, y), (x + draw(st.integers(-2, 2)), y + draw(st.integers(1, 3))),
+               (x + draw(st.integers(1, 3)), y + draw(st.integers(-2, 2)))]
+        with contextlib.suppress(InvalidZoneError):
+            zones.append(Zone.polygon(f"t{i}", pts))
+    assume(zones)
+    return tuple(zones)
+
+
+@settings(SETTINGS, max_examples=300)
+@given(touching_rects_and_triangles(), st.lists(st.tuples(st.integers(-1, 11), st.integers(
+    -1, 11)).map(lambda p: (p[0] * 1.0, p[1] * 1.0)), min_size=2, max_size=5))
+def test_pinch_rich_fields_on_the_integer_grid(zones: tuple[Zone, ...],
+                                               pts: list[tuple[float, float]]) -> None:
+    pb = Problem(pts[0], pts[1], tuple(pts[2:]), zones, ordering="fixed")
+    check_plan(plan(pb), ref_of(pb))
