@@ -27,6 +27,8 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "fleet.operator.router_cmd",
     "fleet.operator.mapservice_cmd",
     "fleet.operator.zones_cmd",
+    "fleet.operator.coordinator_cmd",
+    "fleet.operator.mission_cmd",
 )
 
 

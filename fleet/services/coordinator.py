@@ -1,0 +1,457 @@
+"""The coordinator: shares a fleet mission's targets among the UAVs, and re-shares them.
+
+:class:`CoordinatorCore` is the logic without the bus (inputs in, missions out);
+:class:`CoordinatorNode` wires it to Zenoh. The node:
+
+- answers ``coordinator/submit`` (:class:`FleetMission` → :class:`FleetMissionReply`) and
+  ``coordinator/status`` (→ :class:`CoordinatorStatus`), holds ``alive/coordinator/0``;
+- follows the map (``MapSubscriber``: zones for the obstacle-aware costs), every UAV's
+  telemetry and progress (position, distance flown, targets visited), paths (targets the
+  planner found unreachable) and the vehicles' liveliness (``alive/vehicle/<id>``);
+- publishes each UAV's :class:`Mission` on ``uav/<id>/mission`` (advanced publisher, cache 1,
+  ``mission_id = <fleet mission>-<uav>``, the revision increasing on every re-share), and the
+  allocation (:class:`CoordinatorStatus`) on ``coordinator/allocation``, and logs it.
+
+Re-allocation: when a vehicle's liveliness has been gone for ``lost_after_s`` (a restart
+within that grace keeps its targets), a planner reports a target unreachable for its UAV,
+a mission update brings new targets, or a UAV lands with targets left, the targets nobody has
+visited are re-shared (``fleet.services.allocation``) among the UAVs still available — from
+where they are, with the range they have left. A target already visited is never recalled:
+it stays in its UAV's mission, where the planner skips it. A lost UAV's mission keeps only
+what it visited, so that a UAV coming back does not fly targets given to others.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from typing import Any
+
+import zenoh
+from pydantic import ValidationError
+from zenoh import ext
+
+import planner_core as pc
+from fleet.contract import keys
+from fleet.contract import messages as wire
+from fleet.contract.geodesy import LocalFrame
+from fleet.contract.to_planner import planner_zones
+from fleet.services.allocation import (
+    Allocation,
+    SearchLimits,
+    TargetInput,
+    UavInput,
+    allocate,
+    obstacle_costs,
+    points_of,
+)
+from fleet.services.map_client import (
+    MapClient,
+    MapServiceError,
+    MapServiceUnreachable,
+    MapState,
+    MapSubscriber,
+)
+
+log = logging.getLogger("fleet.coordinator")
+XY = tuple[float, float]
+VEHICLE_ROLE = "vehicle"
+DEFAULT_LOST_AFTER_S = 5.0
+
+
+@dataclass
+class UavTrack:
+    """What the coordinator knows of one UAV."""
+
+    id: str
+    seen_alive: bool = False
+    alive: bool = False
+    gone_since: float | None = None  # monotonic time its liveliness disappeared
+    lost: bool = False
+    position: XY | None = None
+    flying: bool = False
+    landed: bool = False
+    flown_m: float = 0.0
+    flight_s: float = 0.0
+    last_time: datetime | None = None
+    done: list[str] = field(default_factory=list)  # targets it visited, in order
+    targets: list[str] = field(default_factory=list)  # assigned, not yet visited (planned)
+    published: tuple[str, ...] | None = None  # target ids of the last mission sent
+    mission_revision: int = 0
+    planned_length_m: float = 0.0
+    planned_time_s: float = 0.0
+    stranded: bool = False  # landed with targets left (already re-shared)
+
+
+class CoordinatorCore:
+    """The coordinator's state and decisions; see the module docstring."""
+
+    def __init__(self, fleet: str, frame: LocalFrame, *,
+                 limits: SearchLimits | None = None, wall: Callable[[], datetime] | None = None
+                 ) -> None:
+        self.fleet = fleet
+        self.frame = frame
+        self.limits = limits or SearchLimits(time_limit_s=1.0)
+        self._wall = wall or (lambda: datetime.now(UTC))
+        self.mission: wire.FleetMission | None = None
+        self.zones: tuple[pc.Zone, ...] = ()
+        self.map_revision = -1
+        self.uavs: dict[str, UavTrack] = {}
+        self.done: dict[str, str] = {}  # target -> the UAV that visited it
+        self.forbidden: set[tuple[str, str]] = set()
+        self.unassigned: dict[str, str] = {}
+        self.revision = 0
+        self.cause = ""
+        self.solve_ms = 0.0
+        self.pending: list[str] = []  # causes of a re-share not done yet
+
+    # --- inputs ---------------------------------------------------------------------------
+    def on_map(self, state: MapState) -> None:
+        self.zones = planner_zones(state.active_zones(), state.active_zone_ids, self.frame)
+        self.map_revision = state.revision
+
+    def submit(self, fm: wire.FleetMission) -> wire.FleetMissionReply:
+        problems = _check(fm)
+        if fm.fleet != self.fleet:
+            problems.append(f"fleet {fm.fleet!r} is not this coordinator's ({self.fleet!r})")
+        if problems:
+            return wire.FleetMissionReply(mission_id=fm.mission_id, accepted=False,
+                                          revision=self.revision, message="; ".join(problems))
+        update = self.mission is not None and self.mission.mission_id == fm.mission_id
+        if not update:
+            self.uavs, self.done, self.forbidden, self.unassigned = {}, {}, set(), {}
+        self.mission = fm
+        for u in fm.uavs:
+            self.uavs.setdefault(u.id, UavTrack(u.id))
+        self.pending.append("mission updated" if update else "mission submitted")
+        return wire.FleetMissionReply(
+            mission_id=fm.mission_id, accepted=True, revision=self.revision + 1,
+            message=f"{len(fm.targets)} targets for {len(fm.uavs)} UAVs")
+
+    def mission_id_of(self, uav_id: str) -> str:
+        assert self.mission is not None
+        return f"{self.mission.mission_id}-{uav_id}"
+
+    def _track(self, uav_id: str) -> UavTrack | None:
+        return self.uavs.get(uav_id) if self.mission is not None else None
+
+    def on_telemetry(self, t: wire.Telemetry) -> None:
+        u = self._track(t.uav_id)
+        if u is None or t.fleet != self.fleet:
+            return
+        xy = self.frame.to_local(*t.position)
+        flying = t.state not in (wire.VehicleState.IDLE, wire.VehicleState.LANDED)
+        if u.position is not None and (u.flying or flying):
+            u.flown_m += math.dist(u.position, xy)
+            if u.last_time is not None:
+                u.flight_s += max(0.0, (t.time - u.last_time).total_seconds())
+        u.position, u.flying, u.last_time = xy, flying, t.time
+        u.landed = t.state is wire.VehicleState.LANDED and u.flown_m > 0
+        if t.mission_id == self.mission_id_of(u.id):
+            for target in t.targets_done:
+                self._visited(u, target)
+        if u.landed and u.targets and not u.stranded and not u.lost:
+            u.stranded = True
+            self.pending.append(f"{u.id} landed with {len(u.targets)} targets left")
+
+    def on_progress(self, p: wire.Progress) -> None:
+        u = self._track(p.uav_id)
+        if u is None or p.fleet != self.fleet or p.mission_id != self.mission_id_of(u.id):
+            return
+        if p.event == "target_reached" and p.target_id:
+            self._visited(u, p.target_id)
+
+    def _visited(self, u: UavTrack, target: str) -> None:
+        if target in self.done:
+            return
+        self.done[target] = u.id
+        u.done.append(target)
+        if target in u.targets:
+            u.targets.remove(target)
+        for other in self.uavs.values():
+            if other is not u and target in other.targets:  # a race with a re-share
+                other.targets.remove(target)
+                self.pending.append(f"{target} visited by {u.id}, not {other.id}")
+
+    def on_path(self, path: wire.Path) -> None:
+        u = self._track(path.uav_id)
+        if u is None or path.fleet != self.fleet or path.mission_id != self.mission_id_of(u.id):
+            return
+        if path.mission_revision != u.mission_revision:
+            return
+        new = [t for t in path.unreachable
+               if t not in self.done and (u.id, t) not in self.forbidden]
+        if new:
+            self.forbidden |= {(u.id, t) for t in new}
+            self.pending.append(f"{', '.join(new)} unreachable for {u.id}")
+
+    def on_alive(self, uav_id: str, alive: bool, now: float) -> None:
+        u = self._track(uav_id)
+        if u is None:
+            return
+        if alive:
+            u.seen_alive, u.alive, u.gone_since = True, True, None
+            if u.lost:
+                u.lost = False
+                self.pending.append(f"{uav_id} is back")
+        elif u.alive:
+            u.alive, u.gone_since = False, now
+
+    def check_lost(self, now: float, lost_after_s: float) -> None:
+        for u in self.uavs.values():
+            if (not u.lost and u.gone_since is not None
+                    and now - u.gone_since >= lost_after_s):
+                u.lost = True
+                self.pending.append(f"{u.id} lost")
+
+    # --- the allocation -------------------------------------------------------------------
+    def state_of(self, u: UavTrack) -> str:
+        if u.lost:
+            return "lost"
+        if u.landed:
+            return "landed"
+        return "flying" if u.flying else "available"
+
+    def reallocate(self) -> list[wire.Mission]:
+        """Re-share the unvisited targets if anything asked for it; the missions to send."""
+        if self.mission is None or not self.pending:
+            return []
+        fm = self.mission
+        cause, self.pending = "; ".join(dict.fromkeys(self.pending)), []
+        to_local = self.frame.to_local
+        spec = {u.id: u for u in fm.uavs}
+        eligible = [self.uavs[u.id] for u in fm.uavs
+                    if self.state_of(self.uavs[u.id]) in ("available", "flying")]
+        inputs = []
+        for u in eligible:
+            s = spec[u.id]
+            start = u.position if u.flying and u.position is not None else to_local(*s.start)
+            final = to_local(*(s.final or s.start))
+            inputs.append(UavInput(
+                u.id, start, final, s.speed_m_s,
+                None if s.range_m is None else max(0.0, s.range_m - u.flown_m),
+                None if s.endurance_s is None else max(0.0, s.endurance_s - u.flight_s)))
+        todo = [t for t in fm.targets if t.id not in self.done]
+        targets = [TargetInput(t.id, to_local(*t.position), t.task.duration_s, t.priority)
+                   for t in todo]
+        if inputs:
+            fld = pc.ObstacleField(self.zones, fm.margin_m, fm.altitude_m)
+            costs = obstacle_costs(fld, points_of(inputs, targets))
+            alloc = allocate(inputs, targets, costs, fm.objective, self.limits,
+                             frozenset(self.forbidden))
+        else:
+            alloc = Allocation({}, {t.id: "no_uav" for t in targets}, fm.objective, 0.0)
+        self.revision += 1
+        self.cause = cause
+        self.solve_ms = alloc.solve_s * 1e3
+        self.unassigned = dict(alloc.unassigned)
+        for u in self.uavs.values():
+            r = alloc.routes.get(u.id)
+            u.targets = list(r.targets) if r is not None else []
+            u.planned_length_m = r.length_m if r is not None else 0.0
+            u.planned_time_s = r.time_s if r is not None else 0.0
+            if u.targets:
+                u.stranded = False
+        out = []
+        by_id = {t.id: t for t in fm.targets}
+        for s in fm.uavs:
+            u = self.uavs[s.id]
+            ids = tuple(u.done + u.targets)
+            if ids == u.published:
+                continue
+            u.published, u.mission_revision = ids, self.revision
+            out.append(wire.Mission(
+                fleet=self.fleet, uav_id=u.id, mission_id=self.mission_id_of(u.id),
+                revision=self.revision, start=s.start, final=s.final or s.start,
+                targets=[wire.MissionTarget(id=i, position=by_id[i].position,
+                                            task=by_id[i].task) for i in ids],
+                ordering=fm.ordering, altitude_m=fm.altitude_m, speed_m_s=s.speed_m_s,
+                margin_m=fm.margin_m, issued_at=self._wall()))
+        return out
+
+    def status(self) -> wire.CoordinatorStatus:
+        fm = self.mission
+        uavs = [] if fm is None else [self.uavs[s.id] for s in fm.uavs]
+        return wire.CoordinatorStatus(
+            fleet=self.fleet, mission_id=fm.mission_id if fm else None, revision=self.revision,
+            cause=self.cause[:512], objective=fm.objective if fm else "makespan",
+            map_revision=self.map_revision,
+            uavs=[wire.UavAllocation(
+                uav_id=u.id, state=self.state_of(u),  # type: ignore[arg-type]
+                mission_revision=u.mission_revision, targets=list(u.targets),
+                done=list(u.done), planned_length_m=u.planned_length_m,
+                planned_time_s=u.planned_time_s) for u in uavs],
+            unassigned=[wire.UnassignedTarget(id=t, reason=r)  # type: ignore[arg-type]
+                        for t, r in sorted(self.unassigned.items())],
+            targets_total=len(fm.targets) if fm else 0, targets_done=len(self.done),
+            solve_ms=self.solve_ms, updated_at=self._wall())
+
+
+def _check(fm: wire.FleetMission) -> list[str]:
+    problems = []
+    for what, ids in (("UAV", [u.id for u in fm.uavs]), ("target", [t.id for t in fm.targets])):
+        dup = sorted({i for i in ids if ids.count(i) > 1})
+        if dup:
+            problems.append(f"duplicate {what} ids: {', '.join(dup)}")
+    return problems
+
+
+def _enqueue(put: Callable[[tuple[str, Any]], None], topic: str
+             ) -> Callable[[zenoh.Sample], None]:
+    def on_sample(sample: zenoh.Sample) -> None:
+        put((topic, sample.payload.to_bytes()))
+
+    return on_sample
+
+
+class CoordinatorNode:
+    """The coordinator on an open session (which it does not own)."""
+
+    def __init__(self, session: zenoh.Session, fleet: str, *,
+                 limits: SearchLimits | None = None,
+                 lost_after_s: float = DEFAULT_LOST_AFTER_S) -> None:
+        self.session = session
+        self.fleet = keys.check_chunk(fleet)
+        self.limits = limits
+        self.lost_after_s = lost_after_s
+        self.core: CoordinatorCore | None = None
+        self._events: queue.Queue[tuple[str, Any]] = queue.Queue()
+        self._mission_pubs: dict[str, ext.AdvancedPublisher] = {}
+        self._published_revision = 0
+
+    def _wait_for_map_service(self, stop: threading.Event) -> LocalFrame | None:
+        client = MapClient(self.session, self.fleet)
+        while not stop.is_set():
+            try:
+                return LocalFrame.at(client.status().area.origin)
+            except (MapServiceUnreachable, MapServiceError, ValidationError) as error:
+                log.info("waiting for the map service: %s", error)
+                stop.wait(0.2)
+        return None
+
+    def serve(self, stop: threading.Event, ready: Callable[[], None] | None = None) -> None:
+        frame = self._wait_for_map_service(stop)
+        if frame is None:
+            return
+        self.core = CoordinatorCore(self.fleet, frame, limits=self.limits)
+        put = self._events.put
+        s = self.session
+        prefix = keys.fleet_prefix(self.fleet)
+        declared: list[Any] = [
+            s.declare_queryable(keys.coordinator_submit(self.fleet), lambda q: put(("submit", q))),
+            s.declare_queryable(keys.coordinator_status(self.fleet), lambda q: put(("status", q))),
+        ]
+        for topic in ("telemetry", "progress", "path"):
+            declared.append(s.declare_subscriber(f"{prefix}/uav/*/{topic}",
+                                                 _enqueue(put, topic)))
+        declared.append(s.liveliness().declare_subscriber(
+            keys.alive_all(self.fleet, VEHICLE_ROLE),
+            lambda sample: put(("alive", (str(sample.key_expr).rsplit("/", 1)[-1],
+                                          sample.kind == zenoh.SampleKind.PUT))),
+            history=True))
+        self._status_pub = ext.declare_advanced_publisher(
+            s, keys.coordinator_allocation(self.fleet), cache=ext.CacheConfig(max_samples=1),
+            sample_miss_detection=ext.MissDetectionConfig(heartbeat=1.0, sporadic_heartbeat=None),
+            publisher_detection=True)
+        declared.append(self._status_pub)
+        declared.append(s.liveliness().declare_token(
+            keys.alive(self.fleet, keys.COORDINATOR_ROLE)))
+        try:
+            with MapSubscriber(s, self.fleet, on_update=lambda st, _c: put(("map", st))):
+                if ready is not None:
+                    ready()
+                while not stop.is_set():
+                    self._step(0.2)
+        finally:
+            for d in reversed(declared):
+                d.undeclare()
+            for pub in self._mission_pubs.values():
+                pub.undeclare()  # type: ignore[no-untyped-call]
+
+    def _step(self, timeout_s: float) -> None:
+        core = self.core
+        assert core is not None
+        try:
+            batch = [self._events.get(timeout=timeout_s)]
+        except queue.Empty:
+            batch = []
+        while True:
+            try:
+                batch.append(self._events.get_nowait())
+            except queue.Empty:
+                break
+        replies: list[tuple[zenoh.Query, bytes]] = []
+        for what, payload in batch:
+            try:
+                self._handle(what, payload, replies)
+            except ValidationError as error:
+                log.warning("ignoring a malformed %s: %s", what, error.errors()[:1])
+        core.check_lost(time.monotonic(), self.lost_after_s)
+        self._publish(core.reallocate())
+        for query, body in replies:  # answered once the allocation is published
+            query.reply(query.key_expr, body)
+
+    def _handle(self, what: str, payload: Any, replies: list[tuple[zenoh.Query, bytes]]) -> None:
+        core = self.core
+        assert core is not None
+        if what == "map":
+            core.on_map(payload)
+        elif what == "telemetry":
+            core.on_telemetry(wire.Telemetry.model_validate_json(payload))
+        elif what == "progress":
+            core.on_progress(wire.Progress.model_validate_json(payload))
+        elif what == "path":
+            core.on_path(wire.Path.model_validate_json(payload))
+        elif what == "alive":
+            uav_id, alive = payload
+            core.on_alive(uav_id, alive, time.monotonic())
+            if not alive:
+                log.warning("vehicle %s: liveliness gone", uav_id)
+        elif what == "status":
+            replies.append((payload, wire.to_json_bytes(core.status())))
+        elif what == "submit":
+            query: zenoh.Query = payload
+            raw = query.payload.to_bytes() if query.payload is not None else b""
+            try:
+                fm = wire.FleetMission.model_validate_json(raw)
+            except ValidationError as error:
+                first = error.errors()[0]
+                where = ".".join(str(p) for p in first["loc"])
+                reply = wire.FleetMissionReply(accepted=False,
+                                               message=f"{where}: {first['msg']}"[:4096])
+            else:
+                reply = core.submit(fm)
+            log.info("fleet mission %s: %s %s", reply.mission_id,
+                     "accepted" if reply.accepted else "rejected", reply.message)
+            replies.append((query, wire.to_json_bytes(reply)))
+
+    def _publish(self, missions: list[wire.Mission]) -> None:
+        core = self.core
+        assert core is not None
+        if core.revision == self._published_revision:
+            return
+        self._published_revision = core.revision
+        for m in missions:
+            pub = self._mission_pubs.get(m.uav_id)
+            if pub is None:
+                pub = ext.declare_advanced_publisher(
+                    self.session, keys.uav(self.fleet, m.uav_id, "mission"),
+                    cache=ext.CacheConfig(max_samples=1),
+                    sample_miss_detection=ext.MissDetectionConfig(heartbeat=1.0,
+                                                                  sporadic_heartbeat=None),
+                    publisher_detection=True)
+                self._mission_pubs[m.uav_id] = pub
+            pub.put(wire.to_json_bytes(m))
+        status = core.status()
+        self._status_pub.put(wire.to_json_bytes(status))
+        log.info("allocation %d (%s), %.0f ms: %s; unassigned: %s", status.revision,
+                 status.cause, status.solve_ms,
+                 "; ".join(f"{u.uav_id} [{u.state}] {' '.join(u.targets) or '-'}"
+                           f" (done {len(u.done)})" for u in status.uavs),
+                 ", ".join(f"{t.id} ({t.reason})" for t in status.unassigned) or "none")
