@@ -49,8 +49,11 @@ class Supervisor:
         return [sys.executable, "-m", module, *args]
 
     def start(self, name: str, argv: list[str], restart: bool = True) -> Child:
-        child = self.children.get(name) or Child(name, argv, restart)
-        self.children[name] = child
+        child = self.children.get(name)
+        if child is None:
+            child = self.children[name] = Child(name, argv, restart)
+        else:  # the same name again (e.g. a new run): the new command line
+            child.argv, child.restart = argv, restart
         self._spawn(child)
         return child
 
