@@ -127,7 +127,8 @@ def test_killed_planner_and_vehicle_are_restarted_and_missions_complete(tmp_path
 def test_sigint_leaves_no_process_behind(tmp_path: Path) -> None:
     proc = launch(tmp_path, "--time-scale", "5")
     try:
-        wait_until(lambda: len(pids(tmp_path)) == 12, 60, "all 12 processes")
+        # router, map service, coordinator, 5 planners, 5 vehicles
+        wait_until(lambda: len(pids(tmp_path)) == 13, 60, "all 13 processes")
         time.sleep(1.0)  # let them all get going
         children = pids(tmp_path)
         proc.send_signal(signal.SIGINT)

@@ -1,15 +1,20 @@
 """``fleet up``'s engine: router, map service, N planner agents and N vehicles, supervised.
 
 :class:`FleetRun` starts every part as its own process (see ``supervisor``), feeds the map
-service the scenario's zones, gives each UAV its mission (targets split by the documented rule
-of ``fleet_scenario``), plays the timed zone events, records what the fleet publishes
+service the scenario's zones, starts the coordinator and submits the scenario as a fleet
+mission to it (the coordinator shares the targets and publishes each UAV's mission; with
+``coordinator=False`` the launcher publishes missions split by the simple rule of
+``fleet_scenario`` itself), plays the timed zone events, records what the fleet publishes
 (telemetry, progress, paths) into the run directory, and stops everything at the end. The
 launcher process itself is a bus client like any other: it holds the mission publishers, so a
 restarted planner agent gets its mission back from their cache.
 
 Run directory layout: ``logs/<process>.log``, ``map.db`` (a fresh zone journal per run),
 ``vehicles/<uav>.state`` (sim vehicles' restart state), ``telemetry.jsonl``, ``paths.jsonl``,
-``progress.jsonl``, ``events.jsonl`` (zone edits with their revisions), ``summary.json``.
+``progress.jsonl``, ``events.jsonl`` (zone edits with their revisions), ``missions.jsonl``
+and ``allocation.jsonl`` (every mission and allocation the coordinator published),
+``summary.json``. Children named in ``no_restart`` are not restarted when they die (a
+*lost* UAV, for tests and drills).
 """
 
 from __future__ import annotations
@@ -36,6 +41,9 @@ from fleet.contract.bus import BusSettings, open_session
 from fleet.contract.to_planner import planner_zone
 from fleet.operator.fleet_scenario import FleetScenario, UavSpec, split_targets, wire_zone
 from fleet.operator.incursions import Incursion, TrackPoint, ZoneInterval, find_incursions
+from fleet.operator.mission_cmd import CoordinatorUnreachable
+from fleet.operator.mission_cmd import status as coordinator_status
+from fleet.operator.mission_cmd import submit as submit_mission
 from fleet.operator.supervisor import Supervisor
 from fleet.services.map_client import MapClient, MapServiceError, MapServiceUnreachable
 
@@ -82,7 +90,9 @@ class FleetRun:
 
     def __init__(self, scenario: FleetScenario, run_dir: Path, *, n_uavs: int | None = None,
                  time_scale: float = 1.0, fleet: str = "demo", vehicle: str = "sim",
-                 vehicle_args: tuple[str, ...] = (), planner_args: tuple[str, ...] = ()) -> None:
+                 vehicle_args: tuple[str, ...] = (), planner_args: tuple[str, ...] = (),
+                 coordinator: bool = True, no_restart: tuple[str, ...] = (),
+                 coordinator_args: tuple[str, ...] = ()) -> None:
         self.sc = scenario
         self.run_dir = run_dir
         self.time_scale = time_scale
@@ -90,10 +100,16 @@ class FleetRun:
         self.vehicle = vehicle
         self.vehicle_args = vehicle_args
         self.planner_args = planner_args
+        self.coordinator = coordinator
+        self.no_restart = frozenset(no_restart)
+        self.coordinator_args = coordinator_args
+        self.lost: set[str] = set()
+        self.unassigned: dict[str, str] = {}
         self.frame = scenario.frame
         self.uavs = _uav_list(scenario, n_uavs)
         self.assignment = split_targets(_with_uavs(scenario, self.uavs))
-        self.views = {u.id: UavView(u.id, [t.id for t in self.assignment[u.id]])
+        self.views = {u.id: UavView(u.id, [] if coordinator else
+                                    [t.id for t in self.assignment[u.id]])
                       for u in self.uavs}
         self.events = [ZoneEventRecord(e.at_s, "add" if e.add else "remove",
                                        e.add.id if e.add else str(e.remove))
@@ -128,6 +144,11 @@ class FleetRun:
                     v.targets_done.add(msg.target_id)
                 if msg.event == "mission_complete":
                     v.complete = True
+            elif isinstance(msg, wire.Mission) and msg.uav_id in self.views:
+                self.views[msg.uav_id].assigned = [t.id for t in msg.targets]
+            elif isinstance(msg, wire.CoordinatorStatus):
+                self.lost = {u.uav_id for u in msg.uavs if u.state == "lost"}
+                self.unassigned = {t.id: t.reason for t in msg.unassigned}
             elif isinstance(msg, wire.Path) and msg.uav_id in self.views:
                 v = self.views[msg.uav_id]
                 v.paths += 1
@@ -147,7 +168,7 @@ class FleetRun:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         for stale in ("map.db", "map.db-wal", "map.db-shm"):
             (self.run_dir / stale).unlink(missing_ok=True)
-        for name in ("telemetry", "progress", "paths", "events"):
+        for name in ("telemetry", "progress", "paths", "events", "missions", "allocation"):
             self._files[name] = open(self.run_dir / f"{name}.jsonl", "w")  # noqa: SIM115
         started = time.monotonic()
         try:
@@ -198,8 +219,11 @@ class FleetRun:
             session.declare_subscriber(f"{keys.fleet_prefix(self.fleet)}/uav/*/{topic}",
                                        self._recorder(name))
             for topic, name in (("telemetry", "telemetry"), ("progress", "progress"),
-                                ("path", "paths"))]
-        publishers = self._publish_missions(session)
+                                ("path", "paths"), ("mission", "missions"))]
+        subs.append(session.declare_subscriber(keys.coordinator_allocation(self.fleet),
+                                               self._recorder("allocation")))
+        publishers = self._start_coordinator(session) if self.coordinator else \
+            self._publish_missions(session)
         for u in self.uavs:
             self._start_agents(u)
         self.t0 = time.monotonic()
@@ -215,12 +239,41 @@ class FleetRun:
                     log.warning("restarted %s", name)
                 if on_tick is not None:
                     on_tick(self)
-                if all(v.complete for v in self.views.values()) and not pending:
+                if all(v.complete or v.id in self.lost for v in self.views.values()) \
+                        and not pending:
                     break
                 stop.wait(0.1)
         finally:
             for d in (*subs, *publishers):
                 d.undeclare()
+
+    def _start_coordinator(self, session: zenoh.Session) -> list[ext.AdvancedPublisher]:
+        """Start ``fleet coordinator`` and submit the scenario to it as a fleet mission."""
+        self.sup.start("coordinator", self.sup.python_module(
+            "fleet.cli.main", "coordinator", *self._bus(), *self.coordinator_args))
+
+        def answers() -> bool:
+            try:
+                coordinator_status(session, self.fleet, timeout_s=1.0)
+            except CoordinatorUnreachable:
+                return False
+            return True
+
+        _wait(answers, 30, "the coordinator")
+        to_ll = self.frame.to_wgs84
+        mission = wire.FleetMission(
+            fleet=self.fleet, mission_id=self.sc.name,
+            uavs=[wire.FleetUav(id=u.id, start=to_ll(*u.start), final=to_ll(*u.final),
+                                speed_m_s=self.sc.speed_m_s) for u in self.uavs],
+            targets=[wire.FleetTarget(id=t.id, position=to_ll(*t.xy),
+                                      task=wire.Task(type="hover", duration_s=t.hover_s))
+                     for t in self.sc.targets],
+            altitude_m=self.sc.altitude_m, margin_m=self.sc.margin_m,
+            issued_at=datetime.now(UTC))
+        reply = submit_mission(session, mission, timeout_s=30.0)
+        if not reply.accepted:
+            raise RuntimeError(f"the coordinator rejected the mission: {reply.message}")
+        return []
 
     def _publish_missions(self, session: zenoh.Session) -> list[ext.AdvancedPublisher]:
         pubs = []
@@ -248,7 +301,7 @@ class FleetRun:
         lon, lat = self.frame.to_wgs84(*u.start)
         self.sup.start(f"planner-{u.id}", self.sup.python_module(
             "agents.planner", "--uav", u.id, *self._bus(), "--log-level", "INFO",
-            *self.planner_args))
+            *self.planner_args), restart=f"planner-{u.id}" not in self.no_restart)
         state_dir = self.run_dir / "vehicles"
         state_dir.mkdir(exist_ok=True)
         (state_dir / f"{u.id}.state").unlink(missing_ok=True)
@@ -259,10 +312,11 @@ class FleetRun:
                 "--time-scale", str(self.time_scale), "--state-file",
                 str(state_dir / f"{u.id}.state"), "--track-file",
                 str(state_dir / f"{u.id}.track.jsonl"), *self._bus(), "--log-level", "INFO",
-                *self.vehicle_args))
+                *self.vehicle_args), restart=f"vehicle-{u.id}" not in self.no_restart)
         else:
             self.sup.start(f"vehicle-{u.id}", self.sup.python_module(
-                "agents.mavsdk_vehicle", "--uav", u.id, *self._bus(), *self.vehicle_args))
+                "agents.mavsdk_vehicle", "--uav", u.id, *self._bus(), *self.vehicle_args),
+                restart=f"vehicle-{u.id}" not in self.no_restart)
 
     def _apply_event(self, client: MapClient, event: Any, rec: ZoneEventRecord) -> None:
         try:
@@ -359,6 +413,7 @@ class FleetRun:
             "missions_completed": sum(v.complete for v in views),
             "targets_assigned": assigned, "targets_visited": visited,
             "unreachable": sorted({t for v in views for t in v.unreachable}),
+            "lost": sorted(self.lost), "unassigned": dict(sorted(self.unassigned.items())),
             "repairs": sum(v.repairs for v in views),
             "repair_latency_ms": {
                 "n": len(lat),

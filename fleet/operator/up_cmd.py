@@ -5,10 +5,12 @@
     fleet up [--scenario FILE|NAME] [--uavs N] [--time-scale K] [--run-dir DIR]
              [--timeout-s S] [--json] [--plot FIG.png] [--vehicle sim|mavsdk]
 
-Starts an embedded Zenoh router on a free loopback port, the map service, and for every UAV a
-planner agent and a simulated vehicle, **each its own process**; gives each UAV its mission
-(targets split by the rule in ``fleet_scenario``), plays the scenario's timed zone events,
-restarts any process that crashes, shows a live table (state, targets done, repairs per UAV),
+Starts an embedded Zenoh router on a free loopback port, the map service, the coordinator, and
+for every UAV a planner agent and a simulated vehicle, **each its own process**; submits the
+scenario's targets to the coordinator, which shares them among the UAVs and re-shares them
+if a UAV is lost (``--no-coordinator``: the simple split of ``fleet_scenario`` instead),
+plays the scenario's timed zone events, restarts any process that crashes (except those named
+by ``--no-restart``: a lost UAV), shows a live table (state, targets done, repairs per UAV),
 writes logs per process into the run directory, and stops everything cleanly at the end or on
 Ctrl-C (SIGTERM, then SIGKILL, by PID: no orphans). The summary (missions completed, targets
 visited, repairs and their latency, zone incursions found by an independent check) is printed,
@@ -59,6 +61,11 @@ def add_fleet_arguments(parser: argparse.ArgumentParser, *, default_scale: float
     parser.add_argument("--plot", type=Path, default=None, metavar="FIG.png",
                         help="draw the flown tracks, zones and targets")
     parser.add_argument("--no-live", action="store_true", help="no live table")
+    parser.add_argument("--no-coordinator", action="store_true",
+                        help="no coordinator: the launcher splits the targets by the simple rule")
+    parser.add_argument("--no-restart", action="append", default=[], metavar="NAME",
+                        help="do not restart this process when it dies, e.g. vehicle-uav2 "
+                        "(a lost UAV; repeatable)")
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -99,7 +106,9 @@ def run_fleet(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
         return EXIT_USAGE, None
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
     run = FleetRun(scenario, args.run_dir, n_uavs=args.uavs, time_scale=args.time_scale,
-                   fleet=args.fleet, vehicle=args.vehicle)
+                   fleet=args.fleet, vehicle=args.vehicle,
+                   coordinator=not getattr(args, "no_coordinator", False),
+                   no_restart=tuple(getattr(args, "no_restart", ())))
     stop = threading.Event()
 
     def terminate(_signum: int, _frame: object) -> None:
