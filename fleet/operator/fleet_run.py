@@ -145,7 +145,12 @@ class FleetRun:
                 if msg.event == "mission_complete":
                     v.complete = True
             elif isinstance(msg, wire.Mission) and msg.uav_id in self.views:
-                self.views[msg.uav_id].assigned = [t.id for t in msg.targets]
+                v = self.views[msg.uav_id]  # the new mission, and what it visited before
+                ids = [t.id for t in msg.targets]
+                v.assigned = ids + [t for t in v.assigned if t in v.targets_done
+                                    and t not in ids]
+                if not set(ids) <= v.targets_done:
+                    v.complete = False
             elif isinstance(msg, wire.CoordinatorStatus):
                 self.lost = {u.uav_id for u in msg.uavs if u.state == "lost"}
                 self.unassigned = {t.id: t.reason for t in msg.unassigned}
@@ -169,7 +174,7 @@ class FleetRun:
         for stale in ("map.db", "map.db-wal", "map.db-shm"):
             (self.run_dir / stale).unlink(missing_ok=True)
         for name in ("telemetry", "progress", "paths", "events", "missions", "allocation"):
-            self._files[name] = open(self.run_dir / f"{name}.jsonl", "w")  # noqa: SIM115
+            self._files[name] = open(self.run_dir / f"{name}.jsonl", "w", buffering=1)  # noqa: SIM115
         started = time.monotonic()
         try:
             self._start_router()

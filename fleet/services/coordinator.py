@@ -87,6 +87,8 @@ class UavTrack:
     planned_length_m: float = 0.0
     planned_time_s: float = 0.0
     stranded: bool = False  # landed with targets left (already re-shared)
+    epoch: int = 0  # +1 each time a landed UAV is sent out again (a new mission id)
+    epoch_done: list[str] = field(default_factory=list)  # visited in the current mission
 
 
 class CoordinatorCore:
@@ -135,8 +137,12 @@ class CoordinatorCore:
             message=f"{len(fm.targets)} targets for {len(fm.uavs)} UAVs")
 
     def mission_id_of(self, uav_id: str) -> str:
+        """``<fleet mission>-<uav>``; ``-r<n>`` once a landed UAV was sent out again (a
+        vehicle flies no more paths of a mission it completed)."""
         assert self.mission is not None
-        return f"{self.mission.mission_id}-{uav_id}"
+        u = self.uavs.get(uav_id)
+        epoch = u.epoch if u is not None else 0
+        return f"{self.mission.mission_id}-{uav_id}" + (f"-r{epoch}" if epoch else "")
 
     def _track(self, uav_id: str) -> UavTrack | None:
         return self.uavs.get(uav_id) if self.mission is not None else None
@@ -152,11 +158,12 @@ class CoordinatorCore:
             if u.last_time is not None:
                 u.flight_s += max(0.0, (t.time - u.last_time).total_seconds())
         u.position, u.flying, u.last_time = xy, flying, t.time
-        u.landed = t.state is wire.VehicleState.LANDED and u.flown_m > 0
-        if t.mission_id == self.mission_id_of(u.id):
+        u.landed = t.state is wire.VehicleState.LANDED
+        current = t.mission_id == self.mission_id_of(u.id)
+        if current:
             for target in t.targets_done:
                 self._visited(u, target)
-        if u.landed and u.targets and not u.stranded and not u.lost:
+        if u.landed and current and u.targets and not u.stranded and not u.lost:
             u.stranded = True
             self.pending.append(f"{u.id} landed with {len(u.targets)} targets left")
 
@@ -172,6 +179,7 @@ class CoordinatorCore:
             return
         self.done[target] = u.id
         u.done.append(target)
+        u.epoch_done.append(target)
         if target in u.targets:
             u.targets.remove(target)
         for other in self.uavs.values():
@@ -226,12 +234,12 @@ class CoordinatorCore:
         cause, self.pending = "; ".join(dict.fromkeys(self.pending)), []
         to_local = self.frame.to_local
         spec = {u.id: u for u in fm.uavs}
-        eligible = [self.uavs[u.id] for u in fm.uavs
-                    if self.state_of(self.uavs[u.id]) in ("available", "flying")]
+        eligible = [self.uavs[u.id] for u in fm.uavs if not self.uavs[u.id].lost]
         inputs = []
         for u in eligible:
             s = spec[u.id]
-            start = u.position if u.flying and u.position is not None else to_local(*s.start)
+            start = (u.position if (u.flying or u.landed) and u.position is not None
+                     else to_local(*s.start))
             final = to_local(*(s.final or s.start))
             inputs.append(UavInput(
                 u.id, start, final, s.speed_m_s,
@@ -262,13 +270,19 @@ class CoordinatorCore:
         by_id = {t.id: t for t in fm.targets}
         for s in fm.uavs:
             u = self.uavs[s.id]
-            ids = tuple(u.done + u.targets)
-            if ids == u.published:
+            start = s.start
+            if u.landed and u.targets and not u.lost:  # sent out again: a new mission
+                u.epoch += 1
+                u.epoch_done = []
+                if u.position is not None:
+                    start = self.frame.to_wgs84(*u.position)
+            ids = tuple(u.epoch_done + u.targets)
+            if ids == u.published and start == s.start:
                 continue
             u.published, u.mission_revision = ids, self.revision
             out.append(wire.Mission(
                 fleet=self.fleet, uav_id=u.id, mission_id=self.mission_id_of(u.id),
-                revision=self.revision, start=s.start, final=s.final or s.start,
+                revision=self.revision, start=start, final=s.final or s.start,
                 targets=[wire.MissionTarget(id=i, position=by_id[i].position,
                                             task=by_id[i].task) for i in ids],
                 ordering=fm.ordering, altitude_m=fm.altitude_m, speed_m_s=s.speed_m_s,

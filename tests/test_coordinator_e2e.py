@@ -1,0 +1,87 @@
+"""The coordinator end to end: ``fleet up`` (router, map service, coordinator, planners, sim
+vehicles — all real processes), one vehicle killed mid-mission and not restarted: its
+remaining targets are flown by the others, and every target is visited exactly once."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+from fleet.operator.fleet_scenario import resolve_fleet_scenario
+from tests.conftest import wait_until
+from tests.test_fleet_up import finish, launch, pids
+
+UAVS = [f"uav{k}" for k in range(1, 6)]
+
+
+def jsonl(path: Path) -> list[dict[str, Any]]:
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            out.append(json.loads(line)["msg"])
+        except (ValueError, KeyError):
+            continue  # a line being written
+    return out
+
+
+def reached(run_dir: Path) -> list[tuple[str, str]]:
+    return [(m["uav_id"], m["target_id"]) for m in jsonl(run_dir / "progress.jsonl")
+            if m["event"] == "target_reached"]
+
+
+def latest_missions(run_dir: Path) -> dict[str, list[str]]:
+    out: dict[str, list[str]] = {}
+    for m in jsonl(run_dir / "missions.jsonl"):
+        out[m["uav_id"]] = [t["id"] for t in m["targets"]]
+    return out
+
+
+def test_a_lost_uav_s_targets_are_flown_by_the_others_each_once(tmp_path: Path) -> None:
+    no_restart = [arg for u in UAVS for arg in ("--no-restart", f"vehicle-{u}")]
+    proc = launch(tmp_path, "--time-scale", "10", *no_restart)
+    victim: list[str] = []
+    left: list[str] = []
+    try:
+        def one_under_way() -> bool:
+            missions = latest_missions(tmp_path)
+            done = Counter(u for u, _ in reached(tmp_path))
+            for u, targets in sorted(missions.items(), key=lambda kv: -len(kv[1])):
+                if done[u] >= 1 and len(targets) - done[u] >= 2:
+                    victim.append(u)
+                    return True
+            return False
+
+        wait_until(one_under_way, 60, "a UAV with a target done and two more to go", 0.05)
+        uav = victim[0]
+        os.kill(pids(tmp_path)[f"vehicle-{uav}"], signal.SIGKILL)
+        visited = {t for u, t in reached(tmp_path) if u == uav}
+        left = [t for t in latest_missions(tmp_path)[uav] if t not in visited]
+    except BaseException:
+        proc.kill()
+        proc.communicate()
+        raise
+    code, summary = finish(proc, 120)
+    assert summary["lost"] == [uav], summary
+    assert summary["missions_completed"] == 4, summary
+    assert summary["unassigned"] == {}
+    events = reached(tmp_path)
+    counts = Counter(t for _, t in events)
+    all_targets = {t.id for t in resolve_fleet_scenario("city").targets}
+    assert set(counts) == all_targets, (sorted(all_targets - set(counts)), events)
+    assert max(counts.values()) == 1, counts  # each visited exactly once
+    flown_by = {t: u for u, t in events}
+    assert left and all(flown_by[t] != uav for t in left), (left, flown_by)
+    assert summary["targets_visited"] == summary["targets_assigned"] == len(all_targets)
+    # The re-share was published: an allocation whose cause is the loss, the victim empty.
+    shares = jsonl(tmp_path / "allocation.jsonl")
+    lost_share = [s for s in shares if f"{uav} lost" in s["cause"]]
+    assert lost_share, [s["cause"] for s in shares]
+    mine = next(u for u in lost_share[0]["uavs"] if u["uav_id"] == uav)
+    assert mine["state"] == "lost" and mine["targets"] == []
+    assert summary["incursions"] == 0 and code == 1  # a lost UAV: the run is not a success
