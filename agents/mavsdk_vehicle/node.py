@@ -44,7 +44,6 @@ from typing import Any
 
 import zenoh
 from pydantic import ValidationError
-from shapely.geometry import LineString, Point
 from zenoh import ext
 
 from agents.mavsdk_vehicle import plan as pl
@@ -62,8 +61,6 @@ from fleet.services.map_client import (
 
 log = logging.getLogger("agents.mavsdk_vehicle")
 VEHICLE_ROLE = "vehicle"
-#: the target point counts as visited within this distance of the flown track (m)
-NEAR_TARGET_M = 6.0
 FENCE_PERIOD_S = 2.0
 
 
@@ -112,8 +109,7 @@ class MavsdkVehicleNode:
         self._escaping_announced: int | None = None
         self._airborne = False
         self._window = options.max_mission_items
-        self._near: set[int] = set()  # items whose target point the vehicle passed near
-        self._last_xy: tuple[float, float] | None = None
+        self._fresh_after: int | None = None
         self._resync_needed = False
         self._next_window: int | None = None
         self._known_current: int | None = None
@@ -316,12 +312,13 @@ class MavsdkVehicleNode:
             return  # retried on the next step (zones may change, a new path may come)
         mission = await self._upload(flat, k, path)
         t_up = time.monotonic()
-        await self.link.set_current(0, len(mission.specs))
         was_holding = self._holding
+        self._adopt(path, flat, mission)
+        await self.link.set_current(0, len(mission.specs))
+        self._set_current_done()
         if was_holding or s.flight_mode != "MISSION":
             await self.link.start_mission()
         t_cont = time.monotonic()
-        self._adopt(path, flat, mission)
         emit("repair", path_revision=path.path_revision, map_revision=path.map_revision,
              items=len(mission.specs), join_vertex=k,
              upload_ms=round((t_up - received) * 1e3, 1),
@@ -336,10 +333,11 @@ class MavsdkVehicleNode:
             return
         t0 = time.monotonic()
         mission = await self._upload(flat, vertex, path)
+        self._adopt(path, flat, mission)
         await self.link.set_current(0, len(mission.specs))
+        self._set_current_done()
         if self.link.state.flight_mode != "MISSION":
             await self.link.start_mission()
-        self._adopt(path, flat, mission)
         emit("window", first_vertex=vertex, last_vertex=mission.last_vertex,
              ms=round((time.monotonic() - t0) * 1e3, 1))
 
@@ -361,6 +359,7 @@ class MavsdkVehicleNode:
         if self._pending is not None and self._pending is not path:
             return
         await self.link.set_current(0, len(mission.specs))
+        self._set_current_done()
         await self.link.start_mission()
         self._climbing = False
         emit("started", path_revision=path.path_revision, items=len(mission.specs),
@@ -390,10 +389,14 @@ class MavsdkVehicleNode:
             self._pending = None
             self._pending_since = None
         self.path, self.flat, self.mission = path, flat, mission
-        self._near = set()
         self._known_current = 0
-        self._last_xy = self.position_xy()
+        self._fresh_after = None  # progress samples after this seq are ours
         self._holding = False
+
+    def _set_current_done(self) -> None:
+        """Our set-current was acknowledged: MISSION_CURRENT samples from now on are of our
+        mission (MAVLink is processed in order; earlier ones may be the previous mission's)."""
+        self._fresh_after = self.link.state.progress_seq
 
     # --- progress -------------------------------------------------------------------------
     def _current_item(self) -> int | None:
@@ -401,23 +404,16 @@ class MavsdkVehicleNode:
         m, s = self.mission, self.link.state
         if m is None:
             return None
-        if s.mission_total != len(m.specs):
-            return self._known_current  # a stray sample (another upload's count): the last one
+        fresh = self._fresh_after is not None and s.progress_seq > self._fresh_after
+        if not fresh or s.mission_total != len(m.specs):
+            return self._known_current  # not ours yet (or a stray sample): the last one
         self._known_current = s.mission_current
         return s.mission_current
 
     def _track_progress(self) -> None:
         m, flat = self.mission, self.flat
-        pos = self.position_xy()
-        if m is None or flat is None or pos is None:
+        if m is None or flat is None:
             return
-        last = self._last_xy or pos
-        seg = LineString([last, pos]) if last != pos else Point(pos)
-        for i, v in enumerate(m.vertices):
-            if v is not None and i not in self._near and \
-                    seg.distance(Point(flat.points[v])) <= NEAR_TARGET_M:
-                self._near.add(i)
-        self._last_xy = pos
         current = self._current_item()
         if current is None:
             return
@@ -427,11 +423,12 @@ class MavsdkVehicleNode:
             if target is None or target in self.targets_done:
                 continue
             passed = i < current or (finished and i == current)
-            if passed and i in self._near:
+            if passed:
                 self.targets_done.append(target)
                 self._progress("target_reached", target_id=target)
         # a window ends: the next one is uploaded from its last vertex
-        if not m.complete and current >= len(m.specs) - 1 and self._pending is None:
+        if not m.complete and not m.cut and current >= len(m.specs) - 1 \
+                and self._pending is None:
             self._next_window = m.last_vertex
 
     def _state_now(self) -> wire.VehicleState:
@@ -450,7 +447,7 @@ class MavsdkVehicleNode:
         current = self._current_item()
         if m is not None and current is not None and 0 <= current < len(m.targets):
             target = m.targets[current]
-            if target is not None and target not in self.targets_done and current in self._near:
+            if target is not None and target not in self.targets_done:
                 v = m.vertices[current]
                 pos = self.position_xy()
                 if v is not None and pos is not None and self.flat is not None and \
@@ -470,7 +467,7 @@ class MavsdkVehicleNode:
         start = m.first_vertex
         if current is not None:
             vs = [v for v in m.vertices[max(current, 0):] if v is not None]
-            start = vs[0] if vs else len(flat.points) - 1
+            start = vs[0] if vs else (m.last_vertex + 1 if m.cut else len(flat.points) - 1)
         return flat.points[start:]
 
     async def _supervise(self) -> None:
@@ -499,14 +496,44 @@ class MavsdkVehicleNode:
             self._escaping_announced = path.path_revision
             self._progress("escaping", detail=f"leaving {', '.join(d.inside)}")
         if d.hold_at is not None and not self._holding:
-            log.info("hold: at %s, current item %s of %d, ahead %s", pos, self._current_item(),
-                     len(m.specs), [tuple(round(c, 1) for c in p) for p in self._ahead()[:4]])
-            await self._hold(d.hold_at, d.reason)
+            if d.vertices_before > 0 and self.flat is not None:
+                await self._hold_ahead(d, path)
+            else:
+                await self._hold(d.hold_at, d.reason)
         elif d.hold_at is None and self._holding and self._pending is None:
-            current = self._current_item()
-            await self.link.set_current(max(current or 0, 0))
+            self._pending = path  # the route is clear again: fly the path on from here
+            self._hold_reason = self._hold_reason or "the route is clear again"
+
+    async def _hold_ahead(self, d: pl.HoldDecision, path: wire.Path) -> None:
+        """Hold at a point beyond the next waypoint(s): fly the mission up to it (a mission cut
+        at the hold point: PX4 holds at the end of a mission), so targets on the way are still
+        visited and no corner is cut on the way there."""
+        flat, m = self.flat, self.mission
+        assert flat is not None and m is not None and d.hold_at is not None
+        ahead_from = len(flat.points) - len(self._ahead())
+        if m.cut:
+            return
+        cut = pl.hold_mission(flat, ahead_from, d.vertices_before, d.hold_at, path.altitude_m,
+                              path.speed_m_s, self._done(), self.opt.acceptance_m,
+                              self._to_wgs84)
+        up_s, _verify_s = await self.link.upload_mission(cut.specs)
+        await self.link.set_current(0, len(cut.specs))
+        if self.link.state.flight_mode != "MISSION":
             await self.link.start_mission()
-            self._resumed("the route is clear again")
+        self.mission = cut
+        self._known_current = 0
+        self._set_current_done()
+        self._holding = True
+        self._hold_reason = d.reason
+        self._progress("holding", detail=d.reason[:512])
+        lon, lat = self._to_wgs84(*d.hold_at)
+        emit("hold", reason=d.reason, at=[lon, lat], map_revision=self._map_revision,
+             path_revision=path.path_revision, by="mission", items=len(cut.specs),
+             upload_ms=round(up_s * 1e3, 1))
+
+    def _to_wgs84(self, x: float, y: float) -> tuple[float, float]:
+        assert self.frame is not None
+        return self.frame.to_wgs84(x, y)
 
     async def _hold(self, xy: tuple[float, float], reason: str) -> None:
         assert self.frame is not None

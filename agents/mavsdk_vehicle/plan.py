@@ -138,6 +138,7 @@ class MissionPlan:
     last_vertex: int  # the last vertex in this upload
     complete: bool  # the upload reaches the end of the path
     lands: bool
+    cut: bool = False  # ends at a hold point (before a zone), not where the path goes
 
 
 def build_mission(flat: Flat, first_vertex: int, altitude_m: float, speed_m_s: float,
@@ -168,6 +169,25 @@ def build_mission(flat: Flat, first_vertex: int, altitude_m: float, speed_m_s: f
         vertices.append(last)
         targets.append(None)
     return MissionPlan(specs, vertices, targets, first_vertex, last, complete, lands)
+
+
+def hold_mission(flat: Flat, first_vertex: int, vertices: int, hold_xy: XY, altitude_m: float,
+                 speed_m_s: float, done: Collection[str], acceptance_m: float,
+                 to_wgs84: Callable[[float, float], tuple[float, float]]) -> MissionPlan:
+    """The mission flown from ``first_vertex`` through ``vertices`` path vertices, then to
+    ``hold_xy``, where it ends (PX4 holds at the end of a mission)."""
+    base = build_mission(flat, first_vertex, altitude_m, speed_m_s, done, max(vertices, 1),
+                         acceptance_m)
+    specs, vs, ts = list(base.specs), list(base.vertices), list(base.targets)
+    if base.lands:  # never land at a hold
+        specs, vs, ts = specs[:-1], vs[:-1], ts[:-1]
+    lon, lat = to_wgs84(*hold_xy)
+    specs.append(Spec(CMD_NAV_WAYPOINT, FRAME_GLOBAL_RELATIVE_ALT_INT, round(lat * 1e7),
+                      round(lon * 1e7), altitude_m, param1=0.0, param2=acceptance_m,
+                      param3=0.0, param4=math.nan))
+    vs.append(None)
+    ts.append(None)
+    return MissionPlan(specs, vs, ts, first_vertex, base.last_vertex, False, False, cut=True)
 
 
 # --- zones the vehicle knows -----------------------------------------------------------------
@@ -239,6 +259,7 @@ class HoldDecision:
     hold_at: XY | None  # None: fly on
     reason: str = ""
     inside: tuple[str, ...] = ()
+    vertices_before: int = 0  # route vertices (of ``ahead``) to fly before the hold point
 
 
 def decide_hold(position: XY, ahead: Sequence[XY], zones: Sequence[KnownZone],
@@ -278,7 +299,14 @@ def decide_hold(position: XY, ahead: Sequence[XY], zones: Sequence[KnownZone],
     if s_hold <= braking:
         return HoldDecision(position, why, here)
     p = line.interpolate(s_hold)
-    return HoldDecision((p.x, p.y), why, here)
+    before, run, prev = 0, 0.0, position
+    for q in ahead:  # the unfiltered route, so that the count indexes ``ahead``
+        run += math.dist(prev, q)
+        prev = q
+        if run >= s_hold:
+            break
+        before += 1
+    return HoldDecision((p.x, p.y), why, here, before)
 
 
 # --- geofence ----------------------------------------------------------------------------

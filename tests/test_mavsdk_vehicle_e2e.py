@@ -1,0 +1,260 @@
+"""The MAVSDK vehicle agent end to end: a real MAVSDK client (the agent) flying the emulated
+autopilot (``sim_agents.autopilot``, MAVSDK's server plugins), with a real planner agent, map
+service and router. Every process is started on ephemeral loopback ports, killed by PID at
+teardown; waits poll with deadlines.
+
+The agent prints one JSON line per step on stdout; :class:`Events` collects them (with the
+arrival time) so the tests can check what happened and measure it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import zenoh
+from shapely.geometry import Point
+
+from fleet.contract import messages as wire
+from fleet.services.map_client import MapClient
+from tests.conftest import FRAME, MapServiceRunner, Processes, Router, square_zone, wait_until
+from tests.fleet_fixtures import UavBus, local, mission, start_planner, zone_polygon
+
+SCALE = "10"
+ALT_M = 30.0
+#: start, three targets, final (local metres)
+STOPS = [(0.0, 0.0), (250.0, 150.0), (500.0, 0.0), (750.0, 150.0), (1000.0, 0.0)]
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        port: int = sock.getsockname()[1]
+        return port
+
+
+class Events:
+    """The JSON lines a process prints on stdout, collected by a thread."""
+
+    def __init__(self, proc: subprocess.Popen[bytes]) -> None:
+        self.proc = proc
+        self._lock = threading.Lock()
+        self.lines: list[tuple[float, dict[str, Any]]] = []
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for raw in iter(self.proc.stdout.readline, b""):
+            try:
+                line = json.loads(raw)
+            except ValueError:
+                continue
+            with self._lock:
+                self.lines.append((time.monotonic(), line))
+
+    def of(self, event: str) -> list[dict[str, Any]]:
+        with self._lock:
+            return [line for _t, line in self.lines if line.get("event") == event]
+
+    def wait(self, event: str, timeout_s: float, count: int = 1) -> dict[str, Any]:
+        def enough() -> bool:
+            assert self.proc.poll() is None or self.of(event), \
+                f"process exited ({self.proc.poll()}) before {event!r}"
+            return len(self.of(event)) >= count
+        wait_until(enough, timeout_s, f"{count} {event!r} event(s)")
+        return self.of(event)[count - 1]
+
+
+@pytest.fixture
+def uav_bus(session: zenoh.Session, fleet_name: str) -> Iterator[UavBus]:
+    bus = UavBus(session, fleet_name, "m1")
+    try:
+        yield bus
+    finally:
+        bus.close()
+
+
+def start_autopilot(processes: Processes, port: int, log: Path, *extra: str,
+                    start: tuple[float, float] = STOPS[0]) -> subprocess.Popen[bytes]:
+    lon, lat = FRAME.to_wgs84(*start)
+    proc = processes.start([sys.executable, "-m", "sim_agents.autopilot", "--uav", "ap",
+                            "--connect", f"udpout://127.0.0.1:{port}", "--home", f"{lon},{lat}",
+                            "--time-scale", SCALE, "--log-level", "INFO", *extra], log)
+    return proc
+
+
+def start_agent(processes: Processes, router: Router, fleet: str, uav: str, port: int,
+                log: Path, *extra: str) -> Events:
+    proc = processes.start([sys.executable, "-m", "agents.mavsdk_vehicle", "--uav", uav,
+                            "--connect", f"udpin://127.0.0.1:{port}", *router.bus_flags(fleet),
+                            "--log-level", "INFO", *extra], log)
+    events = Events(proc)
+    events.wait("ready", 30)
+    return events
+
+
+def fly(uav_bus: UavBus, processes: Processes, router: Router, tmp_path: Path,
+        uav: str = "m1", *, planner: bool = True,
+        autopilot_args: tuple[str, ...] = ()) -> tuple[Events, subprocess.Popen[bytes]]:
+    port = free_udp_port()
+    if planner:
+        start_planner(processes, router, uav_bus.fleet, uav, tmp_path / f"planner-{uav}.log")
+    autopilot = start_autopilot(processes, port, tmp_path / f"autopilot-{uav}.log",
+                                *autopilot_args)
+    events = start_agent(processes, router, uav_bus.fleet, uav, port,
+                         tmp_path / f"agent-{uav}.log")
+    events.wait("connected", 30)
+    return events, autopilot
+
+
+def mission_for(fleet: str, uav: str, stops: list[tuple[float, float]],
+                hover_s: float) -> wire.Mission:
+    """A mission with a margin: PX4 (and the emulator) fly through a waypoint once within its
+    acceptance radius, cutting the corner, so paths must keep that far from the zones."""
+    return mission(fleet, uav, stops, hover_s=hover_s, altitude_m=ALT_M).model_copy(
+        update={"margin_m": 5.0})
+
+
+def reached_target(uav_bus: UavBus, target: str) -> bool:
+    t = uav_bus.last_telemetry()
+    return t is not None and target in t.targets_done
+
+
+def positions(uav_bus: UavBus) -> list[tuple[float, float]]:
+    return [local(s.message.position) for s in uav_bus.snapshot("telemetry")  # type: ignore[attr-defined]
+            ]
+
+
+def test_mission_flown_repaired_in_flight_and_completed(
+        uav_bus: UavBus, map_service: MapServiceRunner, map_client: MapClient,
+        processes: Processes, router: Router, tmp_path: Path) -> None:
+    events, _ap = fly(uav_bus, processes, router, tmp_path)
+    uav_bus.send_mission(mission_for(uav_bus.fleet, "m1", STOPS, 2.0))
+    up = events.wait("upload", 30)
+    started = events.wait("started", 30)
+    assert up["first_vertex"] == 0
+    # on the way to T2: a zone across the leg T2 -> T3
+    wait_until(lambda: reached_target(uav_bus, "T1"), 40, "T1 reached")
+    zone = square_zone("Z1", east_m=625.0, north_m=75.0, side_m=80.0)
+    reply = map_client.add(zone)
+    assert reply.accepted
+    repair = events.wait("repair", 30)
+    assert repair["map_revision"] >= reply.revision
+    fence = events.wait("fence", 30)
+    wait_until(lambda: any("Z1" in f["zones"] for f in events.of("fence")), 15,
+               "the zone in the geofence")
+    events.wait("complete", 90)
+    wait_until(lambda: uav_bus.events("mission_complete"), 10, "mission_complete progress")
+    reached = [p.target_id for p in uav_bus.events("target_reached")]
+    assert reached == ["T1", "T2", "T3"]
+    wait_until(lambda: (t := uav_bus.last_telemetry()) is not None
+               and t.state is wire.VehicleState.LANDED, 5, "landed telemetry")
+    last = uav_bus.last_telemetry()
+    assert last is not None and last.alt_m < 0.1
+    assert Point(local(last.position)).distance(Point(STOPS[-1])) < 3.0
+    states = {s.message.state for s in uav_bus.snapshot("telemetry")}  # type: ignore[attr-defined]
+    assert {wire.VehicleState.CLIMBING, wire.VehicleState.EN_ROUTE,
+            wire.VehicleState.AT_TARGET, wire.VehicleState.LANDED} <= states
+    poly = zone_polygon(zone)
+    inside = [p for p in positions(uav_bus) if poly.contains(Point(p))]
+    assert not inside, f"telemetry inside the zone: {inside[:3]}"
+    print(json.dumps({"upload": up, "started": started, "repair": repair, "fence": fence}))
+
+
+def test_holds_before_a_zone_when_no_repair_arrives(
+        uav_bus: UavBus, map_service: MapServiceRunner, map_client: MapClient,
+        processes: Processes, router: Router, tmp_path: Path) -> None:
+    planner = start_planner(processes, router, uav_bus.fleet, "m1", tmp_path / "planner.log")
+    events, _ap = fly(uav_bus, processes, router, tmp_path, planner=False)
+    uav_bus.send_mission(mission_for(uav_bus.fleet, "m1", STOPS, 0.0))
+    events.wait("started", 30)
+    wait_until(lambda: reached_target(uav_bus, "T1"), 40, "T1 reached")
+    planner.send_signal(signal.SIGKILL)  # no repair will come
+    planner.wait(10)
+    zone = square_zone("Z1", east_m=625.0, north_m=75.0, side_m=80.0)
+    assert map_client.add(zone).accepted
+    hold = events.wait("hold", 30)
+    assert "Z1" in hold["reason"]
+    wait_until(lambda: (t := uav_bus.last_telemetry()) is not None
+               and t.state is wire.VehicleState.HOLDING and math_speed(t) < 0.5, 20,
+               "holding, stopped")
+    held = uav_bus.last_telemetry()
+    assert held is not None
+    poly = zone_polygon(zone)
+    assert not poly.contains(Point(local(held.position)))
+    assert poly.exterior.distance(Point(local(held.position))) < 40.0
+    assert uav_bus.events("holding")
+    # a planner again: it re-plans from where the UAV is, the vehicle resumes and completes
+    start_planner(processes, router, uav_bus.fleet, "m1", tmp_path / "planner-2.log")
+    events.wait("resumed", 30)
+    events.wait("complete", 90)
+    reached = [p.target_id for p in uav_bus.events("target_reached")]
+    assert reached == ["T1", "T2", "T3"]
+    inside = [p for p in positions(uav_bus) if poly.contains(Point(p))]
+    assert not inside
+
+
+def math_speed(t: wire.Telemetry) -> float:
+    e, n, _u = t.velocity_m_s
+    return float((e * e + n * n) ** 0.5)
+
+
+def test_link_loss_keeps_state_and_resyncs(
+        uav_bus: UavBus, map_service: MapServiceRunner, processes: Processes, router: Router,
+        tmp_path: Path) -> None:
+    events, autopilot = fly(uav_bus, processes, router, tmp_path,
+                            autopilot_args=("--link-outage-s", "4"))
+    uav_bus.send_mission(mission_for(uav_bus.fleet, "m1", STOPS, 2.0))
+    events.wait("started", 30)
+    os.kill(autopilot.pid, signal.SIGUSR1)  # the radio link drops for 4 s
+    wait_until(lambda: any(not e["connected"] for e in events.of("link")), 20, "link lost")
+    lost = uav_bus.last_telemetry()
+    assert lost is not None and lost.mission_id == "m1"
+    wait_until(lambda: any(e["connected"] for e in events.of("link")), 20, "link back")
+    resync = events.wait("resync", 20)
+    assert resync["mission_intact"] is True
+    events.wait("complete", 90)
+    reached = [p.target_id for p in uav_bus.events("target_reached")]
+    assert reached == ["T1", "T2", "T3"]
+
+
+def test_two_vehicles_on_distinct_ports(
+        session: zenoh.Session, fleet_name: str, map_service: MapServiceRunner,
+        processes: Processes, router: Router, tmp_path: Path) -> None:
+    buses = {uav: UavBus(session, fleet_name, uav) for uav in ("a", "b")}
+    try:
+        runs: dict[str, Events] = {}
+        for k, uav in enumerate(("a", "b")):
+            port = free_udp_port()
+            start_planner(processes, router, fleet_name, uav, tmp_path / f"planner-{uav}.log")
+            stops = [(x, y + 400.0 * k) for x, y in STOPS]
+            start_autopilot(processes, port, tmp_path / f"autopilot-{uav}.log",
+                            "--sysid", str(k + 1), start=stops[0])
+            runs[uav] = start_agent(processes, router, fleet_name, uav, port,
+                                    tmp_path / f"agent-{uav}.log", "--sysid", str(k + 1))
+            runs[uav].wait("connected", 30)
+            buses[uav].send_mission(mission_for(fleet_name, uav, stops, 0.0))
+        for uav, events in runs.items():
+            events.wait("complete", 90)
+            reached = [p.target_id for p in buses[uav].events("target_reached")]
+            assert reached == ["T1", "T2", "T3"], uav
+        # each agent flew its own autopilot: its own start and final point
+        for k, uav in enumerate(("a", "b")):
+            last = buses[uav].last_telemetry()
+            assert last is not None
+            final = (STOPS[-1][0], STOPS[-1][1] + 400.0 * k)
+            assert Point(local(last.position)).distance(Point(final)) < 3.0
+    finally:
+        for bus in buses.values():
+            bus.close()
