@@ -23,8 +23,9 @@ zone, a path valid for the current map (the planner's way out) is flown; an inva
 **Geofence.** Active zones at the flight altitude, nearest first, as PX4 exclusion fences within
 ``MAX_FENCE_ITEMS`` items in total: a circle is one item, a polygon one item per vertex. A
 polygon too big for the budget is simplified conservatively (the result contains the zone): its
-convex hull, then its minimum rotated rectangle. Zones containing the vehicle are left out (PX4
-drops a fence the vehicle is inside; the planner's way out gets it out).
+convex hull, then its minimum rotated rectangle; every polygon is grown by ``FENCE_GROWTH_M``
+so that rounding to 1e-7 degrees keeps it containing the zone. Zones containing the vehicle
+are left out (PX4 drops a fence the vehicle is inside; the planner's way out gets it out).
 """
 
 from __future__ import annotations
@@ -56,6 +57,8 @@ MAX_FENCE_ITEMS = 64
 DEFAULT_ACCEPTANCE_M = 2.0
 HOLD_BUFFER_M = 2.0
 CORE_TOL_M = 1e-6
+#: fence polygons are grown by this before their vertices are rounded to 1e-7 degrees
+FENCE_GROWTH_M = 0.05
 ON_POINT_M = 1e-6
 
 
@@ -371,6 +374,10 @@ def select_fence(zones: Sequence[KnownZone], position: XY, alt_m: float,
         if len(ring) > budget or len(ring) < 3:
             left.append(z.id)
             continue
+        grown = shape.buffer(FENCE_GROWTH_M, join_style="mitre", mitre_limit=10.0)
+        if isinstance(grown, Polygon) and len(_ring(grown)) == len(ring) \
+                and not grown.contains(here):
+            ring = _ring(grown)  # outward by more than the degE7 rounding (~1 cm)
         for x, y in ring:
             lon, lat = to_wgs84(x, y)
             specs.append(Spec(CMD_FENCE_POLYGON_EXCLUSION, FRAME_GLOBAL_INT, round(lat * 1e7),
