@@ -95,12 +95,13 @@ def start_autopilot(processes: Processes, port: int, log: Path, *extra: str,
 
 
 def start_agent(processes: Processes, router: Router, fleet: str, uav: str, port: int,
-                log: Path, *extra: str) -> Events:
+                log: Path, *extra: str, wait_ready: bool = True) -> Events:
     proc = processes.start([sys.executable, "-m", "agents.mavsdk_vehicle", "--uav", uav,
                             "--connect", f"udpin://127.0.0.1:{port}", *router.bus_flags(fleet),
                             "--log-level", "INFO", *extra], log)
     events = Events(proc)
-    events.wait("ready", 30)
+    if wait_ready:
+        events.wait("ready", 30)
     return events
 
 
@@ -241,14 +242,18 @@ def test_two_vehicles_on_distinct_ports(
             stops = [(x, y + 400.0 * k) for x, y in STOPS]
             start_autopilot(processes, port, tmp_path / f"autopilot-{uav}.log",
                             "--sysid", str(k + 1), start=stops[0])
+            # b gets its mission in windows of two waypoints (as an autopilot with few slots)
+            window = ("--max-mission-items", "2") if uav == "b" else ()
             runs[uav] = start_agent(processes, router, fleet_name, uav, port,
-                                    tmp_path / f"agent-{uav}.log", "--sysid", str(k + 1))
+                                    tmp_path / f"agent-{uav}.log", "--sysid", str(k + 1),
+                                    *window)
             runs[uav].wait("connected", 30)
             buses[uav].send_mission(mission_for(fleet_name, uav, stops, 0.0))
         for uav, events in runs.items():
             events.wait("complete", 90)
             reached = [p.target_id for p in buses[uav].events("target_reached")]
             assert reached == ["T1", "T2", "T3"], uav
+        assert not runs["a"].of("window") and len(runs["b"].of("window")) >= 2
         # each agent flew its own autopilot: its own start and final point
         for k, uav in enumerate(("a", "b")):
             last = buses[uav].last_telemetry()
@@ -258,3 +263,14 @@ def test_two_vehicles_on_distinct_ports(
     finally:
         for bus in buses.values():
             bus.close()
+
+
+def test_no_autopilot_in_time_is_a_clear_error(
+        uav_bus: UavBus, map_service: MapServiceRunner, processes: Processes, router: Router,
+        tmp_path: Path) -> None:
+    port = free_udp_port()
+    events = start_agent(processes, router, uav_bus.fleet, "m1", port, tmp_path / "agent.log",
+                         "--autopilot-timeout-s", "1", "--sysid", "7", wait_ready=False)
+    error = events.wait("error", 20)
+    assert "no autopilot with system id 7" in error["reason"] and str(port) in error["reason"]
+    assert events.proc.wait(20) == 5
