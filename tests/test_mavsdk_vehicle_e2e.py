@@ -148,9 +148,11 @@ def test_mission_flown_repaired_in_flight_and_completed(
     # on the way to T2: a zone across the leg T2 -> T3
     wait_until(lambda: reached_target(uav_bus, "T1"), 40, "T1 reached")
     zone = square_zone("Z1", east_m=625.0, north_m=75.0, side_m=80.0)
+    t_edit = time.monotonic()
     reply = map_client.add(zone)
     assert reply.accepted
     repair = events.wait("repair", 30)
+    t_repair = next(t for t, line in events.lines if line.get("event") == "repair")
     assert repair["map_revision"] >= reply.revision
     fence = events.wait("fence", 30)
     wait_until(lambda: any("Z1" in f["zones"] for f in events.of("fence")), 15,
@@ -170,7 +172,8 @@ def test_mission_flown_repaired_in_flight_and_completed(
     poly = zone_polygon(zone)
     inside = [p for p in positions(uav_bus) if poly.contains(Point(p))]
     assert not inside, f"telemetry inside the zone: {inside[:3]}"
-    print(json.dumps({"upload": up, "started": started, "repair": repair, "fence": fence}))
+    print(json.dumps({"upload": up, "started": started, "repair": repair, "fence": fence,
+                      "zone_edit_to_continue_ms": round((t_repair - t_edit) * 1e3, 1)}))
 
 
 def test_holds_before_a_zone_when_no_repair_arrives(

@@ -62,6 +62,7 @@ from fleet.services.map_client import (
 log = logging.getLogger("agents.mavsdk_vehicle")
 VEHICLE_ROLE = "vehicle"
 FENCE_PERIOD_S = 2.0
+HOLD_DECEL_M_S2 = 4.0  # the braking the hold rule counts on (PX4 MPC_ACC_HOR-like)
 
 
 def emit(event: str, **fields: Any) -> None:
@@ -91,6 +92,7 @@ class MavsdkVehicleNode:
         self.link = link or Link(options.connect, options.sysid)
         self.frame: LocalFrame | None = None
         self._inbox: asyncio.Queue[tuple[str, Any]] = asyncio.Queue()
+        self._wake = asyncio.Event()
         self._map_revision = -1
         self._zones: list[pl.KnownZone] = []
         self._zones_version = 0
@@ -159,12 +161,17 @@ class MavsdkVehicleNode:
         self._was_connected = True
         loop = asyncio.get_running_loop()
 
+        def deliver(item: tuple[str, Any]) -> None:
+            self._inbox.put_nowait(item)
+            self._wake.set()  # the control loop acts at once, not at its next tick
+
         def put(what: str, payload: Any) -> None:
-            loop.call_soon_threadsafe(self._inbox.put_nowait, (what, payload))
+            loop.call_soon_threadsafe(deliver, (what, payload))
 
         session = self.session
         path_sub = ext.declare_advanced_subscriber(
-            session, self._key("path"), lambda s: put("path", s.payload.to_bytes()),
+            session, self._key("path"),
+            lambda s: put("path", (s.payload.to_bytes(), time.monotonic())),
             history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
             recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None),
         )
@@ -207,7 +214,7 @@ class MavsdkVehicleNode:
             if what == "map":
                 self._on_map(payload)
             elif what == "path":
-                self._on_path_bytes(payload)
+                self._on_path_bytes(*payload)
 
     def _on_map(self, state: MapState) -> None:
         assert self.frame is not None
@@ -215,7 +222,7 @@ class MavsdkVehicleNode:
         self._zones_version += 1
         self._map_revision = state.revision
 
-    def _on_path_bytes(self, raw: bytes) -> None:
+    def _on_path_bytes(self, raw: bytes, received: float) -> None:
         try:
             path = wire.Path.model_validate_json(raw)
         except ValidationError as error:
@@ -232,7 +239,7 @@ class MavsdkVehicleNode:
                      path.mission_id)
             return
         self._pending = path
-        self._pending_since = time.monotonic()
+        self._pending_since = received  # when it came off the bus
 
     # --- geometry helpers -----------------------------------------------------------------
     def position_xy(self) -> tuple[float, float] | None:
@@ -258,7 +265,8 @@ class MavsdkVehicleNode:
                 log.warning("autopilot call failed (will retry): %s", error)
                 await asyncio.sleep(0.5)
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(stop.wait(), 0.1)
+                await asyncio.wait_for(self._wake.wait(), 0.1)
+            self._wake.clear()
 
     async def _control_step(self) -> None:
         connected = self.link.state.connected
@@ -490,12 +498,15 @@ class MavsdkVehicleNode:
             return
         zones = self._zones_at(path.altitude_m)
         valid = path.map_revision >= self._map_revision
-        d = pl.decide_hold(pos, self._ahead(), zones, valid, self._speed())
+        d = pl.decide_hold(pos, self._ahead(), zones, valid, self._speed(), HOLD_DECEL_M_S2)
         if d.inside and d.hold_at is None and path.escape and \
                 self._escaping_announced != path.path_revision:
             self._escaping_announced = path.path_revision
             self._progress("escaping", detail=f"leaving {', '.join(d.inside)}")
-        if d.hold_at is not None and not self._holding:
+        speed = self._speed()
+        due = d.distance_m <= speed * speed / (2 * HOLD_DECEL_M_S2) \
+            + speed * pl.HOLD_LOOKAHEAD_S + pl.HOLD_LOOKAHEAD_M
+        if d.hold_at is not None and not self._holding and due:
             if d.vertices_before > 0 and self.flat is not None:
                 await self._hold_ahead(d, path)
             else:
@@ -559,7 +570,8 @@ class MavsdkVehicleNode:
             return
         same = await self.link.mission_matches(m.specs)
         emit("resync", mission_intact=same, current=self.link.state.mission_current,
-             pending=self._pending is not None)
+             pending=self._pending is not None,
+             autopilot_mission_id=self.link.state.mission_id)  # PX4: its mission checksum
         if not same and self.path is not None and self._pending is None:
             await self._apply_path(self.path)  # the same path again, from where it is
 

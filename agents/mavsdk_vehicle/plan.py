@@ -56,6 +56,10 @@ MISSION_TYPE_FENCE = 1
 MAX_FENCE_ITEMS = 64
 DEFAULT_ACCEPTANCE_M = 2.0
 HOLD_BUFFER_M = 2.0
+#: A hold is commanded only once the hold point is this close (seconds at the current speed,
+#: plus metres): farther away, the vehicle flies on and a repair usually arrives first.
+HOLD_LOOKAHEAD_S = 2.0
+HOLD_LOOKAHEAD_M = 10.0
 CORE_TOL_M = 1e-6
 #: fence polygons are grown by this before their vertices are rounded to 1e-7 degrees
 FENCE_GROWTH_M = 0.05
@@ -263,6 +267,7 @@ class HoldDecision:
     reason: str = ""
     inside: tuple[str, ...] = ()
     vertices_before: int = 0  # route vertices (of ``ahead``) to fly before the hold point
+    distance_m: float = 0.0  # along the route, from the vehicle to the hold point
 
 
 def decide_hold(position: XY, ahead: Sequence[XY], zones: Sequence[KnownZone],
@@ -309,7 +314,7 @@ def decide_hold(position: XY, ahead: Sequence[XY], zones: Sequence[KnownZone],
         if run >= s_hold:
             break
         before += 1
-    return HoldDecision((p.x, p.y), why, here, before)
+    return HoldDecision((p.x, p.y), why, here, before, s_hold)
 
 
 # --- geofence ----------------------------------------------------------------------------
