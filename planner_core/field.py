@@ -6,8 +6,9 @@ safety margin. Working on the union is what makes overlapping and touching zones
 - a zone corner inside another zone is not a vertex of the union, so it is never used;
 - two zones sharing an edge become one polygon, and the shared edge is interior: forbidden;
 - two zones touching at a single point (a *pinch*) leave no gap either: a segment may not pass
-  through a pinch point, pinch points are never used as corners, and components that touch at
-  a pinch are always considered together;
+  through a pinch point, a path may bend there only within one free wedge (each free wedge
+  of 180 degrees or more is a corner of its own), and components that touch at a pinch are
+  always considered together;
 - outside the operating bounds is one more obstacle (a frame around them), so a zone that
   touches the bounds' edge leaves no zero-width gap along that edge either.
 
@@ -24,6 +25,7 @@ about 1e-9 m of its boundary; touching a boundary exactly is allowed.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -113,6 +115,7 @@ class ObstacleField:
         corner_comp: list[int] = []
         corner_edges: list[tuple[int, int]] = []
         vertex_count: dict[XY, int] = {}
+        pinch_occ: dict[XY, list[tuple[int, FloatArray, FloatArray, int, int]]] = {}
         edge_offset = [0]
         for poly in self.components:
             for ring in (poly.exterior, *poly.interiors):
@@ -136,8 +139,12 @@ class ObstacleField:
                               nxt[:, 0] - pts[:, 0], nxt[:, 1] - pts[:, 1])
                 for k in range(n):
                     xy = (float(pts[k, 0]), float(pts[k, 1]))
-                    if turn[k] <= 0 or vertex_count[xy] > 1:
-                        continue  # reflex/straight vertex, or a pinch point
+                    if vertex_count[xy] > 1:  # a pinch: its corners come per free wedge
+                        pinch_occ.setdefault(xy, []).append(
+                            (ci, prev[k], nxt[k], base + (k - 1) % n, base + k))
+                        continue
+                    if turn[k] <= 0:
+                        continue  # reflex or straight vertex
                     if self.bounds is not None and not self.bounds.covers(xy):
                         continue
                     corner_xy.append(pts[k])
@@ -148,6 +155,17 @@ class ObstacleField:
                 if n:
                     scale = max(scale, float(np.abs(pts).max()))
             edge_offset.append(total)
+        pinch_owner: list[list[int]] = []
+        for xy, occ in pinch_occ.items():
+            if self.bounds is not None and not self.bounds.covers(xy):
+                continue
+            for prv, nxt_pt, e_in, e_out, owner in _free_wedges(xy, occ):
+                corner_xy.append(np.asarray(xy))
+                corner_prev.append(prv)
+                corner_next.append(nxt_pt)
+                corner_comp.append(owner)
+                corner_edges.append((e_in, e_out))
+                pinch_owner.append(sorted({o[0] for o in occ}))
         empty2 = np.zeros((0, 2))
         self.edge_a: FloatArray = np.concatenate(starts_a) if starts_a else empty2
         self.edge_b: FloatArray = np.concatenate(starts_b) if starts_b else empty2
@@ -164,8 +182,12 @@ class ObstacleField:
         self.corner_comp: IntArray = np.asarray(corner_comp, dtype=np.intp)
         self.corner_edges: IntArray = np.asarray(corner_edges, dtype=np.intp).reshape(-1, 2)
         comp_corners: list[list[int]] = [[] for _ in self.components]
-        for k, c in enumerate(corner_comp):
+        n_plain = len(corner_comp) - len(pinch_owner)
+        for k, c in enumerate(corner_comp[:n_plain]):
             comp_corners[c].append(k)
+        for k, owners_k in enumerate(pinch_owner, start=n_plain):
+            for c in owners_k:  # a pinch corner belongs to every component touching there
+                comp_corners[c].append(k)
         self.comp_corners = [np.asarray(v, dtype=np.intp) for v in comp_corners]
         pinches = [(float(p[0]), float(p[1])) for p, c in vertex_count.items() if c > 1]
         self.pinch_set: frozenset[XY] = frozenset(pinches)
@@ -407,3 +429,32 @@ class ObstacleField:
                     out.add(nb)
                     todo.append(nb)
         return out
+
+
+def _free_wedges(xy: XY, occ: list[tuple[int, FloatArray, FloatArray, int, int]]
+                 ) -> list[tuple[FloatArray, FloatArray, int, int, int]]:
+    """The corners of a pinch point: one per free wedge of 180 degrees or more.
+
+    Each occurrence ``(component, prev, next, edge_in, edge_out)`` of the point in a ring
+    fills the wedge counter-clockwise from ``next`` to ``prev`` (the obstacle is on the left).
+    Between two filled wedges lies a free one. A shortest path can bend at the point only
+    inside a free wedge of at least 180 degrees (180: straight past it), and must stay in it
+    (passing from one free wedge to another would go between the touching zones). Each such
+    wedge becomes a corner whose "interior" for the cone and tangent tests is everything
+    outside the wedge: its ``prev`` is the wedge's first bounding vertex, its ``next`` the last.
+    """
+    x, y = xy
+
+    def angle(p: FloatArray) -> float:
+        return math.atan2(float(p[1]) - y, float(p[0]) - x) % (2 * math.pi)
+
+    filled = sorted(occ, key=lambda o: angle(o[2]))  # by the wedge's start (next) direction
+    out = []
+    for i, (ci, prv, _nxt, e_in, _e_out) in enumerate(filled):
+        following = filled[(i + 1) % len(filled)]
+        start = angle(prv)  # the free wedge starts where this filled wedge ends...
+        end = angle(following[2])  # ...and ends where the next filled one starts
+        width = (end - start) % (2 * math.pi)
+        if width >= math.pi - 1e-12:  # a straight pass along a half-plane counts too
+            out.append((prv, following[2], e_in, following[4], ci))
+    return out

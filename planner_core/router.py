@@ -91,7 +91,7 @@ def route(field: ObstacleField, a: XY, b: XY, max_rounds: int = 10_000) -> Route
 def _shortest_on(field: ObstacleField, a: XY, b: XY,
                  active: list[int]) -> tuple[FloatArray, IntArray] | None:
     """Shortest path from a to b on the reduced visibility graph of the ``active`` components."""
-    corner_ids = np.concatenate([field.comp_corners[c] for c in active])
+    corner_ids = np.unique(np.concatenate([field.comp_corners[c] for c in active]))
     cxy = field.corner_xy[corner_ids]
     keep = ~(np.all(cxy == a, axis=1) | np.all(cxy == b, axis=1))
     corner_ids, cxy = corner_ids[keep], cxy[keep]

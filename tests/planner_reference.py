@@ -13,9 +13,12 @@ only the zones' own geometry (``Zone.inflated`` and ``Zone.applies_at``) is read
 - A segment is allowed iff its interior does not meet the interior of ``U``
   (``relate_pattern(seg, U, 'T********')`` is False), its interior does not contain a pinch,
   and it is covered by the bounds box (boundary allowed).
+- At a pinch the free space falls into *sectors* (the gaps between the union's edges there). A
+  path may bend at a pinch only if it arrives and leaves within one free sector (closed):
+  otherwise it would pass between the touching zones.
 - The shortest path bends only at vertices of ``U``: Dijkstra over the *full* visibility graph
-  on every vertex of every ring of ``U`` (minus pinches and vertices outside the bounds) plus
-  the two endpoints.
+  on every vertex of every ring of ``U`` (a pinch counted once per free sector; vertices
+  outside the bounds left out) plus the two endpoints.
 """
 
 from __future__ import annotations
@@ -79,6 +82,51 @@ def pinch_points(union: BaseGeometry) -> BaseGeometry | None:
     return MultiPoint(sorted(pts)) if pts else None
 
 
+Sector = tuple[XY, XY, XY]  # (pinch point, start direction, end direction), CCW
+
+
+def _cross(u: XY, v: XY) -> float:
+    return u[0] * v[1] - u[1] * v[0]
+
+
+def in_sector(sector: Sector, d: XY) -> bool:
+    """Does direction ``d`` lie in the closed sector (counter-clockwise from start to end)?"""
+    _, st, en = sector
+    if _cross(st, en) > 0 or (_cross(st, en) == 0 and st[0] * en[0] + st[1] * en[1] > 0):
+        return _cross(st, d) >= 0 and _cross(d, en) >= 0  # at most half a turn
+    return not (_cross(en, d) > 0 and _cross(d, st) > 0)  # more than half a turn
+
+
+def free_sectors(union: BaseGeometry, pinches: BaseGeometry | None) -> list[Sector]:
+    """The free sectors at every pinch: between consecutive edge directions around the point,
+    those whose bisector (a short segment) does not enter the union."""
+    if pinches is None:
+        return []
+    out: list[Sector] = []
+    rings = [list(r.coords)[:-1] for p in _polygons(union) for r in (p.exterior, *p.interiors)]
+    for pt in _points_of(pinches):
+        dirs: list[XY] = []
+        reach = math.inf
+        for ring in rings:
+            for i, c in enumerate(ring):
+                if (float(c[0]), float(c[1])) == pt:
+                    for nb in (ring[i - 1], ring[(i + 1) % len(ring)]):
+                        d = (float(nb[0]) - pt[0], float(nb[1]) - pt[1])
+                        dirs.append(d)
+                        reach = min(reach, math.hypot(*d))
+        dirs.sort(key=lambda d: math.atan2(d[1], d[0]))
+        for i, st in enumerate(dirs):
+            en = dirs[(i + 1) % len(dirs)]
+            a0, a1 = math.atan2(st[1], st[0]), math.atan2(en[1], en[0])
+            mid = a0 + ((a1 - a0) % (2 * math.pi)) / 2
+            if (a1 - a0) % (2 * math.pi) == 0:
+                continue
+            tip = (pt[0] + 0.25 * reach * math.cos(mid), pt[1] + 0.25 * reach * math.sin(mid))
+            if not shapely.relate_pattern(LineString([pt, tip]), union, INTERIOR):
+                out.append((pt, st, en))
+    return out
+
+
 def bounds_box(bounds: object | None) -> Polygon | None:
     if bounds is None:
         return None
@@ -125,18 +173,23 @@ def segments_allowed(p: Sequence[XY], q: Sequence[XY], union: BaseGeometry,
 
 def leg_clear(waypoints: Sequence[XY], union: BaseGeometry, pinches: BaseGeometry | None,
               bounds: object | None) -> bool:
-    """Exact check of a polyline: every segment allowed, and no bend at a pinch point.
-
-    A polyline that turns at a pinch passes between the two touching zones (a shortest path
-    never turns there to come back into the same gap), so inner waypoints may not be pinches.
-    """
+    """Exact check of a polyline: every segment allowed, and any bend at a pinch point made
+    within one free sector there (else it passes between the two touching zones)."""
     wps = [tuple(map(float, w)) for w in waypoints]
     if len(wps) < 2:
         return True
     if pinches is not None and len(wps) > 2:
-        inner = shapely.points(np.asarray(wps[1:-1], dtype=float))
-        if shapely.intersects(pinches, inner).any():
-            return False
+        sectors = free_sectors(union, pinches)
+        pinch_pts = set(_points_of(pinches))
+        for i in range(1, len(wps) - 1):
+            w = wps[i]
+            if w not in pinch_pts:
+                continue
+            back = (wps[i - 1][0] - w[0], wps[i - 1][1] - w[1])
+            ahead = (wps[i + 1][0] - w[0], wps[i + 1][1] - w[1])
+            if not any(sc[0] == w and in_sector(sc, back) and in_sector(sc, ahead)
+                       for sc in sectors):
+                return False  # it turns from one free sector into another: between the zones
     return bool(segments_allowed(wps[:-1], wps[1:], union, pinches, bounds_box(bounds)).all())
 
 
@@ -175,15 +228,33 @@ class ReferenceField:
                         continue
                     seen.add(xy)
                     verts.append(xy)
+        # one node per free sector of every pinch (in the bounds)
+        self.node_sector: list[Sector | None] = [None] * len(verts)
+        for sc in free_sectors(self.union, self.pinches):
+            if self.box is None or self.box.covers(Point(sc[0])):
+                verts.append(sc[0])
+                self.node_sector.append(sc)
         self.vertices = verts
         self.adj: list[list[tuple[int, float]]] = [[] for _ in verts]
         iu, ju = np.triu_indices(len(verts), k=1)
+        keep = [k for k in range(len(iu)) if verts[iu[k]] != verts[ju[k]]]
+        iu, ju = iu[keep], ju[keep]
         if len(iu):
             ok = self.allowed([verts[i] for i in iu], [verts[j] for j in ju])
             for i, j in zip(iu[ok], ju[ok], strict=True):
+                if not (self.leaves(int(i), verts[j]) and self.leaves(int(j), verts[i])):
+                    continue
                 w = math.dist(verts[i], verts[j])
                 self.adj[i].append((int(j), w))
                 self.adj[j].append((int(i), w))
+
+    def leaves(self, node: int, towards: XY) -> bool:
+        """May a segment leave vertex node ``node`` towards ``towards`` (its sector, if any)?"""
+        sc = self.node_sector[node]
+        if sc is None:
+            return True
+        p = sc[0]
+        return in_sector(sc, (towards[0] - p[0], towards[1] - p[1]))
 
     def allowed(self, p: Sequence[XY], q: Sequence[XY]) -> np.ndarray:
         return segments_allowed(p, q, self.union, self.pinches, self.box)
@@ -215,6 +286,9 @@ class ReferenceField:
         others = [v for v in self.vertices]
         ok_a = self.allowed([a] * n, others) if n else np.zeros(0, bool)
         ok_b = self.allowed([b] * n, others) if n else np.zeros(0, bool)
+        for i in range(n):
+            ok_a[i] &= others[i] != a and self.leaves(i, a)
+            ok_b[i] &= others[i] != b and self.leaves(i, b)
         dist = {n: 0.0}
         heap: list[tuple[float, int]] = [(0.0, n)]
         done: set[int] = set()

@@ -13,7 +13,6 @@ import contextlib
 import itertools
 import math
 
-import pytest
 from hypothesis import HealthCheck, Phase, assume, given, settings
 from hypothesis import strategies as st
 
@@ -271,10 +270,6 @@ def test_repair_from_a_position_along_a_leg(pb: Problem, new: Zone,
     assert again.report.done_targets == r.report.done_targets
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: the lazy router misses paths that pass near a new pinch via an inactive zone's "
-    "corner; see test_planner_router.py::test_path_over_a_pinch_uses_an_inactive_zones_corner"
-    " (this property's derandomised run finds exactly that case)"))
 @settings(SETTINGS, max_examples=150, phases=[Phase.explicit, Phase.generate])  # no shrinking
 @given(problems(max_targets=3, extras=False), st.data())
 def test_repair_with_a_zone_touching_a_used_corner(pb: Problem, data: st.DataObject) -> None:

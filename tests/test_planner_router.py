@@ -90,39 +90,28 @@ def test_pinch_neighbour_must_be_considered() -> None:
     _check(zones, (9.5, 10.3), (10.3, 9.5), want=2 * math.hypot(0.6, 0.2))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: the lazy router's subset graph is not a lower bound next to a pinch. sq=[1.5,2.5]x"
-    "[9.5,10.5] and tri=(3.5,9.5),(2.5,10.5),(3,9) touch at (2.5,10.5); the leg (0,8)->"
-    "(3,10.5) activates only sq and tri, whose graph cannot pass over the pinch (forbidden, "
-    "and no corner above it), so it returns the detour below tri, 4.987 m, which is clear of "
-    "every zone and accepted. The exact path bends at the corner (1.5,11) of the inactive "
-    "zone top=[0,1.5]x[11,12]: 4.935 m. Components near a pinch the relaxed path wants to "
-    "cross must be activated too (or the pinch used as a relaxed corner)"))
+# Regressions: next to a pinch the relaxed (subset) graph must still be a lower bound. Each free
+# sector of 180 degrees or more at a pinch is a corner of its own, so the exact path may bend
+# there (or pass straight along it) without going between the touching zones. The lengths are
+# the reference's (which models pinch sectors the same way, independently).
 @pytest.mark.parametrize(("zones", "a", "b", "want"), [
     ([Zone.rect("top", 0, 11, 1.5, 12), Zone.polygon("tri", [(3.5, 9.5), (2.5, 10.5), (3, 9)]),
       Zone.rect("sq", 1.5, 9.5, 2.5, 10.5)], (0, 8), (3, 10.5),
-     math.hypot(1.5, 3) + math.hypot(1.5, 0.5)),
-    # t0, t2 touch at (6,6); the exact path bends at (5,1) of the far triangle t1 (7.497 m,
-    # the router gives 7.576 m round the right side)
+     math.hypot(1.5, 2.5) + 1.5),
+    # t0, t2 touch at (6,6); the exact path runs straight up x = 6, past the pinch on the
+    # side of its 180-degree free sector
     ([Zone.polygon("t0", [(6, 6), (6, 7), (7, 6)]), Zone.polygon("t1", [(4, 0), (4, 1), (5, 1)]),
       Zone.polygon("t2", [(6, 3), (6, 6), (7, 3)])], (6, 0), (6, 7),
-     math.hypot(1, 1) + math.hypot(1, 6)),
-    # t, r5 touch at (1,3); the exact path passes below the pinch via (1,2) of r0 (4.828 m,
-    # the router gives 5.236 m over t)
+     7.0),
+    # t, r5 touch at (1,3); the exact path runs along y = 3 under both, bending at the pinch
+    # within its wide free sector
     ([Zone.rect("r0", 0, 0, 1, 2), Zone.polygon("t", [(0, 4), (0, 6), (1, 3)]),
-      Zone.rect("r5", 1, 3, 2, 4)], (0, 3), (1, 4), 2 * math.sqrt(2) + 2),
+      Zone.rect("r5", 1, 3, 2, 4)], (0, 3), (1, 4), 4.0),
 ], ids=["sq-tri", "triangles", "tri-rect"])
-def test_path_over_a_pinch_uses_an_inactive_zones_corner(zones, a, b, want) -> None:
+def test_paths_past_a_pinch_are_exact(zones, a, b, want) -> None:
     _check(zones, a, b, want=want)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG (same root cause, no inactive corner at all): r=[0,1]x[0,3], t=(0,4),(0,6),(1,3), "
-    "top=[0,1]x[6,7]; t touches r at (1,3) and top at (0,6). (1,4) is in the start's free "
-    "region, but every way there passes beside a pinch with no zone vertex to bend at, so "
-    "the visibility graph has no path: plan((0,0)->(1,4)) raises AssertionError('legs join "
-    "mutually reachable stops') instead of returning a clear path (e.g. bending at a free "
-    "point next to the pinch) or reporting the final point"))
 def test_no_crash_when_only_non_vertex_bends_pass_a_pinch() -> None:
     zones = (Zone.rect("r", 0, 0, 1, 3), Zone.polygon("t", [(0, 4), (0, 6), (1, 3)]),
              Zone.rect("top", 0, 6, 1, 7))
