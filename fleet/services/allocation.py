@@ -15,7 +15,8 @@ Pure (no bus, no clock but the solver's own time limit). Two steps:
    (open routes: the final point need not be the start), a distance dimension capped by each
    UAV's range, a time dimension (flight at the UAV's speed plus the targets' service times)
    capped by its endurance, and an objective: ``makespan`` (the longest mission time, a
-   global span cost, plus the total distance as a tie-break) or ``distance`` (the total).
+   global span cost weighted so that 1 s of it outweighs 10 km of distance, plus the total
+   distance as a tie-break) or ``distance`` (the total).
    Each target is a disjunction with a large penalty (higher for a higher priority): the
    solver may leave a target out only when the ranges cannot cover every target.
 
@@ -51,6 +52,7 @@ MAX_CORNERS = 1500
 SCALE = 10
 #: Penalty (solver units) of leaving out a target of priority 0; each priority level adds one.
 DROP_PENALTY = 10**11
+MAKESPAN_WEIGHT = 10_000  #: solver cost of 0.1 s of makespan (0.1 m of distance costs 1)
 _BIG = 10**12  # a transit that no allowed vehicle takes (points in different free pieces)
 
 
@@ -312,7 +314,8 @@ def _solve(uavs: Sequence[UavInput], targets: Sequence[TargetInput], costs: Floa
     model.AddDimensionWithVehicleTransitAndCapacity(
         per_vehicle, 0, [_capacity(u.endurance_s, SCALE) for u in uavs], True, "time")
     if objective == "makespan":
-        model.GetDimensionOrDie("time").SetGlobalSpanCostCoefficient(100)
+        # 1 s of makespan outweighs 10 km of total distance: the distance only breaks ties.
+        model.GetDimensionOrDie("time").SetGlobalSpanCostCoefficient(MAKESPAN_WEIGHT)
     for i in range(n):
         index = manager.NodeToIndex(i)
         if i not in allowed:
