@@ -136,6 +136,10 @@ def test_join_prefers_the_second_point_unless_it_crosses_a_zone() -> None:
     assert pl.choose_join((10.0, 10.0), flat, [], set()) == 1
     wall = pl.known_zones([square_zone("W", east_m=50.0, north_m=5.0, side_m=10.0)], FRAME)
     assert pl.choose_join((10.0, 10.0), flat, wall, set()) == 0
+    # far from the path's start (a path not made from here): the vertex ahead
+    longer = pl.flatten(path_through([(0.0, 0.0), (100.0, 0.0), (200.0, 0.0), (300.0, 0.0)],
+                                     {}), FRAME)
+    assert pl.choose_join((150.0, 5.0), longer, [], set()) == 2
 
 
 def test_autopilot_model_flies_a_mission() -> None:

@@ -233,6 +233,32 @@ def test_link_loss_keeps_state_and_resyncs(
     assert reached == ["T1", "T2", "T3"]
 
 
+def test_a_restarted_agent_takes_over_in_flight(
+        uav_bus: UavBus, map_service: MapServiceRunner, processes: Processes, router: Router,
+        tmp_path: Path) -> None:
+    port = free_udp_port()
+    start_planner(processes, router, uav_bus.fleet, "m1", tmp_path / "planner.log")
+    start_autopilot(processes, port, tmp_path / "autopilot.log")
+    first = start_agent(processes, router, uav_bus.fleet, "m1", port, tmp_path / "agent-1.log")
+    uav_bus.send_mission(mission_for(uav_bus.fleet, "m1", STOPS, 2.0))
+    first.wait("started", 30)
+    wait_until(lambda: reached_target(uav_bus, "T1"), 40, "T1 reached")
+    first.proc.kill()  # SIGKILL, by PID: the autopilot flies on alone
+    first.proc.wait(10)
+    second = start_agent(processes, router, uav_bus.fleet, "m1", port,
+                         tmp_path / "agent-2.log")
+    second.wait("connected", 30)
+    # the planner re-plans only on changes: the new agent gets the cached path and joins it
+    second.wait("repair", 30)
+    second.wait("complete", 90)
+    last = uav_bus.last_telemetry()
+    assert last is not None and last.mission_id == "m1"
+    assert sorted(last.targets_done) == ["T1", "T2", "T3"]
+    reached = [p.target_id for p in uav_bus.events("target_reached")]
+    assert reached == ["T1", "T2", "T3"]  # T1 once: the new agent did not start over
+    assert Point(local(last.position)).distance(Point(STOPS[-1])) < 3.0
+
+
 def test_two_vehicles_on_distinct_ports(
         session: zenoh.Session, fleet_name: str, map_service: MapServiceRunner,
         processes: Processes, router: Router, tmp_path: Path) -> None:

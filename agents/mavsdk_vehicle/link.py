@@ -67,6 +67,7 @@ class State:
     mission_id: int = 0  # PX4: the checksum of the mission it holds (0: not reported)
     progress_seq: int = 0  # bumps on every MISSION_CURRENT
     position_seen: bool = False
+    air_known: bool = False  # an in-air / landed state has been received
 
 
 def _items(specs: Sequence[Spec]) -> list[MissionItem]:
@@ -175,6 +176,7 @@ class Link:
         assert self.telemetry is not None
         async for in_air in self.telemetry.subscribe_in_air():
             self.state.in_air = bool(in_air)
+            self.state.air_known = True
 
     async def _watch_landed(self) -> None:
         assert self.telemetry is not None

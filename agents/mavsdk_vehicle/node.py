@@ -276,8 +276,12 @@ class MavsdkVehicleNode:
             if connected:
                 self._resync_needed = self.mission is not None
                 self._fence_key = None
-        if not connected:
-            return
+        s = self.link.state
+        if not connected or not (s.position_seen and s.air_known):
+            return  # not before knowing where it is and whether it flies
+        if not self._airborne and s.in_air and s.armed:
+            self._airborne = True  # already flying (this agent was restarted): take over
+            log.warning("the vehicle is already in the air: flying the next path from here")
         if self._resync_needed:
             await self._resync()
         if self._pending is not None:
@@ -300,7 +304,8 @@ class MavsdkVehicleNode:
         received = self._pending_since or time.monotonic()
         if path.mission_id != self.mission_id:
             self.mission_id = path.mission_id
-            self.targets_done = []
+            # what the planner knows was visited (e.g. before this agent was restarted)
+            self.targets_done = list(path.done_targets)
         if not flat.points:
             log.warning("path %d has no points", path.path_revision)
             self._pending = None
@@ -314,6 +319,13 @@ class MavsdkVehicleNode:
             return
         zones = self._zones_at(path.altitude_m)
         k = pl.choose_join(pos, flat, zones, self._done())
+        if k is not None and k > 1:
+            # joined ahead: the targets behind were visited (by this vehicle, before)
+            for st in flat.stops:
+                if st.vertex < k and st.target_id not in self.targets_done:
+                    self.targets_done.append(st.target_id)
+            log.warning("joined path %d ahead, at vertex %d; taken as visited: %s",
+                        path.path_revision, k, self.targets_done)
         if k is None:
             if not self._holding:
                 await self._hold(pos, f"no clear join onto path {path.path_revision}")

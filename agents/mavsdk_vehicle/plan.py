@@ -246,12 +246,40 @@ def segment_clear(a: XY, b: XY, zones: Iterable[KnownZone]) -> bool:
     return True
 
 
+#: Farther than this from a path's first point, the vehicle is not where the path starts (a
+#: repair starts where the planner saw it): it joins the path ahead of where it is instead.
+JOIN_FAR_M = 50.0
+
+
+def vertex_ahead(position: XY, flat: Flat) -> int:
+    """The first polyline vertex ahead of ``position``'s projection on the polyline."""
+    pts = flat.points
+    if len(pts) < 2:
+        return 0
+    line = LineString(pts)
+    s = line.project(Point(position))
+    run = 0.0
+    for k in range(1, len(pts)):
+        run += math.dist(pts[k - 1], pts[k])
+        if run > s + 1e-6:
+            return k
+    return len(pts) - 1
+
+
 def choose_join(position: XY, flat: Flat, zones: Sequence[KnownZone],
                 done: Collection[str]) -> int | None:
-    """The vertex to fly to first from ``position`` (1, else 0), or None: no clear join."""
+    """The vertex to fly to first from ``position`` (1, else 0), or None: no clear join.
+
+    Far from the path's first point (``JOIN_FAR_M``: a path that was not made from here, e.g.
+    the cached path an agent restarted in flight receives), the vertex ahead of the vehicle's
+    projection on the path, if the way to it is clear."""
     pts = flat.points
     if not pts:
         return None
+    if len(pts) > 1 and math.dist(position, pts[0]) > JOIN_FAR_M:
+        k = vertex_ahead(position, flat)
+        if k > 1 and segment_clear(position, pts[k], zones):
+            return k
     if len(pts) == 1 or math.dist(position, pts[0]) <= 0.5:
         return 0 if len(pts) == 1 or not segment_clear(position, pts[1], zones) else 1
     prefer_first = any(st.vertex == 0 and st.target_id not in done for st in flat.stops)
