@@ -138,3 +138,54 @@ def test_forbidden_pairs_and_determinism() -> None:
     everyone = frozenset((u.id, "t0") for u in uavs3())
     assert allocate_in_field(uavs3(), targets, fld, "makespan", DET,
                              everyone).unassigned == {"t0": "unreachable"}
+
+
+# --- the coordinator's decisions, without the bus ---------------------------------------
+
+
+def _fleet_mission(frame: object, targets: list[tuple[str, tuple[float, float]]]) -> object:
+    from datetime import UTC, datetime
+
+    from fleet.contract import messages as wire
+
+    to_ll = frame.to_wgs84  # type: ignore[attr-defined]
+    return wire.FleetMission(
+        fleet="f", mission_id="m",
+        uavs=[wire.FleetUav(id=u, start=to_ll(x, 0.0)) for u, x in (("a", 0.0), ("b", 900.0))],
+        targets=[wire.FleetTarget(id=t, position=to_ll(*xy)) for t, xy in targets],
+        issued_at=datetime(2026, 1, 1, tzinfo=UTC))
+
+
+def test_core_reshares_a_lost_uavs_unvisited_targets_and_keeps_visited_ones() -> None:
+    from datetime import UTC, datetime
+
+    from fleet.contract import messages as wire
+    from fleet.contract.geodesy import LocalFrame
+    from fleet.services.coordinator import CoordinatorCore
+
+    frame = LocalFrame.at((11.0, 48.0))
+    core = CoordinatorCore("f", frame, limits=DET)
+    core.on_alive("a", True, 0.0)  # alive before the mission is submitted
+    core.on_alive("b", True, 0.0)
+    pts = [("A1", (0.0, 100.0)), ("A2", (0.0, 200.0)), ("B1", (900.0, 100.0)),
+           ("B2", (900.0, 200.0))]
+    assert core.submit(_fleet_mission(frame, pts)).accepted  # type: ignore[arg-type]
+    first = {m.uav_id: [t.id for t in m.targets] for m in core.reallocate()}
+    assert sorted(first["a"]) == ["A1", "A2"] and sorted(first["b"]) == ["B1", "B2"]
+    owner_a = first["a"][0]
+    core.on_telemetry(wire.Telemetry(
+        fleet="f", uav_id="a", seq=1, time=datetime(2026, 1, 1, tzinfo=UTC),
+        position=frame.to_wgs84(*dict(pts)[owner_a]), alt_m=50.0,
+        velocity_m_s=(0.0, 0.0, 0.0), state=wire.VehicleState.EN_ROUTE,
+        mission_id="m-a", targets_done=[owner_a]))
+    core.on_alive("a", False, 10.0)
+    core.check_lost(12.0, 5.0)
+    assert core.reallocate() == []  # within the grace: nothing re-shared
+    core.check_lost(15.0, 5.0)
+    again = {m.uav_id: [t.id for t in m.targets] for m in core.reallocate()}
+    rest = [t for t in ("A1", "A2") if t != owner_a]
+    assert again["a"] == [owner_a]  # the lost UAV keeps only what it visited
+    assert sorted(again["b"]) == sorted(["B1", "B2", *rest])
+    status = core.status()
+    assert status.cause == "a lost" and status.revision == 2
+    assert {u.uav_id: u.state for u in status.uavs} == {"a": "lost", "b": "available"}

@@ -112,6 +112,7 @@ class CoordinatorCore:
         self.cause = ""
         self.solve_ms = 0.0
         self.pending: list[str] = []  # causes of a re-share not done yet
+        self.alive_now: dict[str, bool] = {}  # vehicle liveliness, mission or not
 
     # --- inputs ---------------------------------------------------------------------------
     def on_map(self, state: MapState) -> None:
@@ -130,7 +131,9 @@ class CoordinatorCore:
             self.uavs, self.done, self.forbidden, self.unassigned = {}, {}, set(), {}
         self.mission = fm
         for u in fm.uavs:
-            self.uavs.setdefault(u.id, UavTrack(u.id))
+            if u.id not in self.uavs:
+                alive = self.alive_now.get(u.id, False)
+                self.uavs[u.id] = UavTrack(u.id, seen_alive=alive, alive=alive)
         self.pending.append("mission updated" if update else "mission submitted")
         return wire.FleetMissionReply(
             mission_id=fm.mission_id, accepted=True, revision=self.revision + 1,
@@ -200,6 +203,7 @@ class CoordinatorCore:
             self.pending.append(f"{', '.join(new)} unreachable for {u.id}")
 
     def on_alive(self, uav_id: str, alive: bool, now: float) -> None:
+        self.alive_now[uav_id] = alive
         u = self._track(uav_id)
         if u is None:
             return
