@@ -190,6 +190,7 @@ def test_holds_before_a_zone_when_no_repair_arrives(
     assert map_client.add(zone).accepted
     hold = events.wait("hold", 30)
     assert "Z1" in hold["reason"]
+    print(json.dumps({"hold": hold}))
     wait_until(lambda: (t := uav_bus.last_telemetry()) is not None
                and t.state is wire.VehicleState.HOLDING and math_speed(t) < 0.5, 20,
                "holding, stopped")
@@ -201,7 +202,8 @@ def test_holds_before_a_zone_when_no_repair_arrives(
     assert uav_bus.events("holding")
     # a planner again: it re-plans from where the UAV is, the vehicle resumes and completes
     start_planner(processes, router, uav_bus.fleet, "m1", tmp_path / "planner-2.log")
-    events.wait("resumed", 30)
+    resumed = events.wait("resumed", 30)
+    print(json.dumps({"resumed": resumed, "repairs": events.of("repair")}))
     events.wait("complete", 90)
     reached = [p.target_id for p in uav_bus.events("target_reached")]
     assert reached == ["T1", "T2", "T3"]

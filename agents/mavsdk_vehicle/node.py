@@ -566,7 +566,7 @@ class MavsdkVehicleNode:
         self._hold_reason = reason
         self._progress("holding", detail=reason[:512])
         emit("hold", reason=reason, at=[lon, lat], map_revision=self._map_revision,
-             path_revision=self.path.path_revision if self.path else 0)
+             path_revision=self.path.path_revision if self.path else 0, by="reposition")
 
     def _resumed(self, why: str) -> None:
         self._holding = False
