@@ -7,12 +7,22 @@ from __future__ import annotations
 import json
 import os
 import signal
+import subprocess
 from collections import Counter
 from pathlib import Path
 from typing import Any
 
 from fleet.operator.fleet_scenario import resolve_fleet_scenario
-from tests.conftest import wait_until
+from fleet.services.map_client import MapClient
+from tests.conftest import (
+    FRAME,
+    MapServiceRunner,
+    Processes,
+    Router,
+    fleet_argv,
+    square_zone,
+    wait_until,
+)
 from tests.test_fleet_up import finish, launch, pids
 
 UAVS = [f"uav{k}" for k in range(1, 6)]
@@ -85,3 +95,42 @@ def test_a_lost_uav_s_targets_are_flown_by_the_others_each_once(tmp_path: Path) 
     mine = next(u for u in lost_share[0]["uavs"] if u["uav_id"] == uav)
     assert mine["state"] == "lost" and mine["targets"] == []
     assert summary["incursions"] == 0 and code == 1  # a lost UAV: the run is not a success
+
+
+def test_mission_cli_submits_and_reports_unreachable_and_out_of_range(
+        router: Router, fleet_name: str, map_service: MapServiceRunner, map_client: MapClient,
+        processes: Processes, tmp_path: Path) -> None:
+    assert map_client.add(square_zone("Z", 300.0, 300.0, 100.0)).accepted
+    coord = processes.start(fleet_argv("coordinator", "--search", "greedy",
+                                       *router.bus_flags(fleet_name)), tmp_path / "coord.log")
+    assert coord.stdout is not None
+    assert b"ready" in coord.stdout.readline()
+
+    def ll(e: float, n: float) -> list[float]:
+        return list(FRAME.to_wgs84(e, n))
+
+    mission = {"uavs": [{"id": "a", "start": ll(0, 0), "range_m": 3000},
+                        {"id": "b", "start": ll(50, 0), "range_m": 3000}],
+               "targets": [{"id": "in-zone", "position": ll(300, 300)},
+                           {"id": "far", "position": ll(5000, 0)},
+                           {"id": "T1", "position": ll(200, 500)},
+                           {"id": "T2", "position": ll(-200, 400)}]}
+    path = tmp_path / "m1.json"
+    path.write_text(json.dumps(mission))
+    bus = router.bus_flags(fleet_name)
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"uavs": []}')
+    assert subprocess.run(fleet_argv("mission", "submit", str(bad), *bus),
+                          capture_output=True).returncode == 2
+    done = subprocess.run(fleet_argv("mission", "submit", str(path), "--json", *bus),
+                          capture_output=True, timeout=60)
+    assert done.returncode == 0, done.stderr.decode()
+    assert json.loads(done.stdout)["accepted"]
+    out = subprocess.run(fleet_argv("mission", "status", "--json", *bus), capture_output=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr.decode()
+    status = json.loads(out.stdout)
+    assert {t["id"]: t["reason"] for t in status["unassigned"]} == {
+        "in-zone": "unreachable", "far": "out_of_range"}
+    assigned = [t for u in status["uavs"] for t in u["targets"]]
+    assert sorted(assigned) == ["T1", "T2"]
