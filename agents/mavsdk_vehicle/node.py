@@ -146,8 +146,17 @@ class MavsdkVehicleNode:
         if frame is None:
             return 0
         self.frame = frame
+        opening = asyncio.create_task(self.link.open(self.opt.autopilot_timeout_s))
+        stopping = asyncio.create_task(stop.wait())
+        await asyncio.wait({opening, stopping}, return_when=asyncio.FIRST_COMPLETED)
+        stopping.cancel()
+        if not opening.done():  # stopped while waiting for the autopilot
+            opening.cancel()
+            await asyncio.gather(opening, return_exceptions=True)
+            await self.link.close()
+            return 0
         try:
-            took = await self.link.open(self.opt.autopilot_timeout_s)
+            took = opening.result()
         except LinkError as error:
             emit("error", reason=str(error))
             log.error("%s", error)
