@@ -3,6 +3,7 @@ geofence) and of the emulated autopilot's vehicle model; plus who may import ``m
 
 from __future__ import annotations
 
+import asyncio
 import math
 from datetime import UTC, datetime
 from pathlib import Path
@@ -11,6 +12,9 @@ import pytest
 from shapely.geometry import Point, Polygon
 
 from agents.mavsdk_vehicle import plan as pl
+from agents.mavsdk_vehicle.link import UploadRejected
+from agents.mavsdk_vehicle.node import MavsdkVehicleNode
+from agents.mavsdk_vehicle.node import Options as NodeOptions
 from fleet.contract import messages as wire
 from sim_agents.autopilot.model import (
     CMD_DO_CHANGE_SPEED,
@@ -202,3 +206,30 @@ def test_mavsdk_agent_modules_without_mavsdk_stay_pure() -> None:
     plan_src = Path(pl.__file__)
     assert "mavsdk" not in imported_roots(plan_src)
     assert Point(0, 0).distance(Point(1, 0)) == 1.0
+
+
+class _TooSmallAutopilot:
+    """A stand-in for ``link.Link`` whose autopilot has room for ``slots`` mission items."""
+
+    def __init__(self, slots: int) -> None:
+        self.slots = slots
+        self.uploads: list[int] = []
+
+    async def upload_mission(self, specs: list[pl.Spec]) -> tuple[float, float]:
+        self.uploads.append(len(specs))
+        if len(specs) > self.slots:
+            raise UploadRejected("mission upload: TOO_MANY_MISSION_ITEMS", too_many=True)
+        return 0.001, 0.001
+
+
+def test_a_rejected_long_mission_goes_up_in_windows() -> None:
+    pts = [(100.0 * k, 0.0) for k in range(12)]
+    path = path_through(pts, {3: wire.Task(type="hover", duration_s=1.0)})
+    autopilot = _TooSmallAutopilot(slots=5)
+    node = MavsdkVehicleNode(None, "f", "u", NodeOptions(), link=autopilot)  # type: ignore[arg-type]
+    node.frame = FRAME
+    mission = asyncio.run(node._upload(pl.flatten(path, FRAME), 0, path))
+    assert autopilot.uploads[0] == 1 + 12 + 1  # speed, 12 waypoints, land: rejected
+    assert autopilot.uploads[-1] <= 5 and len(mission.specs) <= 5
+    assert not mission.complete and mission.first_vertex == 0
+    assert mission.specs[0].command == pl.CMD_DO_CHANGE_SPEED
