@@ -48,6 +48,9 @@ from fleet.operator.supervisor import Supervisor
 from fleet.services.map_client import MapClient, MapServiceError, MapServiceUnreachable
 
 log = logging.getLogger("fleet.up")
+#: The sim vehicles' loop rate (wall Hz): 25 Hz keeps 50 UAVs within two cores; the motion is
+#: exact along the path at any rate (stops are never overshot).
+VEHICLE_LOOP_HZ = 25.0
 #: Time for a vehicle to learn of a new zone and brake, in simulated seconds.
 LEARN_AND_BRAKE_SIM_S = 4.0
 
@@ -316,7 +319,8 @@ class FleetRun:
                 "sim_agents.vehicle", "--uav", u.id, "--start", f"{lon},{lat}",
                 "--time-scale", str(self.time_scale), "--state-file",
                 str(state_dir / f"{u.id}.state"), "--track-file",
-                str(state_dir / f"{u.id}.track.jsonl"), *self._bus(), "--log-level", "INFO",
+                str(state_dir / f"{u.id}.track.jsonl"), "--loop-hz", str(VEHICLE_LOOP_HZ),
+                *self._bus(), "--log-level", "INFO",
                 *self.vehicle_args), restart=f"vehicle-{u.id}" not in self.no_restart)
         else:
             self.sup.start(f"vehicle-{u.id}", self.sup.python_module(
