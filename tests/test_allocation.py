@@ -189,3 +189,38 @@ def test_core_reshares_a_lost_uavs_unvisited_targets_and_keeps_visited_ones() ->
     status = core.status()
     assert status.cause == "a lost" and status.revision == 2
     assert {u.uav_id: u.state for u in status.uavs} == {"a": "lost", "b": "available"}
+
+
+def test_core_shares_new_targets_and_forbids_a_target_a_planner_cannot_reach() -> None:
+    from datetime import UTC, datetime
+
+    from fleet.contract import messages as wire
+    from fleet.contract.geodesy import LocalFrame
+    from fleet.services.coordinator import CoordinatorCore
+
+    frame = LocalFrame.at((11.0, 48.0))
+    core = CoordinatorCore("f", frame, limits=DET)
+    pts = [("A1", (0.0, 100.0)), ("B1", (900.0, 100.0))]
+    core.submit(_fleet_mission(frame, pts))  # type: ignore[arg-type]
+    first = {m.uav_id: m for m in core.reallocate()}
+    assert [t.id for t in first["a"].targets] == ["A1"]
+    # A new target arrives (same mission id): shared, nothing recalled.
+    more = [*pts, ("A2", (0.0, 300.0))]
+    assert core.submit(_fleet_mission(frame, more)).accepted  # type: ignore[arg-type]
+    second = {m.uav_id: m for m in core.reallocate()}
+    assert sorted(t.id for t in second["a"].targets) == ["A1", "A2"]
+    assert "b" not in second  # b's mission did not change: not re-sent
+    assert second["a"].revision == 2 and second["a"].mission_id == first["a"].mission_id
+    # a's planner finds A2 unreachable: it goes to b.
+    path = wire.Path(
+        fleet="f", uav_id="a", mission_id="m-a", mission_revision=2, path_revision=5,
+        map_revision=0, altitude_m=50.0, speed_m_s=10.0, legs=[], targets=[],
+        unreachable=["A2"], length_m=0.0,
+        repair=wire.RepairInfo(full_plan=True, compute_ms=1.0, cause="mission"),
+        planned_at=datetime(2026, 1, 1, tzinfo=UTC))
+    core.on_path(path)
+    third = {m.uav_id: [t.id for t in m.targets] for m in core.reallocate()}
+    assert "A2" in third["b"] and "A2" not in third.get("a", [])
+    owners = [t for u in core.status().uavs for t in u.targets]
+    assert sorted(owners) == ["A1", "A2", "B1"]  # each once
+    assert "unreachable for a" in core.status().cause
