@@ -4,6 +4,7 @@
 
     fleet up [--scenario FILE|NAME] [--uavs N] [--time-scale K] [--run-dir DIR]
              [--timeout-s S] [--json] [--plot FIG.png] [--vehicle sim|mavsdk]
+             [--no-coordinator] [--no-restart NAME ...]
 
 Starts an embedded Zenoh router on a free loopback port, the map service, the coordinator, and
 for every UAV a planner agent and a simulated vehicle, **each its own process**; submits the
