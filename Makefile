@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint typecheck bench clean
+.PHONY: demo test lint typecheck bench bench-all clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -24,6 +24,13 @@ test: lint
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks.bench_planner
+
+# Every benchmark (about 30 minutes on 2 cores); numbers go in docs/benchmarks.md.
+bench-all: bench
+	$(BIN)/python -m benchmarks.bench_mapservice
+	$(BIN)/python -m benchmarks.bench_planner_agent --agents 1 20
+	$(BIN)/python -m benchmarks.bench_fleet --uavs 20 50
+	$(BIN)/python -m benchmarks.bench_allocation
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache

@@ -51,6 +51,8 @@ log = logging.getLogger("fleet.up")
 #: The sim vehicles' loop rate (wall Hz): 25 Hz keeps 50 UAVs within two cores; the motion is
 #: exact along the path at any rate (stops are never overshot).
 VEHICLE_LOOP_HZ = 25.0
+#: ``--vehicle mavsdk``: UAV i's agent listens for its PX4 on UDP MAVSDK_BASE_PORT + i.
+MAVSDK_BASE_PORT = 14540
 #: Time for a vehicle to learn of a new zone and brake, in simulated seconds.
 LEARN_AND_BRAKE_SIM_S = 4.0
 
@@ -323,8 +325,13 @@ class FleetRun:
                 *self._bus(), "--log-level", "INFO",
                 *self.vehicle_args), restart=f"vehicle-{u.id}" not in self.no_restart)
         else:
+            # One PX4 per UAV: instance i listens on UDP 14540 + i with system id i + 1 (PX4
+            # SITL's convention; see docs/px4.md).
+            i = self.uavs.index(u)
             self.sup.start(f"vehicle-{u.id}", self.sup.python_module(
-                "agents.mavsdk_vehicle", "--uav", u.id, *self._bus(), *self.vehicle_args),
+                "agents.mavsdk_vehicle", "--uav", u.id, "--connect",
+                f"udpin://127.0.0.1:{MAVSDK_BASE_PORT + i}", "--sysid", str(i + 1),
+                *self._bus(), *self.vehicle_args),
                 restart=f"vehicle-{u.id}" not in self.no_restart)
 
     def _apply_event(self, client: MapClient, event: Any, rec: ZoneEventRecord) -> None:
