@@ -236,19 +236,42 @@ def plan_on(problem: Problem, fld: ObstacleField) -> Plan:
             unreachable.append(t)
     final_ok = final_ok and home in fld.regions_of(problem.final)
     order = _order(problem, fld, stops, candidates, s_id, f_id, final_ok)
-    seq = [s_id, *order] + ([f_id] if final_ok else [])
-    legs = tuple(_leg(stops, seq[k], seq[k + 1]) for k in range(len(seq) - 1))
+    legs, order, final_ok = chain_legs(stops, [s_id, *order] + ([f_id] if final_ok else []),
+                                       unreachable)
     status = (PlanStatus.FINAL_UNREACHABLE if not final_ok else
               PlanStatus.PARTIAL if unreachable else PlanStatus.EXACT)
     return Plan(problem, tuple(order), legs, tuple(sorted(unreachable)), status, escape,
                 field_cache=fld)
 
 
-def _leg(stops: _Stops, i: int, j: int) -> Leg:
-    r = stops.route(i, j)
-    assert r is not None, "legs join mutually reachable stops"
+def chain_legs(stops: _Stops, seq: list[int], unreachable: list[int]
+               ) -> tuple[tuple[Leg, ...], list[int], bool]:
+    """The legs joining ``seq`` (start first) in turn.
+
+    Stops in one free region always have a route; should one still fail (a numerical corner
+    case), that stop is reported unreachable (appended to ``unreachable``) and the chain goes on
+    from the previous stop: a status, never a crash. Returns (legs, visited targets, final
+    reached).
+    """
     n = stops.n
-    return Leg(i if i < n else None, j if j < n else None, r.waypoints, r.length)
+    legs: list[Leg] = []
+    order: list[int] = []
+    final_ok = False
+    cur = seq[0]
+    for nxt in seq[1:]:
+        r = stops.route(cur, nxt)
+        if r is None:
+            if nxt < n:
+                unreachable.append(nxt)
+            continue
+        legs.append(Leg(cur if cur < n else None, nxt if nxt < n else None, r.waypoints,
+                        r.length))
+        if nxt < n:
+            order.append(nxt)
+        else:
+            final_ok = True
+        cur = nxt
+    return tuple(legs), order, final_ok
 
 
 def _order(problem: Problem, fld: ObstacleField, stops: _Stops, cand: list[int], s_id: int,

@@ -38,6 +38,7 @@ from planner_core.planner import (
     Problem,
     RepairReport,
     _Stops,
+    chain_legs,
     escape_point,
     plan_on,
     usable_target,
@@ -238,7 +239,12 @@ def _repair_in_order(problem: Problem, fld: ObstacleField, old_legs: list[Leg],
                 continue
             reopt.append(k)
         r = stops.route(seq[k], seq[k + 1])
-        assert r is not None, "stops in one free region are joined by a route"
+        if r is None:  # a numerical corner case: chain the stops afresh (statuses, no crash)
+            lost: list[int] = []
+            fresh, order, final_ok = chain_legs(stops, seq, lost)
+            unreachable = sorted({*unreachable, *lost})
+            legs, kept, reopt, recomputed = list(fresh), [], [], list(range(len(fresh)))
+            break
         legs.append(Leg(frm, to, r.waypoints, r.length))
         recomputed.append(k)
     status = (PlanStatus.FINAL_UNREACHABLE if not final_ok else
