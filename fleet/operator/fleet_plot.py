@@ -1,5 +1,5 @@
 """The figure of a fleet run: zones (initial grey, added yellow, removed dashed), flown tracks,
-targets and starts, in the local metric frame."""
+the legs repaired in flight (black dashes), targets and starts, in the local metric frame."""
 
 from __future__ import annotations
 
@@ -36,6 +36,18 @@ def plot_run(run: FleetRun, out: Path) -> None:
         if len(track) > 1:
             ax.plot([p.x for p in track], [p.y for p in track], color=colours(k % 10), lw=1.6,
                     label=f"{uid} track")
+    # The legs the planners recomputed in flight (repairs), as they were planned.
+    labelled = False
+    for _, path in list(run.paths):
+        if path.repair.full_plan:
+            continue
+        for i in path.repair.recomputed:
+            if i >= len(path.legs):
+                continue
+            xy = [run.frame.to_local(*p) for p in path.legs[i].waypoints]
+            ax.plot([p[0] for p in xy], [p[1] for p in xy], color="black", lw=1.0, ls=(0, (4, 2)),
+                    zorder=4, label=None if labelled else "repaired leg (as planned)")
+            labelled = True
     for t in run.sc.targets:
         ax.scatter(*t.xy, s=40, color="#17becf", ec="#0b5f68", zorder=5)
         ax.annotate(t.id, t.xy, xytext=(3, 3), textcoords="offset points", fontsize=6)
