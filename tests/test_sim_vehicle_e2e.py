@@ -266,25 +266,14 @@ def test_zone_appearing_around_the_vehicle_is_left_by_the_planners_way_out(
                if s.message.escape is not None]  # type: ignore[attr-defined]
     assert escapes and escapes[-1].map_revision >= reply.revision  # type: ignore[attr-defined]
 
-    def out_and_settled() -> bool:
-        t = uav_bus.last_telemetry()
-        return t is not None and (bool(uav_bus.events("mission_complete"))
-                                  or (t.state is wire.VehicleState.HOLDING
-                                      and poly.exterior.distance(Point(local(t.position)))
-                                      < 1e-6))
-
-    wait_until(out_and_settled, 60, "mission_complete, or a hold at the end of the escape")
+    # The exit point is free (planner_core nudges it out of double-precision rounding), so the
+    # path after the escape has legs to the targets and the final point: the mission completes.
+    wait_until(lambda: bool(uav_bus.events("mission_complete")), 60,
+               "mission_complete after the escape")
     # once out of the zone it never goes back in
     track = [tuple(p["xy"]) for p in read_track(tmp_path / "track.jsonl")]
     out_at = max(k for k, p in enumerate(track) if poly.contains(Point(p))
                  and poly.exterior.distance(Point(p)) > 1e-6) + 1
     never_enters(track[out_at:], poly)  # type: ignore[arg-type]
-    if not uav_bus.events("mission_complete"):
-        last_path = escapes[-1]
-        assert not last_path.legs and not last_path.final_reachable  # type: ignore[attr-defined]
-        pytest.xfail("planner_core.escape_point returns a point ~1e-14 m inside the zone (its "
-                     "nearest boundary point, rounded), so the planner finds every target and "
-                     "the final point unreachable and publishes an escape with no legs; the "
-                     "vehicle leaves by the escape and holds at its end")
     last = uav_bus.last_telemetry()
     assert last is not None and last.targets_done == ["T1"]
