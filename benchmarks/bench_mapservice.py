@@ -35,7 +35,7 @@ from typing import Any
 from fleet.contract.bus import BusSettings, open_session
 from fleet.contract.geodesy import LocalFrame
 from fleet.contract.messages import AddOp, EditOp, MapChange, RemoveOp, Zone
-from fleet.services.map_client import MapClient, MapServiceUnreachable, MapState, MapSubscriber
+from fleet.services.map_client import MapClient, MapState, MapSubscriber
 
 ORIGIN = (11.0, 48.0)
 FRAME = LocalFrame.at(ORIGIN)
@@ -229,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
             running_stack(Path(tmp)) as endpoint, \
             open_session(BusSettings(connect=(endpoint,), fleet=FLEET)) as session:
         client = MapClient(session, FLEET, timeout_s=10.0)
-        _wait(lambda: _answers(client), 20, "the map service")
+        _wait(client.answers, 20, "the map service")
         results = {
             "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                         "platform": platform.platform()},
@@ -241,13 +241,6 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps(results, indent=None if args.json else 2))
     return 0
 
-
-def _answers(client: MapClient) -> bool:
-    try:
-        client.status()
-    except MapServiceUnreachable:
-        return False
-    return True
 
 
 if __name__ == "__main__":

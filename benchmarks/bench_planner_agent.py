@@ -201,7 +201,7 @@ def main() -> None:
                     f"{ORIGIN[0]},{ORIGIN[1]}", "--connect", endpoint, "--fleet", fleet))
                 with open_session(BusSettings(connect=(endpoint,), fleet=fleet)) as session:
                     client = MapClient(session, fleet)
-                    assert wait(lambda c=client: _answers(c), 30)
+                    assert wait(client.answers, 30)
                     zones = city(n)
                     client.batch([wire.AddOp(zone=wire_zone(z, FRAME)) for z in zones])
                     for full in (False, True):
@@ -218,13 +218,6 @@ def main() -> None:
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(results, indent=1))
 
-
-def _answers(client: MapClient) -> bool:
-    try:
-        client.status()
-    except (MapServiceUnreachable, MapServiceError):
-        return False
-    return True
 
 
 if __name__ == "__main__":

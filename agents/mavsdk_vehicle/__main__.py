@@ -17,25 +17,16 @@ import argparse
 import asyncio
 import json
 import logging
-import math
 import signal
 import sys
 from collections.abc import Sequence
 
+from fleet.cli.argtypes import positive, sysid
 from fleet.contract.bus import BusError, add_bus_arguments, open_session, settings_from_args
 from fleet.contract.keys import KeyNameError, check_chunk
 
 DEFAULT_MAVLINK = "udpin://0.0.0.0:14540"
 
-
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from error
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
 
 
 def _count(low: int, high: int):  # type: ignore[no-untyped-def]
@@ -57,13 +48,13 @@ def build_parser() -> argparse.ArgumentParser:
         "in-flight repair, hold before known zones, geofence as a second layer.",
     )
     p.add_argument("--uav", required=True, help="the UAV id (keys uav/<ID>/...)")
-    p.add_argument("--sysid", type=_count(1, 254), default=None,
+    p.add_argument("--sysid", type=sysid, default=None,
                    help="fly the autopilot with this MAVLink system id (several on one port)")
-    p.add_argument("--autopilot-timeout-s", type=_positive, default=30.0,
+    p.add_argument("--autopilot-timeout-s", type=positive, default=30.0,
                    help="give up (exit 5) if no autopilot appears within this (default 30)")
-    p.add_argument("--rate-hz", type=_positive, default=5.0,
+    p.add_argument("--rate-hz", type=positive, default=5.0,
                    help="telemetry rate on the bus (default 5)")
-    p.add_argument("--acceptance-m", type=_positive, default=2.0,
+    p.add_argument("--acceptance-m", type=positive, default=2.0,
                    help="waypoint acceptance radius (default 2)")
     p.add_argument("--no-geofence", action="store_true",
                    help="do not upload the active zones as a PX4 geofence")

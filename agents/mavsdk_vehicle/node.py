@@ -132,8 +132,7 @@ class MavsdkVehicleNode:
         loop = asyncio.get_running_loop()
         while not stop.is_set():
             try:
-                status = await loop.run_in_executor(None, client.status)
-                return LocalFrame.at(status.area.origin)
+                return await loop.run_in_executor(None, client.frame)
             except (MapServiceUnreachable, MapServiceError, ValidationError) as error:
                 log.info("waiting for the map service: %s", error)
                 await asyncio.sleep(0.2)

@@ -27,11 +27,8 @@ from zenoh import ext
 from agents.planner.core import PlannerCore
 from fleet.contract import keys
 from fleet.contract import messages as wire
-from fleet.contract.geodesy import LocalFrame
 from fleet.services.map_client import (
     MapClient,
-    MapServiceError,
-    MapServiceUnreachable,
     MapState,
     MapSubscriber,
 )
@@ -60,18 +57,9 @@ class PlannerNode:
     def _key(self, topic: str) -> str:
         return keys.uav(self.fleet, self.uav_id, topic)
 
-    def _wait_for_map_service(self, stop: threading.Event) -> LocalFrame | None:
-        client = MapClient(self.session, self.fleet)
-        while not stop.is_set():
-            try:
-                return LocalFrame.at(client.status().area.origin)
-            except (MapServiceUnreachable, MapServiceError, ValidationError) as error:
-                log.info("waiting for the map service: %s", error)
-                stop.wait(0.2)
-        return None
 
     def serve(self, stop: threading.Event, ready: Callable[[], None] | None = None) -> None:
-        frame = self._wait_for_map_service(stop)
+        frame = MapClient(self.session, self.fleet).wait_for_frame(stop)
         if frame is None:
             return
         self.core = PlannerCore(self.fleet, self.uav_id, frame, full_replan=self.full_replan,

@@ -219,7 +219,7 @@ class FleetRun:
             "--origin", f"{lon},{lat}", "--area-radius-m", str(self.sc.area_radius_m),
             *self._bus()))
         client = MapClient(session, self.fleet)
-        _wait(lambda: _answers(client), 30, "the map service")
+        _wait(client.answers, 30, "the map service")
         if self.sc.zones:
             reply = client.batch([wire.AddOp(zone=wire_zone(z, self.frame)) for z in
                                   self.sc.zones])
@@ -447,13 +447,6 @@ class FleetRun:
             "run_dir": str(self.run_dir),
         }
 
-
-def _answers(client: MapClient) -> bool:
-    try:
-        client.status()
-    except (MapServiceUnreachable, MapServiceError):
-        return False
-    return True
 
 
 def _wait(predicate: Callable[[], bool], timeout_s: float, what: str) -> None:

@@ -8,6 +8,7 @@ import logging
 import sys
 from pathlib import Path
 
+from fleet.cli.argtypes import lon_lat
 from fleet.cli.main import EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE
 from fleet.contract.bus import (
     BusError,
@@ -21,17 +22,6 @@ from fleet.contract.messages import OperatingArea
 from fleet.services.mapservice import MapService, MapServiceConfig
 from fleet.services.zone_store import StoreError
 from fleet.services.zone_validation import DEFAULT_MAX_REQUEST_BYTES
-
-
-def lon_lat(text: str) -> tuple[float, float]:
-    try:
-        lon_text, lat_text = text.split(",")
-        lon, lat = float(lon_text), float(lat_text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not LON,LAT") from None
-    if not (-180 <= lon <= 180 and -90 < lat < 90):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a (lon, lat) in degrees")
-    return lon, lat
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

@@ -53,8 +53,6 @@ from fleet.services.allocation import (
 )
 from fleet.services.map_client import (
     MapClient,
-    MapServiceError,
-    MapServiceUnreachable,
     MapState,
     MapSubscriber,
 )
@@ -343,18 +341,9 @@ class CoordinatorNode:
         self._mission_pubs: dict[str, ext.AdvancedPublisher] = {}
         self._published_revision = 0
 
-    def _wait_for_map_service(self, stop: threading.Event) -> LocalFrame | None:
-        client = MapClient(self.session, self.fleet)
-        while not stop.is_set():
-            try:
-                return LocalFrame.at(client.status().area.origin)
-            except (MapServiceUnreachable, MapServiceError, ValidationError) as error:
-                log.info("waiting for the map service: %s", error)
-                stop.wait(0.2)
-        return None
 
     def serve(self, stop: threading.Event, ready: Callable[[], None] | None = None) -> None:
-        frame = self._wait_for_map_service(stop)
+        frame = MapClient(self.session, self.fleet).wait_for_frame(stop)
         if frame is None:
             return
         self.core = CoordinatorCore(self.fleet, frame, limits=self.limits)

@@ -36,6 +36,7 @@ from pydantic import ValidationError
 from zenoh import ext
 
 from fleet.contract import keys
+from fleet.contract.geodesy import LocalFrame
 from fleet.contract.messages import (
     AddOp,
     EditOp,
@@ -126,6 +127,29 @@ class MapClient:
 
     def status(self) -> MapStatus:
         return MapStatus.model_validate_json(self._query(keys.map_status(self.fleet)))
+
+    def answers(self) -> bool:
+        """Whether the map service answers a status query now."""
+        try:
+            self.status()
+        except (MapServiceUnreachable, MapServiceError, ValidationError):
+            return False
+        return True
+
+    def frame(self) -> LocalFrame:
+        """The fleet's local frame (about the origin the service reports); raises if it does
+        not answer."""
+        return LocalFrame.at(self.status().area.origin)
+
+    def wait_for_frame(self, stop: threading.Event, poll_s: float = 0.2) -> LocalFrame | None:
+        """Poll until the service answers with the fleet origin; None if ``stop`` is set."""
+        while not stop.is_set():
+            try:
+                return self.frame()
+            except (MapServiceUnreachable, MapServiceError, ValidationError) as error:
+                log.info("waiting for the map service: %s", error)
+                stop.wait(poll_s)
+        return None
 
     def is_alive(self) -> bool:
         """Whether the map service's liveliness token is on the bus."""

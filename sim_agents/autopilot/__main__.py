@@ -12,44 +12,12 @@ import argparse
 import asyncio
 import json
 import logging
-import math
 import signal
 import sys
 from collections.abc import Sequence
 
+from fleet.cli.argtypes import lon_lat, positive, sysid
 from fleet.contract.keys import KeyNameError, check_chunk
-
-
-def _lon_lat(text: str) -> tuple[float, float]:
-    try:
-        lon_s, lat_s = text.split(",")
-        lon, lat = float(lon_s), float(lat_s)
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(f"expected LON,LAT in degrees, got {text!r}") from error
-    if not (math.isfinite(lon) and math.isfinite(lat) and -180 <= lon <= 180
-            and -90 <= lat <= 90):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a valid LON,LAT")
-    return lon, lat
-
-
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from error
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
-
-
-def _sysid(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from error
-    if not 1 <= value <= 254:
-        raise argparse.ArgumentTypeError(f"a MAVLink system id is 1..254, got {value}")
-    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -63,18 +31,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--connect", required=True, metavar="URL",
                    help="MAVSDK connection URL, e.g. udpout://127.0.0.1:14540 (the agent's "
                    "udpin port)")
-    p.add_argument("--sysid", type=_sysid, default=1, help="MAVLink system id (default 1)")
-    p.add_argument("--home", type=_lon_lat, default=(8.545594, 47.397742), metavar="LON,LAT",
+    p.add_argument("--sysid", type=sysid, default=1, help="MAVLink system id (default 1)")
+    p.add_argument("--home", type=lon_lat, default=(8.545594, 47.397742), metavar="LON,LAT",
                    help="where it stands at start (default: PX4 SITL's home, Zurich)")
     p.add_argument("--home-amsl-m", type=float, default=488.0,
                    help="home altitude above mean sea level (default 488)")
-    p.add_argument("--time-scale", type=_positive, default=1.0,
+    p.add_argument("--time-scale", type=positive, default=1.0,
                    help="simulated seconds per wall second (default 1)")
-    p.add_argument("--speed-m-s", type=_positive, default=10.0,
+    p.add_argument("--speed-m-s", type=positive, default=10.0,
                    help="cruise speed until a mission item changes it (default 10)")
-    p.add_argument("--climb-rate-m-s", type=_positive, default=3.0,
+    p.add_argument("--climb-rate-m-s", type=positive, default=3.0,
                    help="vertical speed (default 3)")
-    p.add_argument("--link-outage-s", type=_positive, default=5.0,
+    p.add_argument("--link-outage-s", type=positive, default=5.0,
                    help="how long SIGUSR1 drops the link, wall seconds (default 5)")
     p.add_argument("--log-level", default="WARNING")
     return p

@@ -11,11 +11,11 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from fleet.cli.argtypes import fraction, lon_lat, non_negative, positive
 from fleet.contract.bus import (
     BusError,
     add_bus_arguments,
@@ -28,45 +28,6 @@ from sim_agents.vehicle.kinematics import Limits
 from sim_agents.vehicle.node import Options, VehicleNode
 
 
-def _lon_lat(text: str) -> tuple[float, float]:
-    try:
-        lon_s, lat_s = text.split(",")
-        lon, lat = float(lon_s), float(lat_s)
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(f"expected LON,LAT in degrees, got {text!r}") from error
-    if not (math.isfinite(lon) and math.isfinite(lat) and -180 <= lon <= 180
-            and -90 <= lat <= 90):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a valid LON,LAT")
-    return lon, lat
-
-
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from error
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
-
-
-def _non_negative(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from error
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
-    return value
-
-
-def _fraction(text: str) -> float:
-    value = _non_negative(text)
-    if value > 1:
-        raise argparse.ArgumentTypeError(f"expected a fraction in [0, 1], got {text!r}")
-    return value
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m sim_agents.vehicle",
@@ -75,18 +36,18 @@ def build_parser() -> argparse.ArgumentParser:
         "progress; independently holds before any active zone it knows of.",
     )
     p.add_argument("--uav", required=True, help="the UAV id (keys uav/<ID>/...)")
-    p.add_argument("--start", type=_lon_lat, default=None, metavar="LON,LAT",
+    p.add_argument("--start", type=lon_lat, default=None, metavar="LON,LAT",
                    help="where it stands on the ground at start (default: the first path's "
                    "first point)")
-    p.add_argument("--rate-hz", type=_positive, default=5.0,
+    p.add_argument("--rate-hz", type=positive, default=5.0,
                    help="telemetry rate, wall-clock Hz (default 5)")
-    p.add_argument("--time-scale", type=_positive, default=1.0,
+    p.add_argument("--time-scale", type=positive, default=1.0,
                    help="simulated seconds per wall second (default 1)")
-    p.add_argument("--max-speed-m-s", type=_positive, default=15.0,
+    p.add_argument("--max-speed-m-s", type=positive, default=15.0,
                    help="maximum speed; it flies min(path speed, this) (default 15)")
-    p.add_argument("--max-accel-m-s2", type=_positive, default=4.0,
+    p.add_argument("--max-accel-m-s2", type=positive, default=4.0,
                    help="maximum acceleration and braking (default 4)")
-    p.add_argument("--climb-rate-m-s", type=_positive, default=3.0,
+    p.add_argument("--climb-rate-m-s", type=positive, default=3.0,
                    help="vertical speed climbing and landing (default 3)")
     p.add_argument("--state-file", type=Path, default=None, metavar="PATH",
                    help="write the vehicle's state here (atomically, every telemetry tick) and "
@@ -94,15 +55,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--track-file", type=Path, default=None, metavar="PATH",
                    help="append every simulated position (and every path vertex passed) as "
                    "JSON lines, local metres: the exact flown track, for tests and plots")
-    p.add_argument("--loop-hz", type=_positive, default=50.0,
+    p.add_argument("--loop-hz", type=positive, default=50.0,
                    help="simulation loop rate, wall-clock Hz (default 50)")
     faults = p.add_argument_group("fault injection (tests)")
     faults.add_argument("--fault-seed", type=int, default=0, help="seed of the fault draws")
-    faults.add_argument("--fault-drop-telemetry", type=_fraction, default=0.0,
+    faults.add_argument("--fault-drop-telemetry", type=fraction, default=0.0,
                         metavar="FRACTION", help="drop this fraction of telemetry samples")
-    faults.add_argument("--fault-delay-s", type=_non_negative, default=0.0, metavar="S",
+    faults.add_argument("--fault-delay-s", type=non_negative, default=0.0, metavar="S",
                         help="publish telemetry S wall seconds late")
-    faults.add_argument("--fault-crash-after-s", type=_non_negative, default=None, metavar="S",
+    faults.add_argument("--fault-crash-after-s", type=non_negative, default=None, metavar="S",
                         help="exit at once with code 70 after S wall seconds in the air")
     p.add_argument("--log-level", default="WARNING")
     add_bus_arguments(p)

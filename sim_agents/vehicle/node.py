@@ -45,8 +45,6 @@ from fleet.contract.geodesy import LocalFrame
 from fleet.contract.to_planner import planner_zones
 from fleet.services.map_client import (
     MapClient,
-    MapServiceError,
-    MapServiceUnreachable,
     MapState,
     MapSubscriber,
 )
@@ -125,15 +123,6 @@ class VehicleNode:
     def _key(self, topic: str) -> str:
         return keys.uav(self.fleet, self.uav_id, topic)
 
-    def _wait_for_map_service(self, stop: threading.Event) -> LocalFrame | None:
-        client = MapClient(self.session, self.fleet, timeout_s=2.0)
-        while not stop.is_set():
-            try:
-                return LocalFrame.at(client.status().area.origin)
-            except (MapServiceUnreachable, MapServiceError, ValidationError) as error:
-                log.info("waiting for the map service: %s", error)
-                stop.wait(0.2)
-        return None
 
     def _initial_flight(self, frame: LocalFrame) -> Flight:
         path = self.opt.state_file
@@ -160,7 +149,7 @@ class VehicleNode:
         return Flight(self.opt.limits, (0.0, 0.0))
 
     def serve(self, stop: threading.Event, ready: Callable[[], None] | None = None) -> None:
-        frame = self._wait_for_map_service(stop)
+        frame = MapClient(self.session, self.fleet, timeout_s=2.0).wait_for_frame(stop)
         if frame is None:
             return
         self.frame = frame
