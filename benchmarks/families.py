@@ -33,6 +33,47 @@ def random_field(name: str, seed: int, ordering: str = "best") -> Problem:
                    ordering=ordering, seed=seed)
 
 
+#: The dense city: (targets, buildings, field side m, building side range m, minimum gap m).
+DENSE = {
+    "dense-medium": (20, 100, 1000.0, (5.0, 30.0), 0.5),
+    "dense": (100, 1000, 1000.0, (5.0, 30.0), 0.5),
+}
+
+
+def dense_city(name: str, seed: int, ordering: str = "best") -> Problem:
+    """Disjoint axis-aligned buildings with a minimum gap; targets at >= the gap from them.
+
+    Buildings are drawn one by one (uniform position and sides) and rejected if they come
+    closer than the gap to an earlier one, to the start or to the final point; targets are
+    drawn uniformly and rejected if closer than the gap to any building.
+    """
+    n_targets, n_zones, side, (zmin, zmax), gap = DENSE[name]
+    rng = np.random.default_rng(seed)
+    boxes = np.zeros((0, 4))
+    ends = np.array([[0.0, 0.0], [side, side]])
+    while len(boxes) < n_zones:
+        w, h = rng.uniform(zmin, zmax, 2)
+        x, y = rng.uniform(0, side - w), rng.uniform(0, side - h)
+        b = np.array([x, y, x + w, y + h])
+        if len(boxes) and np.any((boxes[:, 0] < b[2] + gap) & (boxes[:, 2] > b[0] - gap)
+                                 & (boxes[:, 1] < b[3] + gap) & (boxes[:, 3] > b[1] - gap)):
+            continue
+        if np.any((ends[:, 0] > b[0] - gap) & (ends[:, 0] < b[2] + gap)
+                  & (ends[:, 1] > b[1] - gap) & (ends[:, 1] < b[3] + gap)):
+            continue
+        boxes = np.vstack([boxes, b])
+    zones = tuple(Zone.rect(f"B{i}", *map(float, boxes[i])) for i in range(n_zones))
+    targets: list[tuple[float, float]] = []
+    while len(targets) < n_targets:
+        x, y = rng.uniform(0, side, 2)
+        if not np.any((boxes[:, 0] - gap < x) & (x < boxes[:, 2] + gap)
+                      & (boxes[:, 1] - gap < y) & (y < boxes[:, 3] + gap)):
+            targets.append((float(x), float(y)))
+    return Problem((0.0, 0.0), (side, side), tuple(targets), zones,
+                   bounds=Bounds(-side * 0.1, -side * 0.1, side * 1.1, side * 1.1),
+                   ordering=ordering, seed=seed)
+
+
 class _Box:
     def __init__(self, z: Zone) -> None:
         self.xmin, self.ymin, self.xmax, self.ymax = z.shape.bounds

@@ -102,6 +102,11 @@ class ObstacleField:
         self._region_tree: shapely.STRtree | None = None
         self._region_box: tuple[float, float, float, float] | None = None
         self._outer_region: int | None = None
+        #: the reduced visibility graph, built on first use (``planner_core.graph.graph_of``)
+        self.visibility: object | None = None
+        #: (field before a zone change, boxes of the changed zones): derive the graph from it
+        self.parent: tuple[ObstacleField, tuple[tuple[float, float, float, float], ...]] | None
+        self.parent = None
         self._build_rings()
 
     # -- construction -----------------------------------------------------------------------
@@ -303,7 +308,8 @@ class ObstacleField:
         if comps is None:
             lines = shapely.linestrings(np.stack([p, q], axis=1))
             pairs = self.tree.query(lines)
-            return pairs[0].astype(np.intp), pairs[1].astype(np.intp)
+            si, ci = pairs[0].astype(np.intp), pairs[1].astype(np.intp)
+            return self._line_meets_box(p, q, si, ci)
         if len(comps) == 0:
             return np.zeros(0, np.intp), np.zeros(0, np.intp)
         lo = np.minimum(p, q)
@@ -312,7 +318,30 @@ class ObstacleField:
         overlap = ((lo[:, None, 0] <= cb[None, :, 2]) & (hi[:, None, 0] >= cb[None, :, 0])
                    & (lo[:, None, 1] <= cb[None, :, 3]) & (hi[:, None, 1] >= cb[None, :, 1]))
         si, cj = np.nonzero(overlap)
-        return si.astype(np.intp), comps[cj].astype(np.intp)
+        return self._line_meets_box(p, q, si.astype(np.intp), comps[cj].astype(np.intp))
+
+    def _line_meets_box(self, p: FloatArray, q: FloatArray, si: IntArray,
+                        ci: IntArray) -> tuple[IntArray, IntArray]:
+        """Drop the pairs whose component's bounding box lies surely on one side of the
+        segment's line (a decisive test: a long diagonal segment's box overlaps many
+        components' boxes, its line meets few of them)."""
+        if len(si) == 0:
+            return si, ci
+        a, b = p[si], q[si]
+        cb = self.comp_bounds[ci]
+        dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+        big = np.maximum(np.maximum(np.abs(a).max(axis=1), np.abs(b).max(axis=1)),
+                         self.scale) + 1.0
+        thr = ORIENT_ABS_TOL * big * big
+        pos = np.ones(len(si), dtype=bool)
+        neg = np.ones(len(si), dtype=bool)
+        for cx, cy in ((cb[:, 0], cb[:, 1]), (cb[:, 2], cb[:, 1]), (cb[:, 2], cb[:, 3]),
+                       (cb[:, 0], cb[:, 3])):
+            o = _cross(dx, dy, cx - a[:, 0], cy - a[:, 1])
+            pos &= o > thr
+            neg &= o < -thr
+        keep = ~(pos | neg)
+        return si[keep], ci[keep]
 
     def _pair_status(self, p: FloatArray, q: FloatArray, p_corner: IntArray,
                      q_corner: IntArray, seg_i: IntArray, comp_i: IntArray) -> IntArray:

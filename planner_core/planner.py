@@ -21,8 +21,9 @@ from shapely.ops import nearest_points
 
 from planner_core.errors import InvalidProblemError
 from planner_core.field import Bounds, ObstacleField
+from planner_core.graph import StopPaths, graph_fits, graph_of
 from planner_core.ordering import LazyCosts, best_order, nearest_neighbour, paper_cost
-from planner_core.router import Route, route
+from planner_core.router import Route, polyline_length, route
 from planner_core.zones import XY, Zone
 
 ORDERINGS = ("best", "paper", "fixed")
@@ -182,16 +183,29 @@ def escape_point(fld: ObstacleField, xy: XY) -> XY | None:
 
 
 class _Stops:
-    """Start, targets and final as node ids ``0..n-1`` (targets), ``n`` (start), ``n+1``."""
+    """Start, targets and final as node ids ``0..n-1`` (targets), ``n`` (start), ``n+1``.
+
+    Legs come from the lazy router, one at a time, or -- after :meth:`use_graph` -- from the
+    field's visibility graph, every pair at once (both exact).
+    """
 
     def __init__(self, fld: ObstacleField, start: XY, targets: tuple[XY, ...], final: XY):
         self.fld = fld
         self.n = len(targets)
         self.xy: list[XY] = [*targets, start, final]
         self.routes: dict[tuple[int, int], Route | None] = {}
+        self.paths: StopPaths | None = None
+
+    def use_graph(self) -> None:
+        """Every stop-to-stop shortest path at once (multi-source Dijkstra on the graph)."""
+        if self.paths is None and graph_fits(self.fld):
+            self.paths = StopPaths(graph_of(self.fld), self.xy)
 
     def route(self, i: int, j: int) -> Route | None:
         key = (i, j) if i < j else (j, i)
+        if key not in self.routes and self.paths is not None:
+            wps = self.paths.path(key[0], key[1])
+            self.routes[key] = None if wps is None else Route(wps, polyline_length(wps))
         if key not in self.routes:
             self.routes[key] = route(self.fld, self.xy[key[0]], self.xy[key[1]])
         r = self.routes[key]
@@ -200,6 +214,8 @@ class _Stops:
         return Route(r.waypoints[::-1], r.length, r.components_used, r.rounds)
 
     def cost(self, i: int, j: int) -> float:
+        if self.paths is not None:
+            return float(self.paths.dist[i, j])
         r = self.route(i, j)
         return math.inf if r is None else r.length
 
@@ -283,6 +299,9 @@ def _order(problem: Problem, fld: ObstacleField, stops: _Stops, cand: list[int],
         local = nearest_neighbour(len(cand), lambda u, v: paper_cost(
             fld, xy[cand[u]] if u < len(cand) else xy[s_id], xy[cand[v]]), len(cand))
         return [cand[i] for i in local]
+    # ``best`` needs the true cost of most pairs: all of them at once from the graph beats
+    # one lazy route per pair as soon as a pair is blocked (measured: benchmarks/).
+    stops.use_graph()
     ids = [*cand, s_id, f_id]
     xy_arr = np.array([stops.xy[i] for i in ids], dtype=np.float64)
     k = len(cand)

@@ -1,0 +1,360 @@
+"""One exact reduced visibility graph per obstacle field, and shortest paths from every stop.
+
+The graph's nodes are the field's corners (``ObstacleField.corner_xy``, one per free wedge at a
+pinch); an edge joins two corners whose segment is clear and tangent at both ends (the
+*reduced*, or bitangent, visibility graph): a Euclidean shortest path bends only at corners,
+arriving and leaving tangentially, so it is a path in this graph. Invariants:
+
+- ``edges`` is exactly the set of corner pairs ``i < j`` that the field's tangency cull keeps
+  and :meth:`ObstacleField.blocking` calls clear (decisive floating-point tests, GEOS for the
+  near-degenerate ones): the same tests as the lazy router, on every corner at once.
+- Candidates are culled before any exact test, by decisive tests only: the segment must leave
+  both corners outside the zone's wedge and on one side of both neighbours (tangency).
+- :func:`updated` derives the graph of a changed field from the graph of the old one: an edge
+  whose segment misses every changed zone (closed bounding box) and whose corners are
+  unchanged keeps its status; only the others are tested. The result equals a graph built
+  from scratch (the property tests compare edge sets).
+
+:class:`StopPaths` adds the stops (start, targets, final) and runs one compiled multi-source
+Dijkstra (``scipy.sparse.csgraph``) from every stop: the exact cost matrix and every leg.
+A stop has an *out* node (edges to the corners and stops it sees) and an *in* node (edges
+from them), so a path never passes through another stop.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
+
+from planner_core.field import BoolArray, FloatArray, IntArray, ObstacleField, _cross
+from planner_core.horizon import (
+    Occluders,
+    ball_pairs,
+    corner_horizons,
+    horizons,
+    proved_blocked,
+    reach,
+)
+from planner_core.zones import XY
+
+#: Pairs handled per numpy batch (bounded memory: a few hundred MB at most).
+CHUNK_PAIRS = 400_000
+
+
+def corner_keys(fld: ObstacleField) -> FloatArray:
+    """Per corner: its point and the two neighbours that define its wedge, (n, 6)."""
+    return np.hstack([fld.corner_xy, fld.corner_prev, fld.corner_next]).reshape(-1, 6)
+
+
+def _surely_not_tangent(fld: ObstacleField, k: IntArray, here: FloatArray,
+                        other: FloatArray) -> BoolArray:
+    """The segment from corner ``k`` towards ``other`` surely cannot be on a shortest path:
+    it enters the zone at ``k`` or its line separates ``k``'s two neighbours."""
+    p, n = fld.corner_prev[k], fld.corner_next[k]
+    tx, ty = other[:, 0] - here[:, 0], other[:, 1] - here[:, 1]
+    big = np.maximum(np.abs(here).max(axis=1), np.abs(other).max(axis=1))
+    big = np.maximum(big, fld.scale) + 1.0
+    thr = 1e-9 * big * big
+    s1 = _cross(tx, ty, p[:, 0] - here[:, 0], p[:, 1] - here[:, 1])
+    s2 = _cross(tx, ty, n[:, 0] - here[:, 0], n[:, 1] - here[:, 1])
+    straddle = ((s1 > thr) & (s2 < -thr)) | ((s1 < -thr) & (s2 > thr))
+    # Into the wedge: strictly left of next-direction and right of prev-direction.
+    nx_, ny_ = n[:, 0] - here[:, 0], n[:, 1] - here[:, 1]
+    vx, vy = p[:, 0] - here[:, 0], p[:, 1] - here[:, 1]
+    c1 = _cross(nx_, ny_, tx, ty)
+    c2 = _cross(tx, ty, vx, vy)
+    into = (c1 > thr) & (c2 > thr)
+    return np.asarray(straddle | into)
+
+
+def _meets_boxes(p: FloatArray, q: FloatArray, boxes: FloatArray) -> BoolArray:
+    """Per segment: may it meet one of the closed ``boxes`` (conservative: never a false no)."""
+    out = np.zeros(len(p), dtype=bool)
+    for xmin, ymin, xmax, ymax in boxes:
+        lo, hi = np.minimum(p, q), np.maximum(p, q)
+        near = (lo[:, 0] <= xmax) & (hi[:, 0] >= xmin) & (lo[:, 1] <= ymax) & (hi[:, 1] >= ymin)
+        idx = np.flatnonzero(near & ~out)
+        if len(idx) == 0:
+            continue
+        # The box's four corners all strictly on one side of the segment's line: it misses.
+        a, b = p[idx], q[idx]
+        dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+        sides = np.stack([_cross(dx, dy, cx - a[:, 0], cy - a[:, 1])
+                          for cx, cy in ((xmin, ymin), (xmax, ymin), (xmax, ymax),
+                                         (xmin, ymax))])
+        big = np.maximum(np.abs(a).max(axis=1), np.abs(b).max(axis=1))
+        big = np.maximum(big, max(abs(xmin), abs(ymin), abs(xmax), abs(ymax))) + 1.0
+        thr = 1e-9 * big * big
+        miss = np.all(sides > thr, axis=0) | np.all(sides < -thr, axis=0)
+        out[idx[~miss]] = True
+    return out
+
+
+def _clear_pairs(fld: ObstacleField, i: IntArray, j: IntArray, xy_i: FloatArray,
+                 xy_j: FloatArray, ci: IntArray, cj: IntArray) -> BoolArray:
+    """Exact clearance of the segments ``xy_i[k] - xy_j[k]`` (corner ids, -1 for none)."""
+    ok = np.ones(len(i), dtype=bool)
+    for s in range(0, len(i), CHUNK_PAIRS):
+        sl = slice(s, s + CHUNK_PAIRS)
+        blocked, _ = fld.blocking(xy_i[sl], xy_j[sl], ci[sl], cj[sl])
+        ok[s + blocked] = False
+    return ok
+
+
+class Cull:
+    """What the candidate cull needs about a field: horizons of its corners, a corner tree."""
+
+    def __init__(self, fld: ObstacleField) -> None:
+        self.fld = fld
+        self.occ = Occluders(fld)
+        self.h = corner_horizons(self.occ, fld)
+        self.reach = reach(self.h)
+        self.tree = cKDTree(fld.corner_xy) if len(fld.corner_xy) else None
+
+
+def _candidate_pairs(cull: Cull, rows: IntArray, cols: BoolArray | None = None,
+                     ordered: bool = True, boxes: FloatArray | None = None
+                     ) -> tuple[IntArray, IntArray]:
+    """Corner pairs ``(i, j)``, ``i`` in ``rows``, ``i < j`` if ``ordered``, ``j`` in the mask
+    ``cols`` (default all), that no decisive test excludes: not proved blocked by a horizon,
+    tangent at both ends (and, with ``boxes``, whose segment may meet a box)."""
+    fld = cull.fld
+    n = len(fld.corner_xy)
+    if len(rows) == 0 or n == 0 or cull.tree is None:
+        return np.zeros(0, np.intp), np.zeros(0, np.intp)
+    xy = fld.corner_xy
+    step = max(1, CHUNK_PAIRS // n)
+    out_i: list[IntArray] = [np.zeros(0, np.intp)]
+    out_j: list[IntArray] = [np.zeros(0, np.intp)]
+    for s in range(0, len(rows), step):
+        r = rows[s:s + step]
+        ii, jj = ball_pairs(cull.tree, xy[r], cull.reach[r], n)
+        ii = r[ii]
+        keep = ii < jj if ordered else ii != jj
+        if cols is not None:
+            keep &= cols[jj]
+        ii, jj = ii[keep], jj[keep]
+        a, b = xy[ii], xy[jj]
+        keep = ~proved_blocked(cull.h, a, b, ii)  # the cheapest, most selective first
+        ii, jj, a, b = ii[keep], jj[keep], a[keep], b[keep]
+        keep = ~proved_blocked(cull.h, b, a, jj) & ~np.all(a == b, axis=1)
+        ii, jj, a, b = ii[keep], jj[keep], a[keep], b[keep]
+        keep = ~_surely_not_tangent(fld, ii, a, b) & ~_surely_not_tangent(fld, jj, b, a)
+        ii, jj, a, b = ii[keep], jj[keep], a[keep], b[keep]
+        if boxes is not None:
+            keep = _meets_boxes(a, b, boxes)
+            ii, jj = ii[keep], jj[keep]
+        out_i.append(ii)
+        out_j.append(jj)
+    return np.concatenate(out_i), np.concatenate(out_j)
+
+
+@dataclass(frozen=True)
+class VisibilityGraph:
+    """The reduced visibility graph of ``field``'s corners: edges ``i < j`` and their lengths."""
+
+    field: ObstacleField
+    edges: IntArray  #: (m, 2) corner index pairs, i < j, sorted
+    weights: FloatArray  #: (m,) Euclidean lengths
+    cull: Cull
+    tested: int = 0  #: candidate pairs that went to the exact test (build effort)
+
+    @classmethod
+    def build(cls, fld: ObstacleField) -> VisibilityGraph:
+        """From scratch: every tangent corner pair, tested exactly in batches."""
+        n = len(fld.corner_xy)
+        cull = Cull(fld)
+        i, j = _candidate_pairs(cull, np.arange(n, dtype=np.intp))
+        return cls._from_candidates(cull, i, j)
+
+    @classmethod
+    def _from_candidates(cls, cull: Cull, i: IntArray, j: IntArray,
+                         known: IntArray | None = None) -> VisibilityGraph:
+        fld = cull.fld
+        xy = fld.corner_xy
+        ok = _clear_pairs(fld, i, j, xy[i], xy[j], i, j)
+        e = np.stack([i[ok], j[ok]], axis=1).reshape(-1, 2)
+        if known is not None and len(known):
+            e = np.vstack([e, known])
+        e = np.unique(e, axis=0) if len(e) else e.astype(np.intp)
+        w = np.hypot(*(xy[e[:, 0]] - xy[e[:, 1]]).T) if len(e) else np.zeros(0)
+        return cls(fld, e.astype(np.intp), w, cull, len(i))
+
+    def edge_set(self) -> set[tuple[tuple[float, ...], tuple[float, ...]]]:
+        """The edges as pairs of corner keys (point and wedge), independent of numbering."""
+        keys = [tuple(map(float, k)) for k in corner_keys(self.field)]
+        out = set()
+        for a, b in self.edges.tolist():
+            ka, kb = keys[a], keys[b]
+            out.add((ka, kb) if ka <= kb else (kb, ka))
+        return out
+
+
+def updated(old: VisibilityGraph, new_field: ObstacleField,
+            changed: Sequence[tuple[float, float, float, float]]) -> VisibilityGraph:
+    """The graph of ``new_field``, from ``old`` (the graph before a zone change).
+
+    ``changed``: the bounding boxes of every zone added or removed (inflated by the margin).
+    The union, its pinches and its corners differ between the two fields only inside those
+    closed boxes, so an old edge between unchanged corners whose segment misses them is still
+    an edge, an old non-edge still a non-edge; every other tangent pair is tested exactly.
+    """
+    fld = new_field
+    n_new = len(fld.corner_xy)
+    old_keys = corner_keys(old.field)
+    new_keys = corner_keys(fld)
+    lookup = {tuple(k): idx for idx, k in enumerate(old_keys.tolist())}
+    old_to_new = np.full(len(old_keys), -1, dtype=np.intp)
+    fresh = np.ones(n_new, dtype=bool)
+    for idx, k in enumerate(new_keys.tolist()):
+        o = lookup.get(tuple(k))
+        if o is not None:
+            old_to_new[o] = idx
+            fresh[idx] = False
+    # a little slack around the boxes: rounding can never hide a meeting
+    boxes = np.asarray(changed, dtype=np.float64).reshape(-1, 4)
+    slack = 1e-9 * (1.0 + np.abs(boxes).max(axis=1, initial=0.0))
+    boxes = boxes + np.stack([-slack, -slack, slack, slack], axis=1)
+    # 1. old edges between kept corners that miss every box: kept without a test
+    e = old_to_new[old.edges] if len(old.edges) else np.zeros((0, 2), np.intp)
+    both = np.all(e >= 0, axis=1) if len(e) else np.zeros(0, bool)
+    e = np.sort(e[both], axis=1)
+    xy = fld.corner_xy
+    if len(e) and len(boxes):
+        e = e[~_meets_boxes(xy[e[:, 0]], xy[e[:, 1]], boxes)]
+    # 2. pairs with a new corner, 3. pairs of kept corners whose segment may meet a box
+    cull = Cull(fld)
+    new_ids = np.flatnonzero(fresh).astype(np.intp)
+    kept_ids = np.flatnonzero(~fresh).astype(np.intp)
+    i1, j1 = _candidate_pairs(cull, new_ids, ordered=False)
+    both_new = fresh[j1]
+    pick = ~both_new | (i1 < j1)  # each new-new pair once
+    i1, j1 = i1[pick], j1[pick]
+    i2, j2 = (_candidate_pairs(cull, kept_ids, ~fresh, boxes=boxes) if len(boxes) else
+              (np.zeros(0, np.intp), np.zeros(0, np.intp)))
+    i = np.concatenate([i1, i2])
+    j = np.concatenate([j1, j2])
+    lo, hi = np.minimum(i, j), np.maximum(i, j)
+    return VisibilityGraph._from_candidates(cull, lo, hi, e)
+
+
+#: Above this many corners no graph is built (memory ~ corners x BINS): the lazy router
+#: routes each leg instead, exact too.
+MAX_GRAPH_CORNERS = 20_000
+
+
+def graph_fits(fld: ObstacleField) -> bool:
+    return len(fld.corner_xy) <= MAX_GRAPH_CORNERS
+
+
+def graph_of(fld: ObstacleField) -> VisibilityGraph:
+    """The field's graph: cached on the field; derived from its parent field's graph (the
+    field before a zone change) when that one was built, else built from scratch."""
+    got = fld.visibility
+    if isinstance(got, VisibilityGraph):
+        return got
+    parent = fld.parent
+    if parent is not None and isinstance(parent[0].visibility, VisibilityGraph):
+        g = updated(parent[0].visibility, fld, parent[1])
+    else:
+        g = VisibilityGraph.build(fld)
+    fld.visibility = g
+    fld.parent = None
+    return g
+
+
+class StopPaths:
+    """Exact shortest paths between every pair of stops, over the field's graph.
+
+    ``dist[a, b]`` is the length of the shortest clear path from stop ``a`` to stop ``b``
+    (``inf``: none); :meth:`path` gives its waypoints. A clear straight pair is always the
+    straight segment (two waypoints).
+    """
+
+    def __init__(self, graph: VisibilityGraph, stops: Sequence[XY]) -> None:
+        fld = graph.field
+        self.graph = graph
+        self.xy = np.asarray(stops, dtype=np.float64).reshape(-1, 2)
+        s = len(self.xy)
+        nc = len(fld.corner_xy)
+        self.n_corners = nc
+        cull = graph.cull
+        hs = horizons(cull.occ, self.xy)
+        # stop - stop: straight and clear
+        si, sj = np.triu_indices(s, k=1)
+        si, sj = si.astype(np.intp), sj.astype(np.intp)
+        a, b = self.xy[si], self.xy[sj]
+        keep = np.any(a != b, axis=1)
+        keep &= ~proved_blocked(hs, a, b, si) & ~proved_blocked(hs, b, a, sj)
+        si, sj = si[keep], sj[keep]
+        none = np.full(len(si), -1, dtype=np.intp)
+        ok = _clear_pairs(fld, si, sj, self.xy[si], self.xy[sj], none, none)
+        self.straight = np.zeros((s, s), dtype=bool)
+        self.straight[si[ok], sj[ok]] = True
+        self.straight |= self.straight.T
+        same = np.all(self.xy[:, None, :] == self.xy[None, :, :], axis=2)
+        self.straight |= same  # a stop and an equal one: the empty leg
+        # stop - corner: not proved blocked, tangent at the corner, clear
+        if cull.tree is not None:
+            pi, pc = ball_pairs(cull.tree, self.xy, reach(hs), nc)
+        else:
+            pi, pc = np.zeros(0, np.intp), np.zeros(0, np.intp)
+        a, b = self.xy[pi], fld.corner_xy[pc]
+        keep = ~np.all(a == b, axis=1)
+        keep &= ~proved_blocked(hs, a, b, pi) & ~proved_blocked(cull.h, b, a, pc)
+        pi, pc, a, b = pi[keep], pc[keep], a[keep], b[keep]
+        keep = ~_surely_not_tangent(fld, pc, b, a)
+        pi, pc, a, b = pi[keep], pc[keep], a[keep], b[keep]
+        vis = _clear_pairs(fld, pi, pc, a, b, np.full(len(pi), -1, dtype=np.intp), pc)
+        pi, pc = pi[vis], pc[vis]
+        wv = np.hypot(*(self.xy[pi] - fld.corner_xy[pc]).T) if len(pi) else np.zeros(0)
+        # nodes: corners 0..nc-1, stop out-nodes nc..nc+s-1, stop in-nodes nc+s..nc+2s-1
+        out_n, in_n = nc + np.arange(s), nc + s + np.arange(s)
+        ge, gw = graph.edges, graph.weights
+        ssi, ssj = np.nonzero(self.straight & ~np.eye(s, dtype=bool))
+        sw = np.hypot(*(self.xy[ssi] - self.xy[ssj]).T)
+        rows = np.concatenate([ge[:, 0], ge[:, 1], out_n[pi], pc, out_n[ssi]])
+        cols = np.concatenate([ge[:, 1], ge[:, 0], pc, in_n[pi], in_n[ssj]])
+        w = np.concatenate([gw, gw, wv, wv, sw])
+        m = nc + 2 * s
+        # zero-length edges cannot occur (equal points were dropped), so csr keeps them all
+        mat = csr_matrix((w, (rows, cols)), shape=(m, m))
+        self.dist_all, self.pred = dijkstra(mat, directed=True, indices=out_n,
+                                            return_predecessors=True)
+        # the two directions are the same path reversed: one value (from the lower id) for both
+        d = self.dist_all[:, in_n]
+        iu = np.triu_indices(s, k=1)
+        dist = np.zeros((s, s))
+        dist[iu] = d[iu]
+        dist.T[iu] = d[iu]
+        straight = np.hypot(self.xy[:, None, 0] - self.xy[None, :, 0],
+                            self.xy[:, None, 1] - self.xy[None, :, 1])
+        self.dist: FloatArray = np.where(self.straight, straight, dist)
+        self._in = in_n
+
+    def path(self, a: int, b: int) -> tuple[XY, ...] | None:
+        """The waypoints of the shortest path from stop ``a`` to stop ``b`` (None: none)."""
+        pa = (float(self.xy[a, 0]), float(self.xy[a, 1]))
+        pb = (float(self.xy[b, 0]), float(self.xy[b, 1]))
+        if self.straight[a, b]:
+            return (pa, pb)
+        lo, hi = (a, b) if a < b else (b, a)  # one direction for both: reversible legs
+        if not math.isfinite(self.dist_all[lo, self._in[hi]]):
+            return None
+        pred = self.pred[lo]
+        node = int(pred[self._in[hi]])
+        mid: list[XY] = []
+        cxy = self.graph.field.corner_xy
+        while node < self.n_corners:
+            mid.append((float(cxy[node, 0]), float(cxy[node, 1])))
+            node = int(pred[node])
+        mid.reverse()
+        wps = ((self.xy[lo, 0], self.xy[lo, 1]), *mid, (self.xy[hi, 0], self.xy[hi, 1]))
+        out = tuple((float(x), float(y)) for x, y in wps)
+        return out if lo == a else out[::-1]

@@ -1,0 +1,158 @@
+"""Horizons: a cheap, rigorous proof that a segment is blocked, before any exact test.
+
+Seen from a point ``p`` outside a convex zone ``Z``, ``Z`` fills an open angular interval of
+directions; a ray from ``p`` strictly inside that interval crosses ``Z``'s interior and has
+left ``Z`` after the distance ``far`` of ``Z``'s farthest vertex. So a segment from ``p`` in
+such a direction and longer than ``far`` enters the interior of ``Z``, hence of the union: it
+is blocked. A *horizon* keeps, per point and per angular bin, the least such ``far`` over the
+nearest convex zones whose interval (shrunk by a margin) covers the whole bin.
+
+Only ever used to *drop* candidate segments (proved blocked). The margins (1e-9 rad, a relative
+1e-9 in distance) are many orders above the rounding of the angles and distances involved, so
+a segment the horizon drops is blocked in exact arithmetic; everything else goes to the exact
+tests of :class:`planner_core.field.ObstacleField`.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import shapely
+from scipy.spatial import cKDTree
+
+from planner_core.field import BoolArray, FloatArray, IntArray, ObstacleField
+
+BINS = 256
+NEAREST_ZONES = 48
+MAX_OCCLUDER_VERTICES = 64
+ANGLE_MARGIN = 1e-9
+BIN_WIDTH = 2 * math.pi / BINS
+
+
+class Occluders:
+    """The field's convex zones (as inflated), padded vertex arrays and a centroid tree."""
+
+    def __init__(self, fld: ObstacleField) -> None:
+        verts: list[FloatArray] = []
+        boxes: list[tuple[float, float, float, float]] = []
+        lens: list[int] = []
+        for shape in fld.zone_shapes:
+            ring = np.asarray(shape.exterior.coords, dtype=np.float64)[:-1]
+            if len(ring) > MAX_OCCLUDER_VERTICES or shape.interiors:
+                continue
+            if not shapely.equals(shape, shape.convex_hull):
+                continue
+            # padded with repeats of the first vertex (changes neither min/max angle nor far)
+            pad = np.vstack([ring, np.repeat(ring[:1], MAX_OCCLUDER_VERTICES - len(ring), 0)])
+            verts.append(pad)
+            lens.append(len(ring))
+            boxes.append(shape.bounds)
+        self.count = len(verts)
+        width = max(lens, default=1)
+        self.verts = (np.asarray(verts)[:, :width] if verts else np.zeros((0, 1, 2)))
+        self.boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+        centre = (self.boxes[:, :2] + self.boxes[:, 2:]) / 2
+        self.tree = cKDTree(centre) if self.count else None
+
+
+def horizons(occ: Occluders, pts: FloatArray) -> FloatArray:
+    """(len(pts), BINS): per point and direction bin, a distance beyond which every segment
+    from the point in that bin is blocked (``inf``: no proof)."""
+    n = len(pts)
+    out = np.full((n, BINS), math.inf)
+    if occ.count == 0 or n == 0:
+        return out
+    k = min(NEAREST_ZONES, occ.count)
+    _, near = occ.tree.query(pts, k=k)  # type: ignore[union-attr]
+    near = np.asarray(near, dtype=np.intp).reshape(n, k)
+    for col in range(k):
+        z = near[:, col]
+        bx = occ.boxes[z]
+        slack = 1e-9 * (1.0 + np.abs(bx).max(axis=1))
+        inside = ((pts[:, 0] >= bx[:, 0] - slack) & (pts[:, 0] <= bx[:, 2] + slack)
+                  & (pts[:, 1] >= bx[:, 1] - slack) & (pts[:, 1] <= bx[:, 3] + slack))
+        v = occ.verts[z] - pts[:, None, :]  # (n, width, 2)
+        centre = (bx[:, :2] + bx[:, 2:]) / 2 - pts
+        ref = np.arctan2(centre[:, 1], centre[:, 0])
+        ang = np.arctan2(v[..., 1], v[..., 0]) - ref[:, None]
+        ang = (ang + math.pi) % (2 * math.pi) - math.pi
+        lo = ang.min(axis=1) + ref + ANGLE_MARGIN
+        hi = ang.max(axis=1) + ref - ANGLE_MARGIN
+        far = np.hypot(v[..., 0], v[..., 1]).max(axis=1)
+        far = far * (1 + 1e-9) + 1e-9 * (1.0 + np.abs(pts).max(axis=1))
+        first = np.ceil((lo + math.pi) / BIN_WIDTH).astype(np.intp)  # first bin starting >= lo
+        last = np.floor((hi + math.pi) / BIN_WIDTH).astype(np.intp) - 1  # last ending <= hi
+        span = last - first  # covered bins: first..last (mod BINS)
+        ok = np.flatnonzero(~inside & (span >= 0) & (hi - lo < math.pi))
+        if len(ok) == 0:
+            continue
+        counts = span[ok] + 1
+        rows = np.repeat(ok, counts)
+        offs = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
+        cols = (np.repeat(first[ok], counts) + offs) % BINS
+        np.minimum.at(out, (rows, cols), np.repeat(far[ok], counts))
+    return out
+
+
+def corner_horizons(occ: Occluders, fld: ObstacleField) -> FloatArray:
+    """Horizons of the field's corners, plus: no segment from a corner into its own wedge
+    (it enters the zone) or into the opposite wedge (its line is not tangent there)."""
+    xy = fld.corner_xy
+    out = horizons(occ, xy)
+    if len(xy) == 0:
+        return out
+    a_next = np.arctan2(fld.corner_next[:, 1] - xy[:, 1], fld.corner_next[:, 0] - xy[:, 0])
+    a_prev = np.arctan2(fld.corner_prev[:, 1] - xy[:, 1], fld.corner_prev[:, 0] - xy[:, 0])
+    width = (a_prev - a_next) % (2 * math.pi)  # the wedge, counter-clockwise from next
+    ok = (width > 4 * ANGLE_MARGIN) & (width < math.pi - 4 * ANGLE_MARGIN)
+    bins = np.arange(BINS)
+    for start in (a_next, a_next + math.pi):
+        lo = start + ANGLE_MARGIN
+        hi = start + width - ANGLE_MARGIN
+        first = np.ceil((lo + math.pi) / BIN_WIDTH).astype(np.intp)
+        last = np.floor((hi + math.pi) / BIN_WIDTH).astype(np.intp) - 1
+        span = last - first
+        rel = (bins[None, :] - first[:, None]) % BINS
+        covered = (ok & (span >= 0))[:, None] & (rel <= span[:, None])
+        out[covered] = 0.0
+    return out
+
+
+def proved_blocked(h_here: FloatArray, here: FloatArray, there: FloatArray,
+                   rows: IntArray) -> BoolArray:
+    """Per segment ``here[k] -> there[k]``: does the horizon ``h_here[rows[k]]`` prove it
+    blocked?"""
+    d = there - here
+    theta = np.arctan2(d[:, 1], d[:, 0])
+    b = np.clip(np.floor((theta + math.pi) / BIN_WIDTH).astype(np.intp), 0, BINS - 1)
+    length = np.hypot(d[:, 0], d[:, 1])
+    return np.asarray(length > h_here[rows, b])
+
+
+def reach(h: FloatArray) -> FloatArray:
+    """Per point: no unblocked segment from it is longer than this (``inf``: unknown)."""
+    return np.asarray(h.max(axis=1))
+
+
+def ball_pairs(tree: cKDTree, pts: FloatArray, radius: FloatArray,
+               n_all: int) -> tuple[IntArray, IntArray]:
+    """All (point, tree item) pairs within each point's radius; ``inf`` radius: every item."""
+    finite = np.isfinite(radius)
+    out_i: list[IntArray] = []
+    out_j: list[IntArray] = []
+    idx = np.flatnonzero(finite)
+    if len(idx):
+        lists = tree.query_ball_point(pts[idx], radius[idx], return_sorted=False)
+        counts = np.fromiter((len(x) for x in lists), dtype=np.intp, count=len(lists))
+        flat = np.fromiter(itertools.chain.from_iterable(lists), dtype=np.intp,
+                           count=int(counts.sum()))
+        out_i.append(np.repeat(idx, counts))
+        out_j.append(flat)
+    for i in np.flatnonzero(~finite):
+        out_i.append(np.full(n_all, i, dtype=np.intp))
+        out_j.append(np.arange(n_all, dtype=np.intp))
+    if not out_i:
+        return np.zeros(0, np.intp), np.zeros(0, np.intp)
+    return np.concatenate(out_i), np.concatenate(out_j)
