@@ -155,9 +155,21 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="only 5 and 20 UAVs, 50 and 200 targets")
     ap.add_argument("--time-s", type=float, default=10.0,
                     help="guided local search time limit per case (default 10)")
+    ap.add_argument("--costs-only", action="store_true",
+                    help="only time the exact cost matrix of each case (no solving)")
     ap.add_argument("--out", default="out/bench/allocation.json")
     args = ap.parse_args()
     sizes = [(m, n) for m in (5, 20, 50) for n in (50, 200, 500)]
+    if args.costs_only:
+        for m, n in sizes:
+            fld, uavs, targets = instance(m, n)
+            t0 = time.perf_counter()
+            costs = obstacle_costs(fld, points_of(uavs, targets))
+            print(json.dumps({"uavs": m, "targets": n, "points": len(costs),
+                              "costs_s": round(time.perf_counter() - t0, 3),
+                              "finite_sum_km": round(float(costs[np.isfinite(costs)].sum())
+                                                     / 1e3, 3)}), flush=True)
+        return
     if args.quick:
         sizes = [(m, n) for m, n in sizes if m <= 20 and n <= 200]
     rows = []

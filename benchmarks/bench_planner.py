@@ -1,7 +1,10 @@
 """Planner benchmark: plan time, repair vs re-plan, tour quality. Numbers go in docs/benchmarks.md.
 
-Run: ``make bench`` (or ``python -m benchmarks.bench_planner [--quick]``). Seeded, so the
-instances are the same on every machine; times are wall-clock medians on this machine.
+Run: ``make bench`` (or ``python -m benchmarks.bench_planner [--quick] [--families ...]``).
+Seeded, so the instances are the same on every machine; times are wall-clock medians on this
+machine. Every plan is timed beside a plain exact **baseline** in the same run (``baseline``
+below: the full reduced visibility graph, Dijkstra from every stop, the same ordering);
+``--memory FAMILY`` reports the peak memory of one plan in a fresh process instead.
 """
 
 from __future__ import annotations
@@ -17,10 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.families import maze, random_field
+from benchmarks.families import DENSE, dense_city, maze, random_field
 from planner_core import Plan, Problem, Zone, ZoneChange, plan, repair
 from planner_core.ordering import LazyCosts, best_order, path_cost
-from planner_core.planner import default_kicks
+from planner_core.planner import default_kicks, escape_point
+from planner_core.router import _tangent_ok, polyline_length
 
 
 def _ms(fn, *args, **kw):  # type: ignore[no-untyped-def]
@@ -38,8 +42,74 @@ def cutting_zone(p: Plan, k: int, size_m: float = 6.0) -> Zone:
     return Zone.rect("NEW", cx - size_m / 2, cy - size_m / 2, cx + size_m / 2, cy + size_m / 2)
 
 
-def bench_instance(name: str, problem: Problem) -> dict[str, float]:
+def baseline(problem: Problem) -> tuple[float, list[tuple[tuple[float, float], ...]]]:
+    """The obvious exact method, written plainly: every corner pair tangent at both ends and
+    clear is an edge (``ObstacleField.clear``), every stop joins the corners it sees, scipy's
+    Dijkstra from every stop gives the cost matrix, then the same ``best`` ordering and the
+    legs from the predecessors. Returns (tour length, legs); assumes every stop is free and
+    reachable (true of the benchmark families)."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    fld = problem.field()
+    assert escape_point(fld, problem.start) is None
+    c = fld.corner_xy
+    nc = len(c)
+    stops = np.array([*problem.targets, problem.start, problem.final], dtype=np.float64)
+    s = len(stops)
+    # nodes: corners, then stops
+    nodes = np.vstack([c, stops])
+    node_corner = np.concatenate([np.arange(nc), np.full(s, -1)]).astype(np.intp)
+    us: list[np.ndarray] = []
+    vs: list[np.ndarray] = []
+    m = nc + s
+    for i0 in range(0, m, max(1, 100_000 // m)):
+        iu = np.repeat(np.arange(i0, min(m, i0 + max(1, 100_000 // m))), m)
+        ju = np.tile(np.arange(m), len(iu) // m)
+        keep = iu < ju
+        iu, ju = iu[keep], ju[keep]
+        keep = np.any(nodes[iu] != nodes[ju], axis=1)
+        iu, ju = iu[keep], ju[keep]
+        p, q, pc, qc = nodes[iu], nodes[ju], node_corner[iu], node_corner[ju]
+        ok = _tangent_ok(fld, pc, p, q) & _tangent_ok(fld, qc, q, p)
+        iu, ju = iu[ok], ju[ok]
+        for k in range(0, len(iu), 20_000):
+            a, b = iu[k:k + 20_000], ju[k:k + 20_000]
+            clear = fld.clear(nodes[a], nodes[b], node_corner[a], node_corner[b])
+            us.append(a[clear])
+            vs.append(b[clear])
+    u, v = np.concatenate(us), np.concatenate(vs)
+    w = np.hypot(*(nodes[u] - nodes[v]).T)
+    g = csr_matrix((w, (u, v)), shape=(m, m))
+    # undirected: a path through another stop is a clear polyline too, never shorter
+    d, pr = dijkstra(g, directed=False, indices=np.arange(nc, m), return_predecessors=True)
+    dist = d[:, nc:]
+    preds = list(pr)
+    n = len(problem.targets)
+    costs = LazyCosts(stops, lambda i, j: float(dist[i, j]))
+    kicks = problem.kicks if problem.kicks is not None else default_kicks(n)
+    order = best_order(costs, n, n, n + 1, kicks, problem.seed)
+    seq = [n, *order, n + 1]
+    legs = []
+    for a, b in zip(seq[:-1], seq[1:], strict=True):
+        node, way = nc + b, [nc + b]
+        while node != nc + a:
+            node = int(preds[a][node])
+            way.append(node)
+        legs.append(tuple((float(x), float(y)) for x, y in nodes[way[::-1]]))
+    return sum(polyline_length(leg) for leg in legs), legs
+
+
+def bench_instance(name: str, problem: Problem, extras: bool = True,
+                   with_baseline: bool = True) -> dict[str, float]:
     best, t_best = _ms(plan, problem)
+    row: dict[str, float] = {"plan_best_ms": t_best, "length_best": best.length,
+                             "legs": len(best.legs)}
+    if with_baseline:
+        (base_len, _), t_base = _ms(baseline, problem)
+        row |= {"baseline_ms": t_base, "length_baseline": base_len}
+    if not extras:
+        return row
     paper, t_paper = _ms(plan, replace(problem, ordering="paper"))
     k = len(best.legs) // 2
     zone = cutting_zone(best, k)
@@ -50,11 +120,10 @@ def bench_instance(name: str, problem: Problem) -> dict[str, float]:
     _, t_fixed = _ms(plan, replace(new_problem, ordering="fixed",
                                    targets=tuple(problem.targets[i] for i in best.order)))
     assert fixed.report is not None
-    return {
-        "plan_best_ms": t_best, "plan_paper_ms": t_paper,
-        "length_best": best.length, "length_paper": paper.length,
+    return row | {
+        "plan_paper_ms": t_paper, "length_paper": paper.length,
         "repair_ms": t_repair, "replan_full_ms": t_full, "replan_same_order_ms": t_fixed,
-        "legs": len(best.legs), "recomputed": len(fixed.report.recomputed),
+        "recomputed": len(fixed.report.recomputed),
     }
 
 
@@ -70,47 +139,86 @@ def tour_gap(n: int, seed: int, kicks_best_known: int) -> tuple[float, float]:
     return default, known
 
 
+def problem_of(fam: str, seed: int) -> Problem:
+    if fam == "maze":
+        return maze(seed)
+    if fam in DENSE:
+        return dense_city(fam, seed)
+    return random_field(fam, seed)
+
+
+#: family -> seeds (``--quick``: the first of each, no large/dense)
+SEEDS = {"small": [1, 2, 3], "medium": [1, 2, 3], "large": [1, 2], "maze": [1, 2, 3],
+         "dense-medium": [1, 2, 3], "dense": [1, 2]}
+
+
+def memory(fam: str) -> None:
+    """Peak memory of one ``plan`` in this fresh process: the peak resident set (ru_maxrss)
+    above what the imports and the problem took, and the peak of Python/numpy allocations
+    (tracemalloc; GEOS's own allocations are not traced)."""
+    import resource
+    import tracemalloc
+
+    problem = problem_of(fam, SEEDS[fam][0])
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    plan(problem)
+    after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    tracemalloc.start()
+    plan(problem)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    print(json.dumps({"family": fam, "rss_before_mb": round(before, 1),
+                      "rss_peak_mb": round(after, 1), "rss_plan_mb": round(after - before, 1),
+                      "traced_peak_mb": round(peak / 2**20, 1)}))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--quick", action="store_true", help="fewer seeds, skip the large family")
+    ap.add_argument("--quick", action="store_true", help="one seed each, skip large and dense")
+    ap.add_argument("--families", nargs="*", default=list(SEEDS), choices=list(SEEDS))
+    ap.add_argument("--plan-only", action="store_true",
+                    help="only plan and baseline (no paper ordering, repair, re-plans)")
+    ap.add_argument("--no-gaps", action="store_true", help="skip the zone-free tour-gap study")
+    ap.add_argument("--memory", choices=list(SEEDS), help="peak memory of one plan, then exit")
     ap.add_argument("--out", default="out/bench/planner.json")
     args = ap.parse_args()
-    seeds = [1, 2] if args.quick else [1, 2, 3]
-    families = [("small", s) for s in seeds] + [("medium", s) for s in seeds]
-    if not args.quick:
-        families += [("large", 1), ("large", 2)]
+    if args.memory:
+        memory(args.memory)
+        return
+    families = [(f, s) for f in args.families for s in SEEDS[f]
+                if not args.quick or (s == SEEDS[f][0] and f not in ("large", "dense"))]
     results: dict[str, list[dict[str, float]]] = {}
     for fam, seed in families:
-        results.setdefault(fam, []).append(bench_instance(fam, random_field(fam, seed)))
-        print(fam, seed, {k: round(v, 1) for k, v in results[fam][-1].items()}, flush=True)
-    for seed in seeds:
-        results.setdefault("maze", []).append(bench_instance("maze", maze(seed)))
-        print("maze", seed, {k: round(v, 1) for k, v in results["maze"][-1].items()}, flush=True)
+        row = bench_instance(fam, problem_of(fam, seed), extras=not args.plan_only)
+        results.setdefault(fam, []).append(row)
+        print(fam, seed, {k: round(v, 3) for k, v in row.items()}, flush=True)
     gaps = []
-    for n in (10, 20, 50, 100):
+    for n in () if args.no_gaps else (10, 20, 50, 100):
         for seed in range(1, 6):
             d, k = tour_gap(n, seed, 1000)
             gaps.append({"targets": n, "seed": seed, "default": d, "best_known": k,
                          "gap_pct": 100 * (d / k - 1)})
             print("gap", gaps[-1], flush=True)
     print()
-    print("| family | plan (best) ms | plan (paper) ms | best/paper length | repair ms |"
-          " full re-plan ms | same-order re-plan ms | speed-up vs full | vs same order |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| family | plan (best) ms | baseline ms | plan / baseline | tour / baseline tour |"
+          " repair ms | full re-plan ms | repair vs full |")
+    print("|---|---|---|---|---|---|---|---|")
     for fam, rows in results.items():
         med = {k: statistics.median(r[k] for r in rows) for k in rows[0]}
-        ratio = statistics.median(r["length_best"] / r["length_paper"] for r in rows)
+        ratio = statistics.median(r["plan_best_ms"] / r["baseline_ms"] for r in rows)
+        tour = statistics.median(r["length_best"] / r["length_baseline"] for r in rows)
+        rep = (f"{med['repair_ms']:.2f} | {med['replan_full_ms']:.1f} | "
+               f"{med['replan_full_ms'] / med['repair_ms']:.0f}x" if "repair_ms" in med
+               else "- | - | -")
         print(f"| {fam} ({len(rows)} seeds) | {med['plan_best_ms']:.1f} | "
-              f"{med['plan_paper_ms']:.1f} | {ratio:.3f} | {med['repair_ms']:.2f} | "
-              f"{med['replan_full_ms']:.1f} | {med['replan_same_order_ms']:.1f} | "
-              f"{med['replan_full_ms'] / med['repair_ms']:.0f}x | "
-              f"{med['replan_same_order_ms'] / med['repair_ms']:.0f}x |")
-    print()
-    print("| targets | worst gap % | mean gap % |")
-    print("|---|---|---|")
-    for n in (10, 20, 50, 100):
-        g = [r["gap_pct"] for r in gaps if r["targets"] == n]
-        print(f"| {n} | {max(g):.2f} | {statistics.mean(g):.2f} |")
+              f"{med['baseline_ms']:.1f} | {ratio:.2f} | {tour:.4f} | {rep} |")
+    if gaps:
+        print()
+        print("| targets | worst gap % | mean gap % |")
+        print("|---|---|---|")
+        for n in (10, 20, 50, 100):
+            g = [r["gap_pct"] for r in gaps if r["targets"] == n]
+            print(f"| {n} | {max(g):.2f} | {statistics.mean(g):.2f} |")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"machine": platform.platform(), "results": results,

@@ -1,6 +1,7 @@
-"""planner_core: exact mission planning around no-fly zones (pure: numpy and shapely).
+"""planner_core: exact mission planning around no-fly zones (pure: numpy, shapely, scipy).
 
-scipy is allowed by the design but not needed: the lazy graphs are small enough for heapq.
+scipy gives the compiled kernels of the field's visibility graph: multi-source Dijkstra
+(``scipy.sparse.csgraph``) and the corners' k-d tree (``scipy.spatial``).
 
 The public surface::
 
@@ -9,10 +10,13 @@ The public surface::
     ZoneChange, repair(plan, change, position=None) -> Plan   keep valid legs, fix the rest
     route(field, a, b) -> Route | None       one leg on a lazily grown visibility graph
     ObstacleField                            the union of zones and its exact clearance tests
+    graph_of(field) -> VisibilityGraph        the field's reduced visibility graph (cached)
+    StopPaths(graph, points)                 exact shortest paths between every pair of points
 """
 
 from planner_core.errors import InvalidProblemError, InvalidZoneError, PlannerError
 from planner_core.field import Bounds, ObstacleField
+from planner_core.graph import StopPaths, VisibilityGraph, graph_fits, graph_of
 from planner_core.planner import ORDERINGS, Leg, Plan, PlanStatus, Problem, RepairReport, plan
 from planner_core.repair import ZoneChange, repair
 from planner_core.router import Route, route
@@ -31,8 +35,12 @@ __all__ = [
     "Problem",
     "RepairReport",
     "Route",
+    "StopPaths",
+    "VisibilityGraph",
     "Zone",
     "ZoneChange",
+    "graph_fits",
+    "graph_of",
     "plan",
     "repair",
     "route",

@@ -317,11 +317,11 @@ class StopPaths:
         # nodes: corners 0..nc-1, stop out-nodes nc..nc+s-1, stop in-nodes nc+s..nc+2s-1
         out_n, in_n = nc + np.arange(s), nc + s + np.arange(s)
         ge, gw = graph.edges, graph.weights
-        ssi, ssj = np.nonzero(self.straight & ~np.eye(s, dtype=bool))
-        sw = np.hypot(*(self.xy[ssi] - self.xy[ssj]).T)
-        rows = np.concatenate([ge[:, 0], ge[:, 1], out_n[pi], pc, out_n[ssi]])
-        cols = np.concatenate([ge[:, 1], ge[:, 0], pc, in_n[pi], in_n[ssj]])
-        w = np.concatenate([gw, gw, wv, wv, sw])
+        # a clear straight pair is its own shortest path (set below): only paths that bend
+        # need the graph, and they start and end with a stop-corner edge
+        rows = np.concatenate([ge[:, 0], ge[:, 1], out_n[pi], pc])
+        cols = np.concatenate([ge[:, 1], ge[:, 0], pc, in_n[pi]])
+        w = np.concatenate([gw, gw, wv, wv])
         m = nc + 2 * s
         # zero-length edges cannot occur (equal points were dropped), so csr keeps them all
         mat = csr_matrix((w, (rows, cols)), shape=(m, m))
@@ -345,7 +345,7 @@ class StopPaths:
         if self.straight[a, b]:
             return (pa, pb)
         lo, hi = (a, b) if a < b else (b, a)  # one direction for both: reversible legs
-        if not math.isfinite(self.dist_all[lo, self._in[hi]]):
+        if not math.isfinite(self.dist[lo, hi]):
             return None
         pred = self.pred[lo]
         node = int(pred[self._in[hi]])

@@ -6,11 +6,11 @@ Pure (no bus, no clock but the solver's own time limit). Two steps:
    points (targets, UAV starts, UAV finals), ``inf`` if no clear path exists. It is the
    shortest path on the full visibility graph of the points and the zone corners, the same
    length ``planner_core.route`` finds leg by leg: a clear straight pair keeps its Euclidean
-   length; the others go through the corners (all-pairs shortest paths between corners by
-   Floyd–Warshall in numpy, then two min-plus products to the points). Points inside a zone
-   or outside the bounds are unreachable (``inf``). With very many corners (> ``MAX_CORNERS``,
-   e.g. many finely discretised circles) it falls back to ``planner_core.route`` for each
-   blocked pair: still exact, only slower.
+   length; the others go through the corners (the field's reduced visibility graph, built
+   once per field and cached on it, then one multi-source Dijkstra from every point of a
+   blocked pair: ``planner_core.StopPaths``). Points inside a zone or outside the bounds are
+   unreachable (``inf``). With very many corners (``planner_core.graph.MAX_GRAPH_CORNERS``)
+   it falls back to ``planner_core.route`` for each blocked pair: still exact, only slower.
 2. :func:`allocate` — OR-Tools routing: one vehicle per UAV with its own start and end node
    (open routes: the final point need not be the start), a distance dimension capped by each
    UAV's range, a time dimension (flight at the UAV's speed plus the targets' service times)
@@ -39,15 +39,13 @@ import numpy as np
 from numpy.typing import NDArray
 from ortools.constraint_solver import pywrapcp, routing_enums_pb2
 
-from planner_core import ObstacleField, route
+from planner_core import ObstacleField, StopPaths, graph_fits, graph_of, route
 
 XY = tuple[float, float]
 FloatArray = NDArray[np.float64]
 Objective = Literal["makespan", "distance"]
 OBJECTIVES: tuple[str, ...] = ("makespan", "distance")
 
-#: Above this many zone corners the cost matrix routes blocked pairs one by one instead.
-MAX_CORNERS = 1500
 #: Integer scale of the solver: decimetres and deciseconds.
 SCALE = 10
 #: Penalty (solver units) of leaving out a target of priority 0; each priority level adds one.
@@ -128,14 +126,6 @@ def _pair_clear(fld: ObstacleField, a: FloatArray, b: FloatArray, ac: NDArray[np
     return out
 
 
-def _min_plus(a: FloatArray, b: FloatArray, rows: int = 32) -> FloatArray:
-    """``out[i, j] = min_k a[i, k] + b[k, j]`` in row chunks (bounded memory)."""
-    out = np.full((a.shape[0], b.shape[1]), math.inf)
-    for k in range(0, a.shape[0], rows):
-        out[k:k + rows] = np.min(a[k:k + rows, :, None] + b[None, :, :], axis=1)
-    return out
-
-
 def obstacle_costs(fld: ObstacleField, points: Sequence[XY]) -> FloatArray:
     """The exact obstacle-aware length between every pair of ``points`` (``inf``: no path)."""
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
@@ -143,46 +133,25 @@ def obstacle_costs(fld: ObstacleField, points: Sequence[XY]) -> FloatArray:
     usable = np.array([fld.in_bounds((float(x), float(y))) and
                        fld.containing((float(x), float(y))) is None for x, y in pts],
                       dtype=bool)
-    dist = np.hypot(pts[:, None, 0] - pts[None, :, 0], pts[:, None, 1] - pts[None, :, 1])
     out = np.full((n, n), math.inf)
-    iu, ju = np.triu_indices(n, k=1)
-    ok = usable[iu] & usable[ju]
-    iu, ju = iu[ok], ju[ok]
-    none = np.full(len(iu), -1, dtype=np.intp)
-    clear = _pair_clear(fld, pts[iu], pts[ju], none, none)
-    out[iu[clear], ju[clear]] = dist[iu[clear], ju[clear]]
-    bi, bj = iu[~clear], ju[~clear]
-    corners = np.asarray(fld.corner_xy, dtype=np.float64).reshape(-1, 2)
-    nc = len(corners)
-    if len(bi) and nc > MAX_CORNERS:
-        for i, j in zip(bi.tolist(), bj.tolist(), strict=True):
+    use = np.flatnonzero(usable)
+    if graph_fits(fld):
+        # The field's visibility graph (built once per field, cached on it), then one
+        # multi-source Dijkstra from every usable point: straight pairs included.
+        paths = StopPaths(graph_of(fld), [(float(x), float(y)) for x, y in pts[use]])
+        out[np.ix_(use, use)] = paths.dist
+    else:
+        dist = np.hypot(pts[:, None, 0] - pts[None, :, 0], pts[:, None, 1] - pts[None, :, 1])
+        iu, ju = np.triu_indices(n, k=1)
+        ok = usable[iu] & usable[ju]
+        iu, ju = iu[ok], ju[ok]
+        none = np.full(len(iu), -1, dtype=np.intp)
+        clear = _pair_clear(fld, pts[iu], pts[ju], none, none)
+        out[iu[clear], ju[clear]] = dist[iu[clear], ju[clear]]
+        for i, j in zip(iu[~clear].tolist(), ju[~clear].tolist(), strict=True):
             r = route(fld, (float(pts[i, 0]), float(pts[i, 1])),
                       (float(pts[j, 0]), float(pts[j, 1])))
             out[i, j] = math.inf if r is None else r.length
-    elif len(bi):
-        # Corner graph: every clear corner-corner segment, then Floyd–Warshall.
-        ci, cj = np.triu_indices(nc, k=1)
-        cc_clear = _pair_clear(fld, corners[ci], corners[cj], ci.astype(np.intp),
-                               cj.astype(np.intp))
-        g = np.full((nc, nc), math.inf)
-        np.fill_diagonal(g, 0.0)
-        d = np.hypot(*(corners[ci] - corners[cj]).T)
-        g[ci[cc_clear], cj[cc_clear]] = d[cc_clear]
-        g[cj[cc_clear], ci[cc_clear]] = d[cc_clear]
-        for k in range(nc):
-            np.minimum(g, g[:, k, None] + g[None, k, :], out=g)
-        # Point -> corner visibility, only for the points of a blocked pair.
-        need = np.unique(np.concatenate([bi, bj]))
-        pi = np.repeat(need, nc)
-        pc = np.tile(np.arange(nc, dtype=np.intp), len(need))
-        pv = _pair_clear(fld, pts[pi], corners[pc], np.full(len(pi), -1, dtype=np.intp), pc)
-        vis = np.full((len(need), nc), math.inf)
-        dv = np.hypot(*(pts[pi] - corners[pc]).T)
-        vis[np.repeat(np.arange(len(need)), nc)[pv], pc[pv]] = dv[pv]
-        through = _min_plus(_min_plus(vis, g), vis.T)  # need x need
-        where = {int(p): k for k, p in enumerate(need.tolist())}
-        for i, j in zip(bi.tolist(), bj.tolist(), strict=True):
-            out[i, j] = through[where[i], where[j]]
     sym: FloatArray = np.minimum(out, out.T)
     out = sym
     np.fill_diagonal(out, np.where(usable, 0.0, math.inf))
