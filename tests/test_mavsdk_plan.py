@@ -215,7 +215,8 @@ class _TooSmallAutopilot:
         self.slots = slots
         self.uploads: list[int] = []
 
-    async def upload_mission(self, specs: list[pl.Spec]) -> tuple[float, float]:
+    async def upload_mission(self, specs: list[pl.Spec], current: int = 0
+                             ) -> tuple[float, float]:
         self.uploads.append(len(specs))
         if len(specs) > self.slots:
             raise UploadRejected("mission upload: TOO_MANY_MISSION_ITEMS", too_many=True)

@@ -5,7 +5,13 @@
 telemetry (position, velocity, armed, landed state, flight mode, mission progress, connection)
 from MAVSDK subscriptions, and wraps the few calls the agent makes, with clear errors:
 :class:`NoAutopilot` (none in time), :class:`UploadRejected` (the autopilot said no; ``too_many``
-when it has too few slots), :class:`LinkError` (anything else: retry later).
+when it has too few slots), :class:`CurrentNotConfirmed` (a set-current the autopilot did not
+confirm in time: re-upload), :class:`LinkError` (anything else: retry later).
+
+Every telemetry stream runs under a supervisor: a stream that fails or ends is logged, counted
+(``State.stream_restarts``) and restarted, and a position stream silent for
+``POSITION_STALE_S`` while the link is up is restarted too, so a dead stream never freezes the
+state while ``connected`` stays True.
 """
 
 from __future__ import annotations
@@ -16,8 +22,8 @@ import json
 import logging
 import math
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Awaitable, Callable, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
@@ -28,6 +34,7 @@ from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.plugins.action import ActionError
 from mavsdk.plugins.geofence import GeofenceError
+from mavsdk.plugins.mavlink_direct import MavlinkDirectError, MavlinkMessage
 from mavsdk.plugins.mission_raw import MissionItem, MissionRawError, MissionRawResult
 
 from agents.mavsdk_vehicle.plan import Spec
@@ -41,6 +48,10 @@ class NoAutopilot(RuntimeError):
 
 class LinkError(RuntimeError):
     """A MAVSDK call failed (timeout, link down, busy): the caller retries later."""
+
+
+class CurrentNotConfirmed(LinkError):
+    """The autopilot did not report the wanted current item in time (after bounded resends)."""
 
 
 class UploadRejected(LinkError):
@@ -68,10 +79,20 @@ class State:
     progress_seq: int = 0  # bumps on every MISSION_CURRENT
     position_seen: bool = False
     air_known: bool = False  # an in-air / landed state has been received
+    position_at: float = 0.0  # time.monotonic() of the last position sample
+    stream_restarts: dict[str, int] = field(default_factory=dict)
+    stream_errors: dict[str, str] = field(default_factory=dict)
 
 
-def _items(specs: Sequence[Spec]) -> list[MissionItem]:
-    return [MissionItem(seq=i, frame=s.frame, command=s.command, current=1 if i == 0 else 0,
+#: a position stream silent for this long while the link is up is restarted
+POSITION_STALE_S = 3.0
+#: a set-current is resent this often, at most this many times, then given up
+SET_CURRENT_WAIT_S = 0.7
+SET_CURRENT_TRIES = 3
+
+
+def _items(specs: Sequence[Spec], current: int = 0) -> list[MissionItem]:
+    return [MissionItem(seq=i, frame=s.frame, command=s.command, current=1 if i == current else 0,
                         autocontinue=1, param1=s.param1, param2=s.param2, param3=s.param3,
                         param4=s.param4, x=s.x, y=s.y, z=s.z, mission_type=s.mission_type)
             for i, s in enumerate(specs)]
@@ -92,6 +113,7 @@ class Link:
         self._mavsdk: Mavsdk | None = None
         self._system: Any = None
         self._tasks: list[asyncio.Task[None]] = []
+        self.target_sysid = sysid or 1
         self.mission: MissionRawAsync | None = None
         self.action: ActionAsync | None = None
         self.telemetry: TelemetryAsync | None = None
@@ -116,6 +138,7 @@ class Link:
                 if self.sysid is not None and await system.get_system_id() != self.sysid:
                     continue
                 self._system = system
+                self.target_sysid = int(await system.get_system_id())
                 break
             if self._system is not None:
                 break
@@ -130,10 +153,14 @@ class Link:
         self.geofence = GeofenceAsync(self._system)
         self.direct = MavlinkDirectAsync(self._system)
         self.state.connected = True
-        for coro in (self._watch_connection(), self._watch_position(), self._watch_velocity(),
-                     self._watch_armed(), self._watch_in_air(), self._watch_landed(),
-                     self._watch_mode(), self._watch_progress()):
-            self._tasks.append(asyncio.create_task(coro))
+        watchers: dict[str, Callable[[], Awaitable[None]]] = {
+            "connection": self._watch_connection, "position": self._watch_position,
+            "velocity": self._watch_velocity, "armed": self._watch_armed,
+            "in_air": self._watch_in_air, "landed": self._watch_landed,
+            "flight_mode": self._watch_mode, "mission_current": self._watch_progress,
+        }
+        for name, watch in watchers.items():
+            self._tasks.append(asyncio.create_task(self._supervised(name, watch)))
         with contextlib.suppress(Exception):
             await asyncio.wait_for(self.telemetry.set_rate_position(10.0), 2.0)
         return time.monotonic() - t0
@@ -148,6 +175,33 @@ class Link:
             self._mavsdk = None
 
     # --- telemetry ------------------------------------------------------------------------
+    async def _supervised(self, name: str, watch: Callable[[], Awaitable[None]]) -> None:
+        """Run one stream forever: restart it when it fails, ends, or (position) goes silent."""
+        while True:
+            task = asyncio.ensure_future(watch())
+            try:
+                while not task.done():
+                    await asyncio.wait({task}, timeout=1.0)
+                    s = self.state
+                    if name == "position" and s.connected and s.position_at and \
+                            time.monotonic() - s.position_at > POSITION_STALE_S:
+                        task.cancel()
+                        await asyncio.gather(task, return_exceptions=True)
+                        s.position_at = time.monotonic()  # one restart per silence
+                        raise TimeoutError(f"no position for {POSITION_STALE_S:g} s")
+                error = task.exception()
+                why = f"{type(error).__name__}: {error}" if error else "the stream ended"
+            except asyncio.CancelledError:
+                task.cancel()
+                await asyncio.gather(task, return_exceptions=True)
+                raise
+            except TimeoutError as stale:
+                why = str(stale)
+            self.state.stream_restarts[name] = self.state.stream_restarts.get(name, 0) + 1
+            self.state.stream_errors[name] = why[:300]
+            log.warning("telemetry stream %s failed (%s): restarting", name, why)
+            await asyncio.sleep(0.5)
+
     async def _watch_connection(self) -> None:
         async for connected in self._system.is_connected_state():
             if bool(connected) != self.state.connected:
@@ -161,6 +215,7 @@ class Link:
             s.lat_deg, s.lon_deg = float(p.latitude_deg), float(p.longitude_deg)
             s.abs_alt_m, s.rel_alt_m = float(p.absolute_altitude_m), float(p.relative_altitude_m)
             s.position_seen = math.isfinite(s.lat_deg) and math.isfinite(s.lon_deg)
+            s.position_at = time.monotonic()
 
     async def _watch_velocity(self) -> None:
         assert self.telemetry is not None
@@ -224,11 +279,14 @@ class Link:
         except TimeoutError as error:
             raise LinkError(f"{what}: no answer within {timeout_s:g} s") from error
 
-    async def upload_mission(self, specs: Sequence[Spec]) -> tuple[float, float]:
-        """Upload, then download and compare; returns (upload s, verify s)."""
+    async def upload_mission(self, specs: Sequence[Spec], current: int = 0
+                             ) -> tuple[float, float]:
+        """Upload (item ``current`` flagged current: PX4 takes it as its current index), then
+        download and compare; returns (upload s, verify s)."""
         assert self.mission is not None
         t0 = time.monotonic()
-        await self._call("mission upload", self.mission.upload_mission(_items(specs)), 30.0)
+        await self._call("mission upload",
+                         self.mission.upload_mission(_items(specs, current)), 30.0)
         t1 = time.monotonic()
         held = await self._call("mission download", self.mission.download_mission(), 30.0)
         if [_key(i) for i in held] != [s.key() for s in specs]:
@@ -254,13 +312,40 @@ class Link:
             raise LinkError(f"the autopilot holds {len(held)} fence items, not {len(specs)}")
         return len(held)
 
-    async def set_current(self, seq: int, total: int | None = None) -> None:
-        """Set the current item; ``total``: the mission's length, to take as known until the
-        autopilot's next MISSION_CURRENT (the last sample may be of the previous mission)."""
-        assert self.mission is not None
-        await self._call("set current item", self.mission.set_current_mission_item(seq))
-        if total is not None:
-            self.state.mission_current, self.state.mission_total = seq, total
+    async def wait_current(self, seq: int, total: int, timeout_s: float,
+                           after: int | None = None) -> bool:
+        """Wait until the autopilot reports ``seq`` of a ``total``-item mission (a
+        MISSION_CURRENT sample newer than ``after``); False on timeout."""
+        s = self.state
+        after = s.progress_seq if after is None else after
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if s.progress_seq > after and s.mission_total == total and s.mission_current == seq:
+                return True
+            await asyncio.sleep(0.01)
+        return False
+
+    async def set_current(self, seq: int, total: int) -> None:
+        """Make ``seq`` (a navigation item: PX4 never reports a DO_ item as current) the
+        current item, and wait for the autopilot to say so. Bounded: ``SET_CURRENT_TRIES``
+        MISSION_SET_CURRENT messages ``SET_CURRENT_WAIT_S`` apart, then
+        :class:`CurrentNotConfirmed`. Not ``MissionRaw.set_current_mission_item``: MAVSDK
+        resends it once a second until confirmed, forever, and PX4 restarts the item on each."""
+        assert self.direct is not None
+        mark = self.state.progress_seq
+        for _ in range(SET_CURRENT_TRIES):
+            try:
+                await asyncio.wait_for(self.direct.send_message(MavlinkMessage(
+                    message_name="MISSION_SET_CURRENT", system_id=0, component_id=0,
+                    target_system_id=self.target_sysid, target_component_id=1,
+                    fields_json=json.dumps({"target_system": self.target_sysid,
+                                            "target_component": 1, "seq": seq}))), 5.0)
+            except (MavlinkDirectError, TimeoutError) as error:
+                raise LinkError(f"set current item: {error}") from error
+            if await self.wait_current(seq, total, SET_CURRENT_WAIT_S, after=mark):
+                return
+        raise CurrentNotConfirmed(f"the autopilot did not confirm item {seq} of {total} as "
+                                  f"current after {SET_CURRENT_TRIES} tries")
 
     async def start_mission(self) -> None:
         assert self.mission is not None
@@ -269,11 +354,6 @@ class Link:
     async def arm(self) -> None:
         assert self.action is not None
         await self._call("arm", self.action.arm())
-
-    async def takeoff(self, altitude_m: float) -> None:
-        assert self.action is not None
-        await self._call("set takeoff altitude", self.action.set_takeoff_altitude(altitude_m))
-        await self._call("takeoff", self.action.takeoff())
 
     async def goto(self, lat_deg: float, lon_deg: float, abs_alt_m: float) -> None:
         """DO_REPOSITION: PX4 switches to Hold and flies to (and stays at) this point."""

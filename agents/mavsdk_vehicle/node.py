@@ -7,27 +7,38 @@ path) and the map (``MapSubscriber``); publishes ``uav/<id>/telemetry`` (5 Hz) a
 
 What it does with the autopilot (``link.Link``):
 
-- **first path** (vehicle on the ground): upload the mission (``plan.build_mission``), read it
-  back and compare, set the takeoff altitude, arm, take off, wait for the altitude, set the
-  current item to 0 explicitly, start the mission;
+- **one state machine** (``phase.Machine``: IDLE, TAKING_OFF, FLYING, HOLDING, LANDING,
+  LANDED; every change checked against its table, logged and printed as a ``phase`` event):
+  every behaviour asks the phase, so nothing survives a new path;
+- **first path** (vehicle on the ground): upload the mission with a ``NAV_TAKEOFF`` first item
+  (altitude relative to home: unambiguous) flagged current, read it back and compare, confirm
+  the current item, arm, start the mission: PX4 takes off and flies on by itself (no mode
+  change as its takeoff completes). The takeoff is verified: done when PX4 has moved past the
+  takeoff item *and* the altitude is reached; failed (``error`` event, back to IDLE, retried)
+  when PX4 stays on the ground;
 - **a newer path in flight** (a repair): join it from where the vehicle is (``choose_join``),
-  upload the remaining part, read it back, set the current item explicitly (never trusting
-  the index PX4 carries over from the old mission), and start the mission again if the vehicle
-  was holding. No landing, no return;
+  upload the remaining part with its first *navigation* item flagged current (PX4 never
+  reports a DO_ item as current), read it back, confirm the current item (bounded: a few
+  MISSION_SET_CURRENT, then the upload is redone), and start the mission again if the
+  vehicle was holding. No landing, no return. A path arriving during the takeoff waits for it;
+- **hold first**: a map change that makes the leg being flown enter a zone stops the vehicle
+  at once (reposition where it is), before the repaired path is there; it resumes on it;
 - **hold rule** (``plan.decide_hold``): before a known active zone the route enters, reposition
   to the hold point (``DO_REPOSITION``: PX4 holds there); resume when a new path arrives or the
   zone is gone;
 - **progress**: mission item → target (``MissionPlan.targets``); a target is reached when the
   autopilot's current item has moved past its item *and* the vehicle was near the target point
   (so a stale progress sample from the previous mission never ticks one off);
-- **geofence**: the nearest active zones at the flight altitude, uploaded as PX4 exclusion fences
-  (``plan.select_fence``) whenever the selection changes;
+- **geofence**: the nearest active zones at the path's flight altitude, uploaded as PX4
+  exclusion fences (``plan.select_fence``, stable order) only when the *set* of zones changes;
+- **acceptance radius per waypoint** (``plan.acceptance_radii``): the vertex's clearance from
+  the zones minus PX4's corner overshoot, so a corner cut stays out of the zones;
 - **link loss**: the agent keeps its state, MAVSDK keeps listening; when the autopilot is back it
   downloads the mission, and re-uploads the remaining part if it is not what it uploaded.
 
 Every step that a test or an operator may want to time is printed on stdout as one JSON line
-(``event``: ready, connected, upload, started, repair, hold, resumed, fence, resync, link,
-complete, error).
+(``event``: ready, connected, phase, upload, takeoff, started, repair, hold, resumed, fence,
+window, resync, link, stream, zone_dropped, margin, complete, error).
 """
 
 from __future__ import annotations
@@ -47,7 +58,14 @@ from pydantic import ValidationError
 from zenoh import ext
 
 from agents.mavsdk_vehicle import plan as pl
-from agents.mavsdk_vehicle.link import Link, LinkError, UploadRejected
+from agents.mavsdk_vehicle.link import (
+    CurrentNotConfirmed,
+    Link,
+    LinkError,
+    NoAutopilot,
+    UploadRejected,
+)
+from agents.mavsdk_vehicle.phase import Machine, Phase, TransitionError
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.geodesy import LocalFrame
@@ -63,6 +81,13 @@ log = logging.getLogger("agents.mavsdk_vehicle")
 VEHICLE_ROLE = "vehicle"
 FENCE_PERIOD_S = 2.0
 HOLD_DECEL_M_S2 = 4.0  # the braking the hold rule counts on (PX4 MPC_ACC_HOR-like)
+#: the takeoff is done within this of the mission altitude (PX4's own takeoff acceptance)
+TAKEOFF_TOL_M = 1.5
+#: PX4 left on the ground this long after the mission start: the takeoff failed
+TAKEOFF_GRACE_S = 8.0
+TAKEOFF_TRIES = 3
+#: after an upload, how long PX4 may take to report the item flagged current
+CURRENT_ON_UPLOAD_S = 1.0
 
 
 def emit(event: str, **fields: Any) -> None:
@@ -96,6 +121,9 @@ class MavsdkVehicleNode:
         self._map_revision = -1
         self._zones: list[pl.KnownZone] = []
         self._zones_version = 0
+        self._zones_checked = 0  # the zones version the hold-first rule last looked at
+        self.zones_dropped: dict[str, str] = {}  # zone id -> why its conversion failed
+        self.machine = Machine(self._on_phase)
         # what is flown
         self.path: wire.Path | None = None
         self.flat: pl.Flat | None = None
@@ -106,22 +134,31 @@ class MavsdkVehicleNode:
         self.targets_done: list[str] = []
         self._completed_mission: str | None = None
         self.state = wire.VehicleState.IDLE
-        self._holding = False
         self._hold_reason = ""
         self._escaping_announced: int | None = None
-        self._airborne = False
         self._window = options.max_mission_items
         self._fresh_after: int | None = None
         self._resync_needed = False
         self._next_window: int | None = None
         self._known_current: int | None = None
-        self._climbing = False
         self._was_connected = False
-        self._fence_key: tuple[str, ...] | None = None
+        self._fence_key: tuple[tuple[str, ...], tuple[str, ...]] | None = None
         self._fence_at = 0.0
+        self._takeoff_at = 0.0
+        self._takeoff_tries = 0
+        self._takeoff_received = 0.0
+        self._margin_told: int | None = None
+        self._streams_told: dict[str, int] = {}
         self._seq = 0
         self._latest: bytes | None = None
         self._stop: asyncio.Event | None = None
+
+    @property
+    def phase(self) -> Phase:
+        return self.machine.phase
+
+    def _on_phase(self, old: Phase, new: Phase, why: str) -> None:
+        emit("phase", old=old.value, new=new.value, why=why[:300])
 
     def _key(self, topic: str) -> str:
         return keys.uav(self.fleet, self.uav_id, topic)
@@ -156,11 +193,7 @@ class MavsdkVehicleNode:
             return 0
         try:
             took = opening.result()
-        except LinkError as error:
-            emit("error", reason=str(error))
-            log.error("%s", error)
-            return 5
-        except RuntimeError as error:  # NoAutopilot
+        except (LinkError, NoAutopilot) as error:
             emit("error", reason=str(error))
             log.error("%s", error)
             return 5
@@ -225,8 +258,17 @@ class MavsdkVehicleNode:
                 self._on_path_bytes(*payload)
 
     def _on_map(self, state: MapState) -> None:
+        """The zones, converted one by one: a zone whose conversion fails is logged, counted
+        (``zones_dropped``, a ``zone_dropped`` event) and left out; the others apply."""
         assert self.frame is not None
-        self._zones = pl.known_zones(state.active_zones(), self.frame, self.opt.ground_amsl_m)
+        zones, dropped = pl.known_zones_guarded(state.active_zones(), self.frame,
+                                                self.opt.ground_amsl_m)
+        for zone_id, why in dropped:
+            if self.zones_dropped.get(zone_id) != why:
+                log.error("zone %s dropped: cannot convert it (%s)", zone_id, why)
+                emit("zone_dropped", zone_id=zone_id, reason=why, map_revision=state.revision)
+            self.zones_dropped[zone_id] = why
+        self._zones = zones
         self._zones_version += 1
         self._map_revision = state.revision
 
@@ -272,9 +314,19 @@ class MavsdkVehicleNode:
             except LinkError as error:
                 log.warning("autopilot call failed (will retry): %s", error)
                 await asyncio.sleep(0.5)
+            except TransitionError as error:  # a bug: say so, keep serving
+                log.error("%s", error)
+                emit("error", reason=str(error))
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._wake.wait(), 0.1)
             self._wake.clear()
+
+    def _report_streams(self) -> None:
+        s = self.link.state
+        for name, count in s.stream_restarts.items():
+            if self._streams_told.get(name) != count:
+                self._streams_told[name] = count
+                emit("stream", name=name, restarts=count, error=s.stream_errors.get(name, ""))
 
     async def _control_step(self) -> None:
         connected = self.link.state.connected
@@ -284,16 +336,20 @@ class MavsdkVehicleNode:
             if connected:
                 self._resync_needed = self.mission is not None
                 self._fence_key = None
+        self._report_streams()
         s = self.link.state
         if not connected or not (s.position_seen and s.air_known):
             return  # not before knowing where it is and whether it flies
-        if not self._airborne and s.in_air and s.armed:
-            self._airborne = True  # already flying (this agent was restarted): take over
-            log.warning("the vehicle is already in the air: flying the next path from here")
+        if self.phase is Phase.IDLE and s.in_air and s.armed:
+            # already flying (this agent was restarted): take over
+            self.machine.go(Phase.FLYING, "the vehicle is already in the air: taking over")
         if self._resync_needed:
             await self._resync()
-        if self._pending is not None:
+        if self.phase is Phase.TAKING_OFF:
+            await self._check_takeoff()
+        if self._pending is not None and self.phase is not Phase.TAKING_OFF:
             await self._apply_path(self._pending)
+        await self._hold_first()
         self._track_progress()
         if self._next_window is not None and self._pending is None:
             await self._continue_window(self._next_window)
@@ -319,12 +375,12 @@ class MavsdkVehicleNode:
             self._pending = None
             return
         s = self.link.state
-        on_ground = not s.in_air and not s.armed
-        if on_ground and not self._airborne:
-            await self._first_flight(path, flat, received)
-            return
-        if pos is None:
-            return
+        if self.phase in (Phase.IDLE, Phase.LANDED):
+            if not s.in_air and not s.armed:
+                await self._first_flight(path, flat, received)
+            return  # armed on the ground (not by us): wait until it is disarmed or flies
+        if pos is None or s.flight_mode == "TAKEOFF":
+            return  # PX4's own takeoff: never switch modes as it completes (it ends the mission)
         zones = self._zones_at(path.altitude_m)
         k = pl.choose_join(pos, flat, zones, self._done())
         if k is not None and k > 1:
@@ -335,15 +391,15 @@ class MavsdkVehicleNode:
             log.warning("joined path %d ahead, at vertex %d; taken as visited: %s",
                         path.path_revision, k, self.targets_done)
         if k is None:
-            if not self._holding:
+            if self.phase is not Phase.HOLDING:
                 await self._hold(pos, f"no clear join onto path {path.path_revision}")
             return  # retried on the next step (zones may change, a new path may come)
         mission = await self._upload(flat, k, path)
         t_up = time.monotonic()
-        was_holding = self._holding
+        was_holding = self.phase is Phase.HOLDING
         self._adopt(path, flat, mission)
-        await self.link.set_current(0, len(mission.specs))
-        self._set_current_done()
+        if not await self._confirm_current(mission):
+            return  # re-uploaded on the next step
         if was_holding or s.flight_mode != "MISSION":
             await self.link.start_mission()
         t_cont = time.monotonic()
@@ -353,6 +409,25 @@ class MavsdkVehicleNode:
              continue_ms=round((t_cont - received) * 1e3, 1), was_holding=was_holding)
         if was_holding:
             self._resumed(f"new path {path.path_revision}")
+        elif self.phase is Phase.LANDING:
+            self.machine.go(Phase.FLYING, f"new path {path.path_revision} before touch-down")
+
+    async def _confirm_current(self, mission: pl.MissionPlan) -> bool:
+        """PX4 took the item flagged current on upload (it says so in MISSION_CURRENT), or a
+        bounded set-current makes it; False (the path is pending again: re-uploaded on the
+        next step) if neither is confirmed."""
+        total = len(mission.specs)
+        try:
+            if not await self.link.wait_current(mission.start, total, CURRENT_ON_UPLOAD_S):
+                await self.link.set_current(mission.start, total)
+        except CurrentNotConfirmed as error:
+            emit("error", reason=f"{error}: uploading again")
+            log.warning("%s: uploading again", error)
+            if self.path is not None:
+                self._pending = self.path
+            return False
+        self._set_current_done()
+        return True
 
     async def _continue_window(self, vertex: int) -> None:
         path, flat = self.path, self.flat
@@ -362,44 +437,78 @@ class MavsdkVehicleNode:
         t0 = time.monotonic()
         mission = await self._upload(flat, vertex, path)
         self._adopt(path, flat, mission)
-        await self.link.set_current(0, len(mission.specs))
-        self._set_current_done()
+        if not await self._confirm_current(mission):
+            return
         if self.link.state.flight_mode != "MISSION":
             await self.link.start_mission()
         emit("window", first_vertex=vertex, last_vertex=mission.last_vertex,
              ms=round((time.monotonic() - t0) * 1e3, 1))
 
     async def _first_flight(self, path: wire.Path, flat: pl.Flat, received: float) -> None:
-        mission = await self._upload(flat, 0, path)
-        self._adopt(path, flat, mission)
-        self._climbing = True
-        await self.link.arm()
-        await self.link.takeoff(path.altitude_m)
-        self._airborne = True
-        deadline = time.monotonic() + 600.0
-        while self.link.state.rel_alt_m < path.altitude_m - 1.0:
-            if time.monotonic() > deadline or (self._stop is not None and self._stop.is_set()):
-                raise LinkError("takeoff did not reach the mission altitude")
-            await asyncio.sleep(0.05)
-            self._drain()
-            if self._pending is not None and self._pending is not path:
-                break  # a newer path: fly that one (the loop comes back to it)
-        if self._pending is not None and self._pending is not path:
+        """Upload the mission with its takeoff item, arm, start: PX4 takes off and flies on."""
+        try:
+            mission = await self._upload(flat, 0, path, takeoff=True)
+            self._adopt(path, flat, mission)
+            if not await self._confirm_current(mission):
+                return
+            await self.link.arm()
+            await self.link.start_mission()
+        except LinkError:
+            if self._pending is None:
+                self._pending, self._pending_since = path, received  # tried again
+            raise
+        self._takeoff_at = time.monotonic()
+        self._takeoff_received = received
+        self.machine.go(Phase.TAKING_OFF, f"path {path.path_revision}: takeoff to "
+                        f"{path.altitude_m:g} m above home (mission item)")
+        emit("takeoff", path_revision=path.path_revision, altitude_m=path.altitude_m,
+             items=len(mission.specs), ms=round((time.monotonic() - received) * 1e3, 1))
+
+    async def _check_takeoff(self) -> None:
+        """TAKING_OFF ends when PX4 has moved past the takeoff item and the altitude is
+        reached (FLYING), or fails when PX4 stays on (or goes back to) the ground."""
+        s, m, path = self.link.state, self.mission, self.path
+        assert m is not None and path is not None
+        current = self._current_item()
+        if current is not None and current > 0 and s.in_air and \
+                s.rel_alt_m >= path.altitude_m - TAKEOFF_TOL_M:
+            self._takeoff_tries = 0
+            self.machine.go(Phase.FLYING, f"takeoff done at {s.rel_alt_m:.1f} m")
+            emit("started", path_revision=path.path_revision, items=len(m.specs),
+                 alt_m=round(s.rel_alt_m, 2),
+                 ms=round((time.monotonic() - self._takeoff_received) * 1e3, 1))
             return
-        await self.link.set_current(0, len(mission.specs))
-        self._set_current_done()
-        await self.link.start_mission()
-        self._climbing = False
-        emit("started", path_revision=path.path_revision, items=len(mission.specs),
-             ms=round((time.monotonic() - received) * 1e3, 1))
+        waited = time.monotonic() - self._takeoff_at
+        on_ground = not s.in_air and (not s.armed or s.flight_mode == "HOLD")
+        timeout = 60.0 + 3.0 * path.altitude_m
+        if (waited > TAKEOFF_GRACE_S and on_ground) or waited > timeout:
+            self._takeoff_tries += 1
+            why = (f"takeoff failed: {'still on the ground' if on_ground else 'not at altitude'}"
+                   f" after {waited:.0f} s (altitude {s.rel_alt_m:.1f} m, mode "
+                   f"{s.flight_mode}, armed {s.armed})")
+            emit("error", reason=why, attempt=self._takeoff_tries)
+            if not on_ground:  # flying, if low: the mission goes on (its waypoints climb)
+                self.machine.go(Phase.FLYING, why)
+                return
+            self.machine.go(Phase.IDLE, why)
+            if self._takeoff_tries < TAKEOFF_TRIES and self._pending is None:
+                self._pending, self._pending_since = path, time.monotonic()
+                self.path = None  # the same path again, from the ground
 
     async def _upload(self, flat: pl.Flat, first_vertex: int,
-                      path: wire.Path) -> pl.MissionPlan:
+                      path: wire.Path, takeoff: bool = False) -> pl.MissionPlan:
+        zones = self._zones_at(path.altitude_m)
+        radii = pl.acceptance_radii(flat, zones, path.speed_m_s, self.opt.acceptance_m)
+        short = pl.corner_shortfalls(flat, zones, path.speed_m_s)
+        if short and self._margin_told != path.path_revision:
+            self._margin_told = path.path_revision
+            emit("margin", path_revision=path.path_revision, vertices=short[:20],
+                 need_m=round(pl.MIN_ACCEPTANCE_M + pl.corner_overshoot_m(path.speed_m_s), 2))
         while True:
             mission = pl.build_mission(flat, first_vertex, path.altitude_m, path.speed_m_s,
-                                       self._done(), self._window, self.opt.acceptance_m)
+                                       self._done(), self._window, radii, takeoff)
             try:
-                up_s, verify_s = await self.link.upload_mission(mission.specs)
+                up_s, verify_s = await self.link.upload_mission(mission.specs, mission.start)
             except UploadRejected as error:
                 if error.too_many and len(mission.specs) > 3:
                     self._window = max(1, (len(mission.specs) - 2) // 2)
@@ -409,7 +518,8 @@ class MavsdkVehicleNode:
                 raise
             emit("upload", path_revision=path.path_revision, items=len(mission.specs),
                  first_vertex=first_vertex, last_vertex=mission.last_vertex,
-                 upload_ms=round(up_s * 1e3, 1), verify_ms=round(verify_s * 1e3, 1))
+                 current=mission.start, upload_ms=round(up_s * 1e3, 1),
+                 verify_ms=round(verify_s * 1e3, 1))
             return mission
 
     def _adopt(self, path: wire.Path, flat: pl.Flat, mission: pl.MissionPlan) -> None:
@@ -417,14 +527,13 @@ class MavsdkVehicleNode:
             self._pending = None
             self._pending_since = None
         self.path, self.flat, self.mission = path, flat, mission
-        self._known_current = 0
+        self._known_current = mission.start
         self._fresh_after = None  # progress samples after this seq are ours
-        self._holding = False
 
     def _set_current_done(self) -> None:
-        """Our set-current was acknowledged: MISSION_CURRENT samples from now on are of our
+        """The current item is confirmed: MISSION_CURRENT samples from now on are of our
         mission (MAVLink is processed in order; earlier ones may be the previous mission's)."""
-        self._fresh_after = self.link.state.progress_seq
+        self._fresh_after = self.link.state.progress_seq - 1
 
     # --- progress -------------------------------------------------------------------------
     def _current_item(self) -> int | None:
@@ -440,13 +549,13 @@ class MavsdkVehicleNode:
 
     def _track_progress(self) -> None:
         m, flat = self.mission, self.flat
-        if m is None or flat is None:
+        if m is None or flat is None or self.phase is Phase.TAKING_OFF:
             return
         current = self._current_item()
         if current is None:
             return
         finished = current >= len(m.specs) - 1 and self.link.state.flight_mode == "HOLD" \
-            and not self._holding
+            and self.phase is not Phase.HOLDING
         for i, target in enumerate(m.targets):
             if target is None or target in self.targets_done:
                 continue
@@ -462,16 +571,15 @@ class MavsdkVehicleNode:
     def _state_now(self) -> wire.VehicleState:
         s = self.link.state
         m = self.mission
-        if self._completed_mission is not None and not s.armed and not s.in_air:
-            return wire.VehicleState.LANDED
-        if not self._airborne:
-            return wire.VehicleState.IDLE
+        phase = self.phase
+        simple = {Phase.IDLE: wire.VehicleState.IDLE, Phase.LANDED: wire.VehicleState.LANDED,
+                  Phase.TAKING_OFF: wire.VehicleState.CLIMBING,
+                  Phase.HOLDING: wire.VehicleState.HOLDING,
+                  Phase.LANDING: wire.VehicleState.LANDING}
+        if phase in simple:
+            return simple[phase]
         if s.landed_state == "LANDING" or s.flight_mode == "LAND":
             return wire.VehicleState.LANDING
-        if self._holding:
-            return wire.VehicleState.HOLDING
-        if s.flight_mode == "TAKEOFF" or self._climbing:
-            return wire.VehicleState.CLIMBING
         current = self._current_item()
         if m is not None and current is not None and 0 <= current < len(m.targets):
             target = m.targets[current]
@@ -498,20 +606,51 @@ class MavsdkVehicleNode:
             start = vs[0] if vs else (m.last_vertex + 1 if m.cut else len(flat.points) - 1)
         return flat.points[start:]
 
+    async def _hold_first(self) -> None:
+        """A map change that makes the leg being flown (here → the next waypoint) enter a
+        zone: stop at once, before the repaired path is there (it resumes the flight), rather
+        than fly on toward the old corner while the repair is uploaded and confirmed."""
+        if self._zones_checked == self._zones_version:
+            return
+        self._zones_checked = self._zones_version
+        path, pos = self.path, self.position_xy()
+        if self.phase is not Phase.FLYING or path is None or pos is None:
+            return
+        if self._pending is not None and self._pending.map_revision >= self._map_revision:
+            return  # the repair is already here: it is flown next
+        ahead = self._ahead()
+        if not ahead:
+            return
+        zones = self._zones_at(path.altitude_m)
+        if pl.segment_clear(pos, ahead[0], zones):
+            return
+        hit = [z.id for z in zones if not pl.segment_clear(pos, ahead[0], [z])]
+        await self._hold(pos, f"map revision {self._map_revision}: zone {', '.join(hit)} "
+                         "across the leg being flown (hold first)")
+
     async def _supervise(self) -> None:
         path, m = self.path, self.mission
         s = self.link.state
-        if not self._airborne or path is None or m is None:
+        phase = self.phase
+        if phase not in (Phase.FLYING, Phase.HOLDING, Phase.LANDING) or path is None \
+                or m is None:
             return
+        current = self._current_item()
         # completion
-        if m.lands and self._airborne and not s.armed and not s.in_air and \
-                s.landed_state in ("ON_GROUND", "UNKNOWN") and self._current_item() != 0:
+        if m.lands and not s.armed and not s.in_air and \
+                s.landed_state in ("ON_GROUND", "UNKNOWN") and current is not None and \
+                current > m.start:
             if self._completed_mission != path.mission_id:
                 self._completed_mission = path.mission_id
+                self.machine.go(Phase.LANDING, "on the ground")
+                self.machine.go(Phase.LANDED, f"mission {path.mission_id} complete")
                 self._progress("mission_complete")
                 emit("complete", mission_id=path.mission_id, targets_done=self.targets_done)
             return
-        if self._climbing or s.flight_mode in ("LAND", "TAKEOFF"):
+        if s.flight_mode == "LAND" or s.landed_state == "LANDING":
+            self.machine.go(Phase.LANDING, f"PX4 lands ({s.flight_mode})")
+            return
+        if phase is Phase.LANDING or s.flight_mode == "TAKEOFF":
             return
         pos = self.position_xy()
         if pos is None:
@@ -526,12 +665,12 @@ class MavsdkVehicleNode:
         speed = self._speed()
         due = d.distance_m <= speed * speed / (2 * HOLD_DECEL_M_S2) \
             + speed * pl.HOLD_LOOKAHEAD_S + pl.HOLD_LOOKAHEAD_M
-        if d.hold_at is not None and not self._holding and due:
+        if d.hold_at is not None and phase is Phase.FLYING and due:
             if d.vertices_before > 0 and self.flat is not None:
                 await self._hold_ahead(d, path)
             else:
                 await self._hold(d.hold_at, d.reason)
-        elif d.hold_at is None and self._holding and self._pending is None:
+        elif d.hold_at is None and phase is Phase.HOLDING and self._pending is None:
             self._pending = path  # the route is clear again: fly the path on from here
             self._hold_reason = self._hold_reason or "the route is clear again"
 
@@ -544,18 +683,20 @@ class MavsdkVehicleNode:
         ahead_from = len(flat.points) - len(self._ahead())
         if m.cut:
             return
+        radii = pl.acceptance_radii(flat, self._zones_at(path.altitude_m), path.speed_m_s,
+                                    self.opt.acceptance_m)
         cut = pl.hold_mission(flat, ahead_from, d.vertices_before, d.hold_at, path.altitude_m,
-                              path.speed_m_s, self._done(), self.opt.acceptance_m,
-                              self._to_wgs84)
-        up_s, _verify_s = await self.link.upload_mission(cut.specs)
-        await self.link.set_current(0, len(cut.specs))
+                              path.speed_m_s, self._done(), radii, self._to_wgs84)
+        up_s, _verify_s = await self.link.upload_mission(cut.specs, cut.start)
+        self.mission = cut
+        self._known_current = cut.start
+        self._fresh_after = None
+        if not await self._confirm_current(cut):
+            return
         if self.link.state.flight_mode != "MISSION":
             await self.link.start_mission()
-        self.mission = cut
-        self._known_current = 0
-        self._set_current_done()
-        self._holding = True
         self._hold_reason = d.reason
+        self.machine.go(Phase.HOLDING, d.reason)
         self._progress("holding", detail=d.reason[:512])
         lon, lat = self._to_wgs84(*d.hold_at)
         emit("hold", reason=d.reason, at=[lon, lat], map_revision=self._map_revision,
@@ -570,14 +711,14 @@ class MavsdkVehicleNode:
         assert self.frame is not None
         lon, lat = self.frame.to_wgs84(*xy)
         await self.link.goto(lat, lon, self.link.state.abs_alt_m)
-        self._holding = True
         self._hold_reason = reason
+        self.machine.go(Phase.HOLDING, reason)
         self._progress("holding", detail=reason[:512])
         emit("hold", reason=reason, at=[lon, lat], map_revision=self._map_revision,
              path_revision=self.path.path_revision if self.path else 0, by="reposition")
 
     def _resumed(self, why: str) -> None:
-        self._holding = False
+        self.machine.go(Phase.FLYING, why)
         self._progress("resumed", detail=(self._hold_reason or why)[:512])
         emit("resumed", why=why)
         self._hold_reason = ""
@@ -592,22 +733,25 @@ class MavsdkVehicleNode:
         emit("resync", mission_intact=same, current=self.link.state.mission_current,
              pending=self._pending is not None,
              autopilot_mission_id=self.link.state.mission_id)  # PX4: its mission checksum
-        if not same and self.path is not None and self._pending is None:
+        if not same and self.path is not None and self._pending is None and \
+                self.phase is not Phase.TAKING_OFF:
             await self._apply_path(self.path)  # the same path again, from where it is
 
     # --- geofence -------------------------------------------------------------------------
     async def _update_fence(self) -> None:
+        """Upload the fence when its *set* of zones changes (never before a path: the fence
+        is built for the path's flight altitude)."""
         now = time.monotonic()
         path = self.path
         pos = self.position_xy()
-        if pos is None or self.frame is None or now - self._fence_at < FENCE_PERIOD_S:
+        if path is None or pos is None or self.frame is None or \
+                now - self._fence_at < FENCE_PERIOD_S:
             return
         self._fence_at = now
-        alt = path.altitude_m if path is not None else max(self.link.state.rel_alt_m, 1.0)
-        fence = pl.select_fence(self._zones, pos, alt, self.frame.to_wgs84,
+        fence = pl.select_fence(self._zones, pos, path.altitude_m, self.frame.to_wgs84,
                                 self.opt.max_fence_items)
-        key = tuple(fence.zone_ids) + tuple(f"~{z}" for z in fence.simplified)
-        if key == self._fence_key or (self._fence_key is None and not key):
+        key = (tuple(fence.zone_ids), tuple(fence.simplified))
+        if key == self._fence_key or (self._fence_key is None and not fence.zone_ids):
             return
         t0 = time.monotonic()
         try:
@@ -618,7 +762,7 @@ class MavsdkVehicleNode:
         self._fence_key = key
         emit("fence", items=n, zones=fence.zone_ids, simplified=fence.simplified,
              left_out=fence.left_out, map_revision=self._map_revision,
-             ms=round((time.monotonic() - t0) * 1e3, 1))
+             alt_m=path.altitude_m, ms=round((time.monotonic() - t0) * 1e3, 1))
 
     # --- outputs --------------------------------------------------------------------------
     def _progress(self, event: str, target_id: str | None = None, detail: str = "") -> None:

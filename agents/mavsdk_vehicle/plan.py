@@ -45,6 +45,7 @@ from fleet.contract.zone_geometry import LocalCircle, local_geometry
 XY = tuple[float, float]
 CMD_NAV_WAYPOINT = 16
 CMD_NAV_LAND = 21
+CMD_NAV_TAKEOFF = 22
 CMD_DO_CHANGE_SPEED = 178
 CMD_FENCE_POLYGON_EXCLUSION = 5002
 CMD_FENCE_CIRCLE_EXCLUSION = 5004
@@ -136,7 +137,11 @@ def flatten(path: wire.Path, frame: LocalFrame) -> Flat:
 
 @dataclass(frozen=True)
 class MissionPlan:
-    """The items uploaded and, per item, the polyline vertex it flies to (None: no position)."""
+    """The items uploaded and, per item, the polyline vertex it flies to (None: no position).
+
+    ``start`` is the item the mission starts at: always a navigation item (PX4 executes a DO_
+    item at once and never reports it as current, so a set-current to one is never confirmed).
+    It goes up as the item flagged ``current`` (PX4 takes it as its current index on upload)."""
 
     specs: list[Spec]
     vertices: list[int | None]
@@ -146,24 +151,91 @@ class MissionPlan:
     complete: bool  # the upload reaches the end of the path
     lands: bool
     cut: bool = False  # ends at a hold point (before a zone), not where the path goes
+    start: int = 1
+    takeoff: bool = False  # item 0 is a NAV_TAKEOFF (the first flight)
+
+
+#: the smallest acceptance radius the agent asks for (PX4 needs some room to switch items)
+MIN_ACCEPTANCE_M = 0.5
+#: the braking (m/s²) counted on when a corner's acceptance radius is chosen (PX4's MPC_ACC_HOR
+#: is 3 m/s² by default; its corner overshoot at cruise is far below the full braking distance)
+CORNER_DECEL_M_S2 = 4.0
+
+
+def acceptance_radii(flat: Flat, zones: Sequence[KnownZone], speed_m_s: float,
+                     most_m: float = DEFAULT_ACCEPTANCE_M,
+                     overshoot_m: float | None = None) -> list[float]:
+    """Per polyline vertex, the acceptance radius that keeps the corner cut out of every zone.
+
+    PX4 switches to the next waypoint once within the acceptance radius ``r`` of a fly-through
+    one and then turns, overshooting by up to its braking distance ``b`` at the turn: the flown
+    track stays within ``r + b`` of the vertex. So ``r = clearance(vertex) - b``, at most
+    ``most_m`` and at least ``MIN_ACCEPTANCE_M`` (a path with less clearance than that is
+    flown with the smallest radius; :func:`corner_shortfalls` tells which)."""
+    b = overshoot_m if overshoot_m is not None else corner_overshoot_m(speed_m_s)
+    out: list[float] = []
+    for p in flat.points:
+        here = Point(p)
+        clear = min((z.shape.exterior.distance(here) for z in zones
+                     if not z.shape.contains(here)), default=math.inf)
+        out.append(max(MIN_ACCEPTANCE_M, min(most_m, clear - b)))
+    return out
+
+
+def corner_overshoot_m(speed_m_s: float) -> float:
+    """How far past a corner PX4 may swing at this speed (a tenth of the braking distance,
+    at least half a metre): measured on PX4 SIH at 10 m/s, 1.4 m (see docs/px4.md)."""
+    return max(0.5, 0.1 * speed_m_s * speed_m_s / (2 * CORNER_DECEL_M_S2))
+
+
+def corner_shortfalls(flat: Flat, zones: Sequence[KnownZone], speed_m_s: float) -> list[int]:
+    """The vertices closer to a zone than the smallest radius plus the overshoot."""
+    need = MIN_ACCEPTANCE_M + corner_overshoot_m(speed_m_s)
+    bad = []
+    for v, p in enumerate(flat.points):
+        here = Point(p)
+        for z in zones:
+            if not z.shape.contains(here) and z.shape.exterior.distance(here) < need:
+                bad.append(v)
+                break
+    return bad
 
 
 def build_mission(flat: Flat, first_vertex: int, altitude_m: float, speed_m_s: float,
                   done: Collection[str], window: int | None = None,
-                  acceptance_m: float = DEFAULT_ACCEPTANCE_M) -> MissionPlan:
+                  acceptance_m: float | Sequence[float] = DEFAULT_ACCEPTANCE_M,
+                  takeoff: bool = False) -> MissionPlan:
+    """The mission from ``first_vertex``. ``acceptance_m``: one radius, or one per polyline
+    vertex (:func:`acceptance_radii`). ``takeoff``: the first flight, item 0 is a
+    ``NAV_TAKEOFF`` to ``altitude_m`` above home (relative frame: unambiguous, unlike the
+    takeoff command's param7 that PX4 reads as AMSL) at the first vertex."""
     n = len(flat.points)
     last = n - 1 if window is None else min(n - 1, first_vertex + max(window, 1) - 1)
-    specs = [Spec(CMD_DO_CHANGE_SPEED, FRAME_MISSION, param1=1.0, param2=speed_m_s,
-                  param3=-1.0)]
-    vertices: list[int | None] = [None]
-    targets: list[str | None] = [None]
+
+    def radius(v: int) -> float:
+        return float(acceptance_m) if isinstance(acceptance_m, (int, float)) \
+            else float(acceptance_m[v])
+
+    specs: list[Spec] = []
+    vertices: list[int | None] = []
+    targets: list[str | None] = []
+    if takeoff:
+        lon, lat = flat.lonlat[first_vertex]
+        specs.append(Spec(CMD_NAV_TAKEOFF, FRAME_GLOBAL_RELATIVE_ALT_INT, round(lat * 1e7),
+                          round(lon * 1e7), altitude_m, param4=math.nan))
+        vertices.append(None)
+        targets.append(None)
+    specs.append(Spec(CMD_DO_CHANGE_SPEED, FRAME_MISSION, param1=1.0, param2=speed_m_s,
+                      param3=-1.0))
+    vertices.append(None)
+    targets.append(None)
     stop_at = {st.vertex: st for st in flat.stops if st.target_id not in done}
     for v in range(first_vertex, last + 1):
         lon, lat = flat.lonlat[v]
         st = stop_at.get(v)
         hover = st.hover_s if st is not None and st.hover_s is not None else 0.0
         specs.append(Spec(CMD_NAV_WAYPOINT, FRAME_GLOBAL_RELATIVE_ALT_INT, round(lat * 1e7),
-                          round(lon * 1e7), altitude_m, param1=hover, param2=acceptance_m,
+                          round(lon * 1e7), altitude_m, param1=hover, param2=radius(v),
                           param3=0.0, param4=math.nan))
         vertices.append(v)
         targets.append(st.target_id if st is not None else None)
@@ -175,11 +247,13 @@ def build_mission(flat: Flat, first_vertex: int, altitude_m: float, speed_m_s: f
                           round(lon * 1e7), 0.0, param4=math.nan))
         vertices.append(last)
         targets.append(None)
-    return MissionPlan(specs, vertices, targets, first_vertex, last, complete, lands)
+    return MissionPlan(specs, vertices, targets, first_vertex, last, complete, lands,
+                       start=0 if takeoff else 1, takeoff=takeoff)
 
 
 def hold_mission(flat: Flat, first_vertex: int, vertices: int, hold_xy: XY, altitude_m: float,
-                 speed_m_s: float, done: Collection[str], acceptance_m: float,
+                 speed_m_s: float, done: Collection[str],
+                 acceptance_m: float | Sequence[float],
                  to_wgs84: Callable[[float, float], tuple[float, float]]) -> MissionPlan:
     """The mission flown from ``first_vertex`` through ``vertices`` path vertices, then to
     ``hold_xy``, where it ends (PX4 holds at the end of a mission)."""
@@ -190,7 +264,7 @@ def hold_mission(flat: Flat, first_vertex: int, vertices: int, hold_xy: XY, alti
         specs, vs, ts = specs[:-1], vs[:-1], ts[:-1]
     lon, lat = to_wgs84(*hold_xy)
     specs.append(Spec(CMD_NAV_WAYPOINT, FRAME_GLOBAL_RELATIVE_ALT_INT, round(lat * 1e7),
-                      round(lon * 1e7), altitude_m, param1=0.0, param2=acceptance_m,
+                      round(lon * 1e7), altitude_m, param1=0.0, param2=MIN_ACCEPTANCE_M,
                       param3=0.0, param4=math.nan))
     vs.append(None)
     ts.append(None)
@@ -209,20 +283,42 @@ class KnownZone:
     circle: LocalCircle | None
 
 
+def known_zone(z: wire.Zone, frame: LocalFrame, ground_amsl_m: float = 0.0) -> KnownZone | None:
+    """One zone in the local frame (None: it restricts nothing). May raise on a zone the
+    conversion cannot handle: the caller drops that zone (:func:`known_zones_guarded`)."""
+    if z.restriction is wire.Restriction.NO_RESTRICTION:
+        return None
+    pz = planner_zone(z, frame, ground_amsl_m)
+    geom = local_geometry(z.geometry, frame)
+    shrunk = pz.shape.buffer(-CORE_TOL_M, join_style="mitre")
+    core = pz.shape if shrunk.is_empty else shrunk
+    shapely.prepare(core)
+    return KnownZone(z.id, pz.shape, core, pz.floor_m, pz.ceiling_m,
+                     geom if isinstance(geom, LocalCircle) else None)
+
+
 def known_zones(zones: Iterable[wire.Zone], frame: LocalFrame,
                 ground_amsl_m: float = 0.0) -> list[KnownZone]:
-    out: list[KnownZone] = []
-    for z in zones:
-        if z.restriction is wire.Restriction.NO_RESTRICTION:
-            continue
-        pz = planner_zone(z, frame, ground_amsl_m)
-        geom = local_geometry(z.geometry, frame)
-        shrunk = pz.shape.buffer(-CORE_TOL_M, join_style="mitre")
-        core = pz.shape if shrunk.is_empty else shrunk
-        shapely.prepare(core)
-        out.append(KnownZone(z.id, pz.shape, core, pz.floor_m, pz.ceiling_m,
-                             geom if isinstance(geom, LocalCircle) else None))
+    out = [k for k in (known_zone(z, frame, ground_amsl_m) for z in zones) if k is not None]
     return sorted(out, key=lambda k: k.id)
+
+
+def known_zones_guarded(zones: Iterable[wire.Zone], frame: LocalFrame,
+                        ground_amsl_m: float = 0.0
+                        ) -> tuple[list[KnownZone], list[tuple[str, str]]]:
+    """As :func:`known_zones`, but a zone whose conversion fails is dropped, not fatal:
+    returns (zones, [(id, reason)] dropped)."""
+    out: list[KnownZone] = []
+    dropped: list[tuple[str, str]] = []
+    for z in zones:
+        try:
+            k = known_zone(z, frame, ground_amsl_m)
+        except Exception as error:  # one bad zone must not stop the agent
+            dropped.append((z.id, f"{type(error).__name__}: {error}"[:300]))
+            continue
+        if k is not None:
+            out.append(k)
+    return sorted(out, key=lambda k: k.id), dropped
 
 
 def at_altitude(zones: Iterable[KnownZone], alt_m: float) -> list[KnownZone]:
@@ -371,10 +467,13 @@ def _rectangle(poly: Polygon) -> object:
 def select_fence(zones: Sequence[KnownZone], position: XY, alt_m: float,
                  to_wgs84: Callable[[float, float], tuple[float, float]],
                  max_items: int = MAX_FENCE_ITEMS) -> Fence:
+    """The zones at ``alt_m`` (the flight altitude), chosen nearest first within the item
+    budget, then written in a stable order (by zone id): the same *set* of zones gives the
+    same fence, so the fence is re-uploaded only when the set changes (each upload makes
+    PX4 re-check its mission)."""
     here = Point(position)
     candidates = sorted(at_altitude(zones, alt_m), key=lambda z: z.shape.distance(here))
-    specs: list[Spec] = []
-    ids: list[str] = []
+    chosen: dict[str, list[Spec]] = {}
     simplified: list[str] = []
     left: list[str] = []
     budget = max_items
@@ -388,10 +487,9 @@ def select_fence(zones: Sequence[KnownZone], position: XY, alt_m: float,
                 continue
             lon, lat = to_wgs84(*z.circle.center)
             radius = z.circle.radius_m * 1.0001 + 0.01
-            specs.append(Spec(CMD_FENCE_CIRCLE_EXCLUSION, FRAME_GLOBAL_INT, round(lat * 1e7),
-                              round(lon * 1e7), 0.0, param1=radius,
-                              mission_type=MISSION_TYPE_FENCE))
-            ids.append(z.id)
+            chosen[z.id] = [Spec(CMD_FENCE_CIRCLE_EXCLUSION, FRAME_GLOBAL_INT, round(lat * 1e7),
+                                 round(lon * 1e7), 0.0, param1=radius,
+                                 mission_type=MISSION_TYPE_FENCE)]
             budget -= 1
             continue
         shape: Polygon = Polygon(z.shape.exterior)
@@ -411,13 +509,16 @@ def select_fence(zones: Sequence[KnownZone], position: XY, alt_m: float,
         if isinstance(grown, Polygon) and len(_ring(grown)) == len(ring) \
                 and not grown.contains(here):
             ring = _ring(grown)  # outward by more than the degE7 rounding (~1 cm)
+        items = []
         for x, y in ring:
             lon, lat = to_wgs84(x, y)
-            specs.append(Spec(CMD_FENCE_POLYGON_EXCLUSION, FRAME_GLOBAL_INT, round(lat * 1e7),
+            items.append(Spec(CMD_FENCE_POLYGON_EXCLUSION, FRAME_GLOBAL_INT, round(lat * 1e7),
                               round(lon * 1e7), 0.0, param1=float(len(ring)),
                               mission_type=MISSION_TYPE_FENCE))
-        ids.append(z.id)
+        chosen[z.id] = items
         if simpler:
             simplified.append(z.id)
         budget -= len(ring)
-    return Fence(specs, ids, simplified, left)
+    ids = sorted(chosen)
+    specs = [spec for zid in ids for spec in chosen[zid]]
+    return Fence(specs, ids, sorted(simplified), sorted(left))
