@@ -163,7 +163,8 @@ def test_autopilot_model_flies_a_mission() -> None:
     while v.armed and t < 60:
         done += v.step(0.05)
         t += 0.05
-    assert done == [0, 1, 2, 3] and v.mode == "ready" and v.landed and not v.armed
+    # item 0 (DO_CHANGE_SPEED) was executed at once on the start, never flown as an item
+    assert done == [1, 2, 3] and v.mode == "ready" and v.landed and not v.armed
     assert v.speed_m_s == 20.0
     assert math.dist(v.xy, (100.0, 100.0)) < 1e-6
     # fly-through at 20 m/s over ~200 m, a 3 s hover, climbs and the landing

@@ -162,42 +162,78 @@ MIN_ACCEPTANCE_M = 0.5
 CORNER_DECEL_M_S2 = 4.0
 
 
+def _cut_region(flat: Flat, v: int, radius_m: float, overshoot_m: float) -> Polygon:
+    """Where the vehicle may fly around vertex ``v`` with this acceptance radius: it leaves
+    the incoming segment ``radius_m`` before the vertex and flies straight to the next one,
+    so it stays in the triangle (leave point, vertex, next vertex), grown by the overshoot.
+    The first and last vertices: the disk of ``radius_m`` (grown)."""
+    pts = flat.points
+    here = pts[v]
+    if 0 < v < len(pts) - 1:
+        prev, nxt = pts[v - 1], pts[v + 1]
+        seg = math.dist(prev, here)
+        t = min(radius_m, seg) / seg if seg > 0 else 0.0
+        leave = (here[0] + (prev[0] - here[0]) * t, here[1] + (prev[1] - here[1]) * t)
+        tri = Polygon([leave, here, nxt])
+        if tri.area > 0:
+            grown = tri.buffer(overshoot_m, join_style="mitre")
+            assert isinstance(grown, Polygon)
+            return grown
+        line = LineString([leave, here, nxt]).buffer(overshoot_m)
+        assert isinstance(line, Polygon)
+        return line
+    disk = Point(here).buffer(radius_m + overshoot_m)
+    assert isinstance(disk, Polygon)
+    return disk
+
+
+def _radius_candidates(most_m: float) -> list[float]:
+    out, r = [], most_m
+    while r > MIN_ACCEPTANCE_M:
+        out.append(r)
+        r *= 0.75
+    return [*out, MIN_ACCEPTANCE_M]
+
+
 def acceptance_radii(flat: Flat, zones: Sequence[KnownZone], speed_m_s: float,
                      most_m: float = DEFAULT_ACCEPTANCE_M,
                      overshoot_m: float | None = None) -> list[float]:
-    """Per polyline vertex, the acceptance radius that keeps the corner cut out of every zone.
-
-    PX4 switches to the next waypoint once within the acceptance radius ``r`` of a fly-through
-    one and then turns, overshooting by up to its braking distance ``b`` at the turn: the flown
-    track stays within ``r + b`` of the vertex. So ``r = clearance(vertex) - b``, at most
-    ``most_m`` and at least ``MIN_ACCEPTANCE_M`` (a path with less clearance than that is
-    flown with the smallest radius; :func:`corner_shortfalls` tells which)."""
+    """Per polyline vertex, the largest acceptance radius (at most ``most_m``, down to
+    ``MIN_ACCEPTANCE_M``) whose corner cut, grown by PX4's overshoot, stays out of every zone
+    (exact: :func:`_cut_region` against the zones' interiors). PX4 switches to the next
+    waypoint once within the radius of a fly-through one and flies straight on: a radius as
+    big as the clearance cuts the corner into the zone. A vertex no radius keeps clear gets the
+    smallest (:func:`corner_shortfalls` names them: the path has too little margin)."""
     b = overshoot_m if overshoot_m is not None else corner_overshoot_m(speed_m_s)
     out: list[float] = []
-    for p in flat.points:
-        here = Point(p)
-        clear = min((z.shape.exterior.distance(here) for z in zones
-                     if not z.shape.contains(here)), default=math.inf)
-        out.append(max(MIN_ACCEPTANCE_M, min(most_m, clear - b)))
+    for v in range(len(flat.points)):
+        chosen = MIN_ACCEPTANCE_M
+        for r in _radius_candidates(most_m):
+            region = _cut_region(flat, v, r, b)
+            if not any(shapely.relate_pattern(region, z.core, "T********")
+                       for z in zones if not z.shape.contains(Point(flat.points[v]))):
+                chosen = r
+                break
+        out.append(chosen)
     return out
 
 
 def corner_overshoot_m(speed_m_s: float) -> float:
-    """How far past a corner PX4 may swing at this speed (a tenth of the braking distance,
-    at least half a metre): measured on PX4 SIH at 10 m/s, 1.4 m (see docs/px4.md)."""
+    """How far beyond the straight cut PX4 may swing at a corner at this speed: a tenth of
+    the braking distance at ``CORNER_DECEL_M_S2``, at least half a metre (1.25 m at 10 m/s;
+    what PX4 SIH did is in docs/px4.md)."""
     return max(0.5, 0.1 * speed_m_s * speed_m_s / (2 * CORNER_DECEL_M_S2))
 
 
 def corner_shortfalls(flat: Flat, zones: Sequence[KnownZone], speed_m_s: float) -> list[int]:
-    """The vertices closer to a zone than the smallest radius plus the overshoot."""
-    need = MIN_ACCEPTANCE_M + corner_overshoot_m(speed_m_s)
+    """The vertices whose corner cut enters a zone even with the smallest radius."""
+    b = corner_overshoot_m(speed_m_s)
     bad = []
-    for v, p in enumerate(flat.points):
-        here = Point(p)
-        for z in zones:
-            if not z.shape.contains(here) and z.shape.exterior.distance(here) < need:
-                bad.append(v)
-                break
+    for v in range(len(flat.points)):
+        region = _cut_region(flat, v, MIN_ACCEPTANCE_M, b)
+        if any(shapely.relate_pattern(region, z.core, "T********")
+               for z in zones if not z.shape.contains(Point(flat.points[v]))):
+            bad.append(v)
     return bad
 
 

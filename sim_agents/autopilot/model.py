@@ -16,6 +16,28 @@ It follows the PX4 semantics the MAVSDK client relies on:
   ``DO_CHANGE_SPEED`` (param2 m/s); any other command is skipped. After the last item the
   vehicle holds where it is (PX4 multicopter behaviour). Starting a mission resumes at the
   current item.
+
+What PX4 really does, and the agent has to live with (each seen on PX4 SITL, each covered by a
+test that failed on the agent before it learnt it):
+
+- **DO_ items are never current**: a DO_ item (``DO_CHANGE_SPEED``) that becomes current is
+  executed at once and the next item is current instead; a set-current to one is therefore
+  never confirmed (MISSION_CURRENT never says its seq). Every set-current restarts the item
+  (a hover waypoint's hold time starts again). Starting at an item replays the last
+  ``DO_CHANGE_SPEED`` before it (PX4 caches and replays it on activation);
+- **a new mission keeps the old index** unless an item is flagged ``current`` (PX4's carry-over,
+  constrained to the new mission's length);
+- **takeoff altitude**: ``takeoff(alt)`` is the relative target; the server reads the takeoff
+  command's param7 as AMSL, and a target not above the vehicle is refused ("Already higher than
+  takeoff altitude"): the vehicle stays on the ground and, armed and idle there for
+  ``AUTO_DISARM_S``, disarms;
+- **a mode change as the takeoff completes ends the mission**: Mission mode asked for while a
+  takeoff is within ``TAKEOFF_RACE_M`` of its altitude marks the mission finished and the
+  vehicle holds over home;
+- **corner cutting**: a fly-through waypoint is left once within its acceptance radius;
+- **braking overshoot**: a hold (reposition) commanded while moving brakes at ``BRAKE_M_S2``
+  along the current velocity first (the vehicle stops ``v²/2a`` beyond where it was), then
+  flies to the hold point.
 """
 
 from __future__ import annotations
@@ -32,6 +54,10 @@ FRAMES_RELATIVE = (3, 6)  # MAV_FRAME_GLOBAL_RELATIVE_ALT, ..._INT
 DEFAULT_ACCEPTANCE_M = 2.0
 #: Closer than this to a hold-time waypoint or a hold point, the vehicle is on it.
 ON_POINT_M = 0.05
+AUTO_DISARM_S = 10.0  # PX4 COM_DISARM_PRFLT
+TAKEOFF_RACE_M = 1.0
+BRAKE_M_S2 = 4.0
+DO_COMMANDS = (CMD_DO_CHANGE_SPEED,)
 
 XY = tuple[float, float]
 
@@ -46,6 +72,10 @@ class Item:
     alt_m: float
     param1: float = 0.0
     param2: float = 0.0
+
+    @property
+    def is_do(self) -> bool:
+        return self.command in DO_COMMANDS or 176 <= self.command < 300
 
 
 @dataclass
@@ -64,6 +94,9 @@ class Vehicle:
     velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)  # east, north, up (m/s)
     _loiter_left_s: float | None = None
     mission_finished: bool = False
+    _idle_armed_s: float = 0.0
+    _brake: tuple[float, float] | None = None  # the velocity (east, north) being braked
+    refused: str = ""  # why the last command was refused (PX4's message)
 
     # --- commands -------------------------------------------------------------------------
     def arm(self, arm: bool) -> bool:
@@ -72,20 +105,40 @@ class Vehicle:
         self.armed = arm
         return True
 
-    def takeoff(self) -> bool:
+    def takeoff(self, alt_m: float | None = None) -> bool:
+        """Take off to ``alt_m`` above home (None: ``takeoff_alt_m``); refused if that is not
+        above the vehicle (PX4: "Already higher than takeoff altitude")."""
         if not self.armed:
             return False
+        target = self.takeoff_alt_m if alt_m is None else alt_m
+        if target <= self.alt_m + 0.1:
+            self.refused = "Already higher than takeoff altitude"
+            return False
+        self.takeoff_alt_m = target
         self.mode = "takeoff"
         return True
 
     def start_mission(self) -> bool:
         if not self.armed or not self.items:
             return False
+        if self.mode == "takeoff" and self.alt_m >= self.takeoff_alt_m - TAKEOFF_RACE_M:
+            # the mode change lands as the takeoff completes: the mission is over, hold home
+            self.mission_finished = True
+            self.current = len(self.items)
+            self.hold()
+            return True
         self.mode = "mission"
+        self._settle()
+        self._replay_speed()
         self.mission_finished = self.current >= len(self.items)
         return True
 
-    def hold(self, xy: XY | None = None, alt_m: float | None = None) -> None:
+    def hold(self, xy: XY | None = None, alt_m: float | None = None,
+             brake: bool = False) -> None:
+        """Hold at ``xy`` (None: here). ``brake``: commanded while moving (a reposition):
+        brake along the current velocity first, as PX4 does."""
+        moving = math.hypot(self.velocity[0], self.velocity[1])
+        self._brake = (self.velocity[0], self.velocity[1]) if brake and moving > 0.1 else None
         self.mode = "hold"
         self.hold_xy = xy if xy is not None else self.xy
         self.hold_alt_m = alt_m if alt_m is not None else self.alt_m
@@ -94,20 +147,45 @@ class Vehicle:
         self.mode = "land"
         self.hold_xy = None
 
-    def set_items(self, items: list[Item]) -> None:
-        """A new mission (PX4 restarts at item 0 unless told otherwise)."""
+    def set_items(self, items: list[Item], current: int | None = None) -> None:
+        """A new mission, starting at the item flagged ``current``; None: PX4 keeps the old
+        index (constrained to the new mission)."""
         self.items = items
-        self.current = 0
+        if current is None:
+            current = min(max(self.current, 0), max(len(items) - 1, 0))
+        self.current = current
         self._loiter_left_s = None
         self.mission_finished = False
+        if self.mode == "mission":
+            self._settle()
 
     def set_current(self, seq: int) -> bool:
+        """Make ``seq`` current (restarting it); a DO_ item is executed at once and the next
+        item becomes current: the reported current is never a DO_ item."""
         if not 0 <= seq < max(len(self.items), 1):
             return False
         self.current = seq
         self._loiter_left_s = None
         self.mission_finished = False
+        self._settle()
+        self._replay_speed()
         return True
+
+    def _settle(self) -> None:
+        """Execute the DO_ items at the current index at once (PX4 never reports them)."""
+        while self.current < len(self.items) and self.items[self.current].is_do:
+            self._do(self.items[self.current])
+            self.current += 1
+
+    def _do(self, item: Item) -> None:
+        if item.command == CMD_DO_CHANGE_SPEED and item.param2 > 0:
+            self.speed_m_s = item.param2
+
+    def _replay_speed(self) -> None:
+        for item in reversed(self.items[:self.current]):
+            if item.command == CMD_DO_CHANGE_SPEED:
+                self._do(item)
+                return
 
     # --- the step -------------------------------------------------------------------------
     def step(self, dt_s: float) -> list[int]:
@@ -116,6 +194,12 @@ class Vehicle:
         self.velocity = (0.0, 0.0, 0.0)
         if dt_s <= 0:
             return done
+        if self.mode == "ready" and self.armed and self.landed:
+            self._idle_armed_s += dt_s
+            if self._idle_armed_s >= AUTO_DISARM_S:
+                self.armed = False  # PX4's preflight auto-disarm
+        else:
+            self._idle_armed_s = 0.0
         if self.mode == "takeoff":
             self._vertical(self.takeoff_alt_m, dt_s)
             if abs(self.alt_m - self.takeoff_alt_m) < 1e-6:
@@ -123,13 +207,25 @@ class Vehicle:
         elif self.mode == "hold":
             target_alt = self.hold_alt_m if self.hold_alt_m is not None else self.alt_m
             self._vertical(target_alt, dt_s)
-            if self.hold_xy is not None:
+            if self._brake is not None:
+                self._braking(dt_s)
+            elif self.hold_xy is not None:
                 self._horizontal(self.hold_xy, dt_s)
         elif self.mode == "land":
             self._land(dt_s)
         elif self.mode == "mission":
             done = self._mission(dt_s)
         return done
+
+    def _braking(self, dt_s: float) -> None:
+        assert self._brake is not None
+        ve, vn = self._brake
+        v = math.hypot(ve, vn)
+        slower = max(0.0, v - BRAKE_M_S2 * dt_s)
+        mean = (v + slower) / 2
+        self.xy = (self.xy[0] + ve / v * mean * dt_s, self.xy[1] + vn / v * mean * dt_s)
+        self.velocity = (ve / v * slower, vn / v * slower, self.velocity[2])
+        self._brake = (ve / v * slower, vn / v * slower) if slower > 0 else None
 
     def _vertical(self, alt_m: float, dt_s: float) -> None:
         dz = alt_m - self.alt_m
@@ -171,6 +267,7 @@ class Vehicle:
                 done.append(item.seq)
                 self.current += 1
                 self._loiter_left_s = None
+                self._settle()
             elif used <= 0:
                 break
         return done

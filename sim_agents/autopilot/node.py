@@ -193,8 +193,11 @@ class Autopilot:
                 continue
             if items and items[0].mission_type != MISSION_TYPE_MISSION:
                 continue
-            self.vehicle.set_items([self._to_item(i) for i in items])
-            log.info("mission: %d items (result %s)", len(items), result)
+            flagged = [int(i.seq) for i in items if int(i.current) == 1]
+            self.vehicle.set_items([self._to_item(i) for i in items],
+                                   flagged[0] if flagged else None)
+            log.info("mission: %d items, current %d (result %s)", len(items),
+                     self.vehicle.current, result)
 
     async def _on_current(self) -> None:
         async for item in self.mission.subscribe_current_item_changed():
@@ -222,19 +225,24 @@ class Autopilot:
             log.info("armed" if self.vehicle.armed else "disarmed")
 
     async def _on_takeoff(self) -> None:
+        """As PX4: the takeoff command's param7 is an AMSL altitude (NaN: ``MIS_TAKEOFF_ALT``
+        above home). MAVSDK's client puts its ``set_takeoff_altitude`` (a *relative* value)
+        in param7 for an autopilot it does not know as PX4: at a home above that altitude the
+        takeoff is refused and the vehicle stays on the ground (then disarms)."""
         async for _result, _takeoff in self.action.subscribe_takeoff():
             await asyncio.sleep(0.05)  # let the COMMAND_LONG watcher see the same command
-            alt = self._takeoff_param7
-            if alt is None or not math.isfinite(alt):
+            param7 = self._takeoff_param7
+            if param7 is None or not math.isfinite(param7):
                 try:
                     alt = float(await self.params.retrieve_param_float("MIS_TAKEOFF_ALT"))
                 except Exception:  # a missing parameter is not fatal: keep the last value
                     alt = self.vehicle.takeoff_alt_m
-            elif alt > self.opt.home_amsl_m - 1.0:
-                alt -= self.opt.home_amsl_m  # an AMSL altitude
-            self.vehicle.takeoff_alt_m = max(alt, 1.0)
-            self.vehicle.takeoff()
-            log.info("takeoff to %.1f m", self.vehicle.takeoff_alt_m)
+            else:
+                alt = param7 - self.opt.home_amsl_m  # AMSL, always
+            if self.vehicle.takeoff(alt):
+                log.info("takeoff to %.1f m", self.vehicle.takeoff_alt_m)
+            else:
+                log.warning("takeoff refused (param7 %s): %s", param7, self.vehicle.refused)
 
     async def _on_command_long(self) -> None:
         """Watch (not handle) NAV_TAKEOFF: the ActionServer tells no altitude; MAVSDK's client
@@ -290,7 +298,7 @@ class Autopilot:
             alt = f.get("z") if kind == "COMMAND_INT" else f.get("param7")
             xy = self.frame.to_local(lon, lat) if (lat or lon) else None
             rel = None if alt is None or not math.isfinite(alt) else alt - self.opt.home_amsl_m
-            v.hold(xy, rel)
+            v.hold(xy, rel, brake=True)
             log.info("reposition to %s at %s m: holding", xy, rel)
             return MAV_RESULT_ACCEPTED
         return MAV_RESULT_DENIED

@@ -1,0 +1,80 @@
+"""End-to-end regressions: the real agent process flying the emulated autopilot, which does
+what PX4 SITL was seen doing (see ``test_mavsdk_px4_behaviour.py``). Each test here failed on
+the agent of commit 641e202 (run against it: docs/px4.md says how each failed) and passes now.
+They use only the bus and the agent's printed events, so they run against any agent version.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import zenoh
+from shapely.geometry import LineString, Point
+
+from fleet.contract import messages as wire
+from fleet.contract.to_planner import planner_zone
+from fleet.services.map_client import MapClient
+from tests.conftest import FRAME, MapServiceRunner, Processes, Router, square_zone, wait_until
+from tests.fleet_fixtures import UavBus, local, mission
+from tests.test_mavsdk_vehicle_e2e import ALT_M, STOPS, fly, reached_target
+
+
+def _mission_for(fleet: str, uav: str, margin_m: float = 5.0) -> wire.Mission:
+    return mission(fleet, uav, STOPS, hover_s=0.0, altitude_m=ALT_M).model_copy(
+        update={"margin_m": margin_m})
+
+
+@pytest.fixture
+def uav_bus(session: zenoh.Session, fleet_name: str):  # type: ignore[no-untyped-def]
+    bus = UavBus(session, fleet_name, "m1")
+    try:
+        yield bus
+    finally:
+        bus.close()
+
+
+@pytest.mark.parametrize("home_amsl_m", ["500", "0"])
+def test_takeoff_at_any_home_altitude_flies_the_mission(
+        home_amsl_m: str, uav_bus: UavBus, map_service: MapServiceRunner,
+        processes: Processes, router: Router, tmp_path: Path) -> None:
+    """Home at 500 m AMSL: the takeoff command's param7 (read as AMSL) was below home and PX4
+    refused it; at 0 m: the mission start landed as the takeoff completed and ended it."""
+    events, _ap = fly(uav_bus, processes, router, tmp_path,
+                      autopilot_args=("--home-amsl-m", home_amsl_m))
+    uav_bus.send_mission(_mission_for(uav_bus.fleet, "m1"))
+    events.wait("started", 40)
+    wait_until(lambda: (t := uav_bus.last_telemetry()) is not None and t.alt_m >= ALT_M - 1.5,
+               20, "the mission altitude")
+    wait_until(lambda: reached_target(uav_bus, "T1"), 40, "T1 reached")
+    events.wait("complete", 90)
+    assert [p.target_id for p in uav_bus.events("target_reached")] == ["T1", "T2", "T3"]
+    phases = [(e["old"], e["new"]) for e in events.of("phase")]
+    assert phases[:2] == [("idle", "taking_off"), ("taking_off", "flying")]
+    assert phases[-1] == ("landing", "landed")
+
+
+def test_a_zone_across_the_leg_being_flown_holds_first_then_resumes(
+        uav_bus: UavBus, map_service: MapServiceRunner, map_client: MapClient,
+        processes: Processes, router: Router, tmp_path: Path) -> None:
+    events, _ap = fly(uav_bus, processes, router, tmp_path)
+    uav_bus.send_mission(_mission_for(uav_bus.fleet, "m1"))
+    events.wait("started", 40)
+    wait_until(lambda: reached_target(uav_bus, "T1"), 40, "T1 reached")
+    # on the leg T1 (250, 150) -> T2 (500, 0): a zone across it, ahead of the UAV
+    t = uav_bus.last_telemetry()
+    assert t is not None
+    x, _y = local(t.position)
+    east = max(x + 90.0, 400.0)
+    zone = square_zone("Z1", east_m=east, north_m=150.0 - 0.6 * (east - 250.0), side_m=40.0)
+    assert map_client.add(zone).accepted
+    events.wait("repair", 30)
+    events.wait("complete", 90)
+    assert [p.target_id for p in uav_bus.events("target_reached")] == ["T1", "T2", "T3"]
+    track = LineString([local(s.message.position) for s in uav_bus.snapshot("telemetry")])  # type: ignore[attr-defined]
+    shape = planner_zone(zone, FRAME).shape
+    assert not track.intersects(shape.buffer(-1e-6))  # the interior
+    # the repair was flown: the repaired mission was confirmed current, never re-sent forever
+    assert not [e for e in events.of("error") if "confirm" in e["reason"]]
+    assert Point(local(uav_bus.last_telemetry().position)).distance(  # type: ignore[union-attr]
+        Point(STOPS[-1])) < 3.0
