@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint typecheck bench bench-all clean
+.PHONY: demo test test-px4 lint typecheck bench bench-all clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,6 +21,12 @@ lint: $(STAMP)
 
 test: lint
 	$(BIN)/python -m pytest -q
+
+# The MAVSDK agent on real PX4 SITL (SIH): needs a PX4 build (PX4_SITL_DIR) and root (each test
+# runs PX4 in a network namespace of its own); not part of `make test`. See docs/px4.md.
+test-px4: $(STAMP)
+	@test -n "$(PX4_SITL_DIR)" || { echo "set PX4_SITL_DIR to a PX4 px4_sitl_default build (docs/px4.md)"; exit 2; }
+	PX4_SITL_DIR="$(PX4_SITL_DIR)" $(BIN)/python -m pytest -q -s tests/px4
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks.bench_planner

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from shapely.geometry import LineString, Point
+from shapely.geometry import Point
 
 from fleet.contract import messages as wire
 from fleet.contract.to_planner import planner_zone
@@ -19,6 +19,13 @@ from tests.conftest import FRAME, MapServiceRunner, Processes, Router, square_zo
 from tests.fleet_fixtures import UavBus, local, mission
 from tests.test_mavsdk_vehicle_e2e import ALT_M, STOPS, fly, reached_target
 
+
+def inside_samples(bus: UavBus, zone: wire.Zone) -> list[tuple[float, float]]:
+    """The telemetry positions inside the zone's interior (the emulator's telemetry is a few
+    samples a second; the PX4 tests check the dense flown track of PX4's log instead)."""
+    core = planner_zone(zone, FRAME).shape.buffer(-1e-6)
+    return [p for p in (local(s.message.position) for s in bus.snapshot("telemetry"))  # type: ignore[attr-defined]
+            if core.contains(Point(p))]
 
 def _mission_for(fleet: str, uav: str, margin_m: float = 5.0) -> wire.Mission:
     return mission(fleet, uav, STOPS, hover_s=0.0, altitude_m=ALT_M).model_copy(
@@ -34,14 +41,17 @@ def uav_bus(session: zenoh.Session, fleet_name: str):  # type: ignore[no-untyped
         bus.close()
 
 
-@pytest.mark.parametrize("home_amsl_m", ["500", "0"])
+@pytest.mark.parametrize(("home_amsl_m", "quirks"), [("500", "takeoff_amsl"),
+                                                    ("0", "takeoff_race"), ("500", "all")])
 def test_takeoff_at_any_home_altitude_flies_the_mission(
-        home_amsl_m: str, uav_bus: UavBus, map_service: MapServiceRunner,
+        home_amsl_m: str, quirks: str, uav_bus: UavBus, map_service: MapServiceRunner,
         processes: Processes, router: Router, tmp_path: Path) -> None:
-    """Home at 500 m AMSL: the takeoff command's param7 (read as AMSL) was below home and PX4
-    refused it; at 0 m: the mission start landed as the takeoff completed and ended it."""
-    events, _ap = fly(uav_bus, processes, router, tmp_path,
-                      autopilot_args=("--home-amsl-m", home_amsl_m))
+    """Only ``takeoff_amsl``, home at 500 m AMSL: the takeoff command's param7 (read as AMSL)
+    was below home and the takeoff refused; only ``takeoff_race``, home at 0 m: the mission
+    start landed as the takeoff completed and ended the mission. Then every behaviour."""
+    args = ("--home-amsl-m", home_amsl_m) + (() if quirks == "all" else
+                                              ("--px4-quirks", quirks))
+    events, _ap = fly(uav_bus, processes, router, tmp_path, autopilot_args=args)
     uav_bus.send_mission(_mission_for(uav_bus.fleet, "m1"))
     events.wait("started", 40)
     wait_until(lambda: (t := uav_bus.last_telemetry()) is not None and t.alt_m >= ALT_M - 1.5,
@@ -52,6 +62,24 @@ def test_takeoff_at_any_home_altitude_flies_the_mission(
     phases = [(e["old"], e["new"]) for e in events.of("phase")]
     assert phases[:2] == [("idle", "taking_off"), ("taking_off", "flying")]
     assert phases[-1] == ("landing", "landed")
+
+
+def test_a_repair_in_flight_is_flown_when_do_items_are_never_current(
+        uav_bus: UavBus, map_service: MapServiceRunner, map_client: MapClient,
+        processes: Processes, router: Router, tmp_path: Path) -> None:
+    """Only ``do_never_current``: the agent set item 0 (``DO_CHANGE_SPEED``) current after the
+    takeoff and after each upload; never confirmed, re-sent forever, the mission restarted."""
+    events, _ap = fly(uav_bus, processes, router, tmp_path,
+                      autopilot_args=("--px4-quirks", "do_never_current"))
+    uav_bus.send_mission(_mission_for(uav_bus.fleet, "m1"))
+    events.wait("started", 40)
+    wait_until(lambda: reached_target(uav_bus, "T1"), 40, "T1 reached")
+    zone = square_zone("Z1", east_m=625.0, north_m=75.0, side_m=80.0)  # across T2 -> T3
+    assert map_client.add(zone).accepted
+    events.wait("repair", 30)
+    events.wait("complete", 90)
+    assert [p.target_id for p in uav_bus.events("target_reached")] == ["T1", "T2", "T3"]
+    assert not inside_samples(uav_bus, zone)
 
 
 def test_a_zone_across_the_leg_being_flown_holds_first_then_resumes(
@@ -71,9 +99,7 @@ def test_a_zone_across_the_leg_being_flown_holds_first_then_resumes(
     events.wait("repair", 30)
     events.wait("complete", 90)
     assert [p.target_id for p in uav_bus.events("target_reached")] == ["T1", "T2", "T3"]
-    track = LineString([local(s.message.position) for s in uav_bus.snapshot("telemetry")])  # type: ignore[attr-defined]
-    shape = planner_zone(zone, FRAME).shape
-    assert not track.intersects(shape.buffer(-1e-6))  # the interior
+    assert not inside_samples(uav_bus, zone)
     # the repair was flown: the repaired mission was confirmed current, never re-sent forever
     assert not [e for e in events.of("error") if "confirm" in e["reason"]]
     assert Point(local(uav_bus.last_telemetry().position)).distance(  # type: ignore[union-attr]

@@ -18,6 +18,16 @@ from collections.abc import Sequence
 
 from fleet.cli.argtypes import lon_lat, positive, sysid
 from fleet.contract.keys import KeyNameError, check_chunk
+from sim_agents.autopilot.model import QUIRKS
+
+
+def quirks(text: str) -> frozenset[str]:
+    names = frozenset(n.strip() for n in text.split(",") if n.strip() and n.strip() != "none")
+    unknown = names - QUIRKS
+    if unknown:
+        raise argparse.ArgumentTypeError(f"unknown PX4 behaviour(s) {sorted(unknown)}; "
+                                         f"known: {', '.join(sorted(QUIRKS))}")
+    return names
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -44,6 +54,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="vertical speed (default 3)")
     p.add_argument("--link-outage-s", type=positive, default=5.0,
                    help="how long SIGUSR1 drops the link, wall seconds (default 5)")
+    p.add_argument("--px4-quirks", type=quirks, default=",".join(sorted(QUIRKS)),
+                   metavar="LIST",
+                   help="the PX4 behaviours to emulate, comma-separated (default all: "
+                   + ", ".join(sorted(QUIRKS)) + "; 'none' for none)")
     p.add_argument("--log-level", default="WARNING")
     return p
 
@@ -66,7 +80,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     options = Options(uav_id=args.uav, connect=args.connect, sysid=args.sysid, home=args.home,
                       home_amsl_m=args.home_amsl_m, time_scale=args.time_scale,
                       speed_m_s=args.speed_m_s, climb_rate_m_s=args.climb_rate_m_s,
-                      link_outage_s=args.link_outage_s)
+                      link_outage_s=args.link_outage_s, quirks=args.px4_quirks)
 
     async def run() -> int:
         stop = asyncio.Event()

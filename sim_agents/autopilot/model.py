@@ -58,6 +58,9 @@ AUTO_DISARM_S = 10.0  # PX4 COM_DISARM_PRFLT
 TAKEOFF_RACE_M = 1.0
 BRAKE_M_S2 = 4.0
 DO_COMMANDS = (CMD_DO_CHANGE_SPEED,)
+#: the PX4 behaviours above, each one switchable (tests turn one on at a time to show that the
+#: agent lives with it); all on by default
+QUIRKS = frozenset({"do_never_current", "carry_over", "takeoff_amsl", "takeoff_race", "brake"})
 
 XY = tuple[float, float]
 
@@ -97,6 +100,7 @@ class Vehicle:
     _idle_armed_s: float = 0.0
     _brake: tuple[float, float] | None = None  # the velocity (east, north) being braked
     refused: str = ""  # why the last command was refused (PX4's message)
+    quirks: frozenset[str] = QUIRKS
 
     # --- commands -------------------------------------------------------------------------
     def arm(self, arm: bool) -> bool:
@@ -121,7 +125,8 @@ class Vehicle:
     def start_mission(self) -> bool:
         if not self.armed or not self.items:
             return False
-        if self.mode == "takeoff" and self.alt_m >= self.takeoff_alt_m - TAKEOFF_RACE_M:
+        if "takeoff_race" in self.quirks and self.mode == "takeoff" and \
+                self.alt_m >= self.takeoff_alt_m - TAKEOFF_RACE_M:
             # the mode change lands as the takeoff completes: the mission is over, hold home
             self.mission_finished = True
             self.current = len(self.items)
@@ -138,7 +143,8 @@ class Vehicle:
         """Hold at ``xy`` (None: here). ``brake``: commanded while moving (a reposition):
         brake along the current velocity first, as PX4 does."""
         moving = math.hypot(self.velocity[0], self.velocity[1])
-        self._brake = (self.velocity[0], self.velocity[1]) if brake and moving > 0.1 else None
+        brake = brake and "brake" in self.quirks and moving > 0.1
+        self._brake = (self.velocity[0], self.velocity[1]) if brake else None
         self.mode = "hold"
         self.hold_xy = xy if xy is not None else self.xy
         self.hold_alt_m = alt_m if alt_m is not None else self.alt_m
@@ -151,8 +157,9 @@ class Vehicle:
         """A new mission, starting at the item flagged ``current``; None: PX4 keeps the old
         index (constrained to the new mission)."""
         self.items = items
-        if current is None:
-            current = min(max(self.current, 0), max(len(items) - 1, 0))
+        if current is None or "carry_over" not in self.quirks:
+            current = min(max(self.current, 0), max(len(items) - 1, 0)) \
+                if "carry_over" in self.quirks else 0
         self.current = current
         self._loiter_left_s = None
         self.mission_finished = False
@@ -173,6 +180,8 @@ class Vehicle:
 
     def _settle(self) -> None:
         """Execute the DO_ items at the current index at once (PX4 never reports them)."""
+        if "do_never_current" not in self.quirks:
+            return
         while self.current < len(self.items) and self.items[self.current].is_do:
             self._do(self.items[self.current])
             self.current += 1
@@ -182,6 +191,8 @@ class Vehicle:
             self.speed_m_s = item.param2
 
     def _replay_speed(self) -> None:
+        if "do_never_current" not in self.quirks:
+            return
         for item in reversed(self.items[:self.current]):
             if item.command == CMD_DO_CHANGE_SPEED:
                 self._do(item)

@@ -68,7 +68,7 @@ from mavsdk.plugins.telemetry_server import (
 )
 
 from fleet.contract.geodesy import LocalFrame
-from sim_agents.autopilot.model import FRAMES_RELATIVE, Item, Vehicle
+from sim_agents.autopilot.model import FRAMES_RELATIVE, QUIRKS, Item, Vehicle
 
 log = logging.getLogger("sim_agents.autopilot")
 
@@ -103,6 +103,7 @@ class Options:
     loop_hz: float = 50.0
     position_hz: float = 10.0
     link_outage_s: float = 5.0
+    quirks: frozenset[str] = QUIRKS  # the PX4 behaviours emulated (model.QUIRKS)
 
 
 class Autopilot:
@@ -110,7 +111,7 @@ class Autopilot:
         self.opt = options
         self.frame = LocalFrame.at(options.home)
         self.vehicle = Vehicle(speed_m_s=options.speed_m_s,
-                               climb_rate_m_s=options.climb_rate_m_s)
+                               climb_rate_m_s=options.climb_rate_m_s, quirks=options.quirks)
         self.fence: list[Any] = []
         self._mavsdk: Mavsdk | None = None
         self._conn: Any = None
@@ -237,8 +238,10 @@ class Autopilot:
                     alt = float(await self.params.retrieve_param_float("MIS_TAKEOFF_ALT"))
                 except Exception:  # a missing parameter is not fatal: keep the last value
                     alt = self.vehicle.takeoff_alt_m
+            elif "takeoff_amsl" in self.opt.quirks or param7 > self.opt.home_amsl_m - 1.0:
+                alt = param7 - self.opt.home_amsl_m  # AMSL (always, as PX4)
             else:
-                alt = param7 - self.opt.home_amsl_m  # AMSL, always
+                alt = param7  # without the quirk: a value below home taken as relative
             if self.vehicle.takeoff(alt):
                 log.info("takeoff to %.1f m", self.vehicle.takeoff_alt_m)
             else:

@@ -104,7 +104,7 @@ def uav_bus(session: zenoh.Session, fleet_name: str):  # type: ignore[no-untyped
 def test_one_uav_flies_its_mission_around_a_zone_and_lands(
         home_amsl_m: float, px4: Px4Sitl, uav_bus: UavBus, map_service: MapServiceRunner,
         map_client: MapClient, processes: Processes, router: Router, tmp_path: Path) -> None:
-    zone = square_zone("Z0", east_m=160.0, north_m=15.0, side_m=40.0)  # on the first leg
+    zone = square_zone("Z0", east_m=80.0, north_m=35.0, side_m=40.0)  # across the first leg
     assert map_client.add(zone).accepted
     inst = px4.start(FRAME.to_wgs84(*STOPS[0]), home_amsl_m, PARAMS)
     start_planner(processes, router, uav_bus.fleet, "p1", tmp_path / "planner.log")
@@ -196,7 +196,7 @@ def test_holds_before_a_zone_when_no_repair_comes(
 def test_two_uavs_fly_their_missions(
         px4: Px4Sitl, session: zenoh.Session, fleet_name: str, map_service: MapServiceRunner,
         map_client: MapClient, processes: Processes, router: Router, tmp_path: Path) -> None:
-    zone = square_zone("Z0", east_m=160.0, north_m=15.0, side_m=40.0)
+    zone = square_zone("Z0", east_m=80.0, north_m=35.0, side_m=40.0)
     assert map_client.add(zone).accepted
     buses = {uav: UavBus(session, fleet_name, uav) for uav in ("a", "b")}
     try:
