@@ -86,8 +86,10 @@ TAKEOFF_TOL_M = 1.5
 #: PX4 left on the ground this long after the mission start: the takeoff failed
 TAKEOFF_GRACE_S = 8.0
 TAKEOFF_TRIES = 3
-#: after an upload, how long PX4 may take to report the item flagged current
-CURRENT_ON_UPLOAD_S = 1.0
+#: after an upload, how long to wait for PX4 to report the item flagged current before asking
+#: for it (PX4 sends MISSION_CURRENT at once only when its index changes, else about 1 Hz:
+#: waiting for that cost up to 1 s per repair on PX4 SITL)
+CURRENT_ON_UPLOAD_S = 0.15
 
 
 def emit(event: str, **fields: Any) -> None:

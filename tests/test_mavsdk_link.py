@@ -1,0 +1,75 @@
+"""The agent's MAVSDK link against the emulated autopilot (a real process, real MAVSDK on both
+sides): the bounded set-current, the current item flagged on upload, supervised streams."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from pathlib import Path
+
+import pytest
+
+from agents.mavsdk_vehicle import plan as pl
+from agents.mavsdk_vehicle.link import CurrentNotConfirmed, Link
+from tests.conftest import FRAME, Processes
+from tests.test_mavsdk_plan import path_through
+from tests.test_mavsdk_vehicle_e2e import free_udp_port, start_autopilot
+
+
+def _mission() -> pl.MissionPlan:
+    path = path_through([(0.0, 0.0), (100.0, 0.0), (200.0, 0.0)], {})
+    return pl.build_mission(pl.flatten(path, FRAME), 0, 30.0, 10.0, set())
+
+
+def test_set_current_is_bounded_and_a_navigation_item_is_confirmed(
+        processes: Processes, tmp_path: Path) -> None:
+    port = free_udp_port()
+    start_autopilot(processes, port, tmp_path / "autopilot.log")
+
+    async def run() -> tuple[float, float]:
+        link = Link(f"udpin://127.0.0.1:{port}", 1)
+        await link.open(30.0)
+        try:
+            m = _mission()
+            await link.upload_mission(m.specs, m.start)
+            total = len(m.specs)
+            # flagged on upload: PX4 (and the emulator) take it as the current item
+            assert await link.wait_current(m.start, total, 5.0, after=0)
+            # a DO_ item is never reported current: given up after the bounded tries
+            t0 = time.monotonic()
+            with pytest.raises(CurrentNotConfirmed):
+                await link.set_current(0, total)
+            gave_up_s = time.monotonic() - t0
+            # the valid twin: a navigation item is confirmed
+            t1 = time.monotonic()
+            await link.set_current(2, total)
+            return gave_up_s, time.monotonic() - t1
+        finally:
+            await link.close()
+
+    gave_up_s, confirmed_s = asyncio.run(run())
+    assert gave_up_s < 5.0 and confirmed_s < 2.0
+
+
+def test_a_failing_stream_is_restarted_and_counted() -> None:
+    link = Link("udpin://127.0.0.1:9", None)
+    calls: list[int] = []
+
+    async def flaky() -> None:
+        calls.append(1)
+        if len(calls) < 3:
+            raise RuntimeError("stream broke")
+        await asyncio.sleep(10)
+
+    async def run() -> None:
+        task = asyncio.create_task(link._supervised("armed", flaky))
+        deadline = time.monotonic() + 5
+        while len(calls) < 3 and time.monotonic() < deadline:
+            await asyncio.sleep(0.05)
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+
+    asyncio.run(run())
+    assert len(calls) == 3  # restarted twice, then it kept running
+    assert link.state.stream_restarts == {"armed": 2}
+    assert "stream broke" in link.state.stream_errors["armed"]
