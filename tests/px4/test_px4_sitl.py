@@ -79,12 +79,17 @@ def check_clear(track: LineString, zones: list[wire.Zone]) -> dict[str, float]:
     return out
 
 
-def landed_at_final(bus: UavBus, final: tuple[float, float]) -> float:
+def landed_at_final(bus: UavBus, final: tuple[float, float], inst: Px4Instance,
+                    home_amsl_m: float) -> float:
+    """Landed (the agent says so, and PX4's ground truth ends on the ground: the estimated
+    altitude the agent relays may drift by a metre or so); returns the miss from ``final``."""
     wait_until(lambda: (t := bus.last_telemetry()) is not None
                and t.state is wire.VehicleState.LANDED, 60, "landed telemetry")
     last = bus.last_telemetry()
-    assert last is not None and last.alt_m < 1.0
-    return Point(local(last.position)).distance(Point(final))
+    assert last is not None
+    lon, lat, alt = inst.track()[-1]
+    assert abs(alt - home_amsl_m) < 1.0, f"ground truth ends {alt - home_amsl_m:.2f} m up"
+    return float(Point(FRAME.to_local(lon, lat)).distance(Point(final)))
 
 
 def result(case: str, **fields: Any) -> None:
@@ -115,7 +120,7 @@ def test_one_uav_flies_its_mission_around_a_zone_and_lands(
     assert started["alt_m"] >= ALT_M - 1.5
     events.wait("complete", 400)
     assert [p.target_id for p in uav_bus.events("target_reached")] == ["T1", "T2"]
-    miss = landed_at_final(uav_bus, STOPS[-1])
+    miss = landed_at_final(uav_bus, STOPS[-1], inst, home_amsl_m)
     assert miss < 3.0
     distances = check_clear(flown(inst), [zone])
     assert not [e for e in events.of("error")]
@@ -144,7 +149,7 @@ def test_a_zone_added_in_flight_across_the_leg_ahead_is_flown_around(
     t_repair = event_time(events, "repair", t_edit)
     events.wait("complete", 400)
     assert [p.target_id for p in uav_bus.events("target_reached")] == ["T1", "T2"]
-    miss = landed_at_final(uav_bus, STOPS[-1])
+    miss = landed_at_final(uav_bus, STOPS[-1], inst, 500.0)
     assert miss < 3.0
     distances = check_clear(flown(inst), [zone])
     holds = events.of("hold")
@@ -167,9 +172,11 @@ def test_holds_before_a_zone_when_no_repair_comes(
                120, "T1 reached")
     planner.send_signal(signal.SIGKILL)  # no repair will come
     planner.wait(10)
-    zone = square_zone("Z1", east_m=250.0, north_m=31.0, side_m=40.0)
+    # across the last leg, T2 (320, 0) -> the final point (320, -60): the hold rule (not hold
+    # first: the leg being flown is clear) stops the UAV before it
+    zone = square_zone("Z1", east_m=320.0, north_m=-30.0, side_m=24.0)
     assert map_client.add(zone).accepted
-    hold = events.wait("hold", 30)
+    hold = events.wait("hold", 120)
 
     def stopped() -> bool:
         t = uav_bus.last_telemetry()
@@ -187,7 +194,7 @@ def test_holds_before_a_zone_when_no_repair_comes(
     events.wait("resumed", 60)
     events.wait("complete", 400)
     assert [p.target_id for p in uav_bus.events("target_reached")] == ["T1", "T2"]
-    landed_at_final(uav_bus, STOPS[-1])
+    assert landed_at_final(uav_bus, STOPS[-1], inst, 500.0) < 3.0
     distances = check_clear(flown(inst), [zone])
     result("hold without repair", hold_by=hold["by"], hold_reason=hold["reason"],
            held_from_zone_m=round(held_gap, 2), min_distance_to_zone_m=distances)
@@ -213,7 +220,7 @@ def test_two_uavs_fly_their_missions(
         for uav, (events, inst, stops) in runs.items():
             events.wait("complete", 400)
             assert [p.target_id for p in buses[uav].events("target_reached")] == ["T1", "T2"]
-            miss = landed_at_final(buses[uav], stops[-1])
+            miss = landed_at_final(buses[uav], stops[-1], inst, 500.0)
             assert miss < 3.0
             out[uav] = {"sysid": inst.sysid, "landed_from_final_m": round(miss, 2),
                         "min_distance_to_zone_m": check_clear(flown(inst), [zone])}
