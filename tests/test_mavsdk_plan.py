@@ -163,7 +163,8 @@ def test_autopilot_model_flies_a_mission() -> None:
     while v.armed and t < 60:
         done += v.step(0.05)
         t += 0.05
-    assert done == [0, 1, 2, 3] and v.mode == "ready" and v.landed and not v.armed
+    # item 0 (DO_CHANGE_SPEED) was executed at once on the start, never flown as an item
+    assert done == [1, 2, 3] and v.mode == "ready" and v.landed and not v.armed
     assert v.speed_m_s == 20.0
     assert math.dist(v.xy, (100.0, 100.0)) < 1e-6
     # fly-through at 20 m/s over ~200 m, a 3 s hover, climbs and the landing
@@ -215,7 +216,8 @@ class _TooSmallAutopilot:
         self.slots = slots
         self.uploads: list[int] = []
 
-    async def upload_mission(self, specs: list[pl.Spec]) -> tuple[float, float]:
+    async def upload_mission(self, specs: list[pl.Spec], current: int = 0
+                             ) -> tuple[float, float]:
         self.uploads.append(len(specs))
         if len(specs) > self.slots:
             raise UploadRejected("mission upload: TOO_MANY_MISSION_ITEMS", too_many=True)

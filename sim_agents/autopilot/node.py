@@ -68,7 +68,7 @@ from mavsdk.plugins.telemetry_server import (
 )
 
 from fleet.contract.geodesy import LocalFrame
-from sim_agents.autopilot.model import FRAMES_RELATIVE, Item, Vehicle
+from sim_agents.autopilot.model import FRAMES_RELATIVE, QUIRKS, Item, Vehicle
 
 log = logging.getLogger("sim_agents.autopilot")
 
@@ -103,6 +103,7 @@ class Options:
     loop_hz: float = 50.0
     position_hz: float = 10.0
     link_outage_s: float = 5.0
+    quirks: frozenset[str] = QUIRKS  # the PX4 behaviours emulated (model.QUIRKS)
 
 
 class Autopilot:
@@ -110,7 +111,7 @@ class Autopilot:
         self.opt = options
         self.frame = LocalFrame.at(options.home)
         self.vehicle = Vehicle(speed_m_s=options.speed_m_s,
-                               climb_rate_m_s=options.climb_rate_m_s)
+                               climb_rate_m_s=options.climb_rate_m_s, quirks=options.quirks)
         self.fence: list[Any] = []
         self._mavsdk: Mavsdk | None = None
         self._conn: Any = None
@@ -193,8 +194,11 @@ class Autopilot:
                 continue
             if items and items[0].mission_type != MISSION_TYPE_MISSION:
                 continue
-            self.vehicle.set_items([self._to_item(i) for i in items])
-            log.info("mission: %d items (result %s)", len(items), result)
+            flagged = [int(i.seq) for i in items if int(i.current) == 1]
+            self.vehicle.set_items([self._to_item(i) for i in items],
+                                   flagged[0] if flagged else None)
+            log.info("mission: %d items, current %d (result %s)", len(items),
+                     self.vehicle.current, result)
 
     async def _on_current(self) -> None:
         async for item in self.mission.subscribe_current_item_changed():
@@ -222,19 +226,26 @@ class Autopilot:
             log.info("armed" if self.vehicle.armed else "disarmed")
 
     async def _on_takeoff(self) -> None:
+        """As PX4: the takeoff command's param7 is an AMSL altitude (NaN: ``MIS_TAKEOFF_ALT``
+        above home). MAVSDK's client puts its ``set_takeoff_altitude`` (a *relative* value)
+        in param7 for an autopilot it does not know as PX4: at a home above that altitude the
+        takeoff is refused and the vehicle stays on the ground (then disarms)."""
         async for _result, _takeoff in self.action.subscribe_takeoff():
             await asyncio.sleep(0.05)  # let the COMMAND_LONG watcher see the same command
-            alt = self._takeoff_param7
-            if alt is None or not math.isfinite(alt):
+            param7 = self._takeoff_param7
+            if param7 is None or not math.isfinite(param7):
                 try:
                     alt = float(await self.params.retrieve_param_float("MIS_TAKEOFF_ALT"))
                 except Exception:  # a missing parameter is not fatal: keep the last value
                     alt = self.vehicle.takeoff_alt_m
-            elif alt > self.opt.home_amsl_m - 1.0:
-                alt -= self.opt.home_amsl_m  # an AMSL altitude
-            self.vehicle.takeoff_alt_m = max(alt, 1.0)
-            self.vehicle.takeoff()
-            log.info("takeoff to %.1f m", self.vehicle.takeoff_alt_m)
+            elif "takeoff_amsl" in self.opt.quirks or param7 > self.opt.home_amsl_m - 1.0:
+                alt = param7 - self.opt.home_amsl_m  # AMSL (always, as PX4)
+            else:
+                alt = param7  # without the quirk: a value below home taken as relative
+            if self.vehicle.takeoff(alt):
+                log.info("takeoff to %.1f m", self.vehicle.takeoff_alt_m)
+            else:
+                log.warning("takeoff refused (param7 %s): %s", param7, self.vehicle.refused)
 
     async def _on_command_long(self) -> None:
         """Watch (not handle) NAV_TAKEOFF: the ActionServer tells no altitude; MAVSDK's client
@@ -290,7 +301,7 @@ class Autopilot:
             alt = f.get("z") if kind == "COMMAND_INT" else f.get("param7")
             xy = self.frame.to_local(lon, lat) if (lat or lon) else None
             rel = None if alt is None or not math.isfinite(alt) else alt - self.opt.home_amsl_m
-            v.hold(xy, rel)
+            v.hold(xy, rel, brake=True)
             log.info("reposition to %s at %s m: holding", xy, rel)
             return MAV_RESULT_ACCEPTED
         return MAV_RESULT_DENIED
