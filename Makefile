@@ -3,6 +3,9 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+# The console page's map library (Leaflet) comes from npm, pinned by package-lock.json.
+WEB       := fleet/console/web
+WEB_STAMP := $(WEB)/node_modules/.package-lock.json
 
 .PHONY: demo test lint typecheck bench bench-all clean
 
@@ -12,10 +15,13 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
-demo: $(STAMP)
+$(WEB_STAMP): $(WEB)/package.json $(WEB)/package-lock.json
+	cd $(WEB) && npm ci --no-audit --no-fund --loglevel=error
+
+demo: $(STAMP) $(WEB_STAMP)
 	$(BIN)/fleet demo --out-dir out/demo
 
-lint: $(STAMP)
+lint: $(STAMP) $(WEB_STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy planner_core fleet agents sim_agents
 
@@ -31,6 +37,7 @@ bench-all: bench
 	$(BIN)/python -m benchmarks.bench_planner_agent --agents 1 20
 	$(BIN)/python -m benchmarks.bench_fleet --uavs 20 50
 	$(BIN)/python -m benchmarks.bench_allocation
+	$(BIN)/python -m benchmarks.bench_console --uavs 50 --rate-hz 5
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,146 @@
+"""The console's side of the bus: follows a live fleet into a :class:`ConsoleState`, sends edits.
+
+Everything goes through the contract: the zone set through :class:`MapSubscriber`, edits and
+the operating area through :class:`MapClient`, and the per-UAV topics (``telemetry``,
+``progress``, ``path``) and the coordinator's allocation with their wire models. A message
+that does not parse is logged and dropped; nothing on the bus can stop the console.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import uuid
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+from pydantic import ValidationError
+from zenoh import ext
+
+from fleet.console.state import ConsoleState
+from fleet.contract import keys
+from fleet.contract import messages as wire
+from fleet.services.map_client import (
+    MapClient,
+    MapServiceError,
+    MapServiceUnreachable,
+    MapSubscriber,
+)
+
+log = logging.getLogger("fleet.console")
+
+
+class EditRefused(ValueError):
+    """An edit from the page that is not a valid edit request (never sent to the service)."""
+
+
+def edit_request(message: dict[str, Any], operator: str) -> wire.EditRequest:
+    """The page's ``{"type": "edit", "request_id", "ops"}`` as a wire edit request.
+
+    The request id carries the operator's name (``console:<operator>:<id>``), so the map
+    service's journal records who made each edit.
+    """
+    page_id = str(message.get("request_id") or uuid.uuid4().hex)[:64]
+    try:
+        return wire.EditRequest.model_validate(
+            {"request_id": f"console:{operator}:{page_id}", "ops": message.get("ops")})
+    except ValidationError as error:
+        first = error.errors()[0]
+        where = ".".join(str(p) for p in first["loc"])
+        raise EditRefused(f"{where}: {first['msg']}") from error
+
+
+def reply_json(reply: wire.EditReply, page_request_id: str) -> dict[str, Any]:
+    return {"type": "reply", "request_id": page_request_id, "accepted": reply.accepted,
+            "revision": reply.revision,
+            "rejection": reply.rejection.model_dump(mode="json") if reply.rejection else None}
+
+
+def error_reply(page_request_id: str, code: str, message: str) -> dict[str, Any]:
+    return {"type": "reply", "request_id": page_request_id, "accepted": False,
+            "revision": None, "rejection": {"code": code, "message": message}}
+
+
+class LiveFeed:
+    """Subscribes a session to one fleet and feeds ``state``; :meth:`edit` forwards edits."""
+
+    def __init__(self, session: zenoh.Session, fleet: str, state: ConsoleState,
+                 operator: str = "operator") -> None:
+        self.session = session
+        self.fleet = keys.check_chunk(fleet)
+        self.state = state
+        self.operator = keys.check_chunk(operator)
+        self.client = MapClient(session, fleet)
+        self._map = MapSubscriber(session, fleet, on_update=lambda s, _c: state.on_map(s))
+        self._declared: list[Any] = []
+        self._stop = threading.Event()
+        self._area_thread = threading.Thread(target=self._wait_area, name="console-area",
+                                             daemon=True)
+
+    def _handler(self, cls: type[wire.WireModel],
+                 feed: Callable[[Any], None]) -> Callable[[zenoh.Sample], None]:
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                message = cls.model_validate_json(sample.payload.to_bytes())
+            except ValidationError:
+                log.warning("ignoring a malformed %s on %s", cls.__name__, sample.key_expr)
+                return
+            if getattr(message, "fleet", self.fleet) != self.fleet:
+                return
+            try:
+                feed(message)
+            except Exception:
+                log.exception("console state failed on a %s", cls.__name__)
+        return on_sample
+
+    def start(self) -> LiveFeed:
+        prefix = keys.fleet_prefix(self.fleet)
+        s = self.session
+        self._declared = [
+            s.declare_subscriber(f"{prefix}/uav/*/telemetry",
+                                 self._handler(wire.Telemetry, self.state.on_telemetry)),
+            s.declare_subscriber(f"{prefix}/uav/*/progress",
+                                 self._handler(wire.Progress, self.state.on_progress)),
+            ext.declare_advanced_subscriber(
+                s, f"{prefix}/uav/*/path", self._handler(wire.Path, self.state.on_path),
+                history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1)),
+            ext.declare_advanced_subscriber(
+                s, keys.coordinator_allocation(self.fleet),
+                self._handler(wire.CoordinatorStatus, self.state.on_allocation),
+                history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1)),
+        ]
+        self._map.start()
+        self._area_thread.start()
+        return self
+
+    def _wait_area(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.state.set_area(self.client.status().area)
+                return
+            except (MapServiceUnreachable, MapServiceError, ValidationError) as error:
+                log.info("waiting for the map service: %s", error)
+                self._stop.wait(0.5)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._map.close()
+        for declared in self._declared:
+            declared.undeclare()
+        self._declared = []
+
+    def edit(self, message: dict[str, Any]) -> dict[str, Any]:
+        """Forward one edit from the page; the reply for the page (never raises)."""
+        page_id = str(message.get("request_id") or "")
+        try:
+            request = edit_request(message, self.operator)
+        except EditRefused as error:
+            return error_reply(page_id, "malformed", str(error))
+        try:
+            reply = self.client.edit(request.ops, request_id=request.request_id)
+        except MapServiceUnreachable as error:
+            return error_reply(page_id, "unreachable", str(error))
+        except (MapServiceError, ValidationError) as error:
+            return error_reply(page_id, "internal", str(error))
+        return reply_json(reply, page_id)

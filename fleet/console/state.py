@@ -1,0 +1,226 @@
+"""What the console's page shows, built from contract messages only (live or replayed).
+
+:class:`ConsoleState` is fed the fleet's own messages (:class:`~fleet.contract.messages.Telemetry`,
+``Path``, ``Progress``, ``CoordinatorStatus`` and the map service's zone set as a
+:class:`~fleet.services.map_client.MapState`) and keeps, per UAV, the latest of each. It is
+thread-safe (Zenoh callbacks feed it from their threads) and *batches*: :meth:`take_update`
+returns everything that changed since the last call as one JSON-ready dict (or None), which the
+server pushes to every page at a fixed rate; :meth:`full` is the whole picture for a new page.
+
+The page's JSON is plain data in WGS84 (lon, lat), like the bus: zones are the wire ``Zone``
+dicts themselves; a UAV is ``{"id", "telemetry": {...}, "path": {...}, "targets": {...},
+"repairs", "events"}`` (see :meth:`ConsoleState._uav_json`).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from fleet.contract import messages as wire
+from fleet.services.map_client import MapState
+
+#: Alerts kept for a new page (the newest).
+MAX_ALERTS = 50
+#: Repair latencies (compute_ms) kept per UAV for its panel.
+MAX_REPAIRS_SHOWN = 10
+
+
+@dataclass
+class UavRecord:
+    id: str
+    telemetry: dict[str, Any] | None = None
+    path: dict[str, Any] | None = None
+    targets: dict[str, list[float]] = field(default_factory=dict)  # every target seen: lon, lat
+    done: set[str] = field(default_factory=set)
+    repairs: int = 0
+    repair_ms: list[float] = field(default_factory=list)
+    allocation: dict[str, Any] | None = None
+    last_event: str = ""
+
+
+def heading_deg(velocity_m_s: tuple[float, float, float]) -> float | None:
+    """Compass heading (0 north, 90 east) of a velocity (east, north, up); None at rest."""
+    east, north, _up = velocity_m_s
+    if math.hypot(east, north) < 1e-6:
+        return None
+    return math.degrees(math.atan2(east, north)) % 360.0
+
+
+def telemetry_json(t: wire.Telemetry) -> dict[str, Any]:
+    return {"seq": t.seq, "time": t.time.timestamp(), "position": list(t.position),
+            "alt_m": t.alt_m, "heading_deg": heading_deg(t.velocity_m_s),
+            "speed_m_s": math.hypot(t.velocity_m_s[0], t.velocity_m_s[1]),
+            "state": t.state.value, "mission_id": t.mission_id,
+            "path_revision": t.path_revision, "leg_index": t.leg_index,
+            "next_target": t.next_target}
+
+
+def path_json(p: wire.Path, received_at: float) -> dict[str, Any]:
+    return {"path_revision": p.path_revision, "map_revision": p.map_revision,
+            "mission_id": p.mission_id, "mission_revision": p.mission_revision,
+            "legs": [[list(w) for w in leg.waypoints] for leg in p.legs],
+            "escape": [list(w) for w in p.escape] if p.escape else None,
+            "full_plan": p.repair.full_plan, "kept": list(p.repair.kept),
+            "recomputed": list(p.repair.recomputed), "reoptimised": list(p.repair.reoptimised),
+            "compute_ms": p.repair.compute_ms, "cause": p.repair.cause,
+            "length_m": p.length_m, "unreachable": list(p.unreachable),
+            "final_reachable": p.final_reachable, "planned_at": p.planned_at.timestamp(),
+            "received_at": received_at}
+
+
+class ConsoleState:
+    """The console's model of the fleet (see the module docstring). ``clock``: wall seconds."""
+
+    def __init__(self, clock: Callable[[], float] = time.time) -> None:
+        self._clock = clock
+        self._lock = threading.Lock()
+        self.area: dict[str, Any] | None = None
+        self.map_revision = -1
+        self.zones: list[dict[str, Any]] = []
+        self.active_zone_ids: list[str] = []
+        self.uavs: dict[str, UavRecord] = {}
+        self.alerts: deque[dict[str, Any]] = deque(maxlen=MAX_ALERTS)
+        self._dirty_uavs: set[str] = set()
+        self._dirty_zones = False
+        self._dirty_area = False
+        self._new_alerts: list[dict[str, Any]] = []
+
+    # --- feeding ------------------------------------------------------------------------
+
+    def _uav(self, uav_id: str) -> UavRecord:
+        record = self.uavs.get(uav_id)
+        if record is None:
+            record = self.uavs[uav_id] = UavRecord(uav_id)
+        self._dirty_uavs.add(uav_id)
+        return record
+
+    def _alert(self, level: str, text: str, uav_id: str | None = None,
+               at: float | None = None) -> None:
+        alert = {"at": self._clock() if at is None else at, "level": level, "text": text,
+                 "uav": uav_id}
+        self.alerts.append(alert)
+        self._new_alerts.append(alert)
+
+    def set_area(self, area: wire.OperatingArea) -> None:
+        with self._lock:
+            self.area = {"origin": list(area.origin), "radius_m": area.radius_m}
+            self._dirty_area = True
+
+    def on_map(self, state: MapState) -> None:
+        with self._lock:
+            self.map_revision = state.revision
+            self.zones = [z.model_dump(mode="json") for z in
+                          sorted(state.zones.values(), key=lambda z: z.id)]
+            self.active_zone_ids = sorted(state.active_zone_ids)
+            self._dirty_zones = True
+
+    def on_telemetry(self, t: wire.Telemetry) -> None:
+        with self._lock:
+            record = self._uav(t.uav_id)
+            previous = record.telemetry
+            if previous is not None and previous["time"] > t.time.timestamp():
+                return  # late sample: keep the newest
+            record.telemetry = telemetry_json(t)
+            record.done |= set(t.targets_done)
+            if previous is not None and previous["state"] != "holding" \
+                    and t.state is wire.VehicleState.HOLDING:
+                self._alert("warning", f"{t.uav_id} is holding", t.uav_id,
+                            t.time.timestamp())
+
+    def on_path(self, p: wire.Path, received_at: float | None = None) -> None:
+        with self._lock:
+            record = self._uav(p.uav_id)
+            if record.path is not None and record.path["path_revision"] >= p.path_revision:
+                return
+            record.path = path_json(p, self._clock() if received_at is None else received_at)
+            for target in p.targets:
+                record.targets[target.id] = list(target.position)
+            record.done |= set(p.done_targets)
+            if not p.repair.full_plan:
+                record.repairs += 1
+                record.repair_ms = [*record.repair_ms, p.repair.compute_ms][-MAX_REPAIRS_SHOWN:]
+            if p.unreachable:
+                self._alert("error", f"{p.uav_id}: unreachable target(s) "
+                            f"{', '.join(p.unreachable)}", p.uav_id,
+                            p.planned_at.timestamp())
+            if not p.final_reachable:
+                self._alert("error", f"{p.uav_id}: final point unreachable", p.uav_id,
+                            p.planned_at.timestamp())
+
+    def on_progress(self, p: wire.Progress) -> None:
+        with self._lock:
+            record = self._uav(p.uav_id)
+            record.last_event = p.event
+            if p.event == "target_reached" and p.target_id:
+                record.done.add(p.target_id)
+            if p.event in ("holding", "escaping"):
+                detail = f": {p.detail}" if p.detail else ""
+                self._alert("warning", f"{p.uav_id} {p.event}{detail}", p.uav_id,
+                            p.time.timestamp())
+            elif p.event == "mission_complete":
+                self._alert("info", f"{p.uav_id} completed its mission", p.uav_id,
+                            p.time.timestamp())
+
+    def on_allocation(self, s: wire.CoordinatorStatus) -> None:
+        with self._lock:
+            for allocation in s.uavs:
+                record = self._uav(allocation.uav_id)
+                record.allocation = allocation.model_dump(mode="json")
+                if allocation.state == "lost":
+                    self._alert("error", f"{allocation.uav_id} lost (coordinator)",
+                                allocation.uav_id, s.updated_at.timestamp())
+            for target in s.unassigned:
+                self._alert("warning", f"target {target.id} unassigned: {target.reason}",
+                            None, s.updated_at.timestamp())
+
+    def note(self, level: str, text: str) -> None:
+        """An alert of the console itself (e.g. the map service is unreachable)."""
+        with self._lock:
+            self._alert(level, text)
+
+    # --- reading ------------------------------------------------------------------------
+
+    @staticmethod
+    def _uav_json(record: UavRecord) -> dict[str, Any]:
+        return {"id": record.id, "telemetry": record.telemetry, "path": record.path,
+                "targets": {tid: {"position": pos, "done": tid in record.done}
+                            for tid, pos in sorted(record.targets.items())},
+                "done": sorted(record.done), "repairs": record.repairs,
+                "repair_ms": record.repair_ms, "allocation": record.allocation,
+                "last_event": record.last_event}
+
+    def _zones_json(self) -> dict[str, Any]:
+        return {"revision": self.map_revision, "zones": self.zones,
+                "active": self.active_zone_ids}
+
+    def full(self) -> dict[str, Any]:
+        with self._lock:
+            return {"type": "state", "now": self._clock(), "area": self.area,
+                    "zones": self._zones_json(),
+                    "uavs": {u: self._uav_json(r) for u, r in sorted(self.uavs.items())},
+                    "alerts": list(self.alerts)}
+
+    def take_update(self) -> dict[str, Any] | None:
+        """Everything changed since the last call (one batch for the page), or None."""
+        with self._lock:
+            if not (self._dirty_uavs or self._dirty_zones or self._new_alerts
+                    or self._dirty_area):
+                return None
+            update: dict[str, Any] = {
+                "type": "update", "now": self._clock(),
+                "uavs": {u: self._uav_json(self.uavs[u]) for u in sorted(self._dirty_uavs)},
+                "alerts": self._new_alerts}
+            if self._dirty_zones:
+                update["zones"] = self._zones_json()
+            if self._dirty_area:
+                update["area"] = self.area
+            self._dirty_uavs = set()
+            self._dirty_zones = self._dirty_area = False
+            self._new_alerts = []
+            return update

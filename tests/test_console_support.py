@@ -1,0 +1,89 @@
+"""Helpers for the console's browser tests: the system Chromium under Playwright, the console
+as a real process (its URL read from its first stdout line).
+
+Chromium is the Debian ``chromium`` package (Playwright's own browser download is not used):
+without it the browser tests skip with a one-line reason, except in CI (env ``CI`` set), where
+they fail.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import select
+import shutil
+import subprocess
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                 "--no-first-run", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync"]
+URL_LINE = re.compile(r"^fleet console: (http://\S+)$")
+
+
+def require_chromium() -> str:
+    if not Path(CHROMIUM).exists():
+        if os.environ.get("CI"):
+            pytest.fail("CI: the Debian `chromium` package is missing (.ci/run installs it)")
+        pytest.skip("chromium is not installed (apt-get install -y chromium)")
+    return CHROMIUM
+
+
+@contextmanager
+def browser_page(user_data_dir: Path, width: int = 1280, height: int = 860) -> Iterator[Any]:
+    """A fresh Chromium (own user-data-dir) and one page; console errors are collected in
+    ``page.console_errors``."""
+    from playwright.sync_api import sync_playwright
+
+    executable = require_chromium()
+    with sync_playwright() as pw:
+        context = pw.chromium.launch_persistent_context(
+            str(user_data_dir), executable_path=executable, headless=True,
+            args=CHROMIUM_ARGS, viewport={"width": width, "height": height})
+        try:
+            page = context.pages[0] if context.pages else context.new_page()
+            errors: list[str] = []
+            page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+            page.on("pageerror", lambda e: errors.append(f"pageerror: {e}"))
+            page.console_errors = errors
+            yield page
+        finally:
+            context.close()
+
+
+def read_console_url(proc: subprocess.Popen[bytes], timeout_s: float) -> str:
+    """The URL on the console's first stdout line."""
+    assert proc.stdout is not None
+    deadline = time.monotonic() + timeout_s
+    buf = b""
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([proc.stdout], [], [], 0.1)
+        if ready:
+            chunk = proc.stdout.read1(4096)  # type: ignore[attr-defined]
+            if not chunk:
+                break
+            buf += chunk
+            if b"\n" in buf:
+                line = buf.split(b"\n", 1)[0].decode()
+                match = URL_LINE.match(line)
+                assert match, f"unexpected first line: {line!r}"
+                return match.group(1)
+        elif proc.poll() is not None:
+            break
+    raise AssertionError(f"the console printed no URL within {timeout_s} s "
+                         f"(exit {proc.poll()})")
+
+
+def click_lonlat(page: Any, lon: float, lat: float) -> None:
+    """A real mouse click on the map at (lon, lat)."""
+    box = page.locator("#map").bounding_box()
+    point = page.evaluate("([lat, lon]) => { const p = fleetConsole.map"
+                          ".latLngToContainerPoint([lat, lon]); return [p.x, p.y]; }", [lat, lon])
+    page.mouse.click(box["x"] + point[0], box["y"] + point[1])
