@@ -4,7 +4,7 @@
 
     fleet up [--scenario FILE|NAME] [--uavs N] [--time-scale K] [--run-dir DIR]
              [--timeout-s S] [--json] [--plot FIG.png] [--vehicle sim|mavsdk]
-             [--no-coordinator] [--no-restart NAME ...]
+             [--no-coordinator] [--no-restart NAME ...] [--no-console] [--console-port P]
 
 Starts an embedded Zenoh router on a free loopback port, the map service, the coordinator, and
 for every UAV a planner agent and a simulated vehicle, **each its own process**; submits the
@@ -16,6 +16,8 @@ writes logs per process into the run directory, and stops everything cleanly at 
 Ctrl-C (SIGTERM, then SIGKILL, by PID: no orphans). The summary (missions completed, targets
 visited, repairs and their latency, zone incursions found by an independent check) is printed,
 or with ``--json`` printed as JSON; it is also written to ``RUN_DIR/summary.json``.
+It also starts the operator console (``fleet console``) and prints its URL on stderr
+(``--no-console`` to skip).
 
 Exit codes: 0 every mission completed with no incursion; 1 otherwise (incomplete, incursion);
 2 bad usage or a bad scenario.
@@ -38,6 +40,7 @@ from rich.live import Live
 from rich.table import Table
 
 from fleet.cli.main import EXIT_FAILED, EXIT_OK, EXIT_USAGE
+from fleet.console.launch import add_console_arguments, with_console
 from fleet.operator.fleet_run import FleetRun
 from fleet.operator.fleet_scenario import resolve_fleet_scenario
 from fleet.operator.scenario import ScenarioError
@@ -67,6 +70,7 @@ def add_fleet_arguments(parser: argparse.ArgumentParser, *, default_scale: float
     parser.add_argument("--no-restart", action="append", default=[], metavar="NAME",
                         help="do not restart this process when it dies, e.g. vehicle-uav2 "
                         "(a lost UAV; repeatable)")
+    add_console_arguments(parser)  # --no-console, --console-port (fleet.console.launch)
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -121,9 +125,10 @@ def run_fleet(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
     try:
         if live_on:
             with Live(live_table(run), console=console, refresh_per_second=4) as live:
-                summary = run.run(stop, args.timeout_s, lambda r: live.update(live_table(r)))
+                summary = run.run(stop, args.timeout_s,
+                                  with_console(args, lambda r: live.update(live_table(r))))
         else:
-            summary = run.run(stop, args.timeout_s, _progress_lines(console))
+            summary = run.run(stop, args.timeout_s, with_console(args, _progress_lines(console)))
     except KeyboardInterrupt:
         stop.set()
         print("interrupted: stopped every process", file=sys.stderr)
