@@ -188,7 +188,8 @@ def main() -> None:
     parser.add_argument("--rate-hz", type=float, default=5.0)
     parser.add_argument("--seconds", type=float, default=30.0)
     parser.add_argument("--warmup-s", type=float, default=5.0)
-    parser.add_argument("--json", type=Path, default=None, help="also write the results here")
+    parser.add_argument("--json", type=Path, default=Path("out/bench/console.json"),
+                        help="the results also go here (default out/bench/console.json)")
     args = parser.parse_args()
     results = []
     for n in args.uavs:
@@ -196,6 +197,7 @@ def main() -> None:
         results.append(result)
         print(json.dumps(result), flush=True)
     if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(results, indent=2) + "\n")
     cores = os.cpu_count()
     load = re.sub(r"\s+", " ", Path("/proc/loadavg").read_text().strip())
