@@ -233,14 +233,48 @@ def test_live_fleet_in_the_browser(console_url: str, buses: dict[str, UavBus], r
         assert page.locator("path.zone-future").count() == 1
         assert page.locator("path.zone-active").count() == 2  # drawn1, square2
 
+        # --- import a zone file: a broken one is refused, nothing changed; a GeoJSON is added --
+        broken = tmp_path / "broken.geojson"
+        broken.write_text('{"type": "FeatureCollection", "features": [')
+        rows_before = len(read_journal(map_service.db_path)[1])
+        page.set_input_files("#import-file", str(broken))
+        refused = wait_reply(page, 3)
+        assert not refused["accepted"] and refused["rejection"]["code"] == "malformed"
+        assert "broken.geojson" in page.inner_text("#reply")
+        assert len(read_journal(map_service.db_path)[1]) == rows_before
+        ring = [list(FRAME.to_wgs84(e, n)) for e, n in
+                ((-900, 3000), (-800, 3000), (-800, 3100), (-900, 3100), (-900, 3000))]
+        good = tmp_path / "zones.geojson"
+        good.write_text(json.dumps({"type": "FeatureCollection", "features": [
+            {"type": "Feature", "id": "gj1", "properties": {"name": "imported"},
+             "geometry": {"type": "Polygon", "coordinates": [ring]}}]}))
+        page.set_input_files("#import-file", str(good))
+        imported = wait_reply(page, 4)
+        assert imported["accepted"] and imported["imported"]["zones"] == 1, imported
+        assert "1 zones, geojson" in page.inner_text("#reply")
+        assert "gj1" in {z.id for z in zones_list(router, fleet_name).zones}
+
         # --- remove a zone from the page -------------------------------------------------
         page.click("#zones li[data-zone=square2] button.remove")
-        removed = wait_reply(page, 3)
+        removed = wait_reply(page, 5)
         assert removed["accepted"], removed
         ids = {z.id for z in zones_list(router, fleet_name).zones}
-        assert "square2" not in ids and {"drawn1", "later"} <= ids
+        assert "square2" not in ids and {"drawn1", "later", "gj1"} <= ids
         page.wait_for_function("!fleetConsole.state.zones.zones.some((z) => z.id === 'square2')",
                                timeout=5_000)
+
+        # --- a circle: the centre, then a point on the edge ------------------------------
+        page.fill("#zone-id", "circle1")
+        page.click("[data-tool=circle]")
+        click_lonlat(page, *FRAME.to_wgs84(-600, 1000))
+        click_lonlat(page, *FRAME.to_wgs84(-500, 1000))
+        circled = wait_reply(page, 6)
+        assert circled["accepted"], circled
+        circle = next(z for z in zones_list(router, fleet_name).zones if z.id == "circle1")
+        assert isinstance(circle.geometry, wire.CircleGeometry)
+        centre = FRAME.to_local(*circle.geometry.center)
+        assert abs(centre[0] + 600) < 10 and abs(centre[1] - 1000) < 10  # a few pixels
+        assert abs(circle.geometry.radius_m - 100) < 10
 
         # --- the per-UAV panel ---------------------------------------------------------
         page.click("#uavs tr[data-uav=c1]")

@@ -64,6 +64,8 @@ class LiveSource:
     def handle(self, message: dict[str, Any]) -> dict[str, Any] | None:
         if message.get("type") == "edit":
             return self.feed.edit(message)
+        if message.get("type") == "import":
+            return self.feed.import_file(message)
         return {"type": "error", "message": f"unknown message type {message.get('type')!r}"}
 
 

@@ -19,6 +19,7 @@ from pydantic import ValidationError
 from zenoh import ext
 
 from fleet.console.state import ConsoleState
+from fleet.contract.zone_formats import ZoneFormatError, read_zone_file
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.services.map_client import (
@@ -129,6 +130,24 @@ class LiveFeed:
         for declared in self._declared:
             declared.undeclare()
         self._declared = []
+
+    def import_file(self, message: dict[str, Any]) -> dict[str, Any]:
+        """A GeoJSON / ED-269 file dropped on the page: all its zones in one atomic edit."""
+        page_id = str(message.get("request_id") or "")
+        name, text = str(message.get("name") or "file"), message.get("text")
+        if not isinstance(text, str):
+            return error_reply(page_id, "malformed", f"{name}: no file text")
+        try:
+            result = read_zone_file(text)
+        except ZoneFormatError as error:
+            return error_reply(page_id, "malformed", f"{name}: {error}")
+        if not result.zones:
+            return error_reply(page_id, "malformed", f"{name}: no zones in the file")
+        ops = [{"op": "add", "zone": z.model_dump(mode="json")} for z in result.zones]
+        reply = self.edit({"request_id": page_id, "ops": ops})
+        reply["imported"] = {"format": result.format, "zones": len(ops),
+                             "warnings": result.warnings}
+        return reply
 
     def edit(self, message: dict[str, Any]) -> dict[str, Any]:
         """Forward one edit from the page; the reply for the page (never raises)."""

@@ -335,6 +335,23 @@
     send({ type: "edit", request_id, ops });
   }
 
+  // --- importing a zone file: the file input, or a file dropped on the map -------------
+  function importFile(file) {
+    file.text().then((text) => {
+      const request_id = `p${Date.now()}-${++requestSeq}`;
+      C.lastRequest = { request_id, what: `import ${file.name}` };
+      showReply("pending", `import ${file.name}: sent (request ${request_id})`);
+      send({ type: "import", request_id, name: file.name, text });
+    });
+  }
+  $("#import-file").onchange = (e) => { if (e.target.files.length) importFile(e.target.files[0]); e.target.value = ""; };
+  const mapEl = $("#map");
+  mapEl.addEventListener("dragover", (e) => e.preventDefault());
+  mapEl.addEventListener("drop", (e) => {
+    e.preventDefault();
+    if (e.dataTransfer && e.dataTransfer.files.length) importFile(e.dataTransfer.files[0]);
+  });
+
   function showReply(kind, text) {
     const r = $("#reply");
     r.className = kind; r.textContent = text; r.dataset.state = kind;
@@ -346,7 +363,8 @@
     $("#reply").dataset.requestId = msg.request_id;
     const shape = C.pendingShape;
     if (msg.accepted) {
-      showReply("accepted", `${what}: accepted at revision ${msg.revision}`);
+      const n = msg.imported ? ` (${msg.imported.zones} zones, ${msg.imported.format})` : "";
+      showReply("accepted", `${what}${n}: accepted at revision ${msg.revision}`);
       drawLayer.clearLayers();
     } else {
       const rj = msg.rejection || { code: "?", message: "" };
