@@ -19,9 +19,9 @@ from pydantic import ValidationError
 from zenoh import ext
 
 from fleet.console.state import ConsoleState
-from fleet.contract.zone_formats import ZoneFormatError, read_zone_file
 from fleet.contract import keys
 from fleet.contract import messages as wire
+from fleet.contract.zone_formats import ZoneFormatError, read_zone_file
 from fleet.services.map_client import (
     MapClient,
     MapServiceError,
