@@ -7,8 +7,9 @@ own requests and its WebSocket then carry; a WebSocket from another origin is re
 The WebSocket speaks JSON. Server → page: ``hello`` (mode, fleet, operator, tile URL, replay
 span), ``state`` (everything, see :class:`~fleet.console.state.ConsoleState`), ``update`` (what
 changed, pushed in batches every ``flush_s``), ``reply`` (the outcome of an edit). Page →
-server: ``edit`` (``request_id``, ``ops``: the wire edit ops), ``seek`` (replay: ``t``, wall
-seconds). A message the server cannot read gets an ``error`` back; the connection stays.
+server: ``edit`` (``request_id``, ``ops``: the wire edit ops), ``import`` (``request_id``,
+``name``, ``text``: a GeoJSON / ED-269 file), ``seek`` (replay: ``t``, wall seconds). A
+message the server cannot read gets an ``error`` back; the connection stays.
 """
 
 from __future__ import annotations
