@@ -29,6 +29,8 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "fleet.operator.zones_cmd",
     "fleet.operator.coordinator_cmd",
     "fleet.operator.mission_cmd",
+    "fleet.operator.export_cmd",
+    "fleet.operator.schema_cmd",
 )
 
 

@@ -3,14 +3,17 @@
 ::
 
     fleet plan SCENARIO --out PLAN.json [--ordering paper|best|fixed] [--plot FIG.png]
-    fleet replan SCENARIO --out PLAN.json [--ordering ...] [--plot FIG.png]
+               [--origin LON,LAT --export FILE.plan|.waypoints|.kml|.kmz ...]
+    fleet replan SCENARIO --out PLAN.json [--ordering ...] [--plot FIG.png] [--export ...]
 
 ``SCENARIO`` is a scenario file (format: :mod:`fleet.operator.scenario`) or the name of a
 bundled scenario (``fig7a``, ``city``...) when no such file exists. ``--out -`` writes the plan
 to stdout (the summary then goes to stderr). ``replan`` plans with ``zones``, then applies
 ``new_zones`` as one ``ZoneChange(added=...)`` and repairs the plan
 (:func:`planner_core.repair`); the file holds the repaired plan and its ``repair`` report
-(format: :mod:`fleet.operator.plan_json`).
+(format: :mod:`fleet.operator.plan_json`). ``--export`` also writes the plan for ground-control
+tools (QGroundControl ``.plan``, MAVLink WPL ``.waypoints``, Google Earth ``.kml``/``.kmz``:
+:mod:`fleet.operator.export_files`), placing the scenario's local frame at ``--origin``.
 
 Exit codes: 0 planned (unreachable targets are reported, not failures), 1 an output file could
 not be written, 2 bad usage, bad scenario file or a problem the planner rejects (one line on
@@ -23,8 +26,10 @@ import argparse
 import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
+from fleet.cli.argtypes import lon_lat
 from fleet.cli.main import EXIT_FAILED, EXIT_OK, EXIT_USAGE
 from fleet.operator.plan_json import dumps, plan_to_dict, write_plan
 from fleet.operator.scenario import Scenario, ScenarioError, resolve_scenario
@@ -104,6 +109,10 @@ def warnings_for(done: Planned) -> list[str]:
 
 
 def _execute(args: argparse.Namespace, replan: bool) -> int:
+    bad = _check_export_args(args)
+    if bad is not None:
+        error(bad)
+        return EXIT_USAGE
     try:
         scenario = resolve_scenario(args.scenario)
         done = run_replan(scenario, args.ordering) if replan else run_plan(scenario, args.ordering)
@@ -124,6 +133,9 @@ def _execute(args: argparse.Namespace, replan: bool) -> int:
     except OSError as exc:
         error(f"cannot write plan to {args.out!r}: {exc.strerror or exc}")
         return EXIT_FAILED
+    code = _export(args, done)
+    if code != EXIT_OK:
+        return code
     if args.plot:
         from fleet.operator.plot import plot_plan  # matplotlib only when a figure is asked for
 
@@ -143,6 +155,40 @@ def _execute(args: argparse.Namespace, replan: bool) -> int:
     return EXIT_OK
 
 
+def _export(args: argparse.Namespace, done: Planned) -> int:
+    if not args.export:
+        return EXIT_OK
+    from fleet.operator.export_files import plan_export, write_mission_file
+
+    sc = done.scenario
+    mission = plan_export(done.final, sc.name, args.origin, sc.altitude_m or 50.0,
+                          target_ids=sc.target_ids)
+    for target in args.export:
+        try:
+            write_mission_file(Path(target), mission)
+        except ValueError as exc:
+            error(str(exc))
+            return EXIT_USAGE
+        except OSError as exc:
+            error(f"cannot write {target!r}: {exc.strerror or exc}")
+            return EXIT_FAILED
+    return EXIT_OK
+
+
+def _check_export_args(args: argparse.Namespace) -> str | None:
+    from fleet.operator.export_files import MISSION_EXTENSIONS
+
+    if not args.export:
+        return None
+    if args.origin is None:
+        return "--export needs --origin LON,LAT (where the scenario's (0, 0) is)"
+    for target in args.export:
+        if Path(target).suffix.lower() not in MISSION_EXTENSIONS:
+            return (f"--export {target}: unknown format (one of "
+                    f"{', '.join(MISSION_EXTENSIONS)})")
+    return None
+
+
 def cmd_plan(args: argparse.Namespace) -> int:
     return _execute(args, replan=False)
 
@@ -160,6 +206,12 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="target ordering (default: the scenario's, else best)")
     p.add_argument("--plot", metavar="FIG.png", default=None,
                    help="also draw the plan as a PNG figure")
+    p.add_argument("--export", action="append", default=[], metavar="FILE",
+                   help="also write the plan for ground-control tools, by extension: "
+                   ".plan (QGroundControl), .waypoints (MAVLink WPL 110), .kml/.kmz "
+                   "(Google Earth); repeatable; needs --origin")
+    p.add_argument("--origin", type=lon_lat, default=None, metavar="LON,LAT",
+                   help="WGS84 position of the scenario's local (0, 0), for --export")
 
 
 def register(subparsers: Any) -> None:

@@ -1,4 +1,4 @@
-"""fleet zones add|replace|remove|list|import|watch|status, against a running map service.
+"""fleet zones add|replace|remove|list|import|export|watch|status, against a running map service.
 
 Exit codes: 0 done, 1 the service rejected the edit (nothing changed), 2 bad usage or bad
 input file, 3 no router or no map service answered. --json prints the service's reply
@@ -32,8 +32,10 @@ from fleet.contract.messages import (
     Restriction,
     Zone,
 )
-from fleet.contract.zone_formats import ZoneFormatError, read_zone_file
+from fleet.contract.zone_formats import ZoneFormatError
+from fleet.contract.zone_formats_gcs import FORMATS, read_zone_bytes
 from fleet.operator import zones_output as out
+from fleet.operator.export_files import write_zones_file
 from fleet.services.map_client import (
     MapClient,
     MapServiceError,
@@ -149,8 +151,9 @@ def cmd_status(args: argparse.Namespace, client: MapClient) -> int:
 
 def cmd_import(args: argparse.Namespace, client: MapClient) -> int:
     try:
-        result = read_zone_file(Path(args.file).read_text(), args.format)
-    except (OSError, UnicodeDecodeError, ZoneFormatError) as error:
+        path = Path(args.file)
+        result = read_zone_bytes(path.read_bytes(), args.format, path.name)
+    except (OSError, ZoneFormatError) as error:
         raise UsageError(f"{args.file}: {error}") from None
     for warning in result.warnings:
         print(f"warning: {warning}", file=sys.stderr)
@@ -168,6 +171,20 @@ def cmd_import(args: argparse.Namespace, client: MapClient) -> int:
         print(json.dumps({"format": result.format, "zones": len(ops)}))
         return EXIT_OK
     return _edit(args, client, ops)
+
+
+def cmd_export(args: argparse.Namespace, client: MapClient) -> int:
+    snapshot = client.snapshot()
+    try:
+        write_zones_file(Path(args.file), snapshot.zones, f"{client.fleet} zones")
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+    except OSError as error:
+        print(f"fleet zones: cannot write {args.file}: {error.strerror or error}",
+              file=sys.stderr)
+        return EXIT_FAILED
+    print(f"wrote {len(snapshot.zones)} zones (revision {snapshot.revision}) to {args.file}")
+    return EXIT_OK
 
 
 def cmd_watch(args: argparse.Namespace, client: MapClient) -> int:
@@ -232,10 +249,14 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     listing = action("list", cmd_list, "list the current zones and the map revision")
     listing.add_argument("--active", action="store_true", help="only zones active now")
     action("status", cmd_status, "the map service's health: revision, zone count, uptime")
-    imp = action("import", cmd_import, "import a GeoJSON FeatureCollection or ED-269 file "
-                 "as one atomic batch")
+    imp = action("import", cmd_import, "import a zone file (GeoJSON, ED-269, QGC .plan "
+                 "geofences, KML/KMZ) as one atomic batch")
     imp.add_argument("file", metavar="FILE")
-    imp.add_argument("--format", choices=["auto", "geojson", "ed269"], default="auto")
+    imp.add_argument("--format", choices=FORMATS, default="auto",
+                     help="file format (default: from the name and content)")
+    exp = action("export", cmd_export, "write the current zones to a file: KML/KMZ for "
+                 "Google Earth (by extension), or GeoJSON (.geojson/.json)")
+    exp.add_argument("file", metavar="FILE")
     imp.add_argument("--replace-existing", action="store_true",
                      help="replace zones whose id exists instead of rejecting the import")
     imp.add_argument("--dry-run", action="store_true", help="parse and count, send nothing")
