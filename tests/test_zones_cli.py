@@ -69,7 +69,7 @@ def test_import_geojson_and_ed269(router: Router, map_service: MapServiceRunner,
     assert EditReply.model_validate_json(first.stdout).revision == 1  # one atomic batch
     ed269 = zones(router, fleet, "import", str(FILES / "sample_ed269.json"))
     assert ed269.returncode == 0, ed269.stderr
-    assert "schedule" in ed269.stderr  # the warning
+    assert "schedule" not in ed269.stderr  # schedules are kept now, not warned about
     again = zones(router, fleet, "import", str(FILES / "sample.geojson"))
     assert again.returncode == 1 and "duplicate_id" in again.stderr
     replaced = zones(router, fleet, "import", "--replace-existing", str(FILES / "sample.geojson"))

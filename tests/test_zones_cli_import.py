@@ -38,12 +38,17 @@ def test_ed269_volumes_limits_and_applicability() -> None:
     assert list(zones) == ["ED-PRISON", "ED-AIRSHOW-1", "ED-AIRSHOW-2"]
     assert zones["ED-PRISON"].validity is None  # permanent
     low = zones["ED-AIRSHOW-1"]
-    assert (low.lower.value, low.lower.reference) == (0.0, "AGL")  # SFC
+    assert (low.lower.value, low.lower.reference) == (0.0, "AGL")
     assert (low.upper.value, low.upper.unit, low.upper.reference) == (2000, "ft", "AMSL")
     assert isinstance(low.geometry, CircleGeometry)
     assert low.geometry.radius_m == pytest.approx(800 * 0.3048)
     assert low.validity is not None and low.validity.end is not None
-    assert any("schedule" in warning for warning in result.warnings)
+    assert low.validity.schedule is not None  # the weekly schedule is kept, not dropped
+    assert [d.value for d in low.validity.schedule[0].days] == ["SAT"]
+    assert not any("schedule" in warning for warning in result.warnings)
+    prison = zones["ED-PRISON"].info
+    assert prison is not None and prison.message == "No flights"
+    assert prison.reason == ["SENSITIVE"] and prison.authority[0].email == "a@example.org"
 
 
 @pytest.mark.parametrize("path", sorted(FILES.glob("sample*")), ids=lambda p: p.name)

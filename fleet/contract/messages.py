@@ -13,7 +13,7 @@ Parse any message with :func:`parse_message`; serialise with :func:`to_json_byte
 
 from __future__ import annotations
 
-from datetime import UTC, datetime
+from datetime import UTC, datetime, time, timedelta, tzinfo
 from enum import StrEnum
 from typing import Annotated, Literal
 
@@ -93,16 +93,120 @@ class CircleGeometry(WireModel):
 ZoneGeometry = Annotated[PolygonGeometry | CircleGeometry, Field(discriminator="type")]
 
 
+class Weekday(StrEnum):
+    """ED-269 ``WeekDateType``: a day of the week, or ``ANY``."""
+
+    MON = "MON"
+    TUE = "TUE"
+    WED = "WED"
+    THU = "THU"
+    FRI = "FRI"
+    SAT = "SAT"
+    SUN = "SUN"
+    ANY = "ANY"
+
+
+_WEEKDAYS = (Weekday.MON, Weekday.TUE, Weekday.WED, Weekday.THU, Weekday.FRI, Weekday.SAT,
+             Weekday.SUN)
+MAX_SCHEDULE_PERIODS = 64
+
+
+class DailyPeriod(WireModel):
+    """ED-269 ``DailyPeriod``: from ``start_time`` to ``end_time`` on each of ``days``.
+
+    Times carry their UTC offset (``08:00:00+01:00``; without one they are UTC) and the day is
+    the day *in that offset*. An ``end_time`` not after ``start_time`` runs past midnight into
+    the next day (``22:00`` → ``06:00``); equal times mean the whole day.
+    """
+
+    days: list[Weekday] = Field(min_length=1, max_length=8)
+    start_time: time
+    end_time: time
+
+    def _tz(self) -> tzinfo:
+        return self.start_time.tzinfo or UTC
+
+    def _spans(self, day_start: datetime) -> list[tuple[datetime, datetime]]:
+        """The period's [start, end) on the local day beginning at ``day_start`` (if any)."""
+        wanted = Weekday.ANY in self.days or _WEEKDAYS[day_start.weekday()] in self.days
+        if not wanted:
+            return []
+        start = datetime.combine(day_start.date(), self.start_time.replace(tzinfo=None),
+                                 self._tz())
+        end = datetime.combine(day_start.date(), self.end_time.replace(tzinfo=None),
+                               self.end_time.tzinfo or self._tz())
+        if end <= start:
+            end += timedelta(days=1)
+        return [(start, end)]
+
+    def spans_near(self, now: datetime) -> list[tuple[datetime, datetime]]:
+        """Every [start, end) of this period that begins from yesterday to a week ahead."""
+        local = now.astimezone(self._tz())
+        day0 = datetime.combine(local.date(), time(0), self._tz())
+        out: list[tuple[datetime, datetime]] = []
+        for offset in range(-1, 9):
+            out += self._spans(day0 + timedelta(days=offset))
+        return out
+
+
 class ValidityWindow(WireModel):
-    """When a zone applies: from ``start`` (inclusive) to ``end`` (exclusive), either open."""
+    """When a zone applies: from ``start`` (inclusive) to ``end`` (exclusive), either open,
+    and, with a ``schedule`` (ED-269 weekly periods), only during one of its periods."""
 
     start: AwareDatetime | None = None
     end: AwareDatetime | None = None
+    schedule: list[DailyPeriod] | None = Field(default=None, min_length=1,
+                                               max_length=MAX_SCHEDULE_PERIODS)
 
-    def is_active(self, now: datetime) -> bool:
+    def _in_range(self, now: datetime) -> bool:
         after_start = self.start is None or self.start <= now
         before_end = self.end is None or now < self.end
         return after_start and before_end
+
+    def is_active(self, now: datetime) -> bool:
+        if not self._in_range(now):
+            return False
+        if not self.schedule:
+            return True
+        return any(a <= now < b for period in self.schedule for a, b in period.spans_near(now))
+
+    def next_transition_after(self, now: datetime) -> datetime | None:
+        """The first moment after ``now`` at which :meth:`is_active` may change (or None).
+
+        With a schedule, only the coming week is looked at: the map service asks again at every
+        transition, so a weekly schedule is renewed for as long as the window lasts.
+        """
+        moments = [m for m in (self.start, self.end) if m is not None and m > now]
+        for period in self.schedule or ():
+            for a, b in period.spans_near(now):
+                moments += [m for m in (a, b) if m > now and self._in_range(m)]
+        return min(moments, default=None)
+
+
+class ZoneAuthority(WireModel):
+    """ED-269 ``UASZoneAuthority``: who is responsible for a zone and how to reach them."""
+
+    name: str | None = Field(default=None, max_length=200)
+    service: str | None = Field(default=None, max_length=200)
+    email: str | None = Field(default=None, max_length=320)
+    contact_name: str | None = Field(default=None, max_length=200)
+    site_url: str | None = Field(default=None, max_length=2000)
+    phone: str | None = Field(default=None, max_length=200)
+    purpose: Literal["AUTHORIZATION", "NOTIFICATION", "INFORMATION"] | None = None
+    interval_before: str | None = Field(default=None, max_length=64)
+
+
+class ZoneInfo(WireModel):
+    """What ED-269 says about a zone besides its shape and times (kept, shown, exported)."""
+
+    country: str | None = Field(default=None, max_length=3)
+    zone_type: str | None = Field(default=None, max_length=64)  # ED-269 ``type``
+    reason: list[str] = Field(default_factory=list, max_length=9)
+    other_reason_info: str | None = Field(default=None, max_length=200)
+    message: str | None = Field(default=None, max_length=1000)
+    restriction_conditions: list[str] = Field(default_factory=list, max_length=32)
+    authority: list[ZoneAuthority] = Field(default_factory=list, max_length=16)
+    source: str | None = Field(default=None, max_length=256)  # e.g. the file it came from
 
 
 class Zone(WireModel):
@@ -119,6 +223,7 @@ class Zone(WireModel):
     lower: AltitudeLimit = AltitudeLimit(value=0.0)
     upper: AltitudeLimit = AltitudeLimit(value=10_000.0)
     validity: ValidityWindow | None = None
+    info: ZoneInfo | None = None
     revision: int = Field(default=0, ge=0)
 
     def is_active(self, now: datetime) -> bool:

@@ -13,9 +13,13 @@ ED-269 (EUROCAE UAS geographical zones, JSON encoding): ``{"features": [UASZone,
 ``lowerLimit`` / ``upperLimit``, ``lowerVerticalReference`` / ``upperVerticalReference``
 (``AGL``, ``AMSL``; ``SFC`` means 0 AGL) and ``uomDimensions`` (``M`` or ``FT``, for the
 limits and the circle radius)) and
-``applicability`` (``startDateTime`` / ``endDateTime``). A zone with several volumes becomes one
-zone per volume (``<id>-1``, ...). Weekly ``schedule`` entries are not supported: they are
-reported as warnings and the window's start/end alone is kept.
+``applicability`` (``startDateTime`` / ``endDateTime`` and a weekly ``schedule`` of
+``DailyPeriod`` — ``day``, ``startTime``, ``endTime`` — which the map service enforces: the zone
+is active only during its periods). A zone with several volumes becomes one zone per volume
+(``<id>-1``, ...). ``country``, ``type``, ``reason``, ``otherReasonInfo``, ``message``,
+``restrictionConditions`` and ``zoneAuthority`` are kept in the zone's ``info``; only the first
+applicability window is kept (a warning says so). :func:`ed269_document` writes zones back as
+ED-269 (a round trip keeps every field above).
 """
 
 from __future__ import annotations
@@ -129,6 +133,21 @@ def _ed269_projection(volume: dict[str, Any], where: str) -> dict[str, Any]:
     raise ZoneFormatError(f"{where}: horizontalProjection type {kind!r} is not Polygon/Circle")
 
 
+def _ed269_schedule(window: dict[str, Any], where: str) -> list[dict[str, Any]] | None:
+    schedule = window.get("schedule")
+    if not schedule:
+        return None
+    if not isinstance(schedule, list):
+        raise ZoneFormatError(f"{where}: applicability.schedule must be a list of DailyPeriod")
+    periods = []
+    for k, period in enumerate(schedule):
+        if not isinstance(period, dict):
+            raise ZoneFormatError(f"{where}: applicability.schedule[{k}] is not a DailyPeriod")
+        periods.append({"days": period.get("day"), "start_time": period.get("startTime"),
+                        "end_time": period.get("endTime")})
+    return periods
+
+
 def _ed269_validity(zone: dict[str, Any], where: str, warnings: list[str]) -> Any:
     windows = zone.get("applicability") or []
     if not windows:
@@ -136,14 +155,38 @@ def _ed269_validity(zone: dict[str, Any], where: str, warnings: list[str]) -> An
     if len(windows) > 1:
         warnings.append(f"{where}: only the first of {len(windows)} applicability windows kept")
     window = windows[0]
-    if window.get("schedule"):
-        warnings.append(f"{where}: weekly schedule not supported, start/end kept")
-    if str(window.get("permanent", "NO")).upper() == "YES":
+    schedule = _ed269_schedule(window, where)
+    permanent = str(window.get("permanent", "NO")).upper() == "YES"
+    if permanent and schedule is None:
         return None
-    return {"start": window.get("startDateTime"), "end": window.get("endDateTime")}
+    out: dict[str, Any] = {} if permanent else {"start": window.get("startDateTime"),
+                                                "end": window.get("endDateTime")}
+    if schedule is not None:
+        out["schedule"] = schedule
+    return out
 
 
-def read_ed269(document: dict[str, Any]) -> ImportResult:
+_AUTHORITY_KEYS = {"name": "name", "service": "service", "email": "email",
+                   "contactName": "contact_name", "siteURL": "site_url", "phone": "phone",
+                   "purpose": "purpose", "intervalBefore": "interval_before"}
+
+
+def _ed269_info(feature: dict[str, Any], source: str | None) -> dict[str, Any]:
+    conditions = feature.get("restrictionConditions") or []
+    if isinstance(conditions, str):
+        conditions = [conditions]
+    authorities = [{ours: a[theirs] for theirs, ours in _AUTHORITY_KEYS.items()
+                    if a.get(theirs) is not None}
+                   for a in feature.get("zoneAuthority") or [] if isinstance(a, dict)]
+    info = {"country": feature.get("country"), "zone_type": feature.get("type"),
+            "reason": list(feature.get("reason") or []),
+            "other_reason_info": feature.get("otherReasonInfo"),
+            "message": feature.get("message"), "restriction_conditions": conditions,
+            "authority": authorities, "source": source}
+    return {k: v for k, v in info.items() if v not in (None, [])}
+
+
+def read_ed269(document: dict[str, Any], source: str | None = None) -> ImportResult:
     result = ImportResult(format="ed269")
     for index, feature in enumerate(document.get("features") or []):
         where = f"features[{index}]"
@@ -157,6 +200,9 @@ def read_ed269(document: dict[str, Any]) -> ImportResult:
             "restriction": feature.get("restriction", "PROHIBITED"),
             "validity": _ed269_validity(feature, where, result.warnings),
         }
+        info = _ed269_info(feature, source)
+        if info:
+            common["info"] = info
         ids = _split_ids(str(feature["identifier"]), len(volumes))
         for zone_id, volume in zip(ids, volumes, strict=True):
             data = {
@@ -167,6 +213,74 @@ def read_ed269(document: dict[str, Any]) -> ImportResult:
             }
             result.zones.append(_zone(data, where))
     return result
+
+
+def _iso(moment: Any) -> str:
+    return str(moment.isoformat().replace("+00:00", "Z"))
+
+
+def _ed269_time(t: Any) -> str:
+    text: str = t.strftime("%H:%M:%S.00")
+    offset: str = t.strftime("%z")
+    return text + ("Z" if offset in ("", "+0000") else f"{offset[:3]}:{offset[3:]}")
+
+
+def ed269_feature(zone: Zone) -> dict[str, Any]:
+    """One zone as an ED-269 ``UASZoneVersion`` (the inverse of :func:`read_ed269`)."""
+    g = zone.geometry
+    projection: dict[str, Any] = (
+        {"type": "Circle", "center": list(g.center), "radius": g.radius_m}
+        if g.type == "Circle" else
+        {"type": "Polygon", "coordinates": [[list(p) for p in ring] for ring in g.coordinates]})
+    unit = "FT" if zone.lower.unit.value == "ft" and zone.upper.unit.value == "ft" else "M"
+
+    def limit(lim: Any) -> float:
+        return float(lim.value) if unit == "FT" else float(lim.value_m)
+
+    if unit == "FT" and projection["type"] == "Circle":
+        projection["radius"] = g.radius_m / FEET_TO_M  # type: ignore[union-attr]
+    window = zone.validity
+    applicability: dict[str, Any] = {"permanent": "YES"}
+    if window is not None:
+        applicability = {"permanent": "NO" if (window.start or window.end) else "YES"}
+        if window.start is not None:
+            applicability["startDateTime"] = _iso(window.start)
+        if window.end is not None:
+            applicability["endDateTime"] = _iso(window.end)
+        if window.schedule:
+            applicability["schedule"] = [
+                {"day": [d.value for d in p.days], "startTime": _ed269_time(p.start_time),
+                 "endTime": _ed269_time(p.end_time)} for p in window.schedule]
+    info = zone.info
+    feature: dict[str, Any] = {
+        "identifier": zone.id, "name": zone.name or zone.id,
+        "country": (info.country if info and info.country else "XXX"),
+        "type": (info.zone_type if info and info.zone_type else "COMMON"),
+        "restriction": zone.restriction.value,
+        "reason": list(info.reason) if info else [],
+        "applicability": [applicability],
+        "zoneAuthority": [
+            {theirs: getattr(a, ours) for theirs, ours in _AUTHORITY_KEYS.items()
+             if getattr(a, ours) is not None} for a in (info.authority if info else [])],
+        "geometry": [{"uomDimensions": unit,
+                      "lowerLimit": limit(zone.lower),
+                      "lowerVerticalReference": zone.lower.reference.value,
+                      "upperLimit": limit(zone.upper),
+                      "upperVerticalReference": zone.upper.reference.value,
+                      "horizontalProjection": projection}],
+    }
+    if info is not None:
+        for theirs, value in (("message", info.message),
+                              ("otherReasonInfo", info.other_reason_info)):
+            if value is not None:
+                feature[theirs] = value
+        if info.restriction_conditions:
+            feature["restrictionConditions"] = list(info.restriction_conditions)
+    return feature
+
+
+def ed269_document(zones: list[Zone], title: str = "") -> dict[str, Any]:
+    return {"title": title or "UAS zones", "features": [ed269_feature(z) for z in zones]}
 
 
 def detect_format(document: Any) -> str:

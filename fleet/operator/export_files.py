@@ -4,6 +4,7 @@
 ``.plan``                     QGroundControl plan: mission, exclusion geofences, inclusion area
 ``.waypoints``, ``.txt``      MAVLink WPL 110 text mission (QGC, MAVProxy, pymavlink)
 ``.kml`` / ``.kmz``           Google Earth: zones as extruded polygons, the path as a line
+``.ed269.json``               zones only: EUROCAE ED-269 (every field the importer keeps)
 ``.geojson``, ``.json``       zones only: a GeoJSON FeatureCollection (``fleet zones import``)
 ============================  ===========================================================
 
@@ -27,10 +28,11 @@ from fleet.contract.mission_formats import (
     qgc_plan,
     wpl_text,
 )
+from fleet.contract.zone_formats import ed269_document
 from planner_core import Plan
 
 MISSION_EXTENSIONS = (".plan", ".waypoints", ".txt", ".kml", ".kmz")
-ZONE_EXTENSIONS = (".kml", ".kmz", ".geojson", ".json")
+ZONE_EXTENSIONS = (".kml", ".kmz", ".ed269.json", ".geojson", ".json")
 
 
 def _write(path: Path, data: bytes) -> None:
@@ -78,7 +80,9 @@ def geojson_document(zones: Sequence[wire.Zone]) -> dict[str, object]:
 
 def write_zones_file(path: Path, zones: Sequence[wire.Zone], name: str) -> None:
     ext = path.suffix.lower()
-    if ext in (".kml", ".kmz"):
+    if path.name.lower().endswith(".ed269.json"):
+        _write(path, (json.dumps(ed269_document(list(zones), name), indent=1) + "\n").encode())
+    elif ext in (".kml", ".kmz"):
         text = kml_document(name, zones, None)
         _write(path, text.encode() if ext == ".kml" else kmz_bytes(text))
     elif ext in (".geojson", ".json"):

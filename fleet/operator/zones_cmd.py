@@ -254,8 +254,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     imp.add_argument("file", metavar="FILE")
     imp.add_argument("--format", choices=FORMATS, default="auto",
                      help="file format (default: from the name and content)")
-    exp = action("export", cmd_export, "write the current zones to a file: KML/KMZ for "
-                 "Google Earth (by extension), or GeoJSON (.geojson/.json)")
+    exp = action("export", cmd_export, "write the current zones to a file, by extension: "
+                 ".kml/.kmz (Google Earth), .ed269.json (ED-269), .geojson/.json (GeoJSON)")
     exp.add_argument("file", metavar="FILE")
     imp.add_argument("--replace-existing", action="store_true",
                      help="replace zones whose id exists instead of rejecting the import")

@@ -304,8 +304,7 @@ class MapService:
             moment
             for zone in (self._zones.values() if zones is None else zones)
             if zone.validity is not None
-            for moment in (zone.validity.start, zone.validity.end)
-            if moment is not None and moment > now
+            and (moment := zone.validity.next_transition_after(now)) is not None
         ]
         return min(times, default=None)
 
