@@ -30,6 +30,8 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "fleet.operator.coordinator_cmd",
     "fleet.operator.mission_cmd",
     "fleet.console.commands",  # `fleet console` and `fleet replay`
+    "fleet.operator.export_cmd",
+    "fleet.operator.schema_cmd",
 )
 
 
