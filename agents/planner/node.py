@@ -27,6 +27,8 @@ from zenoh import ext
 from agents.planner.core import PlannerCore
 from fleet.contract import keys
 from fleet.contract import messages as wire
+from fleet.contract.operating_area import AreaCheck
+from fleet.contract.rejections import Rejections, validation_reason
 from fleet.services.map_client import (
     MapClient,
     MapState,
@@ -53,16 +55,19 @@ class PlannerNode:
         self.core: PlannerCore | None = None
         self._events: queue.Queue[tuple[str, object]] = queue.Queue()
         self.published = 0
+        self.area: AreaCheck | None = None
+        self.rejections = Rejections(log)
 
     def _key(self, topic: str) -> str:
         return keys.uav(self.fleet, self.uav_id, topic)
 
 
     def serve(self, stop: threading.Event, ready: Callable[[], None] | None = None) -> None:
-        frame = MapClient(self.session, self.fleet).wait_for_frame(stop)
-        if frame is None:
+        area = MapClient(self.session, self.fleet).wait_for_area(stop)
+        if area is None:
             return
-        self.core = PlannerCore(self.fleet, self.uav_id, frame, full_replan=self.full_replan,
+        self.area = area
+        self.core = PlannerCore(self.fleet, self.uav_id, area.frame, full_replan=self.full_replan,
                                 ground_amsl_m=self.ground_amsl_m, settle_s=self.settle_s)
         put = self._events.put
         session = self.session
@@ -74,12 +79,13 @@ class PlannerNode:
         )
         mission_sub = ext.declare_advanced_subscriber(
             session, self._key("mission"),
-            lambda s: put(("mission", s.payload.to_bytes())),
+            lambda s: put(("mission", (str(s.key_expr), s.payload.to_bytes()))),
             history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
             recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None),
         )
         telemetry_sub = session.declare_subscriber(
-            self._key("telemetry"), lambda s: put(("telemetry", s.payload.to_bytes())))
+            self._key("telemetry"),
+            lambda s: put(("telemetry", (str(s.key_expr), s.payload.to_bytes()))))
         status_q = session.declare_queryable(self._key("planner_status"),
                                              lambda q: put(("status", q)))
         token = session.liveliness().declare_token(
@@ -98,8 +104,7 @@ class PlannerNode:
         try:
             first = self._events.get(timeout=timeout_s)
         except queue.Empty:
-            assert self.core is not None
-            self._publish(self.core.tick(), publisher)
+            self._handle("tick", None, publisher)
             return
         batch = [first]
         while True:
@@ -113,37 +118,53 @@ class PlannerNode:
                 self._handle(what, payload, publisher)
         if maps:
             self._handle("map", maps[-1], publisher)
-        assert self.core is not None
-        self._publish(self.core.tick(), publisher)
+        self._handle("tick", None, publisher)
 
     def _handle(self, what: str, payload: object, publisher: ext.AdvancedPublisher) -> None:
-        core = self.core
-        assert core is not None
-        path: wire.Path | None = None
+        """One input; the one guard: whatever it raises is a logged, counted rejection."""
+        sender = payload[0] if isinstance(payload, tuple) else what
         try:
-            if what == "mission":
-                assert isinstance(payload, bytes)
-                mission = wire.Mission.model_validate_json(payload)
-                if mission.fleet != self.fleet or mission.uav_id != self.uav_id:
-                    log.warning("ignoring a mission for %s/%s", mission.fleet, mission.uav_id)
-                    return
-                path = core.on_mission(mission)
-            elif what == "telemetry":
-                assert isinstance(payload, bytes)
-                telemetry = wire.Telemetry.model_validate_json(payload)
-                if telemetry.fleet != self.fleet or telemetry.uav_id != self.uav_id:
-                    return
-                path = core.on_telemetry(telemetry)
-            elif what == "map":
-                assert isinstance(payload, MapState)
-                path = core.on_map(payload)
-            elif what == "status":
-                assert isinstance(payload, zenoh.Query)
-                payload.reply(payload.key_expr, wire.to_json_bytes(core.status()))
-        except ValidationError as error:
-            log.warning("ignoring a malformed %s: %s", what, error.errors()[:1])
+            path = self._apply(what, payload)
+        except Exception as error:  # a bug or an input nobody foresaw: drop it, keep serving
+            self.rejections.failed(str(sender), what, error)
             return
         self._publish(path, publisher)
+
+    def _apply(self, what: str, payload: object) -> wire.Path | None:
+        core, area = self.core, self.area
+        assert core is not None and area is not None
+        if what == "tick":
+            return core.tick()
+        if what == "map":
+            assert isinstance(payload, MapState)
+            return core.on_map(payload)
+        if what == "status":
+            assert isinstance(payload, zenoh.Query)
+            status = core.status().model_copy(update={
+                "rejected_inputs": self.rejections.count,
+                "last_rejection": self.rejections.last})
+            payload.reply(payload.key_expr, wire.to_json_bytes(status))
+            return None
+        assert isinstance(payload, tuple)
+        sender, raw = payload
+        model = wire.Mission if what == "mission" else wire.Telemetry
+        try:
+            message = model.model_validate_json(raw)
+        except ValidationError as error:
+            self.rejections.reject(sender, what, validation_reason(error))
+            return None
+        if message.fleet != self.fleet or message.uav_id != self.uav_id:
+            self.rejections.reject(sender, what,
+                                   f"for {message.fleet}/{message.uav_id}, not this UAV")
+            return None
+        problem = area.problem(message)
+        if problem is not None:
+            self.rejections.reject(sender, what, problem)
+            return None
+        if isinstance(message, wire.Mission):
+            return core.on_mission(message)
+        assert isinstance(message, wire.Telemetry)
+        return core.on_telemetry(message)
 
     def _publish(self, path: wire.Path | None, publisher: ext.AdvancedPublisher) -> None:
         if path is not None:

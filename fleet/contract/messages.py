@@ -256,6 +256,8 @@ class MapStatus(WireModel):
     started_at: AwareDatetime
     area: OperatingArea
     max_request_bytes: int
+    rejected_inputs: int = Field(default=0, ge=0)  # inputs dropped (invalid, out of area)
+    last_rejection: str = Field(default="", max_length=512)  # "<what> from <key>: <why>"
 
 
 # --- missions, paths, telemetry (planner and vehicle agents) ------------------------------
@@ -383,6 +385,8 @@ class Telemetry(WireModel):
     leg_index: int | None = None
     next_target: str | None = None
     targets_done: list[str] = Field(default_factory=list)
+    rejected_inputs: int = Field(default=0, ge=0)  # inputs dropped (invalid, out of area)
+    last_rejection: str = Field(default="", max_length=512)  # "<what> from <key>: <why>"
 
 
 class Progress(WireModel):
@@ -422,6 +426,8 @@ class PlannerStatus(WireModel):
     full_plans: int = Field(default=0, ge=0)
     last_repair: RepairInfo | None = None
     uptime_s: float = Field(ge=0)
+    rejected_inputs: int = Field(default=0, ge=0)  # inputs dropped (invalid, out of area)
+    last_rejection: str = Field(default="", max_length=512)  # "<what> from <key>: <why>"
 
 
 # --- the coordinator (fleet missions, allocation status) ----------------------------------
@@ -519,6 +525,8 @@ class CoordinatorStatus(WireModel):
     targets_done: int = Field(default=0, ge=0)
     solve_ms: float = Field(default=0.0, ge=0)
     updated_at: AwareDatetime
+    rejected_inputs: int = Field(default=0, ge=0)  # inputs dropped (invalid, out of area)
+    last_rejection: str = Field(default="", max_length=512)  # "<what> from <key>: <why>"
 
 
 Message = Annotated[

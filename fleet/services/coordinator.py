@@ -41,6 +41,8 @@ import planner_core as pc
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.geodesy import LocalFrame
+from fleet.contract.operating_area import AreaCheck
+from fleet.contract.rejections import Rejections, validation_reason
 from fleet.contract.to_planner import planner_zones
 from fleet.services.allocation import (
     Allocation,
@@ -321,7 +323,7 @@ def _check(fm: wire.FleetMission) -> list[str]:
 def _enqueue(put: Callable[[tuple[str, Any]], None], topic: str
              ) -> Callable[[zenoh.Sample], None]:
     def on_sample(sample: zenoh.Sample) -> None:
-        put((topic, sample.payload.to_bytes()))
+        put((topic, (str(sample.key_expr), sample.payload.to_bytes())))
 
     return on_sample
 
@@ -340,13 +342,16 @@ class CoordinatorNode:
         self._events: queue.Queue[tuple[str, Any]] = queue.Queue()
         self._mission_pubs: dict[str, ext.AdvancedPublisher] = {}
         self._published_revision = 0
+        self.area: AreaCheck | None = None
+        self.rejections = Rejections(log)
 
 
     def serve(self, stop: threading.Event, ready: Callable[[], None] | None = None) -> None:
-        frame = MapClient(self.session, self.fleet).wait_for_frame(stop)
-        if frame is None:
+        area = MapClient(self.session, self.fleet).wait_for_area(stop)
+        if area is None:
             return
-        self.core = CoordinatorCore(self.fleet, frame, limits=self.limits)
+        self.area = area
+        self.core = CoordinatorCore(self.fleet, area.frame, limits=self.limits)
         put = self._events.put
         s = self.session
         prefix = keys.fleet_prefix(self.fleet)
@@ -395,45 +400,72 @@ class CoordinatorNode:
                 break
         replies: list[tuple[zenoh.Query, bytes]] = []
         for what, payload in batch:
-            try:
+            sender = payload[0] if isinstance(payload, tuple) and what != "alive" else what
+            try:  # the one guard per input: whatever it raises is a counted rejection
                 self._handle(what, payload, replies)
-            except ValidationError as error:
-                log.warning("ignoring a malformed %s: %s", what, error.errors()[:1])
+            except Exception as error:
+                self.rejections.failed(str(sender), what, error)
         core.check_lost(time.monotonic(), self.lost_after_s)
-        self._publish(core.reallocate())
+        try:
+            missions = core.reallocate()
+        except Exception as error:  # a bug: keep the last allocation, keep serving
+            self.rejections.failed("coordinator", "re-allocation", error)
+            missions = []
+        self._publish(missions)
         for query, body in replies:  # answered once the allocation is published
             query.reply(query.key_expr, body)
 
+    def status(self) -> wire.CoordinatorStatus:
+        assert self.core is not None
+        return self.core.status().model_copy(update={
+            "rejected_inputs": self.rejections.count, "last_rejection": self.rejections.last})
+
     def _handle(self, what: str, payload: Any, replies: list[tuple[zenoh.Query, bytes]]) -> None:
-        core = self.core
-        assert core is not None
+        core, area = self.core, self.area
+        assert core is not None and area is not None
         if what == "map":
             core.on_map(payload)
-        elif what == "telemetry":
-            core.on_telemetry(wire.Telemetry.model_validate_json(payload))
-        elif what == "progress":
-            core.on_progress(wire.Progress.model_validate_json(payload))
-        elif what == "path":
-            core.on_path(wire.Path.model_validate_json(payload))
+        elif what in ("telemetry", "progress", "path"):
+            sender, raw = payload
+            models: dict[str, type[wire.Telemetry] | type[wire.Progress] | type[wire.Path]] = {
+                "telemetry": wire.Telemetry, "progress": wire.Progress, "path": wire.Path}
+            try:
+                message = models[what].model_validate_json(raw)
+            except ValidationError as error:
+                self.rejections.reject(sender, what, validation_reason(error))
+                return
+            problem = area.problem(message)
+            if problem is not None:
+                self.rejections.reject(sender, what, problem)
+                return
+            if isinstance(message, wire.Telemetry):
+                core.on_telemetry(message)
+            elif isinstance(message, wire.Progress):
+                core.on_progress(message)
+            else:
+                core.on_path(message)
         elif what == "alive":
             uav_id, alive = payload
             core.on_alive(uav_id, alive, time.monotonic())
             if not alive:
                 log.warning("vehicle %s: liveliness gone", uav_id)
         elif what == "status":
-            replies.append((payload, wire.to_json_bytes(core.status())))
+            replies.append((payload, wire.to_json_bytes(self.status())))
         elif what == "submit":
             query: zenoh.Query = payload
             raw = query.payload.to_bytes() if query.payload is not None else b""
             try:
                 fm = wire.FleetMission.model_validate_json(raw)
             except ValidationError as error:
-                first = error.errors()[0]
-                where = ".".join(str(p) for p in first["loc"])
                 reply = wire.FleetMissionReply(accepted=False,
-                                               message=f"{where}: {first['msg']}"[:4096])
+                                               message=validation_reason(error)[:4096])
             else:
-                reply = core.submit(fm)
+                problem = area.problem(fm)
+                reply = core.submit(fm) if problem is None else wire.FleetMissionReply(
+                    mission_id=fm.mission_id, accepted=False, revision=core.revision,
+                    message=problem[:4096])
+            if not reply.accepted:
+                self.rejections.reject(str(query.key_expr), "fleet mission", reply.message)
             log.info("fleet mission %s: %s %s", reply.mission_id,
                      "accepted" if reply.accepted else "rejected", reply.message)
             replies.append((query, wire.to_json_bytes(reply)))
@@ -455,7 +487,7 @@ class CoordinatorNode:
                     publisher_detection=True)
                 self._mission_pubs[m.uav_id] = pub
             pub.put(wire.to_json_bytes(m))
-        status = core.status()
+        status = self.status()
         self._status_pub.put(wire.to_json_bytes(status))
         log.info("allocation %d (%s), %.0f ms: %s; unassigned: %s", status.revision,
                  status.cause, status.solve_ms,

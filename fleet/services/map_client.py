@@ -36,7 +36,7 @@ from pydantic import ValidationError
 from zenoh import ext
 
 from fleet.contract import keys
-from fleet.contract.geodesy import LocalFrame
+from fleet.contract.geodesy import GeodesyError, LocalFrame
 from fleet.contract.messages import (
     AddOp,
     EditOp,
@@ -50,6 +50,7 @@ from fleet.contract.messages import (
     Zone,
     to_json_bytes,
 )
+from fleet.contract.operating_area import AreaCheck
 from fleet.services.zone_store import apply_change
 
 log = logging.getLogger("fleet.map_client")
@@ -143,10 +144,17 @@ class MapClient:
 
     def wait_for_frame(self, stop: threading.Event, poll_s: float = 0.2) -> LocalFrame | None:
         """Poll until the service answers with the fleet origin; None if ``stop`` is set."""
+        check = self.wait_for_area(stop, poll_s)
+        return None if check is None else check.frame
+
+    def wait_for_area(self, stop: threading.Event, poll_s: float = 0.2) -> AreaCheck | None:
+        """Poll until the service answers with the operating area (origin, radius): the
+        check every role applies to its inputs; None if ``stop`` is set."""
         while not stop.is_set():
             try:
-                return self.frame()
-            except (MapServiceUnreachable, MapServiceError, ValidationError) as error:
+                return AreaCheck(self.status().area)
+            except (MapServiceUnreachable, MapServiceError, ValidationError,
+                    GeodesyError) as error:
                 log.info("waiting for the map service: %s", error)
                 stop.wait(poll_s)
         return None

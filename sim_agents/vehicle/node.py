@@ -42,6 +42,8 @@ import planner_core
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.geodesy import LocalFrame
+from fleet.contract.operating_area import AreaCheck
+from fleet.contract.rejections import Rejections, validation_reason
 from fleet.contract.to_planner import planner_zones
 from fleet.services.map_client import (
     MapClient,
@@ -118,6 +120,8 @@ class VehicleNode:
         self._delayed: deque[tuple[float, bytes]] = deque()
         self._track: IO[str] | None = None
         self.telemetry_sent = 0
+        self.area: AreaCheck | None = None
+        self.rejections = Rejections(log)
 
     # --- setup ----------------------------------------------------------------------------
     def _key(self, topic: str) -> str:
@@ -149,15 +153,17 @@ class VehicleNode:
         return Flight(self.opt.limits, (0.0, 0.0))
 
     def serve(self, stop: threading.Event, ready: Callable[[], None] | None = None) -> None:
-        frame = MapClient(self.session, self.fleet, timeout_s=2.0).wait_for_frame(stop)
-        if frame is None:
+        area = MapClient(self.session, self.fleet, timeout_s=2.0).wait_for_area(stop)
+        if area is None:
             return
-        self.frame = frame
+        self.area = area
+        frame = self.frame = area.frame
         self.flight = self._initial_flight(frame)
         put = self._inbox.put
         session = self.session
         path_sub = ext.declare_advanced_subscriber(
-            session, self._key("path"), lambda s: put(("path", s.payload.to_bytes())),
+            session, self._key("path"),
+            lambda s: put(("path", (str(s.key_expr), s.payload.to_bytes()))),
             history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
             recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None),
         )
@@ -220,7 +226,7 @@ class VehicleNode:
 
     def _drain(self) -> None:
         latest_map: MapState | None = None
-        paths: list[bytes] = []
+        paths: list[tuple[str, bytes]] = []
         while True:
             try:
                 what, payload = self._inbox.get_nowait()
@@ -231,11 +237,21 @@ class VehicleNode:
             elif what == "path":
                 paths.append(payload)
         if latest_map is not None:
-            self._on_map(latest_map)
-        for raw in paths:
-            self._on_path_bytes(raw)
+            self._guarded("map", "map", self._on_map, latest_map)
+        for sender, raw in paths:
+            self._guarded(sender, "path", self._on_path_bytes, raw, sender)
         if self._pending is not None and self._inbox.empty():
-            self._try_join(self._pending)
+            self._guarded(self._key("path"), "path", self._try_join, self._pending)
+
+    def _guarded(self, sender: str, what: str, handle: Callable[..., None],
+                 *args: Any) -> None:
+        """The one guard per input: whatever it raises is a logged, counted rejection."""
+        try:
+            handle(*args)
+        except Exception as error:  # a bug or an input nobody foresaw: drop it, keep flying
+            if what == "path":
+                self._pending = None
+            self.rejections.failed(sender, what, error)
 
     def _on_map(self, state: MapState) -> None:
         assert self.frame is not None
@@ -260,14 +276,20 @@ class VehicleNode:
                           error)
         return tuple(out)
 
-    def _on_path_bytes(self, raw: bytes) -> None:
+    def _on_path_bytes(self, raw: bytes, sender: str) -> None:
         try:
             path = wire.Path.model_validate_json(raw)
         except ValidationError as error:
-            log.warning("ignoring a malformed path: %s", error.errors()[:1])
+            self.rejections.reject(sender, "path", validation_reason(error))
             return
         if path.fleet != self.fleet or path.uav_id != self.uav_id:
-            log.warning("ignoring a path for %s/%s", path.fleet, path.uav_id)
+            self.rejections.reject(sender, "path",
+                                   f"for {path.fleet}/{path.uav_id}, not this UAV")
+            return
+        assert self.area is not None
+        problem = self.area.problem(path)
+        if problem is not None:
+            self.rejections.reject(sender, "path", problem)
             return
         flight = self.flight
         assert flight is not None
@@ -410,7 +432,8 @@ class VehicleNode:
             position=frame.to_wgs84(*flight.position), alt_m=flight.alt_m,
             velocity_m_s=flight.velocity(), state=flight.state, mission_id=flight.mission_id,
             path_revision=flight.path_revision, leg_index=flight.leg_index,
-            next_target=flight.next_target, targets_done=list(flight.targets_done))
+            next_target=flight.next_target, targets_done=list(flight.targets_done),
+            rejected_inputs=self.rejections.count, last_rejection=self.rejections.last)
 
     def _telemetry_tick(self, pub: zenoh.Publisher, now: float) -> None:
         telemetry = self.telemetry()
