@@ -2,11 +2,15 @@
 
 The bridge from the bus (WGS84 ``Zone``) to planning: a planner agent converts each zone once
 with :func:`local_shape` and builds its planner zones from the plain coordinates.
+:func:`sliver_problem` is the shape test every polygon passes before it becomes a zone.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+
+from shapely.geometry import Polygon
 
 from fleet.contract.geodesy import LocalFrame
 from fleet.contract.messages import CircleGeometry, PolygonGeometry, Zone
@@ -39,3 +43,28 @@ def local_geometry(geometry: PolygonGeometry | CircleGeometry,
         return LocalCircle(frame.to_local(*geometry.center), geometry.radius_m)
     rings = [frame.ring_to_local(list(ring)) for ring in geometry.coordinates]
     return LocalPolygon(rings[0], rings[1:])
+
+
+#: A polygon is a sliver (rejected) when its compactness ``4π·area / perimeter²`` (1 for a
+#: disc, π/4 for a square, ≈ 3e-4 for a 10 km × 1 m strip) is below this ...
+MIN_COMPACTNESS = 1e-6
+#: ... or its mean width ``2·area / perimeter`` (the width of a thin strip) is below this.
+MIN_WIDTH_M = 0.1
+
+
+def sliver_problem(polygon: Polygon) -> str | None:
+    """Why the (valid, local-metre) ``polygon`` is too thin to be a zone, or ``None``.
+
+    Relative, so a collinear ring that the WGS84 round trip gave a few µm² of area (``area > 0``
+    but no real extent) is caught at any size; and absolute in metres after projection.
+    """
+    area, perimeter = polygon.area, polygon.length
+    if not perimeter > 0 or not area > 0:
+        return "polygon has zero area"
+    compactness = 4 * math.pi * area / perimeter**2
+    width_m = 2 * area / perimeter
+    if compactness < MIN_COMPACTNESS or width_m < MIN_WIDTH_M:
+        return (f"polygon is a sliver (area {area:.3g} m², perimeter {perimeter:.3g} m: "
+                f"mean width {width_m:.3g} m, under {MIN_WIDTH_M} m, or compactness "
+                f"{compactness:.2g}, under {MIN_COMPACTNESS:g}); are its points collinear?")
+    return None

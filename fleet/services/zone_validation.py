@@ -13,7 +13,9 @@ Limits (documented in docs/mapservice.md):
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import math
+import re
+from collections.abc import Iterable, Mapping, Sequence
 
 import shapely
 from pydantic import ValidationError
@@ -30,7 +32,7 @@ from fleet.contract.messages import (
     RejectionCode,
     Zone,
 )
-from fleet.contract.zone_geometry import LocalPolygon, local_geometry
+from fleet.contract.zone_geometry import LocalPolygon, local_geometry, sliver_problem
 
 DEFAULT_MAX_REQUEST_BYTES = 256 * 1024
 MAX_VERTICES = 10_000
@@ -105,17 +107,54 @@ def _check_polygon(geometry: PolygonGeometry, frame: LocalFrame) -> tuple[str, s
     try:
         local = local_geometry(geometry, frame)
     except GeodesyError as error:
-        return RejectionCode.OUTSIDE_AREA, str(error)
+        return RejectionCode.OUTSIDE_AREA, f"{error}{swap_hint(rings[0], frame)}"
     assert isinstance(local, LocalPolygon)
     polygon = Polygon(local.exterior, local.holes)
     if not polygon.is_valid:
-        reason = shapely.is_valid_reason(polygon)
+        reason = _in_lon_lat(shapely.is_valid_reason(polygon), frame)
+        hint = swap_hint(rings[0], frame)
         if "Self-intersection" in reason or "Ring Self-intersection" in reason:
-            return RejectionCode.SELF_INTERSECTING, f"polygon is self-intersecting: {reason}"
-        return RejectionCode.INVALID_GEOMETRY, f"invalid polygon: {reason}"
-    if polygon.area <= 0.0:
-        return RejectionCode.INVALID_GEOMETRY, "polygon has zero area"
+            return (RejectionCode.SELF_INTERSECTING,
+                    f"polygon is self-intersecting: {reason}{hint}")
+        return RejectionCode.INVALID_GEOMETRY, f"invalid polygon: {reason}{hint}"
+    sliver = sliver_problem(polygon)
+    if sliver is not None:
+        return RejectionCode.INVALID_GEOMETRY, sliver
     return polygon
+
+
+_REASON_POINT = re.compile(r"\[(-?[0-9.eE+-]+) (-?[0-9.eE+-]+)\]")
+
+
+def _in_lon_lat(reason: str, frame: LocalFrame) -> str:
+    """GEOS's reason with its local point (``Self-intersection[east north]``) given as the
+    user's (lon, lat) instead."""
+    match = _REASON_POINT.search(reason)
+    if match is None:
+        return reason
+    try:
+        lon, lat = frame.to_wgs84(float(match.group(1)), float(match.group(2)))
+    except (ValueError, GeodesyError):
+        return reason
+    return f"{reason[:match.start()]} at lon {lon:.7f}, lat {lat:.7f}"
+
+
+def swap_hint(ring: Sequence[tuple[float, float]], frame: LocalFrame) -> str:
+    """A hint when the ring's points read as (lat, lon) lie nearer the fleet origin than
+    as given (a common mistake: GeoJSON order is [lon, lat])."""
+    def spread(points: Iterable[tuple[float, float]]) -> float:
+        try:
+            return max(math.hypot(*frame.to_local(lon, lat)) for lon, lat in points)
+        except GeodesyError:
+            return math.inf
+    if not ring:
+        return ""
+    as_given = spread(ring)
+    swapped = spread((lat, lon) for lon, lat in ring if -90 <= lon <= 90)
+    if swapped < as_given and math.isfinite(swapped):
+        return ("; hint: read as [lat, lon] these points lie near the fleet origin — GeoJSON "
+                "order is [lon, lat]")
+    return ""
 
 
 def _check_circle(geometry: CircleGeometry, frame: LocalFrame) -> tuple[str, str] | Polygon:
@@ -130,7 +169,7 @@ def _check_circle(geometry: CircleGeometry, frame: LocalFrame) -> tuple[str, str
     try:
         east_m, north_m = frame.to_local(lon, lat)
     except GeodesyError as error:
-        return RejectionCode.OUTSIDE_AREA, str(error)
+        return RejectionCode.OUTSIDE_AREA, f"{error}{swap_hint([(lon, lat)], frame)}"
     disc: Polygon = Point(east_m, north_m).buffer(geometry.radius_m, 32)
     return disc
 
@@ -156,10 +195,12 @@ def check_zone(zone: Zone, area: OperatingArea) -> Rejection | None:
         return _reject(RejectionCode.BAD_VALIDITY, "validity end is not after its start",
                        zone_id=zone.id)
     if checked.distance(Point(0.0, 0.0)) > area.radius_m:
+        points = (zone.geometry.coordinates[0] if isinstance(zone.geometry, PolygonGeometry)
+                  else [zone.geometry.center])
         return _reject(
             RejectionCode.OUTSIDE_AREA,
             f"zone does not meet the fleet's operating area ({area.radius_m:.0f} m around "
-            f"{area.origin[0]}, {area.origin[1]})",
+            f"{area.origin[0]}, {area.origin[1]}){swap_hint(points, frame)}",
             zone_id=zone.id,
         )
     return None
