@@ -13,6 +13,7 @@ import zenoh
 
 from fleet.contract.messages import RejectionCode
 from fleet.services.map_client import MapClient
+from fleet.services.zone_validation import DEFAULT_MAX_REQUEST_BYTES
 from tests.conftest import (
     FRAME,
     MapServiceRunner,
@@ -89,7 +90,8 @@ CASES: list[tuple[str, bytes, RejectionCode]] = [
                                           {"op": "add", "zone": OK_ZONE}),
      RejectionCode.DUPLICATE_ID),
     ("bad id", _add(id="a/b*"), RejectionCode.MALFORMED),
-    ("payload over the limit", _add(name="x" * 100) + b" " * 300_000, RejectionCode.TOO_LARGE),
+    ("payload over the limit", _add(name="x" * 100) + b" " * DEFAULT_MAX_REQUEST_BYTES,
+     RejectionCode.TOO_LARGE),
 ]
 
 

@@ -176,6 +176,7 @@ class RejectionCode(StrEnum):
     UNKNOWN_ID = "unknown_id"  # remove/replace of a zone that does not exist
     DUPLICATE_ID = "duplicate_id"  # add of an existing id, or an id twice in one batch
     OUTSIDE_AREA = "outside_area"  # does not meet the fleet's operating area
+    CONFLICT = "conflict"  # a request id already accepted with other operations
     INTERNAL = "internal"  # the service failed to commit; nothing changed
 
 

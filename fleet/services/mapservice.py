@@ -42,11 +42,14 @@ from fleet.contract.messages import (
     to_json_bytes,
     utc_now,
 )
+from fleet.contract.rejections import Rejections
 from fleet.services.zone_store import ZoneStore, apply_change
 from fleet.services.zone_validation import (
     DEFAULT_MAX_REQUEST_BYTES,
     apply_request,
     decode_edit_request,
+    request_digest,
+    sniff_request_id,
 )
 
 log = logging.getLogger("fleet.map_service")
@@ -91,6 +94,8 @@ class MapService:
         self._revision = state.revision  # == the store's, except while a group is staged
         #: request id → revision of the last _RETRY_WINDOW accepted requests (safe retries)
         self._accepted_requests = self._store.request_revisions(_RETRY_WINDOW)
+        self._request_digests = self._store.request_digests(self._accepted_requests)
+        self.rejections = Rejections(log)
         self._started_at = clock()
         self._started_monotonic = time.monotonic()
         self._queries: queue.Queue[tuple[str, zenoh.Query]] = queue.Queue()
@@ -184,7 +189,8 @@ class MapService:
     def _answer_edits(self, queries: list[zenoh.Query]) -> None:
         payloads = [q.payload.to_bytes() if q.payload is not None else b"" for q in queries]
         replies = self.handle_edit_group(
-            [decode_edit_request(payload, self.config.max_request_bytes) for payload in payloads]
+            [decode_edit_request(payload, self.config.max_request_bytes) for payload in payloads],
+            [sniff_request_id(payload) for payload in payloads],
         )
         key = keys.map_edit(self.config.fleet)  # the queryable's own key (a query's may glob)
         for query, reply in zip(queries, replies, strict=True):
@@ -205,33 +211,53 @@ class MapService:
     def handle_edit(self, request: EditRequest) -> EditReply:
         return self.handle_edit_group([request])[0]
 
-    def handle_edit_group(self, requests: list[EditRequest | Rejection]) -> list[EditReply]:
+    def handle_edit_group(self, requests: list[EditRequest | Rejection],
+                          request_ids: list[str] | None = None) -> list[EditReply]:
         """Apply edit requests in order, each under its own revision, then commit them in one
         transaction (one fsync: group commit). Replies are valid only once this returns.
 
-        A request whose ``request_id`` was already accepted gets its original reply again.
+        A request whose ``request_id`` was already accepted with the same operations (same
+        digest) gets its original reply again; with other operations it is rejected as
+        ``conflict``. ``request_ids`` names the requests that could not be decoded (sniffed
+        from their bytes), so even a ``too_large`` reply carries its id.
         """
         durable_revision = self._revision
         staged: list[MapChange] = []
+        digests: dict[str, str] = {}
         replies: list[EditReply] = []
-        for request in requests:
-            request_id = request.request_id if isinstance(request, EditRequest) else ""
-            if request_id in self._accepted_requests:  # a retry: answer, do not re-apply
-                replies.append(EditReply(request_id=request_id, accepted=True,
-                                         revision=self._accepted_requests[request_id]))
-                continue
+        for index, request in enumerate(requests):
+            if isinstance(request, EditRequest):
+                request_id, digest = request.request_id, request_digest(request)
+            else:
+                request_id, digest = (request_ids[index] if request_ids else ""), ""
+            if request_id in self._accepted_requests and isinstance(request, EditRequest):
+                known = self._request_digests.get(request_id)
+                if known is None or known == digest:  # a retry: answer, do not re-apply
+                    replies.append(EditReply(request_id=request_id, accepted=True,
+                                             revision=self._accepted_requests[request_id]))
+                    continue
+                request = Rejection(
+                    code=RejectionCode.CONFLICT,
+                    message=f"request id {request_id!r} was accepted at revision "
+                    f"{self._accepted_requests[request_id]} with other operations; "
+                    "a new edit needs a new request id")
             outcome = (request if isinstance(request, Rejection)
                        else apply_request(self._zones, request, self.config.area))
             if isinstance(outcome, Rejection):
                 replies.append(EditReply(request_id=request_id, accepted=False,
                                          revision=self._revision, rejection=outcome))
+                self.rejections.reject(f"{keys.map_edit(self.config.fleet)} "
+                                       f"request {request_id!r}", "edit",
+                                       f"{outcome.code}: {outcome.message}")
                 continue
             change = self._edit_change(outcome, request_id)
             self._stage(change)
+            if request_id:
+                self._request_digests[request_id] = digests[request_id] = digest
             staged.append(change)
             replies.append(EditReply(request_id=request_id, accepted=True,
                                      revision=change.revision))
-        if staged and not self._commit_staged(staged):
+        if staged and not self._commit_staged(staged, digests):
             failed = Rejection(code=RejectionCode.INTERNAL,
                                message="the commit failed; nothing changed")
             replies = [
@@ -267,9 +293,10 @@ class MapService:
                 for request_id in list(self._accepted_requests)[: _RETRY_WINDOW // 10]:
                     del self._accepted_requests[request_id]
 
-    def _commit_staged(self, changes: list[MapChange]) -> bool:
+    def _commit_staged(self, changes: list[MapChange],
+                       digests: dict[str, str] | None = None) -> bool:
         try:
-            self._store.commit_many(changes)  # durable (fsynced) before anyone hears of it
+            self._store.commit_many(changes, digests)  # durable (fsynced) before it is heard
         except Exception:
             log.exception("commit of revisions %d..%d failed; reloading the store",
                           changes[0].revision, changes[-1].revision)
@@ -292,6 +319,7 @@ class MapService:
         self._zones, self._active = state.zones, set(state.active_ids)
         self._revision = state.revision
         self._accepted_requests = self._store.request_revisions(_RETRY_WINDOW)
+        self._request_digests = self._store.request_digests(self._accepted_requests)
         self._snapshot_cache = None
         self._next_transition_at = self._next_transition()
 
@@ -349,4 +377,5 @@ class MapService:
             active_zone_count=len(self._active),
             uptime_s=time.monotonic() - self._started_monotonic, started_at=self._started_at,
             area=self.config.area, max_request_bytes=self.config.max_request_bytes,
+            rejected_inputs=self.rejections.count, last_rejection=self.rejections.last,
         )

@@ -5,6 +5,8 @@ Tables:
 - ``meta``: the fleet name the file belongs to (a file is never reused for another fleet);
 - ``journal``: one row per revision, the :class:`MapChange` exactly as published, and the
   edit request id behind it (retries of an accepted request are recognised by it);
+- ``request_digests``: the digest of each accepted request's operations, by request id (the
+  same id with other operations is a conflict, not a retry);
 - ``zones``: the current zone set (JSON of each :class:`Zone`) and whether each is active.
 
 Invariants:
@@ -19,7 +21,7 @@ Invariants:
 from __future__ import annotations
 
 import sqlite3
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +34,10 @@ CREATE TABLE IF NOT EXISTS journal (
     previous_revision INTEGER NOT NULL,
     request_id TEXT NOT NULL,
     change_json TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS request_digests (
+    request_id TEXT PRIMARY KEY,
+    digest TEXT NOT NULL
 );
 CREATE TABLE IF NOT EXISTS zones (
     id TEXT PRIMARY KEY,
@@ -98,8 +104,10 @@ class ZoneStore:
         """Durably apply ``change`` (whose revision must be the next one) in one transaction."""
         self.commit_many([change])
 
-    def commit_many(self, changes: list[MapChange]) -> None:
-        """Durably apply consecutive ``changes`` in one transaction (one fsync), or none."""
+    def commit_many(self, changes: list[MapChange],
+                    digests: Mapping[str, str] | None = None) -> None:
+        """Durably apply consecutive ``changes`` in one transaction (one fsync), or none;
+        ``digests``: request id → digest of its operations, stored in the same transaction."""
         expected = self._revision
         for change in changes:
             if change.previous_revision != expected or change.revision != expected + 1:
@@ -113,6 +121,8 @@ class ZoneStore:
         try:
             for change in changes:
                 self._write(change)
+            conn.executemany("INSERT OR REPLACE INTO request_digests VALUES (?, ?)",
+                             list((digests or {}).items()))
             conn.execute("COMMIT")
         except BaseException:
             conn.execute("ROLLBACK")
@@ -149,6 +159,12 @@ class ZoneStore:
         )
         newest_first = rows.fetchall()
         return {request_id: revision for request_id, revision in reversed(newest_first)}
+
+    def request_digests(self, request_ids: Iterable[str]) -> dict[str, str]:
+        """The stored digest of each of ``request_ids`` that has one."""
+        wanted = set(request_ids)
+        rows = self._conn.execute("SELECT request_id, digest FROM request_digests")
+        return {str(i): str(d) for i, d in rows if i in wanted}
 
     def journal(self, from_revision: int = 1) -> Iterator[MapChange]:
         rows = self._conn.execute(

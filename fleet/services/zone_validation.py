@@ -5,7 +5,8 @@ the store or the bus, so every rejection reason is a unit test.
 
 Limits (documented in docs/mapservice.md):
 
-- a request payload is at most ``max_request_bytes`` (default 256 KiB);
+- a request payload is at most ``max_request_bytes`` (default 4 MiB: 1,000 zones of 64
+  vertices);
 - a batch holds at most ``MAX_OPS_PER_REQUEST`` (1000) operations;
 - a polygon has at most ``MAX_VERTICES`` (10,000) positions over all its rings;
 - a circle's radius is in ``(0, MAX_RADIUS_M]``.
@@ -13,6 +14,8 @@ Limits (documented in docs/mapservice.md):
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import re
 from collections.abc import Iterable, Mapping, Sequence
@@ -34,7 +37,10 @@ from fleet.contract.messages import (
 )
 from fleet.contract.zone_geometry import LocalPolygon, local_geometry, sliver_problem
 
-DEFAULT_MAX_REQUEST_BYTES = 256 * 1024
+#: 4 MiB: one request holds the documented 1,000 zones of 64 full-precision vertices each
+#: (about 2.9 MB; ``tests/test_bad_input_mapservice.py`` checks it), so an import of up to
+#: 1,000 zones is one atomic request.
+DEFAULT_MAX_REQUEST_BYTES = 4 * 1024 * 1024
 MAX_VERTICES = 10_000
 MAX_RADIUS_M = 500_000.0
 
@@ -86,6 +92,29 @@ def decode_edit_request(
             f"{SCHEMA_VERSION})",
         )
     return message
+
+
+_SNIFF_BYTES = 1024
+_REQUEST_ID = re.compile(rb'"request_id"\s*:\s*"([^"\\]{0,128})"')
+
+
+def sniff_request_id(payload: bytes) -> str:
+    """The ``request_id`` of a request that may not decode (too large, malformed), read from
+    its first KiB (where ``to_json_bytes`` puts it, before the ops); "" if not there."""
+    match = _REQUEST_ID.search(payload[:_SNIFF_BYTES])
+    if match is None:
+        return ""
+    try:
+        return match.group(1).decode()
+    except UnicodeDecodeError:
+        return ""
+
+
+def request_digest(request: EditRequest) -> str:
+    """SHA-256 of the request's operations in canonical JSON: what a retry must repeat."""
+    ops = json.dumps([op.model_dump(mode="json") for op in request.ops], sort_keys=True,
+                     separators=(",", ":"))
+    return hashlib.sha256(ops.encode()).hexdigest()
 
 
 def _check_polygon(geometry: PolygonGeometry, frame: LocalFrame) -> tuple[str, str] | Polygon:
