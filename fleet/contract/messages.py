@@ -500,8 +500,11 @@ class UavAllocation(WireModel):
     mission_revision: int = Field(default=0, ge=0)
     targets: list[str] = Field(default_factory=list)  # assigned and not yet visited, in order
     done: list[str] = Field(default_factory=list)
-    planned_length_m: float = Field(default=0.0, ge=0)
+    planned_length_m: float = Field(default=0.0, ge=0)  # 0 unless route_status is planned
     planned_time_s: float = Field(default=0.0, ge=0)
+    #: ``unreachable``: a leg of the route has no clear path in the coordinator's costs (e.g.
+    #: the UAV stands in a zone): no length is claimed, the planner agent decides.
+    route_status: Literal["planned", "unreachable", "idle"] = "idle"
 
 
 class UnassignedTarget(WireModel):

@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import sqlite3
 import sys
+from pathlib import Path
 
 from fleet.cli.main import EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE
 from fleet.contract.bus import (
@@ -18,6 +20,7 @@ from fleet.contract.bus import (
 from fleet.contract.keys import KeyNameError
 from fleet.services.allocation import SearchLimits
 from fleet.services.coordinator import DEFAULT_LOST_AFTER_S, CoordinatorNode
+from fleet.services.coordinator_store import CoordinatorStore, CoordinatorStoreError
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -38,6 +41,11 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument("--lost-after-s", type=float, default=DEFAULT_LOST_AFTER_S,
                         help="a vehicle whose liveliness is gone this long is lost and its "
                         f"targets re-shared (default {DEFAULT_LOST_AFTER_S:g})")
+    parser.add_argument("--state-db", type=Path, default=None, metavar="PATH",
+                        help="keep the coordinator's state (mission, allocation, visited "
+                        "targets) in this SQLite file and resume from it on start, so a "
+                        "restarted coordinator continues the same mission (default: memory "
+                        "only)")
     parser.add_argument("--log-level", default="INFO")
     add_bus_arguments(parser)
     parser.set_defaults(func=run)
@@ -57,6 +65,12 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     limits = SearchLimits(time_limit_s=args.solve_time_s, metaheuristic=(
         "guided_local_search" if args.search == "gls" else "greedy_descent"))
+    try:
+        store = None if args.state_db is None else CoordinatorStore(args.state_db,
+                                                                      settings.fleet)
+    except (OSError, sqlite3.Error, CoordinatorStoreError) as error:
+        print(f"fleet coordinator: --state-db {args.state_db}: {error}", file=sys.stderr)
+        return EXIT_USAGE
     stop = stop_on_signals()
     try:
         session = open_session(settings)
@@ -69,7 +83,9 @@ def run(args: argparse.Namespace) -> int:
 
     with session:
         CoordinatorNode(session, settings.fleet, limits=limits,
-                        lost_after_s=args.lost_after_s).serve(stop, ready)
+                        lost_after_s=args.lost_after_s, store=store).serve(stop, ready)
+    if store is not None:
+        store.close()
     return EXIT_OK
 
 

@@ -86,12 +86,23 @@ class SearchLimits:
     metaheuristic: Literal["guided_local_search", "greedy_descent"] = "guided_local_search"
 
 
+#: What a route's length is: ``planned`` (finite), ``unreachable`` (a leg has no clear path in
+#: the costs, so no length: the planner agent decides, e.g. escaping a zone first), ``idle``.
+RouteStatus = Literal["planned", "unreachable", "idle"]
+
+
 @dataclass(frozen=True)
 class UavRoute:
     uav_id: str
     targets: tuple[str, ...]
     length_m: float
     time_s: float
+
+    @property
+    def status(self) -> RouteStatus:
+        if not (math.isfinite(self.length_m) and math.isfinite(self.time_s)):
+            return "unreachable"
+        return "planned" if self.targets else "idle"
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
 from typing import Any
 
@@ -46,6 +46,7 @@ from fleet.contract.rejections import Rejections, validation_reason
 from fleet.contract.to_planner import planner_zones
 from fleet.services.allocation import (
     Allocation,
+    RouteStatus,
     SearchLimits,
     TargetInput,
     UavInput,
@@ -53,6 +54,7 @@ from fleet.services.allocation import (
     obstacle_costs,
     points_of,
 )
+from fleet.services.coordinator_store import CoordinatorStore
 from fleet.services.map_client import (
     MapClient,
     MapState,
@@ -86,6 +88,7 @@ class UavTrack:
     mission_revision: int = 0
     planned_length_m: float = 0.0
     planned_time_s: float = 0.0
+    route_status: RouteStatus = "idle"
     stranded: bool = False  # landed with targets left (already re-shared)
     epoch: int = 0  # +1 each time a landed UAV is sent out again (a new mission id)
     epoch_done: list[str] = field(default_factory=list)  # visited in the current mission
@@ -113,6 +116,7 @@ class CoordinatorCore:
         self.solve_ms = 0.0
         self.pending: list[str] = []  # causes of a re-share not done yet
         self.alive_now: dict[str, bool] = {}  # vehicle liveliness, mission or not
+        self.last_missions: dict[str, wire.Mission] = {}  # the last mission sent to each UAV
 
     # --- inputs ---------------------------------------------------------------------------
     def on_map(self, state: MapState) -> None:
@@ -129,6 +133,7 @@ class CoordinatorCore:
         update = self.mission is not None and self.mission.mission_id == fm.mission_id
         if not update:
             self.uavs, self.done, self.forbidden, self.unassigned = {}, {}, set(), {}
+            self.last_missions = {}
         self.mission = fm
         for u in fm.uavs:
             if u.id not in self.uavs:
@@ -266,8 +271,10 @@ class CoordinatorCore:
         for u in self.uavs.values():
             r = alloc.routes.get(u.id)
             u.targets = list(r.targets) if r is not None else []
-            u.planned_length_m = r.length_m if r is not None else 0.0
-            u.planned_time_s = r.time_s if r is not None else 0.0
+            u.route_status = r.status if r is not None else "idle"
+            planned = u.route_status == "planned"  # never a length that is not finite
+            u.planned_length_m = r.length_m if r is not None and planned else 0.0
+            u.planned_time_s = r.time_s if r is not None and planned else 0.0
             if u.targets:
                 u.stranded = False
         out = []
@@ -284,13 +291,14 @@ class CoordinatorCore:
             if ids == u.published and start == s.start:
                 continue
             u.published, u.mission_revision = ids, self.revision
-            out.append(wire.Mission(
+            out.append(mission := wire.Mission(
                 fleet=self.fleet, uav_id=u.id, mission_id=self.mission_id_of(u.id),
                 revision=self.revision, start=start, final=s.final or s.start,
                 targets=[wire.MissionTarget(id=i, position=by_id[i].position,
                                             task=by_id[i].task) for i in ids],
                 ordering=fm.ordering, altitude_m=fm.altitude_m, speed_m_s=s.speed_m_s,
                 margin_m=fm.margin_m, issued_at=self._wall()))
+            self.last_missions[u.id] = mission
         return out
 
     def status(self) -> wire.CoordinatorStatus:
@@ -304,11 +312,56 @@ class CoordinatorCore:
                 uav_id=u.id, state=self.state_of(u),  # type: ignore[arg-type]
                 mission_revision=u.mission_revision, targets=list(u.targets),
                 done=list(u.done), planned_length_m=u.planned_length_m,
-                planned_time_s=u.planned_time_s) for u in uavs],
+                planned_time_s=u.planned_time_s, route_status=u.route_status) for u in uavs],
             unassigned=[wire.UnassignedTarget(id=t, reason=r)  # type: ignore[arg-type]
                         for t, r in sorted(self.unassigned.items())],
             targets_total=len(fm.targets) if fm else 0, targets_done=len(self.done),
             solve_ms=self.solve_ms, updated_at=self._wall())
+
+
+    # --- durable state (fleet.services.coordinator_store) ---------------------------------
+    def to_state(self) -> dict[str, Any]:
+        """Everything a restarted coordinator needs to continue (JSON-ready)."""
+        return {
+            "mission": None if self.mission is None else self.mission.model_dump(mode="json"),
+            "revision": self.revision, "cause": self.cause, "solve_ms": self.solve_ms,
+            "uavs": [{**asdict(u), "published": None if u.published is None
+                      else list(u.published), "gone_since": None,
+                      "last_time": None if u.last_time is None else u.last_time.isoformat()}
+                     for u in self.uavs.values()],
+            "done": dict(self.done), "forbidden": sorted(self.forbidden),
+            "unassigned": dict(self.unassigned),
+            "last_missions": {i: m.model_dump(mode="json")
+                              for i, m in self.last_missions.items()},
+        }
+
+    def restore(self, state: dict[str, Any], now: float) -> None:
+        """Continue from :meth:`to_state`'s output. Every UAV counts as gone since ``now``
+        until its liveliness is seen again (so one that died meanwhile is found lost)."""
+        mission = state["mission"]
+        self.mission = None if mission is None else wire.FleetMission.model_validate(mission)
+        self.revision, self.cause = int(state["revision"]), str(state["cause"])
+        self.solve_ms = float(state["solve_ms"])
+        self.uavs = {}
+        for data in state["uavs"]:
+            u = UavTrack(**{**data, "published": None if data["published"] is None
+                            else tuple(data["published"]),
+                            "position": None if data["position"] is None
+                            else tuple(data["position"]),
+                            "last_time": None if data["last_time"] is None
+                            else datetime.fromisoformat(data["last_time"])})
+            u.alive = False
+            u.gone_since = None if u.lost else now
+            self.uavs[u.id] = u
+        self.done = {str(t): str(u) for t, u in state["done"].items()}
+        self.forbidden = {(str(u), str(t)) for u, t in state["forbidden"]}
+        self.unassigned = {str(t): str(r) for t, r in state["unassigned"].items()}
+        self.last_missions = {i: wire.Mission.model_validate(m)
+                              for i, m in state["last_missions"].items()}
+
+    def fingerprint(self) -> tuple[int, int, int]:
+        """Changes whenever something a restart must not lose changes (not positions)."""
+        return (self.revision, len(self.done), len(self.forbidden))
 
 
 def _check(fm: wire.FleetMission) -> list[str]:
@@ -333,8 +386,12 @@ class CoordinatorNode:
 
     def __init__(self, session: zenoh.Session, fleet: str, *,
                  limits: SearchLimits | None = None,
-                 lost_after_s: float = DEFAULT_LOST_AFTER_S) -> None:
+                 lost_after_s: float = DEFAULT_LOST_AFTER_S,
+                 store: CoordinatorStore | None = None) -> None:
         self.session = session
+        self.store = store
+        self._saved: tuple[int, int, int] | None = None
+        self._saved_at = 0.0
         self.fleet = keys.check_chunk(fleet)
         self.limits = limits
         self.lost_after_s = lost_after_s
@@ -352,6 +409,14 @@ class CoordinatorNode:
             return
         self.area = area
         self.core = CoordinatorCore(self.fleet, area.frame, limits=self.limits)
+        saved = self.store.load() if self.store is not None else None
+        if saved is not None:
+            self.core.restore(saved, time.monotonic())
+            self._saved = self.core.fingerprint()
+            log.warning("resumed from %s: mission %s, allocation %d, %d targets visited",
+                        self.store.path if self.store else "", saved["mission"] and
+                        saved["mission"]["mission_id"], self.core.revision,
+                        len(self.core.done))
         put = self._events.put
         s = self.session
         prefix = keys.fleet_prefix(self.fleet)
@@ -374,6 +439,8 @@ class CoordinatorNode:
         declared.append(self._status_pub)
         declared.append(s.liveliness().declare_token(
             keys.alive(self.fleet, keys.COORDINATOR_ROLE)))
+        if saved is not None:
+            self._republish()
         try:
             with MapSubscriber(s, self.fleet, on_update=lambda st, _c: put(("map", st))):
                 if ready is not None:
@@ -411,6 +478,7 @@ class CoordinatorNode:
         except Exception as error:  # a bug: keep the last allocation, keep serving
             self.rejections.failed("coordinator", "re-allocation", error)
             missions = []
+        self._save()  # durable before any UAV hears of it
         self._publish(missions)
         for query, body in replies:  # answered once the allocation is published
             query.reply(query.key_expr, body)
@@ -469,6 +537,26 @@ class CoordinatorNode:
             log.info("fleet mission %s: %s %s", reply.mission_id,
                      "accepted" if reply.accepted else "rejected", reply.message)
             replies.append((query, wire.to_json_bytes(reply)))
+
+    def _save(self, period_s: float = 2.0) -> None:
+        """Save the state if a restart would lose something (an allocation, a visit), and
+        every ``period_s`` while a mission runs (distance flown, positions)."""
+        core = self.core
+        if self.store is None or core is None or core.mission is None:
+            return
+        now = time.monotonic()
+        if core.fingerprint() == self._saved and now - self._saved_at < period_s:
+            return
+        self.store.save(core.to_state(), core.revision)
+        self._saved, self._saved_at = core.fingerprint(), now
+
+    def _republish(self) -> None:
+        """After a restart: the saved missions again, unchanged (same revisions), so a planner
+        that restarts later still finds its mission in the publishers' caches."""
+        core = self.core
+        assert core is not None
+        self._published_revision = core.revision - 1
+        self._publish(list(core.last_missions.values()))
 
     def _publish(self, missions: list[wire.Mission]) -> None:
         core = self.core
