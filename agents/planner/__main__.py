@@ -13,6 +13,7 @@ import sys
 from collections.abc import Sequence
 
 from agents.planner.node import PlannerNode
+from fleet.cli.errors import ExitCode, add_log_level_argument
 from fleet.contract.bus import (
     BusError,
     add_bus_arguments,
@@ -37,40 +38,40 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--settle-s", type=float, default=1.0,
                         help="after start, wait this long for the UAV's telemetry before the "
                         "first plan, so a UAV already flying is planned from where it is")
-    parser.add_argument("--log-level", default="WARNING")
+    add_log_level_argument(parser, "WARNING")
     add_bus_arguments(parser)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
+    logging.basicConfig(level=args.log_level, stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         settings = settings_from_args(args)
     except KeyNameError as error:
         print(f"agents.planner: {error}", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     stop = stop_on_signals()
     try:
         session = open_session(settings)
     except BusError as error:
         print(f"agents.planner: {error}", file=sys.stderr)
-        return 3
+        return ExitCode.UNREACHABLE
     with session:
         try:
             node = PlannerNode(session, settings.fleet, args.uav, full_replan=args.full_replan,
                                ground_amsl_m=args.ground_amsl_m, settle_s=args.settle_s)
         except KeyNameError as error:
             print(f"agents.planner: {error}", file=sys.stderr)
-            return 2
+            return ExitCode.USAGE
 
         def ready() -> None:
             print(json.dumps({"event": "ready", "fleet": settings.fleet, "uav": args.uav}),
                   flush=True)
 
         node.serve(stop, ready)
-    return 0
+    return ExitCode.OK
 
 
 if __name__ == "__main__":

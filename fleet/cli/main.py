@@ -4,8 +4,10 @@ Each subcommand lives in its own module that exposes ``register(subparsers)``; t
 its parser and sets ``func`` (a callable taking the parsed namespace and returning an exit code).
 Add a module name to ``SUBCOMMAND_MODULES`` to add a subcommand.
 
-Exit codes: 0 success, 1 the work failed (e.g. a target unreachable is *not* a failure, a
-rejected edit is), 2 bad usage or bad input file, 3 the bus or a service could not be reached.
+Exit codes (:class:`fleet.cli.errors.ExitCode`): 0 success, 1 the work failed (e.g. a target
+unreachable is *not* a failure, a rejected edit is), 2 bad usage or bad input file, 3 the bus or
+a service could not be reached. A :class:`~fleet.cli.errors.FleetError` from a subcommand
+becomes one line on stderr and its exit code.
 """
 
 from __future__ import annotations
@@ -15,10 +17,12 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-EXIT_OK = 0
-EXIT_FAILED = 1
-EXIT_USAGE = 2
-EXIT_UNREACHABLE_SERVICE = 3
+from fleet.cli.errors import ExitCode, FleetError
+
+EXIT_OK = ExitCode.OK
+EXIT_FAILED = ExitCode.FAILED
+EXIT_USAGE = ExitCode.USAGE
+EXIT_UNREACHABLE_SERVICE = ExitCode.UNREACHABLE
 
 SUBCOMMAND_MODULES: tuple[str, ...] = (
     "fleet.operator.plan_cmd",
@@ -50,8 +54,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_USAGE
-    code: int = args.func(args)
-    return code
+    return run_func(parser.prog, args)
+
+
+def run_func(prog: str, args: argparse.Namespace) -> int:
+    """Run a parsed subcommand; a :class:`FleetError` is one line and its exit code."""
+    try:
+        code: int = args.func(args)
+    except FleetError as error:
+        print(f"{prog}: error: {error}", file=sys.stderr)
+        return int(error.exit_code)
+    return int(code)
 
 
 if __name__ == "__main__":

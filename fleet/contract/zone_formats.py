@@ -26,10 +26,11 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from fleet.cli.errors import UsageError
 from fleet.contract.messages import FEET_TO_M, Zone
 
 
-class ZoneFormatError(ValueError):
+class ZoneFormatError(UsageError):
     """The file is not a zone file we can read; the message says where and why."""
 
 

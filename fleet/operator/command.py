@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable, Sequence
 
-from fleet.cli.main import EXIT_USAGE
+from fleet.cli.main import EXIT_USAGE, run_func
 
 Register = Callable[["argparse._SubParsersAction[argparse.ArgumentParser]"], None]
 
@@ -22,5 +22,4 @@ def run_single(register: Register, argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_USAGE
-    code: int = args.func(args)
-    return code
+    return run_func(parser.prog, args)

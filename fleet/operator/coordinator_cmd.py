@@ -9,6 +9,7 @@ import sqlite3
 import sys
 from pathlib import Path
 
+from fleet.cli.errors import add_log_level_argument
 from fleet.cli.main import EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE
 from fleet.contract.bus import (
     BusError,
@@ -46,13 +47,13 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                         "targets) in this SQLite file and resume from it on start, so a "
                         "restarted coordinator continues the same mission (default: memory "
                         "only)")
-    parser.add_argument("--log-level", default="INFO")
+    add_log_level_argument(parser, "INFO")
     add_bus_arguments(parser)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
+    logging.basicConfig(level=args.log_level, stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if not (args.solve_time_s > 0 and args.lost_after_s >= 0):
         print("fleet coordinator: --solve-time-s must be > 0, --lost-after-s >= 0",

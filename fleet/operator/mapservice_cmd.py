@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from fleet.cli.argtypes import lon_lat
+from fleet.cli.errors import add_log_level_argument
 from fleet.cli.main import EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE
 from fleet.contract.bus import (
     BusError,
@@ -41,13 +42,13 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                         help=f"largest edit request accepted (default {DEFAULT_MAX_REQUEST_BYTES})")
     parser.add_argument("--cache-max-samples", type=int, default=1000,
                         help="changes kept for late or lossy subscribers (default 1000)")
-    parser.add_argument("--log-level", default="WARNING")
+    add_log_level_argument(parser, "WARNING")
     add_bus_arguments(parser)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr)
+    logging.basicConfig(level=args.log_level, stream=sys.stderr)
     try:
         settings = settings_from_args(args)
         config = MapServiceConfig(

@@ -18,16 +18,18 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from fleet.cli.errors import NoAnswerError, UsageError
 from fleet.cli.main import EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.bus import BusError, add_bus_arguments, open_session, settings_from_args
+from fleet.contract.rejections import validation_reason
 
 DEFAULT_TIMEOUT_S = 10.0
 
 
-class CoordinatorUnreachable(RuntimeError):
-    pass
+class CoordinatorUnreachable(NoAnswerError):
+    """No coordinator answered (or it answered with an error)."""
 
 
 def query(session: Any, key: str, payload: bytes | None, timeout_s: float) -> bytes:
@@ -39,16 +41,32 @@ def query(session: Any, key: str, payload: bytes | None, timeout_s: float) -> by
     raise CoordinatorUnreachable(f"no coordinator answered on {key} within {timeout_s:g} s")
 
 
+class MissionFileError(UsageError):
+    """A mission file that cannot be read or is not a valid fleet mission."""
+
+
 def load_fleet_mission(path: Path, fleet: str) -> wire.FleetMission:
-    """Read a mission file, filling in the fields an operator may leave out."""
-    data = json.loads(path.read_text())
+    """Read a mission file, filling in the fields an operator may leave out; raises
+    :class:`MissionFileError` with one ``field: why`` line."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as error:
+        raise MissionFileError(f"{path}: {error.strerror or error}") from None
+    except UnicodeDecodeError:
+        raise MissionFileError(f"{path}: not a text file (expected JSON)") from None
+    except json.JSONDecodeError as error:
+        raise MissionFileError(f"{path}: not valid JSON: {error.msg} at line {error.lineno} "
+                               f"column {error.colno}") from None
     if not isinstance(data, dict):
-        raise ValueError("a fleet mission file is a JSON object")
+        raise MissionFileError(f"{path}: a fleet mission file is a JSON object")
     data.setdefault("kind", "fleet_mission")
     data.setdefault("fleet", fleet)
     data.setdefault("mission_id", path.stem)
     data.setdefault("issued_at", wire.utc_now().isoformat())
-    return wire.FleetMission.model_validate(data)
+    try:
+        return wire.FleetMission.model_validate(data)
+    except ValidationError as error:
+        raise MissionFileError(f"{path}: {validation_reason(error)}") from None
 
 
 def submit(session: Any, mission: wire.FleetMission,
@@ -89,8 +107,8 @@ def cmd_submit(args: argparse.Namespace) -> int:
     try:
         settings = settings_from_args(args)
         mission = load_fleet_mission(args.file, settings.fleet)
-    except (OSError, ValueError, ValidationError) as error:
-        print(f"fleet mission submit: {args.file}: {error}", file=sys.stderr)
+    except (MissionFileError, ValueError) as error:
+        print(f"fleet mission submit: error: {error}", file=sys.stderr)
         return EXIT_USAGE
     try:
         with open_session(settings) as session:

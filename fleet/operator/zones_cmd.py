@@ -1,8 +1,10 @@
 """fleet zones add|replace|remove|list|import|watch|status, against a running map service.
 
 Exit codes: 0 done, 1 the service rejected the edit (nothing changed), 2 bad usage or bad
-input file, 3 no router or no map service answered. --json prints the service's reply
-message (one JSON document; watch prints one JSON line per change).
+input file, 3 no router or no map service answered (for an edit: it may or may not have
+been applied; the message says how to find out: ``fleet zones status`` / ``list``, or the
+same command again with the ``--request-id`` it names, applied at most once). --json prints
+the service's reply message (one JSON document; watch prints one JSON line per change).
 """
 
 from __future__ import annotations
@@ -11,12 +13,14 @@ import argparse
 import json
 import sys
 import time
+import uuid
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from pydantic import ValidationError
 
+from fleet.cli import errors
 from fleet.cli.main import EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE
 from fleet.contract.bus import BusError, add_bus_arguments, open_session, settings_from_args
 from fleet.contract.keys import KeyNameError
@@ -36,7 +40,6 @@ from fleet.contract.zone_formats import ZoneFormatError, read_zone_file
 from fleet.operator import zones_output as out
 from fleet.services.map_client import (
     MapClient,
-    MapServiceError,
     MapServiceUnreachable,
     MapState,
     MapSubscriber,
@@ -45,7 +48,7 @@ from fleet.services.map_client import (
 Action = Callable[[argparse.Namespace, MapClient], int]
 
 
-class UsageError(ValueError):
+class UsageError(errors.UsageError):
     """Bad flags or a bad input file: exit code 2."""
 
 
@@ -83,9 +86,15 @@ def _floats(text: str, count: int, what: str) -> list[float]:
 def zone_from_flags(args: argparse.Namespace) -> Zone:
     if args.zone_json is not None:
         try:
-            return Zone.model_validate_json(args.zone_json.read_text())
-        except (OSError, ValidationError) as error:
-            raise UsageError(f"{args.zone_json}: {error}") from None
+            return Zone.model_validate_json(args.zone_json.read_text(encoding="utf-8"))
+        except OSError as error:
+            raise UsageError(f"--zone-json {args.zone_json}: {error.strerror or error}") from None
+        except UnicodeDecodeError:
+            raise UsageError(f"--zone-json {args.zone_json}: not a text file (expected a Zone "
+                             "as UTF-8 JSON)") from None
+        except ValidationError as error:
+            raise UsageError(f"--zone-json {args.zone_json}: "
+                             f"{out.validation_summary(error)}") from None
     if not args.zone_id:
         raise UsageError("--id is required (or give --zone-json)")
     geometry: dict[str, Any]
@@ -113,8 +122,20 @@ def zone_from_flags(args: argparse.Namespace) -> Zone:
         raise UsageError(out.validation_summary(error)) from None
 
 
+class NoAnswer(errors.NoAnswerError):
+    """An edit got no answer: it may or may not have been applied."""
+
+
 def _edit(args: argparse.Namespace, client: MapClient, ops: list[EditOp]) -> int:
-    reply = client.batch(ops)
+    request_id = args.request_id or uuid.uuid4().hex
+    try:
+        reply = client.edit(ops, request_id=request_id)
+    except MapServiceUnreachable as error:
+        raise NoAnswer(
+            f"{error}. The edit (request id {request_id}) may or may not have been applied: "
+            f"check with `fleet zones status` / `fleet zones list`, or send the same command "
+            f"again with `--request-id {request_id}` (the service applies one request id at "
+            "most once and answers a retry with its original reply)") from None
     out.print_reply(reply, args.json)
     return EXIT_OK if reply.accepted else EXIT_FAILED
 
@@ -194,10 +215,10 @@ def _run(action: Action) -> Callable[[argparse.Namespace], int]:
             with open_session(settings) as session:
                 client = MapClient(session, settings.fleet, args.timeout, args.retry_s)
                 return action(args, client)
-        except (UsageError, KeyNameError) as error:
+        except (errors.UsageError, KeyNameError) as error:
             print(f"fleet zones: {error}", file=sys.stderr)
             return EXIT_USAGE
-        except (BusError, MapServiceUnreachable, MapServiceError) as error:
+        except (BusError, errors.NoAnswerError) as error:
             print(f"fleet zones: {error}", file=sys.stderr)
             return EXIT_UNREACHABLE_SERVICE
         except KeyboardInterrupt:
@@ -225,8 +246,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         parser.set_defaults(func=_run(func))
         return parser
 
-    _add_zone_flags(action("add", cmd_add, "add a zone (its id must be new)"))
-    _add_zone_flags(action("replace", cmd_replace, "replace an existing zone by id"))
+    add = action("add", cmd_add, "add a zone (its id must be new)")
+    replace = action("replace", cmd_replace, "replace an existing zone by id")
+    _add_zone_flags(add)
+    _add_zone_flags(replace)
     remove = action("remove", cmd_remove, "remove zones by id (atomically)")
     remove.add_argument("zone_ids", nargs="+", metavar="ID")
     listing = action("list", cmd_list, "list the current zones and the map revision")
@@ -239,11 +262,22 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     imp.add_argument("--replace-existing", action="store_true",
                      help="replace zones whose id exists instead of rejecting the import")
     imp.add_argument("--dry-run", action="store_true", help="parse and count, send nothing")
+    for edit_parser in (add, replace, remove, imp):
+        edit_parser.add_argument(
+            "--request-id", default=None, type=_request_id, metavar="ID",
+            help="the edit's request id (default: a random one). Sending the same command "
+            "again with the same id is safe: it is applied at most once")
     watch = action("watch", cmd_watch, "print zone changes as they arrive, with revisions")
     watch.add_argument("--max-changes", type=int, default=None,
                        help="exit after this many changes")
     watch.add_argument("--timeout-s", type=float, default=None, help="exit after this long")
     zones.set_defaults(func=lambda _args: _usage(zones))
+
+
+def _request_id(text: str) -> str:
+    if not 1 <= len(text) <= 128:
+        raise argparse.ArgumentTypeError("a request id is 1 to 128 characters")
+    return text
 
 
 def _usage(parser: argparse.ArgumentParser) -> int:

@@ -35,6 +35,7 @@ import zenoh
 from pydantic import ValidationError
 from zenoh import ext
 
+from fleet.cli.errors import NoAnswerError
 from fleet.contract import keys
 from fleet.contract.geodesy import GeodesyError, LocalFrame
 from fleet.contract.messages import (
@@ -58,11 +59,11 @@ DEFAULT_TIMEOUT_S = 5.0
 _RETRY_PAUSE_S = 0.1
 
 
-class MapServiceUnreachable(RuntimeError):
+class MapServiceUnreachable(NoAnswerError, RuntimeError):
     """No map service answered in time (is it running, on this fleet and router?)."""
 
 
-class MapServiceError(RuntimeError):
+class MapServiceError(NoAnswerError, RuntimeError):
     """The map service answered with an error instead of a reply message."""
 
 

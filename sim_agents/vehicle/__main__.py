@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from fleet.cli.argtypes import fraction, lon_lat, non_negative, positive
+from fleet.cli.errors import ExitCode, add_log_level_argument
 from fleet.contract.bus import (
     BusError,
     add_bus_arguments,
@@ -65,25 +66,21 @@ def build_parser() -> argparse.ArgumentParser:
                         help="publish telemetry S wall seconds late")
     faults.add_argument("--fault-crash-after-s", type=non_negative, default=None, metavar="S",
                         help="exit at once with code 70 after S wall seconds in the air")
-    p.add_argument("--log-level", default="WARNING")
+    add_log_level_argument(p, "WARNING")
     add_bus_arguments(p)
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    level = getattr(logging, str(args.log_level).upper(), None)
-    if not isinstance(level, int):
-        print(f"sim_agents.vehicle: unknown log level {args.log_level!r}", file=sys.stderr)
-        return 2
-    logging.basicConfig(level=level, stream=sys.stderr,
+    logging.basicConfig(level=args.log_level, stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         settings = settings_from_args(args)
         check_chunk(args.uav)
     except KeyNameError as error:
         print(f"sim_agents.vehicle: {error}", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     options = Options(
         start=args.start, rate_hz=args.rate_hz, time_scale=args.time_scale,
         limits=Limits(args.max_speed_m_s, args.max_accel_m_s2, args.climb_rate_m_s),
@@ -95,7 +92,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         session = open_session(settings)
     except BusError as error:
         print(f"sim_agents.vehicle: {error}", file=sys.stderr)
-        return 3
+        return ExitCode.UNREACHABLE
     with session:
         node = VehicleNode(session, settings.fleet, args.uav, options)
 
@@ -105,7 +102,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                   flush=True)
 
         node.serve(stop, ready)
-    return 0
+    return ExitCode.OK
 
 
 if __name__ == "__main__":

@@ -39,6 +39,7 @@ from pydantic import ValidationError
 from zenoh import ext
 
 import planner_core
+from fleet.cli.errors import ExitCode
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.geodesy import LocalFrame
@@ -65,7 +66,7 @@ from sim_agents.vehicle.safety import (
 
 log = logging.getLogger("sim_agents.vehicle")
 VEHICLE_ROLE = "vehicle"
-CRASH_EXIT_CODE = 70
+CRASH_EXIT_CODE = int(ExitCode.CRASH_INJECTED)
 MAX_WALL_DT_S = 0.25
 #: A path valid for the current map that still enters a zone: logged loudly after this long.
 REFUSAL_GRACE_S = 2.0
