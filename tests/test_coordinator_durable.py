@@ -203,3 +203,21 @@ def test_a_killed_coordinator_resumes_and_every_target_is_visited_once(
     counts = Counter(reached.targets())
     assert set(counts) == set(extra)
     assert all(n == 1 for n in counts.values()), counts  # each exactly once
+
+
+def test_a_state_file_of_another_fleet_is_refused(tmp_path: Path) -> None:
+    from fleet.services.coordinator_store import CoordinatorStore, CoordinatorStoreError
+
+    path = tmp_path / "coordinator.db"
+    store = CoordinatorStore(path, "fleet-a")
+    store.save({"revision": 3}, 3)
+    store.close()
+    try:
+        CoordinatorStore(path, "fleet-b")
+    except CoordinatorStoreError as error:
+        assert "fleet-a" in str(error)
+    else:
+        raise AssertionError("a state file of another fleet was accepted")
+    again = CoordinatorStore(path, "fleet-a")  # the valid twin: its own fleet reopens it
+    assert again.load() == {"revision": 3}
+    again.close()

@@ -181,8 +181,9 @@ class MapService:
                 finalize.enter_context(query)
             try:
                 answer(queries)
-            except Exception as error:  # a bug: report it, keep serving
-                log.exception("failed to answer %d %s queries", len(queries), what)
+            except Exception as error:  # a bug: report it, count it, keep serving
+                self.rejections.failed(keys.map_edit(self.config.fleet) if what == "edit"
+                                       else what, f"{len(queries)} {what} queries", error)
                 for query in queries:
                     query.reply_err(f"internal error: {error}")
 
