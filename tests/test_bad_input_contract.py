@@ -11,7 +11,9 @@ coordinator's inputs) run without raising; if it fails, some position really is 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -143,3 +145,22 @@ def test_every_position_bearing_message_type_is_checked() -> None:
             {"position": ORIGIN} if isinstance(message, wire.Telemetry)
             else {"uavs": [wire.FleetUav(id="u", start=ORIGIN)]}))
         assert CHECK.problem(twin) is None, type(message).__name__
+
+
+EXAMPLES = sorted((Path(__file__).parent / "contract_examples").glob("*.json"))
+
+
+@pytest.mark.parametrize("example", EXAMPLES, ids=lambda p: p.stem)
+def test_every_contract_example_passes_the_check_or_has_no_positions(example: Path) -> None:
+    """Every message type: its example (positions near the example origin) passes an area
+    about that origin and converts; moved 40 degrees of longitude away, a message that
+    carries positions fails, one that carries none still passes."""
+    message = wire.parse_message(example.read_bytes())
+    positions = _positions(message) if isinstance(
+        message, (wire.Mission, wire.Path, wire.Telemetry, wire.FleetMission)) else []
+    near = AreaCheck(wire.OperatingArea(origin=positions[0][0] if positions else ORIGIN,
+                                        radius_m=50_000.0))
+    assert near.problems(message) == []
+    far = AreaCheck(wire.OperatingArea(origin=((positions[0][0][0] if positions else 0.0)
+                                               + 40.0, 0.0), radius_m=50_000.0))
+    assert bool(far.problems(message)) == bool(positions)
