@@ -281,6 +281,7 @@ class RejectionCode(StrEnum):
     UNKNOWN_ID = "unknown_id"  # remove/replace of a zone that does not exist
     DUPLICATE_ID = "duplicate_id"  # add of an existing id, or an id twice in one batch
     OUTSIDE_AREA = "outside_area"  # does not meet the fleet's operating area
+    CONFLICT = "conflict"  # a request id already accepted with other operations
     INTERNAL = "internal"  # the service failed to commit; nothing changed
 
 
@@ -361,6 +362,8 @@ class MapStatus(WireModel):
     started_at: AwareDatetime
     area: OperatingArea
     max_request_bytes: int
+    rejected_inputs: int = Field(default=0, ge=0)  # inputs dropped (invalid, out of area)
+    last_rejection: str = Field(default="", max_length=512)  # "<what> from <key>: <why>"
 
 
 # --- missions, paths, telemetry (planner and vehicle agents) ------------------------------
@@ -488,6 +491,8 @@ class Telemetry(WireModel):
     leg_index: int | None = None
     next_target: str | None = None
     targets_done: list[str] = Field(default_factory=list)
+    rejected_inputs: int = Field(default=0, ge=0)  # inputs dropped (invalid, out of area)
+    last_rejection: str = Field(default="", max_length=512)  # "<what> from <key>: <why>"
 
 
 class Progress(WireModel):
@@ -527,6 +532,8 @@ class PlannerStatus(WireModel):
     full_plans: int = Field(default=0, ge=0)
     last_repair: RepairInfo | None = None
     uptime_s: float = Field(ge=0)
+    rejected_inputs: int = Field(default=0, ge=0)  # inputs dropped (invalid, out of area)
+    last_rejection: str = Field(default="", max_length=512)  # "<what> from <key>: <why>"
 
 
 # --- the coordinator (fleet missions, allocation status) ----------------------------------
@@ -598,8 +605,11 @@ class UavAllocation(WireModel):
     mission_revision: int = Field(default=0, ge=0)
     targets: list[str] = Field(default_factory=list)  # assigned and not yet visited, in order
     done: list[str] = Field(default_factory=list)
-    planned_length_m: float = Field(default=0.0, ge=0)
+    planned_length_m: float = Field(default=0.0, ge=0)  # 0 unless route_status is planned
     planned_time_s: float = Field(default=0.0, ge=0)
+    #: ``unreachable``: a leg of the route has no clear path in the coordinator's costs (e.g.
+    #: the UAV stands in a zone): no length is claimed, the planner agent decides.
+    route_status: Literal["planned", "unreachable", "idle"] = "idle"
 
 
 class UnassignedTarget(WireModel):
@@ -624,6 +634,8 @@ class CoordinatorStatus(WireModel):
     targets_done: int = Field(default=0, ge=0)
     solve_ms: float = Field(default=0.0, ge=0)
     updated_at: AwareDatetime
+    rejected_inputs: int = Field(default=0, ge=0)  # inputs dropped (invalid, out of area)
+    last_rejection: str = Field(default="", max_length=512)  # "<what> from <key>: <why>"
 
 
 Message = Annotated[

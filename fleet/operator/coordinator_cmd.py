@@ -5,8 +5,11 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import sqlite3
 import sys
+from pathlib import Path
 
+from fleet.cli.errors import add_log_level_argument
 from fleet.cli.main import EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE
 from fleet.contract.bus import (
     BusError,
@@ -18,6 +21,7 @@ from fleet.contract.bus import (
 from fleet.contract.keys import KeyNameError
 from fleet.services.allocation import SearchLimits
 from fleet.services.coordinator import DEFAULT_LOST_AFTER_S, CoordinatorNode
+from fleet.services.coordinator_store import CoordinatorStore, CoordinatorStoreError
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -38,13 +42,18 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument("--lost-after-s", type=float, default=DEFAULT_LOST_AFTER_S,
                         help="a vehicle whose liveliness is gone this long is lost and its "
                         f"targets re-shared (default {DEFAULT_LOST_AFTER_S:g})")
-    parser.add_argument("--log-level", default="INFO")
+    parser.add_argument("--state-db", type=Path, default=None, metavar="PATH",
+                        help="keep the coordinator's state (mission, allocation, visited "
+                        "targets) in this SQLite file and resume from it on start, so a "
+                        "restarted coordinator continues the same mission (default: memory "
+                        "only)")
+    add_log_level_argument(parser, "INFO")
     add_bus_arguments(parser)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
+    logging.basicConfig(level=args.log_level, stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if not (args.solve_time_s > 0 and args.lost_after_s >= 0):
         print("fleet coordinator: --solve-time-s must be > 0, --lost-after-s >= 0",
@@ -57,6 +66,12 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     limits = SearchLimits(time_limit_s=args.solve_time_s, metaheuristic=(
         "guided_local_search" if args.search == "gls" else "greedy_descent"))
+    try:
+        store = None if args.state_db is None else CoordinatorStore(args.state_db,
+                                                                      settings.fleet)
+    except (OSError, sqlite3.Error, CoordinatorStoreError) as error:
+        print(f"fleet coordinator: --state-db {args.state_db}: {error}", file=sys.stderr)
+        return EXIT_USAGE
     stop = stop_on_signals()
     try:
         session = open_session(settings)
@@ -69,7 +84,9 @@ def run(args: argparse.Namespace) -> int:
 
     with session:
         CoordinatorNode(session, settings.fleet, limits=limits,
-                        lost_after_s=args.lost_after_s).serve(stop, ready)
+                        lost_after_s=args.lost_after_s, store=store).serve(stop, ready)
+    if store is not None:
+        store.close()
     return EXIT_OK
 
 

@@ -29,7 +29,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
 from typing import Any
 
@@ -41,9 +41,12 @@ import planner_core as pc
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.geodesy import LocalFrame
+from fleet.contract.operating_area import AreaCheck
+from fleet.contract.rejections import Rejections, validation_reason
 from fleet.contract.to_planner import planner_zones
 from fleet.services.allocation import (
     Allocation,
+    RouteStatus,
     SearchLimits,
     TargetInput,
     UavInput,
@@ -51,6 +54,7 @@ from fleet.services.allocation import (
     obstacle_costs,
     points_of,
 )
+from fleet.services.coordinator_store import CoordinatorStore
 from fleet.services.map_client import (
     MapClient,
     MapState,
@@ -84,6 +88,7 @@ class UavTrack:
     mission_revision: int = 0
     planned_length_m: float = 0.0
     planned_time_s: float = 0.0
+    route_status: RouteStatus = "idle"
     stranded: bool = False  # landed with targets left (already re-shared)
     epoch: int = 0  # +1 each time a landed UAV is sent out again (a new mission id)
     epoch_done: list[str] = field(default_factory=list)  # visited in the current mission
@@ -111,6 +116,7 @@ class CoordinatorCore:
         self.solve_ms = 0.0
         self.pending: list[str] = []  # causes of a re-share not done yet
         self.alive_now: dict[str, bool] = {}  # vehicle liveliness, mission or not
+        self.last_missions: dict[str, wire.Mission] = {}  # the last mission sent to each UAV
 
     # --- inputs ---------------------------------------------------------------------------
     def on_map(self, state: MapState) -> None:
@@ -127,6 +133,7 @@ class CoordinatorCore:
         update = self.mission is not None and self.mission.mission_id == fm.mission_id
         if not update:
             self.uavs, self.done, self.forbidden, self.unassigned = {}, {}, set(), {}
+            self.last_missions = {}
         self.mission = fm
         for u in fm.uavs:
             if u.id not in self.uavs:
@@ -264,8 +271,10 @@ class CoordinatorCore:
         for u in self.uavs.values():
             r = alloc.routes.get(u.id)
             u.targets = list(r.targets) if r is not None else []
-            u.planned_length_m = r.length_m if r is not None else 0.0
-            u.planned_time_s = r.time_s if r is not None else 0.0
+            u.route_status = r.status if r is not None else "idle"
+            planned = u.route_status == "planned"  # never a length that is not finite
+            u.planned_length_m = r.length_m if r is not None and planned else 0.0
+            u.planned_time_s = r.time_s if r is not None and planned else 0.0
             if u.targets:
                 u.stranded = False
         out = []
@@ -282,13 +291,14 @@ class CoordinatorCore:
             if ids == u.published and start == s.start:
                 continue
             u.published, u.mission_revision = ids, self.revision
-            out.append(wire.Mission(
+            out.append(mission := wire.Mission(
                 fleet=self.fleet, uav_id=u.id, mission_id=self.mission_id_of(u.id),
                 revision=self.revision, start=start, final=s.final or s.start,
                 targets=[wire.MissionTarget(id=i, position=by_id[i].position,
                                             task=by_id[i].task) for i in ids],
                 ordering=fm.ordering, altitude_m=fm.altitude_m, speed_m_s=s.speed_m_s,
                 margin_m=fm.margin_m, issued_at=self._wall()))
+            self.last_missions[u.id] = mission
         return out
 
     def status(self) -> wire.CoordinatorStatus:
@@ -302,11 +312,56 @@ class CoordinatorCore:
                 uav_id=u.id, state=self.state_of(u),  # type: ignore[arg-type]
                 mission_revision=u.mission_revision, targets=list(u.targets),
                 done=list(u.done), planned_length_m=u.planned_length_m,
-                planned_time_s=u.planned_time_s) for u in uavs],
+                planned_time_s=u.planned_time_s, route_status=u.route_status) for u in uavs],
             unassigned=[wire.UnassignedTarget(id=t, reason=r)  # type: ignore[arg-type]
                         for t, r in sorted(self.unassigned.items())],
             targets_total=len(fm.targets) if fm else 0, targets_done=len(self.done),
             solve_ms=self.solve_ms, updated_at=self._wall())
+
+
+    # --- durable state (fleet.services.coordinator_store) ---------------------------------
+    def to_state(self) -> dict[str, Any]:
+        """Everything a restarted coordinator needs to continue (JSON-ready)."""
+        return {
+            "mission": None if self.mission is None else self.mission.model_dump(mode="json"),
+            "revision": self.revision, "cause": self.cause, "solve_ms": self.solve_ms,
+            "uavs": [{**asdict(u), "published": None if u.published is None
+                      else list(u.published), "gone_since": None,
+                      "last_time": None if u.last_time is None else u.last_time.isoformat()}
+                     for u in self.uavs.values()],
+            "done": dict(self.done), "forbidden": sorted(self.forbidden),
+            "unassigned": dict(self.unassigned),
+            "last_missions": {i: m.model_dump(mode="json")
+                              for i, m in self.last_missions.items()},
+        }
+
+    def restore(self, state: dict[str, Any], now: float) -> None:
+        """Continue from :meth:`to_state`'s output. Every UAV counts as gone since ``now``
+        until its liveliness is seen again (so one that died meanwhile is found lost)."""
+        mission = state["mission"]
+        self.mission = None if mission is None else wire.FleetMission.model_validate(mission)
+        self.revision, self.cause = int(state["revision"]), str(state["cause"])
+        self.solve_ms = float(state["solve_ms"])
+        self.uavs = {}
+        for data in state["uavs"]:
+            u = UavTrack(**{**data, "published": None if data["published"] is None
+                            else tuple(data["published"]),
+                            "position": None if data["position"] is None
+                            else tuple(data["position"]),
+                            "last_time": None if data["last_time"] is None
+                            else datetime.fromisoformat(data["last_time"])})
+            u.alive = False
+            u.gone_since = None if u.lost else now
+            self.uavs[u.id] = u
+        self.done = {str(t): str(u) for t, u in state["done"].items()}
+        self.forbidden = {(str(u), str(t)) for u, t in state["forbidden"]}
+        self.unassigned = {str(t): str(r) for t, r in state["unassigned"].items()}
+        self.last_missions = {i: wire.Mission.model_validate(m)
+                              for i, m in state["last_missions"].items()}
+
+    def fingerprint(self) -> tuple[int, int, int]:
+        """Changes whenever something a restart must not lose changes (not positions)."""
+        return (self.revision, len(self.done), len(self.forbidden))
 
 
 def _check(fm: wire.FleetMission) -> list[str]:
@@ -321,7 +376,7 @@ def _check(fm: wire.FleetMission) -> list[str]:
 def _enqueue(put: Callable[[tuple[str, Any]], None], topic: str
              ) -> Callable[[zenoh.Sample], None]:
     def on_sample(sample: zenoh.Sample) -> None:
-        put((topic, sample.payload.to_bytes()))
+        put((topic, (str(sample.key_expr), sample.payload.to_bytes())))
 
     return on_sample
 
@@ -331,8 +386,12 @@ class CoordinatorNode:
 
     def __init__(self, session: zenoh.Session, fleet: str, *,
                  limits: SearchLimits | None = None,
-                 lost_after_s: float = DEFAULT_LOST_AFTER_S) -> None:
+                 lost_after_s: float = DEFAULT_LOST_AFTER_S,
+                 store: CoordinatorStore | None = None) -> None:
         self.session = session
+        self.store = store
+        self._saved: tuple[int, int, int] | None = None
+        self._saved_at = 0.0
         self.fleet = keys.check_chunk(fleet)
         self.limits = limits
         self.lost_after_s = lost_after_s
@@ -340,13 +399,24 @@ class CoordinatorNode:
         self._events: queue.Queue[tuple[str, Any]] = queue.Queue()
         self._mission_pubs: dict[str, ext.AdvancedPublisher] = {}
         self._published_revision = 0
+        self.area: AreaCheck | None = None
+        self.rejections = Rejections(log)
 
 
     def serve(self, stop: threading.Event, ready: Callable[[], None] | None = None) -> None:
-        frame = MapClient(self.session, self.fleet).wait_for_frame(stop)
-        if frame is None:
+        area = MapClient(self.session, self.fleet).wait_for_area(stop)
+        if area is None:
             return
-        self.core = CoordinatorCore(self.fleet, frame, limits=self.limits)
+        self.area = area
+        self.core = CoordinatorCore(self.fleet, area.frame, limits=self.limits)
+        saved = self.store.load() if self.store is not None else None
+        if saved is not None:
+            self.core.restore(saved, time.monotonic())
+            self._saved = self.core.fingerprint()
+            log.warning("resumed from %s: mission %s, allocation %d, %d targets visited",
+                        self.store.path if self.store else "", saved["mission"] and
+                        saved["mission"]["mission_id"], self.core.revision,
+                        len(self.core.done))
         put = self._events.put
         s = self.session
         prefix = keys.fleet_prefix(self.fleet)
@@ -369,6 +439,8 @@ class CoordinatorNode:
         declared.append(self._status_pub)
         declared.append(s.liveliness().declare_token(
             keys.alive(self.fleet, keys.COORDINATOR_ROLE)))
+        if saved is not None:
+            self._republish()
         try:
             with MapSubscriber(s, self.fleet, on_update=lambda st, _c: put(("map", st))):
                 if ready is not None:
@@ -395,48 +467,96 @@ class CoordinatorNode:
                 break
         replies: list[tuple[zenoh.Query, bytes]] = []
         for what, payload in batch:
-            try:
+            sender = payload[0] if isinstance(payload, tuple) and what != "alive" else what
+            try:  # the one guard per input: whatever it raises is a counted rejection
                 self._handle(what, payload, replies)
-            except ValidationError as error:
-                log.warning("ignoring a malformed %s: %s", what, error.errors()[:1])
+            except Exception as error:
+                self.rejections.failed(str(sender), what, error)
         core.check_lost(time.monotonic(), self.lost_after_s)
-        self._publish(core.reallocate())
+        try:
+            missions = core.reallocate()
+        except Exception as error:  # a bug: keep the last allocation, keep serving
+            self.rejections.failed("coordinator", "re-allocation", error)
+            missions = []
+        self._save()  # durable before any UAV hears of it
+        self._publish(missions)
         for query, body in replies:  # answered once the allocation is published
             query.reply(query.key_expr, body)
 
+    def status(self) -> wire.CoordinatorStatus:
+        assert self.core is not None
+        return self.core.status().model_copy(update={
+            "rejected_inputs": self.rejections.count, "last_rejection": self.rejections.last})
+
     def _handle(self, what: str, payload: Any, replies: list[tuple[zenoh.Query, bytes]]) -> None:
-        core = self.core
-        assert core is not None
+        core, area = self.core, self.area
+        assert core is not None and area is not None
         if what == "map":
             core.on_map(payload)
-        elif what == "telemetry":
-            core.on_telemetry(wire.Telemetry.model_validate_json(payload))
-        elif what == "progress":
-            core.on_progress(wire.Progress.model_validate_json(payload))
-        elif what == "path":
-            core.on_path(wire.Path.model_validate_json(payload))
+        elif what in ("telemetry", "progress", "path"):
+            sender, raw = payload
+            models: dict[str, type[wire.Telemetry] | type[wire.Progress] | type[wire.Path]] = {
+                "telemetry": wire.Telemetry, "progress": wire.Progress, "path": wire.Path}
+            try:
+                message = models[what].model_validate_json(raw)
+            except ValidationError as error:
+                self.rejections.reject(sender, what, validation_reason(error))
+                return
+            problem = area.problem(message)
+            if problem is not None:
+                self.rejections.reject(sender, what, problem)
+                return
+            if isinstance(message, wire.Telemetry):
+                core.on_telemetry(message)
+            elif isinstance(message, wire.Progress):
+                core.on_progress(message)
+            else:
+                core.on_path(message)
         elif what == "alive":
             uav_id, alive = payload
             core.on_alive(uav_id, alive, time.monotonic())
             if not alive:
                 log.warning("vehicle %s: liveliness gone", uav_id)
         elif what == "status":
-            replies.append((payload, wire.to_json_bytes(core.status())))
+            replies.append((payload, wire.to_json_bytes(self.status())))
         elif what == "submit":
             query: zenoh.Query = payload
             raw = query.payload.to_bytes() if query.payload is not None else b""
             try:
                 fm = wire.FleetMission.model_validate_json(raw)
             except ValidationError as error:
-                first = error.errors()[0]
-                where = ".".join(str(p) for p in first["loc"])
                 reply = wire.FleetMissionReply(accepted=False,
-                                               message=f"{where}: {first['msg']}"[:4096])
+                                               message=validation_reason(error)[:4096])
             else:
-                reply = core.submit(fm)
+                problem = area.problem(fm)
+                reply = core.submit(fm) if problem is None else wire.FleetMissionReply(
+                    mission_id=fm.mission_id, accepted=False, revision=core.revision,
+                    message=problem[:4096])
+            if not reply.accepted:
+                self.rejections.reject(str(query.key_expr), "fleet mission", reply.message)
             log.info("fleet mission %s: %s %s", reply.mission_id,
                      "accepted" if reply.accepted else "rejected", reply.message)
             replies.append((query, wire.to_json_bytes(reply)))
+
+    def _save(self, period_s: float = 2.0) -> None:
+        """Save the state if a restart would lose something (an allocation, a visit), and
+        every ``period_s`` while a mission runs (distance flown, positions)."""
+        core = self.core
+        if self.store is None or core is None or core.mission is None:
+            return
+        now = time.monotonic()
+        if core.fingerprint() == self._saved and now - self._saved_at < period_s:
+            return
+        self.store.save(core.to_state(), core.revision)
+        self._saved, self._saved_at = core.fingerprint(), now
+
+    def _republish(self) -> None:
+        """After a restart: the saved missions again, unchanged (same revisions), so a planner
+        that restarts later still finds its mission in the publishers' caches."""
+        core = self.core
+        assert core is not None
+        self._published_revision = core.revision - 1
+        self._publish(list(core.last_missions.values()))
 
     def _publish(self, missions: list[wire.Mission]) -> None:
         core = self.core
@@ -455,7 +575,7 @@ class CoordinatorNode:
                     publisher_detection=True)
                 self._mission_pubs[m.uav_id] = pub
             pub.put(wire.to_json_bytes(m))
-        status = core.status()
+        status = self.status()
         self._status_pub.put(wire.to_json_bytes(status))
         log.info("allocation %d (%s), %.0f ms: %s; unassigned: %s", status.revision,
                  status.cause, status.solve_ms,

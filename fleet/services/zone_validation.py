@@ -5,7 +5,8 @@ the store or the bus, so every rejection reason is a unit test.
 
 Limits (documented in docs/mapservice.md):
 
-- a request payload is at most ``max_request_bytes`` (default 256 KiB);
+- a request payload is at most ``max_request_bytes`` (default 4 MiB: 1,000 zones of 64
+  vertices);
 - a batch holds at most ``MAX_OPS_PER_REQUEST`` (1000) operations;
 - a polygon has at most ``MAX_VERTICES`` (10,000) positions over all its rings;
 - a circle's radius is in ``(0, MAX_RADIUS_M]``.
@@ -13,7 +14,11 @@ Limits (documented in docs/mapservice.md):
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import hashlib
+import json
+import math
+import re
+from collections.abc import Iterable, Mapping, Sequence
 
 import shapely
 from pydantic import ValidationError
@@ -30,9 +35,12 @@ from fleet.contract.messages import (
     RejectionCode,
     Zone,
 )
-from fleet.contract.zone_geometry import LocalPolygon, local_geometry
+from fleet.contract.zone_geometry import LocalPolygon, local_geometry, sliver_problem
 
-DEFAULT_MAX_REQUEST_BYTES = 256 * 1024
+#: 4 MiB: one request holds the documented 1,000 zones of 64 full-precision vertices each
+#: (about 2.9 MB; ``tests/test_bad_input_mapservice.py`` checks it), so an import of up to
+#: 1,000 zones is one atomic request.
+DEFAULT_MAX_REQUEST_BYTES = 4 * 1024 * 1024
 MAX_VERTICES = 10_000
 MAX_RADIUS_M = 500_000.0
 
@@ -86,6 +94,29 @@ def decode_edit_request(
     return message
 
 
+_SNIFF_BYTES = 1024
+_REQUEST_ID = re.compile(rb'"request_id"\s*:\s*"([^"\\]{0,128})"')
+
+
+def sniff_request_id(payload: bytes) -> str:
+    """The ``request_id`` of a request that may not decode (too large, malformed), read from
+    its first KiB (where ``to_json_bytes`` puts it, before the ops); "" if not there."""
+    match = _REQUEST_ID.search(payload[:_SNIFF_BYTES])
+    if match is None:
+        return ""
+    try:
+        return match.group(1).decode()
+    except UnicodeDecodeError:
+        return ""
+
+
+def request_digest(request: EditRequest) -> str:
+    """SHA-256 of the request's operations in canonical JSON: what a retry must repeat."""
+    ops = json.dumps([op.model_dump(mode="json") for op in request.ops], sort_keys=True,
+                     separators=(",", ":"))
+    return hashlib.sha256(ops.encode()).hexdigest()
+
+
 def _check_polygon(geometry: PolygonGeometry, frame: LocalFrame) -> tuple[str, str] | Polygon:
     rings = geometry.coordinates
     if sum(len(ring) for ring in rings) > MAX_VERTICES:
@@ -105,17 +136,54 @@ def _check_polygon(geometry: PolygonGeometry, frame: LocalFrame) -> tuple[str, s
     try:
         local = local_geometry(geometry, frame)
     except GeodesyError as error:
-        return RejectionCode.OUTSIDE_AREA, str(error)
+        return RejectionCode.OUTSIDE_AREA, f"{error}{swap_hint(rings[0], frame)}"
     assert isinstance(local, LocalPolygon)
     polygon = Polygon(local.exterior, local.holes)
     if not polygon.is_valid:
-        reason = shapely.is_valid_reason(polygon)
+        reason = _in_lon_lat(shapely.is_valid_reason(polygon), frame)
+        hint = swap_hint(rings[0], frame)
         if "Self-intersection" in reason or "Ring Self-intersection" in reason:
-            return RejectionCode.SELF_INTERSECTING, f"polygon is self-intersecting: {reason}"
-        return RejectionCode.INVALID_GEOMETRY, f"invalid polygon: {reason}"
-    if polygon.area <= 0.0:
-        return RejectionCode.INVALID_GEOMETRY, "polygon has zero area"
+            return (RejectionCode.SELF_INTERSECTING,
+                    f"polygon is self-intersecting: {reason}{hint}")
+        return RejectionCode.INVALID_GEOMETRY, f"invalid polygon: {reason}{hint}"
+    sliver = sliver_problem(polygon)
+    if sliver is not None:
+        return RejectionCode.INVALID_GEOMETRY, sliver
     return polygon
+
+
+_REASON_POINT = re.compile(r"\[(-?[0-9.eE+-]+) (-?[0-9.eE+-]+)\]")
+
+
+def _in_lon_lat(reason: str, frame: LocalFrame) -> str:
+    """GEOS's reason with its local point (``Self-intersection[east north]``) given as the
+    user's (lon, lat) instead."""
+    match = _REASON_POINT.search(reason)
+    if match is None:
+        return reason
+    try:
+        lon, lat = frame.to_wgs84(float(match.group(1)), float(match.group(2)))
+    except (ValueError, GeodesyError):
+        return reason
+    return f"{reason[:match.start()]} at lon {lon:.7f}, lat {lat:.7f}"
+
+
+def swap_hint(ring: Sequence[tuple[float, float]], frame: LocalFrame) -> str:
+    """A hint when the ring's points read as (lat, lon) lie nearer the fleet origin than
+    as given (a common mistake: GeoJSON order is [lon, lat])."""
+    def spread(points: Iterable[tuple[float, float]]) -> float:
+        try:
+            return max(math.hypot(*frame.to_local(lon, lat)) for lon, lat in points)
+        except GeodesyError:
+            return math.inf
+    if not ring:
+        return ""
+    as_given = spread(ring)
+    swapped = spread((lat, lon) for lon, lat in ring if -90 <= lon <= 90)
+    if swapped < as_given and math.isfinite(swapped):
+        return ("; hint: read as [lat, lon] these points lie near the fleet origin — GeoJSON "
+                "order is [lon, lat]")
+    return ""
 
 
 def _check_circle(geometry: CircleGeometry, frame: LocalFrame) -> tuple[str, str] | Polygon:
@@ -130,7 +198,7 @@ def _check_circle(geometry: CircleGeometry, frame: LocalFrame) -> tuple[str, str
     try:
         east_m, north_m = frame.to_local(lon, lat)
     except GeodesyError as error:
-        return RejectionCode.OUTSIDE_AREA, str(error)
+        return RejectionCode.OUTSIDE_AREA, f"{error}{swap_hint([(lon, lat)], frame)}"
     disc: Polygon = Point(east_m, north_m).buffer(geometry.radius_m, 32)
     return disc
 
@@ -156,10 +224,12 @@ def check_zone(zone: Zone, area: OperatingArea) -> Rejection | None:
         return _reject(RejectionCode.BAD_VALIDITY, "validity end is not after its start",
                        zone_id=zone.id)
     if checked.distance(Point(0.0, 0.0)) > area.radius_m:
+        points = (zone.geometry.coordinates[0] if isinstance(zone.geometry, PolygonGeometry)
+                  else [zone.geometry.center])
         return _reject(
             RejectionCode.OUTSIDE_AREA,
             f"zone does not meet the fleet's operating area ({area.radius_m:.0f} m around "
-            f"{area.origin[0]}, {area.origin[1]})",
+            f"{area.origin[0]}, {area.origin[1]}){swap_hint(points, frame)}",
             zone_id=zone.id,
         )
     return None
