@@ -92,7 +92,7 @@ def test_bad_usage_and_bad_files_exit_2(router: Router, map_service: MapServiceR
 
 
 def test_unreachable_service_or_router_exits_3(router: Router) -> None:
-    no_service = zones(router, "nobody-home", "list", "--timeout", "0.5")
+    no_service = zones(router, "nobody-home", "list", "--timeout-s", "0.5")
     assert no_service.returncode == 3 and "no map service" in no_service.stderr
     argv = fleet_argv("zones", "list", "--connect", f"tcp/127.0.0.1:{free_port()}")
     no_router = subprocess.run(argv, capture_output=True, text=True, timeout=60)
@@ -108,7 +108,7 @@ def test_watch_prints_changes_with_revisions(router: Router, map_service: MapSer
 
     assert map_client.add(circle_zone("before")).accepted
     watch = processes.start(fleet_argv("zones", "watch", *router.bus_flags(fleet), "--json",
-                                       "--max-changes", "3", "--timeout-s", "30"))
+                                       "--max-changes", "3", "--duration-s", "30"))
     assert watch.stdout is not None
     first = json.loads(watch.stdout.readline())  # the initial snapshot
     assert first == {"kind": "resync", "revision": 1, "zone_count": 1}
@@ -129,7 +129,7 @@ def test_retry_rides_over_a_map_service_restart(router: Router, map_service: Map
     map_service.kill9()
     adding = processes.start(fleet_argv(
         "zones", "add", *router.bus_flags(map_client.fleet), "--json", "--retry-s", "60",
-        "--timeout", "1", "--id", "patient", "--circle", _circle_flag(0, 0, 50)))
+        "--timeout-s", "1", "--id", "patient", "--circle", _circle_flag(0, 0, 50)))
     map_service.start(map_client)
     wait_until(lambda: adding.poll() is not None, 30, "the add to go through")
     assert adding.returncode == 0 and adding.stdout is not None

@@ -29,7 +29,19 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "fleet.operator.zones_cmd",
     "fleet.operator.coordinator_cmd",
     "fleet.operator.mission_cmd",
+    "fleet.operator.status_cmd",
 )
+DISTRIBUTION = "uav-fleet-planner"
+
+
+def version() -> str:
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version(DISTRIBUTION)
+    except PackageNotFoundError:  # run from a source tree that is not installed
+        return "unknown (not installed)"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -38,6 +50,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Multi-UAV fleet planner: plan around no-fly zones, run the services, "
         "operate the fleet over Zenoh.",
     )
+    parser.add_argument("--version", action="version",
+                        version=f"%(prog)s {version()} ({DISTRIBUTION})",
+                        help="print the version and exit")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in SUBCOMMAND_MODULES:
         importlib.import_module(name).register(subparsers)

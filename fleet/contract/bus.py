@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import signal
 import threading
 from dataclasses import dataclass, field
@@ -43,14 +42,15 @@ class BusSettings:
     fleet: str = DEFAULT_FLEET
     multicast_scouting: bool = False
     extra_json5: dict[str, str] = field(default_factory=dict)
+    connect_source: str = ""  # where ``connect`` came from (flag, env, run dir), for errors
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser, *, default_mode: Mode = "client") -> None:
     group = parser.add_argument_group("bus", "how to reach the Zenoh bus")
     group.add_argument(
         "--connect", action="append", default=[], metavar="ENDPOINT",
-        help=f"endpoint to connect to (repeatable), e.g. {DEFAULT_ENDPOINT} (the default for "
-        "a client with no config file)",
+        help="endpoint to connect to (repeatable); default: $FLEET_ENDPOINT, else the "
+        f"running fleet's RUN_DIR/endpoint, else {DEFAULT_ENDPOINT}",
     )
     group.add_argument(
         "--listen", action="append", default=[], metavar="ENDPOINT",
@@ -65,20 +65,27 @@ def add_bus_arguments(parser: argparse.ArgumentParser, *, default_mode: Mode = "
         help="Zenoh JSON5 config file; the flags above override its values",
     )
     group.add_argument(
-        "--fleet", default=os.environ.get("FLEET_NAME", DEFAULT_FLEET),
-        help="fleet name: every key lives under fleet/<name>/ (default: $FLEET_NAME or "
-        f"'{DEFAULT_FLEET}')",
+        "--fleet", default=None,
+        help="fleet name: every key lives under fleet/<name>/ (default: $FLEET_NAME, else "
+        "the running fleet's RUN_DIR/fleet, else 'demo')",
     )
 
 
 def settings_from_args(args: argparse.Namespace) -> BusSettings:
-    keys.check_chunk(args.fleet)
+    from fleet.cli import endpoint  # the one place the defaults are resolved
+
+    fleet = keys.check_chunk(endpoint.resolve_fleet(args.fleet))
+    connect, source = tuple(args.connect), "--connect"
+    if not connect and args.zenoh_config is None and args.mode != "router":
+        resolved = endpoint.resolve_endpoints(())
+        connect, source = resolved.endpoints, resolved.source
     return BusSettings(
         mode=args.mode,
-        connect=tuple(args.connect),
+        connect=connect,
         listen=tuple(args.listen),
         config_path=args.zenoh_config,
-        fleet=args.fleet,
+        fleet=fleet,
+        connect_source=source,
     )
 
 
@@ -114,9 +121,13 @@ def open_session(settings: BusSettings) -> zenoh.Session:
     try:
         return zenoh.open(config)
     except zenoh.ZError as error:
-        where = ", ".join(settings.connect) or DEFAULT_ENDPOINT
-        message = f"cannot open a Zenoh session ({settings.mode}, {where}): {error}"
-        raise BusError(message) from error
+        from fleet.cli import endpoint
+
+        if settings.connect_source and settings.mode == "client":
+            why = endpoint.explain(endpoint.Resolved(settings.connect, settings.connect_source))
+        else:
+            why = endpoint.clean_error(str(error))
+        raise BusError(f"cannot open a Zenoh session ({settings.mode}): {why}") from error
 
 
 def stop_on_signals() -> threading.Event:

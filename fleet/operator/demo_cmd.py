@@ -101,7 +101,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--uavs", type=int, default=5, help="live: number of UAVs (default 5)")
     p.add_argument("--time-scale", type=float, default=10.0,
                    help="live: simulated seconds per wall second (default 10)")
-    p.add_argument("--timeout-s", type=float, default=300.0)
+    p.add_argument("--timeout-s", type=float, default=300.0, metavar="S",
+                   help="live: stop after this many wall seconds (default 300)")
+    p.add_argument("--listen", default=None, metavar="ENDPOINT",
+                   help="live: where the demo's router listens (default: a free loopback "
+                   "port, written to DIR/run/endpoint)")
     p.add_argument("--no-live", action="store_true", help="live: no live table")
     p.set_defaults(func=cmd_demo_any)
 

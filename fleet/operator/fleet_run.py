@@ -13,8 +13,12 @@ Run directory layout: ``logs/<process>.log``, ``map.db`` (a fresh zone journal p
 ``vehicles/<uav>.state`` (sim vehicles' restart state), ``telemetry.jsonl``, ``paths.jsonl``,
 ``progress.jsonl``, ``events.jsonl`` (zone edits with their revisions), ``missions.jsonl``
 and ``allocation.jsonl`` (every mission and allocation the coordinator published),
-``summary.json``. Children named in ``no_restart`` are not restarted when they die (a
-*lost* UAV, for tests and drills).
+``summary.json``, and while the fleet runs ``endpoint`` and ``fleet`` (where clients find it,
+see ``fleet.cli.endpoint``). The zone timeline of the report (incursion check, figure) is
+rebuilt from the map service's journal (``map.db``) after the run: every change, whoever made
+it (the scenario, its timed events, an operator's ``fleet zones``), at its commit time.
+Children named in ``no_restart`` are not restarted when they die (a *lost* UAV, for tests and
+drills).
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ from typing import IO, Any
 import zenoh
 from zenoh import ext
 
+from fleet.cli import endpoint as run_files
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.bus import BusSettings, open_session
@@ -46,6 +51,8 @@ from fleet.operator.mission_cmd import status as coordinator_status
 from fleet.operator.mission_cmd import submit as submit_mission
 from fleet.operator.supervisor import Supervisor
 from fleet.services.map_client import MapClient, MapServiceError, MapServiceUnreachable
+from fleet.services.zone_store import StoreError, ZoneStore, apply_change
+from planner_core import InvalidZoneError
 
 log = logging.getLogger("fleet.up")
 #: The sim vehicles' loop rate (wall Hz): 25 Hz keeps 50 UAVs within two cores; the motion is
@@ -55,6 +62,14 @@ VEHICLE_LOOP_HZ = 25.0
 MAVSDK_BASE_PORT = 14540
 #: Time for a vehicle to learn of a new zone and brake, in simulated seconds.
 LEARN_AND_BRAKE_SIM_S = 4.0
+
+
+class Stopped(Exception):
+    """The run was asked to stop (a signal) while it was still starting."""
+
+
+class EndpointInUse(RuntimeError):
+    """The endpoint ``fleet up`` should listen on is taken."""
 
 
 def free_port() -> int:
@@ -73,6 +88,7 @@ class UavView:
     state: str = "starting"
     targets_done: set[str] = field(default_factory=set)
     path_revision: int = 0
+    map_revision: int = -1  # the map revision the latest path was made for
     paths: int = 0
     repairs: int = 0
     complete: bool = False
@@ -97,8 +113,9 @@ class FleetRun:
                  time_scale: float = 1.0, fleet: str = "demo", vehicle: str = "sim",
                  vehicle_args: tuple[str, ...] = (), planner_args: tuple[str, ...] = (),
                  coordinator: bool = True, no_restart: tuple[str, ...] = (),
-                 coordinator_args: tuple[str, ...] = ()) -> None:
+                 coordinator_args: tuple[str, ...] = (), listen: str | None = None) -> None:
         self.sc = scenario
+        self.listen = listen  # None: a free loopback port
         self.run_dir = run_dir
         self.time_scale = time_scale
         self.fleet = keys.check_chunk(fleet)
@@ -125,6 +142,11 @@ class FleetRun:
         self._lock = threading.Lock()
         self._files: dict[str, IO[str]] = {}
         self.t0 = math.nan
+        self.t_agents = math.inf  # monotonic time the agents were started
+        self.stopped_by = ""  # the signal that stopped the run, if any
+        self._stop = threading.Event()
+        #: time.time() - time.monotonic(), to put the journal's commit times on the tracks' clock
+        self.wall_minus_mono = time.time() - time.monotonic()
         self.endpoint = ""
         self.session: zenoh.Session | None = None
 
@@ -162,6 +184,7 @@ class FleetRun:
             elif isinstance(msg, wire.Path) and msg.uav_id in self.views:
                 v = self.views[msg.uav_id]
                 v.paths += 1
+                v.map_revision = msg.map_revision
                 v.repairs += 0 if msg.repair.full_plan else 1
                 v.unreachable = list(msg.unreachable)
                 self.paths.append((now, msg))
@@ -181,11 +204,16 @@ class FleetRun:
         for name in ("telemetry", "progress", "paths", "events", "missions", "allocation"):
             self._files[name] = open(self.run_dir / f"{name}.jsonl", "w", buffering=1)  # noqa: SIM115
         started = time.monotonic()
+        self._stop = stop
         try:
             self._start_router()
+            run_files.write_run_files(self.run_dir, self.endpoint, self.fleet)
             with open_session(BusSettings(connect=(self.endpoint,), fleet=self.fleet)) as s:
                 self._serve(s, stop, timeout_s, on_tick)
+        except Stopped:
+            log.warning("stopped while starting")
         finally:
+            run_files.remove_run_files(self.run_dir)
             self.sup.stop_all()
             for f in self._files.values():
                 f.close()
@@ -194,17 +222,24 @@ class FleetRun:
         return summary
 
     def _start_router(self) -> None:
-        port = free_port()
-        self.endpoint = f"tcp/127.0.0.1:{port}"
-        self.sup.start("router", self.sup.python_module(
-            "fleet.cli.main", "router", "--listen", self.endpoint))
+        host, port = listen_address(self.listen)
+        self.endpoint = f"tcp/{host}:{port}"
+        router = self.sup.start("router", self.sup.python_module(
+            "fleet.cli.main", "router", "--listen", self.endpoint), restart=False)
         deadline = time.monotonic() + 20
-        while time.monotonic() < deadline:
+        while time.monotonic() < deadline and not self._stop.is_set():
+            if router.proc is not None and router.proc.poll() is not None:
+                raise EndpointInUse(f"the router could not listen on {self.endpoint} (see "
+                                    f"{self.sup.log_dir / 'router.log'}); pick another "
+                                    "endpoint with --listen")
             try:
-                with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                with socket.create_connection((host, port), timeout=0.2):
+                    router.restart = True
                     return
             except OSError:
                 time.sleep(0.05)
+        if self._stop.is_set():
+            raise Stopped
         raise RuntimeError(f"the router did not open {self.endpoint}")
 
     def _bus(self, *extra: str) -> list[str]:
@@ -219,7 +254,7 @@ class FleetRun:
             "--origin", f"{lon},{lat}", "--area-radius-m", str(self.sc.area_radius_m),
             *self._bus()))
         client = MapClient(session, self.fleet)
-        _wait(client.answers, 30, "the map service")
+        self._wait(client.answers, 30, "the map service")
         if self.sc.zones:
             reply = client.batch([wire.AddOp(zone=wire_zone(z, self.frame)) for z in
                                   self.sc.zones])
@@ -234,6 +269,7 @@ class FleetRun:
                                                self._recorder("allocation")))
         publishers = self._start_coordinator(session) if self.coordinator else \
             self._publish_missions(session)
+        self.t_agents = time.monotonic()
         for u in self.uavs:
             self._start_agents(u)
         self.t0 = time.monotonic()
@@ -269,7 +305,7 @@ class FleetRun:
                 return False
             return True
 
-        _wait(answers, 30, "the coordinator")
+        self._wait(answers, 30, "the coordinator")
         to_ll = self.frame.to_wgs84
         mission = wire.FleetMission(
             fleet=self.fleet, mission_id=self.sc.name,
@@ -353,35 +389,65 @@ class FleetRun:
                  rec.revision, rec.error)
 
     # --- the summary ----------------------------------------------------------------------
+    def journal(self) -> list[wire.MapChange]:
+        """Every change the map service committed in this run (empty if it never started)."""
+        path = self.run_dir / "map.db"
+        if not path.exists():
+            return []
+        try:
+            with ZoneStore(path, self.fleet) as store:
+                return list(store.journal())
+        except (StoreError, OSError, ValueError) as exc:
+            log.warning("cannot read the zone journal %s: %s", path, exc)
+            return []
+
+    def _on_clock(self, change: wire.MapChange) -> float:
+        """A commit time on the tracks' (monotonic) clock; before the agents started: -inf."""
+        t = change.committed_at.timestamp() - self.wall_minus_mono
+        return -math.inf if t <= self.t_agents else t
+
+    def zone_history(self) -> list[dict[str, Any]]:
+        """Per zone that ever applied at the flight altitude: who made it and when it was on."""
+        return [{"zone": z.zone_id, "by": self._origin(z.zone_id),
+                 "from_s": _rel(z.active_from, self.t0), "to_s": _rel(z.active_to, self.t0)}
+                for z in self.zone_timeline()]
+
+    def _origin(self, zone_id: str) -> str:
+        if any(z.id == zone_id for z in self.sc.zones):
+            return "scenario"
+        if any(e.zone_id == zone_id and e.what == "add" for e in self.events):
+            return "scenario event"
+        return "operator"
+
     def zone_timeline(self) -> list[ZoneInterval]:
-        alt = self.sc.altitude_m
-        shapes = {z.id: z for z in self.sc.zones}
-        for e in self.sc.events:
-            if e.add is not None:
-                shapes[e.add.id] = e.add
-        frame = self.frame
-
-        def shape(zone_id: str) -> Any:
-            z = planner_zone(wire_zone(shapes[zone_id], frame), frame)
-            return z.shape if z.applies_at(alt) else None
-
-        on: dict[str, float] = {z.id: -math.inf for z in self.sc.zones}
+        """The zones that applied at the flight altitude, each with when it was active,
+        replayed from the journal (a replaced shape closes one interval and opens another)."""
+        zones: dict[str, wire.Zone] = {}
+        active: set[str] = set()
+        on: dict[str, tuple[Any, float]] = {}  # zone id -> (shape, active since)
         out: list[ZoneInterval] = []
-        for rec in self.events:
-            if rec.error or math.isnan(rec.accepted_at):
-                continue
-            if rec.what == "add":
-                on[rec.zone_id] = rec.accepted_at
-            elif rec.zone_id in on:
-                poly = shape(rec.zone_id)
-                if poly is not None:
-                    out.append(ZoneInterval(rec.zone_id, poly, on.pop(rec.zone_id),
-                                            rec.accepted_at))
-        for zid, t_on in on.items():
-            poly = shape(zid)
-            if poly is not None:
-                out.append(ZoneInterval(zid, poly, t_on))
-        return out
+        for change in self.journal():
+            apply_change(zones, active, change)
+            t = self._on_clock(change)
+            now = {zid: self._shape(zones[zid]) for zid in active if zid in zones}
+            for zid, (shape, since) in list(on.items()):
+                if now.get(zid) is None or not now[zid].equals_exact(shape, 0.0):
+                    out.append(ZoneInterval(zid, shape, since, t))
+                    del on[zid]
+            for zid, shape in now.items():
+                if shape is not None and zid not in on:
+                    on[zid] = (shape, t)
+        out.extend(ZoneInterval(zid, shape, since) for zid, (shape, since) in on.items())
+        return sorted(out, key=lambda z: (z.active_from, z.zone_id))
+
+    def _shape(self, zone: wire.Zone) -> Any:
+        if zone.restriction is wire.Restriction.NO_RESTRICTION:
+            return None
+        try:
+            z = planner_zone(zone, self.frame)
+        except InvalidZoneError:
+            return None
+        return z.shape if z.applies_at(self.sc.altitude_m) else None
 
     def flown_tracks(self) -> dict[str, list[TrackPoint]]:
         """The exact flown tracks: sim vehicles log every position and every vertex passed
@@ -417,17 +483,28 @@ class FleetRun:
                     out.append((first - rec.accepted_at) * 1e3)
         return out
 
+    def target_visits(self) -> dict[str, list[str]]:
+        """Target id -> the UAVs that reported visiting it (more than one: a double visit)."""
+        visits: dict[str, list[str]] = {}
+        for v in self.views.values():
+            for t in sorted(v.targets_done):
+                visits.setdefault(t, []).append(v.id)
+        return visits
+
     def summary(self, wall_s: float) -> dict[str, Any]:
         views = list(self.views.values())
         lat = self.repair_latencies_ms()
         inc = self.incursions()
-        assigned = sum(len(v.assigned) for v in views)
-        visited = sum(len(v.targets_done & set(v.assigned)) for v in views)
+        assigned = {t for v in views for t in v.assigned}
+        visits = self.target_visits()
+        history = self.zone_history()
         return {
             "scenario": self.sc.name, "uavs": len(views), "time_scale": self.time_scale,
-            "wall_s": round(wall_s, 2),
+            "wall_s": round(wall_s, 2), "stopped_by": self.stopped_by or None,
             "missions_completed": sum(v.complete for v in views),
-            "targets_assigned": assigned, "targets_visited": visited,
+            "targets_assigned": len(assigned),
+            "targets_visited": len(assigned & set(visits)),
+            "double_visits": {t: u for t, u in sorted(visits.items()) if len(u) > 1},
             "unreachable": sorted({t for v in views for t in v.unreachable}),
             "lost": sorted(self.lost), "unassigned": dict(sorted(self.unassigned.items())),
             "repairs": sum(v.repairs for v in views),
@@ -437,9 +514,11 @@ class FleetRun:
                 "max": round(max(lat), 1) if lat else None},
             "zone_events": [{"at_s": r.at_s, "what": r.what, "zone": r.zone_id,
                              "revision": r.revision, "error": r.error} for r in self.events],
+            "zones": history,
+            "operator_zones": sorted({z["zone"] for z in history if z["by"] == "operator"}),
             "incursions": len(inc),
-            "incursion_details": [{"uav": i.uav_id, "zone": i.zone_id, "at": list(i.at)}
-                                  for i in inc[:20]],
+            "incursion_details": [{"uav": i.uav_id, "zone": i.zone_id,
+                                   "at": [round(c, 2) for c in i.at]} for i in inc[:20]],
             "restarts": {c.name: c.restarts for c in self.sup.children.values() if c.restarts},
             "per_uav": {v.id: {"complete": v.complete, "assigned": v.assigned,
                                "done": sorted(v.targets_done), "repairs": v.repairs,
@@ -447,15 +526,41 @@ class FleetRun:
             "run_dir": str(self.run_dir),
         }
 
+    def _wait(self, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self._stop.is_set():
+                raise Stopped
+            if predicate():
+                return
+            time.sleep(0.05)
+        raise RuntimeError(f"timed out waiting for {what}")
 
 
-def _wait(predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return
-        time.sleep(0.05)
-    raise RuntimeError(f"timed out waiting for {what}")
+def _rel(t: float, t0: float) -> float | None:
+    """Seconds after the fleet started (None for -inf / +inf: before / still on at the end)."""
+    return round(t - t0, 2) if math.isfinite(t) and math.isfinite(t0) else None
+
+
+def listen_address(listen: str | None) -> tuple[str, int]:
+    """``tcp/HOST:PORT`` -> (host, port), checked free now; None: a free loopback port."""
+    if listen is None:
+        return "127.0.0.1", free_port()
+    proto, _, address = listen.partition("/")
+    host, _, port_s = address.rpartition(":")
+    if proto != "tcp" or not host or not port_s.isdigit() or not 0 <= int(port_s) <= 65535:
+        raise ValueError(f"--listen {listen!r}: expected tcp/HOST:PORT, e.g. "
+                         "tcp/127.0.0.1:7447")
+    port = int(port_s) or free_port()
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        try:
+            sock.bind((host, port))
+        except OSError as exc:
+            raise EndpointInUse(
+                f"cannot listen on tcp/{host}:{port}: {exc.strerror} (another fleet up or "
+                f"Zenoh router?); pick another endpoint with --listen, e.g. "
+                f"--listen tcp/{host}:{port + 1}") from None
+    return host, port
 
 
 def _uav_list(sc: FleetScenario, n: int | None) -> list[UavSpec]:

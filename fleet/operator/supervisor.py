@@ -2,14 +2,19 @@
 
 Every child is its own OS process, started by module name (``python -m agents.planner``), so
 ``fleet`` never imports the agents; ``<run_dir>/pids.json`` lists their current PIDs. Each
-child writes its stderr to ``<run_dir>/logs/<name>.log`` (appended across restarts). Children
-are started in their own process group, so that the launcher decides when they stop: on
-shutdown each gets SIGTERM, then SIGKILL after a grace period, by PID — no orphans.
+child writes its stdout and stderr to ``<run_dir>/logs/<name>.log`` (appended across restarts;
+nothing is piped, so a chatty child can never block on a full pipe). Children are started in
+their own process group, so that the launcher decides when they stop: on shutdown each gets
+SIGTERM, then SIGKILL after a grace period, by PID. On Linux each child also asks the kernel
+(``prctl(PR_SET_PDEATHSIG, SIGKILL)``) to be killed when the launcher dies, however it dies
+(SIGKILL, a lost terminal): no orphans.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import ctypes.util
 import json
 import logging
 import os
@@ -21,6 +26,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 log = logging.getLogger("fleet.supervisor")
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """Runs in the child between fork and exec: SIGKILL me when my parent dies."""
+    if not sys.platform.startswith("linux"):
+        return
+    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+    libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os._exit(1)
 
 
 @dataclass
@@ -58,10 +74,12 @@ class Supervisor:
         return child
 
     def _spawn(self, child: Child) -> None:
-        with open(self.log_dir / f"{child.name}.log", "ab") as err:
+        parent = os.getpid()
+        with open(self.log_dir / f"{child.name}.log", "ab") as out:
             child.proc = subprocess.Popen(child.argv, stdin=subprocess.DEVNULL,
-                                          stdout=subprocess.PIPE, stderr=err, env=self._env,
-                                          start_new_session=True)
+                                          stdout=out, stderr=out, env=self._env,
+                                          start_new_session=True,
+                                          preexec_fn=lambda: _die_with_parent(parent))
         self._write_pids()
 
     def _write_pids(self) -> None:
@@ -69,24 +87,6 @@ class Supervisor:
         tmp = self.run_dir / "pids.json.tmp"
         tmp.write_text(json.dumps(self.pids(), indent=1))
         os.replace(tmp, self.run_dir / "pids.json")
-
-    def wait_ready_line(self, name: str, timeout_s: float) -> bool:
-        """Wait for the child's first stdout line (our services print a JSON ready line)."""
-        child = self.children[name]
-        assert child.proc is not None and child.proc.stdout is not None
-        os.set_blocking(child.proc.stdout.fileno(), False)
-        deadline = time.monotonic() + timeout_s
-        buf = b""
-        while time.monotonic() < deadline:
-            if child.proc.poll() is not None:
-                return False
-            chunk = child.proc.stdout.read()
-            if chunk:
-                buf += chunk
-                if b"\n" in buf:
-                    return True
-            time.sleep(0.02)
-        return False
 
     def poll(self) -> list[str]:
         """Restart children that died (unless stopping). Returns the names restarted."""
@@ -97,8 +97,6 @@ class Supervisor:
                 continue
             code = proc.returncode
             child.exits.append(code)
-            if proc.stdout:
-                proc.stdout.close()
             if child.restart:
                 child.restarts += 1
                 log.warning("%s exited with %s; restarting (restart %d)", child.name, code,
@@ -125,6 +123,3 @@ class Supervisor:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait(timeout=5)
-        for c in self.children.values():
-            if c.proc is not None and c.proc.stdout:
-                c.proc.stdout.close()

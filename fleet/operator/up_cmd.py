@@ -3,22 +3,26 @@
 ::
 
     fleet up [--scenario FILE|NAME] [--uavs N] [--time-scale K] [--run-dir DIR]
-             [--timeout-s S] [--json] [--plot FIG.png] [--vehicle sim|mavsdk]
-             [--no-coordinator] [--no-restart NAME ...]
+             [--listen ENDPOINT] [--timeout-s S] [--json] [--plot FIG.png]
+             [--vehicle sim|mavsdk] [--no-coordinator] [--no-restart NAME ...]
 
-Starts an embedded Zenoh router on a free loopback port, the map service, the coordinator, and
-for every UAV a planner agent and a simulated vehicle, **each its own process**; submits the
-scenario's targets to the coordinator, which shares them among the UAVs and re-shares them
-if a UAV is lost (``--no-coordinator``: the simple split of ``fleet_scenario`` instead),
-plays the scenario's timed zone events, restarts any process that crashes (except those named
-by ``--no-restart``: a lost UAV), shows a live table (state, targets done, repairs per UAV),
-writes logs per process into the run directory, and stops everything cleanly at the end or on
-Ctrl-C (SIGTERM, then SIGKILL, by PID: no orphans). The summary (missions completed, targets
-visited, repairs and their latency, zone incursions found by an independent check) is printed,
-or with ``--json`` printed as JSON; it is also written to ``RUN_DIR/summary.json``.
+Starts an embedded Zenoh router listening on ``--listen`` (default ``tcp/127.0.0.1:7447``, the
+Zenoh default, so that ``fleet zones``, ``fleet status`` and ``fleet mission`` in any other
+terminal find it with no flag; it also writes ``RUN_DIR/endpoint`` and ``RUN_DIR/fleet``), the
+map service, the coordinator, and for every UAV a planner agent and a simulated vehicle, **each
+its own process**; submits the scenario's targets to the coordinator, which shares them among
+the UAVs and re-shares them if a UAV is lost (``--no-coordinator``: the simple split of
+``fleet_scenario`` instead), plays the scenario's timed zone events, restarts any process that
+crashes (except those named by ``--no-restart``: a lost UAV), shows a live table, writes logs
+per process into the run directory, and stops everything at the end or on SIGINT (Ctrl-C),
+SIGTERM or SIGHUP (a lost terminal): SIGTERM, then SIGKILL, by PID; children also die with the
+launcher if it is killed. The summary (missions completed, targets visited per id, repairs and
+their latency, every zone that applied and who made it, zone incursions found by an independent
+check against the map service's journal) is printed, or with ``--json`` printed as JSON, and
+written to ``RUN_DIR/summary.json`` — also when the run was stopped by a signal.
 
-Exit codes: 0 every mission completed with no incursion; 1 otherwise (incomplete, incursion);
-2 bad usage or a bad scenario.
+Exit codes: 0 every mission completed with no incursion; 1 otherwise (incomplete, incursion,
+stopped early); 2 bad usage or a bad scenario; 3 the endpoint to listen on is taken.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import sys
 import threading
@@ -37,31 +42,44 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
-from fleet.cli.main import EXIT_FAILED, EXIT_OK, EXIT_USAGE
-from fleet.operator.fleet_run import FleetRun
+from fleet.cli.endpoint import DEFAULT_ENDPOINT, DEFAULT_FLEET_NAME, ENV_FLEET
+from fleet.cli.main import EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE
+from fleet.operator.fleet_run import EndpointInUse, FleetRun, listen_address
 from fleet.operator.fleet_scenario import resolve_fleet_scenario
 from fleet.operator.scenario import ScenarioError
 
 DEFAULT_FLEET_SCENARIO = "city"
+#: The signals that stop a run cleanly (summary and figure written, every child stopped).
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
-def add_fleet_arguments(parser: argparse.ArgumentParser, *, default_scale: float) -> None:
+def add_fleet_arguments(parser: argparse.ArgumentParser, *, default_scale: float,
+                        default_listen: str | None = DEFAULT_ENDPOINT) -> None:
+    listen_default = default_listen or "a free loopback port"
     parser.add_argument("--scenario", default=DEFAULT_FLEET_SCENARIO,
                         help="fleet scenario file, or a bundled name (default: city)")
     parser.add_argument("--uavs", type=int, default=None, metavar="N",
                         help="number of UAVs (default: the scenario's)")
     parser.add_argument("--time-scale", type=float, default=default_scale, metavar="K",
                         help=f"simulated seconds per wall second (default {default_scale:g})")
-    parser.add_argument("--run-dir", type=Path, default=Path("out/run"),
+    parser.add_argument("--run-dir", type=Path, default=Path("out/run"), metavar="DIR",
                         help="logs, journals and the summary go here (default out/run)")
-    parser.add_argument("--timeout-s", type=float, default=600.0,
+    parser.add_argument("--listen", default=default_listen, metavar="ENDPOINT",
+                        help=f"where the fleet's router listens (default {listen_default}); "
+                        "clients find it there or through RUN_DIR/endpoint")
+    parser.add_argument("--timeout-s", type=float, default=600.0, metavar="S",
                         help="stop after this many wall seconds (default 600)")
-    parser.add_argument("--fleet", default="demo", help="fleet name on the bus (default demo)")
-    parser.add_argument("--vehicle", choices=["sim", "mavsdk"], default="sim")
+    parser.add_argument("--fleet", default=None, metavar="NAME",
+                        help=f"fleet name on the bus (default ${ENV_FLEET}, else "
+                        f"{DEFAULT_FLEET_NAME})")
+    parser.add_argument("--vehicle", choices=["sim", "mavsdk"], default="sim",
+                        help="sim: simulated vehicles; mavsdk: one PX4 per UAV on UDP "
+                        "14540 + i (see docs/px4.md); default sim")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.add_argument("--plot", type=Path, default=None, metavar="FIG.png",
                         help="draw the flown tracks, zones and targets")
-    parser.add_argument("--no-live", action="store_true", help="no live table")
+    parser.add_argument("--no-live", action="store_true",
+                        help="no live table (progress lines every 2 s instead)")
     parser.add_argument("--no-coordinator", action="store_true",
                         help="no coordinator: the launcher splits the targets by the simple rule")
     parser.add_argument("--no-restart", action="append", default=[], metavar="NAME",
@@ -72,24 +90,31 @@ def add_fleet_arguments(parser: argparse.ArgumentParser, *, default_scale: float
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = subparsers.add_parser(
         "up", help="launch a local fleet: router, map service, planners, vehicles",
-        description=__doc__.split("::")[0].strip(),
+        description=help_text(__doc__), formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_fleet_arguments(parser, default_scale=1.0)
     parser.set_defaults(func=cmd_up)
+
+
+def help_text(doc: str | None) -> str:
+    """A module docstring as plain ``--help`` text: no reST literal markers."""
+    text = (doc or "").replace("``", "").replace("**", "")
+    return text.replace("\n::\n", "\n").strip()
 
 
 def live_table(run: FleetRun) -> Table:
     elapsed = time.monotonic() - run.t0 if run.t0 == run.t0 else 0.0
     table = Table(title=f"fleet {run.fleet} — {run.sc.name}, x{run.time_scale:g}, "
                   f"{elapsed * run.time_scale:6.1f} s simulated")
-    for col in ("UAV", "state", "targets", "repairs", "path rev", "restarts"):
+    for col in ("UAV", "state", "targets", "repairs", "paths (map rev)", "restarts"):
         table.add_column(col)
     for v in run.views.values():
         restarts = sum(c.restarts for name, c in run.sup.children.items()
                        if name.endswith(f"-{v.id}"))
         done = len(v.targets_done & set(v.assigned))
         table.add_row(v.id, "complete" if v.complete else v.state, f"{done}/{len(v.assigned)}",
-                      str(v.repairs), str(v.path_revision % 100000), str(restarts))
+                      str(v.repairs), f"{v.paths} (r{v.map_revision})" if v.paths else "-",
+                      str(restarts))
     return table
 
 
@@ -105,17 +130,23 @@ def run_fleet(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
     if not args.time_scale > 0:
         print("error: --time-scale must be > 0", file=sys.stderr)
         return EXIT_USAGE, None
-    logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
+    try:
+        if args.listen is not None:
+            listen_address(args.listen)  # a taken endpoint is refused before anything starts
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE, None
+    except EndpointInUse as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_UNREACHABLE_SERVICE, None
+    fleet = args.fleet or os.environ.get(ENV_FLEET) or DEFAULT_FLEET_NAME
+    setup_logging()
     run = FleetRun(scenario, args.run_dir, n_uavs=args.uavs, time_scale=args.time_scale,
-                   fleet=args.fleet, vehicle=args.vehicle,
+                   fleet=fleet, vehicle=args.vehicle,
                    coordinator=not getattr(args, "no_coordinator", False),
-                   no_restart=tuple(getattr(args, "no_restart", ())))
+                   no_restart=tuple(getattr(args, "no_restart", ())), listen=args.listen)
     stop = threading.Event()
-
-    def terminate(_signum: int, _frame: object) -> None:
-        raise KeyboardInterrupt  # SIGTERM: the same clean stop as Ctrl-C
-
-    signal.signal(signal.SIGTERM, terminate)
+    install_stop_signals(stop, run)
     console = Console(stderr=True)
     live_on = not args.no_live and console.is_terminal
     try:
@@ -124,17 +155,46 @@ def run_fleet(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
                 summary = run.run(stop, args.timeout_s, lambda r: live.update(live_table(r)))
         else:
             summary = run.run(stop, args.timeout_s, _progress_lines(console))
-    except KeyboardInterrupt:
-        stop.set()
-        print("interrupted: stopped every process", file=sys.stderr)
-        return EXIT_FAILED, None
+    except EndpointInUse as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_UNREACHABLE_SERVICE, None
+    if run.stopped_by:
+        print(f"{run.stopped_by}: stopped every process", file=sys.stderr)
     if args.plot is not None:
         from fleet.operator.fleet_plot import plot_run
 
         plot_run(run, args.plot)
         summary["files"] = {"figure": str(args.plot)}
-    ok = summary["missions_completed"] == summary["uavs"] and summary["incursions"] == 0
+        (args.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    ok = (summary["missions_completed"] == summary["uavs"] and summary["incursions"] == 0
+          and not run.stopped_by)
     return (EXIT_OK if ok else EXIT_FAILED), summary
+
+
+def install_stop_signals(stop: threading.Event, run: FleetRun) -> None:
+    """SIGINT, SIGTERM and SIGHUP all stop the run cleanly (a second one: at once)."""
+
+    def handler(signum: int, _frame: object) -> None:
+        if stop.is_set():
+            raise KeyboardInterrupt
+        run.stopped_by = signal.Signals(signum).name
+        stop.set()
+
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, handler)
+
+
+class _UtcFormatter(logging.Formatter):
+    def formatTime(self, record: logging.LogRecord, datefmt: str | None = None) -> str:
+        stamp = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(record.created))
+        return f"{stamp}.{int(record.msecs):03d}Z"
+
+
+def setup_logging() -> None:
+    """The launcher's log lines: UTC ISO 8601 timestamps."""
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_UtcFormatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    logging.basicConfig(level=logging.WARNING, handlers=[handler])
 
 
 def _progress_lines(console: Console) -> Any:
@@ -149,7 +209,8 @@ def _progress_lines(console: Console) -> Any:
             complete = sum(v.complete for v in run.views.values())
             console.print(f"[fleet] {complete}/{len(run.views)} missions complete, "
                           f"{done}/{total} targets, "
-                          f"{sum(v.repairs for v in run.views.values())} repairs")
+                          f"{sum(v.repairs for v in run.views.values())} repairs",
+                          markup=False, highlight=False)
 
     return tick
 
@@ -162,10 +223,22 @@ def print_summary(summary: dict[str, Any], as_json: bool) -> None:
     print(f"{summary['scenario']}: {summary['missions_completed']}/{summary['uavs']} missions "
           f"completed, {summary['targets_visited']}/{summary['targets_assigned']} targets "
           f"visited in {summary['wall_s']} s (x{summary['time_scale']:g})")
-    print(f"  repairs: {summary['repairs']}, edit -> repaired path latency p50 {lat['p50']} ms, "
-          f"max {lat['max']} ms ({lat['n']} repairs measured)")
-    print(f"  zone events: {len(summary['zone_events'])}, zone incursions: "
-          f"{summary['incursions']}, restarts: {summary['restarts'] or 'none'}")
+    if lat["n"]:
+        print(f"  repairs: {summary['repairs']}, edit -> repaired path latency p50 "
+              f"{lat['p50']} ms, max {lat['max']} ms ({lat['n']} repairs measured)")
+    else:
+        print(f"  repairs: {summary['repairs']}, no edit -> repaired path latency measured")
+    if summary["double_visits"]:
+        print("  visited twice: " + ", ".join(f"{t} ({' and '.join(u)})" for t, u in
+                                               summary["double_visits"].items()))
+    zones = summary["zones"]
+    operator = summary["operator_zones"]
+    print(f"  zones: {len(zones)} applied ({len(summary['zone_events'])} scenario events"
+          + (f", from operators: {', '.join(operator)}" if operator else "") + ")")
+    print(f"  zone incursions: {summary['incursions']}, restarts: "
+          f"{summary['restarts'] or 'none'}")
+    if summary["stopped_by"]:
+        print(f"  stopped early by {summary['stopped_by']}")
     if summary["unreachable"]:
         print(f"  unreachable targets: {', '.join(summary['unreachable'])}")
     for name, path in summary.get("files", {}).items():

@@ -17,6 +17,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from fleet.cli.argtypes import non_negative, positive
 from fleet.cli.main import EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE
 from fleet.contract.bus import BusError, add_bus_arguments, open_session, settings_from_args
 from fleet.contract.keys import KeyNameError
@@ -51,9 +52,10 @@ class UsageError(ValueError):
 
 def _add_zone_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--id", dest="zone_id", help="zone id (letters, digits, _ . : -)")
-    parser.add_argument("--name", default="")
+    parser.add_argument("--name", default="", help="a human-readable name (default: the id)")
     parser.add_argument("--restriction", choices=[r.value for r in Restriction],
-                        default=Restriction.PROHIBITED.value)
+                        default=Restriction.PROHIBITED.value,
+                        help="what the zone restricts (default prohibited)")
     shape = parser.add_mutually_exclusive_group()
     shape.add_argument("--circle", metavar="LON,LAT,RADIUS_M", help="a circle zone")
     shape.add_argument("--polygon", metavar="'LON,LAT LON,LAT ...'",
@@ -65,7 +67,8 @@ def _add_zone_flags(parser: argparse.ArgumentParser) -> None:
                         help="ceiling value (default 10000)")
     parser.add_argument("--reference", choices=[r.value for r in AltitudeReference],
                         default="AGL", help="altitude reference of floor and ceiling")
-    parser.add_argument("--unit", choices=[u.value for u in AltitudeUnit], default="m")
+    parser.add_argument("--unit", choices=[u.value for u in AltitudeUnit], default="m",
+                        help="unit of floor and ceiling (default m)")
     parser.add_argument("--start", help="validity start, ISO 8601 with a zone (e.g. ...Z)")
     parser.add_argument("--end", help="validity end, ISO 8601 with a zone")
 
@@ -171,6 +174,7 @@ def cmd_import(args: argparse.Namespace, client: MapClient) -> int:
 
 
 def cmd_watch(args: argparse.Namespace, client: MapClient) -> int:
+    client.status()  # no map service for this fleet: exit 3 now, like ``list``
     seen = {"changes": 0}
 
     def on_update(state: MapState, change: MapChange | None) -> None:
@@ -179,7 +183,7 @@ def cmd_watch(args: argparse.Namespace, client: MapClient) -> int:
             seen["changes"] += 1
 
     with MapSubscriber(client.session, client.fleet, on_update=on_update) as subscriber:
-        deadline = (time.monotonic() + args.timeout_s) if args.timeout_s else None
+        deadline = (time.monotonic() + args.duration_s) if args.duration_s else None
         while args.max_changes is None or seen["changes"] < args.max_changes:
             if deadline is not None and time.monotonic() >= deadline:
                 break
@@ -192,7 +196,7 @@ def _run(action: Action) -> Callable[[argparse.Namespace], int]:
         try:
             settings = settings_from_args(args)
             with open_session(settings) as session:
-                client = MapClient(session, settings.fleet, args.timeout, args.retry_s)
+                client = MapClient(session, settings.fleet, args.timeout_s, args.retry_s)
                 return action(args, client)
         except (UsageError, KeyNameError) as error:
             print(f"fleet zones: {error}", file=sys.stderr)
@@ -216,9 +220,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     def action(name: str, func: Action, help_text: str) -> argparse.ArgumentParser:
         parser = actions.add_parser(name, help=help_text, description=help_text)
         parser.add_argument("--json", action="store_true", help="print JSON for scripts")
-        parser.add_argument("--timeout", type=float, default=5.0,
+        parser.add_argument("--timeout-s", type=positive, default=5.0, metavar="S",
                             help="seconds to wait for the map service (default 5)")
-        parser.add_argument("--retry-s", type=float, default=0.0,
+        parser.add_argument("--retry-s", type=non_negative, default=0.0, metavar="S",
                             help="keep retrying an unanswered edit this long (same request "
                             "id: applied at most once; default 0)")
         add_bus_arguments(parser)
@@ -228,21 +232,23 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     _add_zone_flags(action("add", cmd_add, "add a zone (its id must be new)"))
     _add_zone_flags(action("replace", cmd_replace, "replace an existing zone by id"))
     remove = action("remove", cmd_remove, "remove zones by id (atomically)")
-    remove.add_argument("zone_ids", nargs="+", metavar="ID")
+    remove.add_argument("zone_ids", nargs="+", metavar="ID", help="the ids to remove")
     listing = action("list", cmd_list, "list the current zones and the map revision")
     listing.add_argument("--active", action="store_true", help="only zones active now")
     action("status", cmd_status, "the map service's health: revision, zone count, uptime")
     imp = action("import", cmd_import, "import a GeoJSON FeatureCollection or ED-269 file "
                  "as one atomic batch")
-    imp.add_argument("file", metavar="FILE")
-    imp.add_argument("--format", choices=["auto", "geojson", "ed269"], default="auto")
+    imp.add_argument("file", metavar="FILE", help="the GeoJSON or ED-269 JSON file")
+    imp.add_argument("--format", choices=["auto", "geojson", "ed269"], default="auto",
+                     help="the file's format (default auto: detected from its content)")
     imp.add_argument("--replace-existing", action="store_true",
                      help="replace zones whose id exists instead of rejecting the import")
     imp.add_argument("--dry-run", action="store_true", help="parse and count, send nothing")
     watch = action("watch", cmd_watch, "print zone changes as they arrive, with revisions")
-    watch.add_argument("--max-changes", type=int, default=None,
-                       help="exit after this many changes")
-    watch.add_argument("--timeout-s", type=float, default=None, help="exit after this long")
+    watch.add_argument("--max-changes", type=int, default=None, metavar="N",
+                       help="exit after this many changes (default: never)")
+    watch.add_argument("--duration-s", type=positive, default=None, metavar="S",
+                       help="exit after this many seconds (default: never)")
     zones.set_defaults(func=lambda _args: _usage(zones))
 
 

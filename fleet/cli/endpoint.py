@@ -1,0 +1,100 @@
+"""Where a client finds the fleet: the one place that resolves the bus endpoint and fleet name.
+
+Endpoint (first that is set wins):
+
+1. ``--connect ENDPOINT`` (repeatable),
+2. ``$FLEET_ENDPOINT`` (comma-separated),
+3. ``RUN_DIR/endpoint``, written by a running ``fleet up`` (``RUN_DIR`` is ``$FLEET_RUN_DIR``
+   or ``out/run``, the launcher's default, relative to the current directory),
+4. ``tcp/127.0.0.1:7447``, the Zenoh default, where ``fleet up`` listens unless told otherwise.
+
+Fleet name: ``--fleet``, then ``$FLEET_NAME``, then ``RUN_DIR/fleet`` (the running fleet's),
+then ``demo`` (``fleet up``'s default). When nothing answers, :func:`explain` says what was
+tried and where each candidate came from, without Zenoh's internals.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_FLEET_NAME = "demo"
+DEFAULT_RUN_DIR = Path("out/run")
+ENV_ENDPOINT = "FLEET_ENDPOINT"
+ENV_RUN_DIR = "FLEET_RUN_DIR"
+ENV_FLEET = "FLEET_NAME"
+ENDPOINT_FILE = "endpoint"
+FLEET_FILE = "fleet"
+_RUST_LOCATION = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
+
+
+@dataclass(frozen=True)
+class Resolved:
+    """The endpoints to connect to and where they came from (for error messages)."""
+
+    endpoints: tuple[str, ...]
+    source: str
+
+
+def run_dir() -> Path:
+    return Path(os.environ.get(ENV_RUN_DIR) or DEFAULT_RUN_DIR)
+
+
+def _read(path: Path) -> str:
+    try:
+        return path.read_text().strip()
+    except (OSError, UnicodeDecodeError):
+        return ""
+
+
+def resolve_endpoints(flags: Sequence[str]) -> Resolved:
+    if flags:
+        return Resolved(tuple(flags), "--connect")
+    env = [e.strip() for e in os.environ.get(ENV_ENDPOINT, "").split(",") if e.strip()]
+    if env:
+        return Resolved(tuple(env), f"${ENV_ENDPOINT}")
+    path = run_dir() / ENDPOINT_FILE
+    written = _read(path)
+    if written:
+        return Resolved((written,), f"{path} (written by a running fleet up)")
+    return Resolved((DEFAULT_ENDPOINT,), "the default")
+
+
+def resolve_fleet(flag: str | None) -> str:
+    if flag:
+        return flag
+    return (os.environ.get(ENV_FLEET) or _read(run_dir() / FLEET_FILE)
+            or DEFAULT_FLEET_NAME)
+
+
+def explain(resolved: Resolved) -> str:
+    """What was tried, for a "cannot connect" message."""
+    where = ", ".join(resolved.endpoints)
+    tried = [f"{where} (from {resolved.source})"]
+    if resolved.source == "the default":
+        tried.append(f"no --connect, no ${ENV_ENDPOINT}, no {run_dir() / ENDPOINT_FILE}")
+    return ("no Zenoh router answered at " + "; ".join(tried)
+            + ". Is a fleet running (fleet up)? Otherwise pass --connect ENDPOINT or set "
+            f"${ENV_ENDPOINT}.")
+
+
+def clean_error(text: str) -> str:
+    """Zenoh's error text without the Rust source location it ends with."""
+    return _RUST_LOCATION.sub("", text).strip()
+
+
+def write_run_files(directory: Path, endpoint: str, fleet: str) -> None:
+    """Tell clients started in this directory where the fleet is (``fleet up``)."""
+    for name, value in ((ENDPOINT_FILE, endpoint), (FLEET_FILE, fleet)):
+        tmp = directory / f".{name}.tmp"
+        tmp.write_text(value + "\n")
+        os.replace(tmp, directory / name)
+
+
+def remove_run_files(directory: Path) -> None:
+    for name in (ENDPOINT_FILE, FLEET_FILE):
+        (directory / name).unlink(missing_ok=True)

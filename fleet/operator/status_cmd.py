@@ -1,0 +1,179 @@
+"""``fleet status``: the live fleet, from any terminal.
+
+::
+
+    fleet status [--json] [--timeout-s S] [--connect ENDPOINT] [--fleet NAME]
+
+Asks the running fleet (found as every client finds it, see ``fleet.cli.endpoint``): the map
+service (revision, zones), the coordinator (mission, allocation) and every UAV's planner agent
+and vehicle (state, mission and its revision, path and the map revision it was made for,
+targets done and left, repairs and the last one). Prints a table, or with ``--json`` one JSON
+document: ``{"fleet", "endpoint", "map", "coordinator", "uavs": [...]}`` (``map`` or
+``coordinator`` is null if it did not answer).
+
+Exit codes: 0 the map service answered; 3 it did not (no fleet there, or another fleet name).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+import zenoh
+from pydantic import ValidationError
+
+from fleet.cli.argtypes import positive
+from fleet.cli.main import EXIT_OK, EXIT_UNREACHABLE_SERVICE
+from fleet.contract import keys
+from fleet.contract import messages as wire
+from fleet.contract.bus import BusError, add_bus_arguments, open_session, settings_from_args
+from fleet.contract.keys import KeyNameError
+from fleet.operator.mission_cmd import CoordinatorUnreachable
+from fleet.operator.mission_cmd import status as coordinator_status
+from fleet.services.map_client import MapClient, MapServiceError, MapServiceUnreachable
+
+
+def _gather(session: zenoh.Session, fleet: str, topic: str, timeout_s: float,
+            model: type[wire.WireModel]) -> dict[str, Any]:
+    """Every UAV's answer on ``uav/*/<topic>``, by UAV id (malformed answers are skipped)."""
+    out: dict[str, Any] = {}
+    for reply in session.get(f"{keys.fleet_prefix(fleet)}/uav/*/{topic}", timeout=timeout_s):
+        if reply.ok is None:
+            continue
+        try:
+            message = model.model_validate_json(reply.ok.payload.to_bytes())
+        except ValidationError:
+            continue
+        out[str(getattr(message, "uav_id", ""))] = message
+    return out
+
+
+def _last_repair(planner: wire.PlannerStatus | None) -> dict[str, Any] | None:
+    if planner is None or planner.last_repair is None:
+        return None
+    r = planner.last_repair
+    return {"cause": r.cause, "recomputed": r.recomputed, "kept": len(r.kept),
+            "compute_ms": round(r.compute_ms, 1)}
+
+
+def _uav_row(uav_id: str, planner: wire.PlannerStatus | None,
+             vehicle: wire.Telemetry | None, allocation: wire.UavAllocation | None
+             ) -> dict[str, Any]:
+    return {
+        "uav": uav_id,
+        "state": vehicle.state.value if vehicle else None,
+        "allocation": allocation.state if allocation else None,
+        "position": [round(c, 7) for c in vehicle.position] if vehicle else None,
+        "planner": planner.state if planner else None,
+        "mission": planner.mission_id if planner else (vehicle.mission_id if vehicle else None),
+        "mission_revision": planner.mission_revision if planner else None,
+        "path_revision": (planner.path_revision if planner else
+                          vehicle.path_revision if vehicle else None),
+        "path_map_revision": planner.path_map_revision if planner else None,
+        "targets_done": sorted(planner.done_targets if planner else
+                               vehicle.targets_done if vehicle else []),
+        "targets_left": planner.targets_left if planner else None,
+        "unreachable": planner.unreachable if planner else [],
+        "repairs": planner.repairs if planner else None,
+        "last_repair": _last_repair(planner),
+    }
+
+
+def fleet_status(session: zenoh.Session, fleet: str, timeout_s: float) -> dict[str, Any]:
+    """The live fleet as one JSON-ready dict; raises MapServiceUnreachable without a map."""
+    map_status = MapClient(session, fleet, timeout_s).status()
+    try:
+        coordinator: wire.CoordinatorStatus | None = coordinator_status(session, fleet,
+                                                                        timeout_s)
+    except (CoordinatorUnreachable, ValidationError, ValueError):
+        coordinator = None
+    planners = _gather(session, fleet, "planner_status", timeout_s, wire.PlannerStatus)
+    vehicles = _gather(session, fleet, "vehicle_status", timeout_s, wire.Telemetry)
+    allocations = {u.uav_id: u for u in coordinator.uavs} if coordinator else {}
+    ids = sorted(set(planners) | set(vehicles) | set(allocations))
+    return {
+        "fleet": fleet,
+        "map": {"revision": map_status.revision, "zones": map_status.zone_count,
+                "active_zones": map_status.active_zone_count,
+                "uptime_s": round(map_status.uptime_s, 1)},
+        "coordinator": None if coordinator is None else {
+            "mission": coordinator.mission_id, "revision": coordinator.revision,
+            "targets_total": coordinator.targets_total,
+            "targets_done": coordinator.targets_done,
+            "unassigned": [t.id for t in coordinator.unassigned]},
+        "uavs": [_uav_row(u, planners.get(u), vehicles.get(u), allocations.get(u))
+                 for u in ids],
+    }
+
+
+def _repair_text(repair: dict[str, Any] | None) -> str:
+    if repair is None:
+        return "-"
+    return f"{repair['cause']}: legs {repair['recomputed']} in {repair['compute_ms']} ms"
+
+
+def print_status(status: dict[str, Any]) -> None:
+    m, c = status["map"], status["coordinator"]
+    print(f"fleet {status['fleet']} at {status['endpoint']}: map revision {m['revision']}, "
+          f"{m['zones']} zones ({m['active_zones']} active)")
+    if c is None:
+        print("  coordinator: not answering")
+    else:
+        print(f"  coordinator: mission {c['mission']}, allocation {c['revision']}, "
+              f"{c['targets_done']}/{c['targets_total']} targets done"
+              + (f", unassigned {', '.join(c['unassigned'])}" if c["unassigned"] else ""))
+    print(f"  {'UAV':<8} {'state':<10} {'mission':<18} {'rev':>4} {'path@map':>9} "
+          f"{'done':>5} {'left':>5} {'repairs':>7}  last repair")
+    for u in status["uavs"]:
+        path_map = "-" if u["path_map_revision"] is None else f"r{u['path_map_revision']}"
+        state = u["state"] or u["planner"] or "-"
+        if u["allocation"] == "lost":
+            state = "lost"
+        print(f"  {u['uav']:<8} {state:<10} {u['mission'] or '-':<18} "
+              f"{u['mission_revision'] if u['mission_revision'] is not None else '-':>4} "
+              f"{path_map:>9} {len(u['targets_done']):>5} "
+              f"{u['targets_left'] if u['targets_left'] is not None else '-':>5} "
+              f"{u['repairs'] if u['repairs'] is not None else '-':>7}  "
+              f"{_repair_text(u['last_repair'])}")
+    if not status["uavs"]:
+        print("  no UAV answered")
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    try:
+        settings = settings_from_args(args)
+        with open_session(settings) as session:
+            status = fleet_status(session, settings.fleet, args.timeout_s)
+    except KeyNameError as error:
+        print(f"fleet status: {error}", file=sys.stderr)
+        return 2
+    except (BusError, MapServiceUnreachable, MapServiceError) as error:
+        print(f"fleet status: {error}", file=sys.stderr)
+        return EXIT_UNREACHABLE_SERVICE
+    status = {"fleet": status["fleet"], "endpoint": ", ".join(settings.connect),
+              **{k: v for k, v in status.items() if k != "fleet"}}
+    if args.json:
+        print(json.dumps(status, indent=2))
+    else:
+        print_status(status)
+    return EXIT_OK
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = subparsers.add_parser(
+        "status", help="the live fleet: every UAV's state, mission, revision, last repair",
+        description=(__doc__ or "").replace("``", "").replace("\n::\n", "\n"),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--json", action="store_true", help="print one JSON document")
+    parser.add_argument("--timeout-s", type=positive, default=2.0, metavar="S",
+                        help="seconds to wait for the answers (default 2)")
+    add_bus_arguments(parser)
+    parser.set_defaults(func=cmd_status)
+
+
+if __name__ == "__main__":
+    from fleet.operator.command import run_single
+
+    sys.exit(run_single(register))
