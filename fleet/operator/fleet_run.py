@@ -553,6 +553,7 @@ def listen_address(listen: str | None) -> tuple[str, int]:
                          "tcp/127.0.0.1:7447")
     port = int(port_s) or free_port()
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # TIME_WAIT is not "taken"
         try:
             sock.bind((host, port))
         except OSError as exc:

@@ -39,7 +39,10 @@ def _gather(session: zenoh.Session, fleet: str, topic: str, timeout_s: float,
             model: type[wire.WireModel]) -> dict[str, Any]:
     """Every UAV's answer on ``uav/*/<topic>``, by UAV id (malformed answers are skipped)."""
     out: dict[str, Any] = {}
-    for reply in session.get(f"{keys.fleet_prefix(fleet)}/uav/*/{topic}", timeout=timeout_s):
+    replies = session.get(f"{keys.fleet_prefix(fleet)}/uav/*/{topic}", timeout=timeout_s,
+                          target=zenoh.QueryTarget.ALL,  # every UAV, not the best match
+                          consolidation=zenoh.ConsolidationMode.NONE)
+    for reply in replies:
         if reply.ok is None:
             continue
         try:
