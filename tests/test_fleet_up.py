@@ -14,16 +14,18 @@ import time
 from pathlib import Path
 from typing import Any
 
+import pytest
 import shapely
 from shapely.geometry import LineString, Point
 
 from fleet.operator.fleet_scenario import resolve_fleet_scenario
-from tests.conftest import REPO, wait_until
+from tests.conftest import REPO, free_port, wait_until
 
 
 def launch(run_dir: Path, *extra: str) -> subprocess.Popen[bytes]:
     argv = [sys.executable, "-m", "fleet.cli.main", "up", "--scenario", "city", "--uavs", "5",
-            "--run-dir", str(run_dir), "--json", "--no-live", *extra]
+            "--run-dir", str(run_dir), "--json", "--no-live",
+            "--listen", f"tcp/127.0.0.1:{free_port()}", *extra]
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO,
                             env=env)
@@ -124,19 +126,43 @@ def test_killed_planner_and_vehicle_are_restarted_and_missions_complete(tmp_path
     assert summary["incursions"] == 0 and code == 0
 
 
-def test_sigint_leaves_no_process_behind(tmp_path: Path) -> None:
-    proc = launch(tmp_path, "--time-scale", "5")
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_stop_signal_writes_the_summary_and_leaves_no_process_behind(
+        tmp_path: Path, sig: signal.Signals) -> None:
+    proc = launch(tmp_path, "--time-scale", "5", "--plot", str(tmp_path / "fleet.png"))
     try:
         # router, map service, coordinator, 5 planners, 5 vehicles
         wait_until(lambda: len(pids(tmp_path)) == 13, 60, "all 13 processes")
         time.sleep(1.0)  # let them all get going
         children = pids(tmp_path)
-        proc.send_signal(signal.SIGINT)
-        proc.communicate(timeout=30)
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
-    assert proc.returncode != 0  # interrupted: missions not complete
+    assert proc.returncode == 1  # stopped early: missions not complete
     for name, pid in children.items():
         assert not alive(pid), f"{name} (pid {pid}) survived the launcher"
+    summary = json.loads(out)
+    assert summary["stopped_by"] == sig.name, err.decode()[-2000:]
+    assert json.loads((tmp_path / "summary.json").read_text())["stopped_by"] == sig.name
+    assert (tmp_path / "fleet.png").stat().st_size > 10_000
+
+
+def test_children_die_with_a_killed_launcher(tmp_path: Path) -> None:
+    """SIGKILL cannot be caught: the children go because the kernel kills them
+    (PR_SET_PDEATHSIG), not because the launcher stopped them."""
+    proc = launch(tmp_path, "--time-scale", "5")
+    try:
+        wait_until(lambda: len(pids(tmp_path)) == 13, 60, "all 13 processes")
+        children = pids(tmp_path)
+        assert all(alive(pid) for pid in children.values())  # the twin: they were running
+        proc.kill()
+        proc.communicate(timeout=30)
+        wait_until(lambda: not any(alive(pid) for pid in children.values()), 10,
+                   "every child to die with the launcher")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
