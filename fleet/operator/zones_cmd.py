@@ -36,6 +36,7 @@ from fleet.contract.messages import (
 from fleet.contract.zone_formats import ZoneFormatError, read_zone_file
 from fleet.operator import zones_output as out
 from fleet.services.map_client import (
+    DEFAULT_AUDIT_PERIOD_S,
     MapClient,
     MapServiceError,
     MapServiceUnreachable,
@@ -176,13 +177,16 @@ def cmd_import(args: argparse.Namespace, client: MapClient) -> int:
 def cmd_watch(args: argparse.Namespace, client: MapClient) -> int:
     client.status()  # no map service for this fleet: exit 3 now, like ``list``
     seen = {"changes": 0}
+    last: list[MapState] = []
 
     def on_update(state: MapState, change: MapChange | None) -> None:
-        out.print_update(state, change, args.json)
+        out.print_update(state, change, args.json, last[0] if last else None)
+        last[:] = [state]
         if change is not None:
             seen["changes"] += 1
 
-    with MapSubscriber(client.session, client.fleet, on_update=on_update) as subscriber:
+    with MapSubscriber(client.session, client.fleet, on_update=on_update,
+                       audit_period_s=args.audit_s) as subscriber:
         deadline = (time.monotonic() + args.duration_s) if args.duration_s else None
         while args.max_changes is None or seen["changes"] < args.max_changes:
             if deadline is not None and time.monotonic() >= deadline:
@@ -249,6 +253,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                        help="exit after this many changes (default: never)")
     watch.add_argument("--duration-s", type=positive, default=None, metavar="S",
                        help="exit after this many seconds (default: never)")
+    watch.add_argument("--audit-s", type=positive, default=DEFAULT_AUDIT_PERIOD_S, metavar="S",
+                       help="when no change arrives for this long, check the service's "
+                       f"revision (catches a lost last change; default {DEFAULT_AUDIT_PERIOD_S:g})")
     zones.set_defaults(func=lambda _args: _usage(zones))
 
 

@@ -75,13 +75,40 @@ def print_status(status: MapStatus, as_json: bool) -> None:
           f"up {status.uptime_s:.1f} s")
 
 
-def print_update(state: MapState, change: MapChange | None, as_json: bool) -> None:
+def resync_diff(previous: MapState, state: MapState) -> dict[str, list[str]]:
+    """The net change from ``previous`` to ``state`` (what a re-read snapshot brought)."""
+    upserted = sorted(i for i, z in state.zones.items() if previous.zones.get(i) != z)
+    removed = sorted(set(previous.zones) - set(state.zones))
+    return {"upserted": upserted, "removed": removed,
+            "activated": sorted(state.active_zone_ids - previous.active_zone_ids),
+            "deactivated": sorted((previous.active_zone_ids - state.active_zone_ids)
+                                  - set(removed))}
+
+
+def print_update(state: MapState, change: MapChange | None, as_json: bool,
+                 previous: MapState | None = None) -> None:
+    """One line per applied change; a snapshot re-read (``change is None``) after the first
+    one says so and lists the net difference, so that no change goes unreported."""
     if change is None:
+        if previous is None or previous.revision < 0:
+            if as_json:
+                print(json.dumps({"kind": "resync", "revision": state.revision,
+                                  "zone_count": len(state.zones)}), flush=True)
+            else:
+                print(f"snapshot: revision {state.revision}, {len(state.zones)} zones",
+                      flush=True)
+            return
+        diff = resync_diff(previous, state)
         if as_json:
             print(json.dumps({"kind": "resync", "revision": state.revision,
-                              "zone_count": len(state.zones)}), flush=True)
-        else:
-            print(f"snapshot: revision {state.revision}, {len(state.zones)} zones", flush=True)
+                              "previous_revision": previous.revision,
+                              "zone_count": len(state.zones), **diff}), flush=True)
+            return
+        parts = ([f"+{i}" for i in diff["upserted"]] + [f"-{i}" for i in diff["removed"]]
+                 + [f"on:{i}" for i in diff["activated"]]
+                 + [f"off:{i}" for i in diff["deactivated"]])
+        print(f"resync: revision {state.revision} (after {previous.revision}; the changes in "
+              f"between as one): {' '.join(parts) or '(no net change)'}", flush=True)
         return
     if as_json:
         print(change.model_dump_json(), flush=True)

@@ -10,9 +10,11 @@ Both take an open Zenoh session and a fleet name; neither owns the session.
 3. changes are applied strictly in order (``previous_revision == state.revision``); on a gap,
    a Zenoh sample-miss notice, or a (re)appearing map service, it re-reads the snapshot and
    then applies the buffered changes that follow it;
-3b. when no change arrived for ``audit_period_s``, it asks the service's status and re-reads
-   the snapshot if the revisions differ, so even a lost *last* change is caught within that
-   period (Zenoh's own recovery, heartbeats + the publisher cache, usually gets there first);
+3b. when no change arrived for ``audit_period_s``, it asks the service's status and, if the
+   service is ahead, gives the change stream ``AUDIT_GRACE_S`` to deliver the missing changes
+   (a change committed just before the status answer is usually still in flight) before it
+   re-reads the snapshot, so even a lost *last* change is caught within that period, and a
+   change in flight is applied as itself, never replaced by a snapshot;
 4. ``on_update(state, change)`` is called from one thread, once per applied change
    (``change`` set) or per snapshot re-read (``change is None``), in revision order.
 
@@ -179,6 +181,8 @@ class MapState:
 UpdateCallback = Callable[[MapState, MapChange | None], None]
 _RESYNC_RETRY_S = 0.5
 DEFAULT_AUDIT_PERIOD_S = 5.0
+#: How long an audit that found the service ahead waits for the changes in flight.
+AUDIT_GRACE_S = 1.0
 
 
 class MapSubscriber:
@@ -286,13 +290,16 @@ class MapSubscriber:
             except queue.Empty:
                 self._audit()
                 continue
-            if what == "change":
-                self._on_change_bytes(payload)
-            elif what == "miss":
-                self.miss_count += 1
-                self._needs_resync = True
-            elif what == "alive":
-                self._needs_resync = True
+            self._handle(what, payload)
+
+    def _handle(self, what: str, payload: bytes) -> None:
+        if what == "change":
+            self._on_change_bytes(payload)
+        elif what == "miss":
+            self.miss_count += 1
+            self._needs_resync = True
+        elif what == "alive":
+            self._needs_resync = True
 
     def _audit(self) -> None:
         """When quiet, ask the service its revision: catches a lost *last* change."""
@@ -302,7 +309,21 @@ class MapSubscriber:
             revision = self._client.status().revision
         except (MapServiceUnreachable, MapServiceError, ValidationError):
             return
-        if revision != self._state.revision:
+        if revision < self._state.revision:  # the service's database was replaced
+            self._needs_resync = True
+            return
+        deadline = time.monotonic() + AUDIT_GRACE_S
+        while (self._state.revision < revision and not self._needs_resync
+               and not self._stop.is_set()):
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                break
+            try:  # the changes committed before the status answer may still be in flight
+                what, payload = self._events.get(timeout=remaining)
+            except queue.Empty:
+                break
+            self._handle(what, payload)
+        if self._state.revision < revision:  # lost, not late: re-read the snapshot
             self._needs_resync = True
 
     def _on_change_bytes(self, payload: bytes) -> None:
