@@ -27,6 +27,7 @@ DEFAULT_RUN_DIR = Path("out/run")
 ENV_ENDPOINT = "FLEET_ENDPOINT"
 ENV_RUN_DIR = "FLEET_RUN_DIR"
 ENV_FLEET = "FLEET_NAME"
+ENV_LISTEN = "FLEET_LISTEN"  # where ``fleet up`` listens unless --listen says
 ENDPOINT_FILE = "endpoint"
 FLEET_FILE = "fleet"
 _RUST_LOCATION = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")

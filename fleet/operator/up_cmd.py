@@ -6,9 +6,10 @@
              [--listen ENDPOINT] [--timeout-s S] [--json] [--plot FIG.png]
              [--vehicle sim|mavsdk] [--no-coordinator] [--no-restart NAME ...]
 
-Starts an embedded Zenoh router listening on ``--listen`` (default ``tcp/127.0.0.1:7447``, the
-Zenoh default, so that ``fleet zones``, ``fleet status`` and ``fleet mission`` in any other
-terminal find it with no flag; it also writes ``RUN_DIR/endpoint`` and ``RUN_DIR/fleet``), the
+Starts an embedded Zenoh router listening on ``--listen`` (default ``$FLEET_LISTEN``, else
+``tcp/127.0.0.1:7447``, the Zenoh default, so that ``fleet zones``, ``fleet status`` and
+``fleet mission`` in any other terminal find it with no flag; it also writes
+``RUN_DIR/endpoint`` and ``RUN_DIR/fleet``), the
 map service, the coordinator, and for every UAV a planner agent and a simulated vehicle, **each
 its own process**; submits the scenario's targets to the coordinator, which shares them among
 the UAVs and re-shares them if a UAV is lost (``--no-coordinator``: the simple split of
@@ -42,7 +43,7 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
-from fleet.cli.endpoint import DEFAULT_ENDPOINT, DEFAULT_FLEET_NAME, ENV_FLEET
+from fleet.cli.endpoint import DEFAULT_ENDPOINT, DEFAULT_FLEET_NAME, ENV_FLEET, ENV_LISTEN
 from fleet.cli.main import EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE
 from fleet.operator.fleet_run import EndpointInUse, FleetRun, listen_address
 from fleet.operator.fleet_scenario import resolve_fleet_scenario
@@ -56,6 +57,7 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 def add_fleet_arguments(parser: argparse.ArgumentParser, *, default_scale: float,
                         default_listen: str | None = DEFAULT_ENDPOINT) -> None:
     listen_default = default_listen or "a free loopback port"
+    default_listen = os.environ.get(ENV_LISTEN) or default_listen
     parser.add_argument("--scenario", default=DEFAULT_FLEET_SCENARIO,
                         help="fleet scenario file, or a bundled name (default: city)")
     parser.add_argument("--uavs", type=int, default=None, metavar="N",
@@ -65,8 +67,8 @@ def add_fleet_arguments(parser: argparse.ArgumentParser, *, default_scale: float
     parser.add_argument("--run-dir", type=Path, default=Path("out/run"), metavar="DIR",
                         help="logs, journals and the summary go here (default out/run)")
     parser.add_argument("--listen", default=default_listen, metavar="ENDPOINT",
-                        help=f"where the fleet's router listens (default {listen_default}); "
-                        "clients find it there or through RUN_DIR/endpoint")
+                        help=f"where the fleet's router listens (default ${ENV_LISTEN}, else "
+                        f"{listen_default}); clients find it there or through RUN_DIR/endpoint")
     parser.add_argument("--timeout-s", type=float, default=600.0, metavar="S",
                         help="stop after this many wall seconds (default 600)")
     parser.add_argument("--fleet", default=None, metavar="NAME",
