@@ -38,7 +38,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument("--lost-after-s", type=float, default=DEFAULT_LOST_AFTER_S,
                         help="a vehicle whose liveliness is gone this long is lost and its "
                         f"targets re-shared (default {DEFAULT_LOST_AFTER_S:g})")
-    parser.add_argument("--log-level", default="INFO")
+    parser.add_argument("--log-level", default="INFO",
+                        help="DEBUG, INFO, WARNING or ERROR (default INFO)")
     add_bus_arguments(parser)
     parser.set_defaults(func=run)
 

@@ -41,7 +41,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                         help=f"largest edit request accepted (default {DEFAULT_MAX_REQUEST_BYTES})")
     parser.add_argument("--cache-max-samples", type=int, default=1000,
                         help="changes kept for late or lossy subscribers (default 1000)")
-    parser.add_argument("--log-level", default="WARNING")
+    parser.add_argument("--log-level", default="WARNING",
+                        help="DEBUG, INFO, WARNING or ERROR (default WARNING)")
     add_bus_arguments(parser)
     parser.set_defaults(func=run)
 

@@ -69,11 +69,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                                    description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="mission_command", metavar="ACTION")
     p_submit = sub.add_parser("submit", help="submit (or update) a fleet mission file")
-    p_submit.add_argument("file", type=Path)
+    p_submit.add_argument("file", type=Path, help="a FleetMission JSON file (docs/coordinator.md)")
     p_status = sub.add_parser("status", help="the coordinator's current allocation")
     for p in (p_submit, p_status):
         p.add_argument("--json", action="store_true", help="print the reply as JSON")
-        p.add_argument("--timeout-s", type=float, default=DEFAULT_TIMEOUT_S)
+        p.add_argument("--timeout-s", type=float, default=DEFAULT_TIMEOUT_S, metavar="S",
+                       help=f"seconds to wait for the coordinator (default {DEFAULT_TIMEOUT_S:g})")
         add_bus_arguments(p)
     p_submit.set_defaults(func=cmd_submit)
     p_status.set_defaults(func=cmd_status)
