@@ -12,6 +12,7 @@ from shapely.geometry import Point
 
 from fleet.contract import messages as wire
 from fleet.contract.to_planner import planner_zone
+from fleet.operator.fleet_plot import plot_run
 from fleet.operator.fleet_run import FleetRun
 from fleet.operator.fleet_scenario import resolve_fleet_scenario
 from fleet.services.zone_store import ZoneStore
@@ -88,6 +89,8 @@ def test_operator_zones_from_the_journal_count_in_the_incursion_check(tmp_path: 
     assert run.incursions() == []
     _track(run, "uav1", [(t0 + 15.0, 460, 500), (t0 + 16.0, 660, 500)])
     assert run.incursions() == []
+    plot_run(run, tmp_path / "fleet.png")  # the figure draws the same journal's zones
+    assert (tmp_path / "fleet.png").stat().st_size > 10_000
 
 
 def test_a_replaced_zone_closes_one_interval_and_opens_another(tmp_path: Path) -> None:

@@ -1,8 +1,10 @@
-"""The figure of a fleet run: zones (initial grey, added yellow, removed dashed), flown tracks,
-the legs repaired in flight (black dashes), targets and starts, in the local metric frame."""
+"""The figure of a fleet run: zones from the map service's journal (initial grey, added yellow,
+removed dashed), flown tracks, the legs repaired in flight (black dashes), targets and starts,
+in the local metric frame."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -16,21 +18,27 @@ if TYPE_CHECKING:
 
 
 def plot_run(run: FleetRun, out: Path) -> None:
+    """Zones as the map service's journal has them (whoever made them): present from the start
+    grey, added during the run yellow, removed or deactivated dashed; zones that never applied
+    at the flight altitude faint."""
     fig, ax = plt.subplots(figsize=(9, 8), dpi=110)
-    added = {e.add.id for e in run.sc.events if e.add is not None}
-    removed = {e.remove for e in run.sc.events if e.remove is not None}
-    zones = {z.id: z for z in run.sc.zones}
-    for e in run.sc.events:
-        if e.add is not None:
-            zones[e.add.id] = e.add
-    for zid, z in zones.items():
+    timeline = run.zone_timeline()
+    drawn = set()
+    for z in timeline:
+        new = math.isfinite(z.active_from)
+        gone = math.isfinite(z.active_to)
         xs, ys = z.shape.exterior.xy
-        new = zid in added
-        low = z.ceiling_m < run.sc.altitude_m
-        ax.fill(xs, ys, color="#ffd21f" if new else "#9e9e9e", alpha=0.15 if low else 0.8,
-                ec="#a07c00" if new else "#555555", lw=1, ls="--" if zid in removed else "-")
-        cx, cy = z.shape.centroid.x, z.shape.centroid.y
-        ax.annotate(zid, (cx, cy), ha="center", va="center", fontsize=6, color="#333333")
+        ax.fill(xs, ys, color="#ffd21f" if new else "#9e9e9e", alpha=0.8,
+                ec="#a07c00" if new else "#555555", lw=1, ls="--" if gone else "-")
+        if z.zone_id not in drawn:
+            cx, cy = z.shape.centroid.x, z.shape.centroid.y
+            ax.annotate(z.zone_id, (cx, cy), ha="center", va="center", fontsize=6,
+                        color="#333333")
+            drawn.add(z.zone_id)
+    for zone in run.sc.zones:  # the scenario's zones below (or above) the flight altitude
+        if zone.id not in drawn:
+            xs, ys = zone.shape.exterior.xy
+            ax.fill(xs, ys, color="#9e9e9e", alpha=0.15, ec="#555555", lw=1)
     colours = plt.get_cmap("tab10")
     for k, (uid, track) in enumerate(sorted(run.flown_tracks().items())):
         if len(track) > 1:
@@ -58,7 +66,8 @@ def plot_run(run: FleetRun, out: Path) -> None:
     ax.set_ylabel("y north (m)")
     inc = len(run.incursions())
     ax.set_title(f"{run.sc.name}: {len(run.uavs)} UAVs, x{run.time_scale:g}, "
-                 f"zone incursions {inc}\nyellow: zones added in flight, dashed: removed")
+                 f"zone incursions {inc}\nyellow: zones added in flight (scenario or "
+                 "operator), dashed: removed")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1), fontsize=7)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
