@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import io
+import json
 import logging
 import re
 import subprocess
@@ -19,7 +20,13 @@ from fleet.cli import endpoint
 from fleet.cli.main import build_parser
 from fleet.operator.fleet_run import FleetRun
 from fleet.operator.fleet_scenario import resolve_fleet_scenario
-from fleet.operator.up_cmd import _progress_lines, _UtcFormatter, live_table, print_summary
+from fleet.operator.up_cmd import (
+    _JsonFormatter,
+    _progress_lines,
+    _UtcFormatter,
+    live_table,
+    print_summary,
+)
 from tests.conftest import REPO
 
 
@@ -119,3 +126,6 @@ def test_launcher_log_lines_carry_utc_iso_timestamps() -> None:
     record.created, record.msecs = 0.25, 250.0
     line = _UtcFormatter("%(asctime)s %(levelname)s %(name)s: %(message)s").format(record)
     assert line == "1970-01-01T00:00:00.250Z WARNING fleet.up: restarted planner-uav1"
+    assert json.loads(_JsonFormatter().format(record)) == {  # --log-json
+        "time": "1970-01-01T00:00:00.250Z", "level": "WARNING", "logger": "fleet.up",
+        "message": "restarted planner-uav1"}

@@ -78,6 +78,8 @@ def add_fleet_arguments(parser: argparse.ArgumentParser, *, default_scale: float
                         help="sim: simulated vehicles; mavsdk: one PX4 per UAV on UDP "
                         "14540 + i (see docs/px4.md); default sim")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    parser.add_argument("--log-json", action="store_true",
+                        help="the launcher's log lines on stderr as JSON objects")
     parser.add_argument("--plot", type=Path, default=None, metavar="FIG.png",
                         help="draw the flown tracks, zones and targets")
     parser.add_argument("--no-live", action="store_true",
@@ -142,7 +144,7 @@ def run_fleet(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_UNREACHABLE_SERVICE, None
     fleet = args.fleet or os.environ.get(ENV_FLEET) or DEFAULT_FLEET_NAME
-    setup_logging()
+    setup_logging(getattr(args, "log_json", False))
     run = FleetRun(scenario, args.run_dir, n_uavs=args.uavs, time_scale=args.time_scale,
                    fleet=fleet, vehicle=args.vehicle,
                    coordinator=not getattr(args, "no_coordinator", False),
@@ -192,10 +194,19 @@ class _UtcFormatter(logging.Formatter):
         return f"{stamp}.{int(record.msecs):03d}Z"
 
 
-def setup_logging() -> None:
-    """The launcher's log lines: UTC ISO 8601 timestamps."""
+class _JsonFormatter(_UtcFormatter):
+    """``--log-json``: one JSON object per line (time, level, logger, message)."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        return json.dumps({"time": self.formatTime(record), "level": record.levelname,
+                           "logger": record.name, "message": record.getMessage()})
+
+
+def setup_logging(as_json: bool = False) -> None:
+    """The launcher's log lines: UTC ISO 8601 timestamps; ``as_json``: JSON lines."""
     handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(_UtcFormatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    handler.setFormatter(_JsonFormatter() if as_json else
+                         _UtcFormatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
     logging.basicConfig(level=logging.WARNING, handlers=[handler])
 
 
