@@ -21,7 +21,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+from fleet.contract.bus import DEFAULT_ENDPOINT  # tcp/127.0.0.1:7447, the Zenoh default
+
+__all__ = ["DEFAULT_ENDPOINT", "Resolved", "explain", "resolve_endpoints", "resolve_fleet"]
 DEFAULT_FLEET_NAME = "demo"
 DEFAULT_RUN_DIR = Path("out/run")
 ENV_ENDPOINT = "FLEET_ENDPOINT"
