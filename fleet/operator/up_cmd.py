@@ -46,7 +46,7 @@ from rich.table import Table
 from fleet.cli.endpoint import DEFAULT_ENDPOINT, DEFAULT_FLEET_NAME, ENV_FLEET, ENV_LISTEN
 from fleet.cli.main import EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE
 from fleet.operator.fleet_run import EndpointInUse, FleetRun, listen_address
-from fleet.operator.fleet_scenario import resolve_fleet_scenario
+from fleet.operator.fleet_scenario import FleetScenario, resolve_fleet_scenario
 from fleet.operator.scenario import ScenarioError
 
 DEFAULT_FLEET_SCENARIO = "city"
@@ -122,7 +122,8 @@ def live_table(run: FleetRun) -> Table:
     return table
 
 
-def run_fleet(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
+def check_args(args: argparse.Namespace) -> tuple[int, FleetScenario | None]:
+    """Refuse bad flags (exit 2) and a taken endpoint (exit 3) before anything starts."""
     try:
         scenario = resolve_fleet_scenario(args.scenario)
     except ScenarioError as exc:
@@ -136,13 +137,20 @@ def run_fleet(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
         return EXIT_USAGE, None
     try:
         if args.listen is not None:
-            listen_address(args.listen)  # a taken endpoint is refused before anything starts
+            listen_address(args.listen)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE, None
     except EndpointInUse as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_UNREACHABLE_SERVICE, None
+    return EXIT_OK, scenario
+
+
+def run_fleet(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
+    code, scenario = check_args(args)
+    if scenario is None:
+        return code, None
     fleet = args.fleet or os.environ.get(ENV_FLEET) or DEFAULT_FLEET_NAME
     setup_logging(getattr(args, "log_json", False))
     run = FleetRun(scenario, args.run_dir, n_uavs=args.uavs, time_scale=args.time_scale,
@@ -162,6 +170,9 @@ def run_fleet(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
     except EndpointInUse as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_UNREACHABLE_SERVICE, None
+    except KeyboardInterrupt:  # a second stop signal: no summary, but every process stopped
+        print("SIGINT twice: stopped every process, no summary", file=sys.stderr)
+        return EXIT_FAILED, None
     if run.stopped_by:
         print(f"{run.stopped_by}: stopped every process", file=sys.stderr)
     if args.plot is not None:
@@ -176,11 +187,14 @@ def run_fleet(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
 
 
 def install_stop_signals(stop: threading.Event, run: FleetRun) -> None:
-    """SIGINT, SIGTERM and SIGHUP all stop the run cleanly (a second one: at once)."""
+    """SIGINT, SIGTERM and SIGHUP all stop the run cleanly; a second Ctrl-C stops at once
+    (repeated SIGTERM or SIGHUP, e.g. from a closing terminal, do not cut the summary short)."""
 
     def handler(signum: int, _frame: object) -> None:
         if stop.is_set():
-            raise KeyboardInterrupt
+            if signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            return
         run.stopped_by = signal.Signals(signum).name
         stop.set()
 
