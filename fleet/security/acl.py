@@ -1,0 +1,186 @@
+"""Who may do what on the bus: the role table, and the router's ``access_control`` built from it.
+
+This module is the ONE source of truth for the fleet's access control: ``fleet security init``,
+``fleet up`` and the tests all generate the router's ACL with :func:`access_control`; nobody
+writes one by hand. The key expressions come from :mod:`fleet.contract.keys`.
+
+A *principal* is what a credential names (certificate CN, or user name): ``map-service``,
+``coordinator``, ``operator.<name>``, ``launcher``, ``planner.<uav>``, ``vehicle.<uav>``,
+``router.<name>``. Its *role* is the part before the dot. Each role is granted *capabilities*
+on key expressions; each capability is a set of (flow, Zenoh message) pairs the router allows on
+that principal's links, everything else is denied (``default_permission: deny``):
+
+==============  ===============================================================================
+capability      Zenoh messages allowed (flow as seen by the router)
+==============  ===============================================================================
+``publish``     ingress ``put``; egress ``declare_subscriber`` (learn who listens)
+``subscribe``   ingress ``declare_subscriber``; egress ``put``
+``query``       ingress ``query``; egress ``reply``, ``declare_queryable``
+``serve``       ingress ``declare_queryable``, ``reply``; egress ``query``
+``token``       ingress ``liveliness_token``
+``watch``       ingress ``declare_liveliness_subscriber``, ``liveliness_query``; egress
+                ``liveliness_token``, ``reply``
+==============  ===============================================================================
+
+An *advanced* publisher or subscriber (zenoh-ext: cache, miss detection, late joiners) also
+uses ``<key>/@adv/**`` — which ``*``/``**`` never match, so it is spelled out: an advanced
+publisher serves its cache, holds a token and publishes heartbeats there; an advanced
+subscriber queries, watches and subscribes there and holds a token.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from fleet.contract import keys
+
+Capability = Literal["publish", "subscribe", "query", "serve", "token", "watch"]
+
+_MESSAGES: dict[str, tuple[tuple[str, str], ...]] = {
+    "publish": (("ingress", "put"), ("egress", "declare_subscriber")),
+    "subscribe": (("ingress", "declare_subscriber"), ("egress", "put")),
+    "query": (("ingress", "query"), ("egress", "reply"), ("egress", "declare_queryable")),
+    "serve": (("ingress", "declare_queryable"), ("ingress", "reply"), ("egress", "query")),
+    "token": (("ingress", "liveliness_token"),),
+    "watch": (("ingress", "declare_liveliness_subscriber"), ("ingress", "liveliness_query"),
+              ("egress", "liveliness_token"), ("egress", "reply")),
+}
+
+ROLES = ("map-service", "coordinator", "operator", "launcher", "planner", "vehicle", "router")
+#: Roles whose principal carries an instance name: ``planner.<uav>``, ``operator.<name>``.
+NAMED_ROLES = frozenset({"operator", "planner", "vehicle", "router"})
+
+
+@dataclass(frozen=True)
+class Grant:
+    capability: Capability
+    key_expr: str
+
+
+def _adv_pub(key: str) -> list[Grant]:
+    adv = f"{key}/@adv/**"
+    return [Grant("publish", key), Grant("serve", adv), Grant("token", adv),
+            Grant("publish", adv)]
+
+
+def _adv_sub(key: str) -> list[Grant]:
+    adv = f"{key}/@adv/**"
+    return [Grant("subscribe", key), Grant("query", adv), Grant("watch", adv),
+            Grant("subscribe", adv), Grant("token", adv)]
+
+
+def _map_reader(fleet: str) -> list[Grant]:
+    """What a :class:`~fleet.services.map_client.MapSubscriber` needs."""
+    return [*_adv_sub(keys.map_changes(fleet)), Grant("query", keys.map_snapshot(fleet)),
+            Grant("query", keys.map_status(fleet)), Grant("watch", keys.map_service_alive(fleet))]
+
+
+def _fleet_monitor(fleet: str) -> list[Grant]:
+    """Read-only view of the whole fleet (operator consoles, the launcher)."""
+    uav_any = f"{keys.fleet_prefix(fleet)}/uav/*"
+    return [
+        *[Grant("subscribe", f"{uav_any}/{topic}")
+          for topic in ("telemetry", "progress", "path", "mission")],
+        *[Grant("query", f"{uav_any}/{topic}") for topic in ("planner_status", "vehicle_status")],
+        Grant("subscribe", keys.coordinator_allocation(fleet)),
+        Grant("query", keys.coordinator_status(fleet)),
+        Grant("watch", keys.alive_all(fleet)),
+    ]
+
+
+def operator_edit_key(fleet: str, operator: str) -> str:
+    """The edit key of one operator: the ACL lets only that operator's credential query it,
+    so the map service knows who edits from the key alone (see :mod:`fleet.services.mapservice`)."""
+    return f"{keys.map_edit(fleet)}/{keys.check_chunk(operator)}"
+
+
+def grants(fleet: str, principal: str) -> list[Grant]:
+    """Everything ``principal`` may do in ``fleet`` (raises ``ValueError`` for an unknown role)."""
+    role, _, name = principal.partition(".")
+    if role not in ROLES or (role in NAMED_ROLES) != bool(name):
+        raise ValueError(f"{principal!r} is not a principal: use one of {', '.join(ROLES)} "
+                         "(planner, vehicle, operator and router as ROLE.NAME)")
+    prefix = keys.fleet_prefix(fleet)
+    if role == "map-service":
+        return [*_adv_pub(keys.map_changes(fleet)), Grant("serve", keys.map_edit(fleet)),
+                Grant("serve", f"{keys.map_edit(fleet)}/*"),
+                Grant("serve", keys.map_snapshot(fleet)), Grant("serve", keys.map_status(fleet)),
+                Grant("token", keys.map_service_alive(fleet))]
+    if role == "coordinator":
+        return [*_map_reader(fleet), Grant("serve", keys.coordinator_submit(fleet)),
+                Grant("serve", keys.coordinator_status(fleet)),
+                *[Grant("subscribe", f"{prefix}/uav/*/{topic}")
+                  for topic in ("telemetry", "progress", "path")],
+                Grant("watch", keys.alive_all(fleet, "vehicle")),
+                *_adv_pub(keys.coordinator_allocation(fleet)),
+                *_adv_pub(f"{prefix}/uav/*/mission"),
+                Grant("token", keys.alive(fleet, keys.COORDINATOR_ROLE))]
+    if role in ("operator", "launcher"):
+        operator = name if role == "operator" else "launcher"
+        out = [*_map_reader(fleet), *_fleet_monitor(fleet),
+               Grant("query", operator_edit_key(fleet, operator)),
+               Grant("query", keys.coordinator_submit(fleet))]
+        if role == "launcher":  # stands in for the coordinator under --no-coordinator
+            out += _adv_pub(f"{prefix}/uav/*/mission")
+        return out
+    if role == "planner":
+        uav = keys.check_chunk(name)
+        return [*_map_reader(fleet), *_adv_pub(keys.uav(fleet, uav, "path")),
+                *_adv_sub(keys.uav(fleet, uav, "mission")),
+                Grant("subscribe", keys.uav(fleet, uav, "telemetry")),
+                Grant("serve", keys.uav(fleet, uav, "planner_status")),
+                Grant("token", keys.alive(fleet, "planner", uav))]
+    if role == "vehicle":
+        uav = keys.check_chunk(name)
+        return [*_map_reader(fleet), *_adv_sub(keys.uav(fleet, uav, "path")),
+                *_adv_sub(keys.uav(fleet, uav, "mission")),
+                Grant("publish", keys.uav(fleet, uav, "telemetry")),
+                Grant("publish", keys.uav(fleet, uav, "progress")),
+                Grant("serve", keys.uav(fleet, uav, "vehicle_status")),
+                Grant("token", keys.alive(fleet, "vehicle", uav))]
+    # router: a mesh peer forwards its own clients' traffic (its own ACL checks them).
+    return [Grant(capability, key) for capability in _MESSAGES
+            for key in (f"{prefix}/**", f"{prefix}/**/@adv/**")]
+
+
+def _subject(principal: str, auth: Literal["tls", "usrpwd"]) -> dict[str, Any]:
+    field = "cert_common_names" if auth == "tls" else "usernames"
+    return {"id": f"subject:{principal}", field: [principal]}
+
+
+def access_control(fleet: str, principals: Iterable[str],
+                   auth: Literal["tls", "usrpwd"] = "tls") -> dict[str, Any]:
+    """The router's ``access_control`` section for these principals (default deny).
+
+    Identical grants are merged into one rule per (capability, key expression, flow); each
+    principal's policy lists its rules.
+    """
+    rules: dict[str, dict[str, Any]] = {}
+    subjects: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
+    for principal in dict.fromkeys(principals):
+        rule_ids: list[str] = []
+        for grant in grants(fleet, principal):
+            for flow in ("ingress", "egress"):
+                messages = [m for f, m in _MESSAGES[grant.capability] if f == flow]
+                if not messages:
+                    continue
+                rule_id = f"{grant.capability}:{flow}:{grant.key_expr}"
+                rules.setdefault(rule_id, {
+                    "id": rule_id, "permission": "allow", "flows": [flow],
+                    "messages": messages, "key_exprs": [grant.key_expr]})
+                if rule_id not in rule_ids:
+                    rule_ids.append(rule_id)
+        subjects.append(_subject(principal, auth))
+        policies.append({"id": f"policy:{principal}", "rules": rule_ids,
+                         "subjects": [f"subject:{principal}"]})
+    return {"enabled": True, "default_permission": "deny", "rules": list(rules.values()),
+            "subjects": subjects, "policies": policies}
+
+
+def table(fleet: str, principals: Iterable[str]) -> list[tuple[str, str, str]]:
+    """(principal, capability, key expression) rows: the table of docs/security.md."""
+    return [(principal, grant.capability, grant.key_expr)
+            for principal in principals for grant in grants(fleet, principal)]
