@@ -5,6 +5,8 @@ seeing each other. Names (fleet, UAV ids) are single key chunks: letters, digits
 
 =====================================  ==========================================================
 ``fleet/<f>/map/edit``                 queryable: :class:`EditRequest` → :class:`EditReply`
+``fleet/<f>/map/edit/<operator>``      the same, by a named operator (only that operator's
+                                       credential may query it on a secured bus)
 ``fleet/<f>/map/snapshot``             queryable: → :class:`MapSnapshot`
 ``fleet/<f>/map/status``               queryable: → :class:`MapStatus`
 ``fleet/<f>/map/changes``              advanced publisher of :class:`MapChange` (cache, misses)
@@ -46,6 +48,12 @@ def fleet_prefix(fleet: str) -> str:
 
 def map_edit(fleet: str) -> str:
     return f"{fleet_prefix(fleet)}/map/edit"
+
+
+def map_edit_by(fleet: str, operator: str) -> str:
+    """The edit key of one operator: the ACL lets only that operator's credential query it,
+    so the map service knows who edits from the key alone."""
+    return f"{map_edit(fleet)}/{check_chunk(operator)}"
 
 
 def map_snapshot(fleet: str) -> str:

@@ -225,6 +225,8 @@ class MapChange(WireModel):
     removed: list[ZoneId] = Field(default_factory=list)
     activated: list[ZoneId] = Field(default_factory=list)
     deactivated: list[ZoneId] = Field(default_factory=list)
+    #: digest chain (``fleet.contract.map_digest``): sha256 of the previous digest + this change
+    digest: str = Field(default="", max_length=64)
 
 
 class MapSnapshot(WireModel):
@@ -236,6 +238,7 @@ class MapSnapshot(WireModel):
     revision: int = Field(ge=0)
     zones: list[Zone]
     active_zone_ids: list[ZoneId]
+    digest: str = Field(default="", max_length=64)  # the digest chain at ``revision``
 
 
 class OperatingArea(WireModel):
@@ -256,6 +259,7 @@ class MapStatus(WireModel):
     started_at: AwareDatetime
     area: OperatingArea
     max_request_bytes: int
+    digest: str = Field(default="", max_length=64)  # the digest chain at ``revision``
 
 
 # --- missions, paths, telemetry (planner and vehicle agents) ------------------------------

@@ -37,7 +37,7 @@ from zenoh import ext
 
 from fleet.contract import keys
 from fleet.contract import messages as wire
-from fleet.contract.bus import BusSettings, open_session
+from fleet.contract.bus import open_session
 from fleet.contract.to_planner import planner_zone
 from fleet.operator.fleet_scenario import FleetScenario, UavSpec, split_targets, wire_zone
 from fleet.operator.incursions import Incursion, TrackPoint, ZoneInterval, find_incursions
@@ -45,6 +45,7 @@ from fleet.operator.mission_cmd import CoordinatorUnreachable
 from fleet.operator.mission_cmd import status as coordinator_status
 from fleet.operator.mission_cmd import submit as submit_mission
 from fleet.operator.supervisor import Supervisor
+from fleet.security.launch import FleetBus, fleet_bus
 from fleet.services.map_client import MapClient, MapServiceError, MapServiceUnreachable
 
 log = logging.getLogger("fleet.up")
@@ -97,7 +98,7 @@ class FleetRun:
                  time_scale: float = 1.0, fleet: str = "demo", vehicle: str = "sim",
                  vehicle_args: tuple[str, ...] = (), planner_args: tuple[str, ...] = (),
                  coordinator: bool = True, no_restart: tuple[str, ...] = (),
-                 coordinator_args: tuple[str, ...] = ()) -> None:
+                 coordinator_args: tuple[str, ...] = (), secure: bool = True) -> None:
         self.sc = scenario
         self.run_dir = run_dir
         self.time_scale = time_scale
@@ -108,6 +109,8 @@ class FleetRun:
         self.coordinator = coordinator
         self.no_restart = frozenset(no_restart)
         self.coordinator_args = coordinator_args
+        self.secure = secure  # mutual TLS + the fleet ACL (fleet.security.launch)
+        self.bus: FleetBus | None = None
         self.lost: set[str] = set()
         self.unassigned: dict[str, str] = {}
         self.frame = scenario.frame
@@ -182,8 +185,10 @@ class FleetRun:
             self._files[name] = open(self.run_dir / f"{name}.jsonl", "w", buffering=1)  # noqa: SIM115
         started = time.monotonic()
         try:
+            self.bus = fleet_bus(self.run_dir, self.fleet, [u.id for u in self.uavs],
+                                 secure=self.secure)
             self._start_router()
-            with open_session(BusSettings(connect=(self.endpoint,), fleet=self.fleet)) as s:
+            with open_session(self.bus.settings("launcher")) as s:
                 self._serve(s, stop, timeout_s, on_tick)
         finally:
             self.sup.stop_all()
@@ -194,10 +199,10 @@ class FleetRun:
         return summary
 
     def _start_router(self) -> None:
-        port = free_port()
-        self.endpoint = f"tcp/127.0.0.1:{port}"
+        assert self.bus is not None
+        port, self.endpoint = self.bus.port, self.bus.endpoint
         self.sup.start("router", self.sup.python_module(
-            "fleet.cli.main", "router", "--listen", self.endpoint))
+            "fleet.cli.main", "router", *self.bus.router_args()))
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline:
             try:
@@ -207,8 +212,9 @@ class FleetRun:
                 time.sleep(0.05)
         raise RuntimeError(f"the router did not open {self.endpoint}")
 
-    def _bus(self, *extra: str) -> list[str]:
-        return ["--connect", self.endpoint, "--fleet", self.fleet, *extra]
+    def _bus(self, principal: str, *extra: str) -> list[str]:
+        assert self.bus is not None
+        return [*self.bus.args(principal), *extra]
 
     def _serve(self, session: zenoh.Session, stop: threading.Event, timeout_s: float,
                on_tick: Callable[[FleetRun], None] | None) -> None:
@@ -217,8 +223,8 @@ class FleetRun:
         self.sup.start("map-service", self.sup.python_module(
             "fleet.cli.main", "map-service", "--db", str(self.run_dir / "map.db"),
             "--origin", f"{lon},{lat}", "--area-radius-m", str(self.sc.area_radius_m),
-            *self._bus()))
-        client = MapClient(session, self.fleet)
+            *self._bus("map-service")))
+        client = MapClient(session, self.fleet, operator="launcher" if self.secure else "")
         _wait(client.answers, 30, "the map service")
         if self.sc.zones:
             reply = client.batch([wire.AddOp(zone=wire_zone(z, self.frame)) for z in
@@ -260,7 +266,7 @@ class FleetRun:
     def _start_coordinator(self, session: zenoh.Session) -> list[ext.AdvancedPublisher]:
         """Start ``fleet coordinator`` and submit the scenario to it as a fleet mission."""
         self.sup.start("coordinator", self.sup.python_module(
-            "fleet.cli.main", "coordinator", *self._bus(), *self.coordinator_args))
+            "fleet.cli.main", "coordinator", *self._bus("coordinator"), *self.coordinator_args))
 
         def answers() -> bool:
             try:
@@ -310,7 +316,7 @@ class FleetRun:
     def _start_agents(self, u: UavSpec) -> None:
         lon, lat = self.frame.to_wgs84(*u.start)
         self.sup.start(f"planner-{u.id}", self.sup.python_module(
-            "agents.planner", "--uav", u.id, *self._bus(), "--log-level", "INFO",
+            "agents.planner", "--uav", u.id, *self._bus(f"planner.{u.id}"), "--log-level", "INFO",
             *self.planner_args), restart=f"planner-{u.id}" not in self.no_restart)
         state_dir = self.run_dir / "vehicles"
         state_dir.mkdir(exist_ok=True)
@@ -322,7 +328,7 @@ class FleetRun:
                 "--time-scale", str(self.time_scale), "--state-file",
                 str(state_dir / f"{u.id}.state"), "--track-file",
                 str(state_dir / f"{u.id}.track.jsonl"), "--loop-hz", str(VEHICLE_LOOP_HZ),
-                *self._bus(), "--log-level", "INFO",
+                *self._bus(f"vehicle.{u.id}"), "--log-level", "INFO",
                 *self.vehicle_args), restart=f"vehicle-{u.id}" not in self.no_restart)
         else:
             # One PX4 per UAV: instance i listens on UDP 14540 + i with system id i + 1 (PX4
@@ -331,7 +337,7 @@ class FleetRun:
             self.sup.start(f"vehicle-{u.id}", self.sup.python_module(
                 "agents.mavsdk_vehicle", "--uav", u.id, "--connect",
                 f"udpin://127.0.0.1:{MAVSDK_BASE_PORT + i}", "--sysid", str(i + 1),
-                *self._bus(), *self.vehicle_args),
+                *self._bus(f"vehicle.{u.id}"), *self.vehicle_args),
                 restart=f"vehicle-{u.id}" not in self.no_restart)
 
     def _apply_event(self, client: MapClient, event: Any, rec: ZoneEventRecord) -> None:

@@ -64,6 +64,9 @@ def add_fleet_arguments(parser: argparse.ArgumentParser, *, default_scale: float
     parser.add_argument("--no-live", action="store_true", help="no live table")
     parser.add_argument("--no-coordinator", action="store_true",
                         help="no coordinator: the launcher splits the targets by the simple rule")
+    parser.add_argument("--insecure", action="store_true",
+                        help="plain TCP, no credentials, no ACL (the default is mutual TLS with "
+                        "a throwaway CA in RUN_DIR/security and the fleet ACL: docs/security.md)")
     parser.add_argument("--no-restart", action="append", default=[], metavar="NAME",
                         help="do not restart this process when it dies, e.g. vehicle-uav2 "
                         "(a lost UAV; repeatable)")
@@ -109,7 +112,8 @@ def run_fleet(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
     run = FleetRun(scenario, args.run_dir, n_uavs=args.uavs, time_scale=args.time_scale,
                    fleet=args.fleet, vehicle=args.vehicle,
                    coordinator=not getattr(args, "no_coordinator", False),
-                   no_restart=tuple(getattr(args, "no_restart", ())))
+                   no_restart=tuple(getattr(args, "no_restart", ())),
+                   secure=not getattr(args, "insecure", False))
     stop = threading.Event()
 
     def terminate(_signum: int, _frame: object) -> None:

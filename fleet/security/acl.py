@@ -48,6 +48,8 @@ _MESSAGES: dict[str, tuple[tuple[str, str], ...]] = {
               ("egress", "liveliness_token"), ("egress", "reply")),
 }
 
+CAPABILITIES: tuple[Capability, ...] = ("publish", "subscribe", "query", "serve", "token",
+                                       "watch")
 ROLES = ("map-service", "coordinator", "operator", "launcher", "planner", "vehicle", "router")
 #: Roles whose principal carries an instance name: ``planner.<uav>``, ``operator.<name>``.
 NAMED_ROLES = frozenset({"operator", "planner", "vehicle", "router"})
@@ -90,12 +92,6 @@ def _fleet_monitor(fleet: str) -> list[Grant]:
     ]
 
 
-def operator_edit_key(fleet: str, operator: str) -> str:
-    """The edit key of one operator: the ACL lets only that operator's credential query it,
-    so the map service knows who edits from the key alone (see :mod:`fleet.services.mapservice`)."""
-    return f"{keys.map_edit(fleet)}/{keys.check_chunk(operator)}"
-
-
 def grants(fleet: str, principal: str) -> list[Grant]:
     """Everything ``principal`` may do in ``fleet`` (raises ``ValueError`` for an unknown role)."""
     role, _, name = principal.partition(".")
@@ -120,7 +116,7 @@ def grants(fleet: str, principal: str) -> list[Grant]:
     if role in ("operator", "launcher"):
         operator = name if role == "operator" else "launcher"
         out = [*_map_reader(fleet), *_fleet_monitor(fleet),
-               Grant("query", operator_edit_key(fleet, operator)),
+               Grant("query", keys.map_edit_by(fleet, operator)),
                Grant("query", keys.coordinator_submit(fleet))]
         if role == "launcher":  # stands in for the coordinator under --no-coordinator
             out += _adv_pub(f"{prefix}/uav/*/mission")
@@ -141,7 +137,7 @@ def grants(fleet: str, principal: str) -> list[Grant]:
                 Grant("serve", keys.uav(fleet, uav, "vehicle_status")),
                 Grant("token", keys.alive(fleet, "vehicle", uav))]
     # router: a mesh peer forwards its own clients' traffic (its own ACL checks them).
-    return [Grant(capability, key) for capability in _MESSAGES
+    return [Grant(capability, key) for capability in CAPABILITIES
             for key in (f"{prefix}/**", f"{prefix}/**/@adv/**")]
 
 

@@ -16,6 +16,13 @@ Both take an open Zenoh session and a fleet name; neither owns the session.
 4. ``on_update(state, change)`` is called from one thread, once per applied change
    (``change`` set) or per snapshot re-read (``change is None``), in revision order.
 
+5. every applied change *chains* (:mod:`fleet.contract.map_digest`): its digest is the hash
+   of the held state's digest and the change itself. A change that does not chain, or a
+   *different* change (other digest) at a revision already applied, is discarded (counted in
+   :attr:`~MapSubscriber.rejected_count`) and the snapshot is re-read; the audit (3b) compares
+   the service's digest with the held one, not only the revisions. So a forged change, even
+   one that got past the ACL, leaves the subscriber in sync with the real service.
+
 If the service answers a snapshot with a *lower* revision than the subscriber holds (its
 database was replaced), the subscriber adopts it: the service is the only source of truth.
 """
@@ -35,7 +42,7 @@ import zenoh
 from pydantic import ValidationError
 from zenoh import ext
 
-from fleet.contract import keys
+from fleet.contract import keys, map_digest
 from fleet.contract.geodesy import LocalFrame
 from fleet.contract.messages import (
     AddOp,
@@ -76,11 +83,19 @@ class MapClient:
     """
 
     def __init__(self, session: zenoh.Session, fleet: str,
-                 timeout_s: float = DEFAULT_TIMEOUT_S, retry_s: float = 0.0) -> None:
+                 timeout_s: float = DEFAULT_TIMEOUT_S, retry_s: float = 0.0,
+                 operator: str = "") -> None:
         self.session = session
         self.fleet = keys.check_chunk(fleet)
         self.timeout_s = timeout_s
         self.retry_s = retry_s
+        #: edits go to ``map/edit/<operator>`` (the operator's own key on a secured bus)
+        self.operator = keys.check_chunk(operator) if operator else ""
+
+    @property
+    def edit_key(self) -> str:
+        return (keys.map_edit_by(self.fleet, self.operator) if self.operator
+                else keys.map_edit(self.fleet))
 
     def _query(self, key: str, payload: bytes | None = None) -> bytes:
         replies = self.session.get(key, payload=payload, timeout=self.timeout_s)
@@ -95,7 +110,7 @@ class MapClient:
 
     def send_raw(self, payload: bytes) -> EditReply:
         """Send raw bytes as an edit request (tools and tests of bad input)."""
-        return EditReply.model_validate_json(self._query(keys.map_edit(self.fleet), payload))
+        return EditReply.model_validate_json(self._query(self.edit_key, payload))
 
     def edit(self, ops: Sequence[EditOp], request_id: str | None = None) -> EditReply:
         request = EditRequest(request_id=request_id or uuid.uuid4().hex, ops=list(ops))
@@ -166,6 +181,7 @@ class MapState:
     revision: int = -1
     zones: Mapping[str, Zone] = field(default_factory=dict)
     active_zone_ids: frozenset[str] = frozenset()
+    digest: str = ""  # the digest chain at ``revision`` ("" while not yet known)
 
     def active_zones(self) -> list[Zone]:
         return [self.zones[zone_id] for zone_id in sorted(self.active_zone_ids)]
@@ -173,11 +189,13 @@ class MapState:
     @classmethod
     def from_snapshot(cls, snapshot: MapSnapshot) -> MapState:
         return cls(snapshot.revision, MappingProxyType({z.id: z for z in snapshot.zones}),
-                   frozenset(snapshot.active_zone_ids))
+                   frozenset(snapshot.active_zone_ids), snapshot.digest)
 
 
 UpdateCallback = Callable[[MapState, MapChange | None], None]
 _RESYNC_RETRY_S = 0.5
+#: How many applied (revision → digest) pairs a subscriber keeps to spot a conflicting change.
+_DIGESTS_KEPT = 1000
 DEFAULT_AUDIT_PERIOD_S = 5.0
 
 
@@ -207,9 +225,11 @@ class MapSubscriber:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="map-subscriber", daemon=True)
         self._declared: list[object] = []
+        self._applied: dict[int, str] = {}  # revision → digest of what was applied there
         self.resync_count = 0
         self.applied_count = 0
         self.miss_count = 0
+        self.rejected_count = 0
 
     # --- lifecycle ----------------------------------------------------------------------
 
@@ -299,10 +319,13 @@ class MapSubscriber:
         if self._needs_resync:
             return
         try:
-            revision = self._client.status().revision
+            status = self._client.status()
         except (MapServiceUnreachable, MapServiceError, ValidationError):
             return
-        if revision != self._state.revision:
+        if status.revision != self._state.revision or status.digest != self._state.digest:
+            if status.revision == self._state.revision:
+                log.warning("map revision %d: the service's digest differs from ours; "
+                            "re-reading the snapshot", status.revision)
             self._needs_resync = True
 
     def _on_change_bytes(self, payload: bytes) -> None:
@@ -314,6 +337,9 @@ class MapSubscriber:
         if change.fleet != self.fleet or (self._fault_drop and self._fault_drop(change)):
             return
         if change.revision <= self._state.revision:
+            applied = self._applied.get(change.revision)
+            if applied is not None and applied != change.digest:
+                self._reject(change, "a different change at an already-applied revision")
             return  # already applied (history replay or duplicate)
         self._buffer[change.revision] = change
         if not self._needs_resync:
@@ -329,19 +355,35 @@ class MapSubscriber:
                 del self._buffer[revision]
             elif change.previous_revision == self._state.revision:
                 del self._buffer[revision]
-                self._apply(change)
+                if map_digest.chains(self._state.digest, change):
+                    self._apply(change)
+                else:
+                    self._reject(change, "its digest does not chain onto the held state")
+                    return
             else:
                 return
+
+    def _reject(self, change: MapChange, reason: str) -> None:
+        log.warning("discarding map change %d -> %d (%s); re-reading the snapshot",
+                    change.previous_revision, change.revision, reason)
+        self.rejected_count += 1
+        self._needs_resync = True
 
     def _apply(self, change: MapChange) -> None:
         zones = dict(self._state.zones)
         active = set(self._state.active_zone_ids)
         apply_change(zones, active, change)
-        state = MapState(change.revision, MappingProxyType(zones), frozenset(active))
+        state = MapState(change.revision, MappingProxyType(zones), frozenset(active),
+                         change.digest)
         self._publish_state(state, change)
         self.applied_count += 1
 
     def _publish_state(self, state: MapState, change: MapChange | None) -> None:
+        if change is None:  # a snapshot: what was applied before it no longer matters
+            self._applied.clear()
+        self._applied[state.revision] = state.digest
+        if len(self._applied) > _DIGESTS_KEPT:
+            del self._applied[min(self._applied)]
         with self._cond:
             self._state = state
             self._cond.notify_all()

@@ -7,6 +7,12 @@ queued up meanwhile are committed together (group commit: one transaction, one f
 edit still its own revision), then published and replied to in order. Between requests it
 opens and closes validity windows at their times, each as a change of its own.
 
+Every change carries the digest chain (:mod:`fleet.contract.map_digest`); the snapshot and the
+status carry the digest of their revision. Edits come on ``map/edit`` (anonymous: an insecure
+bus) or on ``map/edit/<operator>`` (:func:`fleet.contract.keys.map_edit_by`): on a secured
+bus the router's ACL lets only that operator's credential query that key, so the key names the
+authenticated operator, who is recorded with the edit in the journal (``fleet zones history``).
+
 Bus surface (keys in :mod:`fleet.contract.keys`): edit, snapshot and status queryables, the
 ``map/changes`` advanced publisher (cache of the last ``cache_max_samples`` changes, sample-miss
 detection with heartbeats, publisher detection for late joiners), a liveliness token.
@@ -27,7 +33,7 @@ from pathlib import Path
 import zenoh
 from zenoh import ext
 
-from fleet.contract import keys
+from fleet.contract import keys, map_digest
 from fleet.contract.messages import (
     ChangeCause,
     EditReply,
@@ -89,6 +95,7 @@ class MapService:
         self._zones: dict[str, Zone] = state.zones
         self._active: set[str] = set(state.active_ids)
         self._revision = state.revision  # == the store's, except while a group is staged
+        self._digest = state.digest  # the digest chain at self._revision
         #: request id → revision of the last _RETRY_WINDOW accepted requests (safe retries)
         self._accepted_requests = self._store.request_revisions(_RETRY_WINDOW)
         self._started_at = clock()
@@ -120,6 +127,7 @@ class MapService:
         with (
             publisher,
             session.declare_queryable(keys.map_edit(fleet), self._enqueue("edit")),
+            session.declare_queryable(f"{keys.map_edit(fleet)}/*", self._enqueue("edit")),
             session.declare_queryable(keys.map_snapshot(fleet), self._enqueue("snapshot")),
             session.declare_queryable(keys.map_status(fleet), self._enqueue("status")),
             session.liveliness().declare_token(keys.map_service_alive(fleet)),
@@ -183,12 +191,26 @@ class MapService:
 
     def _answer_edits(self, queries: list[zenoh.Query]) -> None:
         payloads = [q.payload.to_bytes() if q.payload is not None else b"" for q in queries]
+        operators = [self._operator_of(str(q.key_expr)) for q in queries]
         replies = self.handle_edit_group(
-            [decode_edit_request(payload, self.config.max_request_bytes) for payload in payloads]
+            [decode_edit_request(payload, self.config.max_request_bytes) for payload in payloads],
+            operators,
         )
-        key = keys.map_edit(self.config.fleet)  # the queryable's own key (a query's may glob)
-        for query, reply in zip(queries, replies, strict=True):
+        for query, operator, reply in zip(queries, operators, replies, strict=True):
+            # reply on the queryable's own key (a query's may glob)
+            key = keys.map_edit(self.config.fleet) + (f"/{operator}" if operator else "")
             query.reply(key, to_json_bytes(reply))
+
+    def _operator_of(self, key_expr: str) -> str:
+        """The operator an edit key names (``''``: the anonymous ``map/edit``)."""
+        prefix = keys.map_edit(self.config.fleet) + "/"
+        if not key_expr.startswith(prefix):
+            return ""
+        operator = key_expr[len(prefix):]
+        try:
+            return keys.check_chunk(operator)
+        except keys.KeyNameError:  # a glob such as map/edit/*: nobody in particular
+            return ""
 
     def _answer_snapshot(self, queries: list[zenoh.Query]) -> None:
         queries[0].reply(keys.map_snapshot(self.config.fleet), self.snapshot_bytes())
@@ -205,16 +227,19 @@ class MapService:
     def handle_edit(self, request: EditRequest) -> EditReply:
         return self.handle_edit_group([request])[0]
 
-    def handle_edit_group(self, requests: list[EditRequest | Rejection]) -> list[EditReply]:
+    def handle_edit_group(self, requests: list[EditRequest | Rejection],
+                          operators: list[str] | None = None) -> list[EditReply]:
         """Apply edit requests in order, each under its own revision, then commit them in one
         transaction (one fsync: group commit). Replies are valid only once this returns.
+        ``operators[i]``: the authenticated operator behind request i (journal only).
 
         A request whose ``request_id`` was already accepted gets its original reply again.
         """
         durable_revision = self._revision
         staged: list[MapChange] = []
         replies: list[EditReply] = []
-        for request in requests:
+        by_revision: dict[int, str] = {}
+        for index, request in enumerate(requests):
             request_id = request.request_id if isinstance(request, EditRequest) else ""
             if request_id in self._accepted_requests:  # a retry: answer, do not re-apply
                 replies.append(EditReply(request_id=request_id, accepted=True,
@@ -229,9 +254,12 @@ class MapService:
             change = self._edit_change(outcome, request_id)
             self._stage(change)
             staged.append(change)
+            if operators is not None and operators[index]:
+                by_revision[change.revision] = operators[index]
+                log.info("revision %d: edit by operator %s", change.revision, operators[index])
             replies.append(EditReply(request_id=request_id, accepted=True,
                                      revision=change.revision))
-        if staged and not self._commit_staged(staged):
+        if staged and not self._commit_staged(staged, by_revision):
             failed = Rejection(code=RejectionCode.INTERNAL,
                                message="the commit failed; nothing changed")
             replies = [
@@ -250,26 +278,29 @@ class MapService:
         removed = sorted(i for i, zone in touched.items() if zone is None and i in self._zones)
         active_now = {zone.id for zone in upserted if zone.is_active(now)}
         was_active = {zone.id for zone in upserted if zone.id in self._active}
-        return MapChange(
+        return map_digest.stamp(self._digest, MapChange(
             fleet=self.config.fleet, revision=revision, previous_revision=self._revision,
             committed_at=now, cause=ChangeCause.EDIT, request_id=request_id,
             upserted=upserted, removed=removed, activated=sorted(active_now - was_active),
             deactivated=sorted(was_active - active_now),
-        )
+        ))
 
     def _stage(self, change: MapChange) -> None:
         """Apply in memory only; :meth:`_commit_staged` makes it durable (or undoes it)."""
         apply_change(self._zones, self._active, change)
         self._revision = change.revision
+        self._digest = change.digest
         if change.request_id:
             self._accepted_requests[change.request_id] = change.revision
             if len(self._accepted_requests) > _RETRY_WINDOW + _RETRY_WINDOW // 10:
                 for request_id in list(self._accepted_requests)[: _RETRY_WINDOW // 10]:
                     del self._accepted_requests[request_id]
 
-    def _commit_staged(self, changes: list[MapChange]) -> bool:
+    def _commit_staged(self, changes: list[MapChange],
+                       operators: dict[int, str] | None = None) -> bool:
         try:
-            self._store.commit_many(changes)  # durable (fsynced) before anyone hears of it
+            # durable (fsynced) before anyone hears of it
+            self._store.commit_many(changes, operators)
         except Exception:
             log.exception("commit of revisions %d..%d failed; reloading the store",
                           changes[0].revision, changes[-1].revision)
@@ -291,6 +322,7 @@ class MapService:
         state = self._store.load()
         self._zones, self._active = state.zones, set(state.active_ids)
         self._revision = state.revision
+        self._digest = state.digest
         self._accepted_requests = self._store.request_revisions(_RETRY_WINDOW)
         self._snapshot_cache = None
         self._next_transition_at = self._next_transition()
@@ -320,11 +352,11 @@ class MapService:
         if should == self._active:
             self._next_transition_at = self._next_transition()
             return
-        change = MapChange(
+        change = map_digest.stamp(self._digest, MapChange(
             fleet=self.config.fleet, revision=self.revision + 1,
             previous_revision=self.revision, committed_at=now, cause=ChangeCause.VALIDITY,
             activated=sorted(should - self._active), deactivated=sorted(self._active - should),
-        )
+        ))
         self._stage(change)
         if not self._commit_staged([change]):
             self._next_transition_at = now + _RETRY_AFTER_FAILURE  # do not spin on a bad disk
@@ -335,7 +367,7 @@ class MapService:
         return MapSnapshot(
             fleet=self.config.fleet, revision=self.revision,
             zones=sorted(self._zones.values(), key=lambda zone: zone.id),
-            active_zone_ids=sorted(self._active),
+            active_zone_ids=sorted(self._active), digest=self._digest,
         )
 
     def snapshot_bytes(self) -> bytes:
@@ -349,4 +381,5 @@ class MapService:
             active_zone_count=len(self._active),
             uptime_s=time.monotonic() - self._started_monotonic, started_at=self._started_at,
             area=self.config.area, max_request_bytes=self.config.max_request_bytes,
+            digest=self._digest,
         )

@@ -3,8 +3,10 @@
 Tables:
 
 - ``meta``: the fleet name the file belongs to (a file is never reused for another fleet);
-- ``journal``: one row per revision, the :class:`MapChange` exactly as published, and the
-  edit request id behind it (retries of an accepted request are recognised by it);
+- ``journal``: one row per revision, the :class:`MapChange` exactly as published (with its
+  digest, :mod:`fleet.contract.map_digest`), the edit request id behind it (retries of an
+  accepted request are recognised by it) and the authenticated operator who made the edit
+  (``''`` for validity changes and edits on an insecure bus);
 - ``zones``: the current zone set (JSON of each :class:`Zone`) and whether each is active.
 
 Invariants:
@@ -13,6 +15,8 @@ Invariants:
   consecutive changes in one transaction and returns only once SQLite has fsynced it (WAL +
   ``synchronous=FULL``): after it returns, a ``kill -9`` or a power cut loses nothing;
 - journal revisions are exactly ``1..revision`` (primary key, checked on every commit);
+- :attr:`StoredState.digest` is the digest chain of the journal replayed from revision 1
+  (journals written before digests existed are chained on load);
 - the ``zones`` table equals the journal replayed from revision 1 (:func:`replay` checks it).
 """
 
@@ -23,6 +27,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+from fleet.contract import map_digest
 from fleet.contract.messages import MapChange, Zone
 
 _SCHEMA = """
@@ -51,6 +56,13 @@ class StoredState:
     revision: int
     zones: dict[str, Zone]
     active_ids: frozenset[str]
+    digest: str = map_digest.GENESIS
+
+
+@dataclass(frozen=True)
+class JournalEntry:
+    change: MapChange
+    operator: str
 
 
 class ZoneStore:
@@ -62,8 +74,12 @@ class ZoneStore:
         self._conn.execute("PRAGMA journal_mode=WAL")
         self._conn.execute("PRAGMA synchronous=FULL")
         self._conn.executescript(_SCHEMA)
+        columns = {row[1] for row in self._conn.execute("PRAGMA table_info(journal)")}
+        if "operator" not in columns:  # a journal from before operator identities
+            self._conn.execute("ALTER TABLE journal ADD COLUMN operator TEXT NOT NULL DEFAULT ''")
         self._claim(fleet)
         self._revision = self._max_revision()
+        self._digest = self._tip_digest()
 
     def _claim(self, fleet: str) -> None:
         row = self._conn.execute("SELECT value FROM meta WHERE key='fleet'").fetchone()
@@ -79,9 +95,26 @@ class ZoneStore:
             raise StoreError(f"{self.path}: journal has holes ({row[1]} rows, max {revision})")
         return revision
 
+    def _tip_digest(self) -> str:
+        row = self._conn.execute(
+            "SELECT change_json FROM journal ORDER BY revision DESC LIMIT 1").fetchone()
+        if row is None:
+            return map_digest.GENESIS
+        last = MapChange.model_validate_json(row[0])
+        if last.digest:
+            return last.digest
+        digest = map_digest.GENESIS  # written before digests: chain the whole journal
+        for change in self.journal():
+            digest = map_digest.chain(digest, change)
+        return digest
+
     @property
     def revision(self) -> int:
         return self._revision
+
+    @property
+    def digest(self) -> str:
+        return self._digest
 
     def load(self) -> StoredState:
         zones: dict[str, Zone] = {}
@@ -92,14 +125,16 @@ class ZoneStore:
             zones[zone_id] = Zone.model_validate_json(zone_json)
             if is_active:
                 active.add(zone_id)
-        return StoredState(self._revision, zones, frozenset(active))
+        return StoredState(self._revision, zones, frozenset(active), self._digest)
 
     def commit(self, change: MapChange) -> None:
         """Durably apply ``change`` (whose revision must be the next one) in one transaction."""
         self.commit_many([change])
 
-    def commit_many(self, changes: list[MapChange]) -> None:
-        """Durably apply consecutive ``changes`` in one transaction (one fsync), or none."""
+    def commit_many(self, changes: list[MapChange],
+                    operators: dict[int, str] | None = None) -> None:
+        """Durably apply consecutive ``changes`` in one transaction (one fsync), or none.
+        ``operators``: revision → the authenticated operator behind that edit."""
         expected = self._revision
         for change in changes:
             if change.previous_revision != expected or change.revision != expected + 1:
@@ -112,19 +147,22 @@ class ZoneStore:
         conn.execute("BEGIN IMMEDIATE")
         try:
             for change in changes:
-                self._write(change)
+                self._write(change, (operators or {}).get(change.revision, ""))
             conn.execute("COMMIT")
         except BaseException:
             conn.execute("ROLLBACK")
             raise
         self._revision = expected
+        if changes[-1].digest:
+            self._digest = changes[-1].digest
 
-    def _write(self, change: MapChange) -> None:
+    def _write(self, change: MapChange, operator: str) -> None:
         conn = self._conn
         conn.execute(
-            "INSERT INTO journal VALUES (?, ?, ?, ?)",
+            "INSERT INTO journal (revision, previous_revision, request_id, change_json, "
+            "operator) VALUES (?, ?, ?, ?, ?)",
             (change.revision, change.previous_revision, change.request_id,
-             change.model_dump_json()),
+             change.model_dump_json(), operator),
         )
         for zone in change.upserted:
             conn.execute(
@@ -158,6 +196,15 @@ class ZoneStore:
         for (change_json,) in rows:
             yield MapChange.model_validate_json(change_json)
 
+    def history(self, from_revision: int = 1) -> Iterator[JournalEntry]:
+        """Every journal entry from ``from_revision`` on, with the operator behind it."""
+        rows = self._conn.execute(
+            "SELECT change_json, operator FROM journal WHERE revision >= ? ORDER BY revision",
+            (from_revision,),
+        )
+        for change_json, operator in rows:
+            yield JournalEntry(MapChange.model_validate_json(change_json), operator)
+
     def close(self) -> None:
         self._conn.close()
 
@@ -186,9 +233,11 @@ def replay(changes: Iterable[MapChange]) -> StoredState:
     zones: dict[str, Zone] = {}
     active: set[str] = set()
     revision = 0
+    digest = map_digest.GENESIS
     for change in changes:
         if change.previous_revision != revision:
             raise StoreError(f"journal jumps from {revision} to {change.previous_revision}")
         apply_change(zones, active, change)
         revision = change.revision
-    return StoredState(revision, zones, frozenset(active))
+        digest = map_digest.chain(digest, change)
+    return StoredState(revision, zones, frozenset(active), digest)

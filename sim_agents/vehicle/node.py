@@ -12,7 +12,11 @@ Zenoh callbacks queued, apply the safety rule (``safety.decide``), step the flig
 drifts; a wall dt is capped at ``MAX_WALL_DT_S`` so a paused process does not teleport),
 publish. Which paths are flown:
 
-- only paths for this fleet and UAV, with a ``path_revision`` above the one flown;
+- only paths the trust rule accepts (``fleet.contract.path_trust.judge_path``): on its own
+  path key, for this fleet and UAV, for the mission assigned on ``uav/<id>/mission`` (an
+  advanced subscriber with history, like the path), with a ``path_revision`` above the one
+  flown; any other path is refused with a logged reason and the vehicle keeps its last valid
+  path (or holds);
 - another ``mission_id`` replaces the mission (its progress is forgotten); once a mission is
   complete (landed), further paths of the same mission are ignored;
 - the vehicle joins a new path from where it is (``route.join``), keeping its visited targets
@@ -42,6 +46,7 @@ import planner_core
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.geodesy import LocalFrame
+from fleet.contract.path_trust import judge_path
 from fleet.contract.to_planner import planner_zones
 from fleet.services.map_client import (
     MapClient,
@@ -104,6 +109,8 @@ class VehicleNode:
         self._zones_version = 0
         self._map_revision = -1
         self._pending: wire.Path | None = None  # a path it could not join yet
+        self._mission: wire.Mission | None = None  # the assigned mission (path trust)
+        self._untrusted: tuple[str, wire.Path] | None = None  # refused until a mission comes
         self._intervals_key: tuple[int, int] | None = None
         self._intervals: list[Interval] = []
         self._route_id = 0
@@ -157,7 +164,13 @@ class VehicleNode:
         put = self._inbox.put
         session = self.session
         path_sub = ext.declare_advanced_subscriber(
-            session, self._key("path"), lambda s: put(("path", s.payload.to_bytes())),
+            session, self._key("path"),
+            lambda s: put(("path", (str(s.key_expr), s.payload.to_bytes()))),
+            history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+            recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None),
+        )
+        mission_sub = ext.declare_advanced_subscriber(
+            session, self._key("mission"), lambda s: put(("mission", s.payload.to_bytes())),
             history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
             recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None),
         )
@@ -174,7 +187,8 @@ class VehicleNode:
                     ready()
                 self._loop(stop, telemetry_pub, progress_pub)
         finally:
-            for declared in (token, status_q, progress_pub, telemetry_pub, path_sub):
+            for declared in (token, status_q, progress_pub, telemetry_pub, path_sub,
+                             mission_sub):
                 declared.undeclare()  # type: ignore[no-untyped-call]
             if self._track is not None:
                 self._track.close()
@@ -220,7 +234,7 @@ class VehicleNode:
 
     def _drain(self) -> None:
         latest_map: MapState | None = None
-        paths: list[bytes] = []
+        paths: list[tuple[str, bytes]] = []
         while True:
             try:
                 what, payload = self._inbox.get_nowait()
@@ -230,10 +244,12 @@ class VehicleNode:
                 latest_map = payload
             elif what == "path":
                 paths.append(payload)
+            elif what == "mission":
+                self._on_mission_bytes(payload)
         if latest_map is not None:
             self._on_map(latest_map)
-        for raw in paths:
-            self._on_path_bytes(raw)
+        for key_expr, raw in paths:
+            self._on_path_bytes(raw, key_expr)
         if self._pending is not None and self._inbox.empty():
             self._try_join(self._pending)
 
@@ -260,20 +276,48 @@ class VehicleNode:
                           error)
         return tuple(out)
 
-    def _on_path_bytes(self, raw: bytes) -> None:
+    def _on_mission_bytes(self, raw: bytes) -> None:
+        try:
+            mission = wire.Mission.model_validate_json(raw)
+        except ValidationError as error:
+            log.warning("ignoring a malformed mission: %s", error.errors()[:1])
+            return
+        if mission.fleet != self.fleet or mission.uav_id != self.uav_id:
+            log.warning("ignoring a mission for %s/%s", mission.fleet, mission.uav_id)
+            return
+        held = self._mission
+        if held is not None and held.mission_id == mission.mission_id \
+                and mission.revision <= held.revision:
+            return  # a duplicate or an older revision of the mission held
+        self._mission = mission
+        log.info("assigned mission %s revision %d", mission.mission_id, mission.revision)
+        if self._untrusted is not None:  # a path refused for want of this mission
+            key_expr, path = self._untrusted
+            self._untrusted = None
+            self._on_path(path, key_expr)
+
+    def _on_path_bytes(self, raw: bytes, key_expr: str) -> None:
         try:
             path = wire.Path.model_validate_json(raw)
         except ValidationError as error:
             log.warning("ignoring a malformed path: %s", error.errors()[:1])
             return
-        if path.fleet != self.fleet or path.uav_id != self.uav_id:
-            log.warning("ignoring a path for %s/%s", path.fleet, path.uav_id)
-            return
+        self._on_path(path, key_expr)
+
+    def _on_path(self, path: wire.Path, key_expr: str) -> None:
         flight = self.flight
         assert flight is not None
         newest = max(flight.path_revision,
                      self._pending.path_revision if self._pending is not None else 0)
-        if path.path_revision <= newest:
+        if path.path_revision <= newest and key_expr == self._key("path"):
+            return  # a duplicate or history replay: nothing to say
+        verdict = judge_path(path, key_expr=key_expr, fleet=self.fleet, uav_id=self.uav_id,
+                             mission=self._mission, newest_path_revision=newest)
+        if not verdict:
+            log.warning("refusing path %d: %s; keeping path %d", path.path_revision,
+                        verdict.reason, flight.path_revision)
+            if verdict.retry_on_mission:
+                self._untrusted = (key_expr, path)
             return
         if path.mission_id == self._completed_mission:
             log.info("ignoring path %d: mission %s is complete", path.path_revision,
