@@ -29,6 +29,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "fleet.operator.zones_cmd",
     "fleet.operator.coordinator_cmd",
     "fleet.operator.mission_cmd",
+    "fleet.security.cli",
 )
 
 

@@ -1,4 +1,8 @@
-"""fleet zones add|replace|remove|list|import|watch|status, against a running map service.
+"""fleet zones add|replace|remove|list|import|watch|status, against a running map service;
+fleet zones history --db FILE: who changed what, from the map service's journal.
+
+On a secured bus (``--zenoh-config`` with an operator credential) edits go on the operator's
+own edit key, so the map service records the authenticated operator with each edit.
 
 Exit codes: 0 done, 1 the service rejected the edit (nothing changed), 2 bad usage or bad
 input file, 3 no router or no map service answered. --json prints the service's reply
@@ -34,6 +38,7 @@ from fleet.contract.messages import (
 )
 from fleet.contract.zone_formats import ZoneFormatError, read_zone_file
 from fleet.operator import zones_output as out
+from fleet.security.identity import operator_name
 from fleet.services.map_client import (
     MapClient,
     MapServiceError,
@@ -191,8 +196,10 @@ def _run(action: Action) -> Callable[[argparse.Namespace], int]:
     def run(args: argparse.Namespace) -> int:
         try:
             settings = settings_from_args(args)
+            operator = operator_name(settings.config_path)
             with open_session(settings) as session:
-                client = MapClient(session, settings.fleet, args.timeout, args.retry_s)
+                client = MapClient(session, settings.fleet, args.timeout, args.retry_s,
+                                   operator=operator)
                 return action(args, client)
         except (UsageError, KeyNameError) as error:
             print(f"fleet zones: {error}", file=sys.stderr)
@@ -243,7 +250,20 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     watch.add_argument("--max-changes", type=int, default=None,
                        help="exit after this many changes")
     watch.add_argument("--timeout-s", type=float, default=None, help="exit after this long")
+    history = actions.add_parser("history", help="the journal: every revision, its cause, "
+                                 "its operator and what it changed (reads the database)")
+    history.add_argument("--db", type=Path, required=True, help="the map service's database")
+    history.add_argument("--fleet", default=None, help="the fleet the database belongs to "
+                         "(default: whichever it holds)")
+    history.add_argument("--json", action="store_true", help="one JSON line per revision")
+    history.set_defaults(func=cmd_history)
     zones.set_defaults(func=lambda _args: _usage(zones))
+
+
+def cmd_history(args: argparse.Namespace) -> int:
+    from fleet.security.history import print_history
+
+    return print_history(args.db, args.fleet, args.json)
 
 
 def _usage(parser: argparse.ArgumentParser) -> int:

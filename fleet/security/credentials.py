@@ -113,8 +113,10 @@ def router_config(material: Material, principal: str, principals: Iterable[str],
     return config
 
 
-def create(directory: Path, fleet: str, principals: Iterable[str], auth: Auth = "tls") -> Material:
-    """A new CA (replacing any old one) and a credential for every principal."""
+def create(directory: Path, fleet: str, principals: Iterable[str], auth: Auth = "tls",
+           hosts: dict[str, list[str]] | None = None) -> Material:
+    """A new CA (replacing any old one) and a credential for every principal; ``hosts``:
+    extra DNS names (or IP addresses) a principal's certificate is valid for (a router's)."""
     names = list(dict.fromkeys(principals))
     for name in names:
         acl.grants(fleet, name)  # validates the principal
@@ -122,13 +124,23 @@ def create(directory: Path, fleet: str, principals: Iterable[str], auth: Auth = 
     material = Material(directory, fleet, auth)
     authority = pki.create_authority(directory)
     for name in names:
-        pki.issue(authority, name, directory / "certs")
+        pki.issue(authority, name, directory / "certs", hosts=(hosts or {}).get(name, ()))
     if auth == "usrpwd":
         lines = [f"{name}:{secrets.token_urlsafe(18)}" for name in names]
         fd = os.open(directory / "users.txt", os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
         with os.fdopen(fd, "w") as out:
             out.write("\n".join(lines) + "\n")
     return material
+
+
+def write_client(material: Material, principal: str, connect: Iterable[str]) -> Path:
+    return _write(material.config_path(principal), client_config(material, principal, connect))
+
+
+def write_router(material: Material, principal: str, principals: Iterable[str],
+                 listen: Iterable[str], connect: Iterable[str] = ()) -> Path:
+    return _write(material.config_path(principal),
+                  router_config(material, principal, principals, listen, connect))
 
 
 def write_configs(material: Material, principals: Iterable[str], *, router: str,

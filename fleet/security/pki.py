@@ -14,6 +14,7 @@ from __future__ import annotations
 import datetime
 import ipaddress
 import os
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -92,7 +93,7 @@ def create_authority(directory: Path, name: str = "fleet-ca",
 
 def issue(authority: Authority, principal: str, directory: Path,
           validity: datetime.timedelta = DEFAULT_VALIDITY,
-          now: datetime.datetime | None = None) -> CertFiles:
+          now: datetime.datetime | None = None, hosts: Iterable[str] = ()) -> CertFiles:
     """Issue a certificate with CN ``principal`` into ``directory/<principal>.{pem,key}``.
 
     It is valid for both TLS ends (server and client auth): a router listens with it and
@@ -104,6 +105,11 @@ def issue(authority: Authority, principal: str, directory: Path,
     key = ec.generate_private_key(ec.SECP256R1())
     sans: list[x509.GeneralName] = [x509.DNSName("localhost"), x509.DNSName(principal),
                                     x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]
+    for host in hosts:
+        try:
+            sans.append(x509.IPAddress(ipaddress.ip_address(host)))
+        except ValueError:
+            sans.append(x509.DNSName(host))
     cert = (
         x509.CertificateBuilder()
         .subject_name(_name(principal)).issuer_name(ca_cert.subject)
