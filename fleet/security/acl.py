@@ -20,6 +20,9 @@ capability      Zenoh messages allowed (flow as seen by the router)
 ``token``       ingress ``liveliness_token``
 ``watch``       ingress ``declare_liveliness_subscriber``, ``liveliness_query``; egress
                 ``liveliness_token``, ``reply``
+``answer``      ingress ``reply`` (replies that carry the sample's own key: an advanced
+                publisher's cache answers history queries on ``<key>``, not on ``@adv``)
+``hear``        egress ``reply`` (the advanced subscriber's side of ``answer``)
 ==============  ===============================================================================
 
 An *advanced* publisher or subscriber (zenoh-ext: cache, miss detection, late joiners) also
@@ -36,7 +39,8 @@ from typing import Any, Literal
 
 from fleet.contract import keys
 
-Capability = Literal["publish", "subscribe", "query", "serve", "token", "watch"]
+Capability = Literal["publish", "subscribe", "query", "serve", "token", "watch", "answer",
+                     "hear"]
 
 _MESSAGES: dict[str, tuple[tuple[str, str], ...]] = {
     "publish": (("ingress", "put"), ("egress", "declare_subscriber")),
@@ -46,10 +50,12 @@ _MESSAGES: dict[str, tuple[tuple[str, str], ...]] = {
     "token": (("ingress", "liveliness_token"),),
     "watch": (("ingress", "declare_liveliness_subscriber"), ("ingress", "liveliness_query"),
               ("egress", "liveliness_token"), ("egress", "reply")),
+    "answer": (("ingress", "reply"),),
+    "hear": (("egress", "reply"),),
 }
 
 CAPABILITIES: tuple[Capability, ...] = ("publish", "subscribe", "query", "serve", "token",
-                                       "watch")
+                                       "watch", "answer", "hear")
 ROLES = ("map-service", "coordinator", "operator", "launcher", "planner", "vehicle", "router")
 #: Roles whose principal carries an instance name: ``planner.<uav>``, ``operator.<name>``.
 NAMED_ROLES = frozenset({"operator", "planner", "vehicle", "router"})
@@ -63,14 +69,14 @@ class Grant:
 
 def _adv_pub(key: str) -> list[Grant]:
     adv = f"{key}/@adv/**"
-    return [Grant("publish", key), Grant("serve", adv), Grant("token", adv),
-            Grant("publish", adv)]
+    return [Grant("publish", key), Grant("answer", key), Grant("serve", adv),
+            Grant("token", adv), Grant("publish", adv)]
 
 
 def _adv_sub(key: str) -> list[Grant]:
     adv = f"{key}/@adv/**"
-    return [Grant("subscribe", key), Grant("query", adv), Grant("watch", adv),
-            Grant("subscribe", adv), Grant("token", adv)]
+    return [Grant("subscribe", key), Grant("hear", key), Grant("query", adv),
+            Grant("watch", adv), Grant("subscribe", adv), Grant("token", adv)]
 
 
 def _map_reader(fleet: str) -> list[Grant]:
