@@ -13,9 +13,9 @@ that principal's links, everything else is denied (``default_permission: deny``)
 ==============  ===============================================================================
 capability      Zenoh messages allowed (flow as seen by the router)
 ==============  ===============================================================================
-``publish``     ingress ``put``; egress ``declare_subscriber`` (learn who listens)
+``publish``     ingress ``put``
 ``subscribe``   ingress ``declare_subscriber``; egress ``put``
-``query``       ingress ``query``; egress ``reply``, ``declare_queryable``
+``query``       ingress ``query``; egress ``reply``
 ``serve``       ingress ``declare_queryable``, ``reply``; egress ``query``
 ``token``       ingress ``liveliness_token``
 ``watch``       ingress ``declare_liveliness_subscriber``, ``liveliness_query``; egress
@@ -24,6 +24,12 @@ capability      Zenoh messages allowed (flow as seen by the router)
                 publisher's cache answers history queries on ``<key>``, not on ``@adv``)
 ``hear``        egress ``reply`` (the advanced subscriber's side of ``answer``)
 ==============  ===============================================================================
+
+Every principal also *sees* the fleet's subscriber and queryable declarations (egress
+``declare_subscriber`` and ``declare_queryable`` on ``fleet/<f>/**`` and its ``@adv`` keys): a
+publisher sends only where it knows a subscriber, and a subscription such as ``uav/*/progress``
+(the coordinator's) is not *included* in ``uav/u1/progress``, so narrower grants would silently
+cut the vehicle's progress off from it. Seeing a declaration grants nothing else.
 
 An *advanced* publisher or subscriber (zenoh-ext: cache, miss detection, late joiners) also
 uses ``<key>/@adv/**`` — which ``*``/``**`` never match, so it is spelled out: an advanced
@@ -43,9 +49,9 @@ Capability = Literal["publish", "subscribe", "query", "serve", "token", "watch",
                      "hear"]
 
 _MESSAGES: dict[str, tuple[tuple[str, str], ...]] = {
-    "publish": (("ingress", "put"), ("egress", "declare_subscriber")),
+    "publish": (("ingress", "put"),),
     "subscribe": (("ingress", "declare_subscriber"), ("egress", "put")),
-    "query": (("ingress", "query"), ("egress", "reply"), ("egress", "declare_queryable")),
+    "query": (("ingress", "query"), ("egress", "reply")),
     "serve": (("ingress", "declare_queryable"), ("ingress", "reply"), ("egress", "query")),
     "token": (("ingress", "liveliness_token"),),
     "watch": (("ingress", "declare_liveliness_subscriber"), ("ingress", "liveliness_query"),
@@ -159,11 +165,15 @@ def access_control(fleet: str, principals: Iterable[str],
     Identical grants are merged into one rule per (capability, key expression, flow); each
     principal's policy lists its rules.
     """
-    rules: dict[str, dict[str, Any]] = {}
+    prefix = keys.fleet_prefix(fleet)
+    discover: dict[str, Any] = {"id": "discover:egress", "permission": "allow", "flows": ["egress"],
+                "messages": ["declare_subscriber", "declare_queryable"],
+                "key_exprs": [f"{prefix}/**", f"{prefix}/**/@adv/**"]}
+    rules: dict[str, dict[str, Any]] = {"discover:egress": discover}
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
     for principal in dict.fromkeys(principals):
-        rule_ids: list[str] = []
+        rule_ids: list[str] = ["discover:egress"]
         for grant in grants(fleet, principal):
             for flow in ("ingress", "egress"):
                 messages = [m for f, m in _MESSAGES[grant.capability] if f == flow]
