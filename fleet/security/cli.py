@@ -43,6 +43,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     init.add_argument("--uav-routers", action="store_true",
                       help="also a router per UAV (router.<uav>, listening on loopback for "
                       "that UAV's planner and vehicle, meshing with the ground router)")
+    init.add_argument("--uav-listen", default=None, metavar="ENDPOINT",
+                      help="each UAV router's listener, also what that UAV's planner and "
+                      "vehicle connect to (default tls/127.0.0.1:7447)")
     init.add_argument("--force", action="store_true", help="overwrite a non-empty DIR")
     init.set_defaults(func=cmd_init)
     table = actions.add_parser("table", help="print the role table as Markdown")
@@ -92,7 +95,7 @@ def cmd_init(args: argparse.Namespace) -> int:
                                   hosts={GROUND: [host]})
     written = credentials.write_configs(material, everyone, router=GROUND,
                                         listen=[ground_listen], connect_to=[ground_connect])
-    local = f"{scheme}/127.0.0.1:7447"
+    local = args.uav_listen or f"{scheme}/127.0.0.1:7447"
     for router in uav_routers:
         uav = router.split(".", 1)[1]
         written[router] = credentials.write_router(material, router, everyone, [local],
