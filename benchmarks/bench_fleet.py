@@ -7,7 +7,9 @@ fifth UAV every few seconds, and measures: CPU (% of one core) and RSS of every 
 loops fall behind real time), and zone change → every affected UAV *flying* the repaired path
 (its telemetry reports the new path revision), p50/p99.
 
-Run: ``python -m benchmarks.bench_fleet [--uavs 20 50] [--duration-s 60]``.
+Run: ``python -m benchmarks.bench_fleet [--uavs 20 50] [--duration-s 60]
+[--security secure|insecure|both]`` (default secure, as ``fleet up``; ``both`` runs each N
+insecure then secure, side by side: the cost of mutual TLS + the ACL + the digest chain).
 """
 
 from __future__ import annotations
@@ -66,10 +68,11 @@ def proc_sample(pid: int) -> tuple[float, dict[str, float]]:
                  "uss_mb": (kb["Private_Clean"] + kb["Private_Dirty"]) / 1024}
 
 
-def run(n: int, duration_s: float, out_dir: Path) -> dict[str, Any]:
+def run(n: int, duration_s: float, out_dir: Path, secure: bool = True) -> dict[str, Any]:
     data = json.loads(json.dumps(scenario(n)), object_pairs_hook=_pairs)
     sc = parse_fleet_scenario(data)
-    fleet = FleetRun(sc, out_dir / f"run{n}", time_scale=1.0, fleet=f"bench{n}")
+    fleet = FleetRun(sc, out_dir / f"run{n}-{'secure' if secure else 'insecure'}",
+                     time_scale=1.0, fleet=f"bench{n}", secure=secure)
     stop = threading.Event()
     result: dict[str, Any] = {}
     edits: list[tuple[float, int, set[str]]] = []  # (accepted at, revision, affected uavs)
@@ -121,7 +124,7 @@ def run(n: int, duration_s: float, out_dir: Path) -> dict[str, Any]:
             out[f"{key}_max"] = max(r[key] for r in rows)
         return out
 
-    return {"uavs": n, "duration_s": duration_s,
+    return {"uavs": n, "secure": secure, "duration_s": duration_s,
             "telemetry_published_hz_per_uav": _published_rate(fleet, result.get("window")),
             "telemetry_received_hz_per_uav": result.get("telemetry_received_hz_per_uav"),
             "launcher_cpu_pct": result.get("launcher_cpu_pct"),
@@ -177,7 +180,7 @@ def _edit(r: FleetRun, state: dict[str, Any], edits: list[tuple[float, int, set[
     if not ops:
         return
     assert r.session is not None
-    client = MapClient(r.session, r.fleet)
+    client = MapClient(r.session, r.fleet, operator="launcher" if r.secure else "")
     reply = client.batch(ops)
     if reply.accepted:
         edits.append((time.monotonic(), reply.revision, affected))
@@ -210,13 +213,16 @@ def main() -> None:
     ap.add_argument("--uavs", type=int, nargs="+", default=[20, 50])
     ap.add_argument("--duration-s", type=float, default=60.0)
     ap.add_argument("--out", default="out/bench/fleet.json")
+    ap.add_argument("--security", choices=["secure", "insecure", "both"], default="secure")
     args = ap.parse_args()
+    modes = {"secure": [True], "insecure": [False], "both": [False, True]}[args.security]
     results = []
     with TemporaryDirectory() as tmp:
         for n in args.uavs:
-            res = run(n, args.duration_s, Path(tmp))
-            results.append(res)
-            print(json.dumps(res), flush=True)
+            for secure in modes:
+                res = run(n, args.duration_s, Path(tmp), secure)
+                results.append(res)
+                print(json.dumps(res), flush=True)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(results, indent=1))
 
