@@ -12,6 +12,7 @@ from pathlib import Path
 from fleet.contract import keys
 from fleet.contract.bus import BusSettings, open_session
 from tests.conftest import REPO, Processes, fleet_argv, free_port, port_open, wait_until
+from tests.fleet_fixtures import wait_ready_line
 from tests.security_fixtures import Inbox, keep_putting
 
 FLEET = "demo"
@@ -38,7 +39,9 @@ def test_ground_and_uav_routers_mesh_with_mutual_tls_and_enforce_the_acl(
     for name, port in (("router.ground", ground), ("router.uav1", local)):
         proc = processes.start(fleet_argv("router", "--zenoh-config", configs[name]),
                                tmp_path / f"{name}.log")
-        wait_until(lambda p=port, pr=proc: port_open(p) or pr.poll() is not None, 20, name)  # type: ignore[misc]
+        ready = wait_ready_line(proc, 30)  # the config's listener, reported
+        assert ready["listen"] == [f"tls/127.0.0.1:{port}"], ready
+        wait_until(lambda p=port: port_open(p), 20, name)  # type: ignore[misc]
         assert proc.poll() is None, (tmp_path / f"{name}.log").read_text()[-2000:]
 
     def session(principal: str):  # type: ignore[no-untyped-def]

@@ -2,6 +2,8 @@
 
 It is zenoh-python's session in ``router`` mode: it routes, answers nothing itself, and runs
 until SIGINT/SIGTERM. ``zenohd`` with ``deploy/router.json5`` is the drop-in for production.
+A secured router (mutual TLS, the fleet ACL) is a config written by ``fleet security init``
+(``deploy/router-ground.json5``, ``deploy/router-uav.json5``; docs/security.md).
 """
 
 from __future__ import annotations
@@ -51,6 +53,12 @@ def run(args: argparse.Namespace) -> int:
     except BusError as error:
         print(f"fleet router: {error}", file=sys.stderr)
         return EXIT_UNREACHABLE_SERVICE
+    if not listen and settings.config_path is not None:  # report what the config listens on
+        import zenoh
+
+        endpoints = json.loads(zenoh.Config.from_file(str(settings.config_path))
+                               .get_json("listen/endpoints"))
+        listen = tuple(endpoints) if isinstance(endpoints, list) else ()
     with session:
         ready = {"event": "ready", "zid": str(session.zid()), "listen": list(listen)}
         print(json.dumps(ready), flush=True)
