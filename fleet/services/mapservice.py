@@ -127,7 +127,7 @@ class MapService:
         with (
             publisher,
             session.declare_queryable(keys.map_edit(fleet), self._enqueue("edit")),
-            session.declare_queryable(f"{keys.map_edit(fleet)}/*", self._enqueue("edit")),
+            session.declare_queryable(f"{keys.map_edit(fleet)}/*", self._enqueue_named_edit),
             session.declare_queryable(keys.map_snapshot(fleet), self._enqueue("snapshot")),
             session.declare_queryable(keys.map_status(fleet), self._enqueue("status")),
             session.liveliness().declare_token(keys.map_service_alive(fleet)),
@@ -146,6 +146,12 @@ class MapService:
             self._queries.put((what, query))
 
         return callback
+
+    def _enqueue_named_edit(self, query: zenoh.Query) -> None:
+        """An edit on ``map/edit/<operator>``. A glob (``map/edit/**``) that might also meet
+        the bare ``map/edit`` queryable is left to that one, so an edit is never taken twice."""
+        if self._operator_of(str(query.key_expr)):
+            self._queries.put(("edit", query))
 
     def _wait_s(self) -> float:
         if self._next_transition_at is None:
