@@ -8,6 +8,11 @@ Endpoint (first that is set wins):
    or ``out/run``, the launcher's default, relative to the current directory),
 4. ``tcp/127.0.0.1:7447``, the Zenoh default, where ``fleet up`` listens unless told otherwise.
 
+Credential (a secured fleet, the default of ``fleet up``): ``--zenoh-config FILE``, then
+``$FLEET_ZENOH_CONFIG``, then ``RUN_DIR/zenoh-config`` (the path of the operator credential a
+running ``fleet up`` made for the operator's other terminals) — used only when the endpoint
+is not given by ``--connect`` or ``$FLEET_ENDPOINT``: the config names its own endpoint.
+
 Fleet name: ``--fleet``, then ``$FLEET_NAME``, then ``RUN_DIR/fleet`` (the running fleet's),
 then ``demo`` (``fleet up``'s default). When nothing answers, :func:`explain` says what was
 tried and where each candidate came from, without Zenoh's internals.
@@ -30,7 +35,9 @@ ENV_ENDPOINT = "FLEET_ENDPOINT"
 ENV_RUN_DIR = "FLEET_RUN_DIR"
 ENV_FLEET = "FLEET_NAME"
 ENV_LISTEN = "FLEET_LISTEN"  # where ``fleet up`` listens unless --listen says
+ENV_ZENOH_CONFIG = "FLEET_ZENOH_CONFIG"
 ENDPOINT_FILE = "endpoint"
+CONFIG_FILE = "zenoh-config"
 FLEET_FILE = "fleet"
 _RUST_LOCATION = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
 
@@ -67,6 +74,17 @@ def resolve_endpoints(flags: Sequence[str]) -> Resolved:
     return Resolved((DEFAULT_ENDPOINT,), "the default")
 
 
+def resolve_config() -> Path | None:
+    """The operator credential to use when neither --connect nor --zenoh-config is given."""
+    if os.environ.get(ENV_ENDPOINT, "").strip():
+        return None
+    env = os.environ.get(ENV_ZENOH_CONFIG, "").strip()
+    if env:
+        return Path(env)
+    written = _read(run_dir() / CONFIG_FILE)
+    return Path(written) if written and Path(written).is_file() else None
+
+
 def resolve_fleet(flag: str | None) -> str:
     if flag:
         return flag
@@ -90,14 +108,19 @@ def clean_error(text: str) -> str:
     return _RUST_LOCATION.sub("", text).strip()
 
 
-def write_run_files(directory: Path, endpoint: str, fleet: str) -> None:
-    """Tell clients started in this directory where the fleet is (``fleet up``)."""
-    for name, value in ((ENDPOINT_FILE, endpoint), (FLEET_FILE, fleet)):
+def write_run_files(directory: Path, endpoint: str, fleet: str,
+                    operator_config: Path | None = None) -> None:
+    """Tell clients started in this directory where the fleet is (``fleet up``), and on a
+    secured bus which credential to use."""
+    files = [(ENDPOINT_FILE, endpoint), (FLEET_FILE, fleet)]
+    if operator_config is not None:
+        files.append((CONFIG_FILE, str(operator_config.resolve())))
+    for name, value in files:
         tmp = directory / f".{name}.tmp"
         tmp.write_text(value + "\n")
         os.replace(tmp, directory / name)
 
 
 def remove_run_files(directory: Path) -> None:
-    for name in (ENDPOINT_FILE, FLEET_FILE):
+    for name in (ENDPOINT_FILE, FLEET_FILE, CONFIG_FILE):
         (directory / name).unlink(missing_ok=True)

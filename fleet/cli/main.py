@@ -37,6 +37,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "fleet.operator.export_cmd",
     "fleet.operator.schema_cmd",
     "fleet.operator.status_cmd",
+    "fleet.security.cli",
 )
 DISTRIBUTION = "uav-fleet-planner"
 

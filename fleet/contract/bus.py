@@ -76,14 +76,18 @@ def settings_from_args(args: argparse.Namespace) -> BusSettings:
 
     fleet = keys.check_chunk(endpoint.resolve_fleet(args.fleet))
     connect, source = tuple(args.connect), "--connect"
-    if not connect and args.zenoh_config is None and args.mode != "router":
+    config = args.zenoh_config
+    if not connect and config is None and args.mode != "router":
+        config = endpoint.resolve_config()  # a secured fleet's operator credential, if any
+        source = f"{config} (the fleet's operator credential)"
+    if not connect and config is None and args.mode != "router":
         resolved = endpoint.resolve_endpoints(())
         connect, source = resolved.endpoints, resolved.source
     return BusSettings(
         mode=args.mode,
         connect=connect,
         listen=tuple(args.listen),
-        config_path=args.zenoh_config,
+        config_path=config,
         fleet=fleet,
         connect_source=source,
     )

@@ -331,6 +331,8 @@ class MapChange(WireModel):
     removed: list[ZoneId] = Field(default_factory=list)
     activated: list[ZoneId] = Field(default_factory=list)
     deactivated: list[ZoneId] = Field(default_factory=list)
+    #: digest chain (``fleet.contract.map_digest``): sha256 of the previous digest + this change
+    digest: str = Field(default="", max_length=64)
 
 
 class MapSnapshot(WireModel):
@@ -342,6 +344,7 @@ class MapSnapshot(WireModel):
     revision: int = Field(ge=0)
     zones: list[Zone]
     active_zone_ids: list[ZoneId]
+    digest: str = Field(default="", max_length=64)  # the digest chain at ``revision``
 
 
 class OperatingArea(WireModel):
@@ -364,6 +367,7 @@ class MapStatus(WireModel):
     max_request_bytes: int
     rejected_inputs: int = Field(default=0, ge=0)  # inputs dropped (invalid, out of area)
     last_rejection: str = Field(default="", max_length=512)  # "<what> from <key>: <why>"
+    digest: str = Field(default="", max_length=64)  # the digest chain at ``revision``
 
 
 # --- missions, paths, telemetry (planner and vehicle agents) ------------------------------

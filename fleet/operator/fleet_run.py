@@ -42,7 +42,7 @@ from zenoh import ext
 from fleet.cli import endpoint as run_files
 from fleet.contract import keys
 from fleet.contract import messages as wire
-from fleet.contract.bus import BusSettings, open_session
+from fleet.contract.bus import open_session
 from fleet.contract.to_planner import planner_zone
 from fleet.operator.fleet_scenario import FleetScenario, UavSpec, split_targets, wire_zone
 from fleet.operator.incursions import Incursion, TrackPoint, ZoneInterval, find_incursions
@@ -50,6 +50,7 @@ from fleet.operator.mission_cmd import CoordinatorUnreachable
 from fleet.operator.mission_cmd import status as coordinator_status
 from fleet.operator.mission_cmd import submit as submit_mission
 from fleet.operator.supervisor import Supervisor
+from fleet.security.launch import OPERATOR, FleetBus, fleet_bus
 from fleet.services.map_client import MapClient, MapServiceError, MapServiceUnreachable
 from fleet.services.zone_store import StoreError, ZoneStore, apply_change
 from planner_core import InvalidZoneError
@@ -113,7 +114,8 @@ class FleetRun:
                  time_scale: float = 1.0, fleet: str = "demo", vehicle: str = "sim",
                  vehicle_args: tuple[str, ...] = (), planner_args: tuple[str, ...] = (),
                  coordinator: bool = True, no_restart: tuple[str, ...] = (),
-                 coordinator_args: tuple[str, ...] = (), listen: str | None = None) -> None:
+                 coordinator_args: tuple[str, ...] = (), listen: str | None = None,
+                 secure: bool = True) -> None:
         self.sc = scenario
         self.listen = listen  # None: a free loopback port
         self.run_dir = run_dir
@@ -125,6 +127,8 @@ class FleetRun:
         self.coordinator = coordinator
         self.no_restart = frozenset(no_restart)
         self.coordinator_args = coordinator_args
+        self.secure = secure  # mutual TLS + the fleet ACL (fleet.security.launch)
+        self.bus: FleetBus | None = None
         self.lost: set[str] = set()
         self.unassigned: dict[str, str] = {}
         self.frame = scenario.frame
@@ -206,9 +210,13 @@ class FleetRun:
         started = time.monotonic()
         self._stop = stop
         try:
+            host, port = listen_address(self.listen)
+            self.bus = fleet_bus(self.run_dir, self.fleet, [u.id for u in self.uavs],
+                                 secure=self.secure, host=host, port=port)
             self._start_router()
-            run_files.write_run_files(self.run_dir, self.endpoint, self.fleet)
-            with open_session(BusSettings(connect=(self.endpoint,), fleet=self.fleet)) as s:
+            run_files.write_run_files(self.run_dir, self.endpoint, self.fleet,
+                                      self.bus.configs.get(OPERATOR))
+            with open_session(self.bus.settings("launcher")) as s:
                 self._serve(s, stop, timeout_s, on_tick)
         except Stopped:
             log.warning("stopped while starting")
@@ -222,10 +230,10 @@ class FleetRun:
         return summary
 
     def _start_router(self) -> None:
-        host, port = listen_address(self.listen)
-        self.endpoint = f"tcp/{host}:{port}"
+        assert self.bus is not None
+        host, port, self.endpoint = self.bus.host, self.bus.port, self.bus.endpoint
         router = self.sup.start("router", self.sup.python_module(
-            "fleet.cli.main", "router", "--listen", self.endpoint), restart=False)
+            "fleet.cli.main", "router", *self.bus.router_args()), restart=False)
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline and not self._stop.is_set():
             if router.proc is not None and router.proc.poll() is not None:
@@ -242,8 +250,9 @@ class FleetRun:
             raise Stopped
         raise RuntimeError(f"the router did not open {self.endpoint}")
 
-    def _bus(self, *extra: str) -> list[str]:
-        return ["--connect", self.endpoint, "--fleet", self.fleet, *extra]
+    def _bus(self, principal: str, *extra: str) -> list[str]:
+        assert self.bus is not None
+        return [*self.bus.args(principal), *extra]
 
     def _serve(self, session: zenoh.Session, stop: threading.Event, timeout_s: float,
                on_tick: Callable[[FleetRun], None] | None) -> None:
@@ -252,8 +261,8 @@ class FleetRun:
         self.sup.start("map-service", self.sup.python_module(
             "fleet.cli.main", "map-service", "--db", str(self.run_dir / "map.db"),
             "--origin", f"{lon},{lat}", "--area-radius-m", str(self.sc.area_radius_m),
-            *self._bus()))
-        client = MapClient(session, self.fleet)
+            *self._bus("map-service")))
+        client = MapClient(session, self.fleet, operator="launcher" if self.secure else "")
         self._wait(client.answers, 30, "the map service")
         if self.sc.zones:
             reply = client.batch([wire.AddOp(zone=wire_zone(z, self.frame)) for z in
@@ -296,7 +305,7 @@ class FleetRun:
     def _start_coordinator(self, session: zenoh.Session) -> list[ext.AdvancedPublisher]:
         """Start ``fleet coordinator`` and submit the scenario to it as a fleet mission."""
         self.sup.start("coordinator", self.sup.python_module(
-            "fleet.cli.main", "coordinator", *self._bus(), *self.coordinator_args))
+            "fleet.cli.main", "coordinator", *self._bus("coordinator"), *self.coordinator_args))
 
         def answers() -> bool:
             try:
@@ -346,7 +355,7 @@ class FleetRun:
     def _start_agents(self, u: UavSpec) -> None:
         lon, lat = self.frame.to_wgs84(*u.start)
         self.sup.start(f"planner-{u.id}", self.sup.python_module(
-            "agents.planner", "--uav", u.id, *self._bus(), "--log-level", "INFO",
+            "agents.planner", "--uav", u.id, *self._bus(f"planner.{u.id}"), "--log-level", "INFO",
             *self.planner_args), restart=f"planner-{u.id}" not in self.no_restart)
         state_dir = self.run_dir / "vehicles"
         state_dir.mkdir(exist_ok=True)
@@ -358,7 +367,7 @@ class FleetRun:
                 "--time-scale", str(self.time_scale), "--state-file",
                 str(state_dir / f"{u.id}.state"), "--track-file",
                 str(state_dir / f"{u.id}.track.jsonl"), "--loop-hz", str(VEHICLE_LOOP_HZ),
-                *self._bus(), "--log-level", "INFO",
+                *self._bus(f"vehicle.{u.id}"), "--log-level", "INFO",
                 *self.vehicle_args), restart=f"vehicle-{u.id}" not in self.no_restart)
         else:
             # One PX4 per UAV: instance i listens on UDP 14540 + i with system id i + 1 (PX4
@@ -367,7 +376,7 @@ class FleetRun:
             self.sup.start(f"vehicle-{u.id}", self.sup.python_module(
                 "agents.mavsdk_vehicle", "--uav", u.id, "--connect",
                 f"udpin://127.0.0.1:{MAVSDK_BASE_PORT + i}", "--sysid", str(i + 1),
-                *self._bus(), *self.vehicle_args),
+                *self._bus(f"vehicle.{u.id}"), *self.vehicle_args),
                 restart=f"vehicle-{u.id}" not in self.no_restart)
 
     def _apply_event(self, client: MapClient, event: Any, rec: ZoneEventRecord) -> None:

@@ -1,4 +1,8 @@
-"""fleet zones add|replace|remove|list|import|export|watch|status, against a running map service.
+"""fleet zones add|replace|remove|list|import|export|watch|status, against a running map service;
+fleet zones history --db FILE: who changed what, from the map service's journal.
+
+On a secured bus (``--zenoh-config`` with an operator credential) edits go on the operator's
+own edit key, so the map service records the authenticated operator with each edit.
 
 Exit codes: 0 done, 1 the service rejected the edit (nothing changed), 2 bad usage or bad
 input file, 3 no router or no map service answered (for an edit: it may or may not have
@@ -41,6 +45,7 @@ from fleet.contract.zone_formats import ZoneFormatError
 from fleet.contract.zone_formats_gcs import FORMATS, read_zone_bytes
 from fleet.operator import zones_output as out
 from fleet.operator.export_files import write_zones_file
+from fleet.security.identity import operator_name
 from fleet.services.map_client import (
     DEFAULT_AUDIT_PERIOD_S,
     MapClient,
@@ -237,8 +242,10 @@ def _run(action: Action) -> Callable[[argparse.Namespace], int]:
     def run(args: argparse.Namespace) -> int:
         try:
             settings = settings_from_args(args)
+            operator = operator_name(settings.config_path)
             with open_session(settings) as session:
-                client = MapClient(session, settings.fleet, args.timeout_s, args.retry_s)
+                client = MapClient(session, settings.fleet, args.timeout_s, args.retry_s,
+                                   operator=operator)
                 return action(args, client)
         except (errors.UsageError, KeyNameError) as error:
             print(f"fleet zones: {error}", file=sys.stderr)
@@ -304,7 +311,20 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     watch.add_argument("--audit-s", type=positive, default=DEFAULT_AUDIT_PERIOD_S, metavar="S",
                        help="when no change arrives for this long, check the service's "
                        f"revision (catches a lost last change; default {DEFAULT_AUDIT_PERIOD_S:g})")
+    history = actions.add_parser("history", help="the journal: every revision, its cause, "
+                                 "its operator and what it changed (reads the database)")
+    history.add_argument("--db", type=Path, required=True, help="the map service's database")
+    history.add_argument("--fleet", default=None, help="the fleet the database belongs to "
+                         "(default: whichever it holds)")
+    history.add_argument("--json", action="store_true", help="one JSON line per revision")
+    history.set_defaults(func=cmd_history)
     zones.set_defaults(func=lambda _args: _usage(zones))
+
+
+def cmd_history(args: argparse.Namespace) -> int:
+    from fleet.security.history import print_history
+
+    return print_history(args.db, args.fleet, args.json)
 
 
 def _request_id(text: str) -> str:

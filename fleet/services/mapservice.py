@@ -7,6 +7,12 @@ queued up meanwhile are committed together (group commit: one transaction, one f
 edit still its own revision), then published and replied to in order. Between requests it
 opens and closes validity windows at their times, each as a change of its own.
 
+Every change carries the digest chain (:mod:`fleet.contract.map_digest`); the snapshot and the
+status carry the digest of their revision. Edits come on ``map/edit`` (anonymous: an insecure
+bus) or on ``map/edit/<operator>`` (:func:`fleet.contract.keys.map_edit_by`): on a secured
+bus the router's ACL lets only that operator's credential query that key, so the key names the
+authenticated operator, who is recorded with the edit in the journal (``fleet zones history``).
+
 Bus surface (keys in :mod:`fleet.contract.keys`): edit, snapshot and status queryables, the
 ``map/changes`` advanced publisher (cache of the last ``cache_max_samples`` changes, sample-miss
 detection with heartbeats, publisher detection for late joiners), a liveliness token.
@@ -27,7 +33,7 @@ from pathlib import Path
 import zenoh
 from zenoh import ext
 
-from fleet.contract import keys
+from fleet.contract import keys, map_digest
 from fleet.contract.messages import (
     ChangeCause,
     EditReply,
@@ -92,6 +98,7 @@ class MapService:
         self._zones: dict[str, Zone] = state.zones
         self._active: set[str] = set(state.active_ids)
         self._revision = state.revision  # == the store's, except while a group is staged
+        self._digest = state.digest  # the digest chain at self._revision
         #: request id → revision of the last _RETRY_WINDOW accepted requests (safe retries)
         self._accepted_requests = self._store.request_revisions(_RETRY_WINDOW)
         self._request_digests = self._store.request_digests(self._accepted_requests)
@@ -125,6 +132,7 @@ class MapService:
         with (
             publisher,
             session.declare_queryable(keys.map_edit(fleet), self._enqueue("edit")),
+            session.declare_queryable(f"{keys.map_edit(fleet)}/*", self._enqueue_named_edit),
             session.declare_queryable(keys.map_snapshot(fleet), self._enqueue("snapshot")),
             session.declare_queryable(keys.map_status(fleet), self._enqueue("status")),
             session.liveliness().declare_token(keys.map_service_alive(fleet)),
@@ -143,6 +151,12 @@ class MapService:
             self._queries.put((what, query))
 
         return callback
+
+    def _enqueue_named_edit(self, query: zenoh.Query) -> None:
+        """An edit on ``map/edit/<operator>``. A glob (``map/edit/**``) that might also meet
+        the bare ``map/edit`` queryable is left to that one, so an edit is never taken twice."""
+        if self._operator_of(str(query.key_expr)):
+            self._queries.put(("edit", query))
 
     def _wait_s(self) -> float:
         if self._next_transition_at is None:
@@ -189,13 +203,27 @@ class MapService:
 
     def _answer_edits(self, queries: list[zenoh.Query]) -> None:
         payloads = [q.payload.to_bytes() if q.payload is not None else b"" for q in queries]
+        operators = [self._operator_of(str(q.key_expr)) for q in queries]
         replies = self.handle_edit_group(
             [decode_edit_request(payload, self.config.max_request_bytes) for payload in payloads],
             [sniff_request_id(payload) for payload in payloads],
+            operators,
         )
-        key = keys.map_edit(self.config.fleet)  # the queryable's own key (a query's may glob)
-        for query, reply in zip(queries, replies, strict=True):
+        for query, operator, reply in zip(queries, operators, replies, strict=True):
+            # reply on the queryable's own key (a query's may glob)
+            key = keys.map_edit(self.config.fleet) + (f"/{operator}" if operator else "")
             query.reply(key, to_json_bytes(reply))
+
+    def _operator_of(self, key_expr: str) -> str:
+        """The operator an edit key names (``''``: the anonymous ``map/edit``)."""
+        prefix = keys.map_edit(self.config.fleet) + "/"
+        if not key_expr.startswith(prefix):
+            return ""
+        operator = key_expr[len(prefix):]
+        try:
+            return keys.check_chunk(operator)
+        except keys.KeyNameError:  # a glob such as map/edit/*: nobody in particular
+            return ""
 
     def _answer_snapshot(self, queries: list[zenoh.Query]) -> None:
         queries[0].reply(keys.map_snapshot(self.config.fleet), self.snapshot_bytes())
@@ -213,9 +241,11 @@ class MapService:
         return self.handle_edit_group([request])[0]
 
     def handle_edit_group(self, requests: list[EditRequest | Rejection],
-                          request_ids: list[str] | None = None) -> list[EditReply]:
+                          request_ids: list[str] | None = None,
+                          operators: list[str] | None = None) -> list[EditReply]:
         """Apply edit requests in order, each under its own revision, then commit them in one
         transaction (one fsync: group commit). Replies are valid only once this returns.
+        ``operators[i]``: the authenticated operator behind request i (journal only).
 
         A request whose ``request_id`` was already accepted with the same operations (same
         digest) gets its original reply again; with other operations it is rejected as
@@ -226,6 +256,7 @@ class MapService:
         staged: list[MapChange] = []
         digests: dict[str, str] = {}
         replies: list[EditReply] = []
+        by_revision: dict[int, str] = {}
         for index, request in enumerate(requests):
             if isinstance(request, EditRequest):
                 request_id, digest = request.request_id, request_digest(request)
@@ -256,9 +287,12 @@ class MapService:
             if request_id:
                 self._request_digests[request_id] = digests[request_id] = digest
             staged.append(change)
+            if operators is not None and operators[index]:
+                by_revision[change.revision] = operators[index]
+                log.info("revision %d: edit by operator %s", change.revision, operators[index])
             replies.append(EditReply(request_id=request_id, accepted=True,
                                      revision=change.revision))
-        if staged and not self._commit_staged(staged, digests):
+        if staged and not self._commit_staged(staged, digests, by_revision):
             failed = Rejection(code=RejectionCode.INTERNAL,
                                message="the commit failed; nothing changed")
             replies = [
@@ -277,17 +311,18 @@ class MapService:
         removed = sorted(i for i, zone in touched.items() if zone is None and i in self._zones)
         active_now = {zone.id for zone in upserted if zone.is_active(now)}
         was_active = {zone.id for zone in upserted if zone.id in self._active}
-        return MapChange(
+        return map_digest.stamp(self._digest, MapChange(
             fleet=self.config.fleet, revision=revision, previous_revision=self._revision,
             committed_at=now, cause=ChangeCause.EDIT, request_id=request_id,
             upserted=upserted, removed=removed, activated=sorted(active_now - was_active),
             deactivated=sorted(was_active - active_now),
-        )
+        ))
 
     def _stage(self, change: MapChange) -> None:
         """Apply in memory only; :meth:`_commit_staged` makes it durable (or undoes it)."""
         apply_change(self._zones, self._active, change)
         self._revision = change.revision
+        self._digest = change.digest
         if change.request_id:
             self._accepted_requests[change.request_id] = change.revision
             if len(self._accepted_requests) > _RETRY_WINDOW + _RETRY_WINDOW // 10:
@@ -295,9 +330,11 @@ class MapService:
                     del self._accepted_requests[request_id]
 
     def _commit_staged(self, changes: list[MapChange],
-                       digests: dict[str, str] | None = None) -> bool:
+                       digests: dict[str, str] | None = None,
+                       operators: dict[int, str] | None = None) -> bool:
         try:
-            self._store.commit_many(changes, digests)  # durable (fsynced) before it is heard
+            # durable (fsynced) before anyone hears of it
+            self._store.commit_many(changes, digests, operators)
         except Exception:
             log.exception("commit of revisions %d..%d failed; reloading the store",
                           changes[0].revision, changes[-1].revision)
@@ -319,6 +356,7 @@ class MapService:
         state = self._store.load()
         self._zones, self._active = state.zones, set(state.active_ids)
         self._revision = state.revision
+        self._digest = state.digest
         self._accepted_requests = self._store.request_revisions(_RETRY_WINDOW)
         self._request_digests = self._store.request_digests(self._accepted_requests)
         self._snapshot_cache = None
@@ -348,11 +386,11 @@ class MapService:
         if should == self._active:
             self._next_transition_at = self._next_transition()
             return
-        change = MapChange(
+        change = map_digest.stamp(self._digest, MapChange(
             fleet=self.config.fleet, revision=self.revision + 1,
             previous_revision=self.revision, committed_at=now, cause=ChangeCause.VALIDITY,
             activated=sorted(should - self._active), deactivated=sorted(self._active - should),
-        )
+        ))
         self._stage(change)
         if not self._commit_staged([change]):
             self._next_transition_at = now + _RETRY_AFTER_FAILURE  # do not spin on a bad disk
@@ -363,7 +401,7 @@ class MapService:
         return MapSnapshot(
             fleet=self.config.fleet, revision=self.revision,
             zones=sorted(self._zones.values(), key=lambda zone: zone.id),
-            active_zone_ids=sorted(self._active),
+            active_zone_ids=sorted(self._active), digest=self._digest,
         )
 
     def snapshot_bytes(self) -> bytes:
@@ -378,4 +416,5 @@ class MapService:
             uptime_s=time.monotonic() - self._started_monotonic, started_at=self._started_at,
             area=self.config.area, max_request_bytes=self.config.max_request_bytes,
             rejected_inputs=self.rejections.count, last_rejection=self.rejections.last,
+            digest=self._digest,
         )
