@@ -82,4 +82,4 @@ def fleet_bus(run_dir: Path, fleet: str, uav_ids: Iterable[str], *,
     material = credentials.create(directory, fleet, principals)
     configs = credentials.write_configs(material, principals, router=ROUTER, listen=[endpoint],
                                         connect_to=[endpoint])
-    return FleetBus(fleet, endpoint, port, configs, host=host)
+    return FleetBus(fleet, endpoint, port, host=host, configs=configs)

@@ -48,8 +48,8 @@ from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.geodesy import LocalFrame
 from fleet.contract.operating_area import AreaCheck
-from fleet.contract.rejections import Rejections, validation_reason
 from fleet.contract.path_trust import judge_path
+from fleet.contract.rejections import Rejections, validation_reason
 from fleet.contract.to_planner import planner_zones
 from fleet.services.map_client import (
     MapClient,
