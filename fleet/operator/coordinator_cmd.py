@@ -20,7 +20,8 @@ from fleet.contract.bus import (
 )
 from fleet.contract.keys import KeyNameError
 from fleet.services.allocation import SearchLimits
-from fleet.services.coordinator import DEFAULT_LOST_AFTER_S, CoordinatorNode
+from fleet.services.coordinator import DEFAULT_LOST_AFTER_S
+from fleet.services.coordinator_node import CoordinatorNode
 from fleet.services.coordinator_store import CoordinatorStore, CoordinatorStoreError
 
 
