@@ -20,43 +20,43 @@ WINDOWS = 8
 EDITS = 8
 
 
-@pytest.mark.timeout(90)
+@pytest.mark.timeout(120)
 def test_watch_labels_every_change_while_windows_close_during_edits(
         router: Router, map_service: MapServiceRunner, map_client: MapClient,
         processes: Processes) -> None:
     fleet = map_client.fleet
-    soon = datetime.now(UTC) + timedelta(seconds=3)
-    ends = [soon + timedelta(milliseconds=150 * k) for k in range(WINDOWS)]
-    for k, end in enumerate(ends):  # revisions 1..WINDOWS: zones whose windows will close
-        window = {"start": None, "end": end.isoformat()}
-        assert map_client.add(circle_zone(f"v{k}", 300 * k, validity=window)).accepted
-    expected = WINDOWS * 2 + EDITS  # the last revision: every window closed, every edit
+    total = WINDOWS * 2 + EDITS  # each windowed zone added and closed, plus the edits
     watch = processes.start(fleet_argv(
         "zones", "watch", *router.bus_flags(fleet), "--json", "--audit-s", "0.05",
-        "--max-changes", str(WINDOWS + EDITS), "--duration-s", "60"))
+        "--max-changes", str(total), "--duration-s", "90"))
     assert watch.stdout is not None
-    first = json.loads(watch.stdout.readline())
-    assert first["kind"] == "resync" and first["revision"] == WINDOWS
+    first = json.loads(watch.stdout.readline())  # the watcher is up (however slow the start)
+    assert first == {"kind": "resync", "revision": 0, "zone_count": 0}
+    soon = datetime.now(UTC) + timedelta(seconds=3)
+    for k in range(WINDOWS):  # zones whose windows close 150 ms apart, 3 s from now
+        window = {"start": None, "end": (soon + timedelta(milliseconds=150 * k)).isoformat()}
+        assert map_client.add(circle_zone(f"v{k}", 300 * k, validity=window)).accepted
 
     def edit() -> None:  # edits interleaved with the closing windows
         for k in range(EDITS):
             threading.Event().wait(0.15)
             assert map_client.add(circle_zone(f"e{k}", -300 * (k + 1))).accepted
 
+    threading.Event().wait(max(0.0, (soon - datetime.now(UTC)).total_seconds() - 0.5))
     editor = threading.Thread(target=edit)
     editor.start()
-    lines = [watch.stdout.readline() for _ in range(WINDOWS + EDITS)]
+    lines = [watch.stdout.readline() for _ in range(total)]
     editor.join()
     kinds = [json.loads(line)["kind"] for line in lines]
-    assert kinds == ["map_change"] * (WINDOWS + EDITS), lines  # no snapshot instead of one
+    assert kinds == ["map_change"] * total, lines  # no snapshot printed instead of a change
     watch.wait(timeout=20)
     assert watch.returncode == 0
     changes = [MapChange.model_validate_json(line) for line in lines]
-    assert [c.revision for c in changes] == list(range(WINDOWS + 1, expected + 1))
+    assert [c.revision for c in changes] == list(range(1, total + 1))
     closed = [z for c in changes if c.cause == "validity" for z in c.deactivated]
     added = [z.id for c in changes if c.cause == "edit" for z in c.upserted]
     assert sorted(closed) == [f"v{k}" for k in range(WINDOWS)]
-    assert added == [f"e{k}" for k in range(EDITS)]
+    assert added == [f"v{k}" for k in range(WINDOWS)] + [f"e{k}" for k in range(EDITS)]
     assert all(not c.upserted for c in changes if c.cause == "validity")
 
 
