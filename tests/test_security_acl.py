@@ -194,3 +194,26 @@ def test_a_restart_with_a_new_ca_refuses_the_old_credentials(bus: SecureBus,
     inbox = Inbox()  # valid twin: the new credentials work
     bus.session("vehicle.u1").declare_subscriber(keys.uav(FLEET, "u1", "path"), inbox)
     keep_putting(bus.session("planner.u1"), keys.uav(FLEET, "u1", "path"), b"after", inbox)
+
+
+def test_user_password_is_the_lighter_alternative_with_the_same_acl(
+        tmp_path: Path, processes: Processes) -> None:
+    bus = SecureBus(tmp_path / "usrpwd", FLEET, processes, auth="usrpwd").start()
+    try:
+        assert bus.endpoint.startswith("tcp/")
+        with pytest.raises(BusError):  # no credentials
+            open_session(BusSettings(connect=(bus.endpoint,), fleet=FLEET))
+        wrong = json.loads(bus.configs["vehicle.u1"].read_text())
+        wrong["transport"]["auth"]["usrpwd"]["password"] = "guess"
+        wrong_path = tmp_path / "wrong.json5"
+        wrong_path.write_text(json.dumps(wrong))
+        with pytest.raises(BusError):  # a wrong password
+            open_session(BusSettings(config_path=wrong_path, fleet=FLEET))
+        inbox = Inbox()
+        bus.session("vehicle.u1").declare_subscriber(keys.uav(FLEET, "u1", "path"), inbox)
+        bus.session("planner.u2").put(keys.uav(FLEET, "u1", "path"), b"forged")  # ACL by user
+        keep_putting(bus.session("planner.u1"), keys.uav(FLEET, "u1", "path"), b"ok", inbox)
+        time.sleep(SETTLE_S)
+        assert set(inbox.payloads) == {b"ok"}
+    finally:
+        bus.close()
