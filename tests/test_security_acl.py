@@ -217,3 +217,23 @@ def test_user_password_is_the_lighter_alternative_with_the_same_acl(
         assert set(inbox.payloads) == {b"ok"}
     finally:
         bus.close()
+
+
+def test_an_expired_certificate_of_the_fleet_ca_is_refused(bus: SecureBus,
+                                                          tmp_path: Path) -> None:
+    import datetime
+
+    from fleet.security import pki
+
+    expired_dir = tmp_path / "expired"
+    expired = pki.issue(pki.Authority(bus.directory / "ca.pem", bus.directory / "ca.key"),
+                        "vehicle.u1", expired_dir, validity=datetime.timedelta(days=1),
+                        now=datetime.datetime(2020, 1, 1, tzinfo=datetime.UTC))
+    config = json.loads(bus.configs["vehicle.u1"].read_text())
+    tls = config["transport"]["link"]["tls"]
+    tls["connect_certificate"], tls["connect_private_key"] = str(expired.cert), str(expired.key)
+    path = tmp_path / "expired.json5"
+    path.write_text(json.dumps(config))
+    with pytest.raises(BusError):
+        open_session(BusSettings(config_path=path, fleet=FLEET))
+    open_session(bus.settings("vehicle.u1")).close()  # type: ignore[no-untyped-call]  # twin
