@@ -194,3 +194,46 @@ def test_a_restart_with_a_new_ca_refuses_the_old_credentials(bus: SecureBus,
     inbox = Inbox()  # valid twin: the new credentials work
     bus.session("vehicle.u1").declare_subscriber(keys.uav(FLEET, "u1", "path"), inbox)
     keep_putting(bus.session("planner.u1"), keys.uav(FLEET, "u1", "path"), b"after", inbox)
+
+
+def test_user_password_is_the_lighter_alternative_with_the_same_acl(
+        tmp_path: Path, processes: Processes) -> None:
+    bus = SecureBus(tmp_path / "usrpwd", FLEET, processes, auth="usrpwd").start()
+    try:
+        assert bus.endpoint.startswith("tcp/")
+        with pytest.raises(BusError):  # no credentials
+            open_session(BusSettings(connect=(bus.endpoint,), fleet=FLEET))
+        wrong = json.loads(bus.configs["vehicle.u1"].read_text())
+        wrong["transport"]["auth"]["usrpwd"]["password"] = "guess"
+        wrong_path = tmp_path / "wrong.json5"
+        wrong_path.write_text(json.dumps(wrong))
+        with pytest.raises(BusError):  # a wrong password
+            open_session(BusSettings(config_path=wrong_path, fleet=FLEET))
+        inbox = Inbox()
+        bus.session("vehicle.u1").declare_subscriber(keys.uav(FLEET, "u1", "path"), inbox)
+        bus.session("planner.u2").put(keys.uav(FLEET, "u1", "path"), b"forged")  # ACL by user
+        keep_putting(bus.session("planner.u1"), keys.uav(FLEET, "u1", "path"), b"ok", inbox)
+        time.sleep(SETTLE_S)
+        assert set(inbox.payloads) == {b"ok"}
+    finally:
+        bus.close()
+
+
+def test_an_expired_certificate_of_the_fleet_ca_is_refused(bus: SecureBus,
+                                                          tmp_path: Path) -> None:
+    import datetime
+
+    from fleet.security import pki
+
+    expired_dir = tmp_path / "expired"
+    expired = pki.issue(pki.Authority(bus.directory / "ca.pem", bus.directory / "ca.key"),
+                        "vehicle.u1", expired_dir, validity=datetime.timedelta(days=1),
+                        now=datetime.datetime(2020, 1, 1, tzinfo=datetime.UTC))
+    config = json.loads(bus.configs["vehicle.u1"].read_text())
+    tls = config["transport"]["link"]["tls"]
+    tls["connect_certificate"], tls["connect_private_key"] = str(expired.cert), str(expired.key)
+    path = tmp_path / "expired.json5"
+    path.write_text(json.dumps(config))
+    with pytest.raises(BusError):
+        open_session(BusSettings(config_path=path, fleet=FLEET))
+    open_session(bus.settings("vehicle.u1")).close()  # type: ignore[no-untyped-call]  # twin
