@@ -51,13 +51,15 @@ def test_takeoff_at_any_home_altitude_flies_the_mission(
     start landed as the takeoff completed and ended the mission. Then every behaviour."""
     args = ("--home-amsl-m", home_amsl_m) + (() if quirks == "all" else
                                               ("--px4-quirks", quirks))
+    if quirks == "takeoff_race":  # a slow climb: telemetry fine enough to meet the window
+        args += ("--climb-rate-m-s", "0.3")
     events, _ap = fly(uav_bus, processes, router, tmp_path, autopilot_args=args)
     uav_bus.send_mission(_mission_for(uav_bus.fleet, "m1"))
-    events.wait("started", 40)
+    events.wait("started", 60)
     wait_until(lambda: (t := uav_bus.last_telemetry()) is not None and t.alt_m >= ALT_M - 1.5,
                20, "the mission altitude")
     wait_until(lambda: reached_target(uav_bus, "T1"), 40, "T1 reached")
-    events.wait("complete", 90)
+    events.wait("complete", 120)
     assert [p.target_id for p in uav_bus.events("target_reached")] == ["T1", "T2", "T3"]
     phases = [(e["old"], e["new"]) for e in events.of("phase")]
     assert phases[:2] == [("idle", "taking_off"), ("taking_off", "flying")]
