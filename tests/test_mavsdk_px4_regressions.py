@@ -1,7 +1,7 @@
 """End-to-end regressions: the real agent process flying the emulated autopilot, which does
-what PX4 SITL was seen doing (see ``test_mavsdk_px4_behaviour.py``). Each test here failed on
-the agent of commit 641e202 (run against it: docs/px4.md says how each failed) and passes now.
-They use only the bus and the agent's printed events, so they run against any agent version.
+what PX4 SITL was seen doing (see ``test_mavsdk_px4_behaviour.py``). Run against the agent of
+commit 641e202 (docs/px4.md says how each failed there), all but the DO_ item one failed; all
+pass now. They use only the bus and the agent's printed events, so they run against any agent.
 """
 
 from __future__ import annotations
@@ -69,13 +69,16 @@ def test_takeoff_at_any_home_altitude_flies_the_mission(
 def test_a_repair_in_flight_is_flown_when_do_items_are_never_current(
         uav_bus: UavBus, map_service: MapServiceRunner, map_client: MapClient,
         processes: Processes, router: Router, tmp_path: Path) -> None:
-    """Only ``do_never_current``: the agent set item 0 (``DO_CHANGE_SPEED``) current after the
-    takeoff and after each upload; never confirmed, re-sent forever, the mission restarted."""
+    """Only ``do_never_current``: on PX4 the agent's set-current to item 0
+    (``DO_CHANGE_SPEED``) was never confirmed, re-sent forever, the mission restarted each
+    time. Here the old agent passes: MAVSDK's ``MissionRawServer`` confirms a set-current
+    itself (PX4 does not, for a DO_ item); the bounded set-current is shown failing on a DO_
+    item in ``test_mavsdk_link.py``, and this test checks the repair is flown with the
+    behaviour on."""
     events, _ap = fly(uav_bus, processes, router, tmp_path,
                       autopilot_args=("--px4-quirks", "do_never_current"))
     uav_bus.send_mission(_mission_for(uav_bus.fleet, "m1"))
-    events.wait("started", 40)
-    wait_until(lambda: reached_target(uav_bus, "T1"), 40, "T1 reached")
+    wait_until(lambda: reached_target(uav_bus, "T1"), 60, "T1 reached")
     zone = square_zone("Z1", east_m=625.0, north_m=75.0, side_m=80.0)  # across T2 -> T3
     assert map_client.add(zone).accepted
     events.wait("repair", 30)
