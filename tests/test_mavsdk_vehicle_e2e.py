@@ -257,7 +257,10 @@ def test_a_restarted_agent_takes_over_in_flight(
     assert last is not None and last.mission_id == "m1"
     assert sorted(last.targets_done) == ["T1", "T2", "T3"]
     reached = [p.target_id for p in uav_bus.events("target_reached")]
-    assert reached == ["T1", "T2", "T3"]  # T1 once: the new agent did not start over
+    # T1 once: the new agent did not start over. T2 is reached by the new agent, unless the
+    # vehicle passed it before the new agent took over (under load: it takes ~2 s, 20 s of
+    # flight at this time scale): then it is taken as visited, without an event
+    assert reached in (["T1", "T2", "T3"], ["T1", "T3"])
     assert Point(local(last.position)).distance(Point(STOPS[-1])) < 3.0
 
 
