@@ -36,7 +36,7 @@ from tests.conftest import (
     fleet_argv,
     wait_until,
 )
-from tests.fleet_fixtures import start_planner, vehicle_argv, wait_ready_line
+from tests.fleet_fixtures import UavBus, mission, start_planner, vehicle_argv, wait_ready_line
 
 PLANNER_UAV = "p1"
 VEHICLE_UAV = "v1"
@@ -83,8 +83,16 @@ def fleet(router: Router, session: zenoh.Session, tmp_path_factory: pytest.TempP
                                              *router.bus_flags(name)), logs["coordinator"])
         for proc in (planner, vehicle, coordinator):
             wait_ready_line(proc, 30)
-        yield Fleet(name, session, {"planner": planner, "vehicle": vehicle,
-                                    "coordinator": coordinator}, logs)
+        # the vehicle flies only paths of its assigned mission (fleet.contract.path_trust):
+        # assign it the mission the test paths belong to, as a coordinator would
+        vehicle_bus = UavBus(session, name, VEHICLE_UAV)
+        vehicle_bus.send_mission(mission(name, VEHICLE_UAV, [(0, 0), (250, 50), (500, 0)],
+                                         mission_id="bad-input-path"))
+        try:
+            yield Fleet(name, session, {"planner": planner, "vehicle": vehicle,
+                                        "coordinator": coordinator}, logs)
+        finally:
+            vehicle_bus.close()
     finally:
         procs.kill_all()
 

@@ -132,10 +132,17 @@ def shell(tmp_path: Path) -> Iterator[Shell]:
         sh.close()
 
 
-def _wait_fleet(sh: Shell, run_dir: Path, name: str) -> dict[str, int]:
+def expected_processes(command: str) -> int:
+    """router, map service, coordinator, a planner and a vehicle per UAV, and the console."""
+    words = shlex.split(command)
+    uavs = int(words[words.index("--uavs") + 1]) if "--uavs" in words else 5
+    return 3 + 2 * uavs + (0 if "--no-console" in words else 1)
+
+
+def _wait_fleet(sh: Shell, run_dir: Path, name: str, expected: int = 14) -> dict[str, int]:
     proc = sh.background[name]
-    wait_until(lambda: len(pids(run_dir)) == 13 or proc.poll() is not None, 120,
-               f"{name}'s 13 processes")
+    wait_until(lambda: len(pids(run_dir)) == expected or proc.poll() is not None, 120,
+               f"{name}'s {expected} processes")
     assert proc.poll() is None, proc.communicate()[1][-3000:]
 
     def answers() -> bool:
@@ -187,19 +194,31 @@ def test_readme_commands(shell: Shell) -> None:
     (shell.cwd / "my_scenario.json").write_text(json_block("README.md", "A scenario is JSON"))
     run_dir = shell.cwd / "out" / "run"
     children: dict[str, int] = {}
+    stopped = False
+
+    def stop_fleet() -> None:
+        code, _out, err = _stop_fleet(shell, "up", children)
+        assert code == 1, err[-2000:]  # stopped by SIGINT before the missions completed
+        summary = json.loads((run_dir / "summary.json").read_text())
+        assert summary["operator_zones"] == ["stadium"] and summary["stopped_by"] == "SIGINT"
+        assert (run_dir / "fleet.png").exists()
+
     for command in documented("README.md"):
         if command.startswith("make "):
             continue
         if " up " in f" {command} ":
             shell.start("up", command)
-            children = _wait_fleet(shell, run_dir, "up")
+            children = _wait_fleet(shell, run_dir, "up", expected_processes(command))
+        elif " replay " in f" {command} ":  # after the run: its recording in the page
+            stop_fleet()
+            stopped = True
+            _page_served(_first_url(shell.start("replay", command)))
+            code, _out, err = shell.stop("replay", signal.SIGTERM)
+            assert code == 0, err[-2000:]
         else:
             shell.run(command)
-    code, _out, err = _stop_fleet(shell, "up", children)
-    assert code == 1, err[-2000:]  # stopped by SIGINT before the missions completed
-    summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["operator_zones"] == ["stadium"] and summary["stopped_by"] == "SIGINT"
-    assert (run_dir / "fleet.png").exists() and (shell.cwd / "replan.png").exists()
+    assert stopped
+    assert (shell.cwd / "replan.png").exists()
     assert json.loads((shell.cwd / "replan.json").read_text())["repair"]["recomputed"]
 
 
@@ -209,7 +228,8 @@ def test_fleet_md_commands(shell: Shell) -> None:
         words = shlex.split(command)
         if words[1] == "up":
             shell.start("up", command)
-            children = _wait_fleet(shell, shell.cwd / "out" / "run", "up")
+            children = _wait_fleet(shell, shell.cwd / "out" / "run", "up",
+                                   expected_processes(command))
         elif words[1] == "demo" and "--offline" not in words:
             code, _out, err = _stop_fleet(shell, "up", children)
             assert code == 1, err[-2000:]
@@ -258,6 +278,92 @@ def test_mapservice_then_coordinator_commands_in_order(shell: Shell) -> None:
         assert not alive(proc.pid)
 
 
-RUN_BY_TEST = {"docs/fleet.md": test_fleet_md_commands,
+def _first_url(proc: subprocess.Popen[str]) -> str:
+    """The ``fleet console: URL`` line a console or replay prints first (on stdout)."""
+    assert proc.stdout is not None
+    line = proc.stdout.readline()
+    assert line.startswith("fleet console: http://127.0.0.1:"), line
+    return line.split(": ", 1)[1].strip()
+
+
+def _page_served(url: str) -> None:
+    import urllib.request
+
+    with urllib.request.urlopen(url, timeout=30) as reply:  # the page, with its token
+        assert reply.status == 200 and b"<html" in reply.read().lower()
+
+
+def test_console_md_commands(shell: Shell) -> None:
+    run_dir = shell.cwd / "out" / "run"
+    children: dict[str, int] = {}
+    for command in documented("docs/console.md"):
+        words = shlex.split(command)
+        if words[1] == "up":
+            shell.start("up", command)
+            children = _wait_fleet(shell, run_dir, "up", expected_processes(command))
+        elif words[1] == "console":
+            _page_served(_first_url(shell.start("console", command)))
+            code, _out, err = shell.stop("console", signal.SIGTERM)
+            assert code == 0, err[-2000:]
+            code, _out, err = _stop_fleet(shell, "up", children)
+            assert code == 1, err[-2000:]  # stopped early by SIGINT
+        elif words[1] == "replay":
+            _page_served(_first_url(shell.start("replay", command)))
+            code, _out, err = shell.stop("replay", signal.SIGTERM)
+            assert code == 0, err[-2000:]
+    assert not shell.background
+
+
+KML_PARK = """<kml xmlns="http://www.opengis.net/kml/2.2"><Document><Placemark><name>Park</name>
+<Polygon><outerBoundaryIs><LinearRing><coordinates>{}</coordinates></LinearRing>
+</outerBoundaryIs></Polygon></Placemark></Document></kml>"""
+
+
+def test_interop_md_commands(shell: Shell) -> None:
+    """A fleet (the operator's, started here) to export from and import into."""
+    run_dir = shell.cwd / "out" / "run"
+    fleet_up = "fleet up --scenario city --uavs 2 --time-scale 2 --no-console"
+    shell.start("up", fleet_up)
+    children = _wait_fleet(shell, run_dir, "up", expected_processes(fleet_up))
+    lon, lat = json.loads((REPO / "fleet/scenarios/fleets/city.json").read_text())["origin"]
+    ring = [(lon + dx, lat + dy) for dx, dy in ((-0.02, -0.02), (-0.019, -0.02),
+                                                (-0.019, -0.019), (-0.02, -0.02))]
+    (shell.cwd / "city.kml").write_text(KML_PARK.format(" ".join(f"{x},{y}" for x, y in ring)))
+    for command in documented("docs/interop.md"):
+        words = shlex.split(command)
+        if words[1:3] == ["zones", "import"] and words[3] == "fences.plan":
+            # the operator's QGC plan: the one just exported, its fences become new zones
+            (shell.cwd / "fences.plan").write_text((shell.cwd / "uav1.plan").read_text())
+        done = shell.run(command)
+        if words[1] == "schema" and len(words) == 3:
+            assert json.loads(done.stdout)["title"] == "Path"
+    for name in ("plan.plan", "plan.waypoints", "plan.kml", "uav1.plan", "zones.kml",
+                 "zones.ed269.json"):
+        assert (shell.cwd / name).stat().st_size > 0, name
+    assert "<name>Park</name>" in (shell.cwd / "zones.kml").read_text()
+    code, _out, err = _stop_fleet(shell, "up", children)
+    assert code == 1, err[-2000:]
+
+
+def test_security_md_commands(shell: Shell) -> None:
+    run_dir = shell.cwd / "out" / "run"
+    fleet_up = "fleet up --scenario city --uavs 1 --time-scale 5 --no-console"
+    shell.start("up", fleet_up)
+    children = _wait_fleet(shell, run_dir, "up", expected_processes(fleet_up))
+    shell.run("fleet zones add --id docs-zone --circle 11.58302,48.14145,20")
+    for command in documented("docs/security.md"):
+        # the one change: `security init` writes into this test's directory, not /etc
+        done = shell.run(command.replace("/etc/fleet/security", "fleet-security"))
+        if shlex.split(command)[1:3] == ["zones", "history"]:
+            assert "docs-zone" in done.stdout and "local" in done.stdout, done.stdout
+    assert (shell.cwd / "fleet-security" / "ca.pem").exists()
+    code, _out, err = _stop_fleet(shell, "up", children)
+    assert code == 1, err[-2000:]
+
+
+RUN_BY_TEST = {"docs/console.md": test_console_md_commands,
+               "docs/interop.md": test_interop_md_commands,
+               "docs/security.md": test_security_md_commands,
+               "docs/fleet.md": test_fleet_md_commands,
                "docs/mapservice.md": test_mapservice_then_coordinator_commands_in_order,
                "docs/coordinator.md": test_mapservice_then_coordinator_commands_in_order}

@@ -69,7 +69,7 @@ def test_thousand_zone_kml_is_one_atomic_import_and_exports_back(
     refused = zones_cli(router, fleet_name, "import", str(too_big))
     assert refused.returncode == 2 and "1000" in refused.stderr
     assert map_client.snapshot().zones == []
-    applied = zones_cli(router, fleet_name, "import", str(big), "--timeout", "30")
+    applied = zones_cli(router, fleet_name, "import", str(big), "--timeout-s", "30")
     if applied.returncode == 0:  # the map service takes 1,000 zones in one atomic import
         assert len(map_client.snapshot().zones) == 1000
     else:  # or refuses it with its byte limit, and then nothing at all was applied
@@ -77,7 +77,7 @@ def test_thousand_zone_kml_is_one_atomic_import_and_exports_back(
         assert map_client.snapshot().zones == []
         part = tmp_path / "part.kml"
         part.write_text(kml_of(marks[:300]))
-        twin = zones_cli(router, fleet_name, "import", str(part), "--timeout", "30")
+        twin = zones_cli(router, fleet_name, "import", str(part), "--timeout-s", "30")
         assert twin.returncode == 0, twin.stderr
     count = len(map_client.snapshot().zones)
     assert count in (300, 1000)
@@ -99,7 +99,7 @@ def test_export_a_live_uav_path(router: Router, fleet_name: str, map_service: Ma
     bus = UavBus(session, fleet_name, uav)  # type: ignore[arg-type]
     try:
         nothing = subprocess.run(fleet_argv("export", "--uav", uav, str(tmp_path / "a.plan"),
-                                            "--timeout", "1", *router.bus_flags(fleet_name)),
+                                            "--timeout-s", "1", *router.bus_flags(fleet_name)),
                                  capture_output=True, text=True, timeout=60)
         assert nothing.returncode == 3 and "no path" in nothing.stderr
         start_planner(processes, router, fleet_name, uav, tmp_path / "planner.log")

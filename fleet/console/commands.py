@@ -42,6 +42,7 @@ from fleet.console.server import (
 from fleet.console.state import ConsoleState
 from fleet.contract import keys
 from fleet.contract.bus import BusError, add_bus_arguments, open_session, settings_from_args
+from fleet.security.identity import operator_name
 
 DEFAULT_PORT = 8765
 
@@ -147,7 +148,8 @@ def cmd_console(args: argparse.Namespace) -> int:
         print(f"error: {error}", file=sys.stderr)
         return EXIT_UNREACHABLE_SERVICE
     with session:
-        feed = LiveFeed(session, settings.fleet, ConsoleState(), operator).start()
+        feed = LiveFeed(session, settings.fleet, ConsoleState(), operator,
+                        credential_operator=operator_name(settings.config_path)).start()
         try:
             return _serve(LiveSource(feed, args.tiles), args)
         finally:

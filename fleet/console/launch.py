@@ -60,7 +60,7 @@ def start_console(run: Any, port: int = 0) -> str | None:
     port = port or _free_port()
     token = new_token()
     run.sup.start("console", run.sup.python_module(
-        "fleet.cli.main", "console", "--connect", run.endpoint, "--fleet", run.fleet,
+        "fleet.cli.main", "console", *run.operator_bus_args(),
         "--port", str(port), "--token", token))
     address = url("127.0.0.1", port, token)
     print(f"fleet console: {address}", file=sys.stderr, flush=True)

@@ -67,12 +67,14 @@ class LiveFeed:
     """Subscribes a session to one fleet and feeds ``state``; :meth:`edit` forwards edits."""
 
     def __init__(self, session: zenoh.Session, fleet: str, state: ConsoleState,
-                 operator: str = "operator") -> None:
+                 operator: str = "operator", credential_operator: str = "") -> None:
         self.session = session
         self.fleet = keys.check_chunk(fleet)
         self.state = state
         self.operator = keys.check_chunk(operator)
-        self.client = MapClient(session, fleet)
+        # on a secured bus, edits go on the credential's own edit key (map/edit/<name>), the
+        # only one its ACL lets it query; the journal then names the authenticated operator
+        self.client = MapClient(session, fleet, operator=credential_operator)
         self._map = MapSubscriber(session, fleet, on_update=lambda s, _c: state.on_map(s))
         self._declared: list[Any] = []
         self._stop = threading.Event()

@@ -12,7 +12,7 @@ exclusion fences; the operating area as the inclusion fence), then writes the fi
 extension names (:mod:`fleet.operator.export_files`).
 
 Exit codes: 0 written, 1 the file could not be written, 2 bad usage, 3 no router, map service or
-path for that UAV within ``--timeout``.
+path for that UAV within ``--timeout-s``.
 """
 
 from __future__ import annotations
@@ -76,10 +76,10 @@ def cmd_export(args: argparse.Namespace) -> int:
         keys.check_chunk(args.uav)
         settings = settings_from_args(args)
         with open_session(settings) as session:
-            client = MapClient(session, settings.fleet, args.timeout)
+            client = MapClient(session, settings.fleet, args.timeout_s)
             status = client.status()
             snapshot = client.snapshot()
-            path = latest_path(session, settings.fleet, args.uav, args.timeout, args.settle_s)
+            path = latest_path(session, settings.fleet, args.uav, args.timeout_s, args.settle_s)
     except keys.KeyNameError as error:
         print(f"fleet export: {error}", file=sys.stderr)
         return EXIT_USAGE
@@ -88,7 +88,7 @@ def cmd_export(args: argparse.Namespace) -> int:
         return EXIT_UNREACHABLE_SERVICE
     if path is None:
         print(f"fleet export: no path from {args.uav!r} in fleet {settings.fleet!r} within "
-              f"{args.timeout:g} s (is its planner running?)", file=sys.stderr)
+              f"{args.timeout_s:g} s (is its planner running?)", file=sys.stderr)
         return EXIT_UNREACHABLE_SERVICE
     active = set(snapshot.active_zone_ids)
     zones = [z for z in snapshot.zones if z.id in active]
@@ -113,7 +113,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.add_argument("--uav", required=True, help="the UAV id (e.g. uav1)")
     p.add_argument("file", metavar="FILE",
                    help="output file: .plan, .waypoints/.txt, .kml or .kmz")
-    p.add_argument("--timeout", type=positive, default=5.0,
+    p.add_argument("--timeout-s", type=positive, default=5.0,
                    help="seconds to wait for the map service and the path (default 5)")
     p.add_argument("--settle-s", type=non_negative, default=0.3,
                    help="after the first path, listen this long for a newer one (default 0.3)")

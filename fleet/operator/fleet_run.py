@@ -203,7 +203,8 @@ class FleetRun:
     def run(self, stop: threading.Event, timeout_s: float,
             on_tick: Callable[[FleetRun], None] | None = None) -> dict[str, Any]:
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        for stale in ("map.db", "map.db-wal", "map.db-shm"):
+        for stale in ("map.db", "map.db-wal", "map.db-shm", "coordinator.db",
+                      "coordinator.db-wal", "coordinator.db-shm"):
             (self.run_dir / stale).unlink(missing_ok=True)
         for name in ("telemetry", "progress", "paths", "events", "missions", "allocation"):
             self._files[name] = open(self.run_dir / f"{name}.jsonl", "w", buffering=1)  # noqa: SIM115
@@ -253,6 +254,11 @@ class FleetRun:
     def _bus(self, principal: str, *extra: str) -> list[str]:
         assert self.bus is not None
         return [*self.bus.args(principal), *extra]
+
+    def operator_bus_args(self) -> list[str]:
+        """Bus flags for an operator tool the launcher starts (the console): the run's
+        operator credential on a secured bus."""
+        return self._bus(OPERATOR)
 
     def _serve(self, session: zenoh.Session, stop: threading.Event, timeout_s: float,
                on_tick: Callable[[FleetRun], None] | None) -> None:
@@ -305,7 +311,9 @@ class FleetRun:
     def _start_coordinator(self, session: zenoh.Session) -> list[ext.AdvancedPublisher]:
         """Start ``fleet coordinator`` and submit the scenario to it as a fleet mission."""
         self.sup.start("coordinator", self.sup.python_module(
-            "fleet.cli.main", "coordinator", *self._bus("coordinator"), *self.coordinator_args))
+            "fleet.cli.main", "coordinator", *self._bus("coordinator"),
+            # durable: a restarted coordinator resumes the same mission (no target twice)
+            "--state-db", str(self.run_dir / "coordinator.db"), *self.coordinator_args))
 
         def answers() -> bool:
             try:

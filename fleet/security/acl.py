@@ -95,10 +95,12 @@ def _fleet_monitor(fleet: str) -> list[Grant]:
     """Read-only view of the whole fleet (operator consoles, the launcher)."""
     uav_any = f"{keys.fleet_prefix(fleet)}/uav/*"
     return [
-        *[Grant("subscribe", f"{uav_any}/{topic}")
-          for topic in ("telemetry", "progress", "path", "mission")],
+        *[Grant("subscribe", f"{uav_any}/{topic}") for topic in ("telemetry", "progress")],
+        # paths, missions and the allocation with their history (a late console or
+        # `fleet export` gets the current ones from the publishers' caches)
+        *[g for topic in ("path", "mission") for g in _adv_sub(f"{uav_any}/{topic}")],
         *[Grant("query", f"{uav_any}/{topic}") for topic in ("planner_status", "vehicle_status")],
-        Grant("subscribe", keys.coordinator_allocation(fleet)),
+        *_adv_sub(keys.coordinator_allocation(fleet)),
         Grant("query", keys.coordinator_status(fleet)),
         Grant("watch", keys.alive_all(fleet)),
     ]

@@ -30,7 +30,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     actions = parser.add_subparsers(dest="security_command", metavar="ACTION")
     init = actions.add_parser("init", help="create a CA, credentials and Zenoh configs in DIR")
-    init.add_argument("directory", type=Path, metavar="DIR")
+    init.add_argument("directory", type=Path, metavar="DIR",
+                      help="where to write the CA, the credentials and the router configs")
     _principal_flags(init)
     init.add_argument("--auth", choices=["tls", "usrpwd"], default="tls",
                       help="mutual TLS (default) or user/password over TCP (no encryption)")

@@ -44,6 +44,7 @@ class CoordinatorStore:
 
     def __init__(self, path: Path, fleet: str) -> None:
         self.path = path
+        path.parent.mkdir(parents=True, exist_ok=True)
         self._conn = sqlite3.connect(str(path), isolation_level=None, check_same_thread=False)
         self._conn.execute("PRAGMA journal_mode=WAL")
         self._conn.execute("PRAGMA synchronous=FULL")
