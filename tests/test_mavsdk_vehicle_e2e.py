@@ -25,6 +25,7 @@ import pytest
 import zenoh
 from shapely.geometry import Point
 
+from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.services.map_client import MapClient
 from tests.conftest import FRAME, MapServiceRunner, Processes, Router, square_zone, wait_until
@@ -308,3 +309,28 @@ def test_no_autopilot_in_time_is_a_clear_error(
     error = events.wait("error", 20)
     assert "no autopilot with system id 7" in error["reason"] and str(port) in error["reason"]
     assert events.proc.wait(20) == 5
+
+
+def test_a_path_out_of_the_blue_is_refused_and_the_assigned_mission_is_flown(
+        uav_bus: UavBus, map_service: MapServiceRunner, processes: Processes, router: Router,
+        tmp_path: Path) -> None:
+    """The MAVSDK driver applies the same path-trust rule as the sim vehicle: a path for a
+    mission it was not assigned never reaches PX4; its valid twin (the planner's path for the
+    assigned mission) is flown."""
+    events, _autopilot = fly(uav_bus, processes, router, tmp_path, planner=False)
+    forged = wire.Path(
+        fleet=uav_bus.fleet, uav_id="m1", mission_id="not-assigned", mission_revision=1,
+        path_revision=10**15, map_revision=0, altitude_m=ALT_M, speed_m_s=10.0,
+        legs=[wire.PathLeg(from_target=None, to_target=None,
+                           waypoints=[FRAME.to_wgs84(*STOPS[0]), FRAME.to_wgs84(*STOPS[-1])],
+                           length_m=1.0)],
+        targets=[], length_m=1.0, repair=wire.RepairInfo(full_plan=True, compute_ms=0.0),
+        planned_at=wire.utc_now())
+    uav_bus.session.put(keys.uav(uav_bus.fleet, "m1", "path"), wire.to_json_bytes(forged))
+    refused = events.wait("path_refused", 30)
+    assert refused["path_revision"] == forged.path_revision
+    assert "no mission assigned" in refused["reason"]
+    assert all(e.get("new") != "taking_off" for e in events.of("phase"))  # still on the ground
+    start_planner(processes, router, uav_bus.fleet, "m1", tmp_path / "planner-m1.log")
+    uav_bus.send_mission(mission_for(uav_bus.fleet, "m1", STOPS, 0.0))
+    wait_until(lambda: reached_target(uav_bus, "T1"), 180, "the assigned mission flown to T1")

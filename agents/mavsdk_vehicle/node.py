@@ -69,6 +69,7 @@ from agents.mavsdk_vehicle.phase import Machine, Phase, TransitionError
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.geodesy import LocalFrame
+from fleet.contract.path_trust import judge_path
 from fleet.services.map_client import (
     MapClient,
     MapServiceError,
@@ -135,6 +136,8 @@ class MavsdkVehicleNode:
         self.mission_id: str | None = None
         self.targets_done: list[str] = []
         self._completed_mission: str | None = None
+        self._assigned: wire.Mission | None = None  # the mission the coordinator assigned
+        self._untrusted: tuple[str, bytes, float] | None = None  # refused until a mission
         self.state = wire.VehicleState.IDLE
         self._hold_reason = ""
         self._escaping_announced: int | None = None
@@ -214,7 +217,13 @@ class MavsdkVehicleNode:
         session = self.session
         path_sub = ext.declare_advanced_subscriber(
             session, self._key("path"),
-            lambda s: put("path", (s.payload.to_bytes(), time.monotonic())),
+            lambda s: put("path", (str(s.key_expr), s.payload.to_bytes(), time.monotonic())),
+            history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+            recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None),
+        )
+        # the assigned mission: a path is flown only for it (fleet.contract.path_trust)
+        mission_sub = ext.declare_advanced_subscriber(
+            session, self._key("mission"), lambda s: put("mission", s.payload.to_bytes()),
             history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
             recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None),
         )
@@ -235,7 +244,7 @@ class MavsdkVehicleNode:
                     publisher.cancel()
                     await asyncio.gather(publisher, return_exceptions=True)
         finally:
-            for declared in (token, status_q, progress_pub, telemetry_pub, path_sub):
+            for declared in (token, status_q, progress_pub, telemetry_pub, path_sub, mission_sub):
                 declared.undeclare()  # type: ignore[no-untyped-call]
             await self.link.close()
         return 0
@@ -258,6 +267,27 @@ class MavsdkVehicleNode:
                 self._on_map(payload)
             elif what == "path":
                 self._on_path_bytes(*payload)
+            elif what == "mission":
+                self._on_mission_bytes(payload)
+
+    def _on_mission_bytes(self, raw: bytes) -> None:
+        try:
+            mission = wire.Mission.model_validate_json(raw)
+        except ValidationError as error:
+            log.warning("ignoring a malformed mission: %s", error.errors()[:1])
+            return
+        if mission.fleet != self.fleet or mission.uav_id != self.uav_id:
+            log.warning("ignoring a mission for %s/%s", mission.fleet, mission.uav_id)
+            return
+        held = self._assigned
+        if held is not None and held.mission_id == mission.mission_id \
+                and mission.revision <= held.revision:
+            return  # a duplicate or an older revision of the mission held
+        self._assigned = mission
+        log.info("assigned mission %s revision %d", mission.mission_id, mission.revision)
+        if self._untrusted is not None:  # a path refused for want of this mission
+            untrusted, self._untrusted = self._untrusted, None
+            self._on_path_bytes(*untrusted)
 
     def _on_map(self, state: MapState) -> None:
         """The zones, converted one by one: a zone whose conversion fails is logged, counted
@@ -274,17 +304,23 @@ class MavsdkVehicleNode:
         self._zones_version += 1
         self._map_revision = state.revision
 
-    def _on_path_bytes(self, raw: bytes, received: float) -> None:
+    def _on_path_bytes(self, key_expr: str, raw: bytes, received: float) -> None:
         try:
             path = wire.Path.model_validate_json(raw)
         except ValidationError as error:
             log.warning("ignoring a malformed path: %s", error.errors()[:1])
             return
-        if path.fleet != self.fleet or path.uav_id != self.uav_id:
-            return
         newest = max(self.path.path_revision if self.path is not None else 0,
                      self._pending.path_revision if self._pending is not None else 0)
-        if path.path_revision <= newest:
+        if path.path_revision <= newest and key_expr == self._key("path"):
+            return  # a duplicate or a history replay
+        verdict = judge_path(path, key_expr=key_expr, fleet=self.fleet, uav_id=self.uav_id,
+                             mission=self._assigned, newest_path_revision=newest)
+        if not verdict:
+            log.warning("refusing path %d: %s", path.path_revision, verdict.reason)
+            emit("path_refused", path_revision=path.path_revision, reason=verdict.reason)
+            if verdict.retry_on_mission:
+                self._untrusted = (key_expr, raw, received)
             return
         if path.mission_id == self._completed_mission:
             log.info("ignoring path %d: mission %s is complete", path.path_revision,
