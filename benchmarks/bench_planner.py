@@ -10,6 +10,7 @@ below: the full reduced visibility graph, Dijkstra from every stop, the same ord
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import platform
@@ -91,7 +92,7 @@ def baseline(problem: Problem) -> tuple[float, list[tuple[tuple[float, float], .
     order = best_order(costs, n, n, n + 1, kicks, problem.seed)
     seq = [n, *order, n + 1]
     legs = []
-    for a, b in zip(seq[:-1], seq[1:], strict=True):
+    for a, b in itertools.pairwise(seq):
         node, way = nc + b, [nc + b]
         while node != nc + a:
             node = int(preds[a][node])

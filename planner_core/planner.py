@@ -21,12 +21,16 @@ from shapely.ops import nearest_points
 
 from planner_core.errors import InvalidProblemError
 from planner_core.field import Bounds, ObstacleField
-from planner_core.graph import StopPaths, graph_fits, graph_of
+from planner_core.graph import MAX_GRAPH_CORNERS, StopPaths, graph_fits, graph_of
 from planner_core.ordering import LazyCosts, best_order, nearest_neighbour, paper_cost
 from planner_core.router import Route, polyline_length, route
 from planner_core.zones import XY, Zone
 
 ORDERINGS = ("best", "paper", "fixed")
+#: Bounds on the input that keep memory and time bounded; beyond them a problem is refused
+#: with :class:`InvalidProblemError` (a reason, never a hang).
+MAX_ZONES = 10_000
+MAX_ZONE_VERTICES = 20_000
 
 
 class PlanStatus(enum.Enum):
@@ -88,6 +92,15 @@ class Problem:
             raise InvalidProblemError(f"margin: must be finite and >= 0, got {self.margin_m!r}")
         if any(not 0 <= t < len(self.targets) for t in self.skip):
             raise InvalidProblemError(f"skip: target index out of range in {list(self.skip)}")
+        if len(self.zones) > MAX_ZONES:
+            raise InvalidProblemError(
+                f"zones: {len(self.zones)} zones, more than the planner's limit of {MAX_ZONES}")
+        for z in self.zones:
+            nv = len(z.shape.exterior.coords) - 1
+            if nv > MAX_ZONE_VERTICES:
+                raise InvalidProblemError(
+                    f"zone {z.id!r}: {nv} vertices, more than the planner's limit of "
+                    f"{MAX_ZONE_VERTICES} (simplify it, keeping it a superset)")
         ids = [z.id for z in self.zones]
         if len(set(ids)) != len(ids):
             dup = sorted({i for i in ids if ids.count(i) > 1})
@@ -232,6 +245,10 @@ def plan(problem: Problem) -> Plan:
 
 def plan_on(problem: Problem, fld: ObstacleField) -> Plan:
     """:func:`plan` on an already built obstacle field of the same problem."""
+    if not graph_fits(fld):
+        raise InvalidProblemError(
+            f"zones: their union has {len(fld.corner_xy)} corners, more than the planner's "
+            f"limit of {MAX_GRAPH_CORNERS}")
     start = problem.start
     exit_xy = escape_point(fld, start)
     escape = (start, exit_xy) if exit_xy is not None else None

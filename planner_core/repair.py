@@ -174,6 +174,12 @@ def repair(plan: Plan, change: ZoneChange, position: XY | None = None, leg: int 
         start = position
     problem = replace(old, start=start, zones=zones, skip=tuple(sorted(set(done))))
     fld = problem.field()
+    if plan.field_cache is not None and plan.field_cache.visibility is not None:
+        # the new field's graph, when needed, is derived from the old one: only the edges
+        # near the changed zones are tested again (planner_core.graph.updated)
+        changed = [z for z in (*gone, *change.added) if z.applies_at(problem.altitude_m)]
+        fld.parent = (plan.field_cache,
+                      tuple(z.inflated(problem.margin_m).bounds for z in changed))
     if reorder:
         fresh = plan_on(problem, fld)
         return _with_report(fresh, old_legs)

@@ -1,0 +1,199 @@
+"""The field's visibility graph: incremental == from scratch, costs == the brute-force reference.
+
+Fields are drawn on a coarse integer grid so that zones touch along edges and at pinch points
+often; every comparison is exact (edge sets) or against ``tests.planner_reference``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from planner_core import (
+    Bounds,
+    InvalidProblemError,
+    ObstacleField,
+    Problem,
+    StopPaths,
+    VisibilityGraph,
+    Zone,
+    ZoneChange,
+    graph_of,
+    plan,
+    repair,
+)
+from planner_core.graph import updated
+from tests.planner_reference import ReferenceField, check_plan
+
+BOUNDS = Bounds(-1.0, -1.0, 13.0, 13.0)
+
+rect = st.builds(lambda i, x, y, w, h: (f"Z{i}", x, y, x + w, y + h),
+                 st.integers(0, 10**6), st.integers(0, 10), st.integers(0, 10),
+                 st.integers(1, 4), st.integers(1, 4))
+
+
+def zone(t: tuple[str, int, int, int, int]) -> Zone:
+    return Zone.rect(t[0], float(t[1]), float(t[2]), float(t[3]), float(t[4]))
+
+
+def boxes(zs: list[Zone]) -> tuple[tuple[float, float, float, float], ...]:
+    return tuple(z.inflated(0.0).bounds for z in zs)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(rect, min_size=0, max_size=6, unique_by=lambda t: t[0]),
+       st.lists(st.tuples(st.booleans(), rect), min_size=1, max_size=4),
+       st.booleans())
+def test_incremental_graph_equals_graph_from_scratch(start: list[tuple[str, int, int, int, int]],
+                                                     steps: list[tuple[bool, tuple[str, int,
+                                                                                   int, int,
+                                                                                   int]]],
+                                                     bounded: bool) -> None:
+    bounds = BOUNDS if bounded else None
+    zones = {t[0]: zone(t) for t in start}
+    fld = ObstacleField(tuple(zones.values()), bounds=bounds)
+    g = VisibilityGraph.build(fld)
+    for remove, t in steps:
+        if remove and zones:
+            zid = sorted(zones)[t[1] % len(zones)]
+            changed = [zones.pop(zid)]
+        else:
+            z = zone(t)
+            changed = [z] + ([zones[z.id]] if z.id in zones else [])
+            zones[z.id] = z
+        new = ObstacleField(tuple(zones.values()), bounds=bounds)
+        inc = updated(g, new, boxes(changed))
+        scratch = VisibilityGraph.build(new)
+        assert inc.edge_set() == scratch.edge_set()
+        assert np.allclose(inc.weights, np.hypot(*(new.corner_xy[inc.edges[:, 0]]
+                                                   - new.corner_xy[inc.edges[:, 1]]).T))
+        g = inc
+
+
+def test_incremental_update_tests_only_near_the_change() -> None:
+    """A small zone far from most of the field: far fewer exact tests than a fresh build."""
+    zs = [Zone.rect(f"B{i}{j}", 10.0 * i, 10.0 * j, 10.0 * i + 4, 10.0 * j + 4)
+          for i in range(8) for j in range(8)]
+    fld = ObstacleField(zs)
+    g = VisibilityGraph.build(fld)
+    new_zone = Zone.rect("N", 1.0, -3.0, 2.0, -2.0)
+    new = ObstacleField([*zs, new_zone])
+    inc = updated(g, new, boxes([new_zone]))
+    scratch = VisibilityGraph.build(new)
+    assert inc.edge_set() == scratch.edge_set()
+    assert inc.tested < scratch.tested / 4, (inc.tested, scratch.tested)
+
+
+def test_repair_derives_the_new_graph_from_the_old_one() -> None:
+    zs = (Zone.rect("A", 2, 2, 4, 6), Zone.rect("B", 6, 0, 8, 4), Zone.rect("C", 4, 6, 6, 8))
+    pb = Problem((0.0, 0.0), (10.0, 10.0), ((5.0, 5.0), (9.0, 1.0), (1.0, 9.0), (7.0, 7.0)),
+                 zs)
+    p = plan(pb)
+    assert p.field_cache is not None and p.field_cache.visibility is not None
+    r = repair(p, ZoneChange(added=(Zone.rect("D", 8, 6, 9, 9),), removed=("B",)))
+    fld = r.obstacle_field()
+    assert fld.parent is not None
+    inc = graph_of(fld)
+    assert fld.parent is None and fld.visibility is inc
+    assert inc.edge_set() == VisibilityGraph.build(ObstacleField(r.problem.zones)).edge_set()
+
+
+points = st.lists(st.tuples(st.integers(-2, 26), st.integers(-2, 26)), min_size=2, max_size=6)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(rect, min_size=1, max_size=7, unique_by=lambda t: t[0]), points,
+       st.booleans())
+def test_cost_matrix_equals_the_reference(rects: list[tuple[str, int, int, int, int]],
+                                          pts: list[tuple[int, int]], bounded: bool) -> None:
+    """Touching zones and pinches (integer grid), points on corners and edges (half grid)."""
+    zones = [zone(t) for t in rects]
+    bounds = BOUNDS if bounded else None
+    fld = ObstacleField(zones, bounds=bounds)
+    ref = ReferenceField(zones, bounds=bounds)
+    xy = [(x / 2, y / 2) for x, y in pts]
+    paths = StopPaths(graph_of(fld), xy)
+    for a in range(len(xy)):
+        for b in range(len(xy)):
+            if not (ref.free_point(xy[a]) and ref.free_point(xy[b])):
+                continue  # the planner never asks (it reports such stops unreachable)
+            want = ref.shortest(xy[a], xy[b])
+            got = float(paths.dist[a, b])
+            if math.isinf(want):
+                assert math.isinf(got), (a, b, got)
+                assert paths.path(a, b) is None
+                continue
+            assert got == pytest.approx(want, rel=1e-9, abs=1e-9), (xy[a], xy[b], got, want)
+            wps = paths.path(a, b)
+            assert wps is not None and wps[0] == xy[a] and wps[-1] == xy[b]
+            assert ref.leg_clear(wps), wps
+            assert math.fsum(math.dist(wps[i], wps[i + 1]) for i in range(len(wps) - 1)) == \
+                pytest.approx(want, rel=1e-9, abs=1e-9)
+
+
+def small_city(seed: int, n_zones: int = 40, side: float = 100.0, gap: float = 0.5
+               ) -> Problem:
+    """A small dense city: disjoint buildings 3-12 m, at least ``gap`` apart, 6 targets."""
+    rng = np.random.default_rng(seed)
+    placed: list[tuple[float, float, float, float]] = []
+    while len(placed) < n_zones:
+        w, h = rng.uniform(3, 12, 2)
+        x, y = rng.uniform(0, side - w), rng.uniform(0, side - h)
+        b = (x, y, x + w, y + h)
+        if any(b[0] < o[2] + gap and b[2] > o[0] - gap and b[1] < o[3] + gap
+               and b[3] > o[1] - gap for o in placed):
+            continue
+        if (b[0] < gap and b[1] < gap) or (b[2] > side - gap and b[3] > side - gap):
+            continue
+        placed.append(b)
+    targets: list[tuple[float, float]] = []
+    while len(targets) < 6:
+        x, y = (float(v) for v in rng.uniform(0, side, 2))
+        if not any(o[0] - gap < x < o[2] + gap and o[1] - gap < y < o[3] + gap
+                   for o in placed):
+            targets.append((x, y))
+    zones = tuple(Zone.rect(f"B{i}", *b) for i, b in enumerate(placed))
+    return Problem((0.0, 0.0), (side, side), tuple(targets), zones,
+                   bounds=Bounds(-10.0, -10.0, side + 10, side + 10), seed=seed)
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_dense_city_plan_is_exact_against_the_reference(seed: int) -> None:
+    pb = small_city(seed)
+    p = plan(pb)
+    check_plan(p)  # every leg clear and the exact shortest path, statuses right
+    assert p.status.name == "EXACT"
+    assert any(not leg.straight for leg in p.legs)  # the city is in the way
+
+
+def test_many_zones_are_refused_with_a_reason_not_a_hang() -> None:
+    zs = tuple(Zone.rect(f"Z{i}", float(i % 150) * 3, float(i // 150) * 3,
+                         float(i % 150) * 3 + 1, float(i // 150) * 3 + 1) for i in range(20_000))
+    t0 = time.monotonic()
+    with pytest.raises(InvalidProblemError, match="20000 zones"):
+        plan(Problem((-5.0, -5.0), (500.0, 500.0), ((-2.0, 1.0),), zs))
+    assert time.monotonic() - t0 < 60  # refused up front, not after a long computation
+    # its valid twin: the same kind of field within the limit plans
+    few = zs[:200]
+    p = plan(Problem((-5.0, -5.0), (500.0, 500.0), ((-2.0, 1.0),), few))
+    assert p.status.name == "EXACT"
+
+
+def test_huge_polygon_is_refused_with_a_reason() -> None:
+    n = 50_000
+    ang = np.linspace(0, 2 * math.pi, n, endpoint=False)
+    pts = np.column_stack([50 + 40 * np.cos(ang), 50 + 40 * np.sin(ang)])
+    huge = Zone.polygon("huge", pts.tolist())
+    with pytest.raises(InvalidProblemError, match="50000 vertices"):
+        Problem((0.0, 0.0), (100.0, 100.0), ((0.0, 100.0),), (huge,))
+    # its valid twin: the same disc with fewer vertices plans around it exactly
+    ang = np.linspace(0, 2 * math.pi, 400, endpoint=False)
+    disc = Zone.polygon("disc", np.column_stack([50 + 40 * np.cos(ang),
+                                                 50 + 40 * np.sin(ang)]).tolist())
+    p = plan(Problem((0.0, 0.0), (100.0, 100.0), ((0.0, 100.0),), (disc,)))
+    check_plan(p)
