@@ -180,6 +180,7 @@ def main() -> None:
     ap.add_argument("--plan-only", action="store_true",
                     help="only plan and baseline (no paper ordering, repair, re-plans)")
     ap.add_argument("--no-gaps", action="store_true", help="skip the zone-free tour-gap study")
+    ap.add_argument("--no-baseline", action="store_true", help="skip the plain baseline")
     ap.add_argument("--memory", choices=list(SEEDS), help="peak memory of one plan, then exit")
     ap.add_argument("--out", default="out/bench/planner.json")
     args = ap.parse_args()
@@ -190,7 +191,8 @@ def main() -> None:
                 if not args.quick or (s == SEEDS[f][0] and f not in ("large", "dense"))]
     results: dict[str, list[dict[str, float]]] = {}
     for fam, seed in families:
-        row = bench_instance(fam, problem_of(fam, seed), extras=not args.plan_only)
+        row = bench_instance(fam, problem_of(fam, seed), extras=not args.plan_only,
+                             with_baseline=not args.no_baseline)
         results.setdefault(fam, []).append(row)
         print(fam, seed, {k: round(v, 3) for k, v in row.items()}, flush=True)
     gaps = []
@@ -206,8 +208,12 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|")
     for fam, rows in results.items():
         med = {k: statistics.median(r[k] for r in rows) for k in rows[0]}
-        ratio = statistics.median(r["plan_best_ms"] / r["baseline_ms"] for r in rows)
-        tour = statistics.median(r["length_best"] / r["length_baseline"] for r in rows)
+        if "baseline_ms" not in med:
+            med["baseline_ms"] = math.nan
+        ratio = statistics.median(r["plan_best_ms"] / r.get("baseline_ms", math.nan)
+                                  for r in rows)
+        tour = statistics.median(r["length_best"] / r.get("length_baseline", math.nan)
+                                 for r in rows)
         rep = (f"{med['repair_ms']:.2f} | {med['replan_full_ms']:.1f} | "
                f"{med['replan_full_ms'] / med['repair_ms']:.0f}x" if "repair_ms" in med
                else "- | - | -")

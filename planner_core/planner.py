@@ -30,6 +30,9 @@ ORDERINGS = ("best", "paper", "fixed")
 #: Bounds on the input that keep memory and time bounded; beyond them a problem is refused
 #: with :class:`InvalidProblemError` (a reason, never a hang).
 MAX_ZONES = 10_000
+#: ``best`` reads its costs from the field's graph when at least this many stop pairs are
+#: blocked, else it routes the blocked pairs lazily (a graph has a fixed cost: its build).
+GRAPH_MIN_BLOCKED_PAIRS = 30
 MAX_ZONE_VERTICES = 20_000
 
 
@@ -316,11 +319,14 @@ def _order(problem: Problem, fld: ObstacleField, stops: _Stops, cand: list[int],
         local = nearest_neighbour(len(cand), lambda u, v: paper_cost(
             fld, xy[cand[u]] if u < len(cand) else xy[s_id], xy[cand[v]]), len(cand))
         return [cand[i] for i in local]
-    # ``best`` needs the true cost of most pairs: all of them at once from the graph beats
-    # one lazy route per pair as soon as a pair is blocked (measured: benchmarks/).
-    stops.use_graph()
     ids = [*cand, s_id, f_id]
     xy_arr = np.array([stops.xy[i] for i in ids], dtype=np.float64)
+    # ``best`` needs the true cost of most pairs: all of them at once from the graph beats
+    # one lazy route per blocked pair unless only a few pairs are blocked (benchmarks/).
+    iu, ju = np.triu_indices(len(ids), k=1)
+    blocked = int((~fld.clear(xy_arr[iu], xy_arr[ju])).sum())
+    if blocked >= GRAPH_MIN_BLOCKED_PAIRS:
+        stops.use_graph()
     k = len(cand)
     if final_ok:
         costs = LazyCosts(xy_arr, lambda u, v: stops.cost(ids[u], ids[v]))

@@ -94,7 +94,9 @@ def test_repair_derives_the_new_graph_from_the_old_one() -> None:
     pb = Problem((0.0, 0.0), (10.0, 10.0), ((5.0, 5.0), (9.0, 1.0), (1.0, 9.0), (7.0, 7.0)),
                  zs)
     p = plan(pb)
-    assert p.field_cache is not None and p.field_cache.visibility is not None
+    assert p.field_cache is not None
+    old = graph_of(p.field_cache)  # built now if the plan did not need it (few blocked pairs)
+    assert p.field_cache.visibility is old
     r = repair(p, ZoneChange(added=(Zone.rect("D", 8, 6, 9, 9),), removed=("B",)))
     fld = r.obstacle_field()
     assert fld.parent is not None
