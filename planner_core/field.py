@@ -104,6 +104,8 @@ class ObstacleField:
         self._outer_region: int | None = None
         #: the reduced visibility graph, built on first use (``planner_core.graph.graph_of``)
         self.visibility: object | None = None
+        #: the graph's candidate cull (``planner_core.graph.Cull``), built on first use
+        self.cull: object | None = None
         #: (field before a zone change, boxes of the changed zones): derive the graph from it
         self.parent: tuple[ObstacleField, tuple[tuple[float, float, float, float], ...]] | None
         self.parent = None

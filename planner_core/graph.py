@@ -155,6 +155,35 @@ def _candidate_pairs(cull: Cull, rows: IntArray, cols: BoolArray | None = None,
     return np.concatenate(out_i), np.concatenate(out_j)
 
 
+def cull_of(fld: ObstacleField) -> Cull:
+    """The field's cull data, built once and cached on the field."""
+    if not isinstance(fld.cull, Cull):
+        fld.cull = Cull(fld)
+    return fld.cull
+
+
+#: Above this many estimated exact tests a graph costs more than routing legs lazily
+#: (measured on the benchmark families: sparse fields with long views exceed it).
+GRAPH_MAX_TESTS = 100_000
+SAMPLE_ROWS = 64
+
+
+def estimated_tests(fld: ObstacleField) -> float:
+    """How many corner pairs a fresh build would test exactly, from a sample of corners."""
+    n = len(fld.corner_xy)
+    if n == 0:
+        return 0.0
+    rows = np.unique(np.linspace(0, n - 1, min(n, SAMPLE_ROWS)).astype(np.intp))
+    i, _ = _candidate_pairs(cull_of(fld), rows, ordered=False)
+    return len(i) / len(rows) * n / 2
+
+
+def graph_is_cheap(fld: ObstacleField) -> bool:
+    """Is the field's graph built already, or cheap enough to build for a cost matrix?"""
+    return fld.visibility is not None or (
+        graph_fits(fld) and estimated_tests(fld) <= GRAPH_MAX_TESTS)
+
+
 @dataclass(frozen=True)
 class VisibilityGraph:
     """The reduced visibility graph of ``field``'s corners: edges ``i < j`` and their lengths."""
@@ -169,7 +198,7 @@ class VisibilityGraph:
     def build(cls, fld: ObstacleField) -> VisibilityGraph:
         """From scratch: every tangent corner pair, tested exactly in batches."""
         n = len(fld.corner_xy)
-        cull = Cull(fld)
+        cull = cull_of(fld)
         i, j = _candidate_pairs(cull, np.arange(n, dtype=np.intp))
         return cls._from_candidates(cull, i, j)
 
@@ -229,7 +258,7 @@ def updated(old: VisibilityGraph, new_field: ObstacleField,
     if len(e) and len(boxes):
         e = e[~_meets_boxes(xy[e[:, 0]], xy[e[:, 1]], boxes)]
     # 2. pairs with a new corner, 3. pairs of kept corners whose segment may meet a box
-    cull = Cull(fld)
+    cull = cull_of(fld)
     new_ids = np.flatnonzero(fresh).astype(np.intp)
     kept_ids = np.flatnonzero(~fresh).astype(np.intp)
     i1, j1 = _candidate_pairs(cull, new_ids, ordered=False)

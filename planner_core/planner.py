@@ -21,7 +21,13 @@ from shapely.ops import nearest_points
 
 from planner_core.errors import InvalidProblemError
 from planner_core.field import Bounds, ObstacleField
-from planner_core.graph import MAX_GRAPH_CORNERS, StopPaths, graph_fits, graph_of
+from planner_core.graph import (
+    MAX_GRAPH_CORNERS,
+    StopPaths,
+    graph_fits,
+    graph_is_cheap,
+    graph_of,
+)
 from planner_core.ordering import LazyCosts, best_order, nearest_neighbour, paper_cost
 from planner_core.router import Route, polyline_length, route
 from planner_core.zones import XY, Zone
@@ -213,8 +219,9 @@ class _Stops:
         self.paths: StopPaths | None = None
 
     def use_graph(self) -> None:
-        """Every stop-to-stop shortest path at once (multi-source Dijkstra on the graph)."""
-        if self.paths is None and graph_fits(self.fld):
+        """Every stop-to-stop shortest path at once (multi-source Dijkstra on the graph), if
+        the graph is cheap enough (``graph_is_cheap``); else the lazy router stays."""
+        if self.paths is None and graph_fits(self.fld) and graph_is_cheap(self.fld):
             self.paths = StopPaths(graph_of(self.fld), self.xy)
 
     def route(self, i: int, j: int) -> Route | None:
