@@ -160,6 +160,8 @@ def main() -> None:
     ap.add_argument("--out", default="out/bench/allocation.json")
     args = ap.parse_args()
     sizes = [(m, n) for m in (5, 20, 50) for n in (50, 200, 500)]
+    if args.quick:
+        sizes = [(m, n) for m, n in sizes if m <= 20 and n <= 200]
     if args.costs_only:
         for m, n in sizes:
             fld, uavs, targets = instance(m, n)
@@ -170,8 +172,6 @@ def main() -> None:
                               "finite_sum_km": round(float(costs[np.isfinite(costs)].sum())
                                                      / 1e3, 3)}), flush=True)
         return
-    if args.quick:
-        sizes = [(m, n) for m, n in sizes if m <= 20 and n <= 200]
     rows = []
     for m, n in sizes:
         row = case(m, n, args.time_s)

@@ -1,0 +1,40 @@
+"""The benchmark commands shown in docs/benchmarks.md run (their numbers are not asserted:
+speed is measured in benchmarks/, never timed in tests)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def run(*args: str) -> str:
+    out = subprocess.run([sys.executable, "-m", *args], cwd=ROOT, capture_output=True,
+                         text=True, timeout=600, check=True)
+    return out.stdout
+
+
+def test_bench_planner_quick_plan_only_runs(tmp_path: Path) -> None:
+    out = run("benchmarks.bench_planner", "--quick", "--families", "small", "--plan-only",
+              "--no-gaps", "--out", str(tmp_path / "p.json"))
+    assert "| small (1 seeds) |" in out
+    rows = json.loads((tmp_path / "p.json").read_text())["results"]["small"]
+    # exact costs both ways, and Held-Karp (5 targets) is optimal on them: the same tour length
+    assert rows[0]["length_best"] == pytest.approx(rows[0]["length_baseline"], rel=1e-9)
+
+
+def test_bench_planner_memory_runs() -> None:
+    got = json.loads(run("benchmarks.bench_planner", "--memory", "small"))
+    assert got["family"] == "small" and got["rss_peak_mb"] >= got["rss_before_mb"] > 0
+
+
+def test_bench_allocation_costs_only_runs() -> None:
+    lines = [json.loads(x) for x in run("benchmarks.bench_allocation", "--costs-only",
+                                        "--quick").splitlines()]
+    assert [(r["uavs"], r["targets"]) for r in lines] == [(5, 50), (5, 200), (20, 50),
+                                                          (20, 200)]
