@@ -162,9 +162,11 @@ def cull_of(fld: ObstacleField) -> Cull:
     return fld.cull
 
 
-#: Above this many estimated exact tests a graph costs more than routing legs lazily
-#: (measured on the benchmark families: sparse fields with long views exceed it).
+#: Above this many estimated exact tests a graph is never worth it, and above this many per
+#: blocked stop pair the lazy router is faster (measured on the benchmark families: dense
+#: cities and mazes ~2-7 tests per blocked pair, sparse fields with long views 30-60).
 GRAPH_MAX_TESTS = 100_000
+GRAPH_MAX_TESTS_PER_BLOCKED_PAIR = 20
 SAMPLE_ROWS = 64
 
 
@@ -178,10 +180,15 @@ def estimated_tests(fld: ObstacleField) -> float:
     return len(i) / len(rows) * n / 2
 
 
-def graph_is_cheap(fld: ObstacleField) -> bool:
-    """Is the field's graph built already, or cheap enough to build for a cost matrix?"""
-    return fld.visibility is not None or (
-        graph_fits(fld) and estimated_tests(fld) <= GRAPH_MAX_TESTS)
+def graph_is_cheap(fld: ObstacleField, blocked_pairs: int) -> bool:
+    """Is the field's graph built already, or cheaper to build than routing
+    ``blocked_pairs`` legs one by one with the lazy router?"""
+    if fld.visibility is not None:
+        return True
+    if not graph_fits(fld):
+        return False
+    est = estimated_tests(fld)
+    return est <= GRAPH_MAX_TESTS and est <= GRAPH_MAX_TESTS_PER_BLOCKED_PAIR * blocked_pairs
 
 
 @dataclass(frozen=True)

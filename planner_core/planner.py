@@ -218,10 +218,10 @@ class _Stops:
         self.routes: dict[tuple[int, int], Route | None] = {}
         self.paths: StopPaths | None = None
 
-    def use_graph(self) -> None:
+    def use_graph(self, blocked_pairs: int) -> None:
         """Every stop-to-stop shortest path at once (multi-source Dijkstra on the graph), if
         the graph is cheap enough (``graph_is_cheap``); else the lazy router stays."""
-        if self.paths is None and graph_fits(self.fld) and graph_is_cheap(self.fld):
+        if self.paths is None and graph_is_cheap(self.fld, blocked_pairs):
             self.paths = StopPaths(graph_of(self.fld), self.xy)
 
     def route(self, i: int, j: int) -> Route | None:
@@ -333,7 +333,7 @@ def _order(problem: Problem, fld: ObstacleField, stops: _Stops, cand: list[int],
     iu, ju = np.triu_indices(len(ids), k=1)
     blocked = int((~fld.clear(xy_arr[iu], xy_arr[ju])).sum())
     if blocked >= GRAPH_MIN_BLOCKED_PAIRS:
-        stops.use_graph()
+        stops.use_graph(blocked)
     k = len(cand)
     if final_ok:
         costs = LazyCosts(xy_arr, lambda u, v: stops.cost(ids[u], ids[v]))
