@@ -36,10 +36,10 @@ ORDERINGS = ("best", "paper", "fixed")
 #: Bounds on the input that keep memory and time bounded; beyond them a problem is refused
 #: with :class:`InvalidProblemError` (a reason, never a hang).
 MAX_ZONES = 10_000
-#: ``best`` reads its costs from the field's graph when at least this many stop pairs are
-#: blocked, else it routes the blocked pairs lazily (a graph has a fixed cost: its build).
-GRAPH_MIN_BLOCKED_PAIRS = 30
 MAX_ZONE_VERTICES = 20_000
+#: ``best`` reads its costs from the field's graph when at least this many stop pairs are
+#: blocked (and ``graph_is_cheap``), else it routes the blocked pairs lazily.
+GRAPH_MIN_BLOCKED_PAIRS = 30
 
 
 class PlanStatus(enum.Enum):
