@@ -155,6 +155,42 @@ def _candidate_pairs(cull: Cull, rows: IntArray, cols: BoolArray | None = None,
     return np.concatenate(out_i), np.concatenate(out_j)
 
 
+def cull_of(fld: ObstacleField) -> Cull:
+    """The field's cull data, built once and cached on the field."""
+    if not isinstance(fld.cull, Cull):
+        fld.cull = Cull(fld)
+    return fld.cull
+
+
+#: Above this many estimated exact tests a graph is never worth it, and above this many per
+#: blocked stop pair the lazy router is faster (measured on the benchmark families: dense
+#: cities and mazes ~2-7 tests per blocked pair, sparse fields with long views 30-60).
+GRAPH_MAX_TESTS = 100_000
+GRAPH_MAX_TESTS_PER_BLOCKED_PAIR = 20
+SAMPLE_ROWS = 64
+
+
+def estimated_tests(fld: ObstacleField) -> float:
+    """How many corner pairs a fresh build would test exactly, from a sample of corners."""
+    n = len(fld.corner_xy)
+    if n == 0:
+        return 0.0
+    rows = np.unique(np.linspace(0, n - 1, min(n, SAMPLE_ROWS)).astype(np.intp))
+    i, _ = _candidate_pairs(cull_of(fld), rows, ordered=False)
+    return len(i) / len(rows) * n / 2
+
+
+def graph_is_cheap(fld: ObstacleField, blocked_pairs: int) -> bool:
+    """Is the field's graph built already, or cheaper to build than routing
+    ``blocked_pairs`` legs one by one with the lazy router?"""
+    if fld.visibility is not None:
+        return True
+    if not graph_fits(fld):
+        return False
+    est = estimated_tests(fld)
+    return est <= GRAPH_MAX_TESTS and est <= GRAPH_MAX_TESTS_PER_BLOCKED_PAIR * blocked_pairs
+
+
 @dataclass(frozen=True)
 class VisibilityGraph:
     """The reduced visibility graph of ``field``'s corners: edges ``i < j`` and their lengths."""
@@ -169,7 +205,7 @@ class VisibilityGraph:
     def build(cls, fld: ObstacleField) -> VisibilityGraph:
         """From scratch: every tangent corner pair, tested exactly in batches."""
         n = len(fld.corner_xy)
-        cull = Cull(fld)
+        cull = cull_of(fld)
         i, j = _candidate_pairs(cull, np.arange(n, dtype=np.intp))
         return cls._from_candidates(cull, i, j)
 
@@ -229,7 +265,7 @@ def updated(old: VisibilityGraph, new_field: ObstacleField,
     if len(e) and len(boxes):
         e = e[~_meets_boxes(xy[e[:, 0]], xy[e[:, 1]], boxes)]
     # 2. pairs with a new corner, 3. pairs of kept corners whose segment may meet a box
-    cull = Cull(fld)
+    cull = cull_of(fld)
     new_ids = np.flatnonzero(fresh).astype(np.intp)
     kept_ids = np.flatnonzero(~fresh).astype(np.intp)
     i1, j1 = _candidate_pairs(cull, new_ids, ordered=False)

@@ -21,12 +21,25 @@ from shapely.ops import nearest_points
 
 from planner_core.errors import InvalidProblemError
 from planner_core.field import Bounds, ObstacleField
-from planner_core.graph import StopPaths, graph_fits, graph_of
+from planner_core.graph import (
+    MAX_GRAPH_CORNERS,
+    StopPaths,
+    graph_fits,
+    graph_is_cheap,
+    graph_of,
+)
 from planner_core.ordering import LazyCosts, best_order, nearest_neighbour, paper_cost
 from planner_core.router import Route, polyline_length, route
 from planner_core.zones import XY, Zone
 
 ORDERINGS = ("best", "paper", "fixed")
+#: Bounds on the input that keep memory and time bounded; beyond them a problem is refused
+#: with :class:`InvalidProblemError` (a reason, never a hang).
+MAX_ZONES = 10_000
+MAX_ZONE_VERTICES = 20_000
+#: ``best`` reads its costs from the field's graph when at least this many stop pairs are
+#: blocked (and ``graph_is_cheap``), else it routes the blocked pairs lazily.
+GRAPH_MIN_BLOCKED_PAIRS = 30
 
 
 class PlanStatus(enum.Enum):
@@ -88,6 +101,15 @@ class Problem:
             raise InvalidProblemError(f"margin: must be finite and >= 0, got {self.margin_m!r}")
         if any(not 0 <= t < len(self.targets) for t in self.skip):
             raise InvalidProblemError(f"skip: target index out of range in {list(self.skip)}")
+        if len(self.zones) > MAX_ZONES:
+            raise InvalidProblemError(
+                f"zones: {len(self.zones)} zones, more than the planner's limit of {MAX_ZONES}")
+        for z in self.zones:
+            nv = len(z.shape.exterior.coords) - 1
+            if nv > MAX_ZONE_VERTICES:
+                raise InvalidProblemError(
+                    f"zone {z.id!r}: {nv} vertices, more than the planner's limit of "
+                    f"{MAX_ZONE_VERTICES} (simplify it, keeping it a superset)")
         ids = [z.id for z in self.zones]
         if len(set(ids)) != len(ids):
             dup = sorted({i for i in ids if ids.count(i) > 1})
@@ -196,9 +218,10 @@ class _Stops:
         self.routes: dict[tuple[int, int], Route | None] = {}
         self.paths: StopPaths | None = None
 
-    def use_graph(self) -> None:
-        """Every stop-to-stop shortest path at once (multi-source Dijkstra on the graph)."""
-        if self.paths is None and graph_fits(self.fld):
+    def use_graph(self, blocked_pairs: int) -> None:
+        """Every stop-to-stop shortest path at once (multi-source Dijkstra on the graph), if
+        the graph is cheap enough (``graph_is_cheap``); else the lazy router stays."""
+        if self.paths is None and graph_is_cheap(self.fld, blocked_pairs):
             self.paths = StopPaths(graph_of(self.fld), self.xy)
 
     def route(self, i: int, j: int) -> Route | None:
@@ -232,6 +255,10 @@ def plan(problem: Problem) -> Plan:
 
 def plan_on(problem: Problem, fld: ObstacleField) -> Plan:
     """:func:`plan` on an already built obstacle field of the same problem."""
+    if not graph_fits(fld):
+        raise InvalidProblemError(
+            f"zones: their union has {len(fld.corner_xy)} corners, more than the planner's "
+            f"limit of {MAX_GRAPH_CORNERS}")
     start = problem.start
     exit_xy = escape_point(fld, start)
     escape = (start, exit_xy) if exit_xy is not None else None
@@ -299,11 +326,14 @@ def _order(problem: Problem, fld: ObstacleField, stops: _Stops, cand: list[int],
         local = nearest_neighbour(len(cand), lambda u, v: paper_cost(
             fld, xy[cand[u]] if u < len(cand) else xy[s_id], xy[cand[v]]), len(cand))
         return [cand[i] for i in local]
-    # ``best`` needs the true cost of most pairs: all of them at once from the graph beats
-    # one lazy route per pair as soon as a pair is blocked (measured: benchmarks/).
-    stops.use_graph()
     ids = [*cand, s_id, f_id]
     xy_arr = np.array([stops.xy[i] for i in ids], dtype=np.float64)
+    # ``best`` needs the true cost of most pairs: all of them at once from the graph beats
+    # one lazy route per blocked pair unless only a few pairs are blocked (benchmarks/).
+    iu, ju = np.triu_indices(len(ids), k=1)
+    blocked = int((~fld.clear(xy_arr[iu], xy_arr[ju])).sum())
+    if blocked >= GRAPH_MIN_BLOCKED_PAIRS:
+        stops.use_graph(blocked)
     k = len(cand)
     if final_ok:
         costs = LazyCosts(xy_arr, lambda u, v: stops.cost(ids[u], ids[v]))
