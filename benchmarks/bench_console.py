@@ -15,6 +15,7 @@ Run: ``python -m benchmarks.bench_console [--uavs 50] [--rate-hz 5] [--seconds 3
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -48,6 +49,42 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def renderer_pids(user_data_dir: Path) -> list[int]:
+    """The renderer processes of the Chromium started with ``user_data_dir`` (descendants of
+    its browser process, through the zygote)."""
+    parent: dict[int, int] = {}
+    cmdline: dict[int, str] = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+            cmdline[int(entry.name)] = (entry / "cmdline").read_bytes().replace(b"\0", b" ") \
+                .decode(errors="replace")
+        except OSError:
+            continue
+        parent[int(entry.name)] = int(stat.rsplit(")", 1)[1].split()[1])
+    roots = {pid for pid, cmd in cmdline.items()
+             if f"--user-data-dir={user_data_dir}" in cmd and "--type=" not in cmd}
+
+    def descends(pid: int) -> bool:
+        while pid > 1:
+            pid = parent.get(pid, 0)
+            if pid in roots:
+                return True
+        return False
+
+    return [pid for pid, cmd in cmdline.items() if "--type=renderer" in cmd and descends(pid)]
+
+
+def renderer_cpu_s(pids: list[int]) -> float:
+    total = 0.0
+    for pid in pids:
+        with contextlib.suppress(OSError):
+            total += cpu_s(pid)
+    return total
+
+
 def percentile(values: list[float], q: float) -> float:
     ordered = sorted(values)
     return ordered[min(len(ordered) - 1, max(0, math.ceil(q * len(ordered)) - 1))]
@@ -62,7 +99,8 @@ def wait(predicate: Any, timeout_s: float, what: str) -> None:
     raise RuntimeError(f"timed out waiting for {what}")
 
 
-def run(n_uavs: int, rate_hz: float, seconds: float, warmup_s: float) -> dict[str, Any]:
+def run(n_uavs: int, rate_hz: float, seconds: float, warmup_s: float,
+        table_hz: float = 4.0) -> dict[str, Any]:
     from playwright.sync_api import sync_playwright
 
     fleet = "bench"
@@ -84,7 +122,7 @@ def run(n_uavs: int, rate_hz: float, seconds: float, warmup_s: float) -> dict[st
                 sup.start("console", sup.python_module(
                     "fleet.cli.main", "console", "--port", str(web_port), "--token", token,
                     *bus))
-                url = f"http://127.0.0.1:{web_port}/?token={token}"
+                url = f"http://127.0.0.1:{web_port}/?token={token}&table_hz={table_hz:g}"
                 pubs = [session.declare_publisher(keys.uav(fleet, f"u{i:03d}", "telemetry"))
                         for i in range(n_uavs)]
                 with sync_playwright() as pw:
@@ -98,9 +136,11 @@ def run(n_uavs: int, rate_hz: float, seconds: float, warmup_s: float) -> dict[st
                     wait(lambda: _opens(page, url), 30, "the console page")
                     cdp = context.new_cdp_session(page)
                     cdp.send("Performance.enable")
+                    renderers = renderer_pids(Path(tmp) / "chrome")
                     result = _measure(page, cdp, sup, pubs, fleet, n_uavs, rate_hz, seconds,
-                                      warmup_s)
+                                      warmup_s, renderers)
                     result["page_console_errors"] = len(errors)
+                    result["table_hz"] = table_hz
                     context.close()
                 for pub in pubs:
                     pub.undeclare()
@@ -128,7 +168,8 @@ def _opens(page: Any, url: str) -> bool:
 
 
 def _measure(page: Any, cdp: Any, sup: Supervisor, pubs: list[Any], fleet: str, n: int,
-             rate_hz: float, seconds: float, warmup_s: float) -> dict[str, Any]:
+             rate_hz: float, seconds: float, warmup_s: float,
+             renderers: list[int]) -> dict[str, Any]:
     period = 1.0 / rate_hz
     seq = 0
     published = 0
@@ -136,13 +177,14 @@ def _measure(page: Any, cdp: Any, sup: Supervisor, pubs: list[Any], fleet: str, 
     t_measure = t_start + warmup_s
     t_end = t_measure + seconds
     recording = False
-    task0 = cpu0 = wall0 = 0.0
+    task0 = cpu0 = wall0 = render0 = 0.0
     console_pid = sup.pids()["console"]
     while True:
         now = time.monotonic()
         if not recording and now >= t_measure:
             page.evaluate("fleetConsole.moves = []; fleetConsole.recordMoves = true")
             task0, cpu0, wall0 = _task_s(cdp), cpu_s(console_pid), time.monotonic()
+            render0 = renderer_cpu_s(renderers)
             published, recording = 0, True
         if now >= t_end:
             break
@@ -163,6 +205,7 @@ def _measure(page: Any, cdp: Any, sup: Supervisor, pubs: list[Any], fleet: str, 
     time.sleep(1.0)  # let the last batches land
     wall = time.monotonic() - wall0
     task, cpu = _task_s(cdp) - task0, cpu_s(console_pid) - cpu0
+    render = renderer_cpu_s(renderers) - render0
     moves: list[list[Any]] = page.evaluate("fleetConsole.recordMoves = false; fleetConsole.moves")
     lat_ms = [(m[3] - m[2]) * 1e3 for m in moves]
     markers = page.evaluate("Object.keys(fleetConsole.markers).length")
@@ -172,7 +215,8 @@ def _measure(page: Any, cdp: Any, sup: Supervisor, pubs: list[Any], fleet: str, 
         "latency_ms": {"p50": round(statistics.median(lat_ms), 1),
                        "p99": round(percentile(lat_ms, 0.99), 1),
                        "max": round(max(lat_ms), 1)} if lat_ms else None,
-        "page_main_thread_cpu_pct": round(100 * task / wall, 1),
+        "page_main_thread_busy_pct": round(100 * task / wall, 1),
+        "page_renderer_cpu_pct": round(100 * render / wall, 1), "renderers": len(renderers),
         "console_process_cpu_pct": round(100 * cpu / wall, 1),
     }
 
@@ -188,14 +232,21 @@ def main() -> None:
     parser.add_argument("--rate-hz", type=float, default=5.0)
     parser.add_argument("--seconds", type=float, default=30.0)
     parser.add_argument("--warmup-s", type=float, default=5.0)
+    parser.add_argument("--table-hz", type=float, nargs="+", default=[4.0],
+                        help="the page's UAV-table redraw rate(s); 0 = on every batch. Several "
+                        "values alternate, per UAV count, --repeat times (a fair A/B under load)")
+    parser.add_argument("--repeat", type=int, default=1)
     parser.add_argument("--json", type=Path, default=Path("out/bench/console.json"),
                         help="the results also go here (default out/bench/console.json)")
     args = parser.parse_args()
     results = []
     for n in args.uavs:
-        result = run(n, args.rate_hz, args.seconds, args.warmup_s)
-        results.append(result)
-        print(json.dumps(result), flush=True)
+        for _ in range(args.repeat):
+            for table_hz in args.table_hz:
+                result = run(n, args.rate_hz, args.seconds, args.warmup_s, table_hz)
+                result["load_avg_1min"] = float(Path("/proc/loadavg").read_text().split()[0])
+                results.append(result)
+                print(json.dumps(result), flush=True)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(results, indent=2) + "\n")

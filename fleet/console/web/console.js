@@ -4,6 +4,7 @@
 (function () {
   const HIGHLIGHT_S = 8;    // a repaired path's recomputed legs stay highlighted this long
   const LOST_LINK_S = 3;    // no telemetry for this long: shown as lost-link
+  const TABLE_HZ = Number(new URLSearchParams(location.search).get("table_hz") ?? 4);
   const $ = (sel) => document.querySelector(sel);
   const ll = (p) => [p[1], p[0]];                // [lon, lat] -> Leaflet [lat, lon]
   const lonlat = (l) => [l.lng, l.lat];
@@ -80,8 +81,13 @@
     if (msg.zones) { C.state.zones = msg.zones; drawZones(); }
     for (const [id, u] of Object.entries(msg.uavs)) { C.state.uavs[id] = u; drawUav(u); }
     if (msg.alerts.length) { C.state.alerts = C.state.alerts.concat(msg.alerts).slice(-50); drawAlerts(); }
-    drawUavTable();
+    if (TABLE_HZ > 0) C.tableDirty = true; else drawUavTable();
     if (!C.fitted) C.fitFleet();
+  }
+  // The UAV table and panel are redrawn at most TABLE_HZ times a second (markers move on every
+  // batch); `?table_hz=0` in the URL redraws them on every batch (the benchmark's baseline).
+  if (TABLE_HZ > 0) {
+    setInterval(() => { if (C.tableDirty) { C.tableDirty = false; drawUavTable(); } }, 1000 / TABLE_HZ);
   }
 
   // --- the operating area and the zones ------------------------------------------------
