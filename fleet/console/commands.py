@@ -24,49 +24,19 @@ import logging
 import signal
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 from fleet.cli.main import EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE
-from fleet.console.live import LiveFeed
-from fleet.console.replay import ReplaySource, RunDirError, load_run
-from fleet.console.server import (
-    DEFAULT_FLUSH_S,
-    ConsoleServer,
-    ConsoleSetupError,
-    Source,
-    bind_socket,
-    check_web_assets,
-    new_token,
-    url,
-)
-from fleet.console.state import ConsoleState
 from fleet.contract import keys
 from fleet.contract.bus import BusError, add_bus_arguments, open_session, settings_from_args
 
+# The web server (aiohttp) is imported only when a console runs: every `fleet` command builds
+# this parser, and importing aiohttp took 0.5-1.9 s here (a loaded 2-core machine).
+if TYPE_CHECKING:
+    from fleet.console.server import Source
+
 DEFAULT_PORT = 8765
-
-
-class LiveSource:
-    def __init__(self, feed: LiveFeed, tiles: str | None) -> None:
-        self.feed = feed
-        self.tiles = tiles
-
-    def hello(self) -> dict[str, Any]:
-        return {"type": "hello", "mode": "live", "fleet": self.feed.fleet,
-                "operator": self.feed.operator, "tiles": self.tiles, "replay": None}
-
-    def full(self) -> dict[str, Any]:
-        return self.feed.state.full()
-
-    def take_update(self) -> dict[str, Any] | None:
-        return self.feed.state.take_update()
-
-    def handle(self, message: dict[str, Any]) -> dict[str, Any] | None:
-        if message.get("type") == "edit":
-            return self.feed.edit(message)
-        if message.get("type") == "import":
-            return self.feed.import_file(message)
-        return {"type": "error", "message": f"unknown message type {message.get('type')!r}"}
+DEFAULT_FLUSH_MS = 100.0
 
 
 def _web_arguments(parser: argparse.ArgumentParser) -> None:
@@ -78,7 +48,7 @@ def _web_arguments(parser: argparse.ArgumentParser) -> None:
                         help="login token (default: a new random one, printed in the URL)")
     parser.add_argument("--tiles", default=None, metavar="URL",
                         help="optional tile URL template ({z}/{x}/{y}); default: offline map")
-    parser.add_argument("--flush-ms", type=float, default=DEFAULT_FLUSH_S * 1e3,
+    parser.add_argument("--flush-ms", type=float, default=DEFAULT_FLUSH_MS,
                         help="how often batched updates are pushed to the page (default 100)")
 
 
@@ -111,6 +81,15 @@ def _operator_name(given: str | None) -> str:
 
 
 def _serve(source: Source, args: argparse.Namespace) -> int:
+    from fleet.console.server import (
+        ConsoleServer,
+        ConsoleSetupError,
+        bind_socket,
+        check_web_assets,
+        new_token,
+        url,
+    )
+
     try:
         check_web_assets()
         sock = bind_socket(args.host, args.port)
@@ -146,6 +125,9 @@ def cmd_console(args: argparse.Namespace) -> int:
     except BusError as error:
         print(f"error: {error}", file=sys.stderr)
         return EXIT_UNREACHABLE_SERVICE
+    from fleet.console.live import LiveFeed, LiveSource
+    from fleet.console.state import ConsoleState
+
     with session:
         feed = LiveFeed(session, settings.fleet, ConsoleState(), operator).start()
         try:
@@ -155,6 +137,8 @@ def cmd_console(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    from fleet.console.replay import ReplaySource, RunDirError, load_run
+
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
     try:
         recording = load_run(args.run_dir)

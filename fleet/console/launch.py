@@ -15,8 +15,6 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
-from fleet.console.server import ConsoleSetupError, check_web_assets, new_token, url
-
 Tick = Callable[[Any], None]
 
 
@@ -52,6 +50,8 @@ def with_console(args: argparse.Namespace, on_tick: Tick) -> Tick:
 def start_console(run: Any, port: int = 0) -> str | None:
     """Start the console as the run's supervised child ``console``; its URL (None if the
     page's assets are missing)."""
+    from fleet.console.server import ConsoleSetupError, check_web_assets, new_token, url
+
     try:
         check_web_assets()
     except ConsoleSetupError as error:

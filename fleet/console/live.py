@@ -163,3 +163,28 @@ class LiveFeed:
         except (MapServiceError, ValidationError) as error:
             return error_reply(page_id, "internal", str(error))
         return reply_json(reply, page_id)
+
+
+class LiveSource:
+    """The console server's source for a live fleet (see ``fleet.console.server.Source``)."""
+
+    def __init__(self, feed: LiveFeed, tiles: str | None) -> None:
+        self.feed = feed
+        self.tiles = tiles
+
+    def hello(self) -> dict[str, Any]:
+        return {"type": "hello", "mode": "live", "fleet": self.feed.fleet,
+                "operator": self.feed.operator, "tiles": self.tiles, "replay": None}
+
+    def full(self) -> dict[str, Any]:
+        return self.feed.state.full()
+
+    def take_update(self) -> dict[str, Any] | None:
+        return self.feed.state.take_update()
+
+    def handle(self, message: dict[str, Any]) -> dict[str, Any] | None:
+        if message.get("type") == "edit":
+            return self.feed.edit(message)
+        if message.get("type") == "import":
+            return self.feed.import_file(message)
+        return {"type": "error", "message": f"unknown message type {message.get('type')!r}"}

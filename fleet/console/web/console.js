@@ -8,6 +8,8 @@
   const $ = (sel) => document.querySelector(sel);
   const ll = (p) => [p[1], p[0]];                // [lon, lat] -> Leaflet [lat, lon]
   const lonlat = (l) => [l.lng, l.lat];
+  // Text from the bus goes into HTML only escaped (ids are restricted, free text is not).
+  const esc = (v) => String(v).replace(/[&<>"']/g, (c) => `&#${c.charCodeAt(0)};`);
 
   const map = L.map("map", { zoomSnap: 0.25, doubleClickZoom: false, preferCanvas: false });
   map.setView([0, 0], 2);
@@ -127,13 +129,13 @@
       const shape = z.geometry.type === "Circle"
         ? L.circle(ll(z.geometry.center), { radius: z.geometry.radius_m, ...style })
         : L.polygon(z.geometry.coordinates.map((ring) => ring.slice(0, -1).map(ll)), style);
-      shape.bindTooltip(`${z.id} · ${band(z)}${t.text ? " · " + t.text : ""}`,
+      shape.bindTooltip(esc(`${z.id} · ${band(z)}${t.text ? " · " + t.text : ""}`),
         { permanent: true, direction: "center", className: "zone-tip" });
       shape.zoneId = z.id;
       shape.addTo(zoneLayer);
       const li = document.createElement("li");
       li.className = t.kind; li.dataset.zone = z.id;
-      li.innerHTML = `<span><b>${z.id}</b> ${band(z)} <span class="timing">${t.text}</span></span>`;
+      li.innerHTML = `<span><b>${esc(z.id)}</b> ${esc(band(z))} <span class="timing">${t.text}</span></span>`;
       if (!C.hello || C.hello.mode === "live") {
         const b = document.createElement("button");
         b.textContent = "remove"; b.className = "remove"; b.dataset.zone = z.id;
@@ -212,7 +214,7 @@
       L.circleMarker(ll(tg.position), { radius: 5, weight: 1.5, color: "#0a3069",
         fillColor: tg.done ? "#2da44e" : "#ffffff", fillOpacity: 1,
         className: tg.done ? "target target-done" : "target" })
-        .bindTooltip(`${tid}${tg.done ? " ✓" : ""}`, { permanent: true, direction: "right",
+        .bindTooltip(esc(`${tid}${tg.done ? " ✓" : ""}`), { permanent: true, direction: "right",
           offset: [5, 0], className: "target-tip" })
         .addTo(group);
     }
@@ -229,7 +231,7 @@
       if (u.id === C.selected) tr.className = "selected";
       const total = Object.keys(u.targets).length;
       const done = Object.values(u.targets).filter((t) => t.done).length;
-      tr.innerHTML = `<td>${u.id}</td><td class="state">${uavState(u)}</td>` +
+      tr.innerHTML = `<td>${esc(u.id)}</td><td class="state">${uavState(u)}</td>` +
         `<td>${done}/${total}</td><td>${u.repairs}</td>`;
       tr.onclick = () => select(u.id);
       body.appendChild(tr);
@@ -247,9 +249,9 @@
     const t = u.telemetry || {}, p = u.path || {};
     const age = u.telemetry ? `${(C.now() - t.time).toFixed(1)} s` : "–";
     const lat = u.repair_ms.map((x) => x.toFixed(1)).join(", ") || "–";
-    const alloc = u.allocation ? `${u.allocation.state}, targets ${u.allocation.targets.join(" ") || "–"}` : "–";
+    const alloc = u.allocation ? esc(`${u.allocation.state}, targets ${u.allocation.targets.join(" ") || "–"}`) : "–";
     panel.innerHTML = `<b>${u.id}</b> · ${uavState(u)}<br>` +
-      `mission ${t.mission_id || p.mission_id || "–"} · next ${t.next_target || "–"}<br>` +
+      `mission ${esc(t.mission_id || p.mission_id || "–")} · next ${esc(t.next_target || "–")}<br>` +
       `path revision ${p.path_revision || "–"} (map ${p.map_revision ?? "–"}), ` +
       `${p.legs ? p.legs.length : 0} legs, ${p.length_m ? p.length_m.toFixed(0) : 0} m<br>` +
       `repairs ${u.repairs}, compute ms: ${lat}<br>` +
@@ -377,7 +379,7 @@
       showReply("rejected", `${what}: rejected (${rj.code}): ${rj.message}`);
       if (shape) {
         shape.setStyle({ color: "#cf222e", dashArray: "2 3", fillOpacity: 0.05 });
-        shape.bindTooltip(`${rj.code}: ${rj.message}`, { permanent: true, className: "zone-tip" }).openTooltip();
+        shape.bindTooltip(esc(`${rj.code}: ${rj.message}`), { permanent: true, className: "zone-tip" }).openTooltip();
       }
     }
     C.pendingShape = null;
