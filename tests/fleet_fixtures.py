@@ -23,6 +23,7 @@ from zenoh import ext
 
 from fleet.contract import keys
 from fleet.contract import messages as wire
+from fleet.contract.bus import declare_message_publisher
 from tests.conftest import FRAME, Processes, Router
 
 
@@ -40,10 +41,8 @@ class UavBus:
         self.paths: list[Stamped] = []
         self.telemetry: list[Stamped] = []
         self.progress: list[Stamped] = []
-        self.mission_pub = ext.declare_advanced_publisher(
-            session, keys.uav(fleet, uav, "mission"), cache=ext.CacheConfig(max_samples=1),
-            sample_miss_detection=ext.MissDetectionConfig(heartbeat=0.5, sporadic_heartbeat=None),
-            publisher_detection=True)
+        self.mission_pub = declare_message_publisher(  # as the coordinator does
+            session, keys.uav(fleet, uav, "mission"), "mission", heartbeat_s=0.5)
         self._subs = [
             session.declare_subscriber(keys.uav(fleet, uav, topic), self._recorder(store, cls))
             for topic, store, cls in (("path", self.paths, wire.Path),

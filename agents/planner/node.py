@@ -27,6 +27,7 @@ from zenoh import ext
 from agents.planner.core import PlannerCore
 from fleet.contract import keys
 from fleet.contract import messages as wire
+from fleet.contract.bus import declare_message_publisher, json_encoding
 from fleet.contract.operating_area import AreaCheck
 from fleet.contract.rejections import Rejections, validation_reason
 from fleet.services.map_client import (
@@ -71,12 +72,8 @@ class PlannerNode:
                                 ground_amsl_m=self.ground_amsl_m, settle_s=self.settle_s)
         put = self._events.put
         session = self.session
-        publisher = ext.declare_advanced_publisher(
-            session, self._key("path"),
-            cache=ext.CacheConfig(max_samples=PATH_CACHE_SAMPLES),
-            sample_miss_detection=ext.MissDetectionConfig(heartbeat=0.5, sporadic_heartbeat=None),
-            publisher_detection=True,
-        )
+        publisher = declare_message_publisher(session, self._key("path"), "path",
+                                              cache_samples=PATH_CACHE_SAMPLES, heartbeat_s=0.5)
         mission_sub = ext.declare_advanced_subscriber(
             session, self._key("mission"),
             lambda s: put(("mission", (str(s.key_expr), s.payload.to_bytes()))),
@@ -143,7 +140,8 @@ class PlannerNode:
             status = core.status().model_copy(update={
                 "rejected_inputs": self.rejections.count,
                 "last_rejection": self.rejections.last})
-            payload.reply(payload.key_expr, wire.to_json_bytes(status))
+            payload.reply(payload.key_expr, wire.to_json_bytes(status),
+                          encoding=json_encoding("planner_status"))
             return None
         assert isinstance(payload, tuple)
         sender, raw = payload

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Literal
 
 import zenoh
+from zenoh import ext
 
 from fleet.contract import keys
 
@@ -43,6 +44,31 @@ class BusSettings:
     multicast_scouting: bool = False
     extra_json5: dict[str, str] = field(default_factory=dict)
     connect_source: str = ""  # where ``connect`` came from (flag, env, run dir), for errors
+
+
+def json_encoding(kind: str) -> zenoh.Encoding:
+    """The Zenoh encoding of a contract message: ``application/json`` with the message's schema
+    id (``urn:uav-fleet-planner:<kind>:v<schema_version>``, the ``$id`` of its JSON Schema in
+    docs/schemas/), so other tools on the bus can decode and check what they receive."""
+    from fleet.contract.messages import SCHEMA_VERSION
+
+    return zenoh.Encoding.APPLICATION_JSON.with_schema(
+        f"urn:uav-fleet-planner:{kind}:v{SCHEMA_VERSION}")
+
+
+def declare_message_publisher(session: zenoh.Session, key_expr: str, kind: str, *,
+                              cache_samples: int = 1, heartbeat_s: float = 1.0
+                              ) -> ext.AdvancedPublisher:
+    """An advanced publisher of one contract message kind: a cache of its last samples for
+    late joiners, periodic heartbeats for miss detection, publisher detection, and the
+    message's JSON encoding. One place for the settings every publisher of missions,
+    paths, map changes and allocations shares."""
+    return ext.declare_advanced_publisher(
+        session, key_expr, encoding=json_encoding(kind),
+        cache=ext.CacheConfig(max_samples=cache_samples),
+        sample_miss_detection=ext.MissDetectionConfig(heartbeat=heartbeat_s,
+                                                      sporadic_heartbeat=None),
+        publisher_detection=True)
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser, *, default_mode: Mode = "client") -> None:

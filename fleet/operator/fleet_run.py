@@ -42,7 +42,7 @@ from zenoh import ext
 from fleet.cli import endpoint as run_files
 from fleet.contract import keys
 from fleet.contract import messages as wire
-from fleet.contract.bus import open_session
+from fleet.contract.bus import declare_message_publisher, open_session
 from fleet.contract.to_planner import planner_zone
 from fleet.operator.fleet_scenario import FleetScenario, UavSpec, split_targets, wire_zone
 from fleet.operator.incursions import Incursion, TrackPoint, ZoneInterval, find_incursions
@@ -342,12 +342,8 @@ class FleetRun:
         pubs = []
         to_ll = self.frame.to_wgs84
         for u in self.uavs:
-            pub = ext.declare_advanced_publisher(
-                session, keys.uav(self.fleet, u.id, "mission"),
-                cache=ext.CacheConfig(max_samples=1),
-                sample_miss_detection=ext.MissDetectionConfig(heartbeat=1.0,
-                                                              sporadic_heartbeat=None),
-                publisher_detection=True)
+            pub = declare_message_publisher(session, keys.uav(self.fleet, u.id, "mission"),
+                                            "mission")
             mission = wire.Mission(
                 fleet=self.fleet, uav_id=u.id, mission_id=f"{self.sc.name}-{u.id}", revision=1,
                 start=to_ll(*u.start), final=to_ll(*u.final),

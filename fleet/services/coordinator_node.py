@@ -22,6 +22,7 @@ from zenoh import ext
 
 from fleet.contract import keys
 from fleet.contract import messages as wire
+from fleet.contract.bus import declare_message_publisher, json_encoding
 from fleet.contract.operating_area import AreaCheck
 from fleet.contract.rejections import Rejections, validation_reason
 from fleet.services.allocation import SearchLimits
@@ -95,10 +96,8 @@ class CoordinatorNode:
             lambda sample: put(("alive", (str(sample.key_expr).rsplit("/", 1)[-1],
                                           sample.kind == zenoh.SampleKind.PUT))),
             history=True))
-        self._status_pub = ext.declare_advanced_publisher(
-            s, keys.coordinator_allocation(self.fleet), cache=ext.CacheConfig(max_samples=1),
-            sample_miss_detection=ext.MissDetectionConfig(heartbeat=1.0, sporadic_heartbeat=None),
-            publisher_detection=True)
+        self._status_pub = declare_message_publisher(
+            s, keys.coordinator_allocation(self.fleet), "coordinator_status")
         declared.append(self._status_pub)
         declared.append(s.liveliness().declare_token(
             keys.alive(self.fleet, keys.COORDINATOR_ROLE)))
@@ -128,7 +127,7 @@ class CoordinatorNode:
                 batch.append(self._events.get_nowait())
             except queue.Empty:
                 break
-        replies: list[tuple[zenoh.Query, bytes]] = []
+        replies: list[tuple[zenoh.Query, bytes, str]] = []  # query, body, message kind
         for what, payload in batch:
             sender = payload[0] if isinstance(payload, tuple) and what != "alive" else what
             try:  # the one guard per input: whatever it raises is a counted rejection
@@ -143,15 +142,16 @@ class CoordinatorNode:
             missions = []
         self._save()  # durable before any UAV hears of it
         self._publish(missions)
-        for query, body in replies:  # answered once the allocation is published
-            query.reply(query.key_expr, body)
+        for query, body, kind in replies:  # answered once the allocation is published
+            query.reply(query.key_expr, body, encoding=json_encoding(kind))
 
     def status(self) -> wire.CoordinatorStatus:
         assert self.core is not None
         return self.core.status().model_copy(update={
             "rejected_inputs": self.rejections.count, "last_rejection": self.rejections.last})
 
-    def _handle(self, what: str, payload: Any, replies: list[tuple[zenoh.Query, bytes]]) -> None:
+    def _handle(self, what: str, payload: Any,
+                replies: list[tuple[zenoh.Query, bytes, str]]) -> None:
         core, area = self.core, self.area
         assert core is not None and area is not None
         if what == "map":
@@ -181,7 +181,7 @@ class CoordinatorNode:
             if not alive:
                 log.warning("vehicle %s: liveliness gone", uav_id)
         elif what == "status":
-            replies.append((payload, wire.to_json_bytes(self.status())))
+            replies.append((payload, wire.to_json_bytes(self.status()), "coordinator_status"))
         elif what == "submit":
             query: zenoh.Query = payload
             raw = query.payload.to_bytes() if query.payload is not None else b""
@@ -199,7 +199,7 @@ class CoordinatorNode:
                 self.rejections.reject(str(query.key_expr), "fleet mission", reply.message)
             log.info("fleet mission %s: %s %s", reply.mission_id,
                      "accepted" if reply.accepted else "rejected", reply.message)
-            replies.append((query, wire.to_json_bytes(reply)))
+            replies.append((query, wire.to_json_bytes(reply), "fleet_mission_reply"))
 
     def _save(self, period_s: float = 2.0) -> None:
         """Save the state if a restart would lose something (an allocation, a visit), and
@@ -230,12 +230,8 @@ class CoordinatorNode:
         for m in missions:
             pub = self._mission_pubs.get(m.uav_id)
             if pub is None:
-                pub = ext.declare_advanced_publisher(
-                    self.session, keys.uav(self.fleet, m.uav_id, "mission"),
-                    cache=ext.CacheConfig(max_samples=1),
-                    sample_miss_detection=ext.MissDetectionConfig(heartbeat=1.0,
-                                                                  sporadic_heartbeat=None),
-                    publisher_detection=True)
+                pub = declare_message_publisher(
+                    self.session, keys.uav(self.fleet, m.uav_id, "mission"), "mission")
                 self._mission_pubs[m.uav_id] = pub
             pub.put(wire.to_json_bytes(m))
         status = self.status()

@@ -34,6 +34,7 @@ import zenoh
 from zenoh import ext
 
 from fleet.contract import keys, map_digest
+from fleet.contract.bus import declare_message_publisher, json_encoding
 from fleet.contract.messages import (
     ChangeCause,
     EditReply,
@@ -120,15 +121,9 @@ class MapService:
               ready: Callable[[], None] | None = None) -> None:
         """Declare the bus surface and serve until ``stop`` is set."""
         fleet = self.config.fleet
-        publisher = ext.declare_advanced_publisher(
-            session,
-            keys.map_changes(fleet),
-            cache=ext.CacheConfig(max_samples=self.config.cache_max_samples),
-            sample_miss_detection=ext.MissDetectionConfig(
-                heartbeat=self.config.heartbeat_s, sporadic_heartbeat=None
-            ),
-            publisher_detection=True,
-        )
+        publisher = declare_message_publisher(
+            session, keys.map_changes(fleet), "map_change",
+            cache_samples=self.config.cache_max_samples, heartbeat_s=self.config.heartbeat_s)
         with (
             publisher,
             session.declare_queryable(keys.map_edit(fleet), self._enqueue("edit")),
@@ -212,7 +207,7 @@ class MapService:
         for query, operator, reply in zip(queries, operators, replies, strict=True):
             # reply on the queryable's own key (a query's may glob)
             key = keys.map_edit(self.config.fleet) + (f"/{operator}" if operator else "")
-            query.reply(key, to_json_bytes(reply))
+            query.reply(key, to_json_bytes(reply), encoding=json_encoding("edit_reply"))
 
     def _operator_of(self, key_expr: str) -> str:
         """The operator an edit key names (``''``: the anonymous ``map/edit``)."""
@@ -226,10 +221,12 @@ class MapService:
             return ""
 
     def _answer_snapshot(self, queries: list[zenoh.Query]) -> None:
-        queries[0].reply(keys.map_snapshot(self.config.fleet), self.snapshot_bytes())
+        queries[0].reply(keys.map_snapshot(self.config.fleet), self.snapshot_bytes(),
+                         encoding=json_encoding("map_snapshot"))
 
     def _answer_status(self, queries: list[zenoh.Query]) -> None:
-        queries[0].reply(keys.map_status(self.config.fleet), to_json_bytes(self.status()))
+        queries[0].reply(keys.map_status(self.config.fleet), to_json_bytes(self.status()),
+                         encoding=json_encoding("map_status"))
 
     # --- edits ------------------------------------------------------------------------
 

@@ -46,6 +46,7 @@ import planner_core
 from fleet.cli.errors import ExitCode
 from fleet.contract import keys
 from fleet.contract import messages as wire
+from fleet.contract.bus import json_encoding
 from fleet.contract.geodesy import LocalFrame
 from fleet.contract.operating_area import AreaCheck
 from fleet.contract.path_trust import judge_path
@@ -180,8 +181,10 @@ class VehicleNode:
             history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
             recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None),
         )
-        telemetry_pub = session.declare_publisher(self._key("telemetry"))
-        progress_pub = session.declare_publisher(self._key("progress"))
+        telemetry_pub = session.declare_publisher(self._key("telemetry"),
+                                                  encoding=json_encoding("telemetry"))
+        progress_pub = session.declare_publisher(self._key("progress"),
+                                                 encoding=json_encoding("progress"))
         status_q = session.declare_queryable(self._key("vehicle_status"), self._on_status)
         token = session.liveliness().declare_token(
             keys.alive(self.fleet, VEHICLE_ROLE, self.uav_id))
@@ -202,7 +205,7 @@ class VehicleNode:
     def _on_status(self, query: zenoh.Query) -> None:
         latest = self._latest
         if latest is not None:
-            query.reply(query.key_expr, latest)
+            query.reply(query.key_expr, latest, encoding=json_encoding("telemetry"))
         else:
             query.reply_err(b"no telemetry yet")
 
