@@ -19,7 +19,6 @@ from pathlib import Path
 import shapely
 import zenoh
 from shapely.geometry import LineString, Point, Polygon
-from zenoh import ext
 
 from fleet.contract import keys
 from fleet.contract import messages as wire

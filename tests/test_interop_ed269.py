@@ -93,6 +93,11 @@ def test_map_service_enforces_a_weekly_schedule(router: Router, fleet_name: str,
     assert set(snap.active_zone_ids) == {"closing"}  # "later" is outside its daily period
     kept = {z.id: z for z in snap.zones}["closing"].info
     assert kept is not None and kept.message == "closed on schedule"
+    listed = subprocess.run(fleet_argv("zones", "list", *router.bus_flags(fleet_name)),
+                            capture_output=True, text=True, timeout=60)
+    assert listed.returncode == 0, listed.stderr
+    assert "from file scheduled.ed269.json (ed269)" in listed.stdout  # the zone's source
+    assert "valid ANY " in listed.stdout and "message: closed on schedule" in listed.stdout
     wait_until(lambda: "closing" not in map_client.snapshot().active_zone_ids, 30,
                "the daily period to close")
     assert time.time() >= (now + timedelta(seconds=5)).timestamp()  # not before its end

@@ -40,6 +40,7 @@ from fleet.contract.messages import (
     ReplaceOp,
     Restriction,
     Zone,
+    ZoneInfo,
 )
 from fleet.contract.zone_formats import ZoneFormatError
 from fleet.contract.zone_formats_gcs import FORMATS, read_zone_bytes
@@ -151,12 +152,18 @@ def _edit(args: argparse.Namespace, client: MapClient, ops: list[EditOp]) -> int
     return EXIT_OK if reply.accepted else EXIT_FAILED
 
 
+def _cli_source(client: MapClient) -> str:
+    return f"fleet zones (operator {client.operator})" if client.operator else "fleet zones"
+
+
 def cmd_add(args: argparse.Namespace, client: MapClient) -> int:
-    return _edit(args, client, [AddOp(zone=zone_from_flags(args))])
+    zone = with_source(zone_from_flags(args), _cli_source(client))
+    return _edit(args, client, [AddOp(zone=zone)])
 
 
 def cmd_replace(args: argparse.Namespace, client: MapClient) -> int:
-    return _edit(args, client, [ReplaceOp(zone=zone_from_flags(args))])
+    zone = with_source(zone_from_flags(args), _cli_source(client))
+    return _edit(args, client, [ReplaceOp(zone=zone)])
 
 
 def cmd_remove(args: argparse.Namespace, client: MapClient) -> int:
@@ -179,6 +186,12 @@ def cmd_status(args: argparse.Namespace, client: MapClient) -> int:
     return EXIT_OK
 
 
+def with_source(zone: Zone, source: str) -> Zone:
+    """The zone with where it came from in its ``info`` (shown by ``zones list``)."""
+    info = zone.info or ZoneInfo()
+    return zone.model_copy(update={"info": info.model_copy(update={"source": source[:256]})})
+
+
 def cmd_import(args: argparse.Namespace, client: MapClient) -> int:
     try:
         path = Path(args.file)
@@ -193,9 +206,9 @@ def cmd_import(args: argparse.Namespace, client: MapClient) -> int:
         raise UsageError(f"{args.file}: {len(result.zones)} zones, more than the "
                          f"{MAX_OPS_PER_REQUEST} one atomic import may carry")
     existing = {z.id for z in client.snapshot().zones} if args.replace_existing else set()
+    zones = [with_source(zone, f"file {path.name} ({result.format})") for zone in result.zones]
     ops: list[EditOp] = [
-        ReplaceOp(zone=zone) if zone.id in existing else AddOp(zone=zone)
-        for zone in result.zones
+        ReplaceOp(zone=zone) if zone.id in existing else AddOp(zone=zone) for zone in zones
     ]
     if args.dry_run:
         print(json.dumps({"format": result.format, "zones": len(ops)}))

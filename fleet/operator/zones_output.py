@@ -53,6 +53,21 @@ def _limits(zone: Zone) -> str:
     return f"{low.value:g} {low.unit} {low.reference} - {up.value:g} {up.unit} {up.reference}"
 
 
+def _validity(zone: Zone) -> str:
+    """A zone's validity window in words: its start and end (UTC) and its weekly periods."""
+    window = zone.validity
+    assert window is not None
+    parts = []
+    if window.start is not None:
+        parts.append(f"from {window.start.isoformat().replace('+00:00', 'Z')}")
+    if window.end is not None:
+        parts.append(f"until {window.end.isoformat().replace('+00:00', 'Z')}")
+    for period in window.schedule or ():
+        days = ",".join(d.value for d in period.days)
+        parts.append(f"{days} {period.start_time.isoformat()}-{period.end_time.isoformat()}")
+    return " ".join(parts) or "always"
+
+
 def print_snapshot(snapshot: MapSnapshot, as_json: bool) -> None:
     if as_json:
         print(snapshot.model_dump_json())
@@ -64,6 +79,13 @@ def print_snapshot(snapshot: MapSnapshot, as_json: bool) -> None:
         state = "active" if zone.id in active else "inactive"
         print(f"  {zone.id:<24} rev {zone.revision:<6} {state:<8} {zone.restriction:<17} "
               f"{_shape(zone)}; {_limits(zone)}  {zone.name}")
+        details = [f"valid {_validity(zone)}"] if zone.validity is not None else []
+        if zone.info is not None and zone.info.source:
+            details.append(f"from {zone.info.source}")
+        if zone.info is not None and zone.info.message:
+            details.append(f"message: {zone.info.message}")
+        if details:
+            print(f"  {'':<24} " + "; ".join(details))
 
 
 def print_status(status: MapStatus, as_json: bool) -> None:
