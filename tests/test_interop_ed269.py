@@ -77,9 +77,9 @@ def test_map_service_enforces_a_weekly_schedule(router: Router, fleet_name: str,
                                                 map_service: MapServiceRunner,
                                                 map_client: MapClient, tmp_path: Path) -> None:
     now = datetime.now(UTC).replace(microsecond=0)
-    # daily periods by time of day: one open until 6 s from now, one 3 h ahead (a period whose
+    # daily periods by time of day: one open until 25 s from now, one 3 h ahead (a period whose
     # end is not after its start runs past midnight, so this holds at any time of day)
-    closing = scheduled_zone("closing", 0, now - timedelta(minutes=1), now + timedelta(seconds=6))
+    closing = scheduled_zone("closing", 0, now - timedelta(minutes=1), now + timedelta(seconds=25))
     later = scheduled_zone("later", 500, now + timedelta(hours=3),
                            now + timedelta(hours=3, minutes=30))
     doc = {"title": "scheduled", "features": [closing, later]}
@@ -98,9 +98,9 @@ def test_map_service_enforces_a_weekly_schedule(router: Router, fleet_name: str,
     assert listed.returncode == 0, listed.stderr
     assert "from file scheduled.ed269.json (ed269)" in listed.stdout  # the zone's source
     assert "valid ANY " in listed.stdout and "message: closed on schedule" in listed.stdout
-    wait_until(lambda: "closing" not in map_client.snapshot().active_zone_ids, 30,
+    wait_until(lambda: "closing" not in map_client.snapshot().active_zone_ids, 60,
                "the daily period to close")
-    assert time.time() >= (now + timedelta(seconds=5)).timestamp()  # not before its end
+    assert time.time() >= (now + timedelta(seconds=24)).timestamp()  # not before its end
     out = tmp_path / "back.ed269.json"
     exported = subprocess.run(fleet_argv("zones", "export", str(out),
                                          *router.bus_flags(fleet_name)),
