@@ -140,7 +140,7 @@ class PlannerNode:
             status = core.status().model_copy(update={
                 "rejected_inputs": self.rejections.count,
                 "last_rejection": self.rejections.last})
-            payload.reply(payload.key_expr, wire.to_json_bytes(status),
+            payload.reply(self._key("planner_status"), wire.to_json_bytes(status),
                           encoding=json_encoding("planner_status"))
             return None
         assert isinstance(payload, tuple)

@@ -71,6 +71,18 @@ def declare_message_publisher(session: zenoh.Session, key_expr: str, kind: str, 
         publisher_detection=True)
 
 
+def endpoints_of(settings: BusSettings) -> tuple[str, ...]:
+    """Where ``settings`` connect: ``--connect``, else the endpoints its config file names."""
+    if settings.connect or settings.config_path is None:
+        return tuple(settings.connect)
+    try:
+        value = json.loads(zenoh.Config.from_file(str(settings.config_path))
+                           .get_json("connect/endpoints"))
+    except (zenoh.ZError, ValueError):
+        return ()
+    return tuple(str(e) for e in value) if isinstance(value, list) else ()
+
+
 def add_bus_arguments(parser: argparse.ArgumentParser, *, default_mode: Mode = "client") -> None:
     group = parser.add_argument_group("bus", "how to reach the Zenoh bus")
     group.add_argument(

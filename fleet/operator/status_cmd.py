@@ -28,7 +28,13 @@ from fleet.cli.argtypes import positive
 from fleet.cli.main import EXIT_OK, EXIT_UNREACHABLE_SERVICE
 from fleet.contract import keys
 from fleet.contract import messages as wire
-from fleet.contract.bus import BusError, add_bus_arguments, open_session, settings_from_args
+from fleet.contract.bus import (
+    BusError,
+    add_bus_arguments,
+    endpoints_of,
+    open_session,
+    settings_from_args,
+)
 from fleet.contract.keys import KeyNameError
 from fleet.operator.mission_cmd import CoordinatorUnreachable
 from fleet.operator.mission_cmd import status as coordinator_status
@@ -155,7 +161,7 @@ def cmd_status(args: argparse.Namespace) -> int:
     except (BusError, MapServiceUnreachable, MapServiceError) as error:
         print(f"fleet status: {error}", file=sys.stderr)
         return EXIT_UNREACHABLE_SERVICE
-    status = {"fleet": status["fleet"], "endpoint": ", ".join(settings.connect),
+    status = {"fleet": status["fleet"], "endpoint": ", ".join(endpoints_of(settings)),
               **{k: v for k, v in status.items() if k != "fleet"}}
     if args.json:
         print(json.dumps(status, indent=2))

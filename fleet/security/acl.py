@@ -23,6 +23,9 @@ capability      Zenoh messages allowed (flow as seen by the router)
 ``answer``      ingress ``reply`` (replies that carry the sample's own key: an advanced
                 publisher's cache answers history queries on ``<key>``, not on ``@adv``)
 ``hear``        egress ``reply`` (the advanced subscriber's side of ``answer``)
+``asked``       egress ``query`` (a queryable also receives the operators' glob queries,
+                ``uav/*/planner_status``, which its own key does not include; it still
+                replies only on its own key)
 ==============  ===============================================================================
 
 Every principal also *sees* the fleet's subscriber and queryable declarations (egress
@@ -46,7 +49,7 @@ from typing import Any, Literal
 from fleet.contract import keys
 
 Capability = Literal["publish", "subscribe", "query", "serve", "token", "watch", "answer",
-                     "hear"]
+                     "hear", "asked"]
 
 _MESSAGES: dict[str, tuple[tuple[str, str], ...]] = {
     "publish": (("ingress", "put"),),
@@ -58,10 +61,11 @@ _MESSAGES: dict[str, tuple[tuple[str, str], ...]] = {
               ("egress", "liveliness_token"), ("egress", "reply")),
     "answer": (("ingress", "reply"),),
     "hear": (("egress", "reply"),),
+    "asked": (("egress", "query"),),
 }
 
 CAPABILITIES: tuple[Capability, ...] = ("publish", "subscribe", "query", "serve", "token",
-                                       "watch", "answer", "hear")
+                                       "watch", "answer", "hear", "asked")
 ROLES = ("map-service", "coordinator", "operator", "launcher", "planner", "vehicle", "router")
 #: Roles whose principal carries an instance name: ``planner.<uav>``, ``operator.<name>``.
 NAMED_ROLES = frozenset({"operator", "planner", "vehicle", "router"})
@@ -141,6 +145,7 @@ def grants(fleet: str, principal: str) -> list[Grant]:
                 *_adv_sub(keys.uav(fleet, uav, "mission")),
                 Grant("subscribe", keys.uav(fleet, uav, "telemetry")),
                 Grant("serve", keys.uav(fleet, uav, "planner_status")),
+                Grant("asked", f"{prefix}/uav/*/planner_status"),
                 Grant("token", keys.alive(fleet, "planner", uav))]
     if role == "vehicle":
         uav = keys.check_chunk(name)
@@ -149,6 +154,7 @@ def grants(fleet: str, principal: str) -> list[Grant]:
                 Grant("publish", keys.uav(fleet, uav, "telemetry")),
                 Grant("publish", keys.uav(fleet, uav, "progress")),
                 Grant("serve", keys.uav(fleet, uav, "vehicle_status")),
+                Grant("asked", f"{prefix}/uav/*/vehicle_status"),
                 Grant("token", keys.alive(fleet, "vehicle", uav))]
     # router: a mesh peer forwards its own clients' traffic (its own ACL checks them).
     return [Grant(capability, key) for capability in CAPABILITIES

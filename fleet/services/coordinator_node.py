@@ -143,7 +143,9 @@ class CoordinatorNode:
         self._save()  # durable before any UAV hears of it
         self._publish(missions)
         for query, body, kind in replies:  # answered once the allocation is published
-            query.reply(query.key_expr, body, encoding=json_encoding(kind))
+            own_key = (keys.coordinator_status(self.fleet) if kind == "coordinator_status"
+                       else keys.coordinator_submit(self.fleet))  # a query may glob
+            query.reply(own_key, body, encoding=json_encoding(kind))
 
     def status(self) -> wire.CoordinatorStatus:
         assert self.core is not None

@@ -205,7 +205,9 @@ class VehicleNode:
     def _on_status(self, query: zenoh.Query) -> None:
         latest = self._latest
         if latest is not None:
-            query.reply(query.key_expr, latest, encoding=json_encoding("telemetry"))
+            # on the queryable's own key: a query may glob (uav/*/...), and the ACL lets this
+            # vehicle reply only on its own keys
+            query.reply(self._key("vehicle_status"), latest, encoding=json_encoding("telemetry"))
         else:
             query.reply_err(b"no telemetry yet")
 
