@@ -55,6 +55,10 @@ from fleet.services.map_client import MapClient, MapServiceError, MapServiceUnre
 from fleet.services.zone_store import StoreError, ZoneStore, apply_change
 from planner_core import InvalidZoneError
 
+#: A scenario's zone events are timed from the moment every UAV has its first path (a zone
+#: event played before the UAVs have paths tests nothing: no path to repair); a UAV that
+#: never gets one does not hold the events back longer than this (wall seconds).
+FIRST_PATHS_WAIT_S = 60.0
 log = logging.getLogger("fleet.up")
 #: The sim vehicles' loop rate (wall Hz): 25 Hz keeps 50 UAVs within two cores; the motion is
 #: exact along the path at any rate (stops are never overshot).
@@ -290,10 +294,15 @@ class FleetRun:
         self.t0 = time.monotonic()
         pending = list(zip(self.sc.events, self.events, strict=True))
         deadline = self.t0 + timeout_s
+        events_t0 = math.inf  # the scenario's event clock: from every UAV's first path
         try:
             while not stop.is_set() and time.monotonic() < deadline:
                 now = time.monotonic()
-                while pending and now >= self.t0 + pending[0][0].at_s / self.time_scale:
+                if not math.isfinite(events_t0) and (
+                        all(v.paths > 0 for v in self.views.values())
+                        or now - self.t0 > FIRST_PATHS_WAIT_S):
+                    events_t0 = now
+                while pending and now >= events_t0 + pending[0][0].at_s / self.time_scale:
                     event, rec = pending.pop(0)
                     self._apply_event(client, event, rec)
                 for name in self.sup.poll():

@@ -16,7 +16,8 @@ several UAV starts and timed zone events. Local metres (x east, y north) about `
       "events": [{"at_s": 30, "add": {zone}}, {"at_s": 60, "remove": "Z3"}, ...]
     }
 
-``at_s`` is simulated seconds after the fleet took off (``fleet up`` divides by the time scale).
+``at_s`` is simulated seconds after every UAV has its first path (``fleet up`` divides by the
+time scale; it waits at most 60 s of wall time for the first paths).
 Unknown keys are errors; errors name the field, like planner scenarios.
 
 Targets are shared among the UAVs by a simple rule until the coordinator exists: sort the
