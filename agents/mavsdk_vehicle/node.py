@@ -70,7 +70,7 @@ from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.bus import json_encoding
 from fleet.contract.geodesy import LocalFrame
-from fleet.contract.path_trust import judge_path
+from fleet.contract.path_trust import assigned_mission, judge_path
 from fleet.services.map_client import (
     MapClient,
     MapServiceError,
@@ -276,20 +276,11 @@ class MavsdkVehicleNode:
                 self._on_mission_bytes(payload)
 
     def _on_mission_bytes(self, raw: bytes) -> None:
-        try:
-            mission = wire.Mission.model_validate_json(raw)
-        except ValidationError as error:
-            log.warning("ignoring a malformed mission: %s", error.errors()[:1])
+        mission = assigned_mission(raw, fleet=self.fleet, uav_id=self.uav_id,
+                                   held=self._assigned)
+        if mission is None:
             return
-        if mission.fleet != self.fleet or mission.uav_id != self.uav_id:
-            log.warning("ignoring a mission for %s/%s", mission.fleet, mission.uav_id)
-            return
-        held = self._assigned
-        if held is not None and held.mission_id == mission.mission_id \
-                and mission.revision <= held.revision:
-            return  # a duplicate or an older revision of the mission held
         self._assigned = mission
-        log.info("assigned mission %s revision %d", mission.mission_id, mission.revision)
         if self._untrusted is not None:  # a path refused for want of this mission
             untrusted, self._untrusted = self._untrusted, None
             self._on_path_bytes(*untrusted)

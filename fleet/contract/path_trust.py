@@ -18,10 +18,15 @@ the latest such path and asks again then (:attr:`Verdict.retry_on_mission`).
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
+
+from pydantic import ValidationError
 
 from fleet.contract import keys
 from fleet.contract.messages import Mission, Path
+
+log = logging.getLogger("fleet.path_trust")
 
 
 @dataclass(frozen=True)
@@ -35,6 +40,26 @@ class Verdict:
 
 
 ACCEPTED = Verdict(True)
+
+
+def assigned_mission(raw: bytes, *, fleet: str, uav_id: str,
+                     held: Mission | None) -> Mission | None:
+    """The mission a vehicle now holds after ``raw`` arrived on its mission key: the new one if
+    it is a valid mission for this fleet and UAV, newer than ``held`` (another mission, or a
+    later revision of it); else ``None`` (the reason is logged; the vehicle keeps ``held``)."""
+    try:
+        mission = Mission.model_validate_json(raw)
+    except ValidationError as error:
+        log.warning("ignoring a malformed mission: %s", error.errors(include_url=False)[:1])
+        return None
+    if mission.fleet != fleet or mission.uav_id != uav_id:
+        log.warning("ignoring a mission for %s/%s", mission.fleet, mission.uav_id)
+        return None
+    if held is not None and held.mission_id == mission.mission_id \
+            and mission.revision <= held.revision:
+        return None  # a duplicate or an older revision of the mission held
+    log.info("assigned mission %s revision %d", mission.mission_id, mission.revision)
+    return mission
 
 
 def judge_path(path: Path, *, key_expr: str, fleet: str, uav_id: str,

@@ -49,7 +49,7 @@ from fleet.contract import messages as wire
 from fleet.contract.bus import json_encoding
 from fleet.contract.geodesy import LocalFrame
 from fleet.contract.operating_area import AreaCheck
-from fleet.contract.path_trust import judge_path
+from fleet.contract.path_trust import assigned_mission, judge_path
 from fleet.contract.rejections import Rejections, validation_reason
 from fleet.contract.to_planner import planner_zones
 from fleet.services.map_client import (
@@ -298,20 +298,11 @@ class VehicleNode:
         return tuple(out)
 
     def _on_mission_bytes(self, raw: bytes) -> None:
-        try:
-            mission = wire.Mission.model_validate_json(raw)
-        except ValidationError as error:
-            log.warning("ignoring a malformed mission: %s", error.errors()[:1])
+        mission = assigned_mission(raw, fleet=self.fleet, uav_id=self.uav_id,
+                                   held=self._mission)
+        if mission is None:
             return
-        if mission.fleet != self.fleet or mission.uav_id != self.uav_id:
-            log.warning("ignoring a mission for %s/%s", mission.fleet, mission.uav_id)
-            return
-        held = self._mission
-        if held is not None and held.mission_id == mission.mission_id \
-                and mission.revision <= held.revision:
-            return  # a duplicate or an older revision of the mission held
         self._mission = mission
-        log.info("assigned mission %s revision %d", mission.mission_id, mission.revision)
         if self._untrusted is not None:  # a path refused for want of this mission
             key_expr, path = self._untrusted
             self._untrusted = None
