@@ -1,22 +1,27 @@
 """``fleet up``'s console: ``fleet console`` as one more supervised child of the run.
 
 The launcher's router endpoint is known only once the run has started, so the console is
-started on the run's first tick (by then the router and the map service are up), on a free
-loopback port (or ``--console-port``) with a fresh token; its URL is printed on stderr once the
-console accepts connections (a URL printed before that was refused when opened at once: CI saw
-it). ``--no-console`` skips it. If the page's assets are not installed (no ``npm ci`` yet), the run
-goes on without a console and says why.
+started as soon as the map service answers (the run's first tick), on ``--console-port`` or a
+port the console binds itself (port 0: no race with another process for a port picked here),
+with a fresh token. The console prints its URL once its socket listens; the launcher copies that
+line from the console's log to its own stderr (again after a restart, if the port changed), so
+the URL printed always accepts connections — a URL printed before the console listened was
+refused when opened at once (CI saw it). ``--no-console`` skips it. If the page's assets are not
+installed (no ``npm ci`` yet), the run goes on without a console and says why.
 """
 
 from __future__ import annotations
 
 import argparse
-import socket
+import re
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 Tick = Callable[[Any], None]
+
+URL_LINE = re.compile(r"^fleet console: (http://\S+)$", re.MULTILINE)
 
 
 def add_console_arguments(parser: argparse.ArgumentParser) -> None:
@@ -26,56 +31,62 @@ def add_console_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the console's port on 127.0.0.1 (default: a free one)")
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        port: int = sock.getsockname()[1]
-        return port
+class ConsoleUrl:
+    """The newest URL the console printed in its log (``None`` until it listens)."""
+
+    def __init__(self, log: Path) -> None:
+        self.log = log
+        self.printed: str | None = None
+
+    def newest(self) -> str | None:
+        try:
+            text = self.log.read_text(errors="replace")
+        except OSError:
+            return None
+        found = URL_LINE.findall(text)
+        return found[-1] if found else None
+
+    def announce(self) -> None:
+        address = self.newest()
+        if address is not None and address != self.printed:
+            self.printed = address
+            print(f"fleet console: {address}", file=sys.stderr, flush=True)
 
 
 def with_console(args: argparse.Namespace, on_tick: Tick) -> Tick:
-    """``on_tick``, which also starts the console (once) unless ``--no-console``."""
+    """``on_tick``, which also starts the console (once) unless ``--no-console``, and prints
+    its URL once it listens."""
     if getattr(args, "no_console", False):  # `fleet demo` has no such flag: console on
         return on_tick
     started = [False]
-    pending: list[str] = []
+    watching: list[ConsoleUrl] = []
 
     def tick(run: Any) -> None:
         if not started[0] and run.endpoint:
             started[0] = True
-            address = start_console(run, getattr(args, "console_port", 0))
-            if address is not None:
-                pending.append(address)
-        if pending and accepts(pending[0]):
-            print(f"fleet console: {pending.pop()}", file=sys.stderr, flush=True)
+            watch = start_console(run, getattr(args, "console_port", 0))
+            if watch is not None:
+                watching.append(watch)
+        for watch in watching:
+            watch.announce()
         on_tick(run)
 
     return tick
 
 
-def accepts(address: str) -> bool:
-    """Whether the console at ``address`` (``http://127.0.0.1:PORT/...``) accepts a connection."""
-    port = int(address.split("://", 1)[1].split("/", 1)[0].rsplit(":", 1)[1])
-    try:
-        with socket.create_connection(("127.0.0.1", port), timeout=0.05):
-            return True
-    except OSError:
-        return False
-
-
-def start_console(run: Any, port: int = 0) -> str | None:
-    """Start the console as the run's supervised child ``console``; its URL (None if the
-    page's assets are missing). The URL is printed by the tick once the console listens."""
-    from fleet.console.server import ConsoleSetupError, check_web_assets, new_token, url
+def start_console(run: Any, port: int = 0) -> ConsoleUrl | None:
+    """Start the console as the run's supervised child ``console``; a watcher of the URL it
+    prints (None if the page's assets are missing)."""
+    from fleet.console.server import ConsoleSetupError, check_web_assets, new_token
 
     try:
         check_web_assets()
     except ConsoleSetupError as error:
         print(f"fleet console not started: {error}", file=sys.stderr, flush=True)
         return None
-    port = port or _free_port()
-    token = new_token()
+    log = run.sup.log_dir / "console.log"
+    log.unlink(missing_ok=True)  # a run directory used before: not its old URL
     run.sup.start("console", run.sup.python_module(
         "fleet.cli.main", "console", *run.operator_bus_args(),
-        "--port", str(port), "--token", token))
-    return url("127.0.0.1", port, token)
+        "--port", str(port), "--token", new_token()))
+    return ConsoleUrl(log)

@@ -274,6 +274,8 @@ class FleetRun:
             *self._bus("map-service")))
         client = MapClient(session, self.fleet, operator="launcher" if self.secure else "")
         self._wait(client.answers, 30, "the map service")
+        if on_tick is not None:  # the first tick: the console starts while the agents do
+            on_tick(self)
         if self.sc.zones:
             reply = client.batch([wire.AddOp(zone=wire_zone(z, self.frame)) for z in
                                   self.sc.zones])
