@@ -3,6 +3,9 @@
 - ``planner_core`` imports only the standard library, numpy, shapely and scipy (and itself);
   no I/O or clock modules either (it is pure: time and randomness are arguments).
 - ``fleet`` never imports ``agents`` or ``sim_agents`` (it starts them as processes).
+- ``agents`` and ``sim_agents`` never import each other (peers behind the same contract).
+- ``fleet.contract`` (the wire) imports neither ``fleet.services`` nor ``fleet.operator``, and
+  ``fleet.services`` never imports ``fleet.operator`` (the operator tools sit on top).
 """
 
 from __future__ import annotations
@@ -53,6 +56,50 @@ def test_planner_core_is_pure(path: Path) -> None:
 def test_fleet_never_imports_agents(path: Path) -> None:
     bad = imported_roots(path) & {"agents", "sim_agents"}
     assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"
+
+
+def imported_modules(path: Path) -> set[str]:
+    """Every absolute module name ``path`` imports (``a.b.c`` for ``from a.b.c import x``)."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.add(node.module)
+            names.update(f"{node.module}.{alias.name}" for alias in node.names)
+    return names
+
+
+def imports_under(path: Path, packages: set[str]) -> set[str]:
+    return {m for m in imported_modules(path)
+            if any(m == p or m.startswith(p + ".") for p in packages)}
+
+
+#: (package, packages it must never import)
+LAYERS = [("agents", {"sim_agents"}), ("sim_agents", {"agents"}),
+          ("fleet/contract", {"fleet.services", "fleet.operator"}),
+          ("fleet/services", {"fleet.operator"})]
+
+
+@pytest.mark.parametrize(("path", "forbidden"),
+                         [(p, f) for package, f in LAYERS for p in sources(package)],
+                         ids=lambda x: str(x.relative_to(ROOT)) if isinstance(x, Path) else "")
+def test_layers_import_only_downward(path: Path, forbidden: set[str]) -> None:
+    bad = imports_under(path, forbidden)
+    assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"
+
+
+def test_layer_checker_catches_a_violation(tmp_path: Path) -> None:
+    bad = tmp_path / "x.py"
+    bad.write_text("from fleet.operator.scenario import load\nimport fleet.services.mapservice\n"
+                   "from fleet.contract import keys\n")
+    assert imports_under(bad, {"fleet.operator"}) == {"fleet.operator.scenario",
+                                                     "fleet.operator.scenario.load"}
+    assert imports_under(bad, {"fleet.services"}) == {"fleet.services.mapservice"}
+    # the valid twin: a downward import is not a violation
+    assert imports_under(bad, {"fleet.operator", "fleet.services"}) & {"fleet.contract"} == set()
+    assert "fleet.contract.keys" in imported_modules(bad)
 
 
 def test_checker_catches_a_violation(tmp_path: Path) -> None:
