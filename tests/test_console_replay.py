@@ -1,5 +1,6 @@
 """``fleet up`` starts the console (its URL on stderr); ``fleet replay`` shows the recorded run,
-and its slider put in the middle with a mouse click shows every UAV where the recordings say.
+and its slider put with a mouse click in the middle of the time the UAVs flew shows every UAV
+where the recordings say.
 """
 
 from __future__ import annotations
@@ -102,12 +103,17 @@ def test_fleet_up_serves_the_console_and_replay_shows_the_recording(
         page.wait_for_function("fleetConsole.stateSeq >= 1 && fleetConsole.hello", timeout=20_000)
         span: dict[str, float] = page.evaluate("fleetConsole.hello.replay")
         seq = page.evaluate("fleetConsole.stateSeq")
+        # the middle of the time every UAV was flying (on a loaded machine the agents start
+        # late, and the middle of the whole recording can come before any telemetry)
+        flying_from = max(min(s.time.timestamp() for s in samples if s.uav_id == u) for u in uavs)
+        flying_to = min(max(s.time.timestamp() for s in samples if s.uav_id == u) for u in uavs)
+        middle = (flying_from + flying_to) / 2
+        fraction = (middle - span["start"]) / (span["end"] - span["start"])
         box = page.locator("#slider").bounding_box()
         assert box is not None
-        page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+        page.mouse.click(box["x"] + box["width"] * fraction, box["y"] + box["height"] / 2)
         page.wait_for_function(f"fleetConsole.stateSeq > {seq}", timeout=10_000)
         t: float = page.evaluate("fleetConsole.replayT")
-        middle = (span["start"] + span["end"]) / 2
         assert abs(t - middle) < 0.05 * (span["end"] - span["start"])
         shown: dict[str, Any] = page.evaluate(
             "Object.fromEntries(Object.entries(fleetConsole.markers)"
