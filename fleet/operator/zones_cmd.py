@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
+import threading
 import time
 import uuid
 from collections.abc import Callable
@@ -241,13 +243,24 @@ def cmd_watch(args: argparse.Namespace, client: MapClient) -> int:
         if change is not None:
             seen["changes"] += 1
 
-    with MapSubscriber(client.session, client.fleet, on_update=on_update,
-                       audit_period_s=args.audit_s) as subscriber:
-        deadline = (time.monotonic() + args.duration_s) if args.duration_s else None
-        while args.max_changes is None or seen["changes"] < args.max_changes:
-            if deadline is not None and time.monotonic() >= deadline:
-                break
-            subscriber.wait_for_revision(1 << 62, 0.2)
+    # Ctrl-C or SIGTERM ends the watch between two waits: a KeyboardInterrupt raised anywhere
+    # (inside the subscriber's audit query, or while the session closes) once left the
+    # process hanging under load.
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with MapSubscriber(client.session, client.fleet, on_update=on_update,
+                           audit_period_s=args.audit_s) as subscriber:
+            deadline = (time.monotonic() + args.duration_s) if args.duration_s else None
+            while not stop.is_set() and (args.max_changes is None
+                                         or seen["changes"] < args.max_changes):
+                if deadline is not None and time.monotonic() >= deadline:
+                    break
+                subscriber.wait_for_revision(1 << 62, 0.2)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return EXIT_OK
 
 
