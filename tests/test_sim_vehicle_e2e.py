@@ -124,10 +124,11 @@ def test_zone_across_the_leg_ahead_is_never_entered(
     assert repaired, "the planner published a repaired path"
     flown = {s.message.path_revision for s in uav_bus.snapshot("telemetry")}  # type: ignore[attr-defined]
     assert repaired[0].path_revision in flown  # type: ignore[attr-defined]
-    # Exact replay: the flown track (every simulated position and every vertex passed) from the
-    # moment the zone was accepted never meets the zone's interior ...
+    # Exact replay: the flown track (every vertex passed and the position at every step of the
+    # event-driven loop: straight between samples) from the moment the zone was accepted, all
+    # the way to the final point, never meets the zone's interior ...
     track = _after(read_track(tmp_path / "track.jsonl"), accepted_at)
-    assert len(track) > 100
+    assert len(track) > 10 and Point(track[-1]).distance(Point(LINE[-1])) < 1e-3
     never_enters(track, poly)
     # ... nor does any telemetry position.
     for s in uav_bus.snapshot("telemetry"):

@@ -122,6 +122,12 @@ class PlannerCore:
             return self._full_plan(cause)
         return None
 
+    def next_tick_in_s(self) -> float | None:
+        """Seconds until :meth:`tick` has work (a deferred plan falls due); None: none."""
+        if self._deferred is None:
+            return None
+        return max(self._settle_deadline - self._perf(), 0.0)
+
     def mission_complete(self) -> bool:
         """The UAV landed with every target of the current mission visited."""
         m, prog = self.mission, self.progress

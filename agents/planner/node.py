@@ -7,7 +7,9 @@ restarted agent gets the current mission from the publisher's cache) and
 that starts late gets the latest path). Answers ``uav/<id>/planner_status``; holds the
 liveliness token ``alive/planner/<id>``.
 
-One worker thread handles every input in arrival order. Map states that queue up while a plan
+One worker thread handles every input in arrival order and does nothing between inputs (it
+blocks on its queue; the only timed duty, a plan deferred while waiting for the UAV's first
+telemetry, sets the wait's timeout). Map states that queue up while a plan
 is being computed are coalesced (the latest wins; telemetry and missions are applied first), so
 a burst of edits costs one repair.
 """
@@ -88,20 +90,32 @@ class PlannerNode:
         token = session.liveliness().declare_token(
             keys.alive(self.fleet, PLANNER_ROLE, self.uav_id))
         with MapSubscriber(session, self.fleet, on_update=lambda st, _c: put(("map", st))):
+            # idle between messages: the worker blocks on its queue; a stop request and the
+            # one timed duty (a plan deferred until the UAV's telemetry settles) wake it
+            waker = threading.Thread(target=lambda: (stop.wait(), put(("stop", None))),
+                                     name="planner-stop", daemon=True)
+            waker.start()
             try:
                 if ready is not None:
                     ready()
                 while not stop.is_set():
-                    self._step(publisher, timeout_s=0.2)
+                    self._step(publisher, timeout_s=self._timeout_s())
             finally:
                 for declared in (token, status_q, telemetry_sub, mission_sub, publisher):
                     declared.undeclare()  # type: ignore[no-untyped-call]
 
-    def _step(self, publisher: ext.AdvancedPublisher, timeout_s: float) -> None:
+    def _timeout_s(self) -> float | None:
+        """How long the worker may block: until a deferred plan falls due, or forever."""
+        assert self.core is not None
+        return self.core.next_tick_in_s()
+
+    def _step(self, publisher: ext.AdvancedPublisher, timeout_s: float | None) -> None:
         try:
             first = self._events.get(timeout=timeout_s)
         except queue.Empty:
             self._handle("tick", None, publisher)
+            return
+        if first[0] == "stop":
             return
         batch = [first]
         while True:
@@ -111,7 +125,7 @@ class PlannerNode:
                 break
         maps = [payload for what, payload in batch if what == "map"]
         for what, payload in batch:
-            if what != "map":
+            if what not in ("map", "stop"):
                 self._handle(what, payload, publisher)
         if maps:
             self._handle("map", maps[-1], publisher)

@@ -51,13 +51,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--climb-rate-m-s", type=positive, default=3.0,
                    help="vertical speed climbing and landing (default 3)")
     p.add_argument("--state-file", type=Path, default=None, metavar="PATH",
-                   help="write the vehicle's state here (atomically, every telemetry tick) and "
+                   help="write the vehicle's state here (atomically, at every state change, path "
+                   "vertex reached and path accepted, and every second while it moves) and "
                    "resume from it at start if it exists")
     p.add_argument("--track-file", type=Path, default=None, metavar="PATH",
                    help="append every simulated position (and every path vertex passed) as "
                    "JSON lines, local metres: the exact flown track, for tests and plots")
     p.add_argument("--loop-hz", type=positive, default=50.0,
-                   help="simulation loop rate, wall-clock Hz (default 50)")
+                   help="ignored, kept for old command lines: the loop is event-driven (it "
+                   "wakes at inputs, telemetry ticks and the flight's own events)")
     faults = p.add_argument_group("fault injection (tests)")
     faults.add_argument("--fault-seed", type=int, default=0, help="seed of the fault draws")
     faults.add_argument("--fault-drop-telemetry", type=fraction, default=0.0,

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from fleet.contract.messages import VehicleState
-from sim_agents.vehicle.kinematics import XY, Limits, advance, vertical
+from sim_agents.vehicle.kinematics import XY, Limits, advance, time_to, vertical
 from sim_agents.vehicle.route import Route, Stop
 
 _EPS_M = 1e-9
@@ -186,6 +186,58 @@ class Flight:
             events.append(Event("resumed", detail=self.hold_reason[:512]))
             self.hold_reason = ""
         return events
+
+    def next_event_s(self, hold_s: float | None = None,
+                     hold_reason: str = "") -> float | None:
+        """Simulated seconds until the next moment :meth:`step` must run for the outcome to be
+        exact (a climb or landing ends, a hover ends, a path vertex or the stop point ahead is
+        reached), given the same ``hold_s`` and ``hold_reason``; None: nothing happens until an
+        input changes.
+
+        Between two such moments the motion is one exact kinematic profile along one straight
+        segment, so a caller that steps only then (and whenever it needs the position) flies the
+        same track as one stepping every few milliseconds."""
+        st, route = self.state, self.route
+        if route is None or st in (VehicleState.IDLE, VehicleState.LANDED):
+            return None
+        rate = self.limits.climb_rate_m_s
+        if st is VehicleState.CLIMBING:
+            return abs(route.altitude_m - self.alt_m) / rate
+        if st is VehicleState.LANDING:
+            return max(self.alt_m, 0.0) / rate
+        if st is VehicleState.AT_TARGET:
+            return max(self.hover_left_s, 0.0)
+        t_alt = abs(route.altitude_m - self.alt_m) / rate if self.alt_m != route.altitude_m \
+            else math.inf
+        line = route.line
+        if any(line.cum[p.vertex] <= self.s + _EPS_M for p in self.pending()):
+            return 0.0  # a target at the current point: the next step ticks it off
+        hover = next((p for p in self.pending() if p.hover_s is not None), None)
+        stop_s = line.length
+        if hover is not None:
+            stop_s = min(stop_s, line.cum[hover.vertex])
+        if hold_s is not None and hold_s < stop_s - _EPS_M:
+            stop_s = max(hold_s, self.s)
+        if self.s >= stop_s - _EPS_M:  # standing on the stop point (or arriving there)
+            binding = hold_s is not None and stop_s < (line.length if hover is None
+                                                        else line.cum[hover.vertex]) - _EPS_M
+            if self.speed_m_s > 0.0:
+                return 0.0
+            if binding:
+                settled = self.state is VehicleState.HOLDING and self.hold_reason == hold_reason
+            elif self.s >= line.length - _EPS_M and not self.pending():
+                settled = not route.lands and self.state is VehicleState.HOLDING
+            else:
+                settled = True
+            if not settled:
+                return 0.0  # the next step changes the state
+            return t_alt if math.isfinite(t_alt) else None
+        next_vertex = next((c for c in line.cum if c > self.s + _EPS_M), line.length)
+        v_max = min(self.limits.max_speed_m_s, route.speed_m_s)
+        t = time_to(self.speed_m_s, stop_s - self.s, min(next_vertex, stop_s) - self.s, v_max,
+                    self.limits.max_accel_m_s2)
+        t = min(t, t_alt)
+        return t if math.isfinite(t) else None
 
     def _hovering(self) -> bool:
         return self.state is VehicleState.AT_TARGET

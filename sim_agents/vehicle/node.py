@@ -6,11 +6,16 @@ vehicle started after its planner gets the current path from the planner's cache
 telemetry rate and ``uav/<id>/progress`` events; answers ``uav/<id>/vehicle_status`` with the
 latest telemetry; holds the liveliness token ``alive/vehicle/<id>``.
 
-One loop (the caller's thread) does everything at a fixed wall rate: drain the inputs that the
-Zenoh callbacks queued, apply the safety rule (``safety.decide``), step the flight by
-``wall dt × time scale`` simulated seconds (dt from the monotonic clock, so the loop never
-drifts; a wall dt is capped at ``MAX_WALL_DT_S`` so a paused process does not teleport),
-publish. Which paths are flown:
+One loop (the caller's thread) does everything, event-driven: it sleeps until an input arrives
+(the Zenoh callbacks queue them) or the earliest deadline — telemetry due, the flight's next
+event (a vertex, a stop point, the end of a climb, hover or landing: ``Flight.next_event_s``),
+or a rule's deadline (``add_deadline``) — then steps the flight *exactly* to now (the kinematics
+are integrated analytically, dt from the monotonic clock × time scale, capped at
+``MAX_WALL_DT_S`` past the planned wake so a paused process does not teleport), applies the
+inputs, and publishes. The safety decision (``safety.decide``) is exact against the whole
+polyline ahead, so it is computed only when the route or the map changes; the track log gets
+every vertex passed and the position at every step; the state file is written at every state
+change, vertex reached and path accepted. Which paths are flown:
 
 - only paths the trust rule accepts (``fleet.contract.path_trust.judge_path``): on its own
   path key, for this fleet and UAV, for the mission assigned on ``uav/<id>/mission`` (an
@@ -25,8 +30,10 @@ publish. Which paths are flown:
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
+import math
 import os
 import queue
 import random
@@ -74,6 +81,14 @@ log = logging.getLogger("sim_agents.vehicle")
 VEHICLE_ROLE = "vehicle"
 CRASH_EXIT_CODE = int(ExitCode.CRASH_INJECTED)
 MAX_WALL_DT_S = 0.25
+#: The loop wakes at least this often (to notice a stop request) ...
+MAX_SLEEP_S = 0.5
+#: ... and at most this often for the flight's own events (no busy loop on a zero interval).
+MIN_WAKE_S = 0.001
+#: While it moves, the state file is rewritten at least this often (wall seconds).
+STATE_EVERY_S = 1.0
+#: A deadline provider (see :meth:`VehicleNode.add_deadline`).
+Deadline = Callable[[], float | None]
 #: A path valid for the current map that still enters a zone: logged loudly after this long.
 REFUSAL_GRACE_S = 2.0
 STATE_FILE_VERSION = 1
@@ -87,7 +102,7 @@ class Options:
     limits: Limits = field(default_factory=Limits)
     state_file: FilePath | None = None
     track_file: FilePath | None = None
-    loop_hz: float = 50.0
+    loop_hz: float = 50.0  # unused: the loop is event-driven (kept for old callers)
     fault_seed: int = 0
     fault_drop_telemetry: float = 0.0
     fault_delay_s: float = 0.0
@@ -117,6 +132,11 @@ class VehicleNode:
         self._untrusted: tuple[str, wire.Path] | None = None  # refused until a mission comes
         self._intervals_key: tuple[int, int] | None = None
         self._intervals: list[Interval] = []
+        self._decided: Decision | None = None
+        self._decision_key: tuple[int, int] | None = None
+        self._deadlines: list[Deadline] = []
+        self._saved_key: tuple[Any, ...] | None = None
+        self._saved_at = -math.inf
         self._route_id = 0
         self._prev_hold: tuple[int, float | None] = (0, None)
         self._escaping_announced: int | None = None
@@ -212,23 +232,36 @@ class VehicleNode:
             query.reply_err(b"no telemetry yet")
 
     # --- the loop -------------------------------------------------------------------------
+    def add_deadline(self, provider: Deadline) -> None:
+        """Wake the loop at ``provider()`` (a ``time.monotonic()`` instant; None: no deadline),
+        even if nothing else happens then. The loop asks every provider after each wake-up and
+        sleeps until the earliest instant; a rule that must act at a time (e.g. a lease that
+        expires) registers its instant here and acts in the step that follows it. A rule that
+        changes what safety allows calls :meth:`recheck_safety`."""
+        self._deadlines.append(provider)
+
+    def recheck_safety(self) -> None:
+        """Recompute the safety decision at the next step (it is cached per route and map)."""
+        self._zones_version += 1
+
     def _loop(self, stop: threading.Event, telemetry_pub: zenoh.Publisher,
               progress_pub: zenoh.Publisher) -> None:
-        period = 1.0 / max(self.opt.loop_hz, self.opt.rate_hz)
+        """Event-driven: sleep until an input arrives or the earliest deadline (telemetry due,
+        the flight's next event, a rule's deadline), then step the flight exactly to now."""
         tel_period = 1.0 / self.opt.rate_hz
-        last = time.monotonic()
-        next_tick = last
+        last = planned = time.monotonic()
         next_tel = last
+        first: tuple[str, Any] | None = None
         while not stop.is_set():
             now = time.monotonic()
-            wall_dt = min(now - last, MAX_WALL_DT_S)
+            # a paused or starved process does not teleport: at most MAX_WALL_DT_S beyond the
+            # instant it meant to wake up
+            wall_dt = min(now - last, max(planned - last, 0.0) + MAX_WALL_DT_S)
             last = now
-            self._drain()
-            events = self._step(wall_dt * self.opt.time_scale, now)
-            for event in events:
-                self._publish_progress(progress_pub, event)
-            if events:
-                self._write_state()  # a restart must not repeat an event already published
+            self._emit(progress_pub, self._step(wall_dt * self.opt.time_scale, now))
+            if self._drain(first):
+                self._emit(progress_pub, self._step(0.0, now))  # the new route's safety
+            first = None
             self._check_crash(now)
             if now >= next_tel:
                 next_tel = max(next_tel + tel_period, now)
@@ -236,21 +269,76 @@ class VehicleNode:
             while self._delayed and self._delayed[0][0] <= now:
                 telemetry_pub.put(self._delayed.popleft()[1])
                 self.telemetry_sent += 1
-            next_tick += period
-            pause = next_tick - time.monotonic()
-            if pause < -period:  # far behind (paused or overloaded): do not try to catch up
-                next_tick = time.monotonic()
-            elif pause > 0:
-                stop.wait(pause)
+            self._save_if_changed(now)
+            planned = self._next_wake(now, next_tel)
+            with contextlib.suppress(queue.Empty):
+                first = self._inbox.get(timeout=max(planned - time.monotonic(), 0.0))
 
-    def _drain(self) -> None:
+    def _emit(self, progress_pub: zenoh.Publisher, events: list[Event]) -> None:
+        for event in events:
+            self._publish_progress(progress_pub, event)
+        if events:
+            self._write_state()  # a restart must not repeat an event already published
+
+    def _next_wake(self, now: float, next_tel: float) -> float:
+        flight = self.flight
+        assert flight is not None
+        wake = min(next_tel, now + MAX_SLEEP_S)
+        if self._delayed:
+            wake = min(wake, self._delayed[0][0])
+        route = flight.route
+        hold_s: float | None = None
+        reason = ""
+        if route is not None and flight.state in (wire.VehicleState.EN_ROUTE,
+                                                  wire.VehicleState.HOLDING):
+            d = self._decision(route)
+            hold_s, reason = d.hold_s, d.reason
+        dt_sim = flight.next_event_s(hold_s, reason)
+        if dt_sim is not None:
+            wake = min(wake, now + max(dt_sim / self.opt.time_scale, MIN_WAKE_S))
+        if self._refusing_since is not None and not self._refusal_logged:
+            wake = min(wake, self._refusing_since + REFUSAL_GRACE_S)
+        limit = self.opt.fault_crash_after_s
+        if limit is not None and self._airborne_since is not None:
+            wake = min(wake, self._airborne_since + limit)
+        for provider in self._deadlines:
+            at = provider()
+            if at is not None:
+                wake = min(wake, at)
+        return wake
+
+    def _save_if_changed(self, now: float) -> None:
+        """The state file at every state change, path vertex reached and path accepted (and at
+        most every ``STATE_EVERY_S`` while it moves), so a kill loses nothing acknowledged."""
+        flight = self.flight
+        if self.opt.state_file is None or flight is None:
+            return
+        route = flight.route
+        key = (flight.state, self._route_id, flight.path_revision, flight.mission_id,
+               len(flight.targets_done), flight.hover_target,
+               route.line.segment(flight.s) if route is not None else None,
+               self._completed_mission)
+        moving = flight.speed_m_s > 0.0 or flight.vz_m_s != 0.0
+        if key != self._saved_key or (moving and now - self._saved_at >= STATE_EVERY_S):
+            self._saved_key = key
+            self._saved_at = now
+            self._write_state()
+
+    def _drain(self, first: tuple[str, Any] | None) -> bool:
+        """Apply the queued inputs (``first``: one already taken off the queue); True if the
+        route or the map changed."""
         latest_map: MapState | None = None
         paths: list[tuple[str, bytes]] = []
+        item = first
+        before = (self._route_id, self._zones_version, self.flight.state if self.flight else None)
         while True:
-            try:
-                what, payload = self._inbox.get_nowait()
-            except queue.Empty:
-                break
+            if item is None:
+                try:
+                    item = self._inbox.get_nowait()
+                except queue.Empty:
+                    break
+            what, payload = item
+            item = None
             if what == "map":
                 latest_map = payload
             elif what == "path":
@@ -261,8 +349,11 @@ class VehicleNode:
             self._guarded("map", "map", self._on_map, latest_map)
         for key_expr, raw in paths:
             self._guarded(key_expr, "path", self._on_path_bytes, raw, key_expr)
-        if self._pending is not None and self._inbox.empty():
+        if self._pending is not None and latest_map is not None and not paths:
+            # standing still without a route: only a map change can clear a join
             self._guarded(self._key("path"), "path", self._try_join, self._pending)
+        return before != (self._route_id, self._zones_version,
+                          self.flight.state if self.flight else None)
 
     def _guarded(self, sender: str, what: str, handle: Callable[..., None],
                  *args: Any) -> None:
@@ -384,6 +475,9 @@ class VehicleNode:
         flight = self.flight
         assert flight is not None
         key = (self._route_id, self._zones_version)
+        if key == self._decision_key and self._decided is not None:
+            # exact against the whole polyline ahead: it holds until the route or map changes
+            return self._decided
         zones = at_altitude(self._zones, route.altitude_m)
         if key != self._intervals_key:
             self._intervals = zone_intervals(route.line, zones)
@@ -393,6 +487,7 @@ class VehicleNode:
         d = decide(self._intervals, zones, flight.position, flight.s, flight.speed_m_s,
                    self.opt.limits.max_accel_m_s2, path_valid, prev)
         self._prev_hold = (self._route_id, d.hold_s)
+        self._decided, self._decision_key = d, key
         return d
 
     def _step(self, dt_s: float, now: float) -> list[Event]:
@@ -422,11 +517,14 @@ class VehicleNode:
                 self._refusing_since = None
         s0 = flight.s
         events = flight.step(dt_s, hold_s, reason)
-        if self._track is not None and flight.route is route and route is not None:
+        # the exact track: every vertex passed and the position at every step (the loop steps
+        # at every event, route or map change and telemetry tick: between two points the
+        # vehicle flew the straight segment joining them)
+        if self._track is not None and dt_s > 0 and flight.route is route and route is not None:
             for j, c in enumerate(route.line.cum):
                 if s0 < c < flight.s:
                     self._track_point(route.line.points[j], flight.alt_m, now)
-        if self._track is not None and self._position_known:
+        if self._track is not None and dt_s > 0 and self._position_known:
             self._track_point(flight.position, flight.alt_m, now)
         for event in events:
             if event.event == "mission_complete":
@@ -484,7 +582,6 @@ class VehicleNode:
             return
         payload = wire.to_json_bytes(telemetry)
         self._latest = payload
-        self._write_state()
         if self._track is not None:
             self._track.flush()
         if self.opt.fault_drop_telemetry > 0 and \

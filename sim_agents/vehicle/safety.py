@@ -1,11 +1,11 @@
 """The vehicle's own safety rule, independent of the planner (pure: shapely, no clock, no bus).
 
-What is guaranteed (the vehicle agent applies :func:`decide` before every simulation step, on
+What is guaranteed (the vehicle agent applies :func:`decide` whenever its route or map changes, on
 the zones of the latest map state its loop has applied, at the path's flight altitude):
 
 1. **No entry after learning of a zone.** From the loop step at which the vehicle has applied a
-   map state in which a zone is active ("learned of it": at most one loop period, 20 ms wall by
-   default, after its own map subscription delivered that state), its position never enters
+   map state in which a zone is active ("learned of it": the event-driven loop wakes as soon as
+   its own map subscription delivered that state), its position never enters
    that zone's interior, except within the braking distance ``v^2 / (2 a)`` from the speed it
    had at that step. A stop point is put ``HOLD_BUFFER_M`` before the first entry along the
    remaining polyline, or at the braking distance if that is farther, it never moves forward
