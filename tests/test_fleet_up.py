@@ -107,7 +107,8 @@ def test_killed_planner_and_vehicle_are_restarted_and_missions_complete(tmp_path
 
         def flying() -> bool:
             track = tmp_path / "vehicles" / "uav3.track.jsonl"
-            return track.exists() and track.stat().st_size > 20_000
+            # 40 samples of the event-driven loop (>= 5 per wall second): ~80 simulated s
+            return track.exists() and len(track.read_bytes().splitlines()) > 40
 
         wait_until(flying, 60, "uav3 to be well on its way")
         before = pids(tmp_path)
