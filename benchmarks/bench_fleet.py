@@ -1,11 +1,12 @@
 """Fleet benchmark: N simulated UAVs on this machine, in real time (time scale 1).
 
-For N UAVs (default 20 and 50) it runs ``FleetRun`` (router, map service, N planner agents, N
+For N UAVs (default 20, 50 and 100) it runs ``FleetRun`` (router, map service, N planner agents, N
 sim vehicles, each its own process) over a generated city, adds a zone across a leg of every
 fifth UAV every few seconds, and measures: CPU (% of one core) and RSS of every process (from
 /proc), the telemetry rate received (expected 5 Hz per UAV: a lower rate means the vehicles'
 loops fall behind real time), and zone change → every affected UAV *flying* the repaired path
-(its telemetry reports the new path revision), p50/p99.
+(its telemetry reports the new path revision), p50/p99; the start-up time (launch → every UAV
+has its first path), the machine's load average at the end, and the run's incursion count.
 
 Run: ``python -m benchmarks.bench_fleet [--uavs 20 50] [--duration-s 60]
 [--security secure|insecure|both]`` (default secure, as ``fleet up``; ``both`` runs each N
@@ -75,6 +76,7 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True) -> dict[s
                      time_scale=1.0, fleet=f"bench{n}", secure=secure)
     stop = threading.Event()
     result: dict[str, Any] = {}
+    t_launch = time.monotonic()
     edits: list[tuple[float, int, set[str]]] = []  # (accepted at, revision, affected uavs)
     state = {"t_start": 0.0, "cpu0": {}, "next_edit": 0.0, "k": 0, "sampled": False}
 
@@ -84,6 +86,7 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True) -> dict[s
             if not all(v.paths for v in r.views.values()):
                 return
             state["t_start"] = now
+            result["startup_s"] = now - t_launch  # launch -> every UAV has its first path
             state["next_edit"] = now + 5
             state["cpu0"] = {name: proc_sample(pid)[0] for name, pid in r.sup.pids().items()}
             state["tel0"] = _count(r)
@@ -110,7 +113,7 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True) -> dict[s
             result["launcher_cpu_pct"] = 100 * (me.user + me.system - state["me0"]) / el
             stop.set()
 
-    fleet.run(stop, duration_s + 120, tick)
+    summary = fleet.run(stop, duration_s + 120, tick)
     lat = _fly_latencies(fleet, edits)
     per = result.get("per_process", {})
 
@@ -125,11 +128,14 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True) -> dict[s
         return out
 
     return {"uavs": n, "secure": secure, "duration_s": duration_s,
+            "startup_s": result.get("startup_s"), "incursions": summary.get("incursions"),
+            "load_avg": os.getloadavg(),
             "telemetry_published_hz_per_uav": _published_rate(fleet, result.get("window")),
             "telemetry_received_hz_per_uav": result.get("telemetry_received_hz_per_uav"),
             "launcher_cpu_pct": result.get("launcher_cpu_pct"),
             "planner": group("planner-"), "vehicle": group("vehicle-"),
             "map_service": group("map-service"), "router": group("router"),
+            "coordinator": group("coordinator"),
             "total_cpu_pct": sum(v["cpu_pct"] for v in per.values()),
             "edits": len(edits), "fly_repaired_ms": lat}
 
@@ -210,7 +216,7 @@ def _fly_latencies(r: FleetRun, edits: list[tuple[float, int, set[str]]]) -> dic
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--uavs", type=int, nargs="+", default=[20, 50])
+    ap.add_argument("--uavs", type=int, nargs="+", default=[20, 50, 100])
     ap.add_argument("--duration-s", type=float, default=60.0)
     ap.add_argument("--out", default="out/bench/fleet.json")
     ap.add_argument("--security", choices=["secure", "insecure", "both"], default="secure")

@@ -14,13 +14,45 @@ The public surface::
     StopPaths(graph, points)                 exact shortest paths between every pair of points
 """
 
-from planner_core.errors import InvalidProblemError, InvalidZoneError, PlannerError
-from planner_core.field import Bounds, ObstacleField
-from planner_core.graph import StopPaths, VisibilityGraph, graph_fits, graph_of
-from planner_core.planner import ORDERINGS, Leg, Plan, PlanStatus, Problem, RepairReport, plan
-from planner_core.repair import ZoneChange, repair
-from planner_core.router import Route, route
-from planner_core.zones import Zone
+from importlib import import_module
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from planner_core.errors import InvalidProblemError, InvalidZoneError, PlannerError
+    from planner_core.field import Bounds, ObstacleField
+    from planner_core.graph import StopPaths, VisibilityGraph, graph_fits, graph_of
+    from planner_core.planner import ORDERINGS, Leg, Plan, PlanStatus, Problem, RepairReport, plan
+    from planner_core.repair import ZoneChange, repair
+    from planner_core.router import Route, route
+    from planner_core.zones import Zone
+
+#: Where each public name lives. Imported on first use (PEP 562), so a process that needs only
+#: the zones (the vehicles' safety rule) does not load the planner's compiled kernels (scipy).
+_HOME = {
+    "InvalidProblemError": "errors", "InvalidZoneError": "errors", "PlannerError": "errors",
+    "Bounds": "field", "ObstacleField": "field",
+    "StopPaths": "graph", "VisibilityGraph": "graph", "graph_fits": "graph",
+    "graph_of": "graph",
+    "ORDERINGS": "planner", "Leg": "planner", "Plan": "planner", "PlanStatus": "planner",
+    "Problem": "planner", "RepairReport": "planner", "plan": "planner",
+    "ZoneChange": "repair", "repair": "repair",
+    "Route": "router", "route": "router",
+    "Zone": "zones",
+}
+
+
+def __getattr__(name: str) -> Any:
+    home = _HOME.get(name)
+    if home is None:
+        raise AttributeError(f"module 'planner_core' has no attribute {name!r}")
+    value = getattr(import_module(f"planner_core.{home}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_HOME))
+
 
 __all__ = [
     "ORDERINGS",

@@ -13,6 +13,7 @@ Parse any message with :func:`parse_message`; serialise with :func:`to_json_byte
 
 from __future__ import annotations
 
+import functools
 from datetime import UTC, datetime, time, timedelta, tzinfo
 from enum import StrEnum
 from typing import Annotated, Literal
@@ -38,7 +39,7 @@ LonLat = tuple[float, float]
 class WireModel(BaseModel):
     """Base of every wire model: strict about unknown fields and non-finite numbers."""
 
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True, defer_build=True)
 
 
 # --- zones -------------------------------------------------------------------------------
@@ -662,12 +663,16 @@ MESSAGE_TYPES: tuple[type[WireModel], ...] = (
     FleetMissionReply,
     CoordinatorStatus,
 )
-_MESSAGE_ADAPTER: TypeAdapter[Message] = TypeAdapter(Message)
+@functools.cache
+def _message_adapter() -> TypeAdapter[Message]:
+    """Built on first use: a process validates only the messages it receives (each model's
+    schema is built lazily too, ``defer_build``), which keeps an agent's memory small."""
+    return TypeAdapter(Message)
 
 
 def parse_message(payload: bytes | str) -> Message:
     """Parse and validate any bus message; raises ``pydantic.ValidationError`` on bad input."""
-    return _MESSAGE_ADAPTER.validate_json(payload)
+    return _message_adapter().validate_json(payload)
 
 
 def to_json_bytes(message: BaseModel) -> bytes:

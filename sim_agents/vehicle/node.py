@@ -3,8 +3,10 @@
 Subscribes (under ``fleet/<name>/``): ``uav/<id>/path`` (advanced subscriber with history, so a
 vehicle started after its planner gets the current path from the planner's cache) and the map
 (``MapSubscriber``: the zone set in revision order). Publishes ``uav/<id>/telemetry`` at the
-telemetry rate and ``uav/<id>/progress`` events; answers ``uav/<id>/vehicle_status`` with the
-latest telemetry; holds the liveliness token ``alive/vehicle/<id>``.
+telemetry rate (one serialisation per sample, also the status reply; a sample at once when it
+starts flying a new path, the rate's phase restarting there) and ``uav/<id>/progress``
+events; answers ``uav/<id>/vehicle_status`` with the latest telemetry; holds the liveliness
+token ``alive/vehicle/<id>``.
 
 One loop (the caller's thread) does everything, event-driven: it sleeps until an input arrives
 (the Zenoh callbacks queue them) or the earliest deadline — telemetry due, the flight's next
@@ -259,12 +261,16 @@ class VehicleNode:
             wall_dt = min(now - last, max(planned - last, 0.0) + MAX_WALL_DT_S)
             last = now
             self._emit(progress_pub, self._step(wall_dt * self.opt.time_scale, now))
+            route_id = self._route_id
             if self._drain(first):
                 self._emit(progress_pub, self._step(0.0, now))  # the new route's safety
+                if self._route_id != route_id:
+                    next_tel = now  # flying a new path: say so at once (the phase restarts)
             first = None
             self._check_crash(now)
             if now >= next_tel:
-                next_tel = max(next_tel + tel_period, now)
+                next_tel = max(next_tel + tel_period, now) if next_tel < now \
+                    else now + tel_period
                 self._telemetry_tick(telemetry_pub, now)
             while self._delayed and self._delayed[0][0] <= now:
                 telemetry_pub.put(self._delayed.popleft()[1])
