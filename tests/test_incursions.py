@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import shapely
@@ -45,3 +46,51 @@ def test_leaving_a_zone_it_was_caught_in_is_not_but_re_entering_is() -> None:
 def test_after_removal_it_is_not() -> None:
     zones = [ZoneInterval("z", SQUARE, active_from=-math.inf, active_to=3.0)]
     assert find_incursions({"u": track((4, 0, 0), (5, 30, 0))}, zones, grace_s=0.0) == []
+
+
+def _brute_force(tracks: dict[str, list[TrackPoint]], zones: list[ZoneInterval],
+                 grace_s: float) -> list[tuple[str, str, float]]:
+    """The reference: every segment against every zone."""
+    from shapely.geometry import LineString, Point
+
+    out = []
+    for uav, pts in sorted(tracks.items()):
+        for a, b in itertools.pairwise(pts):
+            for z in zones:
+                if not (z.active_from + grace_s <= a.t and b.t <= z.active_to):
+                    continue
+                if shapely.contains_properly(z.shape, Point(a.x, a.y)):
+                    continue
+                seg = LineString([(a.x, a.y), (b.x, b.y)]) if (a.x, a.y) != (b.x, b.y) \
+                    else Point(a.x, a.y)
+                if shapely.relate_pattern(seg, z.shape, "T********"):
+                    out.append((uav, z.zone_id, b.t))
+    return out
+
+
+def test_the_indexed_check_finds_exactly_what_the_brute_force_finds() -> None:
+    import random
+
+    rng = random.Random(3)
+    total = 0
+    for _ in range(10):
+        zones = []
+        for i in range(12):
+            x, y = rng.uniform(0, 500), rng.uniform(0, 500)
+            zones.append(ZoneInterval(f"z{i}", shapely.box(x, y, x + rng.uniform(5, 80),
+                                                           y + rng.uniform(5, 80)),
+                                      rng.choice([-math.inf, rng.uniform(0, 50)]),
+                                      rng.choice([math.inf, rng.uniform(50, 100)])))
+        tracks = {}
+        for u in range(3):
+            t, pts = 0.0, []
+            for _ in range(50):
+                t += rng.uniform(0.1, 3)
+                pts.append(TrackPoint(t, rng.uniform(0, 600), rng.uniform(0, 600)))
+                if rng.random() < 0.1:  # standing still: a zero-length segment
+                    pts.append(TrackPoint(t + 0.1, pts[-1].x, pts[-1].y))
+            tracks[f"u{u}"] = pts
+        got = [(i.uav_id, i.zone_id, i.t) for i in find_incursions(tracks, zones, 1.0)]
+        assert got == _brute_force(tracks, zones, 1.0)
+        total += len(got)
+    assert total > 50  # the twin of the clean cases above: plenty of incursions were found

@@ -44,16 +44,28 @@ class Incursion:
 
 def find_incursions(tracks: dict[str, list[TrackPoint]], zones: list[ZoneInterval],
                     grace_s: float) -> list[Incursion]:
+    """Every incursion, in (UAV, track order, zone order). Exact: each track segment is tested
+    against every zone whose bounding box it meets (an STRtree query; a segment that misses a
+    zone's box cannot meet its interior), with the exact DE-9IM test."""
     found: list[Incursion] = []
+    if not zones:
+        return found
+    tree = shapely.STRtree([z.shape for z in zones])
     for uav, track in sorted(tracks.items()):
-        for a, b in itertools.pairwise(track):
-            for z in zones:
-                if not (z.active_from + grace_s <= a.t and b.t <= z.active_to):
-                    continue
-                if shapely.contains_properly(z.shape, Point(a.x, a.y)):
-                    continue  # already inside (caught by the zone): leaving is allowed
-                seg = LineString([(a.x, a.y), (b.x, b.y)]) if (a.x, a.y) != (b.x, b.y) \
-                    else Point(a.x, a.y)
-                if shapely.relate_pattern(seg, z.shape, "T********"):
-                    found.append(Incursion(uav, z.zone_id, b.t, (b.x, b.y)))
+        pairs = list(itertools.pairwise(track))
+        if not pairs:
+            continue
+        segs = [LineString([(a.x, a.y), (b.x, b.y)]) if (a.x, a.y) != (b.x, b.y)
+                else Point(a.x, a.y) for a, b in pairs]
+        seg_idx, zone_idx = tree.query(segs)
+        hits = sorted(zip(seg_idx.tolist(), zone_idx.tolist(), strict=True))
+        for k, j in hits:
+            a, b = pairs[k]
+            z = zones[j]
+            if not (z.active_from + grace_s <= a.t and b.t <= z.active_to):
+                continue
+            if shapely.contains_properly(z.shape, Point(a.x, a.y)):
+                continue  # already inside (caught by the zone): leaving is allowed
+            if shapely.relate_pattern(segs[k], z.shape, "T********"):
+                found.append(Incursion(uav, z.zone_id, b.t, (b.x, b.y)))
     return found
