@@ -14,7 +14,9 @@ The public surface::
     StopPaths(graph, points)                 exact shortest paths between every pair of points
 """
 
+import sys
 from importlib import import_module
+from types import ModuleType
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -52,6 +54,20 @@ def __getattr__(name: str) -> Any:
 
 def __dir__() -> list[str]:
     return sorted(set(globals()) | set(_HOME))
+
+
+class _Package(ModuleType):
+    """``planner_core.repair`` is both a submodule and a public function: importing the
+    submodule sets the package attribute to the module; keep the function there instead (the
+    eager ``from planner_core.repair import repair`` used to rebind it the same way)."""
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if isinstance(value, ModuleType) and _HOME.get(name) == name:
+            value = getattr(value, name)
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package
 
 
 __all__ = [
