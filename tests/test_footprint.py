@@ -1,0 +1,52 @@
+"""Import footprint of the per-UAV agents: each imports only what it uses.
+
+There is one planner and one vehicle process per UAV, so a library they load but never use is
+paid a hundred times over. Checked in a fresh interpreter per role (what the launcher starts)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from tests.conftest import REPO
+
+#: Never needed by a per-UAV agent process (plots, console tables, the VRP solver, MAVSDK).
+NEVER = ("matplotlib", "rich", "ortools", "mavsdk")
+
+
+def loaded(code: str) -> set[str]:
+    """Top-level packages in ``sys.modules`` after running ``code`` in a fresh interpreter."""
+    script = (f"{code}\nimport json, sys\n"
+              "print(json.dumps(sorted({m.split('.')[0] for m in sys.modules})))")
+    out = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True,
+                         check=True, timeout=120).stdout
+    return set(json.loads(out.decode().strip().splitlines()[-1]))
+
+
+@pytest.mark.parametrize("module", ["sim_agents.vehicle.__main__", "agents.planner.__main__"])
+def test_an_agent_loads_no_plotting_console_solver_or_autopilot_library(module: str) -> None:
+    got = loaded(f"import {module}")
+    assert not got & set(NEVER), got & set(NEVER)
+    assert {"zenoh", "pydantic"} <= got  # the twin: the check sees what it does load
+
+
+def test_a_sim_vehicle_does_not_load_the_planners_compiled_kernels() -> None:
+    assert "scipy" not in loaded("import sim_agents.vehicle.__main__")
+    # the twin: using the planner loads them (the lazy import works, it does not hide them)
+    assert "scipy" in loaded("import planner_core\nplanner_core.plan")
+
+
+def test_lazy_public_names_are_the_functions_even_after_their_submodules_load() -> None:
+    import planner_core
+    import planner_core.repair
+    import planner_core.router
+
+    assert callable(planner_core.repair) and planner_core.repair.__module__ == \
+        "planner_core.repair"
+    assert planner_core.route.__module__ == "planner_core.router"
+    assert sorted(planner_core.__all__) == sorted(planner_core._HOME)
+    with pytest.raises(AttributeError):
+        _ = planner_core.no_such_name  # type: ignore[attr-defined]
