@@ -132,7 +132,8 @@ def settings_from_args(args: argparse.Namespace) -> BusSettings:
 
 
 def zenoh_config(settings: BusSettings) -> zenoh.Config:
-    """Build the Zenoh config: file (if any), then mode, endpoints, scouting off."""
+    """Build the Zenoh config: file (if any), then mode, endpoints, scouting off, no
+    shared-memory transport outside routers."""
     try:
         config = (
             zenoh.Config.from_file(str(settings.config_path))
@@ -150,6 +151,11 @@ def zenoh_config(settings: BusSettings) -> zenoh.Config:
         if settings.config_path is None:
             multicast = json.dumps(settings.multicast_scouting)
             config.insert_json5("scouting/multicast/enabled", multicast)
+        if settings.mode != "router":
+            # the shared-memory transport's pool (16 MB, locked in memory, made on the first
+            # message over 3 KB) would cost every agent process 16 MB of RSS; fleet messages
+            # are small and a loopback TCP copy of them is cheap
+            config.insert_json5("transport/shared_memory/enabled", "false")
         for key, value in settings.extra_json5.items():
             config.insert_json5(key, value)
     except (zenoh.ZError, OSError, ValueError) as error:
