@@ -113,7 +113,7 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True) -> dict[s
             result["launcher_cpu_pct"] = 100 * (me.user + me.system - state["me0"]) / el
             stop.set()
 
-    summary = fleet.run(stop, duration_s + 120, tick)
+    summary = fleet.run(stop, duration_s + 360, tick)  # start-up of 100 UAVs under load
     lat = _fly_latencies(fleet, edits)
     per = result.get("per_process", {})
 
@@ -127,8 +127,10 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True) -> dict[s
             out[f"{key}_max"] = max(r[key] for r in rows)
         return out
 
+    found = fleet.incursions()
     return {"uavs": n, "secure": secure, "duration_s": duration_s,
             "startup_s": result.get("startup_s"), "incursions": summary.get("incursions"),
+            "incursion_list": [(i.uav_id, i.zone_id, round(i.t, 3), i.at) for i in found[:20]],
             "load_avg": os.getloadavg(),
             "telemetry_published_hz_per_uav": _published_rate(fleet, result.get("window")),
             "telemetry_received_hz_per_uav": result.get("telemetry_received_hz_per_uav"),
@@ -220,13 +222,15 @@ def main() -> None:
     ap.add_argument("--duration-s", type=float, default=60.0)
     ap.add_argument("--out", default="out/bench/fleet.json")
     ap.add_argument("--security", choices=["secure", "insecure", "both"], default="secure")
+    ap.add_argument("--keep", default=None, metavar="DIR",
+                    help="keep the run directories (logs, tracks, recordings) under DIR")
     args = ap.parse_args()
     modes = {"secure": [True], "insecure": [False], "both": [False, True]}[args.security]
     results = []
     with TemporaryDirectory() as tmp:
         for n in args.uavs:
             for secure in modes:
-                res = run(n, args.duration_s, Path(tmp), secure)
+                res = run(n, args.duration_s, Path(args.keep or tmp), secure)
                 results.append(res)
                 print(json.dumps(res), flush=True)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
