@@ -65,6 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "mission also gets it in windows)")
     p.add_argument("--ground-amsl-m", type=float, default=0.0,
                    help="ground elevation for zones with AMSL limits (default 0)")
+    p.add_argument("--map-lease-s", type=positive, default=None, metavar="S",
+                   help="hold when the latest map has not been heard for S seconds (default: "
+                   "the fleet's lease, announced by the map service; docs/links.md)")
     p.add_argument("--log-level", default="WARNING")
     add_bus_arguments(p)
     for action in p._actions:
@@ -103,7 +106,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                       acceptance_m=args.acceptance_m, geofence=not args.no_geofence,
                       max_fence_items=args.max_fence_items,
                       max_mission_items=args.max_mission_items,
-                      ground_amsl_m=args.ground_amsl_m)
+                      ground_amsl_m=args.ground_amsl_m, map_lease_s=args.map_lease_s)
     try:
         session = open_session(settings)
     except BusError as error:

@@ -33,6 +33,12 @@ What it does with the autopilot (``link.Link``):
   exclusion fences (``plan.select_fence``, stable order) only when the *set* of zones changes;
 - **acceptance radius per waypoint** (``plan.acceptance_radii``): the vertex's clearance from
   the zones minus PX4's corner overshoot, so a corner cut stays out of the zones;
+- **map lease** (``fleet.contract.lease``, ``map/heartbeat``): when the agent has not heard the
+  latest map for the lease, it holds where it is (reposition: PX4 brakes on the leg it flies,
+  which was clear of every zone it knew), takes no new path, reports why (``hold_reason``,
+  ``map_lease`` in telemetry; a ``hold`` event ``by: "lease"``), and resumes once it has the
+  latest revision again. The control loop wakes at least every 0.1 s, so it acts at the
+  expiry even when no input arrives;
 - **link loss**: the agent keeps its state, MAVSDK keeps listening; when the autopilot is back it
   downloads the mission, and re-uploads the remaining part if it is not what it uploaded.
 
@@ -70,6 +76,7 @@ from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.bus import json_encoding
 from fleet.contract.geodesy import LocalFrame
+from fleet.contract.lease import DEFAULT_LEASE_S, MapLease
 from fleet.contract.path_trust import assigned_mission, judge_path
 from fleet.services.map_client import (
     MapClient,
@@ -109,6 +116,7 @@ class Options:
     max_fence_items: int = pl.MAX_FENCE_ITEMS
     max_mission_items: int | None = None  # window size (None: the whole path at once)
     ground_amsl_m: float = 0.0
+    map_lease_s: float | None = None  # None: the fleet's, announced in the map heartbeats
 
 
 class MavsdkVehicleNode:
@@ -158,6 +166,8 @@ class MavsdkVehicleNode:
         self._seq = 0
         self._latest: bytes | None = None
         self._stop: asyncio.Event | None = None
+        self.lease = MapLease(options.map_lease_s or DEFAULT_LEASE_S)
+        self._lease_holding = False
 
     @property
     def phase(self) -> Phase:
@@ -233,6 +243,9 @@ class MavsdkVehicleNode:
         progress_pub = session.declare_publisher(self._key("progress"),
                                                  encoding=json_encoding("progress"))
         status_q = session.declare_queryable(self._key("vehicle_status"), self._on_status)
+        heartbeat_sub = session.declare_subscriber(
+            keys.map_heartbeat(self.fleet),
+            lambda s: put("heartbeat", (time.monotonic(), s.payload.to_bytes())))
         token = session.liveliness().declare_token(
             keys.alive(self.fleet, VEHICLE_ROLE, self.uav_id))
         self._progress_pub = progress_pub
@@ -247,7 +260,8 @@ class MavsdkVehicleNode:
                     publisher.cancel()
                     await asyncio.gather(publisher, return_exceptions=True)
         finally:
-            for declared in (token, status_q, progress_pub, telemetry_pub, path_sub, mission_sub):
+            for declared in (token, status_q, progress_pub, telemetry_pub, path_sub, mission_sub,
+                             heartbeat_sub):
                 declared.undeclare()  # type: ignore[no-untyped-call]
             await self.link.close()
         return 0
@@ -274,6 +288,20 @@ class MavsdkVehicleNode:
                 self._on_path_bytes(*payload)
             elif what == "mission":
                 self._on_mission_bytes(payload)
+            elif what == "heartbeat":
+                self._on_heartbeat(*payload)
+
+    def _on_heartbeat(self, heard_at: float, raw: bytes) -> None:
+        try:
+            beat = wire.MapHeartbeat.model_validate_json(raw)
+        except ValidationError as error:
+            log.warning("ignoring a malformed map heartbeat: %s", error.errors()[:1])
+            return
+        if beat.fleet != self.fleet:
+            return
+        if self.opt.map_lease_s is None:
+            self.lease.duration_s = beat.lease_s
+        self.lease.heard(beat.revision, beat.digest, heard_at)
 
     def _on_mission_bytes(self, raw: bytes) -> None:
         mission = assigned_mission(raw, fleet=self.fleet, uav_id=self.uav_id,
@@ -299,6 +327,7 @@ class MavsdkVehicleNode:
         self._zones = zones
         self._zones_version += 1
         self._map_revision = state.revision
+        self.lease.applied(state.revision, state.digest)
 
     def _on_path_bytes(self, key_expr: str, raw: bytes, received: float) -> None:
         try:
@@ -381,6 +410,8 @@ class MavsdkVehicleNode:
             await self._resync()
         if self.phase is Phase.TAKING_OFF:
             await self._check_takeoff()
+        if await self._lease_rule():
+            return  # holding for the map: no path, no progress of the plan until it is back
         if self._pending is not None and self.phase is not Phase.TAKING_OFF:
             await self._apply_path(self._pending)
         await self._hold_first()
@@ -662,6 +693,34 @@ class MavsdkVehicleNode:
         await self._hold(pos, f"map revision {self._map_revision}: zone {', '.join(hit)} "
                          "across the leg being flown (hold first)")
 
+    async def _lease_rule(self) -> bool:
+        """The lost-link rule: True while the vehicle holds because its map lease ran out (it
+        holds where it is, once, and stays until the lease is fresh again, then flies the
+        newest path it has from there)."""
+        now = time.monotonic()
+        if self.lease.fresh(now):
+            if self._lease_holding:
+                self._lease_holding = False
+                if self.phase is Phase.HOLDING and self.path is not None:
+                    self._pending = self._pending or self.path  # fly on from here
+                    emit("lease", fresh=True, map_revision=self._map_revision)
+            return False
+        if self._lease_holding:
+            return True
+        pos = self.position_xy()
+        reason = self.lease.reason(now)
+        if self.phase is Phase.HOLDING:  # held already (a zone): it stays, for the map now
+            self._lease_holding = True
+            self._hold_reason = reason
+            emit("lease", fresh=False, reason=reason, map_revision=self._map_revision)
+            return True
+        if self.phase is not Phase.FLYING or pos is None:
+            return False  # on the ground, taking off, landing: as it is
+        await self._hold(pos, reason)
+        self._lease_holding = True
+        emit("lease", fresh=False, reason=reason, map_revision=self._map_revision)
+        return True
+
     async def _supervise(self) -> None:
         path, m = self.path, self.mission
         s = self.link.state
@@ -833,7 +892,10 @@ class MavsdkVehicleNode:
             position=(s.lon_deg, s.lat_deg), alt_m=s.rel_alt_m, velocity_m_s=(e, n, -d),
             state=self.state, mission_id=self.mission_id,
             path_revision=self.path.path_revision if self.path else 0, leg_index=leg,
-            next_target=next_target, targets_done=list(self.targets_done))
+            next_target=next_target, targets_done=list(self.targets_done),
+            hold_reason=self._hold_reason[:512] if self.state is wire.VehicleState.HOLDING
+            else "",
+            map_lease="fresh" if self.lease.fresh(time.monotonic()) else "expired")
 
     async def _telemetry_loop(self, stop: asyncio.Event, pub: zenoh.Publisher) -> None:
         period = 1.0 / self.opt.rate_hz

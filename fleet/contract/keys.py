@@ -10,6 +10,7 @@ seeing each other. Names (fleet, UAV ids) are single key chunks: letters, digits
 ``fleet/<f>/map/snapshot``             queryable: → :class:`MapSnapshot`
 ``fleet/<f>/map/status``               queryable: → :class:`MapStatus`
 ``fleet/<f>/map/changes``              advanced publisher of :class:`MapChange` (cache, misses)
+``fleet/<f>/map/heartbeat``            :class:`MapHeartbeat` every 0.5 s (the map lease)
 ``fleet/<f>/alive/<role>/<id>``        liveliness tokens (``map-service``, ``planner``, ...)
 ``fleet/<f>/uav/<uav>/<topic>``        per-UAV topics (mission, path, telemetry)
 ``fleet/<f>/coordinator/submit``       queryable: :class:`FleetMission` → :class:`FleetMissionReply`
@@ -66,6 +67,10 @@ def map_status(fleet: str) -> str:
 
 def map_changes(fleet: str) -> str:
     return f"{fleet_prefix(fleet)}/map/changes"
+
+
+def map_heartbeat(fleet: str) -> str:
+    return f"{fleet_prefix(fleet)}/map/heartbeat"
 
 
 def alive(fleet: str, role: str, instance: str = "0") -> str:

@@ -347,6 +347,24 @@ class MapSnapshot(WireModel):
     digest: str = Field(default="", max_length=64)  # the digest chain at ``revision``
 
 
+class MapHeartbeat(WireModel):
+    """The map service's periodic "the map is at ``revision`` (``digest``)", on
+    ``map/heartbeat`` every ``period_s``: holders renew their map lease with it
+    (:mod:`fleet.contract.lease`). ``lease_s``: the fleet's lease, which holders adopt unless
+    configured otherwise. ``time`` is the sender's clock (informative: holders time the lease
+    by their own clock of reception)."""
+
+    kind: Literal["map_heartbeat"] = "map_heartbeat"
+    schema_version: int = SCHEMA_VERSION
+    fleet: str
+    revision: int = Field(ge=0)
+    digest: str = Field(default="", max_length=64)
+    time: AwareDatetime
+    seq: int = Field(ge=0)
+    period_s: float = Field(gt=0, le=60)
+    lease_s: float = Field(gt=0, le=3600)
+
+
 class OperatingArea(WireModel):
     """The fleet's origin (local frame centre) and the disc zones must meet."""
 
@@ -497,6 +515,10 @@ class Telemetry(WireModel):
     targets_done: list[str] = Field(default_factory=list)
     rejected_inputs: int = Field(default=0, ge=0)  # inputs dropped (invalid, out of area)
     last_rejection: str = Field(default="", max_length=512)  # "<what> from <key>: <why>"
+    #: why the vehicle holds ("" while it does not), e.g. an expired map lease
+    hold_reason: str = Field(default="", max_length=512)
+    #: the vehicle's map lease: ``fresh`` (it knows the latest map), ``expired`` (it holds)
+    map_lease: Literal["fresh", "expired"] | None = None
 
 
 class Progress(WireModel):
@@ -643,8 +665,8 @@ class CoordinatorStatus(WireModel):
 
 
 Message = Annotated[
-    EditRequest | EditReply | MapChange | MapSnapshot | MapStatus | Mission | Path | Telemetry
-    | Progress | PlannerStatus | FleetMission | FleetMissionReply | CoordinatorStatus,
+    EditRequest | EditReply | MapChange | MapSnapshot | MapStatus | MapHeartbeat | Mission | Path
+    | Telemetry | Progress | PlannerStatus | FleetMission | FleetMissionReply | CoordinatorStatus,
     Field(discriminator="kind"),
 ]
 MESSAGE_TYPES: tuple[type[WireModel], ...] = (
@@ -653,6 +675,7 @@ MESSAGE_TYPES: tuple[type[WireModel], ...] = (
     MapChange,
     MapSnapshot,
     MapStatus,
+    MapHeartbeat,
     Mission,
     Path,
     Telemetry,

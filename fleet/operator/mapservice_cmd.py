@@ -8,7 +8,7 @@ import logging
 import sys
 from pathlib import Path
 
-from fleet.cli.argtypes import lon_lat
+from fleet.cli.argtypes import lon_lat, positive
 from fleet.cli.errors import add_log_level_argument
 from fleet.cli.main import EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE
 from fleet.contract.bus import (
@@ -19,6 +19,7 @@ from fleet.contract.bus import (
     stop_on_signals,
 )
 from fleet.contract.keys import KeyNameError
+from fleet.contract.lease import DEFAULT_HEARTBEAT_S, DEFAULT_LEASE_S
 from fleet.contract.messages import OperatingArea
 from fleet.services.mapservice import MapService, MapServiceConfig
 from fleet.services.zone_store import StoreError
@@ -42,6 +43,13 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                         help=f"largest edit request accepted (default {DEFAULT_MAX_REQUEST_BYTES})")
     parser.add_argument("--cache-max-samples", type=int, default=1000,
                         help="changes kept for late or lossy subscribers (default 1000)")
+    parser.add_argument("--map-lease-s", type=positive, default=DEFAULT_LEASE_S,
+                        help="the fleet's map lease, announced in every heartbeat: a vehicle "
+                        "that has not heard the latest map for this long holds "
+                        f"(default {DEFAULT_LEASE_S:g}; see docs/links.md)")
+    parser.add_argument("--heartbeat-s", type=positive, default=DEFAULT_HEARTBEAT_S,
+                        help="map heartbeat period, at most a third of the lease "
+                        f"(default {DEFAULT_HEARTBEAT_S:g})")
     add_log_level_argument(parser, "WARNING")
     add_bus_arguments(parser)
     parser.set_defaults(func=run)
@@ -56,6 +64,7 @@ def run(args: argparse.Namespace) -> int:
             area=OperatingArea(origin=args.origin, radius_m=args.area_radius_m),
             db_path=args.db, max_request_bytes=args.max_request_bytes,
             cache_max_samples=args.cache_max_samples,
+            map_lease_s=args.map_lease_s, lease_heartbeat_s=args.heartbeat_s,
         )
         service = MapService(config)
     except (KeyNameError, StoreError, ValueError, OSError) as error:

@@ -92,7 +92,8 @@ def _adv_sub(key: str) -> list[Grant]:
 def _map_reader(fleet: str) -> list[Grant]:
     """What a :class:`~fleet.services.map_client.MapSubscriber` needs."""
     return [*_adv_sub(keys.map_changes(fleet)), Grant("query", keys.map_snapshot(fleet)),
-            Grant("query", keys.map_status(fleet)), Grant("watch", keys.map_service_alive(fleet))]
+            Grant("query", keys.map_status(fleet)), Grant("watch", keys.map_service_alive(fleet)),
+            Grant("subscribe", keys.map_heartbeat(fleet))]
 
 
 def _fleet_monitor(fleet: str) -> list[Grant]:
@@ -118,7 +119,8 @@ def grants(fleet: str, principal: str) -> list[Grant]:
                          "(planner, vehicle, operator and router as ROLE.NAME)")
     prefix = keys.fleet_prefix(fleet)
     if role == "map-service":
-        return [*_adv_pub(keys.map_changes(fleet)), Grant("serve", keys.map_edit(fleet)),
+        return [*_adv_pub(keys.map_changes(fleet)), Grant("publish", keys.map_heartbeat(fleet)),
+                Grant("serve", keys.map_edit(fleet)),
                 Grant("serve", f"{keys.map_edit(fleet)}/*"),
                 Grant("serve", keys.map_snapshot(fleet)), Grant("serve", keys.map_status(fleet)),
                 Grant("token", keys.map_service_alive(fleet))]

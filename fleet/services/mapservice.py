@@ -15,7 +15,10 @@ authenticated operator, who is recorded with the edit in the journal (``fleet zo
 
 Bus surface (keys in :mod:`fleet.contract.keys`): edit, snapshot and status queryables, the
 ``map/changes`` advanced publisher (cache of the last ``cache_max_samples`` changes, sample-miss
-detection with heartbeats, publisher detection for late joiners), a liveliness token.
+detection with heartbeats, publisher detection for late joiners), a liveliness token, and the
+map heartbeat (:class:`MapHeartbeat` on ``map/heartbeat`` every ``lease_heartbeat_s``: revision,
+digest, the fleet's lease), which holders renew their map lease with (:mod:`fleet.contract.lease`).
+A heartbeat is sent only from the worker, after every change it announces has been published.
 """
 
 from __future__ import annotations
@@ -35,11 +38,13 @@ from zenoh import ext
 
 from fleet.contract import keys, map_digest
 from fleet.contract.bus import declare_message_publisher, json_encoding
+from fleet.contract.lease import DEFAULT_HEARTBEAT_S, DEFAULT_LEASE_S
 from fleet.contract.messages import (
     ChangeCause,
     EditReply,
     EditRequest,
     MapChange,
+    MapHeartbeat,
     MapSnapshot,
     MapStatus,
     OperatingArea,
@@ -85,6 +90,14 @@ class MapServiceConfig:
     max_request_bytes: int = DEFAULT_MAX_REQUEST_BYTES
     cache_max_samples: int = 1000
     heartbeat_s: float = 0.5
+    #: the fleet's map lease (announced in heartbeats) and the map heartbeat period
+    map_lease_s: float = DEFAULT_LEASE_S
+    lease_heartbeat_s: float = DEFAULT_HEARTBEAT_S
+
+    def __post_init__(self) -> None:
+        if not 0 < self.lease_heartbeat_s <= self.map_lease_s / 3:
+            raise ValueError(f"the map heartbeat period ({self.lease_heartbeat_s:g} s) must be "
+                             f"positive and at most a third of the lease ({self.map_lease_s:g} s)")
 
 
 class MapService:
@@ -110,6 +123,9 @@ class MapService:
         self._publisher: ext.AdvancedPublisher | None = None
         self._snapshot_cache: tuple[int, bytes] | None = None
         self._next_transition_at = self._next_transition()
+        self._heartbeat_pub: zenoh.Publisher | None = None
+        self._heartbeat_seq = 0
+        self._next_heartbeat = 0.0  # monotonic
 
     @property
     def revision(self) -> int:
@@ -131,14 +147,24 @@ class MapService:
             session.declare_queryable(keys.map_snapshot(fleet), self._enqueue("snapshot")),
             session.declare_queryable(keys.map_status(fleet), self._enqueue("status")),
             session.liveliness().declare_token(keys.map_service_alive(fleet)),
+            session.declare_publisher(keys.map_heartbeat(fleet),
+                                      encoding=json_encoding("map_heartbeat"),
+                                      priority=zenoh.Priority.DATA,
+                                      congestion_control=zenoh.CongestionControl.DROP
+                                      ) as heartbeat_pub,
         ):
             self._publisher = publisher
+            self._heartbeat_pub = heartbeat_pub
             self._apply_validity()  # windows that opened or closed while we were down
+            self._send_heartbeat()
             if ready is not None:
                 ready()
             while not stop.is_set():
                 self._serve_one(self._wait_s())
+                if time.monotonic() >= self._next_heartbeat:
+                    self._send_heartbeat()
             self._publisher = None
+            self._heartbeat_pub = None
         self._store.close()
 
     def _enqueue(self, what: str) -> Callable[[zenoh.Query], None]:
@@ -154,10 +180,28 @@ class MapService:
             self._queries.put(("edit", query))
 
     def _wait_s(self) -> float:
+        idle_s = min(_MAX_IDLE_WAIT_S, max(self._next_heartbeat - time.monotonic(), 0.0))
         if self._next_transition_at is None:
-            return _MAX_IDLE_WAIT_S
+            return idle_s
         wait_s = (self._next_transition_at - self._clock()).total_seconds()
-        return min(max(wait_s, 0.0), _MAX_IDLE_WAIT_S)
+        return min(max(wait_s, 0.0), idle_s)
+
+    def heartbeat(self) -> MapHeartbeat:
+        """The heartbeat for the current (committed) revision."""
+        return MapHeartbeat(fleet=self.config.fleet, revision=self._revision,
+                            digest=self._digest, time=self._clock(), seq=self._heartbeat_seq,
+                            period_s=self.config.lease_heartbeat_s,
+                            lease_s=self.config.map_lease_s)
+
+    def _send_heartbeat(self) -> None:
+        self._next_heartbeat = time.monotonic() + self.config.lease_heartbeat_s
+        if self._heartbeat_pub is None:
+            return
+        try:
+            self._heartbeat_pub.put(to_json_bytes(self.heartbeat()))
+            self._heartbeat_seq += 1
+        except Exception as error:  # a bus hiccup must not stop the service
+            log.warning("map heartbeat not sent: %s", error)
 
     def _serve_one(self, wait_s: float) -> None:
         try:

@@ -58,6 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "JSON lines, local metres: the exact flown track, for tests and plots")
     p.add_argument("--loop-hz", type=positive, default=50.0,
                    help="simulation loop rate, wall-clock Hz (default 50)")
+    p.add_argument("--map-lease-s", type=positive, default=None, metavar="S",
+                   help="hold when the latest map has not been heard for S seconds (default: "
+                   "the fleet's lease, announced by the map service; docs/links.md)")
     faults = p.add_argument_group("fault injection (tests)")
     faults.add_argument("--fault-seed", type=int, default=0, help="seed of the fault draws")
     faults.add_argument("--fault-drop-telemetry", type=fraction, default=0.0,
@@ -86,7 +89,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         limits=Limits(args.max_speed_m_s, args.max_accel_m_s2, args.climb_rate_m_s),
         state_file=args.state_file, track_file=args.track_file, loop_hz=args.loop_hz,
         fault_seed=args.fault_seed, fault_drop_telemetry=args.fault_drop_telemetry,
-        fault_delay_s=args.fault_delay_s, fault_crash_after_s=args.fault_crash_after_s)
+        fault_delay_s=args.fault_delay_s, fault_crash_after_s=args.fault_crash_after_s,
+        map_lease_s=args.map_lease_s)
     stop = stop_on_signals()
     try:
         session = open_session(settings)

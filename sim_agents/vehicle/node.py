@@ -21,6 +21,15 @@ publish. Which paths are flown:
   complete (landed), further paths of the same mission are ignored;
 - the vehicle joins a new path from where it is (``route.join``), keeping its visited targets
   and a hover in progress; if no straight join is clear of the known zones it holds and retries.
+
+The map lease (:mod:`fleet.contract.lease`, ``map/heartbeat``): while the vehicle has not heard
+the latest map for ``lease_s``, it can no longer know about new zones, so it stops on its
+current route within its braking distance (the lost-link action *hold*: that stretch of the
+route was checked against every zone it knew), reports why (``Telemetry.hold_reason``,
+``map_lease``, a ``holding`` progress event), and goes on only once the lease is fresh again,
+i.e. with the latest revision applied. The rule is one call per loop step
+(:meth:`VehicleNode._lease_rule`); a loop that sleeps until its next event must also wake at
+``self.lease.deadline(now)``, the moment the lease runs out by itself.
 """
 
 from __future__ import annotations
@@ -48,6 +57,7 @@ from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.bus import json_encoding
 from fleet.contract.geodesy import LocalFrame
+from fleet.contract.lease import DEFAULT_LEASE_S, MapLease
 from fleet.contract.operating_area import AreaCheck
 from fleet.contract.path_trust import assigned_mission, judge_path
 from fleet.contract.rejections import Rejections, validation_reason
@@ -59,7 +69,7 @@ from fleet.services.map_client import (
 )
 from planner_core import InvalidZoneError
 from sim_agents.vehicle.flight import Event, Flight
-from sim_agents.vehicle.kinematics import XY, Limits
+from sim_agents.vehicle.kinematics import XY, Limits, braking_distance
 from sim_agents.vehicle.route import Route, join, path_points
 from sim_agents.vehicle.safety import (
     Decision,
@@ -92,6 +102,8 @@ class Options:
     fault_drop_telemetry: float = 0.0
     fault_delay_s: float = 0.0
     fault_crash_after_s: float | None = None
+    #: the map lease; None: the fleet's, announced in the map heartbeats
+    map_lease_s: float | None = None
 
 
 class VehicleNode:
@@ -131,6 +143,8 @@ class VehicleNode:
         self.telemetry_sent = 0
         self.area: AreaCheck | None = None
         self.rejections = Rejections(log)
+        self.lease = MapLease(options.map_lease_s or DEFAULT_LEASE_S)
+        self._lease_hold: tuple[int, float] | None = None  # (route id, stop arc length)
 
     # --- setup ----------------------------------------------------------------------------
     def _key(self, topic: str) -> str:
@@ -186,6 +200,9 @@ class VehicleNode:
         progress_pub = session.declare_publisher(self._key("progress"),
                                                  encoding=json_encoding("progress"))
         status_q = session.declare_queryable(self._key("vehicle_status"), self._on_status)
+        heartbeat_sub = session.declare_subscriber(
+            keys.map_heartbeat(self.fleet),
+            lambda s: put(("heartbeat", (time.monotonic(), s.payload.to_bytes()))))
         token = session.liveliness().declare_token(
             keys.alive(self.fleet, VEHICLE_ROLE, self.uav_id))
         if self.opt.track_file is not None:
@@ -197,7 +214,7 @@ class VehicleNode:
                 self._loop(stop, telemetry_pub, progress_pub)
         finally:
             for declared in (token, status_q, progress_pub, telemetry_pub, path_sub,
-                             mission_sub):
+                             mission_sub, heartbeat_sub):
                 declared.undeclare()  # type: ignore[no-untyped-call]
             if self._track is not None:
                 self._track.close()
@@ -257,6 +274,9 @@ class VehicleNode:
                 paths.append(payload)
             elif what == "mission":
                 self._guarded(self._key("mission"), "mission", self._on_mission_bytes, payload)
+            elif what == "heartbeat":
+                self._guarded(keys.map_heartbeat(self.fleet), "map heartbeat",
+                              self._on_heartbeat, *payload)
         if latest_map is not None:
             self._guarded("map", "map", self._on_map, latest_map)
         for key_expr, raw in paths:
@@ -285,6 +305,22 @@ class VehicleNode:
         if state.revision != self._map_revision:
             log.info("map revision %d: %d active zones", state.revision, len(self._zones))
         self._map_revision = state.revision
+        self.lease.applied(state.revision, state.digest)
+
+    def _on_heartbeat(self, heard_at: float, raw: bytes) -> None:
+        try:
+            beat = wire.MapHeartbeat.model_validate_json(raw)
+        except ValidationError as error:
+            self.rejections.reject(keys.map_heartbeat(self.fleet), "map heartbeat",
+                                   validation_reason(error))
+            return
+        if beat.fleet != self.fleet:
+            self.rejections.reject(keys.map_heartbeat(self.fleet), "map heartbeat",
+                                   f"for fleet {beat.fleet}, not {self.fleet}")
+            return
+        if self.opt.map_lease_s is None:
+            self.lease.duration_s = beat.lease_s
+        self.lease.heard(beat.revision, beat.digest, heard_at)
 
     def _usable_zones(self, state: MapState) -> tuple[planner_core.Zone, ...]:
         assert self.frame is not None
@@ -420,6 +456,7 @@ class VehicleNode:
                               d.entry_zone)
             else:
                 self._refusing_since = None
+            hold_s, reason = self._lease_rule(hold_s, reason, now)
         s0 = flight.s
         events = flight.step(dt_s, hold_s, reason)
         if self._track is not None and flight.route is route and route is not None:
@@ -432,6 +469,31 @@ class VehicleNode:
             if event.event == "mission_complete":
                 self._completed_mission = flight.mission_id
         return extra + events
+
+    def _lease_rule(self, hold_s: float | None, reason: str,
+                    now: float) -> tuple[float | None, str]:
+        """The lost-link rule, on top of the zone rule's ``hold_s``: while the map lease is not
+        fresh, stop within braking distance on the current route (a stop point fixed when the
+        lease ran out, or when a route was joined while it was out) and say why."""
+        flight = self.flight
+        assert flight is not None
+        if self.lease.fresh(now):
+            if self._lease_hold is not None:
+                log.warning("map lease fresh again (revision %d): resuming",
+                            self.lease.applied_revision)
+                self._lease_hold = None
+            return hold_s, reason
+        why = self.lease.reason(now)
+        if self._lease_hold is None or self._lease_hold[0] != self._route_id:
+            if self._lease_hold is None:
+                log.warning("%s: holding on the current path", why)
+            stop_s = flight.s + braking_distance(flight.speed_m_s,
+                                                 self.opt.limits.max_accel_m_s2)
+            self._lease_hold = (self._route_id, stop_s)
+        stop_s = self._lease_hold[1]
+        if hold_s is None or stop_s < hold_s:
+            return stop_s, why
+        return hold_s, reason
 
     def _track_point(self, xy: XY, alt_m: float, now: float) -> None:
         assert self._track is not None
@@ -476,7 +538,10 @@ class VehicleNode:
             velocity_m_s=flight.velocity(), state=flight.state, mission_id=flight.mission_id,
             path_revision=flight.path_revision, leg_index=flight.leg_index,
             next_target=flight.next_target, targets_done=list(flight.targets_done),
-            rejected_inputs=self.rejections.count, last_rejection=self.rejections.last)
+            rejected_inputs=self.rejections.count, last_rejection=self.rejections.last,
+            hold_reason=(flight.hold_reason[:512]
+                         if flight.state is wire.VehicleState.HOLDING else ""),
+            map_lease="fresh" if self.lease.fresh(time.monotonic()) else "expired")
 
     def _telemetry_tick(self, pub: zenoh.Publisher, now: float) -> None:
         telemetry = self.telemetry()
