@@ -24,7 +24,8 @@ def test_a_heartbeat_of_the_applied_revision_renews_for_the_lease() -> None:
     assert lease.expires_at() == 13.0 and lease.deadline(11.0) == 13.0
     assert not lease.fresh(13.0)  # expires by itself, no other input
     assert lease.deadline(13.0) is None
-    assert "no map heartbeat for 3.0 s" in lease.reason(13.0)
+    assert lease.reason(13.0) == "map lease expired: no map heartbeat for 3 s"
+    assert lease.reason(20.0) == lease.reason(13.0)  # one text per cause (it names a hold)
     lease.heard(5, "d5", 14.0)  # the valid twin: heard again -> fresh again
     assert lease.fresh(14.0) and lease.reason(14.0) == ""
 

@@ -141,6 +141,9 @@ def _run(session: zenoh.Session, uav_host: UavHost, router: Router, veth_port: i
         healed_at = time.monotonic()
         wait_until(lambda: bus.events("mission_complete"), 120, "mission_complete after heal")
         # the map converged: the vehicle flew a path planned on every zone
+        lease_holds = [e for e in bus.events("holding") if "map lease" in e.detail]
+        # at most one event for the hold (sent while cut off: it may be lost with the link)
+        assert len(lease_holds) <= 1
         paths = [s.message for s in bus.snapshot("paths")]
         assert max(p.map_revision for p in paths) >= revisions[-1]  # type: ignore[attr-defined]
     finally:

@@ -100,7 +100,8 @@ def test_vehicle_holds_within_the_lease_when_the_map_falls_silent_then_resumes(
         # it stopped on its path (the straight first leg), before its end
         x, y = local(hold.position)
         assert abs(y) < 1e-6 and 100.0 <= x < 1300.0
-        assert any("map lease" in e.detail for e in uav_bus.events("holding"))
+        # one holding event for the hold, not one per loop step
+        assert len([e for e in uav_bus.events("holding") if "map lease" in e.detail]) == 1
         n = len(uav_bus.snapshot("telemetry"))
         wait_until(lambda: len(uav_bus.snapshot("telemetry")) >= n + 5, 5, "5 more samples")
         still = uav_bus.last_telemetry()

@@ -110,7 +110,8 @@ class MapLease:
         return self._applied_revision
 
     def reason(self, now: float) -> str:
-        """Why the lease is not fresh ("" while it is), for telemetry and logs."""
+        """Why the lease is not fresh ("" while it is), for telemetry and logs; the same text
+        for as long as the same cause lasts."""
         if self.fresh(now):
             return ""
         if self._heard_at is None:
@@ -118,9 +119,7 @@ class MapLease:
         if self._diverged:
             return (f"map lease: the map service's digest at revision {self._applied_revision} "
                     "differs from ours")
-        silent_s = now - self._heard_at
-        if silent_s >= self.duration_s:
-            return (f"map lease expired: no map heartbeat for {silent_s:.1f} s "
-                    f"(lease {self.duration_s:g} s)")
+        if now - self._heard_at >= self.duration_s:  # stable text: it names a hold
+            return f"map lease expired: no map heartbeat for {self.duration_s:g} s"
         return (f"map lease expired: map revision {self._heard_revision} announced, "
                 f"revision {self._applied_revision} applied")

@@ -144,7 +144,8 @@ class VehicleNode:
         self.area: AreaCheck | None = None
         self.rejections = Rejections(log)
         self.lease = MapLease(options.map_lease_s or DEFAULT_LEASE_S)
-        self._lease_hold: tuple[int, float] | None = None  # (route id, stop arc length)
+        #: (route id, stop arc length, why) while the map lease is out
+        self._lease_hold: tuple[int, float, str] | None = None
 
     # --- setup ----------------------------------------------------------------------------
     def _key(self, topic: str) -> str:
@@ -483,14 +484,14 @@ class VehicleNode:
                             self.lease.applied_revision)
                 self._lease_hold = None
             return hold_s, reason
-        why = self.lease.reason(now)
         if self._lease_hold is None or self._lease_hold[0] != self._route_id:
+            why = self.lease.reason(now)
             if self._lease_hold is None:
                 log.warning("%s: holding on the current path", why)
             stop_s = flight.s + braking_distance(flight.speed_m_s,
                                                  self.opt.limits.max_accel_m_s2)
-            self._lease_hold = (self._route_id, stop_s)
-        stop_s = self._lease_hold[1]
+            self._lease_hold = (self._route_id, stop_s, why)
+        _route, stop_s, why = self._lease_hold
         if hold_s is None or stop_s < hold_s:
             return stop_s, why
         return hold_s, reason
