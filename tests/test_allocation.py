@@ -178,6 +178,7 @@ def test_core_reshares_a_lost_uavs_unvisited_targets_and_keeps_visited_ones() ->
         position=frame.to_wgs84(*dict(pts)[owner_a]), alt_m=50.0,
         velocity_m_s=(0.0, 0.0, 0.0), state=wire.VehicleState.EN_ROUTE,
         mission_id="m-a", targets_done=[owner_a]))
+    core.on_planner_alive("a", True)  # its host answers: the vehicle itself is gone
     core.on_alive("a", False, 10.0)
     core.check_lost(12.0, 5.0)
     assert core.reallocate() == []  # within the grace: nothing re-shared

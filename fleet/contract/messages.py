@@ -627,7 +627,9 @@ class UavAllocation(WireModel):
     """One UAV in the coordinator's current allocation."""
 
     uav_id: UavId
-    state: Literal["available", "flying", "landed", "lost"]
+    #: ``unreachable``: flying when it fell silent, keeps its targets until its endurance
+    #: would be spent (then ``lost``); see fleet.services.coordinator
+    state: Literal["available", "flying", "landed", "unreachable", "lost"]
     mission_revision: int = Field(default=0, ge=0)
     targets: list[str] = Field(default_factory=list)  # assigned and not yet visited, in order
     done: list[str] = Field(default_factory=list)

@@ -20,7 +20,7 @@ from fleet.contract.bus import (
 )
 from fleet.contract.keys import KeyNameError
 from fleet.services.allocation import SearchLimits
-from fleet.services.coordinator import DEFAULT_LOST_AFTER_S
+from fleet.services.coordinator import DEFAULT_LOST_AFTER_S, DEFAULT_UNREACHABLE_MAX_S
 from fleet.services.coordinator_node import CoordinatorNode
 from fleet.services.coordinator_store import CoordinatorStore, CoordinatorStoreError
 
@@ -43,6 +43,11 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument("--lost-after-s", type=float, default=DEFAULT_LOST_AFTER_S,
                         help="a vehicle whose liveliness is gone this long is lost and its "
                         f"targets re-shared (default {DEFAULT_LOST_AFTER_S:g})")
+    parser.add_argument("--unreachable-max-s", type=float, default=DEFAULT_UNREACHABLE_MAX_S,
+                        help="a UAV that was flying when it fell silent with its planner is "
+                        "unreachable, not lost, until its remaining endurance (or range) is "
+                        "spent; this long when the mission gives neither "
+                        f"(default {DEFAULT_UNREACHABLE_MAX_S:g}; docs/links.md)")
     parser.add_argument("--state-db", type=Path, default=None, metavar="PATH",
                         help="keep the coordinator's state (mission, allocation, visited "
                         "targets) in this SQLite file and resume from it on start, so a "
@@ -56,8 +61,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=args.log_level, stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    if not (args.solve_time_s > 0 and args.lost_after_s >= 0):
-        print("fleet coordinator: --solve-time-s must be > 0, --lost-after-s >= 0",
+    if not (args.solve_time_s > 0 and args.lost_after_s >= 0
+            and args.unreachable_max_s >= 0):
+        print("fleet coordinator: --solve-time-s must be > 0, --lost-after-s >= 0, "
+              "--unreachable-max-s >= 0",
               file=sys.stderr)
         return EXIT_USAGE
     try:
@@ -85,7 +92,9 @@ def run(args: argparse.Namespace) -> int:
 
     with session:
         CoordinatorNode(session, settings.fleet, limits=limits,
-                        lost_after_s=args.lost_after_s, store=store).serve(stop, ready)
+                        lost_after_s=args.lost_after_s,
+                        unreachable_max_s=args.unreachable_max_s, store=store
+                        ).serve(stop, ready)
     if store is not None:
         store.close()
     return EXIT_OK

@@ -130,6 +130,7 @@ def grants(fleet: str, principal: str) -> list[Grant]:
                 *[Grant("subscribe", f"{prefix}/uav/*/{topic}")
                   for topic in ("telemetry", "progress", "path")],
                 Grant("watch", keys.alive_all(fleet, "vehicle")),
+                Grant("watch", keys.alive_all(fleet, "planner")),  # unreachable vs lost
                 *_adv_pub(keys.coordinator_allocation(fleet)),
                 *_adv_pub(f"{prefix}/uav/*/mission"),
                 Grant("token", keys.alive(fleet, keys.COORDINATOR_ROLE))]

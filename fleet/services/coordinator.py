@@ -19,6 +19,16 @@ visited are re-shared (``fleet.services.allocation``) among the UAVs still avail
 where they are, with the range they have left. A target already visited is never recalled:
 it stays in its UAV's mission, where the planner skips it. A lost UAV's mission keeps only
 what it visited, so that a UAV coming back does not fly targets given to others.
+
+Unreachable is not lost: a UAV that was flying when its vehicle *and* its planner both fell
+silent (its host cut off: a partition, a radio out of range) is ``unreachable`` — it is still
+flying (holding, on its map lease, or flying on) — and keeps its targets until it has been
+silent longer than its remaining endurance allows (``endurance_s`` minus the flight time seen,
+else the remaining ``range_m`` at its speed, else ``unreachable_max_s``); only then is it lost
+and re-shared. When it reappears it is simply flying again: the targets it visited meanwhile
+are facts from its telemetry and progress, and a target visited by one UAV is taken back from
+any other that has it. A vehicle gone while its planner still answers (the vehicle process
+died on a reachable host), or a UAV on the ground, is lost after ``lost_after_s`` as before.
 """
 
 from __future__ import annotations
@@ -48,6 +58,8 @@ from fleet.services.map_client import MapState
 XY = tuple[float, float]
 VEHICLE_ROLE = "vehicle"
 DEFAULT_LOST_AFTER_S = 5.0
+#: How long a silent, flying UAV of unknown endurance and range counts as unreachable.
+DEFAULT_UNREACHABLE_MAX_S = 120.0
 
 
 @dataclass
@@ -59,6 +71,7 @@ class UavTrack:
     alive: bool = False
     gone_since: float | None = None  # monotonic time its liveliness disappeared
     lost: bool = False
+    unreachable: bool = False  # flying when it fell silent with its planner: not lost yet
     position: XY | None = None
     flying: bool = False
     landed: bool = False
@@ -99,6 +112,7 @@ class CoordinatorCore:
         self.solve_ms = 0.0
         self.pending: list[str] = []  # causes of a re-share not done yet
         self.alive_now: dict[str, bool] = {}  # vehicle liveliness, mission or not
+        self.planner_alive: dict[str, bool] = {}  # planner liveliness (the UAV's host)
         self.last_missions: dict[str, wire.Mission] = {}  # the last mission sent to each UAV
 
     # --- inputs ---------------------------------------------------------------------------
@@ -197,23 +211,50 @@ class CoordinatorCore:
             return
         if alive:
             u.seen_alive, u.alive, u.gone_since = True, True, None
+            u.unreachable = False  # flying again: what it visited comes from its telemetry
             if u.lost:
                 u.lost = False
                 self.pending.append(f"{uav_id} is back")
         elif u.alive:
             u.alive, u.gone_since = False, now
 
-    def check_lost(self, now: float, lost_after_s: float) -> None:
+    def on_planner_alive(self, uav_id: str, alive: bool) -> None:
+        self.planner_alive[uav_id] = alive
+
+    def check_lost(self, now: float, lost_after_s: float,
+                   unreachable_max_s: float = DEFAULT_UNREACHABLE_MAX_S) -> None:
         for u in self.uavs.values():
-            if (not u.lost and u.gone_since is not None
-                    and now - u.gone_since >= lost_after_s):
-                u.lost = True
-                self.pending.append(f"{u.id} lost")
+            if u.lost or u.gone_since is None:
+                continue
+            silent_s = now - u.gone_since
+            if silent_s < lost_after_s:
+                continue
+            if u.flying and not self.planner_alive.get(u.id, False):
+                if silent_s < self.endurance_left_s(u, unreachable_max_s):
+                    u.unreachable = True  # its host is cut off; it may well fly on
+                    continue
+                why = f"{u.id} lost (silent {silent_s:.0f} s, beyond its endurance)"
+            else:
+                why = f"{u.id} lost"
+            u.lost, u.unreachable = True, False
+            self.pending.append(why)
+
+    def endurance_left_s(self, u: UavTrack, unreachable_max_s: float) -> float:
+        """How long ``u`` can still be in the air, from what was seen of it."""
+        assert self.mission is not None
+        spec = next((s for s in self.mission.uavs if s.id == u.id), None)
+        if spec is not None and spec.endurance_s is not None:
+            return max(0.0, spec.endurance_s - u.flight_s)
+        if spec is not None and spec.range_m is not None:
+            return max(0.0, spec.range_m - u.flown_m) / spec.speed_m_s
+        return unreachable_max_s
 
     # --- the allocation -------------------------------------------------------------------
     def state_of(self, u: UavTrack) -> str:
         if u.lost:
             return "lost"
+        if u.unreachable:
+            return "unreachable"
         if u.landed:
             return "landed"
         return "flying" if u.flying else "available"

@@ -28,6 +28,7 @@ from fleet.contract.rejections import Rejections, validation_reason
 from fleet.services.allocation import SearchLimits
 from fleet.services.coordinator import (
     DEFAULT_LOST_AFTER_S,
+    DEFAULT_UNREACHABLE_MAX_S,
     VEHICLE_ROLE,
     CoordinatorCore,
 )
@@ -51,6 +52,7 @@ class CoordinatorNode:
     def __init__(self, session: zenoh.Session, fleet: str, *,
                  limits: SearchLimits | None = None,
                  lost_after_s: float = DEFAULT_LOST_AFTER_S,
+                 unreachable_max_s: float = DEFAULT_UNREACHABLE_MAX_S,
                  store: CoordinatorStore | None = None) -> None:
         self.session = session
         self.store = store
@@ -59,6 +61,7 @@ class CoordinatorNode:
         self.fleet = keys.check_chunk(fleet)
         self.limits = limits
         self.lost_after_s = lost_after_s
+        self.unreachable_max_s = unreachable_max_s
         self.core: CoordinatorCore | None = None
         self._events: queue.Queue[tuple[str, Any]] = queue.Queue()
         self._mission_pubs: dict[str, ext.AdvancedPublisher] = {}
@@ -96,6 +99,11 @@ class CoordinatorNode:
             lambda sample: put(("alive", (str(sample.key_expr).rsplit("/", 1)[-1],
                                           sample.kind == zenoh.SampleKind.PUT))),
             history=True))
+        declared.append(s.liveliness().declare_subscriber(  # is the UAV's host there?
+            keys.alive_all(self.fleet, "planner"),
+            lambda sample: put(("alive_planner", (str(sample.key_expr).rsplit("/", 1)[-1],
+                                                  sample.kind == zenoh.SampleKind.PUT))),
+            history=True))
         self._status_pub = declare_message_publisher(
             s, keys.coordinator_allocation(self.fleet), "coordinator_status")
         declared.append(self._status_pub)
@@ -129,12 +137,13 @@ class CoordinatorNode:
                 break
         replies: list[tuple[zenoh.Query, bytes, str]] = []  # query, body, message kind
         for what, payload in batch:
-            sender = payload[0] if isinstance(payload, tuple) and what != "alive" else what
+            sender = (payload[0] if isinstance(payload, tuple)
+                      and what not in ("alive", "alive_planner") else what)
             try:  # the one guard per input: whatever it raises is a counted rejection
                 self._handle(what, payload, replies)
             except Exception as error:
                 self.rejections.failed(str(sender), what, error)
-        core.check_lost(time.monotonic(), self.lost_after_s)
+        core.check_lost(time.monotonic(), self.lost_after_s, self.unreachable_max_s)
         try:
             missions = core.reallocate()
         except Exception as error:  # a bug: keep the last allocation, keep serving
@@ -182,6 +191,8 @@ class CoordinatorNode:
             core.on_alive(uav_id, alive, time.monotonic())
             if not alive:
                 log.warning("vehicle %s: liveliness gone", uav_id)
+        elif what == "alive_planner":
+            core.on_planner_alive(*payload)
         elif what == "status":
             replies.append((payload, wire.to_json_bytes(self.status()), "coordinator_status"))
         elif what == "submit":
