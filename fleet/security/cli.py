@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 from fleet.cli.main import EXIT_OK, EXIT_USAGE
-from fleet.contract import keys
+from fleet.contract import keys, link_profiles
 from fleet.security import acl, credentials
 
 GROUND = "router.ground"
@@ -43,7 +43,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                       "tls/localhost:7447; the host must be a name in its certificate)")
     init.add_argument("--uav-routers", action="store_true",
                       help="also a router per UAV (router.<uav>, listening on loopback for "
-                      "that UAV's planner and vehicle, meshing with the ground router)")
+                      "that UAV's planner and vehicle, meshing with the ground router; the "
+                      "ground and UAV routers get the radio-link transport settings, "
+                      "fleet.contract.link_profiles)")
     init.add_argument("--uav-listen", default=None, metavar="ENDPOINT",
                       help="each UAV router's listener, also what that UAV's planner and "
                       "vehicle connect to (default tls/127.0.0.1:7447)")
@@ -94,13 +96,15 @@ def cmd_init(args: argparse.Namespace) -> int:
     host = ground_connect.split("/", 1)[-1].rsplit(":", 1)[0]
     material = credentials.create(directory, args.fleet, everyone, args.auth,
                                   hosts={GROUND: [host]})
+    link: link_profiles.LinkType = "radio" if uav_routers else "lan"
     written = credentials.write_configs(material, everyone, router=GROUND,
-                                        listen=[ground_listen], connect_to=[ground_connect])
+                                        listen=[ground_listen], connect_to=[ground_connect],
+                                        link=link)
     local = args.uav_listen or f"{scheme}/127.0.0.1:7447"
     for router in uav_routers:
         uav = router.split(".", 1)[1]
         written[router] = credentials.write_router(material, router, everyone, [local],
-                                                   [ground_connect])
+                                                   [ground_connect], link)
         for name in (f"planner.{uav}", f"vehicle.{uav}"):  # they talk to their UAV's router
             written[name] = credentials.write_client(material, name, [local])
     print(json.dumps({"directory": str(directory), "fleet": args.fleet, "auth": args.auth,

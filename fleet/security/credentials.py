@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+from fleet.contract import link_profiles
 from fleet.security import acl, pki
 
 Auth = Literal["tls", "usrpwd"]
@@ -94,8 +95,10 @@ def client_config(material: Material, principal: str, connect: Iterable[str]) ->
 
 
 def router_config(material: Material, principal: str, principals: Iterable[str],
-                  listen: Iterable[str], connect: Iterable[str] = ()) -> dict[str, Any]:
-    """A router that admits only ``principals`` (and its mesh peers) under the fleet ACL."""
+                  listen: Iterable[str], connect: Iterable[str] = (),
+                  link: link_profiles.LinkType = "lan") -> dict[str, Any]:
+    """A router that admits only ``principals`` (and its mesh peers) under the fleet ACL;
+    ``link``: the transport settings of the links it meshes over (``link_profiles``)."""
     admitted = [*principals]
     config: dict[str, Any] = {
         "mode": "router", "listen": {"endpoints": list(listen)},
@@ -110,7 +113,7 @@ def router_config(material: Material, principal: str, principals: Iterable[str],
         config["transport"] = {"auth": {"usrpwd": {
             "user": principal, "password": _password(material, principal),
             "dictionary_file": str(material.directory / "users.txt")}}}
-    return config
+    return link_profiles.apply(config, link)
 
 
 def create(directory: Path, fleet: str, principals: Iterable[str], auth: Auth = "tls",
@@ -138,19 +141,21 @@ def write_client(material: Material, principal: str, connect: Iterable[str]) -> 
 
 
 def write_router(material: Material, principal: str, principals: Iterable[str],
-                 listen: Iterable[str], connect: Iterable[str] = ()) -> Path:
+                 listen: Iterable[str], connect: Iterable[str] = (),
+                 link: link_profiles.LinkType = "lan") -> Path:
     return _write(material.config_path(principal),
-                  router_config(material, principal, principals, listen, connect))
+                  router_config(material, principal, principals, listen, connect, link))
 
 
 def write_configs(material: Material, principals: Iterable[str], *, router: str,
                   listen: list[str], connect_to: list[str],
-                  mesh_connect: Iterable[str] = ()) -> dict[str, Path]:
+                  mesh_connect: Iterable[str] = (),
+                  link: link_profiles.LinkType = "lan") -> dict[str, Path]:
     """Write ``router``'s config and every other principal's client config (connecting to
     ``connect_to``); returns principal → config file."""
     names = list(dict.fromkeys(principals))
     written = {router: _write(material.config_path(router), router_config(
-        material, router, names, listen, mesh_connect))}
+        material, router, names, listen, mesh_connect, link))}
     for name in names:
         if name != router and not name.startswith("router."):
             written[name] = _write(material.config_path(name),
