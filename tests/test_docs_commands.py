@@ -29,12 +29,31 @@ import pytest
 from tests.conftest import REPO, free_port, port_open, wait_until
 from tests.test_fleet_up import alive, pids
 
-DOC_FILES = ["README.md", *sorted(str(p.relative_to(REPO)) for p in (REPO / "docs").glob("*.md"))]
+DOC_FILES = ["README.md", *sorted(str(p.relative_to(REPO)) for p in (REPO / "docs").glob("*.md")),
+             "deploy/README.md"]
 NOT_RUN = {
     ("README.md", "make test"): "it is what runs this test suite",
     ("README.md", "make demo"): "its recipe is `fleet demo --out-dir out/demo` (asserted); "
                                 "`fleet demo` itself is run from docs/fleet.md",
 }
+_MULTI_HOST = ("multi-host deployment: runs on the ground or a UAV host with the credentials "
+               "under /etc/fleet/security; the same roles and router mesh run across network "
+               "namespaces in tests/test_links_partition.py, the secured mesh and these exact "
+               "router configs in tests/test_security_mesh.py")
+NOT_RUN.update({("deploy/README.md", command): _MULTI_HOST for command in [
+    "fleet security init /etc/fleet/security --fleet demo --uav uav1 --operator alice "
+    "--uav-routers --ground-connect tls/ground.fleet.local:7447",
+    "fleet router --zenoh-config /etc/fleet/security/router.ground.json5",
+    "fleet map-service --db /var/lib/fleet/zones.db --origin 11.0,48.0 --zenoh-config "
+    "/etc/fleet/security/map-service.json5 --fleet demo",
+    "fleet coordinator --state-db /var/lib/fleet/coordinator.db --zenoh-config "
+    "/etc/fleet/security/coordinator.json5 --fleet demo",
+    "fleet router --zenoh-config /etc/fleet/security/router.uav1.json5",
+    "python -m agents.planner --uav uav1 --zenoh-config "
+    "/etc/fleet/security/planner.uav1.json5 --fleet demo",
+    "python -m agents.mavsdk_vehicle --uav uav1 --connect udpin://0.0.0.0:14540 "
+    "--zenoh-config /etc/fleet/security/vehicle.uav1.json5 --fleet demo",
+]})
 #: docs/px4.md's PX4 SITL command lines need a PX4 build; its `fleet` commands must run here.
 NOT_RUN_FILES = {"docs/px4.md": "PX4 SITL commands need a PX4 build (see docs/px4.md)"}
 
