@@ -4,10 +4,11 @@ drops ``--loss`` of the packets each way (``iptables -m statistic`` in the UAV n
 kernel has no netem). The ground side edits zones (one every ``--period-s``); a subscriber on
 the UAV host (``benchmarks.link_probe``) records when each revision is applied.
 
-Reports per Zenoh link profile (``lan``: Zenoh's defaults, the baseline; ``radio``:
-``fleet.contract.link_profiles``): edit → applied on the UAV host latency p50 / p99 / max,
-revisions in order and none missing, and whether the session dropped (the map service's
-liveliness token vanished on the UAV side). Needs root, ``ip netns`` and ``iptables``.
+Reports per Zenoh link profile (``lan``: Zenoh's transport defaults, the baseline; ``radio``:
+``fleet.contract.link_profiles``; both retry the connect the same way): edit → applied on
+the UAV host latency p50 / p99 / max, revisions in order and none missing, and whether the
+session dropped (the map service's liveliness token vanished on the UAV side).
+Needs root, ``ip netns`` and ``iptables``.
 
 Run: ``python -m benchmarks.bench_links [--edits 40] [--loss 0.3] [--delay-ms 100] [--json]``.
 Numbers go in docs/benchmarks.md (written by hand, not asserted by tests).
@@ -123,6 +124,11 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+#: both profiles retry the connect the same way: the comparison is of the transport settings
+_RETRY: dict[str, Any] = {"timeout_ms": -1, "exit_on_failure": False, "retry": {
+    "period_init_ms": 1000, "period_max_ms": 4000, "period_increase_factor": 2}}
+
+
 def _wait_port(port: int, timeout_s: float) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -137,7 +143,7 @@ def _wait_port(port: int, timeout_s: float) -> None:
 def _config(path: Path, link: link_profiles.LinkType, listen: list[str],
             connect: list[str]) -> Path:
     config = link_profiles.apply({"mode": "router", "listen": {"endpoints": listen},
-                                  "connect": {"endpoints": connect},
+                                  "connect": {"endpoints": connect, **_RETRY},
                                   "scouting": {"multicast": {"enabled": False}}}, link)
     path.write_text(json.dumps(config))
     return path
@@ -150,7 +156,7 @@ def _readline(proc: subprocess.Popen[str], timeout_s: float) -> dict[str, Any]:
     reader.start()
     reader.join(timeout_s)
     if not result or not result[0]:
-        raise RuntimeError(f"no line from {proc.args} within {timeout_s} s")
+        raise RuntimeError(f"no line from {proc.args!r} within {timeout_s} s")
     return dict(json.loads(result[0]))
 
 
@@ -185,7 +191,7 @@ def run_profile(link: link_profiles.LinkType, edits: int, period_s: float, loss:
                               [f"tcp/{GROUND_IP}:{proxy_port}"])
             uav_router = start(["ip", "netns", "exec", NS, *fleet_cli, "router",
                                 "--zenoh-config", str(uav_cfg)], "uav-router.log")
-            _readline(uav_router, 60)  # its ready line: listening
+            _readline(uav_router, 180)  # its ready line: listening
             probe = start(["ip", "netns", "exec", NS, sys.executable, "-m",
                            "benchmarks.link_probe", fleet, "tcp/127.0.0.1:7447"], "probe.log")
             lines: list[dict[str, Any]] = []
