@@ -135,3 +135,51 @@ def test_vehicle_lease_flag_refuses_a_bad_value_and_runs_with_a_good_one(
     wait_ready_line(proc, 20)
     wait_until(lambda: (t := uav_bus.last_telemetry()) is not None and t.map_lease == "fresh",
                10, "a fresh lease")
+
+
+def test_a_zone_published_with_lead_time_is_never_entered_though_its_opening_is_not_heard(
+        uav_bus: UavBus, map_service: MapServiceRunner, map_client: MapClient,
+        processes: Processes, router: Router, tmp_path: Path) -> None:
+    """The map service is frozen right after it accepted a zone that opens 4 s later, so the
+    opening (a map change) is never heard; a long vehicle lease (60 s) keeps the lease rule
+    out of it: the vehicle opens the zone by its own clock and holds before it."""
+    from datetime import timedelta
+
+    from tests.conftest import square_zone
+    from tests.fleet_fixtures import never_enters, zone_polygon
+
+    start_planner(processes, router, uav_bus.fleet, UAV, tmp_path / "planner.log")
+    start = FRAME.to_wgs84(*LINE[0])
+    proc = processes.start(vehicle_argv(
+        router, uav_bus.fleet, UAV, "--time-scale", "5", "--map-lease-s", "60", "--start",
+        f"{start[0]},{start[1]}", "--track-file", str(tmp_path / "track.jsonl")),
+        tmp_path / "vehicle.log")
+    wait_ready_line(proc, 20)
+    uav_bus.send_mission(mission(uav_bus.fleet, UAV, LINE, hover_s=1.0))
+    wait_until(lambda: _en_route_past(uav_bus, 100.0), 30, "the vehicle en route")
+    here = local(uav_bus.last_telemetry().position)  # type: ignore[union-attr]
+    opens = wire.utc_now() + timedelta(seconds=4)
+    zone = square_zone("lead", here[0] + 700.0, 0.0, side_m=100.0,
+                       validity={"start": opens.isoformat()})
+    poly = zone_polygon(zone)
+    reply = map_client.add(zone)
+    assert reply.accepted
+    assert map_service.proc is not None
+    os.kill(map_service.proc.pid, signal.SIGSTOP)
+    try:
+        def held() -> bool:
+            t = uav_bus.last_telemetry()
+            return t is not None and t.state is wire.VehicleState.HOLDING
+
+        wait_until(held, 20, "the vehicle to hold before the zone")
+        hold = uav_bus.last_telemetry()
+        assert hold is not None and "lead" in hold.hold_reason
+        assert hold.map_lease == "fresh"  # the lease did not do it
+        assert wire.utc_now() >= opens - timedelta(seconds=1)  # not before its time
+        where = Point(local(hold.position))
+        assert not poly.contains(where) and where.distance(poly) < 30.0
+    finally:
+        os.kill(map_service.proc.pid, signal.SIGCONT)
+    wait_until(lambda: uav_bus.events("mission_complete"), 60, "mission_complete")
+    never_enters([tuple(p["xy"]) for p in read_track(tmp_path / "track.jsonl")],  # type: ignore[misc]
+                 poly)

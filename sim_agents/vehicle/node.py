@@ -30,6 +30,11 @@ route was checked against every zone it knew), reports why (``Telemetry.hold_rea
 i.e. with the latest revision applied. The rule is one call per loop step
 (:meth:`VehicleNode._lease_rule`); a loop that sleeps until its next event must also wake at
 ``self.lease.deadline(now)``, the moment the lease runs out by itself.
+
+Zones with a validity window count as active by the vehicle's own clock
+(``fleet.contract.zone_timing``: from 1 s before the window opens), not only once the map
+service announces it; the zone set is re-evaluated at the next window change
+(``self._validity_due``: an event-driven loop wakes then too).
 """
 
 from __future__ import annotations
@@ -44,6 +49,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from datetime import datetime
 from pathlib import Path as FilePath
 from typing import IO, Any
 
@@ -62,6 +68,7 @@ from fleet.contract.operating_area import AreaCheck
 from fleet.contract.path_trust import assigned_mission, judge_path
 from fleet.contract.rejections import Rejections, validation_reason
 from fleet.contract.to_planner import planner_zones
+from fleet.contract.zone_timing import active_by_own_clock, next_change
 from fleet.services.map_client import (
     MapClient,
     MapState,
@@ -146,6 +153,8 @@ class VehicleNode:
         self.lease = MapLease(options.map_lease_s or DEFAULT_LEASE_S)
         #: (route id, stop arc length, why) while the map lease is out
         self._lease_hold: tuple[int, float, str] | None = None
+        self._map_state: MapState | None = None
+        self._validity_due: datetime | None = None  # next validity change, own clock
 
     # --- setup ----------------------------------------------------------------------------
     def _key(self, topic: str) -> str:
@@ -284,6 +293,9 @@ class VehicleNode:
             self._guarded(key_expr, "path", self._on_path_bytes, raw, key_expr)
         if self._pending is not None and self._inbox.empty():
             self._guarded(self._key("path"), "path", self._try_join, self._pending)
+        if self._validity_due is not None and self._map_state is not None \
+                and wire.utc_now() >= self._validity_due:  # a window opens or closes
+            self._guarded("map", "map", self._on_map, self._map_state)
 
     def _guarded(self, sender: str, what: str, handle: Callable[..., None],
                  *args: Any) -> None:
@@ -297,10 +309,14 @@ class VehicleNode:
 
     def _on_map(self, state: MapState) -> None:
         assert self.frame is not None
+        now = wire.utc_now()
+        self._map_state = state
+        self._validity_due = next_change(state.zones, now)
+        active = active_by_own_clock(state.zones, state.active_zone_ids, now)
         try:
-            zones = planner_zones(state.active_zones(), state.active_zone_ids, self.frame)
+            zones = planner_zones([state.zones[i] for i in sorted(active)], active, self.frame)
         except InvalidZoneError:  # the map service validates zones: should not happen
-            zones = self._usable_zones(state)
+            zones = self._usable_zones(state, active)
         self._zones = tuple(SafeZone(z.id, z.shape, z.floor_m, z.ceiling_m) for z in zones)
         self._zones_version += 1
         if state.revision != self._map_revision:
@@ -323,12 +339,13 @@ class VehicleNode:
             self.lease.duration_s = beat.lease_s
         self.lease.heard(beat.revision, beat.digest, heard_at)
 
-    def _usable_zones(self, state: MapState) -> tuple[planner_core.Zone, ...]:
+    def _usable_zones(self, state: MapState,
+                      active: frozenset[str]) -> tuple[planner_core.Zone, ...]:
         assert self.frame is not None
         out: list[planner_core.Zone] = []
-        for zone in state.active_zones():
+        for zone in (state.zones[i] for i in sorted(active)):
             try:
-                out.extend(planner_zones([zone], state.active_zone_ids, self.frame))
+                out.extend(planner_zones([zone], active, self.frame))
             except InvalidZoneError as error:
                 log.error("zone %s cannot be used (ignored by this vehicle!): %s", zone.id,
                           error)
