@@ -181,7 +181,7 @@ def run_profile(link: link_profiles.LinkType, edits: int, period_s: float, loss:
                                  [f"tcp/127.0.0.1:{local_port}", f"tcp/{GROUND_IP}:{veth_port}"],
                                  [])
             start([*fleet_cli, "router", "--zenoh-config", str(ground_cfg)], "ground.log")
-            _wait_port(local_port, 60)
+            _wait_port(local_port, 180)
             proxy.start()
             endpoint = f"tcp/127.0.0.1:{local_port}"
             start([*fleet_cli, "map-service", "--db", str(work / f"{link}.db"), "--origin",
