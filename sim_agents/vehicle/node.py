@@ -28,6 +28,20 @@ change, vertex reached and path accepted. Which paths are flown:
   complete (landed), further paths of the same mission are ignored;
 - the vehicle joins a new path from where it is (``route.join``), keeping its visited targets
   and a hover in progress; if no straight join is clear of the known zones it holds and retries.
+
+The map lease (:mod:`fleet.contract.lease`, ``map/heartbeat``): while the vehicle has not heard
+the latest map for ``lease_s``, it can no longer know about new zones, so it stops on its
+current route within its braking distance (the lost-link action *hold*: that stretch of the
+route was checked against every zone it knew), reports why (``Telemetry.hold_reason``,
+``map_lease``, a ``holding`` progress event), and goes on only once the lease is fresh again,
+i.e. with the latest revision applied. The rule is one call per loop step
+(:meth:`VehicleNode._lease_rule`); a loop that sleeps until its next event must also wake at
+``self.lease.deadline(now)``, the moment the lease runs out by itself.
+
+Zones with a validity window count as active by the vehicle's own clock
+(``fleet.contract.zone_timing``: from 1 s before the window opens), not only once the map
+service announces it; the zone set is re-evaluated at the next window change
+(``self._validity_due``: an event-driven loop wakes then too).
 """
 
 from __future__ import annotations
@@ -44,6 +58,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from datetime import datetime
 from pathlib import Path as FilePath
 from typing import IO, Any
 
@@ -57,10 +72,12 @@ from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.bus import json_encoding
 from fleet.contract.geodesy import LocalFrame
+from fleet.contract.lease import DEFAULT_LEASE_S, MapLease
 from fleet.contract.operating_area import AreaCheck
 from fleet.contract.path_trust import assigned_mission, judge_path
 from fleet.contract.rejections import Rejections, validation_reason
 from fleet.contract.to_planner import planner_zones
+from fleet.contract.zone_timing import active_by_own_clock, next_change
 from fleet.services.map_client import (
     MapClient,
     MapState,
@@ -68,7 +85,7 @@ from fleet.services.map_client import (
 )
 from planner_core import InvalidZoneError
 from sim_agents.vehicle.flight import Event, Flight
-from sim_agents.vehicle.kinematics import XY, Limits
+from sim_agents.vehicle.kinematics import XY, Limits, braking_distance
 from sim_agents.vehicle.route import Route, join, path_points
 from sim_agents.vehicle.safety import (
     Decision,
@@ -109,6 +126,8 @@ class Options:
     fault_drop_telemetry: float = 0.0
     fault_delay_s: float = 0.0
     fault_crash_after_s: float | None = None
+    #: the map lease; None: the fleet's, announced in the map heartbeats
+    map_lease_s: float | None = None
 
 
 class VehicleNode:
@@ -153,6 +172,15 @@ class VehicleNode:
         self.telemetry_sent = 0
         self.area: AreaCheck | None = None
         self.rejections = Rejections(log)
+        self.lease = MapLease(options.map_lease_s or DEFAULT_LEASE_S)
+        #: (route id, stop arc length, why) while the map lease is out
+        self._lease_hold: tuple[int, float, str] | None = None
+        self._map_state: MapState | None = None
+        self._validity_due: datetime | None = None  # next validity change, own clock
+        # the event-driven loop wakes when the lease runs out by itself, and when a zone's
+        # validity window opens or closes by the vehicle's own clock
+        self.add_deadline(lambda: self.lease.deadline(time.monotonic()))
+        self.add_deadline(self._validity_deadline)
 
     # --- setup ----------------------------------------------------------------------------
     def _key(self, topic: str) -> str:
@@ -208,6 +236,9 @@ class VehicleNode:
         progress_pub = session.declare_publisher(self._key("progress"),
                                                  encoding=json_encoding("progress"))
         status_q = session.declare_queryable(self._key("vehicle_status"), self._on_status)
+        heartbeat_sub = session.declare_subscriber(
+            keys.map_heartbeat(self.fleet),
+            lambda s: put(("heartbeat", (time.monotonic(), s.payload.to_bytes()))))
         token = session.liveliness().declare_token(
             keys.alive(self.fleet, VEHICLE_ROLE, self.uav_id))
         if self.opt.track_file is not None:
@@ -219,7 +250,7 @@ class VehicleNode:
                 self._loop(stop, telemetry_pub, progress_pub)
         finally:
             for declared in (token, status_q, progress_pub, telemetry_pub, path_sub,
-                             mission_sub):
+                             mission_sub, heartbeat_sub):
                 declared.undeclare()  # type: ignore[no-untyped-call]
             if self._track is not None:
                 self._track.close()
@@ -241,6 +272,13 @@ class VehicleNode:
         expires) registers its instant here and acts in the step that follows it. A rule that
         changes what safety allows calls :meth:`recheck_safety`."""
         self._deadlines.append(provider)
+
+    def _validity_deadline(self) -> float | None:
+        """``_validity_due`` (wall clock) as a ``time.monotonic()`` instant."""
+        if self._validity_due is None:
+            return None
+        return time.monotonic() + max((self._validity_due - wire.utc_now()).total_seconds(),
+                                      0.0)
 
     def recheck_safety(self) -> None:
         """Recompute the safety decision at the next step (it is cached per route and map)."""
@@ -298,7 +336,7 @@ class VehicleNode:
         if route is not None and flight.state in (wire.VehicleState.EN_ROUTE,
                                                   wire.VehicleState.HOLDING):
             d = self._decision(route)
-            hold_s, reason = d.hold_s, d.reason
+            hold_s, reason = self._lease_rule(d.hold_s, d.reason, now)
         dt_sim = flight.next_event_s(hold_s, reason)
         if dt_sim is not None:
             wake = min(wake, now + max(dt_sim / self.opt.time_scale, MIN_WAKE_S))
@@ -351,6 +389,9 @@ class VehicleNode:
                 paths.append(payload)
             elif what == "mission":
                 self._guarded(self._key("mission"), "mission", self._on_mission_bytes, payload)
+            elif what == "heartbeat":
+                self._guarded(keys.map_heartbeat(self.fleet), "map heartbeat",
+                              self._on_heartbeat, *payload)
         if latest_map is not None:
             self._guarded("map", "map", self._on_map, latest_map)
         for key_expr, raw in paths:
@@ -358,6 +399,9 @@ class VehicleNode:
         if self._pending is not None and latest_map is not None and not paths:
             # standing still without a route: only a map change can clear a join
             self._guarded(self._key("path"), "path", self._try_join, self._pending)
+        if self._validity_due is not None and self._map_state is not None \
+                and wire.utc_now() >= self._validity_due:  # a window opens or closes
+            self._guarded("map", "map", self._on_map, self._map_state)
         return before != (self._route_id, self._zones_version,
                           self.flight.state if self.flight else None)
 
@@ -373,22 +417,43 @@ class VehicleNode:
 
     def _on_map(self, state: MapState) -> None:
         assert self.frame is not None
+        now = wire.utc_now()
+        self._map_state = state
+        self._validity_due = next_change(state.zones, now)
+        active = active_by_own_clock(state.zones, state.active_zone_ids, now)
         try:
-            zones = planner_zones(state.active_zones(), state.active_zone_ids, self.frame)
+            zones = planner_zones([state.zones[i] for i in sorted(active)], active, self.frame)
         except InvalidZoneError:  # the map service validates zones: should not happen
-            zones = self._usable_zones(state)
+            zones = self._usable_zones(state, active)
         self._zones = tuple(SafeZone(z.id, z.shape, z.floor_m, z.ceiling_m) for z in zones)
         self._zones_version += 1
         if state.revision != self._map_revision:
             log.info("map revision %d: %d active zones", state.revision, len(self._zones))
         self._map_revision = state.revision
+        self.lease.applied(state.revision, state.digest)
 
-    def _usable_zones(self, state: MapState) -> tuple[planner_core.Zone, ...]:
+    def _on_heartbeat(self, heard_at: float, raw: bytes) -> None:
+        try:
+            beat = wire.MapHeartbeat.model_validate_json(raw)
+        except ValidationError as error:
+            self.rejections.reject(keys.map_heartbeat(self.fleet), "map heartbeat",
+                                   validation_reason(error))
+            return
+        if beat.fleet != self.fleet:
+            self.rejections.reject(keys.map_heartbeat(self.fleet), "map heartbeat",
+                                   f"for fleet {beat.fleet}, not {self.fleet}")
+            return
+        if self.opt.map_lease_s is None:
+            self.lease.duration_s = beat.lease_s
+        self.lease.heard(beat.revision, beat.digest, heard_at)
+
+    def _usable_zones(self, state: MapState,
+                      active: frozenset[str]) -> tuple[planner_core.Zone, ...]:
         assert self.frame is not None
         out: list[planner_core.Zone] = []
-        for zone in state.active_zones():
+        for zone in (state.zones[i] for i in sorted(active)):
             try:
-                out.extend(planner_zones([zone], state.active_zone_ids, self.frame))
+                out.extend(planner_zones([zone], active, self.frame))
             except InvalidZoneError as error:
                 log.error("zone %s cannot be used (ignored by this vehicle!): %s", zone.id,
                           error)
@@ -521,6 +586,7 @@ class VehicleNode:
                               d.entry_zone)
             else:
                 self._refusing_since = None
+            hold_s, reason = self._lease_rule(hold_s, reason, now)
         s0 = flight.s
         events = flight.step(dt_s, hold_s, reason)
         # the exact track: every vertex passed and the position at every step (the loop steps
@@ -536,6 +602,31 @@ class VehicleNode:
             if event.event == "mission_complete":
                 self._completed_mission = flight.mission_id
         return extra + events
+
+    def _lease_rule(self, hold_s: float | None, reason: str,
+                    now: float) -> tuple[float | None, str]:
+        """The lost-link rule, on top of the zone rule's ``hold_s``: while the map lease is not
+        fresh, stop within braking distance on the current route (a stop point fixed when the
+        lease ran out, or when a route was joined while it was out) and say why."""
+        flight = self.flight
+        assert flight is not None
+        if self.lease.fresh(now):
+            if self._lease_hold is not None:
+                log.warning("map lease fresh again (revision %d): resuming",
+                            self.lease.applied_revision)
+                self._lease_hold = None
+            return hold_s, reason
+        if self._lease_hold is None or self._lease_hold[0] != self._route_id:
+            why = self.lease.reason(now)
+            if self._lease_hold is None:
+                log.warning("%s: holding on the current path", why)
+            stop_s = flight.s + braking_distance(flight.speed_m_s,
+                                                 self.opt.limits.max_accel_m_s2)
+            self._lease_hold = (self._route_id, stop_s, why)
+        _route, stop_s, why = self._lease_hold
+        if hold_s is None or stop_s < hold_s:
+            return stop_s, why
+        return hold_s, reason
 
     def _track_point(self, xy: XY, alt_m: float, now: float) -> None:
         assert self._track is not None
@@ -580,7 +671,10 @@ class VehicleNode:
             velocity_m_s=flight.velocity(), state=flight.state, mission_id=flight.mission_id,
             path_revision=flight.path_revision, leg_index=flight.leg_index,
             next_target=flight.next_target, targets_done=list(flight.targets_done),
-            rejected_inputs=self.rejections.count, last_rejection=self.rejections.last)
+            rejected_inputs=self.rejections.count, last_rejection=self.rejections.last,
+            hold_reason=(flight.hold_reason[:512]
+                         if flight.state is wire.VehicleState.HOLDING else ""),
+            map_lease="fresh" if self.lease.fresh(time.monotonic()) else "expired")
 
     def _telemetry_tick(self, pub: zenoh.Publisher, now: float) -> None:
         telemetry = self.telemetry()
