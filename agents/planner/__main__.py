@@ -12,8 +12,11 @@ import logging
 import sys
 from collections.abc import Sequence
 
+from pydantic import ValidationError
+
 from agents.planner.node import PlannerNode
 from fleet.cli.errors import ExitCode, add_log_level_argument
+from fleet.contract import messages as wire
 from fleet.contract.bus import (
     BusError,
     add_bus_arguments,
@@ -38,9 +41,28 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--settle-s", type=float, default=1.0,
                         help="after start, wait this long for the UAV's telemetry before the "
                         "first plan, so a UAV already flying is planned from where it is")
+    parser.add_argument("--separation", type=_minima, default=wire.SeparationMinima(),
+                        metavar="H,V,T",
+                        help="separation minima from other UAVs of the fleet: horizontal m, "
+                        "vertical m, time buffer s (default 30,15,5); the planner publishes its "
+                        "UAV's 4-D intent and deconflicts against higher-priority intents")
+    parser.add_argument("--no-separation", action="store_true",
+                        help="publish no intent and ignore other UAVs (benchmark baseline)")
+    parser.add_argument("--time-scale", type=float, default=1.0,
+                        help="simulated seconds per wall second of the vehicles (default 1): "
+                        "intents are in wall time")
     add_log_level_argument(parser, "WARNING")
     add_bus_arguments(parser)
     return parser
+
+
+def _minima(text: str) -> wire.SeparationMinima:
+    try:
+        h, v, t = (float(x) for x in text.split(","))
+        return wire.SeparationMinima(horizontal_m=h, vertical_m=v, time_s=t)
+    except (ValueError, ValidationError) as error:
+        raise argparse.ArgumentTypeError(
+            f"expected H,V,T (three numbers >= 0, e.g. 30,15,5), got {text!r}") from error
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -61,7 +83,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     with session:
         try:
             node = PlannerNode(session, settings.fleet, args.uav, full_replan=args.full_replan,
-                               ground_amsl_m=args.ground_amsl_m, settle_s=args.settle_s)
+                               ground_amsl_m=args.ground_amsl_m, settle_s=args.settle_s,
+                               separation=None if args.no_separation else args.separation,
+                               time_scale=args.time_scale)
         except KeyNameError as error:
             print(f"agents.planner: {error}", file=sys.stderr)
             return ExitCode.USAGE

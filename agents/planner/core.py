@@ -122,6 +122,12 @@ class PlannerCore:
             return self._full_plan(cause)
         return None
 
+    def replan(self, cause: str) -> wire.Path | None:
+        """A full plan from where the UAV is now (e.g. to deconflict again)."""
+        if self.mission is None or self.mission_complete():
+            return None
+        return self._full_plan(cause)
+
     def mission_complete(self) -> bool:
         """The UAV landed with every target of the current mission visited."""
         m, prog = self.mission, self.progress

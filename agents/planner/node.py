@@ -25,6 +25,7 @@ from pydantic import ValidationError
 from zenoh import ext
 
 from agents.planner.core import PlannerCore
+from agents.planner.separation import SeparationAgent
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.bus import declare_message_publisher, json_encoding
@@ -39,6 +40,7 @@ from fleet.services.map_client import (
 log = logging.getLogger("agents.planner")
 PLANNER_ROLE = "planner"
 PATH_CACHE_SAMPLES = 4
+DEFAULT_MINIMA = wire.SeparationMinima()
 
 
 class PlannerNode:
@@ -46,7 +48,9 @@ class PlannerNode:
 
     def __init__(self, session: zenoh.Session, fleet: str, uav_id: str, *,
                  full_replan: bool = False, ground_amsl_m: float = 0.0,
-                 settle_s: float = 1.0) -> None:
+                 settle_s: float = 1.0,
+                 separation: wire.SeparationMinima | None = DEFAULT_MINIMA,
+                 time_scale: float = 1.0) -> None:
         self.session = session
         self.fleet = keys.check_chunk(fleet)
         self.uav_id = keys.check_chunk(uav_id)
@@ -58,6 +62,10 @@ class PlannerNode:
         self.published = 0
         self.area: AreaCheck | None = None
         self.rejections = Rejections(log)
+        self.minima = separation  # None: no deconfliction (no intents published)
+        self.time_scale = time_scale
+        self.separation: SeparationAgent | None = None
+        self._intent_pub: ext.AdvancedPublisher | None = None
 
     def _key(self, topic: str) -> str:
         return keys.uav(self.fleet, self.uav_id, topic)
@@ -74,6 +82,12 @@ class PlannerNode:
         session = self.session
         publisher = declare_message_publisher(session, self._key("path"), "path",
                                               cache_samples=PATH_CACHE_SAMPLES, heartbeat_s=0.5)
+        declared: list[object] = []
+        if self.minima is not None:
+            self.separation = SeparationAgent(self.fleet, self.uav_id, area.frame, self.minima,
+                                              time_scale=self.time_scale)
+            declared = intent_declarations(session, self.fleet, self.uav_id, put)
+            self._intent_pub = declared[0]  # type: ignore[assignment]
         mission_sub = ext.declare_advanced_subscriber(
             session, self._key("mission"),
             lambda s: put(("mission", (str(s.key_expr), s.payload.to_bytes()))),
@@ -94,8 +108,8 @@ class PlannerNode:
                 while not stop.is_set():
                     self._step(publisher, timeout_s=0.2)
             finally:
-                for declared in (token, status_q, telemetry_sub, mission_sub, publisher):
-                    declared.undeclare()  # type: ignore[no-untyped-call]
+                for d in (*declared, token, status_q, telemetry_sub, mission_sub, publisher):
+                    d.undeclare()  # type: ignore[attr-defined]
 
     def _step(self, publisher: ext.AdvancedPublisher, timeout_s: float) -> None:
         try:
@@ -135,11 +149,14 @@ class PlannerNode:
         if what == "map":
             assert isinstance(payload, MapState)
             return core.on_map(payload)
+        if what == "intent":
+            return self._on_intent(payload)
         if what == "status":
             assert isinstance(payload, zenoh.Query)
             status = core.status().model_copy(update={
                 "rejected_inputs": self.rejections.count,
-                "last_rejection": self.rejections.last})
+                "last_rejection": self.rejections.last,
+                **(separation_status(self.separation) if self.separation else {})})
             payload.reply(self._key("planner_status"), wire.to_json_bytes(status),
                           encoding=json_encoding("planner_status"))
             return None
@@ -162,17 +179,63 @@ class PlannerNode:
         if isinstance(message, wire.Mission):
             return core.on_mission(message)
         assert isinstance(message, wire.Telemetry)
+        if self.separation is not None:
+            self.separation.on_telemetry(message)
         return core.on_telemetry(message)
+
+    def _on_intent(self, payload: object) -> wire.Path | None:
+        """Another UAV's intent: re-plan from here if it is above this UAV and conflicts."""
+        assert isinstance(payload, tuple) and self.separation is not None
+        sender, raw = payload
+        try:
+            intent = wire.Intent.model_validate_json(raw)
+        except ValidationError as error:
+            self.rejections.reject(sender, "intent", validation_reason(error))
+            return None
+        if sender != keys.intent(self.fleet, intent.uav_id):
+            self.rejections.reject(sender, "intent", f"intent of {intent.uav_id} on {sender}")
+            return None
+        if self.separation.on_intent(intent) and self.core is not None:
+            return self.core.replan("separation")
+        return None
 
     def _publish(self, path: wire.Path | None, publisher: ext.AdvancedPublisher) -> None:
         if path is not None:
+            intent = None
+            core = self.core
+            if self.separation is not None and core is not None and core.plan is not None \
+                    and core.mission is not None:
+                path, intent = self.separation.apply(path, core.plan, core.mission,
+                                                     core.progress.flying)
             publisher.put(wire.to_json_bytes(path))
+            if intent is not None and self._intent_pub is not None:
+                self._intent_pub.put(wire.to_json_bytes(intent))
             self.published += 1
             info = path.repair
             log.info("path %d for map %d: %s, %d legs (%d recomputed) in %.1f ms",
                      path.path_revision, path.map_revision,
                      "full plan" if info.full_plan else "repair", len(path.legs),
                      len(info.recomputed), info.compute_ms)
+
+
+def intent_declarations(session: zenoh.Session, fleet: str, uav_id: str,
+                        put: Callable[[tuple[str, object]], None]) -> list[object]:
+    """This UAV's intent publisher (cache 1: a late planner gets it) and the subscriber to
+    every intent of the fleet (with history)."""
+    pub = declare_message_publisher(session, keys.intent(fleet, uav_id), "intent",
+                                    cache_samples=1, heartbeat_s=0.5)
+    sub = ext.declare_advanced_subscriber(
+        session, keys.intent_all(fleet),
+        lambda s: put(("intent", (str(s.key_expr), s.payload.to_bytes()))),
+        history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+        recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None))
+    return [pub, sub]
+
+
+def separation_status(sep: SeparationAgent) -> dict[str, object]:
+    st = sep.stats
+    return {"conflicts_found": st.conflicts_found, "conflicts_resolved": dict(st.resolved),
+            "conflicts_unresolved": st.unresolved, "last_resolution": st.last}
 
 
 def wait_ready(node: PlannerNode, timeout_s: float) -> bool:

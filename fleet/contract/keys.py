@@ -11,7 +11,7 @@ seeing each other. Names (fleet, UAV ids) are single key chunks: letters, digits
 ``fleet/<f>/map/status``               queryable: → :class:`MapStatus`
 ``fleet/<f>/map/changes``              advanced publisher of :class:`MapChange` (cache, misses)
 ``fleet/<f>/alive/<role>/<id>``        liveliness tokens (``map-service``, ``planner``, ...)
-``fleet/<f>/uav/<uav>/<topic>``        per-UAV topics (mission, path, telemetry)
+``fleet/<f>/uav/<uav>/<topic>``        per-UAV topics (mission, path, intent, telemetry)
 ``fleet/<f>/coordinator/submit``       queryable: :class:`FleetMission` → :class:`FleetMissionReply`
 ``fleet/<f>/coordinator/status``       queryable: → :class:`CoordinatorStatus`
 ``fleet/<f>/coordinator/allocation``   advanced publisher of :class:`CoordinatorStatus` (cache 1)
@@ -96,3 +96,13 @@ def coordinator_status(fleet: str) -> str:
 
 def coordinator_allocation(fleet: str) -> str:
     return f"{fleet_prefix(fleet)}/coordinator/allocation"
+
+
+def intent(fleet: str, uav_id: str) -> str:
+    """A UAV's 4-D intent (advanced publisher of its planner, cache 1)."""
+    return uav(fleet, uav_id, "intent")
+
+
+def intent_all(fleet: str) -> str:
+    """Every UAV's intent: what planners deconflict against, and what operators watch."""
+    return f"{fleet_prefix(fleet)}/uav/*/intent"

@@ -413,6 +413,7 @@ class Mission(WireModel):
     altitude_m: float = Field(default=50.0, gt=0, le=10_000)
     speed_m_s: float = Field(default=10.0, gt=0, le=150)
     margin_m: float = Field(default=0.0, ge=0, le=10_000)
+    priority: int = Field(default=0, ge=-1000, le=1000)  # separation: higher goes first
     issued_at: AwareDatetime
 
 
@@ -433,7 +434,18 @@ class RepairInfo(WireModel):
     recomputed: list[int] = Field(default_factory=list)
     reoptimised: list[int] = Field(default_factory=list)
     compute_ms: float = Field(ge=0)
-    cause: Literal["mission", "map", "escape", "resync"] = "map"
+    cause: Literal["mission", "map", "escape", "resync", "separation"] = "map"
+
+
+class PathHold(WireModel):
+    """Wait at the start of leg ``leg`` until ``until`` (strategic deconfliction: a delay).
+
+    On leg 0 of a UAV still on the ground this is a later take-off."""
+
+    leg: int = Field(ge=0)
+    wait_s: float = Field(ge=0, le=3600)
+    until: AwareDatetime
+    reason: Literal["separation"] = "separation"
 
 
 class Path(WireModel):
@@ -465,6 +477,53 @@ class Path(WireModel):
     length_m: float = Field(ge=0)
     repair: RepairInfo
     planned_at: AwareDatetime
+    holds: list[PathHold] = Field(default_factory=list, max_length=MAX_TARGETS_PER_MISSION + 2)
+
+
+class SeparationMinima(WireModel):
+    """Two UAVs are separated unless, within ``time_s`` of each other, they are closer than
+    ``horizontal_m`` horizontally and ``vertical_m`` vertically."""
+
+    horizontal_m: float = Field(default=30.0, ge=0, le=10_000)
+    vertical_m: float = Field(default=15.0, ge=0, le=10_000)
+    time_s: float = Field(default=5.0, ge=0, le=3600)
+
+
+class IntentResolution(WireModel):
+    """How the planner resolved this intent against the higher-priority intents it knew."""
+
+    method: Literal["none", "level", "delay", "reroute", "ground_wait", "unresolved"] = "none"
+    against: list[UavId] = Field(default_factory=list)  # conflicts found with these UAVs
+    remaining: list[UavId] = Field(default_factory=list)  # still in conflict (unresolved)
+    delay_s: float = Field(default=0.0, ge=0)
+    extra_s: float = Field(default=0.0)  # later landing than the unresolved plan
+    known_intents: int = Field(default=0, ge=0)
+    compute_ms: float = Field(default=0.0, ge=0)
+
+
+IntentVertex = tuple[float, float, float, float]  # lon, lat, alt_m (AGL), t_s after t0
+MAX_INTENT_VERTICES = 4 * MAX_WAYPOINTS_PER_LEG
+
+
+class Intent(WireModel):
+    """A UAV's 4-D operational intent: where it will be when, published with every path.
+
+    ``vertices`` are piecewise linear in time from ``t0``; the UAV is in the air only between
+    the first and the last vertex. ``path_revision`` is that of the path it goes with (so it
+    strictly increases). ``priority``: the mission's; ties go to the smaller UAV id."""
+
+    kind: Literal["intent"] = "intent"
+    schema_version: int = SCHEMA_VERSION
+    fleet: str
+    uav_id: UavId
+    mission_id: str
+    path_revision: int = Field(ge=1)
+    map_revision: int = Field(ge=0)
+    priority: int = Field(default=0, ge=-1000, le=1000)
+    t0: AwareDatetime
+    vertices: list[IntentVertex] = Field(min_length=1, max_length=MAX_INTENT_VERTICES)
+    minima: SeparationMinima = SeparationMinima()
+    resolution: IntentResolution = IntentResolution()
 
 
 class VehicleState(StrEnum):
@@ -497,6 +556,7 @@ class Telemetry(WireModel):
     targets_done: list[str] = Field(default_factory=list)
     rejected_inputs: int = Field(default=0, ge=0)  # inputs dropped (invalid, out of area)
     last_rejection: str = Field(default="", max_length=512)  # "<what> from <key>: <why>"
+    waiting_for_separation: bool = False  # holding at a deconfliction hold point
 
 
 class Progress(WireModel):
@@ -640,11 +700,15 @@ class CoordinatorStatus(WireModel):
     updated_at: AwareDatetime
     rejected_inputs: int = Field(default=0, ge=0)  # inputs dropped (invalid, out of area)
     last_rejection: str = Field(default="", max_length=512)  # "<what> from <key>: <why>"
+    conflicts_found: int = Field(default=0, ge=0)  # paths that met a higher-priority intent
+    conflicts_resolved: dict[str, int] = Field(default_factory=dict)  # method -> count
+    conflicts_unresolved: int = Field(default=0, ge=0)
+    last_resolution: IntentResolution | None = None
 
 
 Message = Annotated[
     EditRequest | EditReply | MapChange | MapSnapshot | MapStatus | Mission | Path | Telemetry
-    | Progress | PlannerStatus | FleetMission | FleetMissionReply | CoordinatorStatus,
+    | Progress | PlannerStatus | Intent | FleetMission | FleetMissionReply | CoordinatorStatus,
     Field(discriminator="kind"),
 ]
 MESSAGE_TYPES: tuple[type[WireModel], ...] = (
@@ -658,6 +722,7 @@ MESSAGE_TYPES: tuple[type[WireModel], ...] = (
     Telemetry,
     Progress,
     PlannerStatus,
+    Intent,
     FleetMission,
     FleetMissionReply,
     CoordinatorStatus,

@@ -102,7 +102,8 @@ def _fleet_monitor(fleet: str) -> list[Grant]:
         *[Grant("subscribe", f"{uav_any}/{topic}") for topic in ("telemetry", "progress")],
         # paths, missions and the allocation with their history (a late console or
         # `fleet export` gets the current ones from the publishers' caches)
-        *[g for topic in ("path", "mission") for g in _adv_sub(f"{uav_any}/{topic}")],
+        *[g for topic in ("path", "mission", "intent")
+          for g in _adv_sub(f"{uav_any}/{topic}")],
         *[Grant("query", f"{uav_any}/{topic}") for topic in ("planner_status", "vehicle_status")],
         *_adv_sub(keys.coordinator_allocation(fleet)),
         Grant("query", keys.coordinator_status(fleet)),
@@ -143,6 +144,9 @@ def grants(fleet: str, principal: str) -> list[Grant]:
         uav = keys.check_chunk(name)
         return [*_map_reader(fleet), *_adv_pub(keys.uav(fleet, uav, "path")),
                 *_adv_sub(keys.uav(fleet, uav, "mission")),
+                # separation: its own 4-D intent out, every intent of the fleet in
+                *_adv_pub(keys.uav(fleet, uav, "intent")),
+                *_adv_sub(f"{prefix}/uav/*/intent"),
                 Grant("subscribe", keys.uav(fleet, uav, "telemetry")),
                 Grant("serve", keys.uav(fleet, uav, "planner_status")),
                 Grant("asked", f"{prefix}/uav/*/planner_status"),

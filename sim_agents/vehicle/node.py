@@ -69,6 +69,8 @@ from sim_agents.vehicle.safety import (
     decide,
     zone_intervals,
 )
+from sim_agents.vehicle.separation_hold import REASON as SEPARATION_REASON
+from sim_agents.vehicle.separation_hold import hold_point
 
 log = logging.getLogger("sim_agents.vehicle")
 VEHICLE_ROLE = "vehicle"
@@ -128,6 +130,8 @@ class VehicleNode:
         self._latest: bytes | None = None
         self._delayed: deque[tuple[float, bytes]] = deque()
         self._track: IO[str] | None = None
+        self._holds: list[wire.PathHold] = []  # the flown path's deconfliction holds
+        self.waiting_for_separation = False
         self.telemetry_sent = 0
         self.area: AreaCheck | None = None
         self.rejections = Rejections(log)
@@ -372,6 +376,7 @@ class VehicleNode:
             return
         self._pending = None
         flight.set_route(route)
+        self._holds = list(path.holds)
         self._route_id += 1
         self._refusing_since = None
         self._refusal_logged = False
@@ -420,6 +425,14 @@ class VehicleNode:
                               d.entry_zone)
             else:
                 self._refusing_since = None
+        sep = hold_point(route, self._holds, flight.s, time.time(), flight.alt_m) \
+            if route is not None and self._holds else None
+        self.waiting_for_separation = sep is not None and (
+            sep.on_ground or flight.s >= sep.s - 1e-6)
+        if sep is not None and sep.on_ground and flight.state is wire.VehicleState.CLIMBING:
+            dt_s = 0.0  # a later take-off: stay on the ground
+        elif sep is not None and (hold_s is None or sep.s < hold_s):
+            hold_s, reason = sep.s, SEPARATION_REASON
         s0 = flight.s
         events = flight.step(dt_s, hold_s, reason)
         if self._track is not None and flight.route is route and route is not None:
@@ -476,7 +489,8 @@ class VehicleNode:
             velocity_m_s=flight.velocity(), state=flight.state, mission_id=flight.mission_id,
             path_revision=flight.path_revision, leg_index=flight.leg_index,
             next_target=flight.next_target, targets_done=list(flight.targets_done),
-            rejected_inputs=self.rejections.count, last_rejection=self.rejections.last)
+            rejected_inputs=self.rejections.count, last_rejection=self.rejections.last,
+            waiting_for_separation=self.waiting_for_separation)
 
     def _telemetry_tick(self, pub: zenoh.Publisher, now: float) -> None:
         telemetry = self.telemetry()

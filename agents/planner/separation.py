@@ -1,0 +1,207 @@
+"""The planner agent's separation side: intents in, own path deconflicted, own intent out.
+
+:class:`SeparationAgent` keeps the latest intent of every other UAV of the fleet (newer
+``path_revision`` wins), and turns each path the :class:`~agents.planner.core.PlannerCore`
+makes into the path actually published plus its 4-D :class:`~fleet.contract.messages.Intent`
+(:func:`agents.planner.deconflict.resolve` against every higher-priority intent). A new
+higher-priority intent that conflicts with the published one asks for a re-plan from where the
+UAV is (``needs_replan``); lower-priority intents never change this UAV's path (no cycles).
+
+Times are the fleet's wall clock (Unix seconds): every process of a fleet shares it. With a
+simulation ``time_scale`` (sim seconds per wall second) the model's speeds are scaled so the
+intent says when, in wall time, the UAV is where.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+
+import planner_core as pc
+from agents.planner.deconflict import (
+    Flight,
+    Resolution,
+    _leg_arrivals,
+    priority_key,
+    resolve,
+    trajectory_of,
+)
+from fleet.contract import messages as wire
+from fleet.contract.geodesy import LocalFrame
+from planner_core.separation import Kinematics, Minima, Trajectory, first_conflict
+
+Clock = Callable[[], float]
+
+
+def minima_of(m: wire.SeparationMinima) -> Minima:
+    return Minima(m.horizontal_m, m.vertical_m, m.time_s)
+
+
+def intent_trajectory(intent: wire.Intent, frame: LocalFrame) -> Trajectory:
+    """An intent's 4-D trajectory in the local frame, times in Unix seconds."""
+    t0 = intent.t0.timestamp()
+    pts = []
+    for lon, lat, alt, dt in intent.vertices:
+        x, y = frame.to_local(lon, lat)
+        pts.append((t0 + dt, x, y, alt))
+    return Trajectory.of(pts)
+
+
+@dataclass
+class SeparationStats:
+    conflicts_found: int = 0  # resolutions that found at least one conflict
+    resolved: dict[str, int] = field(default_factory=dict)  # method -> count
+    unresolved: int = 0
+    last: wire.IntentResolution | None = None
+
+
+class SeparationAgent:
+    """One UAV's deconfliction (see the module docstring)."""
+
+    def __init__(self, fleet: str, uav_id: str, frame: LocalFrame, minima: wire.SeparationMinima,
+                 *, climb_rate_m_s: float = 3.0, time_scale: float = 1.0,
+                 max_alt_m: float = 120.0, min_alt_m: float = 10.0,
+                 wall_clock: Clock = time.time, perf_clock: Clock = time.perf_counter) -> None:
+        self.fleet = fleet
+        self.uav_id = uav_id
+        self.frame = frame
+        self.wire_minima = minima
+        self.climb_rate_m_s = climb_rate_m_s
+        self.time_scale = time_scale
+        self.max_alt_m = max_alt_m
+        self.min_alt_m = min_alt_m
+        self._wall = wall_clock
+        self._perf = perf_clock
+        self.others: dict[str, tuple[wire.Intent, Trajectory]] = {}
+        self.alt_m = 0.0
+        self.intent: wire.Intent | None = None
+        self.trajectory: Trajectory | None = None
+        self.priority = 0
+        self.stats = SeparationStats()
+
+    # --- inputs -----------------------------------------------------------------------------
+    @property
+    def minima(self) -> Minima:
+        m = minima_of(self.wire_minima)
+        return Minima(m.horizontal_m, m.vertical_m, m.time_s / self.time_scale)
+
+    def on_telemetry(self, t: wire.Telemetry) -> None:
+        self.alt_m = t.alt_m
+
+    def on_intent(self, intent: wire.Intent) -> bool:
+        """Store another UAV's intent; True if it is above this UAV and conflicts with the
+        intent this UAV published (the planner should re-plan and resolve again)."""
+        if intent.fleet != self.fleet or intent.uav_id == self.uav_id:
+            return False
+        held = self.others.get(intent.uav_id)
+        if held is not None and held[0].path_revision >= intent.path_revision:
+            return False
+        traj = intent_trajectory(intent, self.frame)
+        self.others[intent.uav_id] = (intent, traj)
+        if not self._above(intent) or self.trajectory is None:
+            return False
+        return first_conflict(self.trajectory, traj, self.minima) is not None
+
+    def _above(self, intent: wire.Intent) -> bool:
+        return priority_key(intent.priority, intent.uav_id) < priority_key(self.priority,
+                                                                           self.uav_id)
+
+    def higher(self) -> dict[str, Trajectory]:
+        now = self._wall()
+        return {u: traj for u, (i, traj) in self.others.items()
+                if self._above(i) and traj.t_end >= now}
+
+    # --- the resolution ---------------------------------------------------------------------
+    def flight(self, mission: wire.Mission, flying: bool, t0: float) -> Flight:
+        scale = self.time_scale
+        hover = {i: t.task.duration_s / scale for i, t in enumerate(mission.targets)
+                 if t.task.type == "hover"}
+        return Flight(t0=t0, alt_m=mission.altitude_m,
+                      kin=Kinematics(mission.speed_m_s * scale, self.climb_rate_m_s * scale),
+                      start_alt_m=self.alt_m if flying else 0.0, hover_s=hover,
+                      min_alt_m=self.min_alt_m,
+                      max_alt_m=max(self.max_alt_m, mission.altitude_m))
+
+    def apply(self, path: wire.Path, plan: pc.Plan, mission: wire.Mission,
+              flying: bool) -> tuple[wire.Path, wire.Intent]:
+        """The path to publish for ``path`` (made from ``plan``) and its intent."""
+        self.priority = mission.priority
+        t_start = self._perf()
+        t0 = self._wall()
+        flight = self.flight(mission, flying, t0)
+        higher = self.higher()
+        res = resolve(plan, flight, higher, self.minima)
+        ms = (self._perf() - t_start) * 1e3
+        path = self._resolved_path(path, res, flight, mission)
+        base_end = trajectory_of(plan, flight).t_end
+        info = wire.IntentResolution(
+            method=res.method,  # type: ignore[arg-type]
+            against=res.against, remaining=sorted(res.remaining),
+            delay_s=sum(res.holds.values()) * self.time_scale,
+            extra_s=(res.trajectory.t_end - base_end) * self.time_scale,
+            known_intents=len(higher), compute_ms=ms)
+        self._count(info)
+        self.trajectory = res.trajectory
+        self.intent = self._intent(path, res.trajectory, mission, info)
+        return path, self.intent
+
+    def _count(self, info: wire.IntentResolution) -> None:
+        st = self.stats
+        st.last = info
+        if info.against:
+            st.conflicts_found += 1
+            if info.method == "unresolved":
+                st.unresolved += 1
+            else:
+                st.resolved[info.method] = st.resolved.get(info.method, 0) + 1
+
+    def _resolved_path(self, path: wire.Path, res: Resolution, flight: Flight,
+                       mission: wire.Mission) -> wire.Path:
+        update: dict[str, object] = {}
+        if res.method in ("level", "reroute"):
+            update.update(_wire_plan(res.plan, mission, self.frame))
+            update["altitude_m"] = res.alt_m
+        if res.holds:
+            arrivals = _leg_arrivals(res.plan, flight)
+            holds = []
+            done = 0.0
+            for leg in sorted(res.holds):
+                wait = res.holds[leg]
+                until = arrivals[leg] + done + wait
+                done += wait
+                holds.append(wire.PathHold(leg=leg, wait_s=wait * self.time_scale,
+                                           until=datetime.fromtimestamp(until, UTC)))
+            update["holds"] = holds
+        return path.model_copy(update=update) if update else path
+
+    def _intent(self, path: wire.Path, traj: Trajectory, mission: wire.Mission,
+                info: wire.IntentResolution) -> wire.Intent:
+        t0 = traj.t_start
+        to_ll = self.frame.to_wgs84
+        verts = []
+        for t, x, y, z in traj.points:
+            lon, lat = to_ll(float(x), float(y))
+            verts.append((lon, lat, float(z), float(t) - t0))
+        return wire.Intent(fleet=self.fleet, uav_id=self.uav_id, mission_id=mission.mission_id,
+                           path_revision=path.path_revision, map_revision=path.map_revision,
+                           priority=mission.priority, t0=datetime.fromtimestamp(t0, UTC),
+                           vertices=verts, minima=self.wire_minima, resolution=info)
+
+
+def _wire_plan(plan: pc.Plan, m: wire.Mission, frame: LocalFrame) -> dict[str, object]:
+    """The path fields that depend on the plan (as ``PlannerCore`` writes them)."""
+    to_ll = frame.to_wgs84
+
+    def ident(i: int | None) -> str | None:
+        return None if i is None else m.targets[i].id
+
+    legs = [wire.PathLeg(from_target=ident(leg.frm), to_target=ident(leg.to),
+                         waypoints=[to_ll(*p) for p in (leg.waypoints if len(leg.waypoints) >= 2
+                                                        else (leg.waypoints[0],) * 2)],
+                         length_m=leg.length) for leg in plan.legs]
+    return {"legs": legs, "targets": [m.targets[i] for i in plan.order],
+            "unreachable": [m.targets[i].id for i in plan.unreachable],
+            "length_m": plan.length,
+            "final_reachable": plan.status is not pc.PlanStatus.FINAL_UNREACHABLE}

@@ -1,0 +1,383 @@
+"""UAV–UAV separation: 4-D trajectories and their exact closest approach (pure, no sampling).
+
+A :class:`Trajectory` is piecewise linear in time: vertices ``(t, x, y, z)`` (seconds, local
+metres, metres above ground) with non-decreasing ``t``. The UAV exists only on
+``[t_start, t_end]`` (before: on the ground at its start, waiting; after: landed).
+
+Two trajectories **conflict** under :class:`Minima` ``(H, V, T)`` when there are times ``t`` (of
+the first) and ``s`` (of the second) with ``|s - t| <= T`` at which the two are closer than
+``H`` horizontally *and* closer than ``V`` vertically. On a pair of segments the relative
+position ``r(t, s) = A(t) - B(s)`` is affine in ``(t, s)``; the admissible set (both segments'
+time spans, the time buffer, and ``|r_z| <= V``) is a convex polygon in the ``(t, s)`` plane and
+the squared horizontal distance is a convex quadratic on it, so its minimum is found exactly:
+the unconstrained minimiser if it lies inside, else the minimum over the polygon's edges (each a
+1-D quadratic, closed form). Nothing is sampled.
+
+:func:`closest_approach` is the ``T = 0`` measure used on flown tracks: over the common time,
+the minimum 3-D distance and the minimum horizontal distance while vertically closer than ``V``
+(per interval between merged breakpoints the relative motion is linear: a quadratic in ``t``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+XY = tuple[float, float]
+_EPS_M = 1e-6  # separations are compared with this tolerance (metres)
+
+
+@dataclass(frozen=True)
+class Minima:
+    """Separation minima: horizontal metres, vertical metres, time buffer seconds."""
+
+    horizontal_m: float = 30.0
+    vertical_m: float = 15.0
+    time_s: float = 5.0
+
+    def __post_init__(self) -> None:
+        for name in ("horizontal_m", "vertical_m", "time_s"):
+            value = getattr(self, name)
+            if not math.isfinite(value) or value < 0:
+                raise ValueError(f"separation minima: {name} must be finite and >= 0, "
+                                 f"got {value!r}")
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A 4-D trajectory: ``points`` is an (n, 4) array of ``(t, x, y, z)``, t non-decreasing."""
+
+    points: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        p = self.points
+        if p.ndim != 2 or p.shape[1] != 4 or len(p) == 0:
+            raise ValueError("a trajectory needs an (n >= 1, 4) array of (t, x, y, z)")
+        if not np.all(np.isfinite(p)):
+            raise ValueError("a trajectory's coordinates must be finite")
+        if np.any(np.diff(p[:, 0]) < 0):
+            raise ValueError("a trajectory's times must not decrease")
+
+    @classmethod
+    def of(cls, vertices: Iterable[Sequence[float]]) -> Trajectory:
+        return cls(np.array([tuple(v) for v in vertices], dtype=float).reshape(-1, 4))
+
+    @property
+    def t_start(self) -> float:
+        return float(self.points[0, 0])
+
+    @property
+    def t_end(self) -> float:
+        return float(self.points[-1, 0])
+
+    def at(self, t: float) -> tuple[float, float, float] | None:
+        """Position at time ``t`` (None outside ``[t_start, t_end]``)."""
+        p = self.points
+        if t < p[0, 0] or t > p[-1, 0]:
+            return None
+        k = int(np.searchsorted(p[:, 0], t, side="right")) - 1
+        k = min(max(k, 0), len(p) - 1)
+        if k == len(p) - 1:
+            return float(p[k, 1]), float(p[k, 2]), float(p[k, 3])
+        t0, t1 = p[k, 0], p[k + 1, 0]
+        w = 0.0 if t1 <= t0 else (t - t0) / (t1 - t0)
+        q = p[k, 1:] + w * (p[k + 1, 1:] - p[k, 1:])
+        return float(q[0]), float(q[1]), float(q[2])
+
+    def shifted(self, dt_s: float) -> Trajectory:
+        q = self.points.copy()
+        q[:, 0] += dt_s
+        return Trajectory(q)
+
+    def length_m(self) -> float:
+        d = np.diff(self.points[:, 1:], axis=0)
+        return float(np.sqrt((d * d).sum(axis=1)).sum())
+
+
+# --- building a trajectory from a route ---------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Kinematics:
+    """How the trajectory model flies: cruise speed, vertical speed (climb and descent)."""
+
+    speed_m_s: float
+    climb_rate_m_s: float = 3.0
+
+
+def build_trajectory(route: Sequence[XY], *, t0: float, alt_m: float, kin: Kinematics,
+                     start_alt_m: float = 0.0, lands: bool = True,
+                     hovers: Mapping[int, float] | None = None,
+                     holds: Mapping[int, float] | None = None) -> Trajectory:
+    """See :func:`timed_trajectory` (without the arrival times)."""
+    return timed_trajectory(route, t0=t0, alt_m=alt_m, kin=kin, start_alt_m=start_alt_m,
+                            lands=lands, hovers=hovers, holds=holds)[0]
+
+
+def timed_trajectory(route: Sequence[XY], *, t0: float, alt_m: float, kin: Kinematics,
+                     start_alt_m: float = 0.0, lands: bool = True,
+                     hovers: Mapping[int, float] | None = None,
+                     holds: Mapping[int, float] | None = None,
+                     ) -> tuple[Trajectory, list[float]]:
+    """The 4-D trajectory of flying ``route`` (local metres, consecutive vertices) at ``alt_m``.
+
+    Starts at ``t0`` at ``route[0]`` and ``start_alt_m`` (0: on the ground). ``holds[i]``: wait
+    that many seconds at vertex ``i`` (``i == 0`` on the ground: a later take-off, the UAV is
+    absent meanwhile); ``hovers[i]``: hover that long at vertex ``i`` (a target's task). Changes
+    altitude vertically at ``route[0]``; descends vertically at the last vertex if ``lands``.
+    Also returns the time the UAV arrives at (leaves the ground at, for 0) each vertex.
+    """
+    if not route:
+        raise ValueError("an empty route has no trajectory")
+    hovers = hovers or {}
+    holds = holds or {}
+    t = t0
+    x, y = route[0]
+    z = start_alt_m
+    wait0 = holds.get(0, 0.0)
+    if z <= 0.0:
+        t += wait0  # a ground delay: not in the air before take-off
+        wait0 = 0.0
+    pts: list[tuple[float, float, float, float]] = [(t, x, y, z)]
+    arrivals = [t]
+
+    def add(dt: float, nx: float, ny: float, nz: float) -> None:
+        nonlocal t
+        t += dt
+        pts.append((t, nx, ny, nz))
+
+    if abs(alt_m - z) > 0:
+        add(abs(alt_m - z) / kin.climb_rate_m_s, x, y, alt_m)
+    z = alt_m
+    if wait0 > 0:  # in the air: at the flight level first, then the hold (as vehicles do)
+        add(wait0, x, y, z)
+    if hovers.get(0, 0.0) > 0:
+        add(hovers[0], x, y, z)
+    for i in range(1, len(route)):
+        nx, ny = route[i]
+        d = math.hypot(nx - x, ny - y)
+        if d > 0:
+            add(d / kin.speed_m_s, nx, ny, z)
+        x, y = nx, ny
+        arrivals.append(t)
+        wait = holds.get(i, 0.0) + hovers.get(i, 0.0)
+        if wait > 0:
+            add(wait, x, y, z)
+    if lands and z > 0:
+        add(z / kin.climb_rate_m_s, x, y, 0.0)
+    return Trajectory(np.array(pts, dtype=float)), arrivals
+
+
+# --- conflicts ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Conflict:
+    """A loss of separation between trajectories ``a`` and ``b``.
+
+    ``segment``: the first segment of ``a`` (index into its vertices, segment k joins vertex k
+    and k + 1) in conflict; ``t_s``: a time of ``a`` within it where the horizontal distance is
+    smallest; ``horizontal_m`` / ``vertical_m``: the separation there.
+    """
+
+    segment: int
+    t_s: float
+    horizontal_m: float
+    vertical_m: float
+
+
+def _clip(poly: list[tuple[float, float]], a: float, b: float,
+          c: float) -> list[tuple[float, float]]:
+    """Sutherland–Hodgman: keep the part of convex ``poly`` where ``a*t + b*s <= c``
+    (relaxed by 1e-9, so that the zero-width band ``s = t`` of ``T = 0`` survives rounding)."""
+    c = c + 1e-9 * (1.0 + abs(c))
+    out: list[tuple[float, float]] = []
+    n = len(poly)
+    for k in range(n):
+        p, q = poly[k], poly[(k + 1) % n]
+        fp = a * p[0] + b * p[1] - c
+        fq = a * q[0] + b * q[1] - c
+        if fp <= 0:
+            out.append(p)
+        if (fp < 0 < fq) or (fq < 0 < fp):
+            w = fp / (fp - fq)
+            out.append((p[0] + w * (q[0] - p[0]), p[1] + w * (q[1] - p[1])))
+    return out
+
+
+def _seg_min(c: NDArray[np.float64], m: NDArray[np.float64], p: tuple[float, float],
+             q: tuple[float, float]) -> tuple[float, tuple[float, float]]:
+    """Minimum of ``|c + m @ u|^2`` for ``u`` on the segment ``p``–``q`` (closed form)."""
+    up = np.array(p)
+    du = np.array(q) - up
+    r0 = c + m @ up
+    dr = m @ du
+    den = float(dr @ dr)
+    w = 0.0 if den <= 0 else min(max(-float(r0 @ dr) / den, 0.0), 1.0)
+    r = r0 + w * dr
+    return float(r @ r), (p[0] + w * (q[0] - p[0]), p[1] + w * (q[1] - p[1]))
+
+
+def _pair_min(pa: NDArray[np.float64], qa: NDArray[np.float64], pb: NDArray[np.float64],
+              qb: NDArray[np.float64], minima: Minima,
+              ) -> tuple[float, float, float] | None:
+    """Min squared horizontal distance of segment ``pa``–``qa`` of A vs ``pb``–``qb`` of B over
+    ``|t - s| <= T`` and ``|dz| <= V``; returns (h², t, dz) or None if that set is empty."""
+    ta0, ta1, tb0, tb1 = pa[0], qa[0], pb[0], qb[0]
+    va = (qa[1:] - pa[1:]) / (ta1 - ta0) if ta1 > ta0 else np.zeros(3)
+    vb = (qb[1:] - pb[1:]) / (tb1 - tb0) if tb1 > tb0 else np.zeros(3)
+    # r(t, s) = (pa - va*ta0) - (pb - vb*tb0) + va*t - vb*s
+    c = (pa[1:] - va * ta0) - (pb[1:] - vb * tb0)
+    poly: list[tuple[float, float]] = [(ta0, tb0), (ta1, tb0), (ta1, tb1), (ta0, tb1)]
+    big_t = minima.time_s
+    v = max(minima.vertical_m - _EPS_M, 0.0)
+    for a, b, lim in ((-1.0, 1.0, big_t), (1.0, -1.0, big_t),  # s - t <= T, t - s <= T
+                      (va[2], -vb[2], v - c[2]), (-va[2], vb[2], v + c[2])):  # |r_z| <= V
+        poly = _clip(poly, a, b, lim)
+        if not poly:
+            return None
+    m = np.array([[va[0], -vb[0]], [va[1], -vb[1]]])
+    cxy = c[:2]
+    best = math.inf
+    arg = poly[0]
+    for k in range(len(poly)):
+        val, u = _seg_min(cxy, m, poly[k], poly[(k + 1) % len(poly)])
+        if val < best:
+            best, arg = val, u
+    if len(poly) >= 3 and abs(float(np.linalg.det(m))) > 1e-12:
+        sol = np.linalg.solve(m, -cxy)
+        ut, us = float(sol[0]), float(sol[1])
+        t_in = (ta0 <= ut <= ta1 and tb0 <= us <= tb1 and abs(us - ut) <= big_t
+                and abs(c[2] + va[2] * ut - vb[2] * us) <= v)
+        if t_in:
+            best, arg = 0.0, (ut, us)
+    dz = float(c[2] + va[2] * arg[0] - vb[2] * arg[1])
+    return best, arg[0], dz
+
+
+def _boxes(p: NDArray[np.float64], pad_t: float) -> NDArray[np.float64]:
+    """Per segment: [t0 - pad, t1 + pad, xmin, xmax, ymin, ymax, zmin, zmax]."""
+    a, b = p[:-1], p[1:]
+    return np.column_stack([a[:, 0] - pad_t, b[:, 0] + pad_t,
+                            np.minimum(a[:, 1], b[:, 1]), np.maximum(a[:, 1], b[:, 1]),
+                            np.minimum(a[:, 2], b[:, 2]), np.maximum(a[:, 2], b[:, 2]),
+                            np.minimum(a[:, 3], b[:, 3]), np.maximum(a[:, 3], b[:, 3])])
+
+
+def _as_segments(p: NDArray[np.float64]) -> NDArray[np.float64]:
+    return p if len(p) >= 2 else np.vstack([p, p])
+
+
+def first_conflict(a: Trajectory, b: Trajectory, minima: Minima) -> Conflict | None:
+    """The earliest segment of ``a`` that loses separation with ``b`` (None: they are clear)."""
+    pa, pb = _as_segments(a.points), _as_segments(b.points)
+    h, v, big_t = minima.horizontal_m, minima.vertical_m, minima.time_s
+    if pa[-1, 0] + big_t < pb[0, 0] or pb[-1, 0] + big_t < pa[0, 0]:
+        return None
+    ref = np.array([min(pa[0, 0], pb[0, 0]), 0.0, 0.0, 0.0])  # times near 0: well conditioned
+    pa, pb = pa - ref, pb - ref
+    ba, bb = _boxes(pa, big_t), _boxes(pb, 0.0)
+    h2 = (h - _EPS_M) ** 2 if h > _EPS_M else 0.0
+    for i in range(len(ba)):
+        box = ba[i]
+        near = ((bb[:, 1] >= box[0]) & (bb[:, 0] <= box[1])
+                & (bb[:, 3] >= box[2] - h) & (bb[:, 2] <= box[3] + h)
+                & (bb[:, 5] >= box[4] - h) & (bb[:, 4] <= box[5] + h)
+                & (bb[:, 7] > box[6] - v) & (bb[:, 6] < box[7] + v))
+        best: tuple[float, float, float] | None = None
+        for j in np.flatnonzero(near):
+            got = _pair_min(pa[i], pa[i + 1], pb[j], pb[j + 1], minima)
+            if got is not None and got[0] < h2 and (best is None or got[0] < best[0]):
+                best = got
+        if best is not None:
+            return Conflict(segment=i, t_s=best[1] + float(ref[0]), horizontal_m=math.sqrt(best[0]),
+                            vertical_m=abs(best[2]))
+    return None
+
+
+def conflicts_with(a: Trajectory, others: Mapping[str, Trajectory],
+                   minima: Minima) -> dict[str, Conflict]:
+    """Every trajectory of ``others`` that ``a`` conflicts with, and where (by key order)."""
+    out: dict[str, Conflict] = {}
+    for key in sorted(others):
+        got = first_conflict(a, others[key], minima)
+        if got is not None:
+            out[key] = got
+    return out
+
+
+# --- measured separation (T = 0) -------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Approach:
+    """Closest approach of two trajectories over their common time.
+
+    ``distance_m``/``t_s``: minimum 3-D distance and when. ``horizontal_m``: the minimum
+    horizontal distance at times the two are vertically closer than ``vertical_m`` (inf if
+    never); a loss of separation is ``horizontal_m < H``.
+    """
+
+    distance_m: float
+    t_s: float
+    horizontal_m: float
+    vertical_m: float
+
+
+def closest_approach(a: Trajectory, b: Trajectory, vertical_m: float = 15.0) -> Approach | None:
+    """Exact closest approach over ``[max(starts), min(ends)]`` (None: never both airborne)."""
+    lo, hi = max(a.t_start, b.t_start), min(a.t_end, b.t_end)
+    if lo > hi:
+        return None
+    ts = np.unique(np.concatenate([a.points[:, 0], b.points[:, 0], [lo, hi]]))
+    ts = ts[(ts >= lo) & (ts <= hi)]
+    best_d, best_t = math.inf, lo
+    best_h = math.inf
+    v = max(vertical_m - _EPS_M, 0.0)
+
+    def rel(t: float) -> NDArray[np.float64]:
+        pa, pb = a.at(t), b.at(t)
+        assert pa is not None and pb is not None
+        out: NDArray[np.float64] = np.array(pa) - np.array(pb)
+        return out
+
+    # Right after a breakpoint the motion is that of the next segment; ``at`` picks the segment
+    # starting at a breakpoint, so evaluating both ends of each interval through ``at`` of its
+    # midpoint keeps a zero-duration jump (none in built trajectories) out of the interval.
+    for k in range(max(len(ts) - 1, 1)):
+        t0 = float(ts[k])
+        t1 = float(ts[k + 1]) if len(ts) > 1 else t0
+        r0 = rel(t0)
+        r1 = rel(t1)
+        if t1 > t0:
+            mid = rel(0.5 * (t0 + t1))
+            vel = 2.0 * (mid - r0) / (t1 - t0)
+            r1 = r0 + vel * (t1 - t0)
+        dr = r1 - r0
+        den = float(dr @ dr)
+        w = 0.0 if den <= 0 else min(max(-float(r0 @ dr) / den, 0.0), 1.0)
+        r = r0 + w * dr
+        d = float(np.sqrt(r @ r))
+        if d < best_d:
+            best_d, best_t = d, t0 + w * (t1 - t0)
+        # Horizontal minimum where |dz| <= V: dz is linear on [t0, t1] -> a sub-interval.
+        z0, dz = float(r0[2]), float(dr[2])
+        if dz == 0:
+            wlo, whi = (0.0, 1.0) if abs(z0) <= v else (1.0, 0.0)
+        else:
+            w1, w2 = (-v - z0) / dz, (v - z0) / dz
+            wlo, whi = max(min(w1, w2), 0.0), min(max(w1, w2), 1.0)
+        if wlo <= whi:
+            q0 = r0[:2] + wlo * dr[:2]
+            dq = (whi - wlo) * dr[:2]
+            den2 = float(dq @ dq)
+            w2_ = 0.0 if den2 <= 0 else min(max(-float(q0 @ dq) / den2, 0.0), 1.0)
+            q = q0 + w2_ * dq
+            best_h = min(best_h, float(np.sqrt(q @ q)))
+    at_best = rel(best_t)
+    return Approach(distance_m=best_d, t_s=best_t, horizontal_m=best_h,
+                    vertical_m=abs(float(at_best[2])))

@@ -1,0 +1,158 @@
+"""4-D trajectories and their exact closest approach (planner_core.separation).
+
+References are closed-form: two straight constant-speed tracks have their closest approach
+where the relative position is perpendicular to the relative velocity."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from planner_core.separation import (
+    Kinematics,
+    Minima,
+    Trajectory,
+    build_trajectory,
+    closest_approach,
+    first_conflict,
+    timed_trajectory,
+)
+
+K = Kinematics(10.0, 5.0)
+
+
+def line(p, q, t0, t1, z=50.0):
+    return Trajectory.of([(t0, *p, z), (t1, *q, z)])
+
+
+def test_crossing_at_the_same_time_is_a_conflict_and_a_level_apart_is_not():
+    a = line((-500, 0), (500, 0), 0, 100)
+    b = line((0, -500), (0, 500), 0, 100)
+    c = first_conflict(a, b, Minima())
+    assert c is not None and c.horizontal_m == pytest.approx(0.0, abs=1e-9)
+    assert c.t_s == pytest.approx(50.0)
+    up = line((0, -500), (0, 500), 0, 100, z=65.0)  # exactly V apart: separated
+    assert first_conflict(a, up, Minima()) is None
+    just = line((0, -500), (0, 500), 0, 100, z=64.9)  # a hair less: conflict
+    assert first_conflict(a, just, Minima()) is not None
+
+
+def test_closest_approach_of_crossing_tracks_matches_the_closed_form():
+    # a: x = -500 + 10 t; b: y = -500 + 10 (t - d). min |r| = 10 * |d| / sqrt(2)
+    for d in (0.0, 3.0, 7.5, 20.0):
+        a = line((-500, 0), (500, 0), 0, 100)
+        b = line((0, -500), (0, 500), d, 100 + d)
+        ap = closest_approach(a, b)
+        assert ap is not None
+        assert ap.distance_m == pytest.approx(10 * d / math.sqrt(2), abs=1e-9)
+        assert ap.horizontal_m == pytest.approx(10 * d / math.sqrt(2), abs=1e-9)
+
+
+def test_time_buffer_counts_positions_within_t_seconds():
+    # b crosses the same point d seconds later. With the buffer T, a at time t meets b at
+    # any s in [t - T, t + T]: closest horizontal = 10 * max(d - T, 0) / sqrt(2).
+    a = line((-500, 0), (500, 0), 0, 100)
+    for d, conflict in ((6.0, True), (9.0, True), (9.5, False)):  # 10*(d-5)/sqrt2 < 30
+        b = line((0, -500), (0, 500), d, 100 + d)
+        got = first_conflict(a, b, Minima(30.0, 15.0, 5.0))
+        assert (got is not None) is conflict, d
+        if got is not None:
+            assert got.horizontal_m == pytest.approx(10 * (d - 5) / math.sqrt(2), abs=1e-6)
+    # the valid twin without buffer: 6 s apart is 42 m > 30 m
+    b6 = line((0, -500), (0, 500), 6.0, 106.0)
+    assert first_conflict(a, b6, Minima(30.0, 15.0, 0.0)) is None
+
+
+def test_head_on_on_one_line_and_disjoint_in_time():
+    a = line((0, 0), (1000, 0), 0, 100)
+    b = line((1000, 0), (0, 0), 0, 100)
+    c = first_conflict(a, b, Minima())
+    assert c is not None and c.horizontal_m == pytest.approx(0.0, abs=1e-9)
+    assert abs(c.t_s - 50.0) <= 5.0 + 1e-9  # a meets b within the time buffer
+    later = line((1000, 0), (0, 0), 120, 220)  # b flies after a has landed
+    assert first_conflict(a, later, Minima()) is None
+    assert closest_approach(a, later) is None
+
+
+def test_build_trajectory_times_climb_cruise_hover_hold_and_land():
+    traj, arrivals = timed_trajectory([(0, 0), (100, 0), (100, 100)], t0=10.0, alt_m=50.0,
+                                      kin=K, hovers={1: 4.0}, holds={0: 7.0})
+    # ground hold 7 s, climb 10 s, 10 s to vertex 1, hover 4 s, 10 s to vertex 2, land 10 s
+    assert traj.t_start == pytest.approx(17.0)
+    assert arrivals == pytest.approx([17.0, 37.0, 51.0])
+    assert traj.t_end == pytest.approx(61.0)
+    assert traj.at(30.0) == pytest.approx((30.0, 0.0, 50.0))
+    assert traj.at(16.0) is None  # still on the ground
+    flying = build_trajectory([(0, 0), (100, 0)], t0=0.0, alt_m=50.0, kin=K, start_alt_m=50.0,
+                              holds={0: 5.0}, lands=False)
+    assert flying.t_start == 0.0 and flying.at(4.0) == pytest.approx((0.0, 0.0, 50.0))
+
+
+def test_bad_trajectories_are_refused_and_a_valid_twin_is_accepted():
+    with pytest.raises(ValueError, match="decrease"):
+        Trajectory.of([(1, 0, 0, 0), (0, 1, 1, 1)])
+    with pytest.raises(ValueError, match="finite"):
+        Trajectory.of([(0, 0, 0, math.nan)])
+    with pytest.raises(ValueError, match="minima"):
+        Minima(horizontal_m=-1.0)
+    assert Trajectory.of([(0, 0, 0, 0), (1, 1, 1, 1)]).t_end == 1.0
+
+
+coord = st.floats(-300, 300, allow_nan=False)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(coord, coord, st.floats(0, 60)), min_size=2, max_size=5),
+       st.lists(st.tuples(coord, coord, st.floats(0, 60)), min_size=2, max_size=5),
+       st.floats(0, 30))
+def test_closest_approach_is_a_lower_bound_attained_at_its_time(pa, pb, shift):
+    """Exact: the minimum is attained (at t_s) and no vertex-time of either track is closer;
+    on each interval the distance is convex, so the per-interval optimum is the minimum."""
+    a = Trajectory.of([(10.0 * i, x, y, z) for i, (x, y, z) in enumerate(pa)])
+    b = Trajectory.of([(10.0 * i + shift, x, y, z) for i, (x, y, z) in enumerate(pb)])
+    ap = closest_approach(a, b)
+    lo, hi = max(a.t_start, b.t_start), min(a.t_end, b.t_end)
+    if lo > hi:
+        assert ap is None
+        return
+    assert ap is not None
+    pa_t, pb_t = a.at(ap.t_s), b.at(ap.t_s)
+    assert pa_t is not None and pb_t is not None
+    assert math.dist(pa_t, pb_t) == pytest.approx(ap.distance_m, abs=1e-6)
+    times = np.unique(np.concatenate([a.points[:, 0], b.points[:, 0], [lo, hi]]))
+    for t in times[(times >= lo) & (times <= hi)]:
+        qa, qb = a.at(float(t)), b.at(float(t))
+        assert qa is not None and qb is not None
+        assert math.dist(qa, qb) >= ap.distance_m - 1e-6
+    # per interval, the first-order optimality of a convex quadratic: the derivative of
+    # |r(t)|^2 at t_s is zero, or t_s is an interval end
+    if not np.any(np.isclose(times, ap.t_s, atol=1e-9)):
+        eps = 1e-4
+        qm = math.dist(a.at(ap.t_s - eps), b.at(ap.t_s - eps))  # type: ignore[arg-type]
+        qp = math.dist(a.at(ap.t_s + eps), b.at(ap.t_s + eps))  # type: ignore[arg-type]
+        assert qm >= ap.distance_m - 1e-6 and qp >= ap.distance_m - 1e-6
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(coord, coord), min_size=2, max_size=4),
+       st.lists(st.tuples(coord, coord), min_size=2, max_size=4), st.floats(0, 20))
+def test_without_time_buffer_conflict_iff_the_closest_approach_is_inside_the_minima(pa, pb,
+                                                                                   shift):
+    """At one flight level and T = 0, the conflict test and the closest approach agree."""
+    a = Trajectory.of([(10.0 * i, x, y, 50.0) for i, (x, y) in enumerate(pa)])
+    b = Trajectory.of([(10.0 * i + shift, x, y, 50.0) for i, (x, y) in enumerate(pb)])
+    m = Minima(30.0, 15.0, 0.0)
+    ap = closest_approach(a, b)
+    got = first_conflict(a, b, m)
+    if ap is None:
+        assert got is None
+    elif ap.horizontal_m < 30.0 - 1e-5:
+        assert got is not None
+        assert got.horizontal_m == pytest.approx(ap.horizontal_m, abs=1e-5) or \
+            got.horizontal_m < 30.0
+    elif ap.horizontal_m > 30.0 + 1e-5:
+        assert got is None
