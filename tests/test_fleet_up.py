@@ -31,6 +31,16 @@ def launch(run_dir: Path, *extra: str) -> subprocess.Popen[bytes]:
                             env=env)
 
 
+def launch_scenario(scenario: Path, run_dir: Path, *extra: str) -> subprocess.Popen[bytes]:
+    """``fleet up`` on a scenario file (same flags as :func:`launch`)."""
+    argv = [sys.executable, "-m", "fleet.cli.main", "up", "--scenario", str(scenario),
+            "--run-dir", str(run_dir), "--json", "--no-live",
+            "--listen", f"tcp/127.0.0.1:{free_port()}", *extra]
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO,
+                            env=env)
+
+
 def finish(proc: subprocess.Popen[bytes], timeout_s: float) -> tuple[int, dict[str, Any]]:
     try:
         out, err = proc.communicate(timeout=timeout_s)

@@ -49,6 +49,7 @@ from fleet.operator.incursions import Incursion, TrackPoint, ZoneInterval, find_
 from fleet.operator.mission_cmd import CoordinatorUnreachable
 from fleet.operator.mission_cmd import status as coordinator_status
 from fleet.operator.mission_cmd import submit as submit_mission
+from fleet.operator.separation_report import read_track_log, separation_report
 from fleet.operator.supervisor import Supervisor
 from fleet.security.launch import OPERATOR, FleetBus, fleet_bus
 from fleet.services.map_client import MapClient, MapServiceError, MapServiceUnreachable
@@ -147,6 +148,7 @@ class FleetRun:
         self.sup = Supervisor(run_dir)
         self.tracks: dict[str, list[TrackPoint]] = {u.id: [] for u in self.uavs}
         self.paths: list[tuple[float, wire.Path]] = []
+        self.intents: list[wire.Intent] = []
         self._lock = threading.Lock()
         self._files: dict[str, IO[str]] = {}
         self.t0 = math.nan
@@ -196,6 +198,8 @@ class FleetRun:
                 v.repairs += 0 if msg.repair.full_plan else 1
                 v.unreachable = list(msg.unreachable)
                 self.paths.append((now, msg))
+            elif isinstance(msg, wire.Intent) and msg.uav_id in self.views:
+                self.intents.append(msg)
 
     def _recorder(self, name: str) -> Callable[[zenoh.Sample], None]:
         def on_sample(sample: zenoh.Sample) -> None:
@@ -210,7 +214,8 @@ class FleetRun:
         for stale in ("map.db", "map.db-wal", "map.db-shm", "coordinator.db",
                       "coordinator.db-wal", "coordinator.db-shm"):
             (self.run_dir / stale).unlink(missing_ok=True)
-        for name in ("telemetry", "progress", "paths", "events", "missions", "allocation"):
+        for name in ("telemetry", "progress", "paths", "events", "missions", "allocation",
+                     "intents"):
             self._files[name] = open(self.run_dir / f"{name}.jsonl", "w", buffering=1)  # noqa: SIM115
         started = time.monotonic()
         self._stop = stop
@@ -283,7 +288,8 @@ class FleetRun:
             session.declare_subscriber(f"{keys.fleet_prefix(self.fleet)}/uav/*/{topic}",
                                        self._recorder(name))
             for topic, name in (("telemetry", "telemetry"), ("progress", "progress"),
-                                ("path", "paths"), ("mission", "missions"))]
+                                ("path", "paths"), ("mission", "missions"),
+                                ("intent", "intents"))]
         subs.append(session.declare_subscriber(keys.coordinator_allocation(self.fleet),
                                                self._recorder("allocation")))
         publishers = self._start_coordinator(session) if self.coordinator else \
@@ -367,8 +373,11 @@ class FleetRun:
 
     def _start_agents(self, u: UavSpec) -> None:
         lon, lat = self.frame.to_wgs84(*u.start)
+        m = self.sc.separation
         self.sup.start(f"planner-{u.id}", self.sup.python_module(
             "agents.planner", "--uav", u.id, *self._bus(f"planner.{u.id}"), "--log-level", "INFO",
+            "--time-scale", str(self.time_scale),
+            "--separation", f"{m.horizontal_m},{m.vertical_m},{m.time_s}",
             *self.planner_args), restart=f"planner-{u.id}" not in self.no_restart)
         state_dir = self.run_dir / "vehicles"
         state_dir.mkdir(exist_ok=True)
@@ -505,6 +514,19 @@ class FleetRun:
                     out.append((first - rec.accepted_at) * 1e3)
         return out
 
+    def separation(self) -> dict[str, Any]:
+        """Conflicts the planners found and how they resolved them (from their intents), and
+        the minimum separation flown per pair (exact, over the sim vehicles' track logs)."""
+        with self._lock:
+            intents = list(self.intents)
+        tracks = {}
+        if self.vehicle == "sim":
+            for u in self.uavs:
+                path = self.run_dir / "vehicles" / f"{u.id}.track.jsonl"
+                if path.exists():
+                    tracks[u.id] = read_track_log(path)
+        return separation_report(intents, tracks, self.sc.separation)
+
     def target_visits(self) -> dict[str, list[str]]:
         """Target id -> the UAVs that reported visiting it (more than one: a double visit)."""
         visits: dict[str, list[str]] = {}
@@ -545,6 +567,7 @@ class FleetRun:
             "per_uav": {v.id: {"complete": v.complete, "assigned": v.assigned,
                                "done": sorted(v.targets_done), "repairs": v.repairs,
                                "state": v.state} for v in views},
+            "separation": self.separation(),
             "run_dir": str(self.run_dir),
         }
 

@@ -9,6 +9,8 @@ several UAV starts and timed zone events. Local metres (x east, y north) about `
       "area_radius_m": 5000,                    optional: the map service's operating area
       "altitude_m": 60, "speed_m_s": 12,        optional flight altitude (AGL) and speed
       "margin_m": 0.0, "hover_s": 2.0,          optional safety margin, default hover per target
+      "separation": {"horizontal_m": 30, "vertical_m": 15, "time_s": 5},
+                                                optional UAV-UAV separation minima (these defaults)
       "uavs": [{"id": "uav1", "start": [x, y], "final": [x, y]}, ...],
                                                 "final" optional (default: back to "start")
       "targets": [[x, y], {"id": "T1", "xy": [x, y], "hover_s": 5}, ...],
@@ -52,11 +54,13 @@ from planner_core import Zone
 
 XY = tuple[float, float]
 TOP_KEYS = ("name", "origin", "area_radius_m", "altitude_m", "speed_m_s", "margin_m", "hover_s",
+            "separation",
             "uavs", "targets", "zones", "events")
 UAV_KEYS = ("id", "start", "final")
 TARGET_KEYS = ("id", "xy", "hover_s")
 EVENT_KEYS = ("at_s", "add", "remove")
 ROOT = "fleet_scenario"
+DEFAULT_MINIMA = wire.SeparationMinima()
 
 
 @dataclass(frozen=True)
@@ -92,6 +96,7 @@ class FleetScenario:
     speed_m_s: float = 12.0
     margin_m: float = 0.0
     area_radius_m: float = 5000.0
+    separation: wire.SeparationMinima = DEFAULT_MINIMA
 
     @property
     def frame(self) -> LocalFrame:
@@ -128,7 +133,20 @@ def parse_fleet_scenario(data: Any, default_name: str = "fleet") -> FleetScenari
     name = _string(obj["name"], f"{ROOT}.name") if "name" in obj else default_name
     return FleetScenario(name, (lon, lat), uavs, targets, zones, events,
                          positive("altitude_m", 60.0), positive("speed_m_s", 12.0), margin,
-                         positive("area_radius_m", 5000.0))
+                         positive("area_radius_m", 5000.0),
+                         _separation(obj.get("separation", {})))
+
+
+def _separation(value: Any) -> wire.SeparationMinima:
+    here = f"{ROOT}.separation"
+    obj = _object(value, here, ("horizontal_m", "vertical_m", "time_s"), required=())
+    out: dict[str, float] = {}
+    for key, raw in obj.items():
+        number = _number(raw, f"{here}.{key}")
+        if not (0 <= number <= (3600 if key == "time_s" else 10_000)):
+            raise ScenarioError(f"{here}.{key}", f"must be >= 0 (and not absurd), got {number:g}")
+        out[key] = number
+    return wire.SeparationMinima(**out)
 
 
 def _uavs(value: Any) -> tuple[UavSpec, ...]:

@@ -192,7 +192,7 @@ def run_fleet(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
         summary["files"] = {"figure": str(args.plot)}
         (args.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     ok = (summary["missions_completed"] == summary["uavs"] and summary["incursions"] == 0
-          and not run.stopped_by)
+          and not summary["separation"]["losses_of_separation"] and not run.stopped_by)
     return (EXIT_OK if ok else EXIT_FAILED), summary
 
 
@@ -274,6 +274,9 @@ def print_summary(summary: dict[str, Any], as_json: bool) -> None:
           + (f", from operators: {', '.join(operator)}" if operator else "") + ")")
     print(f"  zone incursions: {summary['incursions']}, restarts: "
           f"{summary['restarts'] or 'none'}")
+    sep = summary.get("separation")
+    if sep:
+        print("  " + separation_line(sep))
     if summary["stopped_by"]:
         print(f"  stopped early by {summary['stopped_by']}")
     if summary["unreachable"]:
@@ -281,6 +284,20 @@ def print_summary(summary: dict[str, Any], as_json: bool) -> None:
     for name, path in summary.get("files", {}).items():
         print(f"  {name}: {path}")
     print(f"  logs and journals: {summary['run_dir']}")
+
+
+def separation_line(sep: dict[str, Any]) -> str:
+    """One line: conflicts found / resolved (how) / left, and the closest pair flown."""
+    how = ", ".join(f"{n} by {m}" for m, n in sep["resolutions"].items()) or "none needed"
+    flown = sep["min_separation_flown"]
+    closest = min(flown.items(), key=lambda kv: kv[1]["distance_m"], default=None)
+    near = (f"closest pair flown {closest[0]} at {closest[1]['distance_m']} m "
+            f"(horizontal within {sep['minima']['vertical_m']:g} m: "
+            f"{closest[1]['horizontal_m'] if closest[1]['horizontal_m'] is not None else '-'} m)"
+            if closest else "no pair airborne together")
+    return (f"separation: {sep['conflicts_found']} conflicts found, resolved: {how}; "
+            f"unresolved: {len(sep['unresolved'])}; losses of separation: "
+            f"{len(sep['losses_of_separation'])}; {near}")
 
 
 def cmd_up(args: argparse.Namespace) -> int:
