@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -87,6 +88,18 @@ class Trajectory:
         w = 0.0 if t1 <= t0 else (t - t0) / (t1 - t0)
         q = p[k, 1:] + w * (p[k + 1, 1:] - p[k, 1:])
         return float(q[0]), float(q[1]), float(q[2])
+
+    @cached_property
+    def boxes(self) -> NDArray[np.float64]:
+        """Per segment: [t0, t1, xmin, xmax, ymin, ymax, zmin, zmax] (computed once)."""
+        return _boxes(_as_segments(self.points), 0.0)
+
+    @cached_property
+    def box(self) -> NDArray[np.float64]:
+        """The whole trajectory's [t0, t1, xmin, xmax, ymin, ymax, zmin, zmax]."""
+        b = self.boxes
+        return np.array([b[:, 0].min(), b[:, 1].max(), b[:, 2].min(), b[:, 3].max(),
+                         b[:, 4].min(), b[:, 5].max(), b[:, 6].min(), b[:, 7].max()])
 
     def shifted(self, dt_s: float) -> Trajectory:
         q = self.points.copy()
@@ -209,17 +222,21 @@ def _clip(poly: list[tuple[float, float]], a: float, b: float,
     return out
 
 
-def _seg_min(c: NDArray[np.float64], m: NDArray[np.float64], p: tuple[float, float],
-             q: tuple[float, float]) -> tuple[float, tuple[float, float]]:
-    """Minimum of ``|c + m @ u|^2`` for ``u`` on the segment ``p``–``q`` (closed form)."""
-    up = np.array(p)
-    du = np.array(q) - up
-    r0 = c + m @ up
-    dr = m @ du
-    den = float(dr @ dr)
-    w = 0.0 if den <= 0 else min(max(-float(r0 @ dr) / den, 0.0), 1.0)
-    r = r0 + w * dr
-    return float(r @ r), (p[0] + w * (q[0] - p[0]), p[1] + w * (q[1] - p[1]))
+def _seg_min(cx: float, cy: float, m: tuple[float, float, float, float],
+             p: tuple[float, float], q: tuple[float, float]
+             ) -> tuple[float, tuple[float, float]]:
+    """Minimum of ``|c + M u|^2`` for ``u`` on the segment ``p``–``q`` (closed form);
+    ``m`` = (M00, M01, M10, M11). Plain floats: these are 2-vectors."""
+    m00, m01, m10, m11 = m
+    r0x = cx + m00 * p[0] + m01 * p[1]
+    r0y = cy + m10 * p[0] + m11 * p[1]
+    dux, duy = q[0] - p[0], q[1] - p[1]
+    drx = m00 * dux + m01 * duy
+    dry = m10 * dux + m11 * duy
+    den = drx * drx + dry * dry
+    w = 0.0 if den <= 0 else min(max(-(r0x * drx + r0y * dry) / den, 0.0), 1.0)
+    rx, ry = r0x + w * drx, r0y + w * dry
+    return rx * rx + ry * ry, (p[0] + w * dux, p[1] + w * duy)
 
 
 def _pair_min(pa: NDArray[np.float64], qa: NDArray[np.float64], pb: NDArray[np.float64],
@@ -227,35 +244,45 @@ def _pair_min(pa: NDArray[np.float64], qa: NDArray[np.float64], pb: NDArray[np.f
               ) -> tuple[float, float, float] | None:
     """Min squared horizontal distance of segment ``pa``–``qa`` of A vs ``pb``–``qb`` of B over
     ``|t - s| <= T`` and ``|dz| <= V``; returns (h², t, dz) or None if that set is empty."""
-    ta0, ta1, tb0, tb1 = pa[0], qa[0], pb[0], qb[0]
-    va = (qa[1:] - pa[1:]) / (ta1 - ta0) if ta1 > ta0 else np.zeros(3)
-    vb = (qb[1:] - pb[1:]) / (tb1 - tb0) if tb1 > tb0 else np.zeros(3)
-    # r(t, s) = (pa - va*ta0) - (pb - vb*tb0) + va*t - vb*s
-    c = (pa[1:] - va * ta0) - (pb[1:] - vb * tb0)
+    ta0, xa0, ya0, za0 = (float(c) for c in pa)
+    ta1, xa1, ya1, za1 = (float(c) for c in qa)
+    tb0, xb0, yb0, zb0 = (float(c) for c in pb)
+    tb1, xb1, yb1, zb1 = (float(c) for c in qb)
+    da, db = ta1 - ta0, tb1 - tb0
+    vax, vay, vaz = ((xa1 - xa0) / da, (ya1 - ya0) / da, (za1 - za0) / da) if da > 0 \
+        else (0.0, 0.0, 0.0)
+    vbx, vby, vbz = ((xb1 - xb0) / db, (yb1 - yb0) / db, (zb1 - zb0) / db) if db > 0 \
+        else (0.0, 0.0, 0.0)
+    # r(t, s) = c + va*t - vb*s with c = (pa - va*ta0) - (pb - vb*tb0)
+    cx = (xa0 - vax * ta0) - (xb0 - vbx * tb0)
+    cy = (ya0 - vay * ta0) - (yb0 - vby * tb0)
+    cz = (za0 - vaz * ta0) - (zb0 - vbz * tb0)
     poly: list[tuple[float, float]] = [(ta0, tb0), (ta1, tb0), (ta1, tb1), (ta0, tb1)]
     big_t = minima.time_s
     v = max(minima.vertical_m - _EPS_M, 0.0)
     for a, b, lim in ((-1.0, 1.0, big_t), (1.0, -1.0, big_t),  # s - t <= T, t - s <= T
-                      (va[2], -vb[2], v - c[2]), (-va[2], vb[2], v + c[2])):  # |r_z| <= V
+                      (vaz, -vbz, v - cz), (-vaz, vbz, v + cz)):  # |r_z| <= V
         poly = _clip(poly, a, b, lim)
         if not poly:
             return None
-    m = np.array([[va[0], -vb[0]], [va[1], -vb[1]]])
-    cxy = c[:2]
+    m = (vax, -vbx, vay, -vby)
     best = math.inf
     arg = poly[0]
-    for k in range(len(poly)):
-        val, u = _seg_min(cxy, m, poly[k], poly[(k + 1) % len(poly)])
+    n = len(poly)
+    for k in range(n):
+        val, u = _seg_min(cx, cy, m, poly[k], poly[(k + 1) % n])
         if val < best:
             best, arg = val, u
-    if len(poly) >= 3 and abs(float(np.linalg.det(m))) > 1e-12:
-        sol = np.linalg.solve(m, -cxy)
-        ut, us = float(sol[0]), float(sol[1])
+    det = vax * (-vby) - (-vbx) * vay
+    if n >= 3 and abs(det) > 1e-12 and best > 0:
+        # the unconstrained minimiser (r_xy = 0), if it lies in the admissible polygon
+        ut = (-cx * (-vby) - (-vbx) * -cy) / det
+        us = (vax * -cy - vay * -cx) / det
         t_in = (ta0 <= ut <= ta1 and tb0 <= us <= tb1 and abs(us - ut) <= big_t
-                and abs(c[2] + va[2] * ut - vb[2] * us) <= v)
+                and abs(cz + vaz * ut - vbz * us) <= v)
         if t_in:
             best, arg = 0.0, (ut, us)
-    dz = float(c[2] + va[2] * arg[0] - vb[2] * arg[1])
+    dz = cz + vaz * arg[0] - vbz * arg[1]
     return best, arg[0], dz
 
 
@@ -272,31 +299,46 @@ def _as_segments(p: NDArray[np.float64]) -> NDArray[np.float64]:
     return p if len(p) >= 2 else np.vstack([p, p])
 
 
-def first_conflict(a: Trajectory, b: Trajectory, minima: Minima) -> Conflict | None:
-    """The earliest segment of ``a`` that loses separation with ``b`` (None: they are clear)."""
-    pa, pb = _as_segments(a.points), _as_segments(b.points)
+def first_conflict(a: Trajectory, b: Trajectory, minima: Minima, *,
+                   stop_at_any: bool = False) -> Conflict | None:
+    """The earliest segment of ``a`` that loses separation with ``b`` (None: they are clear).
+
+    ``stop_at_any``: return the first conflict found (not necessarily the closest on that
+    segment) — for a yes/no answer."""
     h, v, big_t = minima.horizontal_m, minima.vertical_m, minima.time_s
-    if pa[-1, 0] + big_t < pb[0, 0] or pb[-1, 0] + big_t < pa[0, 0]:
-        return None
+    wa, wb = a.box, b.box
+    if (wa[1] + big_t < wb[0] or wb[1] + big_t < wa[0] or wa[3] + h < wb[2]
+            or wb[3] + h < wa[2] or wa[5] + h < wb[4] or wb[5] + h < wa[4]
+            or wa[7] + v <= wb[6] or wb[7] + v <= wa[6]):
+        return None  # the whole trajectories are too far apart in time or space
+    pa, pb = _as_segments(a.points), _as_segments(b.points)
     ref = np.array([min(pa[0, 0], pb[0, 0]), 0.0, 0.0, 0.0])  # times near 0: well conditioned
     pa, pb = pa - ref, pb - ref
-    ba, bb = _boxes(pa, big_t), _boxes(pb, 0.0)
+    ba, bb = a.boxes, b.boxes
+    # every pair of segments whose time spans (with the buffer) and boxes (grown by the
+    # minima) overlap: a necessary condition, checked for all pairs at once
+    near = ((bb[None, :, 1] >= ba[:, None, 0] - big_t) & (bb[None, :, 0] <= ba[:, None, 1] + big_t)
+            & (bb[None, :, 3] >= ba[:, None, 2] - h) & (bb[None, :, 2] <= ba[:, None, 3] + h)
+            & (bb[None, :, 5] >= ba[:, None, 4] - h) & (bb[None, :, 4] <= ba[:, None, 5] + h)
+            & (bb[None, :, 7] > ba[:, None, 6] - v) & (bb[None, :, 6] < ba[:, None, 7] + v))
+    pairs = np.argwhere(near)
+    if len(pairs) == 0:
+        return None
     h2 = (h - _EPS_M) ** 2 if h > _EPS_M else 0.0
-    for i in range(len(ba)):
-        box = ba[i]
-        near = ((bb[:, 1] >= box[0]) & (bb[:, 0] <= box[1])
-                & (bb[:, 3] >= box[2] - h) & (bb[:, 2] <= box[3] + h)
-                & (bb[:, 5] >= box[4] - h) & (bb[:, 4] <= box[5] + h)
-                & (bb[:, 7] > box[6] - v) & (bb[:, 6] < box[7] + v))
-        best: tuple[float, float, float] | None = None
-        for j in np.flatnonzero(near):
-            got = _pair_min(pa[i], pa[i + 1], pb[j], pb[j + 1], minima)
-            if got is not None and got[0] < h2 and (best is None or got[0] < best[0]):
-                best = got
-        if best is not None:
-            return Conflict(segment=i, t_s=best[1] + float(ref[0]), horizontal_m=math.sqrt(best[0]),
-                            vertical_m=abs(best[2]))
-    return None
+    best: tuple[float, float, float] | None = None
+    best_i = -1
+    for i, j in pairs:
+        if best is not None and i != best_i:
+            break  # pairs are sorted by segment of a: the earliest conflicting one is done
+        got = _pair_min(pa[i], pa[i + 1], pb[j], pb[j + 1], minima)
+        if got is not None and got[0] < h2 and (best is None or got[0] < best[0]):
+            best, best_i = got, int(i)
+            if stop_at_any:
+                break
+    if best is None:
+        return None
+    return Conflict(segment=best_i, t_s=best[1] + float(ref[0]),
+                    horizontal_m=math.sqrt(best[0]), vertical_m=abs(best[2]))
 
 
 def conflicts_with(a: Trajectory, others: Mapping[str, Trajectory],
@@ -307,6 +349,27 @@ def conflicts_with(a: Trajectory, others: Mapping[str, Trajectory],
         got = first_conflict(a, others[key], minima)
         if got is not None:
             out[key] = got
+    return out
+
+
+def clear_of(a: Trajectory, others: Mapping[str, Trajectory], minima: Minima) -> bool:
+    """True if ``a`` conflicts with none of ``others`` (stops at the first conflict)."""
+    return all(first_conflict(a, others[k], minima, stop_at_any=True) is None
+               for k in sorted(others))
+
+
+def near_in_space(a: Trajectory, others: Mapping[str, Trajectory],
+                  minima: Minima) -> dict[str, Trajectory]:
+    """The trajectories of ``others`` whose horizontal box comes within the horizontal minimum
+    of ``a``'s (the others cannot conflict with ``a`` at any time shift or flight level)."""
+    pa = a.points
+    lo, hi = pa[:, 1:3].min(axis=0) - minima.horizontal_m, pa[:, 1:3].max(axis=0) \
+        + minima.horizontal_m
+    out = {}
+    for key, t in others.items():
+        q = t.points[:, 1:3]
+        if np.all(q.max(axis=0) >= lo) and np.all(q.min(axis=0) <= hi):
+            out[key] = t
     return out
 
 

@@ -14,8 +14,9 @@ landing time, ties by the order tried):
 2. ``delay``: a hold at a clear point before the first conflict — on the ground before
    take-off, at the current position, or at the last leg start before the conflict — for the
    shortest wait (in steps of ``delay_step_s``) that clears every higher-priority intent;
-3. ``reroute``: the exact router (``planner_core.plan``) with every conflicting UAV's swept
-   volume over the conflict window as a temporary zone (bounded rounds).
+3. ``reroute``: the exact repair (``planner_core.repair``) with every conflicting UAV's swept
+   area over the conflict window as a temporary zone (bounded rounds). Tried only when level
+   and delay cost more than ``reroute_after_s`` (a repair costs far more than a check).
 
 Each candidate is accepted only if its whole trajectory is clear of every higher-priority
 intent (exact check, :func:`planner_core.separation.conflicts_with`). If none is, the result
@@ -40,7 +41,9 @@ from planner_core.separation import (
     Minima,
     Trajectory,
     build_trajectory,
+    clear_of,
     conflicts_with,
+    near_in_space,
     timed_trajectory,
 )
 
@@ -174,11 +177,11 @@ def _end(traj: Trajectory) -> float:
 
 def resolve(plan: pc.Plan, flight: Flight, higher: Mapping[str, Trajectory], minima: Minima,
             *, delay_step_s: float | None = None, max_delay_s: float = 600.0,
-            reroute_rounds: int = 3) -> Resolution:
+            reroute_rounds: int = 3, reroute_after_s: float = 20.0) -> Resolution:
     """Resolve ``plan`` against every trajectory of ``higher``; see the module docstring."""
     step = delay_step_s if delay_step_s is not None else max(minima.time_s, 1.0)
     base = trajectory_of(plan, flight)
-    found = conflicts_with(base, higher, minima)
+    found = conflicts_with(base, near_in_space(base, higher, minima), minima)
     tried = 1
     if not found:
         return Resolution("none", plan, flight.alt_m, {}, base, {}, {}, tried)
@@ -190,10 +193,12 @@ def resolve(plan: pc.Plan, flight: Flight, higher: Mapping[str, Trajectory], min
         if best is None or _end(traj) < _end(best.trajectory) - 1e-9:
             best = Resolution(method, cand, alt, dict(holds), traj, found, {}, tried)
 
-    def clear(traj: Trajectory) -> bool:
+    near = near_in_space(base, higher, minima)  # the same route: level and delay
+
+    def clear(traj: Trajectory, among: Mapping[str, Trajectory] | None = None) -> bool:
         nonlocal tried
         tried += 1
-        return not conflicts_with(traj, higher, minima)
+        return clear_of(traj, near if among is None else among, minima)
 
     # 1. another flight level
     for alt in _levels(flight, minima):
@@ -209,20 +214,19 @@ def resolve(plan: pc.Plan, flight: Flight, higher: Mapping[str, Trajectory], min
     arrival = _leg_arrivals(plan, flight)
     hold_legs = sorted({0, *[k for k, t in enumerate(arrival) if t < first_t]})
     for leg in reversed(hold_legs[-2:] if len(hold_legs) > 1 else hold_legs):
-        wait = step
-        while wait <= max_delay_s:
+        for wait in _waits(step, max_delay_s):
             if best is not None and _end(base) + wait >= _end(best.trajectory):
                 break  # cannot beat what we have
             traj = trajectory_of(plan, flight, holds={leg: wait})
             if clear(traj):
                 consider("delay", plan, flight.alt_m, {leg: wait}, traj)
                 break
-            wait += step
     # 3. a re-route around the conflicting UAVs' swept volume (exact repair of the legs hit)
     extra: list[pc.Zone] = []
     conflicts = found
     p = plan.problem
-    for rnd in range(reroute_rounds):
+    worth = best is None or _end(best.trajectory) - _end(base) > reroute_after_s
+    for rnd in range(reroute_rounds if worth else 0):
         pad = minima.time_s + minima.horizontal_m / max(flight.kin.speed_m_s, 1e-6) + 30.0
         for uid, c in sorted(conflicts.items()):
             z = _swept_zone(higher[uid], c.t_s - pad, c.t_s + pad, minima.horizontal_m,
@@ -242,7 +246,7 @@ def resolve(plan: pc.Plan, flight: Flight, higher: Mapping[str, Trajectory], min
         cand = replace(cand, problem=p, report=None, field_cache=None)
         traj = trajectory_of(cand, flight)
         tried += 1
-        conflicts = conflicts_with(traj, higher, minima)
+        conflicts = conflicts_with(traj, near_in_space(traj, higher, minima), minima)
         if not conflicts:
             consider("reroute", cand, flight.alt_m, {}, traj)
             break
@@ -252,10 +256,20 @@ def resolve(plan: pc.Plan, flight: Flight, higher: Mapping[str, Trajectory], min
     if flight.start_alt_m <= 0 and higher:
         wait = max(0.0, max(t.t_end for t in higher.values()) + minima.time_s + 1.0 - flight.t0)
         traj = trajectory_of(plan, flight, holds={0: wait})
-        if clear(traj):
+        if clear(traj, higher):
             return Resolution("ground_wait", plan, flight.alt_m, {0: wait}, traj, found, {},
                               tried)
     return Resolution("unresolved", plan, flight.alt_m, {}, base, found, found, tried)
+
+
+def _waits(step: float, max_s: float) -> list[float]:
+    """The delays tried: every ``step`` up to 12 steps, then growing by half each time."""
+    out: list[float] = []
+    w = step
+    while w <= max_s:
+        out.append(w)
+        w = w + step if len(out) < 12 else w * 1.5
+    return out
 
 
 def _leg_arrivals(plan: pc.Plan, flight: Flight) -> list[float]:
