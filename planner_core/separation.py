@@ -358,6 +358,73 @@ def clear_of(a: Trajectory, others: Mapping[str, Trajectory], minima: Minima) ->
                for k in sorted(others))
 
 
+class TrajectorySet:
+    """Many trajectories stacked for repeated checks of candidate trajectories against all of
+    them at once (one vectorised prefilter over every segment of every member)."""
+
+    def __init__(self, members: Mapping[str, Trajectory]) -> None:
+        self.keys = sorted(members)
+        segs = [_as_segments(members[k].points) for k in self.keys]
+        self.boxes = np.vstack([members[k].boxes for k in self.keys]) if segs \
+            else np.zeros((0, 8))
+        self.owner = np.concatenate([np.full(len(p) - 1, n) for n, p in enumerate(segs)]) \
+            if segs else np.zeros(0, dtype=int)
+        self.p0 = np.vstack([p[:-1] for p in segs]) if segs else np.zeros((0, 4))
+        self.p1 = np.vstack([p[1:] for p in segs]) if segs else np.zeros((0, 4))
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def _pairs(self, a: Trajectory, minima: Minima) -> NDArray[np.intp]:
+        h, v, big_t = minima.horizontal_m, minima.vertical_m, minima.time_s
+        ba, bb = a.boxes, self.boxes
+        wa = a.box
+        keep = np.flatnonzero(
+            (bb[:, 1] >= wa[0] - big_t) & (bb[:, 0] <= wa[1] + big_t)
+            & (bb[:, 3] >= wa[2] - h) & (bb[:, 2] <= wa[3] + h)
+            & (bb[:, 5] >= wa[4] - h) & (bb[:, 4] <= wa[5] + h)
+            & (bb[:, 7] > wa[6] - v) & (bb[:, 6] < wa[7] + v))
+        if len(keep) == 0:
+            return np.zeros((0, 2), dtype=np.intp)
+        bk = bb[keep]
+        near = ((bk[None, :, 1] >= ba[:, None, 0] - big_t)
+                & (bk[None, :, 0] <= ba[:, None, 1] + big_t)
+                & (bk[None, :, 3] >= ba[:, None, 2] - h) & (bk[None, :, 2] <= ba[:, None, 3] + h)
+                & (bk[None, :, 5] >= ba[:, None, 4] - h) & (bk[None, :, 4] <= ba[:, None, 5] + h)
+                & (bk[None, :, 7] > ba[:, None, 6] - v) & (bk[None, :, 6] < ba[:, None, 7] + v))
+        pairs = np.argwhere(near)
+        pairs[:, 1] = keep[pairs[:, 1]]
+        return pairs
+
+    def conflicts(self, a: Trajectory, minima: Minima, *,
+                  stop_at_any: bool = False) -> dict[str, Conflict]:
+        """Like :func:`conflicts_with` over the members (``stop_at_any``: at most one)."""
+        pairs = self._pairs(a, minima)
+        out: dict[str, Conflict] = {}
+        if len(pairs) == 0:
+            return out
+        pa = _as_segments(a.points)
+        ref = np.array([pa[0, 0], 0.0, 0.0, 0.0])
+        h = minima.horizontal_m
+        h2 = (h - _EPS_M) ** 2 if h > _EPS_M else 0.0
+        first: dict[int, tuple[int, float, float, float]] = {}
+        for i, j in pairs:
+            n = int(self.owner[j])
+            got_i = first.get(n)
+            if got_i is not None and got_i[0] != i:
+                continue  # an earlier segment of ``a`` already conflicts with this member
+            got = _pair_min(pa[i] - ref, pa[i + 1] - ref, self.p0[j] - ref, self.p1[j] - ref,
+                            minima)
+            if got is not None and got[0] < h2 and (got_i is None or got[0] < got_i[1]):
+                first[n] = (int(i), got[0], got[1], got[2])
+                if stop_at_any:
+                    break
+        for n, (i, d2, t, dz) in sorted(first.items()):
+            out[self.keys[n]] = Conflict(segment=i, t_s=t + float(ref[0]),
+                                         horizontal_m=math.sqrt(d2), vertical_m=abs(dz))
+        return out
+
+
 def near_in_space(a: Trajectory, others: Mapping[str, Trajectory],
                   minima: Minima) -> dict[str, Trajectory]:
     """The trajectories of ``others`` whose horizontal box comes within the horizontal minimum

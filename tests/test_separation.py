@@ -156,3 +156,22 @@ def test_without_time_buffer_conflict_iff_the_closest_approach_is_inside_the_min
             got.horizontal_m < 30.0
     elif ap.horizontal_m > 30.0 + 1e-5:
         assert got is None
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.lists(st.tuples(coord, coord, st.floats(0, 60)), min_size=2, max_size=4),
+                min_size=1, max_size=4),
+       st.lists(st.tuples(coord, coord, st.floats(0, 60)), min_size=2, max_size=4))
+def test_the_stacked_set_finds_exactly_the_pairwise_conflicts(others, own):
+    from planner_core.separation import TrajectorySet, conflicts_with
+    members = {f"u{k}": Trajectory.of([(10.0 * i + k, x, y, z) for i, (x, y, z) in
+                                       enumerate(pts)]) for k, pts in enumerate(others)}
+    a = Trajectory.of([(10.0 * i, x, y, z) for i, (x, y, z) in enumerate(own)])
+    m = Minima()
+    want = conflicts_with(a, members, m)
+    got = TrajectorySet(members).conflicts(a, m)
+    assert set(got) == set(want)
+    for k in want:
+        assert got[k].segment == want[k].segment
+        assert got[k].horizontal_m == pytest.approx(want[k].horizontal_m, abs=1e-6)
+    assert bool(TrajectorySet(members).conflicts(a, m, stop_at_any=True)) == bool(want)

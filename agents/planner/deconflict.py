@@ -40,8 +40,8 @@ from planner_core.separation import (
     Kinematics,
     Minima,
     Trajectory,
+    TrajectorySet,
     build_trajectory,
-    clear_of,
     conflicts_with,
     near_in_space,
     timed_trajectory,
@@ -162,7 +162,7 @@ def _swept_zone(other: Trajectory, t_lo: float, t_hi: float, radius_m: float,
     if not pts:
         return None
     geom = LineString(pts) if len(set(pts)) > 1 else Point(pts[0])
-    segs = 16
+    segs = 2  # few corners: the router's visibility graph stays small
     grow = radius_m / math.cos(math.pi / (4 * segs)) + 0.5  # contain the exact disc sweep
     shape = shapely.buffer(geom, grow, quad_segs=segs)
     try:
@@ -181,7 +181,7 @@ def resolve(plan: pc.Plan, flight: Flight, higher: Mapping[str, Trajectory], min
     """Resolve ``plan`` against every trajectory of ``higher``; see the module docstring."""
     step = delay_step_s if delay_step_s is not None else max(minima.time_s, 1.0)
     base = trajectory_of(plan, flight)
-    found = conflicts_with(base, near_in_space(base, higher, minima), minima)
+    found = TrajectorySet(near_in_space(base, higher, minima)).conflicts(base, minima)
     tried = 1
     if not found:
         return Resolution("none", plan, flight.alt_m, {}, base, {}, {}, tried)
@@ -195,10 +195,13 @@ def resolve(plan: pc.Plan, flight: Flight, higher: Mapping[str, Trajectory], min
 
     near = near_in_space(base, higher, minima)  # the same route: level and delay
 
+    near_set = TrajectorySet(near)
+
     def clear(traj: Trajectory, among: Mapping[str, Trajectory] | None = None) -> bool:
         nonlocal tried
         tried += 1
-        return clear_of(traj, near if among is None else among, minima)
+        pool = near_set if among is None else TrajectorySet(among)
+        return not pool.conflicts(traj, minima, stop_at_any=True)
 
     # 1. another flight level
     for alt in _levels(flight, minima):
@@ -225,7 +228,8 @@ def resolve(plan: pc.Plan, flight: Flight, higher: Mapping[str, Trajectory], min
     extra: list[pc.Zone] = []
     conflicts = found
     p = plan.problem
-    worth = best is None or _end(best.trajectory) - _end(base) > reroute_after_s
+    worth = (best is None or _end(best.trajectory) - _end(base) > reroute_after_s) \
+        and len(found) <= 3  # around more than three moving UAVs: rarely a clear way
     for rnd in range(reroute_rounds if worth else 0):
         pad = minima.time_s + minima.horizontal_m / max(flight.kin.speed_m_s, 1e-6) + 30.0
         for uid, c in sorted(conflicts.items()):
@@ -246,7 +250,7 @@ def resolve(plan: pc.Plan, flight: Flight, higher: Mapping[str, Trajectory], min
         cand = replace(cand, problem=p, report=None, field_cache=None)
         traj = trajectory_of(cand, flight)
         tried += 1
-        conflicts = conflicts_with(traj, near_in_space(traj, higher, minima), minima)
+        conflicts = TrajectorySet(near_in_space(traj, higher, minima)).conflicts(traj, minima)
         if not conflicts:
             consider("reroute", cand, flight.alt_m, {}, traj)
             break
