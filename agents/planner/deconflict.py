@@ -134,13 +134,15 @@ def _levels(flight: Flight, minima: Minima, max_steps: int = 3) -> list[float]:
     return out
 
 
-def _plan_at(plan: pc.Plan, alt_m: float) -> pc.Plan | None:
+def _plan_at(plan: pc.Plan, alt_m: float, replan: bool = True) -> pc.Plan | None:
     """``plan`` flown at ``alt_m``: the same legs if every zone applies there as it does at the
     plan's level, else a fresh exact plan at that level (None if it reaches less)."""
     p = plan.problem
     here = p.altitude_m
     if here is None or all(z.applies_at(here) == z.applies_at(alt_m) for z in p.zones):
         return plan
+    if not replan:
+        return None
     new = pc.plan(replace(p, altitude_m=alt_m))
     if len(new.unreachable) > len(plan.unreachable) or (
             new.status is pc.PlanStatus.FINAL_UNREACHABLE
@@ -203,14 +205,14 @@ def resolve(plan: pc.Plan, flight: Flight, higher: Mapping[str, Trajectory], min
         pool = near_set if among is None else TrajectorySet(among)
         return not pool.conflicts(traj, minima, stop_at_any=True)
 
-    # 1. another flight level
-    for alt in _levels(flight, minima):
-        cand = _plan_at(plan, alt)
-        if cand is None:
-            continue
-        traj = trajectory_of(cand, flight, alt)
+    # 1. another flight level: first the levels where every zone applies as here (the same
+    #    route), nearest first; the levels that need a new route only if nothing else works
+    levels = _levels(flight, minima)
+    same = [alt for alt in levels if _plan_at(plan, alt, replan=False) is plan]
+    for alt in same:
+        traj = trajectory_of(plan, flight, alt)
         if clear(traj):
-            consider("level", cand, alt, {}, traj)
+            consider("level", plan, alt, {}, traj)
             break  # levels are tried nearest first: the first clear one is the cheapest
     # 2. a delay at a clear point before the first conflict
     first_t = min(c.t_s for c in found.values())
@@ -254,6 +256,15 @@ def resolve(plan: pc.Plan, flight: Flight, higher: Mapping[str, Trajectory], min
         if not conflicts:
             consider("reroute", cand, flight.alt_m, {}, traj)
             break
+    if best is None:
+        for alt in (a for a in levels if a not in same):
+            cand = _plan_at(plan, alt)
+            if cand is None:
+                continue
+            traj = trajectory_of(cand, flight, alt)
+            if clear(traj):
+                consider("level", cand, alt, {}, traj)
+                break
     if best is not None:
         return replace(best, tried=tried)
     # 4. nothing worked: a UAV on the ground waits for every higher-priority UAV to land
