@@ -258,12 +258,12 @@ def resolve(plan: pc.Plan, flight: Flight, higher: Mapping[str, Trajectory], min
             break
     if best is None:
         for alt in (a for a in levels if a not in same):
-            cand = _plan_at(plan, alt)
-            if cand is None:
+            at_level = _plan_at(plan, alt)
+            if at_level is None:
                 continue
-            traj = trajectory_of(cand, flight, alt)
+            traj = trajectory_of(at_level, flight, alt)
             if clear(traj):
-                consider("level", cand, alt, {}, traj)
+                consider("level", at_level, alt, {}, traj)
                 break
     if best is not None:
         return replace(best, tried=tried)

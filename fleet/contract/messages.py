@@ -598,6 +598,10 @@ class PlannerStatus(WireModel):
     uptime_s: float = Field(ge=0)
     rejected_inputs: int = Field(default=0, ge=0)  # inputs dropped (invalid, out of area)
     last_rejection: str = Field(default="", max_length=512)  # "<what> from <key>: <why>"
+    conflicts_found: int = Field(default=0, ge=0)  # paths that met a higher-priority intent
+    conflicts_resolved: dict[str, int] = Field(default_factory=dict)  # method -> count
+    conflicts_unresolved: int = Field(default=0, ge=0)
+    last_resolution: IntentResolution | None = None
 
 
 # --- the coordinator (fleet missions, allocation status) ----------------------------------
@@ -700,10 +704,6 @@ class CoordinatorStatus(WireModel):
     updated_at: AwareDatetime
     rejected_inputs: int = Field(default=0, ge=0)  # inputs dropped (invalid, out of area)
     last_rejection: str = Field(default="", max_length=512)  # "<what> from <key>: <why>"
-    conflicts_found: int = Field(default=0, ge=0)  # paths that met a higher-priority intent
-    conflicts_resolved: dict[str, int] = Field(default_factory=dict)  # method -> count
-    conflicts_unresolved: int = Field(default=0, ge=0)
-    last_resolution: IntentResolution | None = None
 
 
 Message = Annotated[

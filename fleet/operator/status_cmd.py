@@ -87,7 +87,36 @@ def _uav_row(uav_id: str, planner: wire.PlannerStatus | None,
         "unreachable": planner.unreachable if planner else [],
         "repairs": planner.repairs if planner else None,
         "last_repair": _last_repair(planner),
+        "waiting_for_separation": vehicle.waiting_for_separation if vehicle else False,
+        "separation": _separation(planner),
     }
+
+
+def _separation(planner: wire.PlannerStatus | None) -> dict[str, Any] | None:
+    """The planner's deconfliction: paths that met a higher-priority intent, how resolved."""
+    if planner is None:
+        return None
+    last = planner.last_resolution
+    return {"conflicts_found": planner.conflicts_found,
+            "resolved": dict(planner.conflicts_resolved),
+            "unresolved": planner.conflicts_unresolved,
+            "last": None if last is None else {
+                "method": last.method, "against": last.against, "remaining": last.remaining,
+                "delay_s": round(last.delay_s, 1), "extra_s": round(last.extra_s, 1),
+                "compute_ms": round(last.compute_ms, 1)}}
+
+
+def _separation_text(u: dict[str, Any]) -> str:
+    sep = u.get("separation")
+    wait = "waiting for separation; " if u.get("waiting_for_separation") else ""
+    if not sep or not sep["conflicts_found"]:
+        return wait + "no conflict"
+    how = ", ".join(f"{n} {m}" for m, n in sorted(sep["resolved"].items()))
+    last = sep["last"]
+    tail = f"; last: {last['method']} vs {', '.join(last['against']) or '-'}" if last else ""
+    return (f"{wait}{sep['conflicts_found']} conflicts ({how or 'none resolved'}"
+            f"{', ' + str(sep['unresolved']) + ' unresolved' if sep['unresolved'] else ''})"
+            f"{tail}")
 
 
 def fleet_status(session: zenoh.Session, fleet: str, timeout_s: float) -> dict[str, Any]:
@@ -146,6 +175,10 @@ def print_status(status: dict[str, Any]) -> None:
               f"{u['targets_left'] if u['targets_left'] is not None else '-':>5} "
               f"{u['repairs'] if u['repairs'] is not None else '-':>7}  "
               f"{_repair_text(u['last_repair'])}")
+    if any(u.get("separation") for u in status["uavs"]):
+        print("  separation (conflicts with higher-priority intents):")
+        for u in status["uavs"]:
+            print(f"  {u['uav']:<8} {_separation_text(u)}")
     if not status["uavs"]:
         print("  no UAV answered")
 
