@@ -235,3 +235,14 @@ def test_a_rejected_long_mission_goes_up_in_windows() -> None:
     assert autopilot.uploads[-1] <= 5 and len(mission.specs) <= 5
     assert not mission.complete and mission.first_vertex == 0
     assert mission.specs[0].command == pl.CMD_DO_CHANGE_SPEED
+
+
+def test_a_deconfliction_hold_is_extra_hold_time_at_the_leg_start() -> None:
+    path = path_through([(0, 0), (100, 0), (200, 0)], {1: wire.Task(type="pass")})
+    held = path.model_copy(update={"holds": [wire.PathHold(
+        leg=1, wait_s=12.0, until=datetime(2030, 1, 1, tzinfo=UTC))]})
+    plain = pl.build_mission(pl.flatten(path, FRAME), 0, 30.0, 12.0, done=set())
+    mission = pl.build_mission(pl.flatten(held, FRAME), 0, 30.0, 12.0, done=set())
+    waits = [s.param1 for s in mission.specs if s.command == CMD_NAV_WAYPOINT]
+    assert waits == [0.0, 12.0, 0.0]  # leg 1 starts at vertex 1: wait there, then on
+    assert [s.param1 for s in plain.specs if s.command == CMD_NAV_WAYPOINT] == [0.0, 0.0, 0.0]

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Collection, Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import shapely
 from shapely.geometry import LineString, Point, Polygon
@@ -104,6 +104,9 @@ class Flat:
     seg_legs: list[int | None]  # seg_legs[j]: leg of the segment points[j] -> points[j+1]
     stops: list[Stop]
     lands: bool
+    #: deconfliction holds: polyline vertex -> seconds to wait there (``Path.holds``, flown
+    #: as extra hold time on that waypoint: a hold, then on)
+    holds: dict[int, float] = field(default_factory=dict)
 
 
 def flatten(path: wire.Path, frame: LocalFrame) -> Flat:
@@ -124,15 +127,22 @@ def flatten(path: wire.Path, frame: LocalFrame) -> Flat:
 
     for ll in path.escape or []:
         add(ll, None)
+    leg_start: dict[int, int] = {}
     for k, leg in enumerate(path.legs):
-        for ll in leg.waypoints:
+        for i, ll in enumerate(leg.waypoints):
             add(ll, k)
+            if i == 0:
+                leg_start[k] = len(pts) - 1
         if leg.to_target is not None:
             task = tasks.get(leg.to_target, wire.Task(type="pass"))
             stops.append(Stop(len(pts) - 1, leg.to_target,
                               task.duration_s if task.type == "hover" else None))
     lands = bool(path.final_reachable and path.legs and path.legs[-1].to_target is None)
-    return Flat(pts, lls, seg_legs, stops, lands)
+    holds: dict[int, float] = {}
+    for h in path.holds:
+        if h.leg in leg_start:
+            holds[leg_start[h.leg]] = holds.get(leg_start[h.leg], 0.0) + h.wait_s
+    return Flat(pts, lls, seg_legs, stops, lands, holds)
 
 
 @dataclass(frozen=True)
@@ -270,6 +280,7 @@ def build_mission(flat: Flat, first_vertex: int, altitude_m: float, speed_m_s: f
         lon, lat = flat.lonlat[v]
         st = stop_at.get(v)
         hover = st.hover_s if st is not None and st.hover_s is not None else 0.0
+        hover += flat.holds.get(v, 0.0)  # a deconfliction hold: wait there, then on
         specs.append(Spec(CMD_NAV_WAYPOINT, FRAME_GLOBAL_RELATIVE_ALT_INT, round(lat * 1e7),
                           round(lon * 1e7), altitude_m, param1=hover, param2=radius(v),
                           param3=0.0, param4=math.nan))
