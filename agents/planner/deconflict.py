@@ -16,7 +16,8 @@ landing time, ties by the order tried):
    shortest wait (in steps of ``delay_step_s``) that clears every higher-priority intent;
 3. ``reroute``: the exact repair (``planner_core.repair``) with every conflicting UAV's swept
    area over the conflict window as a temporary zone (bounded rounds). Tried only when level
-   and delay cost more than ``reroute_after_s`` (a repair costs far more than a check).
+   and delay cost more than ``reroute_after_s`` and at most two UAVs are in conflict (a
+   repair costs far more than a check: this bounds the latency, see docs/benchmarks.md).
 
 Each candidate is accepted only if its whole trajectory is clear of every higher-priority
 intent (exact check, :func:`planner_core.separation.conflicts_with`). If none is, the result
@@ -179,7 +180,7 @@ def _end(traj: Trajectory) -> float:
 
 def resolve(plan: pc.Plan, flight: Flight, higher: Mapping[str, Trajectory], minima: Minima,
             *, delay_step_s: float | None = None, max_delay_s: float = 600.0,
-            reroute_rounds: int = 3, reroute_after_s: float = 20.0) -> Resolution:
+            reroute_rounds: int = 2, reroute_after_s: float = 60.0) -> Resolution:
     """Resolve ``plan`` against every trajectory of ``higher``; see the module docstring."""
     step = delay_step_s if delay_step_s is not None else max(minima.time_s, 1.0)
     base = trajectory_of(plan, flight)
@@ -231,7 +232,7 @@ def resolve(plan: pc.Plan, flight: Flight, higher: Mapping[str, Trajectory], min
     conflicts = found
     p = plan.problem
     worth = (best is None or _end(best.trajectory) - _end(base) > reroute_after_s) \
-        and len(found) <= 3  # around more than three moving UAVs: rarely a clear way
+        and len(found) <= 2  # around more than two moving UAVs: rarely a clear way
     for rnd in range(reroute_rounds if worth else 0):
         pad = minima.time_s + minima.horizontal_m / max(flight.kin.speed_m_s, 1e-6) + 30.0
         for uid, c in sorted(conflicts.items()):
