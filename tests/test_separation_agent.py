@@ -1,0 +1,84 @@
+"""The planner agent's separation side (agents.planner.separation), without the bus."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+
+import pytest
+from pydantic import ValidationError
+
+import planner_core as pc
+from agents.planner.separation import SeparationAgent, intent_trajectory
+from fleet.contract import messages as wire
+from tests.conftest import FRAME
+
+NOW = 1_800_000_000.0
+
+
+def mission(uav: str, a: tuple[float, float], b: tuple[float, float],
+            priority: int = 0) -> wire.Mission:
+    return wire.Mission(fleet="f", uav_id=uav, mission_id=f"m-{uav}", start=FRAME.to_wgs84(*a),
+                        final=FRAME.to_wgs84(*b), altitude_m=50.0, speed_m_s=10.0,
+                        priority=priority, issued_at=datetime.now(UTC))
+
+
+def publish(agent: SeparationAgent, m: wire.Mission, revision: int) -> tuple[wire.Path,
+                                                                            wire.Intent]:
+    plan = pc.plan(pc.Problem(FRAME.to_local(*m.start), FRAME.to_local(*m.final),
+                              altitude_m=m.altitude_m))
+    legs = [wire.PathLeg(from_target=None, to_target=None,
+                         waypoints=[FRAME.to_wgs84(*p) for p in leg.waypoints],
+                         length_m=leg.length) for leg in plan.legs]
+    path = wire.Path(fleet="f", uav_id=m.uav_id, mission_id=m.mission_id, mission_revision=0,
+                     path_revision=revision, map_revision=0, altitude_m=m.altitude_m,
+                     speed_m_s=m.speed_m_s, legs=legs, targets=[], length_m=plan.length,
+                     repair=wire.RepairInfo(full_plan=True, compute_ms=0.0),
+                     planned_at=datetime.now(UTC))
+    return agent.apply(path, plan, m, flying=False)
+
+
+def agent(uav: str) -> SeparationAgent:
+    return SeparationAgent("f", uav, FRAME, wire.SeparationMinima(), wall_clock=lambda: NOW)
+
+
+def test_the_lower_priority_planner_resolves_and_publishes_a_clear_intent():
+    one, two = agent("uav1"), agent("uav2")
+    _, i1 = publish(one, mission("uav1", (-600, 0), (600, 0)), 10)
+    assert i1.resolution.method == "none"
+    assert not two.on_intent(i1)  # uav2 has no intent yet: nothing to redo
+    path2, i2 = publish(two, mission("uav2", (0, -600), (0, 600)), 11)
+    assert i2.resolution.against == ["uav1"]
+    assert i2.resolution.method in ("level", "delay", "reroute")
+    assert path2.path_revision == i2.path_revision
+    if i2.resolution.method == "level":
+        assert path2.altitude_m != 50.0
+    if i2.resolution.method == "delay":
+        assert path2.holds and path2.holds[0].until.timestamp() > NOW
+    # uav1 hears uav2's intent: lower priority, never a reason to change
+    assert not one.on_intent(i2)
+    assert one.stats.conflicts_found == 0 and two.stats.conflicts_found == 1
+    # the published intent's trajectory round-trips through the wire (lon/lat) form
+    t = intent_trajectory(i2, FRAME)
+    assert t.t_start == pytest.approx(i2.t0.timestamp())
+
+
+def test_a_new_conflicting_higher_intent_asks_for_a_replan_and_a_clear_one_does_not():
+    one, two = agent("uav1"), agent("uav2")
+    publish(two, mission("uav2", (0, -600), (0, 600)), 5)  # uav2 first, alone: no conflict
+    _, clear_one = publish(one, mission("uav1", (-600, 900), (600, 900)), 6)  # far north
+    assert not two.on_intent(clear_one)  # the valid twin: no conflict, nothing to redo
+    _, crossing = publish(agent("uav1"), mission("uav1", (-600, 0), (600, 0)), 7)
+    assert two.on_intent(crossing)  # above uav2 and across its intent: re-plan
+    assert not two.on_intent(crossing)  # the same revision again: ignored
+    stale = crossing.model_copy(update={"path_revision": 3})
+    assert not two.on_intent(stale)  # older than the one held
+
+
+def test_intents_from_another_fleet_or_malformed_are_not_taken():
+    two = agent("uav2")
+    _, mine = publish(agent("uav1"), mission("uav1", (-600, 0), (600, 0)), 7)
+    other_fleet = mine.model_copy(update={"fleet": "g"})
+    assert not two.on_intent(other_fleet) and "uav1" not in two.others
+    with pytest.raises(ValidationError):
+        wire.Intent.model_validate({**mine.model_dump(), "vertices": []})
+    assert not two.on_intent(mine) and "uav1" in two.others  # the valid twin is stored
