@@ -79,3 +79,16 @@ def test_wire_zone_round_trips_to_the_same_planner_zone(zone: Zone) -> None:
     # the same outline within a millimetre (projection round trip), the band kept
     assert shapely.hausdorff_distance(back.shape, zone.shape) < 1e-3
     assert back.ceiling_m == (zone.ceiling_m if math.isfinite(zone.ceiling_m) else 10_000.0)
+
+
+def test_separation_minima_from_the_scenario_with_defaults_and_clear_errors() -> None:
+    sc = parse()
+    assert (sc.separation.horizontal_m, sc.separation.vertical_m,  # type: ignore[attr-defined]
+            sc.separation.time_s) == (30.0, 15.0, 5.0)  # type: ignore[attr-defined]
+    sc = parse(separation={"horizontal_m": 50, "time_s": 10})
+    assert sc.separation.horizontal_m == 50.0  # type: ignore[attr-defined]
+    assert sc.separation.vertical_m == 15.0 and sc.separation.time_s == 10.0  # type: ignore[attr-defined]
+    with pytest.raises(ScenarioError, match=r"separation\.vertical_m"):
+        parse(separation={"vertical_m": -1})
+    with pytest.raises(ScenarioError, match="separation"):
+        parse(separation={"lateral_m": 10})  # an unknown key
