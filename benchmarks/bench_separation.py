@@ -13,7 +13,8 @@ intent), and we report:
 - extra distance and time (landing) vs the unresolved plans;
 - resolution latency per new intent (p50 / p99 / max, ms) = the time of one ``resolve``
   against every higher-priority intent; the baseline in the same run is the conflict check
-  alone (``conflicts_with`` of the unresolved intent against the same intents).
+  alone (``conflicts_with`` of the unresolved intent against the same intents). Also the
+  process CPU time of each ``resolve`` (less sensitive to other load on the machine).
 
 Run: ``python -m benchmarks.bench_separation [--uavs 20 50] [--seeds 3]``.
 """
@@ -66,16 +67,17 @@ def run(n: int, seed: int) -> dict[str, Any]:
     base = {u: trajectory_of(p, f) for u, p, f in ms}
     conflicts_before = all_clear(base, MINIMA)
     done: dict[str, Any] = {}
-    lat, check = [], []
+    lat, check, lat_cpu = [], [], []
     methods: dict[str, int] = {}
     for u, plan, flight in ms:  # priority order: ids sorted
         higher = {v: done[v].trajectory for v in done}
         t = time.perf_counter()
         conflicts_with(base[u], higher, MINIMA)
         check.append((time.perf_counter() - t) * 1e3)
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         res = resolve(plan, flight, higher, MINIMA)
         lat.append((time.perf_counter() - t) * 1e3)
+        lat_cpu.append((time.process_time() - c) * 1e3)
         done[u] = res
         methods[res.method] = methods.get(res.method, 0) + 1
     after = {u: r.trajectory for u, r in done.items()}
@@ -96,7 +98,8 @@ def run(n: int, seed: int) -> dict[str, Any]:
         "extra_distance_m_total": round(extra_m, 1),
         "extra_time_s_mean": round(float(np.mean(extra_s)), 2),
         "extra_time_s_max": round(float(np.max(extra_s)), 2),
-        "latency_ms": _pct(lat), "check_only_ms": _pct(check),
+        "latency_ms": _pct(lat), "latency_cpu_ms": _pct(lat_cpu),
+        "check_only_ms": _pct(check), "load": [round(x, 1) for x in os.getloadavg()],
     }
 
 
