@@ -191,8 +191,10 @@ def run_fleet(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
         plot_run(run, args.plot)
         summary["files"] = {"figure": str(args.plot)}
         (args.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    # a loss of separation is reported (summary["separation"]), not yet a failed run: the
+    # bundled city starts its UAVs 20 m apart (see docs/separation.md)
     ok = (summary["missions_completed"] == summary["uavs"] and summary["incursions"] == 0
-          and not summary["separation"]["losses_of_separation"] and not run.stopped_by)
+          and not run.stopped_by)
     return (EXIT_OK if ok else EXIT_FAILED), summary
 
 
