@@ -128,6 +128,12 @@ class PlannerCore:
             return None
         return max(self._settle_deadline - self._perf(), 0.0)
 
+    def replan(self, cause: str) -> wire.Path | None:
+        """A full plan from where the UAV is now (e.g. to deconflict again)."""
+        if self.mission is None or self.mission_complete():
+            return None
+        return self._full_plan(cause)
+
     def mission_complete(self) -> bool:
         """The UAV landed with every target of the current mission visited."""
         m, prog = self.mission, self.progress

@@ -95,6 +95,8 @@ from sim_agents.vehicle.safety import (
     decide,
     zone_intervals,
 )
+from sim_agents.vehicle.separation_hold import REASON as SEPARATION_REASON
+from sim_agents.vehicle.separation_hold import hold_point
 
 log = logging.getLogger("sim_agents.vehicle")
 VEHICLE_ROLE = "vehicle"
@@ -169,6 +171,8 @@ class VehicleNode:
         self._latest: bytes | None = None
         self._delayed: deque[tuple[float, bytes]] = deque()
         self._track: IO[str] | None = None
+        self._holds: list[wire.PathHold] = []  # the flown path's deconfliction holds
+        self.waiting_for_separation = False
         self.telemetry_sent = 0
         self.area: AreaCheck | None = None
         self.rejections = Rejections(log)
@@ -181,6 +185,7 @@ class VehicleNode:
         # validity window opens or closes by the vehicle's own clock
         self.add_deadline(lambda: self.lease.deadline(time.monotonic()))
         self.add_deadline(self._validity_deadline)
+        self.add_deadline(self._separation_deadline)  # a deconfliction hold ends
 
     # --- setup ----------------------------------------------------------------------------
     def _key(self, topic: str) -> str:
@@ -279,6 +284,13 @@ class VehicleNode:
             return None
         return time.monotonic() + max((self._validity_due - wire.utc_now()).total_seconds(),
                                       0.0)
+
+    def _separation_deadline(self) -> float | None:
+        """The end of the next deconfliction hold still due (wall clock ``until``), as a
+        ``time.monotonic()`` instant."""
+        now_unix = time.time()
+        due = [h.until.timestamp() for h in self._holds if h.until.timestamp() > now_unix]
+        return time.monotonic() + (min(due) - now_unix) if due else None
 
     def recheck_safety(self) -> None:
         """Recompute the safety decision at the next step (it is cached per route and map)."""
@@ -534,6 +546,7 @@ class VehicleNode:
             return
         self._pending = None
         flight.set_route(route)
+        self._holds = list(path.holds)
         self._route_id += 1
         self._refusing_since = None
         self._refusal_logged = False
@@ -587,6 +600,14 @@ class VehicleNode:
             else:
                 self._refusing_since = None
             hold_s, reason = self._lease_rule(hold_s, reason, now)
+        sep = hold_point(route, self._holds, flight.s, time.time(), flight.alt_m) \
+            if route is not None and self._holds else None
+        self.waiting_for_separation = sep is not None and (
+            sep.on_ground or flight.s >= sep.s - 1e-6)
+        if sep is not None and sep.on_ground and flight.state is wire.VehicleState.CLIMBING:
+            dt_s = 0.0  # a later take-off: stay on the ground
+        elif sep is not None and (hold_s is None or sep.s < hold_s):
+            hold_s, reason = sep.s, SEPARATION_REASON
         s0 = flight.s
         events = flight.step(dt_s, hold_s, reason)
         # the exact track: every vertex passed and the position at every step (the loop steps
@@ -674,7 +695,8 @@ class VehicleNode:
             rejected_inputs=self.rejections.count, last_rejection=self.rejections.last,
             hold_reason=(flight.hold_reason[:512]
                          if flight.state is wire.VehicleState.HOLDING else ""),
-            map_lease="fresh" if self.lease.fresh(time.monotonic()) else "expired")
+            map_lease="fresh" if self.lease.fresh(time.monotonic()) else "expired",
+            waiting_for_separation=self.waiting_for_separation)
 
     def _telemetry_tick(self, pub: zenoh.Publisher, now: float) -> None:
         telemetry = self.telemetry()
