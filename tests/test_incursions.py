@@ -90,7 +90,19 @@ def test_the_indexed_check_finds_exactly_what_the_brute_force_finds() -> None:
                 if rng.random() < 0.1:  # standing still: a zero-length segment
                     pts.append(TrackPoint(t + 0.1, pts[-1].x, pts[-1].y))
             tracks[f"u{u}"] = pts
-        got = [(i.uav_id, i.zone_id, i.t) for i in find_incursions(tracks, zones, 1.0)]
+        got = [(i.uav_id, i.zone_id, i.t)
+               for i in find_incursions(tracks, zones, 1.0, tol_m=0.0)]
         assert got == _brute_force(tracks, zones, 1.0)
         total += len(got)
     assert total > 50  # the twin of the clean cases above: plenty of incursions were found
+
+
+def test_a_corner_touch_within_the_round_trip_error_is_not_an_incursion() -> None:
+    """A path routed through the zone's corner (10, 5), landing 2e-9 m inside it after the
+    WGS84 round trip, as seen in 100-UAV runs: not an entry; 1 mm inside it is one."""
+    zones = [ZoneInterval("z", SQUARE, -math.inf)]
+    touch = track((0, 0, 15), (1, 10 + 2e-9, 5 - 2e-9), (2, 0, -5))
+    assert find_incursions({"u": touch}, zones, grace_s=0.0) == []
+    assert len(find_incursions({"u": touch}, zones, grace_s=0.0, tol_m=0.0)) == 1  # strict
+    deep = track((0, 0, 15), (1, 10 + 1e-3, 5 - 1e-3), (2, 0, -5))
+    assert len(find_incursions({"u": deep}, zones, grace_s=0.0)) == 1

@@ -7,6 +7,12 @@ the path they follow, so the straight line between two consecutive samples is th
 An **incursion** is an entry: a track segment that starts outside a zone's interior and meets
 it, while the zone was active and known for at least ``grace_s`` (the time to learn of a new
 zone and brake). Leaving a zone the UAV was inside when it appeared is not an incursion.
+
+A zone's interior is its polygon shrunk by ``tol_m`` (default ``TOLERANCE_M``, 1 µm: the
+vehicles' own ``CORE_TOL_M``): a path the planner routes through a zone's corner comes back from
+the WGS84 round trip within ~1e-9 m of it, on either side, so an exact test with no tolerance
+reports such corner touches (seen in 100-UAV runs: 13 "entries" 2e-9–7e-9 m long) although
+nothing was entered. ``tol_m=0`` gives the strict test.
 """
 
 from __future__ import annotations
@@ -17,6 +23,9 @@ from dataclasses import dataclass
 
 import shapely
 from shapely.geometry import LineString, Point, Polygon
+
+#: How far inside a zone's boundary its interior begins for this check (see the docstring).
+TOLERANCE_M = 1e-6
 
 
 @dataclass(frozen=True)
@@ -42,15 +51,23 @@ class Incursion:
     at: tuple[float, float]
 
 
+def _interior(shape: Polygon, tol_m: float) -> Polygon:
+    if tol_m <= 0:
+        return shape
+    shrunk = shape.buffer(-tol_m, join_style="mitre")
+    return shape if shrunk.is_empty else shrunk
+
+
 def find_incursions(tracks: dict[str, list[TrackPoint]], zones: list[ZoneInterval],
-                    grace_s: float) -> list[Incursion]:
+                    grace_s: float, tol_m: float = TOLERANCE_M) -> list[Incursion]:
     """Every incursion, in (UAV, track order, zone order). Exact: each track segment is tested
     against every zone whose bounding box it meets (an STRtree query; a segment that misses a
     zone's box cannot meet its interior), with the exact DE-9IM test."""
     found: list[Incursion] = []
     if not zones:
         return found
-    tree = shapely.STRtree([z.shape for z in zones])
+    cores = [_interior(z.shape, tol_m) for z in zones]
+    tree = shapely.STRtree(cores)
     for uav, track in sorted(tracks.items()):
         pairs = list(itertools.pairwise(track))
         if not pairs:
@@ -64,8 +81,8 @@ def find_incursions(tracks: dict[str, list[TrackPoint]], zones: list[ZoneInterva
             z = zones[j]
             if not (z.active_from + grace_s <= a.t and b.t <= z.active_to):
                 continue
-            if shapely.contains_properly(z.shape, Point(a.x, a.y)):
+            if shapely.contains_properly(cores[j], Point(a.x, a.y)):
                 continue  # already inside (caught by the zone): leaving is allowed
-            if shapely.relate_pattern(segs[k], z.shape, "T********"):
+            if shapely.relate_pattern(segs[k], cores[j], "T********"):
                 found.append(Incursion(uav, z.zone_id, b.t, (b.x, b.y)))
     return found
