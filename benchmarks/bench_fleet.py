@@ -20,6 +20,7 @@ import json
 import os
 import random
 import statistics
+import sys
 import threading
 import time
 from pathlib import Path
@@ -167,7 +168,8 @@ def _count(r: FleetRun) -> int:
 
 def _edit(r: FleetRun, state: dict[str, Any], edits: list[tuple[float, int, set[str]]]) -> None:
     """A 30 m square across the current leg ahead of every fifth UAV."""
-    from fleet.services.map_client import MapClient  # the run's own session is internal
+    from fleet.cli.errors import NoAnswerError
+    from fleet.services.map_client import MapClient, MapServiceError
 
     k = state["k"]
     state["k"] += 1
@@ -189,7 +191,12 @@ def _edit(r: FleetRun, state: dict[str, Any], edits: list[tuple[float, int, set[
         return
     assert r.session is not None
     client = MapClient(r.session, r.fleet, operator="launcher" if r.secure else "")
-    reply = client.batch(ops)
+    try:
+        reply = client.batch(ops)
+    except (MapServiceError, NoAnswerError) as error:  # an overloaded map service: skip it
+        state["edit_errors"] = state.get("edit_errors", 0) + 1
+        print(f"edit {k} not answered: {error}", file=sys.stderr)
+        return
     if reply.accepted:
         edits.append((time.monotonic(), reply.revision, affected))
 
