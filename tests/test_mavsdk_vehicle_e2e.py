@@ -334,3 +334,35 @@ def test_a_path_out_of_the_blue_is_refused_and_the_assigned_mission_is_flown(
     start_planner(processes, router, uav_bus.fleet, "m1", tmp_path / "planner-m1.log")
     uav_bus.send_mission(mission_for(uav_bus.fleet, "m1", STOPS, 0.0))
     wait_until(lambda: reached_target(uav_bus, "T1"), 180, "the assigned mission flown to T1")
+
+
+def test_holds_when_the_map_lease_runs_out_and_resumes_when_the_map_is_back(
+        uav_bus: UavBus, map_service: MapServiceRunner, processes: Processes, router: Router,
+        tmp_path: Path) -> None:
+    """The map service frozen (SIGSTOP): no heartbeat, the lease (3 s) runs out, the agent
+    holds (a `lease` event, telemetry holding with the reason) and resumes once it is back."""
+    events, _ap = fly(uav_bus, processes, router, tmp_path)
+    uav_bus.send_mission(mission_for(uav_bus.fleet, "m1", STOPS, 2.0))
+    events.wait("started", 30)
+    wait_until(lambda: reached_target(uav_bus, "T1"), 40, "T1 reached")
+    flying = uav_bus.last_telemetry()
+    assert flying is not None and flying.map_lease == "fresh"  # the valid twin
+    assert map_service.proc is not None
+    os.kill(map_service.proc.pid, signal.SIGSTOP)
+    silent_at = time.monotonic()
+    try:
+        out = events.wait("lease", 3.0 + 1.0 + 2.0)
+        assert out["fresh"] is False and "map lease expired" in out["reason"]
+        assert next(t for t, line in events.lines if line.get("event") == "lease") \
+            - silent_at <= 3.0 + 1.0
+        wait_until(lambda: (t := uav_bus.last_telemetry()) is not None
+                   and t.state is wire.VehicleState.HOLDING and t.map_lease == "expired",
+                   5, "holding telemetry")
+        held = uav_bus.last_telemetry()
+        assert held is not None and "map lease expired" in held.hold_reason
+        assert not uav_bus.events("mission_complete")
+    finally:
+        os.kill(map_service.proc.pid, signal.SIGCONT)
+    events.wait("lease", 15, count=2)  # fresh again
+    events.wait("complete", 90)
+    assert [p.target_id for p in uav_bus.events("target_reached")] == ["T1", "T2", "T3"]
