@@ -411,7 +411,8 @@ class MavsdkVehicleNode:
         if self.phase is Phase.TAKING_OFF:
             await self._check_takeoff()
         if await self._lease_rule():
-            return  # holding for the map: no path, no progress of the plan until it is back
+            self._track_progress()  # a target passed while braking still counts
+            return  # holding for the map: no new path, no next window until it is back
         if self._pending is not None and self.phase is not Phase.TAKING_OFF:
             await self._apply_path(self._pending)
         await self._hold_first()
