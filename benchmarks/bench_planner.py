@@ -27,10 +27,16 @@ from planner_core.ordering import LazyCosts, best_order, path_cost
 from planner_core.planner import default_kicks, escape_point
 from planner_core.router import _tangent_ok, polyline_length
 
+#: CPU time (ms) of the last ``_ms`` call: on a shared, loaded machine wall time mostly
+#: measures the other processes; the process's CPU time is the steadier figure.
+LAST_CPU_MS = [0.0]
+
 
 def _ms(fn, *args, **kw):  # type: ignore[no-untyped-def]
     t = time.perf_counter()
+    c = time.process_time()
     out = fn(*args, **kw)
+    LAST_CPU_MS[0] = (time.process_time() - c) * 1e3
     return out, (time.perf_counter() - t) * 1e3
 
 
@@ -87,7 +93,7 @@ def baseline(problem: Problem) -> tuple[float, list[tuple[tuple[float, float], .
     dist = d[:, nc:]
     preds = list(pr)
     n = len(problem.targets)
-    costs = LazyCosts(stops, lambda i, j: float(dist[i, j]))
+    costs = LazyCosts(stops, lambda i, j: float(dist[i, j]), matrix=dist)
     kicks = problem.kicks if problem.kicks is not None else default_kicks(n)
     order = best_order(costs, n, n, n + 1, kicks, problem.seed)
     seq = [n, *order, n + 1]
@@ -104,11 +110,12 @@ def baseline(problem: Problem) -> tuple[float, list[tuple[tuple[float, float], .
 def bench_instance(name: str, problem: Problem, extras: bool = True,
                    with_baseline: bool = True) -> dict[str, float]:
     best, t_best = _ms(plan, problem)
-    row: dict[str, float] = {"plan_best_ms": t_best, "length_best": best.length,
-                             "legs": len(best.legs)}
+    row: dict[str, float] = {"plan_best_ms": t_best, "plan_best_cpu_ms": LAST_CPU_MS[0],
+                             "length_best": best.length, "legs": len(best.legs)}
     if with_baseline:
         (base_len, _), t_base = _ms(baseline, problem)
-        row |= {"baseline_ms": t_base, "length_baseline": base_len}
+        row |= {"baseline_ms": t_base, "baseline_cpu_ms": LAST_CPU_MS[0],
+                "length_baseline": base_len}
     if not extras:
         return row
     paper, t_paper = _ms(plan, replace(problem, ordering="paper"))
@@ -116,8 +123,10 @@ def bench_instance(name: str, problem: Problem, extras: bool = True,
     zone = cutting_zone(best, k)
     change = ZoneChange(added=(zone,))
     fixed, t_repair = _ms(repair, best, change)
+    row["repair_cpu_ms"] = LAST_CPU_MS[0]
     new_problem = replace(problem, zones=(*problem.zones, zone))
     _, t_full = _ms(plan, new_problem)
+    row["replan_full_cpu_ms"] = LAST_CPU_MS[0]
     _, t_fixed = _ms(plan, replace(new_problem, ordering="fixed",
                                    targets=tuple(problem.targets[i] for i in best.order)))
     assert fixed.report is not None
@@ -203,9 +212,10 @@ def main() -> None:
                          "gap_pct": 100 * (d / k - 1)})
             print("gap", gaps[-1], flush=True)
     print()
-    print("| family | plan (best) ms | baseline ms | plan / baseline | tour / baseline tour |"
-          " repair ms | full re-plan ms | repair vs full |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| family | plan (best) ms | baseline ms | plan / baseline | plan / baseline, CPU |"
+          " tour / baseline tour | repair ms | full re-plan ms | repair vs full |"
+          " repair vs full, CPU |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for fam, rows in results.items():
         med = {k: statistics.median(r[k] for r in rows) for k in rows[0]}
         if "baseline_ms" not in med:
@@ -214,11 +224,14 @@ def main() -> None:
                                   for r in rows)
         tour = statistics.median(r["length_best"] / r.get("length_baseline", math.nan)
                                  for r in rows)
+        cpu = statistics.median(r["plan_best_cpu_ms"] / r.get("baseline_cpu_ms", math.nan)
+                                for r in rows)
         rep = (f"{med['repair_ms']:.2f} | {med['replan_full_ms']:.1f} | "
-               f"{med['replan_full_ms'] / med['repair_ms']:.0f}x" if "repair_ms" in med
-               else "- | - | -")
+               f"{med['replan_full_ms'] / med['repair_ms']:.1f}x | "
+               f"{med['replan_full_cpu_ms'] / med['repair_cpu_ms']:.1f}x" if "repair_ms" in med
+               else "- | - | - | -")
         print(f"| {fam} ({len(rows)} seeds) | {med['plan_best_ms']:.1f} | "
-              f"{med['baseline_ms']:.1f} | {ratio:.2f} | {tour:.4f} | {rep} |")
+              f"{med['baseline_ms']:.1f} | {ratio:.2f} | {cpu:.2f} | {tour:.4f} | {rep} |")
     if gaps:
         print()
         print("| targets | worst gap % | mean gap % |")

@@ -106,8 +106,12 @@ class ObstacleField:
         self.visibility: object | None = None
         #: the graph's candidate cull (``planner_core.graph.Cull``), built on first use
         self.cull: object | None = None
-        #: (field before a zone change, boxes of the changed zones): derive the graph from it
-        self.parent: tuple[ObstacleField, tuple[tuple[float, float, float, float], ...]] | None
+        #: the convex occluders for horizons (``planner_core.horizon.Occluders``), on first use
+        self.occluders: object | None = None
+        #: (field before a zone change, boxes of the changed zones, zones only added): derive
+        #: the graph from it (``planner_core.graph.updated``)
+        self.parent: tuple[ObstacleField, tuple[tuple[float, float, float, float], ...],
+                           bool] | None
         self.parent = None
         self._build_rings()
 
@@ -226,6 +230,19 @@ class ObstacleField:
             if shapely.contains_properly(self.components[ci], pt):
                 return int(ci)
         return None
+
+    def inside_any(self, xy: FloatArray) -> BoolArray:
+        """Per point of ``xy`` (n, 2): is it in the interior of a component (vectorised
+        :meth:`containing`)?"""
+        pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        out = np.zeros(len(pts), dtype=bool)
+        if len(pts) == 0 or not self.components:
+            return out
+        pi, ci = self.tree.query(shapely.points(pts), predicate="intersects")
+        if len(pi):
+            hit = shapely.contains_properly(self.component_array[ci], shapely.points(pts[pi]))
+            out[pi[hit]] = True
+        return out
 
     def regions_of(self, xy: XY) -> frozenset[int]:
         """The connected pieces of free space that hold ``xy`` (closed: boundary included).

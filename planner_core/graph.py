@@ -107,13 +107,38 @@ def _clear_pairs(fld: ObstacleField, i: IntArray, j: IntArray, xy_i: FloatArray,
     return ok
 
 
+def occluders_of(fld: ObstacleField) -> Occluders:
+    """The field's convex occluders (for horizons), built once and cached on the field."""
+    if not isinstance(fld.occluders, Occluders):
+        fld.occluders = Occluders(fld)
+    return fld.occluders
+
+
+def proved_blocked_pairs(fld: ObstacleField, xy: FloatArray,
+                         stop_horizons: FloatArray | None = None) -> int:
+    """How many of the pairs of points ``xy`` a horizon proves blocked: a lower bound on the
+    number of blocked pairs, without any exact test."""
+    s = len(xy)
+    if s < 2:
+        return 0
+    hs = horizons(occluders_of(fld), xy) if stop_horizons is None else stop_horizons
+    si, sj = np.triu_indices(s, k=1)
+    si, sj = si.astype(np.intp), sj.astype(np.intp)
+    a, b = xy[si], xy[sj]
+    return int((proved_blocked(hs, a, b, si) | proved_blocked(hs, b, a, sj)).sum())
+
+
 class Cull:
     """What the candidate cull needs about a field: horizons of its corners, a corner tree."""
 
-    def __init__(self, fld: ObstacleField) -> None:
+    def __init__(self, fld: ObstacleField, occ: Occluders | None = None,
+                 h: FloatArray | None = None) -> None:
+        """``occ``/``h`` given: convex zones that are all obstacles of ``fld`` (the field
+        before zones were added) and horizons of ``fld``'s corners computed from them."""
         self.fld = fld
-        self.occ = Occluders(fld)
-        self.h = corner_horizons(self.occ, fld)
+        self.occ = occluders_of(fld) if occ is None else occ
+        self.estimate: float | None = None  #: ``estimated_tests``, once computed
+        self.h = corner_horizons(self.occ, fld) if h is None else h
         self.reach = reach(self.h)
         self.tree = cKDTree(fld.corner_xy) if len(fld.corner_xy) else None
 
@@ -134,7 +159,7 @@ def _candidate_pairs(cull: Cull, rows: IntArray, cols: BoolArray | None = None,
     out_j: list[IntArray] = [np.zeros(0, np.intp)]
     for s in range(0, len(rows), step):
         r = rows[s:s + step]
-        ii, jj = ball_pairs(cull.tree, xy[r], cull.reach[r], n)
+        ii, jj = ball_pairs(cull.tree, xy[r], cull.reach[r], n, r + 1 if ordered else None)
         ii = r[ii]
         keep = ii < jj if ordered else ii != jj
         if cols is not None:
@@ -163,10 +188,11 @@ def cull_of(fld: ObstacleField) -> Cull:
 
 
 #: Above this many estimated exact tests a graph is never worth it, and above this many per
-#: blocked stop pair the lazy router is faster (measured on the benchmark families: dense
-#: cities and mazes ~2-7 tests per blocked pair, sparse fields with long views 30-60).
+#: blocked stop pair the lazy router is faster (measured on the benchmark families, CPU time:
+#: small fields, mazes ~2-7 tests per blocked pair, the graph 2x faster; dense-medium ~40,
+#: the graph ~15 % faster; sparse large fields exceed GRAPH_MAX_TESTS).
 GRAPH_MAX_TESTS = 100_000
-GRAPH_MAX_TESTS_PER_BLOCKED_PAIR = 20
+GRAPH_MAX_TESTS_PER_BLOCKED_PAIR = 60
 SAMPLE_ROWS = 64
 
 
@@ -175,9 +201,12 @@ def estimated_tests(fld: ObstacleField) -> float:
     n = len(fld.corner_xy)
     if n == 0:
         return 0.0
-    rows = np.unique(np.linspace(0, n - 1, min(n, SAMPLE_ROWS)).astype(np.intp))
-    i, _ = _candidate_pairs(cull_of(fld), rows, ordered=False)
-    return len(i) / len(rows) * n / 2
+    cull = cull_of(fld)
+    if cull.estimate is None:
+        rows = np.unique(np.linspace(0, n - 1, min(n, SAMPLE_ROWS)).astype(np.intp))
+        i, _ = _candidate_pairs(cull, rows, ordered=False)
+        cull.estimate = len(i) / len(rows) * n / 2
+    return cull.estimate
 
 
 def graph_is_cheap(fld: ObstacleField, blocked_pairs: int) -> bool:
@@ -233,14 +262,22 @@ class VisibilityGraph:
 
 
 def updated(old: VisibilityGraph, new_field: ObstacleField,
-            changed: Sequence[tuple[float, float, float, float]]) -> VisibilityGraph:
+            changed: Sequence[tuple[float, float, float, float]],
+            added_only: bool = False) -> VisibilityGraph:
     """The graph of ``new_field``, from ``old`` (the graph before a zone change).
 
     ``changed``: the bounding boxes of every zone added or removed (inflated by the margin).
     The union, its pinches and its corners differ between the two fields only inside those
     closed boxes, so an old edge between unchanged corners whose segment misses them is still
     an edge, an old non-edge still a non-edge; every other tangent pair is tested exactly.
+
+    ``added_only``: zones were only added (none removed or replaced). The obstacle only grew,
+    so a pair of unchanged corners is an edge only if it was one (only those old edges that
+    may meet a box are tested again), and the old field's convex zones still prove segments
+    blocked: only the new corners' horizons are computed (:func:`_updated_by_additions`).
     """
+    if added_only:
+        return _updated_by_additions(old, new_field, changed)
     fld = new_field
     n_new = len(fld.corner_xy)
     old_keys = corner_keys(old.field)
@@ -280,6 +317,59 @@ def updated(old: VisibilityGraph, new_field: ObstacleField,
     return VisibilityGraph._from_candidates(cull, lo, hi, e)
 
 
+def _corner_map(old_fld: ObstacleField, fld: ObstacleField) -> tuple[IntArray, IntArray]:
+    """(old corner -> new corner or -1, new corner -> old corner or -1), by corner key."""
+    old_keys = corner_keys(old_fld).tolist()
+    lookup = {tuple(k): idx for idx, k in enumerate(old_keys)}
+    old_to_new = np.full(len(old_keys), -1, dtype=np.intp)
+    new_to_old = np.full(len(fld.corner_xy), -1, dtype=np.intp)
+    for idx, k in enumerate(corner_keys(fld).tolist()):
+        o = lookup.get(tuple(k))
+        if o is not None:
+            old_to_new[o] = idx
+            new_to_old[idx] = o
+    return old_to_new, new_to_old
+
+
+def _updated_by_additions(old: VisibilityGraph, fld: ObstacleField,
+                          changed: Sequence[tuple[float, float, float, float]]
+                          ) -> VisibilityGraph:
+    """:func:`updated` when zones were only added (see there)."""
+    old_to_new, new_to_old = _corner_map(old.field, fld)
+    boxes = np.asarray(changed, dtype=np.float64).reshape(-1, 4)
+    slack = 1e-9 * (1.0 + np.abs(boxes).max(axis=1, initial=0.0))
+    boxes = boxes + np.stack([-slack, -slack, slack, slack], axis=1)
+    xy = fld.corner_xy
+    # 1. old edges between kept corners: kept if they miss every box, else tested again
+    e = old_to_new[old.edges] if len(old.edges) else np.zeros((0, 2), np.intp)
+    e = e[np.all(e >= 0, axis=1)] if len(e) else e
+    e = np.sort(e, axis=1)
+    near = (_meets_boxes(xy[e[:, 0]], xy[e[:, 1]], boxes) if len(e) and len(boxes)
+            else np.zeros(len(e), dtype=bool))
+    retest, e = e[near], e[~near]
+    # 2. the new corners: horizons from the old field's convex zones (still obstacles);
+    # kept corners keep their old horizons
+    fresh = new_to_old < 0
+    new_ids = np.flatnonzero(fresh).astype(np.intp)
+    occ = old.cull.occ
+    h = np.empty((len(xy), old.cull.h.shape[1]))
+    kept = np.flatnonzero(~fresh)
+    h[kept] = old.cull.h[new_to_old[kept]]
+    if len(new_ids):
+        h[new_ids] = corner_horizons(occ, fld, new_ids)
+    cull = Cull(fld, occ, h)
+    fld.cull = cull
+    if fld.occluders is None:
+        fld.occluders = occ
+    i1, j1 = _candidate_pairs(cull, new_ids, ordered=False)
+    pick = ~fresh[j1] | (i1 < j1)  # each new-new pair once
+    i1, j1 = i1[pick], j1[pick]
+    i = np.concatenate([i1, retest[:, 0]])
+    j = np.concatenate([j1, retest[:, 1]])
+    lo, hi = np.minimum(i, j), np.maximum(i, j)
+    return VisibilityGraph._from_candidates(cull, lo, hi, e)
+
+
 #: Above this many corners no graph is built (memory ~ corners x BINS): the lazy router
 #: routes each leg instead, exact too.
 MAX_GRAPH_CORNERS = 20_000
@@ -297,7 +387,7 @@ def graph_of(fld: ObstacleField) -> VisibilityGraph:
         return got
     parent = fld.parent
     if parent is not None and isinstance(parent[0].visibility, VisibilityGraph):
-        g = updated(parent[0].visibility, fld, parent[1])
+        g = updated(parent[0].visibility, fld, parent[1], parent[2])
     else:
         g = VisibilityGraph.build(fld)
     fld.visibility = g
@@ -313,7 +403,8 @@ class StopPaths:
     straight segment (two waypoints).
     """
 
-    def __init__(self, graph: VisibilityGraph, stops: Sequence[XY]) -> None:
+    def __init__(self, graph: VisibilityGraph, stops: Sequence[XY],
+                 stop_horizons: FloatArray | None = None) -> None:
         fld = graph.field
         self.graph = graph
         self.xy = np.asarray(stops, dtype=np.float64).reshape(-1, 2)
@@ -321,7 +412,7 @@ class StopPaths:
         nc = len(fld.corner_xy)
         self.n_corners = nc
         cull = graph.cull
-        hs = horizons(cull.occ, self.xy)
+        hs = horizons(cull.occ, self.xy) if stop_horizons is None else stop_horizons
         # stop - stop: straight and clear
         si, sj = np.triu_indices(s, k=1)
         si, sj = si.astype(np.intp), sj.astype(np.intp)

@@ -35,24 +35,32 @@ class Occluders:
     """The field's convex zones (as inflated), padded vertex arrays and a centroid tree."""
 
     def __init__(self, fld: ObstacleField) -> None:
+        shapes = np.asarray(fld.zone_shapes, dtype=object).reshape(-1)
+        if len(shapes):
+            # the same tests as one by one (no holes, few vertices, GEOS: equals its convex
+            # hull), vectorised over the zones
+            rings = shapely.get_exterior_ring(shapes)
+            n_verts = shapely.get_num_coordinates(rings) - 1
+            ok = (shapely.get_num_interior_rings(shapes) == 0) & (
+                n_verts <= MAX_OCCLUDER_VERTICES)
+            idx = np.flatnonzero(ok)
+            convex = shapely.equals(shapes[idx], shapely.convex_hull(shapes[idx]))
+            idx = idx[convex]
+        else:
+            idx = np.zeros(0, dtype=np.intp)
         verts: list[FloatArray] = []
-        boxes: list[tuple[float, float, float, float]] = []
         lens: list[int] = []
-        for shape in fld.zone_shapes:
+        for shape in shapes[idx]:
             ring = np.asarray(shape.exterior.coords, dtype=np.float64)[:-1]
-            if len(ring) > MAX_OCCLUDER_VERTICES or shape.interiors:
-                continue
-            if not shapely.equals(shape, shape.convex_hull):
-                continue
             # padded with repeats of the first vertex (changes neither min/max angle nor far)
             pad = np.vstack([ring, np.repeat(ring[:1], MAX_OCCLUDER_VERTICES - len(ring), 0)])
             verts.append(pad)
             lens.append(len(ring))
-            boxes.append(shape.bounds)
         self.count = len(verts)
         width = max(lens, default=1)
         self.verts = (np.asarray(verts)[:, :width] if verts else np.zeros((0, 1, 2)))
-        self.boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+        self.boxes = (shapely.bounds(shapes[idx]).astype(np.float64).reshape(-1, 4) if len(idx)
+                      else np.zeros((0, 4)))
         centre = (self.boxes[:, :2] + self.boxes[:, 2:]) / 2
         self.tree = cKDTree(centre) if self.count else None
 
@@ -96,15 +104,19 @@ def horizons(occ: Occluders, pts: FloatArray) -> FloatArray:
     return out
 
 
-def corner_horizons(occ: Occluders, fld: ObstacleField) -> FloatArray:
-    """Horizons of the field's corners, plus: no segment from a corner into its own wedge
-    (it enters the zone) or into the opposite wedge (its line is not tangent there)."""
-    xy = fld.corner_xy
+def corner_horizons(occ: Occluders, fld: ObstacleField,
+                    idx: IntArray | None = None) -> FloatArray:
+    """Horizons of the field's corners (those of ``idx``, default all), plus: no segment from
+    a corner into its own wedge (it enters the zone) or into the opposite wedge (its line is
+    not tangent there)."""
+    sel = slice(None) if idx is None else idx
+    xy = fld.corner_xy[sel]
+    nxt, prv = fld.corner_next[sel], fld.corner_prev[sel]
     out = horizons(occ, xy)
     if len(xy) == 0:
         return out
-    a_next = np.arctan2(fld.corner_next[:, 1] - xy[:, 1], fld.corner_next[:, 0] - xy[:, 0])
-    a_prev = np.arctan2(fld.corner_prev[:, 1] - xy[:, 1], fld.corner_prev[:, 0] - xy[:, 0])
+    a_next = np.arctan2(nxt[:, 1] - xy[:, 1], nxt[:, 0] - xy[:, 0])
+    a_prev = np.arctan2(prv[:, 1] - xy[:, 1], prv[:, 0] - xy[:, 0])
     width = (a_prev - a_next) % (2 * math.pi)  # the wedge, counter-clockwise from next
     ok = (width > 4 * ANGLE_MARGIN) & (width < math.pi - 4 * ANGLE_MARGIN)
     bins = np.arange(BINS)
@@ -137,8 +149,9 @@ def reach(h: FloatArray) -> FloatArray:
 
 
 def ball_pairs(tree: cKDTree, pts: FloatArray, radius: FloatArray,
-               n_all: int) -> tuple[IntArray, IntArray]:
-    """All (point, tree item) pairs within each point's radius; ``inf`` radius: every item."""
+               n_all: int, first: IntArray | None = None) -> tuple[IntArray, IntArray]:
+    """All (point, tree item) pairs within each point's radius; ``inf`` radius: every item
+    (with ``first``: every item from ``first[point]`` on, for callers that keep only those)."""
     finite = np.isfinite(radius)
     out_i: list[IntArray] = []
     out_j: list[IntArray] = []
@@ -150,9 +163,14 @@ def ball_pairs(tree: cKDTree, pts: FloatArray, radius: FloatArray,
                            count=int(counts.sum()))
         out_i.append(np.repeat(idx, counts))
         out_j.append(flat)
-    for i in np.flatnonzero(~finite):
-        out_i.append(np.full(n_all, i, dtype=np.intp))
-        out_j.append(np.arange(n_all, dtype=np.intp))
+    inf_rows = np.flatnonzero(~finite)
+    if len(inf_rows):
+        lo = (np.zeros(len(inf_rows), dtype=np.intp) if first is None
+              else np.minimum(first[inf_rows], n_all).astype(np.intp))
+        counts = n_all - lo
+        out_i.append(np.repeat(inf_rows, counts))
+        out_j.append(np.arange(int(counts.sum()), dtype=np.intp)
+                     - np.repeat(np.cumsum(counts) - counts - lo, counts))
     if not out_i:
         return np.zeros(0, np.intp), np.zeros(0, np.intp)
     return np.concatenate(out_i), np.concatenate(out_j)

@@ -60,7 +60,7 @@ class LazyCosts:
     """
 
     def __init__(self, xy: FloatArray, true_cost: Callable[[int, int], float],
-                 free_node: int | None = None) -> None:
+                 free_node: int | None = None, matrix: FloatArray | None = None) -> None:
         diff = xy[:, None, :] - xy[None, :, :]
         self.lb_matrix: FloatArray = np.hypot(diff[..., 0], diff[..., 1])
         if free_node is not None:  # a node joined to every other at no cost
@@ -68,7 +68,17 @@ class LazyCosts:
             self.lb_matrix[:, free_node] = 0.0
         self.lb_rows: list[list[float]] = self.lb_matrix.tolist()
         m = len(xy)
-        self._known: list[list[float]] = [[-1.0] * m for _ in range(m)]
+        #: every true cost known up front (``matrix``, symmetric): the local search then reads
+        #: the rows directly (the same moves: a lower bound only ever skips a non-improving one)
+        self.complete = matrix is not None
+        if matrix is not None:
+            full = np.array(matrix, dtype=np.float64).reshape(m, m)
+            if free_node is not None:
+                full[free_node, :] = 0.0
+                full[:, free_node] = 0.0
+            self._known: list[list[float]] = full.tolist()
+        else:
+            self._known = [[-1.0] * m for _ in range(m)]
         self._true = true_cost
         self.evaluations = 0
 
@@ -179,6 +189,53 @@ def _improve_at(t: _Tour, a: int, costs: LazyCosts, neigh: list[list[int]]) -> l
     return []
 
 
+def _improve_at_known(t: _Tour, a: int, rows: list[list[float]],
+                      neigh: list[list[int]]) -> list[int]:
+    """:func:`_improve_at` on a complete cost matrix ``rows``: the same moves tried in the
+    same order (the lower-bound tests there only skip moves that do not improve)."""
+    s, pos = t.seq, t.pos
+    last = len(s) - 1
+    i = pos[a]
+    lim = EPS
+    for nb in neigh[a]:
+        j = pos.get(nb)
+        if j is None:
+            continue
+        for p, q in ((i, j) if i < j else (j, i), (i - 1, j - 1) if i < j else (j - 1, i - 1)):
+            if p < 0 or q > last - 1 or q - p < 2:
+                continue
+            sp, sp1, sq, sq1 = s[p], s[p + 1], s[q], s[q + 1]
+            rp, rp1 = rows[sp], rows[sp1]
+            if rp[sq] + rp1[sq1] < rp[sp1] + rows[sq][sq1] - lim:
+                t.reverse(p + 1, q)
+                return [sp, sp1, sq, sq1]
+    for k in (1, 2, 3):
+        for i0 in (i, i - k + 1):
+            if i0 < 1 or i0 + k > last:
+                continue
+            seg0, seg1 = s[i0], s[i0 + k - 1]
+            before, after = s[i0 - 1], s[i0 + k]
+            removal = rows[before][seg0] + rows[seg1][after]
+            joined = rows[before][after]
+            r0, r1 = rows[seg0], rows[seg1]
+            for nb in neigh[a]:
+                j0 = pos.get(nb)
+                if j0 is None:
+                    continue
+                for j in (j0 - 1, j0):
+                    if j < 0 or j >= last or i0 - 1 <= j <= i0 + k - 1:
+                        continue
+                    u, v = s[j], s[j + 1]
+                    old = removal + rows[u][v] - lim
+                    if joined + r0[u] + r1[v] < old:
+                        t.move(i0, k, j, False)
+                        return [before, after, u, v, seg0, seg1]
+                    if joined + r1[u] + r0[v] < old:
+                        t.move(i0, k, j, True)
+                        return [before, after, u, v, seg0, seg1]
+    return []
+
+
 def _local_search(seq: list[int], costs: LazyCosts, neigh: list[list[int]],
                   focus: list[int] | None = None) -> None:
     """2-opt + Or-opt to a local optimum, driven by a queue of nodes to look at.
@@ -192,7 +249,8 @@ def _local_search(seq: list[int], costs: LazyCosts, neigh: list[list[int]],
     while queue:
         a = queue.popleft()
         queued.discard(a)
-        touched = _improve_at(t, a, costs, neigh)
+        touched = (_improve_at_known(t, a, costs._known, neigh) if costs.complete
+                   else _improve_at(t, a, costs, neigh))
         for v in touched:
             if v not in queued:
                 queued.add(v)

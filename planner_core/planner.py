@@ -20,14 +20,17 @@ import shapely
 from shapely.ops import nearest_points
 
 from planner_core.errors import InvalidProblemError
-from planner_core.field import Bounds, ObstacleField
+from planner_core.field import Bounds, FloatArray, ObstacleField
 from planner_core.graph import (
     MAX_GRAPH_CORNERS,
     StopPaths,
     graph_fits,
     graph_is_cheap,
     graph_of,
+    occluders_of,
+    proved_blocked_pairs,
 )
+from planner_core.horizon import horizons
 from planner_core.ordering import LazyCosts, best_order, nearest_neighbour, paper_cost
 from planner_core.router import Route, polyline_length, route
 from planner_core.zones import XY, Zone
@@ -38,8 +41,9 @@ ORDERINGS = ("best", "paper", "fixed")
 MAX_ZONES = 10_000
 MAX_ZONE_VERTICES = 20_000
 #: ``best`` reads its costs from the field's graph when at least this many stop pairs are
-#: blocked (and ``graph_is_cheap``), else it routes the blocked pairs lazily.
-GRAPH_MIN_BLOCKED_PAIRS = 30
+#: blocked (and ``graph_is_cheap``), else it routes the blocked pairs lazily (measured: on
+#: the small family, 10 zones, the graph costs a quarter of the lazy routes).
+GRAPH_MIN_BLOCKED_PAIRS = 1
 
 
 class PlanStatus(enum.Enum):
@@ -217,17 +221,28 @@ class _Stops:
         self.xy: list[XY] = [*targets, start, final]
         self.routes: dict[tuple[int, int], Route | None] = {}
         self.paths: StopPaths | None = None
+        #: stop id -> its index in ``paths`` (every stop after :meth:`use_graph`)
+        self.path_ids: dict[int, int] = {}
 
-    def use_graph(self, blocked_pairs: int) -> None:
+    def use_graph(self, blocked_pairs: int, stop_horizons: FloatArray | None = None) -> None:
         """Every stop-to-stop shortest path at once (multi-source Dijkstra on the graph), if
-        the graph is cheap enough (``graph_is_cheap``); else the lazy router stays."""
+        the graph is cheap enough (``graph_is_cheap``); else the lazy router stays.
+        ``stop_horizons``: the stops' horizons, if computed already."""
         if self.paths is None and graph_is_cheap(self.fld, blocked_pairs):
-            self.paths = StopPaths(graph_of(self.fld), self.xy)
+            self.paths = StopPaths(graph_of(self.fld), self.xy, stop_horizons)
+            self.path_ids = {k: k for k in range(len(self.xy))}
+
+    def use_graph_on(self, ids: Sequence[int]) -> None:
+        """Shortest paths among the stops ``ids`` (ascending) only, on the field's graph."""
+        if self.paths is None and graph_fits(self.fld):
+            self.paths = StopPaths(graph_of(self.fld), [self.xy[i] for i in ids])
+            self.path_ids = {stop: k for k, stop in enumerate(ids)}
 
     def route(self, i: int, j: int) -> Route | None:
         key = (i, j) if i < j else (j, i)
-        if key not in self.routes and self.paths is not None:
-            wps = self.paths.path(key[0], key[1])
+        if key not in self.routes and key[0] in self.path_ids and key[1] in self.path_ids:
+            assert self.paths is not None
+            wps = self.paths.path(self.path_ids[key[0]], self.path_ids[key[1]])
             self.routes[key] = None if wps is None else Route(wps, polyline_length(wps))
         if key not in self.routes:
             self.routes[key] = route(self.fld, self.xy[key[0]], self.xy[key[1]])
@@ -237,8 +252,8 @@ class _Stops:
         return Route(r.waypoints[::-1], r.length, r.components_used, r.rounds)
 
     def cost(self, i: int, j: int) -> float:
-        if self.paths is not None:
-            return float(self.paths.dist[i, j])
+        if self.paths is not None and i in self.path_ids and j in self.path_ids:
+            return float(self.paths.dist[self.path_ids[i], self.path_ids[j]])
         r = self.route(i, j)
         return math.inf if r is None else r.length
 
@@ -330,16 +345,27 @@ def _order(problem: Problem, fld: ObstacleField, stops: _Stops, cand: list[int],
     xy_arr = np.array([stops.xy[i] for i in ids], dtype=np.float64)
     # ``best`` needs the true cost of most pairs: all of them at once from the graph beats
     # one lazy route per blocked pair unless only a few pairs are blocked (benchmarks/).
-    iu, ju = np.triu_indices(len(ids), k=1)
-    blocked = int((~fld.clear(xy_arr[iu], xy_arr[ju])).sum())
-    if blocked >= GRAPH_MIN_BLOCKED_PAIRS:
-        stops.use_graph(blocked)
+    # The pairs a horizon proves blocked are a lower bound on the blocked ones: when it
+    # already settles the choice for the graph, no pair is tested exactly here (the same
+    # choice as with the exact count: the test below only grows with the count).
+    hs = horizons(occluders_of(fld), np.asarray(stops.xy, dtype=np.float64))
+    proved = proved_blocked_pairs(fld, xy_arr, hs[ids])
+    if proved >= GRAPH_MIN_BLOCKED_PAIRS and graph_is_cheap(fld, proved):
+        stops.use_graph(proved, hs)
+    else:
+        iu, ju = np.triu_indices(len(ids), k=1)
+        blocked = int((~fld.clear(xy_arr[iu], xy_arr[ju])).sum())
+        if blocked >= GRAPH_MIN_BLOCKED_PAIRS:
+            stops.use_graph(blocked, hs)
     k = len(cand)
+    # with the graph every true cost is known already: the search reads them as a matrix
+    full = stops.paths is not None and len(stops.path_ids) == len(stops.xy)
+    matrix = stops.paths.dist[np.ix_(ids, ids)] if full and stops.paths is not None else None
     if final_ok:
-        costs = LazyCosts(xy_arr, lambda u, v: stops.cost(ids[u], ids[v]))
+        costs = LazyCosts(xy_arr, lambda u, v: stops.cost(ids[u], ids[v]), matrix=matrix)
     else:  # the path ends at the last target: the final point costs nothing
         costs = LazyCosts(xy_arr, lambda u, v: 0.0 if k + 1 in (u, v) else stops.cost(
-            ids[u], ids[v]), free_node=k + 1)
+            ids[u], ids[v]), free_node=k + 1, matrix=matrix)
     kicks = problem.kicks if problem.kicks is not None else default_kicks(k)
     local = best_order(costs, k, k, k + 1, kicks, problem.seed)
     return [cand[i] for i in local]

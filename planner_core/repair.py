@@ -31,6 +31,7 @@ from shapely.geometry import Polygon
 
 from planner_core.errors import InvalidProblemError
 from planner_core.field import ObstacleField
+from planner_core.graph import VisibilityGraph
 from planner_core.planner import (
     Leg,
     Plan,
@@ -112,6 +113,36 @@ def _still_clear(fld: ObstacleField, legs: list[Leg | None], problem: Problem,
     return ok
 
 
+#: Repair routes on the (incrementally updated) graph when the lazy router's first round
+#: would cost more than this (corners^2 x edges / 10^4 of the components it starts on;
+#: measured, benchmarks/: a maze's merged walls 175, random fields and dense cities ~0, where
+#: one lazy route is cheaper than updating the graph), or when more than
+#: ``REPAIR_GRAPH_PINCHED_CORNERS`` corners belong to zones joined by pinches.
+REPAIR_GRAPH_MIN_WORK = 50
+REPAIR_GRAPH_PINCHED_CORNERS = 200
+
+
+def _lazy_work(fld: ObstacleField, legs: list[tuple[XY, XY]]) -> int:
+    """The lazy router's first-round work on these legs (see ``REPAIR_GRAPH_MIN_WORK``):
+    on the components their straight segments meet, closed under pinches; above the
+    threshold whenever many corners belong to pinched zones (a detour meeting one pulls in
+    its whole group)."""
+    if not legs:
+        return 0
+    pinched = sum(len(fld.comp_corners[c]) for c, nb in enumerate(fld.pinch_neighbours) if nb)
+    if pinched > REPAIR_GRAPH_PINCHED_CORNERS:
+        return REPAIR_GRAPH_MIN_WORK + 1
+    p = np.array([a for a, _ in legs], dtype=np.float64)
+    q = np.array([b for _, b in legs], dtype=np.float64)
+    none = np.full(len(legs), -1, dtype=np.intp)
+    _, comps = fld.blocking(p, q, none, none)
+    closure = fld.pinch_closure({int(c) for c in comps})
+    corners = sum(len(fld.comp_corners[c]) for c in closure)
+    edges = sum(int(fld.comp_edge_count[c]) for c in closure)
+    # its first round tests every corner pair against these components' edges
+    return corners * corners * edges // 10_000
+
+
 def _remaining_leg(leg: Leg, position: XY) -> Leg:
     """``leg`` from ``position`` on: the position, then the waypoints past its nearest point."""
     line = shapely.LineString(leg.waypoints) if len(set(leg.waypoints)) > 1 else None
@@ -178,8 +209,9 @@ def repair(plan: Plan, change: ZoneChange, position: XY | None = None, leg: int 
         # the new field's graph, when needed, is derived from the old one: only the edges
         # near the changed zones are tested again (planner_core.graph.updated)
         changed = [z for z in (*gone, *change.added) if z.applies_at(problem.altitude_m)]
+        added_only = not any(z.applies_at(problem.altitude_m) for z in gone)
         fld.parent = (plan.field_cache,
-                      tuple(z.inflated(problem.margin_m).bounds for z in changed))
+                      tuple(z.inflated(problem.margin_m).bounds for z in changed), added_only)
     if reorder:
         fresh = plan_on(problem, fld)
         return _with_report(fresh, old_legs)
@@ -234,15 +266,29 @@ def _repair_in_order(problem: Problem, fld: ObstacleField, old_legs: list[Leg],
     if candidates and candidates[0] is not None:  # may start off the old path: test it all
         first = np.asarray(candidates[0].waypoints, dtype=np.float64)
         still_clear[0] = still_clear[0] and bool(fld.clear(first[:-1], first[1:]).all())
+    keep = [False] * len(pairs)
+    for k in range(len(pairs)):
+        prev = candidates[k]
+        keep[k] = prev is not None and still_clear[k] and (prev.straight or not any(
+            shapely.intersects(ellipse_hull(prev.waypoints[0], prev.waypoints[-1],
+                                            prev.length), s) for s in removed_shapes))
+    redo_legs = [k for k in range(len(pairs)) if not keep[k]]
+    redo = sorted({seq[x] for k in redo_legs for x in (k, k + 1)})
+    if (redo and fld.parent is not None and isinstance(fld.parent[0].visibility,
+                                                       VisibilityGraph)
+            and _lazy_work(fld, [(stops.xy[seq[k]], stops.xy[seq[k + 1]])
+                                 for k in redo_legs]) > REPAIR_GRAPH_MIN_WORK):
+        # the old plan's field had its graph, and the lazy router would start on much
+        # (zones joined by pinches, a maze's walls): derive the new graph (only the edges
+        # near the change are tested) and route the legs to recompute on it, all at once
+        stops.use_graph_on(redo)
     for k, (frm, to) in enumerate(pairs):
         prev = candidates[k]
+        if keep[k] and prev is not None:
+            kept.append(k)
+            legs.append(prev)
+            continue
         if prev is not None and still_clear[k]:
-            if prev.straight or not any(
-                    shapely.intersects(ellipse_hull(prev.waypoints[0], prev.waypoints[-1],
-                                                    prev.length), s) for s in removed_shapes):
-                kept.append(k)
-                legs.append(prev)
-                continue
             reopt.append(k)
         r = stops.route(seq[k], seq[k + 1])
         if r is None:  # a numerical corner case: chain the stops afresh (statuses, no crash)

@@ -62,12 +62,17 @@ def test_incremental_graph_equals_graph_from_scratch(start: list[tuple[str, int,
         if remove and zones:
             zid = sorted(zones)[t[1] % len(zones)]
             changed = [zones.pop(zid)]
+            added_only = False
         else:
             z = zone(t)
+            added_only = z.id not in zones  # else a replacement: removed and added
             changed = [z] + ([zones[z.id]] if z.id in zones else [])
             zones[z.id] = z
         new = ObstacleField(tuple(zones.values()), bounds=bounds)
-        inc = updated(g, new, boxes(changed))
+        if added_only:  # the general update agrees too
+            assert updated(g, new, boxes(changed)).edge_set() == VisibilityGraph.build(
+                new).edge_set()
+        inc = updated(g, new, boxes(changed), added_only=added_only)
         scratch = VisibilityGraph.build(new)
         assert inc.edge_set() == scratch.edge_set()
         assert np.allclose(inc.weights, np.hypot(*(new.corner_xy[inc.edges[:, 0]]

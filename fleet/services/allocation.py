@@ -141,9 +141,11 @@ def obstacle_costs(fld: ObstacleField, points: Sequence[XY]) -> FloatArray:
     """The exact obstacle-aware length between every pair of ``points`` (``inf``: no path)."""
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     n = len(pts)
-    usable = np.array([fld.in_bounds((float(x), float(y))) and
-                       fld.containing((float(x), float(y))) is None for x, y in pts],
-                      dtype=bool)
+    usable = ~fld.inside_any(pts)
+    if fld.bounds is not None:
+        b = fld.bounds
+        usable &= ((pts[:, 0] >= b.xmin) & (pts[:, 0] <= b.xmax) & (pts[:, 1] >= b.ymin)
+                   & (pts[:, 1] <= b.ymax))
     out = np.full((n, n), math.inf)
     use = np.flatnonzero(usable)
     if graph_fits(fld):
