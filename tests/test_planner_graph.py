@@ -204,3 +204,49 @@ def test_huge_polygon_is_refused_with_a_reason() -> None:
                                                  50 + 40 * np.sin(ang)]).tolist())
     p = plan(Problem((0.0, 0.0), (100.0, 100.0), ((0.0, 100.0),), (disc,)))
     check_plan(p)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_ordering_on_a_complete_matrix_equals_the_lazy_ordering(seed: int) -> None:
+    """The local search reading a complete cost matrix makes the same moves as the lazy one
+    (obstacle-like costs: Euclidean times a symmetric factor >= 1, some unreachable pairs)."""
+    from planner_core.ordering import LazyCosts, best_order
+
+    rng = np.random.default_rng(seed)
+    n = 40
+    xy = rng.uniform(0, 1000, (n + 2, 2))
+    d = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
+    f = rng.uniform(1.0, 1.6, d.shape)
+    cost = d * np.maximum(f, f.T)
+    for free in (None, n + 1):  # free: the final point costs nothing (unreachable final)
+        def true(i: int, j: int, free: int | None = free) -> float:
+            return 0.0 if free in (i, j) else float(cost[i, j])
+
+        lazy = LazyCosts(xy, true, free_node=free)
+        full = LazyCosts(xy, true, free_node=free, matrix=cost)
+        assert full.complete and not lazy.complete
+        assert best_order(full, n, n, n + 1, 30, seed) == best_order(lazy, n, n, n + 1, 30, seed)
+
+
+def test_horizon_count_is_a_lower_bound_on_blocked_pairs() -> None:
+    from planner_core.graph import proved_blocked_pairs
+
+    pb = small_city(1)
+    fld = pb.field()
+    xy = np.array([*pb.targets, pb.start, pb.final], dtype=np.float64)
+    iu, ju = np.triu_indices(len(xy), k=1)
+    blocked = int((~fld.clear(xy[iu], xy[ju])).sum())
+    proved = proved_blocked_pairs(fld, xy)
+    assert 0 < proved <= blocked
+    # its twin: no zone in the way, nothing proved blocked
+    assert proved_blocked_pairs(ObstacleField([]), xy) == 0
+
+
+def test_vectorised_inside_test_equals_the_point_test() -> None:
+    pb = small_city(2)
+    fld = pb.field()
+    rng = np.random.default_rng(0)
+    pts = np.vstack([rng.uniform(-20, 220, (300, 2)), fld.corner_xy[:20]])
+    got = fld.inside_any(pts)
+    want = np.array([fld.containing((float(x), float(y))) is not None for x, y in pts])
+    assert (got == want).all() and got.any() and not got.all()
