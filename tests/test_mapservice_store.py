@@ -94,7 +94,11 @@ def test_validity_transitions_are_changes_and_catch_up_after_downtime(tmp_path: 
               "end": (clock.now + timedelta(minutes=20)).isoformat()}
     assert service.handle_edit(EditRequest(ops=[AddOp(zone=circle_zone("w", validity=window))]))
     assert service.snapshot().active_zone_ids == []
-    assert service._wait_s() > 0
+    assert service._wait_s() == 0  # a heartbeat is due (none sent yet)
+    service._send_heartbeat()  # (no bus here: only its schedule)
+    # the worker sleeps until the next heartbeat, not until the window opens 10 min later,
+    # and does not spin
+    assert 0 < service._wait_s() <= service.config.lease_heartbeat_s
     clock.now += timedelta(minutes=10)
     service._apply_due_validity()
     assert service.revision == 2 and service.snapshot().active_zone_ids == ["w"]
