@@ -25,11 +25,11 @@ LIMITS = Limits(max_speed_m_s=15.0, max_accel_m_s2=4.0, climb_rate_m_s=3.0)
 
 # --- exact kinematics ------------------------------------------------------------------------
 
-@pytest.mark.parametrize("v0", [0.0, 3.0, 15.0, 20.0])
-@pytest.mark.parametrize("stop_m", [5.0, 40.0, 500.0, math.inf])
+# (v0, stop) pairs that can brake in time (v0² ≤ 2·a·stop); the others: the next test
+@pytest.mark.parametrize(("v0", "stop_m"),
+                         [(v0, stop) for v0 in (0.0, 3.0, 15.0, 20.0)
+                          for stop in (5.0, 40.0, 500.0, math.inf) if v0 * v0 <= 2 * 4.0 * stop])
 def test_one_long_step_equals_many_short_ones(v0: float, stop_m: float) -> None:
-    if v0 * v0 > 2 * 4.0 * stop_m:
-        pytest.skip("cannot brake in time: covered by the next test")
     v, s = v0, 0.0
     for _ in range(400):
         v, ds = advance(v, stop_m - s, 0.05, 15.0, 4.0)
