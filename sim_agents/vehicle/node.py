@@ -99,6 +99,8 @@ from sim_agents.vehicle.separation_hold import REASON as SEPARATION_REASON
 from sim_agents.vehicle.separation_hold import hold_point
 
 log = logging.getLogger("sim_agents.vehicle")
+#: how long an injected crash waits for what was already published to leave the process
+CRASH_FLUSH_S = 0.25
 VEHICLE_ROLE = "vehicle"
 CRASH_EXIT_CODE = int(ExitCode.CRASH_INJECTED)
 MAX_WALL_DT_S = 0.25
@@ -667,6 +669,11 @@ class VehicleNode:
             log.error("fault injection: crashing after %.1f s in the air", limit)
             if self._track is not None:
                 self._track.flush()
+            # what this step already published leaves the process first: the fault tests the
+            # restart from the state file, not Zenoh's send queue (a put just before an
+            # os._exit can be lost; CI once lost a target_reached that way — a kill at that
+            # instant loses it too, see the closing note of issue 17)
+            time.sleep(CRASH_FLUSH_S)
             self._exit_now(CRASH_EXIT_CODE)
 
     # --- outputs --------------------------------------------------------------------------
