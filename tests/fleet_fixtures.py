@@ -13,9 +13,12 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
+import pytest
 import shapely
 import zenoh
 from shapely.geometry import LineString, Point, Polygon
@@ -164,3 +167,18 @@ def never_enters(track: list[tuple[float, float]], poly: Polygon) -> None:
 
 def read_track(path: Path) -> list[dict[str, object]]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def uav_bus_fixture(uav: str) -> Any:
+    """A pytest fixture ``uav_bus``: a :class:`UavBus` of ``uav`` on the test's session, closed
+    afterwards (``uav_bus = uav_bus_fixture(UAV)`` in a test module)."""
+
+    @pytest.fixture
+    def uav_bus(session: zenoh.Session, fleet_name: str) -> Iterator[UavBus]:
+        bus = UavBus(session, fleet_name, uav)
+        try:
+            yield bus
+        finally:
+            bus.close()
+
+    return uav_bus

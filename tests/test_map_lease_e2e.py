@@ -8,10 +8,8 @@ from __future__ import annotations
 import os
 import signal
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
-import pytest
 import zenoh
 from shapely.geometry import Point
 
@@ -25,6 +23,7 @@ from tests.fleet_fixtures import (
     mission,
     read_track,
     start_planner,
+    uav_bus_fixture,
     vehicle_argv,
     wait_ready_line,
 )
@@ -34,13 +33,7 @@ LINE = [(0.0, 0.0), (1300.0, 0.0), (1300.0, 150.0)]
 LEASE_S = 3.0
 
 
-@pytest.fixture
-def uav_bus(session: zenoh.Session, fleet_name: str) -> Iterator[UavBus]:
-    bus = UavBus(session, fleet_name, UAV)
-    try:
-        yield bus
-    finally:
-        bus.close()
+uav_bus = uav_bus_fixture(UAV)
 
 
 def test_the_map_service_sends_heartbeats_of_its_revision(

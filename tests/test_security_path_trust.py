@@ -5,29 +5,28 @@ valid path and a landed vehicle stays landed; its own planner's paths are flown 
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
 from datetime import UTC, datetime
 from pathlib import Path
 
-import pytest
 import zenoh
 
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from tests.conftest import FRAME, MapServiceRunner, Processes, Router, wait_until
-from tests.fleet_fixtures import UavBus, mission, start_planner, vehicle_argv, wait_ready_line
+from tests.fleet_fixtures import (
+    UavBus,
+    mission,
+    start_planner,
+    uav_bus_fixture,
+    vehicle_argv,
+    wait_ready_line,
+)
 
 UAV = "v1"
 STOPS = [(0.0, 0.0), (400.0, 0.0), (800.0, 0.0)]
 
 
-@pytest.fixture
-def uav_bus(session: zenoh.Session, fleet_name: str) -> Iterator[UavBus]:
-    bus = UavBus(session, fleet_name, UAV)
-    try:
-        yield bus
-    finally:
-        bus.close()
+uav_bus = uav_bus_fixture(UAV)
 
 
 def _forged(fleet: str, mission_id: str) -> bytes:

@@ -9,11 +9,9 @@ from __future__ import annotations
 import os
 import signal
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-import zenoh
 from shapely.geometry import LineString, Point
 
 from fleet.contract import messages as wire
@@ -26,6 +24,7 @@ from tests.fleet_fixtures import (
     never_enters,
     read_track,
     start_planner,
+    uav_bus_fixture,
     vehicle_argv,
     wait_ready_line,
     zone_polygon,
@@ -37,13 +36,7 @@ SCALE = "25"
 STOPS = [(0.0, 0.0), (300.0, 200.0), (600.0, 0.0), (900.0, 200.0), (1200.0, 0.0), (1500, 0)]
 
 
-@pytest.fixture
-def uav_bus(session: zenoh.Session, fleet_name: str) -> Iterator[UavBus]:
-    bus = UavBus(session, fleet_name, UAV)
-    try:
-        yield bus
-    finally:
-        bus.close()
+uav_bus = uav_bus_fixture(UAV)
 
 
 def start_vehicle(processes: Processes, router: Router, fleet: str, tmp_path: Path,
