@@ -92,3 +92,39 @@ def test_separation_minima_from_the_scenario_with_defaults_and_clear_errors() ->
         parse(separation={"vertical_m": -1})
     with pytest.raises(ScenarioError, match="separation"):
         parse(separation={"lateral_m": 10})  # an unknown key
+
+
+def test_pads_closer_than_the_horizontal_minimum_are_refused_and_spread_pads_parse() -> None:
+    close = [{"id": "a", "start": [0, 0]}, {"id": "b", "start": [20, 0]}]
+    with pytest.raises(ScenarioError) as info:
+        parse(uavs=close)
+    assert info.value.field == "fleet_scenario.uavs" and "20.0 m apart" in str(info.value)
+    # a final beside another UAV's pad counts too
+    with pytest.raises(ScenarioError, match="a's final and b's start"):
+        parse(uavs=[{"id": "a", "start": [0, 0], "final": [90, 0]}, {"id": "b", "start": [100, 0]}])
+    # valid twins: 30 m is the default minimum itself; a lower minimum admits 20 m pads
+    assert len(parse(uavs=[close[0], {"id": "b", "start": [30, 0]}]).uavs) == 2  # type: ignore[attr-defined]
+    low = parse(uavs=close, separation={"horizontal_m": 15})
+    assert [u.start for u in low.uavs] == [(0.0, 0.0), (20.0, 0.0)]  # type: ignore[attr-defined]
+    # the same UAV's start and final may be close (it takes off and lands there)
+    assert parse(uavs=[{"id": "a", "start": [0, 0], "final": [5, 0]}]).uavs  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize("n", [1, 5, 6, 23, 100])
+def test_added_uavs_get_pads_at_least_the_spacing_apart(n: int) -> None:
+    from fleet.operator.fleet_run import _uav_list
+    from fleet.operator.fleet_scenario import pad_spacing_m
+
+    sc = resolve_fleet_scenario("city")
+    uavs = _uav_list(sc, n)
+    assert [u.id for u in uavs] == [f"uav{i}" for i in range(1, n + 1)]
+    assert uavs[:min(n, 5)] == list(sc.uavs[:n])
+    spacing = pad_spacing_m(sc.separation)
+    assert spacing > sc.separation.horizontal_m
+    pads = [u.start for u in uavs]
+    closest = min((math.dist(p, q) for i, p in enumerate(pads) for q in pads[i + 1:]),
+                  default=math.inf)
+    assert closest >= sc.separation.horizontal_m
+    if n > 5:  # the added ones keep the grid spacing between themselves and to the scenario's
+        assert min(math.dist(pads[i], pads[j]) for i in range(n) for j in range(max(i + 1, 5), n)
+                   ) >= spacing - 1e-9

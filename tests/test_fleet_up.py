@@ -104,6 +104,7 @@ def test_five_uavs_fly_the_city_with_zones_changing_and_enter_none(tmp_path: Pat
     assert summary["targets_visited"] == summary["targets_assigned"] == 15
     assert summary["repairs"] >= 1
     assert summary["incursions"] == 0 and code == 0
+    assert summary["separation"]["losses_of_separation"] == [], summary["separation"]
     assert check_no_incursion(tmp_path) > 1000  # the replay really looked at the tracks
     for name in ("map-service", "router", "planner-uav1", "vehicle-uav5"):
         assert (tmp_path / "logs" / f"{name}.log").exists()

@@ -9,6 +9,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
 from fleet.contract import messages as wire
 from fleet.operator.separation_report import read_track_log
 from planner_core.separation import closest_approach
@@ -22,6 +24,14 @@ CROSSING = {
              {"id": "uav2", "start": [0, -600], "final": [0, 600]}],
     "targets": [{"id": "T1", "xy": [-500, 0]}, {"id": "T2", "xy": [0, -500]}],
 }
+#: head-on, each to the other's side (lateral offset |x|/15 m where they meet): undeconflicted
+#: they meet within 30 m unless their start times differ by over 60 simulated seconds
+HEAD_ON = {
+    **CROSSING, "name": "head-on",
+    "uavs": [{"id": "uav1", "start": [-600, 0], "final": [600, 40]},
+             {"id": "uav2", "start": [600, 0], "final": [-600, 40]}],
+    "targets": [{"id": "T1", "xy": [-500, 3]}, {"id": "T2", "xy": [500, 3]}],
+}
 
 
 def _intents(run_dir: Path) -> list[wire.Intent]:
@@ -29,9 +39,11 @@ def _intents(run_dir: Path) -> list[wire.Intent]:
             for line in (run_dir / "intents.jsonl").read_text().splitlines() if line]
 
 
-def test_crossing_pair_is_deconflicted_and_flies_apart(tmp_path: Path) -> None:
+@pytest.mark.parametrize("layout", [CROSSING, HEAD_ON], ids=["crossing", "head-on"])
+def test_crossing_pair_is_deconflicted_and_flies_apart(tmp_path: Path,
+                                                       layout: dict[str, object]) -> None:
     scenario = tmp_path / "crossing.json"
-    scenario.write_text(json.dumps(CROSSING))
+    scenario.write_text(json.dumps(layout))
     run_dir = tmp_path / "run"
     code, summary = finish(launch_scenario(scenario, run_dir, "--time-scale", "10",
                                            "--no-coordinator"), 240)
@@ -56,3 +68,21 @@ def test_crossing_pair_is_deconflicted_and_flies_apart(tmp_path: Path) -> None:
     ap = closest_approach(a, b, 15.0)
     assert ap is not None
     assert ap.horizontal_m >= 30.0, ap  # never within 30 m while within 15 m vertically
+
+
+def test_without_deconfliction_the_crossing_is_a_loss_of_separation_and_fails_the_run(
+        tmp_path: Path) -> None:
+    """The negative twin of the head-on case above: with the planners told to ignore each other
+    the two UAVs meet on the line (whatever their start times), the report counts a loss of
+    separation and the run fails (exit 1)."""
+    scenario = tmp_path / "head-on.json"
+    scenario.write_text(json.dumps(HEAD_ON))
+    run_dir = tmp_path / "run"
+    code, summary = finish(launch_scenario(scenario, run_dir, "--time-scale", "10",
+                                           "--no-coordinator", "--no-deconfliction"), 240)
+    sep = summary["separation"]
+    assert summary["missions_completed"] == 2 and summary["incursions"] == 0, summary
+    assert sep["intents"] == 0 and sep["conflicts_found"] == 0, sep  # nobody deconflicted
+    assert sep["losses_of_separation"] == ["uav1/uav2"], sep
+    assert sep["min_separation_flown"]["uav1/uav2"]["horizontal_m"] < 30.0, sep
+    assert code == 1, summary

@@ -44,7 +44,13 @@ from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.bus import declare_message_publisher, open_session
 from fleet.contract.to_planner import planner_zone
-from fleet.operator.fleet_scenario import FleetScenario, UavSpec, split_targets, wire_zone
+from fleet.operator.fleet_scenario import (
+    FleetScenario,
+    UavSpec,
+    pad_spacing_m,
+    split_targets,
+    wire_zone,
+)
 from fleet.operator.incursions import Incursion, TrackPoint, ZoneInterval, find_incursions
 from fleet.operator.mission_cmd import CoordinatorUnreachable
 from fleet.operator.mission_cmd import status as coordinator_status
@@ -612,16 +618,27 @@ def listen_address(listen: str | None) -> tuple[str, int]:
 
 
 def _uav_list(sc: FleetScenario, n: int | None) -> list[UavSpec]:
-    """The scenario's UAVs, the first ``n`` of them, or more spread beside the first one."""
+    """The scenario's UAVs, the first ``n`` of them, or more on a grid of pads beside the first
+    one: rows of ten, ``pad_spacing_m`` apart (more than the horizontal separation minimum),
+    the first row east of the first pad, the next rows south of it, skipping any cell closer
+    than the spacing to a pad already taken."""
     uavs = list(sc.uavs)
     if n is None:
         return uavs
     if n <= len(uavs):
         return uavs[:n]
-    base = uavs[0]
+    spacing = pad_spacing_m(sc.separation)
+    taken = [p for u in uavs for p in (u.start, u.final)]
+    x0, y0 = uavs[0].start
+    cell = 0
     for k in range(len(uavs), n):
-        dx = 15.0 * (k - len(uavs) + 1)
-        start = (base.start[0] + dx, base.start[1])
+        while True:
+            row, col = divmod(cell, 10)
+            cell += 1
+            start = (x0 + spacing * col, y0 - spacing * row)
+            if all(math.dist(start, p) >= spacing - 1e-9 for p in taken):
+                break
+        taken.append(start)
         uavs.append(UavSpec(f"uav{k + 1}", start, start))
     return uavs
 

@@ -131,10 +131,31 @@ def parse_fleet_scenario(data: Any, default_name: str = "fleet") -> FleetScenari
     if margin < 0:
         raise ScenarioError(f"{ROOT}.margin_m", "must be >= 0")
     name = _string(obj["name"], f"{ROOT}.name") if "name" in obj else default_name
+    minima = _separation(obj.get("separation", {}))
+    _check_pads(uavs, minima)
     return FleetScenario(name, (lon, lat), uavs, targets, zones, events,
                          positive("altitude_m", 60.0), positive("speed_m_s", 12.0), margin,
-                         positive("area_radius_m", 5000.0),
-                         _separation(obj.get("separation", {})))
+                         positive("area_radius_m", 5000.0), minima)
+
+
+def pad_spacing_m(minima: wire.SeparationMinima) -> float:
+    """How far apart ``fleet up`` puts the pads of UAVs it adds beyond the scenario's own:
+    10 m more than the horizontal minimum, and never less than 40 m."""
+    return max(40.0, minima.horizontal_m + 10.0)
+
+
+def _check_pads(uavs: tuple[UavSpec, ...], minima: wire.SeparationMinima) -> None:
+    """Two UAVs' pads (starts and finals) closer than the horizontal separation minimum would
+    make every take-off or landing beside a parked UAV a loss of separation: refused."""
+    pads = [(u.id, kind, xy) for u in uavs for kind, xy in (("start", u.start), ("final", u.final))]
+    for i, (a, kind_a, pa) in enumerate(pads):
+        for b, kind_b, pb in pads[i + 1:]:
+            d = math.dist(pa, pb)
+            if a != b and d < minima.horizontal_m:
+                raise ScenarioError(
+                    f"{ROOT}.uavs", f"{a}'s {kind_a} and {b}'s {kind_b} are {d:.1f} m apart, "
+                    f"closer than the horizontal separation minimum {minima.horizontal_m:g} m: "
+                    "spread the pads or lower separation.horizontal_m")
 
 
 def _separation(value: Any) -> wire.SeparationMinima:

@@ -93,6 +93,9 @@ def add_fleet_arguments(parser: argparse.ArgumentParser, *, default_scale: float
     parser.add_argument("--insecure", action="store_true",
                         help="plain TCP, no credentials, no ACL (the default is mutual TLS with "
                         "a throwaway CA in RUN_DIR/security and the fleet ACL: docs/security.md)")
+    parser.add_argument("--no-deconfliction", action="store_true",
+                        help="planners publish no intent and ignore the other UAVs (a baseline: "
+                        "the report still measures the separation flown against the minima)")
     parser.add_argument("--no-restart", action="append", default=[], metavar="NAME",
                         help="do not restart this process when it dies, e.g. vehicle-uav2 "
                         "(a lost UAV; repeatable)")
@@ -165,7 +168,9 @@ def run_fleet(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
                    fleet=fleet, vehicle=args.vehicle,
                    coordinator=not getattr(args, "no_coordinator", False),
                    no_restart=tuple(getattr(args, "no_restart", ())), listen=args.listen,
-                   secure=not getattr(args, "insecure", False))
+                   secure=not getattr(args, "insecure", False),
+                   planner_args=("--no-separation",) if getattr(args, "no_deconfliction", False)
+                   else ())
     stop = threading.Event()
     install_stop_signals(stop, run)
     console = Console(stderr=True)
@@ -191,10 +196,10 @@ def run_fleet(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
         plot_run(run, args.plot)
         summary["files"] = {"figure": str(args.plot)}
         (args.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    # a loss of separation is reported (summary["separation"]), not yet a failed run: the
-    # bundled city starts its UAVs 20 m apart (see docs/separation.md)
+    # a loss of separation fails the run like a zone incursion (pads closer than the minimum
+    # are refused with the scenario, so only flown conflicts count)
     ok = (summary["missions_completed"] == summary["uavs"] and summary["incursions"] == 0
-          and not run.stopped_by)
+          and not summary["separation"]["losses_of_separation"] and not run.stopped_by)
     return (EXIT_OK if ok else EXIT_FAILED), summary
 
 
