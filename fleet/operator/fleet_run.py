@@ -69,7 +69,6 @@ FIRST_PATHS_WAIT_S = 60.0
 log = logging.getLogger("fleet.up")
 #: The sim vehicles' loop rate (wall Hz): 25 Hz keeps 50 UAVs within two cores; the motion is
 #: exact along the path at any rate (stops are never overshot).
-VEHICLE_LOOP_HZ = 25.0
 #: ``--vehicle mavsdk``: UAV i's agent listens for its PX4 on UDP MAVSDK_BASE_PORT + i.
 MAVSDK_BASE_PORT = 14540
 #: Time for a vehicle to learn of a new zone and brake, in simulated seconds.
@@ -396,7 +395,7 @@ class FleetRun:
                 "sim_agents.vehicle", "--uav", u.id, "--start", f"{lon},{lat}",
                 "--time-scale", str(self.time_scale), "--state-file",
                 str(state_dir / f"{u.id}.state"), "--track-file",
-                str(state_dir / f"{u.id}.track.jsonl"), "--loop-hz", str(VEHICLE_LOOP_HZ),
+                str(state_dir / f"{u.id}.track.jsonl"),
                 *self._bus(f"vehicle.{u.id}"), "--log-level", "INFO",
                 *self.vehicle_args), restart=f"vehicle-{u.id}" not in self.no_restart)
         else:

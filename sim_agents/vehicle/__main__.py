@@ -57,9 +57,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--track-file", type=Path, default=None, metavar="PATH",
                    help="append every simulated position (and every path vertex passed) as "
                    "JSON lines, local metres: the exact flown track, for tests and plots")
-    p.add_argument("--loop-hz", type=positive, default=50.0,
-                   help="ignored, kept for old command lines: the loop is event-driven (it "
-                   "wakes at inputs, telemetry ticks and the flight's own events)")
     p.add_argument("--map-lease-s", type=positive, default=None, metavar="S",
                    help="hold when the latest map has not been heard for S seconds (default: "
                    "the fleet's lease, announced by the map service; docs/links.md)")
@@ -89,7 +86,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     options = Options(
         start=args.start, rate_hz=args.rate_hz, time_scale=args.time_scale,
         limits=Limits(args.max_speed_m_s, args.max_accel_m_s2, args.climb_rate_m_s),
-        state_file=args.state_file, track_file=args.track_file, loop_hz=args.loop_hz,
+        state_file=args.state_file, track_file=args.track_file,
         fault_seed=args.fault_seed, fault_drop_telemetry=args.fault_drop_telemetry,
         fault_delay_s=args.fault_delay_s, fault_crash_after_s=args.fault_crash_after_s,
         map_lease_s=args.map_lease_s)

@@ -125,7 +125,6 @@ class Options:
     limits: Limits = field(default_factory=Limits)
     state_file: FilePath | None = None
     track_file: FilePath | None = None
-    loop_hz: float = 50.0  # unused: the loop is event-driven (kept for old callers)
     fault_seed: int = 0
     fault_drop_telemetry: float = 0.0
     fault_delay_s: float = 0.0
