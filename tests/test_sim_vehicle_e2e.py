@@ -16,6 +16,7 @@ from shapely.geometry import LineString, Point
 
 from fleet.contract import messages as wire
 from fleet.services.map_client import MapClient
+from sim_agents.vehicle.node import REPLAYED
 from tests.conftest import FRAME, MapServiceRunner, Processes, Router, square_zone, wait_until
 from tests.fleet_fixtures import (
     UavBus,
@@ -199,8 +200,13 @@ def test_crash_fault_exits_70_and_a_restart_resumes_from_the_state_file(
     wait_until(lambda: uav_bus.events("mission_complete"), 40, "mission_complete")
     last = uav_bus.last_telemetry()
     assert last is not None and sorted(last.targets_done) == ["T1", "T2", "T3", "T4"]
-    reached = [p.target_id for p in uav_bus.events("target_reached")]
-    assert sorted(reached) == ["T1", "T2", "T3", "T4"]  # each target once, across the crash
+    events = uav_bus.events("target_reached")
+    reached = [p.target_id for p in events if p.detail != REPLAYED]
+    assert sorted(reached) == ["T1", "T2", "T3", "T4"]  # each target flown once, across the crash
+    # at-least-once: the restart published again what its state file had done (a kill can lose
+    # an event put just before it), and nothing it had not done
+    replayed = {p.target_id for p in events if p.detail == REPLAYED}
+    assert set(before.targets_done) <= replayed <= {"T1", "T2", "T3", "T4"}, replayed
 
 
 def test_telemetry_drop_and_delay_faults(

@@ -115,6 +115,11 @@ Deadline = Callable[[], float | None]
 #: A path valid for the current map that still enters a zone: logged loudly after this long.
 REFUSAL_GRACE_S = 2.0
 STATE_FILE_VERSION = 1
+#: after a restart from the state file, the progress events it had published are published
+#: again this long after the bus is up (at-least-once: a kill can lose an event that was put
+#: but not yet sent; consumers keep targets done as sets, so a repeat changes nothing)
+REPLAY_AFTER_S = 1.0
+REPLAYED = "replayed after a restart"
 
 
 @dataclass(frozen=True)
@@ -187,6 +192,11 @@ class VehicleNode:
         self.add_deadline(lambda: self.lease.deadline(time.monotonic()))
         self.add_deadline(self._validity_deadline)
         self.add_deadline(self._separation_deadline)  # a deconfliction hold ends
+        #: progress to publish again after a restart (at ``_replay_at``, monotonic)
+        self._replay: list[Event] = []
+        self._replay_mission: str | None = None
+        self._replay_at = math.inf
+        self.add_deadline(lambda: self._replay_at if self._replay else None)
 
     # --- setup ----------------------------------------------------------------------------
     def _key(self, topic: str) -> str:
@@ -209,6 +219,13 @@ class VehicleNode:
                 log.warning("resumed from %s: %s at %s, mission %s, done %s", path,
                             flight.state.value, flight.position, flight.mission_id,
                             flight.targets_done)
+                self._replay = [Event("target_reached", t, REPLAYED)
+                                for t in flight.targets_done]
+                if self._completed_mission is not None \
+                        and self._completed_mission == flight.mission_id:
+                    self._replay.append(Event("mission_complete", None, REPLAYED))
+                self._replay_mission = flight.mission_id
+                self._replay_at = time.monotonic() + REPLAY_AFTER_S
                 return flight
             except (OSError, ValueError, KeyError, TypeError) as error:
                 log.error("ignoring unusable state file %s: %s", path, error)
@@ -319,6 +336,11 @@ class VehicleNode:
                     next_tel = now  # flying a new path: say so at once (the phase restarts)
             first = None
             self._check_crash(now)
+            if self._replay and now >= self._replay_at:
+                replay, self._replay = self._replay, []
+                if self.flight is not None and self.flight.mission_id == self._replay_mission:
+                    for event in replay:  # not if another mission replaced it meanwhile
+                        self._publish_progress(progress_pub, event)
             if now >= next_tel:
                 next_tel = max(next_tel + tel_period, now) if next_tel < now \
                     else now + tel_period
