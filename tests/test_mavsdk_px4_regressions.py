@@ -15,6 +15,7 @@ from shapely.geometry import Point
 from fleet.contract import messages as wire
 from fleet.contract.to_planner import planner_zone
 from fleet.services.map_client import MapClient
+from sim_agents.autopilot.model import QUIRKS
 from tests.conftest import FRAME, MapServiceRunner, Processes, Router, square_zone, wait_until
 from tests.fleet_fixtures import UavBus, local, mission
 from tests.test_mavsdk_vehicle_e2e import ALT_M, STOPS, fly, reached_target
@@ -107,5 +108,45 @@ def test_a_zone_across_the_leg_being_flown_holds_first_then_resumes(
     assert not inside_samples(uav_bus, zone)
     # the repair was flown: the repaired mission was confirmed current, never re-sent forever
     assert not [e for e in events.of("error") if "confirm" in e["reason"]]
+    assert Point(local(uav_bus.last_telemetry().position)).distance(  # type: ignore[union-attr]
+        Point(STOPS[-1])) < 3.0
+
+
+def test_a_set_current_never_confirmed_is_uploaded_again_and_the_mission_completes(
+        uav_bus: UavBus, map_service: MapServiceRunner, map_client: MapClient,
+        processes: Processes, router: Router, tmp_path: Path) -> None:
+    """Every behaviour plus the fault ``set_current_lost_once``: the repaired mission (the
+    first upload in the air) keeps the emulator's old index and every set-current is ignored,
+    as PX4 does for a DO_ item. The agent gives up after its bounded set-current (an ``error``
+    event), uploads the same path again, and that one is confirmed and flown to the end. The
+    valid twin is the hold-first test above: same flight, no fault, no such error."""
+    quirks = ",".join(sorted(QUIRKS | {"set_current_lost_once"}))
+    events, _ap = fly(uav_bus, processes, router, tmp_path,
+                      autopilot_args=("--px4-quirks", quirks))
+    uav_bus.send_mission(_mission_for(uav_bus.fleet, "m1"))
+    events.wait("started", 40)
+    wait_until(lambda: reached_target(uav_bus, "T1"), 40, "T1 reached")
+    # the hold-first geometry (a zone across the leg T1 -> T2, ahead of the UAV): the vehicle
+    # holds while its repair is not confirmed
+    t = uav_bus.last_telemetry()
+    assert t is not None
+    x, _y = local(t.position)
+    east = max(x + 90.0, 400.0)
+    zone = square_zone("Z1", east_m=east, north_m=150.0 - 0.6 * (east - 250.0), side_m=40.0)
+    assert map_client.add(zone).accepted
+    events.wait("repair", 60)
+    events.wait("complete", 90)
+    assert [p.target_id for p in uav_bus.events("target_reached")] == ["T1", "T2", "T3"]
+    assert not inside_samples(uav_bus, zone)
+    lost = [e for e in events.of("error") if "did not confirm" in e["reason"]]
+    assert len(lost) == 1 and "uploading again" in lost[0]["reason"], events.of("error")
+    # the fault fired in the emulator, and the repair flown is the upload after the error
+    log = (tmp_path / "autopilot-m1.log").read_text()
+    assert "set_current_lost_once: item [" in log and "set_current_lost_once: over" in log
+    order = [line["event"] for _t, line in events.lines
+             if line.get("event") in ("error", "upload", "repair")]
+    gave_up = order.index("error")
+    assert "upload" in order[gave_up:] and "repair" in order[gave_up:]
+    assert "repair" not in order[:gave_up]
     assert Point(local(uav_bus.last_telemetry().position)).distance(  # type: ignore[union-attr]
         Point(STOPS[-1])) < 3.0

@@ -18,15 +18,15 @@ from collections.abc import Sequence
 
 from fleet.cli.argtypes import lon_lat, positive, sysid
 from fleet.contract.keys import KeyNameError, check_chunk
-from sim_agents.autopilot.model import QUIRKS
+from sim_agents.autopilot.model import FAULTS, QUIRKS
 
 
 def quirks(text: str) -> frozenset[str]:
     names = frozenset(n.strip() for n in text.split(",") if n.strip() and n.strip() != "none")
-    unknown = names - QUIRKS
+    unknown = names - QUIRKS - FAULTS
     if unknown:
         raise argparse.ArgumentTypeError(f"unknown PX4 behaviour(s) {sorted(unknown)}; "
-                                         f"known: {', '.join(sorted(QUIRKS))}")
+                                         f"known: {', '.join(sorted(QUIRKS | FAULTS))}")
     return names
 
 
@@ -57,7 +57,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--px4-quirks", type=quirks, default=",".join(sorted(QUIRKS)),
                    metavar="LIST",
                    help="the PX4 behaviours to emulate, comma-separated (default all: "
-                   + ", ".join(sorted(QUIRKS)) + "; 'none' for none)")
+                   + ", ".join(sorted(QUIRKS)) + "; 'none' for none), plus faults injected "
+                   "once, off unless named: " + ", ".join(sorted(FAULTS)))
     p.add_argument("--log-level", default="WARNING")
     return p
 

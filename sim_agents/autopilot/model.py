@@ -61,6 +61,12 @@ DO_COMMANDS = (CMD_DO_CHANGE_SPEED,)
 #: the PX4 behaviours above, each one switchable (tests turn one on at a time to show that the
 #: agent lives with it); all on by default
 QUIRKS = frozenset({"do_never_current", "carry_over", "takeoff_amsl", "takeoff_race", "brake"})
+#: faults injected once, off unless named (``--px4-quirks``), each to show one recovery of the
+#: agent (handled by ``sim_agents.autopilot.node``, at the MAVLink level):
+#: ``set_current_lost_once``: the first mission uploaded in the air keeps its old index (as if
+#: no item were flagged current) and every set-current is ignored until the next upload (PX4
+#: never confirms a set-current to a DO_ item; here it happens once to a navigation item)
+FAULTS = frozenset({"set_current_lost_once"})
 
 XY = tuple[float, float]
 

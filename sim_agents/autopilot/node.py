@@ -120,6 +120,10 @@ class Autopilot:
         self._last_current: tuple[int, int] = (-1, -1)
         self._link_down_until = 0.0
         self._takeoff_param7: float | None = None
+        #: fault ``set_current_lost_once`` (model.FAULTS): armed until the first mission
+        #: uploaded in the air, then deaf to set-currents until the next upload
+        self._lose_current = "set_current_lost_once" in options.quirks
+        self._deaf_to_current = False
 
     # --- setup ----------------------------------------------------------------------------
     async def run(self, stop: asyncio.Event, ready: Any = None) -> None:
@@ -195,6 +199,15 @@ class Autopilot:
             if items and items[0].mission_type != MISSION_TYPE_MISSION:
                 continue
             flagged = [int(i.seq) for i in items if int(i.current) == 1]
+            if self._deaf_to_current:
+                self._deaf_to_current = False
+                log.warning("fault set_current_lost_once: over, set-currents are taken again")
+            elif self._lose_current and not self.vehicle.landed:
+                self._lose_current = False
+                self._deaf_to_current = True
+                log.warning("fault set_current_lost_once: item %s flagged current ignored, and "
+                            "every set-current until the next upload", flagged)
+                flagged = []
             self.vehicle.set_items([self._to_item(i) for i in items],
                                    flagged[0] if flagged else None)
             log.info("mission: %d items, current %d (result %s)", len(items),
@@ -207,6 +220,9 @@ class Autopilot:
             v = self.vehicle
             if v.mission_finished and item.seq == len(v.items) - 1:
                 continue  # the server's echo of completing the last item: not a set-current
+            if self._deaf_to_current:
+                log.warning("fault set_current_lost_once: set-current to %d ignored", item.seq)
+                continue
             if v.current != item.seq:
                 self.vehicle.set_current(int(item.seq))
                 log.info("current item set to %d", item.seq)
@@ -216,6 +232,9 @@ class Autopilot:
         what it believes current (it does not follow our progress)."""
         async for msg in self.direct.subscribe_message("MISSION_SET_CURRENT"):
             seq = int(json.loads(msg.fields_json).get("seq", -1))
+            if self._deaf_to_current:
+                log.warning("fault set_current_lost_once: MISSION_SET_CURRENT %d ignored", seq)
+                continue
             if self.vehicle.current != seq and self.vehicle.set_current(seq):
                 log.info("current item set to %d (MISSION_SET_CURRENT)", seq)
                 await self._mission_current()
