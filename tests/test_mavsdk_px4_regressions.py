@@ -1,7 +1,9 @@
 """End-to-end regressions: the real agent process flying the emulated autopilot, which does
 what PX4 SITL was seen doing (see ``test_mavsdk_px4_behaviour.py``). Run against the agent of
 commit 641e202 (docs/px4.md says how each failed there), all but the DO_ item one failed; all
-pass now. They use only the bus and the agent's printed events, so they run against any agent.
+pass now. They use only the bus and the agent's printed events, so they run against any agent
+(the two fault tests at the end also read the agent's and the emulator's logs, to show the
+fault fired and the agent saw it).
 """
 
 from __future__ import annotations
@@ -150,3 +152,34 @@ def test_a_set_current_never_confirmed_is_uploaded_again_and_the_mission_complet
     assert "repair" not in order[:gave_up]
     assert Point(local(uav_bus.last_telemetry().position)).distance(  # type: ignore[union-attr]
         Point(STOPS[-1])) < 3.0
+
+
+@pytest.mark.parametrize("fault", ["fence_busy_once", "none"])
+def test_a_geofence_upload_refused_busy_is_retried(
+        fault: str, uav_bus: UavBus, map_service: MapServiceRunner, map_client: MapClient,
+        processes: Processes, router: Router, tmp_path: Path) -> None:
+    """Every behaviour plus the fault ``fence_busy_once``: the first geofence upload is
+    answered as PX4 answers one while it re-checks its mission (``MISSION_ACK``
+    ``MAV_MISSION_ERROR``). The agent says so, retries 2 s later, the fence is uploaded and the
+    mission flown to the end. Its twin (no fault): the first upload is the one."""
+    zone = square_zone("Z1", east_m=625.0, north_m=75.0, side_m=80.0)  # across T2 -> T3
+    assert map_client.add(zone).accepted
+    quirks = ",".join(sorted(QUIRKS | ({fault} if fault != "none" else set())))
+    events, _ap = fly(uav_bus, processes, router, tmp_path,
+                      autopilot_args=("--px4-quirks", quirks))
+    uav_bus.send_mission(_mission_for(uav_bus.fleet, "m1"))
+    fence = events.wait("fence", 60)
+    assert fence["zones"] == ["Z1"]
+    events.wait("complete", 120)
+    assert [p.target_id for p in uav_bus.events("target_reached")] == ["T1", "T2", "T3"]
+    assert not inside_samples(uav_bus, zone)
+    assert len(events.of("fence")) == 1  # uploaded once: its set of zones did not change
+    refused = [line for line in (tmp_path / "agent-m1.log").read_text().splitlines()
+               if "geofence not uploaded" in line]
+    emulator = (tmp_path / "autopilot-m1.log").read_text()
+    if fault == "none":
+        assert not refused and "fence_busy_once" not in emulator
+    else:
+        assert len(refused) == 1 and "MISSION_ERROR" not in refused[0] \
+            and "PROTOCOL_ERROR" in refused[0], refused
+        assert "fault fence_busy_once: geofence upload of" in emulator

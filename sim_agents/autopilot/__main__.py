@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from fleet.cli.argtypes import lon_lat, positive, sysid
 from fleet.contract.keys import KeyNameError, check_chunk
 from sim_agents.autopilot.model import FAULTS, QUIRKS
+from sim_agents.autopilot.relay import udpout_address
 
 
 def quirks(text: str) -> frozenset[str]:
@@ -76,6 +77,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyNameError as error:
         print(f"sim_agents.autopilot: {error}", file=sys.stderr)
         return 2
+    if "fence_busy_once" in args.px4_quirks:
+        try:
+            udpout_address(args.connect)
+        except ValueError as error:
+            print(f"sim_agents.autopilot: fence_busy_once needs a udpout:// connection: "
+                  f"{error}", file=sys.stderr)
+            return 2
     from sim_agents.autopilot.node import Autopilot, Options  # loads the native library
 
     options = Options(uav_id=args.uav, connect=args.connect, sysid=args.sysid, home=args.home,

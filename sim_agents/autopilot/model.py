@@ -65,8 +65,10 @@ QUIRKS = frozenset({"do_never_current", "carry_over", "takeoff_amsl", "takeoff_r
 #: agent (handled by ``sim_agents.autopilot.node``, at the MAVLink level):
 #: ``set_current_lost_once``: the first mission uploaded in the air keeps its old index (as if
 #: no item were flagged current) and every set-current is ignored until the next upload (PX4
-#: never confirms a set-current to a DO_ item; here it happens once to a navigation item)
-FAULTS = frozenset({"set_current_lost_once"})
+#: never confirms a set-current to a DO_ item; here it happens once to a navigation item);
+#: ``fence_busy_once``: a geofence upload is answered ``MISSION_ACK`` ``MAV_MISSION_ERROR``
+#: (PX4's "IGN MISSION_COUNT: Busy" while it re-checks its mission), once
+FAULTS = frozenset({"set_current_lost_once", "fence_busy_once"})
 
 XY = tuple[float, float]
 

@@ -69,6 +69,7 @@ from mavsdk.plugins.telemetry_server import (
 
 from fleet.contract.geodesy import LocalFrame
 from sim_agents.autopilot.model import FRAMES_RELATIVE, QUIRKS, Item, Vehicle
+from sim_agents.autopilot.relay import MissionCount, Relay, mission_count, udpout_address
 
 log = logging.getLogger("sim_agents.autopilot")
 
@@ -80,6 +81,8 @@ MAV_RESULT_ACCEPTED = 0
 MAV_RESULT_DENIED = 2
 MISSION_TYPE_MISSION = 0
 MISSION_TYPE_FENCE = 1
+MAV_MISSION_ERROR = 1
+MISSION_RESULT_SUCCESS = 1  # MissionRawServer.Result.SUCCESS
 #: PX4 custom modes (main << 16 | sub << 24) and the ActionServer's names for them
 PX4_MODES: dict[str, tuple[int, FlightMode]] = {
     "ready": ((4 << 16) | (1 << 24), FlightMode.READY),
@@ -124,14 +127,21 @@ class Autopilot:
         #: uploaded in the air, then deaf to set-currents until the next upload
         self._lose_current = "set_current_lost_once" in options.quirks
         self._deaf_to_current = False
+        #: fault ``fence_busy_once``: armed until one geofence upload was refused
+        self._fence_busy = "fence_busy_once" in options.quirks
+        self._url = options.connect  # what MAVSDK connects to (the relay's, with that fault)
 
     # --- setup ----------------------------------------------------------------------------
     async def run(self, stop: asyncio.Event, ready: Any = None) -> None:
         config = Configuration.create_with_component_type(ComponentType.AUTOPILOT)
         config.system_id = self.opt.sysid
         self._mavsdk = mavsdk = Mavsdk(config)
+        relay = None
+        if "fence_busy_once" in self.opt.quirks:  # MAVSDK behind the relay (see relay.py)
+            relay = Relay(udpout_address(self.opt.connect), self._refuse)
+            self._url = await relay.start()
         try:
-            self._conn = await mavsdk.add_any_connection(self.opt.connect)
+            self._conn = await mavsdk.add_any_connection(self._url)
             sc = await mavsdk.server_component()
             self.mission = MissionRawServerAsync(sc)
             self.telemetry = TelemetryServerAsync(sc)
@@ -163,6 +173,8 @@ class Autopilot:
                 task.cancel()
             await asyncio.gather(*self._tasks, return_exceptions=True)
             mavsdk.destroy()
+            if relay is not None:
+                relay.close()
 
     def _drop_link(self) -> None:
         self._link_down_until = time.monotonic() + self.opt.link_outage_s
@@ -176,7 +188,7 @@ class Autopilot:
             await mavsdk.remove_connection(self._conn)
             self._conn = None
         await asyncio.sleep(self.opt.link_outage_s)
-        self._conn = await mavsdk.add_any_connection(self.opt.connect)
+        self._conn = await mavsdk.add_any_connection(self._url)
         log.warning("link up again")
 
     # --- inputs ---------------------------------------------------------------------------
@@ -192,6 +204,9 @@ class Autopilot:
     async def _on_incoming(self) -> None:
         async for result, plan in self.mission.subscribe_incoming_mission():
             items = list(plan.mission_items)
+            if int(result) != MISSION_RESULT_SUCCESS:  # e.g. a transfer the client gave up
+                log.info("an upload failed (result %s, %d items): ignored", result, len(items))
+                continue
             if items and items[0].mission_type == MISSION_TYPE_FENCE:
                 self.fence = items
                 log.info("geofence: %d items", len(items))
@@ -238,6 +253,28 @@ class Autopilot:
             if self.vehicle.current != seq and self.vehicle.set_current(seq):
                 log.info("current item set to %d (MISSION_SET_CURRENT)", seq)
                 await self._mission_current()
+
+    def _refuse(self, datagram: bytes) -> bool:
+        """Fault ``fence_busy_once`` (the relay asks for each datagram from the client): the
+        first geofence MISSION_COUNT never reaches the MissionRawServer; it is answered as
+        PX4 answers one while it re-checks its mission ("IGN MISSION_COUNT: Busy"):
+        ``MISSION_ACK`` ``MAV_MISSION_ERROR``, a failed upload for the client."""
+        count = mission_count(datagram) if self._fence_busy else None
+        if count is None or count.mission_type != MISSION_TYPE_FENCE:
+            return False
+        self._fence_busy = False
+        log.warning("fault fence_busy_once: geofence upload of %d items refused (busy)",
+                    count.count)
+        self._tasks.append(asyncio.create_task(self._busy(count)))
+        return True
+
+    async def _busy(self, count: MissionCount) -> None:
+        await self._send("STATUSTEXT", {"severity": 2, "text": "IGN MISSION_COUNT: Busy",
+                                        "id": 0, "chunk_seq": 0})
+        await self._send("MISSION_ACK", {
+            "target_system": count.sysid, "target_component": count.compid,
+            "type": MAV_MISSION_ERROR, "mission_type": MISSION_TYPE_FENCE, "opaque_id": 0},
+            count.sysid, count.compid)
 
     async def _on_arm(self) -> None:
         async for _result, arm in self.action.subscribe_arm_disarm():
