@@ -692,8 +692,8 @@ class VehicleNode:
                 self._track.flush()
             # what this step already published leaves the process first: the fault tests the
             # restart from the state file, not Zenoh's send queue (a put just before an
-            # os._exit can be lost; CI once lost a target_reached that way — a kill at that
-            # instant loses it too, see the closing note of issue 17)
+            # os._exit can be lost; CI once lost a target_reached that way — a real kill at
+            # that instant loses it too, and the restart's replay publishes it again)
             time.sleep(CRASH_FLUSH_S)
             self._exit_now(CRASH_EXIT_CODE)
 
