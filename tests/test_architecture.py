@@ -106,3 +106,36 @@ def test_checker_catches_a_violation(tmp_path: Path) -> None:
     bad = tmp_path / "x.py"
     bad.write_text("import zenoh\nfrom agents.planner import main\nimport time\n")
     assert {"zenoh", "agents", "time"} <= imported_roots(bad)
+
+
+def built_bus_keys(path: Path) -> list[str]:
+    """The f-strings of a source file that build a bus key with a UAV wildcard (``…/uav/*…``):
+    such keys belong in ``fleet.contract.keys`` (``keys.every_uav``), not at the call site."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.JoinedStr):
+            text = "".join(v.value for v in node.values
+                           if isinstance(v, ast.Constant) and isinstance(v.value, str))
+            if "uav/*" in text:
+                out.append(f"line {node.lineno}: {text}")
+    return out
+
+
+@pytest.mark.parametrize("path", [p for package in ("fleet", "agents", "sim_agents")
+                                  for p in sources(package)
+                                  if p != ROOT / "fleet" / "contract" / "keys.py"],
+                         ids=lambda p: str(p.relative_to(ROOT)))
+def test_wildcard_keys_are_built_only_in_the_keys_module(path: Path) -> None:
+    assert not built_bus_keys(path), f"{path.relative_to(ROOT)} builds {built_bus_keys(path)}"
+
+
+def test_the_key_checker_sees_an_f_string_key_and_not_a_call(tmp_path: Path) -> None:
+    bad = tmp_path / "x.py"
+    bad.write_text('prefix = "fleet/f"\nkey = f"{prefix}/uav/*/telemetry"\n')
+    assert built_bus_keys(bad) == ["line 2: /uav/*/telemetry"]
+    good = tmp_path / "y.py"  # the valid twin: the same key from the keys module
+    good.write_text('from fleet.contract import keys\nkey = keys.every_uav("f", "telemetry")\n'
+                    '"""a docstring may say ``uav/*/telemetry``"""\n')
+    assert built_bus_keys(good) == []
+    assert built_bus_keys(ROOT / "fleet" / "contract" / "keys.py")  # where they are built

@@ -98,15 +98,14 @@ class LiveFeed:
         return on_sample
 
     def start(self) -> LiveFeed:
-        prefix = keys.fleet_prefix(self.fleet)
         s = self.session
         self._declared = [
-            s.declare_subscriber(f"{prefix}/uav/*/telemetry",
+            s.declare_subscriber(keys.every_uav(self.fleet, "telemetry"),
                                  self._handler(wire.Telemetry, self.state.on_telemetry)),
-            s.declare_subscriber(f"{prefix}/uav/*/progress",
+            s.declare_subscriber(keys.every_uav(self.fleet, "progress"),
                                  self._handler(wire.Progress, self.state.on_progress)),
             ext.declare_advanced_subscriber(
-                s, f"{prefix}/uav/*/path", self._handler(wire.Path, self.state.on_path),
+                s, keys.every_uav(self.fleet, "path"), self._handler(wire.Path, self.state.on_path),
                 history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1)),
             ext.declare_advanced_subscriber(
                 s, keys.coordinator_allocation(self.fleet),

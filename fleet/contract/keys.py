@@ -91,6 +91,17 @@ def uav(fleet: str, uav_id: str, topic: str) -> str:
     return f"{fleet_prefix(fleet)}/uav/{check_chunk(uav_id)}/{check_chunk(topic)}"
 
 
+def every_uav(fleet: str, topic: str) -> str:
+    """``uav/*/<topic>``: the same topic of every UAV of the fleet (subscriptions, glob queries,
+    ACL grants)."""
+    return f"{fleet_prefix(fleet)}/uav/*/{check_chunk(topic)}"
+
+
+def any_uav(fleet: str) -> str:
+    """``uav/*``: the UAV level itself (the ACL's base for per-UAV grants)."""
+    return f"{fleet_prefix(fleet)}/uav/*"
+
+
 def coordinator_submit(fleet: str) -> str:
     return f"{fleet_prefix(fleet)}/coordinator/submit"
 
@@ -110,4 +121,4 @@ def intent(fleet: str, uav_id: str) -> str:
 
 def intent_all(fleet: str) -> str:
     """Every UAV's intent: what planners deconflict against, and what operators watch."""
-    return f"{fleet_prefix(fleet)}/uav/*/intent"
+    return every_uav(fleet, "intent")

@@ -292,7 +292,7 @@ class FleetRun:
             if not reply.accepted:
                 raise RuntimeError(f"the scenario's zones were rejected: {reply.rejection}")
         subs: list[Any] = [
-            session.declare_subscriber(f"{keys.fleet_prefix(self.fleet)}/uav/*/{topic}",
+            session.declare_subscriber(keys.every_uav(self.fleet, topic),
                                        self._recorder(name))
             for topic, name in (("telemetry", "telemetry"), ("progress", "progress"),
                                 ("path", "paths"), ("mission", "missions"),

@@ -45,7 +45,7 @@ def _gather(session: zenoh.Session, fleet: str, topic: str, timeout_s: float,
             model: type[wire.WireModel]) -> dict[str, Any]:
     """Every UAV's answer on ``uav/*/<topic>``, by UAV id (malformed answers are skipped)."""
     out: dict[str, Any] = {}
-    replies = session.get(f"{keys.fleet_prefix(fleet)}/uav/*/{topic}", timeout=timeout_s,
+    replies = session.get(keys.every_uav(fleet, topic), timeout=timeout_s,
                           target=zenoh.QueryTarget.ALL,  # every UAV, not the best match
                           consolidation=zenoh.ConsolidationMode.NONE)
     for reply in replies:

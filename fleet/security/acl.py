@@ -98,14 +98,14 @@ def _map_reader(fleet: str) -> list[Grant]:
 
 def _fleet_monitor(fleet: str) -> list[Grant]:
     """Read-only view of the whole fleet (operator consoles, the launcher)."""
-    uav_any = f"{keys.fleet_prefix(fleet)}/uav/*"
     return [
-        *[Grant("subscribe", f"{uav_any}/{topic}") for topic in ("telemetry", "progress")],
+        *[Grant("subscribe", keys.every_uav(fleet, topic)) for topic in ("telemetry", "progress")],
         # paths, missions and the allocation with their history (a late console or
         # `fleet export` gets the current ones from the publishers' caches)
         *[g for topic in ("path", "mission", "intent")
-          for g in _adv_sub(f"{uav_any}/{topic}")],
-        *[Grant("query", f"{uav_any}/{topic}") for topic in ("planner_status", "vehicle_status")],
+          for g in _adv_sub(keys.every_uav(fleet, topic))],
+        *[Grant("query", keys.every_uav(fleet, topic))
+          for topic in ("planner_status", "vehicle_status")],
         *_adv_sub(keys.coordinator_allocation(fleet)),
         Grant("query", keys.coordinator_status(fleet)),
         Grant("watch", keys.alive_all(fleet)),
@@ -128,12 +128,12 @@ def grants(fleet: str, principal: str) -> list[Grant]:
     if role == "coordinator":
         return [*_map_reader(fleet), Grant("serve", keys.coordinator_submit(fleet)),
                 Grant("serve", keys.coordinator_status(fleet)),
-                *[Grant("subscribe", f"{prefix}/uav/*/{topic}")
+                *[Grant("subscribe", keys.every_uav(fleet, topic))
                   for topic in ("telemetry", "progress", "path")],
                 Grant("watch", keys.alive_all(fleet, "vehicle")),
                 Grant("watch", keys.alive_all(fleet, "planner")),  # unreachable vs lost
                 *_adv_pub(keys.coordinator_allocation(fleet)),
-                *_adv_pub(f"{prefix}/uav/*/mission"),
+                *_adv_pub(keys.every_uav(fleet, "mission")),
                 Grant("token", keys.alive(fleet, keys.COORDINATOR_ROLE))]
     if role in ("operator", "launcher"):
         operator = name if role == "operator" else "launcher"
@@ -141,7 +141,7 @@ def grants(fleet: str, principal: str) -> list[Grant]:
                Grant("query", keys.map_edit_by(fleet, operator)),
                Grant("query", keys.coordinator_submit(fleet))]
         if role == "launcher":  # stands in for the coordinator under --no-coordinator
-            out += _adv_pub(f"{prefix}/uav/*/mission")
+            out += _adv_pub(keys.every_uav(fleet, "mission"))
         return out
     if role == "planner":
         uav = keys.check_chunk(name)
@@ -149,10 +149,10 @@ def grants(fleet: str, principal: str) -> list[Grant]:
                 *_adv_sub(keys.uav(fleet, uav, "mission")),
                 # separation: its own 4-D intent out, every intent of the fleet in
                 *_adv_pub(keys.uav(fleet, uav, "intent")),
-                *_adv_sub(f"{prefix}/uav/*/intent"),
+                *_adv_sub(keys.every_uav(fleet, "intent")),
                 Grant("subscribe", keys.uav(fleet, uav, "telemetry")),
                 Grant("serve", keys.uav(fleet, uav, "planner_status")),
-                Grant("asked", f"{prefix}/uav/*/planner_status"),
+                Grant("asked", keys.every_uav(fleet, "planner_status")),
                 Grant("token", keys.alive(fleet, "planner", uav))]
     if role == "vehicle":
         uav = keys.check_chunk(name)
@@ -161,7 +161,7 @@ def grants(fleet: str, principal: str) -> list[Grant]:
                 Grant("publish", keys.uav(fleet, uav, "telemetry")),
                 Grant("publish", keys.uav(fleet, uav, "progress")),
                 Grant("serve", keys.uav(fleet, uav, "vehicle_status")),
-                Grant("asked", f"{prefix}/uav/*/vehicle_status"),
+                Grant("asked", keys.every_uav(fleet, "vehicle_status")),
                 Grant("token", keys.alive(fleet, "vehicle", uav))]
     # router: a mesh peer forwards its own clients' traffic (its own ACL checks them).
     return [Grant(capability, key) for capability in CAPABILITIES

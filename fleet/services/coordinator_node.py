@@ -86,13 +86,12 @@ class CoordinatorNode:
                         len(self.core.done))
         put = self._events.put
         s = self.session
-        prefix = keys.fleet_prefix(self.fleet)
         declared: list[Any] = [
             s.declare_queryable(keys.coordinator_submit(self.fleet), lambda q: put(("submit", q))),
             s.declare_queryable(keys.coordinator_status(self.fleet), lambda q: put(("status", q))),
         ]
         for topic in ("telemetry", "progress", "path"):
-            declared.append(s.declare_subscriber(f"{prefix}/uav/*/{topic}",
+            declared.append(s.declare_subscriber(keys.every_uav(self.fleet, topic),
                                                  _enqueue(put, topic)))
         declared.append(s.liveliness().declare_subscriber(
             keys.alive_all(self.fleet, VEHICLE_ROLE),
