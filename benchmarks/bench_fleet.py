@@ -48,7 +48,10 @@ def scenario(n: int, seed: int = 1) -> dict[str, Any]:
         zones.append({"id": f"B{i}", "rect": [x, y, x + w, y + h]})
     targets = [{"id": f"T{i}", "xy": [rnd.uniform(0, side), rnd.uniform(250, side)], "hover_s": 2}
                for i in range(n * 3)]
-    uavs = [{"id": f"u{i}", "start": [side / 2 + 12 * (i - n / 2), 20]} for i in range(n)]
+    # pads 40 m apart (more than the 30 m separation minimum: closer pads are refused), rows
+    # of ten south of the field (until Dec 2026 they were 12 m apart in one row)
+    uavs = [{"id": f"u{i}", "start": [side / 2 + 40 * (i % 10 - 4.5), 20 - 40 * (i // 10)]}
+            for i in range(n)]
     return {"name": f"bench{n}", "origin": [11.5755, 48.1374], "area_radius_m": 50_000,
             "altitude_m": 60, "speed_m_s": 12, "uavs": uavs, "targets": targets, "zones": zones}
 
