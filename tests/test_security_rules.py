@@ -4,6 +4,7 @@ table (and docs/security.md showing exactly that table), ``fleet security init``
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 from datetime import UTC, datetime
 from pathlib import Path
@@ -122,6 +123,45 @@ def test_docs_show_the_role_table_generated_from_code() -> None:
     docs = (REPO / "docs" / "security.md").read_text()
     assert f"fleet {' '.join(argv)}" in docs
     assert table.stdout.decode().strip() in docs
+
+
+def _capability_rows(markdown: str) -> dict[str, dict[str, list[str]]]:
+    """The capability table of docs/security.md: capability -> {flow: [messages]}."""
+    section = markdown.split("| capability | Zenoh messages allowed |", 1)[1].split("\n\n", 1)[0]
+    rows: dict[str, dict[str, list[str]]] = {}
+    for line in section.splitlines()[2:]:
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        flows: dict[str, list[str]] = {}
+        for part in re.sub(r"\([^)]*\)", "", cells[1]).split(";"):
+            flow, _, messages = part.strip().partition(" ")
+            flows[flow] = re.findall(r"`([a-z_]+)`", messages)
+        rows[cells[0]] = flows
+    return rows
+
+
+def test_docs_list_every_capability_with_the_messages_the_acl_allows() -> None:
+    """The capability table of docs/security.md is written by hand, so this compares it with
+    the router ACL the code generates: every capability any role is granted has its row, with
+    exactly the (flow, message) pairs of its rules."""
+    principals = ["map-service", "coordinator", "operator.a", "launcher", "planner.u1",
+                  "vehicle.u1", "router.g"]
+    generated: dict[str, dict[str, list[str]]] = {}
+    for rule in acl.access_control(FLEET, principals)["rules"]:
+        capability, _, rest = rule["id"].partition(":")
+        if capability == "discover":
+            continue
+        (flow,) = rule["flows"]
+        assert rest.startswith(f"{flow}:")
+        generated.setdefault(capability, {})[flow] = rule["messages"]
+    assert set(generated) == set(acl.CAPABILITIES)  # every capability is used by some role
+    documented = _capability_rows((REPO / "docs" / "security.md").read_text())
+    assert documented == generated
+    # the twin: the parser sees a row that is missing or wrong
+    assert "asked" not in _capability_rows(
+        "| capability | Zenoh messages allowed |\n|---|---|\n| hear | egress `reply` |\n\n")
+    assert _capability_rows("| capability | Zenoh messages allowed |\n|---|---|\n"
+                            "| asked | egress `reply` (x `y`) |\n\n") == {
+        "asked": {"egress": ["reply"]}}
 
 
 def test_security_init_writes_a_ground_router_uav_routers_and_credentials(
