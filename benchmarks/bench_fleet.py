@@ -73,11 +73,13 @@ def proc_sample(pid: int) -> tuple[float, dict[str, float]]:
                  "uss_mb": (kb["Private_Clean"] + kb["Private_Dirty"]) / 1024}
 
 
-def run(n: int, duration_s: float, out_dir: Path, secure: bool = True) -> dict[str, Any]:
+def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
+        deconfliction: bool = True) -> dict[str, Any]:
     data = json.loads(json.dumps(scenario(n)), object_pairs_hook=_pairs)
     sc = parse_fleet_scenario(data)
-    fleet = FleetRun(sc, out_dir / f"run{n}-{'secure' if secure else 'insecure'}",
-                     time_scale=1.0, fleet=f"bench{n}", secure=secure)
+    name = f"run{n}-{'secure' if secure else 'insecure'}{'' if deconfliction else '-nosep'}"
+    fleet = FleetRun(sc, out_dir / name, time_scale=1.0, fleet=f"bench{n}", secure=secure,
+                     planner_args=() if deconfliction else ("--no-separation",))
     stop = threading.Event()
     result: dict[str, Any] = {}
     t_launch = time.monotonic()
@@ -132,7 +134,14 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True) -> dict[s
         return out
 
     found = fleet.incursions()
-    return {"uavs": n, "secure": secure, "duration_s": duration_s,
+    sep = summary.get("separation", {})
+    return {"uavs": n, "secure": secure, "deconfliction": deconfliction,
+            "duration_s": duration_s,
+            "separation": {k: sep.get(k) for k in ("conflicts_found", "resolutions",
+                                                   "unresolved", "losses_of_separation")},
+            "min_separation_flown_m": min(
+                (v["horizontal_m"] for v in sep.get("min_separation_flown", {}).values()
+                 if v.get("horizontal_m") is not None), default=None),
             "startup_s": result.get("startup_s"), "incursions": summary.get("incursions"),
             "incursion_list": [(i.uav_id, i.zone_id, round(i.t, 3), i.at) for i in found[:20]],
             "load_avg": os.getloadavg(),
@@ -232,6 +241,9 @@ def main() -> None:
     ap.add_argument("--duration-s", type=float, default=60.0)
     ap.add_argument("--out", default="out/bench/fleet.json")
     ap.add_argument("--security", choices=["secure", "insecure", "both"], default="secure")
+    ap.add_argument("--deconfliction", choices=["on", "off", "both"], default="on",
+                    help="off: planners publish no intent (--no-separation), the baseline of "
+                    "what deconfliction costs")
     ap.add_argument("--keep", default=None, metavar="DIR",
                     help="keep the run directories (logs, tracks, recordings) under DIR")
     args = ap.parse_args()
@@ -240,9 +252,11 @@ def main() -> None:
     with TemporaryDirectory() as tmp:
         for n in args.uavs:
             for secure in modes:
-                res = run(n, args.duration_s, Path(args.keep or tmp), secure)
-                results.append(res)
-                print(json.dumps(res), flush=True)
+                for sep in {"on": [True], "off": [False], "both": [False, True]}[
+                        args.deconfliction]:
+                    res = run(n, args.duration_s, Path(args.keep or tmp), secure, sep)
+                    results.append(res)
+                    print(json.dumps(res), flush=True)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(results, indent=1))
 
