@@ -2,7 +2,7 @@
 
 ::
 
-    fleet plan SCENARIO --out PLAN.json [--ordering paper|best|fixed] [--plot FIG.png]
+    fleet plan SCENARIO --out PLAN.json [--ordering paper|best|fixed] [--plot FIG.png [--lonlat]]
                [--origin LON,LAT --export FILE.plan|.waypoints|.kml|.kmz ...]
     fleet replan SCENARIO --out PLAN.json [--ordering ...] [--plot FIG.png] [--export ...]
 
@@ -14,6 +14,8 @@ to stdout (the summary then goes to stderr). ``replan`` plans with ``zones``, th
 (format: :mod:`fleet.operator.plan_json`). ``--export`` also writes the plan for ground-control
 tools (QGroundControl ``.plan``, MAVLink WPL ``.waypoints``, Google Earth ``.kml``/``.kmz``:
 :mod:`fleet.operator.export_files`), placing the scenario's local frame at ``--origin``.
+``--lonlat`` draws the ``--plot`` figure in WGS84 degrees about ``--origin`` instead of local
+metres.
 
 Exit codes: 0 planned (unreachable targets are reported, not failures), 1 an output file could
 not be written, 2 bad usage, bad scenario file or a problem the planner rejects (one line on
@@ -141,7 +143,8 @@ def _execute(args: argparse.Namespace, replan: bool) -> int:
 
         try:
             plot_plan(args.plot, scenario, done.final,
-                      original=done.first if done.repaired is not None else None)
+                      original=done.first if done.repaired is not None else None,
+                      lonlat=args.origin if args.lonlat else None)
         except OSError as exc:
             error(f"cannot write figure to {args.plot!r}: {exc.strerror or exc}")
             return EXIT_FAILED
@@ -178,6 +181,10 @@ def _export(args: argparse.Namespace, done: Planned) -> int:
 def _check_export_args(args: argparse.Namespace) -> str | None:
     from fleet.operator.export_files import MISSION_EXTENSIONS
 
+    if args.lonlat and args.origin is None:
+        return "--lonlat needs --origin LON,LAT (where the scenario's (0, 0) is)"
+    if args.lonlat and not args.plot:
+        return "--lonlat draws the --plot figure in degrees: give --plot FIG.png"
     if not args.export:
         return None
     if args.origin is None:
@@ -211,7 +218,11 @@ def _common(p: argparse.ArgumentParser) -> None:
                    ".plan (QGroundControl), .waypoints (MAVLink WPL 110), .kml/.kmz "
                    "(Google Earth); repeatable; needs --origin")
     p.add_argument("--origin", type=lon_lat, default=None, metavar="LON,LAT",
-                   help="WGS84 position of the scenario's local (0, 0), for --export")
+                   help="WGS84 position of the scenario's local (0, 0), for --export and "
+                   "--lonlat")
+    p.add_argument("--lonlat", action="store_true",
+                   help="draw the --plot figure in longitude/latitude degrees about --origin "
+                   "(default: local metres)")
 
 
 def register(subparsers: Any) -> None:

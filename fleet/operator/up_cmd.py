@@ -86,6 +86,8 @@ def add_fleet_arguments(parser: argparse.ArgumentParser, *, default_scale: float
                         help="the launcher's log lines on stderr as JSON objects")
     parser.add_argument("--plot", type=Path, default=None, metavar="FIG.png",
                         help="draw the flown tracks, zones and targets")
+    parser.add_argument("--lonlat", action="store_true",
+                        help="draw the --plot figure in lon/lat degrees (default: local metres)")
     parser.add_argument("--no-live", action="store_true",
                         help="no live table (progress lines every 2 s instead)")
     parser.add_argument("--no-coordinator", action="store_true",
@@ -188,7 +190,7 @@ def run_fleet(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
     if args.plot is not None:
         from fleet.operator.fleet_plot import plot_run
 
-        plot_run(run, args.plot)
+        plot_run(run, args.plot, lonlat=args.lonlat)
         summary["files"] = {"figure": str(args.plot)}
         (args.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     # a loss of separation is reported (summary["separation"]), not yet a failed run: the
