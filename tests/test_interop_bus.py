@@ -5,6 +5,7 @@ zone export, and ``fleet export --uav`` of a live planner's path."""
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import zipfile
 from pathlib import Path
@@ -12,7 +13,16 @@ from pathlib import Path
 from pymavlink import mavwp
 
 from fleet.services.map_client import MapClient
-from tests.conftest import FRAME, MapServiceRunner, Processes, Router, fleet_argv, wait_until
+from tests.conftest import (
+    AREA_RADIUS_M,
+    FRAME,
+    ORIGIN,
+    MapServiceRunner,
+    Processes,
+    Router,
+    fleet_argv,
+    wait_until,
+)
 from tests.fleet_fixtures import UavBus, mission, start_planner
 
 
@@ -117,5 +127,17 @@ def test_export_a_live_uav_path(router: Router, fleet_name: str, map_service: Ma
         assert got[-1] == verts[-1] and got[1] in verts
         holds = [loader.wp(i).param1 for i in range(1, count)]
         assert 3.0 in holds
+        # The QGC plan of the same path: the map service's operating area is the one inclusion
+        # fence (a circle about the fleet origin), and the path lies inside it.
+        plan = subprocess.run(fleet_argv("export", "--uav", uav, str(tmp_path / "u.plan"),
+                                         *router.bus_flags(fleet_name)),
+                              capture_output=True, text=True, timeout=60)
+        assert plan.returncode == 0, plan.stderr
+        fence = json.loads((tmp_path / "u.plan").read_text())["geoFence"]
+        assert fence["polygons"] == []  # no zone on this map
+        assert fence["circles"] == [{"circle": {"center": [ORIGIN[1], ORIGIN[0]],
+                                                "radius": AREA_RADIUS_M},
+                                     "inclusion": True, "version": 1}]
+        assert all(math.hypot(*FRAME.to_local(*p)) < AREA_RADIUS_M for p in verts)
     finally:
         bus.close()

@@ -16,7 +16,7 @@ from fastkml import kml
 from fastkml.features import Placemark
 from fastkml.utils import find_all
 from pymavlink import mavwp
-from shapely.geometry import Polygon
+from shapely.geometry import Point, Polygon
 
 from fleet.contract import messages as wire
 from fleet.contract.geodesy import LocalFrame
@@ -25,6 +25,7 @@ from fleet.contract.zone_formats import ZoneFormatError
 from fleet.contract.zone_formats_gcs import read_zone_bytes
 from fleet.operator import schema_cmd
 from fleet.operator.export_files import geojson_document
+from fleet.operator.scenario import load_bundled
 from tests.conftest import REPO, fleet_argv
 
 ORIGIN = (11.5, 48.1)
@@ -93,11 +94,28 @@ def test_qgc_plan_fields_and_waypoints(exported: Path) -> None:
     assert all(close_cm(a, b) for a, b in zip(flown[1:], verts[1:], strict=True))
     home_lat, home_lon, _ = doc["mission"]["plannedHomePosition"]
     assert close_cm(local(home_lon, home_lat), verts[0])
-    # fig7a's zones are exclusion fences; each contains the scenario's zone exactly
-    fences = doc["geoFence"]["polygons"]
-    assert fences and not any(f["inclusion"] for f in fences)
-    scenario = json.loads((REPO / "fleet/scenarios/fig7a.json").read_text())
-    assert len(fences) == len(scenario["zones"])
+    # fig7a's zones are exclusion fences, each exactly its zone's ring in lon/lat (QGC rings
+    # are open [lat, lon] lists; shapely closes them), in the scenario's order.
+    sc = load_bundled("fig7a")
+    polygons = doc["geoFence"]["polygons"]
+    fences = [f for f in polygons if not f["inclusion"]]
+    assert len(fences) == len(sc.zones) and not doc["geoFence"]["circles"]
+    for zone, fence in zip(sc.zones, fences, strict=True):
+        want = Polygon([FRAME.to_wgs84(x, y) for x, y in zone.shape.exterior.coords])
+        got = Polygon([(lon, lat) for lat, lon in fence["polygon"]])
+        assert got.equals_exact(want, 0.0), zone.id
+        assert Polygon([local(*p) for p in got.exterior.coords]).equals_exact(zone.shape, 1e-6)
+    # The scenario's bounds are the one inclusion fence (the operating area), and every
+    # mission item lies inside it (its edge allowed).
+    (area,) = [f for f in polygons if f["inclusion"]]
+    b = sc.bounds
+    assert b is not None
+    corners = [(b.xmin, b.ymin), (b.xmax, b.ymin), (b.xmax, b.ymax), (b.xmin, b.ymax)]
+    assert area["polygon"] == [[lat, lon] for lon, lat in (FRAME.to_wgs84(*c) for c in corners)]
+    fence = Polygon([(lon, lat) for lat, lon in area["polygon"]])
+    assert Polygon([local(*p) for p in fence.exterior.coords]).equals_exact(
+        Polygon(corners), 1e-6)
+    assert all(fence.buffer(1e-9).covers(Point(i["params"][5], i["params"][4])) for i in items)
 
 
 def test_kml_and_kmz_parse_with_fastkml(exported: Path) -> None:
@@ -181,8 +199,10 @@ def test_qgc_plan_geofences_become_zones() -> None:
 def test_exported_plan_fences_import_back(exported: Path) -> None:
     result = read_zone_bytes((exported / "m.plan").read_bytes(), filename="m.plan")
     doc = json.loads((exported / "m.plan").read_text())
-    assert len(result.zones) == len(doc["geoFence"]["polygons"])
-    for zone, fence in zip(result.zones, doc["geoFence"]["polygons"], strict=True):
+    exclusion = [f for f in doc["geoFence"]["polygons"] if not f["inclusion"]]
+    assert len(result.zones) == len(exclusion) == len(doc["geoFence"]["polygons"]) - 1
+    assert [w for w in result.warnings if "inclusion fence skipped" in w]  # the area
+    for zone, fence in zip(result.zones, exclusion, strict=True):
         assert isinstance(zone.geometry, wire.PolygonGeometry)
         assert [list(p) for p in zone.geometry.coordinates[0][:-1]] == \
             [[lon, lat] for lat, lon in fence["polygon"]]
@@ -306,3 +326,17 @@ def test_schema_cli_lists_prints_and_refuses_unknown() -> None:
     assert one.returncode == 0 and json.loads(one.stdout)["title"] == "Path"
     bad = run("schema", "nosuch")
     assert bad.returncode == 2 and "unknown message" in bad.stderr
+
+
+def test_a_scenario_without_bounds_exports_no_inclusion_fence(tmp_path: Path) -> None:
+    """The twin of the bounds fence: no operating area given, none invented; the zones are
+    still exclusion fences."""
+    sc = json.loads((REPO / "fleet/scenarios/fig7a.json").read_text())
+    del sc["bounds"]
+    (tmp_path / "open.json").write_text(json.dumps(sc))
+    done = run("plan", str(tmp_path / "open.json"), "--out", str(tmp_path / "p.json"),
+               "--origin", "11.5,48.1", "--export", str(tmp_path / "m.plan"))
+    assert done.returncode == 0, done.stderr
+    fence = json.loads((tmp_path / "m.plan").read_text())["geoFence"]
+    assert not any(f["inclusion"] for f in fence["polygons"] + fence["circles"])
+    assert len(fence["polygons"]) == len(sc["zones"])

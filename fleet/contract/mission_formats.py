@@ -16,8 +16,9 @@ Conventions (what a reader can rely on):
 - Zones become **exclusion** geofences: polygons by their exterior ring (a hole would make the
   fence laxer than the zone, so holes are dropped: the fence is the stricter shape), circles as
   circles. A 2-D fence has no altitude band, so every restrictive zone is written whatever its
-  band (stricter, never laxer). The operating area (a circle about the fleet origin) is the
-  **inclusion** fence.
+  band (stricter, never laxer). The operating area is the **inclusion** fence: a circle about
+  the fleet origin for a live UAV, the scenario's ``bounds`` rectangle (its four corners in
+  lon/lat) for a ``fleet plan`` export; a scenario without bounds has no inclusion fence.
 """
 
 from __future__ import annotations
@@ -60,6 +61,8 @@ class MissionExport:
     home_amsl_m: float = 0.0
     zones: tuple[wire.Zone, ...] = ()
     area: tuple[tuple[float, float], float] | None = None  #: (centre lon/lat, radius m)
+    #: a polygonal operating area (lon/lat ring, open), written as an inclusion polygon
+    area_ring: tuple[tuple[float, float], ...] = ()
     notes: tuple[str, ...] = field(default=())
 
 
@@ -140,6 +143,9 @@ def qgc_plan(m: MissionExport) -> dict[str, object]:
                 ring = ring[:-1]  # QGC polygons are open rings
             polygons.append({"polygon": [[lat, lon] for lon, lat in ring],
                              "inclusion": False, "version": 1})
+    if m.area_ring:
+        polygons.append({"polygon": [[lat, lon] for lon, lat in m.area_ring],
+                         "inclusion": True, "version": 1})
     if m.area is not None:
         (lon, lat), radius = m.area
         circles.append({"circle": {"center": [lat, lon], "radius": radius},

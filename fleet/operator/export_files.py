@@ -106,7 +106,8 @@ def wire_zone(zone_id: str, ring_lonlat: list[tuple[float, float]],
 def plan_export(plan: Plan, name: str, origin: tuple[float, float], altitude_m: float,
                 speed_m_s: float = 10.0, target_ids: Sequence[str] | None = None
                 ) -> MissionExport:
-    """A local-metre plan (``fleet plan``) as a mission about ``origin`` (lon, lat)."""
+    """A local-metre plan (``fleet plan``) as a mission about ``origin`` (lon, lat); the
+    problem's ``bounds`` (if any) become the operating area (an inclusion fence)."""
     frame = LocalFrame.at(origin)
     points: list[ExportWaypoint] = []
 
@@ -135,6 +136,9 @@ def plan_export(plan: Plan, name: str, origin: tuple[float, float], altitude_m: 
         ring = [frame.to_wgs84(x, y) for x, y in z.shape.exterior.coords]
         holes = [[frame.to_wgs84(x, y) for x, y in r.coords] for r in z.shape.interiors]
         zones.append(wire_zone(z.id, ring, holes, z.floor_m, z.ceiling_m))
+    b = plan.problem.bounds
+    area = () if b is None else tuple(frame.to_wgs84(x, y) for x, y in (
+        (b.xmin, b.ymin), (b.xmax, b.ymin), (b.xmax, b.ymax), (b.xmin, b.ymax)))
     home = (points[0].lon, points[0].lat)
     return MissionExport(name=name, home=home, altitude_m=altitude_m, speed_m_s=speed_m_s,
-                         waypoints=tuple(points), zones=tuple(zones))
+                         waypoints=tuple(points), zones=tuple(zones), area_ring=area)
