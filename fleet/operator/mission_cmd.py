@@ -22,7 +22,13 @@ from fleet.cli.errors import NoAnswerError, UsageError
 from fleet.cli.main import EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE
 from fleet.contract import keys
 from fleet.contract import messages as wire
-from fleet.contract.bus import BusError, add_bus_arguments, open_session, settings_from_args
+from fleet.contract.bus import (
+    BusError,
+    add_bus_arguments,
+    json_encoding,
+    open_session,
+    settings_from_args,
+)
 from fleet.contract.rejections import validation_reason
 
 DEFAULT_TIMEOUT_S = 10.0
@@ -32,8 +38,12 @@ class CoordinatorUnreachable(NoAnswerError):
     """No coordinator answered (or it answered with an error)."""
 
 
-def query(session: Any, key: str, payload: bytes | None, timeout_s: float) -> bytes:
-    for reply in session.get(key, payload=payload, timeout=timeout_s):
+def query(session: Any, key: str, payload: bytes | None, timeout_s: float,
+          kind: str = "fleet_mission") -> bytes:
+    """Ask the coordinator; a payload goes with the JSON encoding of its ``kind``."""
+    replies = (session.get(key, timeout=timeout_s) if payload is None else
+               session.get(key, payload=payload, timeout=timeout_s, encoding=json_encoding(kind)))
+    for reply in replies:
         if reply.ok is not None:
             return bytes(reply.ok.payload.to_bytes())
         if reply.err is not None:

@@ -46,6 +46,7 @@ from zenoh import ext
 
 from fleet.cli.errors import NoAnswerError
 from fleet.contract import keys, map_digest
+from fleet.contract.bus import json_encoding
 from fleet.contract.geodesy import GeodesyError, LocalFrame
 from fleet.contract.messages import (
     AddOp,
@@ -102,7 +103,12 @@ class MapClient:
                 else keys.map_edit(self.fleet))
 
     def _query(self, key: str, payload: bytes | None = None) -> bytes:
-        replies = self.session.get(key, payload=payload, timeout=self.timeout_s)
+        """Ask ``key``; a payload is always an edit request, sent with that JSON encoding."""
+        if payload is None:
+            replies = self.session.get(key, timeout=self.timeout_s)
+        else:
+            replies = self.session.get(key, payload=payload, timeout=self.timeout_s,
+                                       encoding=json_encoding("edit_request"))
         for reply in replies:
             if reply.ok is not None:
                 return reply.ok.payload.to_bytes()
