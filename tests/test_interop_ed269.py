@@ -14,7 +14,12 @@ import pytest
 from uas_standards.eurocae_ed269 import ED269Schema
 
 from fleet.contract import messages as wire
-from fleet.contract.zone_formats import ed269_document, read_ed269, read_zone_file
+from fleet.contract.zone_formats import (
+    ZoneFormatError,
+    ed269_document,
+    read_ed269,
+    read_zone_file,
+)
 from fleet.services.map_client import MapClient
 from tests.conftest import FRAME, MapServiceRunner, Router, fleet_argv, wait_until
 
@@ -120,3 +125,66 @@ def test_sfc_is_read_leniently_as_ground_level() -> None:
         independent_parse(doc)  # the strict reader refuses it...
     zone = read_ed269(doc).zones[1]  # ...we take it as the surface
     assert (zone.lower.value, zone.lower.reference) == (0.0, wire.AltitudeReference.AGL)
+
+
+def _window(period: dict[str, object]) -> list[dict[str, object]]:
+    return [{"permanent": "NO", "startDateTime": "2026-01-01T00:00:00Z",
+             "endDateTime": "2027-01-01T00:00:00Z", "schedule": [period]}]
+
+
+GOOD_PERIOD = {"day": ["MON"], "startTime": "08:00:00.00Z", "endTime": "10:00:00.00Z"}
+
+#: (what, how the first feature is broken, the ED-269 field path the error must name)
+ED269_DEFECTS = [
+    ("day", lambda f: f.__setitem__("applicability", _window(
+        {**GOOD_PERIOD, "day": ["MON", "MONDAY"]})), "applicability[0].schedule[0].day[1]"),
+    ("startTime", lambda f: f.__setitem__("applicability", _window(
+        {**GOOD_PERIOD, "startTime": "25:00:00.00Z"})), "applicability[0].schedule[0].startTime"),
+    ("endTime", lambda f: f.__setitem__("applicability", _window(
+        {**GOOD_PERIOD, "endTime": "late"})), "applicability[0].schedule[0].endTime"),
+    ("schedule", lambda f: f["applicability"][0].__setitem__("schedule", {"day": ["MON"]}),
+     "applicability[0].schedule"),
+    ("startDateTime", lambda f: f.__setitem__("applicability", [
+        {"permanent": "NO", "startDateTime": "yesterday"}]), "applicability[0].startDateTime"),
+    ("purpose", lambda f: f["zoneAuthority"][0].__setitem__("purpose", "ASK"),
+     "zoneAuthority[0].purpose"),
+    ("message", lambda f: f.__setitem__("message", "m" * 2000), "message"),
+    ("country", lambda f: f.__setitem__("country", "GERMANY"), "country"),
+    ("restriction", lambda f: f.__setitem__("restriction", "FORBIDDEN"), "restriction"),
+    ("restrictionConditions", lambda f: f.__setitem__("restrictionConditions", [5]),
+     "restrictionConditions[0]"),
+    ("vertex", lambda f: f["geometry"][0]["horizontalProjection"]["coordinates"][0]
+     .__setitem__(1, [11.02, "north"]), "geometry[0].horizontalProjection.coordinates[0][1][1]"),
+    ("upperLimit", lambda f: f["geometry"][0].__setitem__("upperLimit", "high"),
+     "geometry[0].upperLimit"),
+    ("upperVerticalReference", lambda f: f["geometry"][0].__setitem__(
+        "upperVerticalReference", "WGS84"), "geometry[0].upperVerticalReference"),
+    ("volume", lambda f: f.__setitem__("geometry", [5]), "geometry[0]"),
+]
+
+
+@pytest.mark.parametrize(("mutate", "field"), [(m, p) for _, m, p in ED269_DEFECTS],
+                         ids=[what for what, _, _ in ED269_DEFECTS])
+def test_ed269_defects_name_the_ed269_field(mutate: object, field: str) -> None:
+    doc = json.loads((FILES / "sample_ed269.json").read_text())
+    mutate(doc["features"][0])  # type: ignore[operator]
+    with pytest.raises(ZoneFormatError) as caught:
+        read_zone_file(json.dumps(doc))
+    assert str(caught.value).startswith(f"features[0].{field}: "), str(caught.value)
+
+
+def test_the_valid_twins_of_the_ed269_defects_read() -> None:
+    """The same places, with valid values: a weekly period, an authority's purpose, a message
+    and a country; the file reads and keeps them."""
+    doc = json.loads((FILES / "sample_ed269.json").read_text())
+    first = doc["features"][0]
+    first["applicability"] = _window(GOOD_PERIOD)
+    first["zoneAuthority"][0]["purpose"] = "AUTHORIZATION"
+    first["message"], first["country"] = "m" * 1000, "FRA"
+    independent_parse(doc)
+    zone = read_zone_file(json.dumps(doc)).zones[0]
+    assert zone.validity is not None and zone.validity.schedule is not None
+    assert [d.value for d in zone.validity.schedule[0].days] == ["MON"]
+    assert zone.info is not None and zone.info.country == "FRA"
+    assert zone.info.authority[0].purpose is not None
+    assert zone.info.message == "m" * 1000

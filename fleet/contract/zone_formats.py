@@ -25,7 +25,9 @@ ED-269 (a round trip keeps every field above).
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any
 
 from pydantic import ValidationError
@@ -45,11 +47,17 @@ class ImportResult:
     format: str = ""
 
 
-def _zone(data: dict[str, Any], where: str) -> Zone:
+def _zone(data: dict[str, Any], where: str,
+          field_path: Callable[[tuple[int | str, ...]], str] | None = None) -> Zone:
+    """The zone, or a ZoneFormatError naming the field: ``field_path`` turns the model's
+    location into the file format's own path (``where`` prefixes it)."""
     try:
         return Zone.model_validate(data)
     except ValidationError as error:
         first = error.errors(include_url=False)[0]
+        if field_path is not None:
+            raise ZoneFormatError(f"{where}{field_path(tuple(first['loc']))}: "
+                                  f"{first['msg']}") from None
         path = ".".join(str(part) for part in first["loc"])
         raise ZoneFormatError(f"{where}: {path}: {first['msg']}") from None
 
@@ -113,9 +121,10 @@ def _ed269_limit(volume: dict[str, Any], which: str, default: float, where: str)
     reference = str(volume.get(f"{which}VerticalReference", "AGL")).upper()
     unit = str(volume.get("uomDimensions", "M")).upper()
     if reference not in _ED269_REFERENCE:
-        raise ZoneFormatError(f"{where}: vertical reference {reference!r} is not AGL or AMSL")
+        raise ZoneFormatError(f"{where}.{which}VerticalReference: {reference!r} is not AGL or "
+                              "AMSL")
     if unit not in _ED269_UNIT:
-        raise ZoneFormatError(f"{where}: uomDimensions {unit!r} is not M or FT")
+        raise ZoneFormatError(f"{where}.uomDimensions: {unit!r} is not M or FT")
     if reference == "SFC":
         value = 0.0
     return {"value": value, "reference": _ED269_REFERENCE[reference], "unit": _ED269_UNIT[unit]}
@@ -123,6 +132,8 @@ def _ed269_limit(volume: dict[str, Any], which: str, default: float, where: str)
 
 def _ed269_projection(volume: dict[str, Any], where: str) -> dict[str, Any]:
     projection = volume.get("horizontalProjection") or {}
+    if not isinstance(projection, dict):
+        raise ZoneFormatError(f"{where}.horizontalProjection: not a Polygon or Circle object")
     kind = projection.get("type")
     if kind == "Polygon":
         return {"type": "Polygon", "coordinates": projection.get("coordinates")}
@@ -131,7 +142,8 @@ def _ed269_projection(volume: dict[str, Any], where: str) -> dict[str, Any]:
         if isinstance(radius, int | float) and str(volume.get("uomDimensions")).upper() == "FT":
             radius *= FEET_TO_M  # uomDimensions applies to the radius too
         return {"type": "Circle", "center": projection.get("center"), "radius_m": radius}
-    raise ZoneFormatError(f"{where}: horizontalProjection type {kind!r} is not Polygon/Circle")
+    raise ZoneFormatError(f"{where}.horizontalProjection.type: {kind!r} is not Polygon or "
+                          "Circle")
 
 
 def _ed269_schedule(window: dict[str, Any], where: str) -> list[dict[str, Any]] | None:
@@ -139,11 +151,11 @@ def _ed269_schedule(window: dict[str, Any], where: str) -> list[dict[str, Any]] 
     if not schedule:
         return None
     if not isinstance(schedule, list):
-        raise ZoneFormatError(f"{where}: applicability.schedule must be a list of DailyPeriod")
+        raise ZoneFormatError(f"{where}.applicability[0].schedule: not a list of DailyPeriod")
     periods = []
     for k, period in enumerate(schedule):
         if not isinstance(period, dict):
-            raise ZoneFormatError(f"{where}: applicability.schedule[{k}] is not a DailyPeriod")
+            raise ZoneFormatError(f"{where}.applicability[0].schedule[{k}]: not a DailyPeriod")
         periods.append({"days": period.get("day"), "start_time": period.get("startTime"),
                         "end_time": period.get("endTime")})
     return periods
@@ -153,6 +165,8 @@ def _ed269_validity(zone: dict[str, Any], where: str, warnings: list[str]) -> An
     windows = zone.get("applicability") or []
     if not windows:
         return None
+    if not isinstance(windows, list) or not isinstance(windows[0], dict):
+        raise ZoneFormatError(f"{where}.applicability: not a list of TimePeriod objects")
     if len(windows) > 1:
         warnings.append(f"{where}: only the first of {len(windows)} applicability windows kept")
     window = windows[0]
@@ -187,6 +201,65 @@ def _ed269_info(feature: dict[str, Any], source: str | None) -> dict[str, Any]:
     return {k: v for k, v in info.items() if v not in (None, [])}
 
 
+_ED269_INFO = {"country": "country", "zone_type": "type", "reason": "reason",
+               "other_reason_info": "otherReasonInfo", "message": "message",
+               "restriction_conditions": "restrictionConditions"}
+_ED269_PERIOD = {"days": "day", "start_time": "startTime", "end_time": "endTime"}
+_ED269_LIMIT = {"value": "Limit", "reference": "VerticalReference"}
+_ED269_GEOMETRY = {"coordinates": "coordinates", "center": "center", "radius_m": "radius"}
+
+
+def _indexed(parts: tuple[int | str, ...]) -> str:
+    """``(0, 1)`` as ``[0][1]``; names as ``.name``."""
+    return "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in parts)
+
+
+def ed269_field_path(loc: tuple[int | str, ...], volume: int) -> str:
+    """Where in an ED-269 feature the zone model's field ``loc`` came from (the feature's
+    ``volume``-th geometry for the shape and limits), e.g. ``('validity', 'schedule', 0,
+    'days', 1)`` → ``.applicability[0].schedule[0].day[1]``. Unknown fields keep the model's
+    path (after ``: zone ``)."""
+    head, rest = (loc[0], loc[1:]) if loc else ("", ())
+    vol = f".geometry[{volume}]"
+    if head == "id":
+        return ".identifier"
+    if head in ("name", "restriction"):
+        return f".{head}"
+    if head == "geometry":
+        tail = rest[1:] if rest and rest[0] in ("Polygon", "Circle") else rest
+        if tail and tail[0] in _ED269_GEOMETRY:
+            return (f"{vol}.horizontalProjection.{_ED269_GEOMETRY[str(tail[0])]}"
+                    f"{_indexed(tail[1:])}")
+        return f"{vol}.horizontalProjection"
+    if head in ("lower", "upper"):
+        if rest and rest[0] == "unit":
+            return f"{vol}.uomDimensions"
+        suffix = _ED269_LIMIT.get(str(rest[0]) if rest else "value", "Limit")
+        return f"{vol}.{head}{suffix}"
+    if head == "validity":
+        window = ".applicability[0]"
+        if rest and rest[0] in ("start", "end"):
+            return f"{window}.{rest[0]}DateTime"
+        if rest and rest[0] == "schedule":
+            period = rest[1:2]
+            field = rest[2:3]
+            out = f"{window}.schedule{_indexed(period)}"
+            if field:
+                out += f".{_ED269_PERIOD.get(str(field[0]), str(field[0]))}{_indexed(rest[3:])}"
+            return out
+        return window
+    if head == "info" and rest:
+        if rest[0] == "authority":
+            theirs = {ours: their for their, ours in _AUTHORITY_KEYS.items()}
+            out = f".zoneAuthority{_indexed(rest[1:2])}"
+            if len(rest) > 2:
+                out += f".{theirs.get(str(rest[2]), str(rest[2]))}"
+            return out
+        if rest[0] in _ED269_INFO:
+            return f".{_ED269_INFO[str(rest[0])]}{_indexed(rest[1:])}"
+    return ": zone " + ".".join(str(part) for part in loc)
+
+
 def read_ed269(document: dict[str, Any], source: str | None = None) -> ImportResult:
     result = ImportResult(format="ed269")
     for index, feature in enumerate(document.get("features") or []):
@@ -205,14 +278,17 @@ def read_ed269(document: dict[str, Any], source: str | None = None) -> ImportRes
         if info:
             common["info"] = info
         ids = _split_ids(str(feature["identifier"]), len(volumes))
-        for zone_id, volume in zip(ids, volumes, strict=True):
+        for k, (zone_id, volume) in enumerate(zip(ids, volumes, strict=True)):
+            at = f"{where}.geometry[{k}]"
+            if not isinstance(volume, dict):
+                raise ZoneFormatError(f"{at}: not a UASZone volume object")
             data = {
                 "id": zone_id, **common,
-                "geometry": _ed269_projection(volume, where),
-                "lower": _ed269_limit(volume, "lower", 0.0, where),
-                "upper": _ed269_limit(volume, "upper", 10_000.0, where),
+                "geometry": _ed269_projection(volume, at),
+                "lower": _ed269_limit(volume, "lower", 0.0, at),
+                "upper": _ed269_limit(volume, "upper", 10_000.0, at),
             }
-            result.zones.append(_zone(data, where))
+            result.zones.append(_zone(data, where, partial(ed269_field_path, volume=k)))
     return result
 
 
