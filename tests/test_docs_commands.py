@@ -356,8 +356,8 @@ def test_interop_md_commands(shell: Shell) -> None:
         done = shell.run(command)
         if words[1] == "schema" and len(words) == 3:
             assert json.loads(done.stdout)["title"] == "Path"
-    for name in ("plan.plan", "plan.waypoints", "plan.kml", "uav1.plan", "zones.kml",
-                 "zones.ed269.json"):
+    for name in ("plan.plan", "plan.waypoints", "plan.kml", "plan-lonlat.png", "uav1.plan",
+                 "zones.kml", "zones.ed269.json"):
         assert (shell.cwd / name).stat().st_size > 0, name
     assert "<name>Park</name>" in (shell.cwd / "zones.kml").read_text()
     code, _out, err = _stop_fleet(shell, "up", children)
