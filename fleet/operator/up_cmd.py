@@ -190,7 +190,7 @@ def run_fleet(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
     if args.plot is not None:
         from fleet.operator.fleet_plot import plot_run
 
-        plot_run(run, args.plot, lonlat=args.lonlat)
+        plot_run(run, args.plot, lonlat=getattr(args, "lonlat", False))  # fleet demo: none
         summary["files"] = {"figure": str(args.plot)}
         (args.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     # a loss of separation is reported (summary["separation"]), not yet a failed run: the
