@@ -21,7 +21,7 @@ from fleet.console.state import ConsoleState, heading_deg
 from fleet.contract import messages as wire
 from fleet.services.map_client import MapState
 from fleet.services.zone_store import ZoneStore
-from tests.conftest import FRAME, square_zone
+from tests.conftest import FRAME, ORIGIN, square_zone
 
 T0 = datetime(2026, 1, 1, 12, 0, 0, tzinfo=UTC)
 
@@ -92,6 +92,76 @@ def test_paths_count_repairs_and_unreachable_targets_raise_alerts() -> None:
     full = state.full()
     assert [a["text"] for a in full["alerts"]] == ["u2: unreachable target(s) T9"]
     assert full["uavs"]["u1"]["targets"]["T1"]["done"] is True
+
+
+def zone_map(revision: int, zones: list[wire.Zone], active: list[str]) -> MapState:
+    return MapState(revision, MappingProxyType({z.id: z for z in zones}), frozenset(active))
+
+
+def test_a_uav_inside_an_active_zone_in_its_band_raises_an_incursion_alert() -> None:
+    state = ConsoleState(clock=lambda: 100.0)
+    z1 = square_zone("Z1", upper={"value": 100.0})  # 200 m square about the origin, 0-100 m
+    future = square_zone("F", 1000, 0, validity={"start": T0 + timedelta(seconds=30)})
+    free = square_zone("OK", -1000, 0, restriction="NO_RESTRICTION")
+    state.on_map(zone_map(3, [z1, future, free], ["Z1", "OK"]))
+    inside = telemetry("u1", 0, T0, (10, 20))
+    state.on_telemetry(inside)  # the area (the frame) is not known yet: nothing to test
+    assert state.full()["alerts"] == []
+    state.set_area(wire.OperatingArea(origin=ORIGIN, radius_m=5000.0))
+    # the valid twins first: no alert outside, on the edge, above the band, in a zone that is
+    # not yet active, or in a zone that restricts nothing
+    quiet = [telemetry("u1", 1, T0 + timedelta(seconds=1), (150, 20)),
+             telemetry("u1", 2, T0 + timedelta(seconds=2), (100, 20)),  # on the edge
+             telemetry("u1", 3, T0 + timedelta(seconds=3), (10, 20)).model_copy(
+                 update={"alt_m": 120.0}),
+             telemetry("u1", 4, T0 + timedelta(seconds=4), (1000, 0)),  # F starts at +30 s
+             telemetry("u1", 5, T0 + timedelta(seconds=5), (-1000, 0))]
+    for sample in quiet:
+        state.on_telemetry(sample)
+        assert state.full()["uavs"]["u1"]["inside"] == []
+    assert state.full()["alerts"] == []
+    state.on_telemetry(telemetry("u1", 6, T0 + timedelta(seconds=6), (10, 20)))
+    state.on_telemetry(telemetry("u1", 7, T0 + timedelta(seconds=7), (30, 20)))  # still inside
+    full = state.full()
+    assert full["uavs"]["u1"]["inside"] == ["Z1"]
+    assert [(a["kind"], a["level"], a["text"]) for a in full["alerts"]] == [
+        ("incursion", "error", "u1 inside active zone Z1 at 40 m")]  # once per entry
+    # F opens at +30 s by its own window, before the service's active set says so
+    state.on_telemetry(telemetry("u1", 8, T0 + timedelta(seconds=31), (1000, 0)))
+    full = state.full()
+    assert full["uavs"]["u1"]["inside"] == ["F"]
+    assert full["alerts"][-1]["text"] == "u1 inside active zone F at 40 m"
+    state.on_map(zone_map(4, [z1], ["Z1"]))  # F removed
+    state.on_telemetry(telemetry("u1", 9, T0 + timedelta(seconds=32), (1000, 0)))
+    assert state.full()["uavs"]["u1"]["inside"] == []
+    assert len(state.full()["alerts"]) == 2
+
+
+def test_an_expired_map_lease_is_its_own_alert_and_reaches_the_page() -> None:
+    state = ConsoleState(clock=lambda: 100.0)
+    fresh = telemetry("u1", 0, T0, (0, 0)).model_copy(update={"map_lease": "fresh"})
+    state.on_telemetry(fresh)
+    assert state.full()["alerts"] == []  # the valid twin: a fresh lease raises nothing
+    reason = "map lease expired: no heartbeat for 3.0 s"
+    expired = telemetry("u1", 1, T0 + timedelta(seconds=1), (0, 0),
+                        wire.VehicleState.HOLDING).model_copy(
+        update={"map_lease": "expired", "hold_reason": reason})
+    state.on_telemetry(expired)
+    state.on_telemetry(expired.model_copy(update={"seq": 2, "time": T0 + timedelta(seconds=2)}))
+    update = state.take_update()
+    assert update is not None
+    shown = update["uavs"]["u1"]["telemetry"]
+    assert (shown["map_lease"], shown["hold_reason"], shown["state"]) == (
+        "expired", reason, "holding")
+    assert [(a["kind"], a["level"], a["text"]) for a in update["alerts"]] == [
+        ("holding", "warning", f"u1 is holding: {reason}"),
+        ("lease", "error", "u1: map lease expired (it no longer knows the latest zones)")]
+    state.on_telemetry(fresh.model_copy(update={"seq": 3, "time": T0 + timedelta(seconds=3)}))
+    update = state.take_update()
+    assert update is not None
+    assert [(a["kind"], a["text"]) for a in update["alerts"]] == [
+        ("lease", "u1: map lease fresh again")]
+    assert update["uavs"]["u1"]["telemetry"]["map_lease"] == "fresh"
 
 
 def test_edit_requests_from_the_page_carry_the_operator_and_bad_ones_are_refused() -> None:

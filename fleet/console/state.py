@@ -9,7 +9,17 @@ server pushes to every page at a fixed rate; :meth:`full` is the whole picture f
 
 The page's JSON is plain data in WGS84 (lon, lat), like the bus: zones are the wire ``Zone``
 dicts themselves; a UAV is ``{"id", "telemetry": {...}, "path": {...}, "targets": {...},
-"repairs", "events"}`` (see :meth:`ConsoleState._uav_json`).
+"repairs", "events", "inside"}`` (see :meth:`ConsoleState._uav_json`). An alert is
+``{"at", "level", "text", "uav", "kind"}``; ``kind`` names what raised it (``incursion``,
+``lease``, ``holding``, ``escaping``, ``unreachable``, ``complete``, ``lost``, ``unassigned``,
+or ``""`` for the console's own notes).
+
+**Incursion check**: once the operating area is known (it fixes the local frame), every
+telemetry sample's position is tested exactly (shapely) against the interiors of the zones
+active at the sample's time whose band holds its altitude; ``inside`` lists them and entering
+one raises an ``incursion`` alert. **Map lease**: a sample whose ``map_lease`` turns
+``expired`` raises a ``lease`` alert (and ``fresh`` again an info one); ``map_lease`` and
+``hold_reason`` are in the UAV's telemetry.
 """
 
 from __future__ import annotations
@@ -22,13 +32,35 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import shapely
+from shapely.geometry import Point
+
 from fleet.contract import messages as wire
+from fleet.contract.geodesy import LocalFrame
+from fleet.contract.to_planner import planner_zone
+from fleet.contract.zone_timing import active_by_own_clock
 from fleet.services.map_client import MapState
+from planner_core import InvalidZoneError
 
 #: Alerts kept for a new page (the newest).
 MAX_ALERTS = 50
 #: Repair latencies (compute_ms) kept per UAV for its panel.
 MAX_REPAIRS_SHOWN = 10
+#: A zone's interior for the incursion alert begins this far inside its boundary (the vehicles'
+#: ``CORE_TOL_M`` and ``fleet.operator.incursions.TOLERANCE_M``): a UAV flying along a zone's
+#: edge comes back from the WGS84 round trip within ~1e-9 m of it, on either side.
+INTERIOR_TOL_M = 1e-6
+
+
+@dataclass(frozen=True)
+class ZoneCore:
+    """A restrictive zone as the incursion check sees it: its interior (local metres, prepared)
+    and its band (metres above ground, as the planner and the vehicles take it)."""
+
+    id: str
+    core: Any
+    floor_m: float
+    ceiling_m: float
 
 
 @dataclass
@@ -42,6 +74,7 @@ class UavRecord:
     repair_ms: list[float] = field(default_factory=list)
     allocation: dict[str, Any] | None = None
     last_event: str = ""
+    inside: list[str] = field(default_factory=list)  # active zones its last position is inside
 
 
 def heading_deg(velocity_m_s: tuple[float, float, float]) -> float | None:
@@ -58,7 +91,8 @@ def telemetry_json(t: wire.Telemetry) -> dict[str, Any]:
             "speed_m_s": math.hypot(t.velocity_m_s[0], t.velocity_m_s[1]),
             "state": t.state.value, "mission_id": t.mission_id,
             "path_revision": t.path_revision, "leg_index": t.leg_index,
-            "next_target": t.next_target}
+            "next_target": t.next_target, "map_lease": t.map_lease,
+            "hold_reason": t.hold_reason}
 
 
 def path_json(p: wire.Path, received_at: float) -> dict[str, Any]:
@@ -84,6 +118,10 @@ class ConsoleState:
         self.map_revision = -1
         self.zones: list[dict[str, Any]] = []
         self.active_zone_ids: list[str] = []
+        self._frame: LocalFrame | None = None
+        self._wire_zones: dict[str, wire.Zone] = {}
+        self._cores: list[ZoneCore] = []
+        self._core_tree: shapely.STRtree | None = None
         self.uavs: dict[str, UavRecord] = {}
         self.alerts: deque[dict[str, Any]] = deque(maxlen=MAX_ALERTS)
         self._dirty_uavs: set[str] = set()
@@ -101,9 +139,9 @@ class ConsoleState:
         return record
 
     def _alert(self, level: str, text: str, uav_id: str | None = None,
-               at: float | None = None) -> None:
+               at: float | None = None, kind: str = "") -> None:
         alert = {"at": self._clock() if at is None else at, "level": level, "text": text,
-                 "uav": uav_id}
+                 "uav": uav_id, "kind": kind}
         self.alerts.append(alert)
         self._new_alerts.append(alert)
 
@@ -111,6 +149,8 @@ class ConsoleState:
         with self._lock:
             self.area = {"origin": list(area.origin), "radius_m": area.radius_m}
             self._dirty_area = True
+            self._frame = LocalFrame.at(area.origin)
+            self._build_cores()
 
     def on_map(self, state: MapState) -> None:
         with self._lock:
@@ -119,6 +159,43 @@ class ConsoleState:
                           sorted(state.zones.values(), key=lambda z: z.id)]
             self.active_zone_ids = sorted(state.active_zone_ids)
             self._dirty_zones = True
+            self._wire_zones = dict(state.zones)
+            self._build_cores()
+
+    def _build_cores(self) -> None:
+        """The restrictive zones' interiors in the fleet's frame (needs the operating area)."""
+        self._cores, self._core_tree = [], None
+        if self._frame is None:
+            return
+        for zone in sorted(self._wire_zones.values(), key=lambda z: z.id):
+            if zone.restriction is wire.Restriction.NO_RESTRICTION:
+                continue
+            try:
+                local = planner_zone(zone, self._frame)
+            except InvalidZoneError:  # the map service validates zones: should not happen
+                continue
+            shrunk = local.shape.buffer(-INTERIOR_TOL_M, join_style="mitre")
+            core = local.shape if shrunk.is_empty else shrunk
+            shapely.prepare(core)
+            self._cores.append(ZoneCore(zone.id, core, local.floor_m, local.ceiling_m))
+        if self._cores:
+            self._core_tree = shapely.STRtree([c.core for c in self._cores])
+
+    def zones_containing(self, t: wire.Telemetry) -> list[str]:
+        """The ids of the zones active at ``t.time`` whose interior holds the UAV's reported
+        position and whose band holds its altitude (exact; [] before the area is known).
+
+        Active: the map service's active set, or a validity window open at the sample's time
+        (as the vehicles judge it, with no lead margin)."""
+        if self._frame is None or self._core_tree is None:
+            return []
+        active = active_by_own_clock(self._wire_zones, self.active_zone_ids, t.time,
+                                     margin_s=0.0)
+        point = Point(self._frame.to_local(*t.position))
+        return sorted(self._cores[i].id for i in self._core_tree.query(point).tolist()
+                      if self._cores[i].id in active
+                      and self._cores[i].floor_m <= t.alt_m <= self._cores[i].ceiling_m
+                      and self._cores[i].core.contains(point))
 
     def on_telemetry(self, t: wire.Telemetry) -> None:
         with self._lock:
@@ -128,10 +205,25 @@ class ConsoleState:
                 return  # late sample: keep the newest
             record.telemetry = telemetry_json(t)
             record.done |= set(t.targets_done)
+            at = t.time.timestamp()
             if previous is not None and previous["state"] != "holding" \
                     and t.state is wire.VehicleState.HOLDING:
-                self._alert("warning", f"{t.uav_id} is holding", t.uav_id,
-                            t.time.timestamp())
+                reason = f": {t.hold_reason}" if t.hold_reason else ""
+                self._alert("warning", f"{t.uav_id} is holding{reason}", t.uav_id, at,
+                            "holding")
+            was_expired = previous is not None and previous.get("map_lease") == "expired"
+            if t.map_lease == "expired" and not was_expired:
+                self._alert("error", f"{t.uav_id}: map lease expired (it no longer knows the "
+                            "latest zones)", t.uav_id, at, "lease")
+            elif t.map_lease == "fresh" and was_expired:
+                self._alert("info", f"{t.uav_id}: map lease fresh again", t.uav_id, at,
+                            "lease")
+            inside = self.zones_containing(t)
+            entered = sorted(set(inside) - set(record.inside))
+            if entered:
+                self._alert("error", f"{t.uav_id} inside active zone {', '.join(entered)} "
+                            f"at {t.alt_m:.0f} m", t.uav_id, at, "incursion")
+            record.inside = inside
 
     def on_path(self, p: wire.Path, received_at: float | None = None) -> None:
         with self._lock:
@@ -148,10 +240,10 @@ class ConsoleState:
             if p.unreachable:
                 self._alert("error", f"{p.uav_id}: unreachable target(s) "
                             f"{', '.join(p.unreachable)}", p.uav_id,
-                            p.planned_at.timestamp())
+                            p.planned_at.timestamp(), "unreachable")
             if not p.final_reachable:
                 self._alert("error", f"{p.uav_id}: final point unreachable", p.uav_id,
-                            p.planned_at.timestamp())
+                            p.planned_at.timestamp(), "unreachable")
 
     def on_progress(self, p: wire.Progress) -> None:
         with self._lock:
@@ -162,10 +254,10 @@ class ConsoleState:
             if p.event in ("holding", "escaping"):
                 detail = f": {p.detail}" if p.detail else ""
                 self._alert("warning", f"{p.uav_id} {p.event}{detail}", p.uav_id,
-                            p.time.timestamp())
+                            p.time.timestamp(), p.event)
             elif p.event == "mission_complete":
                 self._alert("info", f"{p.uav_id} completed its mission", p.uav_id,
-                            p.time.timestamp())
+                            p.time.timestamp(), "complete")
 
     def on_allocation(self, s: wire.CoordinatorStatus) -> None:
         with self._lock:
@@ -174,10 +266,10 @@ class ConsoleState:
                 record.allocation = allocation.model_dump(mode="json")
                 if allocation.state == "lost":
                     self._alert("error", f"{allocation.uav_id} lost (coordinator)",
-                                allocation.uav_id, s.updated_at.timestamp())
+                                allocation.uav_id, s.updated_at.timestamp(), "lost")
             for target in s.unassigned:
                 self._alert("warning", f"target {target.id} unassigned: {target.reason}",
-                            None, s.updated_at.timestamp())
+                            None, s.updated_at.timestamp(), "unassigned")
 
     def note(self, level: str, text: str) -> None:
         """An alert of the console itself (e.g. the map service is unreachable)."""
@@ -193,7 +285,7 @@ class ConsoleState:
                             for tid, pos in sorted(record.targets.items())},
                 "done": sorted(record.done), "repairs": record.repairs,
                 "repair_ms": record.repair_ms, "allocation": record.allocation,
-                "last_event": record.last_event}
+                "last_event": record.last_event, "inside": record.inside}
 
     def _zones_json(self) -> dict[str, Any]:
         return {"revision": self.map_revision, "zones": self.zones,

@@ -178,7 +178,8 @@
       const el = m.getElement();
       if (el) {
         el.dataset.uav = u.id;
-        el.className = el.className.replace(/ (flying|holding|lost-link|landed|idle)\b/g, "") + " " + uavState(u);
+        el.className = el.className.replace(/ (flying|holding|lost-link|landed|idle|incursion)\b/g, "") +
+          " " + uavState(u) + (u.inside && u.inside.length ? " incursion" : "");
         const arrow = el.firstChild;
         const deg = t.heading_deg === null ? 0 : t.heading_deg - 90;  // the glyph points east
         arrow.style.transform = `rotate(${deg}deg)`;
@@ -257,7 +258,10 @@
       `repairs ${u.repairs}, compute ms: ${lat}<br>` +
       `alt ${t.alt_m !== undefined ? t.alt_m.toFixed(0) : "–"} m, ` +
       `speed ${t.speed_m_s !== undefined ? t.speed_m_s.toFixed(1) : "–"} m/s, ` +
-      `telemetry age <span class="age">${age}</span><br>allocation: ${alloc}`;
+      `telemetry age <span class="age">${age}</span><br>allocation: ${alloc}<br>` +
+      `map lease <span class="lease">${esc(t.map_lease || "–")}</span>` +
+      (t.hold_reason ? ` · hold: <span class="hold-reason">${esc(t.hold_reason)}</span>` : "") +
+      (u.inside && u.inside.length ? `<br><span class="inside">inside ${esc(u.inside.join(", "))}</span>` : "");
   }
 
   function drawAlerts() {
@@ -266,6 +270,7 @@
     for (const a of C.state.alerts.slice().reverse()) {
       const li = document.createElement("li");
       li.className = a.level;
+      li.dataset.kind = a.kind || "";
       li.textContent = `${new Date(a.at * 1000).toISOString().slice(11, 19)} ${a.text}`;
       list.appendChild(li);
     }
