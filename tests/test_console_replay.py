@@ -1,6 +1,6 @@
-"""``fleet up`` starts the console (its URL on stderr); ``fleet replay`` shows the recorded run,
-and its slider put with a mouse click in the middle of the time the UAVs flew shows every UAV
-where the recordings say.
+"""``fleet up`` starts the console (its URL on stderr, ``--console-tiles`` its tile layer);
+``fleet replay`` shows the recorded run, and its slider put with a mouse click in the middle of
+the time the UAVs flew shows every UAV where the recordings say.
 """
 
 from __future__ import annotations
@@ -18,7 +18,12 @@ from fleet.console.replay import read_journal
 from fleet.contract import messages as wire
 from fleet.services.zone_store import replay as replay_journal
 from tests.conftest import REPO, Processes, fleet_argv
-from tests.test_console_support import browser_page, read_console_url, require_chromium
+from tests.test_console_support import (
+    browser_page,
+    read_console_url,
+    require_chromium,
+    tile_server,
+)
 
 URL_ON_STDERR = re.compile(rb"fleet console: (http://\S+)")
 
@@ -62,28 +67,40 @@ def test_fleet_up_serves_the_console_and_replay_shows_the_recording(
         tmp_path: Path, processes: Processes) -> None:
     require_chromium()
     run_dir = tmp_path / "run"
-    up = subprocess.Popen(
-        [sys.executable, "-m", "fleet.cli.main", "up", "--scenario", "city", "--uavs", "3",
-         "--time-scale", "20", "--timeout-s", "25", "--no-live", "--run-dir", str(run_dir)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO)
-    try:
-        live_url = read_stderr_url(up, 60)
-        with browser_page(tmp_path / "chrome-live") as page:
-            page.goto(live_url)
-            page.wait_for_function("Object.values(fleetConsole.state.uavs)"
-                                   ".filter((u) => u.path && u.telemetry).length === 3",
-                                   timeout=60_000)
-            page.wait_for_function("fleetConsole.state.zones.zones.length > 0", timeout=10_000)
-            page.evaluate("fleetConsole.fitFleet()")
-            page.wait_for_timeout(300)
-            (REPO / "out").mkdir(exist_ok=True)
-            page.screenshot(path=str(REPO / "out" / "console-city.png"))
-            assert page.console_errors == []
-        up.communicate(timeout=120)
-    finally:
-        if up.poll() is None:
-            up.kill()
-            up.communicate(timeout=10)
+    with tile_server() as (tiles_url, tiles_asked):
+        up = subprocess.Popen(
+            [sys.executable, "-m", "fleet.cli.main", "up", "--scenario", "city", "--uavs", "3",
+             "--time-scale", "20", "--timeout-s", "25", "--no-live", "--run-dir", str(run_dir),
+             "--console-tiles", tiles_url],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO)
+        try:
+            live_url = read_stderr_url(up, 60)
+            with browser_page(tmp_path / "chrome-live") as page:
+                page.goto(live_url)
+                page.wait_for_function("Object.values(fleetConsole.state.uavs)"
+                                       ".filter((u) => u.path && u.telemetry).length === 3",
+                                       timeout=60_000)
+                page.wait_for_function("fleetConsole.state.zones.zones.length > 0",
+                                       timeout=10_000)
+                page.evaluate("fleetConsole.fitFleet()")
+                # the tile URL given to `fleet up` is the page's tile layer, fetched from there
+                assert page.evaluate("fleetConsole.hello.tiles") == tiles_url
+                page.wait_for_function("document.querySelectorAll('img.leaflet-tile-loaded')"
+                                       ".length > 0", timeout=10_000)
+                sources = page.evaluate("Array.from(document.querySelectorAll("
+                                        "'img.leaflet-tile'), (i) => i.src)")
+                assert sources and all(src.startswith(tiles_url.split("{z}")[0])
+                                       for src in sources)
+                assert tiles_asked and all(p.startswith("/tiles/") for p in tiles_asked)
+                page.wait_for_timeout(300)
+                (REPO / "out").mkdir(exist_ok=True)
+                page.screenshot(path=str(REPO / "out" / "console-city.png"))
+                assert page.console_errors == []
+            up.communicate(timeout=120)
+        finally:
+            if up.poll() is None:
+                up.kill()
+                up.communicate(timeout=10)
     assert (run_dir / "summary.json").exists()
     assert (run_dir / "logs" / "console.log").exists()  # a supervised child with its own log
 

@@ -8,14 +8,17 @@ they fail.
 
 from __future__ import annotations
 
+import base64
 import os
 import re
 import select
 import shutil
 import subprocess
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any
 
@@ -87,3 +90,37 @@ def click_lonlat(page: Any, lon: float, lat: float) -> None:
     point = page.evaluate("([lat, lon]) => { const p = fleetConsole.map"
                           ".latLngToContainerPoint([lat, lon]); return [p.x, p.y]; }", [lat, lon])
     page.mouse.click(box["x"] + point[0], box["y"] + point[1])
+
+
+#: A 1x1 PNG: what the test's tile server answers for every tile.
+TILE_PNG = base64.b64decode("iVBORw0KGgoAAAANSUhEUgAAAAEAAAABCAYAAAAfFcSJAAAADUlEQVR42mNk"
+                            "YPhfDwAChwGA60e6kgAAAABJRU5ErkJggg==")
+
+
+@contextmanager
+def tile_server() -> Iterator[tuple[str, list[str]]]:
+    """A tile server on a loopback port (no external network): its URL template and the list
+    of the paths it was asked for."""
+    requested: list[str] = []
+
+    class Tiles(BaseHTTPRequestHandler):
+        def do_GET(self) -> None:
+            requested.append(self.path)
+            self.send_response(200)
+            self.send_header("Content-Type", "image/png")
+            self.send_header("Content-Length", str(len(TILE_PNG)))
+            self.end_headers()
+            self.wfile.write(TILE_PNG)
+
+        def log_message(self, format: str, *args: Any) -> None:
+            pass
+
+    server = ThreadingHTTPServer(("127.0.0.1", 0), Tiles)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        yield f"http://127.0.0.1:{server.server_address[1]}/tiles/{{z}}/{{x}}/{{y}}.png", requested
+    finally:
+        server.shutdown()
+        server.server_close()
+        thread.join(5)

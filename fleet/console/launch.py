@@ -6,8 +6,10 @@ port the console binds itself (port 0: no race with another process for a port p
 with a fresh token. The console prints its URL once its socket listens; the launcher copies that
 line from the console's log to its own stderr (again after a restart, if the port changed), so
 the URL printed always accepts connections — a URL printed before the console listened was
-refused when opened at once (CI saw it). ``--no-console`` skips it. If the page's assets are not
-installed (no ``npm ci`` yet), the run goes on without a console and says why.
+refused when opened at once (CI saw it). ``--console-tiles URL`` gives the console its tile
+layer (``fleet console --tiles``; default: the offline map). ``--no-console`` skips it. If
+the page's assets are not installed (no ``npm ci`` yet), the run goes on without a console and
+says why.
 """
 
 from __future__ import annotations
@@ -29,6 +31,9 @@ def add_console_arguments(parser: argparse.ArgumentParser) -> None:
                         help="do not start the operator console (the browser page)")
     parser.add_argument("--console-port", type=int, default=0, metavar="PORT",
                         help="the console's port on 127.0.0.1 (default: a free one)")
+    parser.add_argument("--console-tiles", default=None, metavar="URL",
+                        help="tile URL template ({z}/{x}/{y}) for the console's map "
+                             "(default: the offline map)")
 
 
 class ConsoleUrl:
@@ -64,7 +69,8 @@ def with_console(args: argparse.Namespace, on_tick: Tick) -> Tick:
     def tick(run: Any) -> None:
         if not started[0] and run.endpoint:
             started[0] = True
-            watch = start_console(run, getattr(args, "console_port", 0))
+            watch = start_console(run, getattr(args, "console_port", 0),
+                                  getattr(args, "console_tiles", None))
             if watch is not None:
                 watching.append(watch)
         for watch in watching:
@@ -74,9 +80,16 @@ def with_console(args: argparse.Namespace, on_tick: Tick) -> Tick:
     return tick
 
 
-def start_console(run: Any, port: int = 0) -> ConsoleUrl | None:
+def console_argv(bus_args: list[str], port: int, token: str,
+                 tiles: str | None = None) -> list[str]:
+    """``fleet console``'s arguments for the run's console."""
+    return ["console", *bus_args, "--port", str(port), "--token", token,
+            *(["--tiles", tiles] if tiles else [])]
+
+
+def start_console(run: Any, port: int = 0, tiles: str | None = None) -> ConsoleUrl | None:
     """Start the console as the run's supervised child ``console``; a watcher of the URL it
-    prints (None if the page's assets are missing)."""
+    prints (None if the page's assets are missing). ``tiles``: its tile URL template."""
     from fleet.console.server import ConsoleSetupError, check_web_assets, new_token
 
     try:
@@ -87,6 +100,6 @@ def start_console(run: Any, port: int = 0) -> ConsoleUrl | None:
     log = run.sup.log_dir / "console.log"
     log.unlink(missing_ok=True)  # a run directory used before: not its old URL
     run.sup.start("console", run.sup.python_module(
-        "fleet.cli.main", "console", *run.operator_bus_args(),
-        "--port", str(port), "--token", new_token()))
+        "fleet.cli.main", *console_argv(run.operator_bus_args(), port, new_token(),
+                                        tiles)))
     return ConsoleUrl(log)

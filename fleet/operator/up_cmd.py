@@ -5,7 +5,7 @@
     fleet up [--scenario FILE|NAME] [--uavs N] [--time-scale K] [--run-dir DIR]
              [--listen ENDPOINT] [--timeout-s S] [--json] [--plot FIG.png]
              [--vehicle sim|mavsdk] [--no-coordinator] [--no-restart NAME ...]
-             [--no-console] [--console-port P]
+             [--no-console] [--console-port P] [--console-tiles URL]
 
 Starts an embedded Zenoh router listening on ``--listen`` (default ``$FLEET_LISTEN``, else
 ``tcp/127.0.0.1:7447``, the Zenoh default, so that ``fleet zones``, ``fleet status`` and
@@ -96,7 +96,7 @@ def add_fleet_arguments(parser: argparse.ArgumentParser, *, default_scale: float
     parser.add_argument("--no-restart", action="append", default=[], metavar="NAME",
                         help="do not restart this process when it dies, e.g. vehicle-uav2 "
                         "(a lost UAV; repeatable)")
-    add_console_arguments(parser)  # --no-console, --console-port (fleet.console.launch)
+    add_console_arguments(parser)  # --no-console, --console-port, --console-tiles
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
