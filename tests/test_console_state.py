@@ -14,7 +14,7 @@ from typing import Any
 import aiohttp
 import pytest
 
-from fleet.console.live import EditRefused, edit_request
+from fleet.console.live import EditRefused, _file_name, edit_request
 from fleet.console.replay import ReplaySource, RunDirError, load_run
 from fleet.console.server import COOKIE, ConsoleServer, bind_socket
 from fleet.console.state import ConsoleState, heading_deg
@@ -173,6 +173,15 @@ def test_edit_requests_from_the_page_carry_the_operator_and_bad_ones_are_refused
                 {"ops": [{"op": "explode"}]}, {"ops": "remove everything"}, {}):
         with pytest.raises(EditRefused):
             edit_request(bad, "alice")
+
+
+def test_a_file_name_from_the_page_is_a_plain_name_in_the_temporary_directory() -> None:
+    assert _file_name("survey.json", "mission.json") == "survey.json"  # kept as it is
+    assert _file_name("../../etc/passwd", "mission.json") == "passwd"
+    assert _file_name("my survey (2).json", "mission.json") == "my_survey__2_.json"
+    for unusable in ("..", ".", "", None, "/", ".hidden"):
+        name = _file_name(unusable, "mission.json")
+        assert name in ("mission.json", "hidden") and "/" not in name
 
 
 def write_run(run_dir: Path) -> list[wire.Telemetry]:

@@ -1,7 +1,9 @@
-"""The console's side of the bus: follows a live fleet into a :class:`ConsoleState`, sends edits.
+"""The console's side of the bus: follows a live fleet into a :class:`ConsoleState`, sends edits
+and fleet missions.
 
 Everything goes through the contract: the zone set through :class:`MapSubscriber`, edits and
-the operating area through :class:`MapClient`, and the per-UAV topics (``telemetry``,
+the operating area through :class:`MapClient`, a mission file through ``fleet mission submit``'s
+own reading and submit path (``fleet.operator.mission_cmd``), and the per-UAV topics (``telemetry``,
 ``progress``, ``path``) and the coordinator's allocation with their wire models. A message
 that does not parse is logged and dropped; nothing on the bus can stop the console.
 """
@@ -9,9 +11,12 @@ that does not parse is logged and dropped; nothing on the bus can stop the conso
 from __future__ import annotations
 
 import logging
+import re
+import tempfile
 import threading
 import uuid
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -151,6 +156,44 @@ class LiveFeed:
                              "warnings": result.warnings}
         return reply
 
+    def submit_mission(self, message: dict[str, Any]) -> dict[str, Any]:
+        """A fleet mission file from the page (``{"type": "mission", "request_id", "name",
+        "text"}``), read and submitted to the coordinator exactly as ``fleet mission submit``
+        does (the file's stem is the default mission id); the reply for the page (never
+        raises). A file that is not a valid mission is refused here and nothing is sent."""
+        from fleet.operator.mission_cmd import (  # lazily: it imports the CLI's exit codes
+            CoordinatorUnreachable,
+            MissionFileError,
+            load_fleet_mission,
+            submit,
+        )
+
+        page_id = str(message.get("request_id") or "")
+        name = _file_name(message.get("name"), "mission.json")
+        text = message.get("text")
+        if not isinstance(text, str):
+            return error_reply(page_id, "malformed", f"{name}: no file text")
+        with tempfile.TemporaryDirectory(prefix="fleet-console-") as tmp:
+            path = Path(tmp) / name
+            try:
+                path.write_text(text, encoding="utf-8")
+                mission = load_fleet_mission(path, self.fleet)
+            except MissionFileError as error:
+                return error_reply(page_id, "malformed", str(error).replace(str(path), name))
+            except (OSError, UnicodeError) as error:
+                return error_reply(page_id, "malformed", f"{name}: {error}")
+        try:
+            reply = submit(self.session, mission)
+        except CoordinatorUnreachable as error:
+            return error_reply(page_id, "unreachable", str(error))
+        except ValidationError as error:
+            return error_reply(page_id, "internal", f"the coordinator's reply: {error}")
+        return {"type": "reply", "request_id": page_id, "accepted": reply.accepted,
+                "revision": reply.revision,
+                "rejection": None if reply.accepted else {"code": "rejected",
+                                                          "message": reply.message},
+                "mission": {"mission_id": reply.mission_id, "message": reply.message}}
+
     def edit(self, message: dict[str, Any]) -> dict[str, Any]:
         """Forward one edit from the page; the reply for the page (never raises)."""
         page_id = str(message.get("request_id") or "")
@@ -165,6 +208,13 @@ class LiveFeed:
         except (MapServiceError, ValidationError) as error:
             return error_reply(page_id, "internal", str(error))
         return reply_json(reply, page_id)
+
+
+def _file_name(name: object, default: str) -> str:
+    """A page's file name, safe as a name in a temporary directory (its stem is kept when it
+    is a valid id, so the mission id defaults to it as with ``fleet mission submit``)."""
+    safe = re.sub(r"[^A-Za-z0-9._-]", "_", Path(str(name or "")).name)[:100].lstrip(".")
+    return safe or default
 
 
 class LiveSource:
@@ -189,4 +239,6 @@ class LiveSource:
             return self.feed.edit(message)
         if message.get("type") == "import":
             return self.feed.import_file(message)
+        if message.get("type") == "mission":
+            return self.feed.submit_mission(message)
         return {"type": "error", "message": f"unknown message type {message.get('type')!r}"}

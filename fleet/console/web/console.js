@@ -357,6 +357,16 @@
       send({ type: "import", request_id, name: file.name, text });
     });
   }
+  // --- a fleet mission file, submitted to the coordinator (as `fleet mission submit`) ----
+  function submitMission(file) {
+    file.text().then((text) => {
+      const request_id = `p${Date.now()}-${++requestSeq}`;
+      C.lastRequest = { request_id, what: `mission ${file.name}` };
+      showReply("pending", `mission ${file.name}: sent (request ${request_id})`);
+      send({ type: "mission", request_id, name: file.name, text });
+    });
+  }
+  $("#mission-file").onchange = (e) => { if (e.target.files.length) submitMission(e.target.files[0]); e.target.value = ""; };
   $("#import-file").onchange = (e) => { if (e.target.files.length) importFile(e.target.files[0]); e.target.value = ""; };
   const mapEl = $("#map");
   mapEl.addEventListener("dragover", (e) => e.preventDefault());
@@ -375,7 +385,11 @@
     const what = C.lastRequest && C.lastRequest.request_id === msg.request_id ? C.lastRequest.what : "edit";
     $("#reply").dataset.requestId = msg.request_id;
     const shape = C.pendingShape;
-    if (msg.accepted) {
+    if (msg.accepted && msg.mission) {
+      const m = msg.mission;
+      showReply("accepted", `${what}: mission ${m.mission_id} accepted (allocation ${msg.revision})` +
+        (m.message ? ` ${m.message}` : ""));
+    } else if (msg.accepted) {
       const n = msg.imported ? ` (${msg.imported.zones} zones, ${msg.imported.format})` : "";
       showReply("accepted", `${what}${n}: accepted at revision ${msg.revision}`);
       drawLayer.clearLayers();
