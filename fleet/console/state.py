@@ -189,13 +189,16 @@ class ConsoleState:
         (as the vehicles judge it, with no lead margin)."""
         if self._frame is None or self._core_tree is None:
             return []
-        active = active_by_own_clock(self._wire_zones, self.active_zone_ids, t.time,
-                                     margin_s=0.0)
         point = Point(self._frame.to_local(*t.position))
-        return sorted(self._cores[i].id for i in self._core_tree.query(point).tolist()
-                      if self._cores[i].id in active
-                      and self._cores[i].floor_m <= t.alt_m <= self._cores[i].ceiling_m
-                      and self._cores[i].core.contains(point))
+        near = {self._cores[i].id: self._cores[i]
+                for i in self._core_tree.query(point).tolist()}  # boxes that hold the point
+        if not near:
+            return []
+        active = active_by_own_clock({z: self._wire_zones[z] for z in near},
+                                     set(self.active_zone_ids) & near.keys(), t.time,
+                                     margin_s=0.0)
+        return sorted(z for z, c in near.items() if z in active
+                      and c.floor_m <= t.alt_m <= c.ceiling_m and c.core.contains(point))
 
     def on_telemetry(self, t: wire.Telemetry) -> None:
         with self._lock:
