@@ -9,10 +9,12 @@ coordinator publish (contract messages on their keys), so each case is set up ex
 - the labels: flying, holding, landed, lost-link (telemetry older than 3 s)
 - the coordinator's allocation in the UAV's panel
 - a validity window typed into the form: the zone the map service holds has that window
+- an ED-269 file dropped on the map: imported (a broken file dropped: refused, nothing changed)
 """
 
 from __future__ import annotations
 
+import json
 import threading
 from collections.abc import Iterator
 from datetime import UTC, datetime, timedelta
@@ -24,6 +26,7 @@ import zenoh
 
 from fleet.contract import keys
 from fleet.contract import messages as wire
+from fleet.contract.zone_formats import ed269_document
 from fleet.services.map_client import MapClient
 from tests.conftest import FRAME, MapServiceRunner, Processes, Router, fleet_argv, square_zone
 from tests.test_console_support import (
@@ -206,4 +209,26 @@ def test_alerts_labels_and_the_panel_in_the_browser(
         assert "validity end is not after its start" in page.inner_text("#reply")
         assert map_client.status().revision == revision
         assert "timed2" not in {z.id for z in map_client.snapshot().zones}
+
+        # --- files dropped on the map: a broken one is refused, an ED-269 one imported ---
+        def drop(name: str, text: str) -> None:
+            page.evaluate("([name, text]) => { const dt = new DataTransfer();"
+                          " dt.items.add(new File([text], name, {type: 'application/json'}));"
+                          " document.querySelector('#map').dispatchEvent(new DragEvent('drop',"
+                          " {dataTransfer: dt, bubbles: true, cancelable: true})); }",
+                          [name, text])
+
+        drop("broken.json", '{"title": "UAS zones", "features": [')
+        page.wait_for_function("fleetConsole.replies.length > 2", timeout=10_000)
+        broken = page.evaluate("fleetConsole.replies[2]")
+        assert not broken["accepted"] and broken["rejection"]["code"] == "malformed"
+        assert map_client.status().revision == revision
+        ed269 = square_zone("ed1", -400, 1600, 100, upper={"value": 120.0})
+        drop("zones-ed269.json", json.dumps(ed269_document([ed269])))
+        page.wait_for_function("fleetConsole.replies.length > 3", timeout=10_000)
+        imported = page.evaluate("fleetConsole.replies[3]")
+        assert imported["accepted"] and imported["imported"]["format"] == "ed269", imported
+        held = next(z for z in map_client.snapshot().zones if z.id == "ed1")
+        assert held.geometry == ed269.geometry and held.upper.value == 120.0
+        assert "1 zones, ed269" in page.inner_text("#reply")
         assert page.console_errors == []
