@@ -10,6 +10,8 @@ coordinator publish (contract messages on their keys), so each case is set up ex
 - the coordinator's allocation in the UAV's panel
 - a validity window typed into the form: the zone the map service holds has that window
 - an ED-269 file dropped on the map: imported (a broken file dropped: refused, nothing changed)
+- the marker's heading (the arrow turned to the velocity) and a repair's highlighted leg,
+  which fades after 8 s while the path stays
 """
 
 from __future__ import annotations
@@ -48,6 +50,12 @@ LIVE: dict[str, tuple[float, float, float, wire.VehicleState, Lease, str]] = {
 }
 
 
+#: velocities (east, north, up) m/s; the others are at rest (no heading: the arrow points east)
+VELOCITY = {"out1": (0.0, 5.0, 0.0), "high1": (5.0, -5.0, 0.0)}
+#: the arrow glyph points east: rotated by heading - 90 degrees
+ROTATION = {"out1": "rotate(-90deg)", "high1": "rotate(45deg)", "land1": "rotate(0deg)"}
+
+
 class Vehicles:
     """Publishes every UAV of ``LIVE`` (as its vehicle agent would), fresh, until closed; and
     one sample of ``lost1`` 10 s old."""
@@ -62,7 +70,8 @@ class Vehicles:
                lease: Lease, reason: str, at: datetime) -> wire.Telemetry:
         return wire.Telemetry(fleet=self.fleet, uav_id=uav, seq=self.seq, time=at,
                               position=FRAME.to_wgs84(east, north), alt_m=alt,
-                              velocity_m_s=(0.0, 0.0, 0.0), state=state, map_lease=lease,
+                              velocity_m_s=VELOCITY.get(uav, (0.0, 0.0, 0.0)), state=state,
+                              map_lease=lease,
                               hold_reason=reason)
 
     def put(self, t: wire.Telemetry) -> None:
@@ -164,6 +173,12 @@ def test_alerts_labels_and_the_panel_in_the_browser(
             classes = page.get_attribute(f".uav-marker[data-uav={uav}]", "class") or ""
             assert state in classes.split(), (uav, classes)
 
+        # --- the heading: the arrow turned to the velocity (compass: 0 north, 90 east) -----
+        for uav, rotation in ROTATION.items():
+            transform = page.evaluate("(u) => document.querySelector(`.uav-marker[data-uav=${u}]"
+                                      " .uav-icon`).style.transform", uav)
+            assert transform == rotation, (uav, transform)
+
         # --- the coordinator's allocation in the panel ---------------------------------
         status = wire.CoordinatorStatus(
             fleet=fleet_name, revision=1, updated_at=datetime.now(UTC),
@@ -231,4 +246,24 @@ def test_alerts_labels_and_the_panel_in_the_browser(
         held = next(z for z in map_client.snapshot().zones if z.id == "ed1")
         assert held.geometry == ed269.geometry and held.upper.value == 120.0
         assert "1 zones, ed269" in page.inner_text("#reply")
+
+        # --- a repaired path: its recomputed leg highlighted, then faded after 8 s -------
+        legs = [wire.PathLeg(from_target=None, to_target="T1", length_m=100.0,
+                             waypoints=[FRAME.to_wgs84(300, 20), FRAME.to_wgs84(300, 120)]),
+                wire.PathLeg(from_target="T1", to_target=None, length_m=100.0,
+                             waypoints=[FRAME.to_wgs84(300, 120), FRAME.to_wgs84(300, 220)])]
+        repaired = wire.Path(
+            fleet=fleet_name, uav_id="out1", mission_id="m", mission_revision=1,
+            path_revision=2, map_revision=1, altitude_m=40.0, speed_m_s=5.0, legs=legs,
+            targets=[wire.MissionTarget(id="T1", position=FRAME.to_wgs84(300, 120))],
+            length_m=200.0, planned_at=datetime.now(UTC),
+            repair=wire.RepairInfo(full_plan=False, kept=[0], recomputed=[1], compute_ms=2.0))
+        session.put(keys.uav(fleet_name, "out1", "path"), wire.to_json_bytes(repaired))
+        page.wait_for_function("document.querySelectorAll('path.leg-recomputed').length === 1",
+                               timeout=5_000)
+        assert page.locator("path.leg-kept").count() == 1
+        page.wait_for_function("document.querySelectorAll('path.leg-recomputed').length === 0"
+                               " && document.querySelectorAll('path.leg-kept').length === 0",
+                               timeout=15_000)
+        assert page.locator("path.leg").count() == 2  # the path stays, plain
         assert page.console_errors == []
