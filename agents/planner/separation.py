@@ -33,11 +33,6 @@ from fleet.contract.geodesy import LocalFrame
 from planner_core.separation import Kinematics, Minima, Trajectory, first_conflict
 
 Clock = Callable[[], float]
-#: The planners keep this fraction more than the horizontal and vertical minima between
-#: intents: the vehicles fly their intents within metres and seconds, not exactly
-#: (acceleration, braking at a hold, the climb), and the flown separation is what is judged
-#: against the minima (a 20-UAV benchmark flew a resolved pair 29.2 m apart for 30 m).
-PLANNING_MARGIN = 0.2
 #: The time buffer is never less than this many wall seconds (at a time scale of 20 the 5 s
 #: buffer is 0.25 wall seconds: one late wake-up of a loaded process).
 MIN_TIME_BUFFER_WALL_S = 1.0
@@ -93,7 +88,7 @@ class SeparationAgent:
     @property
     def minima(self) -> Minima:
         m = minima_of(self.wire_minima)
-        return Minima(m.horizontal_m * (1 + PLANNING_MARGIN), m.vertical_m * (1 + PLANNING_MARGIN),
+        return Minima(m.horizontal_m, m.vertical_m,
                       max(m.time_s / self.time_scale, MIN_TIME_BUFFER_WALL_S))
 
     def on_telemetry(self, t: wire.Telemetry) -> None:
