@@ -44,7 +44,7 @@ What it does with the autopilot (``link.Link``):
 
 Every step that a test or an operator may want to time is printed on stdout as one JSON line
 (``event``: ready, connected, phase, upload, takeoff, started, repair, hold, resumed, fence,
-window, resync, link, stream, zone_dropped, margin, complete, error).
+window, resync, link, stream, zone_dropped, rejected, margin, complete, error).
 """
 
 from __future__ import annotations
@@ -75,9 +75,11 @@ from agents.mavsdk_vehicle.phase import Machine, Phase, TransitionError
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.bus import json_encoding
-from fleet.contract.geodesy import LocalFrame
+from fleet.contract.geodesy import GeodesyError, LocalFrame
 from fleet.contract.lease import DEFAULT_LEASE_S, MapLease
+from fleet.contract.operating_area import AreaCheck
 from fleet.contract.path_trust import assigned_mission, judge_path
+from fleet.contract.rejections import Rejections, validation_reason
 from fleet.services.map_client import (
     MapClient,
     MapServiceError,
@@ -128,6 +130,9 @@ class MavsdkVehicleNode:
         self.opt = options
         self.link = link or Link(options.connect, options.sysid)
         self.frame: LocalFrame | None = None
+        self.area: AreaCheck | None = None  # the operating area, from the map service
+        self.rejections = Rejections(log)  # inputs dropped (counted in the telemetry)
+        self._telemetry_error = ""  # the last error of the telemetry loop (logged once)
         self._inbox: asyncio.Queue[tuple[str, Any]] = asyncio.Queue()
         self._wake = asyncio.Event()
         self._map_revision = -1
@@ -180,13 +185,17 @@ class MavsdkVehicleNode:
         return keys.uav(self.fleet, self.uav_id, topic)
 
     # --- setup ----------------------------------------------------------------------------
-    async def _wait_for_map_service(self, stop: asyncio.Event) -> LocalFrame | None:
+    async def _wait_for_map_service(self, stop: asyncio.Event) -> AreaCheck | None:
+        """The operating area from the map service's status (its origin is the frame's): the
+        check every path is held to before a coordinate of it is converted."""
         client = MapClient(self.session, self.fleet, timeout_s=2.0)
         loop = asyncio.get_running_loop()
         while not stop.is_set():
             try:
-                return await loop.run_in_executor(None, client.frame)
-            except (MapServiceUnreachable, MapServiceError, ValidationError) as error:
+                status = await loop.run_in_executor(None, client.status)
+                return AreaCheck(status.area)
+            except (MapServiceUnreachable, MapServiceError, ValidationError,
+                    GeodesyError) as error:
                 log.info("waiting for the map service: %s", error)
                 await asyncio.sleep(0.2)
         return None
@@ -194,10 +203,11 @@ class MavsdkVehicleNode:
     async def serve(self, stop: asyncio.Event, ready: Callable[[], None] | None = None) -> int:
         """Run until ``stop``; returns an exit code (0, or 5: no autopilot in time)."""
         self._stop = stop
-        frame = await self._wait_for_map_service(stop)
-        if frame is None:
+        area = await self._wait_for_map_service(stop)
+        if area is None:
             return 0
-        self.frame = frame
+        self.area = area
+        self.frame = area.frame
         opening = asyncio.create_task(self.link.open(self.opt.autopilot_timeout_s))
         stopping = asyncio.create_task(stop.wait())
         await asyncio.wait({opening, stopping}, return_when=asyncio.FIRST_COMPLETED)
@@ -283,21 +293,36 @@ class MavsdkVehicleNode:
             except asyncio.QueueEmpty:
                 return
             if what == "map":
-                self._on_map(payload)
+                self._guarded("map", "map", self._on_map, payload)
             elif what == "path":
-                self._on_path_bytes(*payload)
+                self._guarded(payload[0], "path", self._on_path_bytes, *payload)
             elif what == "mission":
-                self._on_mission_bytes(payload)
+                self._guarded(self._key("mission"), "mission", self._on_mission_bytes,
+                              payload)
             elif what == "heartbeat":
-                self._on_heartbeat(*payload)
+                self._guarded(keys.map_heartbeat(self.fleet), "map heartbeat",
+                              self._on_heartbeat, *payload)
+
+    def _guarded(self, sender: str, what: str, handle: Callable[..., None],
+                 *args: Any) -> None:
+        """The one guard per input: whatever it raises is a logged, counted rejection (as in
+        the sim vehicle); the agent keeps flying what it flies."""
+        try:
+            handle(*args)
+        except Exception as error:  # a bug or an input nobody foresaw: drop it, keep flying
+            self.rejections.failed(sender, what, error)
+            emit("rejected", what=what, reason=self.rejections.last)
 
     def _on_heartbeat(self, heard_at: float, raw: bytes) -> None:
         try:
             beat = wire.MapHeartbeat.model_validate_json(raw)
         except ValidationError as error:
-            log.warning("ignoring a malformed map heartbeat: %s", error.errors()[:1])
+            self.rejections.reject(keys.map_heartbeat(self.fleet), "map heartbeat",
+                                   validation_reason(error))
             return
         if beat.fleet != self.fleet:
+            self.rejections.reject(keys.map_heartbeat(self.fleet), "map heartbeat",
+                                   f"for fleet {beat.fleet}, not {self.fleet}")
             return
         if self.opt.map_lease_s is None:
             self.lease.duration_s = beat.lease_s
@@ -329,11 +354,23 @@ class MavsdkVehicleNode:
         self._map_revision = state.revision
         self.lease.applied(state.revision, state.digest)
 
+    def _reject_path(self, key_expr: str, reason: str) -> None:
+        self.rejections.reject(key_expr, "path", reason)
+        emit("rejected", what="path", reason=self.rejections.last)
+
     def _on_path_bytes(self, key_expr: str, raw: bytes, received: float) -> None:
         try:
             path = wire.Path.model_validate_json(raw)
         except ValidationError as error:
-            log.warning("ignoring a malformed path: %s", error.errors()[:1])
+            self._reject_path(key_expr, validation_reason(error))
+            return
+        if path.fleet != self.fleet or path.uav_id != self.uav_id:
+            self._reject_path(key_expr, f"for {path.fleet}/{path.uav_id}, not this UAV")
+            return
+        assert self.area is not None
+        problem = self.area.problem(path)  # before a single coordinate is converted
+        if problem is not None:
+            self._reject_path(key_expr, problem)
             return
         newest = max(self.path.path_revision if self.path is not None else 0,
                      self._pending.path_revision if self._pending is not None else 0)
@@ -380,9 +417,24 @@ class MavsdkVehicleNode:
             except TransitionError as error:  # a bug: say so, keep serving
                 log.error("%s", error)
                 emit("error", reason=str(error))
+            except Exception as error:  # a bug or an input nobody foresaw: keep serving
+                self._step_failed(error)
+                await asyncio.sleep(0.5)  # a bug that repeats does not spin
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._wake.wait(), 0.1)
             self._wake.clear()
+
+    def _step_failed(self, error: Exception) -> None:
+        """A control step raised: counted and logged as a rejection of the path it was
+        applying (dropped, so it is not tried again), else of the step itself."""
+        if self._pending is not None:
+            sender, what = self._key("path"), f"path {self._pending.path_revision}"
+            self._pending = None
+            self._pending_since = None
+        else:
+            sender, what = "control loop", "step"
+        self.rejections.failed(sender, what, error)
+        emit("error", reason=self.rejections.last)
 
     def _report_streams(self) -> None:
         s = self.link.state
@@ -896,14 +948,21 @@ class MavsdkVehicleNode:
             next_target=next_target, targets_done=list(self.targets_done),
             hold_reason=self._hold_reason[:512] if self.state is wire.VehicleState.HOLDING
             else "",
-            map_lease="fresh" if self.lease.fresh(time.monotonic()) else "expired")
+            map_lease="fresh" if self.lease.fresh(time.monotonic()) else "expired",
+            rejected_inputs=self.rejections.count, last_rejection=self.rejections.last)
 
     async def _telemetry_loop(self, stop: asyncio.Event, pub: zenoh.Publisher) -> None:
         period = 1.0 / self.opt.rate_hz
         while not stop.is_set():
-            telemetry = self.telemetry()
-            if telemetry is not None:
-                payload = wire.to_json_bytes(telemetry)
-                self._latest = payload
-                pub.put(payload)
+            try:
+                telemetry = self.telemetry()
+                if telemetry is not None:
+                    payload = wire.to_json_bytes(telemetry)
+                    self._latest = payload
+                    pub.put(payload)
+            except Exception as error:  # e.g. an autopilot sample no message takes: go on
+                text = f"{type(error).__name__}: {error}"
+                if text != self._telemetry_error:  # logged once, not 5 times a second
+                    self._telemetry_error = text
+                    log.error("telemetry not published: %s", text, exc_info=error)
             await asyncio.sleep(period)

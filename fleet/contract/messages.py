@@ -485,8 +485,8 @@ class Path(WireModel):
     mission_revision: int = Field(ge=0)
     path_revision: int = Field(ge=1)
     map_revision: int = Field(ge=0)
-    altitude_m: float = Field(gt=0)
-    speed_m_s: float = Field(gt=0)
+    altitude_m: float = Field(gt=0, le=10_000)  # the bounds of Mission's: a vehicle flies it
+    speed_m_s: float = Field(gt=0, le=150)
     legs: list[PathLeg]
     targets: list[MissionTarget]  # the targets still to visit, in visiting order
     done_targets: list[str] = Field(default_factory=list)
