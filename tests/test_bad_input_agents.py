@@ -261,6 +261,51 @@ def test_planner_agent_rejects_bad_telemetry_and_accepts_its_twin(fleet: Fleet,
         "the valid twin was rejected"
 
 
+INTENT_UAV = "i1"  # another UAV of the fleet, whose intents the planner deconflicts against
+
+
+def an_intent(fleet: str, *, vertex: tuple[float, float] | None = None) -> wire.Intent:
+    far_end = vertex or ll(-900, -900)
+    return wire.Intent(fleet=fleet, uav_id=INTENT_UAV, mission_id="other",
+                       path_revision=next(_REVISIONS), map_revision=0, t0=wire.utc_now(),
+                       vertices=[(*ll(-800, -800), 30.0, 0.0), (*far_end, 30.0, 20.0)])
+
+
+PLANNER_INTENT_CASES = [
+    Case("vertex-far-lon", lambda f: as_json(an_intent(f, vertex=FAR_LON_LAT)), "vertices[1]",
+         lambda f: as_json(an_intent(f))),
+    Case("vertex-near-pole", lambda f: as_json(an_intent(f, vertex=(11.0, 89.99))),
+         "vertices[1]", lambda f: as_json(an_intent(f, vertex=ll(-700, -900)))),
+    Case("vertex-beyond-reach",
+         lambda f: as_json(an_intent(f, vertex=ll(AREA_RADIUS_M * 2.5, 0))), "flight reach",
+         lambda f: as_json(an_intent(f, vertex=ll(AREA_RADIUS_M * 1.5, 0)))),
+]
+
+
+@pytest.mark.parametrize("case", PLANNER_INTENT_CASES, ids=lambda c: c.name)
+def test_planner_agent_rejects_a_bad_intent_and_accepts_its_twin(fleet: Fleet,
+                                                                case: Case) -> None:
+    """Another UAV's intent is held to the operating area before a vertex is converted: a
+    reasoned rejection (not the generic guard's internal error); its twin is taken."""
+    key = keys.intent(fleet.name, INTENT_UAV)
+    before = planner_status(fleet)
+    fleet.put(key, case.bad(fleet.name))
+    wait_until(lambda: planner_status(fleet).rejected_inputs == before.rejected_inputs + 1,
+               15, "the planner to count the rejection")
+    after = planner_status(fleet)
+    assert fleet.procs["planner"].poll() is None
+    assert case.reason in after.last_rejection, after.last_rejection
+    assert key in after.last_rejection and "internal error" not in after.last_rejection
+    assert (after.mission_revision, after.path_revision) == (before.mission_revision,
+                                                             before.path_revision)
+    fleet.put(key, case.twin(fleet.name))
+    fleet.put(key, _sentinel(fleet.name))
+    wait_until(lambda: planner_status(fleet).rejected_inputs > after.rejected_inputs, 15,
+               "the sentinel")
+    assert planner_status(fleet).rejected_inputs == after.rejected_inputs + 1, \
+        "the valid twin was rejected"
+
+
 VEHICLE_PATH_CASES = [
     Case("waypoint-far-lon", lambda f: as_json(a_path(f, waypoint=FAR_LON_LAT)),
          "legs[0].waypoints[1]", lambda f: as_json(a_path(f))),

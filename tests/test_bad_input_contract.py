@@ -80,6 +80,14 @@ def fleet_missions(draw: st.DrawFn) -> wire.FleetMission:
                              targets=_targets(wire.FleetTarget, draw), issued_at=NOW)
 
 
+@st.composite
+def intents(draw: st.DrawFn) -> wire.Intent:
+    points = draw(st.lists(POINTS, min_size=1, max_size=4))
+    return wire.Intent(fleet="f", uav_id="u", mission_id="m", path_revision=1, map_revision=0,
+                       t0=NOW, vertices=[(lon, lat, 30.0, float(i))
+                                         for i, (lon, lat) in enumerate(points)])
+
+
 def _usable(point: tuple[float, float], limit_m: float) -> bool:
     try:
         east, north = FRAME.to_local(*point)
@@ -99,6 +107,8 @@ def _positions(m: wire.WireModel) -> list[tuple[tuple[float, float], float]]:
                 *((p, flight) for p in m.escape or ())]
     if isinstance(m, wire.Telemetry):
         return [(m.position, flight)]
+    if isinstance(m, wire.Intent):
+        return [((lon, lat), flight) for lon, lat, _alt_m, _t_s in m.vertices]
     assert isinstance(m, wire.FleetMission)
     return [*((u.start, task) for u in m.uavs),
             *((u.final, task) for u in m.uavs if u.final is not None),
@@ -118,7 +128,7 @@ def _consume(m: wire.WireModel) -> None:
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.one_of(missions(), paths(), telemetry(), fleet_missions()))
+@given(st.one_of(missions(), paths(), telemetry(), fleet_missions(), intents()))
 def test_validated_messages_are_convertible_and_rejected_ones_are_not(
         message: wire.WireModel) -> None:
     problems = CHECK.problems(message)
@@ -137,14 +147,22 @@ def test_every_position_bearing_message_type_is_checked() -> None:
                        velocity_m_s=(0.0, 0.0, 0.0), state=wire.VehicleState.IDLE),
         wire.FleetMission(fleet="f", mission_id="m", uavs=[wire.FleetUav(id="u", start=far)],
                           issued_at=NOW),
+        wire.Intent(fleet="f", uav_id="u", mission_id="m", path_revision=1, map_revision=0,
+                    t0=NOW, vertices=[(*ORIGIN, 30.0, 0.0), (*far, 30.0, 10.0)]),
     ]
+    twins: dict[type, dict[str, object]] = {
+        wire.Mission: {"start": ORIGIN},
+        wire.Telemetry: {"position": ORIGIN},
+        wire.FleetMission: {"uavs": [wire.FleetUav(id="u", start=ORIGIN)]},
+        wire.Intent: {"vertices": [(*ORIGIN, 30.0, 0.0), (*FRAME.to_wgs84(500.0, 0.0), 30.0,
+                                                           10.0)]},
+    }
     for message in examples:
         assert CHECK.problem(message) is not None, type(message).__name__
-        twin = message.model_copy(update={"start": ORIGIN} if not isinstance(
-            message, (wire.Telemetry, wire.FleetMission)) else (
-            {"position": ORIGIN} if isinstance(message, wire.Telemetry)
-            else {"uavs": [wire.FleetUav(id="u", start=ORIGIN)]}))
+        twin = message.model_copy(update=twins[type(message)])
         assert CHECK.problem(twin) is None, type(message).__name__
+    intent = examples[-1]
+    assert CHECK.problem(intent) is not None and "vertices[1]" in CHECK.problem(intent)
 
 
 EXAMPLES = sorted((Path(__file__).parent / "contract_examples").glob("*.json"))
@@ -157,7 +175,8 @@ def test_every_contract_example_passes_the_check_or_has_no_positions(example: Pa
     carries positions fails, one that carries none still passes."""
     message = wire.parse_message(example.read_bytes())
     positions = _positions(message) if isinstance(
-        message, (wire.Mission, wire.Path, wire.Telemetry, wire.FleetMission)) else []
+        message, (wire.Mission, wire.Path, wire.Telemetry, wire.FleetMission, wire.Intent)
+    ) else []
     near = AreaCheck(wire.OperatingArea(origin=positions[0][0] if positions else ORIGIN,
                                         radius_m=50_000.0))
     assert near.problems(message) == []

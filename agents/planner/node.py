@@ -209,6 +209,11 @@ class PlannerNode:
         if sender != keys.intent(self.fleet, intent.uav_id):
             self.rejections.reject(sender, "intent", f"intent of {intent.uav_id} on {sender}")
             return None
+        assert self.area is not None
+        problem = self.area.problem(intent)  # before a vertex is converted
+        if problem is not None:
+            self.rejections.reject(sender, "intent", problem)
+            return None
         if self.separation.on_intent(intent) and self.core is not None:
             return self.core.replan("separation")
         return None

@@ -13,8 +13,8 @@ Two limits, because a UAV may leave the disc to go round a zone that overhangs i
 
 - **task points** (a mission's start, final and targets, a fleet mission's UAV homes and
   targets) must lie inside the area: within ``radius_m`` of the origin;
-- **flight points** (path waypoints, an escape, a vehicle's telemetry position) within
-  ``FLIGHT_REACH_FACTOR × radius_m``.
+- **flight points** (path waypoints, an escape, a vehicle's telemetry position, the vertices
+  of a UAV's 4-D intent) within ``FLIGHT_REACH_FACTOR × radius_m``.
 
 Zones are checked by the map service (``fleet.services.zone_validation``); a map change or
 snapshot comes from it, so roles do not re-check zones here.
@@ -103,6 +103,9 @@ def _points(message: wire.WireModel) -> _Points:
             yield f"escape[{j}]", point, False
     elif isinstance(message, wire.Telemetry):
         yield "position", message.position, False
+    elif isinstance(message, wire.Intent):
+        for i, (lon, lat, _alt_m, _t_s) in enumerate(message.vertices):
+            yield f"vertices[{i}]", (lon, lat), False
     elif isinstance(message, wire.FleetMission):
         for i, uav in enumerate(message.uavs):
             yield f"uavs[{i}].start", uav.start, True
