@@ -22,19 +22,31 @@ from typing import Any
 
 import pytest
 import zenoh
+from shapely.geometry import Point, Polygon, box
 
 from fleet.contract.messages import (
     AddOp,
     EditRequest,
+    OperatingArea,
     RejectionCode,
     Zone,
     to_json_bytes,
 )
+from fleet.contract.zone_geometry import MIN_WIDTH_M, thin_part
 from fleet.services.map_client import MapClient
-from fleet.services.zone_validation import DEFAULT_MAX_REQUEST_BYTES
-from tests.conftest import FRAME, MapServiceRunner, Processes, Router, fleet_argv
+from fleet.services.zone_validation import DEFAULT_MAX_REQUEST_BYTES, check_zone
+from tests.conftest import (
+    AREA_RADIUS_M,
+    FRAME,
+    ORIGIN,
+    MapServiceRunner,
+    Processes,
+    Router,
+    fleet_argv,
+)
 
 FLEET = f"bad-map-{os.getpid()}"
+AREA = OperatingArea(origin=ORIGIN, radius_m=AREA_RADIUS_M)
 
 
 @pytest.fixture(scope="module")
@@ -64,6 +76,12 @@ COLLINEAR = ring((0, 0), (100, 0), (200, 0))
 DIAGONAL = ring((0, 0), (300, 300), (600, 600))
 SLIVER = ring((0, 0), (1000, 0), (1000, 0.02), (0, 0.02))  # 2 cm wide
 STRIP = ring((0, 0), (1000, 0), (1000, 1), (0, 1))  # 1 m wide: thin but real
+# a 100 m square with a 1 km × 1 cm needle: its mean width (8 m) passes, its minimum fails
+NEEDLE = ring((0, 0), (100, 0), (100, 50), (1100, 50), (1100, 50.01), (100, 50.01), (100, 100),
+              (0, 100))
+# the same square with a 1 km × 1 m corridor: thin but real
+CORRIDOR = ring((0, 0), (100, 0), (100, 50), (1100, 50), (1100, 51), (100, 51), (100, 100),
+                (0, 100))
 BOWTIE = ring((0, 0), (100, 100), (100, 0), (0, 100))
 SQUARE = ring((0, 0), (100, 0), (100, 100), (0, 100))
 SWAPPED = [[lat, lon] for lon, lat in SQUARE]
@@ -82,8 +100,8 @@ def _rejected_and_unchanged(client: MapClient, zone: Zone, code: RejectionCode) 
 
 
 @pytest.mark.parametrize(("bad", "twin"), [(COLLINEAR, SQUARE), (DIAGONAL, STRIP),
-                                           (SLIVER, STRIP)],
-                         ids=["collinear", "diagonal-collinear", "2cm-sliver"])
+                                           (SLIVER, STRIP), (NEEDLE, CORRIDOR)],
+                         ids=["collinear", "diagonal-collinear", "2cm-sliver", "1cm-needle"])
 def test_a_zero_area_or_sliver_polygon_is_rejected_by_raw_edit(
         service: MapClient, bad: list[list[float]], twin: list[list[float]],
         request: pytest.FixtureRequest) -> None:
@@ -92,6 +110,26 @@ def test_a_zero_area_or_sliver_polygon_is_rejected_by_raw_edit(
                                       RejectionCode.INVALID_GEOMETRY)
     assert "sliver" in message or "zero area" in message
     assert service.add(polygon_zone(f"twin-{name}", twin)).accepted
+
+
+def test_a_needle_is_refused_for_its_minimum_width_where_it_is() -> None:
+    """Exactly (shapely): the needle's mean width passes, the minimum-width test finds the
+    1 km part narrower than 0.1 m, and the reason says where it is (lon/lat); the 1 m
+    corridor on the same square passes every test."""
+    needle = Polygon([FRAME.to_local(*p) for p in NEEDLE])
+    assert 2 * needle.area / needle.length > MIN_WIDTH_M  # the mean-width test lets it by
+    found = thin_part(needle)
+    assert found is not None
+    length_m, (east, north) = found
+    assert length_m == pytest.approx(1000.0, abs=1.0)
+    assert box(100, 49.9, 1100, 50.1).contains(Point(east, north))
+    assert thin_part(Polygon([FRAME.to_local(*p) for p in CORRIDOR])) is None
+    rejection = check_zone(polygon_zone("needle", NEEDLE), AREA)
+    assert rejection is not None and rejection.code is RejectionCode.INVALID_GEOMETRY
+    lon, lat = FRAME.to_wgs84(east, north)
+    assert "narrower than 0.1 m" in rejection.message
+    assert f"at lon {lon:.7f}, lat {lat:.7f}" in rejection.message, rejection.message
+    assert check_zone(polygon_zone("corridor", CORRIDOR), AREA) is None
 
 
 def test_a_self_intersection_is_reported_in_lon_lat(service: MapClient) -> None:

@@ -148,7 +148,7 @@ def _check_polygon(geometry: PolygonGeometry, frame: LocalFrame) -> tuple[str, s
         return RejectionCode.INVALID_GEOMETRY, f"invalid polygon: {reason}{hint}"
     sliver = sliver_problem(polygon)
     if sliver is not None:
-        return RejectionCode.INVALID_GEOMETRY, sliver
+        return RejectionCode.INVALID_GEOMETRY, _in_lon_lat(sliver, frame)
     return polygon
 
 
