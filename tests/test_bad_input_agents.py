@@ -16,6 +16,7 @@ import itertools
 import json
 import os
 import subprocess
+import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +27,8 @@ import zenoh
 
 from fleet.contract import keys
 from fleet.contract import messages as wire
+from fleet.services.allocation import SearchLimits
+from fleet.services.coordinator_node import CoordinatorNode
 from fleet.services.map_client import MapClient
 from tests.conftest import (
     AREA_RADIUS_M,
@@ -410,3 +413,52 @@ def test_coordinator_rejects_bad_telemetry_and_accepts_its_twin(fleet: Fleet,
                "the sentinel")
     assert coordinator_status(fleet).rejected_inputs == after.rejected_inputs + 1, \
         "the valid twin was rejected"
+
+
+class _FaultySubmitCoordinator(CoordinatorNode):
+    """The real coordinator with one seeded fault switch: handling a submit of the mission
+    ``FAULT_MISSION`` raises, as a bug nobody foresaw would (every other input is real)."""
+
+    def _handle(self, what: str, payload: Any,
+                replies: list[tuple[zenoh.Query, bytes, str]]) -> None:
+        if what == "submit" and payload.payload is not None \
+                and FAULT_MISSION.encode() in payload.payload.to_bytes():
+            raise RuntimeError("seeded fault: the submit handler failed")
+        super()._handle(what, payload, replies)
+
+
+FAULT_MISSION = "seeded-fault"
+
+
+def test_a_submit_whose_handling_raises_gets_an_error_reply_and_its_twin_is_accepted(
+        session: zenoh.Session, fleet_name: str, map_service: MapServiceRunner) -> None:
+    """The guard answers: the submit is rejected with the error (no silent timeout), counted,
+    nothing changed; the coordinator serves on and accepts the valid twin."""
+    node = _FaultySubmitCoordinator(session, fleet_name, limits=SearchLimits(
+        time_limit_s=0.5, metaheuristic="greedy_descent"))
+    stop, ready = threading.Event(), threading.Event()
+    worker = threading.Thread(target=node.serve, args=(stop, ready.set), daemon=True)
+    worker.start()
+    try:
+        assert ready.wait(30), "the coordinator did not start"
+        f = Fleet(fleet_name, session, {}, {})
+        key = keys.coordinator_submit(fleet_name)
+        bad = a_fleet_mission(fleet_name).model_copy(update={"mission_id": FAULT_MISSION})
+        reply = wire.FleetMissionReply.model_validate_json(
+            f.query(key, wire.to_json_bytes(bad), timeout_s=15))
+        assert not reply.accepted and reply.revision == 0
+        assert "internal error RuntimeError: seeded fault" in reply.message, reply.message
+        status = wire.CoordinatorStatus.model_validate_json(
+            f.query(keys.coordinator_status(fleet_name)))
+        assert status.rejected_inputs == 1 and "seeded fault" in status.last_rejection
+        assert status.mission_id is None or status.mission_id != FAULT_MISSION
+        assert worker.is_alive()
+        reply = wire.FleetMissionReply.model_validate_json(
+            f.query(key, as_json(a_fleet_mission(fleet_name)), timeout_s=15))
+        assert reply.accepted, reply.message
+        status = wire.CoordinatorStatus.model_validate_json(
+            f.query(keys.coordinator_status(fleet_name)))
+        assert status.mission_id == "bad-input" and status.rejected_inputs == 1
+    finally:
+        stop.set()
+        worker.join(10)

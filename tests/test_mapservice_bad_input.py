@@ -116,6 +116,7 @@ def test_rejected_with_reason_and_nothing_changes(
     seeded: MapClient, payload: bytes, code: RejectionCode
 ) -> None:
     before = seeded.snapshot()
+    counted = seeded.status().rejected_inputs
     reply = seeded.send_raw(payload)
     assert not reply.accepted
     assert reply.rejection is not None
@@ -123,6 +124,9 @@ def test_rejected_with_reason_and_nothing_changes(
     assert reply.rejection.message
     assert reply.revision == before.revision
     assert seeded.snapshot() == before
+    status = seeded.status()  # counted once, with its reason
+    assert status.rejected_inputs == counted + 1
+    assert reply.rejection.message[:200] in status.last_rejection, status.last_rejection
     # still answering, still editing: a valid edit right after the bad one is accepted
     probe = f"probe-{before.revision}"
     assert seeded.add(circle_zone(probe, 900.0)).accepted

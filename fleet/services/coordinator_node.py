@@ -143,6 +143,7 @@ class CoordinatorNode:
                 self._handle(what, payload, replies)
             except Exception as error:
                 self.rejections.failed(str(sender), what, error)
+                self._answer_failed(what, payload, error, replies)
         core.check_lost(time.monotonic(), self.lost_after_s, self.unreachable_max_s)
         try:
             missions = core.reallocate()
@@ -154,7 +155,31 @@ class CoordinatorNode:
         for query, body, kind in replies:  # answered once the allocation is published
             own_key = (keys.coordinator_status(self.fleet) if kind == "coordinator_status"
                        else keys.coordinator_submit(self.fleet))  # a query may glob
-            query.reply(own_key, body, encoding=json_encoding(kind))
+            try:
+                query.reply(own_key, body, encoding=json_encoding(kind))
+            except Exception as error:  # e.g. the querier gave up: the others still answered
+                log.warning("could not answer a %s query: %s", kind, error)
+
+    def _answer_failed(self, what: str, payload: Any, error: Exception,
+                       replies: list[tuple[zenoh.Query, bytes, str]]) -> None:
+        """A query whose handling raised still gets an answer, never silence: a submit is
+        rejected with the error (the operator's tool does not wait for its timeout), a status
+        query gets an error reply."""
+        if what not in ("submit", "status") or any(q is payload for q, _b, _k in replies):
+            return
+        text = f"internal error {type(error).__name__}: {error}"
+        if what == "status":
+            try:
+                payload.reply_err(text[:4096].encode())
+            except Exception as reply_error:
+                log.warning("could not answer a status query: %s", reply_error)
+            return
+        core = self.core
+        reply = wire.FleetMissionReply(
+            accepted=False, revision=core.revision if core is not None else 0,
+            message=(f"{text} (not accepted; `fleet mission status` shows the mission "
+                     "the coordinator holds)")[:4096])
+        replies.append((payload, wire.to_json_bytes(reply), "fleet_mission_reply"))
 
     def status(self) -> wire.CoordinatorStatus:
         assert self.core is not None
