@@ -35,6 +35,9 @@ ENTRY_POINTS = {
     "coordinator": fleet_argv("coordinator"),
     "planner": [sys.executable, "-m", "agents.planner", "--uav", "u1"],
     "sim-vehicle": [sys.executable, "-m", "sim_agents.vehicle", "--uav", "u1"],
+    "mavsdk-vehicle": [sys.executable, "-m", "agents.mavsdk_vehicle", "--uav", "u1"],
+    "autopilot": [sys.executable, "-m", "sim_agents.autopilot", "--uav", "u1",
+                  "--connect", "udpout://127.0.0.1:9"],
 }
 
 
@@ -46,8 +49,10 @@ def test_a_log_level_typo_is_a_usage_error_in_every_entry_point(name: str) -> No
 
 def test_valid_log_levels_parse_in_every_entry_point() -> None:
     """The twin (in process, the same parsers): any case of a real level is accepted."""
+    from agents.mavsdk_vehicle.__main__ import build_parser as mavsdk_parser
     from agents.planner.__main__ import build_parser as planner_parser
     from fleet.cli.main import build_parser as fleet_parser
+    from sim_agents.autopilot.__main__ import build_parser as autopilot_parser
     from sim_agents.vehicle.__main__ import build_parser as vehicle_parser
 
     for level in ("debug", "Info", "WARNING"):
@@ -55,6 +60,10 @@ def test_valid_log_levels_parse_in_every_entry_point() -> None:
                                            ).log_level == level.upper()
         assert vehicle_parser().parse_args(["--uav", "u", "--log-level", level]
                                            ).log_level == level.upper()
+        assert mavsdk_parser().parse_args(["--uav", "u", "--log-level", level]
+                                          ).log_level == level.upper()
+        assert autopilot_parser().parse_args(["--uav", "u", "--connect", "udpout://h:1",
+                                              "--log-level", level]).log_level == level.upper()
         for sub in (["coordinator"], ["map-service", "--db", "x", "--origin", "11,48"]):
             assert fleet_parser().parse_args([*sub, "--log-level", level]
                                              ).log_level == level.upper()

@@ -2,8 +2,8 @@
 
 One agent per vehicle. Prints JSON lines on stdout (``{"event": "ready", ...}`` once it serves,
 then ``connected``, ``upload``, ``started``, ``repair``, ``hold``, ``fence``, ...); stops on
-SIGINT or SIGTERM. Exit codes: 0 stopped, 2 bad usage, 3 the bus could not be opened, 5 no
-autopilot found in time (or its connection could not be opened).
+SIGINT or SIGTERM. Exit codes (``fleet.cli.errors.ExitCode``): 0 stopped, 2 bad usage, 3 the
+bus could not be opened, 5 no autopilot found in time (or its connection could not be opened).
 
 ``--connect`` takes both sides, told apart by their form: a MAVSDK connection URL
 (``scheme://...``: ``udpin://``, ``udpout://``, ``tcpout://``, ``serial://``) is the autopilot
@@ -16,12 +16,12 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import logging
 import signal
 import sys
 from collections.abc import Sequence
 
 from fleet.cli.argtypes import positive, sysid
+from fleet.cli.errors import ExitCode, add_log_level_argument, configure_logging
 from fleet.contract.bus import BusError, add_bus_arguments, open_session, settings_from_args
 from fleet.contract.keys import KeyNameError, check_chunk
 
@@ -68,7 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--map-lease-s", type=positive, default=None, metavar="S",
                    help="hold when the latest map has not been heard for S seconds (default: "
                    "the fleet's lease, announced by the map service; docs/links.md)")
-    p.add_argument("--log-level", default="WARNING")
+    add_log_level_argument(p, "WARNING")
     add_bus_arguments(p)
     for action in p._actions:
         if action.dest == "connect":
@@ -80,25 +80,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    level = getattr(logging, str(args.log_level).upper(), None)
-    if not isinstance(level, int):
-        print(f"agents.mavsdk_vehicle: unknown log level {args.log_level!r}", file=sys.stderr)
-        return 2
-    logging.basicConfig(level=level, stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    configure_logging(args.log_level)
     mavlink = [c for c in args.connect if "://" in c]
     args.connect = [c for c in args.connect if "://" not in c]
     if len(mavlink) > 1:
         print("agents.mavsdk_vehicle: one autopilot per agent: got --connect "
               + ", ".join(mavlink), file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     args.mavlink = mavlink[0] if mavlink else DEFAULT_MAVLINK
     try:
         settings = settings_from_args(args)
         check_chunk(args.uav)
     except KeyNameError as error:
         print(f"agents.mavsdk_vehicle: {error}", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     from agents.mavsdk_vehicle.node import MavsdkVehicleNode, Options  # loads libmavsdk
 
     options = Options(connect=args.mavlink, sysid=args.sysid, rate_hz=args.rate_hz,
@@ -111,7 +106,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         session = open_session(settings)
     except BusError as error:
         print(f"agents.mavsdk_vehicle: {error}", file=sys.stderr)
-        return 3
+        return ExitCode.UNREACHABLE
 
     async def run() -> int:
         stop = asyncio.Event()

@@ -72,6 +72,7 @@ from agents.mavsdk_vehicle.link import (
     UploadRejected,
 )
 from agents.mavsdk_vehicle.phase import Machine, Phase, TransitionError
+from fleet.cli.errors import ExitCode
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.bus import json_encoding
@@ -201,7 +202,7 @@ class MavsdkVehicleNode:
         return None
 
     async def serve(self, stop: asyncio.Event, ready: Callable[[], None] | None = None) -> int:
-        """Run until ``stop``; returns an exit code (0, or 5: no autopilot in time)."""
+        """Run until ``stop``; returns an exit code (``OK``, or ``NO_AUTOPILOT`` in time)."""
         self._stop = stop
         area = await self._wait_for_map_service(stop)
         if area is None:
@@ -222,7 +223,7 @@ class MavsdkVehicleNode:
         except (LinkError, NoAutopilot) as error:
             emit("error", reason=str(error))
             log.error("%s", error)
-            return 5
+            return ExitCode.NO_AUTOPILOT
         emit("connected", url=self.opt.connect, sysid=self.opt.sysid,
              ms=round(took * 1e3, 1))
         self._was_connected = True

@@ -18,6 +18,8 @@ class ExitCode(IntEnum):
     FAILED = 1  # the work failed or was refused (e.g. an edit rejected: nothing changed)
     USAGE = 2  # bad flags or a bad input file
     UNREACHABLE = 3  # the bus, or the service asked, did not answer
+    LINK_UNAVAILABLE = 4  # a MAVLink connection could not be opened (the emulated autopilot)
+    NO_AUTOPILOT = 5  # no autopilot answered in time, or its connection could not be opened
     CRASH_INJECTED = 70  # a fault injection asked the process to crash (tests)
 
 

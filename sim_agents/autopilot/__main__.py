@@ -2,8 +2,8 @@
 
 One emulated autopilot (one vehicle) speaking MAVLink through MAVSDK's server plugins. Prints
 one JSON line ``{"event": "ready", ...}`` on stdout once its plugins are up; stops on SIGINT or
-SIGTERM; ``SIGUSR1`` drops the link for ``--link-outage-s`` seconds. Exit codes: 0 stopped,
-2 bad usage, 4 the connection could not be opened.
+SIGTERM; ``SIGUSR1`` drops the link for ``--link-outage-s`` seconds. Exit codes
+(``fleet.cli.errors.ExitCode``): 0 stopped, 2 bad usage, 4 the connection could not be opened.
 """
 
 from __future__ import annotations
@@ -11,12 +11,12 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import logging
 import signal
 import sys
 from collections.abc import Sequence
 
 from fleet.cli.argtypes import lon_lat, positive, sysid
+from fleet.cli.errors import ExitCode, add_log_level_argument, configure_logging
 from fleet.contract.keys import KeyNameError, check_chunk
 from sim_agents.autopilot.model import QUIRKS
 
@@ -58,23 +58,18 @@ def build_parser() -> argparse.ArgumentParser:
                    metavar="LIST",
                    help="the PX4 behaviours to emulate, comma-separated (default all: "
                    + ", ".join(sorted(QUIRKS)) + "; 'none' for none)")
-    p.add_argument("--log-level", default="WARNING")
+    add_log_level_argument(p, "WARNING")
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    level = getattr(logging, str(args.log_level).upper(), None)
-    if not isinstance(level, int):
-        print(f"sim_agents.autopilot: unknown log level {args.log_level!r}", file=sys.stderr)
-        return 2
-    logging.basicConfig(level=level, stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    configure_logging(args.log_level)
     try:
         check_chunk(args.uav)
     except KeyNameError as error:
         print(f"sim_agents.autopilot: {error}", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     from sim_agents.autopilot.node import Autopilot, Options  # loads the native library
 
     options = Options(uav_id=args.uav, connect=args.connect, sysid=args.sysid, home=args.home,
@@ -98,9 +93,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             if "onnection" in type(error).__name__:
                 print(f"sim_agents.autopilot: cannot open {args.connect}: {error}",
                       file=sys.stderr)
-                return 4
+                return ExitCode.LINK_UNAVAILABLE
             raise
-        return 0
+        return ExitCode.OK
 
     return asyncio.run(run())
 
