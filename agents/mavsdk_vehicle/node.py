@@ -147,6 +147,7 @@ class MavsdkVehicleNode:
         self.flat: pl.Flat | None = None
         self.mission: pl.MissionPlan | None = None
         self._pending: wire.Path | None = None
+        self._applying: wire.Path | None = None  # the path the control step is flying onto
         self._pending_since: float | None = None
         self.mission_id: str | None = None
         self.targets_done: list[str] = []
@@ -410,6 +411,7 @@ class MavsdkVehicleNode:
     async def _control_loop(self, stop: asyncio.Event) -> None:
         while not stop.is_set():
             self._drain()
+            self._applying = None
             try:
                 await self._control_step()
             except LinkError as error:
@@ -427,11 +429,14 @@ class MavsdkVehicleNode:
 
     def _step_failed(self, error: Exception) -> None:
         """A control step raised: counted and logged as a rejection of the path it was
-        applying (dropped, so it is not tried again), else of the step itself."""
-        if self._pending is not None:
-            sender, what = self._key("path"), f"path {self._pending.path_revision}"
-            self._pending = None
-            self._pending_since = None
+        applying (dropped, so it is not tried again), else of the step itself (a path
+        waiting to be flown stays)."""
+        applying, self._applying = self._applying, None
+        if applying is not None:
+            sender, what = self._key("path"), f"path {applying.path_revision}"
+            if self._pending is applying:
+                self._pending = None
+                self._pending_since = None
         else:
             sender, what = "control loop", "step"
         self.rejections.failed(sender, what, error)
@@ -467,7 +472,9 @@ class MavsdkVehicleNode:
             self._track_progress()  # a target passed while braking still counts
             return  # holding for the map: no new path, no next window until it is back
         if self._pending is not None and self.phase is not Phase.TAKING_OFF:
+            self._applying = self._pending
             await self._apply_path(self._pending)
+            self._applying = None
         await self._hold_first()
         self._track_progress()
         if self._next_window is not None and self._pending is None:
