@@ -16,6 +16,7 @@ import itertools
 import json
 import os
 import subprocess
+import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +27,8 @@ import zenoh
 
 from fleet.contract import keys
 from fleet.contract import messages as wire
+from fleet.services.allocation import SearchLimits
+from fleet.services.coordinator_node import CoordinatorNode
 from fleet.services.map_client import MapClient
 from tests.conftest import (
     AREA_RADIUS_M,
@@ -261,6 +264,51 @@ def test_planner_agent_rejects_bad_telemetry_and_accepts_its_twin(fleet: Fleet,
         "the valid twin was rejected"
 
 
+INTENT_UAV = "i1"  # another UAV of the fleet, whose intents the planner deconflicts against
+
+
+def an_intent(fleet: str, *, vertex: tuple[float, float] | None = None) -> wire.Intent:
+    far_end = vertex or ll(-900, -900)
+    return wire.Intent(fleet=fleet, uav_id=INTENT_UAV, mission_id="other",
+                       path_revision=next(_REVISIONS), map_revision=0, t0=wire.utc_now(),
+                       vertices=[(*ll(-800, -800), 30.0, 0.0), (*far_end, 30.0, 20.0)])
+
+
+PLANNER_INTENT_CASES = [
+    Case("vertex-far-lon", lambda f: as_json(an_intent(f, vertex=FAR_LON_LAT)), "vertices[1]",
+         lambda f: as_json(an_intent(f))),
+    Case("vertex-near-pole", lambda f: as_json(an_intent(f, vertex=(11.0, 89.99))),
+         "vertices[1]", lambda f: as_json(an_intent(f, vertex=ll(-700, -900)))),
+    Case("vertex-beyond-reach",
+         lambda f: as_json(an_intent(f, vertex=ll(AREA_RADIUS_M * 2.5, 0))), "flight reach",
+         lambda f: as_json(an_intent(f, vertex=ll(AREA_RADIUS_M * 1.5, 0)))),
+]
+
+
+@pytest.mark.parametrize("case", PLANNER_INTENT_CASES, ids=lambda c: c.name)
+def test_planner_agent_rejects_a_bad_intent_and_accepts_its_twin(fleet: Fleet,
+                                                                case: Case) -> None:
+    """Another UAV's intent is held to the operating area before a vertex is converted: a
+    reasoned rejection (not the generic guard's internal error); its twin is taken."""
+    key = keys.intent(fleet.name, INTENT_UAV)
+    before = planner_status(fleet)
+    fleet.put(key, case.bad(fleet.name))
+    wait_until(lambda: planner_status(fleet).rejected_inputs == before.rejected_inputs + 1,
+               15, "the planner to count the rejection")
+    after = planner_status(fleet)
+    assert fleet.procs["planner"].poll() is None
+    assert case.reason in after.last_rejection, after.last_rejection
+    assert key in after.last_rejection and "internal error" not in after.last_rejection
+    assert (after.mission_revision, after.path_revision) == (before.mission_revision,
+                                                             before.path_revision)
+    fleet.put(key, case.twin(fleet.name))
+    fleet.put(key, _sentinel(fleet.name))
+    wait_until(lambda: planner_status(fleet).rejected_inputs > after.rejected_inputs, 15,
+               "the sentinel")
+    assert planner_status(fleet).rejected_inputs == after.rejected_inputs + 1, \
+        "the valid twin was rejected"
+
+
 VEHICLE_PATH_CASES = [
     Case("waypoint-far-lon", lambda f: as_json(a_path(f, waypoint=FAR_LON_LAT)),
          "legs[0].waypoints[1]", lambda f: as_json(a_path(f))),
@@ -365,3 +413,52 @@ def test_coordinator_rejects_bad_telemetry_and_accepts_its_twin(fleet: Fleet,
                "the sentinel")
     assert coordinator_status(fleet).rejected_inputs == after.rejected_inputs + 1, \
         "the valid twin was rejected"
+
+
+class _FaultySubmitCoordinator(CoordinatorNode):
+    """The real coordinator with one seeded fault switch: handling a submit of the mission
+    ``FAULT_MISSION`` raises, as a bug nobody foresaw would (every other input is real)."""
+
+    def _handle(self, what: str, payload: Any,
+                replies: list[tuple[zenoh.Query, bytes, str]]) -> None:
+        if what == "submit" and payload.payload is not None \
+                and FAULT_MISSION.encode() in payload.payload.to_bytes():
+            raise RuntimeError("seeded fault: the submit handler failed")
+        super()._handle(what, payload, replies)
+
+
+FAULT_MISSION = "seeded-fault"
+
+
+def test_a_submit_whose_handling_raises_gets_an_error_reply_and_its_twin_is_accepted(
+        session: zenoh.Session, fleet_name: str, map_service: MapServiceRunner) -> None:
+    """The guard answers: the submit is rejected with the error (no silent timeout), counted,
+    nothing changed; the coordinator serves on and accepts the valid twin."""
+    node = _FaultySubmitCoordinator(session, fleet_name, limits=SearchLimits(
+        time_limit_s=0.5, metaheuristic="greedy_descent"))
+    stop, ready = threading.Event(), threading.Event()
+    worker = threading.Thread(target=node.serve, args=(stop, ready.set), daemon=True)
+    worker.start()
+    try:
+        assert ready.wait(30), "the coordinator did not start"
+        f = Fleet(fleet_name, session, {}, {})
+        key = keys.coordinator_submit(fleet_name)
+        bad = a_fleet_mission(fleet_name).model_copy(update={"mission_id": FAULT_MISSION})
+        reply = wire.FleetMissionReply.model_validate_json(
+            f.query(key, wire.to_json_bytes(bad), timeout_s=15))
+        assert not reply.accepted and reply.revision == 0
+        assert "internal error RuntimeError: seeded fault" in reply.message, reply.message
+        status = wire.CoordinatorStatus.model_validate_json(
+            f.query(keys.coordinator_status(fleet_name)))
+        assert status.rejected_inputs == 1 and "seeded fault" in status.last_rejection
+        assert status.mission_id is None or status.mission_id != FAULT_MISSION
+        assert worker.is_alive()
+        reply = wire.FleetMissionReply.model_validate_json(
+            f.query(key, as_json(a_fleet_mission(fleet_name)), timeout_s=15))
+        assert reply.accepted, reply.message
+        status = wire.CoordinatorStatus.model_validate_json(
+            f.query(keys.coordinator_status(fleet_name)))
+        assert status.mission_id == "bad-input" and status.rejected_inputs == 1
+    finally:
+        stop.set()
+        worker.join(10)
