@@ -10,6 +10,7 @@ arrival time) so the tests can check what happened and measure it.
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import socket
@@ -366,3 +367,40 @@ def test_holds_when_the_map_lease_runs_out_and_resumes_when_the_map_is_back(
     events.wait("lease", 15, count=2)  # fresh again
     events.wait("complete", 90)
     assert [p.target_id for p in uav_bus.events("target_reached")] == ["T1", "T2", "T3"]
+
+
+def test_a_deconfliction_hold_is_flown_and_reported_as_waiting_for_separation(
+        uav_bus: UavBus, map_service: MapServiceRunner, processes: Processes, router: Router,
+        tmp_path: Path) -> None:
+    """A path with a deconfliction hold at the start of leg 1 (``Path.holds``): PX4 (here the
+    emulator) waits at that waypoint for the hold time, and the telemetry says
+    ``waiting_for_separation`` there and only there; the twin: the legs before and after it
+    report no wait, and the mission completes."""
+    events, _autopilot = fly(uav_bus, processes, router, tmp_path, planner=False)
+    stops = STOPS[:3]
+    assigned = mission_for(uav_bus.fleet, "m1", stops, 0.0)
+    uav_bus.send_mission(assigned)
+    ll = [FRAME.to_wgs84(*p) for p in stops]
+    legs = [wire.PathLeg(from_target=None, to_target="T1", waypoints=[ll[0], ll[1]],
+                         length_m=math.dist(stops[0], stops[1])),
+            wire.PathLeg(from_target="T1", to_target=None, waypoints=[ll[1], ll[2]],
+                         length_m=math.dist(stops[1], stops[2]))]
+    path = wire.Path(
+        fleet=uav_bus.fleet, uav_id="m1", mission_id=assigned.mission_id,
+        mission_revision=assigned.revision, path_revision=time.time_ns() // 1000,
+        map_revision=0, altitude_m=ALT_M, speed_m_s=10.0, legs=legs, targets=assigned.targets,
+        length_m=sum(leg.length_m for leg in legs),
+        repair=wire.RepairInfo(full_plan=True, compute_ms=0.0), planned_at=wire.utc_now(),
+        holds=[wire.PathHold(leg=1, wait_s=40.0, until=wire.utc_now())])
+    time.sleep(1.0)  # the mission first (path trust: a path for the assigned mission)
+    uav_bus.session.put(keys.uav(uav_bus.fleet, "m1", "path"), wire.to_json_bytes(path))
+    wait_until(lambda: uav_bus.events("mission_complete"), 180, "the held mission completed")
+    samples = [s.message for s in uav_bus.snapshot("telemetry")]
+    waiting = [t for t in samples if isinstance(t, wire.Telemetry) and t.waiting_for_separation]
+    assert len(waiting) >= 3, "no wait reported at the hold"  # 40 s at x10: about 20 samples
+    for t in waiting:  # exactly at the hold point (the start of leg 1), nowhere else
+        assert math.dist(local(t.position), stops[1]) <= 3.0, t.position
+    flying = [t for t in samples if isinstance(t, wire.Telemetry)
+              and math.dist(local(t.position), stops[1]) > 10.0 and t.alt_m > 5.0]
+    assert flying and not any(t.waiting_for_separation for t in flying)
+    assert not events.of("path_refused")

@@ -102,6 +102,10 @@ TAKEOFF_TRIES = 3
 #: for it (PX4 sends MISSION_CURRENT at once only when its index changes, else about 1 Hz:
 #: waiting for that cost up to 1 s per repair on PX4 SITL)
 CURRENT_ON_UPLOAD_S = 0.15
+#: at a deconfliction hold waypoint: within this distance of it (PX4's acceptance radius is at
+#: most 2 m here) and slower than this, the vehicle says it waits for separation
+SEPARATION_HOLD_AT_M = 3.0
+SEPARATION_HOLD_SPEED_M_S = 1.0
 
 
 def emit(event: str, **fields: Any) -> None:
@@ -957,7 +961,23 @@ class MavsdkVehicleNode:
             hold_reason=self._hold_reason[:512] if self.state is wire.VehicleState.HOLDING
             else "",
             map_lease="fresh" if self.lease.fresh(time.monotonic()) else "expired",
-            rejected_inputs=self.rejections.count, last_rejection=self.rejections.last)
+            rejected_inputs=self.rejections.count, last_rejection=self.rejections.last,
+            waiting_for_separation=self._waiting_for_separation(current))
+
+    def _waiting_for_separation(self, current: int | None) -> bool:
+        """At a deconfliction hold: PX4 keeps the hold waypoint current for its hold time, so
+        the vehicle waits there while that item is current and it is at the waypoint (within
+        ``SEPARATION_HOLD_AT_M``) and nearly still."""
+        m, flat, here = self.mission, self.flat, self.position_xy()
+        if m is None or flat is None or current is None or here is None \
+                or not 0 <= current < len(m.vertices):
+            return False
+        v = m.vertices[current]
+        if v is None or flat.holds.get(v, 0.0) <= 0.0:
+            return False
+        n, e, _d = self.link.state.velocity_ned
+        return (math.dist(here, flat.points[v]) <= SEPARATION_HOLD_AT_M
+                and math.hypot(n, e) < SEPARATION_HOLD_SPEED_M_S)
 
     async def _telemetry_loop(self, stop: asyncio.Event, pub: zenoh.Publisher) -> None:
         period = 1.0 / self.opt.rate_hz
