@@ -115,9 +115,11 @@ def settings_from_args(args: argparse.Namespace) -> BusSettings:
     fleet = keys.check_chunk(endpoint.resolve_fleet(args.fleet))
     connect, source = tuple(args.connect), "--connect"
     config = args.zenoh_config
+    if not connect and config is not None:
+        source = f"{config}, given with --zenoh-config"
     if not connect and config is None and args.mode != "router":
-        config = endpoint.resolve_config()  # a secured fleet's operator credential, if any
-        source = f"{config} (the fleet's operator credential)"
+        # a secured fleet's operator credential, if any
+        config, source = endpoint.resolve_credential()
     if not connect and config is None and args.mode != "router":
         resolved = endpoint.resolve_endpoints(())
         connect, source = resolved.endpoints, resolved.source
@@ -172,7 +174,9 @@ def open_session(settings: BusSettings) -> zenoh.Session:
         from fleet.cli import endpoint
 
         if settings.connect_source and settings.mode == "client":
-            why = endpoint.explain(endpoint.Resolved(settings.connect, settings.connect_source))
+            why = endpoint.explain(  # the endpoints really tried: the config's if no flag
+                endpoint.Resolved(endpoints_of(settings), settings.connect_source),
+                settings.config_path)
         else:
             why = endpoint.clean_error(str(error))
         raise BusError(f"cannot open a Zenoh session ({settings.mode}): {why}") from error

@@ -71,12 +71,13 @@ def principals_for(uav_ids: Iterable[str]) -> list[str]:
 def fleet_bus(run_dir: Path, fleet: str, uav_ids: Iterable[str], *,
               secure: bool = True, host: str = "127.0.0.1", port: int = 0) -> FleetBus:
     """The bus of one run on ``host:port`` (0: a free loopback port), and (secure) fresh
-    credentials in ``run_dir/security``."""
+    credentials in ``run_dir/security``. Every path the configs hold is absolute, so the
+    operator credential works from any working directory (``$FLEET_RUN_DIR``)."""
     port = port or _free_port()
     if not secure:
         return FleetBus(fleet, f"tcp/{host}:{port}", port, host=host)
     endpoint = f"tls/{host}:{port}"
-    directory = run_dir / "security"
+    directory = (run_dir / "security").resolve()
     shutil.rmtree(directory, ignore_errors=True)  # a new CA each run: old credentials die
     principals = principals_for(uav_ids)
     material = credentials.create(directory, fleet, principals)
