@@ -191,11 +191,17 @@ def run_fleet(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
         plot_run(run, args.plot)
         summary["files"] = {"figure": str(args.plot)}
         (args.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return exit_code(summary, run.stopped_by), summary
+
+
+def exit_code(summary: dict[str, Any], stopped_by: str) -> int:
+    """0 only when every mission completed, no incursion was found and no signal stopped
+    the run; else 1."""
     # a loss of separation is reported (summary["separation"]), not yet a failed run: the
     # bundled city starts its UAVs 20 m apart (see docs/separation.md)
     ok = (summary["missions_completed"] == summary["uavs"] and summary["incursions"] == 0
-          and not run.stopped_by)
-    return (EXIT_OK if ok else EXIT_FAILED), summary
+          and not stopped_by)
+    return EXIT_OK if ok else EXIT_FAILED
 
 
 def install_stop_signals(stop: threading.Event, run: FleetRun) -> None:
