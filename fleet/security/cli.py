@@ -17,6 +17,7 @@ import json
 import sys
 from pathlib import Path
 
+from fleet.cli import endpoint
 from fleet.cli.main import EXIT_OK, EXIT_USAGE
 from fleet.contract import keys, link_profiles
 from fleet.security import acl, credentials
@@ -62,7 +63,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def _principal_flags(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--fleet", default="default", help="fleet name (default 'default')")
+    parser.add_argument("--fleet", default=None,  # one default for every command
+                        help=f"fleet name (default: ${endpoint.ENV_FLEET}, else the running "
+                        f"fleet's RUN_DIR/fleet, else '{endpoint.DEFAULT_FLEET_NAME}')")
     parser.add_argument("--uav", action="append", default=[], metavar="ID",
                         help="a UAV (repeatable): credentials planner.ID and vehicle.ID")
     parser.add_argument("--operator", action="append", default=[], metavar="NAME",
@@ -79,7 +82,7 @@ def _principals(args: argparse.Namespace) -> list[str]:
 def cmd_init(args: argparse.Namespace) -> int:
     try:
         principals = _principals(args)
-        keys.check_chunk(args.fleet)
+        args.fleet = keys.check_chunk(endpoint.resolve_fleet(args.fleet))
     except keys.KeyNameError as error:
         print(f"fleet security init: {error}", file=sys.stderr)
         return EXIT_USAGE
@@ -113,9 +116,15 @@ def cmd_init(args: argparse.Namespace) -> int:
 
 
 def cmd_table(args: argparse.Namespace) -> int:
+    try:
+        principals = _principals(args)
+        fleet = keys.check_chunk(endpoint.resolve_fleet(args.fleet))
+    except keys.KeyNameError as error:
+        print(f"fleet security table: {error}", file=sys.stderr)
+        return EXIT_USAGE
     print("| principal | capability | key expression |")
     print("|---|---|---|")
-    for principal, capability, key_expr in acl.table(args.fleet, _principals(args)):
+    for principal, capability, key_expr in acl.table(fleet, principals):
         print(f"| `{principal}` | {capability} | `{key_expr}` |")
     return EXIT_OK
 
