@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
 from collections.abc import Sequence
 
@@ -40,6 +41,20 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "fleet.security.cli",
 )
 DISTRIBUTION = "uav-fleet-planner"
+
+
+_ROLE = re.compile(r":(?:func|mod|class|meth|attr|data|obj|exc):`(~?)([^`]+)`")
+
+
+def help_text(doc: str | None) -> str:
+    """A module docstring as plain ``--help`` text: no reST markup (``literals``, **bold**,
+    :mod:`roles`, literal-block ``::`` markers); the layout (use it with
+    ``argparse.RawDescriptionHelpFormatter``) is kept."""
+    text = _ROLE.sub(lambda m: m[2].rsplit(".", 1)[-1] if m[1] else m[2], doc or "")
+    text = text.replace("``", "").replace("**", "")
+    text = re.sub(r"^[ \t]*::[ \t]*$", "", text, flags=re.MULTILINE)  # a lone "::" line
+    text = re.sub(r"::$", ":", text, flags=re.MULTILINE)  # "a paragraph ending::"
+    return re.sub(r"\n{3,}", "\n\n", text).strip()
 
 
 def version() -> str:

@@ -28,7 +28,7 @@ import zenoh.ext as ext
 from pydantic import ValidationError
 
 from fleet.cli.argtypes import non_negative, positive
-from fleet.cli.main import EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE
+from fleet.cli.main import EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE, help_text
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.bus import BusError, add_bus_arguments, open_session, settings_from_args
@@ -109,7 +109,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = subparsers.add_parser(
         "export", help="write a live UAV's current path as a QGC .plan, WPL or KML file",
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+        description=help_text(__doc__), formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--uav", required=True, help="the UAV id (e.g. uav1)")
     p.add_argument("file", metavar="FILE",
                    help="output file: .plan, .waypoints/.txt, .kml or .kmz")

@@ -19,7 +19,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from fleet.cli.errors import NoAnswerError, UsageError
-from fleet.cli.main import EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE
+from fleet.cli.main import EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE, help_text
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.bus import BusError, add_bus_arguments, open_session, settings_from_args
@@ -84,7 +84,7 @@ def status(session: Any, fleet: str, timeout_s: float = DEFAULT_TIMEOUT_S
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = subparsers.add_parser("mission", help="submit a fleet mission, show its status",
-                                   description=__doc__.split("\n\n")[0])
+                                   description=help_text(__doc__.split("\n\n")[0]))
     sub = parser.add_subparsers(dest="mission_command", metavar="ACTION")
     p_submit = sub.add_parser("submit", help="submit (or update) a fleet mission file")
     p_submit.add_argument("file", type=Path, help="a FleetMission JSON file (docs/coordinator.md)")

@@ -21,7 +21,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from fleet.cli.main import EXIT_FAILED, EXIT_OK, EXIT_USAGE
+from fleet.cli.main import EXIT_FAILED, EXIT_OK, EXIT_USAGE, help_text
 from fleet.contract import messages as wire
 
 
@@ -76,7 +76,7 @@ def cmd_schema(args: argparse.Namespace) -> int:
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = subparsers.add_parser(
         "schema", help="print the JSON Schema of the bus messages",
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+        description=help_text(__doc__), formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("message", nargs="?", default=None,
                    help="a message kind (e.g. path, map_change); none: list the kinds")
     p.add_argument("--out-dir", default=None, metavar="DIR",

@@ -25,7 +25,7 @@ import zenoh
 from pydantic import ValidationError
 
 from fleet.cli.argtypes import positive
-from fleet.cli.main import EXIT_OK, EXIT_UNREACHABLE_SERVICE
+from fleet.cli.main import EXIT_OK, EXIT_UNREACHABLE_SERVICE, help_text
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.bus import (
@@ -206,7 +206,7 @@ def cmd_status(args: argparse.Namespace) -> int:
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = subparsers.add_parser(
         "status", help="the live fleet: every UAV's state, mission, revision, last repair",
-        description=(__doc__ or "").replace("``", "").replace("\n::\n", "\n"),
+        description=help_text(__doc__),
         formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--json", action="store_true", help="print one JSON document")
     parser.add_argument("--timeout-s", type=positive, default=2.0, metavar="S",

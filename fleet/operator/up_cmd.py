@@ -47,7 +47,13 @@ from rich.live import Live
 from rich.table import Table
 
 from fleet.cli.endpoint import DEFAULT_ENDPOINT, DEFAULT_FLEET_NAME, ENV_FLEET, ENV_LISTEN
-from fleet.cli.main import EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE
+from fleet.cli.main import (
+    EXIT_FAILED,
+    EXIT_OK,
+    EXIT_UNREACHABLE_SERVICE,
+    EXIT_USAGE,
+    help_text,
+)
 from fleet.console.launch import add_console_arguments, with_console
 from fleet.operator.fleet_run import EndpointInUse, FleetRun, listen_address
 from fleet.operator.fleet_scenario import FleetScenario, resolve_fleet_scenario
@@ -106,12 +112,6 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     add_fleet_arguments(parser, default_scale=1.0)
     parser.set_defaults(func=cmd_up)
-
-
-def help_text(doc: str | None) -> str:
-    """A module docstring as plain ``--help`` text: no reST literal markers."""
-    text = (doc or "").replace("``", "").replace("**", "")
-    return text.replace("\n::\n", "\n").strip()
 
 
 def live_table(run: FleetRun) -> Table:

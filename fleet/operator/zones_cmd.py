@@ -28,7 +28,7 @@ from pydantic import ValidationError
 
 from fleet.cli import errors
 from fleet.cli.argtypes import non_negative, positive
-from fleet.cli.main import EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE
+from fleet.cli.main import EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE, help_text
 from fleet.contract.bus import BusError, add_bus_arguments, open_session, settings_from_args
 from fleet.contract.keys import KeyNameError
 from fleet.contract.messages import (
@@ -288,7 +288,7 @@ def _run(action: Action) -> Callable[[argparse.Namespace], int]:
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     zones = subparsers.add_parser(
         "zones", help="edit, list, import and watch the fleet's no-fly zones",
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=help_text(__doc__), formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     actions = zones.add_subparsers(dest="zones_command", metavar="ACTION")
 

@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 from fleet.cli import endpoint
-from fleet.cli.main import EXIT_OK, EXIT_USAGE
+from fleet.cli.main import EXIT_OK, EXIT_USAGE, help_text
 from fleet.contract import keys, link_profiles
 from fleet.security import acl, credentials
 
@@ -28,7 +28,7 @@ GROUND = "router.ground"
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = subparsers.add_parser(
         "security", help="credentials, router configs and the ACL of a secured fleet",
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+        description=help_text(__doc__), formatter_class=argparse.RawDescriptionHelpFormatter)
     actions = parser.add_subparsers(dest="security_command", metavar="ACTION")
     init = actions.add_parser("init", help="create a CA, credentials and Zenoh configs in DIR")
     init.add_argument("directory", type=Path, metavar="DIR",
