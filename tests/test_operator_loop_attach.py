@@ -6,9 +6,11 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import pytest
@@ -19,6 +21,25 @@ from fleet.security.launch import fleet_bus
 from tests.conftest import REPO, free_port, wait_until
 from tests.test_fleet_up import alive, pids
 from tests.test_operator_flow import STADIUM, fleet, stop
+
+#: The one log line layout of every process (fleet.cli.errors.configure_logging).
+LOG_LINE = re.compile(r"^(\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d{3})Z "
+                      r"(DEBUG|INFO|WARNING|ERROR|CRITICAL) [\w.]+: ")
+#: Python's default asctime layout (local time, no zone), which no process may use any more.
+LOCAL_STAMP = re.compile(r"^\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3} ")
+
+
+def check_utc_log_lines(log: Path, started: datetime) -> int:
+    """Every log record in ``log`` is stamped in UTC ISO 8601, at a time of this run."""
+    stamped = 0
+    for line in log.read_text().splitlines():
+        assert not LOCAL_STAMP.match(line), (log.name, line)
+        match = LOG_LINE.match(line)
+        if match:
+            at = datetime.fromisoformat(match[1]).replace(tzinfo=UTC)
+            assert started - timedelta(seconds=5) <= at <= datetime.now(UTC), (log.name, line)
+            stamped += 1
+    return stamped
 
 
 def _env(**extra: str) -> dict[str, str]:
@@ -33,6 +54,7 @@ def test_a_secured_fleet_is_attached_from_another_directory(tmp_path: Path) -> N
     elsewhere.mkdir()
     run_dir = launcher / "out" / "run"  # fleet up's default run directory, relative to its cwd
     port = free_port()
+    started = datetime.now(UTC)
     argv = [sys.executable, "-m", "fleet.cli.main", "up", "--scenario", "city", "--uavs", "2",
             "--time-scale", "1", "--listen", f"tcp/127.0.0.1:{port}", "--json", "--no-live",
             "--no-console"]  # secure: the default
@@ -62,6 +84,11 @@ def test_a_secured_fleet_is_attached_from_another_directory(tmp_path: Path) -> N
                       env=attached)
         assert added.returncode == 0, added.stderr
         assert "accepted, revision" in added.stdout
+        # Its invalid twin: a zone 70 km away, outside the operating area, is rejected (and
+        # the map service logs why).
+        far = fleet(elsewhere, "zones", "add", "--id", "far", "--circle", "12.5,48.14,40",
+                    env=attached)
+        assert far.returncode == 1 and "accepted" not in far.stdout, far.stdout + far.stderr
         # A relative $FLEET_RUN_DIR is read from the client's own directory.
         relative = _env(FLEET_RUN_DIR=os.path.relpath(run_dir, elsewhere))
         listed = fleet(elsewhere, "zones", "list", "--json", env=relative)
@@ -87,6 +114,11 @@ def test_a_secured_fleet_is_attached_from_another_directory(tmp_path: Path) -> N
     for name, pid in children.items():
         assert not alive(pid), f"{name} (pid {pid}) survived SIGTERM"
     assert summary["operator_zones"] == ["stadium"]  # the zone added from elsewhere counts
+    # Every service's log lines carry UTC ISO 8601 timestamps (one shared logging setup).
+    logs = run_dir / "logs"
+    for name in ("map-service", "coordinator", "planner-uav1", "vehicle-uav1"):
+        assert check_utc_log_lines(logs / f"{name}.log", started) >= 1, name
+    assert "outside_area" in (logs / "map-service.log").read_text()  # the rejection
     # The fleet is gone; its credential names the endpoint it really tried (TLS).
     gone = fleet(elsewhere, "status", env=_env(FLEET_ZENOH_CONFIG=str(operator)))
     assert gone.returncode == 3, gone.stderr

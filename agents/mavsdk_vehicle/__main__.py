@@ -22,6 +22,7 @@ import sys
 from collections.abc import Sequence
 
 from fleet.cli.argtypes import positive, sysid
+from fleet.cli.errors import configure_logging
 from fleet.contract.bus import BusError, add_bus_arguments, open_session, settings_from_args
 from fleet.contract.keys import KeyNameError, check_chunk
 
@@ -84,8 +85,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not isinstance(level, int):
         print(f"agents.mavsdk_vehicle: unknown log level {args.log_level!r}", file=sys.stderr)
         return 2
-    logging.basicConfig(level=level, stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    configure_logging(level)
     mavlink = [c for c in args.connect if "://" in c]
     args.connect = [c for c in args.connect if "://" not in c]
     if len(mavlink) > 1:

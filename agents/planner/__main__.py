@@ -8,14 +8,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import sys
 from collections.abc import Sequence
 
 from pydantic import ValidationError
 
 from agents.planner.node import PlannerNode
-from fleet.cli.errors import ExitCode, add_log_level_argument
+from fleet.cli.errors import ExitCode, add_log_level_argument, configure_logging
 from fleet.contract import messages as wire
 from fleet.contract.bus import (
     BusError,
@@ -67,8 +66,7 @@ def _minima(text: str) -> wire.SeparationMinima:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=args.log_level, stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    configure_logging(args.log_level)
     try:
         settings = settings_from_args(args)
     except KeyNameError as error:

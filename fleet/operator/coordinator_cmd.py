@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import sqlite3
 import sys
 from pathlib import Path
 
-from fleet.cli.errors import add_log_level_argument
+from fleet.cli.errors import add_log_level_argument, configure_logging
 from fleet.cli.main import EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE
 from fleet.contract.bus import (
     BusError,
@@ -59,8 +58,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def run(args: argparse.Namespace) -> int:
-    logging.basicConfig(level=args.log_level, stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    configure_logging(args.log_level)
     if not (args.solve_time_s > 0 and args.lost_after_s >= 0
             and args.unreachable_max_s >= 0):
         print("fleet coordinator: --solve-time-s must be > 0, --lost-after-s >= 0, "

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import sys
 from pathlib import Path
 
 from fleet.cli.argtypes import lon_lat, positive
-from fleet.cli.errors import add_log_level_argument
+from fleet.cli.errors import add_log_level_argument, configure_logging
 from fleet.cli.main import EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE
 from fleet.contract.bus import (
     BusError,
@@ -56,7 +55,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def run(args: argparse.Namespace) -> int:
-    logging.basicConfig(level=args.log_level, stream=sys.stderr)
+    configure_logging(args.log_level)
     try:
         settings = settings_from_args(args)
         config = MapServiceConfig(

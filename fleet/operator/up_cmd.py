@@ -47,6 +47,9 @@ from rich.live import Live
 from rich.table import Table
 
 from fleet.cli.endpoint import DEFAULT_ENDPOINT, DEFAULT_FLEET_NAME, ENV_FLEET, ENV_LISTEN
+from fleet.cli.errors import JsonFormatter as _JsonFormatter  # noqa: F401 (tests use them)
+from fleet.cli.errors import UtcFormatter as _UtcFormatter  # noqa: F401
+from fleet.cli.errors import configure_logging
 from fleet.cli.main import (
     EXIT_FAILED,
     EXIT_OK,
@@ -220,26 +223,10 @@ def install_stop_signals(stop: threading.Event, run: FleetRun) -> None:
         signal.signal(sig, handler)
 
 
-class _UtcFormatter(logging.Formatter):
-    def formatTime(self, record: logging.LogRecord, datefmt: str | None = None) -> str:
-        stamp = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(record.created))
-        return f"{stamp}.{int(record.msecs):03d}Z"
-
-
-class _JsonFormatter(_UtcFormatter):
-    """``--log-json``: one JSON object per line (time, level, logger, message)."""
-
-    def format(self, record: logging.LogRecord) -> str:
-        return json.dumps({"time": self.formatTime(record), "level": record.levelname,
-                           "logger": record.name, "message": record.getMessage()})
-
-
 def setup_logging(as_json: bool = False) -> None:
-    """The launcher's log lines: UTC ISO 8601 timestamps; ``as_json``: JSON lines."""
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(_JsonFormatter() if as_json else
-                         _UtcFormatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
-    logging.basicConfig(level=logging.WARNING, handlers=[handler])
+    """The launcher's log lines: UTC ISO 8601 timestamps; ``as_json``: JSON lines (the setup
+    every process shares, :func:`fleet.cli.errors.configure_logging`)."""
+    configure_logging(logging.WARNING, as_json)
 
 
 def _progress_lines(console: Console) -> Any:

@@ -17,6 +17,7 @@ import sys
 from collections.abc import Sequence
 
 from fleet.cli.argtypes import lon_lat, positive, sysid
+from fleet.cli.errors import configure_logging
 from fleet.contract.keys import KeyNameError, check_chunk
 from sim_agents.autopilot.model import QUIRKS
 
@@ -68,8 +69,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not isinstance(level, int):
         print(f"sim_agents.autopilot: unknown log level {args.log_level!r}", file=sys.stderr)
         return 2
-    logging.basicConfig(level=level, stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    configure_logging(level)
     try:
         check_chunk(args.uav)
     except KeyNameError as error:

@@ -10,13 +10,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 from fleet.cli.argtypes import fraction, lon_lat, non_negative, positive
-from fleet.cli.errors import ExitCode, add_log_level_argument
+from fleet.cli.errors import ExitCode, add_log_level_argument, configure_logging
 from fleet.contract.bus import (
     BusError,
     add_bus_arguments,
@@ -78,8 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=args.log_level, stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    configure_logging(args.log_level)
     try:
         settings = settings_from_args(args)
         check_chunk(args.uav)
