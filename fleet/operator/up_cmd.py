@@ -47,7 +47,16 @@ from rich.live import Live
 from rich.table import Table
 
 from fleet.cli.endpoint import DEFAULT_ENDPOINT, DEFAULT_FLEET_NAME, ENV_FLEET, ENV_LISTEN
-from fleet.cli.main import EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE
+from fleet.cli.errors import JsonFormatter as _JsonFormatter  # noqa: F401 (tests use them)
+from fleet.cli.errors import UtcFormatter as _UtcFormatter  # noqa: F401
+from fleet.cli.errors import configure_logging
+from fleet.cli.main import (
+    EXIT_FAILED,
+    EXIT_OK,
+    EXIT_UNREACHABLE_SERVICE,
+    EXIT_USAGE,
+    help_text,
+)
 from fleet.console.launch import add_console_arguments, with_console
 from fleet.operator.fleet_run import EndpointInUse, FleetRun, listen_address
 from fleet.operator.fleet_scenario import FleetScenario, resolve_fleet_scenario
@@ -111,12 +120,6 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     add_fleet_arguments(parser, default_scale=1.0)
     parser.set_defaults(func=cmd_up)
-
-
-def help_text(doc: str | None) -> str:
-    """A module docstring as plain ``--help`` text: no reST literal markers."""
-    text = (doc or "").replace("``", "").replace("**", "")
-    return text.replace("\n::\n", "\n").strip()
 
 
 def live_table(run: FleetRun) -> Table:
@@ -198,11 +201,18 @@ def run_fleet(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
         plot_run(run, args.plot, lonlat=getattr(args, "lonlat", False))  # fleet demo: none
         summary["files"] = {"figure": str(args.plot)}
         (args.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    # a loss of separation fails the run like a zone incursion (pads closer than the minimum
-    # are refused with the scenario, so only flown conflicts count)
+    return exit_code(summary, run.stopped_by), summary
+
+
+def exit_code(summary: dict[str, Any], stopped_by: str) -> int:
+    """0 only when every mission completed, no incursion and no loss of separation was found
+    and no signal stopped the run; else 1. A loss of separation fails the run like a zone
+    incursion (pads closer than the minimum are refused with the scenario, so only flown
+    conflicts count)."""
+    losses = summary.get("separation", {}).get("losses_of_separation", [])
     ok = (summary["missions_completed"] == summary["uavs"] and summary["incursions"] == 0
-          and not summary["separation"]["losses_of_separation"] and not run.stopped_by)
-    return (EXIT_OK if ok else EXIT_FAILED), summary
+          and not losses and not stopped_by)
+    return EXIT_OK if ok else EXIT_FAILED
 
 
 def install_stop_signals(stop: threading.Event, run: FleetRun) -> None:
@@ -221,26 +231,10 @@ def install_stop_signals(stop: threading.Event, run: FleetRun) -> None:
         signal.signal(sig, handler)
 
 
-class _UtcFormatter(logging.Formatter):
-    def formatTime(self, record: logging.LogRecord, datefmt: str | None = None) -> str:
-        stamp = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(record.created))
-        return f"{stamp}.{int(record.msecs):03d}Z"
-
-
-class _JsonFormatter(_UtcFormatter):
-    """``--log-json``: one JSON object per line (time, level, logger, message)."""
-
-    def format(self, record: logging.LogRecord) -> str:
-        return json.dumps({"time": self.formatTime(record), "level": record.levelname,
-                           "logger": record.name, "message": record.getMessage()})
-
-
 def setup_logging(as_json: bool = False) -> None:
-    """The launcher's log lines: UTC ISO 8601 timestamps; ``as_json``: JSON lines."""
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(_JsonFormatter() if as_json else
-                         _UtcFormatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
-    logging.basicConfig(level=logging.WARNING, handlers=[handler])
+    """The launcher's log lines: UTC ISO 8601 timestamps; ``as_json``: JSON lines (the setup
+    every process shares, :func:`fleet.cli.errors.configure_logging`)."""
+    configure_logging(logging.WARNING, as_json)
 
 
 def _progress_lines(console: Console) -> Any:
