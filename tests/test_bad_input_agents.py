@@ -243,10 +243,9 @@ PLANNER_TELEMETRY_CASES = [
 ]
 
 
-@pytest.mark.parametrize("case", PLANNER_TELEMETRY_CASES, ids=lambda c: c.name)
-def test_planner_agent_rejects_bad_telemetry_and_accepts_its_twin(fleet: Fleet,
-                                                                 case: Case) -> None:
-    key = keys.uav(fleet.name, PLANNER_UAV, "telemetry")
+def planner_rejects_then_takes_the_twin(fleet: Fleet, key: str, case: Case) -> None:
+    """The bad payload on ``key`` is counted with its reason, the planner lives on with its
+    mission and path unchanged; then the twin is taken (only the sentinel after it is counted)."""
     before = planner_status(fleet)
     fleet.put(key, case.bad(fleet.name))
     wait_until(lambda: planner_status(fleet).rejected_inputs == before.rejected_inputs + 1,
@@ -254,6 +253,7 @@ def test_planner_agent_rejects_bad_telemetry_and_accepts_its_twin(fleet: Fleet,
     after = planner_status(fleet)
     assert fleet.procs["planner"].poll() is None
     assert case.reason in after.last_rejection, after.last_rejection
+    assert key in after.last_rejection and "internal error" not in after.last_rejection
     assert (after.mission_revision, after.path_revision) == (before.mission_revision,
                                                              before.path_revision)
     fleet.put(key, case.twin(fleet.name))
@@ -262,6 +262,13 @@ def test_planner_agent_rejects_bad_telemetry_and_accepts_its_twin(fleet: Fleet,
                "the sentinel")
     assert planner_status(fleet).rejected_inputs == after.rejected_inputs + 1, \
         "the valid twin was rejected"
+
+
+@pytest.mark.parametrize("case", PLANNER_TELEMETRY_CASES, ids=lambda c: c.name)
+def test_planner_agent_rejects_bad_telemetry_and_accepts_its_twin(fleet: Fleet,
+                                                                 case: Case) -> None:
+    planner_rejects_then_takes_the_twin(fleet, keys.uav(fleet.name, PLANNER_UAV, "telemetry"),
+                                        case)
 
 
 INTENT_UAV = "i1"  # another UAV of the fleet, whose intents the planner deconflicts against
@@ -290,23 +297,7 @@ def test_planner_agent_rejects_a_bad_intent_and_accepts_its_twin(fleet: Fleet,
                                                                 case: Case) -> None:
     """Another UAV's intent is held to the operating area before a vertex is converted: a
     reasoned rejection (not the generic guard's internal error); its twin is taken."""
-    key = keys.intent(fleet.name, INTENT_UAV)
-    before = planner_status(fleet)
-    fleet.put(key, case.bad(fleet.name))
-    wait_until(lambda: planner_status(fleet).rejected_inputs == before.rejected_inputs + 1,
-               15, "the planner to count the rejection")
-    after = planner_status(fleet)
-    assert fleet.procs["planner"].poll() is None
-    assert case.reason in after.last_rejection, after.last_rejection
-    assert key in after.last_rejection and "internal error" not in after.last_rejection
-    assert (after.mission_revision, after.path_revision) == (before.mission_revision,
-                                                             before.path_revision)
-    fleet.put(key, case.twin(fleet.name))
-    fleet.put(key, _sentinel(fleet.name))
-    wait_until(lambda: planner_status(fleet).rejected_inputs > after.rejected_inputs, 15,
-               "the sentinel")
-    assert planner_status(fleet).rejected_inputs == after.rejected_inputs + 1, \
-        "the valid twin was rejected"
+    planner_rejects_then_takes_the_twin(fleet, keys.intent(fleet.name, INTENT_UAV), case)
 
 
 VEHICLE_PATH_CASES = [
