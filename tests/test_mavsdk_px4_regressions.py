@@ -15,12 +15,13 @@ import zenoh
 from shapely.geometry import Point
 
 from fleet.contract import messages as wire
+from fleet.contract.messages import Zone
 from fleet.contract.to_planner import planner_zone
 from fleet.services.map_client import MapClient
 from sim_agents.autopilot.model import QUIRKS
 from tests.conftest import FRAME, MapServiceRunner, Processes, Router, square_zone, wait_until
 from tests.fleet_fixtures import UavBus, local, mission
-from tests.test_mavsdk_vehicle_e2e import ALT_M, STOPS, fly, reached_target
+from tests.test_mavsdk_vehicle_e2e import ALT_M, STOPS, Events, fly, reached_target
 
 
 def inside_samples(bus: UavBus, zone: wire.Zone) -> list[tuple[float, float]]:
@@ -90,20 +91,25 @@ def test_a_repair_in_flight_is_flown_when_do_items_are_never_current(
     assert not inside_samples(uav_bus, zone)
 
 
-def test_a_zone_across_the_leg_being_flown_holds_first_then_resumes(
-        uav_bus: UavBus, map_service: MapServiceRunner, map_client: MapClient,
-        processes: Processes, router: Router, tmp_path: Path) -> None:
-    events, _ap = fly(uav_bus, processes, router, tmp_path)
+def zone_across_the_next_leg(uav_bus: UavBus, map_client: MapClient, events: Events) -> Zone:
+    """Fly to T1, then add a zone across the leg T1 (250, 150) -> T2 (500, 0), ahead of the UAV."""
     uav_bus.send_mission(_mission_for(uav_bus.fleet, "m1"))
     events.wait("started", 40)
     wait_until(lambda: reached_target(uav_bus, "T1"), 40, "T1 reached")
-    # on the leg T1 (250, 150) -> T2 (500, 0): a zone across it, ahead of the UAV
     t = uav_bus.last_telemetry()
     assert t is not None
     x, _y = local(t.position)
     east = max(x + 90.0, 400.0)
     zone = square_zone("Z1", east_m=east, north_m=150.0 - 0.6 * (east - 250.0), side_m=40.0)
     assert map_client.add(zone).accepted
+    return zone
+
+
+def test_a_zone_across_the_leg_being_flown_holds_first_then_resumes(
+        uav_bus: UavBus, map_service: MapServiceRunner, map_client: MapClient,
+        processes: Processes, router: Router, tmp_path: Path) -> None:
+    events, _ap = fly(uav_bus, processes, router, tmp_path)
+    zone = zone_across_the_next_leg(uav_bus, map_client, events)
     events.wait("repair", 30)
     events.wait("complete", 90)
     assert [p.target_id for p in uav_bus.events("target_reached")] == ["T1", "T2", "T3"]
@@ -125,17 +131,8 @@ def test_a_set_current_never_confirmed_is_uploaded_again_and_the_mission_complet
     quirks = ",".join(sorted(QUIRKS | {"set_current_lost_once"}))
     events, _ap = fly(uav_bus, processes, router, tmp_path,
                       autopilot_args=("--px4-quirks", quirks))
-    uav_bus.send_mission(_mission_for(uav_bus.fleet, "m1"))
-    events.wait("started", 40)
-    wait_until(lambda: reached_target(uav_bus, "T1"), 40, "T1 reached")
-    # the hold-first geometry (a zone across the leg T1 -> T2, ahead of the UAV): the vehicle
-    # holds while its repair is not confirmed
-    t = uav_bus.last_telemetry()
-    assert t is not None
-    x, _y = local(t.position)
-    east = max(x + 90.0, 400.0)
-    zone = square_zone("Z1", east_m=east, north_m=150.0 - 0.6 * (east - 250.0), side_m=40.0)
-    assert map_client.add(zone).accepted
+    zone = zone_across_the_next_leg(uav_bus, map_client, events)  # the vehicle holds while
+    # its repair is not confirmed
     events.wait("repair", 60)
     events.wait("complete", 90)
     assert [p.target_id for p in uav_bus.events("target_reached")] == ["T1", "T2", "T3"]
