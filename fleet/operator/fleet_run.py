@@ -67,8 +67,6 @@ from planner_core import InvalidZoneError
 #: never gets one does not hold the events back longer than this (wall seconds).
 FIRST_PATHS_WAIT_S = 60.0
 log = logging.getLogger("fleet.up")
-#: The sim vehicles' loop rate (wall Hz): 25 Hz keeps 50 UAVs within two cores; the motion is
-#: exact along the path at any rate (stops are never overshot).
 #: ``--vehicle mavsdk``: UAV i's agent listens for its PX4 on UDP MAVSDK_BASE_PORT + i.
 MAVSDK_BASE_PORT = 14540
 #: Time for a vehicle to learn of a new zone and brake, in simulated seconds.
