@@ -77,7 +77,7 @@ from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.bus import json_encoding
 from fleet.contract.geodesy import GeodesyError, LocalFrame
-from fleet.contract.lease import DEFAULT_LEASE_S, MapLease
+from fleet.contract.lease import DEFAULT_LEASE_S, MapLease, hear_heartbeat
 from fleet.contract.operating_area import AreaCheck
 from fleet.contract.path_trust import assigned_mission, judge_path
 from fleet.contract.rejections import Rejections, validation_reason
@@ -320,19 +320,8 @@ class MavsdkVehicleNode:
             emit("rejected", what=what, reason=self.rejections.last)
 
     def _on_heartbeat(self, heard_at: float, raw: bytes) -> None:
-        try:
-            beat = wire.MapHeartbeat.model_validate_json(raw)
-        except ValidationError as error:
-            self.rejections.reject(keys.map_heartbeat(self.fleet), "map heartbeat",
-                                   validation_reason(error))
-            return
-        if beat.fleet != self.fleet:
-            self.rejections.reject(keys.map_heartbeat(self.fleet), "map heartbeat",
-                                   f"for fleet {beat.fleet}, not {self.fleet}")
-            return
-        if self.opt.map_lease_s is None:
-            self.lease.duration_s = beat.lease_s
-        self.lease.heard(beat.revision, beat.digest, heard_at)
+        hear_heartbeat(self.lease, raw, heard_at, fleet=self.fleet, rejections=self.rejections,
+                       lease_s_fixed=self.opt.map_lease_s is not None)
 
     def _on_mission_bytes(self, raw: bytes) -> None:
         mission = assigned_mission(raw, fleet=self.fleet, uav_id=self.uav_id,

@@ -28,6 +28,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from pydantic import ValidationError
+
+from fleet.contract import keys
+from fleet.contract import messages as wire
+from fleet.contract.rejections import Rejections, validation_reason
+
 #: Default lease (seconds): six missed heartbeats at the default 0.5 s period.
 DEFAULT_LEASE_S = 3.0
 #: Default heartbeat period of the map service (seconds); must stay well below the lease.
@@ -123,3 +129,23 @@ class MapLease:
             return f"map lease expired: no map heartbeat for {self.duration_s:g} s"
         return (f"map lease expired: map revision {self._heard_revision} announced, "
                 f"revision {self._applied_revision} applied")
+
+
+def hear_heartbeat(lease: MapLease, raw: bytes, heard_at: float, *, fleet: str,
+                   rejections: Rejections, lease_s_fixed: bool) -> None:
+    """Feed one ``map/heartbeat`` payload, received at ``heard_at`` (the holder's monotonic
+    clock), into ``lease``: a malformed one or another fleet's is counted in ``rejections``
+    and changes nothing. The fleet's lease duration comes with each heartbeat unless the holder
+    fixed its own (``lease_s_fixed``)."""
+    key = keys.map_heartbeat(fleet)
+    try:
+        beat = wire.MapHeartbeat.model_validate_json(raw)
+    except ValidationError as error:
+        rejections.reject(key, "map heartbeat", validation_reason(error))
+        return
+    if beat.fleet != fleet:
+        rejections.reject(key, "map heartbeat", f"for fleet {beat.fleet}, not {fleet}")
+        return
+    if not lease_s_fixed:
+        lease.duration_s = beat.lease_s
+    lease.heard(beat.revision, beat.digest, heard_at)

@@ -72,7 +72,7 @@ from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.bus import json_encoding
 from fleet.contract.geodesy import LocalFrame
-from fleet.contract.lease import DEFAULT_LEASE_S, MapLease
+from fleet.contract.lease import DEFAULT_LEASE_S, MapLease, hear_heartbeat
 from fleet.contract.operating_area import AreaCheck
 from fleet.contract.path_trust import assigned_mission, judge_path
 from fleet.contract.rejections import Rejections, validation_reason
@@ -468,19 +468,8 @@ class VehicleNode:
         self.lease.applied(state.revision, state.digest)
 
     def _on_heartbeat(self, heard_at: float, raw: bytes) -> None:
-        try:
-            beat = wire.MapHeartbeat.model_validate_json(raw)
-        except ValidationError as error:
-            self.rejections.reject(keys.map_heartbeat(self.fleet), "map heartbeat",
-                                   validation_reason(error))
-            return
-        if beat.fleet != self.fleet:
-            self.rejections.reject(keys.map_heartbeat(self.fleet), "map heartbeat",
-                                   f"for fleet {beat.fleet}, not {self.fleet}")
-            return
-        if self.opt.map_lease_s is None:
-            self.lease.duration_s = beat.lease_s
-        self.lease.heard(beat.revision, beat.digest, heard_at)
+        hear_heartbeat(self.lease, raw, heard_at, fleet=self.fleet, rejections=self.rejections,
+                       lease_s_fixed=self.opt.map_lease_s is not None)
 
     def _usable_zones(self, state: MapState,
                       active: frozenset[str]) -> tuple[planner_core.Zone, ...]:
