@@ -117,103 +117,101 @@ class ObstacleField:
 
     # -- construction -----------------------------------------------------------------------
     def _build_rings(self) -> None:
-        starts_a: list[FloatArray] = []
-        starts_b: list[FloatArray] = []
-        comp_of_edge: list[IntArray] = []
-        corner_xy: list[FloatArray] = []
-        corner_prev: list[FloatArray] = []
-        corner_next: list[FloatArray] = []
-        corner_comp: list[int] = []
-        corner_edges: list[tuple[int, int]] = []
-        vertex_count: dict[XY, int] = {}
-        pinch_occ: dict[XY, list[tuple[int, FloatArray, FloatArray, int, int]]] = {}
+        """Edges, corners and pinches of the components, vectorised over every ring vertex
+        (only pinch points, a few, go through Python)."""
+        rings_pts: list[FloatArray] = []
+        ring_comp: list[int] = []
         edge_offset = [0]
-        for poly in self.components:
-            for ring in (poly.exterior, *poly.interiors):
-                pts = np.asarray(ring.coords)[:-1]
-                for p in map(tuple, pts):
-                    vertex_count[p] = vertex_count.get(p, 0) + 1
-        scale = 1.0
         total = 0
         for ci, poly in enumerate(self.components):
             for ring in (poly.exterior, *poly.interiors):
-                pts = np.asarray(ring.coords, dtype=np.float64)[:-1]
-                n = len(pts)
-                base = total
-                total += n
-                starts_a.append(pts)
-                starts_b.append(np.roll(pts, -1, axis=0))
-                comp_of_edge.append(np.full(n, ci, dtype=np.intp))
-                prev = np.roll(pts, 1, axis=0)
-                nxt = np.roll(pts, -1, axis=0)
-                turn = _cross(pts[:, 0] - prev[:, 0], pts[:, 1] - prev[:, 1],
-                              nxt[:, 0] - pts[:, 0], nxt[:, 1] - pts[:, 1])
-                for k in range(n):
-                    xy = (float(pts[k, 0]), float(pts[k, 1]))
-                    if vertex_count[xy] > 1:  # a pinch: its corners come per free wedge
-                        pinch_occ.setdefault(xy, []).append(
-                            (ci, prev[k], nxt[k], base + (k - 1) % n, base + k))
-                        continue
-                    if turn[k] <= 0:
-                        continue  # reflex or straight vertex
-                    if self.bounds is not None and not self.bounds.covers(xy):
-                        continue
-                    corner_xy.append(pts[k])
-                    corner_prev.append(prev[k])
-                    corner_next.append(nxt[k])
-                    corner_comp.append(ci)
-                    corner_edges.append((base + (k - 1) % n, base + k))
-                if n:
-                    scale = max(scale, float(np.abs(pts).max()))
+                pts = shapely.get_coordinates(ring)[:-1]
+                rings_pts.append(pts)
+                ring_comp.append(ci)
+                total += len(pts)
             edge_offset.append(total)
+        lens = np.fromiter((len(r) for r in rings_pts), dtype=np.intp, count=len(rings_pts))
+        empty2 = np.zeros((0, 2))
+        pts = np.concatenate(rings_pts) if rings_pts else empty2
+        nv = len(pts)
+        ring_start = np.cumsum(lens) - lens
+        ring_of = np.repeat(np.arange(len(lens)), lens)
+        k_in_ring = np.arange(nv) - ring_start[ring_of]
+        n_ring = lens[ring_of]
+        prev_i = ring_start[ring_of] + (k_in_ring - 1) % np.maximum(n_ring, 1)
+        next_i = ring_start[ring_of] + (k_in_ring + 1) % np.maximum(n_ring, 1)
+        prev, nxt = pts[prev_i], pts[next_i]
+        comp_of_vertex = np.asarray(ring_comp, dtype=np.intp)[ring_of].astype(np.intp)
+        turn = _cross(pts[:, 0] - prev[:, 0], pts[:, 1] - prev[:, 1],
+                      nxt[:, 0] - pts[:, 0], nxt[:, 1] - pts[:, 1])
+        # how often each point occurs as a ring vertex (``+ 0.0``: -0.0 and 0.0 are one point)
+        if nv:
+            _, inv, counts = np.unique(pts + 0.0, axis=0, return_inverse=True,
+                                       return_counts=True)
+            repeated = counts[inv.reshape(-1)] > 1
+        else:
+            repeated = np.zeros(0, dtype=bool)
+        b = self.bounds
+        inside = (np.ones(nv, dtype=bool) if b is None else
+                  (b.xmin <= pts[:, 0]) & (pts[:, 0] <= b.xmax) & (b.ymin <= pts[:, 1])
+                  & (pts[:, 1] <= b.ymax))
+        plain = np.flatnonzero(~repeated & (turn > 0) & inside)  # convex, not a pinch
+        e_in, e_out = prev_i, np.arange(nv, dtype=np.intp)  # edge k runs from vertex k
+        corner_xy: list[FloatArray] = [pts[plain]]
+        corner_prev: list[FloatArray] = [prev[plain]]
+        corner_next: list[FloatArray] = [nxt[plain]]
+        corner_comp: list[IntArray] = [comp_of_vertex[plain]]
+        corner_edges: list[IntArray] = [np.stack([e_in[plain], e_out[plain]], axis=1)]
+        # pinches: their corners come per free wedge (in order of first occurrence)
+        pinch_occ: dict[XY, list[tuple[int, FloatArray, FloatArray, int, int]]] = {}
+        for k in np.flatnonzero(repeated).tolist():
+            xy = (float(pts[k, 0]), float(pts[k, 1]))
+            pinch_occ.setdefault(xy, []).append(
+                (int(comp_of_vertex[k]), prev[k], nxt[k], int(e_in[k]), int(e_out[k])))
         pinch_owner: list[list[int]] = []
         for xy, occ in pinch_occ.items():
             if self.bounds is not None and not self.bounds.covers(xy):
                 continue
-            for prv, nxt_pt, e_in, e_out, owner in _free_wedges(xy, occ):
-                corner_xy.append(np.asarray(xy))
-                corner_prev.append(prv)
-                corner_next.append(nxt_pt)
-                corner_comp.append(owner)
-                corner_edges.append((e_in, e_out))
+            for prv, nxt_pt, w_in, w_out, owner in _free_wedges(xy, occ):
+                corner_xy.append(np.asarray(xy).reshape(1, 2))
+                corner_prev.append(np.asarray(prv).reshape(1, 2))
+                corner_next.append(np.asarray(nxt_pt).reshape(1, 2))
+                corner_comp.append(np.array([owner], dtype=np.intp))
+                corner_edges.append(np.array([[w_in, w_out]], dtype=np.intp))
                 pinch_owner.append(sorted({o[0] for o in occ}))
-        empty2 = np.zeros((0, 2))
-        self.edge_a: FloatArray = np.concatenate(starts_a) if starts_a else empty2
-        self.edge_b: FloatArray = np.concatenate(starts_b) if starts_b else empty2
+        scale = max(1.0, float(np.abs(pts).max(initial=0.0)))
+        self.edge_a: FloatArray = pts
+        self.edge_b: FloatArray = nxt
         self.edge_lo: FloatArray = np.minimum(self.edge_a, self.edge_b)
         self.edge_hi: FloatArray = np.maximum(self.edge_a, self.edge_b)
-        self.edge_comp: IntArray = (np.concatenate(comp_of_edge) if comp_of_edge
-                                    else np.zeros(0, dtype=np.intp))
+        self.edge_comp: IntArray = comp_of_vertex
         self.comp_edge_start: IntArray = np.asarray(edge_offset[:-1], dtype=np.intp)
         self.comp_edge_count: IntArray = np.diff(np.asarray(edge_offset, dtype=np.intp)).astype(
             np.intp)
-        self.corner_xy: FloatArray = np.asarray(corner_xy).reshape(-1, 2)
-        self.corner_prev: FloatArray = np.asarray(corner_prev).reshape(-1, 2)
-        self.corner_next: FloatArray = np.asarray(corner_next).reshape(-1, 2)
-        self.corner_comp: IntArray = np.asarray(corner_comp, dtype=np.intp)
-        self.corner_edges: IntArray = np.asarray(corner_edges, dtype=np.intp).reshape(-1, 2)
-        comp_corners: list[list[int]] = [[] for _ in self.components]
-        n_plain = len(corner_comp) - len(pinch_owner)
-        for k, c in enumerate(corner_comp[:n_plain]):
-            comp_corners[c].append(k)
+        self.corner_xy: FloatArray = np.concatenate(corner_xy).reshape(-1, 2)
+        self.corner_prev: FloatArray = np.concatenate(corner_prev).reshape(-1, 2)
+        self.corner_next: FloatArray = np.concatenate(corner_next).reshape(-1, 2)
+        self.corner_comp: IntArray = np.concatenate(corner_comp).astype(np.intp)
+        self.corner_edges: IntArray = np.concatenate(corner_edges).astype(np.intp).reshape(-1, 2)
+        n_plain = len(plain)
+        order = np.argsort(self.corner_comp[:n_plain], kind="stable")
+        bounds_ = np.searchsorted(self.corner_comp[:n_plain][order],
+                                  np.arange(len(self.components) + 1))
+        comp_corners = [order[bounds_[c]:bounds_[c + 1]].astype(np.intp).tolist()
+                        for c in range(len(self.components))]
         for k, owners_k in enumerate(pinch_owner, start=n_plain):
             for c in owners_k:  # a pinch corner belongs to every component touching there
                 comp_corners[c].append(k)
         self.comp_corners = [np.asarray(v, dtype=np.intp) for v in comp_corners]
-        pinches = [(float(p[0]), float(p[1])) for p, c in vertex_count.items() if c > 1]
+        pinches = list(pinch_occ)
         self.pinch_set: frozenset[XY] = frozenset(pinches)
         self.pinches: BaseGeometry | None = MultiPoint(pinches) if pinches else None
         # Which components touch at each pinch: the lazy router activates them together.
-        owners: dict[XY, set[int]] = {p: set() for p in pinches}
-        for ci, poly in enumerate(self.components):
-            for ring in (poly.exterior, *poly.interiors):
-                for p in map(tuple, np.asarray(ring.coords)[:-1]):
-                    if p in owners:
-                        owners[p].add(ci)
         self.pinch_neighbours: list[set[int]] = [set() for _ in self.components]
         comp_pinches: list[list[XY]] = [[] for _ in self.components]
-        for p, cs in owners.items():
-            for c in cs:
+        for p, occ in pinch_occ.items():
+            cs = {o[0] for o in occ}
+            for c in sorted(cs):
                 self.pinch_neighbours[c] |= cs - {c}
                 comp_pinches[c].append(p)
         self.comp_pinches = np.array([MultiPoint(v) if v else None for v in comp_pinches],

@@ -141,6 +141,47 @@ class Cull:
         self.h = corner_horizons(self.occ, fld) if h is None else h
         self.reach = reach(self.h)
         self.tree = cKDTree(fld.corner_xy) if len(fld.corner_xy) else None
+        self.tangent: _TangentData | None = None  #: for the block pre-filter, on first use
+
+
+class _TangentData:
+    """Single-precision copies for :func:`_tangent_block`: corners (about their centre) and
+    the vectors to their two neighbours, and the pre-filter's threshold."""
+
+    def __init__(self, fld: ObstacleField) -> None:
+        xy = fld.corner_xy
+        centre = (xy.min(axis=0) + xy.max(axis=0)) / 2 if len(xy) else np.zeros(2)
+        rel = xy - centre
+        e1, e2 = fld.corner_prev - xy, fld.corner_next - xy
+        self.xy = rel.astype(np.float32)
+        self.e = np.stack([e1, e2]).astype(np.float32)
+        big = max(float(fld.scale), float(np.abs(xy).max(initial=0.0))) + 1.0
+        m_c = float(np.abs(rel).max(initial=0.0)) + 1.0
+        e_max = float(np.abs(self.e).max(initial=0.0)) + 1.0
+        # _surely_not_tangent's threshold for corner pairs (at most this), plus a bound far
+        # above the single-precision rounding of coordinates, differences and products
+        # (about 22 units of 2**-24 of m_c * e_max; here 2**-24 * 168)
+        self.thr = np.float32(1e-9 * big * big + 1e-5 * m_c * e_max)
+
+
+def _tangent_block(tan: _TangentData, r: IntArray, c0: int) -> BoolArray:
+    """(len(r), n - c0): may corner pair ``(r[a], c0 + b)`` be tangent at both ends?
+
+    A conservative pre-filter for :func:`_surely_not_tangent`, on a whole block of pairs at
+    once in single precision (no trigonometry, no index arrays): it drops a pair only if the
+    neighbours of one end straddle the line by more than ``tan.thr``, so that the exact test
+    surely drops it too; the survivors are tested exactly afterwards."""
+    xy, e, thr = tan.xy, tan.e, tan.thr
+    tx = xy[None, c0:, 0] - xy[r, 0][:, None]
+    ty = xy[None, c0:, 1] - xy[r, 1][:, None]
+    keep = np.ones(tx.shape, dtype=bool)
+    for m1, m2 in ((e[:, r, :][:, :, None, :], None), (None, e[:, c0:, :][:, None, :, :])):
+        ee = m1 if m1 is not None else m2
+        assert ee is not None
+        s1 = tx * ee[0, ..., 1] - ty * ee[0, ..., 0]
+        s2 = tx * ee[1, ..., 1] - ty * ee[1, ..., 0]
+        keep &= ~(((s1 > thr) & (s2 < -thr)) | ((s1 < -thr) & (s2 > thr)))
+    return keep
 
 
 def _candidate_pairs(cull: Cull, rows: IntArray, cols: BoolArray | None = None,
@@ -148,35 +189,67 @@ def _candidate_pairs(cull: Cull, rows: IntArray, cols: BoolArray | None = None,
                      ) -> tuple[IntArray, IntArray]:
     """Corner pairs ``(i, j)``, ``i`` in ``rows``, ``i < j`` if ``ordered``, ``j`` in the mask
     ``cols`` (default all), that no decisive test excludes: not proved blocked by a horizon,
-    tangent at both ends (and, with ``boxes``, whose segment may meet a box)."""
+    tangent at both ends (and, with ``boxes``, whose segment may meet a box).
+
+    Rows whose horizon bounds their view (finite reach) list their pairs from the corner
+    tree; the others (most, in a dense city) test tangency at both ends on a whole block of
+    pairs at once (:func:`_tangent_block`) before the horizons' trigonometry, which then
+    sees about a quarter of the pairs."""
     fld = cull.fld
     n = len(fld.corner_xy)
     if len(rows) == 0 or n == 0 or cull.tree is None:
         return np.zeros(0, np.intp), np.zeros(0, np.intp)
     xy = fld.corner_xy
-    step = max(1, CHUNK_PAIRS // n)
+    if cull.tangent is None:
+        cull.tangent = _TangentData(fld)
+    tan = cull.tangent
     out_i: list[IntArray] = [np.zeros(0, np.intp)]
     out_j: list[IntArray] = [np.zeros(0, np.intp)]
-    for s in range(0, len(rows), step):
-        r = rows[s:s + step]
-        ii, jj = ball_pairs(cull.tree, xy[r], cull.reach[r], n, r + 1 if ordered else None)
+    finite = np.isfinite(cull.reach[rows])
+    fin_rows, open_rows = rows[finite], rows[~finite]
+    if ordered:
+        open_rows = np.sort(open_rows)
+    step = max(1, CHUNK_PAIRS // n)
+    for s in range(0, len(fin_rows), step):
+        r = fin_rows[s:s + step]
+        ii, jj = ball_pairs(cull.tree, xy[r], cull.reach[r], n)
         ii = r[ii]
         keep = ii < jj if ordered else ii != jj
         if cols is not None:
             keep &= cols[jj]
-        ii, jj = ii[keep], jj[keep]
-        a, b = xy[ii], xy[jj]
-        keep = ~proved_blocked(cull.h, a, b, ii)  # the cheapest, most selective first
-        ii, jj, a, b = ii[keep], jj[keep], a[keep], b[keep]
-        keep = ~proved_blocked(cull.h, b, a, jj) & ~np.all(a == b, axis=1)
-        ii, jj, a, b = ii[keep], jj[keep], a[keep], b[keep]
-        keep = ~_surely_not_tangent(fld, ii, a, b) & ~_surely_not_tangent(fld, jj, b, a)
-        ii, jj, a, b = ii[keep], jj[keep], a[keep], b[keep]
+        out_i.append(ii[keep])
+        out_j.append(jj[keep])
+    for s in range(0, len(open_rows), step):
+        r = open_rows[s:s + step]
+        c0 = int(r[0]) + 1 if ordered else 0
+        if c0 >= n:
+            break
+        keep = _tangent_block(tan, r, c0)
+        if ordered:
+            keep &= (np.arange(c0, n)[None, :] > r[:, None])
+        else:
+            keep &= (np.arange(n)[None, :] != r[:, None])
+        if cols is not None:
+            keep &= cols[None, c0:]
+        ra, cb = np.nonzero(keep)
+        out_i.append(r[ra])
+        out_j.append((cb + c0).astype(np.intp))
+    ii, jj = np.concatenate(out_i), np.concatenate(out_j)
+    out_i, out_j = [np.zeros(0, np.intp)], [np.zeros(0, np.intp)]
+    for s in range(0, len(ii), CHUNK_PAIRS):
+        i1, j1 = ii[s:s + CHUNK_PAIRS], jj[s:s + CHUNK_PAIRS]
+        a, b = xy[i1], xy[j1]
+        keep = ~proved_blocked(cull.h, a, b, i1)  # the cheapest, most selective first
+        i1, j1, a, b = i1[keep], j1[keep], a[keep], b[keep]
+        keep = ~proved_blocked(cull.h, b, a, j1) & ~np.all(a == b, axis=1)
+        i1, j1, a, b = i1[keep], j1[keep], a[keep], b[keep]
+        keep = ~_surely_not_tangent(fld, i1, a, b) & ~_surely_not_tangent(fld, j1, b, a)
+        i1, j1, a, b = i1[keep], j1[keep], a[keep], b[keep]
         if boxes is not None:
             keep = _meets_boxes(a, b, boxes)
-            ii, jj = ii[keep], jj[keep]
-        out_i.append(ii)
-        out_j.append(jj)
+            i1, j1 = i1[keep], j1[keep]
+        out_i.append(i1)
+        out_j.append(j1)
     return np.concatenate(out_i), np.concatenate(out_j)
 
 

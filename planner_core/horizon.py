@@ -100,7 +100,11 @@ def horizons(occ: Occluders, pts: FloatArray) -> FloatArray:
         rows = np.repeat(ok, counts)
         offs = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
         cols = (np.repeat(first[ok], counts) + offs) % BINS
-        np.minimum.at(out, (rows, cols), np.repeat(far[ok], counts))
+        # one zone per point in this column and its bins distinct (span < BINS / 2): no
+        # index repeats, so a plain gather-min-scatter equals ``np.minimum.at``
+        flat = rows * BINS + cols
+        view = out.reshape(-1)
+        view[flat] = np.minimum(view[flat], np.repeat(far[ok], counts))
     return out
 
 

@@ -250,3 +250,58 @@ def test_vectorised_inside_test_equals_the_point_test() -> None:
     got = fld.inside_any(pts)
     want = np.array([fld.containing((float(x), float(y))) is not None for x, y in pts])
     assert (got == want).all() and got.any() and not got.all()
+
+
+def _reference_candidates(fld: ObstacleField) -> set[tuple[int, int]]:
+    """Every corner pair i < j through the exact decisive tests one after the other, no
+    pre-filter: not proved blocked by a horizon at either end, distinct, tangent at both."""
+    from planner_core.graph import _surely_not_tangent, cull_of
+    from planner_core.horizon import proved_blocked
+
+    cull = cull_of(fld)
+    xy = fld.corner_xy
+    i, j = np.triu_indices(len(xy), k=1)
+    i, j = i.astype(np.intp), j.astype(np.intp)
+    a, b = xy[i], xy[j]
+    keep = ~proved_blocked(cull.h, a, b, i) & ~proved_blocked(cull.h, b, a, j)
+    keep &= ~np.all(a == b, axis=1)
+    keep &= ~_surely_not_tangent(fld, i, a, b) & ~_surely_not_tangent(fld, j, b, a)
+    return set(zip(i[keep].tolist(), j[keep].tolist(), strict=True))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(rect, min_size=1, max_size=8, unique_by=lambda t: t[0]), st.booleans())
+def test_block_tangency_prefilter_drops_only_what_the_exact_tests_drop(
+        rects: list[tuple[str, int, int, int, int]], bounded: bool) -> None:
+    """Integer rectangles: touching edges, pinches, many exactly collinear corners (the
+    near-degenerate cases a single-precision pre-filter could get wrong)."""
+    from planner_core.graph import _candidate_pairs, cull_of
+
+    fld = ObstacleField([zone(t) for t in rects], bounds=BOUNDS if bounded else None)
+    n = len(fld.corner_xy)
+    i, j = _candidate_pairs(cull_of(fld), np.arange(n, dtype=np.intp))
+    got = set(zip(i.tolist(), j.tolist(), strict=True))
+    assert len(got) == len(i)  # each pair once
+    assert got == _reference_candidates(fld)
+    # unordered rows and a column mask: the same pairs, both ways round, restricted
+    rows = np.arange(0, n, 2, dtype=np.intp)
+    cols = np.zeros(n, dtype=bool)
+    cols[1::3] = True
+    i2, j2 = _candidate_pairs(cull_of(fld), rows, cols, ordered=False)
+    want = {(a, b) for a, b in got | {(b, a) for a, b in got} if a % 2 == 0 and cols[b]}
+    assert set(zip(i2.tolist(), j2.tolist(), strict=True)) == want
+
+
+def test_block_tangency_prefilter_on_a_dense_city_and_polygons() -> None:
+    """The same on a small dense city (open views: every row goes through the block
+    pre-filter) and on non-rectangular zones (slanted edges, a concave one)."""
+    from planner_core.graph import _candidate_pairs, cull_of
+
+    tri = Zone.polygon("T", [(20.0, 20.0), (35.0, 22.0), (24.0, 37.0)])
+    ell = Zone.polygon("L", [(50.0, 50.0), (70.0, 50.0), (70.0, 55.0), (56.0, 55.0),
+                             (56.0, 70.0), (50.0, 70.0)])
+    for fld in (small_city(3).field(), ObstacleField([tri, ell, zone(("R", 40, 10, 44, 30))])):
+        n = len(fld.corner_xy)
+        i, j = _candidate_pairs(cull_of(fld), np.arange(n, dtype=np.intp))
+        got = set(zip(i.tolist(), j.tolist(), strict=True))
+        assert got and got == _reference_candidates(fld)
