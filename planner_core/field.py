@@ -77,14 +77,22 @@ class ObstacleField:
     """
 
     def __init__(self, zones: Sequence[Zone], margin_m: float = 0.0,
-                 altitude_m: float | None = None, bounds: Bounds | None = None) -> None:
+                 altitude_m: float | None = None, bounds: Bounds | None = None,
+                 base: ObstacleField | None = None) -> None:
+        """``base``: the field of the same margin, altitude and bounds before a zone change;
+        the union is then updated instead of recomputed (:meth:`_components_from`)."""
         self.zones = tuple(z for z in zones if z.applies_at(altitude_m))
         self.margin_m = margin_m
         self.altitude_m = altitude_m
         self.bounds = bounds
-        self.zone_shapes = [z.inflated(margin_m) for z in self.zones]
+        if base is not None and (base.margin_m, base.altitude_m, base.bounds) != (
+                margin_m, altitude_m, bounds):
+            base = None
+        known = {} if base is None else dict(zip(base.zones, base.zone_shapes, strict=True))
+        self.zone_shapes: list[Polygon] = [known[z] if z in known else z.inflated(margin_m)
+                                           for z in self.zones]
         self.zone_tree = shapely.STRtree(self.zone_shapes)
-        shapes = list(self.zone_shapes)
+        self.frame: BaseGeometry | None = None
         if bounds is not None:
             # Outside the bounds is an obstacle too, so a zone touching the bounds' edge
             # leaves no zero-width gap along it (the frame and the zone merge in the union).
@@ -92,10 +100,14 @@ class ObstacleField:
             inner = shapely.box(bounds.xmin, bounds.ymin, bounds.xmax, bounds.ymax)
             outer = shapely.box(bounds.xmin - pad, bounds.ymin - pad, bounds.xmax + pad,
                                 bounds.ymax + pad)
-            shapes.append(outer.difference(inner))
-        union = shapely.union_all(shapes) if shapes else Polygon()
-        parts = [g for g in getattr(union, "geoms", [union]) if not g.is_empty]
-        self.components: list[Polygon] = [shapely.orient_polygons(p) for p in parts]
+            self.frame = base.frame if base is not None else outer.difference(inner)
+        if base is not None:
+            self.components: list[Polygon] = self._components_from(base, known)
+        else:
+            shapes = list(self.zone_shapes) + ([self.frame] if self.frame is not None else [])
+            union = shapely.union_all(shapes) if shapes else Polygon()
+            parts = [g for g in getattr(union, "geoms", [union]) if not g.is_empty]
+            self.components = _canonical(parts)
         self.component_array = np.array(self.components, dtype=object)
         self.tree = shapely.STRtree(self.components)
         self._regions: list[BaseGeometry] | None = None
@@ -116,23 +128,55 @@ class ObstacleField:
         self._build_rings()
 
     # -- construction -----------------------------------------------------------------------
+    def _components_from(self, base: ObstacleField, known: dict[Zone, Polygon]
+                         ) -> list[Polygon]:
+        """The union's components, from ``base``'s: a component of ``base`` that meets no
+        added or removed zone, nor touches one that does (``pinch_closure``: distinct
+        components of a union meet only at pinch points), is a component of the new union
+        as it was; the others are the union of the zones (and frame) now inside their
+        region, with the added zones, recomputed together."""
+        now = set(self.zones)
+        added = [sh for z, sh in zip(self.zones, self.zone_shapes, strict=True)
+                 if z not in known]
+        removed = [sh for z, sh in zip(base.zones, base.zone_shapes, strict=True)
+                   if z not in now]
+        if not added and not removed:
+            return list(base.components)
+        hit = base.tree.query(np.array(added + removed, dtype=object), predicate="intersects")
+        group = sorted(base.pinch_closure({int(c) for c in hit[1]}))
+        shapes: list[BaseGeometry] = list(added)
+        if group:
+            region = np.array([base.components[c] for c in group], dtype=object)
+            inside = self.zone_tree.query(region, predicate="intersects")[1]
+            in_group = {int(i) for i in inside}
+            shapes += [sh for i, (z, sh) in enumerate(zip(self.zones, self.zone_shapes,
+                                                           strict=True))
+                       if i in in_group and z in known]
+            if self.frame is not None and any(
+                    shapely.intersects(base.components[c], self.frame) for c in group):
+                shapes.append(self.frame)
+        drop = set(group)
+        kept = [c for k, c in enumerate(base.components) if k not in drop]
+        union = shapely.union_all(shapes) if shapes else Polygon()
+        parts = [g for g in getattr(union, "geoms", [union]) if not g.is_empty]
+        return kept + _canonical(parts)
+
     def _build_rings(self) -> None:
         """Edges, corners and pinches of the components, vectorised over every ring vertex
         (only pinch points, a few, go through Python)."""
-        rings_pts: list[FloatArray] = []
-        ring_comp: list[int] = []
-        edge_offset = [0]
-        total = 0
-        for ci, poly in enumerate(self.components):
-            for ring in (poly.exterior, *poly.interiors):
-                pts = shapely.get_coordinates(ring)[:-1]
-                rings_pts.append(pts)
-                ring_comp.append(ci)
-                total += len(pts)
-            edge_offset.append(total)
-        lens = np.fromiter((len(r) for r in rings_pts), dtype=np.intp, count=len(rings_pts))
-        empty2 = np.zeros((0, 2))
-        pts = np.concatenate(rings_pts) if rings_pts else empty2
+        comps = np.asarray(self.component_array, dtype=object).reshape(-1)
+        rings, ring_comp_arr = (shapely.get_rings(comps, return_index=True) if len(comps)
+                                else (np.zeros(0, dtype=object), np.zeros(0, np.intp)))
+        n_coords = shapely.get_num_coordinates(rings).astype(np.intp)
+        coords = shapely.get_coordinates(rings).reshape(-1, 2)
+        lens = np.maximum(n_coords - 1, 0)  # without each ring's closing point
+        closing = np.cumsum(n_coords) - 1
+        last = np.zeros(len(coords), dtype=bool)
+        last[closing[n_coords > 0]] = True
+        pts = coords[~last] if len(coords) else np.zeros((0, 2))
+        ring_comp = ring_comp_arr.astype(np.intp)
+        per_comp = np.bincount(ring_comp, weights=lens, minlength=len(comps)).astype(np.intp)
+        edge_offset = [0, *np.cumsum(per_comp).tolist()]
         nv = len(pts)
         ring_start = np.cumsum(lens) - lens
         ring_of = np.repeat(np.arange(len(lens)), lens)
@@ -141,7 +185,7 @@ class ObstacleField:
         prev_i = ring_start[ring_of] + (k_in_ring - 1) % np.maximum(n_ring, 1)
         next_i = ring_start[ring_of] + (k_in_ring + 1) % np.maximum(n_ring, 1)
         prev, nxt = pts[prev_i], pts[next_i]
-        comp_of_vertex = np.asarray(ring_comp, dtype=np.intp)[ring_of].astype(np.intp)
+        comp_of_vertex = ring_comp[ring_of].astype(np.intp)
         turn = _cross(pts[:, 0] - prev[:, 0], pts[:, 1] - prev[:, 1],
                       nxt[:, 0] - pts[:, 0], nxt[:, 1] - pts[:, 1])
         # how often each point occurs as a ring vertex (``+ 0.0``: -0.0 and 0.0 are one point)
@@ -217,8 +261,8 @@ class ObstacleField:
         self.comp_pinches = np.array([MultiPoint(v) if v else None for v in comp_pinches],
                                      dtype=object)
         self.scale = scale
-        self.comp_bounds: FloatArray = (np.array([p.bounds for p in self.components])
-                                        if self.components else np.zeros((0, 4)))
+        self.comp_bounds: FloatArray = (shapely.bounds(comps).astype(np.float64).reshape(-1, 4)
+                                        if len(comps) else np.zeros((0, 4)))
 
     # -- point queries ----------------------------------------------------------------------
     def containing(self, xy: XY) -> int | None:
@@ -275,7 +319,9 @@ class ObstacleField:
             box = (xmin - pad, ymin - pad, xmax + pad, ymax + pad)
         else:
             box = (-1.0, -1.0, 1.0, 1.0)
-        union = shapely.union_all(self.components) if self.components else Polygon()
+        # the components are the union already (interior-disjoint, touching at points)
+        union = (shapely.multipolygons(self.component_array) if self.components
+                 else Polygon())
         free = shapely.box(*box).difference(union)
         self._regions = [g for g in getattr(free, "geoms", [free]) if not g.is_empty]
         self._region_tree = shapely.STRtree(self._regions)
@@ -475,6 +521,17 @@ class ObstacleField:
                     out.add(nb)
                     todo.append(nb)
         return out
+
+
+def _canonical(parts: list[Polygon]) -> list[Polygon]:
+    """The union's polygons in one form whichever way they were computed (from scratch or
+    updated): rings start at the same vertex (GEOS ``normalize``), the obstacle on the left
+    of every directed edge. A field updated after a zone change then has the very rings of
+    one built from scratch, so that ties (e.g. two nearest exits) break the same way."""
+    if not parts:
+        return []
+    normal = shapely.normalize(np.asarray(parts, dtype=object))
+    return [shapely.orient_polygons(p) for p in normal]
 
 
 def _free_wedges(xy: XY, occ: list[tuple[int, FloatArray, FloatArray, int, int]]

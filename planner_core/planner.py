@@ -128,8 +128,10 @@ class Problem:
                 if not b.covers(xy):
                     raise InvalidProblemError(f"{name} {list(xy)} is outside the bounds {vals}")
 
-    def field(self) -> ObstacleField:
-        return ObstacleField(self.zones, self.margin_m, self.altitude_m, self.bounds)
+    def field(self, base: ObstacleField | None = None) -> ObstacleField:
+        """The obstacle field; ``base``: the field before a zone change, updated instead of
+        rebuilt (same result, see ``ObstacleField``)."""
+        return ObstacleField(self.zones, self.margin_m, self.altitude_m, self.bounds, base)
 
 
 @dataclass(frozen=True)
@@ -294,12 +296,58 @@ def plan_on(problem: Problem, fld: ObstacleField) -> Plan:
             unreachable.append(t)
     final_ok = final_ok and home in fld.regions_of(problem.final)
     order = _order(problem, fld, stops, candidates, s_id, f_id, final_ok)
-    legs, order, final_ok = chain_legs(stops, [s_id, *order] + ([f_id] if final_ok else []),
-                                       unreachable)
+    seq = [s_id, *order] + ([f_id] if final_ok else [])
+    if problem.ordering != "best":
+        _legs_on_graph_if_cheap(fld, stops, seq)
+    legs, order, final_ok = chain_legs(stops, seq, unreachable)
     status = (PlanStatus.FINAL_UNREACHABLE if not final_ok else
               PlanStatus.PARTIAL if unreachable else PlanStatus.EXACT)
     return Plan(problem, tuple(order), legs, tuple(sorted(unreachable)), status, escape,
                 field_cache=fld)
+
+
+#: Repair routes on the (incrementally updated) graph when the lazy router's first round
+#: would cost more than this (corners^2 x edges / 10^4 of the components it starts on;
+#: measured, benchmarks/: a maze's merged walls 175, random fields and dense cities ~0, where
+#: one lazy route is cheaper than updating the graph), or when more than
+#: ``REPAIR_GRAPH_PINCHED_CORNERS`` corners belong to zones joined by pinches.
+REPAIR_GRAPH_MIN_WORK = 50
+REPAIR_GRAPH_PINCHED_CORNERS = 200
+
+
+def _lazy_work(fld: ObstacleField, legs: list[tuple[XY, XY]]) -> int:
+    """The lazy router's first-round work on these legs (see ``REPAIR_GRAPH_MIN_WORK``):
+    on the components their straight segments meet, closed under pinches; above the
+    threshold whenever many corners belong to pinched zones (a detour meeting one pulls in
+    its whole group)."""
+    if not legs:
+        return 0
+    pinched = sum(len(fld.comp_corners[c]) for c, nb in enumerate(fld.pinch_neighbours) if nb)
+    if pinched > REPAIR_GRAPH_PINCHED_CORNERS:
+        return REPAIR_GRAPH_MIN_WORK + 1
+    p = np.array([a for a, _ in legs], dtype=np.float64)
+    q = np.array([b for _, b in legs], dtype=np.float64)
+    none = np.full(len(legs), -1, dtype=np.intp)
+    _, comps = fld.blocking(p, q, none, none)
+    closure = fld.pinch_closure({int(c) for c in comps})
+    corners = sum(len(fld.comp_corners[c]) for c in closure)
+    edges = sum(int(fld.comp_edge_count[c]) for c in closure)
+    # its first round tests every corner pair against these components' edges
+    return corners * corners * edges // 10_000
+
+
+def _legs_on_graph_if_cheap(fld: ObstacleField, stops: _Stops, seq: list[int]) -> None:
+    """``paper`` / ``fixed``: the legs of ``seq`` from the field's graph (every leg at once)
+    when the lazy router would start big on them (``_lazy_work``, as repair decides: merged
+    maze walls, pinched zones; measured: the maze's legs 5-9x cheaper on the graph, random
+    fields and dense cities cheaper lazily); else lazily, leg by leg."""
+    if len(seq) < 2 or stops.paths is not None:
+        return
+    xy = np.array([stops.xy[i] for i in seq], dtype=np.float64)
+    blocked = ~fld.clear(xy[:-1], xy[1:])
+    legs = [(stops.xy[seq[k]], stops.xy[seq[k + 1]]) for k in np.flatnonzero(blocked)]
+    if legs and _lazy_work(fld, legs) > REPAIR_GRAPH_MIN_WORK:
+        stops.use_graph_on(sorted(set(seq)))
 
 
 def chain_legs(stops: _Stops, seq: list[int], unreachable: list[int]

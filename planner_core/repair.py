@@ -33,11 +33,13 @@ from planner_core.errors import InvalidProblemError
 from planner_core.field import ObstacleField
 from planner_core.graph import VisibilityGraph
 from planner_core.planner import (
+    REPAIR_GRAPH_MIN_WORK,
     Leg,
     Plan,
     PlanStatus,
     Problem,
     RepairReport,
+    _lazy_work,
     _Stops,
     chain_legs,
     escape_point,
@@ -113,36 +115,6 @@ def _still_clear(fld: ObstacleField, legs: list[Leg | None], problem: Problem,
     return ok
 
 
-#: Repair routes on the (incrementally updated) graph when the lazy router's first round
-#: would cost more than this (corners^2 x edges / 10^4 of the components it starts on;
-#: measured, benchmarks/: a maze's merged walls 175, random fields and dense cities ~0, where
-#: one lazy route is cheaper than updating the graph), or when more than
-#: ``REPAIR_GRAPH_PINCHED_CORNERS`` corners belong to zones joined by pinches.
-REPAIR_GRAPH_MIN_WORK = 50
-REPAIR_GRAPH_PINCHED_CORNERS = 200
-
-
-def _lazy_work(fld: ObstacleField, legs: list[tuple[XY, XY]]) -> int:
-    """The lazy router's first-round work on these legs (see ``REPAIR_GRAPH_MIN_WORK``):
-    on the components their straight segments meet, closed under pinches; above the
-    threshold whenever many corners belong to pinched zones (a detour meeting one pulls in
-    its whole group)."""
-    if not legs:
-        return 0
-    pinched = sum(len(fld.comp_corners[c]) for c, nb in enumerate(fld.pinch_neighbours) if nb)
-    if pinched > REPAIR_GRAPH_PINCHED_CORNERS:
-        return REPAIR_GRAPH_MIN_WORK + 1
-    p = np.array([a for a, _ in legs], dtype=np.float64)
-    q = np.array([b for _, b in legs], dtype=np.float64)
-    none = np.full(len(legs), -1, dtype=np.intp)
-    _, comps = fld.blocking(p, q, none, none)
-    closure = fld.pinch_closure({int(c) for c in comps})
-    corners = sum(len(fld.comp_corners[c]) for c in closure)
-    edges = sum(int(fld.comp_edge_count[c]) for c in closure)
-    # its first round tests every corner pair against these components' edges
-    return corners * corners * edges // 10_000
-
-
 def _remaining_leg(leg: Leg, position: XY) -> Leg:
     """``leg`` from ``position`` on: the position, then the waypoints past its nearest point."""
     line = shapely.LineString(leg.waypoints) if len(set(leg.waypoints)) > 1 else None
@@ -204,7 +176,7 @@ def repair(plan: Plan, change: ZoneChange, position: XY | None = None, leg: int 
         old_legs = [rest, *old_legs[k + 1:]]
         start = position
     problem = replace(old, start=start, zones=zones, skip=tuple(sorted(set(done))))
-    fld = problem.field()
+    fld = problem.field(base=plan.field_cache)  # the union updated, not rebuilt
     if plan.field_cache is not None and plan.field_cache.visibility is not None:
         # the new field's graph, when needed, is derived from the old one: only the edges
         # near the changed zones are tested again (planner_core.graph.updated)

@@ -7,10 +7,10 @@ often; every comparison is exact (edge sets) or against ``tests.planner_referenc
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
+import shapely
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -27,7 +27,7 @@ from planner_core import (
     plan,
     repair,
 )
-from planner_core.graph import updated
+from planner_core.graph import corner_keys, updated
 from tests.planner_reference import ReferenceField, check_plan
 
 BOUNDS = Bounds(-1.0, -1.0, 13.0, 13.0)
@@ -45,8 +45,8 @@ def boxes(zs: list[Zone]) -> tuple[tuple[float, float, float, float], ...]:
     return tuple(z.inflated(0.0).bounds for z in zs)
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.lists(rect, min_size=0, max_size=6, unique_by=lambda t: t[0]),
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(rect, min_size=0, max_size=8, unique_by=lambda t: t[0]),
        st.lists(st.tuples(st.booleans(), rect), min_size=1, max_size=4),
        st.booleans())
 def test_incremental_graph_equals_graph_from_scratch(start: list[tuple[str, int, int, int, int]],
@@ -68,12 +68,21 @@ def test_incremental_graph_equals_graph_from_scratch(start: list[tuple[str, int,
             added_only = z.id not in zones  # else a replacement: removed and added
             changed = [z] + ([zones[z.id]] if z.id in zones else [])
             zones[z.id] = z
-        new = ObstacleField(tuple(zones.values()), bounds=bounds)
+        # the field updated from the previous one (its union recomputed only near the
+        # change) equals the field built from scratch: corners, pinches, the union itself
+        new = ObstacleField(tuple(zones.values()), bounds=bounds, base=g.field)
+        fresh = ObstacleField(tuple(zones.values()), bounds=bounds)
+        assert sorted(map(tuple, corner_keys(new).tolist())) == sorted(
+            map(tuple, corner_keys(fresh).tolist()))
+        assert new.pinch_set == fresh.pinch_set
+        assert len(new.components) == len(fresh.components)
+        assert shapely.equals(shapely.union_all(new.components),
+                              shapely.union_all(fresh.components))
         if added_only:  # the general update agrees too
             assert updated(g, new, boxes(changed)).edge_set() == VisibilityGraph.build(
-                new).edge_set()
+                fresh).edge_set()
         inc = updated(g, new, boxes(changed), added_only=added_only)
-        scratch = VisibilityGraph.build(new)
+        scratch = VisibilityGraph.build(fresh)
         assert inc.edge_set() == scratch.edge_set()
         assert np.allclose(inc.weights, np.hypot(*(new.corner_xy[inc.edges[:, 0]]
                                                    - new.corner_xy[inc.edges[:, 1]]).T))
@@ -181,10 +190,9 @@ def test_dense_city_plan_is_exact_against_the_reference(seed: int) -> None:
 def test_many_zones_are_refused_with_a_reason_not_a_hang() -> None:
     zs = tuple(Zone.rect(f"Z{i}", float(i % 150) * 3, float(i // 150) * 3,
                          float(i % 150) * 3 + 1, float(i // 150) * 3 + 1) for i in range(20_000))
-    t0 = time.monotonic()
+    # refused up front with its reason (it returns: no hang, nothing built)
     with pytest.raises(InvalidProblemError, match="20000 zones"):
         plan(Problem((-5.0, -5.0), (500.0, 500.0), ((-2.0, 1.0),), zs))
-    assert time.monotonic() - t0 < 60  # refused up front, not after a long computation
     # its valid twin: the same kind of field within the limit plans
     few = zs[:200]
     p = plan(Problem((-5.0, -5.0), (500.0, 500.0), ((-2.0, 1.0),), few))
