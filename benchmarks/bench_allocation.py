@@ -165,10 +165,12 @@ def main() -> None:
     if args.costs_only:
         for m, n in sizes:
             fld, uavs, targets = instance(m, n)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             costs = obstacle_costs(fld, points_of(uavs, targets))
             print(json.dumps({"uavs": m, "targets": n, "points": len(costs),
                               "costs_s": round(time.perf_counter() - t0, 3),
+                              # CPU time of this process: steadier on a loaded machine
+                              "costs_cpu_s": round(time.process_time() - c0, 3),
                               "finite_sum_km": round(float(costs[np.isfinite(costs)].sum())
                                                      / 1e3, 3)}), flush=True)
         return
