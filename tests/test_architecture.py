@@ -139,3 +139,44 @@ def test_the_key_checker_sees_an_f_string_key_and_not_a_call(tmp_path: Path) -> 
                     '"""a docstring may say ``uav/*/telemetry``"""\n')
     assert built_bus_keys(good) == []
     assert built_bus_keys(ROOT / "fleet" / "contract" / "keys.py")  # where they are built
+
+
+#: The vehicle rules live once, in ``fleet.vehicle.rules``; no driver defines its own (the
+#: emulated autopilot, ``sim_agents.autopilot``, is PX4's stand-in, not a vehicle agent).
+VEHICLE_RULE_NAMES = {"flatten", "path_points", "choose_join", "segment_clear", "at_altitude",
+                      "vertex_ahead", "known_zone", "known_zones", "zone_intervals",
+                      "first_entry", "hold_distance", "decide", "braking_distance", "Stop",
+                      "Polyline", "SafeZone", "KnownZone", "Zone", "VEHICLE_ROLE",
+                      "HOLD_BUFFER_M", "ON_POINT_M", "CORE_TOL_M", "JOIN_FAR_M"}
+
+
+def defined_names(path: Path) -> set[str]:
+    """The module-level functions, classes and constants ``path`` defines."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    names: set[str] = set()
+    for node in tree.body:
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+            names.add(node.name)
+        elif isinstance(node, ast.Assign):
+            names.update(t.id for t in node.targets if isinstance(t, ast.Name))
+        elif isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+            names.add(node.target.id)
+    return names
+
+
+@pytest.mark.parametrize("path", [p for package in ("agents/mavsdk_vehicle", "sim_agents/vehicle",
+                                                  "fleet/services")
+                                  for p in sources(package)],
+                         ids=lambda p: str(p.relative_to(ROOT)))
+def test_no_vehicle_rule_is_copied(path: Path) -> None:
+    copies = defined_names(path) & VEHICLE_RULE_NAMES
+    assert not copies, f"{path.relative_to(ROOT)} defines {sorted(copies)} (fleet.vehicle.rules)"
+
+
+def test_vehicle_rules_are_pure_and_defined_once(tmp_path: Path) -> None:
+    rules = ROOT / "fleet" / "vehicle" / "rules.py"
+    assert not imported_roots(rules) & {"zenoh", "asyncio", "threading", "time", "mavsdk"}
+    assert {"flatten", "choose_join", "decide", "VEHICLE_ROLE"} <= defined_names(rules)
+    copy = tmp_path / "x.py"  # the checker's twin: a copy is seen
+    copy.write_text("HOLD_BUFFER_M = 1.0\ndef choose_join():\n    pass\n")
+    assert defined_names(copy) & VEHICLE_RULE_NAMES == {"HOLD_BUFFER_M", "choose_join"}

@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 from fleet.contract import messages as wire
 from fleet.contract.geodesy import GeodesyError
 from fleet.contract.operating_area import FLIGHT_REACH_FACTOR, AreaCheck
-from sim_agents.vehicle.route import path_points
+from fleet.vehicle.rules import flatten
 from tests.conftest import AREA_RADIUS_M, FRAME, ORIGIN
 
 AREA = wire.OperatingArea(origin=ORIGIN, radius_m=AREA_RADIUS_M)
@@ -119,7 +119,7 @@ def _consume(m: wire.WireModel) -> None:
     """What the roles do with a message once it passed: convert every position."""
     to_local = CHECK.frame.to_local
     if isinstance(m, wire.Path):
-        path_points(m, to_local)
+        flatten(m, to_local)
     for point, _limit in _positions(m):
         east, north = to_local(*point)
         assert math.isfinite(east) and math.isfinite(north)

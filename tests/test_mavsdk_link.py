@@ -11,6 +11,7 @@ import pytest
 
 from agents.mavsdk_vehicle import plan as pl
 from agents.mavsdk_vehicle.link import CurrentNotConfirmed, Link
+from fleet.vehicle.rules import flatten
 from tests.conftest import FRAME, Processes
 from tests.test_mavsdk_plan import path_through
 from tests.test_mavsdk_vehicle_e2e import free_udp_port, start_autopilot
@@ -18,7 +19,7 @@ from tests.test_mavsdk_vehicle_e2e import free_udp_port, start_autopilot
 
 def _mission() -> pl.MissionPlan:
     path = path_through([(0.0, 0.0), (100.0, 0.0), (200.0, 0.0)], {})
-    return pl.build_mission(pl.flatten(path, FRAME), 0, 30.0, 10.0, set())
+    return pl.build_mission(flatten(path, FRAME.to_local), 0, 30.0, 10.0, set())
 
 
 def test_set_current_is_bounded_and_a_navigation_item_is_confirmed(

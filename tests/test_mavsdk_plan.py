@@ -16,6 +16,7 @@ from agents.mavsdk_vehicle.link import UploadRejected
 from agents.mavsdk_vehicle.node import MavsdkVehicleNode
 from agents.mavsdk_vehicle.node import Options as NodeOptions
 from fleet.contract import messages as wire
+from fleet.vehicle.rules import HOLD_BUFFER_M, Zone, choose_join, flatten, known_zone
 from sim_agents.autopilot.model import (
     CMD_DO_CHANGE_SPEED,
     CMD_NAV_LAND,
@@ -25,6 +26,11 @@ from sim_agents.autopilot.model import (
 )
 from tests.conftest import FRAME, circle_zone, square_zone
 from tests.test_architecture import ROOT, imported_roots, sources
+
+
+def zones_of(zones: list[wire.Zone]) -> list[Zone]:
+    """The wire zones as the vehicle sees them (``fleet.vehicle.rules.known_zone``)."""
+    return [k for k in (known_zone(z, FRAME) for z in zones) if k is not None]
 
 
 def path_through(points: list[tuple[float, float]], targets: dict[int, wire.Task],
@@ -49,7 +55,7 @@ def test_mission_items_from_a_path() -> None:
     pts = [(0.0, 0.0), (100.0, 0.0), (100.0, 100.0), (200.0, 100.0)]
     path = path_through(pts, {1: wire.Task(type="hover", duration_s=4.0),
                               2: wire.Task(type="pass")})
-    flat = pl.flatten(path, FRAME)
+    flat = flatten(path, FRAME.to_local)
     assert len(flat.points) == 4 and flat.lands
     m = pl.build_mission(flat, 0, 30.0, 12.0, done=set())
     commands = [s.command for s in m.specs]
@@ -69,16 +75,16 @@ def test_mission_items_from_a_path() -> None:
     window = pl.build_mission(flat, 0, 30.0, 12.0, done=set(), window=2)
     assert window.last_vertex == 1 and not window.complete and not window.lands
     # a path that does not reach the final point does not land
-    open_end = pl.flatten(path_through(pts, {}, lands=False), FRAME)
+    open_end = flatten(path_through(pts, {}, lands=False), FRAME.to_local)
     assert not pl.build_mission(open_end, 0, 30.0, 12.0, set()).lands
 
 
 def test_hold_rule() -> None:
-    zone = pl.known_zones([square_zone("Z", east_m=150.0, north_m=0.0, side_m=40.0)], FRAME)
+    zone = zones_of([square_zone("Z", east_m=150.0, north_m=0.0, side_m=40.0)])
     ahead = [(100.0, 0.0), (300.0, 0.0)]
     d = pl.decide_hold((0.0, 0.0), ahead, zone, path_valid=False)
     assert d.hold_at is not None and "Z" in d.reason
-    assert math.isclose(d.hold_at[0], 130.0 - pl.HOLD_BUFFER_M, abs_tol=1e-4)
+    assert math.isclose(d.hold_at[0], 130.0 - HOLD_BUFFER_M, abs_tol=1e-4)
     assert d.vertices_before == 1  # fly to (100, 0) first, then to the hold point
     # a route that stays clear: fly on
     assert pl.decide_hold((0.0, 0.0), [(0.0, 100.0)], zone, path_valid=False).hold_at is None
@@ -91,7 +97,7 @@ def test_hold_rule() -> None:
     assert close.hold_at == (127.0, 0.0)
     # a hold mission: the route up to the hold point, ending there
     path = path_through([(0.0, 0.0), (100.0, 0.0), (300.0, 0.0)], {1: wire.Task(type="pass")})
-    flat = pl.flatten(path, FRAME)
+    flat = flatten(path, FRAME.to_local)
     cut = pl.hold_mission(flat, 1, d.vertices_before, d.hold_at, 30.0, 12.0, set(), 2.0,
                           FRAME.to_wgs84)
     assert cut.cut and not cut.lands and cut.vertices == [None, 1, None]
@@ -109,7 +115,7 @@ def test_geofence_budget_nearest_first_and_conservative() -> None:
     zones.append(wire.Zone.model_validate({"id": "P", "name": "P", "geometry": {
         "type": "Polygon", "coordinates": [[list(p) for p in ring]]}}))
     zones.append(square_zone("HERE", east_m=0.0, north_m=0.0, side_m=60.0))
-    known = pl.known_zones(zones, FRAME)
+    known = zones_of(zones)
     fence = pl.select_fence(known, (0.0, 0.0), 30.0, FRAME.to_wgs84)
     assert len(fence.specs) <= pl.MAX_FENCE_ITEMS
     assert "HERE" in fence.left_out  # PX4 would drop a fence the vehicle is inside
@@ -130,20 +136,20 @@ def test_geofence_budget_nearest_first_and_conservative() -> None:
     # a zone out of the flight altitude band is not fenced
     high = square_zone("HIGH", east_m=0.0, north_m=-300.0, side_m=50.0,
                        lower={"value": 100.0, "reference": "AGL"})
-    assert "HIGH" not in pl.select_fence(pl.known_zones([high], FRAME), (0.0, 0.0), 30.0,
+    assert "HIGH" not in pl.select_fence(zones_of([high]), (0.0, 0.0), 30.0,
                                          FRAME.to_wgs84).zone_ids
 
 
 def test_join_prefers_the_second_point_unless_it_crosses_a_zone() -> None:
     path = path_through([(0.0, 0.0), (100.0, 0.0), (200.0, 0.0)], {})
-    flat = pl.flatten(path, FRAME)
-    assert pl.choose_join((10.0, 10.0), flat, [], set()) == 1
-    wall = pl.known_zones([square_zone("W", east_m=50.0, north_m=5.0, side_m=10.0)], FRAME)
-    assert pl.choose_join((10.0, 10.0), flat, wall, set()) == 0
+    flat = flatten(path, FRAME.to_local)
+    assert choose_join((10.0, 10.0), flat.points, []) == 1
+    wall = zones_of([square_zone("W", east_m=50.0, north_m=5.0, side_m=10.0)])
+    assert choose_join((10.0, 10.0), flat.points, wall) == 0
     # far from the path's start (a path not made from here): the vertex ahead
-    longer = pl.flatten(path_through([(0.0, 0.0), (100.0, 0.0), (200.0, 0.0), (300.0, 0.0)],
-                                     {}), FRAME)
-    assert pl.choose_join((150.0, 5.0), longer, [], set()) == 2
+    longer = flatten(path_through([(0.0, 0.0), (100.0, 0.0), (200.0, 0.0), (300.0, 0.0)],
+                                     {}), FRAME.to_local)
+    assert choose_join((150.0, 5.0), longer.points, []) == 2
 
 
 def test_autopilot_model_flies_a_mission() -> None:
@@ -230,7 +236,7 @@ def test_a_rejected_long_mission_goes_up_in_windows() -> None:
     autopilot = _TooSmallAutopilot(slots=5)
     node = MavsdkVehicleNode(None, "f", "u", NodeOptions(), link=autopilot)  # type: ignore[arg-type]
     node.frame = FRAME
-    mission = asyncio.run(node._upload(pl.flatten(path, FRAME), 0, path))
+    mission = asyncio.run(node._upload(flatten(path, FRAME.to_local), 0, path))
     assert autopilot.uploads[0] == 1 + 12 + 1  # speed, 12 waypoints, land: rejected
     assert autopilot.uploads[-1] <= 5 and len(mission.specs) <= 5
     assert not mission.complete and mission.first_vertex == 0
@@ -241,8 +247,8 @@ def test_a_deconfliction_hold_is_extra_hold_time_at_the_leg_start() -> None:
     path = path_through([(0, 0), (100, 0), (200, 0)], {1: wire.Task(type="pass")})
     held = path.model_copy(update={"holds": [wire.PathHold(
         leg=1, wait_s=12.0, until=datetime(2030, 1, 1, tzinfo=UTC))]})
-    plain = pl.build_mission(pl.flatten(path, FRAME), 0, 30.0, 12.0, done=set())
-    mission = pl.build_mission(pl.flatten(held, FRAME), 0, 30.0, 12.0, done=set())
+    plain = pl.build_mission(flatten(path, FRAME.to_local), 0, 30.0, 12.0, done=set())
+    mission = pl.build_mission(flatten(held, FRAME.to_local), 0, 30.0, 12.0, done=set())
     waits = [s.param1 for s in mission.specs if s.command == CMD_NAV_WAYPOINT]
     assert waits == [0.0, 12.0, 0.0]  # leg 1 starts at vertex 1: wait there, then on
     assert [s.param1 for s in plain.specs if s.command == CMD_NAV_WAYPOINT] == [0.0, 0.0, 0.0]

@@ -24,6 +24,7 @@ from shapely.geometry import LineString
 from agents.mavsdk_vehicle import plan as pl
 from agents.mavsdk_vehicle.phase import TRANSITIONS, Machine, Phase, TransitionError
 from fleet.contract import messages as wire
+from fleet.vehicle.rules import flatten, zone_view
 from sim_agents.autopilot.model import (
     AUTO_DISARM_S,
     BRAKE_M_S2,
@@ -35,7 +36,7 @@ from sim_agents.autopilot.model import (
     Vehicle,
 )
 from tests.conftest import FRAME, square_zone
-from tests.test_mavsdk_plan import path_through
+from tests.test_mavsdk_plan import path_through, zones_of
 
 # --- the emulator's model ---------------------------------------------------------------------
 
@@ -168,9 +169,9 @@ def _fly_model(m: pl.MissionPlan, speed_m_s: float) -> LineString:
 def test_acceptance_radius_per_waypoint_keeps_the_corner_cut_out_of_the_zone() -> None:
     # a path around a zone corner, 1.5 m from its edges
     zone = square_zone("Z", east_m=50.0, north_m=-50.0, side_m=100.0)  # corner at (100, 0)
-    known = pl.known_zones([zone], FRAME)
+    known = zones_of([zone])
     path = path_through([(-50.0, 1.5), (101.5, 1.5), (101.5, -150.0)], {})
-    flat = pl.flatten(path, FRAME)
+    flat = flatten(path, FRAME.to_local)
     core = known[0].core
     assert not LineString(flat.points).intersects(core)  # the planned path is clear
     speed = 10.0
@@ -184,14 +185,14 @@ def test_acceptance_radius_per_waypoint_keeps_the_corner_cut_out_of_the_zone() -
     old = _fly_model(pl.build_mission(flat, 0, 30.0, speed, set(), None, 2.0), speed)
     assert old.intersects(core)
     # a vertex far from any zone keeps the agent's radius
-    far = pl.acceptance_radii(pl.flatten(path_through([(0.0, 500.0), (300.0, 500.0)], {}),
-                                         FRAME), known, speed, 2.0)
+    far = pl.acceptance_radii(flatten(path_through([(0.0, 500.0), (300.0, 500.0)], {}),
+                                         FRAME.to_local), known, speed, 2.0)
     assert far == [2.0, 2.0]
 
 
 def test_the_mission_starts_at_a_navigation_item_and_the_takeoff_is_relative() -> None:
     path = path_through([(0.0, 0.0), (100.0, 0.0), (200.0, 0.0)], {1: wire.Task(type="pass")})
-    flat = pl.flatten(path, FRAME)
+    flat = flatten(path, FRAME.to_local)
     first = pl.build_mission(flat, 0, 60.0, 12.0, set(), takeoff=True)
     assert first.start == 0 and first.specs[0].command == pl.CMD_NAV_TAKEOFF
     assert first.specs[0].frame == pl.FRAME_GLOBAL_RELATIVE_ALT_INT and first.specs[0].z == 60.0
@@ -201,8 +202,8 @@ def test_the_mission_starts_at_a_navigation_item_and_the_takeoff_is_relative() -
 
 
 def test_fence_is_the_same_for_the_same_set_of_zones() -> None:
-    zones = pl.known_zones([square_zone(f"Z{k}", east_m=300.0 * k, north_m=200.0, side_m=50.0)
-                            for k in range(4)], FRAME)
+    zones = zones_of([square_zone(f"Z{k}", east_m=300.0 * k, north_m=200.0, side_m=50.0)
+                            for k in range(4)])
     fences = [pl.select_fence(zones, (x, 0.0), 30.0, FRAME.to_wgs84) for x in (0.0, 900.0)]
     assert fences[0].zone_ids == fences[1].zone_ids == ["Z0", "Z1", "Z2", "Z3"]
     assert fences[0].specs == fences[1].specs  # nearest-first changed, the fence did not
@@ -214,10 +215,10 @@ def test_one_bad_zone_is_dropped_and_the_others_kept() -> None:
     good = square_zone("GOOD", east_m=0.0, north_m=0.0, side_m=50.0)
     bad = good.model_copy(update={"id": "BAD", "geometry": good.geometry.model_copy(
         update={"coordinates": [[[0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]]]})})
-    zones, dropped = pl.known_zones_guarded([good, bad], FRAME)
-    assert [z.id for z in zones] == ["GOOD"] and [d[0] for d in dropped] == ["BAD"]
+    view = zone_view({"GOOD": good, "BAD": bad}, {"GOOD", "BAD"}, FRAME, wire.utc_now())
+    assert [z.id for z in view.zones] == ["GOOD"] and [d[0] for d in view.dropped] == ["BAD"]
     with pytest.raises(Exception):  # noqa: B017 - whatever the conversion raises
-        pl.known_zones([bad], FRAME)
+        zones_of([bad])
 
 
 def test_phase_table() -> None:

@@ -6,8 +6,9 @@ from datetime import UTC, datetime
 
 from fleet.contract import messages as wire
 from fleet.contract.messages import VehicleState
+from fleet.vehicle.rules import flatten
 from sim_agents.vehicle.flight import Flight
-from sim_agents.vehicle.route import join, path_points
+from sim_agents.vehicle.route import join
 from sim_agents.vehicle.separation_hold import REASON, hold_point
 from tests.test_sim_vehicle_unit import LIMITS, ident, make_path
 
@@ -44,7 +45,7 @@ def test_a_ground_hold_delays_take_off_until_its_time_and_a_path_without_holds_d
         "holds": [wire.PathHold(leg=0, wait_s=20, until=_at(T0 + 20))]})
     for holds, take_off_after in ((path.holds, 20.0), ([], 0.0)):
         flight = Flight(LIMITS, (0.0, 0.0))
-        flight.set_route(join((0.0, 0.0), path, path_points(path, ident), [], set()))
+        flight.set_route(join((0.0, 0.0), path, flatten(path, ident), [], set()))
         trace = _fly(flight, holds, 40.0)
         first_up = next(t for t, _s, _st, alt in trace if alt > 0)
         assert take_off_after <= first_up - T0 <= take_off_after + 0.2
@@ -56,7 +57,7 @@ def test_an_in_flight_hold_stops_at_the_leg_start_until_its_time_then_flies_on()
     path = path.model_copy(update={
         "holds": [wire.PathHold(leg=1, wait_s=15, until=_at(T0 + 40))]})
     flight = Flight(LIMITS, (0.0, 0.0), alt_m=30.0, state=VehicleState.EN_ROUTE)
-    route = join((0.0, 0.0), path, path_points(path, ident), [], set())
+    route = join((0.0, 0.0), path, flatten(path, ident), [], set())
     assert route is not None
     flight.set_route(route)
     trace = _fly(flight, path.holds, 60.0)
@@ -68,6 +69,6 @@ def test_an_in_flight_hold_stops_at_the_leg_start_until_its_time_then_flies_on()
     assert flight.hold_reason in ("", REASON)
     # the valid twin: the hold's time has passed -> no hold at all
     late = Flight(LIMITS, (0.0, 0.0), alt_m=30.0, state=VehicleState.EN_ROUTE)
-    late.set_route(join((0.0, 0.0), path, path_points(path, ident), [], set()))
+    late.set_route(join((0.0, 0.0), path, flatten(path, ident), [], set()))
     past = [wire.PathHold(leg=1, wait_s=15, until=_at(T0 - 1))]
     assert all(st is not VehicleState.HOLDING for _t, _s, st, _w in _fly(late, past, 30.0))

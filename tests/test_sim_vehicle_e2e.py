@@ -16,6 +16,7 @@ from shapely.geometry import LineString, Point
 
 from fleet.contract import messages as wire
 from fleet.services.map_client import MapClient
+from fleet.vehicle.rules import HOLD_BUFFER_M
 from sim_agents.vehicle.node import REPLAYED
 from tests.conftest import FRAME, MapServiceRunner, Processes, Router, square_zone, wait_until
 from tests.fleet_fixtures import (
@@ -158,7 +159,7 @@ def test_holds_before_a_zone_while_the_planner_is_paused_then_resumes(
         assert held is not None and held.velocity_m_s[:2] == (0.0, 0.0)
         where = Point(local(held.position))
         assert not poly.contains(where)
-        assert where.distance(poly) == pytest.approx(1.0, abs=1e-3)  # HOLD_BUFFER_M before it
+        assert where.distance(poly) == pytest.approx(HOLD_BUFFER_M, abs=1e-3)
         assert uav_bus.events("holding")
         n = len(uav_bus.snapshot("telemetry"))  # it stays there while the planner is paused
         wait_until(lambda: len(uav_bus.snapshot("telemetry")) >= n + 3, 5, "3 more samples")

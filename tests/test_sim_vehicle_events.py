@@ -15,9 +15,9 @@ from shapely.geometry import LineString, box
 
 from fleet.contract import messages as wire
 from fleet.contract.messages import VehicleState
+from fleet.vehicle.rules import Zone, braking_distance, decide, zone_intervals
 from sim_agents.vehicle.flight import Flight
-from sim_agents.vehicle.kinematics import Limits, advance, braking_distance, time_to
-from sim_agents.vehicle.safety import SafeZone, decide, zone_intervals
+from sim_agents.vehicle.kinematics import Limits, advance, time_to
 from tests.test_sim_vehicle_unit import make_path, route_for
 
 LIMITS = Limits(max_speed_m_s=15.0, max_accel_m_s2=4.0, climb_rate_m_s=3.0)
@@ -144,7 +144,7 @@ def test_idle_landed_or_holding_has_no_next_event() -> None:
 
 def test_a_zone_learned_midway_with_one_decision_is_never_entered() -> None:
     """Safety decided once per (route, map): flying at events only never enters the zone."""
-    zone = SafeZone("z", box(400, -50, 500, 50))
+    zone = Zone("z", box(400, -50, 500, 50))
     path = make_path([(None, [(0, 0), (1000, 0)])])
     f = Flight(LIMITS, (0.0, 0.0), alt_m=30.0, state=VehicleState.EN_ROUTE)
     f.set_route(route_for(path, (0.0, 0.0)))

@@ -8,23 +8,27 @@ from datetime import UTC, datetime
 
 import pytest
 import shapely
-from shapely.geometry import LineString, Point, box
+from shapely.geometry import LineString, box
 
 from fleet.contract import messages as wire
 from fleet.contract.messages import VehicleState
-from sim_agents.vehicle.flight import Flight
-from sim_agents.vehicle.kinematics import Limits, Polyline, advance, braking_distance
-from sim_agents.vehicle.route import Route, join, path_points
-from sim_agents.vehicle.safety import (
+from fleet.vehicle.rules import (
     HOLD_BUFFER_M,
-    SafeZone,
+    Polyline,
+    Zone,
+    braking_distance,
     choose_join,
     decide,
     first_entry,
+    flatten,
     hold_distance,
+    passed_targets,
     segment_clear,
     zone_intervals,
 )
+from sim_agents.vehicle.flight import Flight
+from sim_agents.vehicle.kinematics import Limits, advance
+from sim_agents.vehicle.route import Route, join
 
 LIMITS = Limits(max_speed_m_s=15.0, max_accel_m_s2=4.0, climb_rate_m_s=3.0)
 
@@ -97,7 +101,7 @@ def test_polyline_is_exact_at_vertices() -> None:
 # --- flight ---------------------------------------------------------------------------------
 
 def route_for(path: wire.Path, start: tuple[float, float]) -> Route:
-    r = join(start, path, path_points(path, ident), (), set())
+    r = join(start, path, flatten(path, ident), (), set())
     assert r is not None
     return r
 
@@ -157,7 +161,7 @@ def test_state_round_trips() -> None:
 
 # --- safety ---------------------------------------------------------------------------------
 
-ZONE = SafeZone("z", box(400, -50, 500, 50))
+ZONE = Zone("z", box(400, -50, 500, 50))
 
 
 def test_entry_point_and_stop_point() -> None:
@@ -216,20 +220,34 @@ def test_flight_with_safety_never_enters_a_zone_learned_midway() -> None:
 def test_join_prefers_the_second_point_and_avoids_zones() -> None:
     pts = [(90.0, 0.0), (300.0, 100.0), (600.0, 100.0)]
     assert choose_join((100.0, 0.0), pts, [ZONE]) == 1
-    blocker = SafeZone("b", box(150, 20, 250, 80))
+    blocker = Zone("b", box(150, 20, 250, 80))
     assert choose_join((100.0, 0.0), pts, [blocker]) == 0
-    assert choose_join((100.0, 0.0), pts, [blocker, SafeZone("c", box(92, -5, 98, 5))]) is None
+    assert choose_join((100.0, 0.0), pts, [blocker, Zone("c", box(92, -5, 98, 5))]) is None
 
 
 def test_join_keeps_visited_targets_and_never_restarts() -> None:
     path = make_path([("A", [(0, 0), (100, 0)]), ("B", [(100, 0), (200, 0)]),
                       (None, [(200, 0), (300, 0)])], revision=2)
-    flat = path_points(path, ident)
-    r = join((150.0, 1.0), path, flat, (), {"A"})
-    assert r is not None and r.line.points[0] == (150.0, 1.0)
+    flat = flatten(path, ident)
+    r = join((40.0, 1.0), path, flat, (), {"A"})
+    assert r is not None and r.line.points[0] == (40.0, 1.0)
     assert [s.target_id for s in r.stops] == ["B"]
     assert r.joined_at == 1
-    assert Point(r.line.points[1]).equals(Point(100.0, 0.0)) or r.line.points[1] == (100.0, 0.0)
+    assert r.line.points[1] == (100.0, 0.0)
+
+
+def test_join_far_from_the_path_start_joins_ahead() -> None:
+    """The shared join rule's far branch (``JOIN_FAR_M``): the sim joins ahead too."""
+    path = make_path([("A", [(0, 0), (100, 0)]), ("B", [(100, 0), (200, 0)]),
+                      (None, [(200, 0), (300, 0)])], revision=2)
+    flat = flatten(path, ident)
+    r = join((150.0, 1.0), path, flat, (), set())
+    assert r is not None and r.joined_at == 2
+    assert r.line.points == [(150.0, 1.0), (200.0, 0.0), (300.0, 0.0)]
+    assert [(s.vertex, s.target_id) for s in r.stops] == [(1, "B")]
+    assert r.seg_legs == [1, 2]
+    assert passed_targets(flat, 2, set()) == ["A"]
+    assert passed_targets(flat, 2, {"A"}) == []
 
 
 def test_learned_within_braking_distance_stops_at_the_braking_distance() -> None:
@@ -267,7 +285,7 @@ def test_random_routes_never_enter_a_zone_learned_beyond_braking_distance(seed: 
     zones = []
     for k in range(3):  # zones across the route ahead, some possibly within braking distance
         c = line.interpolate(f.s + rng.uniform(5, 1200))
-        zones.append(SafeZone(f"z{k}", box(c.x - 40, c.y - 40, c.x + 40, c.y + 40)))
+        zones.append(Zone(f"z{k}", box(c.x - 40, c.y - 40, c.x + 40, c.y + 40)))
     ivs = zone_intervals(f.route.line, zones)
     s_learn, v_learn = f.s, f.speed_m_s
     track = [f.position]

@@ -57,6 +57,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from datetime import datetime
 from typing import Any
 
 import zenoh
@@ -88,9 +89,21 @@ from fleet.services.map_client import (
     MapState,
     MapSubscriber,
 )
+from fleet.vehicle.rules import (
+    VEHICLE_ROLE,
+    Flat,
+    LeaseHold,
+    Zone,
+    at_altitude,
+    choose_join,
+    flatten,
+    passed_targets,
+    prefers_first,
+    segment_clear,
+    zone_view,
+)
 
 log = logging.getLogger("agents.mavsdk_vehicle")
-VEHICLE_ROLE = "vehicle"
 FENCE_PERIOD_S = 2.0
 HOLD_DECEL_M_S2 = 4.0  # the braking the hold rule counts on (PX4 MPC_ACC_HOR-like)
 #: the takeoff is done within this of the mission altitude (PX4's own takeoff acceptance)
@@ -141,14 +154,14 @@ class MavsdkVehicleNode:
         self._inbox: asyncio.Queue[tuple[str, Any]] = asyncio.Queue()
         self._wake = asyncio.Event()
         self._map_revision = -1
-        self._zones: list[pl.KnownZone] = []
+        self._zones: tuple[Zone, ...] = ()
         self._zones_version = 0
         self._zones_checked = 0  # the zones version the hold-first rule last looked at
         self.zones_dropped: dict[str, str] = {}  # zone id -> why its conversion failed
         self.machine = Machine(self._on_phase)
         # what is flown
         self.path: wire.Path | None = None
-        self.flat: pl.Flat | None = None
+        self.flat: Flat | None = None
         self.mission: pl.MissionPlan | None = None
         self._pending: wire.Path | None = None
         self._applying: wire.Path | None = None  # the path the control step is flying onto
@@ -178,7 +191,11 @@ class MavsdkVehicleNode:
         self._latest: bytes | None = None
         self._stop: asyncio.Event | None = None
         self.lease = MapLease(options.map_lease_s or DEFAULT_LEASE_S)
-        self._lease_holding = False
+        self._lease_hold = LeaseHold()  # the lost-link rule (holds where it is, once)
+        self._map_state: MapState | None = None
+        self._validity_due: datetime | None = None  # next validity change, own clock
+        #: (path revision, hold point) of the hold rule's last decision (it never creeps on)
+        self._prev_hold: tuple[int, tuple[float, float]] | None = None
 
     @property
     def phase(self) -> Phase:
@@ -334,20 +351,30 @@ class MavsdkVehicleNode:
             self._on_path_bytes(*untrusted)
 
     def _on_map(self, state: MapState) -> None:
-        """The zones, converted one by one: a zone whose conversion fails is logged, counted
-        (``zones_dropped``, a ``zone_dropped`` event) and left out; the others apply."""
+        """The zone view (``fleet.vehicle.rules.zone_view``: active by the vehicle's own
+        clock; a zone whose conversion fails is logged, counted (``zones_dropped``, a
+        ``zone_dropped`` event) and left out; the others apply)."""
         assert self.frame is not None
-        zones, dropped = pl.known_zones_guarded(state.active_zones(), self.frame,
-                                                self.opt.ground_amsl_m)
-        for zone_id, why in dropped:
+        self._map_state = state
+        view = zone_view(state.zones, state.active_zone_ids, self.frame, wire.utc_now(),
+                         self.opt.ground_amsl_m)
+        self._validity_due = view.next_change
+        for zone_id, why in view.dropped:
             if self.zones_dropped.get(zone_id) != why:
                 log.error("zone %s dropped: cannot convert it (%s)", zone_id, why)
                 emit("zone_dropped", zone_id=zone_id, reason=why, map_revision=state.revision)
             self.zones_dropped[zone_id] = why
-        self._zones = zones
+        self._zones = view.zones
         self._zones_version += 1
         self._map_revision = state.revision
         self.lease.applied(state.revision, state.digest)
+
+    def _validity_tick(self) -> None:
+        """A zone's validity window opens or closes by the vehicle's own clock: the zone
+        view is evaluated again (the control loop wakes at least every 0.1 s)."""
+        if self._validity_due is not None and self._map_state is not None \
+                and wire.utc_now() >= self._validity_due:
+            self._guarded("map", "map", self._on_map, self._map_state)
 
     def _reject_path(self, key_expr: str, reason: str) -> None:
         self.rejections.reject(key_expr, "path", reason)
@@ -393,8 +420,8 @@ class MavsdkVehicleNode:
             return None
         return self.frame.to_local(s.lon_deg, s.lat_deg)
 
-    def _zones_at(self, alt_m: float) -> list[pl.KnownZone]:
-        return pl.at_altitude(self._zones, alt_m)
+    def _zones_at(self, alt_m: float) -> tuple[Zone, ...]:
+        return at_altitude(self._zones, alt_m)
 
     def _speed(self) -> float:
         n, e, _d = self.link.state.velocity_ned
@@ -404,6 +431,7 @@ class MavsdkVehicleNode:
     async def _control_loop(self, stop: asyncio.Event) -> None:
         while not stop.is_set():
             self._drain()
+            self._validity_tick()
             self._applying = None
             try:
                 await self._control_step()
@@ -482,7 +510,7 @@ class MavsdkVehicleNode:
 
     async def _apply_path(self, path: wire.Path) -> None:
         assert self.frame is not None
-        flat = pl.flatten(path, self.frame)
+        flat = flatten(path, self.frame.to_local)
         pos = self.position_xy()
         received = self._pending_since or time.monotonic()
         if path.mission_id != self.mission_id:
@@ -501,12 +529,10 @@ class MavsdkVehicleNode:
         if pos is None or s.flight_mode == "TAKEOFF":
             return  # PX4's own takeoff: never switch modes as it completes (it ends the mission)
         zones = self._zones_at(path.altitude_m)
-        k = pl.choose_join(pos, flat, zones, self._done())
+        k = choose_join(pos, flat.points, zones, prefers_first(flat, self._done()))
         if k is not None and k > 1:
             # joined ahead: the targets behind were visited (by this vehicle, before)
-            for st in flat.stops:
-                if st.vertex < k and st.target_id not in self.targets_done:
-                    self.targets_done.append(st.target_id)
+            self.targets_done.extend(passed_targets(flat, k, self._done()))
             log.warning("joined path %d ahead, at vertex %d; taken as visited: %s",
                         path.path_revision, k, self.targets_done)
         if k is None:
@@ -563,7 +589,7 @@ class MavsdkVehicleNode:
         emit("window", first_vertex=vertex, last_vertex=mission.last_vertex,
              ms=round((time.monotonic() - t0) * 1e3, 1))
 
-    async def _first_flight(self, path: wire.Path, flat: pl.Flat, received: float) -> None:
+    async def _first_flight(self, path: wire.Path, flat: Flat, received: float) -> None:
         """Upload the mission with its takeoff item, arm, start: PX4 takes off and flies on."""
         try:
             mission = await self._upload(flat, 0, path, takeoff=True)
@@ -614,7 +640,7 @@ class MavsdkVehicleNode:
                 self._pending, self._pending_since = path, time.monotonic()
                 self.path = None  # the same path again, from the ground
 
-    async def _upload(self, flat: pl.Flat, first_vertex: int,
+    async def _upload(self, flat: Flat, first_vertex: int,
                       path: wire.Path, takeoff: bool = False) -> pl.MissionPlan:
         zones = self._zones_at(path.altitude_m)
         radii = pl.acceptance_radii(flat, zones, path.speed_m_s, self.opt.acceptance_m)
@@ -641,7 +667,7 @@ class MavsdkVehicleNode:
                  verify_ms=round(verify_s * 1e3, 1))
             return mission
 
-    def _adopt(self, path: wire.Path, flat: pl.Flat, mission: pl.MissionPlan) -> None:
+    def _adopt(self, path: wire.Path, flat: Flat, mission: pl.MissionPlan) -> None:
         if self._pending is path:
             self._pending = None
             self._pending_since = None
@@ -741,37 +767,42 @@ class MavsdkVehicleNode:
         if not ahead:
             return
         zones = self._zones_at(path.altitude_m)
-        if pl.segment_clear(pos, ahead[0], zones):
+        if segment_clear(pos, ahead[0], zones):
             return
-        hit = [z.id for z in zones if not pl.segment_clear(pos, ahead[0], [z])]
+        hit = [z.id for z in zones if not segment_clear(pos, ahead[0], [z])]
         await self._hold(pos, f"map revision {self._map_revision}: zone {', '.join(hit)} "
                          "across the leg being flown (hold first)")
 
     async def _lease_rule(self) -> bool:
-        """The lost-link rule: True while the vehicle holds because its map lease ran out (it
-        holds where it is, once, and stays until the lease is fresh again, then flies the
-        newest path it has from there)."""
+        """The lost-link rule (``fleet.vehicle.rules.LeaseHold``): True while the vehicle
+        holds because its map lease ran out (it holds where it is, once, and stays until the
+        lease is fresh again, then flies the newest path it has from there)."""
         now = time.monotonic()
-        if self.lease.fresh(now):
-            if self._lease_holding:
-                self._lease_holding = False
-                if self.phase is Phase.HOLDING and self.path is not None:
-                    self._pending = self._pending or self.path  # fly on from here
-                    emit("lease", fresh=True, map_revision=self._map_revision)
-            return False
-        if self._lease_holding:
-            return True
+        fresh = self.lease.fresh(now)
         pos = self.position_xy()
-        reason = self.lease.reason(now)
-        if self.phase is Phase.HOLDING:  # held already (a zone): it stays, for the map now
-            self._lease_holding = True
-            self._hold_reason = reason
-            emit("lease", fresh=False, reason=reason, map_revision=self._map_revision)
-            return True
-        if self.phase is not Phase.FLYING or pos is None:
+        if not fresh and not self._lease_hold.holding and not (
+                self.phase is Phase.HOLDING or (self.phase is Phase.FLYING and pos is not None)):
             return False  # on the ground, taking off, landing: as it is
-        await self._hold(pos, reason)
-        self._lease_holding = True
+        step = self._lease_hold.step(fresh, 0, lambda: 0.0, lambda: self.lease.reason(now))
+        if step.ended:
+            if self.phase is Phase.HOLDING and self.path is not None:
+                self._pending = self._pending or self.path  # fly on from here
+                emit("lease", fresh=True, map_revision=self._map_revision)
+            return False
+        if step.hold is None:
+            return False
+        if not step.started:
+            return True
+        reason = step.hold[1]
+        if self.phase is Phase.HOLDING:  # held already (a zone): it stays, for the map now
+            self._hold_reason = reason
+        else:
+            assert pos is not None
+            try:
+                await self._hold(pos, reason)
+            except BaseException:
+                self._lease_hold.held = None  # not held: tried again at the next step
+                raise
         emit("lease", fresh=False, reason=reason, map_revision=self._map_revision)
         return True
 
@@ -804,7 +835,11 @@ class MavsdkVehicleNode:
             return
         zones = self._zones_at(path.altitude_m)
         valid = path.map_revision >= self._map_revision
-        d = pl.decide_hold(pos, self._ahead(), zones, valid, self._speed(), HOLD_DECEL_M_S2)
+        prev = self._prev_hold[1] if self._prev_hold is not None \
+            and self._prev_hold[0] == path.path_revision else None
+        d = pl.decide_hold(pos, self._ahead(), zones, valid, self._speed(), HOLD_DECEL_M_S2,
+                           prev)
+        self._prev_hold = (path.path_revision, d.hold_at) if d.hold_at is not None else None
         if d.inside and d.hold_at is None and path.escape and \
                 self._escaping_announced != path.path_revision:
             self._escaping_announced = path.path_revision

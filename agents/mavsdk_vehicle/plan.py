@@ -1,8 +1,9 @@
 """Paths → PX4 missions, the hold rule and the geofence (pure: no MAVSDK, no bus, no clock).
 
-**Mission.** A path is flattened into one polyline (escape, then every leg's waypoints, local
-metres, consecutive duplicates dropped); a leg's last vertex carries its ``to_target``. The
-mission flown from polyline vertex ``v`` is::
+**Mission.** A path is flattened by the rule every vehicle shares
+(``fleet.vehicle.rules.flatten``: escape, then every leg's waypoints, local metres, duplicate
+points dropped); a leg's last vertex carries its ``to_target``. The mission flown from polyline
+vertex ``v`` is::
 
     0      DO_CHANGE_SPEED  param1=1 (ground speed) param2=path speed  (current=1)
     1..n   NAV_WAYPOINT     vertices v.., GLOBAL_RELATIVE_ALT_INT at the path altitude;
@@ -14,11 +15,12 @@ A ``pass`` target is a fly-through waypoint; a ``hover`` target a waypoint with 
 (PX4: ``NAV_WAYPOINT`` param1). ``window`` caps the waypoints of one upload (an autopilot that
 rejects a long mission gets it in windows; the next window is uploaded on the way).
 
-**Hold rule** (the simulated vehicle's, ``sim_agents.vehicle.safety``): the vehicle never flies
-into the interior of a known active zone at its altitude. Ahead of it on the route flown (its
+**Hold rule** (every vehicle's, ``fleet.vehicle.rules.decide``): the vehicle never flies into
+the interior of a known active zone at its altitude. Ahead of it on the route flown (its
 position, then the mission's remaining vertices), the first entry into such a zone makes it hold
-``HOLD_BUFFER_M`` before the entry point (or where it is, if that point is behind it). Inside a
-zone, a path valid for the current map (the planner's way out) is flown; an invalid one holds.
+``HOLD_BUFFER_M`` before the entry point (or where it is, if that point is within its braking
+distance; :func:`decide_hold` says how PX4 flies it). Inside a zone, a path valid for the
+current map (the planner's way out) is flown; an invalid one holds.
 
 **Geofence.** Active zones at the flight altitude, nearest first, as PX4 exclusion fences within
 ``MAX_FENCE_ITEMS`` items in total: a circle is one item, a polygon one item per vertex. A
@@ -31,18 +33,23 @@ are left out (PX4 drops a fence the vehicle is inside; the planner's way out get
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Collection, Iterable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Collection, Sequence
+from dataclasses import dataclass
 
 import shapely
 from shapely.geometry import LineString, Point, Polygon
 
-from fleet.contract import messages as wire
-from fleet.contract.geodesy import LocalFrame
-from fleet.contract.to_planner import planner_zone
-from fleet.contract.zone_geometry import LocalCircle, local_geometry
+from fleet.vehicle.rules import (
+    HOLD_BUFFER_M,
+    XY,
+    Flat,
+    Polyline,
+    Zone,
+    at_altitude,
+    decide,
+    zone_intervals,
+)
 
-XY = tuple[float, float]
 CMD_NAV_WAYPOINT = 16
 CMD_NAV_LAND = 21
 CMD_NAV_TAKEOFF = 22
@@ -56,15 +63,12 @@ MISSION_TYPE_MISSION = 0
 MISSION_TYPE_FENCE = 1
 MAX_FENCE_ITEMS = 64
 DEFAULT_ACCEPTANCE_M = 2.0
-HOLD_BUFFER_M = 2.0
 #: A hold is commanded only once the hold point is this close (seconds at the current speed,
 #: plus metres): farther away, the vehicle flies on and a repair usually arrives first.
 HOLD_LOOKAHEAD_S = 2.0
 HOLD_LOOKAHEAD_M = 10.0
-CORE_TOL_M = 1e-6
 #: fence polygons are grown by this before their vertices are rounded to 1e-7 degrees
 FENCE_GROWTH_M = 0.05
-ON_POINT_M = 1e-6
 
 
 @dataclass(frozen=True)
@@ -88,61 +92,6 @@ class Spec:
             return 0.0 if math.isnan(v) else round(v, 3)
         return (self.command, self.frame, self.x, self.y, f32(self.z), f32(self.param1),
                 f32(self.param2), f32(self.param3))
-
-
-@dataclass(frozen=True)
-class Stop:
-    vertex: int
-    target_id: str
-    hover_s: float | None  # None: pass
-
-
-@dataclass(frozen=True)
-class Flat:
-    points: list[XY]
-    lonlat: list[tuple[float, float]]
-    seg_legs: list[int | None]  # seg_legs[j]: leg of the segment points[j] -> points[j+1]
-    stops: list[Stop]
-    lands: bool
-    #: deconfliction holds: polyline vertex -> seconds to wait there (``Path.holds``, flown
-    #: as extra hold time on that waypoint: a hold, then on)
-    holds: dict[int, float] = field(default_factory=dict)
-
-
-def flatten(path: wire.Path, frame: LocalFrame) -> Flat:
-    tasks = {t.id: t.task for t in path.targets}
-    pts: list[XY] = []
-    lls: list[tuple[float, float]] = []
-    seg_legs: list[int | None] = []
-    stops: list[Stop] = []
-
-    def add(ll: tuple[float, float], leg: int | None) -> None:
-        p = frame.to_local(*ll)
-        if pts and math.dist(pts[-1], p) <= ON_POINT_M:
-            return
-        if pts:
-            seg_legs.append(leg)
-        pts.append(p)
-        lls.append((float(ll[0]), float(ll[1])))
-
-    for ll in path.escape or []:
-        add(ll, None)
-    leg_start: dict[int, int] = {}
-    for k, leg in enumerate(path.legs):
-        for i, ll in enumerate(leg.waypoints):
-            add(ll, k)
-            if i == 0:
-                leg_start[k] = len(pts) - 1
-        if leg.to_target is not None:
-            task = tasks.get(leg.to_target, wire.Task(type="pass"))
-            stops.append(Stop(len(pts) - 1, leg.to_target,
-                              task.duration_s if task.type == "hover" else None))
-    lands = bool(path.final_reachable and path.legs and path.legs[-1].to_target is None)
-    holds: dict[int, float] = {}
-    for h in path.holds:
-        if h.leg in leg_start:
-            holds[leg_start[h.leg]] = holds.get(leg_start[h.leg], 0.0) + h.wait_s
-    return Flat(pts, lls, seg_legs, stops, lands, holds)
 
 
 @dataclass(frozen=True)
@@ -205,7 +154,7 @@ def _radius_candidates(most_m: float) -> list[float]:
     return [*out, MIN_ACCEPTANCE_M]
 
 
-def acceptance_radii(flat: Flat, zones: Sequence[KnownZone], speed_m_s: float,
+def acceptance_radii(flat: Flat, zones: Sequence[Zone], speed_m_s: float,
                      most_m: float = DEFAULT_ACCEPTANCE_M,
                      overshoot_m: float | None = None) -> list[float]:
     """Per polyline vertex, the largest acceptance radius (at most ``most_m``, down to
@@ -235,7 +184,7 @@ def corner_overshoot_m(speed_m_s: float) -> float:
     return max(0.5, 0.1 * speed_m_s * speed_m_s / (2 * CORNER_DECEL_M_S2))
 
 
-def corner_shortfalls(flat: Flat, zones: Sequence[KnownZone], speed_m_s: float) -> list[int]:
+def corner_shortfalls(flat: Flat, zones: Sequence[Zone], speed_m_s: float) -> list[int]:
     """The vertices whose corner cut enters a zone even with the smallest radius."""
     b = corner_overshoot_m(speed_m_s)
     bad = []
@@ -318,120 +267,6 @@ def hold_mission(flat: Flat, first_vertex: int, vertices: int, hold_xy: XY, alti
     return MissionPlan(specs, vs, ts, first_vertex, base.last_vertex, False, False, cut=True)
 
 
-# --- zones the vehicle knows -----------------------------------------------------------------
-
-@dataclass(frozen=True)
-class KnownZone:
-    id: str
-    shape: Polygon  # exact polygon (a circle: the planner's containing polygon)
-    core: Polygon  # interior (shrunk by CORE_TOL_M)
-    floor_m: float
-    ceiling_m: float
-    circle: LocalCircle | None
-
-
-def known_zone(z: wire.Zone, frame: LocalFrame, ground_amsl_m: float = 0.0) -> KnownZone | None:
-    """One zone in the local frame (None: it restricts nothing). May raise on a zone the
-    conversion cannot handle: the caller drops that zone (:func:`known_zones_guarded`)."""
-    if z.restriction is wire.Restriction.NO_RESTRICTION:
-        return None
-    pz = planner_zone(z, frame, ground_amsl_m)
-    geom = local_geometry(z.geometry, frame)
-    shrunk = pz.shape.buffer(-CORE_TOL_M, join_style="mitre")
-    core = pz.shape if shrunk.is_empty else shrunk
-    shapely.prepare(core)
-    return KnownZone(z.id, pz.shape, core, pz.floor_m, pz.ceiling_m,
-                     geom if isinstance(geom, LocalCircle) else None)
-
-
-def known_zones(zones: Iterable[wire.Zone], frame: LocalFrame,
-                ground_amsl_m: float = 0.0) -> list[KnownZone]:
-    out = [k for k in (known_zone(z, frame, ground_amsl_m) for z in zones) if k is not None]
-    return sorted(out, key=lambda k: k.id)
-
-
-def known_zones_guarded(zones: Iterable[wire.Zone], frame: LocalFrame,
-                        ground_amsl_m: float = 0.0
-                        ) -> tuple[list[KnownZone], list[tuple[str, str]]]:
-    """As :func:`known_zones`, but a zone whose conversion fails is dropped, not fatal:
-    returns (zones, [(id, reason)] dropped)."""
-    out: list[KnownZone] = []
-    dropped: list[tuple[str, str]] = []
-    for z in zones:
-        try:
-            k = known_zone(z, frame, ground_amsl_m)
-        except Exception as error:  # one bad zone must not stop the agent
-            dropped.append((z.id, f"{type(error).__name__}: {error}"[:300]))
-            continue
-        if k is not None:
-            out.append(k)
-    return sorted(out, key=lambda k: k.id), dropped
-
-
-def at_altitude(zones: Iterable[KnownZone], alt_m: float) -> list[KnownZone]:
-    return [z for z in zones if z.floor_m <= alt_m <= z.ceiling_m]
-
-
-def inside(zones: Iterable[KnownZone], xy: XY) -> list[str]:
-    p = Point(xy)
-    return [z.id for z in zones if z.core.contains(p)]
-
-
-def segment_clear(a: XY, b: XY, zones: Iterable[KnownZone]) -> bool:
-    """No zone's interior on a → b, except zones that contain ``a``."""
-    pa = Point(a)
-    line = LineString([a, b]) if a != b else None
-    for z in zones:
-        if z.core.contains(pa):
-            continue
-        if line is not None and shapely.relate_pattern(line, z.core, "T********"):
-            return False
-    return True
-
-
-#: Farther than this from a path's first point, the vehicle is not where the path starts (a
-#: repair starts where the planner saw it): it joins the path ahead of where it is instead.
-JOIN_FAR_M = 50.0
-
-
-def vertex_ahead(position: XY, flat: Flat) -> int:
-    """The first polyline vertex ahead of ``position``'s projection on the polyline."""
-    pts = flat.points
-    if len(pts) < 2:
-        return 0
-    line = LineString(pts)
-    s = line.project(Point(position))
-    run = 0.0
-    for k in range(1, len(pts)):
-        run += math.dist(pts[k - 1], pts[k])
-        if run > s + 1e-6:
-            return k
-    return len(pts) - 1
-
-
-def choose_join(position: XY, flat: Flat, zones: Sequence[KnownZone],
-                done: Collection[str]) -> int | None:
-    """The vertex to fly to first from ``position`` (1, else 0), or None: no clear join.
-
-    Far from the path's first point (``JOIN_FAR_M``: a path that was not made from here, e.g.
-    the cached path an agent restarted in flight receives), the vertex ahead of the vehicle's
-    projection on the path, if the way to it is clear."""
-    pts = flat.points
-    if not pts:
-        return None
-    if len(pts) > 1 and math.dist(position, pts[0]) > JOIN_FAR_M:
-        k = vertex_ahead(position, flat)
-        if k > 1 and segment_clear(position, pts[k], zones):
-            return k
-    if len(pts) == 1 or math.dist(position, pts[0]) <= 0.5:
-        return 0 if len(pts) == 1 or not segment_clear(position, pts[1], zones) else 1
-    prefer_first = any(st.vertex == 0 and st.target_id not in done for st in flat.stops)
-    for k in ([0, 1] if prefer_first else [1, 0]):
-        if segment_clear(position, pts[k], zones):
-            return k
-    return None
-
-
 @dataclass(frozen=True)
 class HoldDecision:
     hold_at: XY | None  # None: fly on
@@ -441,51 +276,30 @@ class HoldDecision:
     distance_m: float = 0.0  # along the route, from the vehicle to the hold point
 
 
-def decide_hold(position: XY, ahead: Sequence[XY], zones: Sequence[KnownZone],
-                path_valid: bool, speed_m_s: float = 0.0,
-                accel_m_s2: float = 4.0) -> HoldDecision:
-    """The hold rule (module docstring) for the route ``position → ahead...``."""
-    here = tuple(inside(zones, position))
-    if here and not path_valid:
-        return HoldDecision(position, f"inside zone {', '.join(here)}: waiting for a way out",
-                            here)
-    pts = [position, *[p for p in ahead]]
-    pts = [p for i, p in enumerate(pts) if i == 0 or math.dist(p, pts[i - 1]) > ON_POINT_M]
-    if len(pts) < 2:
+def decide_hold(position: XY, ahead: Sequence[XY], zones: Sequence[Zone],
+                path_valid: bool, speed_m_s: float = 0.0, accel_m_s2: float = 4.0,
+                prev_hold_at: XY | None = None) -> HoldDecision:
+    """The shared hold rule (``fleet.vehicle.rules.decide``) on the route ``position →
+    ahead...``, as PX4 flies it: a hold point within the braking distance is "where it is"
+    (a reposition there: PX4 brakes). ``prev_hold_at``: the hold point of the previous
+    decision on the same path (it never moves forward)."""
+    line = Polyline([position, *ahead])
+    prev_s = line.project(prev_hold_at) if prev_hold_at is not None else None
+    d = decide(zone_intervals(line, zones), zones, position, 0.0, speed_m_s, accel_m_s2,
+               path_valid, prev_s)
+    here = tuple(sorted(d.inside))
+    if d.hold_s is None:
         return HoldDecision(None, "", here)
-    line = LineString(pts)
-    best: tuple[float, str] | None = None
-    for z in zones:
-        if z.id in here:
-            continue
-        if not shapely.relate_pattern(line, z.core, "T********"):
-            continue
-        inter = line.intersection(z.core)
-        for part in getattr(inter, "geoms", [inter]):
-            if part.is_empty:
-                continue
-            s = min(line.project(Point(c)) for c in part.coords) if hasattr(part, "coords") \
-                else line.project(Point(part.centroid))
-            if best is None or s < best[0]:
-                best = (s, z.id)
-    if best is None:
-        return HoldDecision(None, "", here)
-    entry_s, zone_id = best
-    braking = speed_m_s * speed_m_s / (2 * accel_m_s2)
-    s_hold = entry_s - HOLD_BUFFER_M
-    why = f"path enters zone {zone_id}" + ("" if not path_valid else
-                                          " although it is valid for the current map")
-    if s_hold <= braking:
-        return HoldDecision(position, why, here)
-    p = line.interpolate(s_hold)
+    if d.at_braking:
+        return HoldDecision(position, d.reason, here)
     before, run, prev = 0, 0.0, position
     for q in ahead:  # the unfiltered route, so that the count indexes ``ahead``
         run += math.dist(prev, q)
         prev = q
-        if run >= s_hold:
+        if run >= d.hold_s:
             break
         before += 1
-    return HoldDecision((p.x, p.y), why, here, before, s_hold)
+    return HoldDecision(line.at(d.hold_s), d.reason, here, before, d.hold_s)
 
 
 # --- geofence ----------------------------------------------------------------------------
@@ -511,7 +325,7 @@ def _rectangle(poly: Polygon) -> object:
     return poly.minimum_rotated_rectangle
 
 
-def select_fence(zones: Sequence[KnownZone], position: XY, alt_m: float,
+def select_fence(zones: Sequence[Zone], position: XY, alt_m: float,
                  to_wgs84: Callable[[float, float], tuple[float, float]],
                  max_items: int = MAX_FENCE_ITEMS) -> Fence:
     """The zones at ``alt_m`` (the flight altitude), chosen nearest first within the item

@@ -56,7 +56,6 @@ from fleet.services.allocation import (
 from fleet.services.map_client import MapState
 
 XY = tuple[float, float]
-VEHICLE_ROLE = "vehicle"
 DEFAULT_LOST_AFTER_S = 5.0
 #: How long a silent, flying UAV of unknown endurance and range counts as unreachable.
 DEFAULT_UNREACHABLE_MAX_S = 120.0

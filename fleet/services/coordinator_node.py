@@ -29,11 +29,11 @@ from fleet.services.allocation import SearchLimits
 from fleet.services.coordinator import (
     DEFAULT_LOST_AFTER_S,
     DEFAULT_UNREACHABLE_MAX_S,
-    VEHICLE_ROLE,
     CoordinatorCore,
 )
 from fleet.services.coordinator_store import CoordinatorStore
 from fleet.services.map_client import MapClient, MapSubscriber
+from fleet.vehicle.rules import VEHICLE_ROLE
 
 log = logging.getLogger("fleet.coordinator")
 

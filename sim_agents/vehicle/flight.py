@@ -18,8 +18,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from fleet.contract.messages import VehicleState
-from sim_agents.vehicle.kinematics import XY, Limits, advance, time_to, vertical
-from sim_agents.vehicle.route import Route, Stop
+from fleet.vehicle.rules import XY, Stop
+from sim_agents.vehicle.kinematics import Limits, advance, time_to, vertical
+from sim_agents.vehicle.route import Route
 
 _EPS_M = 1e-9
 AIRBORNE = frozenset({VehicleState.CLIMBING, VehicleState.EN_ROUTE, VehicleState.AT_TARGET,

@@ -12,20 +12,16 @@ any point ahead is known in advance (:func:`time_to`): the vehicle sleeps until 
 A required stop is never passed: the step that would pass it ends exactly on it with ``v = 0``
 (only when the stop is inside the braking distance does that mean braking harder than ``a``).
 Callers that learn of a stop too late to brake for it (inside the braking distance) must move it
-out to the braking distance themselves (see ``safety.hold_distance``).
+out to the braking distance themselves (see ``fleet.vehicle.rules.hold_distance``). The
+polyline it moves along is ``fleet.vehicle.rules.Polyline``.
 
 Vertically it climbs and descends at a fixed rate (no vertical acceleration model).
 """
 
 from __future__ import annotations
 
-import bisect
-import itertools
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
-
-XY = tuple[float, float]
 
 
 @dataclass(frozen=True)
@@ -41,11 +37,6 @@ class Limits:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-
-
-def braking_distance(speed_m_s: float, accel_m_s2: float) -> float:
-    """Distance to stop from ``speed_m_s`` at constant deceleration ``accel_m_s2``."""
-    return speed_m_s * speed_m_s / (2.0 * accel_m_s2)
 
 
 def _phases(speed_m_s: float, stop_m: float, v_max: float,
@@ -137,54 +128,3 @@ def vertical(alt_m: float, target_m: float, rate_m_s: float, dt_s: float) -> tup
         return target_m, (target_m - alt_m) / dt_s
     sign = 1.0 if target_m > alt_m else -1.0
     return alt_m + sign * step, sign * rate_m_s
-
-
-class Polyline:
-    """A polyline in local metres with its cumulative arc lengths (consecutive duplicates
-    dropped). ``at(s)`` is exact at vertices: ``at(cum[i]) == points[i]``."""
-
-    def __init__(self, points: Sequence[XY]) -> None:
-        pts: list[XY] = []
-        for p in points:
-            q = (float(p[0]), float(p[1]))
-            if not pts or pts[-1] != q:
-                pts.append(q)
-        if not pts:
-            raise ValueError("a polyline needs at least one point")
-        self.points: list[XY] = pts
-        cum = [0.0]
-        for a, b in itertools.pairwise(pts):
-            cum.append(cum[-1] + math.dist(a, b))
-        self.cum: list[float] = cum
-
-    @property
-    def length(self) -> float:
-        return self.cum[-1]
-
-    def segment(self, s: float) -> int:
-        """The segment ``[points[j], points[j+1]]`` that ``s`` lies on (outgoing at vertices)."""
-        if len(self.points) < 2:
-            return 0
-        j = bisect.bisect_right(self.cum, s) - 1
-        return min(max(j, 0), len(self.points) - 2)
-
-    def at(self, s: float) -> XY:
-        if len(self.points) == 1 or s <= 0:
-            return self.points[0]
-        if s >= self.cum[-1]:
-            return self.points[-1]
-        j = self.segment(s)
-        a, b = self.points[j], self.points[j + 1]
-        if s == self.cum[j]:
-            return a
-        t = (s - self.cum[j]) / (self.cum[j + 1] - self.cum[j])
-        return (a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1]))
-
-    def direction(self, s: float) -> XY:
-        """Unit direction of travel at ``s`` ((0, 0) for a single point)."""
-        if len(self.points) < 2:
-            return (0.0, 0.0)
-        j = self.segment(s)
-        a, b = self.points[j], self.points[j + 1]
-        d = math.dist(a, b)
-        return ((b[0] - a[0]) / d, (b[1] - a[1]) / d)

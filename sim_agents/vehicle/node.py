@@ -66,7 +66,6 @@ import zenoh
 from pydantic import ValidationError
 from zenoh import ext
 
-import planner_core
 from fleet.cli.errors import ExitCode
 from fleet.contract import keys
 from fleet.contract import messages as wire
@@ -76,32 +75,36 @@ from fleet.contract.lease import DEFAULT_LEASE_S, MapLease, hear_heartbeat
 from fleet.contract.operating_area import AreaCheck
 from fleet.contract.path_trust import assigned_mission, judge_path
 from fleet.contract.rejections import Rejections, validation_reason
-from fleet.contract.to_planner import planner_zones
-from fleet.contract.zone_timing import active_by_own_clock, next_change
 from fleet.services.map_client import (
     MapClient,
     MapState,
     MapSubscriber,
 )
-from planner_core import InvalidZoneError
-from sim_agents.vehicle.flight import Event, Flight
-from sim_agents.vehicle.kinematics import XY, Limits, braking_distance
-from sim_agents.vehicle.route import Route, join, path_points
-from sim_agents.vehicle.safety import (
+from fleet.vehicle.rules import (
+    VEHICLE_ROLE,
+    XY,
     Decision,
     Interval,
-    SafeZone,
+    LeaseHold,
+    Zone,
     at_altitude,
+    braking_distance,
     decide,
+    flatten,
+    nearer,
+    passed_targets,
     zone_intervals,
+    zone_view,
 )
+from sim_agents.vehicle.flight import Event, Flight
+from sim_agents.vehicle.kinematics import Limits
+from sim_agents.vehicle.route import Route, join
 from sim_agents.vehicle.separation_hold import REASON as SEPARATION_REASON
 from sim_agents.vehicle.separation_hold import hold_point
 
 log = logging.getLogger("sim_agents.vehicle")
 #: how long an injected crash waits for what was already published to leave the process
 CRASH_FLUSH_S = 0.25
-VEHICLE_ROLE = "vehicle"
 CRASH_EXIT_CODE = int(ExitCode.CRASH_INJECTED)
 MAX_WALL_DT_S = 0.25
 #: The loop wakes at least this often (to notice a stop request) ...
@@ -153,7 +156,8 @@ class VehicleNode:
         self.frame: LocalFrame | None = None
         self.flight: Flight | None = None
         self._position_known = False
-        self._zones: tuple[SafeZone, ...] = ()
+        self._zones: tuple[Zone, ...] = ()
+        self.zones_dropped: dict[str, str] = {}  # zone id -> why its conversion failed
         self._zones_version = 0
         self._map_revision = -1
         self._pending: wire.Path | None = None  # a path it could not join yet
@@ -183,8 +187,7 @@ class VehicleNode:
         self.area: AreaCheck | None = None
         self.rejections = Rejections(log)
         self.lease = MapLease(options.map_lease_s or DEFAULT_LEASE_S)
-        #: (route id, stop arc length, why) while the map lease is out
-        self._lease_hold: tuple[int, float, str] | None = None
+        self._lease_hold = LeaseHold()  # the lost-link rule's stop point while it is out
         self._map_state: MapState | None = None
         self._validity_due: datetime | None = None  # next validity change, own clock
         # the event-driven loop wakes when the lease runs out by itself, and when a zone's
@@ -451,16 +454,17 @@ class VehicleNode:
             self.rejections.failed(sender, what, error)
 
     def _on_map(self, state: MapState) -> None:
+        """The zone view (``fleet.vehicle.rules.zone_view``: active by the vehicle's own clock;
+        a zone whose conversion fails is logged and left out, the others apply)."""
         assert self.frame is not None
-        now = wire.utc_now()
         self._map_state = state
-        self._validity_due = next_change(state.zones, now)
-        active = active_by_own_clock(state.zones, state.active_zone_ids, now)
-        try:
-            zones = planner_zones([state.zones[i] for i in sorted(active)], active, self.frame)
-        except InvalidZoneError:  # the map service validates zones: should not happen
-            zones = self._usable_zones(state, active)
-        self._zones = tuple(SafeZone(z.id, z.shape, z.floor_m, z.ceiling_m) for z in zones)
+        view = zone_view(state.zones, state.active_zone_ids, self.frame, wire.utc_now())
+        self._validity_due = view.next_change
+        for zone_id, why in view.dropped:
+            if self.zones_dropped.get(zone_id) != why:
+                log.error("zone %s cannot be used (ignored by this vehicle!): %s", zone_id, why)
+            self.zones_dropped[zone_id] = why
+        self._zones = view.zones
         self._zones_version += 1
         if state.revision != self._map_revision:
             log.info("map revision %d: %d active zones", state.revision, len(self._zones))
@@ -470,18 +474,6 @@ class VehicleNode:
     def _on_heartbeat(self, heard_at: float, raw: bytes) -> None:
         hear_heartbeat(self.lease, raw, heard_at, fleet=self.fleet, rejections=self.rejections,
                        lease_s_fixed=self.opt.map_lease_s is not None)
-
-    def _usable_zones(self, state: MapState,
-                      active: frozenset[str]) -> tuple[planner_core.Zone, ...]:
-        assert self.frame is not None
-        out: list[planner_core.Zone] = []
-        for zone in (state.zones[i] for i in sorted(active)):
-            try:
-                out.extend(planner_zones([zone], active, self.frame))
-            except InvalidZoneError as error:
-                log.error("zone %s cannot be used (ignored by this vehicle!): %s", zone.id,
-                          error)
-        return tuple(out)
 
     def _on_mission_bytes(self, raw: bytes) -> None:
         mission = assigned_mission(raw, fleet=self.fleet, uav_id=self.uav_id,
@@ -535,7 +527,7 @@ class VehicleNode:
     def _try_join(self, path: wire.Path) -> None:
         flight, frame = self.flight, self.frame
         assert flight is not None and frame is not None
-        flat = path_points(path, frame.to_local)
+        flat = flatten(path, frame.to_local)
         if not self._position_known:
             if not flat.points:
                 log.warning("path %d has no points and the start is unknown", path.path_revision)
@@ -557,6 +549,12 @@ class VehicleNode:
             flight.hold_without_route(f"no clear join onto path {path.path_revision}")
             return
         self._pending = None
+        if route.joined_at is not None and route.joined_at > 1:
+            # joined far ahead: the targets behind were visited (by this vehicle, before)
+            passed = passed_targets(flat, route.joined_at, done)
+            flight.targets_done.extend(passed)
+            log.warning("joined path %d ahead, at point %d; taken as visited: %s",
+                        path.path_revision, route.joined_at, passed)
         flight.set_route(route)
         self._holds = list(path.holds)
         self._route_id += 1
@@ -638,28 +636,23 @@ class VehicleNode:
 
     def _lease_rule(self, hold_s: float | None, reason: str,
                     now: float) -> tuple[float | None, str]:
-        """The lost-link rule, on top of the zone rule's ``hold_s``: while the map lease is not
-        fresh, stop within braking distance on the current route (a stop point fixed when the
-        lease ran out, or when a route was joined while it was out) and say why."""
+        """The lost-link rule (``fleet.vehicle.rules.LeaseHold``) on top of the zone rule's
+        ``hold_s``: while the map lease is not fresh, stop within braking distance on the
+        current route (a stop point fixed when the lease ran out, or when a route was joined
+        while it was out) and say why."""
         flight = self.flight
         assert flight is not None
-        if self.lease.fresh(now):
-            if self._lease_hold is not None:
-                log.warning("map lease fresh again (revision %d): resuming",
-                            self.lease.applied_revision)
-                self._lease_hold = None
-            return hold_s, reason
-        if self._lease_hold is None or self._lease_hold[0] != self._route_id:
-            why = self.lease.reason(now)
-            if self._lease_hold is None:
-                log.warning("%s: holding on the current path", why)
-            stop_s = flight.s + braking_distance(flight.speed_m_s,
-                                                 self.opt.limits.max_accel_m_s2)
-            self._lease_hold = (self._route_id, stop_s, why)
-        _route, stop_s, why = self._lease_hold
-        if hold_s is None or stop_s < hold_s:
-            return stop_s, why
-        return hold_s, reason
+        step = self._lease_hold.step(
+            self.lease.fresh(now), self._route_id,
+            lambda: flight.s + braking_distance(flight.speed_m_s, self.opt.limits.max_accel_m_s2),
+            lambda: self.lease.reason(now))
+        if step.ended:
+            log.warning("map lease fresh again (revision %d): resuming",
+                        self.lease.applied_revision)
+        if step.started and step.hold is not None:
+            log.warning("%s: holding on the current path", step.hold[1])
+        hold = nearer(None if hold_s is None else (hold_s, reason), step.hold)
+        return (None, reason) if hold is None else hold
 
     def _track_point(self, xy: XY, alt_m: float, now: float) -> None:
         assert self._track is not None

@@ -1,48 +1,31 @@
-"""A path from the planner as the vehicle flies it: one polyline with its targets (pure).
+"""A path from the planner as the simulated vehicle flies it: one route from where it joined.
 
-The polyline is the path's ``escape`` (if any), then every leg's waypoints in order, consecutive
-duplicates dropped, in local metres. A leg's last vertex carries the leg's ``to_target`` (a
-``Stop``: hover for ``duration_s``, or pass). ``lands``: the path ends at the mission's final
-point (its last leg goes to no target and the planner says the final point is reachable).
-
-:func:`join` makes the route the vehicle actually flies from where it is: straight to the new
-polyline's second point if that is clear of every known zone, else to its first point, else
-nothing (the vehicle holds). It never restarts the mission: visited targets are dropped.
+The path is flattened by ``fleet.vehicle.rules.flatten`` (the rule every vehicle shares).
+:func:`join` makes the route the vehicle actually flies from where it is, by the shared join
+rule (``fleet.vehicle.rules.choose_join``): straight to the new polyline's second point if
+that is clear of every known zone, else to its first point, else nothing (the vehicle holds);
+far from the path's first point, to the vertex ahead of it. It never restarts the mission:
+visited targets are dropped.
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable, Collection, Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 from fleet.contract import messages as wire
-from sim_agents.vehicle.kinematics import XY, Polyline
-from sim_agents.vehicle.safety import SafeZone, at_altitude, choose_join
-
-ToLocal = Callable[[float, float], XY]
-#: Closer than this to the new polyline's first point, the vehicle is on it (no join segment).
-ON_POINT_M = 1e-6
-
-
-@dataclass(frozen=True)
-class Stop:
-    """A target on the route: at polyline vertex ``vertex``; ``hover_s`` None = pass."""
-
-    vertex: int
-    target_id: str
-    hover_s: float | None
-
-
-@dataclass(frozen=True)
-class PathPoints:
-    """A path flattened: the polyline, each segment's leg index (None: escape), the stops."""
-
-    points: list[XY]
-    seg_legs: list[int | None]
-    stops: list[Stop]
-    lands: bool
+from fleet.vehicle.rules import (
+    XY,
+    Flat,
+    Polyline,
+    Stop,
+    Zone,
+    at_altitude,
+    choose_join,
+    prefers_first,
+    same_point,
+)
 
 
 @dataclass
@@ -59,7 +42,7 @@ class Route:
     altitude_m: float
     speed_m_s: float
     escape: bool = False
-    joined_at: int | None = field(default=None)  # the path point it joined (1, 0) or None
+    joined_at: int | None = field(default=None)  # the path point it joined (k, 0) or None
 
     def leg_at(self, s: float) -> int | None:
         if not self.seg_legs:
@@ -88,35 +71,6 @@ class Route:
                    bool(d["escape"]))
 
 
-def path_points(path: wire.Path, to_local: ToLocal) -> PathPoints:
-    """Flatten ``path`` (see the module docstring)."""
-    tasks = {t.id: t.task for t in path.targets}
-    pts: list[XY] = []
-    seg_legs: list[int | None] = []
-    stops: list[Stop] = []
-
-    def add(lon_lat: tuple[float, float], leg: int | None) -> None:
-        p = to_local(*lon_lat)
-        p = (float(p[0]), float(p[1]))
-        if pts and pts[-1] == p:
-            return
-        if pts:
-            seg_legs.append(leg)
-        pts.append(p)
-
-    for ll in path.escape or []:
-        add(ll, None)
-    for k, leg in enumerate(path.legs):
-        for ll in leg.waypoints:
-            add(ll, k)
-        if leg.to_target is not None:
-            task = tasks.get(leg.to_target, wire.Task(type="pass"))
-            stops.append(Stop(len(pts) - 1, leg.to_target,
-                              task.duration_s if task.type == "hover" else None))
-    lands = bool(path.final_reachable and path.legs and path.legs[-1].to_target is None)
-    return PathPoints(pts, seg_legs, stops, lands)
-
-
 def _route(path: wire.Path, points: list[XY], seg_legs: list[int | None], stops: list[Stop],
            lands: bool, joined_at: int | None) -> Route:
     return Route(Polyline(points), seg_legs, stops, lands, path.mission_id, path.path_revision,
@@ -124,32 +78,32 @@ def _route(path: wire.Path, points: list[XY], seg_legs: list[int | None], stops:
                  joined_at)
 
 
-def join(position: XY, path: wire.Path, flat: PathPoints, zones: Sequence[SafeZone],
+def join(position: XY, path: wire.Path, flat: Flat, zones: Sequence[Zone],
          done: Collection[str]) -> Route | None:
     """The route from ``position`` onto ``flat`` (module docstring), or None: no clear join.
 
     ``zones``: the known active zones (filtered here at the path's altitude); ``done``: targets
-    visited (or being visited) that the route must not visit again."""
+    visited (or being visited) that the route must not visit again. A join at vertex ``k`` > 1
+    (far ahead) leaves the stops behind it off the route
+    (``fleet.vehicle.rules.passed_targets``: the caller takes them as visited)."""
     zones = at_altitude(zones, path.altitude_m)
     pts, seg_legs = flat.points, flat.seg_legs
     stops = [st for st in flat.stops if st.target_id not in done]
     if not pts:
         return _route(path, [position], [], [], False, None)
-    if math.dist(position, pts[0]) <= ON_POINT_M:
-        return _route(path, [position, *pts[1:]], list(seg_legs), stops, flat.lands, 0)
-    prefer_first = any(st.vertex == 0 for st in stops)
-    k = choose_join(position, pts, zones, prefer_first=prefer_first)
+    k = choose_join(position, pts, zones, prefer_first=prefers_first(flat, done))
     if k is None:
         return None
-    if k == 1:
-        new_pts = [position, *pts[1:]]
-        new_stops = [st for st in stops if st.vertex >= 1]
-        legs = list(seg_legs)
+    if k >= 1:
+        new_pts = [position, *pts[k:]]
+        new_stops = [Stop(st.vertex - (k - 1), st.target_id, st.hover_s)
+                     for st in stops if st.vertex >= k]
+        legs = list(seg_legs[k - 1:])
     else:
         new_pts = [position, *pts]
         new_stops = [Stop(st.vertex + 1, st.target_id, st.hover_s) for st in stops]
         legs = [seg_legs[0] if seg_legs else (None if path.escape else 0), *seg_legs]
-    if len(new_pts) >= 2 and new_pts[0] == new_pts[1]:  # already on the joined point
+    if len(new_pts) >= 2 and same_point(new_pts[0], new_pts[1]):  # already on the joined point
         new_pts = new_pts[1:]
         legs = legs[1:]
         new_stops = [Stop(max(st.vertex - 1, 0), st.target_id, st.hover_s) for st in new_stops]
