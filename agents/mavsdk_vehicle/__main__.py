@@ -19,6 +19,7 @@ import json
 import signal
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from fleet.cli.argtypes import positive, sysid
 from fleet.cli.errors import ExitCode, add_log_level_argument, configure_logging
@@ -68,6 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--map-lease-s", type=positive, default=None, metavar="S",
                    help="hold when the latest map has not been heard for S seconds (default: "
                    "the fleet's lease, announced by the map service; docs/links.md)")
+    p.add_argument("--track-file", type=Path, default=None, metavar="PATH",
+                   help="append every position sample and mission item reached as JSON lines, "
+                   "local metres: the exact flown track, for tests and plots")
     add_log_level_argument(p, "WARNING")
     add_bus_arguments(p)
     for action in p._actions:
@@ -101,7 +105,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                       acceptance_m=args.acceptance_m, geofence=not args.no_geofence,
                       max_fence_items=args.max_fence_items,
                       max_mission_items=args.max_mission_items,
-                      ground_amsl_m=args.ground_amsl_m, map_lease_s=args.map_lease_s)
+                      ground_amsl_m=args.ground_amsl_m, map_lease_s=args.map_lease_s,
+                      track_file=args.track_file)
     try:
         session = open_session(settings)
     except BusError as error:

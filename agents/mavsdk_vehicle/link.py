@@ -110,6 +110,8 @@ class Link:
         self.url = url
         self.sysid = sysid
         self.state = State()
+        #: called after every position sample (the agent's track log); must not block
+        self.on_position: Callable[[], None] | None = None
         self._mavsdk: Mavsdk | None = None
         self._system: Any = None
         self._tasks: list[asyncio.Task[None]] = []
@@ -216,6 +218,11 @@ class Link:
             s.abs_alt_m, s.rel_alt_m = float(p.absolute_altitude_m), float(p.relative_altitude_m)
             s.position_seen = math.isfinite(s.lat_deg) and math.isfinite(s.lon_deg)
             s.position_at = time.monotonic()
+            if self.on_position is not None:
+                try:
+                    self.on_position()  # the agent's exact track log: every sample
+                except Exception as error:  # a bug there must not stop the position stream
+                    log.error("position hook failed: %s", error, exc_info=error)
 
     async def _watch_velocity(self) -> None:
         assert self.telemetry is not None

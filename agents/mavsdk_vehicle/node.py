@@ -1,6 +1,8 @@
 """The MAVSDK vehicle agent on the bus: flies its planner's paths on a PX4 autopilot.
 
-Same bus behaviour as the simulated vehicle (``sim_agents.vehicle``): subscribes
+Same bus shell as the simulated vehicle (``fleet.vehicle.shell``: declarations, input guards,
+telemetry and progress messages, the exact track log) and the same rules
+(``fleet.vehicle.rules``: flattening, zone view by its own clock, join, hold, lease); subscribes
 ``uav/<id>/path`` (advanced subscriber with history: a late start gets the planner's cached
 path) and the map (``MapSubscriber``); publishes ``uav/<id>/telemetry`` (5 Hz) and
 ``uav/<id>/progress``; answers ``uav/<id>/vehicle_status``; holds ``alive/vehicle/<id>``.
@@ -39,6 +41,8 @@ What it does with the autopilot (``link.Link``):
   ``map_lease`` in telemetry; a ``hold`` event ``by: "lease"``), and resumes once it has the
   latest revision again. The control loop wakes at least every 0.1 s, so it acts at the
   expiry even when no input arrives;
+- **exact track log** (``--track-file``): every position sample of the autopilot's stream and
+  every mission waypoint reached (``_track_sample``), so the run's incursion check is exact;
 - **link loss**: the agent keeps its state, MAVSDK keeps listening; when the autopilot is back it
   downloads the mission, and re-uploads the remaining part if it is not what it uploaded.
 
@@ -58,11 +62,11 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime
+from pathlib import Path as FilePath
 from typing import Any
 
 import zenoh
 from pydantic import ValidationError
-from zenoh import ext
 
 from agents.mavsdk_vehicle import plan as pl
 from agents.mavsdk_vehicle.link import (
@@ -76,21 +80,17 @@ from agents.mavsdk_vehicle.phase import Machine, Phase, TransitionError
 from fleet.cli.errors import ExitCode
 from fleet.contract import keys
 from fleet.contract import messages as wire
-from fleet.contract.bus import json_encoding
 from fleet.contract.geodesy import GeodesyError, LocalFrame
 from fleet.contract.lease import DEFAULT_LEASE_S, MapLease, hear_heartbeat
 from fleet.contract.operating_area import AreaCheck
-from fleet.contract.path_trust import assigned_mission, judge_path
-from fleet.contract.rejections import Rejections, validation_reason
+from fleet.contract.rejections import Rejections
 from fleet.services.map_client import (
     MapClient,
     MapServiceError,
     MapServiceUnreachable,
     MapState,
-    MapSubscriber,
 )
 from fleet.vehicle.rules import (
-    VEHICLE_ROLE,
     Flat,
     LeaseHold,
     Zone,
@@ -101,6 +101,14 @@ from fleet.vehicle.rules import (
     prefers_first,
     segment_clear,
     zone_view,
+)
+from fleet.vehicle.shell import (
+    PathGate,
+    StatusReply,
+    TrackLog,
+    progress_bytes,
+    telemetry_message,
+    vehicle_bus,
 )
 
 log = logging.getLogger("agents.mavsdk_vehicle")
@@ -137,6 +145,7 @@ class Options:
     max_mission_items: int | None = None  # window size (None: the whole path at once)
     ground_amsl_m: float = 0.0
     map_lease_s: float | None = None  # None: the fleet's, announced in the map heartbeats
+    track_file: FilePath | None = None  # the exact flown track (JSON lines), None: not logged
 
 
 class MavsdkVehicleNode:
@@ -169,8 +178,6 @@ class MavsdkVehicleNode:
         self.mission_id: str | None = None
         self.targets_done: list[str] = []
         self._completed_mission: str | None = None
-        self._assigned: wire.Mission | None = None  # the mission the coordinator assigned
-        self._untrusted: tuple[str, bytes, float] | None = None  # refused until a mission
         self.state = wire.VehicleState.IDLE
         self._hold_reason = ""
         self._escaping_announced: int | None = None
@@ -188,7 +195,14 @@ class MavsdkVehicleNode:
         self._margin_told: int | None = None
         self._streams_told: dict[str, int] = {}
         self._seq = 0
-        self._latest: bytes | None = None
+        self._status = StatusReply(self._key("vehicle_status"))  # the latest telemetry
+        self.gate = PathGate(
+            self.fleet, self.uav_id, self.rejections, log,
+            on_reject=lambda what, reason: emit("rejected", what=what, reason=reason),
+            on_refuse=lambda path, reason: emit("path_refused", path_revision=path.path_revision,
+                                                reason=reason))
+        self.track = TrackLog(options.track_file)  # the exact flown track (see _track_sample)
+        self._track_item: tuple[pl.MissionPlan, int] | None = None  # (mission, item) logged
         self._stop: asyncio.Event | None = None
         self.lease = MapLease(options.map_lease_s or DEFAULT_LEASE_S)
         self._lease_hold = LeaseHold()  # the lost-link rule (holds where it is, once)
@@ -229,7 +243,7 @@ class MavsdkVehicleNode:
         area = await self._wait_for_map_service(stop)
         if area is None:
             return 0
-        self.area = area
+        self.area = self.gate.area = area
         self.frame = area.frame
         opening = asyncio.create_task(self.link.open(self.opt.autopilot_timeout_s))
         stopping = asyncio.create_task(stop.wait())
@@ -258,55 +272,23 @@ class MavsdkVehicleNode:
         def put(what: str, payload: Any) -> None:
             loop.call_soon_threadsafe(deliver, (what, payload))
 
-        session = self.session
-        path_sub = ext.declare_advanced_subscriber(
-            session, self._key("path"),
-            lambda s: put("path", (str(s.key_expr), s.payload.to_bytes(), time.monotonic())),
-            history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
-            recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None),
-        )
-        # the assigned mission: a path is flown only for it (fleet.contract.path_trust)
-        mission_sub = ext.declare_advanced_subscriber(
-            session, self._key("mission"), lambda s: put("mission", s.payload.to_bytes()),
-            history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
-            recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None),
-        )
-        telemetry_pub = session.declare_publisher(self._key("telemetry"),
-                                                  encoding=json_encoding("telemetry"))
-        progress_pub = session.declare_publisher(self._key("progress"),
-                                                 encoding=json_encoding("progress"))
-        status_q = session.declare_queryable(self._key("vehicle_status"), self._on_status)
-        heartbeat_sub = session.declare_subscriber(
-            keys.map_heartbeat(self.fleet),
-            lambda s: put("heartbeat", (time.monotonic(), s.payload.to_bytes())))
-        token = session.liveliness().declare_token(
-            keys.alive(self.fleet, VEHICLE_ROLE, self.uav_id))
-        self._progress_pub = progress_pub
+        self.link.on_position = self._track_sample
         try:
-            with MapSubscriber(session, self.fleet, on_update=lambda st, _c: put("map", st)):
+            with vehicle_bus(self.session, self.fleet, self.uav_id, put, self._status) as bus, \
+                    self.track:
+                self._progress_pub = bus.progress
                 if ready is not None:
                     ready()
-                publisher = asyncio.create_task(self._telemetry_loop(stop, telemetry_pub))
+                publisher = asyncio.create_task(self._telemetry_loop(stop, bus.telemetry))
                 try:
                     await self._control_loop(stop)
                 finally:
                     publisher.cancel()
                     await asyncio.gather(publisher, return_exceptions=True)
         finally:
-            for declared in (token, status_q, progress_pub, telemetry_pub, path_sub, mission_sub,
-                             heartbeat_sub):
-                declared.undeclare()  # type: ignore[no-untyped-call]
+            self.link.on_position = None
             await self.link.close()
         return 0
-
-    def _on_status(self, query: zenoh.Query) -> None:
-        latest = self._latest
-        if latest is not None:
-            # on the queryable's own key: a query may glob (uav/*/...), and the ACL lets this
-            # vehicle reply only on its own keys
-            query.reply(self._key("vehicle_status"), latest, encoding=json_encoding("telemetry"))
-        else:
-            query.reply_err(b"no telemetry yet")
 
     # --- inputs ---------------------------------------------------------------------------
     def _drain(self) -> None:
@@ -341,14 +323,9 @@ class MavsdkVehicleNode:
                        lease_s_fixed=self.opt.map_lease_s is not None)
 
     def _on_mission_bytes(self, raw: bytes) -> None:
-        mission = assigned_mission(raw, fleet=self.fleet, uav_id=self.uav_id,
-                                   held=self._assigned)
-        if mission is None:
-            return
-        self._assigned = mission
-        if self._untrusted is not None:  # a path refused for want of this mission
-            untrusted, self._untrusted = self._untrusted, None
-            self._on_path_bytes(*untrusted)
+        untrusted = self.gate.on_mission(raw)
+        if untrusted is not None:  # a path refused for want of this mission
+            self._on_path(*untrusted)
 
     def _on_map(self, state: MapState) -> None:
         """The zone view (``fleet.vehicle.rules.zone_view``: active by the vehicle's own
@@ -376,42 +353,19 @@ class MavsdkVehicleNode:
                 and wire.utc_now() >= self._validity_due:
             self._guarded("map", "map", self._on_map, self._map_state)
 
-    def _reject_path(self, key_expr: str, reason: str) -> None:
-        self.rejections.reject(key_expr, "path", reason)
-        emit("rejected", what="path", reason=self.rejections.last)
-
     def _on_path_bytes(self, key_expr: str, raw: bytes, received: float) -> None:
-        try:
-            path = wire.Path.model_validate_json(raw)
-        except ValidationError as error:
-            self._reject_path(key_expr, validation_reason(error))
-            return
-        if path.fleet != self.fleet or path.uav_id != self.uav_id:
-            self._reject_path(key_expr, f"for {path.fleet}/{path.uav_id}, not this UAV")
-            return
-        assert self.area is not None
-        problem = self.area.problem(path)  # before a single coordinate is converted
-        if problem is not None:
-            self._reject_path(key_expr, problem)
-            return
+        path = self.gate.parse(key_expr, raw)
+        if path is not None:
+            self._on_path(key_expr, path, received)
+
+    def _on_path(self, key_expr: str, path: wire.Path, received: float) -> None:
         newest = max(self.path.path_revision if self.path is not None else 0,
                      self._pending.path_revision if self._pending is not None else 0)
-        if path.path_revision <= newest and key_expr == self._key("path"):
-            return  # a duplicate or a history replay
-        verdict = judge_path(path, key_expr=key_expr, fleet=self.fleet, uav_id=self.uav_id,
-                             mission=self._assigned, newest_path_revision=newest)
-        if not verdict:
-            log.warning("refusing path %d: %s", path.path_revision, verdict.reason)
-            emit("path_refused", path_revision=path.path_revision, reason=verdict.reason)
-            if verdict.retry_on_mission:
-                self._untrusted = (key_expr, raw, received)
-            return
-        if path.mission_id == self._completed_mission:
-            log.info("ignoring path %d: mission %s is complete", path.path_revision,
-                     path.mission_id)
-            return
-        self._pending = path
-        self._pending_since = received  # when it came off the bus
+        flown = self.path.path_revision if self.path is not None else 0
+        if self.gate.judge(path, key_expr, newest, flown, self._completed_mission,
+                           received) is None:
+            self._pending = path
+            self._pending_since = received  # when it came off the bus
 
     # --- geometry helpers -----------------------------------------------------------------
     def position_xy(self) -> tuple[float, float] | None:
@@ -739,6 +693,29 @@ class MavsdkVehicleNode:
             return wire.VehicleState.HOLDING
         return wire.VehicleState.EN_ROUTE
 
+    # --- the exact track -----------------------------------------------------------------
+    def _track_sample(self) -> None:
+        """A position sample from the autopilot (``Link.on_position``): logged, after the
+        position of every mission item reached since the previous sample (the vehicle turned
+        there: a straight line between two samples would cut that corner)."""
+        if not self.track.enabled or self.frame is None:
+            return
+        s = self.link.state
+        if not s.position_seen:
+            return
+        now = time.monotonic()
+        m, flat = self.mission, self.flat
+        current = self._current_item()
+        if m is not None and flat is not None and current is not None:
+            if self._track_item is not None and self._track_item[0] is m:
+                for i in range(self._track_item[1], min(current, len(m.vertices))):
+                    v = m.vertices[i]
+                    if v is not None and m.specs[i].command == pl.CMD_NAV_WAYPOINT:
+                        self.track.point(flat.points[v], s.rel_alt_m, now, "item_reached")
+            self._track_item = (m, current)
+        self.track.point(self.frame.to_local(s.lon_deg, s.lat_deg), s.rel_alt_m, now,
+                         self.state.value)
+
     # --- the hold rule --------------------------------------------------------------------
     def _ahead(self) -> list[tuple[float, float]]:
         m, flat = self.mission, self.flat
@@ -948,12 +925,10 @@ class MavsdkVehicleNode:
 
     # --- outputs --------------------------------------------------------------------------
     def _progress(self, event: str, target_id: str | None = None, detail: str = "") -> None:
-        message = wire.Progress(
-            fleet=self.fleet, uav_id=self.uav_id, time=wire.utc_now(),
-            mission_id=self.mission_id, event=event,  # type: ignore[arg-type]
+        self._progress_pub.put(progress_bytes(
+            fleet=self.fleet, uav_id=self.uav_id, mission_id=self.mission_id, event=event,
             target_id=target_id, path_revision=self.path.path_revision if self.path else 0,
-            detail=detail)
-        self._progress_pub.put(wire.to_json_bytes(message))
+            detail=detail))
         log.info("progress: %s %s %s", event, target_id or "", detail)
 
     def telemetry(self) -> wire.Telemetry | None:
@@ -976,16 +951,14 @@ class MavsdkVehicleNode:
                     next_target = t
                     break
         self.state = self._state_now()
-        return wire.Telemetry(
-            fleet=self.fleet, uav_id=self.uav_id, seq=self._seq, time=wire.utc_now(),
+        return telemetry_message(
+            fleet=self.fleet, uav_id=self.uav_id, seq=self._seq,
             position=(s.lon_deg, s.lat_deg), alt_m=s.rel_alt_m, velocity_m_s=(e, n, -d),
             state=self.state, mission_id=self.mission_id,
             path_revision=self.path.path_revision if self.path else 0, leg_index=leg,
-            next_target=next_target, targets_done=list(self.targets_done),
-            hold_reason=self._hold_reason[:512] if self.state is wire.VehicleState.HOLDING
-            else "",
-            map_lease="fresh" if self.lease.fresh(time.monotonic()) else "expired",
-            rejected_inputs=self.rejections.count, last_rejection=self.rejections.last,
+            next_target=next_target, targets_done=self.targets_done,
+            rejections=self.rejections, hold_reason=self._hold_reason,
+            lease_fresh=self.lease.fresh(time.monotonic()),
             waiting_for_separation=self._waiting_for_separation(current))
 
     def _waiting_for_separation(self, current: int | None) -> bool:
@@ -1010,7 +983,8 @@ class MavsdkVehicleNode:
                 telemetry = self.telemetry()
                 if telemetry is not None:
                     payload = wire.to_json_bytes(telemetry)
-                    self._latest = payload
+                    self._status.latest = payload
+                    self.track.flush()
                     pub.put(payload)
             except Exception as error:  # e.g. an autopilot sample no message takes: go on
                 text = f"{type(error).__name__}: {error}"

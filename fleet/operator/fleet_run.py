@@ -403,6 +403,7 @@ class FleetRun:
             self.sup.start(f"vehicle-{u.id}", self.sup.python_module(
                 "agents.mavsdk_vehicle", "--uav", u.id, "--connect",
                 f"udpin://127.0.0.1:{MAVSDK_BASE_PORT + i}", "--sysid", str(i + 1),
+                "--track-file", str(state_dir / f"{u.id}.track.jsonl"),
                 *self._bus(f"vehicle.{u.id}"), *self.vehicle_args),
                 restart=f"vehicle-{u.id}" not in self.no_restart)
 
@@ -486,12 +487,13 @@ class FleetRun:
         return z.shape if z.applies_at(self.sc.altitude_m) else None
 
     def flown_tracks(self) -> dict[str, list[TrackPoint]]:
-        """The exact flown tracks: sim vehicles log every position and every vertex passed
-        (monotonic clock, shared by the processes of this machine); otherwise telemetry."""
+        """The exact flown tracks: the vehicles' track logs (the sim logs every position and
+        every vertex passed, MAVSDK every position sample and mission item reached; monotonic
+        clock, shared by the processes of this machine); without a log, telemetry."""
         out: dict[str, list[TrackPoint]] = {}
         for u in self.uavs:
             path = self.run_dir / "vehicles" / f"{u.id}.track.jsonl"
-            if self.vehicle == "sim" and path.exists():
+            if path.exists():
                 pts = [json.loads(line) for line in path.read_text().splitlines() if line]
                 out[u.id] = [TrackPoint(p["t"], p["xy"][0], p["xy"][1]) for p in pts]
             else:

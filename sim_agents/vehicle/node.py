@@ -1,7 +1,8 @@
 """The simulated vehicle on the bus: wires a :class:`Flight` and the safety rule to Zenoh.
 
-Subscribes (under ``fleet/<name>/``): ``uav/<id>/path`` (advanced subscriber with history, so a
-vehicle started after its planner gets the current path from the planner's cache) and the map
+The bus shell is every vehicle's (``fleet.vehicle.shell``): it subscribes (under
+``fleet/<name>/``) ``uav/<id>/path`` (advanced subscriber with history, so a vehicle started
+after its planner gets the current path from the planner's cache) and the map
 (``MapSubscriber``: the zone set in revision order). Publishes ``uav/<id>/telemetry`` at the
 telemetry rate (one serialisation per sample, also the status reply; a sample at once when it
 starts flying a new path, the rate's phase restarting there) and ``uav/<id>/progress``
@@ -19,14 +20,16 @@ polyline ahead, so it is computed only when the route or the map changes; the tr
 every vertex passed and the position at every step; the state file is written at every state
 change, vertex reached and path accepted. Which paths are flown:
 
-- only paths the trust rule accepts (``fleet.contract.path_trust.judge_path``): on its own
+- only paths the input guards let through (``fleet.vehicle.shell.PathGate``, the trust rule
+  ``fleet.contract.path_trust.judge_path``): on its own
   path key, for this fleet and UAV, for the mission assigned on ``uav/<id>/mission`` (an
   advanced subscriber with history, like the path), with a ``path_revision`` above the one
   flown; any other path is refused with a logged reason and the vehicle keeps its last valid
   path (or holds);
 - another ``mission_id`` replaces the mission (its progress is forgotten); once a mission is
   complete (landed), further paths of the same mission are ignored;
-- the vehicle joins a new path from where it is (``route.join``), keeping its visited targets
+- the vehicle joins a new path from where it is (``route.join``, by the shared join rule of
+  ``fleet.vehicle.rules``), keeping its visited targets
   and a hover in progress; if no straight join is clear of the known zones it holds and retries.
 
 The map lease (:mod:`fleet.contract.lease`, ``map/heartbeat``): while the vehicle has not heard
@@ -60,29 +63,22 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path as FilePath
-from typing import IO, Any
+from typing import Any
 
 import zenoh
-from pydantic import ValidationError
-from zenoh import ext
 
 from fleet.cli.errors import ExitCode
 from fleet.contract import keys
 from fleet.contract import messages as wire
-from fleet.contract.bus import json_encoding
 from fleet.contract.geodesy import LocalFrame
 from fleet.contract.lease import DEFAULT_LEASE_S, MapLease, hear_heartbeat
 from fleet.contract.operating_area import AreaCheck
-from fleet.contract.path_trust import assigned_mission, judge_path
-from fleet.contract.rejections import Rejections, validation_reason
+from fleet.contract.rejections import Rejections
 from fleet.services.map_client import (
     MapClient,
     MapState,
-    MapSubscriber,
 )
 from fleet.vehicle.rules import (
-    VEHICLE_ROLE,
-    XY,
     Decision,
     Interval,
     LeaseHold,
@@ -95,6 +91,14 @@ from fleet.vehicle.rules import (
     passed_targets,
     zone_intervals,
     zone_view,
+)
+from fleet.vehicle.shell import (
+    PathGate,
+    StatusReply,
+    TrackLog,
+    progress_bytes,
+    telemetry_message,
+    vehicle_bus,
 )
 from sim_agents.vehicle.flight import Event, Flight
 from sim_agents.vehicle.kinematics import Limits
@@ -161,8 +165,6 @@ class VehicleNode:
         self._zones_version = 0
         self._map_revision = -1
         self._pending: wire.Path | None = None  # a path it could not join yet
-        self._mission: wire.Mission | None = None  # the assigned mission (path trust)
-        self._untrusted: tuple[str, wire.Path] | None = None  # refused until a mission comes
         self._intervals_key: tuple[int, int] | None = None
         self._intervals: list[Interval] = []
         self._decided: Decision | None = None
@@ -178,14 +180,15 @@ class VehicleNode:
         self._completed_mission: str | None = None
         self._airborne_since: float | None = None
         self._seq = 0
-        self._latest: bytes | None = None
+        self._status = StatusReply(self._key("vehicle_status"))  # the latest telemetry
         self._delayed: deque[tuple[float, bytes]] = deque()
-        self._track: IO[str] | None = None
+        self._track = TrackLog(options.track_file)  # the exact flown track
         self._holds: list[wire.PathHold] = []  # the flown path's deconfliction holds
         self.waiting_for_separation = False
         self.telemetry_sent = 0
         self.area: AreaCheck | None = None
         self.rejections = Rejections(log)
+        self.gate = PathGate(self.fleet, self.uav_id, self.rejections, log)
         self.lease = MapLease(options.map_lease_s or DEFAULT_LEASE_S)
         self._lease_hold = LeaseHold()  # the lost-link rule's stop point while it is out
         self._map_state: MapState | None = None
@@ -241,54 +244,18 @@ class VehicleNode:
         area = MapClient(self.session, self.fleet, timeout_s=2.0).wait_for_area(stop)
         if area is None:
             return
-        self.area = area
+        self.area = self.gate.area = area
         frame = self.frame = area.frame
         self.flight = self._initial_flight(frame)
-        put = self._inbox.put
-        session = self.session
-        path_sub = ext.declare_advanced_subscriber(
-            session, self._key("path"),
-            lambda s: put(("path", (str(s.key_expr), s.payload.to_bytes()))),
-            history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
-            recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None),
-        )
-        mission_sub = ext.declare_advanced_subscriber(
-            session, self._key("mission"), lambda s: put(("mission", s.payload.to_bytes())),
-            history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
-            recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None),
-        )
-        telemetry_pub = session.declare_publisher(self._key("telemetry"),
-                                                  encoding=json_encoding("telemetry"))
-        progress_pub = session.declare_publisher(self._key("progress"),
-                                                 encoding=json_encoding("progress"))
-        status_q = session.declare_queryable(self._key("vehicle_status"), self._on_status)
-        heartbeat_sub = session.declare_subscriber(
-            keys.map_heartbeat(self.fleet),
-            lambda s: put(("heartbeat", (time.monotonic(), s.payload.to_bytes()))))
-        token = session.liveliness().declare_token(
-            keys.alive(self.fleet, VEHICLE_ROLE, self.uav_id))
-        if self.opt.track_file is not None:
-            self._track = open(self.opt.track_file, "a", encoding="utf-8")  # noqa: SIM115
-        try:
-            with MapSubscriber(session, self.fleet, on_update=lambda st, _c: put(("map", st))):
-                if ready is not None:
-                    ready()
-                self._loop(stop, telemetry_pub, progress_pub)
-        finally:
-            for declared in (token, status_q, progress_pub, telemetry_pub, path_sub,
-                             mission_sub, heartbeat_sub):
-                declared.undeclare()  # type: ignore[no-untyped-call]
-            if self._track is not None:
-                self._track.close()
 
-    def _on_status(self, query: zenoh.Query) -> None:
-        latest = self._latest
-        if latest is not None:
-            # on the queryable's own key: a query may glob (uav/*/...), and the ACL lets this
-            # vehicle reply only on its own keys
-            query.reply(self._key("vehicle_status"), latest, encoding=json_encoding("telemetry"))
-        else:
-            query.reply_err(b"no telemetry yet")
+        def put(kind: str, payload: Any) -> None:
+            self._inbox.put((kind, payload))
+
+        with vehicle_bus(self.session, self.fleet, self.uav_id, put, self._status) as bus, \
+                self._track:
+            if ready is not None:
+                ready()
+            self._loop(stop, bus.telemetry, bus.progress)
 
     # --- the loop -------------------------------------------------------------------------
     def add_deadline(self, provider: Deadline) -> None:
@@ -424,7 +391,8 @@ class VehicleNode:
             if what == "map":
                 latest_map = payload
             elif what == "path":
-                paths.append(payload)
+                key_expr, raw, _received = payload
+                paths.append((key_expr, raw))
             elif what == "mission":
                 self._guarded(self._key("mission"), "mission", self._on_mission_bytes, payload)
             elif what == "heartbeat":
@@ -476,53 +444,24 @@ class VehicleNode:
                        lease_s_fixed=self.opt.map_lease_s is not None)
 
     def _on_mission_bytes(self, raw: bytes) -> None:
-        mission = assigned_mission(raw, fleet=self.fleet, uav_id=self.uav_id,
-                                   held=self._mission)
-        if mission is None:
-            return
-        self._mission = mission
-        if self._untrusted is not None:  # a path refused for want of this mission
-            key_expr, path = self._untrusted
-            self._untrusted = None
+        untrusted = self.gate.on_mission(raw)
+        if untrusted is not None:  # a path refused for want of this mission
+            key_expr, path, _received = untrusted
             self._on_path(path, key_expr)
 
     def _on_path_bytes(self, raw: bytes, key_expr: str) -> None:
-        try:
-            path = wire.Path.model_validate_json(raw)
-        except ValidationError as error:
-            self.rejections.reject(key_expr, "path", validation_reason(error))
-            return
-        if path.fleet != self.fleet or path.uav_id != self.uav_id:
-            self.rejections.reject(key_expr, "path",
-                                   f"for {path.fleet}/{path.uav_id}, not this UAV")
-            return
-        assert self.area is not None
-        problem = self.area.problem(path)
-        if problem is not None:
-            self.rejections.reject(key_expr, "path", problem)
-            return
-        self._on_path(path, key_expr)
+        path = self.gate.parse(key_expr, raw)
+        if path is not None:
+            self._on_path(path, key_expr)
 
     def _on_path(self, path: wire.Path, key_expr: str) -> None:
         flight = self.flight
         assert flight is not None
         newest = max(flight.path_revision,
                      self._pending.path_revision if self._pending is not None else 0)
-        if path.path_revision <= newest and key_expr == self._key("path"):
-            return  # a duplicate or history replay: nothing to say
-        verdict = judge_path(path, key_expr=key_expr, fleet=self.fleet, uav_id=self.uav_id,
-                             mission=self._mission, newest_path_revision=newest)
-        if not verdict:
-            log.warning("refusing path %d: %s; keeping path %d", path.path_revision,
-                        verdict.reason, flight.path_revision)
-            if verdict.retry_on_mission:
-                self._untrusted = (key_expr, path)
-            return
-        if path.mission_id == self._completed_mission:
-            log.info("ignoring path %d: mission %s is complete", path.path_revision,
-                     path.mission_id)
-            return
-        self._try_join(path)
+        if self.gate.judge(path, key_expr, newest, flight.path_revision,
+                           self._completed_mission) is None:
+            self._try_join(path)
 
     def _try_join(self, path: wire.Path) -> None:
         flight, frame = self.flight, self.frame
@@ -623,12 +562,13 @@ class VehicleNode:
         # the exact track: every vertex passed and the position at every step (the loop steps
         # at every event, route or map change and telemetry tick: between two points the
         # vehicle flew the straight segment joining them)
-        if self._track is not None and dt_s > 0 and flight.route is route and route is not None:
+        if self._track.enabled and dt_s > 0 and flight.route is route and route is not None:
             for j, c in enumerate(route.line.cum):
                 if s0 < c < flight.s:
-                    self._track_point(route.line.points[j], flight.alt_m, now)
-        if self._track is not None and dt_s > 0 and self._position_known:
-            self._track_point(flight.position, flight.alt_m, now)
+                    self._track.point(route.line.points[j], flight.alt_m, now,
+                                      flight.state.value)
+        if self._track.enabled and dt_s > 0 and self._position_known:
+            self._track.point(flight.position, flight.alt_m, now, flight.state.value)
         for event in events:
             if event.event == "mission_complete":
                 self._completed_mission = flight.mission_id
@@ -654,12 +594,6 @@ class VehicleNode:
         hold = nearer(None if hold_s is None else (hold_s, reason), step.hold)
         return (None, reason) if hold is None else hold
 
-    def _track_point(self, xy: XY, alt_m: float, now: float) -> None:
-        assert self._track is not None
-        self._track.write(json.dumps({"t": round(now, 4), "xy": list(xy), "alt_m": alt_m,
-                                      "state": self.flight.state.value if self.flight else ""})
-                          + "\n")
-
     def _check_crash(self, now: float) -> None:
         flight = self.flight
         assert flight is not None
@@ -670,8 +604,7 @@ class VehicleNode:
         limit = self.opt.fault_crash_after_s
         if limit is not None and now - self._airborne_since >= limit:
             log.error("fault injection: crashing after %.1f s in the air", limit)
-            if self._track is not None:
-                self._track.flush()
+            self._track.flush()
             # what this step already published leaves the process first: the fault tests the
             # restart from the state file, not Zenoh's send queue (a put just before an
             # os._exit can be lost; CI once lost a target_reached that way — a real kill at
@@ -683,12 +616,10 @@ class VehicleNode:
     def _publish_progress(self, pub: zenoh.Publisher, event: Event) -> None:
         flight = self.flight
         assert flight is not None
-        message = wire.Progress(
-            fleet=self.fleet, uav_id=self.uav_id, time=wire.utc_now(),
-            mission_id=flight.mission_id, event=event.event,  # type: ignore[arg-type]
-            target_id=event.target_id, path_revision=flight.path_revision,
-            detail=event.detail[:512])
-        pub.put(wire.to_json_bytes(message))
+        pub.put(progress_bytes(fleet=self.fleet, uav_id=self.uav_id,
+                               mission_id=flight.mission_id, event=event.event,
+                               target_id=event.target_id, path_revision=flight.path_revision,
+                               detail=event.detail))
         log.info("progress: %s %s %s", event.event, event.target_id or "", event.detail)
 
     def telemetry(self) -> wire.Telemetry | None:
@@ -696,16 +627,14 @@ class VehicleNode:
         if flight is None or frame is None or not self._position_known:
             return None
         self._seq += 1
-        return wire.Telemetry(
-            fleet=self.fleet, uav_id=self.uav_id, seq=self._seq, time=wire.utc_now(),
+        return telemetry_message(
+            fleet=self.fleet, uav_id=self.uav_id, seq=self._seq,
             position=frame.to_wgs84(*flight.position), alt_m=flight.alt_m,
             velocity_m_s=flight.velocity(), state=flight.state, mission_id=flight.mission_id,
             path_revision=flight.path_revision, leg_index=flight.leg_index,
-            next_target=flight.next_target, targets_done=list(flight.targets_done),
-            rejected_inputs=self.rejections.count, last_rejection=self.rejections.last,
-            hold_reason=(flight.hold_reason[:512]
-                         if flight.state is wire.VehicleState.HOLDING else ""),
-            map_lease="fresh" if self.lease.fresh(time.monotonic()) else "expired",
+            next_target=flight.next_target, targets_done=flight.targets_done,
+            rejections=self.rejections, hold_reason=flight.hold_reason,
+            lease_fresh=self.lease.fresh(time.monotonic()),
             waiting_for_separation=self.waiting_for_separation)
 
     def _telemetry_tick(self, pub: zenoh.Publisher, now: float) -> None:
@@ -713,9 +642,8 @@ class VehicleNode:
         if telemetry is None:
             return
         payload = wire.to_json_bytes(telemetry)
-        self._latest = payload
-        if self._track is not None:
-            self._track.flush()
+        self._status.latest = payload
+        self._track.flush()
         if self.opt.fault_drop_telemetry > 0 and \
                 self._rng.random() < self.opt.fault_drop_telemetry:
             return

@@ -1,0 +1,130 @@
+"""One conformance suite for every vehicle driver: the same scenario, the same assertions.
+
+Drivers: the kinematic sim (``sim_agents.vehicle``) and MAVSDK flying the emulated autopilot
+(``agents.mavsdk_vehicle`` + ``sim_agents.autopilot``). Both are real processes with a real
+planner agent, map service and router on loopback; every process is killed by PID at teardown.
+Both write the exact track log (``fleet.vehicle.shell.TrackLog``), so "never entered the zone"
+is checked exactly (shapely) on what each one flew, not on 5 Hz telemetry.
+
+Not here yet (see docs/vehicles.md): a fake driver with fault switches and the driver-level
+faults (upload rejected, timeout, link loss, stream failure), which need the ``VehicleDriver``
+interface; link loss → reconnect is in tests/test_mavsdk_vehicle_e2e.py (MAVSDK only).
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+from shapely.geometry import Point
+
+from fleet.contract import messages as wire
+from fleet.services.map_client import MapClient
+from tests.conftest import FRAME, MapServiceRunner, Processes, Router, square_zone, wait_until
+from tests.fleet_fixtures import (
+    UavBus,
+    local,
+    mission,
+    never_enters,
+    read_track,
+    start_planner,
+    uav_bus_fixture,
+    vehicle_argv,
+    wait_ready_line,
+    zone_polygon,
+)
+from tests.test_mavsdk_vehicle_e2e import Events, free_udp_port, start_autopilot
+
+UAV = "c1"
+SCALE = "10"
+#: start, three targets, final (local metres)
+STOPS = [(0.0, 0.0), (250.0, 150.0), (500.0, 0.0), (750.0, 150.0), (1000.0, 0.0)]
+DRIVERS = ["sim", "mavsdk"]
+
+uav_bus = uav_bus_fixture(UAV)
+
+
+@dataclass
+class Driven:
+    """A vehicle agent under test, whatever its driver."""
+
+    driver: str
+    proc: subprocess.Popen[bytes]
+    track_file: Path
+
+
+def start_vehicle(driver: str, processes: Processes, router: Router, fleet: str,
+                  tmp_path: Path) -> Driven:
+    track = tmp_path / "track.jsonl"
+    if driver == "sim":
+        lon, lat = FRAME.to_wgs84(*STOPS[0])
+        proc = processes.start(vehicle_argv(router, fleet, UAV, "--time-scale", SCALE,
+                                            "--start", f"{lon},{lat}", "--track-file",
+                                            str(track)), tmp_path / "vehicle.log")
+        wait_ready_line(proc, 20)
+        return Driven(driver, proc, track)
+    port = free_udp_port()
+    start_autopilot(processes, port, tmp_path / "autopilot.log")
+    proc = processes.start([sys.executable, "-m", "agents.mavsdk_vehicle", "--uav", UAV,
+                            "--connect", f"udpin://127.0.0.1:{port}", *router.bus_flags(fleet),
+                            "--log-level", "INFO", "--track-file", str(track)],
+                           tmp_path / "vehicle.log")
+    events = Events(proc)
+    events.wait("ready", 30)
+    events.wait("connected", 30)
+    return Driven(driver, proc, track)
+
+
+def conformance_mission(fleet: str) -> wire.Mission:
+    """With a margin: PX4 (and its emulator) cut corners within the acceptance radius."""
+    return mission(fleet, UAV, STOPS, hover_s=0.0, altitude_m=30.0).model_copy(
+        update={"margin_m": 5.0})
+
+
+def reached(bus: UavBus, target: str) -> bool:
+    t = bus.last_telemetry()
+    return t is not None and target in t.targets_done
+
+
+def stopped_holding(bus: UavBus) -> bool:
+    t = bus.last_telemetry()
+    return (t is not None and t.state is wire.VehicleState.HOLDING
+            and math.hypot(t.velocity_m_s[0], t.velocity_m_s[1]) < 0.5)
+
+
+@pytest.mark.parametrize("driver", DRIVERS)
+def test_holds_before_a_zone_the_path_enters_then_joins_the_repaired_path(
+        driver: str, uav_bus: UavBus, map_service: MapServiceRunner, map_client: MapClient,
+        processes: Processes, router: Router, tmp_path: Path) -> None:
+    planner = start_planner(processes, router, uav_bus.fleet, UAV, tmp_path / "planner.log")
+    vehicle = start_vehicle(driver, processes, router, uav_bus.fleet, tmp_path)
+    uav_bus.send_mission(conformance_mission(uav_bus.fleet))
+    wait_until(lambda: reached(uav_bus, "T1"), 60, "T1 reached")
+    planner.send_signal(signal.SIGKILL)  # no repair comes: the vehicle's own rule must hold
+    planner.wait(10)
+    zone = square_zone("Z1", east_m=625.0, north_m=75.0, side_m=80.0)  # across leg T2 -> T3
+    poly = zone_polygon(zone)
+    assert map_client.add(zone).accepted
+    wait_until(lambda: stopped_holding(uav_bus), 60, "holding, stopped")
+    held = uav_bus.last_telemetry()
+    assert held is not None and "Z1" in held.hold_reason
+    assert not poly.contains(Point(local(held.position)))
+    assert uav_bus.events("holding")
+    assert vehicle.proc.poll() is None
+    # the valid twin: with a planner again, the repaired path is joined and flown to the end
+    start_planner(processes, router, uav_bus.fleet, UAV, tmp_path / "planner-2.log")
+    wait_until(lambda: uav_bus.events("resumed"), 60, "resumed on the repaired path")
+    wait_until(lambda: uav_bus.events("mission_complete"), 120, "mission complete")
+    assert [p.target_id for p in uav_bus.events("target_reached")] == ["T1", "T2", "T3"]
+    # the exact track log, the same for every driver: never inside the zone
+    track = [(float(p["xy"][0]), float(p["xy"][1]))  # type: ignore[index]
+             for p in read_track(vehicle.track_file)]
+    assert len(track) > 10
+    never_enters(track, poly)
+    end = uav_bus.last_telemetry()
+    assert end is not None and Point(local(end.position)).distance(Point(STOPS[-1])) < 3.0
