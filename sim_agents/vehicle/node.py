@@ -18,7 +18,8 @@ are integrated analytically, dt from the monotonic clock × time scale, capped a
 inputs, and publishes. The safety decision (``safety.decide``) is exact against the whole
 polyline ahead, so it is computed only when the route or the map changes; the track log gets
 every vertex passed and the position at every step; the state file is written at every state
-change, vertex reached and path accepted. Which paths are flown:
+change, vertex reached and path accepted, with the flown path's deconfliction holds (a
+restarted vehicle keeps waiting for separation). Which paths are flown:
 
 - only paths the input guards let through (``fleet.vehicle.shell.PathGate``, the trust rule
   ``fleet.contract.path_trust.judge_path``): on its own
@@ -219,6 +220,8 @@ class VehicleNode:
                 if stored.get("fleet") != self.fleet or stored.get("uav_id") != self.uav_id:
                     raise ValueError("state file of another vehicle")
                 flight = Flight.from_dict(self.opt.limits, stored["flight"])
+                # the flown path's deconfliction holds: a restart keeps waiting for separation
+                self._holds = [wire.PathHold.model_validate(h) for h in stored.get("holds", [])]
                 self._position_known = True
                 if stored.get("completed_mission"):
                     self._completed_mission = str(stored["completed_mission"])
@@ -659,7 +662,8 @@ class VehicleNode:
         if path is None or flight is None:
             return
         data = {"version": STATE_FILE_VERSION, "fleet": self.fleet, "uav_id": self.uav_id,
-                "completed_mission": self._completed_mission, "flight": flight.to_dict()}
+                "completed_mission": self._completed_mission, "flight": flight.to_dict(),
+                "holds": [h.model_dump(mode="json") for h in self._holds]}
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
         try:
             tmp.write_text(json.dumps(data))
