@@ -32,8 +32,8 @@ from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.bus import BusSettings, open_session
 from fleet.contract.geodesy import LocalFrame
-from fleet.operator.fleet_run import free_port
-from fleet.operator.supervisor import Supervisor
+from fleet.operator.launch.launcher import free_port
+from fleet.operator.launch.supervisor import Supervisor
 from fleet.services.map_client import MapClient
 
 ORIGIN = (11.5755, 48.1374)

@@ -30,9 +30,9 @@ from typing import Any
 from shapely.geometry import LineString
 
 from fleet.contract import messages as wire
-from fleet.operator.fleet_run import FleetRun
-from fleet.operator.fleet_scenario import parse_fleet_scenario, wire_zone
-from fleet.operator.scenario import _pairs
+from fleet.operator.launch.launcher import FleetRun
+from fleet.operator.scenarios.fleet_scenario import parse_fleet_scenario, wire_zone
+from fleet.operator.scenarios.scenario import _pairs
 from planner_core import Zone
 
 CLK = os.sysconf("SC_CLK_TCK")

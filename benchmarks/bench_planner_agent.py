@@ -30,9 +30,9 @@ from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.bus import BusSettings, open_session
 from fleet.contract.geodesy import LocalFrame
-from fleet.operator.fleet_run import free_port
-from fleet.operator.fleet_scenario import wire_zone
-from fleet.operator.supervisor import Supervisor
+from fleet.operator.launch.launcher import free_port
+from fleet.operator.launch.supervisor import Supervisor
+from fleet.operator.scenarios.fleet_scenario import wire_zone
 from fleet.services.map_client import MapClient, MapServiceError, MapServiceUnreachable
 from planner_core import Zone
 

@@ -34,7 +34,7 @@ import numpy as np
 
 import planner_core as pc
 from agents.planner.deconflict import Flight, all_clear, resolve, trajectory_of
-from fleet.operator.fleet_scenario import resolve_fleet_scenario
+from fleet.operator.scenarios.fleet_scenario import resolve_fleet_scenario
 from planner_core.separation import Kinematics, Minima, closest_approach, conflicts_with
 
 MINIMA = Minima(30.0, 15.0, 5.0)

@@ -49,9 +49,9 @@ def _cli_importable() -> bool:
 
 
 _STANDALONE = {
-    "router": "fleet.operator.router_cmd",
-    "map-service": "fleet.operator.mapservice_cmd",
-    "zones": "fleet.operator.zones_cmd",
+    "router": "fleet.operator.commands.router_cmd",
+    "map-service": "fleet.operator.commands.mapservice_cmd",
+    "zones": "fleet.operator.commands.zones_cmd",
 }
 
 

@@ -1,7 +1,7 @@
 """A fleet mission file submitted from the console's page, in a real Chromium: a real router,
 map service, coordinator and ``fleet console`` (each its own process). The page's file goes
 through ``fleet mission submit``'s own reading and submit path; what the coordinator then holds
-is read back from it (``fleet.operator.mission_cmd.status``)."""
+is read back from it (``fleet.operator.commands.mission_cmd.status``)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pathlib import Path
 
 import zenoh
 
-from fleet.operator.mission_cmd import status
+from fleet.operator.commands.mission_cmd import status
 from tests.conftest import FRAME, MapServiceRunner, Processes, Router, fleet_argv
 from tests.fleet_fixtures import wait_ready_line
 from tests.test_console_support import browser_page, read_console_url, require_chromium

@@ -12,7 +12,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
-from fleet.operator.fleet_scenario import resolve_fleet_scenario
+from fleet.operator.scenarios.fleet_scenario import resolve_fleet_scenario
 from fleet.services.map_client import MapClient
 from tests.conftest import (
     FRAME,

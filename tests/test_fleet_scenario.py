@@ -9,13 +9,13 @@ import pytest
 import shapely
 
 from fleet.contract.to_planner import planner_zone
-from fleet.operator.fleet_scenario import (
+from fleet.operator.scenarios.fleet_scenario import (
     parse_fleet_scenario,
     resolve_fleet_scenario,
     split_targets,
     wire_zone,
 )
-from fleet.operator.scenario import ScenarioError, _pairs
+from fleet.operator.scenarios.scenario import ScenarioError, _pairs
 from planner_core import Zone
 
 BASE = {"origin": [11.0, 48.0], "uavs": [{"id": "a", "start": [0, 0]}],
@@ -112,8 +112,8 @@ def test_pads_closer_than_the_horizontal_minimum_are_refused_and_spread_pads_par
 
 @pytest.mark.parametrize("n", [1, 5, 6, 23, 100])
 def test_added_uavs_get_pads_at_least_the_spacing_apart(n: int) -> None:
-    from fleet.operator.fleet_run import _uav_list
-    from fleet.operator.fleet_scenario import pad_spacing_m
+    from fleet.operator.launch.launcher import _uav_list
+    from fleet.operator.scenarios.fleet_scenario import pad_spacing_m
 
     sc = resolve_fleet_scenario("city")
     uavs = _uav_list(sc, n)

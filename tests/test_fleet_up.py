@@ -18,7 +18,7 @@ import pytest
 import shapely
 from shapely.geometry import LineString, Point
 
-from fleet.operator.fleet_scenario import resolve_fleet_scenario
+from fleet.operator.scenarios.fleet_scenario import resolve_fleet_scenario
 from tests.conftest import REPO, free_port, wait_until
 
 

@@ -7,7 +7,7 @@ import math
 
 import shapely
 
-from fleet.operator.incursions import TrackPoint, ZoneInterval, find_incursions
+from fleet.operator.launch.incursions import TrackPoint, ZoneInterval, find_incursions
 
 SQUARE = shapely.box(10, -5, 20, 5)
 

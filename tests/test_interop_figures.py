@@ -21,12 +21,12 @@ from shapely.geometry import Polygon
 from fleet.cli.main import main
 from fleet.contract import messages as wire
 from fleet.contract.geodesy import LocalFrame
-from fleet.operator.fleet_plot import REPAIR_STYLE, run_figure
-from fleet.operator.fleet_run import FleetRun
-from fleet.operator.fleet_scenario import resolve_fleet_scenario, wire_zone
-from fleet.operator.plan_cmd import run_plan, run_replan
-from fleet.operator.plot import plan_figure
-from fleet.operator.scenario import load_bundled
+from fleet.operator.commands.plan_cmd import run_plan, run_replan
+from fleet.operator.figures.fleet_plot import REPAIR_STYLE, run_figure
+from fleet.operator.figures.plot import plan_figure
+from fleet.operator.launch.launcher import FleetRun
+from fleet.operator.scenarios.fleet_scenario import resolve_fleet_scenario, wire_zone
+from fleet.operator.scenarios.scenario import load_bundled
 from fleet.services.zone_store import ZoneStore
 
 ORIGIN = (13.404954, 52.520008)  # Berlin: far enough north that 1/cos(lat) is 1.64

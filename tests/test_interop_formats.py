@@ -23,9 +23,9 @@ from fleet.contract.geodesy import LocalFrame
 from fleet.contract.mission_formats import from_path, qgc_plan, wpl_text
 from fleet.contract.zone_formats import ZoneFormatError
 from fleet.contract.zone_formats_gcs import read_zone_bytes
-from fleet.operator import schema_cmd
-from fleet.operator.export_files import geojson_document
-from fleet.operator.scenario import load_bundled
+from fleet.operator.commands import schema_cmd
+from fleet.operator.formats.export_files import geojson_document
+from fleet.operator.scenarios.scenario import load_bundled
 from tests.conftest import REPO, fleet_argv
 
 ORIGIN = (11.5, 48.1)

@@ -18,15 +18,15 @@ from rich.console import Console
 
 from fleet.cli import endpoint
 from fleet.cli.main import build_parser
-from fleet.operator.fleet_run import FleetRun
-from fleet.operator.fleet_scenario import resolve_fleet_scenario
-from fleet.operator.up_cmd import (
+from fleet.operator.commands.up_cmd import (
     _JsonFormatter,
     _progress_lines,
     _UtcFormatter,
     live_table,
     print_summary,
 )
+from fleet.operator.launch.launcher import FleetRun
+from fleet.operator.scenarios.fleet_scenario import resolve_fleet_scenario
 from tests.conftest import REPO
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from fleet.operator.up_cmd import exit_code
+from fleet.operator.commands.up_cmd import exit_code
 from tests.test_operator_report import _run, _track, _zone
 
 

@@ -34,7 +34,7 @@ def test_no_help_shows_rest_markup() -> None:
     assert marked == {}
     # What the docstrings said is still there, without the markup.
     assert "fleet export --uav U FILE: a live UAV's current path" in helps["fleet export"]
-    assert "(fleet.operator.export_files)" in helps["fleet export"]
+    assert "(fleet.operator.formats.export_files)" in helps["fleet export"]
     assert "    fleet export --uav uav1 uav1.plan" in helps["fleet export"]  # layout kept
     # The checker's twin: a docstring's raw markup is found.
     raw = argparse.ArgumentParser(description="Use ``fleet up`` (:mod:`fleet.x`)::\n\n    x",

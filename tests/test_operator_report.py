@@ -12,9 +12,9 @@ from shapely.geometry import Point
 
 from fleet.contract import messages as wire
 from fleet.contract.to_planner import planner_zone
-from fleet.operator.fleet_plot import plot_run
-from fleet.operator.fleet_run import FleetRun
-from fleet.operator.fleet_scenario import resolve_fleet_scenario
+from fleet.operator.figures.fleet_plot import plot_run
+from fleet.operator.launch.launcher import FleetRun
+from fleet.operator.scenarios.fleet_scenario import resolve_fleet_scenario
 from fleet.services.zone_store import ZoneStore
 
 FLEET = "demo"

@@ -19,10 +19,10 @@ import shapely
 from shapely.geometry import LineString
 
 from fleet.cli.main import main
-from fleet.operator.plan_cmd import run_plan, run_replan
-from fleet.operator.plan_json import plan_to_dict
-from fleet.operator.plot import plot_plan
-from fleet.operator.scenario import Scenario, bundled_names, load_bundled, load_scenario
+from fleet.operator.commands.plan_cmd import run_plan, run_replan
+from fleet.operator.figures.plot import plot_plan
+from fleet.operator.formats.plan_json import plan_to_dict
+from fleet.operator.scenarios.scenario import Scenario, bundled_names, load_bundled, load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = REPO / "fleet" / "scenarios"

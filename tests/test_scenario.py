@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 
-from fleet.operator.scenario import (
+from fleet.operator.scenarios.scenario import (
     ScenarioError,
     bundled_names,
     load_bundled,

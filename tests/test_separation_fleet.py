@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from fleet.contract import messages as wire
-from fleet.operator.separation_report import read_track_log
+from fleet.operator.launch.separation_report import read_track_log
 from planner_core.separation import closest_approach
 from tests.test_fleet_up import finish, launch_scenario
 

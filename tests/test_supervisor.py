@@ -1,5 +1,5 @@
-"""The launcher's :class:`~fleet.operator.supervisor.Supervisor` (what ``fleet up`` runs every
-part with): a chatty child never blocks on a full pipe.
+"""The launcher's :class:`~fleet.operator.launch.supervisor.Supervisor` (what ``fleet up`` runs
+every part with): a chatty child never blocks on a full pipe.
 
 On PX4 SITL, ``fleet up`` used to pipe each agent's stdout and never read it: ~11.5 KB of JSON
 events per 4 minutes filled the 64 KB pipe after ~20 minutes, and the agent blocked in
@@ -17,7 +17,7 @@ import os
 import sys
 from pathlib import Path
 
-from fleet.operator.supervisor import Supervisor
+from fleet.operator.launch.supervisor import Supervisor
 from tests.conftest import Processes, wait_until
 
 #: bytes printed on each of stdout and stderr (a JSON line is 64 bytes with its newline)

@@ -14,7 +14,7 @@ import zenoh
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.bus import json_encoding
-from fleet.operator import mission_cmd
+from fleet.operator.commands import mission_cmd
 from fleet.services.map_client import MapClient
 from tests.conftest import (
     REPO,

@@ -12,7 +12,7 @@ from datetime import UTC, datetime, timedelta
 import pytest
 
 from fleet.contract.messages import MapChange
-from fleet.operator.zones_output import print_update
+from fleet.operator.commands.zones_output import print_update
 from fleet.services.map_client import MapClient, MapState
 from tests.conftest import REPO, MapServiceRunner, Processes, Router, circle_zone, fleet_argv
 

@@ -26,18 +26,18 @@ EXIT_USAGE = ExitCode.USAGE
 EXIT_UNREACHABLE_SERVICE = ExitCode.UNREACHABLE
 
 SUBCOMMAND_MODULES: tuple[str, ...] = (
-    "fleet.operator.plan_cmd",
-    "fleet.operator.demo_cmd",
-    "fleet.operator.up_cmd",
-    "fleet.operator.router_cmd",
-    "fleet.operator.mapservice_cmd",
-    "fleet.operator.zones_cmd",
-    "fleet.operator.coordinator_cmd",
-    "fleet.operator.mission_cmd",
+    "fleet.operator.commands.plan_cmd",
+    "fleet.operator.commands.demo_cmd",
+    "fleet.operator.commands.up_cmd",
+    "fleet.operator.commands.router_cmd",
+    "fleet.operator.commands.mapservice_cmd",
+    "fleet.operator.commands.zones_cmd",
+    "fleet.operator.commands.coordinator_cmd",
+    "fleet.operator.commands.mission_cmd",
     "fleet.console.commands",  # `fleet console` and `fleet replay`
-    "fleet.operator.export_cmd",
-    "fleet.operator.schema_cmd",
-    "fleet.operator.status_cmd",
+    "fleet.operator.commands.export_cmd",
+    "fleet.operator.commands.schema_cmd",
+    "fleet.operator.commands.status_cmd",
     "fleet.security.cli",
 )
 DISTRIBUTION = "uav-fleet-planner"

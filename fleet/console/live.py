@@ -3,9 +3,9 @@ and fleet missions.
 
 Everything goes through the contract: the zone set through :class:`MapSubscriber`, edits and
 the operating area through :class:`MapClient`, a mission file through ``fleet mission submit``'s
-own reading and submit path (``fleet.operator.mission_cmd``), and the per-UAV topics (``telemetry``,
-``progress``, ``path``) and the coordinator's allocation with their wire models. A message
-that does not parse is logged and dropped; nothing on the bus can stop the console.
+own reading and submit path (``fleet.operator.commands.mission_cmd``), and the per-UAV topics
+(``telemetry``, ``progress``, ``path``) and the coordinator's allocation with their wire models.
+A message that does not parse is logged and dropped; nothing on the bus can stop the console.
 """
 
 from __future__ import annotations
@@ -160,7 +160,7 @@ class LiveFeed:
         "text"}``), read and submitted to the coordinator exactly as ``fleet mission submit``
         does (the file's stem is the default mission id); the reply for the page (never
         raises). A file that is not a valid mission is refused here and nothing is sent."""
-        from fleet.operator.mission_cmd import (  # lazily: it imports the CLI's exit codes
+        from fleet.operator.commands.mission_cmd import (  # lazily: it imports the CLI's exit codes
             CoordinatorUnreachable,
             MissionFileError,
             load_fleet_mission,

@@ -47,7 +47,7 @@ MAX_ALERTS = 50
 #: Repair latencies (compute_ms) kept per UAV for its panel.
 MAX_REPAIRS_SHOWN = 10
 #: A zone's interior for the incursion alert begins this far inside its boundary (the vehicles'
-#: ``CORE_TOL_M`` and ``fleet.operator.incursions.TOLERANCE_M``): a UAV flying along a zone's
+#: ``CORE_TOL_M`` and ``fleet.operator.launch.incursions.TOLERANCE_M``): a UAV flying along a zone's
 #: edge comes back from the WGS84 round trip within ~1e-9 m of it, on either side.
 INTERIOR_TOL_M = 1e-6
 

@@ -130,6 +130,6 @@ def cmd_table(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":
-    from fleet.operator.command import run_single
+    from fleet.operator.commands.command import run_single
 
     sys.exit(run_single(register))

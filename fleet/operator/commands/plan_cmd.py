@@ -6,14 +6,15 @@
                [--origin LON,LAT --export FILE.plan|.waypoints|.kml|.kmz ...]
     fleet replan SCENARIO --out PLAN.json [--ordering ...] [--plot FIG.png] [--export ...]
 
-``SCENARIO`` is a scenario file (format: :mod:`fleet.operator.scenario`) or the name of a
+``SCENARIO`` is a scenario file (format: :mod:`fleet.operator.scenarios.scenario`) or the name of a
 bundled scenario (``fig7a``, ``city``...) when no such file exists. ``--out -`` writes the plan
 to stdout (the summary then goes to stderr). ``replan`` plans with ``zones``, then applies
 ``new_zones`` as one ``ZoneChange(added=...)`` and repairs the plan
 (:func:`planner_core.repair`); the file holds the repaired plan and its ``repair`` report
-(format: :mod:`fleet.operator.plan_json`). ``--export`` also writes the plan for ground-control
-tools (QGroundControl ``.plan``, MAVLink WPL ``.waypoints``, Google Earth ``.kml``/``.kmz``:
-:mod:`fleet.operator.export_files`), placing the scenario's local frame at ``--origin``.
+(format: :mod:`fleet.operator.formats.plan_json`). ``--export`` also writes the plan for
+ground-control tools (QGroundControl ``.plan``, MAVLink WPL ``.waypoints``, Google Earth
+``.kml``/``.kmz``: :mod:`fleet.operator.formats.export_files`), placing the scenario's local
+frame at ``--origin``.
 ``--lonlat`` draws the ``--plot`` figure in WGS84 degrees about ``--origin`` instead of local
 metres.
 
@@ -33,8 +34,8 @@ from typing import Any
 
 from fleet.cli.argtypes import lon_lat
 from fleet.cli.main import EXIT_FAILED, EXIT_OK, EXIT_USAGE
-from fleet.operator.plan_json import dumps, plan_to_dict, write_plan
-from fleet.operator.scenario import Scenario, ScenarioError, resolve_scenario
+from fleet.operator.formats.plan_json import dumps, plan_to_dict, write_plan
+from fleet.operator.scenarios.scenario import Scenario, ScenarioError, resolve_scenario
 from planner_core import Plan, PlannerError, PlanStatus, ZoneChange, plan, repair
 
 ORDERING_CHOICES = ("paper", "best", "fixed")
@@ -139,7 +140,9 @@ def _execute(args: argparse.Namespace, replan: bool) -> int:
     if code != EXIT_OK:
         return code
     if args.plot:
-        from fleet.operator.plot import plot_plan  # matplotlib only when a figure is asked for
+        from fleet.operator.figures.plot import (
+            plot_plan,  # matplotlib only when a figure is asked for
+        )
 
         try:
             plot_plan(args.plot, scenario, done.final,
@@ -161,7 +164,7 @@ def _execute(args: argparse.Namespace, replan: bool) -> int:
 def _export(args: argparse.Namespace, done: Planned) -> int:
     if not args.export:
         return EXIT_OK
-    from fleet.operator.export_files import plan_export, write_mission_file
+    from fleet.operator.formats.export_files import plan_export, write_mission_file
 
     sc = done.scenario
     mission = plan_export(done.final, sc.name, args.origin, sc.altitude_m or 50.0,
@@ -179,7 +182,7 @@ def _export(args: argparse.Namespace, done: Planned) -> int:
 
 
 def _check_export_args(args: argparse.Namespace) -> str | None:
-    from fleet.operator.export_files import MISSION_EXTENSIONS
+    from fleet.operator.formats.export_files import MISSION_EXTENSIONS
 
     if args.lonlat and args.origin is None:
         return "--lonlat needs --origin LON,LAT (where the scenario's (0, 0) is)"

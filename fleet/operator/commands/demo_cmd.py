@@ -19,9 +19,9 @@ from pathlib import Path
 from typing import Any
 
 from fleet.cli.main import EXIT_FAILED, EXIT_OK, EXIT_USAGE
-from fleet.operator.plan_cmd import Planned, error, run_replan, summary_lines
-from fleet.operator.plan_json import plan_to_dict, write_plan
-from fleet.operator.scenario import ScenarioError, load_bundled
+from fleet.operator.commands.plan_cmd import Planned, error, run_replan, summary_lines
+from fleet.operator.formats.plan_json import plan_to_dict, write_plan
+from fleet.operator.scenarios.scenario import ScenarioError, load_bundled
 from planner_core import PlannerError
 
 DEFAULT_SCENARIO = "fig7a"
@@ -61,7 +61,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     out = Path(args.out_dir)
     files = {"plan": str(out / "plan.json"), "replan": str(out / "replan.json"),
              "figure": str(out / f"{scenario.name}.png")}
-    from fleet.operator.plot import plot_plan
+    from fleet.operator.figures.plot import plot_plan
 
     try:
         write_plan(files["plan"], plan_to_dict(done.first, scenario, done.plan_ms))
@@ -114,7 +114,7 @@ def cmd_demo_any(args: argparse.Namespace) -> int:
     if args.offline:
         args.scenario = args.scenario or DEFAULT_SCENARIO
         return cmd_demo(args)
-    from fleet.operator.up_cmd import print_summary, run_fleet
+    from fleet.operator.commands.up_cmd import print_summary, run_fleet
 
     out = Path(args.out_dir)
     args.scenario = args.scenario or "city"

@@ -85,6 +85,6 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 if __name__ == "__main__":
-    from fleet.operator.command import run_single
+    from fleet.operator.commands.command import run_single
 
     sys.exit(run_single(register))

@@ -5,8 +5,8 @@ waypoints, black path, repaired (recomputed) legs in blue, the escape from a sta
 in orange dashes, unreachable targets crossed in red; for a replan the original path is drawn
 thin, dashed and grey underneath.
 
-Both figures (this one and the run figure, :mod:`fleet.operator.fleet_plot`) are drawn in the
-local metric frame, or with ``lonlat`` in WGS84 degrees (:class:`MapAxes`): every vertex is
+Both figures (this one and the run figure, :mod:`fleet.operator.figures.fleet_plot`) are drawn
+in the local metric frame, or with ``lonlat`` in WGS84 degrees (:class:`MapAxes`): every vertex is
 converted by the fleet's geodesy (:class:`~fleet.contract.geodesy.LocalFrame`), the axes read
 longitude/latitude and the aspect is ``1 / cos(latitude of the origin)``, so a metre east and a
 metre north stay the same length on the page.
@@ -28,7 +28,7 @@ from matplotlib.patches import Patch
 from matplotlib.patches import Polygon as PolygonPatch
 
 from fleet.contract.geodesy import LocalFrame
-from fleet.operator.scenario import Scenario
+from fleet.operator.scenarios.scenario import Scenario
 from planner_core import Plan, Zone
 
 ZONE_FACE, ZONE_EDGE = "#9e9e9e", "#616161"

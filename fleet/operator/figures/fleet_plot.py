@@ -27,10 +27,10 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
-from fleet.operator.plot import MapAxes
+from fleet.operator.figures.plot import MapAxes
 
 if TYPE_CHECKING:
-    from fleet.operator.fleet_run import FleetRun
+    from fleet.operator.launch.launcher import FleetRun
 
 SCENARIO_FACE, SCENARIO_EDGE = "#9e9e9e", "#555555"
 ADDED_FACE, ADDED_EDGE = "#ffd21f", "#a07c00"

@@ -46,8 +46,8 @@ from fleet.contract.messages import (
 )
 from fleet.contract.zone_formats import ZoneFormatError
 from fleet.contract.zone_formats_gcs import FORMATS, read_zone_bytes
-from fleet.operator import zones_output as out
-from fleet.operator.export_files import write_zones_file
+from fleet.operator.commands import zones_output as out
+from fleet.operator.formats.export_files import write_zones_file
 from fleet.security.identity import operator_name
 from fleet.services.map_client import (
     DEFAULT_AUDIT_PERIOD_S,
@@ -365,6 +365,6 @@ def _usage(parser: argparse.ArgumentParser) -> int:
 
 
 if __name__ == "__main__":
-    from fleet.operator.command import run_single
+    from fleet.operator.commands.command import run_single
 
     sys.exit(run_single(register))

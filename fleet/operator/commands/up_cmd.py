@@ -58,9 +58,9 @@ from fleet.cli.main import (
     help_text,
 )
 from fleet.console.launch import add_console_arguments, with_console
-from fleet.operator.fleet_run import EndpointInUse, FleetRun, listen_address
-from fleet.operator.fleet_scenario import FleetScenario, resolve_fleet_scenario
-from fleet.operator.scenario import ScenarioError
+from fleet.operator.launch.launcher import EndpointInUse, FleetRun, listen_address
+from fleet.operator.scenarios.fleet_scenario import FleetScenario, resolve_fleet_scenario
+from fleet.operator.scenarios.scenario import ScenarioError
 
 DEFAULT_FLEET_SCENARIO = "city"
 #: The signals that stop a run cleanly (summary and figure written, every child stopped).
@@ -196,7 +196,7 @@ def run_fleet(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
     if run.stopped_by:
         print(f"{run.stopped_by}: stopped every process", file=sys.stderr)
     if args.plot is not None:
-        from fleet.operator.fleet_plot import plot_run
+        from fleet.operator.figures.fleet_plot import plot_run
 
         plot_run(run, args.plot, lonlat=getattr(args, "lonlat", False))  # fleet demo: none
         summary["files"] = {"figure": str(args.plot)}

@@ -36,8 +36,8 @@ from fleet.contract.bus import (
     settings_from_args,
 )
 from fleet.contract.keys import KeyNameError
-from fleet.operator.mission_cmd import CoordinatorUnreachable
-from fleet.operator.mission_cmd import status as coordinator_status
+from fleet.operator.commands.mission_cmd import CoordinatorUnreachable
+from fleet.operator.commands.mission_cmd import status as coordinator_status
 from fleet.services.map_client import MapClient, MapServiceError, MapServiceUnreachable
 
 
@@ -216,6 +216,6 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 if __name__ == "__main__":
-    from fleet.operator.command import run_single
+    from fleet.operator.commands.command import run_single
 
     sys.exit(run_single(register))

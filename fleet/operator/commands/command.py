@@ -1,4 +1,4 @@
-"""Run one ``fleet`` subcommand on its own: ``python -m fleet.operator.<name>_cmd ARGS``.
+"""Run one ``fleet`` subcommand on its own: ``python -m fleet.operator.commands.<name>_cmd ARGS``.
 
 Same parser, same exit codes as ``fleet <name> ARGS``, without importing the other
 subcommands (handy for services started by a launcher or a test).

@@ -162,6 +162,6 @@ def cmd_status(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":
-    from fleet.operator.command import run_single
+    from fleet.operator.commands.command import run_single
 
     sys.exit(run_single(register))

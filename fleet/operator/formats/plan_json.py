@@ -34,7 +34,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from fleet.operator.scenario import Scenario
+from fleet.operator.scenarios.scenario import Scenario
 from planner_core import Plan
 
 

@@ -1,11 +1,12 @@
-"""``fleet up``'s engine: router, map service, N planner agents and N vehicles, supervised.
+"""``fleet up``'s launcher: router, map service, N planner agents and N vehicles, supervised.
 
 :class:`FleetRun` starts every part as its own process (see ``supervisor``), feeds the map
 service the scenario's zones, starts the coordinator and submits the scenario as a fleet
 mission to it (the coordinator shares the targets and publishes each UAV's mission; with
 ``coordinator=False`` the launcher publishes missions split by the simple rule of
 ``fleet_scenario`` itself), plays the timed zone events, records what the fleet publishes
-(telemetry, progress, paths) into the run directory, and stops everything at the end. The
+(telemetry, progress, paths: ``recorder``) into the run directory, and stops everything at
+the end; the summary (``summary``) is computed after the run. The
 launcher process itself is a bus client like any other: it holds the mission publishers, so a
 restarted planner agent gets its mission back from their cache.
 
@@ -14,11 +15,8 @@ Run directory layout: ``logs/<process>.log``, ``map.db`` (a fresh zone journal p
 ``progress.jsonl``, ``events.jsonl`` (zone edits with their revisions), ``missions.jsonl``
 and ``allocation.jsonl`` (every mission and allocation the coordinator published),
 ``summary.json``, and while the fleet runs ``endpoint`` and ``fleet`` (where clients find it,
-see ``fleet.cli.endpoint``). The zone timeline of the report (incursion check, figure) is
-rebuilt from the map service's journal (``map.db``) after the run: every change, whoever made
-it (the scenario, its timed events, an operator's ``fleet zones``), at its commit time.
-Children named in ``no_restart`` are not restarted when they die (a *lost* UAV, for tests and
-drills).
+see ``fleet.cli.endpoint``). Children named in ``no_restart`` are not restarted when they
+die (a *lost* UAV, for tests and drills).
 """
 
 from __future__ import annotations
@@ -27,14 +25,12 @@ import json
 import logging
 import math
 import socket
-import statistics
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import zenoh
 from zenoh import ext
@@ -43,24 +39,21 @@ from fleet.cli import endpoint as run_files
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.bus import declare_message_publisher, open_session
-from fleet.contract.to_planner import planner_zone
-from fleet.operator.fleet_scenario import (
+from fleet.operator.commands.mission_cmd import CoordinatorUnreachable
+from fleet.operator.commands.mission_cmd import status as coordinator_status
+from fleet.operator.commands.mission_cmd import submit as submit_mission
+from fleet.operator.launch.recorder import Recorder, UavView, ZoneEventRecord
+from fleet.operator.launch.summary import RunSummary
+from fleet.operator.launch.supervisor import Supervisor
+from fleet.operator.scenarios.fleet_scenario import (
     FleetScenario,
     UavSpec,
     pad_spacing_m,
     split_targets,
     wire_zone,
 )
-from fleet.operator.incursions import Incursion, TrackPoint, ZoneInterval, find_incursions
-from fleet.operator.mission_cmd import CoordinatorUnreachable
-from fleet.operator.mission_cmd import status as coordinator_status
-from fleet.operator.mission_cmd import submit as submit_mission
-from fleet.operator.separation_report import read_track_log, separation_report
-from fleet.operator.supervisor import Supervisor
 from fleet.security.launch import OPERATOR, FleetBus, fleet_bus
 from fleet.services.map_client import MapClient, MapServiceError, MapServiceUnreachable
-from fleet.services.zone_store import StoreError, ZoneStore, apply_change
-from planner_core import InvalidZoneError
 
 #: A scenario's zone events are timed from the moment every UAV has its first path (a zone
 #: event played before the UAVs have paths tests nothing: no path to repair); a UAV that
@@ -69,8 +62,6 @@ FIRST_PATHS_WAIT_S = 60.0
 log = logging.getLogger("fleet.up")
 #: ``--vehicle mavsdk``: UAV i's agent listens for its PX4 on UDP MAVSDK_BASE_PORT + i.
 MAVSDK_BASE_PORT = 14540
-#: Time for a vehicle to learn of a new zone and brake, in simulated seconds.
-LEARN_AND_BRAKE_SIM_S = 4.0
 
 
 class Stopped(Exception):
@@ -88,34 +79,7 @@ def free_port() -> int:
         return port
 
 
-@dataclass
-class UavView:
-    """What the launcher knows of one UAV (for the live table and the summary)."""
-
-    id: str
-    assigned: list[str]
-    state: str = "starting"
-    targets_done: set[str] = field(default_factory=set)
-    path_revision: int = 0
-    map_revision: int = -1  # the map revision the latest path was made for
-    paths: int = 0
-    repairs: int = 0
-    complete: bool = False
-    unreachable: list[str] = field(default_factory=list)
-    last_seen: float = 0.0
-
-
-@dataclass
-class ZoneEventRecord:
-    at_s: float
-    what: str  # "add" or "remove"
-    zone_id: str
-    accepted_at: float = math.nan  # monotonic wall time
-    revision: int = -1
-    error: str = ""
-
-
-class FleetRun:
+class FleetRun(RunSummary):
     """One run of a fleet; call :meth:`run` once."""
 
     def __init__(self, scenario: FleetScenario, run_dir: Path, *, n_uavs: int | None = None,
@@ -137,23 +101,16 @@ class FleetRun:
         self.coordinator_args = coordinator_args
         self.secure = secure  # mutual TLS + the fleet ACL (fleet.security.launch)
         self.bus: FleetBus | None = None
-        self.lost: set[str] = set()
-        self.unassigned: dict[str, str] = {}
         self.frame = scenario.frame
         self.uavs = _uav_list(scenario, n_uavs)
         self.assignment = split_targets(_with_uavs(scenario, self.uavs))
-        self.views = {u.id: UavView(u.id, [] if coordinator else
-                                    [t.id for t in self.assignment[u.id]])
-                      for u in self.uavs}
+        self.recorder = Recorder(self.frame, {
+            u.id: UavView(u.id, [] if coordinator else [t.id for t in self.assignment[u.id]])
+            for u in self.uavs})
         self.events = [ZoneEventRecord(e.at_s, "add" if e.add else "remove",
                                        e.add.id if e.add else str(e.remove))
                        for e in scenario.events]
         self.sup = Supervisor(run_dir)
-        self.tracks: dict[str, list[TrackPoint]] = {u.id: [] for u in self.uavs}
-        self.paths: list[tuple[float, wire.Path]] = []
-        self.intents: list[wire.Intent] = []
-        self._lock = threading.Lock()
-        self._files: dict[str, IO[str]] = {}
         self.t0 = math.nan
         self.t_agents = math.inf  # monotonic time the agents were started
         self.stopped_by = ""  # the signal that stopped the run, if any
@@ -163,52 +120,13 @@ class FleetRun:
         self.endpoint = ""
         self.session: zenoh.Session | None = None
 
-    # --- recording ------------------------------------------------------------------------
-    def _record(self, name: str, payload: bytes) -> None:
-        now = time.monotonic()
-        try:
-            msg = wire.parse_message(payload)
-        except ValueError:
-            return
-        with self._lock:
-            self._files[name].write(json.dumps({"t": now, "msg": json.loads(payload)}) + "\n")
-            if isinstance(msg, wire.Telemetry) and msg.uav_id in self.views:
-                v = self.views[msg.uav_id]
-                v.state, v.path_revision, v.last_seen = msg.state.value, msg.path_revision, now
-                v.targets_done |= set(msg.targets_done)
-                self.tracks[msg.uav_id].append(TrackPoint(now, *self.frame.to_local(
-                    *msg.position)))
-            elif isinstance(msg, wire.Progress) and msg.uav_id in self.views:
-                v = self.views[msg.uav_id]
-                if msg.event == "target_reached" and msg.target_id:
-                    v.targets_done.add(msg.target_id)
-                if msg.event == "mission_complete":
-                    v.complete = True
-            elif isinstance(msg, wire.Mission) and msg.uav_id in self.views:
-                v = self.views[msg.uav_id]  # the new mission, and what it visited before
-                ids = [t.id for t in msg.targets]
-                v.assigned = ids + [t for t in v.assigned if t in v.targets_done
-                                    and t not in ids]
-                if not set(ids) <= v.targets_done:
-                    v.complete = False
-            elif isinstance(msg, wire.CoordinatorStatus):
-                self.lost = {u.uav_id for u in msg.uavs if u.state == "lost"}
-                self.unassigned = {t.id: t.reason for t in msg.unassigned}
-            elif isinstance(msg, wire.Path) and msg.uav_id in self.views:
-                v = self.views[msg.uav_id]
-                v.paths += 1
-                v.map_revision = msg.map_revision
-                v.repairs += 0 if msg.repair.full_plan else 1
-                v.unreachable = list(msg.unreachable)
-                self.paths.append((now, msg))
-            elif isinstance(msg, wire.Intent) and msg.uav_id in self.views:
-                self.intents.append(msg)
+    @property
+    def views(self) -> dict[str, UavView]:
+        return self.recorder.views
 
-    def _recorder(self, name: str) -> Callable[[zenoh.Sample], None]:
-        def on_sample(sample: zenoh.Sample) -> None:
-            self._record(name, sample.payload.to_bytes())
-
-        return on_sample
+    @property
+    def paths(self) -> list[tuple[float, wire.Path]]:
+        return self.recorder.paths
 
     # --- the run --------------------------------------------------------------------------
     def run(self, stop: threading.Event, timeout_s: float,
@@ -217,9 +135,7 @@ class FleetRun:
         for stale in ("map.db", "map.db-wal", "map.db-shm", "coordinator.db",
                       "coordinator.db-wal", "coordinator.db-shm"):
             (self.run_dir / stale).unlink(missing_ok=True)
-        for name in ("telemetry", "progress", "paths", "events", "missions", "allocation",
-                     "intents"):
-            self._files[name] = open(self.run_dir / f"{name}.jsonl", "w", buffering=1)  # noqa: SIM115
+        self.recorder.open(self.run_dir)
         started = time.monotonic()
         self._stop = stop
         try:
@@ -236,8 +152,7 @@ class FleetRun:
         finally:
             run_files.remove_run_files(self.run_dir)
             self.sup.stop_all()
-            for f in self._files.values():
-                f.close()
+            self.recorder.close()
         summary = self.summary(time.monotonic() - started)
         (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         return summary
@@ -291,12 +206,12 @@ class FleetRun:
                 raise RuntimeError(f"the scenario's zones were rejected: {reply.rejection}")
         subs: list[Any] = [
             session.declare_subscriber(keys.every_uav(self.fleet, topic),
-                                       self._recorder(name))
+                                       self.recorder.callback(name))
             for topic, name in (("telemetry", "telemetry"), ("progress", "progress"),
                                 ("path", "paths"), ("mission", "missions"),
                                 ("intent", "intents"))]
         subs.append(session.declare_subscriber(keys.coordinator_allocation(self.fleet),
-                                               self._recorder("allocation")))
+                                               self.recorder.callback("allocation")))
         publishers = self._start_coordinator(session) if self.coordinator else \
             self._publish_missions(session)
         self.t_agents = time.monotonic()
@@ -320,7 +235,7 @@ class FleetRun:
                     log.warning("restarted %s", name)
                 if on_tick is not None:
                     on_tick(self)
-                if all(v.complete or v.id in self.lost for v in self.views.values()) \
+                if all(v.complete or v.id in self.recorder.lost for v in self.views.values()) \
                         and not pending:
                     break
                 stop.wait(0.1)
@@ -417,164 +332,11 @@ class FleetRun:
         rec.revision = reply.revision
         if not reply.accepted:
             rec.error = reply.rejection.message if reply.rejection else "rejected"
-        with self._lock:
-            self._files["events"].write(json.dumps({
-                "t": rec.accepted_at, "at_s": rec.at_s, "what": rec.what, "zone": rec.zone_id,
-                "revision": rec.revision, "error": rec.error}) + "\n")
+        self.recorder.write("events", {
+            "t": rec.accepted_at, "at_s": rec.at_s, "what": rec.what, "zone": rec.zone_id,
+            "revision": rec.revision, "error": rec.error})
         log.info("event %s %s at %.1f s: revision %d %s", rec.what, rec.zone_id, rec.at_s,
                  rec.revision, rec.error)
-
-    # --- the summary ----------------------------------------------------------------------
-    def journal(self) -> list[wire.MapChange]:
-        """Every change the map service committed in this run (empty if it never started)."""
-        path = self.run_dir / "map.db"
-        if not path.exists():
-            return []
-        try:
-            with ZoneStore(path, self.fleet) as store:
-                return list(store.journal())
-        except (StoreError, OSError, ValueError) as exc:
-            log.warning("cannot read the zone journal %s: %s", path, exc)
-            return []
-
-    def _on_clock(self, change: wire.MapChange) -> float:
-        """A commit time on the tracks' (monotonic) clock; before the agents started: -inf."""
-        t = change.committed_at.timestamp() - self.wall_minus_mono
-        return -math.inf if t <= self.t_agents else t
-
-    def zone_history(self) -> list[dict[str, Any]]:
-        """Per zone that ever applied at the flight altitude: who made it and when it was on."""
-        return [{"zone": z.zone_id, "by": self._origin(z.zone_id),
-                 "from_s": _rel(z.active_from, self.t0), "to_s": _rel(z.active_to, self.t0)}
-                for z in self.zone_timeline()]
-
-    def _origin(self, zone_id: str) -> str:
-        if any(z.id == zone_id for z in self.sc.zones):
-            return "scenario"
-        if any(e.zone_id == zone_id and e.what == "add" for e in self.events):
-            return "scenario event"
-        return "operator"
-
-    def zone_timeline(self) -> list[ZoneInterval]:
-        """The zones that applied at the flight altitude, each with when it was active,
-        replayed from the journal (a replaced shape closes one interval and opens another)."""
-        zones: dict[str, wire.Zone] = {}
-        active: set[str] = set()
-        on: dict[str, tuple[Any, float]] = {}  # zone id -> (shape, active since)
-        out: list[ZoneInterval] = []
-        for change in self.journal():
-            apply_change(zones, active, change)
-            t = self._on_clock(change)
-            now = {zid: self._shape(zones[zid]) for zid in active if zid in zones}
-            for zid, (shape, since) in list(on.items()):
-                if now.get(zid) is None or not now[zid].equals_exact(shape, 0.0):
-                    out.append(ZoneInterval(zid, shape, since, t))
-                    del on[zid]
-            for zid, shape in now.items():
-                if shape is not None and zid not in on:
-                    on[zid] = (shape, t)
-        out.extend(ZoneInterval(zid, shape, since) for zid, (shape, since) in on.items())
-        return sorted(out, key=lambda z: (z.active_from, z.zone_id))
-
-    def _shape(self, zone: wire.Zone) -> Any:
-        if zone.restriction is wire.Restriction.NO_RESTRICTION:
-            return None
-        try:
-            z = planner_zone(zone, self.frame)
-        except InvalidZoneError:
-            return None
-        return z.shape if z.applies_at(self.sc.altitude_m) else None
-
-    def flown_tracks(self) -> dict[str, list[TrackPoint]]:
-        """The exact flown tracks: sim vehicles log every position and every vertex passed
-        (monotonic clock, shared by the processes of this machine); otherwise telemetry."""
-        out: dict[str, list[TrackPoint]] = {}
-        for u in self.uavs:
-            path = self.run_dir / "vehicles" / f"{u.id}.track.jsonl"
-            if self.vehicle == "sim" and path.exists():
-                pts = [json.loads(line) for line in path.read_text().splitlines() if line]
-                out[u.id] = [TrackPoint(p["t"], p["xy"][0], p["xy"][1]) for p in pts]
-            else:
-                with self._lock:
-                    out[u.id] = list(self.tracks[u.id])
-        return out
-
-    def incursions(self) -> list[Incursion]:
-        tracks = self.flown_tracks()
-        return find_incursions(tracks, self.zone_timeline(),
-                               grace_s=LEARN_AND_BRAKE_SIM_S / self.time_scale)
-
-    def repair_latencies_ms(self) -> list[float]:
-        """Edit accepted → first repaired path (per affected UAV) valid for that revision."""
-        out: list[float] = []
-        with self._lock:
-            paths = list(self.paths)
-        for rec in self.events:
-            if rec.error or rec.revision < 0:
-                continue
-            for u in self.uavs:
-                first = next((t for t, p in paths if p.uav_id == u.id and not p.repair.full_plan
-                              and p.map_revision == rec.revision and t >= rec.accepted_at), None)
-                if first is not None and first - rec.accepted_at < 5.0:
-                    out.append((first - rec.accepted_at) * 1e3)
-        return out
-
-    def separation(self) -> dict[str, Any]:
-        """Conflicts the planners found and how they resolved them (from their intents), and
-        the minimum separation flown per pair (exact, over the sim vehicles' track logs)."""
-        with self._lock:
-            intents = list(self.intents)
-        tracks = {}
-        if self.vehicle == "sim":
-            for u in self.uavs:
-                path = self.run_dir / "vehicles" / f"{u.id}.track.jsonl"
-                if path.exists():
-                    tracks[u.id] = read_track_log(path)
-        return separation_report(intents, tracks, self.sc.separation)
-
-    def target_visits(self) -> dict[str, list[str]]:
-        """Target id -> the UAVs that reported visiting it (more than one: a double visit)."""
-        visits: dict[str, list[str]] = {}
-        for v in self.views.values():
-            for t in sorted(v.targets_done):
-                visits.setdefault(t, []).append(v.id)
-        return visits
-
-    def summary(self, wall_s: float) -> dict[str, Any]:
-        views = list(self.views.values())
-        lat = self.repair_latencies_ms()
-        inc = self.incursions()
-        assigned = {t for v in views for t in v.assigned}
-        visits = self.target_visits()
-        history = self.zone_history()
-        return {
-            "scenario": self.sc.name, "uavs": len(views), "time_scale": self.time_scale,
-            "wall_s": round(wall_s, 2), "stopped_by": self.stopped_by or None,
-            "missions_completed": sum(v.complete for v in views),
-            "targets_assigned": len(assigned),
-            "targets_visited": len(assigned & set(visits)),
-            "double_visits": {t: u for t, u in sorted(visits.items()) if len(u) > 1},
-            "unreachable": sorted({t for v in views for t in v.unreachable}),
-            "lost": sorted(self.lost), "unassigned": dict(sorted(self.unassigned.items())),
-            "repairs": sum(v.repairs for v in views),
-            "repair_latency_ms": {
-                "n": len(lat),
-                "p50": round(statistics.median(lat), 1) if lat else None,
-                "max": round(max(lat), 1) if lat else None},
-            "zone_events": [{"at_s": r.at_s, "what": r.what, "zone": r.zone_id,
-                             "revision": r.revision, "error": r.error} for r in self.events],
-            "zones": history,
-            "operator_zones": sorted({z["zone"] for z in history if z["by"] == "operator"}),
-            "incursions": len(inc),
-            "incursion_details": [{"uav": i.uav_id, "zone": i.zone_id,
-                                   "at": [round(c, 2) for c in i.at]} for i in inc[:20]],
-            "restarts": {c.name: c.restarts for c in self.sup.children.values() if c.restarts},
-            "per_uav": {v.id: {"complete": v.complete, "assigned": v.assigned,
-                               "done": sorted(v.targets_done), "repairs": v.repairs,
-                               "state": v.state} for v in views},
-            "separation": self.separation(),
-            "run_dir": str(self.run_dir),
-        }
 
     def _wait(self, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
         deadline = time.monotonic() + timeout_s
@@ -586,10 +348,6 @@ class FleetRun:
             time.sleep(0.05)
         raise RuntimeError(f"timed out waiting for {what}")
 
-
-def _rel(t: float, t0: float) -> float | None:
-    """Seconds after the fleet started (None for -inf / +inf: before / still on at the end)."""
-    return round(t - t0, 2) if math.isfinite(t) and math.isfinite(t0) else None
 
 
 def listen_address(listen: str | None) -> tuple[str, int]:

@@ -9,7 +9,7 @@
 Reads the UAV's latest path (the planner's cached samples on ``uav/<U>/path``: the highest
 ``path_revision`` heard within ``--settle-s`` of the first) and the map snapshot (the zones, as
 exclusion fences; the operating area as the inclusion fence), then writes the file its
-extension names (:mod:`fleet.operator.export_files`).
+extension names (:mod:`fleet.operator.formats.export_files`).
 
 Exit codes: 0 written, 1 the file could not be written, 2 bad usage, 3 no router, map service or
 path for that UAV within ``--timeout-s``.
@@ -33,7 +33,7 @@ from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.bus import BusError, add_bus_arguments, open_session, settings_from_args
 from fleet.contract.mission_formats import from_path
-from fleet.operator.export_files import MISSION_EXTENSIONS, write_mission_file
+from fleet.operator.formats.export_files import MISSION_EXTENSIONS, write_mission_file
 from fleet.services.map_client import MapClient, MapServiceError, MapServiceUnreachable
 
 
@@ -124,6 +124,6 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 if __name__ == "__main__":
-    from fleet.operator.command import run_single
+    from fleet.operator.commands.command import run_single
 
     sys.exit(run_single(register))

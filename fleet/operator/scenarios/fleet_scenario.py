@@ -1,7 +1,8 @@
 """Fleet scenarios: several UAVs, shared targets, zones and timed zone events, for ``fleet up``.
 
-The planner scenario format (``fleet/operator/scenario.py``) extended with a geographic origin,
-several UAV starts and timed zone events. Local metres (x east, y north) about ``origin``::
+The planner scenario format (``fleet/operator/scenarios/scenario.py``) extended with a
+geographic origin, several UAV starts and timed zone events. Local metres (x east, y north)
+about ``origin``::
 
     {
       "name": "city5",
@@ -40,7 +41,7 @@ from typing import Any
 
 from fleet.contract import messages as wire
 from fleet.contract.geodesy import LocalFrame
-from fleet.operator.scenario import (
+from fleet.operator.scenarios.scenario import (
     ScenarioError,
     _list,
     _number,
