@@ -178,17 +178,16 @@ def test_core_reshares_a_lost_uavs_unvisited_targets_and_keeps_visited_ones() ->
         position=frame.to_wgs84(*dict(pts)[owner_a]), alt_m=50.0,
         velocity_m_s=(0.0, 0.0, 0.0), state=wire.VehicleState.EN_ROUTE,
         mission_id="m-a", targets_done=[owner_a]))
-    core.on_planner_alive("a", True)  # its host answers: the vehicle itself is gone
     core.on_alive("a", False, 10.0)
-    core.check_lost(12.0, 5.0)
+    core.check_lost(12.0, 5.0, unreachable_max_s=0.0)  # flying, no time allowed unreachable
     assert core.reallocate() == []  # within the grace: nothing re-shared
-    core.check_lost(15.0, 5.0)
+    core.check_lost(15.0, 5.0, unreachable_max_s=0.0)
     again = {m.uav_id: [t.id for t in m.targets] for m in core.reallocate()}
     rest = [t for t in ("A1", "A2") if t != owner_a]
     assert again["a"] == [owner_a]  # the lost UAV keeps only what it visited
     assert sorted(again["b"]) == sorted(["B1", "B2", *rest])
     status = core.status()
-    assert status.cause == "a lost" and status.revision == 2
+    assert status.cause.startswith("a lost") and status.revision == 2
     assert {u.uav_id: u.state for u in status.uavs} == {"a": "lost", "b": "available"}
 
 

@@ -1,6 +1,7 @@
 """The coordinator end to end: ``fleet up`` (router, map service, coordinator, planners, sim
-vehicles — all real processes), one vehicle killed mid-mission and not restarted: its
-remaining targets are flown by the others, and every target is visited exactly once."""
+vehicles — all real processes), one vehicle killed mid-mission and not restarted: it was
+flying, so it is unreachable until silent past its bound (120 s), then lost; its remaining
+targets are flown by the others, and every target is visited exactly once."""
 
 from __future__ import annotations
 
@@ -76,7 +77,9 @@ def test_a_lost_uav_s_targets_are_flown_by_the_others_each_once(tmp_path: Path) 
         proc.kill()
         proc.communicate()
         raise
-    code, summary = finish(proc, 120)
+    # flying when its vehicle died: unreachable first, lost once silent past the coordinator's
+    # --unreachable-max-s (120 s, no endurance in the scenario), then re-shared
+    code, summary = finish(proc, 330)
     assert summary["lost"] == [uav], summary
     assert summary["missions_completed"] == 4, summary
     assert summary["unassigned"] == {}

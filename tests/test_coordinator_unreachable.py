@@ -1,5 +1,6 @@
-"""The coordinator without the bus: a flying UAV cut off with its host is unreachable, not lost,
-until its endurance would be spent; coming back, nothing is flown twice."""
+"""The coordinator without the bus: a flying UAV whose vehicle fell silent is unreachable, not
+lost, until its endurance would be spent — whichever host its planner is on; on the ground, it
+is lost after the grace; coming back, nothing is flown twice."""
 
 from __future__ import annotations
 
@@ -21,7 +22,6 @@ def _core(endurance_s: float | None = None) -> CoordinatorCore:
     core = CoordinatorCore("f", FRAME, limits=DET, wall=lambda: T0)
     for uav in ("a", "b"):
         core.on_alive(uav, True, 0.0)
-        core.on_planner_alive(uav, True)
     fm = wire.FleetMission(
         fleet="f", mission_id="m",
         uavs=[wire.FleetUav(id="a", start=FRAME.to_wgs84(0.0, 0.0), endurance_s=endurance_s),
@@ -52,7 +52,6 @@ def test_a_flying_uav_cut_off_with_its_planner_is_unreachable_until_its_enduranc
     _flying(core, "a", 0.0, [])
     _flying(core, "a", 40.0, ["A1"])  # 40 s flown: 60 s of endurance left
     core.on_alive("a", False, 50.0)
-    core.on_planner_alive("a", False)  # the whole host fell silent
     core.check_lost(60.0, 5.0)
     assert _states(core)["a"] == "unreachable"
     assert core.reallocate() == []  # its targets stay its own
@@ -65,20 +64,36 @@ def test_a_flying_uav_cut_off_with_its_planner_is_unreachable_until_its_enduranc
     assert "beyond its endurance" in core.status().cause
 
 
-def test_the_valid_twin_a_vehicle_gone_on_a_reachable_host_is_lost_after_the_grace() -> None:
+def test_the_valid_twin_a_uav_on_the_ground_whose_vehicle_is_gone_is_lost_after_the_grace(
+        ) -> None:
     core = _core(endurance_s=100.0)
-    _flying(core, "a", 0.0, [])
-    core.on_alive("a", False, 10.0)  # its planner still answers: the vehicle process died
+    core.on_telemetry(wire.Telemetry(
+        fleet="f", uav_id="a", seq=1, time=T0, position=FRAME.to_wgs84(0.0, 0.0), alt_m=0.0,
+        velocity_m_s=(0.0, 0.0, 0.0), state=wire.VehicleState.IDLE, mission_id="m-a"))
+    core.on_alive("a", False, 10.0)  # not in the air: nothing flies on without it
+    core.check_lost(14.9, 5.0)
+    assert _states(core)["a"] == "available"
     core.check_lost(15.0, 5.0)
     assert _states(core)["a"] == "lost"
     assert {m.uav_id for m in core.reallocate()} == {"a", "b"}
+
+
+def test_a_flying_uav_whose_planner_still_answers_is_unreachable_too() -> None:
+    """The planner on the ground host answers while its UAV is cut off: that the planner is
+    there says nothing of the vehicle, so the rule is the vehicle's alone."""
+    core = _core(endurance_s=100.0)
+    _flying(core, "a", 0.0, [])
+    core.on_alive("a", False, 10.0)  # only the vehicle fell silent
+    core.check_lost(15.0, 5.0)
+    assert _states(core)["a"] == "unreachable" and core.reallocate() == []
+    core.check_lost(10.0 + 100.0, 5.0)  # its whole endurance: silent beyond it
+    assert _states(core)["a"] == "lost"
 
 
 def test_without_endurance_or_range_the_unreachable_time_is_bounded() -> None:
     core = _core()
     _flying(core, "a", 0.0, [])
     core.on_alive("a", False, 0.0)
-    core.on_planner_alive("a", False)
     core.check_lost(29.0, 5.0, unreachable_max_s=30.0)
     assert _states(core)["a"] == "unreachable"
     core.check_lost(30.0, 5.0, unreachable_max_s=30.0)
@@ -89,11 +104,9 @@ def test_an_unreachable_uav_that_comes_back_keeps_flying_its_targets_none_twice(
     core = _core(endurance_s=1000.0)
     _flying(core, "a", 0.0, [])
     core.on_alive("a", False, 10.0)
-    core.on_planner_alive("a", False)
     core.check_lost(30.0, 5.0)
     assert _states(core)["a"] == "unreachable" and core.reallocate() == []
     # back, having visited A1 and A2 while cut off: facts from its telemetry
-    core.on_planner_alive("a", True)
     core.on_alive("a", True, 40.0)
     _flying(core, "a", 40.0, ["A1", "A2"])
     assert _states(core)["a"] == "flying"
@@ -109,7 +122,6 @@ def test_a_lost_uav_coming_back_gives_up_what_another_visited() -> None:
     core = _core(endurance_s=50.0)
     _flying(core, "a", 0.0, [])
     core.on_alive("a", False, 0.0)
-    core.on_planner_alive("a", False)
     core.check_lost(49.0, 5.0)
     assert _states(core)["a"] == "unreachable"
     core.check_lost(50.0, 5.0)
@@ -118,7 +130,6 @@ def test_a_lost_uav_coming_back_gives_up_what_another_visited() -> None:
     assert sorted(shared["b"]) == ["A1", "A2", "B1"]
     core.on_progress(wire.Progress(fleet="f", uav_id="b", time=T0, mission_id="m-b",
                                    event="target_reached", target_id="A2"))
-    core.on_planner_alive("a", True)
     core.on_alive("a", True, 60.0)
     _flying(core, "a", 30.0, ["A1"])  # it had reached A1 after all (30 s of flight seen)
     core.reallocate()

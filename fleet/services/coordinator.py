@@ -13,22 +13,25 @@
   allocation (:class:`CoordinatorStatus`) on ``coordinator/allocation``, and logs it.
 
 Re-allocation: when a vehicle's liveliness has been gone for ``lost_after_s`` (a restart
-within that grace keeps its targets), a planner reports a target unreachable for its UAV,
-a mission update brings new targets, or a UAV lands with targets left, the targets nobody has
+within that grace keeps its targets; a UAV that was flying is unreachable first, see below),
+a planner reports a target unreachable for its UAV, a mission update brings new targets, or
+a UAV lands with targets left, the targets nobody has
 visited are re-shared (``fleet.services.allocation``) among the UAVs still available — from
 where they are, with the range they have left. A target already visited is never recalled:
 it stays in its UAV's mission, where the planner skips it. A lost UAV's mission keeps only
 what it visited, so that a UAV coming back does not fly targets given to others.
 
-Unreachable is not lost: a UAV that was flying when its vehicle *and* its planner both fell
-silent (its host cut off: a partition, a radio out of range) is ``unreachable`` — it is still
-flying (holding, on its map lease, or flying on) — and keeps its targets until it has been
-silent longer than its remaining endurance allows (``endurance_s`` minus the flight time seen,
-else the remaining ``range_m`` at its speed, else ``unreachable_max_s``); only then is it lost
-and re-shared. When it reappears it is simply flying again: the targets it visited meanwhile
-are facts from its telemetry and progress, and a target visited by one UAV is taken back from
-any other that has it. A vehicle gone while its planner still answers (the vehicle process
-died on a reachable host), or a UAV on the ground, is lost after ``lost_after_s`` as before.
+Unreachable is not lost: a UAV that was flying when its vehicle fell silent is
+``unreachable`` — it is still in the air (holding on its map lease, or flying on) whether its
+host was cut off (a partition, a radio out of range) or only its vehicle agent stopped — and
+keeps its targets until it has been silent longer than its remaining endurance allows
+(``endurance_s`` minus the flight time seen, else the remaining ``range_m`` at its speed, else
+``unreachable_max_s``); only then is it lost and re-shared. Where its planner runs does not
+matter: a planner on the ground host answers while its UAV is cut off, so a planner that
+answers says nothing about the vehicle. When it reappears it is simply flying again: the
+targets it visited meanwhile are facts from its telemetry and progress, and a target visited
+by one UAV is taken back from any other that has it. A UAV on the ground whose vehicle is gone
+is lost after ``lost_after_s`` as before.
 """
 
 from __future__ import annotations
@@ -71,7 +74,7 @@ class UavTrack:
     alive: bool = False
     gone_since: float | None = None  # monotonic time its liveliness disappeared
     lost: bool = False
-    unreachable: bool = False  # flying when it fell silent with its planner: not lost yet
+    unreachable: bool = False  # flying when its vehicle fell silent: not lost yet
     position: XY | None = None
     flying: bool = False
     landed: bool = False
@@ -112,7 +115,6 @@ class CoordinatorCore:
         self.solve_ms = 0.0
         self.pending: list[str] = []  # causes of a re-share not done yet
         self.alive_now: dict[str, bool] = {}  # vehicle liveliness, mission or not
-        self.planner_alive: dict[str, bool] = {}  # planner liveliness (the UAV's host)
         self.last_missions: dict[str, wire.Mission] = {}  # the last mission sent to each UAV
 
     # --- inputs ---------------------------------------------------------------------------
@@ -218,9 +220,6 @@ class CoordinatorCore:
         elif u.alive:
             u.alive, u.gone_since = False, now
 
-    def on_planner_alive(self, uav_id: str, alive: bool) -> None:
-        self.planner_alive[uav_id] = alive
-
     def check_lost(self, now: float, lost_after_s: float,
                    unreachable_max_s: float = DEFAULT_UNREACHABLE_MAX_S) -> None:
         for u in self.uavs.values():
@@ -229,9 +228,9 @@ class CoordinatorCore:
             silent_s = now - u.gone_since
             if silent_s < lost_after_s:
                 continue
-            if u.flying and not self.planner_alive.get(u.id, False):
+            if u.flying:  # in the air: cut off, or its vehicle agent stopped; never "dead"
                 if silent_s < self.endurance_left_s(u, unreachable_max_s):
-                    u.unreachable = True  # its host is cut off; it may well fly on
+                    u.unreachable = True
                     continue
                 why = f"{u.id} lost (silent {silent_s:.0f} s, beyond its endurance)"
             else:

@@ -98,11 +98,6 @@ class CoordinatorNode:
             lambda sample: put(("alive", (str(sample.key_expr).rsplit("/", 1)[-1],
                                           sample.kind == zenoh.SampleKind.PUT))),
             history=True))
-        declared.append(s.liveliness().declare_subscriber(  # is the UAV's host there?
-            keys.alive_all(self.fleet, "planner"),
-            lambda sample: put(("alive_planner", (str(sample.key_expr).rsplit("/", 1)[-1],
-                                                  sample.kind == zenoh.SampleKind.PUT))),
-            history=True))
         self._status_pub = declare_message_publisher(
             s, keys.coordinator_allocation(self.fleet), "coordinator_status")
         declared.append(self._status_pub)
@@ -137,7 +132,7 @@ class CoordinatorNode:
         replies: list[tuple[zenoh.Query, bytes, str]] = []  # query, body, message kind
         for what, payload in batch:
             sender = (payload[0] if isinstance(payload, tuple)
-                      and what not in ("alive", "alive_planner") else what)
+                      and what != "alive" else what)
             try:  # the one guard per input: whatever it raises is a counted rejection
                 self._handle(what, payload, replies)
             except Exception as error:
@@ -215,8 +210,6 @@ class CoordinatorNode:
             core.on_alive(uav_id, alive, time.monotonic())
             if not alive:
                 log.warning("vehicle %s: liveliness gone", uav_id)
-        elif what == "alive_planner":
-            core.on_planner_alive(*payload)
         elif what == "status":
             replies.append((payload, wire.to_json_bytes(self.status()), "coordinator_status"))
         elif what == "submit":
