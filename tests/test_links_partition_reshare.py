@@ -1,0 +1,143 @@
+"""A UAV host cut off long enough for its targets to be re-shared, then healed.
+
+Ground (the test's side of the veth): a router, the map service, the coordinator (lost after
+2 s of silence, unreachable at most 4 s: a short test), and UAV ``g2`` (planner + sim vehicle,
+clients of the ground router). UAV host (its own namespace): a router meshed to the ground
+router over the veth, ``n1``'s planner and sim vehicle. ``n1`` is cut off en route to its
+first target: it holds on its map lease; the coordinator sees it unreachable, then lost, and
+gives its targets to ``g2``. The link heals once ``g2`` has visited one of them; ``n1`` is back
+(the coordinator shares what is left again, from where each UAV is): **every target is visited
+exactly once** (from both UAVs' progress and telemetry), none that ``g2`` took is flown by
+``n1``, and the coordinator's allocation agrees.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from fleet.contract import messages as wire
+from fleet.contract.bus import BusSettings, open_session
+from fleet.services.map_client import MapClient
+from tests.conftest import (
+    MapServiceRunner,
+    Processes,
+    Router,
+    fleet_argv,
+    free_port,
+    port_open,
+    wait_until,
+)
+from tests.fleet_fixtures import local, wait_ready_line
+from tests.links_fleet import (
+    FleetRecorder,
+    allocation,
+    completed,
+    fleet_mission,
+    start_coordinator,
+    start_uav,
+    submit,
+)
+from tests.netns import UavHost, netns_or_skip
+
+SCALE = 3.0
+SPEED_M_S = 15.0
+UAV_ROUTER = "tcp/127.0.0.1:7447"  # inside the UAV namespace
+STARTS = {"n1": (0.0, 0.0), "g2": (0.0, 800.0)}
+#: n1's targets (A) and g2's (B): the makespan split is plain
+TARGETS = {"A1": (900.0, 0.0), "A2": (1500.0, 0.0), "B1": (900.0, 800.0),
+           "B2": (1500.0, 800.0)}
+
+
+@pytest.fixture
+def uav_host(processes: Processes) -> Iterator[UavHost]:
+    yield from netns_or_skip(processes, "r")
+
+
+def test_a_uav_cut_off_past_its_limit_is_re_shared_and_after_the_heal_each_target_once(
+        uav_host: UavHost, processes: Processes, tmp_path: Path) -> None:
+    local_port, veth_port = free_port(), free_port()
+    endpoint = f"tcp/127.0.0.1:{local_port}"
+    proc = processes.start(fleet_argv("router", "--listen", endpoint, "--listen",
+                                      f"tcp/{uav_host.ground_ip}:{veth_port}"),
+                           tmp_path / "ground-router.log")
+    wait_until(lambda: port_open(local_port) or proc.poll() is not None, 20, "ground router")
+    router = Router(endpoint, proc)
+    fleet = "reshare"
+    with open_session(BusSettings(mode="client", connect=(endpoint,), fleet=fleet)) as session:
+        _run(session, uav_host, router, veth_port, fleet, processes, tmp_path)
+
+
+def _run(session: zenoh.Session, uav_host: UavHost, router: Router, veth_port: int,
+         fleet: str, processes: Processes, tmp_path: Path) -> None:
+    client = MapClient(session, fleet, timeout_s=5.0)
+    MapServiceRunner(router, fleet, tmp_path / "zones.db", processes, tmp_path).start(client)
+    ground = router.bus_flags(fleet)
+    start_coordinator(processes, ground, tmp_path / "coordinator.log",
+                      "--lost-after-s", "2", "--unreachable-max-s", "4")
+    uav_router = processes.start(
+        uav_host.argv(fleet_argv("router", "--listen", UAV_ROUTER, "--connect",
+                                 f"tcp/{uav_host.ground_ip}:{veth_port}")),
+        tmp_path / "uav-router.log")
+    wait_ready_line(uav_router, 20)
+    start_uav(processes, "n1", STARTS["n1"], ["--connect", UAV_ROUTER, "--fleet", fleet],
+              tmp_path, SCALE, wrap=uav_host.argv([]))
+    start_uav(processes, "g2", STARTS["g2"], ground, tmp_path, SCALE)
+    rec = FleetRecorder(session, fleet)
+    states: set[str] = set()
+    try:
+        submit(session, fleet_mission(fleet, STARTS, TARGETS, speed_m_s=SPEED_M_S))
+        first = allocation(session, fleet)
+        assert first is not None
+        assert {u.uav_id: sorted(u.targets) for u in first.uavs} == {
+            "n1": ["A1", "A2"], "g2": ["B1", "B2"]}
+
+        def n1_en_route() -> bool:
+            t = rec.last("n1")
+            return (t is not None and t.state is wire.VehicleState.EN_ROUTE
+                    and local(t.position)[0] >= 100.0)
+
+        wait_until(n1_en_route, 60, "n1 en route to A1", 0.05)
+        uav_host.partition()
+        cut_at = time.monotonic()
+
+        def n1_state(wanted: str) -> bool:
+            st = allocation(session, fleet)
+            now = {u.uav_id: u.state for u in st.uavs} if st is not None else {}
+            states.add(now.get("n1", ""))
+            return now.get("n1") == wanted
+
+        wait_until(lambda: n1_state("lost"), 60, "n1 lost", 0.3)
+        lost_after_s = time.monotonic() - cut_at
+        shared = allocation(session, fleet)
+        assert shared is not None
+        g2 = next(u for u in shared.uavs if u.uav_id == "g2")
+        assert {"A1", "A2"} <= set(g2.targets) | set(g2.done), shared  # re-shared to g2
+
+        def g2_took_one() -> bool:
+            return any(rec.visits().get(t) == {"g2"} for t in ("A1", "A2"))
+
+        wait_until(g2_took_one, 120, "g2 visiting one of n1's targets", 0.2)
+        taken = sorted(t for t in ("A1", "A2") if rec.visits().get(t) == {"g2"})
+        uav_host.heal()
+        wait_until(lambda: n1_state("flying") or n1_state("landed"), 60, "n1 back", 0.3)
+        wait_until(lambda: completed(rec, STARTS), 150, "both missions complete", 0.2)
+        final = allocation(session, fleet)
+    finally:
+        rec.close()
+    assert "unreachable" in states, states  # before it was lost, it was unreachable
+    assert final is not None
+    visits = rec.visits()
+    assert set(visits) == set(TARGETS), sorted(visits)
+    assert all(len(by) == 1 for by in visits.values()), visits  # each exactly once
+    assert all(visits[t] == {"g2"} for t in taken), visits  # n1 never flew them again
+    # the coordinator reconciled: everything done, by the UAV that flew it, n1 not lost
+    assert final.targets_done == len(TARGETS) and not final.unassigned, final
+    done_by = {t: u.uav_id for u in final.uavs for t in u.done}
+    assert done_by == {t: next(iter(by)) for t, by in visits.items()}, final
+    assert {u.uav_id: u.state for u in final.uavs}["n1"] != "lost", final
+    print(f"n1 lost {lost_after_s:.1f} s after the cut; g2 took {taken}; visits {visits}")
