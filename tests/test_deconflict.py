@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -17,7 +18,14 @@ from agents.planner.deconflict import (
     resolve_fleet,
     trajectory_of,
 )
-from planner_core.separation import Kinematics, Minima, closest_approach, first_conflict
+from planner_core.separation import (
+    Kinematics,
+    Minima,
+    Trajectory,
+    closest_approach,
+    conflicts_with,
+    first_conflict,
+)
 
 K = Kinematics(10.0, 3.0)
 M = Minima(30.0, 15.0, 5.0)
@@ -89,6 +97,74 @@ def test_a_flying_uav_holds_in_the_air_or_changes_level():
     assert all_clear({u: x.trajectory for u, x in out.items()}, M) == []
 
 
+# Two rooms joined by one 40 m corridor (y = 0, x in [-400, 400]), walled in at every
+# altitude: no way around a UAV in the corridor, and no lateral room inside it.
+ROOMS = (pc.Zone.rect("N", -400, 20, 400, 500), pc.Zone.rect("S", -400, -500, 400, -20),
+         pc.Zone.rect("top", -2000, 500, 2000, 600),
+         pc.Zone.rect("bottom", -2000, -600, 2000, -500),
+         pc.Zone.rect("west", -2000, -500, -1900, 500),
+         pc.Zone.rect("east", 1900, -500, 2000, 500))
+NO_LEVEL = {"min_alt_m": 50.0, "max_alt_m": 50.0}
+
+
+def _corridor(uav1_to: tuple[float, float], uav1_speed: float, **uav2: float
+              ) -> tuple[dict[str, tuple[pc.Plan, Flight, int]], pc.Plan, Flight]:
+    """uav1 (higher priority, on the ground) through the corridor eastwards at
+    ``uav1_speed``; uav2 in the air at 50 m in the east room, flying west through it."""
+    fast = Flight(t0=0.0, alt_m=50.0, kin=Kinematics(uav1_speed, 3.0))
+    p2 = straight((900, 0), (-900, 0), ROOMS)
+    f2 = flight(start_alt_m=50.0, **uav2)  # type: ignore[arg-type]
+    return {"uav1": (straight((-700, 0), uav1_to, ROOMS), fast, 0), "uav2": (p2, f2, 0)}, p2, f2
+
+
+def _first_move(traj: Trajectory) -> float:
+    """When the trajectory first leaves its start horizontally."""
+    p = traj.points
+    moved = np.flatnonzero(np.hypot(p[:, 1] - p[0, 1], p[:, 2] - p[0, 2]) > 1e-9)
+    return float(p[moved[0] - 1, 0]) if len(moved) else math.inf
+
+
+def test_in_flight_with_no_room_and_no_level_holds_until_the_other_has_passed():
+    # uav1 crawls through the corridor for ~700 s: longer than the longest delay tried
+    # (600 s); uav2 is airborne (no ground wait), has no other level and no way around.
+    plans, _, _ = _corridor((700, 0), 2.0, **NO_LEVEL)
+    out = resolve_fleet(plans, M)
+    r = out["uav2"]
+    assert r.against == ["uav1"]
+    assert r.method == "hold" and r.remaining == {}
+    assert list(r.holds) == [0] and r.alt_m == 50.0  # where it is, at its level
+    assert all_clear({u: x.trajectory for u, x in out.items()}, M) == []
+    # it leaves its hover point only once uav1 is past it (uav1 is at (700, 0) from ~717 s)
+    uav1 = out["uav1"].trajectory
+    assert _first_move(r.trajectory) > uav1.points[-2, 0] - 1e-6
+    # the valid twins: with a level free it changes level; with uav1 fast, a plain delay
+    lev = resolve_fleet(_corridor((700, 0), 2.0)[0], M)["uav2"]
+    assert lev.method == "level" and lev.remaining == {}
+    quick = resolve_fleet(_corridor((700, 0), 10.0, **NO_LEVEL)[0], M)["uav2"]
+    assert quick.method == "delay" and quick.remaining == {}
+
+
+def test_in_flight_with_every_hover_point_in_conflict_holds_where_it_is():
+    # uav1 flies through the corridor on to the far east wall, over uav2's position: there is
+    # no clear point for uav2 at all. It holds where it is until uav1 has landed, and says
+    # ``unresolved`` (the conflict left is its hover, which uav1 overflies) — it does not
+    # fly on into the corridor towards uav1.
+    plans, p2, f2 = _corridor((1800, 0), 2.0, **NO_LEVEL)
+    out = resolve_fleet(plans, M)
+    r = out["uav2"]
+    uav1 = out["uav1"].trajectory
+    assert r.method == "unresolved" and sorted(r.remaining) == ["uav1"]
+    assert list(r.holds) == [0]
+    assert _first_move(r.trajectory) >= uav1.t_end  # no horizontal move before uav1 landed
+    assert r.remaining["uav1"].segment == 0  # the conflict left is the hover itself
+    # the same conflict, flown on, would have been met head-on in the corridor
+    flown_on = trajectory_of(p2, f2)
+    assert first_conflict(flown_on, uav1, M).segment == 0  # type: ignore[union-attr]
+    assert _first_move(flown_on) == 0.0
+    # the valid twin: a free level resolves it
+    assert resolve_fleet(_corridor((1800, 0), 2.0)[0], M)["uav2"].method == "level"
+
+
 def test_a_zone_added_in_flight_repair_is_deconflicted_too():
     # uav2 flies clear of uav1 (400 m north) until a zone pushes its repaired path south,
     # across uav1's track at the time uav1 is there.
@@ -129,6 +205,36 @@ def test_random_missions_of_3_to_6_uavs_terminate_without_conflicts(missions, wi
     assert unresolved == []  # every UAV starts on the ground: a ground wait always exists
     assert all_clear({u: r.trajectory for u, r in out.items()}, M) == []
     # determinism: the same inputs give the same resolutions
+    again = resolve_fleet(plans, M)
+    assert {u: (r.method, r.alt_m, dict(r.holds)) for u, r in out.items()} == \
+        {u: (r.method, r.alt_m, dict(r.holds)) for u, r in again.items()}
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.tuples(field_xy, field_xy, st.integers(0, 2), st.booleans()), min_size=3,
+                max_size=6), st.booleans())
+def test_random_missions_some_in_the_air_terminate_and_never_fly_into_a_conflict(missions,
+                                                                                 narrow):
+    """With some UAVs already in the air (no ground wait; ``narrow``: no other level either)
+    the resolution still terminates; every UAV is clear of all above it, or holds where it
+    is until every UAV it still conflicts with has landed (``unresolved``)."""
+    plans = {}
+    for k, (a, b, prio, airborne) in enumerate(missions):
+        if math.dist(a, b) < 1.0:
+            continue
+        f = flight(start_alt_m=50.0 if airborne else 0.0,
+                   **(NO_LEVEL if narrow else {}))  # type: ignore[arg-type]
+        plans[f"uav{k}"] = (straight(a, b), f, prio)
+    out = resolve_fleet(plans, M)
+    rank = {u: priority_key(plans[u][2], u) for u in plans}
+    for u, r in out.items():
+        above = {o: out[o].trajectory for o in out if rank[o] < rank[u]}
+        if r.method != "unresolved":
+            assert conflicts_with(r.trajectory, above, M) == {}
+            continue
+        assert plans[u][1].start_alt_m > 0  # only a UAV in the air can be left in conflict
+        assert list(r.holds) == [0] and set(r.remaining) <= set(above)
+        assert _first_move(r.trajectory) >= max(above[o].t_end for o in r.remaining) - 1e-6
     again = resolve_fleet(plans, M)
     assert {u: (r.method, r.alt_m, dict(r.holds)) for u, r in out.items()} == \
         {u: (r.method, r.alt_m, dict(r.holds)) for u, r in again.items()}

@@ -20,9 +20,14 @@ landing time, ties by the order tried):
    repair costs far more than a check: this bounds the latency, see docs/benchmarks.md).
 
 Each candidate is accepted only if its whole trajectory is clear of every higher-priority
-intent (exact check, :func:`planner_core.separation.conflicts_with`). If none is, the result
-says ``unresolved`` and keeps the least-bad plan; a UAV still on the ground can always wait
-until every higher-priority UAV has landed (``ground_wait``), which is clear by construction.
+intent (exact check, :func:`planner_core.separation.conflicts_with`). If none is, a UAV still
+on the ground waits until every higher-priority UAV has landed (``ground_wait``), which is
+clear by construction. A UAV in the air never flies on into a known conflict: it hovers at a
+clear point before the conflict (where it is, or a leg start before the conflict; at its level
+or another) until the conflicting UAVs have passed — a delay computed against their whole
+intents, not bounded by ``max_delay_s`` (``hold``). Only if no hover point is ever clear does
+it say ``unresolved``, and then it holds where it is until every higher-priority UAV near its
+route has ended (the conflicts left are those of the hover itself).
 """
 
 from __future__ import annotations
@@ -48,7 +53,7 @@ from planner_core.separation import (
     timed_trajectory,
 )
 
-METHODS = ("none", "level", "delay", "reroute", "ground_wait", "unresolved")
+METHODS = ("none", "level", "delay", "reroute", "ground_wait", "hold", "unresolved")
 
 
 def priority_key(priority: int, uav_id: str) -> tuple[int, str]:
@@ -275,7 +280,52 @@ def resolve(plan: pc.Plan, flight: Flight, higher: Mapping[str, Trajectory], min
         if clear(traj, higher):
             return Resolution("ground_wait", plan, flight.alt_m, {0: wait}, traj, found, {},
                               tried)
-    return Resolution("unresolved", plan, flight.alt_m, {}, base, found, found, tried)
+    # 5. in the air: never fly on into a known conflict, hold until the others have passed
+    at = sorted({hold_legs[0], *hold_legs[-2:]})  # where it is, and the last two before
+    held = _hold_in_air(plan, flight, near, minima, found, at, [flight.alt_m, *same])
+    return replace(held, tried=tried + held.tried)
+
+
+def _hold_in_air(plan: pc.Plan, flight: Flight, near: Mapping[str, Trajectory],
+                 minima: Minima, found: Mapping[str, Conflict], hold_legs: list[int],
+                 alts: list[float]) -> Resolution:
+    """A hover at a clear point before the first conflict (the current position, or a leg
+    start before it; at the flight level, else at another level of the same route) until
+    the conflicting UAVs have passed: the departures tried are just after a vertex of a
+    conflicting intent, then just after every intent near the route has ended — a delay
+    computed against the others' whole intents, unbounded like ``ground_wait``. The first
+    clear one (earliest landing) is ``hold``. If even hovering is never clear (a
+    higher-priority UAV flies through every hover point), the UAV still holds where it is
+    until all of them have ended (``unresolved``, with the conflicts left): it does not fly
+    on into a conflict it knows of."""
+    pool = TrajectorySet(near)
+    after = minima.time_s + 1.0
+    last = max((t.t_end for t in near.values()), default=flight.t0) + after
+    departures = sorted({last, *[float(t) + after for u in found
+                                 for t in near[u].points[:, 0] if float(t) + after < last]})
+    best: Resolution | None = None
+    tried = 0
+    for alt in alts:
+        arrivals = _leg_arrivals(plan, flight, alt)
+        for leg in reversed(hold_legs):
+            for dep in departures:
+                wait = dep - arrivals[leg]
+                if wait <= 0:
+                    continue
+                traj = trajectory_of(plan, flight, alt, holds={leg: wait})
+                if best is not None and _end(traj) >= _end(best.trajectory) - 1e-9:
+                    break  # later departures only land later
+                tried += 1
+                if not pool.conflicts(traj, minima, stop_at_any=True):
+                    best = Resolution("hold", plan, alt, {leg: wait}, traj, found, {}, tried)
+                    break
+    if best is not None:
+        return replace(best, tried=tried)
+    wait = max(last - _leg_arrivals(plan, flight)[0], 0.0)
+    traj = trajectory_of(plan, flight, holds={0: wait})
+    left = pool.conflicts(traj, minima)
+    return Resolution("unresolved", plan, flight.alt_m, {0: wait}, traj, found, left or found,
+                      tried + 1)
 
 
 def _waits(step: float, max_s: float) -> list[float]:
@@ -288,11 +338,13 @@ def _waits(step: float, max_s: float) -> list[float]:
     return out
 
 
-def _leg_arrivals(plan: pc.Plan, flight: Flight) -> list[float]:
-    """The time each leg starts in the unresolved trajectory (without holds)."""
+def _leg_arrivals(plan: pc.Plan, flight: Flight, alt_m: float | None = None) -> list[float]:
+    """The time each leg starts in the unresolved trajectory (without holds), flown at
+    ``alt_m`` (default: the flight's level; the climb takes longer or shorter)."""
     pts, leg_start, at_target = route_of(plan)
     hovers = {v: flight.hover_s.get(t, 0.0) for t, v in at_target.items()}
-    _, times = timed_trajectory(pts, t0=flight.t0, alt_m=flight.alt_m, kin=flight.kin,
+    alt = flight.alt_m if alt_m is None else alt_m
+    _, times = timed_trajectory(pts, t0=flight.t0, alt_m=alt, kin=flight.kin,
                                 start_alt_m=flight.start_alt_m, hovers=hovers)
     return [times[v] for v in leg_start]
 

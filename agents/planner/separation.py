@@ -166,9 +166,10 @@ class SeparationAgent:
         update: dict[str, object] = {}
         if res.method in ("level", "reroute"):
             update.update(_wire_plan(res.plan, mission, self.frame))
-            update["altitude_m"] = res.alt_m
+        if res.method in ("level", "reroute") or res.alt_m != path.altitude_m:
+            update["altitude_m"] = res.alt_m  # a ``hold`` may be at another level too
         if res.holds:
-            arrivals = _leg_arrivals(res.plan, flight)
+            arrivals = _leg_arrivals(res.plan, flight, res.alt_m)
             holds = []
             done = 0.0
             for leg in sorted(res.holds):

@@ -511,7 +511,8 @@ class SeparationMinima(WireModel):
 class IntentResolution(WireModel):
     """How the planner resolved this intent against the higher-priority intents it knew."""
 
-    method: Literal["none", "level", "delay", "reroute", "ground_wait", "unresolved"] = "none"
+    method: Literal["none", "level", "delay", "reroute", "ground_wait", "hold",
+                    "unresolved"] = "none"
     against: list[UavId] = Field(default_factory=list)  # conflicts found with these UAVs
     remaining: list[UavId] = Field(default_factory=list)  # still in conflict (unresolved)
     delay_s: float = Field(default=0.0, ge=0)
