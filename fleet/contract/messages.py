@@ -636,7 +636,9 @@ MAX_TARGETS_PER_FLEET_MISSION = 5000
 
 class FleetUav(WireModel):
     """A UAV available to a fleet mission. ``final`` defaults to ``start`` (home).
-    ``range_m`` (distance) and ``endurance_s`` (flight plus task time) are optional limits."""
+    ``range_m`` (distance) and ``endurance_s`` (flight plus task time) are optional limits.
+    ``priority``: its separation priority (``Mission.priority``, higher goes first); by
+    default the highest priority of the targets it is given (0 without targets)."""
 
     id: UavId
     start: LonLat
@@ -644,6 +646,7 @@ class FleetUav(WireModel):
     speed_m_s: float = Field(default=10.0, gt=0, le=150)
     range_m: float | None = Field(default=None, gt=0)
     endurance_s: float | None = Field(default=None, gt=0)
+    priority: int | None = Field(default=None, ge=-1000, le=1000)
 
 
 class FleetTarget(WireModel):

@@ -34,7 +34,7 @@ died on a reachable host), or a UAV on the ground, is lost after ``lost_after_s`
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
 from typing import Any
@@ -312,7 +312,10 @@ class CoordinatorCore:
                 if u.position is not None:
                     start = self.frame.to_wgs84(*u.position)
             ids = tuple(u.epoch_done + u.targets)
-            if ids == u.published and start == s.start:
+            priority = mission_priority(s, [by_id[i] for i in ids])
+            sent = self.last_missions.get(u.id)
+            if ids == u.published and start == s.start and (sent is None
+                                                             or sent.priority == priority):
                 continue
             u.published, u.mission_revision = ids, self.revision
             out.append(mission := wire.Mission(
@@ -321,7 +324,7 @@ class CoordinatorCore:
                 targets=[wire.MissionTarget(id=i, position=by_id[i].position,
                                             task=by_id[i].task) for i in ids],
                 ordering=fm.ordering, altitude_m=fm.altitude_m, speed_m_s=s.speed_m_s,
-                margin_m=fm.margin_m, issued_at=self._wall()))
+                margin_m=fm.margin_m, priority=priority, issued_at=self._wall()))
             self.last_missions[u.id] = mission
         return out
 
@@ -386,6 +389,16 @@ class CoordinatorCore:
     def fingerprint(self) -> tuple[int, int, int]:
         """Changes whenever something a restart must not lose changes (not positions)."""
         return (self.revision, len(self.done), len(self.forbidden))
+
+
+def mission_priority(uav: wire.FleetUav, targets: Sequence[wire.FleetTarget]) -> int:
+    """A UAV's separation priority (``Mission.priority``): the fleet mission's ``priority``
+    for that UAV if it gives one, else the highest priority of the targets its mission
+    carries (0 without targets). Ties go to the smaller UAV id (in the planners). A function
+    of the mission file and the allocation only: deterministic."""
+    if uav.priority is not None:
+        return uav.priority
+    return max((t.priority for t in targets), default=0)
 
 
 def _check(fm: wire.FleetMission) -> list[str]:
