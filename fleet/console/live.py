@@ -113,6 +113,9 @@ class LiveFeed:
                 s, keys.every_uav(self.fleet, "path"), self._handler(wire.Path, self.state.on_path),
                 history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1)),
             ext.declare_advanced_subscriber(
+                s, keys.intent_all(self.fleet), self._handler(wire.Intent, self.state.on_intent),
+                history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1)),
+            ext.declare_advanced_subscriber(
                 s, keys.coordinator_allocation(self.fleet),
                 self._handler(wire.CoordinatorStatus, self.state.on_allocation),
                 history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1)),

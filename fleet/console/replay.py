@@ -2,9 +2,10 @@
 
 It reads, from the run directory: the map service's journal ``map.db`` (SQLite, opened
 read-only: every committed change with its ``committed_at``), and the recordings
-``telemetry.jsonl``, ``paths.jsonl``, ``progress.jsonl`` and ``allocation.jsonl`` (one
-``{"t": monotonic, "msg": <wire message>}`` per line). Everything is placed on the wall clock
-the messages carry (``time``, ``planned_at``, ``committed_at``, ``updated_at``), so the state at
+``telemetry.jsonl``, ``paths.jsonl``, ``progress.jsonl``, ``allocation.jsonl`` and
+``intents.jsonl`` (one ``{"t": monotonic, "msg": <wire message>}`` per line). Everything is
+placed on the wall clock the messages carry (``time``, ``planned_at``, ``committed_at``,
+``updated_at``; an intent at its path's ``planned_at``, else its ``t0``), so the state at
 time *t* is exactly what a live console would have shown at *t*: the same
 :class:`~fleet.console.state.ConsoleState` fed every message up to *t*.
 """
@@ -26,7 +27,7 @@ from fleet.contract import messages as wire
 from fleet.services.map_client import MapState
 from fleet.services.zone_store import apply_change
 
-RECORDINGS = ("telemetry", "paths", "progress", "allocation")
+RECORDINGS = ("telemetry", "paths", "progress", "allocation", "intents")
 
 
 class RunDirError(ValueError):
@@ -40,6 +41,8 @@ def message_time(message: wire.WireModel) -> float | None:
         return message.planned_at.timestamp()
     if isinstance(message, wire.CoordinatorStatus):
         return message.updated_at.timestamp()
+    if isinstance(message, wire.Intent):
+        return message.t0.timestamp()  # load_run moves it to its path's planned_at
     return None
 
 
@@ -97,6 +100,11 @@ def load_run(run_dir: Path) -> Recording:
         raise RunDirError(f"{run_dir} is not a run directory of `fleet up` (no map.db)")
     fleet, changes = read_journal(db)
     messages = [m for name in RECORDINGS for m in read_recording(run_dir / f"{name}.jsonl")]
+    planned = {(m.uav_id, m.path_revision): at for at, m in messages
+               if isinstance(m, wire.Path)}
+    # an intent goes out with its path: its t0 may be later (a UAV held on the ground)
+    messages = [(planned.get((m.uav_id, m.path_revision), at), m)
+                if isinstance(m, wire.Intent) else (at, m) for at, m in messages]
     messages.sort(key=lambda m: m[0])
     if not messages:
         raise RunDirError(f"{run_dir} holds no recorded telemetry, paths or progress")
@@ -136,6 +144,8 @@ class ReplaySource:
                 state.on_progress(message)
             elif isinstance(message, wire.CoordinatorStatus):
                 state.on_allocation(message)
+            elif isinstance(message, wire.Intent):
+                state.on_intent(message, received_at=at)
         return state.full()
 
     def full(self) -> dict[str, Any]:

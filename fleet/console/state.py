@@ -12,7 +12,13 @@ dicts themselves; a UAV is ``{"id", "telemetry": {...}, "path": {...}, "targets"
 "repairs", "events", "inside"}`` (see :meth:`ConsoleState._uav_json`). An alert is
 ``{"at", "level", "text", "uav", "kind"}``; ``kind`` names what raised it (``incursion``,
 ``lease``, ``holding``, ``escaping``, ``unreachable``, ``complete``, ``lost``, ``unassigned``,
-or ``""`` for the console's own notes).
+``separation``, or ``""`` for the console's own notes).
+
+**Intents** (``uav/<id>/intent``, docs/separation.md): per UAV the latest (by
+``path_revision``) as ``{"path_revision", "priority", "t0", "vertices": [[lon, lat, alt_m,
+t_s]], "holds": [[lon, lat, wait_s]], "resolution": {...}}``: the page draws it as a dashed
+line and shows how its conflicts were resolved. A new intent with conflicts left
+(``remaining``) raises a ``separation`` error; one resolved by ``hold`` a warning.
 
 **Incursion check**: once the operating area is known (it fixes the local frame), every
 telemetry sample's position is tested exactly (shapely) against the interiors of the zones
@@ -24,6 +30,7 @@ one raises an ``incursion`` alert. **Map lease**: a sample whose ``map_lease`` t
 
 from __future__ import annotations
 
+import itertools
 import math
 import threading
 import time
@@ -75,6 +82,7 @@ class UavRecord:
     allocation: dict[str, Any] | None = None
     last_event: str = ""
     inside: list[str] = field(default_factory=list)  # active zones its last position is inside
+    intent: dict[str, Any] | None = None
 
 
 def heading_deg(velocity_m_s: tuple[float, float, float]) -> float | None:
@@ -92,7 +100,8 @@ def telemetry_json(t: wire.Telemetry) -> dict[str, Any]:
             "state": t.state.value, "mission_id": t.mission_id,
             "path_revision": t.path_revision, "leg_index": t.leg_index,
             "next_target": t.next_target, "map_lease": t.map_lease,
-            "hold_reason": t.hold_reason}
+            "hold_reason": t.hold_reason,
+            "waiting_for_separation": t.waiting_for_separation}
 
 
 def path_json(p: wire.Path, received_at: float) -> dict[str, Any]:
@@ -105,6 +114,23 @@ def path_json(p: wire.Path, received_at: float) -> dict[str, Any]:
             "compute_ms": p.repair.compute_ms, "cause": p.repair.cause,
             "length_m": p.length_m, "unreachable": list(p.unreachable),
             "final_reachable": p.final_reachable, "planned_at": p.planned_at.timestamp(),
+            "received_at": received_at}
+
+
+def intent_json(i: wire.Intent, received_at: float) -> dict[str, Any]:
+    """An intent for the page; ``holds``: where it hovers in place, and how long (a vertex
+    at the previous one's position, later: a hold, a hover at a target, or a climb)."""
+    holds = []
+    v = i.vertices
+    for a, b in itertools.pairwise(v):
+        if (a[0], a[1]) == (b[0], b[1]) and b[3] > a[3] and a[2] == b[2] and a[2] > 0:
+            holds.append([b[0], b[1], b[3] - a[3]])
+    r = i.resolution
+    return {"path_revision": i.path_revision, "priority": i.priority,
+            "t0": i.t0.timestamp(), "vertices": [list(x) for x in v], "holds": holds,
+            "resolution": {"method": r.method, "against": list(r.against),
+                           "remaining": list(r.remaining), "delay_s": r.delay_s,
+                           "extra_s": r.extra_s},
             "received_at": received_at}
 
 
@@ -248,6 +274,21 @@ class ConsoleState:
                 self._alert("error", f"{p.uav_id}: final point unreachable", p.uav_id,
                             p.planned_at.timestamp(), "unreachable")
 
+    def on_intent(self, i: wire.Intent, received_at: float | None = None) -> None:
+        with self._lock:
+            record = self._uav(i.uav_id)
+            if record.intent is not None and record.intent["path_revision"] >= i.path_revision:
+                return
+            at = self._clock() if received_at is None else received_at
+            record.intent = intent_json(i, at)
+            r = i.resolution
+            if r.remaining:
+                self._alert("error", f"{i.uav_id}: separation from {', '.join(r.remaining)} "
+                            "unresolved (holding where it is)", i.uav_id, at, "separation")
+            elif r.method == "hold":
+                self._alert("warning", f"{i.uav_id} holds {r.delay_s:.0f} s for separation "
+                            f"from {', '.join(r.against)}", i.uav_id, at, "separation")
+
     def on_progress(self, p: wire.Progress) -> None:
         with self._lock:
             record = self._uav(p.uav_id)
@@ -288,7 +329,8 @@ class ConsoleState:
                             for tid, pos in sorted(record.targets.items())},
                 "done": sorted(record.done), "repairs": record.repairs,
                 "repair_ms": record.repair_ms, "allocation": record.allocation,
-                "last_event": record.last_event, "inside": record.inside}
+                "last_event": record.last_event, "inside": record.inside,
+                "intent": record.intent}
 
     def _zones_json(self) -> dict[str, Any]:
         return {"revision": self.map_revision, "zones": self.zones,

@@ -15,6 +15,7 @@
   map.setView([0, 0], 2);
   const areaLayer = L.layerGroup().addTo(map);
   const zoneLayer = L.layerGroup().addTo(map);
+  const intentLayer = L.layerGroup().addTo(map);
   const pathLayer = L.layerGroup().addTo(map);
   const targetLayer = L.layerGroup().addTo(map);
   const uavLayer = L.layerGroup().addTo(map);
@@ -23,7 +24,7 @@
   const C = window.fleetConsole = {
     map, state: { zones: { revision: -1, zones: [], active: [] }, uavs: {}, alerts: [] },
     hello: null, clockOffset: 0, replayT: null, moves: [], recordMoves: false,
-    markers: {}, paths: {}, replies: [], selected: null, fitted: false,
+    markers: {}, paths: {}, intents: {}, replies: [], selected: null, fitted: false,
   };
   C.now = () => (C.replayT !== null ? C.replayT : Date.now() / 1000 + C.clockOffset);
 
@@ -186,11 +187,44 @@
       }
     }
     drawPath(u);
+    drawIntent(u);
   }
 
   function removeUav(id) {
     if (C.markers[id]) { uavLayer.removeLayer(C.markers[id]); delete C.markers[id]; }
     if (C.paths[id]) { pathLayer.removeLayer(C.paths[id].group); delete C.paths[id]; }
+    if (C.intents[id]) { intentLayer.removeLayer(C.intents[id].group); delete C.intents[id]; }
+  }
+
+  // --- intents (docs/separation.md): the 4-D intent dashed, its hovers as rings ------------
+  // grey: no conflict; purple: conflicts resolved (level, delay, re-route, hold...); red: left
+  function separationText(i) {
+    if (!i) return "–";
+    const r = i.resolution;
+    if (!r.against.length) return "no conflict";
+    const how = r.remaining.length ? `unresolved with ${r.remaining.join(", ")}` : `resolved by ${r.method}`;
+    return `conflict with ${r.against.join(", ")}, ${how}` + (r.delay_s > 0 ? `, waits ${r.delay_s.toFixed(0)} s` : "");
+  }
+
+  function drawIntent(u) {
+    const i = u.intent;
+    const old = C.intents[u.id];
+    if (old && i && old.rev === i.path_revision) return;
+    if (old) { intentLayer.removeLayer(old.group); delete C.intents[u.id]; }
+    if (!i) return;
+    const r = i.resolution;
+    const status = r.remaining.length ? "unresolved" : (r.against.length ? "resolved" : "clear");
+    const color = { unresolved: "#cf222e", resolved: "#8250df", clear: "#57606a" }[status];
+    const group = L.layerGroup();
+    L.polyline(i.vertices.map(ll), { className: `intent intent-${status}`, color, weight: 2,
+      dashArray: "6 6", opacity: 0.85 })
+      .bindTooltip(esc(`${u.id} intent: ${separationText(i)}`), { sticky: true }).addTo(group);
+    for (const h of i.holds) {
+      L.circleMarker(ll(h), { radius: 7, color, weight: 2, fill: false, className: "intent-hold" })
+        .bindTooltip(esc(`${u.id} hovers ${h[2].toFixed(0)} s`)).addTo(group);
+    }
+    group.addTo(intentLayer);
+    C.intents[u.id] = { group, rev: i.path_revision, status };
   }
 
   function drawPath(u) {
@@ -261,6 +295,9 @@
       `telemetry age <span class="age">${age}</span><br>allocation: ${alloc}<br>` +
       `map lease <span class="lease">${esc(t.map_lease || "–")}</span>` +
       (t.hold_reason ? ` · hold: <span class="hold-reason">${esc(t.hold_reason)}</span>` : "") +
+      `<br>separation: <span class="separation">${esc(separationText(u.intent))}</span>` +
+      (u.intent ? ` · priority ${u.intent.priority}` : "") +
+      (t.waiting_for_separation ? ` · <span class="waiting">waiting for separation</span>` : "") +
       (u.inside && u.inside.length ? `<br><span class="inside">inside ${esc(u.inside.join(", "))}</span>` : "");
   }
 
