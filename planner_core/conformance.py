@@ -144,39 +144,35 @@ def _dist2_to_path(pts: NDArray[np.float64], a: NDArray[np.float64],
     return out
 
 
-def _seg_dist2(pt: NDArray[np.float64], a: NDArray[np.float64],
-               c: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Squared distance of one point to each segment ``a[k]``–``c[k]``."""
-    e = c - a
-    l2 = (e * e).sum(axis=1)
-    f = pt[None, :] - a
-    with np.errstate(divide="ignore", invalid="ignore"):
-        w = np.where(l2 > _EPS, (f * e).sum(axis=1) / l2, 0.0)
-    r = f - np.clip(w, 0.0, 1.0)[:, None] * e
-    out: NDArray[np.float64] = (r * r).sum(axis=1)
-    return out
-
-
 def off_path(track: NDArray[np.float64], path_xy: NDArray[np.float64]) -> tuple[float, float]:
     """Max over the track ``(t, x, y, z)`` rows of the horizontal distance to the polyline
     ``path_xy``; and the track time where it is reached."""
     path = path_xy if len(path_xy) >= 2 else np.vstack([path_xy, path_xy])
     a, c = path[:-1], path[1:]
     xy = track[:, 1:3]
-    ends = _dist2_to_path(xy, a, c)
+    # squared distance of every track vertex to every path segment
+    e = c - a
+    l2 = (e * e).sum(axis=1)
+    f = xy[:, None, :] - a[None, :, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = np.where(l2 > _EPS, (f * e[None]).sum(axis=2) / l2, 0.0)
+    r = f - np.clip(w, 0.0, 1.0)[:, :, None] * e[None]
+    dv = (r * r).sum(axis=2)  # (n_track, n_path)
+    ends = dv.min(axis=1)
     k = int(np.argmax(ends))
     best, best_t = float(ends[k]), float(track[k, 0])
-    for i in range(len(track) - 1):
+    if len(track) < 2:
+        return math.sqrt(best), best_t
+    # d_k (the distance to path segment k) is convex along a track segment: its maximum is
+    # at an end, so the distance to the path never exceeds cap = min_k max(ends) there.
+    caps = np.maximum(dv[:-1], dv[1:]).min(axis=1)
+    for i in np.argsort(-caps, kind="stable"):
+        cap = float(caps[i])
+        if cap <= best:
+            break  # no later segment can beat the maximum found so far
         p0, d = xy[i], xy[i + 1] - xy[i]
         if float(d @ d) <= _EPS:
             continue  # a hover or a climb: its ends are the candidates
-        # d_k (the distance to path segment k) is convex along the track segment: its
-        # maximum is at an end, so f = min_k d_k never exceeds ``cap`` = min_k max(ends)
-        e0 = _seg_dist2(xy[i], a, c)
-        e1 = _seg_dist2(xy[i + 1], a, c)
-        cap = float(np.maximum(e0, e1).min())
-        if cap <= best:
-            continue  # cannot beat the maximum found so far
         pc = _pieces(p0, d, a, c)
         pc = pc[_piece_min(pc) <= cap + 1e-9]  # never the nearest segment on this stretch
         cand = [0.0, 1.0, *pc[:, 1].tolist(), *pc[:, 2].tolist()]
@@ -262,10 +258,21 @@ def off_position(track: Trajectory, intent: Trajectory) -> tuple[float, float]:
         return 0.0, 0.0
     ts = np.unique(np.concatenate([track.points[:, 0], intent.points[:, 0], [lo, hi]]))
     ts = ts[(ts >= lo) & (ts <= hi)]
-    h = v = 0.0
-    for t in ts:
-        a, b = track.at(float(t)), intent.at(float(t))
-        assert a is not None and b is not None
-        h = max(h, math.hypot(a[0] - b[0], a[1] - b[1]))
-        v = max(v, abs(a[2] - b[2]))
-    return h, v
+    a, b = _at_times(track, ts), _at_times(intent, ts)
+    r = a - b
+    return float(np.hypot(r[:, 0], r[:, 1]).max()), float(np.abs(r[:, 2]).max())
+
+
+def _at_times(traj: Trajectory, ts: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Positions (x, y, z) at the times ``ts`` (within the trajectory's span), as
+    :meth:`Trajectory.at` gives them one by one."""
+    p = traj.points
+    if len(p) == 1:
+        return np.repeat(p[:, 1:], len(ts), axis=0)
+    k = np.clip(np.searchsorted(p[:, 0], ts, side="right") - 1, 0, len(p) - 2)
+    t0, t1 = p[k, 0], p[k + 1, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = np.where(t1 > t0, (ts - t0) / (t1 - t0), 1.0)
+    w = np.clip(w, 0.0, 1.0)[:, None]
+    out: NDArray[np.float64] = p[k, 1:] + w * (p[k + 1, 1:] - p[k, 1:])
+    return out

@@ -124,3 +124,39 @@ def test_off_path_is_attained_and_nothing_of_the_track_is_farther(track_xy, path
     for x, y in track[:, 1:3]:
         assert shapely.distance(Point(x, y), line) <= h + 1e-6
     assert math.isfinite(h)
+
+
+def test_the_run_reports_each_uavs_conformance_to_its_last_intent():
+    """fleet up's report (conformance_report): tracks on the monotonic clock, intents on the
+    wall clock; the last intent of each UAV counts. uav1 flew its intent; uav2 flew 25 m off
+    the path of its last intent (it conformed to an older one); uav3 has no intent."""
+    from datetime import UTC, datetime
+
+    from fleet.contract import messages as wire
+    from fleet.operator.launch.separation_report import conformance_report
+    from tests.conftest import FRAME
+
+    offset = 1_800_000_000.0  # wall - monotonic
+    plan = intent_of([(0, 0), (600, 0)])  # t from 100 (wall offset added below)
+
+    def wire_intent(uav: str, rev: int, y: float) -> wire.Intent:
+        t0 = offset + plan.t_start
+        return wire.Intent(
+            fleet="f", uav_id=uav, mission_id="m", path_revision=rev, map_revision=0,
+            t0=datetime.fromtimestamp(t0, UTC), minima=wire.SeparationMinima(),
+            vertices=[(*FRAME.to_wgs84(float(x), float(yy) + y), float(z), float(t) - plan.t_start)
+                      for t, x, yy, z in plan.points])
+
+    flown = plan  # on the monotonic clock: the intent's times minus the offset
+    intents = [wire_intent("uav1", 3, 0.0), wire_intent("uav2", 4, 0.0),
+               wire_intent("uav2", 7, 25.0)]  # uav2's last intent is 25 m north
+    got = conformance_report(intents, {"uav1": flown, "uav2": flown, "uav3": flown}, FRAME,
+                             offset, time_scale=2.0)
+    assert got["uav3"] is None
+    one, two = got["uav1"], got["uav2"]
+    assert one is not None and two is not None
+    assert one["horizontal_m"] == pytest.approx(0.0, abs=0.01) and one["time_s"] == 0.0
+    assert two["path_revision"] == 7
+    assert two["horizontal_m"] == pytest.approx(25.0, abs=0.01)
+    assert two["at_time_m"] == pytest.approx(25.0, abs=0.01)
+    assert one["flown_s"] == pytest.approx(2.0 * (plan.t_end - plan.t_start), abs=0.1)

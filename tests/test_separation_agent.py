@@ -129,3 +129,43 @@ def test_a_flying_uav_with_no_option_publishes_a_hold_where_it_is(levels):
     assert hold.leg == 0 and hold.until.timestamp() > arrive
     assert hold.wait_s == pytest.approx(hold.until.timestamp() - NOW)
     assert two.stats.resolved == {"hold": 1} and two.stats.unresolved == 0
+
+
+def _sample(uav: str, seq: int, at: float, xy: tuple[float, float], alt: float) -> wire.Telemetry:
+    return wire.Telemetry(fleet="f", uav_id=uav, seq=seq, time=datetime.fromtimestamp(at, UTC),
+                          position=FRAME.to_wgs84(*xy), alt_m=alt, velocity_m_s=(0.0, 0.0, 0.0),
+                          state=wire.VehicleState.EN_ROUTE)
+
+
+@pytest.mark.parametrize("off_m", [0.0, 40.0])
+def test_conformance_of_the_telemetry_to_the_current_intent(off_m):
+    """Telemetry along the intent at its times conforms (0 m, 0 s); the non-conforming twin
+    flies 40 m north of the path at the intent's times: 40 m off the path and off the 4-D
+    position. A new intent starts the measure again; `fleet status` shows it."""
+    from fleet.operator.commands.status_cmd import _conformance_text, _separation
+
+    one = agent("uav1")
+    assert one.conformance() is None  # no intent yet
+    _, i1 = publish(one, mission("uav1", (-600, 0), (600, 0)), 9)
+    traj = intent_trajectory(i1, FRAME)
+    one.on_telemetry(_sample("uav1", 0, NOW - 5.0, (-600, 0), 0.0))  # before it: not counted
+    for k, (t, x, y, z) in enumerate(traj.points):
+        one.on_telemetry(_sample("uav1", k + 1, float(t), (float(x), float(y) + (
+            off_m if 0 < k < len(traj.points) - 1 else 0.0)), float(z)))
+    c = one.conformance()
+    assert c is not None and c.path_revision == 9
+    assert c.horizontal_m == pytest.approx(off_m, abs=1e-3)
+    assert c.at_time_m == pytest.approx(off_m, abs=1e-3)
+    # off the schedule: on the path 0 s; 40 m off it, the track is closest to the top of the
+    # climb (and the last waypoint) where it is on the ground there: the climb's 50/3 s away
+    assert c.time_s == pytest.approx(0.0 if off_m == 0 else 50.0 / 3.0, abs=1e-3)
+    assert c.vertical_m == pytest.approx(0.0, abs=1e-3)
+    assert c.flown_s == pytest.approx(traj.t_end - traj.t_start, abs=1e-3)
+    status = wire.PlannerStatus(fleet="f", uav_id="uav1", state="planned", map_revision=0,
+                                uptime_s=1.0,
+                                conformance=c)
+    text = _conformance_text({"separation": _separation(status)})
+    assert f"off the path {off_m:.1f} m" in text and "intent r9" in text
+    # a new intent: measured afresh
+    publish(one, mission("uav1", (-600, 0), (600, 0)), 10)
+    assert one.conformance() is None

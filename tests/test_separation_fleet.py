@@ -68,6 +68,14 @@ def test_crossing_pair_is_deconflicted_and_flies_apart(tmp_path: Path,
     ap = closest_approach(a, b, 15.0)
     assert ap is not None
     assert ap.horizontal_m >= 30.0, ap  # never within 30 m while within 15 m vertically
+    # intent conformance: each track vs its last intent, in the report. The sim flies the
+    # path's geometry (off the path: rounding only); the schedule lags by its acceleration
+    conf = sep["conformance"]
+    assert sorted(conf) == ["uav1", "uav2"], conf
+    for uav, c in conf.items():
+        assert c is not None and c["flown_s"] > 0, (uav, c)
+        assert c["horizontal_m"] < 1.0, (uav, c)
+        assert c["path_revision"] == max(i.path_revision for i in intents if i.uav_id == uav)
 
 
 def test_without_deconfliction_the_crossing_is_a_loss_of_separation_and_fails_the_run(
@@ -85,4 +93,5 @@ def test_without_deconfliction_the_crossing_is_a_loss_of_separation_and_fails_th
     assert sep["intents"] == 0 and sep["conflicts_found"] == 0, sep  # nobody deconflicted
     assert sep["losses_of_separation"] == ["uav1/uav2"], sep
     assert sep["min_separation_flown"]["uav1/uav2"]["horizontal_m"] < 30.0, sep
+    assert sep["conformance"] == {"uav1": None, "uav2": None}, sep  # no intent to conform to
     assert code == 1, summary

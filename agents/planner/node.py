@@ -254,7 +254,8 @@ def intent_declarations(session: zenoh.Session, fleet: str, uav_id: str,
 def separation_status(sep: SeparationAgent) -> dict[str, object]:
     st = sep.stats
     return {"conflicts_found": st.conflicts_found, "conflicts_resolved": dict(st.resolved),
-            "conflicts_unresolved": st.unresolved, "last_resolution": st.last}
+            "conflicts_unresolved": st.unresolved, "last_resolution": st.last,
+            "conformance": sep.conformance()}
 
 
 def wait_ready(node: PlannerNode, timeout_s: float) -> bool:

@@ -30,12 +30,16 @@ from agents.planner.deconflict import (
 )
 from fleet.contract import messages as wire
 from fleet.contract.geodesy import LocalFrame
+from planner_core.conformance import conformance
 from planner_core.separation import Kinematics, Minima, Trajectory, first_conflict
 
 Clock = Callable[[], float]
 #: The time buffer is never less than this many wall seconds (at a time scale of 20 the 5 s
 #: buffer is 0.25 wall seconds: one late wake-up of a loaded process).
 MIN_TIME_BUFFER_WALL_S = 1.0
+#: Telemetry samples kept for the conformance of the current intent (at 5 Hz: 2 hours; the
+#: oldest go first).
+MAX_FLOWN_POINTS = 36_000
 
 
 def minima_of(m: wire.SeparationMinima) -> Minima:
@@ -83,6 +87,7 @@ class SeparationAgent:
         self.trajectory: Trajectory | None = None
         self.priority = 0
         self.stats = SeparationStats()
+        self._flown: list[tuple[float, float, float, float]] = []  # (t, x, y, alt) since intent
 
     # --- inputs -----------------------------------------------------------------------------
     @property
@@ -93,6 +98,27 @@ class SeparationAgent:
 
     def on_telemetry(self, t: wire.Telemetry) -> None:
         self.alt_m = t.alt_m
+        traj = self.trajectory
+        at = t.time.timestamp()
+        if traj is not None and at >= traj.t_start and (not self._flown
+                                                         or at > self._flown[-1][0]):
+            x, y = self.frame.to_local(*t.position)
+            self._flown.append((at, x, y, t.alt_m))
+            if len(self._flown) > MAX_FLOWN_POINTS:
+                del self._flown[: len(self._flown) - MAX_FLOWN_POINTS]
+
+    def conformance(self) -> wire.IntentConformance | None:
+        """The telemetry received since the current intent began vs that intent (exact on
+        the piecewise-linear track through the samples; None before two samples)."""
+        if self.trajectory is None or self.intent is None or len(self._flown) < 2:
+            return None
+        got = conformance(Trajectory.of(self._flown), self.trajectory)
+        if got is None:
+            return None
+        return wire.IntentConformance(
+            path_revision=self.intent.path_revision, horizontal_m=round(got.horizontal_m, 3),
+            time_s=round(got.time_s * self.time_scale, 3), at_time_m=round(got.at_time_m, 3),
+            vertical_m=round(got.vertical_m, 3), flown_s=round(got.flown_s * self.time_scale, 3))
 
     def on_intent(self, intent: wire.Intent) -> bool:
         """Store another UAV's intent; True if it is above this UAV and conflicts with the
@@ -149,6 +175,7 @@ class SeparationAgent:
         self._count(info)
         self.trajectory = res.trajectory
         self.intent = self._intent(path, res.trajectory, mission, info)
+        self._flown = []  # conformance is to the new intent from here on
         return path, self.intent
 
     def _count(self, info: wire.IntentResolution) -> None:

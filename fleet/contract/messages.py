@@ -598,6 +598,20 @@ class Progress(WireModel):
     detail: str = Field(default="", max_length=512)
 
 
+class IntentConformance(WireModel):
+    """How far a UAV's flown track (its telemetry) strayed from its last intent, exactly on
+    the piecewise-linear track (``planner_core.conformance``): ``horizontal_m`` off the path,
+    ``time_s`` off the schedule at the intent's vertices, ``at_time_m`` / ``vertical_m`` off
+    the 4-D position at the same time; over ``flown_s`` seconds of track."""
+
+    path_revision: int = Field(ge=0)
+    horizontal_m: float = Field(ge=0)
+    time_s: float = Field(ge=0)
+    at_time_m: float = Field(ge=0)
+    vertical_m: float = Field(ge=0)
+    flown_s: float = Field(ge=0)
+
+
 class PlannerStatus(WireModel):
     """A planner agent's answer to a status query."""
 
@@ -626,6 +640,7 @@ class PlannerStatus(WireModel):
     conflicts_resolved: dict[str, int] = Field(default_factory=dict)  # method -> count
     conflicts_unresolved: int = Field(default=0, ge=0)
     last_resolution: IntentResolution | None = None
+    conformance: IntentConformance | None = None  # the telemetry so far vs the last intent
 
 
 # --- the coordinator (fleet missions, allocation status) ----------------------------------

@@ -103,7 +103,9 @@ def _separation(planner: wire.PlannerStatus | None) -> dict[str, Any] | None:
             "last": None if last is None else {
                 "method": last.method, "against": last.against, "remaining": last.remaining,
                 "delay_s": round(last.delay_s, 1), "extra_s": round(last.extra_s, 1),
-                "compute_ms": round(last.compute_ms, 1)}}
+                "compute_ms": round(last.compute_ms, 1)},
+            "conformance": None if planner.conformance is None
+            else planner.conformance.model_dump()}
 
 
 def _separation_text(u: dict[str, Any]) -> str:
@@ -117,6 +119,15 @@ def _separation_text(u: dict[str, Any]) -> str:
     return (f"{wait}{sep['conflicts_found']} conflicts ({how or 'none resolved'}"
             f"{', ' + str(sep['unresolved']) + ' unresolved' if sep['unresolved'] else ''})"
             f"{tail}")
+
+
+def _conformance_text(u: dict[str, Any]) -> str:
+    c = (u.get("separation") or {}).get("conformance")
+    if not c:
+        return "no track under its intent yet"
+    return (f"intent r{c['path_revision']}: off the path {c['horizontal_m']:.1f} m, off the "
+            f"schedule {c['time_s']:.1f} s, off the 4-D position {c['at_time_m']:.1f} m "
+            f"(vertical {c['vertical_m']:.1f} m) over {c['flown_s']:.0f} s")
 
 
 def fleet_status(session: zenoh.Session, fleet: str, timeout_s: float) -> dict[str, Any]:
@@ -179,6 +190,9 @@ def print_status(status: dict[str, Any]) -> None:
         print("  separation (conflicts with higher-priority intents):")
         for u in status["uavs"]:
             print(f"  {u['uav']:<8} {_separation_text(u)}")
+        print("  intent conformance (flown vs last intent):")
+        for u in status["uavs"]:
+            print(f"  {u['uav']:<8} {_conformance_text(u)}")
     if not status["uavs"]:
         print("  no UAV answered")
 

@@ -280,6 +280,8 @@ def print_summary(summary: dict[str, Any], as_json: bool) -> None:
     sep = summary.get("separation")
     if sep:
         print("  " + separation_line(sep))
+        if sep.get("conformance"):
+            print("  " + conformance_line(sep["conformance"]))
     if summary["stopped_by"]:
         print(f"  stopped early by {summary['stopped_by']}")
     if summary["unreachable"]:
@@ -301,6 +303,19 @@ def separation_line(sep: dict[str, Any]) -> str:
     return (f"separation: {sep['conflicts_found']} conflicts found, resolved: {how}; "
             f"unresolved: {len(sep['unresolved'])}; losses of separation: "
             f"{len(sep['losses_of_separation'])}; {near}")
+
+
+def conformance_line(conf: dict[str, Any]) -> str:
+    """One line: the worst deviation of a flown track from its last intent, per measure."""
+    rows = {u: c for u, c in conf.items() if c}
+    if not rows:
+        return "intent conformance: no track flown under an intent"
+    off = max(rows, key=lambda u: rows[u]["horizontal_m"])
+    late = max(rows, key=lambda u: rows[u]["time_s"])
+    at = max(rows, key=lambda u: rows[u]["at_time_m"])
+    return (f"intent conformance (max over {len(rows)} UAVs): off the path "
+            f"{rows[off]['horizontal_m']} m ({off}), off the schedule {rows[late]['time_s']} s "
+            f"({late}), off the 4-D position {rows[at]['at_time_m']} m ({at})")
 
 
 def cmd_up(args: argparse.Namespace) -> int:

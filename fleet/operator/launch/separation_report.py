@@ -7,6 +7,10 @@ actually flown (exact closest approach between the piecewise-linear tracks,
 ``planner_core.separation.closest_approach``): the smallest 3-D distance and the smallest
 horizontal distance while vertically closer than the vertical minimum; a pair that came closer
 than the horizontal minimum there lost separation.
+
+Intent conformance (:func:`conformance_report`): per UAV, its track vs its **last** intent
+(``planner_core.conformance``: off the path in metres, off the schedule in seconds, off the 4-D
+position), over the part of the track flown since that intent began.
 """
 
 from __future__ import annotations
@@ -18,6 +22,8 @@ from pathlib import Path
 from typing import Any
 
 from fleet.contract import messages as wire
+from fleet.contract.geodesy import LocalFrame
+from planner_core.conformance import conformance
 from planner_core.separation import Trajectory, closest_approach
 
 
@@ -115,3 +121,37 @@ def separation_report(intents: Sequence[wire.Intent], tracks: Mapping[str, Traje
         "min_separation_flown": flown,
         "losses_of_separation": losses,
     }
+
+
+def intent_trajectory(intent: wire.Intent, frame: LocalFrame) -> Trajectory:
+    """An intent's 4-D trajectory in the local frame, times in Unix seconds."""
+    t0 = intent.t0.timestamp()
+    return Trajectory.of([(t0 + dt, *frame.to_local(lon, lat), alt)
+                          for lon, lat, alt, dt in intent.vertices])
+
+
+def conformance_report(intents: Sequence[wire.Intent], tracks: Mapping[str, Trajectory | None],
+                       frame: LocalFrame, wall_minus_mono: float, time_scale: float = 1.0,
+                       ) -> dict[str, dict[str, float | int] | None]:
+    """Per UAV with a track: its conformance to its last intent (None: no intent, or no
+    track from that intent on). The track logs are on the monotonic clock, intents on the
+    wall clock (``wall_minus_mono``: their difference, one host); times are reported in
+    simulated seconds (wall seconds x ``time_scale``)."""
+    last: dict[str, wire.Intent] = {}
+    for i in intents:
+        if i.uav_id not in last or i.path_revision > last[i.uav_id].path_revision:
+            last[i.uav_id] = i
+    out: dict[str, dict[str, float | int] | None] = {}
+    for uav, track in sorted(tracks.items()):
+        intent = last.get(uav)
+        if track is None or intent is None:
+            out[uav] = None
+            continue
+        got = conformance(track.shifted(wall_minus_mono), intent_trajectory(intent, frame))
+        out[uav] = None if got is None else {
+            "path_revision": intent.path_revision,
+            "horizontal_m": round(got.horizontal_m, 2),
+            "time_s": round(got.time_s * time_scale, 2),
+            "at_time_m": round(got.at_time_m, 2), "vertical_m": round(got.vertical_m, 2),
+            "flown_s": round(got.flown_s * time_scale, 1)}
+    return out

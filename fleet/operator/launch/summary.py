@@ -19,7 +19,11 @@ from fleet.contract.geodesy import LocalFrame
 from fleet.contract.to_planner import planner_zone
 from fleet.operator.launch.incursions import Incursion, TrackPoint, ZoneInterval, find_incursions
 from fleet.operator.launch.recorder import Recorder, ZoneEventRecord
-from fleet.operator.launch.separation_report import read_track_log, separation_report
+from fleet.operator.launch.separation_report import (
+    conformance_report,
+    read_track_log,
+    separation_report,
+)
 from fleet.operator.launch.supervisor import Supervisor
 from fleet.operator.scenarios.fleet_scenario import FleetScenario, UavSpec
 from fleet.services.zone_store import StoreError, ZoneStore, apply_change
@@ -154,7 +158,10 @@ class RunSummary:
                 path = self.run_dir / "vehicles" / f"{u.id}.track.jsonl"
                 if path.exists():
                     tracks[u.id] = read_track_log(path)
-        return separation_report(intents, tracks, self.sc.separation)
+        report = separation_report(intents, tracks, self.sc.separation)
+        report["conformance"] = conformance_report(intents, tracks, self.frame,
+                                                   self.wall_minus_mono, self.time_scale)
+        return report
 
     def target_visits(self) -> dict[str, list[str]]:
         """Target id -> the UAVs that reported visiting it (more than one: a double visit)."""
