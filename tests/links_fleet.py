@@ -19,8 +19,8 @@ import zenoh
 
 from fleet.contract import keys
 from fleet.contract import messages as wire
-from fleet.operator.mission_cmd import status as coordinator_status
-from fleet.operator.mission_cmd import submit as submit_mission
+from fleet.operator.commands.mission_cmd import status as coordinator_status
+from fleet.operator.commands.mission_cmd import submit as submit_mission
 from tests.conftest import FRAME, Processes, fleet_argv, wait_until
 from tests.fleet_fixtures import wait_ready_line
 
