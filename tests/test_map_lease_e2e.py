@@ -135,13 +135,15 @@ def test_a_zone_published_with_lead_time_is_never_entered_though_its_opening_is_
         processes: Processes, router: Router, tmp_path: Path) -> None:
     """The map service is frozen right after it accepted a zone that opens 4 s later, so the
     opening (a map change) is never heard; a long vehicle lease (60 s) keeps the lease rule
-    out of it: the vehicle opens the zone by its own clock and holds before it."""
+    out of it: the vehicle opens the zone by its own clock and holds before it. The planner
+    is frozen too before the zone is added: it would route around the zone before it opens
+    (4-D, tests/test_links_lead_time.py), and this is the vehicle's rule on its own."""
     from datetime import timedelta
 
     from tests.conftest import square_zone
     from tests.fleet_fixtures import never_enters, zone_polygon
 
-    start_planner(processes, router, uav_bus.fleet, UAV, tmp_path / "planner.log")
+    planner = start_planner(processes, router, uav_bus.fleet, UAV, tmp_path / "planner.log")
     start = FRAME.to_wgs84(*LINE[0])
     proc = processes.start(vehicle_argv(
         router, uav_bus.fleet, UAV, "--time-scale", "5", "--map-lease-s", "60", "--start",
@@ -155,6 +157,7 @@ def test_a_zone_published_with_lead_time_is_never_entered_though_its_opening_is_
     zone = square_zone("lead", here[0] + 700.0, 0.0, side_m=100.0,
                        validity={"start": opens.isoformat()})
     poly = zone_polygon(zone)
+    os.kill(planner.pid, signal.SIGSTOP)
     reply = map_client.add(zone)
     assert reply.accepted
     assert map_service.proc is not None
@@ -173,6 +176,7 @@ def test_a_zone_published_with_lead_time_is_never_entered_though_its_opening_is_
         assert not poly.contains(where) and where.distance(poly) < 30.0
     finally:
         os.kill(map_service.proc.pid, signal.SIGCONT)
+        os.kill(planner.pid, signal.SIGCONT)
     wait_until(lambda: uav_bus.events("mission_complete"), 60, "mission_complete")
     never_enters([tuple(p["xy"]) for p in read_track(tmp_path / "track.jsonl")],  # type: ignore[misc]
                  poly)

@@ -27,6 +27,7 @@ from shapely import STRtree
 from shapely.geometry import LineString, Point
 
 import planner_core as pc
+from agents.planner import lead_time
 from fleet.contract import messages as wire
 from fleet.contract.geodesy import LocalFrame
 from fleet.contract.to_planner import planner_zones
@@ -85,6 +86,8 @@ class PlannerCore:
         self._settle_deadline = self._started + settle_s
         self._deferred: str | None = None
         self._zone_cache: dict[tuple[str, int], tuple[pc.Zone, ...]] = {}
+        self._pending: tuple[lead_time.Pending, ...] = ()  # known zones that open later
+        self._lead: tuple[pc.Zone, ...] = ()  # those the current plan avoids (they fall due)
         self._leg_lines: tuple[tuple[pc.Leg, ...], STRtree, list[Any]] | None = None
 
     # --- inputs ---------------------------------------------------------------------------
@@ -143,6 +146,9 @@ class PlannerCore:
     def on_map(self, state: MapState) -> wire.Path | None:
         self.map = state
         self.zones = self._convert(state)
+        self._pending = lead_time.pending_zones(
+            state.zones, state.active_zone_ids, datetime.fromtimestamp(self._wall(), UTC),
+            self._planner_zone)
         if self.mission is None:
             return None
         if self.mission_complete():
@@ -166,6 +172,35 @@ class PlannerCore:
                 out.append(got[0])
         self._zone_cache = {k: (v,) for k, v in cache.items()}
         return tuple(sorted(out, key=lambda z: z.id))
+
+    def _planner_zone(self, zone: wire.Zone) -> pc.Zone | None:
+        got = planner_zones([zone], [zone.id], self.frame, self._ground_amsl_m)
+        return got[0] if got else None
+
+    def _planning_zones(self) -> tuple[pc.Zone, ...]:
+        """The active zones and the lead-time zones the plan avoids (``lead_time``)."""
+        by_id = {z.id: z for z in self._lead} | {z.id: z for z in self.zones}
+        return tuple(sorted(by_id.values(), key=lambda z: z.id))
+
+    def _lead_due(self, plan: pc.Plan) -> tuple[pc.Zone, ...]:
+        assert self.mission is not None
+        return lead_time.due(self._pending, datetime.fromtimestamp(self._wall(), UTC),
+                             lead_time.remaining_time_s(plan, self.mission))
+
+    def _plan_4d(self) -> pc.Plan:
+        """Plan on the active zones, then again with the lead-time zones that fall due within
+        the plan's time, until none more does (``lead_time``)."""
+        lead: tuple[pc.Zone, ...] = ()
+        self._lead = lead
+        plan = pc.plan(self._problem())
+        for _round in self._pending:
+            have = {z.id for z in lead}
+            more = tuple(z for z in self._lead_due(plan) if z.id not in have)
+            if not more:
+                break
+            self._lead = lead = lead + more
+            plan = pc.plan(self._problem())
+        return plan
 
     def _touches_no_leg(self, change: pc.ZoneChange) -> bool:
         """Only added zones, none of which meets a leg: the plan stays exactly as it is (an
@@ -198,7 +233,7 @@ class PlannerCore:
         assert start is not None
         targets = tuple(self.frame.to_local(*t.position) for t in m.targets)
         skip = tuple(i for i, t in enumerate(m.targets) if t.id in done)
-        return pc.Problem(start, self.frame.to_local(*m.final), targets, self.zones,
+        return pc.Problem(start, self.frame.to_local(*m.final), targets, self._planning_zones(),
                           margin_m=m.margin_m, altitude_m=m.altitude_m,
                           ordering="fixed" if m.ordered else m.ordering, skip=skip)
 
@@ -210,7 +245,7 @@ class PlannerCore:
             return None
         t0 = self._perf()
         self._blind = self.progress.position is None  # no telemetry yet: flying or not?
-        self.plan = pc.plan(self._problem())
+        self.plan = self._plan_4d()
         ms = (self._perf() - t0) * 1e3
         self.full_plans += 1
         info = wire.RepairInfo(full_plan=True, recomputed=list(range(len(self.plan.legs))),
@@ -228,9 +263,11 @@ class PlannerCore:
 
     def _repair(self) -> wire.Path | None:
         assert self.plan is not None and self.mission is not None
-        change = _zone_change(self.plan.problem.zones, self.zones)
+        self._lead = self._lead_due(self.plan)
+        zones = self._planning_zones()
+        change = _zone_change(self.plan.problem.zones, zones)
         if (not change.added and not change.removed) or self._touches_no_leg(change):
-            self.plan = replace(self.plan, problem=replace(self.plan.problem, zones=self.zones),
+            self.plan = replace(self.plan, problem=replace(self.plan.problem, zones=zones),
                                 field_cache=None)
             self._valid_for_now()
             return None
@@ -247,10 +284,12 @@ class PlannerCore:
                      and new.escape is None and new.status == self.plan.status)
         if unchanged:
             # Nothing the vehicle flies changed: keep the published plan, now valid for this map.
-            self.plan = replace(self.plan, problem=replace(self.plan.problem, zones=self.zones),
+            self.plan = replace(self.plan, problem=replace(self.plan.problem, zones=zones),
                                 field_cache=None)
             self._valid_for_now()
             return None
+        if {z.id for z in self._lead_due(new)} - {z.id for z in self._lead}:
+            return self._full_plan("map")  # the detour makes more lead-time zones fall due
         self.plan = new
         self.repairs += 1
         info = wire.RepairInfo(full_plan=False, kept=list(report.kept),
