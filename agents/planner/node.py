@@ -3,8 +3,11 @@
 Subscribes (all under ``fleet/<name>/``): the map (``MapSubscriber``: in revision order, a gap
 or a miss re-reads the snapshot), ``uav/<id>/mission`` (advanced subscriber with history, so a
 restarted agent gets the current mission from the publisher's cache) and
-``uav/<id>/telemetry``. Publishes ``uav/<id>/path`` on an advanced publisher (cache: a vehicle
-that starts late gets the latest path). Answers ``uav/<id>/planner_status``; holds the
+``uav/<id>/telemetry``, and ``map/heartbeat`` (on the bus thread: the planner's own map lease,
+reported in its status as ``map_lease``; a path made while it is expired is logged as such —
+the planner still plans on the map it has, the vehicle holds on its own lease). Publishes
+``uav/<id>/path`` on an advanced publisher (cache: a vehicle that starts late gets the latest
+path). Answers ``uav/<id>/planner_status``; holds the
 liveliness token ``alive/planner/<id>``.
 
 One worker thread handles every input in arrival order and does nothing between inputs (it
@@ -31,6 +34,7 @@ from agents.planner.separation import SeparationAgent
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.bus import declare_message_publisher, json_encoding
+from fleet.contract.lease import MapLease, hear_heartbeat
 from fleet.contract.operating_area import AreaCheck
 from fleet.contract.rejections import Rejections, validation_reason
 from fleet.services.map_client import (
@@ -68,6 +72,8 @@ class PlannerNode:
         self.time_scale = time_scale
         self.separation: SeparationAgent | None = None
         self._intent_pub: ext.AdvancedPublisher | None = None
+        self.lease = MapLease()  # heard on the bus thread, applied on the worker: the lock
+        self._lease_lock = threading.Lock()
 
     def _key(self, topic: str) -> str:
         return keys.uav(self.fleet, self.uav_id, topic)
@@ -101,6 +107,8 @@ class PlannerNode:
             lambda s: put(("telemetry", (str(s.key_expr), s.payload.to_bytes()))))
         status_q = session.declare_queryable(self._key("planner_status"),
                                              lambda q: put(("status", q)))
+        heartbeat_sub = session.declare_subscriber(  # off the worker: it stays idle
+            keys.map_heartbeat(self.fleet), lambda s: self._on_heartbeat(s.payload.to_bytes()))
         token = session.liveliness().declare_token(
             keys.alive(self.fleet, PLANNER_ROLE, self.uav_id))
         with MapSubscriber(session, self.fleet, on_update=lambda st, _c: put(("map", st))):
@@ -115,8 +123,22 @@ class PlannerNode:
                 while not stop.is_set():
                     self._step(publisher, timeout_s=self._timeout_s())
             finally:
-                for d in (*declared, token, status_q, telemetry_sub, mission_sub, publisher):
+                for d in (*declared, token, status_q, heartbeat_sub, telemetry_sub, mission_sub,
+                          publisher):
                     d.undeclare()  # type: ignore[attr-defined]
+
+    def _on_heartbeat(self, raw: bytes) -> None:
+        with self._lease_lock:
+            hear_heartbeat(self.lease, raw, time.monotonic(), fleet=self.fleet,
+                           rejections=self.rejections, lease_s_fixed=False)
+
+    def lease_state(self) -> tuple[str | None, str]:
+        """("fresh" | "expired" | None before any heartbeat, why it is not fresh)."""
+        with self._lease_lock:
+            now = time.monotonic()
+            if self.lease.heard_revision < 0:
+                return None, self.lease.reason(now)
+            return ("fresh" if self.lease.fresh(now) else "expired"), self.lease.reason(now)
 
     def _timeout_s(self) -> float | None:
         """How long the worker may block: until a deferred plan falls due, or forever."""
@@ -162,12 +184,16 @@ class PlannerNode:
             return core.tick()
         if what == "map":
             assert isinstance(payload, MapState)
+            with self._lease_lock:
+                self.lease.applied(payload.revision, payload.digest)
             return core.on_map(payload)
         if what == "intent":
             return self._on_intent(payload)
         if what == "status":
             assert isinstance(payload, zenoh.Query)
+            lease, why = self.lease_state()
             status = core.status().model_copy(update={
+                "map_lease": lease, "map_lease_reason": why,
                 "rejected_inputs": self.rejections.count,
                 "last_rejection": self.rejections.last,
                 **(separation_status(self.separation) if self.separation else {})})
@@ -231,6 +257,10 @@ class PlannerNode:
                 self._intent_pub.put(wire.to_json_bytes(intent))
             self.published += 1
             info = path.repair
+            lease, why = self.lease_state()
+            if lease == "expired":  # it says so: the path may miss zones it cannot know of
+                log.warning("path %d planned on map %d with the map lease expired (%s)",
+                            path.path_revision, path.map_revision, why)
             log.info("path %d for map %d: %s, %d legs (%d recomputed) in %.1f ms",
                      path.path_revision, path.map_revision,
                      "full plan" if info.full_plan else "repair", len(path.legs),

@@ -625,6 +625,10 @@ class PlannerStatus(WireModel):
     conflicts_resolved: dict[str, int] = Field(default_factory=dict)  # method -> count
     conflicts_unresolved: int = Field(default=0, ge=0)
     last_resolution: IntentResolution | None = None
+    #: the planner's own map lease (docs/links.md): "expired" while it plans on a map that may
+    #: miss zones (it still plans; the vehicle holds on its own lease); None: no heartbeat yet
+    map_lease: Literal["fresh", "expired"] | None = None
+    map_lease_reason: str = Field(default="", max_length=512)
 
 
 # --- the coordinator (fleet missions, allocation status) ----------------------------------
