@@ -107,11 +107,14 @@ def start_coordinator(processes: Processes, bus_flags: list[str], log: Path,
 
 
 def start_uav(processes: Processes, uav: str, start_xy: XY, bus_flags: list[str],
-              run_dir: Path, time_scale: float, wrap: list[str] | None = None) -> None:
-    """A planner agent and a sim vehicle for ``uav`` (inside ``wrap``, e.g. a namespace)."""
+              run_dir: Path, time_scale: float, wrap: list[str] | None = None,
+              planner_bus: tuple[list[str], list[str]] | None = None) -> None:
+    """A planner agent and a sim vehicle for ``uav`` (inside ``wrap``, e.g. a namespace);
+    ``planner_bus`` = (wrap, bus flags) puts the planner elsewhere (e.g. the ground host)."""
     pre = wrap or []
-    processes.start([*pre, sys.executable, "-m", "agents.planner", "--uav", uav, *bus_flags,
-                     "--log-level", "INFO"], run_dir / f"planner-{uav}.log")
+    planner_pre, planner_flags = planner_bus or (pre, bus_flags)
+    processes.start([*planner_pre, sys.executable, "-m", "agents.planner", "--uav", uav,
+                     *planner_flags, "--log-level", "INFO"], run_dir / f"planner-{uav}.log")
     lon, lat = FRAME.to_wgs84(*start_xy)
     vehicle = processes.start(
         [*pre, sys.executable, "-m", "sim_agents.vehicle", "--uav", uav, *bus_flags,

@@ -8,7 +8,8 @@ first target: it holds on its map lease; the coordinator sees it unreachable, th
 gives its targets to ``g2``. The link heals once ``g2`` has visited one of them; ``n1`` is back
 (the coordinator shares what is left again, from where each UAV is): **every target is visited
 exactly once** (from both UAVs' progress and telemetry), none that ``g2`` took is flown by
-``n1``, and the coordinator's allocation agrees.
+``n1``, and the coordinator's allocation agrees. The twin with ``n1``'s planner on the ground
+host (it answers all through the cut): ``n1`` is unreachable, never lost, nothing re-shared.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import pytest
 import zenoh
 
 from fleet.contract import messages as wire
-from fleet.contract.bus import BusSettings, open_session
+from fleet.contract.bus import open_session
 from fleet.services.map_client import MapClient
 from tests.conftest import (
     MapServiceRunner,
@@ -58,35 +59,56 @@ def uav_host(processes: Processes) -> Iterator[UavHost]:
     yield from netns_or_skip(processes, "r")
 
 
-def test_a_uav_cut_off_past_its_limit_is_re_shared_and_after_the_heal_each_target_once(
-        uav_host: UavHost, processes: Processes, tmp_path: Path) -> None:
+@pytest.fixture
+def ground(uav_host: UavHost, processes: Processes, tmp_path: Path) -> tuple[Router, int]:
+    """The ground router: on loopback for the ground side, on the veth for the UAV host."""
     local_port, veth_port = free_port(), free_port()
     endpoint = f"tcp/127.0.0.1:{local_port}"
     proc = processes.start(fleet_argv("router", "--listen", endpoint, "--listen",
                                       f"tcp/{uav_host.ground_ip}:{veth_port}"),
                            tmp_path / "ground-router.log")
     wait_until(lambda: port_open(local_port) or proc.poll() is not None, 20, "ground router")
-    router = Router(endpoint, proc)
-    fleet = "reshare"
-    with open_session(BusSettings(mode="client", connect=(endpoint,), fleet=fleet)) as session:
-        _run(session, uav_host, router, veth_port, fleet, processes, tmp_path)
+    return Router(endpoint, proc), veth_port
 
 
-def _run(session: zenoh.Session, uav_host: UavHost, router: Router, veth_port: int,
-         fleet: str, processes: Processes, tmp_path: Path) -> None:
+def _fleet(session: zenoh.Session, uav_host: UavHost, ground: tuple[Router, int], fleet: str,
+           processes: Processes, tmp_path: Path, coordinator_args: list[str], *,
+           planner_on_ground: bool = False) -> None:
+    """Map service and coordinator on the ground, ``g2`` on the ground, ``n1``'s vehicle (and
+    its planner unless ``planner_on_ground``) on the UAV host behind its own router."""
+    router, veth_port = ground
     client = MapClient(session, fleet, timeout_s=5.0)
     MapServiceRunner(router, fleet, tmp_path / "zones.db", processes, tmp_path).start(client)
-    ground = router.bus_flags(fleet)
-    start_coordinator(processes, ground, tmp_path / "coordinator.log",
-                      "--lost-after-s", "2", "--unreachable-max-s", "4")
+    flags = router.bus_flags(fleet)
+    start_coordinator(processes, flags, tmp_path / "coordinator.log", *coordinator_args)
     uav_router = processes.start(
         uav_host.argv(fleet_argv("router", "--listen", UAV_ROUTER, "--connect",
                                  f"tcp/{uav_host.ground_ip}:{veth_port}")),
         tmp_path / "uav-router.log")
     wait_ready_line(uav_router, 20)
     start_uav(processes, "n1", STARTS["n1"], ["--connect", UAV_ROUTER, "--fleet", fleet],
-              tmp_path, SCALE, wrap=uav_host.argv([]))
-    start_uav(processes, "g2", STARTS["g2"], ground, tmp_path, SCALE)
+              tmp_path, SCALE, wrap=uav_host.argv([]),
+              planner_bus=([], flags) if planner_on_ground else None)
+    start_uav(processes, "g2", STARTS["g2"], flags, tmp_path, SCALE)
+
+
+def _n1_en_route(rec: FleetRecorder) -> bool:
+    t = rec.last("n1")
+    return (t is not None and t.state is wire.VehicleState.EN_ROUTE
+            and local(t.position)[0] >= 100.0)
+
+
+def test_a_uav_cut_off_past_its_limit_is_re_shared_and_after_the_heal_each_target_once(
+        uav_host: UavHost, ground: tuple[Router, int], processes: Processes,
+        tmp_path: Path) -> None:
+    fleet = "reshare"
+    with open_session(ground[0].settings(fleet)) as session:
+        _fleet(session, uav_host, ground, fleet, processes, tmp_path,
+               ["--lost-after-s", "2", "--unreachable-max-s", "4"])
+        _run(session, uav_host, fleet, tmp_path)
+
+
+def _run(session: zenoh.Session, uav_host: UavHost, fleet: str, tmp_path: Path) -> None:
     rec = FleetRecorder(session, fleet)
     states: set[str] = set()
     try:
@@ -96,12 +118,7 @@ def _run(session: zenoh.Session, uav_host: UavHost, router: Router, veth_port: i
         assert {u.uav_id: sorted(u.targets) for u in first.uavs} == {
             "n1": ["A1", "A2"], "g2": ["B1", "B2"]}
 
-        def n1_en_route() -> bool:
-            t = rec.last("n1")
-            return (t is not None and t.state is wire.VehicleState.EN_ROUTE
-                    and local(t.position)[0] >= 100.0)
-
-        wait_until(n1_en_route, 60, "n1 en route to A1", 0.05)
+        wait_until(lambda: _n1_en_route(rec), 60, "n1 en route to A1", 0.05)
         uav_host.partition()
         cut_at = time.monotonic()
 
@@ -141,3 +158,42 @@ def _run(session: zenoh.Session, uav_host: UavHost, router: Router, veth_port: i
     assert done_by == {t: next(iter(by)) for t, by in visits.items()}, final
     assert {u.uav_id: u.state for u in final.uavs}["n1"] != "lost", final
     print(f"n1 lost {lost_after_s:.1f} s after the cut; g2 took {taken}; visits {visits}")
+
+
+def test_with_its_planner_on_the_ground_a_cut_off_uav_is_unreachable_not_lost(
+        uav_host: UavHost, ground: tuple[Router, int], processes: Processes,
+        tmp_path: Path) -> None:
+    """The issue's case: ``n1``'s planner runs on the ground host, so it answers all through
+    the cut. ``n1`` is cut off for 20 s, past the Zenoh link lease (10 s) and the coordinator's
+    grace (2 s): the old rule (planner alive = the vehicle died) made it lost and re-shared
+    its targets; now it is unreachable (default bound 120 s), keeps them, and after the heal
+    flies them itself: no re-share, every target exactly once."""
+    fleet = "gplanner"
+    with open_session(ground[0].settings(fleet)) as session:
+        _fleet(session, uav_host, ground, fleet, processes, tmp_path, ["--lost-after-s", "2"],
+               planner_on_ground=True)
+        rec = FleetRecorder(session, fleet)
+        states: set[str] = set()
+        try:
+            submit(session, fleet_mission(fleet, STARTS, TARGETS, speed_m_s=SPEED_M_S))
+            first = allocation(session, fleet)
+            assert first is not None
+            wait_until(lambda: _n1_en_route(rec), 60, "n1 en route to A1", 0.05)
+            uav_host.partition()
+            cut_at = time.monotonic()
+            while time.monotonic() < cut_at + 20.0:
+                st = allocation(session, fleet)
+                if st is not None:
+                    states |= {u.state for u in st.uavs if u.uav_id == "n1"}
+                time.sleep(0.3)
+            during = allocation(session, fleet)
+            uav_host.heal()
+            wait_until(lambda: completed(rec, STARTS), 150, "both missions complete", 0.2)
+            final = allocation(session, fleet)
+        finally:
+            rec.close()
+    assert "unreachable" in states and "lost" not in states, states
+    assert during is not None and during.revision == first.revision  # nothing re-shared
+    visits = rec.visits()
+    assert visits == {"A1": {"n1"}, "A2": {"n1"}, "B1": {"g2"}, "B2": {"g2"}}, visits
+    assert final is not None and final.targets_done == len(TARGETS), final
