@@ -16,6 +16,12 @@ intent), and we report:
   alone (``conflicts_with`` of the unresolved intent against the same intents). Also the
   process CPU time of each ``resolve`` (less sensitive to other load on the machine).
 
+Index vs brute force (``--compare``, the default): every instance is resolved twice in the same
+run, with the space/time index (``IntentIndex``: whole (t, x, y, z) boxes stacked, one
+vectorised query; the same-time prefilter of segment pairs) and without it (the per-intent
+box loop and the segment-box prefilter of before); the results must be identical (methods,
+levels, holds) and the CPU of both is reported.
+
 Run: ``python -m benchmarks.bench_separation [--uavs 20 50] [--seeds 3]``.
 """
 
@@ -28,14 +34,23 @@ import os
 import platform
 import random
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager, nullcontext
 from typing import Any
 
 import numpy as np
 
 import planner_core as pc
+import planner_core.separation as sep
 from agents.planner.deconflict import Flight, all_clear, resolve, trajectory_of
 from fleet.operator.scenarios.fleet_scenario import resolve_fleet_scenario
-from planner_core.separation import Kinematics, Minima, closest_approach, conflicts_with
+from planner_core.separation import (
+    Kinematics,
+    Minima,
+    Trajectory,
+    closest_approach,
+    conflicts_with,
+)
 
 MINIMA = Minima(30.0, 15.0, 5.0)
 KIN = Kinematics(12.0, 3.0)
@@ -58,6 +73,72 @@ def missions(n: int, seed: int, zones: tuple[pc.Zone, ...]) -> list[tuple[str, p
         flight = Flight(t0=rng.uniform(0, 60), alt_m=60.0, kin=KIN, min_alt_m=30.0,
                         max_alt_m=120.0)
         out.append((f"uav{k:02d}", plan, flight))
+    return out
+
+
+def _brute_near(self: sep.IntentIndex, a: Trajectory, minima: Minima, *,
+                any_time: bool = False) -> dict[str, Trajectory]:
+    """The members near ``a`` as before the index: a loop over every member's points."""
+    pa = a.points
+    lo = pa[:, 1:3].min(axis=0) - minima.horizontal_m
+    hi = pa[:, 1:3].max(axis=0) + minima.horizontal_m
+    out = {}
+    for key, t in self.members.items():
+        q = t.points[:, 1:3]
+        if np.all(q.max(axis=0) >= lo) and np.all(q.min(axis=0) <= hi):
+            out[key] = t
+    return out
+
+
+@contextmanager
+def brute_force() -> Iterator[None]:
+    """Resolve as before the index: no same-time prefilter, the per-member loop."""
+    near = sep.IntentIndex.near
+    sep.SAME_TIME_PREFILTER = False
+    sep.IntentIndex.near = _brute_near  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        sep.SAME_TIME_PREFILTER = True
+        sep.IntentIndex.near = near  # type: ignore[method-assign]
+
+
+def compare(n: int, seed: int) -> dict[str, Any]:
+    """The same instance resolved with the index and by brute force: same results? CPU."""
+    zones = resolve_fleet_scenario("city").zones
+    ms = missions(n, seed, zones)
+    out: dict[str, Any] = {"uavs": n, "seed": seed}
+    results = {}
+    for mode in ("brute_force", "indexed", "brute_force", "indexed"):  # twice each: the min
+        done: dict[str, Any] = {}
+        lat, cpu = [], []
+        ctx = brute_force() if mode == "brute_force" else nullcontext()
+        calls = [0]
+        kernel = sep._pair_min
+
+        def counted(*a: Any, _calls: list[int] = calls, _kernel: Any = kernel,
+                    **kw: Any) -> Any:
+            _calls[0] += 1
+            return _kernel(*a, **kw)
+
+        sep._pair_min = counted
+        with ctx:
+            c_all = time.process_time()
+            for u, plan, flight in ms:
+                higher = {v: done[v].trajectory for v in done}
+                t, c = time.perf_counter(), time.process_time()
+                done[u] = resolve(plan, flight, higher, MINIMA)
+                lat.append((time.perf_counter() - t) * 1e3)
+                cpu.append((time.process_time() - c) * 1e3)
+            total = time.process_time() - c_all
+        sep._pair_min = kernel
+        results[mode] = {u: (r.method, r.alt_m, dict(r.holds)) for u, r in done.items()}
+        if mode in out and out[mode]["cpu_total_s"] <= total:
+            continue  # keep the faster of the two passes (less disturbed by other load)
+        out[mode] = {"latency_ms": _pct(lat), "latency_cpu_ms": _pct(cpu),
+                     "cpu_total_s": round(total, 3), "exact_kernel_calls": calls[0]}
+    out["same_results"] = results["brute_force"] == results["indexed"]
+    out["load"] = [round(x, 1) for x in os.getloadavg()]
     return out
 
 
@@ -113,12 +194,16 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--uavs", type=int, nargs="+", default=[20, 50])
     ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--no-compare", action="store_true",
+                    help="skip the index vs brute-force comparison")
     args = ap.parse_args()
     print(json.dumps({"machine": platform.processor() or platform.machine(),
                       "python": platform.python_version(), "load": os.getloadavg()}))
     for n in args.uavs:
         for seed in range(args.seeds):
             print(json.dumps(run(n, seed)), flush=True)
+            if not args.no_compare:
+                print(json.dumps(compare(n, seed)), flush=True)
 
 
 if __name__ == "__main__":

@@ -299,6 +299,60 @@ def _as_segments(p: NDArray[np.float64]) -> NDArray[np.float64]:
     return p if len(p) >= 2 else np.vstack([p, p])
 
 
+#: The same-time prefilter (:func:`_same_time_near`) on; off only for a benchmark's baseline
+#: (benchmarks/bench_separation.py): the results are the same either way.
+SAME_TIME_PREFILTER = True
+
+
+def _interp(p0: NDArray[np.float64], p1: NDArray[np.float64],
+            t: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Positions (x, y, z) on segments ``p0``–``p1`` (rows ``(t, x, y, z)``) at times ``t``,
+    as the exact kernel takes them (a zero-duration segment: at its start)."""
+    dt = p1[:, 0] - p0[:, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = np.where(dt > 0, (t - p0[:, 0]) / dt, 0.0)
+    w = np.clip(w, 0.0, 1.0)[:, None]
+    out: NDArray[np.float64] = p0[:, 1:] + w * (p1[:, 1:] - p0[:, 1:])
+    return out
+
+
+def _same_time_near(a0: NDArray[np.float64], a1: NDArray[np.float64],
+                    b0: NDArray[np.float64], b1: NDArray[np.float64],
+                    minima: Minima) -> NDArray[np.bool_]:
+    """For segment pairs (rows: A from ``a0`` to ``a1``, B from ``b0`` to ``b1``): False where
+    they cannot lose separation. A necessary condition, tighter than the boxes of the whole
+    segments: a conflict at (t, s), ``|t - s| <= T``, has t in ``W = [max(a_t0, b_t0 - T),
+    min(a_t1, b_t1 + T)]`` and s in ``[W_lo - T, W_hi + T]`` within B's span, so A's box over
+    W and B's box over that window must come within H horizontally and V vertically (boxes
+    grown by a micrometre against rounding). Two segments that cross the same place at
+    different times are dropped here, not in the exact kernel."""
+    big_t = minima.time_s
+    lo = np.maximum(a0[:, 0], b0[:, 0] - big_t)
+    hi = np.minimum(a1[:, 0], b1[:, 0] + big_t)
+    blo = np.maximum(b0[:, 0], lo - big_t)
+    bhi = np.minimum(b1[:, 0], hi + big_t)
+    n = len(lo)
+    q = _interp(np.concatenate([a0, a0, b0, b0]), np.concatenate([a1, a1, b1, b1]),
+                np.concatenate([lo, hi, blo, bhi]))  # one pass: A at lo, hi; B at blo, bhi
+    amin, amax = np.minimum(q[:n], q[n:2 * n]), np.maximum(q[:n], q[n:2 * n])
+    bmin, bmax = np.minimum(q[2 * n:3 * n], q[3 * n:]), np.maximum(q[2 * n:3 * n], q[3 * n:])
+    grow = np.array([minima.horizontal_m, minima.horizontal_m, minima.vertical_m]) + 1e-6
+    ok: NDArray[np.bool_] = np.all((bmax >= amin - grow) & (bmin <= amax + grow), axis=1)
+    return ok & (lo <= hi + 1e-9)
+
+
+def _keep_same_time(pairs: NDArray[np.intp], pa: NDArray[np.float64],
+                    p0: NDArray[np.float64], p1: NDArray[np.float64],
+                    minima: Minima) -> NDArray[np.intp]:
+    """``pairs`` (i: segment of A in ``pa``, j: row of ``p0``/``p1``) that pass
+    :func:`_same_time_near`."""
+    if not SAME_TIME_PREFILTER or len(pairs) == 0:
+        return pairs
+    i, j = pairs[:, 0], pairs[:, 1]
+    out: NDArray[np.intp] = pairs[_same_time_near(pa[i], pa[i + 1], p0[j], p1[j], minima)]
+    return out
+
+
 def first_conflict(a: Trajectory, b: Trajectory, minima: Minima, *,
                    stop_at_any: bool = False) -> Conflict | None:
     """The earliest segment of ``a`` that loses separation with ``b`` (None: they are clear).
@@ -321,7 +375,7 @@ def first_conflict(a: Trajectory, b: Trajectory, minima: Minima, *,
             & (bb[None, :, 3] >= ba[:, None, 2] - h) & (bb[None, :, 2] <= ba[:, None, 3] + h)
             & (bb[None, :, 5] >= ba[:, None, 4] - h) & (bb[None, :, 4] <= ba[:, None, 5] + h)
             & (bb[None, :, 7] > ba[:, None, 6] - v) & (bb[None, :, 6] < ba[:, None, 7] + v))
-    pairs = np.argwhere(near)
+    pairs = _keep_same_time(np.argwhere(near), pa, pb[:-1], pb[1:], minima)
     if len(pairs) == 0:
         return None
     h2 = (h - _EPS_M) ** 2 if h > _EPS_M else 0.0
@@ -394,7 +448,7 @@ class TrajectorySet:
                 & (bk[None, :, 7] > ba[:, None, 6] - v) & (bk[None, :, 6] < ba[:, None, 7] + v))
         pairs = np.argwhere(near)
         pairs[:, 1] = keep[pairs[:, 1]]
-        return pairs
+        return _keep_same_time(pairs, _as_segments(a.points), self.p0, self.p1, minima)
 
     def conflicts(self, a: Trajectory, minima: Minima, *,
                   stop_at_any: bool = False) -> dict[str, Conflict]:
@@ -425,19 +479,41 @@ class TrajectorySet:
         return out
 
 
+class IntentIndex:
+    """Trajectories indexed by their whole (t, x, y, z) bounding boxes, stacked once: a query
+    is one vectorised overlap test instead of a loop over the members. :meth:`near` keeps the
+    members whose box comes within the minima of a trajectory's box (in the horizontal only,
+    ``any_time``: at any time shift or flight level); only those can conflict with it, so
+    checking against them gives the same conflicts as checking against all."""
+
+    def __init__(self, members: Mapping[str, Trajectory]) -> None:
+        self.members = dict(members)
+        self.keys = list(self.members)
+        self.boxes = np.array([self.members[k].box for k in self.keys], dtype=float) \
+            .reshape(-1, 8)
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def near(self, a: Trajectory, minima: Minima, *, any_time: bool = False,
+             ) -> dict[str, Trajectory]:
+        if not self.keys:
+            return {}
+        h, v, big_t = minima.horizontal_m, minima.vertical_m, minima.time_s
+        w, b = a.box, self.boxes
+        ok = ((b[:, 3] >= w[2] - h) & (b[:, 2] <= w[3] + h)
+              & (b[:, 5] >= w[4] - h) & (b[:, 4] <= w[5] + h))
+        if not any_time:
+            ok &= ((b[:, 1] >= w[0] - big_t) & (b[:, 0] <= w[1] + big_t)
+                   & (b[:, 7] > w[6] - v) & (b[:, 6] < w[7] + v))
+        return {self.keys[k]: self.members[self.keys[k]] for k in np.flatnonzero(ok)}
+
+
 def near_in_space(a: Trajectory, others: Mapping[str, Trajectory],
                   minima: Minima) -> dict[str, Trajectory]:
     """The trajectories of ``others`` whose horizontal box comes within the horizontal minimum
     of ``a``'s (the others cannot conflict with ``a`` at any time shift or flight level)."""
-    pa = a.points
-    lo, hi = pa[:, 1:3].min(axis=0) - minima.horizontal_m, pa[:, 1:3].max(axis=0) \
-        + minima.horizontal_m
-    out = {}
-    for key, t in others.items():
-        q = t.points[:, 1:3]
-        if np.all(q.max(axis=0) >= lo) and np.all(q.min(axis=0) <= hi):
-            out[key] = t
-    return out
+    return IntentIndex(others).near(a, minima, any_time=True)
 
 
 # --- measured separation (T = 0) -------------------------------------------------------------

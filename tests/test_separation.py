@@ -132,8 +132,9 @@ def test_closest_approach_is_a_lower_bound_attained_at_its_time(pa, pb, shift):
     # |r(t)|^2 at t_s is zero, or t_s is an interval end
     if not np.any(np.isclose(times, ap.t_s, atol=1e-9)):
         eps = 1e-4
-        qm = math.dist(a.at(ap.t_s - eps), b.at(ap.t_s - eps))  # type: ignore[arg-type]
-        qp = math.dist(a.at(ap.t_s + eps), b.at(ap.t_s + eps))  # type: ignore[arg-type]
+        tm, tp = max(ap.t_s - eps, lo), min(ap.t_s + eps, hi)  # within the common time
+        qm = math.dist(a.at(tm), b.at(tm))  # type: ignore[arg-type]
+        qp = math.dist(a.at(tp), b.at(tp))  # type: ignore[arg-type]
         assert qm >= ap.distance_m - 1e-6 and qp >= ap.distance_m - 1e-6
 
 
@@ -175,3 +176,70 @@ def test_the_stacked_set_finds_exactly_the_pairwise_conflicts(others, own):
         assert got[k].segment == want[k].segment
         assert got[k].horizontal_m == pytest.approx(want[k].horizontal_m, abs=1e-6)
     assert bool(TrajectorySet(members).conflicts(a, m, stop_at_any=True)) == bool(want)
+
+
+def _brute_force(a: Trajectory, members: dict[str, Trajectory], m: Minima) -> dict[str, tuple]:
+    """Every segment pair through the exact kernel, no prefilter at all: per member, the
+    earliest segment of ``a`` in conflict and the least horizontal distance on it."""
+    from planner_core.separation import _EPS_M, _as_segments, _pair_min
+    h2 = (m.horizontal_m - _EPS_M) ** 2
+    pa = _as_segments(a.points)
+    out = {}
+    for key, b in members.items():
+        pb = _as_segments(b.points)
+        for i in range(len(pa) - 1):
+            got = [g for j in range(len(pb) - 1)
+                   if (g := _pair_min(pa[i], pa[i + 1], pb[j], pb[j + 1], m)) is not None
+                   and g[0] < h2]
+            if got:
+                out[key] = (i, math.sqrt(min(g[0] for g in got)))
+                break
+    return out
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.lists(st.tuples(coord, coord, st.floats(0, 60)), min_size=2, max_size=5),
+                min_size=1, max_size=6),
+       st.lists(st.tuples(coord, coord, st.floats(0, 60)), min_size=2, max_size=5),
+       st.lists(st.floats(0, 40), min_size=6, max_size=6), st.floats(0, 20))
+def test_the_index_and_the_same_time_prefilter_find_exactly_the_brute_force_conflicts(
+        others, own, starts, buffer_s):
+    """indexed == brute force: the intents kept by the index (whole (t, x, y, z) boxes) and the
+    segment pairs kept by the same-time prefilter give exactly the conflicts of checking every
+    segment pair of every intent in the exact kernel — and the same as with the prefilter off."""
+    import planner_core.separation as sep
+    from planner_core.separation import IntentIndex, TrajectorySet, conflicts_with
+    members = {f"u{k}": Trajectory.of([(starts[k] + 25.0 * i, x, y, z) for i, (x, y, z) in
+                                       enumerate(pts)]) for k, pts in enumerate(others)}
+    a = Trajectory.of([(25.0 * i, x, y, z) for i, (x, y, z) in enumerate(own)])
+    m = Minima(30.0, 15.0, buffer_s)
+    want = _brute_force(a, members, m)
+    near = IntentIndex(members).near(a, m)
+    assert set(want) <= set(near)  # the index never drops an intent in conflict
+    for got in (TrajectorySet(near).conflicts(a, m), conflicts_with(a, members, m)):
+        assert set(got) == set(want)
+        for k, (seg, dist) in want.items():
+            assert got[k].segment == seg
+            assert got[k].horizontal_m == pytest.approx(dist, abs=1e-6)
+    sep.SAME_TIME_PREFILTER = False
+    try:
+        assert set(TrajectorySet(members).conflicts(a, m)) == set(want)
+    finally:
+        sep.SAME_TIME_PREFILTER = True
+
+
+def test_the_same_time_prefilter_drops_crossings_at_different_times_and_keeps_the_twin():
+    """Two long legs over the same crossing point, 100 s apart: their time spans overlap
+    (100-120 s) and their boxes do (both through the centre), but while both fly they are
+    350 m or more apart: dropped before the exact kernel; the twin at the same time is kept."""
+    from planner_core.separation import _same_time_near
+    a = np.array([[0.0, -600.0, 0.0, 50.0]]), np.array([[120.0, 600.0, 0.0, 50.0]])
+    late = np.array([[100.0, 0.0, -600.0, 50.0]]), np.array([[220.0, 0.0, 600.0, 50.0]])
+    same = np.array([[0.0, 0.0, -600.0, 50.0]]), np.array([[120.0, 0.0, 600.0, 50.0]])
+    m = Minima(30.0, 15.0, 5.0)
+    assert not _same_time_near(*a, *late, m)[0]
+    assert _same_time_near(*a, *same, m)[0]
+    assert first_conflict(line((-600, 0), (600, 0), 0, 120), line((0, -600), (0, 600), 100, 220),
+                          m) is None
+    assert first_conflict(line((-600, 0), (600, 0), 0, 120), line((0, -600), (0, 600), 0, 120),
+                          m) is not None

@@ -43,13 +43,13 @@ import planner_core as pc
 from planner_core.separation import (
     XY,
     Conflict,
+    IntentIndex,
     Kinematics,
     Minima,
     Trajectory,
     TrajectorySet,
     build_trajectory,
     conflicts_with,
-    near_in_space,
     timed_trajectory,
 )
 
@@ -189,7 +189,10 @@ def resolve(plan: pc.Plan, flight: Flight, higher: Mapping[str, Trajectory], min
     """Resolve ``plan`` against every trajectory of ``higher``; see the module docstring."""
     step = delay_step_s if delay_step_s is not None else max(minima.time_s, 1.0)
     base = trajectory_of(plan, flight)
-    found = TrajectorySet(near_in_space(base, higher, minima)).conflicts(base, minima)
+    index = IntentIndex(higher)  # whole boxes stacked once: each query is one overlap test
+    near = index.near(base, minima, any_time=True)  # the same route: level and delay
+    near_set = TrajectorySet(near)
+    found = near_set.conflicts(base, minima)
     tried = 1
     if not found:
         return Resolution("none", plan, flight.alt_m, {}, base, {}, {}, tried)
@@ -200,10 +203,6 @@ def resolve(plan: pc.Plan, flight: Flight, higher: Mapping[str, Trajectory], min
         nonlocal best
         if best is None or _end(traj) < _end(best.trajectory) - 1e-9:
             best = Resolution(method, cand, alt, dict(holds), traj, found, {}, tried)
-
-    near = near_in_space(base, higher, minima)  # the same route: level and delay
-
-    near_set = TrajectorySet(near)
 
     def clear(traj: Trajectory, among: Mapping[str, Trajectory] | None = None) -> bool:
         nonlocal tried
@@ -258,7 +257,7 @@ def resolve(plan: pc.Plan, flight: Flight, higher: Mapping[str, Trajectory], min
         cand = replace(cand, problem=p, report=None, field_cache=None)
         traj = trajectory_of(cand, flight)
         tried += 1
-        conflicts = TrajectorySet(near_in_space(traj, higher, minima)).conflicts(traj, minima)
+        conflicts = TrajectorySet(index.near(traj, minima)).conflicts(traj, minima)
         if not conflicts:
             consider("reroute", cand, flight.alt_m, {}, traj)
             break
