@@ -142,6 +142,9 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
             "min_separation_flown_m": min(
                 (v["horizontal_m"] for v in sep.get("min_separation_flown", {}).values()
                  if v.get("horizontal_m") is not None), default=None),
+            "intent_conformance_max": {  # over the UAVs: each track vs its last intent
+                k: max((c[k] for c in (sep.get("conformance") or {}).values() if c),
+                       default=None) for k in ("horizontal_m", "time_s", "at_time_m")},
             "startup_s": result.get("startup_s"), "incursions": summary.get("incursions"),
             "incursion_list": [(i.uav_id, i.zone_id, round(i.t, 3), i.at) for i in found[:20]],
             "load_avg": os.getloadavg(),

@@ -1,7 +1,7 @@
 """The separation part of a run report: conflicts found and resolved, separation flown.
 
 From the planners' intents: every (UAV, higher-priority UAV) conflict a planner found, and how
-the intent resolved it (``level`` / ``delay`` / ``reroute`` / ``ground_wait``, or
+the intent resolved it (``level`` / ``delay`` / ``reroute`` / ``ground_wait`` / ``hold``, or
 ``unresolved``). From the sim vehicles' exact track logs: per pair, the minimum separation
 actually flown (exact closest approach between the piecewise-linear tracks,
 ``planner_core.separation.closest_approach``): the smallest 3-D distance and the smallest
