@@ -178,7 +178,7 @@ def _published_rate(r: FleetRun, window: tuple[float, float] | None) -> float | 
 
 
 def _count(r: FleetRun) -> int:
-    return sum(len(t) for t in r.tracks.values())
+    return sum(len(t) for t in r.recorder.tracks.values())
 
 
 def _edit(r: FleetRun, state: dict[str, Any], edits: list[tuple[float, int, set[str]]]) -> None:
@@ -188,7 +188,7 @@ def _edit(r: FleetRun, state: dict[str, Any], edits: list[tuple[float, int, set[
 
     k = state["k"]
     state["k"] += 1
-    with r._lock:
+    with r.recorder.lock:
         latest = {}
         for _, p in r.paths:
             latest[p.uav_id] = p
