@@ -58,9 +58,9 @@ from fleet.cli.main import (
     help_text,
 )
 from fleet.console.launch import add_console_arguments, with_console
-from fleet.operator.fleet_run import EndpointInUse, FleetRun, listen_address
-from fleet.operator.fleet_scenario import FleetScenario, resolve_fleet_scenario
-from fleet.operator.scenario import ScenarioError
+from fleet.operator.launch.launcher import EndpointInUse, FleetRun, listen_address
+from fleet.operator.scenarios.fleet_scenario import FleetScenario, resolve_fleet_scenario
+from fleet.operator.scenarios.scenario import ScenarioError
 
 DEFAULT_FLEET_SCENARIO = "city"
 #: The signals that stop a run cleanly (summary and figure written, every child stopped).
@@ -196,7 +196,7 @@ def run_fleet(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
     if run.stopped_by:
         print(f"{run.stopped_by}: stopped every process", file=sys.stderr)
     if args.plot is not None:
-        from fleet.operator.fleet_plot import plot_run
+        from fleet.operator.figures.fleet_plot import plot_run
 
         plot_run(run, args.plot, lonlat=getattr(args, "lonlat", False))  # fleet demo: none
         summary["files"] = {"figure": str(args.plot)}
@@ -280,6 +280,8 @@ def print_summary(summary: dict[str, Any], as_json: bool) -> None:
     sep = summary.get("separation")
     if sep:
         print("  " + separation_line(sep))
+        if sep.get("conformance"):
+            print("  " + conformance_line(sep["conformance"]))
     if summary["stopped_by"]:
         print(f"  stopped early by {summary['stopped_by']}")
     if summary["unreachable"]:
@@ -301,6 +303,19 @@ def separation_line(sep: dict[str, Any]) -> str:
     return (f"separation: {sep['conflicts_found']} conflicts found, resolved: {how}; "
             f"unresolved: {len(sep['unresolved'])}; losses of separation: "
             f"{len(sep['losses_of_separation'])}; {near}")
+
+
+def conformance_line(conf: dict[str, Any]) -> str:
+    """One line: the worst deviation of a flown track from its last intent, per measure."""
+    rows = {u: c for u, c in conf.items() if c}
+    if not rows:
+        return "intent conformance: no track flown under an intent"
+    off = max(rows, key=lambda u: rows[u]["horizontal_m"])
+    late = max(rows, key=lambda u: rows[u]["time_s"])
+    at = max(rows, key=lambda u: rows[u]["at_time_m"])
+    return (f"intent conformance (max over {len(rows)} UAVs): off the path "
+            f"{rows[off]['horizontal_m']} m ({off}), off the schedule {rows[late]['time_s']} s "
+            f"({late}), off the 4-D position {rows[at]['at_time_m']} m ({at})")
 
 
 def cmd_up(args: argparse.Namespace) -> int:
