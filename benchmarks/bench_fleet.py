@@ -180,7 +180,7 @@ def _count(r: FleetRun) -> int:
 
 def _edit(r: FleetRun, state: dict[str, Any], edits: list[tuple[float, int, set[str]]]) -> None:
     """A 30 m square across the current leg ahead of every fifth UAV."""
-    from fleet.cli.errors import NoAnswerError
+    from fleet.contract.errors import NoAnswerError
     from fleet.services.map_client import MapClient, MapServiceError
 
     k = state["k"]

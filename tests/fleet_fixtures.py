@@ -25,7 +25,7 @@ from shapely.geometry import LineString, Point, Polygon
 
 from fleet.contract import keys
 from fleet.contract import messages as wire
-from fleet.contract.bus import declare_message_publisher
+from fleet.contract.bus import declare_topic_publisher
 from tests.conftest import FRAME, Processes, Router
 
 
@@ -43,8 +43,8 @@ class UavBus:
         self.paths: list[Stamped] = []
         self.telemetry: list[Stamped] = []
         self.progress: list[Stamped] = []
-        self.mission_pub = declare_message_publisher(  # as the coordinator does
-            session, keys.uav(fleet, uav, "mission"), "mission", heartbeat_s=0.5)
+        # as the coordinator does
+        self.mission_pub = declare_topic_publisher(session, keys.MISSION, fleet, uav)
         self._subs = [
             session.declare_subscriber(keys.uav(fleet, uav, topic), self._recorder(store, cls))
             for topic, store, cls in (("path", self.paths, wire.Path),

@@ -4,8 +4,11 @@
   no I/O or clock modules either (it is pure: time and randomness are arguments).
 - ``fleet`` never imports ``agents`` or ``sim_agents`` (it starts them as processes).
 - ``agents`` and ``sim_agents`` never import each other (peers behind the same contract).
-- ``fleet.contract`` (the wire) imports neither ``fleet.services`` nor ``fleet.operator``, and
-  ``fleet.services`` never imports ``fleet.operator`` (the operator tools sit on top).
+- ``fleet.contract`` (the wire, the exit codes and error base, the endpoint resolution) imports
+  nothing else of ``fleet``; ``fleet.security`` (credentials, ACL) only the contract;
+  ``fleet.cli`` (the entry point, flag types, ``run_service``) neither the services, the
+  operator tools nor the console; and ``fleet.services`` never imports ``fleet.operator`` (the
+  operator tools sit on top).
 """
 
 from __future__ import annotations
@@ -77,8 +80,11 @@ def imports_under(path: Path, packages: set[str]) -> set[str]:
 
 
 #: (package, packages it must never import)
+ABOVE_SECURITY = {"fleet.cli", "fleet.services", "fleet.operator", "fleet.console"}
 LAYERS = [("agents", {"sim_agents"}), ("sim_agents", {"agents"}),
-          ("fleet/contract", {"fleet.services", "fleet.operator"}),
+          ("fleet/contract", {*ABOVE_SECURITY, "fleet.security"}),
+          ("fleet/security", ABOVE_SECURITY),
+          ("fleet/cli", {"fleet.services", "fleet.operator", "fleet.console"}),
           ("fleet/services", {"fleet.operator"})]
 
 
@@ -102,23 +108,55 @@ def test_layer_checker_catches_a_violation(tmp_path: Path) -> None:
     assert "fleet.contract.keys" in imported_modules(bad)
 
 
+def test_layer_checker_sees_lazy_imports(tmp_path: Path) -> None:
+    """An import inside a function (the contract's old lazy ``from fleet.cli import endpoint``)
+    counts like one at the top; its valid twin, a lazy import of the contract, does not."""
+    bad = tmp_path / "x.py"
+    bad.write_text("def f():\n    from fleet.cli import endpoint\n"
+                   "def g():\n    from fleet.contract import endpoint\n")
+    assert imports_under(bad, {"fleet.cli"}) == {"fleet.cli", "fleet.cli.endpoint"}
+    assert imports_under(bad, {"fleet.security", "fleet.services"}) == set()
+
+
 def test_checker_catches_a_violation(tmp_path: Path) -> None:
     bad = tmp_path / "x.py"
     bad.write_text("import zenoh\nfrom agents.planner import main\nimport time\n")
     assert {"zenoh", "agents", "time"} <= imported_roots(bad)
 
 
+def _keys_call(node: ast.AST) -> bool:
+    """``keys.<function>(...)`` (a key from the keys module)."""
+    if isinstance(node, ast.FormattedValue):
+        node = node.value
+    return (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+            and isinstance(node.func.value, ast.Name) and node.func.value.id == "keys")
+
+
+def _starts_a_chunk(node: ast.AST) -> bool:
+    """A string (or f-string) that starts with ``/``: it extends a key by a chunk."""
+    if isinstance(node, ast.JoinedStr) and node.values:
+        node = node.values[0]
+    return (isinstance(node, ast.Constant) and isinstance(node.value, str)
+            and node.value.startswith("/"))
+
+
 def built_bus_keys(path: Path) -> list[str]:
-    """The f-strings of a source file that build a bus key with a UAV wildcard (``…/uav/*…``):
-    such keys belong in ``fleet.contract.keys`` (``keys.every_uav``), not at the call site."""
+    """The keys a source file builds itself: an f-string with a UAV wildcard (``…/uav/*…``),
+    or a key of the keys module extended by a chunk (``f"{keys.map_edit(f)}/*"``,
+    ``keys.map_edit(f) + "/"``). Keys belong in ``fleet.contract.keys``, not at the call site."""
     tree = ast.parse(path.read_text(), filename=str(path))
     out = []
     for node in ast.walk(tree):
         if isinstance(node, ast.JoinedStr):
             text = "".join(v.value for v in node.values
                            if isinstance(v, ast.Constant) and isinstance(v.value, str))
-            if "uav/*" in text:
+            extended = any(_keys_call(a) and _starts_a_chunk(b)
+                           for a, b in zip(node.values, node.values[1:], strict=False))
+            if "uav/*" in text or extended:
                 out.append(f"line {node.lineno}: {text}")
+        elif (isinstance(node, ast.BinOp) and isinstance(node.op, ast.Add)
+              and _keys_call(node.left) and _starts_a_chunk(node.right)):
+            out.append(f"line {node.lineno}: keys call + a chunk")
     return out
 
 
@@ -139,3 +177,20 @@ def test_the_key_checker_sees_an_f_string_key_and_not_a_call(tmp_path: Path) -> 
                     '"""a docstring may say ``uav/*/telemetry``"""\n')
     assert built_bus_keys(good) == []
     assert built_bus_keys(ROOT / "fleet" / "contract" / "keys.py")  # where they are built
+
+
+def test_the_key_checker_sees_a_keys_call_extended_by_a_chunk(tmp_path: Path) -> None:
+    bad = tmp_path / "x.py"
+    bad.write_text("from fleet.contract import keys\n"
+                   "a = f\"{keys.map_edit('f')}/*\"\n"
+                   "b = keys.map_edit('f') + '/'\n"
+                   "c = keys.map_edit('f') + f'/{a}'\n")
+    assert built_bus_keys(bad) == ["line 2: /*", "line 3: keys call + a chunk",
+                                   "line 4: keys call + a chunk"]
+    # the valid twin: the keys module's own functions, and a key quoted in a message
+    good = tmp_path / "y.py"
+    good.write_text("from fleet.contract import keys\n"
+                    "a = keys.map_edit_any('f')\n"
+                    "b = keys.map_edit_by('f', 'alice')\n"
+                    "m = f\"{keys.map_edit('f')} refused\"\n")
+    assert built_bus_keys(good) == []

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from fleet.cli.errors import ExitCode
+from fleet.contract.errors import ExitCode
 from fleet.services.map_client import MapClient
 from tests.conftest import FRAME, MapServiceRunner, Processes, Router, circle_zone, fleet_argv
 from tests.fleet_fixtures import wait_ready_line

@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 from rich.console import Console
 
-from fleet.cli import endpoint
 from fleet.cli.main import build_parser
+from fleet.contract import endpoint
 from fleet.operator.commands.up_cmd import (
     _JsonFormatter,
     _progress_lines,

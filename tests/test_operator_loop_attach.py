@@ -15,14 +15,14 @@ from pathlib import Path
 
 import pytest
 
-from fleet.cli import endpoint
+from fleet.contract import endpoint
 from fleet.security import credentials
 from fleet.security.launch import fleet_bus
 from tests.conftest import REPO, free_port, wait_until
 from tests.test_fleet_up import alive, pids
 from tests.test_operator_flow import STADIUM, fleet, stop
 
-#: The one log line layout of every process (fleet.cli.errors.configure_logging).
+#: The one log line layout of every process (fleet.contract.errors.configure_logging).
 LOG_LINE = re.compile(r"^(\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d{3})Z "
                       r"(DEBUG|INFO|WARNING|ERROR|CRITICAL) [\w.]+: ")
 #: Python's default asctime layout (local time, no zone), which no process may use any more.

@@ -1,5 +1,5 @@
 """One default for ``--fleet`` on every command: ``$FLEET_NAME``, then the running fleet's
-``RUN_DIR/fleet``, then ``demo`` (``fleet.cli.endpoint.resolve_fleet``) — ``fleet security
+``RUN_DIR/fleet``, then ``demo`` (``fleet.contract.endpoint.resolve_fleet``) — ``fleet security
 init/table`` included."""
 
 from __future__ import annotations

@@ -43,7 +43,7 @@ def test_no_help_shows_rest_markup() -> None:
 
 
 def test_help_text_strips_each_kind_of_markup() -> None:
-    doc = ("``fleet x``: **the** summary (:class:`~fleet.cli.errors.FleetError`, "
+    doc = ("``fleet x``: **the** summary (:class:`~fleet.contract.errors.FleetError`, "
            ":mod:`fleet.cli`)::\n\n    fleet x --y\n\n::\n\n    fleet x --z\n\nEnd.\n")
     assert help_text(doc) == ("fleet x: the summary (FleetError, fleet.cli):\n\n"
                               "    fleet x --y\n\n    fleet x --z\n\nEnd.")

@@ -1,6 +1,6 @@
-"""The one logging setup of every process (``fleet.cli.errors.configure_logging``): UTC ISO 8601
-stamps whatever the machine's time zone, or JSON lines. The services' real log lines are
-checked in ``test_operator_loop_attach`` (a real ``fleet up``)."""
+"""The one logging setup of every process (``fleet.contract.errors.configure_logging``): UTC
+ISO 8601 stamps whatever the machine's time zone, or JSON lines. The services' real log lines
+are checked in ``test_operator_loop_attach`` (a real ``fleet up``)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from datetime import UTC, datetime, timedelta
 from tests.conftest import REPO
 from tests.test_operator_loop_attach import LOCAL_STAMP, LOG_LINE
 
-SNIPPET = ("import logging, sys; from fleet.cli.errors import configure_logging; "
+SNIPPET = ("import logging, sys; from fleet.contract.errors import configure_logging; "
            "configure_logging('INFO', as_json=sys.argv[1] == 'json'); "
            "logging.getLogger('fleet.test').info('hello %d', 1); "
            "logging.getLogger('fleet.test').debug('not shown')")

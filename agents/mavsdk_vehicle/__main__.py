@@ -2,7 +2,7 @@
 
 One agent per vehicle. Prints JSON lines on stdout (``{"event": "ready", ...}`` once it serves,
 then ``connected``, ``upload``, ``started``, ``repair``, ``hold``, ``fence``, ...); stops on
-SIGINT or SIGTERM. Exit codes (``fleet.cli.errors.ExitCode``): 0 stopped, 2 bad usage, 3 the
+SIGINT or SIGTERM. Exit codes (``fleet.contract.errors.ExitCode``): 0 stopped, 2 bad usage, 3 the
 bus could not be opened, 5 no autopilot found in time (or its connection could not be opened).
 
 ``--connect`` takes both sides, told apart by their form: a MAVSDK connection URL
@@ -15,18 +15,15 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import json
-import signal
 import sys
 from collections.abc import Sequence
 
 from fleet.cli.argtypes import positive, sysid
-from fleet.cli.errors import ExitCode, add_log_level_argument, configure_logging
-from fleet.contract.bus import BusError, add_bus_arguments, open_session, settings_from_args
-from fleet.contract.keys import KeyNameError, check_chunk
+from fleet.cli.service import Service, add_service_arguments, run_service
+from fleet.contract.errors import UsageError
+from fleet.contract.keys import check_chunk
 
 DEFAULT_MAVLINK = "udpin://0.0.0.0:14540"
-
 
 
 def _count(low: int, high: int):  # type: ignore[no-untyped-def]
@@ -68,8 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--map-lease-s", type=positive, default=None, metavar="S",
                    help="hold when the latest map has not been heard for S seconds (default: "
                    "the fleet's lease, announced by the map service; docs/links.md)")
-    add_log_level_argument(p, "WARNING")
-    add_bus_arguments(p)
+    add_service_arguments(p, "WARNING")
     for action in p._actions:
         if action.dest == "connect":
             action.help = ("a MAVSDK URL of the autopilot (scheme://..., e.g. "
@@ -79,21 +75,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    configure_logging(args.log_level)
+    return run_service("agents.mavsdk_vehicle", build_parser().parse_args(argv), serve)
+
+
+def serve(svc: Service) -> int | None:
+    args = svc.args
     mavlink = [c for c in args.connect if "://" in c]
     args.connect = [c for c in args.connect if "://" not in c]
     if len(mavlink) > 1:
-        print("agents.mavsdk_vehicle: one autopilot per agent: got --connect "
-              + ", ".join(mavlink), file=sys.stderr)
-        return ExitCode.USAGE
+        raise UsageError("one autopilot per agent: got --connect " + ", ".join(mavlink))
     args.mavlink = mavlink[0] if mavlink else DEFAULT_MAVLINK
-    try:
-        settings = settings_from_args(args)
-        check_chunk(args.uav)
-    except KeyNameError as error:
-        print(f"agents.mavsdk_vehicle: {error}", file=sys.stderr)
-        return ExitCode.USAGE
+    fleet = svc.fleet
+    check_chunk(args.uav)
     from agents.mavsdk_vehicle.node import MavsdkVehicleNode, Options  # loads libmavsdk
 
     options = Options(connect=args.mavlink, sysid=args.sysid, rate_hz=args.rate_hz,
@@ -102,27 +95,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                       max_fence_items=args.max_fence_items,
                       max_mission_items=args.max_mission_items,
                       ground_amsl_m=args.ground_amsl_m, map_lease_s=args.map_lease_s)
-    try:
-        session = open_session(settings)
-    except BusError as error:
-        print(f"agents.mavsdk_vehicle: {error}", file=sys.stderr)
-        return ExitCode.UNREACHABLE
+    session = svc.open_bus()
 
-    async def run() -> int:
-        stop = asyncio.Event()
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stop.set)
-        node = MavsdkVehicleNode(session, settings.fleet, args.uav, options)
+    async def run(stop: asyncio.Event) -> int:
+        node = MavsdkVehicleNode(session, fleet, args.uav, options)
+        return await node.serve(stop, lambda: svc.ready(
+            fleet=fleet, uav=args.uav, connect=args.mavlink, sysid=args.sysid))
 
-        def ready() -> None:
-            print(json.dumps({"event": "ready", "fleet": settings.fleet, "uav": args.uav,
-                              "connect": args.mavlink, "sysid": args.sysid}), flush=True)
-
-        return await node.serve(stop, ready)
-
-    with session:
-        return asyncio.run(run())
+    return svc.run_async(run)
 
 
 if __name__ == "__main__":

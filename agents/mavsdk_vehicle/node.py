@@ -72,10 +72,10 @@ from agents.mavsdk_vehicle.link import (
     UploadRejected,
 )
 from agents.mavsdk_vehicle.phase import Machine, Phase, TransitionError
-from fleet.cli.errors import ExitCode
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.bus import json_encoding
+from fleet.contract.errors import ExitCode
 from fleet.contract.geodesy import GeodesyError, LocalFrame
 from fleet.contract.lease import DEFAULT_LEASE_S, MapLease, hear_heartbeat
 from fleet.contract.operating_area import AreaCheck

@@ -7,23 +7,14 @@ SIGTERM. Exit codes: 0 stopped, 2 bad usage, 3 the bus could not be opened.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Sequence
 
 from pydantic import ValidationError
 
 from agents.planner.node import PlannerNode
-from fleet.cli.errors import ExitCode, add_log_level_argument, configure_logging
+from fleet.cli.service import Service, add_service_arguments, run_service
 from fleet.contract import messages as wire
-from fleet.contract.bus import (
-    BusError,
-    add_bus_arguments,
-    open_session,
-    settings_from_args,
-    stop_on_signals,
-)
-from fleet.contract.keys import KeyNameError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -50,8 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--time-scale", type=float, default=1.0,
                         help="simulated seconds per wall second of the vehicles (default 1): "
                         "intents are in wall time")
-    add_log_level_argument(parser, "WARNING")
-    add_bus_arguments(parser)
+    add_service_arguments(parser, "WARNING")
     return parser
 
 
@@ -65,35 +55,17 @@ def _minima(text: str) -> wire.SeparationMinima:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    configure_logging(args.log_level)
-    try:
-        settings = settings_from_args(args)
-    except KeyNameError as error:
-        print(f"agents.planner: {error}", file=sys.stderr)
-        return ExitCode.USAGE
-    stop = stop_on_signals()
-    try:
-        session = open_session(settings)
-    except BusError as error:
-        print(f"agents.planner: {error}", file=sys.stderr)
-        return ExitCode.UNREACHABLE
-    with session:
-        try:
-            node = PlannerNode(session, settings.fleet, args.uav, full_replan=args.full_replan,
-                               ground_amsl_m=args.ground_amsl_m, settle_s=args.settle_s,
-                               separation=None if args.no_separation else args.separation,
-                               time_scale=args.time_scale)
-        except KeyNameError as error:
-            print(f"agents.planner: {error}", file=sys.stderr)
-            return ExitCode.USAGE
+    return run_service("agents.planner", build_parser().parse_args(argv), serve)
 
-        def ready() -> None:
-            print(json.dumps({"event": "ready", "fleet": settings.fleet, "uav": args.uav}),
-                  flush=True)
 
-        node.serve(stop, ready)
-    return ExitCode.OK
+def serve(svc: Service) -> None:
+    args = svc.args
+    fleet = svc.fleet
+    node = PlannerNode(svc.open_bus(), fleet, args.uav, full_replan=args.full_replan,
+                       ground_amsl_m=args.ground_amsl_m, settle_s=args.settle_s,
+                       separation=None if args.no_separation else args.separation,
+                       time_scale=args.time_scale)
+    node.serve(svc.stop, lambda: svc.ready(fleet=fleet, uav=args.uav))
 
 
 if __name__ == "__main__":

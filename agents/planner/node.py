@@ -8,16 +8,15 @@ that starts late gets the latest path). Answers ``uav/<id>/planner_status``; hol
 liveliness token ``alive/planner/<id>``.
 
 One worker thread handles every input in arrival order and does nothing between inputs (it
-blocks on its queue; the only timed duty, a plan deferred while waiting for the UAV's first
-telemetry, sets the wait's timeout). Map states that queue up while a plan
-is being computed are coalesced (the latest wins; telemetry and missions are applied first), so
-a burst of edits costs one repair.
+blocks on its :class:`~fleet.contract.inbox.Inbox`; the only timed duty, a plan deferred while
+waiting for the UAV's first telemetry, sets the wait's timeout). Map states that queue up while
+a plan is being computed are coalesced (the latest wins; telemetry and missions are applied
+first), so a burst of edits costs one repair.
 """
 
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 import time
 from collections.abc import Callable
@@ -30,7 +29,8 @@ from agents.planner.core import PlannerCore
 from agents.planner.separation import SeparationAgent
 from fleet.contract import keys
 from fleet.contract import messages as wire
-from fleet.contract.bus import declare_message_publisher, json_encoding
+from fleet.contract.bus import declare_topic_publisher, declare_topic_subscriber, json_encoding
+from fleet.contract.inbox import Inbox
 from fleet.contract.operating_area import AreaCheck
 from fleet.contract.rejections import Rejections, validation_reason
 from fleet.services.map_client import (
@@ -41,7 +41,6 @@ from fleet.services.map_client import (
 
 log = logging.getLogger("agents.planner")
 PLANNER_ROLE = "planner"
-PATH_CACHE_SAMPLES = 4
 DEFAULT_MINIMA = wire.SeparationMinima()
 
 
@@ -60,7 +59,7 @@ class PlannerNode:
         self.ground_amsl_m = ground_amsl_m
         self.settle_s = settle_s
         self.core: PlannerCore | None = None
-        self._events: queue.Queue[tuple[str, object]] = queue.Queue()
+        self._inbox: Inbox[tuple[str, object]] = Inbox()
         self.published = 0
         self.area: AreaCheck | None = None
         self.rejections = Rejections(log)
@@ -80,22 +79,18 @@ class PlannerNode:
         self.area = area
         self.core = PlannerCore(self.fleet, self.uav_id, area.frame, full_replan=self.full_replan,
                                 ground_amsl_m=self.ground_amsl_m, settle_s=self.settle_s)
-        put = self._events.put
+        put = self._inbox.put
         session = self.session
-        publisher = declare_message_publisher(session, self._key("path"), "path",
-                                              cache_samples=PATH_CACHE_SAMPLES, heartbeat_s=0.5)
+        publisher = declare_topic_publisher(session, keys.PATH, self.fleet, self.uav_id)
         declared: list[object] = []
         if self.minima is not None:
             self.separation = SeparationAgent(self.fleet, self.uav_id, area.frame, self.minima,
                                               time_scale=self.time_scale)
             declared = intent_declarations(session, self.fleet, self.uav_id, put)
             self._intent_pub = declared[0]  # type: ignore[assignment]
-        mission_sub = ext.declare_advanced_subscriber(
-            session, self._key("mission"),
-            lambda s: put(("mission", (str(s.key_expr), s.payload.to_bytes()))),
-            history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
-            recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None),
-        )
+        mission_sub = declare_topic_subscriber(
+            session, keys.mission(self.fleet, self.uav_id),
+            lambda s: put(("mission", (str(s.key_expr), s.payload.to_bytes()))))
         telemetry_sub = session.declare_subscriber(
             self._key("telemetry"),
             lambda s: put(("telemetry", (str(s.key_expr), s.payload.to_bytes()))))
@@ -104,16 +99,13 @@ class PlannerNode:
         token = session.liveliness().declare_token(
             keys.alive(self.fleet, PLANNER_ROLE, self.uav_id))
         with MapSubscriber(session, self.fleet, on_update=lambda st, _c: put(("map", st))):
-            # idle between messages: the worker blocks on its queue; a stop request and the
+            # idle between messages: the worker blocks on its inbox; a stop request and the
             # one timed duty (a plan deferred until the UAV's telemetry settles) wake it
-            waker = threading.Thread(target=lambda: (stop.wait(), put(("stop", None))),
-                                     name="planner-stop", daemon=True)
-            waker.start()
             try:
                 if ready is not None:
                     ready()
-                while not stop.is_set():
-                    self._step(publisher, timeout_s=self._timeout_s())
+                self._inbox.serve(stop, lambda batch: self._step(batch, publisher),
+                                  self._timeout_s)
             finally:
                 for d in (*declared, token, status_q, telemetry_sub, mission_sub, publisher):
                     d.undeclare()  # type: ignore[attr-defined]
@@ -123,23 +115,11 @@ class PlannerNode:
         assert self.core is not None
         return self.core.next_tick_in_s()
 
-    def _step(self, publisher: ext.AdvancedPublisher, timeout_s: float | None) -> None:
-        try:
-            first = self._events.get(timeout=timeout_s)
-        except queue.Empty:
-            self._handle("tick", None, publisher)
-            return
-        if first[0] == "stop":
-            return
-        batch = [first]
-        while True:
-            try:
-                batch.append(self._events.get_nowait())
-            except queue.Empty:
-                break
+    def _step(self, batch: list[tuple[str, object]], publisher: ext.AdvancedPublisher) -> None:
+        """One batch of inputs (none: a deferred plan fell due): map states coalesced."""
         maps = [payload for what, payload in batch if what == "map"]
         for what, payload in batch:
-            if what not in ("map", "stop"):
+            if what != "map":
                 self._handle(what, payload, publisher)
         if maps:
             self._handle("map", maps[-1], publisher)
@@ -241,13 +221,10 @@ def intent_declarations(session: zenoh.Session, fleet: str, uav_id: str,
                         put: Callable[[tuple[str, object]], None]) -> list[object]:
     """This UAV's intent publisher (cache 1: a late planner gets it) and the subscriber to
     every intent of the fleet (with history)."""
-    pub = declare_message_publisher(session, keys.intent(fleet, uav_id), "intent",
-                                    cache_samples=1, heartbeat_s=0.5)
-    sub = ext.declare_advanced_subscriber(
+    pub = declare_topic_publisher(session, keys.INTENT, fleet, uav_id)
+    sub = declare_topic_subscriber(
         session, keys.intent_all(fleet),
-        lambda s: put(("intent", (str(s.key_expr), s.payload.to_bytes()))),
-        history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
-        recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None))
+        lambda s: put(("intent", (str(s.key_expr), s.payload.to_bytes()))))
     return [pub, sub]
 
 

@@ -4,9 +4,9 @@ Each subcommand lives in its own module that exposes ``register(subparsers)``; t
 its parser and sets ``func`` (a callable taking the parsed namespace and returning an exit code).
 Add a module name to ``SUBCOMMAND_MODULES`` to add a subcommand.
 
-Exit codes (:class:`fleet.cli.errors.ExitCode`): 0 success, 1 the work failed (e.g. a target
+Exit codes (:class:`fleet.contract.errors.ExitCode`): 0 success, 1 the work failed (e.g. a target
 unreachable is *not* a failure, a rejected edit is), 2 bad usage or bad input file, 3 the bus or
-a service could not be reached. A :class:`~fleet.cli.errors.FleetError` from a subcommand
+a service could not be reached. A :class:`~fleet.contract.errors.FleetError` from a subcommand
 becomes one line on stderr and its exit code.
 """
 
@@ -18,7 +18,7 @@ import re
 import sys
 from collections.abc import Sequence
 
-from fleet.cli.errors import ExitCode, FleetError
+from fleet.contract.errors import ExitCode, FleetError
 
 EXIT_OK = ExitCode.OK
 EXIT_FAILED = ExitCode.FAILED
@@ -38,7 +38,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "fleet.operator.commands.export_cmd",
     "fleet.operator.commands.schema_cmd",
     "fleet.operator.commands.status_cmd",
-    "fleet.security.cli",
+    "fleet.operator.commands.security_cmd",
 )
 DISTRIBUTION = "uav-fleet-planner"
 

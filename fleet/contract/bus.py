@@ -14,6 +14,7 @@ import argparse
 import json
 import signal
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -71,6 +72,26 @@ def declare_message_publisher(session: zenoh.Session, key_expr: str, kind: str, 
         publisher_detection=True)
 
 
+def declare_topic_publisher(session: zenoh.Session, topic: keys.UavTopic, fleet: str,
+                            uav_id: str) -> ext.AdvancedPublisher:
+    """The advanced publisher of one UAV's ``topic``, with the topic's QoS (keys.py)."""
+    return declare_message_publisher(session, topic.key(fleet, uav_id), topic.name,
+                                     cache_samples=max(topic.cache_samples, 1),
+                                     heartbeat_s=topic.heartbeat_s)
+
+
+def declare_topic_subscriber(session: zenoh.Session, key_expr: str,
+                             callback: Callable[[zenoh.Sample], None]
+                             ) -> ext.AdvancedSubscriber[None]:
+    """An advanced subscriber to a cached per-UAV topic (one UAV's key or a ``uav/*``
+    selector): the publishers' latest sample on start (and from a publisher that appears
+    later), and a missed sample recovered on the publisher's heartbeat."""
+    return ext.declare_advanced_subscriber(
+        session, key_expr, callback,
+        history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+        recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None))
+
+
 def endpoints_of(settings: BusSettings) -> tuple[str, ...]:
     """Where ``settings`` connect: ``--connect``, else the endpoints its config file names."""
     if settings.connect or settings.config_path is None:
@@ -110,7 +131,7 @@ def add_bus_arguments(parser: argparse.ArgumentParser, *, default_mode: Mode = "
 
 
 def settings_from_args(args: argparse.Namespace) -> BusSettings:
-    from fleet.cli import endpoint  # the one place the defaults are resolved
+    from fleet.contract import endpoint  # the one place the defaults are resolved
 
     fleet = keys.check_chunk(endpoint.resolve_fleet(args.fleet))
     connect, source = tuple(args.connect), "--connect"
@@ -171,7 +192,7 @@ def open_session(settings: BusSettings) -> zenoh.Session:
     try:
         return zenoh.open(config)
     except zenoh.ZError as error:
-        from fleet.cli import endpoint
+        from fleet.contract import endpoint
 
         if settings.connect_source and settings.mode == "client":
             why = endpoint.explain(  # the endpoints really tried: the config's if no flag

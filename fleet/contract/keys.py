@@ -12,16 +12,23 @@ seeing each other. Names (fleet, UAV ids) are single key chunks: letters, digits
 ``fleet/<f>/map/changes``              advanced publisher of :class:`MapChange` (cache, misses)
 ``fleet/<f>/map/heartbeat``            :class:`MapHeartbeat` every 0.5 s (the map lease)
 ``fleet/<f>/alive/<role>/<id>``        liveliness tokens (``map-service``, ``planner``, ...)
-``fleet/<f>/uav/<uav>/<topic>``        per-UAV topics (mission, path, intent, telemetry)
+``fleet/<f>/uav/<uav>/<topic>``        per-UAV topics (:data:`MISSION`, :data:`PATH`,
+                                       :data:`INTENT`, :data:`TELEMETRY`, :data:`PROGRESS`)
 ``fleet/<f>/coordinator/submit``       queryable: :class:`FleetMission` → :class:`FleetMissionReply`
 ``fleet/<f>/coordinator/status``       queryable: → :class:`CoordinatorStatus`
 ``fleet/<f>/coordinator/allocation``   advanced publisher of :class:`CoordinatorStatus` (cache 1)
 =====================================  ==========================================================
+
+A per-UAV topic (:class:`UavTopic`) carries its key functions and how it is published: the
+cache of its advanced publisher (what a late subscriber gets) and the heartbeat period of its
+miss detection; :func:`fleet.contract.bus.declare_topic_publisher` and
+``declare_topic_subscriber`` declare it with exactly these settings, wherever it is published.
 """
 
 from __future__ import annotations
 
 import re
+from dataclasses import dataclass
 
 ROOT = "fleet"
 _CHUNK = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.:-]{0,127}$")
@@ -91,6 +98,23 @@ def uav(fleet: str, uav_id: str, topic: str) -> str:
     return f"{fleet_prefix(fleet)}/uav/{check_chunk(uav_id)}/{check_chunk(topic)}"
 
 
+def map_edit_any(fleet: str) -> str:
+    """``map/edit/*``: every operator's edit key (the map service's queryable, the ACL)."""
+    return f"{map_edit(fleet)}/*"
+
+
+def edit_operator(fleet: str, key_expr: str) -> str:
+    """The operator a map edit key names (``''``: the anonymous ``map/edit``, or a glob such as
+    ``map/edit/*`` that names nobody in particular)."""
+    prefix = f"{map_edit(fleet)}/"
+    if not key_expr.startswith(prefix):
+        return ""
+    try:
+        return check_chunk(key_expr[len(prefix):])
+    except KeyNameError:
+        return ""
+
+
 def every_uav(fleet: str, topic: str) -> str:
     """``uav/*/<topic>``: the same topic of every UAV of the fleet (subscriptions, glob queries,
     ACL grants)."""
@@ -114,11 +138,55 @@ def coordinator_allocation(fleet: str) -> str:
     return f"{fleet_prefix(fleet)}/coordinator/allocation"
 
 
+@dataclass(frozen=True)
+class UavTopic:
+    """A per-UAV topic ``uav/<uav>/<name>`` (its message kind is ``name``) and its QoS."""
+
+    name: str
+    #: samples an advanced publisher keeps for late joiners (0: a plain publisher)
+    cache_samples: int = 0
+    #: the advanced publisher's miss-detection heartbeat, seconds
+    heartbeat_s: float = 1.0
+
+    def key(self, fleet: str, uav_id: str) -> str:
+        return uav(fleet, uav_id, self.name)
+
+    def every(self, fleet: str) -> str:
+        return every_uav(fleet, self.name)
+
+
+#: A UAV's mission (the coordinator's, or the launcher's): the latest one for a late planner.
+MISSION = UavTopic("mission", cache_samples=1, heartbeat_s=1.0)
+#: The planner's path: the last few for a vehicle that starts late.
+PATH = UavTopic("path", cache_samples=4, heartbeat_s=0.5)
+#: The planner's 4-D intent: the latest for a late planner of another UAV.
+INTENT = UavTopic("intent", cache_samples=1, heartbeat_s=0.5)
+#: The vehicle's telemetry and progress: plain publishers (the next sample supersedes).
+TELEMETRY = UavTopic("telemetry")
+PROGRESS = UavTopic("progress")
+
+
+def mission(fleet: str, uav_id: str) -> str:
+    return MISSION.key(fleet, uav_id)
+
+
+def path(fleet: str, uav_id: str) -> str:
+    return PATH.key(fleet, uav_id)
+
+
+def telemetry(fleet: str, uav_id: str) -> str:
+    return TELEMETRY.key(fleet, uav_id)
+
+
+def progress(fleet: str, uav_id: str) -> str:
+    return PROGRESS.key(fleet, uav_id)
+
+
 def intent(fleet: str, uav_id: str) -> str:
     """A UAV's 4-D intent (advanced publisher of its planner, cache 1)."""
-    return uav(fleet, uav_id, "intent")
+    return INTENT.key(fleet, uav_id)
 
 
 def intent_all(fleet: str) -> str:
     """Every UAV's intent: what planners deconflict against, and what operators watch."""
-    return every_uav(fleet, "intent")
+    return INTENT.every(fleet)

@@ -32,7 +32,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from fleet.cli.errors import UsageError
+from fleet.contract.errors import UsageError
 from fleet.contract.messages import FEET_TO_M, Zone
 
 

@@ -122,7 +122,7 @@ def grants(fleet: str, principal: str) -> list[Grant]:
     if role == "map-service":
         return [*_adv_pub(keys.map_changes(fleet)), Grant("publish", keys.map_heartbeat(fleet)),
                 Grant("serve", keys.map_edit(fleet)),
-                Grant("serve", f"{keys.map_edit(fleet)}/*"),
+                Grant("serve", keys.map_edit_any(fleet)),
                 Grant("serve", keys.map_snapshot(fleet)), Grant("serve", keys.map_status(fleet)),
                 Grant("token", keys.map_service_alive(fleet))]
     if role == "coordinator":

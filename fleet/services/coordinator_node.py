@@ -10,7 +10,6 @@ mission, and resumes from it on start.
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 import time
 from collections.abc import Callable
@@ -22,7 +21,12 @@ from zenoh import ext
 
 from fleet.contract import keys
 from fleet.contract import messages as wire
-from fleet.contract.bus import declare_message_publisher, json_encoding
+from fleet.contract.bus import (
+    declare_message_publisher,
+    declare_topic_publisher,
+    json_encoding,
+)
+from fleet.contract.inbox import Inbox
 from fleet.contract.operating_area import AreaCheck
 from fleet.contract.rejections import Rejections, validation_reason
 from fleet.services.allocation import SearchLimits
@@ -63,7 +67,7 @@ class CoordinatorNode:
         self.lost_after_s = lost_after_s
         self.unreachable_max_s = unreachable_max_s
         self.core: CoordinatorCore | None = None
-        self._events: queue.Queue[tuple[str, Any]] = queue.Queue()
+        self._inbox: Inbox[tuple[str, Any]] = Inbox()
         self._mission_pubs: dict[str, ext.AdvancedPublisher] = {}
         self._published_revision = 0
         self.area: AreaCheck | None = None
@@ -84,7 +88,7 @@ class CoordinatorNode:
                         self.store.path if self.store else "", saved["mission"] and
                         saved["mission"]["mission_id"], self.core.revision,
                         len(self.core.done))
-        put = self._events.put
+        put = self._inbox.put
         s = self.session
         declared: list[Any] = [
             s.declare_queryable(keys.coordinator_submit(self.fleet), lambda q: put(("submit", q))),
@@ -114,26 +118,17 @@ class CoordinatorNode:
             with MapSubscriber(s, self.fleet, on_update=lambda st, _c: put(("map", st))):
                 if ready is not None:
                     ready()
-                while not stop.is_set():
-                    self._step(0.2)
+                # a batch of inputs, or none in 0.2 s: then check for lost UAVs
+                self._inbox.serve(stop, self._step, lambda: 0.2)
         finally:
             for d in reversed(declared):
                 d.undeclare()
             for pub in self._mission_pubs.values():
                 pub.undeclare()  # type: ignore[no-untyped-call]
 
-    def _step(self, timeout_s: float) -> None:
+    def _step(self, batch: list[tuple[str, Any]]) -> None:
         core = self.core
         assert core is not None
-        try:
-            batch = [self._events.get(timeout=timeout_s)]
-        except queue.Empty:
-            batch = []
-        while True:
-            try:
-                batch.append(self._events.get_nowait())
-            except queue.Empty:
-                break
         replies: list[tuple[zenoh.Query, bytes, str]] = []  # query, body, message kind
         for what, payload in batch:
             sender = (payload[0] if isinstance(payload, tuple)
@@ -267,8 +262,7 @@ class CoordinatorNode:
         for m in missions:
             pub = self._mission_pubs.get(m.uav_id)
             if pub is None:
-                pub = declare_message_publisher(
-                    self.session, keys.uav(self.fleet, m.uav_id, "mission"), "mission")
+                pub = declare_topic_publisher(self.session, keys.MISSION, self.fleet, m.uav_id)
                 self._mission_pubs[m.uav_id] = pub
             pub.put(wire.to_json_bytes(m))
         status = self.status()

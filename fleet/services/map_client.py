@@ -44,9 +44,9 @@ import zenoh
 from pydantic import ValidationError
 from zenoh import ext
 
-from fleet.cli.errors import NoAnswerError
 from fleet.contract import keys, map_digest
 from fleet.contract.bus import json_encoding
+from fleet.contract.errors import NoAnswerError
 from fleet.contract.geodesy import GeodesyError, LocalFrame
 from fleet.contract.messages import (
     AddOp,

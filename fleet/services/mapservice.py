@@ -24,7 +24,6 @@ A heartbeat is sent only from the worker, after every change it announces has be
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -38,6 +37,7 @@ from zenoh import ext
 
 from fleet.contract import keys, map_digest
 from fleet.contract.bus import declare_message_publisher, json_encoding
+from fleet.contract.inbox import Inbox
 from fleet.contract.lease import DEFAULT_HEARTBEAT_S, DEFAULT_LEASE_S
 from fleet.contract.messages import (
     ChangeCause,
@@ -119,7 +119,7 @@ class MapService:
         self.rejections = Rejections(log)
         self._started_at = clock()
         self._started_monotonic = time.monotonic()
-        self._queries: queue.Queue[tuple[str, zenoh.Query]] = queue.Queue()
+        self._queries: Inbox[tuple[str, zenoh.Query]] = Inbox()
         self._publisher: ext.AdvancedPublisher | None = None
         self._snapshot_cache: tuple[int, bytes] | None = None
         self._next_transition_at = self._next_transition()
@@ -143,7 +143,7 @@ class MapService:
         with (
             publisher,
             session.declare_queryable(keys.map_edit(fleet), self._enqueue("edit")),
-            session.declare_queryable(f"{keys.map_edit(fleet)}/*", self._enqueue_named_edit),
+            session.declare_queryable(keys.map_edit_any(fleet), self._enqueue_named_edit),
             session.declare_queryable(keys.map_snapshot(fleet), self._enqueue("snapshot")),
             session.declare_queryable(keys.map_status(fleet), self._enqueue("status")),
             session.liveliness().declare_token(keys.map_service_alive(fleet)),
@@ -159,10 +159,10 @@ class MapService:
             self._send_heartbeat()
             if ready is not None:
                 ready()
-            while not stop.is_set():
-                self._serve_one(self._wait_s())
-                if time.monotonic() >= self._next_heartbeat:
-                    self._send_heartbeat()
+            # edits queued up are committed together (group commit), up to _GROUP_COMMIT_MAX
+            self._queries.serve(stop, self._serve_one, self._wait_s,
+                                more=lambda batch: batch[-1][0] == "edit",
+                                max_items=_GROUP_COMMIT_MAX)
             self._publisher = None
             self._heartbeat_pub = None
         self._store.close()
@@ -203,21 +203,15 @@ class MapService:
         except Exception as error:  # a bus hiccup must not stop the service
             log.warning("map heartbeat not sent: %s", error)
 
-    def _serve_one(self, wait_s: float) -> None:
-        try:
-            first = self._queries.get(timeout=wait_s) if wait_s > 0 else (
-                self._queries.get_nowait()
-            )
-        except queue.Empty:
-            self._apply_due_validity()
-            return
+    def _serve_one(self, batch: list[tuple[str, zenoh.Query]]) -> None:
+        """A batch of queries (none: a validity window or the heartbeat fell due)."""
         self._apply_due_validity()
-        batch = [first]
-        while batch[-1][0] == "edit" and len(batch) < _GROUP_COMMIT_MAX:
-            try:
-                batch.append(self._queries.get_nowait())
-            except queue.Empty:
-                break
+        if batch:
+            self._answer(batch)
+        if time.monotonic() >= self._next_heartbeat:
+            self._send_heartbeat()
+
+    def _answer(self, batch: list[tuple[str, zenoh.Query]]) -> None:
         edits = [query for what, query in batch if what == "edit"]
         if edits:
             self._guarded("edit", edits, self._answer_edits)
@@ -250,19 +244,13 @@ class MapService:
         )
         for query, operator, reply in zip(queries, operators, replies, strict=True):
             # reply on the queryable's own key (a query's may glob)
-            key = keys.map_edit(self.config.fleet) + (f"/{operator}" if operator else "")
+            key = (keys.map_edit_by(self.config.fleet, operator) if operator
+                   else keys.map_edit(self.config.fleet))
             query.reply(key, to_json_bytes(reply), encoding=json_encoding("edit_reply"))
 
     def _operator_of(self, key_expr: str) -> str:
         """The operator an edit key names (``''``: the anonymous ``map/edit``)."""
-        prefix = keys.map_edit(self.config.fleet) + "/"
-        if not key_expr.startswith(prefix):
-            return ""
-        operator = key_expr[len(prefix):]
-        try:
-            return keys.check_chunk(operator)
-        except keys.KeyNameError:  # a glob such as map/edit/*: nobody in particular
-            return ""
+        return keys.edit_operator(self.config.fleet, key_expr)
 
     def _answer_snapshot(self, queries: list[zenoh.Query]) -> None:
         queries[0].reply(keys.map_snapshot(self.config.fleet), self.snapshot_bytes(),

@@ -3,21 +3,20 @@
 One emulated autopilot (one vehicle) speaking MAVLink through MAVSDK's server plugins. Prints
 one JSON line ``{"event": "ready", ...}`` on stdout once its plugins are up; stops on SIGINT or
 SIGTERM; ``SIGUSR1`` drops the link for ``--link-outage-s`` seconds. Exit codes
-(``fleet.cli.errors.ExitCode``): 0 stopped, 2 bad usage, 4 the connection could not be opened.
+(``fleet.contract.errors.ExitCode``): 0 stopped, 2 bad usage, 4 the connection could not be opened.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
-import json
-import signal
 import sys
 from collections.abc import Sequence
 
 from fleet.cli.argtypes import lon_lat, positive, sysid
-from fleet.cli.errors import ExitCode, add_log_level_argument, configure_logging
-from fleet.contract.keys import KeyNameError, check_chunk
+from fleet.cli.service import Service, add_service_arguments, run_service
+from fleet.contract.errors import ExitCode, UsageError
+from fleet.contract.keys import check_chunk
 from sim_agents.autopilot.model import FAULTS, QUIRKS
 from sim_agents.autopilot.relay import udpout_address
 
@@ -60,25 +59,22 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the PX4 behaviours to emulate, comma-separated (default all: "
                    + ", ".join(sorted(QUIRKS)) + "; 'none' for none), plus faults injected "
                    "once, off unless named: " + ", ".join(sorted(FAULTS)))
-    add_log_level_argument(p, "WARNING")
+    add_service_arguments(p, "WARNING", bus=False)
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    configure_logging(args.log_level)
-    try:
-        check_chunk(args.uav)
-    except KeyNameError as error:
-        print(f"sim_agents.autopilot: {error}", file=sys.stderr)
-        return ExitCode.USAGE
+    return run_service("sim_agents.autopilot", build_parser().parse_args(argv), serve)
+
+
+def serve(svc: Service) -> int | None:
+    args = svc.args
+    check_chunk(args.uav)
     if "fence_busy_once" in args.px4_quirks:
         try:
             udpout_address(args.connect)
         except ValueError as error:
-            print(f"sim_agents.autopilot: fence_busy_once needs a udpout:// connection: "
-                  f"{error}", file=sys.stderr)
-            return ExitCode.USAGE
+            raise UsageError(f"fence_busy_once needs a udpout:// connection: {error}") from None
     from sim_agents.autopilot.node import Autopilot, Options  # loads the native library
 
     options = Options(uav_id=args.uav, connect=args.connect, sysid=args.sysid, home=args.home,
@@ -86,15 +82,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                       speed_m_s=args.speed_m_s, climb_rate_m_s=args.climb_rate_m_s,
                       link_outage_s=args.link_outage_s, quirks=args.px4_quirks)
 
-    async def run() -> int:
-        stop = asyncio.Event()
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stop.set)
-
+    async def run(stop: asyncio.Event) -> int:
         def ready() -> None:
-            print(json.dumps({"event": "ready", "uav": args.uav, "sysid": args.sysid,
-                              "connect": args.connect}), flush=True)
+            svc.ready(uav=args.uav, sysid=args.sysid, connect=args.connect)
 
         try:
             await Autopilot(options).run(stop, ready)
@@ -106,7 +96,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         return ExitCode.OK
 
-    return asyncio.run(run())
+    return svc.run_async(run)
 
 
 if __name__ == "__main__":

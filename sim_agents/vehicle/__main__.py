@@ -9,21 +9,13 @@ Exit codes: 0 stopped, 2 bad usage, 3 the bus could not be opened, 70 an injecte
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 from fleet.cli.argtypes import fraction, lon_lat, non_negative, positive
-from fleet.cli.errors import ExitCode, add_log_level_argument, configure_logging
-from fleet.contract.bus import (
-    BusError,
-    add_bus_arguments,
-    open_session,
-    settings_from_args,
-    stop_on_signals,
-)
-from fleet.contract.keys import KeyNameError, check_chunk
+from fleet.cli.service import Service, add_service_arguments, run_service
+from fleet.contract.keys import check_chunk
 from sim_agents.vehicle.kinematics import Limits
 from sim_agents.vehicle.node import Options, VehicleNode
 
@@ -67,20 +59,18 @@ def build_parser() -> argparse.ArgumentParser:
                         help="publish telemetry S wall seconds late")
     faults.add_argument("--fault-crash-after-s", type=non_negative, default=None, metavar="S",
                         help="exit at once with code 70 after S wall seconds in the air")
-    add_log_level_argument(p, "WARNING")
-    add_bus_arguments(p)
+    add_service_arguments(p, "WARNING")
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    configure_logging(args.log_level)
-    try:
-        settings = settings_from_args(args)
-        check_chunk(args.uav)
-    except KeyNameError as error:
-        print(f"sim_agents.vehicle: {error}", file=sys.stderr)
-        return ExitCode.USAGE
+    return run_service("sim_agents.vehicle", build_parser().parse_args(argv), serve)
+
+
+def serve(svc: Service) -> None:
+    args = svc.args
+    fleet = svc.fleet
+    check_chunk(args.uav)
     options = Options(
         start=args.start, rate_hz=args.rate_hz, time_scale=args.time_scale,
         limits=Limits(args.max_speed_m_s, args.max_accel_m_s2, args.climb_rate_m_s),
@@ -88,22 +78,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         fault_seed=args.fault_seed, fault_drop_telemetry=args.fault_drop_telemetry,
         fault_delay_s=args.fault_delay_s, fault_crash_after_s=args.fault_crash_after_s,
         map_lease_s=args.map_lease_s)
-    stop = stop_on_signals()
-    try:
-        session = open_session(settings)
-    except BusError as error:
-        print(f"sim_agents.vehicle: {error}", file=sys.stderr)
-        return ExitCode.UNREACHABLE
-    with session:
-        node = VehicleNode(session, settings.fleet, args.uav, options)
-
-        def ready() -> None:
-            print(json.dumps({"event": "ready", "fleet": settings.fleet, "uav": args.uav,
-                              "time_scale": args.time_scale, "rate_hz": args.rate_hz}),
-                  flush=True)
-
-        node.serve(stop, ready)
-    return ExitCode.OK
+    node = VehicleNode(svc.open_bus(), fleet, args.uav, options)
+    node.serve(svc.stop, lambda: svc.ready(fleet=fleet, uav=args.uav,
+                                           time_scale=args.time_scale, rate_hz=args.rate_hz))
 
 
 if __name__ == "__main__":

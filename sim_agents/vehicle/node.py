@@ -67,10 +67,10 @@ from pydantic import ValidationError
 from zenoh import ext
 
 import planner_core
-from fleet.cli.errors import ExitCode
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.bus import json_encoding
+from fleet.contract.errors import ExitCode
 from fleet.contract.geodesy import LocalFrame
 from fleet.contract.lease import DEFAULT_LEASE_S, MapLease, hear_heartbeat
 from fleet.contract.operating_area import AreaCheck

@@ -3,21 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sqlite3
 import sys
 from pathlib import Path
 
-from fleet.cli.errors import add_log_level_argument, configure_logging
-from fleet.cli.main import EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE
-from fleet.contract.bus import (
-    BusError,
-    add_bus_arguments,
-    open_session,
-    settings_from_args,
-    stop_on_signals,
-)
-from fleet.contract.keys import KeyNameError
+from fleet.cli.service import Service, add_service_arguments, run_service
+from fleet.contract.errors import UsageError
 from fleet.services.allocation import SearchLimits
 from fleet.services.coordinator import DEFAULT_LOST_AFTER_S, DEFAULT_UNREACHABLE_MAX_S
 from fleet.services.coordinator_node import CoordinatorNode
@@ -52,50 +43,35 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                         "targets) in this SQLite file and resume from it on start, so a "
                         "restarted coordinator continues the same mission (default: memory "
                         "only)")
-    add_log_level_argument(parser, "INFO")
-    add_bus_arguments(parser)
+    add_service_arguments(parser, "INFO")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    configure_logging(args.log_level)
+    return run_service("fleet coordinator", args, serve)
+
+
+def serve(svc: Service) -> None:
+    args = svc.args
     if not (args.solve_time_s > 0 and args.lost_after_s >= 0
             and args.unreachable_max_s >= 0):
-        print("fleet coordinator: --solve-time-s must be > 0, --lost-after-s >= 0, "
-              "--unreachable-max-s >= 0",
-              file=sys.stderr)
-        return EXIT_USAGE
-    try:
-        settings = settings_from_args(args)
-    except KeyNameError as error:
-        print(f"fleet coordinator: {error}", file=sys.stderr)
-        return EXIT_USAGE
+        raise UsageError("--solve-time-s must be > 0, --lost-after-s >= 0, "
+                         "--unreachable-max-s >= 0")
+    fleet = svc.fleet
     limits = SearchLimits(time_limit_s=args.solve_time_s, metaheuristic=(
         "guided_local_search" if args.search == "gls" else "greedy_descent"))
     try:
-        store = None if args.state_db is None else CoordinatorStore(args.state_db,
-                                                                      settings.fleet)
+        store = None if args.state_db is None else CoordinatorStore(args.state_db, fleet)
     except (OSError, sqlite3.Error, CoordinatorStoreError) as error:
-        print(f"fleet coordinator: --state-db {args.state_db}: {error}", file=sys.stderr)
-        return EXIT_USAGE
-    stop = stop_on_signals()
+        raise UsageError(f"--state-db {args.state_db}: {error}") from None
     try:
-        session = open_session(settings)
-    except BusError as error:
-        print(f"fleet coordinator: {error}", file=sys.stderr)
-        return EXIT_UNREACHABLE_SERVICE
-
-    def ready() -> None:
-        print(json.dumps({"event": "ready", "fleet": settings.fleet}), flush=True)
-
-    with session:
-        CoordinatorNode(session, settings.fleet, limits=limits,
+        CoordinatorNode(svc.open_bus(), fleet, limits=limits,
                         lost_after_s=args.lost_after_s,
                         unreachable_max_s=args.unreachable_max_s, store=store
-                        ).serve(stop, ready)
-    if store is not None:
-        store.close()
-    return EXIT_OK
+                        ).serve(svc.stop, lambda: svc.ready(fleet=fleet))
+    finally:
+        if store is not None:
+            store.close()
 
 
 if __name__ == "__main__":

@@ -3,20 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 from fleet.cli.argtypes import lon_lat, positive
-from fleet.cli.errors import add_log_level_argument, configure_logging
-from fleet.cli.main import EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE
-from fleet.contract.bus import (
-    BusError,
-    add_bus_arguments,
-    open_session,
-    settings_from_args,
-    stop_on_signals,
-)
+from fleet.cli.service import Service, add_service_arguments, run_service
+from fleet.contract.errors import UsageError
 from fleet.contract.keys import KeyNameError
 from fleet.contract.lease import DEFAULT_HEARTBEAT_S, DEFAULT_LEASE_S
 from fleet.contract.messages import OperatingArea
@@ -49,17 +41,19 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument("--heartbeat-s", type=positive, default=DEFAULT_HEARTBEAT_S,
                         help="map heartbeat period, at most a third of the lease "
                         f"(default {DEFAULT_HEARTBEAT_S:g})")
-    add_log_level_argument(parser, "WARNING")
-    add_bus_arguments(parser)
+    add_service_arguments(parser, "WARNING")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    configure_logging(args.log_level)
+    return run_service("fleet map-service", args, serve)
+
+
+def serve(svc: Service) -> None:
+    args = svc.args
     try:
-        settings = settings_from_args(args)
         config = MapServiceConfig(
-            fleet=settings.fleet,
+            fleet=svc.fleet,
             area=OperatingArea(origin=args.origin, radius_m=args.area_radius_m),
             db_path=args.db, max_request_bytes=args.max_request_bytes,
             cache_max_samples=args.cache_max_samples,
@@ -67,23 +61,9 @@ def run(args: argparse.Namespace) -> int:
         )
         service = MapService(config)
     except (KeyNameError, StoreError, ValueError, OSError) as error:
-        print(f"fleet map-service: {error}", file=sys.stderr)
-        return EXIT_USAGE
-    stop = stop_on_signals()
-    try:
-        session = open_session(settings)
-    except BusError as error:
-        print(f"fleet map-service: {error}", file=sys.stderr)
-        return EXIT_UNREACHABLE_SERVICE
-
-    def ready() -> None:
-        event = {"event": "ready", "fleet": config.fleet, "revision": service.revision,
-                 "db": str(config.db_path)}
-        print(json.dumps(event), flush=True)
-
-    with session:
-        service.serve(session, stop, ready)
-    return EXIT_OK
+        raise UsageError(str(error)) from None
+    service.serve(svc.open_bus(), svc.stop, lambda: svc.ready(
+        fleet=config.fleet, revision=service.revision, db=str(config.db_path)))
 
 
 if __name__ == "__main__":

@@ -18,7 +18,6 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from fleet.cli.errors import NoAnswerError, UsageError
 from fleet.cli.main import EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE, help_text
 from fleet.contract import keys
 from fleet.contract import messages as wire
@@ -29,6 +28,7 @@ from fleet.contract.bus import (
     open_session,
     settings_from_args,
 )
+from fleet.contract.errors import NoAnswerError, UsageError
 from fleet.contract.rejections import validation_reason
 
 DEFAULT_TIMEOUT_S = 10.0

@@ -4,7 +4,7 @@
 
     fleet status [--json] [--timeout-s S] [--connect ENDPOINT] [--fleet NAME]
 
-Asks the running fleet (found as every client finds it, see ``fleet.cli.endpoint``): the map
+Asks the running fleet (found as every client finds it, see ``fleet.contract.endpoint``): the map
 service (revision, zones), the coordinator (mission, allocation) and every UAV's planner agent
 and vehicle (state, mission and its revision, path and the map revision it was made for,
 targets done and left, repairs and the last one). Prints a table, or with ``--json`` one JSON

@@ -46,10 +46,6 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
-from fleet.cli.endpoint import DEFAULT_ENDPOINT, DEFAULT_FLEET_NAME, ENV_FLEET, ENV_LISTEN
-from fleet.cli.errors import JsonFormatter as _JsonFormatter  # noqa: F401 (tests use them)
-from fleet.cli.errors import UtcFormatter as _UtcFormatter  # noqa: F401
-from fleet.cli.errors import configure_logging
 from fleet.cli.main import (
     EXIT_FAILED,
     EXIT_OK,
@@ -58,6 +54,10 @@ from fleet.cli.main import (
     help_text,
 )
 from fleet.console.launch import add_console_arguments, with_console
+from fleet.contract.endpoint import DEFAULT_ENDPOINT, DEFAULT_FLEET_NAME, ENV_FLEET, ENV_LISTEN
+from fleet.contract.errors import JsonFormatter as _JsonFormatter  # noqa: F401 (tests use them)
+from fleet.contract.errors import UtcFormatter as _UtcFormatter  # noqa: F401
+from fleet.contract.errors import configure_logging
 from fleet.operator.launch.launcher import EndpointInUse, FleetRun, listen_address
 from fleet.operator.scenarios.fleet_scenario import FleetScenario, resolve_fleet_scenario
 from fleet.operator.scenarios.scenario import ScenarioError
@@ -233,7 +233,7 @@ def install_stop_signals(stop: threading.Event, run: FleetRun) -> None:
 
 def setup_logging(as_json: bool = False) -> None:
     """The launcher's log lines: UTC ISO 8601 timestamps; ``as_json``: JSON lines (the setup
-    every process shares, :func:`fleet.cli.errors.configure_logging`)."""
+    every process shares, :func:`fleet.contract.errors.configure_logging`)."""
     configure_logging(logging.WARNING, as_json)
 
 

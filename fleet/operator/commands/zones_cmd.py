@@ -26,9 +26,9 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from fleet.cli import errors
 from fleet.cli.argtypes import non_negative, positive
 from fleet.cli.main import EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE_SERVICE, EXIT_USAGE, help_text
+from fleet.contract import errors
 from fleet.contract.bus import BusError, add_bus_arguments, open_session, settings_from_args
 from fleet.contract.keys import KeyNameError
 from fleet.contract.messages import (
@@ -348,7 +348,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def cmd_history(args: argparse.Namespace) -> int:
-    from fleet.security.history import print_history
+    from fleet.operator.commands.zones_history import print_history
 
     return print_history(args.db, args.fleet, args.json)
 

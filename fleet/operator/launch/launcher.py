@@ -15,7 +15,7 @@ Run directory layout: ``logs/<process>.log``, ``map.db`` (a fresh zone journal p
 ``progress.jsonl``, ``events.jsonl`` (zone edits with their revisions), ``missions.jsonl``
 and ``allocation.jsonl`` (every mission and allocation the coordinator published),
 ``summary.json``, and while the fleet runs ``endpoint`` and ``fleet`` (where clients find it,
-see ``fleet.cli.endpoint``). Children named in ``no_restart`` are not restarted when they
+see ``fleet.contract.endpoint``). Children named in ``no_restart`` are not restarted when they
 die (a *lost* UAV, for tests and drills).
 """
 
@@ -35,10 +35,10 @@ from typing import Any
 import zenoh
 from zenoh import ext
 
-from fleet.cli import endpoint as run_files
+from fleet.contract import endpoint as run_files
 from fleet.contract import keys
 from fleet.contract import messages as wire
-from fleet.contract.bus import declare_message_publisher, open_session
+from fleet.contract.bus import declare_topic_publisher, open_session
 from fleet.operator.commands.mission_cmd import CoordinatorUnreachable
 from fleet.operator.commands.mission_cmd import status as coordinator_status
 from fleet.operator.commands.mission_cmd import submit as submit_mission
@@ -277,8 +277,7 @@ class FleetRun(RunSummary):
         pubs = []
         to_ll = self.frame.to_wgs84
         for u in self.uavs:
-            pub = declare_message_publisher(session, keys.uav(self.fleet, u.id, "mission"),
-                                            "mission")
+            pub = declare_topic_publisher(session, keys.MISSION, self.fleet, u.id)
             mission = wire.Mission(
                 fleet=self.fleet, uav_id=u.id, mission_id=f"{self.sc.name}-{u.id}", revision=1,
                 start=to_ll(*u.start), final=to_ll(*u.final),

@@ -17,9 +17,8 @@ import json
 import sys
 from pathlib import Path
 
-from fleet.cli import endpoint
 from fleet.cli.main import EXIT_OK, EXIT_USAGE, help_text
-from fleet.contract import keys, link_profiles
+from fleet.contract import endpoint, keys, link_profiles
 from fleet.security import acl, credentials
 
 GROUND = "router.ground"

@@ -1,0 +1,132 @@
+"""``PlannerCore`` in-process: the planner agent's decisions without a bus or a process.
+
+The same scenarios as ``test_planner_agent`` (which keeps the thin end-to-end layer: the real
+process on a real router and map service), fed straight to the core: map states, a mission,
+telemetry. Geometry is checked exactly (shapely), the clock is an argument.
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from types import MappingProxyType
+
+import shapely
+from shapely.geometry import LineString, Polygon
+
+from agents.planner.core import PlannerCore
+from fleet.contract import messages as wire
+from fleet.services.map_client import MapState
+from tests.conftest import FRAME, square_zone
+from tests.test_planner_agent import UAV, local_legs, mission, zone_polygon
+
+FLEET = "core"
+
+
+def _state(revision: int, *zones: wire.Zone) -> MapState:
+    return MapState(revision, MappingProxyType({z.id: z for z in zones}),
+                    frozenset(z.id for z in zones))
+
+
+def _enters(line: LineString, poly: Polygon) -> bool:
+    return bool(shapely.relate_pattern(line, poly, "T********"))
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def _planned(settle_s: float = 0.0, clock: Clock | None = None) -> tuple[PlannerCore, wire.Path]:
+    core = PlannerCore(FLEET, UAV, FRAME, settle_s=settle_s, perf_clock=clock or Clock())
+    assert core.on_map(_state(1)) is None  # no mission yet: nothing to plan
+    path = core.on_mission(mission(FLEET))
+    assert path is not None
+    return core, path
+
+
+def test_a_mission_is_planned_in_full_for_the_current_map() -> None:
+    _, first = _planned()
+    assert first.repair.full_plan and first.map_revision == 1
+    assert len(first.legs) == 6 and all(len(leg.waypoints) == 2 for leg in first.legs)
+    assert [t.id for t in first.targets] == ["T1", "T2", "T3", "T4", "T5"]
+
+
+def test_new_zone_across_one_leg_recomputes_exactly_that_leg() -> None:
+    core, first = _planned()
+    mid = local_legs(first)[2].interpolate(0.5, normalized=True)
+    zone = square_zone("cut", mid.x, mid.y, side_m=60.0)
+    poly = zone_polygon(zone)
+    assert [k for k, line in enumerate(local_legs(first)) if line.intersects(poly)] == [2]
+    second = core.on_map(_state(2, zone))
+    assert second is not None and second.map_revision == 2
+    assert second.path_revision > first.path_revision and not second.repair.full_plan
+    assert second.repair.recomputed == [2] and second.repair.kept == [0, 1, 3, 4, 5]
+    for k in (0, 1, 3, 4, 5):
+        assert wire.to_json_bytes(second.legs[k]) == wire.to_json_bytes(first.legs[k])
+    assert len(second.legs[2].waypoints) > 2
+    assert not any(_enters(line, poly) for line in local_legs(second))
+
+
+def test_zone_touching_no_leg_gives_no_path_but_the_status_moves_on() -> None:
+    core, _ = _planned()
+    assert core.on_map(_state(2, square_zone("far", 1200, -2000, side_m=100.0))) is None
+    status = core.status()
+    assert status.map_revision == 2 and status.path_map_revision == 1
+    assert status.state == "planned" and status.repairs == 0
+    # the valid twin: a zone across a leg does give a path
+    assert core.on_map(_state(3, square_zone("near", 400, 300, side_m=60.0))) is not None
+
+
+def test_a_jump_of_several_revisions_is_planned_for_the_latest_zone_set() -> None:
+    core, start = _planned()
+    mids = [local_legs(start)[k].interpolate(0.5, normalized=True) for k in (1, 5)]
+    z1, z5 = (square_zone(f"z{k}", p.x, p.y, side_m=40.0) for k, p in zip((1, 5), mids,
+                                                                         strict=True))
+    latest = core.on_map(_state(5, z1, z5))  # revisions 2..4 never seen (z3 came, went)
+    assert latest is not None and latest.map_revision == 5
+    for zone in (z1, z5):
+        assert not any(_enters(line, zone_polygon(zone)) for line in local_legs(latest))
+
+
+def test_a_restarted_core_waits_for_telemetry_and_resumes_the_remaining_targets() -> None:
+    clock = Clock()
+    core = PlannerCore(FLEET, UAV, FRAME, settle_s=1.0, perf_clock=clock)
+    core.on_map(_state(1))
+    assert core.on_mission(mission(FLEET)) is None  # deferred: the UAV may be flying
+    assert core.next_tick_in_s() == 1.0
+    _, first = _planned()
+    here = local_legs(first)[2].interpolate(0.3, normalized=True)
+    resumed = core.on_telemetry(wire.Telemetry(
+        fleet=FLEET, uav_id=UAV, seq=0, time=datetime.now(UTC),
+        position=FRAME.to_wgs84(here.x, here.y), alt_m=60.0, velocity_m_s=(8.0, -6.0, 0.0),
+        state=wire.VehicleState.EN_ROUTE, mission_id="m1", path_revision=first.path_revision,
+        leg_index=2, next_target="T3", targets_done=["T1", "T2"]))
+    assert resumed is not None
+    assert [t.id for t in resumed.targets] == ["T3", "T4", "T5"]
+    assert sorted(resumed.done_targets) == ["T1", "T2"]
+    assert shapely.Point(FRAME.to_local(*resumed.legs[0].waypoints[0])).distance(here) < 1e-6
+    assert resumed.legs[-1].to_target is None
+
+
+def test_without_telemetry_the_deferred_plan_is_made_when_the_settling_time_is_over() -> None:
+    clock = Clock()
+    core = PlannerCore(FLEET, UAV, FRAME, settle_s=1.0, perf_clock=clock)
+    core.on_map(_state(1))
+    assert core.on_mission(mission(FLEET)) is None
+    clock.t += 0.5
+    assert core.tick() is None  # not yet
+    clock.t += 0.5
+    path = core.tick()
+    assert path is not None and path.repair.full_plan
+    assert [t.id for t in path.targets] == ["T1", "T2", "T3", "T4", "T5"]
+    assert core.next_tick_in_s() is None
+
+
+def test_a_replayed_or_older_mission_is_not_planned_again() -> None:
+    core, first = _planned()
+    assert core.on_mission(mission(FLEET)) is None  # the same revision again
+    newer = core.on_mission(mission(FLEET, revision=2))  # the valid twin
+    assert newer is not None and newer.path_revision > first.path_revision
