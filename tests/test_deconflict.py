@@ -165,6 +165,22 @@ def test_in_flight_with_every_hover_point_in_conflict_holds_where_it_is():
     assert resolve_fleet(_corridor((1800, 0), 2.0)[0], M)["uav2"].method == "level"
 
 
+def test_a_plan_without_legs_in_the_air_is_reported_not_a_crash():
+    # what a planner has once its UAV is over its final point: no leg left, only the landing.
+    # uav1 flies over that point while it descends: nothing to hold at — ``unresolved`` (it
+    # crashed the planner with an IndexError in a 20-UAV bench run before this test)
+    from dataclasses import replace as dc_replace
+    landing = dc_replace(straight((0, 0), (0, 0)), legs=())
+    plans = {"uav1": (straight((-600, 0), (600, 0)), flight(), 0),
+             "uav2": (landing, flight(70.0, start_alt_m=50.0, **NO_LEVEL), 0)}  # type: ignore[arg-type]
+    r = resolve_fleet(plans, M)["uav2"]
+    assert r.method == "unresolved" and r.holds == {} and sorted(r.remaining) == ["uav1"]
+    # the valid twin: landing before uav1 comes by is no conflict (another level would not
+    # help: the descent crosses every level)
+    plans["uav2"] = (landing, flight(0.0, start_alt_m=50.0, **NO_LEVEL), 0)  # type: ignore[arg-type]
+    assert resolve_fleet(plans, M)["uav2"].method == "none"
+
+
 def test_a_zone_added_in_flight_repair_is_deconflicted_too():
     # uav2 flies clear of uav1 (400 m north) until a zone pushes its repaired path south,
     # across uav1's track at the time uav1 is there.

@@ -306,7 +306,7 @@ def _hold_in_air(plan: pc.Plan, flight: Flight, near: Mapping[str, Trajectory],
     tried = 0
     for alt in alts:
         arrivals = _leg_arrivals(plan, flight, alt)
-        for leg in reversed(hold_legs):
+        for leg in reversed([k for k in hold_legs if k < len(arrivals)]):  # no legs: none
             for dep in departures:
                 wait = dep - arrivals[leg]
                 if wait <= 0:
@@ -320,7 +320,12 @@ def _hold_in_air(plan: pc.Plan, flight: Flight, near: Mapping[str, Trajectory],
                     break
     if best is not None:
         return replace(best, tried=tried)
-    wait = max(last - _leg_arrivals(plan, flight)[0], 0.0)
+    arrivals = _leg_arrivals(plan, flight)
+    if not arrivals:  # a plan without legs (it only lands where it is): nothing to hold at
+        base = trajectory_of(plan, flight)
+        return Resolution("unresolved", plan, flight.alt_m, {}, base, found,
+                          pool.conflicts(base, minima) or found, tried + 1)
+    wait = max(last - arrivals[0], 0.0)
     traj = trajectory_of(plan, flight, holds={0: wait})
     left = pool.conflicts(traj, minima)
     return Resolution("unresolved", plan, flight.alt_m, {0: wait}, traj, found, left or found,

@@ -14,6 +14,7 @@ intent says when, in wall time, the UAV is where.
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -34,6 +35,7 @@ from planner_core.conformance import conformance
 from planner_core.separation import Kinematics, Minima, Trajectory, first_conflict
 
 Clock = Callable[[], float]
+log = logging.getLogger("agents.planner")
 #: The time buffer is never less than this many wall seconds (at a time scale of 20 the 5 s
 #: buffer is 0.25 wall seconds: one late wake-up of a loaded process).
 MIN_TIME_BUFFER_WALL_S = 1.0
@@ -162,7 +164,12 @@ class SeparationAgent:
         t0 = self._wall()
         flight = self.flight(mission, flying, t0)
         higher = self.higher()
-        res = resolve(plan, flight, higher, self.minima)
+        try:
+            res = resolve(plan, flight, higher, self.minima)
+        except Exception:  # a bug must not take the planner down (it restarts, and again)
+            log.exception("deconfliction failed: publishing the path unresolved")
+            base = trajectory_of(plan, flight)
+            res = Resolution("unresolved", plan, flight.alt_m, {}, base, {}, {}, 0)
         ms = (self._perf() - t_start) * 1e3
         path = self._resolved_path(path, res, flight, mission)
         base_end = trajectory_of(plan, flight).t_end
