@@ -34,7 +34,7 @@ def test_no_help_shows_rest_markup() -> None:
     assert marked == {}
     # What the docstrings said is still there, without the markup.
     assert "fleet export --uav U FILE: a live UAV's current path" in helps["fleet export"]
-    assert "(fleet.operator.export_files)" in helps["fleet export"]
+    assert "(fleet.operator.formats.export_files)" in helps["fleet export"]
     assert "    fleet export --uav uav1 uav1.plan" in helps["fleet export"]  # layout kept
     # The checker's twin: a docstring's raw markup is found.
     raw = argparse.ArgumentParser(description="Use ``fleet up`` (:mod:`fleet.x`)::\n\n    x",
@@ -43,7 +43,7 @@ def test_no_help_shows_rest_markup() -> None:
 
 
 def test_help_text_strips_each_kind_of_markup() -> None:
-    doc = ("``fleet x``: **the** summary (:class:`~fleet.cli.errors.FleetError`, "
+    doc = ("``fleet x``: **the** summary (:class:`~fleet.contract.errors.FleetError`, "
            ":mod:`fleet.cli`)::\n\n    fleet x --y\n\n::\n\n    fleet x --z\n\nEnd.\n")
     assert help_text(doc) == ("fleet x: the summary (FleetError, fleet.cli):\n\n"
                               "    fleet x --y\n\n    fleet x --z\n\nEnd.")

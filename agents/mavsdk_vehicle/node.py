@@ -1,6 +1,8 @@
 """The MAVSDK vehicle agent on the bus: flies its planner's paths on a PX4 autopilot.
 
-Same bus behaviour as the simulated vehicle (``sim_agents.vehicle``): subscribes
+Same bus shell as the simulated vehicle (``fleet.vehicle.shell``: declarations, input guards,
+telemetry and progress messages, the exact track log) and the same rules
+(``fleet.vehicle.rules``: flattening, zone view by its own clock, join, hold, lease); subscribes
 ``uav/<id>/path`` (advanced subscriber with history: a late start gets the planner's cached
 path) and the map (``MapSubscriber``); publishes ``uav/<id>/telemetry`` (5 Hz) and
 ``uav/<id>/progress``; answers ``uav/<id>/vehicle_status``; holds ``alive/vehicle/<id>``.
@@ -39,6 +41,8 @@ What it does with the autopilot (``link.Link``):
   ``map_lease`` in telemetry; a ``hold`` event ``by: "lease"``), and resumes once it has the
   latest revision again. The control loop wakes at least every 0.1 s, so it acts at the
   expiry even when no input arrives;
+- **exact track log** (``--track-file``): every position sample of the autopilot's stream and
+  every mission waypoint reached (``_track_sample``), so the run's incursion check is exact;
 - **link loss**: the agent keeps its state, MAVSDK keeps listening; when the autopilot is back it
   downloads the mission, and re-uploads the remaining part if it is not what it uploaded.
 
@@ -57,11 +61,12 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path as FilePath
 from typing import Any
 
 import zenoh
 from pydantic import ValidationError
-from zenoh import ext
 
 from agents.mavsdk_vehicle import plan as pl
 from agents.mavsdk_vehicle.link import (
@@ -72,25 +77,41 @@ from agents.mavsdk_vehicle.link import (
     UploadRejected,
 )
 from agents.mavsdk_vehicle.phase import Machine, Phase, TransitionError
-from fleet.cli.errors import ExitCode
 from fleet.contract import keys
 from fleet.contract import messages as wire
-from fleet.contract.bus import json_encoding
+from fleet.contract.errors import ExitCode
 from fleet.contract.geodesy import GeodesyError, LocalFrame
 from fleet.contract.lease import DEFAULT_LEASE_S, MapLease, hear_heartbeat
 from fleet.contract.operating_area import AreaCheck
-from fleet.contract.path_trust import assigned_mission, judge_path
-from fleet.contract.rejections import Rejections, validation_reason
+from fleet.contract.rejections import Rejections
 from fleet.services.map_client import (
     MapClient,
     MapServiceError,
     MapServiceUnreachable,
     MapState,
-    MapSubscriber,
+)
+from fleet.vehicle.rules import (
+    Flat,
+    LeaseHold,
+    Zone,
+    at_altitude,
+    choose_join,
+    flatten,
+    passed_targets,
+    prefers_first,
+    segment_clear,
+    zone_view,
+)
+from fleet.vehicle.shell import (
+    PathGate,
+    StatusReply,
+    TrackLog,
+    progress_bytes,
+    telemetry_message,
+    vehicle_bus,
 )
 
 log = logging.getLogger("agents.mavsdk_vehicle")
-VEHICLE_ROLE = "vehicle"
 FENCE_PERIOD_S = 2.0
 HOLD_DECEL_M_S2 = 4.0  # the braking the hold rule counts on (PX4 MPC_ACC_HOR-like)
 #: the takeoff is done within this of the mission altitude (PX4's own takeoff acceptance)
@@ -124,6 +145,7 @@ class Options:
     max_mission_items: int | None = None  # window size (None: the whole path at once)
     ground_amsl_m: float = 0.0
     map_lease_s: float | None = None  # None: the fleet's, announced in the map heartbeats
+    track_file: FilePath | None = None  # the exact flown track (JSON lines), None: not logged
 
 
 class MavsdkVehicleNode:
@@ -141,14 +163,14 @@ class MavsdkVehicleNode:
         self._inbox: asyncio.Queue[tuple[str, Any]] = asyncio.Queue()
         self._wake = asyncio.Event()
         self._map_revision = -1
-        self._zones: list[pl.KnownZone] = []
+        self._zones: tuple[Zone, ...] = ()
         self._zones_version = 0
         self._zones_checked = 0  # the zones version the hold-first rule last looked at
         self.zones_dropped: dict[str, str] = {}  # zone id -> why its conversion failed
         self.machine = Machine(self._on_phase)
         # what is flown
         self.path: wire.Path | None = None
-        self.flat: pl.Flat | None = None
+        self.flat: Flat | None = None
         self.mission: pl.MissionPlan | None = None
         self._pending: wire.Path | None = None
         self._applying: wire.Path | None = None  # the path the control step is flying onto
@@ -156,8 +178,6 @@ class MavsdkVehicleNode:
         self.mission_id: str | None = None
         self.targets_done: list[str] = []
         self._completed_mission: str | None = None
-        self._assigned: wire.Mission | None = None  # the mission the coordinator assigned
-        self._untrusted: tuple[str, bytes, float] | None = None  # refused until a mission
         self.state = wire.VehicleState.IDLE
         self._hold_reason = ""
         self._escaping_announced: int | None = None
@@ -175,10 +195,21 @@ class MavsdkVehicleNode:
         self._margin_told: int | None = None
         self._streams_told: dict[str, int] = {}
         self._seq = 0
-        self._latest: bytes | None = None
+        self._status = StatusReply(self._key("vehicle_status"))  # the latest telemetry
+        self.gate = PathGate(
+            self.fleet, self.uav_id, self.rejections, log,
+            on_reject=lambda what, reason: emit("rejected", what=what, reason=reason),
+            on_refuse=lambda path, reason: emit("path_refused", path_revision=path.path_revision,
+                                                reason=reason))
+        self.track = TrackLog(options.track_file)  # the exact flown track (see _track_sample)
+        self._track_item: tuple[pl.MissionPlan, int] | None = None  # (mission, item) logged
         self._stop: asyncio.Event | None = None
         self.lease = MapLease(options.map_lease_s or DEFAULT_LEASE_S)
-        self._lease_holding = False
+        self._lease_hold = LeaseHold()  # the lost-link rule (holds where it is, once)
+        self._map_state: MapState | None = None
+        self._validity_due: datetime | None = None  # next validity change, own clock
+        #: (path revision, hold point) of the hold rule's last decision (it never creeps on)
+        self._prev_hold: tuple[int, tuple[float, float]] | None = None
 
     @property
     def phase(self) -> Phase:
@@ -212,7 +243,7 @@ class MavsdkVehicleNode:
         area = await self._wait_for_map_service(stop)
         if area is None:
             return 0
-        self.area = area
+        self.area = self.gate.area = area
         self.frame = area.frame
         opening = asyncio.create_task(self.link.open(self.opt.autopilot_timeout_s))
         stopping = asyncio.create_task(stop.wait())
@@ -241,55 +272,23 @@ class MavsdkVehicleNode:
         def put(what: str, payload: Any) -> None:
             loop.call_soon_threadsafe(deliver, (what, payload))
 
-        session = self.session
-        path_sub = ext.declare_advanced_subscriber(
-            session, self._key("path"),
-            lambda s: put("path", (str(s.key_expr), s.payload.to_bytes(), time.monotonic())),
-            history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
-            recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None),
-        )
-        # the assigned mission: a path is flown only for it (fleet.contract.path_trust)
-        mission_sub = ext.declare_advanced_subscriber(
-            session, self._key("mission"), lambda s: put("mission", s.payload.to_bytes()),
-            history=ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
-            recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None),
-        )
-        telemetry_pub = session.declare_publisher(self._key("telemetry"),
-                                                  encoding=json_encoding("telemetry"))
-        progress_pub = session.declare_publisher(self._key("progress"),
-                                                 encoding=json_encoding("progress"))
-        status_q = session.declare_queryable(self._key("vehicle_status"), self._on_status)
-        heartbeat_sub = session.declare_subscriber(
-            keys.map_heartbeat(self.fleet),
-            lambda s: put("heartbeat", (time.monotonic(), s.payload.to_bytes())))
-        token = session.liveliness().declare_token(
-            keys.alive(self.fleet, VEHICLE_ROLE, self.uav_id))
-        self._progress_pub = progress_pub
+        self.link.on_position = self._track_sample
         try:
-            with MapSubscriber(session, self.fleet, on_update=lambda st, _c: put("map", st)):
+            with vehicle_bus(self.session, self.fleet, self.uav_id, put, self._status) as bus, \
+                    self.track:
+                self._progress_pub = bus.progress
                 if ready is not None:
                     ready()
-                publisher = asyncio.create_task(self._telemetry_loop(stop, telemetry_pub))
+                publisher = asyncio.create_task(self._telemetry_loop(stop, bus.telemetry))
                 try:
                     await self._control_loop(stop)
                 finally:
                     publisher.cancel()
                     await asyncio.gather(publisher, return_exceptions=True)
         finally:
-            for declared in (token, status_q, progress_pub, telemetry_pub, path_sub, mission_sub,
-                             heartbeat_sub):
-                declared.undeclare()  # type: ignore[no-untyped-call]
+            self.link.on_position = None
             await self.link.close()
         return 0
-
-    def _on_status(self, query: zenoh.Query) -> None:
-        latest = self._latest
-        if latest is not None:
-            # on the queryable's own key: a query may glob (uav/*/...), and the ACL lets this
-            # vehicle reply only on its own keys
-            query.reply(self._key("vehicle_status"), latest, encoding=json_encoding("telemetry"))
-        else:
-            query.reply_err(b"no telemetry yet")
 
     # --- inputs ---------------------------------------------------------------------------
     def _drain(self) -> None:
@@ -324,67 +323,49 @@ class MavsdkVehicleNode:
                        lease_s_fixed=self.opt.map_lease_s is not None)
 
     def _on_mission_bytes(self, raw: bytes) -> None:
-        mission = assigned_mission(raw, fleet=self.fleet, uav_id=self.uav_id,
-                                   held=self._assigned)
-        if mission is None:
-            return
-        self._assigned = mission
-        if self._untrusted is not None:  # a path refused for want of this mission
-            untrusted, self._untrusted = self._untrusted, None
-            self._on_path_bytes(*untrusted)
+        untrusted = self.gate.on_mission(raw)
+        if untrusted is not None:  # a path refused for want of this mission
+            self._on_path(*untrusted)
 
     def _on_map(self, state: MapState) -> None:
-        """The zones, converted one by one: a zone whose conversion fails is logged, counted
-        (``zones_dropped``, a ``zone_dropped`` event) and left out; the others apply."""
+        """The zone view (``fleet.vehicle.rules.zone_view``: active by the vehicle's own
+        clock; a zone whose conversion fails is logged, counted (``zones_dropped``, a
+        ``zone_dropped`` event) and left out; the others apply)."""
         assert self.frame is not None
-        zones, dropped = pl.known_zones_guarded(state.active_zones(), self.frame,
-                                                self.opt.ground_amsl_m)
-        for zone_id, why in dropped:
+        self._map_state = state
+        view = zone_view(state.zones, state.active_zone_ids, self.frame, wire.utc_now(),
+                         self.opt.ground_amsl_m)
+        self._validity_due = view.next_change
+        for zone_id, why in view.dropped:
             if self.zones_dropped.get(zone_id) != why:
                 log.error("zone %s dropped: cannot convert it (%s)", zone_id, why)
                 emit("zone_dropped", zone_id=zone_id, reason=why, map_revision=state.revision)
             self.zones_dropped[zone_id] = why
-        self._zones = zones
+        self._zones = view.zones
         self._zones_version += 1
         self._map_revision = state.revision
         self.lease.applied(state.revision, state.digest)
 
-    def _reject_path(self, key_expr: str, reason: str) -> None:
-        self.rejections.reject(key_expr, "path", reason)
-        emit("rejected", what="path", reason=self.rejections.last)
+    def _validity_tick(self) -> None:
+        """A zone's validity window opens or closes by the vehicle's own clock: the zone
+        view is evaluated again (the control loop wakes at least every 0.1 s)."""
+        if self._validity_due is not None and self._map_state is not None \
+                and wire.utc_now() >= self._validity_due:
+            self._guarded("map", "map", self._on_map, self._map_state)
 
     def _on_path_bytes(self, key_expr: str, raw: bytes, received: float) -> None:
-        try:
-            path = wire.Path.model_validate_json(raw)
-        except ValidationError as error:
-            self._reject_path(key_expr, validation_reason(error))
-            return
-        if path.fleet != self.fleet or path.uav_id != self.uav_id:
-            self._reject_path(key_expr, f"for {path.fleet}/{path.uav_id}, not this UAV")
-            return
-        assert self.area is not None
-        problem = self.area.problem(path)  # before a single coordinate is converted
-        if problem is not None:
-            self._reject_path(key_expr, problem)
-            return
+        path = self.gate.parse(key_expr, raw)
+        if path is not None:
+            self._on_path(key_expr, path, received)
+
+    def _on_path(self, key_expr: str, path: wire.Path, received: float) -> None:
         newest = max(self.path.path_revision if self.path is not None else 0,
                      self._pending.path_revision if self._pending is not None else 0)
-        if path.path_revision <= newest and key_expr == self._key("path"):
-            return  # a duplicate or a history replay
-        verdict = judge_path(path, key_expr=key_expr, fleet=self.fleet, uav_id=self.uav_id,
-                             mission=self._assigned, newest_path_revision=newest)
-        if not verdict:
-            log.warning("refusing path %d: %s", path.path_revision, verdict.reason)
-            emit("path_refused", path_revision=path.path_revision, reason=verdict.reason)
-            if verdict.retry_on_mission:
-                self._untrusted = (key_expr, raw, received)
-            return
-        if path.mission_id == self._completed_mission:
-            log.info("ignoring path %d: mission %s is complete", path.path_revision,
-                     path.mission_id)
-            return
-        self._pending = path
-        self._pending_since = received  # when it came off the bus
+        flown = self.path.path_revision if self.path is not None else 0
+        if self.gate.judge(path, key_expr, newest, flown, self._completed_mission,
+                           received) is None:
+            self._pending = path
+            self._pending_since = received  # when it came off the bus
 
     # --- geometry helpers -----------------------------------------------------------------
     def position_xy(self) -> tuple[float, float] | None:
@@ -393,8 +374,8 @@ class MavsdkVehicleNode:
             return None
         return self.frame.to_local(s.lon_deg, s.lat_deg)
 
-    def _zones_at(self, alt_m: float) -> list[pl.KnownZone]:
-        return pl.at_altitude(self._zones, alt_m)
+    def _zones_at(self, alt_m: float) -> tuple[Zone, ...]:
+        return at_altitude(self._zones, alt_m)
 
     def _speed(self) -> float:
         n, e, _d = self.link.state.velocity_ned
@@ -404,6 +385,7 @@ class MavsdkVehicleNode:
     async def _control_loop(self, stop: asyncio.Event) -> None:
         while not stop.is_set():
             self._drain()
+            self._validity_tick()
             self._applying = None
             try:
                 await self._control_step()
@@ -482,7 +464,7 @@ class MavsdkVehicleNode:
 
     async def _apply_path(self, path: wire.Path) -> None:
         assert self.frame is not None
-        flat = pl.flatten(path, self.frame)
+        flat = flatten(path, self.frame.to_local)
         pos = self.position_xy()
         received = self._pending_since or time.monotonic()
         if path.mission_id != self.mission_id:
@@ -501,12 +483,10 @@ class MavsdkVehicleNode:
         if pos is None or s.flight_mode == "TAKEOFF":
             return  # PX4's own takeoff: never switch modes as it completes (it ends the mission)
         zones = self._zones_at(path.altitude_m)
-        k = pl.choose_join(pos, flat, zones, self._done())
+        k = choose_join(pos, flat.points, zones, prefers_first(flat, self._done()))
         if k is not None and k > 1:
             # joined ahead: the targets behind were visited (by this vehicle, before)
-            for st in flat.stops:
-                if st.vertex < k and st.target_id not in self.targets_done:
-                    self.targets_done.append(st.target_id)
+            self.targets_done.extend(passed_targets(flat, k, self._done()))
             log.warning("joined path %d ahead, at vertex %d; taken as visited: %s",
                         path.path_revision, k, self.targets_done)
         if k is None:
@@ -563,7 +543,7 @@ class MavsdkVehicleNode:
         emit("window", first_vertex=vertex, last_vertex=mission.last_vertex,
              ms=round((time.monotonic() - t0) * 1e3, 1))
 
-    async def _first_flight(self, path: wire.Path, flat: pl.Flat, received: float) -> None:
+    async def _first_flight(self, path: wire.Path, flat: Flat, received: float) -> None:
         """Upload the mission with its takeoff item, arm, start: PX4 takes off and flies on."""
         try:
             mission = await self._upload(flat, 0, path, takeoff=True)
@@ -614,7 +594,7 @@ class MavsdkVehicleNode:
                 self._pending, self._pending_since = path, time.monotonic()
                 self.path = None  # the same path again, from the ground
 
-    async def _upload(self, flat: pl.Flat, first_vertex: int,
+    async def _upload(self, flat: Flat, first_vertex: int,
                       path: wire.Path, takeoff: bool = False) -> pl.MissionPlan:
         zones = self._zones_at(path.altitude_m)
         radii = pl.acceptance_radii(flat, zones, path.speed_m_s, self.opt.acceptance_m)
@@ -641,7 +621,7 @@ class MavsdkVehicleNode:
                  verify_ms=round(verify_s * 1e3, 1))
             return mission
 
-    def _adopt(self, path: wire.Path, flat: pl.Flat, mission: pl.MissionPlan) -> None:
+    def _adopt(self, path: wire.Path, flat: Flat, mission: pl.MissionPlan) -> None:
         if self._pending is path:
             self._pending = None
             self._pending_since = None
@@ -713,6 +693,29 @@ class MavsdkVehicleNode:
             return wire.VehicleState.HOLDING
         return wire.VehicleState.EN_ROUTE
 
+    # --- the exact track -----------------------------------------------------------------
+    def _track_sample(self) -> None:
+        """A position sample from the autopilot (``Link.on_position``): logged, after the
+        position of every mission item reached since the previous sample (the vehicle turned
+        there: a straight line between two samples would cut that corner)."""
+        if not self.track.enabled or self.frame is None:
+            return
+        s = self.link.state
+        if not s.position_seen:
+            return
+        now = time.monotonic()
+        m, flat = self.mission, self.flat
+        current = self._current_item()
+        if m is not None and flat is not None and current is not None:
+            if self._track_item is not None and self._track_item[0] is m:
+                for i in range(self._track_item[1], min(current, len(m.vertices))):
+                    v = m.vertices[i]
+                    if v is not None and m.specs[i].command == pl.CMD_NAV_WAYPOINT:
+                        self.track.point(flat.points[v], s.rel_alt_m, now, "item_reached")
+            self._track_item = (m, current)
+        self.track.point(self.frame.to_local(s.lon_deg, s.lat_deg), s.rel_alt_m, now,
+                         self.state.value)
+
     # --- the hold rule --------------------------------------------------------------------
     def _ahead(self) -> list[tuple[float, float]]:
         m, flat = self.mission, self.flat
@@ -741,37 +744,42 @@ class MavsdkVehicleNode:
         if not ahead:
             return
         zones = self._zones_at(path.altitude_m)
-        if pl.segment_clear(pos, ahead[0], zones):
+        if segment_clear(pos, ahead[0], zones):
             return
-        hit = [z.id for z in zones if not pl.segment_clear(pos, ahead[0], [z])]
+        hit = [z.id for z in zones if not segment_clear(pos, ahead[0], [z])]
         await self._hold(pos, f"map revision {self._map_revision}: zone {', '.join(hit)} "
                          "across the leg being flown (hold first)")
 
     async def _lease_rule(self) -> bool:
-        """The lost-link rule: True while the vehicle holds because its map lease ran out (it
-        holds where it is, once, and stays until the lease is fresh again, then flies the
-        newest path it has from there)."""
+        """The lost-link rule (``fleet.vehicle.rules.LeaseHold``): True while the vehicle
+        holds because its map lease ran out (it holds where it is, once, and stays until the
+        lease is fresh again, then flies the newest path it has from there)."""
         now = time.monotonic()
-        if self.lease.fresh(now):
-            if self._lease_holding:
-                self._lease_holding = False
-                if self.phase is Phase.HOLDING and self.path is not None:
-                    self._pending = self._pending or self.path  # fly on from here
-                    emit("lease", fresh=True, map_revision=self._map_revision)
-            return False
-        if self._lease_holding:
-            return True
+        fresh = self.lease.fresh(now)
         pos = self.position_xy()
-        reason = self.lease.reason(now)
-        if self.phase is Phase.HOLDING:  # held already (a zone): it stays, for the map now
-            self._lease_holding = True
-            self._hold_reason = reason
-            emit("lease", fresh=False, reason=reason, map_revision=self._map_revision)
-            return True
-        if self.phase is not Phase.FLYING or pos is None:
+        if not fresh and not self._lease_hold.holding and not (
+                self.phase is Phase.HOLDING or (self.phase is Phase.FLYING and pos is not None)):
             return False  # on the ground, taking off, landing: as it is
-        await self._hold(pos, reason)
-        self._lease_holding = True
+        step = self._lease_hold.step(fresh, 0, lambda: 0.0, lambda: self.lease.reason(now))
+        if step.ended:
+            if self.phase is Phase.HOLDING and self.path is not None:
+                self._pending = self._pending or self.path  # fly on from here
+                emit("lease", fresh=True, map_revision=self._map_revision)
+            return False
+        if step.hold is None:
+            return False
+        if not step.started:
+            return True
+        reason = step.hold[1]
+        if self.phase is Phase.HOLDING:  # held already (a zone): it stays, for the map now
+            self._hold_reason = reason
+        else:
+            assert pos is not None
+            try:
+                await self._hold(pos, reason)
+            except BaseException:
+                self._lease_hold.held = None  # not held: tried again at the next step
+                raise
         emit("lease", fresh=False, reason=reason, map_revision=self._map_revision)
         return True
 
@@ -804,7 +812,11 @@ class MavsdkVehicleNode:
             return
         zones = self._zones_at(path.altitude_m)
         valid = path.map_revision >= self._map_revision
-        d = pl.decide_hold(pos, self._ahead(), zones, valid, self._speed(), HOLD_DECEL_M_S2)
+        prev = self._prev_hold[1] if self._prev_hold is not None \
+            and self._prev_hold[0] == path.path_revision else None
+        d = pl.decide_hold(pos, self._ahead(), zones, valid, self._speed(), HOLD_DECEL_M_S2,
+                           prev)
+        self._prev_hold = (path.path_revision, d.hold_at) if d.hold_at is not None else None
         if d.inside and d.hold_at is None and path.escape and \
                 self._escaping_announced != path.path_revision:
             self._escaping_announced = path.path_revision
@@ -913,12 +925,10 @@ class MavsdkVehicleNode:
 
     # --- outputs --------------------------------------------------------------------------
     def _progress(self, event: str, target_id: str | None = None, detail: str = "") -> None:
-        message = wire.Progress(
-            fleet=self.fleet, uav_id=self.uav_id, time=wire.utc_now(),
-            mission_id=self.mission_id, event=event,  # type: ignore[arg-type]
+        self._progress_pub.put(progress_bytes(
+            fleet=self.fleet, uav_id=self.uav_id, mission_id=self.mission_id, event=event,
             target_id=target_id, path_revision=self.path.path_revision if self.path else 0,
-            detail=detail)
-        self._progress_pub.put(wire.to_json_bytes(message))
+            detail=detail))
         log.info("progress: %s %s %s", event, target_id or "", detail)
 
     def telemetry(self) -> wire.Telemetry | None:
@@ -941,16 +951,14 @@ class MavsdkVehicleNode:
                     next_target = t
                     break
         self.state = self._state_now()
-        return wire.Telemetry(
-            fleet=self.fleet, uav_id=self.uav_id, seq=self._seq, time=wire.utc_now(),
+        return telemetry_message(
+            fleet=self.fleet, uav_id=self.uav_id, seq=self._seq,
             position=(s.lon_deg, s.lat_deg), alt_m=s.rel_alt_m, velocity_m_s=(e, n, -d),
             state=self.state, mission_id=self.mission_id,
             path_revision=self.path.path_revision if self.path else 0, leg_index=leg,
-            next_target=next_target, targets_done=list(self.targets_done),
-            hold_reason=self._hold_reason[:512] if self.state is wire.VehicleState.HOLDING
-            else "",
-            map_lease="fresh" if self.lease.fresh(time.monotonic()) else "expired",
-            rejected_inputs=self.rejections.count, last_rejection=self.rejections.last,
+            next_target=next_target, targets_done=self.targets_done,
+            rejections=self.rejections, hold_reason=self._hold_reason,
+            lease_fresh=self.lease.fresh(time.monotonic()),
             waiting_for_separation=self._waiting_for_separation(current))
 
     def _waiting_for_separation(self, current: int | None) -> bool:
@@ -975,7 +983,8 @@ class MavsdkVehicleNode:
                 telemetry = self.telemetry()
                 if telemetry is not None:
                     payload = wire.to_json_bytes(telemetry)
-                    self._latest = payload
+                    self._status.latest = payload
+                    self.track.flush()
                     pub.put(payload)
             except Exception as error:  # e.g. an autopilot sample no message takes: go on
                 text = f"{type(error).__name__}: {error}"

@@ -511,7 +511,8 @@ class SeparationMinima(WireModel):
 class IntentResolution(WireModel):
     """How the planner resolved this intent against the higher-priority intents it knew."""
 
-    method: Literal["none", "level", "delay", "reroute", "ground_wait", "unresolved"] = "none"
+    method: Literal["none", "level", "delay", "reroute", "ground_wait", "hold",
+                    "unresolved"] = "none"
     against: list[UavId] = Field(default_factory=list)  # conflicts found with these UAVs
     remaining: list[UavId] = Field(default_factory=list)  # still in conflict (unresolved)
     delay_s: float = Field(default=0.0, ge=0)
@@ -597,6 +598,20 @@ class Progress(WireModel):
     detail: str = Field(default="", max_length=512)
 
 
+class IntentConformance(WireModel):
+    """How far a UAV's flown track (its telemetry) strayed from its last intent, exactly on
+    the piecewise-linear track (``planner_core.conformance``): ``horizontal_m`` off the path,
+    ``time_s`` off the schedule at the intent's vertices, ``at_time_m`` / ``vertical_m`` off
+    the 4-D position at the same time; over ``flown_s`` seconds of track."""
+
+    path_revision: int = Field(ge=0)
+    horizontal_m: float = Field(ge=0)
+    time_s: float = Field(ge=0)
+    at_time_m: float = Field(ge=0)
+    vertical_m: float = Field(ge=0)
+    flown_s: float = Field(ge=0)
+
+
 class PlannerStatus(WireModel):
     """A planner agent's answer to a status query."""
 
@@ -625,6 +640,11 @@ class PlannerStatus(WireModel):
     conflicts_resolved: dict[str, int] = Field(default_factory=dict)  # method -> count
     conflicts_unresolved: int = Field(default=0, ge=0)
     last_resolution: IntentResolution | None = None
+    conformance: IntentConformance | None = None  # the telemetry so far vs the last intent
+    #: the planner's own map lease (docs/links.md): "expired" while it plans on a map that may
+    #: miss zones (it still plans; the vehicle holds on its own lease); None: no heartbeat yet
+    map_lease: Literal["fresh", "expired"] | None = None
+    map_lease_reason: str = Field(default="", max_length=512)
 
 
 # --- the coordinator (fleet missions, allocation status) ----------------------------------
@@ -635,7 +655,9 @@ MAX_TARGETS_PER_FLEET_MISSION = 5000
 
 class FleetUav(WireModel):
     """A UAV available to a fleet mission. ``final`` defaults to ``start`` (home).
-    ``range_m`` (distance) and ``endurance_s`` (flight plus task time) are optional limits."""
+    ``range_m`` (distance) and ``endurance_s`` (flight plus task time) are optional limits.
+    ``priority``: its separation priority (``Mission.priority``, higher goes first); by
+    default the highest priority of the targets it is given (0 without targets)."""
 
     id: UavId
     start: LonLat
@@ -643,6 +665,7 @@ class FleetUav(WireModel):
     speed_m_s: float = Field(default=10.0, gt=0, le=150)
     range_m: float | None = Field(default=None, gt=0)
     endurance_s: float | None = Field(default=None, gt=0)
+    priority: int | None = Field(default=None, ge=-1000, le=1000)
 
 
 class FleetTarget(WireModel):
