@@ -140,11 +140,25 @@ def _wait_port(port: int, timeout_s: float) -> None:
     raise RuntimeError(f"nothing listens on port {port} after {timeout_s} s")
 
 
-def _config(path: Path, link: link_profiles.LinkType, listen: list[str],
-            connect: list[str]) -> Path:
-    config = link_profiles.apply({"mode": "router", "listen": {"endpoints": listen},
-                                  "connect": {"endpoints": connect, **_RETRY},
-                                  "scouting": {"multicast": {"enabled": False}}}, link)
+_RADIO_TX = link_profiles._RADIO_TRANSPORT["link"]["tx"]
+#: the radio profile one parameter at a time (``--profiles radio-lease ...``): the Zenoh
+#: defaults plus only that part of the radio transport
+VARIANTS: dict[str, dict[str, Any]] = {
+    "radio-lease": {"lease": _RADIO_TX["lease"], "keep_alive": _RADIO_TX["keep_alive"]},
+    "radio-queue-size": {"queue": {"size": _RADIO_TX["queue"]["size"]}},
+    "radio-congestion": {"queue": {"congestion_control":
+                                   _RADIO_TX["queue"]["congestion_control"]}},
+}
+
+
+def _config(path: Path, link: str, listen: list[str], connect: list[str]) -> Path:
+    base = {"mode": "router", "listen": {"endpoints": listen},
+            "connect": {"endpoints": connect, **_RETRY},
+            "scouting": {"multicast": {"enabled": False}}}
+    if link in VARIANTS:
+        config = link_profiles.merge(base, {"transport": {"link": {"tx": VARIANTS[link]}}})
+    else:
+        config = link_profiles.apply(base, link)  # type: ignore[arg-type]
     path.write_text(json.dumps(config))
     return path
 
@@ -160,7 +174,7 @@ def _readline(proc: subprocess.Popen[str], timeout_s: float) -> dict[str, Any]:
     return dict(json.loads(result[0]))
 
 
-def run_profile(link: link_profiles.LinkType, edits: int, period_s: float, loss: float,
+def run_profile(link: str, edits: int, period_s: float, loss: float,
                 delay_ms: float, work: Path) -> dict[str, Any]:
     fleet = f"links-{link}"
     procs: list[subprocess.Popen[str]] = []
@@ -221,9 +235,9 @@ def run_profile(link: link_profiles.LinkType, edits: int, period_s: float, loss:
                     if reply.accepted:
                         sent[reply.revision] = t0
                     time.sleep(max(0.0, t0 + period_s - time.time()))
-                last = max(sent)
+                last = max(sent, default=None)  # None: no edit accepted (reported as such)
                 deadline = time.monotonic() + 120
-                while time.monotonic() < deadline and not any(
+                while last is not None and time.monotonic() < deadline and not any(
                         line.get("rev") == last for line in lines):
                     time.sleep(0.2)
         finally:
@@ -264,7 +278,7 @@ def main() -> int:
     parser.add_argument("--loss", type=float, default=0.3, help="drop probability, each way")
     parser.add_argument("--delay-ms", type=float, default=100.0, help="added delay, each way")
     parser.add_argument("--profiles", nargs="+", default=["lan", "radio"],
-                        choices=["lan", "radio"])
+                        choices=["lan", "radio", *VARIANTS])
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     results = []
