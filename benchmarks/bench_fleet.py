@@ -142,6 +142,9 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
             "min_separation_flown_m": min(
                 (v["horizontal_m"] for v in sep.get("min_separation_flown", {}).values()
                  if v.get("horizontal_m") is not None), default=None),
+            "intent_conformance_max": {  # over the UAVs: each track vs its last intent
+                k: max((c[k] for c in (sep.get("conformance") or {}).values() if c),
+                       default=None) for k in ("horizontal_m", "time_s", "at_time_m")},
             "startup_s": result.get("startup_s"), "incursions": summary.get("incursions"),
             "incursion_list": [(i.uav_id, i.zone_id, round(i.t, 3), i.at) for i in found[:20]],
             "load_avg": os.getloadavg(),
@@ -175,17 +178,17 @@ def _published_rate(r: FleetRun, window: tuple[float, float] | None) -> float | 
 
 
 def _count(r: FleetRun) -> int:
-    return sum(len(t) for t in r.tracks.values())
+    return sum(len(t) for t in r.recorder.tracks.values())
 
 
 def _edit(r: FleetRun, state: dict[str, Any], edits: list[tuple[float, int, set[str]]]) -> None:
     """A 30 m square across the current leg ahead of every fifth UAV."""
-    from fleet.cli.errors import NoAnswerError
+    from fleet.contract.errors import NoAnswerError
     from fleet.services.map_client import MapClient, MapServiceError
 
     k = state["k"]
     state["k"] += 1
-    with r._lock:
+    with r.recorder.lock:
         latest = {}
         for _, p in r.paths:
             latest[p.uav_id] = p
