@@ -42,7 +42,7 @@ from tests.links_fleet import (
     vm_rss_kb,
 )
 
-OUTAGE_S = 15.0  # + the restart itself (3-5 s under load): 18-20 s without a router
+OUTAGE_S = 13.0  # + the restart itself (3-7 s under load): 16-20 s without a router
 SCALE = 3.0
 SPEED_M_S = 15.0
 STARTS = {"r1": (0.0, 0.0), "r2": (0.0, 60.0), "r3": (0.0, -60.0)}
