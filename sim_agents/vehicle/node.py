@@ -68,9 +68,9 @@ from typing import Any
 
 import zenoh
 
-from fleet.cli.errors import ExitCode
 from fleet.contract import keys
 from fleet.contract import messages as wire
+from fleet.contract.errors import ExitCode
 from fleet.contract.geodesy import LocalFrame
 from fleet.contract.lease import DEFAULT_LEASE_S, MapLease, hear_heartbeat
 from fleet.contract.operating_area import AreaCheck
