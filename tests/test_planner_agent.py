@@ -1,4 +1,6 @@
-"""The planner agent as a real process, on a real router, with a real map service.
+"""The planner agent as a real process, on a real router, with a real map service: the thin
+end-to-end layer (the core's decisions are tested in-process in ``test_planner_core``, among
+them a zone that touches no leg).
 
 The test plays the operator (zone edits), the mission source (an advanced publisher with a
 cache, as a launcher or coordinator does) and the vehicle (telemetry).
@@ -149,24 +151,6 @@ def test_new_zone_across_one_leg_recomputes_exactly_that_leg(
     assert len(second.legs[2].waypoints) > 2
     for line in local_legs(second):
         assert not enters(line, poly)
-
-
-def test_zone_touching_no_leg_publishes_nothing_but_status_moves_on(
-        bus: Bus, map_service: MapServiceRunner, map_client: MapClient, processes: Processes,
-        router: Router, tmp_path: Path) -> None:
-    planned(bus, map_client, processes, router, tmp_path)
-    reply = map_client.add(square_zone("far", 1200, -2000, side_m=100.0))
-    assert reply.accepted
-
-    def valid_for_new_revision() -> bool:
-        status = bus.status()
-        return status is not None and status.map_revision == reply.revision
-
-    wait_until(valid_for_new_revision, 15, "the status to show the new revision")
-    assert bus.n_paths() == 1
-    status = bus.status()
-    assert status is not None and status.path_map_revision < reply.revision
-    assert status.state == "planned" and status.repairs == 0
 
 
 def test_missed_changes_resynchronise_to_the_latest_revision(
