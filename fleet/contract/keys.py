@@ -54,6 +54,19 @@ def fleet_prefix(fleet: str) -> str:
     return f"{ROOT}/{check_chunk(fleet)}"
 
 
+def fleet_all(fleet: str) -> tuple[str, str]:
+    """Every key of the fleet, ``fleet/<f>/**``, and the advanced pub/sub keys under it
+    (``fleet/<f>/**/@adv/**``, which ``**`` does not match): a router's grants."""
+    prefix = fleet_prefix(fleet)
+    return f"{prefix}/**", f"{prefix}/**/@adv/**"
+
+
+def advanced(key_expr: str) -> str:
+    """The advanced publisher/subscriber keys of ``key_expr`` (``<key>/@adv/**``: its
+    liveliness, cache queries and heartbeats), which an ACL must name."""
+    return f"{key_expr}/@adv/**"
+
+
 def map_edit(fleet: str) -> str:
     return f"{fleet_prefix(fleet)}/map/edit"
 

@@ -78,13 +78,13 @@ class Grant:
 
 
 def _adv_pub(key: str) -> list[Grant]:
-    adv = f"{key}/@adv/**"
+    adv = keys.advanced(key)
     return [Grant("publish", key), Grant("answer", key), Grant("serve", adv),
             Grant("token", adv), Grant("publish", adv)]
 
 
 def _adv_sub(key: str) -> list[Grant]:
-    adv = f"{key}/@adv/**"
+    adv = keys.advanced(key)
     return [Grant("subscribe", key), Grant("hear", key), Grant("query", adv),
             Grant("watch", adv), Grant("subscribe", adv), Grant("token", adv)]
 
@@ -118,7 +118,7 @@ def grants(fleet: str, principal: str) -> list[Grant]:
     if role not in ROLES or (role in NAMED_ROLES) != bool(name):
         raise ValueError(f"{principal!r} is not a principal: use one of {', '.join(ROLES)} "
                          "(planner, vehicle, operator and router as ROLE.NAME)")
-    prefix = keys.fleet_prefix(fleet)
+    keys.check_chunk(fleet)
     if role == "map-service":
         return [*_adv_pub(keys.map_changes(fleet)), Grant("publish", keys.map_heartbeat(fleet)),
                 Grant("serve", keys.map_edit(fleet)),
@@ -165,7 +165,7 @@ def grants(fleet: str, principal: str) -> list[Grant]:
                 Grant("token", keys.alive(fleet, "vehicle", uav))]
     # router: a mesh peer forwards its own clients' traffic (its own ACL checks them).
     return [Grant(capability, key) for capability in CAPABILITIES
-            for key in (f"{prefix}/**", f"{prefix}/**/@adv/**")]
+            for key in keys.fleet_all(fleet)]
 
 
 def _subject(principal: str, auth: Literal["tls", "usrpwd"]) -> dict[str, Any]:
@@ -180,10 +180,9 @@ def access_control(fleet: str, principals: Iterable[str],
     Identical grants are merged into one rule per (capability, key expression, flow); each
     principal's policy lists its rules.
     """
-    prefix = keys.fleet_prefix(fleet)
     discover: dict[str, Any] = {"id": "discover:egress", "permission": "allow", "flows": ["egress"],
                 "messages": ["declare_subscriber", "declare_queryable"],
-                "key_exprs": [f"{prefix}/**", f"{prefix}/**/@adv/**"]}
+                "key_exprs": list(keys.fleet_all(fleet))}
     rules: dict[str, dict[str, Any]] = {"discover:egress": discover}
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
