@@ -17,6 +17,7 @@ import argparse
 import asyncio
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from fleet.cli.argtypes import positive, sysid
 from fleet.cli.service import Service, add_service_arguments, run_service
@@ -65,6 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--map-lease-s", type=positive, default=None, metavar="S",
                    help="hold when the latest map has not been heard for S seconds (default: "
                    "the fleet's lease, announced by the map service; docs/links.md)")
+    p.add_argument("--track-file", type=Path, default=None, metavar="PATH",
+                   help="append every position sample and mission item reached as JSON lines, "
+                   "local metres: the exact flown track, for tests and plots")
     add_service_arguments(p, "WARNING")
     for action in p._actions:
         if action.dest == "connect":
@@ -94,7 +98,8 @@ def serve(svc: Service) -> int | None:
                       acceptance_m=args.acceptance_m, geofence=not args.no_geofence,
                       max_fence_items=args.max_fence_items,
                       max_mission_items=args.max_mission_items,
-                      ground_amsl_m=args.ground_amsl_m, map_lease_s=args.map_lease_s)
+                      ground_amsl_m=args.ground_amsl_m, map_lease_s=args.map_lease_s,
+                      track_file=args.track_file)
     session = svc.open_bus()
 
     async def run(stop: asyncio.Event) -> int:

@@ -14,6 +14,7 @@ intent says when, in wall time, the UAV is where.
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -30,12 +31,17 @@ from agents.planner.deconflict import (
 )
 from fleet.contract import messages as wire
 from fleet.contract.geodesy import LocalFrame
+from planner_core.conformance import conformance
 from planner_core.separation import Kinematics, Minima, Trajectory, first_conflict
 
 Clock = Callable[[], float]
+log = logging.getLogger("agents.planner")
 #: The time buffer is never less than this many wall seconds (at a time scale of 20 the 5 s
 #: buffer is 0.25 wall seconds: one late wake-up of a loaded process).
 MIN_TIME_BUFFER_WALL_S = 1.0
+#: Telemetry samples kept for the conformance of the current intent (at 5 Hz: 2 hours; the
+#: oldest go first).
+MAX_FLOWN_POINTS = 36_000
 
 
 def minima_of(m: wire.SeparationMinima) -> Minima:
@@ -83,6 +89,7 @@ class SeparationAgent:
         self.trajectory: Trajectory | None = None
         self.priority = 0
         self.stats = SeparationStats()
+        self._flown: list[tuple[float, float, float, float]] = []  # (t, x, y, alt) since intent
 
     # --- inputs -----------------------------------------------------------------------------
     @property
@@ -93,6 +100,27 @@ class SeparationAgent:
 
     def on_telemetry(self, t: wire.Telemetry) -> None:
         self.alt_m = t.alt_m
+        traj = self.trajectory
+        at = t.time.timestamp()
+        if traj is not None and at >= traj.t_start and (not self._flown
+                                                         or at > self._flown[-1][0]):
+            x, y = self.frame.to_local(*t.position)
+            self._flown.append((at, x, y, t.alt_m))
+            if len(self._flown) > MAX_FLOWN_POINTS:
+                del self._flown[: len(self._flown) - MAX_FLOWN_POINTS]
+
+    def conformance(self) -> wire.IntentConformance | None:
+        """The telemetry received since the current intent began vs that intent (exact on
+        the piecewise-linear track through the samples; None before two samples)."""
+        if self.trajectory is None or self.intent is None or len(self._flown) < 2:
+            return None
+        got = conformance(Trajectory.of(self._flown), self.trajectory)
+        if got is None:
+            return None
+        return wire.IntentConformance(
+            path_revision=self.intent.path_revision, horizontal_m=round(got.horizontal_m, 3),
+            time_s=round(got.time_s * self.time_scale, 3), at_time_m=round(got.at_time_m, 3),
+            vertical_m=round(got.vertical_m, 3), flown_s=round(got.flown_s * self.time_scale, 3))
 
     def on_intent(self, intent: wire.Intent) -> bool:
         """Store another UAV's intent; True if it is above this UAV and conflicts with the
@@ -136,7 +164,12 @@ class SeparationAgent:
         t0 = self._wall()
         flight = self.flight(mission, flying, t0)
         higher = self.higher()
-        res = resolve(plan, flight, higher, self.minima)
+        try:
+            res = resolve(plan, flight, higher, self.minima)
+        except Exception:  # a bug must not take the planner down (it restarts, and again)
+            log.exception("deconfliction failed: publishing the path unresolved")
+            base = trajectory_of(plan, flight)
+            res = Resolution("unresolved", plan, flight.alt_m, {}, base, {}, {}, 0)
         ms = (self._perf() - t_start) * 1e3
         path = self._resolved_path(path, res, flight, mission)
         base_end = trajectory_of(plan, flight).t_end
@@ -149,6 +182,7 @@ class SeparationAgent:
         self._count(info)
         self.trajectory = res.trajectory
         self.intent = self._intent(path, res.trajectory, mission, info)
+        self._flown = []  # conformance is to the new intent from here on
         return path, self.intent
 
     def _count(self, info: wire.IntentResolution) -> None:
@@ -166,9 +200,10 @@ class SeparationAgent:
         update: dict[str, object] = {}
         if res.method in ("level", "reroute"):
             update.update(_wire_plan(res.plan, mission, self.frame))
-            update["altitude_m"] = res.alt_m
+        if res.method in ("level", "reroute") or res.alt_m != path.altitude_m:
+            update["altitude_m"] = res.alt_m  # a ``hold`` may be at another level too
         if res.holds:
-            arrivals = _leg_arrivals(res.plan, flight)
+            arrivals = _leg_arrivals(res.plan, flight, res.alt_m)
             holds = []
             done = 0.0
             for leg in sorted(res.holds):

@@ -33,11 +33,11 @@ from fleet.services.allocation import SearchLimits
 from fleet.services.coordinator import (
     DEFAULT_LOST_AFTER_S,
     DEFAULT_UNREACHABLE_MAX_S,
-    VEHICLE_ROLE,
     CoordinatorCore,
 )
 from fleet.services.coordinator_store import CoordinatorStore
 from fleet.services.map_client import MapClient, MapSubscriber
+from fleet.vehicle.rules import VEHICLE_ROLE
 
 log = logging.getLogger("fleet.coordinator")
 
@@ -102,11 +102,6 @@ class CoordinatorNode:
             lambda sample: put(("alive", (str(sample.key_expr).rsplit("/", 1)[-1],
                                           sample.kind == zenoh.SampleKind.PUT))),
             history=True))
-        declared.append(s.liveliness().declare_subscriber(  # is the UAV's host there?
-            keys.alive_all(self.fleet, "planner"),
-            lambda sample: put(("alive_planner", (str(sample.key_expr).rsplit("/", 1)[-1],
-                                                  sample.kind == zenoh.SampleKind.PUT))),
-            history=True))
         self._status_pub = declare_message_publisher(
             s, keys.coordinator_allocation(self.fleet), "coordinator_status")
         declared.append(self._status_pub)
@@ -132,7 +127,7 @@ class CoordinatorNode:
         replies: list[tuple[zenoh.Query, bytes, str]] = []  # query, body, message kind
         for what, payload in batch:
             sender = (payload[0] if isinstance(payload, tuple)
-                      and what not in ("alive", "alive_planner") else what)
+                      and what != "alive" else what)
             try:  # the one guard per input: whatever it raises is a counted rejection
                 self._handle(what, payload, replies)
             except Exception as error:
@@ -210,8 +205,6 @@ class CoordinatorNode:
             core.on_alive(uav_id, alive, time.monotonic())
             if not alive:
                 log.warning("vehicle %s: liveliness gone", uav_id)
-        elif what == "alive_planner":
-            core.on_planner_alive(*payload)
         elif what == "status":
             replies.append((payload, wire.to_json_bytes(self.status()), "coordinator_status"))
         elif what == "submit":

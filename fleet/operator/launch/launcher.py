@@ -317,6 +317,7 @@ class FleetRun(RunSummary):
             self.sup.start(f"vehicle-{u.id}", self.sup.python_module(
                 "agents.mavsdk_vehicle", "--uav", u.id, "--connect",
                 f"udpin://127.0.0.1:{MAVSDK_BASE_PORT + i}", "--sysid", str(i + 1),
+                "--track-file", str(state_dir / f"{u.id}.track.jsonl"),
                 *self._bus(f"vehicle.{u.id}"), *self.vehicle_args),
                 restart=f"vehicle-{u.id}" not in self.no_restart)
 

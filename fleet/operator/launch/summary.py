@@ -19,7 +19,11 @@ from fleet.contract.geodesy import LocalFrame
 from fleet.contract.to_planner import planner_zone
 from fleet.operator.launch.incursions import Incursion, TrackPoint, ZoneInterval, find_incursions
 from fleet.operator.launch.recorder import Recorder, ZoneEventRecord
-from fleet.operator.launch.separation_report import read_track_log, separation_report
+from fleet.operator.launch.separation_report import (
+    conformance_report,
+    read_track_log,
+    separation_report,
+)
 from fleet.operator.launch.supervisor import Supervisor
 from fleet.operator.scenarios.fleet_scenario import FleetScenario, UavSpec
 from fleet.services.zone_store import StoreError, ZoneStore, apply_change
@@ -110,12 +114,13 @@ class RunSummary:
         return z.shape if z.applies_at(self.sc.altitude_m) else None
 
     def flown_tracks(self) -> dict[str, list[TrackPoint]]:
-        """The exact flown tracks: sim vehicles log every position and every vertex passed
-        (monotonic clock, shared by the processes of this machine); otherwise telemetry."""
+        """The exact flown tracks: the vehicles' track logs (the sim logs every position and
+        every vertex passed, MAVSDK every position sample and mission item reached; monotonic
+        clock, shared by the processes of this machine); without a log, telemetry."""
         out: dict[str, list[TrackPoint]] = {}
         for u in self.uavs:
             path = self.run_dir / "vehicles" / f"{u.id}.track.jsonl"
-            if self.vehicle == "sim" and path.exists():
+            if path.exists():
                 pts = [json.loads(line) for line in path.read_text().splitlines() if line]
                 out[u.id] = [TrackPoint(p["t"], p["xy"][0], p["xy"][1]) for p in pts]
             else:
@@ -154,7 +159,10 @@ class RunSummary:
                 path = self.run_dir / "vehicles" / f"{u.id}.track.jsonl"
                 if path.exists():
                     tracks[u.id] = read_track_log(path)
-        return separation_report(intents, tracks, self.sc.separation)
+        report = separation_report(intents, tracks, self.sc.separation)
+        report["conformance"] = conformance_report(intents, tracks, self.frame,
+                                                   self.wall_minus_mono, self.time_scale)
+        return report
 
     def target_visits(self) -> dict[str, list[str]]:
         """Target id -> the UAVs that reported visiting it (more than one: a double visit)."""
