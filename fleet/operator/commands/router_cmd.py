@@ -12,8 +12,8 @@ import argparse
 import json
 import sys
 
-from fleet.cli.main import EXIT_OK, EXIT_UNREACHABLE_SERVICE
-from fleet.contract.bus import BusError, BusSettings, open_session, stop_on_signals
+from fleet.cli.service import BusUnreachable, Service, add_service_arguments, run_service
+from fleet.contract.bus import BusError, BusSettings, open_session
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
@@ -36,23 +36,27 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     parser.add_argument("--zenoh-config", default=None, metavar="FILE",
                         help="Zenoh JSON5 config, e.g. deploy/router.json5")
+    add_service_arguments(parser, "WARNING", bus=False)  # its own bus flags: it is the bus
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    return run_service("fleet router", args, serve)
+
+
+def serve(svc: Service) -> None:
     from pathlib import Path
 
+    args = svc.args
     listen = tuple(args.listen) or (() if args.zenoh_config else (DEFAULT_LISTEN,))
     settings = BusSettings(
         mode="router", connect=tuple(args.connect), listen=listen,
         config_path=Path(args.zenoh_config) if args.zenoh_config else None,
     )
-    stop = stop_on_signals()
     try:
         session = open_session(settings)
     except BusError as error:
-        print(f"fleet router: {error}", file=sys.stderr)
-        return EXIT_UNREACHABLE_SERVICE
+        raise BusUnreachable(str(error)) from error
     if not listen and settings.config_path is not None:  # report what the config listens on
         import zenoh
 
@@ -60,11 +64,9 @@ def run(args: argparse.Namespace) -> int:
                                .get_json("listen/endpoints"))
         listen = tuple(endpoints) if isinstance(endpoints, list) else ()
     with session:
-        ready = {"event": "ready", "zid": str(session.zid()), "listen": list(listen)}
-        print(json.dumps(ready), flush=True)
-        while not stop.wait(0.5):
+        svc.ready(zid=str(session.zid()), listen=list(listen))
+        while not svc.stop.wait(0.5):
             pass
-    return EXIT_OK
 
 
 if __name__ == "__main__":
