@@ -50,12 +50,10 @@ service announces it; the zone set is re-evaluated at the next window change
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import math
 import os
-import queue
 import random
 import threading
 import time
@@ -72,6 +70,7 @@ from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.errors import ExitCode
 from fleet.contract.geodesy import LocalFrame
+from fleet.contract.inbox import Inbox
 from fleet.contract.lease import DEFAULT_LEASE_S, MapLease, hear_heartbeat
 from fleet.contract.operating_area import AreaCheck
 from fleet.contract.rejections import Rejections
@@ -156,7 +155,7 @@ class VehicleNode:
         self.uav_id = keys.check_chunk(uav_id)
         self.opt = options
         self._exit_now = exit_now
-        self._inbox: queue.Queue[tuple[str, Any]] = queue.Queue()
+        self._inbox: Inbox[tuple[str, Any]] = Inbox()  # fleet.contract.inbox, one worker
         self._rng = random.Random(options.fault_seed)
         self.frame: LocalFrame | None = None
         self.flight: Flight | None = None
@@ -294,7 +293,7 @@ class VehicleNode:
         tel_period = 1.0 / self.opt.rate_hz
         last = planned = time.monotonic()
         next_tel = last
-        first: tuple[str, Any] | None = None
+        taken: list[tuple[str, Any]] = []
         while not stop.is_set():
             now = time.monotonic()
             # a paused or starved process does not teleport: at most MAX_WALL_DT_S beyond the
@@ -303,11 +302,11 @@ class VehicleNode:
             last = now
             self._emit(progress_pub, self._step(wall_dt * self.opt.time_scale, now))
             route_id = self._route_id
-            if self._drain(first):
+            if self._drain(taken):
                 self._emit(progress_pub, self._step(0.0, now))  # the new route's safety
                 if self._route_id != route_id:
                     next_tel = now  # flying a new path: say so at once (the phase restarts)
-            first = None
+            taken = []
             self._check_crash(now)
             if self._replay and now >= self._replay_at:
                 replay, self._replay = self._replay, []
@@ -323,8 +322,7 @@ class VehicleNode:
                 self.telemetry_sent += 1
             self._save_if_changed(now)
             planned = self._next_wake(now, next_tel)
-            with contextlib.suppress(queue.Empty):
-                first = self._inbox.get(timeout=max(planned - time.monotonic(), 0.0))
+            taken = self._inbox.take(max(planned - time.monotonic(), 0.0))
 
     def _emit(self, progress_pub: zenoh.Publisher, events: list[Event]) -> None:
         for event in events:
@@ -376,21 +374,13 @@ class VehicleNode:
             self._saved_at = now
             self._write_state()
 
-    def _drain(self, first: tuple[str, Any] | None) -> bool:
-        """Apply the queued inputs (``first``: one already taken off the queue); True if the
-        route or the map changed."""
+    def _drain(self, taken: list[tuple[str, Any]]) -> bool:
+        """Apply the inputs ``taken`` off the inbox and those queued since; True if the route
+        or the map changed."""
         latest_map: MapState | None = None
         paths: list[tuple[str, bytes]] = []
-        item = first
         before = (self._route_id, self._zones_version, self.flight.state if self.flight else None)
-        while True:
-            if item is None:
-                try:
-                    item = self._inbox.get_nowait()
-                except queue.Empty:
-                    break
-            what, payload = item
-            item = None
+        for what, payload in [*taken, *self._inbox.take(0)]:
             if what == "map":
                 latest_map = payload
             elif what == "path":
