@@ -29,6 +29,8 @@ NEAREST_ZONES = 48
 MAX_OCCLUDER_VERTICES = 64
 ANGLE_MARGIN = 1e-9
 BIN_WIDTH = 2 * math.pi / BINS
+HORIZON_ROWS = 1024  #: points per block in :func:`horizons` (memory ~ rows x zones x vertices)
+assert BINS & (BINS - 1) == 0  # a power of two: bins wrap with a mask
 
 
 class Occluders:
@@ -75,36 +77,44 @@ def horizons(occ: Occluders, pts: FloatArray) -> FloatArray:
     k = min(NEAREST_ZONES, occ.count)
     _, near = occ.tree.query(pts, k=k)  # type: ignore[union-attr]
     near = np.asarray(near, dtype=np.intp).reshape(n, k)
-    for col in range(k):
-        z = near[:, col]
-        bx = occ.boxes[z]
-        slack = 1e-9 * (1.0 + np.abs(bx).max(axis=1))
-        inside = ((pts[:, 0] >= bx[:, 0] - slack) & (pts[:, 0] <= bx[:, 2] + slack)
-                  & (pts[:, 1] >= bx[:, 1] - slack) & (pts[:, 1] <= bx[:, 3] + slack))
-        v = occ.verts[z] - pts[:, None, :]  # (n, width, 2)
-        centre = (bx[:, :2] + bx[:, 2:]) / 2 - pts
-        ref = np.arctan2(centre[:, 1], centre[:, 0])
-        ang = np.arctan2(v[..., 1], v[..., 0]) - ref[:, None]
-        ang = (ang + math.pi) % (2 * math.pi) - math.pi
-        lo = ang.min(axis=1) + ref + ANGLE_MARGIN
-        hi = ang.max(axis=1) + ref - ANGLE_MARGIN
-        far = np.hypot(v[..., 0], v[..., 1]).max(axis=1)
-        far = far * (1 + 1e-9) + 1e-9 * (1.0 + np.abs(pts).max(axis=1))
+    pad = 1e-9 * (1.0 + np.abs(pts).max(axis=1))
+    view = out.reshape(-1)
+    # all k nearest zones of a block of points at once, (rows, k[, vertices]) arrays: the
+    # same arithmetic, element by element, as one zone column at a time, without a
+    # Python-level loop over the columns (its per-call overhead dominated small point sets)
+    for s in range(0, n, HORIZON_ROWS):
+        p = pts[s:s + HORIZON_ROWS]
+        z = near[s:s + HORIZON_ROWS]
+        bx = occ.boxes[z]  # (m, k, 4)
+        slack = 1e-9 * (1.0 + np.abs(bx).max(axis=2))
+        px, py = p[:, 0, None], p[:, 1, None]
+        inside = ((px >= bx[..., 0] - slack) & (px <= bx[..., 2] + slack)
+                  & (py >= bx[..., 1] - slack) & (py <= bx[..., 3] + slack))
+        v = occ.verts[z] - p[:, None, None, :]  # (m, k, width, 2)
+        centre = (bx[..., :2] + bx[..., 2:]) / 2 - p[:, None, :]
+        ref = np.arctan2(centre[..., 1], centre[..., 0])
+        ang = np.arctan2(v[..., 1], v[..., 0]) - ref[..., None]
+        # wrap into [-pi, pi] (ang is in (-2 pi, 2 pi)); a select, not a float modulo
+        ang = np.where(ang > math.pi, ang - 2 * math.pi,
+                       np.where(ang < -math.pi, ang + 2 * math.pi, ang))
+        lo = ang.min(axis=2) + ref + ANGLE_MARGIN
+        hi = ang.max(axis=2) + ref - ANGLE_MARGIN
+        # one square root of the largest squared distance, not a hypot per vertex: a few
+        # units of 2**-53 off, far below the relative 1e-9 margin added next
+        far = np.sqrt((v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1]).max(axis=2))
+        far = far * (1 + 1e-9) + pad[s:s + HORIZON_ROWS, None]
         first = np.ceil((lo + math.pi) / BIN_WIDTH).astype(np.intp)  # first bin starting >= lo
         last = np.floor((hi + math.pi) / BIN_WIDTH).astype(np.intp) - 1  # last ending <= hi
         span = last - first  # covered bins: first..last (mod BINS)
-        ok = np.flatnonzero(~inside & (span >= 0) & (hi - lo < math.pi))
-        if len(ok) == 0:
+        r, c = np.nonzero(~inside & (span >= 0) & (hi - lo < math.pi))
+        if len(r) == 0:
             continue
-        counts = span[ok] + 1
-        rows = np.repeat(ok, counts)
+        counts = span[r, c] + 1
+        rows = np.repeat(r + s, counts)
         offs = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
-        cols = (np.repeat(first[ok], counts) + offs) % BINS
-        # one zone per point in this column and its bins distinct (span < BINS / 2): no
-        # index repeats, so a plain gather-min-scatter equals ``np.minimum.at``
-        flat = rows * BINS + cols
-        view = out.reshape(-1)
-        view[flat] = np.minimum(view[flat], np.repeat(far[ok], counts))
+        cols = (np.repeat(first[r, c], counts) + offs) & (BINS - 1)  # mod BINS (a power of 2)
+        # a point's zones cover overlapping bins: an unbuffered minimum (exact, any order)
+        np.minimum.at(view, rows * BINS + cols, np.repeat(far[r, c], counts))
     return out
 
 
@@ -143,7 +153,9 @@ def proved_blocked(h_here: FloatArray, here: FloatArray, there: FloatArray,
     d = there - here
     theta = np.arctan2(d[:, 1], d[:, 0])
     b = np.clip(np.floor((theta + math.pi) / BIN_WIDTH).astype(np.intp), 0, BINS - 1)
-    length = np.hypot(d[:, 0], d[:, 1])
+    # sqrt(dx^2 + dy^2), not hypot (much slower): off by a few units of 2**-53, far below
+    # the horizons' relative 1e-9 margin; 0 exactly for equal points
+    length = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
     return np.asarray(length > h_here[rows, b])
 
 
