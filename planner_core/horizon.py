@@ -140,9 +140,9 @@ def corner_horizons(occ: Occluders, fld: ObstacleField,
         first = np.ceil((lo + math.pi) / BIN_WIDTH).astype(np.intp)
         last = np.floor((hi + math.pi) / BIN_WIDTH).astype(np.intp) - 1
         span = last - first
-        rel = (bins[None, :] - first[:, None]) % BINS
+        rel = (bins[None, :] - first[:, None]) & (BINS - 1)  # mod BINS (a power of 2)
         covered = (ok & (span >= 0))[:, None] & (rel <= span[:, None])
-        out[covered] = 0.0
+        np.copyto(out, 0.0, where=covered)
     return out
 
 
