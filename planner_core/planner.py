@@ -108,12 +108,15 @@ class Problem:
         if len(self.zones) > MAX_ZONES:
             raise InvalidProblemError(
                 f"zones: {len(self.zones)} zones, more than the planner's limit of {MAX_ZONES}")
-        for z in self.zones:
-            nv = len(z.shape.exterior.coords) - 1
-            if nv > MAX_ZONE_VERTICES:
-                raise InvalidProblemError(
-                    f"zone {z.id!r}: {nv} vertices, more than the planner's limit of "
-                    f"{MAX_ZONE_VERTICES} (simplify it, keeping it a superset)")
+        # vertex counts of every zone at once (GEOS), not a coordinate sequence per zone
+        n_verts = (shapely.get_num_coordinates(shapely.get_exterior_ring(
+            [z.shape for z in self.zones])) - 1) if self.zones else np.zeros(0, np.intp)
+        over = np.flatnonzero(n_verts > MAX_ZONE_VERTICES)
+        if len(over):  # the first such zone, as the loop over the zones reported it
+            z, nv = self.zones[int(over[0])], int(n_verts[over[0]])
+            raise InvalidProblemError(
+                f"zone {z.id!r}: {nv} vertices, more than the planner's limit of "
+                f"{MAX_ZONE_VERTICES} (simplify it, keeping it a superset)")
         ids = [z.id for z in self.zones]
         if len(set(ids)) != len(ids):
             dup = sorted({i for i in ids if ids.count(i) > 1})
