@@ -116,32 +116,123 @@ class Trajectory:
 
 @dataclass(frozen=True)
 class Kinematics:
-    """How the trajectory model flies: cruise speed, vertical speed (climb and descent)."""
+    """How the trajectory model flies: cruise speed, vertical speed (climb and descent) and the
+    along-track acceleration (``math.inf``: constant speed, the speed changes at once).
+
+    With a finite ``accel_m_s2`` each run between two standstills (the start, a hover target, a
+    hold, the last vertex) follows the trapezoidal speed profile of the simulated vehicle
+    (``sim_agents/vehicle/kinematics.py``): accelerate at ``accel_m_s2`` to ``speed_m_s``, cruise,
+    brake at ``accel_m_s2`` to stand still on the stop (a triangle if the run is too short to
+    reach the cruise speed); it keeps its speed through the other vertices (it turns there)."""
 
     speed_m_s: float
     climb_rate_m_s: float = 3.0
+    accel_m_s2: float = math.inf
+
+
+#: the largest distance (metres) between the piecewise-linear intent and the exact parabola of
+#: an acceleration or braking phase: each phase is split into equal-time pieces, whose chord is
+#: at most ``a * dt**2 / 8`` from the parabola (the vertices themselves are exact)
+ACCEL_CHORD_TOLERANCE_M = 0.5
+
+
+@dataclass(frozen=True)
+class _Run:
+    """The along-track motion over one run of ``length`` metres between two standstills (or
+    from the start speed ``v0``): accelerate to ``vp``, cruise, brake to 0 at ``length``."""
+
+    length: float
+    v: float
+    a: float
+    v0: float = 0.0
+
+    @cached_property
+    def v_start(self) -> float:  # a start speed the run can still brake from, below cruise
+        if not math.isfinite(self.a):
+            return self.v
+        return min(self.v0, self.v, math.sqrt(2.0 * self.a * self.length))
+
+    @cached_property
+    def vp(self) -> float:  # the peak speed
+        if not math.isfinite(self.a):
+            return self.v
+        v0 = self.v_start
+        return min(self.v, math.sqrt((v0 * v0 + 2.0 * self.a * self.length) / 2.0))
+
+    @cached_property
+    def d_up(self) -> float:
+        if not math.isfinite(self.a):
+            return 0.0
+        return (self.vp ** 2 - self.v_start ** 2) / (2.0 * self.a)
+
+    @cached_property
+    def d_down(self) -> float:
+        return 0.0 if not math.isfinite(self.a) else self.vp ** 2 / (2.0 * self.a)
+
+    @cached_property
+    def t_up(self) -> float:
+        return 0.0 if not math.isfinite(self.a) else (self.vp - self.v_start) / self.a
+
+    @cached_property
+    def duration(self) -> float:
+        cruise = max(self.length - self.d_up - self.d_down, 0.0) / self.vp if self.vp > 0 else 0.0
+        return self.t_up + cruise + (0.0 if not math.isfinite(self.a) else self.vp / self.a)
+
+    def time_at(self, s: float) -> float:
+        """Seconds after the run's start at which it is ``s`` metres along (exact)."""
+        a, v0, vp = self.a, self.v_start, self.vp
+        s = min(max(s, 0.0), self.length)
+        if s <= self.d_up:
+            return (math.sqrt(v0 * v0 + 2.0 * a * s) - v0) / a if s > 0 else 0.0
+        if s <= self.length - self.d_down:
+            return self.t_up + (s - self.d_up) / vp
+        return self.duration - math.sqrt(2.0 * (self.length - s) / a)
+
+    def breaks(self, tol_m: float) -> list[float]:
+        """Arc lengths where the intent gets a vertex: the ends of the cruise and, inside the
+        acceleration and braking phases, equal time pieces (each chord within ``tol_m`` of the
+        parabola)."""
+        a = self.a
+        if not math.isfinite(a) or self.length <= 0:
+            return []
+        out: list[float] = []
+        for t_phase, v_first, sign, s_first, first in (
+                (self.t_up, self.v_start, 1.0, 0.0, 1),  # ... and its end
+                (self.vp / a, self.vp, -1.0, self.length - self.d_down, 0)):  # its start ...
+            n = max(1, math.ceil(t_phase * math.sqrt(a / (8.0 * tol_m)) - 1e-9))
+            for k in range(first, n + first):
+                tk = t_phase * k / n
+                out.append(s_first + v_first * tk + sign * 0.5 * a * tk * tk)
+        return out
 
 
 def build_trajectory(route: Sequence[XY], *, t0: float, alt_m: float, kin: Kinematics,
                      start_alt_m: float = 0.0, lands: bool = True,
                      hovers: Mapping[int, float] | None = None,
-                     holds: Mapping[int, float] | None = None) -> Trajectory:
+                     holds: Mapping[int, float] | None = None,
+                     start_speed_m_s: float = 0.0) -> Trajectory:
     """See :func:`timed_trajectory` (without the arrival times)."""
     return timed_trajectory(route, t0=t0, alt_m=alt_m, kin=kin, start_alt_m=start_alt_m,
-                            lands=lands, hovers=hovers, holds=holds)[0]
+                            lands=lands, hovers=hovers, holds=holds,
+                            start_speed_m_s=start_speed_m_s)[0]
 
 
 def timed_trajectory(route: Sequence[XY], *, t0: float, alt_m: float, kin: Kinematics,
                      start_alt_m: float = 0.0, lands: bool = True,
                      hovers: Mapping[int, float] | None = None,
                      holds: Mapping[int, float] | None = None,
+                     start_speed_m_s: float = 0.0,
                      ) -> tuple[Trajectory, list[float]]:
     """The 4-D trajectory of flying ``route`` (local metres, consecutive vertices) at ``alt_m``.
 
     Starts at ``t0`` at ``route[0]`` and ``start_alt_m`` (0: on the ground). ``holds[i]``: wait
     that many seconds at vertex ``i`` (``i == 0`` on the ground: a later take-off, the UAV is
-    absent meanwhile); ``hovers[i]``: hover that long at vertex ``i`` (a target's task). Changes
-    altitude vertically at ``route[0]``; descends vertically at the last vertex if ``lands``.
+    absent meanwhile); ``hovers[i]``: stop and hover that long at vertex ``i`` (a target's task;
+    0: stop and go on). Changes altitude vertically at ``route[0]``; descends vertically at the
+    last vertex if ``lands``. With a finite ``kin.accel_m_s2`` the UAV stands still at the start
+    (in the air: flies on at ``start_speed_m_s``), at every hover and hold vertex and at the
+    last vertex, and each run between them is the trapezoidal profile of :class:`Kinematics`
+    (extra vertices inside the acceleration phases, see ``ACCEL_CHORD_TOLERANCE_M``).
     Also returns the time the UAV arrives at (leaves the ground at, for 0) each vertex.
     """
     if not route:
@@ -166,20 +257,50 @@ def timed_trajectory(route: Sequence[XY], *, t0: float, alt_m: float, kin: Kinem
     if abs(alt_m - z) > 0:
         add(abs(alt_m - z) / kin.climb_rate_m_s, x, y, alt_m)
     z = alt_m
+    v0 = start_speed_m_s if start_alt_m > 0.0 else 0.0
     if wait0 > 0:  # in the air: at the flight level first, then the hold (as vehicles do)
         add(wait0, x, y, z)
-    if hovers.get(0, 0.0) > 0:
-        add(hovers[0], x, y, z)
-    for i in range(1, len(route)):
-        nx, ny = route[i]
-        d = math.hypot(nx - x, ny - y)
-        if d > 0:
-            add(d / kin.speed_m_s, nx, ny, z)
-        x, y = nx, ny
-        arrivals.append(t)
-        wait = holds.get(i, 0.0) + hovers.get(i, 0.0)
+        v0 = 0.0
+    if 0 in hovers:
+        v0 = 0.0
+        if hovers[0] > 0:
+            add(hovers[0], x, y, z)
+    stops = {i for i in hovers if i > 0} | {i for i, w in holds.items() if i > 0 and w > 0}
+    i = 0
+    while i < len(route) - 1:
+        j = i + 1  # the run: i .. j, j the next standstill (or the last vertex)
+        while j < len(route) - 1 and j not in stops:
+            j += 1
+        cum = [0.0]
+        for k in range(i, j):
+            cum.append(cum[-1] + math.hypot(route[k + 1][0] - route[k][0],
+                                            route[k + 1][1] - route[k][1]))
+        run = _Run(cum[-1], kin.speed_m_s, kin.accel_m_s2, v0)
+        t_run = t
+        marks = sorted(set(cum[1:]) | set(run.breaks(ACCEL_CHORD_TOLERANCE_M)))
+        k = 0  # the segment route[i + k] .. route[i + k + 1] holds the mark
+        for s in marks:
+            if s <= 0.0:
+                continue
+            while k < j - i - 1 and s > cum[k + 1]:
+                k += 1
+            (ax, ay), (bx, by) = route[i + k], route[i + k + 1]
+            seg = cum[k + 1] - cum[k]
+            w = 1.0 if seg <= 0 or s >= cum[k + 1] else (s - cum[k]) / seg
+            t = max(t, t_run + run.time_at(s))
+            x, y = ax + w * (bx - ax), ay + w * (by - ay)
+            pts.append((t, x, y, z))
+        t = max(t, t_run + run.duration)
+        for k in range(i + 1, j + 1):
+            arrivals.append(min(t_run + run.time_at(cum[k - i]), t) if k < j else t)
+        if run.length > 0:  # the last mark is the run's end: exactly on route[j] at its time
+            x, y = route[j]
+            pts[-1] = (t, x, y, z)
+        wait = holds.get(j, 0.0) + hovers.get(j, 0.0)
         if wait > 0:
             add(wait, x, y, z)
+        v0 = 0.0
+        i = j
     if lands and z > 0:
         add(z / kin.climb_rate_m_s, x, y, 0.0)
     return Trajectory(np.array(pts, dtype=float)), arrivals

@@ -92,6 +92,70 @@ def test_build_trajectory_times_climb_cruise_hover_hold_and_land():
     assert flying.t_start == 0.0 and flying.at(4.0) == pytest.approx((0.0, 0.0, 50.0))
 
 
+def test_accelerating_trajectory_is_the_vehicles_trapezoid_known_answer():
+    """v 10 m/s, a 2 m/s^2: 5 s and 25 m to reach cruise, as many to brake; a run shorter than
+    v^2/a = 50 m is a triangle. It stops only at the start, hovers, holds and the end."""
+    kin = Kinematics(10.0, 5.0, 2.0)
+    route = [(0.0, 0.0), (100.0, 0.0), (100.0, 100.0)]
+    traj, arrivals = timed_trajectory(route, t0=10.0, alt_m=50.0, kin=kin, hovers={1: 4.0},
+                                      holds={0: 7.0})
+    # ground hold 7, climb 10 (to 27), run 100 m: 5 + 5 + 5 = 15 s (42), hover 4 (46),
+    # run 100 m: 15 s (61), land 10 s (71)
+    assert arrivals == pytest.approx([17.0, 42.0, 61.0])
+    assert traj.t_end == pytest.approx(71.0)
+    assert traj.at(32.0) == pytest.approx((25.0, 0.0, 50.0))  # end of the acceleration
+    assert traj.at(37.0) == pytest.approx((75.0, 0.0, 50.0))  # start of the braking
+    # the acceleration is split in ceil(5 * sqrt(2 / (8 * 0.5))) = 4 pieces of 1.25 s, each
+    # vertex exactly on the parabola s = t^2 (chord error <= a dt^2 / 8 = 0.39 m <= 0.5 m)
+    for k in range(5):
+        assert traj.at(27.0 + 1.25 * k) == pytest.approx((1.25 ** 2 * k * k, 0.0, 50.0))
+    accel = traj.points[(traj.points[:, 0] >= 27.0 - 1e-9) & (traj.points[:, 0] <= 32.0 + 1e-9)]
+    assert len(accel) == 5 and np.diff(accel[:, 0]) == pytest.approx([1.25] * 4)
+    # without the hover the UAV turns at vertex 1 at cruise speed: one 200 m run
+    _, arr = timed_trajectory(route, t0=0.0, alt_m=50.0, kin=kin, start_alt_m=50.0,
+                                    lands=False)
+    assert arr == pytest.approx([0.0, 12.5, 25.0])  # 5 s + 75 m at 10 m/s; + 5 s + 75 m + 5 s
+    # in the air at cruise speed already: no acceleration, only the braking
+    cruising = build_trajectory(route[:2], t0=0.0, alt_m=50.0, kin=kin, start_alt_m=50.0,
+                                lands=False, start_speed_m_s=10.0)
+    assert cruising.t_end == pytest.approx(12.5) and cruising.at(7.5) == pytest.approx(
+        (75.0, 0.0, 50.0))
+    # a 30 m run never reaches cruise: a triangle, 2 * sqrt(30 / 2) s, peak at 15 m
+    short = build_trajectory([(0.0, 0.0), (30.0, 0.0)], t0=0.0, alt_m=50.0, kin=kin,
+                             start_alt_m=50.0, lands=False)
+    assert short.t_end == pytest.approx(2.0 * math.sqrt(15.0))
+    assert short.at(math.sqrt(15.0)) == pytest.approx((15.0, 0.0, 50.0))
+    # a hold in the air at vertex 1 is a standstill too: two 15 s runs and the 6 s hold
+    held = build_trajectory(route, t0=0.0, alt_m=50.0, kin=kin, start_alt_m=50.0,
+                            lands=False, holds={1: 6.0})
+    assert held.t_end == pytest.approx(36.0)
+    # the valid twin: the default (infinite acceleration) is the constant-speed model
+    const = build_trajectory(route, t0=0.0, alt_m=50.0, kin=Kinematics(10.0, 5.0),
+                             start_alt_m=50.0, lands=False)
+    assert const.t_end == pytest.approx(20.0) and len(const.points) == 3
+
+
+def test_accelerating_trajectory_times_equal_the_simulated_vehicles():
+    """Cross-check against the vehicle's own exact kinematics (``time_to``), at every vertex."""
+    from sim_agents.vehicle.kinematics import time_to
+
+    kin = Kinematics(12.0, 3.0, 4.0)
+    route = [(0.0, 0.0), (7.0, 0.0), (7.0, 40.0), (300.0, 40.0), (300.0, 41.0), (0.0, 500.0)]
+    traj, arrivals = timed_trajectory(route, t0=0.0, alt_m=60.0, kin=kin, start_alt_m=60.0,
+                                      lands=False)
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(np.array(route), axis=0).T))])
+    for s, t in zip(cum, arrivals, strict=True):
+        assert t == pytest.approx(time_to(0.0, float(cum[-1]), float(s), 12.0, 4.0), abs=1e-9)
+    for t, x, y, _ in traj.points:  # every vertex (also those inside the phases) is on time
+        s = next(float(c0 + math.hypot(x - route[k][0], y - route[k][1]))
+                 for k, c0 in enumerate(cum[:-1])
+                 if math.hypot(x - route[k][0], y - route[k][1]) <= cum[k + 1] - c0 + 1e-9
+                 and abs(math.hypot(x - route[k][0], y - route[k][1])
+                         + math.hypot(x - route[k + 1][0], y - route[k + 1][1])
+                         - (cum[k + 1] - c0)) < 1e-6)
+        assert t == pytest.approx(time_to(0.0, float(cum[-1]), s, 12.0, 4.0), abs=1e-9)
+
+
 def test_bad_trajectories_are_refused_and_a_valid_twin_is_accepted():
     with pytest.raises(ValueError, match="decrease"):
         Trajectory.of([(1, 0, 0, 0), (0, 1, 1, 1)])

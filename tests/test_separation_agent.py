@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from datetime import UTC, datetime
 
 import pytest
@@ -145,6 +146,7 @@ def test_conformance_of_the_telemetry_to_the_current_intent(off_m):
     from fleet.operator.commands.status_cmd import _conformance_text, _separation
 
     one = agent("uav1")
+    one.accel_m_s2 = math.inf  # constant-speed intent: the 40 m twin's known geometry below
     assert one.conformance() is None  # no intent yet
     _, i1 = publish(one, mission("uav1", (-600, 0), (600, 0)), 9)
     traj = intent_trajectory(i1, FRAME)

@@ -69,12 +69,17 @@ def test_crossing_pair_is_deconflicted_and_flies_apart(tmp_path: Path,
     assert ap is not None
     assert ap.horizontal_m >= 30.0, ap  # never within 30 m while within 15 m vertically
     # intent conformance: each track vs its last intent, in the report. The sim flies the
-    # path's geometry (off the path: rounding only); the schedule lags by its acceleration
+    # path's geometry (off the path: rounding only); the intent follows the vehicle's
+    # acceleration, climb and landing, so what is left off the schedule is the bus and start
+    # latency (x10 time scale): well inside the 5 s buffer. (Constant-speed intents lagged by
+    # 4-6 s here, 31-56 m off the 4-D position, 12-18 m vertically.)
     conf = sep["conformance"]
     assert sorted(conf) == ["uav1", "uav2"], conf
     for uav, c in conf.items():
         assert c is not None and c["flown_s"] > 0, (uav, c)
         assert c["horizontal_m"] < 1.0, (uav, c)
+        assert c["time_s"] < 2.5 and c["vertical_m"] < 7.5, (uav, c)  # half the T and V minima
+        assert c["at_time_m"] < 30.0, (uav, c)  # inside H at the same time
         assert c["path_revision"] == max(i.path_revision for i in intents if i.uav_id == uav)
 
 

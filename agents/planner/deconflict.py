@@ -70,6 +70,7 @@ class Flight:
     kin: Kinematics
     start_alt_m: float = 0.0  # 0: on the ground at the plan's start
     hover_s: Mapping[int, float] = field(default_factory=dict)  # target index -> hover seconds
+    start_speed_m_s: float = 0.0  # in the air: its horizontal speed now (with kin.accel_m_s2)
     min_alt_m: float = 10.0
     max_alt_m: float = 120.0
 
@@ -117,7 +118,7 @@ def trajectory_of(plan: pc.Plan, flight: Flight, alt_m: float | None = None,
                   holds: Mapping[int, float] | None = None) -> Trajectory:
     """The 4-D trajectory of ``plan`` flown as ``flight`` with ``holds`` (leg -> seconds)."""
     pts, leg_start, at_target = route_of(plan)
-    hovers = {v: flight.hover_s.get(t, 0.0) for t, v in at_target.items()}
+    hovers = {v: flight.hover_s[t] for t, v in at_target.items() if t in flight.hover_s}
     vertex_holds: dict[int, float] = {}
     for leg, wait in (holds or {}).items():
         if 0 <= leg < len(leg_start) and wait > 0:
@@ -126,7 +127,8 @@ def trajectory_of(plan: pc.Plan, flight: Flight, alt_m: float | None = None,
     lands = plan.status is not pc.PlanStatus.FINAL_UNREACHABLE
     return build_trajectory(pts, t0=flight.t0, alt_m=flight.alt_m if alt_m is None else alt_m,
                             kin=flight.kin, start_alt_m=flight.start_alt_m, lands=lands,
-                            hovers=hovers, holds=vertex_holds)
+                            hovers=hovers, holds=vertex_holds,
+                            start_speed_m_s=flight.start_speed_m_s)
 
 
 def _levels(flight: Flight, minima: Minima, max_steps: int = 3) -> list[float]:
@@ -346,10 +348,11 @@ def _leg_arrivals(plan: pc.Plan, flight: Flight, alt_m: float | None = None) -> 
     """The time each leg starts in the unresolved trajectory (without holds), flown at
     ``alt_m`` (default: the flight's level; the climb takes longer or shorter)."""
     pts, leg_start, at_target = route_of(plan)
-    hovers = {v: flight.hover_s.get(t, 0.0) for t, v in at_target.items()}
+    hovers = {v: flight.hover_s[t] for t, v in at_target.items() if t in flight.hover_s}
     alt = flight.alt_m if alt_m is None else alt_m
     _, times = timed_trajectory(pts, t0=flight.t0, alt_m=alt, kin=flight.kin,
-                                start_alt_m=flight.start_alt_m, hovers=hovers)
+                                start_alt_m=flight.start_alt_m, hovers=hovers,
+                                start_speed_m_s=flight.start_speed_m_s)
     return [times[v] for v in leg_start]
 
 

@@ -15,6 +15,7 @@ intent says when, in wall time, the UAV is where.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -70,7 +71,8 @@ class SeparationAgent:
     """One UAV's deconfliction (see the module docstring)."""
 
     def __init__(self, fleet: str, uav_id: str, frame: LocalFrame, minima: wire.SeparationMinima,
-                 *, climb_rate_m_s: float = 3.0, time_scale: float = 1.0,
+                 *, climb_rate_m_s: float = 3.0, accel_m_s2: float = 4.0,
+                 time_scale: float = 1.0,
                  max_alt_m: float = 120.0, min_alt_m: float = 10.0,
                  wall_clock: Clock = time.time, perf_clock: Clock = time.perf_counter) -> None:
         self.fleet = fleet
@@ -78,6 +80,9 @@ class SeparationAgent:
         self.frame = frame
         self.wire_minima = minima
         self.climb_rate_m_s = climb_rate_m_s
+        #: the vehicle's along-track acceleration and braking (the simulated vehicle's default
+        #: ``--max-accel-m-s2``): intents follow its trapezoidal speed profile
+        self.accel_m_s2 = accel_m_s2
         self.time_scale = time_scale
         self.max_alt_m = max_alt_m
         self.min_alt_m = min_alt_m
@@ -85,6 +90,7 @@ class SeparationAgent:
         self._perf = perf_clock
         self.others: dict[str, tuple[wire.Intent, Trajectory]] = {}
         self.alt_m = 0.0
+        self.speed_m_s = 0.0  # horizontal, simulated m/s, from telemetry
         self.intent: wire.Intent | None = None
         self.trajectory: Trajectory | None = None
         self.priority = 0
@@ -100,6 +106,7 @@ class SeparationAgent:
 
     def on_telemetry(self, t: wire.Telemetry) -> None:
         self.alt_m = t.alt_m
+        self.speed_m_s = math.hypot(t.velocity_m_s[0], t.velocity_m_s[1])
         traj = self.trajectory
         at = t.time.timestamp()
         if traj is not None and at >= traj.t_start and (not self._flown
@@ -151,8 +158,10 @@ class SeparationAgent:
         hover = {i: t.task.duration_s / scale for i, t in enumerate(mission.targets)
                  if t.task.type == "hover"}
         return Flight(t0=t0, alt_m=mission.altitude_m,
-                      kin=Kinematics(mission.speed_m_s * scale, self.climb_rate_m_s * scale),
+                      kin=Kinematics(mission.speed_m_s * scale, self.climb_rate_m_s * scale,
+                                     self.accel_m_s2 * scale * scale),
                       start_alt_m=self.alt_m if flying else 0.0, hover_s=hover,
+                      start_speed_m_s=self.speed_m_s * scale if flying else 0.0,
                       min_alt_m=self.min_alt_m,
                       max_alt_m=max(self.max_alt_m, mission.altitude_m))
 
