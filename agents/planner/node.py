@@ -159,7 +159,10 @@ class PlannerNode:
         except Exception as error:  # a bug or an input nobody foresaw: drop it, keep serving
             self.rejections.failed(str(sender), what, error)
             return
-        self._publish(path, publisher)
+        try:  # deconfliction and the puts: a failure there must not end the planner either
+            self._publish(path, publisher)
+        except Exception as error:
+            self.rejections.failed(str(sender), f"{what} (publishing its path)", error)
 
     def _apply(self, what: str, payload: object) -> wire.Path | None:
         core, area = self.core, self.area
