@@ -173,6 +173,8 @@ def test_missed_changes_resynchronise_to_the_latest_revision(
         return status is not None and status.map_revision == removed.revision
 
     wait_until(caught_up, 20, "the agent to catch up")
+    # the status reply and the path sample travel separately: the path may arrive just after
+    wait_until(lambda: bus.last().map_revision >= revisions[-1], 10, "the path for the latest map")
     last = bus.last()
     assert last.map_revision >= revisions[-1]
     for zone in (zones[0], zones[2]):  # the zones still there are avoided
