@@ -20,6 +20,14 @@ Pure (no bus, no clock but the solver's own time limit). Two steps:
    Each target is a disjunction with a large penalty (higher for a higher priority): the
    solver may leave a target out only when the ranges cannot cover every target.
 
+A re-share passes ``current`` (each UAV's targets now, in order): the search then starts from
+that allocation — every kept target where it is, only the others (new targets, those of a lost
+UAV, of a forbidden pair) inserted by the balanced cheapest insertion — unless the fresh
+balanced seed is strictly cheaper on the objective; the search only ever improves on its
+start, so a kept target moves only when moving it is cheaper. Its time limit is then
+proportional to the change: ``time_per_moved_s`` per target whose UAV changes between the
+current allocation and that start (at least ``min_time_s``, at most ``time_limit_s``).
+
 Every target ends in exactly one place: one UAV's ordered list, or ``unassigned`` with a
 reason — ``unreachable`` (no UAV has a clear path to it and on to its final point),
 ``out_of_range`` (reachable, but no UAV's range or endurance covers even start → target →
@@ -31,7 +39,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -82,6 +90,16 @@ class SearchLimits:
     time_limit_s: float | None = 2.0
     solution_limit: int | None = None
     metaheuristic: Literal["guided_local_search", "greedy_descent"] = "guided_local_search"
+    #: a re-share (``allocate(current=...)``): seconds of search per target that changes UAV,
+    #: at least ``min_time_s``, at most ``time_limit_s``
+    time_per_moved_s: float = 0.02
+    min_time_s: float = 0.05
+
+    def budget_s(self, moved: int) -> float | None:
+        """The search's time limit for a re-share that moves ``moved`` targets."""
+        if self.time_limit_s is None:
+            return None
+        return min(self.time_limit_s, max(self.min_time_s, self.time_per_moved_s * moved))
 
 
 #: What a route's length is: ``planned`` (finite), ``unreachable`` (a leg has no clear path in
@@ -111,6 +129,10 @@ class Allocation:
     solve_s: float
     status: str = "ok"
     notes: tuple[str, ...] = field(default=())
+    #: targets whose UAV the search's start changed from ``current`` (a re-share), and the
+    #: time limit that gave the search (None: no time limit, or not a re-share)
+    moved: int = 0
+    budget_s: float | None = None
 
     @property
     def makespan_s(self) -> float:
@@ -186,8 +208,12 @@ def _capacity(limit: float | None, scale: float) -> int:
 def allocate(uavs: Sequence[UavInput], targets: Sequence[TargetInput], costs: FloatArray,
              objective: str = "makespan", limits: SearchLimits | None = None,
              forbidden: frozenset[tuple[str, str]] = frozenset(),
-             clock: Callable[[], float] = time.perf_counter) -> Allocation:
-    """Share ``targets`` among ``uavs``; ``costs`` is over :func:`points_of` (metres, inf)."""
+             clock: Callable[[], float] = time.perf_counter,
+             current: Mapping[str, Sequence[str]] | None = None) -> Allocation:
+    """Share ``targets`` among ``uavs``; ``costs`` is over :func:`points_of` (metres, inf).
+
+    ``current``: UAV id -> its targets now, in order (a re-share: warm start and a time
+    budget proportional to the change, see the module docstring)."""
     if objective not in OBJECTIVES:
         raise ValueError(f"objective: expected one of {', '.join(OBJECTIVES)}, got {objective!r}")
     limits = limits or SearchLimits()
@@ -243,12 +269,19 @@ def allocate(uavs: Sequence[UavInput], targets: Sequence[TargetInput], costs: Fl
     for k in range(m):
         if k not in usable_uav:  # an unusable UAV stays home: its empty route costs nothing
             model_costs[s_of[k], f_of[k]] = 0.0
-    solved = _solve(uavs, targets, model_costs, objective, limits, allowed)
+    seed: list[list[int]] | None = None
+    moved, budget = 0, limits.time_limit_s
+    if current is not None:
+        seed, moved = _warm_seed(uavs, targets, model_costs, allowed, objective, current)
+        budget = limits.budget_s(moved)
+    elif objective == "makespan":
+        seed = _balanced_seed(uavs, targets, model_costs, allowed)
+    solved = _solve(uavs, targets, model_costs, objective, limits, allowed, seed, budget)
     if solved is None:
         for i in allowed:
             unassigned[targets[i].id] = "no_solution"
         return Allocation(routes, unassigned, objective, clock() - t0, "no_solution",
-                          tuple(notes))
+                          tuple(notes), moved, budget)
     for k, order in solved.items():
         u = uavs[k]
         seq = [s_of[k], *order, f_of[k]]
@@ -260,7 +293,8 @@ def allocate(uavs: Sequence[UavInput], targets: Sequence[TargetInput], costs: Fl
     for i in allowed:
         if i not in served:
             unassigned[targets[i].id] = "no_capacity"
-    return Allocation(routes, unassigned, objective, clock() - t0, "ok", tuple(notes))
+    return Allocation(routes, unassigned, objective, clock() - t0, "ok", tuple(notes), moved,
+                      budget)
 
 
 def _len(costs: FloatArray, seq: Sequence[int]) -> float:
@@ -268,8 +302,9 @@ def _len(costs: FloatArray, seq: Sequence[int]) -> float:
 
 
 def _solve(uavs: Sequence[UavInput], targets: Sequence[TargetInput], costs: FloatArray,
-           objective: str, limits: SearchLimits,
-           allowed: dict[int, list[int]]) -> dict[int, list[int]] | None:
+           objective: str, limits: SearchLimits, allowed: dict[int, list[int]],
+           seed: list[list[int]] | None, time_limit_s: float | None
+           ) -> dict[int, list[int]] | None:
     n, m = len(targets), len(uavs)
     nodes = n + 2 * m
     manager = pywrapcp.RoutingIndexManager(nodes, m, [n + k for k in range(m)],
@@ -314,19 +349,15 @@ def _solve(uavs: Sequence[UavInput], targets: Sequence[TargetInput], costs: Floa
         routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
         if limits.metaheuristic == "guided_local_search"
         else routing_enums_pb2.LocalSearchMetaheuristic.GREEDY_DESCENT)
-    if limits.time_limit_s is not None:
-        params.time_limit.FromMilliseconds(max(1, int(limits.time_limit_s * 1000)))
+    if time_limit_s is not None:
+        params.time_limit.FromMilliseconds(max(1, int(time_limit_s * 1000)))
     if limits.solution_limit is not None:
         params.solution_limit = limits.solution_limit
-    if objective == "makespan":
-        # Insertion and local moves alone leave UAVs idle (moving one target to an idle UAV
-        # never shortens the longest route): start from a balanced greedy insertion.
-        seed = _balanced_seed(uavs, targets, costs, allowed)
-        initial = model.ReadAssignmentFromRoutes(seed, True)
-        solution = (model.SolveFromAssignmentWithParameters(initial, params)
-                    if initial is not None else model.SolveWithParameters(params))
-    else:
-        solution = model.SolveWithParameters(params)
+    # For the makespan, insertion and local moves alone leave UAVs idle (moving one target to
+    # an idle UAV never shortens the longest route): the caller starts from a balanced seed.
+    initial = model.ReadAssignmentFromRoutes(seed, True) if seed is not None else None
+    solution = (model.SolveFromAssignmentWithParameters(initial, params)
+                if initial is not None else model.SolveWithParameters(params))
     if solution is None:
         return None
     out: dict[int, list[int]] = {}
@@ -343,19 +374,23 @@ def _solve(uavs: Sequence[UavInput], targets: Sequence[TargetInput], costs: Floa
 
 
 def _balanced_seed(uavs: Sequence[UavInput], targets: Sequence[TargetInput],
-                   costs: FloatArray, allowed: dict[int, list[int]]) -> list[list[int]]:
+                   costs: FloatArray, allowed: dict[int, list[int]],
+                   kept: list[list[int]] | None = None) -> list[list[int]]:
     """Cheapest insertion that minimises the longest mission first, then the added time.
 
     Targets far from every start go first (they decide the makespan); a target goes to the
     UAV and position whose mission time after insertion is smallest, within range and
-    endurance. A target that fits nowhere is left to the solver.
+    endurance. A target that fits nowhere is left to the solver. ``kept``: each UAV's
+    targets already in place (feasible routes); only the others are inserted.
     """
     n, m = len(targets), len(uavs)
-    seqs = [[n + k, n + m + k] for k in range(m)]
-    length = [float(costs[n + k, n + m + k]) for k in range(m)]
-    busy = [length[k] / u.speed_m_s for k, u in enumerate(uavs)]
+    seqs = [[n + k, *(kept[k] if kept is not None else ()), n + m + k] for k in range(m)]
+    length = [_len(costs, seqs[k]) for k in range(m)]
+    busy = [length[k] / u.speed_m_s + sum(targets[i].service_s for i in seqs[k][1:-1])
+            for k, u in enumerate(uavs)]
+    placed = {i for seq in seqs for i in seq[1:-1]}
     near = {i: min(costs[n + k, i] for k in ks) for i, ks in allowed.items()}
-    for i in sorted(allowed, key=lambda i: (-near[i], i)):
+    for i in sorted((i for i in allowed if i not in placed), key=lambda i: (-near[i], i)):
         best: tuple[float, float, int, int] | None = None
         for k in allowed[i]:
             u, seq = uavs[k], np.asarray(seqs[k])
@@ -381,10 +416,68 @@ def _balanced_seed(uavs: Sequence[UavInput], targets: Sequence[TargetInput],
     return [seq[1:-1] for seq in seqs]
 
 
+def _fits(u: UavInput, length_m: float, time_s: float) -> bool:
+    return math.isfinite(length_m) and (u.range_m is None or length_m <= u.range_m) and (
+        u.endurance_s is None or time_s <= u.endurance_s)
+
+
+def _seed_cost(uavs: Sequence[UavInput], targets: Sequence[TargetInput], costs: FloatArray,
+               allowed: dict[int, list[int]], objective: str, seqs: list[list[int]]) -> float:
+    """The solver's objective for a seed (its units: decimetres, deciseconds, penalties)."""
+    n, m = len(targets), len(uavs)
+    served = {i for seq in seqs for i in seq}
+    total, span = 0.0, 0.0
+    for k, u in enumerate(uavs):
+        full = [n + k, *seqs[k], n + m + k]
+        length = _len(costs, full)
+        total += length * SCALE
+        span = max(span, (length / u.speed_m_s + sum(targets[i].service_s for i in seqs[k]))
+                   * SCALE)
+    drops = sum(DROP_PENALTY * (1 + max(0, targets[i].priority)) for i in allowed
+                if i not in served)
+    return total + drops + (MAKESPAN_WEIGHT * span if objective == "makespan" else 0.0)
+
+
+def _warm_seed(uavs: Sequence[UavInput], targets: Sequence[TargetInput], costs: FloatArray,
+               allowed: dict[int, list[int]], objective: str,
+               current: Mapping[str, Sequence[str]]) -> tuple[list[list[int]], int]:
+    """The re-share's start and how many targets it gives another UAV than ``current``.
+
+    Each UAV keeps its current targets that it may still serve, in their order, cut at the
+    first one its range or endurance left no longer covers; the rest are inserted
+    (:func:`_balanced_seed`). The fresh balanced seed replaces it only if strictly cheaper."""
+    n, m = len(targets), len(uavs)
+    index = {t.id: i for i, t in enumerate(targets)}
+    owner: dict[int, int] = {}
+    kept: list[list[int]] = []
+    for k, u in enumerate(uavs):
+        mine = [index[t] for t in current.get(u.id, ()) if t in index]
+        mine = [i for i in dict.fromkeys(mine) if k in allowed.get(i, ()) and i not in owner]
+        while mine:
+            seq = [n + k, *mine, n + m + k]
+            length = _len(costs, seq)
+            if _fits(u, length, length / u.speed_m_s
+                     + sum(targets[i].service_s for i in mine)):
+                break
+            mine.pop()
+        kept.append(mine)
+        owner.update((i, k) for i in mine)
+    before = {index[t]: k for k, u in enumerate(uavs) for t in current.get(u.id, ())
+              if t in index}
+    warm = _balanced_seed(uavs, targets, costs, allowed, kept)
+    fresh = _balanced_seed(uavs, targets, costs, allowed)
+    seed = warm if (_seed_cost(uavs, targets, costs, allowed, objective, warm)
+                    <= _seed_cost(uavs, targets, costs, allowed, objective, fresh)) else fresh
+    after = {i: k for k, seq in enumerate(seed) for i in seq}
+    moved = sum(1 for i in set(before) | set(after) if before.get(i) != after.get(i))
+    return seed, moved
+
+
 def allocate_in_field(uavs: Sequence[UavInput], targets: Sequence[TargetInput],
                       fld: ObstacleField, objective: str = "makespan",
                       limits: SearchLimits | None = None,
-                      forbidden: frozenset[tuple[str, str]] = frozenset()) -> Allocation:
+                      forbidden: frozenset[tuple[str, str]] = frozenset(),
+                      current: Mapping[str, Sequence[str]] | None = None) -> Allocation:
     """:func:`allocate` with the exact obstacle-aware costs of ``fld``."""
     costs = obstacle_costs(fld, points_of(uavs, targets))
-    return allocate(uavs, targets, costs, objective, limits, forbidden)
+    return allocate(uavs, targets, costs, objective, limits, forbidden, current=current)

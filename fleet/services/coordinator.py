@@ -32,6 +32,15 @@ answers says nothing about the vehicle. When it reappears it is simply flying ag
 targets it visited meanwhile are facts from its telemetry and progress, and a target visited
 by one UAV is taken back from any other that has it. A UAV on the ground whose vehicle is gone
 is lost after ``lost_after_s`` as before.
+
+A re-share is bounded: every cause seen in one turn of the node (lost, unreachable, back,
+missions, visits, unreachable targets) is coalesced into one re-share (the causes kept as a
+short, capped list); the search starts from the current allocation and gets a time budget
+proportional to the targets it moves (``allocation.allocate(current=...)``); the cost matrix
+reads the field's visibility graph, one field (and graph) per zone revision, kept between
+re-shares and derived from the previous one when the zones change (only the edges near the
+changed zones are tested again). The state holds one field, the mission's UAVs and targets:
+nothing grows with the number of events or map revisions.
 """
 
 from __future__ import annotations
@@ -62,6 +71,8 @@ XY = tuple[float, float]
 DEFAULT_LOST_AFTER_S = 5.0
 #: How long a silent, flying UAV of unknown endurance and range counts as unreachable.
 DEFAULT_UNREACHABLE_MAX_S = 120.0
+#: Distinct re-share causes kept per turn (the rest are counted: "... and 7 more").
+MAX_CAUSES = 8
 
 
 @dataclass
@@ -112,13 +123,33 @@ class CoordinatorCore:
         self.revision = 0
         self.cause = ""
         self.solve_ms = 0.0
-        self.pending: list[str] = []  # causes of a re-share not done yet
+        self.pending = Causes()  # causes of a re-share not done yet
+        self.moved = 0  # targets the last re-share's search start moved
+        self.budget_s: float | None = None  # the last re-share's search time limit
+        #: the field of the zones at ``_field_key`` (its visibility graph cached on it)
+        self._field: pc.ObstacleField | None = None
+        self._field_key: tuple[int, float, float] | None = None
+        self._zone_cache: dict[str, tuple[wire.Zone, pc.Zone]] = {}  # id -> wire, planner
         self.alive_now: dict[str, bool] = {}  # vehicle liveliness, mission or not
         self.last_missions: dict[str, wire.Mission] = {}  # the last mission sent to each UAV
 
     # --- inputs ---------------------------------------------------------------------------
     def on_map(self, state: MapState) -> None:
-        self.zones = planner_zones(state.active_zones(), state.active_zone_ids, self.frame)
+        """The zones of a new map revision; a zone unchanged since the last one is not
+        converted again (the cache holds the active zones only)."""
+        cache: dict[str, tuple[wire.Zone, pc.Zone]] = {}
+        fresh: list[wire.Zone] = []
+        for z in state.active_zones():
+            hit = self._zone_cache.get(z.id)
+            if hit is not None and (hit[0] is z or hit[0] == z):
+                cache[z.id] = hit
+            else:
+                fresh.append(z)
+        for z in fresh:
+            for converted in planner_zones([z], [z.id], self.frame):
+                cache[z.id] = (z, converted)
+        self._zone_cache = cache
+        self.zones = tuple(cache[i][1] for i in sorted(cache))
         self.map_revision = state.revision
 
     def submit(self, fm: wire.FleetMission) -> wire.FleetMissionReply:
@@ -137,7 +168,7 @@ class CoordinatorCore:
             if u.id not in self.uavs:
                 alive = self.alive_now.get(u.id, False)
                 self.uavs[u.id] = UavTrack(u.id, seen_alive=alive, alive=alive)
-        self.pending.append("mission updated" if update else "mission submitted")
+        self.pending.add("mission updated" if update else "mission submitted")
         return wire.FleetMissionReply(
             mission_id=fm.mission_id, accepted=True, revision=self.revision + 1,
             message=f"{len(fm.targets)} targets for {len(fm.uavs)} UAVs")
@@ -171,7 +202,7 @@ class CoordinatorCore:
                 self._visited(u, target)
         if u.landed and current and u.targets and not u.stranded and not u.lost:
             u.stranded = True
-            self.pending.append(f"{u.id} landed with {len(u.targets)} targets left")
+            self.pending.add(f"{u.id} landed with {len(u.targets)} targets left")
 
     def on_progress(self, p: wire.Progress) -> None:
         u = self._track(p.uav_id)
@@ -191,7 +222,7 @@ class CoordinatorCore:
         for other in self.uavs.values():
             if other is not u and target in other.targets:  # a race with a re-share
                 other.targets.remove(target)
-                self.pending.append(f"{target} visited by {u.id}, not {other.id}")
+                self.pending.add(f"{target} visited by {u.id}, not {other.id}")
 
     def on_path(self, path: wire.Path) -> None:
         u = self._track(path.uav_id)
@@ -203,7 +234,7 @@ class CoordinatorCore:
                if t not in self.done and (u.id, t) not in self.forbidden]
         if new:
             self.forbidden |= {(u.id, t) for t in new}
-            self.pending.append(f"{', '.join(new)} unreachable for {u.id}")
+            self.pending.add(f"{', '.join(new)} unreachable for {u.id}")
 
     def on_alive(self, uav_id: str, alive: bool, now: float) -> None:
         self.alive_now[uav_id] = alive
@@ -215,7 +246,7 @@ class CoordinatorCore:
             u.unreachable = False  # flying again: what it visited comes from its telemetry
             if u.lost:
                 u.lost = False
-                self.pending.append(f"{uav_id} is back")
+                self.pending.add(f"{uav_id} is back")
         elif u.alive:
             u.alive, u.gone_since = False, now
 
@@ -235,7 +266,7 @@ class CoordinatorCore:
             else:
                 why = f"{u.id} lost"
             u.lost, u.unreachable = True, False
-            self.pending.append(why)
+            self.pending.add(why)
 
     def endurance_left_s(self, u: UavTrack, unreachable_max_s: float) -> float:
         """How long ``u`` can still be in the air, from what was seen of it."""
@@ -262,7 +293,7 @@ class CoordinatorCore:
         if self.mission is None or not self.pending:
             return []
         fm = self.mission
-        cause, self.pending = "; ".join(dict.fromkeys(self.pending)), []
+        cause, self.pending = self.pending.text(), Causes()
         to_local = self.frame.to_local
         spec = {u.id: u for u in fm.uavs}
         eligible = [self.uavs[u.id] for u in fm.uavs if not self.uavs[u.id].lost]
@@ -280,15 +311,16 @@ class CoordinatorCore:
         targets = [TargetInput(t.id, to_local(*t.position), t.task.duration_s, t.priority)
                    for t in todo]
         if inputs:
-            fld = pc.ObstacleField(self.zones, fm.margin_m, fm.altitude_m)
-            costs = obstacle_costs(fld, points_of(inputs, targets))
+            costs = obstacle_costs(self.field(fm), points_of(inputs, targets))
+            current = {u.id: [t for t in u.targets if t not in self.done] for u in eligible}
             alloc = allocate(inputs, targets, costs, fm.objective, self.limits,
-                             frozenset(self.forbidden))
+                             frozenset(self.forbidden), current=current)
         else:
             alloc = Allocation({}, {t.id: "no_uav" for t in targets}, fm.objective, 0.0)
         self.revision += 1
         self.cause = cause
         self.solve_ms = alloc.solve_s * 1e3
+        self.moved, self.budget_s = alloc.moved, alloc.budget_s
         self.unassigned = dict(alloc.unassigned)
         for u in self.uavs.values():
             r = alloc.routes.get(u.id)
@@ -325,6 +357,25 @@ class CoordinatorCore:
                 margin_m=fm.margin_m, priority=priority, issued_at=self._wall()))
             self.last_missions[u.id] = mission
         return out
+
+    def field(self, fm: wire.FleetMission) -> pc.ObstacleField:
+        """The obstacle field of the current zones: one per zone revision, kept between
+        re-shares; a new one is derived from the previous field (its union updated, its
+        visibility graph derived: ``planner_core.graph.updated``), never a chain of them."""
+        key = (self.map_revision, fm.margin_m, fm.altitude_m)
+        old = self._field
+        if old is not None and self._field_key == key:
+            return old
+        same_kind = old is not None and (old.margin_m, old.altitude_m) == key[1:]
+        fld = pc.ObstacleField(self.zones, fm.margin_m, fm.altitude_m,
+                               base=old if same_kind else None)
+        if old is not None and same_kind and isinstance(old.visibility, pc.VisibilityGraph):
+            before, now = set(old.zones), set(fld.zones)
+            gone, added = before - now, now - before
+            fld.parent = (old, tuple(z.inflated(fm.margin_m).bounds for z in (*gone, *added)),
+                          not gone)
+        self._field, self._field_key = fld, key
+        return fld
 
     def status(self) -> wire.CoordinatorStatus:
         fm = self.mission
@@ -387,6 +438,32 @@ class CoordinatorCore:
     def fingerprint(self) -> tuple[int, int, int]:
         """Changes whenever something a restart must not lose changes (not positions)."""
         return (self.revision, len(self.done), len(self.forbidden))
+
+
+class Causes:
+    """The causes of the next re-share: distinct, in order, at most :data:`MAX_CAUSES` kept
+    (the others counted), so a storm of events costs no memory."""
+
+    def __init__(self) -> None:
+        self.kept: dict[str, None] = {}
+        self.more = 0
+
+    def add(self, cause: str) -> None:
+        if cause in self.kept:
+            return
+        if len(self.kept) < MAX_CAUSES:
+            self.kept[cause] = None
+        else:
+            self.more += 1
+
+    def __bool__(self) -> bool:
+        return bool(self.kept)
+
+    def __len__(self) -> int:
+        return len(self.kept) + self.more
+
+    def text(self) -> str:
+        return "; ".join(self.kept) + (f"; ... and {self.more} more" if self.more else "")
 
 
 def mission_priority(uav: wire.FleetUav, targets: Sequence[wire.FleetTarget]) -> int:

@@ -260,8 +260,9 @@ class CoordinatorNode:
             pub.put(wire.to_json_bytes(m))
         status = self.status()
         self._status_pub.put(wire.to_json_bytes(status))
-        log.info("allocation %d (%s), %.0f ms: %s; unassigned: %s", status.revision,
-                 status.cause, status.solve_ms,
+        log.info("allocation %d (%s), %.0f ms (%d targets moved, search budget %s): %s; "
+                 "unassigned: %s", status.revision, status.cause, status.solve_ms, core.moved,
+                 "none" if core.budget_s is None else f"{core.budget_s:.2f} s",
                  "; ".join(f"{u.uav_id} [{u.state}] {' '.join(u.targets) or '-'}"
                            f" (done {len(u.done)})" for u in status.uavs),
                  ", ".join(f"{t.id} ({t.reason})" for t in status.unassigned) or "none")
