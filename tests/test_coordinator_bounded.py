@@ -210,3 +210,19 @@ def test_memory_is_flat_over_1000_map_revisions_and_lost_back_flaps() -> None:
     assert memory[2] - memory[1] < 256 * 1024, memory
     assert fields <= 2
     assert len(core.forbidden) == 0 and len(core.last_missions) == 3
+
+
+def test_a_repeated_point_costs_what_its_first_copy_costs() -> None:
+    """The cost matrix routes each distinct point once (a UAV on the ground starts and ends
+    on its pad); the twin: the matrix of the distinct points alone, entry by entry."""
+    from tests.test_allocation import random_field
+
+    fld, pts = random_field(5)
+    alone = obstacle_costs(fld, pts)
+    twice = obstacle_costs(fld, [*pts, *pts[:5]])
+    n = len(pts)
+    assert np.array_equal(twice[:n, :n], alone)
+    assert np.array_equal(twice[n:, :n], alone[:5]) and np.array_equal(twice[:n, n:],
+                                                                        alone[:, :5])
+    assert np.all(twice[np.arange(5), n + np.arange(5)] == 0.0)
+    assert np.isfinite(alone).sum() > n  # the field leaves most pairs connected

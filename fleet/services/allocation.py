@@ -172,9 +172,12 @@ def obstacle_costs(fld: ObstacleField, points: Sequence[XY]) -> FloatArray:
     use = np.flatnonzero(usable)
     if graph_fits(fld):
         # The field's visibility graph (built once per field, cached on it), then one
-        # multi-source Dijkstra from every usable point: straight pairs included.
-        paths = StopPaths(graph_of(fld), [(float(x), float(y)) for x, y in pts[use]])
-        out[np.ix_(use, use)] = paths.dist
+        # multi-source Dijkstra from every distinct usable point (a UAV on the ground starts
+        # and ends on its pad: one point), straight pairs included.
+        distinct, back = np.unique(pts[use], axis=0, return_inverse=True)
+        back = back.reshape(-1)
+        paths = StopPaths(graph_of(fld), [(float(x), float(y)) for x, y in distinct])
+        out[np.ix_(use, use)] = paths.dist[np.ix_(back, back)]
     else:
         dist = np.hypot(pts[:, None, 0] - pts[None, :, 0], pts[:, None, 1] - pts[None, :, 1])
         iu, ju = np.triu_indices(n, k=1)
@@ -385,34 +388,39 @@ def _balanced_seed(uavs: Sequence[UavInput], targets: Sequence[TargetInput],
     """
     n, m = len(targets), len(uavs)
     seqs = [[n + k, *(kept[k] if kept is not None else ()), n + m + k] for k in range(m)]
-    length = [_len(costs, seqs[k]) for k in range(m)]
-    busy = [length[k] / u.speed_m_s + sum(targets[i].service_s for i in seqs[k][1:-1])
-            for k, u in enumerate(uavs)]
+    arrays = [np.asarray(seq, dtype=np.intp) for seq in seqs]
+    length = np.array([_len(costs, seqs[k]) for k in range(m)])
+    busy = np.array([length[k] / u.speed_m_s + sum(targets[i].service_s for i in seqs[k][1:-1])
+                     for k, u in enumerate(uavs)])
+    speed = np.array([u.speed_m_s for u in uavs])
+    range_m = np.array([math.inf if u.range_m is None else u.range_m for u in uavs])
+    endurance = np.array([math.inf if u.endurance_s is None else u.endurance_s for u in uavs])
     placed = {i for seq in seqs for i in seq[1:-1]}
     near = {i: min(costs[n + k, i] for k in ks) for i, ks in allowed.items()}
     for i in sorted((i for i in allowed if i not in placed), key=lambda i: (-near[i], i)):
-        best: tuple[float, float, int, int] | None = None
-        for k in allowed[i]:
-            u, seq = uavs[k], np.asarray(seqs[k])
-            delta = costs[seq[:-1], i] + costs[i, seq[1:]] - costs[seq[:-1], seq[1:]]
-            pos = int(np.argmin(delta))
-            d = float(delta[pos])
-            if not math.isfinite(d):
-                continue
-            new_len = length[k] + d
-            new_t = busy[k] + d / u.speed_m_s + targets[i].service_s
-            if (u.range_m is not None and new_len > u.range_m) or (
-                    u.endurance_s is not None and new_t > u.endurance_s):
-                continue
-            key = (new_t, d / u.speed_m_s, k, pos)
-            if best is None or key < best:
-                best = key
-        if best is not None:
-            new_t, _, k, pos = best
-            seqs[k].insert(pos + 1, i)
-            length[k] += float(costs[seqs[k][pos], i] + costs[i, seqs[k][pos + 2]]
-                               - costs[seqs[k][pos], seqs[k][pos + 2]])
-            busy[k] = new_t
+        # every allowed UAV's cheapest insertion of i at once: its edges side by side
+        ks = np.asarray(allowed[i], dtype=np.intp)
+        parts = [arrays[k] for k in ks]
+        sizes = np.array([len(q) - 1 for q in parts])
+        offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        a = np.concatenate([q[:-1] for q in parts])
+        b = np.concatenate([q[1:] for q in parts])
+        delta = costs[a, i] + costs[i, b] - costs[a, b]
+        d = np.minimum.reduceat(delta, offsets)
+        where = np.where(delta == np.repeat(d, sizes), np.arange(len(delta)), len(delta))
+        pos = np.minimum.reduceat(where, offsets) - offsets  # the first cheapest edge
+        new_t = busy[ks] + d / speed[ks] + targets[i].service_s
+        ok = np.isfinite(d) & (length[ks] + d <= range_m[ks]) & (new_t <= endurance[ks])
+        if not ok.any():
+            continue
+        c = np.flatnonzero(ok)
+        best = c[np.lexsort((pos[c], ks[c], d[c] / speed[ks[c]], new_t[c]))[0]]
+        k, at = int(ks[best]), int(pos[best])
+        seqs[k].insert(at + 1, i)
+        arrays[k] = np.asarray(seqs[k], dtype=np.intp)
+        length[k] += float(costs[seqs[k][at], i] + costs[i, seqs[k][at + 2]]
+                           - costs[seqs[k][at], seqs[k][at + 2]])
+        busy[k] = new_t[best]
     return [seq[1:-1] for seq in seqs]
 
 
