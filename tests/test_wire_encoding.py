@@ -161,3 +161,33 @@ def test_coordinator_replies_and_status_carry_their_encoding(
     finally:
         sub.undeclare()
     assert {check(payload, encoding) for payload, encoding in puts} == {"coordinator_status"}
+
+
+def test_an_error_reply_is_plain_text_and_its_twin_a_message_is_json(
+        session: zenoh.Session, fleet_name: str) -> None:
+    """``bus.reply_error`` (the coordinator's and the map service's error replies) says
+    ``text/plain``; a message reply on the same queryable says its JSON schema."""
+    from fleet.contract.bus import ERROR_ENCODING, reply_error
+
+    key = keys.coordinator_status(fleet_name)
+    status = wire.CoordinatorStatus(fleet=fleet_name, revision=0,
+                                    updated_at="2026-01-01T00:00:00Z")
+
+    def answer(query: zenoh.Query) -> None:
+        if query.parameters.get("fail") is not None:
+            reply_error(query, "internal error: " + "x" * 5000)
+        else:
+            query.reply(key, wire.to_json_bytes(status),
+                        encoding=json_encoding("coordinator_status"))
+
+    queryable = session.declare_queryable(key, answer)
+    try:
+        (failed,) = list(session.get(f"{key}?fail=1", timeout=5.0))
+        assert failed.err is not None and failed.ok is None
+        assert str(failed.err.encoding) == str(ERROR_ENCODING) == "text/plain"
+        assert failed.err.payload.to_string().startswith("internal error: x")
+        assert len(failed.err.payload.to_bytes()) == 4096  # cut: an error is one short text
+        (ok,) = [r.ok for r in session.get(key, timeout=5.0) if r.ok is not None]
+        assert check(ok.payload.to_bytes(), ok.encoding) == "coordinator_status"
+    finally:
+        queryable.undeclare()

@@ -57,6 +57,16 @@ def json_encoding(kind: str) -> zenoh.Encoding:
         f"urn:uav-fleet-planner:{kind}:v{SCHEMA_VERSION}")
 
 
+#: The encoding of an error reply (``Query.reply_err``): a line of text, not a contract message.
+ERROR_ENCODING = zenoh.Encoding.TEXT_PLAIN
+
+
+def reply_error(query: zenoh.Query, text: str, limit: int = 4096) -> None:
+    """Answer ``query`` with an error: ``text`` (cut to ``limit`` characters), ``text/plain``,
+    so that every reply on the bus says what it is (contract messages: :func:`json_encoding`)."""
+    query.reply_err(text[:limit].encode(), encoding=ERROR_ENCODING)
+
+
 def declare_message_publisher(session: zenoh.Session, key_expr: str, kind: str, *,
                               cache_samples: int = 1, heartbeat_s: float = 1.0
                               ) -> ext.AdvancedPublisher:

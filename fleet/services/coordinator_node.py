@@ -25,6 +25,7 @@ from fleet.contract.bus import (
     declare_message_publisher,
     declare_topic_publisher,
     json_encoding,
+    reply_error,
 )
 from fleet.contract.inbox import Inbox
 from fleet.contract.operating_area import AreaCheck
@@ -159,9 +160,9 @@ class CoordinatorNode:
         text = f"internal error {type(error).__name__}: {error}"
         if what == "status":
             try:
-                payload.reply_err(text[:4096].encode())
-            except Exception as reply_error:
-                log.warning("could not answer a status query: %s", reply_error)
+                reply_error(payload, text)
+            except Exception as failure:
+                log.warning("could not answer a status query: %s", failure)
             return
         core = self.core
         reply = wire.FleetMissionReply(

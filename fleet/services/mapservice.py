@@ -36,7 +36,7 @@ import zenoh
 from zenoh import ext
 
 from fleet.contract import keys, map_digest
-from fleet.contract.bus import declare_message_publisher, json_encoding
+from fleet.contract.bus import declare_message_publisher, json_encoding, reply_error
 from fleet.contract.inbox import Inbox
 from fleet.contract.lease import DEFAULT_HEARTBEAT_S, DEFAULT_LEASE_S
 from fleet.contract.messages import (
@@ -232,7 +232,7 @@ class MapService:
                 self.rejections.failed(keys.map_edit(self.config.fleet) if what == "edit"
                                        else what, f"{len(queries)} {what} queries", error)
                 for query in queries:
-                    query.reply_err(f"internal error: {error}")
+                    reply_error(query, f"internal error: {error}")
 
     def _answer_edits(self, queries: list[zenoh.Query]) -> None:
         payloads = [q.payload.to_bytes() if q.payload is not None else b"" for q in queries]

@@ -204,14 +204,7 @@ class FleetRun(RunSummary):
                                   self.sc.zones])
             if not reply.accepted:
                 raise RuntimeError(f"the scenario's zones were rejected: {reply.rejection}")
-        subs: list[Any] = [
-            session.declare_subscriber(keys.every_uav(self.fleet, topic),
-                                       self.recorder.callback(name))
-            for topic, name in (("telemetry", "telemetry"), ("progress", "progress"),
-                                ("path", "paths"), ("mission", "missions"),
-                                ("intent", "intents"))]
-        subs.append(session.declare_subscriber(keys.coordinator_allocation(self.fleet),
-                                               self.recorder.callback("allocation")))
+        subs: list[Any] = list(self.recorder.subscribe(session, self.fleet))
         publishers = self._start_coordinator(session) if self.coordinator else \
             self._publish_missions(session)
         self.t_agents = time.monotonic()

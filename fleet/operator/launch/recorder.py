@@ -20,6 +20,7 @@ from typing import IO, Any
 
 import zenoh
 
+from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.geodesy import LocalFrame
 from fleet.operator.launch.incursions import TrackPoint
@@ -123,6 +124,17 @@ class Recorder:
                 self.paths.append((now, msg))
             elif isinstance(msg, wire.Intent) and msg.uav_id in self.views:
                 self.intents.append(msg)
+
+    def subscribe(self, session: zenoh.Session, fleet: str) -> list[zenoh.Subscriber[None]]:
+        """The recorder's subscribers: one per topic for every UAV at once (``uav/*/<topic>``
+        wildcards, however many UAVs), and the allocation; the caller undeclares them."""
+        subs = [session.declare_subscriber(topic.every(fleet), self.callback(name))
+                for topic, name in ((keys.TELEMETRY, "telemetry"), (keys.PROGRESS, "progress"),
+                                    (keys.PATH, "paths"), (keys.MISSION, "missions"),
+                                    (keys.INTENT, "intents"))]
+        subs.append(session.declare_subscriber(keys.coordinator_allocation(fleet),
+                                               self.callback("allocation")))
+        return subs
 
     def callback(self, name: str) -> Callable[[zenoh.Sample], None]:
         def on_sample(sample: zenoh.Sample) -> None:
