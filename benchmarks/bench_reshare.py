@@ -116,7 +116,7 @@ def run(code: str, n: int, rounds: int, solve_time_s: float, seed: int) -> dict[
             missions = core.reallocate()
             times.append(time.perf_counter() - t)
             resent.append(len(missions))
-            moved.append(core.moved)
+            moved.append(getattr(core, "moved", 0))  # 0: code before the bounded re-share
     return {"code": code, "uavs": n, "targets": 3 * n, "first_s": round(first_s, 3),
             "reshare_p50_s": round(statistics.median(times), 3),
             "reshare_max_s": round(max(times), 3),
@@ -130,10 +130,14 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=10)
     ap.add_argument("--solve-time-s", type=float, default=1.0)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--codes", nargs="+", default=["baseline", "bounded"],
+                    help="baseline: the previous re-share emulated on this code; bounded (or "
+                    "any other label): this code as it is, e.g. run from a checkout of main")
     ap.add_argument("--out", default="out/bench/reshare.json")
     args = ap.parse_args()
     results = []
-    runs: list[tuple[str, Callable[[], Any]]] = [("baseline", _baseline), ("bounded", _none)]
+    runs: list[tuple[str, Callable[[], Any]]] = [
+        (code, _baseline if code == "baseline" else _none) for code in args.codes]
     for code, context in runs:
         with context():
             res = run(code, args.uavs, args.rounds, args.solve_time_s, args.seed)

@@ -226,3 +226,29 @@ def test_a_repeated_point_costs_what_its_first_copy_costs() -> None:
                                                                         alone[:, :5])
     assert np.all(twice[np.arange(5), n + np.arange(5)] == 0.0)
     assert np.isfinite(alone).sum() > n  # the field leaves most pairs connected
+
+
+def test_a_reshare_among_the_same_points_reads_the_last_matrix(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Same field, points all known (a UAV on its pad lost or back): the kept matrix, exact;
+    the twin: a new point or a new field routes again."""
+    import fleet.services.coordinator as coordinator
+    from tests.test_allocation import random_field
+
+    fld, pts = random_field(6)
+    calls: list[int] = []
+
+    def counted(field: ObstacleField, points: list[tuple[float, float]]) -> np.ndarray:
+        calls.append(len(points))
+        return obstacle_costs(field, points)
+
+    monkeypatch.setattr(coordinator, "obstacle_costs", counted)
+    core = CoordinatorCore("f", FRAME, limits=LIMITS)
+    full = core.costs(fld, pts)
+    some = [pts[7], pts[2], pts[2], pts[30]]
+    assert np.array_equal(core.costs(fld, some), obstacle_costs(fld, some))
+    assert calls == [len(pts)]  # read, not routed
+    assert np.array_equal(full, obstacle_costs(fld, pts))
+    core.costs(fld, [*some, (1.5, 2.5)])  # a point it has not seen
+    core.costs(ObstacleField(fld.zones), some)  # another field
+    assert calls == [len(pts), 5, 4]

@@ -51,12 +51,15 @@ from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
 from typing import Any
 
+import numpy as np
+
 import planner_core as pc
 from fleet.contract import messages as wire
 from fleet.contract.geodesy import LocalFrame
 from fleet.contract.to_planner import planner_zones
 from fleet.services.allocation import (
     Allocation,
+    FloatArray,
     RouteStatus,
     SearchLimits,
     TargetInput,
@@ -130,6 +133,8 @@ class CoordinatorCore:
         self._field: pc.ObstacleField | None = None
         self._field_key: tuple[int, float, float] | None = None
         self._zone_cache: dict[str, tuple[wire.Zone, pc.Zone]] = {}  # id -> wire, planner
+        #: the last cost matrix: its field, point -> row, the matrix
+        self._costs: tuple[pc.ObstacleField, dict[XY, int], FloatArray] | None = None
         self.alive_now: dict[str, bool] = {}  # vehicle liveliness, mission or not
         self.last_missions: dict[str, wire.Mission] = {}  # the last mission sent to each UAV
 
@@ -311,7 +316,7 @@ class CoordinatorCore:
         targets = [TargetInput(t.id, to_local(*t.position), t.task.duration_s, t.priority)
                    for t in todo]
         if inputs:
-            costs = obstacle_costs(self.field(fm), points_of(inputs, targets))
+            costs = self.costs(self.field(fm), points_of(inputs, targets))
             current = {u.id: [t for t in u.targets if t not in self.done] for u in eligible}
             alloc = allocate(inputs, targets, costs, fm.objective, self.limits,
                              frozenset(self.forbidden), current=current)
@@ -357,6 +362,21 @@ class CoordinatorCore:
                 margin_m=fm.margin_m, priority=priority, issued_at=self._wall()))
             self.last_missions[u.id] = mission
         return out
+
+    def costs(self, fld: pc.ObstacleField, points: list[XY]) -> FloatArray:
+        """``obstacle_costs(fld, points)``; the last matrix is kept, and a re-share on the
+        same field whose points all are among its points (UAVs still on their pads, the same
+        targets: a lost or returning UAV) reads it instead of routing again."""
+        kept = self._costs
+        if kept is not None and kept[0] is fld:
+            at = kept[1]
+            index = [at.get(p) for p in points]
+            if all(i is not None for i in index):
+                rows = np.asarray(index, dtype=np.intp)
+                return kept[2][np.ix_(rows, rows)]
+        matrix = obstacle_costs(fld, points)
+        self._costs = (fld, {p: i for i, p in enumerate(points)}, matrix)
+        return matrix
 
     def field(self, fm: wire.FleetMission) -> pc.ObstacleField:
         """The obstacle field of the current zones: one per zone revision, kept between
