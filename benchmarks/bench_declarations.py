@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import collections
 import json
-import socket
 import threading
 import time
 from collections.abc import Callable
@@ -29,6 +28,7 @@ import zenoh
 from zenoh import ext
 
 from agents.planner.node import PlannerNode
+from benchmarks.bench_mapservice import _port_open
 from fleet.console.live import LiveFeed
 from fleet.console.state import ConsoleState
 from fleet.contract import keys
@@ -103,14 +103,6 @@ def _wait(pred: Callable[[], bool], timeout_s: float, what: str) -> None:
         if time.monotonic() > deadline:
             raise RuntimeError(f"timed out waiting for {what}")
         time.sleep(0.05)
-
-
-def _port_open(port: int) -> bool:
-    try:
-        with socket.create_connection(("127.0.0.1", port), timeout=0.2):
-            return True
-    except OSError:
-        return False
 
 
 def _serve(node: Any) -> tuple[threading.Event, threading.Thread, threading.Event]:
