@@ -252,3 +252,11 @@ def test_a_reshare_among_the_same_points_reads_the_last_matrix(
     core.costs(fld, [*some, (1.5, 2.5)])  # a point it has not seen
     core.costs(ObstacleField(fld.zones), some)  # another field
     assert calls == [len(pts), 5, 4]
+
+
+def test_the_first_allocation_gets_the_whole_time_limit_a_reshare_its_budget() -> None:
+    core = _core()
+    assert core.budget_s == LIMITS.time_limit_s and core.moved == 0  # nothing held yet
+    _flap(core, 10.0, lost=True)
+    core.reallocate()
+    assert core.moved == 2 and core.budget_s == pytest.approx(LIMITS.budget_s(2))

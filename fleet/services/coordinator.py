@@ -319,7 +319,8 @@ class CoordinatorCore:
             costs = self.costs(self.field(fm), points_of(inputs, targets))
             current = {u.id: [t for t in u.targets if t not in self.done] for u in eligible}
             alloc = allocate(inputs, targets, costs, fm.objective, self.limits,
-                             frozenset(self.forbidden), current=current)
+                             frozenset(self.forbidden),  # nothing held yet: the whole limit
+                             current=current if any(current.values()) else None)
         else:
             alloc = Allocation({}, {t.id: "no_uav" for t in targets}, fm.objective, 0.0)
         self.revision += 1
