@@ -22,7 +22,7 @@ import pytest
 from shapely.geometry import LineString
 
 from agents.mavsdk_vehicle import plan as pl
-from agents.mavsdk_vehicle.phase import TRANSITIONS, Machine, Phase, TransitionError
+from agents.mavsdk_vehicle.states import TRANSITIONS, Event, Phase, flight_machine
 from fleet.contract import messages as wire
 from fleet.vehicle.rules import flatten, zone_view
 from sim_agents.autopilot.model import (
@@ -222,13 +222,11 @@ def test_one_bad_zone_is_dropped_and_the_others_kept() -> None:
 
 
 def test_phase_table() -> None:
-    seen: list[tuple[Phase, Phase, str]] = []
-    m = Machine(lambda a, b, why: seen.append((a, b, why)))
-    m.go(Phase.TAKING_OFF, "path 1")
-    m.go(Phase.FLYING, "takeoff done")
-    m.go(Phase.FLYING, "again: no-op")
-    with pytest.raises(TransitionError):
-        m.go(Phase.TAKING_OFF, "not from the air")
-    assert m.phase is Phase.FLYING and [b for _a, b, _w in seen] == [Phase.TAKING_OFF,
-                                                                      Phase.FLYING]
-    assert all(p in TRANSITIONS for p in Phase)
+    seen: list[tuple[Phase, Event, Phase, str]] = []
+    m = flight_machine(lambda a, e, b, why: seen.append((a, e, b, why)))
+    assert m.fire(Event.TAKEOFF, "path 1")
+    assert m.fire(Event.TAKEOFF_DONE, "takeoff done")
+    assert not m.fire(Event.TAKEOFF, "not from the air")  # refused, not raised
+    assert m.state is Phase.FLYING and [b for _a, _e, b, _w in seen] == [Phase.TAKING_OFF,
+                                                                         Phase.FLYING]
+    assert {p for p, _e in TRANSITIONS} == set(Phase)

@@ -9,9 +9,11 @@ path) and the map (``MapSubscriber``); publishes ``uav/<id>/telemetry`` (5 Hz) a
 
 What it does with the autopilot (``link.Link``):
 
-- **one state machine** (``phase.Machine``: IDLE, TAKING_OFF, FLYING, HOLDING, LANDING,
-  LANDED; every change checked against its table, logged and printed as a ``phase`` event):
-  every behaviour asks the phase, so nothing survives a new path;
+- **two state machines** (``states``: the flight phase IDLE, TAKING_OFF, FLYING, HOLDING,
+  LANDING, LANDED, and the link CONNECTING, UP, DOWN, RESYNC_DUE; every change is an event
+  looked up in a ``(state, event) -> state`` table, logged, and for the flight printed as a
+  ``phase`` event; an event the table does not have is refused, logged and printed as an
+  ``error`` event): every behaviour asks the phase, so nothing survives a new path;
 - **first path** (vehicle on the ground): upload the mission with a ``NAV_TAKEOFF`` first item
   (altitude relative to home: unambiguous) flagged current, read it back and compare, confirm
   the current item, arm, start the mission: PX4 takes off and flies on by itself (no mode
@@ -55,6 +57,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import enum
 import json
 import logging
 import math
@@ -76,7 +79,14 @@ from agents.mavsdk_vehicle.link import (
     NoAutopilot,
     UploadRejected,
 )
-from agents.mavsdk_vehicle.phase import Machine, Phase, TransitionError
+from agents.mavsdk_vehicle.states import (
+    Event,
+    LinkEvent,
+    LinkPhase,
+    Phase,
+    flight_machine,
+    link_machine,
+)
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.errors import ExitCode
@@ -167,7 +177,8 @@ class MavsdkVehicleNode:
         self._zones_version = 0
         self._zones_checked = 0  # the zones version the hold-first rule last looked at
         self.zones_dropped: dict[str, str] = {}  # zone id -> why its conversion failed
-        self.machine = Machine(self._on_phase)
+        self.machine = flight_machine(self._on_phase, self._on_refused)
+        self.link_machine = link_machine(refused=self._on_refused)
         # what is flown
         self.path: wire.Path | None = None
         self.flat: Flat | None = None
@@ -183,10 +194,8 @@ class MavsdkVehicleNode:
         self._escaping_announced: int | None = None
         self._window = options.max_mission_items
         self._fresh_after: int | None = None
-        self._resync_needed = False
         self._next_window: int | None = None
         self._known_current: int | None = None
-        self._was_connected = False
         self._fence_key: tuple[tuple[str, ...], tuple[str, ...]] | None = None
         self._fence_at = 0.0
         self._takeoff_at = 0.0
@@ -213,10 +222,13 @@ class MavsdkVehicleNode:
 
     @property
     def phase(self) -> Phase:
-        return self.machine.phase
+        return self.machine.state
 
-    def _on_phase(self, old: Phase, new: Phase, why: str) -> None:
-        emit("phase", old=old.value, new=new.value, why=why[:300])
+    def _on_phase(self, old: Phase, event: Event, new: Phase, why: str) -> None:
+        emit("phase", old=old.value, new=new.value, on=event.value, why=why[:300])
+
+    def _on_refused(self, state: enum.Enum, event: enum.Enum, why: str) -> None:
+        emit("error", reason=f"refused event {event.value} in state {state.value} ({why})"[:500])
 
     def _key(self, topic: str) -> str:
         return keys.uav(self.fleet, self.uav_id, topic)
@@ -262,7 +274,7 @@ class MavsdkVehicleNode:
             return ExitCode.NO_AUTOPILOT
         emit("connected", url=self.opt.connect, sysid=self.opt.sysid,
              ms=round(took * 1e3, 1))
-        self._was_connected = True
+        self.link_machine.fire(LinkEvent.OPENED, f"autopilot found on {self.opt.connect}")
         loop = asyncio.get_running_loop()
 
         def deliver(item: tuple[str, Any]) -> None:
@@ -392,9 +404,6 @@ class MavsdkVehicleNode:
             except LinkError as error:
                 log.warning("autopilot call failed (will retry): %s", error)
                 await asyncio.sleep(0.5)
-            except TransitionError as error:  # a bug: say so, keep serving
-                log.error("%s", error)
-                emit("error", reason=str(error))
             except Exception as error:  # a bug or an input nobody foresaw: keep serving
                 self._step_failed(error)
                 await asyncio.sleep(0.5)  # a bug that repeats does not spin
@@ -426,20 +435,24 @@ class MavsdkVehicleNode:
 
     async def _control_step(self) -> None:
         connected = self.link.state.connected
-        if connected != self._was_connected:
-            self._was_connected = connected
+        was_connected = self.link_machine.state in (LinkPhase.UP, LinkPhase.RESYNC_DUE)
+        if connected != was_connected:
             emit("link", connected=connected)
             if connected:
-                self._resync_needed = self.mission is not None
+                self.link_machine.fire(
+                    LinkEvent.BACK if self.mission is not None else LinkEvent.BACK_EMPTY,
+                    "the autopilot is heard again")
                 self._fence_key = None
+            else:
+                self.link_machine.fire(LinkEvent.LOST, "the autopilot is not heard")
         self._report_streams()
         s = self.link.state
         if not connected or not (s.position_seen and s.air_known):
             return  # not before knowing where it is and whether it flies
         if self.phase is Phase.IDLE and s.in_air and s.armed:
             # already flying (this agent was restarted): take over
-            self.machine.go(Phase.FLYING, "the vehicle is already in the air: taking over")
-        if self._resync_needed:
+            self.machine.fire(Event.TAKE_OVER, "the vehicle is already in the air: taking over")
+        if self.link_machine.state is LinkPhase.RESYNC_DUE:
             await self._resync()
         if self.phase is Phase.TAKING_OFF:
             await self._check_takeoff()
@@ -509,7 +522,7 @@ class MavsdkVehicleNode:
         if was_holding:
             self._resumed(f"new path {path.path_revision}")
         elif self.phase is Phase.LANDING:
-            self.machine.go(Phase.FLYING, f"new path {path.path_revision} before touch-down")
+            self.machine.fire(Event.NEW_PATH, f"new path {path.path_revision} before touch-down")
 
     async def _confirm_current(self, mission: pl.MissionPlan) -> bool:
         """PX4 took the item flagged current on upload (it says so in MISSION_CURRENT), or a
@@ -558,7 +571,7 @@ class MavsdkVehicleNode:
             raise
         self._takeoff_at = time.monotonic()
         self._takeoff_received = received
-        self.machine.go(Phase.TAKING_OFF, f"path {path.path_revision}: takeoff to "
+        self.machine.fire(Event.TAKEOFF, f"path {path.path_revision}: takeoff to "
                         f"{path.altitude_m:g} m above home (mission item)")
         emit("takeoff", path_revision=path.path_revision, altitude_m=path.altitude_m,
              items=len(mission.specs), ms=round((time.monotonic() - received) * 1e3, 1))
@@ -572,7 +585,7 @@ class MavsdkVehicleNode:
         if current is not None and current > 0 and s.in_air and \
                 s.rel_alt_m >= path.altitude_m - TAKEOFF_TOL_M:
             self._takeoff_tries = 0
-            self.machine.go(Phase.FLYING, f"takeoff done at {s.rel_alt_m:.1f} m")
+            self.machine.fire(Event.TAKEOFF_DONE, f"takeoff done at {s.rel_alt_m:.1f} m")
             emit("started", path_revision=path.path_revision, items=len(m.specs),
                  alt_m=round(s.rel_alt_m, 2),
                  ms=round((time.monotonic() - self._takeoff_received) * 1e3, 1))
@@ -587,9 +600,9 @@ class MavsdkVehicleNode:
                    f"{s.flight_mode}, armed {s.armed})")
             emit("error", reason=why, attempt=self._takeoff_tries)
             if not on_ground:  # flying, if low: the mission goes on (its waypoints climb)
-                self.machine.go(Phase.FLYING, why)
+                self.machine.fire(Event.TAKEOFF_LOW, why)
                 return
-            self.machine.go(Phase.IDLE, why)
+            self.machine.fire(Event.TAKEOFF_FAILED, why)
             if self._takeoff_tries < TAKEOFF_TRIES and self._pending is None:
                 self._pending, self._pending_since = path, time.monotonic()
                 self.path = None  # the same path again, from the ground
@@ -797,13 +810,13 @@ class MavsdkVehicleNode:
                 current > m.start:
             if self._completed_mission != path.mission_id:
                 self._completed_mission = path.mission_id
-                self.machine.go(Phase.LANDING, "on the ground")
-                self.machine.go(Phase.LANDED, f"mission {path.mission_id} complete")
+                self.machine.fire(Event.TOUCHDOWN, "on the ground")
+                self.machine.fire(Event.COMPLETE, f"mission {path.mission_id} complete")
                 self._progress("mission_complete")
                 emit("complete", mission_id=path.mission_id, targets_done=self.targets_done)
             return
         if s.flight_mode == "LAND" or s.landed_state == "LANDING":
-            self.machine.go(Phase.LANDING, f"PX4 lands ({s.flight_mode})")
+            self.machine.fire(Event.PX4_LANDS, f"PX4 lands ({s.flight_mode})")
             return
         if phase is Phase.LANDING or s.flight_mode == "TAKEOFF":
             return
@@ -855,7 +868,7 @@ class MavsdkVehicleNode:
         if self.link.state.flight_mode != "MISSION":
             await self.link.start_mission()
         self._hold_reason = d.reason
-        self.machine.go(Phase.HOLDING, d.reason)
+        self.machine.fire(Event.HOLD, d.reason)
         self._progress("holding", detail=d.reason[:512])
         lon, lat = self._to_wgs84(*d.hold_at)
         emit("hold", reason=d.reason, at=[lon, lat], map_revision=self._map_revision,
@@ -871,13 +884,13 @@ class MavsdkVehicleNode:
         lon, lat = self.frame.to_wgs84(*xy)
         await self.link.goto(lat, lon, self.link.state.abs_alt_m)
         self._hold_reason = reason
-        self.machine.go(Phase.HOLDING, reason)
+        self.machine.fire(Event.HOLD, reason)
         self._progress("holding", detail=reason[:512])
         emit("hold", reason=reason, at=[lon, lat], map_revision=self._map_revision,
              path_revision=self.path.path_revision if self.path else 0, by="reposition")
 
     def _resumed(self, why: str) -> None:
-        self.machine.go(Phase.FLYING, why)
+        self.machine.fire(Event.RESUME, why)
         self._progress("resumed", detail=(self._hold_reason or why)[:512])
         emit("resumed", why=why)
         self._hold_reason = ""
@@ -885,7 +898,8 @@ class MavsdkVehicleNode:
     # --- resync after a link loss ---------------------------------------------------------
     async def _resync(self) -> None:
         m = self.mission
-        self._resync_needed = False
+        # the resync runs once, whatever its outcome (a failed one is not retried)
+        self.link_machine.fire(LinkEvent.RESYNC, "the autopilot's mission is checked")
         if m is None:
             return
         same = await self.link.mission_matches(m.specs)
