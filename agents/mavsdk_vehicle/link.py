@@ -1,5 +1,5 @@
-"""The MAVSDK side of the vehicle agent: one autopilot over MAVLink (``mavsdk`` 4.1.0,
-``mavsdk.asyncio``). The only module of the agent that imports ``mavsdk``.
+"""The MAVSDK driver (``fleet.vehicle.driver.VehicleDriver``): one autopilot over MAVLink
+(``mavsdk`` 4.1.0, ``mavsdk.asyncio``). The only module of the agent that imports ``mavsdk``.
 
 :class:`Link` finds the autopilot (by system id when several share a port), keeps the latest
 telemetry (position, velocity, armed, landed state, flight mode, mission progress, connection)
@@ -23,7 +23,6 @@ import logging
 import math
 import time
 from collections.abc import Awaitable, Callable, Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
@@ -37,51 +36,17 @@ from mavsdk.plugins.geofence import GeofenceError
 from mavsdk.plugins.mavlink_direct import MavlinkDirectError, MavlinkMessage
 from mavsdk.plugins.mission_raw import MissionItem, MissionRawError, MissionRawResult
 
-from agents.mavsdk_vehicle.plan import Spec
+from fleet.vehicle.driver import CurrentNotConfirmed as CurrentNotConfirmed
+from fleet.vehicle.driver import DriverState as DriverState
+from fleet.vehicle.driver import LinkError as LinkError
+from fleet.vehicle.driver import NoAutopilot as NoAutopilot
+from fleet.vehicle.driver import RouteItem as Spec
+from fleet.vehicle.driver import UploadRejected as UploadRejected
 
 log = logging.getLogger("agents.mavsdk_vehicle.link")
 
 
-class NoAutopilot(RuntimeError):
-    """No autopilot (with the wanted system id) appeared on the connection in time."""
-
-
-class LinkError(RuntimeError):
-    """A MAVSDK call failed (timeout, link down, busy): the caller retries later."""
-
-
-class CurrentNotConfirmed(LinkError):
-    """The autopilot did not report the wanted current item in time (after bounded resends)."""
-
-
-class UploadRejected(LinkError):
-    def __init__(self, message: str, too_many: bool = False) -> None:
-        super().__init__(message)
-        self.too_many = too_many
-
-
-@dataclass
-class State:
-    connected: bool = False
-    lat_deg: float = math.nan
-    lon_deg: float = math.nan
-    abs_alt_m: float = math.nan
-    rel_alt_m: float = 0.0
-    velocity_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    armed: bool = False
-    in_air: bool = False
-    landed_state: str = "UNKNOWN"  # ON_GROUND, IN_AIR, TAKING_OFF, LANDING
-    flight_mode: str = "UNKNOWN"  # HOLD, MISSION, TAKEOFF, LAND, ...
-    mission_current: int = -1
-    mission_total: int = -1
-    mission_state: int = 0  # MAVLink MISSION_STATE (0: not reported)
-    mission_id: int = 0  # PX4: the checksum of the mission it holds (0: not reported)
-    progress_seq: int = 0  # bumps on every MISSION_CURRENT
-    position_seen: bool = False
-    air_known: bool = False  # an in-air / landed state has been received
-    position_at: float = 0.0  # time.monotonic() of the last position sample
-    stream_restarts: dict[str, int] = field(default_factory=dict)
-    stream_errors: dict[str, str] = field(default_factory=dict)
+State = DriverState
 
 
 #: a position stream silent for this long while the link is up is restarted

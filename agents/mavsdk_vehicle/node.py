@@ -7,7 +7,9 @@ telemetry and progress messages, the exact track log) and the same rules
 path) and the map (``MapSubscriber``); publishes ``uav/<id>/telemetry`` (5 Hz) and
 ``uav/<id>/progress``; answers ``uav/<id>/vehicle_status``; holds ``alive/vehicle/<id>``.
 
-What it does with the autopilot (``link.Link``):
+What it does with the autopilot (a ``fleet.vehicle.driver.VehicleDriver``: MAVSDK's
+``link.Link`` in production, ``fleet.vehicle.fake.FakeDriver`` in the fast conformance tests;
+the control logic below talks only to that interface):
 
 - **two state machines** (``states``: the flight phase IDLE, TAKING_OFF, FLYING, HOLDING,
   LANDING, LANDED, and the link CONNECTING, UP, DOWN, RESYNC_DUE; every change is an event
@@ -50,7 +52,7 @@ What it does with the autopilot (``link.Link``):
 
 Every step that a test or an operator may want to time is printed on stdout as one JSON line
 (``event``: ready, connected, phase, upload, takeoff, started, repair, hold, resumed, fence,
-window, resync, link, stream, zone_dropped, rejected, margin, complete, error).
+window, resync, link, stream, zone_dropped, rejected, margin, complete, retry, error).
 """
 
 from __future__ import annotations
@@ -72,13 +74,7 @@ import zenoh
 from pydantic import ValidationError
 
 from agents.mavsdk_vehicle import plan as pl
-from agents.mavsdk_vehicle.link import (
-    CurrentNotConfirmed,
-    Link,
-    LinkError,
-    NoAutopilot,
-    UploadRejected,
-)
+from agents.mavsdk_vehicle.link import Link
 from agents.mavsdk_vehicle.states import (
     Event,
     LinkEvent,
@@ -99,6 +95,14 @@ from fleet.services.map_client import (
     MapServiceError,
     MapServiceUnreachable,
     MapState,
+)
+from fleet.vehicle.driver import (
+    CMD_NAV_WAYPOINT,
+    CurrentNotConfirmed,
+    LinkError,
+    NoAutopilot,
+    UploadRejected,
+    VehicleDriver,
 )
 from fleet.vehicle.rules import (
     Flat,
@@ -160,12 +164,13 @@ class Options:
 
 class MavsdkVehicleNode:
     def __init__(self, session: zenoh.Session, fleet: str, uav_id: str, options: Options,
-                 link: Link | None = None) -> None:
+                 link: VehicleDriver | None = None) -> None:
         self.session = session
         self.fleet = keys.check_chunk(fleet)
         self.uav_id = keys.check_chunk(uav_id)
         self.opt = options
-        self.link = link or Link(options.connect, options.sysid)
+        #: the autopilot, behind the driver interface (MAVSDK's ``Link`` unless given one)
+        self.link: VehicleDriver = link or Link(options.connect, options.sysid)
         self.frame: LocalFrame | None = None
         self.area: AreaCheck | None = None  # the operating area, from the map service
         self.rejections = Rejections(log)  # inputs dropped (counted in the telemetry)
@@ -401,8 +406,9 @@ class MavsdkVehicleNode:
             self._applying = None
             try:
                 await self._control_step()
-            except LinkError as error:
+            except LinkError as error:  # rejected, timed out, link down: reported, retried
                 log.warning("autopilot call failed (will retry): %s", error)
+                emit("retry", reason=str(error)[:500], kind=type(error).__name__)
                 await asyncio.sleep(0.5)
             except Exception as error:  # a bug or an input nobody foresaw: keep serving
                 self._step_failed(error)
@@ -723,7 +729,7 @@ class MavsdkVehicleNode:
             if self._track_item is not None and self._track_item[0] is m:
                 for i in range(self._track_item[1], min(current, len(m.vertices))):
                     v = m.vertices[i]
-                    if v is not None and m.specs[i].command == pl.CMD_NAV_WAYPOINT:
+                    if v is not None and m.specs[i].command == CMD_NAV_WAYPOINT:
                         self.track.point(flat.points[v], s.rel_alt_m, now, "item_reached")
             self._track_item = (m, current)
         self.track.point(self.frame.to_local(s.lon_deg, s.lat_deg), s.rel_alt_m, now,

@@ -39,6 +39,17 @@ from dataclasses import dataclass
 import shapely
 from shapely.geometry import LineString, Point, Polygon
 
+from fleet.vehicle.driver import CMD_DO_CHANGE_SPEED as CMD_DO_CHANGE_SPEED
+from fleet.vehicle.driver import CMD_FENCE_CIRCLE_EXCLUSION as CMD_FENCE_CIRCLE_EXCLUSION
+from fleet.vehicle.driver import CMD_FENCE_POLYGON_EXCLUSION as CMD_FENCE_POLYGON_EXCLUSION
+from fleet.vehicle.driver import CMD_NAV_LAND as CMD_NAV_LAND
+from fleet.vehicle.driver import CMD_NAV_TAKEOFF as CMD_NAV_TAKEOFF
+from fleet.vehicle.driver import CMD_NAV_WAYPOINT as CMD_NAV_WAYPOINT
+from fleet.vehicle.driver import FRAME_GLOBAL_INT as FRAME_GLOBAL_INT
+from fleet.vehicle.driver import FRAME_GLOBAL_RELATIVE_ALT_INT as FRAME_GLOBAL_RELATIVE_ALT_INT
+from fleet.vehicle.driver import FRAME_MISSION as FRAME_MISSION
+from fleet.vehicle.driver import MISSION_TYPE_FENCE as MISSION_TYPE_FENCE
+from fleet.vehicle.driver import RouteItem as RouteItem
 from fleet.vehicle.rules import (
     HOLD_BUFFER_M,
     XY,
@@ -50,17 +61,6 @@ from fleet.vehicle.rules import (
     zone_intervals,
 )
 
-CMD_NAV_WAYPOINT = 16
-CMD_NAV_LAND = 21
-CMD_NAV_TAKEOFF = 22
-CMD_DO_CHANGE_SPEED = 178
-CMD_FENCE_POLYGON_EXCLUSION = 5002
-CMD_FENCE_CIRCLE_EXCLUSION = 5004
-FRAME_GLOBAL_INT = 5
-FRAME_GLOBAL_RELATIVE_ALT_INT = 6
-FRAME_MISSION = 2
-MISSION_TYPE_MISSION = 0
-MISSION_TYPE_FENCE = 1
 MAX_FENCE_ITEMS = 64
 DEFAULT_ACCEPTANCE_M = 2.0
 #: A hold is commanded only once the hold point is this close (seconds at the current speed,
@@ -71,27 +71,8 @@ HOLD_LOOKAHEAD_M = 10.0
 FENCE_GROWTH_M = 0.05
 
 
-@dataclass(frozen=True)
-class Spec:
-    """One MAVLink mission item (``MISSION_ITEM_INT`` fields; x, y in degE7)."""
-
-    command: int
-    frame: int
-    x: int = 0
-    y: int = 0
-    z: float = 0.0
-    param1: float = 0.0
-    param2: float = 0.0
-    param3: float = 0.0
-    param4: float = 0.0
-    mission_type: int = MISSION_TYPE_MISSION
-
-    def key(self) -> tuple[int, int, int, int, float, float, float, float]:
-        """What a download must give back (floats as 32-bit values round them)."""
-        def f32(v: float) -> float:
-            return 0.0 if math.isnan(v) else round(v, 3)
-        return (self.command, self.frame, self.x, self.y, f32(self.z), f32(self.param1),
-                f32(self.param2), f32(self.param3))
+#: one mission item (the driver interface's route item)
+Spec = RouteItem
 
 
 @dataclass(frozen=True)
