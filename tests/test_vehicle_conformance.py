@@ -6,9 +6,10 @@ planner agent, map service and router on loopback; every process is killed by PI
 Both write the exact track log (``fleet.vehicle.shell.TrackLog``), so "never entered the zone"
 is checked exactly (shapely) on what each one flew, not on 5 Hz telemetry.
 
-Not here yet (see docs/vehicles.md): a fake driver with fault switches and the driver-level
-faults (upload rejected, timeout, link loss, stream failure), which need the ``VehicleDriver``
-interface; link loss → reconnect is in tests/test_mavsdk_vehicle_e2e.py (MAVSDK only).
+The driver-level faults (upload rejected, timeout, windows, link loss and resync, stream
+failure) are in tests/test_vehicle_driver.py: the MAVSDK agent's control logic in process
+behind ``fleet.vehicle.driver.VehicleDriver`` with the fake driver, and the same assertions on
+MAVSDK + emulator in tests/test_mavsdk_vehicle_e2e.py (see docs/vehicles.md).
 """
 
 from __future__ import annotations
