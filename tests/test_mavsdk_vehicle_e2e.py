@@ -31,6 +31,7 @@ from fleet.contract import messages as wire
 from fleet.services.map_client import MapClient
 from tests.conftest import FRAME, MapServiceRunner, Processes, Router, square_zone, wait_until
 from tests.fleet_fixtures import UavBus, local, mission, start_planner, zone_polygon
+from tests.test_vehicle_driver import check_flown_in_order, check_resync, check_windows, resync_view
 
 SCALE = "10"
 ALT_M = 30.0
@@ -230,11 +231,12 @@ def test_link_loss_keeps_state_and_resyncs(
     lost = uav_bus.last_telemetry()
     assert lost is not None and lost.mission_id == "m1"
     wait_until(lambda: any(e["connected"] for e in events.of("link")), 20, "link back")
-    resync = events.wait("resync", 20)
-    assert resync["mission_intact"] is True
+    events.wait("resync", 20)
     events.wait("complete", 90)
-    reached = [p.target_id for p in uav_bus.events("target_reached")]
-    assert reached == ["T1", "T2", "T3"]
+    # the driver conformance assertions (tests/test_vehicle_driver.py), on MAVSDK + emulator
+    wait_until(lambda: uav_bus.events("mission_complete"), 10, "mission_complete progress")
+    check_flown_in_order(uav_bus, ["T1", "T2", "T3"])
+    check_resync(resync_view(lambda: [line for _t, line in list(events.lines)]), intact=True)
 
 
 def test_a_restarted_agent_takes_over_in_flight(
@@ -290,6 +292,7 @@ def test_two_vehicles_on_distinct_ports(
             reached = [p.target_id for p in buses[uav].events("target_reached")]
             assert reached == ["T1", "T2", "T3"], uav
         assert not runs["a"].of("window") and len(runs["b"].of("window")) >= 2
+        check_windows(runs["b"].of, 4)  # 2 waypoints + speed + takeoff or land
         # each agent flew its own autopilot: its own start and final point
         for k, uav in enumerate(("a", "b")):
             last = buses[uav].last_telemetry()
