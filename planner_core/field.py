@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import shapely
@@ -47,10 +48,30 @@ BoolArray = NDArray[np.bool_]
 ORIENT_ABS_TOL = 1.6e-11
 
 CLEAR, BLOCKED, AMBIGUOUS = 0, 1, 2
+#: ``blocking`` finds the (segment, component) pairs whose boxes overlap with one numpy
+#: comparison of every box against every segment (in chunks of ``BOX_SCAN_CHUNK`` pairs) up
+#: to this many pairs, with the components' STRtree beyond (measured, benchmarks/: the tree
+#: costs ~9 us per segment, the scan ~2 ns per pair; the same pairs either way)
+BOX_SCAN_MAX_PAIRS = 20_000_000
+BOX_SCAN_CHUNK = 1_000_000
 
 
 def _cross(ux: FloatArray, uy: FloatArray, vx: FloatArray, vy: FloatArray) -> FloatArray:
     return ux * vy - uy * vx
+
+
+def take_rows(a: NDArray[Any], idx: IntArray) -> NDArray[Any]:
+    """``a[idx]`` (rows of an (n, ...) array by an index array), by ``np.take``: the same
+    rows, several times faster in numpy 2 for (n, 2) arrays."""
+    return np.take(a, idx, axis=0)
+
+
+def _abs_max(p: FloatArray, q: FloatArray) -> FloatArray:
+    """Per row: the largest absolute coordinate of ``p`` and ``q`` (n, 2) (the same value as
+    ``max(abs(p).max(axis=1), abs(q).max(axis=1))``, without numpy's slow reduction over a
+    length-2 axis)."""
+    return np.maximum(np.maximum(np.abs(p[:, 0]), np.abs(p[:, 1])),
+                      np.maximum(np.abs(q[:, 0]), np.abs(q[:, 1])))
 
 
 @dataclass(frozen=True)
@@ -125,6 +146,7 @@ class ObstacleField:
         self.parent: tuple[ObstacleField, tuple[tuple[float, float, float, float], ...],
                            bool] | None
         self.parent = None
+        self._edge_cols: tuple[FloatArray, ...] | None = None
         self._build_rings()
 
     # -- construction -----------------------------------------------------------------------
@@ -368,20 +390,33 @@ class ObstacleField:
     def _candidate_pairs(self, p: FloatArray, q: FloatArray,
                          comps: IntArray | None) -> tuple[IntArray, IntArray]:
         """(segment, component) pairs whose bounding boxes overlap."""
-        if comps is None:
+        if comps is None and len(p) * len(self.components) > BOX_SCAN_MAX_PAIRS:
             lines = shapely.linestrings(np.stack([p, q], axis=1))
             pairs = self.tree.query(lines)
             si, ci = pairs[0].astype(np.intp), pairs[1].astype(np.intp)
             return self._line_meets_box(p, q, si, ci)
+        if comps is None:  # few segments x components: every box at once, no tree
+            comps = np.arange(len(self.components), dtype=np.intp)
         if len(comps) == 0:
             return np.zeros(0, np.intp), np.zeros(0, np.intp)
         lo = np.minimum(p, q)
         hi = np.maximum(p, q)
         cb = self.comp_bounds[comps]
-        overlap = ((lo[:, None, 0] <= cb[None, :, 2]) & (hi[:, None, 0] >= cb[None, :, 0])
-                   & (lo[:, None, 1] <= cb[None, :, 3]) & (hi[:, None, 1] >= cb[None, :, 1]))
-        si, cj = np.nonzero(overlap)
-        return self._line_meets_box(p, q, si.astype(np.intp), comps[cj].astype(np.intp))
+        out_s: list[IntArray] = []
+        out_c: list[IntArray] = []
+        step = max(1, BOX_SCAN_CHUNK // len(comps))
+        for s in range(0, len(p), step):
+            lo_s, hi_s = lo[s:s + step], hi[s:s + step]
+            # the closed boxes overlap (as the tree's query: touching counts)
+            overlap = ((lo_s[:, None, 0] <= cb[None, :, 2]) & (hi_s[:, None, 0] >= cb[None, :, 0])
+                       & (lo_s[:, None, 1] <= cb[None, :, 3])
+                       & (hi_s[:, None, 1] >= cb[None, :, 1]))
+            si, cj = np.nonzero(overlap)
+            out_s.append(si.astype(np.intp) + s)
+            out_c.append(comps[cj].astype(np.intp))
+        if len(out_s) == 1:
+            return self._line_meets_box(p, q, out_s[0], out_c[0])
+        return self._line_meets_box(p, q, np.concatenate(out_s), np.concatenate(out_c))
 
     def _line_meets_box(self, p: FloatArray, q: FloatArray, si: IntArray,
                         ci: IntArray) -> tuple[IntArray, IntArray]:
@@ -390,50 +425,64 @@ class ObstacleField:
         components' boxes, its line meets few of them)."""
         if len(si) == 0:
             return si, ci
-        a, b = p[si], q[si]
-        cb = self.comp_bounds[ci]
-        dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
-        big = np.maximum(np.maximum(np.abs(a).max(axis=1), np.abs(b).max(axis=1)),
-                         self.scale) + 1.0
+        # per segment once (most segments meet several boxes), then gathered per pair
+        seg_dx, seg_dy = q[:, 0] - p[:, 0], q[:, 1] - p[:, 1]
+        seg_big = np.maximum(_abs_max(p, q), self.scale) + 1.0
+        ax, ay = p[:, 0].take(si), p[:, 1].take(si)
+        dx, dy = seg_dx.take(si), seg_dy.take(si)
+        big = seg_big.take(si)
         thr = ORIENT_ABS_TOL * big * big
+        cb = take_rows(self.comp_bounds, ci)
+        # the orientation of each box corner (cx, cy): dx * (cy - ay) - dy * (cx - ax), the
+        # four products computed once each
+        ty0, ty1 = dx * (cb[:, 1] - ay), dx * (cb[:, 3] - ay)
+        tx0, tx1 = dy * (cb[:, 0] - ax), dy * (cb[:, 2] - ax)
         pos = np.ones(len(si), dtype=bool)
         neg = np.ones(len(si), dtype=bool)
-        for cx, cy in ((cb[:, 0], cb[:, 1]), (cb[:, 2], cb[:, 1]), (cb[:, 2], cb[:, 3]),
-                       (cb[:, 0], cb[:, 3])):
-            o = _cross(dx, dy, cx - a[:, 0], cy - a[:, 1])
+        for o in (ty0 - tx0, ty0 - tx1, ty1 - tx1, ty1 - tx0):
             pos &= o > thr
             neg &= o < -thr
-        keep = ~(pos | neg)
-        return si[keep], ci[keep]
+        keep = np.flatnonzero(~(pos | neg))
+        return si.take(keep), ci.take(keep)
 
     def _pair_status(self, p: FloatArray, q: FloatArray, p_corner: IntArray,
                      q_corner: IntArray, seg_i: IntArray, comp_i: IntArray) -> IntArray:
-        """CLEAR / BLOCKED / AMBIGUOUS for each (segment, component) pair, in numpy."""
-        counts = self.comp_edge_count[comp_i]
+        """CLEAR / BLOCKED / AMBIGUOUS for each (segment, component) pair, in numpy.
+
+        Gathers go through 1-D columns and ``take`` (several times faster than indexing
+        (n, 2) arrays by index arrays or masks); the arithmetic is the same, value by value."""
+        counts = self.comp_edge_count.take(comp_i)
         pair_of_edge = np.repeat(np.arange(len(seg_i)), counts)
-        first = np.repeat(self.comp_edge_start[comp_i] - np.cumsum(counts) + counts, counts)
+        first = np.repeat(self.comp_edge_start.take(comp_i) - np.cumsum(counts) + counts, counts)
         edge = first + np.arange(len(pair_of_edge))
-        s = seg_i[pair_of_edge]
+        s = seg_i.take(pair_of_edge)
+        # per segment once: endpoints as columns, its box, the orientation threshold
+        spx, spy = p[:, 0].copy(), p[:, 1].copy()
+        sqx, sqy = q[:, 0].copy(), q[:, 1].copy()
+        lox, loy = np.minimum(spx, sqx), np.minimum(spy, sqy)
+        hix, hiy = np.maximum(spx, sqx), np.maximum(spy, sqy)
+        ec = self._edge_columns()
         # Edge-level bounding-box filter: most edges of a big component are far away.
-        lo, hi = np.minimum(p, q), np.maximum(p, q)
-        near = ((lo[s, 0] <= self.edge_hi[edge, 0]) & (hi[s, 0] >= self.edge_lo[edge, 0])
-                & (lo[s, 1] <= self.edge_hi[edge, 1]) & (hi[s, 1] >= self.edge_lo[edge, 1]))
-        pair_of_edge, edge, s = pair_of_edge[near], edge[near], s[near]
-        pc, qc = p_corner[s], q_corner[s]
+        near = ((lox.take(s) <= ec[6].take(edge)) & (hix.take(s) >= ec[4].take(edge))
+                & (loy.take(s) <= ec[7].take(edge)) & (hiy.take(s) >= ec[5].take(edge)))
+        sel = np.flatnonzero(near)
+        pair_of_edge, edge, s = pair_of_edge.take(sel), edge.take(sel), s.take(sel)
+        pc, qc = p_corner.take(s), q_corner.take(s)
         ce = self.corner_edges
         own = np.zeros(len(edge), dtype=bool)
-        for corner in (pc, qc) if len(ce) else ():
-            has = corner >= 0
-            idx = np.where(has, corner, 0)
-            own |= has & ((ce[idx, 0] == edge) | (ce[idx, 1] == edge))
-        px, py = p[s, 0], p[s, 1]
-        qx, qy = q[s, 0], q[s, 1]
+        if len(ce):
+            ce0, ce1 = ce[:, 0].copy(), ce[:, 1].copy()
+            for corner in (pc, qc):
+                has = corner >= 0
+                idx = np.where(has, corner, 0)
+                own |= has & ((ce0.take(idx) == edge) | (ce1.take(idx) == edge))
+        px, py = spx.take(s), spy.take(s)
+        qx, qy = sqx.take(s), sqy.take(s)
         dx, dy = qx - px, qy - py
-        ax, ay = self.edge_a[edge, 0], self.edge_a[edge, 1]
-        bx, by = self.edge_b[edge, 0], self.edge_b[edge, 1]
+        ax, ay = ec[0].take(edge), ec[1].take(edge)
+        bx, by = ec[2].take(edge), ec[3].take(edge)
         fx, fy = bx - ax, by - ay
-        big = np.maximum(np.maximum(np.abs(p).max(axis=1), np.abs(q).max(axis=1)),
-                         self.scale)[s] + 1.0
+        big = (np.maximum(_abs_max(p, q), self.scale) + 1.0).take(s)
         thr = ORIENT_ABS_TOL * big * big
         o1 = _cross(dx, dy, ax - px, ay - py)
         o2 = _cross(dx, dy, bx - px, by - py)
@@ -447,37 +496,46 @@ class ObstacleField:
         n = len(seg_i)
         blocked = np.bincount(pair_of_edge[cross_ & ~own], minlength=n) > 0
         unsure = np.bincount(pair_of_edge[~apart & ~cross_ & ~own], minlength=n) > 0
-        ends = ((p_corner[seg_i], p[seg_i], q[seg_i]), (q_corner[seg_i], q[seg_i], p[seg_i]))
+        p_seg, q_seg = take_rows(p, seg_i), take_rows(q, seg_i)
+        pc_seg, qc_seg = p_corner.take(seg_i), q_corner.take(seg_i)
+        ends = ((pc_seg, p_seg, q_seg), (qc_seg, q_seg, p_seg))
         for corner, here, there in ends if len(self.corner_comp) else ():
-            mine = (corner >= 0) & (self.corner_comp[np.where(corner >= 0, corner, 0)] == comp_i)
+            mine = (corner >= 0) & (self.corner_comp.take(np.where(corner >= 0, corner, 0))
+                                    == comp_i)
             if not mine.any():
                 continue
-            k = corner[mine]
-            into, amb = self._cone(k, here[mine], there[mine])
-            blocked[np.flatnonzero(mine)[into]] = True
-            unsure[np.flatnonzero(mine)[amb]] = True
+            at = np.flatnonzero(mine)
+            into, amb = self._cone(corner.take(at), take_rows(here, at), take_rows(there, at))
+            blocked[at[into]] = True
+            unsure[at[amb]] = True
         # A segment that meets no edge lies in one face of the component: if no endpoint is
         # one of its corners (the cone test decided those), test one point of it.
         free = ~blocked & ~unsure
         if free.any():
-            sp, sq = p_corner[seg_i], q_corner[seg_i]
+            sp, sq = pc_seg, qc_seg
             cc = self.corner_comp
             if len(cc):
-                free &= ~((sp >= 0) & (cc[np.where(sp >= 0, sp, 0)] == comp_i))
-                free &= ~((sq >= 0) & (cc[np.where(sq >= 0, sq, 0)] == comp_i))
-            cb = self.comp_bounds[comp_i]
-            lo_s, hi_s = lo[seg_i], hi[seg_i]
-            free &= ((lo_s[:, 0] >= cb[:, 0]) & (hi_s[:, 0] <= cb[:, 2])
-                     & (lo_s[:, 1] >= cb[:, 1]) & (hi_s[:, 1] <= cb[:, 3]))
+                free &= ~((sp >= 0) & (cc.take(np.where(sp >= 0, sp, 0)) == comp_i))
+                free &= ~((sq >= 0) & (cc.take(np.where(sq >= 0, sq, 0)) == comp_i))
+            cb = take_rows(self.comp_bounds, comp_i)
+            free &= ((lox.take(seg_i) >= cb[:, 0]) & (hix.take(seg_i) <= cb[:, 2])
+                     & (loy.take(seg_i) >= cb[:, 1]) & (hiy.take(seg_i) <= cb[:, 3]))
             idx = np.flatnonzero(free)
             if len(idx):
-                mid = (p[seg_i[idx]] + q[seg_i[idx]]) / 2
-                inside = shapely.contains_xy(self.component_array[comp_i[idx]],
+                mid = (take_rows(p_seg, idx) + take_rows(q_seg, idx)) / 2
+                inside = shapely.contains_xy(self.component_array.take(comp_i.take(idx)),
                                              mid[:, 0], mid[:, 1])
                 blocked[idx[inside]] = True
         status: IntArray = np.where(blocked, BLOCKED, np.where(unsure, AMBIGUOUS, CLEAR)).astype(
             np.intp)
         return status
+
+    def _edge_columns(self) -> tuple[FloatArray, ...]:
+        """The edges as contiguous columns: a x, a y, b x, b y, lo x, lo y, hi x, hi y."""
+        if self._edge_cols is None:
+            self._edge_cols = tuple(np.ascontiguousarray(arr[:, k]) for arr in (
+                self.edge_a, self.edge_b, self.edge_lo, self.edge_hi) for k in (0, 1))
+        return self._edge_cols
 
     def _cone(self, k: IntArray, w: FloatArray, other: FloatArray) -> tuple[BoolArray, BoolArray]:
         """Does the segment leaving corner ``k`` (at ``w``) towards ``other`` enter the zone?
@@ -485,18 +543,18 @@ class ObstacleField:
         The interior at a convex corner is the open wedge between the directions to the next
         and the previous vertex. Returns (surely into the interior, undecided).
         """
-        nx_, ny_ = self.corner_next[k, 0] - w[:, 0], self.corner_next[k, 1] - w[:, 1]
-        vx, vy = self.corner_prev[k, 0] - w[:, 0], self.corner_prev[k, 1] - w[:, 1]
+        nxt, prv = take_rows(self.corner_next, k), take_rows(self.corner_prev, k)
+        nx_, ny_ = nxt[:, 0] - w[:, 0], nxt[:, 1] - w[:, 1]
+        vx, vy = prv[:, 0] - w[:, 0], prv[:, 1] - w[:, 1]
         dx, dy = other[:, 0] - w[:, 0], other[:, 1] - w[:, 1]
-        big = np.maximum(np.maximum(np.abs(w).max(axis=1), np.abs(other).max(axis=1)),
-                         self.scale) + 1.0
+        big = np.maximum(_abs_max(w, other), self.scale) + 1.0
         c1 = _cross(nx_, ny_, dx, dy)
         c2 = _cross(dx, dy, vx, vy)
         t1 = t2 = ORIENT_ABS_TOL * big * big
         into = (c1 > t1) & (c2 > t2)
         out = (c1 < -t1) | (c2 < -t2)
-        along_edge = np.all(other == self.corner_next[k], axis=1) | np.all(
-            other == self.corner_prev[k], axis=1)
+        along_edge = (((other[:, 0] == nxt[:, 0]) & (other[:, 1] == nxt[:, 1]))
+                      | ((other[:, 0] == prv[:, 0]) & (other[:, 1] == prv[:, 1])))
         return into, ~into & ~out & ~along_edge
 
     def _exact_status(self, p: FloatArray, q: FloatArray, seg_i: IntArray,
@@ -531,7 +589,7 @@ def _canonical(parts: list[Polygon]) -> list[Polygon]:
     if not parts:
         return []
     normal = shapely.normalize(np.asarray(parts, dtype=object))
-    return [shapely.orient_polygons(p) for p in normal]
+    return list(shapely.orient_polygons(normal))  # every polygon in one GEOS call
 
 
 def _free_wedges(xy: XY, occ: list[tuple[int, FloatArray, FloatArray, int, int]]

@@ -26,13 +26,22 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
-from planner_core.field import BoolArray, FloatArray, IntArray, ObstacleField, _cross
+from planner_core.field import (
+    BoolArray,
+    FloatArray,
+    IntArray,
+    ObstacleField,
+    _abs_max,
+    _cross,
+    take_rows,
+)
 from planner_core.horizon import (
     Occluders,
     ball_pairs,
@@ -56,10 +65,9 @@ def _surely_not_tangent(fld: ObstacleField, k: IntArray, here: FloatArray,
                         other: FloatArray) -> BoolArray:
     """The segment from corner ``k`` towards ``other`` surely cannot be on a shortest path:
     it enters the zone at ``k`` or its line separates ``k``'s two neighbours."""
-    p, n = fld.corner_prev[k], fld.corner_next[k]
+    p, n = take_rows(fld.corner_prev, k), take_rows(fld.corner_next, k)
     tx, ty = other[:, 0] - here[:, 0], other[:, 1] - here[:, 1]
-    big = np.maximum(np.abs(here).max(axis=1), np.abs(other).max(axis=1))
-    big = np.maximum(big, fld.scale) + 1.0
+    big = np.maximum(_abs_max(here, other), fld.scale) + 1.0
     thr = 1e-9 * big * big
     s1 = _cross(tx, ty, p[:, 0] - here[:, 0], p[:, 1] - here[:, 1])
     s2 = _cross(tx, ty, n[:, 0] - here[:, 0], n[:, 1] - here[:, 1])
@@ -71,6 +79,13 @@ def _surely_not_tangent(fld: ObstacleField, k: IntArray, here: FloatArray,
     c2 = _cross(tx, ty, vx, vy)
     into = (c1 > thr) & (c2 > thr)
     return np.asarray(straddle | into)
+
+
+def _kept(keep: BoolArray, *arrays: Any) -> list[Any]:
+    """The rows of every array where ``keep``, by one index array and ``take`` (several times
+    faster than boolean indexing of (n, 2) arrays, the same rows)."""
+    sel = np.flatnonzero(keep)
+    return [take_rows(a, sel) for a in arrays]
 
 
 def _meets_boxes(p: FloatArray, q: FloatArray, boxes: FloatArray) -> BoolArray:
@@ -238,13 +253,13 @@ def _candidate_pairs(cull: Cull, rows: IntArray, cols: BoolArray | None = None,
     out_i, out_j = [np.zeros(0, np.intp)], [np.zeros(0, np.intp)]
     for s in range(0, len(ii), CHUNK_PAIRS):
         i1, j1 = ii[s:s + CHUNK_PAIRS], jj[s:s + CHUNK_PAIRS]
-        a, b = xy[i1], xy[j1]
+        a, b = take_rows(xy, i1), take_rows(xy, j1)
         keep = ~proved_blocked(cull.h, a, b, i1)  # the cheapest, most selective first
-        i1, j1, a, b = i1[keep], j1[keep], a[keep], b[keep]
-        keep = ~proved_blocked(cull.h, b, a, j1) & ~np.all(a == b, axis=1)
-        i1, j1, a, b = i1[keep], j1[keep], a[keep], b[keep]
+        i1, j1, a, b = _kept(keep, i1, j1, a, b)
+        keep = ~proved_blocked(cull.h, b, a, j1) & ~((a[:, 0] == b[:, 0]) & (a[:, 1] == b[:, 1]))
+        i1, j1, a, b = _kept(keep, i1, j1, a, b)
         keep = ~_surely_not_tangent(fld, i1, a, b) & ~_surely_not_tangent(fld, j1, b, a)
-        i1, j1, a, b = i1[keep], j1[keep], a[keep], b[keep]
+        i1, j1, a, b = _kept(keep, i1, j1, a, b)
         if boxes is not None:
             keep = _meets_boxes(a, b, boxes)
             i1, j1 = i1[keep], j1[keep]
@@ -505,12 +520,12 @@ class StopPaths:
             pi, pc = ball_pairs(cull.tree, self.xy, reach(hs), nc)
         else:
             pi, pc = np.zeros(0, np.intp), np.zeros(0, np.intp)
-        a, b = self.xy[pi], fld.corner_xy[pc]
-        keep = ~np.all(a == b, axis=1)
+        a, b = take_rows(self.xy, pi), take_rows(fld.corner_xy, pc)
+        keep = ~((a[:, 0] == b[:, 0]) & (a[:, 1] == b[:, 1]))
         keep &= ~proved_blocked(hs, a, b, pi) & ~proved_blocked(cull.h, b, a, pc)
-        pi, pc, a, b = pi[keep], pc[keep], a[keep], b[keep]
+        pi, pc, a, b = _kept(keep, pi, pc, a, b)
         keep = ~_surely_not_tangent(fld, pc, b, a)
-        pi, pc, a, b = pi[keep], pc[keep], a[keep], b[keep]
+        pi, pc, a, b = _kept(keep, pi, pc, a, b)
         vis = _clear_pairs(fld, pi, pc, a, b, np.full(len(pi), -1, dtype=np.intp), pc)
         pi, pc = pi[vis], pc[vis]
         wv = np.hypot(*(self.xy[pi] - fld.corner_xy[pc]).T) if len(pi) else np.zeros(0)

@@ -50,19 +50,25 @@ class Occluders:
             idx = idx[convex]
         else:
             idx = np.zeros(0, dtype=np.intp)
-        verts: list[FloatArray] = []
-        lens: list[int] = []
-        for shape in shapes[idx]:
-            ring = np.asarray(shape.exterior.coords, dtype=np.float64)[:-1]
-            # padded with repeats of the first vertex (changes neither min/max angle nor far)
-            pad = np.vstack([ring, np.repeat(ring[:1], MAX_OCCLUDER_VERTICES - len(ring), 0)])
-            verts.append(pad)
-            lens.append(len(ring))
-        self.count = len(verts)
-        width = max(lens, default=1)
-        self.verts = (np.asarray(verts)[:, :width] if verts else np.zeros((0, 1, 2)))
+        # every exterior ring's vertices at once (without the closing one), each padded to
+        # the widest with repeats of its first vertex (changes neither min/max angle nor far)
+        ext = shapely.get_exterior_ring(shapes[idx]) if len(idx) else np.zeros(0, object)
+        n_coords = shapely.get_num_coordinates(ext).astype(np.intp)
+        coords = shapely.get_coordinates(ext).reshape(-1, 2)
+        lens = n_coords - 1
+        self.count = len(idx)
+        width = int(lens.max(initial=1))
+        if self.count:
+            start = np.cumsum(n_coords) - n_coords
+            k = np.arange(width)[None, :]
+            pick = start[:, None] + np.where(k < lens[:, None], k, 0)
+            self.verts: FloatArray = coords[pick]
+        else:
+            self.verts = np.zeros((0, 1, 2))
         self.boxes = (shapely.bounds(shapes[idx]).astype(np.float64).reshape(-1, 4) if len(idx)
                       else np.zeros((0, 4)))
+        #: the boxes' slack for the inside test (per zone, once)
+        self.slack = 1e-9 * (1.0 + np.abs(self.boxes).max(axis=1))
         centre = (self.boxes[:, :2] + self.boxes[:, 2:]) / 2
         self.tree = cKDTree(centre) if self.count else None
 
@@ -82,26 +88,37 @@ def horizons(occ: Occluders, pts: FloatArray) -> FloatArray:
     # all k nearest zones of a block of points at once, (rows, k[, vertices]) arrays: the
     # same arithmetic, element by element, as one zone column at a time, without a
     # Python-level loop over the columns (its per-call overhead dominated small point sets)
+    width = occ.verts.shape[1]
     for s in range(0, n, HORIZON_ROWS):
         p = pts[s:s + HORIZON_ROWS]
         z = near[s:s + HORIZON_ROWS]
-        bx = occ.boxes[z]  # (m, k, 4)
-        slack = 1e-9 * (1.0 + np.abs(bx).max(axis=2))
+        # row gathers with ``take`` (several times faster than fancy indexing by a 2-D array)
+        bx = np.take(occ.boxes, z, axis=0)  # (m, k, 4)
+        slack = np.take(occ.slack, z)
         px, py = p[:, 0, None], p[:, 1, None]
         inside = ((px >= bx[..., 0] - slack) & (px <= bx[..., 2] + slack)
                   & (py >= bx[..., 1] - slack) & (py <= bx[..., 3] + slack))
-        v = occ.verts[z] - p[:, None, None, :]  # (m, k, width, 2)
+        v = np.take(occ.verts, z, axis=0) - p[:, None, None, :]  # (m, k, width, 2)
+        vx, vy = v[..., 0], v[..., 1]
         centre = (bx[..., :2] + bx[..., 2:]) / 2 - p[:, None, :]
         ref = np.arctan2(centre[..., 1], centre[..., 0])
-        ang = np.arctan2(v[..., 1], v[..., 0]) - ref[..., None]
+        ang = np.arctan2(vy, vx) - ref[..., None]
         # wrap into [-pi, pi] (ang is in (-2 pi, 2 pi)); a select, not a float modulo
         ang = np.where(ang > math.pi, ang - 2 * math.pi,
                        np.where(ang < -math.pi, ang + 2 * math.pi, ang))
-        lo = ang.min(axis=2) + ref + ANGLE_MARGIN
-        hi = ang.max(axis=2) + ref - ANGLE_MARGIN
+        d2 = vx * vx + vy * vy
+        # min / max over the vertices, one vertex plane at a time (exact, the same values as
+        # a reduction over the axis; much faster than numpy's reduce over a short axis)
+        a_lo, a_hi, d2_hi = ang[..., 0].copy(), ang[..., 0].copy(), d2[..., 0].copy()
+        for w in range(1, width):
+            np.minimum(a_lo, ang[..., w], out=a_lo)
+            np.maximum(a_hi, ang[..., w], out=a_hi)
+            np.maximum(d2_hi, d2[..., w], out=d2_hi)
+        lo = a_lo + ref + ANGLE_MARGIN
+        hi = a_hi + ref - ANGLE_MARGIN
         # one square root of the largest squared distance, not a hypot per vertex: a few
         # units of 2**-53 off, far below the relative 1e-9 margin added next
-        far = np.sqrt((v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1]).max(axis=2))
+        far = np.sqrt(d2_hi)
         far = far * (1 + 1e-9) + pad[s:s + HORIZON_ROWS, None]
         first = np.ceil((lo + math.pi) / BIN_WIDTH).astype(np.intp)  # first bin starting >= lo
         last = np.floor((hi + math.pi) / BIN_WIDTH).astype(np.intp) - 1  # last ending <= hi
@@ -110,11 +127,13 @@ def horizons(occ: Occluders, pts: FloatArray) -> FloatArray:
         if len(r) == 0:
             continue
         counts = span[r, c] + 1
-        rows = np.repeat(r + s, counts)
-        offs = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
-        cols = (np.repeat(first[r, c], counts) + offs) & (BINS - 1)  # mod BINS (a power of 2)
+        total = int(counts.sum())
+        before = np.cumsum(counts) - counts
+        # per covered bin: its entry's row, and first + its offset within the entry
+        rows = np.repeat((r + s) * BINS, counts)
+        cols = (np.repeat(first[r, c] - before, counts) + np.arange(total)) & (BINS - 1)
         # a point's zones cover overlapping bins: an unbuffered minimum (exact, any order)
-        np.minimum.at(view, rows * BINS + cols, np.repeat(far[r, c], counts))
+        np.minimum.at(view, rows + cols, np.repeat(far[r, c], counts))
     return out
 
 
@@ -156,7 +175,8 @@ def proved_blocked(h_here: FloatArray, here: FloatArray, there: FloatArray,
     # sqrt(dx^2 + dy^2), not hypot (much slower): off by a few units of 2**-53, far below
     # the horizons' relative 1e-9 margin; 0 exactly for equal points
     length = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
-    return np.asarray(length > h_here[rows, b])
+    # h_here[rows, b], by a flat ``take`` (the same values, much faster than 2-D indexing)
+    return np.asarray(length > np.ravel(h_here).take(rows * BINS + b))
 
 
 def reach(h: FloatArray) -> FloatArray:

@@ -197,10 +197,9 @@ def _improve_at_known(t: _Tour, a: int, rows: list[list[float]],
     last = len(s) - 1
     i = pos[a]
     lim = EPS
-    for nb in neigh[a]:
-        j = pos.get(nb)
-        if j is None:
-            continue
+    # the neighbours' positions, once (the tour only changes when a move is made: return)
+    near = [j for j in (pos.get(nb) for nb in neigh[a]) if j is not None]
+    for j in near:
         for p, q in ((i, j) if i < j else (j, i), (i - 1, j - 1) if i < j else (j - 1, i - 1)):
             if p < 0 or q > last - 1 or q - p < 2:
                 continue
@@ -210,7 +209,8 @@ def _improve_at_known(t: _Tour, a: int, rows: list[list[float]],
                 t.reverse(p + 1, q)
                 return [sp, sp1, sq, sq1]
     for k in (1, 2, 3):
-        for i0 in (i, i - k + 1):
+        # k = 1: both segments are the node itself, tried once (the second try is the same)
+        for i0 in (i,) if k == 1 else (i, i - k + 1):
             if i0 < 1 or i0 + k > last:
                 continue
             seg0, seg1 = s[i0], s[i0 + k - 1]
@@ -218,10 +218,7 @@ def _improve_at_known(t: _Tour, a: int, rows: list[list[float]],
             removal = rows[before][seg0] + rows[seg1][after]
             joined = rows[before][after]
             r0, r1 = rows[seg0], rows[seg1]
-            for nb in neigh[a]:
-                j0 = pos.get(nb)
-                if j0 is None:
-                    continue
+            for j0 in near:
                 for j in (j0 - 1, j0):
                     if j < 0 or j >= last or i0 - 1 <= j <= i0 + k - 1:
                         continue

@@ -313,3 +313,105 @@ def test_block_tangency_prefilter_on_a_dense_city_and_polygons() -> None:
         i, j = _candidate_pairs(cull_of(fld), np.arange(n, dtype=np.intp))
         got = set(zip(i.tolist(), j.tolist(), strict=True))
         assert got and got == _reference_candidates(fld)
+
+
+def _reference_horizons(occ: object, pts: np.ndarray) -> np.ndarray:
+    """``horizons`` written plainly, one point and one zone at a time (the same formulas)."""
+    from planner_core.horizon import ANGLE_MARGIN, BIN_WIDTH, BINS, NEAREST_ZONES, Occluders
+
+    assert isinstance(occ, Occluders)
+    out = np.full((len(pts), BINS), math.inf)
+    if occ.count == 0:
+        return out
+    k = min(NEAREST_ZONES, occ.count)
+    assert occ.tree is not None
+    _, near = occ.tree.query(pts, k=k)
+    near = np.asarray(near, dtype=np.intp).reshape(len(pts), k)
+    for r, (x, y) in enumerate(pts.tolist()):
+        pad = 1e-9 * (1.0 + max(abs(x), abs(y)))
+        for z in near[r].tolist():
+            b = occ.boxes[z]
+            slack = 1e-9 * (1.0 + float(np.abs(b).max()))
+            if b[0] - slack <= x <= b[2] + slack and b[1] - slack <= y <= b[3] + slack:
+                continue
+            ref = float(np.arctan2((b[1] + b[3]) / 2 - y, (b[0] + b[2]) / 2 - x))
+            v = occ.verts[z] - np.array([x, y])
+            ang = np.arctan2(v[:, 1], v[:, 0]) - ref
+            ang = np.where(ang > math.pi, ang - 2 * math.pi,
+                           np.where(ang < -math.pi, ang + 2 * math.pi, ang))
+            lo = float(ang.min()) + ref + ANGLE_MARGIN
+            hi = float(ang.max()) + ref - ANGLE_MARGIN
+            far = math.sqrt(float((v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1]).max()))
+            far = far * (1 + 1e-9) + pad
+            first = math.ceil((lo + math.pi) / BIN_WIDTH)
+            last = math.floor((hi + math.pi) / BIN_WIDTH) - 1
+            if last < first or hi - lo >= math.pi:
+                continue
+            for c in range(first, last + 1):
+                out[r, c % BINS] = min(out[r, c % BINS], far)
+    return out
+
+
+def _polygon_zones(seed: int, count: int) -> list[Zone]:
+    """Convex polygons of 3 to 9 vertices (different widths in one field), and a concave one."""
+    rng = np.random.default_rng(seed)
+    zones = []
+    for i in range(count):
+        cx, cy = rng.uniform(0, 300, 2)
+        r = rng.uniform(5, 25)
+        ang = np.sort(rng.uniform(0, 2 * math.pi, int(rng.integers(3, 10))))
+        pts = [(cx + r * math.cos(a), cy + r * math.sin(a)) for a in ang]
+        zones.append(Zone.polygon(f"P{i}", pts))
+    zones.append(Zone.polygon("C", [(100.0, 100.0), (130.0, 100.0), (130.0, 130.0),
+                                    (115.0, 110.0), (100.0, 130.0)]))
+    return zones
+
+
+@pytest.mark.parametrize(("seed", "margin"), [(1, 0.0), (2, 1.5), (3, 0.0)])
+def test_horizons_equal_a_zone_by_zone_reference(seed: int, margin: float) -> None:
+    """The vectorised horizons (blocks of points x zones x vertices, row gathers by ``take``)
+    equal, bit for bit, the same formulas applied one point and one zone at a time; also on
+    fields whose convex zones have different vertex counts (padded vertex arrays)."""
+    from planner_core.graph import occluders_of
+    from planner_core.horizon import Occluders, horizons
+
+    rng = np.random.default_rng(seed)
+    for fld in (ObstacleField(_polygon_zones(seed, 30), margin), small_city(seed).field()):
+        occ = occluders_of(fld)
+        assert isinstance(occ, Occluders) and occ.count > 0
+        pts = np.vstack([fld.corner_xy, rng.uniform(-20, 320, (60, 2))])
+        got = horizons(occ, pts)
+        assert np.isfinite(got).any()  # the twin of "no proof": some bins are proved
+        assert np.array_equal(got, _reference_horizons(occ, pts))
+    assert np.isinf(horizons(occluders_of(ObstacleField([])), pts)).all()
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_box_scan_finds_the_pairs_the_tree_finds(seed: int) -> None:
+    """``blocking``'s two ways to list (segment, component) pairs whose boxes overlap (every
+    box against every segment, or the components' STRtree for many pairs) give the same
+    pairs, hence the same blocked segments, on fields with touching zones and pinches."""
+    import planner_core.field as field_mod
+
+    rng = np.random.default_rng(seed)
+    rects = [(f"R{k}", *(int(v) for v in rng.integers(0, 10, 2)),
+              *(int(v) for v in rng.integers(1, 4, 2))) for k in range(12)]
+    zs = [Zone.rect(t[0], t[1], t[2], t[1] + t[3], t[2] + t[4]) for t in rects]
+    for fld in (ObstacleField(zs, bounds=BOUNDS), small_city(seed).field(),
+                ObstacleField(_polygon_zones(seed, 20))):
+        lo, hi = fld.comp_bounds[:, :2].min(axis=0), fld.comp_bounds[:, 2:].max(axis=0)
+        xy = np.vstack([fld.corner_xy, rng.uniform(lo, hi, (20, 2))])
+        i, j = np.triu_indices(len(xy), k=1)
+        p, q = xy[i], xy[j]
+        got: dict[str, tuple[set[tuple[int, int]], np.ndarray]] = {}
+        saved = field_mod.BOX_SCAN_MAX_PAIRS
+        try:
+            for way, limit in (("tree", 0), ("scan", 10**12)):
+                field_mod.BOX_SCAN_MAX_PAIRS = limit
+                si, ci = fld._candidate_pairs(p, q, None)
+                got[way] = (set(zip(si.tolist(), ci.tolist(), strict=True)), fld.clear(p, q))
+        finally:
+            field_mod.BOX_SCAN_MAX_PAIRS = saved
+        assert got["scan"][0] == got["tree"][0] and got["tree"][0]
+        assert np.array_equal(got["scan"][1], got["tree"][1])
+        assert got["tree"][1].any() and not got["tree"][1].all()  # clear and blocked both
