@@ -189,14 +189,15 @@ def _tangent_block(tan: _TangentData, r: IntArray, c0: int) -> BoolArray:
     xy, e, thr = tan.xy, tan.e, tan.thr
     tx = xy[None, c0:, 0] - xy[r, 0][:, None]
     ty = xy[None, c0:, 1] - xy[r, 1][:, None]
-    keep = np.ones(tx.shape, dtype=bool)
-    for m1, m2 in ((e[:, r, :][:, :, None, :], None), (None, e[:, c0:, :][:, None, :, :])):
-        ee = m1 if m1 is not None else m2
-        assert ee is not None
+    bad: BoolArray | None = None
+    for ee in (e[:, r, :][:, :, None, :], e[:, c0:, :][:, None, :, :]):
         s1 = tx * ee[0, ..., 1] - ty * ee[0, ..., 0]
         s2 = tx * ee[1, ..., 1] - ty * ee[1, ..., 0]
-        keep &= ~(((s1 > thr) & (s2 < -thr)) | ((s1 < -thr) & (s2 > thr)))
-    return keep
+        # straddle: one above thr, the other below -thr (as min < -thr and max > thr)
+        st = (np.minimum(s1, s2) < -thr) & (np.maximum(s1, s2) > thr)
+        bad = st if bad is None else bad | st
+    assert bad is not None
+    return ~bad
 
 
 def _candidate_pairs(cull: Cull, rows: IntArray, cols: BoolArray | None = None,
