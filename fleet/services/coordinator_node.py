@@ -25,6 +25,7 @@ from fleet.contract.bus import (
     declare_message_publisher,
     declare_topic_publisher,
     json_encoding,
+    reply_error,
 )
 from fleet.contract.inbox import Inbox
 from fleet.contract.operating_area import AreaCheck
@@ -159,9 +160,9 @@ class CoordinatorNode:
         text = f"internal error {type(error).__name__}: {error}"
         if what == "status":
             try:
-                payload.reply_err(text[:4096].encode())
-            except Exception as reply_error:
-                log.warning("could not answer a status query: %s", reply_error)
+                reply_error(payload, text)
+            except Exception as failure:
+                log.warning("could not answer a status query: %s", failure)
             return
         core = self.core
         reply = wire.FleetMissionReply(
@@ -260,8 +261,9 @@ class CoordinatorNode:
             pub.put(wire.to_json_bytes(m))
         status = self.status()
         self._status_pub.put(wire.to_json_bytes(status))
-        log.info("allocation %d (%s), %.0f ms: %s; unassigned: %s", status.revision,
-                 status.cause, status.solve_ms,
+        log.info("allocation %d (%s), %.0f ms (%d targets moved, search budget %s): %s; "
+                 "unassigned: %s", status.revision, status.cause, status.solve_ms, core.moved,
+                 "none" if core.budget_s is None else f"{core.budget_s:.2f} s",
                  "; ".join(f"{u.uav_id} [{u.state}] {' '.join(u.targets) or '-'}"
                            f" (done {len(u.done)})" for u in status.uavs),
                  ", ".join(f"{t.id} ({t.reason})" for t in status.unassigned) or "none")
