@@ -13,6 +13,11 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[dev]'
+	# An editable install leaves the project's own modules without bytecode (pip compiles only
+	# site-packages), and a machine with PYTHONDONTWRITEBYTECODE set never writes it: each of
+	# `fleet up`'s processes (2 per UAV) would compile ~1 MB of source at every start. Stale
+	# .pyc files are harmless (Python checks the source's mtime and recompiles in memory).
+	$(BIN)/python -m compileall -q planner_core fleet agents sim_agents
 	touch $(STAMP)
 
 $(WEB_STAMP): $(WEB)/package.json $(WEB)/package-lock.json
