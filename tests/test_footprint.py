@@ -50,3 +50,16 @@ def test_lazy_public_names_are_the_functions_even_after_their_submodules_load() 
     assert sorted(planner_core.__all__) == sorted(planner_core._HOME)
     with pytest.raises(AttributeError):
         _ = planner_core.no_such_name  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize("module", ["sim_agents.vehicle.__main__", "agents.planner.__main__"])
+def test_a_sync_agent_does_not_load_asyncio(module: str) -> None:
+    """``run_service`` imports asyncio only for an async service (``Service.run_async``): the
+    per-UAV agents are threads and queues, and asyncio brings ssl and concurrent.futures."""
+    got = loaded(f"import {module}")
+    assert not got & {"asyncio", "ssl"}, got & {"asyncio", "ssl"}
+    # the twin: an async service does load it, through the same entry point
+    assert "asyncio" in loaded(
+        "import argparse\nfrom fleet.cli.service import Service\n"
+        "async def main(stop):\n    return 0\n"
+        "assert Service('t', argparse.Namespace()).run_async(main) == 0")

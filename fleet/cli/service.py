@@ -24,13 +24,12 @@ so bad input is reported before the bus is tried and nothing was sent.
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
 import signal
 import sys
 from collections.abc import Awaitable, Callable
 from contextlib import ExitStack
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import zenoh
 
@@ -51,6 +50,9 @@ from fleet.contract.errors import (
     configure_logging,
 )
 from fleet.contract.keys import KeyNameError
+
+if TYPE_CHECKING:  # imported by run_async: the sync services (the per-UAV agents) never load it
+    import asyncio
 
 
 class BusUnreachable(FleetError):
@@ -107,6 +109,8 @@ class Service:
     def run_async(self, main: Callable[[asyncio.Event], Awaitable[int | None]]) -> int | None:
         """Run an asyncio service to its end: ``main(stop)`` with ``stop`` set by SIGINT or
         SIGTERM (already set if one came while starting)."""
+        import asyncio
+
         async def run() -> int | None:
             stop = asyncio.Event()
             if self.stop.is_set():
