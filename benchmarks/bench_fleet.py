@@ -74,25 +74,38 @@ def proc_sample(pid: int) -> tuple[float, dict[str, float]]:
 
 
 def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
-        deconfliction: bool = True) -> dict[str, Any]:
+        deconfliction: bool = True, fork_agents: bool = True) -> dict[str, Any]:
     data = json.loads(json.dumps(scenario(n)), object_pairs_hook=_pairs)
     sc = parse_fleet_scenario(data)
-    name = f"run{n}-{'secure' if secure else 'insecure'}{'' if deconfliction else '-nosep'}"
+    name = (f"run{n}-{'secure' if secure else 'insecure'}{'' if deconfliction else '-nosep'}"
+            f"{'' if fork_agents else '-fresh'}")
+    extra = {} if fork_agents else {"fork_agents": False}  # runs on code without the flag too
     fleet = FleetRun(sc, out_dir / name, time_scale=1.0, fleet=f"bench{n}", secure=secure,
-                     planner_args=() if deconfliction else ("--no-separation",))
+                     planner_args=() if deconfliction else ("--no-separation",), **extra)
     stop = threading.Event()
     result: dict[str, Any] = {}
     t_launch = time.monotonic()
     edits: list[tuple[float, int, set[str]]] = []  # (accepted at, revision, affected uavs)
     state = {"t_start": 0.0, "cpu0": {}, "next_edit": 0.0, "k": 0, "sampled": False}
 
+    first_path: dict[str, float] = {}  # uav -> launch -> its first path (s)
+
     def tick(r: FleetRun) -> None:
         now = time.monotonic()
         if not state["t_start"]:
+            for v in r.views.values():
+                if v.paths and v.id not in first_path:
+                    first_path[v.id] = now - t_launch
             if not all(v.paths for v in r.views.values()):
                 return
             state["t_start"] = now
             result["startup_s"] = now - t_launch  # launch -> every UAV has its first path
+            # the start-up's parts: launch -> each milestone of the launcher (s)
+            marks = getattr(r, "marks", {})
+            result["startup_marks_s"] = {k: round(t - t_launch, 2) for k, t in marks.items()}
+            fp = sorted(first_path.values())
+            result["first_path_s"] = {"first": round(fp[0], 2), "p50": round(
+                statistics.median(fp), 2), "last": round(fp[-1], 2)}
             state["next_edit"] = now + 5
             state["cpu0"] = {name: proc_sample(pid)[0] for name, pid in r.sup.pids().items()}
             state["tel0"] = _count(r)
@@ -145,7 +158,9 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
             "intent_conformance_max": {  # over the UAVs: each track vs its last intent
                 k: max((c[k] for c in (sep.get("conformance") or {}).values() if c),
                        default=None) for k in ("horizontal_m", "time_s", "at_time_m")},
-            "startup_s": result.get("startup_s"), "incursions": summary.get("incursions"),
+            "fork_agents": fork_agents, "startup_s": result.get("startup_s"),
+            "startup_marks_s": result.get("startup_marks_s"),
+            "first_path_s": result.get("first_path_s"), "incursions": summary.get("incursions"),
             "incursion_list": [(i.uav_id, i.zone_id, round(i.t, 3), i.at) for i in found[:20]],
             "load_avg": os.getloadavg(),
             "telemetry_published_hz_per_uav": _published_rate(fleet, result.get("window")),
@@ -247,6 +262,9 @@ def main() -> None:
     ap.add_argument("--deconfliction", choices=["on", "off", "both"], default="on",
                     help="off: planners publish no intent (--no-separation), the baseline of "
                     "what deconfliction costs")
+    ap.add_argument("--fork-agents", choices=["on", "off", "both"], default="on",
+                    help="off: every agent process a fresh interpreter (FleetRun's "
+                    "fork_agents=False), the baseline of what the fork templates save")
     ap.add_argument("--keep", default=None, metavar="DIR",
                     help="keep the run directories (logs, tracks, recordings) under DIR")
     args = ap.parse_args()
@@ -257,9 +275,12 @@ def main() -> None:
             for secure in modes:
                 for sep in {"on": [True], "off": [False], "both": [False, True]}[
                         args.deconfliction]:
-                    res = run(n, args.duration_s, Path(args.keep or tmp), secure, sep)
-                    results.append(res)
-                    print(json.dumps(res), flush=True)
+                    for fork in {"on": [True], "off": [False], "both": [False, True]}[
+                            args.fork_agents]:
+                        res = run(n, args.duration_s, Path(args.keep or tmp), secure, sep,
+                                  fork)
+                        results.append(res)
+                        print(json.dumps(res), flush=True)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(results, indent=1))
 

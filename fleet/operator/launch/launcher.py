@@ -59,6 +59,14 @@ from fleet.services.map_client import MapClient, MapServiceError, MapServiceUnre
 #: event played before the UAVs have paths tests nothing: no path to repair); a UAV that
 #: never gets one does not hold the events back longer than this (wall seconds).
 FIRST_PATHS_WAIT_S = 60.0
+#: The per-UAV agents are forked from a template that imported these once (``supervisor``):
+#: what ``python -m MODULE`` imports at start, and the planner's first plan (scipy's kernels,
+#: which a sim vehicle never loads: two templates, so neither role carries the other's pages).
+FORKED = {
+    "agents.planner": ("agents.planner.__main__", "planner_core.planner",
+                       "planner_core.repair", "planner_core.graph", "planner_core.router"),
+    "sim_agents.vehicle": ("sim_agents.vehicle.__main__",),
+}
 log = logging.getLogger("fleet.up")
 #: ``--vehicle mavsdk``: UAV i's agent listens for its PX4 on UDP MAVSDK_BASE_PORT + i.
 MAVSDK_BASE_PORT = 14540
@@ -87,7 +95,7 @@ class FleetRun(RunSummary):
                  vehicle_args: tuple[str, ...] = (), planner_args: tuple[str, ...] = (),
                  coordinator: bool = True, no_restart: tuple[str, ...] = (),
                  coordinator_args: tuple[str, ...] = (), listen: str | None = None,
-                 secure: bool = True) -> None:
+                 secure: bool = True, fork_agents: bool = True) -> None:
         self.sc = scenario
         self.listen = listen  # None: a free loopback port
         self.run_dir = run_dir
@@ -110,7 +118,10 @@ class FleetRun(RunSummary):
         self.events = [ZoneEventRecord(e.at_s, "add" if e.add else "remove",
                                        e.add.id if e.add else str(e.remove))
                        for e in scenario.events]
-        self.sup = Supervisor(run_dir)
+        # fork_agents=False: every agent a fresh interpreter (the start-up benchmark's baseline)
+        forked = {m: pre for m, pre in FORKED.items()
+                  if fork_agents and (vehicle == "sim" or m != "sim_agents.vehicle")}
+        self.sup = Supervisor(run_dir, forked=forked)
         self.t0 = math.nan
         self.t_agents = math.inf  # monotonic time the agents were started
         self.stopped_by = ""  # the signal that stopped the run, if any
@@ -119,6 +130,9 @@ class FleetRun(RunSummary):
         self.wall_minus_mono = time.time() - time.monotonic()
         self.endpoint = ""
         self.session: zenoh.Session | None = None
+        #: start-up milestones, monotonic: router, map_service, coordinator, mission, agents
+        #: (every agent process started; the benchmarks' start-up breakdown)
+        self.marks: dict[str, float] = {}
 
     @property
     def views(self) -> dict[str, UavView]:
@@ -143,6 +157,7 @@ class FleetRun(RunSummary):
             self.bus = fleet_bus(self.run_dir, self.fleet, [u.id for u in self.uavs],
                                  secure=self.secure, host=host, port=port)
             self._start_router()
+            self.sup.start_templates()  # the agents' imports, while the services start
             run_files.write_run_files(self.run_dir, self.endpoint, self.fleet,
                                       self.bus.configs.get(OPERATOR))
             with open_session(self.bus.settings("launcher")) as s:
@@ -171,6 +186,7 @@ class FleetRun(RunSummary):
             try:
                 with socket.create_connection((host, port), timeout=0.2):
                     router.restart = True
+                    self.marks["router"] = time.monotonic()
                     return
             except OSError:
                 time.sleep(0.05)
@@ -197,6 +213,7 @@ class FleetRun(RunSummary):
             *self._bus("map-service")))
         client = MapClient(session, self.fleet, operator="launcher" if self.secure else "")
         self._wait(client.answers, 30, "the map service")
+        self.marks["map_service"] = time.monotonic()
         if on_tick is not None:  # the first tick: the console starts while the agents do
             on_tick(self)
         if self.sc.zones:
@@ -217,7 +234,7 @@ class FleetRun(RunSummary):
         self.t_agents = time.monotonic()
         for u in self.uavs:
             self._start_agents(u)
-        self.t0 = time.monotonic()
+        self.t0 = self.marks["agents"] = time.monotonic()
         pending = list(zip(self.sc.events, self.events, strict=True))
         deadline = self.t0 + timeout_s
         events_t0 = math.inf  # the scenario's event clock: from every UAV's first path
@@ -258,6 +275,7 @@ class FleetRun(RunSummary):
             return True
 
         self._wait(answers, 30, "the coordinator")
+        self.marks["coordinator"] = time.monotonic()
         to_ll = self.frame.to_wgs84
         mission = wire.FleetMission(
             fleet=self.fleet, mission_id=self.sc.name,
@@ -271,6 +289,7 @@ class FleetRun(RunSummary):
         reply = submit_mission(session, mission, timeout_s=30.0)
         if not reply.accepted:
             raise RuntimeError(f"the coordinator rejected the mission: {reply.message}")
+        self.marks["mission"] = time.monotonic()
         return []
 
     def _publish_missions(self, session: zenoh.Session) -> list[ext.AdvancedPublisher]:

@@ -8,6 +8,13 @@ their own process group, so that the launcher decides when they stop: on shutdow
 SIGTERM, then SIGKILL after a grace period, by PID. On Linux each child also asks the kernel
 (``prctl(PR_SET_PDEATHSIG, SIGKILL)``) to be killed when the launcher dies, however it dies
 (SIGKILL, a lost terminal): no orphans.
+
+Modules named in ``forked`` (the per-UAV agents: two processes per UAV) are not started as a
+fresh interpreter but forked from a *template* process (``forkserver``) that imported them once:
+the child is the same ``python -m MODULE args`` with its own PID, log, session and restart, only
+without paying the imports again. The template runs in its own session too, dies with the
+launcher, and its children die with it (they are restarted, with a new template, like any
+crashed child). Anything the template cannot do falls back to a fresh interpreter.
 """
 
 from __future__ import annotations
@@ -21,7 +28,9 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,8 +38,8 @@ log = logging.getLogger("fleet.supervisor")
 _PR_SET_PDEATHSIG = 1
 
 
-def _die_with_parent(parent_pid: int) -> None:
-    """Runs in the child between fork and exec: SIGKILL me when my parent dies."""
+def die_with_parent(parent_pid: int) -> None:
+    """Runs in the child after fork (before exec): SIGKILL me when my parent dies."""
     if not sys.platform.startswith("linux"):
         return
     libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
@@ -39,12 +48,139 @@ def _die_with_parent(parent_pid: int) -> None:
         os._exit(1)
 
 
+#: How long the supervisor waits for a template to fork a child before it starts a fresh
+#: interpreter instead (seconds; a template answers in milliseconds).
+FORK_TIMEOUT_S = 30.0
+
+
+class ForkedProcess:
+    """A child forked by a template: the parts of :class:`subprocess.Popen` the supervisor, the
+    launcher and the tests use (``pid``, ``returncode``, ``poll``, ``wait``, signals). Its exit
+    code comes from the template, which is its parent and reaps it."""
+
+    def __init__(self, template: Template, pid: int, argv: list[str]) -> None:
+        self.template = template
+        self.pid = pid
+        self.args = argv
+        self.returncode: int | None = None
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            code = self.template.exit_code(self.pid)
+            if code is None and self.template.dead and not _alive(self.pid):
+                code = -signal.SIGKILL  # its template died: the kernel killed it (PDEATHSIG)
+            self.returncode = code
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while (code := self.poll()) is None:
+            if deadline is not None and time.monotonic() >= deadline:
+                raise subprocess.TimeoutExpired(self.args, timeout or 0.0)
+            time.sleep(0.01)
+        return code
+
+    def send_signal(self, sig: int) -> None:
+        if self.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(self.pid, sig)
+
+    def terminate(self) -> None:
+        self.send_signal(signal.SIGTERM)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+
+def _alive(pid: int) -> bool:
+    """Running (a zombie is not: an orphan waits for its new parent to reap it)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+    except (FileNotFoundError, ProcessLookupError, IndexError):
+        return False
+
+
+class Template:
+    """One ``python -m fleet.operator.launch.forkserver MODULE...`` process and its pipes."""
+
+    def __init__(self, modules: Sequence[str], env: dict[str, str], log: Path) -> None:
+        parent = os.getpid()
+        with open(log, "ab") as err:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "fleet.operator.launch.forkserver", *modules],
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err, env=env,
+                start_new_session=True, preexec_fn=lambda: die_with_parent(parent))
+        self.dead = False
+        self._next = 0
+        self._write = threading.Lock()
+        self._cond = threading.Condition()
+        self._pids: dict[int, int] = {}  # request id -> pid
+        self._exits: dict[int, int] = {}  # pid -> exit code
+        self._reader = threading.Thread(target=self._read, name="template-reader", daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            try:
+                msg = json.loads(line)
+            except ValueError:
+                continue
+            with self._cond:
+                if "exit" in msg:
+                    self._exits[int(msg["exit"])] = int(msg["code"])
+                else:
+                    self._pids[int(msg["id"])] = int(msg["pid"])
+                self._cond.notify_all()
+        self.proc.stdout.close()
+        self.proc.wait()
+        with self._cond:
+            self.dead = True
+            self._cond.notify_all()
+
+    def fork(self, module: str, args: list[str], log: Path, env: dict[str, str],
+             argv: list[str]) -> ForkedProcess | None:
+        """Fork ``python -m module args``; None if the template did not answer."""
+        with self._write:
+            self._next += 1
+            rid = self._next
+            req = {"id": rid, "module": module, "args": args, "log": str(log), "env": env,
+                   "cwd": os.getcwd()}
+            try:
+                assert self.proc.stdin is not None
+                self.proc.stdin.write((json.dumps(req) + "\n").encode())
+                self.proc.stdin.flush()
+            except (BrokenPipeError, OSError):
+                return None
+        with self._cond:
+            self._cond.wait_for(lambda: rid in self._pids or self.dead, FORK_TIMEOUT_S)
+            pid = self._pids.pop(rid, None)
+        return None if pid is None else ForkedProcess(self, pid, argv)
+
+    def exit_code(self, pid: int) -> int | None:
+        with self._cond:
+            return self._exits.get(pid)
+
+    def close(self, grace_s: float = 5.0) -> None:
+        """End the template (end of its stdin), SIGKILL after ``grace_s``."""
+        with contextlib.suppress(OSError):
+            if self.proc.stdin is not None:
+                self.proc.stdin.close()
+        try:
+            self.proc.wait(timeout=grace_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(timeout=5)
+        self._reader.join(timeout=5)
+
+
 @dataclass
 class Child:
     name: str
     argv: list[str]
     restart: bool = True
-    proc: subprocess.Popen[bytes] | None = None
+    proc: subprocess.Popen[bytes] | ForkedProcess | None = None
     restarts: int = 0
     exits: list[int] = field(default_factory=list)
 
@@ -52,13 +188,34 @@ class Child:
 class Supervisor:
     """Owns the children; :meth:`poll` restarts any that exited while not stopping."""
 
-    def __init__(self, run_dir: Path, env: dict[str, str] | None = None) -> None:
+    def __init__(self, run_dir: Path, env: dict[str, str] | None = None,
+                 forked: Mapping[str, Sequence[str]] | None = None) -> None:
+        """``forked``: module -> the modules its template imports (see the module docstring);
+        a ``python -m`` child of such a module is forked from that template."""
         self.run_dir = run_dir
         self.log_dir = run_dir / "logs"
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.children: dict[str, Child] = {}
         self.stopping = False
         self._env = {**os.environ, "RUST_LOG": "error", **(env or {})}
+        self.forked = dict(forked or {})
+        self.templates: dict[str, Template] = {}
+        self._no_fork: set[str] = set()  # modules whose template failed: fresh interpreters
+
+    def start_templates(self) -> None:
+        """Start every template now (they import while the caller starts other things), so
+        that the first fork does not wait for the imports; :meth:`start` does it otherwise."""
+        for module in self.forked:
+            self._template(module)
+
+    def _template(self, module: str) -> Template:
+        template = self.templates.get(module)
+        if template is None or template.dead or template.proc.poll() is not None:
+            if template is not None:
+                template.close(grace_s=0.0)  # its pipes (it is dead)
+            template = self.templates[module] = Template(
+                self.forked[module], self._env, self.log_dir / f"template-{module}.log")
+        return template
 
     @staticmethod
     def python_module(module: str, *args: str) -> list[str]:
@@ -75,12 +232,30 @@ class Supervisor:
 
     def _spawn(self, child: Child) -> None:
         parent = os.getpid()
-        with open(self.log_dir / f"{child.name}.log", "ab") as out:
-            child.proc = subprocess.Popen(child.argv, stdin=subprocess.DEVNULL,
-                                          stdout=out, stderr=out, env=self._env,
-                                          start_new_session=True,
-                                          preexec_fn=lambda: _die_with_parent(parent))
+        log_path = self.log_dir / f"{child.name}.log"
+        child.proc = self._fork(child, log_path)
+        if child.proc is None:
+            with open(log_path, "ab") as out:
+                child.proc = subprocess.Popen(child.argv, stdin=subprocess.DEVNULL,
+                                              stdout=out, stderr=out, env=self._env,
+                                              start_new_session=True,
+                                              preexec_fn=lambda: die_with_parent(parent))
         self._write_pids()
+
+    def _fork(self, child: Child, log_path: Path) -> ForkedProcess | None:
+        argv = child.argv
+        if len(argv) < 3 or argv[:2] != [sys.executable, "-m"] or argv[2] not in self.forked:
+            return None
+        module = argv[2]
+        if module in self._no_fork:
+            return None
+        template = self._template(module)
+        proc = template.fork(module, argv[3:], log_path, self._env, argv)
+        if proc is None and not template.dead:  # it hangs: do not wait for it again
+            log.warning("the %s template did not fork %s; starting fresh interpreters from "
+                        "now on", module, child.name)
+            self._no_fork.add(module)
+        return proc
 
     def _write_pids(self) -> None:
         """``<run_dir>/pids.json``: every child's current PID (for operators and tests)."""
@@ -92,10 +267,9 @@ class Supervisor:
         """Restart children that died (unless stopping). Returns the names restarted."""
         restarted = []
         for child in self.children.values():
-            proc = child.proc
-            if proc is None or proc.poll() is None or self.stopping:
+            code = None if child.proc is None else child.proc.poll()
+            if code is None or self.stopping:
                 continue
-            code = proc.returncode
             child.exits.append(code)
             if child.restart:
                 child.restarts += 1
@@ -123,3 +297,6 @@ class Supervisor:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait(timeout=5)
+        for template in self.templates.values():
+            template.close()
+        self.templates.clear()

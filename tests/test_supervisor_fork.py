@@ -1,0 +1,159 @@
+"""Children forked from a template (``Supervisor(forked=...)``, what ``fleet up`` starts its
+per-UAV agents with): the same process a fresh interpreter would be — argv, environment, cwd,
+stdin, log, own session, exit code — and supervised the same way: a killed child is restarted
+with a new PID, a killed template takes its children with it and both come back, ``stop_all``
+leaves nothing behind. Each forked test has its twin run as a fresh interpreter."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from fleet.operator.launch.supervisor import ForkedProcess, Supervisor
+from tests.conftest import REPO, wait_until
+
+CHILD = "tests.fork_child"
+
+
+def alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+    except FileNotFoundError:
+        return False
+
+
+@pytest.fixture
+def sups() -> Iterator[list[Supervisor]]:
+    """Supervisors a test makes; every one stopped at teardown (children and templates)."""
+    made: list[Supervisor] = []
+    try:
+        yield made
+    finally:
+        for sup in made:
+            pids = [*sup.pids().values(), *(t.proc.pid for t in sup.templates.values())]
+            sup.stop_all(grace_s=2.0)
+            for pid in pids:
+                if alive(pid):
+                    os.kill(pid, signal.SIGKILL)
+
+
+def make(sups: list[Supervisor], run_dir: Path, forked: bool) -> Supervisor:
+    sup = Supervisor(run_dir, env={"FORK_CHILD_VAR": "from the supervisor"},
+                     forked={CHILD: (CHILD, "decimal")} if forked else None)
+    sups.append(sup)
+    return sup
+
+
+def report(path: Path) -> dict[str, object]:
+    wait_until(path.exists, 60, f"{path.name}")
+    data: dict[str, object] = json.loads(path.read_text())
+    return data
+
+
+@pytest.mark.parametrize("forked", [True, False], ids=["forked", "fresh"])
+def test_a_child_is_started_the_same_way_forked_or_fresh(
+        tmp_path: Path, sups: list[Supervisor], forked: bool) -> None:
+    sup = make(sups, tmp_path / "run", forked)
+    out = tmp_path / "report.json"
+    child = sup.start("c", sup.python_module(CHILD, str(out), "exit", "7"), restart=False)
+    assert child.proc is not None
+    assert isinstance(child.proc, ForkedProcess) == forked
+    assert child.proc.wait(timeout=60) == 7
+    got = report(out)
+    assert got["name"] == "__main__"
+    assert got["args"] == [str(out), "exit", "7"]
+    assert got["env"] == "from the supervisor" and got["rust_log"] == "error"
+    assert got["cwd"] == os.getcwd() and got["stdin"] == ""  # /dev/null
+    assert got["pid"] == child.proc.pid == got["sid"] == got["pgid"]  # a session of its own
+    assert got["preloaded"] == forked  # forked: the template had imported it
+    if forked:
+        assert got["ppid"] == sup.templates[CHILD].proc.pid
+    else:
+        assert got["ppid"] == os.getpid()
+    log = (tmp_path / "run" / "logs" / "c.log").read_text().splitlines()
+    assert sorted(log) == ["child stderr", "child stdout"]
+    assert sup.poll() == [] and child.exits == [7]  # restart=False: not started again
+    assert sup.pids() == {"c": child.proc.pid}
+
+
+@pytest.mark.parametrize("forked", [True, False], ids=["forked", "fresh"])
+def test_a_killed_child_is_restarted_with_a_new_pid(
+        tmp_path: Path, sups: list[Supervisor], forked: bool) -> None:
+    sup = make(sups, tmp_path / "run", forked)
+    out = tmp_path / "report.json"
+    child = sup.start("c", sup.python_module(CHILD, str(out), "stay"))
+    first = report(out)
+    assert child.proc is not None and first["pid"] == child.proc.pid
+    out.unlink()
+    os.kill(child.proc.pid, signal.SIGKILL)
+    restarted: list[str] = []
+    wait_until(lambda: bool(restarted.extend(sup.poll()) or restarted), 30, "the restart")
+    assert restarted == ["c"] and child.restarts == 1 and child.exits == [-signal.SIGKILL]
+    second = report(out)
+    assert second["pid"] == child.proc.pid != first["pid"] and alive(child.proc.pid)
+    assert not alive(int(str(first["pid"])))
+    assert json.loads((tmp_path / "run" / "pids.json").read_text()) == {"c": child.proc.pid}
+
+
+def test_a_killed_template_takes_its_children_and_both_come_back(
+        tmp_path: Path, sups: list[Supervisor]) -> None:
+    sup = make(sups, tmp_path / "run", True)
+    outs = [tmp_path / f"r{i}.json" for i in range(2)]
+    children = [sup.start(f"c{i}", sup.python_module(CHILD, str(o), "stay"))
+                for i, o in enumerate(outs)]
+    before = [int(str(report(o)["pid"])) for o in outs]
+    template = sup.templates[CHILD].proc
+    for o in outs:
+        o.unlink()
+    template.kill()
+    template.wait(timeout=10)
+    restarted: set[str] = set()
+    wait_until(lambda: bool(restarted.update(sup.poll())) or restarted == {"c0", "c1"}, 30,
+               "both children to be restarted")
+    assert not any(alive(pid) for pid in before)  # died with their template (PDEATHSIG)
+    assert [c.exits for c in children] == [[-signal.SIGKILL]] * 2
+    after = [report(o) for o in outs]
+    assert sup.templates[CHILD].proc.pid != template.pid
+    assert all(a["ppid"] == sup.templates[CHILD].proc.pid for a in after)
+    assert all(alive(int(str(a["pid"]))) for a in after)
+
+
+def test_stop_all_ends_forked_children_and_their_template(
+        tmp_path: Path, sups: list[Supervisor]) -> None:
+    sup = make(sups, tmp_path / "run", True)
+    out = tmp_path / "report.json"
+    child = sup.start("c", sup.python_module(CHILD, str(out), "stay"))
+    pid = int(str(report(out)["pid"]))
+    template = sup.templates[CHILD].proc
+    assert alive(pid) and template.poll() is None  # the twin: both were running
+    sup.stop_all(grace_s=5.0)
+    assert child.proc is not None and child.proc.poll() == -signal.SIGTERM
+    assert not alive(pid) and template.poll() is not None and sup.templates == {}
+
+
+@pytest.mark.parametrize("forked", [True, False], ids=["forked", "fresh"])
+def test_a_module_that_does_not_exist_fails_the_same_way(
+        tmp_path: Path, sups: list[Supervisor], forked: bool) -> None:
+    sup = Supervisor(tmp_path / "run", forked={"no_such_module": ("no_such_module",)}
+                     if forked else None)
+    sups.append(sup)
+    child = sup.start("bad", sup.python_module("no_such_module"), restart=False)
+    assert child.proc is not None and child.proc.wait(timeout=60) == 1
+    assert isinstance(child.proc, ForkedProcess) == forked  # the template served it
+    assert "No module named no_such_module" in \
+        (tmp_path / "run" / "logs" / "bad.log").read_text()
+
+
+def test_the_fork_template_runs_as_a_module_of_its_own() -> None:
+    """The template is started by module name; end of its stdin ends it (exit 0)."""
+    proc = subprocess.run([sys.executable, "-m", "fleet.operator.launch.forkserver", "json"],
+                          input=b"", capture_output=True, cwd=REPO, timeout=60)
+    assert proc.returncode == 0, proc.stderr.decode()
