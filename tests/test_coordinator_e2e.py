@@ -1,7 +1,12 @@
-"""The coordinator end to end: ``fleet up`` (router, map service, coordinator, planners, sim
-vehicles — all real processes), one vehicle killed mid-mission and not restarted: it was
-flying, so it is unreachable until silent past its bound (120 s), then lost; its remaining
-targets are flown by the others, and every target is visited exactly once."""
+"""The coordinator end to end: the ``fleet up`` launcher (router, map service, coordinator,
+planners, sim vehicles — all real processes), one vehicle killed mid-mission and not restarted:
+it was flying, so it is unreachable until silent past its bound, then lost; its remaining
+targets are flown by the others, and every target is visited exactly once.
+
+The launcher runs in the test's process (:class:`FleetRun`, what ``fleet up`` runs; its flags
+are tested in test_fleet_up.py) so that the coordinator gets a short ``--unreachable-max-s``:
+the bound itself is the coordinator's (tests/test_coordinator_unreachable.py), this test is
+about what follows it, and the default (120 s) would be waited out for nothing."""
 
 from __future__ import annotations
 
@@ -9,10 +14,13 @@ import json
 import os
 import signal
 import subprocess
+import threading
 from collections import Counter
 from pathlib import Path
 from typing import Any
 
+from fleet.operator.commands.up_cmd import exit_code
+from fleet.operator.launch.launcher import FleetRun
 from fleet.operator.scenarios.fleet_scenario import resolve_fleet_scenario
 from fleet.services.map_client import MapClient
 from tests.conftest import (
@@ -22,11 +30,14 @@ from tests.conftest import (
     Router,
     fleet_argv,
     square_zone,
-    wait_until,
 )
-from tests.test_fleet_up import finish, launch, pids
+from tests.test_fleet_up import pids
 
 UAVS = [f"uav{k}" for k in range(1, 6)]
+#: the coordinator's bound for a silent flying UAV of unknown endurance (default 120 s);
+#: above its --lost-after-s (5 s) and the Zenoh session lease (10 s): a UAV that is alive
+#: never goes silent for this long
+UNREACHABLE_MAX_S = 15.0
 
 
 def jsonl(path: Path) -> list[dict[str, Any]]:
@@ -54,32 +65,37 @@ def latest_missions(run_dir: Path) -> dict[str, list[str]]:
 
 
 def test_a_lost_uav_s_targets_are_flown_by_the_others_each_once(tmp_path: Path) -> None:
-    no_restart = [arg for u in UAVS for arg in ("--no-restart", f"vehicle-{u}")]
-    proc = launch(tmp_path, "--time-scale", "10", *no_restart)
+    run = FleetRun(resolve_fleet_scenario("city"), tmp_path, n_uavs=len(UAVS), time_scale=10,
+                   no_restart=tuple(f"vehicle-{u}" for u in UAVS),
+                   coordinator_args=("--unreachable-max-s", str(UNREACHABLE_MAX_S)))
     victim: list[str] = []
     left: list[str] = []
-    try:
-        def one_under_way() -> bool:
-            missions = latest_missions(tmp_path)
-            done = Counter(u for u, _ in reached(tmp_path))
-            for u, targets in sorted(missions.items(), key=lambda kv: -len(kv[1])):
-                if done[u] >= 1 and len(targets) - done[u] >= 2:
-                    victim.append(u)
-                    return True
-            return False
 
-        wait_until(one_under_way, 60, "a UAV with a target done and two more to go", 0.05)
-        uav = victim[0]
+    def one_under_way() -> str | None:
+        missions = latest_missions(tmp_path)
+        done = Counter(u for u, _ in reached(tmp_path))
+        for u, targets in sorted(missions.items(), key=lambda kv: -len(kv[1])):
+            if done[u] >= 1 and len(targets) - done[u] >= 2:
+                return u
+        return None
+
+    def kill_one_under_way(_: FleetRun) -> None:
+        """On the launcher's tick: once a UAV has a target done and two more to go, SIGKILL
+        its vehicle (no restart) and note the targets it had left."""
+        uav = None if victim else one_under_way()
+        if uav is None:
+            return
         os.kill(pids(tmp_path)[f"vehicle-{uav}"], signal.SIGKILL)
+        victim.append(uav)
         visited = {t for u, t in reached(tmp_path) if u == uav}
-        left = [t for t in latest_missions(tmp_path)[uav] if t not in visited]
-    except BaseException:
-        proc.kill()
-        proc.communicate()
-        raise
+        left.extend(t for t in latest_missions(tmp_path)[uav] if t not in visited)
+
     # flying when its vehicle died: unreachable first, lost once silent past the coordinator's
-    # --unreachable-max-s (120 s, no endurance in the scenario), then re-shared
-    code, summary = finish(proc, 330)
+    # --unreachable-max-s (no endurance in the scenario), then re-shared
+    summary = run.run(threading.Event(), 240, kill_one_under_way)
+    code = exit_code(summary, run.stopped_by)
+    assert victim, "no UAV had a target done and two more to go"
+    uav = victim[0]
     assert summary["lost"] == [uav], summary
     assert summary["missions_completed"] == 4, summary
     assert summary["unassigned"] == {}
