@@ -14,6 +14,9 @@ runs them on the MAVSDK driver against the emulator where the emulator can produ
 from __future__ import annotations
 
 import asyncio
+import math
+import signal
+import subprocess
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -27,10 +30,18 @@ import agents.mavsdk_vehicle.node as node_module
 from agents.mavsdk_vehicle.node import MavsdkVehicleNode, Options
 from fleet.contract import messages as wire
 from fleet.contract.bus import open_session
+from fleet.services.map_client import MapClient
 from fleet.vehicle.driver import CMD_NAV_TAKEOFF, VehicleDriver
 from fleet.vehicle.fake import FakeDriver, Faults
-from tests.conftest import FRAME, MapServiceRunner, Processes, Router, wait_until
-from tests.fleet_fixtures import UavBus, local, mission, start_planner, uav_bus_fixture
+from tests.conftest import FRAME, MapServiceRunner, Processes, Router, square_zone, wait_until
+from tests.fleet_fixtures import (
+    UavBus,
+    local,
+    mission,
+    start_planner,
+    uav_bus_fixture,
+    zone_polygon,
+)
 
 UAV = "f1"
 #: start, three targets, final (local metres)
@@ -80,6 +91,7 @@ class InProcessAgent:
         self._stop: asyncio.Event | None = None
         self._ready = threading.Event()
         self.exit_code: int | None = None
+        self.planner: subprocess.Popen[bytes] | None = None
         self.error: BaseException | None = None
         monkeypatch.setattr(node_module, "emit", self._record)
         self._thread = threading.Thread(target=self._main, args=(router, fleet), daemon=True)
@@ -158,10 +170,12 @@ def fly(uav_bus: UavBus, map_service: MapServiceRunner, processes: Processes, ro
         ) -> Iterator[Callable[[Faults], tuple[InProcessAgent, FakeDriver]]]:
     agents: list[InProcessAgent] = []
 
-    def start(faults: Faults) -> tuple[InProcessAgent, FakeDriver]:
-        start_planner(processes, router, uav_bus.fleet, UAV, tmp_path / "planner.log")
-        driver = FakeDriver(FRAME.to_wgs84(*STOPS[0]), faults=faults, time_scale=TIME_SCALE)
+    def start(faults: Faults, time_scale: float = TIME_SCALE
+              ) -> tuple[InProcessAgent, FakeDriver]:
+        planner = start_planner(processes, router, uav_bus.fleet, UAV, tmp_path / "planner.log")
+        driver = FakeDriver(FRAME.to_wgs84(*STOPS[0]), faults=faults, time_scale=time_scale)
         agent = InProcessAgent(router, uav_bus.fleet, driver, monkeypatch)
+        agent.planner = planner
         agents.append(agent)
         agent.wait("connected", 10)
         uav_bus.send_mission(mission(uav_bus.fleet, UAV, STOPS, hover_s=0.0, altitude_m=10.0,
@@ -267,3 +281,32 @@ def test_a_failed_position_stream_is_reported_and_the_flight_goes_on(
     agent.call(driver.restore_stream)
     landed_at_the_end(uav_bus, agent)
     check_flown_in_order(uav_bus, ["T1", "T2", "T3"])
+
+
+def test_a_zone_that_came_during_a_link_loss_is_held_before_once_the_link_is_back(
+        uav_bus: UavBus, fly: Any, map_client: MapClient) -> None:
+    """Link loss -> hold: with no planner to repair, a zone added across the route while the
+    autopilot was not heard is held before as soon as the link is back (the valid twin: the
+    reconnect with no new zone flies on, ``test_link_loss_then_reconnect...[intact]``)."""
+    agent, driver = fly(Faults(), time_scale=1.0)
+    agent.wait("started", 90)
+    assert agent.planner is not None
+    agent.planner.send_signal(signal.SIGKILL)  # no repair comes: the agent's rule must hold
+    agent.planner.wait(10)
+    agent.call(driver.lose_link)
+    wait_until(lambda: any(not e["connected"] for e in agent.of("link")), 10, "link lost")
+    revision = agent.node._map_revision
+    zone = square_zone("Z1", east_m=150.0, north_m=20.0, side_m=16.0)  # across T2 -> T3
+    assert map_client.add(zone).accepted
+    wait_until(lambda: agent.node._map_revision > revision, 20, "the zone heard")
+    assert agent.of("hold") == []  # nothing commanded while the link is down
+    agent.call(driver.restore_link)
+    hold = agent.wait("hold", 20)
+    assert "Z1" in hold["reason"]
+    wait_until(lambda: (t := uav_bus.last_telemetry()) is not None
+               and t.state is wire.VehicleState.HOLDING
+               and math.hypot(t.velocity_m_s[0], t.velocity_m_s[1]) < 0.5, 30,
+               "holding, stopped")
+    poly = zone_polygon(zone)
+    assert not poly.contains(Point(driver.xy))
+    assert agent.node.machine.refusals == []
