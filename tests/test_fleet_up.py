@@ -52,6 +52,12 @@ def finish(proc: subprocess.Popen[bytes], timeout_s: float) -> tuple[int, dict[s
     return proc.returncode, json.loads(out)
 
 
+#: router, map service, coordinator, 5 planners, 5 vehicles (and the console if its page's
+#: assets are installed; the agents are started in one batch, so count by name)
+FLEET = {"router", "map-service", "coordinator",
+         *(f"{role}-uav{i}" for role in ("planner", "vehicle") for i in range(1, 6))}
+
+
 def pids(run_dir: Path) -> dict[str, int]:
     path = run_dir / "pids.json"
     return json.loads(path.read_text()) if path.exists() else {}
@@ -143,8 +149,7 @@ def test_a_stop_signal_writes_the_summary_and_leaves_no_process_behind(
         tmp_path: Path, sig: signal.Signals) -> None:
     proc = launch(tmp_path, "--time-scale", "5", "--plot", str(tmp_path / "fleet.png"))
     try:
-        # router, map service, coordinator, 5 planners, 5 vehicles
-        wait_until(lambda: len(pids(tmp_path)) == 13, 60, "all 13 processes")
+        wait_until(lambda: set(pids(tmp_path)) >= FLEET, 60, "all 13 processes")
         time.sleep(1.0)  # let them all get going
         children = pids(tmp_path)
         proc.send_signal(sig)
@@ -167,7 +172,7 @@ def test_children_die_with_a_killed_launcher(tmp_path: Path) -> None:
     (PR_SET_PDEATHSIG), not because the launcher stopped them."""
     proc = launch(tmp_path, "--time-scale", "5")
     try:
-        wait_until(lambda: len(pids(tmp_path)) == 13, 60, "all 13 processes")
+        wait_until(lambda: set(pids(tmp_path)) >= FLEET, 60, "all 13 processes")
         children = pids(tmp_path)
         assert all(alive(pid) for pid in children.values())  # the twin: they were running
         proc.kill()

@@ -157,3 +157,23 @@ def test_the_fork_template_runs_as_a_module_of_its_own() -> None:
     proc = subprocess.run([sys.executable, "-m", "fleet.operator.launch.forkserver", "json"],
                           input=b"", capture_output=True, cwd=REPO, timeout=60)
     assert proc.returncode == 0, proc.stderr.decode()
+
+
+def test_start_many_forks_a_batch_from_one_template_and_starts_the_rest_fresh(
+        tmp_path: Path, sups: list[Supervisor]) -> None:
+    sup = make(sups, tmp_path / "run", True)
+    outs = [tmp_path / f"r{i}.json" for i in range(4)]
+    specs = [(f"c{i}", sup.python_module(CHILD, str(o), "exit", str(i)), False)
+             for i, o in enumerate(outs[:3])]
+    # the twin in the same batch: a command line that is not ``python -m`` runs fresh
+    specs.append(("fresh", [sys.executable, "-X", "utf8", "-m", CHILD, str(outs[3]), "exit",
+                            "3"], False))
+    children = sup.start_many(specs)
+    assert [c.name for c in children] == ["c0", "c1", "c2", "fresh"]
+    assert [type(c.proc) for c in children] == [ForkedProcess] * 3 + [subprocess.Popen]
+    assert [c.proc.wait(timeout=60) for c in children if c.proc is not None] == [0, 1, 2, 3]
+    got = [report(o) for o in outs]
+    assert [g["preloaded"] for g in got] == [True, True, True, False]
+    assert len({g["pid"] for g in got}) == 4
+    assert {g["ppid"] for g in got[:3]} == {sup.templates[CHILD].proc.pid}
+    assert sup.pids() == {c.name: c.proc.pid for c in children if c.proc is not None}

@@ -35,6 +35,7 @@ from typing import Any
 import zenoh
 from zenoh import ext
 
+from fleet.cli.main import SUBCOMMAND_MODULES
 from fleet.contract import endpoint as run_files
 from fleet.contract import keys
 from fleet.contract import messages as wire
@@ -62,10 +63,13 @@ FIRST_PATHS_WAIT_S = 60.0
 #: The per-UAV agents are forked from a template that imported these once (``supervisor``):
 #: what ``python -m MODULE`` imports at start, and the planner's first plan (scipy's kernels,
 #: which a sim vehicle never loads: two templates, so neither role carries the other's pages).
+#: The services (router, map service, coordinator: ``fleet SUBCOMMAND``, which imports every
+#: subcommand's module) come from a third one: one import of the CLI instead of three.
 FORKED = {
     "agents.planner": ("agents.planner.__main__", "planner_core.planner",
                        "planner_core.repair", "planner_core.graph", "planner_core.router"),
     "sim_agents.vehicle": ("sim_agents.vehicle.__main__",),
+    "fleet.cli.main": ("fleet.cli.main", *SUBCOMMAND_MODULES),
 }
 log = logging.getLogger("fleet.up")
 #: ``--vehicle mavsdk``: UAV i's agent listens for its PX4 on UDP MAVSDK_BASE_PORT + i.
@@ -154,10 +158,10 @@ class FleetRun(RunSummary):
         self._stop = stop
         try:
             host, port = listen_address(self.listen)
+            self.sup.start_templates()  # they import while the credentials are made
             self.bus = fleet_bus(self.run_dir, self.fleet, [u.id for u in self.uavs],
                                  secure=self.secure, host=host, port=port)
             self._start_router()
-            self.sup.start_templates()  # the agents' imports, while the services start
             run_files.write_run_files(self.run_dir, self.endpoint, self.fleet,
                                       self.bus.configs.get(OPERATOR))
             with open_session(self.bus.settings("launcher")) as s:
@@ -207,10 +211,12 @@ class FleetRun(RunSummary):
                on_tick: Callable[[FleetRun], None] | None) -> None:
         self.session = session
         lon, lat = self.sc.origin
-        self.sup.start("map-service", self.sup.python_module(
+        # the coordinator starts with the map service (it waits for the map service's area
+        # itself), the agents once the zones are in, the fleet mission is submitted last
+        self.sup.start_many([("map-service", self.sup.python_module(
             "fleet.cli.main", "map-service", "--db", str(self.run_dir / "map.db"),
             "--origin", f"{lon},{lat}", "--area-radius-m", str(self.sc.area_radius_m),
-            *self._bus("map-service")))
+            *self._bus("map-service")), True), *self._coordinator_spec()])
         client = MapClient(session, self.fleet, operator="launcher" if self.secure else "")
         self._wait(client.answers, 30, "the map service")
         self.marks["map_service"] = time.monotonic()
@@ -229,12 +235,12 @@ class FleetRun(RunSummary):
                                 ("intent", "intents"))]
         subs.append(session.declare_subscriber(keys.coordinator_allocation(self.fleet),
                                                self.recorder.callback("allocation")))
-        publishers = self._start_coordinator(session) if self.coordinator else \
-            self._publish_missions(session)
+        publishers = [] if self.coordinator else self._publish_missions(session)
         self.t_agents = time.monotonic()
-        for u in self.uavs:
-            self._start_agents(u)
+        self.sup.start_many([spec for u in self.uavs for spec in self._agent_specs(u)])
         self.t0 = self.marks["agents"] = time.monotonic()
+        if self.coordinator:
+            self._submit_to_coordinator(session)
         pending = list(zip(self.sc.events, self.events, strict=True))
         deadline = self.t0 + timeout_s
         events_t0 = math.inf  # the scenario's event clock: from every UAV's first path
@@ -260,12 +266,17 @@ class FleetRun(RunSummary):
             for d in (*subs, *publishers):
                 d.undeclare()
 
-    def _start_coordinator(self, session: zenoh.Session) -> list[ext.AdvancedPublisher]:
-        """Start ``fleet coordinator`` and submit the scenario to it as a fleet mission."""
-        self.sup.start("coordinator", self.sup.python_module(
+    def _coordinator_spec(self) -> list[tuple[str, list[str], bool]]:
+        """``fleet coordinator``'s child (none without a coordinator)."""
+        if not self.coordinator:
+            return []
+        return [("coordinator", self.sup.python_module(
             "fleet.cli.main", "coordinator", *self._bus("coordinator"),
             # durable: a restarted coordinator resumes the same mission (no target twice)
-            "--state-db", str(self.run_dir / "coordinator.db"), *self.coordinator_args))
+            "--state-db", str(self.run_dir / "coordinator.db"), *self.coordinator_args), True)]
+
+    def _submit_to_coordinator(self, session: zenoh.Session) -> None:
+        """Submit the scenario to the (started) coordinator as a fleet mission."""
 
         def answers() -> bool:
             try:
@@ -290,7 +301,6 @@ class FleetRun(RunSummary):
         if not reply.accepted:
             raise RuntimeError(f"the coordinator rejected the mission: {reply.message}")
         self.marks["mission"] = time.monotonic()
-        return []
 
     def _publish_missions(self, session: zenoh.Session) -> list[ext.AdvancedPublisher]:
         pubs = []
@@ -309,36 +319,38 @@ class FleetRun(RunSummary):
             pubs.append(pub)
         return pubs
 
-    def _start_agents(self, u: UavSpec) -> None:
+    def _agent_specs(self, u: UavSpec) -> list[tuple[str, list[str], bool]]:
+        """UAV ``u``'s planner and vehicle children (``Supervisor.start_many``)."""
         lon, lat = self.frame.to_wgs84(*u.start)
         m = self.sc.separation
-        self.sup.start(f"planner-{u.id}", self.sup.python_module(
+        specs = [(f"planner-{u.id}", self.sup.python_module(
             "agents.planner", "--uav", u.id, *self._bus(f"planner.{u.id}"), "--log-level", "INFO",
             "--time-scale", str(self.time_scale),
             "--separation", f"{m.horizontal_m},{m.vertical_m},{m.time_s}",
-            *self.planner_args), restart=f"planner-{u.id}" not in self.no_restart)
+            *self.planner_args), f"planner-{u.id}" not in self.no_restart)]
         state_dir = self.run_dir / "vehicles"
         state_dir.mkdir(exist_ok=True)
         (state_dir / f"{u.id}.state").unlink(missing_ok=True)
         (state_dir / f"{u.id}.track.jsonl").unlink(missing_ok=True)
         if self.vehicle == "sim":
-            self.sup.start(f"vehicle-{u.id}", self.sup.python_module(
+            specs.append((f"vehicle-{u.id}", self.sup.python_module(
                 "sim_agents.vehicle", "--uav", u.id, "--start", f"{lon},{lat}",
                 "--time-scale", str(self.time_scale), "--state-file",
                 str(state_dir / f"{u.id}.state"), "--track-file",
                 str(state_dir / f"{u.id}.track.jsonl"),
                 *self._bus(f"vehicle.{u.id}"), "--log-level", "INFO",
-                *self.vehicle_args), restart=f"vehicle-{u.id}" not in self.no_restart)
+                *self.vehicle_args), f"vehicle-{u.id}" not in self.no_restart))
         else:
             # One PX4 per UAV: instance i listens on UDP 14540 + i with system id i + 1 (PX4
             # SITL's convention; see docs/px4.md).
             i = self.uavs.index(u)
-            self.sup.start(f"vehicle-{u.id}", self.sup.python_module(
+            specs.append((f"vehicle-{u.id}", self.sup.python_module(
                 "agents.mavsdk_vehicle", "--uav", u.id, "--connect",
                 f"udpin://127.0.0.1:{MAVSDK_BASE_PORT + i}", "--sysid", str(i + 1),
                 "--track-file", str(state_dir / f"{u.id}.track.jsonl"),
                 *self._bus(f"vehicle.{u.id}"), *self.vehicle_args),
-                restart=f"vehicle-{u.id}" not in self.no_restart)
+                f"vehicle-{u.id}" not in self.no_restart))
+        return specs
 
     def _apply_event(self, client: MapClient, event: Any, rec: ZoneEventRecord) -> None:
         try:

@@ -139,24 +139,30 @@ class Template:
             self.dead = True
             self._cond.notify_all()
 
-    def fork(self, module: str, args: list[str], log: Path, env: dict[str, str],
-             argv: list[str]) -> ForkedProcess | None:
-        """Fork ``python -m module args``; None if the template did not answer."""
+    def fork(self, requests: Sequence[tuple[str, list[str], Path, list[str]]],
+             env: dict[str, str]) -> list[ForkedProcess | None]:
+        """Fork ``python -m module args`` for each ``(module, args, log, argv)``, all the
+        requests sent at once (one wake of the template, not one per child); None for a child
+        the template did not fork."""
+        cwd = os.getcwd()
         with self._write:
-            self._next += 1
-            rid = self._next
-            req = {"id": rid, "module": module, "args": args, "log": str(log), "env": env,
-                   "cwd": os.getcwd()}
+            ids = list(range(self._next + 1, self._next + 1 + len(requests)))
+            self._next += len(requests)
+            lines = [json.dumps({"id": rid, "module": module, "args": args, "log": str(log),
+                                 "env": env, "cwd": cwd}) + "\n"
+                     for rid, (module, args, log, _) in zip(ids, requests, strict=True)]
             try:
                 assert self.proc.stdin is not None
-                self.proc.stdin.write((json.dumps(req) + "\n").encode())
+                self.proc.stdin.write("".join(lines).encode())
                 self.proc.stdin.flush()
             except (BrokenPipeError, OSError):
-                return None
+                return [None] * len(requests)
         with self._cond:
-            self._cond.wait_for(lambda: rid in self._pids or self.dead, FORK_TIMEOUT_S)
-            pid = self._pids.pop(rid, None)
-        return None if pid is None else ForkedProcess(self, pid, argv)
+            self._cond.wait_for(lambda: all(rid in self._pids for rid in ids) or self.dead,
+                                FORK_TIMEOUT_S)
+            pids = [self._pids.pop(rid, None) for rid in ids]
+        return [None if pid is None else ForkedProcess(self, pid, req[3])
+                for pid, req in zip(pids, requests, strict=True)]
 
     def exit_code(self, pid: int) -> int | None:
         with self._cond:
@@ -222,40 +228,55 @@ class Supervisor:
         return [sys.executable, "-m", module, *args]
 
     def start(self, name: str, argv: list[str], restart: bool = True) -> Child:
-        child = self.children.get(name)
-        if child is None:
-            child = self.children[name] = Child(name, argv, restart)
-        else:  # the same name again (e.g. a new run): the new command line
-            child.argv, child.restart = argv, restart
-        self._spawn(child)
-        return child
+        return self.start_many([(name, argv, restart)])[0]
 
-    def _spawn(self, child: Child) -> None:
+    def start_many(self, specs: Sequence[tuple[str, list[str], bool]]) -> list[Child]:
+        """Start several children (``(name, argv, restart)`` each) at once: the forked ones
+        in one request per template."""
+        children = []
+        for name, argv, restart in specs:
+            child = self.children.get(name)
+            if child is None:
+                child = self.children[name] = Child(name, argv, restart)
+            else:  # the same name again (e.g. a new run): the new command line
+                child.argv, child.restart = argv, restart
+            children.append(child)
+        self._spawn(children)
+        return children
+
+    def _spawn(self, children: list[Child]) -> None:
         parent = os.getpid()
-        log_path = self.log_dir / f"{child.name}.log"
-        child.proc = self._fork(child, log_path)
-        if child.proc is None:
-            with open(log_path, "ab") as out:
-                child.proc = subprocess.Popen(child.argv, stdin=subprocess.DEVNULL,
-                                              stdout=out, stderr=out, env=self._env,
-                                              start_new_session=True,
-                                              preexec_fn=lambda: die_with_parent(parent))
+        forked = self._fork(children)
+        for child in children:
+            proc: subprocess.Popen[bytes] | ForkedProcess | None = forked.get(child.name)
+            if proc is None:
+                with open(self.log_dir / f"{child.name}.log", "ab") as out:
+                    proc = subprocess.Popen(child.argv, stdin=subprocess.DEVNULL,
+                                            stdout=out, stderr=out, env=self._env,
+                                            start_new_session=True,
+                                            preexec_fn=lambda: die_with_parent(parent))
+            child.proc = proc
         self._write_pids()
 
-    def _fork(self, child: Child, log_path: Path) -> ForkedProcess | None:
-        argv = child.argv
-        if len(argv) < 3 or argv[:2] != [sys.executable, "-m"] or argv[2] not in self.forked:
-            return None
-        module = argv[2]
-        if module in self._no_fork:
-            return None
-        template = self._template(module)
-        proc = template.fork(module, argv[3:], log_path, self._env, argv)
-        if proc is None and not template.dead:  # it hangs: do not wait for it again
-            log.warning("the %s template did not fork %s; starting fresh interpreters from "
-                        "now on", module, child.name)
-            self._no_fork.add(module)
-        return proc
+    def _fork(self, children: list[Child]) -> dict[str, ForkedProcess]:
+        """Fork what can be forked; name -> process."""
+        by_module: dict[str, list[Child]] = {}
+        for child in children:
+            argv = child.argv
+            if len(argv) >= 3 and argv[:2] == [sys.executable, "-m"] \
+                    and argv[2] in self.forked and argv[2] not in self._no_fork:
+                by_module.setdefault(argv[2], []).append(child)
+        out: dict[str, ForkedProcess] = {}
+        for module, group in by_module.items():
+            template = self._template(module)
+            procs = template.fork([(module, c.argv[3:], self.log_dir / f"{c.name}.log",
+                                    c.argv) for c in group], self._env)
+            out.update((c.name, p) for c, p in zip(group, procs, strict=True) if p is not None)
+            if None in procs and not template.dead:  # it hangs: do not wait for it again
+                log.warning("the %s template did not fork every child; starting fresh "
+                            "interpreters from now on", module)
+                self._no_fork.add(module)
+        return out
 
     def _write_pids(self) -> None:
         """``<run_dir>/pids.json``: every child's current PID (for operators and tests)."""
@@ -275,7 +296,7 @@ class Supervisor:
                 child.restarts += 1
                 log.warning("%s exited with %s; restarting (restart %d)", child.name, code,
                             child.restarts)
-                self._spawn(child)
+                self._spawn([child])
                 restarted.append(child.name)
         return restarted
 
