@@ -208,6 +208,16 @@ def _improve_at_known(t: _Tour, a: int, rows: list[list[float]],
             if rp[sq] + rp1[sq1] < rp[sp1] + rows[sq][sq1] - lim:
                 t.reverse(p + 1, q)
                 return [sp, sp1, sq, sq1]
+    # the insertion edges (j, j + 1) next to the neighbours, in the order they are tried,
+    # each once (a repeat would test the same move again on the same tour)
+    seen: set[int] = set()
+    slots: list[tuple[int, int, int, float]] = []
+    for j0 in near:
+        for j in (j0 - 1, j0):
+            if 0 <= j < last and j not in seen:
+                seen.add(j)
+                u, v = s[j], s[j + 1]
+                slots.append((j, u, v, rows[u][v]))
     for k in (1, 2, 3):
         # k = 1: both segments are the node itself, tried once (the second try is the same)
         for i0 in (i,) if k == 1 else (i, i - k + 1):
@@ -218,18 +228,17 @@ def _improve_at_known(t: _Tour, a: int, rows: list[list[float]],
             removal = rows[before][seg0] + rows[seg1][after]
             joined = rows[before][after]
             r0, r1 = rows[seg0], rows[seg1]
-            for j0 in near:
-                for j in (j0 - 1, j0):
-                    if j < 0 or j >= last or i0 - 1 <= j <= i0 + k - 1:
-                        continue
-                    u, v = s[j], s[j + 1]
-                    old = removal + rows[u][v] - lim
-                    if joined + r0[u] + r1[v] < old:
-                        t.move(i0, k, j, False)
-                        return [before, after, u, v, seg0, seg1]
-                    if joined + r1[u] + r0[v] < old:
-                        t.move(i0, k, j, True)
-                        return [before, after, u, v, seg0, seg1]
+            lo_j, hi_j = i0 - 1, i0 + k - 1
+            for j, u, v, ruv in slots:
+                if lo_j <= j <= hi_j:
+                    continue
+                old = removal + ruv - lim
+                if joined + r0[u] + r1[v] < old:
+                    t.move(i0, k, j, False)
+                    return [before, after, u, v, seg0, seg1]
+                if joined + r1[u] + r0[v] < old:
+                    t.move(i0, k, j, True)
+                    return [before, after, u, v, seg0, seg1]
     return []
 
 
