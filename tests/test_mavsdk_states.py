@@ -22,6 +22,7 @@ from agents.mavsdk_vehicle.states import (
     Machine,
     Phase,
 )
+from fleet.vehicle.fake import FakeDriver
 
 TABLES: list[tuple[str, dict[tuple[enum.Enum, enum.Enum], enum.Enum], type[enum.Enum],
                    type[enum.Enum]]] = [
@@ -100,7 +101,7 @@ def test_every_state_is_reachable_and_can_leave() -> None:
 def test_the_agent_reports_a_refusal_and_keeps_its_phase(
         capsys: pytest.CaptureFixture[str]) -> None:
     """The agent's machine prints ``phase`` on a transition, ``error`` on a refusal."""
-    node = MavsdkVehicleNode(None, "f", "u", Options())  # type: ignore[arg-type]
+    node = MavsdkVehicleNode(None, "f", "u", Options(), FakeDriver((11.0, 48.0)))  # type: ignore[arg-type]
     assert not node.machine.fire(Event.RESUME, "nothing is held")
     assert node.phase is Phase.IDLE
     assert node.machine.fire(Event.TAKEOFF, "path 1")  # the valid twin

@@ -153,3 +153,17 @@ def test_the_driver_interface_is_pure() -> None:
     assert imported_roots(Path(fake_module.__file__)) <= {
         "__future__", "asyncio", "contextlib", "math", "time", "collections", "dataclasses",
         "fleet"}
+
+
+def test_the_agent_control_logic_knows_only_the_interface() -> None:
+    """``agents/mavsdk_vehicle/node.py`` never imports the MAVSDK driver (``link``) or
+    ``mavsdk``: the driver is given to it (``__main__`` builds MAVSDK's)."""
+    from pathlib import Path
+
+    import agents.mavsdk_vehicle.node as node_module
+    from tests.test_architecture import imported_modules, imported_roots
+
+    path = Path(node_module.__file__)
+    assert "mavsdk" not in imported_roots(path)
+    assert "agents.mavsdk_vehicle.link" not in imported_modules(path)
+    assert "fleet.vehicle.driver" in imported_modules(path)  # the checker sees the import

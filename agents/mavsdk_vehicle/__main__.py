@@ -91,7 +91,8 @@ def serve(svc: Service) -> int | None:
     args.mavlink = mavlink[0] if mavlink else DEFAULT_MAVLINK
     fleet = svc.fleet
     check_chunk(args.uav)
-    from agents.mavsdk_vehicle.node import MavsdkVehicleNode, Options  # loads libmavsdk
+    from agents.mavsdk_vehicle.link import Link  # loads libmavsdk
+    from agents.mavsdk_vehicle.node import MavsdkVehicleNode, Options
 
     options = Options(connect=args.mavlink, sysid=args.sysid, rate_hz=args.rate_hz,
                       autopilot_timeout_s=args.autopilot_timeout_s,
@@ -103,7 +104,8 @@ def serve(svc: Service) -> int | None:
     session = svc.open_bus()
 
     async def run(stop: asyncio.Event) -> int:
-        node = MavsdkVehicleNode(session, fleet, args.uav, options)
+        node = MavsdkVehicleNode(session, fleet, args.uav, options,
+                                 Link(options.connect, options.sysid))
         return await node.serve(stop, lambda: svc.ready(
             fleet=fleet, uav=args.uav, connect=args.mavlink, sysid=args.sysid))
 

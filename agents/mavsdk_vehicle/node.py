@@ -74,7 +74,6 @@ import zenoh
 from pydantic import ValidationError
 
 from agents.mavsdk_vehicle import plan as pl
-from agents.mavsdk_vehicle.link import Link
 from agents.mavsdk_vehicle.states import (
     Event,
     LinkEvent,
@@ -164,13 +163,13 @@ class Options:
 
 class MavsdkVehicleNode:
     def __init__(self, session: zenoh.Session, fleet: str, uav_id: str, options: Options,
-                 link: VehicleDriver | None = None) -> None:
+                 link: VehicleDriver) -> None:
         self.session = session
         self.fleet = keys.check_chunk(fleet)
         self.uav_id = keys.check_chunk(uav_id)
         self.opt = options
-        #: the autopilot, behind the driver interface (MAVSDK's ``Link`` unless given one)
-        self.link: VehicleDriver = link or Link(options.connect, options.sysid)
+        #: the autopilot, behind the driver interface (MAVSDK's ``link.Link`` in production)
+        self.link = link
         self.frame: LocalFrame | None = None
         self.area: AreaCheck | None = None  # the operating area, from the map service
         self.rejections = Rejections(log)  # inputs dropped (counted in the telemetry)
