@@ -197,10 +197,9 @@ def _improve_at_known(t: _Tour, a: int, rows: list[list[float]],
     last = len(s) - 1
     i = pos[a]
     lim = EPS
-    for nb in neigh[a]:
-        j = pos.get(nb)
-        if j is None:
-            continue
+    # the neighbours' positions, once (the tour only changes when a move is made: return)
+    near = [j for j in (pos.get(nb) for nb in neigh[a]) if j is not None]
+    for j in near:
         for p, q in ((i, j) if i < j else (j, i), (i - 1, j - 1) if i < j else (j - 1, i - 1)):
             if p < 0 or q > last - 1 or q - p < 2:
                 continue
@@ -209,8 +208,19 @@ def _improve_at_known(t: _Tour, a: int, rows: list[list[float]],
             if rp[sq] + rp1[sq1] < rp[sp1] + rows[sq][sq1] - lim:
                 t.reverse(p + 1, q)
                 return [sp, sp1, sq, sq1]
+    # the insertion edges (j, j + 1) next to the neighbours, in the order they are tried,
+    # each once (a repeat would test the same move again on the same tour)
+    seen: set[int] = set()
+    slots: list[tuple[int, int, int, float]] = []
+    for j0 in near:
+        for j in (j0 - 1, j0):
+            if 0 <= j < last and j not in seen:
+                seen.add(j)
+                u, v = s[j], s[j + 1]
+                slots.append((j, u, v, rows[u][v]))
     for k in (1, 2, 3):
-        for i0 in (i, i - k + 1):
+        # k = 1: both segments are the node itself, tried once (the second try is the same)
+        for i0 in (i,) if k == 1 else (i, i - k + 1):
             if i0 < 1 or i0 + k > last:
                 continue
             seg0, seg1 = s[i0], s[i0 + k - 1]
@@ -218,21 +228,17 @@ def _improve_at_known(t: _Tour, a: int, rows: list[list[float]],
             removal = rows[before][seg0] + rows[seg1][after]
             joined = rows[before][after]
             r0, r1 = rows[seg0], rows[seg1]
-            for nb in neigh[a]:
-                j0 = pos.get(nb)
-                if j0 is None:
+            lo_j, hi_j = i0 - 1, i0 + k - 1
+            for j, u, v, ruv in slots:
+                if lo_j <= j <= hi_j:
                     continue
-                for j in (j0 - 1, j0):
-                    if j < 0 or j >= last or i0 - 1 <= j <= i0 + k - 1:
-                        continue
-                    u, v = s[j], s[j + 1]
-                    old = removal + rows[u][v] - lim
-                    if joined + r0[u] + r1[v] < old:
-                        t.move(i0, k, j, False)
-                        return [before, after, u, v, seg0, seg1]
-                    if joined + r1[u] + r0[v] < old:
-                        t.move(i0, k, j, True)
-                        return [before, after, u, v, seg0, seg1]
+                old = removal + ruv - lim
+                if joined + r0[u] + r1[v] < old:
+                    t.move(i0, k, j, False)
+                    return [before, after, u, v, seg0, seg1]
+                if joined + r1[u] + r0[v] < old:
+                    t.move(i0, k, j, True)
+                    return [before, after, u, v, seg0, seg1]
     return []
 
 

@@ -35,6 +35,7 @@ from typing import Any
 import zenoh
 from zenoh import ext
 
+from fleet.cli.main import SUBCOMMAND_MODULES
 from fleet.contract import endpoint as run_files
 from fleet.contract import keys
 from fleet.contract import messages as wire
@@ -59,6 +60,17 @@ from fleet.services.map_client import MapClient, MapServiceError, MapServiceUnre
 #: event played before the UAVs have paths tests nothing: no path to repair); a UAV that
 #: never gets one does not hold the events back longer than this (wall seconds).
 FIRST_PATHS_WAIT_S = 60.0
+#: The per-UAV agents are forked from a template that imported these once (``supervisor``):
+#: what ``python -m MODULE`` imports at start, and the planner's first plan (scipy's kernels,
+#: which a sim vehicle never loads: two templates, so neither role carries the other's pages).
+#: The services (router, map service, coordinator: ``fleet SUBCOMMAND``, which imports every
+#: subcommand's module) come from a third one: one import of the CLI instead of three.
+FORKED = {
+    "agents.planner": ("agents.planner.__main__", "planner_core.planner",
+                       "planner_core.repair", "planner_core.graph", "planner_core.router"),
+    "sim_agents.vehicle": ("sim_agents.vehicle.__main__",),
+    "fleet.cli.main": ("fleet.cli.main", *SUBCOMMAND_MODULES),
+}
 log = logging.getLogger("fleet.up")
 #: ``--vehicle mavsdk``: UAV i's agent listens for its PX4 on UDP MAVSDK_BASE_PORT + i.
 MAVSDK_BASE_PORT = 14540
@@ -87,7 +99,7 @@ class FleetRun(RunSummary):
                  vehicle_args: tuple[str, ...] = (), planner_args: tuple[str, ...] = (),
                  coordinator: bool = True, no_restart: tuple[str, ...] = (),
                  coordinator_args: tuple[str, ...] = (), listen: str | None = None,
-                 secure: bool = True) -> None:
+                 secure: bool = True, fork_agents: bool = True) -> None:
         self.sc = scenario
         self.listen = listen  # None: a free loopback port
         self.run_dir = run_dir
@@ -110,7 +122,10 @@ class FleetRun(RunSummary):
         self.events = [ZoneEventRecord(e.at_s, "add" if e.add else "remove",
                                        e.add.id if e.add else str(e.remove))
                        for e in scenario.events]
-        self.sup = Supervisor(run_dir)
+        # fork_agents=False: every agent a fresh interpreter (the start-up benchmark's baseline)
+        forked = {m: pre for m, pre in FORKED.items()
+                  if fork_agents and (vehicle == "sim" or m != "sim_agents.vehicle")}
+        self.sup = Supervisor(run_dir, forked=forked)
         self.t0 = math.nan
         self.t_agents = math.inf  # monotonic time the agents were started
         self.stopped_by = ""  # the signal that stopped the run, if any
@@ -119,6 +134,9 @@ class FleetRun(RunSummary):
         self.wall_minus_mono = time.time() - time.monotonic()
         self.endpoint = ""
         self.session: zenoh.Session | None = None
+        #: start-up milestones, monotonic: router, map_service, coordinator, mission, agents
+        #: (every agent process started; the benchmarks' start-up breakdown)
+        self.marks: dict[str, float] = {}
 
     @property
     def views(self) -> dict[str, UavView]:
@@ -140,6 +158,7 @@ class FleetRun(RunSummary):
         self._stop = stop
         try:
             host, port = listen_address(self.listen)
+            self.sup.start_templates()  # they import while the credentials are made
             self.bus = fleet_bus(self.run_dir, self.fleet, [u.id for u in self.uavs],
                                  secure=self.secure, host=host, port=port)
             self._start_router()
@@ -171,6 +190,7 @@ class FleetRun(RunSummary):
             try:
                 with socket.create_connection((host, port), timeout=0.2):
                     router.restart = True
+                    self.marks["router"] = time.monotonic()
                     return
             except OSError:
                 time.sleep(0.05)
@@ -191,12 +211,15 @@ class FleetRun(RunSummary):
                on_tick: Callable[[FleetRun], None] | None) -> None:
         self.session = session
         lon, lat = self.sc.origin
-        self.sup.start("map-service", self.sup.python_module(
+        # the coordinator starts with the map service (it waits for the map service's area
+        # itself), the agents once the zones are in, the fleet mission is submitted last
+        self.sup.start_many([("map-service", self.sup.python_module(
             "fleet.cli.main", "map-service", "--db", str(self.run_dir / "map.db"),
             "--origin", f"{lon},{lat}", "--area-radius-m", str(self.sc.area_radius_m),
-            *self._bus("map-service")))
+            *self._bus("map-service")), True), *self._coordinator_spec()])
         client = MapClient(session, self.fleet, operator="launcher" if self.secure else "")
         self._wait(client.answers, 30, "the map service")
+        self.marks["map_service"] = time.monotonic()
         if on_tick is not None:  # the first tick: the console starts while the agents do
             on_tick(self)
         if self.sc.zones:
@@ -205,12 +228,12 @@ class FleetRun(RunSummary):
             if not reply.accepted:
                 raise RuntimeError(f"the scenario's zones were rejected: {reply.rejection}")
         subs: list[Any] = list(self.recorder.subscribe(session, self.fleet))
-        publishers = self._start_coordinator(session) if self.coordinator else \
-            self._publish_missions(session)
+        publishers = [] if self.coordinator else self._publish_missions(session)
         self.t_agents = time.monotonic()
-        for u in self.uavs:
-            self._start_agents(u)
-        self.t0 = time.monotonic()
+        self.sup.start_many([spec for u in self.uavs for spec in self._agent_specs(u)])
+        self.t0 = self.marks["agents"] = time.monotonic()
+        if self.coordinator:
+            self._submit_to_coordinator(session)
         pending = list(zip(self.sc.events, self.events, strict=True))
         deadline = self.t0 + timeout_s
         events_t0 = math.inf  # the scenario's event clock: from every UAV's first path
@@ -236,12 +259,17 @@ class FleetRun(RunSummary):
             for d in (*subs, *publishers):
                 d.undeclare()
 
-    def _start_coordinator(self, session: zenoh.Session) -> list[ext.AdvancedPublisher]:
-        """Start ``fleet coordinator`` and submit the scenario to it as a fleet mission."""
-        self.sup.start("coordinator", self.sup.python_module(
+    def _coordinator_spec(self) -> list[tuple[str, list[str], bool]]:
+        """``fleet coordinator``'s child (none without a coordinator)."""
+        if not self.coordinator:
+            return []
+        return [("coordinator", self.sup.python_module(
             "fleet.cli.main", "coordinator", *self._bus("coordinator"),
             # durable: a restarted coordinator resumes the same mission (no target twice)
-            "--state-db", str(self.run_dir / "coordinator.db"), *self.coordinator_args))
+            "--state-db", str(self.run_dir / "coordinator.db"), *self.coordinator_args), True)]
+
+    def _submit_to_coordinator(self, session: zenoh.Session) -> None:
+        """Submit the scenario to the (started) coordinator as a fleet mission."""
 
         def answers() -> bool:
             try:
@@ -251,6 +279,7 @@ class FleetRun(RunSummary):
             return True
 
         self._wait(answers, 30, "the coordinator")
+        self.marks["coordinator"] = time.monotonic()
         to_ll = self.frame.to_wgs84
         mission = wire.FleetMission(
             fleet=self.fleet, mission_id=self.sc.name,
@@ -264,7 +293,7 @@ class FleetRun(RunSummary):
         reply = submit_mission(session, mission, timeout_s=30.0)
         if not reply.accepted:
             raise RuntimeError(f"the coordinator rejected the mission: {reply.message}")
-        return []
+        self.marks["mission"] = time.monotonic()
 
     def _publish_missions(self, session: zenoh.Session) -> list[ext.AdvancedPublisher]:
         pubs = []
@@ -283,36 +312,38 @@ class FleetRun(RunSummary):
             pubs.append(pub)
         return pubs
 
-    def _start_agents(self, u: UavSpec) -> None:
+    def _agent_specs(self, u: UavSpec) -> list[tuple[str, list[str], bool]]:
+        """UAV ``u``'s planner and vehicle children (``Supervisor.start_many``)."""
         lon, lat = self.frame.to_wgs84(*u.start)
         m = self.sc.separation
-        self.sup.start(f"planner-{u.id}", self.sup.python_module(
+        specs = [(f"planner-{u.id}", self.sup.python_module(
             "agents.planner", "--uav", u.id, *self._bus(f"planner.{u.id}"), "--log-level", "INFO",
             "--time-scale", str(self.time_scale),
             "--separation", f"{m.horizontal_m},{m.vertical_m},{m.time_s}",
-            *self.planner_args), restart=f"planner-{u.id}" not in self.no_restart)
+            *self.planner_args), f"planner-{u.id}" not in self.no_restart)]
         state_dir = self.run_dir / "vehicles"
         state_dir.mkdir(exist_ok=True)
         (state_dir / f"{u.id}.state").unlink(missing_ok=True)
         (state_dir / f"{u.id}.track.jsonl").unlink(missing_ok=True)
         if self.vehicle == "sim":
-            self.sup.start(f"vehicle-{u.id}", self.sup.python_module(
+            specs.append((f"vehicle-{u.id}", self.sup.python_module(
                 "sim_agents.vehicle", "--uav", u.id, "--start", f"{lon},{lat}",
                 "--time-scale", str(self.time_scale), "--state-file",
                 str(state_dir / f"{u.id}.state"), "--track-file",
                 str(state_dir / f"{u.id}.track.jsonl"),
                 *self._bus(f"vehicle.{u.id}"), "--log-level", "INFO",
-                *self.vehicle_args), restart=f"vehicle-{u.id}" not in self.no_restart)
+                *self.vehicle_args), f"vehicle-{u.id}" not in self.no_restart))
         else:
             # One PX4 per UAV: instance i listens on UDP 14540 + i with system id i + 1 (PX4
             # SITL's convention; see docs/px4.md).
             i = self.uavs.index(u)
-            self.sup.start(f"vehicle-{u.id}", self.sup.python_module(
+            specs.append((f"vehicle-{u.id}", self.sup.python_module(
                 "agents.mavsdk_vehicle", "--uav", u.id, "--connect",
                 f"udpin://127.0.0.1:{MAVSDK_BASE_PORT + i}", "--sysid", str(i + 1),
                 "--track-file", str(state_dir / f"{u.id}.track.jsonl"),
                 *self._bus(f"vehicle.{u.id}"), *self.vehicle_args),
-                restart=f"vehicle-{u.id}" not in self.no_restart)
+                f"vehicle-{u.id}" not in self.no_restart))
+        return specs
 
     def _apply_event(self, client: MapClient, event: Any, rec: ZoneEventRecord) -> None:
         try:
