@@ -260,3 +260,54 @@ def test_the_first_allocation_gets_the_whole_time_limit_a_reshare_its_budget() -
     _flap(core, 10.0, lost=True)
     core.reallocate()
     assert core.moved == 2 and core.budget_s == pytest.approx(LIMITS.budget_s(2))
+
+
+def test_a_seed_the_solver_refuses_gets_the_whole_time_limit() -> None:
+    """The warm start is checked in metres, the solver counts decimetres: five targets whose
+    round trip is exactly the UAV's range in metres but 38 dm > 36 dm for the solver. The
+    refused seed must not leave the search with the re-share's tiny budget (where a large
+    fleet finds no solution at all and every mission would be emptied)."""
+    uav = [UavInput("a", (0.0, 0.0), (0.0, 0.0), 10.0, range_m=3.6)]
+    targets = [TargetInput(f"T{j}", (0.36 * j, 0.0)) for j in range(1, 6)]
+    costs = obstacle_costs(ObstacleField([]), points_of(uav, targets))
+    alloc = allocate(uav, targets, costs, "makespan", LIMITS,
+                     current={"a": [t.id for t in targets]})
+    assert alloc.status == "ok" and alloc.routes["a"].targets  # a solution, not emptied
+    assert alloc.budget_s == LIMITS.time_limit_s
+    # the valid twin: with room to spare the same seed is taken, at the smallest budget
+    roomy = [UavInput("a", (0.0, 0.0), (0.0, 0.0), 10.0, range_m=10.0)]
+    twin = allocate(roomy, targets, costs, "makespan", LIMITS,
+                    current={"a": [t.id for t in targets]})
+    assert twin.status == "ok" and twin.moved == 0
+    assert sorted(twin.routes["a"].targets) == [t.id for t in targets]  # each once
+    assert twin.budget_s == LIMITS.min_time_s
+
+
+def test_a_target_the_seed_places_nowhere_counts_as_moved() -> None:
+    """X (a lost UAV's, say) fits a's range alone but not after a's kept A1: the insertion
+    leaves it out, and the search must still be told a target is to be placed."""
+    targets = [TargetInput("A1", (0.0, 100.0)), TargetInput("X", (0.0, -100.0))]
+    tight = [UavInput("a", (0.0, 0.0), (0.0, 0.0), 10.0, range_m=250.0)]
+    costs = obstacle_costs(ObstacleField([]), points_of(tight, targets))
+    alloc = allocate(tight, targets, costs, "makespan", LIMITS, current={"a": ["A1"]})
+    assert alloc.moved == 1
+    # the valid twin: both already a's and within its range, nothing to move
+    roomy = [UavInput("a", (0.0, 0.0), (0.0, 0.0), 10.0, range_m=500.0)]
+    twin = allocate(roomy, targets, costs, "makespan", LIMITS, current={"a": ["A1", "X"]})
+    assert twin.moved == 0 and set(twin.routes["a"].targets) == {"A1", "X"}
+
+
+def test_the_field_follows_the_zones_not_the_revision_number() -> None:
+    """A map service restarted on an emptied database counts its revisions again: revision
+    2 with other zones must give another field (and costs), the same zones the same field."""
+    core = _core()
+    assert core.mission is not None
+    wall = square_zone("w", 2000.0, 50.0, 40.0)
+    core.on_map(_state(2, wall))
+    walled = core.field(core.mission)
+    core.on_map(_state(2, wall))  # the same zones again: the same field
+    assert core.field(core.mission) is walled
+    other = square_zone("v", 0.0, 50.0, 40.0)
+    core.on_map(_state(2, other))  # the same revision number, other zones
+    fld = core.field(core.mission)
+    assert fld is not walled and {z.id for z in fld.zones} == {"v"}

@@ -279,7 +279,14 @@ def allocate(uavs: Sequence[UavInput], targets: Sequence[TargetInput], costs: Fl
         budget = limits.budget_s(moved)
     elif objective == "makespan":
         seed = _balanced_seed(uavs, targets, model_costs, allowed)
-    solved = _solve(uavs, targets, model_costs, objective, limits, allowed, seed, budget)
+    solved, budget = _solve(uavs, targets, model_costs, objective, limits, allowed, seed,
+                            budget)
+    if solved is None and budget != limits.time_limit_s:
+        # the re-share's short budget found nothing (its seed refused by the solver's integer
+        # units, say): search again as a first allocation would, never publish empty missions
+        # because a budget was small
+        solved, budget = _solve(uavs, targets, model_costs, objective, limits, allowed, None,
+                                limits.time_limit_s)
     if solved is None:
         for i in allowed:
             unassigned[targets[i].id] = "no_solution"
@@ -307,7 +314,8 @@ def _len(costs: FloatArray, seq: Sequence[int]) -> float:
 def _solve(uavs: Sequence[UavInput], targets: Sequence[TargetInput], costs: FloatArray,
            objective: str, limits: SearchLimits, allowed: dict[int, list[int]],
            seed: list[list[int]] | None, time_limit_s: float | None
-           ) -> dict[int, list[int]] | None:
+           ) -> tuple[dict[int, list[int]] | None, float | None]:
+    """The solver's routes (None: no solution) and the time limit it searched with."""
     n, m = len(targets), len(uavs)
     nodes = n + 2 * m
     manager = pywrapcp.RoutingIndexManager(nodes, m, [n + k for k in range(m)],
@@ -359,10 +367,15 @@ def _solve(uavs: Sequence[UavInput], targets: Sequence[TargetInput], costs: Floa
     # For the makespan, insertion and local moves alone leave UAVs idle (moving one target to
     # an idle UAV never shortens the longest route): the caller starts from a balanced seed.
     initial = model.ReadAssignmentFromRoutes(seed, True) if seed is not None else None
+    if seed is not None and initial is None and limits.time_limit_s is not None:
+        # the seed breaks a limit in the solver's units (decimetres, deciseconds: _fits checks
+        # metres): a search from scratch, given the whole time a first allocation gets
+        time_limit_s = limits.time_limit_s
+        params.time_limit.FromMilliseconds(max(1, int(time_limit_s * 1000)))
     solution = (model.SolveFromAssignmentWithParameters(initial, params)
                 if initial is not None else model.SolveWithParameters(params))
     if solution is None:
-        return None
+        return None, time_limit_s
     out: dict[int, list[int]] = {}
     for k in range(m):
         order: list[int] = []
@@ -373,7 +386,7 @@ def _solve(uavs: Sequence[UavInput], targets: Sequence[TargetInput], costs: Floa
                 order.append(node)
             index = solution.Value(model.NextVar(index))
         out[k] = order
-    return out
+    return out, time_limit_s
 
 
 def _balanced_seed(uavs: Sequence[UavInput], targets: Sequence[TargetInput],
@@ -477,7 +490,10 @@ def _warm_seed(uavs: Sequence[UavInput], targets: Sequence[TargetInput], costs: 
     seed = warm if (_seed_cost(uavs, targets, costs, allowed, objective, warm)
                     <= _seed_cost(uavs, targets, costs, allowed, objective, fresh)) else fresh
     after = {i: k for k, seq in enumerate(seed) for i in seq}
-    moved = sum(1 for i in set(before) | set(after) if before.get(i) != after.get(i))
+    # a target the seed left out (a lost UAV's, placed nowhere by the insertion) counts as
+    # moved too: the search must get the time to place it
+    moved = sum(1 for i in set(before) | set(after) | set(allowed)
+                if before.get(i) != after.get(i) or i not in after)
     return seed, moved
 
 

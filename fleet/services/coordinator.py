@@ -132,6 +132,9 @@ class CoordinatorCore:
         #: the field of the zones at ``_field_key`` (its visibility graph cached on it)
         self._field: pc.ObstacleField | None = None
         self._field_key: tuple[int, float, float] | None = None
+        #: bumped whenever the zones change (the field's key: not the map revision, which a
+        #: map service restarted on an empty database counts again from the start)
+        self._zones_version = 0
         self._zone_cache: dict[str, tuple[wire.Zone, pc.Zone]] = {}  # id -> wire, planner
         #: the last cost matrix: its field, point -> row, the matrix
         self._costs: tuple[pc.ObstacleField, dict[XY, int], FloatArray] | None = None
@@ -154,7 +157,10 @@ class CoordinatorCore:
             for converted in planner_zones([z], [z.id], self.frame):
                 cache[z.id] = (z, converted)
         self._zone_cache = cache
-        self.zones = tuple(cache[i][1] for i in sorted(cache))
+        zones = tuple(cache[i][1] for i in sorted(cache))
+        if fresh or len(zones) != len(self.zones):  # the zones changed, whatever the revision
+            self._zones_version += 1  # (a map service restarted on an emptied db counts again)
+        self.zones = zones
         self.map_revision = state.revision
 
     def submit(self, fm: wire.FleetMission) -> wire.FleetMissionReply:
@@ -383,7 +389,7 @@ class CoordinatorCore:
         """The obstacle field of the current zones: one per zone revision, kept between
         re-shares; a new one is derived from the previous field (its union updated, its
         visibility graph derived: ``planner_core.graph.updated``), never a chain of them."""
-        key = (self.map_revision, fm.margin_m, fm.altitude_m)
+        key = (self._zones_version, fm.margin_m, fm.altitude_m)
         old = self._field
         if old is not None and self._field_key == key:
             return old
