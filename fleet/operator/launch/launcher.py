@@ -212,7 +212,9 @@ class FleetRun(RunSummary):
         self.session = session
         lon, lat = self.sc.origin
         # the coordinator starts with the map service (it waits for the map service's area
-        # itself), the agents once the zones are in, the fleet mission is submitted last
+        # itself); the fleet mission is submitted once the zones are in, the agents start once
+        # it is allocated (submitted after them, at 100 UAVs the allocation, competing with 200
+        # starting agents and their telemetry, did not answer within the submit's 30 s)
         self.sup.start_many([("map-service", self.sup.python_module(
             "fleet.cli.main", "map-service", "--db", str(self.run_dir / "map.db"),
             "--origin", f"{lon},{lat}", "--area-radius-m", str(self.sc.area_radius_m),
@@ -228,12 +230,14 @@ class FleetRun(RunSummary):
             if not reply.accepted:
                 raise RuntimeError(f"the scenario's zones were rejected: {reply.rejection}")
         subs: list[Any] = list(self.recorder.subscribe(session, self.fleet))
-        publishers = [] if self.coordinator else self._publish_missions(session)
+        publishers: list[ext.AdvancedPublisher] = []
+        if self.coordinator:
+            self._submit_to_coordinator(session)
+        else:
+            publishers = self._publish_missions(session)
         self.t_agents = time.monotonic()
         self.sup.start_many([spec for u in self.uavs for spec in self._agent_specs(u)])
         self.t0 = self.marks["agents"] = time.monotonic()
-        if self.coordinator:
-            self._submit_to_coordinator(session)
         pending = list(zip(self.sc.events, self.events, strict=True))
         deadline = self.t0 + timeout_s
         events_t0 = math.inf  # the scenario's event clock: from every UAV's first path
