@@ -71,6 +71,13 @@ FORKED = {
     "sim_agents.vehicle": ("sim_agents.vehicle.__main__",),
     "fleet.cli.main": ("fleet.cli.main", *SUBCOMMAND_MODULES),
 }
+#: The agents start in batches of this many UAVs (planner and vehicle each), the next batch once
+#: the last one's vehicles are heard (their sessions are open) or after START_BATCH_WAIT_S:
+#: forked agents connect at once, and 200 TLS handshakes in the same instant were more than the
+#: router answered within a session's open timeout (100 UAVs on the loaded 2 cores: most agents
+#: exited 3 and were restarted again and again); 40 at once (20 UAVs) connected.
+START_BATCH_UAVS = 20
+START_BATCH_WAIT_S = 5.0
 log = logging.getLogger("fleet.up")
 #: ``--vehicle mavsdk``: UAV i's agent listens for its PX4 on UDP MAVSDK_BASE_PORT + i.
 MAVSDK_BASE_PORT = 14540
@@ -236,7 +243,7 @@ class FleetRun(RunSummary):
         else:
             publishers = self._publish_missions(session)
         self.t_agents = time.monotonic()
-        self.sup.start_many([spec for u in self.uavs for spec in self._agent_specs(u)])
+        self._start_agents()
         self.t0 = self.marks["agents"] = time.monotonic()
         pending = list(zip(self.sc.events, self.events, strict=True))
         deadline = self.t0 + timeout_s
@@ -315,6 +322,19 @@ class FleetRun(RunSummary):
             pub.put(wire.to_json_bytes(mission))
             pubs.append(pub)
         return pubs
+
+    def _start_agents(self) -> None:
+        """Every UAV's agents, in batches (see START_BATCH_UAVS)."""
+        previous: list[UavSpec] = []
+        for i in range(0, len(self.uavs), START_BATCH_UAVS):
+            deadline = time.monotonic() + START_BATCH_WAIT_S
+            while previous and time.monotonic() < deadline and not all(
+                    self.views[u.id].last_seen > 0 for u in previous):
+                if self._stop.is_set():
+                    raise Stopped
+                time.sleep(0.05)
+            previous = self.uavs[i:i + START_BATCH_UAVS]
+            self.sup.start_many([spec for u in previous for spec in self._agent_specs(u)])
 
     def _agent_specs(self, u: UavSpec) -> list[tuple[str, list[str], bool]]:
         """UAV ``u``'s planner and vehicle children (``Supervisor.start_many``)."""
