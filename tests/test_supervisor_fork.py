@@ -177,3 +177,36 @@ def test_start_many_forks_a_batch_from_one_template_and_starts_the_rest_fresh(
     assert len({g["pid"] for g in got}) == 4
     assert {g["ppid"] for g in got[:3]} == {sup.templates[CHILD].proc.pid}
     assert sup.pids() == {c.name: c.proc.pid for c in children if c.proc is not None}
+
+
+def test_a_bad_request_does_not_end_the_template_and_imports_do_not_reach_the_replies(
+        tmp_path: Path) -> None:
+    """A template that dies takes every child of its role with it: a malformed request line
+    is ignored (said on stderr) and the valid request after it is still served; what a
+    preloaded module prints at import (``this`` prints the Zen of Python) goes to stderr,
+    never into the JSON reply stream the supervisor reads."""
+    with subprocess.Popen(
+            [sys.executable, "-m", "fleet.operator.launch.forkserver", "this", "decimal", CHILD],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+            cwd=REPO) as proc:
+        assert proc.stdin is not None and proc.stdout is not None and proc.stderr is not None
+        try:
+            out = tmp_path / "r.json"
+            good = {"id": 7, "module": CHILD, "args": [str(out), "exit", "0"],
+                    "log": str(tmp_path / "child.log"), "env": dict(os.environ),
+                    "cwd": str(REPO)}
+            proc.stdin.write(b"not json\n" + b'{"no": "id"}\n' + json.dumps(good).encode()
+                             + b"\n")
+            proc.stdin.flush()
+            forked = json.loads(proc.stdout.readline())  # the first reply line: JSON, the fork
+            assert forked["id"] == 7 and forked["pid"] > 0
+            assert json.loads(proc.stdout.readline()) == {"exit": forked["pid"], "code": 0}
+            assert report(out)["preloaded"] is True  # the valid twin: served, from the template
+            proc.stdin.close()
+            assert proc.wait(timeout=60) == 0
+            err = proc.stderr.read().decode()
+            assert err.count("bad request ignored") == 2 and "Zen of Python" in err
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(timeout=10)

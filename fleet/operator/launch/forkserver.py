@@ -49,6 +49,8 @@ def _run_child(req: dict[str, Any], template: int) -> None:
         null = os.open(os.devnull, os.O_RDONLY)
         out = os.open(req["log"], os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
         os.dup2(null, 0)
+        if _REPLY_FD != 1:
+            os.close(_REPLY_FD)  # the template's reply pipe is not the child's
         os.dup2(out, 1)  # the template's pipes to the supervisor are gone from the child
         os.dup2(out, 2)
         os.close(null)
@@ -90,11 +92,19 @@ def _exit_code(value: object) -> int:
     return 1
 
 
+#: the replies to the supervisor: fd 1 at start, moved off 1 by :func:`serve` so that
+#: anything an import prints goes to stderr, never into the reply stream
+_REPLY_FD = 1
+
+
 def _send(msg: dict[str, Any]) -> None:
-    os.write(1, (json.dumps(msg) + "\n").encode())
+    os.write(_REPLY_FD, (json.dumps(msg) + "\n").encode())
 
 
 def serve(modules: list[str]) -> int:
+    global _REPLY_FD
+    _REPLY_FD = os.dup(1)
+    os.dup2(2, 1)  # print() in an imported module: to the template's log, not the replies
     for name in modules:
         try:
             import_module(name)
@@ -117,11 +127,20 @@ def serve(modules: list[str]) -> int:
         for line in lines:
             if not line.strip():
                 continue
-            req = json.loads(line)
-            pid = os.fork()
+            try:  # one bad request or a failed fork must not end the template (and the
+                req = json.loads(line)  # children it took down with it)
+                rid = req["id"]
+            except (ValueError, KeyError, TypeError) as bad:
+                print(f"forkserver: bad request ignored: {bad}", file=sys.stderr, flush=True)
+                continue
+            try:
+                pid = os.fork()
+            except OSError as failed:
+                _send({"id": rid, "error": str(failed)})
+                continue
             if pid == 0:
                 _run_child(req, template)
-            _send({"id": req["id"], "pid": pid})
+            _send({"id": rid, "pid": pid})
 
 
 def _reap() -> None:

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import ctypes.util
 import json
 import logging
 import os
@@ -38,12 +37,17 @@ log = logging.getLogger("fleet.supervisor")
 _PR_SET_PDEATHSIG = 1
 
 
+#: libc, loaded once at import: looking it up (``ctypes.util.find_library`` runs
+#: ``/sbin/ldconfig``) after a fork cost every child a subprocess, and a ``preexec_fn`` in a
+#: threaded launcher must not start one. ``CDLL(None)``: the symbols already in the process.
+_LIBC = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith("linux") else None
+
+
 def die_with_parent(parent_pid: int) -> None:
     """Runs in the child after fork (before exec): SIGKILL me when my parent dies."""
-    if not sys.platform.startswith("linux"):
+    if _LIBC is None:
         return
-    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-    libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    _LIBC.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
     if os.getppid() != parent_pid:  # the parent died before prctl took effect
         os._exit(1)
 
@@ -115,7 +119,7 @@ class Template:
         self._next = 0
         self._write = threading.Lock()
         self._cond = threading.Condition()
-        self._pids: dict[int, int] = {}  # request id -> pid
+        self._pids: dict[int, int | None] = {}  # request id -> pid (None: not forked)
         self._exits: dict[int, int] = {}  # pid -> exit code
         self._reader = threading.Thread(target=self._read, name="template-reader", daemon=True)
         self._reader.start()
@@ -130,8 +134,14 @@ class Template:
             with self._cond:
                 if "exit" in msg:
                     self._exits[int(msg["exit"])] = int(msg["code"])
+                elif "error" in msg:  # the template could not fork it: a fresh interpreter
+                    log.warning("template could not fork request %s: %s", msg.get("id"),
+                                msg["error"])
+                    self._pids[int(msg["id"])] = None
                 else:
-                    self._pids[int(msg["id"])] = int(msg["pid"])
+                    pid = int(msg["pid"])
+                    self._exits.pop(pid, None)  # a reused PID: not the exit of this child
+                    self._pids[int(msg["id"])] = pid
                 self._cond.notify_all()
         self.proc.stdout.close()
         self.proc.wait()
