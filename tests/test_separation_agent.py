@@ -23,9 +23,11 @@ def mission(uav: str, a: tuple[float, float], b: tuple[float, float],
                         priority=priority, issued_at=datetime.now(UTC))
 
 
-def publish(agent: SeparationAgent, m: wire.Mission, revision: int) -> tuple[wire.Path,
+def publish(agent: SeparationAgent, m: wire.Mission, revision: int,
+            zones: tuple[pc.Zone, ...] = (), flying: bool = False) -> tuple[wire.Path,
                                                                             wire.Intent]:
-    plan = pc.plan(pc.Problem(FRAME.to_local(*m.start), FRAME.to_local(*m.final),
+    """Plan ``m`` around ``zones`` as the planner would and hand the path to ``agent``."""
+    plan = pc.plan(pc.Problem(FRAME.to_local(*m.start), FRAME.to_local(*m.final), zones=zones,
                               altitude_m=m.altitude_m))
     legs = [wire.PathLeg(from_target=None, to_target=None,
                          waypoints=[FRAME.to_wgs84(*p) for p in leg.waypoints],
@@ -35,7 +37,7 @@ def publish(agent: SeparationAgent, m: wire.Mission, revision: int) -> tuple[wir
                      speed_m_s=m.speed_m_s, legs=legs, targets=[], length_m=plan.length,
                      repair=wire.RepairInfo(full_plan=True, compute_ms=0.0),
                      planned_at=datetime.now(UTC))
-    return agent.apply(path, plan, m, flying=False)
+    return agent.apply(path, plan, m, flying=flying)
 
 
 def agent(uav: str) -> SeparationAgent:
@@ -85,21 +87,6 @@ def test_intents_from_another_fleet_or_malformed_are_not_taken():
     assert not two.on_intent(mine) and "uav1" in two.others  # the valid twin is stored
 
 
-def _publish_in(agent: SeparationAgent, m: wire.Mission, revision: int,
-                zones: tuple[pc.Zone, ...], flying: bool) -> tuple[wire.Path, wire.Intent]:
-    plan = pc.plan(pc.Problem(FRAME.to_local(*m.start), FRAME.to_local(*m.final), zones=zones,
-                              altitude_m=m.altitude_m))
-    legs = [wire.PathLeg(from_target=None, to_target=None,
-                         waypoints=[FRAME.to_wgs84(*p) for p in leg.waypoints],
-                         length_m=leg.length) for leg in plan.legs]
-    path = wire.Path(fleet="f", uav_id=m.uav_id, mission_id=m.mission_id, mission_revision=0,
-                     path_revision=revision, map_revision=0, altitude_m=m.altitude_m,
-                     speed_m_s=m.speed_m_s, legs=legs, targets=[], length_m=plan.length,
-                     repair=wire.RepairInfo(full_plan=True, compute_ms=0.0),
-                     planned_at=datetime.now(UTC))
-    return agent.apply(path, plan, m, flying=flying)
-
-
 @pytest.mark.parametrize("levels", [False, True])
 def test_a_flying_uav_with_no_option_publishes_a_hold_where_it_is(levels):
     """uav2 is in the air in a walled room whose only way out is a corridor uav1 crawls
@@ -109,7 +96,7 @@ def test_a_flying_uav_with_no_option_publishes_a_hold_where_it_is(levels):
     from tests.test_deconflict import ROOMS
     one = agent("uav1")
     slow = mission("uav1", (-700, 0), (700, 0)).model_copy(update={"speed_m_s": 2.0})
-    _, i1 = _publish_in(one, slow, 3, ROOMS, flying=False)
+    _, i1 = publish(one, slow, 3, ROOMS, flying=False)
     bounds = {} if levels else {"min_alt_m": 50.0, "max_alt_m": 50.0}
     two = SeparationAgent("f", "uav2", FRAME, wire.SeparationMinima(), wall_clock=lambda: NOW,
                           **bounds)  # type: ignore[arg-type]
@@ -118,7 +105,7 @@ def test_a_flying_uav_with_no_option_publishes_a_hold_where_it_is(levels):
                                     velocity_m_s=(0.0, 0.0, 0.0),
                                     state=wire.VehicleState.EN_ROUTE))
     two.on_intent(i1)
-    path2, i2 = _publish_in(two, mission("uav2", (900, 0), (-900, 0)), 4, ROOMS, flying=True)
+    path2, i2 = publish(two, mission("uav2", (900, 0), (-900, 0)), 4, ROOMS, flying=True)
     assert i2.resolution.against == ["uav1"] and i2.resolution.remaining == []
     if levels:
         assert i2.resolution.method == "level" and path2.holds == []
