@@ -13,10 +13,10 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import IO, Any, TypeVar
 
 import pytest
 import shapely
@@ -27,6 +27,8 @@ from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.bus import declare_topic_publisher
 from tests.conftest import FRAME, Processes, Router
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -78,6 +80,12 @@ class UavBus:
         return [p for p in out if isinstance(p, wire.Progress)
                 and (name is None or p.event == name)]
 
+    def en_route_past(self, east_m: float) -> bool:
+        """The latest telemetry is en route, east of ``east_m`` (local metres)."""
+        t = self.last_telemetry()
+        return (t is not None and t.state is wire.VehicleState.EN_ROUTE
+                and local(t.position)[0] >= east_m)
+
     def status(self) -> wire.Telemetry | None:
         for reply in self.session.get(keys.uav(self.fleet, self.uav, "vehicle_status"),
                                       timeout=2.0):
@@ -115,25 +123,53 @@ def vehicle_argv(router: Router, fleet: str, uav: str, *extra: str) -> list[str]
             "--log-level", "INFO", *extra]
 
 
-def wait_ready_line(proc: subprocess.Popen[bytes], timeout_s: float) -> dict[str, object]:
-    """The process's first stdout line, parsed (it must be the ready event)."""
-    assert proc.stdout is not None
+def read_until(proc: subprocess.Popen[bytes], stream: IO[bytes], timeout_s: float,
+               found: Callable[[bytes], T | None]) -> T | None:
+    """Read ``stream`` (the process's stdout or stderr) until ``found(what was read so far)``
+    is not None, and return that; None when ``timeout_s`` passes or the stream ends first."""
     deadline = time.monotonic() + timeout_s
     buf = b""
     while time.monotonic() < deadline:
-        ready, _, _ = select.select([proc.stdout], [], [], 0.1)
+        ready, _, _ = select.select([stream], [], [], 0.1)
         if ready:
-            chunk = proc.stdout.read1(4096)  # type: ignore[attr-defined]
+            chunk = stream.read1(4096)  # type: ignore[attr-defined]
             if not chunk:
                 break
             buf += chunk
-            if b"\n" in buf:
-                line = json.loads(buf.split(b"\n", 1)[0])
-                assert line["event"] == "ready"
-                return dict(line)
+            got = found(buf)
+            if got is not None:
+                return got
         elif proc.poll() is not None:
             break
-    raise AssertionError(f"no ready line within {timeout_s} s (exit {proc.poll()})")
+    return None
+
+
+def first_line(buf: bytes) -> bytes | None:
+    """The first line of ``buf``, once it is complete (a ``found`` for :func:`read_until`)."""
+    return buf.split(b"\n", 1)[0] if b"\n" in buf else None
+
+
+def start_vehicle_at(processes: Processes, router: Router, fleet: str, uav: str,
+                     start_xy: tuple[float, float], log: Path, *extra: str,
+                     ready_s: float = 20.0) -> subprocess.Popen[bytes]:
+    """A sim vehicle for ``uav`` on its pad ``start_xy`` (local metres), with ``extra`` flags;
+    returned once its ready line is read."""
+    lon, lat = FRAME.to_wgs84(*start_xy)
+    proc = processes.start(vehicle_argv(router, fleet, uav, "--start", f"{lon},{lat}", *extra),
+                           log)
+    wait_ready_line(proc, ready_s)
+    return proc
+
+
+def wait_ready_line(proc: subprocess.Popen[bytes], timeout_s: float) -> dict[str, object]:
+    """The process's first stdout line, parsed (it must be the ready event)."""
+    assert proc.stdout is not None
+    line = read_until(proc, proc.stdout, timeout_s, first_line)
+    if line is None:
+        raise AssertionError(f"no ready line within {timeout_s} s (exit {proc.poll()})")
+    ready = json.loads(line)
+    assert ready["event"] == "ready"
+    return dict(ready)
 
 
 def local(lon_lat: tuple[float, float]) -> tuple[float, float]:

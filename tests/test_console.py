@@ -38,8 +38,8 @@ from tests.fleet_fixtures import UavBus, mission, start_planner, vehicle_argv, w
 from tests.test_console_support import (
     browser_page,
     click_lonlat,
-    read_console_url,
     require_chromium,
+    start_console,
 )
 
 UAVS = ["c1", "c2", "c3"]
@@ -83,10 +83,7 @@ def console_url(router: Router, fleet_name: str, map_service: MapServiceRunner,
         wait_ready_line(proc, 30)
     for i, uav in enumerate(UAVS):
         buses[uav].send_mission(mission(fleet_name, uav, stops(i), speed_m_s=15.0))
-    console = processes.start(fleet_argv("console", "--port", "0", "--operator", "tester",
-                                         *router.bus_flags(fleet_name)),
-                              tmp_path / "console.log")
-    return read_console_url(console, 30)
+    return start_console(processes, router, fleet_name, tmp_path / "console.log")
 
 
 def page_uavs(page: Any) -> dict[str, Any]:
@@ -117,7 +114,15 @@ def highlighted_legs(page: Any, uav: str) -> list[list[list[float]]]:
     return out
 
 
-def test_token_is_required_and_opens_the_page(console_url: str) -> None:
+@pytest.fixture
+def bare_console_url(router: Router, fleet_name: str, map_service: MapServiceRunner,
+                     processes: Processes, tmp_path: Path) -> str:
+    """The console of a fleet with no UAV yet: the token check needs no flying fleet."""
+    return start_console(processes, router, fleet_name, tmp_path / "console.log")
+
+
+def test_token_is_required_and_opens_the_page(bare_console_url: str) -> None:
+    console_url = bare_console_url
     parts = urlsplit(console_url)
     bare = f"{parts.scheme}://{parts.netloc}/"
     with pytest.raises(urllib.error.HTTPError) as refused:
@@ -169,6 +174,10 @@ def test_live_fleet_in_the_browser(console_url: str, buses: dict[str, UavBus], r
             "u.path.map_revision >= rev && !u.path.full_plan && u.path.recomputed.length > 0"
             " && document.querySelectorAll('path.leg-recomputed').length > 0; }",
             arg=revision, timeout=2_000)
+        # what the page shows now: the highlight fades after 8 s (HIGHLIGHT_S in console.js),
+        # and the checks against the bus and `fleet zones list` below can take that long
+        page_path = page_uavs(page)["c1"]["path"]
+        highlighted = {u: highlighted_legs(page, u) for u in UAVS}
         assert "accepted at revision" in page.inner_text("#reply")
         listed = zones_list(router, fleet_name)
         drawn = next(z for z in listed.zones if z.id == "drawn1")
@@ -176,7 +185,6 @@ def test_live_fleet_in_the_browser(console_url: str, buses: dict[str, UavBus], r
         # what the page drew is the zone the service holds
         poly = page.evaluate("fleetConsole.state.zones.zones.find((z) => z.id === 'drawn1')")
         assert wire.Zone.model_validate(poly) == drawn
-        page_path = page_uavs(page)["c1"]["path"]
         wait_until(lambda: any(s.message.path_revision == page_path["path_revision"]  # type: ignore[attr-defined]
                                for s in buses["c1"].snapshot("paths")), 5, "the path on the bus")
         on_bus = next(s.message for s in buses["c1"].snapshot("paths")
@@ -184,9 +192,9 @@ def test_live_fleet_in_the_browser(console_url: str, buses: dict[str, UavBus], r
         assert isinstance(on_bus, wire.Path) and on_bus.map_revision >= revision
         assert page_path["legs"] == [[list(w) for w in leg.waypoints] for leg in on_bus.legs]
         assert page_path["recomputed"] == on_bus.repair.recomputed
-        assert highlighted_legs(page, "c1") == [
+        assert highlighted["c1"] == [
             [list(w) for w in on_bus.legs[i].waypoints] for i in on_bus.repair.recomputed]
-        assert highlighted_legs(page, "c2") == highlighted_legs(page, "c3") == []
+        assert highlighted["c2"] == highlighted["c3"] == []
         assert on_bus.path_revision > path_before.path_revision
         # the journal records who made the edit
         _, journal = read_journal(map_service.db_path)

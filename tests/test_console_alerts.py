@@ -17,7 +17,6 @@ coordinator publish (contract messages on their keys), so each case is set up ex
 from __future__ import annotations
 
 import json
-import threading
 from collections.abc import Iterator
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
@@ -30,12 +29,13 @@ from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.zone_formats import ed269_document
 from fleet.services.map_client import MapClient
-from tests.conftest import FRAME, MapServiceRunner, Processes, Router, fleet_argv, square_zone
+from tests.conftest import FRAME, MapServiceRunner, Processes, Router, square_zone
 from tests.test_console_support import (
+    BusPublisher,
     browser_page,
     click_lonlat,
-    read_console_url,
     require_chromium,
+    start_console,
 )
 
 Lease = Literal["fresh", "expired"]
@@ -56,15 +56,14 @@ VELOCITY = {"out1": (0.0, 5.0, 0.0), "high1": (5.0, -5.0, 0.0)}
 ROTATION = {"out1": "rotate(-90deg)", "high1": "rotate(45deg)", "land1": "rotate(0deg)"}
 
 
-class Vehicles:
+class Vehicles(BusPublisher):
     """Publishes every UAV of ``LIVE`` (as its vehicle agent would), fresh, until closed; and
     one sample of ``lost1`` 10 s old."""
 
     def __init__(self, session: zenoh.Session, fleet: str) -> None:
+        super().__init__()
         self.session, self.fleet = session, fleet
         self.seq = 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
 
     def sample(self, uav: str, east: float, north: float, alt: float, state: wire.VehicleState,
                lease: Lease, reason: str, at: datetime) -> wire.Telemetry:
@@ -77,26 +76,16 @@ class Vehicles:
     def put(self, t: wire.Telemetry) -> None:
         self.session.put(keys.uav(self.fleet, t.uav_id, "telemetry"), wire.to_json_bytes(t))
 
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            self.seq += 1
-            now = datetime.now(UTC)
-            for uav, case in LIVE.items():
-                if self.seq <= 3 and uav == "hold1":  # flying first: then it starts holding
-                    case = (*case[:3], wire.VehicleState.EN_ROUTE, "fresh", "")
-                self.put(self.sample(uav, *case, at=now))
-            if self.seq % 5 == 1:
-                self.put(self.sample("lost1", 1200.0, 0.0, 40.0, wire.VehicleState.EN_ROUTE,
-                                     "fresh", "", now - timedelta(seconds=10)))
-            self._stop.wait(0.3)
-
-    def __enter__(self) -> Vehicles:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *_exc: object) -> None:
-        self._stop.set()
-        self._thread.join(5)
+    def publish(self) -> None:
+        self.seq += 1
+        now = datetime.now(UTC)
+        for uav, case in LIVE.items():
+            if self.seq <= 3 and uav == "hold1":  # flying first: then it starts holding
+                case = (*case[:3], wire.VehicleState.EN_ROUTE, "fresh", "")
+            self.put(self.sample(uav, *case, at=now))
+        if self.seq % 5 == 1:
+            self.put(self.sample("lost1", 1200.0, 0.0, 40.0, wire.VehicleState.EN_ROUTE,
+                                 "fresh", "", now - timedelta(seconds=10)))
 
 
 @pytest.fixture
@@ -104,10 +93,7 @@ def console_url(router: Router, fleet_name: str, map_service: MapServiceRunner,
                 map_client: MapClient, processes: Processes, tmp_path: Path) -> str:
     require_chromium()
     assert map_client.add(square_zone("Z1", upper={"value": 100.0})).accepted  # 0-100 m
-    console = processes.start(fleet_argv("console", "--port", "0", "--operator", "tester",
-                                         *router.bus_flags(fleet_name)),
-                              tmp_path / "console.log")
-    return read_console_url(console, 30)
+    return start_console(processes, router, fleet_name, tmp_path / "console.log")
 
 
 @pytest.fixture

@@ -12,7 +12,6 @@ separation line.
 from __future__ import annotations
 
 import json
-import threading
 from collections.abc import Iterator
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
@@ -26,9 +25,9 @@ from fleet.console.state import ConsoleState
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.services.map_client import MapClient
-from tests.conftest import FRAME, MapServiceRunner, Processes, Router, fleet_argv
+from tests.conftest import FRAME, MapServiceRunner, Processes, Router
 from tests.test_console_state import T0, path, telemetry, write_run
-from tests.test_console_support import browser_page, read_console_url, require_chromium
+from tests.test_console_support import BusPublisher, browser_page, require_chromium, start_console
 
 
 def intent(uav: str, rev: int, fleet: str = "f", method: str = "none",
@@ -107,10 +106,11 @@ def test_replay_shows_a_recorded_intent_from_its_paths_time(tmp_path: Path) -> N
 
 # --- in the browser ------------------------------------------------------------------------
 
-class Planners:
+class Planners(BusPublisher):
     """Publishes the intents of three planners (as ``uav/<id>/intent``) until closed."""
 
     def __init__(self, session: zenoh.Session, fleet: str) -> None:
+        super().__init__()
         self.session, self.fleet = session, fleet
         now = datetime.now(UTC)
         self.intents = {
@@ -120,32 +120,17 @@ class Planners:
                            t0=now),
             "other": intent("other", 1, "elsewhere", t0=now),  # another fleet's: not drawn
         }
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
 
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            for uav, i in self.intents.items():
-                self.session.put(keys.intent(self.fleet, uav), wire.to_json_bytes(i))
-            self._stop.wait(0.3)
-
-    def __enter__(self) -> Planners:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *_exc: object) -> None:
-        self._stop.set()
-        self._thread.join(5)
+    def publish(self) -> None:
+        for uav, i in self.intents.items():
+            self.session.put(keys.intent(self.fleet, uav), wire.to_json_bytes(i))
 
 
 @pytest.fixture
 def console_url(router: Router, fleet_name: str, map_service: MapServiceRunner,
                 map_client: MapClient, processes: Processes, tmp_path: Path) -> str:
     require_chromium()
-    console = processes.start(fleet_argv("console", "--port", "0", "--operator", "tester",
-                                         *router.bus_flags(fleet_name)),
-                              tmp_path / "console.log")
-    return read_console_url(console, 30)
+    return start_console(processes, router, fleet_name, tmp_path / "console.log")
 
 
 @pytest.fixture

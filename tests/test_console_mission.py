@@ -13,7 +13,7 @@ import zenoh
 from fleet.operator.commands.mission_cmd import status
 from tests.conftest import FRAME, MapServiceRunner, Processes, Router, fleet_argv
 from tests.fleet_fixtures import wait_ready_line
-from tests.test_console_support import browser_page, read_console_url, require_chromium
+from tests.test_console_support import browser_page, require_chromium, start_console
 
 
 def test_a_mission_file_submitted_from_the_page_reaches_the_coordinator(
@@ -25,9 +25,7 @@ def test_a_mission_file_submitted_from_the_page_reaches_the_coordinator(
                                              "--solve-time-s", "0.3", *bus),
                                   tmp_path / "coordinator.log")
     wait_ready_line(coordinator, 30)
-    console = processes.start(fleet_argv("console", "--port", "0", "--operator", "tester",
-                                         *bus), tmp_path / "console.log")
-    url = read_console_url(console, 30)
+    url = start_console(processes, router, fleet_name, tmp_path / "console.log")
     home = list(FRAME.to_wgs84(0.0, 0.0))
     target = list(FRAME.to_wgs84(200.0, 100.0))
     files = {

@@ -7,10 +7,8 @@ from __future__ import annotations
 
 import json
 import re
-import select
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +16,7 @@ from fleet.console.replay import read_journal
 from fleet.contract import messages as wire
 from fleet.services.zone_store import replay as replay_journal
 from tests.conftest import REPO, Processes, fleet_argv
+from tests.fleet_fixtures import read_until
 from tests.test_console_support import (
     browser_page,
     read_console_url,
@@ -30,21 +29,18 @@ URL_ON_STDERR = re.compile(rb"fleet console: (http://\S+)")
 
 def read_stderr_url(proc: subprocess.Popen[bytes], timeout_s: float) -> str:
     assert proc.stderr is not None
-    deadline = time.monotonic() + timeout_s
-    buf = b""
-    while time.monotonic() < deadline:
-        ready, _, _ = select.select([proc.stderr], [], [], 0.1)
-        if ready:
-            chunk = proc.stderr.read1(4096)  # type: ignore[attr-defined]
-            if not chunk:
-                break
-            buf += chunk
-            match = URL_ON_STDERR.search(buf)
-            if match:
-                return match.group(1).decode()
-        elif proc.poll() is not None:
-            break
-    raise AssertionError(f"fleet up printed no console URL: {buf[-2000:]!r}")
+
+    seen = [b""]
+
+    def url(buf: bytes) -> str | None:
+        seen[0] = buf
+        match = URL_ON_STDERR.search(buf)
+        return match.group(1).decode() if match else None
+
+    found = read_until(proc, proc.stderr, timeout_s, url)
+    if found is None:
+        raise AssertionError(f"fleet up printed no console URL: {seen[0][-2000:]!r}")
+    return found
 
 
 def telemetry(run_dir: Path) -> list[wire.Telemetry]:

@@ -11,18 +11,19 @@ from __future__ import annotations
 import base64
 import os
 import re
-import select
 import shutil
 import subprocess
 import threading
-import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import pytest
+
+from tests.conftest import Processes, Router, fleet_argv
+from tests.fleet_fixtures import first_line, read_until
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
@@ -64,24 +65,48 @@ def browser_page(user_data_dir: Path, width: int = 1280, height: int = 860) -> I
 def read_console_url(proc: subprocess.Popen[bytes], timeout_s: float) -> str:
     """The URL on the console's first stdout line."""
     assert proc.stdout is not None
-    deadline = time.monotonic() + timeout_s
-    buf = b""
-    while time.monotonic() < deadline:
-        ready, _, _ = select.select([proc.stdout], [], [], 0.1)
-        if ready:
-            chunk = proc.stdout.read1(4096)  # type: ignore[attr-defined]
-            if not chunk:
-                break
-            buf += chunk
-            if b"\n" in buf:
-                line = buf.split(b"\n", 1)[0].decode()
-                match = URL_LINE.match(line)
-                assert match, f"unexpected first line: {line!r}"
-                return match.group(1)
-        elif proc.poll() is not None:
-            break
-    raise AssertionError(f"the console printed no URL within {timeout_s} s "
-                         f"(exit {proc.poll()})")
+    line = read_until(proc, proc.stdout, timeout_s, first_line)
+    if line is None:
+        raise AssertionError(f"the console printed no URL within {timeout_s} s "
+                             f"(exit {proc.poll()})")
+    match = URL_LINE.match(line.decode())
+    assert match, f"unexpected first line: {line!r}"
+    return match.group(1)
+
+
+def start_console(processes: Processes, router: Router, fleet: str, log: Path,
+                  operator: str = "tester") -> str:
+    """``fleet console`` on a free port, a client of ``router`` for ``fleet``: its URL."""
+    console = processes.start(fleet_argv("console", "--port", "0", "--operator", operator,
+                                         *router.bus_flags(fleet)), log)
+    return read_console_url(console, 30)
+
+
+class BusPublisher:
+    """The test's stand-in for agents on the bus: a thread that calls :meth:`publish` every
+    ``period_s`` until closed (a context manager)."""
+
+    period_s = 0.3
+
+    def __init__(self) -> None:
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def publish(self) -> None:
+        raise NotImplementedError
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.publish()
+            self._stop.wait(self.period_s)
+
+    def __enter__(self) -> Self:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self._stop.set()
+        self._thread.join(5)
 
 
 def click_lonlat(page: Any, lon: float, lat: float) -> None:

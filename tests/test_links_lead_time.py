@@ -38,9 +38,8 @@ from tests.fleet_fixtures import (
     never_enters,
     read_track,
     start_planner,
+    start_vehicle_at,
     uav_bus_fixture,
-    vehicle_argv,
-    wait_ready_line,
     zone_polygon,
 )
 
@@ -115,19 +114,10 @@ def test_e2e_a_lead_time_zone_is_routed_around_before_it_opens_and_never_held_fo
         uav_bus: UavBus, map_service: MapServiceRunner, map_client: MapClient,
         processes: Processes, router: Router, tmp_path: Path) -> None:
     start_planner(processes, router, uav_bus.fleet, UAV, tmp_path / "planner.log")
-    start = FRAME.to_wgs84(*LINE[0])
-    proc = processes.start(vehicle_argv(
-        router, uav_bus.fleet, UAV, "--time-scale", "5", "--start", f"{start[0]},{start[1]}",
-        "--track-file", str(tmp_path / "track.jsonl")), tmp_path / "vehicle.log")
-    wait_ready_line(proc, 20)
+    start_vehicle_at(processes, router, uav_bus.fleet, UAV, LINE[0], tmp_path / "vehicle.log",
+                     "--time-scale", "5", "--track-file", str(tmp_path / "track.jsonl"))
     uav_bus.send_mission(mission(uav_bus.fleet, UAV, LINE, hover_s=1.0))
-
-    def en_route_past(x_m: float) -> bool:
-        t = uav_bus.last_telemetry()
-        return (t is not None and t.state is wire.VehicleState.EN_ROUTE
-                and local(t.position)[0] >= x_m)
-
-    wait_until(lambda: en_route_past(100.0), 30, "the vehicle en route")
+    wait_until(lambda: uav_bus.en_route_past(100.0), 30, "the vehicle en route")
     here = local(uav_bus.last_telemetry().position)  # type: ignore[union-attr]
     opens = wire.utc_now() + timedelta(seconds=6)
     zone = square_zone("lead", here[0] + 600.0, 0.0, side_m=100.0,

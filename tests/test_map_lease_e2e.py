@@ -16,16 +16,16 @@ from shapely.geometry import Point
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.services.map_client import MapClient
-from tests.conftest import FRAME, MapServiceRunner, Processes, Router, wait_until
+from tests.conftest import MapServiceRunner, Processes, Router, wait_until
 from tests.fleet_fixtures import (
     UavBus,
     local,
     mission,
     read_track,
     start_planner,
+    start_vehicle_at,
     uav_bus_fixture,
     vehicle_argv,
-    wait_ready_line,
 )
 
 UAV = "v1"
@@ -57,23 +57,15 @@ def test_the_map_service_sends_heartbeats_of_its_revision(
         sub.undeclare()  # type: ignore[no-untyped-call]
 
 
-def _en_route_past(bus: UavBus, x_m: float) -> bool:
-    t = bus.last_telemetry()
-    return (t is not None and t.state is wire.VehicleState.EN_ROUTE
-            and local(t.position)[0] >= x_m)
-
-
 def test_vehicle_holds_within_the_lease_when_the_map_falls_silent_then_resumes(
         uav_bus: UavBus, map_service: MapServiceRunner, processes: Processes, router: Router,
         tmp_path: Path) -> None:
     start_planner(processes, router, uav_bus.fleet, UAV, tmp_path / "planner.log")
-    start = FRAME.to_wgs84(*LINE[0])
-    proc = processes.start(vehicle_argv(
-        router, uav_bus.fleet, UAV, "--time-scale", "5", "--start", f"{start[0]},{start[1]}",
-        "--track-file", str(tmp_path / "track.jsonl")), tmp_path / "vehicle.log")
-    wait_ready_line(proc, 20)
+    start_vehicle_at(processes, router, uav_bus.fleet, UAV, LINE[0],
+                     tmp_path / "vehicle.log", "--time-scale", "5", "--track-file",
+                     str(tmp_path / "track.jsonl"))
     uav_bus.send_mission(mission(uav_bus.fleet, UAV, LINE, hover_s=1.0))
-    wait_until(lambda: _en_route_past(uav_bus, 100.0), 30, "the vehicle en route")
+    wait_until(lambda: uav_bus.en_route_past(100.0), 30, "the vehicle en route")
     flying = uav_bus.last_telemetry()
     # the valid twin: with heartbeats it flies, lease fresh, no hold reason
     assert flying is not None and flying.map_lease == "fresh" and flying.hold_reason == ""
@@ -121,11 +113,8 @@ def test_vehicle_lease_flag_refuses_a_bad_value_and_runs_with_a_good_one(
                           tmp_path / "bad.log")
     assert bad.wait(timeout=30) == 2
     assert "--map-lease-s" in (tmp_path / "bad.log").read_text()
-    start = FRAME.to_wgs84(*LINE[0])
-    proc = processes.start(vehicle_argv(
-        router, uav_bus.fleet, UAV, "--map-lease-s", "1.5", "--start",
-        f"{start[0]},{start[1]}"), tmp_path / "vehicle.log")
-    wait_ready_line(proc, 20)
+    start_vehicle_at(processes, router, uav_bus.fleet, UAV, LINE[0], tmp_path / "vehicle.log",
+                     "--map-lease-s", "1.5")
     wait_until(lambda: (t := uav_bus.last_telemetry()) is not None and t.map_lease == "fresh",
                10, "a fresh lease")
 
@@ -144,14 +133,11 @@ def test_a_zone_published_with_lead_time_is_never_entered_though_its_opening_is_
     from tests.fleet_fixtures import never_enters, zone_polygon
 
     planner = start_planner(processes, router, uav_bus.fleet, UAV, tmp_path / "planner.log")
-    start = FRAME.to_wgs84(*LINE[0])
-    proc = processes.start(vehicle_argv(
-        router, uav_bus.fleet, UAV, "--time-scale", "5", "--map-lease-s", "60", "--start",
-        f"{start[0]},{start[1]}", "--track-file", str(tmp_path / "track.jsonl")),
-        tmp_path / "vehicle.log")
-    wait_ready_line(proc, 20)
+    start_vehicle_at(processes, router, uav_bus.fleet, UAV, LINE[0],
+                     tmp_path / "vehicle.log", "--time-scale", "5", "--map-lease-s",
+                     "60", "--track-file", str(tmp_path / "track.jsonl"))
     uav_bus.send_mission(mission(uav_bus.fleet, UAV, LINE, hover_s=1.0))
-    wait_until(lambda: _en_route_past(uav_bus, 100.0), 30, "the vehicle en route")
+    wait_until(lambda: uav_bus.en_route_past(100.0), 30, "the vehicle en route")
     here = local(uav_bus.last_telemetry().position)  # type: ignore[union-attr]
     opens = wire.utc_now() + timedelta(seconds=4)
     zone = square_zone("lead", here[0] + 700.0, 0.0, side_m=100.0,

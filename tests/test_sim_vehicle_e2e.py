@@ -18,7 +18,7 @@ from fleet.contract import messages as wire
 from fleet.services.map_client import MapClient
 from fleet.vehicle.rules import HOLD_BUFFER_M
 from sim_agents.vehicle.node import REPLAYED
-from tests.conftest import FRAME, MapServiceRunner, Processes, Router, square_zone, wait_until
+from tests.conftest import MapServiceRunner, Processes, Router, square_zone, wait_until
 from tests.fleet_fixtures import (
     UavBus,
     local,
@@ -26,6 +26,7 @@ from tests.fleet_fixtures import (
     never_enters,
     read_track,
     start_planner,
+    start_vehicle_at,
     uav_bus_fixture,
     vehicle_argv,
     wait_ready_line,
@@ -43,13 +44,9 @@ uav_bus = uav_bus_fixture(UAV)
 
 def start_vehicle(processes: Processes, router: Router, fleet: str, tmp_path: Path,
                   *extra: str, name: str = "vehicle"):  # type: ignore[no-untyped-def]
-    start = FRAME.to_wgs84(*STOPS[0])
-    argv = vehicle_argv(router, fleet, UAV, "--time-scale", SCALE, "--start",
-                        f"{start[0]},{start[1]}", "--track-file", str(tmp_path / "track.jsonl"),
-                        *extra)
-    proc = processes.start(argv, tmp_path / f"{name}.log")
-    wait_ready_line(proc, 20)
-    return proc
+    return start_vehicle_at(processes, router, fleet, UAV, STOPS[0], tmp_path / f"{name}.log",
+                            "--time-scale", SCALE, "--track-file", str(tmp_path / "track.jsonl"),
+                            *extra)
 
 
 def test_mission_with_four_targets_completes(
@@ -94,19 +91,13 @@ def _after(track: list[dict[str, object]], t0: float) -> list[tuple[float, float
     return [tuple(p["xy"]) for p in track if float(p["t"]) >= t0]  # type: ignore[arg-type,misc]
 
 
-def _en_route_past(bus: UavBus, x_m: float) -> bool:
-    t = bus.last_telemetry()
-    return (t is not None and t.state is wire.VehicleState.EN_ROUTE
-            and local(t.position)[0] >= x_m)
-
-
 def test_zone_across_the_leg_ahead_is_never_entered(
         uav_bus: UavBus, map_service: MapServiceRunner, map_client: MapClient,
         processes: Processes, router: Router, tmp_path: Path) -> None:
     start_planner(processes, router, uav_bus.fleet, UAV, tmp_path / "planner.log")
     start_vehicle(processes, router, uav_bus.fleet, tmp_path, "--time-scale", "20")
     uav_bus.send_mission(mission(uav_bus.fleet, UAV, LINE, hover_s=2.0))
-    wait_until(lambda: _en_route_past(uav_bus, 150.0), 30, "the vehicle en route")
+    wait_until(lambda: uav_bus.en_route_past(150.0), 30, "the vehicle en route")
     here = local(uav_bus.last_telemetry().position)  # type: ignore[union-attr]
     zone = square_zone("ahead", here[0] + 650.0, 0.0, side_m=150.0)
     poly = zone_polygon(zone)
@@ -140,7 +131,7 @@ def test_holds_before_a_zone_while_the_planner_is_paused_then_resumes(
     planner = start_planner(processes, router, uav_bus.fleet, UAV, tmp_path / "planner.log")
     start_vehicle(processes, router, uav_bus.fleet, tmp_path, "--time-scale", "20")
     uav_bus.send_mission(mission(uav_bus.fleet, UAV, LINE, hover_s=2.0))
-    wait_until(lambda: _en_route_past(uav_bus, 150.0), 30, "the vehicle en route")
+    wait_until(lambda: uav_bus.en_route_past(150.0), 30, "the vehicle en route")
     here = local(uav_bus.last_telemetry().position)  # type: ignore[union-attr]
     zone = square_zone("block", here[0] + 650.0, 0.0, side_m=150.0)
     poly = zone_polygon(zone)
@@ -255,7 +246,7 @@ def test_zone_appearing_around_the_vehicle_is_left_by_the_planners_way_out(
     start_planner(processes, router, uav_bus.fleet, UAV, tmp_path / "planner.log")
     start_vehicle(processes, router, uav_bus.fleet, tmp_path, "--time-scale", "20")
     uav_bus.send_mission(mission(uav_bus.fleet, UAV, LINE, hover_s=2.0))
-    wait_until(lambda: _en_route_past(uav_bus, 200.0), 30, "the vehicle en route")
+    wait_until(lambda: uav_bus.en_route_past(200.0), 30, "the vehicle en route")
     here = local(uav_bus.last_telemetry().position)  # type: ignore[union-attr]
     # a square around the vehicle and 200 m ahead of it (it cannot brake out of it)
     zone = square_zone("around", here[0] + 100.0, 0.0, side_m=400.0)
