@@ -1,5 +1,9 @@
 """A small fleet of real processes for the link tests (router restart, long partition).
 
+The routers: :func:`start_router` (on loopback), :func:`ground_router` (also on the veth of a
+UAV host, :mod:`tests.netns`) and :func:`start_uav_router` (the UAV host's own, meshed to the
+ground router over the veth).
+
 :class:`FleetRecorder` is the test's side: it records every UAV's progress and telemetry and
 every allocation the coordinator publishes, on the test's own session. :func:`visits` turns
 what was recorded into "which UAV visited which target": a ``target_reached`` event, or a
@@ -21,10 +25,41 @@ from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.operator.commands.mission_cmd import status as coordinator_status
 from fleet.operator.commands.mission_cmd import submit as submit_mission
-from tests.conftest import FRAME, Processes, fleet_argv, wait_until
+from tests.conftest import FRAME, Processes, Router, fleet_argv, free_port, port_open, wait_until
 from tests.fleet_fixtures import wait_ready_line
+from tests.netns import UavHost
 
 XY = tuple[float, float]
+#: the UAV host's router, inside its namespace: its clients connect here
+UAV_ROUTER = "tcp/127.0.0.1:7447"
+
+
+def start_router(processes: Processes, port: int, log: Path, *more_listen: str) -> Router:
+    """``fleet router`` on loopback ``port`` (and on ``more_listen``), once it listens."""
+    endpoint = f"tcp/127.0.0.1:{port}"
+    listen = [arg for extra in more_listen for arg in ("--listen", extra)]
+    proc = processes.start(fleet_argv("router", "--listen", endpoint, *listen), log)
+    wait_until(lambda: port_open(port) or proc.poll() is not None, 20, "the router")
+    assert proc.poll() is None, log.read_text()[-2000:]
+    return Router(endpoint, proc)
+
+
+def ground_router(uav_host: UavHost, processes: Processes, log: Path) -> tuple[Router, int]:
+    """The ground router: on loopback for the ground side, on the veth for the UAV host (the
+    port there is returned too)."""
+    veth_port = free_port()
+    return start_router(processes, free_port(), log,
+                        f"tcp/{uav_host.ground_ip}:{veth_port}"), veth_port
+
+
+def start_uav_router(uav_host: UavHost, processes: Processes, veth_port: int,
+                     log: Path) -> None:
+    """The UAV host's router on :data:`UAV_ROUTER`, meshed to the ground router's
+    ``veth_port``; returns once it is ready."""
+    proc = processes.start(uav_host.argv(fleet_argv(
+        "router", "--listen", UAV_ROUTER, "--connect", f"tcp/{uav_host.ground_ip}:{veth_port}")),
+        log)
+    wait_ready_line(proc, 20)
 
 
 def vm_rss_kb(pid: int) -> int:

@@ -20,7 +20,6 @@ import pytest
 import zenoh
 from shapely.geometry import LineString, Point
 
-from fleet.contract import messages as wire
 from fleet.contract.bus import BusSettings, open_session
 from fleet.services.map_client import MapClient
 from tests.conftest import (
@@ -28,9 +27,6 @@ from tests.conftest import (
     MapServiceRunner,
     Processes,
     Router,
-    fleet_argv,
-    free_port,
-    port_open,
     square_zone,
     wait_until,
 )
@@ -43,6 +39,7 @@ from tests.fleet_fixtures import (
     wait_ready_line,
     zone_polygon,
 )
+from tests.links_fleet import UAV_ROUTER, ground_router, start_uav_router
 from tests.netns import UavHost, netns_or_skip
 
 UAV = "u1"
@@ -52,7 +49,6 @@ SCALE = 2.0  # simulated seconds per wall second
 SPEED_M_S = 15.0
 MAX_ACCEL_M_S2 = 4.0  # the sim vehicle's default
 STOPS = [(0.0, 0.0), (1500.0, 0.0), (1500.0, 100.0)]
-UAV_ROUTER = "tcp/127.0.0.1:7447"  # inside the UAV namespace
 
 
 @pytest.fixture
@@ -62,15 +58,7 @@ def uav_host(processes: Processes) -> Iterator[UavHost]:
 
 @pytest.fixture
 def ground(uav_host: UavHost, processes: Processes, tmp_path: Path) -> tuple[Router, int]:
-    """The ground router: on loopback for the ground side, on the veth for the UAV host."""
-    local_port, veth_port = free_port(), free_port()
-    endpoint = f"tcp/127.0.0.1:{local_port}"
-    proc = processes.start(fleet_argv("router", "--listen", endpoint, "--listen",
-                                      f"tcp/{uav_host.ground_ip}:{veth_port}"),
-                           tmp_path / "ground-router.log")
-    wait_until(lambda: port_open(local_port) or proc.poll() is not None, 20, "ground router")
-    assert proc.poll() is None
-    return Router(endpoint, proc), veth_port
+    return ground_router(uav_host, processes, tmp_path / "ground-router.log")
 
 
 def _in_uav(uav_host: UavHost, module: str, *args: str) -> list[str]:
@@ -91,11 +79,7 @@ def _run(session: zenoh.Session, uav_host: UavHost, router: Router, veth_port: i
          fleet: str, processes: Processes, tmp_path: Path) -> None:
     client = MapClient(session, fleet, timeout_s=5.0)
     MapServiceRunner(router, fleet, tmp_path / "zones.db", processes, tmp_path).start(client)
-    uav_router = processes.start(
-        uav_host.argv(fleet_argv("router", "--listen", UAV_ROUTER, "--connect",
-                                 f"tcp/{uav_host.ground_ip}:{veth_port}")),
-        tmp_path / "uav-router.log")
-    wait_ready_line(uav_router, 20)
+    start_uav_router(uav_host, processes, veth_port, tmp_path / "uav-router.log")
     bus_flags = ["--connect", UAV_ROUTER, "--fleet", fleet]
     processes.start(_in_uav(uav_host, "agents.planner", "--uav", UAV, *bus_flags,
                             "--log-level", "INFO"), tmp_path / "planner.log")
@@ -111,12 +95,7 @@ def _run(session: zenoh.Session, uav_host: UavHost, router: Router, veth_port: i
         # the mission gets there and the vehicle flies, lease fresh (the valid twin)
         bus.send_mission(mission(fleet, UAV, STOPS, hover_s=1.0, speed_m_s=SPEED_M_S))
 
-        def en_route_past(x_m: float) -> bool:
-            t = bus.last_telemetry()
-            return (t is not None and t.state is wire.VehicleState.EN_ROUTE
-                    and local(t.position)[0] >= x_m)
-
-        wait_until(lambda: en_route_past(150.0), 60, "the vehicle en route")
+        wait_until(lambda: bus.en_route_past(150.0), 60, "the vehicle en route")
         flying = bus.last_telemetry()
         assert flying is not None and flying.map_lease == "fresh"
         uav_host.partition()

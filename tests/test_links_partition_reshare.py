@@ -24,30 +24,24 @@ import zenoh
 from fleet.contract import messages as wire
 from fleet.contract.bus import open_session
 from fleet.services.map_client import MapClient
-from tests.conftest import (
-    MapServiceRunner,
-    Processes,
-    Router,
-    fleet_argv,
-    free_port,
-    port_open,
-    wait_until,
-)
-from tests.fleet_fixtures import local, wait_ready_line
+from tests.conftest import MapServiceRunner, Processes, Router, wait_until
+from tests.fleet_fixtures import local
 from tests.links_fleet import (
+    UAV_ROUTER,
     FleetRecorder,
     allocation,
     completed,
     fleet_mission,
+    ground_router,
     start_coordinator,
     start_uav,
+    start_uav_router,
     submit,
 )
 from tests.netns import UavHost, netns_or_skip
 
 SCALE = 3.0
 SPEED_M_S = 15.0
-UAV_ROUTER = "tcp/127.0.0.1:7447"  # inside the UAV namespace
 STARTS = {"n1": (0.0, 0.0), "g2": (0.0, 800.0)}
 #: n1's targets (A) and g2's (B): the makespan split is plain
 TARGETS = {"A1": (900.0, 0.0), "A2": (1500.0, 0.0), "B1": (900.0, 800.0),
@@ -61,14 +55,7 @@ def uav_host(processes: Processes) -> Iterator[UavHost]:
 
 @pytest.fixture
 def ground(uav_host: UavHost, processes: Processes, tmp_path: Path) -> tuple[Router, int]:
-    """The ground router: on loopback for the ground side, on the veth for the UAV host."""
-    local_port, veth_port = free_port(), free_port()
-    endpoint = f"tcp/127.0.0.1:{local_port}"
-    proc = processes.start(fleet_argv("router", "--listen", endpoint, "--listen",
-                                      f"tcp/{uav_host.ground_ip}:{veth_port}"),
-                           tmp_path / "ground-router.log")
-    wait_until(lambda: port_open(local_port) or proc.poll() is not None, 20, "ground router")
-    return Router(endpoint, proc), veth_port
+    return ground_router(uav_host, processes, tmp_path / "ground-router.log")
 
 
 def _fleet(session: zenoh.Session, uav_host: UavHost, ground: tuple[Router, int], fleet: str,
@@ -81,11 +68,7 @@ def _fleet(session: zenoh.Session, uav_host: UavHost, ground: tuple[Router, int]
     MapServiceRunner(router, fleet, tmp_path / "zones.db", processes, tmp_path).start(client)
     flags = router.bus_flags(fleet)
     start_coordinator(processes, flags, tmp_path / "coordinator.log", *coordinator_args)
-    uav_router = processes.start(
-        uav_host.argv(fleet_argv("router", "--listen", UAV_ROUTER, "--connect",
-                                 f"tcp/{uav_host.ground_ip}:{veth_port}")),
-        tmp_path / "uav-router.log")
-    wait_ready_line(uav_router, 20)
+    start_uav_router(uav_host, processes, veth_port, tmp_path / "uav-router.log")
     start_uav(processes, "n1", STARTS["n1"], ["--connect", UAV_ROUTER, "--fleet", fleet],
               tmp_path, SCALE, wrap=uav_host.argv([]),
               planner_bus=([], flags) if planner_on_ground else None)

@@ -20,16 +20,7 @@ import zenoh
 from fleet.contract import messages as wire
 from fleet.contract.bus import BusSettings, open_session
 from fleet.services.map_client import MapClient
-from tests.conftest import (
-    MapServiceRunner,
-    Processes,
-    Router,
-    circle_zone,
-    fleet_argv,
-    free_port,
-    port_open,
-    wait_until,
-)
+from tests.conftest import MapServiceRunner, Processes, Router, circle_zone, free_port, wait_until
 from tests.fleet_fixtures import read_track
 from tests.links_fleet import (
     FleetRecorder,
@@ -37,6 +28,7 @@ from tests.links_fleet import (
     completed,
     fleet_mission,
     start_coordinator,
+    start_router,
     start_uav,
     submit,
     vm_rss_kb,
@@ -53,18 +45,10 @@ TARGETS = {f"T{i}": xy for i, xy in enumerate(
 CIRCLES = [(200.0 * i, 1000.0 + 150.0 * j) for i in range(13) for j in range(5)]
 
 
-def _start_router(processes: Processes, port: int, log: Path) -> Router:
-    endpoint = f"tcp/127.0.0.1:{port}"
-    proc = processes.start(fleet_argv("router", "--listen", endpoint), log)
-    wait_until(lambda: port_open(port) or proc.poll() is not None, 20, "the router")
-    assert proc.poll() is None, log.read_text()[-2000:]
-    return Router(endpoint, proc)
-
-
 def test_router_killed_for_17_to_20_s_no_reshare_storm_bounded_memory_each_target_once(
         processes: Processes, tmp_path: Path) -> None:
     port = free_port()
-    router = _start_router(processes, port, tmp_path / "router-1.log")
+    router = start_router(processes, port, tmp_path / "router-1.log")
     fleet = "rr"
     with open_session(BusSettings(mode="client", connect=(router.endpoint,),
                                   fleet=fleet)) as session:
@@ -100,7 +84,7 @@ def _run(session: zenoh.Session, router: Router, port: int, fleet: str,
         killed_at = time.monotonic()
         time.sleep(OUTAGE_S)
         assert vm_rss_kb(coordinator) < 2 * rss_before_kb + 100_000
-        _start_router(processes, port, tmp_path / "router-2.log")
+        start_router(processes, port, tmp_path / "router-2.log")
         restarted_at = time.monotonic()
         wait_until(lambda: completed(rec, STARTS), 150, "every mission complete", 0.2)
         after = allocation(session, fleet)
