@@ -141,6 +141,8 @@ def test_alerts_labels_and_the_panel_in_the_browser(
         holding = [a["text"] for a in alerts(page) if a["kind"] == "holding"]
         assert holding == [f"hold1 is holding: {LEASE_REASON}"]
         page.click("#uavs tr[data-uav=hold1]")
+        page.wait_for_function("document.querySelector('#uav-panel').innerText"
+                               ".includes('hold1')", timeout=5_000)  # the panel is drawn
         panel = page.inner_text("#uav-panel")
         assert "map lease expired" in panel and f"hold: {LEASE_REASON}" in panel
         page.click("#uavs tr[data-uav=out1]")  # the twin: a fresh lease, no hold
