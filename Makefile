@@ -31,7 +31,7 @@ lint: $(STAMP) $(WEB_STAMP)
 	$(BIN)/mypy planner_core fleet agents sim_agents
 
 test: lint
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=25
 
 # The MAVSDK agent on real PX4 SITL (SIH): needs a PX4 build (PX4_SITL_DIR) and root (each test
 # runs PX4 in a network namespace of its own); not part of `make test`. See docs/px4.md.
