@@ -60,7 +60,9 @@ def test_readme_flow_attach_add_a_zone_status_and_sighup(tmp_path: Path) -> None
         wait_until(lambda: (run_dir / "endpoint").exists() or proc.poll() is not None, 60,
                    "fleet up to write its endpoint")
         assert proc.poll() is None, proc.communicate()[1][-3000:]
-        wait_until(lambda: len(pids(run_dir)) == 13, 90, "all 13 processes")
+        # router, map service, coordinator, 5 planners, 5 vehicles (and the console when its
+        # page's assets are installed): the agents start in batches, so count "at least"
+        wait_until(lambda: len(pids(run_dir)) >= 13, 90, "all 13 processes")
 
         def status_answers() -> bool:
             return fleet(tmp_path, "status", "--json").returncode == 0
