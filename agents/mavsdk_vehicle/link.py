@@ -36,6 +36,7 @@ from mavsdk.plugins.geofence import GeofenceError
 from mavsdk.plugins.mavlink_direct import MavlinkDirectError, MavlinkMessage
 from mavsdk.plugins.mission_raw import MissionItem, MissionRawError, MissionRawResult
 
+from fleet.vehicle import waits
 from fleet.vehicle.driver import CurrentNotConfirmed as CurrentNotConfirmed
 from fleet.vehicle.driver import DriverState as DriverState
 from fleet.vehicle.driver import LinkError as LinkError
@@ -288,14 +289,7 @@ class Link:
                            after: int | None = None) -> bool:
         """Wait until the autopilot reports ``seq`` of a ``total``-item mission (a
         MISSION_CURRENT sample newer than ``after``); False on timeout."""
-        s = self.state
-        after = s.progress_seq if after is None else after
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if s.progress_seq > after and s.mission_total == total and s.mission_current == seq:
-                return True
-            await asyncio.sleep(0.01)
-        return False
+        return await waits.wait_current(self.state, seq, total, timeout_s, after)
 
     async def set_current(self, seq: int, total: int) -> None:
         """Make ``seq`` (a navigation item: PX4 never reports a DO_ item as current) the

@@ -37,6 +37,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from fleet.contract.geodesy import LocalFrame
+from fleet.vehicle import waits
 from fleet.vehicle.driver import (
     CMD_DO_CHANGE_SPEED,
     CMD_NAV_LAND,
@@ -168,14 +169,9 @@ class FakeDriver:
 
     async def wait_current(self, seq: int, total: int, timeout_s: float,
                            after: int | None = None) -> bool:
-        s = self.state
-        after = s.progress_seq if after is None else after
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if s.progress_seq > after and s.mission_total == total and s.mission_current == seq:
-                return True
-            await asyncio.sleep(0.01)
-        return False
+        """Wait until the autopilot reports ``seq`` of a ``total``-item mission (a
+        MISSION_CURRENT sample newer than ``after``); False on timeout."""
+        return await waits.wait_current(self.state, seq, total, timeout_s, after)
 
     async def set_current(self, seq: int, total: int) -> None:
         self._command("set_current", str(seq))
