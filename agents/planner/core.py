@@ -91,13 +91,11 @@ class PlannerCore:
         self._leg_lines: tuple[tuple[pc.Leg, ...], STRtree, list[Any]] | None = None
 
     # --- inputs ---------------------------------------------------------------------------
-    def on_telemetry(self, t: wire.Telemetry,
-                     local: tuple[float, float] | None = None) -> wire.Path | None:
-        """Record the UAV's progress (``local``: ``t.position`` already in local metres, if
-        the caller converted it). Re-plans only if the current path was made without knowing
-        the UAV was flying (e.g. after a restart): then from where it is."""
+    def on_telemetry(self, t: wire.Telemetry) -> wire.Path | None:
+        """Record the UAV's progress. Re-plans only if the current path was made without
+        knowing the UAV was flying (e.g. after a restart): then from where it is."""
         self.progress = Progress(
-            position=self.frame.to_local(*t.position) if local is None else local,
+            position=self.frame.to_local(*t.position),
             flying=t.state not in (wire.VehicleState.IDLE, wire.VehicleState.LANDED),
             landed=t.state is wire.VehicleState.LANDED,
             mission_id=t.mission_id,
@@ -126,12 +124,6 @@ class PlannerCore:
             cause, self._deferred = self._deferred, None
             return self._full_plan(cause)
         return None
-
-    def telemetry_matters(self) -> bool:
-        """True if the next telemetry sample may make a path by itself (a plan deferred until
-        the UAV's telemetry, or a plan made without knowing whether it flies); else a sample
-        only updates the progress, which nothing reads before the next other input."""
-        return self._deferred is not None or self._blind
 
     def next_tick_in_s(self) -> float | None:
         """Seconds until :meth:`tick` has work (a deferred plan falls due); None: none."""

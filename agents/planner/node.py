@@ -15,14 +15,6 @@ blocks on its :class:`~fleet.contract.inbox.Inbox`; the only timed duty, a plan 
 waiting for the UAV's first telemetry, sets the wait's timeout). Map states that queue up while
 a plan is being computed are coalesced (the latest wins; telemetry and missions are applied
 first), so a burst of edits costs one repair.
-
-The UAV's telemetry (5 Hz) does not wake the worker while no sample can make a path by itself
-(``PlannerCore.telemetry_matters``): the bus thread keeps the samples, unparsed, in arrival
-order, and the worker applies them all, each exactly as before (validated, counted if
-rejected, its progress and conformance point recorded), before it handles any other input (a
-map, a mission, an intent, a status query, a deferred plan), or once ``TELEMETRY_BATCH`` have
-queued. So every input that reads the UAV's progress sees the same samples as if each had been
-handled on arrival; only the idle wake-ups go.
 """
 
 from __future__ import annotations
@@ -58,8 +50,6 @@ from fleet.services.map_client import (
 log = logging.getLogger("agents.planner")
 PLANNER_ROLE = "planner"
 DEFAULT_MINIMA = wire.SeparationMinima()
-#: Telemetry samples kept unparsed at most (5 s at 5 Hz) before the worker applies them.
-TELEMETRY_BATCH = 25
 
 
 class PlannerNode:
@@ -87,10 +77,6 @@ class PlannerNode:
         self._intent_pub: ext.AdvancedPublisher | None = None
         self.lease = MapLease()  # heard on the bus thread, applied on the worker: the lock
         self._lease_lock = threading.Lock()
-        #: telemetry heard on the bus thread, not yet applied (module docstring)
-        self._telemetry: list[tuple[str, bytes]] = []
-        self._telemetry_lock = threading.Lock()
-        self._telemetry_wakes = True  # each sample wakes the worker (the core needs it)
 
     def _key(self, topic: str) -> str:
         return keys.uav(self.fleet, self.uav_id, topic)
@@ -117,7 +103,7 @@ class PlannerNode:
             lambda s: put(("mission", (str(s.key_expr), s.payload.to_bytes()))))
         telemetry_sub = session.declare_subscriber(
             self._key("telemetry"),
-            lambda s: self._hear_telemetry(str(s.key_expr), s.payload.to_bytes()))
+            lambda s: put(("telemetry", (str(s.key_expr), s.payload.to_bytes()))))
         status_q = session.declare_queryable(self._key("planner_status"),
                                              lambda q: put(("status", q)))
         heartbeat_sub = session.declare_subscriber(  # off the worker: it stays idle
@@ -136,22 +122,6 @@ class PlannerNode:
                 for d in (*declared, token, status_q, heartbeat_sub, telemetry_sub, mission_sub,
                           publisher):
                     d.undeclare()  # type: ignore[attr-defined]
-
-    def _hear_telemetry(self, key_expr: str, raw: bytes) -> None:
-        """On the bus thread: keep the sample; wake the worker only if the core needs it now
-        or ``TELEMETRY_BATCH`` samples wait."""
-        with self._telemetry_lock:
-            self._telemetry.append((key_expr, raw))
-            waiting = len(self._telemetry)
-        if self._telemetry_wakes or waiting == TELEMETRY_BATCH:
-            self._inbox.wake()
-
-    def _apply_telemetry(self, publisher: ext.AdvancedPublisher) -> None:
-        """Every telemetry sample kept so far, in arrival order, one input each."""
-        with self._telemetry_lock:
-            samples, self._telemetry = self._telemetry, []
-        for sample in samples:
-            self._handle("telemetry", sample, publisher)
 
     def _on_heartbeat(self, raw: bytes) -> None:
         with self._lease_lock:
@@ -174,20 +144,12 @@ class PlannerNode:
     def _step(self, batch: list[tuple[str, object]], publisher: ext.AdvancedPublisher) -> None:
         """One batch of inputs (none: a deferred plan fell due): map states coalesced."""
         maps = [payload for what, payload in batch if what == "map"]
-        self._apply_telemetry(publisher)  # what the inputs below read of the UAV's progress
         for what, payload in batch:
             if what != "map":
                 self._handle(what, payload, publisher)
         if maps:
             self._handle("map", maps[-1], publisher)
         self._handle("tick", None, publisher)
-        assert self.core is not None
-        self._telemetry_wakes = self.core.telemetry_matters()
-        if self._telemetry_wakes:
-            with self._telemetry_lock:
-                waiting = bool(self._telemetry)
-            if waiting:  # heard while this batch ran, when they did not wake the worker
-                self._inbox.wake()
 
     def _handle(self, what: str, payload: object, publisher: ext.AdvancedPublisher) -> None:
         """One input; the one guard: whatever it raises is a logged, counted rejection."""
@@ -244,10 +206,9 @@ class PlannerNode:
         if isinstance(message, wire.Mission):
             return core.on_mission(message)
         assert isinstance(message, wire.Telemetry)
-        local = area.frame.to_local(*message.position)  # once (the area check passed)
         if self.separation is not None:
-            self.separation.on_telemetry(message, local)
-        return core.on_telemetry(message, local)
+            self.separation.on_telemetry(message)
+        return core.on_telemetry(message)
 
     def _on_intent(self, payload: object) -> wire.Path | None:
         """Another UAV's intent: re-plan from here if it is above this UAV and conflicts."""

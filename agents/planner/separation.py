@@ -104,15 +104,14 @@ class SeparationAgent:
         return Minima(m.horizontal_m, m.vertical_m,
                       max(m.time_s / self.time_scale, MIN_TIME_BUFFER_WALL_S))
 
-    def on_telemetry(self, t: wire.Telemetry, local: tuple[float, float] | None = None) -> None:
-        """One telemetry sample (``local``: its position in local metres, if known)."""
+    def on_telemetry(self, t: wire.Telemetry) -> None:
         self.alt_m = t.alt_m
         self.speed_m_s = math.hypot(t.velocity_m_s[0], t.velocity_m_s[1])
         traj = self.trajectory
         at = t.time.timestamp()
         if traj is not None and at >= traj.t_start and (not self._flown
                                                          or at > self._flown[-1][0]):
-            x, y = self.frame.to_local(*t.position) if local is None else local
+            x, y = self.frame.to_local(*t.position)
             self._flown.append((at, x, y, t.alt_m))
             if len(self._flown) > MAX_FLOWN_POINTS:
                 del self._flown[: len(self._flown) - MAX_FLOWN_POINTS]
