@@ -4,6 +4,8 @@
   no I/O or clock modules either (it is pure: time and randomness are arguments).
 - ``fleet`` never imports ``agents`` or ``sim_agents`` (it starts them as processes).
 - ``agents`` and ``sim_agents`` never import each other (peers behind the same contract).
+- ``fleet.vehicle`` (the one vehicle agent, its rules and its driver interface) imports
+  neither ``agents``, ``sim_agents`` nor ``mavsdk``: the drivers sit above it.
 - ``fleet.contract`` (the wire, the exit codes and error base, the endpoint resolution) imports
   nothing else of ``fleet``; ``fleet.security`` (credentials, ACL) only the contract;
   ``fleet.cli`` (the entry point, flag types, ``run_service``) neither the services, the
@@ -85,7 +87,9 @@ LAYERS = [("agents", {"sim_agents"}), ("sim_agents", {"agents"}),
           ("fleet/contract", {*ABOVE_SECURITY, "fleet.security"}),
           ("fleet/security", ABOVE_SECURITY),
           ("fleet/cli", {"fleet.services", "fleet.operator", "fleet.console"}),
-          ("fleet/services", {"fleet.operator"})]
+          ("fleet/services", {"fleet.operator"}),
+          # the vehicle agent and its drivers' interface sit below the agents that drive them
+          ("fleet/vehicle", {"agents", "sim_agents", "mavsdk"})]
 
 
 @pytest.mark.parametrize(("path", "forbidden"),
@@ -106,6 +110,17 @@ def test_layer_checker_catches_a_violation(tmp_path: Path) -> None:
     # the valid twin: a downward import is not a violation
     assert imports_under(bad, {"fleet.operator", "fleet.services"}) & {"fleet.contract"} == set()
     assert "fleet.contract.keys" in imported_modules(bad)
+
+
+def test_layer_checker_sees_a_driver_below_the_vehicle_agent(tmp_path: Path) -> None:
+    """``fleet.vehicle`` importing MAVSDK or the sim is seen; its valid twin, an import of
+    ``fleet.vehicle`` itself (what the drivers do), is not."""
+    bad = tmp_path / "x.py"
+    bad.write_text("from mavsdk.asyncio import Mavsdk\nimport sim_agents.vehicle.kinematics\n"
+                   "from fleet.vehicle import rules\n")
+    assert imports_under(bad, {"agents", "sim_agents", "mavsdk"}) == {
+        "mavsdk.asyncio", "mavsdk.asyncio.Mavsdk", "sim_agents.vehicle.kinematics"}
+    assert imports_under(bad, {"fleet.vehicle"}) == {"fleet.vehicle", "fleet.vehicle.rules"}
 
 
 def test_layer_checker_sees_lazy_imports(tmp_path: Path) -> None:
@@ -220,8 +235,9 @@ def defined_names(path: Path) -> set[str]:
 
 
 @pytest.mark.parametrize("path", [p for package in ("agents/mavsdk_vehicle", "sim_agents/vehicle",
-                                                  "fleet/services")
-                                  for p in sources(package)],
+                                                  "fleet/services", "fleet/vehicle")
+                                  for p in sources(package)
+                                  if p != ROOT / "fleet" / "vehicle" / "rules.py"],
                          ids=lambda p: str(p.relative_to(ROOT)))
 def test_no_vehicle_rule_is_copied(path: Path) -> None:
     copies = defined_names(path) & VEHICLE_RULE_NAMES

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from agents.mavsdk_vehicle import plan as pl
 from agents.mavsdk_vehicle.link import CurrentNotConfirmed, Link
+from fleet.vehicle import mission as pl
 from fleet.vehicle.rules import flatten
 from tests.conftest import FRAME, Processes
 from tests.test_mavsdk_plan import path_through

@@ -11,11 +11,11 @@ from pathlib import Path
 import pytest
 from shapely.geometry import Point, Polygon
 
-from agents.mavsdk_vehicle import plan as pl
 from agents.mavsdk_vehicle.link import UploadRejected
-from agents.mavsdk_vehicle.node import MavsdkVehicleNode
-from agents.mavsdk_vehicle.node import Options as NodeOptions
 from fleet.contract import messages as wire
+from fleet.vehicle import mission as pl
+from fleet.vehicle.agent import Options as NodeOptions
+from fleet.vehicle.agent import VehicleAgent
 from fleet.vehicle.rules import HOLD_BUFFER_M, Zone, choose_join, flatten, known_zone
 from sim_agents.autopilot.model import (
     CMD_DO_CHANGE_SPEED,
@@ -234,7 +234,7 @@ def test_a_rejected_long_mission_goes_up_in_windows() -> None:
     pts = [(100.0 * k, 0.0) for k in range(12)]
     path = path_through(pts, {3: wire.Task(type="hover", duration_s=1.0)})
     autopilot = _TooSmallAutopilot(slots=5)
-    node = MavsdkVehicleNode(None, "f", "u", NodeOptions(), link=autopilot)  # type: ignore[arg-type]
+    node = VehicleAgent(None, "f", "u", NodeOptions(), link=autopilot)  # type: ignore[arg-type]
     node.frame = FRAME
     mission = asyncio.run(node._upload(flatten(path, FRAME.to_local), 0, path))
     assert autopilot.uploads[0] == 1 + 12 + 1  # speed, 12 waypoints, land: rejected

@@ -21,10 +21,10 @@ import math
 import pytest
 from shapely.geometry import LineString
 
-from agents.mavsdk_vehicle import plan as pl
-from agents.mavsdk_vehicle.states import TRANSITIONS, Event, Phase, flight_machine
 from fleet.contract import messages as wire
+from fleet.vehicle import mission as pl
 from fleet.vehicle.rules import flatten, zone_view
+from fleet.vehicle.states import TRANSITIONS, Event, Phase, flight_machine
 from sim_agents.autopilot.model import (
     AUTO_DISARM_S,
     BRAKE_M_S2,

@@ -1,4 +1,4 @@
-"""The MAVSDK agent's state machines (``agents.mavsdk_vehicle.states``), in process and fast:
+"""The MAVSDK agent's state machines (``fleet.vehicle.states``), in process and fast:
 every legal (state, event) pair makes its transition (logged, reported once), every other
 pair is refused (logged, counted, reported, the state unchanged, nothing raised), each
 refusal with its valid twin (the same event from a state where the table has it)."""
@@ -12,8 +12,9 @@ import logging
 
 import pytest
 
-from agents.mavsdk_vehicle.node import MavsdkVehicleNode, Options
-from agents.mavsdk_vehicle.states import (
+from fleet.vehicle.agent import Options, VehicleAgent
+from fleet.vehicle.fake import FakeDriver
+from fleet.vehicle.states import (
     LINK_TRANSITIONS,
     TRANSITIONS,
     Event,
@@ -22,7 +23,6 @@ from agents.mavsdk_vehicle.states import (
     Machine,
     Phase,
 )
-from fleet.vehicle.fake import FakeDriver
 
 TABLES: list[tuple[str, dict[tuple[enum.Enum, enum.Enum], enum.Enum], type[enum.Enum],
                    type[enum.Enum]]] = [
@@ -59,7 +59,7 @@ def test_each_legal_transition(name: str, state: enum.Enum, event: enum.Enum,
                                caplog: pytest.LogCaptureFixture) -> None:
     m, seen = _machine(name, state)
     target = _table(name)[(state, event)]
-    with caplog.at_level(logging.DEBUG, logger="agents.mavsdk_vehicle"):
+    with caplog.at_level(logging.DEBUG, logger="fleet.vehicle.agent"):
         assert m.fire(event, "test")
     assert m.state is target and not m.refusals
     if target is state:  # a stay: nothing changes, nothing reported
@@ -76,7 +76,7 @@ def test_each_illegal_transition_is_refused_with_its_twin(
         name: str, state: enum.Enum, event: enum.Enum,
         caplog: pytest.LogCaptureFixture) -> None:
     m, seen = _machine(name, state)
-    with caplog.at_level(logging.INFO, logger="agents.mavsdk_vehicle"):
+    with caplog.at_level(logging.INFO, logger="fleet.vehicle.agent"):
         assert not m.fire(event, "test")  # refused, never raised
     assert m.state is state and m.history == []
     assert m.refusals == [(state, event, "test")] and seen == [("refused", state, event)]
@@ -101,7 +101,7 @@ def test_every_state_is_reachable_and_can_leave() -> None:
 def test_the_agent_reports_a_refusal_and_keeps_its_phase(
         capsys: pytest.CaptureFixture[str]) -> None:
     """The agent's machine prints ``phase`` on a transition, ``error`` on a refusal."""
-    node = MavsdkVehicleNode(None, "f", "u", Options(), FakeDriver((11.0, 48.0)))  # type: ignore[arg-type]
+    node = VehicleAgent(None, "f", "u", Options(), FakeDriver((11.0, 48.0)))  # type: ignore[arg-type]
     assert not node.machine.fire(Event.RESUME, "nothing is held")
     assert node.phase is Phase.IDLE
     assert node.machine.fire(Event.TAKEOFF, "path 1")  # the valid twin

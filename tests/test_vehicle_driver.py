@@ -1,5 +1,5 @@
 """Driver conformance with the fake driver: the MAVSDK agent's control logic
-(``agents.mavsdk_vehicle.node``) in process, flying ``fleet.vehicle.fake.FakeDriver`` behind
+(``fleet.vehicle.agent``) in process, flying ``fleet.vehicle.fake.FakeDriver`` behind
 the ``VehicleDriver`` interface, on a real router with a real map service and planner agent.
 
 The faults a real autopilot gives rarely and at random are switched on here: upload rejected,
@@ -26,11 +26,11 @@ from typing import Any
 import pytest
 from shapely.geometry import Point
 
-import agents.mavsdk_vehicle.node as node_module
-from agents.mavsdk_vehicle.node import MavsdkVehicleNode, Options
+import fleet.vehicle.agent as node_module
 from fleet.contract import messages as wire
 from fleet.contract.bus import open_session
 from fleet.services.map_client import MapClient
+from fleet.vehicle.agent import Options, VehicleAgent
 from fleet.vehicle.driver import CMD_NAV_TAKEOFF, VehicleDriver
 from fleet.vehicle.fake import FakeDriver, Faults
 from tests.conftest import FRAME, MapServiceRunner, Processes, Router, square_zone, wait_until
@@ -113,7 +113,7 @@ class InProcessAgent:
     async def _serve(self, session: Any, fleet: str) -> None:
         self._loop = asyncio.get_running_loop()
         self._stop = asyncio.Event()
-        self.node = MavsdkVehicleNode(session, fleet, UAV, Options(), link=self.driver)
+        self.node = VehicleAgent(session, fleet, UAV, Options(), link=self.driver)
         self.exit_code = await self.node.serve(self._stop, ready=self._ready.set)
 
     def of(self, event: str) -> list[dict[str, Any]]:

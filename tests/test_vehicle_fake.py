@@ -156,11 +156,11 @@ def test_the_driver_interface_is_pure() -> None:
 
 
 def test_the_agent_control_logic_knows_only_the_interface() -> None:
-    """``agents/mavsdk_vehicle/node.py`` never imports the MAVSDK driver (``link``) or
+    """``fleet/vehicle/agent.py`` never imports the MAVSDK driver (``link``) or
     ``mavsdk``: the driver is given to it (``__main__`` builds MAVSDK's)."""
     from pathlib import Path
 
-    import agents.mavsdk_vehicle.node as node_module
+    import fleet.vehicle.agent as node_module
     from tests.test_architecture import imported_modules, imported_roots
 
     path = Path(node_module.__file__)

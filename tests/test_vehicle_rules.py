@@ -9,8 +9,8 @@ from datetime import timedelta
 import pytest
 from shapely.geometry import Polygon, box
 
-from agents.mavsdk_vehicle import plan as pl
 from fleet.contract import messages as wire
+from fleet.vehicle import mission as pl
 from fleet.vehicle import rules
 from fleet.vehicle.rules import (
     HOLD_BUFFER_M,

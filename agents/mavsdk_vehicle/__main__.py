@@ -92,7 +92,7 @@ def serve(svc: Service) -> int | None:
     fleet = svc.fleet
     check_chunk(args.uav)
     from agents.mavsdk_vehicle.link import Link  # loads libmavsdk
-    from agents.mavsdk_vehicle.node import MavsdkVehicleNode, Options
+    from fleet.vehicle.agent import Options, VehicleAgent
 
     options = Options(connect=args.mavlink, sysid=args.sysid, rate_hz=args.rate_hz,
                       autopilot_timeout_s=args.autopilot_timeout_s,
@@ -104,7 +104,7 @@ def serve(svc: Service) -> int | None:
     session = svc.open_bus()
 
     async def run(stop: asyncio.Event) -> int:
-        node = MavsdkVehicleNode(session, fleet, args.uav, options,
+        node = VehicleAgent(session, fleet, args.uav, options,
                                  Link(options.connect, options.sysid))
         return await node.serve(stop, lambda: svc.ready(
             fleet=fleet, uav=args.uav, connect=args.mavlink, sysid=args.sysid))

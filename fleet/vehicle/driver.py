@@ -1,7 +1,7 @@
 """The interface between a vehicle agent's control logic and the autopilot it flies.
 
 Pure: typing, asyncio-free declarations and dataclasses only (no zenoh, no mavsdk). The MAVSDK
-agent's control logic (``agents.mavsdk_vehicle.node``) talks only to a :class:`VehicleDriver`;
+agent's control logic (``fleet.vehicle.agent``) talks only to a :class:`VehicleDriver`;
 two drivers implement it:
 
 - ``agents.mavsdk_vehicle.link.Link``: MAVSDK → PX4 (or the MAVLink emulator

@@ -1,5 +1,5 @@
-"""The MAVSDK vehicle agent's state machines: what the agent believes the vehicle and its
-link are doing.
+"""The vehicle agent's state machines (``fleet.vehicle.agent``): what the agent believes the
+vehicle and its link are doing.
 
 Two explicit machines replace the flags the agent had (``_climbing``, ``_holding``,
 ``_airborne``, ``_resync_needed``, ``_was_connected``): each state is an enum, each change is
@@ -40,7 +40,7 @@ import logging
 from collections.abc import Callable, Mapping
 from typing import Generic, TypeVar
 
-log = logging.getLogger("agents.mavsdk_vehicle")
+log = logging.getLogger("fleet.vehicle.agent")
 
 
 class Phase(enum.Enum):

@@ -1,4 +1,7 @@
-"""The MAVSDK vehicle agent on the bus: flies its planner's paths on a PX4 autopilot.
+"""The vehicle agent on the bus, below every driver: flies its planner's paths on whatever
+autopilot its :class:`~fleet.vehicle.driver.VehicleDriver` drives (MAVSDK → PX4 in
+``agents.mavsdk_vehicle``; the in-process fake of ``fleet.vehicle.fake``). It imports neither
+``mavsdk``, ``agents`` nor ``sim_agents`` (``tests/test_architecture.py``).
 
 Same bus shell as the simulated vehicle (``fleet.vehicle.shell``: declarations, input guards,
 telemetry and progress messages, the exact track log) and the same rules
@@ -8,8 +11,8 @@ path) and the map (``MapSubscriber``); publishes ``uav/<id>/telemetry`` (5 Hz) a
 ``uav/<id>/progress``; answers ``uav/<id>/vehicle_status``; holds ``alive/vehicle/<id>``.
 
 What it does with the autopilot (a ``fleet.vehicle.driver.VehicleDriver``: MAVSDK's
-``link.Link`` in production, ``fleet.vehicle.fake.FakeDriver`` in the fast conformance tests;
-the control logic below talks only to that interface):
+``agents.mavsdk_vehicle.link.Link`` in production, ``fleet.vehicle.fake.FakeDriver`` in the
+fast conformance tests; the control logic below talks only to that interface):
 
 - **two state machines** (``states``: the flight phase IDLE, TAKING_OFF, FLYING, HOLDING,
   LANDING, LANDED, and the link CONNECTING, UP, DOWN, RESYNC_DUE; every change is an event
@@ -73,15 +76,6 @@ from typing import Any
 import zenoh
 from pydantic import ValidationError
 
-from agents.mavsdk_vehicle import plan as pl
-from agents.mavsdk_vehicle.states import (
-    Event,
-    LinkEvent,
-    LinkPhase,
-    Phase,
-    flight_machine,
-    link_machine,
-)
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.errors import ExitCode
@@ -95,6 +89,7 @@ from fleet.services.map_client import (
     MapServiceUnreachable,
     MapState,
 )
+from fleet.vehicle import mission as pl
 from fleet.vehicle.driver import (
     CMD_NAV_WAYPOINT,
     CurrentNotConfirmed,
@@ -123,8 +118,16 @@ from fleet.vehicle.shell import (
     telemetry_message,
     vehicle_bus,
 )
+from fleet.vehicle.states import (
+    Event,
+    LinkEvent,
+    LinkPhase,
+    Phase,
+    flight_machine,
+    link_machine,
+)
 
-log = logging.getLogger("agents.mavsdk_vehicle")
+log = logging.getLogger("fleet.vehicle.agent")
 FENCE_PERIOD_S = 2.0
 HOLD_DECEL_M_S2 = 4.0  # the braking the hold rule counts on (PX4 MPC_ACC_HOR-like)
 #: the takeoff is done within this of the mission altitude (PX4's own takeoff acceptance)
@@ -161,7 +164,7 @@ class Options:
     track_file: FilePath | None = None  # the exact flown track (JSON lines), None: not logged
 
 
-class MavsdkVehicleNode:
+class VehicleAgent:
     def __init__(self, session: zenoh.Session, fleet: str, uav_id: str, options: Options,
                  link: VehicleDriver) -> None:
         self.session = session
