@@ -1,25 +1,36 @@
-"""Driver conformance with the fake driver: the MAVSDK agent's control logic
-(``fleet.vehicle.agent``) in process, flying ``fleet.vehicle.fake.FakeDriver`` behind
-the ``VehicleDriver`` interface, on a real router with a real map service and planner agent.
+"""Driver conformance: the one vehicle agent (``fleet.vehicle.agent.VehicleAgent``) in
+process, flying a driver behind the ``VehicleDriver`` interface, on a real router with a real
+map service and planner agent. The conformance cases run for every in-process driver
+(``DRIVERS``), with the same assertions:
 
-The faults a real autopilot gives rarely and at random are switched on here: upload rejected,
-upload timeout, too few mission slots (windows), link loss and reconnect (mission intact, or
-lost: resync from the vehicle's current index), position stream failure. Each negative case
-has its valid twin (``test_the_fake_flies_the_mission``: no fault, none of the fault's
-reactions). The ``check_*`` functions are the shared assertions; tests/test_mavsdk_vehicle_e2e.py
-runs them on the MAVSDK driver against the emulator where the emulator can produce the case
-(link loss and resync, windows).
+- ``fake``: ``fleet.vehicle.fake.FakeDriver``, an autopilot with fault switches;
+- ``kinematic``: ``sim_agents.vehicle.driver.KinematicDriver``, the sim's own kinematics.
+
+Every driver: the mission flown in order (the valid twin of every fault: none of the fault's
+reactions), windows when it declares fewer mission slots than the route needs, resync after a
+link gap with the mission intact, a zone that came during the gap held before once the link
+is back, then the repaired path joined and flown to the end without entering the zone (exact,
+on the agent's track log).
+
+A link gap on the kinematic driver is the test's, not the driver's (it has no fault
+switches): ``LinkGap`` cuts the agent off from it (a frozen state stream, not connected;
+every command fails with ``LinkError``) while the vehicle flies on. What the kinematic driver
+cannot have is skipped for it: a mission lost over the gap (its vehicle never reboots), upload
+rejections and timeouts, a failed position stream (the fake's fault switches, fake-only
+cases). tests/test_mavsdk_vehicle_e2e.py runs the same ``check_*`` on the MAVSDK driver
+against the emulator where the emulator can produce the case (link loss and resync, windows).
 """
 
 from __future__ import annotations
 
 import asyncio
+import copy
 import math
 import signal
 import subprocess
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -30,14 +41,18 @@ import fleet.vehicle.agent as node_module
 from fleet.contract import messages as wire
 from fleet.contract.bus import open_session
 from fleet.services.map_client import MapClient
+from fleet.vehicle import waits
 from fleet.vehicle.agent import Options, VehicleAgent
-from fleet.vehicle.driver import CMD_NAV_TAKEOFF, VehicleDriver
+from fleet.vehicle.driver import CMD_NAV_TAKEOFF, LinkError, RouteItem, VehicleDriver
 from fleet.vehicle.fake import FakeDriver, Faults
+from sim_agents.vehicle.driver import KinematicDriver
 from tests.conftest import FRAME, MapServiceRunner, Processes, Router, square_zone, wait_until
 from tests.fleet_fixtures import (
     UavBus,
     local,
     mission,
+    never_enters,
+    read_track,
     start_planner,
     uav_bus_fixture,
     zone_polygon,
@@ -47,6 +62,7 @@ UAV = "f1"
 #: start, three targets, final (local metres)
 STOPS = [(0.0, 0.0), (60.0, 40.0), (120.0, 0.0), (180.0, 40.0), (240.0, 0.0)]
 TIME_SCALE = 3.0
+DRIVERS = ["fake", "kinematic"]
 
 uav_bus = uav_bus_fixture(UAV)
 
@@ -78,13 +94,108 @@ def check_windows(events: Callable[[str], list[dict[str, Any]]], max_items: int)
     assert ups and all(u["items"] <= max_items for u in ups)
 
 
+# --- the drivers ---------------------------------------------------------------------------
+class LinkGap:
+    """A driver behind a link the test can cut (for a driver without a link-loss switch of
+    its own): while cut, the agent hears a frozen copy of the last state, not connected, no
+    position samples, and every command fails with ``LinkError``; the vehicle flies on."""
+
+    def __init__(self, inner: KinematicDriver) -> None:
+        self.inner = inner
+        self.on_position: Callable[[], None] | None = None
+        self._frozen: Any = None
+        inner.on_position = self._sample
+
+    @property
+    def state(self) -> Any:
+        return self._frozen if self._frozen is not None else self.inner.state
+
+    def __getattr__(self, name: str) -> Any:  # what the tests read: calls, items, xy
+        return getattr(self.inner, name)
+
+    def lose_link(self) -> None:
+        self._frozen = copy.deepcopy(self.inner.state)
+        self._frozen.connected = False
+
+    def restore_link(self, mission_lost: bool = False) -> None:
+        assert not mission_lost, "the kinematic vehicle never loses its mission"
+        self._frozen = None
+
+    def _sample(self) -> None:
+        if self._frozen is None and self.on_position is not None:
+            self.on_position()
+
+    def _up(self, name: str) -> None:
+        if self._frozen is not None:
+            self.inner.calls.append((name, "link down"))
+            raise LinkError(f"{name}: the link is down")
+
+    async def open(self, timeout_s: float) -> float:
+        return await self.inner.open(timeout_s)
+
+    async def close(self) -> None:
+        await self.inner.close()
+
+    async def upload_mission(self, specs: Sequence[RouteItem], current: int = 0
+                             ) -> tuple[float, float]:
+        self._up("upload_mission")
+        return await self.inner.upload_mission(specs, current)
+
+    async def mission_matches(self, specs: Sequence[RouteItem]) -> bool:
+        self._up("mission_matches")
+        return await self.inner.mission_matches(specs)
+
+    async def upload_fence(self, specs: Sequence[RouteItem]) -> int:
+        self._up("upload_fence")
+        return await self.inner.upload_fence(specs)
+
+    async def wait_current(self, seq: int, total: int, timeout_s: float,
+                           after: int | None = None) -> bool:
+        return await waits.wait_current(self.state, seq, total, timeout_s, after)
+
+    async def set_current(self, seq: int, total: int) -> None:
+        self._up("set_current")
+        await self.inner.set_current(seq, total)
+
+    async def start_mission(self) -> None:
+        self._up("start_mission")
+        await self.inner.start_mission()
+
+    async def arm(self) -> None:
+        self._up("arm")
+        await self.inner.arm()
+
+    async def goto(self, lat_deg: float, lon_deg: float, abs_alt_m: float) -> None:
+        self._up("goto")
+        await self.inner.goto(lat_deg, lon_deg, abs_alt_m)
+
+    async def land(self) -> None:
+        self._up("land")
+        await self.inner.land()
+
+
+def make_driver(kind: str, faults: Faults | None, max_items: int | None,
+                time_scale: float) -> Any:
+    """A driver of ``kind`` at the mission's start, on the ground; ``max_items``: the mission
+    slots it declares (None: any number); ``faults``: the fake's switches (fake only)."""
+    home = FRAME.to_wgs84(*STOPS[0])
+    if kind == "fake":
+        faults = faults or Faults()
+        if max_items is not None:
+            faults.max_items = max_items
+        return FakeDriver(home, faults=faults, time_scale=time_scale)
+    assert kind == "kinematic" and faults is None, "the kinematic driver has no fault switches"
+    return LinkGap(KinematicDriver(home, max_items=max_items, time_scale=time_scale))
+
+
 # --- the agent in process -----------------------------------------------------------------
 class InProcessAgent:
     """The MAVSDK agent's node on its own asyncio loop (a thread), its driver given."""
 
     def __init__(self, router: Router, fleet: str, driver: VehicleDriver,
-                 monkeypatch: pytest.MonkeyPatch) -> None:
+                 monkeypatch: pytest.MonkeyPatch, track_file: Path | None = None) -> None:
         self.driver = driver
+        self.track_file = track_file
         self.lines: list[tuple[float, dict[str, Any]]] = []
         self._lock = threading.Lock()
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -113,7 +224,8 @@ class InProcessAgent:
     async def _serve(self, session: Any, fleet: str) -> None:
         self._loop = asyncio.get_running_loop()
         self._stop = asyncio.Event()
-        self.node = VehicleAgent(session, fleet, UAV, Options(), link=self.driver)
+        self.node = VehicleAgent(session, fleet, UAV, Options(track_file=self.track_file),
+                                 link=self.driver)
         self.exit_code = await self.node.serve(self._stop, ready=self._ready.set)
 
     def of(self, event: str) -> list[dict[str, Any]]:
@@ -167,14 +279,15 @@ def resync_view(lines: Callable[[], list[dict[str, Any]]]
 @pytest.fixture
 def fly(uav_bus: UavBus, map_service: MapServiceRunner, processes: Processes, router: Router,
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-        ) -> Iterator[Callable[[Faults], tuple[InProcessAgent, FakeDriver]]]:
+        ) -> Iterator[Callable[..., tuple[InProcessAgent, Any]]]:
     agents: list[InProcessAgent] = []
 
-    def start(faults: Faults, time_scale: float = TIME_SCALE
-              ) -> tuple[InProcessAgent, FakeDriver]:
+    def start(kind: str = "fake", faults: Faults | None = None, max_items: int | None = None,
+              time_scale: float = TIME_SCALE) -> tuple[InProcessAgent, Any]:
         planner = start_planner(processes, router, uav_bus.fleet, UAV, tmp_path / "planner.log")
-        driver = FakeDriver(FRAME.to_wgs84(*STOPS[0]), faults=faults, time_scale=time_scale)
-        agent = InProcessAgent(router, uav_bus.fleet, driver, monkeypatch)
+        driver = make_driver(kind, faults, max_items, time_scale)
+        agent = InProcessAgent(router, uav_bus.fleet, driver, monkeypatch,
+                               tmp_path / "track.jsonl")
         agent.planner = planner
         agents.append(agent)
         agent.wait("connected", 10)
@@ -203,10 +316,11 @@ def landed_at_the_end(bus: UavBus, agent: InProcessAgent) -> None:
     assert agent.node.machine.refusals == [] and agent.of("error") == []
 
 
-def test_the_fake_flies_the_mission(uav_bus: UavBus, fly: Any) -> None:
+@pytest.mark.parametrize("kind", DRIVERS)
+def test_the_driver_flies_the_mission(uav_bus: UavBus, fly: Any, kind: str) -> None:
     """The valid twin of every fault below: one upload with the takeoff, no retry, no
     window, no resync, no stream restart."""
-    agent, driver = fly(Faults())
+    agent, driver = fly(kind)
     landed_at_the_end(uav_bus, agent)
     check_flown_in_order(uav_bus, ["T1", "T2", "T3"])
     ups = agent.of("upload")
@@ -219,9 +333,12 @@ def test_the_fake_flies_the_mission(uav_bus: UavBus, fly: Any) -> None:
     assert phases[-1] == ("landing", "landed")
 
 
+@pytest.mark.parametrize("kind", DRIVERS)
 def test_a_route_longer_than_the_autopilot_takes_goes_up_in_windows(
-        uav_bus: UavBus, fly: Any) -> None:
-    agent, driver = fly(Faults(max_items=5))
+        uav_bus: UavBus, fly: Any, kind: str) -> None:
+    """Every driver here declares 5 mission slots (the fake by its switch, the kinematic
+    vehicle by its ``max_items``)."""
+    agent, driver = fly(kind, max_items=5)
     landed_at_the_end(uav_bus, agent)
     check_flown_in_order(uav_bus, ["T1", "T2", "T3"])
     check_windows(agent.of, 5)
@@ -236,7 +353,7 @@ def test_a_route_longer_than_the_autopilot_takes_goes_up_in_windows(
 def test_a_failed_upload_is_reported_and_retried(uav_bus: UavBus, fly: Any, faults: Faults,
                                                  kind: str, says: str) -> None:
     failures = faults.reject_uploads + faults.upload_timeouts
-    agent, driver = fly(faults)
+    agent, driver = fly("fake", faults)
     landed_at_the_end(uav_bus, agent)
     check_flown_in_order(uav_bus, ["T1", "T2", "T3"])
     retries = agent.of("retry")
@@ -248,13 +365,16 @@ def test_a_failed_upload_is_reported_and_retried(uav_bus: UavBus, fly: Any, faul
     assert len(takeoffs) == 1  # one takeoff, once the upload went through
 
 
-@pytest.mark.parametrize("mission_lost", [False, True], ids=["intact", "lost"])
+@pytest.mark.parametrize(("kind", "mission_lost"), [
+    ("fake", False), ("fake", True), ("kinematic", False),
+], ids=["fake-intact", "fake-lost", "kinematic-intact"])
 def test_link_loss_then_reconnect_resyncs_from_the_current_index(
-        uav_bus: UavBus, fly: Any, mission_lost: bool) -> None:
+        uav_bus: UavBus, fly: Any, kind: str, mission_lost: bool) -> None:
     """The link drops after T1 (the stream stops, commands fail; the vehicle flies on); when
     it is back the agent resyncs: an intact mission is flown on as it is, a lost one is
-    uploaded again from where the vehicle is (intact is the valid twin of lost)."""
-    agent, driver = fly(Faults())
+    uploaded again from where the vehicle is (intact is the valid twin of lost). No
+    ``kinematic-lost``: the kinematic vehicle never loses its mission (it never reboots)."""
+    agent, driver = fly(kind)
     wait_until(lambda: reached(uav_bus, "T1"), 90, "T1 reached")
     agent.call(driver.lose_link)
     wait_until(lambda: any(not e["connected"] for e in agent.of("link")), 10, "link lost")
@@ -273,7 +393,7 @@ def test_link_loss_then_reconnect_resyncs_from_the_current_index(
 
 def test_a_failed_position_stream_is_reported_and_the_flight_goes_on(
         uav_bus: UavBus, fly: Any) -> None:
-    agent, driver = fly(Faults())
+    agent, driver = fly("fake")
     wait_until(lambda: reached(uav_bus, "T1"), 90, "T1 reached")
     agent.call(driver.fail_stream)
     stream = agent.wait("stream", 20)
@@ -283,12 +403,16 @@ def test_a_failed_position_stream_is_reported_and_the_flight_goes_on(
     check_flown_in_order(uav_bus, ["T1", "T2", "T3"])
 
 
-def test_a_zone_that_came_during_a_link_loss_is_held_before_once_the_link_is_back(
-        uav_bus: UavBus, fly: Any, map_client: MapClient) -> None:
+@pytest.mark.parametrize("kind", DRIVERS)
+def test_a_zone_that_came_during_a_link_loss_is_held_before_then_the_repair_is_joined(
+        uav_bus: UavBus, fly: Any, map_client: MapClient, processes: Processes,
+        router: Router, tmp_path: Path, kind: str) -> None:
     """Link loss -> hold: with no planner to repair, a zone added across the route while the
     autopilot was not heard is held before as soon as the link is back (the valid twin: the
-    reconnect with no new zone flies on, ``test_link_loss_then_reconnect...[intact]``)."""
-    agent, driver = fly(Faults(), time_scale=1.0)
+    reconnect with no new zone flies on, ``test_link_loss_then_reconnect...[*-intact]``);
+    then, with a planner again, the repaired path is joined and flown to the end, the
+    agent's exact track never inside the zone."""
+    agent, driver = fly(kind, time_scale=1.0)
     agent.wait("started", 90)
     assert agent.planner is not None
     agent.planner.send_signal(signal.SIGKILL)  # no repair comes: the agent's rule must hold
@@ -310,3 +434,14 @@ def test_a_zone_that_came_during_a_link_loss_is_held_before_once_the_link_is_bac
     poly = zone_polygon(zone)
     assert not poly.contains(Point(driver.xy))
     assert agent.node.machine.refusals == []
+    # join the repaired path: a planner again
+    start_planner(processes, router, uav_bus.fleet, UAV, tmp_path / "planner-2.log")
+    agent.wait("resumed", 60)
+    repair = [r for r in agent.of("repair") if r["was_holding"]]
+    assert repair and repair[0]["join_vertex"] >= 0
+    landed_at_the_end(uav_bus, agent)
+    check_flown_in_order(uav_bus, ["T1", "T2", "T3"])
+    track = [(float(p["xy"][0]), float(p["xy"][1]))  # type: ignore[index]
+             for p in read_track(tmp_path / "track.jsonl")]
+    assert len(track) > 10
+    never_enters(track, poly)

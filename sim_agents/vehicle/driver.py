@@ -1,0 +1,434 @@
+"""The simulated vehicle as a :class:`~fleet.vehicle.driver.VehicleDriver`: the kinematic point
+mass of :mod:`sim_agents.vehicle.kinematics`, flying the mission items it is given.
+
+It is a peer of the MAVSDK driver and of the fake one: the shared agent
+(``fleet.vehicle.agent.VehicleAgent``) flies it with the same control logic. The motion is
+the sim's own (its :class:`~sim_agents.vehicle.kinematics.Limits`, its exact trapezoidal
+profile along straight lines, its vertical rate), integrated analytically between events: a
+step of any length ends exactly at the next event (a waypoint reached, a hover over, a climb
+or descent done, a stop after braking) and goes on from there, so the tick length does not
+change the track.
+
+How it flies a MAVLink mission (as an autopilot does, and as the fake does):
+
+- ``DO_CHANGE_SPEED``: executed at once, never reported current; its param2 caps the speed
+  (with ``Limits.max_speed_m_s``);
+- ``NAV_TAKEOFF``: a vertical climb where it stands, at ``climb_rate_m_s``;
+- ``NAV_WAYPOINT``: straight to its point; it turns there without slowing (the sim models no
+  lateral acceleration) unless the waypoint is a *stop*: one with a hover time (param1 > 0,
+  held for that long) or the mission's last waypoint (the mission ends there, in HOLD). The
+  speed along the way never exceeds what lets it brake at ``max_accel_m_s2`` to stand still
+  on the next stop; its altitude moves toward the item's at the vertical rate meanwhile;
+- ``NAV_LAND``: to its point (a stop), then a vertical descent; on the ground it disarms.
+
+**Hold** (:meth:`KinematicDriver.goto`, a reposition): HOLD mode at the point. Moving toward
+it already with room to brake, it brakes onto it; otherwise it first brakes along its
+heading (standing still after ``v² / 2a``), then flies to the point and stops on it.
+:meth:`KinematicDriver.land` brakes likewise, then descends where it is.
+
+Progress (``mission_current``) is reported on every change and once a second; the state
+stream is published every tick (``STEP_S`` wall seconds). ``max_items`` declares how many
+mission items it takes (a longer upload is rejected as too many: the agent then uploads in
+windows); ``None``: any number. It has no fault switches (the fake,
+``fleet.vehicle.fake.FakeDriver``, has them); every command is recorded in ``calls``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from collections.abc import Callable, Sequence
+
+from fleet.contract.geodesy import LocalFrame
+from fleet.vehicle import waits
+from fleet.vehicle.driver import (
+    CMD_DO_CHANGE_SPEED,
+    CMD_NAV_LAND,
+    CMD_NAV_TAKEOFF,
+    CMD_NAV_WAYPOINT,
+    CurrentNotConfirmed,
+    DriverState,
+    LinkError,
+    RouteItem,
+    UploadRejected,
+)
+from sim_agents.vehicle.kinematics import Limits, advance, time_to, vertical
+
+XY = tuple[float, float]
+STEP_S = 0.05
+PROGRESS_EVERY_S = 1.0
+_EPS_M = 1e-9
+_EPS_S = 1e-12
+#: moving toward a hold point within this angle of its heading, it brakes onto the point
+_ALIGNED_COS = math.cos(math.radians(1.0))
+#: events one step may pass through before it gives up the rest of its time (a guard)
+_MAX_EVENTS = 10_000
+
+
+class KinematicDriver:
+    """The simulated vehicle at ``home`` (lon, lat), on the ground, disarmed. ``time_scale``:
+    simulated seconds per wall-clock second (the agent's own clocks are not scaled)."""
+
+    def __init__(self, home: tuple[float, float], *, limits: Limits | None = None,
+                 ground_amsl_m: float = 0.0, max_items: int | None = None,
+                 time_scale: float = 1.0) -> None:
+        self.limits = limits or Limits()
+        self.frame = LocalFrame.at(home)
+        self.ground_amsl_m = ground_amsl_m
+        self.max_items = max_items
+        self.time_scale = time_scale
+        self.state = DriverState()
+        self.on_position: Callable[[], None] | None = None
+        self.calls: list[tuple[str, str]] = []
+        # the truth
+        self.xy: XY = (0.0, 0.0)
+        self.alt_m = 0.0
+        self.speed_m_s = 0.0  # along ``heading``
+        self.heading: XY = (1.0, 0.0)
+        self.vz_m_s = 0.0
+        self.armed = False
+        self.mode = "HOLD"
+        self.items: list[RouteItem] = []
+        self.fence: list[RouteItem] = []
+        self.current = 0
+        self.cruise_m_s = self.limits.max_speed_m_s  # the mission's speed (DO_CHANGE_SPEED)
+        self.hold_xy: XY | None = None
+        self.hold_alt_m: float | None = None
+        self._braking = False  # HOLD / LAND: standing still along the heading first
+        self._hover_left: float | None = None
+        self._progress_at = 0.0
+        self._task: asyncio.Task[None] | None = None
+
+    # --- the interface --------------------------------------------------------------------
+    async def open(self, timeout_s: float) -> float:
+        self.state.connected = True
+        self._publish()
+        self._task = asyncio.create_task(self._run())
+        return 0.0
+
+    async def close(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+            self._task = None
+
+    async def upload_mission(self, specs: Sequence[RouteItem], current: int = 0
+                             ) -> tuple[float, float]:
+        self.calls.append(("upload_mission", f"{len(specs)} items, current {current}"))
+        if self.max_items is not None and len(specs) > self.max_items:
+            raise UploadRejected(f"mission upload: {len(specs)} items, it takes "
+                                 f"{self.max_items} (TOO_MANY_MISSION_ITEMS)", too_many=True)
+        self.items = list(specs)
+        self.current = min(max(current, 0), len(self.items) - 1) if self.items else 0
+        self._hover_left = None
+        self._send_progress()
+        return 0.0, 0.0
+
+    async def mission_matches(self, specs: Sequence[RouteItem]) -> bool:
+        self.calls.append(("mission_matches", ""))
+        return [s.key() for s in self.items] == [s.key() for s in specs]
+
+    async def upload_fence(self, specs: Sequence[RouteItem]) -> int:
+        self.calls.append(("upload_fence", f"{len(specs)} items"))
+        self.fence = list(specs)
+        return len(specs)
+
+    async def wait_current(self, seq: int, total: int, timeout_s: float,
+                           after: int | None = None) -> bool:
+        return await waits.wait_current(self.state, seq, total, timeout_s, after)
+
+    async def set_current(self, seq: int, total: int) -> None:
+        self.calls.append(("set_current", str(seq)))
+        if not 0 <= seq < len(self.items) or total != len(self.items):
+            raise CurrentNotConfirmed(f"item {seq} of {total}: the vehicle holds "
+                                      f"{len(self.items)} items")
+        self.current = seq
+        self._hover_left = None
+        self._send_progress()
+
+    async def start_mission(self) -> None:
+        self.calls.append(("start_mission", ""))
+        if not self.items:
+            raise LinkError("start mission: no mission")
+        if not self.armed:
+            raise LinkError("start mission: not armed")
+        self.mode = "MISSION"
+        self._braking = False
+
+    async def arm(self) -> None:
+        self.calls.append(("arm", ""))
+        self.armed = True
+
+    async def goto(self, lat_deg: float, lon_deg: float, abs_alt_m: float) -> None:
+        self.calls.append(("goto", f"{lat_deg:.7f},{lon_deg:.7f}"))
+        self.mode = "HOLD"
+        self.hold_xy = self.frame.to_local(lon_deg, lat_deg)
+        self.hold_alt_m = abs_alt_m - self.ground_amsl_m if math.isfinite(abs_alt_m) \
+            else self.alt_m
+        self._braking = not self._can_brake_onto(self.hold_xy)
+
+    async def land(self) -> None:
+        self.calls.append(("land", ""))
+        self.mode = "LAND"
+        self._braking = self.speed_m_s > 0.0
+
+    # --- the simulation -------------------------------------------------------------------
+    async def _run(self) -> None:
+        last = time.monotonic()
+        while True:
+            await asyncio.sleep(STEP_S)
+            now = time.monotonic()
+            self.step((now - last) * self.time_scale)
+            last = now
+            if now - self._progress_at >= PROGRESS_EVERY_S and self.items:
+                self._send_progress()
+            self._publish()
+
+    def step(self, dt_s: float) -> None:
+        """Advance ``dt_s`` simulated seconds, event by event (each phase returns the time it
+        used, at most what is left, ending exactly at its event)."""
+        self.vz_m_s = 0.0
+        left = dt_s
+        for _ in range(_MAX_EVENTS):
+            if left <= _EPS_S:
+                return
+            used = self._phase(left)
+            if used <= 0.0 and not self._changed:
+                break  # nothing happens until a command: stand (or float) as it is
+            left -= used
+        self._stand(left)
+
+    _changed = False  # the last phase changed a state without using time (an event)
+
+    def _phase(self, dt: float) -> float:
+        self._changed = False
+        if self.mode == "HOLD":
+            if self._braking:
+                return self._brake(dt)
+            if self.hold_xy is None:
+                return 0.0
+            alt = self.hold_alt_m if self.hold_alt_m is not None else self.alt_m
+            used, _arrived = self._fly_to(self.hold_xy, math.inf, self._v_max(), alt, dt,
+                                          stop_there=True)
+            return used
+        if self.mode == "LAND":
+            return self._brake(dt) if self._braking else self._descend(dt)
+        if self.mode == "MISSION":
+            return self._mission(dt)
+        return 0.0
+
+    def _stand(self, dt: float) -> None:
+        """The rest of a step with nothing to do horizontally: altitude toward the hold's."""
+        self.speed_m_s = 0.0 if not self._braking else self.speed_m_s
+        if dt > 0 and self.mode == "HOLD" and self.hold_alt_m is not None and self.alt_m > 0:
+            self.alt_m, self.vz_m_s = vertical(self.alt_m, self.hold_alt_m,
+                                               self.limits.climb_rate_m_s, dt)
+
+    def _mission(self, dt: float) -> float:
+        while self.current < len(self.items) and \
+                self.items[self.current].command == CMD_DO_CHANGE_SPEED:
+            speed = self.items[self.current].param2
+            if speed > 0:
+                self.cruise_m_s = speed
+            self._advance()
+        if self.current >= len(self.items):
+            self._end_mission()
+            return 0.0
+        item = self.items[self.current]
+        if item.command == CMD_NAV_TAKEOFF:
+            used = self._climb(item.z, dt)
+            if self.alt_m == item.z:
+                self._advance()
+            return used
+        if item.command == CMD_NAV_WAYPOINT:
+            if self._hover_left is not None:
+                used = min(dt, self._hover_left)
+                self._hover_left -= used
+                self.alt_m, self.vz_m_s = vertical(self.alt_m, item.z,
+                                                   self.limits.climb_rate_m_s, used)
+                if self._hover_left <= _EPS_S:
+                    self._hover_left = None
+                    if self._last_nav(self.current):
+                        self._end_mission()
+                    else:
+                        self._advance()
+                return used
+            used, arrived = self._fly_to(self._item_xy(item), self._stop_m(),
+                                         self._v_max(), item.z, dt,
+                                         stop_there=self._is_stop(self.current))
+            if arrived:
+                if self._is_stop(self.current):
+                    self._hover_left = max(item.param1, 0.0)
+                    self._changed = True
+                else:
+                    self._advance()
+            return used
+        if item.command == CMD_NAV_LAND:
+            used, arrived = self._fly_to(self._item_xy(item), self._stop_m(), self._v_max(),
+                                         None, dt, stop_there=True)
+            if arrived:
+                return used + self._descend(dt - used)
+            return used
+        self._advance()
+        return 0.0
+
+    def _end_mission(self) -> None:
+        self.mode, self.hold_xy, self.hold_alt_m = "HOLD", self.xy, self.alt_m
+        self._braking = self.speed_m_s > 0.0
+        self._changed = True
+
+    def _advance(self) -> None:
+        self.current += 1
+        self._changed = True
+        self._send_progress()
+
+    # --- the route ahead ------------------------------------------------------------------
+    def _item_xy(self, item: RouteItem) -> XY:
+        return self.frame.to_local(item.y / 1e7, item.x / 1e7)
+
+    def _v_max(self) -> float:
+        return min(self.limits.max_speed_m_s, self.cruise_m_s)
+
+    def _last_nav(self, i: int) -> bool:
+        return not any(it.command in (CMD_NAV_WAYPOINT, CMD_NAV_LAND)
+                       for it in self.items[i + 1:])
+
+    def _is_stop(self, i: int) -> bool:
+        """Item ``i`` is one the vehicle must stand still on (module docstring)."""
+        item = self.items[i]
+        if item.command == CMD_NAV_LAND:
+            return True
+        if item.command != CMD_NAV_WAYPOINT:
+            return False
+        nxt = next((it for it in self.items[i + 1:]
+                    if it.command in (CMD_NAV_WAYPOINT, CMD_NAV_LAND)), None)
+        return item.param1 > 0 or nxt is None or nxt.command == CMD_NAV_TAKEOFF
+
+    def _stop_m(self) -> float:
+        """The distance along the route to the next stop (from here, through the waypoints
+        from the current one on)."""
+        here, total = self.xy, 0.0
+        for i in range(self.current, len(self.items)):
+            item = self.items[i]
+            if item.command not in (CMD_NAV_WAYPOINT, CMD_NAV_LAND):
+                continue
+            point = self._item_xy(item)
+            total += math.dist(here, point)
+            here = point
+            if self._is_stop(i):
+                return total
+        return total
+
+    # --- motion ---------------------------------------------------------------------------
+    def _can_brake_onto(self, point: XY) -> bool:
+        """Moving toward ``point`` (within ``_ALIGNED_COS``) with room to brake, or still."""
+        v = self.speed_m_s
+        if v <= 0.0:
+            return True
+        d = math.dist(self.xy, point)
+        if d <= _EPS_M:
+            return False
+        ux, uy = (point[0] - self.xy[0]) / d, (point[1] - self.xy[1]) / d
+        aligned = ux * self.heading[0] + uy * self.heading[1] >= _ALIGNED_COS
+        return aligned and v * v <= 2.0 * self.limits.max_accel_m_s2 * d + _EPS_M
+
+    def _brake(self, dt: float) -> float:
+        """Brake along the heading at ``max_accel_m_s2`` until standing still."""
+        a = self.limits.max_accel_m_s2
+        v = self.speed_m_s
+        t_stop = v / a
+        used = min(dt, t_stop)
+        speed, moved = advance(v, v * v / (2.0 * a), used, v, a)
+        self._move(moved)
+        self.speed_m_s = speed if used < t_stop else 0.0
+        if self.speed_m_s <= 0.0:
+            self.speed_m_s = 0.0
+            self._braking = False
+            self._changed = True
+        return used
+
+    def _fly_to(self, point: XY, stop_m: float, v_max: float, alt_m: float | None, dt: float,
+                stop_there: bool) -> tuple[float, bool]:
+        """Along the straight line to ``point`` for at most ``dt`` (``stop_m``: the distance to
+        the next stop, ≥ the distance to ``point``; ``stop_there``: ``point`` is it); returns
+        (time used, arrived)."""
+        d = math.dist(self.xy, point)
+        if stop_there:
+            stop_m = d
+        a = self.limits.max_accel_m_s2
+        if d <= _EPS_M:
+            self.xy = point
+            if stop_there:
+                self.speed_m_s = 0.0
+            return 0.0, True
+        self.heading = ((point[0] - self.xy[0]) / d, (point[1] - self.xy[1]) / d)
+        stop_m = max(stop_m, d)
+        t_reach = time_to(self.speed_m_s, stop_m, d, v_max, a)
+        used = min(dt, t_reach)
+        speed, moved = advance(self.speed_m_s, stop_m, used, v_max, a)
+        if alt_m is not None:
+            self.alt_m, self.vz_m_s = vertical(self.alt_m, alt_m, self.limits.climb_rate_m_s,
+                                               used)
+        if used >= t_reach:
+            self.xy = point
+            self.speed_m_s = 0.0 if stop_there else speed
+            return used, True
+        self._move(min(moved, d))
+        self.speed_m_s = speed
+        return used, False
+
+    def _move(self, distance_m: float) -> None:
+        hx, hy = self.heading
+        self.xy = (self.xy[0] + hx * distance_m, self.xy[1] + hy * distance_m)
+
+    def _climb(self, alt_m: float, dt: float) -> float:
+        rate = self.limits.climb_rate_m_s
+        used = min(dt, abs(alt_m - self.alt_m) / rate)
+        self.speed_m_s = 0.0
+        if used <= 0.0:
+            self.alt_m = alt_m
+            return 0.0
+        self.alt_m, self.vz_m_s = vertical(self.alt_m, alt_m, rate, used)
+        return used
+
+    def _descend(self, dt: float) -> float:
+        used = self._climb(0.0, dt)
+        if self.alt_m <= 0.0:
+            self.alt_m = 0.0
+            self.armed = False
+            self.mode, self.hold_xy, self.hold_alt_m = "HOLD", None, None
+            self._changed = True
+        return used
+
+    # --- the state stream -----------------------------------------------------------------
+    def _send_progress(self) -> None:
+        if not self.items:
+            return
+        s = self.state
+        s.mission_current, s.mission_total = self.current, len(self.items)
+        s.progress_seq += 1
+        self._progress_at = time.monotonic()
+
+    def _publish(self) -> None:
+        s = self.state
+        in_air = self.alt_m > 0.1
+        s.armed = self.armed
+        s.in_air = in_air
+        s.air_known = True
+        s.flight_mode = self.mode
+        s.landed_state = "IN_AIR" if in_air else "ON_GROUND"
+        if self.mode == "LAND" and in_air:
+            s.landed_state = "LANDING"
+        hx, hy = self.heading
+        v = self.speed_m_s
+        s.velocity_ned = (hy * v, hx * v, -self.vz_m_s)
+        s.lon_deg, s.lat_deg = self.frame.to_wgs84(*self.xy)
+        s.rel_alt_m = self.alt_m
+        s.abs_alt_m = self.ground_amsl_m + self.alt_m
+        s.position_seen = True
+        s.position_at = time.monotonic()
+        if self.on_position is not None:
+            self.on_position()

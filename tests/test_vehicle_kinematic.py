@@ -1,0 +1,130 @@
+"""The kinematic sim driver itself (``sim_agents.vehicle.driver.KinematicDriver``), in process,
+no bus, stepped by hand in simulated time (deterministic): it flies a MAVLink mission with
+the sim's own kinematics, exactly along the route, the same whatever the step length."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import Coroutine
+from pathlib import Path
+from typing import Any
+
+import pytest
+from shapely.geometry import LineString, Point
+
+from fleet.vehicle.driver import (
+    CMD_NAV_LAND,
+    CMD_NAV_WAYPOINT,
+    UploadRejected,
+    VehicleDriver,
+)
+from sim_agents.vehicle import driver as driver_module
+from sim_agents.vehicle.driver import KinematicDriver
+from sim_agents.vehicle.kinematics import Limits
+from tests.test_architecture import defined_names, imported_modules
+from tests.test_vehicle_fake import FRAME, HOME, ROUTE, item
+
+LIMITS = Limits(max_speed_m_s=15.0, max_accel_m_s2=4.0, climb_rate_m_s=3.0)
+
+
+def run(coro: Coroutine[Any, Any, Any]) -> Any:
+    return asyncio.run(coro)
+
+
+def flying(route: list[Any] = ROUTE) -> KinematicDriver:
+    d = KinematicDriver(HOME, limits=LIMITS)
+    run(d.upload_mission(route, 0))
+    run(d.arm())
+    run(d.start_mission())
+    return d
+
+
+def waypoints(d: KinematicDriver) -> list[tuple[float, float]]:
+    return [d._item_xy(it) for it in d.items if it.command in (CMD_NAV_WAYPOINT, CMD_NAV_LAND)]
+
+
+def test_it_is_a_vehicle_driver() -> None:
+    driver: VehicleDriver = KinematicDriver(HOME)  # mypy checks the protocol here
+    assert driver.state.connected is False
+
+
+def test_it_flies_the_mission_exactly_along_the_route_and_lands() -> None:
+    d = flying()
+    line = LineString([(0.0, 0.0), *waypoints(d)])
+    top, seen, t = 0.0, [d.current], 0.0
+    while (d.armed or t == 0.0) and t < 120.0:
+        d.step(0.05)
+        t += 0.05
+        assert line.distance(Point(d.xy)) < 1e-9  # never off the route (no corner cut)
+        assert d.speed_m_s <= 15.0 + 1e-9  # DO_CHANGE_SPEED says 20: the sim's limit caps it
+        top = max(top, d.alt_m)
+        seen.append(d.current)
+    assert not d.armed and d.alt_m == 0.0 and d.mode == "HOLD"
+    assert math.dist(d.xy, waypoints(d)[-1]) < 1e-9
+    assert top == pytest.approx(10.0) and seen == sorted(seen)
+    assert 1 not in seen  # DO_CHANGE_SPEED (item 1) is never current
+
+
+def test_a_step_of_any_length_flies_the_same_track() -> None:
+    """Integrated between events: 0.05 s steps and 1.3 s steps meet at the same points."""
+    fine, coarse = flying(), flying()
+    for _ in range(30):
+        for _ in range(26):
+            fine.step(0.05)
+        coarse.step(1.3)
+        assert math.dist(fine.xy, coarse.xy) < 1e-6
+        assert fine.alt_m == pytest.approx(coarse.alt_m, abs=1e-6)
+        assert fine.current == coarse.current
+
+
+def test_it_stands_still_on_a_hover_waypoint_for_its_hover_time() -> None:
+    route = [*ROUTE[:2], item(CMD_NAV_WAYPOINT, (40.0, 0.0), param1=4.0), *ROUTE[3:]]
+    d = flying(route)
+    t, at_wp = 0.0, []
+    while d.armed and t < 120.0:
+        d.step(0.1)
+        t += 0.1
+        if math.dist(d.xy, waypoints(d)[0]) < 1e-9 and d.current == 2:
+            at_wp.append(t)
+            assert d.speed_m_s == 0.0
+    assert at_wp and at_wp[-1] - at_wp[0] == pytest.approx(4.0, abs=0.2)
+
+
+def test_a_hold_brakes_along_its_heading_then_stands_on_the_point() -> None:
+    """Told to hold where it is at speed, it brakes at its acceleration (``v² / 2a`` on) and
+    flies back; the twin: a point ahead with room to brake is never passed."""
+    for ahead in (0.0, 30.0):
+        d = flying([*ROUTE[:2], item(CMD_NAV_WAYPOINT, (300.0, 0.0)), *ROUTE[3:]])
+        while d.speed_m_s < 12.0:
+            d.step(0.05)
+        x0, v = d.xy[0], d.speed_m_s
+        lon, lat = FRAME.to_wgs84(x0 + ahead, 0.0)
+        run(d.goto(lat, lon, d.alt_m))
+        far = x0
+        for _ in range(400):
+            d.step(0.05)
+            far = max(far, d.xy[0])
+        assert d.mode == "HOLD" and d.speed_m_s == 0.0
+        assert math.dist(d.xy, d.hold_xy or (math.inf, math.inf)) < 1e-9
+        if ahead == 0.0:
+            assert far - x0 == pytest.approx(v * v / (2 * LIMITS.max_accel_m_s2), abs=1e-3)
+        else:
+            assert far <= x0 + ahead + 1e-9
+
+
+def test_a_mission_longer_than_it_declares_is_rejected_with_its_twin() -> None:
+    d = KinematicDriver(HOME, max_items=4)
+    with pytest.raises(UploadRejected) as too_long:
+        run(d.upload_mission(ROUTE))
+    assert too_long.value.too_many and d.items == []
+    run(d.upload_mission(ROUTE[:4]))  # the twin: short enough
+    assert run(d.mission_matches(ROUTE[:4])) and not run(d.mission_matches(ROUTE))
+    assert [name for name, _ in d.calls] == ["upload_mission"] * 2 + ["mission_matches"] * 2
+
+
+def test_it_uses_the_sims_kinematics_not_a_copy() -> None:
+    path = Path(driver_module.__file__)
+    assert {"sim_agents.vehicle.kinematics.advance", "sim_agents.vehicle.kinematics.time_to",
+            "sim_agents.vehicle.kinematics.vertical"} <= imported_modules(path)
+    assert not defined_names(path) & {"advance", "time_to", "vertical", "Limits", "_phases"}
