@@ -1,15 +1,17 @@
 """One conformance suite for every vehicle driver: the same scenario, the same assertions.
 
-Drivers: the kinematic sim (``sim_agents.vehicle``) and MAVSDK flying the emulated autopilot
-(``agents.mavsdk_vehicle`` + ``sim_agents.autopilot``). Both are real processes with a real
-planner agent, map service and router on loopback; every process is killed by PID at teardown.
-Both write the exact track log (``fleet.vehicle.shell.TrackLog``), so "never entered the zone"
-is checked exactly (shapely) on what each one flew, not on 5 Hz telemetry.
+Drivers: the kinematic sim (``sim_agents.vehicle``), MAVSDK flying the emulated autopilot
+(``agents.mavsdk_vehicle`` + ``sim_agents.autopilot``), and the shared vehicle agent flying the
+sim's kinematics as a driver (``sim_agents.vehicle --driver kinematic``: the opt-in entry).
+All are real processes with a real planner agent, map service and router on loopback; every
+process is killed by PID at teardown. All write the exact track log
+(``fleet.vehicle.shell.TrackLog``), so "never entered the zone" is checked exactly (shapely) on
+what each one flew, not on 5 Hz telemetry.
 
 The driver-level faults (upload rejected, timeout, windows, link loss and resync, stream
-failure) are in tests/test_vehicle_driver.py: the MAVSDK agent's control logic in process
-behind ``fleet.vehicle.driver.VehicleDriver`` with the fake driver, and the same assertions on
-MAVSDK + emulator in tests/test_mavsdk_vehicle_e2e.py (see docs/vehicles.md).
+failure) are in tests/test_vehicle_driver.py: the shared agent's control logic in process
+behind ``fleet.vehicle.driver.VehicleDriver`` with the fake and kinematic drivers, and the
+same assertions on MAVSDK + emulator in tests/test_mavsdk_vehicle_e2e.py (see docs/vehicles.md).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import pytest
 from shapely.geometry import Point
 
 from fleet.contract import messages as wire
+from fleet.contract.errors import ExitCode
 from fleet.services.map_client import MapClient
 from tests.conftest import FRAME, MapServiceRunner, Processes, Router, square_zone, wait_until
 from tests.fleet_fixtures import (
@@ -45,7 +48,7 @@ UAV = "c1"
 SCALE = "10"
 #: start, three targets, final (local metres)
 STOPS = [(0.0, 0.0), (250.0, 150.0), (500.0, 0.0), (750.0, 150.0), (1000.0, 0.0)]
-DRIVERS = ["sim", "mavsdk"]
+DRIVERS = ["sim", "mavsdk", "kinematic"]
 
 uav_bus = uav_bus_fixture(UAV)
 
@@ -68,6 +71,14 @@ def start_vehicle(driver: str, processes: Processes, router: Router, fleet: str,
                                             "--start", f"{lon},{lat}", "--track-file",
                                             str(track)), tmp_path / "vehicle.log")
         wait_ready_line(proc, 20)
+        return Driven(driver, proc, track)
+    if driver == "kinematic":  # the shared agent, its events read (it prints many)
+        lon, lat = FRAME.to_wgs84(*STOPS[0])
+        proc = processes.start(vehicle_argv(router, fleet, UAV, "--driver", "kinematic",
+                                            "--time-scale", SCALE, "--start", f"{lon},{lat}",
+                                            "--track-file", str(track)),
+                               tmp_path / "vehicle.log")
+        Events(proc).wait("ready", 30)
         return Driven(driver, proc, track)
     port = free_udp_port()
     start_autopilot(processes, port, tmp_path / "autopilot.log")
@@ -129,3 +140,18 @@ def test_holds_before_a_zone_the_path_enters_then_joins_the_repaired_path(
     never_enters(track, poly)
     end = uav_bus.last_telemetry()
     assert end is not None and Point(local(end.position)).distance(Point(STOPS[-1])) < 3.0
+
+
+@pytest.mark.parametrize(("extra", "says"), [
+    ([], "needs --start"),
+    (["--start", "11.0,48.0", "--state-file", "state.json"], "--state-file"),
+    (["--start", "11.0,48.0", "--fault-crash-after-s", "3"], "--fault-crash-after-s"),
+], ids=["no-start", "state-file", "fault"])
+def test_the_kinematic_entry_refuses_what_it_cannot_do_yet(
+        extra: list[str], says: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """A usage error (exit 2, said on stderr) before the bus is opened; the valid twin is
+    ``test_holds_before_a_zone...[kinematic]`` (``--start`` given, no node-only flag)."""
+    from sim_agents.vehicle.__main__ import main
+
+    assert main(["--uav", UAV, "--driver", "kinematic", *extra]) == ExitCode.USAGE
+    assert says in capsys.readouterr().err

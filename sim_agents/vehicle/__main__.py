@@ -1,5 +1,10 @@
 """``python -m sim_agents.vehicle --uav ID [flags]``: run one simulated UAV.
 
+``--driver node`` (the default) runs the sim's own vehicle node (``node.VehicleNode``);
+``--driver kinematic`` (opt-in) runs the one vehicle agent (``fleet.vehicle.agent``, the MAVSDK
+agent's control logic) flying the sim's kinematics as a driver (``driver.KinematicDriver``);
+it needs ``--start`` and takes neither ``--state-file`` nor the fault flags (yet).
+
 Prints one JSON line ``{"event": "ready", ...}`` on stdout once it serves (it has the fleet's
 origin from the map service and its subscriptions are declared); stops on SIGINT or SIGTERM.
 Exit codes: 0 stopped, 2 bad usage, 3 the bus could not be opened, 70 an injected crash
@@ -12,12 +17,17 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from fleet.cli.argtypes import fraction, lon_lat, non_negative, positive
 from fleet.cli.service import Service, add_service_arguments, run_service
+from fleet.contract.errors import UsageError
 from fleet.contract.keys import check_chunk
 from sim_agents.vehicle.kinematics import Limits
 from sim_agents.vehicle.node import Options, VehicleNode
+
+if TYPE_CHECKING:  # the default node is threads and queues: asyncio only for --driver kinematic
+    import asyncio
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -28,6 +38,10 @@ def build_parser() -> argparse.ArgumentParser:
         "progress; independently holds before any active zone it knows of.",
     )
     p.add_argument("--uav", required=True, help="the UAV id (keys uav/<ID>/...)")
+    p.add_argument("--driver", choices=("node", "kinematic"), default="node",
+                   help="node: the sim's own vehicle node (default); kinematic: the shared "
+                   "vehicle agent flying the sim's kinematics as a driver (opt-in; needs "
+                   "--start, no --state-file or fault flags)")
     p.add_argument("--start", type=lon_lat, default=None, metavar="LON,LAT",
                    help="where it stands on the ground at start (default: the first path's "
                    "first point)")
@@ -67,10 +81,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     return run_service("sim_agents.vehicle", build_parser().parse_args(argv), serve)
 
 
-def serve(svc: Service) -> None:
+def serve(svc: Service) -> int | None:
     args = svc.args
     fleet = svc.fleet
     check_chunk(args.uav)
+    if args.driver == "kinematic":
+        return serve_kinematic(svc)
     options = Options(
         start=args.start, rate_hz=args.rate_hz, time_scale=args.time_scale,
         limits=Limits(args.max_speed_m_s, args.max_accel_m_s2, args.climb_rate_m_s),
@@ -81,6 +97,41 @@ def serve(svc: Service) -> None:
     node = VehicleNode(svc.open_bus(), fleet, args.uav, options)
     node.serve(svc.stop, lambda: svc.ready(fleet=fleet, uav=args.uav,
                                            time_scale=args.time_scale, rate_hz=args.rate_hz))
+    return None
+
+
+#: flags of the sim node that the kinematic driver does not have yet (dest, default)
+NODE_ONLY = (("state_file", None), ("fault_drop_telemetry", 0.0), ("fault_delay_s", 0.0),
+             ("fault_crash_after_s", None))
+
+
+def serve_kinematic(svc: Service) -> int | None:
+    """The shared vehicle agent flying :class:`~sim_agents.vehicle.driver.KinematicDriver`."""
+    from fleet.vehicle.agent import Options as AgentOptions
+    from fleet.vehicle.agent import VehicleAgent
+    from sim_agents.vehicle.driver import KinematicDriver
+
+    args = svc.args
+    fleet = svc.fleet
+    if args.start is None:
+        raise UsageError("--driver kinematic needs --start LON,LAT (where it stands)")
+    given = [f"--{dest.replace('_', '-')}" for dest, default in NODE_ONLY
+             if getattr(args, dest) != default]
+    if given:
+        raise UsageError(f"--driver kinematic does not take {', '.join(given)} (yet)")
+    limits = Limits(args.max_speed_m_s, args.max_accel_m_s2, args.climb_rate_m_s)
+    options = AgentOptions(connect="kinematic", rate_hz=args.rate_hz, geofence=False,
+                           map_lease_s=args.map_lease_s, track_file=args.track_file)
+    session = svc.open_bus()
+
+    async def run(stop: asyncio.Event) -> int:
+        driver = KinematicDriver(args.start, limits=limits, time_scale=args.time_scale)
+        agent = VehicleAgent(session, fleet, args.uav, options, driver)
+        return await agent.serve(stop, lambda: svc.ready(
+            fleet=fleet, uav=args.uav, driver="kinematic", time_scale=args.time_scale,
+            rate_hz=args.rate_hz))
+
+    return svc.run_async(run)
 
 
 if __name__ == "__main__":
