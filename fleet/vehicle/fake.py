@@ -24,34 +24,30 @@ Fault switches (:class:`Faults`, changed at any time by the test):
   while the link is up; it is counted as a restart every ``STREAM_STALE_S`` (as the MAVSDK
   driver's supervisor does).
 
-Every command the driver receives is recorded in :attr:`FakeDriver.calls` (name, detail).
+Every command the driver receives is recorded in :attr:`FakeDriver.calls` (name, detail). The
+mission it holds, the commands and the state stream are every in-process autopilot's
+(``fleet.vehicle.inprocess.InProcessAutopilot``); the flight and the switches are the fake's.
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
-from fleet.contract.geodesy import LocalFrame
-from fleet.vehicle import waits
 from fleet.vehicle.driver import (
     CMD_DO_CHANGE_SPEED,
     CMD_NAV_LAND,
     CMD_NAV_TAKEOFF,
     CMD_NAV_WAYPOINT,
-    CurrentNotConfirmed,
-    DriverState,
     LinkError,
     RouteItem,
     UploadRejected,
 )
+from fleet.vehicle.inprocess import InProcessAutopilot
 
-STEP_S = 0.05
-PROGRESS_EVERY_S = 1.0
 STREAM_STALE_S = 3.0
 
 
@@ -63,39 +59,21 @@ class Faults:
     upload_timeout_s: float = 0.5
 
 
-class FakeDriver:
+class FakeDriver(InProcessAutopilot):
     """A simulated autopilot at ``home`` (lon, lat), on the ground, disarmed. ``time_scale``
     speeds the flight up (the hover times and motion; the agent's own clocks are not)."""
 
     def __init__(self, home: tuple[float, float], *, ground_amsl_m: float = 0.0,
                  speed_m_s: float = 10.0, climb_m_s: float = 5.0,
                  faults: Faults | None = None, time_scale: float = 1.0) -> None:
-        self.time_scale = time_scale  # simulated seconds per wall-clock second
-        self.frame = LocalFrame.at(home)
-        self.ground_amsl_m = ground_amsl_m
+        super().__init__(home, ground_amsl_m=ground_amsl_m, time_scale=time_scale)
         self.faults = faults or Faults()
-        self.state = DriverState()
-        self.on_position: Callable[[], None] | None = None
-        self.calls: list[tuple[str, str]] = []
-        # the truth (what the vehicle does, heard or not)
-        self.xy = (0.0, 0.0)
-        self.alt_m = 0.0
         self.velocity = (0.0, 0.0, 0.0)  # east, north, up
-        self.armed = False
-        self.mode = "HOLD"
         self.speed_m_s = speed_m_s
         self.climb_m_s = climb_m_s
-        self.items: list[RouteItem] = []
-        self.fence: list[RouteItem] = []
-        self.current = 0
-        self.hold_xy: tuple[float, float] | None = None
-        self.hold_alt_m: float | None = None
-        self._hover_left: float | None = None
-        self._progress_at = 0.0
         self._link_up = False
         self._stream_up = True
         self._stale_since: float | None = None
-        self._task: asyncio.Task[None] | None = None
 
     # --- fault switches -------------------------------------------------------------------
     def lose_link(self) -> None:
@@ -119,29 +97,17 @@ class FakeDriver:
         self._stream_up = True
         self._stale_since = None
 
-    # --- the interface --------------------------------------------------------------------
+    # --- the hooks of InProcessAutopilot --------------------------------------------------
     async def open(self, timeout_s: float) -> float:
         self._link_up = True
-        self.state.connected = True
-        self._publish()
-        self._task = asyncio.create_task(self._run())
-        return 0.0
-
-    async def close(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-            self._task = None
+        return await super().open(timeout_s)
 
     def _command(self, name: str, detail: str = "") -> None:
-        self.calls.append((name, detail))
+        super()._command(name, detail)
         if not self._link_up:
             raise LinkError(f"{name}: the link is down")
 
-    async def upload_mission(self, specs: Sequence[RouteItem], current: int = 0
-                             ) -> tuple[float, float]:
-        self._command("upload_mission", f"{len(specs)} items, current {current}")
+    async def _check_upload(self, specs: Sequence[RouteItem]) -> None:
         f = self.faults
         if f.upload_timeouts > 0:
             f.upload_timeouts -= 1
@@ -152,75 +118,25 @@ class FakeDriver:
             raise UploadRejected("mission upload: DENIED")
         if f.max_items is not None and len(specs) > f.max_items:
             raise UploadRejected("mission upload: TOO_MANY_MISSION_ITEMS", too_many=True)
-        self.items = list(specs)
-        self.current = min(max(current, 0), len(self.items) - 1) if self.items else 0
-        self._hover_left = None
-        self._send_progress()
-        return 0.0, 0.0
 
-    async def mission_matches(self, specs: Sequence[RouteItem]) -> bool:
-        self._command("mission_matches")
-        return [s.key() for s in self.items] == [s.key() for s in specs]
+    def _linked(self) -> bool:
+        return self._link_up
 
-    async def upload_fence(self, specs: Sequence[RouteItem]) -> int:
-        self._command("upload_fence", f"{len(specs)} items")
-        self.fence = list(specs)
-        return len(specs)
+    def _position_flows(self) -> bool:
+        if self._stream_up:
+            return True
+        s, now = self.state, time.monotonic()
+        if self._stale_since is not None and now - self._stale_since >= STREAM_STALE_S:
+            self._stale_since = now  # one restart per silence, as the MAVSDK driver
+            s.stream_restarts["position"] = s.stream_restarts.get("position", 0) + 1
+            s.stream_errors["position"] = f"no position for {STREAM_STALE_S:g} s"
+        return False
 
-    async def wait_current(self, seq: int, total: int, timeout_s: float,
-                           after: int | None = None) -> bool:
-        """Wait until the autopilot reports ``seq`` of a ``total``-item mission (a
-        MISSION_CURRENT sample newer than ``after``); False on timeout."""
-        return await waits.wait_current(self.state, seq, total, timeout_s, after)
-
-    async def set_current(self, seq: int, total: int) -> None:
-        self._command("set_current", str(seq))
-        if not 0 <= seq < len(self.items) or total != len(self.items):
-            raise CurrentNotConfirmed(f"item {seq} of {total}: the autopilot holds "
-                                      f"{len(self.items)} items")
-        self.current = seq
-        self._hover_left = None
-        self._send_progress()
-
-    async def start_mission(self) -> None:
-        self._command("start_mission")
-        if not self.items:
-            raise LinkError("start mission: no mission")
-        if not self.armed:
-            raise LinkError("start mission: not armed")
-        self.mode = "MISSION"
-
-    async def arm(self) -> None:
-        self._command("arm")
-        self.armed = True
-
-    async def goto(self, lat_deg: float, lon_deg: float, abs_alt_m: float) -> None:
-        self._command("goto", f"{lat_deg:.7f},{lon_deg:.7f}")
-        self.mode = "HOLD"
-        self.hold_xy = self.frame.to_local(lon_deg, lat_deg)
-        self.hold_alt_m = abs_alt_m - self.ground_amsl_m if math.isfinite(abs_alt_m) \
-            else self.alt_m
-
-    async def land(self) -> None:
-        self._command("land")
-        self.mode = "LAND"
+    def velocity_enu(self) -> tuple[float, float, float]:
+        return self.velocity
 
     # --- the simulation -------------------------------------------------------------------
-    async def _run(self) -> None:
-        last = time.monotonic()
-        while True:
-            await asyncio.sleep(STEP_S)
-            now = time.monotonic()
-            self._step((now - last) * self.time_scale)
-            last = now
-            if now - self._progress_at >= PROGRESS_EVERY_S and self.items:
-                self._send_progress()
-            self._publish()
-
-    def _item_xy(self, item: RouteItem) -> tuple[float, float]:
-        return self.frame.to_local(item.y / 1e7, item.x / 1e7)
-
-    def _step(self, dt: float) -> None:
+    def step(self, dt: float) -> None:
         self.velocity = (0.0, 0.0, 0.0)
         if dt <= 0:
             return
@@ -292,41 +208,3 @@ class FakeDriver:
             self.armed = False
             self.mode = "HOLD"
             self.hold_xy = None
-
-    # --- the state stream -----------------------------------------------------------------
-    def _send_progress(self) -> None:
-        if not self._link_up or not self.items:
-            return
-        s = self.state
-        s.mission_current, s.mission_total = self.current, len(self.items)
-        s.progress_seq += 1
-        self._progress_at = time.monotonic()
-
-    def _publish(self) -> None:
-        if not self._link_up:
-            return
-        s = self.state
-        in_air = self.alt_m > 0.1
-        s.armed = self.armed
-        s.in_air = in_air
-        s.air_known = True
-        s.flight_mode = self.mode
-        s.landed_state = "IN_AIR" if in_air else "ON_GROUND"
-        if self.mode == "LAND" and in_air:
-            s.landed_state = "LANDING"
-        if not self._stream_up:
-            now = time.monotonic()
-            if self._stale_since is not None and now - self._stale_since >= STREAM_STALE_S:
-                self._stale_since = now  # one restart per silence, as the MAVSDK driver
-                s.stream_restarts["position"] = s.stream_restarts.get("position", 0) + 1
-                s.stream_errors["position"] = f"no position for {STREAM_STALE_S:g} s"
-            return
-        e, n, u = self.velocity
-        s.velocity_ned = (n, e, -u)
-        s.lon_deg, s.lat_deg = self.frame.to_wgs84(*self.xy)
-        s.rel_alt_m = self.alt_m
-        s.abs_alt_m = self.ground_amsl_m + self.alt_m
-        s.position_seen = True
-        s.position_at = time.monotonic()
-        if self.on_position is not None:
-            self.on_position()

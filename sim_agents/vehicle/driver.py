@@ -27,38 +27,31 @@ heading (standing still after ``v² / 2a``), then flies to the point and stops o
 :meth:`KinematicDriver.land` brakes likewise, then descends where it is.
 
 Progress (``mission_current``) is reported on every change and once a second; the state
-stream is published every tick (``STEP_S`` wall seconds). ``max_items`` declares how many
+stream is published every tick (``inprocess.STEP_S`` wall seconds). ``max_items`` declares how many
 mission items it takes (a longer upload is rejected as too many: the agent then uploads in
 windows); ``None``: any number. It has no fault switches (the fake,
-``fleet.vehicle.fake.FakeDriver``, has them); every command is recorded in ``calls``.
+``fleet.vehicle.fake.FakeDriver``, has them); every command is recorded in ``calls``. The
+mission it holds, the commands and the state stream are every in-process autopilot's
+(``fleet.vehicle.inprocess.InProcessAutopilot``); the flight is the sim's.
 """
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
 import math
-import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
-from fleet.contract.geodesy import LocalFrame
-from fleet.vehicle import waits
 from fleet.vehicle.driver import (
     CMD_DO_CHANGE_SPEED,
     CMD_NAV_LAND,
     CMD_NAV_TAKEOFF,
     CMD_NAV_WAYPOINT,
-    CurrentNotConfirmed,
-    DriverState,
-    LinkError,
     RouteItem,
     UploadRejected,
 )
+from fleet.vehicle.inprocess import InProcessAutopilot
 from sim_agents.vehicle.kinematics import Limits, advance, time_to, vertical
 
 XY = tuple[float, float]
-STEP_S = 0.05
-PROGRESS_EVERY_S = 1.0
 _EPS_M = 1e-9
 _EPS_S = 1e-12
 #: moving toward a hold point within this angle of its heading, it brakes onto the point
@@ -67,126 +60,42 @@ _ALIGNED_COS = math.cos(math.radians(1.0))
 _MAX_EVENTS = 10_000
 
 
-class KinematicDriver:
+class KinematicDriver(InProcessAutopilot):
     """The simulated vehicle at ``home`` (lon, lat), on the ground, disarmed. ``time_scale``:
     simulated seconds per wall-clock second (the agent's own clocks are not scaled)."""
 
     def __init__(self, home: tuple[float, float], *, limits: Limits | None = None,
                  ground_amsl_m: float = 0.0, max_items: int | None = None,
                  time_scale: float = 1.0) -> None:
+        super().__init__(home, ground_amsl_m=ground_amsl_m, time_scale=time_scale)
         self.limits = limits or Limits()
-        self.frame = LocalFrame.at(home)
-        self.ground_amsl_m = ground_amsl_m
         self.max_items = max_items
-        self.time_scale = time_scale
-        self.state = DriverState()
-        self.on_position: Callable[[], None] | None = None
-        self.calls: list[tuple[str, str]] = []
-        # the truth
-        self.xy: XY = (0.0, 0.0)
-        self.alt_m = 0.0
         self.speed_m_s = 0.0  # along ``heading``
         self.heading: XY = (1.0, 0.0)
         self.vz_m_s = 0.0
-        self.armed = False
-        self.mode = "HOLD"
-        self.items: list[RouteItem] = []
-        self.fence: list[RouteItem] = []
-        self.current = 0
         self.cruise_m_s = self.limits.max_speed_m_s  # the mission's speed (DO_CHANGE_SPEED)
-        self.hold_xy: XY | None = None
-        self.hold_alt_m: float | None = None
         self._braking = False  # HOLD / LAND: standing still along the heading first
-        self._hover_left: float | None = None
-        self._progress_at = 0.0
-        self._task: asyncio.Task[None] | None = None
 
-    # --- the interface --------------------------------------------------------------------
-    async def open(self, timeout_s: float) -> float:
-        self.state.connected = True
-        self._publish()
-        self._task = asyncio.create_task(self._run())
-        return 0.0
-
-    async def close(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-            self._task = None
-
-    async def upload_mission(self, specs: Sequence[RouteItem], current: int = 0
-                             ) -> tuple[float, float]:
-        self.calls.append(("upload_mission", f"{len(specs)} items, current {current}"))
+    # --- the hooks of InProcessAutopilot --------------------------------------------------
+    async def _check_upload(self, specs: Sequence[RouteItem]) -> None:
         if self.max_items is not None and len(specs) > self.max_items:
             raise UploadRejected(f"mission upload: {len(specs)} items, it takes "
                                  f"{self.max_items} (TOO_MANY_MISSION_ITEMS)", too_many=True)
-        self.items = list(specs)
-        self.current = min(max(current, 0), len(self.items) - 1) if self.items else 0
-        self._hover_left = None
-        self._send_progress()
-        return 0.0, 0.0
 
-    async def mission_matches(self, specs: Sequence[RouteItem]) -> bool:
-        self.calls.append(("mission_matches", ""))
-        return [s.key() for s in self.items] == [s.key() for s in specs]
+    def _commanded(self, name: str) -> None:
+        if name == "start_mission":
+            self._braking = False
+        elif name == "goto":
+            assert self.hold_xy is not None
+            self._braking = not self._can_brake_onto(self.hold_xy)
+        else:  # land
+            self._braking = self.speed_m_s > 0.0
 
-    async def upload_fence(self, specs: Sequence[RouteItem]) -> int:
-        self.calls.append(("upload_fence", f"{len(specs)} items"))
-        self.fence = list(specs)
-        return len(specs)
-
-    async def wait_current(self, seq: int, total: int, timeout_s: float,
-                           after: int | None = None) -> bool:
-        return await waits.wait_current(self.state, seq, total, timeout_s, after)
-
-    async def set_current(self, seq: int, total: int) -> None:
-        self.calls.append(("set_current", str(seq)))
-        if not 0 <= seq < len(self.items) or total != len(self.items):
-            raise CurrentNotConfirmed(f"item {seq} of {total}: the vehicle holds "
-                                      f"{len(self.items)} items")
-        self.current = seq
-        self._hover_left = None
-        self._send_progress()
-
-    async def start_mission(self) -> None:
-        self.calls.append(("start_mission", ""))
-        if not self.items:
-            raise LinkError("start mission: no mission")
-        if not self.armed:
-            raise LinkError("start mission: not armed")
-        self.mode = "MISSION"
-        self._braking = False
-
-    async def arm(self) -> None:
-        self.calls.append(("arm", ""))
-        self.armed = True
-
-    async def goto(self, lat_deg: float, lon_deg: float, abs_alt_m: float) -> None:
-        self.calls.append(("goto", f"{lat_deg:.7f},{lon_deg:.7f}"))
-        self.mode = "HOLD"
-        self.hold_xy = self.frame.to_local(lon_deg, lat_deg)
-        self.hold_alt_m = abs_alt_m - self.ground_amsl_m if math.isfinite(abs_alt_m) \
-            else self.alt_m
-        self._braking = not self._can_brake_onto(self.hold_xy)
-
-    async def land(self) -> None:
-        self.calls.append(("land", ""))
-        self.mode = "LAND"
-        self._braking = self.speed_m_s > 0.0
+    def velocity_enu(self) -> tuple[float, float, float]:
+        hx, hy = self.heading
+        return (hx * self.speed_m_s, hy * self.speed_m_s, self.vz_m_s)
 
     # --- the simulation -------------------------------------------------------------------
-    async def _run(self) -> None:
-        last = time.monotonic()
-        while True:
-            await asyncio.sleep(STEP_S)
-            now = time.monotonic()
-            self.step((now - last) * self.time_scale)
-            last = now
-            if now - self._progress_at >= PROGRESS_EVERY_S and self.items:
-                self._send_progress()
-            self._publish()
-
     def step(self, dt_s: float) -> None:
         """Advance ``dt_s`` simulated seconds, event by event (each phase returns the time it
         used, at most what is left, ending exactly at its event)."""
@@ -286,9 +195,6 @@ class KinematicDriver:
         self._send_progress()
 
     # --- the route ahead ------------------------------------------------------------------
-    def _item_xy(self, item: RouteItem) -> XY:
-        return self.frame.to_local(item.y / 1e7, item.x / 1e7)
-
     def _v_max(self) -> float:
         return min(self.limits.max_speed_m_s, self.cruise_m_s)
 
@@ -402,33 +308,3 @@ class KinematicDriver:
             self.mode, self.hold_xy, self.hold_alt_m = "HOLD", None, None
             self._changed = True
         return used
-
-    # --- the state stream -----------------------------------------------------------------
-    def _send_progress(self) -> None:
-        if not self.items:
-            return
-        s = self.state
-        s.mission_current, s.mission_total = self.current, len(self.items)
-        s.progress_seq += 1
-        self._progress_at = time.monotonic()
-
-    def _publish(self) -> None:
-        s = self.state
-        in_air = self.alt_m > 0.1
-        s.armed = self.armed
-        s.in_air = in_air
-        s.air_known = True
-        s.flight_mode = self.mode
-        s.landed_state = "IN_AIR" if in_air else "ON_GROUND"
-        if self.mode == "LAND" and in_air:
-            s.landed_state = "LANDING"
-        hx, hy = self.heading
-        v = self.speed_m_s
-        s.velocity_ned = (hy * v, hx * v, -self.vz_m_s)
-        s.lon_deg, s.lat_deg = self.frame.to_wgs84(*self.xy)
-        s.rel_alt_m = self.alt_m
-        s.abs_alt_m = self.ground_amsl_m + self.alt_m
-        s.position_seen = True
-        s.position_at = time.monotonic()
-        if self.on_position is not None:
-            self.on_position()
