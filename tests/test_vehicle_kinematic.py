@@ -91,24 +91,31 @@ def test_it_stands_still_on_a_hover_waypoint_for_its_hover_time() -> None:
     assert at_wp and at_wp[-1] - at_wp[0] == pytest.approx(4.0, abs=0.2)
 
 
-def test_a_hold_brakes_along_its_heading_then_stands_on_the_point() -> None:
-    """Told to hold where it is at speed, it brakes at its acceleration (``v² / 2a`` on) and
-    flies back; the twin: a point ahead with room to brake is never passed."""
-    for ahead in (0.0, 30.0):
-        d = flying([*ROUTE[:2], item(CMD_NAV_WAYPOINT, (300.0, 0.0)), *ROUTE[3:]])
+@pytest.mark.parametrize("accel", [4.0, 1.0])
+def test_a_hold_brakes_along_its_heading_then_stands_on_the_point(accel: float) -> None:
+    """Told to hold where it is at speed, it brakes at the deceleration it declares to the
+    agent (``hold_decel_m_s2``: its ``max_accel_m_s2``; ``v² / 2a`` on) and flies back; the
+    twin: a point ahead with room to brake is never passed."""
+    limits = Limits(max_speed_m_s=15.0, max_accel_m_s2=accel, climb_rate_m_s=3.0)
+    for ahead in (0.0, 12.0 * 12.0 / (2 * accel) + 5.0):
+        d = KinematicDriver(HOME, limits=limits)
+        assert d.hold_decel_m_s2 == accel
+        run(d.upload_mission([*ROUTE[:2], item(CMD_NAV_WAYPOINT, (300.0, 0.0)), *ROUTE[3:]]))
+        run(d.arm())
+        run(d.start_mission())
         while d.speed_m_s < 12.0:
             d.step(0.05)
         x0, v = d.xy[0], d.speed_m_s
         lon, lat = FRAME.to_wgs84(x0 + ahead, 0.0)
         run(d.goto(lat, lon, d.alt_m))
         far = x0
-        for _ in range(400):
+        for _ in range(800):
             d.step(0.05)
             far = max(far, d.xy[0])
         assert d.mode == "HOLD" and d.speed_m_s == 0.0
         assert math.dist(d.xy, d.hold_xy or (math.inf, math.inf)) < 1e-9
         if ahead == 0.0:
-            assert far - x0 == pytest.approx(v * v / (2 * LIMITS.max_accel_m_s2), abs=1e-3)
+            assert far - x0 == pytest.approx(v * v / (2 * accel), abs=1e-3)
         else:
             assert far <= x0 + ahead + 1e-9
 
@@ -128,3 +135,20 @@ def test_it_uses_the_sims_kinematics_not_a_copy() -> None:
     assert {"sim_agents.vehicle.kinematics.advance", "sim_agents.vehicle.kinematics.time_to",
             "sim_agents.vehicle.kinematics.vertical"} <= imported_modules(path)
     assert not defined_names(path) & {"advance", "time_to", "vertical", "Limits", "_phases"}
+
+
+def test_the_agent_holds_by_the_drivers_braking_not_a_constant_of_its_own() -> None:
+    """The agent's hold rule reads ``hold_decel_m_s2`` from its driver (the kinematic one: its
+    ``--max-accel-m-s2``; MAVSDK's and the fake: 4 m/s²); no fixed deceleration is left."""
+    import ast
+
+    import fleet.vehicle.agent as agent_module
+    from agents.mavsdk_vehicle.link import Link
+    from fleet.vehicle.fake import FakeDriver
+
+    tree = ast.parse(Path(agent_module.__file__).read_text())
+    reads = [n for n in ast.walk(tree)
+             if isinstance(n, ast.Attribute) and n.attr == "hold_decel_m_s2"]
+    assert reads and "HOLD_DECEL_M_S2" not in defined_names(Path(agent_module.__file__))
+    assert KinematicDriver(HOME, limits=Limits(max_accel_m_s2=1.5)).hold_decel_m_s2 == 1.5
+    assert FakeDriver(HOME).hold_decel_m_s2 == Link.hold_decel_m_s2 == 4.0

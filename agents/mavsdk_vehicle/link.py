@@ -37,6 +37,7 @@ from mavsdk.plugins.mavlink_direct import MavlinkDirectError, MavlinkMessage
 from mavsdk.plugins.mission_raw import MissionItem, MissionRawError, MissionRawResult
 
 from fleet.vehicle import waits
+from fleet.vehicle.driver import DEFAULT_HOLD_DECEL_M_S2
 from fleet.vehicle.driver import CurrentNotConfirmed as CurrentNotConfirmed
 from fleet.vehicle.driver import DriverState as DriverState
 from fleet.vehicle.driver import LinkError as LinkError
@@ -72,6 +73,10 @@ def _key(item: Any) -> tuple[int, int, int, int, float, float, float, float]:
 
 
 class Link:
+    #: PX4's horizontal braking as the hold rule counts on it (``MPC_ACC_HOR``-like; not read
+    #: from the autopilot yet)
+    hold_decel_m_s2 = DEFAULT_HOLD_DECEL_M_S2
+
     def __init__(self, url: str, sysid: int | None = None) -> None:
         self.url = url
         self.sysid = sysid

@@ -129,7 +129,6 @@ from fleet.vehicle.states import (
 
 log = logging.getLogger("fleet.vehicle.agent")
 FENCE_PERIOD_S = 2.0
-HOLD_DECEL_M_S2 = 4.0  # the braking the hold rule counts on (PX4 MPC_ACC_HOR-like)
 #: the takeoff is done within this of the mission altitude (PX4's own takeoff acceptance)
 TAKEOFF_TOL_M = 1.5
 #: PX4 left on the ground this long after the mission start: the takeoff failed
@@ -835,15 +834,15 @@ class VehicleAgent:
         valid = path.map_revision >= self._map_revision
         prev = self._prev_hold[1] if self._prev_hold is not None \
             and self._prev_hold[0] == path.path_revision else None
-        d = pl.decide_hold(pos, self._ahead(), zones, valid, self._speed(), HOLD_DECEL_M_S2,
-                           prev)
+        decel = self.link.hold_decel_m_s2  # the driver's braking, not a constant of ours
+        d = pl.decide_hold(pos, self._ahead(), zones, valid, self._speed(), decel, prev)
         self._prev_hold = (path.path_revision, d.hold_at) if d.hold_at is not None else None
         if d.inside and d.hold_at is None and path.escape and \
                 self._escaping_announced != path.path_revision:
             self._escaping_announced = path.path_revision
             self._progress("escaping", detail=f"leaving {', '.join(d.inside)}")
         speed = self._speed()
-        due = d.distance_m <= speed * speed / (2 * HOLD_DECEL_M_S2) \
+        due = d.distance_m <= speed * speed / (2 * decel) \
             + speed * pl.HOLD_LOOKAHEAD_S + pl.HOLD_LOOKAHEAD_M
         if d.hold_at is not None and phase is Phase.FLYING and due:
             if d.vertices_before > 0 and self.flat is not None:

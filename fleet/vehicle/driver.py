@@ -48,6 +48,9 @@ FRAME_GLOBAL_RELATIVE_ALT_INT = 6
 FRAME_MISSION = 2
 MISSION_TYPE_MISSION = 0
 MISSION_TYPE_FENCE = 1
+#: the braking an autopilot is taken to have unless its driver says otherwise (PX4
+#: ``MPC_ACC_HOR``-like): the agent's hold rule counts on it
+DEFAULT_HOLD_DECEL_M_S2 = 4.0
 
 
 @dataclass(frozen=True)
@@ -121,6 +124,9 @@ class VehicleDriver(Protocol):
     """What the control logic needs from an autopilot (see the module docstring)."""
 
     state: DriverState
+    #: the horizontal deceleration the vehicle brakes at (m/s²): the agent's hold rule decides
+    #: when and where to hold by it
+    hold_decel_m_s2: float
     #: called after every position sample (the agent's track log); must not block
     on_position: Callable[[], None] | None
 

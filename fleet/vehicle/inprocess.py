@@ -21,7 +21,13 @@ from collections.abc import Callable, Sequence
 
 from fleet.contract.geodesy import LocalFrame
 from fleet.vehicle import waits
-from fleet.vehicle.driver import CurrentNotConfirmed, DriverState, LinkError, RouteItem
+from fleet.vehicle.driver import (
+    DEFAULT_HOLD_DECEL_M_S2,
+    CurrentNotConfirmed,
+    DriverState,
+    LinkError,
+    RouteItem,
+)
 
 STEP_S = 0.05
 PROGRESS_EVERY_S = 1.0
@@ -36,6 +42,7 @@ class InProcessAutopilot:
         self.frame = LocalFrame.at(home)
         self.ground_amsl_m = ground_amsl_m
         self.state = DriverState()
+        self.hold_decel_m_s2 = DEFAULT_HOLD_DECEL_M_S2
         self.on_position: Callable[[], None] | None = None
         self.calls: list[tuple[str, str]] = []
         # the truth (what the vehicle does, heard or not)

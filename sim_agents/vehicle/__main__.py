@@ -41,7 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--driver", choices=("node", "kinematic"), default="node",
                    help="node: the sim's own vehicle node (default); kinematic: the shared "
                    "vehicle agent flying the sim's kinematics as a driver (opt-in; needs "
-                   "--start, no --state-file or fault flags)")
+                   "--start, takes no --state-file or fault flags: it has no state file yet, "
+                   "so a killed kinematic vehicle restarts on the ground at --start)")
     p.add_argument("--start", type=lon_lat, default=None, metavar="LON,LAT",
                    help="where it stands on the ground at start (default: the first path's "
                    "first point)")

@@ -37,6 +37,7 @@ mission it holds, the commands and the state stream are every in-process autopil
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Sequence
 
@@ -51,6 +52,7 @@ from fleet.vehicle.driver import (
 from fleet.vehicle.inprocess import InProcessAutopilot
 from sim_agents.vehicle.kinematics import Limits, advance, time_to, vertical
 
+log = logging.getLogger("sim_agents.vehicle.driver")
 XY = tuple[float, float]
 _EPS_M = 1e-9
 _EPS_S = 1e-12
@@ -69,6 +71,7 @@ class KinematicDriver(InProcessAutopilot):
                  time_scale: float = 1.0) -> None:
         super().__init__(home, ground_amsl_m=ground_amsl_m, time_scale=time_scale)
         self.limits = limits or Limits()
+        self.hold_decel_m_s2 = self.limits.max_accel_m_s2  # what the agent's hold counts on
         self.max_items = max_items
         self.speed_m_s = 0.0  # along ``heading``
         self.heading: XY = (1.0, 0.0)
@@ -108,9 +111,15 @@ class KinematicDriver(InProcessAutopilot):
             if used <= 0.0 and not self._changed:
                 break  # nothing happens until a command: stand (or float) as it is
             left -= used
+        else:
+            if not self._capped:
+                self._capped = True
+                log.error("a step met %d events: the rest (%.3g s) is spent standing (the "
+                          "track is no longer exact); logged once", _MAX_EVENTS, left)
         self._stand(left)
 
     _changed = False  # the last phase changed a state without using time (an event)
+    _capped = False  # a step hit _MAX_EVENTS (logged once)
 
     def _phase(self, dt: float) -> float:
         self._changed = False
