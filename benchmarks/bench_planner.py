@@ -190,14 +190,17 @@ def main() -> None:
                     help="only plan and baseline (no paper ordering, repair, re-plans)")
     ap.add_argument("--no-gaps", action="store_true", help="skip the zone-free tour-gap study")
     ap.add_argument("--no-baseline", action="store_true", help="skip the plain baseline")
+    ap.add_argument("--seeds", nargs="*", type=int,
+                    help="only these seeds of each family (default: the family's own)")
     ap.add_argument("--memory", choices=list(SEEDS), help="peak memory of one plan, then exit")
     ap.add_argument("--out", default="out/bench/planner.json")
     args = ap.parse_args()
     if args.memory:
         memory(args.memory)
         return
-    families = [(f, s) for f in args.families for s in SEEDS[f]
-                if not args.quick or (s == SEEDS[f][0] and f not in ("large", "dense"))]
+    families = [(f, s) for f in args.families for s in (args.seeds or SEEDS[f])
+                if not args.quick or (s == (args.seeds or SEEDS[f])[0]
+                                      and f not in ("large", "dense"))]
     results: dict[str, list[dict[str, float]]] = {}
     for fam, seed in families:
         row = bench_instance(fam, problem_of(fam, seed), extras=not args.plan_only,

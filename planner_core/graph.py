@@ -276,11 +276,13 @@ def cull_of(fld: ObstacleField) -> Cull:
     return fld.cull
 
 
-#: Above this many estimated exact tests a graph is never worth it, and above this many per
-#: blocked stop pair the lazy router is faster (measured on the benchmark families, CPU time:
-#: small fields, mazes ~2-7 tests per blocked pair, the graph 2x faster; dense-medium ~40,
-#: the graph ~15 % faster; sparse large fields exceed GRAPH_MAX_TESTS).
-GRAPH_MAX_TESTS = 100_000
+#: Above this many estimated exact tests a graph is never worth it (memory and time bounded),
+#: and above this many per blocked stop pair the lazy router is faster (measured on the
+#: benchmark families, CPU time: small fields, mazes ~2-7 tests per blocked pair, the graph
+#: 2x faster; dense-medium ~40, the graph ~15 % faster; the sparse large family ~28 (145,000
+#: tests for 5,151 blocked pairs): its graph plan 10 s CPU, the lazy router's 15 s, the same
+#: order and legs; the cap was 100,000 before, which kept that family lazy).
+GRAPH_MAX_TESTS = 2_000_000
 GRAPH_MAX_TESTS_PER_BLOCKED_PAIR = 60
 SAMPLE_ROWS = 64
 

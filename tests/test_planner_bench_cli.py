@@ -28,6 +28,12 @@ def test_bench_planner_quick_plan_only_runs(tmp_path: Path) -> None:
     assert rows[0]["length_best"] == pytest.approx(rows[0]["length_baseline"], rel=1e-9)
 
 
+def test_bench_planner_seeds_picks_the_seeds(tmp_path: Path) -> None:
+    out = run("benchmarks.bench_planner", "--families", "small", "--seeds", "2", "--plan-only",
+              "--no-gaps", "--no-baseline", "--out", str(tmp_path / "p.json"))
+    assert "| small (1 seeds) |" in out and out.startswith("small 2 ")
+
+
 def test_bench_planner_memory_runs() -> None:
     got = json.loads(run("benchmarks.bench_planner", "--memory", "small"))
     assert got["family"] == "small" and got["rss_peak_mb"] >= got["rss_before_mb"] > 0
