@@ -43,6 +43,7 @@ from planner_core.field import (
     take_rows,
 )
 from planner_core.horizon import (
+    NEAREST_ZONES_WIDE,
     Occluders,
     ball_pairs,
     corner_horizons,
@@ -155,8 +156,16 @@ class Cull:
         self.estimate: float | None = None  #: ``estimated_tests``, once computed
         self.h = corner_horizons(self.occ, fld) if h is None else h
         self.reach = reach(self.h)
+        self.wide = False  #: horizons from ``NEAREST_ZONES_WIDE`` zones (:meth:`widen`)
         self.tree = cKDTree(fld.corner_xy) if len(fld.corner_xy) else None
         self.tangent: _TangentData | None = None  #: for the block pre-filter, on first use
+
+    def widen(self) -> None:
+        """The corners' horizons again, from the ``NEAREST_ZONES_WIDE`` nearest zones: they
+        prove more segments blocked (fewer exact tests; the same graph)."""
+        self.h = corner_horizons(self.occ, self.fld, nearest=NEAREST_ZONES_WIDE)
+        self.reach = reach(self.h)
+        self.wide = True
 
 
 class _TangentData:
@@ -285,6 +294,11 @@ def cull_of(fld: ObstacleField) -> Cull:
 GRAPH_MAX_TESTS = 2_000_000
 GRAPH_MAX_TESTS_PER_BLOCKED_PAIR = 60
 SAMPLE_ROWS = 64
+#: Above this many estimated exact tests (and with more zones than ``NEAREST_ZONES_WIDE``)
+#: the corners' horizons are computed from ``NEAREST_ZONES_WIDE`` zones (``Cull.widen``):
+#: measured, the sparse large family (~144,000 estimated) 8.9 -> 3.3 s CPU per plan; dense
+#: cities (~32,000 on the dense family) gain nothing and stay below.
+WIDE_HORIZON_MIN_TESTS = 60_000
 
 
 def estimated_tests(fld: ObstacleField) -> float:
@@ -297,6 +311,11 @@ def estimated_tests(fld: ObstacleField) -> float:
         rows = np.unique(np.linspace(0, n - 1, min(n, SAMPLE_ROWS)).astype(np.intp))
         i, _ = _candidate_pairs(cull, rows, ordered=False)
         cull.estimate = len(i) / len(rows) * n / 2
+        if (cull.estimate > WIDE_HORIZON_MIN_TESTS and not cull.wide
+                and cull.occ.count > NEAREST_ZONES_WIDE):
+            cull.widen()  # many exact tests ahead: prove more of them blocked first
+            i, _ = _candidate_pairs(cull, rows, ordered=False)
+            cull.estimate = len(i) / len(rows) * n / 2
     return cull.estimate
 
 
@@ -326,6 +345,8 @@ class VisibilityGraph:
         """From scratch: every tangent corner pair, tested exactly in batches."""
         n = len(fld.corner_xy)
         cull = cull_of(fld)
+        if cull.occ.count > NEAREST_ZONES_WIDE:
+            estimated_tests(fld)  # may widen the horizons first (a sample of corners)
         i, j = _candidate_pairs(cull, np.arange(n, dtype=np.intp))
         return cls._from_candidates(cull, i, j)
 

@@ -26,6 +26,11 @@ from planner_core.field import BoolArray, FloatArray, IntArray, ObstacleField
 
 BINS = 256
 NEAREST_ZONES = 48
+#: zones per horizon for the corners of a field whose graph needs many exact tests (a sparse
+#: field with many zones: measured on the sparse large family, seed 1, the graph's exact
+#: tests 145,087 -> 74,540 and its plan 8.9 -> 3.3 s CPU; dense cities gain nothing from it,
+#: so they keep NEAREST_ZONES; see ``planner_core.graph.WIDE_HORIZON_MIN_TESTS``)
+NEAREST_ZONES_WIDE = 256
 MAX_OCCLUDER_VERTICES = 64
 ANGLE_MARGIN = 1e-9
 BIN_WIDTH = 2 * math.pi / BINS
@@ -73,14 +78,17 @@ class Occluders:
         self.tree = cKDTree(centre) if self.count else None
 
 
-def horizons(occ: Occluders, pts: FloatArray) -> FloatArray:
+def horizons(occ: Occluders, pts: FloatArray, nearest: int = NEAREST_ZONES) -> FloatArray:
     """(len(pts), BINS): per point and direction bin, a distance beyond which every segment
-    from the point in that bin is blocked (``inf``: no proof)."""
+    from the point in that bin is blocked (``inf``: no proof), from the ``nearest`` zones
+    of each point (any number gives a valid horizon; more prove more, at more cost)."""
     n = len(pts)
     out = np.full((n, BINS), math.inf)
     if occ.count == 0 or n == 0:
         return out
-    k = min(NEAREST_ZONES, occ.count)
+    k = min(nearest, occ.count)
+    # the same memory per block whatever k: fewer rows for more zones
+    block = max(1, HORIZON_ROWS * NEAREST_ZONES // max(k, NEAREST_ZONES))
     _, near = occ.tree.query(pts, k=k)  # type: ignore[union-attr]
     near = np.asarray(near, dtype=np.intp).reshape(n, k)
     pad = 1e-9 * (1.0 + np.abs(pts).max(axis=1))
@@ -89,9 +97,9 @@ def horizons(occ: Occluders, pts: FloatArray) -> FloatArray:
     # same arithmetic, element by element, as one zone column at a time, without a
     # Python-level loop over the columns (its per-call overhead dominated small point sets)
     width = occ.verts.shape[1]
-    for s in range(0, n, HORIZON_ROWS):
-        p = pts[s:s + HORIZON_ROWS]
-        z = near[s:s + HORIZON_ROWS]
+    for s in range(0, n, block):
+        p = pts[s:s + block]
+        z = near[s:s + block]
         # row gathers with ``take`` (several times faster than fancy indexing by a 2-D array)
         bx = np.take(occ.boxes, z, axis=0)  # (m, k, 4)
         slack = np.take(occ.slack, z)
@@ -119,7 +127,7 @@ def horizons(occ: Occluders, pts: FloatArray) -> FloatArray:
         # one square root of the largest squared distance, not a hypot per vertex: a few
         # units of 2**-53 off, far below the relative 1e-9 margin added next
         far = np.sqrt(d2_hi)
-        far = far * (1 + 1e-9) + pad[s:s + HORIZON_ROWS, None]
+        far = far * (1 + 1e-9) + pad[s:s + block, None]
         first = np.ceil((lo + math.pi) / BIN_WIDTH).astype(np.intp)  # first bin starting >= lo
         last = np.floor((hi + math.pi) / BIN_WIDTH).astype(np.intp) - 1  # last ending <= hi
         span = last - first  # covered bins: first..last (mod BINS)
@@ -138,14 +146,14 @@ def horizons(occ: Occluders, pts: FloatArray) -> FloatArray:
 
 
 def corner_horizons(occ: Occluders, fld: ObstacleField,
-                    idx: IntArray | None = None) -> FloatArray:
+                    idx: IntArray | None = None, nearest: int = NEAREST_ZONES) -> FloatArray:
     """Horizons of the field's corners (those of ``idx``, default all), plus: no segment from
     a corner into its own wedge (it enters the zone) or into the opposite wedge (its line is
     not tangent there)."""
     sel = slice(None) if idx is None else idx
     xy = fld.corner_xy[sel]
     nxt, prv = fld.corner_next[sel], fld.corner_prev[sel]
-    out = horizons(occ, xy)
+    out = horizons(occ, xy, nearest)
     if len(xy) == 0:
         return out
     a_next = np.arctan2(nxt[:, 1] - xy[:, 1], nxt[:, 0] - xy[:, 0])

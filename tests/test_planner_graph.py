@@ -415,3 +415,42 @@ def test_box_scan_finds_the_pairs_the_tree_finds(seed: int) -> None:
         assert got["scan"][0] == got["tree"][0] and got["tree"][0]
         assert np.array_equal(got["scan"][1], got["tree"][1])
         assert got["tree"][1].any() and not got["tree"][1].all()  # clear and blocked both
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_wide_horizons_give_the_same_graph_with_fewer_tests(seed: int,
+                                                            monkeypatch: pytest.MonkeyPatch
+                                                            ) -> None:
+    """A field whose graph needs many exact tests widens its corners' horizons
+    (``Cull.widen``, more zones each): the same edges, the same plan, no more tests, and
+    every pair a horizon from that many zones proves blocked is blocked by the exact test.
+    Its twin (a threshold the field stays below) keeps the narrow horizons."""
+    import planner_core.graph as graph_mod
+    from planner_core.horizon import horizons, proved_blocked
+
+    rng = np.random.default_rng(seed)
+    xy, wh = rng.uniform(0, 1000, (60, 2)), rng.uniform(20, 80, (60, 2))
+    zs = tuple(Zone.rect(f"Z{k}", *xy[k], *(xy[k] + wh[k])) for k in range(60))
+    targets = ((5.0, 990.0), (990.0, 5.0), (500.0, 1010.0), (1010.0, 500.0))
+    pb = Problem((-20.0, -20.0), (1020.0, 1020.0), targets, zs)
+    monkeypatch.setattr(graph_mod, "NEAREST_ZONES_WIDE", 59)  # more than the default 48
+    got = {}
+    for way, limit in (("narrow", math.inf), ("wide", 0.0)):
+        monkeypatch.setattr(graph_mod, "WIDE_HORIZON_MIN_TESTS", limit)
+        fld = pb.field()
+        g = graph_of(fld)
+        assert g.cull.wide is (way == "wide")
+        got[way] = (g, plan(pb))
+    narrow, wide = got["narrow"][0], got["wide"][0]
+    assert wide.edge_set() == narrow.edge_set() and len(wide.edges)
+    assert wide.tested <= narrow.tested  # the nearest 59 zones include the nearest 48
+    assert got["wide"][1].legs == got["narrow"][1].legs
+    fld = wide.field
+    c = fld.corner_xy
+    i, j = np.triu_indices(len(c), k=1)
+    i, j = i.astype(np.intp), j.astype(np.intp)
+    # the horizons themselves (the corners' add "not tangent" wedges, not blocked ones)
+    hw = horizons(wide.cull.occ, c, 59)
+    proved = proved_blocked(hw, c[i], c[j], i) | proved_blocked(hw, c[j], c[i], j)
+    assert proved.any() and not fld.clear(c[i][proved], c[j][proved], i[proved],
+                                          j[proved]).any()
