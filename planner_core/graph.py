@@ -319,6 +319,33 @@ def estimated_tests(fld: ObstacleField) -> float:
     return cull.estimate
 
 
+#: The estimate comes from a sample of rows: corners clustered between the sampled rows can
+#: hide many more tests. A graph the ordering asked for (:func:`graph_if_within`) is given up
+#: for the lazy router (exact too) when the actual candidate count exceeds this many times
+#: the estimate (and ``GRAPH_FALLBACK_MIN_TESTS``), or twice ``GRAPH_MAX_TESTS``.
+GRAPH_FALLBACK_FACTOR = 4.0
+GRAPH_FALLBACK_MIN_TESTS = 20_000
+
+
+def graph_if_within(fld: ObstacleField) -> VisibilityGraph | None:
+    """The field's graph (as :func:`graph_of`), or None, building nothing, when a fresh
+    build's actual candidate count exceeds the estimate's bound (see
+    ``GRAPH_FALLBACK_FACTOR``): the caller then routes lazily."""
+    if isinstance(fld.visibility, VisibilityGraph) or (
+            fld.parent is not None and isinstance(fld.parent[0].visibility, VisibilityGraph)):
+        return graph_of(fld)  # built, or derived from the parent's graph near a change
+    est = estimated_tests(fld)
+    bound = min(2 * GRAPH_MAX_TESTS, max(GRAPH_FALLBACK_MIN_TESTS, GRAPH_FALLBACK_FACTOR * est))
+    cull = cull_of(fld)
+    i, j = _candidate_pairs(cull, np.arange(len(fld.corner_xy), dtype=np.intp))
+    if len(i) > bound:
+        return None
+    g = VisibilityGraph._from_candidates(cull, i, j)
+    fld.visibility = g
+    fld.parent = None
+    return g
+
+
 def graph_is_cheap(fld: ObstacleField, blocked_pairs: int) -> bool:
     """Is the field's graph built already, or cheaper to build than routing
     ``blocked_pairs`` legs one by one with the lazy router?"""

@@ -25,6 +25,7 @@ from planner_core.graph import (
     MAX_GRAPH_CORNERS,
     StopPaths,
     graph_fits,
+    graph_if_within,
     graph_is_cheap,
     graph_of,
     occluders_of,
@@ -234,8 +235,10 @@ class _Stops:
         the graph is cheap enough (``graph_is_cheap``); else the lazy router stays.
         ``stop_horizons``: the stops' horizons, if computed already."""
         if self.paths is None and graph_is_cheap(self.fld, blocked_pairs):
-            self.paths = StopPaths(graph_of(self.fld), self.xy, stop_horizons)
-            self.path_ids = {k: k for k in range(len(self.xy))}
+            g = graph_if_within(self.fld)  # None: far more tests than estimated, stay lazy
+            if g is not None:
+                self.paths = StopPaths(g, self.xy, stop_horizons)
+                self.path_ids = {k: k for k in range(len(self.xy))}
 
     def use_graph_on(self, ids: Sequence[int]) -> None:
         """Shortest paths among the stops ``ids`` (ascending) only, on the field's graph."""

@@ -454,3 +454,24 @@ def test_wide_horizons_give_the_same_graph_with_fewer_tests(seed: int,
     proved = proved_blocked(hw, c[i], c[j], i) | proved_blocked(hw, c[j], c[i], j)
     assert proved.any() and not fld.clear(c[i][proved], c[j][proved], i[proved],
                                           j[proved]).any()
+
+
+def test_graph_far_above_its_estimate_falls_back_to_the_lazy_router(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """When a build's actual candidate count exceeds the sampled estimate's bound
+    (``GRAPH_FALLBACK_FACTOR``; forced here with a zero bound), ``best`` routes lazily and
+    builds no graph: the same tour length, every leg exact against the reference. Its twin,
+    the default bound, plans the same city on the graph."""
+    import planner_core.graph as graph_mod
+
+    pb = small_city(1)
+    on_graph = plan(pb)
+    assert on_graph.field_cache is not None
+    assert isinstance(on_graph.field_cache.visibility, VisibilityGraph)
+    check_plan(on_graph)
+    monkeypatch.setattr(graph_mod, "GRAPH_FALLBACK_FACTOR", 0.0)
+    monkeypatch.setattr(graph_mod, "GRAPH_FALLBACK_MIN_TESTS", 0)
+    lazy = plan(pb)
+    assert lazy.field_cache is not None and lazy.field_cache.visibility is None
+    check_plan(lazy)
+    assert lazy.length == pytest.approx(on_graph.length, rel=1e-9)
