@@ -43,6 +43,7 @@ from planner_core.field import (
     take_rows,
 )
 from planner_core.horizon import (
+    NEAREST_ZONES_WIDE,
     Occluders,
     ball_pairs,
     corner_horizons,
@@ -155,8 +156,16 @@ class Cull:
         self.estimate: float | None = None  #: ``estimated_tests``, once computed
         self.h = corner_horizons(self.occ, fld) if h is None else h
         self.reach = reach(self.h)
+        self.wide = False  #: horizons from ``NEAREST_ZONES_WIDE`` zones (:meth:`widen`)
         self.tree = cKDTree(fld.corner_xy) if len(fld.corner_xy) else None
         self.tangent: _TangentData | None = None  #: for the block pre-filter, on first use
+
+    def widen(self) -> None:
+        """The corners' horizons again, from the ``NEAREST_ZONES_WIDE`` nearest zones: they
+        prove more segments blocked (fewer exact tests; the same graph)."""
+        self.h = corner_horizons(self.occ, self.fld, nearest=NEAREST_ZONES_WIDE)
+        self.reach = reach(self.h)
+        self.wide = True
 
 
 class _TangentData:
@@ -276,13 +285,20 @@ def cull_of(fld: ObstacleField) -> Cull:
     return fld.cull
 
 
-#: Above this many estimated exact tests a graph is never worth it, and above this many per
-#: blocked stop pair the lazy router is faster (measured on the benchmark families, CPU time:
-#: small fields, mazes ~2-7 tests per blocked pair, the graph 2x faster; dense-medium ~40,
-#: the graph ~15 % faster; sparse large fields exceed GRAPH_MAX_TESTS).
-GRAPH_MAX_TESTS = 100_000
+#: Above this many estimated exact tests a graph is never worth it (memory and time bounded),
+#: and above this many per blocked stop pair the lazy router is faster (measured on the
+#: benchmark families, CPU time: small fields, mazes ~2-7 tests per blocked pair, the graph
+#: 2x faster; dense-medium ~40, the graph ~15 % faster; the sparse large family ~28 (145,000
+#: tests for 5,151 blocked pairs): its graph plan 10 s CPU, the lazy router's 15 s, the same
+#: order and legs; the cap was 100,000 before, which kept that family lazy).
+GRAPH_MAX_TESTS = 2_000_000
 GRAPH_MAX_TESTS_PER_BLOCKED_PAIR = 60
 SAMPLE_ROWS = 64
+#: Above this many estimated exact tests (and with more zones than ``NEAREST_ZONES_WIDE``)
+#: the corners' horizons are computed from ``NEAREST_ZONES_WIDE`` zones (``Cull.widen``):
+#: measured, the sparse large family (~144,000 estimated) 8.9 -> 3.3 s CPU per plan; dense
+#: cities (~32,000 on the dense family) gain nothing and stay below.
+WIDE_HORIZON_MIN_TESTS = 60_000
 
 
 def estimated_tests(fld: ObstacleField) -> float:
@@ -295,7 +311,39 @@ def estimated_tests(fld: ObstacleField) -> float:
         rows = np.unique(np.linspace(0, n - 1, min(n, SAMPLE_ROWS)).astype(np.intp))
         i, _ = _candidate_pairs(cull, rows, ordered=False)
         cull.estimate = len(i) / len(rows) * n / 2
+        if (cull.estimate > WIDE_HORIZON_MIN_TESTS and not cull.wide
+                and cull.occ.count > NEAREST_ZONES_WIDE):
+            cull.widen()  # many exact tests ahead: prove more of them blocked first
+            i, _ = _candidate_pairs(cull, rows, ordered=False)
+            cull.estimate = len(i) / len(rows) * n / 2
     return cull.estimate
+
+
+#: The estimate comes from a sample of rows: corners clustered between the sampled rows can
+#: hide many more tests. A graph the ordering asked for (:func:`graph_if_within`) is given up
+#: for the lazy router (exact too) when the actual candidate count exceeds this many times
+#: the estimate (and ``GRAPH_FALLBACK_MIN_TESTS``), or twice ``GRAPH_MAX_TESTS``.
+GRAPH_FALLBACK_FACTOR = 4.0
+GRAPH_FALLBACK_MIN_TESTS = 20_000
+
+
+def graph_if_within(fld: ObstacleField) -> VisibilityGraph | None:
+    """The field's graph (as :func:`graph_of`), or None, building nothing, when a fresh
+    build's actual candidate count exceeds the estimate's bound (see
+    ``GRAPH_FALLBACK_FACTOR``): the caller then routes lazily."""
+    if isinstance(fld.visibility, VisibilityGraph) or (
+            fld.parent is not None and isinstance(fld.parent[0].visibility, VisibilityGraph)):
+        return graph_of(fld)  # built, or derived from the parent's graph near a change
+    est = estimated_tests(fld)
+    bound = min(2 * GRAPH_MAX_TESTS, max(GRAPH_FALLBACK_MIN_TESTS, GRAPH_FALLBACK_FACTOR * est))
+    cull = cull_of(fld)
+    i, j = _candidate_pairs(cull, np.arange(len(fld.corner_xy), dtype=np.intp))
+    if len(i) > bound:
+        return None
+    g = VisibilityGraph._from_candidates(cull, i, j)
+    fld.visibility = g
+    fld.parent = None
+    return g
 
 
 def graph_is_cheap(fld: ObstacleField, blocked_pairs: int) -> bool:
@@ -324,6 +372,8 @@ class VisibilityGraph:
         """From scratch: every tangent corner pair, tested exactly in batches."""
         n = len(fld.corner_xy)
         cull = cull_of(fld)
+        if cull.occ.count > NEAREST_ZONES_WIDE:
+            estimated_tests(fld)  # may widen the horizons first (a sample of corners)
         i, j = _candidate_pairs(cull, np.arange(n, dtype=np.intp))
         return cls._from_candidates(cull, i, j)
 
