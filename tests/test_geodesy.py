@@ -105,3 +105,86 @@ def test_zone_shapes_in_the_local_frame() -> None:
     assert square.exterior[0] == square.exterior[-1]
     assert all(abs(abs(e) - 100.0) < 1e-6 and abs(abs(n) - 100.0) < 1e-6
                for e, n in square.exterior)
+
+
+# --- the fast series are the plain ones, bit for bit ------------------------------------------
+
+def _plain_conformal_tan(tau: float) -> float:
+    from fleet.contract.geodesy import _E
+
+    sigma = math.sinh(_E * math.atanh(_E * tau / math.hypot(1.0, tau)))
+    return tau * math.hypot(1.0, sigma) - sigma * math.hypot(1.0, tau)
+
+
+def _plain_geodetic_tan(tau_prime: float) -> float:
+    from fleet.contract.geodesy import _E2
+
+    tau = tau_prime
+    for _ in range(8):
+        tau_i = _plain_conformal_tan(tau)
+        step = ((tau_prime - tau_i) / math.hypot(1.0, tau_i) * (1 + (1 - _E2) * tau * tau)
+                / ((1 - _E2) * math.hypot(1.0, tau)))
+        tau += step
+        if abs(step) < 1e-15 * max(1.0, abs(tau)):
+            break
+    return tau
+
+
+def _plain_tm_forward(lat_rad: float, dlon_rad: float) -> tuple[float, float]:
+    from fleet.contract.geodesy import _ALPHA
+
+    tau_prime = _plain_conformal_tan(math.tan(lat_rad))
+    xi_p = math.atan2(tau_prime, math.cos(dlon_rad))
+    eta_p = math.asinh(math.sin(dlon_rad) / math.hypot(tau_prime, math.cos(dlon_rad)))
+    xi, eta = xi_p, eta_p
+    for j, alpha in enumerate(_ALPHA, start=1):
+        xi += alpha * math.sin(2 * j * xi_p) * math.cosh(2 * j * eta_p)
+        eta += alpha * math.cos(2 * j * xi_p) * math.sinh(2 * j * eta_p)
+    return xi, eta
+
+
+def _plain_tm_inverse(xi: float, eta: float) -> tuple[float, float]:
+    from fleet.contract.geodesy import _BETA
+
+    xi_p, eta_p = xi, eta
+    for j, beta in enumerate(_BETA, start=1):
+        xi_p -= beta * math.sin(2 * j * xi) * math.cosh(2 * j * eta)
+        eta_p -= beta * math.cos(2 * j * xi) * math.sinh(2 * j * eta)
+    tau_prime = math.sin(xi_p) / math.hypot(math.sinh(eta_p), math.cos(xi_p))
+    dlon = math.atan2(math.sinh(eta_p), math.cos(xi_p))
+    return math.atan(_plain_geodetic_tan(tau_prime)), dlon
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.floats(-1.55, 1.55), st.floats(-0.5, 0.5), st.floats(-1.5, 1.5),
+       st.floats(-0.3, 0.3))
+def test_the_conversions_are_the_plain_series_bit_for_bit(
+    lat_rad: float, dlon_rad: float, xi: float, eta: float
+) -> None:
+    """The series with their loop overhead cut are the plain loops, float for float."""
+    from fleet.contract import geodesy as g
+
+    assert g._tm_forward(lat_rad, dlon_rad) == _plain_tm_forward(lat_rad, dlon_rad)
+    assert g._tm_inverse(xi, eta) == _plain_tm_inverse(xi, eta)
+    assert g._conformal_tan(math.tan(lat_rad)) == _plain_conformal_tan(math.tan(lat_rad))
+
+
+@settings(max_examples=200, deadline=None)
+@given(ORIGINS, OFFSETS_M, OFFSETS_M)
+def test_a_remembered_conversion_is_the_fresh_one(
+    origin: tuple[float, float], east_m: float, north_m: float
+) -> None:
+    frame = LocalFrame.at(origin)
+    lon_lat = frame.to_wgs84(east_m, north_m)
+    assert frame.to_wgs84(east_m, north_m) == lon_lat == LocalFrame.at(origin).to_wgs84(
+        east_m, north_m)
+    assert frame.to_wgs84(north_m, east_m) == LocalFrame.at(origin).to_wgs84(north_m, east_m)
+    local = frame.to_local(*lon_lat)
+    assert frame.to_local(*lon_lat) == local == LocalFrame.at(origin).to_local(*lon_lat)
+    # a bad point after a remembered one still raises, and the good one is still right
+    with pytest.raises(GeodesyError):
+        frame.to_local(origin[0], 95.0)
+    with pytest.raises(GeodesyError):
+        frame.to_wgs84(math.nan, north_m)
+    assert frame.to_local(*lon_lat) == local
+    assert frame.to_wgs84(east_m, north_m) == lon_lat

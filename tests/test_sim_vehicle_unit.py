@@ -159,6 +159,68 @@ def test_state_round_trips() -> None:
     assert g.to_dict() == f.to_dict()
 
 
+
+def test_the_state_files_text_is_json_dumps_of_its_data_with_the_route_kept() -> None:
+    """The state file's text (the route serialised once per route) is ``json.dumps`` of the
+    state, byte for byte: with a route, along it, after a new route, and with none."""
+    import json
+
+    from sim_agents.vehicle.node import Options, VehicleNode
+
+    node = VehicleNode(None, "f", "u", Options())  # type: ignore[arg-type]
+    node.flight = f = Flight(LIMITS, (0.0, 0.0))
+    assert node._state_text() == json.dumps(node._state_data())  # no route
+    path = make_path([("A", [(0, 0), (300, 0)]), (None, [(300, 0), (300, 300)])])
+    f.set_route(route_for(path, (0.0, 0.0)))
+    for _ in range(3):
+        fly(f, 7.0)
+        assert node._state_text() == json.dumps(node._state_data())
+    kept = node._route_json
+    f.set_route(route_for(make_path([("B", [(f.position[0], f.position[1]), (0, 50)])],
+                                    revision=2), f.position))
+    assert node._state_text() == json.dumps(node._state_data())
+    assert node._route_json is not kept  # a new route: serialised again
+    f.hold_without_route("test")
+    assert node._state_text() == json.dumps(node._state_data())
+    assert json.loads(node._state_text())["flight"] == f.to_dict()
+
+
+
+def test_a_heartbeat_renews_the_lease_off_the_loop_and_wakes_it_only_when_it_comes_back() -> None:
+    """The map heartbeat is heard on the bus thread (``_hear_heartbeat``): it renews the lease
+    at once; it wakes the loop only when the lease was not fresh and now is. A malformed one or
+    another fleet's is a counted rejection that changes nothing and wakes nothing."""
+    import time as clock
+
+    from sim_agents.vehicle.node import Options, VehicleNode
+
+    node = VehicleNode(None, "f", "u", Options())  # type: ignore[arg-type]
+    node.lease.applied(3)
+
+    def beat(revision: int = 3, fleet: str = "f") -> bytes:
+        return wire.to_json_bytes(wire.MapHeartbeat(
+            fleet=fleet, revision=revision, time=datetime.now(UTC), seq=1, period_s=0.5,
+            lease_s=3.0))
+
+    def wakes() -> int:
+        return node._inbox._queue.qsize()
+
+    now = clock.monotonic()
+    node._hear_heartbeat(now, b"{not json")  # rejected: nothing changes
+    node._hear_heartbeat(now, beat(fleet="other"))
+    assert node.rejections.count == 2 and not node.lease.fresh(now) and wakes() == 0
+    node._hear_heartbeat(clock.monotonic(), beat())  # the twin: renews, the loop is woken
+    assert node.lease.fresh(clock.monotonic()) and wakes() == 1
+    expiry = node.lease.expires_at()
+    assert expiry is not None
+    node._hear_heartbeat(clock.monotonic(), beat())  # a fresh lease renewed: no wake-up
+    assert wakes() == 1 and (node.lease.expires_at() or 0.0) >= expiry
+    renewed = node.lease.expires_at()
+    node._hear_heartbeat(clock.monotonic(), beat(revision=4))  # not applied yet: no renewal
+    assert node.lease.expires_at() == renewed and wakes() == 1
+    assert node.rejections.count == 2
+
+
 # --- safety ---------------------------------------------------------------------------------
 
 ZONE = Zone("z", box(400, -50, 500, 50))

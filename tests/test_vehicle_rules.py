@@ -19,6 +19,7 @@ from fleet.vehicle.rules import (
     LeaseHold,
     Polyline,
     Zone,
+    ZoneCache,
     at_altitude,
     choose_join,
     decide,
@@ -95,6 +96,38 @@ def test_zone_view_drops_a_zone_it_cannot_convert_and_keeps_the_others() -> None
                      FRAME, wire.utc_now())
     assert [z.id for z in view.zones] == ["GOOD"]
     assert [d[0] for d in view.dropped] == ["BAD"]
+
+
+def test_a_cached_zone_view_is_the_view_and_converts_only_the_changed_zones() -> None:
+    """``ZoneCache``: the same view as without it (shapes exactly equal), each zone converted
+    once per content; an edited zone (new revision) is converted again, a removed one forgotten,
+    a zone that cannot be converted is dropped every time (never cached)."""
+    now = wire.utc_now()
+    a, b = square_zone("A", side_m=50.0), square_zone("B", east_m=300.0, side_m=40.0)
+    bad = a.model_copy(update={"id": "BAD", "geometry": a.geometry.model_copy(
+        update={"coordinates": [[[0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]]]})})
+    cache = ZoneCache()
+
+    def same(zones: dict[str, wire.Zone]) -> list[str]:
+        plain = zone_view(zones, set(zones), FRAME, now)
+        cached = zone_view(zones, set(zones), FRAME, now, cache=cache)
+        assert [z.id for z in cached.zones] == [z.id for z in plain.zones]
+        for p, c in zip(plain.zones, cached.zones, strict=True):
+            assert c.shape.equals_exact(p.shape, 0.0) and c.core.equals_exact(p.core, 0.0)
+            assert (c.floor_m, c.ceiling_m) == (p.floor_m, p.ceiling_m)
+        assert cached.dropped == plain.dropped and cached.active_ids == plain.active_ids
+        return [z.id for z in cached.zones]
+
+    assert same({"A": a, "B": b, "BAD": bad}) == ["A", "B"]
+    assert cache.conversions == 3
+    assert same({"A": a, "B": b, "BAD": bad}) == ["A", "B"]  # nothing changed
+    assert cache.conversions == 4  # only the bad zone again (it raised: not kept)
+    a2 = square_zone("A", east_m=-200.0, side_m=60.0).model_copy(update={"revision": 7})
+    assert same({"A": a2, "B": b.model_copy()}) == ["A", "B"]  # an equal copy of B: reused
+    assert cache.conversions == 5
+    assert same({"B": b}) == ["B"]  # A removed
+    assert same({"A": a2, "B": b}) == ["A", "B"]  # A back: converted again
+    assert cache.conversions == 6
 
 
 def test_zone_band_at_altitude() -> None:

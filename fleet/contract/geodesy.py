@@ -45,6 +45,10 @@ _BETA = (
     4583 * _n**5 / 161280 - 108847 * _n**6 / 3991680,
     20648693 * _n**6 / 638668800,
 )
+_ONE_MINUS_E2 = 1 - _E2
+#: (2j, alpha_j) and (2j, beta_j), j = 1..6: the series' terms (``2 * j * x`` is ``(2 * j) * x``)
+_ALPHA_TERMS = tuple((2 * j, a) for j, a in enumerate(_ALPHA, start=1))
+_BETA_TERMS = tuple((2 * j, b) for j, b in enumerate(_BETA, start=1))
 MAX_LAT_DEG = 89.9
 MAX_OFFSET_DEG = 30.0
 
@@ -55,20 +59,27 @@ class GeodesyError(ValueError):
 
 def _conformal_tan(tau: float) -> float:
     """tan of the conformal latitude, from tan of the geodetic latitude (Karney eq. 7)."""
-    sigma = math.sinh(_E * math.atanh(_E * tau / math.hypot(1.0, tau)))
-    return tau * math.hypot(1.0, sigma) - sigma * math.hypot(1.0, tau)
+    h = math.hypot(1.0, tau)
+    sigma = math.sinh(_E * math.atanh(_E * tau / h))
+    return tau * math.hypot(1.0, sigma) - sigma * h
 
 
 def _geodetic_tan(tau_prime: float) -> float:
-    """Inverse of :func:`_conformal_tan` by Newton's method (converges in 2-3 steps)."""
+    """Inverse of :func:`_conformal_tan` by Newton's method (converges in 2-3 steps).
+
+    (:func:`_conformal_tan` inlined: the same operations in the same order, each ``hypot(1,
+    tau)`` computed once, so the result is bit-for-bit the plain loop's.)"""
+    hypot, sinh, atanh = math.hypot, math.sinh, math.atanh
     tau = tau_prime
     for _ in range(8):
-        tau_i = _conformal_tan(tau)
+        h = hypot(1.0, tau)
+        sigma = sinh(_E * atanh(_E * tau / h))
+        tau_i = tau * hypot(1.0, sigma) - sigma * h
         step = (
             (tau_prime - tau_i)
-            / math.hypot(1.0, tau_i)
-            * (1 + (1 - _E2) * tau * tau)
-            / ((1 - _E2) * math.hypot(1.0, tau))
+            / hypot(1.0, tau_i)
+            * (1 + _ONE_MINUS_E2 * tau * tau)
+            / (_ONE_MINUS_E2 * h)
         )
         tau += step
         if abs(step) < 1e-15 * max(1.0, abs(tau)):
@@ -93,18 +104,20 @@ def _tm_forward(lat_rad: float, dlon_rad: float) -> tuple[float, float]:
     xi_p = math.atan2(tau_prime, math.cos(dlon_rad))
     eta_p = math.asinh(math.sin(dlon_rad) / math.hypot(tau_prime, math.cos(dlon_rad)))
     xi, eta = xi_p, eta_p
-    for j, alpha in enumerate(_ALPHA, start=1):
-        xi += alpha * math.sin(2 * j * xi_p) * math.cosh(2 * j * eta_p)
-        eta += alpha * math.cos(2 * j * xi_p) * math.sinh(2 * j * eta_p)
+    sin, cos, sinh, cosh = math.sin, math.cos, math.sinh, math.cosh
+    for k, alpha in _ALPHA_TERMS:
+        xi += alpha * sin(k * xi_p) * cosh(k * eta_p)
+        eta += alpha * cos(k * xi_p) * sinh(k * eta_p)
     return xi, eta
 
 
 def _tm_inverse(xi: float, eta: float) -> tuple[float, float]:
     """(lat_rad, dlon_rad) from unscaled (xi, eta)."""
     xi_p, eta_p = xi, eta
-    for j, beta in enumerate(_BETA, start=1):
-        xi_p -= beta * math.sin(2 * j * xi) * math.cosh(2 * j * eta)
-        eta_p -= beta * math.cos(2 * j * xi) * math.sinh(2 * j * eta)
+    sin, cos, sinh, cosh = math.sin, math.cos, math.sinh, math.cosh
+    for k, beta in _BETA_TERMS:
+        xi_p -= beta * sin(k * xi) * cosh(k * eta)
+        eta_p -= beta * cos(k * xi) * sinh(k * eta)
     tau_prime = math.sin(xi_p) / math.hypot(math.sinh(eta_p), math.cos(xi_p))
     dlon = math.atan2(math.sinh(eta_p), math.cos(xi_p))
     return math.atan(_geodetic_tan(tau_prime)), dlon
@@ -112,11 +125,20 @@ def _tm_inverse(xi: float, eta: float) -> tuple[float, float]:
 
 @dataclass(frozen=True)
 class LocalFrame:
-    """East/north metres about ``origin`` (lon, lat degrees). Build once, convert many."""
+    """East/north metres about ``origin`` (lon, lat degrees). Build once, convert many.
+
+    Each direction remembers its last conversion (one entry, any thread): converting the same
+    point again (a hovering vehicle's telemetry, a planner's checks of one sample) returns the
+    same floats without the series. Zero coordinates are not remembered (``-0.0 == 0.0``)."""
 
     origin_lon_deg: float
     origin_lat_deg: float
     _north0_m: float = field(init=False, repr=False, compare=False)
+    #: the last (lon, lat, east, north) of each direction, replaced whole (one store)
+    _last_local: list[tuple[float, float, float, float]] = field(
+        init=False, repr=False, compare=False, default_factory=lambda: [(0.0, 0.0, 0.0, 0.0)])
+    _last_wgs84: list[tuple[float, float, float, float]] = field(
+        init=False, repr=False, compare=False, default_factory=lambda: [(0.0, 0.0, 0.0, 0.0)])
 
     def __post_init__(self) -> None:
         _check_lon_lat(self.origin_lon_deg, self.origin_lat_deg)
@@ -129,6 +151,14 @@ class LocalFrame:
 
     def to_local(self, lon_deg: float, lat_deg: float) -> tuple[float, float]:
         """(lon, lat) degrees → (east_m, north_m)."""
+        last = self._last_local[0]
+        if lon_deg == last[0] and lat_deg == last[1] and lon_deg and lat_deg:
+            return last[2], last[3]
+        east, north = self._to_local(lon_deg, lat_deg)
+        self._last_local[0] = (lon_deg, lat_deg, east, north)
+        return east, north
+
+    def _to_local(self, lon_deg: float, lat_deg: float) -> tuple[float, float]:
         _check_lon_lat(lon_deg, lat_deg)
         dlon_deg = _wrap_deg(lon_deg - self.origin_lon_deg)
         if abs(dlon_deg) > MAX_OFFSET_DEG:
@@ -138,6 +168,14 @@ class LocalFrame:
 
     def to_wgs84(self, east_m: float, north_m: float) -> tuple[float, float]:
         """(east_m, north_m) → (lon, lat) degrees."""
+        last = self._last_wgs84[0]
+        if east_m == last[2] and north_m == last[3] and east_m and north_m:
+            return last[0], last[1]
+        lon, lat = self._to_wgs84(east_m, north_m)
+        self._last_wgs84[0] = (lon, lat, east_m, north_m)
+        return lon, lat
+
+    def _to_wgs84(self, east_m: float, north_m: float) -> tuple[float, float]:
         if not (math.isfinite(east_m) and math.isfinite(north_m)):
             raise GeodesyError(f"non-finite local coordinate ({east_m}, {north_m})")
         xi = (north_m + self._north0_m) / _RECTIFYING_RADIUS_M

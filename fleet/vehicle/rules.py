@@ -12,7 +12,8 @@ each had their own copy of these, and the copies had drifted. One rule now, the 
 - **The zone view** (:func:`zone_view`): the known zones active by the vehicle's own clock
   (``fleet.contract.zone_timing``: from 1 s before a validity window opens, not only once the
   map service announces it; the MAVSDK vehicle had only the service's set), converted one by
-  one (a zone the conversion cannot handle is dropped and named, the others apply). A zone's
+  one (a zone the conversion cannot handle is dropped and named, the others apply; with a
+  :class:`ZoneCache`, only the zones a map change changed are converted again). A zone's
   interior (``Zone.core``) is its polygon shrunk by ``CORE_TOL_M``; :func:`at_altitude` keeps
   the zones whose band contains the flight altitude.
 - **Clearance** (:func:`segment_clear`): exact (``relate_pattern(segment, core, "T********")``),
@@ -255,10 +256,38 @@ class ZoneView:
     next_change: datetime | None  # when the view may change by itself (a window)
 
 
+class ZoneCache:
+    """:func:`known_zone` results by zone id, reused while the wire zone is the same one (the
+    same object, or an equal one: a zone's content, ``revision`` included) in the same frame
+    and ground: a map change converts only the zones it changed. A zone whose conversion raises
+    is not kept (it raises again)."""
+
+    def __init__(self) -> None:
+        self._by_id: dict[str, tuple[wire.Zone, LocalFrame, float, Zone | None]] = {}
+        self.conversions = 0  # how many times known_zone ran (tests)
+
+    def known(self, z: wire.Zone, frame: LocalFrame, ground_amsl_m: float) -> Zone | None:
+        got = self._by_id.get(z.id)
+        if got is not None and got[1] == frame and got[2] == ground_amsl_m \
+                and (got[0] is z or got[0] == z):
+            return got[3]
+        self.conversions += 1
+        k = known_zone(z, frame, ground_amsl_m)
+        self._by_id[z.id] = (z, frame, ground_amsl_m, k)
+        return k
+
+    def keep(self, zone_ids: Collection[str]) -> None:
+        """Forget the zones not in ``zone_ids`` (those the map no longer has)."""
+        for zone_id in [i for i in self._by_id if i not in zone_ids]:
+            del self._by_id[zone_id]
+
+
 def zone_view(zones: Mapping[str, wire.Zone], service_active: Iterable[str],
-              frame: LocalFrame, now: datetime, ground_amsl_m: float = 0.0) -> ZoneView:
+              frame: LocalFrame, now: datetime, ground_amsl_m: float = 0.0,
+              cache: ZoneCache | None = None) -> ZoneView:
     """The zone view (module docstring) of a map state (``zones`` by id, the service's active
-    set) at ``now`` (the vehicle's clock)."""
+    set) at ``now`` (the vehicle's clock); ``cache``: reuse the conversions of the zones that
+    did not change (the same view as without it)."""
     active = active_by_own_clock(zones, service_active, now)
     out: list[Zone] = []
     dropped: list[tuple[str, str]] = []
@@ -267,12 +296,15 @@ def zone_view(zones: Mapping[str, wire.Zone], service_active: Iterable[str],
         if z is None:
             continue
         try:
-            k = known_zone(z, frame, ground_amsl_m)
+            k = (known_zone(z, frame, ground_amsl_m) if cache is None
+                 else cache.known(z, frame, ground_amsl_m))
         except Exception as error:  # one bad zone must not blind the vehicle to the others
             dropped.append((zone_id, f"{type(error).__name__}: {error}"[:300]))
             continue
         if k is not None:
             out.append(k)
+    if cache is not None:
+        cache.keep(zones.keys())
     return ZoneView(tuple(out), active, tuple(dropped), next_change(zones, now))
 
 

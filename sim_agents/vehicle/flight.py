@@ -13,6 +13,7 @@ Events (returned by :meth:`Flight.step`, one per occurrence): ``target_reached``
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -277,15 +278,29 @@ class Flight:
 
     # --- persistence ------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
-        return {
-            "position": list(self.position), "alt_m": self.alt_m, "state": self.state.value,
-            "route": self.route.to_dict() if self.route is not None else None, "s": self.s,
+        head, tail = self._halves()
+        return {**head, "route": self.route.to_dict() if self.route is not None else None,
+                **tail}
+
+    def to_json(self, route_json: str) -> str:
+        """``json.dumps(self.to_dict())``, the route's part given serialised (``route_json``:
+        ``json.dumps`` of ``self.route.to_dict()`` or of None; a caller keeps it per route, the
+        bulk of the text, instead of serialising the same polyline at every write)."""
+        head, tail = self._halves()
+        return f"{json.dumps(head)[:-1]}, \"route\": {route_json}, {json.dumps(tail)[1:]}"
+
+    def _halves(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        """``to_dict`` without its route: the fields before it and after it, in order."""
+        head = {"position": list(self.position), "alt_m": self.alt_m, "state": self.state.value}
+        tail = {
+            "s": self.s,
             "segment": self.route.line.segment(self.s) if self.route is not None else None,
             "speed_m_s": self.speed_m_s, "mission_id": self.mission_id,
             "path_revision": self.path_revision, "targets_done": list(self.targets_done),
             "hover_target": self.hover_target, "hover_left_s": self.hover_left_s,
             "hold_reason": self.hold_reason,
         }
+        return head, tail
 
     @classmethod
     def from_dict(cls, limits: Limits, d: dict[str, Any]) -> Flight:

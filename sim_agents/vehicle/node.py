@@ -40,7 +40,9 @@ route was checked against every zone it knew), reports why (``Telemetry.hold_rea
 ``map_lease``, a ``holding`` progress event), and goes on only once the lease is fresh again,
 i.e. with the latest revision applied. The rule is one call per loop step
 (:meth:`VehicleNode._lease_rule`); a loop that sleeps until its next event must also wake at
-``self.lease.deadline(now)``, the moment the lease runs out by itself.
+``self.lease.deadline(now)``, the moment the lease runs out by itself. The heartbeats (2 Hz)
+renew the lease on the bus thread and wake the loop only when the lease was not fresh and now
+is: a renewal of a fresh lease changes no verdict before the deadline the loop sleeps towards.
 
 Zones with a validity window count as active by the vehicle's own clock
 (``fleet.contract.zone_timing``: from 1 s before the window opens), not only once the map
@@ -83,6 +85,7 @@ from fleet.vehicle.rules import (
     Interval,
     LeaseHold,
     Zone,
+    ZoneCache,
     at_altitude,
     braking_distance,
     decide,
@@ -161,6 +164,7 @@ class VehicleNode:
         self.flight: Flight | None = None
         self._position_known = False
         self._zones: tuple[Zone, ...] = ()
+        self._zone_cache = ZoneCache()  # each zone converted once per content (revision)
         self.zones_dropped: dict[str, str] = {}  # zone id -> why its conversion failed
         self._zones_version = 0
         self._map_revision = -1
@@ -172,6 +176,7 @@ class VehicleNode:
         self._deadlines: list[Deadline] = []
         self._saved_key: tuple[Any, ...] | None = None
         self._saved_at = -math.inf
+        self._route_json: tuple[Route | None, str] | None = None  # (route, its JSON)
         self._route_id = 0
         self._prev_hold: tuple[int, float | None] = (0, None)
         self._escaping_announced: int | None = None
@@ -190,6 +195,8 @@ class VehicleNode:
         self.rejections = Rejections(log)
         self.gate = PathGate(self.fleet, self.uav_id, self.rejections, log)
         self.lease = MapLease(options.map_lease_s or DEFAULT_LEASE_S)
+        #: heard on the bus thread (:meth:`_hear_heartbeat`), applied on the loop: the lock
+        self._lease_lock = threading.Lock()
         self._lease_hold = LeaseHold()  # the lost-link rule's stop point while it is out
         self._map_state: MapState | None = None
         self._validity_due: datetime | None = None  # next validity change, own clock
@@ -251,7 +258,10 @@ class VehicleNode:
         self.flight = self._initial_flight(frame)
 
         def put(kind: str, payload: Any) -> None:
-            self._inbox.put((kind, payload))
+            if kind == "heartbeat":  # off the loop: it wakes it only if the lease came back
+                self._hear_heartbeat(*payload)
+            else:
+                self._inbox.put((kind, payload))
 
         with vehicle_bus(self.session, self.fleet, self.uav_id, put, self._status) as bus, \
                 self._track:
@@ -359,20 +369,26 @@ class VehicleNode:
 
     def _save_if_changed(self, now: float) -> None:
         """The state file at every state change, path vertex reached and path accepted (and at
-        most every ``STATE_EVERY_S`` while it moves), so a kill loses nothing acknowledged."""
+        least every ``STATE_EVERY_S`` while it moves: a restart resumes where it was), so a
+        kill loses nothing acknowledged; not again for what a write in this step (an event's,
+        ``_emit``) already holds."""
         flight = self.flight
         if self.opt.state_file is None or flight is None:
             return
-        route = flight.route
-        key = (flight.state, self._route_id, flight.path_revision, flight.mission_id,
-               len(flight.targets_done), flight.hover_target,
-               route.line.segment(flight.s) if route is not None else None,
-               self._completed_mission)
         moving = flight.speed_m_s > 0.0 or flight.vz_m_s != 0.0
-        if key != self._saved_key or (moving and now - self._saved_at >= STATE_EVERY_S):
-            self._saved_key = key
-            self._saved_at = now
-            self._write_state()
+        if self._state_key() != self._saved_key \
+                or (moving and now - self._saved_at >= STATE_EVERY_S):
+            self._write_state(now)
+
+    def _state_key(self) -> tuple[Any, ...]:
+        """What, changed, makes the state file be written at once (see _save_if_changed)."""
+        flight = self.flight
+        assert flight is not None
+        route = flight.route
+        return (flight.state, self._route_id, flight.path_revision, flight.mission_id,
+                len(flight.targets_done), flight.hover_target,
+                route.line.segment(flight.s) if route is not None else None,
+                self._completed_mission)
 
     def _drain(self, taken: list[tuple[str, Any]]) -> bool:
         """Apply the inputs ``taken`` off the inbox and those queued since; True if the route
@@ -388,9 +404,6 @@ class VehicleNode:
                 paths.append((key_expr, raw))
             elif what == "mission":
                 self._guarded(self._key("mission"), "mission", self._on_mission_bytes, payload)
-            elif what == "heartbeat":
-                self._guarded(keys.map_heartbeat(self.fleet), "map heartbeat",
-                              self._on_heartbeat, *payload)
         if latest_map is not None:
             self._guarded("map", "map", self._on_map, latest_map)
         for key_expr, raw in paths:
@@ -419,7 +432,8 @@ class VehicleNode:
         a zone whose conversion fails is logged and left out, the others apply)."""
         assert self.frame is not None
         self._map_state = state
-        view = zone_view(state.zones, state.active_zone_ids, self.frame, wire.utc_now())
+        view = zone_view(state.zones, state.active_zone_ids, self.frame, wire.utc_now(),
+                         cache=self._zone_cache)
         self._validity_due = view.next_change
         for zone_id, why in view.dropped:
             if self.zones_dropped.get(zone_id) != why:
@@ -430,11 +444,28 @@ class VehicleNode:
         if state.revision != self._map_revision:
             log.info("map revision %d: %d active zones", state.revision, len(self._zones))
         self._map_revision = state.revision
-        self.lease.applied(state.revision, state.digest)
+        with self._lease_lock:
+            self.lease.applied(state.revision, state.digest)
 
-    def _on_heartbeat(self, heard_at: float, raw: bytes) -> None:
-        hear_heartbeat(self.lease, raw, heard_at, fleet=self.fleet, rejections=self.rejections,
-                       lease_s_fixed=self.opt.map_lease_s is not None)
+    def _hear_heartbeat(self, heard_at: float, raw: bytes) -> None:
+        """A map heartbeat, on the bus thread (the one guard, like :meth:`_guarded`): it renews
+        the lease at once; the loop is woken only when the lease's verdict changed (it was not
+        fresh and now is). A fresh lease that is renewed runs out later than the deadline the
+        loop sleeps towards (``lease.deadline``), so that wake-up finds it fresh and sleeps on;
+        an expiry is that deadline itself."""
+        try:
+            with self._lease_lock:
+                now = time.monotonic()
+                was_fresh = self.lease.fresh(now)
+                hear_heartbeat(self.lease, raw, heard_at, fleet=self.fleet,
+                               rejections=self.rejections,
+                               lease_s_fixed=self.opt.map_lease_s is not None)
+                renewed = not was_fresh and self.lease.fresh(now)
+        except Exception as error:  # a bug or an input nobody foresaw: drop it, keep flying
+            self.rejections.failed(keys.map_heartbeat(self.fleet), "map heartbeat", error)
+            return
+        if renewed:
+            self._inbox.wake()
 
     def _on_mission_bytes(self, raw: bytes) -> None:
         untrusted = self.gate.on_mission(raw)
@@ -578,7 +609,7 @@ class VehicleNode:
         step = self._lease_hold.step(
             self.lease.fresh(now), self._route_id,
             lambda: flight.s + braking_distance(flight.speed_m_s, self.opt.limits.max_accel_m_s2),
-            lambda: self.lease.reason(now))
+            lambda: self._lease_reason(now))
         if step.ended:
             log.warning("map lease fresh again (revision %d): resuming",
                         self.lease.applied_revision)
@@ -586,6 +617,10 @@ class VehicleNode:
             log.warning("%s: holding on the current path", step.hold[1])
         hold = nearer(None if hold_s is None else (hold_s, reason), step.hold)
         return (None, reason) if hold is None else hold
+
+    def _lease_reason(self, now: float) -> str:
+        with self._lease_lock:
+            return self.lease.reason(now)
 
     def _check_crash(self, now: float) -> None:
         flight = self.flight
@@ -646,17 +681,40 @@ class VehicleNode:
         pub.put(payload)
         self.telemetry_sent += 1
 
-    def _write_state(self) -> None:
+    def _state_data(self) -> dict[str, Any]:
+        """What the state file holds (read back by ``_initial_flight``)."""
+        flight = self.flight
+        assert flight is not None
+        return {"version": STATE_FILE_VERSION, "fleet": self.fleet, "uav_id": self.uav_id,
+                "completed_mission": self._completed_mission, "flight": flight.to_dict(),
+                "holds": [h.model_dump(mode="json") for h in self._holds]}
+
+    def _state_text(self) -> str:
+        """``json.dumps(self._state_data())``, the route serialised once per route (the bulk
+        of the text: rewritten every second while moving, it was the cost)."""
+        flight = self.flight
+        assert flight is not None
+        route = flight.route
+        if self._route_json is None or self._route_json[0] is not route:
+            self._route_json = (route, json.dumps(route.to_dict() if route is not None
+                                                  else None))
+        head = json.dumps({"version": STATE_FILE_VERSION, "fleet": self.fleet,
+                           "uav_id": self.uav_id, "completed_mission": self._completed_mission})
+        holds = json.dumps([h.model_dump(mode="json") for h in self._holds])
+        return (f"{head[:-1]}, \"flight\": {flight.to_json(self._route_json[1])}, "
+                f"\"holds\": {holds}}}")
+
+    def _write_state(self, now: float | None = None) -> None:
         path = self.opt.state_file
         flight = self.flight
         if path is None or flight is None:
             return
-        data = {"version": STATE_FILE_VERSION, "fleet": self.fleet, "uav_id": self.uav_id,
-                "completed_mission": self._completed_mission, "flight": flight.to_dict(),
-                "holds": [h.model_dump(mode="json") for h in self._holds]}
+        # what this write covers: the loop's next _save_if_changed writes only after a change
+        self._saved_key = self._state_key()
+        self._saved_at = time.monotonic() if now is None else now
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
         try:
-            tmp.write_text(json.dumps(data))
+            tmp.write_text(self._state_text())
             os.replace(tmp, path)
         except OSError as error:
             log.error("cannot write the state file %s: %s", path, error)
