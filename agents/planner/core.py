@@ -91,11 +91,13 @@ class PlannerCore:
         self._leg_lines: tuple[tuple[pc.Leg, ...], STRtree, list[Any]] | None = None
 
     # --- inputs ---------------------------------------------------------------------------
-    def on_telemetry(self, t: wire.Telemetry) -> wire.Path | None:
+    def on_telemetry(self, t: wire.Telemetry,
+                     local: tuple[float, float] | None = None) -> wire.Path | None:
         """Record the UAV's progress. Re-plans only if the current path was made without
-        knowing the UAV was flying (e.g. after a restart): then from where it is."""
+        knowing the UAV was flying (e.g. after a restart): then from where it is. ``local``:
+        ``t.position`` already in local metres (the caller converted it once for its checks)."""
         self.progress = Progress(
-            position=self.frame.to_local(*t.position),
+            position=self.frame.to_local(*t.position) if local is None else local,
             flying=t.state not in (wire.VehicleState.IDLE, wire.VehicleState.LANDED),
             landed=t.state is wire.VehicleState.LANDED,
             mission_id=t.mission_id,

@@ -206,9 +206,12 @@ class PlannerNode:
         if isinstance(message, wire.Mission):
             return core.on_mission(message)
         assert isinstance(message, wire.Telemetry)
+        # one conversion per sample: the area check's (the frame keeps its last conversion,
+        # so the core's point and the separation agent's are that one, not the series again)
+        local = area.frame.to_local(*message.position)
         if self.separation is not None:
             self.separation.on_telemetry(message)
-        return core.on_telemetry(message)
+        return core.on_telemetry(message, local)
 
     def _on_intent(self, payload: object) -> wire.Path | None:
         """Another UAV's intent: re-plan from here if it is above this UAV and conflicts."""
