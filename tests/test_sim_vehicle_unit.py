@@ -186,6 +186,38 @@ def test_the_state_files_text_is_json_dumps_of_its_data_with_the_route_kept() ->
 
 
 
+def test_a_failed_state_write_is_retried_and_a_written_one_is_not_repeated(tmp_path) -> None:
+    """A state write that fails (the path is a directory) leaves the state unsaved: the loop's
+    ``_save_if_changed`` tries again ``STATE_EVERY_S`` later, even while the vehicle stands
+    still. The twin: a write that succeeds is not repeated while nothing changes."""
+    import json
+
+    from sim_agents.vehicle.node import STATE_EVERY_S, Options, VehicleNode
+
+    path = tmp_path / "state.json"
+    path.mkdir()  # os.replace onto a directory fails
+    node = VehicleNode(None, "f", "u", Options(state_file=path))  # type: ignore[arg-type]
+    node.flight = Flight(LIMITS, (0.0, 0.0))  # landed: not moving
+    node._save_if_changed(10.0)
+    assert path.is_dir() and node._saved_key is None
+    assert list(tmp_path.iterdir()) == [path]  # no temporary file left behind
+    path.rmdir()  # the disk is fine again
+    node._save_if_changed(10.0 + STATE_EVERY_S / 2)  # not before STATE_EVERY_S: no log storm
+    assert not path.exists()
+    node._save_if_changed(10.0 + STATE_EVERY_S)  # retried, though nothing changed
+    assert json.loads(path.read_text()) == node._state_data()
+    assert node._saved_key == node._state_key()
+
+    good = tmp_path / "good.json"  # the twin: written once, not again while unchanged
+    twin = VehicleNode(None, "f", "u", Options(state_file=good))  # type: ignore[arg-type]
+    twin.flight = Flight(LIMITS, (0.0, 0.0))
+    twin._save_if_changed(10.0)
+    assert json.loads(good.read_text()) == twin._state_data()
+    good.unlink()
+    twin._save_if_changed(10.0 + 5 * STATE_EVERY_S)
+    assert not good.exists()
+
+
 def test_a_heartbeat_renews_the_lease_off_the_loop_and_wakes_it_only_when_it_comes_back() -> None:
     """The map heartbeat is heard on the bus thread (``_hear_heartbeat``): it renews the lease
     at once; it wakes the loop only when the lease was not fresh and now is. A malformed one or

@@ -52,6 +52,7 @@ service announces it; the zone set is re-evaluated at the next window change
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
@@ -176,6 +177,8 @@ class VehicleNode:
         self._deadlines: list[Deadline] = []
         self._saved_key: tuple[Any, ...] | None = None
         self._saved_at = -math.inf
+        #: when the last state write failed (None: it did not), so a retry is rate-limited
+        self._write_failed_at: float | None = None
         self._route_json: tuple[Route | None, str] | None = None  # (route, its JSON)
         self._route_id = 0
         self._prev_hold: tuple[int, float | None] = (0, None)
@@ -371,10 +374,12 @@ class VehicleNode:
         """The state file at every state change, path vertex reached and path accepted (and at
         least every ``STATE_EVERY_S`` while it moves: a restart resumes where it was), so a
         kill loses nothing acknowledged; not again for what a write in this step (an event's,
-        ``_emit``) already holds."""
+        ``_emit``) already holds. A write that failed is retried ``STATE_EVERY_S`` later."""
         flight = self.flight
         if self.opt.state_file is None or flight is None:
             return
+        if self._write_failed_at is not None and now - self._write_failed_at < STATE_EVERY_S:
+            return  # a failed write is retried, at most every STATE_EVERY_S (no log storm)
         moving = flight.speed_m_s > 0.0 or flight.vz_m_s != 0.0
         if self._state_key() != self._saved_key \
                 or (moving and now - self._saved_at >= STATE_EVERY_S):
@@ -709,12 +714,21 @@ class VehicleNode:
         flight = self.flight
         if path is None or flight is None:
             return
-        # what this write covers: the loop's next _save_if_changed writes only after a change
-        self._saved_key = self._state_key()
-        self._saved_at = time.monotonic() if now is None else now
+        at = time.monotonic() if now is None else now
+        key = self._state_key()
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
         try:
             tmp.write_text(self._state_text())
             os.replace(tmp, path)
         except OSError as error:
+            # not written: the loop's _save_if_changed tries again (every STATE_EVERY_S)
+            self._saved_key = None
+            self._write_failed_at = at
             log.error("cannot write the state file %s: %s", path, error)
+            with contextlib.suppress(OSError):
+                tmp.unlink(missing_ok=True)
+            return
+        # what this write covers: the loop's next _save_if_changed writes only after a change
+        self._saved_key = key
+        self._saved_at = at
+        self._write_failed_at = None
