@@ -218,6 +218,49 @@ def test_a_failed_state_write_is_retried_and_a_written_one_is_not_repeated(tmp_p
     assert not good.exists()
 
 
+def test_an_event_is_on_disk_before_it_is_published(session, fleet_name, tmp_path) -> None:
+    """``_emit`` writes the state file first, then publishes the progress: a kill between the
+    two repeats nothing already published. A subscriber of the same session (called within the
+    put) reads the file when the event arrives: it already holds the target. The twin: an event
+    whose write fails (the path a directory) is still published."""
+    import json
+    import threading
+
+    from sim_agents.vehicle.flight import Event
+    from sim_agents.vehicle.node import Options, VehicleNode
+    from tests.conftest import wait_until
+
+    path = tmp_path / "state.json"
+    node = VehicleNode(None, fleet_name, "u1", Options(state_file=path))  # type: ignore[arg-type]
+    node.flight = f = Flight(LIMITS, (0.0, 0.0))
+    seen: list[object] = []
+    lock = threading.Lock()
+
+    def heard(_sample: object) -> None:
+        on_disk = json.loads(path.read_text())["flight"]["targets_done"] \
+            if path.is_file() else None
+        with lock:
+            seen.append(on_disk)
+
+    key = node._key("progress")
+    subscriber = session.declare_subscriber(key, heard)
+    publisher = session.declare_publisher(key)
+    try:
+        f.targets_done.append("A")  # what the step did before its event
+        node._emit(publisher, [Event("target_reached", "A")])
+        wait_until(lambda: len(seen) == 1, 10, "the progress event")
+        assert seen == [["A"]]
+        path.unlink()
+        path.mkdir()  # the twin: the write fails, the event still goes out
+        f.targets_done.append("B")
+        node._emit(publisher, [Event("target_reached", "B")])
+        wait_until(lambda: len(seen) == 2, 10, "the second progress event")
+        assert seen[1] is None and node._saved_key is None
+    finally:
+        publisher.undeclare()
+        subscriber.undeclare()
+
+
 def test_a_heartbeat_renews_the_lease_off_the_loop_and_wakes_it_only_when_it_comes_back() -> None:
     """The map heartbeat is heard on the bus thread (``_hear_heartbeat``): it renews the lease
     at once; it wakes the loop only when the lease was not fresh and now is. A malformed one or

@@ -319,6 +319,7 @@ class VehicleNode:
                 self._emit(progress_pub, self._step(0.0, now))  # the new route's safety
                 if self._route_id != route_id:
                     next_tel = now  # flying a new path: say so at once (the phase restarts)
+                    self._save_if_changed(now)  # the new route on disk before telemetry says so
             taken = []
             self._check_crash(now)
             if self._replay and now >= self._replay_at:
@@ -338,10 +339,10 @@ class VehicleNode:
             taken = self._inbox.take(max(planned - time.monotonic(), 0.0))
 
     def _emit(self, progress_pub: zenoh.Publisher, events: list[Event]) -> None:
+        if events:  # on disk first: a restart must not repeat an event already published
+            self._write_state()
         for event in events:
             self._publish_progress(progress_pub, event)
-        if events:
-            self._write_state()  # a restart must not repeat an event already published
 
     def _next_wake(self, now: float, next_tel: float) -> float:
         flight = self.flight
