@@ -264,9 +264,8 @@ def test_an_event_is_on_disk_before_it_is_published(session, fleet_name, tmp_pat
 def test_a_heartbeat_renews_the_lease_off_the_loop_and_wakes_it_only_when_it_comes_back() -> None:
     """The map heartbeat is heard on the bus thread (``_hear_heartbeat``): it renews the lease
     at once; it wakes the loop only when the lease was not fresh and now is. A malformed one or
-    another fleet's is a counted rejection that changes nothing and wakes nothing."""
-    import time as clock
-
+    another fleet's is a counted rejection that changes nothing and wakes nothing. Explicit
+    instants (``heard_at``, ``now``), not the real clock against the 3 s lease."""
     from sim_agents.vehicle.node import Options, VehicleNode
 
     node = VehicleNode(None, "f", "u", Options())  # type: ignore[arg-type]
@@ -280,20 +279,25 @@ def test_a_heartbeat_renews_the_lease_off_the_loop_and_wakes_it_only_when_it_com
     def wakes() -> int:
         return node._inbox._queue.qsize()
 
-    now = clock.monotonic()
-    node._hear_heartbeat(now, b"{not json")  # rejected: nothing changes
-    node._hear_heartbeat(now, beat(fleet="other"))
-    assert node.rejections.count == 2 and not node.lease.fresh(now) and wakes() == 0
-    node._hear_heartbeat(clock.monotonic(), beat())  # the twin: renews, the loop is woken
-    assert node.lease.fresh(clock.monotonic()) and wakes() == 1
-    expiry = node.lease.expires_at()
-    assert expiry is not None
-    node._hear_heartbeat(clock.monotonic(), beat())  # a fresh lease renewed: no wake-up
-    assert wakes() == 1 and (node.lease.expires_at() or 0.0) >= expiry
-    renewed = node.lease.expires_at()
-    node._hear_heartbeat(clock.monotonic(), beat(revision=4))  # not applied yet: no renewal
-    assert node.lease.expires_at() == renewed and wakes() == 1
+    def hear(at: float, raw: bytes) -> None:
+        node._hear_heartbeat(at, raw, now=at)
+
+    t0 = 1000.0
+    hear(t0, b"{not json")  # rejected: nothing changes
+    hear(t0, beat(fleet="other"))
+    assert node.rejections.count == 2 and not node.lease.fresh(t0) and wakes() == 0
+    hear(t0, beat())  # the twin: renews, the loop is woken
+    assert node.lease.fresh(t0) and node.lease.expires_at() == t0 + 3.0 and wakes() == 1
+    hear(t0 + 0.5, beat())  # a fresh lease renewed: later, and no wake-up
+    assert wakes() == 1 and node.lease.expires_at() == t0 + 3.5
+    hear(t0 + 1.0, beat(revision=4))  # not applied yet: no renewal
+    assert node.lease.expires_at() == t0 + 3.5 and wakes() == 1
     assert node.rejections.count == 2
+    assert node.lease.fresh(t0 + 3.4) and not node.lease.fresh(t0 + 3.5)  # it runs out
+    node.lease.applied(4)  # revision 4 applied at last: the lease renews from its heartbeat
+    assert node.lease.expires_at() == t0 + 4.0
+    hear(t0 + 10.0, beat(revision=4))  # expired, then heard again: it comes back, a wake-up
+    assert node.lease.fresh(t0 + 10.0) and wakes() == 2
 
 
 # --- safety ---------------------------------------------------------------------------------

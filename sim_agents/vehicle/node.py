@@ -453,15 +453,16 @@ class VehicleNode:
         with self._lease_lock:
             self.lease.applied(state.revision, state.digest)
 
-    def _hear_heartbeat(self, heard_at: float, raw: bytes) -> None:
+    def _hear_heartbeat(self, heard_at: float, raw: bytes, now: float | None = None) -> None:
         """A map heartbeat, on the bus thread (the one guard, like :meth:`_guarded`): it renews
         the lease at once; the loop is woken only when the lease's verdict changed (it was not
         fresh and now is). A fresh lease that is renewed runs out later than the deadline the
         loop sleeps towards (``lease.deadline``), so that wake-up finds it fresh and sleeps on;
-        an expiry is that deadline itself."""
+        an expiry is that deadline itself. ``now``: the loop's clock (``time.monotonic()``),
+        given by tests."""
         try:
             with self._lease_lock:
-                now = time.monotonic()
+                now = time.monotonic() if now is None else now
                 was_fresh = self.lease.fresh(now)
                 hear_heartbeat(self.lease, raw, heard_at, fleet=self.fleet,
                                rejections=self.rejections,
