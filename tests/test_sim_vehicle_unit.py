@@ -159,6 +159,147 @@ def test_state_round_trips() -> None:
     assert g.to_dict() == f.to_dict()
 
 
+
+def test_the_state_files_text_is_json_dumps_of_its_data_with_the_route_kept() -> None:
+    """The state file's text (the route serialised once per route) is ``json.dumps`` of the
+    state, byte for byte: with a route, along it, after a new route, and with none."""
+    import json
+
+    from sim_agents.vehicle.node import Options, VehicleNode
+
+    node = VehicleNode(None, "f", "u", Options())  # type: ignore[arg-type]
+    node.flight = f = Flight(LIMITS, (0.0, 0.0))
+    assert node._state_text() == json.dumps(node._state_data())  # no route
+    path = make_path([("A", [(0, 0), (300, 0)]), (None, [(300, 0), (300, 300)])])
+    f.set_route(route_for(path, (0.0, 0.0)))
+    for _ in range(3):
+        fly(f, 7.0)
+        assert node._state_text() == json.dumps(node._state_data())
+    kept = node._route_json
+    f.set_route(route_for(make_path([("B", [(f.position[0], f.position[1]), (0, 50)])],
+                                    revision=2), f.position))
+    assert node._state_text() == json.dumps(node._state_data())
+    assert node._route_json is not kept  # a new route: serialised again
+    f.hold_without_route("test")
+    assert node._state_text() == json.dumps(node._state_data())
+    assert json.loads(node._state_text())["flight"] == f.to_dict()
+
+
+
+def test_a_failed_state_write_is_retried_and_a_written_one_is_not_repeated(tmp_path) -> None:
+    """A state write that fails (the path is a directory) leaves the state unsaved: the loop's
+    ``_save_if_changed`` tries again ``STATE_EVERY_S`` later, even while the vehicle stands
+    still. The twin: a write that succeeds is not repeated while nothing changes."""
+    import json
+
+    from sim_agents.vehicle.node import STATE_EVERY_S, Options, VehicleNode
+
+    path = tmp_path / "state.json"
+    path.mkdir()  # os.replace onto a directory fails
+    node = VehicleNode(None, "f", "u", Options(state_file=path))  # type: ignore[arg-type]
+    node.flight = Flight(LIMITS, (0.0, 0.0))  # landed: not moving
+    node._save_if_changed(10.0)
+    assert path.is_dir() and node._saved_key is None
+    assert list(tmp_path.iterdir()) == [path]  # no temporary file left behind
+    path.rmdir()  # the disk is fine again
+    node._save_if_changed(10.0 + STATE_EVERY_S / 2)  # not before STATE_EVERY_S: no log storm
+    assert not path.exists()
+    node._save_if_changed(10.0 + STATE_EVERY_S)  # retried, though nothing changed
+    assert json.loads(path.read_text()) == node._state_data()
+    assert node._saved_key == node._state_key()
+
+    good = tmp_path / "good.json"  # the twin: written once, not again while unchanged
+    twin = VehicleNode(None, "f", "u", Options(state_file=good))  # type: ignore[arg-type]
+    twin.flight = Flight(LIMITS, (0.0, 0.0))
+    twin._save_if_changed(10.0)
+    assert json.loads(good.read_text()) == twin._state_data()
+    good.unlink()
+    twin._save_if_changed(10.0 + 5 * STATE_EVERY_S)
+    assert not good.exists()
+
+
+def test_an_event_is_on_disk_before_it_is_published(session, fleet_name, tmp_path) -> None:
+    """``_emit`` writes the state file first, then publishes the progress: a kill between the
+    two repeats nothing already published. A subscriber of the same session (called within the
+    put) reads the file when the event arrives: it already holds the target. The twin: an event
+    whose write fails (the path a directory) is still published."""
+    import json
+    import threading
+
+    from sim_agents.vehicle.flight import Event
+    from sim_agents.vehicle.node import Options, VehicleNode
+    from tests.conftest import wait_until
+
+    path = tmp_path / "state.json"
+    node = VehicleNode(None, fleet_name, "u1", Options(state_file=path))  # type: ignore[arg-type]
+    node.flight = f = Flight(LIMITS, (0.0, 0.0))
+    seen: list[object] = []
+    lock = threading.Lock()
+
+    def heard(_sample: object) -> None:
+        on_disk = json.loads(path.read_text())["flight"]["targets_done"] \
+            if path.is_file() else None
+        with lock:
+            seen.append(on_disk)
+
+    key = node._key("progress")
+    subscriber = session.declare_subscriber(key, heard)
+    publisher = session.declare_publisher(key)
+    try:
+        f.targets_done.append("A")  # what the step did before its event
+        node._emit(publisher, [Event("target_reached", "A")])
+        wait_until(lambda: len(seen) == 1, 10, "the progress event")
+        assert seen == [["A"]]
+        path.unlink()
+        path.mkdir()  # the twin: the write fails, the event still goes out
+        f.targets_done.append("B")
+        node._emit(publisher, [Event("target_reached", "B")])
+        wait_until(lambda: len(seen) == 2, 10, "the second progress event")
+        assert seen[1] is None and node._saved_key is None
+    finally:
+        publisher.undeclare()
+        subscriber.undeclare()
+
+
+def test_a_heartbeat_renews_the_lease_off_the_loop_and_wakes_it_only_when_it_comes_back() -> None:
+    """The map heartbeat is heard on the bus thread (``_hear_heartbeat``): it renews the lease
+    at once; it wakes the loop only when the lease was not fresh and now is. A malformed one or
+    another fleet's is a counted rejection that changes nothing and wakes nothing. Explicit
+    instants (``heard_at``, ``now``), not the real clock against the 3 s lease."""
+    from sim_agents.vehicle.node import Options, VehicleNode
+
+    node = VehicleNode(None, "f", "u", Options())  # type: ignore[arg-type]
+    node.lease.applied(3)
+
+    def beat(revision: int = 3, fleet: str = "f") -> bytes:
+        return wire.to_json_bytes(wire.MapHeartbeat(
+            fleet=fleet, revision=revision, time=datetime.now(UTC), seq=1, period_s=0.5,
+            lease_s=3.0))
+
+    def wakes() -> int:
+        return node._inbox._queue.qsize()
+
+    def hear(at: float, raw: bytes) -> None:
+        node._hear_heartbeat(at, raw, now=at)
+
+    t0 = 1000.0
+    hear(t0, b"{not json")  # rejected: nothing changes
+    hear(t0, beat(fleet="other"))
+    assert node.rejections.count == 2 and not node.lease.fresh(t0) and wakes() == 0
+    hear(t0, beat())  # the twin: renews, the loop is woken
+    assert node.lease.fresh(t0) and node.lease.expires_at() == t0 + 3.0 and wakes() == 1
+    hear(t0 + 0.5, beat())  # a fresh lease renewed: later, and no wake-up
+    assert wakes() == 1 and node.lease.expires_at() == t0 + 3.5
+    hear(t0 + 1.0, beat(revision=4))  # not applied yet: no renewal
+    assert node.lease.expires_at() == t0 + 3.5 and wakes() == 1
+    assert node.rejections.count == 2
+    assert node.lease.fresh(t0 + 3.4) and not node.lease.fresh(t0 + 3.5)  # it runs out
+    node.lease.applied(4)  # revision 4 applied at last: the lease renews from its heartbeat
+    assert node.lease.expires_at() == t0 + 4.0
+    hear(t0 + 10.0, beat(revision=4))  # expired, then heard again: it comes back, a wake-up
+    assert node.lease.fresh(t0 + 10.0) and wakes() == 2
+
+
 # --- safety ---------------------------------------------------------------------------------
 
 ZONE = Zone("z", box(400, -50, 500, 50))
