@@ -22,7 +22,16 @@ vectorised query; the same-time prefilter of segment pairs) and without it (the 
 box loop and the segment-box prefilter of before); the results must be identical (methods,
 levels, holds) and the CPU of both is reported.
 
-Run: ``python -m benchmarks.bench_separation [--uavs 20 50] [--seeds 3]``.
+What one planner pays per intent it hears (``--intents``): the resolved intents of an instance
+go on the wire (JSON bytes, as published) and are fed to one planner agent's intent handler
+(``PlannerNode``'s subscriber callback and ``_on_intent``: validation, the operating-area
+check, the conversion to local metres, the conflict check against its own intent), without a
+bus: to the lowest-priority UAV (every other intent is above it and checked) and to the
+highest (every other is below it). Three cases: each intent heard for the first time, the
+same bytes heard again (a re-delivery), and a new revision of a UAV's intent that cannot
+conflict (it lies outside this UAV's box). CPU per intent, p50 / mean.
+
+Run: ``python -m benchmarks.bench_separation [--uavs 20 50] [--seeds 3] [--intents]``.
 """
 
 from __future__ import annotations
@@ -184,6 +193,107 @@ def run(n: int, seed: int) -> dict[str, Any]:
     }
 
 
+def _wire_intents(n: int, seed: int) -> tuple[Any, dict[str, Any], dict[str, bytes]]:
+    """The instance's resolved intents as published: (frame, resolutions, uav -> JSON bytes)."""
+    from datetime import UTC, datetime
+
+    from agents.planner.deconflict import resolve_fleet
+    from fleet.contract import messages as wire
+    from fleet.contract.geodesy import LocalFrame
+
+    zones = resolve_fleet_scenario("city").zones
+    frame = LocalFrame.at((11.5755, 48.1374))
+    done = resolve_fleet({u: (p, f, 0) for u, p, f in missions(n, seed, zones)}, MINIMA)
+    raw = {}
+    for u, res in done.items():
+        pts = res.trajectory.points
+        t0 = float(pts[0, 0])
+        verts = [(*frame.to_wgs84(float(x), float(y)), float(z), float(t) - t0)
+                 for t, x, y, z in pts]
+        intent = wire.Intent(fleet="bench", uav_id=u, mission_id=f"m-{u}", path_revision=1,
+                             map_revision=0, t0=datetime.fromtimestamp(T0 + t0, UTC),
+                             vertices=verts)
+        raw[u] = wire.to_json_bytes(intent)
+    return frame, done, raw
+
+
+T0 = 1_800_000_000.0  # the instance's times are seconds after this (the fleet's clock)
+
+
+def _listener(uav: str, frame: Any, done: dict[str, Any]) -> Any:
+    """A planner agent's intent side, without a bus: its area check and separation agent,
+    holding its own resolved intent."""
+    from agents.planner.node import PlannerNode
+    from agents.planner.separation import SeparationAgent
+    from fleet.contract import messages as wire
+    from fleet.contract.operating_area import AreaCheck
+
+    node = PlannerNode(None, "bench", uav)  # type: ignore[arg-type]  # never serves
+    node.area = AreaCheck(wire.OperatingArea(origin=(11.5755, 48.1374), radius_m=5000.0))
+    sep_agent = SeparationAgent("bench", uav, frame, wire.SeparationMinima(),
+                                wall_clock=lambda: T0)
+    sep_agent.trajectory = done[uav].trajectory.shifted(T0)
+    node.separation = sep_agent
+    return node
+
+
+def intent_cost(n: int, seed: int, profile: bool = False) -> dict[str, Any]:
+    """CPU per intent heard by one planner (see the module docstring)."""
+    from fleet.contract import keys
+
+    frame, done, raw = _wire_intents(n, seed)
+    far = {}  # a new revision of each intent, moved 3.7 km east of everything: cannot conflict
+    for u, b in raw.items():
+        msg = json.loads(b)
+        msg["path_revision"] = 2
+        msg["vertices"] = [[lon + 0.05, lat, z, t] for lon, lat, z, t in msg["vertices"]]
+        far[u] = json.dumps(msg).encode()
+    ids = sorted(raw)
+    out: dict[str, Any] = {"uavs": n, "seed": seed, "vertices_mean": round(float(np.mean(
+        [len(json.loads(b)["vertices"]) for b in raw.values()])), 1)}
+    for who in (ids[-1], ids[0]):  # lowest priority: all above; highest: all below
+        node = _listener(who, frame, done)
+        hear = getattr(node, "_hear_intent", None)  # the subscriber callback (if it filters)
+        got: list[tuple[str, object]] = []
+
+        def deliver(key: str, payload: bytes, _node: Any = node, _hear: Any = hear,
+                    _got: list[tuple[str, object]] = got) -> None:
+            if _hear is None:
+                _node._on_intent((key, payload))
+                return
+            _got.clear()
+            _hear(key, payload, _got.append)
+            for _, item in _got:
+                _node._on_intent(item)
+
+        cases = {}
+        for case, src in (("new", raw), ("same bytes again", raw), ("new revision, far", far)):
+            cpu = []
+            for u in ids:
+                if u == who:
+                    continue
+                key = keys.intent("bench", u)
+                c = time.process_time()
+                deliver(key, src[u])
+                cpu.append((time.process_time() - c) * 1e6)
+            cases[case] = {"cpu_us_p50": round(float(np.median(cpu)), 1),
+                           "cpu_us_mean": round(float(np.mean(cpu)), 1)}
+        out["lowest" if who == ids[-1] else "highest"] = cases
+        out["rejected"] = node.rejections.count
+    if profile:
+        import cProfile
+        import pstats
+        node = _listener(ids[-1], frame, done)
+        prof = cProfile.Profile()
+        prof.enable()
+        for u in ids[:-1]:
+            node._on_intent((keys.intent("bench", u), raw[u]))
+        prof.disable()
+        pstats.Stats(prof).sort_stats("tottime").print_stats(15)
+    out["load"] = [round(x, 1) for x in os.getloadavg()]
+    return out
+
+
 def _pct(xs: list[float]) -> dict[str, float]:
     a = np.array(xs)
     return {"p50": round(float(np.percentile(a, 50)), 2),
@@ -196,11 +306,17 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--no-compare", action="store_true",
                     help="skip the index vs brute-force comparison")
+    ap.add_argument("--intents", action="store_true",
+                    help="only the CPU per intent heard by one planner (see the docstring)")
+    ap.add_argument("--profile", action="store_true", help="with --intents: a cProfile")
     args = ap.parse_args()
     print(json.dumps({"machine": platform.processor() or platform.machine(),
                       "python": platform.python_version(), "load": os.getloadavg()}))
     for n in args.uavs:
         for seed in range(args.seeds):
+            if args.intents:
+                print(json.dumps(intent_cost(n, seed, args.profile)), flush=True)
+                continue
             print(json.dumps(run(n, seed)), flush=True)
             if not args.no_compare:
                 print(json.dumps(compare(n, seed)), flush=True)

@@ -29,7 +29,7 @@ from pydantic import ValidationError
 from zenoh import ext
 
 from agents.planner.core import PlannerCore
-from agents.planner.separation import SeparationAgent
+from agents.planner.separation import SeparationAgent, checked_points
 from fleet.contract import keys
 from fleet.contract import messages as wire
 from fleet.contract.bus import (
@@ -75,6 +75,9 @@ class PlannerNode:
         self.time_scale = time_scale
         self.separation: SeparationAgent | None = None
         self._intent_pub: ext.AdvancedPublisher | None = None
+        #: intent key -> the bytes of the intent kept for it (this UAV's: the one it published);
+        #: written by the worker, read by the subscriber's callback (see ``_hear_intent``)
+        self._kept_intents: dict[str, bytes] = {}
         self.lease = MapLease()  # heard on the bus thread, applied on the worker: the lock
         self._lease_lock = threading.Lock()
 
@@ -96,7 +99,8 @@ class PlannerNode:
         if self.minima is not None:
             self.separation = SeparationAgent(self.fleet, self.uav_id, area.frame, self.minima,
                                               time_scale=self.time_scale)
-            declared = intent_declarations(session, self.fleet, self.uav_id, put)
+            declared = intent_declarations(session, self.fleet, self.uav_id,
+                                           lambda key, raw: self._hear_intent(key, raw, put))
             self._intent_pub = declared[0]  # type: ignore[assignment]
         mission_sub = declare_topic_subscriber(
             session, keys.mission(self.fleet, self.uav_id),
@@ -210,6 +214,16 @@ class PlannerNode:
             self.separation.on_telemetry(message)
         return core.on_telemetry(message)
 
+    def _hear_intent(self, key: str, raw: bytes,
+                     put: Callable[[tuple[str, object]], None]) -> None:
+        """The intent subscriber's callback (a Zenoh thread). Bytes identical to the intent
+        kept for ``key`` are dropped unparsed: parsed, they would be the same valid intent at
+        the same ``path_revision``, which the worker ignores (this UAV's own intent, heard
+        back through the fleet-wide subscriber, likewise). Anything else goes to the worker."""
+        if self._kept_intents.get(key) == raw:
+            return
+        put(("intent", (key, raw)))
+
     def _on_intent(self, payload: object) -> wire.Path | None:
         """Another UAV's intent: re-plan from here if it is above this UAV and conflicts."""
         assert isinstance(payload, tuple) and self.separation is not None
@@ -223,11 +237,17 @@ class PlannerNode:
             self.rejections.reject(sender, "intent", f"intent of {intent.uav_id} on {sender}")
             return None
         assert self.area is not None
-        problem = self.area.problem(intent)  # before a vertex is converted
+        # the area check before a vertex is used, and the conversion, in one pass
+        points, problem = checked_points(intent, self.area)
         if problem is not None:
             self.rejections.reject(sender, "intent", problem)
             return None
-        if self.separation.on_intent(intent) and self.core is not None:
+        same_frame = self.area.frame == self.separation.frame
+        replan = self.separation.on_intent(intent, points if same_frame else None)
+        held = self.separation.others.get(intent.uav_id)
+        if held is not None and held[0] is intent:
+            self._kept_intents[sender] = raw  # kept: its exact bytes again need no parsing
+        if replan and self.core is not None:
             return self.core.replan("separation")
         return None
 
@@ -241,7 +261,9 @@ class PlannerNode:
                                                      core.progress.flying)
             publisher.put(wire.to_json_bytes(path))
             if intent is not None and self._intent_pub is not None:
-                self._intent_pub.put(wire.to_json_bytes(intent))
+                data = wire.to_json_bytes(intent)
+                self._kept_intents[keys.intent(self.fleet, self.uav_id)] = data  # its echo
+                self._intent_pub.put(data)
             self.published += 1
             info = path.repair
             lease, why = self.lease_state()
@@ -255,13 +277,13 @@ class PlannerNode:
 
 
 def intent_declarations(session: zenoh.Session, fleet: str, uav_id: str,
-                        put: Callable[[tuple[str, object]], None]) -> list[object]:
+                        hear: Callable[[str, bytes], None]) -> list[object]:
     """This UAV's intent publisher (cache 1: a late planner gets it) and the subscriber to
-    every intent of the fleet (with history)."""
+    every intent of the fleet (with history), which hands ``hear`` each sample's key and
+    bytes."""
     pub = declare_topic_publisher(session, keys.INTENT, fleet, uav_id)
     sub = declare_topic_subscriber(
-        session, keys.intent_all(fleet),
-        lambda s: put(("intent", (str(s.key_expr), s.payload.to_bytes()))))
+        session, keys.intent_all(fleet), lambda s: hear(str(s.key_expr), s.payload.to_bytes()))
     return [pub, sub]
 
 

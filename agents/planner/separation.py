@@ -31,7 +31,8 @@ from agents.planner.deconflict import (
     trajectory_of,
 )
 from fleet.contract import messages as wire
-from fleet.contract.geodesy import LocalFrame
+from fleet.contract.geodesy import GeodesyError, LocalFrame
+from fleet.contract.operating_area import AreaCheck
 from planner_core.conformance import conformance
 from planner_core.separation import Kinematics, Minima, Trajectory, first_conflict
 
@@ -49,14 +50,45 @@ def minima_of(m: wire.SeparationMinima) -> Minima:
     return Minima(m.horizontal_m, m.vertical_m, m.time_s)
 
 
+Point4 = tuple[float, float, float, float]  # (t Unix seconds, x, y local metres, alt m)
+
+
+def intent_points(intent: wire.Intent, frame: LocalFrame) -> list[Point4]:
+    """An intent's vertices in the local frame, times in Unix seconds."""
+    t0 = intent.t0.timestamp()
+    to_local = frame.to_local
+    pts = []
+    for lon, lat, alt, dt in intent.vertices:
+        x, y = to_local(lon, lat)
+        pts.append((t0 + dt, x, y, alt))
+    return pts
+
+
 def intent_trajectory(intent: wire.Intent, frame: LocalFrame) -> Trajectory:
     """An intent's 4-D trajectory in the local frame, times in Unix seconds."""
+    return Trajectory.of(intent_points(intent, frame))
+
+
+def checked_points(intent: wire.Intent, area: AreaCheck) -> tuple[list[Point4] | None,
+                                                                  str | None]:
+    """``(local vertices, None)`` if ``area`` takes every vertex of ``intent``, else ``(None,
+    the area's problem)``: the operating-area check (:meth:`AreaCheck.problem`, a flight point
+    per vertex) and the conversion to local metres in one pass, each vertex converted once
+    (the check is that conversion and a distance). The problem text is the area check's own."""
+    frame, limit = area.frame, area.flight_limit_m
+    to_local = frame.to_local
     t0 = intent.t0.timestamp()
     pts = []
     for lon, lat, alt, dt in intent.vertices:
-        x, y = frame.to_local(lon, lat)
+        try:
+            x, y = to_local(lon, lat)
+        except GeodesyError:
+            return None, area.problem(intent) or "vertices: not convertible"
+        d = math.hypot(x, y)
+        if not (math.isfinite(d) and d <= limit):
+            return None, area.problem(intent) or "vertices: outside the flight reach"
         pts.append((t0 + dt, x, y, alt))
-    return Trajectory.of(pts)
+    return pts, None
 
 
 @dataclass
@@ -129,15 +161,19 @@ class SeparationAgent:
             time_s=round(got.time_s * self.time_scale, 3), at_time_m=round(got.at_time_m, 3),
             vertical_m=round(got.vertical_m, 3), flown_s=round(got.flown_s * self.time_scale, 3))
 
-    def on_intent(self, intent: wire.Intent) -> bool:
+    def on_intent(self, intent: wire.Intent, points: list[Point4] | None = None) -> bool:
         """Store another UAV's intent; True if it is above this UAV and conflicts with the
-        intent this UAV published (the planner should re-plan and resolve again)."""
+        intent this UAV published (the planner should re-plan and resolve again).
+
+        ``points``: its vertices already in this agent's frame (:func:`checked_points`), so
+        they are not converted again."""
         if intent.fleet != self.fleet or intent.uav_id == self.uav_id:
             return False
         held = self.others.get(intent.uav_id)
         if held is not None and held[0].path_revision >= intent.path_revision:
             return False
-        traj = intent_trajectory(intent, self.frame)
+        traj = Trajectory.of(points if points is not None
+                             else intent_points(intent, self.frame))
         self.others[intent.uav_id] = (intent, traj)
         if not self._above(intent) or self.trajectory is None:
             return False
