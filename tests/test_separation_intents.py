@@ -7,12 +7,17 @@ cannot matter), checked to change nothing it decides.
 - On the bus (a real router, the real planner node in this process): the exact bytes of the
   intent a planner keeps for a UAV, heard again, are dropped before they are parsed (and the
   planner's own intent, heard back); a new revision, and a malformed message on the same key,
-  still reach the worker (taken, and rejected)."""
+  still reach the worker (taken, and rejected).
+- An idle intent publisher sends no heartbeat (``keys.INTENT``'s is sporadic: every planner
+  subscribes to every intent), one that has just published does (a missed last intent is
+  still detected); a path publisher's stays periodic."""
 
 from __future__ import annotations
 
+import collections
 import json
 import threading
+import time
 from datetime import UTC, datetime
 from typing import Any
 
@@ -23,9 +28,16 @@ from agents.planner.node import PlannerNode
 from agents.planner.separation import checked_points, intent_points
 from fleet.contract import keys
 from fleet.contract import messages as wire
-from fleet.contract.bus import declare_topic_publisher
+from fleet.contract.bus import declare_topic_publisher, open_session
 from fleet.contract.operating_area import FLIGHT_REACH_FACTOR, AreaCheck
-from tests.conftest import AREA_RADIUS_M, FRAME, ORIGIN, MapServiceRunner, wait_until
+from tests.conftest import (
+    AREA_RADIUS_M,
+    FRAME,
+    ORIGIN,
+    MapServiceRunner,
+    Router,
+    wait_until,
+)
 from tests.fleet_fixtures import mission
 
 AREA = AreaCheck(wire.OperatingArea(origin=ORIGIN, radius_m=AREA_RADIUS_M))
@@ -132,3 +144,37 @@ def test_the_kept_intent_heard_again_is_not_parsed_and_a_new_revision_is_taken(
         worker.join(30)
         pub.undeclare()  # type: ignore[no-untyped-call]
     assert not worker.is_alive()
+
+
+def test_an_idle_intent_publisher_sends_no_heartbeat_and_one_that_published_does(
+        router: Router, session: zenoh.Session, fleet_name: str) -> None:
+    heard: collections.Counter[str] = collections.Counter()
+    lock = threading.Lock()
+
+    def count(sample: zenoh.Sample) -> None:
+        with lock:
+            heard[str(sample.key_expr).split("/@adv/")[0]] += 1
+
+    def heartbeats(key: str) -> int:
+        with lock:
+            return heard[key]
+
+    intent, path = keys.intent(fleet_name, "uav2"), keys.path(fleet_name, "uav2")
+    subs = [session.declare_subscriber(f"{k}/@adv/**", count) for k in (intent, path)]
+    with open_session(router.settings(fleet_name)) as other:
+        pubs = [declare_topic_publisher(other, topic, fleet_name, "uav2")
+                for topic in (keys.INTENT, keys.PATH)]
+        try:
+            for pub in pubs:
+                pub.put(b"{}")
+            # it has just published: its heartbeat follows within a period
+            wait_until(lambda: heartbeats(intent) >= 1, 10, "the intent's heartbeat")
+            time.sleep(3 * keys.INTENT.heartbeat_s)  # the period after it has passed
+            with lock:
+                heard.clear()
+            time.sleep(4 * keys.INTENT.heartbeat_s)  # idle: ~4 heartbeats if periodic
+            assert heartbeats(intent) == 0
+            assert heartbeats(path) >= 2  # the valid twin: the path's are periodic
+        finally:
+            for d in (*pubs, *subs):
+                d.undeclare()  # type: ignore[attr-defined]
