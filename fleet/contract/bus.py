@@ -68,21 +68,17 @@ def reply_error(query: zenoh.Query, text: str, limit: int = 4096) -> None:
 
 
 def declare_message_publisher(session: zenoh.Session, key_expr: str, kind: str, *,
-                              cache_samples: int = 1, heartbeat_s: float = 1.0,
-                              sporadic_heartbeat: bool = False) -> ext.AdvancedPublisher:
+                              cache_samples: int = 1, heartbeat_s: float = 1.0
+                              ) -> ext.AdvancedPublisher:
     """An advanced publisher of one contract message kind: a cache of its last samples for
-    late joiners, heartbeats for miss detection, publisher detection, and the
+    late joiners, periodic heartbeats for miss detection, publisher detection, and the
     message's JSON encoding. One place for the settings every publisher of missions,
-    paths, map changes and allocations shares. The heartbeat is periodic (every
-    ``heartbeat_s``), or with ``sporadic_heartbeat`` sent only in a period in which a sample
-    was published (with congestion control ``Block``): a missed last sample is detected as
-    well, and an idle publisher sends nothing."""
-    hb = ext.MissDetectionConfig(heartbeat=None, sporadic_heartbeat=heartbeat_s) \
-        if sporadic_heartbeat else ext.MissDetectionConfig(heartbeat=heartbeat_s,
-                                                          sporadic_heartbeat=None)
+    paths, map changes and allocations shares."""
     return ext.declare_advanced_publisher(
         session, key_expr, encoding=json_encoding(kind),
-        cache=ext.CacheConfig(max_samples=cache_samples), sample_miss_detection=hb,
+        cache=ext.CacheConfig(max_samples=cache_samples),
+        sample_miss_detection=ext.MissDetectionConfig(heartbeat=heartbeat_s,
+                                                      sporadic_heartbeat=None),
         publisher_detection=True)
 
 
@@ -91,8 +87,7 @@ def declare_topic_publisher(session: zenoh.Session, topic: keys.UavTopic, fleet:
     """The advanced publisher of one UAV's ``topic``, with the topic's QoS (keys.py)."""
     return declare_message_publisher(session, topic.key(fleet, uav_id), topic.name,
                                      cache_samples=max(topic.cache_samples, 1),
-                                     heartbeat_s=topic.heartbeat_s,
-                                     sporadic_heartbeat=topic.sporadic_heartbeat)
+                                     heartbeat_s=topic.heartbeat_s)
 
 
 def declare_topic_subscriber(session: zenoh.Session, key_expr: str,

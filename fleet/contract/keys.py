@@ -160,10 +160,6 @@ class UavTopic:
     cache_samples: int = 0
     #: the advanced publisher's miss-detection heartbeat, seconds
     heartbeat_s: float = 1.0
-    #: the heartbeat only in a period in which a sample was published (not every period): for
-    #: a topic every planner of the fleet subscribes to, whose periodic heartbeats would cost
-    #: each of N planners N heartbeats a period while nothing changes
-    sporadic_heartbeat: bool = False
 
     def key(self, fleet: str, uav_id: str) -> str:
         return uav(fleet, uav_id, self.name)
@@ -177,7 +173,7 @@ MISSION = UavTopic("mission", cache_samples=1, heartbeat_s=1.0)
 #: The planner's path: the last few for a vehicle that starts late.
 PATH = UavTopic("path", cache_samples=4, heartbeat_s=0.5)
 #: The planner's 4-D intent: the latest for a late planner of another UAV.
-INTENT = UavTopic("intent", cache_samples=1, heartbeat_s=0.5, sporadic_heartbeat=True)
+INTENT = UavTopic("intent", cache_samples=1, heartbeat_s=0.5)
 #: The vehicle's telemetry and progress: plain publishers (the next sample supersedes).
 TELEMETRY = UavTopic("telemetry")
 PROGRESS = UavTopic("progress")
