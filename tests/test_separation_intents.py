@@ -8,16 +8,15 @@ cannot matter), checked to change nothing it decides.
   intent a planner keeps for a UAV, heard again, are dropped before they are parsed (and the
   planner's own intent, heard back); a new revision, and a malformed message on the same key,
   still reach the worker (taken, and rejected).
-- An idle intent publisher sends no heartbeat (``keys.INTENT``'s is sporadic: every planner
-  subscribes to every intent), one that has just published does (a missed last intent is
-  still detected); a path publisher's stays periodic."""
+- An idle intent publisher keeps sending its heartbeat (periodic: a missed last intent is
+  detected again until it is recovered), at ``keys.INTENT``'s longer period (every planner
+  subscribes to every intent): fewer than a path publisher's in the same window."""
 
 from __future__ import annotations
 
 import collections
 import json
 import threading
-import time
 from datetime import UTC, datetime
 from typing import Any
 
@@ -146,7 +145,7 @@ def test_the_kept_intent_heard_again_is_not_parsed_and_a_new_revision_is_taken(
     assert not worker.is_alive()
 
 
-def test_an_idle_intent_publisher_sends_no_heartbeat_and_one_that_published_does(
+def test_an_idle_intent_publisher_keeps_its_heartbeat_at_the_longer_period(
         router: Router, session: zenoh.Session, fleet_name: str) -> None:
     heard: collections.Counter[str] = collections.Counter()
     lock = threading.Lock()
@@ -159,6 +158,7 @@ def test_an_idle_intent_publisher_sends_no_heartbeat_and_one_that_published_does
         with lock:
             return heard[key]
 
+    assert keys.INTENT.heartbeat_s > keys.PATH.heartbeat_s
     intent, path = keys.intent(fleet_name, "uav2"), keys.path(fleet_name, "uav2")
     subs = [session.declare_subscriber(f"{k}/@adv/**", count) for k in (intent, path)]
     with open_session(router.settings(fleet_name)) as other:
@@ -167,14 +167,15 @@ def test_an_idle_intent_publisher_sends_no_heartbeat_and_one_that_published_does
         try:
             for pub in pubs:
                 pub.put(b"{}")
-            # it has just published: its heartbeat follows within a period
-            wait_until(lambda: heartbeats(intent) >= 1, 10, "the intent's heartbeat")
-            time.sleep(3 * keys.INTENT.heartbeat_s)  # the period after it has passed
+            # idle from here on: the intent's heartbeat keeps coming (a miss is retried) ...
+            wait_until(lambda: heartbeats(intent) >= 2, 30, "the idle intent's heartbeats")
             with lock:
-                heard.clear()
-            time.sleep(4 * keys.INTENT.heartbeat_s)  # idle: ~4 heartbeats if periodic
-            assert heartbeats(intent) == 0
-            assert heartbeats(path) >= 2  # the valid twin: the path's are periodic
+                got_intent, got_path = heard[intent], heard[path]
+            # ... at the longer period: at most one per period since the put (timers come late
+            # on a loaded machine, never early), while the path's twice a second go on
+            periods = got_path * keys.PATH.heartbeat_s / keys.INTENT.heartbeat_s
+            assert got_intent <= periods + 2
+            assert got_path > got_intent
         finally:
             for d in (*pubs, *subs):
                 d.undeclare()  # type: ignore[attr-defined]

@@ -76,7 +76,9 @@ class PlannerNode:
         self.separation: SeparationAgent | None = None
         self._intent_pub: ext.AdvancedPublisher | None = None
         #: intent key -> the bytes of the intent kept for it (this UAV's: the one it published);
-        #: written by the worker, read by the subscriber's callback (see ``_hear_intent``)
+        #: written by the worker, read by the subscriber's callback (see ``_hear_intent``). One
+        #: entry per UAV of the fleet whose intent was ever kept: bounded by the fleet's UAV
+        #: ids (the ACL lets only the fleet's planners publish on ``uav/*/intent``)
         self._kept_intents: dict[str, bytes] = {}
         self.lease = MapLease()  # heard on the bus thread, applied on the worker: the lock
         self._lease_lock = threading.Lock()

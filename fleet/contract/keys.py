@@ -173,7 +173,10 @@ MISSION = UavTopic("mission", cache_samples=1, heartbeat_s=1.0)
 #: The planner's path: the last few for a vehicle that starts late.
 PATH = UavTopic("path", cache_samples=4, heartbeat_s=0.5)
 #: The planner's 4-D intent: the latest for a late planner of another UAV.
-INTENT = UavTopic("intent", cache_samples=1, heartbeat_s=0.5)
+#: Its heartbeat is every 2 s, not 0.5 s: every planner subscribes to every intent, so the
+#: heartbeats cost each of N planners N messages a period while nothing changes (N² in all);
+#: periodic (not sporadic), so that a missed intent is detected again until it is recovered.
+INTENT = UavTopic("intent", cache_samples=1, heartbeat_s=2.0)
 #: The vehicle's telemetry and progress: plain publishers (the next sample supersedes).
 TELEMETRY = UavTopic("telemetry")
 PROGRESS = UavTopic("progress")
