@@ -210,3 +210,66 @@ def test_a_bad_request_does_not_end_the_template_and_imports_do_not_reach_the_re
             if proc.poll() is None:
                 proc.kill()
                 proc.wait(timeout=10)
+
+
+def _children_of(ppid: int) -> list[int]:
+    """The live processes whose parent is ``ppid``."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+            except (FileNotFoundError, ProcessLookupError):
+                continue
+            if int(fields[1]) == ppid and fields[0] not in ("Z", "X"):
+                found.append(int(entry))
+    return found
+
+
+@pytest.mark.parametrize("stopped", [True, False], ids=["stopped", "running"])
+@pytest.mark.parametrize("pad_kb", [0, 200], ids=["small", "over-a-pipe"])
+def test_a_template_that_does_not_fork_in_time_neither_blocks_nor_forks_late(
+        tmp_path: Path, sups: list[Supervisor], stopped: bool, pad_kb: int) -> None:
+    """A stopped template (SIGSTOP) gets a batch: the supervisor neither blocks on the write
+    (``over-a-pipe``: each request carries 200 KB of environment, the pipe holds 64 KB) nor
+    waits past its fork timeout, and starts fresh interpreters instead; when the template
+    resumes, the requests it had taken are forked late and killed at once (``small``), so no
+    child runs twice. The twin (``running``): the same batch from a running template, forked
+    within the same timeout, children alive."""
+    pad = {f"FORK_CHILD_PAD{i}": "p" * (pad_kb * 256) for i in range(4)}  # < 128 KB each
+    sup = Supervisor(tmp_path / "run", env={"FORK_CHILD_VAR": "from the supervisor", **pad},
+                     forked={CHILD: (CHILD, "decimal")}, fork_timeout_s=5.0)
+    sups.append(sup)
+    warm = sup.start("warm", sup.python_module(CHILD, str(tmp_path / "warm.json"), "stay"))
+    report(tmp_path / "warm.json")  # the template has imported and forks
+    assert isinstance(warm.proc, ForkedProcess)
+    template = sup.templates[CHILD]
+    outs = [tmp_path / f"r{i}.json" for i in range(2)]
+    if stopped:
+        os.kill(template.proc.pid, signal.SIGSTOP)
+    try:
+        children = sup.start_many([(f"c{i}", sup.python_module(CHILD, str(o), "stay"), False)
+                                   for i, o in enumerate(outs)])
+        got = [report(o) for o in outs]
+        if not stopped:
+            assert [type(c.proc) for c in children] == [ForkedProcess] * 2
+            assert all(g["preloaded"] and g["ppid"] == template.proc.pid for g in got)
+            assert not template.hung and template.killed_late == []
+            assert sorted(_children_of(template.proc.pid)) == sorted(
+                [warm.proc.pid, *(int(str(g["pid"])) for g in got)])
+            return
+        assert [type(c.proc) for c in children] == [subprocess.Popen] * 2
+        assert all(not g["preloaded"] and g["ppid"] == os.getpid() for g in got)
+        assert template.hung
+    finally:
+        if stopped:
+            os.kill(template.proc.pid, signal.SIGCONT)
+    if pad_kb == 0:  # it had both requests: it forks them now, and they are killed
+        wait_until(lambda: len(template.killed_late) == 2, 30, "the late forks")
+    wait_until(lambda: _children_of(template.proc.pid) == [warm.proc.pid], 30,
+               "no late child left")
+    assert all(c.proc is not None and c.proc.poll() is None for c in children)  # fresh: alive
+    later = sup.start("later", sup.python_module(CHILD, str(tmp_path / "l.json"), "exit"),
+                      restart=False)
+    assert isinstance(later.proc, subprocess.Popen)  # a hung template is sent nothing more

@@ -24,6 +24,7 @@ import ctypes
 import json
 import logging
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -116,11 +117,20 @@ class Template:
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err, env=env,
                 start_new_session=True, preexec_fn=lambda: die_with_parent(parent))
         self.dead = False
+        #: it did not take or answer a batch in time: nothing more is sent to it
+        self.hung = False
+        assert self.proc.stdin is not None
+        self._stdin = self.proc.stdin.fileno()
+        os.set_blocking(self._stdin, False)  # written with a deadline (:meth:`_write_by`)
         self._next = 0
         self._write = threading.Lock()
         self._cond = threading.Condition()
         self._pids: dict[int, int | None] = {}  # request id -> pid (None: not forked)
         self._exits: dict[int, int] = {}  # pid -> exit code
+        #: requests given up on (timed out): a child the template forks for one of them later
+        #: is killed at once, never left running beside the fresh interpreter started for it
+        self._abandoned: set[int] = set()
+        self.killed_late: list[int] = []  # the PIDs of those late children
         self._reader = threading.Thread(target=self._read, name="template-reader", daemon=True)
         self._reader.start()
 
@@ -137,7 +147,12 @@ class Template:
                 elif "error" in msg:  # the template could not fork it: a fresh interpreter
                     log.warning("template could not fork request %s: %s", msg.get("id"),
                                 msg["error"])
-                    self._pids[int(msg["id"])] = None
+                    if int(msg["id"]) not in self._abandoned:
+                        self._pids[int(msg["id"])] = None
+                    self._abandoned.discard(int(msg["id"]))
+                elif int(msg["id"]) in self._abandoned:  # forked after its timeout
+                    self._abandoned.discard(int(msg["id"]))
+                    self._kill_late(int(msg["pid"]))
                 else:
                     pid = int(msg["pid"])
                     self._exits.pop(pid, None)  # a reused PID: not the exit of this child
@@ -150,29 +165,61 @@ class Template:
             self._cond.notify_all()
 
     def fork(self, requests: Sequence[tuple[str, list[str], Path, list[str]]],
-             env: dict[str, str]) -> list[ForkedProcess | None]:
+             env: dict[str, str], timeout_s: float | None = None
+             ) -> list[ForkedProcess | None]:
         """Fork ``python -m module args`` for each ``(module, args, log, argv)``, all the
         requests sent at once (one wake of the template, not one per child); None for a child
-        the template did not fork."""
+        the template did not fork within ``timeout_s`` (default :data:`FORK_TIMEOUT_S`), from
+        the first byte written to the last reply: a template that is stopped or hangs never
+        blocks the caller longer (the requests are written with that deadline, not a blocking
+        write into a full pipe), and a child it forks after that is killed on arrival."""
+        deadline = time.monotonic() + (FORK_TIMEOUT_S if timeout_s is None else timeout_s)
         cwd = os.getcwd()
         with self._write:
             ids = list(range(self._next + 1, self._next + 1 + len(requests)))
             self._next += len(requests)
+            if self.hung or self.dead:
+                return [None] * len(requests)
             lines = [json.dumps({"id": rid, "module": module, "args": args, "log": str(log),
                                  "env": env, "cwd": cwd}) + "\n"
                      for rid, (module, args, log, _) in zip(ids, requests, strict=True)]
-            try:
-                assert self.proc.stdin is not None
-                self.proc.stdin.write("".join(lines).encode())
-                self.proc.stdin.flush()
-            except (BrokenPipeError, OSError):
-                return [None] * len(requests)
+            written = self._write_by("".join(lines).encode(), deadline)
         with self._cond:
-            self._cond.wait_for(lambda: all(rid in self._pids for rid in ids) or self.dead,
-                                FORK_TIMEOUT_S)
+            if written:
+                self._cond.wait_for(lambda: all(rid in self._pids for rid in ids) or self.dead,
+                                    max(deadline - time.monotonic(), 0.0))
             pids = [self._pids.pop(rid, None) for rid in ids]
+            late = [rid for rid, pid in zip(ids, pids, strict=True) if pid is None]
+            if late and not self.dead:
+                self.hung = True  # a partial line may be in the pipe: send it nothing more
+                self._abandoned.update(late)
         return [None if pid is None else ForkedProcess(self, pid, req[3])
                 for pid, req in zip(pids, requests, strict=True)]
+
+    def _write_by(self, data: bytes, deadline: float) -> bool:
+        """Write all of ``data`` to the template's stdin before ``deadline`` (monotonic);
+        False if it did not take it all by then or its pipe is closed."""
+        view = memoryview(data)
+        while view:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return False
+            try:
+                _, ready, _ = select.select([], [self._stdin], [], remaining)
+                if ready:
+                    view = view[os.write(self._stdin, view):]
+            except BlockingIOError:
+                continue
+            except (BrokenPipeError, OSError, ValueError):
+                return False
+        return True
+
+    def _kill_late(self, pid: int) -> None:
+        """A child forked for a request already given up on (under ``_cond``)."""
+        log.warning("the template forked %d after its request timed out; killing it", pid)
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+        self.killed_late.append(pid)
 
     def exit_code(self, pid: int) -> int | None:
         with self._cond:
@@ -205,9 +252,11 @@ class Supervisor:
     """Owns the children; :meth:`poll` restarts any that exited while not stopping."""
 
     def __init__(self, run_dir: Path, env: dict[str, str] | None = None,
-                 forked: Mapping[str, Sequence[str]] | None = None) -> None:
+                 forked: Mapping[str, Sequence[str]] | None = None,
+                 fork_timeout_s: float = FORK_TIMEOUT_S) -> None:
         """``forked``: module -> the modules its template imports (see the module docstring);
-        a ``python -m`` child of such a module is forked from that template."""
+        a ``python -m`` child of such a module is forked from that template, or started as a
+        fresh interpreter if the template has not forked it within ``fork_timeout_s``."""
         self.run_dir = run_dir
         self.log_dir = run_dir / "logs"
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -215,6 +264,7 @@ class Supervisor:
         self.stopping = False
         self._env = {**os.environ, "RUST_LOG": "error", **(env or {})}
         self.forked = dict(forked or {})
+        self.fork_timeout_s = fork_timeout_s
         self.templates: dict[str, Template] = {}
         self._no_fork: set[str] = set()  # modules whose template failed: fresh interpreters
 
@@ -280,7 +330,8 @@ class Supervisor:
         for module, group in by_module.items():
             template = self._template(module)
             procs = template.fork([(module, c.argv[3:], self.log_dir / f"{c.name}.log",
-                                    c.argv) for c in group], self._env)
+                                    c.argv) for c in group], self._env,
+                                  self.fork_timeout_s)
             out.update((c.name, p) for c, p in zip(group, procs, strict=True) if p is not None)
             if None in procs and not template.dead:  # it hangs: do not wait for it again
                 log.warning("the %s template did not fork every child; starting fresh "
