@@ -63,3 +63,37 @@ def test_a_sync_agent_does_not_load_asyncio(module: str) -> None:
         "import argparse\nfrom fleet.cli.service import Service\n"
         "async def main(stop):\n    return 0\n"
         "assert Service('t', argparse.Namespace()).run_async(main) == 0")
+
+
+def _cli(*argv: str) -> str:
+    return ("from fleet.cli.main import main\ntry:\n"
+            f"    main({list(argv)!r})\nexcept SystemExit:\n    pass")
+
+
+@pytest.mark.parametrize("command", ["router", "map-service"])
+def test_a_service_subcommand_imports_only_its_own_module(command: str) -> None:
+    """``fleet router`` / ``fleet map-service`` (what ``fleet up`` starts first, and waits on)
+    import their own subcommand's module, not every other one's (OR-Tools, plots, the console);
+    the twin: ``fleet --help`` builds every subcommand and loads them."""
+    assert not loaded(_cli(command, "--help")) & {"matplotlib", "rich", "ortools"}
+    assert {"rich", "ortools"} <= loaded(_cli("--help"))  # the console's tables, the solver
+
+
+def test_each_subcommand_name_maps_to_the_module_that_registers_it() -> None:
+    """``COMMAND_MODULES`` (the lean entry's table) names exactly what each module of
+    ``SUBCOMMAND_MODULES`` registers, and a lean parser's subcommand is the full parser's."""
+    import argparse
+
+    from fleet.cli.main import COMMAND_MODULES, SUBCOMMAND_MODULES, build_parser
+
+    def subparsers(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+        action = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        return dict(action.choices)
+
+    registered = {name: module for module in SUBCOMMAND_MODULES
+                  for name in subparsers(build_parser((module,)))}
+    assert registered == COMMAND_MODULES
+    full = subparsers(build_parser())
+    for name, module in COMMAND_MODULES.items():
+        assert subparsers(build_parser((module,)))[name].format_help() == \
+            full[name].format_help()

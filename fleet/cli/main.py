@@ -41,6 +41,27 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "fleet.operator.commands.security_cmd",
 )
 DISTRIBUTION = "uav-fleet-planner"
+#: The module of each subcommand (``SUBCOMMAND_MODULES`` registers these names and no others;
+#: tests/test_cli.py checks it): ``fleet NAME ...`` imports only NAME's module, so a service
+#: (``fleet router``, ``fleet map-service``, ``fleet coordinator``) does not pay every other
+#: subcommand's imports (OR-Tools, matplotlib, the console) before it starts.
+COMMAND_MODULES: dict[str, str] = {
+    "plan": "fleet.operator.commands.plan_cmd",
+    "replan": "fleet.operator.commands.plan_cmd",
+    "demo": "fleet.operator.commands.demo_cmd",
+    "up": "fleet.operator.commands.up_cmd",
+    "router": "fleet.operator.commands.router_cmd",
+    "map-service": "fleet.operator.commands.mapservice_cmd",
+    "zones": "fleet.operator.commands.zones_cmd",
+    "coordinator": "fleet.operator.commands.coordinator_cmd",
+    "mission": "fleet.operator.commands.mission_cmd",
+    "console": "fleet.console.commands",
+    "replay": "fleet.console.commands",
+    "export": "fleet.operator.commands.export_cmd",
+    "schema": "fleet.operator.commands.schema_cmd",
+    "status": "fleet.operator.commands.status_cmd",
+    "security": "fleet.operator.commands.security_cmd",
+}
 
 
 _ROLE = re.compile(r":(?:func|mod|class|meth|attr|data|obj|exc):`(~?)([^`]+)`")
@@ -67,7 +88,8 @@ def version() -> str:
         return "unknown (not installed)"
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(modules: Sequence[str] = SUBCOMMAND_MODULES) -> argparse.ArgumentParser:
+    """The ``fleet`` parser with the subcommands of ``modules`` (default: all of them)."""
     parser = argparse.ArgumentParser(
         prog="fleet",
         description="Multi-UAV fleet planner: plan around no-fly zones, run the services, "
@@ -77,14 +99,18 @@ def build_parser() -> argparse.ArgumentParser:
                         version=f"%(prog)s {version()} ({DISTRIBUTION})",
                         help="print the version and exit")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in SUBCOMMAND_MODULES:
+    for name in modules:
         importlib.import_module(name).register(subparsers)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    args_in = list(sys.argv[1:] if argv is None else argv)
+    # ``fleet NAME ...``: only NAME's module (the same parser for NAME, the same errors);
+    # anything else (``fleet``, ``fleet --help``, a typo) gets every subcommand
+    module = COMMAND_MODULES.get(args_in[0]) if args_in else None
+    parser = build_parser((module,) if module else SUBCOMMAND_MODULES)
+    args = parser.parse_args(args_in)
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_USAGE
