@@ -17,6 +17,8 @@ import os
 import sys
 from pathlib import Path
 
+import pytest
+
 from fleet.operator.launch.supervisor import Supervisor
 from tests.conftest import Processes, wait_until
 
@@ -109,3 +111,39 @@ def test_a_chatty_child_goes_on_running_and_stops_on_request(
         sup.stop_all(grace_s=2.0)
     assert proc.poll() is not None
     _check_log(tmp_path / "run" / "logs" / "agent.log")
+
+
+@pytest.mark.parametrize("ran_s", [0.0, 20.0], ids=["exits-at-once", "ran-a-while"])
+def test_a_child_that_keeps_exiting_at_start_is_restarted_later_each_time(
+        tmp_path: Path, processes: Processes, ran_s: float) -> None:
+    """A child that exits soon after each start (``exits-at-once``) is restarted at once the
+    first time, then after 0.5 s, 1 s, 2 s... of the supervisor's clock, not on every poll;
+    the twin (``ran-a-while``: 20 s pass on the clock between each start and its exit) is
+    restarted at once every time."""
+    now = [1000.0]
+    sup = Supervisor(tmp_path / "run", clock=lambda: now[0])
+    try:
+        child = sup.start("crashy", [sys.executable, "-c", "raise SystemExit(3)"])
+
+        def exited() -> None:
+            assert child.proc is not None
+            processes.started.append(child.proc)  # type: ignore[arg-type]
+            child.proc.wait(timeout=60)
+            now[0] += ran_s
+
+        waits = []
+        for _ in range(4):
+            exited()
+            waited = 0.0
+            while not sup.poll():
+                assert waited <= 10.0, "never restarted"
+                now[0] += 0.25
+                waited += 0.25
+            waits.append(waited)
+        assert waits == ([0.0, 0.5, 1.0, 2.0] if ran_s == 0 else [0.0] * 4)
+        assert child.restarts == 4 and child.exits == [3] * 4
+        if ran_s == 0:  # a fifth quick exit: not restarted at once, counted once
+            exited()
+            assert sup.poll() == [] and sup.poll() == [] and child.exits == [3] * 5
+    finally:
+        sup.stop_all(grace_s=2.0)

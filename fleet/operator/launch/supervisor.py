@@ -30,7 +30,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -246,6 +246,26 @@ class Child:
     proc: subprocess.Popen[bytes] | ForkedProcess | None = None
     restarts: int = 0
     exits: list[int] = field(default_factory=list)
+    started_at: float = 0.0  # the supervisor's clock when it was last started
+    quick_exits: int = 0  # exits in a row, each within RESTART_STABLE_S of its start
+    #: when :meth:`Supervisor.poll` restarts it (None: running; inf: it is not restarted)
+    restart_at: float | None = None
+
+
+#: A child that ran this long before it exited is restarted at once; one that exits sooner
+#: again and again is restarted after RESTART_BACKOFF_S[0], doubling up to [1] (seconds): a
+#: child that cannot start (a bus that refuses it, a bad flag) is not restarted ten times a
+#: second, and a whole role's restarts (a template's death) do not come back as one storm.
+RESTART_STABLE_S = 10.0
+RESTART_BACKOFF_S = (0.5, 10.0)
+
+
+def restart_delay_s(quick_exits: int) -> float:
+    """The wait before a restart after ``quick_exits`` quick exits in a row (the first: 0)."""
+    if quick_exits <= 1:
+        return 0.0
+    first, cap = RESTART_BACKOFF_S
+    return float(min(first * 2 ** (quick_exits - 2), cap))
 
 
 class Supervisor:
@@ -253,10 +273,13 @@ class Supervisor:
 
     def __init__(self, run_dir: Path, env: dict[str, str] | None = None,
                  forked: Mapping[str, Sequence[str]] | None = None,
-                 fork_timeout_s: float = FORK_TIMEOUT_S) -> None:
+                 fork_timeout_s: float = FORK_TIMEOUT_S,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         """``forked``: module -> the modules its template imports (see the module docstring);
         a ``python -m`` child of such a module is forked from that template, or started as a
-        fresh interpreter if the template has not forked it within ``fork_timeout_s``."""
+        fresh interpreter if the template has not forked it within ``fork_timeout_s``.
+        ``clock``: the time restarts are paced by (:data:`RESTART_STABLE_S`)."""
+        self._clock = clock
         self.run_dir = run_dir
         self.log_dir = run_dir / "logs"
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -300,6 +323,7 @@ class Supervisor:
                 child = self.children[name] = Child(name, argv, restart)
             else:  # the same name again (e.g. a new run): the new command line
                 child.argv, child.restart = argv, restart
+                child.quick_exits = 0
             children.append(child)
         self._spawn(children)
         return children
@@ -316,6 +340,7 @@ class Supervisor:
                                             start_new_session=True,
                                             preexec_fn=lambda: die_with_parent(parent))
             child.proc = proc
+            child.started_at, child.restart_at = self._clock(), None
         self._write_pids()
 
     def _fork(self, children: list[Child]) -> dict[str, ForkedProcess]:
@@ -346,20 +371,34 @@ class Supervisor:
         os.replace(tmp, self.run_dir / "pids.json")
 
     def poll(self) -> list[str]:
-        """Restart children that died (unless stopping). Returns the names restarted."""
-        restarted = []
+        """Restart children that died (unless stopping), all that are due in one batch (see
+        :data:`RESTART_STABLE_S`: one that keeps exiting soon after its start waits longer
+        each time). Returns the names restarted."""
+        now = self._clock()
+        due = []
         for child in self.children.values():
-            code = None if child.proc is None else child.proc.poll()
-            if code is None or self.stopping:
-                continue
-            child.exits.append(code)
-            if child.restart:
+            if self.stopping:
+                break
+            if child.restart_at is None:  # running, as far as we know
+                code = None if child.proc is None else child.proc.poll()
+                if code is None:
+                    continue
+                child.exits.append(code)
+                quick = now - child.started_at < RESTART_STABLE_S
+                child.quick_exits = child.quick_exits + 1 if quick else 0
+                child.restart_at = now + restart_delay_s(child.quick_exits)
+                if child.restart and child.restart_at > now:
+                    log.warning("%s exited with %s, %d times in a row soon after starting; "
+                                "restarting in %.1f s", child.name, code, child.quick_exits,
+                                child.restart_at - now)
+            if child.restart and child.restart_at <= now:
                 child.restarts += 1
-                log.warning("%s exited with %s; restarting (restart %d)", child.name, code,
-                            child.restarts)
-                self._spawn([child])
-                restarted.append(child.name)
-        return restarted
+                log.warning("%s exited with %s; restarting (restart %d)", child.name,
+                            child.exits[-1], child.restarts)
+                due.append(child)
+        if due:
+            self._spawn(due)
+        return [child.name for child in due]
 
     def pids(self) -> dict[str, int]:
         return {c.name: c.proc.pid for c in self.children.values() if c.proc is not None}
