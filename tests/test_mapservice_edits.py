@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
@@ -142,3 +143,67 @@ def test_refuses_a_database_of_another_fleet(router: Router, map_service: MapSer
                             tmp_path).argv()
     result = subprocess.run(argv, capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and "holds the zones of fleet" in result.stderr
+
+
+def test_one_batch_answers_every_queued_read_after_its_edits(
+        router: Router, fleet_name: str, tmp_path: Path) -> None:
+    """What a fleet's start sends the map service at once (many status and snapshot reads, an
+    edit among them) is answered from one batch of the worker: the edits in arrival order, each
+    its own revision, then every read, with the state after them, the snapshot's bytes the same
+    for every reader (one serialisation). Real queries on a real router, handed to the service's
+    batch handler together."""
+    import threading
+
+    from fleet.contract import keys
+    from fleet.contract.bus import open_session
+    from fleet.contract.messages import EditReply, MapSnapshot, MapStatus, OperatingArea
+    from fleet.services.mapservice import MapService, MapServiceConfig
+    from tests.conftest import AREA_RADIUS_M, ORIGIN
+
+    service = MapService(MapServiceConfig(
+        fleet=fleet_name, area=OperatingArea(origin=ORIGIN, radius_m=AREA_RADIUS_M),
+        db_path=tmp_path / "map.db"))
+    queued: list[tuple[str, zenoh.Query]] = []
+    lock = threading.Lock()
+
+    def keep(what: str) -> Callable[[zenoh.Query], None]:
+        def on_query(query: zenoh.Query) -> None:
+            with lock:
+                queued.append((what, query))
+        return on_query
+
+    with open_session(router.settings()) as served, open_session(router.settings()) as asking:
+        qs = [served.declare_queryable(keys.map_edit(fleet_name), keep("edit")),
+              served.declare_queryable(keys.map_snapshot(fleet_name), keep("snapshot")),
+              served.declare_queryable(keys.map_status(fleet_name), keep("status"))]
+        client = MapClient(asking, fleet_name, timeout_s=30.0)
+        replies: dict[str, list[bytes]] = {"snapshot": [], "status": []}
+        edits: list[EditReply] = []
+
+        def read(what: str) -> None:
+            key = keys.map_snapshot(fleet_name) if what == "snapshot" else \
+                keys.map_status(fleet_name)
+            body = next(iter(asking.get(key, timeout=30.0))).ok
+            assert body is not None
+            with lock:
+                replies[what].append(body.payload.to_bytes())
+
+        threads = [threading.Thread(target=read, args=(what,))
+                   for what in ["status", "snapshot"] * 30]
+        threads[30:30] = [threading.Thread(target=lambda z=z: edits.append(
+            client.add(circle_zone(z)))) for z in ("a", "b")]
+        for t in threads:
+            t.start()
+        wait_until(lambda: len(queued) == 62, 30, "every query to arrive")
+        service._answer(list(queued))  # one batch, as the worker takes it
+        for t in threads:
+            t.join(timeout=30)
+        for q in qs:
+            q.undeclare()
+    assert sorted(r.revision for r in edits) == [1, 2] and all(r.accepted for r in edits)
+    assert len(replies["snapshot"]) == len(replies["status"]) == 30
+    assert len(set(replies["snapshot"])) == 1  # one serialisation, every reader the same bytes
+    snapshot = MapSnapshot.model_validate_json(replies["snapshot"][0])
+    assert snapshot.revision == 2 and [z.id for z in snapshot.zones] == ["a", "b"]
+    assert {MapStatus.model_validate_json(b).revision for b in replies["status"]} == {2}
+    service._store.close()

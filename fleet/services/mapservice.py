@@ -80,6 +80,10 @@ _RETRY_AFTER_FAILURE = timedelta(seconds=1)
 _RETRY_WINDOW = 100_000
 #: Most edit requests committed in one SQLite transaction (one fsync) when they queue up.
 _GROUP_COMMIT_MAX = 64
+#: Most queries the worker takes in one wake (edits, snapshot and status reads together): a
+#: fleet starting sends hundreds of reads at once, and on a loaded machine each wake of the
+#: worker waits for a CPU; one query per wake answered too few of them within their timeouts.
+_BATCH_MAX = 512
 
 
 @dataclass(frozen=True)
@@ -159,10 +163,9 @@ class MapService:
             self._send_heartbeat()
             if ready is not None:
                 ready()
-            # edits queued up are committed together (group commit), up to _GROUP_COMMIT_MAX
-            self._queries.serve(stop, self._serve_one, self._wait_s,
-                                more=lambda batch: batch[-1][0] == "edit",
-                                max_items=_GROUP_COMMIT_MAX)
+            # everything queued is taken in one wake: edits committed together (group commit,
+            # up to _GROUP_COMMIT_MAX a transaction), then the reads answered
+            self._queries.serve(stop, self._serve_one, self._wait_s, max_items=_BATCH_MAX)
             self._publisher = None
             self._heartbeat_pub = None
         self._store.close()
@@ -212,14 +215,17 @@ class MapService:
             self._send_heartbeat()
 
     def _answer(self, batch: list[tuple[str, zenoh.Query]]) -> None:
+        """The edits of a batch in arrival order (committed ``_GROUP_COMMIT_MAX`` at a time),
+        then its reads, each kind from one serialisation (a read that came before an edit of
+        the same batch is answered with the state after it: the two were concurrent)."""
         edits = [query for what, query in batch if what == "edit"]
-        if edits:
-            self._guarded("edit", edits, self._answer_edits)
-        what, last = batch[-1]
-        if what == "snapshot":
-            self._guarded(what, [last], self._answer_snapshot)
-        elif what == "status":
-            self._guarded(what, [last], self._answer_status)
+        for i in range(0, len(edits), _GROUP_COMMIT_MAX):
+            self._guarded("edit", edits[i:i + _GROUP_COMMIT_MAX], self._answer_edits)
+        for what, answer in (("snapshot", self._answer_snapshot),
+                             ("status", self._answer_status)):
+            reads = [query for kind, query in batch if kind == what]
+            if reads:
+                self._guarded(what, reads, answer)
 
     def _guarded(self, what: str, queries: list[zenoh.Query],
                  answer: Callable[[list[zenoh.Query]], None]) -> None:
@@ -253,12 +259,22 @@ class MapService:
         return keys.edit_operator(self.config.fleet, key_expr)
 
     def _answer_snapshot(self, queries: list[zenoh.Query]) -> None:
-        queries[0].reply(keys.map_snapshot(self.config.fleet), self.snapshot_bytes(),
-                         encoding=json_encoding("map_snapshot"))
+        self._reply_each(queries, keys.map_snapshot(self.config.fleet), self.snapshot_bytes(),
+                         "map_snapshot")  # one serialisation per revision
 
     def _answer_status(self, queries: list[zenoh.Query]) -> None:
-        queries[0].reply(keys.map_status(self.config.fleet), to_json_bytes(self.status()),
-                         encoding=json_encoding("map_status"))
+        self._reply_each(queries, keys.map_status(self.config.fleet),
+                         to_json_bytes(self.status()), "map_status")  # one per batch
+
+    @staticmethod
+    def _reply_each(queries: list[zenoh.Query], key: str, body: bytes, kind: str) -> None:
+        """The same reply to each query; one that cannot be sent (its querier gone) does not
+        keep the others from theirs."""
+        for query in queries:
+            try:
+                query.reply(key, body, encoding=json_encoding(kind))
+            except Exception as error:
+                log.warning("a %s reply was not sent: %s", kind, error)
 
     # --- edits ------------------------------------------------------------------------
 
