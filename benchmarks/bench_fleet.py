@@ -106,6 +106,11 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
             fp = sorted(first_path.values())
             result["first_path_s"] = {"first": round(fp[0], 2), "p50": round(
                 statistics.median(fp), 2), "last": round(fp[-1], 2)}
+            # at once (stderr): the run's summary after the fleet stops takes minutes at 100
+            print(json.dumps({"uavs": n, "startup_s": result["startup_s"],
+                              "startup_marks_s": result["startup_marks_s"],
+                              "first_path_s": result["first_path_s"],
+                              "load_avg": os.getloadavg()}), file=sys.stderr, flush=True)
             state["next_edit"] = now + 5
             state["cpu0"] = {name: proc_sample(pid)[0] for name, pid in r.sup.pids().items()}
             state["tel0"] = _count(r)
@@ -130,6 +135,10 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
             result["window"] = (state["t_start"], now)
             me = os.times()
             result["launcher_cpu_pct"] = 100 * (me.user + me.system - state["me0"]) / el
+            print(json.dumps({"uavs": n, "window_s": el, "per_process": per,
+                              "telemetry_received_hz_per_uav":
+                                  result["telemetry_received_hz_per_uav"],
+                              "load_avg": os.getloadavg()}), file=sys.stderr, flush=True)
             stop.set()
 
     summary = fleet.run(stop, duration_s + 360, tick)  # start-up of 100 UAVs under load
