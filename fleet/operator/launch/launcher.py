@@ -35,7 +35,7 @@ from typing import Any
 import zenoh
 from zenoh import ext
 
-from fleet.cli.main import SUBCOMMAND_MODULES
+from fleet.cli.main import COMMAND_MODULES
 from fleet.contract import endpoint as run_files
 from fleet.contract import keys
 from fleet.contract import messages as wire
@@ -63,13 +63,14 @@ FIRST_PATHS_WAIT_S = 60.0
 #: The per-UAV agents are forked from a template that imported these once (``supervisor``):
 #: what ``python -m MODULE`` imports at start, and the planner's first plan (scipy's kernels,
 #: which a sim vehicle never loads: two templates, so neither role carries the other's pages).
-#: The services (router, map service, coordinator: ``fleet SUBCOMMAND``, which imports every
-#: subcommand's module) come from a third one: one import of the CLI instead of three.
+#: The services (router, map service, coordinator: ``fleet SUBCOMMAND``, which imports only
+#: that subcommand's module) come from a third one, which imports those three modules only.
+SERVICES = ("router", "map-service", "coordinator")
 FORKED = {
     "agents.planner": ("agents.planner.__main__", "planner_core.planner",
                        "planner_core.repair", "planner_core.graph", "planner_core.router"),
     "sim_agents.vehicle": ("sim_agents.vehicle.__main__",),
-    "fleet.cli.main": ("fleet.cli.main", *SUBCOMMAND_MODULES),
+    "fleet.cli.main": ("fleet.cli.main", *(COMMAND_MODULES[c] for c in SERVICES)),
 }
 #: The agents start in batches of this many UAVs (planner and vehicle each), the next batch once
 #: the last one's vehicles are heard (their sessions are open) or after START_BATCH_WAIT_S:
