@@ -207,3 +207,77 @@ def test_one_batch_answers_every_queued_read_after_its_edits(
     assert snapshot.revision == 2 and [z.id for z in snapshot.zones] == ["a", "b"]
     assert {MapStatus.model_validate_json(b).revision for b in replies["status"]} == {2}
     service._store.close()
+
+
+def test_an_edit_reply_that_cannot_be_sent_leaves_the_others_accepted(
+        router: Router, fleet_name: str, tmp_path: Path) -> None:
+    """Three edits answered from one batch; the reply to the second raises (its querier gone).
+    All three are committed; the first and third are told "accepted" (the valid twins), and
+    none is told "internal error" for an edit that was committed."""
+    import threading
+
+    from fleet.contract import keys
+    from fleet.contract.bus import open_session
+    from fleet.contract.messages import EditReply, OperatingArea
+    from fleet.services.mapservice import MapService, MapServiceConfig
+    from tests.conftest import AREA_RADIUS_M, ORIGIN
+
+    class Unsendable:
+        """A real query whose reply fails (as for a querier gone)."""
+
+        def __init__(self, query: zenoh.Query) -> None:
+            self._query = query
+
+        def __getattr__(self, name: str) -> object:
+            return getattr(self._query, name)
+
+        def __enter__(self) -> Unsendable:
+            self._query.__enter__()
+            return self
+
+        def __exit__(self, *exc: object) -> None:
+            self._query.__exit__(*exc)
+
+        def reply(self, *args: object, **kwargs: object) -> None:
+            raise zenoh.ZError("the querier is gone")
+
+    service = MapService(MapServiceConfig(
+        fleet=fleet_name, area=OperatingArea(origin=ORIGIN, radius_m=AREA_RADIUS_M),
+        db_path=tmp_path / "map.db"))
+    queued: list[zenoh.Query] = []
+    lock = threading.Lock()
+
+    def keep(query: zenoh.Query) -> None:
+        with lock:
+            queued.append(query)
+
+    with open_session(router.settings()) as served, open_session(router.settings()) as asking:
+        queryable = served.declare_queryable(keys.map_edit(fleet_name), keep)
+        client = MapClient(asking, fleet_name, timeout_s=30.0)
+        outcomes: dict[str, EditReply | Exception] = {}
+
+        def add(zone_id: str) -> None:
+            try:
+                outcomes[zone_id] = client.add(circle_zone(zone_id))
+            except Exception as error:
+                outcomes[zone_id] = error
+
+        threads = []
+        for zone_id, count in (("a", 1), ("b", 2), ("c", 3)):  # one at a time: arrival order
+            threads.append(threading.Thread(target=add, args=(zone_id,)))
+            threads[-1].start()
+            wait_until(lambda count=count: len(queued) == count, 30, f"edit {zone_id} to arrive")
+        batch = [("edit", query) for query in queued]
+        batch[1] = ("edit", Unsendable(queued[1]))  # type: ignore[arg-type]
+        service._answer(batch)
+        for t in threads:
+            t.join(timeout=30)
+        queryable.undeclare()
+    for zone_id, revision in (("a", 1), ("c", 3)):
+        reply = outcomes[zone_id]
+        assert isinstance(reply, EditReply) and reply.accepted and reply.revision == revision
+    assert not isinstance(outcomes["b"], EditReply)  # no reply at all, not a wrong one
+    assert "internal error" not in str(outcomes["b"])
+    assert [z.id for z in service.snapshot().zones] == ["a", "b", "c"]
+    assert [c.revision for c in service._store.journal()] == [1, 2, 3]
+    service._store.close()

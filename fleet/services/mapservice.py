@@ -248,11 +248,17 @@ class MapService:
             [sniff_request_id(payload) for payload in payloads],
             operators,
         )
+        # Committed: each reply in its own try, so one that cannot be sent (its querier gone)
+        # neither keeps the others from theirs nor has them told "internal error" (_guarded).
         for query, operator, reply in zip(queries, operators, replies, strict=True):
-            # reply on the queryable's own key (a query's may glob)
-            key = (keys.map_edit_by(self.config.fleet, operator) if operator
-                   else keys.map_edit(self.config.fleet))
-            query.reply(key, to_json_bytes(reply), encoding=json_encoding("edit_reply"))
+            try:
+                # reply on the queryable's own key (a query's may glob)
+                key = (keys.map_edit_by(self.config.fleet, operator) if operator
+                       else keys.map_edit(self.config.fleet))
+                query.reply(key, to_json_bytes(reply), encoding=json_encoding("edit_reply"))
+            except Exception as error:
+                log.warning("the reply to edit %r (revision %d, accepted %s) was not sent: %s",
+                            reply.request_id, reply.revision, reply.accepted, error)
 
     def _operator_of(self, key_expr: str) -> str:
         """The operator an edit key names (``''``: the anonymous ``map/edit``)."""
