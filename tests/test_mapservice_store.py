@@ -170,3 +170,47 @@ def test_a_retried_request_is_applied_once_even_after_a_restart(tmp_path: Path) 
         zone_id="a")])).revision == 2
     assert restarted.revision == 2
     assert [c.request_id for c in restarted._store.journal()] == ["req-1", "req-2"]
+
+
+@pytest.mark.parametrize("failing", [None, 1], ids=["three-good", "second-raises"])
+def test_an_edit_that_raises_fails_alone_and_leaves_nothing_uncommitted(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, failing: int | None
+) -> None:
+    """A bug on one edit of a group (apply_request raising on the 2nd of 3) rejects that edit
+    as internal; the 1st and 3rd are committed, and memory is exactly what the store holds
+    (no staged, uncommitted revision served). Twin: three good edits, all committed."""
+    import fleet.services.mapservice as mapservice
+
+    service = _service(tmp_path / "z.db")
+    real = mapservice.apply_request
+    calls = []
+
+    def apply_request(*args: object, **kwargs: object) -> object:
+        calls.append(1)
+        if len(calls) - 1 == failing:
+            raise ValueError("a GEOS bug on an odd geometry")
+        return real(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(mapservice, "apply_request", apply_request)
+    replies = service.handle_edit_group([
+        EditRequest(request_id=f"r{i}", ops=[AddOp(zone=circle_zone(z))])
+        for i, z in enumerate("abc")])
+    if failing is None:
+        assert [(r.accepted, r.revision) for r in replies] == [(True, 1), (True, 2), (True, 3)]
+        assert [z.id for z in service.snapshot().zones] == ["a", "b", "c"]
+    else:
+        assert [(r.accepted, r.revision) for r in replies] == [(True, 1), (False, 1),
+                                                               (True, 2)]
+        assert replies[1].rejection is not None and replies[1].rejection.code == "internal"
+        assert [z.id for z in service.snapshot().zones] == ["a", "c"]
+    stored = service._store.load()
+    snapshot = service.snapshot()
+    assert (snapshot.revision, snapshot.digest) == (stored.revision, stored.digest)
+    assert [c.revision for c in service._store.journal()] == list(range(1, stored.revision + 1))
+    assert sorted(stored.zones) == [z.id for z in snapshot.zones]
+    if failing is not None:  # the failed request's id is free: its retry is applied
+        monkeypatch.undo()
+        retry = service.handle_edit(EditRequest(request_id="r1",
+                                                ops=[AddOp(zone=circle_zone("b"))]))
+        assert retry.accepted and retry.revision == 3
+    service._store.close()

@@ -237,6 +237,8 @@ class MapService:
             except Exception as error:  # a bug: report it, count it, keep serving
                 self.rejections.failed(keys.map_edit(self.config.fleet) if what == "edit"
                                        else what, f"{len(queries)} {what} queries", error)
+                if what == "edit":  # nothing staged and uncommitted may stay in memory
+                    self._reload()
                 for query in queries:
                     reply_error(query, f"internal error: {error}")
 
@@ -324,17 +326,30 @@ class MapService:
                     message=f"request id {request_id!r} was accepted at revision "
                     f"{self._accepted_requests[request_id]} with other operations; "
                     "a new edit needs a new request id")
-            outcome = (request if isinstance(request, Rejection)
-                       else apply_request(self._zones, request, self.config.area))
-            if isinstance(outcome, Rejection):
+            undo = (dict(self._zones), set(self._active), self._revision, self._digest)
+            try:
+                outcome = (request if isinstance(request, Rejection)
+                           else apply_request(self._zones, request, self.config.area))
+                change = (None if isinstance(outcome, Rejection)
+                          else self._edit_change(outcome, request_id))
+                if change is not None:
+                    self._stage(change)
+            except Exception as error:  # a bug on this request: it alone fails, in memory too
+                log.exception("edit %r failed", request_id)
+                self._zones, self._active, self._revision, self._digest = undo
+                if self._accepted_requests.get(request_id) == undo[2] + 1:  # staged
+                    del self._accepted_requests[request_id]
+                outcome = Rejection(code=RejectionCode.INTERNAL,
+                                    message=f"internal error: {error}; nothing changed")
+                change = None
+            if change is None:
+                assert isinstance(outcome, Rejection)
                 replies.append(EditReply(request_id=request_id, accepted=False,
                                          revision=self._revision, rejection=outcome))
                 self.rejections.reject(f"{keys.map_edit(self.config.fleet)} "
                                        f"request {request_id!r}", "edit",
                                        f"{outcome.code}: {outcome.message}")
                 continue
-            change = self._edit_change(outcome, request_id)
-            self._stage(change)
             if request_id:
                 self._request_digests[request_id] = digests[request_id] = digest
             staged.append(change)
