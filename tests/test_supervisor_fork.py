@@ -236,14 +236,18 @@ def test_a_template_that_does_not_fork_in_time_neither_blocks_nor_forks_late(
     waits past its fork timeout, and starts fresh interpreters instead; when the template
     resumes, the requests it had taken are forked late and killed at once (``small``), so no
     child runs twice. The twin (``running``): the same batch from a running template, forked
-    within the same timeout, children alive."""
+    within its timeout, children alive. No wall-clock race: the stopped template's deadline
+    has already passed when the batch is sent (what the pipe takes at once is still written),
+    the running one's is 60 s."""
     pad = {f"FORK_CHILD_PAD{i}": "p" * (pad_kb * 256) for i in range(4)}  # < 128 KB each
     sup = Supervisor(tmp_path / "run", env={"FORK_CHILD_VAR": "from the supervisor", **pad},
-                     forked={CHILD: (CHILD, "decimal")}, fork_timeout_s=5.0)
+                     forked={CHILD: (CHILD, "decimal")}, fork_timeout_s=60.0)
     sups.append(sup)
     warm = sup.start("warm", sup.python_module(CHILD, str(tmp_path / "warm.json"), "stay"))
     report(tmp_path / "warm.json")  # the template has imported and forks
     assert isinstance(warm.proc, ForkedProcess)
+    if stopped:
+        sup.fork_timeout_s = 0.0  # expired at once: a stopped template cannot answer in time
     template = sup.templates[CHILD]
     outs = [tmp_path / f"r{i}.json" for i in range(2)]
     if stopped:

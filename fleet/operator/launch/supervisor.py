@@ -198,21 +198,25 @@ class Template:
 
     def _write_by(self, data: bytes, deadline: float) -> bool:
         """Write all of ``data`` to the template's stdin before ``deadline`` (monotonic);
-        False if it did not take it all by then or its pipe is closed."""
+        False if it did not take it all by then or its pipe is closed. What the pipe takes at
+        once is written even past the deadline (a non-blocking write never waits)."""
         view = memoryview(data)
-        while view:
+        while True:
+            try:
+                view = view[os.write(self._stdin, view):]
+            except BlockingIOError:
+                pass
+            except OSError:  # BrokenPipeError: the template is gone
+                return False
+            if not view:
+                return True
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return False
             try:
-                _, ready, _ = select.select([], [self._stdin], [], remaining)
-                if ready:
-                    view = view[os.write(self._stdin, view):]
-            except BlockingIOError:
-                continue
-            except (BrokenPipeError, OSError, ValueError):
+                select.select([], [self._stdin], [], remaining)
+            except (OSError, ValueError):
                 return False
-        return True
 
     def _kill_late(self, pid: int) -> None:
         """A child forked for a request already given up on (under ``_cond``)."""
