@@ -131,7 +131,8 @@ def test_killed_planner_and_vehicle_are_restarted_and_missions_complete(tmp_path
         before = pids(tmp_path)
         os.kill(before["planner-uav2"], signal.SIGKILL)
         os.kill(before["vehicle-uav3"], signal.SIGKILL)
-        wait_until(lambda: pids(tmp_path)["vehicle-uav3"] != before["vehicle-uav3"], 10,
+        wait_until(lambda: pids(tmp_path).get("vehicle-uav3", before["vehicle-uav3"])
+                   != before["vehicle-uav3"], 10,  # not listed while it is down
                    "the vehicle to be restarted")
     except BaseException:
         proc.kill()

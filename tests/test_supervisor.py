@@ -131,19 +131,26 @@ def test_a_child_that_keeps_exiting_at_start_is_restarted_later_each_time(
             child.proc.wait(timeout=60)
             now[0] += ran_s
 
+        def listed() -> tuple[dict[str, int], dict[str, int]]:
+            return sup.pids(), json.loads((tmp_path / "run" / "pids.json").read_text())
+
         waits = []
         for _ in range(4):
             exited()
             waited = 0.0
             while not sup.poll():
                 assert waited <= 10.0, "never restarted"
+                assert listed() == ({}, {})  # waiting: its reaped PID is listed nowhere
                 now[0] += 0.25
                 waited += 0.25
             waits.append(waited)
+            assert child.proc is not None  # restarted: its new PID is listed
+            assert listed() == ({"crashy": child.proc.pid},) * 2
         assert waits == ([0.0, 0.5, 1.0, 2.0] if ran_s == 0 else [0.0] * 4)
         assert child.restarts == 4 and child.exits == [3] * 4
         if ran_s == 0:  # a fifth quick exit: not restarted at once, counted once
             exited()
             assert sup.poll() == [] and sup.poll() == [] and child.exits == [3] * 5
+            assert listed() == ({}, {})
     finally:
         sup.stop_all(grace_s=2.0)

@@ -80,8 +80,10 @@ def test_a_child_is_started_the_same_way_forked_or_fresh(
         assert got["ppid"] == os.getpid()
     log = (tmp_path / "run" / "logs" / "c.log").read_text().splitlines()
     assert sorted(log) == ["child stderr", "child stdout"]
+    assert sup.pids() == {"c": child.proc.pid}  # the exit not seen yet: listed (twin)
     assert sup.poll() == [] and child.exits == [7]  # restart=False: not started again
-    assert sup.pids() == {"c": child.proc.pid}
+    assert sup.pids() == {}  # exited and reaped: its PID may be reused, it is not listed
+    assert json.loads((tmp_path / "run" / "pids.json").read_text()) == {}
 
 
 @pytest.mark.parametrize("forked", [True, False], ids=["forked", "fresh"])

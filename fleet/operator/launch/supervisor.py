@@ -23,6 +23,7 @@ import contextlib
 import ctypes
 import json
 import logging
+import math
 import os
 import select
 import signal
@@ -252,7 +253,8 @@ class Child:
     exits: list[int] = field(default_factory=list)
     started_at: float = 0.0  # the supervisor's clock when it was last started
     quick_exits: int = 0  # exits in a row, each within RESTART_STABLE_S of its start
-    #: when :meth:`Supervisor.poll` restarts it (None: running; inf: it is not restarted)
+    #: when :meth:`Supervisor.poll` restarts it (None: running; inf: it is not restarted);
+    #: an exited child (not None) has no PID in :meth:`Supervisor.pids` (it may be reused)
     restart_at: float | None = None
 
 
@@ -380,6 +382,7 @@ class Supervisor:
         each time). Returns the names restarted."""
         now = self._clock()
         due = []
+        exited = False
         for child in self.children.values():
             if self.stopping:
                 break
@@ -388,9 +391,11 @@ class Supervisor:
                 if code is None:
                     continue
                 child.exits.append(code)
+                exited = True
                 quick = now - child.started_at < RESTART_STABLE_S
                 child.quick_exits = child.quick_exits + 1 if quick else 0
-                child.restart_at = now + restart_delay_s(child.quick_exits)
+                child.restart_at = (now + restart_delay_s(child.quick_exits) if child.restart
+                                    else math.inf)
                 if child.restart and child.restart_at > now:
                     log.warning("%s exited with %s, %d times in a row soon after starting; "
                                 "restarting in %.1f s", child.name, code, child.quick_exits,
@@ -401,11 +406,15 @@ class Supervisor:
                             child.exits[-1], child.restarts)
                 due.append(child)
         if due:
-            self._spawn(due)
+            self._spawn(due)  # writes pids.json
+        elif exited:
+            self._write_pids()  # without the exited (reaped: reusable) PIDs
         return [child.name for child in due]
 
     def pids(self) -> dict[str, int]:
-        return {c.name: c.proc.pid for c in self.children.values() if c.proc is not None}
+        """The running children's PIDs (not one that exited, waiting for its restart)."""
+        return {c.name: c.proc.pid for c in self.children.values()
+                if c.proc is not None and c.restart_at is None}
 
     def stop_all(self, grace_s: float = 5.0) -> None:
         """SIGTERM every child (newest first), then SIGKILL what is left; reap them all."""
