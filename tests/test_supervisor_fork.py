@@ -279,3 +279,32 @@ def test_a_template_that_does_not_fork_in_time_neither_blocks_nor_forks_late(
     later = sup.start("later", sup.python_module(CHILD, str(tmp_path / "l.json"), "exit"),
                       restart=False)
     assert isinstance(later.proc, subprocess.Popen)  # a hung template is sent nothing more
+
+
+@pytest.mark.parametrize("whose", ["the-templates", "unrelated"])
+def test_a_late_fork_is_killed_only_while_it_is_the_templates_running_child(
+        tmp_path: Path, sups: list[Supervisor], whose: str) -> None:
+    """A late fork's PID is killed only if ``/proc`` shows it is still the template's running
+    child: a PID that the template already reaped and an unrelated process took (``unrelated``:
+    a process of the test's own) is left alone. The twin (``the-templates``): the template's
+    running child is killed."""
+    sup = make(sups, tmp_path / "run", True)
+    child = sup.start("c", sup.python_module(CHILD, str(tmp_path / "c.json"), "stay"),
+                      restart=False)
+    report(tmp_path / "c.json")
+    template = sup.templates[CHILD]
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
+    try:
+        assert child.proc is not None
+        pid = child.proc.pid if whose == "the-templates" else other.pid
+        with template._cond:
+            template._kill_late(pid)
+        if whose == "the-templates":
+            assert template.killed_late == [pid]
+            wait_until(lambda: not alive(pid), 30, "the late child to die")
+        else:
+            assert template.killed_late == [] and other.poll() is None and alive(pid)
+            assert alive(child.proc.pid)
+    finally:
+        other.kill()
+        other.wait()

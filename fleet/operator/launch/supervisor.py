@@ -107,6 +107,16 @@ def _alive(pid: int) -> bool:
         return False
 
 
+def _stat_of(pid: int) -> tuple[str, int] | None:
+    """``("running" | "zombie", parent PID)`` of ``pid`` (None: no such process)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return ("zombie" if fields[0] in ("Z", "X") else "running", int(fields[1]))
+    except (FileNotFoundError, ProcessLookupError, IndexError, ValueError):
+        return None
+
+
 class Template:
     """One ``python -m fleet.operator.launch.forkserver MODULE...`` process and its pipes."""
 
@@ -220,7 +230,13 @@ class Template:
                 return False
 
     def _kill_late(self, pid: int) -> None:
-        """A child forked for a request already given up on (under ``_cond``)."""
+        """A child forked for a request already given up on (under ``_cond``). Killed only
+        while it is still the template's running child: one that already exited may have been
+        reaped by the template, and its PID reused by an unrelated process."""
+        if _stat_of(pid) != ("running", self.proc.pid):
+            log.warning("the template forked %d after its request timed out; it has already "
+                        "exited", pid)
+            return
         log.warning("the template forked %d after its request timed out; killing it", pid)
         with contextlib.suppress(ProcessLookupError):
             os.kill(pid, signal.SIGKILL)
