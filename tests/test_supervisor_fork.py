@@ -308,3 +308,31 @@ def test_a_late_fork_is_killed_only_while_it_is_the_templates_running_child(
     finally:
         other.kill()
         other.wait()
+
+
+@pytest.mark.parametrize("fd", [None, 1500], ids=["low-fd", "fd-over-1024"])
+def test_a_batch_is_written_to_a_template_whatever_its_pipes_fd(
+        tmp_path: Path, sups: list[Supervisor], fd: int | None) -> None:
+    """A batch over a pipe's size (the write waits for the template to read) reaches the
+    template whatever its stdin's fd number (``select`` refused fds >= 1024, which turned the
+    template hung and every later child a fresh interpreter). Twin: the usual low fd."""
+    pad = {f"FORK_CHILD_PAD{i}": "p" * (200 * 256) for i in range(4)}
+    sup = Supervisor(tmp_path / "run", env={"FORK_CHILD_VAR": "from the supervisor", **pad},
+                     forked={CHILD: (CHILD, "decimal")}, fork_timeout_s=60.0)
+    sups.append(sup)
+    warm = sup.start("warm", sup.python_module(CHILD, str(tmp_path / "warm.json"), "stay"))
+    report(tmp_path / "warm.json")
+    assert isinstance(warm.proc, ForkedProcess)
+    template = sup.templates[CHILD]
+    if fd is not None:
+        os.dup2(template._stdin, fd)  # the same pipe, as fd 1500 only
+        os.set_blocking(fd, False)
+        low = template.proc.stdin
+        assert low is not None
+        template.proc.stdin, template._stdin = os.fdopen(fd, "wb", buffering=0), fd
+        low.close()
+    outs = [tmp_path / f"r{i}.json" for i in range(2)]
+    children = sup.start_many([(f"c{i}", sup.python_module(CHILD, str(o), "stay"), False)
+                               for i, o in enumerate(outs)])
+    assert [type(c.proc) for c in children] == [ForkedProcess] * 2 and not template.hung
+    assert all(report(o)["ppid"] == template.proc.pid for o in outs)

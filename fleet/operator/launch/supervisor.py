@@ -224,8 +224,10 @@ class Template:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return False
-            try:
-                select.select([], [self._stdin], [], remaining)
+            try:  # poll, not select: any fd number (select refuses fds >= 1024)
+                poller = select.poll()
+                poller.register(self._stdin, select.POLLOUT)
+                poller.poll(max(1, math.ceil(remaining * 1000)))
             except (OSError, ValueError):
                 return False
 
