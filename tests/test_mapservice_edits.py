@@ -253,6 +253,13 @@ def test_an_edit_reply_that_cannot_be_sent_leaves_the_others_accepted(
 
     with open_session(router.settings()) as served, open_session(router.settings()) as asking:
         queryable = served.declare_queryable(keys.map_edit(fleet_name), keep)
+        status = keys.map_status(fleet_name)  # declared after it: once it answers, the router
+        probe = served.declare_queryable(status, lambda q: q.reply(status, b"{}"))  # knows both
+
+        def declared() -> bool:
+            return any(r.ok is not None for r in asking.get(status, timeout=5.0))
+
+        wait_until(declared, 30, "the router to know the queryables")
         client = MapClient(asking, fleet_name, timeout_s=30.0)
         outcomes: dict[str, EditReply | Exception] = {}
 
@@ -273,6 +280,7 @@ def test_an_edit_reply_that_cannot_be_sent_leaves_the_others_accepted(
         for t in threads:
             t.join(timeout=30)
         queryable.undeclare()
+        probe.undeclare()
     for zone_id, revision in (("a", 1), ("c", 3)):
         reply = outcomes[zone_id]
         assert isinstance(reply, EditReply) and reply.accepted and reply.revision == revision
