@@ -83,6 +83,8 @@ _GROUP_COMMIT_MAX = 64
 #: Most queries the worker takes in one wake (edits, snapshot and status reads together): a
 #: fleet starting sends hundreds of reads at once, and on a loaded machine each wake of the
 #: worker waits for a CPU; one query per wake answered too few of them within their timeouts.
+#: Up to 8 edit transactions (8 fsyncs, ``_GROUP_COMMIT_MAX`` each) may run before the batch's
+#: reads and the next heartbeat: ~0.4 s on a slow disk, well inside the lease (3 heartbeats).
 _BATCH_MAX = 512
 
 

@@ -128,7 +128,8 @@ class Template:
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err, env=env,
                 start_new_session=True, preexec_fn=lambda: die_with_parent(parent))
         self.dead = False
-        #: it did not take or answer a batch in time: nothing more is sent to it
+        #: it did not take or answer a batch in time: nothing more is sent to it (it is not
+        #: closed before :meth:`Supervisor.stop_all`: it still reaps its earlier children)
         self.hung = False
         assert self.proc.stdin is not None
         self._stdin = self.proc.stdin.fileno()
