@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
@@ -142,3 +143,149 @@ def test_refuses_a_database_of_another_fleet(router: Router, map_service: MapSer
                             tmp_path).argv()
     result = subprocess.run(argv, capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and "holds the zones of fleet" in result.stderr
+
+
+def test_one_batch_answers_every_queued_read_after_its_edits(
+        router: Router, fleet_name: str, tmp_path: Path) -> None:
+    """What a fleet's start sends the map service at once (many status and snapshot reads, an
+    edit among them) is answered from one batch of the worker: the edits in arrival order, each
+    its own revision, then every read, with the state after them, the snapshot's bytes the same
+    for every reader (one serialisation). Real queries on a real router, handed to the service's
+    batch handler together."""
+    import threading
+
+    from fleet.contract import keys
+    from fleet.contract.bus import open_session
+    from fleet.contract.messages import EditReply, MapSnapshot, MapStatus, OperatingArea
+    from fleet.services.mapservice import MapService, MapServiceConfig
+    from tests.conftest import AREA_RADIUS_M, ORIGIN
+
+    service = MapService(MapServiceConfig(
+        fleet=fleet_name, area=OperatingArea(origin=ORIGIN, radius_m=AREA_RADIUS_M),
+        db_path=tmp_path / "map.db"))
+    queued: list[tuple[str, zenoh.Query]] = []
+    lock = threading.Lock()
+
+    def keep(what: str) -> Callable[[zenoh.Query], None]:
+        def on_query(query: zenoh.Query) -> None:
+            with lock:
+                queued.append((what, query))
+        return on_query
+
+    with open_session(router.settings()) as served, open_session(router.settings()) as asking:
+        qs = [served.declare_queryable(keys.map_edit(fleet_name), keep("edit")),
+              served.declare_queryable(keys.map_snapshot(fleet_name), keep("snapshot")),
+              served.declare_queryable(keys.map_status(fleet_name), keep("status"))]
+        client = MapClient(asking, fleet_name, timeout_s=30.0)
+        replies: dict[str, list[bytes]] = {"snapshot": [], "status": []}
+        edits: list[EditReply] = []
+
+        def read(what: str) -> None:
+            key = keys.map_snapshot(fleet_name) if what == "snapshot" else \
+                keys.map_status(fleet_name)
+            body = next(iter(asking.get(key, timeout=30.0))).ok
+            assert body is not None
+            with lock:
+                replies[what].append(body.payload.to_bytes())
+
+        threads = [threading.Thread(target=read, args=(what,))
+                   for what in ["status", "snapshot"] * 30]
+        threads[30:30] = [threading.Thread(target=lambda z=z: edits.append(
+            client.add(circle_zone(z)))) for z in ("a", "b")]
+        for t in threads:
+            t.start()
+        wait_until(lambda: len(queued) == 62, 30, "every query to arrive")
+        service._answer(list(queued))  # one batch, as the worker takes it
+        for t in threads:
+            t.join(timeout=30)
+        for q in qs:
+            q.undeclare()
+    assert sorted(r.revision for r in edits) == [1, 2] and all(r.accepted for r in edits)
+    assert len(replies["snapshot"]) == len(replies["status"]) == 30
+    assert len(set(replies["snapshot"])) == 1  # one serialisation, every reader the same bytes
+    snapshot = MapSnapshot.model_validate_json(replies["snapshot"][0])
+    assert snapshot.revision == 2 and [z.id for z in snapshot.zones] == ["a", "b"]
+    assert {MapStatus.model_validate_json(b).revision for b in replies["status"]} == {2}
+    service._store.close()
+
+
+def test_an_edit_reply_that_cannot_be_sent_leaves_the_others_accepted(
+        router: Router, fleet_name: str, tmp_path: Path) -> None:
+    """Three edits answered from one batch; the reply to the second raises (its querier gone).
+    All three are committed; the first and third are told "accepted" (the valid twins), and
+    none is told "internal error" for an edit that was committed."""
+    import threading
+
+    from fleet.contract import keys
+    from fleet.contract.bus import open_session
+    from fleet.contract.messages import EditReply, OperatingArea
+    from fleet.services.mapservice import MapService, MapServiceConfig
+    from tests.conftest import AREA_RADIUS_M, ORIGIN
+
+    class Unsendable:
+        """A real query whose reply fails (as for a querier gone)."""
+
+        def __init__(self, query: zenoh.Query) -> None:
+            self._query = query
+
+        def __getattr__(self, name: str) -> object:
+            return getattr(self._query, name)
+
+        def __enter__(self) -> Unsendable:
+            self._query.__enter__()
+            return self
+
+        def __exit__(self, *exc: object) -> None:
+            self._query.__exit__(*exc)
+
+        def reply(self, *args: object, **kwargs: object) -> None:
+            raise zenoh.ZError("the querier is gone")
+
+    service = MapService(MapServiceConfig(
+        fleet=fleet_name, area=OperatingArea(origin=ORIGIN, radius_m=AREA_RADIUS_M),
+        db_path=tmp_path / "map.db"))
+    queued: list[zenoh.Query] = []
+    lock = threading.Lock()
+
+    def keep(query: zenoh.Query) -> None:
+        with lock:
+            queued.append(query)
+
+    with open_session(router.settings()) as served, open_session(router.settings()) as asking:
+        queryable = served.declare_queryable(keys.map_edit(fleet_name), keep)
+        status = keys.map_status(fleet_name)  # declared after it: once it answers, the router
+        probe = served.declare_queryable(status, lambda q: q.reply(status, b"{}"))  # knows both
+
+        def declared() -> bool:
+            return any(r.ok is not None for r in asking.get(status, timeout=5.0))
+
+        wait_until(declared, 30, "the router to know the queryables")
+        client = MapClient(asking, fleet_name, timeout_s=30.0)
+        outcomes: dict[str, EditReply | Exception] = {}
+
+        def add(zone_id: str) -> None:
+            try:
+                outcomes[zone_id] = client.add(circle_zone(zone_id))
+            except Exception as error:
+                outcomes[zone_id] = error
+
+        threads = []
+        for zone_id, count in (("a", 1), ("b", 2), ("c", 3)):  # one at a time: arrival order
+            threads.append(threading.Thread(target=add, args=(zone_id,)))
+            threads[-1].start()
+            wait_until(lambda count=count: len(queued) == count, 30, f"edit {zone_id} to arrive")
+        batch = [("edit", query) for query in queued]
+        batch[1] = ("edit", Unsendable(queued[1]))  # type: ignore[arg-type]
+        service._answer(batch)
+        for t in threads:
+            t.join(timeout=30)
+        queryable.undeclare()
+        probe.undeclare()
+    for zone_id, revision in (("a", 1), ("c", 3)):
+        reply = outcomes[zone_id]
+        assert isinstance(reply, EditReply) and reply.accepted and reply.revision == revision
+    assert not isinstance(outcomes["b"], EditReply)  # no reply at all, not a wrong one
+    assert "internal error" not in str(outcomes["b"])
+    assert [z.id for z in service.snapshot().zones] == ["a", "b", "c"]
+    assert [c.revision for c in service._store.journal()] == [1, 2, 3]
+    service._store.close()

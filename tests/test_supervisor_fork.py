@@ -80,8 +80,10 @@ def test_a_child_is_started_the_same_way_forked_or_fresh(
         assert got["ppid"] == os.getpid()
     log = (tmp_path / "run" / "logs" / "c.log").read_text().splitlines()
     assert sorted(log) == ["child stderr", "child stdout"]
+    assert sup.pids() == {"c": child.proc.pid}  # the exit not seen yet: listed (twin)
     assert sup.poll() == [] and child.exits == [7]  # restart=False: not started again
-    assert sup.pids() == {"c": child.proc.pid}
+    assert sup.pids() == {}  # exited and reaped: its PID may be reused, it is not listed
+    assert json.loads((tmp_path / "run" / "pids.json").read_text()) == {}
 
 
 @pytest.mark.parametrize("forked", [True, False], ids=["forked", "fresh"])
@@ -210,3 +212,127 @@ def test_a_bad_request_does_not_end_the_template_and_imports_do_not_reach_the_re
             if proc.poll() is None:
                 proc.kill()
                 proc.wait(timeout=10)
+
+
+def _children_of(ppid: int) -> list[int]:
+    """The live processes whose parent is ``ppid``."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+            except (FileNotFoundError, ProcessLookupError):
+                continue
+            if int(fields[1]) == ppid and fields[0] not in ("Z", "X"):
+                found.append(int(entry))
+    return found
+
+
+@pytest.mark.parametrize("stopped", [True, False], ids=["stopped", "running"])
+@pytest.mark.parametrize("pad_kb", [0, 200], ids=["small", "over-a-pipe"])
+def test_a_template_that_does_not_fork_in_time_neither_blocks_nor_forks_late(
+        tmp_path: Path, sups: list[Supervisor], stopped: bool, pad_kb: int) -> None:
+    """A stopped template (SIGSTOP) gets a batch: the supervisor neither blocks on the write
+    (``over-a-pipe``: each request carries 200 KB of environment, the pipe holds 64 KB) nor
+    waits past its fork timeout, and starts fresh interpreters instead; when the template
+    resumes, the requests it had taken are forked late and killed at once (``small``), so no
+    child runs twice. The twin (``running``): the same batch from a running template, forked
+    within its timeout, children alive. No wall-clock race: the stopped template's deadline
+    has already passed when the batch is sent (what the pipe takes at once is still written),
+    the running one's is 60 s."""
+    pad = {f"FORK_CHILD_PAD{i}": "p" * (pad_kb * 256) for i in range(4)}  # < 128 KB each
+    sup = Supervisor(tmp_path / "run", env={"FORK_CHILD_VAR": "from the supervisor", **pad},
+                     forked={CHILD: (CHILD, "decimal")}, fork_timeout_s=60.0)
+    sups.append(sup)
+    warm = sup.start("warm", sup.python_module(CHILD, str(tmp_path / "warm.json"), "stay"))
+    report(tmp_path / "warm.json")  # the template has imported and forks
+    assert isinstance(warm.proc, ForkedProcess)
+    if stopped:
+        sup.fork_timeout_s = 0.0  # expired at once: a stopped template cannot answer in time
+    template = sup.templates[CHILD]
+    outs = [tmp_path / f"r{i}.json" for i in range(2)]
+    if stopped:
+        os.kill(template.proc.pid, signal.SIGSTOP)
+    try:
+        children = sup.start_many([(f"c{i}", sup.python_module(CHILD, str(o), "stay"), False)
+                                   for i, o in enumerate(outs)])
+        got = [report(o) for o in outs]
+        if not stopped:
+            assert [type(c.proc) for c in children] == [ForkedProcess] * 2
+            assert all(g["preloaded"] and g["ppid"] == template.proc.pid for g in got)
+            assert not template.hung and template.killed_late == []
+            assert sorted(_children_of(template.proc.pid)) == sorted(
+                [warm.proc.pid, *(int(str(g["pid"])) for g in got)])
+            return
+        assert [type(c.proc) for c in children] == [subprocess.Popen] * 2
+        assert all(not g["preloaded"] and g["ppid"] == os.getpid() for g in got)
+        assert template.hung
+    finally:
+        if stopped:
+            os.kill(template.proc.pid, signal.SIGCONT)
+    if pad_kb == 0:  # it had both requests: it forks them now, and they are killed
+        wait_until(lambda: len(template.killed_late) == 2, 30, "the late forks")
+    wait_until(lambda: _children_of(template.proc.pid) == [warm.proc.pid], 30,
+               "no late child left")
+    assert all(c.proc is not None and c.proc.poll() is None for c in children)  # fresh: alive
+    later = sup.start("later", sup.python_module(CHILD, str(tmp_path / "l.json"), "exit"),
+                      restart=False)
+    assert isinstance(later.proc, subprocess.Popen)  # a hung template is sent nothing more
+
+
+@pytest.mark.parametrize("whose", ["the-templates", "unrelated"])
+def test_a_late_fork_is_killed_only_while_it_is_the_templates_running_child(
+        tmp_path: Path, sups: list[Supervisor], whose: str) -> None:
+    """A late fork's PID is killed only if ``/proc`` shows it is still the template's running
+    child: a PID that the template already reaped and an unrelated process took (``unrelated``:
+    a process of the test's own) is left alone. The twin (``the-templates``): the template's
+    running child is killed."""
+    sup = make(sups, tmp_path / "run", True)
+    child = sup.start("c", sup.python_module(CHILD, str(tmp_path / "c.json"), "stay"),
+                      restart=False)
+    report(tmp_path / "c.json")
+    template = sup.templates[CHILD]
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
+    try:
+        assert child.proc is not None
+        pid = child.proc.pid if whose == "the-templates" else other.pid
+        with template._cond:
+            template._kill_late(pid)
+        if whose == "the-templates":
+            assert template.killed_late == [pid]
+            wait_until(lambda: not alive(pid), 30, "the late child to die")
+        else:
+            assert template.killed_late == [] and other.poll() is None and alive(pid)
+            assert alive(child.proc.pid)
+    finally:
+        other.kill()
+        other.wait()
+
+
+@pytest.mark.parametrize("fd", [None, 1500], ids=["low-fd", "fd-over-1024"])
+def test_a_batch_is_written_to_a_template_whatever_its_pipes_fd(
+        tmp_path: Path, sups: list[Supervisor], fd: int | None) -> None:
+    """A batch over a pipe's size (the write waits for the template to read) reaches the
+    template whatever its stdin's fd number (``select`` refused fds >= 1024, which turned the
+    template hung and every later child a fresh interpreter). Twin: the usual low fd."""
+    pad = {f"FORK_CHILD_PAD{i}": "p" * (200 * 256) for i in range(4)}
+    sup = Supervisor(tmp_path / "run", env={"FORK_CHILD_VAR": "from the supervisor", **pad},
+                     forked={CHILD: (CHILD, "decimal")}, fork_timeout_s=60.0)
+    sups.append(sup)
+    warm = sup.start("warm", sup.python_module(CHILD, str(tmp_path / "warm.json"), "stay"))
+    report(tmp_path / "warm.json")
+    assert isinstance(warm.proc, ForkedProcess)
+    template = sup.templates[CHILD]
+    if fd is not None:
+        os.dup2(template._stdin, fd)  # the same pipe, as fd 1500 only
+        os.set_blocking(fd, False)
+        low = template.proc.stdin
+        assert low is not None
+        template.proc.stdin, template._stdin = os.fdopen(fd, "wb", buffering=0), fd
+        low.close()
+    outs = [tmp_path / f"r{i}.json" for i in range(2)]
+    children = sup.start_many([(f"c{i}", sup.python_module(CHILD, str(o), "stay"), False)
+                               for i, o in enumerate(outs)])
+    assert [type(c.proc) for c in children] == [ForkedProcess] * 2 and not template.hung
+    assert all(report(o)["ppid"] == template.proc.pid for o in outs)

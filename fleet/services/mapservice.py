@@ -80,6 +80,12 @@ _RETRY_AFTER_FAILURE = timedelta(seconds=1)
 _RETRY_WINDOW = 100_000
 #: Most edit requests committed in one SQLite transaction (one fsync) when they queue up.
 _GROUP_COMMIT_MAX = 64
+#: Most queries the worker takes in one wake (edits, snapshot and status reads together): a
+#: fleet starting sends hundreds of reads at once, and on a loaded machine each wake of the
+#: worker waits for a CPU; one query per wake answered too few of them within their timeouts.
+#: Up to 8 edit transactions (8 fsyncs, ``_GROUP_COMMIT_MAX`` each) may run before the batch's
+#: reads and the next heartbeat: ~0.4 s on a slow disk, well inside the lease (3 heartbeats).
+_BATCH_MAX = 512
 
 
 @dataclass(frozen=True)
@@ -159,10 +165,9 @@ class MapService:
             self._send_heartbeat()
             if ready is not None:
                 ready()
-            # edits queued up are committed together (group commit), up to _GROUP_COMMIT_MAX
-            self._queries.serve(stop, self._serve_one, self._wait_s,
-                                more=lambda batch: batch[-1][0] == "edit",
-                                max_items=_GROUP_COMMIT_MAX)
+            # everything queued is taken in one wake: edits committed together (group commit,
+            # up to _GROUP_COMMIT_MAX a transaction), then the reads answered
+            self._queries.serve(stop, self._serve_one, self._wait_s, max_items=_BATCH_MAX)
             self._publisher = None
             self._heartbeat_pub = None
         self._store.close()
@@ -212,14 +217,17 @@ class MapService:
             self._send_heartbeat()
 
     def _answer(self, batch: list[tuple[str, zenoh.Query]]) -> None:
+        """The edits of a batch in arrival order (committed ``_GROUP_COMMIT_MAX`` at a time),
+        then its reads, each kind from one serialisation (a read that came before an edit of
+        the same batch is answered with the state after it: the two were concurrent)."""
         edits = [query for what, query in batch if what == "edit"]
-        if edits:
-            self._guarded("edit", edits, self._answer_edits)
-        what, last = batch[-1]
-        if what == "snapshot":
-            self._guarded(what, [last], self._answer_snapshot)
-        elif what == "status":
-            self._guarded(what, [last], self._answer_status)
+        for i in range(0, len(edits), _GROUP_COMMIT_MAX):
+            self._guarded("edit", edits[i:i + _GROUP_COMMIT_MAX], self._answer_edits)
+        for what, answer in (("snapshot", self._answer_snapshot),
+                             ("status", self._answer_status)):
+            reads = [query for kind, query in batch if kind == what]
+            if reads:
+                self._guarded(what, reads, answer)
 
     def _guarded(self, what: str, queries: list[zenoh.Query],
                  answer: Callable[[list[zenoh.Query]], None]) -> None:
@@ -231,6 +239,8 @@ class MapService:
             except Exception as error:  # a bug: report it, count it, keep serving
                 self.rejections.failed(keys.map_edit(self.config.fleet) if what == "edit"
                                        else what, f"{len(queries)} {what} queries", error)
+                if what == "edit":  # nothing staged and uncommitted may stay in memory
+                    self._reload()
                 for query in queries:
                     reply_error(query, f"internal error: {error}")
 
@@ -242,23 +252,39 @@ class MapService:
             [sniff_request_id(payload) for payload in payloads],
             operators,
         )
+        # Committed: each reply in its own try, so one that cannot be sent (its querier gone)
+        # neither keeps the others from theirs nor has them told "internal error" (_guarded).
         for query, operator, reply in zip(queries, operators, replies, strict=True):
-            # reply on the queryable's own key (a query's may glob)
-            key = (keys.map_edit_by(self.config.fleet, operator) if operator
-                   else keys.map_edit(self.config.fleet))
-            query.reply(key, to_json_bytes(reply), encoding=json_encoding("edit_reply"))
+            try:
+                # reply on the queryable's own key (a query's may glob)
+                key = (keys.map_edit_by(self.config.fleet, operator) if operator
+                       else keys.map_edit(self.config.fleet))
+                query.reply(key, to_json_bytes(reply), encoding=json_encoding("edit_reply"))
+            except Exception as error:
+                log.warning("the reply to edit %r (revision %d, accepted %s) was not sent: %s",
+                            reply.request_id, reply.revision, reply.accepted, error)
 
     def _operator_of(self, key_expr: str) -> str:
         """The operator an edit key names (``''``: the anonymous ``map/edit``)."""
         return keys.edit_operator(self.config.fleet, key_expr)
 
     def _answer_snapshot(self, queries: list[zenoh.Query]) -> None:
-        queries[0].reply(keys.map_snapshot(self.config.fleet), self.snapshot_bytes(),
-                         encoding=json_encoding("map_snapshot"))
+        self._reply_each(queries, keys.map_snapshot(self.config.fleet), self.snapshot_bytes(),
+                         "map_snapshot")  # one serialisation per revision
 
     def _answer_status(self, queries: list[zenoh.Query]) -> None:
-        queries[0].reply(keys.map_status(self.config.fleet), to_json_bytes(self.status()),
-                         encoding=json_encoding("map_status"))
+        self._reply_each(queries, keys.map_status(self.config.fleet),
+                         to_json_bytes(self.status()), "map_status")  # one per batch
+
+    @staticmethod
+    def _reply_each(queries: list[zenoh.Query], key: str, body: bytes, kind: str) -> None:
+        """The same reply to each query; one that cannot be sent (its querier gone) does not
+        keep the others from theirs."""
+        for query in queries:
+            try:
+                query.reply(key, body, encoding=json_encoding(kind))
+            except Exception as error:
+                log.warning("a %s reply was not sent: %s", kind, error)
 
     # --- edits ------------------------------------------------------------------------
 
@@ -302,17 +328,30 @@ class MapService:
                     message=f"request id {request_id!r} was accepted at revision "
                     f"{self._accepted_requests[request_id]} with other operations; "
                     "a new edit needs a new request id")
-            outcome = (request if isinstance(request, Rejection)
-                       else apply_request(self._zones, request, self.config.area))
-            if isinstance(outcome, Rejection):
+            undo = (dict(self._zones), set(self._active), self._revision, self._digest)
+            try:
+                outcome = (request if isinstance(request, Rejection)
+                           else apply_request(self._zones, request, self.config.area))
+                change = (None if isinstance(outcome, Rejection)
+                          else self._edit_change(outcome, request_id))
+                if change is not None:
+                    self._stage(change)
+            except Exception as error:  # a bug on this request: it alone fails, in memory too
+                log.exception("edit %r failed", request_id)
+                self._zones, self._active, self._revision, self._digest = undo
+                if self._accepted_requests.get(request_id) == undo[2] + 1:  # staged
+                    del self._accepted_requests[request_id]
+                outcome = Rejection(code=RejectionCode.INTERNAL,
+                                    message=f"internal error: {error}; nothing changed")
+                change = None
+            if change is None:
+                assert isinstance(outcome, Rejection)
                 replies.append(EditReply(request_id=request_id, accepted=False,
                                          revision=self._revision, rejection=outcome))
                 self.rejections.reject(f"{keys.map_edit(self.config.fleet)} "
                                        f"request {request_id!r}", "edit",
                                        f"{outcome.code}: {outcome.message}")
                 continue
-            change = self._edit_change(outcome, request_id)
-            self._stage(change)
             if request_id:
                 self._request_digests[request_id] = digests[request_id] = digest
             staged.append(change)

@@ -23,13 +23,15 @@ import contextlib
 import ctypes
 import json
 import logging
+import math
 import os
+import select
 import signal
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -105,6 +107,16 @@ def _alive(pid: int) -> bool:
         return False
 
 
+def _stat_of(pid: int) -> tuple[str, int] | None:
+    """``("running" | "zombie", parent PID)`` of ``pid`` (None: no such process)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return ("zombie" if fields[0] in ("Z", "X") else "running", int(fields[1]))
+    except (FileNotFoundError, ProcessLookupError, IndexError, ValueError):
+        return None
+
+
 class Template:
     """One ``python -m fleet.operator.launch.forkserver MODULE...`` process and its pipes."""
 
@@ -116,11 +128,21 @@ class Template:
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err, env=env,
                 start_new_session=True, preexec_fn=lambda: die_with_parent(parent))
         self.dead = False
+        #: it did not take or answer a batch in time: nothing more is sent to it (it is not
+        #: closed before :meth:`Supervisor.stop_all`: it still reaps its earlier children)
+        self.hung = False
+        assert self.proc.stdin is not None
+        self._stdin = self.proc.stdin.fileno()
+        os.set_blocking(self._stdin, False)  # written with a deadline (:meth:`_write_by`)
         self._next = 0
         self._write = threading.Lock()
         self._cond = threading.Condition()
         self._pids: dict[int, int | None] = {}  # request id -> pid (None: not forked)
         self._exits: dict[int, int] = {}  # pid -> exit code
+        #: requests given up on (timed out): a child the template forks for one of them later
+        #: is killed at once, never left running beside the fresh interpreter started for it
+        self._abandoned: set[int] = set()
+        self.killed_late: list[int] = []  # the PIDs of those late children
         self._reader = threading.Thread(target=self._read, name="template-reader", daemon=True)
         self._reader.start()
 
@@ -137,7 +159,12 @@ class Template:
                 elif "error" in msg:  # the template could not fork it: a fresh interpreter
                     log.warning("template could not fork request %s: %s", msg.get("id"),
                                 msg["error"])
-                    self._pids[int(msg["id"])] = None
+                    if int(msg["id"]) not in self._abandoned:
+                        self._pids[int(msg["id"])] = None
+                    self._abandoned.discard(int(msg["id"]))
+                elif int(msg["id"]) in self._abandoned:  # forked after its timeout
+                    self._abandoned.discard(int(msg["id"]))
+                    self._kill_late(int(msg["pid"]))
                 else:
                     pid = int(msg["pid"])
                     self._exits.pop(pid, None)  # a reused PID: not the exit of this child
@@ -150,29 +177,73 @@ class Template:
             self._cond.notify_all()
 
     def fork(self, requests: Sequence[tuple[str, list[str], Path, list[str]]],
-             env: dict[str, str]) -> list[ForkedProcess | None]:
+             env: dict[str, str], timeout_s: float | None = None
+             ) -> list[ForkedProcess | None]:
         """Fork ``python -m module args`` for each ``(module, args, log, argv)``, all the
         requests sent at once (one wake of the template, not one per child); None for a child
-        the template did not fork."""
+        the template did not fork within ``timeout_s`` (default :data:`FORK_TIMEOUT_S`), from
+        the first byte written to the last reply: a template that is stopped or hangs never
+        blocks the caller longer (the requests are written with that deadline, not a blocking
+        write into a full pipe), and a child it forks after that is killed on arrival."""
+        deadline = time.monotonic() + (FORK_TIMEOUT_S if timeout_s is None else timeout_s)
         cwd = os.getcwd()
         with self._write:
             ids = list(range(self._next + 1, self._next + 1 + len(requests)))
             self._next += len(requests)
+            if self.hung or self.dead:
+                return [None] * len(requests)
             lines = [json.dumps({"id": rid, "module": module, "args": args, "log": str(log),
                                  "env": env, "cwd": cwd}) + "\n"
                      for rid, (module, args, log, _) in zip(ids, requests, strict=True)]
-            try:
-                assert self.proc.stdin is not None
-                self.proc.stdin.write("".join(lines).encode())
-                self.proc.stdin.flush()
-            except (BrokenPipeError, OSError):
-                return [None] * len(requests)
+            written = self._write_by("".join(lines).encode(), deadline)
         with self._cond:
-            self._cond.wait_for(lambda: all(rid in self._pids for rid in ids) or self.dead,
-                                FORK_TIMEOUT_S)
+            if written:
+                self._cond.wait_for(lambda: all(rid in self._pids for rid in ids) or self.dead,
+                                    max(deadline - time.monotonic(), 0.0))
             pids = [self._pids.pop(rid, None) for rid in ids]
+            late = [rid for rid, pid in zip(ids, pids, strict=True) if pid is None]
+            if late and not self.dead:
+                self.hung = True  # a partial line may be in the pipe: send it nothing more
+                self._abandoned.update(late)
         return [None if pid is None else ForkedProcess(self, pid, req[3])
                 for pid, req in zip(pids, requests, strict=True)]
+
+    def _write_by(self, data: bytes, deadline: float) -> bool:
+        """Write all of ``data`` to the template's stdin before ``deadline`` (monotonic);
+        False if it did not take it all by then or its pipe is closed. What the pipe takes at
+        once is written even past the deadline (a non-blocking write never waits)."""
+        view = memoryview(data)
+        while True:
+            try:
+                view = view[os.write(self._stdin, view):]
+            except BlockingIOError:
+                pass
+            except OSError:  # BrokenPipeError: the template is gone
+                return False
+            if not view:
+                return True
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return False
+            try:  # poll, not select: any fd number (select refuses fds >= 1024)
+                poller = select.poll()
+                poller.register(self._stdin, select.POLLOUT)
+                poller.poll(max(1, math.ceil(remaining * 1000)))
+            except (OSError, ValueError):
+                return False
+
+    def _kill_late(self, pid: int) -> None:
+        """A child forked for a request already given up on (under ``_cond``). Killed only
+        while it is still the template's running child: one that already exited may have been
+        reaped by the template, and its PID reused by an unrelated process."""
+        if _stat_of(pid) != ("running", self.proc.pid):
+            log.warning("the template forked %d after its request timed out; it has already "
+                        "exited", pid)
+            return
+        log.warning("the template forked %d after its request timed out; killing it", pid)
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+        self.killed_late.append(pid)
 
     def exit_code(self, pid: int) -> int | None:
         with self._cond:
@@ -199,15 +270,41 @@ class Child:
     proc: subprocess.Popen[bytes] | ForkedProcess | None = None
     restarts: int = 0
     exits: list[int] = field(default_factory=list)
+    started_at: float = 0.0  # the supervisor's clock when it was last started
+    quick_exits: int = 0  # exits in a row, each within RESTART_STABLE_S of its start
+    #: when :meth:`Supervisor.poll` restarts it (None: running; inf: it is not restarted);
+    #: an exited child (not None) has no PID in :meth:`Supervisor.pids` (it may be reused)
+    restart_at: float | None = None
+
+
+#: A child that ran this long before it exited is restarted at once; one that exits sooner
+#: again and again is restarted after RESTART_BACKOFF_S[0], doubling up to [1] (seconds): a
+#: child that cannot start (a bus that refuses it, a bad flag) is not restarted ten times a
+#: second, and a whole role's restarts (a template's death) do not come back as one storm.
+RESTART_STABLE_S = 10.0
+RESTART_BACKOFF_S = (0.5, 10.0)
+
+
+def restart_delay_s(quick_exits: int) -> float:
+    """The wait before a restart after ``quick_exits`` quick exits in a row (the first: 0)."""
+    if quick_exits <= 1:
+        return 0.0
+    first, cap = RESTART_BACKOFF_S
+    return float(min(first * 2 ** (quick_exits - 2), cap))
 
 
 class Supervisor:
     """Owns the children; :meth:`poll` restarts any that exited while not stopping."""
 
     def __init__(self, run_dir: Path, env: dict[str, str] | None = None,
-                 forked: Mapping[str, Sequence[str]] | None = None) -> None:
+                 forked: Mapping[str, Sequence[str]] | None = None,
+                 fork_timeout_s: float = FORK_TIMEOUT_S,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         """``forked``: module -> the modules its template imports (see the module docstring);
-        a ``python -m`` child of such a module is forked from that template."""
+        a ``python -m`` child of such a module is forked from that template, or started as a
+        fresh interpreter if the template has not forked it within ``fork_timeout_s``.
+        ``clock``: the time restarts are paced by (:data:`RESTART_STABLE_S`)."""
+        self._clock = clock
         self.run_dir = run_dir
         self.log_dir = run_dir / "logs"
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -215,6 +312,7 @@ class Supervisor:
         self.stopping = False
         self._env = {**os.environ, "RUST_LOG": "error", **(env or {})}
         self.forked = dict(forked or {})
+        self.fork_timeout_s = fork_timeout_s
         self.templates: dict[str, Template] = {}
         self._no_fork: set[str] = set()  # modules whose template failed: fresh interpreters
 
@@ -250,6 +348,7 @@ class Supervisor:
                 child = self.children[name] = Child(name, argv, restart)
             else:  # the same name again (e.g. a new run): the new command line
                 child.argv, child.restart = argv, restart
+                child.quick_exits = 0
             children.append(child)
         self._spawn(children)
         return children
@@ -266,6 +365,7 @@ class Supervisor:
                                             start_new_session=True,
                                             preexec_fn=lambda: die_with_parent(parent))
             child.proc = proc
+            child.started_at, child.restart_at = self._clock(), None
         self._write_pids()
 
     def _fork(self, children: list[Child]) -> dict[str, ForkedProcess]:
@@ -280,7 +380,8 @@ class Supervisor:
         for module, group in by_module.items():
             template = self._template(module)
             procs = template.fork([(module, c.argv[3:], self.log_dir / f"{c.name}.log",
-                                    c.argv) for c in group], self._env)
+                                    c.argv) for c in group], self._env,
+                                  self.fork_timeout_s)
             out.update((c.name, p) for c, p in zip(group, procs, strict=True) if p is not None)
             if None in procs and not template.dead:  # it hangs: do not wait for it again
                 log.warning("the %s template did not fork every child; starting fresh "
@@ -295,23 +396,44 @@ class Supervisor:
         os.replace(tmp, self.run_dir / "pids.json")
 
     def poll(self) -> list[str]:
-        """Restart children that died (unless stopping). Returns the names restarted."""
-        restarted = []
+        """Restart children that died (unless stopping), all that are due in one batch (see
+        :data:`RESTART_STABLE_S`: one that keeps exiting soon after its start waits longer
+        each time). Returns the names restarted."""
+        now = self._clock()
+        due = []
+        exited = False
         for child in self.children.values():
-            code = None if child.proc is None else child.proc.poll()
-            if code is None or self.stopping:
-                continue
-            child.exits.append(code)
-            if child.restart:
+            if self.stopping:
+                break
+            if child.restart_at is None:  # running, as far as we know
+                code = None if child.proc is None else child.proc.poll()
+                if code is None:
+                    continue
+                child.exits.append(code)
+                exited = True
+                quick = now - child.started_at < RESTART_STABLE_S
+                child.quick_exits = child.quick_exits + 1 if quick else 0
+                child.restart_at = (now + restart_delay_s(child.quick_exits) if child.restart
+                                    else math.inf)
+                if child.restart and child.restart_at > now:
+                    log.warning("%s exited with %s, %d times in a row soon after starting; "
+                                "restarting in %.1f s", child.name, code, child.quick_exits,
+                                child.restart_at - now)
+            if child.restart and child.restart_at <= now:
                 child.restarts += 1
-                log.warning("%s exited with %s; restarting (restart %d)", child.name, code,
-                            child.restarts)
-                self._spawn([child])
-                restarted.append(child.name)
-        return restarted
+                log.warning("%s exited with %s; restarting (restart %d)", child.name,
+                            child.exits[-1], child.restarts)
+                due.append(child)
+        if due:
+            self._spawn(due)  # writes pids.json
+        elif exited:
+            self._write_pids()  # without the exited (reaped: reusable) PIDs
+        return [child.name for child in due]
 
     def pids(self) -> dict[str, int]:
-        return {c.name: c.proc.pid for c in self.children.values() if c.proc is not None}
+        """The running children's PIDs (not one that exited, waiting for its restart)."""
+        return {c.name: c.proc.pid for c in self.children.values()
+                if c.proc is not None and c.restart_at is None}
 
     def stop_all(self, grace_s: float = 5.0) -> None:
         """SIGTERM every child (newest first), then SIGKILL what is left; reap them all."""
