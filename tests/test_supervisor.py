@@ -38,7 +38,8 @@ for i in range({LINES}):
     print(line, flush=True)
     print(line, file=sys.stderr)
 sys.stdout.flush()
-Path(sys.argv[1]).write_text("printed")
+Path(sys.argv[1] + ".tmp").write_text("printed")
+Path(sys.argv[1] + ".tmp").replace(sys.argv[1])  # seen whole or not at all
 if sys.argv[2] == "stay":
     time.sleep(600)
 """
