@@ -35,7 +35,8 @@ def test_set_current_is_bounded_and_a_navigation_item_is_confirmed(
             await link.upload_mission(m.specs, m.start)
             total = len(m.specs)
             # flagged on upload: PX4 (and the emulator) take it as the current item
-            assert await link.wait_current(m.start, total, 5.0, after=0)
+            # (the state in the message: this failed once in CI, not reproduced since)
+            assert await link.wait_current(m.start, total, 5.0, after=0), link.state
             # a DO_ item is never reported current: given up after the bounded tries
             t0 = time.monotonic()
             with pytest.raises(CurrentNotConfirmed):
@@ -50,6 +51,32 @@ def test_set_current_is_bounded_and_a_navigation_item_is_confirmed(
 
     gave_up_s, confirmed_s = asyncio.run(run())
     assert gave_up_s < 5.0 and confirmed_s < 2.0
+
+
+def test_the_item_flagged_on_upload_stays_current(processes: Processes, tmp_path: Path) -> None:
+    """MAVSDK's mission server fires "item 0 is current" after every incoming mission; the
+    emulator took it as a set-current and flew from item 0 (PX4 keeps the flagged item)."""
+    port = free_udp_port()
+    start_autopilot(processes, port, tmp_path / "autopilot.log")
+
+    async def run() -> None:
+        link = Link(f"udpin://127.0.0.1:{port}", 1)
+        await link.open(30.0)
+        try:
+            m = _mission()
+            total = len(m.specs)
+            flagged = m.start + 1  # a waypoint after the first: item 0's echo must not win
+            await link.upload_mission(m.specs, flagged)
+            assert await link.wait_current(flagged, total, 5.0, after=0)
+            await asyncio.sleep(1.0)  # the echo has come by now; the 2 Hz report goes on
+            assert await link.wait_current(flagged, total, 3.0)
+            # the valid twin: a set-current is still taken
+            await link.set_current(m.start, total)
+            assert await link.wait_current(m.start, total, 3.0)
+        finally:
+            await link.close()
+
+    asyncio.run(run())
 
 
 def test_a_failing_stream_is_restarted_and_counted() -> None:

@@ -157,7 +157,7 @@ class Autopilot:
             await self.action.set_allowable_flight_modes(
                 AllowableFlightModes(True, True, True, True, True, True, True))
             await self.action.set_flight_mode_internal(FlightMode.READY)
-            for coro in (self._on_incoming(), self._on_current(), self._on_arm(),
+            for coro in (self._on_incoming(), self._on_arm(),
                          self._on_takeoff(), self._on_mode(), self._on_command_long(),
                          self._on_set_current_message(),
                          self._on_command(CMD_NAV_LAND), self._on_command(CMD_DO_REPOSITION),
@@ -228,23 +228,15 @@ class Autopilot:
             log.info("mission: %d items, current %d (result %s)", len(items),
                      self.vehicle.current, result)
 
-    async def _on_current(self) -> None:
-        async for item in self.mission.subscribe_current_item_changed():
-            if item.mission_type != MISSION_TYPE_MISSION:
-                continue
-            v = self.vehicle
-            if v.mission_finished and item.seq == len(v.items) - 1:
-                continue  # the server's echo of completing the last item: not a set-current
-            if self._deaf_to_current:
-                log.warning("fault set_current_lost_once: set-current to %d ignored", item.seq)
-                continue
-            if v.current != item.seq:
-                self.vehicle.set_current(int(item.seq))
-                log.info("current item set to %d", item.seq)
-
     async def _on_set_current_message(self) -> None:
-        """MISSION_SET_CURRENT as received: the server's own callback skips a seq equal to
-        what it believes current (it does not follow our progress)."""
+        """MISSION_SET_CURRENT as received, the only source of a set-current.
+
+        Not ``MissionRawServer.subscribe_current_item_changed``: its callback skips a seq equal
+        to what the server believes current (it does not follow our progress), and the server
+        fires it with item 0 after every incoming mission (``set_current_seq(0)`` in MAVSDK's
+        mission_raw_server_impl.cpp). Taken as a set-current, that echo reset the item flagged
+        current on upload to 0 whenever it was heard after the upload: real PX4 keeps the
+        flagged item (test_mavsdk_link.py)."""
         async for msg in self.direct.subscribe_message("MISSION_SET_CURRENT"):
             seq = int(json.loads(msg.fields_json).get("seq", -1))
             if self._deaf_to_current:
