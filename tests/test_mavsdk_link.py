@@ -31,6 +31,7 @@ def test_set_current_is_bounded_and_a_navigation_item_is_confirmed(
         link = Link(f"udpin://127.0.0.1:{port}", 1)
         await link.open(30.0)
         try:
+            assert link.hold_decel_m_s2 == 4.0  # the emulator's default MPC_ACC_HOR
             m = _mission()
             await link.upload_mission(m.specs, m.start)
             total = len(m.specs)
@@ -51,6 +52,25 @@ def test_set_current_is_bounded_and_a_navigation_item_is_confirmed(
 
     gave_up_s, confirmed_s = asyncio.run(run())
     assert gave_up_s < 5.0 and confirmed_s < 2.0
+
+
+@pytest.mark.parametrize(("served", "counted"), [(2.5, 2.5), (6.0, 4.0)])
+def test_the_hold_rule_counts_on_the_autopilots_braking(
+        processes: Processes, tmp_path: Path, served: float, counted: float) -> None:
+    """PX4's MPC_ACC_HOR, read at open: a softer braking is taken as it is, a harder one no
+    further than the 4 m/s² PX4 SIH was seen to brake at (the default twin is above)."""
+    port = free_udp_port()
+    start_autopilot(processes, port, tmp_path / "autopilot.log", "--brake-m-s2", str(served))
+
+    async def run() -> float:
+        link = Link(f"udpin://127.0.0.1:{port}", 1)
+        await link.open(30.0)
+        try:
+            return link.hold_decel_m_s2
+        finally:
+            await link.close()
+
+    assert asyncio.run(run()) == counted
 
 
 def test_the_item_flagged_on_upload_stays_current(processes: Processes, tmp_path: Path) -> None:

@@ -127,8 +127,9 @@ def test_a_mission_takeoff_item_climbs_then_flies_on() -> None:
     assert math.isclose(v.alt_m, 30.0) and math.dist(v.xy, (50.0, 0.0)) <= 2.0
 
 
-def test_a_hold_while_moving_brakes_past_the_point_first() -> None:
-    v = Vehicle(speed_m_s=10.0)
+@pytest.mark.parametrize("brake", [BRAKE_M_S2, 2.0])
+def test_a_hold_while_moving_brakes_past_the_point_first(brake: float) -> None:
+    v = Vehicle(speed_m_s=10.0, brake_m_s2=brake)
     v.set_items(_mission((CMD_NAV_WAYPOINT, (500.0, 0.0), 0.0, 0.0, 2.0)), current=0)
     v.arm(True)
     v.start_mission()
@@ -141,7 +142,7 @@ def test_a_hold_while_moving_brakes_past_the_point_first() -> None:
         v.step(0.01)
         farthest = max(farthest, v.xy[0])
     overshoot = farthest - here[0]
-    assert math.isclose(overshoot, 10.0 ** 2 / (2 * BRAKE_M_S2), rel_tol=0.02)
+    assert math.isclose(overshoot, 10.0 ** 2 / (2 * brake), rel_tol=0.02)
     assert math.dist(v.xy, here) < 1e-6  # then back to the hold point
     # the valid twin: a hold without braking (the end of a mission) stays put
     w = Vehicle(speed_m_s=10.0)

@@ -30,6 +30,7 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.geofence import GeofenceAsync
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
+from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.plugins.action import ActionError
 from mavsdk.plugins.geofence import GeofenceError
@@ -73,11 +74,11 @@ def _key(item: Any) -> tuple[int, int, int, int, float, float, float, float]:
 
 
 class Link:
-    #: PX4's horizontal braking as the hold rule counts on it (``MPC_ACC_HOR``-like; not read
-    #: from the autopilot yet)
-    hold_decel_m_s2 = DEFAULT_HOLD_DECEL_M_S2
-
     def __init__(self, url: str, sysid: int | None = None) -> None:
+        #: the horizontal braking the hold rule counts on: PX4's ``MPC_ACC_HOR`` as read at
+        #: :meth:`open`, never more than ``DEFAULT_HOLD_DECEL_M_S2`` (what PX4 SIH was seen to
+        #: brake at on a reposition: its jerk limit makes a larger value optimistic)
+        self.hold_decel_m_s2 = DEFAULT_HOLD_DECEL_M_S2
         self.url = url
         self.sysid = sysid
         self.state = State()
@@ -136,7 +137,26 @@ class Link:
             self._tasks.append(asyncio.create_task(self._supervised(name, watch)))
         with contextlib.suppress(Exception):
             await asyncio.wait_for(self.telemetry.set_rate_position(10.0), 2.0)
+        await self._read_braking()
         return time.monotonic() - t0
+
+    async def _read_braking(self) -> None:
+        """``hold_decel_m_s2`` from PX4's ``MPC_ACC_HOR`` (its braking in auto modes), capped
+        at ``DEFAULT_HOLD_DECEL_M_S2``; the default if the autopilot does not answer."""
+        try:
+            value = float(await asyncio.wait_for(
+                ParamAsync(self._system).get_param_float("MPC_ACC_HOR"), 5.0))
+        except Exception as error:  # ParamError, a timeout: not fatal, the default is kept
+            log.warning("MPC_ACC_HOR not read (%s): the hold rule counts on %g m/s² braking",
+                        error or type(error).__name__, self.hold_decel_m_s2)
+            return
+        if not math.isfinite(value) or value <= 0:
+            log.warning("MPC_ACC_HOR is %r: the hold rule counts on %g m/s² braking", value,
+                        self.hold_decel_m_s2)
+            return
+        self.hold_decel_m_s2 = min(value, DEFAULT_HOLD_DECEL_M_S2)
+        log.info("braking from MPC_ACC_HOR %g m/s²: the hold rule counts on %g", value,
+                 self.hold_decel_m_s2)
 
     async def close(self) -> None:
         for task in self._tasks:

@@ -17,7 +17,7 @@ from fleet.cli.argtypes import lon_lat, positive, sysid
 from fleet.cli.service import Service, add_service_arguments, run_service
 from fleet.contract.errors import ExitCode, UsageError
 from fleet.contract.keys import check_chunk
-from sim_agents.autopilot.model import FAULTS, QUIRKS
+from sim_agents.autopilot.model import BRAKE_M_S2, FAULTS, QUIRKS
 from sim_agents.autopilot.relay import udpout_address
 
 
@@ -52,6 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="cruise speed until a mission item changes it (default 10)")
     p.add_argument("--climb-rate-m-s", type=positive, default=3.0,
                    help="vertical speed (default 3)")
+    p.add_argument("--brake-m-s2", type=positive, default=BRAKE_M_S2,
+                   help="horizontal braking of a hold commanded while moving, served as PX4's "
+                   f"MPC_ACC_HOR parameter (default {BRAKE_M_S2:g})")
     p.add_argument("--link-outage-s", type=positive, default=5.0,
                    help="how long SIGUSR1 drops the link, wall seconds (default 5)")
     p.add_argument("--px4-quirks", type=quirks, default=",".join(sorted(QUIRKS)),
@@ -80,7 +83,8 @@ def serve(svc: Service) -> int | None:
     options = Options(uav_id=args.uav, connect=args.connect, sysid=args.sysid, home=args.home,
                       home_amsl_m=args.home_amsl_m, time_scale=args.time_scale,
                       speed_m_s=args.speed_m_s, climb_rate_m_s=args.climb_rate_m_s,
-                      link_outage_s=args.link_outage_s, quirks=args.px4_quirks)
+                      link_outage_s=args.link_outage_s, quirks=args.px4_quirks,
+                      brake_m_s2=args.brake_m_s2)
 
     async def run(stop: asyncio.Event) -> int:
         def ready() -> None:

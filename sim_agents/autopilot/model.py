@@ -35,8 +35,9 @@ test that failed on the agent before it learnt it):
   takeoff is within ``TAKEOFF_RACE_M`` of its altitude marks the mission finished and the
   vehicle holds over home;
 - **corner cutting**: a fly-through waypoint is left once within its acceptance radius;
-- **braking overshoot**: a hold (reposition) commanded while moving brakes at ``BRAKE_M_S2``
-  along the current velocity first (the vehicle stops ``v²/2a`` beyond where it was), then
+- **braking overshoot**: a hold (reposition) commanded while moving brakes at ``brake_m_s2``
+  (``--brake-m-s2``, default ``BRAKE_M_S2``, served as PX4's ``MPC_ACC_HOR``) along the current
+  velocity first (the vehicle stops ``v²/2a`` beyond where it was), then
   flies to the hold point.
 """
 
@@ -109,6 +110,7 @@ class Vehicle:
     _brake: tuple[float, float] | None = None  # the velocity (east, north) being braked
     refused: str = ""  # why the last command was refused (PX4's message)
     quirks: frozenset[str] = QUIRKS
+    brake_m_s2: float = BRAKE_M_S2  # served as PX4's MPC_ACC_HOR (the agent reads it)
 
     # --- commands -------------------------------------------------------------------------
     def arm(self, arm: bool) -> bool:
@@ -240,7 +242,7 @@ class Vehicle:
         assert self._brake is not None
         ve, vn = self._brake
         v = math.hypot(ve, vn)
-        slower = max(0.0, v - BRAKE_M_S2 * dt_s)
+        slower = max(0.0, v - self.brake_m_s2 * dt_s)
         mean = (v + slower) / 2
         self.xy = (self.xy[0] + ve / v * mean * dt_s, self.xy[1] + vn / v * mean * dt_s)
         self.velocity = (ve / v * slower, vn / v * slower, self.velocity[2])

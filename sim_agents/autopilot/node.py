@@ -68,7 +68,7 @@ from mavsdk.plugins.telemetry_server import (
 )
 
 from fleet.contract.geodesy import LocalFrame
-from sim_agents.autopilot.model import FRAMES_RELATIVE, QUIRKS, Item, Vehicle
+from sim_agents.autopilot.model import BRAKE_M_S2, FRAMES_RELATIVE, QUIRKS, Item, Vehicle
 from sim_agents.autopilot.relay import MissionCount, Relay, mission_count, udpout_address
 
 log = logging.getLogger("sim_agents.autopilot")
@@ -107,6 +107,7 @@ class Options:
     position_hz: float = 10.0
     link_outage_s: float = 5.0
     quirks: frozenset[str] = QUIRKS  # the PX4 behaviours emulated (model.QUIRKS)
+    brake_m_s2: float = BRAKE_M_S2  # a hold's braking, served as MPC_ACC_HOR
 
 
 class Autopilot:
@@ -114,7 +115,8 @@ class Autopilot:
         self.opt = options
         self.frame = LocalFrame.at(options.home)
         self.vehicle = Vehicle(speed_m_s=options.speed_m_s,
-                               climb_rate_m_s=options.climb_rate_m_s, quirks=options.quirks)
+                               climb_rate_m_s=options.climb_rate_m_s, quirks=options.quirks,
+                               brake_m_s2=options.brake_m_s2)
         self.fence: list[Any] = []
         self._mavsdk: Mavsdk | None = None
         self._conn: Any = None
@@ -151,6 +153,7 @@ class Autopilot:
             await self.params.provide_param_float("MIS_TAKEOFF_ALT", 2.5)
             await self.params.provide_param_float("MPC_XY_CRUISE", float(self.opt.speed_m_s))
             await self.params.provide_param_float("NAV_ACC_RAD", 2.0)
+            await self.params.provide_param_float("MPC_ACC_HOR", float(self.opt.brake_m_s2))
             await self.action.set_armable(True, True)
             await self.action.set_disarmable(True, True)
             await self.action.set_allow_takeoff(True)
@@ -317,6 +320,8 @@ class Autopilot:
         async for param in self.params.subscribe_changed_param_float():
             if param.name == "MPC_XY_CRUISE" and param.value > 0:
                 self.vehicle.speed_m_s = float(param.value)
+            elif param.name == "MPC_ACC_HOR" and param.value > 0:
+                self.vehicle.brake_m_s2 = float(param.value)
 
     async def _on_command(self, command: int) -> None:
         async for msg in self.direct.subscribe_command(command):
