@@ -36,6 +36,7 @@ from numpy.typing import NDArray
 from shapely.geometry import MultiPoint, Polygon
 from shapely.geometry.base import BaseGeometry
 
+from planner_core.box_grid import BoxGrid
 from planner_core.zones import XY, Zone
 
 FloatArray = NDArray[np.float64]
@@ -50,8 +51,10 @@ ORIENT_ABS_TOL = 1.6e-11
 CLEAR, BLOCKED, AMBIGUOUS = 0, 1, 2
 #: ``blocking`` finds the (segment, component) pairs whose boxes overlap with one numpy
 #: comparison of every box against every segment (in chunks of ``BOX_SCAN_CHUNK`` pairs) up
-#: to this many pairs, with the components' STRtree beyond (measured, benchmarks/: the tree
-#: costs ~9 us per segment, the scan ~2 ns per pair; the same pairs either way)
+#: to this many pairs, and beyond from a grid of the components' boxes walked along each
+#: segment's line (``planner_core.box_grid``; measured on the sparse large family, seed 1:
+#: 0.68 -> 0.33 s CPU for 74,540 segments against the components' STRtree it replaced; the
+#: same pairs either way)
 BOX_SCAN_MAX_PAIRS = 20_000_000
 BOX_SCAN_CHUNK = 1_000_000
 
@@ -147,6 +150,7 @@ class ObstacleField:
                            bool] | None
         self.parent = None
         self._edge_cols: tuple[FloatArray, ...] | None = None
+        self._box_grid: BoxGrid | None = None  #: the components' boxes in a grid, on first use
         self._build_rings()
 
     # -- construction -----------------------------------------------------------------------
@@ -391,10 +395,17 @@ class ObstacleField:
                          comps: IntArray | None) -> tuple[IntArray, IntArray]:
         """(segment, component) pairs whose bounding boxes overlap."""
         if comps is None and len(p) * len(self.components) > BOX_SCAN_MAX_PAIRS:
-            lines = shapely.linestrings(np.stack([p, q], axis=1))
-            pairs = self.tree.query(lines)
-            si, ci = pairs[0].astype(np.intp), pairs[1].astype(np.intp)
-            return self._line_meets_box(p, q, si, ci)
+            # the components in the grid cells along each segment's line (a superset of those
+            # it meets), then the same box-overlap test as the scan below: the same pairs
+            if self._box_grid is None:
+                self._box_grid = BoxGrid(self.comp_bounds)
+            si, ci = self._box_grid.pairs(p, q)
+            lo, hi = np.minimum(p, q), np.maximum(p, q)
+            cb = take_rows(self.comp_bounds, ci)
+            keep = np.flatnonzero((lo[:, 0].take(si) <= cb[:, 2]) & (hi[:, 0].take(si) >= cb[:, 0])
+                                  & (lo[:, 1].take(si) <= cb[:, 3])
+                                  & (hi[:, 1].take(si) >= cb[:, 1]))
+            return self._line_meets_box(p, q, si.take(keep), ci.take(keep))
         if comps is None:  # few segments x components: every box at once, no tree
             comps = np.arange(len(self.components), dtype=np.intp)
         if len(comps) == 0:

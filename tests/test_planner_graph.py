@@ -389,8 +389,9 @@ def test_horizons_equal_a_zone_by_zone_reference(seed: int, margin: float) -> No
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_box_scan_finds_the_pairs_the_tree_finds(seed: int) -> None:
     """``blocking``'s two ways to list (segment, component) pairs whose boxes overlap (every
-    box against every segment, or the components' STRtree for many pairs) give the same
-    pairs, hence the same blocked segments, on fields with touching zones and pinches."""
+    box against every segment, or a grid of the components' boxes walked along each segment
+    for many pairs) give the pairs the components' STRtree gives (then the same line-box
+    test), hence the same blocked segments, on fields with touching zones and pinches."""
     import planner_core.field as field_mod
 
     rng = np.random.default_rng(seed)
@@ -412,6 +413,9 @@ def test_box_scan_finds_the_pairs_the_tree_finds(seed: int) -> None:
                 got[way] = (set(zip(si.tolist(), ci.tolist(), strict=True)), fld.clear(p, q))
         finally:
             field_mod.BOX_SCAN_MAX_PAIRS = saved
+        tp = fld.tree.query(shapely.linestrings(np.stack([p, q], axis=1)))
+        si, ci = fld._line_meets_box(p, q, tp[0].astype(np.intp), tp[1].astype(np.intp))
+        assert got["tree"][0] == set(zip(si.tolist(), ci.tolist(), strict=True))
         assert got["scan"][0] == got["tree"][0] and got["tree"][0]
         assert np.array_equal(got["scan"][1], got["tree"][1])
         assert got["tree"][1].any() and not got["tree"][1].all()  # clear and blocked both
