@@ -23,8 +23,9 @@ from them), so a path never passes through another stop.
 
 from __future__ import annotations
 
+import hashlib
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -220,16 +221,42 @@ def _candidate_pairs(cull: Cull, rows: IntArray, cols: BoolArray | None = None,
     tree; the others (most, in a dense city) test tangency at both ends on a whole block of
     pairs at once (:func:`_tangent_block`) before the horizons' trigonometry, which then
     sees about a quarter of the pairs."""
+    out_i: list[IntArray] = [np.zeros(0, np.intp)]
+    out_j: list[IntArray] = [np.zeros(0, np.intp)]
+    for i1, j1 in _candidate_chunks(cull, rows, cols, ordered, boxes):
+        out_i.append(i1)
+        out_j.append(j1)
+    return np.concatenate(out_i), np.concatenate(out_j)
+
+
+def _candidate_pairs_within(cull: Cull, rows: IntArray, limit: float
+                            ) -> tuple[IntArray, IntArray] | None:
+    """:func:`_candidate_pairs` (ordered, all columns), or None as soon as more than
+    ``limit`` pairs are found: memory stays bounded by ``limit`` pairs and one chunk."""
+    out_i: list[IntArray] = [np.zeros(0, np.intp)]
+    out_j: list[IntArray] = [np.zeros(0, np.intp)]
+    total = 0
+    for i1, j1 in _candidate_chunks(cull, rows, None, True, None):
+        total += len(i1)
+        if total > limit:
+            return None
+        out_i.append(i1)
+        out_j.append(j1)
+    return np.concatenate(out_i), np.concatenate(out_j)
+
+
+def _candidate_chunks(cull: Cull, rows: IntArray, cols: BoolArray | None, ordered: bool,
+                      boxes: FloatArray | None) -> Iterator[tuple[IntArray, IntArray]]:
+    """The pairs of :func:`_candidate_pairs`, in its order, one block of rows at a time
+    (at most about ``CHUNK_PAIRS`` raw pairs each), every block filtered at once."""
     fld = cull.fld
     n = len(fld.corner_xy)
     if len(rows) == 0 or n == 0 or cull.tree is None:
-        return np.zeros(0, np.intp), np.zeros(0, np.intp)
-    xy = fld.corner_xy
+        return
     if cull.tangent is None:
         cull.tangent = _TangentData(fld)
     tan = cull.tangent
-    out_i: list[IntArray] = [np.zeros(0, np.intp)]
-    out_j: list[IntArray] = [np.zeros(0, np.intp)]
+    xy = fld.corner_xy
     finite = np.isfinite(cull.reach[rows])
     fin_rows, open_rows = rows[finite], rows[~finite]
     if ordered:
@@ -242,8 +269,7 @@ def _candidate_pairs(cull: Cull, rows: IntArray, cols: BoolArray | None = None,
         keep = ii < jj if ordered else ii != jj
         if cols is not None:
             keep &= cols[jj]
-        out_i.append(ii[keep])
-        out_j.append(jj[keep])
+        yield from _filtered(cull, ii[keep], jj[keep], boxes)
     for s in range(0, len(open_rows), step):
         r = open_rows[s:s + step]
         c0 = int(r[0]) + 1 if ordered else 0
@@ -257,10 +283,15 @@ def _candidate_pairs(cull: Cull, rows: IntArray, cols: BoolArray | None = None,
         if cols is not None:
             keep &= cols[None, c0:]
         ra, cb = np.nonzero(keep)
-        out_i.append(r[ra])
-        out_j.append((cb + c0).astype(np.intp))
-    ii, jj = np.concatenate(out_i), np.concatenate(out_j)
-    out_i, out_j = [np.zeros(0, np.intp)], [np.zeros(0, np.intp)]
+        yield from _filtered(cull, r[ra], (cb + c0).astype(np.intp), boxes)
+
+
+def _filtered(cull: Cull, ii: IntArray, jj: IntArray, boxes: FloatArray | None
+              ) -> Iterator[tuple[IntArray, IntArray]]:
+    """The pairs ``(ii, jj)`` that no decisive test excludes, in order, ``CHUNK_PAIRS`` at a
+    time: the horizons at both ends, equal points, tangency, and the ``boxes``."""
+    fld = cull.fld
+    xy = fld.corner_xy
     for s in range(0, len(ii), CHUNK_PAIRS):
         i1, j1 = ii[s:s + CHUNK_PAIRS], jj[s:s + CHUNK_PAIRS]
         a, b = take_rows(xy, i1), take_rows(xy, j1)
@@ -273,9 +304,7 @@ def _candidate_pairs(cull: Cull, rows: IntArray, cols: BoolArray | None = None,
         if boxes is not None:
             keep = _meets_boxes(a, b, boxes)
             i1, j1 = i1[keep], j1[keep]
-        out_i.append(i1)
-        out_j.append(j1)
-    return np.concatenate(out_i), np.concatenate(out_j)
+        yield i1, j1
 
 
 def cull_of(fld: ObstacleField) -> Cull:
@@ -327,31 +356,69 @@ GRAPH_FALLBACK_FACTOR = 4.0
 GRAPH_FALLBACK_MIN_TESTS = 20_000
 
 
+#: Fields whose fresh build was given up (:func:`graph_if_within`), by content
+#: (:func:`_field_key`) and the bound's settings, so that a re-plan on the same map, even on a
+#: field built again, goes lazy at once without counting again; the oldest are forgotten.
+_GAVE_UP: dict[tuple[bytes, tuple[float, ...]], None] = {}
+GAVE_UP_MEMORY = 64
+
+
+def _field_key(fld: ObstacleField) -> tuple[bytes, tuple[float, ...]]:
+    """The field's zones (their exact geometry, in order), margin and bounds, and the
+    settings the fallback's bound depends on: equal keys, equal verdicts."""
+    h = hashlib.blake2b(digest_size=16)
+    for z in fld.zones:
+        h.update(len(z.wkb).to_bytes(8, "little"))
+        h.update(z.wkb)
+    b = fld.bounds
+    h.update(repr((fld.margin_m, None if b is None else (b.xmin, b.ymin, b.xmax, b.ymax))
+                  ).encode())
+    settings = (float(GRAPH_MAX_TESTS), GRAPH_FALLBACK_FACTOR, float(GRAPH_FALLBACK_MIN_TESTS),
+                float(SAMPLE_ROWS), float(WIDE_HORIZON_MIN_TESTS), float(NEAREST_ZONES_WIDE))
+    return h.digest(), settings
+
+
+def gave_up(fld: ObstacleField) -> bool:
+    """Was a fresh graph of this field (the same zones, margin and bounds) given up before?"""
+    return _field_key(fld) in _GAVE_UP
+
+
 def graph_if_within(fld: ObstacleField) -> VisibilityGraph | None:
     """The field's graph (as :func:`graph_of`), or None, building nothing, when a fresh
     build's actual candidate count exceeds the estimate's bound (see
-    ``GRAPH_FALLBACK_FACTOR``): the caller then routes lazily."""
+    ``GRAPH_FALLBACK_FACTOR``): the caller then routes lazily. The count stops as soon as
+    it passes the bound (memory bounded), and the verdict is remembered (:func:`gave_up`)."""
     if isinstance(fld.visibility, VisibilityGraph) or (
             fld.parent is not None and isinstance(fld.parent[0].visibility, VisibilityGraph)):
         return graph_of(fld)  # built, or derived from the parent's graph near a change
+    if gave_up(fld):
+        return None
     est = estimated_tests(fld)
     bound = min(2 * GRAPH_MAX_TESTS, max(GRAPH_FALLBACK_MIN_TESTS, GRAPH_FALLBACK_FACTOR * est))
     cull = cull_of(fld)
-    i, j = _candidate_pairs(cull, np.arange(len(fld.corner_xy), dtype=np.intp))
-    if len(i) > bound:
+    got = _candidate_pairs_within(cull, np.arange(len(fld.corner_xy), dtype=np.intp), bound)
+    if got is None:
+        _GAVE_UP[_field_key(fld)] = None
+        while len(_GAVE_UP) > GAVE_UP_MEMORY:
+            del _GAVE_UP[next(iter(_GAVE_UP))]
         return None
-    g = VisibilityGraph._from_candidates(cull, i, j)
+    g = VisibilityGraph._from_candidates(cull, *got)
     fld.visibility = g
     fld.parent = None
     return g
 
 
 def graph_is_cheap(fld: ObstacleField, blocked_pairs: int) -> bool:
-    """Is the field's graph built already, or cheaper to build than routing
-    ``blocked_pairs`` legs one by one with the lazy router?"""
+    """Is the field's graph built already, derived from its parent's (an incremental update
+    near a zone change: no estimate, whose fresh horizons the update would throw away), or
+    cheaper to build than routing ``blocked_pairs`` legs one by one with the lazy router?"""
     if fld.visibility is not None:
         return True
     if not graph_fits(fld):
+        return False
+    if fld.parent is not None and isinstance(fld.parent[0].visibility, VisibilityGraph):
+        return True
+    if gave_up(fld):
         return False
     est = estimated_tests(fld)
     return est <= GRAPH_MAX_TESTS and est <= GRAPH_MAX_TESTS_PER_BLOCKED_PAIR * blocked_pairs

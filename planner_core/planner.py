@@ -27,7 +27,6 @@ from planner_core.graph import (
     graph_fits,
     graph_if_within,
     graph_is_cheap,
-    graph_of,
     occluders_of,
     proved_blocked_pairs,
 )
@@ -242,8 +241,9 @@ class _Stops:
 
     def use_graph_on(self, ids: Sequence[int]) -> None:
         """Shortest paths among the stops ``ids`` (ascending) only, on the field's graph."""
-        if self.paths is None and graph_fits(self.fld):
-            self.paths = StopPaths(graph_of(self.fld), [self.xy[i] for i in ids])
+        if self.paths is None and graph_fits(self.fld) and (
+                g := graph_if_within(self.fld)) is not None:  # None: too many tests, lazy
+            self.paths = StopPaths(g, [self.xy[i] for i in ids])
             self.path_ids = {stop: k for k, stop in enumerate(ids)}
 
     def route(self, i: int, j: int) -> Route | None:

@@ -7,6 +7,7 @@ often; every comparison is exact (edge sets) or against ``tests.planner_referenc
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -479,3 +480,143 @@ def test_graph_far_above_its_estimate_falls_back_to_the_lazy_router(
     assert lazy.field_cache is not None and lazy.field_cache.visibility is None
     check_plan(lazy)
     assert lazy.length == pytest.approx(on_graph.length, rel=1e-9)
+
+
+def test_the_count_stops_as_soon_as_it_passes_the_bound(monkeypatch: pytest.MonkeyPatch
+                                                        ) -> None:
+    """``graph_if_within`` counts the candidate pairs block by block and gives up as soon
+    as the running total passes the bound (review #30: memory bounded by the bound and one
+    block, not by the actual count). Its twin: a bound at the actual count returns every
+    pair, in the order of ``_candidate_pairs``."""
+    import planner_core.graph as graph_mod
+    from planner_core.graph import _candidate_pairs, _candidate_pairs_within, cull_of
+
+    fld = small_city(2).field()
+    cull = cull_of(fld)
+    rows = np.arange(len(fld.corner_xy), dtype=np.intp)
+    monkeypatch.setattr(graph_mod, "CHUNK_PAIRS", 500)  # many blocks
+    i, j = _candidate_pairs(cull, rows)
+    assert len(i) > 500
+    blocks: list[int] = []
+    real = graph_mod._filtered
+
+    def counting(*args: object, **kw: object):  # type: ignore[no-untyped-def]
+        for got in real(*args, **kw):  # type: ignore[arg-type]
+            blocks.append(len(got[0]))
+            yield got
+
+    monkeypatch.setattr(graph_mod, "_filtered", counting)
+    assert _candidate_pairs_within(cull, rows, len(i) // 10) is None
+    assert len(i) // 10 < sum(blocks) < len(i) // 2  # stopped early
+    blocks.clear()
+    within = _candidate_pairs_within(cull, rows, len(i))
+    assert within is not None and sum(blocks) == len(i)
+    assert np.array_equal(within[0], i) and np.array_equal(within[1], j)
+
+
+def test_a_fallback_is_remembered_for_the_same_map(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A fresh build given up once (forced: a zero bound) is not counted again when the same
+    map is planned again, even with the field and zones built anew (review #31): no count,
+    no estimate, the same lazy plan. Its twins: another map (one building moved) is counted,
+    and with the default bound the map plans on its graph."""
+    import planner_core.graph as graph_mod
+
+    monkeypatch.setattr(graph_mod, "_GAVE_UP", {})
+    counts: list[int] = []
+    real = graph_mod._candidate_pairs_within
+
+    def counting(*args: object, **kw: object):  # type: ignore[no-untyped-def]
+        counts.append(1)
+        return real(*args, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(graph_mod, "_candidate_pairs_within", counting)
+    monkeypatch.setattr(graph_mod, "GRAPH_FALLBACK_FACTOR", 0.0)
+    monkeypatch.setattr(graph_mod, "GRAPH_FALLBACK_MIN_TESTS", 0)
+    first = plan(small_city(1))
+    assert counts == [1] and first.field_cache is not None
+    assert first.field_cache.visibility is None
+    again = plan(small_city(1))  # new Zone objects, a new field: the same geometry
+    assert counts == [1] and again.field_cache is not None
+    assert again.field_cache.visibility is None and again.field_cache.cull is None
+    assert again.legs == first.legs
+    check_plan(again)
+    pb = small_city(1)
+    z0 = pb.zones[0]
+    x0, y0, x1, y1 = z0.shape.bounds
+    moved = Zone.rect(z0.id, x0, y0, x1 - 0.25, y1)
+    other = plan(Problem(pb.start, pb.final, pb.targets, (moved, *pb.zones[1:]),
+                         bounds=pb.bounds, seed=pb.seed))
+    assert counts == [1, 1]  # a different map: counted
+    check_plan(other)
+    monkeypatch.setattr(graph_mod, "GRAPH_FALLBACK_FACTOR", 4.0)
+    monkeypatch.setattr(graph_mod, "GRAPH_FALLBACK_MIN_TESTS", 20_000)
+    on_graph = plan(small_city(1))
+    assert on_graph.field_cache is not None
+    assert isinstance(on_graph.field_cache.visibility, VisibilityGraph)
+    assert on_graph.length == pytest.approx(first.length, rel=1e-9)
+
+
+def test_a_replan_after_an_added_zone_computes_only_the_new_corners_horizons(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A re-ordering repair after a zone is added derives the graph from the old one: the
+    only corner horizons computed are the new corners' (no fresh, maybe widened, horizons
+    of every corner that the update would throw away: review #28), and the plan equals a
+    fresh plan of the new problem. Its twin, the fresh plan, computes every corner's."""
+    import planner_core.graph as graph_mod
+
+    monkeypatch.setattr(graph_mod, "WIDE_HORIZON_MIN_TESTS", 0.0)  # widening would happen
+    monkeypatch.setattr(graph_mod, "NEAREST_ZONES_WIDE", 30)
+    pb = small_city(3)
+    old = plan(pb)
+    assert old.field_cache is not None
+    assert isinstance(old.field_cache.visibility, VisibilityGraph)
+    calls: list[tuple[bool, int]] = []
+    real = graph_mod.corner_horizons
+
+    def recording(occ, fld, idx=None, nearest=48):  # type: ignore[no-untyped-def]
+        calls.append((idx is None, nearest))
+        return real(occ, fld, idx, nearest)
+
+    monkeypatch.setattr(graph_mod, "corner_horizons", recording)
+    k = max(range(len(old.legs)), key=lambda m: len(old.legs[m].waypoints))
+    (ax, ay), (bx, by) = old.legs[k].waypoints[:2]
+    cx, cy = (ax + bx) / 2, (ay + by) / 2
+    new = Zone.rect("NEW", cx - 0.2, cy - 0.2, cx + 0.2, cy + 0.2)
+    fixed = repair(old, ZoneChange(added=(new,)), reorder=True)
+    assert calls and all(not whole for whole, _ in calls), calls
+    calls.clear()
+    fresh = plan(Problem(pb.start, pb.final, pb.targets, (*pb.zones, new), bounds=pb.bounds,
+                         seed=pb.seed))
+    assert any(whole for whole, _ in calls)
+    check_plan(fixed)
+    assert fixed.length == pytest.approx(fresh.length, rel=1e-9)
+    assert fixed.order == fresh.order
+
+
+def test_paper_and_fixed_orderings_reach_the_graph_through_the_fallback(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """``paper`` and ``fixed`` legs on the graph (forced here: any lazy work counts as
+    big) go through the same bound as ``best`` (review #32): above it (forced: zero) they
+    are routed lazily, nothing built, the same legs' lengths, exact. Its twin, the default
+    bound, builds the graph."""
+    import planner_core.graph as graph_mod
+    import planner_core.planner as planner_mod
+
+    monkeypatch.setattr(graph_mod, "_GAVE_UP", {})
+    monkeypatch.setattr(planner_mod, "REPAIR_GRAPH_MIN_WORK", -1)
+    for ordering in ("paper", "fixed"):
+        pb = replace(small_city(2), ordering=ordering)
+        graph_plan = plan(pb)
+        assert graph_plan.field_cache is not None
+        assert isinstance(graph_plan.field_cache.visibility, VisibilityGraph)
+        monkeypatch.setattr(graph_mod, "GRAPH_FALLBACK_FACTOR", 0.0)
+        monkeypatch.setattr(graph_mod, "GRAPH_FALLBACK_MIN_TESTS", 0)
+        lazy = plan(pb)
+        monkeypatch.undo()
+        monkeypatch.setattr(graph_mod, "_GAVE_UP", {})
+        monkeypatch.setattr(planner_mod, "REPAIR_GRAPH_MIN_WORK", -1)
+        assert lazy.field_cache is not None and lazy.field_cache.visibility is None
+        check_plan(lazy)
+        assert lazy.order == graph_plan.order
+        assert [lg.length for lg in lazy.legs] == pytest.approx(
+            [lg.length for lg in graph_plan.legs], rel=1e-9)
