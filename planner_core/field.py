@@ -53,9 +53,10 @@ CLEAR, BLOCKED, AMBIGUOUS = 0, 1, 2
 #: comparison of every box against every segment (in chunks of ``BOX_SCAN_CHUNK`` pairs) up
 #: to this many pairs, and beyond from a grid of the components' boxes walked along each
 #: segment's line (``planner_core.box_grid``; measured on the sparse large family, seed 1:
-#: 0.68 -> 0.33 s CPU for 74,540 segments against the components' STRtree it replaced; the
-#: same pairs either way)
-BOX_SCAN_MAX_PAIRS = 20_000_000
+#: 0.68 -> 0.33 s CPU for 74,540 segments against the components' STRtree it replaced, and
+#: 3x faster than the scan from 8 M pairs (stop to stop on large and dense), even at 0.4 M
+#: (dense-medium), slower below 0.2 M (medium); the same pairs in the same order either way)
+BOX_SCAN_MAX_PAIRS = 1_000_000
 BOX_SCAN_CHUNK = 1_000_000
 
 
