@@ -44,6 +44,7 @@ from planner_core.field import (
     take_rows,
 )
 from planner_core.horizon import (
+    NEAREST_ZONES,
     NEAREST_ZONES_WIDE,
     Occluders,
     ball_pairs,
@@ -164,7 +165,10 @@ class Cull:
     def widen(self) -> None:
         """The corners' horizons again, from the ``NEAREST_ZONES_WIDE`` nearest zones: they
         prove more segments blocked (fewer exact tests; the same graph)."""
-        self.h = corner_horizons(self.occ, self.fld, nearest=NEAREST_ZONES_WIDE)
+        # the nearest NEAREST_ZONES zones' part is in ``h`` already: only the others' part,
+        # then the element-wise minimum (the same values as all NEAREST_ZONES_WIDE at once)
+        rest = horizons(self.occ, self.fld.corner_xy, NEAREST_ZONES_WIDE, skip=NEAREST_ZONES)
+        self.h = np.minimum(self.h, rest)
         self.reach = reach(self.h)
         self.wide = True
 

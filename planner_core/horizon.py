@@ -78,19 +78,22 @@ class Occluders:
         self.tree = cKDTree(centre) if self.count else None
 
 
-def horizons(occ: Occluders, pts: FloatArray, nearest: int = NEAREST_ZONES) -> FloatArray:
+def horizons(occ: Occluders, pts: FloatArray, nearest: int = NEAREST_ZONES,
+             skip: int = 0) -> FloatArray:
     """(len(pts), BINS): per point and direction bin, a distance beyond which every segment
     from the point in that bin is blocked (``inf``: no proof), from the ``nearest`` zones
-    of each point (any number gives a valid horizon; more prove more, at more cost)."""
+    of each point (any number gives a valid horizon; more prove more, at more cost), without
+    the ``skip`` nearest of them (whose horizon the caller has: the element-wise minimum of
+    the two is the horizon of all ``nearest``)."""
     n = len(pts)
     out = np.full((n, BINS), math.inf)
-    if occ.count == 0 or n == 0:
-        return out
     k = min(nearest, occ.count)
+    if occ.count == 0 or n == 0 or k <= skip:
+        return out
     # the same memory per block whatever k: fewer rows for more zones
-    block = max(1, HORIZON_ROWS * NEAREST_ZONES // max(k, NEAREST_ZONES))
+    block = max(1, HORIZON_ROWS * NEAREST_ZONES // max(k - skip, NEAREST_ZONES))
     _, near = occ.tree.query(pts, k=k)  # type: ignore[union-attr]
-    near = np.asarray(near, dtype=np.intp).reshape(n, k)
+    near = np.asarray(near, dtype=np.intp).reshape(n, k)[:, skip:]
     pad = 1e-9 * (1.0 + np.abs(pts).max(axis=1))
     view = out.reshape(-1)
     # all k nearest zones of a block of points at once, (rows, k[, vertices]) arrays: the

@@ -620,3 +620,27 @@ def test_paper_and_fixed_orderings_reach_the_graph_through_the_fallback(
         assert lazy.order == graph_plan.order
         assert [lg.length for lg in lazy.legs] == pytest.approx(
             [lg.length for lg in graph_plan.legs], rel=1e-9)
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_widening_adds_the_farther_zones_to_the_narrow_horizons_bit_for_bit(
+        seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``Cull.widen`` computes only the zones beyond the nearest ``NEAREST_ZONES`` and takes
+    the minimum with the narrow horizons: bit-equal to the corners' horizons from all the
+    ``NEAREST_ZONES_WIDE`` nearest at once. Its twin: the wide horizons do differ from the
+    narrow ones (they prove more)."""
+    import planner_core.graph as graph_mod
+    from planner_core.graph import Cull
+    from planner_core.horizon import corner_horizons
+
+    monkeypatch.setattr(graph_mod, "NEAREST_ZONES_WIDE", 70)
+    rng = np.random.default_rng(seed)
+    xy, wh = rng.uniform(0, 1000, (90, 2)), rng.uniform(20, 80, (90, 2))
+    zs = [Zone.rect(f"Z{k}", *xy[k], *(xy[k] + wh[k])) for k in range(90)]
+    fld = ObstacleField(zs, bounds=Bounds(-100.0, -100.0, 1200.0, 1200.0))
+    cull = Cull(fld)
+    narrow = cull.h.copy()
+    cull.widen()
+    assert cull.wide
+    assert np.array_equal(cull.h, corner_horizons(cull.occ, fld, nearest=70))
+    assert not np.array_equal(cull.h, narrow) and (cull.h <= narrow).all()
