@@ -12,10 +12,11 @@ is listed for it. Proof sketch: a box is registered in every cell whose index li
 segment is looked up in the cell given by the same formula; IEEE subtraction and division are
 correctly rounded, hence monotone, so a point inside a box gets a cell index inside the box's
 range. The walk visits, per column (widened by ``eps`` at both ends), every row between the
-segment's lowest and highest minor coordinate there, widened by ``eps``: ``eps`` is many
-orders above the rounding of the column boundaries and of the linear interpolation
-(relative 1e-15), so the cell of every point of the segment is visited. Boxes spanning more
-than ``max_cells`` cells (the bounds' frame) are listed for every segment instead.
+segment's lowest and highest minor coordinate there, widened by ``eps``: ``eps`` (1e-9 of
+the largest coordinate of the boxes and the segments) is many orders above the rounding of
+the column boundaries and of the linear interpolation (relative 1e-15), so the cell of every
+point of the segment is visited. Boxes spanning more than ``max_cells`` cells (the bounds'
+frame) are listed for every segment instead.
 """
 
 from __future__ import annotations
@@ -49,7 +50,8 @@ class BoxGrid:
         self.big: IntArray = np.flatnonzero(~small).astype(np.intp)
         reg = np.flatnonzero(small).astype(np.intp)
         scale = float(np.abs(boxes[finite]).max(initial=0.0)) if finite.any() else 0.0
-        #: widening of the walk: far above the rounding of coordinates of this magnitude
+        #: the walk's least widening: far above the rounding of the boxes' coordinates (each
+        #: walk widens by more for segments of larger coordinates)
         self.eps = 1e-9 * (1.0 + scale)
         if len(reg):
             self.origin = boxes[reg, :2].min(axis=0)
@@ -84,7 +86,9 @@ class BoxGrid:
         nx, ny = int(self.shape[0]), int(self.shape[1])
         if len(p) == 0 or nx * ny == 0:
             return np.zeros(0, np.intp), np.zeros(0, np.intp)
-        h, eps = self.h, self.eps
+        # the widening: far above the rounding of the boxes' and the segments' coordinates
+        seg_scale = max(float(np.abs(p).max(initial=0.0)), float(np.abs(q).max(initial=0.0)))
+        h, eps = self.h, max(self.eps, 1e-9 * (1.0 + seg_scale))
         d = q - p
         xmajor = np.abs(d[:, 0]) >= np.abs(d[:, 1])
         out_s: list[IntArray] = []

@@ -19,6 +19,11 @@ arriving and leaving tangentially, so it is a path in this graph. Invariants:
 Dijkstra (``scipy.sparse.csgraph``) from every stop: the exact cost matrix and every leg.
 A stop has an *out* node (edges to the corners and stops it sees) and an *in* node (edges
 from them), so a path never passes through another stop.
+
+State shared by every caller in the process: ``_GAVE_UP`` remembers the fields (by their
+zones' exact geometry, margin, bounds and the bound's settings) whose fresh graph
+:func:`graph_if_within` gave up for the lazy router. Each verdict is a function of its key
+alone, so the planner's results do not depend on the call history; only the work does.
 """
 
 from __future__ import annotations

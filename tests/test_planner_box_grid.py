@@ -87,3 +87,26 @@ def test_an_empty_grid_lists_only_the_big_boxes() -> None:
     frame = np.array([[-1e4, -1e4, 1e4, 1e4]])
     si, bi = BoxGrid(frame, cell_m=1.0).pairs(p, q)
     assert si.tolist() == [0, 1] and bi.tolist() == [0, 0]
+
+
+def test_segments_far_larger_than_the_boxes_still_list_the_boxes_they_meet() -> None:
+    """Segments with coordinates up to 1e12 m through the corners of boxes of a few metres
+    (the walk's widening follows the segments' magnitude too: review8 #8). Its twin: the
+    same lines cut to 100 m list every box they meet, not every box."""
+    rng = np.random.default_rng(5)
+    boxes = np.array([(x, y, x + 2.0, y + 3.0) for x, y in rng.integers(0, 10, (12, 2))],
+                     dtype=np.float64)
+    p_list, q_list = [], []
+    for b in boxes:
+        for cx, cy in ((b[0], b[1]), (b[2], b[3]), (b[0], b[3])):
+            for far in (1e9, 1e12):
+                ang = rng.uniform(0, 2 * np.pi)
+                dx, dy = np.cos(ang) * far, np.sin(ang) * far
+                p_list.append((cx - dx, cy - dy))
+                q_list.append((cx + dx, cy + dy))
+    p, q = np.array(p_list), np.array(q_list)
+    _check(BoxGrid(boxes), boxes, p, q)
+    mid = (p + q) / 2
+    unit = (q - p) / np.linalg.norm(q - p, axis=1)[:, None]
+    got = _check(BoxGrid(boxes), boxes, mid - 50 * unit, mid + 50 * unit)
+    assert len(got) < len(p) * len(boxes)
