@@ -270,6 +270,13 @@ def usable_target(fld: ObstacleField, xy: XY) -> bool:
     return fld.in_bounds(xy) and fld.containing(xy) is None
 
 
+def usable_targets(fld: ObstacleField, pts: Sequence[XY]) -> list[bool]:
+    """:func:`usable_target` of every point, the zone test in one vectorised query
+    (``inside_any``: the same test as ``containing``)."""
+    inside = fld.inside_any(np.asarray(pts, dtype=np.float64).reshape(-1, 2)).tolist()
+    return [fld.in_bounds(xy) and not ins for xy, ins in zip(pts, inside, strict=True)]
+
+
 def plan(problem: Problem) -> Plan:
     """Plan ``problem``: order its targets, route each leg exactly; see the module docstring."""
     fld = problem.field()
@@ -290,9 +297,8 @@ def plan_on(problem: Problem, fld: ObstacleField) -> Plan:
     n = stops.n
     s_id, f_id = n, n + 1
     skip = set(problem.skip)
-    unreachable = [i for i, t in enumerate(problem.targets)
-                   if i not in skip and not usable_target(fld, t)]
-    final_ok = usable_target(fld, problem.final)
+    *usable, final_ok = usable_targets(fld, [*problem.targets, problem.final])
+    unreachable = [i for i in range(n) if i not in skip and not usable[i]]
     candidates = [i for i in range(n) if i not in unreachable and i not in skip]
     # Reachable iff in the same connected piece of free space as the start.
     home = fld.home_region(begin)

@@ -31,7 +31,7 @@ from shapely.geometry import Polygon
 
 from planner_core.errors import InvalidProblemError
 from planner_core.field import ObstacleField
-from planner_core.graph import VisibilityGraph
+from planner_core.graph import VisibilityGraph, _meets_boxes
 from planner_core.planner import (
     REPAIR_GRAPH_MIN_WORK,
     Leg,
@@ -44,7 +44,7 @@ from planner_core.planner import (
     chain_legs,
     escape_point,
     plan_on,
-    usable_target,
+    usable_targets,
 )
 from planner_core.router import polyline_length
 from planner_core.zones import XY, Zone
@@ -96,7 +96,10 @@ def _still_clear(fld: ObstacleField, legs: list[Leg | None], problem: Problem,
     """Which old legs are clear in the new field, in one vectorised test.
 
     The old legs were clear before the change; removals only free space, so only the new
-    components that meet an added zone can block them.
+    components that meet an added zone can block them, and only where the union changed:
+    inside the added zones' closed bounding boxes (the invariant ``graph.updated`` relies on
+    too). A segment that may meet such a box (``_meets_boxes``, conservative) is tested
+    exactly; the others keep their status, clear.
     """
     comps = sorted({int(c) for shape in added for c in fld.tree.query(shape)})
     segs = [(k, a, b) for k, leg in enumerate(legs) if leg is not None
@@ -108,6 +111,14 @@ def _still_clear(fld: ObstacleField, legs: list[Leg | None], problem: Problem,
         return ok
     p = np.array([s[1] for s in segs], dtype=np.float64)
     q = np.array([s[2] for s in segs], dtype=np.float64)
+    boxes = np.array([shape.bounds for shape in added], dtype=np.float64).reshape(-1, 4)
+    slack = 1e-9 * (1.0 + np.abs(boxes).max(axis=1, initial=0.0))  # as graph.updated's
+    near = np.flatnonzero(_meets_boxes(p, q, boxes + np.stack([-slack, -slack, slack, slack],
+                                                              axis=1)))
+    if len(near) == 0:
+        return ok
+    segs = [segs[int(i)] for i in near]
+    p, q = p[near], q[near]
     none = np.full(len(segs), -1, dtype=np.intp)
     blocked, _ = fld.blocking(p, q, none, none, np.asarray(comps, dtype=np.intp))
     for i in blocked:
@@ -202,12 +213,13 @@ def _repair_in_order(problem: Problem, fld: ObstacleField, old_legs: list[Leg],
     home = fld.home_region(begin)
     skip = set(problem.skip)
 
+    *usable, final_ok = usable_targets(fld, [*problem.targets, problem.final])
+
     def ok(t: int) -> bool:
-        return usable_target(fld, problem.targets[t]) and home in fld.regions_of(
-            problem.targets[t])
+        return usable[t] and home in fld.regions_of(problem.targets[t])
 
     order = [t for t in plan.order if t not in skip and ok(t)]
-    final_ok = usable_target(fld, problem.final) and home in fld.regions_of(problem.final)
+    final_ok = final_ok and home in fld.regions_of(problem.final)
     back = [t for t in plan.unreachable if t not in skip and ok(t)]
     for t in back:  # cheapest insertion on true costs
         seq = [s_id, *order] + ([f_id] if final_ok else [])
