@@ -33,7 +33,7 @@ from planner_core.graph import (
 )
 from planner_core.horizon import horizons
 from planner_core.ordering import LazyCosts, best_order, nearest_neighbour, paper_cost
-from planner_core.router import Route, polyline_length, route
+from planner_core.router import Route, polyline_length, route, route_many
 from planner_core.zones import XY, Zone
 
 ORDERINGS = ("best", "paper", "fixed")
@@ -259,6 +259,32 @@ class _Stops:
             return r
         return Route(r.waypoints[::-1], r.length, r.components_used, r.rounds)
 
+    def first_hits(self, pairs: Sequence[tuple[int, int]]) -> dict[tuple[int, int], set[int]]:
+        """Per stop pair (as its key, the lower id first): the components its straight
+        segment meets, every pair in one ``blocking`` call (as ``route`` finds them)."""
+        keys = sorted({(i, j) if i < j else (j, i) for i, j in pairs})
+        if not keys:
+            return {}
+        p = np.array([self.xy[i] for i, _ in keys], dtype=np.float64)
+        q = np.array([self.xy[j] for _, j in keys], dtype=np.float64)
+        none = np.full(len(keys), -1, dtype=np.intp)
+        si, ci = self.fld.blocking(p, q, none, none)
+        out: dict[tuple[int, int], set[int]] = {k: set() for k in keys}
+        for s_, c_ in zip(si.tolist(), ci.tolist(), strict=True):
+            out[keys[s_]].add(c_)
+        return out
+
+    def prefetch(self, hits: dict[tuple[int, int], set[int]]) -> None:
+        """The lazy routes of these stop pairs (keys of :meth:`first_hits`) not known yet,
+        all at once (``route_many``: the same routes as ``route``, fewer numpy calls)."""
+        keys = [k for k in hits if k not in self.routes
+                and not (k[0] in self.path_ids and k[1] in self.path_ids)]
+        if keys:
+            legs = [(self.xy[i], self.xy[j]) for i, j in keys]
+            for key, r in zip(keys, route_many(self.fld, legs, [hits[k] for k in keys]),
+                              strict=True):
+                self.routes[key] = r
+
     def cost(self, i: int, j: int) -> float:
         if self.paths is not None and i in self.path_ids and j in self.path_ids:
             return float(self.paths.dist[self.path_ids[i], self.path_ids[j]])
@@ -327,21 +353,24 @@ REPAIR_GRAPH_MIN_WORK = 50
 REPAIR_GRAPH_PINCHED_CORNERS = 200
 
 
-def _lazy_work(fld: ObstacleField, legs: list[tuple[XY, XY]]) -> int:
+def _lazy_work(fld: ObstacleField, legs: list[tuple[XY, XY]],
+               hit: set[int] | None = None) -> int:
     """The lazy router's first-round work on these legs (see ``REPAIR_GRAPH_MIN_WORK``):
-    on the components their straight segments meet, closed under pinches; above the
-    threshold whenever many corners belong to pinched zones (a detour meeting one pulls in
-    its whole group)."""
+    on the components their straight segments meet (``hit``, if known already), closed
+    under pinches; above the threshold whenever many corners belong to pinched zones (a
+    detour meeting one pulls in its whole group)."""
     if not legs:
         return 0
     pinched = sum(len(fld.comp_corners[c]) for c, nb in enumerate(fld.pinch_neighbours) if nb)
     if pinched > REPAIR_GRAPH_PINCHED_CORNERS:
         return REPAIR_GRAPH_MIN_WORK + 1
-    p = np.array([a for a, _ in legs], dtype=np.float64)
-    q = np.array([b for _, b in legs], dtype=np.float64)
-    none = np.full(len(legs), -1, dtype=np.intp)
-    _, comps = fld.blocking(p, q, none, none)
-    closure = fld.pinch_closure({int(c) for c in comps})
+    if hit is None:
+        p = np.array([a for a, _ in legs], dtype=np.float64)
+        q = np.array([b for _, b in legs], dtype=np.float64)
+        none = np.full(len(legs), -1, dtype=np.intp)
+        _, comps = fld.blocking(p, q, none, none)
+        hit = {int(c) for c in comps}
+    closure = fld.pinch_closure(hit)
     corners = sum(len(fld.comp_corners[c]) for c in closure)
     edges = sum(int(fld.comp_edge_count[c]) for c in closure)
     # its first round tests every corner pair against these components' edges

@@ -258,14 +258,18 @@ def _repair_in_order(problem: Problem, fld: ObstacleField, old_legs: list[Leg],
                                             prev.length), s) for s in removed_shapes))
     redo_legs = [k for k in range(len(pairs)) if not keep[k]]
     redo = sorted({seq[x] for k in redo_legs for x in (k, k + 1)})
+    # the components each leg to recompute meets, all in one test (the router's first step)
+    hits = stops.first_hits([(seq[k], seq[k + 1]) for k in redo_legs])
     if (redo and fld.parent is not None and isinstance(fld.parent[0].visibility,
                                                        VisibilityGraph)
             and _lazy_work(fld, [(stops.xy[seq[k]], stops.xy[seq[k + 1]])
-                                 for k in redo_legs]) > REPAIR_GRAPH_MIN_WORK):
+                                 for k in redo_legs], set().union(*hits.values()))
+            > REPAIR_GRAPH_MIN_WORK):
         # the old plan's field had its graph, and the lazy router would start on much
         # (zones joined by pinches, a maze's walls): derive the new graph (only the edges
         # near the change are tested) and route the legs to recompute on it, all at once
         stops.use_graph_on(redo)
+    stops.prefetch(hits)  # the others lazily, every leg's exact tests in one batch a round
     for k, (frm, to) in enumerate(pairs):
         prev = candidates[k]
         if keep[k] and prev is not None:

@@ -88,6 +88,132 @@ def route(field: ObstacleField, a: XY, b: XY, max_rounds: int = 10_000) -> Route
     raise RuntimeError("lazy visibility graph did not converge")  # pragma: no cover
 
 
+def route_many(field: ObstacleField, legs: list[tuple[XY, XY]],
+               first: list[set[int]] | None = None,
+               max_rounds: int = 10_000) -> list[Route | None]:
+    """:func:`route` of every leg, the same result leg by leg, with the exact tests of all
+    legs in one batch per round (on small fields a ``blocking`` call costs mostly its fixed
+    numpy overhead). ``first``: the components each leg's straight segment meets (as
+    ``route`` finds them), if known already.
+
+    A (segment, component) pair's status does not depend on the other pairs tested with it,
+    so testing the union of the legs' components and keeping each segment's own gives every
+    leg the tests ``route`` makes."""
+    out: list[Route | None] = [None] * len(legs)
+    todo: list[int] = []
+    for k, (a, b) in enumerate(legs):
+        if a == b:
+            out[k] = Route((a, b), 0.0)
+        else:
+            todo.append(k)
+    if not todo:
+        return out
+    if first is None:
+        p = np.array([legs[k][0] for k in todo], dtype=np.float64)
+        q = np.array([legs[k][1] for k in todo], dtype=np.float64)
+        none = np.full(len(todo), -1, dtype=np.intp)
+        si, ci = field.blocking(p, q, none, none)
+        hits: list[set[int]] = [set() for _ in todo]
+        for s_, c_ in zip(si.tolist(), ci.tolist(), strict=True):
+            hits[s_].add(c_)
+    else:
+        hits = [first[k] for k in todo]
+    active: dict[int, set[int]] = {}
+    for k, comps in zip(todo, hits, strict=True):
+        if not comps:
+            out[k] = Route(legs[k], math.dist(*legs[k]))
+        else:
+            active[k] = field.pinch_closure(comps)
+    for rounds in range(1, max_rounds + 1):
+        if not active:
+            return out
+        found = _shortest_on_many(field, [(legs[k], sorted(active[k])) for k in active])
+        pending = [k for k, f in zip(active, found, strict=True) if f is not None]
+        for k, f in zip(list(active), found, strict=True):
+            if f is None:  # no path avoids even these components
+                del active[k]
+        paths = dict(zip(pending, [f for f in found if f is not None], strict=True))
+        if not pending:
+            return out
+        seg_leg = np.concatenate([np.full(len(paths[k][0]) - 1, i, dtype=np.intp)
+                                  for i, k in enumerate(pending)])
+        p = np.concatenate([paths[k][0][:-1] for k in pending])
+        q = np.concatenate([paths[k][0][1:] for k in pending])
+        pc = np.concatenate([paths[k][1][:-1] for k in pending])
+        qc = np.concatenate([paths[k][1][1:] for k in pending])
+        si, ci = field.blocking(p, q, pc, qc)
+        hit: list[set[int]] = [set() for _ in pending]
+        for s_, c_ in zip(seg_leg.take(si).tolist(), ci.tolist(), strict=True):
+            hit[s_].add(c_)
+        for i, k in enumerate(pending):
+            new = field.pinch_closure(hit[i]) - active[k]
+            if not new:
+                pts = paths[k][0]
+                wps = tuple((float(x), float(y)) for x, y in pts)
+                out[k] = Route(wps, polyline_length(wps), len(active[k]), rounds)
+                del active[k]
+            else:
+                active[k] |= new
+    raise RuntimeError("lazy visibility graph did not converge")  # pragma: no cover
+
+
+def _shortest_on_many(field: ObstacleField, jobs: list[tuple[tuple[XY, XY], list[int]]]
+                      ) -> list[tuple[FloatArray, IntArray] | None]:
+    """:func:`_shortest_on` of every job ((a, b), active components), the exact tests of all
+    jobs in one ``blocking`` call (each segment keeps only its own job's components)."""
+    graphs = [_candidates_on(field, a, b, act) for (a, b), act in jobs]
+    comps = sorted({c for _, act in jobs for c in act})
+    flag = np.zeros((len(jobs), len(field.components)), dtype=bool)
+    for i, (_, act) in enumerate(jobs):
+        flag[i, act] = True
+    job_of = np.concatenate([np.full(len(g[1]), i, dtype=np.intp)
+                             for i, g in enumerate(graphs)])
+    p = np.concatenate([g[3] for g in graphs])
+    q = np.concatenate([g[4] for g in graphs])
+    pc = np.concatenate([g[5] for g in graphs])
+    qc = np.concatenate([g[6] for g in graphs])
+    si, ci = field.blocking(p, q, pc, qc, np.asarray(comps, dtype=np.intp))
+    own = flag[job_of.take(si), ci]
+    visible = np.ones(len(p), dtype=bool)
+    visible[si[own]] = False
+    out: list[tuple[FloatArray, IntArray] | None] = []
+    start = 0
+    for nodes, iu, ju, *_rest, node_corner in graphs:
+        vis = visible[start:start + len(iu)]
+        start += len(iu)
+        out.append(_path_on(nodes, node_corner, iu[vis], ju[vis]))
+    return out
+
+
+def _candidates_on(field: ObstacleField, a: XY, b: XY, active: list[int]
+                   ) -> tuple[FloatArray, IntArray, IntArray, FloatArray, FloatArray, IntArray,
+                              IntArray, IntArray]:
+    """The nodes of ``_shortest_on``'s graph and its tangent candidate edges (before the
+    exact test): nodes, iu, ju, p, q, pc, qc, node_corner."""
+    corner_ids = np.unique(np.concatenate([field.comp_corners[c] for c in active]))
+    cxy = field.corner_xy[corner_ids]
+    keep = ~(np.all(cxy == a, axis=1) | np.all(cxy == b, axis=1))
+    corner_ids, cxy = corner_ids[keep], cxy[keep]
+    nodes = np.vstack([np.array([a, b], dtype=np.float64), cxy])
+    node_corner = np.concatenate([np.array([-1, -1], dtype=np.intp), corner_ids])
+    n = len(nodes)
+    iu, ju = np.triu_indices(n, k=1)
+    p, q = nodes[iu], nodes[ju]
+    pc, qc = node_corner[iu], node_corner[ju]
+    ok = _tangent_ok(field, pc, p, q) & _tangent_ok(field, qc, q, p)
+    return nodes, iu[ok], ju[ok], p[ok], q[ok], pc[ok], qc[ok], node_corner
+
+
+def _path_on(nodes: FloatArray, node_corner: IntArray, iu: IntArray,
+             ju: IntArray) -> tuple[FloatArray, IntArray] | None:
+    w = np.hypot(*(nodes[iu] - nodes[ju]).T)
+    path = _dijkstra(len(nodes), iu.tolist(), ju.tolist(), w.tolist(), 0, 1)
+    if path is None:
+        return None
+    idx = np.asarray(path, dtype=np.intp)
+    return nodes[idx], node_corner[idx]
+
+
 def _shortest_on(field: ObstacleField, a: XY, b: XY,
                  active: list[int]) -> tuple[FloatArray, IntArray] | None:
     """Shortest path from a to b on the reduced visibility graph of the ``active`` components."""

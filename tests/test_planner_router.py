@@ -118,3 +118,54 @@ def test_no_crash_when_only_non_vertex_bends_pass_a_pinch() -> None:
     p = plan(Problem((0, 0), (1, 4), (), zones))
     ref = ReferenceField(zones)
     assert all(ref.leg_clear(lg.waypoints) for lg in p.legs)
+
+
+def _random_zones(seed: int, n: int = 25) -> list[Zone]:
+    import random
+
+    rnd = random.Random(seed)
+    zones = []
+    for i in range(n):  # integer rectangles: touching edges and pinches are common
+        x, y = rnd.randrange(0, 40), rnd.randrange(0, 40)
+        zones.append(Zone.rect(f"z{i}", x, y, x + rnd.randrange(1, 8), y + rnd.randrange(1, 8)))
+    return zones
+
+
+@pytest.mark.parametrize("case", ["maze", "pinches", "sealed", "random1", "random2", "random3"])
+def test_route_many_equals_route_leg_by_leg(case: str) -> None:
+    """The batched lazy router (repair's) gives every leg exactly ``route``'s Route: the same
+    waypoints, length, components and rounds; a sealed-off leg None beside reachable ones."""
+    from planner_core.router import route_many
+
+    if case == "maze":
+        zones = [Zone.rect("w0", 0, 0, 10, 1), Zone.rect("w1", 0, 9, 10, 10),
+                 Zone.rect("w2", 2, 1, 3, 7), Zone.rect("w3", 5, 3, 6, 9),
+                 Zone.rect("w4", 7, 1, 8, 7)]
+        pts = [(1, 2), (9, 8), (1, 8), (9, 2), (4, 2), (6.5, 8), (-1, -1), (11, 11)]
+    elif case == "pinches":
+        zones = [Zone.rect("r0", 0, 0, 1, 2), Zone.polygon("t", [(0, 4), (0, 6), (1, 3)]),
+                 Zone.rect("r5", 1, 3, 2, 4), Zone.rect("A", 3, 0, 10, 10),
+                 Zone.rect("B", 10, 10, 10.1, 10.1)]
+        pts = [(0, 3), (1, 4), (9.5, 10.3), (10.3, 9.5), (-1, 8), (2.5, -1), (12, 5)]
+    elif case == "sealed":
+        zones = [Zone.rect("l", 0, 0, 1, 5), Zone.rect("r", 4, 0, 5, 5),
+                 Zone.rect("b", 0, 0, 5, 1), Zone.rect("t", 0, 4, 5, 5)]
+        pts = [(2.5, 2.5), (-1, 2), (6, 3), (2.5, 6), (2.5, 2.5)]
+    else:
+        zones = _random_zones(int(case[-1]))
+        fld0 = ObstacleField(zones)
+        import random
+
+        rnd = random.Random(int(case[-1]) + 100)
+        pts = []
+        while len(pts) < 9:
+            xy = (rnd.uniform(-5, 50), rnd.uniform(-5, 50))
+            if fld0.containing(xy) is None:
+                pts.append(xy)
+    fld = ObstacleField(zones)
+    legs = [(a, b) for a in pts for b in pts]
+    got = route_many(fld, legs)
+    want = [route(ObstacleField(zones), a, b) for a, b in legs]
+    assert got == want
+    assert any(r is None for r in want) == (case == "sealed")
+    assert any(r is not None and not r.straight for r in want)  # detours, not only straight
