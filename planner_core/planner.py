@@ -19,11 +19,13 @@ import numpy as np
 import shapely
 from shapely.ops import nearest_points
 
+from planner_core import graph as graph_mod
 from planner_core.errors import InvalidProblemError
 from planner_core.field import Bounds, FloatArray, ObstacleField
 from planner_core.graph import (
     MAX_GRAPH_CORNERS,
     StopPaths,
+    VisibilityGraph,
     graph_fits,
     graph_if_within,
     graph_is_cheap,
@@ -31,7 +33,7 @@ from planner_core.graph import (
     occluders_of,
     proved_blocked_pairs,
 )
-from planner_core.horizon import horizons
+from planner_core.horizon import NEAREST_ZONES_WIDE, horizons
 from planner_core.ordering import LazyCosts, best_order, nearest_neighbour, paper_cost
 from planner_core.router import Route, polyline_length, route, route_many
 from planner_core.zones import XY, Zone
@@ -234,8 +236,8 @@ class _Stops:
         """Every stop-to-stop shortest path at once (multi-source Dijkstra on the graph), if
         the graph is cheap enough (``graph_is_cheap``); else the lazy router stays.
         ``stop_horizons``: the stops' horizons, if computed already."""
-        if self.paths is None and graph_is_cheap(self.fld, blocked_pairs):
-            g = graph_if_within(self.fld)  # None: far more tests than estimated, stay lazy
+        if self.paths is None and _graph_cheap(self.fld, blocked_pairs):
+            g = _graph_within(self.fld)  # None: far more tests than estimated, stay lazy
             if g is not None:
                 self.paths = StopPaths(g, self.xy, stop_horizons)
                 self.path_ids = {k: k for k in range(len(self.xy))}
@@ -290,6 +292,34 @@ class _Stops:
             return float(self.paths.dist[self.path_ids[i], self.path_ids[j]])
         r = self.route(i, j)
         return math.inf if r is None else r.length
+
+
+def _all_pairs(fld: ObstacleField) -> int:
+    """An upper bound on the exact tests of the field's graph (and on ``estimated_tests``,
+    which counts at most ``n - 1`` candidates per sampled corner): every corner pair."""
+    n = len(fld.corner_xy)
+    return n * (n - 1) // 2
+
+
+def _graph_cheap(fld: ObstacleField, blocked_pairs: int) -> bool:
+    """``graph_is_cheap``, without sampling the estimate when even every corner pair is
+    within its bounds (small fields, mazes: the same answer)."""
+    # the bounds read at call time (tests and tuning may change them)
+    if fld.visibility is None and graph_fits(fld) and _all_pairs(fld) <= min(
+            graph_mod.GRAPH_MAX_TESTS,
+            graph_mod.GRAPH_MAX_TESTS_PER_BLOCKED_PAIR * blocked_pairs):
+        return True
+    return graph_is_cheap(fld, blocked_pairs)
+
+
+def _graph_within(fld: ObstacleField) -> VisibilityGraph | None:
+    """``graph_if_within``; when every corner pair is within its fallback's least bound
+    (``GRAPH_FALLBACK_MIN_TESTS``) it cannot fall back, and the graph is built without
+    sampling the estimate (fields of at most 256 zones: no horizon widening either way)."""
+    if _all_pairs(fld) <= graph_mod.GRAPH_FALLBACK_MIN_TESTS and occluders_of(
+            fld).count <= NEAREST_ZONES_WIDE:
+        return graph_of(fld)
+    return graph_if_within(fld)
 
 
 def usable_target(fld: ObstacleField, xy: XY) -> bool:
@@ -439,7 +469,7 @@ def _order(problem: Problem, fld: ObstacleField, stops: _Stops, cand: list[int],
     # choice as with the exact count: the test below only grows with the count).
     hs = horizons(occluders_of(fld), np.asarray(stops.xy, dtype=np.float64))
     proved = proved_blocked_pairs(fld, xy_arr, hs[ids])
-    if proved >= GRAPH_MIN_BLOCKED_PAIRS and graph_is_cheap(fld, proved):
+    if proved >= GRAPH_MIN_BLOCKED_PAIRS and _graph_cheap(fld, proved):
         stops.use_graph(proved, hs)
     else:
         iu, ju = np.triu_indices(len(ids), k=1)

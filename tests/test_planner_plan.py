@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import random
 
+import numpy as np
 import pytest
 import shapely
 from shapely.geometry import Point
@@ -258,3 +259,31 @@ def test_escape_from_a_circle_centre_reaches_the_final_point(bounds) -> None:
     assert p.escape is not None
     assert p.status is PlanStatus.EXACT
     check_plan(p)
+
+
+@pytest.mark.parametrize("fam", ["small", "maze", "medium"])
+def test_graph_choice_without_the_estimate_is_the_same_choice(fam: str) -> None:
+    """``best`` skips sampling the graph's estimate when every corner pair is within its
+    bounds: the same cheap/not-cheap answer as ``graph_is_cheap`` for every blocked-pair
+    count, and the same graph as ``graph_if_within``. On the medium field (317 corners) the
+    shortcut does not apply and both paths are the library's own."""
+    from benchmarks.bench_planner import problem_of
+    from planner_core.graph import graph_if_within, graph_is_cheap
+    from planner_core.planner import _all_pairs, _graph_cheap, _graph_within
+
+    pr = problem_of(fam, 1)
+    pairs = _all_pairs(pr.field())
+    for blocked in (0, 1, 5, 20, 41, 42, 100, 10_000):
+        a, b = pr.field(), pr.field()
+        got = _graph_cheap(a, blocked)
+        # decided without building the cull (no estimate) iff every pair is within the bound
+        assert (a.cull is None) == (pairs <= 60 * blocked), blocked
+        assert got == graph_is_cheap(b, blocked), blocked
+    a = pr.field()
+    mine, lib = _graph_within(a), graph_if_within(pr.field())
+    assert mine is not None and lib is not None
+    assert np.array_equal(mine.edges, lib.edges) and np.array_equal(mine.weights, lib.weights)
+    assert mine.tested == lib.tested
+    # the build skipped the sample on the small fields only (medium: 317 corners, sampled)
+    assert (pairs <= 20_000) == (fam != "medium")
+    assert (a.cull.estimate is None) == (fam != "medium")
