@@ -32,12 +32,20 @@ from planner_core.router import _tangent_ok, polyline_length
 LAST_CPU_MS = [0.0]
 
 
+#: How many times ``_ms`` runs each call (``--repeat``): the medians are reported.
+REPEAT = [1]
+
+
 def _ms(fn, *args, **kw):  # type: ignore[no-untyped-def]
-    t = time.perf_counter()
-    c = time.process_time()
-    out = fn(*args, **kw)
-    LAST_CPU_MS[0] = (time.process_time() - c) * 1e3
-    return out, (time.perf_counter() - t) * 1e3
+    walls, cpus = [], []
+    for _ in range(REPEAT[0]):
+        t = time.perf_counter()
+        c = time.process_time()
+        out = fn(*args, **kw)
+        cpus.append((time.process_time() - c) * 1e3)
+        walls.append((time.perf_counter() - t) * 1e3)
+    LAST_CPU_MS[0] = statistics.median(cpus)
+    return out, statistics.median(walls)
 
 
 def cutting_zone(p: Plan, k: int, size_m: float = 6.0) -> Zone:
@@ -193,8 +201,13 @@ def main() -> None:
     ap.add_argument("--seeds", nargs="*", type=int,
                     help="only these seeds of each family (default: the family's own)")
     ap.add_argument("--memory", choices=list(SEEDS), help="peak memory of one plan, then exit")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="time every call this many times, report the medians")
     ap.add_argument("--out", default="out/bench/planner.json")
     args = ap.parse_args()
+    if args.repeat < 1:
+        ap.error("--repeat: must be at least 1")
+    REPEAT[0] = args.repeat
     if args.memory:
         memory(args.memory)
         return

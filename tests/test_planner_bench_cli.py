@@ -34,6 +34,17 @@ def test_bench_planner_seeds_picks_the_seeds(tmp_path: Path) -> None:
     assert "| small (1 seeds) |" in out and out.startswith("small 2 ")
 
 
+def test_bench_planner_repeat_times_each_call_several_times(tmp_path: Path) -> None:
+    out = run("benchmarks.bench_planner", "--families", "small", "--seeds", "1", "--repeat",
+              "3", "--no-gaps", "--out", str(tmp_path / "p.json"))
+    assert "| small (1 seeds) |" in out
+    row = json.loads((tmp_path / "p.json").read_text())["results"]["small"][0]
+    assert row["repair_cpu_ms"] > 0 and row["replan_full_cpu_ms"] > 0
+    bad = subprocess.run([sys.executable, "-m", "benchmarks.bench_planner", "--repeat", "0"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert bad.returncode == 2 and "--repeat: must be at least 1" in bad.stderr
+
+
 def test_bench_planner_memory_runs() -> None:
     got = json.loads(run("benchmarks.bench_planner", "--memory", "small"))
     assert got["family"] == "small" and got["rss_peak_mb"] >= got["rss_before_mb"] > 0
