@@ -247,7 +247,10 @@ def _repair_in_order(problem: Problem, fld: ObstacleField, old_legs: list[Leg],
     if start_moved and candidates:
         candidates[0] = None
     still_clear = _still_clear(fld, candidates, problem, change_shapes)
-    if candidates and candidates[0] is not None:  # may start off the old path: test it all
+    if candidates and candidates[0] is not None and not any(
+            candidates[0] is lg for lg in plan.legs):
+        # the rest of a leg from a position within ON_LEG_M of it (may start off the old
+        # path): test it all; an old leg was clear and _still_clear tested it where it changed
         first = np.asarray(candidates[0].waypoints, dtype=np.float64)
         still_clear[0] = still_clear[0] and bool(fld.clear(first[:-1], first[1:]).all())
     keep = [False] * len(pairs)
