@@ -64,34 +64,13 @@ def route(field: ObstacleField, a: XY, b: XY, max_rounds: int = 10_000) -> Route
     ``a`` and ``b`` must be outside every component's interior (callers check). Invariants of
     the result: every segment is clear (``ObstacleField.clear``); its length is minimal.
     """
-    pa = np.array([a], dtype=np.float64)
-    pb = np.array([b], dtype=np.float64)
-    minus = np.array([-1], dtype=np.intp)
-    if a == b:
-        return Route((a, b), 0.0)
-    _, comps = field.blocking(pa, pb, minus, minus)
-    if len(comps) == 0:
-        return Route((a, b), math.dist(a, b))
-    active = field.pinch_closure({int(c) for c in comps})
-    for rounds in range(1, max_rounds + 1):
-        found = _shortest_on(field, a, b, sorted(active))
-        if found is None:
-            return None
-        pts, corners = found
-        p, q = pts[:-1], pts[1:]
-        _, hit = field.blocking(p, q, corners[:-1], corners[1:])
-        new = field.pinch_closure({int(c) for c in hit}) - active
-        if not new:
-            wps = tuple((float(x), float(y)) for x, y in pts)
-            return Route(wps, polyline_length(wps), len(active), rounds)
-        active |= new
-    raise RuntimeError("lazy visibility graph did not converge")  # pragma: no cover
+    return route_many(field, [(a, b)], max_rounds=max_rounds)[0]
 
 
 def route_many(field: ObstacleField, legs: list[tuple[XY, XY]],
                first: list[set[int]] | None = None,
                max_rounds: int = 10_000) -> list[Route | None]:
-    """:func:`route` of every leg, the same result leg by leg, with the exact tests of all
+    """:func:`route` of every leg (``route`` is this on one leg), with the exact tests of all
     legs in one batch per round (on small fields a ``blocking`` call costs mostly its fixed
     numpy overhead). ``first``: the components each leg's straight segment meets (as
     ``route`` finds them), if known already.
@@ -159,8 +138,9 @@ def route_many(field: ObstacleField, legs: list[tuple[XY, XY]],
 
 def _shortest_on_many(field: ObstacleField, jobs: list[tuple[tuple[XY, XY], list[int]]]
                       ) -> list[tuple[FloatArray, IntArray] | None]:
-    """:func:`_shortest_on` of every job ((a, b), active components), the exact tests of all
-    jobs in one ``blocking`` call (each segment keeps only its own job's components)."""
+    """Per job ((a, b), active components): the shortest path from a to b on the reduced
+    visibility graph of the active components (None: no path), the exact tests of all jobs
+    in one ``blocking`` call (each segment keeps only its own job's components)."""
     graphs = [_candidates_on(field, a, b, act) for (a, b), act in jobs]
     comps = sorted({c for _, act in jobs for c in act})
     flag = np.zeros((len(jobs), len(field.components)), dtype=bool)
@@ -188,8 +168,9 @@ def _shortest_on_many(field: ObstacleField, jobs: list[tuple[tuple[XY, XY], list
 def _candidates_on(field: ObstacleField, a: XY, b: XY, active: list[int]
                    ) -> tuple[FloatArray, IntArray, IntArray, FloatArray, FloatArray, IntArray,
                               IntArray, IntArray]:
-    """The nodes of ``_shortest_on``'s graph and its tangent candidate edges (before the
-    exact test): nodes, iu, ju, p, q, pc, qc, node_corner."""
+    """The nodes of the reduced visibility graph over a, b and the ``active`` components'
+    corners, and its tangent candidate edges before the exact test: nodes, iu, ju, p, q,
+    pc, qc, node_corner."""
     corner_ids = np.unique(np.concatenate([field.comp_corners[c] for c in active]))
     cxy = field.corner_xy[corner_ids]
     keep = ~(np.all(cxy == a, axis=1) | np.all(cxy == b, axis=1))
@@ -208,33 +189,6 @@ def _path_on(nodes: FloatArray, node_corner: IntArray, iu: IntArray,
              ju: IntArray) -> tuple[FloatArray, IntArray] | None:
     w = np.hypot(*(nodes[iu] - nodes[ju]).T)
     path = _dijkstra(len(nodes), iu.tolist(), ju.tolist(), w.tolist(), 0, 1)
-    if path is None:
-        return None
-    idx = np.asarray(path, dtype=np.intp)
-    return nodes[idx], node_corner[idx]
-
-
-def _shortest_on(field: ObstacleField, a: XY, b: XY,
-                 active: list[int]) -> tuple[FloatArray, IntArray] | None:
-    """Shortest path from a to b on the reduced visibility graph of the ``active`` components."""
-    corner_ids = np.unique(np.concatenate([field.comp_corners[c] for c in active]))
-    cxy = field.corner_xy[corner_ids]
-    keep = ~(np.all(cxy == a, axis=1) | np.all(cxy == b, axis=1))
-    corner_ids, cxy = corner_ids[keep], cxy[keep]
-    nodes = np.vstack([np.array([a, b], dtype=np.float64), cxy])
-    node_corner = np.concatenate([np.array([-1, -1], dtype=np.intp), corner_ids])
-    n = len(nodes)
-    iu, ju = np.triu_indices(n, k=1)
-    p, q = nodes[iu], nodes[ju]
-    pc, qc = node_corner[iu], node_corner[ju]
-    ok = _tangent_ok(field, pc, p, q) & _tangent_ok(field, qc, q, p)
-    iu, ju, p, q, pc, qc = iu[ok], ju[ok], p[ok], q[ok], pc[ok], qc[ok]
-    seg_blocked, _ = field.blocking(p, q, pc, qc, np.asarray(active, dtype=np.intp))
-    visible = np.ones(len(iu), dtype=bool)
-    visible[seg_blocked] = False
-    iu, ju = iu[visible], ju[visible]
-    w = np.hypot(*(nodes[iu] - nodes[ju]).T)
-    path = _dijkstra(n, iu.tolist(), ju.tolist(), w.tolist(), 0, 1)
     if path is None:
         return None
     idx = np.asarray(path, dtype=np.intp)
