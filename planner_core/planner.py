@@ -19,20 +19,23 @@ import numpy as np
 import shapely
 from shapely.ops import nearest_points
 
+from planner_core import graph as graph_mod
 from planner_core.errors import InvalidProblemError
 from planner_core.field import Bounds, FloatArray, ObstacleField
 from planner_core.graph import (
     MAX_GRAPH_CORNERS,
     StopPaths,
+    VisibilityGraph,
     graph_fits,
     graph_if_within,
     graph_is_cheap,
+    graph_of,
     occluders_of,
     proved_blocked_pairs,
 )
-from planner_core.horizon import horizons
+from planner_core.horizon import NEAREST_ZONES_WIDE, horizons
 from planner_core.ordering import LazyCosts, best_order, nearest_neighbour, paper_cost
-from planner_core.router import Route, polyline_length, route
+from planner_core.router import Route, polyline_length, route, route_many
 from planner_core.zones import XY, Zone
 
 ORDERINGS = ("best", "paper", "fixed")
@@ -233,8 +236,8 @@ class _Stops:
         """Every stop-to-stop shortest path at once (multi-source Dijkstra on the graph), if
         the graph is cheap enough (``graph_is_cheap``); else the lazy router stays.
         ``stop_horizons``: the stops' horizons, if computed already."""
-        if self.paths is None and graph_is_cheap(self.fld, blocked_pairs):
-            g = graph_if_within(self.fld)  # None: far more tests than estimated, stay lazy
+        if self.paths is None and _graph_cheap(self.fld, blocked_pairs):
+            g = _graph_within(self.fld)  # None: far more tests than estimated, stay lazy
             if g is not None:
                 self.paths = StopPaths(g, self.xy, stop_horizons)
                 self.path_ids = {k: k for k in range(len(self.xy))}
@@ -259,6 +262,32 @@ class _Stops:
             return r
         return Route(r.waypoints[::-1], r.length, r.components_used, r.rounds)
 
+    def first_hits(self, pairs: Sequence[tuple[int, int]]) -> dict[tuple[int, int], set[int]]:
+        """Per stop pair (as its key, the lower id first): the components its straight
+        segment meets, every pair in one ``blocking`` call (as ``route`` finds them)."""
+        keys = sorted({(i, j) if i < j else (j, i) for i, j in pairs})
+        if not keys:
+            return {}
+        p = np.array([self.xy[i] for i, _ in keys], dtype=np.float64)
+        q = np.array([self.xy[j] for _, j in keys], dtype=np.float64)
+        none = np.full(len(keys), -1, dtype=np.intp)
+        si, ci = self.fld.blocking(p, q, none, none)
+        out: dict[tuple[int, int], set[int]] = {k: set() for k in keys}
+        for s_, c_ in zip(si.tolist(), ci.tolist(), strict=True):
+            out[keys[s_]].add(c_)
+        return out
+
+    def prefetch(self, hits: dict[tuple[int, int], set[int]]) -> None:
+        """The lazy routes of these stop pairs (keys of :meth:`first_hits`) not known yet,
+        all at once (``route_many``: the same routes as ``route``, fewer numpy calls)."""
+        keys = [k for k in hits if k not in self.routes
+                and not (k[0] in self.path_ids and k[1] in self.path_ids)]
+        if keys:
+            legs = [(self.xy[i], self.xy[j]) for i, j in keys]
+            for key, r in zip(keys, route_many(self.fld, legs, [hits[k] for k in keys]),
+                              strict=True):
+                self.routes[key] = r
+
     def cost(self, i: int, j: int) -> float:
         if self.paths is not None and i in self.path_ids and j in self.path_ids:
             return float(self.paths.dist[self.path_ids[i], self.path_ids[j]])
@@ -266,8 +295,43 @@ class _Stops:
         return math.inf if r is None else r.length
 
 
+def _all_pairs(fld: ObstacleField) -> int:
+    """An upper bound on the exact tests of the field's graph (and on ``estimated_tests``,
+    which counts at most ``n - 1`` candidates per sampled corner): every corner pair."""
+    n = len(fld.corner_xy)
+    return n * (n - 1) // 2
+
+
+def _graph_cheap(fld: ObstacleField, blocked_pairs: int) -> bool:
+    """``graph_is_cheap``, without sampling the estimate when even every corner pair is
+    within its bounds (small fields, mazes: the same answer)."""
+    # the bounds read at call time (tests and tuning may change them)
+    if fld.visibility is None and graph_fits(fld) and _all_pairs(fld) <= min(
+            graph_mod.GRAPH_MAX_TESTS,
+            graph_mod.GRAPH_MAX_TESTS_PER_BLOCKED_PAIR * blocked_pairs):
+        return True
+    return graph_is_cheap(fld, blocked_pairs)
+
+
+def _graph_within(fld: ObstacleField) -> VisibilityGraph | None:
+    """``graph_if_within``; when every corner pair is within its fallback's least bound
+    (``GRAPH_FALLBACK_MIN_TESTS``) it cannot fall back, and the graph is built without
+    sampling the estimate (fields of at most 256 zones: no horizon widening either way)."""
+    if _all_pairs(fld) <= graph_mod.GRAPH_FALLBACK_MIN_TESTS and occluders_of(
+            fld).count <= NEAREST_ZONES_WIDE:
+        return graph_of(fld)
+    return graph_if_within(fld)
+
+
 def usable_target(fld: ObstacleField, xy: XY) -> bool:
     return fld.in_bounds(xy) and fld.containing(xy) is None
+
+
+def usable_targets(fld: ObstacleField, pts: Sequence[XY]) -> list[bool]:
+    """:func:`usable_target` of every point, the zone test in one vectorised query
+    (``inside_any``: the same test as ``containing``)."""
+    inside = fld.inside_any(np.asarray(pts, dtype=np.float64).reshape(-1, 2)).tolist()
+    return [fld.in_bounds(xy) and not ins for xy, ins in zip(pts, inside, strict=True)]
 
 
 def plan(problem: Problem) -> Plan:
@@ -290,9 +354,8 @@ def plan_on(problem: Problem, fld: ObstacleField) -> Plan:
     n = stops.n
     s_id, f_id = n, n + 1
     skip = set(problem.skip)
-    unreachable = [i for i, t in enumerate(problem.targets)
-                   if i not in skip and not usable_target(fld, t)]
-    final_ok = usable_target(fld, problem.final)
+    *usable, final_ok = usable_targets(fld, [*problem.targets, problem.final])
+    unreachable = [i for i in range(n) if i not in skip and not usable[i]]
     candidates = [i for i in range(n) if i not in unreachable and i not in skip]
     # Reachable iff in the same connected piece of free space as the start.
     home = fld.home_region(begin)
@@ -321,21 +384,24 @@ REPAIR_GRAPH_MIN_WORK = 50
 REPAIR_GRAPH_PINCHED_CORNERS = 200
 
 
-def _lazy_work(fld: ObstacleField, legs: list[tuple[XY, XY]]) -> int:
+def _lazy_work(fld: ObstacleField, legs: list[tuple[XY, XY]],
+               hit: set[int] | None = None) -> int:
     """The lazy router's first-round work on these legs (see ``REPAIR_GRAPH_MIN_WORK``):
-    on the components their straight segments meet, closed under pinches; above the
-    threshold whenever many corners belong to pinched zones (a detour meeting one pulls in
-    its whole group)."""
+    on the components their straight segments meet (``hit``, if known already), closed
+    under pinches; above the threshold whenever many corners belong to pinched zones (a
+    detour meeting one pulls in its whole group)."""
     if not legs:
         return 0
     pinched = sum(len(fld.comp_corners[c]) for c, nb in enumerate(fld.pinch_neighbours) if nb)
     if pinched > REPAIR_GRAPH_PINCHED_CORNERS:
         return REPAIR_GRAPH_MIN_WORK + 1
-    p = np.array([a for a, _ in legs], dtype=np.float64)
-    q = np.array([b for _, b in legs], dtype=np.float64)
-    none = np.full(len(legs), -1, dtype=np.intp)
-    _, comps = fld.blocking(p, q, none, none)
-    closure = fld.pinch_closure({int(c) for c in comps})
+    if hit is None:
+        p = np.array([a for a, _ in legs], dtype=np.float64)
+        q = np.array([b for _, b in legs], dtype=np.float64)
+        none = np.full(len(legs), -1, dtype=np.intp)
+        _, comps = fld.blocking(p, q, none, none)
+        hit = {int(c) for c in comps}
+    closure = fld.pinch_closure(hit)
     corners = sum(len(fld.comp_corners[c]) for c in closure)
     edges = sum(int(fld.comp_edge_count[c]) for c in closure)
     # its first round tests every corner pair against these components' edges
@@ -404,7 +470,7 @@ def _order(problem: Problem, fld: ObstacleField, stops: _Stops, cand: list[int],
     # choice as with the exact count: the test below only grows with the count).
     hs = horizons(occluders_of(fld), np.asarray(stops.xy, dtype=np.float64))
     proved = proved_blocked_pairs(fld, xy_arr, hs[ids])
-    if proved >= GRAPH_MIN_BLOCKED_PAIRS and graph_is_cheap(fld, proved):
+    if proved >= GRAPH_MIN_BLOCKED_PAIRS and _graph_cheap(fld, proved):
         stops.use_graph(proved, hs)
     else:
         iu, ju = np.triu_indices(len(ids), k=1)
