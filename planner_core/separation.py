@@ -655,56 +655,86 @@ class Approach:
     vertical_m: float
 
 
+def _at_many(p: NDArray[np.float64], t: NDArray[np.float64]) -> NDArray[np.float64]:
+    """:meth:`Trajectory.at` of ``p`` at every time of ``t`` (each within ``p``'s span), as an
+    (m, 3) array: the same segment choice and the same arithmetic, value for value."""
+    n = len(p)
+    if n == 1:
+        return np.repeat(p[:1, 1:], len(t), axis=0)
+    k = np.clip(np.searchsorted(p[:, 0], t, side="right") - 1, 0, n - 1)
+    last = k == n - 1
+    j = np.minimum(k, n - 2)
+    t0, t1 = p[j, 0], p[j + 1, 0]
+    span = t1 - t0
+    w = np.zeros(len(t))
+    np.divide(t - t0, span, out=w, where=span > 0)
+    q: NDArray[np.float64] = p[j, 1:] + w[:, None] * (p[j + 1, 1:] - p[j, 1:])
+    q[last] = p[n - 1, 1:]
+    return q
+
+
 def closest_approach(a: Trajectory, b: Trajectory, vertical_m: float = 15.0) -> Approach | None:
-    """Exact closest approach over ``[max(starts), min(ends)]`` (None: never both airborne)."""
+    """Exact closest approach over ``[max(starts), min(ends)]`` (None: never both airborne).
+
+    The common time is cut at every vertex time of either track; on each piece both move
+    linearly, so the relative position is ``r0 + w dr`` (``w`` in [0, 1]) and each minimum is a
+    1-D quadratic's, in closed form: the 3-D distance's, and the horizontal one's on the
+    sub-piece where ``|dz| <= V`` (dz is linear there too). All pieces are solved at once as
+    arrays (the per-piece arithmetic is the scalar loop's, kept in the tests as the reference);
+    the first piece attaining the minimum distance gives ``t_s``.
+    """
     lo, hi = max(a.t_start, b.t_start), min(a.t_end, b.t_end)
     if lo > hi:
         return None
     ts = np.unique(np.concatenate([a.points[:, 0], b.points[:, 0], [lo, hi]]))
     ts = ts[(ts >= lo) & (ts <= hi)]
-    best_d, best_t = math.inf, lo
-    best_h = math.inf
     v = max(vertical_m - _EPS_M, 0.0)
 
-    def rel(t: float) -> NDArray[np.float64]:
-        pa, pb = a.at(t), b.at(t)
-        assert pa is not None and pb is not None
-        out: NDArray[np.float64] = np.array(pa) - np.array(pb)
+    def rel(t: NDArray[np.float64]) -> NDArray[np.float64]:
+        out: NDArray[np.float64] = _at_many(a.points, t) - _at_many(b.points, t)
         return out
 
-    # Right after a breakpoint the motion is that of the next segment; ``at`` picks the segment
-    # starting at a breakpoint, so evaluating both ends of each interval through ``at`` of its
-    # midpoint keeps a zero-duration jump (none in built trajectories) out of the interval.
-    for k in range(max(len(ts) - 1, 1)):
-        t0 = float(ts[k])
-        t1 = float(ts[k + 1]) if len(ts) > 1 else t0
+    if len(ts) > 1:
+        t0, t1 = ts[:-1], ts[1:]
         r0 = rel(t0)
-        r1 = rel(t1)
-        if t1 > t0:
-            mid = rel(0.5 * (t0 + t1))
-            vel = 2.0 * (mid - r0) / (t1 - t0)
-            r1 = r0 + vel * (t1 - t0)
-        dr = r1 - r0
-        den = float(dr @ dr)
-        w = 0.0 if den <= 0 else min(max(-float(r0 @ dr) / den, 0.0), 1.0)
-        r = r0 + w * dr
-        d = float(np.sqrt(r @ r))
-        if d < best_d:
-            best_d, best_t = d, t0 + w * (t1 - t0)
-        # Horizontal minimum where |dz| <= V: dz is linear on [t0, t1] -> a sub-interval.
-        z0, dz = float(r0[2]), float(dr[2])
-        if dz == 0:
-            wlo, whi = (0.0, 1.0) if abs(z0) <= v else (1.0, 0.0)
-        else:
-            w1, w2 = (-v - z0) / dz, (v - z0) / dz
-            wlo, whi = max(min(w1, w2), 0.0), min(max(w1, w2), 1.0)
-        if wlo <= whi:
-            q0 = r0[:2] + wlo * dr[:2]
-            dq = (whi - wlo) * dr[:2]
-            den2 = float(dq @ dq)
-            w2_ = 0.0 if den2 <= 0 else min(max(-float(q0 @ dq) / den2, 0.0), 1.0)
-            q = q0 + w2_ * dq
-            best_h = min(best_h, float(np.sqrt(q @ q)))
-    at_best = rel(best_t)
+        # Right after a breakpoint the motion is that of the next segment (``at`` picks the
+        # segment starting at a breakpoint): the piece's velocity comes from its midpoint, so a
+        # zero-duration jump (none in built trajectories) stays out of the piece.
+        dt = (t1 - t0)[:, None]
+        vel = 2.0 * (rel(0.5 * (t0 + t1)) - r0) / dt
+        dr = r0 + vel * dt - r0
+    else:
+        t0 = t1 = ts
+        r0 = rel(ts)
+        dr = np.zeros_like(r0)
+    den = np.einsum("ij,ij->i", dr, dr)
+    w = np.zeros(len(t0))
+    np.divide(-np.einsum("ij,ij->i", r0, dr), den, out=w, where=den > 0)
+    w = np.minimum(np.maximum(w, 0.0), 1.0)
+    r = r0 + w[:, None] * dr
+    d = np.sqrt(np.einsum("ij,ij->i", r, r))
+    k = int(np.argmin(d))
+    best_d, best_t = float(d[k]), float(t0[k] + w[k] * (t1[k] - t0[k]))
+    # Horizontal minimum where |dz| <= V: dz is linear on each piece -> a sub-piece [wlo, whi].
+    z0, dz = r0[:, 2], dr[:, 2]
+    flat = dz == 0
+    safe = np.where(flat, 1.0, dz)
+    w1, w2 = (-v - z0) / safe, (v - z0) / safe
+    inside = np.abs(z0) <= v
+    wlo = np.where(flat, np.where(inside, 0.0, 1.0), np.maximum(np.minimum(w1, w2), 0.0))
+    whi = np.where(flat, np.where(inside, 1.0, 0.0), np.minimum(np.maximum(w1, w2), 1.0))
+    ok = wlo <= whi
+    best_h = math.inf
+    if np.any(ok):
+        q0 = r0[ok, :2] + wlo[ok, None] * dr[ok, :2]
+        dq = (whi[ok] - wlo[ok])[:, None] * dr[ok, :2]
+        den2 = np.einsum("ij,ij->i", dq, dq)
+        w2_ = np.zeros(len(q0))
+        np.divide(-np.einsum("ij,ij->i", q0, dq), den2, out=w2_, where=den2 > 0)
+        w2_ = np.minimum(np.maximum(w2_, 0.0), 1.0)
+        q = q0 + w2_[:, None] * dq
+        best_h = float(np.sqrt(np.einsum("ij,ij->i", q, q)).min())
+    at_a, at_b = a.at(best_t), b.at(best_t)
+    assert at_a is not None and at_b is not None
     return Approach(distance_m=best_d, t_s=best_t, horizontal_m=best_h,
-                    vertical_m=abs(float(at_best[2])))
+                    vertical_m=abs(at_a[2] - at_b[2]))
