@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import logging
 import queue
+import random
 import threading
 import time
 import uuid
@@ -77,6 +78,46 @@ class MapServiceError(NoAnswerError, RuntimeError):
     """The map service answered with an error instead of a reply message."""
 
 
+class MapServiceTimeout(MapServiceError):
+    """Zenoh's own "Timeout" reply: the query was routed, no answer came within its timeout
+    (a subclass of :class:`MapServiceError`, which is what it was raised as before)."""
+
+
+class Backoff:
+    """How a client waits between tries of a query that failed (a fleet of agents starting).
+
+    The pause starts at ``first_s`` and doubles with each failure up to ``cap_s``; each pause
+    is drawn uniformly from [half, all] of it (jitter), so hundreds of agents that failed
+    together do not ask again together. After a :class:`MapServiceTimeout` the query's timeout
+    doubles too, up to ``max_factor`` times ``timeout_s``: a slow service's answer in flight is
+    waited for instead of being asked for again (the service answers every query it got, also
+    those whose querier gave up). :meth:`reset` after a success. ``rng``: for tests.
+    """
+
+    def __init__(self, timeout_s: float, first_s: float = 0.2, cap_s: float = 2.0,
+                 max_factor: float = 4.0, rng: random.Random | None = None) -> None:
+        self.base_timeout_s = timeout_s
+        self.first_s = first_s
+        self.cap_s = cap_s
+        self.max_factor = max_factor
+        self._rng = rng or random.Random()
+        self.pauses: list[float] = []  # drawn so far (reports and tests)
+        self.reset()
+
+    def reset(self) -> None:
+        self.timeout_s = self.base_timeout_s
+        self._pause_s = self.first_s
+
+    def failed(self, error: BaseException) -> float:
+        """The pause before the next try (seconds); grows the timeout after a timeout."""
+        if isinstance(error, MapServiceTimeout):
+            self.timeout_s = min(2.0 * self.timeout_s, self.max_factor * self.base_timeout_s)
+        pause = self._rng.uniform(0.5, 1.0) * self._pause_s
+        self._pause_s = min(2.0 * self._pause_s, self.cap_s)
+        self.pauses.append(pause)
+        return pause
+
+
 class MapClient:
     """Requests to a fleet's map service.
 
@@ -102,20 +143,28 @@ class MapClient:
         return (keys.map_edit_by(self.fleet, self.operator) if self.operator
                 else keys.map_edit(self.fleet))
 
-    def _query(self, key: str, payload: bytes | None = None) -> bytes:
+    def _query(self, key: str, payload: bytes | None = None,
+               timeout_s: float | None = None) -> bytes:
         """Ask ``key``; a payload is always an edit request, sent with that JSON encoding."""
+        timeout_s = self.timeout_s if timeout_s is None else timeout_s
         if payload is None:
-            replies = self.session.get(key, timeout=self.timeout_s)
+            replies = self.session.get(key, timeout=timeout_s)
         else:
-            replies = self.session.get(key, payload=payload, timeout=self.timeout_s,
+            replies = self.session.get(key, payload=payload, timeout=timeout_s,
                                        encoding=json_encoding("edit_request"))
         for reply in replies:
             if reply.ok is not None:
                 return reply.ok.payload.to_bytes()
             if reply.err is not None:
-                raise MapServiceError(reply.err.payload.to_string())
+                text = reply.err.payload.to_string()
+                if text == "Timeout":  # Zenoh's, not the service's
+                    raise MapServiceTimeout(
+                        f"no answer on {key} within {timeout_s:g} s (Zenoh: Timeout)")
+                raise MapServiceError(text)
+        # No reply and no timeout: nothing on the bus took the query (no map service, or this
+        # session has not yet heard of its queryable)
         raise MapServiceUnreachable(
-            f"no map service answered on {key} within {self.timeout_s:g} s"
+            f"no map service answered on {key} within {timeout_s:g} s"
         )
 
     def send_raw(self, payload: bytes) -> EditReply:
@@ -147,11 +196,13 @@ class MapClient:
         """All ``ops`` atomically under one new revision, or none of them."""
         return self.edit(ops)
 
-    def snapshot(self) -> MapSnapshot:
-        return MapSnapshot.model_validate_json(self._query(keys.map_snapshot(self.fleet)))
+    def snapshot(self, timeout_s: float | None = None) -> MapSnapshot:
+        return MapSnapshot.model_validate_json(
+            self._query(keys.map_snapshot(self.fleet), timeout_s=timeout_s))
 
-    def status(self) -> MapStatus:
-        return MapStatus.model_validate_json(self._query(keys.map_status(self.fleet)))
+    def status(self, timeout_s: float | None = None) -> MapStatus:
+        return MapStatus.model_validate_json(
+            self._query(keys.map_status(self.fleet), timeout_s=timeout_s))
 
     def answers(self) -> bool:
         """Whether the map service answers a status query now."""
@@ -171,16 +222,22 @@ class MapClient:
         check = self.wait_for_area(stop, poll_s)
         return None if check is None else check.frame
 
-    def wait_for_area(self, stop: threading.Event, poll_s: float = 0.2) -> AreaCheck | None:
-        """Poll until the service answers with the operating area (origin, radius): the
-        check every role applies to its inputs; None if ``stop`` is set."""
+    def wait_for_area(self, stop: threading.Event, poll_s: float = 0.2,
+                      backoff: Backoff | None = None) -> AreaCheck | None:
+        """Ask until the service answers with the operating area (origin, radius): the
+        check every role applies to its inputs; None if ``stop`` is set. Between tries it
+        backs off (:class:`Backoff`: from ``poll_s``, jittered, the timeout growing after a
+        timeout): at 100 UAVs, 200 agents asking every 0.2 s kept the router and the map
+        service busy with queries whose askers had already given up."""
+        retry = backoff or Backoff(self.timeout_s, first_s=poll_s)
         while not stop.is_set():
             try:
-                return AreaCheck(self.status().area)
+                return AreaCheck(self.status(retry.timeout_s).area)
             except (MapServiceUnreachable, MapServiceError, ValidationError,
                     GeodesyError) as error:
-                log.info("waiting for the map service: %s", error)
-                stop.wait(poll_s)
+                pause = retry.failed(error)
+                log.info("waiting for the map service: %s (again in %.2f s)", error, pause)
+                stop.wait(pause)
         return None
 
     def is_alive(self) -> bool:
@@ -233,6 +290,9 @@ class MapSubscriber:
         self._session = session
         self.fleet = keys.check_chunk(fleet)
         self._client = MapClient(session, fleet, timeout_s)
+        #: pauses between failed snapshot reads (a change event still wakes the worker)
+        self._resync_backoff = Backoff(timeout_s, first_s=_RESYNC_RETRY_S)
+        self._resync_wait_s = _RESYNC_RETRY_S
         self._on_update = on_update
         self._fault_drop = fault_drop
         self._audit_period_s = audit_period_s
@@ -320,7 +380,7 @@ class MapSubscriber:
                 self._resync()
             try:
                 what, payload = self._events.get(
-                    timeout=_RESYNC_RETRY_S if self._needs_resync else self._audit_period_s
+                    timeout=self._resync_wait_s if self._needs_resync else self._audit_period_s
                 )
             except queue.Empty:
                 self._audit()
@@ -432,11 +492,16 @@ class MapSubscriber:
                 log.exception("on_update callback failed")
 
     def _resync(self) -> None:
+        retry = self._resync_backoff
         try:
-            snapshot = self._client.snapshot()
+            snapshot = self._client.snapshot(retry.timeout_s)
         except (MapServiceUnreachable, MapServiceError, ValidationError) as error:
-            log.info("snapshot not available yet: %s", error)
+            self._resync_wait_s = retry.failed(error)
+            log.info("snapshot not available yet: %s (again in %.2f s)", error,
+                     self._resync_wait_s)
             return
+        retry.reset()
+        self._resync_wait_s = _RESYNC_RETRY_S
         self._needs_resync = False
         self.resync_count += 1
         self._publish_state(MapState.from_snapshot(snapshot), None)
