@@ -214,3 +214,46 @@ def test_an_edit_that_raises_fails_alone_and_leaves_nothing_uncommitted(
                                                 ops=[AddOp(zone=circle_zone("b"))]))
         assert retry.accepted and retry.revision == 3
     service._store.close()
+
+
+class _Publisher:
+    """The advanced publisher's one method the service calls; ``fail_at``: the revision whose
+    ``put`` raises (as a Zenoh ``ZError`` would while the session closes)."""
+
+    def __init__(self, fail_at: int | None) -> None:
+        self.fail_at = fail_at
+        self.published: list[int] = []
+
+    def put(self, payload: bytes) -> None:
+        from fleet.contract.messages import MapChange
+
+        revision = MapChange.model_validate_json(payload).revision
+        if revision == self.fail_at:
+            raise RuntimeError("session closing")
+        self.published.append(revision)
+
+
+@pytest.mark.parametrize("fault", [None, "publish", "transition"])
+def test_a_failure_after_the_commit_leaves_the_edits_accepted(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, fault: str | None
+) -> None:
+    """Review7 #20: once the group is committed, a failing ``put`` (of revision 2 of 3) or a
+    failing next-validity computation does not report the durable edits as internal errors;
+    the other changes are still published. Twin (None): the same group, nothing failing."""
+    service = _service(tmp_path / "z.db")
+    publisher = _Publisher(2 if fault == "publish" else None)
+    service._publisher = publisher  # type: ignore[assignment]
+    if fault == "transition":
+        def broken(zones: object = None) -> None:
+            raise ValueError("a validity bug")
+
+        monkeypatch.setattr(service, "_next_transition", broken)
+    replies = service.handle_edit_group([
+        EditRequest(request_id=f"r{i}", ops=[AddOp(zone=circle_zone(z))])
+        for i, z in enumerate("abc")])
+    assert [(r.accepted, r.revision) for r in replies] == [(True, 1), (True, 2), (True, 3)]
+    assert publisher.published == ([1, 3] if fault == "publish" else [1, 2, 3])
+    assert service._store.load().revision == 3 == service.revision
+    if fault == "transition":  # looked at again later, not never
+        assert service._next_transition_at is not None
+    service._store.close()

@@ -409,15 +409,27 @@ class MapService:
             self._reload()
             return False
         self._snapshot_cache = None
-        if any(change.cause is ChangeCause.VALIDITY for change in changes):
-            self._next_transition_at = self._next_transition()
-        else:
-            upserted = [zone for change in changes for zone in change.upserted]
-            self._next_transition_at = _earliest(self._next_transition_at,
-                                                 self._next_transition(upserted))
+        # Durable from here: nothing below may turn the accepted replies into errors (review7
+        # #20). A failure is logged; a change not published is a gap its subscribers fill from
+        # the heartbeat and the snapshot.
+        try:
+            if any(change.cause is ChangeCause.VALIDITY for change in changes):
+                self._next_transition_at = self._next_transition()
+            else:
+                upserted = [zone for change in changes for zone in change.upserted]
+                self._next_transition_at = _earliest(self._next_transition_at,
+                                                     self._next_transition(upserted))
+        except Exception:
+            log.exception("revisions %d..%d committed; their next validity time failed "
+                          "(looked at again in %s)", changes[0].revision, changes[-1].revision,
+                          _RETRY_AFTER_FAILURE)
+            self._next_transition_at = self._clock() + _RETRY_AFTER_FAILURE
         if self._publisher is not None:
             for change in changes:
-                self._publisher.put(to_json_bytes(change))
+                try:
+                    self._publisher.put(to_json_bytes(change))
+                except Exception:
+                    log.exception("revision %d committed but not published", change.revision)
         return True
 
     def _reload(self) -> None:
