@@ -257,3 +257,49 @@ def test_a_failure_after_the_commit_leaves_the_edits_accepted(
     if fault == "transition":  # looked at again later, not never
         assert service._next_transition_at is not None
     service._store.close()
+
+
+@pytest.mark.parametrize("failing", [1, None], ids=["half-applied-raises", "all-good"])
+def test_an_edit_that_raises_half_applied_is_undone_zone_for_zone(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, failing: int | None
+) -> None:
+    """Review7 #21: the undo saves only the ids the change touches. The 2nd of 3 edits
+    (replace a, remove b) raises *after* ``apply_change`` changed memory: a's old version, b and
+    both activities come back exactly, the 1st and 3rd are committed, and memory equals the
+    store. Twin: the same three edits, none raising."""
+    import fleet.services.mapservice as mapservice
+
+    service = _service(tmp_path / "z.db")
+    assert service.handle_edit(EditRequest(ops=[AddOp(zone=circle_zone("a")),
+                                                AddOp(zone=square_zone("b", 900))])).accepted
+    before = {z.id: z for z in service.snapshot().zones}
+    real = mapservice.apply_change
+    calls = []
+
+    def apply_change(*args: object) -> None:
+        real(*args)  # type: ignore[arg-type]
+        calls.append(1)
+        if len(calls) - 1 == failing:
+            raise ValueError("a bug after the zones were changed")
+
+    monkeypatch.setattr(mapservice, "apply_change", apply_change)
+    replies = service.handle_edit_group([
+        EditRequest(request_id="r0", ops=[AddOp(zone=circle_zone("c", 2000))]),
+        EditRequest(request_id="r1", ops=[ReplaceOp(zone=circle_zone("a", 50)),
+                                          RemoveOp(zone_id="b")]),
+        EditRequest(request_id="r2", ops=[AddOp(zone=circle_zone("d", -2000))])])
+    snapshot = service.snapshot()
+    zones = {z.id: z for z in snapshot.zones}
+    if failing is None:
+        assert [(r.accepted, r.revision) for r in replies] == [(True, 2), (True, 3), (True, 4)]
+        assert sorted(zones) == ["a", "c", "d"] and zones["a"] != before["a"]
+    else:
+        assert [(r.accepted, r.revision) for r in replies] == [(True, 2), (False, 2),
+                                                               (True, 3)]
+        assert sorted(zones) == ["a", "b", "c", "d"]
+        assert zones["a"] == before["a"] and zones["b"] == before["b"]
+        assert {"a", "b"} <= set(snapshot.active_zone_ids)
+    stored = service._store.load()
+    assert (snapshot.revision, snapshot.digest) == (stored.revision, stored.digest)
+    assert stored.zones == zones and set(stored.active_ids) == set(snapshot.active_zone_ids)
+    service._store.close()

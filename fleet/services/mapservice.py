@@ -74,6 +74,8 @@ def _earliest(first: datetime | None, second: datetime | None) -> datetime | Non
 
 
 Clock = Callable[[], datetime]
+#: The zones (None: absent) and the active ids among the ids a change touches, before it.
+_Saved = tuple[dict[str, Zone | None], set[str]]
 _MAX_IDLE_WAIT_S = 0.25
 _RETRY_AFTER_FAILURE = timedelta(seconds=1)
 #: How many accepted request ids the service remembers to recognise retries (ordered dict).
@@ -328,18 +330,22 @@ class MapService:
                     message=f"request id {request_id!r} was accepted at revision "
                     f"{self._accepted_requests[request_id]} with other operations; "
                     "a new edit needs a new request id")
-            undo = (dict(self._zones), set(self._active), self._revision, self._digest)
+            undo_revision, undo_digest = self._revision, self._digest
+            saved: _Saved | None = None  # what _stage changes, saved just before it
             try:
                 outcome = (request if isinstance(request, Rejection)
                            else apply_request(self._zones, request, self.config.area))
                 change = (None if isinstance(outcome, Rejection)
                           else self._edit_change(outcome, request_id))
                 if change is not None:
+                    saved = self._save_touched(change)
                     self._stage(change)
             except Exception as error:  # a bug on this request: it alone fails, in memory too
                 log.exception("edit %r failed", request_id)
-                self._zones, self._active, self._revision, self._digest = undo
-                if self._accepted_requests.get(request_id) == undo[2] + 1:  # staged
+                if saved is not None:
+                    self._restore(saved)
+                self._revision, self._digest = undo_revision, undo_digest
+                if self._accepted_requests.get(request_id) == undo_revision + 1:  # staged
                     del self._accepted_requests[request_id]
                 outcome = Rejection(code=RejectionCode.INTERNAL,
                                     message=f"internal error: {error}; nothing changed")
@@ -385,6 +391,23 @@ class MapService:
             upserted=upserted, removed=removed, activated=sorted(active_now - was_active),
             deactivated=sorted(was_active - active_now),
         ))
+
+    def _save_touched(self, change: MapChange) -> _Saved:
+        """The zones and activity of the ids ``change`` touches (the undo of :meth:`_stage`:
+        proportional to the change, not to the zone set; review7 #21)."""
+        ids = ({zone.id for zone in change.upserted} | set(change.removed)
+               | set(change.activated) | set(change.deactivated))
+        return {i: self._zones.get(i) for i in ids}, {i for i in ids if i in self._active}
+
+    def _restore(self, saved: _Saved) -> None:
+        zones, active = saved
+        for zone_id, zone in zones.items():
+            if zone is None:
+                self._zones.pop(zone_id, None)
+            else:
+                self._zones[zone_id] = zone
+        self._active.difference_update(zones)
+        self._active.update(active)
 
     def _stage(self, change: MapChange) -> None:
         """Apply in memory only; :meth:`_commit_staged` makes it durable (or undoes it)."""
