@@ -66,15 +66,17 @@ def scripted(session: zenoh.Session) -> Iterator[Callable[[str, list[str], bytes
     once without a reply), ``hold`` (kept unanswered: the querier's Zenoh times out), then
     ``answer`` for every later one. Yields the queries it saw (held ones included)."""
     declared: list[zenoh.Queryable[None]] = []
-    seen: list[zenoh.Query] = []
+    every: list[zenoh.Query] = []
 
     def make(key: str, script: list[str], body: bytes) -> list[zenoh.Query]:
         lock = threading.Lock()
+        seen: list[zenoh.Query] = []
 
         def on_query(query: zenoh.Query) -> None:
             with lock:
                 step = script[len(seen)] if len(seen) < len(script) else "answer"
                 seen.append(query)
+                every.append(query)
             if step == "answer":
                 with query:
                     query.reply(key, body)
@@ -87,7 +89,7 @@ def scripted(session: zenoh.Session) -> Iterator[Callable[[str, list[str], bytes
     yield make
     for q in declared:
         q.undeclare()
-    for query in seen:  # finalise the held ones
+    for query in every:  # finalise the held ones
         with contextlib.suppress(Exception):  # already finalised
             query.drop()
 
@@ -121,11 +123,19 @@ def test_wait_for_area_answered_at_once_does_not_pause(session, fleet_name, serv
 @pytest.mark.parametrize("script", [["drop", "hold"], []], ids=["after-two-failures", "at-once"])
 def test_the_subscribers_snapshot_read_backs_off_then_holds_the_map(session, fleet_name,
                                                                    service, scripted, script):
+    """No change stream on this bus: the status (revision 1) cannot be reached from the
+    changes heard, so the snapshot is read, with the scripted failures first."""
+    from fleet.contract.messages import AddOp, EditRequest, to_json_bytes
+    from tests.conftest import circle_zone
+
+    assert service.handle_edit(EditRequest(ops=[AddOp(zone=circle_zone("a"))])).accepted
+    scripted(keys.map_status(fleet_name), [], to_json_bytes(service.status()))
     seen = scripted(keys.map_snapshot(fleet_name), script, service.snapshot_bytes())
     with MapSubscriber(session, fleet_name, timeout_s=0.3) as sub:
-        assert sub.wait_for_revision(0, 20.0)
-        assert sub.state.digest == service.snapshot().digest
+        assert sub.wait_for_revision(1, 20.0)
+        assert sub.state.digest == service.snapshot().digest and set(sub.state.zones) == {"a"}
         pauses = list(sub._resync_backoff.pauses)
+        assert (sub.snapshot_count, sub.catch_up_count) == (1, 0)
     assert len(seen) == len(script) + 1
     assert len(pauses) == len(script)
     assert all(p <= 2.0 for p in pauses)

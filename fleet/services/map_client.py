@@ -10,6 +10,11 @@ Both take an open Zenoh session and a fleet name; neither owns the session.
 3. changes are applied strictly in order (``previous_revision == state.revision``); on a gap,
    a Zenoh sample-miss notice, or a (re)appearing map service, it re-reads the snapshot and
    then applies the buffered changes that follow it;
+3a. a resync first asks the service's status (a small reply): when the changes heard (a late
+   joiner's history from the advanced publisher's cache) lead from the held state, or from the
+   empty map at revision 0, to the status's revision and digest, they are applied and the
+   snapshot is not read (``catch_up_count``); otherwise the snapshot is read
+   (``snapshot_count``);
 3b. when no change arrived for ``audit_period_s``, it asks the service's status and, if the
    service is ahead, gives the change stream ``AUDIT_GRACE_S`` to deliver the missing changes
    (a change committed just before the status answer is usually still in flight) before it
@@ -305,7 +310,9 @@ class MapSubscriber:
         self._thread = threading.Thread(target=self._run, name="map-subscriber", daemon=True)
         self._declared: list[object] = []
         self._applied: dict[int, str] = {}  # revision → digest of what was applied there
-        self.resync_count = 0
+        self.resync_count = 0  # snapshot re-reads and catch-ups (:meth:`_catch_up`)
+        self.catch_up_count = 0  # resyncs from the changes heard, without the snapshot
+        self.snapshot_count = 0
         self.applied_count = 0
         self.miss_count = 0
         self.rejected_count = 0
@@ -491,9 +498,88 @@ class MapSubscriber:
             except Exception:
                 log.exception("on_update callback failed")
 
+    def _take_queued(self) -> None:
+        """Handle the events already queued (the history a late joiner was sent), not waiting."""
+        while True:
+            try:
+                what, payload = self._events.get_nowait()
+            except queue.Empty:
+                return
+            if what == "stop":
+                self._events.put((what, payload))
+                return
+            self._handle(what, payload)
+
+    def _catch_up(self) -> bool:
+        """Resync without the snapshot when the changes heard lead from the held state (the
+        empty map at revision 0, if none is held yet) to the service's revision and digest, as
+        its status (a small reply) gives them: a late joiner's advanced-subscriber history
+        usually holds every change. The digest chain makes the result the service's state at
+        that revision, exactly what its snapshot would be. False: not so, read the snapshot.
+
+        At 100 UAVs, 200 agents each read the 90 KB snapshot right after their history had
+        brought them the same zones; the router could not carry it in time (issue 17)."""
+        status = self._client.status(self._resync_backoff.timeout_s)
+        self._take_queued()
+        held = self._state if self._state.revision >= 0 else MapState(0, {}, frozenset(),
+                                                                      map_digest.GENESIS)
+        if status.revision < held.revision:  # the service's database was replaced
+            return False
+        # a joiner's history may still be in flight; after a gap, a missing change is lost
+        deadline = time.monotonic() + (AUDIT_GRACE_S if self._state.revision < 0 else 0.0)
+        while True:
+            chain = self._chain_to(held, status.revision)
+            remaining = deadline - time.monotonic()
+            if chain is not None or remaining <= 0 or self._stop.is_set():
+                break
+            try:
+                what, payload = self._events.get(timeout=remaining)
+            except queue.Empty:
+                break
+            if what == "stop":
+                self._events.put((what, payload))
+                break
+            self._handle(what, payload)
+        revision, digest = (chain[-1].revision, chain[-1].digest) if chain else \
+            (held.revision, held.digest)
+        if chain is None or digest != status.digest:
+            return False
+        zones, active = dict(held.zones), set(held.active_zone_ids)
+        for change in chain:
+            apply_change(zones, active, change)
+            del self._buffer[change.revision]
+        self._needs_resync = False
+        self.catch_up_count += 1
+        # one update, as a snapshot's: the whole state at once
+        self._publish_state(MapState(revision, MappingProxyType(zones), frozenset(active),
+                                     digest), None)
+        self._drain_buffer()
+        if self._buffer:  # what remains does not follow: a gap
+            self._needs_resync = True
+        return True
+
+    def _chain_to(self, held: MapState, revision: int) -> list[MapChange] | None:
+        """The buffered changes that lead from ``held`` to ``revision``, each chaining onto the
+        one before (None: one is missing or does not chain)."""
+        chain: list[MapChange] = []
+        at, digest = held.revision, held.digest
+        while at < revision:
+            change = self._buffer.get(at + 1)
+            if (change is None or change.previous_revision != at
+                    or not map_digest.chains(digest, change)):
+                return None
+            chain.append(change)
+            at, digest = change.revision, change.digest
+        return chain
+
     def _resync(self) -> None:
         retry = self._resync_backoff
         try:
+            if self._catch_up():
+                retry.reset()
+                self._resync_wait_s = _RESYNC_RETRY_S
+                self.resync_count += 1
+                return
             snapshot = self._client.snapshot(retry.timeout_s)
         except (MapServiceUnreachable, MapServiceError, ValidationError) as error:
             self._resync_wait_s = retry.failed(error)
@@ -504,6 +590,7 @@ class MapSubscriber:
         self._resync_wait_s = _RESYNC_RETRY_S
         self._needs_resync = False
         self.resync_count += 1
+        self.snapshot_count += 1
         self._publish_state(MapState.from_snapshot(snapshot), None)
         self._drain_buffer()
         # Whatever is left arrived before the snapshot was taken yet does not follow it: only

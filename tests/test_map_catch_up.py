@@ -1,0 +1,54 @@
+"""A late joiner whose change history reaches the service's revision and digest joins without
+the snapshot (issue 17: 200 agents each read a 90 KB snapshot right after the history had
+brought them the same zones). Real router, real map service, real advanced publisher cache.
+Twins: a history with a hole (a change lost on the way) still ends in the service's state,
+through the snapshot; and an empty map joins from the genesis digest."""
+
+from __future__ import annotations
+
+import zenoh
+
+from fleet.contract.messages import MapChange
+from fleet.services.map_client import MapClient, MapSubscriber
+from tests.conftest import MapServiceRunner
+from tests.test_mapservice_recovery import _assert_same_as_service, _edits
+
+
+def test_a_late_joiner_with_the_whole_history_reads_no_snapshot(
+        map_service: MapServiceRunner, map_client: MapClient, session: zenoh.Session) -> None:
+    _edits(map_client, 12)  # adds, replaces and removes: revisions 1..12
+    with MapSubscriber(session, map_client.fleet) as subscriber:
+        assert subscriber.wait_for_revision(12, 20)
+        _assert_same_as_service(subscriber.state, map_client)
+        assert subscriber.state.digest == map_client.status().digest
+        assert (subscriber.catch_up_count, subscriber.snapshot_count) == (1, 0)
+
+
+def test_a_late_joiner_missing_a_change_of_its_history_reads_the_snapshot(
+        map_service: MapServiceRunner, map_client: MapClient, session: zenoh.Session) -> None:
+    _edits(map_client, 12)
+    dropped: list[int] = []
+
+    def lose_seven(change: MapChange) -> bool:
+        if change.revision == 7 and not dropped:
+            dropped.append(7)
+            return True
+        return False
+
+    with MapSubscriber(session, map_client.fleet, fault_drop=lose_seven) as subscriber:
+        assert subscriber.wait_for_revision(12, 20)
+        _assert_same_as_service(subscriber.state, map_client)
+        assert subscriber.state.digest == map_client.status().digest
+        assert dropped == [7]
+        assert subscriber.snapshot_count >= 1 and subscriber.catch_up_count == 0
+
+
+def test_a_joiner_of_an_empty_map_starts_from_the_genesis_digest(
+        map_service: MapServiceRunner, map_client: MapClient, session: zenoh.Session) -> None:
+    with MapSubscriber(session, map_client.fleet) as subscriber:
+        assert subscriber.wait_for_revision(0, 20)
+        assert subscriber.state.digest == map_client.status().digest
+        assert (subscriber.catch_up_count, subscriber.snapshot_count) == (1, 0)
+        _edits(map_client, 3)  # and follows the stream from there
+        assert subscriber.wait_for_revision(3, 20)
+        _assert_same_as_service(subscriber.state, map_client)
