@@ -139,3 +139,50 @@ def test_the_subscribers_snapshot_read_backs_off_then_holds_the_map(session, fle
     assert len(seen) == len(script) + 1
     assert len(pauses) == len(script)
     assert all(p <= 2.0 for p in pauses)
+
+
+@pytest.mark.parametrize("failing", [8, 0], ids=["snapshot-failing", "answered-at-once"])
+def test_events_do_not_bring_the_next_snapshot_read_forward(session, fleet_name, service,
+                                                            scripted, failing):
+    """Review8 #18: events arriving at 50 Hz (a map heartbeat, a service reappearing) while
+    the snapshot cannot be read do not make the subscriber ask faster than its back-off: the
+    gaps between its snapshot queries add up to at least the pauses it drew. Twin: answered at
+    once, one snapshot query however many events come."""
+    import time
+
+    from fleet.contract.messages import AddOp, EditRequest, to_json_bytes
+    from tests.conftest import circle_zone
+
+    assert service.handle_edit(EditRequest(ops=[AddOp(zone=circle_zone("a"))])).accepted
+    scripted(keys.map_status(fleet_name), [], to_json_bytes(service.status()))
+    arrivals: list[float] = []
+    seen = scripted(keys.map_snapshot(fleet_name), ["drop"] * failing, service.snapshot_bytes())
+    sub = MapSubscriber(session, fleet_name, timeout_s=0.3)
+    sub._resync_backoff = Backoff(0.3, first_s=0.1, cap_s=0.4, rng=random.Random(5))
+    done = threading.Event()
+
+    def storm() -> None:
+        while not done.is_set():
+            sub._events.put(("alive", b""))  # what a reappearing service's token queues
+            if len(seen) > len(arrivals):
+                arrivals.append(time.monotonic())
+            done.wait(0.02)
+
+    thread = threading.Thread(target=storm)
+    with sub:
+        thread.start()
+        try:
+            assert sub.wait_for_revision(1, 30.0)
+            extra = time.monotonic() + 0.5  # the storm goes on a while after the success
+            while time.monotonic() < extra:
+                time.sleep(0.05)
+        finally:
+            done.set()
+            thread.join()
+        pauses = list(sub._resync_backoff.pauses)
+    assert set(sub.state.zones) == {"a"}
+    assert len(seen) == failing + 1 and sub.snapshot_count == 1
+    assert len(pauses) == failing
+    if failing:
+        # each gap follows a pause; the storm thread samples arrivals every 20 ms
+        assert arrivals[failing] - arrivals[0] >= sum(pauses) - 0.02 * (failing + 1)

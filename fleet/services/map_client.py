@@ -297,7 +297,10 @@ class MapSubscriber:
         self._client = MapClient(session, fleet, timeout_s)
         #: pauses between failed snapshot reads (a change event still wakes the worker)
         self._resync_backoff = Backoff(timeout_s, first_s=_RESYNC_RETRY_S)
-        self._resync_wait_s = _RESYNC_RETRY_S
+        #: monotonic time before which no resync is tried (the back-off's pause): events still
+        #: wake the worker and are handled meanwhile, but do not bring the next try forward
+        self._resync_due_at = 0.0
+        self._history_waited = False  # the first resync waits for a joiner's history
         self._on_update = on_update
         self._fault_drop = fault_drop
         self._audit_period_s = audit_period_s
@@ -383,11 +386,12 @@ class MapSubscriber:
 
     def _run(self) -> None:
         while not self._stop.is_set():
-            if self._needs_resync:
+            if self._needs_resync and time.monotonic() >= self._resync_due_at:
                 self._resync()
             try:
                 what, payload = self._events.get(
-                    timeout=self._resync_wait_s if self._needs_resync else self._audit_period_s
+                    timeout=max(self._resync_due_at - time.monotonic(), 0.0)
+                    if self._needs_resync else self._audit_period_s
                 )
             except queue.Empty:
                 self._audit()
@@ -525,8 +529,10 @@ class MapSubscriber:
                                                                       map_digest.GENESIS)
         if status.revision < held.revision:  # the service's database was replaced
             return False
-        # a joiner's history may still be in flight; after a gap, a missing change is lost
-        deadline = time.monotonic() + (AUDIT_GRACE_S if self._state.revision < 0 else 0.0)
+        # a joiner's history may still be in flight at its first try; after a gap, a missing
+        # change is lost
+        deadline = time.monotonic() + (0.0 if self._history_waited else AUDIT_GRACE_S)
+        self._history_waited = True
         while True:
             chain = self._chain_to(held, status.revision)
             remaining = deadline - time.monotonic()
@@ -577,17 +583,17 @@ class MapSubscriber:
         try:
             if self._catch_up():
                 retry.reset()
-                self._resync_wait_s = _RESYNC_RETRY_S
+                self._resync_due_at = 0.0
                 self.resync_count += 1
                 return
             snapshot = self._client.snapshot(retry.timeout_s)
         except (MapServiceUnreachable, MapServiceError, ValidationError) as error:
-            self._resync_wait_s = retry.failed(error)
-            log.info("snapshot not available yet: %s (again in %.2f s)", error,
-                     self._resync_wait_s)
+            pause = retry.failed(error)
+            self._resync_due_at = time.monotonic() + pause
+            log.info("snapshot not available yet: %s (again in %.2f s)", error, pause)
             return
         retry.reset()
-        self._resync_wait_s = _RESYNC_RETRY_S
+        self._resync_due_at = 0.0
         self._needs_resync = False
         self.resync_count += 1
         self.snapshot_count += 1
