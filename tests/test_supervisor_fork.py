@@ -200,7 +200,9 @@ def test_a_bad_request_does_not_end_the_template_and_imports_do_not_reach_the_re
             proc.stdin.write(b"not json\n" + b'{"no": "id"}\n' + json.dumps(good).encode()
                              + b"\n")
             proc.stdin.flush()
-            forked = json.loads(proc.stdout.readline())  # the first reply line: JSON, the fork
+            # the first reply line: JSON, its imports done; then the fork
+            assert json.loads(proc.stdout.readline()) == {"ready": True}
+            forked = json.loads(proc.stdout.readline())
             assert forked["id"] == 7 and forked["pid"] > 0
             assert json.loads(proc.stdout.readline()) == {"exit": forked["pid"], "code": 0}
             assert report(out)["preloaded"] is True  # the valid twin: served, from the template
@@ -336,3 +338,29 @@ def test_a_batch_is_written_to_a_template_whatever_its_pipes_fd(
                                for i, o in enumerate(outs)])
     assert [type(c.proc) for c in children] == [ForkedProcess] * 2 and not template.hung
     assert all(report(o)["ppid"] == template.proc.pid for o in outs)
+
+
+@pytest.mark.parametrize("limit_s", [None, 0.3], ids=["imports-slowly", "past-its-limit"])
+def test_the_fork_deadline_starts_when_the_template_has_imported(
+        tmp_path: Path, sups: list[Supervisor], limit_s: float | None) -> None:
+    """Review7 #18: a new template that takes 2 s to import (more than the 0.5 s fork
+    deadline) still forks the batch sent while it imports: the deadline starts at its
+    ``ready`` line. Twin (``past-its-limit``): a template not ready within its import limit is
+    treated as hung, as before, and the child starts as a fresh interpreter."""
+    (tmp_path / "slow_import.py").write_text("import time\ntime.sleep(2.0)\n")
+    sup = Supervisor(tmp_path / "run", env={"FORK_CHILD_VAR": "from the supervisor",
+                                            "PYTHONPATH": f"{tmp_path}:{REPO}"},
+                     forked={CHILD: (CHILD, "decimal", "slow_import")}, fork_timeout_s=0.5)
+    if limit_s is not None:
+        sup.import_timeout_s = limit_s
+    sups.append(sup)
+    out = tmp_path / "c.json"
+    child = sup.start("c", sup.python_module(CHILD, str(out), "stay"))  # template starts now
+    got = report(out)
+    template = sup.templates[CHILD]
+    if limit_s is None:
+        assert isinstance(child.proc, ForkedProcess) and got["preloaded"]
+        assert template.ready and not template.hung
+    else:
+        assert isinstance(child.proc, subprocess.Popen) and not got["preloaded"]
+        assert template.hung

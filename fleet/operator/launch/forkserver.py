@@ -8,6 +8,7 @@ stdin/stdout, one JSON line per message:
   fork a child that runs ``python -m M args...`` (``runpy``, as ``__main__``), with stdin from
   /dev/null and stdout and stderr appended to ``PATH``, in a session of its own, killed by the
   kernel when this template dies (``PR_SET_PDEATHSIG``); reply ``{"id": N, "pid": PID}``;
+- ``{"ready": true}`` once, when its imports are done;
 - report ``{"exit": PID, "code": C}`` when a child exits (C as ``Popen.returncode``: negative
   for a signal).
 
@@ -112,6 +113,7 @@ def serve(modules: list[str]) -> int:
             traceback.print_exc()
     gc.collect()
     gc.freeze()  # the imported objects: not scanned (nor written) by the children's GC
+    _send({"ready": True})  # the supervisor's fork deadline starts now, not at our start
     template = os.getpid()
     buf = b""
     while True:

@@ -57,6 +57,11 @@ def die_with_parent(parent_pid: int) -> None:
 #: How long the supervisor waits for a template to fork a child before it starts a fresh
 #: interpreter instead (seconds; a template answers in milliseconds).
 FORK_TIMEOUT_S = 30.0
+#: How long a new template may take to import its modules (from its start) before the fork
+#: deadline starts (review7 #18: on 2 loaded cores a planner template's imports, scipy and
+#: shapely, can take longer than FORK_TIMEOUT_S; counted in it, a whole batch fell back to
+#: fresh interpreters and the template was never used again).
+IMPORT_TIMEOUT_S = 120.0
 
 
 class ForkedProcess:
@@ -120,8 +125,12 @@ def _stat_of(pid: int) -> tuple[str, int] | None:
 class Template:
     """One ``python -m fleet.operator.launch.forkserver MODULE...`` process and its pipes."""
 
-    def __init__(self, modules: Sequence[str], env: dict[str, str], log: Path) -> None:
+    def __init__(self, modules: Sequence[str], env: dict[str, str], log: Path,
+                 import_timeout_s: float = IMPORT_TIMEOUT_S) -> None:
         parent = os.getpid()
+        #: monotonic time by which it should have said it is ready (its imports done)
+        self.ready_by = time.monotonic() + import_timeout_s
+        self.ready = False
         with open(log, "ab") as err:
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "fleet.operator.launch.forkserver", *modules],
@@ -154,7 +163,9 @@ class Template:
             except ValueError:
                 continue
             with self._cond:
-                if "exit" in msg:
+                if msg.get("ready"):  # its imports are done: it forks from now on
+                    self.ready = True
+                elif "exit" in msg:
                     self._exits[int(msg["exit"])] = int(msg["code"])
                 elif "error" in msg:  # the template could not fork it: a fresh interpreter
                     log.warning("template could not fork request %s: %s", msg.get("id"),
@@ -184,7 +195,11 @@ class Template:
         the template did not fork within ``timeout_s`` (default :data:`FORK_TIMEOUT_S`), from
         the first byte written to the last reply: a template that is stopped or hangs never
         blocks the caller longer (the requests are written with that deadline, not a blocking
-        write into a full pipe), and a child it forks after that is killed on arrival."""
+        write into a full pipe), and a child it forks after that is killed on arrival. A
+        template still importing is waited for first, until its ``ready_by``."""
+        with self._cond:
+            self._cond.wait_for(lambda: self.ready or self.dead,
+                                max(self.ready_by - time.monotonic(), 0.0))
         deadline = time.monotonic() + (FORK_TIMEOUT_S if timeout_s is None else timeout_s)
         cwd = os.getcwd()
         with self._write:
@@ -313,6 +328,7 @@ class Supervisor:
         self._env = {**os.environ, "RUST_LOG": "error", **(env or {})}
         self.forked = dict(forked or {})
         self.fork_timeout_s = fork_timeout_s
+        self.import_timeout_s = IMPORT_TIMEOUT_S  # a new template's imports (see there)
         self.templates: dict[str, Template] = {}
         self._no_fork: set[str] = set()  # modules whose template failed: fresh interpreters
 
@@ -328,7 +344,8 @@ class Supervisor:
             if template is not None:
                 template.close(grace_s=0.0)  # its pipes (it is dead)
             template = self.templates[module] = Template(
-                self.forked[module], self._env, self.log_dir / f"template-{module}.log")
+                self.forked[module], self._env, self.log_dir / f"template-{module}.log",
+                self.import_timeout_s)
         return template
 
     @staticmethod
