@@ -52,3 +52,46 @@ def test_a_joiner_of_an_empty_map_starts_from_the_genesis_digest(
         _edits(map_client, 3)  # and follows the stream from there
         assert subscriber.wait_for_revision(3, 20)
         _assert_same_as_service(subscriber.state, map_client)
+
+
+def test_the_heartbeat_status_and_edit_replies_travel_above_the_fleets_data(
+        map_service: MapServiceRunner, map_client: MapClient, session: zenoh.Session) -> None:
+    """The map heartbeat, the client's status and edit queries and so their replies travel at
+    priority ``DATA_HIGH`` (their own Zenoh queue on every link, not behind 90 KB snapshots and
+    100 UAVs' telemetry); the twin, the bulky snapshot, stays at ``DATA``. The client runs on
+    the real session through a proxy that records each reply's priority."""
+    import threading
+    from typing import Any
+
+    from fleet.contract import keys
+    from tests.conftest import circle_zone
+
+    fleet = map_client.fleet
+    heard: list[zenoh.Priority] = []
+    got = threading.Event()
+
+    def on_heartbeat(sample: zenoh.Sample) -> None:
+        heard.append(sample.priority)
+        got.set()
+
+    class Recording:
+        def __init__(self) -> None:
+            self.priorities: dict[str, list[zenoh.Priority]] = {}
+
+        def get(self, key: str, **kwargs: Any) -> list[zenoh.Reply]:
+            replies = list(session.get(key, **kwargs))
+            self.priorities.setdefault(key.rsplit("/", 1)[1], []).extend(
+                r.ok.priority for r in replies if r.ok is not None)
+            return replies
+
+    recording = Recording()
+    client = MapClient(recording, fleet)  # type: ignore[arg-type]
+    with session.declare_subscriber(keys.map_heartbeat(fleet), on_heartbeat):
+        assert got.wait(10)
+    assert heard[0] == zenoh.Priority.DATA_HIGH
+    client.status()
+    assert client.add(circle_zone("p")).accepted
+    assert client.snapshot().revision == 1
+    assert recording.priorities == {"status": [zenoh.Priority.DATA_HIGH],
+                                    "edit": [zenoh.Priority.DATA_HIGH],
+                                    "snapshot": [zenoh.Priority.DATA]}

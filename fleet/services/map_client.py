@@ -73,6 +73,11 @@ from fleet.services.zone_store import apply_change
 log = logging.getLogger("fleet.map_client")
 DEFAULT_TIMEOUT_S = 5.0
 _RETRY_PAUSE_S = 0.1
+#: Status and edit queries (and so their replies: a reply travels at its query's priority) go
+#: one priority above the fleet's data, in their own Zenoh queue on every link: at 100 UAVs they
+#: waited behind 90 KB snapshot / history replies and the telemetry of 100 vehicles, all at
+#: ``DATA``, and timed out (issue 17). The bulky snapshot stays at ``DATA``.
+CONTROL_PRIORITY = zenoh.Priority.DATA_HIGH
 
 
 class MapServiceUnreachable(NoAnswerError, RuntimeError):
@@ -152,11 +157,13 @@ class MapClient:
                timeout_s: float | None = None) -> bytes:
         """Ask ``key``; a payload is always an edit request, sent with that JSON encoding."""
         timeout_s = self.timeout_s if timeout_s is None else timeout_s
+        priority = zenoh.Priority.DATA if key.endswith("/snapshot") else CONTROL_PRIORITY
         if payload is None:
-            replies = self.session.get(key, timeout=timeout_s)
+            replies = self.session.get(key, timeout=timeout_s, priority=priority)
         else:
             replies = self.session.get(key, payload=payload, timeout=timeout_s,
-                                       encoding=json_encoding("edit_request"))
+                                       encoding=json_encoding("edit_request"),
+                                       priority=priority)
         for reply in replies:
             if reply.ok is not None:
                 return reply.ok.payload.to_bytes()

@@ -88,6 +88,13 @@ _GROUP_COMMIT_MAX = 64
 #: Up to 8 edit transactions (8 fsyncs, ``_GROUP_COMMIT_MAX`` each) may run before the batch's
 #: reads and the next heartbeat: ~0.4 s on a slow disk, well inside the lease (3 heartbeats).
 _BATCH_MAX = 512
+#: The map heartbeat: a small message every holder's lease waits on, sent one priority above
+#: the fleet's data (telemetry, intents, paths, the snapshot and the change history are all
+#: ``DATA``). Zenoh queues each priority apart on every link (2 batches each by default), so at
+#: 100 UAVs it no longer waits, or is dropped, behind 90 KB snapshot and history replies and
+#: the telemetry of 100 vehicles (issue 17). The status and edit queries go at the same
+#: priority (``map_client.CONTROL_PRIORITY``), and their replies with them.
+_CONTROL_PRIORITY = zenoh.Priority.DATA_HIGH
 
 
 @dataclass(frozen=True)
@@ -157,7 +164,7 @@ class MapService:
             session.liveliness().declare_token(keys.map_service_alive(fleet)),
             session.declare_publisher(keys.map_heartbeat(fleet),
                                       encoding=json_encoding("map_heartbeat"),
-                                      priority=zenoh.Priority.DATA,
+                                      priority=_CONTROL_PRIORITY,
                                       congestion_control=zenoh.CongestionControl.DROP
                                       ) as heartbeat_pub,
         ):
@@ -281,7 +288,8 @@ class MapService:
     @staticmethod
     def _reply_each(queries: list[zenoh.Query], key: str, body: bytes, kind: str) -> None:
         """The same reply to each query; one that cannot be sent (its querier gone) does not
-        keep the others from theirs."""
+        keep the others from theirs. (A reply travels at its query's priority, whatever the
+        replier sets: the client picks it, ``map_client``.)"""
         for query in queries:
             try:
                 query.reply(key, body, encoding=json_encoding(kind))
