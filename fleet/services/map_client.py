@@ -10,6 +10,11 @@ Both take an open Zenoh session and a fleet name; neither owns the session.
 3. changes are applied strictly in order (``previous_revision == state.revision``); on a gap,
    a Zenoh sample-miss notice, or a (re)appearing map service, it re-reads the snapshot and
    then applies the buffered changes that follow it;
+3a. a resync first asks the service's status (a small reply): when the changes heard (a late
+   joiner's history from the advanced publisher's cache) lead from the held state, or from the
+   empty map at revision 0, to the status's revision and digest, they are applied and the
+   snapshot is not read (``catch_up_count``); otherwise the snapshot is read
+   (``snapshot_count``);
 3b. when no change arrived for ``audit_period_s``, it asks the service's status and, if the
    service is ahead, gives the change stream ``AUDIT_GRACE_S`` to deliver the missing changes
    (a change committed just before the status answer is usually still in flight) before it
@@ -33,6 +38,7 @@ from __future__ import annotations
 
 import logging
 import queue
+import random
 import threading
 import time
 import uuid
@@ -67,6 +73,11 @@ from fleet.services.zone_store import apply_change
 log = logging.getLogger("fleet.map_client")
 DEFAULT_TIMEOUT_S = 5.0
 _RETRY_PAUSE_S = 0.1
+#: Status and edit queries (and so their replies: a reply travels at its query's priority) go
+#: one priority above the fleet's data, in their own Zenoh queue on every link: at 100 UAVs they
+#: waited behind 90 KB snapshot / history replies and the telemetry of 100 vehicles, all at
+#: ``DATA``, and timed out (issue 17). The bulky snapshot stays at ``DATA``.
+CONTROL_PRIORITY = zenoh.Priority.DATA_HIGH
 
 
 class MapServiceUnreachable(NoAnswerError, RuntimeError):
@@ -75,6 +86,46 @@ class MapServiceUnreachable(NoAnswerError, RuntimeError):
 
 class MapServiceError(NoAnswerError, RuntimeError):
     """The map service answered with an error instead of a reply message."""
+
+
+class MapServiceTimeout(MapServiceError):
+    """Zenoh's own "Timeout" reply: the query was routed, no answer came within its timeout
+    (a subclass of :class:`MapServiceError`, which is what it was raised as before)."""
+
+
+class Backoff:
+    """How a client waits between tries of a query that failed (a fleet of agents starting).
+
+    The pause starts at ``first_s`` and doubles with each failure up to ``cap_s``; each pause
+    is drawn uniformly from [half, all] of it (jitter), so hundreds of agents that failed
+    together do not ask again together. After a :class:`MapServiceTimeout` the query's timeout
+    doubles too, up to ``max_factor`` times ``timeout_s``: a slow service's answer in flight is
+    waited for instead of being asked for again (the service answers every query it got, also
+    those whose querier gave up). :meth:`reset` after a success. ``rng``: for tests.
+    """
+
+    def __init__(self, timeout_s: float, first_s: float = 0.2, cap_s: float = 2.0,
+                 max_factor: float = 4.0, rng: random.Random | None = None) -> None:
+        self.base_timeout_s = timeout_s
+        self.first_s = first_s
+        self.cap_s = cap_s
+        self.max_factor = max_factor
+        self._rng = rng or random.Random()
+        self.pauses: list[float] = []  # drawn so far (reports and tests)
+        self.reset()
+
+    def reset(self) -> None:
+        self.timeout_s = self.base_timeout_s
+        self._pause_s = self.first_s
+
+    def failed(self, error: BaseException) -> float:
+        """The pause before the next try (seconds); grows the timeout after a timeout."""
+        if isinstance(error, MapServiceTimeout):
+            self.timeout_s = min(2.0 * self.timeout_s, self.max_factor * self.base_timeout_s)
+        pause = self._rng.uniform(0.5, 1.0) * self._pause_s
+        self._pause_s = min(2.0 * self._pause_s, self.cap_s)
+        self.pauses.append(pause)
+        return pause
 
 
 class MapClient:
@@ -102,20 +153,30 @@ class MapClient:
         return (keys.map_edit_by(self.fleet, self.operator) if self.operator
                 else keys.map_edit(self.fleet))
 
-    def _query(self, key: str, payload: bytes | None = None) -> bytes:
+    def _query(self, key: str, payload: bytes | None = None,
+               timeout_s: float | None = None) -> bytes:
         """Ask ``key``; a payload is always an edit request, sent with that JSON encoding."""
+        timeout_s = self.timeout_s if timeout_s is None else timeout_s
+        priority = zenoh.Priority.DATA if key.endswith("/snapshot") else CONTROL_PRIORITY
         if payload is None:
-            replies = self.session.get(key, timeout=self.timeout_s)
+            replies = self.session.get(key, timeout=timeout_s, priority=priority)
         else:
-            replies = self.session.get(key, payload=payload, timeout=self.timeout_s,
-                                       encoding=json_encoding("edit_request"))
+            replies = self.session.get(key, payload=payload, timeout=timeout_s,
+                                       encoding=json_encoding("edit_request"),
+                                       priority=priority)
         for reply in replies:
             if reply.ok is not None:
                 return reply.ok.payload.to_bytes()
             if reply.err is not None:
-                raise MapServiceError(reply.err.payload.to_string())
+                text = reply.err.payload.to_string()
+                if text == "Timeout":  # Zenoh's, not the service's
+                    raise MapServiceTimeout(
+                        f"no answer on {key} within {timeout_s:g} s (Zenoh: Timeout)")
+                raise MapServiceError(text)
+        # No reply and no timeout: nothing on the bus took the query (no map service, or this
+        # session has not yet heard of its queryable)
         raise MapServiceUnreachable(
-            f"no map service answered on {key} within {self.timeout_s:g} s"
+            f"no map service answered on {key} within {timeout_s:g} s"
         )
 
     def send_raw(self, payload: bytes) -> EditReply:
@@ -147,11 +208,13 @@ class MapClient:
         """All ``ops`` atomically under one new revision, or none of them."""
         return self.edit(ops)
 
-    def snapshot(self) -> MapSnapshot:
-        return MapSnapshot.model_validate_json(self._query(keys.map_snapshot(self.fleet)))
+    def snapshot(self, timeout_s: float | None = None) -> MapSnapshot:
+        return MapSnapshot.model_validate_json(
+            self._query(keys.map_snapshot(self.fleet), timeout_s=timeout_s))
 
-    def status(self) -> MapStatus:
-        return MapStatus.model_validate_json(self._query(keys.map_status(self.fleet)))
+    def status(self, timeout_s: float | None = None) -> MapStatus:
+        return MapStatus.model_validate_json(
+            self._query(keys.map_status(self.fleet), timeout_s=timeout_s))
 
     def answers(self) -> bool:
         """Whether the map service answers a status query now."""
@@ -171,16 +234,22 @@ class MapClient:
         check = self.wait_for_area(stop, poll_s)
         return None if check is None else check.frame
 
-    def wait_for_area(self, stop: threading.Event, poll_s: float = 0.2) -> AreaCheck | None:
-        """Poll until the service answers with the operating area (origin, radius): the
-        check every role applies to its inputs; None if ``stop`` is set."""
+    def wait_for_area(self, stop: threading.Event, poll_s: float = 0.2,
+                      backoff: Backoff | None = None) -> AreaCheck | None:
+        """Ask until the service answers with the operating area (origin, radius): the
+        check every role applies to its inputs; None if ``stop`` is set. Between tries it
+        backs off (:class:`Backoff`: from ``poll_s``, jittered, the timeout growing after a
+        timeout): at 100 UAVs, 200 agents asking every 0.2 s kept the router and the map
+        service busy with queries whose askers had already given up."""
+        retry = backoff or Backoff(self.timeout_s, first_s=poll_s)
         while not stop.is_set():
             try:
-                return AreaCheck(self.status().area)
+                return AreaCheck(self.status(retry.timeout_s).area)
             except (MapServiceUnreachable, MapServiceError, ValidationError,
                     GeodesyError) as error:
-                log.info("waiting for the map service: %s", error)
-                stop.wait(poll_s)
+                pause = retry.failed(error)
+                log.info("waiting for the map service: %s (again in %.2f s)", error, pause)
+                stop.wait(pause)
         return None
 
     def is_alive(self) -> bool:
@@ -233,6 +302,12 @@ class MapSubscriber:
         self._session = session
         self.fleet = keys.check_chunk(fleet)
         self._client = MapClient(session, fleet, timeout_s)
+        #: pauses between failed snapshot reads (a change event still wakes the worker)
+        self._resync_backoff = Backoff(timeout_s, first_s=_RESYNC_RETRY_S)
+        #: monotonic time before which no resync is tried (the back-off's pause): events still
+        #: wake the worker and are handled meanwhile, but do not bring the next try forward
+        self._resync_due_at = 0.0
+        self._history_waited = False  # the first resync waits for a joiner's history
         self._on_update = on_update
         self._fault_drop = fault_drop
         self._audit_period_s = audit_period_s
@@ -245,7 +320,9 @@ class MapSubscriber:
         self._thread = threading.Thread(target=self._run, name="map-subscriber", daemon=True)
         self._declared: list[object] = []
         self._applied: dict[int, str] = {}  # revision → digest of what was applied there
-        self.resync_count = 0
+        self.resync_count = 0  # snapshot re-reads and catch-ups (:meth:`_catch_up`)
+        self.catch_up_count = 0  # resyncs from the changes heard, without the snapshot
+        self.snapshot_count = 0
         self.applied_count = 0
         self.miss_count = 0
         self.rejected_count = 0
@@ -316,11 +393,12 @@ class MapSubscriber:
 
     def _run(self) -> None:
         while not self._stop.is_set():
-            if self._needs_resync:
+            if self._needs_resync and time.monotonic() >= self._resync_due_at:
                 self._resync()
             try:
                 what, payload = self._events.get(
-                    timeout=_RESYNC_RETRY_S if self._needs_resync else self._audit_period_s
+                    timeout=max(self._resync_due_at - time.monotonic(), 0.0)
+                    if self._needs_resync else self._audit_period_s
                 )
             except queue.Empty:
                 self._audit()
@@ -431,14 +509,101 @@ class MapSubscriber:
             except Exception:
                 log.exception("on_update callback failed")
 
+    def _take_queued(self) -> None:
+        """Handle the events already queued (the history a late joiner was sent), not waiting."""
+        while True:
+            try:
+                what, payload = self._events.get_nowait()
+            except queue.Empty:
+                return
+            if what == "stop":
+                self._events.put((what, payload))
+                return
+            self._handle(what, payload)
+
+    def _catch_up(self) -> bool:
+        """Resync without the snapshot when the changes heard lead from the held state (the
+        empty map at revision 0, if none is held yet) to the service's revision and digest, as
+        its status (a small reply) gives them: a late joiner's advanced-subscriber history
+        usually holds every change. The digest chain makes the result the service's state at
+        that revision, exactly what its snapshot would be. False: not so, read the snapshot.
+
+        At 100 UAVs, 200 agents each read the 90 KB snapshot right after their history had
+        brought them the same zones; the router could not carry it in time (issue 17)."""
+        status = self._client.status(self._resync_backoff.timeout_s)
+        self._take_queued()
+        held = self._state if self._state.revision >= 0 else MapState(0, {}, frozenset(),
+                                                                      map_digest.GENESIS)
+        if status.revision < held.revision:  # the service's database was replaced
+            return False
+        # a joiner's history may still be in flight at its first try; after a gap, a missing
+        # change is lost
+        deadline = time.monotonic() + (0.0 if self._history_waited else AUDIT_GRACE_S)
+        self._history_waited = True
+        while True:
+            chain = self._chain_to(held, status.revision)
+            remaining = deadline - time.monotonic()
+            if chain is not None or remaining <= 0 or self._stop.is_set():
+                break
+            try:
+                what, payload = self._events.get(timeout=remaining)
+            except queue.Empty:
+                break
+            if what == "stop":
+                self._events.put((what, payload))
+                break
+            self._handle(what, payload)
+        revision, digest = (chain[-1].revision, chain[-1].digest) if chain else \
+            (held.revision, held.digest)
+        if chain is None or digest != status.digest:
+            return False
+        zones, active = dict(held.zones), set(held.active_zone_ids)
+        for change in chain:
+            apply_change(zones, active, change)
+            del self._buffer[change.revision]
+        self._needs_resync = False
+        self.catch_up_count += 1
+        # one update, as a snapshot's: the whole state at once
+        self._publish_state(MapState(revision, MappingProxyType(zones), frozenset(active),
+                                     digest), None)
+        self._drain_buffer()
+        if self._buffer:  # what remains does not follow: a gap
+            self._needs_resync = True
+        return True
+
+    def _chain_to(self, held: MapState, revision: int) -> list[MapChange] | None:
+        """The buffered changes that lead from ``held`` to ``revision``, each chaining onto the
+        one before (None: one is missing or does not chain)."""
+        chain: list[MapChange] = []
+        at, digest = held.revision, held.digest
+        while at < revision:
+            change = self._buffer.get(at + 1)
+            if (change is None or change.previous_revision != at
+                    or not map_digest.chains(digest, change)):
+                return None
+            chain.append(change)
+            at, digest = change.revision, change.digest
+        return chain
+
     def _resync(self) -> None:
+        retry = self._resync_backoff
         try:
-            snapshot = self._client.snapshot()
+            if self._catch_up():
+                retry.reset()
+                self._resync_due_at = 0.0
+                self.resync_count += 1
+                return
+            snapshot = self._client.snapshot(retry.timeout_s)
         except (MapServiceUnreachable, MapServiceError, ValidationError) as error:
-            log.info("snapshot not available yet: %s", error)
+            pause = retry.failed(error)
+            self._resync_due_at = time.monotonic() + pause
+            log.info("snapshot not available yet: %s (again in %.2f s)", error, pause)
             return
+        retry.reset()
+        self._resync_due_at = 0.0
         self._needs_resync = False
         self.resync_count += 1
+        self.snapshot_count += 1
         self._publish_state(MapState.from_snapshot(snapshot), None)
         self._drain_buffer()
         # Whatever is left arrived before the snapshot was taken yet does not follow it: only

@@ -74,6 +74,8 @@ def _earliest(first: datetime | None, second: datetime | None) -> datetime | Non
 
 
 Clock = Callable[[], datetime]
+#: The zones (None: absent) and the active ids among the ids a change touches, before it.
+_Saved = tuple[dict[str, Zone | None], set[str]]
 _MAX_IDLE_WAIT_S = 0.25
 _RETRY_AFTER_FAILURE = timedelta(seconds=1)
 #: How many accepted request ids the service remembers to recognise retries (ordered dict).
@@ -86,6 +88,13 @@ _GROUP_COMMIT_MAX = 64
 #: Up to 8 edit transactions (8 fsyncs, ``_GROUP_COMMIT_MAX`` each) may run before the batch's
 #: reads and the next heartbeat: ~0.4 s on a slow disk, well inside the lease (3 heartbeats).
 _BATCH_MAX = 512
+#: The map heartbeat: a small message every holder's lease waits on, sent one priority above
+#: the fleet's data (telemetry, intents, paths, the snapshot and the change history are all
+#: ``DATA``). Zenoh queues each priority apart on every link (2 batches each by default), so at
+#: 100 UAVs it no longer waits, or is dropped, behind 90 KB snapshot and history replies and
+#: the telemetry of 100 vehicles (issue 17). The status and edit queries go at the same
+#: priority (``map_client.CONTROL_PRIORITY``), and their replies with them.
+_CONTROL_PRIORITY = zenoh.Priority.DATA_HIGH
 
 
 @dataclass(frozen=True)
@@ -155,7 +164,7 @@ class MapService:
             session.liveliness().declare_token(keys.map_service_alive(fleet)),
             session.declare_publisher(keys.map_heartbeat(fleet),
                                       encoding=json_encoding("map_heartbeat"),
-                                      priority=zenoh.Priority.DATA,
+                                      priority=_CONTROL_PRIORITY,
                                       congestion_control=zenoh.CongestionControl.DROP
                                       ) as heartbeat_pub,
         ):
@@ -279,7 +288,8 @@ class MapService:
     @staticmethod
     def _reply_each(queries: list[zenoh.Query], key: str, body: bytes, kind: str) -> None:
         """The same reply to each query; one that cannot be sent (its querier gone) does not
-        keep the others from theirs."""
+        keep the others from theirs. (A reply travels at its query's priority, whatever the
+        replier sets: the client picks it, ``map_client``.)"""
         for query in queries:
             try:
                 query.reply(key, body, encoding=json_encoding(kind))
@@ -328,18 +338,22 @@ class MapService:
                     message=f"request id {request_id!r} was accepted at revision "
                     f"{self._accepted_requests[request_id]} with other operations; "
                     "a new edit needs a new request id")
-            undo = (dict(self._zones), set(self._active), self._revision, self._digest)
+            undo_revision, undo_digest = self._revision, self._digest
+            saved: _Saved | None = None  # what _stage changes, saved just before it
             try:
                 outcome = (request if isinstance(request, Rejection)
                            else apply_request(self._zones, request, self.config.area))
                 change = (None if isinstance(outcome, Rejection)
                           else self._edit_change(outcome, request_id))
                 if change is not None:
+                    saved = self._save_touched(change)
                     self._stage(change)
             except Exception as error:  # a bug on this request: it alone fails, in memory too
                 log.exception("edit %r failed", request_id)
-                self._zones, self._active, self._revision, self._digest = undo
-                if self._accepted_requests.get(request_id) == undo[2] + 1:  # staged
+                if saved is not None:
+                    self._restore(saved)
+                self._revision, self._digest = undo_revision, undo_digest
+                if self._accepted_requests.get(request_id) == undo_revision + 1:  # staged
                     del self._accepted_requests[request_id]
                 outcome = Rejection(code=RejectionCode.INTERNAL,
                                     message=f"internal error: {error}; nothing changed")
@@ -386,6 +400,23 @@ class MapService:
             deactivated=sorted(was_active - active_now),
         ))
 
+    def _save_touched(self, change: MapChange) -> _Saved:
+        """The zones and activity of the ids ``change`` touches (the undo of :meth:`_stage`:
+        proportional to the change, not to the zone set; review7 #21)."""
+        ids = ({zone.id for zone in change.upserted} | set(change.removed)
+               | set(change.activated) | set(change.deactivated))
+        return {i: self._zones.get(i) for i in ids}, {i for i in ids if i in self._active}
+
+    def _restore(self, saved: _Saved) -> None:
+        zones, active = saved
+        for zone_id, zone in zones.items():
+            if zone is None:
+                self._zones.pop(zone_id, None)
+            else:
+                self._zones[zone_id] = zone
+        self._active.difference_update(zones)
+        self._active.update(active)
+
     def _stage(self, change: MapChange) -> None:
         """Apply in memory only; :meth:`_commit_staged` makes it durable (or undoes it)."""
         apply_change(self._zones, self._active, change)
@@ -409,15 +440,27 @@ class MapService:
             self._reload()
             return False
         self._snapshot_cache = None
-        if any(change.cause is ChangeCause.VALIDITY for change in changes):
-            self._next_transition_at = self._next_transition()
-        else:
-            upserted = [zone for change in changes for zone in change.upserted]
-            self._next_transition_at = _earliest(self._next_transition_at,
-                                                 self._next_transition(upserted))
+        # Durable from here: nothing below may turn the accepted replies into errors (review7
+        # #20). A failure is logged; a change not published is a gap its subscribers fill from
+        # the heartbeat and the snapshot.
+        try:
+            if any(change.cause is ChangeCause.VALIDITY for change in changes):
+                self._next_transition_at = self._next_transition()
+            else:
+                upserted = [zone for change in changes for zone in change.upserted]
+                self._next_transition_at = _earliest(self._next_transition_at,
+                                                     self._next_transition(upserted))
+        except Exception:
+            log.exception("revisions %d..%d committed; their next validity time failed "
+                          "(looked at again in %s)", changes[0].revision, changes[-1].revision,
+                          _RETRY_AFTER_FAILURE)
+            self._next_transition_at = self._clock() + _RETRY_AFTER_FAILURE
         if self._publisher is not None:
             for change in changes:
-                self._publisher.put(to_json_bytes(change))
+                try:
+                    self._publisher.put(to_json_bytes(change))
+                except Exception:
+                    log.exception("revision %d committed but not published", change.revision)
         return True
 
     def _reload(self) -> None:
