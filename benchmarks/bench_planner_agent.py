@@ -8,12 +8,22 @@ accepted reply to the new path's arrival. Done for agents that repair (the defau
 same run, for agents started with ``--full-replan`` (the baseline).
 
 Run: ``python -m benchmarks.bench_planner_agent [--agents 1 20] [--rounds 40]``.
+
+``--idle N``: instead, where an *idle* planner's CPU goes. A fleet of N simulated UAVs
+(``bench_fleet``'s city, time scale 1, no edits) flies; once every UAV is en route
+(``--en-route-s`` after the last first path) each planner process is sampled over
+``--window-s``: CPU per thread (``/proc/PID/task/*/schedstat``: the Python main thread, the
+other Python threads, Zenoh's threads by name) and its wake-ups (context switches), and a spy
+session counts the messages on the fleet's keys by kind (UAV ids and Zenoh ids folded), so the
+messages a planner hears per second can be read off. Run it with ``PYTHONPATH`` set to another
+checkout (from a directory outside the repo) to measure that code with the same harness.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import random
 import statistics
 import threading
@@ -21,6 +31,7 @@ import time
 from datetime import UTC, datetime
 from pathlib import Path
 from tempfile import TemporaryDirectory
+from typing import Any
 
 import zenoh
 from shapely.geometry import LineString, box
@@ -180,12 +191,145 @@ def run_phase(session: zenoh.Session, sup: Supervisor, endpoint: str, fleet: str
             else float("nan")}
 
 
+def _threads(pid: int) -> dict[int, tuple[str, int, int]]:
+    """tid -> (name, ns on CPU, context switches) of every thread of ``pid``."""
+    out = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            name = (task / "comm").read_text().strip()
+            ns = int((task / "schedstat").read_text().split()[0])
+            status = (task / "status").read_text().splitlines()
+        except OSError:
+            continue
+        switches = sum(int(line.split()[1]) for line in status
+                       if line.startswith(("voluntary_ctxt_switches",
+                                           "nonvoluntary_ctxt_switches")))
+        out[int(task.name)] = (name, ns, switches)
+    return out
+
+
+def _thread_kind(pid: int, tid: int, name: str) -> str:
+    if tid == pid:
+        return "python-main"
+    base = name.rstrip("0123456789").rstrip("-")
+    return f"zenoh-{base}" if base in ("rx", "tx", "app", "net", "acc") else f"other-{base}"
+
+
+def _fold_key(key: str) -> str:
+    """A key with its UAV id and Zenoh ids folded: ``fleet/f/uav/*/telemetry``,
+    ``.../@adv/pub/*`` (heartbeats and other advanced-publisher traffic)."""
+    parts = key.split("/")
+    if len(parts) > 3 and parts[2] == "uav":
+        parts[3] = "*"
+    if "@adv" in parts:
+        parts = [*parts[:parts.index("@adv") + 2], "*"]
+    return "/".join(parts)
+
+
+def idle(n: int, window_s: float, en_route_s: float, out_dir: Path,
+         secure: bool = True) -> dict[str, Any]:
+    from benchmarks.bench_fleet import scenario
+    from fleet.operator.launch.launcher import FleetRun
+    from fleet.operator.scenarios.fleet_scenario import parse_fleet_scenario
+    from fleet.operator.scenarios.scenario import _pairs
+
+    sc = parse_fleet_scenario(json.loads(json.dumps(scenario(n)), object_pairs_hook=_pairs))
+    run = FleetRun(sc, out_dir / f"idle{n}", time_scale=1.0, fleet=f"idle{n}", secure=secure)
+    stop = threading.Event()
+    counts: dict[str, int] = {}
+    lock = threading.Lock()
+    state: dict[str, object] = {}
+    result: dict[str, Any] = {"uavs": n, "window_s": window_s, "secure": secure,
+                                 "load_before": os.getloadavg()}
+
+    def count(sample: zenoh.Sample, kind: str = "") -> None:
+        if state.get("counting"):
+            key = kind + _fold_key(str(sample.key_expr))
+            with lock:
+                counts[key] = counts.get(key, 0) + 1
+
+    def tick(r: FleetRun) -> None:
+        now = time.monotonic()
+        if "subs" not in state and r.session is not None:
+            prefix = keys.fleet_prefix(r.fleet)
+            # on a secured bus the launcher's ACL lets it hear only some keys: count the
+            # messages in an insecure run (--security insecure), they are the same
+            state["subs"] = [*(r.session.declare_subscriber(k, count)
+                               for k in (f"{prefix}/**", f"{prefix}/**/@adv/**")),
+                             r.session.liveliness().declare_subscriber(
+                                 f"{prefix}/**", lambda s: count(s, "liveliness "))]
+        if "en_route" not in state:
+            if r.views and all(v.paths for v in r.views.values()):
+                state["en_route"] = now + en_route_s
+            return
+        if "t0" not in state and now >= float(state["en_route"]):  # type: ignore[arg-type]
+            found = {k: v for k, v in r.sup.pids().items() if k.startswith("planner-")}
+            state.update({"t0": now, "pids": found, "counting": True,
+                          "before": {k: _threads(p) for k, p in found.items()}})
+            return
+        if "t0" in state and now >= float(state["t0"]) + window_s:  # type: ignore[arg-type]
+            el = now - float(state["t0"])  # type: ignore[arg-type]
+            state["counting"] = False
+            per: dict[str, dict[str, float]] = {}
+            wakes: dict[str, dict[str, float]] = {}
+            pids = state["pids"]
+            before = state["before"]
+            assert isinstance(pids, dict) and isinstance(before, dict)
+            detail = []
+            for name, pid in pids.items():
+                try:
+                    after = _threads(pid)
+                except OSError:
+                    continue
+                for tid, (tname, ns, sw) in after.items():
+                    if name == min(pids):
+                        b = before[name].get(tid, (tname, 0, 0))
+                        detail.append((tid, _thread_kind(pid, tid, tname),
+                                       round(100 * (ns - b[1]) / 1e9 / el, 3),
+                                       round((sw - b[2]) / el, 1)))
+                    kind = _thread_kind(pid, tid, tname)
+                    b = before[name].get(tid, (tname, 0, 0))
+                    per.setdefault(kind, {}).setdefault(name, 0.0)
+                    per[kind][name] += 100 * (ns - b[1]) / 1e9 / el
+                    wakes.setdefault(kind, {}).setdefault(name, 0.0)
+                    wakes[kind][name] += (sw - b[2]) / el
+            planners = len(pids)
+            result["cpu_pct_per_planner"] = {
+                k: round(sum(v.values()) / planners, 3) for k, v in sorted(per.items())}
+            result["cpu_pct_per_planner_total"] = round(
+                sum(sum(v.values()) for v in per.values()) / planners, 3)
+            result["wakeups_per_s_per_planner"] = {
+                k: round(sum(v.values()) / planners, 1) for k, v in sorted(wakes.items())}
+            with lock:
+                result["messages_per_s"] = {k: round(c / el, 2) for k, c in
+                                            sorted(counts.items())}
+            result["threads_of_one_planner"] = detail  # (tid, kind, cpu %, wake-ups / s)
+            result["load_after"] = os.getloadavg()
+            for sub in state["subs"]:  # type: ignore[attr-defined]
+                sub.undeclare()
+            stop.set()
+
+    run.run(stop, 600, tick)
+    return result
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--idle", type=int, default=None, metavar="N",
+                    help="measure N idle-flying UAVs' planners per thread (see above)")
+    ap.add_argument("--window-s", type=float, default=30.0)
+    ap.add_argument("--en-route-s", type=float, default=10.0)
+    ap.add_argument("--security", choices=["secure", "insecure"], default="secure",
+                    help="--idle: the fleet's bus (insecure: the spy hears every key)")
     ap.add_argument("--agents", type=int, nargs="+", default=[1, 20])
     ap.add_argument("--rounds", type=int, default=40)
     ap.add_argument("--out", default="out/bench/planner_agent.json")
     args = ap.parse_args()
+    if args.idle is not None:
+        with TemporaryDirectory() as tmp:
+            print(json.dumps(idle(args.idle, args.window_s, args.en_route_s, Path(tmp),
+                                  args.security == "secure")), flush=True)
+        return
     results = []
     with TemporaryDirectory() as tmp:
         sup = Supervisor(Path(args.out).parent / "planner_agent_run")
