@@ -133,6 +133,13 @@ class PlannerCore:
             return None
         return max(self._settle_deadline - self._perf(), 0.0)
 
+    def waits_for_telemetry(self) -> bool:
+        """Whether the next telemetry sample may make a plan at once (:meth:`on_telemetry`): a
+        plan deferred until it comes, or a plan made blind that it may re-plan (its bus node
+        looks at the telemetry at once then, and only at its next input otherwise)."""
+        return self._deferred is not None or (self._blind and self.mission is not None
+                                              and self.map is not None)
+
     def replan(self, cause: str) -> wire.Path | None:
         """A full plan from where the UAV is now (e.g. to deconflict again)."""
         if self.mission is None or self.mission_complete():

@@ -3,9 +3,10 @@
 Subscribes (all under ``fleet/<name>/``): the map (``MapSubscriber``: in revision order, a gap
 or a miss re-reads the snapshot), ``uav/<id>/mission`` (advanced subscriber with history, so a
 restarted agent gets the current mission from the publisher's cache) and
-``uav/<id>/telemetry``, and ``map/heartbeat`` (on the bus thread: the planner's own map lease,
-reported in its status as ``map_lease``; a path made while it is expired is logged as such —
-the planner still plans on the map it has, the vehicle holds on its own lease). Publishes
+``uav/<id>/telemetry`` (into a ring, see below), and ``map/heartbeat`` (on the bus thread:
+the planner's own map lease, reported in its status as ``map_lease``; a path made while it is
+expired is logged as such — the planner still plans on the map it has, the vehicle holds on
+its own lease). Publishes
 ``uav/<id>/path`` on an advanced publisher (cache: a vehicle that starts late gets the latest
 path). Answers ``uav/<id>/planner_status``; holds the
 liveliness token ``alive/planner/<id>``.
@@ -15,6 +16,15 @@ blocks on its :class:`~fleet.contract.inbox.Inbox`; the only timed duty, a plan 
 waiting for the UAV's first telemetry, sets the wait's timeout). Map states that queue up while
 a plan is being computed are coalesced (the latest wins; telemetry and missions are applied
 first), so a burst of edits costs one repair.
+
+Telemetry does not wake the worker (issue 17: at 5 Hz it was most of an idle planner's work):
+its samples wait in a ring on the bus side (:data:`TELEMETRY_RING`, no Python callback), and
+the worker applies every one of them, in order, first thing when it wakes for any input, or at
+the latest every ``telemetry_drain_s``. The telemetry only records where the UAV is, except
+while a plan waits for it (``PlannerCore.waits_for_telemetry``): then the worker looks every
+:data:`TELEMETRY_POLL_S`. So every path, status reply and intent is made from the same
+telemetry as when each sample woke it: every sample that came before the worker took its
+input, in order (within a batch, telemetry was already applied first).
 """
 
 from __future__ import annotations
@@ -49,6 +59,13 @@ from fleet.services.map_client import (
 
 log = logging.getLogger("agents.planner")
 PLANNER_ROLE = "planner"
+#: The telemetry ring's size: 51 s at 5 Hz, far longer than the worker leaves it undrained
+#: (:data:`TELEMETRY_DRAIN_S`, or a plan being computed); the oldest sample goes first.
+TELEMETRY_RING = 256
+#: The longest the worker leaves telemetry in its ring while no other input comes.
+TELEMETRY_DRAIN_S = 10.0
+#: How often the worker looks at the ring while a plan waits for the next sample.
+TELEMETRY_POLL_S = 0.1
 DEFAULT_MINIMA = wire.SeparationMinima()
 
 
@@ -59,7 +76,8 @@ class PlannerNode:
                  full_replan: bool = False, ground_amsl_m: float = 0.0,
                  settle_s: float = 1.0,
                  separation: wire.SeparationMinima | None = DEFAULT_MINIMA,
-                 time_scale: float = 1.0) -> None:
+                 time_scale: float = 1.0,
+                 telemetry_drain_s: float = TELEMETRY_DRAIN_S) -> None:
         self.session = session
         self.fleet = keys.check_chunk(fleet)
         self.uav_id = keys.check_chunk(uav_id)
@@ -82,6 +100,8 @@ class PlannerNode:
         self._kept_intents: dict[str, bytes] = {}
         self.lease = MapLease()  # heard on the bus thread, applied on the worker: the lock
         self._lease_lock = threading.Lock()
+        self.telemetry_drain_s = telemetry_drain_s
+        self._telemetry: zenoh.Subscriber[zenoh.Handler[zenoh.Sample]] | None = None
 
     def _key(self, topic: str) -> str:
         return keys.uav(self.fleet, self.uav_id, topic)
@@ -107,9 +127,8 @@ class PlannerNode:
         mission_sub = declare_topic_subscriber(
             session, keys.mission(self.fleet, self.uav_id),
             lambda s: put(("mission", (str(s.key_expr), s.payload.to_bytes()))))
-        telemetry_sub = session.declare_subscriber(
-            self._key("telemetry"),
-            lambda s: put(("telemetry", (str(s.key_expr), s.payload.to_bytes()))))
+        telemetry_sub = self._telemetry = session.declare_subscriber(
+            self._key("telemetry"), zenoh.handlers.RingChannel(TELEMETRY_RING))
         status_q = session.declare_queryable(self._key("planner_status"),
                                              lambda q: put(("status", q)))
         heartbeat_sub = session.declare_subscriber(  # off the worker: it stays idle
@@ -143,12 +162,18 @@ class PlannerNode:
             return ("fresh" if self.lease.fresh(now) else "expired"), self.lease.reason(now)
 
     def _timeout_s(self) -> float | None:
-        """How long the worker may block: until a deferred plan falls due, or forever."""
-        assert self.core is not None
-        return self.core.next_tick_in_s()
+        """How long the worker may block: until a deferred plan falls due, or the telemetry
+        is to be looked at (:data:`TELEMETRY_POLL_S` while a plan waits for it)."""
+        core = self.core
+        assert core is not None
+        look = TELEMETRY_POLL_S if core.waits_for_telemetry() else self.telemetry_drain_s
+        due = core.next_tick_in_s()
+        return look if due is None else min(due, look)
 
     def _step(self, batch: list[tuple[str, object]], publisher: ext.AdvancedPublisher) -> None:
-        """One batch of inputs (none: a deferred plan fell due): map states coalesced."""
+        """One batch of inputs (none: a timed duty): the telemetry that came first, then the
+        batch, map states coalesced."""
+        self._drain_telemetry(publisher)
         maps = [payload for what, payload in batch if what == "map"]
         for what, payload in batch:
             if what != "map":
@@ -156,6 +181,23 @@ class PlannerNode:
         if maps:
             self._handle("map", maps[-1], publisher)
         self._handle("tick", None, publisher)
+
+    def _drain_telemetry(self, publisher: ext.AdvancedPublisher) -> None:
+        """Apply every telemetry sample in the ring, oldest first (at most a ring's worth, so
+        a flood cannot hold the worker)."""
+        ring = self._telemetry
+        if ring is None:
+            return
+        for _ in range(TELEMETRY_RING):
+            try:
+                sample = ring.try_recv()
+            except Exception as error:  # the subscriber gone (stopping): nothing to apply
+                self.rejections.failed("telemetry ring", "telemetry", error)
+                return
+            if sample is None:
+                return
+            self._handle("telemetry", (str(sample.key_expr), sample.payload.to_bytes()),
+                         publisher)
 
     def _handle(self, what: str, payload: object, publisher: ext.AdvancedPublisher) -> None:
         """One input; the one guard: whatever it raises is a logged, counted rejection."""
