@@ -1,7 +1,8 @@
 """The planner agent on the bus: wires a :class:`PlannerCore` to Zenoh.
 
 Subscribes (all under ``fleet/<name>/``): the map (``MapSubscriber``: in revision order, a gap
-or a miss re-reads the snapshot), ``uav/<id>/mission`` (advanced subscriber with history, so a
+or a miss re-reads the snapshot; a lost change is caught with the map heartbeat's revision),
+``uav/<id>/mission`` (advanced subscriber with history, so a
 restarted agent gets the current mission from the publisher's cache) and
 ``uav/<id>/telemetry`` (into a ring, see below), and ``map/heartbeat`` (on the bus thread:
 the planner's own map lease, reported in its status as ``map_lease``; a path made while it is
@@ -102,6 +103,7 @@ class PlannerNode:
         self._lease_lock = threading.Lock()
         self.telemetry_drain_s = telemetry_drain_s
         self._telemetry: zenoh.Subscriber[zenoh.Handler[zenoh.Sample]] | None = None
+        self._maps: MapSubscriber | None = None
 
     def _key(self, topic: str) -> str:
         return keys.uav(self.fleet, self.uav_id, topic)
@@ -131,11 +133,15 @@ class PlannerNode:
             self._key("telemetry"), zenoh.handlers.RingChannel(TELEMETRY_RING))
         status_q = session.declare_queryable(self._key("planner_status"),
                                              lambda q: put(("status", q)))
+        # the map heartbeat also tells the map subscriber the service's revision: it catches a
+        # lost map change with it, instead of the change stream's own heartbeats (2 Hz more)
+        maps = self._maps = MapSubscriber(session, self.fleet, changes_heartbeat=False,
+                                          on_update=lambda st, _c: put(("map", st)))
         heartbeat_sub = session.declare_subscriber(  # off the worker: it stays idle
             keys.map_heartbeat(self.fleet), lambda s: self._on_heartbeat(s.payload.to_bytes()))
         token = session.liveliness().declare_token(
             keys.alive(self.fleet, PLANNER_ROLE, self.uav_id))
-        with MapSubscriber(session, self.fleet, on_update=lambda st, _c: put(("map", st))):
+        with maps:
             # idle between messages: the worker blocks on its inbox; a stop request and the
             # one timed duty (a plan deferred until the UAV's telemetry settles) wake it
             try:
@@ -150,8 +156,10 @@ class PlannerNode:
 
     def _on_heartbeat(self, raw: bytes) -> None:
         with self._lease_lock:
-            hear_heartbeat(self.lease, raw, time.monotonic(), fleet=self.fleet,
-                           rejections=self.rejections, lease_s_fixed=False)
+            beat = hear_heartbeat(self.lease, raw, time.monotonic(), fleet=self.fleet,
+                                  rejections=self.rejections, lease_s_fixed=False)
+        if beat is not None and self._maps is not None:
+            self._maps.heard(beat.revision, beat.digest)
 
     def lease_state(self) -> tuple[str | None, str]:
         """("fresh" | "expired" | None before any heartbeat, why it is not fresh)."""

@@ -132,20 +132,21 @@ class MapLease:
 
 
 def hear_heartbeat(lease: MapLease, raw: bytes, heard_at: float, *, fleet: str,
-                   rejections: Rejections, lease_s_fixed: bool) -> None:
+                   rejections: Rejections, lease_s_fixed: bool) -> wire.MapHeartbeat | None:
     """Feed one ``map/heartbeat`` payload, received at ``heard_at`` (the holder's monotonic
     clock), into ``lease``: a malformed one or another fleet's is counted in ``rejections``
-    and changes nothing. The fleet's lease duration comes with each heartbeat unless the holder
-    fixed its own (``lease_s_fixed``)."""
+    and changes nothing (None). The fleet's lease duration comes with each heartbeat unless the
+    holder fixed its own (``lease_s_fixed``). Returns the heartbeat taken."""
     key = keys.map_heartbeat(fleet)
     try:
         beat = wire.MapHeartbeat.model_validate_json(raw)
     except ValidationError as error:
         rejections.reject(key, "map heartbeat", validation_reason(error))
-        return
+        return None
     if beat.fleet != fleet:
         rejections.reject(key, "map heartbeat", f"for fleet {beat.fleet}, not {fleet}")
-        return
+        return None
     if not lease_s_fixed:
         lease.duration_s = beat.lease_s
     lease.heard(beat.revision, beat.digest, heard_at)
+    return beat

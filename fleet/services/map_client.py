@@ -27,6 +27,14 @@ Both take an open Zenoh session and a fleet name; neither owns the session.
 
 If the service answers a snapshot with a *lower* revision than the subscriber holds (its
 database was replaced), the subscriber adopts it: the service is the only source of truth.
+
+``changes_heartbeat=False`` (a holder that hears the map heartbeat anyway, e.g. the planner,
+issue 17): the change stream's own heartbeats are not subscribed to (no Zenoh recovery from
+the publisher's cache); the holder hands every map heartbeat's revision and digest to
+:meth:`MapSubscriber.heard` instead, checked as the audit (3b) checks the status. The service
+sends a heartbeat only after every change it covers was published, so a lost change, even
+the last one, is caught at the next heartbeat, then re-read after ``AUDIT_GRACE_S`` at most:
+within a heartbeat period (0.5 s) + 1 s + the snapshot's round trip.
 """
 
 from __future__ import annotations
@@ -229,13 +237,16 @@ class MapSubscriber:
                  on_update: UpdateCallback | None = None,
                  timeout_s: float = DEFAULT_TIMEOUT_S,
                  audit_period_s: float = DEFAULT_AUDIT_PERIOD_S,
-                 fault_drop: Callable[[MapChange], bool] | None = None) -> None:
+                 fault_drop: Callable[[MapChange], bool] | None = None,
+                 changes_heartbeat: bool = True) -> None:
         self._session = session
         self.fleet = keys.check_chunk(fleet)
         self._client = MapClient(session, fleet, timeout_s)
         self._on_update = on_update
         self._fault_drop = fault_drop
         self._audit_period_s = audit_period_s
+        self._changes_heartbeat = changes_heartbeat
+        self._checking = False  # an audit is waiting for changes in flight
         self._events: queue.Queue[tuple[str, bytes]] = queue.Queue()
         self._state = MapState()
         self._cond = threading.Condition()
@@ -258,7 +269,8 @@ class MapSubscriber:
             session, keys.map_changes(self.fleet),
             lambda sample: self._events.put(("change", sample.payload.to_bytes())),
             history=ext.HistoryConfig(detect_late_publishers=True),
-            recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None),
+            recovery=ext.RecoveryConfig(heartbeat=True, periodic_queries=None)
+            if self._changes_heartbeat else None,
             subscriber_detection=True,
         )
         miss_listener = subscriber.sample_miss_listener(
@@ -289,6 +301,15 @@ class MapSubscriber:
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
         self.close()
+
+    def heard(self, revision: int, digest: str) -> None:
+        """A map heartbeat said the service is at ``revision`` (``digest``): see the module
+        docstring (``changes_heartbeat=False``). Any thread; one that matches the held state
+        (nearly every one) is done here and wakes nothing."""
+        state = self._state  # immutable: a stale read costs at most a needless check
+        if revision == state.revision and (not digest or digest == state.digest):
+            return
+        self._events.put(("heard", f"{revision} {digest}".encode()))
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.PUT:  # a map service (re)appeared
@@ -335,6 +356,21 @@ class MapSubscriber:
             self._needs_resync = True
         elif what == "alive":
             self._needs_resync = True
+        elif what == "heard":
+            revision, _, digest = payload.decode().partition(" ")
+            self._check_heard(int(revision), digest)
+
+    def _check_heard(self, revision: int, digest: str) -> None:
+        """A heartbeat's revision and digest (:meth:`heard`) against the held state."""
+        if self._needs_resync or self._checking:
+            return  # a re-read is due anyway, or an audit is already waiting
+        state = self._state
+        if revision < state.revision:
+            # a heartbeat sent before the last change arrived, or the service's database was
+            # replaced: its status tells which
+            self._audit()
+        elif revision > state.revision or (digest and digest != state.digest):
+            self._ahead(revision, digest or None)  # no digest (""): nothing to compare
 
     def _audit(self) -> None:
         """When quiet, ask the service its revision: catches a lost *last* change."""
@@ -348,6 +384,26 @@ class MapSubscriber:
         if revision < self._state.revision:  # the service's database was replaced
             self._needs_resync = True
             return
+        self._ahead(revision, status.digest)
+
+    def _ahead(self, revision: int, digest: str | None) -> None:
+        """The service is at ``revision`` (``digest``), at or above the held state: wait for
+        the changes in flight, then re-read the snapshot if they did not come, or if the held
+        state at that revision has another digest (same revision, another history)."""
+        self._checking = True
+        try:
+            self._wait_for(revision)
+        finally:
+            self._checking = False
+        if self._state.revision < revision:  # lost, not late: re-read the snapshot
+            self._needs_resync = True
+        elif (self._state.revision == revision and digest is not None
+              and digest != self._state.digest):
+            log.warning("map revision %d: the service's digest differs from ours; "
+                        "re-reading the snapshot", revision)
+            self._needs_resync = True
+
+    def _wait_for(self, revision: int) -> None:
         deadline = time.monotonic() + AUDIT_GRACE_S
         while (self._state.revision < revision and not self._needs_resync
                and not self._stop.is_set()):
@@ -359,12 +415,6 @@ class MapSubscriber:
             except queue.Empty:
                 break
             self._handle(what, payload)
-        if self._state.revision < revision:  # lost, not late: re-read the snapshot
-            self._needs_resync = True
-        elif status.digest != self._state.digest:  # same revision, another history
-            log.warning("map revision %d: the service's digest differs from ours; "
-                        "re-reading the snapshot", revision)
-            self._needs_resync = True
 
     def _on_change_bytes(self, payload: bytes) -> None:
         try:
