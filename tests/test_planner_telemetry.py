@@ -109,10 +109,14 @@ def test_idle_telemetry_wakes_nothing_and_the_next_input_applies_every_sample_in
         wait_until(lambda: len(heard) == 1 + len(sent) + 1, 30, "the spy to hear every sample")
         assert node.steps == steps  # nothing woke the worker
         assert node.rejections.count == 0 and len(sep._flown) == 0  # nothing applied yet
+        # the map heartbeat (heard on Zenoh's own thread) renews the lease and wakes nothing
+        wait_until(lambda: node.lease_state()[0] == "fresh", 30, "a map heartbeat")
+        assert node.steps == steps
         # the valid twin: the next input finds every sample applied, in order
         got = status(session, fleet_name)
         assert node.steps == steps + 1
         assert got.rejected_inputs == 1 and "telemetry" in got.last_rejection
+        assert got.map_lease == "fresh"
         last = sent[-1]
         assert node.core.progress.position == FRAME.to_local(*last.position)
         assert sep.alt_m == last.alt_m

@@ -137,8 +137,11 @@ class PlannerNode:
         # lost map change with it, instead of the change stream's own heartbeats (2 Hz more)
         maps = self._maps = MapSubscriber(session, self.fleet, changes_heartbeat=False,
                                           on_update=lambda st, _c: put(("map", st)))
-        heartbeat_sub = session.declare_subscriber(  # off the worker: it stays idle
-            keys.map_heartbeat(self.fleet), lambda s: self._on_heartbeat(s.payload.to_bytes()))
+        # off the worker, which stays idle, and on Zenoh's own thread (not indirect: no Python
+        # thread woken twice a second to hand it over; the callback is short and never blocks)
+        on_beat: zenoh.handlers.Callback[zenoh.Sample] = zenoh.handlers.Callback(
+            lambda s: self._on_heartbeat(s.payload.to_bytes()), indirect=False)
+        heartbeat_sub = session.declare_subscriber(keys.map_heartbeat(self.fleet), on_beat)
         token = session.liveliness().declare_token(
             keys.alive(self.fleet, PLANNER_ROLE, self.uav_id))
         with maps:
