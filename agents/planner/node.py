@@ -23,9 +23,10 @@ its samples wait in a ring on the bus side (:data:`TELEMETRY_RING`, no Python ca
 the worker applies every one of them, in order, first thing when it wakes for any input, or at
 the latest every ``telemetry_drain_s``. The telemetry only records where the UAV is, except
 while a plan waits for it (``PlannerCore.waits_for_telemetry``): then the worker looks every
-:data:`TELEMETRY_POLL_S`. So every path, status reply and intent is made from the same
-telemetry as when each sample woke it: every sample that came before the worker took its
-input, in order (within a batch, telemetry was already applied first).
+:data:`TELEMETRY_POLL_S` (a deferred plan) or :data:`BLIND_POLL_S` (a plan made blind). So
+every path, status reply and intent is made from every sample heard by the time the worker
+handles its batch, in order: the same samples as when each one woke it, or newer ones
+(within a batch, telemetry was already applied first).
 """
 
 from __future__ import annotations
@@ -65,8 +66,13 @@ PLANNER_ROLE = "planner"
 TELEMETRY_RING = 256
 #: The longest the worker leaves telemetry in its ring while no other input comes.
 TELEMETRY_DRAIN_S = 10.0
-#: How often the worker looks at the ring while a plan waits for the next sample.
+#: How often the worker looks at the ring while a deferred plan waits for the first sample
+#: (at most the settle time, ``settle_s``).
 TELEMETRY_POLL_S = 0.1
+#: How often it looks while a plan made blind waits for a sample showing the UAV flying (it
+#: may wait on the ground for long): one look per sample at the vehicles' 5 Hz, no more
+#: wake-ups than the samples themselves made before.
+BLIND_POLL_S = 0.2
 DEFAULT_MINIMA = wire.SeparationMinima()
 
 
@@ -177,7 +183,8 @@ class PlannerNode:
         is to be looked at (:data:`TELEMETRY_POLL_S` while a plan waits for it)."""
         core = self.core
         assert core is not None
-        look = TELEMETRY_POLL_S if core.waits_for_telemetry() else self.telemetry_drain_s
+        look = (self.telemetry_drain_s if not core.waits_for_telemetry()
+                else TELEMETRY_POLL_S if core.next_tick_in_s() is not None else BLIND_POLL_S)
         due = core.next_tick_in_s()
         return look if due is None else min(due, look)
 
