@@ -106,6 +106,8 @@ class PlannerNode:
         #: ids (the ACL lets only the fleet's planners publish on ``uav/*/intent``)
         self._kept_intents: dict[str, bytes] = {}
         self.lease = MapLease()  # heard on the bus thread, applied on the worker: the lock
+        #: taken by the map heartbeat's callback on Zenoh's own thread: every section under it
+        #: is O(1) and makes no bus call (a long one would stall Zenoh's reception)
         self._lease_lock = threading.Lock()
         self.telemetry_drain_s = telemetry_drain_s
         self._telemetry: zenoh.Subscriber[zenoh.Handler[zenoh.Sample]] | None = None
@@ -144,7 +146,8 @@ class PlannerNode:
         maps = self._maps = MapSubscriber(session, self.fleet, changes_heartbeat=False,
                                           on_update=lambda st, _c: put(("map", st)))
         # off the worker, which stays idle, and on Zenoh's own thread (not indirect: no Python
-        # thread woken twice a second to hand it over; the callback is short and never blocks)
+        # thread woken twice a second to hand it over; the callback is short: a parse, the
+        # lease lock's O(1) sections, a queue put)
         on_beat: zenoh.handlers.Callback[zenoh.Sample] = zenoh.handlers.Callback(
             lambda s: self._on_heartbeat(s.payload.to_bytes()), indirect=False)
         heartbeat_sub = session.declare_subscriber(keys.map_heartbeat(self.fleet), on_beat)
