@@ -1,11 +1,13 @@
 """The planner agent on the bus: wires a :class:`PlannerCore` to Zenoh.
 
 Subscribes (all under ``fleet/<name>/``): the map (``MapSubscriber``: in revision order, a gap
-or a miss re-reads the snapshot), ``uav/<id>/mission`` (advanced subscriber with history, so a
+or a miss re-reads the snapshot; a lost change is caught with the map heartbeat's revision),
+``uav/<id>/mission`` (advanced subscriber with history, so a
 restarted agent gets the current mission from the publisher's cache) and
-``uav/<id>/telemetry``, and ``map/heartbeat`` (on the bus thread: the planner's own map lease,
-reported in its status as ``map_lease``; a path made while it is expired is logged as such —
-the planner still plans on the map it has, the vehicle holds on its own lease). Publishes
+``uav/<id>/telemetry`` (into a ring, see below), and ``map/heartbeat`` (on the bus thread:
+the planner's own map lease, reported in its status as ``map_lease``; a path made while it is
+expired is logged as such — the planner still plans on the map it has, the vehicle holds on
+its own lease). Publishes
 ``uav/<id>/path`` on an advanced publisher (cache: a vehicle that starts late gets the latest
 path). Answers ``uav/<id>/planner_status``; holds the
 liveliness token ``alive/planner/<id>``.
@@ -15,6 +17,16 @@ blocks on its :class:`~fleet.contract.inbox.Inbox`; the only timed duty, a plan 
 waiting for the UAV's first telemetry, sets the wait's timeout). Map states that queue up while
 a plan is being computed are coalesced (the latest wins; telemetry and missions are applied
 first), so a burst of edits costs one repair.
+
+Telemetry does not wake the worker (issue 17: at 5 Hz it was most of an idle planner's work):
+its samples wait in a ring on the bus side (:data:`TELEMETRY_RING`, no Python callback), and
+the worker applies every one of them, in order, first thing when it wakes for any input, or at
+the latest every ``telemetry_drain_s``. The telemetry only records where the UAV is, except
+while a plan waits for it (``PlannerCore.waits_for_telemetry``): then the worker looks every
+:data:`TELEMETRY_POLL_S` (a deferred plan) or :data:`BLIND_POLL_S` (a plan made blind). So
+every path, status reply and intent is made from every sample heard by the time the worker
+handles its batch, in order: the same samples as when each one woke it, or newer ones
+(within a batch, telemetry was already applied first).
 """
 
 from __future__ import annotations
@@ -49,6 +61,18 @@ from fleet.services.map_client import (
 
 log = logging.getLogger("agents.planner")
 PLANNER_ROLE = "planner"
+#: The telemetry ring's size: 51 s at 5 Hz, far longer than the worker leaves it undrained
+#: (:data:`TELEMETRY_DRAIN_S`, or a plan being computed); the oldest sample goes first.
+TELEMETRY_RING = 256
+#: The longest the worker leaves telemetry in its ring while no other input comes.
+TELEMETRY_DRAIN_S = 10.0
+#: How often the worker looks at the ring while a deferred plan waits for the first sample
+#: (at most the settle time, ``settle_s``).
+TELEMETRY_POLL_S = 0.1
+#: How often it looks while a plan made blind waits for a sample showing the UAV flying (it
+#: may wait on the ground for long): one look per sample at the vehicles' 5 Hz, no more
+#: wake-ups than the samples themselves made before.
+BLIND_POLL_S = 0.2
 DEFAULT_MINIMA = wire.SeparationMinima()
 
 
@@ -59,7 +83,8 @@ class PlannerNode:
                  full_replan: bool = False, ground_amsl_m: float = 0.0,
                  settle_s: float = 1.0,
                  separation: wire.SeparationMinima | None = DEFAULT_MINIMA,
-                 time_scale: float = 1.0) -> None:
+                 time_scale: float = 1.0,
+                 telemetry_drain_s: float = TELEMETRY_DRAIN_S) -> None:
         self.session = session
         self.fleet = keys.check_chunk(fleet)
         self.uav_id = keys.check_chunk(uav_id)
@@ -81,7 +106,12 @@ class PlannerNode:
         #: ids (the ACL lets only the fleet's planners publish on ``uav/*/intent``)
         self._kept_intents: dict[str, bytes] = {}
         self.lease = MapLease()  # heard on the bus thread, applied on the worker: the lock
+        #: taken by the map heartbeat's callback on Zenoh's own thread: every section under it
+        #: is O(1) and makes no bus call (a long one would stall Zenoh's reception)
         self._lease_lock = threading.Lock()
+        self.telemetry_drain_s = telemetry_drain_s
+        self._telemetry: zenoh.Subscriber[zenoh.Handler[zenoh.Sample]] | None = None
+        self._maps: MapSubscriber | None = None
 
     def _key(self, topic: str) -> str:
         return keys.uav(self.fleet, self.uav_id, topic)
@@ -107,16 +137,23 @@ class PlannerNode:
         mission_sub = declare_topic_subscriber(
             session, keys.mission(self.fleet, self.uav_id),
             lambda s: put(("mission", (str(s.key_expr), s.payload.to_bytes()))))
-        telemetry_sub = session.declare_subscriber(
-            self._key("telemetry"),
-            lambda s: put(("telemetry", (str(s.key_expr), s.payload.to_bytes()))))
+        telemetry_sub = self._telemetry = session.declare_subscriber(
+            self._key("telemetry"), zenoh.handlers.RingChannel(TELEMETRY_RING))
         status_q = session.declare_queryable(self._key("planner_status"),
                                              lambda q: put(("status", q)))
-        heartbeat_sub = session.declare_subscriber(  # off the worker: it stays idle
-            keys.map_heartbeat(self.fleet), lambda s: self._on_heartbeat(s.payload.to_bytes()))
+        # the map heartbeat also tells the map subscriber the service's revision: it catches a
+        # lost map change with it, instead of the change stream's own heartbeats (2 Hz more)
+        maps = self._maps = MapSubscriber(session, self.fleet, changes_heartbeat=False,
+                                          on_update=lambda st, _c: put(("map", st)))
+        # off the worker, which stays idle, and on Zenoh's own thread (not indirect: no Python
+        # thread woken twice a second to hand it over; the callback is short: a parse, the
+        # lease lock's O(1) sections, a queue put)
+        on_beat: zenoh.handlers.Callback[zenoh.Sample] = zenoh.handlers.Callback(
+            lambda s: self._on_heartbeat(s.payload.to_bytes()), indirect=False)
+        heartbeat_sub = session.declare_subscriber(keys.map_heartbeat(self.fleet), on_beat)
         token = session.liveliness().declare_token(
             keys.alive(self.fleet, PLANNER_ROLE, self.uav_id))
-        with MapSubscriber(session, self.fleet, on_update=lambda st, _c: put(("map", st))):
+        with maps:
             # idle between messages: the worker blocks on its inbox; a stop request and the
             # one timed duty (a plan deferred until the UAV's telemetry settles) wake it
             try:
@@ -131,8 +168,10 @@ class PlannerNode:
 
     def _on_heartbeat(self, raw: bytes) -> None:
         with self._lease_lock:
-            hear_heartbeat(self.lease, raw, time.monotonic(), fleet=self.fleet,
-                           rejections=self.rejections, lease_s_fixed=False)
+            beat = hear_heartbeat(self.lease, raw, time.monotonic(), fleet=self.fleet,
+                                  rejections=self.rejections, lease_s_fixed=False)
+        if beat is not None and self._maps is not None:
+            self._maps.heard(beat.revision, beat.digest)
 
     def lease_state(self) -> tuple[str | None, str]:
         """("fresh" | "expired" | None before any heartbeat, why it is not fresh)."""
@@ -143,12 +182,19 @@ class PlannerNode:
             return ("fresh" if self.lease.fresh(now) else "expired"), self.lease.reason(now)
 
     def _timeout_s(self) -> float | None:
-        """How long the worker may block: until a deferred plan falls due, or forever."""
-        assert self.core is not None
-        return self.core.next_tick_in_s()
+        """How long the worker may block: until a deferred plan falls due, or the telemetry
+        is to be looked at (:data:`TELEMETRY_POLL_S` while a plan waits for it)."""
+        core = self.core
+        assert core is not None
+        look = (self.telemetry_drain_s if not core.waits_for_telemetry()
+                else TELEMETRY_POLL_S if core.next_tick_in_s() is not None else BLIND_POLL_S)
+        due = core.next_tick_in_s()
+        return look if due is None else min(due, look)
 
     def _step(self, batch: list[tuple[str, object]], publisher: ext.AdvancedPublisher) -> None:
-        """One batch of inputs (none: a deferred plan fell due): map states coalesced."""
+        """One batch of inputs (none: a timed duty): the telemetry that came first, then the
+        batch, map states coalesced."""
+        self._drain_telemetry(publisher)
         maps = [payload for what, payload in batch if what == "map"]
         for what, payload in batch:
             if what != "map":
@@ -156,6 +202,23 @@ class PlannerNode:
         if maps:
             self._handle("map", maps[-1], publisher)
         self._handle("tick", None, publisher)
+
+    def _drain_telemetry(self, publisher: ext.AdvancedPublisher) -> None:
+        """Apply every telemetry sample in the ring, oldest first (at most a ring's worth, so
+        a flood cannot hold the worker)."""
+        ring = self._telemetry
+        if ring is None:
+            return
+        for _ in range(TELEMETRY_RING):
+            try:
+                sample = ring.try_recv()
+            except Exception as error:  # the subscriber gone (stopping): nothing to apply
+                self.rejections.failed("telemetry ring", "telemetry", error)
+                return
+            if sample is None:
+                return
+            self._handle("telemetry", (str(sample.key_expr), sample.payload.to_bytes()),
+                         publisher)
 
     def _handle(self, what: str, payload: object, publisher: ext.AdvancedPublisher) -> None:
         """One input; the one guard: whatever it raises is a logged, counted rejection."""
