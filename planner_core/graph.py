@@ -610,6 +610,22 @@ def graph_of(fld: ObstacleField) -> VisibilityGraph:
     return g
 
 
+def _apart(fld: ObstacleField, xy: FloatArray) -> BoolArray:
+    """``[a, b]``: stops ``a`` and ``b`` are both free and share no piece of free space
+    (``ObstacleField.regions_of``: joined by a clear path iff they share one)."""
+    regs = [fld.regions_of((float(x), float(y))) for x, y in xy]
+    s = len(regs)
+    apart = np.zeros((s, s), dtype=bool)
+    single = np.array([len(r) == 1 for r in regs], dtype=bool)
+    first = np.array([min(r) if r else -1 for r in regs], dtype=np.intp)
+    apart[np.ix_(single, single)] = first[single][:, None] != first[single][None, :]
+    for a in np.flatnonzero(~single & (first >= 0)).tolist():  # at a pinch: several pieces
+        for b in range(s):
+            if regs[b]:
+                apart[a, b] = apart[b, a] = not (regs[a] & regs[b])
+    return apart
+
+
 class StopPaths:
     """Exact shortest paths between every pair of stops, over the field's graph.
 
@@ -677,7 +693,13 @@ class StopPaths:
         dist.T[iu] = d[iu]
         straight = np.hypot(self.xy[:, None, 0] - self.xy[None, :, 0],
                             self.xy[:, None, 1] - self.xy[None, :, 1])
-        self.dist: FloatArray = np.where(self.straight, straight, dist)
+        # Pinches are closed: a path whose segments are each clear can still pass from one
+        # piece of free space to another through a point where two zones touch. Stops that
+        # share no piece are never joined, whatever the graph says (the planner checks the
+        # pieces first; the allocation's cost matrix reads this directly).
+        apart = _apart(fld, self.xy)
+        self.straight &= ~apart
+        self.dist: FloatArray = np.where(apart, math.inf, np.where(self.straight, straight, dist))
         self._in = in_n
 
     def path(self, a: int, b: int) -> tuple[XY, ...] | None:

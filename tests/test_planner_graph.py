@@ -12,7 +12,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import shapely
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from planner_core import (
@@ -126,6 +126,10 @@ points = st.lists(st.tuples(st.integers(-2, 26), st.integers(-2, 26)), min_size=
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(rect, min_size=1, max_size=7, unique_by=lambda t: t[0]), points,
        st.booleans())
+# found by this test: a pocket closed by a point pinch (Z0 and Z2 touch at (6, 7)); the graph
+# joined (0, 0) to (3, 6) through the pinch; (3, 6) to (4.5, 6.5), in the pocket, is the twin
+@example([("Z0", 2, 7, 6, 8), ("Z1", 2, 2, 6, 6), ("Z2", 6, 3, 7, 7), ("Z3", 0, 5, 3, 7),
+          ("Z4", 0, 0, 1, 1)], [(0, 0), (6, 12), (9, 13)], False)
 def test_cost_matrix_equals_the_reference(rects: list[tuple[str, int, int, int, int]],
                                           pts: list[tuple[int, int]], bounded: bool) -> None:
     """Touching zones and pinches (integer grid), points on corners and edges (half grid)."""
