@@ -56,10 +56,10 @@ def test_a_joiner_of_an_empty_map_starts_from_the_genesis_digest(
 
 def test_the_heartbeat_status_and_edit_replies_travel_above_the_fleets_data(
         map_service: MapServiceRunner, map_client: MapClient, session: zenoh.Session) -> None:
-    """The map heartbeat, the client's status and edit queries and so their replies travel at
-    priority ``DATA_HIGH`` (their own Zenoh queue on every link, not behind 90 KB snapshots and
-    100 UAVs' telemetry); the twin, the bulky snapshot, stays at ``DATA``. The client runs on
-    the real session through a proxy that records each reply's priority."""
+    """The map heartbeat, the map changes, the client's status and edit queries and so their
+    replies travel at priority ``DATA_HIGH`` (their own Zenoh queue on every link, not behind
+    90 KB snapshots and 100 UAVs' telemetry); the twin, the bulky snapshot, stays at ``DATA``.
+    The client runs on the real session through a proxy that records each reply's priority."""
     import threading
     from typing import Any
 
@@ -90,7 +90,18 @@ def test_the_heartbeat_status_and_edit_replies_travel_above_the_fleets_data(
         assert got.wait(10)
     assert heard[0] == zenoh.Priority.DATA_HIGH
     client.status()
-    assert client.add(circle_zone("p")).accepted
+    changes: list[zenoh.Priority] = []
+    changed = threading.Event()
+
+    def on_change(sample: zenoh.Sample) -> None:
+        changes.append(sample.priority)
+        changed.set()
+
+    with session.declare_subscriber(keys.map_changes(fleet), on_change):
+        assert client.add(circle_zone("p")).accepted
+        assert changed.wait(10)
+    # the change in the heartbeat's queue: a heartbeat naming it never overtakes it
+    assert changes == [zenoh.Priority.DATA_HIGH]
     assert client.snapshot().revision == 1
     assert recording.priorities == {"status": [zenoh.Priority.DATA_HIGH],
                                     "edit": [zenoh.Priority.DATA_HIGH],

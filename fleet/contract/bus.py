@@ -68,14 +68,15 @@ def reply_error(query: zenoh.Query, text: str, limit: int = 4096) -> None:
 
 
 def declare_message_publisher(session: zenoh.Session, key_expr: str, kind: str, *,
-                              cache_samples: int = 1, heartbeat_s: float = 1.0
+                              cache_samples: int = 1, heartbeat_s: float = 1.0,
+                              priority: zenoh.Priority | None = None
                               ) -> ext.AdvancedPublisher:
     """An advanced publisher of one contract message kind: a cache of its last samples for
     late joiners, periodic heartbeats for miss detection, publisher detection, and the
     message's JSON encoding. One place for the settings every publisher of missions,
-    paths, map changes and allocations shares."""
+    paths, map changes and allocations shares. ``priority``: Zenoh's (default ``DATA``)."""
     return ext.declare_advanced_publisher(
-        session, key_expr, encoding=json_encoding(kind),
+        session, key_expr, encoding=json_encoding(kind), priority=priority,
         cache=ext.CacheConfig(max_samples=cache_samples),
         sample_miss_detection=ext.MissDetectionConfig(heartbeat=heartbeat_s,
                                                       sporadic_heartbeat=None),

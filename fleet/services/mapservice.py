@@ -93,7 +93,10 @@ _BATCH_MAX = 512
 #: ``DATA``). Zenoh queues each priority apart on every link (2 batches each by default), so at
 #: 100 UAVs it no longer waits, or is dropped, behind 90 KB snapshot and history replies and
 #: the telemetry of 100 vehicles (issue 17). The status and edit queries go at the same
-#: priority (``map_client.CONTROL_PRIORITY``), and their replies with them.
+#: priority (``map_client.CONTROL_PRIORITY``), and their replies with them; so do the map
+#: changes, so that a heartbeat or status naming revision N never arrives before change N
+#: (each priority is its own FIFO queue: at DATA the change could be seconds behind, and
+#: every holder would read the snapshot; review8 #22).
 _CONTROL_PRIORITY = zenoh.Priority.DATA_HIGH
 
 
@@ -154,7 +157,8 @@ class MapService:
         fleet = self.config.fleet
         publisher = declare_message_publisher(
             session, keys.map_changes(fleet), "map_change",
-            cache_samples=self.config.cache_max_samples, heartbeat_s=self.config.heartbeat_s)
+            cache_samples=self.config.cache_max_samples, heartbeat_s=self.config.heartbeat_s,
+            priority=_CONTROL_PRIORITY)  # in the heartbeat's queue: never overtaken by it
         with (
             publisher,
             session.declare_queryable(keys.map_edit(fleet), self._enqueue("edit")),
