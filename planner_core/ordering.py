@@ -218,9 +218,21 @@ def _improve_at_known(t: _Tour, a: int, rows: list[list[float]],
                 seen.add(j)
                 u, v = s[j], s[j + 1]
                 slots.append((j, u, v, rows[u][v]))
-    for k in (1, 2, 3):
-        # k = 1: both segments are the node itself, tried once (the second try is the same)
-        for i0 in (i,) if k == 1 else (i, i - k + 1):
+    # k = 1: the segment is the node itself, tried once and unflipped (both tries, and both
+    # orientations, are the same sum of the same three numbers)
+    if 1 <= i < last:
+        before, after = s[i - 1], s[i + 1]
+        removal = rows[before][a] + rows[a][after]
+        joined = rows[before][after]
+        r0 = rows[a]
+        for j, u, v, ruv in slots:
+            if i - 1 <= j <= i:
+                continue
+            if joined + r0[u] + r0[v] < removal + ruv - lim:
+                t.move(i, 1, j, False)
+                return [before, after, u, v, a, a]
+    for k in (2, 3):
+        for i0 in (i, i - k + 1):
             if i0 < 1 or i0 + k > last:
                 continue
             seg0, seg1 = s[i0], s[i0 + k - 1]
