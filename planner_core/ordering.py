@@ -329,7 +329,7 @@ def best_order(costs: LazyCosts, n: int, start: int, final: int, kicks: int,
         left.remove(nxt)
     seq.append(final)
     order = np.argsort(costs.lb_matrix, axis=1, kind="stable")
-    neigh = [[int(v) for v in order[u] if v != u][:neighbours] for u in range(len(order))]
+    neigh = [[v for v in row if v != u][:neighbours] for u, row in enumerate(order.tolist())]
     _local_search(seq, costs, neigh)
     best, best_len = seq[:], path_cost(seq, costs)
     rng = random.Random(seed)
