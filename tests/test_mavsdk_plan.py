@@ -243,12 +243,17 @@ def test_a_rejected_long_mission_goes_up_in_windows() -> None:
     assert mission.specs[0].command == pl.CMD_DO_CHANGE_SPEED
 
 
-def test_a_deconfliction_hold_is_extra_hold_time_at_the_leg_start() -> None:
+def test_a_deconfliction_hold_ends_the_mission_at_the_leg_start_not_as_hover_time() -> None:
+    """A hold ends at a wall-clock instant (the agent goes on after it): no hover time; with
+    ``stop_vertex`` (a hold still due) the mission ends at the leg start. The valid twin: the
+    same path without it is the whole path."""
     path = path_through([(0, 0), (100, 0), (200, 0)], {1: wire.Task(type="pass")})
     held = path.model_copy(update={"holds": [wire.PathHold(
         leg=1, wait_s=12.0, until=datetime(2030, 1, 1, tzinfo=UTC))]})
-    plain = pl.build_mission(flatten(path, FRAME.to_local), 0, 30.0, 12.0, done=set())
-    mission = pl.build_mission(flatten(held, FRAME.to_local), 0, 30.0, 12.0, done=set())
-    waits = [s.param1 for s in mission.specs if s.command == CMD_NAV_WAYPOINT]
-    assert waits == [0.0, 12.0, 0.0]  # leg 1 starts at vertex 1: wait there, then on
+    flat = flatten(held, FRAME.to_local)
+    plain = pl.build_mission(flat, 0, 30.0, 12.0, done=set())
+    mission = pl.build_mission(flat, 0, 30.0, 12.0, done=set(), stop_vertex=1)
     assert [s.param1 for s in plain.specs if s.command == CMD_NAV_WAYPOINT] == [0.0, 0.0, 0.0]
+    assert plain.complete and plain.lands
+    assert [v for v in mission.vertices if v is not None] == [0, 1]
+    assert not mission.complete and not mission.lands and mission.last_vertex == 1

@@ -1,4 +1,4 @@
-"""The sim vehicle flies deconfliction holds (sim_agents.vehicle.separation_hold), pure."""
+"""The sim vehicle flies deconfliction holds (fleet.vehicle.separation_hold), pure."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ from datetime import UTC, datetime
 from fleet.contract import messages as wire
 from fleet.contract.messages import VehicleState
 from fleet.vehicle.rules import flatten
+from fleet.vehicle.separation_hold import REASON, hold_point
 from sim_agents.vehicle.flight import Flight
 from sim_agents.vehicle.route import join
-from sim_agents.vehicle.separation_hold import REASON, hold_point
 from tests.test_sim_vehicle_unit import LIMITS, ident, make_path
 
 T0 = 1_800_000_000.0

@@ -152,7 +152,7 @@ def test_the_driver_interface_is_pure() -> None:
         "__future__", "math", "collections", "dataclasses", "typing"}
     assert imported_roots(Path(fake_module.__file__)) <= {
         "__future__", "asyncio", "contextlib", "math", "time", "collections", "dataclasses",
-        "fleet"}
+        "typing", "fleet"}
 
 
 def test_the_agent_control_logic_knows_only_the_interface() -> None:

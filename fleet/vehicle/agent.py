@@ -35,6 +35,14 @@ fast conformance tests; the control logic below talks only to that interface):
 - **hold rule** (``plan.decide_hold``): before a known active zone the route enters, reposition
   to the hold point (``DO_REPOSITION``: PX4 holds there); resume when a new path arrives or the
   zone is gone;
+- **deconfliction holds** (``Path.holds``, ``fleet.vehicle.separation_hold``, the sim node's
+  rule): the mission uploaded ends at the start of a held leg while its hold is due (the
+  autopilot holds at a mission's end); the rest goes up once ``until`` has passed on the
+  fleet's wall clock (never the autopilot's hover or simulated time); a hold on leg 0 keeps the
+  vehicle on the ground (a later take-off); ``waiting_for_separation`` in the telemetry;
+- **restart**: a driver that keeps the agent's state (``driver.KeepsAgentState``) is handed
+  the flown path (its holds in it), the targets done and the mission completed whenever they
+  change, and gives them back to the next agent, which flies that path on from where it is;
 - **progress**: mission item → target (``MissionPlan.targets``); a target is reached when the
   autopilot's current item has moved past its item *and* the vehicle was near the target point
   (so a stale progress sample from the previous mission never ticks one off);
@@ -93,12 +101,14 @@ from fleet.vehicle import mission as pl
 from fleet.vehicle.driver import (
     CMD_NAV_WAYPOINT,
     CurrentNotConfirmed,
+    KeepsAgentState,
     LinkError,
     NoAutopilot,
     UploadRejected,
     VehicleDriver,
 )
 from fleet.vehicle.rules import (
+    JOIN_FAR_M,
     Flat,
     LeaseHold,
     Zone,
@@ -110,6 +120,8 @@ from fleet.vehicle.rules import (
     segment_clear,
     zone_view,
 )
+from fleet.vehicle.separation_hold import REASON as SEPARATION_REASON
+from fleet.vehicle.separation_hold import VertexHold, hold_vertex
 from fleet.vehicle.shell import (
     PathGate,
     StatusReply,
@@ -142,6 +154,8 @@ CURRENT_ON_UPLOAD_S = 0.15
 #: most 2 m here) and slower than this, the vehicle says it waits for separation
 SEPARATION_HOLD_AT_M = 3.0
 SEPARATION_HOLD_SPEED_M_S = 1.0
+#: the version of what the agent asks a ``KeepsAgentState`` driver to keep across a restart
+AGENT_STATE_VERSION = 1
 
 
 def emit(event: str, **fields: Any) -> None:
@@ -225,6 +239,12 @@ class VehicleAgent:
         self._validity_due: datetime | None = None  # next validity change, own clock
         #: (path revision, hold point) of the hold rule's last decision (it never creeps on)
         self._prev_hold: tuple[int, tuple[float, float]] | None = None
+        #: deconfliction holds (``Path.holds``, wall-clock ``until``): the mission flown ends at
+        #: a hold still due (mission, hold) and goes on after it; a hold on the first point
+        #: keeps the vehicle on the ground (a later take-off)
+        self._sep_stop: tuple[pl.MissionPlan, VertexHold] | None = None
+        self._ground_hold: VertexHold | None = None
+        self._kept: tuple[Any, ...] | None = None  # what the driver last kept for us
 
     @property
     def phase(self) -> Phase:
@@ -290,6 +310,7 @@ class VehicleAgent:
         def put(what: str, payload: Any) -> None:
             loop.call_soon_threadsafe(deliver, (what, payload))
 
+        self._restore()
         self.link.on_position = self._track_sample
         try:
             with vehicle_bus(self.session, self.fleet, self.uav_id, put, self._status) as bus, \
@@ -472,11 +493,13 @@ class VehicleAgent:
             self._applying = None
         await self._hold_first()
         self._track_progress()
-        if self._next_window is not None and self._pending is None:
+        if self._next_window is not None and self._pending is None \
+                and self._separation_due() is None:
             await self._continue_window(self._next_window)
         await self._supervise()
         if self.opt.geofence:
             await self._update_fence()
+        self._keep()
 
     # --- paths ----------------------------------------------------------------------------
     def _done(self) -> set[str]:
@@ -498,12 +521,24 @@ class VehicleAgent:
         s = self.link.state
         if self.phase in (Phase.IDLE, Phase.LANDED):
             if not s.in_air and not s.armed:
+                ground = self._separation(path, flat, 0)
+                if ground is not None and ground.vertex == 0:  # a later take-off
+                    if self._ground_hold != ground:
+                        log.info("path %d: %s, on the ground until %s", path.path_revision,
+                                 SEPARATION_REASON, ground.until_unix)
+                        emit("separation", path_revision=path.path_revision, vertex=0,
+                             until=ground.until_unix, on_ground=True)
+                    self._ground_hold = ground
+                    return  # still pending: it takes off once the hold is over
+                self._ground_hold = None
                 await self._first_flight(path, flat, received)
             return  # armed on the ground (not by us): wait until it is disarmed or flies
         if pos is None or s.flight_mode == "TAKEOFF":
             return  # PX4's own takeoff: never switch modes as it completes (it ends the mission)
         zones = self._zones_at(path.altitude_m)
         k = choose_join(pos, flat.points, zones, prefers_first(flat, self._done()))
+        if k is not None and k >= 1:
+            k = self._join_at_hold(pos, path, flat, k, zones)
         if k is not None and k > 1:
             # joined ahead: the targets behind were visited (by this vehicle, before)
             self.targets_done.extend(passed_targets(flat, k, self._done()))
@@ -623,9 +658,11 @@ class VehicleAgent:
             self._margin_told = path.path_revision
             emit("margin", path_revision=path.path_revision, vertices=short[:20],
                  need_m=round(pl.MIN_ACCEPTANCE_M + pl.corner_overshoot_m(path.speed_m_s), 2))
+        sep = self._separation(path, flat, first_vertex)
         while True:
             mission = pl.build_mission(flat, first_vertex, path.altitude_m, path.speed_m_s,
-                                       self._done(), self._window, radii, takeoff)
+                                       self._done(), self._window, radii, takeoff,
+                                       stop_vertex=sep.vertex if sep is not None else None)
             try:
                 up_s, verify_s = await self.link.upload_mission(mission.specs, mission.start)
             except UploadRejected as error:
@@ -639,7 +676,93 @@ class VehicleAgent:
                  first_vertex=first_vertex, last_vertex=mission.last_vertex,
                  current=mission.start, upload_ms=round(up_s * 1e3, 1),
                  verify_ms=round(verify_s * 1e3, 1))
+            stops = sep is not None and mission.last_vertex == sep.vertex
+            self._sep_stop = (mission, sep) if stops and sep is not None else None
+            if stops and sep is not None:
+                emit("separation", path_revision=path.path_revision, vertex=sep.vertex,
+                     until=sep.until_unix, on_ground=False)
             return mission
+
+    # --- deconfliction holds (wall clock) -------------------------------------------------
+    @staticmethod
+    def _separation(path: wire.Path, flat: Flat, from_vertex: int) -> VertexHold | None:
+        """The first deconfliction hold of ``path`` still due at or after ``from_vertex``
+        (``fleet.vehicle.separation_hold``: by the fleet's wall clock, never the autopilot's
+        simulated time)."""
+        if not path.holds:
+            return None
+        return hold_vertex(flat.seg_legs, path.holds, from_vertex, time.time())
+
+    def _separation_due(self) -> VertexHold | None:
+        """The hold the flown mission ends at, while it is not over (None: none)."""
+        stop = self._sep_stop
+        if stop is None or stop[0] is not self.mission or time.time() >= stop[1].until_unix:
+            return None
+        return stop[1]
+
+    def _join_at_hold(self, pos: tuple[float, float], path: wire.Path, flat: Flat, k: int,
+                      zones: tuple[Zone, ...]) -> int:
+        """Joining toward vertex ``k`` on a leg that must wait at its start (vertex ``k - 1``,
+        a hold still due, e.g. "hold where you are", or a restart at the hold point): fly to
+        that start and wait there (as the sim node stops on such a leg at once), if it is near
+        and the way there is clear; else ``k``."""
+        sep = self._separation(path, flat, k - 1)
+        if sep is None or sep.vertex != k - 1:
+            return k
+        back = flat.points[k - 1]
+        if math.dist(pos, back) <= JOIN_FAR_M and segment_clear(pos, back, zones):
+            return k - 1
+        return k
+
+    # --- what a KeepsAgentState driver keeps across a restart -----------------------------
+    def _keep(self) -> None:
+        """Hand the driver the agent's own state when it changed (the flown path, with its
+        deconfliction holds; the targets done; the mission completed)."""
+        link = self.link
+        if not isinstance(link, KeepsAgentState):
+            return
+        path = self.path if self.path is not None else (
+            self._pending if self._ground_hold is not None else None)
+        key = (id(path), path.path_revision if path else 0, self.mission_id,
+               tuple(self.targets_done), self._completed_mission)
+        if key == self._kept:
+            return
+        link.persist_agent_state({
+            "version": AGENT_STATE_VERSION,
+            "path": path.model_dump(mode="json") if path is not None else None,
+            "mission_id": self.mission_id, "targets_done": list(self.targets_done),
+            "completed_mission": self._completed_mission})
+        self._kept = key
+
+    def _restore(self) -> None:
+        """What the driver kept of the last run (``_keep``): the flown path is pending again
+        (joined from where the driver says the vehicle is; its holds still count by their
+        wall-clock ``until``). Unusable: logged and ignored."""
+        link = self.link
+        if not isinstance(link, KeepsAgentState) or not link.restored_agent_state:
+            return
+        data = link.restored_agent_state
+        try:
+            if data.get("version") != AGENT_STATE_VERSION:
+                raise ValueError(f"version {data.get('version')!r}")
+            raw = data.get("path")
+            path = wire.Path.model_validate(raw) if raw is not None else None
+            if path is not None and (path.fleet != self.fleet or path.uav_id != self.uav_id):
+                raise ValueError("a path of another vehicle")
+            targets = [str(t) for t in data.get("targets_done") or []]
+            completed = data.get("completed_mission")
+        except (ValueError, TypeError, AttributeError) as error:
+            log.error("ignoring the unusable agent state the driver kept: %s", error)
+            return
+        self._completed_mission = str(completed) if completed else None
+        if path is None:
+            return
+        self.mission_id = path.mission_id
+        self.targets_done = targets
+        if self._completed_mission != path.mission_id:
+            self._pending, self._pending_since = path, time.monotonic()
+        log.warning("resumed from the driver's state: path %d of mission %s, done %s",
+                    path.path_revision, path.mission_id, targets)
 
     def _adopt(self, path: wire.Path, flat: Flat, mission: pl.MissionPlan) -> None:
         if self._pending is path:
@@ -972,29 +1095,32 @@ class VehicleAgent:
                     next_target = t
                     break
         self.state = self._state_now()
+        waiting = self._waiting_for_separation(current)
         return telemetry_message(
             fleet=self.fleet, uav_id=self.uav_id, seq=self._seq,
             position=(s.lon_deg, s.lat_deg), alt_m=s.rel_alt_m, velocity_m_s=(e, n, -d),
             state=self.state, mission_id=self.mission_id,
             path_revision=self.path.path_revision if self.path else 0, leg_index=leg,
             next_target=next_target, targets_done=self.targets_done,
-            rejections=self.rejections, hold_reason=self._hold_reason,
-            lease_fresh=self.lease.fresh(time.monotonic()),
-            waiting_for_separation=self._waiting_for_separation(current))
+            rejections=self.rejections,
+            hold_reason=self._hold_reason or (SEPARATION_REASON if waiting else ""),
+            lease_fresh=self.lease.fresh(time.monotonic()), waiting_for_separation=waiting)
 
     def _waiting_for_separation(self, current: int | None) -> bool:
-        """At a deconfliction hold: PX4 keeps the hold waypoint current for its hold time, so
-        the vehicle waits there while that item is current and it is at the waypoint (within
-        ``SEPARATION_HOLD_AT_M``) and nearly still."""
+        """Waiting for a deconfliction hold's ``until``: on the ground before a later take-off,
+        or at the hold point the flown mission ends at (its last item current, within
+        ``SEPARATION_HOLD_AT_M`` of it and nearly still)."""
+        ground = self._ground_hold
+        if ground is not None and self.phase in (Phase.IDLE, Phase.LANDED) \
+                and time.time() < ground.until_unix:
+            return True
+        hold = self._separation_due()
         m, flat, here = self.mission, self.flat, self.position_xy()
-        if m is None or flat is None or current is None or here is None \
-                or not 0 <= current < len(m.vertices):
-            return False
-        v = m.vertices[current]
-        if v is None or flat.holds.get(v, 0.0) <= 0.0:
+        if hold is None or m is None or flat is None or current is None or here is None \
+                or current < len(m.specs) - 1:
             return False
         n, e, _d = self.link.state.velocity_ned
-        return (math.dist(here, flat.points[v]) <= SEPARATION_HOLD_AT_M
+        return (math.dist(here, flat.points[hold.vertex]) <= SEPARATION_HOLD_AT_M
                 and math.hypot(n, e) < SEPARATION_HOLD_SPEED_M_S)
 
     async def _telemetry_loop(self, stop: asyncio.Event, pub: zenoh.Publisher) -> None:

@@ -35,7 +35,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol, runtime_checkable
 
 CMD_NAV_WAYPOINT = 16
 CMD_NAV_LAND = 21
@@ -172,3 +172,16 @@ class VehicleDriver(Protocol):
         ...
 
     async def land(self) -> None: ...
+
+
+@runtime_checkable
+class KeepsAgentState(Protocol):
+    """A driver that keeps the agent's own state across a restart (with its own state file:
+    the kinematic sim's). The agent hands it an opaque JSON-able dict whenever that changes
+    (:meth:`persist_agent_state`: written at once, atomically); after ``open`` the agent reads
+    back what the last run saved (:attr:`restored_agent_state`; None: nothing). A driver
+    without it (PX4 keeps nothing of the agent's) gets the path again from the planner."""
+
+    restored_agent_state: dict[str, Any] | None
+
+    def persist_agent_state(self, data: dict[str, Any]) -> None: ...

@@ -36,6 +36,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from fleet.vehicle.driver import (
     CMD_DO_CHANGE_SPEED,
@@ -74,6 +75,10 @@ class FakeDriver(InProcessAutopilot):
         self._link_up = False
         self._stream_up = True
         self._stale_since: float | None = None
+        #: the agent's state kept across an agent restart (in memory: the driver object
+        #: outlives the agent in a test; ``driver.KeepsAgentState``)
+        self.restored_agent_state: dict[str, Any] | None = None
+        self.agent_saves = 0
 
     # --- fault switches -------------------------------------------------------------------
     def lose_link(self) -> None:
@@ -96,6 +101,10 @@ class FakeDriver(InProcessAutopilot):
     def restore_stream(self) -> None:
         self._stream_up = True
         self._stale_since = None
+
+    def persist_agent_state(self, data: dict[str, Any]) -> None:
+        self.restored_agent_state = data
+        self.agent_saves += 1
 
     # --- the hooks of InProcessAutopilot --------------------------------------------------
     async def open(self, timeout_s: float) -> float:

@@ -180,13 +180,18 @@ def corner_shortfalls(flat: Flat, zones: Sequence[Zone], speed_m_s: float) -> li
 def build_mission(flat: Flat, first_vertex: int, altitude_m: float, speed_m_s: float,
                   done: Collection[str], window: int | None = None,
                   acceptance_m: float | Sequence[float] = DEFAULT_ACCEPTANCE_M,
-                  takeoff: bool = False) -> MissionPlan:
+                  takeoff: bool = False, stop_vertex: int | None = None) -> MissionPlan:
     """The mission from ``first_vertex``. ``acceptance_m``: one radius, or one per polyline
     vertex (:func:`acceptance_radii`). ``takeoff``: the first flight, item 0 is a
     ``NAV_TAKEOFF`` to ``altitude_m`` above home (relative frame: unambiguous, unlike the
-    takeoff command's param7 that PX4 reads as AMSL) at the first vertex."""
+    takeoff command's param7 that PX4 reads as AMSL) at the first vertex. ``stop_vertex``: a
+    deconfliction hold still due there (``separation_hold.hold_vertex``): the mission ends at
+    it (the autopilot holds at a mission's end) and the agent uploads the rest once the hold's
+    wall-clock ``until`` has passed, like the next window."""
     n = len(flat.points)
     last = n - 1 if window is None else min(n - 1, first_vertex + max(window, 1) - 1)
+    if stop_vertex is not None and stop_vertex >= first_vertex:
+        last = min(last, stop_vertex)
 
     def radius(v: int) -> float:
         return float(acceptance_m) if isinstance(acceptance_m, (int, float)) \
@@ -209,8 +214,8 @@ def build_mission(flat: Flat, first_vertex: int, altitude_m: float, speed_m_s: f
     for v in range(first_vertex, last + 1):
         lon, lat = flat.lonlat[v]
         st = stop_at.get(v)
+        # a deconfliction hold is no hover time: it ends at a wall-clock instant (stop_vertex)
         hover = st.hover_s if st is not None and st.hover_s is not None else 0.0
-        hover += flat.holds.get(v, 0.0)  # a deconfliction hold: wait there, then on
         specs.append(Spec(CMD_NAV_WAYPOINT, FRAME_GLOBAL_RELATIVE_ALT_INT, round(lat * 1e7),
                           round(lon * 1e7), altitude_m, param1=hover, param2=radius(v),
                           param3=0.0, param4=math.nan))

@@ -96,6 +96,8 @@ from fleet.vehicle.rules import (
     zone_intervals,
     zone_view,
 )
+from fleet.vehicle.separation_hold import REASON as SEPARATION_REASON
+from fleet.vehicle.separation_hold import hold_point
 from fleet.vehicle.shell import (
     PathGate,
     StatusReply,
@@ -107,8 +109,6 @@ from fleet.vehicle.shell import (
 from sim_agents.vehicle.flight import Event, Flight
 from sim_agents.vehicle.kinematics import Limits
 from sim_agents.vehicle.route import Route, join
-from sim_agents.vehicle.separation_hold import REASON as SEPARATION_REASON
-from sim_agents.vehicle.separation_hold import hold_point
 
 log = logging.getLogger("sim_agents.vehicle")
 #: how long an injected crash waits for what was already published to leave the process
