@@ -19,6 +19,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
+from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
@@ -375,15 +376,17 @@ def test_holds_when_the_map_lease_runs_out_and_resumes_when_the_map_is_back(
 def test_a_deconfliction_hold_is_flown_and_reported_as_waiting_for_separation(
         uav_bus: UavBus, map_service: MapServiceRunner, processes: Processes, router: Router,
         tmp_path: Path) -> None:
-    """A path with a deconfliction hold at the start of leg 1 (``Path.holds``): PX4 (here the
-    emulator) waits at that waypoint for the hold time, and the telemetry says
+    """A path with a deconfliction hold at the start of leg 1 (``Path.holds``): the mission
+    uploaded ends at that waypoint, PX4 (here the emulator, at x10) holds there until the
+    hold's wall-clock ``until`` (not its ``wait_s`` as hover time), and the telemetry says
     ``waiting_for_separation`` there and only there; the twin: the legs before and after it
-    report no wait, and the mission completes."""
+    report no wait, and the mission completes, after ``until``."""
     events, _autopilot = fly(uav_bus, processes, router, tmp_path, planner=False)
     stops = STOPS[:3]
     assigned = mission_for(uav_bus.fleet, "m1", stops, 0.0)
     uav_bus.send_mission(assigned)
     ll = [FRAME.to_wgs84(*p) for p in stops]
+    until = wire.utc_now() + timedelta(seconds=15.0)
     legs = [wire.PathLeg(from_target=None, to_target="T1", waypoints=[ll[0], ll[1]],
                          length_m=math.dist(stops[0], stops[1])),
             wire.PathLeg(from_target="T1", to_target=None, waypoints=[ll[1], ll[2]],
@@ -394,13 +397,14 @@ def test_a_deconfliction_hold_is_flown_and_reported_as_waiting_for_separation(
         map_revision=0, altitude_m=ALT_M, speed_m_s=10.0, legs=legs, targets=assigned.targets,
         length_m=sum(leg.length_m for leg in legs),
         repair=wire.RepairInfo(full_plan=True, compute_ms=0.0), planned_at=wire.utc_now(),
-        holds=[wire.PathHold(leg=1, wait_s=40.0, until=wire.utc_now())])
+        holds=[wire.PathHold(leg=1, wait_s=40.0, until=until)])
     time.sleep(1.0)  # the mission first (path trust: a path for the assigned mission)
     uav_bus.session.put(keys.uav(uav_bus.fleet, "m1", "path"), wire.to_json_bytes(path))
     wait_until(lambda: uav_bus.events("mission_complete"), 180, "the held mission completed")
     samples = [s.message for s in uav_bus.snapshot("telemetry")]
     waiting = [t for t in samples if isinstance(t, wire.Telemetry) and t.waiting_for_separation]
-    assert len(waiting) >= 3, "no wait reported at the hold"  # 40 s at x10: about 20 samples
+    assert wire.utc_now() >= until
+    assert len(waiting) >= 3, "no wait reported at the hold"  # until, wall clock: 5 Hz
     for t in waiting:  # exactly at the hold point (the start of leg 1), nowhere else
         assert math.dist(local(t.position), stops[1]) <= 3.0, t.position
     flying = [t for t in samples if isinstance(t, wire.Telemetry)

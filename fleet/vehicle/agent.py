@@ -51,8 +51,10 @@ fast conformance tests; the control logic below talks only to that interface):
 - **acceptance radius per waypoint** (``plan.acceptance_radii``): the vertex's clearance from
   the zones minus PX4's corner overshoot, so a corner cut stays out of the zones;
 - **map lease** (``fleet.contract.lease``, ``map/heartbeat``): when the agent has not heard the
-  latest map for the lease, it holds where it is (reposition: PX4 brakes on the leg it flies,
-  which was clear of every zone it knew), takes no new path, reports why (``hold_reason``,
+  latest map for the lease, it stops on its route (``rules.lease_stop_m``: the driver's
+  braking distance after ``LEASE_REACTION_S``, the point by ``rules.stop_on_route``; a
+  reposition there on the leg it flies, a mission cut there beyond a corner: that stretch was
+  checked against every zone it knew), takes no new path, reports why (``hold_reason``,
   ``map_lease`` in telemetry; a ``hold`` event ``by: "lease"``), and resumes once it has the
   latest revision again. The control loop wakes at least every 0.1 s, so it acts at the
   expiry even when no input arrives;
@@ -109,15 +111,19 @@ from fleet.vehicle.driver import (
 )
 from fleet.vehicle.rules import (
     JOIN_FAR_M,
+    LEASE_REACTION_S,
     Flat,
     LeaseHold,
+    RouteStop,
     Zone,
     at_altitude,
     choose_join,
     flatten,
+    lease_stop_m,
     passed_targets,
     prefers_first,
     segment_clear,
+    stop_on_route,
     zone_view,
 )
 from fleet.vehicle.separation_hold import REASON as SEPARATION_REASON
@@ -903,7 +909,10 @@ class VehicleAgent:
         if not fresh and not self._lease_hold.holding and not (
                 self.phase is Phase.HOLDING or (self.phase is Phase.FLYING and pos is not None)):
             return False  # on the ground, taking off, landing: as it is
-        step = self._lease_hold.step(fresh, 0, lambda: 0.0, lambda: self.lease.reason(now))
+        speed, decel = self._speed(), self.link.hold_decel_m_s2
+        step = self._lease_hold.step(
+            fresh, 0, lambda: lease_stop_m(speed, decel, LEASE_REACTION_S),
+            lambda: self.lease.reason(now))
         if step.ended:
             if self.phase is Phase.HOLDING and self.path is not None:
                 self._pending = self._pending or self.path  # fly on from here
@@ -913,18 +922,47 @@ class VehicleAgent:
             return False
         if not step.started:
             return True
-        reason = step.hold[1]
+        stop_m, reason = step.hold
         if self.phase is Phase.HOLDING:  # held already (a zone): it stays, for the map now
             self._hold_reason = reason
         else:
             assert pos is not None
             try:
-                await self._hold(pos, reason)
+                await self._hold_on_route(stop_on_route(pos, self._route_ahead(), stop_m),
+                                          pos, reason)
             except BaseException:
                 self._lease_hold.held = None  # not held: tried again at the next step
                 raise
+            if self.machine.state is not Phase.HOLDING:  # the hold was not confirmed
+                self._lease_hold.held = None  # not held (not confirmed): tried again
+                return True
         emit("lease", fresh=False, reason=reason, map_revision=self._map_revision)
         return True
+
+    def _route_ahead(self) -> list[tuple[float, float]]:
+        """The route's vertices ahead (``_ahead``), up to a deconfliction hold the mission
+        ends at: a stop on the route never passes it."""
+        ahead = self._ahead()
+        due = self._separation_due()
+        if due is not None and self.flat is not None:
+            ahead = ahead[:max(due.vertex - (len(self.flat.points) - len(ahead)) + 1, 1)]
+        return ahead
+
+    async def _hold_on_route(self, stop: RouteStop, pos: tuple[float, float],
+                             reason: str) -> None:
+        """Hold at ``stop``, on the route (checked against every zone known): on the leg
+        being flown, a reposition there (the autopilot brakes onto it); beyond its next
+        waypoint(s), the mission cut there (it turns at the corners on the way, never cutting
+        one). A mission already cut (a hold ahead): where it is."""
+        m, path = self.mission, self.path
+        if stop.vertices_before == 0:
+            await self._hold(stop.xy, reason)
+        elif m is None or path is None or m.cut:
+            await self._hold(pos, reason)
+        else:
+            await self._hold_ahead(pl.HoldDecision(stop.xy, reason,
+                                                   vertices_before=stop.vertices_before,
+                                                   distance_m=stop.distance_m), path)
 
     async def _supervise(self) -> None:
         path, m = self.path, self.mission

@@ -538,3 +538,46 @@ class LeaseHold:
             self.held = (route_id, stop_s(), why())
         _route, at, reason = self.held
         return LeaseStep((at, reason), started=started)
+
+
+#: a lease stop counts this long of flight at the current speed before the brakes act (the
+#: command's way to the autopilot: the shared agent's reposition), on top of the braking distance
+LEASE_REACTION_S = 0.5
+
+
+@dataclass(frozen=True)
+class RouteStop:
+    """A stop point on the route: ``xy``, after ``vertices_before`` of the route's vertices
+    ahead, ``distance_m`` along the route from the vehicle."""
+
+    xy: XY
+    vertices_before: int
+    distance_m: float
+
+
+def lease_stop_m(speed_m_s: float, decel_m_s2: float, reaction_s: float = 0.0) -> float:
+    """How far along its route a vehicle whose lease ran out stops: its braking distance at
+    the driver's braking, after ``reaction_s`` at its speed (the sim node brakes in the same
+    step: 0; an agent commanding an autopilot: ``LEASE_REACTION_S``)."""
+    return speed_m_s * reaction_s + braking_distance(speed_m_s, decel_m_s2)
+
+
+def stop_on_route(position: XY, ahead: Sequence[XY], distance_m: float) -> RouteStop:
+    """The point ``distance_m`` along the route from ``position`` through the vertices
+    ``ahead`` (exactly on one of its segments), or the route's last vertex if it is shorter
+    (then ``vertices_before`` counts the vertices before that last one)."""
+    left = max(distance_m, 0.0)
+    here = position
+    for i, p in enumerate(ahead):
+        seg = math.dist(here, p)
+        if seg >= left:
+            if seg <= 0.0:
+                return RouteStop(p, i, distance_m)
+            t = left / seg
+            return RouteStop((here[0] + t * (p[0] - here[0]), here[1] + t * (p[1] - here[1])),
+                             i, distance_m)
+        left -= seg
+        here = p
+    if not ahead:
+        return RouteStop(position, 0, 0.0)
+    return RouteStop(ahead[-1], len(ahead) - 1, distance_m - left)
