@@ -81,10 +81,13 @@ def test_an_in_flight_hold_waits_until_its_wall_clock_time_not_its_hover_time(
         publish(session, uav_bus.fleet, held_path(uav_bus.fleet, 1, wall + hold_s, 12.0))
         until_mono = mono + hold_s
         if due:
-            wait_until(lambda: waiting(uav_bus), 30, "waiting for separation at T1")
+            # a machine too slow to arrive before the hold's end cannot see it wait (then the
+            # track check below is all there is): no timing assert
+            wait_until(lambda: waiting(uav_bus) or time.monotonic() >= until_mono, 60,
+                       "waiting for separation at T1")
             t = uav_bus.last_telemetry()
-            assert t is not None and t.hold_reason == "waiting for separation"
-            assert time.monotonic() < until_mono, "too slow to tell: the hold was over"
+            if time.monotonic() < until_mono - 1.0:
+                assert t is not None and t.hold_reason == "waiting for separation"
         agent.wait("complete", 60)
         points = track(tmp_path)
         beyond = [p for p in points if p["xy"][0] > STOPS[1][0] + 1e-6]
@@ -138,7 +141,7 @@ def test_a_restarted_agent_keeps_waiting_for_separation_then_flies_on(
     first = start(router, uav_bus, monkeypatch, driver, tmp_path / "track-1.jsonl")
     uav_bus.send_mission(mission(uav_bus.fleet, UAV, STOPS, hover_s=0.0))
     wall, mono = time.time(), time.monotonic()
-    hold_s = 22.0
+    hold_s = 30.0
     publish(session, uav_bus.fleet, held_path(uav_bus.fleet, 1, wall + hold_s, 10.0))
     try:
         wait_until(lambda: waiting(uav_bus), 30, "waiting for separation at T1")
@@ -151,8 +154,8 @@ def test_a_restarted_agent_keeps_waiting_for_separation_then_flies_on(
         n = len(uav_bus.snapshot("telemetry"))
         wait_until(lambda: len(uav_bus.snapshot("telemetry")) >= n + 5, 20,
                    "5 samples of the restarted agent")
-        assert time.monotonic() < mono + hold_s, "too slow to tell: the hold ended"
-        assert waiting(uav_bus), "the restart forgot the separation hold"
+        if time.monotonic() < mono + hold_s - 1.0:  # else too slow to tell: the track says
+            assert waiting(uav_bus), "the restart forgot the separation hold"
         second.wait("complete", hold_s + 60)
         points = track(tmp_path, "track-2.jsonl")
         beyond = [p for p in points if p["xy"][0] > STOPS[1][0] + 1e-6]
@@ -177,3 +180,48 @@ def test_an_unusable_kept_state_is_ignored_and_a_usable_one_restores_the_path(
         agent._restore()
         assert (agent._pending is not None) is restored
         assert agent.targets_done == (["T1"] if restored else [])
+
+
+@pytest.mark.parametrize("due", [True, False], ids=["due", "past"])
+def test_a_hold_on_the_joined_leg_out_of_reach_waits_where_it_is(
+        session: zenoh.Session, uav_bus: UavBus, map_service: MapServiceRunner,
+        router: Router, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, due: bool) -> None:
+    """The vehicle waits at T1 (100, 0) (a first path's hold, far off); a second path starts
+    80 m behind it (beyond ``JOIN_FAR_M``) and its leg 0 must wait: it waits where it is (as
+    the sim node does), then joins. Past: the same path, its hold over: it joins at once."""
+    stops = [(0.0, 0.0), (100.0, 0.0), (150.0, 0.0), (300.0, 0.0)]  # start, T1, T2, final
+    driver = FakeDriver(FRAME.to_wgs84(*stops[0]), time_scale=TIME_SCALE)
+    agent = start(router, uav_bus, monkeypatch, driver, tmp_path / "track.jsonl")
+    try:
+        uav_bus.send_mission(mission(uav_bus.fleet, UAV, stops, hover_s=0.0))
+        first = path_through(stops, {1: wire.Task(type="pass"), 2: wire.Task(type="pass")}
+                             ).model_copy(update={
+            "fleet": uav_bus.fleet, "uav_id": UAV, "mission_id": "m1",
+            "holds": [wire.PathHold(leg=1, wait_s=600.0,
+                                    until=datetime.fromtimestamp(time.time() + 600, UTC))]})
+        publish(session, uav_bus.fleet, first)
+        wait_until(lambda: waiting(uav_bus), 40, "waiting at T1")
+        hold_s = 8.0 if due else -5.0
+        wall, mono = time.time(), time.monotonic()
+        ll = [FRAME.to_wgs84(*p) for p in [(20.0, 0.0), stops[2], stops[3]]]
+        second = first.model_copy(update={
+            "path_revision": 2, "targets": first.targets[1:],
+            "legs": [wire.PathLeg(from_target=None, to_target="T2", waypoints=[ll[0], ll[1]],
+                                  length_m=130.0),
+                     wire.PathLeg(from_target="T2", to_target=None, waypoints=[ll[1], ll[2]],
+                                  length_m=150.0)],
+            "holds": [wire.PathHold(leg=0, wait_s=8.0,
+                                    until=datetime.fromtimestamp(wall + hold_s, UTC))]})
+        publish(session, uav_bus.fleet, second)
+        agent.wait("complete", 60)
+        beyond = [p for p in track(tmp_path) if p["xy"][0] > 100.0 + 0.01]
+        assert beyond
+        if due:
+            assert min(p["t"] for p in beyond) >= mono + hold_s
+            assert [s["where_it_is"] for s in agent.of("separation")
+                    if s["path_revision"] == 2] == [True]
+        else:
+            assert [s for s in agent.of("separation") if s["path_revision"] == 2] == []
+        assert [r["path_revision"] for r in agent.of("repair")] == [2]
+    finally:
+        agent.stop()

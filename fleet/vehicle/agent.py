@@ -249,7 +249,9 @@ class VehicleAgent:
         #: a hold still due (mission, hold) and goes on after it; a hold on the first point
         #: keeps the vehicle on the ground (a later take-off)
         self._sep_stop: tuple[pl.MissionPlan, VertexHold] | None = None
-        self._ground_hold: VertexHold | None = None
+        #: a hold that keeps the newest path pending (on the ground: a later take-off; in the
+        #: air: the held leg's start is not reachable, so it holds where it is) until ``until``
+        self._pending_hold: VertexHold | None = None
         self._kept: tuple[Any, ...] | None = None  # what the driver last kept for us
 
     @property
@@ -492,6 +494,7 @@ class VehicleAgent:
             await self._check_takeoff()
         if await self._lease_rule():
             self._track_progress()  # a target passed while braking still counts
+            self._keep()
             return  # holding for the map: no new path, no next window until it is back
         if self._pending is not None and self.phase is not Phase.TAKING_OFF:
             self._applying = self._pending
@@ -499,6 +502,7 @@ class VehicleAgent:
             self._applying = None
         await self._hold_first()
         self._track_progress()
+        self._keep()  # a target reached: kept before anything else (a kill loses none)
         if self._next_window is not None and self._pending is None \
                 and self._separation_due() is None:
             await self._continue_window(self._next_window)
@@ -529,14 +533,14 @@ class VehicleAgent:
             if not s.in_air and not s.armed:
                 ground = self._separation(path, flat, 0)
                 if ground is not None and ground.vertex == 0:  # a later take-off
-                    if self._ground_hold != ground:
+                    if self._pending_hold != ground:
                         log.info("path %d: %s, on the ground until %s", path.path_revision,
                                  SEPARATION_REASON, ground.until_unix)
                         emit("separation", path_revision=path.path_revision, vertex=0,
                              until=ground.until_unix, on_ground=True)
-                    self._ground_hold = ground
+                    self._pending_hold = ground
                     return  # still pending: it takes off once the hold is over
-                self._ground_hold = None
+                self._pending_hold = None
                 await self._first_flight(path, flat, received)
             return  # armed on the ground (not by us): wait until it is disarmed or flies
         if pos is None or s.flight_mode == "TAKEOFF":
@@ -544,7 +548,18 @@ class VehicleAgent:
         zones = self._zones_at(path.altitude_m)
         k = choose_join(pos, flat.points, zones, prefers_first(flat, self._done()))
         if k is not None and k >= 1:
-            k = self._join_at_hold(pos, path, flat, k, zones)
+            k, here = self._join_at_hold(pos, path, flat, k, zones)
+            if here is not None:  # the held leg's start is out of reach: wait where it is
+                if self._pending_hold != here:
+                    emit("separation", path_revision=path.path_revision, vertex=here.vertex,
+                         until=here.until_unix, on_ground=False, where_it_is=True)
+                self._pending_hold = here
+                if self.phase is not Phase.HOLDING:  # on the route it flies, braking
+                    stop_m = lease_stop_m(self._speed(), self.link.hold_decel_m_s2,
+                                          LEASE_REACTION_S)
+                    await self._hold_on_route(stop_on_route(pos, self._route_ahead(), stop_m),
+                                              pos, SEPARATION_REASON)
+                return  # still pending: joined once the hold is over
         if k is not None and k > 1:
             # joined ahead: the targets behind were visited (by this vehicle, before)
             self.targets_done.extend(passed_targets(flat, k, self._done()))
@@ -707,18 +722,19 @@ class VehicleAgent:
         return stop[1]
 
     def _join_at_hold(self, pos: tuple[float, float], path: wire.Path, flat: Flat, k: int,
-                      zones: tuple[Zone, ...]) -> int:
+                      zones: tuple[Zone, ...]) -> tuple[int, VertexHold | None]:
         """Joining toward vertex ``k`` on a leg that must wait at its start (vertex ``k - 1``,
         a hold still due, e.g. "hold where you are", or a restart at the hold point): fly to
-        that start and wait there (as the sim node stops on such a leg at once), if it is near
-        and the way there is clear; else ``k``."""
+        that start and wait there, if it is near (``JOIN_FAR_M``) and the way there is clear
+        (``k - 1``, None); else wait where it is (``k``, the hold), as the sim node stops on
+        such a leg at once. No hold due there: ``k``, None."""
         sep = self._separation(path, flat, k - 1)
         if sep is None or sep.vertex != k - 1:
-            return k
+            return k, None
         back = flat.points[k - 1]
         if math.dist(pos, back) <= JOIN_FAR_M and segment_clear(pos, back, zones):
-            return k - 1
-        return k
+            return k - 1, None
+        return k, sep
 
     # --- what a KeepsAgentState driver keeps across a restart -----------------------------
     def _keep(self) -> None:
@@ -727,8 +743,8 @@ class VehicleAgent:
         link = self.link
         if not isinstance(link, KeepsAgentState):
             return
-        path = self.path if self.path is not None else (
-            self._pending if self._ground_hold is not None else None)
+        path = self._pending if self._pending_hold is not None and self._pending is not None \
+            else self.path
         key = (id(path), path.path_revision if path else 0, self.mission_id,
                tuple(self.targets_done), self._completed_mission)
         if key == self._kept:
@@ -775,6 +791,7 @@ class VehicleAgent:
             self._pending = None
             self._pending_since = None
         self.path, self.flat, self.mission = path, flat, mission
+        self._pending_hold = None
         self._known_current = mission.start
         self._fresh_after = None  # progress samples after this seq are ours
 
@@ -810,6 +827,7 @@ class VehicleAgent:
             passed = i < current or (finished and i == current)
             if passed:
                 self.targets_done.append(target)
+                self._keep()  # kept before it is published: a restart never repeats it
                 self._progress("target_reached", target_id=target)
         # a window ends: the next one is uploaded from its last vertex
         if not m.complete and not m.cut and current >= len(m.specs) - 1 \
@@ -980,6 +998,7 @@ class VehicleAgent:
                 self._completed_mission = path.mission_id
                 self.machine.fire(Event.TOUCHDOWN, "on the ground")
                 self.machine.fire(Event.COMPLETE, f"mission {path.mission_id} complete")
+                self._keep()  # before it is published
                 self._progress("mission_complete")
                 emit("complete", mission_id=path.mission_id, targets_done=self.targets_done)
             return
@@ -1148,18 +1167,19 @@ class VehicleAgent:
         """Waiting for a deconfliction hold's ``until``: on the ground before a later take-off,
         or at the hold point the flown mission ends at (its last item current, within
         ``SEPARATION_HOLD_AT_M`` of it and nearly still)."""
-        ground = self._ground_hold
-        if ground is not None and self.phase in (Phase.IDLE, Phase.LANDED) \
-                and time.time() < ground.until_unix:
-            return True
+        n, e, _d = self.link.state.velocity_ned
+        still = math.hypot(n, e) < SEPARATION_HOLD_SPEED_M_S
+        pending = self._pending_hold
+        if pending is not None and self._pending is not None \
+                and time.time() < pending.until_unix:
+            return self.phase in (Phase.IDLE, Phase.LANDED) or (
+                self.phase is Phase.HOLDING and still)
         hold = self._separation_due()
         m, flat, here = self.mission, self.flat, self.position_xy()
         if hold is None or m is None or flat is None or current is None or here is None \
                 or current < len(m.specs) - 1:
             return False
-        n, e, _d = self.link.state.velocity_ned
-        return (math.dist(here, flat.points[hold.vertex]) <= SEPARATION_HOLD_AT_M
-                and math.hypot(n, e) < SEPARATION_HOLD_SPEED_M_S)
+        return math.dist(here, flat.points[hold.vertex]) <= SEPARATION_HOLD_AT_M and still
 
     async def _telemetry_loop(self, stop: asyncio.Event, pub: zenoh.Publisher) -> None:
         period = 1.0 / self.opt.rate_hz
