@@ -160,6 +160,17 @@ CURRENT_ON_UPLOAD_S = 0.15
 #: most 2 m here) and slower than this, the vehicle says it waits for separation
 SEPARATION_HOLD_AT_M = 3.0
 SEPARATION_HOLD_SPEED_M_S = 1.0
+#: the control loop sleeps until its next event: an input, a driver state change (mission
+#: progress, mode, armed, in air, connected: ``_on_sample``) or a deadline (lease expiry, a zone's
+#: validity, a hold's end, the hold rule's due time, the fence period); at most this long (a
+#: link loss shows as no samples at all: noticed within it) ...
+MAX_SLEEP_S = 1.0
+#: ... and this often while a phase needs watching (taking off, a path waiting to be flown)
+POLL_S = 0.1
+#: the hold rule runs again at least this often while nothing it reads has changed (the route,
+#: the current item, the zones, the phase: the vehicle only moved along the route it checked)
+SUPERVISE_EVERY_S = 1.0
+MIN_SLEEP_S = 0.005
 #: the version of what the agent asks a ``KeepsAgentState`` driver to keep across a restart
 AGENT_STATE_VERSION = 1
 
@@ -253,6 +264,12 @@ class VehicleAgent:
         #: air: the held leg's start is not reachable, so it holds where it is) until ``until``
         self._pending_hold: VertexHold | None = None
         self._kept: tuple[Any, ...] | None = None  # what the driver last kept for us
+        # the event-driven loop: the driver state it last woke for, the hold rule's next due
+        # time and what it read then (``_supervise``), and the count of wake-ups (a bench's)
+        self._sample_key: tuple[Any, ...] | None = None
+        self._supervised: tuple[Any, ...] | None = None
+        self._supervise_at = 0.0
+        self.wakeups = 0
 
     @property
     def phase(self) -> Phase:
@@ -312,6 +329,14 @@ class VehicleAgent:
         loop = asyncio.get_running_loop()
 
         def deliver(item: tuple[str, Any]) -> None:
+            if item[0] == "heartbeat":  # renews the lease; wakes the loop only if it was stale
+                now = time.monotonic()
+                was = self.lease.fresh(now)
+                self._guarded(keys.map_heartbeat(self.fleet), "map heartbeat",
+                              self._on_heartbeat, *item[1])
+                if not was and self.lease.fresh(time.monotonic()):
+                    self._wake.set()
+                return
             self._inbox.put_nowait(item)
             self._wake.set()  # the control loop acts at once, not at its next tick
 
@@ -319,7 +344,8 @@ class VehicleAgent:
             loop.call_soon_threadsafe(deliver, (what, payload))
 
         self._restore()
-        self.link.on_position = self._track_sample
+        self.link.on_position = self._on_sample
+        waker = asyncio.create_task(self._wake_on(stop))
         try:
             with vehicle_bus(self.session, self.fleet, self.uav_id, put, self._status) as bus, \
                     self.track:
@@ -333,9 +359,26 @@ class VehicleAgent:
                     publisher.cancel()
                     await asyncio.gather(publisher, return_exceptions=True)
         finally:
+            waker.cancel()
             self.link.on_position = None
             await self.link.close()
         return 0
+
+    async def _wake_on(self, stop: asyncio.Event) -> None:
+        await stop.wait()
+        self._wake.set()
+
+    def _on_sample(self) -> None:
+        """A position sample (``VehicleDriver.on_position``): the track log; the control loop
+        wakes when the driver's state changed in a way a rule reads (not for the position: the
+        hold rule has its own due time)."""
+        self._track_sample()
+        s = self.link.state
+        key = (s.progress_seq, s.mission_current, s.mission_total, s.flight_mode, s.armed,
+               s.in_air, s.landed_state, s.connected, s.air_known)
+        if key != self._sample_key:
+            self._sample_key = key
+            self._wake.set()
 
     # --- inputs ---------------------------------------------------------------------------
     def _drain(self) -> None:
@@ -444,8 +487,31 @@ class VehicleAgent:
                 self._step_failed(error)
                 await asyncio.sleep(0.5)  # a bug that repeats does not spin
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._wake.wait(), 0.1)
+                await asyncio.wait_for(self._wake.wait(), self._sleep_s())
             self._wake.clear()
+            self.wakeups += 1
+
+    def _sleep_s(self) -> float:
+        """How long the loop may sleep: until its next deadline (``MAX_SLEEP_S``)."""
+        now = time.monotonic()
+        wake = now + MAX_SLEEP_S
+        if self.phase is Phase.TAKING_OFF or (self._pending is not None
+                                              and self._pending_hold is None):
+            wake = now + POLL_S
+        lease = self.lease.deadline(now)
+        if lease is not None:
+            wake = min(wake, lease)
+        if self._validity_due is not None:
+            wake = min(wake, now + (self._validity_due - wire.utc_now()).total_seconds())
+        wall = time.time()
+        for hold in (self._separation_due(), self._pending_hold):
+            if hold is not None:
+                wake = min(wake, now + hold.until_unix - wall)
+        if self.path is not None and self.phase in (Phase.FLYING, Phase.HOLDING):
+            wake = min(wake, self._supervise_at)
+            if self.opt.geofence:
+                wake = min(wake, self._fence_at + FENCE_PERIOD_S)
+        return max(wake - now, MIN_SLEEP_S)
 
     def _step_failed(self, error: Exception) -> None:
         """A control step raised: counted and logged as a rejection of the path it was
@@ -1010,6 +1076,11 @@ class VehicleAgent:
         pos = self.position_xy()
         if pos is None:
             return
+        now = time.monotonic()
+        read = (path.path_revision, id(m), current, self._zones_version, self._map_revision,
+                phase, self._pending is None, s.flight_mode)
+        if read == self._supervised and now < self._supervise_at:
+            return  # nothing it reads changed, and it was not due yet
         zones = self._zones_at(path.altitude_m)
         valid = path.map_revision >= self._map_revision
         prev = self._prev_hold[1] if self._prev_hold is not None \
@@ -1022,8 +1093,16 @@ class VehicleAgent:
             self._escaping_announced = path.path_revision
             self._progress("escaping", detail=f"leaving {', '.join(d.inside)}")
         speed = self._speed()
-        due = d.distance_m <= speed * speed / (2 * decel) \
-            + speed * pl.HOLD_LOOKAHEAD_S + pl.HOLD_LOOKAHEAD_M
+        due_m = speed * speed / (2 * decel) + speed * pl.HOLD_LOOKAHEAD_S + pl.HOLD_LOOKAHEAD_M
+        due = d.distance_m <= due_m
+        self._supervised = read
+        self._supervise_at = now + SUPERVISE_EVERY_S
+        if d.hold_at is not None or d.inside:
+            # the decision moves with the vehicle: every wake, and at least every POLL_S (as
+            # before; the autopilot's own clock may run faster than the wall's: a sim or an
+            # emulator at --time-scale reports its simulated speed)
+            self._supervised = None
+            self._supervise_at = now + POLL_S
         if d.hold_at is not None and phase is Phase.FLYING and due:
             if d.vertices_before > 0 and self.flat is not None:
                 await self._hold_ahead(d, path)

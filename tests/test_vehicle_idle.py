@@ -1,0 +1,78 @@
+"""The shared vehicle agent's control loop is event-driven (issue 17: an idle-flying vehicle's
+CPU): it wakes for an input, a driver state change a rule reads (mission progress, mode, armed,
+in air, connected) and its deadlines, not every 0.1 s, and the map heartbeats (2 Hz) renew the
+lease without waking it. In process, ``FakeDriver`` on a long straight path, a real router and
+map service, no planner.
+
+Counted, not timed: the loop's wake-ups against the telemetry samples it published meanwhile
+(5 Hz: the clock of the count). While it flies with nothing ahead it wakes less often than it
+publishes (the old loop woke at 10 Hz plus every heartbeat: twice as often as it published).
+The valid twin: an input still acts at once (a zone added across the route ahead is held
+before, and the vehicle never enters it).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import zenoh
+from shapely.geometry import Point
+
+from fleet.services.map_client import MapClient
+from fleet.vehicle.fake import FakeDriver
+from tests.conftest import FRAME, MapServiceRunner, Router, square_zone, wait_until
+from tests.fleet_fixtures import (
+    UavBus,
+    mission,
+    never_enters,
+    read_track,
+    uav_bus_fixture,
+    zone_polygon,
+)
+from tests.test_mavsdk_plan import path_through
+from tests.test_vehicle_driver import UAV, InProcessAgent
+from tests.test_vehicle_separation import publish
+
+STOPS = [(0.0, 0.0), (1500.0, 0.0)]
+
+uav_bus = uav_bus_fixture(UAV)
+
+
+def test_an_idle_flying_agent_wakes_for_events_not_on_a_timer(
+        session: zenoh.Session, uav_bus: UavBus, map_service: MapServiceRunner,
+        map_client: MapClient, router: Router, tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    driver = FakeDriver(FRAME.to_wgs84(*STOPS[0]))
+    agent = InProcessAgent(router, uav_bus.fleet, driver, monkeypatch, tmp_path / "track.jsonl")
+    try:
+        agent.wait("connected", 10)
+        uav_bus.send_mission(mission(uav_bus.fleet, UAV, [STOPS[0], STOPS[1], STOPS[1]],
+                                     hover_s=0.0))
+        path = path_through(STOPS, {}, lands=False).model_copy(update={
+            "fleet": uav_bus.fleet, "uav_id": UAV, "mission_id": "m1", "altitude_m": 10.0})
+        publish(session, uav_bus.fleet, path)
+        agent.wait("started", 30)
+        wait_until(lambda: driver.xy[0] > 50.0, 30, "en route")
+        node = agent.node
+        woke, told = node.wakeups, len(uav_bus.snapshot("telemetry"))
+        wait_until(lambda: len(uav_bus.snapshot("telemetry")) >= told + 25, 30,
+                   "25 telemetry samples")
+        wakeups = node.wakeups - woke
+        samples = len(uav_bus.snapshot("telemetry")) - told
+        assert wakeups < samples, f"{wakeups} wake-ups for {samples} samples"
+        # the valid twin: an input acts at once
+        x = driver.xy[0]
+        zone = square_zone("Z1", east_m=x + 250.0, north_m=0.0, side_m=40.0)
+        assert map_client.add(zone).accepted
+        hold = agent.wait("hold", 10)
+        assert "Z1" in hold["reason"]
+        wait_until(lambda: driver.mode == "HOLD" and driver.velocity == (0.0, 0.0, 0.0), 30,
+                   "holding")
+        poly = zone_polygon(zone)
+        assert not poly.contains(Point(driver.xy))
+    finally:
+        agent.stop()
+    track = [(float(p["xy"][0]), float(p["xy"][1]))  # type: ignore[index]
+             for p in read_track(tmp_path / "track.jsonl")]
+    never_enters(track, poly)  # exact: the straight stretches between the logged points
