@@ -445,3 +445,27 @@ def test_a_zone_that_came_during_a_link_loss_is_held_before_then_the_repair_is_j
              for p in read_track(tmp_path / "track.jsonl")]
     assert len(track) > 10
     never_enters(track, poly)
+
+
+@pytest.mark.parametrize("passed_in_gap", [True, False], ids=["passed-in-gap", "before-gap"])
+def test_a_target_passed_during_a_link_gap_is_reported_once(
+        uav_bus: UavBus, fly: Any, passed_in_gap: bool) -> None:
+    """The link drops before T1 and the autopilot loses its mission over the gap: when the
+    link is back the agent uploads the path again from where the vehicle is, joined ahead of
+    T1 and T2, which it passed meanwhile: each is reported reached once, in order (they were
+    only "taken as visited" before). The valid twin: T1 reached before the gap is reported
+    once too (by the progress it saw), not again on the join."""
+    agent, driver = fly("fake")
+    agent.wait("started", 60)
+    if not passed_in_gap:
+        wait_until(lambda: reached(uav_bus, "T1"), 90, "T1 reached")
+    agent.call(driver.lose_link)
+    wait_until(lambda: any(not e["connected"] for e in agent.of("link")), 10, "link lost")
+    # the fake's items: takeoff, speed, the start, T1, T2, ...: past T2 = current item above 4
+    # (then the join is ahead: far from the path's start, to the vertex ahead of the vehicle)
+    wait_until(lambda: driver.current > 4, 60, "T1 and T2 passed by the autopilot")
+    agent.call(lambda: driver.restore_link(mission_lost=True))
+    agent.wait("resync", 20)
+    landed_at_the_end(uav_bus, agent)
+    check_flown_in_order(uav_bus, ["T1", "T2", "T3"])
+    assert next(r["join_vertex"] for r in agent.of("repair")) > 1  # joined ahead

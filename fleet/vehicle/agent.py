@@ -264,6 +264,7 @@ class VehicleAgent:
         #: air: the held leg's start is not reachable, so it holds where it is) until ``until``
         self._pending_hold: VertexHold | None = None
         self._kept: tuple[Any, ...] | None = None  # what the driver last kept for us
+        self._restored: wire.Path | None = None  # the path the driver gave back (``_restore``)
         # the event-driven loop: the driver state it last woke for, the hold rule's next due
         # time and what it read then (``_supervise``), and the count of wake-ups (a bench's)
         self._sample_key: tuple[Any, ...] | None = None
@@ -375,7 +376,7 @@ class VehicleAgent:
         self._track_sample()
         s = self.link.state
         key = (s.progress_seq, s.mission_current, s.mission_total, s.flight_mode, s.armed,
-               s.in_air, s.landed_state, s.connected, s.air_known)
+               s.in_air, s.landed_state, s.connected, s.air_known, s.position_seen)
         if key != self._sample_key:
             self._sample_key = key
             self._wake.set()
@@ -627,10 +628,19 @@ class VehicleAgent:
                                               pos, SEPARATION_REASON)
                 return  # still pending: joined once the hold is over
         if k is not None and k > 1:
-            # joined ahead: the targets behind were visited (by this vehicle, before)
-            self.targets_done.extend(passed_targets(flat, k, self._done()))
+            # joined ahead: the targets behind were visited (by this vehicle, before). Passed
+            # under this agent's own mission (e.g. during a link gap): each one is reported,
+            # once, in order. After a take-over (a restart: no mission yet) they are taken as
+            # visited only: the last agent may have reported them already
+            passed = passed_targets(flat, k, self._done())
+            announce = self.mission is not None
+            for target in passed:
+                self.targets_done.append(target)
+                if announce:
+                    self._keep()  # kept before it is published
+                    self._progress("target_reached", target_id=target)
             log.warning("joined path %d ahead, at vertex %d; taken as visited: %s",
-                        path.path_revision, k, self.targets_done)
+                        path.path_revision, k, passed)
         if k is None:
             if self.phase is not Phase.HOLDING:
                 await self._hold(pos, f"no clear join onto path {path.path_revision}")
@@ -849,6 +859,7 @@ class VehicleAgent:
         self.targets_done = targets
         if self._completed_mission != path.mission_id:
             self._pending, self._pending_since = path, time.monotonic()
+            self._restored = path
         log.warning("resumed from the driver's state: path %d of mission %s, done %s",
                     path.path_revision, path.mission_id, targets)
 
@@ -993,6 +1004,12 @@ class VehicleAgent:
         if not fresh and not self._lease_hold.holding and not (
                 self.phase is Phase.HOLDING or (self.phase is Phase.FLYING and pos is not None)):
             return False  # on the ground, taking off, landing: as it is
+        if not fresh and not self._lease_hold.holding and self.mission is None \
+                and self._pending is not None and self._pending is self._restored:
+            # taken over after a restart, the lease not heard yet: the path it was flying (the
+            # driver kept it) is joined first, so the stop is on that route, past its corners
+            # (not where it is: braking straight on). A new path waits for the lease.
+            return False
         speed, decel = self._speed(), self.link.hold_decel_m_s2
         step = self._lease_hold.step(
             fresh, 0, lambda: lease_stop_m(speed, decel, LEASE_REACTION_S),
@@ -1126,10 +1143,13 @@ class VehicleAgent:
         cut = pl.hold_mission(flat, ahead_from, d.vertices_before, d.hold_at, path.altitude_m,
                               path.speed_m_s, self._done(), radii, self._to_wgs84)
         up_s, _verify_s = await self.link.upload_mission(cut.specs, cut.start)
+        before = (self.mission, self._known_current, self._fresh_after)
         self.mission = cut
         self._known_current = cut.start
         self._fresh_after = None
         if not await self._confirm_current(cut):
+            # not held: a retry cuts the mission again (never "where it is" for want of it)
+            self.mission, self._known_current, self._fresh_after = before
             return
         if self.link.state.flight_mode != "MISSION":
             await self.link.start_mission()
