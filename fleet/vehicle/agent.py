@@ -35,6 +35,14 @@ fast conformance tests; the control logic below talks only to that interface):
 - **hold rule** (``plan.decide_hold``): before a known active zone the route enters, reposition
   to the hold point (``DO_REPOSITION``: PX4 holds there); resume when a new path arrives or the
   zone is gone;
+- **deconfliction holds** (``Path.holds``, ``fleet.vehicle.separation_hold``, the sim node's
+  rule): the mission uploaded ends at the start of a held leg while its hold is due (the
+  autopilot holds at a mission's end); the rest goes up once ``until`` has passed on the
+  fleet's wall clock (never the autopilot's hover or simulated time); a hold on leg 0 keeps the
+  vehicle on the ground (a later take-off); ``waiting_for_separation`` in the telemetry;
+- **restart**: a driver that keeps the agent's state (``driver.KeepsAgentState``) is handed
+  the flown path (its holds in it), the targets done and the mission completed whenever they
+  change, and gives them back to the next agent, which flies that path on from where it is;
 - **progress**: mission item → target (``MissionPlan.targets``); a target is reached when the
   autopilot's current item has moved past its item *and* the vehicle was near the target point
   (so a stale progress sample from the previous mission never ticks one off);
@@ -43,8 +51,10 @@ fast conformance tests; the control logic below talks only to that interface):
 - **acceptance radius per waypoint** (``plan.acceptance_radii``): the vertex's clearance from
   the zones minus PX4's corner overshoot, so a corner cut stays out of the zones;
 - **map lease** (``fleet.contract.lease``, ``map/heartbeat``): when the agent has not heard the
-  latest map for the lease, it holds where it is (reposition: PX4 brakes on the leg it flies,
-  which was clear of every zone it knew), takes no new path, reports why (``hold_reason``,
+  latest map for the lease, it stops on its route (``rules.lease_stop_m``: the driver's
+  braking distance after ``LEASE_REACTION_S``, the point by ``rules.stop_on_route``; a
+  reposition there on the leg it flies, a mission cut there beyond a corner: that stretch was
+  checked against every zone it knew), takes no new path, reports why (``hold_reason``,
   ``map_lease`` in telemetry; a ``hold`` event ``by: "lease"``), and resumes once it has the
   latest revision again. The control loop wakes at least every 0.1 s, so it acts at the
   expiry even when no input arrives;
@@ -93,23 +103,31 @@ from fleet.vehicle import mission as pl
 from fleet.vehicle.driver import (
     CMD_NAV_WAYPOINT,
     CurrentNotConfirmed,
+    KeepsAgentState,
     LinkError,
     NoAutopilot,
     UploadRejected,
     VehicleDriver,
 )
 from fleet.vehicle.rules import (
+    JOIN_FAR_M,
+    LEASE_REACTION_S,
     Flat,
     LeaseHold,
+    RouteStop,
     Zone,
     at_altitude,
     choose_join,
     flatten,
+    lease_stop_m,
     passed_targets,
     prefers_first,
     segment_clear,
+    stop_on_route,
     zone_view,
 )
+from fleet.vehicle.separation_hold import REASON as SEPARATION_REASON
+from fleet.vehicle.separation_hold import VertexHold, hold_vertex
 from fleet.vehicle.shell import (
     PathGate,
     StatusReply,
@@ -142,6 +160,19 @@ CURRENT_ON_UPLOAD_S = 0.15
 #: most 2 m here) and slower than this, the vehicle says it waits for separation
 SEPARATION_HOLD_AT_M = 3.0
 SEPARATION_HOLD_SPEED_M_S = 1.0
+#: the control loop sleeps until its next event: an input, a driver state change (mission
+#: progress, mode, armed, in air, connected: ``_on_sample``) or a deadline (lease expiry, a zone's
+#: validity, a hold's end, the hold rule's due time, the fence period); at most this long (a
+#: link loss shows as no samples at all: noticed within it) ...
+MAX_SLEEP_S = 1.0
+#: ... and this often while a phase needs watching (taking off, a path waiting to be flown)
+POLL_S = 0.1
+#: the hold rule runs again at least this often while nothing it reads has changed (the route,
+#: the current item, the zones, the phase: the vehicle only moved along the route it checked)
+SUPERVISE_EVERY_S = 1.0
+MIN_SLEEP_S = 0.005
+#: the version of what the agent asks a ``KeepsAgentState`` driver to keep across a restart
+AGENT_STATE_VERSION = 1
 
 
 def emit(event: str, **fields: Any) -> None:
@@ -225,6 +256,21 @@ class VehicleAgent:
         self._validity_due: datetime | None = None  # next validity change, own clock
         #: (path revision, hold point) of the hold rule's last decision (it never creeps on)
         self._prev_hold: tuple[int, tuple[float, float]] | None = None
+        #: deconfliction holds (``Path.holds``, wall-clock ``until``): the mission flown ends at
+        #: a hold still due (mission, hold) and goes on after it; a hold on the first point
+        #: keeps the vehicle on the ground (a later take-off)
+        self._sep_stop: tuple[pl.MissionPlan, VertexHold] | None = None
+        #: a hold that keeps the newest path pending (on the ground: a later take-off; in the
+        #: air: the held leg's start is not reachable, so it holds where it is) until ``until``
+        self._pending_hold: VertexHold | None = None
+        self._kept: tuple[Any, ...] | None = None  # what the driver last kept for us
+        self._restored: wire.Path | None = None  # the path the driver gave back (``_restore``)
+        # the event-driven loop: the driver state it last woke for, the hold rule's next due
+        # time and what it read then (``_supervise``), and the count of wake-ups (a bench's)
+        self._sample_key: tuple[Any, ...] | None = None
+        self._supervised: tuple[Any, ...] | None = None
+        self._supervise_at = 0.0
+        self.wakeups = 0
 
     @property
     def phase(self) -> Phase:
@@ -284,13 +330,23 @@ class VehicleAgent:
         loop = asyncio.get_running_loop()
 
         def deliver(item: tuple[str, Any]) -> None:
+            if item[0] == "heartbeat":  # renews the lease; wakes the loop only if it was stale
+                now = time.monotonic()
+                was = self.lease.fresh(now)
+                self._guarded(keys.map_heartbeat(self.fleet), "map heartbeat",
+                              self._on_heartbeat, *item[1])
+                if not was and self.lease.fresh(time.monotonic()):
+                    self._wake.set()
+                return
             self._inbox.put_nowait(item)
             self._wake.set()  # the control loop acts at once, not at its next tick
 
         def put(what: str, payload: Any) -> None:
             loop.call_soon_threadsafe(deliver, (what, payload))
 
-        self.link.on_position = self._track_sample
+        self._restore()
+        self.link.on_position = self._on_sample
+        waker = asyncio.create_task(self._wake_on(stop))
         try:
             with vehicle_bus(self.session, self.fleet, self.uav_id, put, self._status) as bus, \
                     self.track:
@@ -304,9 +360,26 @@ class VehicleAgent:
                     publisher.cancel()
                     await asyncio.gather(publisher, return_exceptions=True)
         finally:
+            waker.cancel()
             self.link.on_position = None
             await self.link.close()
         return 0
+
+    async def _wake_on(self, stop: asyncio.Event) -> None:
+        await stop.wait()
+        self._wake.set()
+
+    def _on_sample(self) -> None:
+        """A position sample (``VehicleDriver.on_position``): the track log; the control loop
+        wakes when the driver's state changed in a way a rule reads (not for the position: the
+        hold rule has its own due time)."""
+        self._track_sample()
+        s = self.link.state
+        key = (s.progress_seq, s.mission_current, s.mission_total, s.flight_mode, s.armed,
+               s.in_air, s.landed_state, s.connected, s.air_known, s.position_seen)
+        if key != self._sample_key:
+            self._sample_key = key
+            self._wake.set()
 
     # --- inputs ---------------------------------------------------------------------------
     def _drain(self) -> None:
@@ -415,8 +488,31 @@ class VehicleAgent:
                 self._step_failed(error)
                 await asyncio.sleep(0.5)  # a bug that repeats does not spin
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._wake.wait(), 0.1)
+                await asyncio.wait_for(self._wake.wait(), self._sleep_s())
             self._wake.clear()
+            self.wakeups += 1
+
+    def _sleep_s(self) -> float:
+        """How long the loop may sleep: until its next deadline (``MAX_SLEEP_S``)."""
+        now = time.monotonic()
+        wake = now + MAX_SLEEP_S
+        if self.phase is Phase.TAKING_OFF or (self._pending is not None
+                                              and self._pending_hold is None):
+            wake = now + POLL_S
+        lease = self.lease.deadline(now)
+        if lease is not None:
+            wake = min(wake, lease)
+        if self._validity_due is not None:
+            wake = min(wake, now + (self._validity_due - wire.utc_now()).total_seconds())
+        wall = time.time()
+        for hold in (self._separation_due(), self._pending_hold):
+            if hold is not None:
+                wake = min(wake, now + hold.until_unix - wall)
+        if self.path is not None and self.phase in (Phase.FLYING, Phase.HOLDING):
+            wake = min(wake, self._supervise_at)
+            if self.opt.geofence:
+                wake = min(wake, self._fence_at + FENCE_PERIOD_S)
+        return max(wake - now, MIN_SLEEP_S)
 
     def _step_failed(self, error: Exception) -> None:
         """A control step raised: counted and logged as a rejection of the path it was
@@ -465,6 +561,7 @@ class VehicleAgent:
             await self._check_takeoff()
         if await self._lease_rule():
             self._track_progress()  # a target passed while braking still counts
+            self._keep()
             return  # holding for the map: no new path, no next window until it is back
         if self._pending is not None and self.phase is not Phase.TAKING_OFF:
             self._applying = self._pending
@@ -472,11 +569,14 @@ class VehicleAgent:
             self._applying = None
         await self._hold_first()
         self._track_progress()
-        if self._next_window is not None and self._pending is None:
+        self._keep()  # a target reached: kept before anything else (a kill loses none)
+        if self._next_window is not None and self._pending is None \
+                and self._separation_due() is None:
             await self._continue_window(self._next_window)
         await self._supervise()
         if self.opt.geofence:
             await self._update_fence()
+        self._keep()
 
     # --- paths ----------------------------------------------------------------------------
     def _done(self) -> set[str]:
@@ -498,17 +598,49 @@ class VehicleAgent:
         s = self.link.state
         if self.phase in (Phase.IDLE, Phase.LANDED):
             if not s.in_air and not s.armed:
+                ground = self._separation(path, flat, 0)
+                if ground is not None and ground.vertex == 0:  # a later take-off
+                    if self._pending_hold != ground:
+                        log.info("path %d: %s, on the ground until %s", path.path_revision,
+                                 SEPARATION_REASON, ground.until_unix)
+                        emit("separation", path_revision=path.path_revision, vertex=0,
+                             until=ground.until_unix, on_ground=True)
+                    self._pending_hold = ground
+                    return  # still pending: it takes off once the hold is over
+                self._pending_hold = None
                 await self._first_flight(path, flat, received)
             return  # armed on the ground (not by us): wait until it is disarmed or flies
         if pos is None or s.flight_mode == "TAKEOFF":
             return  # PX4's own takeoff: never switch modes as it completes (it ends the mission)
         zones = self._zones_at(path.altitude_m)
         k = choose_join(pos, flat.points, zones, prefers_first(flat, self._done()))
+        if k is not None and k >= 1:
+            k, here = self._join_at_hold(pos, path, flat, k, zones)
+            if here is not None:  # the held leg's start is out of reach: wait where it is
+                if self._pending_hold != here:
+                    emit("separation", path_revision=path.path_revision, vertex=here.vertex,
+                         until=here.until_unix, on_ground=False, where_it_is=True)
+                self._pending_hold = here
+                if self.phase is not Phase.HOLDING:  # on the route it flies, braking
+                    stop_m = lease_stop_m(self._speed(), self.link.hold_decel_m_s2,
+                                          LEASE_REACTION_S)
+                    await self._hold_on_route(stop_on_route(pos, self._route_ahead(), stop_m),
+                                              pos, SEPARATION_REASON)
+                return  # still pending: joined once the hold is over
         if k is not None and k > 1:
-            # joined ahead: the targets behind were visited (by this vehicle, before)
-            self.targets_done.extend(passed_targets(flat, k, self._done()))
+            # joined ahead: the targets behind were visited (by this vehicle, before). Passed
+            # under this agent's own mission (e.g. during a link gap): each one is reported,
+            # once, in order. After a take-over (a restart: no mission yet) they are taken as
+            # visited only: the last agent may have reported them already
+            passed = passed_targets(flat, k, self._done())
+            announce = self.mission is not None
+            for target in passed:
+                self.targets_done.append(target)
+                if announce:
+                    self._keep()  # kept before it is published
+                    self._progress("target_reached", target_id=target)
             log.warning("joined path %d ahead, at vertex %d; taken as visited: %s",
-                        path.path_revision, k, self.targets_done)
+                        path.path_revision, k, passed)
         if k is None:
             if self.phase is not Phase.HOLDING:
                 await self._hold(pos, f"no clear join onto path {path.path_revision}")
@@ -623,9 +755,11 @@ class VehicleAgent:
             self._margin_told = path.path_revision
             emit("margin", path_revision=path.path_revision, vertices=short[:20],
                  need_m=round(pl.MIN_ACCEPTANCE_M + pl.corner_overshoot_m(path.speed_m_s), 2))
+        sep = self._separation(path, flat, first_vertex)
         while True:
             mission = pl.build_mission(flat, first_vertex, path.altitude_m, path.speed_m_s,
-                                       self._done(), self._window, radii, takeoff)
+                                       self._done(), self._window, radii, takeoff,
+                                       stop_vertex=sep.vertex if sep is not None else None)
             try:
                 up_s, verify_s = await self.link.upload_mission(mission.specs, mission.start)
             except UploadRejected as error:
@@ -639,13 +773,102 @@ class VehicleAgent:
                  first_vertex=first_vertex, last_vertex=mission.last_vertex,
                  current=mission.start, upload_ms=round(up_s * 1e3, 1),
                  verify_ms=round(verify_s * 1e3, 1))
+            stops = sep is not None and mission.last_vertex == sep.vertex
+            self._sep_stop = (mission, sep) if stops and sep is not None else None
+            if stops and sep is not None:
+                emit("separation", path_revision=path.path_revision, vertex=sep.vertex,
+                     until=sep.until_unix, on_ground=False)
             return mission
+
+    # --- deconfliction holds (wall clock) -------------------------------------------------
+    @staticmethod
+    def _separation(path: wire.Path, flat: Flat, from_vertex: int) -> VertexHold | None:
+        """The first deconfliction hold of ``path`` still due at or after ``from_vertex``
+        (``fleet.vehicle.separation_hold``: by the fleet's wall clock, never the autopilot's
+        simulated time)."""
+        if not path.holds:
+            return None
+        return hold_vertex(flat.seg_legs, path.holds, from_vertex, time.time())
+
+    def _separation_due(self) -> VertexHold | None:
+        """The hold the flown mission ends at, while it is not over (None: none)."""
+        stop = self._sep_stop
+        if stop is None or stop[0] is not self.mission or time.time() >= stop[1].until_unix:
+            return None
+        return stop[1]
+
+    def _join_at_hold(self, pos: tuple[float, float], path: wire.Path, flat: Flat, k: int,
+                      zones: tuple[Zone, ...]) -> tuple[int, VertexHold | None]:
+        """Joining toward vertex ``k`` on a leg that must wait at its start (vertex ``k - 1``,
+        a hold still due, e.g. "hold where you are", or a restart at the hold point): fly to
+        that start and wait there, if it is near (``JOIN_FAR_M``) and the way there is clear
+        (``k - 1``, None); else wait where it is (``k``, the hold), as the sim node stops on
+        such a leg at once. No hold due there: ``k``, None."""
+        sep = self._separation(path, flat, k - 1)
+        if sep is None or sep.vertex != k - 1:
+            return k, None
+        back = flat.points[k - 1]
+        if math.dist(pos, back) <= JOIN_FAR_M and segment_clear(pos, back, zones):
+            return k - 1, None
+        return k, sep
+
+    # --- what a KeepsAgentState driver keeps across a restart -----------------------------
+    def _keep(self) -> None:
+        """Hand the driver the agent's own state when it changed (the flown path, with its
+        deconfliction holds; the targets done; the mission completed)."""
+        link = self.link
+        if not isinstance(link, KeepsAgentState):
+            return
+        path = self._pending if self._pending_hold is not None and self._pending is not None \
+            else self.path
+        key = (id(path), path.path_revision if path else 0, self.mission_id,
+               tuple(self.targets_done), self._completed_mission)
+        if key == self._kept:
+            return
+        link.persist_agent_state({
+            "version": AGENT_STATE_VERSION,
+            "path": path.model_dump(mode="json") if path is not None else None,
+            "mission_id": self.mission_id, "targets_done": list(self.targets_done),
+            "completed_mission": self._completed_mission})
+        self._kept = key
+
+    def _restore(self) -> None:
+        """What the driver kept of the last run (``_keep``): the flown path is pending again
+        (joined from where the driver says the vehicle is; its holds still count by their
+        wall-clock ``until``). Unusable: logged and ignored."""
+        link = self.link
+        if not isinstance(link, KeepsAgentState) or not link.restored_agent_state:
+            return
+        data = link.restored_agent_state
+        try:
+            if data.get("version") != AGENT_STATE_VERSION:
+                raise ValueError(f"version {data.get('version')!r}")
+            raw = data.get("path")
+            path = wire.Path.model_validate(raw) if raw is not None else None
+            if path is not None and (path.fleet != self.fleet or path.uav_id != self.uav_id):
+                raise ValueError("a path of another vehicle")
+            targets = [str(t) for t in data.get("targets_done") or []]
+            completed = data.get("completed_mission")
+        except (ValueError, TypeError, AttributeError) as error:
+            log.error("ignoring the unusable agent state the driver kept: %s", error)
+            return
+        self._completed_mission = str(completed) if completed else None
+        if path is None:
+            return
+        self.mission_id = path.mission_id
+        self.targets_done = targets
+        if self._completed_mission != path.mission_id:
+            self._pending, self._pending_since = path, time.monotonic()
+            self._restored = path
+        log.warning("resumed from the driver's state: path %d of mission %s, done %s",
+                    path.path_revision, path.mission_id, targets)
 
     def _adopt(self, path: wire.Path, flat: Flat, mission: pl.MissionPlan) -> None:
         if self._pending is path:
             self._pending = None
             self._pending_since = None
         self.path, self.flat, self.mission = path, flat, mission
+        self._pending_hold = None
         self._known_current = mission.start
         self._fresh_after = None  # progress samples after this seq are ours
 
@@ -681,6 +904,7 @@ class VehicleAgent:
             passed = i < current or (finished and i == current)
             if passed:
                 self.targets_done.append(target)
+                self._keep()  # kept before it is published: a restart never repeats it
                 self._progress("target_reached", target_id=target)
         # a window ends: the next one is uploaded from its last vertex
         if not m.complete and not m.cut and current >= len(m.specs) - 1 \
@@ -780,7 +1004,16 @@ class VehicleAgent:
         if not fresh and not self._lease_hold.holding and not (
                 self.phase is Phase.HOLDING or (self.phase is Phase.FLYING and pos is not None)):
             return False  # on the ground, taking off, landing: as it is
-        step = self._lease_hold.step(fresh, 0, lambda: 0.0, lambda: self.lease.reason(now))
+        if not fresh and not self._lease_hold.holding and self.mission is None \
+                and self._pending is not None and self._pending is self._restored:
+            # taken over after a restart, the lease not heard yet: the path it was flying (the
+            # driver kept it) is joined first, so the stop is on that route, past its corners
+            # (not where it is: braking straight on). A new path waits for the lease.
+            return False
+        speed, decel = self._speed(), self.link.hold_decel_m_s2
+        step = self._lease_hold.step(
+            fresh, 0, lambda: lease_stop_m(speed, decel, LEASE_REACTION_S),
+            lambda: self.lease.reason(now))
         if step.ended:
             if self.phase is Phase.HOLDING and self.path is not None:
                 self._pending = self._pending or self.path  # fly on from here
@@ -790,18 +1023,47 @@ class VehicleAgent:
             return False
         if not step.started:
             return True
-        reason = step.hold[1]
+        stop_m, reason = step.hold
         if self.phase is Phase.HOLDING:  # held already (a zone): it stays, for the map now
             self._hold_reason = reason
         else:
             assert pos is not None
             try:
-                await self._hold(pos, reason)
+                await self._hold_on_route(stop_on_route(pos, self._route_ahead(), stop_m),
+                                          pos, reason)
             except BaseException:
                 self._lease_hold.held = None  # not held: tried again at the next step
                 raise
+            if self.machine.state is not Phase.HOLDING:  # the hold was not confirmed
+                self._lease_hold.held = None  # not held (not confirmed): tried again
+                return True
         emit("lease", fresh=False, reason=reason, map_revision=self._map_revision)
         return True
+
+    def _route_ahead(self) -> list[tuple[float, float]]:
+        """The route's vertices ahead (``_ahead``), up to a deconfliction hold the mission
+        ends at: a stop on the route never passes it."""
+        ahead = self._ahead()
+        due = self._separation_due()
+        if due is not None and self.flat is not None:
+            ahead = ahead[:max(due.vertex - (len(self.flat.points) - len(ahead)) + 1, 1)]
+        return ahead
+
+    async def _hold_on_route(self, stop: RouteStop, pos: tuple[float, float],
+                             reason: str) -> None:
+        """Hold at ``stop``, on the route (checked against every zone known): on the leg
+        being flown, a reposition there (the autopilot brakes onto it); beyond its next
+        waypoint(s), the mission cut there (it turns at the corners on the way, never cutting
+        one). A mission already cut (a hold ahead): where it is."""
+        m, path = self.mission, self.path
+        if stop.vertices_before == 0:
+            await self._hold(stop.xy, reason)
+        elif m is None or path is None or m.cut:
+            await self._hold(pos, reason)
+        else:
+            await self._hold_ahead(pl.HoldDecision(stop.xy, reason,
+                                                   vertices_before=stop.vertices_before,
+                                                   distance_m=stop.distance_m), path)
 
     async def _supervise(self) -> None:
         path, m = self.path, self.mission
@@ -819,6 +1081,7 @@ class VehicleAgent:
                 self._completed_mission = path.mission_id
                 self.machine.fire(Event.TOUCHDOWN, "on the ground")
                 self.machine.fire(Event.COMPLETE, f"mission {path.mission_id} complete")
+                self._keep()  # before it is published
                 self._progress("mission_complete")
                 emit("complete", mission_id=path.mission_id, targets_done=self.targets_done)
             return
@@ -830,6 +1093,11 @@ class VehicleAgent:
         pos = self.position_xy()
         if pos is None:
             return
+        now = time.monotonic()
+        read = (path.path_revision, id(m), current, self._zones_version, self._map_revision,
+                phase, self._pending is None, s.flight_mode)
+        if read == self._supervised and now < self._supervise_at:
+            return  # nothing it reads changed, and it was not due yet
         zones = self._zones_at(path.altitude_m)
         valid = path.map_revision >= self._map_revision
         prev = self._prev_hold[1] if self._prev_hold is not None \
@@ -842,8 +1110,16 @@ class VehicleAgent:
             self._escaping_announced = path.path_revision
             self._progress("escaping", detail=f"leaving {', '.join(d.inside)}")
         speed = self._speed()
-        due = d.distance_m <= speed * speed / (2 * decel) \
-            + speed * pl.HOLD_LOOKAHEAD_S + pl.HOLD_LOOKAHEAD_M
+        due_m = speed * speed / (2 * decel) + speed * pl.HOLD_LOOKAHEAD_S + pl.HOLD_LOOKAHEAD_M
+        due = d.distance_m <= due_m
+        self._supervised = read
+        self._supervise_at = now + SUPERVISE_EVERY_S
+        if d.hold_at is not None or d.inside:
+            # the decision moves with the vehicle: every wake, and at least every POLL_S (as
+            # before; the autopilot's own clock may run faster than the wall's: a sim or an
+            # emulator at --time-scale reports its simulated speed)
+            self._supervised = None
+            self._supervise_at = now + POLL_S
         if d.hold_at is not None and phase is Phase.FLYING and due:
             if d.vertices_before > 0 and self.flat is not None:
                 await self._hold_ahead(d, path)
@@ -867,10 +1143,13 @@ class VehicleAgent:
         cut = pl.hold_mission(flat, ahead_from, d.vertices_before, d.hold_at, path.altitude_m,
                               path.speed_m_s, self._done(), radii, self._to_wgs84)
         up_s, _verify_s = await self.link.upload_mission(cut.specs, cut.start)
+        before = (self.mission, self._known_current, self._fresh_after)
         self.mission = cut
         self._known_current = cut.start
         self._fresh_after = None
         if not await self._confirm_current(cut):
+            # not held: a retry cuts the mission again (never "where it is" for want of it)
+            self.mission, self._known_current, self._fresh_after = before
             return
         if self.link.state.flight_mode != "MISSION":
             await self.link.start_mission()
@@ -972,30 +1251,34 @@ class VehicleAgent:
                     next_target = t
                     break
         self.state = self._state_now()
+        waiting = self._waiting_for_separation(current)
         return telemetry_message(
             fleet=self.fleet, uav_id=self.uav_id, seq=self._seq,
             position=(s.lon_deg, s.lat_deg), alt_m=s.rel_alt_m, velocity_m_s=(e, n, -d),
             state=self.state, mission_id=self.mission_id,
             path_revision=self.path.path_revision if self.path else 0, leg_index=leg,
             next_target=next_target, targets_done=self.targets_done,
-            rejections=self.rejections, hold_reason=self._hold_reason,
-            lease_fresh=self.lease.fresh(time.monotonic()),
-            waiting_for_separation=self._waiting_for_separation(current))
+            rejections=self.rejections,
+            hold_reason=self._hold_reason or (SEPARATION_REASON if waiting else ""),
+            lease_fresh=self.lease.fresh(time.monotonic()), waiting_for_separation=waiting)
 
     def _waiting_for_separation(self, current: int | None) -> bool:
-        """At a deconfliction hold: PX4 keeps the hold waypoint current for its hold time, so
-        the vehicle waits there while that item is current and it is at the waypoint (within
-        ``SEPARATION_HOLD_AT_M``) and nearly still."""
-        m, flat, here = self.mission, self.flat, self.position_xy()
-        if m is None or flat is None or current is None or here is None \
-                or not 0 <= current < len(m.vertices):
-            return False
-        v = m.vertices[current]
-        if v is None or flat.holds.get(v, 0.0) <= 0.0:
-            return False
+        """Waiting for a deconfliction hold's ``until``: on the ground before a later take-off,
+        or at the hold point the flown mission ends at (its last item current, within
+        ``SEPARATION_HOLD_AT_M`` of it and nearly still)."""
         n, e, _d = self.link.state.velocity_ned
-        return (math.dist(here, flat.points[v]) <= SEPARATION_HOLD_AT_M
-                and math.hypot(n, e) < SEPARATION_HOLD_SPEED_M_S)
+        still = math.hypot(n, e) < SEPARATION_HOLD_SPEED_M_S
+        pending = self._pending_hold
+        if pending is not None and self._pending is not None \
+                and time.time() < pending.until_unix:
+            return self.phase in (Phase.IDLE, Phase.LANDED) or (
+                self.phase is Phase.HOLDING and still)
+        hold = self._separation_due()
+        m, flat, here = self.mission, self.flat, self.position_xy()
+        if hold is None or m is None or flat is None or current is None or here is None \
+                or current < len(m.specs) - 1:
+            return False
+        return math.dist(here, flat.points[hold.vertex]) <= SEPARATION_HOLD_AT_M and still
 
     async def _telemetry_loop(self, stop: asyncio.Event, pub: zenoh.Publisher) -> None:
         period = 1.0 / self.opt.rate_hz
