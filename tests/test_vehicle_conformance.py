@@ -63,7 +63,7 @@ class Driven:
 
 
 def start_vehicle(driver: str, processes: Processes, router: Router, fleet: str,
-                  tmp_path: Path) -> Driven:
+                  tmp_path: Path, *extra: str, name: str = "vehicle") -> Driven:
     track = tmp_path / "track.jsonl"
     if driver == "sim":
         lon, lat = FRAME.to_wgs84(*STOPS[0])
@@ -76,8 +76,8 @@ def start_vehicle(driver: str, processes: Processes, router: Router, fleet: str,
         lon, lat = FRAME.to_wgs84(*STOPS[0])
         proc = processes.start(vehicle_argv(router, fleet, UAV, "--driver", "kinematic",
                                             "--time-scale", SCALE, "--start", f"{lon},{lat}",
-                                            "--track-file", str(track)),
-                               tmp_path / "vehicle.log")
+                                            "--track-file", str(track), *extra),
+                               tmp_path / f"{name}.log")
         Events(proc).wait("ready", 30)
         return Driven(driver, proc, track)
     port = free_udp_port()
@@ -142,11 +142,50 @@ def test_holds_before_a_zone_the_path_enters_then_joins_the_repaired_path(
     assert end is not None and Point(local(end.position)).distance(Point(STOPS[-1])) < 3.0
 
 
+def test_a_killed_kinematic_vehicle_resumes_from_its_state_file_never_entering_the_zone(
+        uav_bus: UavBus, map_service: MapServiceRunner, map_client: MapClient,
+        processes: Processes, router: Router, tmp_path: Path) -> None:
+    """``--driver kinematic --state-file``: killed (SIGKILL) in the air after T1, restarted
+    on the same file, it is in the air where it was (not on the ground at ``--start``), the
+    agent takes over and flies the rest of the mission; the exact track log of both runs
+    never enters the zone the path goes around. (The valid twin of a fresh start on the
+    ground is every other kinematic case, and the unit twin in test_vehicle_kinematic.)"""
+    zone = square_zone("Z1", east_m=625.0, north_m=75.0, side_m=80.0)  # across leg T2 -> T3
+    poly = zone_polygon(zone)
+    assert map_client.add(zone).accepted
+    state = tmp_path / "c1.state.json"
+    start_planner(processes, router, uav_bus.fleet, UAV, tmp_path / "planner.log")
+    first = start_vehicle("kinematic", processes, router, uav_bus.fleet, tmp_path,
+                          "--state-file", str(state))
+    uav_bus.send_mission(conformance_mission(uav_bus.fleet))
+    wait_until(lambda: reached(uav_bus, "T1"), 60, "T1 reached")
+    before = uav_bus.last_telemetry()
+    first.proc.send_signal(signal.SIGKILL)
+    first.proc.wait(10)
+    assert before is not None and before.alt_m > 1.0
+    n_before = len(uav_bus.snapshot("telemetry"))
+    second = start_vehicle("kinematic", processes, router, uav_bus.fleet, tmp_path,
+                           "--state-file", str(state), name="vehicle-2")
+    wait_until(lambda: len(uav_bus.snapshot("telemetry")) > n_before, 20, "telemetry again")
+    resumed = uav_bus.snapshot("telemetry")[n_before].message
+    assert isinstance(resumed, wire.Telemetry)
+    assert resumed.alt_m > 1.0  # in the air, where it was: not on the ground at --start
+    assert Point(local(resumed.position)).distance(Point(local(before.position))) < 100.0
+    wait_until(lambda: uav_bus.events("mission_complete"), 120, "mission complete")
+    assert sorted({p.target_id for p in uav_bus.events("target_reached")}) == \
+        ["T1", "T2", "T3"]
+    track = [(float(p["xy"][0]), float(p["xy"][1]))  # type: ignore[index]
+             for p in read_track(second.track_file)]
+    assert len(track) > 10
+    never_enters(track, poly)
+    end = uav_bus.last_telemetry()
+    assert end is not None and Point(local(end.position)).distance(Point(STOPS[-1])) < 3.0
+
+
 @pytest.mark.parametrize(("extra", "says"), [
     ([], "needs --start"),
-    (["--start", "11.0,48.0", "--state-file", "state.json"], "--state-file"),
     (["--start", "11.0,48.0", "--fault-crash-after-s", "3"], "--fault-crash-after-s"),
-], ids=["no-start", "state-file", "fault"])
+], ids=["no-start", "fault"])
 def test_the_kinematic_entry_refuses_what_it_cannot_do_yet(
         extra: list[str], says: str, capsys: pytest.CaptureFixture[str]) -> None:
     """A usage error (exit 2, said on stderr) before the bus is opened; the valid twin is

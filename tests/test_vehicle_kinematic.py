@@ -152,3 +152,102 @@ def test_the_agent_holds_by_the_drivers_braking_not_a_constant_of_its_own() -> N
     assert reads and "HOLD_DECEL_M_S2" not in defined_names(Path(agent_module.__file__))
     assert KinematicDriver(HOME, limits=Limits(max_accel_m_s2=1.5)).hold_decel_m_s2 == 1.5
     assert FakeDriver(HOME).hold_decel_m_s2 == Link.hold_decel_m_s2 == 4.0
+
+
+# --- the state file (restart) ---------------------------------------------------------------
+def _flying_with(state: Path, route: list[Any] = ROUTE) -> KinematicDriver:
+    d = KinematicDriver(HOME, limits=LIMITS, state_file=state, owner="fleet/k1")
+    run(d.upload_mission(route, 0))
+    run(d.arm())
+    run(d.start_mission())
+    return d
+
+
+def test_a_killed_vehicle_resumes_from_its_state_file_where_it_was(tmp_path: Path) -> None:
+    """Killed mid-leg (the object dropped after a step: what the file holds is what a kill
+    leaves), a new driver on the same file stands where the last write left it, armed, in
+    MISSION, with the same items and current one, and flies on exactly along the route to
+    the end; its agent's part comes back as saved. The twin: a fresh driver (no file) stands
+    at home on the ground, disarmed, with no mission."""
+    state = tmp_path / "k1.state.json"
+    d = _flying_with(state)
+    d.persist_agent_state({"holds": [{"until": "2026-12-18T10:00:00Z"}]})
+    line = LineString([(0.0, 0.0), *waypoints(d)])
+    for _ in range(int(8.0 / 0.05)):  # climbed, then on the first leg at speed
+        d.step(0.05)
+    assert d.alt_m == 10.0 and d.speed_m_s > 0.0 and d.current >= 2
+    d.write_state(0.0)  # as the last tick of a kill leaves it (the loop writes every second)
+    was = (d.xy, d.alt_m, d.speed_m_s, d.heading, d.current, d.mode, d.armed, d.items)
+    back = KinematicDriver(HOME, limits=LIMITS, state_file=state, owner="fleet/k1")
+    assert back.resumed
+    assert (back.xy, back.alt_m, back.speed_m_s, back.heading, back.current, back.mode,
+            back.armed, back.items) == was
+    assert back.restored_agent_state == {"holds": [{"until": "2026-12-18T10:00:00Z"}]}
+    back._publish()  # the state stream says where it is: the agent takes over
+    assert back.state.in_air and back.state.armed and back.state.flight_mode == "MISSION"
+    t = 0.0
+    while back.armed and t < 120.0:
+        back.step(0.05)
+        t += 0.05
+        assert line.distance(Point(back.xy)) < 1e-9
+    assert not back.armed and math.dist(back.xy, waypoints(back)[-1]) < 1e-9
+    fresh = KinematicDriver(HOME, limits=LIMITS, state_file=tmp_path / "none.json",
+                            owner="fleet/k1")
+    assert not fresh.resumed and fresh.xy == (0.0, 0.0) and fresh.alt_m == 0.0
+    assert not fresh.armed and fresh.items == [] and fresh.restored_agent_state is None
+
+
+def test_the_state_file_is_written_on_changes_and_every_second_while_moving(
+        tmp_path: Path) -> None:
+    state = tmp_path / "k1.state.json"
+    d = _flying_with(state)
+    d.fly(5.0)  # climbed, on the first leg
+    assert d.speed_m_s > 0.0
+    d.save_if_changed(100.0)
+    first = state.read_text()
+    d.fly(0.05)  # moving, within the second: not again
+    d.save_if_changed(100.5)
+    assert state.read_text() == first
+    d.save_if_changed(101.0)  # a second on: again
+    assert state.read_text() != first
+    assert not list(tmp_path.glob(".*.tmp"))  # written atomically (tmp + os.replace)
+
+
+@pytest.mark.parametrize("text", ["{not json", '{"version": 99}', "[1, 2]", "other"])
+def test_an_unusable_state_file_is_ignored_with_its_valid_twin(
+        tmp_path: Path, text: str, caplog: pytest.LogCaptureFixture) -> None:
+    """Not JSON, another version, not an object, another vehicle's file: logged, nothing of
+    it applied, the vehicle at home on the ground; the twin: its own file resumes."""
+    state = tmp_path / "k1.state.json"
+    d = _flying_with(state)
+    for _ in range(100):
+        d.step(0.05)
+    d.write_state(0.0)
+    if text == "other":
+        owner = "fleet/k2"
+    else:
+        owner = "fleet/k1"
+        state.write_text(text)
+    with caplog.at_level("ERROR", logger="sim_agents.vehicle.driver"):
+        bad = KinematicDriver(HOME, limits=LIMITS, state_file=state, owner=owner)
+    assert not bad.resumed and bad.xy == (0.0, 0.0) and not bad.armed and bad.items == []
+    assert "ignoring unusable state file" in caplog.text
+    d.write_state(0.0)
+    twin = KinematicDriver(HOME, limits=LIMITS, state_file=state, owner="fleet/k1")
+    assert twin.resumed and twin.xy == d.xy and twin.armed
+
+
+def test_a_state_file_that_cannot_be_written_is_logged_and_retried(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """Its directory gone: logged, the flight goes on, the write retried a second later (and
+    succeeds once the directory is back: the twin)."""
+    state = tmp_path / "gone" / "k1.state.json"
+    d = _flying_with(state)
+    with caplog.at_level("ERROR", logger="sim_agents.vehicle.driver"):
+        d.save_if_changed(10.0)
+    assert "cannot write the state file" in caplog.text and not state.exists()
+    state.parent.mkdir()
+    d.save_if_changed(10.5)  # rate-limited
+    assert not state.exists()
+    d.save_if_changed(11.0)
+    assert state.exists()

@@ -3,7 +3,8 @@
 ``--driver node`` (the default) runs the sim's own vehicle node (``node.VehicleNode``);
 ``--driver kinematic`` (opt-in) runs the one vehicle agent (``fleet.vehicle.agent``, the MAVSDK
 agent's control logic) flying the sim's kinematics as a driver (``driver.KinematicDriver``);
-it needs ``--start`` and takes neither ``--state-file`` nor the fault flags (yet).
+it needs ``--start`` and takes no fault flags (yet); with ``--state-file`` the driver persists
+the vehicle's flight state and a restarted vehicle resumes from it (the agent takes over).
 
 Prints one JSON line ``{"event": "ready", ...}`` on stdout once it serves (it has the fleet's
 origin from the map service and its subscriptions are declared); stops on SIGINT or SIGTERM.
@@ -41,8 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--driver", choices=("node", "kinematic"), default="node",
                    help="node: the sim's own vehicle node (default); kinematic: the shared "
                    "vehicle agent flying the sim's kinematics as a driver (opt-in; needs "
-                   "--start, takes no --state-file or fault flags: it has no state file yet, "
-                   "so a killed kinematic vehicle restarts on the ground at --start)")
+                   "--start, takes no fault flags yet; with --state-file a killed kinematic "
+                   "vehicle resumes where it was)")
     p.add_argument("--start", type=lon_lat, default=None, metavar="LON,LAT",
                    help="where it stands on the ground at start (default: the first path's "
                    "first point)")
@@ -102,7 +103,7 @@ def serve(svc: Service) -> int | None:
 
 
 #: flags of the sim node that the kinematic driver does not have yet (dest, default)
-NODE_ONLY = (("state_file", None), ("fault_drop_telemetry", 0.0), ("fault_delay_s", 0.0),
+NODE_ONLY = (("fault_drop_telemetry", 0.0), ("fault_delay_s", 0.0),
              ("fault_crash_after_s", None))
 
 
@@ -126,7 +127,8 @@ def serve_kinematic(svc: Service) -> int | None:
     session = svc.open_bus()
 
     async def run(stop: asyncio.Event) -> int:
-        driver = KinematicDriver(args.start, limits=limits, time_scale=args.time_scale)
+        driver = KinematicDriver(args.start, limits=limits, time_scale=args.time_scale,
+                                 state_file=args.state_file, owner=f"{fleet}/{args.uav}")
         agent = VehicleAgent(session, fleet, args.uav, options, driver)
         return await agent.serve(stop, lambda: svc.ready(
             fleet=fleet, uav=args.uav, driver="kinematic", time_scale=args.time_scale,

@@ -33,14 +33,31 @@ windows); ``None``: any number. It has no fault switches (the fake,
 ``fleet.vehicle.fake.FakeDriver``, has them); every command is recorded in ``calls``. The
 mission it holds, the commands and the state stream are every in-process autopilot's
 (``fleet.vehicle.inprocess.InProcessAutopilot``); the flight is the sim's.
+
+**State file** (``state_file``): the vehicle's flight state (position, speed and heading,
+altitude, armed, mode, the mission items and the current one, the hold point, the hover in
+progress, the braking) and the agent's own part (:meth:`KinematicDriver.persist_agent_state`,
+an opaque JSON-able dict) are written atomically (``fleet.vehicle.statefile.write_atomic``,
+the sim node's writer) at every change of mode, item, arming or hold, and at least every
+``STATE_EVERY_S`` while it moves or hovers. Built with a state file that exists, the driver
+resumes from it: it stands (or flies) where it was, with its mission, so the agent sees a
+vehicle already in the air and takes over (as with PX4 after an agent restart). A file that
+cannot be used (not JSON, another version, another vehicle's) is logged and ignored: the
+vehicle starts at ``home``, on the ground.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import logging
 import math
+import time
 from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
 
+from fleet.contract.geodesy import LocalFrame
 from fleet.vehicle.driver import (
     CMD_DO_CHANGE_SPEED,
     CMD_NAV_LAND,
@@ -50,6 +67,7 @@ from fleet.vehicle.driver import (
     UploadRejected,
 )
 from fleet.vehicle.inprocess import InProcessAutopilot
+from fleet.vehicle.statefile import write_atomic
 from sim_agents.vehicle.kinematics import Limits, advance, time_to, vertical
 
 log = logging.getLogger("sim_agents.vehicle.driver")
@@ -60,6 +78,9 @@ _EPS_S = 1e-12
 _ALIGNED_COS = math.cos(math.radians(1.0))
 #: events one step may pass through before it gives up the rest of its time (a guard)
 _MAX_EVENTS = 10_000
+STATE_FILE_VERSION = 1
+#: while it moves or hovers, the state file is rewritten at least this often (wall seconds)
+STATE_EVERY_S = 1.0
 
 
 class KinematicDriver(InProcessAutopilot):
@@ -68,7 +89,8 @@ class KinematicDriver(InProcessAutopilot):
 
     def __init__(self, home: tuple[float, float], *, limits: Limits | None = None,
                  ground_amsl_m: float = 0.0, max_items: int | None = None,
-                 time_scale: float = 1.0) -> None:
+                 time_scale: float = 1.0, state_file: Path | None = None,
+                 owner: str = "") -> None:
         super().__init__(home, ground_amsl_m=ground_amsl_m, time_scale=time_scale)
         self.limits = limits or Limits()
         self.hold_decel_m_s2 = self.limits.max_accel_m_s2  # what the agent's hold counts on
@@ -78,6 +100,19 @@ class KinematicDriver(InProcessAutopilot):
         self.vz_m_s = 0.0
         self.cruise_m_s = self.limits.max_speed_m_s  # the mission's speed (DO_CHANGE_SPEED)
         self._braking = False  # HOLD / LAND: standing still along the heading first
+        # the state file (module docstring); ``owner`` names the vehicle it belongs to
+        self.home = home
+        self.state_file = state_file
+        self.owner = owner
+        self._agent_state: dict[str, Any] | None = None
+        #: what the agent saved in the previous run (None: nothing, or no state file)
+        self.restored_agent_state: dict[str, Any] | None = None
+        self.resumed = False  # it resumed from the state file
+        self._saved_key: tuple[Any, ...] | None = None
+        self._saved_at = -math.inf
+        self._write_failed_at: float | None = None
+        if state_file is not None and state_file.exists():
+            self._restore(state_file)
 
     # --- the hooks of InProcessAutopilot --------------------------------------------------
     async def _check_upload(self, specs: Sequence[RouteItem]) -> None:
@@ -100,6 +135,11 @@ class KinematicDriver(InProcessAutopilot):
 
     # --- the simulation -------------------------------------------------------------------
     def step(self, dt_s: float) -> None:
+        """Advance ``dt_s`` simulated seconds (:meth:`fly`), then save the state file if due."""
+        self.fly(dt_s)
+        self.save_if_changed(time.monotonic())
+
+    def fly(self, dt_s: float) -> None:
         """Advance ``dt_s`` simulated seconds, event by event (each phase returns the time it
         used, at most what is left, ending exactly at its event)."""
         self.vz_m_s = 0.0
@@ -317,3 +357,108 @@ class KinematicDriver(InProcessAutopilot):
             self.mode, self.hold_xy, self.hold_alt_m = "HOLD", None, None
             self._changed = True
         return used
+
+    # --- the state file -------------------------------------------------------------------
+    def persist_agent_state(self, data: dict[str, Any]) -> None:
+        """The agent's part of the state file (JSON-able, opaque here): replaces the previous
+        one and is written at once."""
+        self._agent_state = dict(data)
+        self.write_state(time.monotonic())
+
+    def _state_key(self) -> tuple[Any, ...]:
+        """What, changed, makes the state file be written at once."""
+        return (self.mode, self.armed, self.current, len(self.items),
+                self.items[0] if self.items else None, self.hold_xy, self.hold_alt_m,
+                self._braking, self._hover_left is None, self.alt_m > 0.0, self.cruise_m_s)
+
+    def save_if_changed(self, now: float) -> None:
+        """Write the state file on a change (``_state_key``), and at least every
+        ``STATE_EVERY_S`` while it moves or hovers; a failed write is retried as often."""
+        if self.state_file is None:
+            return
+        if self._write_failed_at is not None and now - self._write_failed_at < STATE_EVERY_S:
+            return
+        busy = self.speed_m_s > 0.0 or self.vz_m_s != 0.0 or self._hover_left is not None
+        if self._state_key() != self._saved_key or (busy and now - self._saved_at
+                                                    >= STATE_EVERY_S):
+            self.write_state(now)
+
+    def state_data(self) -> dict[str, Any]:
+        """What the state file holds (read back by :meth:`_restore`)."""
+        return {
+            "version": STATE_FILE_VERSION, "owner": self.owner, "home": list(self.home),
+            "ground_amsl_m": self.ground_amsl_m, "xy": list(self.xy), "alt_m": self.alt_m,
+            "speed_m_s": self.speed_m_s, "heading": list(self.heading),
+            "cruise_m_s": self.cruise_m_s, "braking": self._braking, "armed": self.armed,
+            "mode": self.mode, "current": self.current,
+            "items": [dataclasses.asdict(item) for item in self.items],
+            "fence": [dataclasses.asdict(item) for item in self.fence],
+            "hold_xy": list(self.hold_xy) if self.hold_xy is not None else None,
+            "hold_alt_m": self.hold_alt_m, "hover_left_s": self._hover_left,
+            "agent": self._agent_state}
+
+    def write_state(self, now: float) -> None:
+        path = self.state_file
+        if path is None:
+            return
+        key = self._state_key()
+        try:
+            write_atomic(path, json.dumps(self.state_data()))
+        except (OSError, ValueError, TypeError) as error:  # TypeError: an agent dict not JSON
+            self._saved_key = None
+            self._write_failed_at = now
+            log.error("cannot write the state file %s: %s", path, error)
+            return
+        self._saved_key, self._saved_at, self._write_failed_at = key, now, None
+
+    def _restore(self, path: Path) -> None:
+        """Resume from the state file (module docstring); an unusable one is logged and
+        ignored (nothing of it is applied)."""
+        try:
+            stored = json.loads(path.read_text())
+            if not isinstance(stored, dict):
+                raise ValueError("not a JSON object")
+            if stored.get("version") != STATE_FILE_VERSION:
+                raise ValueError(f"state file version {stored.get('version')!r}")
+            if stored.get("owner") != self.owner:
+                raise ValueError(f"the state file of {stored.get('owner')!r}, not "
+                                 f"{self.owner!r}")
+            home = (float(stored["home"][0]), float(stored["home"][1]))
+            items = [RouteItem(**item) for item in stored["items"]]
+            fence = [RouteItem(**item) for item in stored["fence"]]
+            hold = stored["hold_xy"]
+            hold_xy = (float(hold[0]), float(hold[1])) if hold is not None else None
+            hold_alt = stored["hold_alt_m"]
+            hover = stored["hover_left_s"]
+            agent = stored.get("agent")
+            mode = str(stored["mode"])
+            if mode not in ("HOLD", "MISSION", "LAND"):
+                raise ValueError(f"mode {mode!r}")
+            current = int(stored["current"])
+            if items and not 0 <= current < len(items) + 1:
+                raise ValueError(f"current item {current} of {len(items)}")
+            xy = (float(stored["xy"][0]), float(stored["xy"][1]))
+            heading = (float(stored["heading"][0]), float(stored["heading"][1]))
+            values = (float(stored["alt_m"]), float(stored["speed_m_s"]),
+                      float(stored["cruise_m_s"]), float(stored["ground_amsl_m"]))
+            if not all(math.isfinite(v) for v in (*xy, *heading, *values)):
+                raise ValueError("a value that is not finite")
+            if agent is not None and not isinstance(agent, dict):
+                raise ValueError("the agent's part is not an object")
+        except (OSError, ValueError, KeyError, TypeError, IndexError) as error:
+            log.error("ignoring unusable state file %s: %s", path, error)
+            return
+        self.home, self.frame = home, LocalFrame.at(home)
+        self.alt_m, self.speed_m_s, self.cruise_m_s, self.ground_amsl_m = values
+        self.xy, self.heading = xy, heading
+        self._braking, self.armed = bool(stored["braking"]), bool(stored["armed"])
+        self.mode, self.items, self.fence, self.current = mode, items, fence, current
+        self.hold_xy = hold_xy
+        self.hold_alt_m = float(hold_alt) if hold_alt is not None else None
+        self._hover_left = float(hover) if hover is not None else None
+        self.restored_agent_state = agent
+        self._agent_state = agent
+        self.resumed = True
+        log.warning("resumed from %s: %s at (%.1f, %.1f) %.1f m, %s, item %d of %d", path,
+                    mode, xy[0], xy[1], self.alt_m, "armed" if self.armed else "disarmed",
+                    current, len(items))

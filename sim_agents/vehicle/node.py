@@ -52,7 +52,6 @@ service announces it; the zone set is re-evaluated at the next window change
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import math
@@ -104,6 +103,7 @@ from fleet.vehicle.shell import (
     telemetry_message,
     vehicle_bus,
 )
+from fleet.vehicle.statefile import write_atomic
 from sim_agents.vehicle.flight import Event, Flight
 from sim_agents.vehicle.kinematics import Limits
 from sim_agents.vehicle.route import Route, join
@@ -718,17 +718,13 @@ class VehicleNode:
             return
         at = time.monotonic() if now is None else now
         key = self._state_key()
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
         try:
-            tmp.write_text(self._state_text())
-            os.replace(tmp, path)
+            write_atomic(path, self._state_text())
         except OSError as error:
             # not written: the loop's _save_if_changed tries again (every STATE_EVERY_S)
             self._saved_key = None
             self._write_failed_at = at
             log.error("cannot write the state file %s: %s", path, error)
-            with contextlib.suppress(OSError):
-                tmp.unlink(missing_ok=True)
             return
         # what this write covers: the loop's next _save_if_changed writes only after a change
         self._saved_key = key
