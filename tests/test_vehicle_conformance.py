@@ -142,11 +142,13 @@ def test_holds_before_a_zone_the_path_enters_then_joins_the_repaired_path(
     assert end is not None and Point(local(end.position)).distance(Point(STOPS[-1])) < 3.0
 
 
+@pytest.mark.parametrize("kill", ["sigkill", "fault-crash"])
 def test_a_killed_kinematic_vehicle_resumes_from_its_state_file_never_entering_the_zone(
         uav_bus: UavBus, map_service: MapServiceRunner, map_client: MapClient,
-        processes: Processes, router: Router, tmp_path: Path) -> None:
-    """``--driver kinematic --state-file``: killed (SIGKILL) in the air after T1, restarted
-    on the same file, it is in the air where it was (not on the ground at ``--start``), the
+        processes: Processes, router: Router, tmp_path: Path, kill: str) -> None:
+    """``--driver kinematic --state-file``: killed in the air (SIGKILL after T1, or the
+    injected crash, ``--fault-crash-after-s``: exit 70, the sim node's meaning), restarted on
+    the same file, it is in the air where it was (not on the ground at ``--start``), the
     agent takes over and flies the rest of the mission; the exact track log of both runs
     never enters the zone the path goes around. (The valid twin of a fresh start on the
     ground is every other kinematic case, and the unit twin in test_vehicle_kinematic.)"""
@@ -155,13 +157,18 @@ def test_a_killed_kinematic_vehicle_resumes_from_its_state_file_never_entering_t
     assert map_client.add(zone).accepted
     state = tmp_path / "c1.state.json"
     start_planner(processes, router, uav_bus.fleet, UAV, tmp_path / "planner.log")
+    crash = ["--fault-crash-after-s", "2.5"] if kill == "fault-crash" else []
     first = start_vehicle("kinematic", processes, router, uav_bus.fleet, tmp_path,
-                          "--state-file", str(state))
+                          "--state-file", str(state), *crash)
     uav_bus.send_mission(conformance_mission(uav_bus.fleet))
-    wait_until(lambda: reached(uav_bus, "T1"), 60, "T1 reached")
+    if crash:
+        wait_until(lambda: first.proc.poll() is not None, 60, "the injected crash")
+        assert first.proc.returncode == ExitCode.CRASH_INJECTED == 70
+    else:
+        wait_until(lambda: reached(uav_bus, "T1"), 60, "T1 reached")
+        first.proc.send_signal(signal.SIGKILL)
+        first.proc.wait(10)
     before = uav_bus.last_telemetry()
-    first.proc.send_signal(signal.SIGKILL)
-    first.proc.wait(10)
     assert before is not None and before.alt_m > 1.0
     n_before = len(uav_bus.snapshot("telemetry"))
     second = start_vehicle("kinematic", processes, router, uav_bus.fleet, tmp_path,
@@ -182,10 +189,33 @@ def test_a_killed_kinematic_vehicle_resumes_from_its_state_file_never_entering_t
     assert end is not None and Point(local(end.position)).distance(Point(STOPS[-1])) < 3.0
 
 
+def test_the_kinematic_entry_drops_and_delays_telemetry_as_the_node_does(
+        uav_bus: UavBus, map_service: MapServiceRunner, processes: Processes, router: Router,
+        tmp_path: Path) -> None:
+    """``--fault-drop-telemetry 0.5 --fault-delay-s 0.5 --fault-seed 7`` with ``--driver
+    kinematic`` (test_sim_vehicle_e2e's node case, the same assertions): about half the
+    samples dropped, the rest half a second late, the status query not delayed. The valid
+    twin: every other kinematic case (no fault flags) hears every sample at once."""
+    start_vehicle("kinematic", processes, router, uav_bus.fleet, tmp_path, "--rate-hz", "20",
+                  "--fault-seed", "7", "--fault-drop-telemetry", "0.5", "--fault-delay-s",
+                  "0.5")
+    wait_until(lambda: len(uav_bus.snapshot("telemetry")) >= 30, 15, "30 samples")
+    got = uav_bus.snapshot("telemetry")
+    seqs = [s.message.seq for s in got]  # type: ignore[attr-defined]
+    span = seqs[-1] - seqs[0] + 1
+    assert seqs == sorted(seqs) and 0.3 < len(seqs) / span < 0.7  # about half dropped
+    lags = sorted(s.wall - s.message.time.timestamp() for s in got)  # type: ignore[attr-defined]
+    assert 0.45 < lags[len(lags) // 2] < 1.5  # published half a second late
+    status = uav_bus.status()  # the status query is not delayed: the latest sample
+    assert status is not None and status.seq >= seqs[-1]
+    vehicle = processes.started[-1]
+    vehicle.terminate()  # SIGTERM, by PID: a clean stop
+    assert vehicle.wait(timeout=10) == 0
+
+
 @pytest.mark.parametrize(("extra", "says"), [
     ([], "needs --start"),
-    (["--start", "11.0,48.0", "--fault-crash-after-s", "3"], "--fault-crash-after-s"),
-], ids=["no-start", "fault"])
+], ids=["no-start"])
 def test_the_kinematic_entry_refuses_what_it_cannot_do_yet(
         extra: list[str], says: str, capsys: pytest.CaptureFixture[str]) -> None:
     """A usage error (exit 2, said on stderr) before the bus is opened; the valid twin is

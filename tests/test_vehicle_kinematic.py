@@ -19,6 +19,7 @@ from fleet.vehicle.driver import (
     UploadRejected,
     VehicleDriver,
 )
+from fleet.vehicle.fault_injection import CRASH_EXIT_CODE, CrashAfter, TelemetryFaults
 from sim_agents.vehicle import driver as driver_module
 from sim_agents.vehicle.driver import KinematicDriver
 from sim_agents.vehicle.kinematics import Limits
@@ -251,3 +252,41 @@ def test_a_state_file_that_cannot_be_written_is_logged_and_retried(
     assert not state.exists()
     d.save_if_changed(11.0)
     assert state.exists()
+
+
+# --- the fault switches of the process (fleet.vehicle.fault_injection) ----------------------
+def test_the_injected_crash_exits_70_in_the_air_after_saving_with_its_ground_twin(
+        tmp_path: Path) -> None:
+    """``--fault-crash-after-s 0``: the first step in the air writes the state file, runs
+    ``before_crash`` (the agent's track flush) and exits with 70; the twin: armed on the
+    ground, no step in the air, no exit."""
+    exits: list[int] = []
+    flushed: list[str] = []
+    state = tmp_path / "k1.state.json"
+    d = KinematicDriver(HOME, limits=LIMITS, state_file=state, owner="fleet/k1",
+                        crash=CrashAfter(0.0, exit_now=exits.append))
+    d.before_crash = lambda: flushed.append("track")
+    run(d.upload_mission(ROUTE, 0))
+    run(d.arm())
+    d.step(0.05)  # armed, on the ground (no mission started): no crash
+    assert exits == [] and d.alt_m == 0.0
+    run(d.start_mission())
+    d.step(0.05)  # climbing: in the air
+    assert exits == [CRASH_EXIT_CODE] == [70] and flushed == ["track"]
+    saved = KinematicDriver(HOME, limits=LIMITS, state_file=state, owner="fleet/k1")
+    assert saved.resumed and saved.alt_m == d.alt_m > 0.0
+
+
+def test_telemetry_faults_drop_a_fraction_and_delay_the_rest_with_their_twin() -> None:
+    sent: list[bytes] = []
+    faults = TelemetryFaults(seed=7, drop=0.5, delay_s=0.5)
+    for i in range(200):
+        assert not faults.send(str(i).encode(), i * 0.05, sent.append)
+    due = faults.next_due()
+    assert sent == [] and due is not None and 0.5 <= due < 1.0
+    assert faults.release(due - 1e-9, sent.append) == 0  # not before it is due
+    assert faults.release(100.0, sent.append) == len(sent) > 0
+    assert 0.35 < len(sent) / 200 < 0.65 and sent == sorted(sent, key=int)
+    twin = TelemetryFaults(seed=7)  # the defaults: every sample at once
+    assert all(twin.send(b"x", 0.0, sent.append) for _ in range(10))
+    assert twin.next_due() is None

@@ -3,8 +3,9 @@
 ``--driver node`` (the default) runs the sim's own vehicle node (``node.VehicleNode``);
 ``--driver kinematic`` (opt-in) runs the one vehicle agent (``fleet.vehicle.agent``, the MAVSDK
 agent's control logic) flying the sim's kinematics as a driver (``driver.KinematicDriver``);
-it needs ``--start`` and takes no fault flags (yet); with ``--state-file`` the driver persists
-the vehicle's flight state and a restarted vehicle resumes from it (the agent takes over).
+it needs ``--start``; with ``--state-file`` the driver persists the vehicle's flight state and a
+restarted vehicle resumes from it (the agent takes over); the fault flags mean the same for
+both (one copy: ``fleet.vehicle.fault_injection``).
 
 Prints one JSON line ``{"event": "ready", ...}`` on stdout once it serves (it has the fleet's
 origin from the map service and its subscriptions are declared); stops on SIGINT or SIGTERM.
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -30,6 +32,10 @@ from sim_agents.vehicle.node import Options, VehicleNode
 if TYPE_CHECKING:  # the default node is threads and queues: asyncio only for --driver kinematic
     import asyncio
 
+    import zenoh
+
+    from fleet.vehicle.agent import VehicleAgent
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
@@ -42,8 +48,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--driver", choices=("node", "kinematic"), default="node",
                    help="node: the sim's own vehicle node (default); kinematic: the shared "
                    "vehicle agent flying the sim's kinematics as a driver (opt-in; needs "
-                   "--start, takes no fault flags yet; with --state-file a killed kinematic "
-                   "vehicle resumes where it was)")
+                   "--start; with --state-file a killed kinematic vehicle resumes where it "
+                   "was)")
     p.add_argument("--start", type=lon_lat, default=None, metavar="LON,LAT",
                    help="where it stands on the ground at start (default: the first path's "
                    "first point)")
@@ -102,25 +108,16 @@ def serve(svc: Service) -> int | None:
     return None
 
 
-#: flags of the sim node that the kinematic driver does not have yet (dest, default)
-NODE_ONLY = (("fault_drop_telemetry", 0.0), ("fault_delay_s", 0.0),
-             ("fault_crash_after_s", None))
-
-
 def serve_kinematic(svc: Service) -> int | None:
     """The shared vehicle agent flying :class:`~sim_agents.vehicle.driver.KinematicDriver`."""
     from fleet.vehicle.agent import Options as AgentOptions
-    from fleet.vehicle.agent import VehicleAgent
+    from fleet.vehicle.fault_injection import CrashAfter
     from sim_agents.vehicle.driver import KinematicDriver
 
     args = svc.args
     fleet = svc.fleet
     if args.start is None:
         raise UsageError("--driver kinematic needs --start LON,LAT (where it stands)")
-    given = [f"--{dest.replace('_', '-')}" for dest, default in NODE_ONLY
-             if getattr(args, dest) != default]
-    if given:
-        raise UsageError(f"--driver kinematic does not take {', '.join(given)} (yet)")
     limits = Limits(args.max_speed_m_s, args.max_accel_m_s2, args.climb_rate_m_s)
     options = AgentOptions(connect="kinematic", rate_hz=args.rate_hz, geofence=False,
                            map_lease_s=args.map_lease_s, track_file=args.track_file)
@@ -128,13 +125,48 @@ def serve_kinematic(svc: Service) -> int | None:
 
     async def run(stop: asyncio.Event) -> int:
         driver = KinematicDriver(args.start, limits=limits, time_scale=args.time_scale,
-                                 state_file=args.state_file, owner=f"{fleet}/{args.uav}")
-        agent = VehicleAgent(session, fleet, args.uav, options, driver)
+                                 state_file=args.state_file, owner=f"{fleet}/{args.uav}",
+                                 crash=CrashAfter(args.fault_crash_after_s))
+        agent = faulty_agent(args)(session, fleet, args.uav, options, driver)
+        driver.before_crash = agent.track.flush
         return await agent.serve(stop, lambda: svc.ready(
             fleet=fleet, uav=args.uav, driver="kinematic", time_scale=args.time_scale,
             rate_hz=args.rate_hz))
 
     return svc.run_async(run)
+
+
+def faulty_agent(args: argparse.Namespace) -> type[VehicleAgent]:
+    """The agent class, its telemetry passed through ``--fault-drop-telemetry`` /
+    ``--fault-delay-s`` / ``--fault-seed`` (``fleet.vehicle.fault_injection.TelemetryFaults``,
+    the sim node's meaning: the status queryable still answers the latest sample at once)."""
+    import asyncio
+
+    from fleet.vehicle.agent import VehicleAgent
+    from fleet.vehicle.fault_injection import TelemetryFaults
+
+    if args.fault_drop_telemetry == 0.0 and args.fault_delay_s == 0.0:
+        return VehicleAgent
+    faults = TelemetryFaults(args.fault_seed, args.fault_drop_telemetry, args.fault_delay_s)
+
+    class FaultyTelemetry:
+        """The telemetry publisher with the faults: ``put`` only (what the agent calls)."""
+
+        def __init__(self, pub: zenoh.Publisher) -> None:
+            self.pub = pub
+
+        def put(self, payload: bytes) -> None:
+            now = time.monotonic()
+            faults.release(now, self.pub.put)
+            if not faults.send(payload, now, self.pub.put) and faults.delay_s > 0:
+                asyncio.get_running_loop().call_later(
+                    faults.delay_s, lambda: faults.release(time.monotonic(), self.pub.put))
+
+    class FaultyAgent(VehicleAgent):
+        async def _telemetry_loop(self, stop: asyncio.Event, pub: zenoh.Publisher) -> None:
+            await super()._telemetry_loop(stop, FaultyTelemetry(pub))  # type: ignore[arg-type]
+
+    return FaultyAgent
 
 
 if __name__ == "__main__":

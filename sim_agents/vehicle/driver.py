@@ -29,8 +29,9 @@ heading (standing still after ``v² / 2a``), then flies to the point and stops o
 Progress (``mission_current``) is reported on every change and once a second; the state
 stream is published every tick (``inprocess.STEP_S`` wall seconds). ``max_items`` declares how many
 mission items it takes (a longer upload is rejected as too many: the agent then uploads in
-windows); ``None``: any number. It has no fault switches (the fake,
-``fleet.vehicle.fake.FakeDriver``, has them); every command is recorded in ``calls``. The
+windows); ``None``: any number. It has no link fault switches (the fake,
+``fleet.vehicle.fake.FakeDriver``, has them; ``crash`` is the process's
+``--fault-crash-after-s``); every command is recorded in ``calls``. The
 mission it holds, the commands and the state stream are every in-process autopilot's
 (``fleet.vehicle.inprocess.InProcessAutopilot``); the flight is the sim's.
 
@@ -53,7 +54,7 @@ import json
 import logging
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -66,6 +67,7 @@ from fleet.vehicle.driver import (
     RouteItem,
     UploadRejected,
 )
+from fleet.vehicle.fault_injection import CrashAfter
 from fleet.vehicle.inprocess import InProcessAutopilot
 from fleet.vehicle.statefile import write_atomic
 from sim_agents.vehicle.kinematics import Limits, advance, time_to, vertical
@@ -90,7 +92,7 @@ class KinematicDriver(InProcessAutopilot):
     def __init__(self, home: tuple[float, float], *, limits: Limits | None = None,
                  ground_amsl_m: float = 0.0, max_items: int | None = None,
                  time_scale: float = 1.0, state_file: Path | None = None,
-                 owner: str = "") -> None:
+                 owner: str = "", crash: CrashAfter | None = None) -> None:
         super().__init__(home, ground_amsl_m=ground_amsl_m, time_scale=time_scale)
         self.limits = limits or Limits()
         self.hold_decel_m_s2 = self.limits.max_accel_m_s2  # what the agent's hold counts on
@@ -111,6 +113,11 @@ class KinematicDriver(InProcessAutopilot):
         self._saved_key: tuple[Any, ...] | None = None
         self._saved_at = -math.inf
         self._write_failed_at: float | None = None
+        #: ``--fault-crash-after-s`` (``fleet.vehicle.fault_injection``): checked every step;
+        #: before the exit the state file is written and ``before_crash`` runs (the agent's
+        #: track log flushed)
+        self.crash = crash
+        self.before_crash: Callable[[], None] | None = None
         if state_file is not None and state_file.exists():
             self._restore(state_file)
 
@@ -135,9 +142,18 @@ class KinematicDriver(InProcessAutopilot):
 
     # --- the simulation -------------------------------------------------------------------
     def step(self, dt_s: float) -> None:
-        """Advance ``dt_s`` simulated seconds (:meth:`fly`), then save the state file if due."""
+        """Advance ``dt_s`` simulated seconds (:meth:`fly`), then save the state file if due
+        and check the injected crash."""
         self.fly(dt_s)
-        self.save_if_changed(time.monotonic())
+        now = time.monotonic()
+        self.save_if_changed(now)
+        if self.crash is not None:
+            self.crash.check(self.armed and self.alt_m > 0.0, now, self._flush_before_crash)
+
+    def _flush_before_crash(self) -> None:
+        self.write_state(time.monotonic())
+        if self.before_crash is not None:
+            self.before_crash()
 
     def fly(self, dt_s: float) -> None:
         """Advance ``dt_s`` simulated seconds, event by event (each phase returns the time it

@@ -56,10 +56,8 @@ import json
 import logging
 import math
 import os
-import random
 import threading
 import time
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -70,7 +68,6 @@ import zenoh
 
 from fleet.contract import keys
 from fleet.contract import messages as wire
-from fleet.contract.errors import ExitCode
 from fleet.contract.geodesy import LocalFrame
 from fleet.contract.inbox import Inbox
 from fleet.contract.lease import DEFAULT_LEASE_S, MapLease, hear_heartbeat
@@ -80,6 +77,7 @@ from fleet.services.map_client import (
     MapClient,
     MapState,
 )
+from fleet.vehicle.fault_injection import CrashAfter, TelemetryFaults
 from fleet.vehicle.rules import (
     Decision,
     Interval,
@@ -111,9 +109,6 @@ from sim_agents.vehicle.separation_hold import REASON as SEPARATION_REASON
 from sim_agents.vehicle.separation_hold import hold_point
 
 log = logging.getLogger("sim_agents.vehicle")
-#: how long an injected crash waits for what was already published to leave the process
-CRASH_FLUSH_S = 0.25
-CRASH_EXIT_CODE = int(ExitCode.CRASH_INJECTED)
 MAX_WALL_DT_S = 0.25
 #: The loop wakes at least this often (to notice a stop request) ...
 MAX_SLEEP_S = 0.5
@@ -160,7 +155,9 @@ class VehicleNode:
         self.opt = options
         self._exit_now = exit_now
         self._inbox: Inbox[tuple[str, Any]] = Inbox()  # fleet.contract.inbox, one worker
-        self._rng = random.Random(options.fault_seed)
+        self._faults = TelemetryFaults(options.fault_seed, options.fault_drop_telemetry,
+                                       options.fault_delay_s)
+        self._crash = CrashAfter(options.fault_crash_after_s, exit_now)
         self.frame: LocalFrame | None = None
         self.flight: Flight | None = None
         self._position_known = False
@@ -186,10 +183,8 @@ class VehicleNode:
         self._refusing_since: float | None = None
         self._refusal_logged = False
         self._completed_mission: str | None = None
-        self._airborne_since: float | None = None
         self._seq = 0
         self._status = StatusReply(self._key("vehicle_status"))  # the latest telemetry
-        self._delayed: deque[tuple[float, bytes]] = deque()
         self._track = TrackLog(options.track_file)  # the exact flown track
         self._holds: list[wire.PathHold] = []  # the flown path's deconfliction holds
         self.waiting_for_separation = False
@@ -331,9 +326,7 @@ class VehicleNode:
                 next_tel = max(next_tel + tel_period, now) if next_tel < now \
                     else now + tel_period
                 self._telemetry_tick(telemetry_pub, now)
-            while self._delayed and self._delayed[0][0] <= now:
-                telemetry_pub.put(self._delayed.popleft()[1])
-                self.telemetry_sent += 1
+            self.telemetry_sent += self._faults.release(now, telemetry_pub.put)
             self._save_if_changed(now)
             planned = self._next_wake(now, next_tel)
             taken = self._inbox.take(max(planned - time.monotonic(), 0.0))
@@ -348,8 +341,8 @@ class VehicleNode:
         flight = self.flight
         assert flight is not None
         wake = min(next_tel, now + MAX_SLEEP_S)
-        if self._delayed:
-            wake = min(wake, self._delayed[0][0])
+        if (due := self._faults.next_due()) is not None:
+            wake = min(wake, due)
         route = flight.route
         hold_s: float | None = None
         reason = ""
@@ -362,9 +355,8 @@ class VehicleNode:
             wake = min(wake, now + max(dt_sim / self.opt.time_scale, MIN_WAKE_S))
         if self._refusing_since is not None and not self._refusal_logged:
             wake = min(wake, self._refusing_since + REFUSAL_GRACE_S)
-        limit = self.opt.fault_crash_after_s
-        if limit is not None and self._airborne_since is not None:
-            wake = min(wake, self._airborne_since + limit)
+        if (crash := self._crash.deadline()) is not None:
+            wake = min(wake, crash)
         for provider in self._deadlines:
             at = provider()
             if at is not None:
@@ -632,20 +624,7 @@ class VehicleNode:
     def _check_crash(self, now: float) -> None:
         flight = self.flight
         assert flight is not None
-        if not flight.airborne:
-            return
-        if self._airborne_since is None:
-            self._airborne_since = now
-        limit = self.opt.fault_crash_after_s
-        if limit is not None and now - self._airborne_since >= limit:
-            log.error("fault injection: crashing after %.1f s in the air", limit)
-            self._track.flush()
-            # what this step already published leaves the process first: the fault tests the
-            # restart from the state file, not Zenoh's send queue (a put just before an
-            # os._exit can be lost; CI once lost a target_reached that way — a real kill at
-            # that instant loses it too, and the restart's replay publishes it again)
-            time.sleep(CRASH_FLUSH_S)
-            self._exit_now(CRASH_EXIT_CODE)
+        self._crash.check(flight.airborne, now, self._track.flush)  # fleet.vehicle.fault_injection
 
     # --- outputs --------------------------------------------------------------------------
     def _publish_progress(self, pub: zenoh.Publisher, event: Event) -> None:
@@ -679,14 +658,8 @@ class VehicleNode:
         payload = wire.to_json_bytes(telemetry)
         self._status.latest = payload
         self._track.flush()
-        if self.opt.fault_drop_telemetry > 0 and \
-                self._rng.random() < self.opt.fault_drop_telemetry:
-            return
-        if self.opt.fault_delay_s > 0:
-            self._delayed.append((now + self.opt.fault_delay_s, payload))
-            return
-        pub.put(payload)
-        self.telemetry_sent += 1
+        if self._faults.send(payload, now, pub.put):  # fleet.vehicle.fault_injection
+            self.telemetry_sent += 1
 
     def _state_data(self) -> dict[str, Any]:
         """What the state file holds (read back by ``_initial_flight``)."""
