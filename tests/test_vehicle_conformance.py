@@ -24,11 +24,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from shapely.geometry import Point
+from shapely.geometry import LineString, Point
 
 from fleet.contract import messages as wire
 from fleet.contract.errors import ExitCode
 from fleet.services.map_client import MapClient
+from fleet.vehicle.rules import flatten
 from tests.conftest import FRAME, MapServiceRunner, Processes, Router, square_zone, wait_until
 from tests.fleet_fixtures import (
     UavBus,
@@ -178,6 +179,11 @@ def test_a_killed_kinematic_vehicle_resumes_from_its_state_file_never_entering_t
     assert isinstance(resumed, wire.Telemetry)
     assert resumed.alt_m > 1.0  # in the air, where it was: not on the ground at --start
     assert Point(local(resumed.position)).distance(Point(local(before.position))) < 100.0
+    # ... and on the path it flew (exact, shapely; 5 cm: mission items are in 1e-7 degrees)
+    flown = uav_bus.snapshot("paths")[-1].message
+    assert isinstance(flown, wire.Path)
+    route = LineString(flatten(flown, FRAME.to_local).points)
+    assert route.distance(Point(local(resumed.position))) < 0.05
     wait_until(lambda: uav_bus.events("mission_complete"), 120, "mission complete")
     assert sorted({p.target_id for p in uav_bus.events("target_reached")}) == \
         ["T1", "T2", "T3"]

@@ -5,6 +5,7 @@ the sim's own kinematics, exactly along the route, the same whatever the step le
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 from collections.abc import Coroutine
 from pathlib import Path
@@ -16,6 +17,7 @@ from shapely.geometry import LineString, Point
 from fleet.vehicle.driver import (
     CMD_NAV_LAND,
     CMD_NAV_WAYPOINT,
+    RouteItem,
     UploadRejected,
     VehicleDriver,
 )
@@ -214,21 +216,48 @@ def test_the_state_file_is_written_on_changes_and_every_second_while_moving(
     assert not list(tmp_path.glob(".*.tmp"))  # written atomically (tmp + os.replace)
 
 
-@pytest.mark.parametrize("text", ["{not json", '{"version": 99}', "[1, 2]", "other"])
+def _spoil(data: dict[str, Any], case: str) -> str:
+    """The state file ``data`` made unusable in one way (``case``)."""
+    if case == "not-json":
+        return "{not json"
+    if case == "not-an-object":
+        return "[1, 2]"
+    spoilt = json.loads(json.dumps(data))
+    if case == "version":
+        spoilt["version"] = 99
+    elif case == "key-missing":
+        del spoilt["armed"]
+    elif case == "list-for-a-number":
+        spoilt["hover_left_s"] = [1]
+    elif case == "text-for-a-number":
+        spoilt["hold_alt_m"] = "x"
+    elif case == "bad-item":
+        spoilt["items"][2]["command"] = "x"
+    elif case == "not-finite":
+        spoilt["xy"][0] = math.inf
+    elif case == "current-out-of-range":
+        spoilt["current"] = len(spoilt["items"]) + 1
+    return json.dumps(spoilt)
+
+
+@pytest.mark.parametrize("case", [
+    "not-json", "not-an-object", "version", "other-vehicle", "key-missing",
+    "list-for-a-number", "text-for-a-number", "bad-item", "not-finite",
+    "current-out-of-range"])
 def test_an_unusable_state_file_is_ignored_with_its_valid_twin(
-        tmp_path: Path, text: str, caplog: pytest.LogCaptureFixture) -> None:
-    """Not JSON, another version, not an object, another vehicle's file: logged, nothing of
-    it applied, the vehicle at home on the ground; the twin: its own file resumes."""
+        tmp_path: Path, case: str, caplog: pytest.LogCaptureFixture) -> None:
+    """Not JSON, not an object, another version, another vehicle's file, a key missing, a
+    value of the wrong type, a bad mission item, a value not finite, a current item out of
+    range: logged, nothing of it applied, the vehicle at home on the ground (the process goes
+    on); the twin: its own intact file resumes."""
     state = tmp_path / "k1.state.json"
     d = _flying_with(state)
     for _ in range(100):
         d.step(0.05)
+    owner = "fleet/k2" if case == "other-vehicle" else "fleet/k1"
     d.write_state(0.0)
-    if text == "other":
-        owner = "fleet/k2"
-    else:
-        owner = "fleet/k1"
-        state.write_text(text)
+    if case != "other-vehicle":
+        state.write_text(_spoil(d.state_data(), case))
     with caplog.at_level("ERROR", logger="sim_agents.vehicle.driver"):
         bad = KinematicDriver(HOME, limits=LIMITS, state_file=state, owner=owner)
     assert not bad.resumed and bad.xy == (0.0, 0.0) and not bad.armed and bad.items == []
@@ -238,19 +267,42 @@ def test_an_unusable_state_file_is_ignored_with_its_valid_twin(
     assert twin.resumed and twin.xy == d.xy and twin.armed
 
 
+def test_an_upload_is_on_disk_before_it_is_acknowledged(tmp_path: Path) -> None:
+    """Review8 #1: a repair of the same length with the same current item (the key of the
+    once-a-second writer would not see it) is in the state file when ``upload_mission``
+    returns, and so is a reposition (``goto``); the twin: a mere check
+    (``mission_matches``) writes nothing."""
+    state = tmp_path / "k1.state.json"
+    d = _flying_with(state)
+    d.fly(5.0)
+    d.save_if_changed(1000.0)
+    repaired = [*d.items[:-1], item(CMD_NAV_LAND, (60.0, 40.0), z=0.0)]
+    assert len(repaired) == len(d.items)
+    run(d.upload_mission(repaired, d.current))
+    on_disk = json.loads(state.read_text())
+    assert [RouteItem(**it) for it in on_disk["items"]] == repaired
+    before = state.read_text()
+    assert run(d.mission_matches(repaired))
+    assert state.read_text() == before
+    lon, lat = FRAME.to_wgs84(*d.xy)
+    run(d.goto(lat, lon, d.alt_m))
+    assert json.loads(state.read_text())["mode"] == "HOLD"
+
+
 def test_a_state_file_that_cannot_be_written_is_logged_and_retried(
         tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     """Its directory gone: logged, the flight goes on, the write retried a second later (and
     succeeds once the directory is back: the twin)."""
     state = tmp_path / "gone" / "k1.state.json"
-    d = _flying_with(state)
     with caplog.at_level("ERROR", logger="sim_agents.vehicle.driver"):
-        d.save_if_changed(10.0)
+        d = _flying_with(state)  # the commands write at once: they fail
     assert "cannot write the state file" in caplog.text and not state.exists()
+    failed = d._write_failed_at
+    assert failed is not None
     state.parent.mkdir()
-    d.save_if_changed(10.5)  # rate-limited
+    d.save_if_changed(failed + 0.5)  # rate-limited
     assert not state.exists()
-    d.save_if_changed(11.0)
+    d.save_if_changed(failed + 1.0)
     assert state.exists()
 
 

@@ -127,7 +127,28 @@ class KinematicDriver(InProcessAutopilot):
             raise UploadRejected(f"mission upload: {len(specs)} items, it takes "
                                  f"{self.max_items} (TOO_MANY_MISSION_ITEMS)", too_many=True)
 
+    async def upload_mission(self, specs: Sequence[RouteItem], current: int = 0
+                             ) -> tuple[float, float]:
+        """As every in-process autopilot; on disk before it is acknowledged (as PX4 stores a
+        mission before its ack): a kill after the ack never resumes the previous mission."""
+        took = await super().upload_mission(specs, current)
+        self.write_state(time.monotonic())
+        return took
+
+    async def upload_fence(self, specs: Sequence[RouteItem]) -> int:
+        count = await super().upload_fence(specs)
+        self.write_state(time.monotonic())
+        return count
+
+    async def set_current(self, seq: int, total: int) -> None:
+        await super().set_current(seq, total)
+        self.write_state(time.monotonic())
+
     def _commanded(self, name: str) -> None:
+        self._on_command(name)
+        self.write_state(time.monotonic())  # the new mode on disk before it is acknowledged
+
+    def _on_command(self, name: str) -> None:
         if name == "start_mission":
             self._braking = False
         elif name == "goto":
@@ -440,24 +461,31 @@ class KinematicDriver(InProcessAutopilot):
                 raise ValueError(f"the state file of {stored.get('owner')!r}, not "
                                  f"{self.owner!r}")
             home = (float(stored["home"][0]), float(stored["home"][1]))
-            items = [RouteItem(**item) for item in stored["items"]]
-            fence = [RouteItem(**item) for item in stored["fence"]]
+            items = [_route_item(item) for item in stored["items"]]
+            fence = [_route_item(item) for item in stored["fence"]]
             hold = stored["hold_xy"]
             hold_xy = (float(hold[0]), float(hold[1])) if hold is not None else None
-            hold_alt = stored["hold_alt_m"]
-            hover = stored["hover_left_s"]
+            hold_alt = float(stored["hold_alt_m"]) if stored["hold_alt_m"] is not None \
+                else None
+            hover = float(stored["hover_left_s"]) if stored["hover_left_s"] is not None \
+                else None
+            braking, armed = stored["braking"], stored["armed"]
+            if not isinstance(braking, bool) or not isinstance(armed, bool):
+                raise ValueError("braking and armed must be true or false")
             agent = stored.get("agent")
             mode = str(stored["mode"])
             if mode not in ("HOLD", "MISSION", "LAND"):
                 raise ValueError(f"mode {mode!r}")
             current = int(stored["current"])
-            if items and not 0 <= current < len(items) + 1:
+            if not 0 <= current <= len(items):
                 raise ValueError(f"current item {current} of {len(items)}")
             xy = (float(stored["xy"][0]), float(stored["xy"][1]))
             heading = (float(stored["heading"][0]), float(stored["heading"][1]))
             values = (float(stored["alt_m"]), float(stored["speed_m_s"]),
                       float(stored["cruise_m_s"]), float(stored["ground_amsl_m"]))
-            if not all(math.isfinite(v) for v in (*xy, *heading, *values)):
+            finite = [*xy, *heading, *values, *(hold_xy or ()),
+                      *(v for v in (hold_alt, hover) if v is not None)]
+            if not all(math.isfinite(v) for v in finite):
                 raise ValueError("a value that is not finite")
             if agent is not None and not isinstance(agent, dict):
                 raise ValueError("the agent's part is not an object")
@@ -467,14 +495,27 @@ class KinematicDriver(InProcessAutopilot):
         self.home, self.frame = home, LocalFrame.at(home)
         self.alt_m, self.speed_m_s, self.cruise_m_s, self.ground_amsl_m = values
         self.xy, self.heading = xy, heading
-        self._braking, self.armed = bool(stored["braking"]), bool(stored["armed"])
+        self._braking, self.armed = braking, armed
         self.mode, self.items, self.fence, self.current = mode, items, fence, current
-        self.hold_xy = hold_xy
-        self.hold_alt_m = float(hold_alt) if hold_alt is not None else None
-        self._hover_left = float(hover) if hover is not None else None
+        self.hold_xy, self.hold_alt_m, self._hover_left = hold_xy, hold_alt, hover
         self.restored_agent_state = agent
         self._agent_state = agent
         self.resumed = True
         log.warning("resumed from %s: %s at (%.1f, %.1f) %.1f m, %s, item %d of %d", path,
                     mode, xy[0], xy[1], self.alt_m, "armed" if self.armed else "disarmed",
                     current, len(items))
+
+
+_ITEM_INTS = ("command", "frame", "x", "y", "mission_type")
+_ITEM_FIELDS = {f.name for f in dataclasses.fields(RouteItem)}
+
+
+def _route_item(raw: Any) -> RouteItem:
+    """A mission item read back from the state file, its fields checked (``ValueError``)."""
+    if not isinstance(raw, dict) or set(raw) != _ITEM_FIELDS:
+        raise ValueError(f"not a mission item: {str(raw)[:80]}")
+    for name, value in raw.items():
+        kind: tuple[type, ...] = (int,) if name in _ITEM_INTS else (int, float)
+        if isinstance(value, bool) or not isinstance(value, kind):
+            raise ValueError(f"mission item field {name}: {value!r}")
+    return RouteItem(**raw)
