@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from shapely.geometry import LineString, Point
+from shapely.geometry import LineString, Point, box
 
 from fleet.vehicle.driver import (
     CMD_NAV_LAND,
@@ -342,3 +342,76 @@ def test_telemetry_faults_drop_a_fraction_and_delay_the_rest_with_their_twin() -
     twin = TelemetryFaults(seed=7)  # the defaults: every sample at once
     assert all(twin.send(b"x", 0.0, sent.append) for _ in range(10))
     assert twin.next_due() is None
+
+
+# --- the exact track: turn points ------------------------------------------------------------
+def _braking_back_in_one_tick(tick_s: float
+                              ) -> tuple[KinematicDriver, list[Any], tuple[float, float]]:
+    """At 12 m/s on a straight leg, told to hold where it is; then one ``tick_s`` step: it
+    brakes v²/2a = 18 m on and flies back. Returns (driver, the positions at 0.01 s inside
+    that tick, flown by a twin driver, and the overshoot's point)."""
+    def at_speed() -> KinematicDriver:
+        d = KinematicDriver(HOME, limits=LIMITS)
+        d.on_position = lambda: None  # a track log takes the turn points
+        run(d.upload_mission([*ROUTE[:2], item(CMD_NAV_WAYPOINT, (300.0, 0.0)), *ROUTE[3:]]))
+        run(d.arm())
+        run(d.start_mission())
+        while d.speed_m_s < 12.0:
+            d.step(0.05)
+        d.take_turn_points()
+        lon, lat = FRAME.to_wgs84(*d.xy)
+        run(d.goto(lat, lon, d.alt_m))
+        return d
+    d, fine = at_speed(), at_speed()
+    (x0, y0), (hx, hy), v = d.xy, d.heading, d.speed_m_s
+    ahead = v * v / (2 * LIMITS.max_accel_m_s2)
+    d.step(tick_s)
+    flown = [fine.xy]
+    for _ in range(round(tick_s / 0.01)):
+        fine.step(0.01)
+        flown.append(fine.xy)
+    assert math.dist(fine.xy, d.xy) < 1e-6
+    return d, flown, (x0 + hx * ahead, y0 + hy * ahead)
+
+
+def test_a_brake_and_fly_back_inside_one_tick_is_a_turn_point() -> None:
+    """The stop of the braking is reported (exactly v²/2a on), so the polyline start -> turn
+    points -> end covers every position flown inside the tick (shapely, 1e-9 m); the twin:
+    the two samples alone (start -> end) miss the overshoot by metres."""
+    d, flown, far = _braking_back_in_one_tick(6.0)
+    start = flown[0]
+    turns = d.take_turn_points()
+    stops = [FRAME.to_local(lon, lat) for lon, lat, _alt in turns]
+    assert any(math.dist(p, far) < 1e-6 for p in stops)
+    logged = LineString([start, *stops, d.xy])
+    assert max(logged.distance(Point(p)) for p in flown) < 1e-6
+    samples_only = LineString([start, d.xy])
+    assert max(samples_only.distance(Point(p)) for p in flown) > 5.0
+    assert d.take_turn_points() == []  # taken once
+
+
+def test_the_agents_track_log_has_the_turn_points_so_the_incursion_check_is_exact(
+        tmp_path: Path) -> None:
+    """The agent's track log (``VehicleAgent._track_sample``, what the run report checks)
+    with the kinematic driver: the overshoot of a brake-and-fly-back inside one tick is in
+    it, so a zone the overshoot entered is found entered (``never_enters`` fails); the twin:
+    a zone beside the track is not."""
+    from fleet.vehicle.agent import Options as AgentOptions
+    from fleet.vehicle.agent import VehicleAgent
+    from tests.fleet_fixtures import never_enters, read_track
+
+    d, _flown, (far_x, far_y) = _braking_back_in_one_tick(6.0)
+    track = tmp_path / "track.jsonl"
+    agent = VehicleAgent(None, "fleet", "k1", AgentOptions(track_file=track),  # type: ignore[arg-type]
+                         d)
+    agent.frame = FRAME
+    with agent.track:
+        d.on_position = agent._track_sample
+        d._publish()  # the sample after the tick: the turn points, then the position
+    logged = [(float(p["xy"][0]), float(p["xy"][1]))  # type: ignore[index]
+              for p in read_track(track)]
+    assert any(math.dist(p, (far_x, far_y)) < 1e-6 for p in logged)
+    overshoot = box(far_x - 2.0, -1.0, far_x + 1.0, 1.0)  # entered by the braking only
+    with pytest.raises(AssertionError, match="enters the zone"):
+        never_enters(logged, overshoot)
+    never_enters(logged, box(far_x - 2.0, 3.0, far_x + 1.0, 5.0))  # the twin: beside it

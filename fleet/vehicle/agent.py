@@ -726,7 +726,11 @@ class VehicleAgent:
         now = time.monotonic()
         m, flat = self.mission, self.flat
         current = self._current_item()
-        if m is not None and flat is not None and current is not None:
+        take_turns = getattr(self.link, "take_turn_points", None)  # the kinematic driver's
+        if take_turns is not None:  # every point where it turned, started or stopped: exact
+            for lon, lat, alt in take_turns():
+                self.track.point(self.frame.to_local(lon, lat), alt, now, "turn")
+        elif m is not None and flat is not None and current is not None:
             if self._track_item is not None and self._track_item[0] is m:
                 for i in range(self._track_item[1], min(current, len(m.vertices))):
                     v = m.vertices[i]

@@ -35,6 +35,11 @@ windows); ``None``: any number. It has no link fault switches (the fake,
 mission it holds, the commands and the state stream are every in-process autopilot's
 (``fleet.vehicle.inprocess.InProcessAutopilot``); the flight is the sim's.
 
+**Turn points** (:meth:`KinematicDriver.take_turn_points`): every point where it changed
+direction while moving, came to a stop or started moving, in order; between two of them (and
+the position samples) it flew a straight line, so the agent's track log, which adds them before
+each sample, is exact even for a brake-and-fly-back inside one tick.
+
 **State file** (``state_file``): the vehicle's flight state (position, speed and heading,
 altitude, armed, mode, the mission items and the current one, the hold point, the hover in
 progress, the braking) and the agent's own part (:meth:`KinematicDriver.persist_agent_state`,
@@ -54,6 +59,7 @@ import json
 import logging
 import math
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -80,6 +86,10 @@ _EPS_S = 1e-12
 _ALIGNED_COS = math.cos(math.radians(1.0))
 #: events one step may pass through before it gives up the rest of its time (a guard)
 _MAX_EVENTS = 10_000
+#: a change of heading by more than this (its sine) while moving is a turn point
+_TURN_SIN = 1e-9
+#: turn points kept while nobody takes them (the oldest dropped beyond)
+_MAX_TURNS = 10_000
 STATE_FILE_VERSION = 1
 #: while it moves or hovers, the state file is rewritten at least this often (wall seconds)
 STATE_EVERY_S = 1.0
@@ -102,6 +112,8 @@ class KinematicDriver(InProcessAutopilot):
         self.vz_m_s = 0.0
         self.cruise_m_s = self.limits.max_speed_m_s  # the mission's speed (DO_CHANGE_SPEED)
         self._braking = False  # HOLD / LAND: standing still along the heading first
+        #: turn points not taken yet (local x, y, altitude), see :meth:`take_turn_points`
+        self.turns: deque[tuple[float, float, float]] = deque(maxlen=_MAX_TURNS)
         # the state file (module docstring); ``owner`` names the vehicle it belongs to
         self.home = home
         self.state_file = state_file
@@ -184,7 +196,9 @@ class KinematicDriver(InProcessAutopilot):
         for _ in range(_MAX_EVENTS):
             if left <= _EPS_S:
                 return
+            was = (self.xy, self.alt_m, self.heading, self.speed_m_s)
             used = self._phase(left)
+            self._note_turn(*was)
             if used <= 0.0 and not self._changed:
                 break  # nothing happens until a command: stand (or float) as it is
             left -= used
@@ -194,6 +208,34 @@ class KinematicDriver(InProcessAutopilot):
                 log.error("a step met %d events: the rest (%.3g s) is spent standing (the "
                           "track is no longer exact); logged once", _MAX_EVENTS, left)
         self._stand(left)
+
+    def _note_turn(self, xy: XY, alt_m: float, heading: XY, speed: float) -> None:
+        """After a phase that began at ``xy`` with ``heading`` and ``speed``: a turn point
+        where it changed direction while moving or started moving (``xy``), or where it came
+        to a stop (here). Between two turn points it flew a straight line."""
+        if speed > 0.0:
+            cross = heading[0] * self.heading[1] - heading[1] * self.heading[0]
+            dot = heading[0] * self.heading[0] + heading[1] * self.heading[1]
+            if abs(cross) > _TURN_SIN or dot < 0.0:
+                self._turn(xy, alt_m)
+            if self.speed_m_s == 0.0:
+                self._turn(self.xy, self.alt_m)
+        elif self.speed_m_s > 0.0:
+            self._turn(xy, alt_m)
+
+    def _turn(self, xy: XY, alt_m: float) -> None:
+        if self.on_position is None:
+            return  # nobody logs the track: nothing kept
+        if not self.turns or self.turns[-1][:2] != xy:
+            self.turns.append((xy[0], xy[1], alt_m))
+
+    def take_turn_points(self) -> list[tuple[float, float, float]]:
+        """Every turn point (:meth:`_note_turn`) since the last call, in order, as (lon, lat,
+        altitude above home): what the agent's track log adds before each position sample,
+        so a brake-and-fly-back (or a corner) inside one tick is in the log."""
+        taken = [(*self.frame.to_wgs84(x, y), alt) for x, y, alt in self.turns]
+        self.turns.clear()
+        return taken
 
     _changed = False  # the last phase changed a state without using time (an event)
     _capped = False  # a step hit _MAX_EVENTS (logged once)
