@@ -142,6 +142,8 @@ def faulty_agent(args: argparse.Namespace) -> type[VehicleAgent]:
     the sim node's meaning: the status queryable still answers the latest sample at once)."""
     import asyncio
 
+    from typing_extensions import override
+
     from fleet.vehicle.agent import VehicleAgent
     from fleet.vehicle.fault_injection import TelemetryFaults
 
@@ -163,6 +165,7 @@ def faulty_agent(args: argparse.Namespace) -> type[VehicleAgent]:
                     faults.delay_s, lambda: faults.release(time.monotonic(), self.pub.put))
 
     class FaultyAgent(VehicleAgent):
+        @override  # mypy fails if the agent's telemetry loop is renamed (review8 #7)
         async def _telemetry_loop(self, stop: asyncio.Event, pub: zenoh.Publisher) -> None:
             await super()._telemetry_loop(stop, FaultyTelemetry(pub))  # type: ignore[arg-type]
 
