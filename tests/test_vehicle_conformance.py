@@ -64,7 +64,8 @@ class Driven:
 
 
 def start_vehicle(driver: str, processes: Processes, router: Router, fleet: str,
-                  tmp_path: Path, *extra: str, name: str = "vehicle") -> Driven:
+                  tmp_path: Path, *extra: str, name: str = "vehicle",
+                  start: bool = True) -> Driven:
     track = tmp_path / "track.jsonl"
     if driver == "sim":
         lon, lat = FRAME.to_wgs84(*STOPS[0])
@@ -75,8 +76,9 @@ def start_vehicle(driver: str, processes: Processes, router: Router, fleet: str,
         return Driven(driver, proc, track)
     if driver == "kinematic":  # the shared agent, its events read (it prints many)
         lon, lat = FRAME.to_wgs84(*STOPS[0])
+        at = ["--start", f"{lon},{lat}"] if start else []
         proc = processes.start(vehicle_argv(router, fleet, UAV, "--driver", "kinematic",
-                                            "--time-scale", SCALE, "--start", f"{lon},{lat}",
+                                            "--time-scale", SCALE, *at,
                                             "--track-file", str(track), *extra),
                                tmp_path / f"{name}.log")
         Events(proc).wait("ready", 30)
@@ -219,14 +221,19 @@ def test_the_kinematic_entry_drops_and_delays_telemetry_as_the_node_does(
     assert vehicle.wait(timeout=10) == 0
 
 
-@pytest.mark.parametrize(("extra", "says"), [
-    ([], "needs --start"),
-], ids=["no-start"])
-def test_the_kinematic_entry_refuses_what_it_cannot_do_yet(
-        extra: list[str], says: str, capsys: pytest.CaptureFixture[str]) -> None:
-    """A usage error (exit 2, said on stderr) before the bus is opened; the valid twin is
-    ``test_holds_before_a_zone...[kinematic]`` (``--start`` given, no node-only flag)."""
-    from sim_agents.vehicle.__main__ import main
-
-    assert main(["--uav", UAV, "--driver", "kinematic", *extra]) == ExitCode.USAGE
-    assert says in capsys.readouterr().err
+def test_the_kinematic_entry_without_start_stands_at_its_first_paths_first_point(
+        uav_bus: UavBus, map_service: MapServiceRunner, processes: Processes, router: Router,
+        tmp_path: Path) -> None:
+    """No ``--start`` (the sim node's default): no telemetry before a path (its position is
+    not known), then on the ground at the first path's first point, and it flies the mission
+    from there. The twin: with ``--start`` it stands there at once (every other case)."""
+    start_planner(processes, router, uav_bus.fleet, UAV, tmp_path / "planner.log")
+    start_vehicle("kinematic", processes, router, uav_bus.fleet, tmp_path, start=False)
+    assert uav_bus.status() is None  # nowhere yet: nothing said
+    assert uav_bus.snapshot("telemetry") == []
+    uav_bus.send_mission(conformance_mission(uav_bus.fleet))
+    wait_until(lambda: uav_bus.snapshot("telemetry"), 20, "telemetry once placed")
+    first = uav_bus.snapshot("telemetry")[0].message
+    assert isinstance(first, wire.Telemetry)
+    assert Point(local(first.position)).distance(Point(STOPS[0])) < 0.05
+    wait_until(lambda: reached(uav_bus, "T1"), 60, "T1 reached")

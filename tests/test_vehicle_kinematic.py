@@ -415,3 +415,20 @@ def test_the_agents_track_log_has_the_turn_points_so_the_incursion_check_is_exac
     with pytest.raises(AssertionError, match="enters the zone"):
         never_enters(logged, overshoot)
     never_enters(logged, box(far_x - 2.0, 3.0, far_x + 1.0, 5.0))  # the twin: beside it
+
+
+def test_a_driver_without_home_says_no_position_until_placed_with_its_twin() -> None:
+    """No ``--start``: no position sample flows (the agent waits), until :meth:`place`
+    (the first path's first point); placed once only. The twin: a driver with a home says
+    where it is at once."""
+    d = KinematicDriver(None, limits=LIMITS)
+    d._publish()
+    assert not d.placed and not d.state.position_seen
+    d.place(HOME)
+    d._publish()
+    assert d.state.position_seen and (d.state.lon_deg, d.state.lat_deg) == pytest.approx(HOME)
+    d.place((12.0, 49.0))  # not again
+    assert d.home == HOME
+    twin = KinematicDriver(HOME, limits=LIMITS)
+    twin._publish()
+    assert twin.placed and twin.state.position_seen

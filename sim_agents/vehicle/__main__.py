@@ -3,7 +3,8 @@
 ``--driver node`` (the default) runs the sim's own vehicle node (``node.VehicleNode``);
 ``--driver kinematic`` (opt-in) runs the one vehicle agent (``fleet.vehicle.agent``, the MAVSDK
 agent's control logic) flying the sim's kinematics as a driver (``driver.KinematicDriver``);
-it needs ``--start``; with ``--state-file`` the driver persists the vehicle's flight state and a
+without ``--start`` it stands at its first path's first point (as the node does); with
+``--state-file`` the driver persists the vehicle's flight state and a
 restarted vehicle resumes from it (the agent takes over); the fault flags mean the same for
 both (one copy: ``fleet.vehicle.fault_injection``).
 
@@ -24,7 +25,6 @@ from typing import TYPE_CHECKING
 
 from fleet.cli.argtypes import fraction, lon_lat, non_negative, positive
 from fleet.cli.service import Service, add_service_arguments, run_service
-from fleet.contract.errors import UsageError
 from fleet.contract.keys import check_chunk
 from sim_agents.vehicle.kinematics import Limits
 from sim_agents.vehicle.node import Options, VehicleNode
@@ -34,7 +34,9 @@ if TYPE_CHECKING:  # the default node is threads and queues: asyncio only for --
 
     import zenoh
 
+    from fleet.contract import messages as wire
     from fleet.vehicle.agent import VehicleAgent
+    from sim_agents.vehicle.driver import KinematicDriver
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -47,8 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--uav", required=True, help="the UAV id (keys uav/<ID>/...)")
     p.add_argument("--driver", choices=("node", "kinematic"), default="node",
                    help="node: the sim's own vehicle node (default); kinematic: the shared "
-                   "vehicle agent flying the sim's kinematics as a driver (opt-in; needs "
-                   "--start; with --state-file a killed kinematic vehicle resumes where it "
+                   "vehicle agent flying the sim's kinematics as a driver (opt-in; with "
+                   "--state-file a killed kinematic vehicle resumes where it "
                    "was)")
     p.add_argument("--start", type=lon_lat, default=None, metavar="LON,LAT",
                    help="where it stands on the ground at start (default: the first path's "
@@ -116,8 +118,6 @@ def serve_kinematic(svc: Service) -> int | None:
 
     args = svc.args
     fleet = svc.fleet
-    if args.start is None:
-        raise UsageError("--driver kinematic needs --start LON,LAT (where it stands)")
     limits = Limits(args.max_speed_m_s, args.max_accel_m_s2, args.climb_rate_m_s)
     options = AgentOptions(connect="kinematic", rate_hz=args.rate_hz, geofence=False,
                            map_lease_s=args.map_lease_s, track_file=args.track_file)
@@ -127,7 +127,7 @@ def serve_kinematic(svc: Service) -> int | None:
         driver = KinematicDriver(args.start, limits=limits, time_scale=args.time_scale,
                                  state_file=args.state_file, owner=f"{fleet}/{args.uav}",
                                  crash=CrashAfter(args.fault_crash_after_s))
-        agent = faulty_agent(args)(session, fleet, args.uav, options, driver)
+        agent = kinematic_agent(args, driver)(session, fleet, args.uav, options, driver)
         driver.before_crash = agent.track.flush
         return await agent.serve(stop, lambda: svc.ready(
             fleet=fleet, uav=args.uav, driver="kinematic", time_scale=args.time_scale,
@@ -136,20 +136,22 @@ def serve_kinematic(svc: Service) -> int | None:
     return svc.run_async(run)
 
 
-def faulty_agent(args: argparse.Namespace) -> type[VehicleAgent]:
-    """The agent class, its telemetry passed through ``--fault-drop-telemetry`` /
-    ``--fault-delay-s`` / ``--fault-seed`` (``fleet.vehicle.fault_injection.TelemetryFaults``,
-    the sim node's meaning: the status queryable still answers the latest sample at once)."""
+def kinematic_agent(args: argparse.Namespace, driver: KinematicDriver) -> type[VehicleAgent]:
+    """The agent class for the kinematic entry: without ``--start``, the driver is placed at
+    the first point of the first path the agent takes (the sim node's default); its telemetry
+    passed through ``--fault-drop-telemetry`` / ``--fault-delay-s`` / ``--fault-seed``
+    (``fleet.vehicle.fault_injection.TelemetryFaults``, the sim node's meaning: the status
+    queryable still answers the latest sample at once)."""
     import asyncio
 
     from typing_extensions import override
 
     from fleet.vehicle.agent import VehicleAgent
     from fleet.vehicle.fault_injection import TelemetryFaults
+    from fleet.vehicle.rules import flatten
 
-    if args.fault_drop_telemetry == 0.0 and args.fault_delay_s == 0.0:
-        return VehicleAgent
     faults = TelemetryFaults(args.fault_seed, args.fault_drop_telemetry, args.fault_delay_s)
+    faulty = args.fault_drop_telemetry > 0.0 or args.fault_delay_s > 0.0
 
     class FaultyTelemetry:
         """The telemetry publisher with the faults: ``put`` only (what the agent calls)."""
@@ -164,12 +166,21 @@ def faulty_agent(args: argparse.Namespace) -> type[VehicleAgent]:
                 asyncio.get_running_loop().call_later(
                     faults.delay_s, lambda: faults.release(time.monotonic(), self.pub.put))
 
-    class FaultyAgent(VehicleAgent):
-        @override  # mypy fails if the agent's telemetry loop is renamed (review8 #7)
+    class KinematicAgent(VehicleAgent):  # @override: mypy fails if the agent renames these
+        @override
         async def _telemetry_loop(self, stop: asyncio.Event, pub: zenoh.Publisher) -> None:
-            await super()._telemetry_loop(stop, FaultyTelemetry(pub))  # type: ignore[arg-type]
+            await super()._telemetry_loop(
+                stop, FaultyTelemetry(pub) if faulty else pub)  # type: ignore[arg-type]
 
-    return FaultyAgent
+        @override
+        def _on_path(self, key_expr: str, path: wire.Path, received: float) -> None:
+            super()._on_path(key_expr, path, received)
+            if not driver.placed and self._pending is path and self.frame is not None:
+                points = flatten(path, self.frame.to_local).points
+                if points:
+                    driver.place(self.frame.to_wgs84(*points[0]))
+
+    return KinematicAgent
 
 
 if __name__ == "__main__":

@@ -99,10 +99,13 @@ class KinematicDriver(InProcessAutopilot):
     """The simulated vehicle at ``home`` (lon, lat), on the ground, disarmed. ``time_scale``:
     simulated seconds per wall-clock second (the agent's own clocks are not scaled)."""
 
-    def __init__(self, home: tuple[float, float], *, limits: Limits | None = None,
+    def __init__(self, home: tuple[float, float] | None, *, limits: Limits | None = None,
                  ground_amsl_m: float = 0.0, max_items: int | None = None,
                  time_scale: float = 1.0, state_file: Path | None = None,
                  owner: str = "", crash: CrashAfter | None = None) -> None:
+        #: ``home`` None: not placed yet (:meth:`place`): no position sample flows until then
+        self.placed = home is not None
+        home = home if home is not None else (0.0, 0.0)
         super().__init__(home, ground_amsl_m=ground_amsl_m, time_scale=time_scale)
         self.limits = limits or Limits()
         self.hold_decel_m_s2 = self.limits.max_accel_m_s2  # what the agent's hold counts on
@@ -168,6 +171,18 @@ class KinematicDriver(InProcessAutopilot):
             self._braking = not self._can_brake_onto(self.hold_xy)
         else:  # land
             self._braking = self.speed_m_s > 0.0
+
+    def place(self, home: tuple[float, float]) -> None:
+        """Stand at ``home`` (lon, lat), on the ground: where a vehicle started without one
+        (``--start`` not given) stands once the first path says (its first point, as the sim
+        node does). Only once, and only on the ground (a resumed vehicle is placed)."""
+        if self.placed:
+            return
+        self.home, self.frame, self.xy, self.placed = home, LocalFrame.at(home), (0.0, 0.0), True
+        log.info("placed at %.7f,%.7f (the first path's first point)", *home)
+
+    def _position_flows(self) -> bool:
+        return self.placed
 
     def velocity_enu(self) -> tuple[float, float, float]:
         hx, hy = self.heading
@@ -534,7 +549,7 @@ class KinematicDriver(InProcessAutopilot):
         except (OSError, ValueError, KeyError, TypeError, IndexError) as error:
             log.error("ignoring unusable state file %s: %s", path, error)
             return
-        self.home, self.frame = home, LocalFrame.at(home)
+        self.home, self.frame, self.placed = home, LocalFrame.at(home), True
         self.alt_m, self.speed_m_s, self.cruise_m_s, self.ground_amsl_m = values
         self.xy, self.heading = xy, heading
         self._braking, self.armed = braking, armed
