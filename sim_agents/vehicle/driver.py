@@ -38,7 +38,9 @@ mission it holds, the commands and the state stream are every in-process autopil
 **Turn points** (:meth:`KinematicDriver.take_turn_points`): every point where it changed
 direction while moving, came to a stop or started moving, in order; between two of them (and
 the position samples) it flew a straight line, so the agent's track log, which adds them before
-each sample, is exact even for a brake-and-fly-back inside one tick.
+each sample, is exact even for a brake-and-fly-back inside one tick. Exact horizontally (what
+the incursion check reads); the altitude between two points is the samples' (a climb that
+levels off inside a tick is not a point).
 
 **State file** (``state_file``): the vehicle's flight state (position, speed and heading,
 altitude, armed, mode, the mission items and the current one, the hold point, the hover in
