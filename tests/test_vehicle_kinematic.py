@@ -16,6 +16,7 @@ from shapely.geometry import LineString, Point, box
 
 from fleet.vehicle.driver import (
     CMD_NAV_LAND,
+    CMD_NAV_TAKEOFF,
     CMD_NAV_WAYPOINT,
     RouteItem,
     UploadRejected,
@@ -432,3 +433,33 @@ def test_a_driver_without_home_says_no_position_until_placed_with_its_twin() -> 
     twin = KinematicDriver(HOME, limits=LIMITS)
     twin._publish()
     assert twin.placed and twin.state.position_seen
+
+
+def test_items_of_a_known_path_are_flown_to_its_exact_points_with_the_rounded_twin(
+        tmp_path: Path) -> None:
+    """A path along a zone's edge (y = 50 m exactly): its 1e-7-degree items are up to ~0.6 cm
+    off; told the path's exact points (``know_exact``), the driver flies them exactly (as the
+    sim node does), also after a restart from its state file; the twin: not told, it flies
+    the rounded item (where a zone edge at 50 m would be entered)."""
+    edge = [(0.0, 50.0), (40.0, 50.0)]
+    exact = [FRAME.to_wgs84(*p) for p in edge]
+    route = [item(CMD_NAV_TAKEOFF, (0.0, 0.0)), item(CMD_NAV_WAYPOINT, edge[0]),
+             item(CMD_NAV_WAYPOINT, edge[1]), item(CMD_NAV_LAND, edge[1], z=0.0)]
+    ends = []
+    for told in (True, False):
+        d = KinematicDriver(HOME, limits=LIMITS, state_file=tmp_path / f"{told}.json")
+        if told:
+            d.know_exact(exact)
+        run(d.upload_mission(route, 0))
+        run(d.arm())
+        run(d.start_mission())
+        d.fly(12.0)  # on the edge leg
+        assert d.current == 2
+        if told:  # a restart keeps what it was told of its items
+            d.write_state(0.0)
+            d = KinematicDriver(HOME, limits=LIMITS, state_file=tmp_path / f"{told}.json")
+            assert d.resumed
+        d.fly(60.0)
+        ends.append(d.xy)
+    assert math.dist(ends[0], edge[1]) < 1e-9
+    assert math.dist(ends[1], edge[1]) > 1e-4  # the rounding: where a zone edge is entered

@@ -175,10 +175,11 @@ def kinematic_agent(args: argparse.Namespace, driver: KinematicDriver) -> type[V
         @override
         def _on_path(self, key_expr: str, path: wire.Path, received: float) -> None:
             super()._on_path(key_expr, path, received)
-            if not driver.placed and self._pending is path and self.frame is not None:
-                points = flatten(path, self.frame.to_local).points
-                if points:
-                    driver.place(self.frame.to_wgs84(*points[0]))
+            if self._pending is path and self.frame is not None:
+                flat = flatten(path, self.frame.to_local)
+                driver.know_exact(flat.lonlat)  # its items flown to the path's exact points
+                if not driver.placed and flat.points:
+                    driver.place(self.frame.to_wgs84(*flat.points[0]))
 
     return KinematicAgent
 

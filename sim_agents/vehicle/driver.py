@@ -92,6 +92,8 @@ _MAX_EVENTS = 10_000
 _TURN_SIN = 1e-9
 #: turn points kept while nobody takes them (the oldest dropped beyond)
 _MAX_TURNS = 10_000
+#: exact path points kept (know_exact; all forgotten beyond, then the latest path's)
+_MAX_EXACT = 100_000
 STATE_FILE_VERSION = 1
 #: while it moves or hovers, the state file is rewritten at least this often (wall seconds)
 STATE_EVERY_S = 1.0
@@ -119,6 +121,8 @@ class KinematicDriver(InProcessAutopilot):
         self._braking = False  # HOLD / LAND: standing still along the heading first
         #: turn points not taken yet (local x, y, altitude), see :meth:`take_turn_points`
         self.turns: deque[tuple[float, float, float]] = deque(maxlen=_MAX_TURNS)
+        #: (lat, lon in 1e-7 degrees) -> the exact (lon, lat) of a path point (know_exact)
+        self.exact: dict[tuple[int, int], tuple[float, float]] = {}
         # the state file (module docstring); ``owner`` names the vehicle it belongs to
         self.home = home
         self.state_file = state_file
@@ -173,6 +177,21 @@ class KinematicDriver(InProcessAutopilot):
             self._braking = not self._can_brake_onto(self.hold_xy)
         else:  # land
             self._braking = self.speed_m_s > 0.0
+
+    def know_exact(self, lonlat: Sequence[tuple[float, float]]) -> None:
+        """The exact (lon, lat) of a path's points: a mission item whose 1e-7-degree position
+        is one of them is flown to the exact point (as the sim node flies the path), not to
+        its rounding (up to ~0.6 cm off: a path along a zone's edge would be flown inside)."""
+        if len(self.exact) > _MAX_EXACT:
+            self.exact.clear()
+        for lon, lat in lonlat:
+            self.exact[(round(lat * 1e7), round(lon * 1e7))] = (lon, lat)
+
+    def _item_xy(self, item: RouteItem) -> XY:
+        exact = self.exact.get((item.x, item.y))
+        if exact is None:
+            return super()._item_xy(item)
+        return self.frame.to_local(*exact)
 
     def place(self, home: tuple[float, float]) -> None:
         """Stand at ``home`` (lon, lat), on the ground: where a vehicle started without one
@@ -491,7 +510,12 @@ class KinematicDriver(InProcessAutopilot):
             "fence": [dataclasses.asdict(item) for item in self.fence],
             "hold_xy": list(self.hold_xy) if self.hold_xy is not None else None,
             "hold_alt_m": self.hold_alt_m, "hover_left_s": self._hover_left,
+            "exact": [list(ll) for ll in self._exact_of_items()],
             "agent": self._agent_state}
+
+    def _exact_of_items(self) -> list[tuple[float, float]]:
+        """The exact points of the mission items it holds (what a restart needs of know_exact)."""
+        return [ll for item in self.items if (ll := self.exact.get((item.x, item.y))) is not None]
 
     def write_state(self, now: float) -> None:
         path = self.state_file
@@ -532,6 +556,7 @@ class KinematicDriver(InProcessAutopilot):
             if not isinstance(braking, bool) or not isinstance(armed, bool):
                 raise ValueError("braking and armed must be true or false")
             agent = stored.get("agent")
+            exact = [(float(ll[0]), float(ll[1])) for ll in stored.get("exact", [])]
             mode = str(stored["mode"])
             if mode not in ("HOLD", "MISSION", "LAND"):
                 raise ValueError(f"mode {mode!r}")
@@ -542,7 +567,7 @@ class KinematicDriver(InProcessAutopilot):
             heading = (float(stored["heading"][0]), float(stored["heading"][1]))
             values = (float(stored["alt_m"]), float(stored["speed_m_s"]),
                       float(stored["cruise_m_s"]), float(stored["ground_amsl_m"]))
-            finite = [*xy, *heading, *values, *(hold_xy or ()),
+            finite = [*xy, *heading, *values, *(hold_xy or ()), *(v for ll in exact for v in ll),
                       *(v for v in (hold_alt, hover) if v is not None)]
             if not all(math.isfinite(v) for v in finite):
                 raise ValueError("a value that is not finite")
@@ -559,6 +584,7 @@ class KinematicDriver(InProcessAutopilot):
         self.hold_xy, self.hold_alt_m, self._hover_left = hold_xy, hold_alt, hover
         self.restored_agent_state = agent
         self._agent_state = agent
+        self.know_exact(exact)
         self.resumed = True
         log.warning("resumed from %s: %s at (%.1f, %.1f) %.1f m, %s, item %d of %d", path,
                     mode, xy[0], xy[1], self.alt_m, "armed" if self.armed else "disarmed",
