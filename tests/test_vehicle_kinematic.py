@@ -463,3 +463,17 @@ def test_items_of_a_known_path_are_flown_to_its_exact_points_with_the_rounded_tw
         ends.append(d.xy)
     assert math.dist(ends[0], edge[1]) < 1e-9
     assert math.dist(ends[1], edge[1]) > 1e-4  # the rounding: where a zone edge is entered
+
+
+def test_it_reports_landing_while_it_descends_for_the_missions_land_with_its_twin() -> None:
+    """Over the NAV_LAND point, descending: LANDING (as PX4 says; the agent's telemetry says
+    ``landing``); the twin: on the legs before, IN_AIR."""
+    d = flying()
+    seen: list[str] = []
+    while d.armed:
+        d.step(0.05)
+        d._publish()
+        seen.append(d.state.landed_state)
+    assert "IN_AIR" in seen and "LANDING" in seen
+    assert seen.index("LANDING") > seen.index("IN_AIR")
+    assert seen[-1] == "ON_GROUND"

@@ -193,6 +193,16 @@ class KinematicDriver(InProcessAutopilot):
             return super()._item_xy(item)
         return self.frame.to_local(*exact)
 
+    def _publish(self) -> None:
+        """As every in-process autopilot, and LANDING while it descends for a mission's
+        NAV_LAND (as PX4 reports it; the agent's telemetry then says ``landing``)."""
+        super()._publish()
+        if self.state.landed_state == "IN_AIR" and self.mode == "MISSION" \
+                and self.current < len(self.items) \
+                and self.items[self.current].command == CMD_NAV_LAND \
+                and math.dist(self.xy, self._item_xy(self.items[self.current])) <= _EPS_M:
+            self.state.landed_state = "LANDING"
+
     def place(self, home: tuple[float, float]) -> None:
         """Stand at ``home`` (lon, lat), on the ground: where a vehicle started without one
         (``--start`` not given) stands once the first path says (its first point, as the sim
