@@ -24,11 +24,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from shapely.geometry import Point
+from shapely.geometry import LineString, Point
 
 from fleet.contract import messages as wire
 from fleet.contract.errors import ExitCode
 from fleet.services.map_client import MapClient
+from fleet.vehicle.rules import flatten
 from tests.conftest import FRAME, MapServiceRunner, Processes, Router, square_zone, wait_until
 from tests.fleet_fixtures import (
     UavBus,
@@ -63,7 +64,8 @@ class Driven:
 
 
 def start_vehicle(driver: str, processes: Processes, router: Router, fleet: str,
-                  tmp_path: Path) -> Driven:
+                  tmp_path: Path, *extra: str, name: str = "vehicle",
+                  start: bool = True) -> Driven:
     track = tmp_path / "track.jsonl"
     if driver == "sim":
         lon, lat = FRAME.to_wgs84(*STOPS[0])
@@ -74,10 +76,11 @@ def start_vehicle(driver: str, processes: Processes, router: Router, fleet: str,
         return Driven(driver, proc, track)
     if driver == "kinematic":  # the shared agent, its events read (it prints many)
         lon, lat = FRAME.to_wgs84(*STOPS[0])
+        at = ["--start", f"{lon},{lat}"] if start else []
         proc = processes.start(vehicle_argv(router, fleet, UAV, "--driver", "kinematic",
-                                            "--time-scale", SCALE, "--start", f"{lon},{lat}",
-                                            "--track-file", str(track)),
-                               tmp_path / "vehicle.log")
+                                            "--time-scale", SCALE, *at,
+                                            "--track-file", str(track), *extra),
+                               tmp_path / f"{name}.log")
         Events(proc).wait("ready", 30)
         return Driven(driver, proc, track)
     port = free_udp_port()
@@ -142,16 +145,95 @@ def test_holds_before_a_zone_the_path_enters_then_joins_the_repaired_path(
     assert end is not None and Point(local(end.position)).distance(Point(STOPS[-1])) < 3.0
 
 
-@pytest.mark.parametrize(("extra", "says"), [
-    ([], "needs --start"),
-    (["--start", "11.0,48.0", "--state-file", "state.json"], "--state-file"),
-    (["--start", "11.0,48.0", "--fault-crash-after-s", "3"], "--fault-crash-after-s"),
-], ids=["no-start", "state-file", "fault"])
-def test_the_kinematic_entry_refuses_what_it_cannot_do_yet(
-        extra: list[str], says: str, capsys: pytest.CaptureFixture[str]) -> None:
-    """A usage error (exit 2, said on stderr) before the bus is opened; the valid twin is
-    ``test_holds_before_a_zone...[kinematic]`` (``--start`` given, no node-only flag)."""
-    from sim_agents.vehicle.__main__ import main
+@pytest.mark.parametrize("kill", ["sigkill", "fault-crash"])
+def test_a_killed_kinematic_vehicle_resumes_from_its_state_file_never_entering_the_zone(
+        uav_bus: UavBus, map_service: MapServiceRunner, map_client: MapClient,
+        processes: Processes, router: Router, tmp_path: Path, kill: str) -> None:
+    """``--driver kinematic --state-file``: killed in the air (SIGKILL after T1, or the
+    injected crash, ``--fault-crash-after-s``: exit 70, the sim node's meaning), restarted on
+    the same file, it is in the air where it was (not on the ground at ``--start``), the
+    agent takes over and flies the rest of the mission; the exact track log of both runs
+    never enters the zone the path goes around. (The valid twin of a fresh start on the
+    ground is every other kinematic case, and the unit twin in test_vehicle_kinematic.)"""
+    zone = square_zone("Z1", east_m=625.0, north_m=75.0, side_m=80.0)  # across leg T2 -> T3
+    poly = zone_polygon(zone)
+    assert map_client.add(zone).accepted
+    state = tmp_path / "c1.state.json"
+    start_planner(processes, router, uav_bus.fleet, UAV, tmp_path / "planner.log")
+    crash = ["--fault-crash-after-s", "2.5"] if kill == "fault-crash" else []
+    first = start_vehicle("kinematic", processes, router, uav_bus.fleet, tmp_path,
+                          "--state-file", str(state), *crash)
+    uav_bus.send_mission(conformance_mission(uav_bus.fleet))
+    if crash:
+        wait_until(lambda: first.proc.poll() is not None, 60, "the injected crash")
+        assert first.proc.returncode == ExitCode.CRASH_INJECTED == 70
+    else:
+        wait_until(lambda: reached(uav_bus, "T1"), 60, "T1 reached")
+        first.proc.send_signal(signal.SIGKILL)
+        first.proc.wait(10)
+    before = uav_bus.last_telemetry()
+    assert before is not None and before.alt_m > 1.0
+    n_before = len(uav_bus.snapshot("telemetry"))
+    second = start_vehicle("kinematic", processes, router, uav_bus.fleet, tmp_path,
+                           "--state-file", str(state), name="vehicle-2")
+    wait_until(lambda: len(uav_bus.snapshot("telemetry")) > n_before, 20, "telemetry again")
+    resumed = uav_bus.snapshot("telemetry")[n_before].message
+    assert isinstance(resumed, wire.Telemetry)
+    assert resumed.alt_m > 1.0  # in the air, where it was: not on the ground at --start
+    assert Point(local(resumed.position)).distance(Point(local(before.position))) < 100.0
+    # ... and on the path it flew (exact, shapely; 5 cm: mission items are in 1e-7 degrees)
+    flown = uav_bus.snapshot("paths")[-1].message
+    assert isinstance(flown, wire.Path)
+    route = LineString(flatten(flown, FRAME.to_local).points)
+    assert route.distance(Point(local(resumed.position))) < 0.05
+    wait_until(lambda: uav_bus.events("mission_complete"), 120, "mission complete")
+    assert sorted({p.target_id for p in uav_bus.events("target_reached")}) == \
+        ["T1", "T2", "T3"]
+    track = [(float(p["xy"][0]), float(p["xy"][1]))  # type: ignore[index]
+             for p in read_track(second.track_file)]
+    assert len(track) > 10
+    never_enters(track, poly)
+    end = uav_bus.last_telemetry()
+    assert end is not None and Point(local(end.position)).distance(Point(STOPS[-1])) < 3.0
 
-    assert main(["--uav", UAV, "--driver", "kinematic", *extra]) == ExitCode.USAGE
-    assert says in capsys.readouterr().err
+
+def test_the_kinematic_entry_drops_and_delays_telemetry_as_the_node_does(
+        uav_bus: UavBus, map_service: MapServiceRunner, processes: Processes, router: Router,
+        tmp_path: Path) -> None:
+    """``--fault-drop-telemetry 0.5 --fault-delay-s 0.5 --fault-seed 7`` with ``--driver
+    kinematic`` (test_sim_vehicle_e2e's node case, the same assertions): about half the
+    samples dropped, the rest half a second late, the status query not delayed. The valid
+    twin: every other kinematic case (no fault flags) hears every sample at once."""
+    start_vehicle("kinematic", processes, router, uav_bus.fleet, tmp_path, "--rate-hz", "20",
+                  "--fault-seed", "7", "--fault-drop-telemetry", "0.5", "--fault-delay-s",
+                  "0.5")
+    wait_until(lambda: len(uav_bus.snapshot("telemetry")) >= 30, 15, "30 samples")
+    got = uav_bus.snapshot("telemetry")
+    seqs = [s.message.seq for s in got]  # type: ignore[attr-defined]
+    span = seqs[-1] - seqs[0] + 1
+    assert seqs == sorted(seqs) and 0.3 < len(seqs) / span < 0.7  # about half dropped
+    lags = sorted(s.wall - s.message.time.timestamp() for s in got)  # type: ignore[attr-defined]
+    assert 0.45 < lags[len(lags) // 2] < 1.5  # published half a second late
+    status = uav_bus.status()  # the status query is not delayed: the latest sample
+    assert status is not None and status.seq >= seqs[-1]
+    vehicle = processes.started[-1]
+    vehicle.terminate()  # SIGTERM, by PID: a clean stop
+    assert vehicle.wait(timeout=10) == 0
+
+
+def test_the_kinematic_entry_without_start_stands_at_its_first_paths_first_point(
+        uav_bus: UavBus, map_service: MapServiceRunner, processes: Processes, router: Router,
+        tmp_path: Path) -> None:
+    """No ``--start`` (the sim node's default): no telemetry before a path (its position is
+    not known), then on the ground at the first path's first point, and it flies the mission
+    from there. The twin: with ``--start`` it stands there at once (every other case)."""
+    start_planner(processes, router, uav_bus.fleet, UAV, tmp_path / "planner.log")
+    start_vehicle("kinematic", processes, router, uav_bus.fleet, tmp_path, start=False)
+    assert uav_bus.status() is None  # nowhere yet: nothing said
+    assert uav_bus.snapshot("telemetry") == []
+    uav_bus.send_mission(conformance_mission(uav_bus.fleet))
+    wait_until(lambda: uav_bus.snapshot("telemetry"), 20, "telemetry once placed")
+    first = uav_bus.snapshot("telemetry")[0].message
+    assert isinstance(first, wire.Telemetry)
+    assert Point(local(first.position)).distance(Point(STOPS[0])) < 0.05
+    wait_until(lambda: reached(uav_bus, "T1"), 60, "T1 reached")

@@ -3,7 +3,10 @@
 ``--driver node`` (the default) runs the sim's own vehicle node (``node.VehicleNode``);
 ``--driver kinematic`` (opt-in) runs the one vehicle agent (``fleet.vehicle.agent``, the MAVSDK
 agent's control logic) flying the sim's kinematics as a driver (``driver.KinematicDriver``);
-it needs ``--start`` and takes neither ``--state-file`` nor the fault flags (yet).
+without ``--start`` it stands at its first path's first point (as the node does); with
+``--state-file`` the driver persists the vehicle's flight state and a
+restarted vehicle resumes from it (the agent takes over); the fault flags mean the same for
+both (one copy: ``fleet.vehicle.fault_injection``).
 
 Prints one JSON line ``{"event": "ready", ...}`` on stdout once it serves (it has the fleet's
 origin from the map service and its subscriptions are declared); stops on SIGINT or SIGTERM.
@@ -15,19 +18,25 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from fleet.cli.argtypes import fraction, lon_lat, non_negative, positive
 from fleet.cli.service import Service, add_service_arguments, run_service
-from fleet.contract.errors import UsageError
 from fleet.contract.keys import check_chunk
 from sim_agents.vehicle.kinematics import Limits
 from sim_agents.vehicle.node import Options, VehicleNode
 
 if TYPE_CHECKING:  # the default node is threads and queues: asyncio only for --driver kinematic
     import asyncio
+
+    import zenoh
+
+    from fleet.contract import messages as wire
+    from fleet.vehicle.agent import VehicleAgent
+    from sim_agents.vehicle.driver import KinematicDriver
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -40,9 +49,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--uav", required=True, help="the UAV id (keys uav/<ID>/...)")
     p.add_argument("--driver", choices=("node", "kinematic"), default="node",
                    help="node: the sim's own vehicle node (default); kinematic: the shared "
-                   "vehicle agent flying the sim's kinematics as a driver (opt-in; needs "
-                   "--start, takes no --state-file or fault flags: it has no state file yet, "
-                   "so a killed kinematic vehicle restarts on the ground at --start)")
+                   "vehicle agent flying the sim's kinematics as a driver (opt-in; with "
+                   "--state-file a killed kinematic vehicle resumes where it "
+                   "was)")
     p.add_argument("--start", type=lon_lat, default=None, metavar="LON,LAT",
                    help="where it stands on the ground at start (default: the first path's "
                    "first point)")
@@ -101,38 +110,78 @@ def serve(svc: Service) -> int | None:
     return None
 
 
-#: flags of the sim node that the kinematic driver does not have yet (dest, default)
-NODE_ONLY = (("state_file", None), ("fault_drop_telemetry", 0.0), ("fault_delay_s", 0.0),
-             ("fault_crash_after_s", None))
-
-
 def serve_kinematic(svc: Service) -> int | None:
     """The shared vehicle agent flying :class:`~sim_agents.vehicle.driver.KinematicDriver`."""
     from fleet.vehicle.agent import Options as AgentOptions
-    from fleet.vehicle.agent import VehicleAgent
+    from fleet.vehicle.fault_injection import CrashAfter
     from sim_agents.vehicle.driver import KinematicDriver
 
     args = svc.args
     fleet = svc.fleet
-    if args.start is None:
-        raise UsageError("--driver kinematic needs --start LON,LAT (where it stands)")
-    given = [f"--{dest.replace('_', '-')}" for dest, default in NODE_ONLY
-             if getattr(args, dest) != default]
-    if given:
-        raise UsageError(f"--driver kinematic does not take {', '.join(given)} (yet)")
     limits = Limits(args.max_speed_m_s, args.max_accel_m_s2, args.climb_rate_m_s)
     options = AgentOptions(connect="kinematic", rate_hz=args.rate_hz, geofence=False,
                            map_lease_s=args.map_lease_s, track_file=args.track_file)
     session = svc.open_bus()
 
     async def run(stop: asyncio.Event) -> int:
-        driver = KinematicDriver(args.start, limits=limits, time_scale=args.time_scale)
-        agent = VehicleAgent(session, fleet, args.uav, options, driver)
+        driver = KinematicDriver(args.start, limits=limits, time_scale=args.time_scale,
+                                 state_file=args.state_file, owner=f"{fleet}/{args.uav}",
+                                 crash=CrashAfter(args.fault_crash_after_s))
+        agent = kinematic_agent(args, driver)(session, fleet, args.uav, options, driver)
+        driver.before_crash = agent.track.flush
         return await agent.serve(stop, lambda: svc.ready(
             fleet=fleet, uav=args.uav, driver="kinematic", time_scale=args.time_scale,
             rate_hz=args.rate_hz))
 
     return svc.run_async(run)
+
+
+def kinematic_agent(args: argparse.Namespace, driver: KinematicDriver) -> type[VehicleAgent]:
+    """The agent class for the kinematic entry: without ``--start``, the driver is placed at
+    the first point of the first path the agent takes (the sim node's default); its telemetry
+    passed through ``--fault-drop-telemetry`` / ``--fault-delay-s`` / ``--fault-seed``
+    (``fleet.vehicle.fault_injection.TelemetryFaults``, the sim node's meaning: the status
+    queryable still answers the latest sample at once)."""
+    import asyncio
+
+    from typing_extensions import override
+
+    from fleet.vehicle.agent import VehicleAgent
+    from fleet.vehicle.fault_injection import TelemetryFaults
+    from fleet.vehicle.rules import flatten
+
+    faults = TelemetryFaults(args.fault_seed, args.fault_drop_telemetry, args.fault_delay_s)
+    faulty = args.fault_drop_telemetry > 0.0 or args.fault_delay_s > 0.0
+
+    class FaultyTelemetry:
+        """The telemetry publisher with the faults: ``put`` only (what the agent calls)."""
+
+        def __init__(self, pub: zenoh.Publisher) -> None:
+            self.pub = pub
+
+        def put(self, payload: bytes) -> None:
+            now = time.monotonic()
+            faults.release(now, self.pub.put)
+            if not faults.send(payload, now, self.pub.put) and faults.delay_s > 0:
+                asyncio.get_running_loop().call_later(
+                    faults.delay_s, lambda: faults.release(time.monotonic(), self.pub.put))
+
+    class KinematicAgent(VehicleAgent):  # @override: mypy fails if the agent renames these
+        @override
+        async def _telemetry_loop(self, stop: asyncio.Event, pub: zenoh.Publisher) -> None:
+            await super()._telemetry_loop(
+                stop, FaultyTelemetry(pub) if faulty else pub)  # type: ignore[arg-type]
+
+        @override
+        def _on_path(self, key_expr: str, path: wire.Path, received: float) -> None:
+            super()._on_path(key_expr, path, received)
+            if self._pending is path and self.frame is not None:
+                flat = flatten(path, self.frame.to_local)
+                driver.know_exact(flat.lonlat)  # its items flown to the path's exact points
+                if not driver.placed and flat.points:
+                    driver.place(self.frame.to_wgs84(*flat.points[0]))
+
+    return KinematicAgent
 
 
 if __name__ == "__main__":

@@ -29,18 +29,44 @@ heading (standing still after ``v² / 2a``), then flies to the point and stops o
 Progress (``mission_current``) is reported on every change and once a second; the state
 stream is published every tick (``inprocess.STEP_S`` wall seconds). ``max_items`` declares how many
 mission items it takes (a longer upload is rejected as too many: the agent then uploads in
-windows); ``None``: any number. It has no fault switches (the fake,
-``fleet.vehicle.fake.FakeDriver``, has them); every command is recorded in ``calls``. The
+windows); ``None``: any number. It has no link fault switches (the fake,
+``fleet.vehicle.fake.FakeDriver``, has them; ``crash`` is the process's
+``--fault-crash-after-s``); every command is recorded in ``calls``. The
 mission it holds, the commands and the state stream are every in-process autopilot's
 (``fleet.vehicle.inprocess.InProcessAutopilot``); the flight is the sim's.
+
+**Turn points** (:meth:`KinematicDriver.take_turn_points`): every point where it changed
+direction while moving, came to a stop or started moving, in order; between two of them (and
+the position samples) it flew a straight line, so the agent's track log, which adds them before
+each sample, is exact even for a brake-and-fly-back inside one tick. Exact horizontally (what
+the incursion check reads); the altitude between two points is the samples' (a climb that
+levels off inside a tick is not a point).
+
+**State file** (``state_file``): the vehicle's flight state (position, speed and heading,
+altitude, armed, mode, the mission items and the current one, the hold point, the hover in
+progress, the braking) and the agent's own part (:meth:`KinematicDriver.persist_agent_state`,
+an opaque JSON-able dict) are written atomically (``fleet.vehicle.statefile.write_atomic``,
+the sim node's writer) at every change of mode, item, arming or hold, and at least every
+``STATE_EVERY_S`` while it moves or hovers. Built with a state file that exists, the driver
+resumes from it: it stands (or flies) where it was, with its mission, so the agent sees a
+vehicle already in the air and takes over (as with PX4 after an agent restart). A file that
+cannot be used (not JSON, another version, another vehicle's) is logged and ignored: the
+vehicle starts at ``home``, on the ground.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import logging
 import math
-from collections.abc import Sequence
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
 
+from fleet.contract.geodesy import LocalFrame
 from fleet.vehicle.driver import (
     CMD_DO_CHANGE_SPEED,
     CMD_NAV_LAND,
@@ -49,7 +75,9 @@ from fleet.vehicle.driver import (
     RouteItem,
     UploadRejected,
 )
+from fleet.vehicle.fault_injection import CrashAfter
 from fleet.vehicle.inprocess import InProcessAutopilot
+from fleet.vehicle.statefile import write_atomic
 from sim_agents.vehicle.kinematics import Limits, advance, time_to, vertical
 
 log = logging.getLogger("sim_agents.vehicle.driver")
@@ -60,15 +88,28 @@ _EPS_S = 1e-12
 _ALIGNED_COS = math.cos(math.radians(1.0))
 #: events one step may pass through before it gives up the rest of its time (a guard)
 _MAX_EVENTS = 10_000
+#: a change of heading by more than this (its sine) while moving is a turn point
+_TURN_SIN = 1e-9
+#: turn points kept while nobody takes them (the oldest dropped beyond)
+_MAX_TURNS = 10_000
+#: exact path points kept (know_exact; all forgotten beyond, then the latest path's)
+_MAX_EXACT = 100_000
+STATE_FILE_VERSION = 1
+#: while it moves or hovers, the state file is rewritten at least this often (wall seconds)
+STATE_EVERY_S = 1.0
 
 
 class KinematicDriver(InProcessAutopilot):
     """The simulated vehicle at ``home`` (lon, lat), on the ground, disarmed. ``time_scale``:
     simulated seconds per wall-clock second (the agent's own clocks are not scaled)."""
 
-    def __init__(self, home: tuple[float, float], *, limits: Limits | None = None,
+    def __init__(self, home: tuple[float, float] | None, *, limits: Limits | None = None,
                  ground_amsl_m: float = 0.0, max_items: int | None = None,
-                 time_scale: float = 1.0) -> None:
+                 time_scale: float = 1.0, state_file: Path | None = None,
+                 owner: str = "", crash: CrashAfter | None = None) -> None:
+        #: ``home`` None: not placed yet (:meth:`place`): no position sample flows until then
+        self.placed = home is not None
+        home = home if home is not None else (0.0, 0.0)
         super().__init__(home, ground_amsl_m=ground_amsl_m, time_scale=time_scale)
         self.limits = limits or Limits()
         self.hold_decel_m_s2 = self.limits.max_accel_m_s2  # what the agent's hold counts on
@@ -78,6 +119,28 @@ class KinematicDriver(InProcessAutopilot):
         self.vz_m_s = 0.0
         self.cruise_m_s = self.limits.max_speed_m_s  # the mission's speed (DO_CHANGE_SPEED)
         self._braking = False  # HOLD / LAND: standing still along the heading first
+        #: turn points not taken yet (local x, y, altitude), see :meth:`take_turn_points`
+        self.turns: deque[tuple[float, float, float]] = deque(maxlen=_MAX_TURNS)
+        #: (lat, lon in 1e-7 degrees) -> the exact (lon, lat) of a path point (know_exact)
+        self.exact: dict[tuple[int, int], tuple[float, float]] = {}
+        # the state file (module docstring); ``owner`` names the vehicle it belongs to
+        self.home = home
+        self.state_file = state_file
+        self.owner = owner
+        self._agent_state: dict[str, Any] | None = None
+        #: what the agent saved in the previous run (None: nothing, or no state file)
+        self.restored_agent_state: dict[str, Any] | None = None
+        self.resumed = False  # it resumed from the state file
+        self._saved_key: tuple[Any, ...] | None = None
+        self._saved_at = -math.inf
+        self._write_failed_at: float | None = None
+        #: ``--fault-crash-after-s`` (``fleet.vehicle.fault_injection``): checked every step;
+        #: before the exit the state file is written and ``before_crash`` runs (the agent's
+        #: track log flushed)
+        self.crash = crash
+        self.before_crash: Callable[[], None] | None = None
+        if state_file is not None and state_file.exists():
+            self._restore(state_file)
 
     # --- the hooks of InProcessAutopilot --------------------------------------------------
     async def _check_upload(self, specs: Sequence[RouteItem]) -> None:
@@ -85,7 +148,28 @@ class KinematicDriver(InProcessAutopilot):
             raise UploadRejected(f"mission upload: {len(specs)} items, it takes "
                                  f"{self.max_items} (TOO_MANY_MISSION_ITEMS)", too_many=True)
 
+    async def upload_mission(self, specs: Sequence[RouteItem], current: int = 0
+                             ) -> tuple[float, float]:
+        """As every in-process autopilot; on disk before it is acknowledged (as PX4 stores a
+        mission before its ack): a kill after the ack never resumes the previous mission."""
+        took = await super().upload_mission(specs, current)
+        self.write_state(time.monotonic())
+        return took
+
+    async def upload_fence(self, specs: Sequence[RouteItem]) -> int:
+        count = await super().upload_fence(specs)
+        self.write_state(time.monotonic())
+        return count
+
+    async def set_current(self, seq: int, total: int) -> None:
+        await super().set_current(seq, total)
+        self.write_state(time.monotonic())
+
     def _commanded(self, name: str) -> None:
+        self._on_command(name)
+        self.write_state(time.monotonic())  # the new mode on disk before it is acknowledged
+
+    def _on_command(self, name: str) -> None:
         if name == "start_mission":
             self._braking = False
         elif name == "goto":
@@ -94,12 +178,63 @@ class KinematicDriver(InProcessAutopilot):
         else:  # land
             self._braking = self.speed_m_s > 0.0
 
+    def know_exact(self, lonlat: Sequence[tuple[float, float]]) -> None:
+        """The exact (lon, lat) of a path's points: a mission item whose 1e-7-degree position
+        is one of them is flown to the exact point (as the sim node flies the path), not to
+        its rounding (up to ~0.6 cm off: a path along a zone's edge would be flown inside)."""
+        if len(self.exact) > _MAX_EXACT:
+            self.exact.clear()
+        for lon, lat in lonlat:
+            self.exact[(round(lat * 1e7), round(lon * 1e7))] = (lon, lat)
+
+    def _item_xy(self, item: RouteItem) -> XY:
+        exact = self.exact.get((item.x, item.y))
+        if exact is None:
+            return super()._item_xy(item)
+        return self.frame.to_local(*exact)
+
+    def _publish(self) -> None:
+        """As every in-process autopilot, and LANDING while it descends for a mission's
+        NAV_LAND (as PX4 reports it; the agent's telemetry then says ``landing``)."""
+        super()._publish()
+        if self.state.landed_state == "IN_AIR" and self.mode == "MISSION" \
+                and self.current < len(self.items) \
+                and self.items[self.current].command == CMD_NAV_LAND \
+                and math.dist(self.xy, self._item_xy(self.items[self.current])) <= _EPS_M:
+            self.state.landed_state = "LANDING"
+
+    def place(self, home: tuple[float, float]) -> None:
+        """Stand at ``home`` (lon, lat), on the ground: where a vehicle started without one
+        (``--start`` not given) stands once the first path says (its first point, as the sim
+        node does). Only once, and only on the ground (a resumed vehicle is placed)."""
+        if self.placed:
+            return
+        self.home, self.frame, self.xy, self.placed = home, LocalFrame.at(home), (0.0, 0.0), True
+        log.info("placed at %.7f,%.7f (the first path's first point)", *home)
+
+    def _position_flows(self) -> bool:
+        return self.placed
+
     def velocity_enu(self) -> tuple[float, float, float]:
         hx, hy = self.heading
         return (hx * self.speed_m_s, hy * self.speed_m_s, self.vz_m_s)
 
     # --- the simulation -------------------------------------------------------------------
     def step(self, dt_s: float) -> None:
+        """Advance ``dt_s`` simulated seconds (:meth:`fly`), then save the state file if due
+        and check the injected crash."""
+        self.fly(dt_s)
+        now = time.monotonic()
+        self.save_if_changed(now)
+        if self.crash is not None:
+            self.crash.check(self.armed and self.alt_m > 0.0, now, self._flush_before_crash)
+
+    def _flush_before_crash(self) -> None:
+        self.write_state(time.monotonic())
+        if self.before_crash is not None:
+            self.before_crash()
+
+    def fly(self, dt_s: float) -> None:
         """Advance ``dt_s`` simulated seconds, event by event (each phase returns the time it
         used, at most what is left, ending exactly at its event)."""
         self.vz_m_s = 0.0
@@ -107,7 +242,9 @@ class KinematicDriver(InProcessAutopilot):
         for _ in range(_MAX_EVENTS):
             if left <= _EPS_S:
                 return
+            was = (self.xy, self.alt_m, self.heading, self.speed_m_s)
             used = self._phase(left)
+            self._note_turn(*was)
             if used <= 0.0 and not self._changed:
                 break  # nothing happens until a command: stand (or float) as it is
             left -= used
@@ -117,6 +254,34 @@ class KinematicDriver(InProcessAutopilot):
                 log.error("a step met %d events: the rest (%.3g s) is spent standing (the "
                           "track is no longer exact); logged once", _MAX_EVENTS, left)
         self._stand(left)
+
+    def _note_turn(self, xy: XY, alt_m: float, heading: XY, speed: float) -> None:
+        """After a phase that began at ``xy`` with ``heading`` and ``speed``: a turn point
+        where it changed direction while moving or started moving (``xy``), or where it came
+        to a stop (here). Between two turn points it flew a straight line."""
+        if speed > 0.0:
+            cross = heading[0] * self.heading[1] - heading[1] * self.heading[0]
+            dot = heading[0] * self.heading[0] + heading[1] * self.heading[1]
+            if abs(cross) > _TURN_SIN or dot < 0.0:
+                self._turn(xy, alt_m)
+            if self.speed_m_s == 0.0:
+                self._turn(self.xy, self.alt_m)
+        elif self.speed_m_s > 0.0:
+            self._turn(xy, alt_m)
+
+    def _turn(self, xy: XY, alt_m: float) -> None:
+        if self.on_position is None:
+            return  # nobody logs the track: nothing kept
+        if not self.turns or self.turns[-1][:2] != xy:
+            self.turns.append((xy[0], xy[1], alt_m))
+
+    def take_turn_points(self) -> list[tuple[float, float, float]]:
+        """Every turn point (:meth:`_note_turn`) since the last call, in order, as (lon, lat,
+        altitude above home): what the agent's track log adds before each position sample,
+        so a brake-and-fly-back (or a corner) inside one tick is in the log."""
+        taken = [(*self.frame.to_wgs84(x, y), alt) for x, y, alt in self.turns]
+        self.turns.clear()
+        return taken
 
     _changed = False  # the last phase changed a state without using time (an event)
     _capped = False  # a step hit _MAX_EVENTS (logged once)
@@ -317,3 +482,135 @@ class KinematicDriver(InProcessAutopilot):
             self.mode, self.hold_xy, self.hold_alt_m = "HOLD", None, None
             self._changed = True
         return used
+
+    # --- the state file -------------------------------------------------------------------
+    def persist_agent_state(self, data: dict[str, Any]) -> None:
+        """The agent's part of the state file (JSON-able, opaque here): replaces the previous
+        one and is written at once."""
+        self._agent_state = dict(data)
+        self.write_state(time.monotonic())
+
+    def _state_key(self) -> tuple[Any, ...]:
+        """What, changed, makes the state file be written at once."""
+        return (self.mode, self.armed, self.current, len(self.items),
+                self.items[0] if self.items else None, self.hold_xy, self.hold_alt_m,
+                self._braking, self._hover_left is None, self.alt_m > 0.0, self.cruise_m_s)
+
+    def save_if_changed(self, now: float) -> None:
+        """Write the state file on a change (``_state_key``), and at least every
+        ``STATE_EVERY_S`` while it moves or hovers; a failed write is retried as often."""
+        if self.state_file is None:
+            return
+        if self._write_failed_at is not None and now - self._write_failed_at < STATE_EVERY_S:
+            return
+        busy = self.speed_m_s > 0.0 or self.vz_m_s != 0.0 or self._hover_left is not None
+        if self._state_key() != self._saved_key or (busy and now - self._saved_at
+                                                    >= STATE_EVERY_S):
+            self.write_state(now)
+
+    def state_data(self) -> dict[str, Any]:
+        """What the state file holds (read back by :meth:`_restore`)."""
+        return {
+            "version": STATE_FILE_VERSION, "owner": self.owner, "home": list(self.home),
+            "ground_amsl_m": self.ground_amsl_m, "xy": list(self.xy), "alt_m": self.alt_m,
+            "speed_m_s": self.speed_m_s, "heading": list(self.heading),
+            "cruise_m_s": self.cruise_m_s, "braking": self._braking, "armed": self.armed,
+            "mode": self.mode, "current": self.current,
+            "items": [dataclasses.asdict(item) for item in self.items],
+            "fence": [dataclasses.asdict(item) for item in self.fence],
+            "hold_xy": list(self.hold_xy) if self.hold_xy is not None else None,
+            "hold_alt_m": self.hold_alt_m, "hover_left_s": self._hover_left,
+            "exact": [list(ll) for ll in self._exact_of_items()],
+            "agent": self._agent_state}
+
+    def _exact_of_items(self) -> list[tuple[float, float]]:
+        """The exact points of the mission items it holds (what a restart needs of know_exact)."""
+        return [ll for item in self.items if (ll := self.exact.get((item.x, item.y))) is not None]
+
+    def write_state(self, now: float) -> None:
+        path = self.state_file
+        if path is None:
+            return
+        key = self._state_key()
+        try:
+            write_atomic(path, json.dumps(self.state_data()))
+        except (OSError, ValueError, TypeError) as error:  # TypeError: an agent dict not JSON
+            self._saved_key = None
+            self._write_failed_at = now
+            log.error("cannot write the state file %s: %s", path, error)
+            return
+        self._saved_key, self._saved_at, self._write_failed_at = key, now, None
+
+    def _restore(self, path: Path) -> None:
+        """Resume from the state file (module docstring); an unusable one is logged and
+        ignored (nothing of it is applied)."""
+        try:
+            stored = json.loads(path.read_text())
+            if not isinstance(stored, dict):
+                raise ValueError("not a JSON object")
+            if stored.get("version") != STATE_FILE_VERSION:
+                raise ValueError(f"state file version {stored.get('version')!r}")
+            if stored.get("owner") != self.owner:
+                raise ValueError(f"the state file of {stored.get('owner')!r}, not "
+                                 f"{self.owner!r}")
+            home = (float(stored["home"][0]), float(stored["home"][1]))
+            items = [_route_item(item) for item in stored["items"]]
+            fence = [_route_item(item) for item in stored["fence"]]
+            hold = stored["hold_xy"]
+            hold_xy = (float(hold[0]), float(hold[1])) if hold is not None else None
+            hold_alt = float(stored["hold_alt_m"]) if stored["hold_alt_m"] is not None \
+                else None
+            hover = float(stored["hover_left_s"]) if stored["hover_left_s"] is not None \
+                else None
+            braking, armed = stored["braking"], stored["armed"]
+            if not isinstance(braking, bool) or not isinstance(armed, bool):
+                raise ValueError("braking and armed must be true or false")
+            agent = stored.get("agent")
+            exact = [(float(ll[0]), float(ll[1])) for ll in stored.get("exact", [])]
+            mode = str(stored["mode"])
+            if mode not in ("HOLD", "MISSION", "LAND"):
+                raise ValueError(f"mode {mode!r}")
+            current = int(stored["current"])
+            if not 0 <= current <= len(items):
+                raise ValueError(f"current item {current} of {len(items)}")
+            xy = (float(stored["xy"][0]), float(stored["xy"][1]))
+            heading = (float(stored["heading"][0]), float(stored["heading"][1]))
+            values = (float(stored["alt_m"]), float(stored["speed_m_s"]),
+                      float(stored["cruise_m_s"]), float(stored["ground_amsl_m"]))
+            finite = [*xy, *heading, *values, *(hold_xy or ()), *(v for ll in exact for v in ll),
+                      *(v for v in (hold_alt, hover) if v is not None)]
+            if not all(math.isfinite(v) for v in finite):
+                raise ValueError("a value that is not finite")
+            if agent is not None and not isinstance(agent, dict):
+                raise ValueError("the agent's part is not an object")
+        except (OSError, ValueError, KeyError, TypeError, IndexError) as error:
+            log.error("ignoring unusable state file %s: %s", path, error)
+            return
+        self.home, self.frame, self.placed = home, LocalFrame.at(home), True
+        self.alt_m, self.speed_m_s, self.cruise_m_s, self.ground_amsl_m = values
+        self.xy, self.heading = xy, heading
+        self._braking, self.armed = braking, armed
+        self.mode, self.items, self.fence, self.current = mode, items, fence, current
+        self.hold_xy, self.hold_alt_m, self._hover_left = hold_xy, hold_alt, hover
+        self.restored_agent_state = agent
+        self._agent_state = agent
+        self.know_exact(exact)
+        self.resumed = True
+        log.warning("resumed from %s: %s at (%.1f, %.1f) %.1f m, %s, item %d of %d", path,
+                    mode, xy[0], xy[1], self.alt_m, "armed" if self.armed else "disarmed",
+                    current, len(items))
+
+
+_ITEM_INTS = ("command", "frame", "x", "y", "mission_type")
+_ITEM_FIELDS = {f.name for f in dataclasses.fields(RouteItem)}
+
+
+def _route_item(raw: Any) -> RouteItem:
+    """A mission item read back from the state file, its fields checked (``ValueError``)."""
+    if not isinstance(raw, dict) or set(raw) != _ITEM_FIELDS:
+        raise ValueError(f"not a mission item: {str(raw)[:80]}")
+    for name, value in raw.items():
+        kind: tuple[type, ...] = (int,) if name in _ITEM_INTS else (int, float)
+        if isinstance(value, bool) or not isinstance(value, kind):
+            raise ValueError(f"mission item field {name}: {value!r}")
+    return RouteItem(**raw)
