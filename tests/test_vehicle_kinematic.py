@@ -155,7 +155,7 @@ def test_the_agent_holds_by_the_drivers_braking_not_a_constant_of_its_own() -> N
              if isinstance(n, ast.Attribute) and n.attr == "hold_decel_m_s2"]
     assert reads and "HOLD_DECEL_M_S2" not in defined_names(Path(agent_module.__file__))
     assert KinematicDriver(HOME, limits=Limits(max_accel_m_s2=1.5)).hold_decel_m_s2 == 1.5
-    assert FakeDriver(HOME).hold_decel_m_s2 == Link.hold_decel_m_s2 == 4.0
+    assert FakeDriver(HOME).hold_decel_m_s2 == Link("udpin://127.0.0.1:9").hold_decel_m_s2 == 4.0
 
 
 # --- the state file (restart) ---------------------------------------------------------------

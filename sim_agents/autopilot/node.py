@@ -143,7 +143,6 @@ class Autopilot:
             relay = Relay(udpout_address(self.opt.connect), self._refuse)
             self._url = await relay.start()
         try:
-            self._conn = await mavsdk.add_any_connection(self._url)
             sc = await mavsdk.server_component()
             self.mission = MissionRawServerAsync(sc)
             self.telemetry = TelemetryServerAsync(sc)
@@ -166,6 +165,11 @@ class Autopilot:
                          self._on_command(CMD_NAV_LAND), self._on_command(CMD_DO_REPOSITION),
                          self._on_command(CMD_DO_CHANGE_SPEED), self._on_params()):
                 self._tasks.append(asyncio.create_task(coro))
+            # Heard only once every subscription is in place: connected first, a client could
+            # upload before `_on_incoming` listened, and the mission was stored by the server
+            # but never flown (the CI flake of test_mavsdk_link.py: no "mission:" line at all).
+            await asyncio.sleep(0.05)
+            self._conn = await mavsdk.add_any_connection(self._url)
             loop = asyncio.get_running_loop()
             loop.add_signal_handler(signal.SIGUSR1, self._drop_link)
             if ready is not None:
