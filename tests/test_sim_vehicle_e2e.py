@@ -207,6 +207,12 @@ def test_telemetry_drop_and_delay_faults(
     start_vehicle(processes, router, uav_bus.fleet, tmp_path, "--rate-hz", "20",
                   "--fault-seed", "7", "--fault-drop-telemetry", "0.5",
                   "--fault-delay-s", "0.5")
+    check_telemetry_faults(uav_bus, processes)
+
+
+def check_telemetry_faults(uav_bus: UavBus, processes: Processes) -> None:
+    """``--fault-drop-telemetry 0.5 --fault-delay-s 0.5`` at 20 Hz: about half the samples
+    dropped, the rest half a second late, the status query not delayed; then a clean stop."""
     wait_until(lambda: len(uav_bus.snapshot("telemetry")) >= 30, 15, "30 samples")
     got = uav_bus.snapshot("telemetry")
     seqs = [s.message.seq for s in got]  # type: ignore[attr-defined]

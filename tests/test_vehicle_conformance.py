@@ -44,6 +44,7 @@ from tests.fleet_fixtures import (
     zone_polygon,
 )
 from tests.test_mavsdk_vehicle_e2e import Events, free_udp_port, start_autopilot
+from tests.test_sim_vehicle_e2e import check_telemetry_faults
 
 UAV = "c1"
 SCALE = "10"
@@ -207,18 +208,7 @@ def test_the_kinematic_entry_drops_and_delays_telemetry_as_the_node_does(
     start_vehicle("kinematic", processes, router, uav_bus.fleet, tmp_path, "--rate-hz", "20",
                   "--fault-seed", "7", "--fault-drop-telemetry", "0.5", "--fault-delay-s",
                   "0.5")
-    wait_until(lambda: len(uav_bus.snapshot("telemetry")) >= 30, 15, "30 samples")
-    got = uav_bus.snapshot("telemetry")
-    seqs = [s.message.seq for s in got]  # type: ignore[attr-defined]
-    span = seqs[-1] - seqs[0] + 1
-    assert seqs == sorted(seqs) and 0.3 < len(seqs) / span < 0.7  # about half dropped
-    lags = sorted(s.wall - s.message.time.timestamp() for s in got)  # type: ignore[attr-defined]
-    assert 0.45 < lags[len(lags) // 2] < 1.5  # published half a second late
-    status = uav_bus.status()  # the status query is not delayed: the latest sample
-    assert status is not None and status.seq >= seqs[-1]
-    vehicle = processes.started[-1]
-    vehicle.terminate()  # SIGTERM, by PID: a clean stop
-    assert vehicle.wait(timeout=10) == 0
+    check_telemetry_faults(uav_bus, processes)
 
 
 def test_the_kinematic_entry_without_start_stands_at_its_first_paths_first_point(
