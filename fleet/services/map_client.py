@@ -561,15 +561,22 @@ class MapSubscriber:
 
     def _take_queued(self) -> None:
         """Handle the events already queued (the history a late joiner was sent), not waiting."""
-        while True:
-            try:
-                what, payload = self._events.get_nowait()
-            except queue.Empty:
-                return
-            if what == "stop":
-                self._events.put((what, payload))
-                return
-            self._handle(what, payload)
+        while self._handle_next(None):
+            pass
+
+    def _handle_next(self, timeout_s: float | None) -> bool:
+        """Handle one queued event, waiting up to ``timeout_s`` (None: not waiting). False:
+        none came, or ``stop`` (put back for the worker's loop to see)."""
+        try:
+            what, payload = (self._events.get_nowait() if timeout_s is None
+                             else self._events.get(timeout=timeout_s))
+        except queue.Empty:
+            return False
+        if what == "stop":
+            self._events.put((what, payload))
+            return False
+        self._handle(what, payload)
+        return True
 
     def _catch_up(self) -> bool:
         """Resync without the snapshot when the changes heard lead from the held state (the
@@ -593,16 +600,9 @@ class MapSubscriber:
         while True:
             chain = self._chain_to(held, status.revision)
             remaining = deadline - time.monotonic()
-            if chain is not None or remaining <= 0 or self._stop.is_set():
+            if chain is not None or remaining <= 0 or self._stop.is_set() \
+                    or not self._handle_next(remaining):
                 break
-            try:
-                what, payload = self._events.get(timeout=remaining)
-            except queue.Empty:
-                break
-            if what == "stop":
-                self._events.put((what, payload))
-                break
-            self._handle(what, payload)
         revision, digest = (chain[-1].revision, chain[-1].digest) if chain else \
             (held.revision, held.digest)
         if chain is None or digest != status.digest:

@@ -85,9 +85,9 @@ from fleet.vehicle.rules import (
     Zone,
     ZoneCache,
     at_altitude,
-    braking_distance,
     decide,
     flatten,
+    lease_stop_m,
     nearer,
     passed_targets,
     zone_intervals,
@@ -607,7 +607,7 @@ class VehicleNode:
         assert flight is not None
         step = self._lease_hold.step(
             self.lease.fresh(now), self._route_id,
-            lambda: flight.s + braking_distance(flight.speed_m_s, self.opt.limits.max_accel_m_s2),
+            lambda: flight.s + lease_stop_m(flight.speed_m_s, self.opt.limits.max_accel_m_s2),
             lambda: self._lease_reason(now))
         if step.ended:
             log.warning("map lease fresh again (revision %d): resuming",
