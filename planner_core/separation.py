@@ -707,33 +707,37 @@ def closest_approach(a: Trajectory, b: Trajectory, vertical_m: float = 15.0) -> 
         t0 = t1 = ts
         r0 = rel(ts)
         dr = np.zeros_like(r0)
-    den = np.einsum("ij,ij->i", dr, dr)
-    w = np.zeros(len(t0))
-    np.divide(-np.einsum("ij,ij->i", r0, dr), den, out=w, where=den > 0)
-    w = np.minimum(np.maximum(w, 0.0), 1.0)
-    r = r0 + w[:, None] * dr
-    d = np.sqrt(np.einsum("ij,ij->i", r, r))
-    k = int(np.argmin(d))
-    best_d, best_t = float(d[k]), float(t0[k] + w[k] * (t1[k] - t0[k]))
-    # Horizontal minimum where |dz| <= V: dz is linear on each piece -> a sub-piece [wlo, whi].
-    z0, dz = r0[:, 2], dr[:, 2]
-    flat = dz == 0
-    safe = np.where(flat, 1.0, dz)
-    w1, w2 = (-v - z0) / safe, (v - z0) / safe
-    inside = np.abs(z0) <= v
-    wlo = np.where(flat, np.where(inside, 0.0, 1.0), np.maximum(np.minimum(w1, w2), 0.0))
-    whi = np.where(flat, np.where(inside, 1.0, 0.0), np.minimum(np.maximum(w1, w2), 1.0))
-    ok = wlo <= whi
-    best_h = math.inf
-    if np.any(ok):
-        q0 = r0[ok, :2] + wlo[ok, None] * dr[ok, :2]
-        dq = (whi[ok] - wlo[ok])[:, None] * dr[ok, :2]
-        den2 = np.einsum("ij,ij->i", dq, dq)
-        w2_ = np.zeros(len(q0))
-        np.divide(-np.einsum("ij,ij->i", q0, dq), den2, out=w2_, where=den2 > 0)
-        w2_ = np.minimum(np.maximum(w2_, 0.0), 1.0)
-        q = q0 + w2_[:, None] * dq
-        best_h = float(np.sqrt(np.einsum("ij,ij->i", q, q)).min())
+    # A piece whose relative motion is tiny (a subnormal height change, say) divides to a
+    # value beyond the float range: the IEEE +-inf is the exact limit, and every such ratio is
+    # clipped to the piece [0, 1] at once, so the overflow is not an error here.
+    with np.errstate(over="ignore"):
+        den = np.einsum("ij,ij->i", dr, dr)
+        w = np.zeros(len(t0))
+        np.divide(-np.einsum("ij,ij->i", r0, dr), den, out=w, where=den > 0)
+        w = np.minimum(np.maximum(w, 0.0), 1.0)
+        r = r0 + w[:, None] * dr
+        d = np.sqrt(np.einsum("ij,ij->i", r, r))
+        k = int(np.argmin(d))
+        best_d, best_t = float(d[k]), float(t0[k] + w[k] * (t1[k] - t0[k]))
+        # Horizontal minimum where |dz| <= V: dz is linear on each piece -> a sub-piece [wlo, whi].
+        z0, dz = r0[:, 2], dr[:, 2]
+        flat = dz == 0
+        safe = np.where(flat, 1.0, dz)
+        w1, w2 = (-v - z0) / safe, (v - z0) / safe
+        inside = np.abs(z0) <= v
+        wlo = np.where(flat, np.where(inside, 0.0, 1.0), np.maximum(np.minimum(w1, w2), 0.0))
+        whi = np.where(flat, np.where(inside, 1.0, 0.0), np.minimum(np.maximum(w1, w2), 1.0))
+        ok = wlo <= whi
+        best_h = math.inf
+        if np.any(ok):
+            q0 = r0[ok, :2] + wlo[ok, None] * dr[ok, :2]
+            dq = (whi[ok] - wlo[ok])[:, None] * dr[ok, :2]
+            den2 = np.einsum("ij,ij->i", dq, dq)
+            w2_ = np.zeros(len(q0))
+            np.divide(-np.einsum("ij,ij->i", q0, dq), den2, out=w2_, where=den2 > 0)
+            w2_ = np.minimum(np.maximum(w2_, 0.0), 1.0)
+            q = q0 + w2_[:, None] * dq
+            best_h = float(np.sqrt(np.einsum("ij,ij->i", q, q)).min())
     at_a, at_b = a.at(best_t), b.at(best_t)
     assert at_a is not None and at_b is not None
     return Approach(distance_m=best_d, t_s=best_t, horizontal_m=best_h,

@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from planner_core.separation import (
@@ -173,6 +173,10 @@ coord = st.floats(-300, 300, allow_nan=False)
 @given(st.lists(st.tuples(coord, coord, st.floats(0, 60)), min_size=2, max_size=5),
        st.lists(st.tuples(coord, coord, st.floats(0, 60)), min_size=2, max_size=5),
        st.floats(0, 30))
+# a subnormal shift: the relative height changes by ~1e-309 over a piece, and dividing by it
+# overflowed (an exact +-inf, clipped to the piece) with a RuntimeWarning, an error here
+@example(pa=[(0.0, 0.0, 0.0), (0.0, 0.0, 1.0)], pb=[(0.0, 0.0, 0.0), (0.0, 0.0, 1.0)],
+         shift=2.225073858507203e-309)
 def test_closest_approach_is_a_lower_bound_attained_at_its_time(pa, pb, shift):
     """Exact: the minimum is attained (at t_s) and no vertex-time of either track is closer;
     on each interval the distance is convex, so the per-interval optimum is the minimum."""
