@@ -58,6 +58,10 @@ CLEAR, BLOCKED, AMBIGUOUS = 0, 1, 2
 #: (dense-medium), slower below 0.2 M (medium); the same pairs in the same order either way)
 BOX_SCAN_MAX_PAIRS = 1_000_000
 BOX_SCAN_CHUNK = 1_000_000
+#: Decide a (segment, component) pair by the cone alone when the component is convex,
+#: pinch-free and has exactly one end of the segment as its corner (:meth:`ObstacleField.
+#: _statuses`); False: every pair through the edge tests (the tests' reference).
+CONVEX_CONE_CUT = True
 
 
 def _cross(ux: FloatArray, uy: FloatArray, vx: FloatArray, vy: FloatArray) -> FloatArray:
@@ -152,6 +156,7 @@ class ObstacleField:
         self.parent = None
         self._edge_cols: tuple[FloatArray, ...] | None = None
         self._box_grid: BoxGrid | None = None  #: the components' boxes in a grid, on first use
+        self._convex_alone: BoolArray | None = None  #: per component, on first use
         self._build_rings()
 
     # -- construction -----------------------------------------------------------------------
@@ -375,7 +380,7 @@ class ObstacleField:
         seg_i, comp_i = self._candidate_pairs(p, q, comps)
         if len(seg_i) == 0:
             return seg_i, comp_i
-        status = self._pair_status(p, q, p_corner, q_corner, seg_i, comp_i)
+        status = self._statuses(p, q, p_corner, q_corner, seg_i, comp_i)
         amb = np.flatnonzero(status == AMBIGUOUS)
         if len(amb):
             status[amb] = self._exact_status(p, q, seg_i[amb], comp_i[amb])
@@ -456,6 +461,55 @@ class ObstacleField:
             neg &= o < -thr
         keep = np.flatnonzero(~(pos | neg))
         return si.take(keep), ci.take(keep)
+
+    def convex_alone(self) -> BoolArray:
+        """Per component: convex (it equals its convex hull: no holes, no reflex vertex) and
+        without pinch points (so it is disjoint from every other component). Cached."""
+        if self._convex_alone is None:
+            comps = self.component_array
+            if len(comps):
+                conv = np.asarray(shapely.equals(comps, shapely.convex_hull(comps)), dtype=bool)
+                conv &= np.array([g is None for g in self.comp_pinches], dtype=bool)
+            else:
+                conv = np.zeros(0, dtype=bool)
+            self._convex_alone = conv
+        return self._convex_alone
+
+    def _statuses(self, p: FloatArray, q: FloatArray, p_corner: IntArray, q_corner: IntArray,
+                  seg_i: IntArray, comp_i: IntArray) -> IntArray:
+        """:meth:`_pair_status` of every pair, the same final answers (after the exact tests of
+        the ambiguous ones) with less work: a pair whose component is convex and pinch-free
+        (:meth:`convex_alone`) and has exactly one end of the segment as its corner is
+        decided by the cone at that corner alone (:meth:`_cone`). A segment from a vertex of
+        a convex polygon meets its interior iff it leaves into the open wedge there; along an
+        edge it meets only the boundary (the cone says undecided: GEOS decides, as before);
+        outside the closed wedge it meets the polygon only at that vertex. The edge tests
+        :meth:`_pair_status` adds for such a pair can only confirm the cone (they are
+        decisive) or send it to GEOS, which gives the true answer either way."""
+        cc = self.corner_comp
+        if len(cc) == 0 or not len(self.components):
+            return self._pair_status(p, q, p_corner, q_corner, seg_i, comp_i)
+        pc, qc = p_corner.take(seg_i), q_corner.take(seg_i)
+        own_p = (pc >= 0) & (cc.take(np.maximum(pc, 0)) == comp_i)
+        own_q = (qc >= 0) & (cc.take(np.maximum(qc, 0)) == comp_i)
+        alone = self.convex_alone().take(comp_i) & (own_p != own_q)
+        if not CONVEX_CONE_CUT or not alone.any():
+            return self._pair_status(p, q, p_corner, q_corner, seg_i, comp_i)
+        k = np.flatnonzero(alone)
+        rest = np.flatnonzero(~alone)
+        status = np.empty(len(seg_i), dtype=np.intp)
+        if len(rest):
+            status[rest] = self._pair_status(p, q, p_corner, q_corner, seg_i.take(rest),
+                                             comp_i.take(rest))
+        at_p = own_p.take(k)
+        s = seg_i.take(k)
+        corner = np.where(at_p, pc.take(k), qc.take(k))
+        ps, qs = take_rows(p, s), take_rows(q, s)
+        here = np.where(at_p[:, None], ps, qs)
+        there = np.where(at_p[:, None], qs, ps)
+        into, amb = self._cone(corner, here, there)
+        status[k] = np.where(into, BLOCKED, np.where(amb, AMBIGUOUS, CLEAR))
+        return status
 
     def _pair_status(self, p: FloatArray, q: FloatArray, p_corner: IntArray,
                      q_corner: IntArray, seg_i: IntArray, comp_i: IntArray) -> IntArray:

@@ -1,0 +1,129 @@
+"""The exact cuts of the large-field graph build (session 9, issue 16): each gives the very
+answer of the code it shortcuts, compared on seeded fields with touching zones and pinches."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import shapely
+from hypothesis import HealthCheck, example, given, settings
+from hypothesis import strategies as st
+
+import planner_core.field as field_mod
+from planner_core import Bounds, ObstacleField, Problem, Zone, plan
+from planner_core.graph import VisibilityGraph
+from tests.test_planner_graph import _polygon_zones, small_city
+
+rect = st.builds(lambda i, x, y, w, h: (f"Z{i}", x, y, x + w, y + h),
+                 st.integers(0, 10**6), st.integers(0, 10), st.integers(0, 10),
+                 st.integers(1, 4), st.integers(1, 4))
+
+
+def _zone(t: tuple[str, int, int, int, int]) -> Zone:
+    return Zone.rect(t[0], float(t[1]), float(t[2]), float(t[3]), float(t[4]))
+
+
+def _segments(fld: ObstacleField, rng: np.random.Generator, extra: int
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Every corner pair (both ways round), corners to free and blocked points (integer
+    points too: collinear with edges, on boundaries), and point pairs."""
+    xy = fld.corner_xy
+    n = len(xy)
+    lo = np.minimum(xy.min(axis=0, initial=0.0), 0.0) - 2 if n else np.zeros(2) - 2
+    hi = xy.max(axis=0, initial=12.0) + 2 if n else np.full(2, 14.0)
+    pts = np.vstack([rng.uniform(lo, hi, (extra, 2)),
+                     np.round(rng.uniform(lo, hi, (extra, 2)))])
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    keep = (i != j).ravel()
+    ci, cj = i.ravel()[keep].astype(np.intp), j.ravel()[keep].astype(np.intp)
+    k = rng.integers(0, max(n, 1), len(pts)).astype(np.intp)
+    none = np.full(len(pts), -1, dtype=np.intp)
+    p = np.vstack([xy[ci], xy[k] if n else pts, pts, pts])
+    q = np.vstack([xy[cj], pts, xy[k] if n else pts, pts[::-1]])
+    pc = np.concatenate([ci, k if n else none, none, none])
+    qc = np.concatenate([cj, none, k if n else none, none])
+    return p, q, pc.astype(np.intp), qc.astype(np.intp)
+
+
+Pairs = tuple[np.ndarray, np.ndarray]
+
+
+def _both_ways(fld: ObstacleField, p: np.ndarray, q: np.ndarray, pc: np.ndarray,
+               qc: np.ndarray) -> tuple[Pairs, Pairs, int]:
+    """``blocking`` with the convex-cone cut and without it (every pair through the edge
+    tests), and how many pairs the cut decided."""
+    got = fld.blocking(p, q, pc, qc)
+    seg_i, comp_i = fld._candidate_pairs(p, q, None)
+    cc = fld.corner_comp
+    own_p = (pc.take(seg_i) >= 0) & (cc.take(np.maximum(pc.take(seg_i), 0)) == comp_i)
+    own_q = (qc.take(seg_i) >= 0) & (cc.take(np.maximum(qc.take(seg_i), 0)) == comp_i)
+    cut = int((fld.convex_alone().take(comp_i) & (own_p != own_q)).sum()) if len(cc) else 0
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(field_mod, "CONVEX_CONE_CUT", False)
+        want = fld.blocking(p, q, pc, qc)
+    return got, want, cut
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(rect, min_size=1, max_size=8, unique_by=lambda t: t[0]), st.booleans(),
+       st.integers(0, 2**32 - 1))
+@example([("A", 0, 0, 2, 2), ("B", 2, 2, 4, 4), ("C", 6, 0, 8, 3)], True, 0)  # a pinch
+@example([("A", 0, 0, 3, 3), ("B", 1, 1, 5, 2), ("C", 7, 7, 9, 9)], False, 1)  # overlap
+def test_convex_cone_cut_gives_the_edge_tests_answer(
+        rects: list[tuple[str, int, int, int, int]], bounded: bool, seed: int) -> None:
+    """Integer rectangles (touching edges, pinches, overlaps, exactly collinear corners) and
+    the bounds' frame: ``blocking`` returns the same (segment, component) pairs, in the same
+    order, with and without the cut."""
+    fld = ObstacleField([_zone(t) for t in rects],
+                        bounds=Bounds(-1.0, -1.0, 13.0, 13.0) if bounded else None)
+    p, q, pc, qc = _segments(fld, np.random.default_rng(seed), 30)
+    (gs, gc), (ws, wc), _ = _both_ways(fld, p, q, pc, qc)
+    assert np.array_equal(gs, ws) and np.array_equal(gc, wc)
+
+
+@pytest.mark.parametrize("margin", [0.0, 1.5])
+def test_convex_cone_cut_on_polygons_and_a_dense_city(margin: float) -> None:
+    """Slanted convex polygons (rounded by a margin: many nearly straight corners), a concave
+    zone, a small dense city: the same pairs; and the cut did decide pairs, some blocked and
+    some clear (its twin: a concave or pinched component is never cut)."""
+    rng = np.random.default_rng(7)
+    for fld in (ObstacleField(_polygon_zones(3, 25), margin), small_city(2).field()):
+        p, q, pc, qc = _segments(fld, rng, 200)
+        (gs, gc), (ws, wc), cut = _both_ways(fld, p, q, pc, qc)
+        assert np.array_equal(gs, ws) and np.array_equal(gc, wc)
+        assert cut > 100 and len(gs) > 100
+    concave = ObstacleField([Zone.polygon("C", [(0.0, 0.0), (30.0, 0.0), (30.0, 30.0),
+                                                (15.0, 10.0), (0.0, 30.0)])])
+    pinched = ObstacleField([Zone.rect("A", 0.0, 0.0, 2.0, 2.0),
+                             Zone.rect("B", 2.0, 2.0, 4.0, 4.0)])
+    single = ObstacleField([Zone.rect("A", 0.0, 0.0, 2.0, 2.0)])
+    assert not concave.convex_alone().any()
+    assert not pinched.convex_alone().any()
+    assert single.convex_alone().all()
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_graph_and_plan_unchanged_by_the_convex_cone_cut(seed: int,
+                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A sparse field of overlapping and isolated rectangles: the graph's edge array and the
+    plan (order, every leg's waypoints) are the same with and without the cut."""
+    rng = np.random.default_rng(seed)
+    xy, wh = rng.uniform(0, 600, (120, 2)), rng.uniform(10, 60, (120, 2))
+    zs = [Zone.rect(f"Z{k}", *xy[k], *(xy[k] + wh[k])) for k in range(120)]
+    shapes = [z.inflated(0.0) for z in zs]
+    free = [(float(x), float(y)) for x, y in rng.uniform(0, 660, (60, 2))
+            if not any(g.covers(shapely.Point(x, y)) for g in shapes)][:12]
+    problem = Problem(start=(-5.0, -5.0), final=(680.0, 680.0), targets=tuple(free),
+                      zones=tuple(zs))
+    got_g = VisibilityGraph.build(ObstacleField(zs))
+    got = plan(problem)
+    with monkeypatch.context() as m:
+        m.setattr(field_mod, "CONVEX_CONE_CUT", False)
+        want_g = VisibilityGraph.build(ObstacleField(zs))
+        want = plan(problem)
+    assert len(got_g.edges) > 100
+    assert np.array_equal(got_g.edges, want_g.edges)
+    assert got.order == want.order and math.isclose(got.length, want.length, rel_tol=0.0)
+    assert [lg.waypoints for lg in got.legs] == [lg.waypoints for lg in want.legs]
