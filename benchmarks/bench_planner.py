@@ -13,11 +13,14 @@ import argparse
 import itertools
 import json
 import math
+import os
 import platform
 import statistics
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -190,6 +193,65 @@ def memory(fam: str) -> None:
                       "traced_peak_mb": round(peak / 2**20, 1)}))
 
 
+#: The phases ``--phases`` times: (module, attribute, label). Nested phases are included in
+#: their callers (the estimate includes the corners' horizons and the widening).
+PHASES = (
+    ("planner_core.field", "ObstacleField.__init__", "field"),
+    ("planner_core.graph", "estimated_tests", "estimate (incl. corner horizons, widening)"),
+    ("planner_core.graph", "Cull.__init__", "corner horizons (Cull)"),
+    ("planner_core.graph", "Cull.widen", "widening"),
+    ("planner_core.graph", "_candidate_pairs_within", "candidates"),
+    ("planner_core.graph", "_tangent_block", "tangency block pre-filter"),
+    ("planner_core.graph", "VisibilityGraph._from_candidates", "exact tests of the graph"),
+    ("planner_core.graph", "StopPaths.__init__", "StopPaths"),
+    ("planner_core.graph", "dijkstra", "Dijkstra"),
+    ("planner_core.planner", "best_order", "ILS (best_order)"),
+)
+
+
+def phases(fam: str, seed: int, plans: int) -> list[dict[str, float]]:
+    """CPU seconds of every phase of ``plans`` plans of one instance in this process, by
+    process-time wrappers around the functions in ``PHASES`` (unprofiled: a few microseconds
+    per call; the first plan of a process is the slowest)."""
+    import functools
+    import importlib
+
+    spent: dict[str, float] = {}
+
+    def wrap(fn: Callable[..., Any], label: str) -> Callable[..., Any]:
+        @functools.wraps(fn)
+        def timed(*a: Any, **k: Any) -> Any:
+            t = time.process_time()
+            try:
+                return fn(*a, **k)
+            finally:
+                spent[label] = spent.get(label, 0.0) + time.process_time() - t
+        return timed
+
+    saved = []
+    for mod_name, attr, label in PHASES:
+        owner = importlib.import_module(mod_name)
+        *path, name = attr.split(".")
+        for part in path:
+            owner = getattr(owner, part)
+        fn = owner.__dict__[name] if isinstance(owner, type) else getattr(owner, name)
+        saved.append((owner, name, fn))
+        setattr(owner, name, classmethod(wrap(fn.__func__, label))
+                if isinstance(fn, classmethod) else wrap(fn, label))
+    rows = []
+    try:
+        for _ in range(plans):
+            spent.clear()
+            problem = problem_of(fam, seed)
+            t = time.process_time()
+            plan(problem)
+            rows.append({"plan": time.process_time() - t} | dict(spent))
+    finally:
+        for owner, name, fn in saved:
+            setattr(owner, name, fn)
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="one seed each, skip large and dense")
@@ -201,6 +263,8 @@ def main() -> None:
     ap.add_argument("--seeds", nargs="*", type=int,
                     help="only these seeds of each family (default: the family's own)")
     ap.add_argument("--memory", choices=list(SEEDS), help="peak memory of one plan, then exit")
+    ap.add_argument("--phases", choices=list(SEEDS),
+                    help="CPU time of each phase of --repeat plans (first seed, or --seeds)")
     ap.add_argument("--repeat", type=int, default=1,
                     help="time every call this many times, report the medians")
     ap.add_argument("--out", default="out/bench/planner.json")
@@ -210,6 +274,12 @@ def main() -> None:
     REPEAT[0] = args.repeat
     if args.memory:
         memory(args.memory)
+        return
+    if args.phases:
+        seed = (args.seeds or SEEDS[args.phases])[0]
+        for row in phases(args.phases, seed, args.repeat):
+            print(json.dumps({"family": args.phases, "seed": seed, "load": os.getloadavg()[0]}
+                             | {k: round(v, 4) for k, v in row.items()}), flush=True)
         return
     families = [(f, s) for f in args.families for s in (args.seeds or SEEDS[f])
                 if not args.quick or (s == (args.seeds or SEEDS[f])[0]
