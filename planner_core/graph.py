@@ -53,9 +53,11 @@ from planner_core.horizon import (
     NEAREST_ZONES_WIDE,
     Occluders,
     ball_pairs,
+    bins_and_lengths,
     corner_horizons,
     horizons,
     proved_blocked,
+    proved_blocked_by,
     reach,
 )
 from planner_core.zones import XY
@@ -304,9 +306,13 @@ def _filtered(cull: Cull, ii: IntArray, jj: IntArray, boxes: FloatArray | None
     for s in range(0, len(ii), CHUNK_PAIRS):
         i1, j1 = ii[s:s + CHUNK_PAIRS], jj[s:s + CHUNK_PAIRS]
         a, b = take_rows(xy, i1), take_rows(xy, j1)
-        keep = ~proved_blocked(cull.h, a, b, i1)  # the cheapest, most selective first
-        i1, j1, a, b = _kept(keep, i1, j1, a, b)
-        keep = ~proved_blocked(cull.h, b, a, j1) & ~((a[:, 0] == b[:, 0]) & (a[:, 1] == b[:, 1]))
+        # the horizons at both ends, the cheapest, most selective test first; one direction
+        # and one length per pair, for both ends (the reverse direction's bin by a shift)
+        bins, length = bins_and_lengths(a, b)
+        keep = ~proved_blocked_by(cull.h, i1, bins, length)
+        i1, j1, a, b, bins, length = _kept(keep, i1, j1, a, b, bins, length)
+        keep = ~proved_blocked_by(cull.h, j1, bins, length, reverse=True) & ~(
+            (a[:, 0] == b[:, 0]) & (a[:, 1] == b[:, 1]))
         i1, j1, a, b = _kept(keep, i1, j1, a, b)
         keep = ~_surely_not_tangent(fld, i1, a, b) & ~_surely_not_tangent(fld, j1, b, a)
         i1, j1, a, b = _kept(keep, i1, j1, a, b)

@@ -190,6 +190,26 @@ def proved_blocked(h_here: FloatArray, here: FloatArray, there: FloatArray,
     return np.asarray(length > np.ravel(h_here).take(rows * BINS + b))
 
 
+def bins_and_lengths(here: FloatArray, there: FloatArray) -> tuple[IntArray, FloatArray]:
+    """Per segment ``here[k] -> there[k]``: its direction's bin and its length, as
+    :func:`proved_blocked` computes them. The reverse direction's bin is
+    ``(bin + BINS // 2) & (BINS - 1)`` (:func:`proved_blocked_by`): the same bin but where the
+    direction lies within rounding (~1e-15 rad) of a bin boundary, where the adjacent bin is
+    as sound (a horizon covers a bin only with ``ANGLE_MARGIN`` to spare)."""
+    d = there - here
+    theta = np.arctan2(d[:, 1], d[:, 0])
+    b = np.clip(np.floor((theta + math.pi) / BIN_WIDTH).astype(np.intp), 0, BINS - 1)
+    return b, np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+
+
+def proved_blocked_by(h_here: FloatArray, rows: IntArray, bins: IntArray,
+                      length: FloatArray, reverse: bool = False) -> BoolArray:
+    """:func:`proved_blocked` from :func:`bins_and_lengths` (``reverse``: of the segments
+    the other way round, seen from ``there``, whose horizons ``h_here[rows]`` are)."""
+    b = (bins + BINS // 2) & (BINS - 1) if reverse else bins
+    return np.asarray(length > np.ravel(h_here).take(rows * BINS + b))
+
+
 def reach(h: FloatArray) -> FloatArray:
     """Per point: no unblocked segment from it is longer than this (``inf``: unknown)."""
     return np.asarray(h.max(axis=1))

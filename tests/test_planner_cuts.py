@@ -127,3 +127,46 @@ def test_graph_and_plan_unchanged_by_the_convex_cone_cut(seed: int,
     assert np.array_equal(got_g.edges, want_g.edges)
     assert got.order == want.order and math.isclose(got.length, want.length, rel_tol=0.0)
     assert [lg.waypoints for lg in got.legs] == [lg.waypoints for lg in want.legs]
+
+
+def test_reverse_direction_bin_by_a_shift() -> None:
+    """``bins_and_lengths``: the reverse segment's bin is the forward bin shifted by half
+    the bins (``proved_blocked_by(reverse=True)``), the same as its own arctan2 bin on random
+    segments; on exactly axis-aligned and diagonal integer segments (directions on bin
+    boundaries) at most the adjacent bin, and ``proved_blocked_by`` then agrees with
+    ``proved_blocked`` on a small dense city's corner pairs."""
+    from planner_core.graph import cull_of
+    from planner_core.horizon import (
+        BINS,
+        bins_and_lengths,
+        proved_blocked,
+        proved_blocked_by,
+    )
+
+    rng = np.random.default_rng(3)
+    a, b = rng.uniform(-500, 500, (20_000, 2)), rng.uniform(-500, 500, (20_000, 2))
+    fwd, length = bins_and_lengths(a, b)
+    back, length_back = bins_and_lengths(b, a)
+    assert np.array_equal((fwd + BINS // 2) & (BINS - 1), back)
+    assert np.array_equal(length, length_back)
+    steps = np.array([(1, 0), (0, 1), (-1, 0), (0, -1), (1, 1), (-1, 1), (3, -3), (-2, -2)],
+                     dtype=np.float64)
+    a = rng.integers(-50, 50, (len(steps) * 50, 2)).astype(np.float64)
+    b = a + np.repeat(steps, 50, axis=0) * rng.integers(1, 9, (len(a), 1))
+    fwd, _ = bins_and_lengths(a, b)
+    back, _ = bins_and_lengths(b, a)
+    off = (((fwd + BINS // 2) & (BINS - 1)) - back + 1) % BINS - 1
+    assert set(off.tolist()) <= {-1, 0, 1}
+    fld = small_city(4).field()
+    cull = cull_of(fld)
+    xy = fld.corner_xy
+    i, j = np.triu_indices(len(xy), k=1)
+    i, j = i.astype(np.intp), j.astype(np.intp)
+    p, q = xy[i], xy[j]
+    bins, length = bins_and_lengths(p, q)
+    got = proved_blocked_by(cull.h, j, bins, length, reverse=True)
+    want = proved_blocked(cull.h, q, p, j)
+    assert got.any() and not got.all()
+    assert np.array_equal(got, want)
+    assert np.array_equal(proved_blocked_by(cull.h, i, bins, length),
+                          proved_blocked(cull.h, p, q, i))
