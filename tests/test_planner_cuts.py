@@ -170,3 +170,19 @@ def test_reverse_direction_bin_by_a_shift() -> None:
     assert np.array_equal(got, want)
     assert np.array_equal(proved_blocked_by(cull.h, i, bins, length),
                           proved_blocked(cull.h, p, q, i))
+
+
+def test_convex_cone_cut_sends_near_edge_segments_to_the_exact_test() -> None:
+    """A segment leaving a square's corner a hair's breadth into it (the cone cannot decide:
+    GEOS finds it through the interior) is blocked; its twin, a hair's breadth outside along
+    the same edge, is clear; a segment along the edge itself is clear (boundary only). The
+    same with and without the cut."""
+    fld = ObstacleField([Zone.rect("S", 0.0, 0.0, 10.0, 10.0)])
+    k = int(np.flatnonzero(np.all(fld.corner_xy == (0.0, 0.0), axis=1))[0])
+    p = np.zeros((3, 2))
+    q = np.array([(20.0, 2e-12), (20.0, -2e-12), (20.0, 0.0)])
+    pc = np.full(3, k, dtype=np.intp)
+    qc = np.full(3, -1, dtype=np.intp)
+    (gs, _), (ws, _), cut = _both_ways(fld, p, q, pc, qc)
+    assert cut == 3
+    assert gs.tolist() == ws.tolist() == [0]
