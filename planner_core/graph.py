@@ -671,7 +671,9 @@ class StopPaths:
             pi, pc = np.zeros(0, np.intp), np.zeros(0, np.intp)
         a, b = take_rows(self.xy, pi), take_rows(fld.corner_xy, pc)
         keep = ~((a[:, 0] == b[:, 0]) & (a[:, 1] == b[:, 1]))
-        keep &= ~proved_blocked(hs, a, b, pi) & ~proved_blocked(cull.h, b, a, pc)
+        bins, length = bins_and_lengths(a, b)  # one direction for both ends' horizons
+        keep &= ~proved_blocked_by(hs, pi, bins, length) & ~proved_blocked_by(
+            cull.h, pc, bins, length, reverse=True)
         pi, pc, a, b = _kept(keep, pi, pc, a, b)
         keep = ~_surely_not_tangent(fld, pc, b, a)
         pi, pc, a, b = _kept(keep, pi, pc, a, b)
