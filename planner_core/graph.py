@@ -637,7 +637,7 @@ class StopPaths:
     def __init__(self, graph: VisibilityGraph, stops: Sequence[XY],
                  stop_horizons: FloatArray | None = None) -> None:
         fld = graph.field
-        self.graph = graph
+        self.graph: VisibilityGraph | None = graph
         self.xy = np.asarray(stops, dtype=np.float64).reshape(-1, 2)
         s = len(self.xy)
         nc = len(fld.corner_xy)
@@ -670,11 +670,37 @@ class StopPaths:
         keep = ~_surely_not_tangent(fld, pc, b, a)
         pi, pc, a, b = _kept(keep, pi, pc, a, b)
         vis = _clear_pairs(fld, pi, pc, a, b, np.full(len(pi), -1, dtype=np.intp), pc)
-        pi, pc = pi[vis], pc[vis]
+        self._shortest(fld, graph.edges, graph.weights, pi[vis], pc[vis])
+
+    @classmethod
+    def from_visible(cls, fld: ObstacleField, stops: Sequence[XY], edges: IntArray,
+                     weights: FloatArray, si: IntArray, sj: IntArray, pi: IntArray,
+                     pc: IntArray) -> StopPaths:
+        """The same paths from visibility found elsewhere (``planner_core.tiny``): the
+        graph's ``edges``/``weights`` (as :class:`VisibilityGraph`'s), the clear straight
+        stop pairs ``(si, sj)`` and the clear tangent stop-corner pairs ``(pi, pc)``."""
+        self = cls.__new__(cls)
+        self.graph = None
+        self.xy = np.asarray(stops, dtype=np.float64).reshape(-1, 2)
+        s = len(self.xy)
+        self.n_corners = len(fld.corner_xy)
+        self.straight = np.zeros((s, s), dtype=bool)
+        self.straight[si, sj] = True
+        self.straight |= self.straight.T
+        self.straight |= np.all(self.xy[:, None, :] == self.xy[None, :, :], axis=2)
+        self._shortest(fld, edges, weights, pi, pc)
+        return self
+
+    def _shortest(self, fld: ObstacleField, ge: IntArray, gw: FloatArray, pi: IntArray,
+                  pc: IntArray) -> None:
+        """Dijkstra from every stop over the graph ``ge``/``gw`` and the visible stop-corner
+        pairs ``(pi, pc)``; ``self.xy`` and ``self.straight`` are set."""
+        s = len(self.xy)
+        nc = self.n_corners
+        self._corner_xy = fld.corner_xy
         wv = np.hypot(*(self.xy[pi] - fld.corner_xy[pc]).T) if len(pi) else np.zeros(0)
         # nodes: corners 0..nc-1, stop out-nodes nc..nc+s-1, stop in-nodes nc+s..nc+2s-1
         out_n, in_n = nc + np.arange(s), nc + s + np.arange(s)
-        ge, gw = graph.edges, graph.weights
         # a clear straight pair is its own shortest path (set below): only paths that bend
         # need the graph, and they start and end with a stop-corner edge
         rows = np.concatenate([ge[:, 0], ge[:, 1], out_n[pi], pc])
@@ -714,7 +740,7 @@ class StopPaths:
         pred = self.pred[lo]
         node = int(pred[self._in[hi]])
         mid: list[XY] = []
-        cxy = self.graph.field.corner_xy
+        cxy = self._corner_xy
         while node < self.n_corners:
             mid.append((float(cxy[node, 0]), float(cxy[node, 1])))
             node = int(pred[node])

@@ -20,6 +20,7 @@ import shapely
 from shapely.ops import nearest_points
 
 from planner_core import graph as graph_mod
+from planner_core import tiny as tiny_mod
 from planner_core.errors import InvalidProblemError
 from planner_core.field import Bounds, FloatArray, ObstacleField
 from planner_core.graph import (
@@ -36,6 +37,7 @@ from planner_core.graph import (
 from planner_core.horizon import NEAREST_ZONES_WIDE, horizons
 from planner_core.ordering import LazyCosts, best_order, nearest_neighbour, paper_cost
 from planner_core.router import Route, polyline_length, route, route_many
+from planner_core.tiny import node_pairs, tiny_paths
 from planner_core.zones import XY, Zone
 
 ORDERINGS = ("best", "paper", "fixed")
@@ -241,6 +243,12 @@ class _Stops:
             if g is not None:
                 self.paths = StopPaths(g, self.xy, stop_horizons)
                 self.path_ids = {k: k for k in range(len(self.xy))}
+
+    def use_tiny(self) -> None:
+        """Every stop-to-stop shortest path at once on a tiny field (``planner_core.tiny``:
+        the same paths as :meth:`use_graph`'s, without horizons, cull or estimate)."""
+        self.paths = tiny_paths(self.fld, self.xy)
+        self.path_ids = {k: k for k in range(len(self.xy))}
 
     def use_graph_on(self, ids: Sequence[int]) -> None:
         """Shortest paths among the stops ``ids`` (ascending) only, on the field's graph."""
@@ -463,6 +471,41 @@ def _order(problem: Problem, fld: ObstacleField, stops: _Stops, cand: list[int],
         return [cand[i] for i in local]
     ids = [*cand, s_id, f_id]
     xy_arr = np.array([stops.xy[i] for i in ids], dtype=np.float64)
+    if _tiny(fld, len(stops.xy)):
+        stops.use_tiny()
+    else:
+        _costs_general(fld, stops, ids, xy_arr)
+    k = len(cand)
+    # with the graph every true cost is known already: the search reads them as a matrix
+    full = stops.paths is not None and len(stops.path_ids) == len(stops.xy)
+    matrix = stops.paths.dist[np.ix_(ids, ids)] if full and stops.paths is not None else None
+    if final_ok:
+        costs = LazyCosts(xy_arr, lambda u, v: stops.cost(ids[u], ids[v]), matrix=matrix)
+    else:  # the path ends at the last target: the final point costs nothing
+        costs = LazyCosts(xy_arr, lambda u, v: 0.0 if k + 1 in (u, v) else stops.cost(
+            ids[u], ids[v]), free_node=k + 1, matrix=matrix)
+    kicks = problem.kicks if problem.kicks is not None else default_kicks(k)
+    local = best_order(costs, k, k, k + 1, kicks, problem.seed)
+    return [cand[i] for i in local]
+
+
+def _tiny(fld: ObstacleField, n_stops: int) -> bool:
+    """Does ``best`` take the tiny-field path (``planner_core.tiny``)? A field of few corners
+    and stops (``TINY_MAX_PAIRS``) whose graph is neither built nor derivable from a parent's,
+    and so small that repair never routes on a graph either (``_lazy_work``'s bound on every
+    component at once: the tiny path caches no graph on the field)."""
+    if fld.visibility is not None or fld.parent is not None:
+        return False
+    if node_pairs(fld, n_stops) > tiny_mod.TINY_MAX_PAIRS:  # read at call time (tests)
+        return False
+    nc, ne = len(fld.corner_xy), int(fld.comp_edge_count.sum())
+    return nc <= REPAIR_GRAPH_PINCHED_CORNERS and nc * nc * ne // 10_000 <= REPAIR_GRAPH_MIN_WORK
+
+
+def _costs_general(fld: ObstacleField, stops: _Stops, ids: list[int],
+                   xy_arr: FloatArray) -> None:
+    """``best``'s choice between the field's graph and lazy routes, on a field that is not
+    tiny."""
     # ``best`` needs the true cost of most pairs: all of them at once from the graph beats
     # one lazy route per blocked pair unless only a few pairs are blocked (benchmarks/).
     # The pairs a horizon proves blocked are a lower bound on the blocked ones: when it
@@ -477,15 +520,3 @@ def _order(problem: Problem, fld: ObstacleField, stops: _Stops, cand: list[int],
         blocked = int((~fld.clear(xy_arr[iu], xy_arr[ju])).sum())
         if blocked >= GRAPH_MIN_BLOCKED_PAIRS:
             stops.use_graph(blocked, hs)
-    k = len(cand)
-    # with the graph every true cost is known already: the search reads them as a matrix
-    full = stops.paths is not None and len(stops.path_ids) == len(stops.xy)
-    matrix = stops.paths.dist[np.ix_(ids, ids)] if full and stops.paths is not None else None
-    if final_ok:
-        costs = LazyCosts(xy_arr, lambda u, v: stops.cost(ids[u], ids[v]), matrix=matrix)
-    else:  # the path ends at the last target: the final point costs nothing
-        costs = LazyCosts(xy_arr, lambda u, v: 0.0 if k + 1 in (u, v) else stops.cost(
-            ids[u], ids[v]), free_node=k + 1, matrix=matrix)
-    kicks = problem.kicks if problem.kicks is not None else default_kicks(k)
-    local = best_order(costs, k, k, k + 1, kicks, problem.seed)
-    return [cand[i] for i in local]
