@@ -190,6 +190,64 @@ def memory(fam: str) -> None:
                       "traced_peak_mb": round(peak / 2**20, 1)}))
 
 
+def tiny_sweep(zone_counts: tuple[int, ...] = (5, 10, 15, 20, 25, 30),
+               target_counts: tuple[int, ...] = (5, 10), seeds: tuple[int, ...] = (1, 2, 3)
+               ) -> list[dict[str, float]]:
+    """Where the tiny-field path (``planner_core.tiny``) pays: ``best`` plans on random fields
+    of the small family's kind (500 m side, zones 20-80 m) with the tiny path allowed
+    (``TINY_MAX_PAIRS`` unbounded; the repair bound in ``planner._tiny`` still applies) and
+    forbidden, CPU ms medians of ``--repeat`` calls, the same answer checked."""
+    from planner_core import tiny as tiny_mod
+    from planner_core.planner import _tiny
+
+    rows = []
+    saved = tiny_mod.TINY_MAX_PAIRS
+    try:
+        for nz, nt, seed in itertools.product(zone_counts, target_counts, seeds):
+            base = random_field("small", seed)
+            rng = np.random.default_rng(1000 * nz + seed)
+            xy = rng.uniform(0, 500, (nz, 2))
+            wh = rng.uniform(20, 80, (nz, 2))
+            zones = tuple(Zone.rect(f"Z{i}", *xy[i], *(xy[i] + wh[i])) for i in range(nz))
+            pb = replace(base, zones=zones, targets=base.targets[:0])
+            fld = pb.field()
+            targets = []
+            while len(targets) < nt:
+                t = (float(rng.uniform(0, 500)), float(rng.uniform(0, 500)))
+                if fld.containing(t) is None:
+                    targets.append(t)
+            pb = replace(pb, targets=tuple(targets))
+            fld = pb.field()
+            row: dict[str, float] = {"zones": nz, "targets": nt, "seed": seed,
+                                     "corners": len(fld.corner_xy),
+                                     "pairs": tiny_mod.node_pairs(fld, nt + 2)}
+            plans = []
+            for label, bound in (("tiny", 10**9), ("general", -1)):
+                tiny_mod.TINY_MAX_PAIRS = bound
+                if label == "tiny":
+                    row["taken"] = float(_tiny(pb.field(), nt + 2))
+                got, _ = _ms(plan, pb)
+                plans.append((got.order, got.legs, got.status))
+                row[f"{label}_cpu_ms"] = LAST_CPU_MS[0]
+            assert plans[0] == plans[1], (nz, nt, seed)
+            rows.append(row)
+            print("tiny", {k: round(v, 3) for k, v in row.items()}, flush=True)
+    finally:
+        tiny_mod.TINY_MAX_PAIRS = saved
+    print()
+    print("| zones | targets | corners (median) | node pairs (median) | tiny taken | "
+          "plan CPU ms, tiny | plan CPU ms, general | general / tiny |")
+    print("|---|---|---|---|---|---|---|---|")
+    for nz, nt in itertools.product(zone_counts, target_counts):
+        rs = [r for r in rows if r["zones"] == nz and r["targets"] == nt]
+        med = {k: statistics.median(r[k] for r in rs) for k in rs[0]}
+        print(f"| {nz} | {nt} | {med['corners']:.0f} | {med['pairs']:.0f} | "
+              f"{sum(int(r['taken']) for r in rs)}/{len(rs)} | {med['tiny_cpu_ms']:.2f} | "
+              f"{med['general_cpu_ms']:.2f} | "
+              f"{med['general_cpu_ms'] / med['tiny_cpu_ms']:.2f}x |")
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="one seed each, skip large and dense")
@@ -203,11 +261,16 @@ def main() -> None:
     ap.add_argument("--memory", choices=list(SEEDS), help="peak memory of one plan, then exit")
     ap.add_argument("--repeat", type=int, default=1,
                     help="time every call this many times, report the medians")
+    ap.add_argument("--tiny-sweep", action="store_true",
+                    help="where the tiny-field path pays (random fields of 5-30 zones), then exit")
     ap.add_argument("--out", default="out/bench/planner.json")
     args = ap.parse_args()
     if args.repeat < 1:
         ap.error("--repeat: must be at least 1")
     REPEAT[0] = args.repeat
+    if args.tiny_sweep:
+        tiny_sweep()
+        return
     if args.memory:
         memory(args.memory)
         return

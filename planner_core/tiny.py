@@ -26,8 +26,10 @@ from planner_core.graph import StopPaths, _surely_not_tangent
 from planner_core.zones import XY
 
 #: A field takes the tiny path when its corners and stops make at most this many node pairs
-#: (measured, benchmarks/bench_planner.py ``--tiny-sweep``; see docs/benchmarks.md, session 9).
-TINY_MAX_PAIRS = 2_000
+#: (measured, ``bench_planner --tiny-sweep``, docs/benchmarks.md session 9: random fields of
+#: 5-20 zones (300-2,850 pairs) plan 1.1-1.9x faster on it; from 25 zones (84 corners) the
+#: repair bound in ``planner._tiny`` keeps the general path, where both cost the same).
+TINY_MAX_PAIRS = 3_000
 
 
 def node_pairs(fld: ObstacleField, n_stops: int) -> int:

@@ -55,3 +55,8 @@ def test_bench_allocation_costs_only_runs() -> None:
                                         "--quick").splitlines()]
     assert [(r["uavs"], r["targets"]) for r in lines] == [(5, 50), (5, 200), (20, 50),
                                                           (20, 200)]
+
+
+def test_bench_planner_tiny_sweep_runs() -> None:
+    out = run("benchmarks.bench_planner", "--tiny-sweep")
+    assert "| zones | targets |" in out and "| 5 | 5 |" in out and "| 30 | 10 |" in out
