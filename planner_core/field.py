@@ -139,6 +139,7 @@ class ObstacleField:
         self._region_tree: shapely.STRtree | None = None
         self._region_box: tuple[float, float, float, float] | None = None
         self._outer_region: int | None = None
+        self._region_memo: dict[XY, frozenset[int]] = {}  #: ``regions_of``, per point asked
         #: the reduced visibility graph, built on first use (``planner_core.graph.graph_of``)
         self.visibility: object | None = None
         #: the graph's candidate cull (``planner_core.graph.Cull``), built on first use
@@ -319,16 +320,41 @@ class ObstacleField:
         Usually one; two or more at a pinch point; none inside a zone or outside the bounds.
         Two free points are joined by a clear path iff they share a piece.
         """
+        got = self._region_memo.get(xy)
+        if got is None:
+            got = self.regions_of_many([xy])[0]
+        return got
+
+    def regions_of_many(self, pts: Sequence[XY]) -> list[frozenset[int]]:
+        """:meth:`regions_of` of every point: the points not asked before in one tree query
+        (the same predicate, point by point), each answer remembered (the pieces of a field
+        never change)."""
         if self._regions is None:
             self._build_regions()
         assert self._region_tree is not None and self._region_box is not None
-        x, y = xy
-        xmin, ymin, xmax, ymax = self._region_box
-        if self.bounds is None and not (xmin < x < xmax and ymin < y < ymax):
-            # beyond every zone: the unbounded outside
-            return frozenset() if self._outer_region is None else frozenset({self._outer_region})
-        return frozenset(int(i) for i in self._region_tree.query(shapely.Point(xy),
-                                                                 predicate="intersects"))
+        memo = self._region_memo
+        ask = list(dict.fromkeys(xy for xy in pts if xy not in memo))
+        if ask:
+            xmin, ymin, xmax, ymax = self._region_box
+            outer = (frozenset() if self._outer_region is None
+                     else frozenset({self._outer_region}))
+            query: list[XY] = []
+            for xy in ask:
+                x, y = xy
+                if self.bounds is None and not (xmin < x < xmax and ymin < y < ymax):
+                    memo[xy] = outer  # beyond every zone: the unbounded outside
+                else:
+                    query.append(xy)
+            if query:
+                found: list[set[int]] = [set() for _ in query]
+                pi, ri = self._region_tree.query(
+                    shapely.points(np.asarray(query, dtype=np.float64).reshape(-1, 2)),
+                    predicate="intersects")
+                for k, r in zip(pi.tolist(), ri.tolist(), strict=True):
+                    found[k].add(r)
+                for xy, f in zip(query, found, strict=True):
+                    memo[xy] = frozenset(f)
+        return [memo[xy] for xy in pts]
 
     def home_region(self, xy: XY) -> int | None:
         """The piece a mission starting at ``xy`` flies in (the lowest, if at a pinch)."""

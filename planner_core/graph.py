@@ -613,7 +613,7 @@ def graph_of(fld: ObstacleField) -> VisibilityGraph:
 def _apart(fld: ObstacleField, xy: FloatArray) -> BoolArray:
     """``[a, b]``: stops ``a`` and ``b`` are both free and share no piece of free space
     (``ObstacleField.regions_of``: joined by a clear path iff they share one)."""
-    regs = [fld.regions_of((float(x), float(y))) for x, y in xy]
+    regs = fld.regions_of_many([(float(x), float(y)) for x, y in xy])
     s = len(regs)
     apart = np.zeros((s, s), dtype=bool)
     single = np.array([len(r) == 1 for r in regs], dtype=bool)

@@ -366,6 +366,7 @@ def plan_on(problem: Problem, fld: ObstacleField) -> Plan:
     unreachable = [i for i in range(n) if i not in skip and not usable[i]]
     candidates = [i for i in range(n) if i not in unreachable and i not in skip]
     # Reachable iff in the same connected piece of free space as the start.
+    fld.regions_of_many([begin, *problem.targets, problem.final])  # one query for them all
     home = fld.home_region(begin)
     for t in list(candidates):
         if home not in fld.regions_of(problem.targets[t]):

@@ -210,6 +210,7 @@ def _repair_in_order(problem: Problem, fld: ObstacleField, old_legs: list[Leg],
     stops = _Stops(fld, begin, problem.targets, problem.final)
     n = stops.n
     s_id, f_id = n, n + 1
+    fld.regions_of_many([begin, *problem.targets, problem.final])  # one query for them all
     home = fld.home_region(begin)
     skip = set(problem.skip)
 

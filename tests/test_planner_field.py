@@ -130,3 +130,24 @@ def test_zone_flush_with_the_bounds_edge_leaves_no_gap() -> None:
     p = plan(Problem((1, 0), (8, 0), zones=zones, bounds=bounds))
     assert p.legs[0].waypoints == ((1, 0), (3, 4), (5, 4), (8, 0))
     assert p.legs[0].length == pytest.approx(math.hypot(2, 4) + 2 + 5)
+
+
+@pytest.mark.parametrize("name", sorted(FIELDS))
+@pytest.mark.parametrize("bounds", [None, Bounds(-0.5, -0.5, 6.5, 6.5)])
+def test_regions_of_many_answers_each_point_as_regions_of(name: str,
+                                                         bounds: Bounds | None) -> None:
+    """One query for many points (and the memo) gives each point's own answer: inside a
+    zone none, free one, a pinch two or more, beyond the zones the outside; repeats too."""
+    inner = FIELDS[name][0].shape.representative_point()  # strictly inside a zone
+    pts = [*_grid(7), (inner.x, inner.y), (-40.0, 2.0), (2.0, 99.0), (1.0, 1.0)]
+    if bounds is not None:
+        pts = [xy for xy in pts if bounds.covers(xy)]
+    want = [ObstacleField(FIELDS[name], bounds=bounds).regions_of(xy) for xy in pts]
+    fld = ObstacleField(FIELDS[name], bounds=bounds)
+    assert fld.regions_of_many(pts) == want
+    assert [fld.regions_of(xy) for xy in pts] == want  # from the memo now
+    assert fld.regions_of_many(pts[::-1]) == want[::-1]
+    sizes = {len(r) for r in want}
+    assert 0 in sizes and 1 in sizes  # points inside zones and free ones were asked
+    if name == "ring_with_pinch":
+        assert max(sizes) >= 2  # and a pinch point between two pieces
