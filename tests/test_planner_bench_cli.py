@@ -58,5 +58,5 @@ def test_bench_allocation_costs_only_runs() -> None:
 
 
 def test_bench_planner_tiny_sweep_runs() -> None:
-    out = run("benchmarks.bench_planner", "--tiny-sweep")
+    out = run("benchmarks.bench_planner", "--tiny-sweep", "--repeat", "5")  # as documented
     assert "| zones | targets |" in out and "| 5 | 5 |" in out and "| 30 | 10 |" in out
