@@ -91,15 +91,27 @@ def ellipse_hull(a: XY, b: XY, length: float) -> Polygon:
     return Polygon(np.column_stack([xs, ys]))
 
 
+#: The stop pairs (lower id first) of the legs, per leg, and which legs are recomputed
+#: whatever the test (no old leg, or a removed zone may shorten it): see ``_still_clear``.
+LegAsk = tuple[_Stops, list[tuple[int, int]], list[bool]]
+
+
 def _still_clear(fld: ObstacleField, legs: list[Leg | None], problem: Problem,
-                 added: list[Polygon]) -> list[bool]:
+                 added: list[Polygon], ask: LegAsk | None = None
+                 ) -> tuple[list[bool], dict[tuple[int, int], set[int]] | None]:
     """Which old legs are clear in the new field, in one vectorised test.
 
     The old legs were clear before the change; removals only free space, so only the new
     components that meet an added zone can block them, and only where the union changed:
     inside the added zones' closed bounding boxes (the invariant ``graph.updated`` relies on
     too). A segment that may meet such a box (``_meets_boxes``, conservative) is tested
-    exactly; the others keep their status, clear.
+    exactly against those components; the others keep their status, clear.
+
+    ``ask`` (stops, each leg's stop pair, legs recomputed anyway): when the test is made, the
+    straight segments of the legs that may be recomputed (those, and the legs that may be
+    blocked) go into the same ``blocking`` call, against every component; returned is then
+    the components each meets (``_Stops.first_hits``'s answer: a (segment, component) status
+    does not depend on the other pairs of a call), else None.
     """
     comps = sorted({int(c) for shape in added for c in fld.tree.query(shape)})
     segs = [(k, a, b) for k, leg in enumerate(legs) if leg is not None
@@ -108,7 +120,7 @@ def _still_clear(fld: ObstacleField, legs: list[Leg | None], problem: Problem,
     ok = [leg is not None and not any(w in fld.pinch_set for w in leg.waypoints[1:-1])
           for leg in legs]
     if not segs or not comps:
-        return ok
+        return ok, None
     p = np.array([s[1] for s in segs], dtype=np.float64)
     q = np.array([s[2] for s in segs], dtype=np.float64)
     boxes = np.array([shape.bounds for shape in added], dtype=np.float64).reshape(-1, 4)
@@ -116,14 +128,28 @@ def _still_clear(fld: ObstacleField, legs: list[Leg | None], problem: Problem,
     near = np.flatnonzero(_meets_boxes(p, q, boxes + np.stack([-slack, -slack, slack, slack],
                                                               axis=1)))
     if len(near) == 0:
-        return ok
+        return ok, None
     segs = [segs[int(i)] for i in near]
     p, q = p[near], q[near]
-    none = np.full(len(segs), -1, dtype=np.intp)
-    blocked, _ = fld.blocking(p, q, none, none, np.asarray(comps, dtype=np.intp))
-    for i in blocked:
-        ok[segs[int(i)][0]] = False
-    return ok
+    keys: list[tuple[int, int]] = []
+    if ask is not None:
+        stops, leg_keys, anyway = ask
+        near_legs = {s[0] for s in segs}
+        keys = sorted({leg_keys[k] for k in range(len(legs))
+                       if anyway[k] or not ok[k] or k in near_legs})
+        p = np.vstack([p, np.array([stops.xy[i] for i, _ in keys]).reshape(-1, 2)])
+        q = np.vstack([q, np.array([stops.xy[j] for _, j in keys]).reshape(-1, 2)])
+    none = np.full(len(p), -1, dtype=np.intp)
+    seg_i, comp_i = fld.blocking(p, q, none, none,
+                                 None if ask is not None else np.asarray(comps, dtype=np.intp))
+    hits: dict[tuple[int, int], set[int]] = {k: set() for k in keys}
+    mine = set(comps)
+    for i, c in zip(seg_i.tolist(), comp_i.tolist(), strict=True):
+        if i >= len(segs):
+            hits[keys[i - len(segs)]].add(c)
+        elif c in mine:  # the old segments: only the components the change touched
+            ok[segs[i][0]] = False
+    return ok, (hits if ask is not None else None)
 
 
 def _remaining_leg(leg: Leg, position: XY) -> Leg:
@@ -247,23 +273,30 @@ def _repair_in_order(problem: Problem, fld: ObstacleField, old_legs: list[Leg],
     candidates = [old_by_pair.get(pair) for pair in pairs]
     if start_moved and candidates:
         candidates[0] = None
-    still_clear = _still_clear(fld, candidates, problem, change_shapes)
+    # kept only if still clear: an old leg, and straight or not bent by a removed zone
+    bent_ok = [prev is not None and (prev.straight or not any(
+        shapely.intersects(ellipse_hull(prev.waypoints[0], prev.waypoints[-1], prev.length), s)
+        for s in removed_shapes)) for prev in candidates]
+    leg_keys = [(min(seq[k], seq[k + 1]), max(seq[k], seq[k + 1])) for k in range(len(pairs))]
+    still_clear, asked = _still_clear(fld, candidates, problem, change_shapes,
+                                      (stops, leg_keys, [not b for b in bent_ok]))
     if candidates and candidates[0] is not None and not any(
             candidates[0] is lg for lg in plan.legs):
         # the rest of a leg from a position within ON_LEG_M of it (may start off the old
         # path): test it all; an old leg was clear and _still_clear tested it where it changed
         first = np.asarray(candidates[0].waypoints, dtype=np.float64)
         still_clear[0] = still_clear[0] and bool(fld.clear(first[:-1], first[1:]).all())
-    keep = [False] * len(pairs)
-    for k in range(len(pairs)):
-        prev = candidates[k]
-        keep[k] = prev is not None and still_clear[k] and (prev.straight or not any(
-            shapely.intersects(ellipse_hull(prev.waypoints[0], prev.waypoints[-1],
-                                            prev.length), s) for s in removed_shapes))
+    keep = [still_clear[k] and bent_ok[k] for k in range(len(pairs))]
     redo_legs = [k for k in range(len(pairs)) if not keep[k]]
     redo = sorted({seq[x] for k in redo_legs for x in (k, k + 1)})
-    # the components each leg to recompute meets, all in one test (the router's first step)
-    hits = stops.first_hits([(seq[k], seq[k + 1]) for k in redo_legs])
+    # the components each leg to recompute meets, all in one test (the router's first step),
+    # asked with the old legs' test when it was made (a rest of a leg from a position may
+    # fail its own test after it: then asked again)
+    redo_keys = sorted({leg_keys[k] for k in redo_legs})
+    if asked is not None and all(key in asked for key in redo_keys):
+        hits = {key: asked[key] for key in redo_keys}
+    else:
+        hits = stops.first_hits([(seq[k], seq[k + 1]) for k in redo_legs])
     if (redo and fld.parent is not None and isinstance(fld.parent[0].visibility,
                                                        VisibilityGraph)
             and _lazy_work(fld, [(stops.xy[seq[k]], stops.xy[seq[k + 1]])
