@@ -21,7 +21,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from planner_core.field import IntArray, ObstacleField, take_rows
+from planner_core.field import FloatArray, IntArray, ObstacleField, take_rows
 from planner_core.graph import StopPaths, _surely_not_tangent
 from planner_core.zones import XY
 
@@ -38,7 +38,8 @@ def node_pairs(fld: ObstacleField, n_stops: int) -> int:
     return m * (m - 1) // 2
 
 
-def _distinct(a: np.ndarray, b: np.ndarray) -> IntArray:
+def _distinct(a: FloatArray, b: FloatArray) -> IntArray:
+    """The rows where the points ``a`` and ``b`` differ."""
     return np.flatnonzero((a[:, 0] != b[:, 0]) | (a[:, 1] != b[:, 1]))
 
 
