@@ -9,7 +9,7 @@ loops fall behind real time), and zone change → every affected UAV *flying* th
 has its first path), the machine's load average at the end, and the run's incursion count.
 
 Run: ``python -m benchmarks.bench_fleet [--uavs 20 50] [--duration-s 60]
-[--security secure|insecure|both]`` (default secure, as ``fleet up``; ``both`` runs each N
+[--security secure|insecure|both] [--trace]`` (default secure, as ``fleet up``; ``both`` runs each N
 insecure then secure, side by side: the cost of mutual TLS + the ACL + the digest chain).
 """
 
@@ -29,6 +29,7 @@ from typing import Any
 
 from shapely.geometry import LineString
 
+from benchmarks.edit_trace import edit_stages
 from fleet.contract import messages as wire
 from fleet.operator.launch.launcher import FleetRun
 from fleet.operator.scenarios.fleet_scenario import parse_fleet_scenario, wire_zone
@@ -74,18 +75,24 @@ def proc_sample(pid: int) -> tuple[float, dict[str, float]]:
 
 
 def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
-        deconfliction: bool = True, fork_agents: bool = True) -> dict[str, Any]:
+        deconfliction: bool = True, fork_agents: bool = True,
+        trace: bool = False) -> dict[str, Any]:
     data = json.loads(json.dumps(scenario(n)), object_pairs_hook=_pairs)
     sc = parse_fleet_scenario(data)
     name = (f"run{n}-{'secure' if secure else 'insecure'}{'' if deconfliction else '-nosep'}"
             f"{'' if fork_agents else '-fresh'}")
-    extra = {} if fork_agents else {"fork_agents": False}  # runs on code without the flag too
+    extra: dict[str, Any] = {} if fork_agents else {"fork_agents": False}  # runs on older code
+    info = ("--log-level", "INFO") if trace else ()  # the edit traces: planner and vehicle logs
+    if trace:
+        extra["vehicle_args"] = info
     fleet = FleetRun(sc, out_dir / name, time_scale=1.0, fleet=f"bench{n}", secure=secure,
-                     planner_args=() if deconfliction else ("--no-separation",), **extra)
+                     planner_args=(() if deconfliction else ("--no-separation",)) + info,
+                     **extra)
     stop = threading.Event()
     result: dict[str, Any] = {}
     t_launch = time.monotonic()
-    edits: list[tuple[float, int, set[str]]] = []  # (accepted at, revision, affected uavs)
+    #: (accepted at, revision, affected uavs, sent at)
+    edits: list[tuple[float, int, set[str], float]] = []
     state = {"t_start": 0.0, "cpu0": {}, "next_edit": 0.0, "k": 0, "sampled": False}
 
     first_path: dict[str, float] = {}  # uav -> launch -> its first path (s)
@@ -143,6 +150,8 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
 
     summary = fleet.run(stop, duration_s + 360, tick)  # start-up of 100 UAVs under load
     lat = _fly_latencies(fleet, edits)
+    stages = edit_stages(fleet.run_dir, edits, fleet.paths, fleet.wall_minus_mono) \
+        if trace else None
     per = result.get("per_process", {})
 
     def group(prefix: str) -> dict[str, float]:
@@ -179,7 +188,7 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
             "map_service": group("map-service"), "router": group("router"),
             "coordinator": group("coordinator"),
             "total_cpu_pct": sum(v["cpu_pct"] for v in per.values()),
-            "edits": len(edits), "fly_repaired_ms": lat}
+            "edits": len(edits), "fly_repaired_ms": lat, "edit_stages": stages}
 
 
 def _published_rate(r: FleetRun, window: tuple[float, float] | None) -> float | None:
@@ -205,7 +214,8 @@ def _count(r: FleetRun) -> int:
     return sum(len(t) for t in r.recorder.tracks.values())
 
 
-def _edit(r: FleetRun, state: dict[str, Any], edits: list[tuple[float, int, set[str]]]) -> None:
+def _edit(r: FleetRun, state: dict[str, Any],
+          edits: list[tuple[float, int, set[str], float]]) -> None:
     """A 30 m square across the current leg ahead of every fifth UAV."""
     from fleet.contract.errors import NoAnswerError
     from fleet.services.map_client import MapClient, MapServiceError
@@ -230,6 +240,7 @@ def _edit(r: FleetRun, state: dict[str, Any], edits: list[tuple[float, int, set[
         return
     assert r.session is not None
     client = MapClient(r.session, r.fleet, operator="launcher" if r.secure else "")
+    sent = time.monotonic()
     try:
         reply = client.batch(ops)
     except (MapServiceError, NoAnswerError) as error:  # an overloaded map service: skip it
@@ -237,17 +248,18 @@ def _edit(r: FleetRun, state: dict[str, Any], edits: list[tuple[float, int, set[
         print(f"edit {k} not answered: {error}", file=sys.stderr)
         return
     if reply.accepted:
-        edits.append((time.monotonic(), reply.revision, affected))
+        edits.append((time.monotonic(), reply.revision, affected, sent))
 
 
-def _fly_latencies(r: FleetRun, edits: list[tuple[float, int, set[str]]]) -> dict[str, Any]:
+def _fly_latencies(r: FleetRun,
+                   edits: list[tuple[float, int, set[str], float]]) -> dict[str, Any]:
     """Edit accepted → the affected UAV's telemetry shows it flying a path of that revision."""
     tele = [json.loads(x) for x in (r.run_dir / "telemetry.jsonl").read_text().splitlines()]
     path_rev_map = {}
     for _, p in r.paths:
         path_rev_map[(p.uav_id, p.path_revision)] = p.map_revision
     out: list[float] = []
-    for t_acc, rev, uavs in edits:
+    for t_acc, rev, uavs, _sent in edits:
         for uid in uavs:
             first = next((row["t"] for row in tele if row["t"] >= t_acc
                           and row["msg"]["uav_id"] == uid
@@ -276,6 +288,9 @@ def main() -> None:
                     "fork_agents=False), the baseline of what the fork templates save")
     ap.add_argument("--keep", default=None, metavar="DIR",
                     help="keep the run directories (logs, tracks, recordings) under DIR")
+    ap.add_argument("--trace", action="store_true",
+                    help="planners and vehicles log at INFO, and each edit's latency is split "
+                    "into its stages (benchmarks/edit_trace.py: edit_stages in the result)")
     args = ap.parse_args()
     modes = {"secure": [True], "insecure": [False], "both": [False, True]}[args.security]
     results = []
@@ -287,7 +302,7 @@ def main() -> None:
                     for fork in {"on": [True], "off": [False], "both": [False, True]}[
                             args.fork_agents]:
                         res = run(n, args.duration_s, Path(args.keep or tmp), secure, sep,
-                                  fork)
+                                  fork, args.trace)
                         results.append(res)
                         print(json.dumps(res), flush=True)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

@@ -32,6 +32,7 @@ handles its batch, in order: the same samples as when each one woke it, or newer
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -74,6 +75,12 @@ TELEMETRY_POLL_S = 0.1
 #: wake-ups than the samples themselves made before.
 BLIND_POLL_S = 0.2
 DEFAULT_MINIMA = wire.SeparationMinima()
+#: At most this many map states' arrival stamps wait for the worker (it pops them as it handles
+#: them; a bound so a stalled worker cannot grow the dict)
+MAP_HEARD_KEPT = 1024
+#: The edit trace's logger: one INFO line per map state handled (``--log-level INFO``), with the
+#: monotonic stamps of its stages, what its batch held and the repair's CPU time
+trace_log = logging.getLogger("agents.planner.trace")
 
 
 class PlannerNode:
@@ -112,6 +119,9 @@ class PlannerNode:
         self.telemetry_drain_s = telemetry_drain_s
         self._telemetry: zenoh.Subscriber[zenoh.Handler[zenoh.Sample]] | None = None
         self._maps: MapSubscriber | None = None
+        #: map revision -> monotonic time the map subscriber handed it over (its thread),
+        #: popped by the worker when it handles that state (the edit trace, see ``_step``)
+        self._map_heard: dict[int, float] = {}
 
     def _key(self, topic: str) -> str:
         return keys.uav(self.fleet, self.uav_id, topic)
@@ -144,7 +154,7 @@ class PlannerNode:
         # the map heartbeat also tells the map subscriber the service's revision: it catches a
         # lost map change with it, instead of the change stream's own heartbeats (2 Hz more)
         maps = self._maps = MapSubscriber(session, self.fleet, changes_heartbeat=False,
-                                          on_update=lambda st, _c: put(("map", st)))
+                                          on_update=self._hear_map)
         # off the worker, which stays idle, and on Zenoh's own thread (not indirect: no Python
         # thread woken twice a second to hand it over; the callback is short: a parse, the
         # lease lock's O(1) sections, a queue put)
@@ -165,6 +175,12 @@ class PlannerNode:
                 for d in (*declared, token, status_q, heartbeat_sub, telemetry_sub, mission_sub,
                           publisher):
                     d.undeclare()  # type: ignore[attr-defined]
+
+    def _hear_map(self, state: MapState, _change: object) -> None:
+        """The map subscriber's update (its own thread): stamped, then queued."""
+        if len(self._map_heard) < MAP_HEARD_KEPT:
+            self._map_heard[state.revision] = time.monotonic()
+        self._inbox.put(("map", state))
 
     def _on_heartbeat(self, raw: bytes) -> None:
         with self._lease_lock:
@@ -194,44 +210,79 @@ class PlannerNode:
     def _step(self, batch: list[tuple[str, object]], publisher: ext.AdvancedPublisher) -> None:
         """One batch of inputs (none: a timed duty): the telemetry that came first, then the
         batch, map states coalesced."""
-        self._drain_telemetry(publisher)
+        taken = time.monotonic()
+        drained = self._drain_telemetry(publisher)
         maps = [payload for what, payload in batch if what == "map"]
         for what, payload in batch:
             if what != "map":
                 self._handle(what, payload, publisher)
         if maps:
-            self._handle("map", maps[-1], publisher)
+            self._handle_map(maps, batch, taken, drained, publisher)
         self._handle("tick", None, publisher)
 
-    def _drain_telemetry(self, publisher: ext.AdvancedPublisher) -> None:
+    def _handle_map(self, maps: list[object], batch: list[tuple[str, object]], taken: float,
+                    drained: int, publisher: ext.AdvancedPublisher) -> None:
+        """The batch's latest map state, traced: when each coalesced state was heard, when its
+        handling started, the repair finished and the path was published, what the batch held
+        and the CPU time of the repair and of the deconfliction + put."""
+        latest = maps[-1]
+        assert isinstance(latest, MapState)
+        heard = [(s.revision, self._map_heard.pop(s.revision, math.nan)) for s in maps
+                 if isinstance(s, MapState)]
+        marks: list[float] = []
+        start, cpu0 = time.monotonic(), time.thread_time()
+        path = self._handle("map", latest, publisher, marks)
+        if not trace_log.isEnabledFor(logging.INFO):
+            return
+        end, cpu1 = time.monotonic(), time.thread_time()
+        repaired, cpu_r = marks if marks else (end, cpu1)
+        ahead = [what for what, _ in batch]
+        trace_log.info(
+            "map %d trace: heard %s; taken %.4f start %.4f repaired %.4f published %.4f; "
+            "batch: %d telemetry, %d intents, %d missions, %d other, %d maps; "
+            "repair %.2f ms CPU, deconfliction+put %.2f ms CPU; path %s",
+            latest.revision, ",".join(f"{r}@{t:.4f}" for r, t in heard), taken, start,
+            repaired, end, drained, ahead.count("intent"), ahead.count("mission"),
+            len(ahead) - ahead.count("intent") - ahead.count("mission") - len(maps), len(maps),
+            1e3 * (cpu_r - cpu0), 1e3 * (cpu1 - cpu_r),
+            "-" if path is None else path.path_revision)
+
+    def _drain_telemetry(self, publisher: ext.AdvancedPublisher) -> int:
         """Apply every telemetry sample in the ring, oldest first (at most a ring's worth, so
-        a flood cannot hold the worker)."""
+        a flood cannot hold the worker); how many."""
         ring = self._telemetry
         if ring is None:
-            return
-        for _ in range(TELEMETRY_RING):
+            return 0
+        for n in range(TELEMETRY_RING):
             try:
                 sample = ring.try_recv()
             except Exception as error:  # the subscriber gone (stopping): nothing to apply
                 self.rejections.failed("telemetry ring", "telemetry", error)
-                return
+                return n
             if sample is None:
-                return
+                return n
             self._handle("telemetry", (str(sample.key_expr), sample.payload.to_bytes()),
                          publisher)
+        return TELEMETRY_RING
 
-    def _handle(self, what: str, payload: object, publisher: ext.AdvancedPublisher) -> None:
-        """One input; the one guard: whatever it raises is a logged, counted rejection."""
+    def _handle(self, what: str, payload: object, publisher: ext.AdvancedPublisher,
+                marks: list[float] | None = None) -> wire.Path | None:
+        """One input; the one guard: whatever it raises is a logged, counted rejection. The
+        path it published, if any; ``marks`` gets the monotonic time and the thread's CPU time
+        between the input's handling and the publication."""
         sender = payload[0] if isinstance(payload, tuple) else what
         try:
             path = self._apply(what, payload)
         except Exception as error:  # a bug or an input nobody foresaw: drop it, keep serving
             self.rejections.failed(str(sender), what, error)
-            return
+            return None
+        if marks is not None:
+            marks.extend((time.monotonic(), time.thread_time()))
         try:  # deconfliction and the puts: a failure there must not end the planner either
-            self._publish(path, publisher)
+            return self._publish(path, publisher)
         except Exception as error:
             self.rejections.failed(str(sender), f"{what} (publishing its path)", error)
+            return None
 
     def _apply(self, what: str, payload: object) -> wire.Path | None:
         core, area = self.core, self.area
@@ -319,7 +370,9 @@ class PlannerNode:
             return self.core.replan("separation")
         return None
 
-    def _publish(self, path: wire.Path | None, publisher: ext.AdvancedPublisher) -> None:
+    def _publish(self, path: wire.Path | None,
+                 publisher: ext.AdvancedPublisher) -> wire.Path | None:
+        """Deconflict ``path`` (if any) and publish it with its intent; the path published."""
         if path is not None:
             intent = None
             core = self.core
@@ -342,6 +395,7 @@ class PlannerNode:
                      path.path_revision, path.map_revision,
                      "full plan" if info.full_plan else "repair", len(path.legs),
                      len(info.recomputed), info.compute_ms)
+        return path
 
 
 def intent_declarations(session: zenoh.Session, fleet: str, uav_id: str,
