@@ -88,7 +88,9 @@ class PlannerCore:
         self._zone_cache: dict[tuple[str, int], tuple[pc.Zone, ...]] = {}
         self._pending: tuple[lead_time.Pending, ...] = ()  # known zones that open later
         self._lead: tuple[pc.Zone, ...] = ()  # those the current plan avoids (they fall due)
-        self._leg_lines: tuple[tuple[pc.Leg, ...], STRtree, list[Any]] | None = None
+        #: ((the plan's legs, its escape), their STRtree, their lines): the leg test's cache
+        self._leg_lines: tuple[tuple[tuple[pc.Leg, ...], tuple[Any, ...] | None], STRtree,
+                               list[Any]] | None = None
 
     # --- inputs ---------------------------------------------------------------------------
     def on_telemetry(self, t: wire.Telemetry,
@@ -212,17 +214,27 @@ class PlannerCore:
         return plan
 
     def _touches_no_leg(self, change: pc.ZoneChange) -> bool:
-        """Only added zones, none of which meets a leg: the plan stays exactly as it is (an
-        added zone can only invalidate a leg it intersects, boundary included)."""
+        """Only added zones, none of which meets a leg or the escape: the plan stays exactly
+        as it is (an added zone can only invalidate a leg it intersects, boundary included;
+        and the escape's exit, still free and the nearest free point, since free space only
+        shrank, unless the zone meets the escape segment; what was unreachable stays so).
+
+        A plan with no legs but an escape (the UAV inside a zone, the rest unreachable) is
+        kept too: at 50 UAVs (issue 17) every such planner re-published its same escape on
+        every map change, and its intent was heard and checked by every other planner."""
         plan = self.plan
         assert plan is not None
-        if change.removed or not plan.legs:
+        if change.removed or not (plan.legs or plan.escape):
             return False
-        if self._leg_lines is None or self._leg_lines[0] is not plan.legs:
-            lines = [LineString(leg.waypoints) if len(set(leg.waypoints)) > 1 else
-                     Point(leg.waypoints[0]) for leg in plan.legs]
-            self._leg_lines = (plan.legs, STRtree(lines), lines)
-        _, tree, lines = self._leg_lines
+        key = (plan.legs, plan.escape)
+        held = self._leg_lines
+        if held is None or held[0][0] is not plan.legs or held[0][1] is not plan.escape:
+            parts = [leg.waypoints for leg in plan.legs]
+            if plan.escape is not None:
+                parts.append(plan.escape)
+            lines = [LineString(w) if len(set(w)) > 1 else Point(w[0]) for w in parts]
+            held = self._leg_lines = (key, STRtree(lines), lines)
+        _, tree, lines = held
         p = plan.problem
         for zone in change.added:
             if not zone.applies_at(p.altitude_m):

@@ -12,11 +12,12 @@ its own lease). Publishes
 path). Answers ``uav/<id>/planner_status``; holds the
 liveliness token ``alive/planner/<id>``.
 
-One worker thread handles every input in arrival order and does nothing between inputs (it
+One worker thread handles its inputs in batches and does nothing between inputs (it
 blocks on its :class:`~fleet.contract.inbox.Inbox`; the only timed duty, a plan deferred while
 waiting for the UAV's first telemetry, sets the wait's timeout). Map states that queue up while
 a plan is being computed are coalesced (the latest wins; telemetry and missions are applied
-first), so a burst of edits costs one repair.
+first), so a burst of edits costs one repair; the map goes before the batch's intents, whose
+re-plans are coalesced into one after the last of them (``_step``, issue 17).
 
 Telemetry does not wake the worker (issue 17: at 5 Hz it was most of an idle planner's work):
 its samples wait in a ring on the bus side (:data:`TELEMETRY_RING`, no Python callback), and
@@ -122,6 +123,8 @@ class PlannerNode:
         #: map revision -> monotonic time the map subscriber handed it over (its thread),
         #: popped by the worker when it handles that state (the edit trace, see ``_step``)
         self._map_heard: dict[int, float] = {}
+        #: an intent of the batch being handled conflicts: one re-plan after its last intent
+        self._replan_asked = False
 
     def _key(self, topic: str) -> str:
         return keys.uav(self.fleet, self.uav_id, topic)
@@ -209,15 +212,29 @@ class PlannerNode:
 
     def _step(self, batch: list[tuple[str, object]], publisher: ext.AdvancedPublisher) -> None:
         """One batch of inputs (none: a timed duty): the telemetry that came first, then the
-        batch, map states coalesced."""
+        batch's missions and status queries, then its map states (coalesced: the latest),
+        then its intents, their re-plans coalesced: one at the end if any asked for it.
+
+        The map goes before the intents (issue 17: at 50 UAVs a change waited behind up to 166
+        intents and the re-plans they made, seconds): the repaired path is deconflicted
+        against the intents held so far and published at once; the intents queued with it are
+        then all checked, and any conflict they bring is resolved by the one re-plan after
+        them (the same re-plan each would have asked for, made from every intent at once)."""
         taken = time.monotonic()
         drained = self._drain_telemetry(publisher)
         maps = [payload for what, payload in batch if what == "map"]
         for what, payload in batch:
-            if what != "map":
+            if what not in ("map", "intent"):
                 self._handle(what, payload, publisher)
         if maps:
             self._handle_map(maps, batch, taken, drained, publisher)
+        self._replan_asked = False
+        for what, payload in batch:
+            if what == "intent":
+                self._handle(what, payload, publisher)
+        if self._replan_asked:
+            self._replan_asked = False
+            self._handle("replan", None, publisher)
         self._handle("tick", None, publisher)
 
     def _handle_map(self, maps: list[object], batch: list[tuple[str, object]], taken: float,
@@ -289,6 +306,8 @@ class PlannerNode:
         assert core is not None and area is not None
         if what == "tick":
             return core.tick()
+        if what == "replan":  # asked for by the batch's intents (see ``_step``)
+            return core.replan("separation")
         if what == "map":
             assert isinstance(payload, MapState)
             with self._lease_lock:
@@ -366,8 +385,8 @@ class PlannerNode:
         held = self.separation.others.get(intent.uav_id)
         if held is not None and held[0] is intent:
             self._kept_intents[sender] = raw  # kept: its exact bytes again need no parsing
-        if replan and self.core is not None:
-            return self.core.replan("separation")
+        if replan:  # made once, after the batch's last intent (``_step``)
+            self._replan_asked = True
         return None
 
     def _publish(self, path: wire.Path | None,
