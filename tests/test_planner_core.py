@@ -7,6 +7,7 @@ telemetry. Geometry is checked exactly (shapely), the clock is an argument.
 
 from __future__ import annotations
 
+import math
 from datetime import UTC, datetime
 from types import MappingProxyType
 
@@ -17,6 +18,7 @@ from agents.planner.core import PlannerCore
 from fleet.contract import messages as wire
 from fleet.services.map_client import MapState
 from tests.conftest import FRAME, square_zone
+from tests.fleet_fixtures import mission as fleet_mission
 from tests.test_planner_agent import UAV, local_legs, mission, zone_polygon
 
 FLEET = "core"
@@ -130,3 +132,60 @@ def test_a_replayed_or_older_mission_is_not_planned_again() -> None:
     assert core.on_mission(mission(FLEET)) is None  # the same revision again
     newer = core.on_mission(mission(FLEET, revision=2))  # the valid twin
     assert newer is not None and newer.path_revision > first.path_revision
+
+
+# --- a UAV inside a zone: its escape plan (issue 17) ---------------------------------------
+
+ESCAPE_STOPS = [(-300.0, 0.0), (0.0, 200.0), (300.0, 0.0)]
+
+
+def _escaping(*zones: wire.Zone) -> tuple[PlannerCore, wire.Path]:
+    """A UAV flying at (-150, 60), caught by a 200 m square zone centred at (-150, 100) (its
+    nearest way out: south), with ``zones`` also active: the plan it gets (an escape)."""
+    core = PlannerCore(FLEET, UAV, FRAME, settle_s=0.0, perf_clock=Clock())
+    core.on_map(_state(1))
+    assert core.on_mission(fleet_mission(FLEET, UAV, ESCAPE_STOPS)) is not None
+    core.on_telemetry(wire.Telemetry(
+        fleet=FLEET, uav_id=UAV, seq=1, time=datetime.now(UTC),
+        position=FRAME.to_wgs84(-150.0, 60.0), alt_m=40.0, velocity_m_s=(10.0, 0.0, 0.0),
+        state=wire.VehicleState.EN_ROUTE, mission_id="m1", path_revision=1))
+    path = core.on_map(_state(2, square_zone("caught", -150.0, 100.0, side_m=200.0), *zones))
+    assert path is not None and path.escape is not None and path.repair.cause == "escape"
+    (x0, y0), (x1, y1) = (FRAME.to_local(*p) for p in path.escape)
+    assert (x0, y0) == (-150.0, 60.0) or math.dist((x0, y0), (-150.0, 60.0)) < 1e-6
+    assert abs(x1 + 150.0) < 1e-6 and abs(y1) < 1e-6  # out to the south, its boundary
+    return core, path
+
+
+def test_an_escape_plan_stays_when_a_zone_meets_neither_its_legs_nor_its_escape() -> None:
+    core, path = _escaping()
+    assert path.legs  # the rest of the mission is reachable from the exit
+    assert core.on_map(_state(3, square_zone("caught", -150.0, 100.0, side_m=200.0),
+                              square_zone("far", 1200, -2000, side_m=100.0))) is None
+    assert core.status().map_revision == 3
+    # the valid twin: a small zone across the escape segment (inside the zone the UAV is in,
+    # so it meets no leg) is planned for: a new path, its legs clear of it
+    cut = square_zone("cut", -150.0, 40.0, side_m=2.0)
+    poly = zone_polygon(cut)
+    assert not any(line.intersects(poly.buffer(5.0)) for line in local_legs(path))
+    again = core.on_map(_state(4, square_zone("caught", -150.0, 100.0, side_m=200.0),
+                               square_zone("far", 1200, -2000, side_m=100.0), cut))
+    assert again is not None and again.map_revision == 4 and again.escape is not None
+    assert LineString([FRAME.to_local(*p) for p in again.escape]).intersects(poly)
+    assert not any(_enters(line, poly) for line in local_legs(again))
+
+
+def test_an_escape_plan_without_legs_stays_when_a_zone_does_not_meet_its_escape() -> None:
+    blocked = (square_zone("t1", 0.0, 200.0, side_m=60.0),
+               square_zone("final", 300.0, 0.0, side_m=60.0))
+    core, path = _escaping(*blocked)
+    assert not path.legs and not path.final_reachable  # nothing reachable: the escape only
+    caught = square_zone("caught", -150.0, 100.0, side_m=200.0)
+    # on every map change it re-published the same escape (27 of 48 planners at 50 UAVs)
+    assert core.on_map(_state(3, caught, *blocked,
+                              square_zone("far", 1200, -2000, side_m=100.0))) is None
+    # the valid twin: a zone across the escape is planned for (a new path)
+    cut = square_zone("cut", -150.0, 40.0, side_m=2.0)
+    again = core.on_map(_state(4, caught, *blocked, cut))
+    assert again is not None and again.map_revision == 4 and again.escape is not None
+    assert LineString([FRAME.to_local(*p) for p in again.escape]).intersects(zone_polygon(cut))
