@@ -13,11 +13,16 @@ one host (the vehicles' log lines are wall-clock, put on the monotonic clock wit
   head-of-line blocking); ``repaired``: the repair returned; ``published``: the path was
   deconflicted and put;
 - ``recorded``: the launcher's recorder received that path (a subscriber beside the vehicle);
-- ``flying``: the vehicle's ``flying path P`` log line (the path adopted);
+- ``flying``: the vehicle adopted the path: the sim node's ``flying path P`` log line, or,
+  for the shared vehicle agent (``fleet.vehicle.agent``, which logs no such line), its
+  ``{"event": "repair", "path_revision": P, "continue_ms": c}`` stdout line: the recorder's
+  receipt of P plus ``c`` (the agent's own time from hearing P to flying it; the recorder
+  and the vehicle hear the same publication, so this is an estimate of the same instant);
 - ``telemetry``: its first telemetry sample showing a path of that map revision (what
   ``fly_repaired_ms`` measures from ``accepted``).
 
-Parsed after the run; nothing here runs during it.
+Parsed after the run; nothing here runs during it. A sample that lacks a stage is counted
+(``missing``), not silently dropped.
 """
 
 from __future__ import annotations
@@ -66,18 +71,31 @@ def read_traces(log: Path) -> list[dict[str, Any]]:
     return out
 
 
-def read_flying(log: Path, wall_minus_mono: float) -> list[tuple[float, int, int]]:
-    """(monotonic time, path revision, map revision) of the vehicle's ``flying path`` lines."""
+def read_flying(log: Path, wall_minus_mono: float,
+                recorded: dict[int, float] | None = None) -> list[tuple[float, int, int]]:
+    """(monotonic time, path revision, map revision) of the vehicle's path adoptions: the sim
+    node's ``flying path`` lines, and the shared agent's ``repair`` events (put on the clock
+    with ``recorded``: path revision -> the recorder's receipt, see the module docstring; map
+    revision -1 when unknown)."""
     out: list[tuple[float, int, int]] = []
     if not log.exists():
         return out
     for line in log.read_text(errors="replace").splitlines():
         m = FLYING.match(line)
-        if m is None:
+        if m is not None:
+            whole, _, ms = m["stamp"].partition(".")
+            wall = calendar.timegm(time.strptime(whole, "%Y-%m-%dT%H:%M:%S")) + int(ms) / 1e3
+            out.append((wall - wall_minus_mono, int(m["path"]), int(m["map"])))
             continue
-        whole, _, ms = m["stamp"].partition(".")
-        wall = calendar.timegm(time.strptime(whole, "%Y-%m-%dT%H:%M:%S")) + int(ms) / 1e3
-        out.append((wall - wall_minus_mono, int(m["path"]), int(m["map"])))
+        if recorded is None or not line.startswith('{"event": "repair"'):
+            continue
+        try:
+            event = json.loads(line)
+            at = recorded[int(event["path_revision"])] + float(event["continue_ms"]) / 1e3
+        except (ValueError, KeyError, TypeError):
+            continue
+        out.append((at, int(event["path_revision"]), int(event.get("map_revision", -1))))
+    out.sort()
     return out
 
 
@@ -108,11 +126,13 @@ def edit_stages(run_dir: Path, edits: list[tuple[float, int, set[str], float]],
     batch: dict[str, list[float]] = {k: [] for k in ("tel", "intents", "missions", "other",
                                                      "maps", "repair_cpu", "dec_cpu")}
     no_path = missing = 0
+    lacking = dict.fromkeys(STAGES, 0)  # samples without that stage
     for t_acc, rev, uavs, t_sent in edits:
         for uid in sorted(uavs):
             if uid not in traces:
                 traces[uid] = read_traces(logs / f"planner-{uid}.log")
-                flying[uid] = read_flying(logs / f"vehicle-{uid}.log", wall_minus_mono)
+                got = {p.path_revision: t for t, p in paths if p.uav_id == uid}
+                flying[uid] = read_flying(logs / f"vehicle-{uid}.log", wall_minus_mono, got)
             tr = next((t for t in traces[uid] if t["rev"] >= rev and t["start"] >= t_sent),
                       None)
             if tr is None:
@@ -136,6 +156,7 @@ def edit_stages(run_dir: Path, edits: list[tuple[float, int, set[str], float]],
             for stage in STAGES:
                 at = stamps[stage]
                 if at is None:
+                    lacking[stage] += 1
                     continue
                 # the recorder and the vehicle hear the path in parallel: both from published
                 base = stamps["published"] if stage == "flying" else before
@@ -149,4 +170,4 @@ def edit_stages(run_dir: Path, edits: list[tuple[float, int, set[str], float]],
     return {"samples_ms_step": {k: _pcts(v) for k, v in steps.items()},
             "since_accepted_ms": {k: _pcts(v) for k, v in since_accepted.items()},
             "batch": {k: _pcts(v) for k, v in batch.items()},
-            "no_path": no_path, "no_trace": missing}
+            "no_path": no_path, "no_trace": missing, "missing": lacking}
