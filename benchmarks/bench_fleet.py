@@ -9,8 +9,9 @@ loops fall behind real time), and zone change → every affected UAV *flying* th
 has its first path), the machine's load average at the end, and the run's incursion count.
 
 Run: ``python -m benchmarks.bench_fleet [--uavs 20 50] [--duration-s 60]
-[--security secure|insecure|both] [--trace]`` (default secure, as ``fleet up``; ``both`` runs each N
-insecure then secure, side by side: the cost of mutual TLS + the ACL + the digest chain).
+[--security secure|insecure|both] [--trace] [--edit-target any|moving]`` (default secure,
+as ``fleet up``; ``both`` runs each N insecure then secure, side by side: the cost of mutual
+TLS + the ACL + the digest chain).
 """
 
 from __future__ import annotations
@@ -37,6 +38,9 @@ from fleet.operator.scenarios.scenario import _pairs
 from planner_core import Zone
 
 CLK = os.sysconf("SC_CLK_TCK")
+#: ``--edit-target moving``: a leg shorter than this gets no edit (the 30 m square would cover
+#: its end, a target or the pad, not cut across it)
+MOVING_LEG_M = 100.0
 
 
 def scenario(n: int, seed: int = 1) -> dict[str, Any]:
@@ -76,7 +80,7 @@ def proc_sample(pid: int) -> tuple[float, dict[str, float]]:
 
 def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
         deconfliction: bool = True, fork_agents: bool = True,
-        trace: bool = False) -> dict[str, Any]:
+        trace: bool = False, edit_target: str = "any") -> dict[str, Any]:
     data = json.loads(json.dumps(scenario(n)), object_pairs_hook=_pairs)
     sc = parse_fleet_scenario(data)
     name = (f"run{n}-{'secure' if secure else 'insecure'}{'' if deconfliction else '-nosep'}"
@@ -93,7 +97,8 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
     t_launch = time.monotonic()
     #: (accepted at, revision, affected uavs, sent at)
     edits: list[tuple[float, int, set[str], float]] = []
-    state = {"t_start": 0.0, "cpu0": {}, "next_edit": 0.0, "k": 0, "sampled": False}
+    state = {"t_start": 0.0, "cpu0": {}, "next_edit": 0.0, "k": 0, "sampled": False,
+             "edit_target": edit_target}
 
     first_path: dict[str, float] = {}  # uav -> launch -> its first path (s)
 
@@ -216,7 +221,10 @@ def _count(r: FleetRun) -> int:
 
 def _edit(r: FleetRun, state: dict[str, Any],
           edits: list[tuple[float, int, set[str], float]]) -> None:
-    """A 30 m square across the current leg ahead of every fifth UAV."""
+    """A 30 m square across the current leg ahead of every fifth UAV (``edit_target``
+    "moving": of every fifth UAV whose leg there is longer than :data:`MOVING_LEG_M`; "any":
+    of every fifth UAV, even one parked on its pad with no target, whose one leg is its pad:
+    the square then lands on the UAV, which escapes, and its final point is unreachable)."""
     from fleet.contract.errors import NoAnswerError
     from fleet.services.map_client import MapClient, MapServiceError
 
@@ -227,7 +235,11 @@ def _edit(r: FleetRun, state: dict[str, Any],
         for _, p in r.paths:
             latest[p.uav_id] = p
     ops, affected = [], set()
-    for i, (uid, path) in enumerate(sorted(latest.items())):
+    candidates = sorted(latest.items())
+    if state.get("edit_target") == "moving":
+        candidates = [(u, p) for u, p in candidates if p.legs
+                      and p.legs[min(1, len(p.legs) - 1)].length_m > MOVING_LEG_M]
+    for i, (uid, path) in enumerate(candidates):
         if (i + k) % 5 or not path.legs:
             continue
         leg = path.legs[min(1, len(path.legs) - 1)]
@@ -291,6 +303,10 @@ def main() -> None:
     ap.add_argument("--trace", action="store_true",
                     help="planners and vehicles log at INFO, and each edit's latency is split "
                     "into its stages (benchmarks/edit_trace.py: edit_stages in the result)")
+    ap.add_argument("--edit-target", choices=["any", "moving"], default="any",
+                    help="which UAVs the edits cut: every fifth of all (any, as before Dec "
+                    "2026's session 9), or every fifth of those with a leg ahead longer than "
+                    "100 m (moving: no square dropped on a UAV parked on its pad)")
     args = ap.parse_args()
     modes = {"secure": [True], "insecure": [False], "both": [False, True]}[args.security]
     results = []
@@ -302,7 +318,7 @@ def main() -> None:
                     for fork in {"on": [True], "off": [False], "both": [False, True]}[
                             args.fork_agents]:
                         res = run(n, args.duration_s, Path(args.keep or tmp), secure, sep,
-                                  fork, args.trace)
+                                  fork, args.trace, args.edit_target)
                         results.append(res)
                         print(json.dumps(res), flush=True)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
