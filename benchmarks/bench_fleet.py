@@ -41,6 +41,8 @@ CLK = os.sysconf("SC_CLK_TCK")
 #: ``--edit-target moving``: a leg shorter than this gets no edit (the 30 m square would cover
 #: its end, a target or the pad, not cut across it)
 MOVING_LEG_M = 100.0
+#: The window after each edit whose CPU is measured per role (the edit's burst)
+BURST_S = 1.5
 
 
 def scenario(n: int, seed: int = 1) -> dict[str, Any]:
@@ -98,7 +100,7 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
     #: (accepted at, revision, affected uavs, sent at)
     edits: list[tuple[float, int, set[str], float]] = []
     state = {"t_start": 0.0, "cpu0": {}, "next_edit": 0.0, "k": 0, "sampled": False,
-             "edit_target": edit_target}
+             "edit_target": edit_target, "burst": None, "bursts": {}}
 
     first_path: dict[str, float] = {}  # uav -> launch -> its first path (s)
 
@@ -129,9 +131,19 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
             me = os.times()
             state["me0"] = me.user + me.system
             return
+        burst = state.get("burst")
+        if burst is not None and now - burst[0] >= BURST_S:  # the CPU of an edit's burst
+            state["burst"] = None
+            after = _cpu_by_role(r)
+            el = now - burst[0]
+            for role, cpu in after.items():
+                state["bursts"].setdefault(role, []).append(
+                    (cpu - burst[1].get(role, 0.0)) / el * 1e3)  # CPU ms per second
         if now >= state["next_edit"] and now < state["t_start"] + duration_s - 5:
             state["next_edit"] = now + 4
+            before = _cpu_by_role(r)
             _edit(r, state, edits)
+            state["burst"] = (time.monotonic(), before)
         if now >= state["t_start"] + duration_s and not state["sampled"]:
             state["sampled"] = True
             el = now - state["t_start"]
@@ -193,7 +205,29 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
             "map_service": group("map-service"), "router": group("router"),
             "coordinator": group("coordinator"),
             "total_cpu_pct": sum(v["cpu_pct"] for v in per.values()),
-            "edits": len(edits), "fly_repaired_ms": lat, "edit_stages": stages}
+            "edits": len(edits), "fly_repaired_ms": lat, "edit_stages": stages,
+            # CPU ms per second of each role over the BURST_S after each edit is sent (the
+            # window's mean rate: the roles' cpu_pct above x 10)
+            "edit_burst_cpu_ms_per_s": {k: round(statistics.mean(v), 1)
+                                        for k, v in state["bursts"].items()}}
+
+
+def _cpu_by_role(r: FleetRun) -> dict[str, float]:
+    """CPU seconds so far of every process, summed by role (planner, vehicle, router, ...),
+    the launcher included."""
+    out: dict[str, float] = {}
+    for name, pid in r.sup.pids().items():
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        cpu = (int(fields[11]) + int(fields[12])) / CLK
+        role = name.split("-u")[0] if name.startswith(("planner-", "vehicle-")) else name
+        out[role] = out.get(role, 0.0) + cpu
+    me = os.times()
+    out["launcher"] = me.user + me.system
+    return out
 
 
 def _published_rate(r: FleetRun, window: tuple[float, float] | None) -> float | None:
