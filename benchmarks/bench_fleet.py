@@ -82,7 +82,8 @@ def proc_sample(pid: int) -> tuple[float, dict[str, float]]:
 
 def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
         deconfliction: bool = True, fork_agents: bool = True,
-        trace: bool = False, edit_target: str = "any") -> dict[str, Any]:
+        trace: bool = False, edit_target: str = "any", agent_nice: int | None = None,
+        router_tx_threads: int | None = None) -> dict[str, Any]:
     data = json.loads(json.dumps(scenario(n)), object_pairs_hook=_pairs)
     sc = parse_fleet_scenario(data)
     name = (f"run{n}-{'secure' if secure else 'insecure'}{'' if deconfliction else '-nosep'}"
@@ -91,6 +92,10 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
     info = ("--log-level", "INFO") if trace else ()  # the edit traces: planner and vehicle logs
     if trace:
         extra["vehicle_args"] = info
+    if agent_nice is not None:  # None: FleetRun's default (and runs on older code)
+        extra["agent_nice"] = agent_nice
+    if router_tx_threads is not None:
+        extra["router_tx_threads"] = router_tx_threads
     fleet = FleetRun(sc, out_dir / name, time_scale=1.0, fleet=f"bench{n}", secure=secure,
                      planner_args=(() if deconfliction else ("--no-separation",)) + info,
                      **extra)
@@ -193,7 +198,8 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
             "intent_conformance_max": {  # over the UAVs: each track vs its last intent
                 k: max((c[k] for c in (sep.get("conformance") or {}).values() if c),
                        default=None) for k in ("horizontal_m", "time_s", "at_time_m")},
-            "fork_agents": fork_agents, "startup_s": result.get("startup_s"),
+            "fork_agents": fork_agents, "agent_nice": agent_nice,
+            "router_tx_threads": router_tx_threads, "startup_s": result.get("startup_s"),
             "startup_marks_s": result.get("startup_marks_s"),
             "first_path_s": result.get("first_path_s"), "incursions": summary.get("incursions"),
             "incursion_list": [(i.uav_id, i.zone_id, round(i.t, 3), i.at) for i in found[:20]],
@@ -341,6 +347,12 @@ def main() -> None:
                     help="which UAVs the edits cut: every fifth of all (any, as before Dec "
                     "2026's session 9), or every fifth of those with a leg ahead longer than "
                     "100 m (moving: no square dropped on a UAV parked on its pad)")
+    ap.add_argument("--agent-nice", type=int, default=None, metavar="K",
+                    help="the agents' niceness increment (FleetRun's agent_nice; default "
+                    "FleetRun's)")
+    ap.add_argument("--router-tx-threads", type=int, default=None, metavar="N",
+                    help="the router's Zenoh transmit threads (fleet router --tx-threads; "
+                    "default Zenoh's, 1)")
     args = ap.parse_args()
     modes = {"secure": [True], "insecure": [False], "both": [False, True]}[args.security]
     results = []
@@ -352,7 +364,8 @@ def main() -> None:
                     for fork in {"on": [True], "off": [False], "both": [False, True]}[
                             args.fork_agents]:
                         res = run(n, args.duration_s, Path(args.keep or tmp), secure, sep,
-                                  fork, args.trace, args.edit_target)
+                                  fork, args.trace, args.edit_target, args.agent_nice,
+                                  args.router_tx_threads)
                         results.append(res)
                         print(json.dumps(res), flush=True)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

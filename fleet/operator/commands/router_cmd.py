@@ -14,6 +14,7 @@ import sys
 
 from fleet.cli.service import BusUnreachable, Service, add_service_arguments, run_service
 from fleet.contract.bus import BusError, BusSettings, open_session
+from fleet.contract.errors import UsageError
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
@@ -36,6 +37,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     parser.add_argument("--zenoh-config", default=None, metavar="FILE",
                         help="Zenoh JSON5 config, e.g. deploy/router.json5")
+    parser.add_argument("--tx-threads", type=int, default=None, metavar="N",
+                        help="threads of Zenoh's transmit runtime (default Zenoh's, 1); sets "
+                        "ZENOH_RUNTIME='(tx: (worker_threads: N))' for this process, in place "
+                        "of any ZENOH_RUNTIME it was given")
     add_service_arguments(parser, "WARNING", bus=False)  # its own bus flags: it is the bus
     parser.set_defaults(func=run)
 
@@ -44,10 +49,24 @@ def run(args: argparse.Namespace) -> int:
     return run_service("fleet router", args, serve)
 
 
+def runtime_setting(tx_threads: int) -> str:
+    """The ``ZENOH_RUNTIME`` value (RON) that gives Zenoh's transmit runtime ``tx_threads``
+    worker threads; Zenoh reads it once, when the process's first session starts."""
+    if not 1 <= tx_threads <= 64:
+        raise ValueError(f"--tx-threads {tx_threads}: expected 1..64")
+    return f"(tx: (worker_threads: {tx_threads}))"
+
+
 def serve(svc: Service) -> None:
+    import os
     from pathlib import Path
 
     args = svc.args
+    if args.tx_threads is not None:  # before the first session: Zenoh reads it only then
+        try:
+            os.environ["ZENOH_RUNTIME"] = runtime_setting(args.tx_threads)
+        except ValueError as error:
+            raise UsageError(str(error)) from None
     listen = tuple(args.listen) or (() if args.zenoh_config else (DEFAULT_LISTEN,))
     settings = BusSettings(
         mode="router", connect=tuple(args.connect), listen=listen,

@@ -4,7 +4,8 @@
 ``python -m``: ``fleet`` never imports the agents itself), then serves the supervisor on its
 stdin/stdout, one JSON line per message:
 
-- request ``{"id": N, "module": M, "args": [...], "log": PATH, "env": {...}, "cwd": DIR}``:
+- request ``{"id": N, "module": M, "args": [...], "log": PATH, "env": {...}, "cwd": DIR}``
+  (optionally ``"nice": K``: the child adds K to its niceness, ``os.nice``, before it runs):
   fork a child that runs ``python -m M args...`` (``runpy``, as ``__main__``), with stdin from
   /dev/null and stdout and stderr appended to ``PATH``, in a session of its own, killed by the
   kernel when this template dies (``PR_SET_PDEATHSIG``); reply ``{"id": N, "pid": PID}``;
@@ -45,6 +46,8 @@ def _run_child(req: dict[str, Any], template: int) -> None:
     try:
         os.setsid()
         die_with_parent(template)
+        if req.get("nice"):
+            os.nice(int(req["nice"]))
         signal.signal(signal.SIGTERM, signal.SIG_DFL)  # a fresh interpreter's handlers
         signal.signal(signal.SIGINT, signal.default_int_handler)
         null = os.open(os.devnull, os.O_RDONLY)

@@ -79,6 +79,12 @@ FORKED = {
 #: exited 3 and were restarted again and again); 40 at once (20 UAVs) connected.
 START_BATCH_UAVS = 20
 START_BATCH_WAIT_S = 5.0
+#: The per-UAV agent modules, started ``agent_nice`` steps nicer than the services (router, map
+#: service, coordinator), which every agent waits on: on the saturated 2 cores an edit's burst
+#: of 2 N agents otherwise competes with the router that carries it (see docs/benchmarks.md).
+AGENT_MODULES = ("agents.planner", "sim_agents.vehicle", "agents.mavsdk_vehicle")
+#: ``fleet up``'s default niceness increment of the agents (0: the same priority as the services)
+AGENT_NICE = 0
 log = logging.getLogger("fleet.up")
 #: ``--vehicle mavsdk``: UAV i's agent listens for its PX4 on UDP MAVSDK_BASE_PORT + i.
 MAVSDK_BASE_PORT = 14540
@@ -107,7 +113,8 @@ class FleetRun(RunSummary):
                  vehicle_args: tuple[str, ...] = (), planner_args: tuple[str, ...] = (),
                  coordinator: bool = True, no_restart: tuple[str, ...] = (),
                  coordinator_args: tuple[str, ...] = (), listen: str | None = None,
-                 secure: bool = True, fork_agents: bool = True) -> None:
+                 secure: bool = True, fork_agents: bool = True,
+                 agent_nice: int = AGENT_NICE, router_tx_threads: int | None = None) -> None:
         self.sc = scenario
         self.listen = listen  # None: a free loopback port
         self.run_dir = run_dir
@@ -133,7 +140,10 @@ class FleetRun(RunSummary):
         # fork_agents=False: every agent a fresh interpreter (the start-up benchmark's baseline)
         forked = {m: pre for m, pre in FORKED.items()
                   if fork_agents and (vehicle == "sim" or m != "sim_agents.vehicle")}
-        self.sup = Supervisor(run_dir, forked=forked)
+        self.agent_nice = agent_nice  # the agents' niceness increment (AGENT_MODULES)
+        self.router_tx_threads = router_tx_threads  # `fleet router --tx-threads` (None: Zenoh's)
+        self.sup = Supervisor(run_dir, forked=forked,
+                              nice={m: agent_nice for m in AGENT_MODULES})
         self.t0 = math.nan
         self.t_agents = math.inf  # monotonic time the agents were started
         self.stopped_by = ""  # the signal that stopped the run, if any
@@ -188,7 +198,9 @@ class FleetRun(RunSummary):
         assert self.bus is not None
         host, port, self.endpoint = self.bus.host, self.bus.port, self.bus.endpoint
         router = self.sup.start("router", self.sup.python_module(
-            "fleet.cli.main", "router", *self.bus.router_args()), restart=False)
+            "fleet.cli.main", "router", *self.bus.router_args(),
+            *(() if self.router_tx_threads is None
+              else ("--tx-threads", str(self.router_tx_threads)))), restart=False)
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline and not self._stop.is_set():
             if router.proc is not None and router.proc.poll() is not None:

@@ -15,12 +15,18 @@ the child is the same ``python -m MODULE args`` with its own PID, log, session a
 without paying the imports again. The template runs in its own session too, dies with the
 launcher, and its children die with it (they are restarted, with a new template, like any
 crashed child). Anything the template cannot do falls back to a fresh interpreter.
+
+Modules named in ``nice`` (module -> K) run K steps nicer than the launcher (``os.nice(K)`` in
+the child, forked or fresh): ``fleet up`` starts its per-UAV agents so, so that on a saturated
+machine the router, the map service and the coordinator, which every agent waits on, get the
+CPU first. Niceness needs no privilege to raise, and a child cannot lower it again.
 """
 
 from __future__ import annotations
 
 import contextlib
 import ctypes
+import functools
 import json
 import logging
 import math
@@ -43,6 +49,13 @@ _PR_SET_PDEATHSIG = 1
 #: ``/sbin/ldconfig``) after a fork cost every child a subprocess, and a ``preexec_fn`` in a
 #: threaded launcher must not start one. ``CDLL(None)``: the symbols already in the process.
 _LIBC = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith("linux") else None
+
+
+def _child_setup(parent_pid: int, nice: int = 0) -> None:
+    """A fresh interpreter's ``preexec_fn``: :func:`die_with_parent`, then ``os.nice``."""
+    die_with_parent(parent_pid)
+    if nice:
+        os.nice(nice)
 
 
 def die_with_parent(parent_pid: int) -> None:
@@ -188,7 +201,7 @@ class Template:
             self._cond.notify_all()
 
     def fork(self, requests: Sequence[tuple[str, list[str], Path, list[str]]],
-             env: dict[str, str], timeout_s: float | None = None
+             env: dict[str, str], timeout_s: float | None = None, nice: int = 0
              ) -> list[ForkedProcess | None]:
         """Fork ``python -m module args`` for each ``(module, args, log, argv)``, all the
         requests sent at once (one wake of the template, not one per child); None for a child
@@ -196,7 +209,8 @@ class Template:
         the first byte written to the last reply: a template that is stopped or hangs never
         blocks the caller longer (the requests are written with that deadline, not a blocking
         write into a full pipe), and a child it forks after that is killed on arrival. A
-        template still importing is waited for first, until its ``ready_by``."""
+        template still importing is waited for first, until its ``ready_by``. ``nice``: each
+        child's niceness increment (``os.nice`` after the fork)."""
         with self._cond:
             self._cond.wait_for(lambda: self.ready or self.dead,
                                 max(self.ready_by - time.monotonic(), 0.0))
@@ -208,7 +222,8 @@ class Template:
             if self.hung or self.dead:
                 return [None] * len(requests)
             lines = [json.dumps({"id": rid, "module": module, "args": args, "log": str(log),
-                                 "env": env, "cwd": cwd}) + "\n"
+                                 "env": env, "cwd": cwd, **({"nice": nice} if nice else {})})
+                     + "\n"
                      for rid, (module, args, log, _) in zip(ids, requests, strict=True)]
             written = self._write_by("".join(lines).encode(), deadline)
         with self._cond:
@@ -314,11 +329,18 @@ class Supervisor:
     def __init__(self, run_dir: Path, env: dict[str, str] | None = None,
                  forked: Mapping[str, Sequence[str]] | None = None,
                  fork_timeout_s: float = FORK_TIMEOUT_S,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic,
+                 nice: Mapping[str, int] | None = None) -> None:
         """``forked``: module -> the modules its template imports (see the module docstring);
         a ``python -m`` child of such a module is forked from that template, or started as a
         fresh interpreter if the template has not forked it within ``fork_timeout_s``.
-        ``clock``: the time restarts are paced by (:data:`RESTART_STABLE_S`)."""
+        ``clock``: the time restarts are paced by (:data:`RESTART_STABLE_S`). ``nice``: module
+        -> the niceness increment of its ``python -m`` children (see the module docstring);
+        negative increments are refused (they need privilege)."""
+        self.nice = {m: int(k) for m, k in (nice or {}).items() if k}
+        for module, k in self.nice.items():
+            if not 0 < k <= 19:
+                raise ValueError(f"nice for {module}: {k} (expected 0..19)")
         self._clock = clock
         self.run_dir = run_dir
         self.log_dir = run_dir / "logs"
@@ -376,14 +398,22 @@ class Supervisor:
         for child in children:
             proc: subprocess.Popen[bytes] | ForkedProcess | None = forked.get(child.name)
             if proc is None:
+                setup = functools.partial(_child_setup, parent, self._nice_of(child.argv))
                 with open(self.log_dir / f"{child.name}.log", "ab") as out:
                     proc = subprocess.Popen(child.argv, stdin=subprocess.DEVNULL,
                                             stdout=out, stderr=out, env=self._env,
                                             start_new_session=True,
-                                            preexec_fn=lambda: die_with_parent(parent))
+                                            preexec_fn=setup)
             child.proc = proc
             child.started_at, child.restart_at = self._clock(), None
         self._write_pids()
+
+    def _nice_of(self, argv: list[str]) -> int:
+        """The niceness increment of a child started with ``argv`` (0 unless python -m M with
+        M in :attr:`nice`)."""
+        if len(argv) >= 3 and argv[:2] == [sys.executable, "-m"]:
+            return self.nice.get(argv[2], 0)
+        return 0
 
     def _fork(self, children: list[Child]) -> dict[str, ForkedProcess]:
         """Fork what can be forked; name -> process."""
@@ -398,7 +428,7 @@ class Supervisor:
             template = self._template(module)
             procs = template.fork([(module, c.argv[3:], self.log_dir / f"{c.name}.log",
                                     c.argv) for c in group], self._env,
-                                  self.fork_timeout_s)
+                                  self.fork_timeout_s, self.nice.get(module, 0))
             out.update((c.name, p) for c, p in zip(group, procs, strict=True) if p is not None)
             if None in procs and not template.dead:  # it hangs: do not wait for it again
                 log.warning("the %s template did not fork every child; starting fresh "
