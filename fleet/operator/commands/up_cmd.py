@@ -58,7 +58,7 @@ from fleet.contract.endpoint import DEFAULT_ENDPOINT, DEFAULT_FLEET_NAME, ENV_FL
 from fleet.contract.errors import JsonFormatter as _JsonFormatter  # noqa: F401 (tests use them)
 from fleet.contract.errors import UtcFormatter as _UtcFormatter  # noqa: F401
 from fleet.contract.errors import configure_logging
-from fleet.operator.launch.launcher import EndpointInUse, FleetRun, listen_address
+from fleet.operator.launch.launcher import AGENT_NICE, EndpointInUse, FleetRun, listen_address
 from fleet.operator.scenarios.fleet_scenario import FleetScenario, resolve_fleet_scenario
 from fleet.operator.scenarios.scenario import ScenarioError
 
@@ -94,6 +94,10 @@ def add_fleet_arguments(parser: argparse.ArgumentParser, *, default_scale: float
                         help="with --vehicle sim: node, the sim's own vehicle node (default), "
                         "or kinematic, the shared vehicle agent flying the sim's kinematics "
                         "(python -m sim_agents.vehicle --driver kinematic; docs/vehicles.md)")
+    parser.add_argument("--agent-nice", type=int, default=AGENT_NICE, metavar="K",
+                        help="run the planner and vehicle agents K steps nicer (os.nice) than "
+                        "the router, map service and coordinator, so that on a saturated "
+                        f"machine the services get the CPU first; 0..19 (default {AGENT_NICE})")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.add_argument("--log-json", action="store_true",
                         help="the launcher's log lines on stderr as JSON objects")
@@ -155,6 +159,9 @@ def check_args(args: argparse.Namespace) -> tuple[int, FleetScenario | None]:
     if not args.time_scale > 0:
         print("error: --time-scale must be > 0", file=sys.stderr)
         return EXIT_USAGE, None
+    if not 0 <= getattr(args, "agent_nice", 0) <= 19:
+        print("error: --agent-nice must be 0..19", file=sys.stderr)
+        return EXIT_USAGE, None
     if getattr(args, "sim_driver", "node") != "node" and args.vehicle != "sim":
         print("error: --sim-driver is for --vehicle sim", file=sys.stderr)
         return EXIT_USAGE, None
@@ -182,6 +189,7 @@ def run_fleet(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
                    if getattr(args, "sim_driver", "node") == "kinematic" else (),
                    coordinator=not getattr(args, "no_coordinator", False),
                    no_restart=tuple(getattr(args, "no_restart", ())), listen=args.listen,
+                   agent_nice=getattr(args, "agent_nice", AGENT_NICE),
                    secure=not getattr(args, "insecure", False),
                    planner_args=("--no-separation",) if getattr(args, "no_deconfliction", False)
                    else ())
