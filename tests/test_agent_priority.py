@@ -6,6 +6,7 @@ niceness, /proc/PID/task/*/comm's thread names), each with its twin that keeps t
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -44,10 +45,8 @@ def sups() -> Iterator[list[Supervisor]]:
             pids = [*sup.pids().values(), *(t.proc.pid for t in sup.templates.values())]
             sup.stop_all(grace_s=2.0)
             for pid in pids:
-                try:
+                with contextlib.suppress(ProcessLookupError):
                     os.kill(pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
 
 
 @pytest.mark.parametrize("forked", [True, False], ids=["forked", "fresh"])
@@ -72,7 +71,7 @@ def test_a_niced_module_runs_nicer_and_another_keeps_the_launchers_niceness(
 
 def test_a_negative_or_too_large_niceness_is_refused_with_its_twin(tmp_path: Path) -> None:
     for bad in (-1, 20):
-        with pytest.raises(ValueError, match="expected 0..19"):
+        with pytest.raises(ValueError, match=r"expected 0\.\.19"):
             Supervisor(tmp_path, nice={CHILD: bad})
     assert Supervisor(tmp_path, nice={CHILD: 19}).nice == {CHILD: 19}  # the twin
     assert Supervisor(tmp_path, nice={CHILD: 0}).nice == {}  # 0: nothing to apply
