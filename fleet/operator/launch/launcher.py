@@ -83,7 +83,8 @@ START_BATCH_WAIT_S = 5.0
 #: service, coordinator), which every agent waits on: on the saturated 2 cores an edit's burst
 #: of 2 N agents otherwise competes with the router that carries it (see docs/benchmarks.md).
 AGENT_MODULES = ("agents.planner", "sim_agents.vehicle", "agents.mavsdk_vehicle")
-#: ``fleet up``'s default niceness increment of the agents (0: the same priority as the services)
+#: ``fleet up``'s default niceness increment of the agents: 0, the same priority as the services
+#: (nice 10 showed no gain beyond the runs' spread at 50 and 100 UAVs: docs/benchmarks.md, g9s2)
 AGENT_NICE = 0
 log = logging.getLogger("fleet.up")
 #: ``--vehicle mavsdk``: UAV i's agent listens for its PX4 on UDP MAVSDK_BASE_PORT + i.
