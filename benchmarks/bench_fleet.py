@@ -9,8 +9,9 @@ loops fall behind real time), and zone change → every affected UAV *flying* th
 has its first path), the machine's load average at the end, and the run's incursion count.
 
 Run: ``python -m benchmarks.bench_fleet [--uavs 20 50] [--duration-s 60]
-[--security secure|insecure|both]`` (default secure, as ``fleet up``; ``both`` runs each N
-insecure then secure, side by side: the cost of mutual TLS + the ACL + the digest chain).
+[--security secure|insecure|both] [--trace] [--edit-target any|moving]`` (default secure,
+as ``fleet up``; ``both`` runs each N insecure then secure, side by side: the cost of mutual
+TLS + the ACL + the digest chain).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from typing import Any
 
 from shapely.geometry import LineString
 
+from benchmarks.edit_trace import edit_stages
 from fleet.contract import messages as wire
 from fleet.operator.launch.launcher import FleetRun
 from fleet.operator.scenarios.fleet_scenario import parse_fleet_scenario, wire_zone
@@ -36,6 +38,11 @@ from fleet.operator.scenarios.scenario import _pairs
 from planner_core import Zone
 
 CLK = os.sysconf("SC_CLK_TCK")
+#: ``--edit-target moving``: a leg shorter than this gets no edit (the 30 m square would cover
+#: its end, a target or the pad, not cut across it)
+MOVING_LEG_M = 100.0
+#: The window after each edit whose CPU is measured per role (the edit's burst)
+BURST_S = 1.5
 
 
 def scenario(n: int, seed: int = 1) -> dict[str, Any]:
@@ -74,19 +81,31 @@ def proc_sample(pid: int) -> tuple[float, dict[str, float]]:
 
 
 def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
-        deconfliction: bool = True, fork_agents: bool = True) -> dict[str, Any]:
+        deconfliction: bool = True, fork_agents: bool = True,
+        trace: bool = False, edit_target: str = "any", agent_nice: int | None = None,
+        router_tx_threads: int | None = None) -> dict[str, Any]:
     data = json.loads(json.dumps(scenario(n)), object_pairs_hook=_pairs)
     sc = parse_fleet_scenario(data)
     name = (f"run{n}-{'secure' if secure else 'insecure'}{'' if deconfliction else '-nosep'}"
             f"{'' if fork_agents else '-fresh'}")
-    extra = {} if fork_agents else {"fork_agents": False}  # runs on code without the flag too
+    extra: dict[str, Any] = {} if fork_agents else {"fork_agents": False}  # runs on older code
+    info = ("--log-level", "INFO") if trace else ()  # the edit traces: planner and vehicle logs
+    if trace:
+        extra["vehicle_args"] = info
+    if agent_nice is not None:  # None: FleetRun's default (and runs on older code)
+        extra["agent_nice"] = agent_nice
+    if router_tx_threads is not None:
+        extra["router_tx_threads"] = router_tx_threads
     fleet = FleetRun(sc, out_dir / name, time_scale=1.0, fleet=f"bench{n}", secure=secure,
-                     planner_args=() if deconfliction else ("--no-separation",), **extra)
+                     planner_args=(() if deconfliction else ("--no-separation",)) + info,
+                     **extra)
     stop = threading.Event()
     result: dict[str, Any] = {}
     t_launch = time.monotonic()
-    edits: list[tuple[float, int, set[str]]] = []  # (accepted at, revision, affected uavs)
-    state = {"t_start": 0.0, "cpu0": {}, "next_edit": 0.0, "k": 0, "sampled": False}
+    #: (accepted at, revision, affected uavs, sent at)
+    edits: list[tuple[float, int, set[str], float]] = []
+    state = {"t_start": 0.0, "cpu0": {}, "next_edit": 0.0, "k": 0, "sampled": False,
+             "edit_target": edit_target, "burst": None, "bursts": {}}
 
     first_path: dict[str, float] = {}  # uav -> launch -> its first path (s)
 
@@ -117,9 +136,19 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
             me = os.times()
             state["me0"] = me.user + me.system
             return
+        burst = state.get("burst")
+        if burst is not None and now - burst[0] >= BURST_S:  # the CPU of an edit's burst
+            state["burst"] = None
+            after = _cpu_by_role(r)
+            el = now - burst[0]
+            for role, cpu in after.items():
+                state["bursts"].setdefault(role, []).append(
+                    (cpu - burst[1].get(role, 0.0)) / el * 1e3)  # CPU ms per second
         if now >= state["next_edit"] and now < state["t_start"] + duration_s - 5:
             state["next_edit"] = now + 4
+            before = _cpu_by_role(r)
             _edit(r, state, edits)
+            state["burst"] = (time.monotonic(), before)
         if now >= state["t_start"] + duration_s and not state["sampled"]:
             state["sampled"] = True
             el = now - state["t_start"]
@@ -143,6 +172,8 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
 
     summary = fleet.run(stop, duration_s + 360, tick)  # start-up of 100 UAVs under load
     lat = _fly_latencies(fleet, edits)
+    stages = edit_stages(fleet.run_dir, edits, fleet.paths, fleet.wall_minus_mono) \
+        if trace else None
     per = result.get("per_process", {})
 
     def group(prefix: str) -> dict[str, float]:
@@ -167,7 +198,8 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
             "intent_conformance_max": {  # over the UAVs: each track vs its last intent
                 k: max((c[k] for c in (sep.get("conformance") or {}).values() if c),
                        default=None) for k in ("horizontal_m", "time_s", "at_time_m")},
-            "fork_agents": fork_agents, "startup_s": result.get("startup_s"),
+            "fork_agents": fork_agents, "agent_nice": agent_nice,
+            "router_tx_threads": router_tx_threads, "startup_s": result.get("startup_s"),
             "startup_marks_s": result.get("startup_marks_s"),
             "first_path_s": result.get("first_path_s"), "incursions": summary.get("incursions"),
             "incursion_list": [(i.uav_id, i.zone_id, round(i.t, 3), i.at) for i in found[:20]],
@@ -179,7 +211,29 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
             "map_service": group("map-service"), "router": group("router"),
             "coordinator": group("coordinator"),
             "total_cpu_pct": sum(v["cpu_pct"] for v in per.values()),
-            "edits": len(edits), "fly_repaired_ms": lat}
+            "edits": len(edits), "fly_repaired_ms": lat, "edit_stages": stages,
+            # CPU ms per second of each role over the BURST_S after each edit is sent (the
+            # window's mean rate: the roles' cpu_pct above x 10)
+            "edit_burst_cpu_ms_per_s": {k: round(statistics.mean(v), 1)
+                                        for k, v in state["bursts"].items()}}
+
+
+def _cpu_by_role(r: FleetRun) -> dict[str, float]:
+    """CPU seconds so far of every process, summed by role (planner, vehicle, router, ...),
+    the launcher included."""
+    out: dict[str, float] = {}
+    for name, pid in r.sup.pids().items():
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        cpu = (int(fields[11]) + int(fields[12])) / CLK
+        role = name.split("-u")[0] if name.startswith(("planner-", "vehicle-")) else name
+        out[role] = out.get(role, 0.0) + cpu
+    me = os.times()
+    out["launcher"] = me.user + me.system
+    return out
 
 
 def _published_rate(r: FleetRun, window: tuple[float, float] | None) -> float | None:
@@ -205,8 +259,12 @@ def _count(r: FleetRun) -> int:
     return sum(len(t) for t in r.recorder.tracks.values())
 
 
-def _edit(r: FleetRun, state: dict[str, Any], edits: list[tuple[float, int, set[str]]]) -> None:
-    """A 30 m square across the current leg ahead of every fifth UAV."""
+def _edit(r: FleetRun, state: dict[str, Any],
+          edits: list[tuple[float, int, set[str], float]]) -> None:
+    """A 30 m square across the current leg ahead of every fifth UAV (``edit_target``
+    "moving": of every fifth UAV whose leg there is longer than :data:`MOVING_LEG_M`; "any":
+    of every fifth UAV, even one parked on its pad with no target, whose one leg is its pad:
+    the square then lands on the UAV, which escapes, and its final point is unreachable)."""
     from fleet.contract.errors import NoAnswerError
     from fleet.services.map_client import MapClient, MapServiceError
 
@@ -217,7 +275,11 @@ def _edit(r: FleetRun, state: dict[str, Any], edits: list[tuple[float, int, set[
         for _, p in r.paths:
             latest[p.uav_id] = p
     ops, affected = [], set()
-    for i, (uid, path) in enumerate(sorted(latest.items())):
+    candidates = sorted(latest.items())
+    if state.get("edit_target") == "moving":
+        candidates = [(u, p) for u, p in candidates if p.legs
+                      and p.legs[min(1, len(p.legs) - 1)].length_m > MOVING_LEG_M]
+    for i, (uid, path) in enumerate(candidates):
         if (i + k) % 5 or not path.legs:
             continue
         leg = path.legs[min(1, len(path.legs) - 1)]
@@ -230,6 +292,7 @@ def _edit(r: FleetRun, state: dict[str, Any], edits: list[tuple[float, int, set[
         return
     assert r.session is not None
     client = MapClient(r.session, r.fleet, operator="launcher" if r.secure else "")
+    sent = time.monotonic()
     try:
         reply = client.batch(ops)
     except (MapServiceError, NoAnswerError) as error:  # an overloaded map service: skip it
@@ -237,17 +300,18 @@ def _edit(r: FleetRun, state: dict[str, Any], edits: list[tuple[float, int, set[
         print(f"edit {k} not answered: {error}", file=sys.stderr)
         return
     if reply.accepted:
-        edits.append((time.monotonic(), reply.revision, affected))
+        edits.append((time.monotonic(), reply.revision, affected, sent))
 
 
-def _fly_latencies(r: FleetRun, edits: list[tuple[float, int, set[str]]]) -> dict[str, Any]:
+def _fly_latencies(r: FleetRun,
+                   edits: list[tuple[float, int, set[str], float]]) -> dict[str, Any]:
     """Edit accepted → the affected UAV's telemetry shows it flying a path of that revision."""
     tele = [json.loads(x) for x in (r.run_dir / "telemetry.jsonl").read_text().splitlines()]
     path_rev_map = {}
     for _, p in r.paths:
         path_rev_map[(p.uav_id, p.path_revision)] = p.map_revision
     out: list[float] = []
-    for t_acc, rev, uavs in edits:
+    for t_acc, rev, uavs, _sent in edits:
         for uid in uavs:
             first = next((row["t"] for row in tele if row["t"] >= t_acc
                           and row["msg"]["uav_id"] == uid
@@ -276,6 +340,19 @@ def main() -> None:
                     "fork_agents=False), the baseline of what the fork templates save")
     ap.add_argument("--keep", default=None, metavar="DIR",
                     help="keep the run directories (logs, tracks, recordings) under DIR")
+    ap.add_argument("--trace", action="store_true",
+                    help="planners and vehicles log at INFO, and each edit's latency is split "
+                    "into its stages (benchmarks/edit_trace.py: edit_stages in the result)")
+    ap.add_argument("--edit-target", choices=["any", "moving"], default="any",
+                    help="which UAVs the edits cut: every fifth of all (any, as before Dec "
+                    "2026's session 9), or every fifth of those with a leg ahead longer than "
+                    "100 m (moving: no square dropped on a UAV parked on its pad)")
+    ap.add_argument("--agent-nice", type=int, default=None, metavar="K",
+                    help="the agents' niceness increment (FleetRun's agent_nice; default "
+                    "FleetRun's)")
+    ap.add_argument("--router-tx-threads", type=int, default=None, metavar="N",
+                    help="the router's Zenoh transmit threads (fleet router --tx-threads; "
+                    "default Zenoh's, 1)")
     args = ap.parse_args()
     modes = {"secure": [True], "insecure": [False], "both": [False, True]}[args.security]
     results = []
@@ -287,7 +364,8 @@ def main() -> None:
                     for fork in {"on": [True], "off": [False], "both": [False, True]}[
                             args.fork_agents]:
                         res = run(n, args.duration_s, Path(args.keep or tmp), secure, sep,
-                                  fork)
+                                  fork, args.trace, args.edit_target, args.agent_nice,
+                                  args.router_tx_threads)
                         results.append(res)
                         print(json.dumps(res), flush=True)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

@@ -12,11 +12,12 @@ its own lease). Publishes
 path). Answers ``uav/<id>/planner_status``; holds the
 liveliness token ``alive/planner/<id>``.
 
-One worker thread handles every input in arrival order and does nothing between inputs (it
+One worker thread handles its inputs in batches and does nothing between inputs (it
 blocks on its :class:`~fleet.contract.inbox.Inbox`; the only timed duty, a plan deferred while
 waiting for the UAV's first telemetry, sets the wait's timeout). Map states that queue up while
 a plan is being computed are coalesced (the latest wins; telemetry and missions are applied
-first), so a burst of edits costs one repair.
+first), so a burst of edits costs one repair; the map goes before the batch's intents, whose
+re-plans are coalesced into one after the last of them (``_step``, issue 17).
 
 Telemetry does not wake the worker (issue 17: at 5 Hz it was most of an idle planner's work):
 its samples wait in a ring on the bus side (:data:`TELEMETRY_RING`, no Python callback), and
@@ -32,6 +33,7 @@ handles its batch, in order: the same samples as when each one woke it, or newer
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -74,6 +76,12 @@ TELEMETRY_POLL_S = 0.1
 #: wake-ups than the samples themselves made before.
 BLIND_POLL_S = 0.2
 DEFAULT_MINIMA = wire.SeparationMinima()
+#: At most this many map states' arrival stamps wait for the worker (it pops them as it handles
+#: them; a bound so a stalled worker cannot grow the dict)
+MAP_HEARD_KEPT = 1024
+#: The edit trace's logger: one INFO line per map state handled (``--log-level INFO``), with the
+#: monotonic stamps of its stages, what its batch held and the repair's CPU time
+trace_log = logging.getLogger("agents.planner.trace")
 
 
 class PlannerNode:
@@ -112,6 +120,11 @@ class PlannerNode:
         self.telemetry_drain_s = telemetry_drain_s
         self._telemetry: zenoh.Subscriber[zenoh.Handler[zenoh.Sample]] | None = None
         self._maps: MapSubscriber | None = None
+        #: map revision -> monotonic time the map subscriber handed it over (its thread),
+        #: popped by the worker when it handles that state (the edit trace, see ``_step``)
+        self._map_heard: dict[int, float] = {}
+        #: an intent of the batch being handled conflicts: one re-plan after its last intent
+        self._replan_asked = False
 
     def _key(self, topic: str) -> str:
         return keys.uav(self.fleet, self.uav_id, topic)
@@ -144,7 +157,7 @@ class PlannerNode:
         # the map heartbeat also tells the map subscriber the service's revision: it catches a
         # lost map change with it, instead of the change stream's own heartbeats (2 Hz more)
         maps = self._maps = MapSubscriber(session, self.fleet, changes_heartbeat=False,
-                                          on_update=lambda st, _c: put(("map", st)))
+                                          on_update=self._hear_map)
         # off the worker, which stays idle, and on Zenoh's own thread (not indirect: no Python
         # thread woken twice a second to hand it over; the callback is short: a parse, the
         # lease lock's O(1) sections, a queue put)
@@ -165,6 +178,12 @@ class PlannerNode:
                 for d in (*declared, token, status_q, heartbeat_sub, telemetry_sub, mission_sub,
                           publisher):
                     d.undeclare()  # type: ignore[attr-defined]
+
+    def _hear_map(self, state: MapState, _change: object) -> None:
+        """The map subscriber's update (its own thread): stamped, then queued."""
+        if len(self._map_heard) < MAP_HEARD_KEPT:
+            self._map_heard[state.revision] = time.monotonic()
+        self._inbox.put(("map", state))
 
     def _on_heartbeat(self, raw: bytes) -> None:
         with self._lease_lock:
@@ -193,51 +212,102 @@ class PlannerNode:
 
     def _step(self, batch: list[tuple[str, object]], publisher: ext.AdvancedPublisher) -> None:
         """One batch of inputs (none: a timed duty): the telemetry that came first, then the
-        batch, map states coalesced."""
-        self._drain_telemetry(publisher)
+        batch's missions and status queries, then its map states (coalesced: the latest),
+        then its intents, their re-plans coalesced: one at the end if any asked for it.
+
+        The map goes before the intents (issue 17: at 50 UAVs a change waited behind up to 166
+        intents and the re-plans they made, seconds): the repaired path is deconflicted
+        against the intents held so far and published at once; the intents queued with it are
+        then all checked, and any conflict they bring is resolved by the one re-plan after
+        them (the same re-plan each would have asked for, made from every intent at once)."""
+        taken = time.monotonic()
+        drained = self._drain_telemetry(publisher)
         maps = [payload for what, payload in batch if what == "map"]
         for what, payload in batch:
-            if what != "map":
+            if what not in ("map", "intent"):
                 self._handle(what, payload, publisher)
         if maps:
-            self._handle("map", maps[-1], publisher)
+            self._handle_map(maps, batch, taken, drained, publisher)
+        self._replan_asked = False
+        for what, payload in batch:
+            if what == "intent":
+                self._handle(what, payload, publisher)
+        if self._replan_asked:
+            self._replan_asked = False
+            self._handle("replan", None, publisher)
         self._handle("tick", None, publisher)
 
-    def _drain_telemetry(self, publisher: ext.AdvancedPublisher) -> None:
+    def _handle_map(self, maps: list[object], batch: list[tuple[str, object]], taken: float,
+                    drained: int, publisher: ext.AdvancedPublisher) -> None:
+        """The batch's latest map state, traced: when each coalesced state was heard, when its
+        handling started, the repair finished and the path was published, what the batch held
+        and the CPU time of the repair and of the deconfliction + put."""
+        latest = maps[-1]
+        assert isinstance(latest, MapState)
+        heard = [(s.revision, self._map_heard.pop(s.revision, math.nan)) for s in maps
+                 if isinstance(s, MapState)]
+        marks: list[float] = []
+        start, cpu0 = time.monotonic(), time.thread_time()
+        path = self._handle("map", latest, publisher, marks)
+        if not trace_log.isEnabledFor(logging.INFO):
+            return
+        end, cpu1 = time.monotonic(), time.thread_time()
+        repaired, cpu_r = marks if marks else (end, cpu1)
+        ahead = [what for what, _ in batch]
+        trace_log.info(
+            "map %d trace: heard %s; taken %.4f start %.4f repaired %.4f published %.4f; "
+            "batch: %d telemetry, %d intents, %d missions, %d other, %d maps; "
+            "repair %.2f ms CPU, deconfliction+put %.2f ms CPU; path %s",
+            latest.revision, ",".join(f"{r}@{t:.4f}" for r, t in heard), taken, start,
+            repaired, end, drained, ahead.count("intent"), ahead.count("mission"),
+            len(ahead) - ahead.count("intent") - ahead.count("mission") - len(maps), len(maps),
+            1e3 * (cpu_r - cpu0), 1e3 * (cpu1 - cpu_r),
+            "-" if path is None else path.path_revision)
+
+    def _drain_telemetry(self, publisher: ext.AdvancedPublisher) -> int:
         """Apply every telemetry sample in the ring, oldest first (at most a ring's worth, so
-        a flood cannot hold the worker)."""
+        a flood cannot hold the worker); how many."""
         ring = self._telemetry
         if ring is None:
-            return
-        for _ in range(TELEMETRY_RING):
+            return 0
+        for n in range(TELEMETRY_RING):
             try:
                 sample = ring.try_recv()
             except Exception as error:  # the subscriber gone (stopping): nothing to apply
                 self.rejections.failed("telemetry ring", "telemetry", error)
-                return
+                return n
             if sample is None:
-                return
+                return n
             self._handle("telemetry", (str(sample.key_expr), sample.payload.to_bytes()),
                          publisher)
+        return TELEMETRY_RING
 
-    def _handle(self, what: str, payload: object, publisher: ext.AdvancedPublisher) -> None:
-        """One input; the one guard: whatever it raises is a logged, counted rejection."""
+    def _handle(self, what: str, payload: object, publisher: ext.AdvancedPublisher,
+                marks: list[float] | None = None) -> wire.Path | None:
+        """One input; the one guard: whatever it raises is a logged, counted rejection. The
+        path it published, if any; ``marks`` gets the monotonic time and the thread's CPU time
+        between the input's handling and the publication."""
         sender = payload[0] if isinstance(payload, tuple) else what
         try:
             path = self._apply(what, payload)
         except Exception as error:  # a bug or an input nobody foresaw: drop it, keep serving
             self.rejections.failed(str(sender), what, error)
-            return
+            return None
+        if marks is not None:
+            marks.extend((time.monotonic(), time.thread_time()))
         try:  # deconfliction and the puts: a failure there must not end the planner either
-            self._publish(path, publisher)
+            return self._publish(path, publisher)
         except Exception as error:
             self.rejections.failed(str(sender), f"{what} (publishing its path)", error)
+            return None
 
     def _apply(self, what: str, payload: object) -> wire.Path | None:
         core, area = self.core, self.area
         assert core is not None and area is not None
         if what == "tick":
             return core.tick()
+        if what == "replan":  # asked for by the batch's intents (see ``_step``)
+            return core.replan("separation")
         if what == "map":
             assert isinstance(payload, MapState)
             with self._lease_lock:
@@ -315,11 +385,13 @@ class PlannerNode:
         held = self.separation.others.get(intent.uav_id)
         if held is not None and held[0] is intent:
             self._kept_intents[sender] = raw  # kept: its exact bytes again need no parsing
-        if replan and self.core is not None:
-            return self.core.replan("separation")
+        if replan:  # made once, after the batch's last intent (``_step``)
+            self._replan_asked = True
         return None
 
-    def _publish(self, path: wire.Path | None, publisher: ext.AdvancedPublisher) -> None:
+    def _publish(self, path: wire.Path | None,
+                 publisher: ext.AdvancedPublisher) -> wire.Path | None:
+        """Deconflict ``path`` (if any) and publish it with its intent; the path published."""
         if path is not None:
             intent = None
             core = self.core
@@ -342,6 +414,7 @@ class PlannerNode:
                      path.path_revision, path.map_revision,
                      "full plan" if info.full_plan else "repair", len(path.legs),
                      len(info.recomputed), info.compute_ms)
+        return path
 
 
 def intent_declarations(session: zenoh.Session, fleet: str, uav_id: str,
