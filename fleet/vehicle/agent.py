@@ -30,8 +30,9 @@ fast conformance tests; the control logic below talks only to that interface):
   reports a DO_ item as current), read it back, confirm the current item (bounded: a few
   MISSION_SET_CURRENT, then the upload is redone), and start the mission again if the
   vehicle was holding. No landing, no return. A path arriving during the takeoff waits for it;
-- **hold first**: a map change that makes the leg being flown enter a zone stops the vehicle
-  at once (reposition where it is), before the repaired path is there; it resumes on it;
+- **hold first**: a map change that makes the leg being flown enter a zone runs the hold rule
+  at once (before any window or fence upload): a reposition to the hold point before the zone
+  once it is due, where it is only within the braking distance; it resumes on the repair;
 - **hold rule** (``plan.decide_hold``): before a known active zone the route enters, reposition
   to the hold point (``DO_REPOSITION``: PX4 holds there); resume when a new path arrives or the
   zone is gone;
@@ -160,6 +161,12 @@ CURRENT_ON_UPLOAD_S = 0.15
 #: most 2 m here) and slower than this, the vehicle says it waits for separation
 SEPARATION_HOLD_AT_M = 3.0
 SEPARATION_HOLD_SPEED_M_S = 1.0
+#: a vehicle in the HOLDING phase is reported ``HOLDING`` only once it stands: slower than this
+#: horizontally (PX4's hover wanders by a few cm/s; a driver whose motion is exact declares its
+#: own ``still_m_s``, the kinematic sim's 0: standing means a speed of 0). Braking toward the
+#: hold point it is still en route (with its ``hold_reason``): a HOLDING with a speed would be
+#: a lie about the vehicle
+STILL_M_S = 0.5
 #: the control loop sleeps until its next event: an input, a driver state change (mission
 #: progress, mode, armed, in air, connected: ``_on_sample``) or a deadline (lease expiry, a zone's
 #: validity, a hold's end, the hold rule's due time, the fence period); at most this long (a
@@ -173,6 +180,12 @@ SUPERVISE_EVERY_S = 1.0
 MIN_SLEEP_S = 0.005
 #: the version of what the agent asks a ``KeepsAgentState`` driver to keep across a restart
 AGENT_STATE_VERSION = 1
+#: a restarted agent publishes the progress its driver kept (targets reached, the mission
+#: complete) again this long after the bus is up, with this detail (at-least-once: a kill can
+#: lose an event that was put but not yet sent; consumers keep targets done as sets, so a
+#: repeat changes nothing; the sim node's rule and string)
+REPLAY_AFTER_S = 1.0
+REPLAYED = "replayed after a restart"
 
 
 def emit(event: str, **fields: Any) -> None:
@@ -265,6 +278,11 @@ class VehicleAgent:
         self._pending_hold: VertexHold | None = None
         self._kept: tuple[Any, ...] | None = None  # what the driver last kept for us
         self._restored: wire.Path | None = None  # the path the driver gave back (``_restore``)
+        #: progress to publish again after a restart (``_restore``): its targets done (and its
+        #: mission complete), at ``_replay_at`` (monotonic), if its mission is still the one
+        self._replay: list[tuple[str, str | None]] = []
+        self._replay_mission: str | None = None
+        self._replay_at = math.inf
         # the event-driven loop: the driver state it last woke for, the hold rule's next due
         # time and what it read then (``_supervise``), and the count of wake-ups (a bench's)
         self._sample_key: tuple[Any, ...] | None = None
@@ -473,8 +491,20 @@ class VehicleAgent:
         return math.hypot(n, e)
 
     # --- the control loop -----------------------------------------------------------------
+    def _replay_due(self) -> None:
+        """Publish again what the restored state had done (``REPLAYED``), once, when due; not
+        if another mission replaced it meanwhile."""
+        if not self._replay or time.monotonic() < self._replay_at:
+            return
+        replay, self._replay = self._replay, []
+        if self.mission_id != self._replay_mission:
+            return
+        for event, target in replay:
+            self._progress(event, target_id=target, detail=REPLAYED)
+
     async def _control_loop(self, stop: asyncio.Event) -> None:
         while not stop.is_set():
+            self._replay_due()
             self._drain()
             self._validity_tick()
             self._applying = None
@@ -499,6 +529,8 @@ class VehicleAgent:
         if self.phase is Phase.TAKING_OFF or (self._pending is not None
                                               and self._pending_hold is None):
             wake = now + POLL_S
+        if self._replay:
+            wake = min(wake, self._replay_at)
         lease = self.lease.deadline(now)
         if lease is not None:
             wake = min(wake, lease)
@@ -857,6 +889,11 @@ class VehicleAgent:
             return
         self.mission_id = path.mission_id
         self.targets_done = targets
+        self._replay = [("target_reached", t) for t in targets]
+        if self._completed_mission == path.mission_id:
+            self._replay.append(("mission_complete", None))
+        self._replay_mission = path.mission_id
+        self._replay_at = time.monotonic() + REPLAY_AFTER_S
         if self._completed_mission != path.mission_id:
             self._pending, self._pending_since = path, time.monotonic()
             self._restored = path
@@ -919,6 +956,8 @@ class VehicleAgent:
                   Phase.TAKING_OFF: wire.VehicleState.CLIMBING,
                   Phase.HOLDING: wire.VehicleState.HOLDING,
                   Phase.LANDING: wire.VehicleState.LANDING}
+        if phase is Phase.HOLDING and not self._stands():
+            return wire.VehicleState.EN_ROUTE  # braking onto (or flying to) its hold point
         if phase in simple:
             return simple[phase]
         if s.landed_state == "LANDING" or s.flight_mode == "LAND":
@@ -933,9 +972,13 @@ class VehicleAgent:
                         math.dist(pos, self.flat.points[v]) <= self.opt.acceptance_m:
                     return wire.VehicleState.AT_TARGET
         if s.flight_mode == "HOLD" and m is not None and current is not None and \
-                current >= len(m.specs) - 1:
+                current >= len(m.specs) - 1 and self._stands():
             return wire.VehicleState.HOLDING
         return wire.VehicleState.EN_ROUTE
+
+    def _stands(self) -> bool:
+        n, e, _d = self.link.state.velocity_ned
+        return math.hypot(n, e) <= getattr(self.link, "still_m_s", STILL_M_S)
 
     # --- the exact track -----------------------------------------------------------------
     def _track_sample(self) -> None:
@@ -978,8 +1021,10 @@ class VehicleAgent:
 
     async def _hold_first(self) -> None:
         """A map change that makes the leg being flown (here → the next waypoint) enter a
-        zone: stop at once, before the repaired path is there (it resumes the flight), rather
-        than fly on toward the old corner while the repair is uploaded and confirmed."""
+        zone: the hold rule decides at once, before the repaired path is there (it resumes the
+        flight), rather than after a window upload toward the old corner. It holds where the
+        rule says (before the zone, once due), not where the vehicle is: the tests'
+        ``test_holds_before_a_zone_while_the_planner_is_paused_then_resumes``."""
         if self._zones_checked == self._zones_version:
             return
         self._zones_checked = self._zones_version
@@ -994,9 +1039,12 @@ class VehicleAgent:
         zones = self._zones_at(path.altitude_m)
         if segment_clear(pos, ahead[0], zones):
             return
-        hit = [z.id for z in zones if not segment_clear(pos, ahead[0], [z])]
-        await self._hold(pos, f"map revision {self._map_revision}: zone {', '.join(hit)} "
-                         "across the leg being flown (hold first)")
+        # the hold rule now (before any window or fence upload): it holds at the hold point
+        # before the zone once that is due (its look-ahead covers a repair's upload and
+        # confirmation), "where it is" only when that point is within the braking distance;
+        # never hundreds of metres early while the repair may be on its way
+        self._supervised = None
+        await self._supervise()
 
     async def _lease_rule(self) -> bool:
         """The lost-link rule (``fleet.vehicle.rules.LeaseHold``): True while the vehicle

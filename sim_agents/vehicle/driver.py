@@ -113,6 +113,7 @@ class KinematicDriver(InProcessAutopilot):
         super().__init__(home, ground_amsl_m=ground_amsl_m, time_scale=time_scale)
         self.limits = limits or Limits()
         self.hold_decel_m_s2 = self.limits.max_accel_m_s2  # what the agent's hold counts on
+        self.still_m_s = 0.0  # its motion is exact: it stands when its speed is 0
         self.max_items = max_items
         self.speed_m_s = 0.0  # along ``heading``
         self.heading: XY = (1.0, 0.0)
