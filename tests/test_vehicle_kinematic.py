@@ -5,6 +5,7 @@ the sim's own kinematics, exactly along the route, the same whatever the step le
 from __future__ import annotations
 
 import asyncio
+import copy
 import json
 import math
 from collections.abc import Coroutine
@@ -27,7 +28,7 @@ from sim_agents.vehicle import driver as driver_module
 from sim_agents.vehicle.driver import KinematicDriver
 from sim_agents.vehicle.kinematics import Limits
 from tests.test_architecture import defined_names, imported_modules
-from tests.test_vehicle_fake import FRAME, HOME, ROUTE, item
+from tests.test_vehicle_fake import FRAME, HOME, ROUTE, item, until
 
 LIMITS = Limits(max_speed_m_s=15.0, max_accel_m_s2=4.0, climb_rate_m_s=3.0)
 
@@ -477,3 +478,79 @@ def test_it_reports_landing_while_it_descends_for_the_missions_land_with_its_twi
     assert "IN_AIR" in seen and "LANDING" in seen
     assert seen.index("LANDING") > seen.index("IN_AIR")
     assert seen[-1] == "ON_GROUND"
+
+
+def _flight_key(d: KinematicDriver) -> tuple[Any, ...]:
+    """What the agent reads of the flight besides the position: mission item, mode, arming,
+    a hover in progress, braking (and coming to a stop: ``moving`` in the test)."""
+    return (d.current, d.mode, d.armed, d._hover_left is None, d._braking)
+
+
+def test_the_next_event_is_exactly_when_the_flight_changes() -> None:
+    """``next_event_s`` (what the flight loop sleeps until, issue 11): nothing the agent reads
+    changes before it, and something does at it (the climb done, a hover begun and over, a
+    waypoint passed, a stop, the landing; a hold's braking and its point) — stepping from
+    event to event flies the whole mission."""
+    route = [*ROUTE[:2], item(CMD_NAV_WAYPOINT, (40.0, 0.0), param1=2.0),
+             item(CMD_NAV_WAYPOINT, (400.0, 0.0)), *ROUTE[3:]]
+    d = flying(route)
+    changes, held = 0, False
+    for _ in range(200):
+        if not held and d.current == 3 and d._hover_left is None:  # on the long leg:
+            d.step(8.0)  # at cruise speed, then a hold behind it: it brakes, flies back
+            assert d.speed_m_s == 15.0
+            lon, lat = FRAME.to_wgs84(d.xy[0] - 30.0, 0.0)
+            run(d.goto(lat, lon, d.alt_m))
+            held = True
+        due = d.next_event_s()
+        if due is None:
+            if held and d.armed and d.mode == "HOLD":
+                assert math.dist(d.xy, d.hold_xy or (math.inf, 0.0)) < 1e-9
+                run(d.start_mission())  # on with the mission from the hold point
+                continue
+            break
+        before, moving = _flight_key(d), d.speed_m_s > 0.0
+        if due > 1e-3:
+            probe = copy.deepcopy(d)
+            probe.step(due - 1e-3)
+            assert _flight_key(probe) == before, due  # not before it
+            assert probe.speed_m_s > 0.0 or not moving, due  # not stopped before it either
+        d.step(due + 1e-9)
+        if due > 1e-3:
+            assert _flight_key(d) != before or (moving and d.speed_m_s == 0.0), due  # at it
+            changes += 1
+    assert held and not d.armed and d.alt_m == 0.0 and d.next_event_s() is None
+    assert changes >= 8  # climb, hover start/end, brake, hold point, waypoints, landing
+    assert math.dist(d.xy, waypoints(d)[-1]) < 1e-9
+
+
+def test_the_flight_loop_sleeps_until_its_next_event_and_a_read_brings_it_up_to_now(
+        ) -> None:
+    """Cruising on a long leg the loop steps about once a second, not at a fixed 20 Hz (the
+    idle CPU); ``refresh`` (the agent's telemetry and control loop call it before reading)
+    flies it up to now; the twin: a waypoint passed wakes the loop at once."""
+    async def main() -> None:
+        d = KinematicDriver(HOME, limits=LIMITS, time_scale=10.0)
+        steps: list[float] = []
+        flown = d.step
+        d.step = lambda dt: (steps.append(dt), flown(dt))[-1]  # type: ignore[method-assign]
+        await d.open(1.0)
+        await d.upload_mission([*ROUTE[:2], item(CMD_NAV_WAYPOINT, (30.0, 0.0)),
+                                item(CMD_NAV_WAYPOINT, (3000.0, 0.0)), *ROUTE[3:]], 0)
+        await d.arm()
+        await d.start_mission()
+        await until(lambda: d.current == 3, 10.0)  # the climb and the first waypoint: events
+        assert d.state.mission_current == 3  # published at the event, nobody read it
+        await asyncio.sleep(0.3)
+        n, x = len(steps), d.xy[0]
+        await asyncio.sleep(2.0)
+        assert len(steps) - n <= 3, steps[n:]  # about once a second (at 20 Hz: 40)
+        x_read = d.xy[0]
+        d.refresh()
+        assert d.xy[0] > x_read > x  # up to now on a read
+        lon0 = d.state.lon_deg
+        await asyncio.sleep(0.05)
+        d.refresh()
+        assert d.state.lon_deg > lon0  # the state stream too
+        await d.close()
+    run(main())

@@ -568,7 +568,15 @@ class VehicleAgent:
                 self._streams_told[name] = count
                 emit("stream", name=name, restarts=count, error=s.stream_errors.get(name, ""))
 
+    def _refresh(self) -> None:
+        """A driver that computes its state on demand (the kinematic sim's ``refresh``: it
+        steps from event to event) brings it up to now before it is read."""
+        refresh = getattr(self.link, "refresh", None)
+        if refresh is not None:
+            refresh()
+
     async def _control_step(self) -> None:
+        self._refresh()
         connected = self.link.state.connected
         was_connected = self.link_machine.state in (LinkPhase.UP, LinkPhase.RESYNC_DUE)
         if connected != was_connected:
@@ -1284,6 +1292,7 @@ class VehicleAgent:
         log.info("progress: %s %s %s", event, target_id or "", detail)
 
     def telemetry(self) -> wire.Telemetry | None:
+        self._refresh()
         s = self.link.state
         if not s.position_seen:
             return None

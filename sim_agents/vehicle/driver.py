@@ -26,8 +26,12 @@ it already with room to brake, it brakes onto it; otherwise it first brakes alon
 heading (standing still after ``v² / 2a``), then flies to the point and stops on it.
 :meth:`KinematicDriver.land` brakes likewise, then descends where it is.
 
-Progress (``mission_current``) is reported on every change and once a second; the state
-stream is published every tick (``inprocess.STEP_S`` wall seconds). ``max_items`` declares how many
+Progress (``mission_current``) is reported on every change and once a second. The flight is
+stepped from event to event (:meth:`KinematicDriver.next_event_s`: a waypoint reached, a hover
+over, a stop, a climb or descent done; at least every ``IDLE_TICK_S``), not on a fixed tick:
+between events the motion is analytic, and whoever reads the state in between (the agent's
+telemetry and control loop, every command) first brings it up to now
+(:meth:`KinematicDriver.refresh`, which publishes the state stream). ``max_items`` declares how many
 mission items it takes (a longer upload is rejected as too many: the agent then uploads in
 windows); ``None``: any number. It has no link fault switches (the fake,
 ``fleet.vehicle.fake.FakeDriver``, has them; ``crash`` is the process's
@@ -56,6 +60,7 @@ vehicle starts at ``home``, on the ground.
 
 from __future__ import annotations
 
+import asyncio
 import dataclasses
 import json
 import logging
@@ -76,7 +81,7 @@ from fleet.vehicle.driver import (
     UploadRejected,
 )
 from fleet.vehicle.fault_injection import CrashAfter
-from fleet.vehicle.inprocess import InProcessAutopilot
+from fleet.vehicle.inprocess import PROGRESS_EVERY_S, STEP_S, InProcessAutopilot
 from fleet.vehicle.statefile import write_atomic
 from sim_agents.vehicle.kinematics import Limits, advance, time_to, vertical
 
@@ -97,6 +102,11 @@ _MAX_EXACT = 100_000
 STATE_FILE_VERSION = 1
 #: while it moves or hovers, the state file is rewritten at least this often (wall seconds)
 STATE_EVERY_S = 1.0
+#: the longest the flight loop sleeps between two events (the agent refreshes the state
+#: whenever it reads it: :meth:`KinematicDriver.refresh`); progress goes out once a second
+IDLE_TICK_S = PROGRESS_EVERY_S
+#: the shortest: an event due at once (a zero-time change) is taken by the next step
+MIN_TICK_S = 0.001
 
 
 class KinematicDriver(InProcessAutopilot):
@@ -120,6 +130,7 @@ class KinematicDriver(InProcessAutopilot):
         self.vz_m_s = 0.0
         self.cruise_m_s = self.limits.max_speed_m_s  # the mission's speed (DO_CHANGE_SPEED)
         self._braking = False  # HOLD / LAND: standing still along the heading first
+        self._stepped_at: float | None = None  # the flight stepped up to (monotonic, ``_run``)
         #: turn points not taken yet (local x, y, altitude), see :meth:`take_turn_points`
         self.turns: deque[tuple[float, float, float]] = deque(maxlen=_MAX_TURNS)
         #: (lat, lon in 1e-7 degrees) -> the exact (lon, lat) of a path point (know_exact)
@@ -143,7 +154,94 @@ class KinematicDriver(InProcessAutopilot):
         if state_file is not None and state_file.exists():
             self._restore(state_file)
 
+    # --- the flight loop: from event to event -------------------------------------------
+    async def _run(self) -> None:
+        """Step when the next event is due (``next_event_s``: a waypoint reached, a hover
+        over, a stop, a climb or descent done, the injected crash), at least every
+        ``IDLE_TICK_S``; whoever reads the state in between (the agent's telemetry and
+        control loop) refreshes it first. Between events the motion is one exact profile,
+        so the track does not depend on when it is stepped."""
+        self._stepped_at = time.monotonic()
+        self._publish()
+        while True:
+            await asyncio.sleep(self._sleep_s())
+            self.refresh()
+
+    def refresh(self) -> None:
+        """Fly up to now (wall time elapsed × ``time_scale``), then publish the state (the
+        agent's ``on_position``); a no-op within a microsecond of the previous one."""
+        if self._stepped_at is None:
+            return  # not flying yet (``open``)
+        now = time.monotonic()
+        dt = now - self._stepped_at
+        if dt < 1e-6:
+            return
+        self._stepped_at = now
+        self.step(dt * self.time_scale)
+        if now - self._progress_at >= PROGRESS_EVERY_S and self.items:
+            self._send_progress()
+        self._publish()
+
+    def _sleep_s(self) -> float:
+        wake = IDLE_TICK_S
+        due = self.next_event_s()
+        if due is not None:
+            wake = min(wake, due / self.time_scale)
+        if self.crash is not None:
+            deadline = self.crash.deadline()
+            if deadline is not None:
+                wake = min(wake, deadline - time.monotonic())
+            elif self.crash.limit_s is not None and self.armed:
+                wake = min(wake, STEP_S)  # its clock starts once in the air
+        if self.state_file is not None and (self.speed_m_s > 0.0 or self.vz_m_s != 0.0):
+            wake = min(wake, STATE_EVERY_S)
+        return max(wake, MIN_TICK_S)
+
+    def next_event_s(self) -> float | None:
+        """Simulated seconds until the flight's next event (see :meth:`_run`); None: none
+        until a command."""
+        a, rate = self.limits.max_accel_m_s2, self.limits.climb_rate_m_s
+        if self.mode == "HOLD" or self.mode == "LAND":
+            if self._braking:
+                return self.speed_m_s / a
+            if self.mode == "LAND":
+                return max(self.alt_m, 0.0) / rate if self.alt_m > 0.0 else None
+            if self.hold_xy is None:
+                return None
+            d = math.dist(self.xy, self.hold_xy)
+            if d <= _EPS_M:
+                return None
+            return time_to(self.speed_m_s, d, d, self._v_max(), a)
+        if self.mode != "MISSION" or not self.armed:
+            return None
+        i = self.current
+        while i < len(self.items) and self.items[i].command == CMD_DO_CHANGE_SPEED:
+            i += 1
+        if i != self.current or i >= len(self.items):
+            return 0.0
+        item = self.items[i]
+        if item.command == CMD_NAV_TAKEOFF:
+            return abs(item.z - self.alt_m) / rate
+        if item.command == CMD_NAV_WAYPOINT and self._hover_left is not None:
+            return max(self._hover_left, 0.0)
+        if item.command in (CMD_NAV_WAYPOINT, CMD_NAV_LAND):
+            point = self._item_xy(item)
+            d = math.dist(self.xy, point)
+            if d <= _EPS_M:
+                if item.command == CMD_NAV_LAND:
+                    return max(self.alt_m, 0.0) / rate if self.alt_m > 0.0 else 0.0
+                return 0.0
+            stop = self._is_stop(i)
+            stop_m = d if stop else max(self._stop_m(), d)
+            return time_to(self.speed_m_s, stop_m, d, self._v_max(), a)
+        return 0.0
+
     # --- the hooks of InProcessAutopilot --------------------------------------------------
+    def _command(self, name: str, detail: str = "") -> None:
+        """A command acts on the vehicle as it is now: flown up to now first."""
+        self.refresh()
+        super()._command(name, detail)
+
     async def _check_upload(self, specs: Sequence[RouteItem]) -> None:
         if self.max_items is not None and len(specs) > self.max_items:
             raise UploadRejected(f"mission upload: {len(specs)} items, it takes "
