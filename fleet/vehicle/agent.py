@@ -283,6 +283,8 @@ class VehicleAgent:
         self._replay: list[tuple[str, str | None]] = []
         self._replay_mission: str | None = None
         self._replay_at = math.inf
+        #: the point of the reposition it holds at (``_hold``; None: none, or a mission cut)
+        self._held_at: tuple[float, float] | None = None
         # the event-driven loop: the driver state it last woke for, the hold rule's next due
         # time and what it read then (``_supervise``), and the count of wake-ups (a bench's)
         self._sample_key: tuple[Any, ...] | None = None
@@ -1029,15 +1031,24 @@ class VehicleAgent:
 
     async def _hold_first(self) -> None:
         """A map change that makes the leg being flown (here → the next waypoint) enter a
-        zone: the hold rule decides at once, before the repaired path is there (it resumes the
-        flight), rather than after a window upload toward the old corner. It holds where the
-        rule says (before the zone, once due), not where the vehicle is: the tests'
-        ``test_holds_before_a_zone_while_the_planner_is_paused_then_resumes``."""
+        zone: hold at once, before the repaired path is there (it resumes the flight), so the
+        vehicle is held while the repair is uploaded and confirmed rather than flying on
+        toward the old corner. It holds at the hold rule's point (``decide_hold``: just before
+        the zone; where it is only when that is within the braking distance), commanded now
+        (a reposition on the leg being flown): never hundreds of metres early while the
+        repair may be on its way. Flying to such a hold point, a new zone across the rest of
+        the way moves the hold point back the same way."""
         if self._zones_checked == self._zones_version:
             return
         self._zones_checked = self._zones_version
         path, pos = self.path, self.position_xy()
-        if self.phase is not Phase.FLYING or path is None or pos is None:
+        if path is None or pos is None:
+            return
+        if self.phase is Phase.HOLDING:
+            target = self._held_at
+        elif self.phase is Phase.FLYING:
+            target = None
+        else:
             return
         if self._pending is not None and self._pending.map_revision >= self._map_revision:
             return  # the repair is already here: it is flown next
@@ -1045,14 +1056,23 @@ class VehicleAgent:
         if not ahead:
             return
         zones = self._zones_at(path.altitude_m)
-        if segment_clear(pos, ahead[0], zones):
+        if self.phase is Phase.HOLDING:
+            if target is None or segment_clear(pos, target, zones):
+                return  # held by a mission cut, or the way to the hold point is clear
+            ahead = [target]
+        elif segment_clear(pos, ahead[0], zones):
             return
-        # the hold rule now (before any window or fence upload): it holds at the hold point
-        # before the zone once that is due (its look-ahead covers a repair's upload and
-        # confirmation), "where it is" only when that point is within the braking distance;
-        # never hundreds of metres early while the repair may be on its way
-        self._supervised = None
-        await self._supervise()
+        prev = self._prev_hold[1] if self._prev_hold is not None \
+            and self._prev_hold[0] == path.path_revision else None
+        d = pl.decide_hold(pos, ahead, zones, path.map_revision >= self._map_revision,
+                           self._speed(), self.link.hold_decel_m_s2, prev)
+        if d.hold_at is None:
+            return
+        self._prev_hold = (path.path_revision, d.hold_at)
+        hit = [z.id for z in zones if not segment_clear(pos, ahead[0], [z])]
+        reason = d.reason or f"zone {', '.join(hit)} across the leg being flown"
+        await self._hold(d.hold_at, f"map revision {self._map_revision}: {reason} "
+                         "(hold first)")
 
     async def _lease_rule(self) -> bool:
         """The lost-link rule (``fleet.vehicle.rules.LeaseHold``): True while the vehicle
@@ -1214,6 +1234,7 @@ class VehicleAgent:
         if self.link.state.flight_mode != "MISSION":
             await self.link.start_mission()
         self._hold_reason = d.reason
+        self._held_at = None  # held by the mission's end, not a reposition
         self.machine.fire(Event.HOLD, d.reason)
         self._progress("holding", detail=d.reason[:512])
         lon, lat = self._to_wgs84(*d.hold_at)
@@ -1229,6 +1250,7 @@ class VehicleAgent:
         assert self.frame is not None
         lon, lat = self.frame.to_wgs84(*xy)
         await self.link.goto(lat, lon, self.link.state.abs_alt_m)
+        self._held_at = xy
         self._hold_reason = reason
         self.machine.fire(Event.HOLD, reason)
         self._progress("holding", detail=reason[:512])
@@ -1237,6 +1259,7 @@ class VehicleAgent:
 
     def _resumed(self, why: str) -> None:
         self.machine.fire(Event.RESUME, why)
+        self._held_at = None
         self._progress("resumed", detail=(self._hold_reason or why)[:512])
         emit("resumed", why=why)
         self._hold_reason = ""
