@@ -127,15 +127,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--baseline", default=None, help="a tree of the baseline code")
     ap.add_argument("--cases", nargs="+", default=None,
-                    help="CODE:DRIVER pairs (CODE new or baseline); default: node on new, "
-                         "kinematic on baseline (if given) and on new")
+                    help="CODE:DRIVER pairs (CODE new or baseline); default: node on "
+                         "baseline (if given: a tree that still has the sim node, e.g. "
+                         "lead9), kinematic on new (this tree has no other driver)")
     ap.add_argument("--runs", type=int, default=2)
     ap.add_argument("--window-s", type=float, default=30.0)
     ap.add_argument("--out", default="out/bench/vehicle_idle.json")
     args = ap.parse_args()
     cases = [tuple(c.split(":", 1)) for c in args.cases] if args.cases else (
-        [("new", "node")] + ([("baseline", "kinematic")] if args.baseline else [])
-        + [("new", "kinematic")])
+        ([("baseline", "node")] if args.baseline else []) + [("new", "kinematic")])
     results: list[dict[str, object]] = []
     with TemporaryDirectory() as tmp:
         endpoint = f"tcp/127.0.0.1:{free_port()}"

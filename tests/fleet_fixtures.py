@@ -8,7 +8,6 @@ progress event with its arrival time (monotonic).
 from __future__ import annotations
 
 import json
-import os
 import select
 import subprocess
 import sys
@@ -119,16 +118,10 @@ def start_planner(processes: Processes, router: Router, fleet: str, uav: str,
                             *router.bus_flags(fleet), "--log-level", "INFO"], log)
 
 
-#: which entry the sim vehicle tests run: ``node`` (the default) or ``kinematic`` (the shared
-#: agent + KinematicDriver), e.g. ``FLEET_TEST_SIM_DRIVER=kinematic pytest tests/test_sim_*``
-SIM_DRIVER = os.environ.get("FLEET_TEST_SIM_DRIVER", "node")
-
-
 def vehicle_argv(router: Router, fleet: str, uav: str, *extra: str) -> list[str]:
-    driver = ["--driver", "kinematic"] if SIM_DRIVER == "kinematic" \
-        and "--driver" not in extra else []
+    """A sim vehicle's command line (the one agent flying the kinematic driver)."""
     return [sys.executable, "-m", "sim_agents.vehicle", "--uav", uav, *router.bus_flags(fleet),
-            "--log-level", "INFO", *driver, *extra]
+            "--log-level", "INFO", *extra]
 
 
 def read_until(proc: subprocess.Popen[bytes], stream: IO[bytes], timeout_s: float,
@@ -179,19 +172,17 @@ def ready_line(buf: bytes) -> bytes | None:
 
 
 def wait_ready_line(proc: subprocess.Popen[bytes], timeout_s: float) -> dict[str, object]:
-    """The process's first stdout line, parsed (it must be the ready event; with
-    ``FLEET_TEST_SIM_DRIVER=kinematic``, the first ready line)."""
+    """The vehicle's first ready line on stdout, parsed; then its stdout is drained (its agent
+    goes on printing events: read, so it never blocks on a full pipe)."""
     assert proc.stdout is not None
-    found = ready_line if SIM_DRIVER == "kinematic" else first_line
-    line = read_until(proc, proc.stdout, timeout_s, found)
+    line = read_until(proc, proc.stdout, timeout_s, ready_line)
     if line is None:
         raise AssertionError(f"no ready line within {timeout_s} s (exit {proc.poll()})")
     ready = json.loads(line)
     assert ready["event"] == "ready"
-    if SIM_DRIVER == "kinematic":  # its agent goes on printing events: read, so it never blocks
-        out = proc.stdout
-        threading.Thread(target=lambda: [None for _ in iter(out.readline, b"")],
-                         daemon=True).start()
+    out = proc.stdout
+    threading.Thread(target=lambda: [None for _ in iter(out.readline, b"")],
+                     daemon=True).start()
     return dict(ready)
 
 

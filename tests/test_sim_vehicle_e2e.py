@@ -16,8 +16,8 @@ from shapely.geometry import LineString, Point
 
 from fleet.contract import messages as wire
 from fleet.services.map_client import MapClient
+from fleet.vehicle.agent import REPLAYED
 from fleet.vehicle.rules import HOLD_BUFFER_M
-from sim_agents.vehicle.node import REPLAYED
 from tests.conftest import MapServiceRunner, Processes, Router, square_zone, wait_until
 from tests.fleet_fixtures import (
     UavBus,

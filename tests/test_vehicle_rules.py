@@ -1,5 +1,5 @@
 """The shared vehicle rules (``fleet.vehicle.rules``), one test group per rule, each refusal
-with its valid twin; and both drivers give the same answer because they call the same rule."""
+with its valid twin; the one vehicle agent calls them for every driver."""
 
 from __future__ import annotations
 
@@ -31,7 +31,6 @@ from fleet.vehicle.rules import (
     zone_intervals,
     zone_view,
 )
-from sim_agents.vehicle.route import join
 from tests.conftest import FRAME, square_zone
 from tests.test_sim_vehicle_unit import ident, make_path
 
@@ -183,19 +182,6 @@ def test_targets_behind_a_far_join_are_taken_as_visited() -> None:
     assert not prefers_first(at_start, {"A"})  # the twin: visited, the second point first
 
 
-def test_both_drivers_join_where_the_rule_says() -> None:
-    """The sim's route and the MAVSDK join vertex are the same rule's answer."""
-    path = make_path([("A", [(0, 0), (100, 0)]), ("B", [(100, 0), (200, 0)]),
-                      (None, [(200, 0), (300, 0)])])
-    flat = flatten(path, ident)
-    for position, zones in (((150.0, 1.0), ()), ((10.0, 3.0), ()),
-                            ((10.0, 3.0), (Zone("z", box(40, -10, 60, 10)),))):
-        k = choose_join(position, flat.points, zones, prefers_first(flat, set()))
-        route = join(position, path, flat, zones, set())
-        assert route is not None and route.joined_at == k
-        assert route.line.points[1] == flat.points[k]
-
-
 # --- the hold rule ----------------------------------------------------------------------------
 
 def test_hold_buffer_is_the_stricter_two_metres() -> None:
@@ -242,15 +228,17 @@ def test_a_zone_left_is_not_entered_again_further_on() -> None:
         is None
 
 
-def test_both_drivers_hold_at_the_same_point() -> None:
+def test_the_agents_hold_point_is_the_rules_arc_length_on_its_route() -> None:
+    """``mission.decide_hold`` (what the agent calls, for every driver) is ``rules.decide`` on
+    the route from the vehicle: the same point."""
     zones = [Zone("z", box(140, -20, 160, 20))]
     ahead = [(100.0, 0.0), (300.0, 0.0)]
-    mavsdk = pl.decide_hold((0.0, 0.0), ahead, zones, path_valid=False)
+    agent = pl.decide_hold((0.0, 0.0), ahead, zones, path_valid=False)
     line = Polyline([(0.0, 0.0), *ahead])
-    sim = decide(zone_intervals(line, zones), zones, (0.0, 0.0), 0.0, 0.0, 4.0, False)
-    assert mavsdk.hold_at is not None and sim.hold_s is not None
-    assert mavsdk.hold_at == line.at(sim.hold_s)
-    assert mavsdk.hold_at == pytest.approx((140.0 - HOLD_BUFFER_M, 0.0), abs=1e-5)
+    rule = decide(zone_intervals(line, zones), zones, (0.0, 0.0), 0.0, 0.0, 4.0, False)
+    assert agent.hold_at is not None and rule.hold_s is not None
+    assert agent.hold_at == line.at(rule.hold_s)
+    assert agent.hold_at == pytest.approx((140.0 - HOLD_BUFFER_M, 0.0), abs=1e-5)
     # and both keep a hold point from creeping forward
     again = pl.decide_hold((60.0, 0.0), ahead, zones, False, speed_m_s=15.0,
                            prev_hold_at=(120.0, 0.0))

@@ -1,12 +1,12 @@
 """``python -m sim_agents.vehicle --uav ID [flags]``: run one simulated UAV.
 
-``--driver node`` (the default) runs the sim's own vehicle node (``node.VehicleNode``);
-``--driver kinematic`` (opt-in) runs the one vehicle agent (``fleet.vehicle.agent``, the MAVSDK
-agent's control logic) flying the sim's kinematics as a driver (``driver.KinematicDriver``);
-without ``--start`` it stands at its first path's first point (as the node does); with
-``--state-file`` the driver persists the vehicle's flight state and a
-restarted vehicle resumes from it (the agent takes over); the fault flags mean the same for
-both (one copy: ``fleet.vehicle.fault_injection``).
+It runs the one vehicle agent (``fleet.vehicle.agent``, the MAVSDK vehicle's control logic)
+flying the sim's kinematics as a driver (``driver.KinematicDriver``): the simulation is a peer
+driver, not a vehicle of its own (issue 11). Without ``--start`` it stands at its first path's
+first point; with ``--state-file`` the driver persists the vehicle's flight state and a
+restarted vehicle resumes from it (the agent takes over); the fault flags are
+``fleet.vehicle.fault_injection``'s. ``--driver kinematic`` is still accepted (the only value:
+scripts of session 8 pass it); the sim's own node (``--driver node``) is gone.
 
 Prints one JSON line ``{"event": "ready", ...}`` on stdout once it serves (it has the fleet's
 origin from the map service and its subscriptions are declared); stops on SIGINT or SIGTERM.
@@ -17,6 +17,7 @@ Exit codes: 0 stopped, 2 bad usage, 3 the bus could not be opened, 70 an injecte
 from __future__ import annotations
 
 import argparse
+import asyncio
 import sys
 import time
 from collections.abc import Sequence
@@ -27,11 +28,8 @@ from fleet.cli.argtypes import fraction, lon_lat, non_negative, positive
 from fleet.cli.service import Service, add_service_arguments, run_service
 from fleet.contract.keys import check_chunk
 from sim_agents.vehicle.kinematics import Limits
-from sim_agents.vehicle.node import Options, VehicleNode
 
-if TYPE_CHECKING:  # the default node is threads and queues: asyncio only for --driver kinematic
-    import asyncio
-
+if TYPE_CHECKING:
     import zenoh
 
     from fleet.contract import messages as wire
@@ -47,11 +45,9 @@ def build_parser() -> argparse.ArgumentParser:
         "progress; independently holds before any active zone it knows of.",
     )
     p.add_argument("--uav", required=True, help="the UAV id (keys uav/<ID>/...)")
-    p.add_argument("--driver", choices=("node", "kinematic"), default="node",
-                   help="node: the sim's own vehicle node (default); kinematic: the shared "
-                   "vehicle agent flying the sim's kinematics as a driver (opt-in; with "
-                   "--state-file a killed kinematic vehicle resumes where it "
-                   "was)")
+    p.add_argument("--driver", choices=("kinematic",), default="kinematic",
+                   help="kinematic (the only one, the default): the shared vehicle agent "
+                   "flying the sim's kinematics as a driver; accepted for compatibility")
     p.add_argument("--start", type=lon_lat, default=None, metavar="LON,LAT",
                    help="where it stands on the ground at start (default: the first path's "
                    "first point)")
@@ -92,25 +88,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def serve(svc: Service) -> int | None:
-    args = svc.args
-    fleet = svc.fleet
-    check_chunk(args.uav)
-    if args.driver == "kinematic":
-        return serve_kinematic(svc)
-    options = Options(
-        start=args.start, rate_hz=args.rate_hz, time_scale=args.time_scale,
-        limits=Limits(args.max_speed_m_s, args.max_accel_m_s2, args.climb_rate_m_s),
-        state_file=args.state_file, track_file=args.track_file,
-        fault_seed=args.fault_seed, fault_drop_telemetry=args.fault_drop_telemetry,
-        fault_delay_s=args.fault_delay_s, fault_crash_after_s=args.fault_crash_after_s,
-        map_lease_s=args.map_lease_s)
-    node = VehicleNode(svc.open_bus(), fleet, args.uav, options)
-    node.serve(svc.stop, lambda: svc.ready(fleet=fleet, uav=args.uav,
-                                           time_scale=args.time_scale, rate_hz=args.rate_hz))
-    return None
-
-
-def serve_kinematic(svc: Service) -> int | None:
     """The shared vehicle agent flying :class:`~sim_agents.vehicle.driver.KinematicDriver`."""
     from fleet.vehicle.agent import Options as AgentOptions
     from fleet.vehicle.fault_injection import CrashAfter
@@ -118,6 +95,7 @@ def serve_kinematic(svc: Service) -> int | None:
 
     args = svc.args
     fleet = svc.fleet
+    check_chunk(args.uav)
     limits = Limits(args.max_speed_m_s, args.max_accel_m_s2, args.climb_rate_m_s)
     options = AgentOptions(connect="kinematic", rate_hz=args.rate_hz, geofence=False,
                            map_lease_s=args.map_lease_s, track_file=args.track_file)
@@ -138,12 +116,10 @@ def serve_kinematic(svc: Service) -> int | None:
 
 def kinematic_agent(args: argparse.Namespace, driver: KinematicDriver) -> type[VehicleAgent]:
     """The agent class for the kinematic entry: without ``--start``, the driver is placed at
-    the first point of the first path the agent takes (the sim node's default); its telemetry
-    passed through ``--fault-drop-telemetry`` / ``--fault-delay-s`` / ``--fault-seed``
-    (``fleet.vehicle.fault_injection.TelemetryFaults``, the sim node's meaning: the status
-    queryable still answers the latest sample at once)."""
-    import asyncio
-
+    the first point of the first path the agent takes; its telemetry passed through
+    ``--fault-drop-telemetry`` / ``--fault-delay-s`` / ``--fault-seed``
+    (``fleet.vehicle.fault_injection.TelemetryFaults``: the status queryable still answers
+    the latest sample at once)."""
     from typing_extensions import override
 
     from fleet.vehicle.agent import VehicleAgent

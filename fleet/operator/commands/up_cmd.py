@@ -90,10 +90,6 @@ def add_fleet_arguments(parser: argparse.ArgumentParser, *, default_scale: float
     parser.add_argument("--vehicle", choices=["sim", "mavsdk"], default="sim",
                         help="sim: simulated vehicles; mavsdk: one PX4 per UAV on UDP "
                         "14540 + i (see docs/px4.md); default sim")
-    parser.add_argument("--sim-driver", choices=["node", "kinematic"], default="node",
-                        help="with --vehicle sim: node, the sim's own vehicle node (default), "
-                        "or kinematic, the shared vehicle agent flying the sim's kinematics "
-                        "(python -m sim_agents.vehicle --driver kinematic; docs/vehicles.md)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.add_argument("--log-json", action="store_true",
                         help="the launcher's log lines on stderr as JSON objects")
@@ -155,9 +151,6 @@ def check_args(args: argparse.Namespace) -> tuple[int, FleetScenario | None]:
     if not args.time_scale > 0:
         print("error: --time-scale must be > 0", file=sys.stderr)
         return EXIT_USAGE, None
-    if getattr(args, "sim_driver", "node") != "node" and args.vehicle != "sim":
-        print("error: --sim-driver is for --vehicle sim", file=sys.stderr)
-        return EXIT_USAGE, None
     try:
         if args.listen is not None:
             listen_address(args.listen)
@@ -178,8 +171,6 @@ def run_fleet(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
     setup_logging(getattr(args, "log_json", False))
     run = FleetRun(scenario, args.run_dir, n_uavs=args.uavs, time_scale=args.time_scale,
                    fleet=fleet, vehicle=args.vehicle,
-                   vehicle_args=("--driver", "kinematic")
-                   if getattr(args, "sim_driver", "node") == "kinematic" else (),
                    coordinator=not getattr(args, "no_coordinator", False),
                    no_restart=tuple(getattr(args, "no_restart", ())), listen=args.listen,
                    secure=not getattr(args, "insecure", False),
