@@ -1,6 +1,5 @@
-"""The fault switches of a simulated vehicle process (``python -m sim_agents.vehicle``), one
-copy for both of its drivers (the sim node, ``sim_agents.vehicle.node``, and the kinematic
-driver under the shared agent, ``sim_agents.vehicle.driver``), with the same meaning:
+"""The fault switches of a simulated vehicle process (``python -m sim_agents.vehicle``: the
+shared vehicle agent flying the kinematic driver, ``sim_agents.vehicle.driver``):
 
 - ``--fault-drop-telemetry F`` / ``--fault-delay-s S`` / ``--fault-seed N``
   (:class:`TelemetryFaults`): drop the fraction F of the telemetry samples (drawn from a

@@ -1,7 +1,8 @@
 """A vehicle's state file, written atomically: the whole text to a temporary name beside it,
 then ``os.replace`` onto the file, so a kill at any instant leaves either the previous state or
-the new one, never a half-written file. One writer for the sim node
-(``sim_agents.vehicle.node``) and the kinematic driver (``sim_agents.vehicle.driver``)."""
+the new one, never a half-written file. Written by the kinematic driver
+(``sim_agents.vehicle.driver``, ``--state-file``); kept in ``fleet.vehicle`` so any driver that
+persists a state (a future one, a fake) writes it the same way."""
 
 from __future__ import annotations
 
