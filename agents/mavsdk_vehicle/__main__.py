@@ -14,15 +14,13 @@ bus, as for every other fleet command.
 from __future__ import annotations
 
 import argparse
-import asyncio
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 
 from fleet.cli.argtypes import positive, sysid
 from fleet.cli.service import Service, add_service_arguments, run_service
 from fleet.contract.errors import UsageError
-from fleet.contract.keys import check_chunk
+from fleet.vehicle.entry import add_vehicle_arguments, serve_agent
 
 DEFAULT_MAVLINK = "udpin://0.0.0.0:14540"
 
@@ -45,13 +43,14 @@ def build_parser() -> argparse.ArgumentParser:
         description="Fly one UAV's planned paths on a PX4 autopilot through MAVSDK: missions, "
         "in-flight repair, hold before known zones, geofence as a second layer.",
     )
-    p.add_argument("--uav", required=True, help="the UAV id (keys uav/<ID>/...)")
+    add_vehicle_arguments(
+        p, rate_help="telemetry rate on the bus (default 5)",
+        track_help="append every position sample and mission item reached as JSON lines, "
+        "local metres: the exact flown track, for tests and plots")
     p.add_argument("--sysid", type=sysid, default=None,
                    help="fly the autopilot with this MAVLink system id (several on one port)")
     p.add_argument("--autopilot-timeout-s", type=positive, default=30.0,
                    help="give up (exit 5) if no autopilot appears within this (default 30)")
-    p.add_argument("--rate-hz", type=positive, default=5.0,
-                   help="telemetry rate on the bus (default 5)")
     p.add_argument("--acceptance-m", type=positive, default=2.0,
                    help="waypoint acceptance radius (default 2)")
     p.add_argument("--no-geofence", action="store_true",
@@ -63,12 +62,6 @@ def build_parser() -> argparse.ArgumentParser:
                    "mission also gets it in windows)")
     p.add_argument("--ground-amsl-m", type=float, default=0.0,
                    help="ground elevation for zones with AMSL limits (default 0)")
-    p.add_argument("--map-lease-s", type=positive, default=None, metavar="S",
-                   help="hold when the latest map has not been heard for S seconds (default: "
-                   "the fleet's lease, announced by the map service; docs/links.md)")
-    p.add_argument("--track-file", type=Path, default=None, metavar="PATH",
-                   help="append every position sample and mission item reached as JSON lines, "
-                   "local metres: the exact flown track, for tests and plots")
     add_service_arguments(p, "WARNING")
     for action in p._actions:
         if action.dest == "connect":
@@ -89,8 +82,6 @@ def serve(svc: Service) -> int | None:
     if len(mavlink) > 1:
         raise UsageError("one autopilot per agent: got --connect " + ", ".join(mavlink))
     args.mavlink = mavlink[0] if mavlink else DEFAULT_MAVLINK
-    fleet = svc.fleet
-    check_chunk(args.uav)
     from agents.mavsdk_vehicle.link import Link  # loads libmavsdk
     from fleet.vehicle.agent import Options, VehicleAgent
 
@@ -101,15 +92,10 @@ def serve(svc: Service) -> int | None:
                       max_mission_items=args.max_mission_items,
                       ground_amsl_m=args.ground_amsl_m, map_lease_s=args.map_lease_s,
                       track_file=args.track_file)
-    session = svc.open_bus()
-
-    async def run(stop: asyncio.Event) -> int:
-        node = VehicleAgent(session, fleet, args.uav, options,
-                                 Link(options.connect, options.sysid))
-        return await node.serve(stop, lambda: svc.ready(
-            fleet=fleet, uav=args.uav, connect=args.mavlink, sysid=args.sysid))
-
-    return svc.run_async(run)
+    return serve_agent(
+        svc, lambda session, fleet, uav: VehicleAgent(session, fleet, uav, options,
+                                                      Link(options.connect, options.sysid)),
+        connect=args.mavlink, sysid=args.sysid)
 
 
 if __name__ == "__main__":

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING
 
 from fleet.cli.argtypes import fraction, lon_lat, non_negative, positive
 from fleet.cli.service import Service, add_service_arguments, run_service
-from fleet.contract.keys import check_chunk
+from fleet.vehicle.entry import add_vehicle_arguments, serve_agent
 from sim_agents.vehicle.kinematics import Limits
 
 if TYPE_CHECKING:
@@ -44,15 +44,16 @@ def build_parser() -> argparse.ArgumentParser:
         "its planner, hovers at targets, lands at the final point, publishes telemetry and "
         "progress; independently holds before any active zone it knows of.",
     )
-    p.add_argument("--uav", required=True, help="the UAV id (keys uav/<ID>/...)")
+    add_vehicle_arguments(
+        p, rate_help="telemetry rate, wall-clock Hz (default 5)",
+        track_help="append every simulated position (and every turn point between) as JSON "
+        "lines, local metres: the exact flown track, for tests and plots")
     p.add_argument("--driver", choices=("kinematic",), default="kinematic",
                    help="kinematic (the only one, the default): the shared vehicle agent "
                    "flying the sim's kinematics as a driver; accepted for compatibility")
     p.add_argument("--start", type=lon_lat, default=None, metavar="LON,LAT",
                    help="where it stands on the ground at start (default: the first path's "
                    "first point)")
-    p.add_argument("--rate-hz", type=positive, default=5.0,
-                   help="telemetry rate, wall-clock Hz (default 5)")
     p.add_argument("--time-scale", type=positive, default=1.0,
                    help="simulated seconds per wall second (default 1)")
     p.add_argument("--max-speed-m-s", type=positive, default=15.0,
@@ -62,15 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--climb-rate-m-s", type=positive, default=3.0,
                    help="vertical speed climbing and landing (default 3)")
     p.add_argument("--state-file", type=Path, default=None, metavar="PATH",
-                   help="write the vehicle's state here (atomically, at every state change, path "
-                   "vertex reached and path accepted, and every second while it moves) and "
-                   "resume from it at start if it exists")
-    p.add_argument("--track-file", type=Path, default=None, metavar="PATH",
-                   help="append every simulated position (and every path vertex passed) as "
-                   "JSON lines, local metres: the exact flown track, for tests and plots")
-    p.add_argument("--map-lease-s", type=positive, default=None, metavar="S",
-                   help="hold when the latest map has not been heard for S seconds (default: "
-                   "the fleet's lease, announced by the map service; docs/links.md)")
+                   help="write the vehicle's state here (atomically: before an upload, a "
+                   "set-current or a mode change is acknowledged, and every second while it "
+                   "moves) and resume from it at start if it exists")
     faults = p.add_argument_group("fault injection (tests)")
     faults.add_argument("--fault-seed", type=int, default=0, help="seed of the fault draws")
     faults.add_argument("--fault-drop-telemetry", type=fraction, default=0.0,
@@ -94,24 +89,20 @@ def serve(svc: Service) -> int | None:
     from sim_agents.vehicle.driver import KinematicDriver
 
     args = svc.args
-    fleet = svc.fleet
-    check_chunk(args.uav)
     limits = Limits(args.max_speed_m_s, args.max_accel_m_s2, args.climb_rate_m_s)
     options = AgentOptions(connect="kinematic", rate_hz=args.rate_hz, geofence=False,
                            map_lease_s=args.map_lease_s, track_file=args.track_file)
-    session = svc.open_bus()
 
-    async def run(stop: asyncio.Event) -> int:
+    def build(session: zenoh.Session, fleet: str, uav: str) -> VehicleAgent:
         driver = KinematicDriver(args.start, limits=limits, time_scale=args.time_scale,
-                                 state_file=args.state_file, owner=f"{fleet}/{args.uav}",
+                                 state_file=args.state_file, owner=f"{fleet}/{uav}",
                                  crash=CrashAfter(args.fault_crash_after_s))
-        agent = kinematic_agent(args, driver)(session, fleet, args.uav, options, driver)
+        agent = kinematic_agent(args, driver)(session, fleet, uav, options, driver)
         driver.before_crash = agent.track.flush
-        return await agent.serve(stop, lambda: svc.ready(
-            fleet=fleet, uav=args.uav, driver="kinematic", time_scale=args.time_scale,
-            rate_hz=args.rate_hz))
+        return agent
 
-    return svc.run_async(run)
+    return serve_agent(svc, build, driver="kinematic", time_scale=args.time_scale,
+                       rate_hz=args.rate_hz)
 
 
 def kinematic_agent(args: argparse.Namespace, driver: KinematicDriver) -> type[VehicleAgent]:
