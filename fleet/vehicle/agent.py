@@ -164,8 +164,7 @@ SEPARATION_HOLD_SPEED_M_S = 1.0
 #: a vehicle in the HOLDING phase is reported ``HOLDING`` only once it stands: slower than this
 #: horizontally (PX4's hover wanders by a few cm/s; a driver whose motion is exact declares its
 #: own ``still_m_s``, the kinematic sim's 0: standing means a speed of 0). Braking toward the
-#: hold point it is still en route (with its ``hold_reason``): a HOLDING with a speed would be
-#: a lie about the vehicle
+#: hold point it is still en route: a HOLDING with a speed would be a lie about the vehicle
 STILL_M_S = 0.5
 #: the control loop sleeps until its next event: an input, a driver state change (mission
 #: progress, mode, armed, in air, connected: ``_on_sample``) or a deadline (lease expiry, a zone's
