@@ -187,6 +187,13 @@ REPLAY_AFTER_S = 1.0
 REPLAYED = "replayed after a restart"
 
 
+def next_due(due: float, period: float, now: float) -> float:
+    """The next deadline of a periodic loop after ``due``: one period on, or, if that is
+    already past (the loop was late by more than a period), one period from ``now``."""
+    nxt = due + period
+    return nxt if nxt > now else now + period
+
+
 def emit(event: str, **fields: Any) -> None:
     print(json.dumps({"event": event, **fields}), flush=True)
 
@@ -1364,7 +1371,11 @@ class VehicleAgent:
         return math.dist(here, flat.points[hold.vertex]) <= SEPARATION_HOLD_AT_M and still
 
     async def _telemetry_loop(self, stop: asyncio.Event, pub: zenoh.Publisher) -> None:
+        """At ``rate_hz``, on a deadline (not a full period after each sample's work: that
+        published ~1.4 % below the rate, review9 k9); a loop late by more than a period
+        starts its clock again from now (no burst to catch up)."""
         period = 1.0 / self.opt.rate_hz
+        due = time.monotonic()
         while not stop.is_set():
             try:
                 telemetry = self.telemetry()
@@ -1378,4 +1389,5 @@ class VehicleAgent:
                 if text != self._telemetry_error:  # logged once, not 5 times a second
                     self._telemetry_error = text
                     log.error("telemetry not published: %s", text, exc_info=error)
-            await asyncio.sleep(period)
+            due = next_due(due, period, time.monotonic())
+            await asyncio.sleep(max(due - time.monotonic(), 0.0))
