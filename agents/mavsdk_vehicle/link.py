@@ -38,7 +38,7 @@ from mavsdk.plugins.mavlink_direct import MavlinkDirectError, MavlinkMessage
 from mavsdk.plugins.mission_raw import MissionItem, MissionRawError, MissionRawResult
 
 from fleet.vehicle import waits
-from fleet.vehicle.driver import DEFAULT_HOLD_DECEL_M_S2
+from fleet.vehicle.driver import DEFAULT_HOLD_DECEL_M_S2, DEFAULT_STILL_M_S
 from fleet.vehicle.driver import CurrentNotConfirmed as CurrentNotConfirmed
 from fleet.vehicle.driver import DriverState as DriverState
 from fleet.vehicle.driver import LinkError as LinkError
@@ -79,6 +79,7 @@ class Link:
         #: :meth:`open`, never more than ``DEFAULT_HOLD_DECEL_M_S2`` (what PX4 SIH was seen to
         #: brake at on a reposition: its jerk limit makes a larger value optimistic)
         self.hold_decel_m_s2 = DEFAULT_HOLD_DECEL_M_S2
+        self.still_m_s = DEFAULT_STILL_M_S
         self.url = url
         self.sysid = sysid
         self.state = State()
@@ -157,6 +158,9 @@ class Link:
         self.hold_decel_m_s2 = min(value, DEFAULT_HOLD_DECEL_M_S2)
         log.info("braking from MPC_ACC_HOR %g m/s²: the hold rule counts on %g", value,
                  self.hold_decel_m_s2)
+
+    def refresh(self) -> None:
+        """Nothing to do: MAVSDK's streams update ``state`` as samples arrive."""
 
     async def close(self) -> None:
         for task in self._tasks:

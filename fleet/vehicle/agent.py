@@ -161,11 +161,6 @@ CURRENT_ON_UPLOAD_S = 0.15
 #: most 2 m here) and slower than this, the vehicle says it waits for separation
 SEPARATION_HOLD_AT_M = 3.0
 SEPARATION_HOLD_SPEED_M_S = 1.0
-#: a vehicle in the HOLDING phase is reported ``HOLDING`` only once it stands: slower than this
-#: horizontally (PX4's hover wanders by a few cm/s; a driver whose motion is exact declares its
-#: own ``still_m_s``, the kinematic sim's 0: standing means a speed of 0). Braking toward the
-#: hold point it is still en route: a HOLDING with a speed would be a lie about the vehicle
-STILL_M_S = 0.5
 #: the control loop sleeps until its next event: an input, a driver state change (mission
 #: progress, mode, armed, in air, connected: ``_on_sample``) or a deadline (lease expiry, a zone's
 #: validity, a hold's end, the hold rule's due time, the fence period); at most this long (a
@@ -579,9 +574,7 @@ class VehicleAgent:
     def _refresh(self) -> None:
         """A driver that computes its state on demand (the kinematic sim's ``refresh``: it
         steps from event to event) brings it up to now before it is read."""
-        refresh = getattr(self.link, "refresh", None)
-        if refresh is not None:
-            refresh()
+        self.link.refresh()
 
     async def _control_step(self) -> None:
         self._refresh()
@@ -993,8 +986,12 @@ class VehicleAgent:
         return wire.VehicleState.EN_ROUTE
 
     def _stands(self) -> bool:
+        """Slower than the driver's ``still_m_s`` (PX4: 0.5 m/s, its hover wanders; the
+        kinematic sim: 0, its motion is exact): a vehicle in the HOLDING phase is reported
+        ``HOLDING`` only then. Braking onto (or flying to) its hold point it is en route: a
+        HOLDING with a speed would be a lie about the vehicle."""
         n, e, _d = self.link.state.velocity_ned
-        return math.hypot(n, e) <= getattr(self.link, "still_m_s", STILL_M_S)
+        return math.hypot(n, e) <= self.link.still_m_s
 
     # --- the exact track -----------------------------------------------------------------
     def _track_sample(self) -> None:

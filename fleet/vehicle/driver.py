@@ -51,6 +51,9 @@ MISSION_TYPE_FENCE = 1
 #: the braking an autopilot is taken to have unless its driver says otherwise (PX4
 #: ``MPC_ACC_HOR``-like): the agent's hold rule counts on it
 DEFAULT_HOLD_DECEL_M_S2 = 4.0
+#: the horizontal speed (m/s) below which an autopilot's vehicle stands, unless its driver says
+#: otherwise: PX4's hover wanders by a few cm/s (the agent reports HOLDING only then)
+DEFAULT_STILL_M_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -127,6 +130,9 @@ class VehicleDriver(Protocol):
     #: the horizontal deceleration the vehicle brakes at (m/s²): the agent's hold rule decides
     #: when and where to hold by it
     hold_decel_m_s2: float
+    #: below this horizontal speed (m/s) the vehicle stands: the agent reports HOLDING only
+    #: then (a driver whose motion is exact says 0)
+    still_m_s: float
     #: called after every position sample (the agent's track log); must not block
     on_position: Callable[[], None] | None
 
@@ -135,6 +141,12 @@ class VehicleDriver(Protocol):
         ...
 
     async def close(self) -> None: ...
+
+    def refresh(self) -> None:
+        """Bring ``state`` up to now before the agent reads it: a driver that computes its
+        state on demand (the kinematic sim, stepped from event to event); a no-op for one
+        whose state stream arrives by itself (MAVSDK)."""
+        ...
 
     async def upload_mission(self, specs: Sequence[RouteItem], current: int = 0
                              ) -> tuple[float, float]:

@@ -23,6 +23,7 @@ from fleet.contract.geodesy import LocalFrame
 from fleet.vehicle import waits
 from fleet.vehicle.driver import (
     DEFAULT_HOLD_DECEL_M_S2,
+    DEFAULT_STILL_M_S,
     CurrentNotConfirmed,
     DriverState,
     LinkError,
@@ -43,6 +44,7 @@ class InProcessAutopilot:
         self.ground_amsl_m = ground_amsl_m
         self.state = DriverState()
         self.hold_decel_m_s2 = DEFAULT_HOLD_DECEL_M_S2
+        self.still_m_s = DEFAULT_STILL_M_S
         self.on_position: Callable[[], None] | None = None
         self.calls: list[tuple[str, str]] = []
         # the truth (what the vehicle does, heard or not)
@@ -92,6 +94,10 @@ class InProcessAutopilot:
         self._publish()
         self._task = asyncio.create_task(self._run())
         return 0.0
+
+    def refresh(self) -> None:
+        """Nothing to do: the state stream is published every ``STEP_S`` (a subclass that
+        steps from event to event flies up to now here)."""
 
     async def close(self) -> None:
         if self._task is not None:
