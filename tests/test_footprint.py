@@ -15,6 +15,11 @@ from tests.conftest import REPO
 
 #: Never needed by a per-UAV agent process (plots, console tables, the VRP solver, MAVSDK).
 NEVER = ("matplotlib", "rich", "ortools", "mavsdk")
+#: What a sim vehicle process imports: its entry and what ``serve`` imports (the one vehicle
+#: agent, the kinematic driver, the fault switches; lazily, so the entry alone shows nothing)
+SIM_VEHICLE = ("import sim_agents.vehicle.__main__\nimport fleet.vehicle.agent\n"
+               "import sim_agents.vehicle.driver\nimport fleet.vehicle.fault_injection")
+AGENTS = {"sim_agents.vehicle": SIM_VEHICLE, "agents.planner": "import agents.planner.__main__"}
 
 
 def loaded(code: str) -> set[str]:
@@ -26,15 +31,15 @@ def loaded(code: str) -> set[str]:
     return set(json.loads(out.decode().strip().splitlines()[-1]))
 
 
-@pytest.mark.parametrize("module", ["sim_agents.vehicle.__main__", "agents.planner.__main__"])
-def test_an_agent_loads_no_plotting_console_solver_or_autopilot_library(module: str) -> None:
-    got = loaded(f"import {module}")
+@pytest.mark.parametrize("agent", sorted(AGENTS))
+def test_an_agent_loads_no_plotting_console_solver_or_autopilot_library(agent: str) -> None:
+    got = loaded(AGENTS[agent])
     assert not got & set(NEVER), got & set(NEVER)
     assert {"zenoh", "pydantic"} <= got  # the twin: the check sees what it does load
 
 
 def test_a_sim_vehicle_does_not_load_the_planners_compiled_kernels() -> None:
-    assert "scipy" not in loaded("import sim_agents.vehicle.__main__")
+    assert "scipy" not in loaded(SIM_VEHICLE)
     # the twin: using the planner loads them (the lazy import works, it does not hide them)
     assert "scipy" in loaded("import planner_core\nplanner_core.plan")
 
@@ -52,11 +57,11 @@ def test_lazy_public_names_are_the_functions_even_after_their_submodules_load() 
         _ = planner_core.no_such_name  # type: ignore[attr-defined]
 
 
-@pytest.mark.parametrize("module", ["sim_agents.vehicle.__main__", "agents.planner.__main__"])
-def test_a_sync_agent_does_not_load_asyncio(module: str) -> None:
+def test_a_sync_agent_does_not_load_asyncio() -> None:
     """``run_service`` imports asyncio only for an async service (``Service.run_async``): the
-    per-UAV agents are threads and queues, and asyncio brings ssl and concurrent.futures."""
-    got = loaded(f"import {module}")
+    planner agent is threads and queues, and asyncio brings ssl and concurrent.futures. (The
+    vehicle agent, sim and MAVSDK alike, is asyncio: its driver interface is.)"""
+    got = loaded(AGENTS["agents.planner"])
     assert not got & {"asyncio", "ssl"}, got & {"asyncio", "ssl"}
     # the twin: an async service does load it, through the same entry point
     assert "asyncio" in loaded(
