@@ -30,8 +30,9 @@ fast conformance tests; the control logic below talks only to that interface):
   reports a DO_ item as current), read it back, confirm the current item (bounded: a few
   MISSION_SET_CURRENT, then the upload is redone), and start the mission again if the
   vehicle was holding. No landing, no return. A path arriving during the takeoff waits for it;
-- **hold first**: a map change that makes the leg being flown enter a zone stops the vehicle
-  at once (reposition where it is), before the repaired path is there; it resumes on it;
+- **hold first**: a map change that makes the leg being flown enter a zone runs the hold rule
+  at once (before any window or fence upload): a reposition to the hold point before the zone
+  once it is due, where it is only within the braking distance; it resumes on the repair;
 - **hold rule** (``plan.decide_hold``): before a known active zone the route enters, reposition
   to the hold point (``DO_REPOSITION``: PX4 holds there); resume when a new path arrives or the
   zone is gone;
@@ -173,6 +174,19 @@ SUPERVISE_EVERY_S = 1.0
 MIN_SLEEP_S = 0.005
 #: the version of what the agent asks a ``KeepsAgentState`` driver to keep across a restart
 AGENT_STATE_VERSION = 1
+#: a restarted agent publishes the progress its driver kept (targets reached, the mission
+#: complete) again this long after the bus is up, with this detail (at-least-once: a kill can
+#: lose an event that was put but not yet sent; consumers keep targets done as sets, so a
+#: repeat changes nothing; the sim node's rule and string)
+REPLAY_AFTER_S = 1.0
+REPLAYED = "replayed after a restart"
+
+
+def next_due(due: float, period: float, now: float) -> float:
+    """The next deadline of a periodic loop after ``due``: one period on, or, if that is
+    already past (the loop was late by more than a period), one period from ``now``."""
+    nxt = due + period
+    return nxt if nxt > now else now + period
 
 
 def emit(event: str, **fields: Any) -> None:
@@ -265,6 +279,13 @@ class VehicleAgent:
         self._pending_hold: VertexHold | None = None
         self._kept: tuple[Any, ...] | None = None  # what the driver last kept for us
         self._restored: wire.Path | None = None  # the path the driver gave back (``_restore``)
+        #: progress to publish again after a restart (``_restore``): its targets done (and its
+        #: mission complete), at ``_replay_at`` (monotonic), if its mission is still the one
+        self._replay: list[tuple[str, str | None]] = []
+        self._replay_mission: str | None = None
+        self._replay_at = math.inf
+        #: the point of the reposition it holds at (``_hold``; None: none, or a mission cut)
+        self._held_at: tuple[float, float] | None = None
         # the event-driven loop: the driver state it last woke for, the hold rule's next due
         # time and what it read then (``_supervise``), and the count of wake-ups (a bench's)
         self._sample_key: tuple[Any, ...] | None = None
@@ -473,8 +494,20 @@ class VehicleAgent:
         return math.hypot(n, e)
 
     # --- the control loop -----------------------------------------------------------------
+    def _replay_due(self) -> None:
+        """Publish again what the restored state had done (``REPLAYED``), once, when due; not
+        if another mission replaced it meanwhile."""
+        if not self._replay or time.monotonic() < self._replay_at:
+            return
+        replay, self._replay = self._replay, []
+        if self.mission_id != self._replay_mission:
+            return
+        for event, target in replay:
+            self._progress(event, target_id=target, detail=REPLAYED)
+
     async def _control_loop(self, stop: asyncio.Event) -> None:
         while not stop.is_set():
+            self._replay_due()
             self._drain()
             self._validity_tick()
             self._applying = None
@@ -499,6 +532,8 @@ class VehicleAgent:
         if self.phase is Phase.TAKING_OFF or (self._pending is not None
                                               and self._pending_hold is None):
             wake = now + POLL_S
+        if self._replay:
+            wake = min(wake, self._replay_at)
         lease = self.lease.deadline(now)
         if lease is not None:
             wake = min(wake, lease)
@@ -536,7 +571,13 @@ class VehicleAgent:
                 self._streams_told[name] = count
                 emit("stream", name=name, restarts=count, error=s.stream_errors.get(name, ""))
 
+    def _refresh(self) -> None:
+        """A driver that computes its state on demand (the kinematic sim's ``refresh``: it
+        steps from event to event) brings it up to now before it is read."""
+        self.link.refresh()
+
     async def _control_step(self) -> None:
+        self._refresh()
         connected = self.link.state.connected
         was_connected = self.link_machine.state in (LinkPhase.UP, LinkPhase.RESYNC_DUE)
         if connected != was_connected:
@@ -857,6 +898,11 @@ class VehicleAgent:
             return
         self.mission_id = path.mission_id
         self.targets_done = targets
+        self._replay = [("target_reached", t) for t in targets]
+        if self._completed_mission == path.mission_id:
+            self._replay.append(("mission_complete", None))
+        self._replay_mission = path.mission_id
+        self._replay_at = time.monotonic() + REPLAY_AFTER_S
         if self._completed_mission != path.mission_id:
             self._pending, self._pending_since = path, time.monotonic()
             self._restored = path
@@ -919,6 +965,8 @@ class VehicleAgent:
                   Phase.TAKING_OFF: wire.VehicleState.CLIMBING,
                   Phase.HOLDING: wire.VehicleState.HOLDING,
                   Phase.LANDING: wire.VehicleState.LANDING}
+        if phase is Phase.HOLDING and not self._stands():
+            return wire.VehicleState.EN_ROUTE  # braking onto (or flying to) its hold point
         if phase in simple:
             return simple[phase]
         if s.landed_state == "LANDING" or s.flight_mode == "LAND":
@@ -933,9 +981,17 @@ class VehicleAgent:
                         math.dist(pos, self.flat.points[v]) <= self.opt.acceptance_m:
                     return wire.VehicleState.AT_TARGET
         if s.flight_mode == "HOLD" and m is not None and current is not None and \
-                current >= len(m.specs) - 1:
+                current >= len(m.specs) - 1 and self._stands():
             return wire.VehicleState.HOLDING
         return wire.VehicleState.EN_ROUTE
+
+    def _stands(self) -> bool:
+        """Slower than the driver's ``still_m_s`` (PX4: 0.5 m/s, its hover wanders; the
+        kinematic sim: 0, its motion is exact): a vehicle in the HOLDING phase is reported
+        ``HOLDING`` only then. Braking onto (or flying to) its hold point it is en route: a
+        HOLDING with a speed would be a lie about the vehicle."""
+        n, e, _d = self.link.state.velocity_ned
+        return math.hypot(n, e) <= self.link.still_m_s
 
     # --- the exact track -----------------------------------------------------------------
     def _track_sample(self) -> None:
@@ -978,13 +1034,24 @@ class VehicleAgent:
 
     async def _hold_first(self) -> None:
         """A map change that makes the leg being flown (here → the next waypoint) enter a
-        zone: stop at once, before the repaired path is there (it resumes the flight), rather
-        than fly on toward the old corner while the repair is uploaded and confirmed."""
+        zone: hold at once, before the repaired path is there (it resumes the flight), so the
+        vehicle is held while the repair is uploaded and confirmed rather than flying on
+        toward the old corner. It holds at the hold rule's point (``decide_hold``: just before
+        the zone; where it is only when that is within the braking distance), commanded now
+        (a reposition on the leg being flown): never hundreds of metres early while the
+        repair may be on its way. Flying to such a hold point, a new zone across the rest of
+        the way moves the hold point back the same way."""
         if self._zones_checked == self._zones_version:
             return
         self._zones_checked = self._zones_version
         path, pos = self.path, self.position_xy()
-        if self.phase is not Phase.FLYING or path is None or pos is None:
+        if path is None or pos is None:
+            return
+        if self.phase is Phase.HOLDING:
+            target = self._held_at
+        elif self.phase is Phase.FLYING:
+            target = None
+        else:
             return
         if self._pending is not None and self._pending.map_revision >= self._map_revision:
             return  # the repair is already here: it is flown next
@@ -992,11 +1059,23 @@ class VehicleAgent:
         if not ahead:
             return
         zones = self._zones_at(path.altitude_m)
-        if segment_clear(pos, ahead[0], zones):
+        if self.phase is Phase.HOLDING:
+            if target is None or segment_clear(pos, target, zones):
+                return  # held by a mission cut, or the way to the hold point is clear
+            ahead = [target]
+        elif segment_clear(pos, ahead[0], zones):
             return
+        prev = self._prev_hold[1] if self._prev_hold is not None \
+            and self._prev_hold[0] == path.path_revision else None
+        d = pl.decide_hold(pos, ahead, zones, path.map_revision >= self._map_revision,
+                           self._speed(), self.link.hold_decel_m_s2, prev)
+        if d.hold_at is None:
+            return
+        self._prev_hold = (path.path_revision, d.hold_at)
         hit = [z.id for z in zones if not segment_clear(pos, ahead[0], [z])]
-        await self._hold(pos, f"map revision {self._map_revision}: zone {', '.join(hit)} "
-                         "across the leg being flown (hold first)")
+        reason = d.reason or f"zone {', '.join(hit)} across the leg being flown"
+        await self._hold(d.hold_at, f"map revision {self._map_revision}: {reason} "
+                         "(hold first)")
 
     async def _lease_rule(self) -> bool:
         """The lost-link rule (``fleet.vehicle.rules.LeaseHold``): True while the vehicle
@@ -1158,6 +1237,7 @@ class VehicleAgent:
         if self.link.state.flight_mode != "MISSION":
             await self.link.start_mission()
         self._hold_reason = d.reason
+        self._held_at = None  # held by the mission's end, not a reposition
         self.machine.fire(Event.HOLD, d.reason)
         self._progress("holding", detail=d.reason[:512])
         lon, lat = self._to_wgs84(*d.hold_at)
@@ -1173,6 +1253,7 @@ class VehicleAgent:
         assert self.frame is not None
         lon, lat = self.frame.to_wgs84(*xy)
         await self.link.goto(lat, lon, self.link.state.abs_alt_m)
+        self._held_at = xy
         self._hold_reason = reason
         self.machine.fire(Event.HOLD, reason)
         self._progress("holding", detail=reason[:512])
@@ -1181,6 +1262,7 @@ class VehicleAgent:
 
     def _resumed(self, why: str) -> None:
         self.machine.fire(Event.RESUME, why)
+        self._held_at = None
         self._progress("resumed", detail=(self._hold_reason or why)[:512])
         emit("resumed", why=why)
         self._hold_reason = ""
@@ -1236,6 +1318,7 @@ class VehicleAgent:
         log.info("progress: %s %s %s", event, target_id or "", detail)
 
     def telemetry(self) -> wire.Telemetry | None:
+        self._refresh()
         s = self.link.state
         if not s.position_seen:
             return None
@@ -1285,7 +1368,11 @@ class VehicleAgent:
         return math.dist(here, flat.points[hold.vertex]) <= SEPARATION_HOLD_AT_M and still
 
     async def _telemetry_loop(self, stop: asyncio.Event, pub: zenoh.Publisher) -> None:
+        """At ``rate_hz``, on a deadline (not a full period after each sample's work: that
+        published ~1.4 % below the rate, review9 k9); a loop late by more than a period
+        starts its clock again from now (no burst to catch up)."""
         period = 1.0 / self.opt.rate_hz
+        due = time.monotonic()
         while not stop.is_set():
             try:
                 telemetry = self.telemetry()
@@ -1299,4 +1386,5 @@ class VehicleAgent:
                 if text != self._telemetry_error:  # logged once, not 5 times a second
                     self._telemetry_error = text
                     log.error("telemetry not published: %s", text, exc_info=error)
-            await asyncio.sleep(period)
+            due = next_due(due, period, time.monotonic())
+            await asyncio.sleep(max(due - time.monotonic(), 0.0))

@@ -90,10 +90,6 @@ def add_fleet_arguments(parser: argparse.ArgumentParser, *, default_scale: float
     parser.add_argument("--vehicle", choices=["sim", "mavsdk"], default="sim",
                         help="sim: simulated vehicles; mavsdk: one PX4 per UAV on UDP "
                         "14540 + i (see docs/px4.md); default sim")
-    parser.add_argument("--sim-driver", choices=["node", "kinematic"], default="node",
-                        help="with --vehicle sim: node, the sim's own vehicle node (default), "
-                        "or kinematic, the shared vehicle agent flying the sim's kinematics "
-                        "(python -m sim_agents.vehicle --driver kinematic; docs/vehicles.md)")
     parser.add_argument("--agent-nice", type=int, default=AGENT_NICE, metavar="K",
                         help="run the planner and vehicle agents K steps nicer (os.nice) than "
                         "the router, map service and coordinator, so that on a saturated "
@@ -162,9 +158,6 @@ def check_args(args: argparse.Namespace) -> tuple[int, FleetScenario | None]:
     if not 0 <= getattr(args, "agent_nice", 0) <= 19:
         print("error: --agent-nice must be 0..19", file=sys.stderr)
         return EXIT_USAGE, None
-    if getattr(args, "sim_driver", "node") != "node" and args.vehicle != "sim":
-        print("error: --sim-driver is for --vehicle sim", file=sys.stderr)
-        return EXIT_USAGE, None
     try:
         if args.listen is not None:
             listen_address(args.listen)
@@ -185,8 +178,6 @@ def run_fleet(args: argparse.Namespace) -> tuple[int, dict[str, Any] | None]:
     setup_logging(getattr(args, "log_json", False))
     run = FleetRun(scenario, args.run_dir, n_uavs=args.uavs, time_scale=args.time_scale,
                    fleet=fleet, vehicle=args.vehicle,
-                   vehicle_args=("--driver", "kinematic")
-                   if getattr(args, "sim_driver", "node") == "kinematic" else (),
                    coordinator=not getattr(args, "no_coordinator", False),
                    no_restart=tuple(getattr(args, "no_restart", ())), listen=args.listen,
                    agent_nice=getattr(args, "agent_nice", AGENT_NICE),
