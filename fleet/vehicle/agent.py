@@ -150,6 +150,13 @@ log = logging.getLogger("fleet.vehicle.agent")
 FENCE_PERIOD_S = 2.0
 #: the takeoff is done within this of the mission altitude (PX4's own takeoff acceptance)
 TAKEOFF_TOL_M = 1.5
+#: a path whose altitude is further than this from the vehicle's is joined only once the
+#: vehicle has climbed (or descended) to it where it stands: the planner's intent climbs in
+#: place before it moves on (its first two vertices share their position), while a mission
+#: waypoint at another altitude is flown climbing along the leg (the kinematic sim; PX4 flies
+#: a 3-D line): flown that way, a level change (deconfliction's "level") met its neighbour
+#: below the vertical minimum (tests/test_fleet_up.py's restart run: 25 m apart, 13.7 m above)
+LEVEL_TOL_M = TAKEOFF_TOL_M
 #: PX4 left on the ground this long after the mission start: the takeoff failed
 TAKEOFF_GRACE_S = 8.0
 TAKEOFF_TRIES = 3
@@ -242,6 +249,7 @@ class VehicleAgent:
         self._completed_mission: str | None = None
         self.state = wire.VehicleState.IDLE
         self._hold_reason = ""
+        self._leveling = 0  # the path a level-first hold was commanded for (_level_first)
         self._escaping_announced: int | None = None
         self._window = options.max_mission_items
         self._fresh_after: int | None = None
@@ -653,6 +661,10 @@ class VehicleAgent:
             return  # armed on the ground (not by us): wait until it is disarmed or flies
         if pos is None or s.flight_mode == "TAKEOFF":
             return  # PX4's own takeoff: never switch modes as it completes (it ends the mission)
+        if s.in_air and math.isfinite(s.abs_alt_m) and \
+                abs(s.rel_alt_m - path.altitude_m) > LEVEL_TOL_M:
+            await self._level_first(pos, path)
+            return  # still pending: joined once at the path's altitude
         zones = self._zones_at(path.altitude_m)
         k = choose_join(pos, flat.points, zones, prefers_first(flat, self._done()))
         if k is not None and k >= 1:
@@ -1249,10 +1261,32 @@ class VehicleAgent:
         assert self.frame is not None
         return self.frame.to_wgs84(x, y)
 
-    async def _hold(self, xy: tuple[float, float], reason: str) -> None:
+    async def _level_first(self, pos: tuple[float, float], path: wire.Path) -> None:
+        """Climb (or descend) to ``path``'s altitude where the vehicle is before joining it
+        (``LEVEL_TOL_M``): a hold there at that altitude (a reposition; moving, at the stop
+        point on the leg being flown, as the lease hold brakes), commanded once per path;
+        the path stays pending and is joined from the hold once the vehicle is level."""
+        if self._leveling == path.path_revision:
+            return
+        self._leveling = path.path_revision
+        s = self.link.state
+        xy = pos
+        if not self._stands() and self.path is not None:
+            stop = stop_on_route(pos, self._route_ahead(), lease_stop_m(
+                self._speed(), self.link.hold_decel_m_s2, LEASE_REACTION_S))
+            if stop.vertices_before == 0:  # on this leg: brake onto it, climb there
+                xy = stop.xy
+        reason = (f"path {path.path_revision}: to {path.altitude_m:g} m above home where it "
+                  f"is, from {s.rel_alt_m:.1f} m (level first)")
+        await self._hold(xy, reason, s.abs_alt_m - s.rel_alt_m + path.altitude_m)
+
+    async def _hold(self, xy: tuple[float, float], reason: str,
+                    abs_alt_m: float | None = None) -> None:
+        """Hold at ``xy``: a reposition there, at ``abs_alt_m`` (AMSL; None: where it is)."""
         assert self.frame is not None
         lon, lat = self.frame.to_wgs84(*xy)
-        await self.link.goto(lat, lon, self.link.state.abs_alt_m)
+        await self.link.goto(lat, lon, self.link.state.abs_alt_m if abs_alt_m is None
+                             else abs_alt_m)
         self._held_at = xy
         self._hold_reason = reason
         self.machine.fire(Event.HOLD, reason)
