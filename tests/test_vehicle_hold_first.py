@@ -9,9 +9,6 @@ comes); exact on the agent's track log.
 
 from __future__ import annotations
 
-import asyncio
-import itertools
-import time
 from pathlib import Path
 
 import pytest
@@ -102,42 +99,18 @@ def test_hold_first_holds_just_before_the_zone_and_a_nearer_zone_moves_it_back(
 
 
 def test_telemetry_is_published_at_its_rate_on_a_deadline() -> None:
-    """review9 k9: the telemetry loop sleeps to its next deadline, not a full period after
-    each sample's work (which published ~1.4 % below the rate): with 40 ms of work per sample
-    at 10 Hz, 1.2 s give 12 samples, not 8 (0.14 s each); the twin: a loop late by more than
-    a period starts again from now, no burst."""
-    class Pub:
-        def __init__(self) -> None:
-            self.at: list[float] = []
-
-        def put(self, payload: bytes) -> None:
-            self.at.append(time.monotonic())
-
-    class Slow:
-        opt = agent_module.Options(rate_hz=10.0)
-        _status = type("S", (), {"latest": b""})()
-        track = type("T", (), {"flush": staticmethod(lambda: None)})()
-        _telemetry_error = ""
-
-        def telemetry(self) -> wire.Telemetry:
-            time.sleep(0.04)  # the work of one sample
-            return SAMPLE
-
-    async def main() -> list[float]:
-        stop, pub = asyncio.Event(), Pub()
-        loop = asyncio.create_task(agent_module.VehicleAgent._telemetry_loop(
-            Slow(), stop, pub))  # type: ignore[arg-type]
-        await asyncio.sleep(1.2)
-        stop.set()
-        await loop
-        return pub.at
-
-    at = asyncio.run(main())
-    assert len(at) >= 11, [round(b - a, 3) for a, b in itertools.pairwise(at)]
+    """review9 k9: the telemetry loop sleeps to its next deadline (``next_due``), not a full
+    period after each sample's work (which published ~1.4 % below the rate). On a simulated
+    clock (review9 k10: no wall-clock count in a test): with 40 ms of work per sample at
+    10 Hz, 1.2 s give 12 samples on their deadlines; a period after the work would give 9;
+    the twin: a loop late by more than a period starts again from now, no burst."""
+    period, work = 0.1, 0.04
+    due, now, sent = 0.0, 0.0, []
+    while due < 1.2 - 1e-9:
+        now = max(now, due)  # the loop sleeps until its deadline
+        sent.append(now)
+        now += work  # one sample's work
+        due = agent_module.next_due(due, period, now)
+    assert sent == pytest.approx([0.1 * k for k in range(12)])
     assert agent_module.next_due(10.0, 0.2, 10.1) == pytest.approx(10.2)
     assert agent_module.next_due(10.0, 0.2, 10.5) == pytest.approx(10.7)  # late: from now
-
-
-SAMPLE = wire.Telemetry(fleet="f", uav_id="u1", seq=1, position=(11.0, 48.0), alt_m=10.0,
-                        velocity_m_s=(0.0, 0.0, 0.0), state=wire.VehicleState.EN_ROUTE,
-                        time=wire.utc_now())

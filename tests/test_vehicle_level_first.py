@@ -17,7 +17,6 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from fleet.contract import messages as wire
 from fleet.vehicle.agent import LEVEL_TOL_M
 from sim_agents.vehicle.driver import KinematicDriver
 from sim_agents.vehicle.kinematics import Limits
