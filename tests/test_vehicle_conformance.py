@@ -1,9 +1,10 @@
 """One conformance suite for every vehicle driver: the same scenario, the same assertions.
 
-Drivers: the kinematic sim (``sim_agents.vehicle``), MAVSDK flying the emulated autopilot
-(``agents.mavsdk_vehicle`` + ``sim_agents.autopilot``), and the shared vehicle agent flying the
-sim's kinematics as a driver (``sim_agents.vehicle --driver kinematic``: the opt-in entry).
-All are real processes with a real planner agent, map service and router on loopback; every
+Drivers: the sim (``sim_agents.vehicle``: the shared vehicle agent flying the sim's
+kinematics, ``KinematicDriver``, since the sim node is gone) and MAVSDK flying the emulated
+autopilot (``agents.mavsdk_vehicle`` + ``sim_agents.autopilot``); the restart tests below run
+the sim entry with ``--driver kinematic`` spelled out (the one value it takes). All are real
+processes with a real planner agent, map service and router on loopback; every
 process is killed by PID at teardown. All write the exact track log
 (``fleet.vehicle.shell.TrackLog``), so "never entered the zone" is checked exactly (shapely) on
 what each one flew, not on 5 Hz telemetry.
@@ -50,7 +51,7 @@ UAV = "c1"
 SCALE = "10"
 #: start, three targets, final (local metres)
 STOPS = [(0.0, 0.0), (250.0, 150.0), (500.0, 0.0), (750.0, 150.0), (1000.0, 0.0)]
-DRIVERS = ["sim", "mavsdk", "kinematic"]
+DRIVERS = ["sim", "mavsdk"]  # "kinematic" was the sim entry's opt-in: now the sim itself
 
 uav_bus = uav_bus_fixture(UAV)
 
