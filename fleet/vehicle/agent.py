@@ -30,6 +30,8 @@ fast conformance tests; the control logic below talks only to that interface):
   reports a DO_ item as current), read it back, confirm the current item (bounded: a few
   MISSION_SET_CURRENT, then the upload is redone), and start the mission again if the
   vehicle was holding. No landing, no return. A path arriving during the takeoff waits for it;
+- **level first**: a path at another altitude (``LEVEL_TOL_M``) is joined once the vehicle
+  has climbed (or descended) to it where it is, as the planner's intent has it;
 - **hold first**: a map change that makes the leg being flown enter a zone runs the hold rule
   at once (before any window or fence upload): a reposition to the hold point before the zone
   once it is due, where it is only within the braking distance; it resumes on the repair;
