@@ -18,22 +18,17 @@ from shapely.geometry import Point
 from fleet.contract import messages as wire
 from fleet.services.map_client import MapClient
 from fleet.vehicle import agent as agent_module
-from fleet.vehicle.fake import FakeDriver
 from fleet.vehicle.rules import HOLD_BUFFER_M
-from tests.conftest import FRAME, MapServiceRunner, Router, square_zone, wait_until
+from tests.conftest import MapServiceRunner, Router, square_zone, wait_until
 from tests.fleet_fixtures import (
     UavBus,
-    mission,
     never_enters,
     read_track,
     uav_bus_fixture,
     zone_polygon,
 )
-from tests.test_mavsdk_plan import path_through
-from tests.test_vehicle_driver import UAV, InProcessAgent
-from tests.test_vehicle_separation import publish
-
-STOPS = [(0.0, 0.0), (1500.0, 0.0)]
+from tests.test_vehicle_driver import UAV
+from tests.test_vehicle_idle import flying_straight
 
 uav_bus = uav_bus_fixture(UAV)
 
@@ -42,17 +37,8 @@ def test_hold_first_holds_just_before_the_zone_and_a_nearer_zone_moves_it_back(
         session: zenoh.Session, uav_bus: UavBus, map_service: MapServiceRunner,
         map_client: MapClient, router: Router, tmp_path: Path,
         monkeypatch: pytest.MonkeyPatch) -> None:
-    driver = FakeDriver(FRAME.to_wgs84(*STOPS[0]))
-    agent = InProcessAgent(router, uav_bus.fleet, driver, monkeypatch, tmp_path / "track.jsonl")
+    driver, agent = flying_straight(session, uav_bus, router, tmp_path, monkeypatch)
     try:
-        agent.wait("connected", 10)
-        uav_bus.send_mission(mission(uav_bus.fleet, UAV, [STOPS[0], STOPS[1], STOPS[1]],
-                                     hover_s=0.0))
-        path = path_through(STOPS, {}, lands=False).model_copy(update={
-            "fleet": uav_bus.fleet, "uav_id": UAV, "mission_id": "m1", "altitude_m": 10.0})
-        publish(session, uav_bus.fleet, path)
-        agent.wait("started", 30)
-        wait_until(lambda: driver.xy[0] > 50.0, 30, "en route")
         far = square_zone("Z1", east_m=driver.xy[0] + 400.0, north_m=0.0, side_m=40.0)
         far_poly = zone_polygon(far)
         assert map_client.add(far).accepted

@@ -39,10 +39,11 @@ STOPS = [(0.0, 0.0), (1500.0, 0.0)]
 uav_bus = uav_bus_fixture(UAV)
 
 
-def test_an_idle_flying_agent_wakes_for_events_not_on_a_timer(
-        session: zenoh.Session, uav_bus: UavBus, map_service: MapServiceRunner,
-        map_client: MapClient, router: Router, tmp_path: Path,
-        monkeypatch: pytest.MonkeyPatch) -> None:
+def flying_straight(session: zenoh.Session, uav_bus: UavBus, router: Router, tmp_path: Path,
+                    monkeypatch: pytest.MonkeyPatch) -> tuple[FakeDriver, InProcessAgent]:
+    """The shared agent in process on a ``FakeDriver``, flying ``STOPS`` at 10 m (no landing),
+    en route past x = 50 m; its track log in ``tmp_path / "track.jsonl"``. The caller stops
+    the agent (stopped here if it never got going)."""
     driver = FakeDriver(FRAME.to_wgs84(*STOPS[0]))
     agent = InProcessAgent(router, uav_bus.fleet, driver, monkeypatch, tmp_path / "track.jsonl")
     try:
@@ -54,6 +55,18 @@ def test_an_idle_flying_agent_wakes_for_events_not_on_a_timer(
         publish(session, uav_bus.fleet, path)
         agent.wait("started", 30)
         wait_until(lambda: driver.xy[0] > 50.0, 30, "en route")
+    except BaseException:
+        agent.stop()
+        raise
+    return driver, agent
+
+
+def test_an_idle_flying_agent_wakes_for_events_not_on_a_timer(
+        session: zenoh.Session, uav_bus: UavBus, map_service: MapServiceRunner,
+        map_client: MapClient, router: Router, tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    driver, agent = flying_straight(session, uav_bus, router, tmp_path, monkeypatch)
+    try:
         node = agent.node
         woke, told = node.wakeups, len(uav_bus.snapshot("telemetry"))
         wait_until(lambda: len(uav_bus.snapshot("telemetry")) >= told + 25, 30,
