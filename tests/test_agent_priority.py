@@ -6,12 +6,9 @@ niceness, /proc/PID/task/*/comm's thread names), each with its twin that keeps t
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import signal
 import subprocess
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -22,10 +19,12 @@ from fleet.operator.commands.up_cmd import EXIT_OK, EXIT_USAGE, check_args
 from fleet.operator.launch.launcher import AGENT_MODULES, FleetRun
 from fleet.operator.launch.supervisor import ForkedProcess, Supervisor
 from fleet.operator.scenarios.fleet_scenario import resolve_fleet_scenario
+from tests import test_supervisor_fork
 from tests.conftest import Processes, fleet_argv, free_port, port_open, wait_until
 from tests.test_fleet_up_sim_driver import parse
 
 CHILD = "tests.fork_child"
+sups = test_supervisor_fork.sups  # the fixture: every supervisor a test makes stopped
 
 
 def niceness(pid: int) -> int:
@@ -35,18 +34,6 @@ def niceness(pid: int) -> int:
         return int(f.read().rsplit(")", 1)[1].split()[16])
 
 
-@pytest.fixture
-def sups() -> Iterator[list[Supervisor]]:
-    made: list[Supervisor] = []
-    try:
-        yield made
-    finally:
-        for sup in made:
-            pids = [*sup.pids().values(), *(t.proc.pid for t in sup.templates.values())]
-            sup.stop_all(grace_s=2.0)
-            for pid in pids:
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(pid, signal.SIGKILL)
 
 
 @pytest.mark.parametrize("forked", [True, False], ids=["forked", "fresh"])
