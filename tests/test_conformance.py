@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
 import pytest
 import shapely
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import LineString, Point
 
@@ -104,6 +105,8 @@ xy = st.tuples(coord, coord)
 
 @settings(max_examples=200, deadline=None)
 @given(st.lists(xy, min_size=2, max_size=7), st.lists(xy, min_size=1, max_size=7))
+@example(track_xy=[(0.0, 0.0), (0.1, 0.0)],  # a path back over itself (the oracle's buffer)
+         path_xy=[(0.0, 0.0), (0.0, -0.1), (0.0, 0.1), (-0.1, 0.0), (0.0, 0.0)])
 def test_off_path_is_attained_and_nothing_of_the_track_is_farther(track_xy, path_xy):
     """The maximum is reached at the reported time (shapely distance of that point), and the
     whole track lies within it: covered by the path's buffer grown by a hair more than the
@@ -117,7 +120,12 @@ def test_off_path_is_attained_and_nothing_of_the_track_is_farther(track_xy, path
     assert pos is not None
     assert shapely.distance(Point(pos[0], pos[1]), line) == pytest.approx(h, abs=1e-6)
     grow = h * (1 + 1e-3) + 1e-6  # chord error at 64 segments/quarter: 7.5e-5 relative
-    hull = shapely.buffer(line, grow, quad_segs=64)
+    # one buffer per path segment, then their union: GEOS's buffer of a path that runs back
+    # over itself (hypothesis: (0,0) -> (0,-0.1) -> (0,0.1) -> (-0.1,0) -> (0,0)) left out a
+    # part of the exact neighbourhood, so the oracle failed, not off_path
+    pieces = [shapely.buffer(LineString([p, q]), grow, quad_segs=64)
+              for p, q in itertools.pairwise(map(tuple, path)) if p != q]
+    hull = shapely.union_all(pieces) if pieces else shapely.buffer(line, grow, quad_segs=64)
     geom = LineString(track[:, 1:3]) if len({tuple(p) for p in track[:, 1:3]}) > 1 \
         else Point(track[0, 1:3])
     assert hull.covers(geom)
