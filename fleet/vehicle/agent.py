@@ -67,8 +67,9 @@ fast conformance tests; the control logic below talks only to that interface):
   downloads the mission, and re-uploads the remaining part if it is not what it uploaded.
 
 Every step that a test or an operator may want to time is printed on stdout as one JSON line
-(``event``: ready, connected, phase, upload, takeoff, started, repair, hold, resumed, fence,
-window, resync, link, stream, zone_dropped, rejected, margin, complete, retry, error).
+(``event``: ready, connected, phase, upload, takeoff, takeoff_level, started, repair, hold,
+resumed, fence, window, resync, link, stream, zone_dropped, rejected, margin, complete, retry,
+error).
 """
 
 from __future__ import annotations
@@ -775,6 +776,8 @@ class VehicleAgent:
         reached (FLYING), or fails when PX4 stays on (or goes back to) the ground."""
         s, m, path = self.link.state, self.mission, self.path
         assert m is not None and path is not None
+        if await self._takeoff_lower():
+            return
         current = self._current_item()
         if current is not None and current > 0 and s.in_air and \
                 s.rel_alt_m >= path.altitude_m - TAKEOFF_TOL_M:
@@ -800,6 +803,34 @@ class VehicleAgent:
             if self._takeoff_tries < TAKEOFF_TRIES and self._pending is None:
                 self._pending, self._pending_since = path, time.monotonic()
                 self.path = None  # the same path again, from the ground
+
+    async def _takeoff_lower(self) -> bool:
+        """A newer path that flies lower than the takeoff climbs (deconfliction's level change
+        made just after the first path): the climb stops at its altitude (a hold there, where
+        it is) and the takeoff is done once there, so the vehicle never climbs through the
+        level it was moved away from (the planner's intent climbs straight to the new one);
+        True while that is so. In the air only (a hold on the ground would read as a failed
+        takeoff)."""
+        s, path, p = self.link.state, self.path, self._pending
+        if p is None or path is None or not s.in_air or not math.isfinite(s.abs_alt_m) or \
+                p.altitude_m >= path.altitude_m - LEVEL_TOL_M:
+            return False
+        pos = self.position_xy()
+        if pos is None:
+            return False
+        if self._leveling != p.path_revision:
+            self._leveling = p.path_revision
+            lon, lat = self._to_wgs84(*pos)
+            await self.link.goto(lat, lon, s.abs_alt_m - s.rel_alt_m + p.altitude_m)
+            log.info("takeoff: path %d flies at %g m: the climb stops there", p.path_revision,
+                     p.altitude_m)
+            emit("takeoff_level", path_revision=p.path_revision, altitude_m=p.altitude_m,
+                 at_m=round(s.rel_alt_m, 2))
+        if abs(s.rel_alt_m - p.altitude_m) <= LEVEL_TOL_M:
+            self._takeoff_tries = 0
+            self.machine.fire(Event.TAKEOFF_DONE, f"takeoff done at {s.rel_alt_m:.1f} m, the "
+                              f"altitude of path {p.path_revision}")
+        return True
 
     async def _upload(self, flat: Flat, first_vertex: int,
                       path: wire.Path, takeoff: bool = False) -> pl.MissionPlan:
