@@ -249,6 +249,9 @@ def phases(fam: str, seed: int, plans: int) -> list[dict[str, float]]:
     finally:
         for owner, name, fn in saved:
             setattr(owner, name, fn)
+    return rows
+
+
 def tiny_sweep(zone_counts: tuple[int, ...] = (5, 10, 15, 20, 25, 30),
                target_counts: tuple[int, ...] = (5, 10), seeds: tuple[int, ...] = (1, 2, 3)
                ) -> list[dict[str, float]]:

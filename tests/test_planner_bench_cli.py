@@ -52,12 +52,13 @@ def test_bench_planner_memory_runs() -> None:
 
 def test_bench_planner_phases_runs() -> None:
     """``--phases``: one line per plan, every phase's CPU time within the plan's (phases are
-    nested in ``plan``), the graph's phases present (the small family builds a graph)."""
-    rows = [json.loads(x) for x in run("benchmarks.bench_planner", "--phases", "small",
+    nested in ``plan``), the graph's phases present (the maze builds a graph; the small
+    family takes the tiny-field path since s9-q, without the graph's exact tests)."""
+    rows = [json.loads(x) for x in run("benchmarks.bench_planner", "--phases", "maze",
                                        "--repeat", "2").splitlines()]
     assert len(rows) == 2
     for row in rows:
-        assert row["family"] == "small" and row["seed"] == 1 and row["plan"] > 0
+        assert row["family"] == "maze" and row["seed"] == 1 and row["plan"] > 0
         assert {"field", "exact tests of the graph", "StopPaths"} <= set(row)
         assert all(0 <= v <= row["plan"] for k, v in row.items()
                    if k not in ("family", "seed", "load"))

@@ -76,18 +76,19 @@ def test_a_path_at_another_altitude_is_joined_once_level_and_one_at_the_same_is_
     assert min(beyond) >= 40.0 - LEVEL_TOL_M - 1e-6, min(beyond)
 
 
-@pytest.mark.parametrize(("first_m", "then_m"), [(60.0, 30.0), (30.0, 60.0)],
-                         ids=["lower-during-takeoff", "higher-during-takeoff"])
+@pytest.mark.parametrize(("first_m", "then_m"), [(60.0, 30.0), (30.0, 60.0), (60.0, 60.0)],
+                         ids=["lower-during-takeoff", "higher-during-takeoff", "same-level"])
 def test_a_path_that_comes_during_the_takeoff_sets_the_level_it_climbs_to(
         session: zenoh.Session, uav_bus: UavBus, map_service: MapServiceRunner,
         router: Router, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
         first_m: float, then_m: float) -> None:
     """Deconfliction moves a UAV to another level just after its first path (tests/
     test_fleet_up.py's city run: 60 -> 45 m 28 ms later, while the takeoff to 60 m was under
-    way; flown to 60 m first, it met its neighbour crossing at 60 m, 7 m above it). Lower: the
-    climb stops at the new level (never above it); higher: the takeoff ends at the first
-    path's level and the vehicle climbs to the new one where it is (level first) before it
-    moves. Either way it leaves its pad at the new level."""
+    way; flown to 60 m first, it met its neighbour crossing at 60 m, 7 m above it; and
+    tests/test_separation_fleet.py: 60 -> 75 m, where a stop at 60 m put the UAV 3.5 s
+    behind its intent). The climb ends at the new level, lower or higher (``takeoff_level``),
+    never above it and without a stop on the way; the valid twin: a newer path at the same
+    level changes nothing in the takeoff. Either way it leaves its pad at its level."""
     driver = KinematicDriver(FRAME.to_wgs84(*STOPS[0]),
                              limits=Limits(max_accel_m_s2=ACCEL_M_S2, climb_rate_m_s=10.0))
     agent = InProcessAgent(router, uav_bus.fleet, driver, monkeypatch, tmp_path / "track.jsonl")
@@ -101,11 +102,13 @@ def test_a_path_that_comes_during_the_takeoff_sets_the_level_it_climbs_to(
         moved = first.model_copy(update={"path_revision": first.path_revision + 1,
                                          "altitude_m": then_m})
         publish(session, uav_bus.fleet, moved)
+        # flown from the takeoff on (started) or joined after it (repair)
         wait_until(lambda: any(e["path_revision"] == moved.path_revision
-                               for e in agent.of("repair")), 60, "the moved path joined")
+                               for e in agent.of("started") + agent.of("repair")), 60,
+                   "the moved path flown")
         wait_until(lambda: driver.xy[0] > 300.0, 60, "on its way")
-        lowered = agent.of("takeoff_level")
-        levelled = [e for e in agent.of("hold") if "level first" in e["reason"]]
+        levelled = agent.of("takeoff_level")
+        holds = agent.of("hold")
     finally:
         agent.stop()
     track = read_track(tmp_path / "track.jsonl")
@@ -113,12 +116,10 @@ def test_a_path_that_comes_during_the_takeoff_sets_the_level_it_climbs_to(
     away = [float(p["alt_m"]) for p in track  # type: ignore[arg-type]
             if float(p["xy"][0]) > STOPS[0][0] + 1.0]  # type: ignore[index]
     assert len(away) > 10
-    assert min(away) >= then_m - LEVEL_TOL_M - 1e-6, min(away)  # it left at the new level
-    if then_m < first_m:
-        assert [e["path_revision"] for e in lowered] == [moved.path_revision]
+    assert min(away) >= then_m - LEVEL_TOL_M - 1e-6, min(away)  # it left at its level
+    assert max(alts) <= then_m + 1e-6, max(alts)  # never climbed through another level
+    assert holds == []  # no stop on the way up: the climb went on to the level
+    if then_m != first_m:
+        assert [e["path_revision"] for e in levelled] == [moved.path_revision]
+    else:
         assert levelled == []
-        assert max(alts) <= then_m + 1e-6, max(alts)  # never climbed through the old level
-    else:  # the valid twin: no climb stopped; the takeoff's level, then up where it stands
-        assert lowered == []
-        assert len(levelled) == 1
-        assert max(alts) <= then_m + 1e-6

@@ -776,8 +776,8 @@ class VehicleAgent:
         reached (FLYING), or fails when PX4 stays on (or goes back to) the ground."""
         s, m, path = self.link.state, self.mission, self.path
         assert m is not None and path is not None
-        if await self._takeoff_lower():
-            return
+        if await self._takeoff_level():
+            return  # the same takeoff, to the newer path's altitude: checked on the next step
         current = self._current_item()
         if current is not None and current > 0 and s.in_air and \
                 s.rel_alt_m >= path.altitude_m - TAKEOFF_TOL_M:
@@ -804,32 +804,28 @@ class VehicleAgent:
                 self._pending, self._pending_since = path, time.monotonic()
                 self.path = None  # the same path again, from the ground
 
-    async def _takeoff_lower(self) -> bool:
-        """A newer path that flies lower than the takeoff climbs (deconfliction's level change
-        made just after the first path): the climb stops at its altitude (a hold there, where
-        it is) and the takeoff is done once there, so the vehicle never climbs through the
-        level it was moved away from (the planner's intent climbs straight to the new one);
-        True while that is so. In the air only (a hold on the ground would read as a failed
-        takeoff)."""
+    async def _takeoff_level(self) -> bool:
+        """A newer path at another altitude than the takeoff climbs to (deconfliction's level
+        change made just after the first path): its mission is uploaded now, with its own
+        takeoff item, so the climb goes on (or stops) at its altitude and the takeoff is done
+        there. The planner's intent climbs straight to the new level: the vehicle never climbs
+        through the level it was moved away from, nor stops at it, and the mission's speed
+        item is flown after the takeoff as on a first flight. True when it did so."""
         s, path, p = self.link.state, self.path, self._pending
-        if p is None or path is None or not s.in_air or not math.isfinite(s.abs_alt_m) or \
-                p.altitude_m >= path.altitude_m - LEVEL_TOL_M:
+        if p is None or path is None or not s.in_air or p.mission_id != path.mission_id or \
+                abs(p.altitude_m - path.altitude_m) <= LEVEL_TOL_M or self.frame is None:
             return False
-        pos = self.position_xy()
-        if pos is None:
+        flat = flatten(p, self.frame.to_local)
+        if not flat.points:
             return False
-        if self._leveling != p.path_revision:
-            self._leveling = p.path_revision
-            lon, lat = self._to_wgs84(*pos)
-            await self.link.goto(lat, lon, s.abs_alt_m - s.rel_alt_m + p.altitude_m)
-            log.info("takeoff: path %d flies at %g m: the climb stops there", p.path_revision,
-                     p.altitude_m)
-            emit("takeoff_level", path_revision=p.path_revision, altitude_m=p.altitude_m,
-                 at_m=round(s.rel_alt_m, 2))
-        if abs(s.rel_alt_m - p.altitude_m) <= LEVEL_TOL_M:
-            self._takeoff_tries = 0
-            self.machine.fire(Event.TAKEOFF_DONE, f"takeoff done at {s.rel_alt_m:.1f} m, the "
-                              f"altitude of path {p.path_revision}")
+        mission = await self._upload(flat, 0, p, takeoff=True)
+        self._adopt(p, flat, mission)
+        log.info("takeoff: path %d flies at %g m: the takeoff climbs to it", p.path_revision,
+                 p.altitude_m)
+        emit("takeoff_level", path_revision=p.path_revision, altitude_m=p.altitude_m,
+             at_m=round(s.rel_alt_m, 2))
+        if await self._confirm_current(mission) and s.flight_mode != "MISSION":
+            await self.link.start_mission()
         return True
 
     async def _upload(self, flat: Flat, first_vertex: int,
