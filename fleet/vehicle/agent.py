@@ -1300,7 +1300,9 @@ class VehicleAgent:
         self._leveling = path.path_revision
         s = self.link.state
         xy = pos
-        if not self._stands() and self.path is not None:
+        if self.phase is Phase.HOLDING and self._held_at is not None:
+            xy = self._held_at  # held already (before a zone, say): it climbs there
+        elif not self._stands() and self.path is not None:
             stop = stop_on_route(pos, self._route_ahead(), lease_stop_m(
                 self._speed(), self.link.hold_decel_m_s2, LEASE_REACTION_S))
             if stop.vertices_before == 0:  # on this leg: brake onto it, climb there
@@ -1316,6 +1318,8 @@ class VehicleAgent:
         lon, lat = self.frame.to_wgs84(*xy)
         await self.link.goto(lat, lon, self.link.state.abs_alt_m if abs_alt_m is None
                              else abs_alt_m)
+        if abs_alt_m is None:
+            self._leveling = 0  # a hold where it is ends a level-first climb: asked again
         self._held_at = xy
         self._hold_reason = reason
         self.machine.fire(Event.HOLD, reason)
