@@ -76,6 +76,25 @@ class Occluders:
         self.slack = 1e-9 * (1.0 + np.abs(self.boxes).max(axis=1))
         centre = (self.boxes[:, :2] + self.boxes[:, 2:]) / 2
         self.tree = cKDTree(centre) if self.count else None
+        #: every zone is an axis-aligned rectangle whose four vertices are exactly its box's
+        #: corners (the benchmark families, most city maps): :func:`horizons` then takes the
+        #: vertices' coordinates from the boxes (the same values) and gathers no vertex array
+        self.all_boxes = bool(self.count) and _all_boxes(self.verts, self.boxes)
+        #: the boxes' columns, contiguous (x0, y0, x1, y1), for that path
+        self.box_cols = tuple(np.ascontiguousarray(self.boxes[:, c]) for c in range(4))
+
+
+def _all_boxes(verts: FloatArray, boxes: FloatArray) -> bool:
+    """Are all zones rectangles with their box's four corners as their (four) vertices?"""
+    if verts.shape[1] != 4:
+        return False
+    x, y = verts[..., 0], verts[..., 1]
+    x0, y0, x1, y1 = (boxes[:, c, None] for c in range(4))
+    on = ((x == x0) | (x == x1)) & ((y == y0) | (y == y1))
+    # four distinct corners of the 2 x 2 set {x0, x1} x {y0, y1}: all of them (no padding)
+    code = (x == x1).astype(np.intp) * 2 + (y == y1).astype(np.intp)
+    distinct = np.sort(code, axis=1) == np.arange(4)[None, :]
+    return bool(on.all() and distinct.all() and (x0 < x1).all() and (y0 < y1).all())
 
 
 def horizons(occ: Occluders, pts: FloatArray, nearest: int = NEAREST_ZONES,
@@ -103,28 +122,32 @@ def horizons(occ: Occluders, pts: FloatArray, nearest: int = NEAREST_ZONES,
     for s in range(0, n, block):
         p = pts[s:s + block]
         z = near[s:s + block]
-        # row gathers with ``take`` (several times faster than fancy indexing by a 2-D array)
-        bx = np.take(occ.boxes, z, axis=0)  # (m, k, 4)
         slack = np.take(occ.slack, z)
         px, py = p[:, 0, None], p[:, 1, None]
-        inside = ((px >= bx[..., 0] - slack) & (px <= bx[..., 2] + slack)
-                  & (py >= bx[..., 1] - slack) & (py <= bx[..., 3] + slack))
-        v = np.take(occ.verts, z, axis=0) - p[:, None, None, :]  # (m, k, width, 2)
-        vx, vy = v[..., 0], v[..., 1]
-        centre = (bx[..., :2] + bx[..., 2:]) / 2 - p[:, None, :]
-        ref = np.arctan2(centre[..., 1], centre[..., 0])
-        ang = np.arctan2(vy, vx) - ref[..., None]
-        # wrap into [-pi, pi] (ang is in (-2 pi, 2 pi)); a select, not a float modulo
-        ang = np.where(ang > math.pi, ang - 2 * math.pi,
-                       np.where(ang < -math.pi, ang + 2 * math.pi, ang))
-        d2 = vx * vx + vy * vy
-        # min / max over the vertices, one vertex plane at a time (exact, the same values as
-        # a reduction over the axis; much faster than numpy's reduce over a short axis)
-        a_lo, a_hi, d2_hi = ang[..., 0].copy(), ang[..., 0].copy(), d2[..., 0].copy()
-        for w in range(1, width):
-            np.minimum(a_lo, ang[..., w], out=a_lo)
-            np.maximum(a_hi, ang[..., w], out=a_hi)
-            np.maximum(d2_hi, d2[..., w], out=d2_hi)
+        if occ.all_boxes:
+            inside, ref, a_lo, a_hi, d2_hi = _box_extents(occ, z, px, py, slack)
+        else:
+            # row gathers with ``take`` (several times faster than fancy indexing by a 2-D
+            # array)
+            bx = np.take(occ.boxes, z, axis=0)  # (m, k, 4)
+            inside = ((px >= bx[..., 0] - slack) & (px <= bx[..., 2] + slack)
+                      & (py >= bx[..., 1] - slack) & (py <= bx[..., 3] + slack))
+            v = np.take(occ.verts, z, axis=0) - p[:, None, None, :]  # (m, k, width, 2)
+            vx, vy = v[..., 0], v[..., 1]
+            centre = (bx[..., :2] + bx[..., 2:]) / 2 - p[:, None, :]
+            ref = np.arctan2(centre[..., 1], centre[..., 0])
+            ang = np.arctan2(vy, vx) - ref[..., None]
+            # wrap into [-pi, pi] (ang is in (-2 pi, 2 pi)); a select, not a float modulo
+            ang = np.where(ang > math.pi, ang - 2 * math.pi,
+                           np.where(ang < -math.pi, ang + 2 * math.pi, ang))
+            d2 = vx * vx + vy * vy
+            # min / max over the vertices, one vertex plane at a time (exact, the same values
+            # as a reduction over the axis; much faster than numpy's reduce over a short axis)
+            a_lo, a_hi, d2_hi = ang[..., 0].copy(), ang[..., 0].copy(), d2[..., 0].copy()
+            for w in range(1, width):
+                np.minimum(a_lo, ang[..., w], out=a_lo)
+                np.maximum(a_hi, ang[..., w], out=a_hi)
+                np.maximum(d2_hi, d2[..., w], out=d2_hi)
         lo = a_lo + ref + ANGLE_MARGIN
         hi = a_hi + ref - ANGLE_MARGIN
         # one square root of the largest squared distance, not a hypot per vertex: a few
@@ -146,6 +169,40 @@ def horizons(occ: Occluders, pts: FloatArray, nearest: int = NEAREST_ZONES,
         # a point's zones cover overlapping bins: an unbuffered minimum (exact, any order)
         np.minimum.at(view, rows + cols, np.repeat(far[r, c], counts))
     return out
+
+
+def _box_extents(occ: Occluders, z: IntArray, px: FloatArray, py: FloatArray,
+                 slack: FloatArray
+                 ) -> tuple[BoolArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """:func:`horizons`' per-pair values when every zone is a box (``Occluders.all_boxes``):
+    the point within the box (with its slack), the centre's angle, the least and greatest
+    vertex angle relative to it, the greatest squared vertex distance. The same operations on
+    the same numbers as the vertex path (a vertex's coordinates are its box's, ``x - px`` is
+    ``vx``), so the same values bit for bit; the gain is no (rows, k, 4, 2) vertex gather and
+    (rows, k) planes throughout. The largest
+    ``vx * vx + vy * vy`` over the four corners is ``max(vx^2) + max(vy^2)`` exactly
+    (rounding is monotone)."""
+    x0, y0, x1, y1 = (np.take(col, z) for col in occ.box_cols)
+    inside = ((px >= x0 - slack) & (px <= x1 + slack)
+              & (py >= y0 - slack) & (py <= y1 + slack))
+    dx0, dx1, dy0, dy1 = x0 - px, x1 - px, y0 - py, y1 - py
+    ref = np.arctan2((y0 + y1) / 2 - py, (x0 + x1) / 2 - px)
+    two_pi = 2 * math.pi
+
+    def angle(dy: FloatArray, dx: FloatArray) -> FloatArray:
+        ang = np.arctan2(dy, dx)
+        ang -= ref
+        # wrap into [-pi, pi] (ang is in (-2 pi, 2 pi)), as the vertex path does
+        return np.where(ang > math.pi, ang - two_pi, np.where(ang < -math.pi, ang + two_pi, ang))
+
+    a_lo = angle(dy0, dx0)
+    a_hi = a_lo.copy()
+    for dy, dx in ((dy0, dx1), (dy1, dx0), (dy1, dx1)):
+        ang = angle(dy, dx)
+        np.minimum(a_lo, ang, out=a_lo)
+        np.maximum(a_hi, ang, out=a_hi)
+    d2_hi = np.maximum(dx0 * dx0, dx1 * dx1) + np.maximum(dy0 * dy0, dy1 * dy1)
+    return inside, ref, a_lo, a_hi, d2_hi
 
 
 def corner_horizons(occ: Occluders, fld: ObstacleField,

@@ -186,3 +186,59 @@ def test_convex_cone_cut_sends_near_edge_segments_to_the_exact_test() -> None:
     (gs, _), (ws, _), cut = _both_ways(fld, p, q, pc, qc)
     assert cut == 3
     assert gs.tolist() == ws.tolist() == [0]
+
+
+def _horizons_both_paths(fld: ObstacleField, pts: np.ndarray, nearest: int, skip: int
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """The horizons by the box path (``Occluders.all_boxes``) and by the vertex path."""
+    from planner_core.graph import occluders_of
+    from planner_core.horizon import horizons
+
+    occ = occluders_of(fld)
+    assert occ.all_boxes
+    fast = horizons(occ, pts, nearest, skip)
+    occ.all_boxes = False
+    try:
+        slow = horizons(occ, pts, nearest, skip)
+    finally:
+        occ.all_boxes = True
+    return fast, slow
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(rect, min_size=1, max_size=12, unique_by=lambda t: t[0]),
+       st.integers(0, 2**32 - 1))
+@example([("A", 0, 0, 2, 2), ("B", 2, 2, 4, 4), ("C", 6, 0, 8, 3)], 0)  # a pinch
+@example([("A", 0, 0, 3, 3), ("B", 1, 1, 5, 2), ("C", 3, 0, 5, 1)], 1)  # overlap, touching
+def test_box_horizons_equal_the_vertex_path(zones: list[tuple[str, int, int, int, int]],
+                                            seed: int) -> None:
+    """The box path of ``horizons`` gives the vertex path's horizons bit for bit: from the
+    corners, from integer points (on the boxes' edges and their lines, inside boxes) and from
+    random ones; all zones, and the far part only (``skip``, as the widening asks)."""
+    fld = ObstacleField([_zone(t) for t in zones])
+    rng = np.random.default_rng(seed)
+    pts = np.vstack([fld.corner_xy, np.round(rng.uniform(-3, 17, (40, 2))),
+                     rng.uniform(-3, 17, (40, 2))])
+    for nearest, skip in ((48, 0), (256, 2), (3, 1)):
+        fast, slow = _horizons_both_paths(fld, pts, nearest, skip)
+        assert np.array_equal(fast, slow)
+    assert np.isfinite(fast).any() or len(zones) <= 1  # some bins proved (not a vacuous test)
+
+
+def test_box_horizons_on_the_benchmark_fields_and_which_fields_take_them() -> None:
+    """The box path equals the vertex path on a sparse field (without and with a margin:
+    boxes stay boxes), and a small dense city; fields with a non-rectangular convex zone (a
+    diamond, polygons) take the vertex path, their box-only twins the box path."""
+    from planner_core.graph import occluders_of
+
+    boxes = [Zone.rect(f"R{i}", 37.0 * i % 300, 53.0 * i % 300, 37.0 * i % 300 + 20.0 + i % 7,
+                       53.0 * i % 300 + 25.0 + i % 5) for i in range(60)]
+    for fld in (ObstacleField(boxes), ObstacleField(boxes, 1.5), small_city(2).field()):
+        fast, slow = _horizons_both_paths(fld, fld.corner_xy, 256, 0)
+        assert np.array_equal(fast, slow) and np.isfinite(fast).sum() > len(fast)
+        assert occluders_of(fld).all_boxes
+    diamond = Zone.polygon("D", [(400.0, 390.0), (410.0, 400.0), (400.0, 410.0),
+                                 (390.0, 400.0)])
+    assert not occluders_of(ObstacleField([*boxes, diamond])).all_boxes
+    assert occluders_of(ObstacleField(boxes)).all_boxes
+    assert not occluders_of(ObstacleField(_polygon_zones(1, 10))).all_boxes
