@@ -111,8 +111,11 @@ def horizons(occ: Occluders, pts: FloatArray, nearest: int = NEAREST_ZONES,
         return out
     # the same memory per block whatever k: fewer rows for more zones
     block = max(1, HORIZON_ROWS * NEAREST_ZONES // max(k - skip, NEAREST_ZONES))
-    _, near = occ.tree.query(pts, k=k)  # type: ignore[union-attr]
-    near = np.asarray(near, dtype=np.intp).reshape(n, k)[:, skip:]
+    if k >= GROUPED_MIN_ZONES and n >= GROUPED_MIN_POINTS:
+        near = _grouped_nearest(occ, pts, k, skip)
+    else:
+        _, near = occ.tree.query(pts, k=k)  # type: ignore[union-attr]
+        near = np.asarray(near, dtype=np.intp).reshape(n, k)[:, skip:]
     pad = 1e-9 * (1.0 + np.abs(pts).max(axis=1))
     view = out.reshape(-1)
     # all k nearest zones of a block of points at once, (rows, k[, vertices]) arrays: the
@@ -168,6 +171,58 @@ def horizons(occ: Occluders, pts: FloatArray, nearest: int = NEAREST_ZONES,
         cols = (np.repeat(first[r, c] - before, counts) + np.arange(total)) & (BINS - 1)
         # a point's zones cover overlapping bins: an unbuffered minimum (exact, any order)
         np.minimum.at(view, rows + cols, np.repeat(far[r, c], counts))
+    return out
+
+
+#: :func:`horizons` finds the nearest zones of nearby points together (:func:`_grouped_nearest`)
+#: from this many zones per point and this many points on (the widening of a large field's
+#: corners: its 256-nearest tree query of every corner was ~40 % of the widening's time)
+GROUPED_MIN_ZONES = 128
+GROUPED_MIN_POINTS = 512
+#: points per grid cell (on average) in :func:`_grouped_nearest`; measured on the large
+#: family's corners (seed 1, 256 zones): 4: 0.10 s, 8: 0.07, 16-32: 0.06 (the tree: 0.085)
+GROUP_POINTS = 16
+
+
+def _grouped_nearest(occ: Occluders, pts: FloatArray, k: int, skip: int) -> IntArray:
+    """(len(pts), k - skip): per point, its zones of rank ``skip`` to ``k - 1`` by centre
+    distance (in no particular order), as the tree's ``query(pts, k)[:, skip:]`` gives them
+    (the same sets but at exact ties of distance, where either choice is as valid: any zones
+    give a valid horizon). One tree query per grid cell of points: its centre ``g``, its
+    points within ``r`` of it; a point's ``k`` nearest are within ``d_k(g) + r`` of it, hence
+    within ``d_k(g) + 2 r`` of ``g``: the cell's candidates, from which each point's ranks
+    are picked by its own squared distances."""
+    tree = occ.tree
+    assert tree is not None
+    n = len(pts)
+    lo = pts.min(axis=0)
+    side = max(1, int(math.sqrt(n / GROUP_POINTS)))
+    size = max(float((pts.max(axis=0) - lo).max()) / side, 1e-9)
+    cell = np.minimum(np.floor((pts - lo) / size).astype(np.intp), side - 1)
+    key = cell[:, 0] * side + cell[:, 1]
+    order = np.argsort(key, kind="stable")
+    _, start, counts = np.unique(key[order], return_index=True, return_counts=True)
+    g = np.empty((len(start), 2))
+    r = np.empty(len(start))
+    for c, (a, m) in enumerate(zip(start.tolist(), counts.tolist(), strict=True)):
+        mp = pts[order[a:a + m]]
+        g[c] = (mp.min(axis=0) + mp.max(axis=0)) / 2
+        r[c] = math.sqrt(float(((mp - g[c]) ** 2).sum(axis=1).max()))
+    dk, _ = tree.query(g, k=k)
+    dk = np.asarray(dk, dtype=np.float64).reshape(len(g), k)[:, -1]
+    # a relative margin far above the rounding of the distances
+    radius = (dk + 2 * r) * (1 + 1e-9) + 1e-9
+    lists = tree.query_ball_point(g, radius, return_sorted=False)
+    centres = tree.data
+    out = np.empty((n, k - skip), dtype=np.intp)
+    kth = [skip - 1, k - 1] if skip else [k - 1]
+    for c, (a, m) in enumerate(zip(start.tolist(), counts.tolist(), strict=True)):
+        members = order[a:a + m]
+        cand = np.asarray(lists[c], dtype=np.intp)
+        diff = pts[members][:, None, :] - centres[cand][None, :, :]
+        d2 = diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1]
+        sel = np.argpartition(d2, kth, axis=1)[:, skip:k]
+        out[members] = cand[sel]
     return out
 
 

@@ -242,3 +242,74 @@ def test_box_horizons_on_the_benchmark_fields_and_which_fields_take_them() -> No
     assert not occluders_of(ObstacleField([*boxes, diamond])).all_boxes
     assert occluders_of(ObstacleField(boxes)).all_boxes
     assert not occluders_of(ObstacleField(_polygon_zones(1, 10))).all_boxes
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_grouped_nearest_zones_equal_the_tree_query(seed: int) -> None:
+    """The widening's nearest zones found per grid cell of points (``_grouped_nearest``) are
+    the tree query's, rank ``skip`` to ``k - 1``, row by row (random points: no distance
+    ties), on uniform and on clustered points (cells of very different radii), and the
+    widened horizons are bit for bit the tree's."""
+    import planner_core.horizon as hz
+    from planner_core.graph import occluders_of
+
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform(0, 2000, (400, 2))
+    wh = rng.uniform(5, 60, (400, 2))
+    fld = ObstacleField([Zone.rect(f"Z{i}", *xy[i], *(xy[i] + wh[i])) for i in range(400)])
+    occ = occluders_of(fld)
+    clustered = np.vstack([rng.normal(c, s, (150, 2)) for c, s in
+                           (((300.0, 300.0), 5.0), ((1500.0, 900.0), 200.0))])
+    for pts in (fld.corner_xy, clustered, rng.uniform(-500, 2500, (700, 2))):
+        for k, skip in ((256, 48), (150, 0), (400, 399)):
+            got = hz._grouped_nearest(occ, pts, k, skip)
+            _, near = occ.tree.query(pts, k=k)  # type: ignore[union-attr]
+            assert got.shape == (len(pts), k - skip)
+            assert (np.sort(got, axis=1) == np.sort(near[:, skip:], axis=1)).all()
+    pts = fld.corner_xy
+    assert len(pts) >= hz.GROUPED_MIN_POINTS
+    wide = hz.horizons(occ, pts, 256, skip=48)
+    old = hz.GROUPED_MIN_ZONES
+    hz.GROUPED_MIN_ZONES = 10**9  # the tree query for every point
+    try:
+        assert np.array_equal(wide, hz.horizons(occ, pts, 256, skip=48))
+    finally:
+        hz.GROUPED_MIN_ZONES = old
+    assert np.isfinite(wide).any()
+
+
+def test_widened_graph_and_plan_unchanged_by_the_box_path_and_grouped_query(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A sparse field of 300 rectangles (overlapping, touching one another), widened: the
+    graph's edge array, its tested count and the plan (order, every leg) are the same with
+    the box path and the grouped nearest-zone query as with the vertex path and the tree."""
+    import planner_core.graph as graph_mod
+    import planner_core.horizon as hz
+
+    rng = np.random.default_rng(7)
+    xy, wh = rng.uniform(0, 1500, (300, 2)), rng.uniform(10, 60, (300, 2))
+    xy[1] = xy[0] + wh[0]  # a pinch: corner to corner
+    xy[3] = (xy[2][0] + wh[2][0], xy[2][1])  # edge to edge
+    zs = [Zone.rect(f"Z{k}", *xy[k], *(xy[k] + wh[k])) for k in range(300)]
+    shapes = [z.inflated(0.0) for z in zs]
+    free = [(float(x), float(y)) for x, y in rng.uniform(0, 1560, (60, 2))
+            if not any(g.covers(shapely.Point(x, y)) for g in shapes)][:10]
+    problem = Problem(start=(-5.0, -5.0), final=(1580.0, 1580.0), targets=tuple(free),
+                      zones=tuple(zs))
+    monkeypatch.setattr(graph_mod, "WIDE_HORIZON_MIN_TESTS", 0)
+    out = []
+    for new in (True, False):
+        with monkeypatch.context() as m:
+            if not new:
+                m.setattr(hz, "_all_boxes", lambda verts, boxes: False)
+                m.setattr(hz, "GROUPED_MIN_ZONES", 10**9)
+            fld = problem.field()
+            g = graph_mod.graph_of(fld)
+            assert g.cull.wide and g.cull.occ.all_boxes is new
+            assert len(fld.corner_xy) >= hz.GROUPED_MIN_POINTS
+            out.append((g, plan(problem)))
+    (got_g, got), (want_g, want) = out
+    assert len(got_g.edges) > 1000
+    assert np.array_equal(got_g.edges, want_g.edges) and got_g.tested == want_g.tested
+    assert got.order == want.order and math.isclose(got.length, want.length, rel_tol=0.0)
+    assert [lg.waypoints for lg in got.legs] == [lg.waypoints for lg in want.legs]
