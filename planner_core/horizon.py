@@ -117,7 +117,9 @@ def horizons(occ: Occluders, pts: FloatArray, nearest: int = NEAREST_ZONES,
         _, near = occ.tree.query(pts, k=k)  # type: ignore[union-attr]
         near = np.asarray(near, dtype=np.intp).reshape(n, k)[:, skip:]
     pad = 1e-9 * (1.0 + np.abs(pts).max(axis=1))
-    view = out.reshape(-1)
+    #: per point, bins 0..2 BINS - 1: a covered range starting in 0..BINS-1 never wraps
+    wide = np.full((n, 2 * BINS), math.inf)
+    wide_view = wide.reshape(-1)
     # all k nearest zones of a block of points at once, (rows, k[, vertices]) arrays: the
     # same arithmetic, element by element, as one zone column at a time, without a
     # Python-level loop over the columns (its per-call overhead dominated small point sets)
@@ -166,11 +168,15 @@ def horizons(occ: Occluders, pts: FloatArray, nearest: int = NEAREST_ZONES,
         counts = span[r, c] + 1
         total = int(counts.sum())
         before = np.cumsum(counts) - counts
-        # per covered bin: its entry's row, and first + its offset within the entry
-        rows = np.repeat((r + s) * BINS, counts)
-        cols = (np.repeat(first[r, c] - before, counts) + np.arange(total)) & (BINS - 1)
+        # per covered bin, its flat index in ``wide``: the entry's row, its first bin (in
+        # 0..BINS-1) plus the bin's offset (< BINS / 2: hi - lo < pi), unwrapped; one repeat
+        # of a combined start, not a row, a column and a wrap per covered bin
+        start = (r + s) * (2 * BINS) + (first[r, c] & (BINS - 1)) - before
         # a point's zones cover overlapping bins: an unbuffered minimum (exact, any order)
-        np.minimum.at(view, rows + cols, np.repeat(far[r, c], counts))
+        np.minimum.at(wide_view, np.repeat(start, counts) + np.arange(total),
+                      np.repeat(far[r, c], counts))
+    # fold the unwrapped bins BINS.. onto 0..: the same minimum as wrapping each bin
+    np.minimum(wide[:, :BINS], wide[:, BINS:], out=out)
     return out
 
 
