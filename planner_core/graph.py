@@ -650,6 +650,12 @@ class StopPaths:
         self.n_corners = nc
         cull = graph.cull
         hs = horizons(cull.occ, self.xy) if stop_horizons is None else stop_horizons
+        if cull.wide and len(self.xy):
+            # the stops' horizons widened as the corners' were (from the nearest
+            # NEAREST_ZONES_WIDE zones): measured on large seed 1, the stops' exact tests
+            # 9,780 -> 8,163 and StopPaths 0.26-0.27 -> 0.25-0.26 s, the same paths
+            hs = np.minimum(hs, horizons(cull.occ, self.xy, NEAREST_ZONES_WIDE,
+                                         skip=NEAREST_ZONES))
         # stop - stop: straight and clear
         si, sj = np.triu_indices(s, k=1)
         si, sj = si.astype(np.intp), sj.astype(np.intp)

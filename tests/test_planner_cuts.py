@@ -313,3 +313,35 @@ def test_widened_graph_and_plan_unchanged_by_the_box_path_and_grouped_query(
     assert np.array_equal(got_g.edges, want_g.edges) and got_g.tested == want_g.tested
     assert got.order == want.order and math.isclose(got.length, want.length, rel_tol=0.0)
     assert [lg.waypoints for lg in got.legs] == [lg.waypoints for lg in want.legs]
+
+
+def test_stop_paths_unchanged_by_widened_stop_horizons(monkeypatch: pytest.MonkeyPatch
+                                                       ) -> None:
+    """On a widened graph the stops' horizons are widened too (fewer stop-corner exact
+    tests): every distance and every path between the stops equal those with the stops'
+    narrow horizons (the twin: the same graph marked not widened)."""
+    import planner_core.graph as graph_mod
+
+    rng = np.random.default_rng(11)
+    xy, wh = rng.uniform(0, 1500, (300, 2)), rng.uniform(10, 60, (300, 2))
+    xy[1] = xy[0] + wh[0]  # a pinch
+    zs = [Zone.rect(f"Z{k}", *xy[k], *(xy[k] + wh[k])) for k in range(300)]
+    fld = ObstacleField(zs)
+    monkeypatch.setattr(graph_mod, "WIDE_HORIZON_MIN_TESTS", 0)
+    g = graph_mod.graph_of(fld)
+    assert g.cull.wide
+    stops = [(float(x), float(y)) for x, y in rng.uniform(-10, 1560, (60, 2))
+             if fld.regions_of((float(x), float(y)))][:16]
+    stops.append((float(xy[0][0] + wh[0][0]), float(xy[0][1] + wh[0][1])))  # at the pinch
+    wide = graph_mod.StopPaths(g, stops)
+    g.cull.wide = False
+    try:
+        narrow = graph_mod.StopPaths(g, stops)
+    finally:
+        g.cull.wide = True
+    assert np.isfinite(wide.dist).sum() > len(stops)
+    assert np.array_equal(wide.dist, narrow.dist)
+    assert np.array_equal(wide.straight, narrow.straight)
+    s = len(stops)
+    assert [wide.path(a, b) for a in range(s) for b in range(s)] == [
+        narrow.path(a, b) for a in range(s) for b in range(s)]
