@@ -49,6 +49,10 @@ BoolArray = NDArray[np.bool_]
 ORIENT_ABS_TOL = 1.6e-11
 
 CLEAR, BLOCKED, AMBIGUOUS = 0, 1, 2
+#: :meth:`ObstacleField.blocking` drops the (segment, frame) pairs of segments inside the
+#: bounds when the frame is alone (``_without_frame_inside``); tests switch it off for the
+#: reference
+FRAME_CUT = True
 #: ``blocking`` finds the (segment, component) pairs whose boxes overlap with one numpy
 #: comparison of every box against every segment (in chunks of ``BOX_SCAN_CHUNK`` pairs) up
 #: to this many pairs, and beyond from a grid of the components' boxes walked along each
@@ -158,6 +162,7 @@ class ObstacleField:
         self._edge_cols: tuple[FloatArray, ...] | None = None
         self._box_grid: BoxGrid | None = None  #: the components' boxes in a grid, on first use
         self._convex_alone: BoolArray | None = None  #: per component, on first use
+        self._frame_alone: int | None = None  #: :meth:`frame_alone`, on first use
         self._build_rings()
 
     # -- construction -----------------------------------------------------------------------
@@ -404,6 +409,7 @@ class ObstacleField:
         if n == 0 or not self.components:
             return np.zeros(0, np.intp), np.zeros(0, np.intp)
         seg_i, comp_i = self._candidate_pairs(p, q, comps)
+        seg_i, comp_i = self._without_frame_inside(p, q, seg_i, comp_i)
         if len(seg_i) == 0:
             return seg_i, comp_i
         status = self._statuses(p, q, p_corner, q_corner, seg_i, comp_i)
@@ -487,6 +493,40 @@ class ObstacleField:
             neg &= o < -thr
         keep = np.flatnonzero(~(pos | neg))
         return si.take(keep), ci.take(keep)
+
+    def frame_alone(self) -> int:
+        """The component that is the bounds' frame alone (no zone merged into it, no pinch
+        point on it), or -1. Cached."""
+        if self._frame_alone is None:
+            self._frame_alone = -1
+            if self.frame is not None and len(self.components):
+                fb = np.asarray(self.frame.bounds, dtype=np.float64)
+                for c in np.flatnonzero((self.comp_bounds == fb[None, :]).all(axis=1)).tolist():
+                    if self.comp_pinches[c] is None and shapely.equals(self.components[c],
+                                                                       self.frame):
+                        self._frame_alone = int(c)
+                        break
+        return self._frame_alone
+
+    def _without_frame_inside(self, p: FloatArray, q: FloatArray, seg_i: IntArray,
+                              comp_i: IntArray) -> tuple[IntArray, IntArray]:
+        """The pairs without those of a segment inside the closed bounds with the frame alone
+        (:meth:`frame_alone`): such a segment lies in the closed bounds rectangle (convex),
+        the frame's interior lies outside it and the frame has no pinch point, so the pair is
+        clear (its status would be CLEAR). The bounds' frame is every segment's candidate
+        (its box holds them all): a third of the pairs on the sparse large family."""
+        f = self.frame_alone() if FRAME_CUT else -1
+        if f < 0 or len(seg_i) == 0:
+            return seg_i, comp_i
+        b = self.bounds
+        assert b is not None
+        inside = ((p[:, 0] >= b.xmin) & (p[:, 0] <= b.xmax) & (p[:, 1] >= b.ymin)
+                  & (p[:, 1] <= b.ymax) & (q[:, 0] >= b.xmin) & (q[:, 0] <= b.xmax)
+                  & (q[:, 1] >= b.ymin) & (q[:, 1] <= b.ymax))
+        keep = np.flatnonzero(~((comp_i == f) & inside.take(seg_i)))
+        if len(keep) == len(seg_i):
+            return seg_i, comp_i
+        return seg_i.take(keep), comp_i.take(keep)
 
     def convex_alone(self) -> BoolArray:
         """Per component: convex (it equals its convex hull: no holes, no reflex vertex) and

@@ -345,3 +345,75 @@ def test_stop_paths_unchanged_by_widened_stop_horizons(monkeypatch: pytest.Monke
     s = len(stops)
     assert [wide.path(a, b) for a in range(s) for b in range(s)] == [
         narrow.path(a, b) for a in range(s) for b in range(s)]
+
+
+def _frame_both_ways(fld: ObstacleField, p: np.ndarray, q: np.ndarray, pc: np.ndarray,
+                     qc: np.ndarray) -> tuple[Pairs, Pairs]:
+    """``blocking`` with the frame cut (``FRAME_CUT``) and without it."""
+    got = fld.blocking(p, q, pc, qc)
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(field_mod, "FRAME_CUT", False)
+        want = fld.blocking(p, q, pc, qc)
+    return got, want
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(rect, min_size=1, max_size=8, unique_by=lambda t: t[0]),
+       st.sampled_from([(-1.0, -1.0, 13.0, 13.0), (0.0, 0.0, 12.0, 12.0),
+                        (-3.0, -2.0, 20.0, 21.0)]),
+       st.integers(0, 2**32 - 1))
+@example([("A", 0, 0, 2, 2), ("B", 2, 2, 4, 4), ("C", 6, 0, 8, 3)], (-1.0, -1.0, 13.0, 13.0),
+         0)  # a pinch between zones, the frame alone
+@example([("A", 0, 0, 2, 2), ("C", 6, 6, 8, 8)], (2.0, 2.0, 12.0, 12.0), 1)  # pinch at frame
+@example([("A", 0, 0, 2, 2), ("C", 6, 6, 8, 8)], (-1.0, -1.0, 13.0, 13.0), 2)  # its twin
+def test_frame_cut_gives_the_same_blocking(rects: list[tuple[str, int, int, int, int]],
+                                           box: tuple[float, float, float, float],
+                                           seed: int) -> None:
+    """Integer rectangles inside, across and touching the bounds (the frame alone, merged
+    with a zone, or pinched at a corner), segments between corners, integer points (on the
+    bounds' edges and their lines) and random points inside and outside the bounds:
+    ``blocking`` returns the same (segment, component) pairs with and without the frame cut."""
+    fld = ObstacleField([_zone(t) for t in rects], bounds=Bounds(*box))
+    p, q, pc, qc = _segments(fld, np.random.default_rng(seed), 30)
+    b = fld.bounds
+    assert b is not None
+    # segments along the bounds' edges and from a corner of the bounds
+    edge = np.array([[b.xmin, b.ymin], [b.xmax, b.ymin], [b.xmax, b.ymax], [b.xmin, b.ymax]])
+    none = np.full(4, -1, dtype=np.intp)
+    p, q = np.vstack([p, edge]), np.vstack([q, np.roll(edge, 1, axis=0)])
+    pc, qc = np.concatenate([pc, none]), np.concatenate([qc, none])
+    (gs, gc), (ws, wc) = _frame_both_ways(fld, p, q, pc, qc)
+    assert np.array_equal(gs, ws) and np.array_equal(gc, wc)
+
+
+def test_frame_alone_only_when_no_zone_touches_it() -> None:
+    """The frame is alone (the cut applies) for zones strictly inside the bounds (or wholly
+    outside them); a zone touching the bounds' edge, one crossing it and one meeting it at a
+    vertex (a pinch) merge with or pinch the frame (no cut); without bounds, no frame."""
+    inside = [Zone.rect("A", 1.0, 1.0, 3.0, 3.0)]
+    bounds = Bounds(0.0, 0.0, 10.0, 10.0)
+    alone = ObstacleField(inside, bounds=bounds)
+    f = alone.frame_alone()
+    assert f >= 0 and alone.comp_pinches[f] is None
+    for z in (Zone.rect("E", 0.0, 4.0, 2.0, 6.0), Zone.rect("X", 8.0, 8.0, 12.0, 9.0),
+              Zone.polygon("P", [(5.0, 0.0), (6.0, 1.0), (5.0, 2.0), (4.0, 1.0)])):
+        assert ObstacleField([*inside, z], bounds=bounds).frame_alone() == -1
+    # a zone wholly outside the bounds lies inside the frame: the frame is still alone
+    outside = Zone.rect("O", -2.0, -2.0, 0.0, 0.0)
+    assert ObstacleField([*inside, outside], bounds=bounds).frame_alone() >= 0
+    assert ObstacleField(inside).frame_alone() == -1
+    # a segment inside the bounds is clear of the frame, one leaving them is blocked by it
+    p = np.array([[0.0, 5.0], [5.0, 5.0]])
+    q = np.array([[0.0, 9.0], [11.0, 5.0]])
+    none = np.full(2, -1, dtype=np.intp)
+    assert alone.clear(p, q, none, none).tolist() == [True, False]
+    # the pinch between the frame and a diamond's vertex on the bounds' edge: the segments
+    # along the edge through it, and beside it, give the same pairs with and without the cut
+    diamond = Zone.polygon("P", [(5.0, 0.0), (6.0, 1.0), (5.0, 2.0), (4.0, 1.0)])
+    pinched = ObstacleField([*inside, diamond], bounds=bounds)
+    p = np.array([[0.0, 0.0], [5.0, 0.0], [3.0, 0.0], [7.0, 0.0]])
+    q = np.array([[10.0, 0.0], [5.0, 5.0], [5.0, 0.0], [10.0, 0.0]])
+    none = np.full(4, -1, dtype=np.intp)
+    (gs, gc), (ws, wc) = _frame_both_ways(pinched, p, q, none, none)
+    assert np.array_equal(gs, ws) and np.array_equal(gc, wc)
+    assert pinched.clear(p, q, none, none).tolist() == [False, False, True, True]
