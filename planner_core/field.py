@@ -49,6 +49,7 @@ BoolArray = NDArray[np.bool_]
 ORIENT_ABS_TOL = 1.6e-11
 
 CLEAR, BLOCKED, AMBIGUOUS = 0, 1, 2
+_PIECE_0: frozenset[int] = frozenset({0})
 #: ``blocking`` finds the (segment, component) pairs whose boxes overlap with one numpy
 #: comparison of every box against every segment (in chunks of ``BOX_SCAN_CHUNK`` pairs) up
 #: to this many pairs, and beyond from a grid of the components' boxes walked along each
@@ -130,6 +131,8 @@ class ObstacleField:
             outer = shapely.box(bounds.xmin - pad, bounds.ymin - pad, bounds.xmax + pad,
                                 bounds.ymax + pad)
             self.frame = base.frame if base is not None else outer.difference(inner)
+        #: how many of ``components`` come first unchanged from ``base`` (all: no change)
+        self._n_kept = 0
         if base is not None:
             self.components: list[Polygon] = self._components_from(base, known)
         else:
@@ -158,7 +161,12 @@ class ObstacleField:
         self._edge_cols: tuple[FloatArray, ...] | None = None
         self._box_grid: BoxGrid | None = None  #: the components' boxes in a grid, on first use
         self._convex_alone: BoolArray | None = None  #: per component, on first use
+        #: the free space is known to be one piece (:meth:`_one_piece_from`): regions are
+        #: then answered by point-in-component tests, without building the piece
+        self._one_piece = False
         self._build_rings()
+        if base is not None:
+            self._one_piece = self._one_piece_from(base)
 
     # -- construction -----------------------------------------------------------------------
     def _components_from(self, base: ObstacleField, known: dict[Zone, Polygon]
@@ -174,6 +182,7 @@ class ObstacleField:
         removed = [sh for z, sh in zip(base.zones, base.zone_shapes, strict=True)
                    if z not in now]
         if not added and not removed:
+            self._n_kept = len(base.components)
             return list(base.components)
         hit = base.tree.query(np.array(added + removed, dtype=object), predicate="intersects")
         group = sorted(base.pinch_closure({int(c) for c in hit[1]}))
@@ -190,9 +199,32 @@ class ObstacleField:
                 shapes.append(self.frame)
         drop = set(group)
         kept = [c for k, c in enumerate(base.components) if k not in drop]
+        self._n_kept = len(kept)
         union = shapely.union_all(shapes) if shapes else Polygon()
         parts = [g for g in getattr(union, "geoms", [union]) if not g.is_empty]
         return kept + _canonical(parts)
+
+    def _one_piece_from(self, base: ObstacleField) -> bool:
+        """Is the free space one piece, known from ``base`` (the field before the change)
+        without building it? True iff ``base``'s free space was one piece and every component
+        the change made (those after ``_n_kept``) is simply connected (no hole) and has no
+        pinch point (so it touches no other component, nor the frame: the components of a
+        union meet only at pinch points).
+
+        Why that is exact: let G be the box minus the kept components. The changed
+        components, before and after, touch nothing kept, so each lies inside one piece of G
+        and cannot fill one (it would touch its boundary). Removing disjoint closed disks
+        from a connected open planar set leaves it connected, so the new free space has as
+        many pieces as G; the old one had at least as many as G. One piece before, then one
+        piece after. (Numbering: a single piece is piece 0 in a fresh build too.)"""
+        if not (base._one_piece or (base._regions is not None and len(base._regions) == 1)):
+            return False
+        if self._n_kept == len(self.components):
+            return True  # no component changed
+        new = self.component_array[self._n_kept:]
+        if np.any(shapely.get_num_interior_rings(new) > 0):
+            return False
+        return all(g is None for g in self.comp_pinches[self._n_kept:])
 
     def _build_rings(self) -> None:
         """Edges, corners and pinches of the components, vectorised over every ring vertex
@@ -334,12 +366,19 @@ class ObstacleField:
         """:meth:`regions_of` of every point: the points not asked before in one tree query
         (the same predicate, point by point), each answer remembered (the pieces of a field
         never change)."""
-        if self._regions is None:
-            self._build_regions()
-        assert self._region_tree is not None and self._region_box is not None
         memo = self._region_memo
         ask = list(dict.fromkeys(xy for xy in pts if xy not in memo))
+        if ask and self._one_piece:
+            # one piece, 0, closed: every point in the bounds and in no component's interior
+            xy_ask = np.asarray(ask, dtype=np.float64).reshape(-1, 2)
+            free = ~self.inside_any(xy_ask)
+            for xy, f in zip(ask, free.tolist(), strict=True):
+                memo[xy] = _PIECE_0 if f and self.in_bounds(xy) else frozenset()
+            ask = []
+        if ask and self._regions is None:
+            self._build_regions()
         if ask:
+            assert self._region_tree is not None and self._region_box is not None
             xmin, ymin, xmax, ymax = self._region_box
             outer = (frozenset() if self._outer_region is None
                      else frozenset({self._outer_region}))
