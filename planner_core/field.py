@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import shapely
@@ -133,6 +133,7 @@ class ObstacleField:
             self.frame = base.frame if base is not None else outer.difference(inner)
         #: how many of ``components`` come first unchanged from ``base`` (all: no change)
         self._n_kept = 0
+        self._kept_of: IntArray = np.zeros(0, dtype=np.intp)  #: their indices in ``base``
         if base is not None:
             self.components: list[Polygon] = self._components_from(base, known)
         else:
@@ -164,7 +165,7 @@ class ObstacleField:
         #: the free space is known to be one piece (:meth:`_one_piece_from`): regions are
         #: then answered by point-in-component tests, without building the piece
         self._one_piece = False
-        self._build_rings()
+        self._build_rings(base)
         if base is not None:
             self._one_piece = self._one_piece_from(base)
 
@@ -183,6 +184,7 @@ class ObstacleField:
                    if z not in now]
         if not added and not removed:
             self._n_kept = len(base.components)
+            self._kept_of = np.arange(len(base.components), dtype=np.intp)
             return list(base.components)
         hit = base.tree.query(np.array(added + removed, dtype=object), predicate="intersects")
         group = sorted(base.pinch_closure({int(c) for c in hit[1]}))
@@ -200,6 +202,8 @@ class ObstacleField:
         drop = set(group)
         kept = [c for k, c in enumerate(base.components) if k not in drop]
         self._n_kept = len(kept)
+        self._kept_of = np.asarray([k for k in range(len(base.components)) if k not in drop],
+                                   dtype=np.intp)
         union = shapely.union_all(shapes) if shapes else Polygon()
         parts = [g for g in getattr(union, "geoms", [union]) if not g.is_empty]
         return kept + _canonical(parts)
@@ -226,57 +230,68 @@ class ObstacleField:
             return False
         return all(g is None for g in self.comp_pinches[self._n_kept:])
 
-    def _build_rings(self) -> None:
+    def _build_rings(self, base: ObstacleField | None = None) -> None:
         """Edges, corners and pinches of the components, vectorised over every ring vertex
-        (only pinch points, a few, go through Python)."""
-        comps = np.asarray(self.component_array, dtype=object).reshape(-1)
-        rings, ring_comp_arr = (shapely.get_rings(comps, return_index=True) if len(comps)
-                                else (np.zeros(0, dtype=object), np.zeros(0, np.intp)))
-        n_coords = shapely.get_num_coordinates(rings).astype(np.intp)
-        coords = shapely.get_coordinates(rings).reshape(-1, 2)
-        lens = np.maximum(n_coords - 1, 0)  # without each ring's closing point
-        closing = np.cumsum(n_coords) - 1
-        last = np.zeros(len(coords), dtype=bool)
-        last[closing[n_coords > 0]] = True
-        pts = coords[~last] if len(coords) else np.zeros((0, 2))
-        ring_comp = ring_comp_arr.astype(np.intp)
-        per_comp = np.bincount(ring_comp, weights=lens, minlength=len(comps)).astype(np.intp)
-        edge_offset = [0, *np.cumsum(per_comp).tolist()]
-        nv = len(pts)
-        ring_start = np.cumsum(lens) - lens
-        ring_of = np.repeat(np.arange(len(lens)), lens)
-        k_in_ring = np.arange(nv) - ring_start[ring_of]
-        n_ring = lens[ring_of]
-        prev_i = ring_start[ring_of] + (k_in_ring - 1) % np.maximum(n_ring, 1)
-        next_i = ring_start[ring_of] + (k_in_ring + 1) % np.maximum(n_ring, 1)
-        prev, nxt = pts[prev_i], pts[next_i]
-        comp_of_vertex = ring_comp[ring_of].astype(np.intp)
-        turn = _cross(pts[:, 0] - prev[:, 0], pts[:, 1] - prev[:, 1],
-                      nxt[:, 0] - pts[:, 0], nxt[:, 1] - pts[:, 1])
-        # how often each point occurs as a ring vertex (``+ 0.0``: -0.0 and 0.0 are one point)
-        if nv:
-            _, inv, counts = np.unique(pts + 0.0, axis=0, return_inverse=True,
-                                       return_counts=True)
-            repeated = counts[inv.reshape(-1)] > 1
+        (only pinch points, a few, go through Python). With ``base`` (the field before the
+        change; :meth:`_splice_vertices`) only the changed components' rings are read; the
+        result is the same, array for array, as reading every ring."""
+        if base is not None and base._vertices is not None and self._n_kept > 0:
+            v = self._splice_vertices(base)
         else:
-            repeated = np.zeros(0, dtype=bool)
-        b = self.bounds
-        inside = (np.ones(nv, dtype=bool) if b is None else
-                  (b.xmin <= pts[:, 0]) & (pts[:, 0] <= b.xmax) & (b.ymin <= pts[:, 1])
-                  & (pts[:, 1] <= b.ymax))
-        plain = np.flatnonzero(~repeated & (turn > 0) & inside)  # convex, not a pinch
-        e_in, e_out = prev_i, np.arange(nv, dtype=np.intp)  # edge k runs from vertex k
+            v = _ring_vertices(self.component_array, self.bounds)
+        self._assemble(v)
+
+    def _splice_vertices(self, base: ObstacleField) -> _Vertices:
+        """The :func:`_ring_vertices` of ``components`` from ``base``'s and the changed ones'.
+
+        ``components`` are ``base``'s untouched ones, in ``base``'s order, then the changed
+        ones (``_components_from``). The vertex arrays run component after component, so the
+        kept components' vertices are ``base``'s, in order, with components and edges
+        renumbered. Which vertices are pinches (repeated points) is decided per part: a kept
+        component shares no point with a changed one (it would be in the change's pinch
+        closure), nor with a component that was dropped."""
+        bv = base._vertices
+        assert bv is not None
+        keep_of = self._kept_of
+        comp_map = np.full(len(base.components), -1, dtype=np.intp)
+        comp_map[keep_of] = np.arange(len(keep_of), dtype=np.intp)
+        mask = comp_map.take(bv.comp) >= 0
+        vmap = np.cumsum(mask, dtype=np.intp) - 1
+        nk = int(mask.sum())
+        fresh = _ring_vertices(self.component_array[self._n_kept:], self.bounds)
+        occ: dict[XY, list[tuple[int, FloatArray, FloatArray, int, int]]] = {}
+        for xy, os_ in bv.pinch_occ.items():
+            if comp_map[os_[0][0]] >= 0:  # a pinch's components are all kept or none
+                occ[xy] = [(int(comp_map[c]), pv, nx, int(vmap[ei]), int(vmap[eo]))
+                           for c, pv, nx, ei, eo in os_]
+        for xy, os_ in fresh.pinch_occ.items():
+            occ[xy] = [(c + self._n_kept, pv, nx, ei + nk, eo + nk) for c, pv, nx, ei, eo in os_]
+        return _Vertices(
+            np.concatenate([bv.pts[mask], fresh.pts]).reshape(-1, 2),
+            np.concatenate([bv.prev[mask], fresh.prev]).reshape(-1, 2),
+            np.concatenate([bv.nxt[mask], fresh.nxt]).reshape(-1, 2),
+            np.concatenate([comp_map.take(bv.comp[mask]), fresh.comp + self._n_kept]).astype(
+                np.intp),
+            np.concatenate([vmap.take(bv.e_in[mask]), fresh.e_in + nk]).astype(np.intp),
+            np.concatenate([bv.plain[mask], fresh.plain]).astype(bool),
+            np.concatenate([bv.per_comp.take(keep_of), fresh.per_comp]).astype(np.intp),
+            occ,
+            np.concatenate([base.comp_bounds.take(keep_of, axis=0).reshape(-1, 4),
+                            fresh.comp_bounds]).reshape(-1, 4))
+
+    def _assemble(self, v: _Vertices) -> None:
+        """The field's ring arrays from its vertices (:func:`_ring_vertices`)."""
+        self._vertices: _Vertices | None = v
+        pts, prev, nxt, comp_of_vertex = v.pts, v.prev, v.nxt, v.comp
+        e_in, e_out = v.e_in, np.arange(len(pts), dtype=np.intp)  # edge k runs from vertex k
+        edge_offset = [0, *np.cumsum(v.per_comp).tolist()]
+        plain = np.flatnonzero(v.plain)
         corner_xy: list[FloatArray] = [pts[plain]]
         corner_prev: list[FloatArray] = [prev[plain]]
         corner_next: list[FloatArray] = [nxt[plain]]
         corner_comp: list[IntArray] = [comp_of_vertex[plain]]
         corner_edges: list[IntArray] = [np.stack([e_in[plain], e_out[plain]], axis=1)]
-        # pinches: their corners come per free wedge (in order of first occurrence)
-        pinch_occ: dict[XY, list[tuple[int, FloatArray, FloatArray, int, int]]] = {}
-        for k in np.flatnonzero(repeated).tolist():
-            xy = (float(pts[k, 0]), float(pts[k, 1]))
-            pinch_occ.setdefault(xy, []).append(
-                (int(comp_of_vertex[k]), prev[k], nxt[k], int(e_in[k]), int(e_out[k])))
+        pinch_occ = v.pinch_occ
         pinch_owner: list[list[int]] = []
         for xy, occ in pinch_occ.items():
             if self.bounds is not None and not self.bounds.covers(xy):
@@ -326,8 +341,7 @@ class ObstacleField:
         self.comp_pinches = np.array([MultiPoint(v) if v else None for v in comp_pinches],
                                      dtype=object)
         self.scale = scale
-        self.comp_bounds: FloatArray = (shapely.bounds(comps).astype(np.float64).reshape(-1, 4)
-                                        if len(comps) else np.zeros((0, 4)))
+        self.comp_bounds: FloatArray = v.comp_bounds
 
     # -- point queries ----------------------------------------------------------------------
     def containing(self, xy: XY) -> int | None:
@@ -710,6 +724,77 @@ class ObstacleField:
                     out.add(nb)
                     todo.append(nb)
         return out
+
+
+class _Vertices(NamedTuple):
+    """Every ring vertex of a list of components, in order (component, ring, vertex): its
+    point, the previous and next vertex of its ring, its component, the edge into it (edge
+    k runs from vertex k), whether it is a plain corner (convex, not repeated, in bounds);
+    per component its vertex count; the repeated points' occurrences (component, prev, next,
+    edge in, edge out), in order of first occurrence; per component its bounds."""
+
+    pts: FloatArray
+    prev: FloatArray
+    nxt: FloatArray
+    comp: IntArray
+    e_in: IntArray
+    plain: BoolArray
+    per_comp: IntArray
+    pinch_occ: dict[XY, list[tuple[int, FloatArray, FloatArray, int, int]]]
+    comp_bounds: FloatArray
+
+
+def _ring_vertices(comps: NDArray[Any], bounds: Bounds | None) -> _Vertices:
+    """:class:`_Vertices` of the components ``comps``, vectorised over every vertex."""
+    comps = np.asarray(comps, dtype=object).reshape(-1)
+    rings, ring_comp_arr = (shapely.get_rings(comps, return_index=True) if len(comps)
+                            else (np.zeros(0, dtype=object), np.zeros(0, np.intp)))
+    n_coords = shapely.get_num_coordinates(rings).astype(np.intp)
+    coords = shapely.get_coordinates(rings).reshape(-1, 2)
+    lens = np.maximum(n_coords - 1, 0)  # without each ring's closing point
+    closing = np.cumsum(n_coords) - 1
+    last = np.zeros(len(coords), dtype=bool)
+    last[closing[n_coords > 0]] = True
+    pts = coords[~last] if len(coords) else np.zeros((0, 2))
+    ring_comp = ring_comp_arr.astype(np.intp)
+    per_comp = np.bincount(ring_comp, weights=lens, minlength=len(comps)).astype(np.intp)
+    nv = len(pts)
+    ring_start = np.cumsum(lens) - lens
+    ring_of = np.repeat(np.arange(len(lens)), lens)
+    k_in_ring = np.arange(nv) - ring_start[ring_of]
+    n_ring = lens[ring_of]
+    prev_i = ring_start[ring_of] + (k_in_ring - 1) % np.maximum(n_ring, 1)
+    next_i = ring_start[ring_of] + (k_in_ring + 1) % np.maximum(n_ring, 1)
+    prev, nxt = pts[prev_i], pts[next_i]
+    comp_of_vertex = ring_comp[ring_of].astype(np.intp)
+    turn = _cross(pts[:, 0] - prev[:, 0], pts[:, 1] - prev[:, 1],
+                  nxt[:, 0] - pts[:, 0], nxt[:, 1] - pts[:, 1])
+    # which points occur more than once as a ring vertex: equal neighbours in lexicographic
+    # order (numbers compare equal as values: -0.0 and 0.0 are one point; several times
+    # cheaper than ``np.unique(axis=0)``'s structured view for the few vertices of a change)
+    repeated = np.zeros(nv, dtype=bool)
+    if nv > 1:
+        o = np.lexsort((pts[:, 1], pts[:, 0]))
+        xs, ys = pts[o, 0], pts[o, 1]
+        same = np.flatnonzero((xs[1:] == xs[:-1]) & (ys[1:] == ys[:-1]))
+        repeated[o.take(same)] = True
+        repeated[o.take(same + 1)] = True
+    b = bounds
+    inside = (np.ones(nv, dtype=bool) if b is None else
+              (b.xmin <= pts[:, 0]) & (pts[:, 0] <= b.xmax) & (b.ymin <= pts[:, 1])
+              & (pts[:, 1] <= b.ymax))
+    plain = ~repeated & (turn > 0) & inside  # convex, not a pinch
+    e_in = prev_i.astype(np.intp)
+    # pinches: their corners come per free wedge (in order of first occurrence)
+    pinch_occ: dict[XY, list[tuple[int, FloatArray, FloatArray, int, int]]] = {}
+    for k in np.flatnonzero(repeated).tolist():
+        xy = (float(pts[k, 0]), float(pts[k, 1]))
+        pinch_occ.setdefault(xy, []).append(
+            (int(comp_of_vertex[k]), prev[k], nxt[k], int(e_in[k]), k))
+    comp_bounds = (shapely.bounds(comps).astype(np.float64).reshape(-1, 4) if len(comps)
+                   else np.zeros((0, 4)))
+    return _Vertices(pts, prev, nxt, comp_of_vertex, e_in, plain, per_comp, pinch_occ,
+                     comp_bounds)
 
 
 def _canonical(parts: list[Polygon]) -> list[Polygon]:

@@ -8,6 +8,9 @@ often, and U shapes get closed (a new piece of free space) or opened again.
 
 from __future__ import annotations
 
+import copy
+
+import numpy as np
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
@@ -19,18 +22,45 @@ rect = st.builds(lambda i, x, y, w, h: (f"Z{i}", x, y, x + w, y + h),
                  st.integers(0, 10**6), st.integers(0, 10), st.integers(0, 10),
                  st.integers(1, 4), st.integers(1, 4))
 
+def _tri(i: int, a: tuple[int, int], b: tuple[int, int], c: tuple[int, int]):
+    return (f"T{i}", (a, b, c))
+
+
+#: triangles on the grid: tips touching tips and edges make pinch corners (free wedges of
+#: 180 degrees or more), which rectangles never do
+tri = st.builds(_tri, st.integers(0, 10**6),
+                *[st.tuples(st.integers(0, 12), st.integers(0, 12)) for _ in range(3)]).filter(
+    lambda t: (t[1][1][0] - t[1][0][0]) * (t[1][2][1] - t[1][0][1])
+    != (t[1][1][1] - t[1][0][1]) * (t[1][2][0] - t[1][0][0]))
+shape = st.one_of(rect, tri)
+
 #: every integer and half-integer point of the grid, a little beyond the bounds
 POINTS = [(x / 2, y / 2) for x in range(-3, 30, 1) for y in range(-3, 30, 1)]
 
 
-def zone(t: tuple[str, int, int, int, int]) -> Zone:
+def zone(t) -> Zone:  # type: ignore[no-untyped-def]
+    if len(t) == 2:
+        return Zone.polygon(t[0], [(float(x), float(y)) for x, y in t[1]])
     return Zone.rect(t[0], float(t[1]), float(t[2]), float(t[3]), float(t[4]))
 
 
+def same_union(new: ObstacleField, fresh: ObstacleField) -> bool:
+    """The very same components (in any order). Not always: where zones that are not
+    axis-aligned overlap, the union recomputed near a change may round a vertex that the
+    union of all zones keeps (both are the union as GEOS computes it)."""
+    return sorted(c.wkb for c in new.components) == sorted(c.wkb for c in fresh.components)
+
+
 def assert_same_regions(new: ObstacleField, fresh: ObstacleField) -> None:
-    """The same pieces for every point: as many pieces, shared with the same points (the
-    numbering of several pieces may differ; a single piece is piece 0 in both)."""
+    """Every point's pieces as the pieces built on the same components (exactly: the same
+    numbers), and, when the union is the very same, as a fresh build's: as many pieces,
+    shared with the same points (a single piece is piece 0 in both)."""
+    ref = copy.copy(new)  # the same field, its pieces built: no shortcut
+    ref._one_piece, ref._regions, ref._region_memo = False, None, {}
     got = new.regions_of_many(POINTS)
+    assert got == ref.regions_of_many(POINTS)
+    if not same_union(new, fresh):
+        return
     want = fresh.regions_of_many(POINTS)
     assert [len(r) for r in got] == [len(r) for r in want]
     pieces = {r for rs in want for r in rs}
@@ -57,7 +87,7 @@ def step_fields(start: list[tuple[str, int, int, int, int]],
     old.regions_of_many(POINTS)  # a planned field has its regions
     for remove, t in steps:
         if remove and zones:
-            zones.pop(sorted(zones)[t[1] % len(zones)])
+            zones.pop(sorted(zones)[hash(t[0]) % len(zones)])
         else:
             z = zone(t)
             zones[z.id] = z
@@ -71,9 +101,11 @@ U = [("U1", 2, 2, 3, 8), ("U2", 3, 2, 7, 3), ("U3", 7, 2, 8, 8)]
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.lists(rect, min_size=0, max_size=8, unique_by=lambda t: t[0]),
-       st.lists(st.tuples(st.booleans(), rect), min_size=1, max_size=5),
+@given(st.lists(shape, min_size=0, max_size=8, unique_by=lambda t: t[0]),
+       st.lists(st.tuples(st.booleans(), shape), min_size=1, max_size=5),
        st.booleans())
+@example([("T0", ((0, 5), (0, 8), (2, 6))), ("T1", ((0, 2), (0, 11), (1, 5)))],
+         [(False, ("Z0", 0, 6, 1, 7))], False)  # the union rounded unlike a fresh one
 @example(U, [(False, ("LID", 3, 7, 7, 8))], False)  # a lid closes the U: a new piece
 @example(U, [(False, ("LID", 3, 7, 7, 8)), (True, ("x", 3, 0, 0, 0))], True)  # and again open
 @example(U, [(False, ("LID", 4, 8, 6, 9))], False)  # a lid on top, touching: pinch-free?
@@ -114,3 +146,68 @@ def test_no_change_keeps_one_piece() -> None:
     assert same._one_piece
     assert_same_regions(same, ObstacleField(base.zones, bounds=BOUNDS))
 
+
+
+RING_ARRAYS = ("edge_a", "edge_b", "edge_lo", "edge_hi", "edge_comp", "comp_edge_start",
+               "comp_edge_count", "corner_xy", "corner_prev", "corner_next", "corner_comp",
+               "corner_edges", "comp_bounds")
+
+
+def assert_rings_as_read_afresh(new: ObstacleField) -> None:
+    """The rings spliced from the base equal every ring read again (same components, same
+    order), array for array; and the corners, pinches and a segment test equal a field built
+    from scratch (whose components may come in another order)."""
+    again = copy.copy(new)
+    again._build_rings()  # every ring read, as a fresh build does
+    for name in RING_ARRAYS:
+        a, b = getattr(new, name), getattr(again, name)
+        assert a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b), name
+    assert [c.tolist() for c in new.comp_corners] == [c.tolist() for c in again.comp_corners]
+    assert new.pinch_neighbours == again.pinch_neighbours
+    assert new.pinch_set == again.pinch_set and new.scale == again.scale
+    assert [None if g is None else g.wkb for g in new.comp_pinches] == [
+        None if g is None else g.wkb for g in again.comp_pinches]
+    assert (new.pinches is None) == (again.pinches is None)
+    if new.pinches is not None:
+        assert new.pinches.wkb == again.pinches.wkb
+
+
+def assert_segments_as_fresh(new: ObstacleField, fresh: ObstacleField) -> None:
+    if not same_union(new, fresh):
+        return
+    pts = np.array(POINTS[::5], dtype=np.float64)
+    i, j = np.triu_indices(len(pts), k=1)
+    assert np.array_equal(new.clear(pts[i], pts[j]), fresh.clear(pts[i], pts[j]))
+    keys = sorted(map(tuple, np.column_stack([new.corner_xy, new.corner_prev,
+                                              new.corner_next]).tolist()))
+    assert keys == sorted(map(tuple, np.column_stack([fresh.corner_xy, fresh.corner_prev,
+                                                      fresh.corner_next]).tolist()))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(shape, min_size=0, max_size=8, unique_by=lambda t: t[0]),
+       st.lists(st.tuples(st.booleans(), shape), min_size=1, max_size=5),
+       st.booleans())
+@example(U, [(False, ("LID", 3, 7, 7, 8)), (True, ("x", 3, 0, 0, 0))], True)
+@example([("A", 2, 2, 4, 4), ("B", 4, 4, 6, 6), ("C", 8, 8, 9, 9)],
+         [(False, ("D", 0, 4, 2, 6)), (False, ("E", 9, 9, 10, 10))], False)
+@example([("A", 0, 0, 2, 2), ("B", 2, 2, 3, 3)], [(False, ("F", 11, 11, 14, 14))], True)
+@example([("T1", ((0, 0), (4, 0), (2, 2))), ("T2", ((2, 2), (0, 4), (4, 4))), ("C", 8, 8, 9, 9)],
+         [(False, ("T3", ((2, 2), (5, 1), (5, 3)))), (False, ("D", 10, 0, 11, 1))], False)
+def test_updated_rings_equal_rings_read_afresh(start, steps, bounded: bool) -> None:
+    for new, fresh in step_fields(start, steps, BOUNDS if bounded else None):
+        assert_rings_as_read_afresh(new)
+        assert_segments_as_fresh(new, fresh)
+
+
+def test_rings_are_spliced_only_when_components_are_kept() -> None:
+    """Twins: a change far from the other zones splices (the base's vertex arrays reused);
+    a field with no base reads every ring; both equal a fresh read."""
+    zs = tuple(zone((f"B{i}", 3 * i, 0, 3 * i + 1, 1)) for i in range(4))
+    base = ObstacleField(zs)
+    new = ObstacleField((*zs, zone(("N", 0, 5, 1, 6))), base=base)
+    assert new._n_kept == 4 and base._vertices is not None  # the splice is taken
+    assert_rings_as_read_afresh(new)
+    lone = ObstacleField((*zs, zone(("N", 0, 5, 1, 6))))
+    assert lone._n_kept == 0
+    assert_segments_as_fresh(new, lone)
