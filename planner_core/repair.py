@@ -50,6 +50,10 @@ from planner_core.router import polyline_length
 from planner_core.zones import XY, Zone
 
 ELLIPSE_SIDES = 32
+#: ``_still_clear`` tests the old legs' segments against the added zones alone first (exact),
+#: and only those that meet one against the new components; False: every segment near an
+#: added zone's box against the components (the tests' reference)
+MEET_ADDED_FIRST = True
 #: A position within this distance of its leg counts as on it (the rest of the leg is kept).
 ON_LEG_M = 1e-6
 
@@ -129,6 +133,17 @@ def _still_clear(fld: ObstacleField, legs: list[Leg | None], problem: Problem,
                                                               axis=1)))
     if len(near) == 0:
         return ok, None
+    # the exact test against the added zones alone: a segment that meets none of them
+    # (closed) is still clear, since the new union's interior lies in the old one's and the
+    # added zones, and a new pinch point lies in an added zone (GEOS's robust predicate)
+    if MEET_ADDED_FIRST:
+        lines = shapely.linestrings(np.stack([p[near], q[near]], axis=1))
+        meets = np.zeros(len(near), dtype=bool)
+        for shape in added:
+            meets |= shapely.intersects(lines, shape)
+        near = near[meets]
+        if len(near) == 0:
+            return ok, None
     segs = [segs[int(i)] for i in near]
     p, q = p[near], q[near]
     keys: list[tuple[int, int]] = []
