@@ -209,10 +209,26 @@ PHASES = (
 )
 
 
-def phases(fam: str, seed: int, plans: int) -> list[dict[str, float]]:
+#: The phases ``--repair-phases`` times, as ``PHASES`` (nested ones included in their callers:
+#: the field update includes the union and the rings; ``blocking`` is counted wherever it is
+#: called, the old legs' test included).
+REPAIR_PHASES = (
+    ("planner_core.field", "ObstacleField.__init__", "field update"),
+    ("planner_core.field", "ObstacleField._components_from", "union near the change"),
+    ("planner_core.field", "ObstacleField._build_rings", "rings"),
+    ("planner_core.field", "ObstacleField.regions_of_many", "regions"),
+    ("planner_core.repair", "_still_clear", "old legs' test"),
+    ("planner_core.field", "ObstacleField.blocking", "blocking (every call)"),
+    ("planner_core.planner", "_Stops.use_graph_on", "graph update + paths"),
+    ("planner_core.planner", "_Stops.prefetch", "lazy reroutes"),
+)
+
+
+def phases(fam: str, seed: int, plans: int, what: str = "plan") -> list[dict[str, float]]:
     """CPU seconds of every phase of ``plans`` plans of one instance in this process, by
     process-time wrappers around the functions in ``PHASES`` (unprofiled: a few microseconds
-    per call; the first plan of a process is the slowest)."""
+    per call; the first plan of a process is the slowest). ``what="repair"``: of ``plans``
+    repairs of one plan after the benchmark's cutting zone, the phases ``REPAIR_PHASES``."""
     import functools
     import importlib
 
@@ -229,7 +245,7 @@ def phases(fam: str, seed: int, plans: int) -> list[dict[str, float]]:
         return timed
 
     saved = []
-    for mod_name, attr, label in PHASES:
+    for mod_name, attr, label in (REPAIR_PHASES if what == "repair" else PHASES):
         owner = importlib.import_module(mod_name)
         *path, name = attr.split(".")
         for part in path:
@@ -239,8 +255,16 @@ def phases(fam: str, seed: int, plans: int) -> list[dict[str, float]]:
         setattr(owner, name, classmethod(wrap(fn.__func__, label))
                 if isinstance(fn, classmethod) else wrap(fn, label))
     rows = []
+    if what == "repair":
+        best = plan(problem_of(fam, seed))
+        change = ZoneChange(added=(cutting_zone(best, len(best.legs) // 2),))
     try:
-        for _ in range(plans):
+        for _ in range(plans if what == "repair" else 0):
+            spent.clear()
+            t = time.process_time()
+            repair(best, change)
+            rows.append({"repair": time.process_time() - t} | dict(spent))
+        for _ in range(plans if what == "plan" else 0):
             spent.clear()
             problem = problem_of(fam, seed)
             t = time.process_time()
@@ -323,6 +347,9 @@ def main() -> None:
     ap.add_argument("--memory", choices=list(SEEDS), help="peak memory of one plan, then exit")
     ap.add_argument("--phases", choices=list(SEEDS),
                     help="CPU time of each phase of --repeat plans (first seed, or --seeds)")
+    ap.add_argument("--repair-phases", choices=list(SEEDS),
+                    help="CPU time of each phase of --repeat single-zone repairs (first seed, "
+                         "or --seeds)")
     ap.add_argument("--repeat", type=int, default=1,
                     help="time every call this many times, report the medians")
     ap.add_argument("--tiny-sweep", action="store_true",
@@ -338,11 +365,13 @@ def main() -> None:
     if args.memory:
         memory(args.memory)
         return
-    if args.phases:
-        seed = (args.seeds or SEEDS[args.phases])[0]
-        for row in phases(args.phases, seed, args.repeat):
-            print(json.dumps({"family": args.phases, "seed": seed, "load": os.getloadavg()[0]}
-                             | {k: round(v, 4) for k, v in row.items()}), flush=True)
+    for what, fam in (("plan", args.phases), ("repair", args.repair_phases)):
+        if fam:
+            seed = (args.seeds or SEEDS[fam])[0]
+            for row in phases(fam, seed, args.repeat, what):
+                print(json.dumps({"family": fam, "seed": seed, "load": os.getloadavg()[0]}
+                                 | {k: round(v, 5) for k, v in row.items()}), flush=True)
+    if args.phases or args.repair_phases:
         return
     families = [(f, s) for f in args.families for s in (args.seeds or SEEDS[f])
                 if not args.quick or (s == (args.seeds or SEEDS[f])[0]

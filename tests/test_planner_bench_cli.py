@@ -64,6 +64,19 @@ def test_bench_planner_phases_runs() -> None:
                    if k not in ("family", "seed", "load"))
 
 
+def test_bench_planner_repair_phases_runs() -> None:
+    """``--repair-phases``: one line per repair, every phase within the repair's CPU time (as
+    documented: ``--repair-phases small --repeat 5``)."""
+    rows = [json.loads(x) for x in run("benchmarks.bench_planner", "--repair-phases", "small",
+                                       "--repeat", "5").splitlines()]
+    assert len(rows) == 5
+    for row in rows:
+        assert row["family"] == "small" and row["seed"] == 1 and row["repair"] > 0
+        assert {"field update", "rings", "old legs' test", "blocking (every call)"} <= set(row)
+        assert all(0 <= v <= row["repair"] for k, v in row.items()
+                   if k not in ("family", "seed", "load"))
+
+
 def test_bench_allocation_costs_only_runs() -> None:
     lines = [json.loads(x) for x in run("benchmarks.bench_allocation", "--costs-only",
                                         "--quick").splitlines()]
