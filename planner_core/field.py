@@ -48,6 +48,11 @@ BoolArray = NDArray[np.bool_]
 #: error is below ``20 * 2**-52 * M**2`` (about 4.4e-15 M^2), thousands of times smaller.
 ORIENT_ABS_TOL = 1.6e-11
 
+#: A field updated after a zone change splices the kept components' rings from its base
+#: (:meth:`ObstacleField._splice_vertices`) when the base has at least this many ring
+#: vertices, else reads every ring (the same arrays either way; measured, CPU: 0.9 vs 2.4-2.9
+#: ms on large and dense, about even at 400 vertices, the fixed cost of the splice ~0.1 ms)
+SPLICE_MIN_VERTICES = 1_000
 CLEAR, BLOCKED, AMBIGUOUS = 0, 1, 2
 _PIECE_0: frozenset[int] = frozenset({0})
 #: ``blocking`` finds the (segment, component) pairs whose boxes overlap with one numpy
@@ -235,7 +240,8 @@ class ObstacleField:
         (only pinch points, a few, go through Python). With ``base`` (the field before the
         change; :meth:`_splice_vertices`) only the changed components' rings are read; the
         result is the same, array for array, as reading every ring."""
-        if base is not None and base._vertices is not None and self._n_kept > 0:
+        if (base is not None and base._vertices is not None and self._n_kept > 0
+                and len(base._vertices.pts) >= SPLICE_MIN_VERTICES):
             v = self._splice_vertices(base)
         else:
             v = _ring_vertices(self.component_array, self.bounds)
@@ -318,28 +324,33 @@ class ObstacleField:
         self.corner_comp: IntArray = np.concatenate(corner_comp).astype(np.intp)
         self.corner_edges: IntArray = np.concatenate(corner_edges).astype(np.intp).reshape(-1, 2)
         n_plain = len(plain)
-        order = np.argsort(self.corner_comp[:n_plain], kind="stable")
+        order = np.argsort(self.corner_comp[:n_plain], kind="stable").astype(np.intp)
         bounds_ = np.searchsorted(self.corner_comp[:n_plain][order],
                                   np.arange(len(self.components) + 1))
-        comp_corners = [order[bounds_[c]:bounds_[c + 1]].astype(np.intp).tolist()
-                        for c in range(len(self.components))]
+        # per component its plain corners in index order (views of one array), then the
+        # pinch corners it touches, in order
+        comp_corners = (np.split(order, bounds_[1:-1]) if len(self.components) else [])
+        extra: dict[int, list[int]] = {}
         for k, owners_k in enumerate(pinch_owner, start=n_plain):
             for c in owners_k:  # a pinch corner belongs to every component touching there
-                comp_corners[c].append(k)
-        self.comp_corners = [np.asarray(v, dtype=np.intp) for v in comp_corners]
+                extra.setdefault(c, []).append(k)
+        for c, ks in extra.items():
+            comp_corners[c] = np.concatenate([comp_corners[c], np.asarray(ks, dtype=np.intp)])
+        self.comp_corners: list[IntArray] = comp_corners
         pinches = list(pinch_occ)
         self.pinch_set: frozenset[XY] = frozenset(pinches)
         self.pinches: BaseGeometry | None = MultiPoint(pinches) if pinches else None
         # Which components touch at each pinch: the lazy router activates them together.
         self.pinch_neighbours: list[set[int]] = [set() for _ in self.components]
-        comp_pinches: list[list[XY]] = [[] for _ in self.components]
+        comp_pinches: dict[int, list[XY]] = {}
         for p, occ in pinch_occ.items():
             cs = {o[0] for o in occ}
             for c in sorted(cs):
                 self.pinch_neighbours[c] |= cs - {c}
-                comp_pinches[c].append(p)
-        self.comp_pinches = np.array([MultiPoint(v) if v else None for v in comp_pinches],
-                                     dtype=object)
+                comp_pinches.setdefault(c, []).append(p)
+        self.comp_pinches = np.full(len(self.components), None, dtype=object)
+        for c, v_ in comp_pinches.items():
+            self.comp_pinches[c] = MultiPoint(v_)
         self.scale = scale
         self.comp_bounds: FloatArray = v.comp_bounds
 

@@ -14,6 +14,7 @@ import numpy as np
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
+import planner_core.field as field_mod
 from planner_core import Bounds, ObstacleField, Zone
 
 BOUNDS = Bounds(-1.0, -1.0, 13.0, 13.0)
@@ -195,19 +196,44 @@ def assert_segments_as_fresh(new: ObstacleField, fresh: ObstacleField) -> None:
 @example([("T1", ((0, 0), (4, 0), (2, 2))), ("T2", ((2, 2), (0, 4), (4, 4))), ("C", 8, 8, 9, 9)],
          [(False, ("T3", ((2, 2), (5, 1), (5, 3)))), (False, ("D", 10, 0, 11, 1))], False)
 def test_updated_rings_equal_rings_read_afresh(start, steps, bounded: bool) -> None:
-    for new, fresh in step_fields(start, steps, BOUNDS if bounded else None):
-        assert_rings_as_read_afresh(new)
-        assert_segments_as_fresh(new, fresh)
+    saved = field_mod.SPLICE_MIN_VERTICES
+    field_mod.SPLICE_MIN_VERTICES = 0  # splice whatever the size (these fields are small)
+    try:
+        for new, fresh in step_fields(start, steps, BOUNDS if bounded else None):
+            assert_rings_as_read_afresh(new)
+            assert_segments_as_fresh(new, fresh)
+    finally:
+        field_mod.SPLICE_MIN_VERTICES = saved
 
 
-def test_rings_are_spliced_only_when_components_are_kept() -> None:
-    """Twins: a change far from the other zones splices (the base's vertex arrays reused);
-    a field with no base reads every ring; both equal a fresh read."""
-    zs = tuple(zone((f"B{i}", 3 * i, 0, 3 * i + 1, 1)) for i in range(4))
+def test_rings_are_spliced_only_from_a_base_big_enough() -> None:
+    """Twins: from a base of ``SPLICE_MIN_VERTICES`` ring vertices the kept components' rings
+    are spliced (only the changed ones read); below it, or without a base, every ring is read;
+    the same arrays either way."""
+    zs = tuple(zone((f"B{i}", 3 * (i % 4), 3 * (i // 4), 3 * (i % 4) + 1, 3 * (i // 4) + 1))
+               for i in range(16))
     base = ObstacleField(zs)
-    new = ObstacleField((*zs, zone(("N", 0, 5, 1, 6))), base=base)
-    assert new._n_kept == 4 and base._vertices is not None  # the splice is taken
-    assert_rings_as_read_afresh(new)
-    lone = ObstacleField((*zs, zone(("N", 0, 5, 1, 6))))
-    assert lone._n_kept == 0
-    assert_segments_as_fresh(new, lone)
+    assert base._vertices is not None and len(base._vertices.pts) == 64
+    read: list[int] = []
+    real = field_mod._ring_vertices
+
+    def counting(comps, bounds):  # type: ignore[no-untyped-def]
+        read.append(len(comps))
+        return real(comps, bounds)
+
+    saved = field_mod.SPLICE_MIN_VERTICES
+    field_mod._ring_vertices = counting
+    try:
+        field_mod.SPLICE_MIN_VERTICES = 64
+        spliced = ObstacleField((*zs, zone(("N", 0, 15, 1, 16))), base=base)
+        field_mod.SPLICE_MIN_VERTICES = 65
+        whole = ObstacleField((*zs, zone(("N", 0, 15, 1, 16))), base=base)
+    finally:
+        field_mod._ring_vertices = real
+        field_mod.SPLICE_MIN_VERTICES = saved
+    assert read == [1, 17]  # the new square alone, then all 17 components
+    assert spliced._n_kept == whole._n_kept == 16
+    for name in RING_ARRAYS:
+        assert np.array_equal(getattr(spliced, name), getattr(whole, name)), name
+    assert_rings_as_read_afresh(spliced)
+    assert_segments_as_fresh(spliced, ObstacleField(spliced.zones))
