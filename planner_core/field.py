@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import shapely
@@ -48,11 +48,17 @@ BoolArray = NDArray[np.bool_]
 #: error is below ``20 * 2**-52 * M**2`` (about 4.4e-15 M^2), thousands of times smaller.
 ORIENT_ABS_TOL = 1.6e-11
 
+#: A field updated after a zone change splices the kept components' rings from its base
+#: (:meth:`ObstacleField._splice_vertices`) when the base has at least this many ring
+#: vertices, else reads every ring (the same arrays either way; measured, CPU: 0.9 vs 2.4-2.9
+#: ms on large and dense, about even at 400 vertices, the fixed cost of the splice ~0.1 ms)
+SPLICE_MIN_VERTICES = 1_000
 CLEAR, BLOCKED, AMBIGUOUS = 0, 1, 2
 #: :meth:`ObstacleField.blocking` drops the (segment, frame) pairs of segments inside the
 #: bounds when the frame is alone (``_without_frame_inside``); tests switch it off for the
 #: reference
 FRAME_CUT = True
+_PIECE_0: frozenset[int] = frozenset({0})
 #: ``blocking`` finds the (segment, component) pairs whose boxes overlap with one numpy
 #: comparison of every box against every segment (in chunks of ``BOX_SCAN_CHUNK`` pairs) up
 #: to this many pairs, and beyond from a grid of the components' boxes walked along each
@@ -134,6 +140,9 @@ class ObstacleField:
             outer = shapely.box(bounds.xmin - pad, bounds.ymin - pad, bounds.xmax + pad,
                                 bounds.ymax + pad)
             self.frame = base.frame if base is not None else outer.difference(inner)
+        #: how many of ``components`` come first unchanged from ``base`` (all: no change)
+        self._n_kept = 0
+        self._kept_of: IntArray = np.zeros(0, dtype=np.intp)  #: their indices in ``base``
         if base is not None:
             self.components: list[Polygon] = self._components_from(base, known)
         else:
@@ -163,7 +172,12 @@ class ObstacleField:
         self._box_grid: BoxGrid | None = None  #: the components' boxes in a grid, on first use
         self._convex_alone: BoolArray | None = None  #: per component, on first use
         self._frame_alone: int | None = None  #: :meth:`frame_alone`, on first use
-        self._build_rings()
+        #: the free space is known to be one piece (:meth:`_one_piece_from`): regions are
+        #: then answered by point-in-component tests, without building the piece
+        self._one_piece = False
+        self._build_rings(base)
+        if base is not None:
+            self._one_piece = self._one_piece_from(base)
 
     # -- construction -----------------------------------------------------------------------
     def _components_from(self, base: ObstacleField, known: dict[Zone, Polygon]
@@ -179,6 +193,8 @@ class ObstacleField:
         removed = [sh for z, sh in zip(base.zones, base.zone_shapes, strict=True)
                    if z not in now]
         if not added and not removed:
+            self._n_kept = len(base.components)
+            self._kept_of = np.arange(len(base.components), dtype=np.intp)
             return list(base.components)
         hit = base.tree.query(np.array(added + removed, dtype=object), predicate="intersects")
         group = sorted(base.pinch_closure({int(c) for c in hit[1]}))
@@ -195,61 +211,98 @@ class ObstacleField:
                 shapes.append(self.frame)
         drop = set(group)
         kept = [c for k, c in enumerate(base.components) if k not in drop]
+        self._n_kept = len(kept)
+        self._kept_of = np.asarray([k for k in range(len(base.components)) if k not in drop],
+                                   dtype=np.intp)
         union = shapely.union_all(shapes) if shapes else Polygon()
         parts = [g for g in getattr(union, "geoms", [union]) if not g.is_empty]
         return kept + _canonical(parts)
 
-    def _build_rings(self) -> None:
+    def _one_piece_from(self, base: ObstacleField) -> bool:
+        """Is the free space one piece, known from ``base`` (the field before the change)
+        without building it? True iff ``base``'s free space was one piece and every component
+        the change made (those after ``_n_kept``) is simply connected (no hole) and has no
+        pinch point (so it touches no other component, nor the frame: the components of a
+        union meet only at pinch points).
+
+        Why that is exact: let G be the box minus the kept components. The changed
+        components, before and after, touch nothing kept, so each lies inside one piece of G
+        and cannot fill one (it would touch its boundary). Removing disjoint closed disks
+        from a connected open planar set leaves it connected, so the new free space has as
+        many pieces as G; the old one had at least as many as G. One piece before, then one
+        piece after. (Numbering: a single piece is piece 0 in a fresh build too.)"""
+        if not (base._one_piece or (base._regions is not None and len(base._regions) == 1)):
+            return False
+        if self._n_kept == len(self.components):
+            return True  # no component changed
+        new = self.component_array[self._n_kept:]
+        if np.any(shapely.get_num_interior_rings(new) > 0):
+            return False
+        return all(g is None for g in self.comp_pinches[self._n_kept:])
+
+    def _build_rings(self, base: ObstacleField | None = None) -> None:
         """Edges, corners and pinches of the components, vectorised over every ring vertex
-        (only pinch points, a few, go through Python)."""
-        comps = np.asarray(self.component_array, dtype=object).reshape(-1)
-        rings, ring_comp_arr = (shapely.get_rings(comps, return_index=True) if len(comps)
-                                else (np.zeros(0, dtype=object), np.zeros(0, np.intp)))
-        n_coords = shapely.get_num_coordinates(rings).astype(np.intp)
-        coords = shapely.get_coordinates(rings).reshape(-1, 2)
-        lens = np.maximum(n_coords - 1, 0)  # without each ring's closing point
-        closing = np.cumsum(n_coords) - 1
-        last = np.zeros(len(coords), dtype=bool)
-        last[closing[n_coords > 0]] = True
-        pts = coords[~last] if len(coords) else np.zeros((0, 2))
-        ring_comp = ring_comp_arr.astype(np.intp)
-        per_comp = np.bincount(ring_comp, weights=lens, minlength=len(comps)).astype(np.intp)
-        edge_offset = [0, *np.cumsum(per_comp).tolist()]
-        nv = len(pts)
-        ring_start = np.cumsum(lens) - lens
-        ring_of = np.repeat(np.arange(len(lens)), lens)
-        k_in_ring = np.arange(nv) - ring_start[ring_of]
-        n_ring = lens[ring_of]
-        prev_i = ring_start[ring_of] + (k_in_ring - 1) % np.maximum(n_ring, 1)
-        next_i = ring_start[ring_of] + (k_in_ring + 1) % np.maximum(n_ring, 1)
-        prev, nxt = pts[prev_i], pts[next_i]
-        comp_of_vertex = ring_comp[ring_of].astype(np.intp)
-        turn = _cross(pts[:, 0] - prev[:, 0], pts[:, 1] - prev[:, 1],
-                      nxt[:, 0] - pts[:, 0], nxt[:, 1] - pts[:, 1])
-        # how often each point occurs as a ring vertex (``+ 0.0``: -0.0 and 0.0 are one point)
-        if nv:
-            _, inv, counts = np.unique(pts + 0.0, axis=0, return_inverse=True,
-                                       return_counts=True)
-            repeated = counts[inv.reshape(-1)] > 1
+        (only pinch points, a few, go through Python). With ``base`` (the field before the
+        change; :meth:`_splice_vertices`) only the changed components' rings are read; the
+        result is the same, array for array, as reading every ring."""
+        if (base is not None and base._vertices is not None and self._n_kept > 0
+                and len(base._vertices.pts) >= SPLICE_MIN_VERTICES):
+            v = self._splice_vertices(base)
         else:
-            repeated = np.zeros(0, dtype=bool)
-        b = self.bounds
-        inside = (np.ones(nv, dtype=bool) if b is None else
-                  (b.xmin <= pts[:, 0]) & (pts[:, 0] <= b.xmax) & (b.ymin <= pts[:, 1])
-                  & (pts[:, 1] <= b.ymax))
-        plain = np.flatnonzero(~repeated & (turn > 0) & inside)  # convex, not a pinch
-        e_in, e_out = prev_i, np.arange(nv, dtype=np.intp)  # edge k runs from vertex k
+            v = _ring_vertices(self.component_array, self.bounds)
+        self._assemble(v)
+
+    def _splice_vertices(self, base: ObstacleField) -> _Vertices:
+        """The :func:`_ring_vertices` of ``components`` from ``base``'s and the changed ones'.
+
+        ``components`` are ``base``'s untouched ones, in ``base``'s order, then the changed
+        ones (``_components_from``). The vertex arrays run component after component, so the
+        kept components' vertices are ``base``'s, in order, with components and edges
+        renumbered. Which vertices are pinches (repeated points) is decided per part: a kept
+        component shares no point with a changed one (it would be in the change's pinch
+        closure), nor with a component that was dropped."""
+        bv = base._vertices
+        assert bv is not None
+        keep_of = self._kept_of
+        comp_map = np.full(len(base.components), -1, dtype=np.intp)
+        comp_map[keep_of] = np.arange(len(keep_of), dtype=np.intp)
+        mask = comp_map.take(bv.comp) >= 0
+        vmap = np.cumsum(mask, dtype=np.intp) - 1
+        nk = int(mask.sum())
+        fresh = _ring_vertices(self.component_array[self._n_kept:], self.bounds)
+        occ: dict[XY, list[tuple[int, FloatArray, FloatArray, int, int]]] = {}
+        for xy, os_ in bv.pinch_occ.items():
+            if comp_map[os_[0][0]] >= 0:  # a pinch's components are all kept or none
+                occ[xy] = [(int(comp_map[c]), pv, nx, int(vmap[ei]), int(vmap[eo]))
+                           for c, pv, nx, ei, eo in os_]
+        for xy, os_ in fresh.pinch_occ.items():
+            occ[xy] = [(c + self._n_kept, pv, nx, ei + nk, eo + nk) for c, pv, nx, ei, eo in os_]
+        return _Vertices(
+            np.concatenate([bv.pts[mask], fresh.pts]).reshape(-1, 2),
+            np.concatenate([bv.prev[mask], fresh.prev]).reshape(-1, 2),
+            np.concatenate([bv.nxt[mask], fresh.nxt]).reshape(-1, 2),
+            np.concatenate([comp_map.take(bv.comp[mask]), fresh.comp + self._n_kept]).astype(
+                np.intp),
+            np.concatenate([vmap.take(bv.e_in[mask]), fresh.e_in + nk]).astype(np.intp),
+            np.concatenate([bv.plain[mask], fresh.plain]).astype(bool),
+            np.concatenate([bv.per_comp.take(keep_of), fresh.per_comp]).astype(np.intp),
+            occ,
+            np.concatenate([base.comp_bounds.take(keep_of, axis=0).reshape(-1, 4),
+                            fresh.comp_bounds]).reshape(-1, 4))
+
+    def _assemble(self, v: _Vertices) -> None:
+        """The field's ring arrays from its vertices (:func:`_ring_vertices`)."""
+        self._vertices: _Vertices | None = v
+        pts, prev, nxt, comp_of_vertex = v.pts, v.prev, v.nxt, v.comp
+        e_in, e_out = v.e_in, np.arange(len(pts), dtype=np.intp)  # edge k runs from vertex k
+        edge_offset = [0, *np.cumsum(v.per_comp).tolist()]
+        plain = np.flatnonzero(v.plain)
         corner_xy: list[FloatArray] = [pts[plain]]
         corner_prev: list[FloatArray] = [prev[plain]]
         corner_next: list[FloatArray] = [nxt[plain]]
         corner_comp: list[IntArray] = [comp_of_vertex[plain]]
         corner_edges: list[IntArray] = [np.stack([e_in[plain], e_out[plain]], axis=1)]
-        # pinches: their corners come per free wedge (in order of first occurrence)
-        pinch_occ: dict[XY, list[tuple[int, FloatArray, FloatArray, int, int]]] = {}
-        for k in np.flatnonzero(repeated).tolist():
-            xy = (float(pts[k, 0]), float(pts[k, 1]))
-            pinch_occ.setdefault(xy, []).append(
-                (int(comp_of_vertex[k]), prev[k], nxt[k], int(e_in[k]), int(e_out[k])))
+        pinch_occ = v.pinch_occ
         pinch_owner: list[list[int]] = []
         for xy, occ in pinch_occ.items():
             if self.bounds is not None and not self.bounds.covers(xy):
@@ -276,31 +329,35 @@ class ObstacleField:
         self.corner_comp: IntArray = np.concatenate(corner_comp).astype(np.intp)
         self.corner_edges: IntArray = np.concatenate(corner_edges).astype(np.intp).reshape(-1, 2)
         n_plain = len(plain)
-        order = np.argsort(self.corner_comp[:n_plain], kind="stable")
+        order = np.argsort(self.corner_comp[:n_plain], kind="stable").astype(np.intp)
         bounds_ = np.searchsorted(self.corner_comp[:n_plain][order],
                                   np.arange(len(self.components) + 1))
-        comp_corners = [order[bounds_[c]:bounds_[c + 1]].astype(np.intp).tolist()
-                        for c in range(len(self.components))]
+        # per component its plain corners in index order (views of one array), then the
+        # pinch corners it touches, in order
+        comp_corners = (np.split(order, bounds_[1:-1]) if len(self.components) else [])
+        extra: dict[int, list[int]] = {}
         for k, owners_k in enumerate(pinch_owner, start=n_plain):
             for c in owners_k:  # a pinch corner belongs to every component touching there
-                comp_corners[c].append(k)
-        self.comp_corners = [np.asarray(v, dtype=np.intp) for v in comp_corners]
+                extra.setdefault(c, []).append(k)
+        for c, ks in extra.items():
+            comp_corners[c] = np.concatenate([comp_corners[c], np.asarray(ks, dtype=np.intp)])
+        self.comp_corners: list[IntArray] = comp_corners
         pinches = list(pinch_occ)
         self.pinch_set: frozenset[XY] = frozenset(pinches)
         self.pinches: BaseGeometry | None = MultiPoint(pinches) if pinches else None
         # Which components touch at each pinch: the lazy router activates them together.
         self.pinch_neighbours: list[set[int]] = [set() for _ in self.components]
-        comp_pinches: list[list[XY]] = [[] for _ in self.components]
+        comp_pinches: dict[int, list[XY]] = {}
         for p, occ in pinch_occ.items():
             cs = {o[0] for o in occ}
             for c in sorted(cs):
                 self.pinch_neighbours[c] |= cs - {c}
-                comp_pinches[c].append(p)
-        self.comp_pinches = np.array([MultiPoint(v) if v else None for v in comp_pinches],
-                                     dtype=object)
+                comp_pinches.setdefault(c, []).append(p)
+        self.comp_pinches = np.full(len(self.components), None, dtype=object)
+        for c, v_ in comp_pinches.items():
+            self.comp_pinches[c] = MultiPoint(v_)
         self.scale = scale
-        self.comp_bounds: FloatArray = (shapely.bounds(comps).astype(np.float64).reshape(-1, 4)
-                                        if len(comps) else np.zeros((0, 4)))
+        self.comp_bounds: FloatArray = v.comp_bounds
 
     # -- point queries ----------------------------------------------------------------------
     def containing(self, xy: XY) -> int | None:
@@ -339,12 +396,19 @@ class ObstacleField:
         """:meth:`regions_of` of every point: the points not asked before in one tree query
         (the same predicate, point by point), each answer remembered (the pieces of a field
         never change)."""
-        if self._regions is None:
-            self._build_regions()
-        assert self._region_tree is not None and self._region_box is not None
         memo = self._region_memo
         ask = list(dict.fromkeys(xy for xy in pts if xy not in memo))
+        if ask and self._one_piece:
+            # one piece, 0, closed: every point in the bounds and in no component's interior
+            xy_ask = np.asarray(ask, dtype=np.float64).reshape(-1, 2)
+            free = ~self.inside_any(xy_ask)
+            for xy, f in zip(ask, free.tolist(), strict=True):
+                memo[xy] = _PIECE_0 if f and self.in_bounds(xy) else frozenset()
+            ask = []
+        if ask and self._regions is None:
+            self._build_regions()
         if ask:
+            assert self._region_tree is not None and self._region_box is not None
             xmin, ymin, xmax, ymax = self._region_box
             outer = (frozenset() if self._outer_region is None
                      else frozenset({self._outer_region}))
@@ -711,6 +775,77 @@ class ObstacleField:
                     out.add(nb)
                     todo.append(nb)
         return out
+
+
+class _Vertices(NamedTuple):
+    """Every ring vertex of a list of components, in order (component, ring, vertex): its
+    point, the previous and next vertex of its ring, its component, the edge into it (edge
+    k runs from vertex k), whether it is a plain corner (convex, not repeated, in bounds);
+    per component its vertex count; the repeated points' occurrences (component, prev, next,
+    edge in, edge out), in order of first occurrence; per component its bounds."""
+
+    pts: FloatArray
+    prev: FloatArray
+    nxt: FloatArray
+    comp: IntArray
+    e_in: IntArray
+    plain: BoolArray
+    per_comp: IntArray
+    pinch_occ: dict[XY, list[tuple[int, FloatArray, FloatArray, int, int]]]
+    comp_bounds: FloatArray
+
+
+def _ring_vertices(comps: NDArray[Any], bounds: Bounds | None) -> _Vertices:
+    """:class:`_Vertices` of the components ``comps``, vectorised over every vertex."""
+    comps = np.asarray(comps, dtype=object).reshape(-1)
+    rings, ring_comp_arr = (shapely.get_rings(comps, return_index=True) if len(comps)
+                            else (np.zeros(0, dtype=object), np.zeros(0, np.intp)))
+    n_coords = shapely.get_num_coordinates(rings).astype(np.intp)
+    coords = shapely.get_coordinates(rings).reshape(-1, 2)
+    lens = np.maximum(n_coords - 1, 0)  # without each ring's closing point
+    closing = np.cumsum(n_coords) - 1
+    last = np.zeros(len(coords), dtype=bool)
+    last[closing[n_coords > 0]] = True
+    pts = coords[~last] if len(coords) else np.zeros((0, 2))
+    ring_comp = ring_comp_arr.astype(np.intp)
+    per_comp = np.bincount(ring_comp, weights=lens, minlength=len(comps)).astype(np.intp)
+    nv = len(pts)
+    ring_start = np.cumsum(lens) - lens
+    ring_of = np.repeat(np.arange(len(lens)), lens)
+    k_in_ring = np.arange(nv) - ring_start[ring_of]
+    n_ring = lens[ring_of]
+    prev_i = ring_start[ring_of] + (k_in_ring - 1) % np.maximum(n_ring, 1)
+    next_i = ring_start[ring_of] + (k_in_ring + 1) % np.maximum(n_ring, 1)
+    prev, nxt = pts[prev_i], pts[next_i]
+    comp_of_vertex = ring_comp[ring_of].astype(np.intp)
+    turn = _cross(pts[:, 0] - prev[:, 0], pts[:, 1] - prev[:, 1],
+                  nxt[:, 0] - pts[:, 0], nxt[:, 1] - pts[:, 1])
+    # which points occur more than once as a ring vertex: equal neighbours in lexicographic
+    # order (numbers compare equal as values: -0.0 and 0.0 are one point; several times
+    # cheaper than ``np.unique(axis=0)``'s structured view for the few vertices of a change)
+    repeated = np.zeros(nv, dtype=bool)
+    if nv > 1:
+        o = np.lexsort((pts[:, 1], pts[:, 0]))
+        xs, ys = pts[o, 0], pts[o, 1]
+        same = np.flatnonzero((xs[1:] == xs[:-1]) & (ys[1:] == ys[:-1]))
+        repeated[o.take(same)] = True
+        repeated[o.take(same + 1)] = True
+    b = bounds
+    inside = (np.ones(nv, dtype=bool) if b is None else
+              (b.xmin <= pts[:, 0]) & (pts[:, 0] <= b.xmax) & (b.ymin <= pts[:, 1])
+              & (pts[:, 1] <= b.ymax))
+    plain = ~repeated & (turn > 0) & inside  # convex, not a pinch
+    e_in = prev_i.astype(np.intp)
+    # pinches: their corners come per free wedge (in order of first occurrence)
+    pinch_occ: dict[XY, list[tuple[int, FloatArray, FloatArray, int, int]]] = {}
+    for k in np.flatnonzero(repeated).tolist():
+        xy = (float(pts[k, 0]), float(pts[k, 1]))
+        pinch_occ.setdefault(xy, []).append(
+            (int(comp_of_vertex[k]), prev[k], nxt[k], int(e_in[k]), k))
+    comp_bounds = (shapely.bounds(comps).astype(np.float64).reshape(-1, 4) if len(comps)
+                   else np.zeros((0, 4)))
+    return _Vertices(pts, prev, nxt, comp_of_vertex, e_in, plain, per_comp, pinch_occ,
+                     comp_bounds)
 
 
 def _canonical(parts: list[Polygon]) -> list[Polygon]:
