@@ -9,8 +9,10 @@ Pure (no bus, no clock but the solver's own time limit). Two steps:
    length; the others go through the corners (the field's reduced visibility graph, built
    once per field and cached on it, then one multi-source Dijkstra from every point of a
    blocked pair: ``planner_core.StopPaths``). Points inside a zone or outside the bounds are
-   unreachable (``inf``). With very many corners (``planner_core.graph.MAX_GRAPH_CORNERS``)
-   it falls back to ``planner_core.route`` for each blocked pair: still exact, only slower.
+   unreachable (``inf``). A field whose union has more corners than the planner's limit
+   (``planner_core.graph.MAX_GRAPH_CORNERS``, e.g. 20,000 zones or a 50,000-vertex disc) is
+   refused with the planner's reason (``InvalidProblemError``, before any work), as
+   ``planner_core.plan`` refuses it: routing its pairs one by one took minutes (no bound).
 2. :func:`allocate` — OR-Tools routing: one vehicle per UAV with its own start and end node
    (open routes: the final point need not be the start), a distance dimension capped by each
    UAV's range, a time dimension (flight at the UAV's speed plus the targets' service times)
@@ -47,7 +49,8 @@ import numpy as np
 from numpy.typing import NDArray
 from ortools.constraint_solver import pywrapcp, routing_enums_pb2
 
-from planner_core import ObstacleField, StopPaths, graph_fits, graph_of, route
+from planner_core import InvalidProblemError, ObstacleField, StopPaths, graph_fits, graph_of
+from planner_core import graph as graph_mod
 
 XY = tuple[float, float]
 FloatArray = NDArray[np.float64]
@@ -150,17 +153,15 @@ class Allocation:
 # --- costs ---------------------------------------------------------------------------------
 
 
-def _pair_clear(fld: ObstacleField, a: FloatArray, b: FloatArray, ac: NDArray[np.intp],
-                bc: NDArray[np.intp], chunk: int = 200_000) -> NDArray[np.bool_]:
-    out = np.ones(len(a), dtype=bool)
-    for k in range(0, len(a), chunk):
-        out[k:k + chunk] = fld.clear(a[k:k + chunk], b[k:k + chunk], ac[k:k + chunk],
-                                     bc[k:k + chunk])
-    return out
-
-
 def obstacle_costs(fld: ObstacleField, points: Sequence[XY]) -> FloatArray:
-    """The exact obstacle-aware length between every pair of ``points`` (``inf``: no path)."""
+    """The exact obstacle-aware length between every pair of ``points`` (``inf``: no path).
+
+    Raises :class:`InvalidProblemError` (nothing computed) when the field has more corners
+    than the planner's limit: the planner refuses such a field too."""
+    if not graph_fits(fld):
+        raise InvalidProblemError(
+            f"zones: their union has {len(fld.corner_xy)} corners, more than the planner's "
+            f"limit of {graph_mod.MAX_GRAPH_CORNERS}")
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     n = len(pts)
     usable = ~fld.inside_any(pts)
@@ -170,26 +171,13 @@ def obstacle_costs(fld: ObstacleField, points: Sequence[XY]) -> FloatArray:
                    & (pts[:, 1] <= b.ymax))
     out = np.full((n, n), math.inf)
     use = np.flatnonzero(usable)
-    if graph_fits(fld):
-        # The field's visibility graph (built once per field, cached on it), then one
-        # multi-source Dijkstra from every distinct usable point (a UAV on the ground starts
-        # and ends on its pad: one point), straight pairs included.
-        distinct, back = np.unique(pts[use], axis=0, return_inverse=True)
-        back = back.reshape(-1)
-        paths = StopPaths(graph_of(fld), [(float(x), float(y)) for x, y in distinct])
-        out[np.ix_(use, use)] = paths.dist[np.ix_(back, back)]
-    else:
-        dist = np.hypot(pts[:, None, 0] - pts[None, :, 0], pts[:, None, 1] - pts[None, :, 1])
-        iu, ju = np.triu_indices(n, k=1)
-        ok = usable[iu] & usable[ju]
-        iu, ju = iu[ok], ju[ok]
-        none = np.full(len(iu), -1, dtype=np.intp)
-        clear = _pair_clear(fld, pts[iu], pts[ju], none, none)
-        out[iu[clear], ju[clear]] = dist[iu[clear], ju[clear]]
-        for i, j in zip(iu[~clear].tolist(), ju[~clear].tolist(), strict=True):
-            r = route(fld, (float(pts[i, 0]), float(pts[i, 1])),
-                      (float(pts[j, 0]), float(pts[j, 1])))
-            out[i, j] = math.inf if r is None else r.length
+    # The field's visibility graph (built once per field, cached on it), then one
+    # multi-source Dijkstra from every distinct usable point (a UAV on the ground starts
+    # and ends on its pad: one point), straight pairs included.
+    distinct, back = np.unique(pts[use], axis=0, return_inverse=True)
+    back = back.reshape(-1)
+    paths = StopPaths(graph_of(fld), [(float(x), float(y)) for x, y in distinct])
+    out[np.ix_(use, use)] = paths.dist[np.ix_(back, back)]
     sym: FloatArray = np.minimum(out, out.T)
     out = sym
     np.fill_diagonal(out, np.where(usable, 0.0, math.inf))
