@@ -11,7 +11,7 @@ construction outside), ``peak_mb`` of the whole process, and the machine's load.
 The fields are those of ``tests/test_planner_graph.py``: 1 m squares on a 3 m grid (20,000:
 150 columns, 134 rows) and a disc of 50,000 vertices (radius 40 m); the twins at the
 limits: 10,000 squares (``planner.MAX_ZONES``) and a 20,000-vertex disc
-(``MAX_ZONE_VERTICES``). ``costs_*``: the allocation's cost matrix
+(``MAX_ZONE_VERTICES``; one target, and eight targets around it). ``costs_*``: the allocation's cost matrix
 (``fleet.services.allocation.obstacle_costs``, which the coordinator calls on the map's
 zones) for 60 points around and inside the field.
 
@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 CASES = ("plan_20000_zones", "plan_10000_zones", "polygon_50000_vertices",
-         "plan_20000_vertex_polygon", "field_20000_zones", "costs_20000_zones",
+         "plan_20000_vertex_polygon", "plan_20000_vertex_polygon_8_targets", "field_20000_zones", "costs_20000_zones",
          "costs_10000_zones", "costs_50000_vertex_polygon", "costs_20000_vertex_polygon")
 
 
@@ -70,11 +70,14 @@ def run_case(name: str) -> dict[str, Any]:
         def work() -> dict[str, Any]:
             p = plan(Problem((-5.0, -5.0), (500.0, 500.0), ((-2.0, 1.0), (451.0, 200.0)), zs))
             return {"outcome": "planned", "status": p.status.name}
-    elif name in ("polygon_50000_vertices", "plan_20000_vertex_polygon"):
+    elif name.startswith(("polygon_50000_vertices", "plan_20000_vertex_polygon")):
         z = disc(50_000 if name.startswith("polygon") else 20_000)
+        ring = [(float(50 + 45 * math.cos(a)), float(50 + 45 * math.sin(a)))
+                for a in np.linspace(0.3, 2 * math.pi, 8, endpoint=False)]
+        targets = tuple(ring) if name.endswith("8_targets") else ((0.0, 100.0),)
 
         def work() -> dict[str, Any]:
-            p = plan(Problem((0.0, 0.0), (100.0, 100.0), ((0.0, 100.0),), (z,)))
+            p = plan(Problem((0.0, 0.0), (100.0, 100.0), targets, (z,)))
             return {"outcome": "planned", "status": p.status.name}
     elif name == "field_20000_zones":
         zs = squares(20_000)
