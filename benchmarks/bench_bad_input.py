@@ -11,9 +11,9 @@ construction outside), ``peak_mb`` of the whole process, and the machine's load.
 The fields are those of ``tests/test_planner_graph.py``: 1 m squares on a 3 m grid (20,000:
 150 columns, 134 rows) and a disc of 50,000 vertices (radius 40 m); the twins at the
 limits: 10,000 squares (``planner.MAX_ZONES``) and a 20,000-vertex disc
-(``MAX_ZONE_VERTICES``; one target, and eight targets around it). ``costs_*``: the allocation's cost matrix
-(``fleet.services.allocation.obstacle_costs``, which the coordinator calls on the map's
-zones) for 60 points around and inside the field.
+(``MAX_ZONE_VERTICES``; one target, and eight targets around it). ``costs_*``: the
+allocation's cost matrix (``fleet.services.allocation.obstacle_costs``, which the
+coordinator calls on the map's zones) for 60 points around and inside the field.
 
 Run: ``python -m benchmarks.bench_bad_input [--timeout-s 300] [--only NAME,...]``.
 """
@@ -34,8 +34,9 @@ from typing import Any
 import numpy as np
 
 CASES = ("plan_20000_zones", "plan_10000_zones", "polygon_50000_vertices",
-         "plan_20000_vertex_polygon", "plan_20000_vertex_polygon_8_targets", "field_20000_zones", "costs_20000_zones",
-         "costs_10000_zones", "costs_50000_vertex_polygon", "costs_20000_vertex_polygon")
+         "plan_20000_vertex_polygon", "plan_20000_vertex_polygon_8_targets",
+         "field_20000_zones", "costs_20000_zones", "costs_10000_zones",
+         "costs_50000_vertex_polygon", "costs_20000_vertex_polygon")
 
 
 def squares(count: int) -> tuple[Any, ...]:
