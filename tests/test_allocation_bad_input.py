@@ -58,3 +58,35 @@ def test_20000_zones_are_refused_and_200_of_them_are_computed() -> None:
     cmp = compare(got, plain_costs(ObstacleField(few), pts))
     assert cmp["inf_same"] and cmp["max_diff_m"] <= 1e-9, cmp
     assert np.isfinite(got).sum() > len(pts)  # some points are free and joined
+
+
+def test_the_coordinator_reports_a_refused_map_and_shares_again_when_the_zones_change(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Review R1: the refusal is in the status (a new revision, its reason), the re-share is
+    kept and asked again on the next zone change; the twin: without the zones it shares."""
+    from types import MappingProxyType
+
+    from fleet.services.coordinator import CoordinatorCore
+    from fleet.services.map_client import MapState
+    from tests.conftest import FRAME, square_zone
+    from tests.test_allocation import DET, _fleet_mission
+
+    monkeypatch.setattr(graph_mod, "MAX_GRAPH_CORNERS", 11)
+    zones = [square_zone(f"q{k}", e, n, 100.0)
+             for k, (e, n) in enumerate([(450, 500), (450, -500), (-500, 500), (1500, 500)])]
+    core = CoordinatorCore("f", FRAME, limits=DET)
+    core.on_map(MapState(1, MappingProxyType({z.id: z for z in zones}),
+                         frozenset(z.id for z in zones)))
+    pts = [("A1", (0.0, 100.0)), ("B1", (900.0, 100.0))]
+    assert core.submit(_fleet_mission(FRAME, pts)).accepted  # type: ignore[arg-type]
+    assert core.reallocate() == []
+    status = core.status()
+    assert status.revision == 1
+    assert "more than the planner's limit of 11" in status.cause, status.cause
+    assert "mission submitted" in status.cause
+    assert core.reallocate() == []  # nothing new: not tried again on the same zones
+    # the twin: the zones removed, the same mission is shared
+    core.on_map(MapState(2, MappingProxyType({}), frozenset()))
+    shared = {m.uav_id: [t.id for t in m.targets] for m in core.reallocate()}
+    assert shared == {"a": ["A1"], "b": ["B1"]}
+    assert core.status().revision == 2 and core.status().cause == "mission submitted"

@@ -127,6 +127,9 @@ class CoordinatorCore:
         self.cause = ""
         self.solve_ms = 0.0
         self.pending = Causes()  # causes of a re-share not done yet
+        #: the causes of a re-share refused on the current zones (beyond the planner's
+        #: limits): asked again when the zones change (``on_map``)
+        self.refused_cause: str | None = None
         self.moved = 0  # targets the last re-share's search start moved
         self.budget_s: float | None = None  # the last re-share's search time limit
         #: the field of the zones at ``_field_key`` (its visibility graph cached on it)
@@ -160,6 +163,9 @@ class CoordinatorCore:
         zones = tuple(cache[i][1] for i in sorted(cache))
         if fresh or len(zones) != len(self.zones):  # the zones changed, whatever the revision
             self._zones_version += 1  # (a map service restarted on an emptied db counts again)
+            if self.refused_cause is not None:  # refused on the old zones: try the new ones
+                self.pending.add(self.refused_cause)
+                self.refused_cause = None
         self.zones = zones
         self.map_revision = state.revision
 
@@ -322,7 +328,16 @@ class CoordinatorCore:
         targets = [TargetInput(t.id, to_local(*t.position), t.task.duration_s, t.priority)
                    for t in todo]
         if inputs:
-            costs = self.costs(self.field(fm), points_of(inputs, targets))
+            try:
+                costs = self.costs(self.field(fm), points_of(inputs, targets))
+            except pc.InvalidProblemError as refusal:
+                # the zones are beyond the planner's limits (every planner refuses them too):
+                # the allocation stays, the status says why (a new revision), and the
+                # re-share is asked again when the zones change
+                self.refused_cause = cause
+                self.revision += 1
+                self.cause = f"not re-shared ({refusal}): {cause}"[:512]
+                return []
             current = {u.id: [t for t in u.targets if t not in self.done] for u in eligible}
             alloc = allocate(inputs, targets, costs, fm.objective, self.limits,
                              frozenset(self.forbidden),  # nothing held yet: the whole limit
