@@ -47,6 +47,13 @@ def test_one_vertex_over_the_limit_is_refused_and_the_limit_itself_is_accepted()
     assert len(pb.zones) == 1
 
 
+def caches(p: Plan) -> tuple[object, ...]:
+    """The mutable state a repair could touch: the plan's field and what is cached on it."""
+    f = p.field_cache
+    assert f is not None
+    return (f, f.visibility, f.cull, f.occluders, f.parent, len(f.zones))
+
+
 def small_plan() -> Plan:
     zs = (Zone.rect("A", 600.0, -10.0, 620.0, 10.0), Zone.rect("B", 700.0, 20.0, 720.0, 40.0))
     return plan(Problem((500.0, 0.0), (800.0, 0.0), ((650.0, 30.0), (760.0, -5.0)), zs))
@@ -54,10 +61,12 @@ def small_plan() -> Plan:
 
 def test_a_repair_that_adds_20000_zones_is_refused_and_changes_nothing() -> None:
     p = small_plan()
-    before = (p.problem, p.legs, p.order, p.status)
+    before = (p.problem, p.legs, p.order, p.status, p.field_cache)
+    cached = caches(p)
     with pytest.raises(InvalidProblemError, match="20002 zones"):
         repair(p, ZoneChange(added=squares(20_000)))
-    assert (p.problem, p.legs, p.order, p.status) == before
+    assert (p.problem, p.legs, p.order, p.status, p.field_cache) == before
+    assert all(a is b for a, b in zip(caches(p), cached, strict=True))  # nothing built on it
     # the valid twin: a few of the same zones (in the way of the first leg) repair exactly
     r = repair(p, ZoneChange(added=(Zone.rect("N", 560.0, -20.0, 570.0, 40.0),)))
     check_plan(r)
@@ -68,9 +77,11 @@ def test_a_repair_that_adds_20000_zones_is_refused_and_changes_nothing() -> None
 def test_a_repair_that_adds_a_50000_vertex_polygon_is_refused_and_changes_nothing() -> None:
     p = small_plan()
     before = (p.problem, p.legs)
+    cached = caches(p)
     with pytest.raises(InvalidProblemError, match="50000 vertices"):
         repair(p, ZoneChange(added=(disc(50_000, "huge"),)))
     assert (p.problem, p.legs) == before
+    assert all(a is b for a, b in zip(caches(p), cached, strict=True))
     # the valid twin: the same disc, 400 vertices, in the way of the first leg
     ang = np.linspace(0, 2 * math.pi, 400, endpoint=False)
     ring = np.column_stack([550 + 20 * np.cos(ang), 10 * np.sin(ang)]).tolist()
