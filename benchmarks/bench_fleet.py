@@ -24,14 +24,18 @@ import statistics
 import sys
 import threading
 import time
+from collections.abc import Iterable
+from datetime import datetime
 from pathlib import Path
 from tempfile import TemporaryDirectory
 from typing import Any
 
+import zenoh
 from shapely.geometry import LineString
 
 from benchmarks.edit_trace import edit_stages
 from fleet.contract import messages as wire
+from fleet.contract.bus import open_session
 from fleet.operator.launch.launcher import FleetRun
 from fleet.operator.scenarios.fleet_scenario import parse_fleet_scenario, wire_zone
 from fleet.operator.scenarios.scenario import _pairs
@@ -104,7 +108,7 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
     t_launch = time.monotonic()
     #: (accepted at, revision, affected uavs, sent at)
     edits: list[tuple[float, int, set[str], float]] = []
-    state = {"t_start": 0.0, "cpu0": {}, "next_edit": 0.0, "k": 0, "sampled": False,
+    state: dict[str, Any] = {"t_start": 0.0, "cpu0": {}, "next_edit": 0.0, "k": 0, "sampled": False,
              "edit_target": edit_target, "burst": None, "bursts": {}}
 
     first_path: dict[str, float] = {}  # uav -> launch -> its first path (s)
@@ -146,9 +150,12 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
                     (cpu - burst[1].get(role, 0.0)) / el * 1e3)  # CPU ms per second
         if now >= state["next_edit"] and now < state["t_start"] + duration_s - 5:
             state["next_edit"] = now + 4
+            # the burst's window opens when its "before" is sampled (until Dec 2026 after the
+            # edit returned: an edit not answered for 5 s put 6.5 s of CPU in a 1.5 s window)
+            burst_t0 = time.monotonic()
             before = _cpu_by_role(r)
             _edit(r, state, edits)
-            state["burst"] = (time.monotonic(), before)
+            state["burst"] = (burst_t0, before)
         if now >= state["t_start"] + duration_s and not state["sampled"]:
             state["sampled"] = True
             el = now - state["t_start"]
@@ -170,7 +177,12 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
                               "load_avg": os.getloadavg()}), file=sys.stderr, flush=True)
             stop.set()
 
-    summary = fleet.run(stop, duration_s + 360, tick)  # start-up of 100 UAVs under load
+    try:
+        summary = fleet.run(stop, duration_s + 360, tick)  # start-up of 100 UAVs under load
+    finally:
+        edit_session = state.get("edit_session")
+        if isinstance(edit_session, zenoh.Session):
+            edit_session.close()  # type: ignore[no-untyped-call]
     lat = _fly_latencies(fleet, edits)
     stages = edit_stages(fleet.run_dir, edits, fleet.paths, fleet.wall_minus_mono) \
         if trace else None
@@ -211,7 +223,8 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
             "map_service": group("map-service"), "router": group("router"),
             "coordinator": group("coordinator"),
             "total_cpu_pct": sum(v["cpu_pct"] for v in per.values()),
-            "edits": len(edits), "fly_repaired_ms": lat, "edit_stages": stages,
+            "edits": len(edits), "edit_errors": state.get("edit_errors", 0),
+            "edit_reply_ms": _reply_ms(edits), "fly_repaired_ms": lat, "edit_stages": stages,
             # CPU ms per second of each role over the BURST_S after each edit is sent (the
             # window's mean rate: the roles' cpu_pct above x 10)
             "edit_burst_cpu_ms_per_s": {k: round(statistics.mean(v), 1)
@@ -237,19 +250,33 @@ def _cpu_by_role(r: FleetRun) -> dict[str, float]:
 
 
 def _published_rate(r: FleetRun, window: tuple[float, float] | None) -> float | None:
-    """Telemetry the vehicles *published* per second (from their sequence numbers): below the
-    configured 5 Hz means their loops fall behind real time."""
+    """Telemetry the vehicles *published* per second over the window (:func:`published_rate`
+    of the recording): below the configured 5 Hz means their loops fall behind real time."""
     if window is None:
         return None
+    return published_rate((r.run_dir / "telemetry.jsonl").read_text().splitlines(), window)
+
+
+def published_rate(lines: Iterable[str], window: tuple[float, float]) -> float | None:
+    """The mean over the UAVs of (last seq - first seq) / (last - first sample's ``time``) of
+    the telemetry recorded (``{"t": receipt, "msg": telemetry}`` lines) with its receipt in
+    ``window``. Both ends are the vehicle's own: its sequence number and its send time. (Until
+    Dec 2026 the receipt times divided the sequence numbers: a recorder that fell behind and
+    took a burst of one UAV's samples within milliseconds made that UAV 1,000s of Hz, the
+    100-UAV run's 1,596 Hz.)"""
     first: dict[str, tuple[float, int]] = {}
     last: dict[str, tuple[float, int]] = {}
-    for line in (r.run_dir / "telemetry.jsonl").read_text().splitlines():
+    for line in lines:
         row = json.loads(line)
         if not window[0] <= row["t"] <= window[1]:
             continue
-        uid, seq = row["msg"]["uav_id"], row["msg"]["seq"]
-        first.setdefault(uid, (row["t"], seq))
-        last[uid] = (row["t"], seq)
+        msg = row["msg"]
+        sent = datetime.fromisoformat(msg["time"].replace("Z", "+00:00")).timestamp()
+        uid, seq = msg["uav_id"], msg["seq"]
+        if uid not in first or sent < first[uid][0]:
+            first[uid] = (sent, seq)
+        if uid not in last or sent > last[uid][0]:
+            last[uid] = (sent, seq)
     rates = [(last[u][1] - first[u][1]) / (last[u][0] - first[u][0]) for u in first
              if last[u][0] > first[u][0]]
     return statistics.mean(rates) if rates else None
@@ -290,8 +317,8 @@ def _edit(r: FleetRun, state: dict[str, Any],
         affected.add(uid)
     if not ops:
         return
-    assert r.session is not None
-    client = MapClient(r.session, r.fleet, operator="launcher" if r.secure else "")
+    client = MapClient(_edit_session(r, state), r.fleet,
+                       operator="launcher" if r.secure else "")
     sent = time.monotonic()
     try:
         reply = client.batch(ops)
@@ -301,6 +328,27 @@ def _edit(r: FleetRun, state: dict[str, Any],
         return
     if reply.accepted:
         edits.append((time.monotonic(), reply.revision, affected, sent))
+
+
+def _reply_ms(edits: list[tuple[float, int, set[str], float]]) -> dict[str, Any]:
+    """Edit sent → its (accepted) reply received, p50 / p99 / max (ms)."""
+    out = sorted((t_acc - sent) * 1e3 for t_acc, _, _, sent in edits)
+    if not out:
+        return {"n": 0}
+    return {"n": len(out), "p50": statistics.median(out),
+            "p99": out[min(len(out) - 1, int(0.99 * len(out)))], "max": out[-1]}
+
+
+def _edit_session(r: FleetRun, state: dict[str, Any]) -> zenoh.Session:
+    """The session the edits go on: the launcher's credential, but a session (a link to the
+    router) of its own, as an operator's ``fleet zones`` has. (Until Dec 2026 the edits went on
+    the recorder's session: at 100 UAVs their replies queued behind the fleet's telemetry on
+    that one link, which the starved recorder read at a tenth of its rate.)"""
+    if state.get("edit_session") is None:
+        assert r.bus is not None
+        state["edit_session"] = open_session(r.bus.settings("launcher"))
+    session: zenoh.Session = state["edit_session"]
+    return session
 
 
 def _fly_latencies(r: FleetRun,

@@ -1,10 +1,12 @@
 """The map service: sole owner of a fleet's zone set.
 
-One worker thread does everything that reads or changes the zone set, in arrival order:
-Zenoh callbacks only enqueue queries. For an edit it decodes, validates, commits to SQLite
-(fsynced), publishes the :class:`MapChange` on the advanced publisher, then replies. Edits that
-queued up meanwhile are committed together (group commit: one transaction, one fsync, each
-edit still its own revision), then published and replied to in order. Between requests it
+One worker thread does everything that reads or changes the zone set: Zenoh callbacks only
+enqueue queries, the edits in a queue of their own, taken first (at every wake, and again
+between every ``_READ_CHUNK`` reads), so an operator's edit never waits behind the reads of a
+fleet's agents (issue 17). For an edit it decodes, validates, commits to SQLite (fsynced),
+publishes the :class:`MapChange` on the advanced publisher, then replies. Edits that queued up
+meanwhile are committed together (group commit: one transaction, one fsync, each edit still
+its own revision), then published and replied to in order. Between requests it
 opens and closes validity windows at their times, each as a change of its own.
 
 Every change carries the digest chain (:mod:`fleet.contract.map_digest`); the snapshot and the
@@ -26,6 +28,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterable
 from contextlib import ExitStack
 from dataclasses import dataclass
@@ -88,6 +91,14 @@ _GROUP_COMMIT_MAX = 64
 #: Up to 8 edit transactions (8 fsyncs, ``_GROUP_COMMIT_MAX`` each) may run before the batch's
 #: reads and the next heartbeat: ~0.4 s on a slow disk, well inside the lease (3 heartbeats).
 _BATCH_MAX = 512
+#: Reads (snapshot, status) answered between two looks at the edit queue: an edit that comes
+#: while the worker answers a batch of reads waits for at most this many replies, not for
+#: the whole batch nor for the reads queued before it (issue 17: at 100 UAVs an operator's
+#: edit went unanswered for 5 s).
+_READ_CHUNK = 32
+#: An edit that waited longer than this for the worker, or a wake that took longer, is logged
+#: as a warning (what the wake held and where its time went).
+_SLOW_S = 1.0
 #: The map heartbeat: a small message every holder's lease waits on, sent one priority above
 #: the fleet's data (telemetry, intents, paths, the snapshot and the change history are all
 #: ``DATA``). Zenoh queues each priority apart on every link (2 batches each by default), so at
@@ -138,6 +149,10 @@ class MapService:
         self._started_at = clock()
         self._started_monotonic = time.monotonic()
         self._queries: Inbox[tuple[str, zenoh.Query]] = Inbox()
+        #: edits (monotonic arrival, query): apart from the reads, taken first at every wake
+        #: and between every _READ_CHUNK reads (a deque: appended by Zenoh's threads, popped
+        #: by the worker; both atomic)
+        self._edits: deque[tuple[float, zenoh.Query]] = deque()
         self._publisher: ext.AdvancedPublisher | None = None
         self._snapshot_cache: tuple[int, bytes] | None = None
         self._next_transition_at = self._next_transition()
@@ -161,7 +176,7 @@ class MapService:
             priority=_CONTROL_PRIORITY)  # in the heartbeat's queue: never overtaken by it
         with (
             publisher,
-            session.declare_queryable(keys.map_edit(fleet), self._enqueue("edit")),
+            session.declare_queryable(keys.map_edit(fleet), self._enqueue_edit),
             session.declare_queryable(keys.map_edit_any(fleet), self._enqueue_named_edit),
             session.declare_queryable(keys.map_snapshot(fleet), self._enqueue("snapshot")),
             session.declare_queryable(keys.map_status(fleet), self._enqueue("status")),
@@ -191,11 +206,16 @@ class MapService:
 
         return callback
 
+    def _enqueue_edit(self, query: zenoh.Query) -> None:
+        """An edit: into the edit queue, and the worker woken (it takes the edits first)."""
+        self._edits.append((time.monotonic(), query))
+        self._queries.wake()
+
     def _enqueue_named_edit(self, query: zenoh.Query) -> None:
         """An edit on ``map/edit/<operator>``. A glob (``map/edit/**``) that might also meet
         the bare ``map/edit`` queryable is left to that one, so an edit is never taken twice."""
         if self._operator_of(str(query.key_expr)):
-            self._queries.put(("edit", query))
+            self._enqueue_edit(query)
 
     def _wait_s(self) -> float:
         idle_s = min(_MAX_IDLE_WAIT_S, max(self._next_heartbeat - time.monotonic(), 0.0))
@@ -222,25 +242,55 @@ class MapService:
             log.warning("map heartbeat not sent: %s", error)
 
     def _serve_one(self, batch: list[tuple[str, zenoh.Query]]) -> None:
-        """A batch of queries (none: a validity window or the heartbeat fell due)."""
+        """A batch of reads (none: an edit came, a validity window or the heartbeat fell due),
+        every queued edit taken first."""
+        started = time.monotonic()
         self._apply_due_validity()
-        if batch:
-            self._answer(batch)
+        edits, waited_s, edits_s = self._answer(batch)
         if time.monotonic() >= self._next_heartbeat:
             self._send_heartbeat()
+        took_s = time.monotonic() - started
+        if waited_s > _SLOW_S or took_s > _SLOW_S:
+            log.warning("slow: %d edits (the longest waited %.0f ms for the worker, answered "
+                        "in %.0f ms) and %d reads: %.0f ms in all", edits, waited_s * 1e3,
+                        edits_s * 1e3, len(batch), took_s * 1e3)
 
-    def _answer(self, batch: list[tuple[str, zenoh.Query]]) -> None:
-        """The edits of a batch in arrival order (committed ``_GROUP_COMMIT_MAX`` at a time),
-        then its reads, each kind from one serialisation (a read that came before an edit of
-        the same batch is answered with the state after it: the two were concurrent)."""
-        edits = [query for what, query in batch if what == "edit"]
-        for i in range(0, len(edits), _GROUP_COMMIT_MAX):
-            self._guarded("edit", edits[i:i + _GROUP_COMMIT_MAX], self._answer_edits)
-        for what, answer in (("snapshot", self._answer_snapshot),
-                             ("status", self._answer_status)):
-            reads = [query for kind, query in batch if kind == what]
-            if reads:
-                self._guarded(what, reads, answer)
+    def _answer_queued_edits(self) -> tuple[int, float]:
+        """Every edit queued now, in arrival order (``_GROUP_COMMIT_MAX`` a transaction, at
+        most ``_BATCH_MAX`` in all: the reads are not starved); (how many, the longest wait)."""
+        count, waited_s = 0, 0.0
+        while self._edits and count < _BATCH_MAX:
+            group: list[zenoh.Query] = []
+            while self._edits and len(group) < _GROUP_COMMIT_MAX:
+                arrived, query = self._edits.popleft()
+                waited_s = max(waited_s, time.monotonic() - arrived)
+                group.append(query)
+            self._guarded("edit", group, self._answer_edits)
+            count += len(group)
+        return count, waited_s
+
+    def _answer(self, batch: list[tuple[str, zenoh.Query]]) -> tuple[int, float, float]:
+        """The queued edits (and a batch's own, after them) in arrival order, then the batch's
+        reads ``_READ_CHUNK`` at a time, each kind of a chunk from one serialisation, the
+        edits queued meanwhile answered before each chunk (a read that came before an edit is
+        answered with the state after it: the two were concurrent). (How many edits, the
+        longest an edit waited, the seconds the first edits took.)"""
+        started = time.monotonic()
+        self._edits.extend((started, query) for what, query in batch if what == "edit")
+        reads = [(what, query) for what, query in batch if what != "edit"]
+        edits, waited_s = self._answer_queued_edits()
+        edits_s = time.monotonic() - started
+        for i in range(0, len(reads), _READ_CHUNK):
+            if i:
+                count, waited = self._answer_queued_edits()
+                edits, waited_s = edits + count, max(waited_s, waited)
+            chunk = reads[i:i + _READ_CHUNK]
+            for what, answer in (("snapshot", self._answer_snapshot),
+                                 ("status", self._answer_status)):
+                kind_reads = [query for kind, query in chunk if kind == what]
+                if kind_reads:
+                    self._guarded(what, kind_reads, answer)
+        return edits, waited_s, edits_s
 
     def _guarded(self, what: str, queries: list[zenoh.Query],
                  answer: Callable[[list[zenoh.Query]], None]) -> None:
