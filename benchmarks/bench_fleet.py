@@ -108,8 +108,9 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
     t_launch = time.monotonic()
     #: (accepted at, revision, affected uavs, sent at)
     edits: list[tuple[float, int, set[str], float]] = []
-    state: dict[str, Any] = {"t_start": 0.0, "cpu0": {}, "next_edit": 0.0, "k": 0, "sampled": False,
-             "edit_target": edit_target, "burst": None, "bursts": {}}
+    state: dict[str, Any] = {"t_start": 0.0, "cpu0": {}, "k": 0, "sampled": False,
+                             "edit_target": edit_target, "bursts": {}, "last_tick": 0.0,
+                             "tick_gap_max_s": 0.0}
 
     first_path: dict[str, float] = {}  # uav -> launch -> its first path (s)
 
@@ -134,28 +135,19 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
                               "startup_marks_s": result["startup_marks_s"],
                               "first_path_s": result["first_path_s"],
                               "load_avg": os.getloadavg()}), file=sys.stderr, flush=True)
-            state["next_edit"] = now + 5
+            state["last_tick"] = now
+            editor = threading.Thread(target=_editor, name="bench-edits", daemon=True,
+                                      args=(r, state, edits, now + 5,
+                                            now + duration_s - 5, stop))
+            editor.start()
+            state["editor"] = editor
             state["cpu0"] = {name: proc_sample(pid)[0] for name, pid in r.sup.pids().items()}
             state["tel0"] = _count(r)
             me = os.times()
             state["me0"] = me.user + me.system
             return
-        burst = state.get("burst")
-        if burst is not None and now - burst[0] >= BURST_S:  # the CPU of an edit's burst
-            state["burst"] = None
-            after = _cpu_by_role(r)
-            el = now - burst[0]
-            for role, cpu in after.items():
-                state["bursts"].setdefault(role, []).append(
-                    (cpu - burst[1].get(role, 0.0)) / el * 1e3)  # CPU ms per second
-        if now >= state["next_edit"] and now < state["t_start"] + duration_s - 5:
-            state["next_edit"] = now + 4
-            # the burst's window opens when its "before" is sampled (until Dec 2026 after the
-            # edit returned: an edit not answered for 5 s put 6.5 s of CPU in a 1.5 s window)
-            burst_t0 = time.monotonic()
-            before = _cpu_by_role(r)
-            _edit(r, state, edits)
-            state["burst"] = (burst_t0, before)
+        state["tick_gap_max_s"] = max(state["tick_gap_max_s"], now - state["last_tick"])
+        state["last_tick"] = now
         if now >= state["t_start"] + duration_s and not state["sampled"]:
             state["sampled"] = True
             el = now - state["t_start"]
@@ -179,6 +171,8 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
 
     try:
         summary = fleet.run(stop, duration_s + 360, tick)  # start-up of 100 UAVs under load
+        if state.get("editor") is not None:
+            state["editor"].join(timeout=30)
     finally:
         edit_session = state.get("edit_session")
         if isinstance(edit_session, zenoh.Session):
@@ -223,12 +217,37 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
             "map_service": group("map-service"), "router": group("router"),
             "coordinator": group("coordinator"),
             "total_cpu_pct": sum(v["cpu_pct"] for v in per.values()),
+            # the longest the launcher's loop went without a tick (its run loop starved)
+            "tick_gap_max_s": round(state["tick_gap_max_s"], 2),
             "edits": len(edits), "edit_errors": state.get("edit_errors", 0),
             "edit_reply_ms": _reply_ms(edits), "fly_repaired_ms": lat, "edit_stages": stages,
             # CPU ms per second of each role over the BURST_S after each edit is sent (the
             # window's mean rate: the roles' cpu_pct above x 10)
             "edit_burst_cpu_ms_per_s": {k: round(statistics.mean(v), 1)
                                         for k, v in state["bursts"].items()}}
+
+
+def _editor(r: FleetRun, state: dict[str, Any],
+            edits: list[tuple[float, int, set[str], float]], first: float, end: float,
+            stop: threading.Event) -> None:
+    """An edit every 4 s from ``first`` until ``end`` (monotonic), each followed by its burst's
+    CPU (:data:`BURST_S`), on a thread of its own: until Dec 2026 the launcher's tick sent them,
+    and at 100 UAVs its loop went 20 s without a tick (no edit at all in a 30 s run)."""
+    at = first
+    while not stop.wait(max(at - time.monotonic(), 0.0)) and time.monotonic() < end:
+        t0 = time.monotonic()
+        before = _cpu_by_role(r)
+        _edit(r, state, edits)
+        if stop.wait(max(t0 + BURST_S - time.monotonic(), 0.0)):
+            return
+        after = _cpu_by_role(r)
+        el = time.monotonic() - t0
+        for role, cpu in after.items():
+            state["bursts"].setdefault(role, []).append(
+                (cpu - before.get(role, 0.0)) / el * 1e3)  # CPU ms per second
+        at += 4.0
+        while at < time.monotonic():  # an edit that took longer than 4 s: the next on time
+            at += 4.0
 
 
 def _cpu_by_role(r: FleetRun) -> dict[str, float]:
