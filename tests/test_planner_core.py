@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from datetime import UTC, datetime
+from dataclasses import replace
 from types import MappingProxyType
 
 import shapely
@@ -189,3 +190,61 @@ def test_an_escape_plan_without_legs_stays_when_a_zone_does_not_meet_its_escape(
     again = core.on_map(_state(4, caught, *blocked, cut))
     assert again is not None and again.map_revision == 4 and again.escape is not None
     assert LineString([FRAME.to_local(*p) for p in again.escape]).intersects(zone_polygon(cut))
+
+
+def _telemetry(position: tuple[float, float], state: wire.VehicleState, path_revision: int,
+               alt_m: float = 0.0, done: tuple[str, ...] = ()) -> wire.Telemetry:
+    return wire.Telemetry(
+        fleet=FLEET, uav_id=UAV, seq=0, time=datetime.now(UTC), position=position, alt_m=alt_m,
+        velocity_m_s=(0.0, 0.0, 0.0), state=state, mission_id="m1", path_revision=path_revision,
+        leg_index=0, next_target="T1", targets_done=list(done))
+
+
+def test_a_separation_replan_on_the_ground_keeps_the_plan_a_full_plan_would_remake() -> None:
+    """A UAV on its pad (telemetry: idle at the mission's start) asked to re-plan for a
+    conflicting intent gets its plan again, as a new path (for the deconfliction to resolve
+    again), without planning it again: the same legs a full plan of the same problem makes."""
+    core, first = _planned()
+    m = core.mission
+    assert m is not None
+    assert core.on_telemetry(_telemetry(m.start, wire.VehicleState.IDLE,
+                                        first.path_revision)) is None
+    again = core.replan("separation")
+    assert again is not None and again.path_revision > first.path_revision
+    assert core.full_plans == 1 and core.replans_kept == 1
+    assert not again.repair.full_plan and again.repair.cause == "separation"
+    assert again.repair.recomputed == [] and again.repair.kept == list(range(len(first.legs)))
+    assert [wire.to_json_bytes(leg) for leg in again.legs] == [
+        wire.to_json_bytes(leg) for leg in first.legs]
+    fresh, remade = _planned()  # a full plan of the same problem: the same legs
+    assert [wire.to_json_bytes(leg) for leg in remade.legs] == [
+        wire.to_json_bytes(leg) for leg in again.legs]
+    assert again.targets == first.targets and again.map_revision == first.map_revision
+
+
+def test_a_separation_replan_in_the_air_or_on_another_map_plans_in_full() -> None:
+    """The twins: flying (the plan starts where the UAV is), before any telemetry (flying or
+    not is unknown), and after a map change that repaired the plan then a zone gone (other
+    zones than the plan's): each a full plan."""
+    core, first = _planned()
+    assert core.replan("separation") is not None  # no telemetry yet
+    assert core.full_plans == 2 and core.replans_kept == 0
+    here = local_legs(first)[2].interpolate(0.3, normalized=True)
+    core.on_telemetry(_telemetry(FRAME.to_wgs84(here.x, here.y), wire.VehicleState.EN_ROUTE,
+                                 first.path_revision, alt_m=60.0, done=("T1", "T2")))
+    before = core.full_plans  # (the plan made blind was re-made from there at once)
+    flying = core.replan("separation")
+    assert flying is not None and flying.repair.full_plan and core.full_plans == before + 1
+    assert shapely.Point(FRAME.to_local(*flying.legs[0].waypoints[0])).distance(here) < 1e-6
+    assert core.replans_kept == 0
+    grounded, path = _planned()
+    m = grounded.mission
+    assert m is not None
+    grounded.on_telemetry(_telemetry(m.start, wire.VehicleState.IDLE, path.path_revision))
+    mid = local_legs(path)[2].interpolate(0.5, normalized=True)
+    assert grounded.on_map(_state(2, square_zone("cut", mid.x, mid.y, side_m=60.0)))
+    assert grounded.replan("separation") is not None and grounded.replans_kept == 1  # same
+    assert grounded.replans_kept == 1 and grounded.full_plans == 1
+    grounded.zones = tuple(replace(z) for z in grounded.zones)  # the same zones, other objects
+    assert grounded.replan("separation") is not None
+    assert grounded.replans_kept == 1 and grounded.full_plans == 2  # not known the same

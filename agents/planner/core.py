@@ -79,6 +79,8 @@ class PlannerCore:
         self.valid_revision = -1
         self.repairs = 0
         self.full_plans = 0
+        #: separation re-plans that kept the current plan (:meth:`replan`)
+        self.replans_kept = 0
         self.last_repair: wire.RepairInfo | None = None
         self._blind = False  # the current plan was made without knowing the UAV was flying
         # Right after a (re)start, wait up to ``settle_s`` for the UAV's telemetry before the
@@ -143,10 +145,42 @@ class PlannerCore:
                                               and self.map is not None)
 
     def replan(self, cause: str) -> wire.Path | None:
-        """A full plan from where the UAV is now (e.g. to deconflict again)."""
+        """A full plan from where the UAV is now (e.g. to deconflict again), or the current
+        plan again when a full plan would only re-make it (:meth:`_plans_the_same`): a UAV
+        on the ground plans from the same start on the same zones (issue 17: every UAV still
+        on its pad re-planned in full for each conflicting intent heard, 0.5 s each at 100
+        UAVs). Either way the path is new, for the caller to deconflict and publish."""
         if self.mission is None or self.mission_complete():
             return None
+        if self._plans_the_same():
+            assert self.plan is not None
+            self.replans_kept += 1
+            return self._publishable(wire.RepairInfo(
+                full_plan=False, kept=list(range(len(self.plan.legs))), compute_ms=0.0,
+                cause=cause))  # type: ignore[arg-type]
         return self._full_plan(cause)
+
+    def _plans_the_same(self) -> bool:
+        """Whether the current plan is valid for exactly the problem a full plan would solve
+        now: the UAV is known to be on the ground (telemetry heard, not flying: the plan
+        starts at the mission's start), no plan waits, no zone opens later (no lead-time
+        zone: a full plan would look at when they fall due), and the problem (start, final,
+        targets, done targets, the zones: the same objects, every setting) is the plan's.
+        A full plan of that problem is the same plan when it was made by one (``pc.plan`` is
+        a deterministic function of the problem); a repaired plan is an exact plan of it
+        too, with the order the last full plan chose."""
+        plan, prog = self.plan, self.progress
+        if (plan is None or self.map is None or self.full_replan or self._deferred is not None
+                or self._pending or self._lead or prog.position is None or prog.flying):
+            return False
+        new, old = self._problem(), plan.problem
+        return (new.start == old.start and new.final == old.final
+                and new.targets == old.targets and new.skip == old.skip
+                and new.margin_m == old.margin_m and new.altitude_m == old.altitude_m
+                and new.ordering == old.ordering and new.seed == old.seed
+                and new.kicks == old.kicks and new.bounds == old.bounds
+                and len(new.zones) == len(old.zones)
+                and all(a is b for a, b in zip(new.zones, old.zones, strict=True)))
 
     def mission_complete(self) -> bool:
         """The UAV landed with every target of the current mission visited."""
