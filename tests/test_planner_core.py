@@ -8,8 +8,8 @@ telemetry. Geometry is checked exactly (shapely), the clock is an argument.
 from __future__ import annotations
 
 import math
-from datetime import UTC, datetime
 from dataclasses import replace
+from datetime import UTC, datetime
 from types import MappingProxyType
 
 import shapely
@@ -216,7 +216,7 @@ def test_a_separation_replan_on_the_ground_keeps_the_plan_a_full_plan_would_rema
     assert again.repair.recomputed == [] and again.repair.kept == list(range(len(first.legs)))
     assert [wire.to_json_bytes(leg) for leg in again.legs] == [
         wire.to_json_bytes(leg) for leg in first.legs]
-    fresh, remade = _planned()  # a full plan of the same problem: the same legs
+    _, remade = _planned()  # a full plan of the same problem: the same legs
     assert [wire.to_json_bytes(leg) for leg in remade.legs] == [
         wire.to_json_bytes(leg) for leg in again.legs]
     assert again.targets == first.targets and again.map_revision == first.map_revision

@@ -88,8 +88,8 @@ _GROUP_COMMIT_MAX = 64
 #: Most queries the worker takes in one wake (edits, snapshot and status reads together): a
 #: fleet starting sends hundreds of reads at once, and on a loaded machine each wake of the
 #: worker waits for a CPU; one query per wake answered too few of them within their timeouts.
-#: Up to 8 edit transactions (8 fsyncs, ``_GROUP_COMMIT_MAX`` each) may run before the batch's
-#: reads and the next heartbeat: ~0.4 s on a slow disk, well inside the lease (3 heartbeats).
+#: The heartbeat is sent when due between edit transactions and between read chunks, so a
+#: wake of any length keeps the fleet's map lease (review10 S1).
 _BATCH_MAX = 512
 #: Reads (snapshot, status) answered between two looks at the edit queue: an edit that comes
 #: while the worker answers a batch of reads waits for at most this many replies, not for
@@ -247,8 +247,7 @@ class MapService:
         started = time.monotonic()
         self._apply_due_validity()
         edits, waited_s, edits_s = self._answer(batch)
-        if time.monotonic() >= self._next_heartbeat:
-            self._send_heartbeat()
+        self._heartbeat_if_due()
         took_s = time.monotonic() - started
         if waited_s > _SLOW_S or took_s > _SLOW_S:
             log.warning("slow: %d edits (the longest waited %.0f ms for the worker, answered "
@@ -267,7 +266,15 @@ class MapService:
                 group.append(query)
             self._guarded("edit", group, self._answer_edits)
             count += len(group)
+            self._heartbeat_if_due()
         return count, waited_s
+
+    def _heartbeat_if_due(self) -> None:
+        """The heartbeat, if due: between the transactions and read chunks of a long wake too
+        (it names the committed revision, right at any point; a wake of thousands of edits
+        must not let the fleet's map lease lapse)."""
+        if time.monotonic() >= self._next_heartbeat:
+            self._send_heartbeat()
 
     def _answer(self, batch: list[tuple[str, zenoh.Query]]) -> tuple[int, float, float]:
         """The queued edits (and a batch's own, after them) in arrival order, then the batch's
@@ -282,6 +289,7 @@ class MapService:
         edits_s = time.monotonic() - started
         for i in range(0, len(reads), _READ_CHUNK):
             if i:
+                self._heartbeat_if_due()
                 count, waited = self._answer_queued_edits()
                 edits, waited_s = edits + count, max(waited_s, waited)
             chunk = reads[i:i + _READ_CHUNK]
