@@ -153,6 +153,8 @@ class MapService:
         #: and between every _READ_CHUNK reads (a deque: appended by Zenoh's threads, popped
         #: by the worker; both atomic)
         self._edits: deque[tuple[float, zenoh.Query]] = deque()
+        #: the monotonic arrival of each queued read, in queue order (the slow warning's)
+        self._read_arrivals: deque[float] = deque()
         self._publisher: ext.AdvancedPublisher | None = None
         self._snapshot_cache: tuple[int, bytes] | None = None
         self._next_transition_at = self._next_transition()
@@ -202,6 +204,7 @@ class MapService:
 
     def _enqueue(self, what: str) -> Callable[[zenoh.Query], None]:
         def callback(query: zenoh.Query) -> None:
+            self._read_arrivals.append(time.monotonic())  # (the slow warning's read wait)
             self._queries.put((what, query))
 
         return callback
@@ -245,14 +248,20 @@ class MapService:
         """A batch of reads (none: an edit came, a validity window or the heartbeat fell due),
         every queued edit taken first."""
         started = time.monotonic()
+        read_waited_s = 0.0
+        for _ in batch:
+            if not self._read_arrivals:
+                break
+            read_waited_s = max(read_waited_s, started - self._read_arrivals.popleft())
         self._apply_due_validity()
         edits, waited_s, edits_s = self._answer(batch)
         self._heartbeat_if_due()
         took_s = time.monotonic() - started
-        if waited_s > _SLOW_S or took_s > _SLOW_S:
+        if max(waited_s, read_waited_s, took_s) > _SLOW_S:
             log.warning("slow: %d edits (the longest waited %.0f ms for the worker, answered "
-                        "in %.0f ms) and %d reads: %.0f ms in all", edits, waited_s * 1e3,
-                        edits_s * 1e3, len(batch), took_s * 1e3)
+                        "in %.0f ms) and %d reads (the longest waited %.0f ms): %.0f ms in all",
+                        edits, waited_s * 1e3, edits_s * 1e3, len(batch), read_waited_s * 1e3,
+                        took_s * 1e3)
 
     def _answer_queued_edits(self) -> tuple[int, float]:
         """Every edit queued now, in arrival order (``_GROUP_COMMIT_MAX`` a transaction, at
