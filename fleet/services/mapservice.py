@@ -109,13 +109,6 @@ _SLOW_S = 1.0
 #: (each priority is its own FIFO queue: at DATA the change could be seconds behind, and
 #: every holder would read the snapshot; review8 #22).
 _CONTROL_PRIORITY = zenoh.Priority.DATA_HIGH
-#: Every reply is dropped, not waited for, where a link on its way is full (Zenoh's default for
-#: a reply is to block, up to 5 s): a reply to one starved client (its link full: it does not
-#: read) held the router's reading of this service's link, so every other reply waited behind
-#: it (issue 17: at 100 UAVs no edit answered within 5 s, thousands of status reads timed out,
-#: the service itself idle). A dropped reply is a timeout for that client, which asks again: a
-#: read is idempotent, and an edit asked again with its request id gets its first reply.
-_REPLY_CONGESTION = zenoh.CongestionControl.DROP
 
 
 @dataclass(frozen=True)
@@ -346,8 +339,7 @@ class MapService:
                 # reply on the queryable's own key (a query's may glob)
                 key = (keys.map_edit_by(self.config.fleet, operator) if operator
                        else keys.map_edit(self.config.fleet))
-                query.reply(key, to_json_bytes(reply), encoding=json_encoding("edit_reply"),
-                            congestion_control=_REPLY_CONGESTION)
+                query.reply(key, to_json_bytes(reply), encoding=json_encoding("edit_reply"))
             except Exception as error:
                 log.warning("the reply to edit %r (revision %d, accepted %s) was not sent: %s",
                             reply.request_id, reply.revision, reply.accepted, error)
@@ -371,8 +363,7 @@ class MapService:
         replier sets: the client picks it, ``map_client``.)"""
         for query in queries:
             try:
-                query.reply(key, body, encoding=json_encoding(kind),
-                            congestion_control=_REPLY_CONGESTION)
+                query.reply(key, body, encoding=json_encoding(kind))
             except Exception as error:
                 log.warning("a %s reply was not sent: %s", kind, error)
 
