@@ -141,7 +141,11 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
                                             now + duration_s - 5, stop))
             editor.start()
             state["editor"] = editor
-            state["cpu0"] = {name: proc_sample(pid)[0] for name, pid in r.sup.pids().items()}
+            # each process's CPU with the moment it was read: at 100 UAVs reading 200+
+            # processes takes seconds, so one window for all put CPU read after its end into
+            # it (lead10 at 100 UAVs: 263 % of the 2 cores)
+            state["cpu0"] = {name: (proc_sample(pid)[0], time.monotonic())
+                             for name, pid in r.sup.pids().items()}
             state["tel0"] = _count(r)
             me = os.times()
             state["me0"] = me.user + me.system
@@ -157,7 +161,8 @@ def run(n: int, duration_s: float, out_dir: Path, secure: bool = True,
                     cpu, mem = proc_sample(pid)
                 except OSError:
                     continue
-                per[name] = {"cpu_pct": 100 * (cpu - state["cpu0"].get(name, 0.0)) / el, **mem}
+                cpu0, t0 = state["cpu0"].get(name, (0.0, state["t_start"]))
+                per[name] = {"cpu_pct": 100 * (cpu - cpu0) / (time.monotonic() - t0), **mem}
             result["per_process"] = per
             result["telemetry_received_hz_per_uav"] = (_count(r) - state["tel0"]) / el / n
             result["window"] = (state["t_start"], now)
