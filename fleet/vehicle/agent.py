@@ -1115,8 +1115,24 @@ class VehicleAgent:
         self._prev_hold = (path.path_revision, d.hold_at)
         hit = [z.id for z in zones if not segment_clear(pos, ahead[0], [z])]
         reason = d.reason or f"zone {', '.join(hit)} across the leg being flown"
-        await self._hold(d.hold_at, f"map revision {self._map_revision}: {reason} "
-                         "(hold first)")
+        reason = f"map revision {self._map_revision}: {reason} (hold first)"
+        if d.inside and d.hold_at == pos and self.phase is Phase.FLYING:
+            await self._stop_inside(pos, reason)
+        else:
+            await self._hold(d.hold_at, reason)
+
+    async def _stop_inside(self, pos: tuple[float, float], reason: str) -> None:
+        """Stop as soon as it can inside a zone (the hold rule: inside, with a path not valid
+        for the map): on the route ahead, where braking after ``LEASE_REACTION_S`` ends, or at
+        the route's end if that is nearer (an escape's end: outside the zone) -- as the lease
+        hold stops. Not a reposition to ``pos``, where it is: moving, the vehicle brakes past
+        it and flies back to it, and ``pos`` is already behind it when the command acts (the
+        position read before the step's awaits). Out of the zone by then (an escape near its
+        end), it flew back in: issue 17, 11 entries up to 7.3 m deep at 50 UAVs."""
+        self._refresh()  # from where it is now (a driver that computes its state on demand)
+        pos = self.position_xy() or pos
+        stop_m = lease_stop_m(self._speed(), self.link.hold_decel_m_s2, LEASE_REACTION_S)
+        await self._hold_on_route(stop_on_route(pos, self._route_ahead(), stop_m), pos, reason)
 
     async def _lease_rule(self) -> bool:
         """The lost-link rule (``fleet.vehicle.rules.LeaseHold``): True while the vehicle
@@ -1245,7 +1261,9 @@ class VehicleAgent:
             self._supervised = None
             self._supervise_at = now + POLL_S
         if d.hold_at is not None and phase is Phase.FLYING and due:
-            if d.vertices_before > 0 and self.flat is not None:
+            if d.inside and d.hold_at == pos:
+                await self._stop_inside(pos, d.reason)
+            elif d.vertices_before > 0 and self.flat is not None:
                 await self._hold_ahead(d, path)
             else:
                 await self._hold(d.hold_at, d.reason)
