@@ -3,13 +3,16 @@
 A real router and map service (empty map), one ``python -m sim_agents.vehicle`` process at a
 time, flying one long straight path (published by this bench, no planner) at time scale 1; once
 it is en route, its CPU (``/proc/<pid>/stat`` user + system, all threads) is measured over
-``--window-s`` seconds, with the telemetry samples it published in that window. Runs alternate
-over ``--runs``: for each round, every (code, driver) pair in ``--cases``, where a code is
-``new`` (this tree) or a directory put first on ``PYTHONPATH`` (e.g. a ``git archive`` of the
-baseline, run with the same interpreter).
+``--window-s`` seconds, with the telemetry samples it published in that window. ``--state
+holding`` (session 10): a zone is added across the route 300 m ahead first, and the CPU is
+measured once the vehicle stands at its hold point before it (what most vehicles of a 50-UAV
+bench_fleet run do after the edits: hold, inside or before a zone, waiting for a repair).
+Runs alternate over ``--runs``: for each round, every (code, driver) pair in ``--cases``,
+where a code is ``new`` (this tree) or a directory put first on ``PYTHONPATH`` (e.g. a ``git
+archive`` of the baseline, run with the same interpreter).
 
 Run: ``python -m benchmarks.bench_vehicle_idle --baseline /tmp/base [--runs 2]
-[--window-s 30]`` (under ``flock /work/briefs/bench.lock`` on a shared machine).
+[--window-s 30] [--state holding]`` (under ``flock /work/briefs/bench.lock`` on a shared machine).
 """
 
 from __future__ import annotations
@@ -65,8 +68,19 @@ def mission_and_path(fleet: str, uav: str) -> tuple[wire.Mission, wire.Path]:
     return m, p
 
 
+def zone_ahead(zone_id: str, east_m: float, side_m: float = 40.0) -> wire.Zone:
+    """A square zone across the bench's route (the x axis), centred ``east_m`` along it."""
+    h = side_m / 2
+    ring = [list(FRAME.to_wgs84(e, n)) for e, n in
+            ((east_m - h, -h), (east_m + h, -h), (east_m + h, h), (east_m - h, h))]
+    ring.append(ring[0])
+    return wire.Zone.model_validate({"id": zone_id, "name": zone_id, "geometry": {
+        "type": "Polygon", "coordinates": [ring]}})
+
+
 def one_run(session: zenoh.Session, endpoint: str, fleet: str, uav: str, driver: str,
-            code: str, window_s: float, log_dir: Path) -> dict[str, object]:
+            code: str, window_s: float, log_dir: Path, state: str = "en-route"
+            ) -> dict[str, object]:
     env = dict(os.environ)
     if code != "new":
         env["PYTHONPATH"] = code
@@ -100,7 +114,18 @@ def one_run(session: zenoh.Session, endpoint: str, fleet: str, uav: str, driver:
                         and samples[-1][1].alt_m > 9.0
             if not _wait(en_route, 60):
                 raise RuntimeError(f"{uav}: never en route")
-            time.sleep(3.0)  # settled at cruise
+            if state == "holding":
+                with lock:
+                    x = FRAME.to_local(*samples[-1][1].position)[0]
+                if not MapClient(session, fleet).add(zone_ahead(f"Z-{uav}", x + 300.0)).accepted:
+                    raise RuntimeError(f"{uav}: the zone ahead was not accepted")
+
+                def holding() -> bool:
+                    with lock:
+                        return samples[-1][1].state is wire.VehicleState.HOLDING
+                if not _wait(holding, 60):
+                    raise RuntimeError(f"{uav}: never holding")
+            time.sleep(3.0)  # settled at cruise (or standing)
             cpu0, _mem = proc_sample(proc.pid)
             t0 = time.monotonic()
             time.sleep(window_s)
@@ -110,6 +135,7 @@ def one_run(session: zenoh.Session, endpoint: str, fleet: str, uav: str, driver:
                 n = sum(1 for at, _t in samples if t0 <= at <= t1)
                 state = samples[-1][1].state.value
             return {"driver": driver, "code": "new" if code == "new" else "baseline",
+                    "measured": state,
                     "cpu_pct": round(100.0 * (cpu1 - cpu0) / (t1 - t0), 3),
                     "telemetry_hz": round(n / (t1 - t0), 2), "rss_mb": round(mem["rss_mb"], 1),
                     "state": state, "window_s": round(t1 - t0, 1)}
@@ -132,6 +158,8 @@ def main() -> None:
                          "lead9), kinematic on new (this tree has no other driver)")
     ap.add_argument("--runs", type=int, default=2)
     ap.add_argument("--window-s", type=float, default=30.0)
+    ap.add_argument("--state", choices=["en-route", "holding"], default="en-route",
+                    help="measure it flying (default) or standing at a hold before a zone")
     ap.add_argument("--out", default="out/bench/vehicle_idle.json")
     args = ap.parse_args()
     cases = [tuple(c.split(":", 1)) for c in args.cases] if args.cases else (
@@ -159,7 +187,7 @@ def main() -> None:
                         tree = args.baseline if code == "baseline" else "new"
                         load0 = os.getloadavg()[0]
                         res = one_run(session, endpoint, fleet, f"v{k}", driver, tree,
-                                      args.window_s, Path(tmp))
+                                      args.window_s, Path(tmp), args.state)
                         res.update(run=r + 1, load_start=round(load0, 2),
                                    load_end=round(os.getloadavg()[0], 2))
                         results.append(res)

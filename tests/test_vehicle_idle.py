@@ -19,6 +19,7 @@ import pytest
 import zenoh
 from shapely.geometry import Point
 
+from fleet.contract import messages as wire
 from fleet.services.map_client import MapClient
 from fleet.vehicle.fake import FakeDriver
 from tests.conftest import FRAME, MapServiceRunner, Router, square_zone, wait_until
@@ -89,3 +90,40 @@ def test_an_idle_flying_agent_wakes_for_events_not_on_a_timer(
     track = [(float(p["xy"][0]), float(p["xy"][1]))  # type: ignore[index]
              for p in read_track(tmp_path / "track.jsonl")]
     never_enters(track, poly)  # exact: the straight stretches between the logged points
+
+
+def test_a_vehicle_standing_at_its_hold_point_wakes_for_events_not_at_10_hz(
+        session: zenoh.Session, uav_bus: UavBus, map_service: MapServiceRunner,
+        map_client: MapClient, router: Router, tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Issue 17, session 10: a held vehicle re-decided its hold at every wake and every
+    0.1 s (POLL_S) while it stood (2.4 % of a core in bench_vehicle_idle --state holding, the
+    flying one 0.8 %; after the edits of a 50-UAV run most vehicles hold). Standing held, it
+    now wakes for events and the 1 s recheck: fewer wake-ups than telemetry samples (5 Hz),
+    where the 10 Hz poll gave twice as many. The valid twin: the zone removed, it flies on at
+    once (the route is clear again)."""
+    driver, agent = flying_straight(session, uav_bus, router, tmp_path, monkeypatch)
+    try:
+        node = agent.node
+        zone = square_zone("Z1", east_m=driver.xy[0] + 250.0, north_m=0.0, side_m=40.0)
+        assert map_client.add(zone).accepted
+        agent.wait("hold", 10)
+        wait_until(lambda: (t := uav_bus.last_telemetry()) is not None
+                   and t.state is wire.VehicleState.HOLDING, 60, "standing held")
+        held_x = driver.xy[0]
+        woke, told = node.wakeups, len(uav_bus.snapshot("telemetry"))
+        wait_until(lambda: len(uav_bus.snapshot("telemetry")) >= told + 25, 30,
+                   "25 telemetry samples")
+        wakeups = node.wakeups - woke
+        samples = len(uav_bus.snapshot("telemetry")) - told
+        assert wakeups < samples, f"{wakeups} wake-ups for {samples} samples, standing held"
+        assert driver.xy[0] == pytest.approx(held_x)  # it stood all along
+        # the valid twin: the zone removed, the route is clear: it flies on
+        assert map_client.remove("Z1").accepted
+        agent.wait("resumed", 10)
+        wait_until(lambda: driver.xy[0] > held_x + 20.0, 30, "flying on")
+    finally:
+        agent.stop()
+    track = [(float(p["xy"][0]), float(p["xy"][1]))  # type: ignore[index]
+             for p in read_track(tmp_path / "track.jsonl")]
+    assert max(x for x, _y in track) > held_x + 20.0

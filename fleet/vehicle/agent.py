@@ -1254,10 +1254,15 @@ class VehicleAgent:
         due = d.distance_m <= due_m
         self._supervised = read
         self._supervise_at = now + SUPERVISE_EVERY_S
-        if d.hold_at is not None or d.inside:
+        if (d.hold_at is not None or d.inside) and not (phase is Phase.HOLDING
+                                                        and self._stands()):
             # the decision moves with the vehicle: every wake, and at least every POLL_S (as
             # before; the autopilot's own clock may run faster than the wall's: a sim or an
-            # emulator at --time-scale reports its simulated speed)
+            # emulator at --time-scale reports its simulated speed). Not while it stands held
+            # (issue 17, session 10): where it stands, the decision changes only with what
+            # ``read`` has (path, map, zones, mode, item), and at SUPERVISE_EVERY_S; polled at
+            # 10 Hz, a held vehicle cost 2.4 % of a core (0.8 % flying), and at 50 UAVs most
+            # vehicles hold after the edits
             self._supervised = None
             self._supervise_at = now + POLL_S
         if d.hold_at is not None and phase is Phase.FLYING and due:
