@@ -21,6 +21,7 @@ import argparse
 import json
 import math
 import os
+import socket
 import subprocess
 import sys
 import threading
@@ -50,6 +51,14 @@ def _wait(pred, timeout_s: float) -> bool:  # type: ignore[no-untyped-def]
             return True
         time.sleep(0.05)
     return False
+
+
+def _listens(port: int) -> bool:
+    try:
+        socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
+    except OSError:
+        return False
+    return True
 
 
 def mission_and_path(fleet: str, uav: str) -> tuple[wire.Mission, wire.Path]:
@@ -172,7 +181,9 @@ def main() -> None:
                                    "--listen", endpoint], stdout=subprocess.DEVNULL)
         mapsvc = None
         try:
-            time.sleep(1.5)
+            port = int(endpoint.rsplit(":", 1)[1])
+            if not _wait(lambda: _listens(port), 60):  # a loaded machine starts it slowly
+                raise RuntimeError("the router does not listen")
             mapsvc = subprocess.Popen([sys.executable, "-m", "fleet.cli.main", "map-service",
                                        "--db", f"{tmp}/map.db", "--origin",
                                        f"{ORIGIN[0]},{ORIGIN[1]}", "--connect", endpoint,

@@ -14,6 +14,7 @@ before, and the vehicle never enters it).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import pytest
 import zenoh
@@ -21,6 +22,7 @@ from shapely.geometry import Point
 
 from fleet.contract import messages as wire
 from fleet.services.map_client import MapClient
+from fleet.vehicle import rules
 from fleet.vehicle.fake import FakeDriver
 from tests.conftest import FRAME, MapServiceRunner, Router, square_zone, wait_until
 from tests.fleet_fixtures import (
@@ -127,3 +129,46 @@ def test_a_vehicle_standing_at_its_hold_point_wakes_for_events_not_at_10_hz(
     track = [(float(p["xy"][0]), float(p["xy"][1]))  # type: ignore[index]
              for p in read_track(tmp_path / "track.jsonl")]
     assert max(x for x, _y in track) > held_x + 20.0
+
+
+def test_a_map_change_converts_only_the_zones_it_changed(
+        session: zenoh.Session, uav_bus: UavBus, map_service: MapServiceRunner,
+        map_client: MapClient, router: Router, tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Issue 17, session 10: the shared agent converted every zone of the map again on each
+    map change (``zone_view`` without its ``ZoneCache``, which only the deleted sim node
+    passed): 24 ms per change and vehicle at 184 zones, 50 vehicles per edit. Now a zone added
+    is the one conversion; the valid twin: a zone replaced by another shape is converted again
+    and the vehicle's view has the new shape exactly."""
+    calls: list[str] = []
+    real = rules.known_zone
+
+    def counting(z: wire.Zone, *args: Any) -> rules.Zone | None:
+        calls.append(z.id)
+        return real(z, *args)
+    monkeypatch.setattr(rules, "known_zone", counting)
+    _driver, agent = flying_straight(session, uav_bus, router, tmp_path, monkeypatch)
+    try:
+        node = agent.node
+        for k in range(5):  # aside, 500 m north of the route: nothing is held for them
+            reply = map_client.add(square_zone(f"A{k}", east_m=200.0 * k, north_m=500.0,
+                                               side_m=40.0))
+            assert reply.accepted
+        wait_until(lambda: node._map_revision >= reply.revision, 10, "the five zones heard")
+        calls.clear()
+        reply = map_client.add(square_zone("A5", east_m=1000.0, north_m=500.0, side_m=40.0))
+        assert reply.accepted
+        wait_until(lambda: node._map_revision >= reply.revision, 10, "A5 heard")
+        assert calls == ["A5"]
+        bigger = square_zone("A2", east_m=400.0, north_m=500.0, side_m=60.0)
+        reply = map_client.replace(bigger)
+        assert reply.accepted
+        wait_until(lambda: node._map_revision >= reply.revision, 10, "A2 replaced")
+        assert calls == ["A5", "A2"]
+        seen = next(z for z in node._zones if z.id == "A2")
+        assert seen.shape.equals_exact(zone_polygon(bigger), 1e-6)
+        assert not seen.shape.equals_exact(zone_polygon(square_zone("A2", east_m=400.0,
+                                                                    north_m=500.0,
+                                                                    side_m=40.0)), 1e-6)
+    finally:
+        agent.stop()
