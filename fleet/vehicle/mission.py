@@ -36,6 +36,7 @@ import math
 from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
 
+import numpy as np
 import shapely
 from shapely.geometry import LineString, Point, Polygon
 
@@ -145,17 +146,40 @@ def acceptance_radii(flat: Flat, zones: Sequence[Zone], speed_m_s: float,
     big as the clearance cuts the corner into the zone. A vertex no radius keeps clear gets the
     smallest (:func:`corner_shortfalls` names them: the path has too little margin)."""
     b = overshoot_m if overshoot_m is not None else corner_overshoot_m(speed_m_s)
+    near = _ZoneBoxes(zones)
     out: list[float] = []
     for v in range(len(flat.points)):
         chosen = MIN_ACCEPTANCE_M
         for r in _radius_candidates(most_m):
             region = _cut_region(flat, v, r, b)
-            if not any(shapely.relate_pattern(region, z.core, "T********")
-                       for z in zones if not z.shape.contains(Point(flat.points[v]))):
+            if not near.entered(region, flat.points[v]):
                 chosen = r
                 break
         out.append(chosen)
     return out
+
+
+class _ZoneBoxes:
+    """The zones with their bounding boxes: a region is tested (exactly) only against the
+    zones whose box meets its box (a zone's interior lies in its box: the others cannot meet
+    it). Issue 17, session 10: every region against every zone cost 37 ms per path of ~10
+    vertices at 184 zones, the same answer."""
+
+    def __init__(self, zones: Sequence[Zone]) -> None:
+        self.zones = list(zones)
+        self.boxes = np.array([z.shape.bounds for z in self.zones], dtype=float).reshape(-1, 4)
+
+    def entered(self, region: Polygon, vertex: XY) -> bool:
+        """``region`` meets the interior of a zone that does not contain ``vertex``."""
+        if not self.zones or region.is_empty:
+            return False
+        x0, y0, x1, y1 = region.bounds
+        bx = self.boxes
+        hit = np.flatnonzero((bx[:, 0] <= x1) & (bx[:, 2] >= x0) & (bx[:, 1] <= y1)
+                             & (bx[:, 3] >= y0))
+        here = Point(vertex)
+        return any(shapely.relate_pattern(region, z.core, "T********")
+                   for z in (self.zones[int(i)] for i in hit) if not z.shape.contains(here))
 
 
 def corner_overshoot_m(speed_m_s: float) -> float:
@@ -168,13 +192,9 @@ def corner_overshoot_m(speed_m_s: float) -> float:
 def corner_shortfalls(flat: Flat, zones: Sequence[Zone], speed_m_s: float) -> list[int]:
     """The vertices whose corner cut enters a zone even with the smallest radius."""
     b = corner_overshoot_m(speed_m_s)
-    bad = []
-    for v in range(len(flat.points)):
-        region = _cut_region(flat, v, MIN_ACCEPTANCE_M, b)
-        if any(shapely.relate_pattern(region, z.core, "T********")
-               for z in zones if not z.shape.contains(Point(flat.points[v]))):
-            bad.append(v)
-    return bad
+    near = _ZoneBoxes(zones)
+    return [v for v in range(len(flat.points))
+            if near.entered(_cut_region(flat, v, MIN_ACCEPTANCE_M, b), flat.points[v])]
 
 
 def build_mission(flat: Flat, first_vertex: int, altitude_m: float, speed_m_s: float,
