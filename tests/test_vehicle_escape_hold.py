@@ -56,11 +56,11 @@ def _path(bus: UavBus, revision: int, map_revision: int, legs_through: list[tupl
 
 
 def _escaping(session: zenoh.Session, bus: UavBus, map_client: MapClient, router: Router,
-              tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+              tmp_path: Path, monkeypatch: pytest.MonkeyPatch, time_scale: float = TIME_SCALE
               ) -> tuple[KinematicDriver, InProcessAgent, int]:
     """In the air over its pad (0, 0), then a zone around it and the planner's escape south
     to the zone's edge, valid for that map; returns the driver, the agent, the map revision."""
-    driver = KinematicDriver(FRAME.to_wgs84(0.0, 0.0), limits=LIMITS, time_scale=TIME_SCALE)
+    driver = KinematicDriver(FRAME.to_wgs84(0.0, 0.0), limits=LIMITS, time_scale=time_scale)
     agent = InProcessAgent(router, bus.fleet, driver, monkeypatch, tmp_path / "track.jsonl")
     try:
         agent.wait("connected", 10)
@@ -161,3 +161,35 @@ def test_a_hold_inside_early_in_the_escape_stops_ahead_and_the_next_path_flies_o
     assert all(abs(p.x) < 1e-6 for p in track)  # on the escape's line throughout
     zone = ZoneInterval("Z", zone_polygon(square_zone("Z", side_m=2 * HALF_M)), -math.inf)
     assert find_incursions({UAV: track}, [zone], grace_s=0.0) == []
+
+
+def test_a_zone_across_the_escape_beyond_braking_stops_the_hold_before_it(
+        session: zenoh.Session, uav_bus: UavBus, map_service: MapServiceRunner,
+        map_client: MapClient, router: Router, tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Review NOTE V-a: the stop ahead (braking after the 0.5 s reaction) was not checked
+    against the zone whose edit made the path not valid: a zone W across the escape, beyond
+    the braking distance but within the reaction's metres, was flown into. The stop is now
+    before W (its buffer, or the braking distance if W is nearer): the vehicle never enters
+    W. The first test above is the twin (no zone ahead: the stop is the escape's end)."""
+    driver, agent, _rev = _escaping(session, uav_bus, map_client, router, tmp_path,
+                                    monkeypatch, time_scale=1.0)
+    try:
+        wait_until(lambda: driver.xy[1] < -20.0, 60, "20 m into the escape")
+        y, v = driver.xy[1], driver.speed_m_s
+        braking = v * v / (2 * LIMITS.max_accel_m_s2)
+        # W's near edge beyond the braking distance, allowing 0.15 s until the edit acts (it
+        # flies v x 0.15 on, accelerating: its braking distance grows as much)
+        near = y - braking - 2 * 0.15 * v - 0.2
+        w = square_zone("W", east_m=0.0, north_m=near - 5.0, side_m=10.0)
+        assert y - near < braking + 0.5 * v  # within the old stop's reach
+        reply = map_client.add(w)
+        assert reply.accepted
+        hold = _hold_for(agent, reply.revision)
+        assert "inside zone Z" in hold["reason"]
+        wait_until(lambda: driver.mode == "HOLD" and driver.speed_m_s == 0.0, 60, "standing")
+    finally:
+        agent.stop()
+    track = _track(tmp_path)
+    w_zone = ZoneInterval("W", zone_polygon(w), -math.inf)
+    assert find_incursions({UAV: track}, [w_zone], grace_s=0.0) == []

@@ -114,21 +114,27 @@ from fleet.vehicle.driver import (
     VehicleDriver,
 )
 from fleet.vehicle.rules import (
+    HOLD_BUFFER_M,
     JOIN_FAR_M,
     LEASE_REACTION_S,
     Flat,
     LeaseHold,
+    Polyline,
     RouteStop,
     Zone,
     ZoneCache,
     at_altitude,
+    braking_distance,
     choose_join,
+    first_entry,
     flatten,
+    inside,
     lease_stop_m,
     passed_targets,
     prefers_first,
     segment_clear,
     stop_on_route,
+    zone_intervals,
     zone_view,
 )
 from fleet.vehicle.separation_hold import REASON as SEPARATION_REASON
@@ -1132,11 +1138,23 @@ class VehicleAgent:
         hold stops. Not a reposition to ``pos``, where it is: moving, the vehicle brakes past
         it and flies back to it, and ``pos`` is already behind it when the command acts (the
         position read before the step's awaits). Out of the zone by then (an escape near its
-        end), it flew back in: issue 17, 11 entries up to 7.3 m deep at 50 UAVs."""
+        end), it flew back in: issue 17, 11 entries up to 7.3 m deep at 50 UAVs. A zone the
+        route enters ahead (another one, or this one again) moves the stop back to
+        ``HOLD_BUFFER_M`` before its entry, never nearer than the braking distance (review
+        NOTE V-a: the reaction's metres were flown into a zone across the route)."""
         self._refresh()  # from where it is now (a driver that computes its state on demand)
         pos = self.position_xy() or pos
-        stop_m = lease_stop_m(self._speed(), self.link.hold_decel_m_s2, LEASE_REACTION_S)
-        await self._hold_on_route(stop_on_route(pos, self._route_ahead(), stop_m), pos, reason)
+        speed, decel = self._speed(), self.link.hold_decel_m_s2
+        ahead = self._route_ahead()
+        stop_m = lease_stop_m(speed, decel, LEASE_REACTION_S)
+        if self.path is not None:  # never past the entry of another zone it can stop before
+            zones = self._zones_at(self.path.altitude_m)
+            entry = first_entry(zone_intervals(Polyline([pos, *ahead]), zones), 0.0,
+                                frozenset(inside(zones, pos)))
+            if entry is not None:
+                stop_m = min(stop_m, max(entry.s_in - HOLD_BUFFER_M,
+                                         braking_distance(speed, decel)))
+        await self._hold_on_route(stop_on_route(pos, ahead, stop_m), pos, reason)
 
     async def _lease_rule(self) -> bool:
         """The lost-link rule (``fleet.vehicle.rules.LeaseHold``): True while the vehicle
