@@ -114,20 +114,27 @@ from fleet.vehicle.driver import (
     VehicleDriver,
 )
 from fleet.vehicle.rules import (
+    HOLD_BUFFER_M,
     JOIN_FAR_M,
     LEASE_REACTION_S,
     Flat,
     LeaseHold,
+    Polyline,
     RouteStop,
     Zone,
+    ZoneCache,
     at_altitude,
+    braking_distance,
     choose_join,
+    first_entry,
     flatten,
+    inside,
     lease_stop_m,
     passed_targets,
     prefers_first,
     segment_clear,
     stop_on_route,
+    zone_intervals,
     zone_view,
 )
 from fleet.vehicle.separation_hold import REASON as SEPARATION_REASON
@@ -235,6 +242,9 @@ class VehicleAgent:
         self._wake = asyncio.Event()
         self._map_revision = -1
         self._zones: tuple[Zone, ...] = ()
+        #: the zones' conversions, reused while a zone is the same (a map change converts only
+        #: the zones it changed: 24 ms per change for 184 zones without it, 0.1 ms with it)
+        self._zone_cache = ZoneCache()
         self._zones_version = 0
         self._zones_checked = 0  # the zones version the hold-first rule last looked at
         self.zones_dropped: dict[str, str] = {}  # zone id -> why its conversion failed
@@ -457,7 +467,7 @@ class VehicleAgent:
         assert self.frame is not None
         self._map_state = state
         view = zone_view(state.zones, state.active_zone_ids, self.frame, wire.utc_now(),
-                         self.opt.ground_amsl_m)
+                         self.opt.ground_amsl_m, self._zone_cache)
         self._validity_due = view.next_change
         for zone_id, why in view.dropped:
             if self.zones_dropped.get(zone_id) != why:
@@ -1115,8 +1125,36 @@ class VehicleAgent:
         self._prev_hold = (path.path_revision, d.hold_at)
         hit = [z.id for z in zones if not segment_clear(pos, ahead[0], [z])]
         reason = d.reason or f"zone {', '.join(hit)} across the leg being flown"
-        await self._hold(d.hold_at, f"map revision {self._map_revision}: {reason} "
-                         "(hold first)")
+        reason = f"map revision {self._map_revision}: {reason} (hold first)"
+        if d.inside and d.hold_at == pos and self.phase is Phase.FLYING:
+            await self._stop_inside(pos, reason)
+        else:
+            await self._hold(d.hold_at, reason)
+
+    async def _stop_inside(self, pos: tuple[float, float], reason: str) -> None:
+        """Stop as soon as it can inside a zone (the hold rule: inside, with a path not valid
+        for the map): on the route ahead, where braking after ``LEASE_REACTION_S`` ends, or at
+        the route's end if that is nearer (an escape's end: outside the zone) -- as the lease
+        hold stops. Not a reposition to ``pos``, where it is: moving, the vehicle brakes past
+        it and flies back to it, and ``pos`` is already behind it when the command acts (the
+        position read before the step's awaits). Out of the zone by then (an escape near its
+        end), it flew back in: issue 17, 11 entries up to 7.3 m deep at 50 UAVs. A zone the
+        route enters ahead (another one, or this one again) moves the stop back to
+        ``HOLD_BUFFER_M`` before its entry, never nearer than the braking distance (review
+        NOTE V-a: the reaction's metres were flown into a zone across the route)."""
+        self._refresh()  # from where it is now (a driver that computes its state on demand)
+        pos = self.position_xy() or pos
+        speed, decel = self._speed(), self.link.hold_decel_m_s2
+        ahead = self._route_ahead()
+        stop_m = lease_stop_m(speed, decel, LEASE_REACTION_S)
+        if self.path is not None:  # never past the entry of another zone it can stop before
+            zones = self._zones_at(self.path.altitude_m)
+            entry = first_entry(zone_intervals(Polyline([pos, *ahead]), zones), 0.0,
+                                frozenset(inside(zones, pos)))
+            if entry is not None:
+                stop_m = min(stop_m, max(entry.s_in - HOLD_BUFFER_M,
+                                         braking_distance(speed, decel)))
+        await self._hold_on_route(stop_on_route(pos, ahead, stop_m), pos, reason)
 
     async def _lease_rule(self) -> bool:
         """The lost-link rule (``fleet.vehicle.rules.LeaseHold``): True while the vehicle
@@ -1238,14 +1276,21 @@ class VehicleAgent:
         due = d.distance_m <= due_m
         self._supervised = read
         self._supervise_at = now + SUPERVISE_EVERY_S
-        if d.hold_at is not None or d.inside:
+        if (d.hold_at is not None or d.inside) and not (phase is Phase.HOLDING
+                                                        and self._stands()):
             # the decision moves with the vehicle: every wake, and at least every POLL_S (as
             # before; the autopilot's own clock may run faster than the wall's: a sim or an
-            # emulator at --time-scale reports its simulated speed)
+            # emulator at --time-scale reports its simulated speed). Not while it stands held
+            # (issue 17, session 10): where it stands, the decision changes only with what
+            # ``read`` has (path, map, zones, mode, item), and at SUPERVISE_EVERY_S; polled at
+            # 10 Hz, a held vehicle cost 2.4 % of a core (0.8 % flying), and at 50 UAVs most
+            # vehicles hold after the edits
             self._supervised = None
             self._supervise_at = now + POLL_S
         if d.hold_at is not None and phase is Phase.FLYING and due:
-            if d.vertices_before > 0 and self.flat is not None:
+            if d.inside and d.hold_at == pos:
+                await self._stop_inside(pos, d.reason)
+            elif d.vertices_before > 0 and self.flat is not None:
                 await self._hold_ahead(d, path)
             else:
                 await self._hold(d.hold_at, d.reason)
