@@ -22,6 +22,7 @@ import zenoh
 
 from fleet.contract import keys
 from fleet.contract import messages as wire
+from fleet.contract.bus import declare_topic_subscriber
 from fleet.contract.geodesy import LocalFrame
 from fleet.operator.launch.incursions import TrackPoint
 
@@ -125,15 +126,23 @@ class Recorder:
             elif isinstance(msg, wire.Intent) and msg.uav_id in self.views:
                 self.intents.append(msg)
 
-    def subscribe(self, session: zenoh.Session, fleet: str) -> list[zenoh.Subscriber[None]]:
-        """The recorder's subscribers: one per topic for every UAV at once (``uav/*/<topic>``
-        wildcards, however many UAVs), and the allocation; the caller undeclares them."""
-        subs = [session.declare_subscriber(topic.every(fleet), self.callback(name))
-                for topic, name in ((keys.TELEMETRY, "telemetry"), (keys.PROGRESS, "progress"),
-                                    (keys.PATH, "paths"), (keys.MISSION, "missions"),
-                                    (keys.INTENT, "intents"))]
-        subs.append(session.declare_subscriber(keys.coordinator_allocation(fleet),
-                                               self.callback("allocation")))
+    def subscribe(self, session: zenoh.Session, fleet: str) -> list[Any]:
+        """The recorder's subscribers, one per topic for every UAV at once (``uav/*/<topic>``
+        wildcards, however many UAVs); the caller undeclares them. The cached topics (paths,
+        missions, intents, the allocation) are heard as their agents hear them, through an
+        advanced subscriber: a sample lost on the way (the router drops a ``DATA`` sample on a
+        congested link, or a link was down) is recovered from the publisher's cache on its
+        next heartbeat, each sample delivered once. A plain subscriber lost 5 UAVs' first
+        paths in session 9's 100-UAV run (tests/test_recorder.py). Telemetry and progress
+        have no cache to recover from (the next telemetry sample carries the state)."""
+        subs: list[Any] = [
+            session.declare_subscriber(topic.every(fleet), self.callback(name))
+            for topic, name in ((keys.TELEMETRY, "telemetry"), (keys.PROGRESS, "progress"))]
+        subs += [declare_topic_subscriber(session, topic.every(fleet), self.callback(name))
+                 for topic, name in ((keys.PATH, "paths"), (keys.MISSION, "missions"),
+                                     (keys.INTENT, "intents"))]
+        subs.append(declare_topic_subscriber(session, keys.coordinator_allocation(fleet),
+                                             self.callback("allocation")))
         return subs
 
     def callback(self, name: str) -> Callable[[zenoh.Sample], None]:
