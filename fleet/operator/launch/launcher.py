@@ -67,9 +67,16 @@ FIRST_PATHS_WAIT_S = 60.0
 #: that subcommand's module) come from a third one, which imports those three modules only.
 SERVICES = ("router", "map-service", "coordinator")
 FORKED = {
-    "agents.planner": ("agents.planner.__main__", "planner_core.planner",
-                       "planner_core.repair", "planner_core.graph", "planner_core.router"),
-    "sim_agents.vehicle": ("sim_agents.vehicle.__main__",),
+    "agents.planner": ("agents.planner.__main__", "fleet.contract.endpoint",
+                       "planner_core.planner", "planner_core.repair", "planner_core.graph",
+                       "planner_core.router"),
+    # the entry imports the agent lazily (``--help`` stays light): the template imports what
+    # ``serve`` does, else every forked vehicle imported 275 modules (pydantic, numpy, shapely,
+    # the wire models, the agent) after the fork: +34 MB private and ~0.5 s of CPU each
+    "sim_agents.vehicle": ("sim_agents.vehicle.__main__", "asyncio", "typing_extensions",
+                           "fleet.contract.messages", "fleet.contract.endpoint",
+                           "fleet.vehicle.agent", "fleet.vehicle.fault_injection",
+                           "fleet.vehicle.rules", "sim_agents.vehicle.driver"),
     "fleet.cli.main": ("fleet.cli.main", *(COMMAND_MODULES[c] for c in SERVICES)),
 }
 #: The agents start in batches of this many UAVs (planner and vehicle each), the next batch once
