@@ -8,6 +8,8 @@ For each per-UAV role (sim vehicle, planner) and for the planner's first plan's 
   editable install had not compiled them), and its RSS;
 - the same child forked from a template that imported them (``Supervisor(forked=...)``, what
   ``fleet up`` does now): request → the child's first line;
+- what a forked sim vehicle imported after the fork when its template imported the entry alone
+  (lead10): modules, CPU, RSS;
 - a Zenoh session opened against a real router on loopback, secure (mutual TLS + the fleet ACL,
   ``fleet up``'s default) and insecure.
 
@@ -33,7 +35,11 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("planner_core", "fleet", "agents", "sim_agents")
 ROLES = {
-    "sim vehicle": ["sim_agents.vehicle.__main__"],
+    # what ``fleet up``'s vehicle template imports (launcher.FORKED): the entry alone imports
+    # the agent lazily
+    "sim vehicle": ["sim_agents.vehicle.__main__", "fleet.vehicle.agent",
+                    "sim_agents.vehicle.driver", "fleet.vehicle.fault_injection",
+                    "fleet.vehicle.rules", "fleet.contract.messages"],
     "planner": ["agents.planner.__main__"],
     "planner + first plan's modules": ["agents.planner.__main__", "planner_core.planner",
                                        "planner_core.repair", "planner_core.graph",
@@ -101,6 +107,36 @@ def forked(repeat: int) -> dict[str, Any]:
     return out
 
 
+LATE = """import json, sys, time
+from importlib import import_module
+for m in json.loads(sys.argv[1]):
+    import_module(m)
+before, t = set(sys.modules), time.process_time()
+page = 4096 / 2**20
+rss = int(open("/proc/self/statm").read().split()[1]) * page
+for m in json.loads(sys.argv[2]):
+    import_module(m)
+print(json.dumps({"modules": len(set(sys.modules) - before), "cpu_s": time.process_time() - t,
+                  "rss_mb": int(open("/proc/self/statm").read().split()[1]) * page - rss}))
+"""
+
+
+def late_imports(repeat: int) -> dict[str, Any]:
+    """What a forked sim vehicle imported after the fork when its template imported the entry
+    alone (lead10; the entry imports its agent lazily): modules, CPU and RSS of importing
+    ``launcher.FORKED["sim_agents.vehicle"]`` on top of the entry, once per vehicle process
+    (100 times at 100 UAVs). With ``FORKED``'s template a running agent imports no project or
+    heavy module after the fork (tests/test_fork_preimports.py)."""
+    from fleet.operator.launch.launcher import FORKED
+
+    module = "sim_agents.vehicle"
+    rows = [json.loads(subprocess.run(
+        [sys.executable, "-c", LATE, json.dumps([f"{module}.__main__"]),
+         json.dumps(list(FORKED[module]))], cwd=REPO, capture_output=True, check=True).stdout)
+        for _ in range(repeat)]
+    return {"sim vehicle, template of the entry alone (lead10)": _median(rows)}
+
+
 def sessions(repeat: int) -> dict[str, Any]:
     from fleet.contract.bus import open_session
     from fleet.operator.launch.supervisor import Supervisor
@@ -145,7 +181,8 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args()
     print(json.dumps({"load_avg": os.getloadavg(), "imports": imports(args.repeat),
-                      "forked": forked(args.repeat), "session_open": sessions(args.repeat),
+                      "forked": forked(args.repeat), "late_imports": late_imports(args.repeat),
+                      "session_open": sessions(args.repeat),
                       "load_avg_end": os.getloadavg()}, indent=1))
 
 
