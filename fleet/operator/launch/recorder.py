@@ -128,19 +128,20 @@ class Recorder:
 
     def subscribe(self, session: zenoh.Session, fleet: str) -> list[Any]:
         """The recorder's subscribers, one per topic for every UAV at once (``uav/*/<topic>``
-        wildcards, however many UAVs); the caller undeclares them. The cached topics (paths,
-        missions, intents, the allocation) are heard as their agents hear them, through an
-        advanced subscriber: a sample lost on the way (the router drops a ``DATA`` sample on a
+        wildcards, however many UAVs); the caller undeclares them. Paths, missions and the
+        allocation (small and rare; a lost first path held ``fleet up``'s event clock and the
+        bench to their timeouts) are heard as the agents hear them, through an advanced
+        subscriber: a sample lost on the way (the router drops a ``DATA`` sample on a
         congested link, or a link was down) is recovered from the publisher's cache on its
-        next heartbeat, each sample delivered once. A plain subscriber lost 5 UAVs' first
-        paths in session 9's 100-UAV run (tests/test_recorder.py). Telemetry and progress
-        have no cache to recover from (the next telemetry sample carries the state)."""
+        next heartbeat, each sample delivered once (tests/test_recorder.py). Telemetry and
+        progress have no cache to recover from; the intents (larger, re-published on every
+        plan) stay as they were: a lost one only thins the intent-conformance report."""
         subs: list[Any] = [
             session.declare_subscriber(topic.every(fleet), self.callback(name))
-            for topic, name in ((keys.TELEMETRY, "telemetry"), (keys.PROGRESS, "progress"))]
+            for topic, name in ((keys.TELEMETRY, "telemetry"), (keys.PROGRESS, "progress"),
+                                (keys.INTENT, "intents"))]
         subs += [declare_topic_subscriber(session, topic.every(fleet), self.callback(name))
-                 for topic, name in ((keys.PATH, "paths"), (keys.MISSION, "missions"),
-                                     (keys.INTENT, "intents"))]
+                 for topic, name in ((keys.PATH, "paths"), (keys.MISSION, "missions"))]
         subs.append(declare_topic_subscriber(session, keys.coordinator_allocation(fleet),
                                              self.callback("allocation")))
         return subs
