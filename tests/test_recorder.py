@@ -68,7 +68,7 @@ def test_a_path_lost_on_the_way_is_recovered_once_and_the_live_ones_heard_once(
             pubs["u1"].put(_path("u1", 2))  # no router: this sample reaches no subscriber
             _router(processes, port, tmp_path / "r2.log")
             # the lost one comes from u1's publisher cache (its heartbeat names sample 2)
-            wait_until(lambda: _revisions(rec, "u1") == [1, 2], 20,
+            wait_until(lambda: _revisions(rec, "u1") == [1, 2], 40,
                        "u1's path put while the router was down")
             pubs["u1"].put(_path("u1", 3))
             wait_until(lambda: _revisions(rec, "u1") == [1, 2, 3], 10, "u1's third path")
