@@ -172,14 +172,18 @@ def test_a_zone_across_the_escape_beyond_braking_stops_the_hold_before_it(
     the braking distance but within the reaction's metres, was flown into. The stop is now
     before W (its buffer, or the braking distance if W is nearer): the vehicle never enters
     W. The first test above is the twin (no zone ahead: the stop is the escape's end)."""
+    # The simulated world runs at a quarter of wall time, so the 0.15 s of flight allowed
+    # below until the edit acts are 0.6 s of wall time for the edit to be committed, heard
+    # and decided on (review V1: at time scale 1, 0.15 s of wall time, a loaded machine made
+    # the entry into W physically unavoidable, and the test failed although the code is right)
     driver, agent, _rev = _escaping(session, uav_bus, map_client, router, tmp_path,
-                                    monkeypatch, time_scale=1.0)
+                                    monkeypatch, time_scale=0.25)
     try:
-        wait_until(lambda: driver.xy[1] < -20.0, 60, "20 m into the escape")
+        wait_until(lambda: driver.xy[1] < -20.0, 90, "20 m into the escape")
         y, v = driver.xy[1], driver.speed_m_s
         braking = v * v / (2 * LIMITS.max_accel_m_s2)
-        # W's near edge beyond the braking distance, allowing 0.15 s until the edit acts (it
-        # flies v x 0.15 on, accelerating: its braking distance grows as much)
+        # W's near edge beyond the braking distance, allowing 0.15 s of flight until the edit
+        # acts (it flies v x 0.15 on, accelerating: its braking distance grows as much)
         near = y - braking - 2 * 0.15 * v - 0.2
         w = square_zone("W", east_m=0.0, north_m=near - 5.0, side_m=10.0)
         assert y - near < braking + 0.5 * v  # within the old stop's reach
@@ -187,7 +191,7 @@ def test_a_zone_across_the_escape_beyond_braking_stops_the_hold_before_it(
         assert reply.accepted
         hold = _hold_for(agent, reply.revision)
         assert "inside zone Z" in hold["reason"]
-        wait_until(lambda: driver.mode == "HOLD" and driver.speed_m_s == 0.0, 60, "standing")
+        wait_until(lambda: driver.mode == "HOLD" and driver.speed_m_s == 0.0, 90, "standing")
     finally:
         agent.stop()
     track = _track(tmp_path)
