@@ -177,3 +177,23 @@ def test_intents_drawn_per_uav_with_their_resolution_in_the_browser(
         page.click("#uavs tr[data-uav=uav1]")
         assert page.inner_text("#uav-panel .separation") == "no conflict"
         assert page.console_errors == []
+
+
+def test_an_alert_in_a_page_s_full_state_and_in_the_next_update_has_one_seq() -> None:
+    """CI of lead10 (Dec 2026): a page opened while an alert was still to be broadcast got it
+    twice, in its full state and again in the next update (two lease alerts for one UAV in
+    test_alerts_labels_and_the_panel_in_the_browser). Alerts carry an increasing ``seq``, and
+    console.js adds from an update only the alerts above the highest it has."""
+    state = ConsoleState(clock=lambda: 100.0)
+    state.on_intent(intent("u2", 2, method="unresolved", against=("u1",), remaining=("u1",)))
+    full = state.full()  # a page opens now
+    update = state.take_update()  # the broadcast that follows
+    assert update is not None
+    (in_full,), (in_update,) = full["alerts"], update["alerts"]
+    assert in_update["seq"] == in_full["seq"]  # the page drops it
+    # the valid twin: a later alert has a higher seq, so the page adds it
+    state.on_intent(intent("u3", 3, method="unresolved", against=("u1",), remaining=("u1",)))
+    later = state.take_update()
+    assert later is not None
+    (new_alert,) = later["alerts"]
+    assert new_alert["seq"] > in_full["seq"]

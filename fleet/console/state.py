@@ -154,6 +154,7 @@ class ConsoleState:
         self._dirty_zones = False
         self._dirty_area = False
         self._new_alerts: list[dict[str, Any]] = []
+        self._alert_seq = 0  #: the last alert's ``seq``
 
     # --- feeding ------------------------------------------------------------------------
 
@@ -166,8 +167,11 @@ class ConsoleState:
 
     def _alert(self, level: str, text: str, uav_id: str | None = None,
                at: float | None = None, kind: str = "") -> None:
+        self._alert_seq += 1
+        # ``seq``: a page that got this alert in its full state (taken while the alert was
+        # still to be sent as an update) drops it from the next update (console.js)
         alert = {"at": self._clock() if at is None else at, "level": level, "text": text,
-                 "uav": uav_id, "kind": kind}
+                 "uav": uav_id, "kind": kind, "seq": self._alert_seq}
         self.alerts.append(alert)
         self._new_alerts.append(alert)
 

@@ -83,7 +83,11 @@
     if (msg.area) { C.state.area = msg.area; drawArea(msg.area); }
     if (msg.zones) { C.state.zones = msg.zones; drawZones(); }
     for (const [id, u] of Object.entries(msg.uavs)) { C.state.uavs[id] = u; drawUav(u); }
-    if (msg.alerts.length) { C.state.alerts = C.state.alerts.concat(msg.alerts).slice(-50); drawAlerts(); }
+    // an alert already in the full state this page got (taken before the update was sent)
+    // is not added twice: alerts carry an increasing seq
+    const last = C.state.alerts.reduce((m, a) => Math.max(m, a.seq || 0), 0);
+    const fresh = msg.alerts.filter((a) => !(a.seq <= last));
+    if (fresh.length) { C.state.alerts = C.state.alerts.concat(fresh).slice(-50); drawAlerts(); }
     if (TABLE_HZ > 0) C.tableDirty = true; else drawUavTable();
     if (!C.fitted) C.fitFleet();
   }
