@@ -64,6 +64,15 @@ def flying_straight(session: zenoh.Session, uav_bus: UavBus, router: Router, tmp
     return driver, agent
 
 
+def wakeups_over_25_samples(node: Any, uav_bus: UavBus) -> tuple[int, int]:
+    """The agent's wake-ups while its vehicle publishes 25 more telemetry samples (waited
+    for), and the samples counted."""
+    woke, told = node.wakeups, len(uav_bus.snapshot("telemetry"))
+    wait_until(lambda: len(uav_bus.snapshot("telemetry")) >= told + 25, 30,
+               "25 telemetry samples")
+    return node.wakeups - woke, len(uav_bus.snapshot("telemetry")) - told
+
+
 def test_an_idle_flying_agent_wakes_for_events_not_on_a_timer(
         session: zenoh.Session, uav_bus: UavBus, map_service: MapServiceRunner,
         map_client: MapClient, router: Router, tmp_path: Path,
@@ -71,11 +80,7 @@ def test_an_idle_flying_agent_wakes_for_events_not_on_a_timer(
     driver, agent = flying_straight(session, uav_bus, router, tmp_path, monkeypatch)
     try:
         node = agent.node
-        woke, told = node.wakeups, len(uav_bus.snapshot("telemetry"))
-        wait_until(lambda: len(uav_bus.snapshot("telemetry")) >= told + 25, 30,
-                   "25 telemetry samples")
-        wakeups = node.wakeups - woke
-        samples = len(uav_bus.snapshot("telemetry")) - told
+        wakeups, samples = wakeups_over_25_samples(node, uav_bus)
         assert wakeups < samples, f"{wakeups} wake-ups for {samples} samples"
         # the valid twin: an input acts at once
         x = driver.xy[0]
@@ -113,11 +118,7 @@ def test_a_vehicle_standing_at_its_hold_point_wakes_for_events_not_at_10_hz(
         wait_until(lambda: (t := uav_bus.last_telemetry()) is not None
                    and t.state is wire.VehicleState.HOLDING, 60, "standing held")
         held_x = driver.xy[0]
-        woke, told = node.wakeups, len(uav_bus.snapshot("telemetry"))
-        wait_until(lambda: len(uav_bus.snapshot("telemetry")) >= told + 25, 30,
-                   "25 telemetry samples")
-        wakeups = node.wakeups - woke
-        samples = len(uav_bus.snapshot("telemetry")) - told
+        wakeups, samples = wakeups_over_25_samples(node, uav_bus)
         assert wakeups < samples, f"{wakeups} wake-ups for {samples} samples, standing held"
         assert driver.xy[0] == pytest.approx(held_x)  # it stood all along
         # the valid twin: the zone removed, the route is clear: it flies on
